@@ -1,0 +1,1 @@
+"""Benchmarks of the app (see app.commands.benchmark)."""

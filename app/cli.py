@@ -1,0 +1,51 @@
+"""The ``slung`` command. Thin: it parses arguments, then calls library functions.
+
+Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their subcommand runs, so the CLI starts
+fast and a heavy dependency of one subcommand never slows another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+#: subcommand -> (module, one-line help)
+SUBCOMMANDS: dict[str, tuple[str, str]] = {
+    "paper": ("app.commands.paper", "reproduce the paper's Sec. VII simulation (Fig. 2)"),
+    "simulate": ("app.commands.simulate", "fly a scenario in simulated time through the flight code"),
+    "montecarlo": ("app.commands.montecarlo", "Monte Carlo robustness runs of a scenario"),
+    "sim": ("sim.cli", "run the simulator in real time with PX4-like MAVLink and mocap endpoints"),
+    "bridge": ("mocap_bridge.cli", "stream Qualisys (QTM) 6D data onto zenoh"),
+    "benchmark": ("app.commands.benchmark", "measure speed targets and print the figures"),
+}
+
+
+def _top_help() -> str:
+    width = max(len(k) for k in SUBCOMMANDS)
+    lines = ["usage: slung COMMAND [options]", "", "commands:"]
+    lines += [f"  {name:<{width}}  {text}" for name, (_, text) in SUBCOMMANDS.items()]
+    lines += ["", "'slung COMMAND --help' describes a command's options."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(_top_help())
+        return 0 if argv else 2
+    name, rest = argv[0], argv[1:]
+    if name not in SUBCOMMANDS:
+        print(f"slung: unknown command {name!r}\n\n{_top_help()}", file=sys.stderr)
+        return 2
+    module_name, text = SUBCOMMANDS[name]
+    module = importlib.import_module(module_name)
+    parser = argparse.ArgumentParser(prog=f"slung {name}", description=text)
+    module.add_arguments(parser)
+    args = parser.parse_args(rest)
+    return int(module.run(args) or 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

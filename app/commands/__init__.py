@@ -1,0 +1,1 @@
+"""Subcommands of ``slung`` (see :mod:`app.cli`)."""

@@ -1,0 +1,1 @@
+"""Qualisys (QTM) real-time stream -> zenoh bridge, and the mocap payload codec."""
