@@ -1,0 +1,382 @@
+"""Mission specification: the load reference (hold / waypoints / circle / figure8), the
+set-down point, the flight profile of the phases around tracking, limits and the geofence.
+
+Parsed from a plain dict (a TOML table: ``sim/scenarios/*.toml`` ``[mission]``) by
+:func:`mission_from_dict`; every bad or unknown value raises ``ValueError`` naming the field
+by its dotted path (``mission.reference.radius_m must be > 0, got -1``).
+
+References are C^4 (the controller needs p* up to its 4th derivative, controller.md Sec. 1),
+objects with ``sample(t_s) -> RefSample``. Hold, circle and waypoints are the controller
+package's (:mod:`app.core.reference`); this module adds
+
+* :class:`Figure8Ref` - ``c + (a_x sin(w t), a_y sin(2 w t), 0)`` (a Lissajous 1:2 figure);
+* :class:`BlendRef` - ``A(t) + s((t - t0)/T) (B(t) - A(t))`` with the 9th-order smoothstep s
+  (1st-4th derivatives zero at both ends): a C^4 hand-over from one reference to another
+  (derivatives by Leibniz's rule), used to start tracking from the current load position and
+  to leave the mission for the set-down point without a jump;
+* :class:`ShiftedRef` - a reference started at a given flight time.
+
+The tracking phase lasts ``MissionSpec.track_duration_s`` (mission time 0 = end of the
+hand-over).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference
+
+
+def _sample(d0, d1, d2, d3, d4) -> RefSample:
+    return RefSample(np.asarray(d0, dtype=float), np.asarray(d1, dtype=float), np.asarray(d2, dtype=float),
+                     np.asarray(d3, dtype=float), np.asarray(d4, dtype=float))
+
+
+def _derivs(s: RefSample) -> list[np.ndarray]:
+    return [np.asarray(s.pos_m, float), np.asarray(s.vel_m_s, float), np.asarray(s.acc_m_s2, float),
+            np.asarray(s.jerk_m_s3, float), np.asarray(s.snap_m_s4, float)]
+
+
+# 9th-order smoothstep (the polynomial of app.core.reference's waypoint legs): 1st-4th
+# derivatives vanish at tau = 0 and 1.
+_S_COEF = np.array([0, 0, 0, 0, 0, 126, -420, 540, -315, 70], dtype=float)
+_S_DERIV = [np.polynomial.polynomial.Polynomial(_S_COEF).deriv(k) for k in range(5)]
+
+
+def smoothstep9(tau: float) -> tuple:
+    """(s, ds, d2s, d3s, d4s) with respect to tau, clamped outside [0, 1]."""
+    if tau <= 0.0:
+        return (0.0, 0.0, 0.0, 0.0, 0.0)
+    if tau >= 1.0:
+        return (1.0, 0.0, 0.0, 0.0, 0.0)
+    return tuple(float(c(tau)) for c in _S_DERIV)
+
+
+class Figure8Ref:
+    """``c + (a_x sin(w t), a_y sin(2 w t), 0)`` [m], ``w = 2 pi / period_s``: C-infinity."""
+
+    duration_s = math.inf
+
+    def __init__(self, center_m, half_width_m: float, half_height_m: float, period_s: float):
+        self.center_m = np.asarray(center_m, float)
+        self.half_width_m, self.half_height_m = float(half_width_m), float(half_height_m)
+        self.period_s = float(period_s)
+
+    def sample(self, t_s: float) -> RefSample:
+        w = 2.0 * math.pi / self.period_s
+        ax, ay = self.half_width_m, self.half_height_m
+        out = []
+        for k in range(5):
+            # k-th derivative of sin(c t) is c^k sin(c t + k pi/2)
+            x = ax * w**k * math.sin(w * t_s + k * math.pi / 2)
+            y = ay * (2 * w) ** k * math.sin(2 * w * t_s + k * math.pi / 2)
+            out.append(np.array([x, y, 0.0]))
+        out[0] = out[0] + self.center_m
+        return _sample(*out)
+
+
+def rest_to_rest(a_m, b_m, max_speed_m_s: float, max_acc_m_s2: float) -> WaypointReference:
+    """One C^4 rest-to-rest leg from a to b [m] within the speed / acceleration limits."""
+    return WaypointReference(np.array([a_m, b_m], dtype=float), max_speed_m_s, max_acc_m_s2, 0.0)
+
+
+class BlendRef:
+    """``A(t) + s((t - t0_s)/T_s) (B(t) - A(t))``: C^4 from A (before t0) to B (after t0+T).
+
+    Derivatives by Leibniz's rule, ``d^k/dt^k [s D] = sum_j C(k,j) s^(j) D^(k-j)`` with
+    ``D = B - A`` and ``s^(j)`` scaled by ``T^-j``.
+    """
+
+    def __init__(self, a, b, t0_s: float, blend_s: float):
+        if not blend_s > 0:
+            raise ValueError(f"BlendRef.blend_s must be > 0, got {blend_s!r}")
+        self.a, self.b = a, b
+        self.t0_s, self.blend_s = float(t0_s), float(blend_s)
+
+    def sample(self, t_s: float) -> RefSample:
+        if t_s <= self.t0_s:
+            return self.a.sample(t_s)
+        if t_s >= self.t0_s + self.blend_s:
+            return self.b.sample(t_s)
+        A = _derivs(self.a.sample(t_s))
+        B = _derivs(self.b.sample(t_s))
+        T = self.blend_s
+        s = smoothstep9((t_s - self.t0_s) / T)
+        sj = [s[j] / T**j for j in range(5)]
+        D = [B[k] - A[k] for k in range(5)]
+        out = []
+        for k in range(5):
+            acc = A[k].copy()
+            for j in range(k + 1):
+                acc = acc + math.comb(k, j) * sj[j] * D[k - j]
+            out.append(acc)
+        return _sample(*out)
+
+
+class ShiftedRef:
+    """``R(t - t0_s)``: reference R started at flight time ``t0_s``."""
+
+    def __init__(self, ref, t0_s: float):
+        self.ref, self.t0_s = ref, float(t0_s)
+
+    def sample(self, t_s: float) -> RefSample:
+        return self.ref.sample(t_s - self.t0_s)
+
+
+# --------------------------------------------------------------------------------------------
+# The specification
+
+
+@dataclass(frozen=True)
+class Geofence:
+    """Axis-aligned box [m, world] that vehicle and load must stay in."""
+
+    min_m: tuple[float, float, float] = (-3.0, -3.0, -0.2)
+    max_m: tuple[float, float, float] = (3.0, 3.0, 3.0)
+
+    def contains(self, pos_m, margin_m: float = 0.0) -> bool:
+        p = np.asarray(pos_m, float)
+        return bool(np.all(p >= np.array(self.min_m) + margin_m) and np.all(p <= np.array(self.max_m) - margin_m))
+
+
+@dataclass(frozen=True)
+class FlightProfile:
+    """Speeds and heights of the phases around tracking (all world frame, z up).
+
+    takeoff_speed_m_s : climb / approach speed with the cable slack [m/s]
+    liftoff_speed_m_s : climb speed while the cable goes taut and the load leaves the floor [m/s]
+    slack_margin_m : vehicle-to-load distance kept below ``d - slack_margin_m`` before lift-off [m]
+    liftoff_height_m : load height above the floor that counts as lifted off [m]
+    settle_s : hold time after lift-off before the hand-over (swing settles) [s]
+    handover_blend_s : vehicle-only -> slung-load command blend window [s]
+    blend_in_s : minimum duration of the reference blend from the load's position into the mission [s]
+    setdown_hover_m : load height above the floor before lowering [m]
+    setdown_low_m : load height above the floor where the slung-load controller hands back [m]
+    lower_speed_m_s : load lowering / vehicle descent speed at set-down [m/s]
+    aside_m : horizontal offset of the landing point from the set-down load [m]
+    aside_height_m : vehicle height above the floor while moving aside [m]
+    land_speed_m_s : final descent speed [m/s]
+    max_speed_m_s, max_acc_m_s2 : limits of the transfer segments the flight code plans [m/s, m/s^2]
+    """
+
+    takeoff_speed_m_s: float = 0.4
+    liftoff_speed_m_s: float = 0.15
+    slack_margin_m: float = 0.1
+    liftoff_height_m: float = 0.1
+    settle_s: float = 2.0
+    handover_blend_s: float = 0.5
+    blend_in_s: float = 4.0
+    setdown_hover_m: float = 0.3
+    setdown_low_m: float = 0.04
+    lower_speed_m_s: float = 0.1
+    aside_m: float = 0.3
+    aside_height_m: float = 0.25
+    land_speed_m_s: float = 0.3
+    max_speed_m_s: float = 0.6
+    max_acc_m_s2: float = 0.8
+
+
+@dataclass(frozen=True)
+class MissionSpec:
+    """A mission: how it starts, the load reference, the set-down point, limits, geofence.
+
+    start : ``"floor"`` (vehicle landed, load on the floor) or ``"hanging"`` (in hover with
+        the load hanging: tracking starts after the hand-over; no set-down or landing unless
+        ``land_after`` is true).
+    reference : the load reference of the tracking phase (mission time 0 = start of tracking).
+    track_duration_s : how long the tracking phase lasts [s].
+    setdown_xy_m : where the load is put down [m, world].
+    floor_z_m : floor height [m].
+    land_after : fly set-down and landing after tracking (default: true when start = floor).
+    max_tilt_deg : setpoint limit on the thrust direction's tilt from vertical [deg].
+    """
+
+    name: str
+    start: str
+    reference: Any
+    track_duration_s: float
+    reference_kind: str
+    setdown_xy_m: tuple[float, float]
+    floor_z_m: float
+    land_after: bool
+    geofence: Geofence
+    profile: FlightProfile
+    max_tilt_deg: float = 35.0
+
+
+# --------------------------------------------------------------------------------------------
+# Parsing
+
+
+def _num(d: dict, key: str, path: str, default=None, *, positive=False, nonneg=False) -> float:
+    if key not in d:
+        if default is None:
+            raise ValueError(f"{path}.{key} is required")
+        return float(default)
+    v = d[key]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{path}.{key} must be a finite number, got {v!r}")
+    if positive and not v > 0:
+        raise ValueError(f"{path}.{key} must be > 0, got {v!r}")
+    if nonneg and v < 0:
+        raise ValueError(f"{path}.{key} must be >= 0, got {v!r}")
+    return float(v)
+
+
+def _vec(d: dict, key: str, path: str, n: int = 3, default=None) -> tuple:
+    if key not in d:
+        if default is None:
+            raise ValueError(f"{path}.{key} is required")
+        return tuple(float(x) for x in default)
+    v = d[key]
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise ValueError(f"{path}.{key} must be a list of {n} numbers, got {v!r}")
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
+            raise ValueError(f"{path}.{key} must be a list of {n} finite numbers, got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+def _check_keys(d: dict, allowed: set[str], path: str) -> None:
+    if not isinstance(d, dict):
+        raise ValueError(f"{path} must be a table, got {type(d).__name__}")
+    extra = sorted(set(d) - allowed)
+    if extra:
+        raise ValueError(f"{path}: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(allowed))})")
+
+
+_REF_KEYS = {
+    "hold": {"kind", "position_m", "duration_s"},
+    "circle": {"kind", "center_m", "radius_m", "rev_per_s", "phase_rad", "duration_s"},
+    "figure8": {"kind", "center_m", "half_width_m", "half_height_m", "period_s", "duration_s"},
+    "waypoints": {"kind", "points_m", "max_speed_m_s", "max_acc_m_s2", "stop_s", "duration_s"},
+}
+
+
+def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, float]:
+    """(reference, tracking duration [s]) from its table; fields per kind in :data:`_REF_KEYS`.
+
+    hold: position_m, duration_s. circle: center_m, radius_m, rev_per_s, phase_rad, duration_s.
+    figure8: center_m, half_width_m, half_height_m, period_s, duration_s. waypoints: points_m,
+    max_speed_m_s (0.5), max_acc_m_s2 (0.5), stop_s (2), duration_s (default: the plan's).
+    """
+    if not isinstance(d, dict):
+        raise ValueError(f"{path} must be a table")
+    kind = d.get("kind")
+    if kind not in _REF_KEYS:
+        raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
+    _check_keys(d, _REF_KEYS[kind], path)
+    if kind == "hold":
+        return HoldReference(_vec(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
+    if kind == "circle":
+        rev = _num(d, "rev_per_s", path, positive=True)
+        ref = CircleReference(_vec(d, "center_m", path), _num(d, "radius_m", path, positive=True),
+                              1.0 / rev, _num(d, "phase_rad", path, 0.0))
+        return ref, _num(d, "duration_s", path, positive=True)
+    if kind == "figure8":
+        ref = Figure8Ref(_vec(d, "center_m", path), _num(d, "half_width_m", path, positive=True),
+                         _num(d, "half_height_m", path, positive=True), _num(d, "period_s", path, positive=True))
+        return ref, _num(d, "duration_s", path, positive=True)
+    pts = d.get("points_m")
+    if not isinstance(pts, list) or len(pts) < 2:
+        raise ValueError(f"{path}.points_m must be a list of at least 2 [x, y, z] points")
+    for i, p in enumerate(pts):
+        _vec({"p": p}, "p", f"{path}.points_m[{i}]")
+    ref = WaypointReference(
+        np.asarray(pts, float),
+        _num(d, "max_speed_m_s", path, 0.5, positive=True),
+        _num(d, "max_acc_m_s2", path, 0.5, positive=True),
+        _num(d, "stop_s", path, 2.0, nonneg=True),
+    )
+    dur = ref.duration_s
+    if "duration_s" in d:
+        dur = _num(d, "duration_s", path, positive=True)
+        if dur < ref.duration_s:
+            raise ValueError(f"{path}.duration_s = {dur} is shorter than the waypoint plan ({ref.duration_s:.2f} s)")
+    return ref, dur
+
+
+def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> MissionSpec:
+    """Parse and validate a mission table. Raises ValueError naming the bad field."""
+    _check_keys(d, {"start", "reference", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
+    start = d.get("start", "floor")
+    if start not in ("floor", "hanging"):
+        raise ValueError(f"{path}.start must be 'floor' or 'hanging', got {start!r}")
+    if "reference" not in d:
+        raise ValueError(f"{path}.reference is required")
+    ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
+    gf_d = d.get("geofence", {})
+    _check_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
+    gf = Geofence(_vec(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
+                  _vec(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
+    for i in range(3):
+        if not gf.min_m[i] < gf.max_m[i]:
+            raise ValueError(f"{path}.geofence.min_m[{i}] must be < max_m[{i}]")
+    pr_d = d.get("profile", {})
+    fields = FlightProfile.__dataclass_fields__
+    _check_keys(pr_d, set(fields), f"{path}.profile")
+    prof = FlightProfile(**{k: _num(pr_d, k, f"{path}.profile", fields[k].default, positive=(k not in ("aside_m",)), nonneg=True) for k in fields})
+    land_after = d.get("land_after", start == "floor")
+    if not isinstance(land_after, bool):
+        raise ValueError(f"{path}.land_after must be true or false, got {land_after!r}")
+    tilt = _num(d, "max_tilt_deg", path, 35.0, positive=True)
+    if tilt >= 80.0:
+        raise ValueError(f"{path}.max_tilt_deg must be < 80, got {tilt}")
+    floor = _num(d, "floor_z_m", path, 0.0)
+    setdown = _vec(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
+    spec = MissionSpec(
+        name=name,
+        start=start,
+        reference=ref,
+        track_duration_s=duration,
+        reference_kind=d["reference"]["kind"],
+        setdown_xy_m=setdown,
+        floor_z_m=floor,
+        land_after=land_after,
+        geofence=gf,
+        profile=prof,
+        max_tilt_deg=tilt,
+    )
+    return spec
+
+
+def check_mission_geometry(spec: MissionSpec, cable_length_m: float, dt_s: float = 0.05) -> list[str]:
+    """Reasons the mission cannot be flown inside its geofence / above its floor (empty = ok).
+
+    Checks the load reference and the vehicle's equilibrium position above it
+    (``p* + d n*``, ``n* = (g e3 + p*'')/|g e3 + p*''|``, controller.md Sec. 6) at ``dt_s``.
+    """
+    reasons: list[str] = []
+    prof = spec.profile
+    g = np.array([0.0, 0.0, 9.81])
+    T = float(spec.track_duration_s)
+    for t in np.arange(0.0, T + 1e-9, dt_s):
+        s = spec.reference.sample(float(t))
+        p = np.asarray(s.pos_m)
+        gv = g + np.asarray(s.acc_m_s2)
+        P = p + cable_length_m * gv / np.linalg.norm(gv)
+        if not spec.geofence.contains(p, 0.1):
+            reasons.append(f"load reference leaves the geofence (0.1 m margin) at t = {t:.2f} s: {np.round(p, 3).tolist()}")
+            break
+        if not spec.geofence.contains(P, 0.1):
+            reasons.append(f"vehicle equilibrium leaves the geofence (0.1 m margin) at t = {t:.2f} s: {np.round(P, 3).tolist()}")
+            break
+        if p[2] < spec.floor_z_m + prof.liftoff_height_m:
+            reasons.append(f"load reference below lift-off height ({prof.liftoff_height_m} m above the floor) at t = {t:.2f} s")
+            break
+    sd = np.array([spec.setdown_xy_m[0], spec.setdown_xy_m[1], spec.floor_z_m])
+    if not spec.geofence.contains(sd + np.array([0, 0, cable_length_m]), 0.1):
+        reasons.append("set-down point (with the vehicle above it) is outside the geofence")
+    aside_dist = math.hypot(prof.aside_m, prof.aside_height_m)
+    if aside_dist >= cable_length_m - 0.05:
+        reasons.append(
+            f"profile.aside_m/aside_height_m put the vehicle {aside_dist:.2f} m from the set-down load: "
+            f"must be < d - 0.05 = {cable_length_m - 0.05:.2f} m or the cable would drag the load"
+        )
+    if prof.slack_margin_m >= cable_length_m:
+        reasons.append("profile.slack_margin_m must be smaller than the cable length")
+    return reasons

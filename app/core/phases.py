@@ -1,0 +1,379 @@
+"""Mission phases and failsafes: a pure state machine with a reason for every transition.
+
+Nominal sequence (mission ``start = "floor"``)::
+
+    PREFLIGHT -> TAKEOFF -> LIFTOFF -> SETTLE -> HANDOVER -> TRACK -> SETDOWN -> RELEASE
+              -> ASIDE -> LAND -> DONE
+
+* PREFLIGHT: vehicle and load tracked and converged, the mission feasible (the flight code
+  passes the list of failures). After ``preflight_ok_s`` of passing checks the machine asks
+  to ARM; once armed -> TAKEOFF. Failures that last ``preflight_timeout_s`` -> REFUSED (the
+  vehicle never arms; the reason names every failed check).
+* TAKEOFF (vehicle-only control, cable slack): move to the point above the load at
+  ``d - slack_margin``; done when that segment is finished.
+* LIFTOFF (vehicle-only): slow climb; the cable goes taut and the load leaves the floor.
+  Done when the load is ``liftoff_height_m`` above the floor with the cable taut. If the
+  climb segment ends first: failsafe land ("load did not lift off").
+* SETTLE (vehicle-only hold): ``settle_s`` with the load speed below ``settle_speed_m_s``.
+* HANDOVER: vehicle-only and slung-load commands blended over ``handover_blend_s``.
+* TRACK (slung-load controller): the mission reference, blended in from the load position.
+  When it ends: SETDOWN if the mission lands, otherwise HOVER (hold the last reference).
+* SETDOWN (slung-load): to the set-down point and down to ``setdown_low_m`` above the floor.
+* RELEASE (vehicle-only): descend until the cable is slack (load on the floor).
+* ASIDE (vehicle-only): move to the landing point beside the load (cable stays slack).
+* LAND (vehicle-only): descend until landed -> DONE (action DISARM).
+
+Mission ``start = "hanging"``: PREFLIGHT sees the vehicle armed and flying with the load
+hanging and goes straight to SETTLE.
+
+Failsafes (checked every step in the phases named; first match wins, in this order):
+
+============================ ============================================= =====================
+trigger                      threshold                                     action
+============================ ============================================= =====================
+operator abort               ``inputs.abort``                              FAILSAFE_LAND
+vehicle pose lost / stale    estimator: no vehicle sample for              FAILSAFE_LAND with
+                             ``EstimatorConfig.vehicle_timeout_s``          action LAND (the
+                             (0.1 s) or not converged                      autopilot lands)
+numerical failure            NaN/inf in a command, or ``|U_x|`` <          HOLD (slung phases),
+                             ``ux_min_frac`` (M+m) g (0.2): the thrust     FAILSAFE_LAND with
+                             direction r = U_x/|U_x| is undefined          action LAND (others)
+geofence breach              vehicle or load outside the mission box       FAILSAFE_LAND
+load lost                    no load sample for ``load_timeout_s``         HOLD (slung phases),
+                             (0.15 s; predicted until then)                FAILSAFE_LAND (lift-off)
+cable slack / tension low    |P - p| < d - ``slack_tol_m`` (0.03 m), or    HOLD
+(slung-load phases)          commanded tension m T < ``tension_min_frac``
+                             m g (0.25), for ``slack_persist_s`` (0.1 s)
+setpoint out of limits       tilt > max tilt or thrust outside limits      HOLD
+                             for ``setpoint_persist_s`` (0.3 s)
+hold timeout                 ``hold_timeout_s`` (10 s) in HOLD              FAILSAFE_LAND
+============================ ============================================= =====================
+
+HOLD is a vehicle-only position hold at the vehicle's position when it triggered (the load
+weight feed-forward kept), the safe state when the slung-load law cannot be trusted.
+FAILSAFE_LAND is a vehicle-only controlled descent at the current horizontal position;
+without a vehicle pose the flight code asks the autopilot to land (action LAND).
+Every transition is recorded as :class:`Transition` (time, from, to, reason); the first
+failsafe reason is kept in ``failsafe``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import Enum
+
+
+class Phase(str, Enum):
+    PREFLIGHT = "preflight"
+    TAKEOFF = "takeoff"
+    LIFTOFF = "liftoff"
+    SETTLE = "settle"
+    HANDOVER = "handover"
+    TRACK = "track"
+    HOVER = "hover"
+    SETDOWN = "setdown"
+    RELEASE = "release"
+    ASIDE = "aside"
+    LAND = "land"
+    DONE = "done"
+    HOLD = "hold"
+    FAILSAFE_LAND = "failsafe_land"
+    REFUSED = "refused"
+
+
+class Action(str, Enum):
+    """What the flight app asks of the autopilot besides the rate setpoint."""
+
+    NONE = "none"
+    ARM = "arm"
+    LAND = "land"
+    DISARM = "disarm"
+    HOLD = "hold"
+
+
+#: Phases flown by the slung-load controller (load feedback, cable assumed taut).
+SLUNG_PHASES = frozenset({Phase.HANDOVER, Phase.TRACK, Phase.HOVER, Phase.SETDOWN})
+#: Phases flown by the vehicle-only position controller.
+VEHICLE_PHASES = frozenset({Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE, Phase.RELEASE, Phase.ASIDE,
+                            Phase.LAND, Phase.HOLD, Phase.FAILSAFE_LAND})
+#: Phases in which the vehicle is (or may be) in the air.
+AIR_PHASES = SLUNG_PHASES | VEHICLE_PHASES
+TERMINAL = frozenset({Phase.DONE, Phase.REFUSED})
+
+
+@dataclass(frozen=True)
+class PhaseParams:
+    """Thresholds of transitions and failsafes (see the module table). Units in the names."""
+
+    cable_length_m: float = 0.5
+    load_weight_n: float = 0.144 * 9.81
+    total_weight_n: float = (1.442 + 0.144) * 9.81
+    floor_z_m: float = 0.0
+    start: str = "floor"
+    land_after: bool = True
+    liftoff_height_m: float = 0.1
+    taut_tol_m: float = 0.02
+    settle_s: float = 2.0
+    settle_speed_m_s: float = 0.1
+    handover_blend_s: float = 0.5
+    slack_margin_m: float = 0.1
+    preflight_ok_s: float = 0.5
+    preflight_timeout_s: float = 5.0
+    slack_tol_m: float = 0.03
+    slack_persist_s: float = 0.1
+    tension_min_frac: float = 0.25
+    ux_min_frac: float = 0.2
+    setpoint_persist_s: float = 0.3
+    hold_timeout_s: float = 10.0
+    landed_height_m: float = 0.05
+
+    def __post_init__(self) -> None:
+        for k, f in self.__dataclass_fields__.items():
+            v = getattr(self, k)
+            if k in ("start", "land_after"):
+                continue
+            if k == "floor_z_m":
+                if not math.isfinite(v):
+                    raise ValueError(f"PhaseParams.{k} must be finite, got {v!r}")
+                continue
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"PhaseParams.{k} must be a finite number > 0, got {v!r}")
+        if self.start not in ("floor", "hanging"):
+            raise ValueError(f"PhaseParams.start must be 'floor' or 'hanging', got {self.start!r}")
+        if not self.tension_min_frac < 1.0:
+            raise ValueError("PhaseParams.tension_min_frac must be < 1")
+
+
+@dataclass(frozen=True)
+class PhaseInputs:
+    """What the phase machine sees at one step (the flight code fills it every step).
+
+    now_s: flight time [s]; armed / landed: autopilot status; vehicle_ok / load_ok: estimator
+    freshness flags (ages [s] for the reasons); vehicle_pos_m, load_pos_m, load_vel_m_s: the
+    estimate [m, m/s, world]; cable_dist_m: measured |P - p| [m]; preflight_failures: reasons
+    the mission cannot start; segment_done: the phase's planned motion has finished;
+    tension_cmd_n: physical tension m T commanded by the slung-load law [N] (NaN when not
+    running); ux_norm_n: |U_x| [N] (NaN when not running); numeric_ok: every command finite;
+    setpoint_violation: why the raw command broke a limit, or None; abort: operator abort;
+    inside_geofence: None when inside, else the reason.
+    """
+
+    now_s: float
+    armed: bool = False
+    landed: bool = True
+    vehicle_ok: bool = True
+    vehicle_age_s: float = 0.0
+    load_ok: bool = True
+    load_age_s: float = 0.0
+    vehicle_pos_m: tuple = (0.0, 0.0, 0.0)
+    load_pos_m: tuple = (0.0, 0.0, 0.0)
+    load_speed_m_s: float = 0.0
+    cable_dist_m: float = math.nan
+    preflight_failures: tuple[str, ...] = ()
+    segment_done: bool = False
+    tension_cmd_n: float = math.nan
+    ux_norm_n: float = math.nan
+    numeric_ok: bool = True
+    setpoint_violation: str | None = None
+    abort: bool = False
+    geofence_breach: str | None = None
+
+
+@dataclass(frozen=True)
+class Transition:
+    time_s: float
+    from_phase: Phase
+    to_phase: Phase
+    reason: str
+
+
+@dataclass(frozen=True)
+class PhaseDecision:
+    phase: Phase
+    action: Action
+    reason: str
+    entered: bool  # True on the step the phase was entered
+
+
+class PhaseMachine:
+    """The mission phase state machine (module docstring: transitions and failsafes)."""
+
+    def __init__(self, params: PhaseParams | None = None):
+        self.p = params or PhaseParams()
+        self.phase = Phase.PREFLIGHT
+        self.since_s: float | None = None
+        self.reason = "start"
+        self.failsafe: str | None = None
+        self.transitions: list[Transition] = []
+        self._timers: dict[str, float] = {}
+        self._pending_action = Action.NONE
+
+    # -- helpers ----------------------------------------------------------------------------
+    def _go(self, now_s: float, to: Phase, reason: str, failsafe: bool = False, action: Action = Action.NONE) -> None:
+        self.transitions.append(Transition(now_s, self.phase, to, reason))
+        self.phase, self.since_s, self.reason = to, now_s, reason
+        self._timers.clear()
+        if failsafe and self.failsafe is None:
+            self.failsafe = reason
+        self._pending_action = action
+
+    def _persist(self, key: str, cond: bool, now_s: float, hold_s: float) -> bool:
+        """True once ``cond`` has held continuously for ``hold_s``."""
+        if not cond:
+            self._timers.pop(key, None)
+            return False
+        t0 = self._timers.setdefault(key, now_s)
+        return now_s - t0 >= hold_s - 1e-12
+
+    def time_in_phase(self, now_s: float) -> float:
+        return 0.0 if self.since_s is None else now_s - self.since_s
+
+    # -- the step ---------------------------------------------------------------------------
+    def step(self, x: PhaseInputs) -> PhaseDecision:
+        p, now = self.p, x.now_s
+        if self.since_s is None:
+            self.since_s = now
+        before = len(self.transitions)
+        self._pending_action = Action.NONE
+        ph = self.phase
+        if ph in AIR_PHASES:
+            self._failsafes(x)
+        if len(self.transitions) == before:
+            self._nominal(x)
+        entered = len(self.transitions) > before
+        action = self._pending_action
+        if self.phase == Phase.PREFLIGHT and self._timers.get("arm_request") is not None and not x.armed:
+            action = Action.ARM
+        if self.phase == Phase.DONE and x.armed:
+            action = Action.DISARM
+        if self.phase == Phase.FAILSAFE_LAND and not x.vehicle_ok:
+            action = Action.LAND
+        return PhaseDecision(self.phase, action, self.reason, entered)
+
+    def _failsafes(self, x: PhaseInputs) -> None:
+        p, now, ph = self.p, x.now_s, self.phase
+        slung = ph in SLUNG_PHASES
+        if x.abort and ph not in (Phase.FAILSAFE_LAND,):
+            self._go(now, Phase.FAILSAFE_LAND, "operator abort", True)
+            return
+        if not x.vehicle_ok and ph != Phase.FAILSAFE_LAND:
+            self._go(now, Phase.FAILSAFE_LAND,
+                     f"vehicle pose lost or stale (last sample {x.vehicle_age_s:.3f} s ago): autopilot land", True, Action.LAND)
+            return
+        if ph == Phase.FAILSAFE_LAND:
+            return
+        if not x.numeric_ok or (slung and math.isfinite(x.ux_norm_n) and x.ux_norm_n < p.ux_min_frac * p.total_weight_n) \
+                or (slung and not math.isfinite(x.ux_norm_n)):
+            why = "non-finite command" if not x.numeric_ok or not math.isfinite(x.ux_norm_n) else \
+                f"|U_x| = {x.ux_norm_n:.3f} N < {p.ux_min_frac * p.total_weight_n:.3f} N (thrust direction undefined)"
+            if slung:
+                self._go(now, Phase.HOLD, f"numerical failure: {why}", True)
+            else:
+                self._go(now, Phase.FAILSAFE_LAND, f"numerical failure: {why}", True, Action.LAND)
+            return
+        if x.geofence_breach is not None:
+            self._go(now, Phase.FAILSAFE_LAND, f"geofence breach: {x.geofence_breach}", True)
+            return
+        if not x.load_ok and ph in (Phase.LIFTOFF, Phase.SETTLE) | SLUNG_PHASES:
+            why = f"load lost (last sample {x.load_age_s:.3f} s ago)"
+            if slung:
+                self._go(now, Phase.HOLD, why, True)
+            else:
+                self._go(now, Phase.FAILSAFE_LAND, why + " before the hand-over", True)
+            return
+        if slung:
+            slack = math.isfinite(x.cable_dist_m) and x.cable_dist_m < p.cable_length_m - p.slack_tol_m
+            low = math.isfinite(x.tension_cmd_n) and x.tension_cmd_n < p.tension_min_frac * p.load_weight_n
+            if self._persist("slack", slack or low, now, p.slack_persist_s):
+                why = (f"cable slack: |P - p| = {x.cable_dist_m:.3f} m < d - {p.slack_tol_m} m" if slack else
+                       f"tension too low: commanded {x.tension_cmd_n:.3f} N < {p.tension_min_frac} m g")
+                self._go(now, Phase.HOLD, why, True)
+                return
+            if self._persist("setpoint", x.setpoint_violation is not None, now, p.setpoint_persist_s):
+                self._go(now, Phase.HOLD, f"setpoint out of limits for {p.setpoint_persist_s} s: {x.setpoint_violation}", True)
+                return
+        if ph == Phase.HOLD and self.time_in_phase(now) >= p.hold_timeout_s:
+            self._go(now, Phase.FAILSAFE_LAND, f"hold timeout ({p.hold_timeout_s} s)", True)
+
+    def _nominal(self, x: PhaseInputs) -> None:
+        p, now, ph = self.p, x.now_s, self.phase
+        t_in = self.time_in_phase(now)
+        if ph == Phase.PREFLIGHT:
+            if x.abort:
+                self._go(now, Phase.REFUSED, "operator abort before take-off", True)
+                return
+            fails = list(x.preflight_failures)
+            if not x.vehicle_ok:
+                fails.append("vehicle not tracked")
+            if not x.load_ok:
+                fails.append("load not tracked")
+            if p.start == "hanging":
+                if fails:
+                    if t_in >= p.preflight_timeout_s:
+                        self._go(now, Phase.REFUSED, "pre-flight checks failed: " + "; ".join(fails), True)
+                    return
+                if x.armed and not x.landed:
+                    self._go(now, Phase.SETTLE, "in the air with the load hanging: hold, then hand over")
+                elif t_in >= p.preflight_timeout_s:
+                    self._go(now, Phase.REFUSED, "mission starts hanging but the vehicle is not armed and flying", True)
+                return
+            if x.armed and not x.landed:
+                self._go(now, Phase.REFUSED, "mission starts on the floor but the vehicle is already flying", True)
+                return
+            if fails:
+                self._timers.pop("arm_request", None)
+                self._timers.pop("ok", None)
+                if t_in >= p.preflight_timeout_s:
+                    self._go(now, Phase.REFUSED, "pre-flight checks failed: " + "; ".join(fails), True)
+                return
+            if self._persist("ok", True, now, p.preflight_ok_s):
+                self._timers.setdefault("arm_request", now)
+                if x.armed:
+                    self._go(now, Phase.TAKEOFF, "pre-flight checks passed and armed: climb with the cable slack")
+            return
+        if ph == Phase.TAKEOFF:
+            if x.segment_done:
+                self._go(now, Phase.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
+            return
+        if ph == Phase.LIFTOFF:
+            lifted = x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
+            taut = math.isfinite(x.cable_dist_m) and x.cable_dist_m > p.cable_length_m - p.taut_tol_m
+            if lifted and taut:
+                self._go(now, Phase.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable: lifted off")
+            elif x.segment_done:
+                self._go(now, Phase.FAILSAFE_LAND, "load did not lift off by the end of the climb", True)
+            return
+        if ph == Phase.SETTLE:
+            if self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s:
+                self._go(now, Phase.HANDOVER, f"load settled (speed {x.load_speed_m_s:.3f} m/s): hand over to the slung-load controller")
+            return
+        if ph == Phase.HANDOVER:
+            if t_in >= p.handover_blend_s:
+                self._go(now, Phase.TRACK, "hand-over blend complete: tracking the mission reference")
+            return
+        if ph == Phase.TRACK:
+            if x.segment_done:
+                if p.land_after:
+                    self._go(now, Phase.SETDOWN, "mission reference finished: set the load down")
+                else:
+                    self._go(now, Phase.HOVER, "mission reference finished: holding the last reference")
+            return
+        if ph == Phase.SETDOWN:
+            if x.segment_done:
+                self._go(now, Phase.RELEASE, "load just above the floor: vehicle-only descent to release the tension")
+            return
+        if ph == Phase.RELEASE:
+            if math.isfinite(x.cable_dist_m) and x.cable_dist_m < p.cable_length_m - p.slack_margin_m:
+                self._go(now, Phase.ASIDE, f"cable slack (|P - p| = {x.cable_dist_m:.3f} m): load on the floor")
+            elif x.segment_done:
+                self._go(now, Phase.FAILSAFE_LAND, "cable still taut at the end of the release descent", True)
+            return
+        if ph == Phase.ASIDE:
+            if x.segment_done:
+                self._go(now, Phase.LAND, "beside the load: land")
+            return
+        if ph in (Phase.LAND, Phase.FAILSAFE_LAND):
+            if x.landed:
+                self._go(now, Phase.DONE, "landed: disarm" if ph == Phase.LAND else f"landed after failsafe ({self.failsafe}): disarm")
+            return

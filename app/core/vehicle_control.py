@@ -1,0 +1,140 @@
+"""Vehicle-only position controller: the controller a user would fly without this project.
+
+Used for take-off, lift-off, set-down, landing and the HOLD failsafe, and as the baseline
+(``--controller baseline``) that tracks the load reference by placing the vehicle at
+``p*(t) + d e3`` and ignoring the swing.
+
+Structure (PX4 ``mc_pos_control``'s cascade, its default gains): position P -> velocity
+setpoint (with feed-forward, clamped) -> velocity PID -> acceleration setpoint (with
+feed-forward) -> force::
+
+    v_sp = clamp(v_ref + K_p (P_ref - P))                            [m/s]
+    a_sp = a_ref + K_v (v_sp - V) + K_i int(v_sp - V) dt - K_d V'    [m/s^2]
+    F    = M (a_sp + g e3) + f_taut m g e3                           [N, world]
+
+The load is treated as a vertical weight ``m g`` scaled by ``f_taut`` in [0, 1], the
+fraction of the load carried by the cable (1 when taut, 0 with the load on the floor; the
+flight code estimates it from the cable geometry). The force is tilt-limited by shrinking
+its horizontal part (altitude first, as PX4 does), and its magnitude clamped into the
+thrust range. Output: ``thrust_n = |F|``, ``thrust_dir_world = F/|F|``: the same interface
+as the slung-load controller, so both feed the same attitude layer.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+G_M_S2 = 9.81
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class VehicleGains:
+    """Cascade gains per axis group (PX4 defaults: MPC_XY_P, MPC_Z_P, MPC_XY_VEL_*_ACC,
+    MPC_Z_VEL_*_ACC) [1/s, 1/s, 1/s^2, 1]; velocity limits [m/s]; integral limit [m/s^2]."""
+
+    kp_xy: float = 0.95
+    kp_z: float = 1.0
+    kv_xy: float = 1.8
+    kv_z: float = 4.0
+    ki_xy: float = 0.4
+    ki_z: float = 2.0
+    kd_xy: float = 0.2
+    kd_z: float = 0.0
+    max_vel_xy_m_s: float = 2.0
+    max_vel_z_m_s: float = 1.0
+    integral_limit_m_s2: float = 3.0
+
+    def __post_init__(self) -> None:
+        for k in self.__dataclass_fields__:
+            v = getattr(self, k)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"VehicleGains.{k} must be a finite number >= 0, got {v!r}")
+        for k in ("max_vel_xy_m_s", "max_vel_z_m_s", "kp_xy", "kp_z", "kv_xy", "kv_z"):
+            if not getattr(self, k) > 0:
+                raise ValueError(f"VehicleGains.{k} must be > 0")
+
+
+@dataclass(frozen=True)
+class VehicleCommand:
+    """Output of :class:`VehiclePositionController` (world frame, z up)."""
+
+    thrust_n: float
+    thrust_dir_world: np.ndarray
+    force_world_n: np.ndarray
+    acc_sp_m_s2: np.ndarray
+    vel_sp_m_s: np.ndarray
+    saturated: bool
+
+
+class VehiclePositionController:
+    """Cascaded P-PID position controller (module docstring). Stateful: the velocity integral
+    and the previous velocity for the derivative term."""
+
+    def __init__(self, vehicle_mass_kg: float, load_mass_kg: float, gains: VehicleGains | None = None,
+                 tilt_max_rad: float = math.radians(35.0), thrust_min_n: float = 0.5,
+                 thrust_max_n: float = 30.0):
+        if not vehicle_mass_kg > 0:
+            raise ValueError(f"vehicle_mass_kg must be > 0, got {vehicle_mass_kg!r}")
+        if not load_mass_kg >= 0:
+            raise ValueError(f"load_mass_kg must be >= 0, got {load_mass_kg!r}")
+        if not 0 < tilt_max_rad < math.pi / 2:
+            raise ValueError(f"tilt_max_rad must be in (0, pi/2), got {tilt_max_rad!r}")
+        if not 0 <= thrust_min_n < thrust_max_n:
+            raise ValueError("thrust_min_n must be >= 0 and < thrust_max_n")
+        self.M, self.m = float(vehicle_mass_kg), float(load_mass_kg)
+        self.g = gains or VehicleGains()
+        self.tilt_max_rad = float(tilt_max_rad)
+        self.thrust_min_n, self.thrust_max_n = float(thrust_min_n), float(thrust_max_n)
+        self.integral = np.zeros(3)
+        self._prev_vel: np.ndarray | None = None
+
+    def reset(self, integral_m_s2=None) -> None:
+        """Clear the state; ``integral_m_s2`` pre-loads the integral (bumpless hand-back)."""
+        self.integral = np.zeros(3) if integral_m_s2 is None else np.asarray(integral_m_s2, float).copy()
+        self._prev_vel = None
+
+    def step(self, dt_s: float, pos_m, vel_m_s, ref_pos_m, ref_vel_m_s=None, ref_acc_m_s2=None,
+             taut_fraction: float = 1.0) -> VehicleCommand:
+        g = self.g
+        P, V = np.asarray(pos_m, float), np.asarray(vel_m_s, float)
+        Pr = np.asarray(ref_pos_m, float)
+        Vr = np.zeros(3) if ref_vel_m_s is None else np.asarray(ref_vel_m_s, float)
+        Ar = np.zeros(3) if ref_acc_m_s2 is None else np.asarray(ref_acc_m_s2, float)
+        kp = np.array([g.kp_xy, g.kp_xy, g.kp_z])
+        kv = np.array([g.kv_xy, g.kv_xy, g.kv_z])
+        ki = np.array([g.ki_xy, g.ki_xy, g.ki_z])
+        kd = np.array([g.kd_xy, g.kd_xy, g.kd_z])
+        v_sp = Vr + kp * (Pr - P)
+        h = math.hypot(v_sp[0], v_sp[1])
+        if h > g.max_vel_xy_m_s:
+            v_sp[:2] *= g.max_vel_xy_m_s / h
+        v_sp[2] = min(max(v_sp[2], -g.max_vel_z_m_s), g.max_vel_z_m_s)
+        e_v = v_sp - V
+        dv = np.zeros(3) if self._prev_vel is None or dt_s <= 0 else (V - self._prev_vel) / dt_s
+        self._prev_vel = V.copy()
+        a_sp = Ar + kv * e_v + ki * self.integral - kd * dv
+        f = min(max(float(taut_fraction), 0.0), 1.0)
+        F = self.M * (a_sp + G_M_S2 * E3) + f * self.m * G_M_S2 * E3
+        # Tilt limit: keep the vertical component, shrink the horizontal one.
+        saturated = False
+        Fz = max(F[2], 1e-3)
+        Fh = math.hypot(F[0], F[1])
+        Fh_max = Fz * math.tan(self.tilt_max_rad)
+        if Fh > Fh_max:
+            F[:2] *= Fh_max / Fh
+            saturated = True
+        F[2] = Fz
+        U = float(np.linalg.norm(F))
+        if U > self.thrust_max_n or U < self.thrust_min_n:
+            saturated = True
+            F *= min(max(U, self.thrust_min_n), self.thrust_max_n) / U
+            U = float(np.linalg.norm(F))
+        # Anti-windup: integrate only while not saturated (or when it unwinds).
+        if dt_s > 0 and (not saturated):
+            self.integral = np.clip(self.integral + e_v * dt_s, -g.integral_limit_m_s2 / np.maximum(ki, 1e-9),
+                                    g.integral_limit_m_s2 / np.maximum(ki, 1e-9))
+        return VehicleCommand(U, F / U, F, a_sp, v_sp, saturated)
