@@ -1,0 +1,376 @@
+"""One full control step of the slung-load controller, pure and stateful.
+
+Public API
+----------
+* :func:`transformed_state` / :func:`physical_state` -- controller.md section 1 maps
+  (p, v, P, V) <-> (e, v_e, n, w) for a reference sample.
+* :class:`SlungLoadController` -- pure: ``.step(load_pos_m, load_vel_m_s, vehicle_pos_m,
+  vehicle_vel_m_s, ref, b_hat_n) -> ControlOutput``: law (18) + backstepping (T, tau) + input map
+  (U, r) + estimator rate b_hat' (controller.md sections 2-5). No state, no clock.
+* :class:`FlightController` -- stateful wrapper for flight: ``.step(dt_s, load_pos_m,
+  load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, q_world_flu, ref, yaw_sp_rad) -> FlightOutput``
+  adds the thrust/tilt limits, the attitude layer (:mod:`app.core.attitude`), the rate of r
+  (filtered backward difference) as feed-forward, and integrates b_hat over ``dt_s`` with the
+  projection (forward Euler; frozen while the thrust or tilt is saturated, because the
+  estimator assumes the commanded thrust is applied).
+* :class:`ControllerFault` (a ValueError) -- raised, with the reason, when the law is undefined
+  (non-finite input, degenerate cable vector, |Td| = 0, |U_x| = 0). Flight code must catch it
+  and fail safe.
+
+Conventions: world frame z up (ENU-like), SI units; n = (P - p)/|P - p| (normalized, so a
+measured cable a few mm off d still gives a unit vector; in the taut model |P - p| = d and this
+is the seed's n = (P - p)/d), w = n x (V - v)/d.
+
+One implementation of the math: the kernels below and the functions they call are plain-float
+Python registered with numba's ``register_jitable``. ``jit=True`` (default) compiles the very
+same source with ``numba.njit(cache=True)`` on first use; ``jit=False`` runs it as Python (the
+reference path; tests check both agree at many random states).
+Note on numba's cache: it is keyed on this file only; after editing one of the kernel modules
+(double_integrator, backstepping, input_map, estimator, attitude, thrust_model) delete
+``app/core/__pycache__/*.nbi|*.nbc`` or touch this file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba.extending import register_jitable
+
+from app.core.attitude import attitude_kernel
+from app.core.backstepping import backstepping_kernel
+from app.core.estimator import estimator_rate, phi_dot_grad_v
+from app.core.input_map import input_map_kernel
+from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
+                             ThrustModelParams, VehicleLimits)
+from app.core.reference import RefSample
+
+#: Length of the tuple returned by :func:`control_kernel`.
+N_CONTROL_OUT = 42
+
+
+class ControllerFault(ValueError):
+    """The control law is undefined at this state; the message says why. Fail safe."""
+
+
+@register_jitable
+def control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                   rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                   b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di,
+                   k_b, b_max, eps, delta, n_exp):
+    """Law + input map + estimator rate from the physical state (controller.md sections 1-5).
+
+    Returns the N_CONTROL_OUT-tuple (index: meaning):
+    0 U [N] (= |U_x| - b_hat), 1-3 r, 4-6 U_x [N], 7 |U_x| [N], 8 T [m/s^2], 9-11 tau [rad/s^2],
+    12 V, 13 W, 14 b_hat' [N/s], 15 Phi^T dV/dx, 16-18 e [m], 19-21 v_e [m/s], 22-24 n,
+    25-27 w [rad/s], 28-30 nd, 31 xi, 32-34 e_w [rad/s], 35 |P - p| [m], 36 |Td| [m/s^2],
+    37-39 w_d [rad/s], 40 V_xi, 41 n . U_x [N].
+    """
+    e0, e1, e2 = p0 - rp0, p1 - rp1, p2 - rp2
+    ve0, ve1, ve2 = v0 - rv0, v1 - rv1, v2 - rv2
+    c0, c1, c2 = P0 - p0, P1 - p1, P2 - p2
+    L = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+    n0, n1, n2 = c0 / L, c1 / L, c2 / L
+    dv0, dv1, dv2 = (V0 - v0) / d, (V1 - v1) / d, (V2 - v2) / d
+    w0, w1, w2 = n1 * dv2 - n2 * dv1, n2 * dv0 - n0 * dv2, n0 * dv1 - n1 * dv0
+    b = backstepping_kernel(e0, e1, e2, ve0, ve1, ve2, n0, n1, n2, w0, w1, w2,
+                            ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                            grav, v_th, k_th, v_om, k_om, k_di)
+    T = b[0]
+    tau0, tau1, tau2 = b[1], b[2], b[3]
+    im = input_map_kernel(n0, n1, n2, w0, w1, w2, T, tau0, tau1, tau2, M, m, d)
+    Uxn = im[3]
+    ww = w0 * w0 + w1 * w1 + w2 * w2
+    phi = phi_dot_grad_v(T, ww, n0, n1, n2, b[13], b[14], b[15], b[10], b[11], b[12],
+                         tau0, tau1, tau2, Uxn, M, m, d, v_om)
+    bdot = estimator_rate(phi, b_hat, k_b, b_max, eps, delta, n_exp)
+    return (Uxn - b_hat, im[4], im[5], im[6], im[0], im[1], im[2], Uxn, T, tau0, tau1, tau2,
+            b[4], b[5], bdot, phi, e0, e1, e2, ve0, ve1, ve2, n0, n1, n2, w0, w1, w2,
+            b[6], b[7], b[8], b[9], b[10], b[11], b[12], L, b[16], b[17], b[18], b[19], b[26], im[7])
+
+
+@register_jitable
+def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                  rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                  b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di,
+                  k_b, b_max, eps, delta, n_exp,
+                  qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
+                  rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
+                  thrust_min, thrust_max, tilt_max, tm_max, tm_fac):
+    """:func:`control_kernel` + limits + r-rate feed-forward + attitude layer + b_hat update.
+
+    Returns (control tuple..., then 12 more): N_CONTROL_OUT+0..2 rate_sp FRD [rad/s],
+    +3 thrust_norm, +4 attitude error [rad], +5 tilt of the sent r [rad], +6 b_hat after dt [N],
+    +7..9 filtered r' [1/s], +10 thrust sent [N] (after limits), +11 saturation flags
+    (1 = thrust limited, 2 = tilt limited, 3 = both), and the sent r replaces indices 1-3.
+    """
+    c = control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                       rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                       b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di,
+                       k_b, b_max, eps, delta, n_exp)
+    U = c[0]
+    r0, r1, r2 = c[1], c[2], c[3]
+    flags = 0.0
+    if U < thrust_min:
+        U = thrust_min
+        flags = 1.0
+    elif U > thrust_max:
+        U = thrust_max
+        flags = 1.0
+    # tilt limit: rotate r toward vertical, keeping its horizontal heading
+    h = math.sqrt(r0 * r0 + r1 * r1)
+    tilt = math.atan2(h, r2)
+    if tilt > tilt_max:
+        sh = math.sin(tilt_max) / h
+        r0, r1, r2 = r0 * sh, r1 * sh, math.cos(tilt_max)
+        flags += 2.0
+    # feed-forward rate of r: filtered backward difference
+    if have_prev > 0.5 and dt > 0.0:
+        a = dt / (rdot_tau + dt)
+        rdf0 = rdf0 + a * ((r0 - rpr0) / dt - rdf0)
+        rdf1 = rdf1 + a * ((r1 - rpr1) / dt - rdf1)
+        rdf2 = rdf2 + a * ((r2 - rpr2) / dt - rdf2)
+    else:
+        rdf0, rdf1, rdf2 = 0.0, 0.0, 0.0
+    att = attitude_kernel(U, r0, r1, r2, yaw, qw, qx, qy, qz, rdf0, rdf1, rdf2, yaw_rate_ff,
+                          k_rp, k_yaw, rate_max, tm_max, tm_fac)
+    # estimator: forward Euler of the projected rate, frozen under saturation (anti-windup)
+    bh = b_hat
+    if flags == 0.0:
+        bh = b_hat + dt * c[14]
+    lim = b_max + eps
+    bh = min(lim, max(-lim, bh))
+    return (c[0], r0, r1, r2) + c[4:] + (att[0], att[1], att[2], att[3], att[4], att[5], bh,
+                                          rdf0, rdf1, rdf2, U, flags)
+
+
+_JIT_CACHE: dict[str, object] = {}
+
+
+def get_kernel(name: str, jit: bool = True):
+    """The kernel ``name`` ('control' or 'flight'), JIT-compiled (cached on disk) or pure Python."""
+    py = {"control": control_kernel, "flight": flight_kernel}[name]
+    if not jit:
+        return py
+    k = _JIT_CACHE.get(name)
+    if k is None:
+        import numba
+
+        k = numba.njit(cache=True, error_model="numpy")(py)
+        _JIT_CACHE[name] = k
+    return k
+
+
+class ControlOutput:
+    """Result of one control step (world frame z up, SI). Built from the kernel tuple; the
+    arrays are made only when read. Fields: ``thrust_n`` (U = |U_x| - b_hat [N]),
+    ``thrust_dir_world`` (r), ``ux_n`` (U_x [N]), ``ux_norm_n``, ``tension_input`` (T [m/s^2];
+    physical tension = m T), ``tau`` [rad/s^2], ``lyapunov_v``, ``lyapunov_w``,
+    ``b_hat_dot_n_s``, ``phi_dv`` (Phi^T dV/dx), transformed state ``e_m``, ``v_e_m_s``, ``n``,
+    ``w_rad_s``, and ``nd``, ``xi``, ``e_w``, ``w_d``, ``cable_length_m`` (|P - p|), ``td_norm``,
+    ``v_xi``, ``n_dot_ux_n``."""
+
+    __slots__ = ("raw",)
+
+    def __init__(self, raw: tuple):
+        self.raw = raw
+
+    def _v(self, i: int) -> np.ndarray:
+        r = self.raw
+        return np.array((r[i], r[i + 1], r[i + 2]))
+
+    thrust_n = property(lambda s: s.raw[0])
+    thrust_dir_world = property(lambda s: s._v(1))
+    ux_n = property(lambda s: s._v(4))
+    ux_norm_n = property(lambda s: s.raw[7])
+    tension_input = property(lambda s: s.raw[8])
+    tau = property(lambda s: s._v(9))
+    lyapunov_v = property(lambda s: s.raw[12])
+    lyapunov_w = property(lambda s: s.raw[13])
+    b_hat_dot_n_s = property(lambda s: s.raw[14])
+    phi_dv = property(lambda s: s.raw[15])
+    e_m = property(lambda s: s._v(16))
+    v_e_m_s = property(lambda s: s._v(19))
+    n = property(lambda s: s._v(22))
+    w_rad_s = property(lambda s: s._v(25))
+    nd = property(lambda s: s._v(28))
+    xi = property(lambda s: s.raw[31])
+    e_w = property(lambda s: s._v(32))
+    cable_length_m = property(lambda s: s.raw[35])
+    td_norm = property(lambda s: s.raw[36])
+    w_d = property(lambda s: s._v(37))
+    v_xi = property(lambda s: s.raw[40])
+    n_dot_ux_n = property(lambda s: s.raw[41])
+    # short aliases of the transformed state
+    e = e_m
+    v_e = v_e_m_s
+    w = w_rad_s
+
+    def __repr__(self) -> str:
+        return (f"ControlOutput(thrust_n={self.thrust_n:.4f}, r={self.thrust_dir_world.round(4).tolist()}, "
+                f"T={self.tension_input:.4f}, V={self.lyapunov_v:.4g}, W={self.lyapunov_w:.4g})")
+
+
+def _diagnose(raw: tuple, d: float) -> str | None:
+    """Reason the law is undefined at this output, or None when every output is finite."""
+    if all(math.isfinite(x) for x in raw):
+        return None
+    if not (math.isfinite(raw[35]) and raw[35] > 1e-6 * d):
+        return f"cable vector P - p is degenerate (|P - p| = {raw[35]!r} m)"
+    if not (math.isfinite(raw[36]) and raw[36] > 0.0):
+        return f"|Td| = {raw[36]!r}: the desired cable direction is undefined"
+    if not (math.isfinite(raw[7]) and raw[7] > 0.0):
+        return f"|U_x| = {raw[7]!r} N: the thrust direction r is undefined"
+    bad = [i for i, x in enumerate(raw) if not math.isfinite(x)]
+    return f"non-finite control outputs at indices {bad[:6]} (non-finite state or reference?)"
+
+
+def _ref_floats(ref: RefSample) -> tuple:
+    a, b, c, d, e = ref.pos_m, ref.vel_m_s, ref.acc_m_s2, ref.jerk_m_s3, ref.snap_m_s4
+    return (float(a[0]), float(a[1]), float(a[2]), float(b[0]), float(b[1]), float(b[2]),
+            float(c[0]), float(c[1]), float(c[2]), float(d[0]), float(d[1]), float(d[2]),
+            float(e[0]), float(e[1]), float(e[2]))
+
+
+def _state_floats(*vecs) -> tuple:
+    out = []
+    for v in vecs:
+        out.extend((float(v[0]), float(v[1]), float(v[2])))
+    return tuple(out)
+
+
+class SlungLoadController:
+    """Pure control step (controller.md sections 1-5): no state, no clock.
+
+    ``step(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref, b_hat_n)`` with
+    world-frame (z up) positions [m] and velocities [m/s], ``ref`` a
+    :class:`app.core.reference.RefSample` and the current estimate ``b_hat_n`` [N] returns a
+    :class:`ControlOutput`; raises :class:`ControllerFault` where the law is undefined.
+    """
+
+    def __init__(self, system: SystemParams = SystemParams(), gains: BacksteppingGains = BacksteppingGains(),
+                 estimator_params: EstimatorParams = EstimatorParams(), limits: VehicleLimits | None = None,
+                 *, jit: bool = True):
+        self.system = system
+        self.gains = gains
+        self.estimator_params = estimator_params
+        self.limits = limits
+        self._kernel = get_kernel("control", jit)
+        s, g, e = system, gains, estimator_params
+        self._consts = (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
+                        g.v_th, g.k_th, g.v_om, g.k_om, g.k_di,
+                        e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
+
+    def step_floats(self, state12: tuple, ref15: tuple, b_hat_n: float) -> tuple:
+        """Kernel call on flat floats (for integrators): returns the raw N_CONTROL_OUT-tuple
+        (see :func:`control_kernel`), unchecked."""
+        return self._kernel(*state12, *ref15, b_hat_n, *self._consts)
+
+    def step(self, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref: RefSample,
+             b_hat_n: float = 0.0) -> ControlOutput:
+        try:
+            raw = self._kernel(*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
+                               *_ref_floats(ref), float(b_hat_n), *self._consts)
+        except ZeroDivisionError as exc:  # pure-Python path; the JIT path yields inf/nan instead
+            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+        why = _diagnose(raw, self.system.cable_length_m)
+        if why is not None:
+            raise ControllerFault(f"control law undefined: {why}")
+        return ControlOutput(raw)
+
+
+@dataclass(frozen=True)
+class FlightOutput:
+    """One flight control step: setpoints for PX4 and what produced them.
+
+    rate_sp_frd_rad_s: body-rate setpoint, body FRD [rad/s] (send as-is to offboard, in deg/s);
+    thrust_norm: normalized collective thrust in [0, 1]; thrust_sent_n: thrust [N] after limits;
+    thrust_dir_sent_world: r after the tilt limit; thrust_limited / tilt_limited: saturation
+    flags (b_hat frozen while either is set); b_hat_n: estimate after this step [N];
+    attitude_error_rad, tilt_rad: diagnostics; control: the law's :class:`ControlOutput`
+    (its thrust_dir_world is the sent r)."""
+
+    rate_sp_frd_rad_s: np.ndarray
+    thrust_norm: float
+    thrust_sent_n: float
+    thrust_dir_sent_world: np.ndarray
+    thrust_limited: bool
+    tilt_limited: bool
+    b_hat_n: float
+    attitude_error_rad: float
+    tilt_rad: float
+    control: ControlOutput = field(repr=False)
+
+
+class FlightController:
+    """Stateful controller for flight: holds b_hat and the r-rate filter between steps.
+
+    ``step(dt_s, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, q_world_flu, ref,
+    yaw_sp_rad, yaw_rate_ff_rad_s=0.0) -> FlightOutput``. ``dt_s`` [s] is the time since the
+    previous step (integrates b_hat and differentiates r); q_world_flu is the vehicle attitude
+    (w, x, y, z) body FLU -> world; yaw_sp_rad is the ENU yaw setpoint. :meth:`reset` clears the
+    r-rate history (call it on entering the taut-cable phase); b_hat is kept unless given.
+    """
+
+    def __init__(self, system: SystemParams = SystemParams(), gains: BacksteppingGains = BacksteppingGains(),
+                 estimator_params: EstimatorParams = EstimatorParams(),
+                 limits: VehicleLimits = VehicleLimits(), thrust_model: ThrustModelParams = ThrustModelParams(),
+                 attitude_gains: AttitudeGains = AttitudeGains(), *, b_hat0_n: float = 0.0, jit: bool = True):
+        self.system, self.gains, self.estimator_params = system, gains, estimator_params
+        self.limits, self.thrust_model, self.attitude_gains = limits, thrust_model, attitude_gains
+        self._kernel = get_kernel("flight", jit)
+        s, g, e = system, gains, estimator_params
+        self._consts1 = (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
+                         g.v_th, g.k_th, g.v_om, g.k_om, g.k_di,
+                         e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
+        a, lim, tm = attitude_gains, limits, thrust_model
+        self._consts2 = (a.rdot_filter_tau_s, a.k_roll_pitch_1_s, a.k_yaw_1_s, lim.rate_max_rad_s,
+                         lim.thrust_min_n, lim.thrust_max_n, lim.tilt_max_rad, tm.thrust_max_n, tm.curve_factor)
+        self.b_hat_n = float(b_hat0_n)
+        self.reset()
+
+    def reset(self, b_hat_n: float | None = None) -> None:
+        """Forget the previous r (feed-forward restarts at zero); optionally set b_hat [N]."""
+        self._have_prev = 0.0
+        self._r_prev = (0.0, 0.0, 1.0)
+        self._rdot = (0.0, 0.0, 0.0)
+        if b_hat_n is not None:
+            self.b_hat_n = float(b_hat_n)
+
+    def step(self, dt_s: float, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, q_world_flu,
+             ref: RefSample, yaw_sp_rad: float, yaw_rate_ff_rad_s: float = 0.0) -> FlightOutput:
+        dt = float(dt_s)
+        if not (dt >= 0.0 and math.isfinite(dt)):
+            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
+        q = q_world_flu
+        try:
+            raw = self._kernel(*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
+                               *_ref_floats(ref), self.b_hat_n, *self._consts1,
+                               float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(yaw_sp_rad),
+                               float(yaw_rate_ff_rad_s), dt, self._have_prev, *self._r_prev, *self._rdot,
+                               *self._consts2)
+        except ZeroDivisionError as exc:
+            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+        why = _diagnose(raw, self.system.cable_length_m)
+        if why is not None:
+            # state is left untouched: the previous b_hat and r history stay valid
+            raise ControllerFault(f"control law undefined: {why}")
+        k = N_CONTROL_OUT
+        self.b_hat_n = raw[k + 6]
+        self._r_prev = (raw[1], raw[2], raw[3])
+        self._rdot = (raw[k + 7], raw[k + 8], raw[k + 9])
+        self._have_prev = 1.0
+        flags = raw[k + 11]
+        return FlightOutput(
+            rate_sp_frd_rad_s=np.array((raw[k], raw[k + 1], raw[k + 2])),
+            thrust_norm=raw[k + 3],
+            thrust_sent_n=raw[k + 10],
+            thrust_dir_sent_world=np.array((raw[1], raw[2], raw[3])),
+            thrust_limited=flags in (1.0, 3.0),
+            tilt_limited=flags >= 2.0,
+            b_hat_n=self.b_hat_n,
+            attitude_error_rad=raw[k + 4],
+            tilt_rad=raw[k + 5],
+            control=ControlOutput(raw),
+        )

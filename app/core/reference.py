@@ -1,0 +1,172 @@
+"""Reference trajectories for the load, C^4, with derivatives up to the 4th.
+
+World frame z up, metres and seconds. Every reference has ``.sample(t_s) -> RefSample`` and
+``.duration_s`` (``math.inf`` for periodic or hold references).
+
+* :class:`HoldReference` -- hold at a point.
+* :class:`CircleReference` -- horizontal circle (centre, radius, period, phase, direction):
+  p*(t) = c + R (cos(wt + phi), s sin(wt + phi), 0), w = 2 pi / period, s = +1 (CCW) or -1.
+  The paper's Sec. VII reference is ``CircleReference((0, 0, 0), 1.0, 10.0)``.
+* :class:`WaypointReference` -- rest-to-rest legs between points; each leg follows the 9th-order
+  polynomial s(tau) = 126 tau^5 - 420 tau^6 + 540 tau^7 - 315 tau^8 + 70 tau^9 (s(0)=0, s(1)=1,
+  1st to 4th derivatives zero at both ends), so the trajectory is C^4 at every joint. A leg of
+  length L lasts max(s'_max L / v_max, sqrt(s''_max L / a_max)), s'_max = 630/256,
+  s''_max = max|s''| ~ 5.7689: it meets both the speed and the acceleration limit exactly.
+  ``stop_s`` is a dwell at rest after every leg. Before t = 0 it holds the first point,
+  after the end the last one.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class RefSample:
+    """Desired load position and its 1st-4th time derivatives, world frame z up, (3,) arrays."""
+
+    pos_m: np.ndarray
+    vel_m_s: np.ndarray
+    acc_m_s2: np.ndarray
+    jerk_m_s3: np.ndarray
+    snap_m_s4: np.ndarray
+
+    @staticmethod
+    def at_rest(point_m) -> "RefSample":
+        """A sample at rest at ``point_m`` [m]."""
+        return RefSample(_vec3(point_m, "point_m"), _ZERO3, _ZERO3, _ZERO3, _ZERO3)
+
+
+def _vec3(v, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,):
+        raise ValueError(f"{name} must be a 3-vector [m], got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite, got {a.tolist()}")
+    a = a.copy()
+    a.setflags(write=False)
+    return a
+
+
+class HoldReference:
+    """Hold the load at ``point_m`` [m] (world frame)."""
+
+    duration_s = math.inf
+
+    def __init__(self, point_m):
+        self.point_m = _vec3(point_m, "point_m")
+        self._sample = RefSample.at_rest(self.point_m)
+
+    def sample(self, t_s: float) -> RefSample:
+        return self._sample
+
+
+class CircleReference:
+    """Horizontal circle: centre ``center_m`` [m], radius ``radius_m`` [m], period ``period_s`` [s],
+    initial phase ``phase_rad`` [rad] (angle from +x), counter-clockwise unless ``clockwise``."""
+
+    duration_s = math.inf
+
+    def __init__(self, center_m, radius_m: float, period_s: float, phase_rad: float = 0.0,
+                 clockwise: bool = False):
+        self.center_m = _vec3(center_m, "center_m")
+        if not (math.isfinite(radius_m) and radius_m > 0.0):
+            raise ValueError(f"radius_m must be > 0, got {radius_m!r}")
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise ValueError(f"period_s must be > 0, got {period_s!r}")
+        if not math.isfinite(phase_rad):
+            raise ValueError(f"phase_rad must be finite, got {phase_rad!r}")
+        self.radius_m = float(radius_m)
+        self.period_s = float(period_s)
+        self.phase_rad = float(phase_rad)
+        self.clockwise = bool(clockwise)
+        self.omega_rad_s = 2.0 * math.pi / self.period_s
+
+    def sample(self, t_s: float) -> RefSample:
+        w = self.omega_rad_s
+        sgn = -1.0 if self.clockwise else 1.0
+        th = w * float(t_s) + self.phase_rad
+        c, s = math.cos(th), sgn * math.sin(th)
+        R = self.radius_m
+        c0 = self.center_m
+        # with s = sgn sin(th): (c, s)' = w (-sgn s, sgn c); each derivative applies it once more.
+        Rw, Rw2, Rw3, Rw4 = R * w, R * w * w, R * w ** 3, R * w ** 4
+        return RefSample(
+            np.array([c0[0] + R * c, c0[1] + R * s, c0[2]]),
+            np.array([-sgn * Rw * s, sgn * Rw * c, 0.0]),
+            np.array([-Rw2 * c, -Rw2 * s, 0.0]),
+            np.array([sgn * Rw3 * s, -sgn * Rw3 * c, 0.0]),
+            np.array([Rw4 * c, Rw4 * s, 0.0]),
+        )
+
+
+# 9th-order rest-to-rest polynomial, coefficients highest power first (numpy.polyval order).
+_S_POLY = [np.array([70.0, -315.0, 540.0, -420.0, 126.0, 0.0, 0.0, 0.0, 0.0, 0.0])]
+for _k in range(4):
+    _S_POLY.append(np.polyder(_S_POLY[-1]))
+_TAU = np.linspace(0.0, 1.0, 20001)
+S1_MAX = float(np.max(np.abs(np.polyval(_S_POLY[1], _TAU))))  # 630/256
+S2_MAX = float(np.max(np.abs(np.polyval(_S_POLY[2], _TAU))))
+del _TAU, _k
+
+
+class WaypointReference:
+    """Rest-to-rest C^4 legs through ``points_m`` ((N, 3) [m], N >= 1), each timed from
+    ``max_speed_m_s`` and ``max_acc_m_s2``, with a dwell of ``stop_s`` [s] after every leg."""
+
+    def __init__(self, points_m, max_speed_m_s: float, max_acc_m_s2: float, stop_s: float = 0.0):
+        pts = np.asarray(points_m, dtype=float)
+        if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 1:
+            raise ValueError(f"points_m must have shape (N, 3) with N >= 1, got {pts.shape}")
+        if not np.all(np.isfinite(pts)):
+            raise ValueError("points_m must be finite")
+        if not (math.isfinite(max_speed_m_s) and max_speed_m_s > 0.0):
+            raise ValueError(f"max_speed_m_s must be > 0, got {max_speed_m_s!r}")
+        if not (math.isfinite(max_acc_m_s2) and max_acc_m_s2 > 0.0):
+            raise ValueError(f"max_acc_m_s2 must be > 0, got {max_acc_m_s2!r}")
+        if not (math.isfinite(stop_s) and stop_s >= 0.0):
+            raise ValueError(f"stop_s must be >= 0, got {stop_s!r}")
+        self.points_m = pts.copy()
+        self.max_speed_m_s = float(max_speed_m_s)
+        self.max_acc_m_s2 = float(max_acc_m_s2)
+        self.stop_s = float(stop_s)
+        self._legs = []  # (t_start, duration, p0, delta)
+        t = 0.0
+        for a, b in zip(pts[:-1], pts[1:]):
+            delta = b - a
+            L = float(np.linalg.norm(delta))
+            if L == 0.0:
+                dur = 0.0
+            else:
+                dur = max(S1_MAX * L / self.max_speed_m_s, math.sqrt(S2_MAX * L / self.max_acc_m_s2))
+            self._legs.append((t, dur, a.copy(), delta))
+            t += dur + self.stop_s
+        self._starts = [leg[0] for leg in self._legs]
+        self.duration_s = t
+        self._first = RefSample.at_rest(pts[0])
+        self._last = RefSample.at_rest(pts[-1])
+
+    @property
+    def leg_times_s(self) -> list[tuple[float, float]]:
+        """(start, duration) [s] of every leg."""
+        return [(t0, dur) for t0, dur, _, _ in self._legs]
+
+    def sample(self, t_s: float) -> RefSample:
+        t = float(t_s)
+        if not self._legs or t <= 0.0:
+            return self._first
+        i = bisect.bisect_right(self._starts, t) - 1
+        t0, dur, p0, delta = self._legs[i]
+        tau_t = t - t0
+        if tau_t >= dur:  # dwelling after leg i
+            return RefSample.at_rest(p0 + delta) if i < len(self._legs) - 1 else self._last
+        tau = tau_t / dur
+        d = [float(np.polyval(_S_POLY[k], tau)) / dur ** k for k in range(5)]
+        return RefSample(p0 + d[0] * delta, d[1] * delta, d[2] * delta, d[3] * delta, d[4] * delta)

@@ -1,0 +1,62 @@
+"""Thrust model: normalized thrust u in [0, 1] <-> thrust force [N].
+
+PX4's ``THR_MDL_FAC`` curve: force_n = thrust_max_n * (f u^2 + (1 - f) u), f = curve_factor.
+A calibration error here is a constant-ish thrust disturbance b, which the estimator removes
+(controller.md section 7): log b_hat to see it.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba.extending import register_jitable
+
+from app.core.params import ThrustModelParams
+
+
+@register_jitable
+def force_to_norm(force_n, thrust_max_n, curve_factor):
+    """Normalized thrust u in [0, 1] giving ``force_n`` [N] (clamped; NaN force gives 0)."""
+    if not force_n > 0.0:
+        return 0.0
+    f = force_n / thrust_max_n
+    if f >= 1.0:
+        return 1.0
+    if curve_factor <= 1e-9:
+        return f
+    b = 1.0 - curve_factor
+    # positive root of fac u^2 + (1-fac) u - f = 0, written to avoid cancellation
+    u = 2.0 * f / (b + math.sqrt(b * b + 4.0 * curve_factor * f))
+    return min(1.0, max(0.0, u))
+
+
+@register_jitable
+def norm_to_force(u, thrust_max_n, curve_factor):
+    """Thrust force [N] of normalized thrust u (clamped to [0, 1])."""
+    u = min(1.0, max(0.0, u))
+    return thrust_max_n * (curve_factor * u * u + (1.0 - curve_factor) * u)
+
+
+def from_hover_throttle(hover_throttle: float, hover_force_n: float,
+                        curve_factor: float = 0.0) -> ThrustModelParams:
+    """Thrust model calibrated from a measured hover throttle: ``hover_force_n`` [N] (e.g.
+    (M+m) g with the load hanging) is produced at normalized thrust ``hover_throttle``."""
+    h = float(hover_throttle)
+    if not (0.0 < h < 1.0):
+        raise ValueError(f"hover_throttle must be in (0, 1), got {hover_throttle!r}")
+    if not (math.isfinite(hover_force_n) and hover_force_n > 0.0):
+        raise ValueError(f"hover_force_n must be > 0, got {hover_force_n!r}")
+    if not (0.0 <= curve_factor <= 1.0):
+        raise ValueError(f"curve_factor must be in [0, 1], got {curve_factor!r}")
+    return ThrustModelParams(thrust_max_n=hover_force_n / (curve_factor * h * h + (1.0 - curve_factor) * h),
+                             curve_factor=curve_factor)
+
+
+def thrust_norm(force_n: float, model: ThrustModelParams) -> float:
+    """Named form of :func:`force_to_norm`."""
+    return force_to_norm(float(force_n), model.thrust_max_n, model.curve_factor)
+
+
+def thrust_force_n(u: float, model: ThrustModelParams) -> float:
+    """Named form of :func:`norm_to_force`."""
+    return norm_to_force(float(u), model.thrust_max_n, model.curve_factor)
