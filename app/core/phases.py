@@ -275,7 +275,7 @@ class PhaseMachine:
         if x.geofence_breach is not None:
             self._go(now, Phase.FAILSAFE_LAND, f"geofence breach: {x.geofence_breach}", True)
             return
-        if not x.load_ok and ph in (Phase.LIFTOFF, Phase.SETTLE) | SLUNG_PHASES:
+        if not x.load_ok and ph in frozenset({Phase.LIFTOFF, Phase.SETTLE}) | SLUNG_PHASES:
             why = f"load lost (last sample {x.load_age_s:.3f} s ago)"
             if slung:
                 self._go(now, Phase.HOLD, why, True)
