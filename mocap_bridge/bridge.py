@@ -1,0 +1,527 @@
+"""The Qualisys bridge: QTM (RT protocol, official ``qtm-rt`` client) -> zenoh.
+
+One zenoh sample per QTM frame on ``<prefix>/mocap/frame`` (:mod:`mocap_bridge.keys`), every
+configured body inside (:mod:`mocap_bridge.codec`), so the app sees the vehicle and the load
+from the same frame. Status about once a second on the terminal and on
+``<prefix>/mocap/status`` (JSON).
+
+Behaviour
+---------
+* Connect with ``qtm_rt.connect`` (bounded by ``connect_timeout_s``: the client itself waits
+  forever for the version reply), read ``getparameters general 6d 3d``, map each configured
+  role to a 6D body name or, failing that, a labelled 3D marker (6D wins if a name is both).
+* A configured name absent from QTM's parameters: :class:`BridgeConfigError` on the first
+  connection (the bridge exits with a clear message); after a reconnect the bridge keeps
+  retrying with backoff (QTM may still be loading its project) and says so.
+* Stream ``6dres`` / ``3dres`` at ``allframes`` or ``frequency:N``. Each packet becomes one
+  :class:`~app.core.mocap_types.MocapFrame`; untracked bodies (QTM NaN) are published with
+  ``tracked = False``, never dropped. A packet that cannot be read (missing component, wrong
+  body count, truncated data, bad rotation) is counted as malformed and logged, never
+  fatal.
+* Frame-number gaps are counted as drops (step 1 for ``allframes``, ``round(F / N)`` for
+  ``frequency:N`` with F QTM's capture frequency); a backwards jump (QTM restarted its
+  measurement) is counted as a reset, not a drop. Counting restarts after a reconnect.
+* QTM unreachable, gone, or silent for ``stall_timeout_s``: reconnect with exponential
+  backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``, reset by a good stream).
+* Publisher QoS: congestion control DROP, priority REAL_TIME, express, declared encoding
+  :data:`mocap_bridge.codec.ENCODING`.
+
+Latency figures in the status are the bridge's own processing time (packet received by the
+client -> zenoh ``put`` returned); QTM's capture time is on QTM's clock, so end-to-end
+latency is measured by ``slung benchmark mocap`` on one clock instead.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import math
+import struct
+import sys
+import time
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass, field
+from typing import Callable, TextIO
+
+import qtm_rt
+from qtm_rt.packet import QRTComponentType
+
+from app.core.mocap_types import BodySample, MocapFrame
+from mocap_bridge import codec, keys
+from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
+
+LOG = logging.getLogger("mocap_bridge")
+
+KIND_6D = "6d"
+KIND_3D = "3d"
+
+
+class BridgeConfigError(ValueError):
+    """The bridge's configuration does not match what QTM serves (fatal at start)."""
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """One configured body: the role the app knows it by, and its name in QTM."""
+
+    role: str
+    qtm_name: str
+
+    def __post_init__(self):
+        if not self.role or len(self.role.encode("utf-8")) > codec.MAX_ROLE_LEN or not self.role.isascii():
+            raise ValueError(f"role: must be 1..{codec.MAX_ROLE_LEN} ASCII characters, got {self.role!r}")
+        if not self.qtm_name:
+            raise ValueError(f"qtm_name: empty name for role {self.role!r}")
+
+
+def parse_body_spec(text: str) -> BodySpec:
+    """``"ROLE=NAME"`` -> :class:`BodySpec` (ValueError naming the problem)."""
+    role, eq, name = text.partition("=")
+    if not eq or not role.strip() or not name.strip():
+        raise ValueError(f"--body {text!r}: expected ROLE=NAME, e.g. vehicle=quad1")
+    return BodySpec(role.strip(), name.strip())
+
+
+@dataclass(frozen=True)
+class BridgeConfig:
+    """Validated bridge settings (times in seconds, rate in Hz)."""
+
+    qtm_host: str
+    bodies: tuple[BodySpec, ...]
+    qtm_port: int = 22223
+    prefix: str = keys.DEFAULT_PREFIX
+    rate_hz: float | None = None  # None: every frame ("allframes")
+    protocol_version: str = "1.25"
+    connect_timeout_s: float = 3.0
+    command_timeout_s: float = 3.0
+    backoff_initial_s: float = 0.2
+    backoff_max_s: float = 5.0
+    stall_timeout_s: float = 3.0
+    status_period_s: float = 1.0
+
+    def __post_init__(self):
+        if not self.qtm_host:
+            raise ValueError("qtm_host: empty")
+        if not (isinstance(self.qtm_port, int) and 0 < self.qtm_port < 65536):
+            raise ValueError(f"qtm_port: must be 1..65535, got {self.qtm_port!r}")
+        if not self.bodies:
+            raise ValueError("bodies: configure at least one --body ROLE=NAME")
+        roles = [b.role for b in self.bodies]
+        if len(set(roles)) != len(roles):
+            raise ValueError(f"bodies: duplicate roles in {roles}")
+        names = [b.qtm_name for b in self.bodies]
+        if len(set(names)) != len(names):
+            raise ValueError(f"bodies: one QTM name mapped to two roles in {names}")
+        if len(self.bodies) > codec.MAX_BODIES:
+            raise ValueError(f"bodies: at most {codec.MAX_BODIES}")
+        keys.validate_prefix(self.prefix)
+        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz: must be finite > 0 or None, got {self.rate_hz!r}")
+        for name in ("connect_timeout_s", "command_timeout_s", "backoff_initial_s", "backoff_max_s",
+                     "stall_timeout_s", "status_period_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be finite > 0, got {v!r}")
+        if self.backoff_max_s < self.backoff_initial_s:
+            raise ValueError("backoff_max_s: must be >= backoff_initial_s")
+
+    @property
+    def frames_arg(self) -> str:
+        return "allframes" if self.rate_hz is None else f"frequency:{self.rate_hz:g}"
+
+
+@dataclass(frozen=True)
+class QtmParameters:
+    """What the bridge needs from QTM's XML parameters."""
+
+    bodies_6d: tuple[str, ...]
+    labels_3d: tuple[str, ...]
+    frequency_hz: float | None
+    axis_upwards: str | None
+
+
+def parse_parameters(xml_text: bytes | str) -> QtmParameters:
+    """Parse ``getparameters general 6d 3d`` XML (ValueError when it is not QTM XML)."""
+    if isinstance(xml_text, bytes):
+        xml_text = xml_text.decode("utf-8", "replace")
+    try:
+        root = ET.fromstring(xml_text)
+    except ET.ParseError as e:
+        raise ValueError(f"QTM parameters are not valid XML: {e}") from None
+    bodies = tuple((b.findtext("Name") or "").strip() for b in root.findall("The_6D/Body"))
+    labels = tuple((lab.findtext("Name") or "").strip() for lab in root.findall("The_3D/Label"))
+    freq_text = root.findtext("General/Frequency")
+    try:
+        freq = float(freq_text) if freq_text else None
+    except ValueError:
+        freq = None
+    axis = root.findtext("The_3D/AxisUpwards")
+    return QtmParameters(bodies, labels, freq if freq and freq > 0 else None, axis.strip() if axis else None)
+
+
+@dataclass(frozen=True)
+class ResolvedBody:
+    role: str
+    kind: str  # KIND_6D or KIND_3D
+    index: int  # position in QTM's 6D body list or 3D label list
+
+
+def resolve_bodies(cfg: BridgeConfig, params: QtmParameters) -> tuple[ResolvedBody, ...]:
+    """Map every configured name to a 6D body or a labelled marker; BridgeConfigError if absent."""
+    out, missing = [], []
+    for spec in cfg.bodies:
+        if spec.qtm_name in params.bodies_6d:
+            out.append(ResolvedBody(spec.role, KIND_6D, params.bodies_6d.index(spec.qtm_name)))
+        elif spec.qtm_name in params.labels_3d:
+            out.append(ResolvedBody(spec.role, KIND_3D, params.labels_3d.index(spec.qtm_name)))
+        else:
+            missing.append(f"{spec.role}={spec.qtm_name}")
+    if missing:
+        raise BridgeConfigError(
+            f"not in QTM's parameters: {', '.join(missing)}; QTM serves 6D bodies {list(params.bodies_6d)} "
+            f"and labelled 3D markers {list(params.labels_3d)}")
+    return tuple(out)
+
+
+class FrameMapper:
+    """QTM data packet -> :class:`MocapFrame` for one set of resolved bodies."""
+
+    def __init__(self, resolved: tuple[ResolvedBody, ...], params: QtmParameters):
+        self.resolved = resolved
+        self.n6 = len(params.bodies_6d)
+        self.n3 = len(params.labels_3d)
+        self.needs_6d = any(r.kind == KIND_6D for r in resolved)
+        self.needs_3d = any(r.kind == KIND_3D for r in resolved)
+
+    @property
+    def components(self) -> list[str]:
+        return (["6dres"] if self.needs_6d else []) + (["3dres"] if self.needs_3d else [])
+
+    def to_frame(self, packet, rx_time_ns: int) -> MocapFrame:
+        """Raises ValueError (or struct.error) when the packet does not hold what QTM promised."""
+        six = three = None
+        if self.needs_6d:
+            got = packet.get_6d_residual()
+            if got is None:
+                raise ValueError("packet has no 6DRes component")
+            info, six = got
+            if info.body_count != self.n6 or len(six) != self.n6:
+                raise ValueError(f"6DRes has {info.body_count} bodies, QTM's parameters list {self.n6}")
+        if self.needs_3d:
+            got = packet.get_3d_markers_residual()
+            if got is None:
+                raise ValueError("packet has no 3DRes component")
+            info, three = got
+            if info.marker_count != self.n3 or len(three) != self.n3:
+                raise ValueError(f"3DRes has {info.marker_count} markers, QTM's parameters list {self.n3} labels")
+        bodies = []
+        for r in self.resolved:
+            if r.kind == KIND_6D:
+                pos_mm, rot, res = six[r.index]
+                pos, quat, tracked = qtm_pose_to_world(pos_mm, rot.matrix)
+                residual = float(res.residual)
+            else:
+                m = three[r.index]
+                pos = qtm_position_mm_to_world_m((m.x, m.y, m.z))
+                quat = (math.nan,) * 4
+                tracked = math.isfinite(pos[0])
+                residual = float(m.residual)
+            if not math.isfinite(residual) or residual < 0.0:
+                residual = math.nan
+            bodies.append(BodySample(role=r.role, pos_world_m=pos, quat_wxyz=quat, residual_mm=residual, tracked=tracked))
+        return MocapFrame(frame_number=int(packet.framenumber), capture_time_us=int(packet.timestamp),
+                          bridge_rx_time_ns=rx_time_ns, bodies=tuple(bodies))
+
+
+@dataclass
+class BridgeStats:
+    """Counters since start (plain ints/floats, read by the status line and tests)."""
+
+    state: str = "starting"
+    detail: str = ""
+    connects: int = 0
+    reconnects: int = 0
+    packets: int = 0
+    published: int = 0
+    malformed: int = 0
+    drops: int = 0
+    resets: int = 0
+    publish_errors: int = 0
+    last_frame_number: int | None = None
+    last_error: str = ""
+    tracked_counts: dict[str, int] = field(default_factory=dict)
+    seen_counts: dict[str, int] = field(default_factory=dict)
+
+
+class _Window:
+    """Figures over one status period."""
+
+    def __init__(self):
+        self.t0 = time.monotonic()
+        self.frames = 0
+        self.drops = 0
+        self.proc_ns: list[int] = []
+        self.tracked: dict[str, int] = {}
+
+
+class Bridge:
+    """Runs the QTM -> zenoh bridge on the current asyncio loop.
+
+    Parameters
+    ----------
+    cfg : BridgeConfig
+    session : zenoh.Session
+        An open session (the caller owns and closes it).
+    status_stream : text stream or None
+        Where the status line goes (default stderr); None silences it.
+    on_status : callable(dict) or None
+        Receives each status dict (tests, app integration).
+    """
+
+    def __init__(self, cfg: BridgeConfig, session, *, status_stream: TextIO | None = sys.stderr,
+                 on_status: Callable[[dict], None] | None = None):
+        import zenoh
+
+        self.cfg = cfg
+        self.stats = BridgeStats()
+        self._status_stream = status_stream
+        self._on_status = on_status
+        self._pub = session.declare_publisher(
+            keys.frame_key(cfg.prefix), encoding=zenoh.Encoding(codec.ENCODING),
+            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
+        self._status_pub = session.declare_publisher(
+            keys.status_key(cfg.prefix), encoding=zenoh.Encoding("application/json"),
+            congestion_control=zenoh.CongestionControl.DROP)
+        self._mapper: FrameMapper | None = None
+        self._step = 1
+        self._window = _Window()
+        self._last_packet_mono = 0.0
+        self._lost: asyncio.Event | None = None
+        self._malformed_logged = 0.0
+
+    # ------------------------------------------------------------------ status
+    def _set_state(self, state: str, detail: str = "") -> None:
+        self.stats.state, self.stats.detail = state, detail
+        if state != "streaming":
+            LOG.info("%s %s", state, detail)
+
+    def status(self) -> dict:
+        """Current status and the figures of the window since the last call."""
+        w, self._window = self._window, _Window()
+        dt = max(1e-9, time.monotonic() - w.t0)
+        proc = sorted(w.proc_ns)
+
+        def pct(q):
+            return proc[min(len(proc) - 1, int(q * len(proc)))] / 1e6 if proc else math.nan
+
+        s = self.stats
+        return {
+            "state": s.state, "detail": s.detail, "qtm": f"{self.cfg.qtm_host}:{self.cfg.qtm_port}",
+            "rate_hz": w.frames / dt, "frames": s.published, "drops": s.drops, "window_drops": w.drops,
+            "malformed": s.malformed, "resets": s.resets, "reconnects": s.reconnects,
+            "publish_errors": s.publish_errors, "last_frame_number": s.last_frame_number,
+            "proc_latency_p50_ms": pct(0.5), "proc_latency_max_ms": proc[-1] / 1e6 if proc else math.nan,
+            "tracked_fraction": {b.role: (w.tracked.get(b.role, 0) / w.frames if w.frames else math.nan)
+                                 for b in self.cfg.bodies},
+            "last_error": s.last_error,
+        }
+
+    @staticmethod
+    def format_status(st: dict) -> str:
+        track = " ".join(f"{role}={'--' if math.isnan(f) else f'{100 * f:.0f}%'}" for role, f in st["tracked_fraction"].items())
+        line = (f"[bridge] {st['state']:<9} qtm={st['qtm']} rate={st['rate_hz']:6.1f}Hz frames={st['frames']} "
+                f"drops={st['drops']} malformed={st['malformed']} reconnects={st['reconnects']} "
+                f"proc={st['proc_latency_p50_ms']:.2f}/{st['proc_latency_max_ms']:.2f}ms {track}")
+        if st["detail"]:
+            line += f" | {st['detail']}"
+        return line
+
+    def _emit_status(self) -> None:
+        st = self.status()
+        if self._status_stream is not None:
+            print(self.format_status(st), file=self._status_stream, flush=True)
+        try:
+            self._status_pub.put(json.dumps(_json_safe(st)))
+        except Exception as e:  # noqa: BLE001 - status is best effort, frames matter
+            LOG.debug("status put failed: %s", e)
+        if self._on_status is not None:
+            self._on_status(st)
+
+    async def _status_loop(self) -> None:
+        period = self.cfg.status_period_s
+        next_t = time.monotonic() + period
+        while True:
+            await asyncio.sleep(max(0.0, next_t - time.monotonic()))
+            next_t += period
+            if self.stats.state == "streaming":
+                silent = time.monotonic() - self._last_packet_mono
+                if silent > self.cfg.stall_timeout_s and self._lost is not None:
+                    self.stats.last_error = f"no frames for {silent:.1f} s"
+                    self._set_state("stalled", f"no frames for {silent:.1f} s: reconnecting")
+                    self._lost.set()
+            self._emit_status()
+
+    # ------------------------------------------------------------------ packets
+    def _on_packet(self, packet) -> None:
+        rx_ns = time.time_ns()
+        t0 = time.perf_counter_ns()
+        self._last_packet_mono = time.monotonic()
+        s = self.stats
+        s.packets += 1
+        try:
+            frame = self._mapper.to_frame(packet, rx_ns)
+            payload = codec.encode_frame(frame)
+        except (ValueError, struct.error, IndexError, KeyError, TypeError) as e:
+            s.malformed += 1
+            s.last_error = f"malformed packet: {e}"
+            now = time.monotonic()
+            if now - self._malformed_logged > 1.0:  # rate-limited: a bad stream must not flood the log
+                self._malformed_logged = now
+                LOG.warning("malformed QTM packet #%d (total %d): %s", s.packets, s.malformed, e)
+            return
+        fn = frame.frame_number
+        last = s.last_frame_number
+        if last is not None:
+            delta = fn - last
+            if delta <= 0:
+                s.resets += 1
+            else:
+                missed = max(0, round(delta / self._step) - 1)
+                s.drops += missed
+                self._window.drops += missed
+        s.last_frame_number = fn
+        try:
+            self._pub.put(payload)
+        except Exception as e:  # noqa: BLE001 - zenoh errors must not kill the stream
+            s.publish_errors += 1
+            s.last_error = f"zenoh put failed: {e}"
+            return
+        s.published += 1
+        w = self._window
+        w.frames += 1
+        w.proc_ns.append(time.perf_counter_ns() - t0)
+        for b in frame.bodies:
+            s.seen_counts[b.role] = s.seen_counts.get(b.role, 0) + 1
+            if b.tracked:
+                s.tracked_counts[b.role] = s.tracked_counts.get(b.role, 0) + 1
+                w.tracked[b.role] = w.tracked.get(b.role, 0) + 1
+
+    # ------------------------------------------------------------------ main loop
+    async def _connect(self):
+        cfg = self.cfg
+        try:
+            return await asyncio.wait_for(
+                qtm_rt.connect(cfg.qtm_host, cfg.qtm_port, version=cfg.protocol_version,
+                               on_disconnect=self._on_disconnect, timeout=cfg.command_timeout_s),
+                cfg.connect_timeout_s)
+        except (asyncio.TimeoutError, OSError) as e:
+            LOG.info("connect failed: %r", e)
+            return None
+
+    def _on_disconnect(self, exc) -> None:
+        if self._lost is not None:
+            self._lost.set()
+
+    async def _stream_once(self, first: bool) -> bool:
+        """One connection's life. Returns True if frames flowed (resets the backoff)."""
+        cfg = self.cfg
+        self._lost = asyncio.Event()
+        self._set_state("connecting", f"to QTM at {cfg.qtm_host}:{cfg.qtm_port}")
+        conn = await self._connect()
+        if conn is None:
+            self.stats.last_error = f"QTM not reachable at {cfg.qtm_host}:{cfg.qtm_port}"
+            return False
+        try:
+            try:
+                xml = await conn.get_parameters(["general", "6d", "3d"])
+                params = parse_parameters(xml)
+            except (qtm_rt.QRTCommandException, asyncio.TimeoutError, ValueError) as e:
+                self.stats.last_error = f"reading QTM parameters failed: {e}"
+                return False
+            if params.axis_upwards not in (None, "+Z"):
+                LOG.warning("QTM's AxisUpwards is %s, the project expects +Z: positions will be wrong",
+                            params.axis_upwards)
+            try:
+                resolved = resolve_bodies(cfg, params)
+            except BridgeConfigError as e:
+                if first:
+                    raise
+                self.stats.last_error = str(e)
+                return False
+            self._mapper = FrameMapper(resolved, params)
+            self._step = 1
+            if cfg.rate_hz is not None and params.frequency_hz:
+                self._step = max(1, round(params.frequency_hz / cfg.rate_hz))
+            self.stats.last_frame_number = None
+            self.stats.connects += 1
+            if self.stats.connects > 1:
+                self.stats.reconnects += 1
+            self._last_packet_mono = time.monotonic()
+            try:
+                await conn.stream_frames(frames=cfg.frames_arg, components=self._mapper.components,
+                                         on_packet=self._on_packet)
+            except (qtm_rt.QRTCommandException, asyncio.TimeoutError) as e:
+                self.stats.last_error = f"streamframes refused: {e}"
+                return False
+            what = ", ".join(f"{r.role}={r.kind.upper()}#{r.index}" for r in resolved)
+            self._set_state("streaming", ("reconnected, " if self.stats.reconnects else "") + what)
+            before = self.stats.published
+            await self._lost.wait()
+            if self.stats.state == "streaming":
+                self.stats.last_error = "QTM connection lost"
+            return self.stats.published > before
+        finally:
+            self._lost = None
+            if conn.has_transport():
+                conn.disconnect()
+
+    async def run(self, stop: asyncio.Event | None = None) -> None:
+        """Bridge until ``stop`` is set (forever if None). Raises BridgeConfigError at start."""
+        stop = stop or asyncio.Event()
+        status_task = asyncio.create_task(self._status_loop())
+        backoff = self.cfg.backoff_initial_s
+        first = True
+        try:
+            while not stop.is_set():
+                life = asyncio.create_task(self._stream_once(first))
+                stopper = asyncio.create_task(stop.wait())
+                done, _ = await asyncio.wait({life, stopper}, return_when=asyncio.FIRST_COMPLETED)
+                if life not in done:
+                    life.cancel()
+                    await asyncio.gather(life, return_exceptions=True)
+                    break
+                stopper.cancel()
+                flowed = life.result()  # re-raises BridgeConfigError
+                if self.stats.connects:
+                    first = False
+                if flowed:
+                    backoff = self.cfg.backoff_initial_s
+                self._set_state("backoff", f"{self.stats.last_error}; retry in {backoff:.1f} s")
+                self._emit_status()
+                try:
+                    await asyncio.wait_for(stop.wait(), backoff)
+                except asyncio.TimeoutError:
+                    pass
+                backoff = min(self.cfg.backoff_max_s, backoff * 2.0)
+        finally:
+            status_task.cancel()
+            await asyncio.gather(status_task, return_exceptions=True)
+            self._set_state("stopped")
+            self._emit_status()
+
+    def close(self) -> None:
+        """Undeclare the publishers (the session stays the caller's)."""
+        for p in (self._pub, self._status_pub):
+            try:
+                p.undeclare()
+            except Exception:  # noqa: BLE001 - already gone with the session
+                pass
+
+
+def _json_safe(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    return obj

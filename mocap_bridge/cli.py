@@ -1,0 +1,105 @@
+"""``slung bridge``: stream Qualisys (QTM) 6D/3D data onto zenoh.
+
+Example::
+
+    slung bridge --qtm 192.168.1.20 --body vehicle=quad1 --body load=ball --rate 200
+    slung bridge --qtm 127.0.0.1:22223 --body vehicle=quad --body load=load_marker \\
+                 --listen tcp/127.0.0.1:7447 --prefix slung
+
+Exit codes: 0 stopped by SIGINT/SIGTERM, 2 configuration error (bad flag, or a configured
+body that QTM does not serve), 1 unexpected failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import signal
+import sys
+
+from mocap_bridge import keys, zenoh_config
+from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, parse_body_spec
+
+
+def parse_qtm_address(text: str) -> tuple[str, int]:
+    """``HOST[:PORT]`` -> (host, port); default port 22223 (QTM's little-endian RT port)."""
+    host, sep, port = text.rpartition(":")
+    if not sep:
+        return text, 22223
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise ValueError(f"--qtm {text!r}: expected HOST[:PORT] with PORT in 1..65535")
+    return host, int(port)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--qtm", required=True, metavar="HOST[:PORT]", help="QTM address (port default 22223)")
+    parser.add_argument("--body", action="append", default=[], metavar="ROLE=NAME", required=True,
+                        help="map a role to a QTM 6D body or labelled 3D marker name, e.g. vehicle=quad1 (repeatable)")
+    parser.add_argument("--prefix", default=keys.DEFAULT_PREFIX, help="zenoh key prefix (default %(default)s): "
+                        "frames on PREFIX/mocap/frame, status on PREFIX/mocap/status")
+    parser.add_argument("--rate", type=float, default=None, metavar="HZ",
+                        help="stream rate asked of QTM (frequency:HZ); default every frame (allframes)")
+    parser.add_argument("--protocol-version", default="1.25", help="QTM RT protocol version (default %(default)s)")
+    parser.add_argument("--connect-timeout", type=float, default=3.0, metavar="S", help="per connection attempt [s]")
+    parser.add_argument("--backoff-max", type=float, default=5.0, metavar="S", help="longest wait between retries [s]")
+    parser.add_argument("--stall-timeout", type=float, default=3.0, metavar="S",
+                        help="reconnect when no frame came for this long [s]")
+    parser.add_argument("--status-period", type=float, default=1.0, metavar="S", help="status line period [s]")
+    parser.add_argument("--quiet", action="store_true", help="no status line on the terminal")
+    parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    zenoh_config.add_arguments(parser)
+
+
+def build_config(args: argparse.Namespace) -> BridgeConfig:
+    host, port = parse_qtm_address(args.qtm)
+    return BridgeConfig(
+        qtm_host=host, qtm_port=port, bodies=tuple(parse_body_spec(b) for b in args.body), prefix=args.prefix,
+        rate_hz=args.rate, protocol_version=args.protocol_version, connect_timeout_s=args.connect_timeout,
+        backoff_max_s=max(args.backoff_max, 0.2), stall_timeout_s=args.stall_timeout,
+        status_period_s=args.status_period)
+
+
+async def _main(cfg: BridgeConfig, settings: zenoh_config.ZenohSettings, quiet: bool) -> int:
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        loop.add_signal_handler(sig, stop.set)
+    session = zenoh_config.open_session(settings)
+    bridge = None
+    try:
+        bridge = Bridge(cfg, session, status_stream=None if quiet else sys.stderr)
+        print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)}", file=sys.stderr, flush=True)
+        await bridge.run(stop)
+        return 0
+    finally:
+        if bridge is not None:
+            bridge.close()
+        session.close()
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    # qtm-rt logs every refused connection at ERROR; the bridge's status line says it better.
+    logging.getLogger("qtm_rt").setLevel(logging.DEBUG if args.log_level == "DEBUG" else logging.CRITICAL)
+    try:
+        cfg = build_config(args)
+        settings = zenoh_config.settings_from_args(args, default_role="listen")
+    except ValueError as e:
+        print(f"slung bridge: error: {e}", file=sys.stderr)
+        return 2
+    try:
+        return asyncio.run(_main(cfg, settings, args.quiet))
+    except BridgeConfigError as e:
+        print(f"slung bridge: error: {e}", file=sys.stderr)
+        return 2
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="slung bridge", description="stream Qualisys (QTM) data onto zenoh")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""The mocap payload: one zenoh sample per mocap frame, every configured body inside.
+
+Shared by the bridge (encode), the app (decode) and the simulator (encode). No zenoh import
+here: the codec is bytes in, bytes out.
+
+Schema version 1, little-endian, fixed size per body
+-----------------------------------------------------
+Header, 32 bytes (``struct`` format ``<4sHHQqq``)::
+
+    offset size type    field
+    0      4    bytes   magic b"SLMF"
+    4      2    uint16  schema version (= SCHEMA_VERSION = 1)
+    6      2    uint16  body count N (0 .. MAX_BODIES)
+    8      8    uint64  frame_number (QTM's frame counter)
+    16     8    int64   capture_time_us (QTM's capture timestamp [us], QTM's clock)
+    24     8    int64   bridge_rx_time_ns (bridge's wall clock time.time_ns() at receive
+                        [ns], 0 when unknown)
+
+then N bodies of 88 bytes each (``struct`` format ``<16s8dB7x``), in configuration order::
+
+    offset size type       field
+    0      16   bytes      role, ASCII, NUL-padded (1..15 characters, at least one NUL)
+    16     24   3 float64  pos_world_m (x, y, z) project world, z up [m]
+    40     32   4 float64  quat_wxyz, scalar first, body FLU -> world
+    72     8    float64    residual_mm (QTM fit residual [mm], NaN when unknown)
+    80     1    uint8      flags: bit 0 = tracked; other bits must be 0
+    81     7    -          zero padding
+
+Total size ``32 + 88 N`` bytes. Float64 keeps QTM's float32 values exact after the mm -> m
+scaling's rounding, so subscribers see the bridge's numbers bit for bit.
+
+Invariants (checked by both :func:`encode_frame` and :func:`decode_frame`):
+
+* tracked body: finite position; quaternion either all finite with unit norm (|q| within
+  1e-6 of 1) or all NaN (a labelled 3D marker has no orientation);
+* untracked body: position and quaternion all NaN;
+* residual: NaN or finite and >= 0; roles unique within a frame.
+
+The zenoh encoding declared with the payload is :data:`ENCODING`; a subscriber should reject
+samples that declare another one.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+from app.core.mocap_types import BodySample, MocapFrame
+
+#: Payload schema version (bump on any layout change).
+SCHEMA_VERSION = 1
+#: Zenoh encoding string declared by publishers: octet stream with a schema suffix.
+ENCODING = f"application/octet-stream;slung.mocap.frame.v{SCHEMA_VERSION}"
+#: First 4 bytes of every payload.
+MAGIC = b"SLMF"
+#: Largest number of bodies in one frame.
+MAX_BODIES = 64
+#: Longest role name [ASCII characters].
+MAX_ROLE_LEN = 15
+
+_HEADER = struct.Struct("<4sHHQqq")
+_BODY = struct.Struct("<16s8dB7x")
+HEADER_SIZE = _HEADER.size  # 32
+BODY_SIZE = _BODY.size  # 88
+_FLAG_TRACKED = 0x01
+_QUAT_NORM_TOL = 1e-6
+_U64_MAX = 2**64 - 1
+_I64_MIN, _I64_MAX = -(2**63), 2**63 - 1
+
+
+class CodecError(ValueError):
+    """A payload (or a frame to encode) that breaks the schema; the message says what."""
+
+
+def payload_size(n_bodies: int) -> int:
+    """Size [bytes] of the payload of a frame with ``n_bodies`` bodies."""
+    return HEADER_SIZE + BODY_SIZE * n_bodies
+
+
+def _check_body(i: int, role: str, pos, quat, residual: float, tracked: bool) -> None:
+    where = f"body {i} ({role!r})"
+    pos_finite = [math.isfinite(v) for v in pos]
+    quat_finite = [math.isfinite(v) for v in quat]
+    if tracked:
+        if not all(pos_finite):
+            raise CodecError(f"{where}: tracked but pos_world_m is not finite: {tuple(pos)}")
+        if any(quat_finite):
+            if not all(quat_finite):
+                raise CodecError(f"{where}: quat_wxyz partly NaN: {tuple(quat)}")
+            n = math.sqrt(sum(c * c for c in quat))
+            if abs(n - 1.0) > _QUAT_NORM_TOL:
+                raise CodecError(f"{where}: quat_wxyz not unit norm (|q| = {n!r})")
+    else:
+        if any(pos_finite) or any(quat_finite):
+            raise CodecError(f"{where}: not tracked but pose is not all NaN")
+    if not (math.isnan(residual) or (math.isfinite(residual) and residual >= 0.0)):
+        raise CodecError(f"{where}: residual_mm must be NaN or finite >= 0, got {residual!r}")
+
+
+def encode_frame(frame: MocapFrame) -> bytes:
+    """Pack a :class:`MocapFrame` into schema-v1 bytes; raises :class:`CodecError` if invalid."""
+    bodies = frame.bodies
+    n = len(bodies)
+    if n > MAX_BODIES:
+        raise CodecError(f"bodies: {n} bodies exceed MAX_BODIES = {MAX_BODIES}")
+    if not (0 <= frame.frame_number <= _U64_MAX):
+        raise CodecError(f"frame_number out of uint64 range: {frame.frame_number}")
+    for name in ("capture_time_us", "bridge_rx_time_ns"):
+        v = getattr(frame, name)
+        if not (_I64_MIN <= v <= _I64_MAX):
+            raise CodecError(f"{name} out of int64 range: {v}")
+    out = bytearray(payload_size(n))
+    _HEADER.pack_into(out, 0, MAGIC, SCHEMA_VERSION, n, frame.frame_number, frame.capture_time_us, frame.bridge_rx_time_ns)
+    seen = set()
+    for i, b in enumerate(bodies):
+        role = b.role
+        try:
+            role_b = role.encode("ascii")
+        except (UnicodeEncodeError, AttributeError):
+            raise CodecError(f"body {i}: role must be an ASCII string, got {role!r}") from None
+        if not (1 <= len(role_b) <= MAX_ROLE_LEN) or b"\0" in role_b:
+            raise CodecError(f"body {i}: role must be 1..{MAX_ROLE_LEN} ASCII characters without NUL, got {role!r}")
+        if role in seen:
+            raise CodecError(f"body {i}: role {role!r} appears twice in one frame")
+        seen.add(role)
+        if len(b.pos_world_m) != 3 or len(b.quat_wxyz) != 4:
+            raise CodecError(f"body {i} ({role!r}): pos_world_m needs 3 and quat_wxyz 4 elements")
+        pos = tuple(float(v) for v in b.pos_world_m)
+        quat = tuple(float(v) for v in b.quat_wxyz)
+        residual = float(b.residual_mm)
+        _check_body(i, role, pos, quat, residual, bool(b.tracked))
+        _BODY.pack_into(out, HEADER_SIZE + i * BODY_SIZE, role_b, *pos, *quat, residual,
+                        _FLAG_TRACKED if b.tracked else 0)
+    return bytes(out)
+
+
+def decode_frame(payload: bytes | bytearray | memoryview) -> MocapFrame:
+    """Unpack schema-v1 bytes into a :class:`MocapFrame`; raises :class:`CodecError` naming the defect."""
+    data = bytes(payload)
+    if len(data) < HEADER_SIZE:
+        raise CodecError(f"payload too short: {len(data)} bytes < header {HEADER_SIZE}")
+    magic, version, n, frame_number, capture_us, rx_ns = _HEADER.unpack_from(data, 0)
+    if magic != MAGIC:
+        raise CodecError(f"bad magic {magic!r}, expected {MAGIC!r}")
+    if version != SCHEMA_VERSION:
+        raise CodecError(f"unsupported schema version {version}, this codec reads {SCHEMA_VERSION}")
+    if n > MAX_BODIES:
+        raise CodecError(f"body count {n} exceeds MAX_BODIES = {MAX_BODIES}")
+    if len(data) != payload_size(n):
+        raise CodecError(f"payload size {len(data)} bytes does not match {n} bodies ({payload_size(n)} bytes)")
+    bodies = []
+    seen = set()
+    for i in range(n):
+        off = HEADER_SIZE + i * BODY_SIZE
+        role_b, px, py, pz, qw, qx, qy, qz, residual, flags = _BODY.unpack_from(data, off)
+        if data[off + BODY_SIZE - 7 : off + BODY_SIZE] != b"\0" * 7:
+            raise CodecError(f"body {i}: padding bytes are not zero")
+        name, nul, rest = role_b.partition(b"\0")
+        if not nul or rest.strip(b"\0") or not name:
+            raise CodecError(f"body {i}: role field is not a NUL-padded non-empty string: {role_b!r}")
+        try:
+            role = name.decode("ascii")
+        except UnicodeDecodeError:
+            raise CodecError(f"body {i}: role is not ASCII: {name!r}") from None
+        if role in seen:
+            raise CodecError(f"body {i}: role {role!r} appears twice in one frame")
+        seen.add(role)
+        if flags & ~_FLAG_TRACKED:
+            raise CodecError(f"body {i} ({role!r}): unknown flag bits 0x{flags:02x}")
+        tracked = bool(flags & _FLAG_TRACKED)
+        pos, quat = (px, py, pz), (qw, qx, qy, qz)
+        _check_body(i, role, pos, quat, residual, tracked)
+        bodies.append(BodySample(role=role, pos_world_m=pos, quat_wxyz=quat, residual_mm=residual, tracked=tracked))
+    return MocapFrame(frame_number=frame_number, capture_time_us=capture_us, bridge_rx_time_ns=rx_ns, bodies=tuple(bodies))

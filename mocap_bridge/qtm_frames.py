@@ -1,0 +1,130 @@
+"""QTM world <-> project world: the ONE place where Qualisys coordinates are converted.
+
+Conventions
+-----------
+* **QTM world**: the lab's calibrated frame, z up (``AxisUpwards = +Z`` in QTM's 3D
+  parameters), positions in **millimetres**, rigid-body rotation as a 3x3 matrix
+  ``R_qtm`` with ``p_world = R_qtm p_body + t``, sent on the wire **column-major**:
+  the 9 floats are ``R11, R21, R31, R12, R22, R32, R13, R23, R33``.
+* **Project world** (:mod:`app.core.frames`): z up, metres, same axes as QTM's world (the
+  lab's QTM calibration defines x/y; this module only rescales mm -> m and changes the
+  rotation representation). Orientation is a unit quaternion ``(w, x, y, z)`` rotating the
+  body frame into the world.
+* **Body frame**: QTM's rigid-body local frame, which the operator must define in QTM as FLU
+  (x forward, y left, z up) so that it equals the project's body frame.
+
+Lost bodies: QTM sends NaN for every float of an untracked body; any non-finite value in a
+position or rotation makes the whole pose "not tracked" here (NaN position and quaternion),
+so a half-valid pose never reaches the estimator.
+
+Both directions live here: QTM -> project (bridge) and project -> QTM (the simulator's
+QTM-protocol server in :mod:`sim.qtm_server`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.core.frames import quat_to_rotmat, rotmat_to_quat
+
+#: Millimetres per metre (QTM's length unit).
+MM_PER_M = 1000.0
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_NAN4 = (math.nan, math.nan, math.nan, math.nan)
+_NAN9 = (math.nan,) * 9
+
+#: Largest deviation from orthonormality accepted for a QTM rotation matrix (float32 data
+#: gives ~1e-7; a larger error means a corrupt packet, not a rounding artefact).
+ROTATION_ORTHONORMAL_TOL = 1e-3
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
+
+
+def qtm_position_mm_to_world_m(xyz_mm) -> tuple[float, float, float]:
+    """QTM world position [mm] -> project world position [m] (NaN triple when not finite)."""
+    x, y, z = (float(v) for v in xyz_mm)
+    if not _finite((x, y, z)):
+        return _NAN3
+    return (x / MM_PER_M, y / MM_PER_M, z / MM_PER_M)
+
+
+def world_m_to_qtm_position_mm(pos_world_m) -> tuple[float, float, float]:
+    """Project world position [m] -> QTM world position [mm] (NaN triple when not finite)."""
+    x, y, z = (float(v) for v in pos_world_m)
+    if not _finite((x, y, z)):
+        return _NAN3
+    return (x * MM_PER_M, y * MM_PER_M, z * MM_PER_M)
+
+
+def qtm_rotation_colmajor_to_rotmat(rot9) -> np.ndarray:
+    """The 9 column-major floats of a QTM 6D body -> 3x3 matrix ``R`` (body -> world)."""
+    r = np.asarray(rot9, dtype=float)
+    if r.shape != (9,):
+        raise ValueError(f"QTM rotation must have 9 elements, got shape {r.shape}")
+    # Column-major: element k is R[k % 3, k // 3]; numpy's Fortran order is exactly that.
+    return r.reshape((3, 3), order="F")
+
+
+def rotmat_to_qtm_rotation_colmajor(R) -> tuple[float, ...]:
+    """3x3 matrix ``R`` (body -> world) -> the 9 column-major floats QTM sends."""
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3):
+        raise ValueError(f"rotation matrix must be 3x3, got shape {R.shape}")
+    return tuple(float(v) for v in R.reshape(9, order="F"))
+
+
+def qtm_rotation_to_quat_wxyz(rot9) -> tuple[float, float, float, float]:
+    """QTM column-major rotation -> quaternion ``(w, x, y, z)``, ``w >= 0``, body -> world.
+
+    Returns NaN when any element is not finite. Raises ValueError when the matrix is not a
+    rotation (orthonormality error above :data:`ROTATION_ORTHONORMAL_TOL` or det < 0).
+    """
+    r = tuple(float(v) for v in rot9)
+    if len(r) != 9:
+        raise ValueError(f"QTM rotation must have 9 elements, got {len(r)}")
+    if not _finite(r):
+        return _NAN4
+    R = qtm_rotation_colmajor_to_rotmat(r)
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if err > ROTATION_ORTHONORMAL_TOL or np.linalg.det(R) < 0.0:
+        raise ValueError(f"QTM rotation matrix is not a proper rotation (|R^T R - I| = {err:.3g})")
+    q = rotmat_to_quat(R)
+    return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
+
+
+def quat_wxyz_to_qtm_rotation(quat_wxyz) -> tuple[float, ...]:
+    """Quaternion ``(w, x, y, z)`` body -> world -> QTM's 9 column-major floats.
+
+    The quaternion is normalised first; NaN (or a zero quaternion) gives nine NaN, which is
+    how QTM marks a lost body.
+    """
+    q = tuple(float(v) for v in quat_wxyz)
+    if len(q) != 4:
+        raise ValueError(f"quaternion must have 4 elements (w, x, y, z), got {len(q)}")
+    n = math.sqrt(sum(c * c for c in q))
+    if not (math.isfinite(n) and n > 0.0):
+        return _NAN9
+    return rotmat_to_qtm_rotation_colmajor(quat_to_rotmat(tuple(c / n for c in q)))
+
+
+def qtm_pose_to_world(xyz_mm, rot9) -> tuple[tuple[float, float, float], tuple[float, float, float, float], bool]:
+    """QTM 6D pose -> ``(pos_world_m, quat_wxyz, tracked)``; NaN pose and False when lost."""
+    pos = qtm_position_mm_to_world_m(xyz_mm)
+    quat = qtm_rotation_to_quat_wxyz(rot9)
+    if not (_finite(pos) and _finite(quat)):
+        return _NAN3, _NAN4, False
+    return pos, quat, True
+
+
+def world_pose_to_qtm(pos_world_m, quat_wxyz) -> tuple[tuple[float, float, float], tuple[float, ...]]:
+    """Project pose -> QTM ``(xyz_mm, rot9_colmajor)``; all NaN when either part is lost."""
+    pos = world_m_to_qtm_position_mm(pos_world_m)
+    rot = quat_wxyz_to_qtm_rotation(quat_wxyz)
+    if not (_finite(pos) and _finite(rot)):
+        return _NAN3, _NAN9
+    return pos, rot

@@ -1,0 +1,125 @@
+"""Zenoh session configuration from a file and/or command-line flags.
+
+Safe defaults for a flight lab: **no multicast scouting** (nothing is discovered by
+accident on the lab network) and explicit endpoints only. Without any endpoint flag or file,
+the bridge *listens* on :data:`DEFAULT_ENDPOINT` and subscribers (the app, ``slung sim``)
+*connect* to it, so both ends meet on the loopback interface of the flight computer.
+
+Precedence: the JSON5 file given by ``--zenoh-config`` is loaded first, then the flags
+override it. ``scouting/multicast/enabled`` is always written from the settings (False
+unless ``--multicast-scouting``), so a file copied from the zenoh examples cannot silently
+turn multicast discovery back on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+#: Where the bridge listens and subscribers connect when nothing else is configured.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+_MODES = ("peer", "client")
+_ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9]*/\S+$")
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """Validated zenoh session settings.
+
+    Attributes
+    ----------
+    mode : str
+        ``"peer"`` (default) or ``"client"`` (needs a router to connect to).
+    connect : tuple of str
+        Endpoints to connect to, e.g. ``"tcp/192.168.1.10:7447"``.
+    listen : tuple of str
+        Endpoints to listen on.
+    multicast_scouting : bool
+        Enable zenoh multicast scouting (default False).
+    config_file : str or None
+        JSON5 zenoh configuration file loaded before the other settings apply.
+    """
+
+    mode: str = "peer"
+    connect: tuple[str, ...] = ()
+    listen: tuple[str, ...] = ()
+    multicast_scouting: bool = False
+    config_file: str | None = None
+
+    def __post_init__(self):
+        if self.mode not in _MODES:
+            raise ValueError(f"mode: must be one of {_MODES}, got {self.mode!r}")
+        for name in ("connect", "listen"):
+            eps = getattr(self, name)
+            if isinstance(eps, str) or not isinstance(eps, tuple):
+                raise ValueError(f"{name}: must be a tuple of endpoint strings, got {eps!r}")
+            for ep in eps:
+                if not isinstance(ep, str) or not _ENDPOINT_RE.match(ep):
+                    raise ValueError(f"{name}: endpoint {ep!r} is not of the form PROTO/ADDRESS (e.g. tcp/127.0.0.1:7447)")
+        if self.config_file is not None and not Path(self.config_file).is_file():
+            raise ValueError(f"config_file: {self.config_file!r} is not a readable file")
+        if self.mode == "client" and not self.connect and self.config_file is None:
+            raise ValueError("connect: client mode needs at least one endpoint to connect to")
+
+    def to_config(self):
+        """Build a ``zenoh.Config`` (imports zenoh lazily)."""
+        import zenoh
+
+        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        conf.insert_json5("mode", json.dumps(self.mode))
+        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast_scouting)))
+        if self.connect or self.config_file is None:
+            conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
+        if self.listen or self.config_file is None:
+            conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
+        return conf
+
+    def describe(self) -> str:
+        """One line for logs and status output."""
+        parts = [f"mode={self.mode}"]
+        if self.listen:
+            parts.append("listen=" + ",".join(self.listen))
+        if self.connect:
+            parts.append("connect=" + ",".join(self.connect))
+        if self.config_file:
+            parts.append(f"file={self.config_file}")
+        parts.append(f"multicast={'on' if self.multicast_scouting else 'off'}")
+        return " ".join(parts)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add ``--zenoh-config --connect --listen --zenoh-mode --multicast-scouting``."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--zenoh-config", metavar="FILE", help="zenoh JSON5 configuration file (flags override it)")
+    g.add_argument("--connect", metavar="ENDPOINT", action="append", default=[],
+                   help="zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)")
+    g.add_argument("--listen", metavar="ENDPOINT", action="append", default=[],
+                   help="zenoh endpoint to listen on (repeatable)")
+    g.add_argument("--zenoh-mode", choices=_MODES, default="peer", help="zenoh session mode (default peer)")
+    g.add_argument("--multicast-scouting", action="store_true",
+                   help="enable zenoh multicast scouting (off by default: explicit endpoints only)")
+
+
+def settings_from_args(args: argparse.Namespace, *, default_role: str) -> ZenohSettings:
+    """Settings from parsed flags; without endpoints or file, ``default_role`` decides
+    (``"listen"`` for the bridge, ``"connect"`` for subscribers) on :data:`DEFAULT_ENDPOINT`."""
+    if default_role not in ("listen", "connect"):
+        raise ValueError(f"default_role: must be 'listen' or 'connect', got {default_role!r}")
+    connect, listen = tuple(args.connect), tuple(args.listen)
+    if not connect and not listen and not args.zenoh_config:
+        if default_role == "listen":
+            listen = (DEFAULT_ENDPOINT,)
+        else:
+            connect = (DEFAULT_ENDPOINT,)
+    return ZenohSettings(mode=args.zenoh_mode, connect=connect, listen=listen,
+                         multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config)
+
+
+def open_session(settings: ZenohSettings):
+    """Open a zenoh session (caller closes it: ``session.close()`` in ``finally``)."""
+    import zenoh
+
+    return zenoh.open(settings.to_config())
