@@ -19,16 +19,16 @@ TARGETS: dict[str, tuple[str, str]] = {
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sub = parser.add_subparsers(dest="target", required=True, metavar="TARGET")
-    for name, (module_name, text) in TARGETS.items():
-        p = sub.add_parser(name, help=text, description=text)
-        p.set_defaults(_module=module_name)
-        # Options are added lazily below; unknown ones are parsed by the target itself.
-        p.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
+    # A positional + REMAINDER (not subparsers): a subparser's REMAINDER refuses a first
+    # argument that looks like an option, so `slung benchmark mocap --json F` failed.
+    parser.add_argument("target", choices=list(TARGETS), metavar="TARGET",
+                        help="; ".join(f"{name}: {text}" for name, (_, text) in TARGETS.items()))
+    # Options are parsed by the target itself (`slung benchmark TARGET --help`).
+    parser.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
 
 
 def run(args: argparse.Namespace) -> int:
-    module = importlib.import_module(args._module)
+    module = importlib.import_module(TARGETS[args.target][0])
     parser = argparse.ArgumentParser(prog=f"slung benchmark {args.target}", description=TARGETS[args.target][1])
     module.add_arguments(parser)
     return int(module.run(parser.parse_args(args.rest)) or 0)
