@@ -1,0 +1,138 @@
+"""The bench vehicle: the simulator, the PX4-like commander and its parameters behind one lock.
+
+The physics thread calls :meth:`BenchVehicle.tick`; the MAVLink thread calls the ``on_*`` /
+``command`` methods and reads :attr:`BenchVehicle.snapshot` (an immutable value swapped in
+one assignment, so readers never see a half-written state and never block the physics).
+
+Frames: the simulator works in the project frames (world z-up ENU, body FLU, quaternion
+``(w, x, y, z)`` FLU -> world); PX4 and MAVLink in NED / FRD. The conversion happens here,
+once, with :mod:`app.core.frames`.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_rotmat, euler_zyx_from_rotmat
+from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
+from sim.px4.params import ParamStore
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSnapshot:
+    """Everything telemetry needs, at one simulated instant (NED / FRD unless named)."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    quat_ned_frd_wxyz: np.ndarray
+    rate_frd_rad_s: np.ndarray
+    euler_rad: tuple[float, float, float]  # roll, pitch, yaw (NED / FRD, z-y-x)
+    on_ground: bool
+    battery_v: float
+    armed: bool
+    base_mode: int
+    custom_mode: int
+    landed_state: int
+    prearm_ok: bool
+    vision_ok: bool
+    command: ActuatorCommand
+    applied_target: AttitudeTarget | None
+    sim_state: object  # the simulator's own SimState (world z-up), for the mocap side
+
+
+def view_from_sim_state(t_s: float, s) -> VehicleView:
+    """Simulator state (z-up world, FLU) -> the commander's NED / FRD view."""
+    q = quat_enu_flu_to_ned_frd(np.asarray(s.vehicle_quat_wxyz, dtype=float))
+    return VehicleView(
+        t_s=float(t_s),
+        pos_ned_m=enu_to_ned(s.vehicle_pos_m),
+        vel_ned_m_s=enu_to_ned(s.vehicle_vel_m_s),
+        quat_ned_frd_wxyz=q,
+        rate_frd_rad_s=flu_to_frd(s.vehicle_rate_flu_rad_s),
+        on_ground=bool(s.vehicle_on_ground),
+        battery_v=float(getattr(s, "battery_voltage_v", math.nan)),
+    )
+
+
+class BenchVehicle:
+    """Simulator + commander. ``sim`` must offer ``t_s``, ``state``, ``set_armed(bool)``,
+    ``set_rate_setpoint(rate_sp_frd_rad_s, thrust_norm)`` and ``step(n)``."""
+
+    def __init__(self, sim, params: ParamStore | None = None, steps_per_tick: int = 1):
+        if steps_per_tick < 1:
+            raise ValueError(f"steps_per_tick must be >= 1, got {steps_per_tick}")
+        self.sim = sim
+        self.params = params if params is not None else ParamStore()
+        self.commander = Commander(self.params)
+        self.steps_per_tick = int(steps_per_tick)
+        self.lock = threading.Lock()
+        self.snapshot: VehicleSnapshot = self._make_snapshot(view_from_sim_state(sim.t_s, sim.state), sim.state)
+
+    # ---------------------------------------------------------------- physics thread
+    def tick(self, dt_s: float) -> VehicleSnapshot:
+        """One control + physics tick of ``dt_s`` simulated seconds (``steps_per_tick`` steps)."""
+        state = self.sim.state
+        view = view_from_sim_state(self.sim.t_s, state)
+        with self.lock:
+            cmd = self.commander.step(dt_s, view)
+        self.sim.set_armed(cmd.armed)
+        self.sim.set_rate_setpoint(np.asarray(cmd.rate_frd_rad_s, dtype=float), float(cmd.thrust_norm))
+        self.sim.step(self.steps_per_tick)
+        state = self.sim.state
+        snap = self._make_snapshot(view_from_sim_state(self.sim.t_s, state), state)
+        self.snapshot = snap
+        return snap
+
+    def _make_snapshot(self, v: VehicleView, state) -> VehicleSnapshot:
+        c = self.commander
+        with self.lock:
+            prearm_ok = not c.prearm_failures()
+            args = dict(
+                armed=c.armed,
+                base_mode=c.base_mode,
+                custom_mode=c.custom_mode,
+                landed_state=c.landed_state,
+                prearm_ok=prearm_ok,
+                vision_ok=c.vision_ok(),
+                command=c.last_command,
+                applied_target=c.applied_target,
+            )
+        return VehicleSnapshot(
+            t_s=v.t_s,
+            pos_ned_m=v.pos_ned_m,
+            vel_ned_m_s=v.vel_ned_m_s,
+            quat_ned_frd_wxyz=v.quat_ned_frd_wxyz,
+            rate_frd_rad_s=v.rate_frd_rad_s,
+            euler_rad=euler_zyx_from_rotmat(quat_to_rotmat(v.quat_ned_frd_wxyz)),
+            on_ground=v.on_ground,
+            battery_v=v.battery_v,
+            sim_state=state,
+            **args,
+        )
+
+    # ---------------------------------------------------------------- MAVLink thread
+    def command(self, command_id: int, p: tuple[float, ...]) -> CommandResult:
+        with self.lock:
+            return self.commander.handle_command(self.snapshot.t_s, command_id, p)
+
+    def on_attitude_target(self, type_mask: int, q, rates_frd, thrust: float) -> None:
+        sp = AttitudeTarget(self.snapshot.t_s, int(type_mask), tuple(float(x) for x in q), tuple(float(x) for x in rates_frd), float(thrust))
+        with self.lock:
+            self.commander.on_attitude_target(sp)
+
+    def on_vision(self) -> None:
+        with self.lock:
+            self.commander.on_vision(self.snapshot.t_s)
+
+    def pop_status_texts(self) -> list[tuple[int, str]]:
+        with self.lock:
+            return self.commander.pop_status_texts()
+
+    def say(self, severity: int, text: str) -> None:
+        with self.lock:
+            self.commander.say(severity, text)

@@ -1,0 +1,554 @@
+"""PX4-like commander of the bench vehicle: arming, pre-arm checks, modes, failsafes, land
+detector. Pure logic on simulated time: no I/O, no clock, no threads (the endpoint serializes
+access with a lock).
+
+What it reproduces (PX4 v1.14-1.17, see ``/work/shared/design/interfaces.md``):
+
+* modes OFFBOARD, Hold (AUTO.LOITER), Takeoff (AUTO.TAKEOFF), Land (AUTO.LAND); other main
+  modes are refused with a reason (the bench vehicle has no RC and no mission);
+* arming refused with a STATUSTEXT reason when pre-arm checks fail (no fused vision
+  estimate, low battery, vehicle tilted, OFFBOARD without setpoints), forced arming
+  (param2 = 21196) skips them; disarm refused in the air unless forced (kill);
+* OFFBOARD refused unless setpoints have been arriving (gaps < 0.5 s, i.e. > 2 Hz, for at
+  least 1 s); SET_ATTITUDE_TARGET applied only in OFFBOARD, with PX4's type_mask rules;
+* offboard loss: no setpoint for COM_OF_LOSS_T -> the COM_OBL_RC_ACT action, announced; the
+  failsafe clears (back to OFFBOARD) when the setpoint stream returns, as PX4 does;
+* land detector (ground contact + low thrust + low speed for 0.5 s), "Landing detected",
+  auto-disarm COM_DISARM_LAND after landing and COM_DISARM_PRFLT after arming without a
+  takeoff.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+from sim.px4 import params as P
+from sim.px4.params import ParamStore
+from sim.px4.position_control import (
+    NedState,
+    PositionController,
+    PosSetpoint,
+    attitude_rates,
+    yaw_of_quat_ned,
+)
+
+# MAVLink constants used by the commander (common.xml).
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+
+MAV_CMD_NAV_LAND = 21
+MAV_CMD_NAV_TAKEOFF = 22
+MAV_CMD_DO_SET_MODE = 176
+MAV_CMD_DO_FLIGHTTERMINATION = 185
+MAV_CMD_COMPONENT_ARM_DISARM = 400
+FORCE_MAGIC = 21196
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+MAV_LANDED_STATE_TAKEOFF = 3
+MAV_LANDED_STATE_LANDING = 4
+
+SEV_CRITICAL = 2
+SEV_WARNING = 4
+SEV_NOTICE = 5
+SEV_INFO = 6
+
+# SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK).
+TM_ROLL_RATE_IGNORE = 1
+TM_PITCH_RATE_IGNORE = 2
+TM_YAW_RATE_IGNORE = 4
+TM_THRUST_IGNORE = 64
+TM_ATTITUDE_IGNORE = 128
+
+#: A setpoint stream counts as "arriving" when no gap exceeds this [s] (PX4: > 2 Hz) ...
+OFFBOARD_STREAM_MAX_GAP_S = 0.5
+#: ... and it has lasted at least this long [s] before OFFBOARD may be entered.
+OFFBOARD_STREAM_MIN_AGE_S = 1.0
+#: A fused vision estimate older than this [s] fails the pre-arm position check
+#: (EKF2 drops external vision after about 0.3-0.5 s).
+VISION_TIMEOUT_S = 0.5
+#: Land detector: ground contact, thrust low and speed low for this long [s].
+LAND_DETECT_S = 0.5
+LAND_DETECT_MAX_SPEED_M_S = 0.5
+#: Pre-arm: maximum tilt [deg] for arming.
+ARM_MAX_TILT_DEG = 30.0
+#: Land mode after ground contact ramps the thrust from its value to MPC_THR_MIN in [s].
+LAND_THRUST_RAMP_S = 1.0
+#: Takeoff ends (-> Hold) within this vertical distance of the target [m].
+TAKEOFF_DONE_TOL_M = 0.1
+
+
+class MainMode(IntEnum):
+    MANUAL = 1
+    ALTCTL = 2
+    POSCTL = 3
+    AUTO = 4
+    ACRO = 5
+    OFFBOARD = 6
+    STABILIZED = 7
+
+
+class AutoSubMode(IntEnum):
+    TAKEOFF = 2
+    LOITER = 3
+    MISSION = 4
+    RTL = 5
+    LAND = 6
+
+
+class NavState(IntEnum):
+    """The navigation states the emulator flies."""
+
+    HOLD = 1
+    TAKEOFF = 2
+    LAND = 3
+    OFFBOARD = 4
+
+
+NAV_NAMES = {NavState.HOLD: "Hold", NavState.TAKEOFF: "Takeoff", NavState.LAND: "Land", NavState.OFFBOARD: "Offboard"}
+_NAV_CUSTOM = {
+    NavState.HOLD: (MainMode.AUTO, AutoSubMode.LOITER),
+    NavState.TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF),
+    NavState.LAND: (MainMode.AUTO, AutoSubMode.LAND),
+    NavState.OFFBOARD: (MainMode.OFFBOARD, 0),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleView:
+    """What the commander needs of the vehicle each physics tick (PX4 frames: NED / FRD).
+
+    ``t_s`` is simulated time [s]; ``on_ground`` the simulator's ground-contact flag;
+    ``battery_v`` the battery terminal voltage [V]."""
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    vel_ned_m_s: np.ndarray
+    quat_ned_frd_wxyz: np.ndarray
+    rate_frd_rad_s: np.ndarray
+    on_ground: bool
+    battery_v: float
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorCommand:
+    """What goes to the simulator: armed flag, body rates FRD [rad/s], thrust 0..1."""
+
+    armed: bool
+    rate_frd_rad_s: np.ndarray
+    thrust_norm: float
+
+
+@dataclass(frozen=True, slots=True)
+class CommandResult:
+    result: int
+    text: str | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class AttitudeTarget:
+    """One SET_ATTITUDE_TARGET as received (body rates FRD [rad/s], q FRD->NED, thrust 0..1)."""
+
+    t_s: float
+    type_mask: int
+    q_ned_frd_wxyz: tuple[float, float, float, float]
+    rate_frd_rad_s: tuple[float, float, float]
+    thrust_norm: float
+
+
+@dataclass
+class _Stats:
+    setpoints_received: int = 0
+    setpoints_applied: int = 0
+    setpoints_rejected: int = 0
+    offboard_losses: int = 0
+
+
+class Commander:
+    """The state machine. Call :meth:`step` every physics tick; the ``handle_*`` / ``on_*``
+    methods from the MAVLink side (under the same lock)."""
+
+    def __init__(self, params: ParamStore):
+        self.params = params
+        self.pos_ctl = PositionController(params)
+        self.nav = NavState.HOLD
+        self.armed = False
+        self.failsafe_active = False
+        self._intent = NavState.HOLD  # the mode the user asked for (failsafe returns to it)
+        self.t_s = 0.0
+        self._view: VehicleView | None = None
+        self._texts: list[tuple[int, str]] = []
+        self.stats = _Stats()
+        # setpoint stream
+        self._sp: AttitudeTarget | None = None
+        self._sp_stream_start_s = -math.inf
+        self._sp_last_s = -math.inf
+        # vision
+        self._vision_last_s = -math.inf
+        # arming / land detector
+        self._armed_at_s = -math.inf
+        self._took_off = False
+        self.landed = True
+        self._landed_candidate_since = math.inf
+        self._landed_at_s = -math.inf
+        self._ground_contact_since = math.inf
+        self._last_thrust = 0.0
+        self._land_ramp_from = 0.0
+        # position-mode setpoint (NED) and targets
+        self._hold_pos = np.full(3, math.nan)
+        self._hold_yaw = 0.0
+        self._takeoff_z_ned = math.nan
+        self.applied_target: AttitudeTarget | None = None
+        self.last_command = ActuatorCommand(False, np.zeros(3), 0.0)
+
+    # ------------------------------------------------------------------ outputs
+    def pop_status_texts(self) -> list[tuple[int, str]]:
+        out, self._texts = self._texts, []
+        return out
+
+    def say(self, severity: int, text: str) -> None:
+        self._texts.append((severity, text[:50]))
+
+    @property
+    def base_mode(self) -> int:
+        b = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            b |= MAV_MODE_FLAG_SAFETY_ARMED
+        if self.nav == NavState.OFFBOARD:
+            b |= MAV_MODE_FLAG_GUIDED_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+        else:
+            b |= MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+        return b
+
+    @property
+    def custom_mode(self) -> int:
+        main, sub = _NAV_CUSTOM[self.nav]
+        return (int(sub) << 24) | (int(main) << 16)
+
+    @property
+    def landed_state(self) -> int:
+        if self.landed:
+            return MAV_LANDED_STATE_ON_GROUND
+        if self.nav == NavState.TAKEOFF:
+            return MAV_LANDED_STATE_TAKEOFF
+        if self.nav == NavState.LAND:
+            return MAV_LANDED_STATE_LANDING
+        return MAV_LANDED_STATE_IN_AIR
+
+    def vision_ok(self) -> bool:
+        return self.t_s - self._vision_last_s <= VISION_TIMEOUT_S
+
+    def offboard_available(self) -> bool:
+        return (
+            self.t_s - self._sp_last_s <= OFFBOARD_STREAM_MAX_GAP_S
+            and self._sp_last_s - self._sp_stream_start_s >= OFFBOARD_STREAM_MIN_AGE_S
+        )
+
+    def prearm_failures(self) -> list[str]:
+        """Reasons arming would be refused now (empty when the checks pass)."""
+        reasons = []
+        if not self.vision_ok():
+            reasons.append("Preflight Fail: no position estimate (no vision)")
+        v = self._view
+        if v is not None:
+            rem = self.params.battery_remaining(v.battery_v)
+            if not rem >= self.params.get("BAT_LOW_THR"):
+                reasons.append(f"Preflight Fail: low battery {v.battery_v:.2f} V")
+            z_body_down = _rot_z_axis(v.quat_ned_frd_wxyz)
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, z_body_down[2]))))
+            if tilt > ARM_MAX_TILT_DEG:
+                reasons.append(f"Preflight Fail: vehicle tilted {tilt:.0f} deg")
+        if self.nav == NavState.OFFBOARD and not self.offboard_available():
+            reasons.append("Arming denied: no offboard setpoints")
+        return reasons
+
+    # ------------------------------------------------------------------ inputs
+    def on_vision(self, t_s: float) -> None:
+        """A vision estimate PX4 would fuse arrived at simulated time ``t_s``."""
+        self._vision_last_s = t_s
+
+    def on_attitude_target(self, sp: AttitudeTarget) -> None:
+        """A SET_ATTITUDE_TARGET arrived (always recorded; applied only in OFFBOARD)."""
+        self.stats.setpoints_received += 1
+        if sp.t_s - self._sp_last_s > OFFBOARD_STREAM_MAX_GAP_S:
+            self._sp_stream_start_s = sp.t_s
+        self._sp_last_s = sp.t_s
+        use_rates = not (sp.type_mask & TM_ROLL_RATE_IGNORE) and not (sp.type_mask & TM_PITCH_RATE_IGNORE)
+        use_att = not (sp.type_mask & TM_ATTITUDE_IGNORE)
+        if not (use_rates or use_att):
+            self.stats.setpoints_rejected += 1
+            return
+        self._sp = sp
+        if self.failsafe_active and self._intent == NavState.OFFBOARD and self.offboard_available():
+            self.failsafe_active = False
+            self._set_nav(NavState.OFFBOARD)
+            self.say(SEV_INFO, "Offboard setpoints regained: Offboard")
+
+    def handle_command(self, t_s: float, command: int, p: tuple[float, ...]) -> CommandResult:
+        """Answer one COMMAND_LONG of the commander's set (ids above); others UNSUPPORTED."""
+        self.t_s = max(self.t_s, t_s)
+        p = tuple(p) + (math.nan,) * (7 - len(p))
+        if command == MAV_CMD_COMPONENT_ARM_DISARM:
+            force = int(round(p[1])) == FORCE_MAGIC if math.isfinite(p[1]) else False
+            return self.arm(force) if p[0] >= 0.5 else self.disarm(force, "Disarmed by external command")
+        if command == MAV_CMD_DO_SET_MODE:
+            return self._set_mode_cmd(p)
+        if command == MAV_CMD_NAV_LAND:
+            return self._request_nav(NavState.LAND)
+        if command == MAV_CMD_NAV_TAKEOFF:
+            return self._takeoff_cmd(p[6])
+        if command == MAV_CMD_DO_FLIGHTTERMINATION:
+            if p[0] >= 0.5:
+                self.say(SEV_CRITICAL, "Flight termination active")
+                self._do_disarm("Disarmed by flight termination")
+            return CommandResult(MAV_RESULT_ACCEPTED)
+        return CommandResult(MAV_RESULT_UNSUPPORTED)
+
+    # ------------------------------------------------------------------ actions
+    def arm(self, force: bool = False) -> CommandResult:
+        if self.armed:
+            return CommandResult(MAV_RESULT_ACCEPTED)
+        if not force:
+            reasons = self.prearm_failures()
+            if reasons:
+                for r in reasons:
+                    self.say(SEV_CRITICAL, r)
+                return CommandResult(MAV_RESULT_DENIED, reasons[0])
+        self.armed = True
+        self._armed_at_s = self.t_s
+        self._took_off = False
+        self.pos_ctl.reset()
+        self.say(SEV_INFO, "Armed by external command" + (" (forced)" if force else ""))
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def disarm(self, force: bool, why: str) -> CommandResult:
+        if not self.armed:
+            return CommandResult(MAV_RESULT_ACCEPTED)
+        if not force and not self.landed:
+            self.say(SEV_CRITICAL, "Disarming denied: not landed")
+            return CommandResult(MAV_RESULT_DENIED, "Disarming denied: not landed")
+        self._do_disarm(why + (" (kill)" if force and not self.landed else ""))
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def _do_disarm(self, why: str) -> None:
+        if self.armed:
+            self.armed = False
+            self.say(SEV_INFO, why)
+        if self.failsafe_active:
+            self.failsafe_active = False
+            self._set_nav(NavState.OFFBOARD if self._intent == NavState.OFFBOARD and self.offboard_available() else NavState.HOLD)
+        if self.nav == NavState.TAKEOFF:
+            self._set_nav(NavState.HOLD)
+
+    def _set_mode_cmd(self, p) -> CommandResult:
+        base = int(p[0]) if math.isfinite(p[0]) else 0
+        if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.say(SEV_WARNING, "Set mode denied: custom mode flag not set")
+            return CommandResult(MAV_RESULT_UNSUPPORTED, "custom mode flag not set")
+        main = int(p[1]) if math.isfinite(p[1]) else 0
+        sub = int(p[2]) if math.isfinite(p[2]) else 0
+        if main == MainMode.OFFBOARD:
+            return self._request_nav(NavState.OFFBOARD)
+        if main == MainMode.AUTO and sub == AutoSubMode.LOITER:
+            return self._request_nav(NavState.HOLD)
+        if main == MainMode.AUTO and sub == AutoSubMode.LAND:
+            return self._request_nav(NavState.LAND)
+        if main == MainMode.AUTO and sub == AutoSubMode.TAKEOFF:
+            return self._takeoff_cmd(math.nan)
+        name = MainMode(main).name if main in MainMode._value2member_map_ else str(main)
+        text = f"Mode {name}/{sub} not available on the bench vehicle"
+        self.say(SEV_CRITICAL, text)
+        return CommandResult(MAV_RESULT_DENIED, text)
+
+    def _request_nav(self, nav: NavState) -> CommandResult:
+        if nav == NavState.OFFBOARD and not self.offboard_available():
+            text = "Switching to Offboard denied: no setpoint stream"
+            self.say(SEV_CRITICAL, text)
+            return CommandResult(MAV_RESULT_DENIED, text)
+        self._intent = nav
+        self.failsafe_active = False
+        self._set_nav(nav)
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def _takeoff_cmd(self, alt_amsl_m: float) -> CommandResult:
+        if not self.armed:
+            text = "Takeoff denied: disarmed"
+            self.say(SEV_CRITICAL, text)
+            return CommandResult(MAV_RESULT_DENIED, text)
+        v = self._view
+        z0 = float(v.pos_ned_m[2]) if v is not None else 0.0
+        # Home is at 0 m AMSL on the bench: a finite param7 is an altitude above the origin.
+        alt = alt_amsl_m if math.isfinite(alt_amsl_m) else -z0 + self.params.get("MIS_TAKEOFF_ALT")
+        self._takeoff_z_ned = -alt
+        self._intent = NavState.TAKEOFF
+        self.failsafe_active = False
+        self._set_nav(NavState.TAKEOFF)
+        return CommandResult(MAV_RESULT_ACCEPTED)
+
+    def _set_nav(self, nav: NavState) -> None:
+        if nav == self.nav:
+            return
+        old = self.nav
+        self.nav = nav
+        v = self._view
+        if v is not None and nav in (NavState.HOLD, NavState.LAND, NavState.TAKEOFF):
+            self._hold_pos = np.array(v.pos_ned_m, dtype=float)
+            self._hold_yaw = yaw_of_quat_ned(v.quat_ned_frd_wxyz)
+            if old == NavState.OFFBOARD:
+                # Bumpless entry: PX4 seeds the thrust integrator with the current thrust.
+                self.pos_ctl.reset()
+        self._land_ramp_from = self._last_thrust
+        self._ground_contact_since = math.inf
+        self.say(SEV_INFO, f"Mode: {NAV_NAMES[nav]}")
+
+    # ------------------------------------------------------------------ the tick
+    def step(self, dt_s: float, view: VehicleView) -> ActuatorCommand:
+        """Advance to ``view.t_s``: failsafes, land detector, auto-disarm, then the command."""
+        self._view = view
+        self.t_s = view.t_s
+        t = view.t_s
+        # Offboard loss (PX4 checks it only while flying OFFBOARD armed).
+        if self.armed and self.nav == NavState.OFFBOARD and t - self._sp_last_s > self.params.get("COM_OF_LOSS_T"):
+            self._offboard_lost(t - self._sp_last_s)
+
+        # The land detector judges the thrust of the previous tick (PX4 runs it on the last
+        # published actuator setpoint), before this tick's control uses its verdict.
+        self._land_detector(view, self.last_command)
+        cmd = self._control(dt_s, view)
+        self._last_thrust = cmd.thrust_norm
+        if not self.armed:
+            cmd = ActuatorCommand(False, np.zeros(3), 0.0)
+        self.last_command = cmd
+        return cmd
+
+    def _offboard_lost(self, age_s: float) -> None:
+        self.stats.offboard_losses += 1
+        act = int(self.params.get("COM_OBL_RC_ACT"))
+        names = {P.OBL_ACT_LAND: "Land", P.OBL_ACT_HOLD: "Hold", P.OBL_ACT_TERMINATE: "Terminate", P.OBL_ACT_DISARM: "Disarm"}
+        self.say(SEV_CRITICAL, f"Offboard lost ({age_s:.1f}s): failsafe {names.get(act, 'Land' if act in (2, 3) else 'Hold')}")
+        self.failsafe_active = True
+        self._intent = NavState.OFFBOARD
+        if act in (P.OBL_ACT_TERMINATE, P.OBL_ACT_DISARM):
+            self._do_disarm("Disarmed by offboard-loss failsafe")
+        elif act in (P.OBL_ACT_LAND, P.OBL_ACT_MANUAL, P.OBL_ACT_RTL):
+            # Manual needs RC and RTL a home return the bench does not fly: both land here.
+            self._set_nav(NavState.LAND)
+        else:  # Position, Altitude, Hold
+            self._set_nav(NavState.HOLD)
+
+    def _ned_state(self, v: VehicleView) -> NedState:
+        return NedState(v.pos_ned_m, v.vel_ned_m_s, v.quat_ned_frd_wxyz, v.rate_frd_rad_s)
+
+    def _control(self, dt_s: float, v: VehicleView) -> ActuatorCommand:
+        if not self.armed:
+            return ActuatorCommand(False, np.zeros(3), 0.0)
+        thr_min = self.params.get("MPC_THR_MIN")
+        if self.nav == NavState.OFFBOARD:
+            sp = self._sp
+            if sp is None:
+                return ActuatorCommand(True, np.zeros(3), thr_min)
+            use_rates = not (sp.type_mask & TM_ROLL_RATE_IGNORE) and not (sp.type_mask & TM_PITCH_RATE_IGNORE)
+            if use_rates:
+                rate = np.array(sp.rate_frd_rad_s, dtype=float)
+                if sp.type_mask & TM_YAW_RATE_IGNORE:
+                    rate[2] = 0.0
+            else:
+                rate = attitude_rates(v.quat_ned_frd_wxyz, np.array(sp.q_ned_frd_wxyz), self.params)
+            thrust = self._last_thrust if sp.type_mask & TM_THRUST_IGNORE else sp.thrust_norm
+            self.stats.setpoints_applied += 1 if self.applied_target is not sp else 0
+            self.applied_target = sp
+            return ActuatorCommand(True, rate, float(min(max(thrust, 0.0), 1.0)))
+
+        if self.landed and self.nav != NavState.TAKEOFF:
+            # Hold or Land on the ground: idle, as PX4 does until auto-disarm.
+            return ActuatorCommand(True, np.zeros(3), thr_min)
+
+        ned = self._ned_state(v)
+        if self.nav == NavState.TAKEOFF:
+            sp = PosSetpoint(
+                np.array([self._hold_pos[0], self._hold_pos[1], self._takeoff_z_ned]),
+                np.zeros(3),
+                self._hold_yaw,
+                vel_limit_up_m_s=self.params.get("MPC_TKO_SPEED"),
+            )
+            out = self.pos_ctl.update(dt_s, ned, sp)
+            if abs(v.pos_ned_m[2] - self._takeoff_z_ned) < TAKEOFF_DONE_TOL_M:
+                self.say(SEV_INFO, "Takeoff complete")
+                self._intent = NavState.HOLD
+                self._set_nav(NavState.HOLD)
+                self._hold_pos = np.array([self._hold_pos[0], self._hold_pos[1], self._takeoff_z_ned])
+            return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
+        if self.nav == NavState.LAND:
+            if v.on_ground:
+                if self._ground_contact_since == math.inf:
+                    self._ground_contact_since = v.t_s
+                    self._land_ramp_from = self._last_thrust
+                frac = min(1.0, (v.t_s - self._ground_contact_since) / LAND_THRUST_RAMP_S)
+                thrust = self._land_ramp_from + (thr_min - self._land_ramp_from) * frac
+                return ActuatorCommand(True, np.zeros(3), float(thrust))
+            sp = PosSetpoint(
+                np.array([self._hold_pos[0], self._hold_pos[1], math.nan]),
+                np.array([0.0, 0.0, self.params.get("MPC_LAND_SPEED")]),
+                self._hold_yaw,
+            )
+            out = self.pos_ctl.update(dt_s, ned, sp)
+            return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
+        # HOLD in the air
+        if not np.all(np.isfinite(self._hold_pos)):
+            self._hold_pos = np.array(v.pos_ned_m, dtype=float)
+            self._hold_yaw = yaw_of_quat_ned(v.quat_ned_frd_wxyz)
+        sp = PosSetpoint(self._hold_pos, np.zeros(3), self._hold_yaw)
+        out = self.pos_ctl.update(dt_s, ned, sp)
+        return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
+
+    def _land_detector(self, v: VehicleView, cmd: ActuatorCommand) -> None:
+        t = v.t_s
+        if not v.on_ground:
+            self._landed_candidate_since = math.inf
+            if self.landed:
+                self.landed = False
+                if self.armed:
+                    self._took_off = True
+            return
+        if self.landed:
+            if self.armed and self._took_off and self.params.get("COM_DISARM_LAND") > 0.0:
+                if t - self._landed_at_s >= self.params.get("COM_DISARM_LAND"):
+                    self._do_disarm("Disarmed by landing")
+            elif self.armed and not self._took_off:
+                lim = self.params.get("COM_DISARM_PRFLT")
+                if lim > 0.0 and t - self._armed_at_s >= lim:
+                    self._do_disarm("Disarmed by auto preflight disarming")
+            return
+        hover = self.params.get("MPC_THR_HOVER")
+        thr_min = self.params.get("MPC_THR_MIN")
+        low_thrust = (not cmd.armed) or cmd.thrust_norm <= thr_min + 0.3 * (hover - thr_min)
+        slow = float(np.linalg.norm(v.vel_ned_m_s)) < LAND_DETECT_MAX_SPEED_M_S
+        if low_thrust and slow:
+            if self._landed_candidate_since == math.inf:
+                self._landed_candidate_since = t
+            if t - self._landed_candidate_since >= LAND_DETECT_S:
+                self.landed = True
+                self._landed_at_s = t
+                self._landed_candidate_since = math.inf
+                self.say(SEV_INFO, "Landing detected")
+        else:
+            self._landed_candidate_since = math.inf
+
+
+def _rot_z_axis(q_wxyz) -> np.ndarray:
+    """Body z axis (third column of R(q)) in world coordinates."""
+    w, x, y, z = (float(c) for c in q_wxyz)
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])

@@ -1,0 +1,466 @@
+"""PX4-like MAVLink endpoint of the bench vehicle (pymavlink over UDP, one I/O thread).
+
+Like PX4 SITL it binds a local UDP port and *sends* to the offboard computer's port
+(default 127.0.0.1:14540, where MAVSDK listens with ``udpin://``); replies go wherever
+packets come from. Sysid 1 / compid 1, MAVLink 2.
+
+What it speaks (PX4 v1.14-1.17 behaviour, ``/work/shared/design/interfaces.md``):
+
+* HEARTBEAT 1 Hz (type quadrotor, autopilot PX4, base_mode / custom_mode of the commander,
+  system_status standby / active), AUTOPILOT_VERSION on request;
+* COMMAND_LONG / COMMAND_INT answered with COMMAND_ACK of the same id: the commander's
+  commands (arm/disarm/kill 400, set mode 176, land 21, takeoff 22, terminate 185), plus
+  511 SET_MESSAGE_INTERVAL, 512 REQUEST_MESSAGE, 520 REQUEST_AUTOPILOT_CAPABILITIES; others
+  UNSUPPORTED. A refusal comes with a STATUSTEXT giving the reason;
+* SET_ATTITUDE_TARGET -> the commander (applied in OFFBOARD only);
+* ODOMETRY / VISION_POSITION_ESTIMATE -> the pre-arm position check, with EKF2's fusion rules
+  (ODOMETRY only with estimator VISION/VIO and frame LOCAL_NED/LOCAL_FRD; MOCAP estimator or
+  MOCAP_NED frame is announced once as not fused);
+* the parameter protocol (PARAM_REQUEST_LIST / _READ / PARAM_SET -> PARAM_VALUE, INT32
+  bytewise as PX4);
+* telemetry at PX4-like rates: ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, ODOMETRY,
+  EXTENDED_SYS_STATE, SYS_STATUS (pre-arm health bit), BATTERY_STATUS, ATTITUDE_TARGET,
+  STATUSTEXT; TIMESYNC answered.
+
+The telemetry is the simulator's truth (a perfect EKF2): say so when comparing estimators.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: MAVLink 2 extension fields
+
+import math
+import select
+import socket
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from sim.px4 import params as P
+from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
+from sim.px4.commander import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, SEV_WARNING
+
+SYSID = 1
+COMPID = 1
+
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
+MAV_CMD_REQUEST_MESSAGE = 512
+MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+
+#: Default telemetry streams: message id -> rate [Hz] (PX4 "onboard" link, measured rates).
+DEFAULT_STREAM_HZ: dict[int, float] = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 100.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    mavlink.MAVLINK_MSG_ID_ODOMETRY: 30.0,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 50.0,
+}
+
+#: MAV_FRAME_MOCAP_NED (not in pymavlink's common.xml here).
+MAV_FRAME_MOCAP_NED = 14
+_FUSED_ODOM_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
+_FUSED_ESTIMATORS = (mavlink.MAV_ESTIMATOR_TYPE_VISION, mavlink.MAV_ESTIMATOR_TYPE_VIO)
+
+_CAPABILITIES = (
+    mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+    | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+    | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    | mavlink.MAV_PROTOCOL_CAPABILITY_FLIGHT_TERMINATION
+    | mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+)
+#: Reported as PX4 v1.15.0 release (major << 24 | minor << 16 | patch << 8 | type 255).
+_FLIGHT_SW_VERSION = (1 << 24) | (15 << 16) | (0 << 8) | 255
+
+_SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    | mavlink.MAV_SYS_STATUS_SENSOR_BATTERY
+)
+
+
+@dataclass(frozen=True, slots=True)
+class EndpointConfig:
+    """Where the endpoint listens and sends.
+
+    ``bind_host``/``bind_port``: local UDP address (port 0: any free port; PX4 SITL uses
+    14580). ``targets``: (host, port) pairs telemetry is sent to (MAVSDK's udpin port, a GCS).
+    """
+
+    bind_host: str = "127.0.0.1"
+    bind_port: int = 0
+    targets: tuple[tuple[str, int], ...] = (("127.0.0.1", 14540),)
+
+    def __post_init__(self) -> None:
+        if not (0 <= self.bind_port <= 65535):
+            raise ValueError(f"EndpointConfig.bind_port {self.bind_port} outside 0..65535")
+        if not self.targets:
+            raise ValueError("EndpointConfig.targets must name at least one (host, port)")
+        for h, p in self.targets:
+            if not (0 < int(p) <= 65535):
+                raise ValueError(f"EndpointConfig.targets port {p} of {h} outside 1..65535")
+
+
+class SetpointRxLog:
+    """Receive times (CLOCK_MONOTONIC [ns]) of SET_ATTITUDE_TARGET, for rate / jitter figures."""
+
+    def __init__(self, maxlen: int = 400_000):
+        self._t = deque(maxlen=maxlen)
+
+    def add(self, t_ns: int) -> None:
+        self._t.append(t_ns)
+
+    def times_ns(self) -> np.ndarray:
+        return np.array(self._t, dtype=np.int64)
+
+
+def setpoint_stream_figures(times_ns: np.ndarray) -> dict[str, float]:
+    """``setpoint_rate_hz`` (count-1 over the span), ``jitter_p99_ms`` (99th percentile of
+    |period - mean period|), ``period_mean_ms``, ``period_max_ms``, ``count``."""
+    t = np.sort(np.asarray(times_ns, dtype=np.int64))
+    if t.size < 3:
+        return {"count": int(t.size), "setpoint_rate_hz": math.nan, "jitter_p99_ms": math.nan, "period_mean_ms": math.nan, "period_max_ms": math.nan}
+    d = np.diff(t) * 1e-6
+    mean = float(d.mean())
+    return {
+        "count": int(t.size),
+        "setpoint_rate_hz": 1000.0 / mean,
+        "jitter_p99_ms": float(np.percentile(np.abs(d - mean), 99)),
+        "period_mean_ms": mean,
+        "period_max_ms": float(d.max()),
+    }
+
+
+class MavlinkEndpoint:
+    """The UDP endpoint. :meth:`start` spawns the I/O thread, :meth:`stop` joins it and
+    closes the socket (idempotent)."""
+
+    def __init__(self, vehicle: BenchVehicle, config: EndpointConfig = EndpointConfig()):
+        self.vehicle = vehicle
+        self.config = config
+        self.mav = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
+        self.mav.robust_parsing = True
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.sock.bind((config.bind_host, config.bind_port))
+        self.sock.setblocking(False)
+        self.targets = [(h, int(p)) for h, p in config.targets]
+        self._peers: set[tuple[str, int]] = set()
+        self.stream_hz = dict(DEFAULT_STREAM_HZ)
+        self._next_due: dict[int, float] = {}
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.setpoint_log = SetpointRxLog()
+        self.rx_count = 0
+        self.tx_count = 0
+        self.tx_errors = 0
+        self._odom_warned = False
+        self._t0_mono = time.monotonic()
+
+    @property
+    def local_address(self) -> tuple[str, int]:
+        return self.sock.getsockname()
+
+    # ---------------------------------------------------------------- lifecycle
+    def start(self) -> "MavlinkEndpoint":
+        self._thread = threading.Thread(target=self._run, name="mavlink-endpoint", daemon=True)
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+        try:
+            self.sock.close()
+        except OSError:
+            pass
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.stop()
+
+    # ---------------------------------------------------------------- I/O loop
+    def _run(self) -> None:
+        now = time.monotonic()
+        for mid in self.stream_hz:
+            self._next_due[mid] = now
+        while not self._stop.is_set():
+            now = time.monotonic()
+            self._send_due(now)
+            self._flush_texts()
+            wait = min((t for t in self._next_due.values()), default=now + 0.05) - time.monotonic()
+            try:
+                r, _, _ = select.select([self.sock], [], [], min(max(wait, 0.0), 0.01))
+            except (OSError, ValueError):
+                break
+            if r:
+                self._drain()
+
+    def _drain(self) -> None:
+        while True:
+            try:
+                data, addr = self.sock.recvfrom(65535)
+            except BlockingIOError:
+                return
+            except OSError:
+                return
+            rx_ns = time.monotonic_ns()
+            if addr not in self._peers:
+                self._peers.add(addr)
+            try:
+                msgs = self.mav.parse_buffer(data) or []
+            except mavlink.MAVError:
+                continue
+            for msg in msgs:
+                self.rx_count += 1
+                try:
+                    self._handle(msg, addr, rx_ns)
+                except Exception as exc:  # a malformed message must not kill the link
+                    self.vehicle.say(SEV_WARNING, f"MAVLink {msg.get_type()} dropped: {exc}"[:50])
+
+    def _send(self, msg, addr=None) -> None:
+        buf = msg.pack(self.mav)
+        dests = [addr] if addr is not None else self._destinations()
+        for d in dests:
+            try:
+                self.sock.sendto(buf, d)
+                self.tx_count += 1
+            except OSError:
+                self.tx_errors += 1
+
+    def _destinations(self):
+        dests = list(self.targets)
+        for p in self._peers:
+            if p not in dests:
+                dests.append(p)
+        return dests
+
+    def _flush_texts(self) -> None:
+        for sev, text in self.vehicle.pop_status_texts():
+            self._send(mavlink.MAVLink_statustext_message(sev, text.encode("ascii", "replace")[:50], 0, 0))
+
+    # ---------------------------------------------------------------- telemetry
+    def _send_due(self, now: float) -> None:
+        snap = self.vehicle.snapshot
+        for mid, due in list(self._next_due.items()):
+            hz = self.stream_hz.get(mid, 0.0)
+            if hz <= 0.0:
+                continue
+            if now >= due:
+                msg = self._telemetry(mid, snap)
+                if msg is not None:
+                    self._send(msg)
+                nxt = due + 1.0 / hz
+                self._next_due[mid] = nxt if nxt > now else now + 1.0 / hz
+
+    def _telemetry(self, mid: int, s: VehicleSnapshot):
+        t_ms = int(s.t_s * 1000.0) & 0xFFFFFFFF
+        t_us = int(s.t_s * 1e6)
+        if mid == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            status = mavlink.MAV_STATE_ACTIVE if s.armed else mavlink.MAV_STATE_STANDBY
+            return mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, s.base_mode, s.custom_mode, status, 3
+            )
+        q = [float(x) for x in s.quat_ned_frd_wxyz]
+        r = [float(x) for x in s.rate_frd_rad_s]
+        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return mavlink.MAVLink_attitude_quaternion_message(t_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], [0.0] * 4)
+        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            roll, pitch, yaw = s.euler_rad
+            return mavlink.MAVLink_attitude_message(t_ms, roll, pitch, yaw, r[0], r[1], r[2])
+        p = [float(x) for x in s.pos_ned_m]
+        v = [float(x) for x in s.vel_ned_m_s]
+        if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
+        if mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+            # PX4 sends the velocity in the child frame (body FRD).
+            from app.core.frames import quat_to_rotmat
+
+            vb = quat_to_rotmat(s.quat_ned_frd_wxyz).T @ np.asarray(v)
+            nan21 = [math.nan] + [0.0] * 20
+            return mavlink.MAVLink_odometry_message(
+                t_us, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], q,
+                float(vb[0]), float(vb[1]), float(vb[2]), r[0], r[1], r[2], nan21, nan21, 0,
+                mavlink.MAV_ESTIMATOR_TYPE_VISION, 100,
+            )
+        if mid == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mavlink.MAVLink_extended_sys_state_message(mavlink.MAV_VTOL_STATE_UNDEFINED, s.landed_state)
+        if mid == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            present = _SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            health = _SENSORS | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if s.prearm_ok else 0)
+            mv = _mv(s.battery_v)
+            return mavlink.MAVLink_sys_status_message(present, present, health, 0, mv, -1, self._remaining(s.battery_v), 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        if mid == mavlink.MAVLINK_MSG_ID_BATTERY_STATUS:
+            n = min(10, int(self.vehicle.params.get("BAT1_N_CELLS")))
+            cell = _mv(s.battery_v / n) if math.isfinite(s.battery_v) else 65535
+            volts = [cell] * n + [65535] * (10 - n)
+            return mavlink.MAVLink_battery_status_message(
+                0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts[:10], -1, -1, -1,
+                self._remaining(s.battery_v), 0, 0, [0, 0, 0, 0], 0, 0,
+            )
+        if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            a = s.applied_target
+            if a is None or not s.armed:
+                return None
+            return mavlink.MAVLink_attitude_target_message(
+                t_ms, a.type_mask, list(a.q_ned_frd_wxyz), a.rate_frd_rad_s[0], a.rate_frd_rad_s[1], a.rate_frd_rad_s[2], a.thrust_norm
+            )
+        return None
+
+    def _remaining(self, volts: float) -> int:
+        """Battery remaining [%] (-1 unknown), PX4's voltage-based estimate (BAT1_* params)."""
+        r = self.vehicle.params.battery_remaining(volts)
+        return int(round(r * 100)) if math.isfinite(r) else -1
+
+    # ---------------------------------------------------------------- inbound
+    def _for_us(self, msg) -> bool:
+        ts = getattr(msg, "target_system", 0)
+        tc = getattr(msg, "target_component", 0)
+        return ts in (0, SYSID) and tc in (0, COMPID)
+
+    def _handle(self, msg, addr, rx_ns: int) -> None:
+        mid = msg.get_msgId()
+        if mid == mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            if not self._for_us(msg):
+                return
+            self.setpoint_log.add(rx_ns)
+            self.vehicle.on_attitude_target(
+                msg.type_mask, msg.q, (msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate), msg.thrust
+            )
+        elif mid in (mavlink.MAVLINK_MSG_ID_COMMAND_LONG, mavlink.MAVLINK_MSG_ID_COMMAND_INT):
+            if not self._for_us(msg):
+                return
+            if mid == mavlink.MAVLINK_MSG_ID_COMMAND_LONG:
+                p = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7)
+            else:
+                p = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z)
+            result = self._command(msg.command, p, addr)
+            self._send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
+            self._flush_texts()
+        elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
+            if msg.frame_id in _FUSED_ODOM_FRAMES and msg.estimator_type in _FUSED_ESTIMATORS and _finite(msg.x, msg.y, msg.z):
+                self.vehicle.on_vision()
+            elif not self._odom_warned:
+                self._odom_warned = True
+                self.vehicle.say(SEV_WARNING, f"ODOMETRY frame {msg.frame_id} est {msg.estimator_type} not fused")
+                self.vehicle.say(SEV_WARNING, "use estimator VISION + frame LOCAL_FRD/LOCAL_NED")
+        elif mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
+            if _finite(msg.x, msg.y, msg.z):
+                self.vehicle.on_vision()
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
+            if self._for_us(msg):
+                for i, s in enumerate(P.PARAM_SPECS):
+                    self._send_param(i, addr)
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
+            if self._for_us(msg):
+                idx = self._param_index(msg.param_id, msg.param_index)
+                if idx is not None:
+                    self._send_param(idx, addr)
+        elif mid == mavlink.MAVLINK_MSG_ID_PARAM_SET:
+            if self._for_us(msg):
+                self._param_set(msg, addr)
+        elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
+            if msg.tc1 == 0:
+                self._send(mavlink.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()), addr)
+
+    def _command(self, command: int, p, addr) -> int:
+        if command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            mid = int(p[0])
+            if mid not in DEFAULT_STREAM_HZ:
+                return MAV_RESULT_UNSUPPORTED
+            us = p[1]
+            if us == -1:
+                self.stream_hz[mid] = 0.0
+            elif us == 0:
+                self.stream_hz[mid] = DEFAULT_STREAM_HZ[mid]
+            elif us > 0:
+                self.stream_hz[mid] = min(1e6 / us, 250.0)
+            else:
+                return MAV_RESULT_DENIED
+            self._next_due[mid] = time.monotonic()
+            return MAV_RESULT_ACCEPTED
+        if command == MAV_CMD_REQUEST_MESSAGE:
+            mid = int(p[0])
+            if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                self._send(self._autopilot_version(), addr)
+                return MAV_RESULT_ACCEPTED
+            msg = self._telemetry(mid, self.vehicle.snapshot) if mid in DEFAULT_STREAM_HZ else None
+            if msg is None:
+                return MAV_RESULT_UNSUPPORTED
+            self._send(msg, addr)
+            return MAV_RESULT_ACCEPTED
+        if command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._send(self._autopilot_version(), addr)
+            return MAV_RESULT_ACCEPTED
+        return self.vehicle.command(command, p).result
+
+    def _autopilot_version(self):
+        return mavlink.MAVLink_autopilot_version_message(
+            _CAPABILITIES, _FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0x534C554E47, [0] * 18
+        )
+
+    # ---------------------------------------------------------------- parameters
+    def _param_index(self, param_id, index: int) -> int | None:
+        if index is not None and index >= 0:
+            return index if index < len(P.PARAM_SPECS) else None
+        name = param_id.decode("ascii", "ignore") if isinstance(param_id, bytes) else str(param_id)
+        name = name.rstrip("\x00")
+        for i, s in enumerate(P.PARAM_SPECS):
+            if s.name == name:
+                return i
+        return None
+
+    def _send_param(self, idx: int, addr) -> None:
+        s = P.PARAM_SPECS[idx]
+        value = self.vehicle.params.get(s.name)
+        self._send(
+            mavlink.MAVLink_param_value_message(s.name.encode("ascii"), P.encode_value(s, value), s.mav_type, len(P.PARAM_SPECS), idx),
+            addr,
+        )
+
+    def _param_set(self, msg, addr) -> None:
+        idx = self._param_index(msg.param_id, -1)
+        if idx is None:
+            name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "ignore")
+            self.vehicle.say(SEV_WARNING, f"Parameter {name.rstrip(chr(0))} unknown")
+            return
+        s = P.PARAM_SPECS[idx]
+        try:
+            self.vehicle.params.set(s.name, P.decode_value(s, msg.param_value, msg.param_type))
+        except ValueError as exc:
+            self.vehicle.say(SEV_WARNING, str(exc)[:50])
+        # PX4 answers with the (possibly unchanged) current value.
+        self._send_param(idx, addr)
+
+    # ---------------------------------------------------------------- stats
+    def setpoint_figures(self) -> dict[str, float]:
+        return setpoint_stream_figures(self.setpoint_log.times_ns())
+
+
+def _mv(volts: float) -> int:
+    if not math.isfinite(volts):
+        return 65535
+    return int(min(max(volts * 1000.0, 0.0), 65534.0))
+
+
+def _finite(*xs) -> bool:
+    return all(math.isfinite(float(x)) for x in xs)

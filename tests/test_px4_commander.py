@@ -1,0 +1,254 @@
+"""Commander, parameters and position control of the bench vehicle, on their own (no sockets).
+
+The MAVLink behaviour against the real MAVSDK is in ``test_px4_mavsdk.py``; here the logic's
+contracts: encodings, refusals with reasons, offboard rules, failsafe, land detector, and the
+position controller's sign conventions.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from app.core.frames import quat_to_rotmat, rotmat_from_euler_zyx, rotmat_to_quat
+from sim.px4 import commander as C
+from sim.px4 import params as P
+from sim.px4.position_control import NedState, PositionController, PosSetpoint, attitude_from_thrust_dir, attitude_rates
+
+
+def view(t, z_ned=-0.1, on_ground=True, vel=(0.0, 0.0, 0.0), q=(1.0, 0.0, 0.0, 0.0), batt=12.4):
+    return C.VehicleView(t, np.array([0.0, 0.0, z_ned]), np.array(vel, float), np.array(q, float), np.zeros(3), on_ground, batt)
+
+
+def target(t, mask=128, rates=(0.1, -0.2, 0.3), thrust=0.6):
+    return C.AttitudeTarget(t, mask, (1.0, 0.0, 0.0, 0.0), rates, thrust)
+
+
+def stream(cmd: C.Commander, t0: float, t1: float, hz: float = 50.0, **kw):
+    t = t0
+    while t <= t1 + 1e-9:
+        cmd.on_attitude_target(target(t, **kw))
+        t += 1.0 / hz
+
+
+# ---------------------------------------------------------------------------- parameters
+def test_param_int_encoding_is_bytewise_like_px4():
+    s = P.spec("COM_OBL_RC_ACT")
+    wire = P.encode_value(s, 5)
+    assert struct.pack("<f", wire) == struct.pack("<i", 5)
+    assert P.decode_value(s, wire, P.MAV_PARAM_TYPE_INT32) == 5.0
+    with pytest.raises(ValueError, match="COM_OBL_RC_ACT"):
+        P.decode_value(s, wire, P.MAV_PARAM_TYPE_REAL32)
+
+
+def test_param_store_validates_and_names_the_field():
+    store = P.ParamStore()
+    assert store.get("COM_OF_LOSS_T") == 1.0
+    assert store.get("COM_OBL_RC_ACT") == P.OBL_ACT_LAND
+    with pytest.raises(ValueError, match="COM_OF_LOSS_T"):
+        store.set("COM_OF_LOSS_T", -1.0)
+    with pytest.raises(ValueError, match="COM_OBL_RC_ACT"):
+        store.set("COM_OBL_RC_ACT", 4.5)
+    with pytest.raises(KeyError, match="NOPE"):
+        store.get("NOPE")
+    assert store.set("COM_OF_LOSS_T", 0.5) == 0.5 and store.get("COM_OF_LOSS_T") == 0.5
+
+
+def test_battery_remaining_is_linear_per_cell():
+    store = P.ParamStore()
+    assert store.battery_remaining(3 * 3.5) == pytest.approx(0.0)
+    assert store.battery_remaining(3 * 4.05) == pytest.approx(1.0)
+    assert store.battery_remaining(3 * (3.5 + 0.55 / 2)) == pytest.approx(0.5)
+
+
+# ---------------------------------------------------------------------------- modes and arming
+def test_mode_encoding_matches_px4():
+    cmd = C.Commander(P.ParamStore())
+    assert cmd.nav == C.NavState.HOLD
+    assert cmd.custom_mode == (3 << 24) | (4 << 16)
+    assert cmd.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not cmd.base_mode & C.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_arming_refused_without_vision_with_reason_and_allowed_with_it():
+    cmd = C.Commander(P.ParamStore())
+    cmd.step(0.004, view(0.0))
+    r = cmd.arm()
+    assert r.result == C.MAV_RESULT_DENIED and "position estimate" in r.text
+    assert any("position estimate" in t for _, t in cmd.pop_status_texts())
+    assert not cmd.armed
+    cmd.on_vision(0.01)
+    cmd.step(0.004, view(0.02))
+    assert cmd.arm().result == C.MAV_RESULT_ACCEPTED and cmd.armed
+    assert cmd.base_mode & C.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_arming_refused_on_low_battery_and_when_tilted_force_arm_skips_checks():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0, batt=3 * 3.55))
+    assert "battery" in cmd.arm().text
+    tilted = rotmat_to_quat(rotmat_from_euler_zyx(math.radians(40), 0.0, 0.0))
+    cmd.step(0.004, view(0.01, q=tilted))
+    assert "tilted" in cmd.arm().text
+    r = cmd.handle_command(0.02, C.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, C.FORCE_MAGIC))
+    assert r.result == C.MAV_RESULT_ACCEPTED and cmd.armed
+
+
+def test_offboard_needs_a_setpoint_stream_of_one_second():
+    cmd = C.Commander(P.ParamStore())
+    cmd.step(0.004, view(0.0))
+    set_offboard = (1.0, float(C.MainMode.OFFBOARD), 0.0)
+    assert cmd.handle_command(0.0, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
+    stream(cmd, 0.0, 0.5)
+    cmd.t_s = 0.5
+    assert cmd.handle_command(0.5, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
+    stream(cmd, 0.52, 1.1)
+    assert cmd.handle_command(1.1, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.nav == C.NavState.OFFBOARD and cmd.custom_mode == 6 << 16
+
+
+def test_setpoint_applied_only_in_offboard_with_type_mask_rules():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    stream(cmd, 0.0, 1.2, rates=(0.1, -0.2, 0.3), thrust=0.3)
+    out = cmd.step(0.004, view(1.2))
+    assert out.thrust_norm == pytest.approx(P.ParamStore().get("MPC_THR_MIN"))  # Hold on ground: idle
+    assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
+    out = cmd.step(0.004, view(1.21))
+    np.testing.assert_allclose(out.rate_frd_rad_s, [0.1, -0.2, 0.3])
+    assert out.thrust_norm == pytest.approx(0.3)
+    cmd.on_attitude_target(target(1.22, mask=128 | C.TM_YAW_RATE_IGNORE, rates=(0.4, 0.5, 0.6), thrust=0.35))
+    out = cmd.step(0.004, view(1.23))
+    np.testing.assert_allclose(out.rate_frd_rad_s, [0.4, 0.5, 0.0])
+    # Roll-rate ignored and attitude ignored: nothing usable, PX4 keeps the previous setpoint.
+    cmd.on_attitude_target(target(1.24, mask=128 | C.TM_ROLL_RATE_IGNORE, rates=(9.0, 9.0, 9.0)))
+    out = cmd.step(0.004, view(1.25))
+    np.testing.assert_allclose(out.rate_frd_rad_s, [0.4, 0.5, 0.0])
+    assert cmd.stats.setpoints_rejected == 1
+
+
+def test_offboard_loss_lands_then_regains_when_setpoints_return():
+    store = P.ParamStore()
+    cmd = C.Commander(store)
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    stream(cmd, 0.0, 1.2)
+    cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd.pop_status_texts()
+    cmd.step(0.004, view(1.25, z_ned=-2.0, on_ground=False))
+    loss_t = store.get("COM_OF_LOSS_T")
+    cmd.step(0.004, view(1.2 + loss_t - 0.01, z_ned=-2.0, on_ground=False))
+    assert cmd.nav == C.NavState.OFFBOARD
+    cmd.step(0.004, view(1.2 + loss_t + 0.01, z_ned=-2.0, on_ground=False))
+    assert cmd.nav == C.NavState.LAND and cmd.failsafe_active
+    assert any("Offboard lost" in t and "Land" in t for _, t in cmd.pop_status_texts())
+    stream(cmd, 2.3, 3.4)
+    assert cmd.nav == C.NavState.OFFBOARD and not cmd.failsafe_active
+
+
+def test_offboard_loss_hold_when_selected():
+    store = P.ParamStore({"COM_OBL_RC_ACT": P.OBL_ACT_HOLD})
+    cmd = C.Commander(store)
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    stream(cmd, 0.0, 1.2)
+    cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd.step(0.004, view(1.3, z_ned=-2.0, on_ground=False))
+    cmd.step(0.004, view(2.3, z_ned=-2.0, on_ground=False))
+    assert cmd.nav == C.NavState.HOLD and cmd.custom_mode == (3 << 24) | (4 << 16)
+
+
+def test_disarm_in_air_refused_kill_accepted():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
+    assert not cmd.landed
+    r = cmd.handle_command(0.1, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
+    assert r.result == C.MAV_RESULT_DENIED and "not landed" in r.text and cmd.armed
+    r = cmd.handle_command(0.1, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, C.FORCE_MAGIC))
+    assert r.result == C.MAV_RESULT_ACCEPTED and not cmd.armed
+    out = cmd.step(0.004, view(0.11, z_ned=-1.0, on_ground=False))
+    assert not out.armed and out.thrust_norm == 0.0
+
+
+def test_preflight_auto_disarm_after_com_disarm_prflt():
+    store = P.ParamStore({"COM_DISARM_PRFLT": 3.0})
+    cmd = C.Commander(store)
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    cmd.step(0.004, view(2.9))
+    assert cmd.armed
+    cmd.step(0.004, view(3.01))
+    assert not cmd.armed
+    assert any("preflight" in t for _, t in cmd.pop_status_texts())
+
+
+def test_land_detector_and_disarm_by_landing():
+    store = P.ParamStore({"COM_DISARM_LAND": 1.0})
+    cmd = C.Commander(store)
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
+    assert cmd.landed_state == C.MAV_LANDED_STATE_IN_AIR
+    cmd.handle_command(0.1, C.MAV_CMD_NAV_LAND, ())
+    assert cmd.landed_state == C.MAV_LANDED_STATE_LANDING
+    t = 0.2
+    while t < 5.0 and cmd.armed:
+        cmd.step(0.01, view(t, z_ned=-0.1, on_ground=True))
+        t += 0.01
+    texts = [x for _, x in cmd.pop_status_texts()]
+    assert "Landing detected" in texts and "Disarmed by landing" in texts
+    # ramp (1 s) + detector (0.5 s) + COM_DISARM_LAND (1 s), after ground contact at 0.2 s
+    assert t == pytest.approx(0.2 + C.LAND_THRUST_RAMP_S + C.LAND_DETECT_S + 1.0, abs=0.4)
+
+
+# ---------------------------------------------------------------------------- position control
+def test_thrust_direction_to_attitude_keeps_yaw_and_body_z():
+    for yaw in (0.0, 0.7, -2.5):
+        z = np.array([0.2, -0.1, 1.0])
+        z /= np.linalg.norm(z)
+        R = quat_to_rotmat(attitude_from_thrust_dir(z, yaw))
+        np.testing.assert_allclose(R[:, 2], z, atol=1e-12)
+        # x axis projected on the horizontal plane points along the yaw.
+        assert math.atan2(R[1, 0], R[0, 0]) == pytest.approx(yaw, abs=1e-9)
+
+
+def test_attitude_rates_sign_each_axis():
+    store = P.ParamStore()
+    for axis in range(3):
+        ang = [0.0, 0.0, 0.0]
+        ang[axis] = 0.1
+        q_sp = rotmat_to_quat(rotmat_from_euler_zyx(*ang))
+        rate = attitude_rates(np.array([1.0, 0, 0, 0]), q_sp, store)
+        assert rate[axis] > 0.0
+        assert np.all(np.abs(np.delete(rate, axis)) < 1e-9)
+
+
+def test_position_controller_pushes_towards_the_setpoint():
+    store = P.ParamStore()
+    pc = PositionController(store)
+    st = NedState(np.zeros(3), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3))
+    hover = store.get("MPC_THR_HOVER")
+    # Setpoint 1 m north: pitch down (nose down, negative pitch rate in FRD) to accelerate north.
+    out = pc.update(0.004, st, PosSetpoint(np.array([1.0, 0.0, 0.0]), np.zeros(3), 0.0))
+    assert out.rate_frd_rad_s[1] < 0.0 and abs(out.rate_frd_rad_s[0]) < 1e-9
+    # Setpoint 1 m east: roll right (positive roll rate FRD).
+    out = pc.update(0.004, st, PosSetpoint(np.array([0.0, 1.0, 0.0]), np.zeros(3), 0.0))
+    assert out.rate_frd_rad_s[0] > 0.0
+    # Setpoint 1 m up (NED z = -1): more than hover thrust; down: less.
+    pc.reset()
+    assert pc.update(0.004, st, PosSetpoint(np.array([0.0, 0.0, -1.0]), np.zeros(3), 0.0)).thrust_norm > hover
+    pc.reset()
+    assert pc.update(0.004, st, PosSetpoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0)).thrust_norm < hover
