@@ -75,8 +75,8 @@ class EstimatorConfig:
     load_mass_kg: float = 0.144
     vehicle_sigma_m: float = 0.0005
     load_sigma_m: float = 0.0005
-    vehicle_jerk_psd: float = 200.0
-    load_jerk_psd: float = 200.0
+    vehicle_jerk_psd: float = 20.0
+    load_jerk_psd: float = 20.0
     vehicle_timeout_s: float = 0.1
     load_timeout_s: float = 0.15
     capture_clock_offset_s: float = 0.0

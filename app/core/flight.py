@@ -1,0 +1,456 @@
+"""The flight computer: ONE pure object that the real-time app and the simulated-time runner
+both call, so the simulator flies exactly the flight code path.
+
+    FlightComputer.step(now_s, frames, status, abort=False) -> Command
+
+``frames`` are the mocap frames that arrived since the last step (any number, possibly none),
+``status`` the autopilot's :class:`VehicleStatus`; the :class:`Command` holds the body-rate
+(FRD) and normalized-thrust setpoints, an :class:`~app.core.phases.Action` for the autopilot
+(arm / land / disarm), the phase, the reason of its last transition and a telemetry dict for
+the logs. No clock is read here and nothing is sent: ``now_s`` is the caller's clock, on the
+same time base as the mocap capture times (``EstimatorConfig.capture_clock_offset_s``).
+
+Inside one step: mocap frames -> :class:`~app.core.state_estimator.StateEstimator`
+(predicted to now) -> the command of the current phase (vehicle-only cascade
+:mod:`app.core.vehicle_control`, or the slung-load :class:`~app.core.controller.FlightController`,
+or a blend of both) -> :class:`~app.core.phases.PhaseMachine` (transitions, failsafes) -> on
+a transition the new phase's motion is planned from the current state and its command
+computed at once -> attitude layer (:func:`app.core.attitude.attitude_setpoint`) with the
+thrust model.
+
+Switching without setpoint jumps:
+
+* vehicle-only -> slung-load (HANDOVER): both controllers run and their thrust vectors
+  ``F = U r`` [N, world] are blended, ``F = (1 - a) F_vehicle + a F_slung`` with
+  ``a = smoothstep(t / handover_blend_s)``; the slung-load reference starts *at the current
+  load position at rest* and blends into the mission (:class:`app.core.mission.BlendRef`);
+  b_hat starts from the vehicle controller's vertical integral (``b_hat0 = -M k_i I_z``: the
+  thrust error it had learned), so the thrust does not step.
+* any other switch of controller (failsafe HOLD, hand-back for the release): the last sent
+  thrust vector is frozen and blended into the new controller's over ``switch_blend_s``; the
+  vehicle controller's integral is pre-loaded with ``-b_hat / M``.
+
+Baseline (``FlightConfig.controller = "baseline"``): in the slung-load phases the vehicle-only
+cascade flies the vehicle at ``p*(t) + d e3`` (the load reference shifted up by the cable) and
+ignores the swing: what a user would fly without this project.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from app.core.attitude import attitude_setpoint
+from app.core.controller import ControllerFault, FlightController
+from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
+from app.core.mocap_types import MocapFrame
+from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
+                             ThrustModelParams, VehicleLimits)
+from app.core.phases import (SLUNG_PHASES, Action, Phase, PhaseInputs, PhaseMachine, PhaseParams)
+from app.core.reference import HoldReference, RefSample
+from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
+from app.core.vehicle_control import VehicleGains, VehiclePositionController
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """What the autopilot reports: armed, landed (PX4's land detector), and its attitude
+    estimate ``(w, x, y, z)`` body FLU -> world (None: use the mocap attitude)."""
+
+    armed: bool
+    landed: bool
+    attitude_quat_wxyz: tuple | None = None
+
+
+@dataclass(frozen=True)
+class Command:
+    """One step's output. ``rate_sp_frd_rad_s`` body FRD [rad/s], ``thrust_norm`` in [0, 1]."""
+
+    rate_sp_frd_rad_s: np.ndarray
+    thrust_norm: float
+    action: Action
+    phase: Phase
+    reason: str
+    telemetry: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Everything the flight computer knows about the system (the *nominal* model: the real
+    vehicle differs, which is what b_hat and the integrators absorb).
+
+    controller: ``"slung"`` (the paper's law) or ``"baseline"`` (vehicle-only cascade).
+    switch_blend_s: blend window of non-hand-over controller switches [s].
+    rdot_filter_tau_s: low-pass time constant of the thrust-direction rate feed-forward [s]
+    (vehicle-only and blended commands; the slung-load controller filters its own).
+    """
+
+    system: SystemParams = SystemParams()
+    gains: BacksteppingGains = BacksteppingGains()
+    estimator_params: EstimatorParams = EstimatorParams()
+    limits: VehicleLimits = VehicleLimits()
+    thrust_model: ThrustModelParams = ThrustModelParams()
+    attitude_gains: AttitudeGains = AttitudeGains()
+    estimator: EstimatorConfig | None = None
+    vehicle_gains: VehicleGains = VehicleGains()
+    controller: str = "slung"
+    switch_blend_s: float = 0.3
+    rdot_filter_tau_s: float = 0.02
+
+    def __post_init__(self) -> None:
+        if self.controller not in ("slung", "baseline"):
+            raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
+        if not self.switch_blend_s > 0:
+            raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
+
+
+def _smooth(x: float) -> float:
+    """C^1 smoothstep 3x^2 - 2x^3 on [0, 1] (blend weight)."""
+    x = min(max(x, 0.0), 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+class _Piecewise:
+    """Reference made of (start time, reference) pieces; the last started piece applies."""
+
+    def __init__(self, pieces):
+        self.pieces = list(pieces)
+
+    def sample(self, t_s: float) -> RefSample:
+        ref = self.pieces[0][1]
+        for t0, r in self.pieces:
+            if t_s >= t0:
+                ref = r
+        return ref.sample(t_s)
+
+
+def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
+    """Reasons the mission must not start (empty when it may): geometry, geofence and the
+    controller's feasibility check along the reference (controller.md Sec. 6)."""
+    reasons = check_mission_geometry(mission, config.system.cable_length_m)
+    try:
+        from app.core import feasibility  # the controller package's check
+    except ImportError:  # pragma: no cover - reported, never silently skipped
+        return reasons + ["feasibility check unavailable (app.core.feasibility missing)"]
+    rep = feasibility.check_feasibility(mission.reference, config.system, config.limits,
+                                        t_end_s=mission.track_duration_s, dt_s=0.02)
+    if not rep.ok:
+        for f in getattr(rep, "failures", []) or ["infeasible reference"]:
+            reasons.append(f"reference infeasible: {getattr(f, 'reason', f)}")
+    return reasons
+
+
+class FlightComputer:
+    """See the module docstring. One instance flies one mission."""
+
+    def __init__(self, mission: MissionSpec, config: FlightConfig | None = None):
+        self.mission = mission
+        self.config = c = config or FlightConfig()
+        s = c.system
+        est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg)
+        self.estimator = StateEstimator(est_cfg)
+        prof = mission.profile
+        self.machine = PhaseMachine(PhaseParams(
+            cable_length_m=s.cable_length_m, load_weight_n=s.load_mass_kg * s.gravity_m_s2,
+            total_weight_n=s.hover_thrust_n, floor_z_m=mission.floor_z_m, start=mission.start,
+            land_after=mission.land_after, liftoff_height_m=prof.liftoff_height_m, settle_s=prof.settle_s,
+            handover_blend_s=prof.handover_blend_s, slack_margin_m=prof.slack_margin_m))
+        self.slung = FlightController(s, c.gains, c.estimator_params, c.limits, c.thrust_model, c.attitude_gains)
+        self.vehicle = VehiclePositionController(s.vehicle_mass_kg, s.load_mass_kg, c.vehicle_gains,
+                                                 tilt_max_rad=min(c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
+                                                 thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
+        self.preflight_failures = tuple(preflight_checks(mission, c))
+        self.last_now_s: float | None = None
+        self.yaw_sp_rad: float | None = None
+        self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
+        self.load_ref = None          # reference of the load position (slung-load phases)
+        self.segment_end_s = math.inf
+        self.track_start_s = math.nan
+        self.switch_t0_s = math.nan   # start of a frozen-force blend
+        self.switch_force_n: np.ndarray | None = None
+        self.last_force_n: np.ndarray | None = None
+        self._r_prev: np.ndarray | None = None
+        self._rdot = np.zeros(3)
+        self.load_ref_sample: RefSample | None = None
+
+    # ------------------------------------------------------------------------------------
+    def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
+             abort: bool = False) -> Command:
+        status = status or VehicleStatus(armed=False, landed=True)
+        for f in frames:
+            self.estimator.add_frame(f)
+        est = self.estimator.estimate(now_s)
+        dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
+        self.last_now_s = now_s
+        q = np.asarray(status.attitude_quat_wxyz if status.attitude_quat_wxyz is not None else est.vehicle_quat_wxyz, float)
+        if self.yaw_sp_rad is None and est.vehicle_ok:
+            R = _rot(q)
+            self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
+        yaw = self.yaw_sp_rad or 0.0
+
+        ph = self.machine.phase
+        out = self._command(ph, now_s, dt, est, q, yaw)
+        inputs = self._phase_inputs(now_s, status, est, out, abort)
+        dec = self.machine.step(inputs)
+        if dec.entered:
+            self._enter(dec.phase, ph, now_s, est)
+            out = self._command(dec.phase, now_s, 0.0 if ph == dec.phase else dt, est, q, yaw, recompute=True)
+        rate, thrust_norm = out["rate"], out["thrust_norm"]
+        if not (np.all(np.isfinite(rate)) and math.isfinite(thrust_norm)):
+            # last line of defence: never send a non-finite setpoint (the phase machine has
+            # already switched to a failsafe on the next step)
+            rate, thrust_norm = np.zeros(3), out.get("fallback_thrust_norm", 0.0)
+        tel = {
+            "t_s": now_s, "phase": dec.phase.value, "b_hat_n": self.slung.b_hat_n,
+            "load_pos_est_m": est.load_pos_m, "vehicle_pos_est_m": est.vehicle_pos_meas_m,
+            "cable_dist_m": est.cable_dist_m, "tension_est_n": est.tension_est_n,
+            "load_ref_m": None if out.get("load_ref") is None else out["load_ref"].pos_m,
+            "thrust_n": out.get("thrust_n", 0.0), "tension_cmd_n": out.get("tension_cmd_n", math.nan),
+            "ux_norm_n": out.get("ux_norm_n", math.nan), "alpha": out.get("alpha", math.nan),
+            "controller": out.get("source", "none"),
+        }
+        return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
+
+    # ------------------------------------------------------------------------------------
+    def _phase_inputs(self, now_s, status, est: StateEstimate, out, abort) -> PhaseInputs:
+        gf = self.mission.geofence
+        breach = None
+        if est.vehicle_ok and not gf.contains(est.vehicle_pos_meas_m):
+            breach = f"vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
+        elif est.load_ok and not gf.contains(est.load_pos_m):
+            breach = f"load at {np.round(est.load_pos_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
+        return PhaseInputs(
+            now_s=now_s, armed=status.armed, landed=status.landed,
+            vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
+            load_ok=est.load_ok, load_age_s=est.load_age_s,
+            vehicle_pos_m=tuple(est.vehicle_pos_meas_m), load_pos_m=tuple(est.load_pos_m),
+            load_speed_m_s=float(np.linalg.norm(est.load_vel_m_s)) if est.load_ok else math.inf,
+            cable_dist_m=est.cable_dist_m, preflight_failures=self.preflight_failures,
+            segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est),
+            tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
+            numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
+            abort=abort, geofence_breach=breach,
+        )
+
+    def _segment_extra_ok(self, est: StateEstimate) -> bool:
+        if self.machine.phase in (Phase.TAKEOFF, Phase.ASIDE) and self.vehicle_ref is not None:
+            target = self.vehicle_ref.sample(self.segment_end_s).pos_m
+            return bool(np.linalg.norm(est.vehicle_pos_meas_m - target) < 0.08)
+        return True
+
+    # ------------------------------------------------------------------------------------
+    def _enter(self, phase: Phase, prev: Phase, now_s: float, est: StateEstimate) -> None:
+        """Plan the new phase's motion from the current state."""
+        m, prof, s = self.mission, self.mission.profile, self.config.system
+        d = s.cable_length_m
+        P = est.vehicle_pos_meas_m.copy()
+        p = est.load_pos_m.copy()
+        vmax, amax = prof.max_speed_m_s, prof.max_acc_m_s2
+        was_slung = prev in SLUNG_PHASES
+        self.segment_end_s = math.inf
+        if phase == Phase.TAKEOFF:
+            self.vehicle.reset()
+            target = np.array([p[0], p[1], p[2] + d - prof.slack_margin_m])
+            leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, amax)
+            self.vehicle_ref = ShiftedRef(leg, now_s)
+            self.segment_end_s = now_s + leg.duration_s
+        elif phase == Phase.LIFTOFF:
+            start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
+            climb = prof.slack_margin_m + prof.liftoff_height_m + 0.05
+            leg = rest_to_rest(start, np.asarray(start) + climb * E3, prof.liftoff_speed_m_s, amax)
+            self.vehicle_ref = ShiftedRef(leg, now_s)
+            self.segment_end_s = now_s + leg.duration_s + 2.0
+        elif phase == Phase.SETTLE:
+            if prev == Phase.PREFLIGHT:  # hanging start: hold where we are
+                self.vehicle.reset()
+                self.vehicle_ref = HoldReference(P)
+            # from LIFTOFF the climb segment continues to its (rest) end
+        elif phase == Phase.HANDOVER:
+            hold_vehicle = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
+            self.vehicle_ref = HoldReference(hold_vehicle)
+            b0 = -s.vehicle_mass_kg * float(self.vehicle.g.ki_z * self.vehicle.integral[2])
+            bound = self.config.estimator_params.bound_n
+            self.slung.reset(b_hat_n=min(max(b0, -bound), bound))
+            t_m0 = now_s + prof.handover_blend_s
+            self.track_start_s = t_m0
+            mission_ref = ShiftedRef(m.reference, t_m0)
+            dist = float(np.linalg.norm(mission_ref.sample(t_m0).pos_m - p))
+            T = max(prof.blend_in_s, 2.5 * dist / vmax)
+            self.load_ref = BlendRef(HoldReference(p), mission_ref, t_m0, T)
+        elif phase == Phase.TRACK:
+            self.segment_end_s = self.track_start_s + m.track_duration_s
+        elif phase == Phase.HOVER:
+            last = self.load_ref.sample(now_s)
+            self.load_ref = BlendRef(self.load_ref, HoldReference(last.pos_m + 0.0 * last.vel_m_s), now_s, 4.0)
+        elif phase == Phase.SETDOWN:
+            A = np.array([m.setdown_xy_m[0], m.setdown_xy_m[1], m.floor_z_m + prof.setdown_hover_m])
+            low = A.copy()
+            low[2] = m.floor_z_m + prof.setdown_low_m
+            cur = self.load_ref.sample(now_s)
+            dist = float(np.linalg.norm(cur.pos_m - A))
+            T_out = max(6.0, 2.5 * dist / vmax + 2.0 * float(np.linalg.norm(cur.vel_m_s)) / amax)
+            t2 = now_s + T_out + 1.0
+            lower = rest_to_rest(A, low, prof.lower_speed_m_s, amax)
+            self.load_ref = _Piecewise([(now_s, BlendRef(self.load_ref, HoldReference(A), now_s, T_out)),
+                                        (t2, ShiftedRef(lower, t2))])
+            self.segment_end_s = t2 + lower.duration_s + 1.0
+        elif phase == Phase.RELEASE:
+            self._hand_back(now_s)
+            drop = prof.setdown_low_m + prof.slack_margin_m + 0.1
+            leg = rest_to_rest(P, P - drop * E3, prof.lower_speed_m_s, amax)
+            self.vehicle_ref = ShiftedRef(leg, now_s)
+            self.segment_end_s = now_s + leg.duration_s + 1.0
+        elif phase == Phase.ASIDE:
+            h = P[:2] - p[:2]
+            u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
+            target = np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
+            leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, amax)
+            self.vehicle_ref = ShiftedRef(leg, now_s)
+            self.segment_end_s = now_s + leg.duration_s
+        elif phase in (Phase.LAND, Phase.FAILSAFE_LAND):
+            if was_slung or prev == Phase.HANDOVER:
+                self._hand_back(now_s)
+            elif phase == Phase.FAILSAFE_LAND:
+                self._freeze_switch(now_s)
+            target = np.array([P[0], P[1], m.floor_z_m - 0.05])
+            leg = rest_to_rest(P, target, prof.land_speed_m_s, amax)
+            self.vehicle_ref = ShiftedRef(leg, now_s)
+        elif phase == Phase.HOLD:
+            if was_slung:
+                self._hand_back(now_s)
+            self.vehicle_ref = HoldReference(P)
+
+    def _freeze_switch(self, now_s: float) -> None:
+        if self.last_force_n is not None and np.all(np.isfinite(self.last_force_n)):
+            self.switch_t0_s, self.switch_force_n = now_s, self.last_force_n.copy()
+
+    def _hand_back(self, now_s: float) -> None:
+        """Slung-load -> vehicle-only: pre-load the integral with b_hat, blend from the last force."""
+        M = self.config.system.vehicle_mass_kg
+        ki_z = self.vehicle.g.ki_z
+        integ = np.zeros(3)
+        if ki_z > 0 and self.config.controller == "slung":
+            integ[2] = -self.slung.b_hat_n / (M * ki_z)
+        elif self.config.controller == "baseline":
+            integ = self.vehicle.integral.copy()
+        self.vehicle.reset(integ)
+        self._freeze_switch(now_s)
+
+    # ------------------------------------------------------------------------------------
+    def _taut_fraction(self, est: StateEstimate) -> float:
+        """Share of the load weight on the cable, from the geometry: 0 below d - 5 cm, 1 at d."""
+        if not math.isfinite(est.cable_dist_m):
+            return 1.0
+        d = self.config.system.cable_length_m
+        return min(max((est.cable_dist_m - (d - 0.05)) / 0.05, 0.0), 1.0)
+
+    def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None):
+        ref = ref if ref is not None else self.vehicle_ref
+        if ref is None:
+            ref = HoldReference(est.vehicle_pos_meas_m)
+            self.vehicle_ref = ref
+        r = ref.sample(now_s)
+        pos = np.asarray(r.pos_m) + (ref_offset if ref_offset is not None else 0.0)
+        vc = self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
+                               self._taut_fraction(est) if taut is None else taut)
+        return vc
+
+    def _attitude(self, F: np.ndarray, dt: float, q, yaw, rdot=None):
+        U = float(np.linalg.norm(F))
+        r = F / U
+        if rdot is None:
+            if self._r_prev is not None and dt > 0:
+                a = dt / (self.config.rdot_filter_tau_s + dt)
+                self._rdot = self._rdot + a * ((r - self._r_prev) / dt - self._rdot)
+            rdot = self._rdot
+        self._r_prev = r
+        c = self.config
+        att = attitude_setpoint(U, r, yaw, q, c.attitude_gains, c.limits, c.thrust_model, rdot)
+        return att
+
+    def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, recompute=False) -> dict:
+        c = self.config
+        out: dict = {"numeric_ok": True}
+        if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
+            self.last_force_n = None
+            self._r_prev = None
+            return {**out, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
+        if not est.vehicle_ok:
+            # no pose: the autopilot is asked to land (Action.LAND); until it takes over,
+            # level attitude at 90 % of the nominal hover thrust (a slow open-loop descent)
+            F = 0.9 * c.system.hover_thrust_n * E3
+            att = self._attitude(F, dt, q, yaw, rdot=np.zeros(3))
+            return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "open-loop",
+                    "thrust_n": float(F[2])}
+        slung_phase = ph in SLUNG_PHASES
+        F_slung = None
+        if slung_phase:
+            ref = self.load_ref.sample(now_s)
+            out["load_ref"] = ref
+            if c.controller == "slung":
+                try:
+                    fo = self.slung.step(dt, est.load_pos_m, est.load_vel_m_s, est.vehicle_pos_m, est.vehicle_vel_m_s,
+                                         q, ref, yaw)
+                    F_slung = fo.thrust_sent_n * fo.thrust_dir_sent_world
+                    out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
+                    out["ux_norm_n"] = fo.control.ux_norm_n
+                    if fo.thrust_limited or fo.tilt_limited:
+                        what = " and ".join(w for w, f in (("thrust", fo.thrust_limited), ("tilt", fo.tilt_limited)) if f)
+                        out["violation"] = (f"{what} limited (law asks U = {fo.control.thrust_n:.2f} N; "
+                                            f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
+                    if ph != Phase.HANDOVER:
+                        self.last_force_n = F_slung
+                        self._r_prev = fo.thrust_dir_sent_world
+                        return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
+                                "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
+                except ControllerFault as exc:
+                    out["numeric_ok"] = False
+                    out["fault"] = str(exc)
+                    F_slung = None
+            else:  # baseline: the vehicle at p* + d e3, taut weight feed-forward
+                vc = self._vehicle_force(now_s, dt, est, ref=self.load_ref, ref_offset=c.system.cable_length_m * E3, taut=1.0)
+                F_slung = vc.force_world_n
+                out["ux_norm_n"] = vc.thrust_n
+                if ph != Phase.HANDOVER:
+                    att = self._attitude(F_slung, dt, q, yaw)
+                    self.last_force_n = F_slung
+                    return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "baseline",
+                            "thrust_n": vc.thrust_n, "alpha": 1.0}
+        if ph == Phase.HANDOVER:
+            t0 = self.machine.since_s if self.machine.since_s is not None else now_s
+            alpha = _smooth((now_s - t0) / self.mission.profile.handover_blend_s)
+            vc = self._vehicle_force(now_s, dt, est, taut=1.0)
+            F_v = vc.force_world_n
+            if F_slung is None:  # fault: keep the vehicle-only command; the machine fails safe
+                F, alpha = F_v, 0.0
+            else:
+                F = (1.0 - alpha) * F_v + alpha * F_slung
+            att = self._attitude(F, dt, q, yaw)
+            self.last_force_n = F
+            return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "blend",
+                    "thrust_n": float(np.linalg.norm(F)), "alpha": alpha}
+        # vehicle-only phases (and a slung phase whose law just failed)
+        vc = self._vehicle_force(now_s, dt, est)
+        F = vc.force_world_n
+        if math.isfinite(self.switch_t0_s) and self.switch_force_n is not None:
+            a = _smooth((now_s - self.switch_t0_s) / c.switch_blend_s)
+            F = (1.0 - a) * self.switch_force_n + a * F
+            if a >= 1.0:
+                self.switch_t0_s, self.switch_force_n = math.nan, None
+        if not np.all(np.isfinite(F)):
+            out["numeric_ok"] = False
+            F = 0.9 * c.system.hover_thrust_n * E3
+        att = self._attitude(F, dt, q, yaw)
+        self.last_force_n = F
+        return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "vehicle",
+                "thrust_n": float(np.linalg.norm(F))}
+
+
+def _rot(q) -> np.ndarray:
+    from app.core.frames import quat_to_rotmat
+
+    return quat_to_rotmat(q)
