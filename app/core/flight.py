@@ -140,7 +140,7 @@ def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
                                         t_end_s=mission.track_duration_s, dt_s=0.02)
     if not rep.ok:
         for f in getattr(rep, "failures", []) or ["infeasible reference"]:
-            reasons.append(f"reference infeasible: {getattr(f, 'reason', f)}")
+            reasons.append(f"reference infeasible: {getattr(f, 'message', f)}")
     return reasons
 
 

@@ -1,0 +1,173 @@
+"""Scenarios for the closed-loop runner: a built-in name or a TOML file, validated.
+
+A scenario file has these tables (every one optional except ``[mission]``):
+
+* ``[scenario]``: ``description``; ``initial`` = ``"hanging"`` (hover, load hanging at rest
+  under the vehicle) or ``"landed"`` (vehicle on its legs, load on the floor);
+  ``load_start_m`` (hanging: the load position; landed: the load's floor position [m]);
+  ``vehicle_start_m`` (landed: the vehicle's floor position [x, y] [m]); ``initial_swing_deg``
+  (hanging: initial cable angle from vertical, about +y [deg]); ``duration_s`` (simulated
+  time limit, default: the mission's plan + 60 s); ``control_rate_hz`` (250); ``rms_window_s``
+  (rms error over the last N s of tracking; default: the whole tracking phase).
+* ``[vehicle] [rotors] [rate_loop] [load] [ground] [disturbance] [wind] [mocap]`` and
+  ``dt_s``: the simulator's parameters (:meth:`sim.params.SimParams.from_dict`), i.e. the
+  *true* plant.
+* ``[flight]``: what the flight code is told (its nominal model): ``vehicle_mass_kg``,
+  ``load_mass_kg``, ``cable_length_m`` (default: the nominal paper values 1.442 / 0.144 / 0.5,
+  *not* the true plant's), ``thrust_model`` = ``"identified"`` (the motors' curve measured on a
+  thrust stand, without the disturbance b: the default) or ``"hover_linear"`` (a linear curve
+  through the hover throttle with the load, PX4's THR_MDL_FAC = 0 default).
+* ``[mission]``: :func:`app.core.mission.mission_from_dict`.
+
+Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
+> 0, got -1``).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from app.core.mission import MissionSpec, mission_from_dict
+from sim.params import SimParams
+
+SCENARIO_DIR = Path(__file__).with_name("scenarios")
+
+_SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbance", "wind", "mocap", "dt_s"}
+_TOP = _SIM_SECTIONS | {"scenario", "flight", "mission"}
+_SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
+              "control_rate_hz", "rms_window_s"}
+_FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model"}
+
+
+@dataclass(frozen=True)
+class FlightModel:
+    """The flight code's nominal model (it does not know the plant exactly)."""
+
+    vehicle_mass_kg: float = 1.442
+    load_mass_kg: float = 0.144
+    cable_length_m: float = 0.5
+    thrust_model: str = "identified"
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    sim: SimParams
+    mission: MissionSpec
+    flight: FlightModel
+    initial: str = "hanging"
+    load_start_m: tuple = (0.0, 0.0, 1.5)
+    vehicle_start_m: tuple = (0.0, 0.0)
+    initial_swing_deg: float = 0.0
+    duration_s: float | None = None
+    control_rate_hz: float = 250.0
+    rms_window_s: float | None = None
+    source: dict = field(default_factory=dict, repr=False, compare=False)
+
+
+def builtin_names() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
+    """A built-in scenario by name (``paper-circle``) or a TOML file by path."""
+    p = Path(name_or_path)
+    if p.suffix == ".toml" or p.exists():
+        if not p.is_file():
+            raise ValueError(f"scenario file {str(p)!r} does not exist")
+        label = p.name
+    else:
+        p = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not p.is_file():
+            raise ValueError(f"unknown scenario {str(name_or_path)!r}: built-ins are {', '.join(builtin_names())} "
+                             "(or give a path to a .toml file)")
+        label = p.name
+    try:
+        data = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{label}: not valid TOML: {e}") from None
+    if overrides:
+        data = _merge(data, overrides)
+    try:
+        return scenario_from_dict(data, name=p.stem)
+    except ValueError as e:
+        raise ValueError(f"{label}: {e}") from None
+
+
+def _merge(a: dict, b: dict) -> dict:
+    out = dict(a)
+    for k, v in b.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def _num(d, k, path, default, lo=None):
+    if k not in d:
+        return default
+    v = d[k]
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{path}.{k} must be a finite number, got {v!r}")
+    if lo is not None and not v > lo:
+        raise ValueError(f"{path}.{k} must be > {lo}, got {v!r}")
+    return float(v)
+
+
+def _vec(d, k, path, n, default):
+    if k not in d:
+        return default
+    v = d[k]
+    if not isinstance(v, list) or len(v) != n or not all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
+        raise ValueError(f"{path}.{k} must be a list of {n} finite numbers, got {v!r}")
+    return tuple(float(x) for x in v)
+
+
+def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
+    """Validate a parsed scenario; ValueError names the bad field."""
+    unknown = sorted(set(data) - _TOP)
+    if unknown:
+        raise ValueError(f"unknown table(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_TOP))})")
+    sim = SimParams.from_dict({k: v for k, v in data.items() if k in _SIM_SECTIONS})
+    sc = data.get("scenario", {})
+    if not isinstance(sc, dict):
+        raise ValueError("scenario must be a table")
+    extra = sorted(set(sc) - _SCEN_KEYS)
+    if extra:
+        raise ValueError(f"scenario: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(_SCEN_KEYS))})")
+    initial = sc.get("initial", "hanging")
+    if initial not in ("hanging", "landed"):
+        raise ValueError(f"scenario.initial must be 'hanging' or 'landed', got {initial!r}")
+    fl = data.get("flight", {})
+    if not isinstance(fl, dict):
+        raise ValueError("flight must be a table")
+    extra = sorted(set(fl) - _FLIGHT_KEYS)
+    if extra:
+        raise ValueError(f"flight: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(_FLIGHT_KEYS))})")
+    tm = fl.get("thrust_model", "identified")
+    if tm not in ("identified", "hover_linear"):
+        raise ValueError(f"flight.thrust_model must be 'identified' or 'hover_linear', got {tm!r}")
+    flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, 0.0),
+                         _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm)
+    if "mission" not in data:
+        raise ValueError("mission table is required")
+    mission = mission_from_dict(data["mission"], name=name)
+    if (initial == "hanging") != (mission.start == "hanging"):
+        raise ValueError(f"scenario.initial = {initial!r} does not match mission.start = {mission.start!r}")
+    swing = _num(sc, "initial_swing_deg", "scenario", 0.0)
+    if not -60.0 < swing < 60.0:
+        raise ValueError(f"scenario.initial_swing_deg must be within (-60, 60), got {swing}")
+    dur = _num(sc, "duration_s", "scenario", None, 0.0)
+    rate = _num(sc, "control_rate_hz", "scenario", 250.0, 0.0)
+    if rate > 1.0 / sim.dt_s + 1e-9:
+        raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
+    rms_w = _num(sc, "rms_window_s", "scenario", None, 0.0)
+    return Scenario(
+        name=name, description=str(sc.get("description", name)), sim=sim, mission=mission, flight=flight,
+        initial=initial, load_start_m=_vec(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0)),
+        vehicle_start_m=_vec(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0)), initial_swing_deg=swing,
+        duration_s=dur, control_rate_hz=rate, rms_window_s=rms_w, source=data,
+    )
