@@ -1,0 +1,253 @@
+"""Pure right-hand sides of the vehicle + cable + load model (numba kernels).
+
+Model (world z up, body FLU, ground z = 0):
+
+* Vehicle, a rigid body of mass M and inertia J = diag(Jxx, Jyy, Jzz):
+  ``M V' = (sum f_i + b(t)) R e3 - M g e3 - c_v (V - w(t)) - tension * n`` and
+  ``J omega' = tau_rotors - omega x J omega``, ``q' = q (x) (0, omega) / 2``.
+* Rotors in PX4's quad-X order: each thrust follows a first-order lag towards its command,
+  solved exactly within a step: ``f(t) = f_cmd + (f_0 - f_cmd) exp(-t / tau)`` (``tau_up`` when
+  spinning up, ``tau_down`` when spinning down). Torques, FLU:
+  ``tau_x = y (f2 + f3 - f1 - f4)``, ``tau_y = -x (f1 + f3 - f2 - f4)``,
+  ``tau_z = k_m (-f1 - f2 + f3 + f4)`` (motors 1, 2 turn CCW).
+* Load, a point mass m on a massless cable of length d from the vehicle's centre of mass:
+  ``m v' = -m g e3 - c_l (v - w(t)) + tension * n (+ floor reaction)``, ``n = (P - p) / |P - p|``.
+* Cable taut: the tension keeps ``d^2/dt^2 |P - p|^2 = 0``:
+  ``n . (a_P - a_p) + |V - v|^2 / |P - p| = 0`` with ``a_P - a_p = A0 + tension A1`` affine in
+  the tension, so ``tension = -(n . A0 + |V - v|^2 / |P - p|) / (n . A1)`` (closed form; with
+  both bodies free ``tension = mu (n . (F_P / M - F_p / m) + |V - v|^2 / |P - p|)``,
+  ``mu = M m / (M + m)``).
+* Contacts: a vehicle on its legs is fixed (infinite mass in the formula above); a load on
+  the floor has ``p_z' = v_z' = 0``, normal force ``N = -(F_p,z + tension n_z)`` and regularised
+  Coulomb friction ``-mu_f N v_h / sqrt(|v_h|^2 + v_reg^2)``.
+
+Complementarity is resolved at every evaluation of the right-hand side
+(:func:`derivatives`): a taut cable whose closed-form tension would be below
+``-slack_tension_n`` is treated as slack, a floor reaction that would pull is dropped (the
+body lifts). The modes only relax (fixed -> free, taut -> slack), so the resolution takes at
+most three passes. The hybrid integrator (:mod:`sim.hybrid`) takes the resolved modes at the
+start of each step as the new mode flags.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sim.params import (
+    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
+    PI_J, PI_KM, PI_M, PI_ML, PI_MU, PI_RX, PI_RY, PI_TAU_DN, PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND,
+)
+
+# Bits of the resolved mode returned by derivatives().
+MODE_TAUT = 1
+MODE_VEH_FIXED = 2
+MODE_LOAD_FIXED = 4
+
+
+@njit(cache=True, inline="always")
+def rotor_thrust_at(f0, fc, t_local, prm, i):
+    """Exact first-order lag: thrust [N] of rotor ``i`` ``t_local`` [s] after the step start."""
+    tau = prm[PI_TAU_UP] if fc[i] > f0[i] else prm[PI_TAU_DN]
+    return fc[i] + (f0[i] - fc[i]) * math.exp(-t_local / tau)
+
+
+@njit(cache=True)
+def thrust_disturbance(t_s, prm):
+    """``b(t) = b0 + clip(drift * t, -max, max)`` [N] along body z."""
+    dr = prm[PI_BDRIFT] * t_s
+    m = prm[PI_BMAX]
+    if dr > m:
+        dr = m
+    elif dr < -m:
+        dr = -m
+    return prm[PI_B0] + dr
+
+
+@njit(cache=True)
+def wind_at(t_s, prm, out):
+    """Wind velocity [m/s], world frame, at time ``t_s``: mean + sum of gust sinusoids."""
+    for k in range(3):
+        w = prm[PI_WIND + k]
+        if prm[PI_GUSTON] > 0.5:
+            base = k * N_GUST
+            for j in range(N_GUST):
+                w += prm[PI_GUST_A + base + j] * math.sin(prm[PI_GUST_W + base + j] * t_s + prm[PI_GUST_PH + base + j])
+        out[k] = w
+
+
+@njit(cache=True)
+def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out):
+    """Right-hand side ``dy = f(y)`` of the 19 integrated states (see :mod:`sim.state`).
+
+    ``out`` receives ``[tension_n, load_normal_n, vehicle_normal_n, total_rotor_thrust_n]``.
+    Returns the resolved mode bits (``MODE_*``) for this evaluation.
+    """
+    M = prm[PI_M]
+    m = prm[PI_ML]
+    g = prm[PI_G]
+    cdv = prm[PI_CDV]
+    cdl = prm[PI_CDL]
+    # --- rotors (exact lag) and thrust along body z
+    f1 = rotor_thrust_at(f0, fc, t_local, prm, 0)
+    f2 = rotor_thrust_at(f0, fc, t_local, prm, 1)
+    f3 = rotor_thrust_at(f0, fc, t_local, prm, 2)
+    f4 = rotor_thrust_at(f0, fc, t_local, prm, 3)
+    fsum = f1 + f2 + f3 + f4
+    T = fsum + thrust_disturbance(t_abs, prm)
+    qw, qx, qy, qz = y[6], y[7], y[8], y[9]
+    # third column of R(q): the thrust axis in world
+    r13 = 2.0 * (qx * qz + qw * qy)
+    r23 = 2.0 * (qy * qz - qw * qx)
+    r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+    # --- wind (world)
+    if prm[PI_GUSTON] > 0.5:
+        wv = np.empty(3)
+        wind_at(t_abs, prm, wv)
+        wx, wy, wz = wv[0], wv[1], wv[2]
+    else:
+        wx, wy, wz = prm[PI_WIND], prm[PI_WIND + 1], prm[PI_WIND + 2]
+    # --- external forces (no cable, no contact)
+    Fqx = T * r13 - cdv * (y[3] - wx)
+    Fqy = T * r23 - cdv * (y[4] - wy)
+    Fqz = T * r33 - M * g - cdv * (y[5] - wz)
+    Flx = -cdl * (y[16] - wx)
+    Fly = -cdl * (y[17] - wy)
+    Flz = -m * g - cdl * (y[18] - wz)
+    # --- cable geometry
+    rx = y[0] - y[13]
+    ry = y[1] - y[14]
+    rz = y[2] - y[15]
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rn > 1e-12:
+        nx, ny, nz = rx / rn, ry / rn, rz / rn
+    else:
+        nx, ny, nz = 0.0, 0.0, 1.0
+        rn = 1e-12
+    rvx = y[3] - y[16]
+    rvy = y[4] - y[17]
+    rvz = y[5] - y[18]
+    rv2 = rvx * rvx + rvy * rvy + rvz * rvz
+    # regularised friction direction of the load on the floor
+    vreg = prm[PI_VREG]
+    vh = math.sqrt(y[16] * y[16] + y[17] * y[17] + vreg * vreg)
+    sx = y[16] / vh
+    sy = y[17] / vh
+    mu = prm[PI_MU]
+
+    cable = taut
+    vfix = veh_gnd
+    lfix = load_gnd
+    tension = 0.0
+    nload = 0.0
+    nveh = 0.0
+    for _ in range(4):
+        tension = 0.0
+        if cable:
+            iM = 0.0 if vfix else 1.0 / M
+            # load acceleration a_l = a_l0 + tension * a_l1
+            if lfix:
+                al0x = (Flx + mu * Flz * sx) / m
+                al0y = (Fly + mu * Flz * sy) / m
+                al0z = 0.0
+                al1x = (nx + mu * nz * sx) / m
+                al1y = (ny + mu * nz * sy) / m
+                al1z = 0.0
+            else:
+                al0x, al0y, al0z = Flx / m, Fly / m, Flz / m
+                al1x, al1y, al1z = nx / m, ny / m, nz / m
+            A0x = iM * Fqx - al0x
+            A0y = iM * Fqy - al0y
+            A0z = iM * Fqz - al0z
+            A1x = -iM * nx - al1x
+            A1y = -iM * ny - al1y
+            A1z = -iM * nz - al1z
+            den = nx * A1x + ny * A1y + nz * A1z
+            if den < -1e-12:
+                tension = -(nx * A0x + ny * A0y + nz * A0z + rv2 / rn) / den
+            else:
+                tension = 0.0  # the cable cannot be tensioned in this configuration
+            if tension < -prm[PI_TSLACK]:
+                cable = False
+                continue
+        nload = 0.0
+        if lfix:
+            nload = -(Flz + tension * nz)
+            if nload < 0.0:
+                lfix = False
+                continue
+        nveh = 0.0
+        if vfix:
+            nveh = -(Fqz - tension * nz)
+            if nveh < 0.0:
+                vfix = False
+                continue
+        break
+
+    # --- vehicle
+    if vfix:
+        for k in range(13):
+            dy[k] = 0.0
+    else:
+        iM = 1.0 / M
+        dy[0] = y[3]
+        dy[1] = y[4]
+        dy[2] = y[5]
+        dy[3] = iM * (Fqx - tension * nx)
+        dy[4] = iM * (Fqy - tension * ny)
+        dy[5] = iM * (Fqz - tension * nz)
+        wbx, wby, wbz = y[10], y[11], y[12]
+        dy[6] = 0.5 * (-qx * wbx - qy * wby - qz * wbz)
+        dy[7] = 0.5 * (qw * wbx + qy * wbz - qz * wby)
+        dy[8] = 0.5 * (qw * wby - qx * wbz + qz * wbx)
+        dy[9] = 0.5 * (qw * wbz + qx * wby - qy * wbx)
+        Jx, Jy, Jz = prm[PI_J], prm[PI_J + 1], prm[PI_J + 2]
+        ax = prm[PI_RX]
+        ay = prm[PI_RY]
+        km = prm[PI_KM]
+        tx = ay * (f2 + f3 - f1 - f4)
+        ty = -ax * (f1 + f3 - f2 - f4)
+        tz = km * (-f1 - f2 + f3 + f4)
+        dy[10] = (tx - (Jz - Jy) * wby * wbz) / Jx
+        dy[11] = (ty - (Jx - Jz) * wbz * wbx) / Jy
+        dy[12] = (tz - (Jy - Jx) * wbx * wby) / Jz
+    # --- load
+    dy[13] = y[16]
+    dy[14] = y[17]
+    if lfix:
+        fr = mu * (Flz + tension * nz)  # = -mu N (<= 0)
+        dy[15] = 0.0
+        dy[16] = (Flx + tension * nx + fr * sx) / m
+        dy[17] = (Fly + tension * ny + fr * sy) / m
+        dy[18] = 0.0
+    else:
+        dy[15] = y[18]
+        dy[16] = (Flx + tension * nx) / m
+        dy[17] = (Fly + tension * ny) / m
+        dy[18] = (Flz + tension * nz) / m
+    out[0] = tension
+    out[1] = nload
+    out[2] = nveh
+    out[3] = fsum
+    mode = 0
+    if cable:
+        mode |= MODE_TAUT
+    if vfix:
+        mode |= MODE_VEH_FIXED
+    if lfix:
+        mode |= MODE_LOAD_FIXED
+    return mode
+
+
+@njit(cache=True)
+def mechanical_energy(y, prm):
+    """Kinetic + potential energy of vehicle and load [J] (rotational energy included)."""
+    M = prm[PI_M]
+    m = prm[PI_ML]
+    g = prm[PI_G]
+    ek = 0.5 * M * (y[3] ** 2 + y[4] ** 2 + y[5] ** 2) + 0.5 * m * (y[16] ** 2 + y[17] ** 2 + y[18] ** 2)
+    er = 0.5 * (prm[PI_J] * y[10] ** 2 + prm[PI_J + 1] * y[11] ** 2 + prm[PI_J + 2] * y[12] ** 2)
+    return ek + er + M * g * y[2] + m * g * y[15]
+

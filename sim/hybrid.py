@@ -1,0 +1,407 @@
+"""The hybrid integrator: rate loop + rotor lag + RK4 + mode switching, as numba kernels.
+
+One physics step of length ``dt`` (:func:`physics_step`):
+
+1. The rate loop (:mod:`sim.rate_loop`) runs once on the state at the step start and sets
+   the motor commands, held over the step (zero-order hold, like PX4's output).
+2. The right-hand side is evaluated at the step start; the modes it resolves (a taut cable
+   whose tension would drop below ``-slack_tension_n`` goes slack, a floor reaction that would
+   pull is released: liftoff) become the mode flags, with an event at that time. These
+   force guards are continuous in the state (the force passes through zero), so switching at
+   a step boundary causes no jump; the right-hand side also resolves them at every RK4 stage,
+   so a stage after the zero crossing already uses the right mode.
+3. Classical RK4 over the step with the rotor thrusts given in closed form (exact first-order
+   lag), then the position guards are checked: slack cable reaching ``|P - p| >= d``, airborne
+   load reaching ``z < 0``, airborne vehicle reaching ``z < leg_height``. When one is crossed,
+   the crossing time is located by bisection on the step fraction (re-integrating from the
+   step start, to 1e-9 s), the state is advanced to it, the impact is applied and the
+   remainder of the step is integrated in the new mode (up to 8 events per step): no
+   simulated time is lost.
+4. Impacts. Cable jerk: inelastic impulse along the cable,
+   ``J = (1 + e) u / (1/M + 1/m)`` with ``u = n . (V - v) > 0`` the separating speed;
+   ``V -= J n / M``, ``v += J n / m`` (momentum conserved, perpendicular velocities untouched,
+   kinetic energy never increases). A vehicle on the ground has ``1/M = 0``. Floor: the load's
+   vertical velocity is removed (or reversed with restitution); the vehicle stops on its legs,
+   levelled with its yaw kept (a ``crash`` event when too fast or too tilted).
+5. While taut, ``|P - p|`` is projected back to ``d`` after every step (mass-weighted, so the
+   centre of mass does not move) and the relative velocity along the cable is removed
+   (momentum-conserving). The closed-form tension already keeps the constraint to RK4
+   accuracy; the projection stops the slow drift.
+
+Chattering and freezing: a taut cable with e = 0 leaves the impact with zero separating
+speed, so the position guard cannot fire again until the cable has gone slack through the
+tension guard, which needs the relative acceleration to point inwards (``|P - p|`` then
+decreases: no immediate re-trigger). With e > 0, impacts slower than ``zeno_speed_m_s`` are
+made inelastic, so a bouncing load settles taut after finitely many bounces instead of an
+infinite (Zeno) sequence. The slack tolerance keeps a pair in free fall (tension exactly zero)
+from flipping modes on round-off. Floor contacts use the same pattern (zeno speed on
+restitution, force guard on liftoff).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, prange
+
+from sim.dynamics import MODE_LOAD_FIXED, MODE_TAUT, MODE_VEH_FIXED, derivatives
+from sim.params import (
+    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_LEG, PI_M, PI_ML, PI_TAU_DN, PI_TAU_UP, PI_TMAX,
+    PI_ZENO,
+)
+from sim.rate_loop import rate_control
+from sim.state import (
+    EV_CRASH, EV_IMPACT, EV_LOAD_LIFTOFF, EV_LOAD_TOUCHDOWN, EV_OVERFLOW, EV_SLACK, EV_TAUT, EV_VEH_LIFTOFF, EV_VEH_TOUCHDOWN,
+    N_Y, SX_ACC, SX_F, SX_LGND, SX_LNORMAL, SX_T, SX_TAUT, SX_TENSION, SX_UCMD, SX_VGND,
+)
+
+G_CABLE = 1
+G_LOAD = 2
+G_VEH = 4
+
+_MAX_EVENTS_PER_STEP = 8
+_T_TOL_S = 1e-9
+
+
+@njit(cache=True)
+def _emit(ev, nev, t, code, value):
+    cap = ev.shape[0]
+    if nev < cap - 1:
+        ev[nev, 0] = t
+        ev[nev, 1] = code
+        ev[nev, 2] = value
+        return nev + 1
+    if nev == cap - 1:
+        ev[nev, 0] = t
+        ev[nev, 1] = EV_OVERFLOW
+        ev[nev, 2] = 0.0
+        return nev + 1
+    return nev
+
+
+@njit(cache=True)
+def _rk4(y, k1, t_abs, tl, h, f0, fc, taut, vg, lg, prm, yout, k2, k3, k4, tmp, aux):
+    """One RK4 step of size ``h`` from ``y`` whose derivative ``k1`` is known."""
+    hh = 0.5 * h
+    for i in range(N_Y):
+        tmp[i] = y[i] + hh * k1[i]
+    derivatives(tmp, t_abs + hh, tl + hh, f0, fc, taut, vg, lg, prm, k2, aux)
+    for i in range(N_Y):
+        tmp[i] = y[i] + hh * k2[i]
+    derivatives(tmp, t_abs + hh, tl + hh, f0, fc, taut, vg, lg, prm, k3, aux)
+    for i in range(N_Y):
+        tmp[i] = y[i] + h * k3[i]
+    derivatives(tmp, t_abs + h, tl + h, f0, fc, taut, vg, lg, prm, k4, aux)
+    h6 = h / 6.0
+    for i in range(N_Y):
+        yout[i] = y[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+
+
+@njit(cache=True)
+def _guards(y, taut, vg, lg, prm):
+    g = 0
+    if not taut:
+        rx = y[0] - y[13]
+        ry = y[1] - y[14]
+        rz = y[2] - y[15]
+        d = prm[PI_D]
+        if rx * rx + ry * ry + rz * rz > d * d:
+            g |= G_CABLE
+    if not lg and y[15] < 0.0:
+        g |= G_LOAD
+    if not vg and y[2] < prm[PI_LEG]:
+        g |= G_VEH
+    return g
+
+
+@njit(cache=True)
+def _project_cable(y, vg, lg, prm):
+    """Put ``|P - p|`` back to d and remove the relative velocity along the cable
+    (mass-weighted: centre of mass and momentum unchanged)."""
+    d = prm[PI_D]
+    iM = 0.0 if vg else 1.0 / prm[PI_M]
+    im = 1.0 / prm[PI_ML]
+    wq = iM / (iM + im)
+    wl = im / (iM + im)
+    rx = y[0] - y[13]
+    ry = y[1] - y[14]
+    rz = y[2] - y[15]
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rn < 1e-12:
+        return
+    nx, ny, nz = rx / rn, ry / rn, rz / rn
+    dl = rn - d
+    y[0] -= wq * dl * nx
+    y[1] -= wq * dl * ny
+    y[2] -= wq * dl * nz
+    y[13] += wl * dl * nx
+    y[14] += wl * dl * ny
+    y[15] += wl * dl * nz
+    if lg:
+        y[15] = 0.0
+    ur = nx * (y[3] - y[16]) + ny * (y[4] - y[17]) + nz * (y[5] - y[18])
+    y[3] -= wq * ur * nx
+    y[4] -= wq * ur * ny
+    y[5] -= wq * ur * nz
+    y[16] += wl * ur * nx
+    y[17] += wl * ur * ny
+    y[18] += wl * ur * nz
+    if lg:
+        y[18] = 0.0
+
+
+@njit(cache=True)
+def _cable_jerk(y, x, prm, t, ev, nev):
+    """The cable reaches full length (or is taut when a contact changed the velocities):
+    inelastic impulse if the ends separate, slack if they approach."""
+    vg = x[SX_VGND] > 0.5
+    lg = x[SX_LGND] > 0.5
+    rx = y[0] - y[13]
+    ry = y[1] - y[14]
+    rz = y[2] - y[15]
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rn < 1e-12:
+        return nev
+    nx, ny, nz = rx / rn, ry / rn, rz / rn
+    ur = nx * (y[3] - y[16]) + ny * (y[4] - y[17]) + nz * (y[5] - y[18])
+    was_taut = x[SX_TAUT] > 0.5
+    if ur > 0.0:
+        e = prm[PI_E]
+        if ur < prm[PI_ZENO]:
+            e = 0.0
+        iM = 0.0 if vg else 1.0 / prm[PI_M]
+        im = 1.0 / prm[PI_ML]
+        J = (1.0 + e) * ur / (iM + im)
+        y[3] -= J * iM * nx
+        y[4] -= J * iM * ny
+        y[5] -= J * iM * nz
+        y[16] += J * im * nx
+        y[17] += J * im * ny
+        y[18] += J * im * nz
+        nev = _emit(ev, nev, t, EV_IMPACT, J)
+        if lg:
+            if y[18] > 0.0:
+                x[SX_LGND] = 0.0
+                nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, 0.0)
+            else:
+                y[18] = 0.0
+        if e > 0.0:
+            if was_taut:
+                x[SX_TAUT] = 0.0
+                nev = _emit(ev, nev, t, EV_SLACK, 0.0)
+        else:
+            if not was_taut:
+                nev = _emit(ev, nev, t, EV_TAUT, J)
+            x[SX_TAUT] = 1.0
+            _project_cable(y, vg, x[SX_LGND] > 0.5, prm)
+    elif ur < -1e-12 and was_taut:
+        # the ends approach: the cable slackens
+        x[SX_TAUT] = 0.0
+        nev = _emit(ev, nev, t, EV_SLACK, 0.0)
+    elif not was_taut:
+        # reached full length with no separating speed: taut; the tension guard decides next
+        x[SX_TAUT] = 1.0
+        nev = _emit(ev, nev, t, EV_TAUT, 0.0)
+        _project_cable(y, vg, lg, prm)
+    return nev
+
+
+@njit(cache=True)
+def _apply_guards(y, x, gb, t, prm, ev, nev):
+    if gb & G_VEH:
+        qw, qx, qy, qz = y[6], y[7], y[8], y[9]
+        r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
+        speed = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5])
+        tilt = math.acos(min(1.0, max(-1.0, r33)))
+        nev = _emit(ev, nev, t, EV_VEH_TOUCHDOWN, speed)
+        if speed > prm[PI_CRASH_V] or tilt > prm[PI_CRASH_TILT]:
+            nev = _emit(ev, nev, t, EV_CRASH, speed)
+        yaw = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
+        y[2] = prm[PI_LEG]
+        for k in range(3):
+            y[3 + k] = 0.0
+            y[10 + k] = 0.0
+        y[6] = math.cos(0.5 * yaw)
+        y[7] = 0.0
+        y[8] = 0.0
+        y[9] = math.sin(0.5 * yaw)
+        x[SX_VGND] = 1.0
+        if x[SX_TAUT] > 0.5:
+            nev = _cable_jerk(y, x, prm, t, ev, nev)
+    if gb & G_LOAD:
+        vz = y[18]
+        nev = _emit(ev, nev, t, EV_LOAD_TOUCHDOWN, -vz)
+        y[15] = 0.0
+        eg = prm[PI_EG]
+        if eg > 0.0 and -vz * eg > prm[PI_ZENO]:
+            y[18] = -eg * vz
+        else:
+            y[18] = 0.0
+            x[SX_LGND] = 1.0
+        if x[SX_TAUT] > 0.5:
+            nev = _cable_jerk(y, x, prm, t, ev, nev)
+    if gb & G_CABLE:
+        nev = _cable_jerk(y, x, prm, t, ev, nev)
+    return nev
+
+
+@njit(cache=True)
+def _set_modes(x, mode, t, aux, ev, nev):
+    """Adopt the modes resolved by the right-hand side (they only relax)."""
+    if x[SX_TAUT] > 0.5 and not (mode & MODE_TAUT):
+        x[SX_TAUT] = 0.0
+        nev = _emit(ev, nev, t, EV_SLACK, 0.0)
+    if x[SX_LGND] > 0.5 and not (mode & MODE_LOAD_FIXED):
+        x[SX_LGND] = 0.0
+        nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, aux[1])
+    if x[SX_VGND] > 0.5 and not (mode & MODE_VEH_FIXED):
+        x[SX_VGND] = 0.0
+        nev = _emit(ev, nev, t, EV_VEH_LIFTOFF, aux[2])
+    return nev
+
+
+@njit(cache=True)
+def physics_step(x, u, prm, ws, ev, nev):
+    """Advance the flat state ``x`` by one physics step ``dt`` with input ``u`` held."""
+    dt = prm[PI_DT]
+    y = ws[0]
+    k1 = ws[1]
+    k2 = ws[2]
+    k3 = ws[3]
+    k4 = ws[4]
+    tmp = ws[5]
+    ytr = ws[6]
+    misc = ws[7]
+    f0 = misc[0:4]
+    fc = misc[4:8]
+    aux = misc[8:12]
+    tbuf = misc[12:16]
+    sat = misc[16:22]
+    v0 = misc[22:25]
+
+    rate_control(x, u, prm, tbuf, sat)
+    tmax = prm[PI_TMAX]
+    fac = prm[PI_FAC]
+    for i in range(4):
+        f0[i] = x[SX_F + i]
+        uc = x[SX_UCMD + i]
+        fc[i] = tmax * (fac * uc * uc + (1.0 - fac) * uc)
+    for i in range(N_Y):
+        y[i] = x[i]
+    v0[0] = y[3]
+    v0[1] = y[4]
+    v0[2] = y[5]
+    t0 = x[SX_T]
+    tl = 0.0
+    rem = dt
+    for it in range(_MAX_EVENTS_PER_STEP):
+        taut = x[SX_TAUT] > 0.5
+        vg = x[SX_VGND] > 0.5
+        lg = x[SX_LGND] > 0.5
+        mode = derivatives(y, t0 + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
+        nev = _set_modes(x, mode, t0 + tl, aux, ev, nev)
+        taut = x[SX_TAUT] > 0.5
+        vg = x[SX_VGND] > 0.5
+        lg = x[SX_LGND] > 0.5
+        _rk4(y, k1, t0 + tl, tl, rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
+        gb = _guards(ytr, taut, vg, lg, prm)
+        if gb == 0 or it == _MAX_EVENTS_PER_STEP - 1:
+            for i in range(N_Y):
+                y[i] = ytr[i]
+            break
+        # locate the first crossing inside [0, rem] by bisection on the step fraction
+        lo = 0.0
+        hi = 1.0
+        while (hi - lo) * rem > _T_TOL_S:
+            mid = 0.5 * (lo + hi)
+            _rk4(y, k1, t0 + tl, tl, mid * rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
+            g = _guards(ytr, taut, vg, lg, prm)
+            if g != 0:
+                hi = mid
+                gb = g
+            else:
+                lo = mid
+        h = lo * rem
+        if h > 0.0:
+            _rk4(y, k1, t0 + tl, tl, h, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
+            for i in range(N_Y):
+                y[i] = ytr[i]
+        tl += h
+        rem -= h
+        nev = _apply_guards(y, x, gb, t0 + tl, prm, ev, nev)
+        if rem <= 0.0:
+            break
+    # contacts hold exactly; the constraint is projected back
+    if x[SX_VGND] > 0.5:
+        y[2] = prm[PI_LEG]
+        for k in range(3):
+            y[3 + k] = 0.0
+            y[10 + k] = 0.0
+    if x[SX_LGND] > 0.5:
+        y[15] = 0.0
+        y[18] = 0.0
+    if x[SX_TAUT] > 0.5:
+        _project_cable(y, x[SX_VGND] > 0.5, x[SX_LGND] > 0.5, prm)
+    qn = math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+    for k in range(4):
+        y[6 + k] /= qn
+    for i in range(N_Y):
+        x[i] = y[i]
+    # rotor thrusts at the end of the step: the exact solution of the lag
+    for i in range(4):
+        tau = prm[PI_TAU_UP] if fc[i] > f0[i] else prm[PI_TAU_DN]
+        x[SX_F + i] = fc[i] + (f0[i] - fc[i]) * math.exp(-dt / tau)
+    x[SX_T] = t0 + dt
+    for k in range(3):
+        x[SX_ACC + k] = (y[3 + k] - v0[k]) / dt
+    return nev
+
+
+@njit(cache=True)
+def make_workspace():
+    return np.zeros((8, 32))
+
+
+@njit(cache=True)
+def _outputs(x, prm, ws):
+    """Tension and floor reaction at the current state (for the named state)."""
+    misc = ws[7]
+    f0 = misc[0:4]
+    aux = misc[8:12]
+    for i in range(4):
+        f0[i] = x[SX_F + i]
+    derivatives(x[:N_Y], x[SX_T], 0.0, f0, f0, x[SX_TAUT] > 0.5, x[SX_VGND] > 0.5, x[SX_LGND] > 0.5, prm,
+                ws[1], aux)
+    x[SX_TENSION] = aux[0]
+    x[SX_LNORMAL] = aux[1]
+
+
+@njit(cache=True)
+def advance(x, u, prm, n, ev, ws):
+    """Advance ``n`` physics steps with the input held; returns the number of event rows."""
+    nev = 0
+    for _ in range(n):
+        nev = physics_step(x, u, prm, ws, ev, nev)
+    _outputs(x, prm, ws)
+    return nev
+
+
+@njit(cache=True, parallel=True)
+def advance_batch(X, U, PRM, n, EVC):
+    """Advance every row of ``X`` by ``n`` steps (rows independent, run in parallel).
+    ``EVC[i, code]`` accumulates vehicle ``i``'s event counts by code."""
+    N = X.shape[0]
+    for i in prange(N):
+        ws = np.zeros((8, 32))
+        ev = np.zeros((EVC.shape[1] + 8, 3))
+        xi = X[i]
+        ui = U[i]
+        pi = PRM[i]
+        for _ in range(n):
+            nev = physics_step(xi, ui, pi, ws, ev, 0)
+            for j in range(nev):
+                c = int(ev[j, 1])
+                if c < EVC.shape[1]:
+                    EVC[i, c] += 1
+        _outputs(xi, pi, ws)

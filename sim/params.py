@@ -1,0 +1,688 @@
+"""Parameters of the hybrid-dynamics simulator: validated, frozen data with units and sources.
+
+Compose them with :class:`SimParams`; override with :func:`dataclasses.replace` or from a
+(possibly nested) dict with :meth:`SimParams.from_dict` (the runner's scenario TOML files use
+it). A bad value raises ``ValueError`` naming the field; an unknown key raises ``ValueError``
+naming the key and listing the known ones.
+
+Defaults describe a 3DR IRIS+ class quadrotor (M = 1.442 kg) carrying a 0.144 kg point load on a
+0.5 m cable (the paper's Sec. VII numbers). Sources or reasons are given next to each default.
+
+Frames: world z up (ENU-like), body FLU, as in :mod:`app.core.frames`. The autopilot side
+(rate setpoints, mixer) is in PX4's FRD body frame.
+
+The flat ``float64`` parameter vector that the numba kernels read is built in exactly one
+place, :func:`pack_params`, with the index constants ``PI_*`` below.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+G_M_S2 = 9.81  # standard gravity used across the project [m/s^2] (design/controller.md)
+
+
+def _check(cond: bool, cls: str, name: str, msg: str, value) -> None:
+    if not cond:
+        raise ValueError(f"{cls}.{name} {msg}, got {value!r}")
+
+
+def _finite(v) -> bool:
+    return all(math.isfinite(float(x)) for x in np.ravel(np.asarray(v, dtype=float)))
+
+
+def _vec(value, n: int, cls: str, name: str) -> tuple[float, ...]:
+    try:
+        t = tuple(float(x) for x in value)
+    except TypeError:
+        raise ValueError(f"{cls}.{name} must be a sequence of {n} numbers, got {value!r}") from None
+    _check(len(t) == n, cls, name, f"must have {n} entries", value)
+    _check(_finite(t), cls, name, "must be finite", value)
+    return t
+
+
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class VehicleParams:
+    """Rigid body of the quadrotor.
+
+    Attributes
+    ----------
+    mass_kg : float
+        Mass M [kg]. 1.442 kg: the paper's (Sec. VII) IRIS+ mass.
+    inertia_kg_m2 : (Jxx, Jyy, Jzz)
+        Principal inertia about the body FLU axes [kg m^2]. (0.029125, 0.029125, 0.055225): the
+        ``iris`` model of PX4's Gazebo SITL (``iris.sdf``), a 1.5 kg IRIS+ replica.
+    leg_height_m : float
+        Height of the centre of mass above the floor when the vehicle stands on its legs [m].
+        0.10 m: IRIS+ landing gear (about 0.1 m of ground clearance under the body).
+    linear_drag_n_s_m : float
+        Linear drag coefficient on air-relative velocity, world frame [N s/m]. 0.10: about 0.5 N
+        at 5 m/s, the order of rotor drag on an IRIS-sized vehicle; 0 disables it.
+    crash_speed_m_s : float
+        Touchdown speed above which a ``crash`` event is reported as well [m/s].
+    crash_tilt_rad : float
+        Tilt at touchdown above which a ``crash`` event is reported as well [rad].
+    """
+
+    mass_kg: float = 1.442
+    inertia_kg_m2: tuple[float, float, float] = (0.029125, 0.029125, 0.055225)
+    leg_height_m: float = 0.10
+    linear_drag_n_s_m: float = 0.10
+    crash_speed_m_s: float = 2.0
+    crash_tilt_rad: float = math.radians(35.0)
+
+    def __post_init__(self):
+        c = "VehicleParams"
+        _check(math.isfinite(self.mass_kg) and self.mass_kg > 0, c, "mass_kg", "must be > 0", self.mass_kg)
+        j = _vec(self.inertia_kg_m2, 3, c, "inertia_kg_m2")
+        _check(all(x > 0 for x in j), c, "inertia_kg_m2", "entries must be > 0", self.inertia_kg_m2)
+        # Principal moments of a real body satisfy the triangle inequality.
+        _check(j[0] + j[1] >= j[2] and j[1] + j[2] >= j[0] and j[0] + j[2] >= j[1], c, "inertia_kg_m2",
+               "must satisfy the triangle inequality of a rigid body", self.inertia_kg_m2)
+        object.__setattr__(self, "inertia_kg_m2", j)
+        _check(math.isfinite(self.leg_height_m) and self.leg_height_m > 0, c, "leg_height_m", "must be > 0", self.leg_height_m)
+        _check(math.isfinite(self.linear_drag_n_s_m) and self.linear_drag_n_s_m >= 0, c, "linear_drag_n_s_m", "must be >= 0",
+               self.linear_drag_n_s_m)
+        _check(self.crash_speed_m_s > 0, c, "crash_speed_m_s", "must be > 0", self.crash_speed_m_s)
+        _check(0 < self.crash_tilt_rad <= math.pi, c, "crash_tilt_rad", "must be in (0, pi]", self.crash_tilt_rad)
+
+
+@dataclass(frozen=True)
+class RotorParams:
+    """Four rotors in PX4's quadrotor-X order and directions.
+
+    PX4 ``quad_x`` (FRD body): motor 1 front-right CCW, 2 rear-left CCW, 3 front-left CW,
+    4 rear-right CW. Rotor ``i`` sits at ``(+-x_m, +-y_m)``; its thrust along body +z (FLU) is
+    ``f = thrust_max_n * (fac u^2 + (1 - fac) u)`` for the motor command ``u`` in [0, 1] (PX4's
+    THR_MDL_FAC curve) and its drag torque about body z is ``-+ yaw_moment_m * f`` (CCW rotors
+    push the body clockwise seen from above).
+
+    Attributes
+    ----------
+    thrust_max_n : float
+        Thrust of one rotor at full command [N]. 8.3 N (about 850 gf): the AC2830-358 950 kV
+        motor with a 10x4.7 prop on 3S of the IRIS+; with the curve below, the bare vehicle
+        hovers at u = 0.50 (like a PX4 SIH quad at ~0.49) and with the 0.144 kg load at
+        u = 0.54; total thrust-to-weight with the load 2.1.
+    thrust_curve_fac : float
+        The motors' true curve factor in [0, 1] (0 linear, 1 quadratic) [-]. 0.3: a typical
+        identified value for small electric motors (PX4 docs suggest 0.3 as a start).
+    rotor_x_m, rotor_y_m : float
+        Rotor offsets from the centre of mass along body forward / lateral axes [m].
+        0.13 m / 0.22 m: the rotor positions of PX4's Gazebo ``iris`` model.
+    yaw_moment_m : float
+        Rotor drag torque per newton of thrust [N m / N]. 0.06: ``momentConstant`` of the
+        Gazebo ``iris`` motors.
+    tau_up_s, tau_down_s : float
+        First-order thrust time constants when spinning up / down [s]. 0.0125 / 0.025: the
+        ``timeConstantUp`` / ``timeConstantDown`` of the Gazebo ``iris`` motors.
+    idle_u : float
+        Motor command while armed at zero thrust (PX4's minimum output, rotors spinning) [-].
+    """
+
+    thrust_max_n: float = 8.3
+    thrust_curve_fac: float = 0.3
+    rotor_x_m: float = 0.13
+    rotor_y_m: float = 0.22
+    yaw_moment_m: float = 0.06
+    tau_up_s: float = 0.0125
+    tau_down_s: float = 0.025
+    idle_u: float = 0.0
+
+    def __post_init__(self):
+        c = "RotorParams"
+        for name in ("thrust_max_n", "rotor_x_m", "rotor_y_m", "yaw_moment_m", "tau_up_s", "tau_down_s"):
+            v = getattr(self, name)
+            _check(math.isfinite(v) and v > 0, c, name, "must be > 0", v)
+        _check(0.0 <= self.thrust_curve_fac <= 1.0, c, "thrust_curve_fac", "must be in [0, 1]", self.thrust_curve_fac)
+        _check(0.0 <= self.idle_u < 0.5, c, "idle_u", "must be in [0, 0.5)", self.idle_u)
+
+
+@dataclass(frozen=True)
+class RateLoopParams:
+    """PX4 ``mc_rate_control`` gains and limits (FRD body axes roll, pitch, yaw).
+
+    The controller: ``torque = P e + I_int - D ang_acc_filtered + FF rate_sp`` with
+    ``e = rate_sp - rate`` (normalized torque, PX4 units), integrator ``I_int += i_factor I e dt``
+    with PX4's ``i_factor = max(0, 1 - (e / 400 deg/s)^2)``, clamped to ``+-int_lim``, frozen in a
+    direction in which the mixer saturated, reset while landed or disarmed. Defaults are PX4
+    v1.14 parameter defaults (MC_ROLLRATE_*, MC_PITCHRATE_*, MC_YAWRATE_*, IMU_DGYRO_CUTOFF).
+
+    Attributes
+    ----------
+    p, i, d, ff : (roll, pitch, yaw)
+        Gains [normalized torque per rad/s (P, FF), per rad (I), per rad/s^2 (D)].
+    int_lim : (roll, pitch, yaw)
+        Integrator limits [normalized torque].
+    dgyro_cutoff_hz : float
+        Low-pass cutoff of the angular-acceleration estimate used by the D term [Hz].
+    thr_mdl_fac : float
+        PX4's THR_MDL_FAC: the autopilot's model of the motor curve, used to linearize thrust
+        (0 = PX4 default: the normalized thrust is the motor command).
+    """
+
+    p: tuple[float, float, float] = (0.15, 0.15, 0.2)
+    i: tuple[float, float, float] = (0.2, 0.2, 0.1)
+    d: tuple[float, float, float] = (0.003, 0.003, 0.0)
+    ff: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    int_lim: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    dgyro_cutoff_hz: float = 30.0
+    thr_mdl_fac: float = 0.0
+
+    def __post_init__(self):
+        c = "RateLoopParams"
+        for name in ("p", "i", "d", "ff", "int_lim"):
+            v = _vec(getattr(self, name), 3, c, name)
+            _check(all(x >= 0 for x in v), c, name, "entries must be >= 0", getattr(self, name))
+            object.__setattr__(self, name, v)
+        _check(math.isfinite(self.dgyro_cutoff_hz) and self.dgyro_cutoff_hz > 0, c, "dgyro_cutoff_hz", "must be > 0",
+               self.dgyro_cutoff_hz)
+        _check(0.0 <= self.thr_mdl_fac <= 1.0, c, "thr_mdl_fac", "must be in [0, 1]", self.thr_mdl_fac)
+
+
+@dataclass(frozen=True)
+class LoadParams:
+    """Point-mass load on a massless inextensible cable attached at the vehicle's centre of mass.
+
+    Attributes
+    ----------
+    mass_kg : float
+        Load mass m [kg] (paper Sec. VII: 0.144).
+    cable_length_m : float
+        Cable length d [m] (paper: 0.5).
+    restitution : float
+        Restitution e in [0, 1] of the cable's jerk (slack -> taut impact) along the cable [-].
+        0: fully inelastic (a real rope absorbs the jerk).
+    linear_drag_n_s_m : float
+        Linear drag on the load's air-relative velocity [N s/m]. 0.005: a ~5 cm object.
+    slack_tension_n : float
+        Taut -> slack when the constraint tension drops below ``-slack_tension_n`` [N]: the
+        documented tolerance that keeps round-off around exactly zero tension (free fall) from
+        flipping the mode. 1e-6 N is 1e-6 of the load's weight.
+    zeno_speed_m_s : float
+        Impacts slower than this along the cable are made fully inelastic, so that a bouncing
+        load (e > 0) settles taut in finite time instead of chattering [m/s].
+    """
+
+    mass_kg: float = 0.144
+    cable_length_m: float = 0.5
+    restitution: float = 0.0
+    linear_drag_n_s_m: float = 0.005
+    slack_tension_n: float = 1e-6
+    zeno_speed_m_s: float = 1e-3
+
+    def __post_init__(self):
+        c = "LoadParams"
+        for name in ("mass_kg", "cable_length_m"):
+            v = getattr(self, name)
+            _check(math.isfinite(v) and v > 0, c, name, "must be > 0", v)
+        _check(0.0 <= self.restitution <= 1.0, c, "restitution", "must be in [0, 1]", self.restitution)
+        for name in ("linear_drag_n_s_m", "slack_tension_n", "zeno_speed_m_s"):
+            v = getattr(self, name)
+            _check(math.isfinite(v) and v >= 0, c, name, "must be >= 0", v)
+
+
+@dataclass(frozen=True)
+class GroundParams:
+    """The floor, plane z = 0 (world frame).
+
+    Attributes
+    ----------
+    load_friction_coeff : float
+        Coulomb friction coefficient between load and floor [-].
+    friction_reg_speed_m_s : float
+        Regularisation speed of the friction law ``F = -mu N v / sqrt(|v|^2 + v_reg^2)`` [m/s].
+        It must be large enough for the explicit integrator: ``mu g dt / v_reg`` < 2.7 (RK4
+        stability of the resulting damping); 0.01 m/s keeps that product below 0.5 at dt = 1 ms.
+    load_restitution : float
+        Vertical restitution of the load hitting the floor [-] (0: it stops).
+    """
+
+    load_friction_coeff: float = 0.5
+    friction_reg_speed_m_s: float = 0.01
+    load_restitution: float = 0.0
+
+    def __post_init__(self):
+        c = "GroundParams"
+        _check(math.isfinite(self.load_friction_coeff) and self.load_friction_coeff >= 0, c, "load_friction_coeff",
+               "must be >= 0", self.load_friction_coeff)
+        _check(math.isfinite(self.friction_reg_speed_m_s) and self.friction_reg_speed_m_s > 0, c,
+               "friction_reg_speed_m_s", "must be > 0", self.friction_reg_speed_m_s)
+        _check(0.0 <= self.load_restitution < 1.0, c, "load_restitution", "must be in [0, 1)", self.load_restitution)
+
+
+@dataclass(frozen=True)
+class DisturbanceParams:
+    """Thrust disturbance and battery.
+
+    The actual collective thrust is the rotors' thrust plus ``b(t)`` along the body z axis:
+    ``b(t) = thrust_bias_n + clip(drift_n_per_s * t, -drift_max_n, +drift_max_n)`` (the paper's b,
+    plus a slow drift such as battery sag). The battery voltage is reported only (it does not
+    change the thrust; model its effect with the drift):
+    ``V = full_v - sag_v_per_s * t - internal_ohm * amps_per_newton * total_rotor_thrust``.
+
+    Attributes
+    ----------
+    thrust_bias_n : float  [N]  (paper Sec. VII uses 0.2)
+    drift_n_per_s : float  [N/s]
+    drift_max_n : float  [N] (absolute cap of the drift part)
+    battery_full_v : float  [V] 12.6: a charged 3S LiPo (IRIS+ 5.1 Ah 3S).
+    battery_sag_v_per_s : float  [V/s] 0.0023: 12.6 V -> 10.5 V in a 15 min flight.
+    battery_internal_ohm : float  [ohm]
+    battery_amps_per_newton : float  [A/N] 0.75: about 12 A at the 15.6 N hover with the load.
+    """
+
+    thrust_bias_n: float = 0.0
+    drift_n_per_s: float = 0.0
+    drift_max_n: float = 0.0
+    battery_full_v: float = 12.6
+    battery_sag_v_per_s: float = 0.0023
+    battery_internal_ohm: float = 0.03
+    battery_amps_per_newton: float = 0.75
+
+    def __post_init__(self):
+        c = "DisturbanceParams"
+        for f in fields(self):
+            v = getattr(self, f.name)
+            _check(math.isfinite(v), c, f.name, "must be finite", v)
+        for name in ("drift_max_n", "battery_full_v", "battery_sag_v_per_s", "battery_internal_ohm", "battery_amps_per_newton"):
+            v = getattr(self, name)
+            _check(v >= 0, c, name, "must be >= 0", v)
+
+
+@dataclass(frozen=True)
+class WindParams:
+    """Wind: constant plus gusts, world frame.
+
+    Gusts are a sum of ``gust_components`` sinusoids per axis with random phases (from the
+    simulator's seed), log-spaced frequencies in [0.05, 20] rad/s and amplitudes that follow
+    the Dryden-like spectrum ``Phi(w) = sigma^2 (2 L / (pi V)) / (1 + (L w / V)^2)`` with
+    ``V = max(|mean|, 1 m/s)``: deterministic given the seed, identical in single and batch runs.
+    Drag acts on the air-relative velocity of both bodies (linear coefficients in
+    :class:`VehicleParams` and :class:`LoadParams`).
+
+    Attributes
+    ----------
+    mean_m_s : (x, y, z)  [m/s], world frame
+    gust_sigma_m_s : float  RMS gust speed per axis [m/s] (0 disables gusts)
+    gust_length_scale_m : float  Dryden length scale L [m]
+    """
+
+    mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_sigma_m_s: float = 0.0
+    gust_length_scale_m: float = 5.0
+
+    def __post_init__(self):
+        c = "WindParams"
+        object.__setattr__(self, "mean_m_s", _vec(self.mean_m_s, 3, c, "mean_m_s"))
+        _check(math.isfinite(self.gust_sigma_m_s) and self.gust_sigma_m_s >= 0, c, "gust_sigma_m_s", "must be >= 0",
+               self.gust_sigma_m_s)
+        _check(math.isfinite(self.gust_length_scale_m) and self.gust_length_scale_m > 0, c, "gust_length_scale_m",
+               "must be > 0", self.gust_length_scale_m)
+
+
+@dataclass(frozen=True)
+class Occlusion:
+    """A scripted occlusion: ``role`` is not tracked for capture times in [t_start_s, t_end_s)."""
+
+    role: str
+    t_start_s: float
+    t_end_s: float
+
+    def __post_init__(self):
+        _check(isinstance(self.role, str) and self.role != "", "Occlusion", "role", "must be a non-empty string", self.role)
+        _check(math.isfinite(self.t_start_s) and math.isfinite(self.t_end_s) and self.t_end_s > self.t_start_s,
+               "Occlusion", "t_end_s", "must be finite and > t_start_s", (self.t_start_s, self.t_end_s))
+
+
+@dataclass(frozen=True)
+class MocapParams:
+    """What QTM reports: see :mod:`sim.mocap_model`.
+
+    Attributes
+    ----------
+    rate_hz : float  capture rate [Hz] (200)
+    latency_s : float  capture -> available delay [s]; 0.0065: measured Qualisys end-to-end
+        latency in labs is about 6-7 ms at 160-200 Hz (design/interfaces.md).
+    latency_jitter_s : float  uniform extra delay in [0, jitter] per frame [s]
+    pos_noise_m : float  per-axis Gaussian position noise [m] (0.2 mm)
+    att_noise_rad : float  per-axis small-angle Gaussian attitude noise [rad] (0.1 deg)
+    residual_mm : float  reported mean fit residual [mm]
+    dropout_prob_vehicle, dropout_prob_load : float  per-frame probability that the body is
+        lost (NaN, tracked False) [-]
+    frame_drop_prob : float  per-frame probability that a whole frame never arrives (a gap in
+        frame numbers) [-]
+    occlusions : tuple of Occlusion  scripted losses
+    first_frame_number : int
+    clock_offset_us : int  QTM's capture clock at simulated t = 0 [us]
+    load_is_marker : bool  the load is a 3D marker (no orientation: quaternion NaN)
+    """
+
+    rate_hz: float = 200.0
+    latency_s: float = 0.0065
+    latency_jitter_s: float = 0.0005
+    pos_noise_m: float = 0.0002
+    att_noise_rad: float = math.radians(0.1)
+    residual_mm: float = 0.5
+    dropout_prob_vehicle: float = 0.0
+    dropout_prob_load: float = 0.0
+    frame_drop_prob: float = 0.0
+    occlusions: tuple[Occlusion, ...] = ()
+    first_frame_number: int = 1
+    clock_offset_us: int = 0
+    load_is_marker: bool = True
+
+    def __post_init__(self):
+        c = "MocapParams"
+        _check(math.isfinite(self.rate_hz) and 0 < self.rate_hz <= 10000, c, "rate_hz", "must be in (0, 10000]", self.rate_hz)
+        for name in ("latency_s", "latency_jitter_s", "pos_noise_m", "att_noise_rad", "residual_mm"):
+            v = getattr(self, name)
+            _check(math.isfinite(v) and v >= 0, c, name, "must be >= 0", v)
+        for name in ("dropout_prob_vehicle", "dropout_prob_load", "frame_drop_prob"):
+            v = getattr(self, name)
+            _check(0.0 <= v <= 1.0, c, name, "must be in [0, 1]", v)
+        occ = []
+        for o in self.occlusions:
+            if isinstance(o, Occlusion):
+                occ.append(o)
+            elif isinstance(o, dict):
+                occ.append(_from_dict(Occlusion, o, "mocap.occlusions[]"))
+            else:
+                try:
+                    occ.append(Occlusion(*o))
+                except TypeError:
+                    raise ValueError(f"MocapParams.occlusions entries must be Occlusion, dict or (role, t_start_s, t_end_s), got {o!r}") from None
+        object.__setattr__(self, "occlusions", tuple(occ))
+        _check(int(self.first_frame_number) == self.first_frame_number and self.first_frame_number >= 0, c,
+               "first_frame_number", "must be an integer >= 0", self.first_frame_number)
+
+
+# --------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SimParams:
+    """Everything the simulator needs, composed.
+
+    Attributes
+    ----------
+    dt_s : float
+        Physics step [s] and rate-loop period. 0.001 s (1 kHz, PX4 on a Pixhawk runs the rate
+        loop at up to 1-2 kHz, at least 250 Hz): halving it moves a 10 s trajectory by far less
+        than 1 mm (``tests/test_sim_accuracy.py``) and the kernel still runs hundreds of times
+        faster than real time.
+    g_m_s2 : float
+        Gravity [m/s^2].
+    """
+
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    rotors: RotorParams = field(default_factory=RotorParams)
+    rate_loop: RateLoopParams = field(default_factory=RateLoopParams)
+    load: LoadParams = field(default_factory=LoadParams)
+    ground: GroundParams = field(default_factory=GroundParams)
+    disturbance: DisturbanceParams = field(default_factory=DisturbanceParams)
+    wind: WindParams = field(default_factory=WindParams)
+    mocap: MocapParams = field(default_factory=MocapParams)
+    dt_s: float = 0.001
+    g_m_s2: float = G_M_S2
+
+    def __post_init__(self):
+        c = "SimParams"
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name in ("dt_s", "g_m_s2"):
+                continue
+            if not isinstance(v, _SECTIONS[f.name]):
+                raise ValueError(f"{c}.{f.name} must be a {_SECTIONS[f.name].__name__}, got {type(v).__name__}")
+        _check(math.isfinite(self.dt_s) and 1e-5 <= self.dt_s <= 0.004, c, "dt_s",
+               "must be in [1e-5, 0.004] s (PX4's rate loop runs at >= 250 Hz)", self.dt_s)
+        _check(math.isfinite(self.g_m_s2) and self.g_m_s2 > 0, c, "g_m_s2", "must be > 0", self.g_m_s2)
+        _check(self.ground.friction_reg_speed_m_s * 2.7 > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
+               c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 2.7)",
+               self.ground.friction_reg_speed_m_s)
+
+    # ---- constructors ----------------------------------------------------------------------
+    @classmethod
+    def default(cls) -> "SimParams":
+        """IRIS+ class vehicle with the paper's load, no disturbance, no wind."""
+        return cls()
+
+    @classmethod
+    def from_dict(cls, d: dict, base: "SimParams | None" = None) -> "SimParams":
+        """Parameters from a nested dict, starting from ``base`` (default: :meth:`default`).
+
+        ``{"dt_s": 0.002, "load": {"mass_kg": 0.2}, "wind": {"mean_m_s": [1, 0, 0]}}``.
+        Unknown keys and bad values raise ``ValueError`` naming them.
+        """
+        return _from_dict(cls, d, "", base=base if base is not None else cls.default())
+
+    def to_dict(self) -> dict:
+        """Plain nested dict (JSON/TOML-friendly) that :meth:`from_dict` reads back."""
+        return _to_plain(dataclasses.asdict(self))
+
+    # ---- thrust model helpers (what a flight tool needs to turn newtons into thrust_norm) ---
+    @property
+    def total_mass_kg(self) -> float:
+        return self.vehicle.mass_kg + self.load.mass_kg
+
+    def collective_thrust_n(self, thrust_norm: float) -> float:
+        """Total rotor thrust [N] in steady state for a collective normalized thrust with zero
+        torque demand (equal motor commands), disturbance not included."""
+        u = _motor_u(float(thrust_norm), self.rate_loop.thr_mdl_fac, self.rotors.idle_u)
+        return 4.0 * self.rotors.thrust_max_n * _curve(u, self.rotors.thrust_curve_fac)
+
+    def thrust_norm_for(self, total_thrust_n: float) -> float:
+        """Inverse of :meth:`collective_thrust_n`: the normalized thrust giving a total rotor
+        thrust [N]; raises ValueError outside the achievable range."""
+        r = self.rotors
+        frac = float(total_thrust_n) / (4.0 * r.thrust_max_n)
+        u = _curve_inv(frac, r.thrust_curve_fac)
+        if not (r.idle_u - 1e-12 <= u <= 1.0 + 1e-12):
+            raise ValueError(f"total_thrust_n={total_thrust_n!r} outside the achievable range "
+                             f"[{self.collective_thrust_n(0.0):.3f}, {self.collective_thrust_n(1.0):.3f}] N")
+        t_lin = (u - r.idle_u) / (1.0 - r.idle_u)
+        f = self.rate_loop.thr_mdl_fac
+        return min(1.0, max(0.0, f * t_lin * t_lin + (1.0 - f) * t_lin))
+
+    def hover_thrust_norm(self, with_load: bool = True) -> float:
+        """Normalized thrust that holds the vehicle (and the hanging load) in hover with the
+        configured constant thrust bias ``b`` (drift and drag not included)."""
+        m = self.total_mass_kg if with_load else self.vehicle.mass_kg
+        return self.thrust_norm_for(m * self.g_m_s2 - self.disturbance.thrust_bias_n)
+
+
+def _curve(u: float, fac: float) -> float:
+    return fac * u * u + (1.0 - fac) * u
+
+
+def _curve_inv(y: float, fac: float) -> float:
+    if fac <= 1e-12:
+        return y
+    b = 1.0 - fac
+    return (-b + math.sqrt(b * b + 4.0 * fac * max(y, 0.0))) / (2.0 * fac)
+
+
+def _motor_u(t_norm: float, px4_fac: float, idle: float) -> float:
+    t = min(1.0, max(0.0, t_norm))
+    return idle + (1.0 - idle) * _curve_inv(t, px4_fac)
+
+
+_SECTIONS = {
+    "vehicle": VehicleParams,
+    "rotors": RotorParams,
+    "rate_loop": RateLoopParams,
+    "load": LoadParams,
+    "ground": GroundParams,
+    "disturbance": DisturbanceParams,
+    "wind": WindParams,
+    "mocap": MocapParams,
+}
+
+
+def _to_plain(o):
+    if isinstance(o, dict):
+        return {k: _to_plain(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_to_plain(v) for v in o]
+    return o
+
+
+def _from_dict(cls, d, prefix: str, base=None):
+    if not isinstance(d, dict):
+        raise ValueError(f"{prefix or cls.__name__} must be a table/dict, got {type(d).__name__}")
+    known = {f.name: f for f in fields(cls)}
+    hints = typing.get_type_hints(cls)
+    kwargs = {}
+    for key, value in d.items():
+        path = f"{prefix}.{key}" if prefix else key
+        if key not in known:
+            raise ValueError(f"unknown parameter {path!r} (known in {cls.__name__}: {', '.join(sorted(known))})")
+        sub = _SECTIONS.get(key) if cls is SimParams else None
+        if sub is not None:
+            kwargs[key] = _from_dict(sub, value, path, base=getattr(base, key) if base is not None else None)
+            continue
+        hint = hints[key]
+        try:
+            if hint in (float,):
+                if isinstance(value, bool):
+                    raise TypeError
+                value = float(value)
+            elif hint in (int,):
+                if isinstance(value, bool) or int(value) != value:
+                    raise TypeError
+                value = int(value)
+            elif hint in (bool,):
+                if not isinstance(value, bool):
+                    raise TypeError
+            elif typing.get_origin(hint) is tuple and key != "occlusions":
+                value = tuple(float(x) for x in value)
+            elif key == "occlusions":
+                value = tuple(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"parameter {path!r} has a bad value {value!r} (expected {hint})") from None
+        kwargs[key] = value
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)
+        return cls(**kwargs)
+    except ValueError as e:
+        raise ValueError(f"{prefix + ': ' if prefix else ''}{e}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# The flat parameter vector read by the numba kernels: built here and nowhere else.
+N_GUST = 12  # sinusoids per axis
+
+PI_M = 0           # vehicle mass [kg]
+PI_J = 1           # inertia (3) [kg m^2]
+PI_LEG = 4         # leg height [m]
+PI_CDV = 5         # vehicle linear drag [N s/m]
+PI_TMAX = 6        # rotor max thrust [N]
+PI_FAC = 7         # true motor curve factor
+PI_RX = 8          # rotor x offset [m]
+PI_RY = 9          # rotor y offset [m]
+PI_KM = 10         # yaw moment [m]
+PI_TAU_UP = 11     # [s]
+PI_TAU_DN = 12     # [s]
+PI_IDLE = 13       # idle command
+PI_KP = 14         # rate P (3)
+PI_KI = 17         # rate I (3)
+PI_KD = 20         # rate D (3)
+PI_KFF = 23        # rate FF (3)
+PI_ILIM = 26       # integrator limits (3)
+PI_DGYRO_A = 29    # LPF coefficient of the angular-acceleration estimate, 1 - exp(-2 pi fc dt)
+PI_PXFAC = 30      # PX4 THR_MDL_FAC
+PI_ML = 31         # load mass [kg]
+PI_D = 32          # cable length [m]
+PI_E = 33          # cable restitution
+PI_CDL = 34        # load drag [N s/m]
+PI_TSLACK = 35     # slack tension tolerance [N]
+PI_ZENO = 36       # Zeno speed [m/s]
+PI_MU = 37         # load friction coefficient
+PI_VREG = 38       # friction regularisation speed [m/s]
+PI_EG = 39         # load ground restitution
+PI_B0 = 40         # thrust bias [N]
+PI_BDRIFT = 41     # [N/s]
+PI_BMAX = 42       # [N]
+PI_WIND = 43       # mean wind (3) [m/s]
+PI_GUSTON = 46     # 1.0 when gusts are active
+PI_DT = 47         # physics step [s]
+PI_G = 48          # gravity [m/s^2]
+PI_CRASH_V = 49    # [m/s]
+PI_CRASH_TILT = 50  # [rad]
+PI_GUST_W = 51               # gust angular frequencies (3 * N_GUST) [rad/s]
+PI_GUST_A = PI_GUST_W + 3 * N_GUST  # amplitudes [m/s]
+PI_GUST_PH = PI_GUST_A + 3 * N_GUST  # phases [rad]
+N_PARAMS = PI_GUST_PH + 3 * N_GUST
+
+
+def gust_components(wind: WindParams, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(omega [rad/s], amplitude [m/s], phase [rad]), each (3, N_GUST), of the gust sum of
+    sinusoids (see :class:`WindParams`); the per-axis RMS equals ``gust_sigma_m_s`` exactly."""
+    w = np.geomspace(0.05, 20.0, N_GUST)
+    edges = np.sqrt(w[:-1] * w[1:])
+    lo = np.concatenate([[w[0] ** 2 / edges[0]], edges])
+    hi = np.concatenate([edges, [w[-1] ** 2 / edges[-1]]])
+    dw = hi - lo
+    v_ref = max(float(np.linalg.norm(wind.mean_m_s)), 1.0)
+    L = wind.gust_length_scale_m
+    psd = (2.0 * L / (math.pi * v_ref)) / (1.0 + (L * w / v_ref) ** 2)
+    amp = np.sqrt(2.0 * psd * dw)
+    # Scale so that the RMS of the sum is sigma (sum of a_k^2 / 2 = sigma^2).
+    amp *= wind.gust_sigma_m_s / math.sqrt(float(np.sum(amp**2)) / 2.0)
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x67757374])
+    phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, N_GUST))
+    return np.tile(w, (3, 1)), np.tile(amp, (3, 1)), phase
+
+
+def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
+    """The flat float64 parameter vector of the kernels (layout: the ``PI_*`` constants)."""
+    a = np.zeros(N_PARAMS)
+    v, r, rl, ld, gr, ds, wd = p.vehicle, p.rotors, p.rate_loop, p.load, p.ground, p.disturbance, p.wind
+    a[PI_M] = v.mass_kg
+    a[PI_J:PI_J + 3] = v.inertia_kg_m2
+    a[PI_LEG] = v.leg_height_m
+    a[PI_CDV] = v.linear_drag_n_s_m
+    a[PI_TMAX] = r.thrust_max_n
+    a[PI_FAC] = r.thrust_curve_fac
+    a[PI_RX] = r.rotor_x_m
+    a[PI_RY] = r.rotor_y_m
+    a[PI_KM] = r.yaw_moment_m
+    a[PI_TAU_UP] = r.tau_up_s
+    a[PI_TAU_DN] = r.tau_down_s
+    a[PI_IDLE] = r.idle_u
+    a[PI_KP:PI_KP + 3] = rl.p
+    a[PI_KI:PI_KI + 3] = rl.i
+    a[PI_KD:PI_KD + 3] = rl.d
+    a[PI_KFF:PI_KFF + 3] = rl.ff
+    a[PI_ILIM:PI_ILIM + 3] = rl.int_lim
+    a[PI_DGYRO_A] = 1.0 - math.exp(-2.0 * math.pi * rl.dgyro_cutoff_hz * p.dt_s)
+    a[PI_PXFAC] = rl.thr_mdl_fac
+    a[PI_ML] = ld.mass_kg
+    a[PI_D] = ld.cable_length_m
+    a[PI_E] = ld.restitution
+    a[PI_CDL] = ld.linear_drag_n_s_m
+    a[PI_TSLACK] = ld.slack_tension_n
+    a[PI_ZENO] = ld.zeno_speed_m_s
+    a[PI_MU] = gr.load_friction_coeff
+    a[PI_VREG] = gr.friction_reg_speed_m_s
+    a[PI_EG] = gr.load_restitution
+    a[PI_B0] = ds.thrust_bias_n
+    a[PI_BDRIFT] = ds.drift_n_per_s
+    a[PI_BMAX] = ds.drift_max_n
+    a[PI_WIND:PI_WIND + 3] = wd.mean_m_s
+    a[PI_GUSTON] = 1.0 if wd.gust_sigma_m_s > 0 else 0.0
+    a[PI_DT] = p.dt_s
+    a[PI_G] = p.g_m_s2
+    a[PI_CRASH_V] = v.crash_speed_m_s
+    a[PI_CRASH_TILT] = v.crash_tilt_rad
+    if wd.gust_sigma_m_s > 0:
+        w, amp, ph = gust_components(wd, seed)
+        a[PI_GUST_W:PI_GUST_W + 3 * N_GUST] = w.ravel()
+        a[PI_GUST_A:PI_GUST_A + 3 * N_GUST] = amp.ravel()
+        a[PI_GUST_PH:PI_GUST_PH + 3 * N_GUST] = ph.ravel()
+    return a

@@ -1,0 +1,274 @@
+"""The stepping API of the hybrid-dynamics simulator (one code path for the closed-loop
+runner and the real-time bench).
+
+Usage::
+
+    from sim.params import SimParams
+    from sim.simulator import InitialCondition, Simulator
+
+    p = SimParams.default()
+    sim = Simulator(p, initial=InitialCondition.hovering(p, pos_m=(0, 0, 1.5), swing_rad=0.2))
+    sim.set_armed(True)
+    sim.set_rate_setpoint((0.0, 0.0, 0.0), p.hover_thrust_norm())   # FRD rad/s, thrust [0, 1]
+    sim.step(1000)                                                 # 1000 physics steps
+    s = sim.state                                                  # SimState (named)
+    for ev in sim.pop_events(): print(ev.t_s, ev.kind, ev.body)
+
+The physics (rate loop, rotor lag, rigid body, cable, contacts, events) runs in the numba
+kernel :func:`sim.hybrid.advance`; ``step(n)`` holds the setpoint for the ``n`` steps. The
+named state is built lazily (only when ``state`` is read), so stepping once per millisecond
+from Python stays cheap.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from app.core import frames
+from sim import hybrid
+from sim.params import SimParams, pack_params
+from sim.state import (
+    EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_T, SimEvent, SimState, pack_initial,
+    unpack_state,
+)
+
+
+@dataclass(frozen=True)
+class InitialCondition:
+    """Named initial state. World z up [m, m/s]; quaternion (w, x, y, z) FLU -> world; body
+    rates FLU [rad/s]; rotor thrusts [N] (PX4 motor order).
+
+    Also the initial input: ``armed`` and the held ``thrust_norm`` (rate setpoint zero).
+    Use :meth:`landed` or :meth:`hovering` for the usual cases.
+    """
+
+    vehicle_pos_m: tuple[float, float, float]
+    load_pos_m: tuple[float, float, float]
+    vehicle_vel_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vehicle_quat_wxyz: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
+    vehicle_rate_flu_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    load_vel_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotor_thrust_n: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    cable_taut: bool | None = None  # None: taut iff |P - p| >= d - 1e-9
+    vehicle_on_ground: bool | None = None  # None: iff z <= leg height + 1e-9 and at rest
+    load_on_ground: bool | None = None  # None: iff z <= 1e-9 and not rising
+    armed: bool = False
+    thrust_norm: float = 0.0
+    t_s: float = 0.0
+
+    @classmethod
+    def landed(cls, params: SimParams, vehicle_xy_m=(0.0, 0.0), yaw_rad: float = 0.0,
+               load_offset_m=(0.3, 0.0)) -> "InitialCondition":
+        """Vehicle standing on its legs, disarmed; load resting on the floor at a horizontal
+        offset from the vehicle (``(0, 0)``: right below it), cable slack."""
+        x, y = (float(v) for v in vehicle_xy_m)
+        ox, oy = (float(v) for v in load_offset_m)
+        h = params.vehicle.leg_height_m
+        if math.hypot(math.hypot(ox, oy), h) >= params.load.cable_length_m:
+            raise ValueError(f"load_offset_m={load_offset_m!r} puts the load at or beyond the cable length "
+                             f"{params.load.cable_length_m} m from the landed vehicle (the cable must be slack)")
+        return cls(
+            vehicle_pos_m=(x, y, h),
+            load_pos_m=(x + ox, y + oy, 0.0),
+            vehicle_quat_wxyz=tuple(frames.rotmat_to_quat(frames.rotmat_from_euler_zyx(0.0, 0.0, yaw_rad))),
+            cable_taut=False,
+            vehicle_on_ground=True,
+            load_on_ground=True,
+        )
+
+    @classmethod
+    def hovering(cls, params: SimParams, pos_m=(0.0, 0.0, 1.5), yaw_rad: float = 0.0, swing_rad: float = 0.0,
+                 swing_azimuth_rad: float = 0.0, armed: bool = True) -> "InitialCondition":
+        """Vehicle at rest at ``pos_m``, level, rotors at the hover thrust of vehicle + load
+        (with the constant thrust bias), armed with the hover thrust held; load at rest on
+        the taut cable, ``swing_rad`` from the vertical towards ``swing_azimuth_rad`` (world
+        azimuth from +x). With ``swing_rad = 0`` this is an exact equilibrium (no wind)."""
+        P = np.asarray(pos_m, dtype=float)
+        d = params.load.cable_length_m
+        if not 0.0 <= swing_rad < math.pi / 2:
+            raise ValueError(f"swing_rad={swing_rad!r} must be in [0, pi/2)")
+        n = np.array([math.sin(swing_rad) * math.cos(swing_azimuth_rad),
+                      math.sin(swing_rad) * math.sin(swing_azimuth_rad), math.cos(swing_rad)])
+        pl = P - d * n
+        if pl[2] < 0.0 or P[2] < params.vehicle.leg_height_m:
+            raise ValueError(f"pos_m={pos_m!r} too low: the hanging load would be below the floor")
+        thr = params.hover_thrust_norm()
+        f = params.collective_thrust_n(thr) / 4.0
+        return cls(
+            vehicle_pos_m=tuple(P),
+            load_pos_m=tuple(pl),
+            vehicle_quat_wxyz=tuple(frames.rotmat_to_quat(frames.rotmat_from_euler_zyx(0.0, 0.0, yaw_rad))),
+            rotor_thrust_n=(f, f, f, f),
+            cable_taut=True,
+            vehicle_on_ground=False,
+            load_on_ground=bool(pl[2] <= 1e-9),
+            armed=armed,
+            thrust_norm=thr,
+        )
+
+    def pack(self, params: SimParams) -> np.ndarray:
+        P = np.asarray(self.vehicle_pos_m, dtype=float)
+        pl = np.asarray(self.load_pos_m, dtype=float)
+        V = np.asarray(self.vehicle_vel_m_s, dtype=float)
+        vl = np.asarray(self.load_vel_m_s, dtype=float)
+        d = params.load.cable_length_m
+        dist = float(np.linalg.norm(P - pl))
+        if dist > d * (1.0 + 1e-9):
+            raise ValueError(f"initial |P - p| = {dist:.6f} m exceeds the cable length {d} m")
+        if pl[2] < -1e-12:
+            raise ValueError(f"initial load_pos_m z = {pl[2]} is below the floor (z = 0)")
+        if P[2] < params.vehicle.leg_height_m - 1e-12:
+            raise ValueError(f"initial vehicle_pos_m z = {P[2]} is below the leg height {params.vehicle.leg_height_m} m")
+        if not (0.0 <= self.thrust_norm <= 1.0):
+            raise ValueError(f"thrust_norm={self.thrust_norm!r} must be in [0, 1]")
+        taut = self.cable_taut if self.cable_taut is not None else dist >= d - 1e-9
+        vg = self.vehicle_on_ground
+        if vg is None:
+            vg = P[2] <= params.vehicle.leg_height_m + 1e-9 and not np.any(V)
+        lg = self.load_on_ground if self.load_on_ground is not None else (pl[2] <= 1e-9 and vl[2] <= 0.0)
+        if taut and dist < d * (1.0 - 1e-6):
+            raise ValueError(f"cable_taut=True but |P - p| = {dist:.6f} m < cable length {d} m")
+        if vg:
+            P[2] = params.vehicle.leg_height_m
+            V = np.zeros(3)
+        if lg:
+            pl[2] = 0.0
+            vl = np.array([vl[0], vl[1], 0.0])
+        if taut:  # start exactly on the constraint
+            n = (P - pl) / dist
+            pl = P - d * n
+        return pack_initial(
+            t_s=self.t_s, vehicle_pos_m=P, vehicle_vel_m_s=V, vehicle_quat_wxyz=self.vehicle_quat_wxyz,
+            vehicle_rate_flu_rad_s=(0.0, 0.0, 0.0) if vg else self.vehicle_rate_flu_rad_s,
+            load_pos_m=pl, load_vel_m_s=vl, rotor_thrust_n=self.rotor_thrust_n, cable_taut=bool(taut),
+            vehicle_on_ground=bool(vg), load_on_ground=bool(lg),
+        )
+
+
+class Simulator:
+    """Single-vehicle hybrid simulator.
+
+    Parameters
+    ----------
+    params : SimParams
+    initial : InitialCondition, optional
+        Default: :meth:`InitialCondition.landed`.
+    seed : int
+        Seeds the gust realisation (the mocap model has its own seed).
+    """
+
+    def __init__(self, params: SimParams | None = None, initial: InitialCondition | None = None, seed: int = 0):
+        self.params = params if params is not None else SimParams.default()
+        if not isinstance(self.params, SimParams):
+            raise ValueError(f"params must be a SimParams, got {type(self.params).__name__}")
+        self.initial = initial if initial is not None else InitialCondition.landed(self.params)
+        self.seed = int(seed)
+        self._prm = pack_params(self.params, self.seed)
+        self._x = self.initial.pack(self.params)
+        self._u = np.zeros(N_INPUT)
+        self._u[SU_THRUST] = self.initial.thrust_norm
+        self._u[SU_ARMED] = 1.0 if self.initial.armed else 0.0
+        self._ev = np.zeros((EV_MAX, 3))
+        self._ws = hybrid.make_workspace()
+        self._events: list[SimEvent] = []
+        self._state: SimState | None = None
+        self._advance = hybrid.advance
+        # fill the output slots (tension, floor reaction) of the initial state
+        hybrid.advance(self._x, self._u, self._prm, 0, self._ev, self._ws)
+
+    # ---- inputs ------------------------------------------------------------------------------
+    def set_armed(self, armed: bool) -> None:
+        """Arm (motors follow the mixer, idle at zero thrust) or disarm (motors off)."""
+        self._u[SU_ARMED] = 1.0 if armed else 0.0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self._u[SU_ARMED] > 0.5)
+
+    def set_rate_setpoint(self, rate_sp_frd_rad_s, thrust_norm: float) -> None:
+        """Body-rate setpoint, FRD [rad/s], and normalized collective thrust [0, 1] (clamped),
+        as PX4's rate loop takes them. Non-finite values raise ValueError (nothing is changed)."""
+        r0, r1, r2 = rate_sp_frd_rad_s
+        r0 = float(r0)
+        r1 = float(r1)
+        r2 = float(r2)
+        t = float(thrust_norm)
+        if not (math.isfinite(r0) and math.isfinite(r1) and math.isfinite(r2) and math.isfinite(t)):
+            raise ValueError(f"non-finite rate setpoint {rate_sp_frd_rad_s!r} / thrust {thrust_norm!r}")
+        u = self._u
+        u[SU_RATE] = r0
+        u[SU_RATE + 1] = r1
+        u[SU_RATE + 2] = r2
+        u[SU_THRUST] = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+
+    @property
+    def rate_setpoint_frd_rad_s(self) -> np.ndarray:
+        return self._u[SU_RATE:SU_RATE + 3].copy()
+
+    @property
+    def thrust_setpoint(self) -> float:
+        return float(self._u[SU_THRUST])
+
+    # ---- stepping ----------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        """Advance ``n`` physics steps of ``params.dt_s`` with the current setpoint held."""
+        nev = self._advance(self._x, self._u, self._prm, n, self._ev, self._ws)
+        self._state = None
+        if nev:
+            self._collect(nev)
+
+    def run_for(self, duration_s: float) -> None:
+        """Advance by ``duration_s`` (rounded to whole steps)."""
+        self.step(max(0, int(round(duration_s / self.params.dt_s))))
+
+    def _collect(self, nev: int) -> None:
+        for t, code, value in self._ev[:nev]:
+            kind, body = EVENT_KINDS[int(code)]
+            self._events.append(SimEvent(float(t), kind, body, float(value)))
+
+    # ---- outputs -----------------------------------------------------------------------------
+    @property
+    def t_s(self) -> float:
+        return float(self._x[SX_T])
+
+    @property
+    def state(self) -> SimState:
+        """The named state (cached until the next step)."""
+        if self._state is None:
+            self._state = unpack_state(self._x, self.thrust_disturbance_n(), self.battery_voltage_v(),
+                                       self.params.g_m_s2)
+        return self._state
+
+    @property
+    def events(self) -> list[SimEvent]:
+        """Every mode-switch event since the start (or the last :meth:`pop_events`)."""
+        return self._events
+
+    def pop_events(self) -> list[SimEvent]:
+        ev, self._events = self._events, []
+        return ev
+
+    def thrust_disturbance_n(self) -> float:
+        """b(t) [N] (see :class:`sim.params.DisturbanceParams`)."""
+        d = self.params.disturbance
+        drift = min(d.drift_max_n, max(-d.drift_max_n, d.drift_n_per_s * self.t_s))
+        return d.thrust_bias_n + drift
+
+    def battery_voltage_v(self) -> float:
+        d = self.params.disturbance
+        total = float(np.sum(self._x[SX_F:SX_F + 4]))
+        return d.battery_full_v - d.battery_sag_v_per_s * self.t_s - d.battery_internal_ohm * d.battery_amps_per_newton * total
+
+    def mechanical_energy_j(self) -> float:
+        """Kinetic (translational + rotational) plus potential energy of vehicle and load [J]."""
+        from sim.dynamics import mechanical_energy
+
+        return float(mechanical_energy(self._x, self._prm))
+
+    @property
+    def flat_state(self) -> np.ndarray:
+        """A copy of the kernel's flat state vector (layout in :mod:`sim.state`)."""
+        return self._x.copy()
