@@ -226,6 +226,11 @@ class QtmServer:
     def running(self) -> bool:
         return self._server is not None
 
+    @property
+    def streaming_clients(self) -> int:
+        """Number of clients currently streaming frames."""
+        return sum(1 for c in list(self._clients) if c.streaming)
+
     async def start(self) -> "QtmServer":
         """Bind and accept clients on the running event loop."""
         if self._server is not None:
