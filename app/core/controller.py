@@ -25,9 +25,8 @@ One implementation of the math: the kernels below and the functions they call ar
 Python registered with numba's ``register_jitable``. ``jit=True`` (default) compiles the very
 same source with ``numba.njit(cache=True)`` on first use; ``jit=False`` runs it as Python (the
 reference path; tests check both agree at many random states).
-Note on numba's cache: it is keyed on this file only; after editing one of the kernel modules
-(double_integrator, backstepping, input_map, estimator, attitude, thrust_model) delete
-``app/core/__pycache__/*.nbi|*.nbc`` or touch this file.
+numba keys its disk cache on this file only, so :func:`get_kernel` also keeps a digest of every
+kernel module's source next to the cache and flushes the cache when any of them changed.
 """
 
 from __future__ import annotations
@@ -158,8 +157,45 @@ def get_kernel(name: str, jit: bool = True):
         import numba
 
         k = numba.njit(cache=True, error_model="numpy")(py)
+        _invalidate_stale_cache(k, name)
         _JIT_CACHE[name] = k
     return k
+
+
+def _kernel_sources_digest() -> str:
+    """SHA-256 of every module whose source is compiled into the kernels."""
+    import hashlib
+    import sys
+
+    h = hashlib.sha256()
+    for mod in ("app.core.double_integrator", "app.core.backstepping", "app.core.input_map",
+                "app.core.estimator", "app.core.thrust_model", "app.core.attitude", "app.core.controller"):
+        with open(sys.modules[mod].__file__, "rb") as f:
+            h.update(f.read())
+    return h.hexdigest()
+
+
+def _invalidate_stale_cache(dispatcher, name: str) -> None:
+    """numba keys its on-disk cache on this file's timestamp only; an edit of a helper module
+    would silently reuse stale machine code. Keep a digest of all kernel sources next to the
+    cache and flush the cache when it changes."""
+    import os
+
+    try:
+        cache = dispatcher._cache
+        stamp = os.path.join(cache.cache_path, f"slung_{name}_kernel.sha256")
+        digest = _kernel_sources_digest()
+        old = None
+        if os.path.exists(stamp):
+            with open(stamp) as f:
+                old = f.read().strip()
+        if old != digest:
+            cache.flush()
+            os.makedirs(cache.cache_path, exist_ok=True)
+            with open(stamp, "w") as f:
+                f.write(digest)
+    except (AttributeError, OSError):  # no cache available: numba compiles in memory
+        pass
 
 
 class ControlOutput:
@@ -212,10 +248,14 @@ class ControlOutput:
                 f"T={self.tension_input:.4f}, V={self.lyapunov_v:.4g}, W={self.lyapunov_w:.4g})")
 
 
-def _diagnose(raw: tuple, d: float) -> str | None:
+def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
     """Reason the law is undefined at this output, or None when every output is finite."""
     if all(math.isfinite(x) for x in raw):
         return None
+    bad_in = [i for i, x in enumerate(inputs) if not math.isfinite(x)]
+    if bad_in:
+        return (f"non-finite input at flat indices {bad_in[:6]} (0-11 load p, v, vehicle P, V; "
+                f"12-26 reference pos..snap; then b_hat, attitude, ...)")
     if not (math.isfinite(raw[35]) and raw[35] > 1e-6 * d):
         return f"cable vector P - p is degenerate (|P - p| = {raw[35]!r} m)"
     if not (math.isfinite(raw[36]) and raw[36] > 0.0):
@@ -269,12 +309,13 @@ class SlungLoadController:
 
     def step(self, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref: RefSample,
              b_hat_n: float = 0.0) -> ControlOutput:
+        args = (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
+                *_ref_floats(ref), float(b_hat_n))
         try:
-            raw = self._kernel(*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
-                               *_ref_floats(ref), float(b_hat_n), *self._consts)
+            raw = self._kernel(*args, *self._consts)
         except ZeroDivisionError as exc:  # pure-Python path; the JIT path yields inf/nan instead
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
-        why = _diagnose(raw, self.system.cable_length_m)
+        why = _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             raise ControllerFault(f"control law undefined: {why}")
         return ControlOutput(raw)
@@ -344,15 +385,15 @@ class FlightController:
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
         q = q_world_flu
+        args = (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
+                *_ref_floats(ref), self.b_hat_n)
+        att = (float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(yaw_sp_rad), float(yaw_rate_ff_rad_s))
         try:
-            raw = self._kernel(*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
-                               *_ref_floats(ref), self.b_hat_n, *self._consts1,
-                               float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(yaw_sp_rad),
-                               float(yaw_rate_ff_rad_s), dt, self._have_prev, *self._r_prev, *self._rdot,
+            raw = self._kernel(*args, *self._consts1, *att, dt, self._have_prev, *self._r_prev, *self._rdot,
                                *self._consts2)
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
-        why = _diagnose(raw, self.system.cable_length_m)
+        why = _diagnose(raw, self.system.cable_length_m, args + att)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
             raise ControllerFault(f"control law undefined: {why}")

@@ -1,0 +1,102 @@
+"""Law (18): Omega, sigma/rho, the analytic partials against finite differences, V and W."""
+
+import math
+
+import numpy as np
+import pytest
+
+from app.core.double_integrator import di_axis, di_law, omega, sat_jet
+
+
+def _fd(f, x, h=1e-6):
+    return (f(x + h) - f(x - h)) / (2 * h)
+
+
+def test_omega_table_and_oddness():
+    # closed forms of controller.md section 2 at hand-computed points
+    assert omega(0.5) == (0.5, 1.0, 0.0, 0.0)
+    o = omega(1.5)
+    assert o[0] == pytest.approx(1.5 + 0.5 ** 4 / 24, abs=1e-15)
+    assert o[1] == pytest.approx(1 + 0.5 ** 3 / 6, abs=1e-15)
+    o3 = omega(3.0)
+    assert o3[0] == pytest.approx((4 * 27 - 18 * 9 + 52 * 3 - 15) / 24, abs=1e-14)
+    for s in (0.3, 1.2, 1.9, 2.5, 7.0):
+        a, b = omega(s), omega(-s)
+        assert b[0] == -a[0] and b[2] == -a[2]      # odd
+        assert b[1] == a[1] and b[3] == a[3]        # even
+
+
+@pytest.mark.parametrize("s0", [1.0, 2.0, -1.0, -2.0])
+def test_omega_is_c3_at_the_joints(s0):
+    lo, hi = omega(s0 - 1e-9), omega(s0 + 1e-9)
+    for k in range(4):
+        assert abs(lo[k] - hi[k]) < 1e-7, (s0, k)
+
+
+def test_omega_and_sat_derivatives_against_finite_differences():
+    rng = np.random.default_rng(0)
+    for s in np.concatenate([rng.uniform(-4, 4, 200), [0.0, 0.7, 1.5, 3.3]]):
+        if min(abs(abs(s) - 1), abs(abs(s) - 2)) < 1e-4:
+            continue
+        for k in range(3):
+            assert _fd(lambda x: omega(x)[k], s) == pytest.approx(omega(s)[k + 1], abs=1e-6)
+            for c in (0.25, 0.7):
+                assert _fd(lambda x: sat_jet(c, x)[k], s) == pytest.approx(sat_jet(c, s)[k + 1], abs=1e-6)
+
+
+def _random_pv(n, seed=1):
+    rng = np.random.default_rng(seed)
+    pts = np.column_stack([rng.normal(scale=2.0, size=n), rng.normal(scale=1.5, size=n)])
+    extra = [(0.0, 0.0), (0.3, -0.2), (-3.0, 1.5), (5.0, -2.7), (0.1, 1.3), (-0.4, -2.2)]
+    return np.vstack([pts, extra])
+
+
+def test_partials_against_finite_differences():
+    h = 1e-6
+    for p, v in _random_pv(300):
+        if min(abs(abs(v) - 1), abs(abs(v) - 2)) < 1e-3:
+            continue
+        o = di_axis(p, v, 1.0)
+        u = lambda a, b: di_axis(a, b, 1.0)
+        # first partials of u
+        assert (u(p + h, v)[0] - u(p - h, v)[0]) / (2 * h) == pytest.approx(o[1], abs=2e-7)
+        assert (u(p, v + h)[0] - u(p, v - h)[0]) / (2 * h) == pytest.approx(o[2], abs=2e-7)
+        # second partials from the analytic first ones
+        assert (u(p + h, v)[1] - u(p - h, v)[1]) / (2 * h) == pytest.approx(o[3], abs=2e-7)
+        assert (u(p, v + h)[1] - u(p, v - h)[1]) / (2 * h) == pytest.approx(o[4], abs=2e-7)
+        assert (u(p + h, v)[2] - u(p - h, v)[2]) / (2 * h) == pytest.approx(o[4], abs=2e-7)
+        assert (u(p, v + h)[2] - u(p, v - h)[2]) / (2 * h) == pytest.approx(o[5], abs=2e-7)
+        # gradient and Hessian terms of V
+        assert (u(p + h, v)[6] - u(p - h, v)[6]) / (2 * h) == pytest.approx(o[8], abs=1e-6)
+        assert (u(p, v + h)[6] - u(p, v - h)[6]) / (2 * h) == pytest.approx(o[9], abs=1e-6)
+        assert (u(p + h, v)[9] - u(p - h, v)[9]) / (2 * h) == pytest.approx(o[10], abs=1e-6)
+        assert (u(p, v + h)[9] - u(p, v - h)[9]) / (2 * h) == pytest.approx(o[11], abs=1e-6)
+
+
+def test_lyapunov_decrease_and_bounds():
+    for p, v in _random_pv(2000, seed=2):
+        u, *_rest = di_axis(p, v, 1.0)
+        o = di_axis(p, v, 1.0)
+        V, W, Vp, Vv = o[6], o[7], o[8], o[9]
+        # dV/dt along p' = v, v' = u is exactly -W
+        assert Vp * v + Vv * u == pytest.approx(-W, rel=1e-10, abs=1e-12)
+        assert W >= 0.0 and V >= 0.0
+        assert abs(u) <= 1.380 + 1e-9           # sup |u| of controller.md section 2
+    # V and W vanish only at the origin; u(0,0) = 0
+    assert di_axis(0.0, 0.0, 1.0)[0] == 0.0 and di_axis(0.0, 0.0, 1.0)[6] == 0.0
+
+
+def test_psi_branch_is_continuous_across_unit_speed():
+    for p in (-1.0, 0.0, 0.8):
+        a, b = di_axis(p, 1.0 - 1e-9, 1.0), di_axis(p, 1.0 + 1e-9, 1.0)
+        for k in range(6):
+            assert abs(a[k] - b[k]) < 1e-6
+
+
+def test_vector_form_sums_axes():
+    e, ve = np.array([0.3, -1.2, 2.0]), np.array([0.5, 1.7, -0.1])
+    r = di_law(e, ve)
+    for i in range(3):
+        o = di_axis(e[i], ve[i], 1.0)
+        assert r.u[i] == o[0] and r.V_vv[i] == o[11]
+    assert r.V == pytest.approx(sum(di_axis(e[i], ve[i], 1.0)[6] for i in range(3)), rel=1e-14)
