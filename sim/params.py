@@ -286,6 +286,16 @@ class DisturbanceParams:
     battery_internal_ohm: float = 0.03
     battery_amps_per_newton: float = 0.75
 
+    def thrust_disturbance_n(self, t_s: float) -> float:
+        """b(t) [N] along body z (the kernel's :func:`sim.dynamics.thrust_disturbance`)."""
+        drift = min(self.drift_max_n, max(-self.drift_max_n, self.drift_n_per_s * t_s))
+        return self.thrust_bias_n + drift
+
+    def battery_voltage_v(self, t_s: float, total_rotor_thrust_n: float) -> float:
+        """Reported battery voltage [V] at ``t_s`` with the rotors producing a total thrust [N]."""
+        return (self.battery_full_v - self.battery_sag_v_per_s * t_s
+                - self.battery_internal_ohm * self.battery_amps_per_newton * total_rotor_thrust_n)
+
     def __post_init__(self):
         c = "DisturbanceParams"
         for f in fields(self):

@@ -253,14 +253,11 @@ class Simulator:
 
     def thrust_disturbance_n(self) -> float:
         """b(t) [N] (see :class:`sim.params.DisturbanceParams`)."""
-        d = self.params.disturbance
-        drift = min(d.drift_max_n, max(-d.drift_max_n, d.drift_n_per_s * self.t_s))
-        return d.thrust_bias_n + drift
+        return self.params.disturbance.thrust_disturbance_n(self.t_s)
 
     def battery_voltage_v(self) -> float:
-        d = self.params.disturbance
-        total = float(np.sum(self._x[SX_F:SX_F + 4]))
-        return d.battery_full_v - d.battery_sag_v_per_s * self.t_s - d.battery_internal_ohm * d.battery_amps_per_newton * total
+        """Reported battery voltage [V] (see :class:`sim.params.DisturbanceParams`)."""
+        return self.params.disturbance.battery_voltage_v(self.t_s, float(np.sum(self._x[SX_F:SX_F + 4])))
 
     def mechanical_energy_j(self) -> float:
         """Kinetic (translational + rotational) plus potential energy of vehicle and load [J]."""

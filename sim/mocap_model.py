@@ -1,0 +1,156 @@
+"""What Qualisys (QTM) would report about the simulated vehicle and load.
+
+:class:`MocapModel` turns the simulator's states into :class:`app.core.mocap_types.MocapFrame`
+values, as QTM streams them:
+
+* Capture times ``t_k = k / rate_hz`` (simulated seconds), frame numbers
+  ``first_frame_number + k``, capture timestamps ``clock_offset_us + round(t_k * 1e6)`` [us].
+* Each frame samples the truth *at its capture time*: the pose is interpolated linearly
+  (positions; normalized-linear for the quaternion) between the two physics states around
+  ``t_k``, so the sampling does not depend on the physics step.
+* Noise: per-axis Gaussian position noise, small-angle Gaussian attitude noise (vehicle), a
+  reported residual around ``residual_mm``.
+* Losses: a body is lost with probability ``dropout_prob_<role>`` per frame, or when a scripted
+  :class:`sim.params.Occlusion` covers the capture time: it is then in the frame with NaN pose,
+  NaN residual and ``tracked = False``. A whole frame is dropped with ``frame_drop_prob`` (its
+  frame number is skipped: a gap, as when QTM's real-time stream skips a frame).
+* Latency: a frame becomes available at ``t_k + latency_s + U(0, latency_jitter_s)``, never
+  before the previous frame (QTM delivers in order).
+
+API: call :meth:`MocapModel.poll` once per physics step with the current state; it returns
+the frames that became available up to ``state.t_s`` as ``(available_t_s, MocapFrame)``, in
+order. The load is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from app.core.frames import quat_mul
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
+from sim.params import MocapParams
+from sim.state import SimState
+
+_NAN3 = (math.nan, math.nan, math.nan)
+_NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
+class MocapModel:
+    """QTM-like frames from simulator states (see the module docstring).
+
+    Parameters
+    ----------
+    params : MocapParams
+    seed : int
+        Seeds noise, dropouts and latency jitter.
+    roles : tuple of str
+        Body order in each frame (default: vehicle, load).
+    """
+
+    def __init__(self, params: MocapParams | None = None, seed: int = 0, roles=(ROLE_VEHICLE, ROLE_LOAD)):
+        self.params = params if params is not None else MocapParams()
+        for r in roles:
+            if r not in (ROLE_VEHICLE, ROLE_LOAD):
+                raise ValueError(f"roles: unknown role {r!r} (known: {ROLE_VEHICLE!r}, {ROLE_LOAD!r})")
+        self.roles = tuple(roles)
+        self._rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x6D6F6361])
+        self._period = 1.0 / self.params.rate_hz
+        self._k = 0  # index of the next capture
+        self._prev: SimState | None = None
+        self._queue: deque[tuple[float, MocapFrame]] = deque()
+        self._last_avail = -math.inf
+        #: counters: frames captured, frames dropped whole, body losses per role
+        self.frames_captured = 0
+        self.frames_dropped = 0
+        self.body_losses = {r: 0 for r in self.roles}
+
+    def next_capture_t_s(self) -> float:
+        return self._k * self._period
+
+    def poll(self, state: SimState) -> list[tuple[float, MocapFrame]]:
+        """Capture every frame due up to ``state.t_s`` and return those now available."""
+        t = state.t_s
+        prev = self._prev if self._prev is not None else state
+        while self._k * self._period <= t + 1e-12:
+            tk = self._k * self._period
+            self._capture(tk, prev, state)
+            self._k += 1
+        self._prev = state
+        out = []
+        q = self._queue
+        while q and q[0][0] <= t + 1e-12:
+            out.append(q.popleft())
+        return out
+
+    @property
+    def pending(self) -> int:
+        """Frames captured but not yet available (in flight)."""
+        return len(self._queue)
+
+    # ------------------------------------------------------------------------------------------
+    def _capture(self, tk: float, a: SimState, b: SimState) -> None:
+        p = self.params
+        rng = self._rng
+        self.frames_captured += 1
+        # draw every random number for this frame up front: statistics do not depend on roles
+        drop_frame = rng.random() < p.frame_drop_prob
+        jitter = rng.random() * p.latency_jitter_s
+        span = b.t_s - a.t_s
+        s = 0.0 if span <= 0.0 else min(1.0, max(0.0, (tk - a.t_s) / span))
+        bodies = []
+        for role in self.roles:
+            lost_draw = rng.random()
+            noise = rng.normal(size=6)
+            res_draw = rng.normal()
+            if role == ROLE_VEHICLE:
+                pa, pb = a.vehicle_pos_m, b.vehicle_pos_m
+                prob = p.dropout_prob_vehicle
+            else:
+                pa, pb = a.load_pos_m, b.load_pos_m
+                prob = p.dropout_prob_load
+            lost = lost_draw < prob or any(o.role == role and o.t_start_s <= tk < o.t_end_s for o in p.occlusions)
+            if lost:
+                self.body_losses[role] += 1
+                bodies.append(BodySample(role=role, pos_world_m=_NAN3, quat_wxyz=_NAN4, residual_mm=math.nan, tracked=False))
+                continue
+            pos = (1.0 - s) * pa + s * pb + p.pos_noise_m * noise[:3]
+            if role == ROLE_VEHICLE or not p.load_is_marker:
+                if role == ROLE_VEHICLE:
+                    qa, qb = a.vehicle_quat_wxyz, b.vehicle_quat_wxyz
+                    if float(qa @ qb) < 0.0:
+                        qb = -qb
+                    qt = (1.0 - s) * qa + s * qb
+                    qt = qt / math.sqrt(float(qt @ qt))
+                    dq = _small_rotation(p.att_noise_rad * noise[3:6])
+                    qt = quat_mul(qt, dq)
+                    if qt[0] < 0.0:
+                        qt = -qt
+                    quat = (float(qt[0]), float(qt[1]), float(qt[2]), float(qt[3]))
+                else:
+                    quat = (1.0, 0.0, 0.0, 0.0)
+            else:
+                quat = _NAN4
+            residual = abs(p.residual_mm * (1.0 + 0.2 * res_draw))
+            bodies.append(BodySample(role=role, pos_world_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+                                     quat_wxyz=quat, residual_mm=residual, tracked=True))
+        if drop_frame:
+            self.frames_dropped += 1
+            return
+        frame = MocapFrame(frame_number=int(p.first_frame_number + self._k),
+                           capture_time_us=int(p.clock_offset_us + round(tk * 1e6)),
+                           bridge_rx_time_ns=0, bodies=tuple(bodies))
+        avail = max(tk + p.latency_s + jitter, self._last_avail)
+        self._last_avail = avail
+        self._queue.append((avail, frame))
+
+
+def _small_rotation(rv) -> np.ndarray:
+    a = float(np.linalg.norm(rv))
+    if a < 1e-15:
+        return np.array([1.0, 0.0, 0.0, 0.0])
+    ax = rv / a
+    return np.array([math.cos(0.5 * a), *(math.sin(0.5 * a) * ax)])
+
