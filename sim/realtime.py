@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Callable
 
 import numpy as np
@@ -33,6 +33,7 @@ class DeadlineStats:
     misses: int = 0
     resyncs: int = 0
     max_late_ns: int = 0
+    first_miss_ticks: list = field(default_factory=list)  # indices of the first 100 misses
 
     @property
     def miss_pct(self) -> float:
@@ -92,6 +93,8 @@ class DeadlineSchedule:
         behind = now - self.due_ns()  # > 0: the next tick is already late
         if behind > 0:
             self.stats.misses += 1
+            if len(self.stats.first_miss_ticks) < 100:
+                self.stats.first_miss_ticks.append(self.k - 1)
         if behind > self.max_catchup * self.period_ns:
             skipped = behind // self.period_ns
             self.stats.misses += int(skipped)
@@ -165,4 +168,5 @@ class PhysicsThread:
             "wake_late_p99_ms": late["p99"],
             "wake_late_max_ms": late["max"],
             "period_ms": self.period_ns * 1e-6,
+            "first_miss_ticks": list(sch.stats.first_miss_ticks),
         }

@@ -71,6 +71,8 @@ class BenchVehicle:
         self.commander = Commander(self.params)
         self.steps_per_tick = int(steps_per_tick)
         self.lock = threading.Lock()
+        #: callables(sim_state) run on the physics thread after every tick (keep them short)
+        self.observers: list = []
         self.snapshot: VehicleSnapshot = self._make_snapshot(view_from_sim_state(sim.t_s, sim.state), sim.state)
 
     # ---------------------------------------------------------------- physics thread
@@ -86,6 +88,8 @@ class BenchVehicle:
         state = self.sim.state
         snap = self._make_snapshot(view_from_sim_state(self.sim.t_s, state), state)
         self.snapshot = snap
+        for obs in self.observers:
+            obs(state)
         return snap
 
     def _make_snapshot(self, v: VehicleView, state) -> VehicleSnapshot:

@@ -1,0 +1,391 @@
+"""``slung sim``: the simulator in real time, with a PX4-like MAVLink endpoint on one side and
+the mocap (QTM RT protocol server, or a direct zenoh publisher) on the other.
+
+Threads: physics (deadline schedule, :mod:`sim.realtime`), MAVLink I/O
+(:mod:`sim.px4.mavlink_endpoint`), mocap pump (this module) and the QTM server's own event
+loop. The physics never waits on I/O: the other threads read immutable snapshots.
+
+Runs until Ctrl-C / SIGTERM (or ``--duration``), then stops every thread and socket and,
+with ``--stats-json``, writes its figures (deadline misses, setpoint stream, counters).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from app.commands.common import write_json
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+
+#: Physics tick [Hz]: PX4 SIH runs its physics and rate control at 250 Hz; setpoints faster
+#: than the tick add nothing. Each tick advances the simulator by tick / SimParams.dt_s steps.
+DEFAULT_TICK_HZ = 250.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("scenario")
+    g.add_argument("--scenario", metavar="NAME|FILE",
+                   help="built-in scenario name (sim/scenarios: hover, gust, ...) or TOML file: its vehicle, load, "
+                        "disturbance, wind and mocap tables set the simulated plant (the vehicle starts landed)")
+    g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one simulator parameter, dotted key, JSON value, e.g. load.mass_kg=0.2 "
+                        "or wind.mean_m_s=[1,0,0] (repeatable)")
+    g.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="initial value of a PX4 parameter, e.g. COM_OBL_RC_ACT=5 (repeatable)")
+    g.add_argument("--seed", type=int, default=0, help="random seed of noise, wind and dropouts (default 0)")
+    g.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
+    g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
+    g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S wall seconds (0: until stopped)")
+    m = parser.add_argument_group("MAVLink")
+    m.add_argument("--mavlink-host", default="127.0.0.1", help="where the offboard computer listens (default 127.0.0.1)")
+    m.add_argument("--mavlink-port", type=int, default=14540, help="offboard port the vehicle sends to (MAVSDK udpin, default 14540)")
+    m.add_argument("--mavlink-bind", default="127.0.0.1:14580", metavar="HOST:PORT",
+                   help="local UDP address of the vehicle (default 127.0.0.1:14580; port 0: any)")
+    m.add_argument("--gcs-port", type=int, default=0, help="also send telemetry to this port on --mavlink-host (e.g. 14550; 0: off)")
+    q = parser.add_argument_group("mocap")
+    q.add_argument("--mocap", choices=("qtm", "zenoh", "none"), default="qtm",
+                   help="qtm: serve the QTM RT protocol (run `slung bridge` against it); zenoh: publish frames "
+                        "directly; none: no mocap (default qtm)")
+    q.add_argument("--qtm-host", default="127.0.0.1", help="QTM server bind address (default 127.0.0.1)")
+    q.add_argument("--qtm-port", type=int, default=22223, help="QTM server port (default 22223; 0: any)")
+    q.add_argument("--vehicle-body", default="vehicle", help="QTM 6D body name of the vehicle (default vehicle)")
+    q.add_argument("--load-body", default="load", help="QTM name of the load (3D marker or 6D body, default load)")
+    q.add_argument("--prefix", default=None, help="zenoh key prefix for --mocap zenoh (default slung)")
+    from mocap_bridge import zenoh_config
+
+    zenoh_config.add_arguments(parser)
+    o = parser.add_argument_group("output")
+    o.add_argument("--stats-json", metavar="FILE", help="write figures (deadline misses, setpoint stream) at exit")
+    o.add_argument("--stats-setpoint-times", action="store_true",
+                   help="also write the receive time (CLOCK_MONOTONIC ns) of every SET_ATTITUDE_TARGET")
+    o.add_argument("--status-period", type=float, default=0.0, metavar="S", help="print a status line every S s (0: off)")
+    o.add_argument("--quiet", action="store_true", help="print only errors")
+
+
+# ---------------------------------------------------------------------------- configuration
+def _parse_kv(text: str, what: str) -> tuple[str, str]:
+    k, eq, v = text.partition("=")
+    if not eq or not k.strip() or not v.strip():
+        raise ValueError(f"{what} {text!r}: expected KEY=VALUE")
+    return k.strip(), v.strip()
+
+
+def _nested(d: dict, dotted: str, value) -> None:
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        d = d.setdefault(p, {})
+        if not isinstance(d, dict):
+            raise ValueError(f"--param {dotted}: {p!r} is not a section")
+    d[parts[-1]] = value
+
+
+def sim_params_from_args(scenario: str | None, overrides: list[str]):
+    """SimParams of ``--scenario`` (a built-in name or a TOML file, :mod:`sim.scenarios`) with the
+    ``--param`` overrides (ValueError naming the bad one)."""
+    from sim.params import SimParams
+
+    d: dict = {}
+    for item in overrides:
+        k, v = _parse_kv(item, "--param")
+        try:
+            val = json.loads(v)
+        except json.JSONDecodeError:
+            val = v
+        _nested(d, k, val)
+    if scenario:
+        from sim.scenarios import load_scenario
+
+        return load_scenario(scenario, d or None).sim
+    return SimParams.from_dict(d)
+
+
+def parse_host_port(text: str, what: str) -> tuple[str, int]:
+    host, colon, port = text.rpartition(":")
+    if not colon or not host:
+        raise ValueError(f"{what} {text!r}: expected HOST:PORT")
+    try:
+        p = int(port)
+    except ValueError:
+        raise ValueError(f"{what} {text!r}: port is not an integer") from None
+    if not 0 <= p <= 65535:
+        raise ValueError(f"{what} {text!r}: port outside 0..65535")
+    return host, p
+
+
+# ---------------------------------------------------------------------------- mocap side
+class MocapPump:
+    """Carries mocap frames from the physics thread to a sink on its own thread.
+
+    The physics thread calls :meth:`feed` with every new simulator state: the simulator's
+    :class:`sim.mocap_model.MocapModel` captures the frames due (noise, dropouts) and releases
+    those whose latency has elapsed; they go on a queue. The pump thread takes them off and
+    calls ``sink(frame)`` (QTM server submit, or zenoh put), so publishing never delays the
+    physics.
+    """
+
+    def __init__(self, model, sink):
+        self._model = model
+        self._sink = sink
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self.frames_sent = 0
+        self.errors = 0
+        self.last_error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="mocap-pump", daemon=True)
+
+    def start(self) -> "MocapPump":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._q.put(None)
+        self._thread.join(timeout=2.0)
+
+    def feed(self, state) -> None:
+        """Physics thread: poll the model with the new state, queue what became available."""
+        for _avail_t, frame in self._model.poll(state):
+            self._q.put(frame)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            frame = self._q.get()
+            if frame is None:
+                break
+            try:
+                self._sink(frame)
+                self.frames_sent += 1
+            except Exception as exc:  # keep pumping; counted and shown at exit
+                self.errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+
+
+# ---------------------------------------------------------------------------- the runner
+@dataclass
+class SimRuntime:
+    """Everything `slung sim` started, so it can be stopped in the right order."""
+
+    vehicle: object
+    endpoint: object
+    physics: object
+    pump: MocapPump | None = None
+    qtm: object | None = None
+    zenoh_session: object | None = None
+    zenoh_pub: object | None = None
+
+    def stop(self) -> None:
+        if self.pump is not None:
+            self.pump.stop()
+        self.physics.stop()
+        self.endpoint.stop()
+        if self.qtm is not None:
+            self.qtm.stop_thread()
+        if self.zenoh_pub is not None:
+            try:
+                self.zenoh_pub.undeclare()
+            except Exception:
+                pass
+        if self.zenoh_session is not None:
+            self.zenoh_session.close()
+
+    def figures(self) -> dict:
+        ep = self.endpoint
+        fig = {
+            "physics": self.physics.figures(),
+            "setpoints": ep.setpoint_figures(),
+            "mavlink": {"rx": ep.rx_count, "tx": ep.tx_count, "tx_errors": ep.tx_errors},
+            "commander": vars(self.vehicle.commander.stats).copy(),
+            "sim_time_s": self.vehicle.snapshot.t_s,
+        }
+        if self.pump is not None:
+            fig["mocap"] = {"frames_sent": self.pump.frames_sent, "errors": self.pump.errors, "last_error": self.pump.last_error}
+        return fig
+
+
+def build(args: argparse.Namespace, log=print) -> SimRuntime:
+    """Construct and start every part from parsed arguments (ValueError on bad input)."""
+    from sim.px4.bench_vehicle import BenchVehicle
+    from sim.px4.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
+    from sim.px4.params import ParamStore
+    from sim.realtime import PhysicsThread
+    from sim.simulator import Simulator
+
+    if not (math.isfinite(args.speed) and 0.05 <= args.speed <= 20.0):
+        raise ValueError(f"--speed {args.speed}: must be in [0.05, 20]")
+    if not (math.isfinite(args.tick_hz) and 50.0 <= args.tick_hz <= 2000.0):
+        raise ValueError(f"--tick-hz {args.tick_hz}: must be in [50, 2000]")
+    sim_params = sim_params_from_args(args.scenario, args.param)
+    steps = args.tick_hz and round(1.0 / (args.tick_hz * sim_params.dt_s))
+    if steps < 1 or abs(steps * sim_params.dt_s * args.tick_hz - 1.0) > 1e-6:
+        raise ValueError(f"--tick-hz {args.tick_hz}: the tick must be a whole number of simulator steps (dt_s = {sim_params.dt_s})")
+    px4_overrides = {}
+    for item in args.px4_param:
+        k, v = _parse_kv(item, "--px4-param")
+        px4_overrides[k] = float(v)
+    # PX4's hover-thrust estimator converges to the vehicle's true hover thrust; start there.
+    px4_overrides.setdefault("MPC_THR_HOVER", round(sim_params.hover_thrust_norm(with_load=True), 3))
+    px4_overrides.setdefault("BAT1_N_CELLS", max(1, round(sim_params.disturbance.battery_full_v / 4.2)))
+    params = ParamStore(px4_overrides)
+
+    sim = Simulator(sim_params, seed=args.seed)
+    vehicle = BenchVehicle(sim, params, steps_per_tick=steps)
+    bind = parse_host_port(args.mavlink_bind, "--mavlink-bind")
+    targets = [(args.mavlink_host, args.mavlink_port)]
+    if args.gcs_port:
+        targets.append((args.mavlink_host, args.gcs_port))
+    endpoint = MavlinkEndpoint(vehicle, EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets)))
+    physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed)
+    rt = SimRuntime(vehicle=vehicle, endpoint=endpoint, physics=physics)
+    try:
+        endpoint.start()
+        host, port = endpoint.local_address
+        log(f"slung sim: MAVLink udp {host}:{port} -> " + ", ".join(f"{h}:{p}" for h, p in targets)
+            + f"  (MAVSDK: add_any_connection(\"udpin://{args.mavlink_host}:{args.mavlink_port}\"))")
+        log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}")
+        if args.mocap != "none":
+            from sim.mocap_model import MocapModel
+
+            model = MocapModel(sim_params.mocap, seed=args.seed)
+            if args.mocap == "qtm":
+                from sim.qtm_server import QtmServer
+
+                rt.qtm = QtmServer([args.vehicle_body], [args.load_body], host=args.qtm_host, port=args.qtm_port,
+                                   capture_rate_hz=sim_params.mocap.rate_hz).start_in_thread()
+                sink = _qtm_sink(rt.qtm)
+                log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}, "
+                    f"3D marker {args.load_body!r}, {sim_params.mocap.rate_hz:g} Hz)  bridge: slung bridge --qtm "
+                    f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body} --body load={args.load_body}")
+            else:
+                rt.zenoh_session, rt.zenoh_pub, key, desc = _zenoh_publisher(args)
+                sink = _zenoh_sink(rt.zenoh_pub)
+                log(f"slung sim: mocap frames on zenoh key {key} ({desc}), {sim_params.mocap.rate_hz:g} Hz")
+            rt.pump = MocapPump(model, sink).start()
+            vehicle.observers.append(rt.pump.feed)
+        else:
+            log("slung sim: no mocap output (--mocap none): send ODOMETRY / VISION_POSITION_ESTIMATE yourself to arm")
+        # Physics last, once every other thread is up: their start-up would cost it deadlines.
+        physics.start()
+    except BaseException:
+        rt.stop()
+        raise
+    return rt
+
+
+def _qtm_sink(server):
+    def sink(frame: MocapFrame) -> None:
+        veh = frame.body(ROLE_VEHICLE)
+        load = frame.body(ROLE_LOAD)
+        server.submit_frame(
+            frame_number=frame.frame_number,
+            capture_time_us=frame.capture_time_us,
+            body_pos_world_m=np.array([veh.pos_world_m]),
+            body_quat_wxyz=np.array([veh.quat_wxyz]),
+            body_residual_mm=np.array([veh.residual_mm]),
+            marker_pos_world_m=np.array([load.pos_world_m]) if load is not None else None,
+            marker_residual_mm=np.array([load.residual_mm]) if load is not None else None,
+        )
+
+    return sink
+
+
+def _zenoh_publisher(args):
+    import zenoh
+
+    from mocap_bridge import codec, keys, zenoh_config
+
+    settings = zenoh_config.settings_from_args(args, default_role="listen")
+    session = zenoh_config.open_session(settings)
+    key = keys.frame_key(args.prefix or keys.DEFAULT_PREFIX)
+    pub = session.declare_publisher(key, encoding=zenoh.Encoding(codec.ENCODING),
+                                    congestion_control=zenoh.CongestionControl.DROP,
+                                    priority=zenoh.Priority.REAL_TIME, express=True)
+    return session, pub, key, settings.describe()
+
+
+def _zenoh_sink(pub):
+    from mocap_bridge import codec
+
+    def sink(frame: MocapFrame) -> None:
+        # The sim is the capture system here: stamp the send time as the "bridge" receive time.
+        f = MocapFrame(frame.frame_number, frame.capture_time_us, time.time_ns(), frame.bodies)
+        pub.put(codec.encode_frame(f))
+
+    return sink
+
+
+def run(args: argparse.Namespace) -> int:
+    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        try:
+            rt = build(args, log)
+        except (ValueError, KeyError, OSError) as exc:
+            print(f"slung sim: {exc}", file=sys.stderr)
+            return 2
+        log("slung sim: running (Ctrl-C stops)")
+        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+        next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
+        rc = 0
+        while not stop.is_set():
+            now = time.monotonic()
+            if now >= t_end:
+                break
+            if not rt.physics.alive:
+                print(f"slung sim: physics stopped: {rt.physics.error!r}", file=sys.stderr)
+                rc = 1
+                break
+            if now >= next_status:
+                next_status += args.status_period
+                log(_status_line(rt))
+            stop.wait(min(0.1, max(0.0, min(t_end, next_status) - now)))
+        rt.stop()
+        fig = rt.figures()
+        if args.stats_setpoint_times:
+            fig["setpoint_rx_ns"] = rt.endpoint.setpoint_log.times_ns().tolist()
+        write_json(args.stats_json, fig)
+        ph = fig["physics"]
+        sp = fig["setpoints"]
+        log(f"slung sim: stopped at t = {fig['sim_time_s']:.2f} s; ticks {ph['ticks']}, deadline misses "
+            f"{ph['deadline_misses']} ({ph['deadline_miss_pct']:.3f} %); setpoints {sp['count']}"
+            + (f" at {sp['setpoint_rate_hz']:.1f} Hz, jitter p99 {sp['jitter_p99_ms']:.3f} ms" if sp["count"] >= 3 else ""))
+        return rc
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def _status_line(rt: SimRuntime) -> str:
+    s = rt.vehicle.snapshot
+    c = rt.vehicle.commander
+    from sim.px4.commander import NAV_NAMES
+
+    ph = rt.physics.figures()
+    p = s.pos_ned_m
+    return (f"t={s.t_s:7.2f}s {'ARMED' if s.armed else 'disarmed'} {NAV_NAMES[c.nav]:8s} "
+            f"pos_ned=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) thr={s.command.thrust_norm:.2f} "
+            f"vision={'ok' if s.vision_ok else 'NO'} misses={ph['deadline_misses']}")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="slung sim", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
