@@ -150,6 +150,11 @@ def plot_fig2(run, path: Path) -> None:
 def run(args: argparse.Namespace) -> int:
     from sim.paper_model import run_paper
 
+    for opt, value, ok in (("--dt", args.dt, 0.0 < args.dt <= 0.1), ("--duration", args.duration, args.duration > 0.0),
+                           ("--b", args.b, math.isfinite(args.b))):
+        if not (ok and math.isfinite(value)):
+            print(f"slung paper: {opt} {value!r} is out of range (--dt in (0, 0.1] s, --duration > 0 s, --b finite N)")
+            return 2
     try:
         result = run_paper(duration_s=args.duration, dt_s=args.dt, b_n=args.b, estimator=not args.no_estimator)
     except ValueError as exc:  # bad option values, or a ControllerFault
