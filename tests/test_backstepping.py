@@ -171,3 +171,19 @@ def test_faults_name_the_reason():
         jit_ctrl.step([0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, 0], s, 0.0)
     with pytest.raises(ControllerFault, match="non-finite"):
         jit_ctrl.step([0, 0, math.nan], [0, 0, 0], [0, 0, 0.5], [0, 0, 0], s, 0.0)
+
+
+def test_tension_input_is_positive_while_V_is_under_v_th():
+    """T = |Td| (1 - xi) and v_th xi <= V: V < v_th implies T > 0 (the cable-taut argument)."""
+    rng = np.random.default_rng(8)
+    seen_small_V = 0
+    for _ in range(400):
+        t = rng.uniform(0, 10)
+        p, v, P, V = _random_state(rng, CIRCLE.sample(t), max_tilt_deg=120.0)
+        o = CTRL.step(p, v, P, V, CIRCLE.sample(t), 0.0)
+        assert o.tension_input == pytest.approx(o.td_norm * (1.0 - o.xi), rel=1e-9, abs=1e-12)
+        assert 50.0 * o.xi <= o.lyapunov_v + 1e-12
+        if o.lyapunov_v < 50.0:
+            seen_small_V += 1
+            assert o.tension_input > 0.0
+    assert 50 < seen_small_V < 400  # both regimes were sampled
