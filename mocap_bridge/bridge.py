@@ -19,7 +19,8 @@ Behaviour
   body count, truncated data, bad rotation) is counted as malformed and logged, never
   fatal.
 * Frame-number gaps are counted as drops (step 1 for ``allframes``, ``round(F / N)`` for
-  ``frequency:N`` with F QTM's capture frequency); a backwards jump (QTM restarted its
+  ``frequency:N`` with F QTM's capture frequency, or the first step seen when QTM does not
+  report F); a backwards jump (QTM restarted its
   measurement) is counted as a reset, not a drop. Counting restarts after a reconnect.
 * QTM unreachable, gone, or silent for ``stall_timeout_s``: reconnect with exponential
   backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``, reset by a good stream).
@@ -294,7 +295,7 @@ class Bridge:
             keys.status_key(cfg.prefix), encoding=zenoh.Encoding("application/json"),
             congestion_control=zenoh.CongestionControl.DROP)
         self._mapper: FrameMapper | None = None
-        self._step = 1
+        self._step: int | None = 1
         self._window = _Window()
         self._last_packet_mono = 0.0
         self._lost: asyncio.Event | None = None
@@ -387,6 +388,8 @@ class Bridge:
             if delta <= 0:
                 s.resets += 1
             else:
+                if self._step is None:
+                    self._step = delta
                 missed = max(0, round(delta / self._step) - 1)
                 s.drops += missed
                 self._window.drops += missed
@@ -450,9 +453,11 @@ class Bridge:
                 self.stats.last_error = str(e)
                 return False
             self._mapper = FrameMapper(resolved, params)
+            # Expected frame-number step: 1 for every frame; round(F / N) at frequency:N. When QTM
+            # does not report F, the first step seen is taken as the expected one.
             self._step = 1
-            if cfg.rate_hz is not None and params.frequency_hz:
-                self._step = max(1, round(params.frequency_hz / cfg.rate_hz))
+            if cfg.rate_hz is not None:
+                self._step = max(1, round(params.frequency_hz / cfg.rate_hz)) if params.frequency_hz else None
             self.stats.last_frame_number = None
             self.stats.connects += 1
             if self.stats.connects > 1:

@@ -89,11 +89,19 @@ def qtm_rotation_to_quat_wxyz(rot9) -> tuple[float, float, float, float]:
         raise ValueError(f"QTM rotation must have 9 elements, got {len(r)}")
     if not _finite(r):
         return _NAN4
-    R = qtm_rotation_colmajor_to_rotmat(r)
-    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
-    if err > ROTATION_ORTHONORMAL_TOL or np.linalg.det(R) < 0.0:
+    # Columns of R are r[0:3], r[3:6], r[6:9]: orthonormal with det +1 for a rotation. Checked in
+    # plain floats (this runs once per body per frame in the bridge; numpy's overhead dominates).
+    c0, c1, c2 = r[0:3], r[3:6], r[6:9]
+
+    def dot(a, b):
+        return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+    err = max(abs(dot(c0, c0) - 1.0), abs(dot(c1, c1) - 1.0), abs(dot(c2, c2) - 1.0),
+              abs(dot(c0, c1)), abs(dot(c0, c2)), abs(dot(c1, c2)))
+    cross01 = (c0[1] * c1[2] - c0[2] * c1[1], c0[2] * c1[0] - c0[0] * c1[2], c0[0] * c1[1] - c0[1] * c1[0])
+    if err > ROTATION_ORTHONORMAL_TOL or dot(cross01, c2) < 0.0:
         raise ValueError(f"QTM rotation matrix is not a proper rotation (|R^T R - I| = {err:.3g})")
-    q = rotmat_to_quat(R)
+    q = rotmat_to_quat(qtm_rotation_colmajor_to_rotmat(r))
     return (float(q[0]), float(q[1]), float(q[2]), float(q[3]))
 
 
