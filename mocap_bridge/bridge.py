@@ -46,7 +46,6 @@ from dataclasses import dataclass, field
 from typing import Callable, TextIO
 
 import qtm_rt
-from qtm_rt.packet import QRTComponentType
 
 from app.core.mocap_types import BodySample, MocapFrame
 from mocap_bridge import codec, keys
@@ -56,6 +55,18 @@ LOG = logging.getLogger("mocap_bridge")
 
 KIND_6D = "6d"
 KIND_3D = "3d"
+
+
+def declare_frame_publisher(session, prefix: str = keys.DEFAULT_PREFIX):
+    """The frame publisher with the real-time QoS: ``<prefix>/mocap/frame``, encoding
+    :data:`codec.ENCODING`, congestion control DROP (a stale pose is worthless, never block),
+    priority REAL_TIME, express (no batching). ``slung sim`` uses it to publish frames
+    directly; put ``codec.encode_frame(frame)`` on it."""
+    import zenoh
+
+    return session.declare_publisher(
+        keys.frame_key(prefix), encoding=zenoh.Encoding(codec.ENCODING),
+        congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
 
 
 class BridgeConfigError(ValueError):
@@ -288,9 +299,7 @@ class Bridge:
         self.stats = BridgeStats()
         self._status_stream = status_stream
         self._on_status = on_status
-        self._pub = session.declare_publisher(
-            keys.frame_key(cfg.prefix), encoding=zenoh.Encoding(codec.ENCODING),
-            congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
+        self._pub = declare_frame_publisher(session, cfg.prefix)
         self._status_pub = session.declare_publisher(
             keys.status_key(cfg.prefix), encoding=zenoh.Encoding("application/json"),
             congestion_control=zenoh.CongestionControl.DROP)
