@@ -69,15 +69,18 @@ def test_dV_dt_equals_minus_W_along_closed_loop(ref):
 
 def test_dV_dt_with_disturbance_has_the_phi_term():
     rng = np.random.default_rng(4)
+    significant = 0
     for _ in range(60):
         t = rng.uniform(0.0, 10.0)
         z = _z(*_random_state(rng, CIRCLE.sample(t)))
         b, b_hat = rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)
         dV, o = _dVdt_along_model(z, t, CIRCLE, b=b, b_hat=b_hat)
+        tol = 1e-5 * abs(o.lyapunov_w) + 1e-6 * (1 + o.lyapunov_w)
         expected = -o.lyapunov_w + o.phi_dv * (b - b_hat)
-        assert dV == pytest.approx(expected, rel=1e-5, abs=1e-6 * (1 + o.lyapunov_w))
-        # a wrong sign or a missing term would not pass: the Phi term is not negligible here
-    assert abs(o.phi_dv * (b - b_hat)) > 0.0
+        assert abs(dV - expected) <= tol
+        # the Phi term must matter: a wrong sign or a missing term would fail these samples
+        significant += abs(o.phi_dv * (b - b_hat)) > 100 * tol
+    assert significant >= 30
 
 
 def test_dV_dve_against_finite_differences():
