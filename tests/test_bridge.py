@@ -295,3 +295,23 @@ def test_bridge_config_validation():
         BridgeConfig(qtm_host="h", bodies=(BodySpec("a", "x"),), prefix="a/*")
     with pytest.raises(ValueError, match="role"):
         BodySpec("a" * 16, "x")
+
+
+async def test_status_is_published_on_zenoh_as_json(zenoh_pair):
+    import json
+
+    async with Rig(zenoh_pair) as rig:
+        status_sub = rig.sub_session.declare_subscriber(keys.status_key(rig.cfg.prefix), zenoh.handlers.RingChannel(8))
+        try:
+            await rig.prime()
+            await rig.feed(range(100))
+            await asyncio.sleep(0.5)  # > 2 status periods
+            samples = []
+            while (s := status_sub.try_recv()) is not None:
+                samples.append(s)
+            assert samples and str(samples[-1].encoding) == "application/json"
+            st = json.loads(samples[-1].payload.to_bytes())
+            assert st["state"] == "streaming" and st["frames"] >= 100 and st["drops"] == 0
+            assert set(st["tracked_fraction"]) == {"vehicle", "load"}
+        finally:
+            status_sub.undeclare()
