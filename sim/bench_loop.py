@@ -116,7 +116,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mocap import MocapAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync
-    from mavsdk.plugins.mocap import Odometry, PositionBody, Quaternion
+    from mavsdk.plugins.mocap import Covariance, Odometry, PositionBody, Quaternion
     from mavsdk.plugins.offboard import AttitudeRate
 
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -133,7 +133,8 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
             while not stop_vision.is_set():
                 odo = Odometry(frame_id=Odometry.MavFrame.LOCAL_FRD, position_body=PositionBody(0.0, 0.0, -0.1),
                                q=Quaternion(1.0, 0.0, 0.0, 0.0), estimator_type=Odometry.MavEstimatorType.VISION,
-                               quality_percent=100)
+                               quality_percent=100, pose_covariance=Covariance([math.nan]),
+                               velocity_covariance=Covariance([math.nan]))
                 try:
                     await mocap.set_odometry(odo)
                 except Exception as exc:

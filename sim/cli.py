@@ -12,6 +12,7 @@ with ``--stats-json``, writes its figures (deadline misses, setpoint stream, cou
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import math
 import queue
@@ -42,6 +43,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "or wind.mean_m_s=[1,0,0] (repeatable)")
     g.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
                    help="initial value of a PX4 parameter, e.g. COM_OBL_RC_ACT=5 (repeatable)")
+    g.add_argument("--start-xy", default="0,0", metavar="X,Y",
+                   help="where the vehicle stands at start, world frame x,y [m] (z up; default 0,0)")
+    g.add_argument("--start-yaw-deg", type=float, default=0.0,
+                   help="heading at start, world frame (z up, from +x counter-clockwise) [deg]")
     g.add_argument("--seed", type=int, default=0, help="random seed of noise, wind and dropouts (default 0)")
     g.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
@@ -237,7 +242,14 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     px4_overrides.setdefault("BAT1_N_CELLS", max(1, round(sim_params.disturbance.battery_full_v / 4.2)))
     params = ParamStore(px4_overrides)
 
-    sim = Simulator(sim_params, seed=args.seed)
+    try:
+        sx, sy = (float(v) for v in args.start_xy.split(","))
+    except ValueError:
+        raise ValueError(f"--start-xy {args.start_xy!r}: expected X,Y in metres") from None
+    from sim.simulator import InitialCondition
+
+    initial = InitialCondition.landed(sim_params, vehicle_xy_m=(sx, sy), yaw_rad=math.radians(args.start_yaw_deg))
+    sim = Simulator(sim_params, initial=initial, seed=args.seed)
     vehicle = BenchVehicle(sim, params, steps_per_tick=steps)
     bind = parse_host_port(args.mavlink_bind, "--mavlink-bind")
     targets = [(args.mavlink_host, args.mavlink_port)]
@@ -337,6 +349,12 @@ def run(args: argparse.Namespace) -> int:
         except (ValueError, KeyError, OSError) as exc:
             print(f"slung sim: {exc}", file=sys.stderr)
             return 2
+        # Everything built so far lives until exit: keep the collector from re-scanning it
+        # (full collections otherwise pause every thread, the physics included).
+        gc.freeze()
+        # Threads hand the interpreter over every 0.5 ms instead of 5 ms, so a setpoint that
+        # arrives while the physics thread computes waits at most about that long.
+        sys.setswitchinterval(0.0005)
         log("slung sim: running (Ctrl-C stops)")
         t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
         next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf

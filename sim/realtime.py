@@ -64,6 +64,8 @@ class DeadlineSchedule:
         self.k = 0
         self.stats = DeadlineStats()
         self.late_ns: list[int] = []  # wake-up lateness of each tick (bounded below)
+        self.work_ns: list[int] = []  # wake-up -> done() of each tick (bounded below)
+        self._woke_ns = 0
         self._late_cap = 1_000_000
 
     def due_ns(self, k: int | None = None) -> int:
@@ -79,6 +81,7 @@ class DeadlineSchedule:
             if rem > self._spin_ns:
                 self._sleep((rem - self._spin_ns) * 1e-9)
         late = now - due
+        self._woke_ns = now
         if len(self.late_ns) < self._late_cap:
             self.late_ns.append(late)
         if late > self.stats.max_late_ns:
@@ -89,6 +92,8 @@ class DeadlineSchedule:
         """Book the tick just worked; advance to the next deadline."""
         self.stats.ticks += 1
         now = self._clock()
+        if len(self.work_ns) < self._late_cap:
+            self.work_ns.append(now - self._woke_ns)
         self.k += 1
         behind = now - self.due_ns()  # > 0: the next tick is already late
         if behind > 0:
@@ -159,6 +164,7 @@ class PhysicsThread:
         if sch is None:
             return {"ticks": 0, "deadline_misses": 0, "deadline_miss_pct": 0.0}
         late = sch.late_percentiles_ms()
+        work = np.asarray(sch.work_ns, dtype=float) * 1e-6
         return {
             "ticks": sch.stats.ticks,
             "deadline_misses": sch.stats.misses,
@@ -169,4 +175,6 @@ class PhysicsThread:
             "wake_late_max_ms": late["max"],
             "period_ms": self.period_ns * 1e-6,
             "first_miss_ticks": list(sch.stats.first_miss_ticks),
+            "tick_work_p50_ms": float(np.percentile(work, 50)) if work.size else float("nan"),
+            "tick_work_p99_ms": float(np.percentile(work, 99)) if work.size else float("nan"),
         }

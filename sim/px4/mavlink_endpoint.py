@@ -170,6 +170,7 @@ class MavlinkEndpoint:
         self.tx_count = 0
         self.tx_errors = 0
         self._odom_warned = False
+        self._last_hb = None
         self._t0_mono = time.monotonic()
 
     @property
@@ -261,6 +262,12 @@ class MavlinkEndpoint:
     # ---------------------------------------------------------------- telemetry
     def _send_due(self, now: float) -> None:
         snap = self.vehicle.snapshot
+        # An extra HEARTBEAT as soon as armed state or mode changes, so that MAVSDK (which
+        # learns both only from HEARTBEAT) does not lag the vehicle by up to a second.
+        hb = (snap.base_mode, snap.custom_mode, snap.armed)
+        if hb != self._last_hb:
+            self._last_hb = hb
+            self._send(self._telemetry(mavlink.MAVLINK_MSG_ID_HEARTBEAT, snap))
         for mid, due in list(self._next_due.items()):
             hz = self.stream_hz.get(mid, 0.0)
             if hz <= 0.0:
