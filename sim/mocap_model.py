@@ -19,7 +19,7 @@ values, as QTM streams them:
 
 API: call :meth:`MocapModel.poll` once per physics step with the current state; it returns
 the frames that became available up to ``state.t_s`` as ``(available_t_s, MocapFrame)``, in
-order. The load is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False.
+order. Capture starts at the first capture time not before the first polled state. The load is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False.
 """
 
 from __future__ import annotations
@@ -73,6 +73,9 @@ class MocapModel:
     def poll(self, state: SimState) -> list[tuple[float, MocapFrame]]:
         """Capture every frame due up to ``state.t_s`` and return those now available."""
         t = state.t_s
+        if self._prev is None:
+            # first call: frames start at the first capture time not before this state
+            self._k = max(self._k, math.ceil(t / self._period - 1e-9))
         prev = self._prev if self._prev is not None else state
         while self._k * self._period <= t + 1e-12:
             tk = self._k * self._period
