@@ -82,7 +82,9 @@ def wind_at(t_s, prm, out):
 def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out):
     """Right-hand side ``dy = f(y)`` of the 19 integrated states (see :mod:`sim.state`).
 
-    ``out`` receives ``[tension_n, load_normal_n, vehicle_normal_n, total_rotor_thrust_n]``.
+    ``out`` (6) receives ``[tension_n, load_normal_n, vehicle_normal_n, total_rotor_thrust_n,
+    load_release_n, vehicle_release_n]``: the last two are the net upward force [N] on a body
+    whose floor contact this evaluation released (0 otherwise).
     Returns the resolved mode bits (``MODE_*``) for this evaluation.
     """
     M = prm[PI_M]
@@ -143,6 +145,8 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     tension = 0.0
     nload = 0.0
     nveh = 0.0
+    rel_load = 0.0
+    rel_veh = 0.0
     for _ in range(4):
         tension = 0.0
         if cable:
@@ -177,12 +181,14 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
             nload = -(Flz + tension * nz)
             if nload < 0.0:
                 lfix = False
+                rel_load = -nload
                 continue
         nveh = 0.0
         if vfix:
             nveh = -(Fqz - tension * nz)
             if nveh < 0.0:
                 vfix = False
+                rel_veh = -nveh
                 continue
         break
 
@@ -231,6 +237,8 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     out[1] = nload
     out[2] = nveh
     out[3] = fsum
+    out[4] = rel_load
+    out[5] = rel_veh
     mode = 0
     if cable:
         mode |= MODE_TAUT

@@ -254,10 +254,10 @@ def _set_modes(x, mode, t, aux, ev, nev):
         nev = _emit(ev, nev, t, EV_SLACK, 0.0)
     if x[SX_LGND] > 0.5 and not (mode & MODE_LOAD_FIXED):
         x[SX_LGND] = 0.0
-        nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, aux[1])
+        nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, aux[4])
     if x[SX_VGND] > 0.5 and not (mode & MODE_VEH_FIXED):
         x[SX_VGND] = 0.0
-        nev = _emit(ev, nev, t, EV_VEH_LIFTOFF, aux[2])
+        nev = _emit(ev, nev, t, EV_VEH_LIFTOFF, aux[5])
     return nev
 
 
@@ -275,10 +275,10 @@ def physics_step(x, u, prm, ws, ev, nev):
     misc = ws[7]
     f0 = misc[0:4]
     fc = misc[4:8]
-    aux = misc[8:12]
     tbuf = misc[12:16]
     sat = misc[16:22]
     v0 = misc[22:25]
+    aux = misc[25:31]
 
     rate_control(x, u, prm, tbuf, sat)
     tmax = prm[PI_TMAX]
@@ -368,7 +368,7 @@ def _outputs(x, prm, ws):
     """Tension and floor reaction at the current state (for the named state)."""
     misc = ws[7]
     f0 = misc[0:4]
-    aux = misc[8:12]
+    aux = misc[25:31]
     for i in range(4):
         f0[i] = x[SX_F + i]
     derivatives(x[:N_Y], x[SX_T], 0.0, f0, f0, x[SX_TAUT] > 0.5, x[SX_VGND] > 0.5, x[SX_LGND] > 0.5, prm,

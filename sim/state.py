@@ -47,9 +47,9 @@ N_INPUT = 5
 # ---- events written by the kernel: rows (t_s, code, value) ----------------------------------
 EV_SLACK = 1            # cable taut -> slack; value: tension [N] at the switch
 EV_TAUT = 2             # cable slack -> taut by an impact; value: impulse [N s]
-EV_LOAD_LIFTOFF = 3     # value: normal force [N]
+EV_LOAD_LIFTOFF = 3     # value: net upward force [N] at the switch (0 when lifted by a cable jerk)
 EV_LOAD_TOUCHDOWN = 4   # value: vertical speed [m/s]
-EV_VEH_LIFTOFF = 5      # value: net upward force [N]
+EV_VEH_LIFTOFF = 5      # value: net upward force [N] at the switch
 EV_VEH_TOUCHDOWN = 6    # value: touchdown speed [m/s]
 EV_CRASH = 7            # touchdown too fast or too tilted; value: speed [m/s]
 EV_OVERFLOW = 8         # more events in one call than the buffer holds

@@ -43,7 +43,7 @@ def test_closed_form_tension_keeps_the_constraint_acceleration_zero(P0):
     prm = pack_params(P0)
     d = P0.load.cable_length_m
     dy = np.zeros(N_Y)
-    aux = np.zeros(4)
+    aux = np.zeros(6)
     f0 = rng.uniform(2.0, 6.0, size=4)
     checked = 0
     for trial in range(60):
@@ -318,20 +318,26 @@ def test_takeoff_lifts_the_load_off_the_floor_then_set_down_and_landing():
     # the cable jerk came when the vehicle had climbed to d above the load
     t_imp = sim.events[i].t_s
     assert 0.0 < t_imp < 2.0
-    # descend (thrust below the bare vehicle's weight) until both are on the floor
+    # descend at 0.3 m/s (a vertical-speed loop in the test) until both are on the floor
     sim.pop_events()
-    thr_down = p.hover_thrust_norm(with_load=False) - 0.02
-    sim.set_rate_setpoint((0, 0, 0), thr_down)
-    for _ in range(100):
-        sim.step(100)
+    for _ in range(20000):
         s = sim.state
         assert s.load_pos_m[2] >= 0.0 and s.vehicle_pos_m[2] >= p.vehicle.leg_height_m
         if s.vehicle_on_ground:
             break
+        hover = p.hover_thrust_norm(with_load=not s.load_on_ground)
+        sim.set_rate_setpoint((0, 0, 0), hover + 0.1 * (-0.3 - s.vehicle_vel_m_s[2]))
+        sim.step(4)
     seq = [(ev.kind, ev.body) for ev in sim.events]
     assert ("touchdown", "load") in seq and ("touchdown", "vehicle") in seq
+    i_td = seq.index(("touchdown", "load"))
+    assert seq[i_td + 1] == ("slack", "cable")  # set down: the vehicle keeps sinking, the cable slackens
     assert seq.index(("touchdown", "load")) < seq.index(("touchdown", "vehicle"))
+    assert ("crash", "vehicle") not in seq
+    td = sim.events[seq.index(("touchdown", "vehicle"))]
+    assert td.value == pytest.approx(0.3, abs=0.05)  # touchdown speed [m/s]
     assert sim.state.load_on_ground and not sim.state.cable_taut and sim.state.vehicle_on_ground
+    sim.set_rate_setpoint((0, 0, 0), p.hover_thrust_norm(with_load=False) - 0.05)
     sim.run_for(0.5)
     assert sim.state.vehicle_on_ground  # thrust below the weight: it stays on its legs
     sim.set_armed(False)
