@@ -1,0 +1,238 @@
+"""``slung sim`` as a process (start, listen lines, clean stop on SIGINT/SIGTERM, stats, bad
+input), its mocap paths with the real consumers (qtm-rt client; a zenoh subscriber decoding
+with the bridge's codec), and the deadline schedule's contract on an injected clock."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import re
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from sim.realtime import DeadlineSchedule
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(60)
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+class SimProcess:
+    """``python -m app.cli sim ...`` with its stdout collected on a thread."""
+
+    def __init__(self, *args: str):
+        self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", "sim", *args], cwd=str(REPO), text=True,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1)
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+            if "running" in line:
+                self._ready.set()
+        self._ready.set()
+
+    def wait_ready(self, timeout_s: float = 30.0) -> None:
+        assert self._ready.wait(timeout_s), f"slung sim did not start: {self.lines}"
+        assert any("running" in line for line in self.lines), f"slung sim did not start: {self.lines}"
+
+    def find(self, pattern: str) -> re.Match:
+        for line in self.lines:
+            m = re.search(pattern, line)
+            if m:
+                return m
+        raise AssertionError(f"{pattern!r} not in {self.lines}")
+
+    def stop(self, sig=signal.SIGINT, timeout_s: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+                raise AssertionError(f"slung sim ignored {sig!r}: {self.lines}")
+        return self.proc.returncode
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_sim_prints_addresses_stops_cleanly_and_writes_stats(tmp_path, sig):
+    port = free_port()
+    stats = tmp_path / "stats.json"
+    p = SimProcess("--mocap", "none", "--mavlink-port", str(port), "--mavlink-bind", "127.0.0.1:0",
+                   "--stats-json", str(stats))
+    try:
+        p.wait_ready()
+        m = p.find(r"MAVLink udp 127\.0\.0\.1:(\d+) -> 127\.0\.0\.1:(\d+)")
+        assert int(m.group(2)) == port
+        # It really sends HEARTBEATs to the offboard port, from the port it printed.
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", port))
+        s.settimeout(3.0)
+        data, addr = s.recvfrom(2048)
+        s.close()
+        assert addr[1] == int(m.group(1))
+        assert data[0] == 0xFD  # MAVLink 2
+        time.sleep(0.5)
+    finally:
+        rc = p.stop(sig)
+    assert rc == 0, p.lines
+    fig = json.loads(stats.read_text())
+    assert fig["physics"]["ticks"] > 100
+    assert fig["physics"]["period_ms"] == pytest.approx(4.0)
+    assert fig["sim_time_s"] > 0.4
+    assert any("stopped at t" in line for line in p.lines)
+
+
+def test_sim_rejects_bad_options_with_a_reason():
+    r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--param", "load.mass_kg=-1", "--mocap", "none"],
+                       cwd=str(REPO), capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "mass_kg" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--px4-param", "COM_OF_LOSS_T=-3", "--mocap", "none"],
+                       cwd=str(REPO), capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "COM_OF_LOSS_T" in r.stderr
+    r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--tick-hz", "333", "--mocap", "none"],
+                       cwd=str(REPO), capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "tick" in r.stderr
+
+
+def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
+    import qtm_rt
+
+    p = SimProcess("--mocap", "qtm", "--qtm-port", "0", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
+                   "--start-xy", "1.5,-0.5", "--param", "mocap.pos_noise_m=0")
+    try:
+        p.wait_ready()
+        qport = int(p.find(r"QTM RT server tcp 127\.0\.0\.1:(\d+)").group(1))
+
+        async def grab():
+            conn = await qtm_rt.connect("127.0.0.1", port=qport, version="1.25", timeout=5)
+            assert conn is not None
+            got = []
+            await conn.stream_frames(frames="allframes", components=["6d", "3d"], on_packet=got.append)
+            t_end = time.monotonic() + 5.0
+            while len(got) < 100 and time.monotonic() < t_end:
+                await asyncio.sleep(0.05)
+            await conn.stream_frames_stop()
+            conn.disconnect()
+            return got
+
+        got = asyncio.run(grab())
+    finally:
+        assert p.stop() == 0, p.lines
+    assert len(got) >= 100
+    _, bodies = got[-1].get_6d()
+    pos_mm = bodies[0][0]
+    # The vehicle stands at (1.5, -0.5) world z-up, on 0.1 m legs: QTM reports millimetres.
+    assert (pos_mm.x, pos_mm.y, pos_mm.z) == pytest.approx((1500.0, -500.0, 100.0), abs=1.0)
+    nums = [pk.framenumber for pk in got]
+    assert all(b > a for a, b in zip(nums, nums[1:]))
+
+
+def test_zenoh_mocap_path_publishes_codec_frames():
+    import zenoh
+
+    from mocap_bridge import codec, keys
+
+    zport = free_port(socket.SOCK_STREAM)
+    p = SimProcess("--mocap", "zenoh", "--listen", f"tcp/127.0.0.1:{zport}", "--prefix", "benchtest",
+                   "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0", "--start-xy=-1,2")
+    frames = []
+    try:
+        p.wait_ready()
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zport}"]))
+        conf.insert_json5("listen/endpoints", "[]")
+        with zenoh.open(conf) as session:
+            sub = session.declare_subscriber(keys.frame_key("benchtest"), lambda s: frames.append(codec.decode_frame(s.payload.to_bytes())))
+            t_end = time.monotonic() + 8.0
+            while len(frames) < 50 and time.monotonic() < t_end:
+                time.sleep(0.05)
+            sub.undeclare()
+    finally:
+        assert p.stop() == 0, p.lines
+    assert len(frames) >= 50, p.lines
+    f = frames[-1]
+    veh = f.body("vehicle")
+    assert veh.tracked and veh.pos_world_m == pytest.approx((-1.0, 2.0, 0.1), abs=0.005)
+    assert f.body("load") is not None
+    assert all(b.frame_number > a.frame_number for a, b in zip(frames, frames[1:]))
+
+
+# ---------------------------------------------------------------------------- deadline schedule
+class FakeClock:
+    """Monotonic ns clock that advances only when slept on or worked on."""
+
+    def __init__(self):
+        self.t = 1_000_000_000
+
+    def __call__(self) -> int:
+        return self.t
+
+    def sleep(self, s: float) -> None:
+        self.t += int(s * 1e9) + 1
+
+
+def test_deadline_schedule_does_not_drift_and_counts_misses():
+    clk = FakeClock()
+    sch = DeadlineSchedule(4_000_000, clock=clk, sleep=clk.sleep, spin_ns=0)
+    t0 = sch.t0_ns
+    work = [1_000_000] * 50 + [4_500_000] + [1_000_000] * 49  # one tick overruns its period
+    wakes = []
+    for w in work:
+        sch.wait()
+        wakes.append(clk.t)
+        clk.t += w
+        sch.done()
+    assert sch.stats.ticks == 100
+    assert sch.stats.misses == 1 and sch.stats.first_miss_ticks == [50]
+    # next += period: tick k wakes at t0 + k * period (or later only right after the overrun).
+    for k, t in enumerate(wakes):
+        if k != 51:
+            assert t - (t0 + k * 4_000_000) in (0, 1), k
+    assert wakes[51] - (t0 + 51 * 4_000_000) in (500_000, 500_001)
+
+
+def test_deadline_schedule_resyncs_after_a_long_stall():
+    clk = FakeClock()
+    sch = DeadlineSchedule(4_000_000, max_catchup=5, clock=clk, sleep=clk.sleep, spin_ns=0)
+    sch.wait()
+    clk.t += 100_000_000  # a 100 ms stall (25 periods)
+    sch.done()
+    assert sch.stats.resyncs == 1
+    assert sch.stats.misses >= 24
+    assert math.isclose(sch.stats.miss_pct, 100.0 * sch.stats.misses / sch.stats.ticks)
+    before = clk.t
+    sch.wait()
+    assert clk.t == before  # re-anchored: the next tick is due now, no burst of catch-up ticks
+    clk.t += 1_000_000
+    sch.done()
+    sch.wait()
+    assert clk.t - before in (4_000_000, 4_000_001)
+
+
+def test_deadline_schedule_validates_its_period():
+    with pytest.raises(ValueError, match="period_ns"):
+        DeadlineSchedule(0)
+    with pytest.raises(ValueError, match="max_catchup"):
+        DeadlineSchedule(1000, max_catchup=0)
