@@ -16,7 +16,10 @@ A scenario file has these tables (every one optional except ``[mission]``):
   ``load_mass_kg``, ``cable_length_m`` (default: the nominal paper values 1.442 / 0.144 / 0.5,
   *not* the true plant's), ``thrust_model`` = ``"identified"`` (the motors' curve measured on a
   thrust stand, without the disturbance b: the default) or ``"hover_linear"`` (a linear curve
-  through the hover throttle with the load, PX4's THR_MDL_FAC = 0 default).
+  through the hover throttle with the load, PX4's THR_MDL_FAC = 0 default);
+  ``vehicle_drag_n_s_m`` / ``load_drag_n_s_m`` (identified linear drag for the feed-forward,
+  default 0.1 / 0.005, the simulator's defaults; 0 turns it off); ``estimator_jerk_psd``
+  (the mocap filters' white-jerk density q [m^2/s^5], default 1).
 * ``[mission]``: :func:`app.core.mission.mission_from_dict`.
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
@@ -39,7 +42,8 @@ _SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbanc
 _TOP = _SIM_SECTIONS | {"scenario", "flight", "mission"}
 _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
               "control_rate_hz", "rms_window_s"}
-_FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model"}
+_FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
+                "load_drag_n_s_m", "estimator_jerk_psd"}
 
 
 @dataclass(frozen=True)
@@ -50,6 +54,9 @@ class FlightModel:
     load_mass_kg: float = 0.144
     cable_length_m: float = 0.5
     thrust_model: str = "identified"
+    vehicle_drag_n_s_m: float = 0.1
+    load_drag_n_s_m: float = 0.005
+    estimator_jerk_psd: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -151,7 +158,11 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     if tm not in ("identified", "hover_linear"):
         raise ValueError(f"flight.thrust_model must be 'identified' or 'hover_linear', got {tm!r}")
     flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, 0.0),
-                         _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm)
+                         _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
+                         _num(fl, "vehicle_drag_n_s_m", "flight", 0.1), _num(fl, "load_drag_n_s_m", "flight", 0.005),
+                         _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0))
+    if flight.vehicle_drag_n_s_m < 0 or flight.load_drag_n_s_m < 0:
+        raise ValueError("flight.vehicle_drag_n_s_m and flight.load_drag_n_s_m must be >= 0")
     if "mission" not in data:
         raise ValueError("mission table is required")
     mission = mission_from_dict(data["mission"], name=name)

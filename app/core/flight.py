@@ -85,8 +85,14 @@ class FlightConfig:
 
     controller: ``"slung"`` (the paper's law) or ``"baseline"`` (vehicle-only cascade).
     switch_blend_s: blend window of non-hand-over controller switches [s].
-    rdot_filter_tau_s: low-pass time constant of the thrust-direction rate feed-forward [s]
-    (vehicle-only and blended commands; the slung-load controller filters its own).
+    drag_ff_vehicle_n_s_m, drag_ff_load_n_s_m: identified linear drag coefficients [N s/m]
+    of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
+    vehicle's drag acts where the thrust does) and the load's drag enters the law's
+    reference acceleration (:meth:`FlightComputer._drag_compensated`).
+    The paper's model has no drag and its bounded law is soft (about 0.2 m/s^2 per metre
+    of error), so an uncompensated 0.06 N of drag at 0.6 m/s costs ~0.17 m of tracking error;
+    with the feed-forward the law sees the drag-free plant it was designed for. Wind is not
+    known, so the ground velocity stands in for the air-relative one.
     """
 
     system: SystemParams = SystemParams()
@@ -99,13 +105,18 @@ class FlightConfig:
     vehicle_gains: VehicleGains = VehicleGains()
     controller: str = "slung"
     switch_blend_s: float = 0.3
-    rdot_filter_tau_s: float = 0.02
+    drag_ff_vehicle_n_s_m: float = 0.0
+    drag_ff_load_n_s_m: float = 0.0
 
     def __post_init__(self) -> None:
         if self.controller not in ("slung", "baseline"):
             raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
         if not self.switch_blend_s > 0:
             raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
+        for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m"):
+            v = getattr(self, k)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"FlightConfig.{k} must be finite and >= 0, got {v!r}")
 
 
 def _smooth(x: float) -> float:
@@ -173,9 +184,6 @@ class FlightComputer:
         self.switch_t0_s = math.nan   # start of a frozen-force blend
         self.switch_force_n: np.ndarray | None = None
         self.last_force_n: np.ndarray | None = None
-        self._r_prev: np.ndarray | None = None
-        self._rdot = np.zeros(3)
-        self.load_ref_sample: RefSample | None = None
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -209,6 +217,7 @@ class FlightComputer:
             "load_pos_est_m": est.load_pos_m, "vehicle_pos_est_m": est.vehicle_pos_meas_m,
             "cable_dist_m": est.cable_dist_m, "tension_est_n": est.tension_est_n,
             "load_ref_m": None if out.get("load_ref") is None else out["load_ref"].pos_m,
+            "load_ref_acc_m_s2": None if out.get("load_ref") is None else out["load_ref"].acc_m_s2,
             "thrust_n": out.get("thrust_n", 0.0), "tension_cmd_n": out.get("tension_cmd_n", math.nan),
             "ux_norm_n": out.get("ux_norm_n", math.nan), "alpha": out.get("alpha", math.nan),
             "controller": out.get("source", "none"),
@@ -342,11 +351,16 @@ class FlightComputer:
 
     # ------------------------------------------------------------------------------------
     def _taut_fraction(self, est: StateEstimate) -> float:
-        """Share of the load weight on the cable, from the geometry: 0 below d - 5 cm, 1 at d."""
-        if not math.isfinite(est.cable_dist_m):
+        """Share of the load weight on the cable: the smaller of the geometric estimate (0
+        below |P - p| = d - 5 cm, 1 at d) and the height estimate (0 with the load on the
+        floor, 1 from 3 cm above it), so a load that touches down stops being carried at once
+        (otherwise the vehicle, suddenly m g lighter, jumps and lifts it again)."""
+        if not (math.isfinite(est.cable_dist_m) and est.load_ok):
             return 1.0
         d = self.config.system.cable_length_m
-        return min(max((est.cable_dist_m - (d - 0.05)) / 0.05, 0.0), 1.0)
+        f_geom = (est.cable_dist_m - (d - 0.05)) / 0.05
+        f_height = (float(est.load_pos_m[2]) - self.mission.floor_z_m) / 0.03
+        return min(max(min(f_geom, f_height), 0.0), 1.0)
 
     def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None):
         ref = ref if ref is not None else self.vehicle_ref
@@ -356,18 +370,31 @@ class FlightComputer:
         r = ref.sample(now_s)
         pos = np.asarray(r.pos_m) + (ref_offset if ref_offset is not None else 0.0)
         vc = self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
-                               self._taut_fraction(est) if taut is None else taut)
+                               self._taut_fraction(est) if taut is None else taut, acc_m_s2=est.vehicle_acc_m_s2)
         return vc
 
+    def _drag_compensated(self, ref: RefSample) -> RefSample:
+        """The law's reference with the load's drag folded into its acceleration:
+        ``g(t) = g e3 + p*'' + (c_l/m) p*'`` (and its derivatives), so that at the equilibrium
+        the cable supplies ``m (g e3 + p*'') + c_l p*'`` and the load follows p* despite the
+        drag (which the law, with its soft gains, would otherwise leave as an error ~ F/(0.2 m)).
+        The input map then asks ``(M+m)(c_l/m) p*'`` more thrust, of which only ``c_l p*'`` is
+        needed: the caller subtracts ``M (c_l/m) p*'`` from the thrust vector."""
+        k = self.config.drag_ff_load_n_s_m / self.config.system.load_mass_kg
+        if k == 0.0:
+            return ref
+        return RefSample(ref.pos_m, ref.vel_m_s, np.asarray(ref.acc_m_s2) + k * np.asarray(ref.vel_m_s),
+                         np.asarray(ref.jerk_m_s3) + k * np.asarray(ref.acc_m_s2),
+                         np.asarray(ref.snap_m_s4) + k * np.asarray(ref.jerk_m_s3))
+
     def _attitude(self, F: np.ndarray, dt: float, q, yaw, rdot=None):
+        """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
+        thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
+        loop has no such feed-forward: differencing a noisy direction would only add noise)."""
         U = float(np.linalg.norm(F))
         r = F / U
         if rdot is None:
-            if self._r_prev is not None and dt > 0:
-                a = dt / (self.config.rdot_filter_tau_s + dt)
-                self._rdot = self._rdot + a * ((r - self._r_prev) / dt - self._rdot)
-            rdot = self._rdot
-        self._r_prev = r
+            rdot = np.zeros(3)
         c = self.config
         att = attitude_setpoint(U, r, yaw, q, c.attitude_gains, c.limits, c.thrust_model, rdot)
         return att
@@ -377,7 +404,6 @@ class FlightComputer:
         out: dict = {"numeric_ok": True}
         if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
             self.last_force_n = None
-            self._r_prev = None
             return {**out, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
         if not est.vehicle_ok:
             # no pose: the autopilot is asked to land (Action.LAND); until it takes over,
@@ -394,8 +420,13 @@ class FlightComputer:
             if c.controller == "slung":
                 try:
                     fo = self.slung.step(dt, est.load_pos_m, est.load_vel_m_s, est.vehicle_pos_m, est.vehicle_vel_m_s,
-                                         q, ref, yaw)
+                                         q, self._drag_compensated(ref), yaw)
                     F_slung = fo.thrust_sent_n * fo.thrust_dir_sent_world
+                    # vehicle drag where the thrust acts; the load-drag term of the law's
+                    # reference is taken back out of the vehicle's share (see _drag_compensated)
+                    k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
+                    drag_ff = c.drag_ff_vehicle_n_s_m * est.vehicle_vel_m_s - c.system.vehicle_mass_kg * k_l * np.asarray(ref.vel_m_s)
+                    F_slung = F_slung + drag_ff
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
                     if fo.thrust_limited or fo.tilt_limited:
@@ -404,9 +435,12 @@ class FlightComputer:
                                             f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
                     if ph != Phase.HANDOVER:
                         self.last_force_n = F_slung
-                        self._r_prev = fo.thrust_dir_sent_world
-                        return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
-                                "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
+                        if not drag_ff.any():
+                            return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
+                                    "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
+                        att = self._attitude(F_slung, dt, q, yaw, np.asarray(self.slung._rdot))
+                        return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
+                                "thrust_n": float(np.linalg.norm(F_slung)), "alpha": 1.0}
                 except ControllerFault as exc:
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)
@@ -429,7 +463,8 @@ class FlightComputer:
                 F, alpha = F_v, 0.0
             else:
                 F = (1.0 - alpha) * F_v + alpha * F_slung
-            att = self._attitude(F, dt, q, yaw)
+            rdot = alpha * np.asarray(self.slung._rdot) if F_slung is not None else None
+            att = self._attitude(F, dt, q, yaw, rdot)
             self.last_force_n = F
             return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "blend",
                     "thrust_n": float(np.linalg.norm(F)), "alpha": alpha}

@@ -191,6 +191,7 @@ class StateEstimate:
     vehicle_vel_m_s: np.ndarray
     vehicle_pos_meas_m: np.ndarray
     vehicle_vel_meas_m_s: np.ndarray
+    vehicle_acc_m_s2: np.ndarray
     cable_dir: np.ndarray
     cable_rate_rad_s: np.ndarray
     cable_dist_m: float
@@ -274,6 +275,7 @@ class StateEstimator:
             vehicle_vel_m_s=V_c,
             vehicle_pos_meas_m=P,
             vehicle_vel_meas_m_s=V,
+            vehicle_acc_m_s2=xv[:, 2],
             cable_dir=n,
             cable_rate_rad_s=w,
             cable_dist_m=dist,

@@ -9,7 +9,7 @@ setpoint (with feed-forward, clamped) -> velocity PID -> acceleration setpoint (
 feed-forward) -> force::
 
     v_sp = clamp(v_ref + K_p (P_ref - P))                            [m/s]
-    a_sp = a_ref + K_v (v_sp - V) + K_i int(v_sp - V) dt - K_d V'    [m/s^2]
+    a_sp = a_ref + K_v (v_sp - V) + K_i int(v_sp - V) dt - K_d A     [m/s^2]
     F    = M (a_sp + g e3) + f_taut m g e3                           [N, world]
 
 The load is treated as a vertical weight ``m g`` scaled by ``f_taut`` in [0, 1], the
@@ -98,7 +98,9 @@ class VehiclePositionController:
         self._prev_vel = None
 
     def step(self, dt_s: float, pos_m, vel_m_s, ref_pos_m, ref_vel_m_s=None, ref_acc_m_s2=None,
-             taut_fraction: float = 1.0) -> VehicleCommand:
+             taut_fraction: float = 1.0, acc_m_s2=None) -> VehicleCommand:
+        """One step. ``acc_m_s2``: the vehicle's estimated acceleration for the D term (the
+        mocap filter's; a backward difference of the velocity is used when None)."""
         g = self.g
         P, V = np.asarray(pos_m, float), np.asarray(vel_m_s, float)
         Pr = np.asarray(ref_pos_m, float)
@@ -114,7 +116,10 @@ class VehiclePositionController:
             v_sp[:2] *= g.max_vel_xy_m_s / h
         v_sp[2] = min(max(v_sp[2], -g.max_vel_z_m_s), g.max_vel_z_m_s)
         e_v = v_sp - V
-        dv = np.zeros(3) if self._prev_vel is None or dt_s <= 0 else (V - self._prev_vel) / dt_s
+        if acc_m_s2 is not None:
+            dv = np.asarray(acc_m_s2, float)
+        else:
+            dv = np.zeros(3) if self._prev_vel is None or dt_s <= 0 else (V - self._prev_vel) / dt_s
         self._prev_vel = V.copy()
         a_sp = Ar + kv * e_v + ki * self.integral - kd * dv
         f = min(max(float(taut_fraction), 0.0), 1.0)
