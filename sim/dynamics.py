@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 from numba import njit
 
 from sim.params import (
@@ -67,15 +66,14 @@ def thrust_disturbance(t_s, prm):
 
 
 @njit(cache=True)
-def wind_at(t_s, prm, out):
-    """Wind velocity [m/s], world frame, at time ``t_s``: mean + sum of gust sinusoids."""
-    for k in range(3):
-        w = prm[PI_WIND + k]
-        if prm[PI_GUSTON] > 0.5:
-            base = k * N_GUST
-            for j in range(N_GUST):
-                w += prm[PI_GUST_A + base + j] * math.sin(prm[PI_GUST_W + base + j] * t_s + prm[PI_GUST_PH + base + j])
-        out[k] = w
+def wind_component(t_s, prm, k):
+    """Wind velocity along world axis ``k`` [m/s] at ``t_s``: mean + sum of gust sinusoids."""
+    w = prm[PI_WIND + k]
+    if prm[PI_GUSTON] > 0.5:
+        base = k * N_GUST
+        for j in range(N_GUST):
+            w += prm[PI_GUST_A + base + j] * math.sin(prm[PI_GUST_W + base + j] * t_s + prm[PI_GUST_PH + base + j])
+    return w
 
 
 @njit(cache=True)
@@ -105,12 +103,9 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     r23 = 2.0 * (qy * qz - qw * qx)
     r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
     # --- wind (world)
-    if prm[PI_GUSTON] > 0.5:
-        wv = np.empty(3)
-        wind_at(t_abs, prm, wv)
-        wx, wy, wz = wv[0], wv[1], wv[2]
-    else:
-        wx, wy, wz = prm[PI_WIND], prm[PI_WIND + 1], prm[PI_WIND + 2]
+    wx = wind_component(t_abs, prm, 0)
+    wy = wind_component(t_abs, prm, 1)
+    wz = wind_component(t_abs, prm, 2)
     # --- external forces (no cable, no contact)
     Fqx = T * r13 - cdv * (y[3] - wx)
     Fqy = T * r23 - cdv * (y[4] - wy)

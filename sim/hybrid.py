@@ -195,16 +195,46 @@ def _cable_jerk(y, x, prm, t, ev, nev):
                 nev = _emit(ev, nev, t, EV_TAUT, J)
             x[SX_TAUT] = 1.0
             _project_cable(y, vg, x[SX_LGND] > 0.5, prm)
-    elif ur < -1e-12 and was_taut:
-        # the ends approach: the cable slackens
-        x[SX_TAUT] = 0.0
-        nev = _emit(ev, nev, t, EV_SLACK, 0.0)
-    elif not was_taut:
-        # reached full length with no separating speed: taut; the tension guard decides next
+    elif was_taut:
+        if ur < -1e-12:
+            # a contact changed the velocities and the ends now approach: the cable slackens
+            x[SX_TAUT] = 0.0
+            nev = _emit(ev, nev, t, EV_SLACK, 0.0)
+    elif ur < -1e-12:
+        # slack and already moving inwards (round-off put |P - p| a hair over d right after a
+        # bounce): stay slack, put the length back to d, keep the velocities
+        _clamp_length(y, vg, lg, prm)
+    else:
+        # reached full length with no separating speed (grazing): taut with no impulse; the
+        # tension guard decides at the next evaluation
         x[SX_TAUT] = 1.0
         nev = _emit(ev, nev, t, EV_TAUT, 0.0)
         _project_cable(y, vg, lg, prm)
     return nev
+
+
+@njit(cache=True)
+def _clamp_length(y, vg, lg, prm):
+    """Positions only: ``|P - p|`` back to d (mass-weighted)."""
+    d = prm[PI_D]
+    iM = 0.0 if vg else 1.0 / prm[PI_M]
+    im = 1.0 / prm[PI_ML]
+    rx = y[0] - y[13]
+    ry = y[1] - y[14]
+    rz = y[2] - y[15]
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rn <= d:
+        return
+    dl = (rn - d) / rn
+    wq = iM / (iM + im)
+    wl = im / (iM + im)
+    y[0] -= wq * dl * rx
+    y[1] -= wq * dl * ry
+    y[2] -= wq * dl * rz
+    y[13] += wl * dl * rx
+    y[14] += wl * dl * ry
+    if not lg:
+        y[15] += wl * dl * rz
 
 
 @njit(cache=True)
