@@ -275,6 +275,9 @@ async def test_offboard_start_needs_setpoints_then_body_rates_move_the_vehicle_i
                 await asyncio.sleep(0.3)
             # The echo of the applied setpoint (ATTITUDE_TARGET) carries type_mask 128 rates.
             assert b.commander.applied_target is not None and b.commander.applied_target.type_mask & 128
+            # offboard.stop() switches to Hold, which holds position from there.
+            await offboard.stop()
+            await b.wait_for(lambda: b.commander.nav.name == "HOLD", 1.0, "HOLD after offboard.stop()")
             await action.kill()
         finally:
             ms.destroy()
@@ -426,3 +429,80 @@ async def _armed_soon(tel, armed: bool, timeout_s: float = 2.5) -> bool:
             return True
         await asyncio.sleep(0.1)
     return False
+
+
+async def test_raw_mavlink_acks_unsupported_requests_and_vision_position_estimate():
+    """What MAVSDK does not exercise, with pymavlink on the offboard port: every command gets
+    an ACK of its id, unknown ones UNSUPPORTED; AUTOPILOT_VERSION on request; message
+    intervals; VISION_POSITION_ESTIMATE counts as vision; setpoints are not applied outside
+    OFFBOARD."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+
+    async with bench() as b:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", b.app_port))
+        sock.settimeout(0.05)
+        mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        vehicle_addr = b.rt.endpoint.local_address
+        loop = asyncio.get_running_loop()
+
+        def send(msg):
+            sock.sendto(msg.pack(mav), vehicle_addr)
+
+        async def receive(pred, timeout_s=2.0):
+            t_end = time.monotonic() + timeout_s
+            rx = mavlink.MAVLink(None)
+            while time.monotonic() < t_end:
+                try:
+                    data = await loop.run_in_executor(None, sock.recv, 65535)
+                except socket.timeout:
+                    continue
+                for m in rx.parse_buffer(data) or []:
+                    if pred(m):
+                        return m
+            raise AssertionError("expected message not received")
+
+        try:
+            hb = await receive(lambda m: m.get_type() == "HEARTBEAT")
+            assert hb.autopilot == mavlink.MAV_AUTOPILOT_PX4 and hb.type == mavlink.MAV_TYPE_QUADROTOR
+            assert hb.custom_mode == (3 << 24) | (4 << 16) and hb.system_status == mavlink.MAV_STATE_STANDBY
+            send(mavlink.MAVLink_command_long_message(1, 1, 31010, 0, 0, 0, 0, 0, 0, 0, 0))
+            ack = await receive(lambda m: m.get_type() == "COMMAND_ACK" and m.command == 31010)
+            assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_REQUEST_MESSAGE, 0,
+                                                      mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0))
+            ver = await receive(lambda m: m.get_type() == "AUTOPILOT_VERSION")
+            assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            # ATTITUDE_QUATERNION off, then back to its default rate.
+            mid = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, -1, 0, 0, 0, 0, 0))
+            ack = await receive(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED and b.rt.endpoint.stream_hz[mid] == 0.0
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0, mid, 0, 0, 0, 0, 0, 0))
+            await receive(lambda m: m.get_type() == "ATTITUDE_QUATERNION")
+            # Setpoints outside OFFBOARD are recorded, never applied.
+            assert not b.snap.vision_ok
+            for _ in range(5):
+                send(mavlink.MAVLink_vision_position_estimate_message(int(time.time() * 1e6), 0.0, 0.0, -0.1, 0.0, 0.0, 0.0,
+                                                                      [math.nan] + [0.0] * 20, 0))
+                send(mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 128, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, 0.0, 0.9))
+                await asyncio.sleep(0.03)
+            await b.wait_for(lambda: b.snap.vision_ok, 1.0, "vision from VISION_POSITION_ESTIMATE")
+            assert b.commander.stats.setpoints_received >= 5 and b.commander.applied_target is None
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+            ack = await receive(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.target_system == 245
+            await asyncio.sleep(0.2)
+            assert b.snap.armed and b.snap.command.thrust_norm < 0.2  # Hold on the ground: idle, not 0.9
+            # A mode the bench vehicle does not fly: DENIED with a reason.
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))
+            ack = await receive(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_DO_SET_MODE)
+            assert ack.result == mavlink.MAV_RESULT_DENIED
+            txt = await receive(lambda m: m.get_type() == "STATUSTEXT" and "not available" in m.text)
+            assert "POSCTL" in txt.text
+        finally:
+            sock.close()
