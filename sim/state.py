@@ -91,12 +91,6 @@ class SimEvent:
         return self.value if self.kind == "impact" else 0.0
 
 
-def _ro(a) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
-
-
 @dataclass(frozen=True, slots=True)
 class SimState:
     """The simulator's state at ``t_s``; arrays are read-only copies.
@@ -153,35 +147,42 @@ class SimState:
 
 
 def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: float) -> SimState:
-    """The named state of a flat state vector (the only unpacking of the layout)."""
-    q = x[SX_Q:SX_Q + 4]
+    """The named state of a flat state vector (the only unpacking of the layout).
+
+    The arrays are read-only views into one private copy of ``x`` (cheap: the real-time bench
+    reads the state every millisecond)."""
+    c = x.copy()
+    c.flags.writeable = False
+    q = c[SX_Q:SX_Q + 4]
     R = frames.quat_to_rotmat(q)
-    acc = x[SX_ACC:SX_ACC + 3]
+    acc = c[SX_ACC:SX_ACC + 3]
     sf = R.T @ (acc + np.array([0.0, 0.0, g_m_s2]))
-    P = x[SX_P:SX_P + 3]
-    pl = x[SX_PL:SX_PL + 3]
+    sf.flags.writeable = False
+    rx = c[SX_P] - c[SX_PL]
+    ry = c[SX_P + 1] - c[SX_PL + 1]
+    rz = c[SX_P + 2] - c[SX_PL + 2]
     return SimState(
-        t_s=float(x[SX_T]),
-        vehicle_pos_m=_ro(P),
-        vehicle_vel_m_s=_ro(x[SX_V:SX_V + 3]),
-        vehicle_quat_wxyz=_ro(q),
-        vehicle_rate_flu_rad_s=_ro(x[SX_W:SX_W + 3]),
-        vehicle_acc_m_s2=_ro(acc),
-        vehicle_specific_force_flu_m_s2=_ro(sf),
-        rotor_thrust_n=_ro(x[SX_F:SX_F + 4]),
-        motor_cmd=_ro(x[SX_UCMD:SX_UCMD + 4]),
-        load_pos_m=_ro(pl),
-        load_vel_m_s=_ro(x[SX_VL:SX_VL + 3]),
-        cable_taut=bool(x[SX_TAUT] > 0.5),
-        cable_tension_n=float(x[SX_TENSION]),
-        cable_length_m=float(math.sqrt(float(np.sum((P - pl) ** 2)))),
-        vehicle_on_ground=bool(x[SX_VGND] > 0.5),
-        load_on_ground=bool(x[SX_LGND] > 0.5),
-        load_normal_force_n=float(x[SX_LNORMAL]),
+        t_s=float(c[SX_T]),
+        vehicle_pos_m=c[SX_P:SX_P + 3],
+        vehicle_vel_m_s=c[SX_V:SX_V + 3],
+        vehicle_quat_wxyz=q,
+        vehicle_rate_flu_rad_s=c[SX_W:SX_W + 3],
+        vehicle_acc_m_s2=acc,
+        vehicle_specific_force_flu_m_s2=sf,
+        rotor_thrust_n=c[SX_F:SX_F + 4],
+        motor_cmd=c[SX_UCMD:SX_UCMD + 4],
+        load_pos_m=c[SX_PL:SX_PL + 3],
+        load_vel_m_s=c[SX_VL:SX_VL + 3],
+        cable_taut=bool(c[SX_TAUT] > 0.5),
+        cable_tension_n=float(c[SX_TENSION]),
+        cable_length_m=math.sqrt(float(rx * rx + ry * ry + rz * rz)),
+        vehicle_on_ground=bool(c[SX_VGND] > 0.5),
+        load_on_ground=bool(c[SX_LGND] > 0.5),
+        load_normal_force_n=float(c[SX_LNORMAL]),
         thrust_disturbance_n=float(disturbance_n),
         battery_voltage_v=float(battery_v),
-        rate_integral_frd=_ro(x[SX_RI:SX_RI + 3]),
-        torque_sp_frd=_ro(x[SX_TORQ:SX_TORQ + 3]),
+        rate_integral_frd=c[SX_RI:SX_RI + 3],
+        torque_sp_frd=c[SX_TORQ:SX_TORQ + 3],
     )
 
 
