@@ -1,0 +1,73 @@
+"""``slung simulate SCENARIO``: fly a scenario in simulated time through the flight code.
+
+SCENARIO is a built-in name (``slung simulate --list``) or a TOML file (format in
+:mod:`sim.scenarios`). The run goes mocap model -> estimator -> phases -> controller ->
+attitude layer -> thrust model -> the simulator's rate loop and physics, with no network
+(:mod:`sim.closed_loop`). Prints a short summary; ``--json FILE`` writes the full one.
+Exit code 0 when the mission completed, 1 when it did not (failsafe, crash, time limit),
+2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from app.commands.common import write_json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("scenario", nargs="?", help="built-in scenario name or path to a .toml file")
+    parser.add_argument("--json", default=None, metavar="FILE", help="write the JSON summary to FILE")
+    parser.add_argument("--seed", type=int, default=0, help="seed of gusts and mocap noise (default 0)")
+    parser.add_argument("--controller", choices=("slung", "baseline"), default="slung",
+                        help="slung: the paper's law (default); baseline: vehicle-only position controller ignoring the load")
+    parser.add_argument("--duration", type=float, default=None, help="simulated time limit [s] (default: the scenario's)")
+    parser.add_argument("--abort-at", type=float, default=None, metavar="T", help="operator abort at simulated time T [s]")
+    parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
+
+
+def _fmt(v, unit="", nd=4):
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "n/a"
+    return f"{v:.{nd}g}{unit}"
+
+
+def run(args) -> int:
+    from sim.scenarios import builtin_names, load_scenario
+
+    if args.list:
+        for n in builtin_names():
+            print(f"{n:14s} {load_scenario(n).description}")
+        return 0
+    if not args.scenario:
+        print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
+        return 2
+    try:
+        sc = load_scenario(args.scenario)
+        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+            raise ValueError(f"--duration must be > 0, got {args.duration}")
+    except ValueError as e:
+        print(f"slung simulate: {e}", file=sys.stderr)
+        return 2
+    from sim.closed_loop import run_scenario
+
+    res = run_scenario(sc, args.controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at)
+    s = res.summary
+    print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}, seed {s['seed']}")
+    for p in s["phases"]:
+        print(f"  {p['t_s']:7.2f} s  {p['phase']:<13s} {p['reason']}")
+    print(f"completed {s['completed']}  end: {s['end']}  failsafe: {s['failsafe']}")
+    w = f" over the last {s['rms_window_s']:g} s" if s.get("rms_window_s") else ""
+    print(f"tracking: rms error {_fmt(s['rms_err_m'], ' m')}{w}, max {_fmt(s['max_err_m'], ' m')}, "
+          f"max swing {_fmt(s['max_swing_deg'], ' deg')}, min tension {_fmt(s['min_tension_n'], ' N')}")
+    print(f"slack events: tracking {s['slack_events']}, lift-off to set-down {s['slack_events_liftoff_to_setdown']}")
+    print(f"b_hat {_fmt(s['bhat_final_n'], ' N')} (true b {_fmt(s['b_true_n'], ' N')})")
+    if s.get("estimator"):
+        e = s["estimator"]
+        print(f"estimator vs truth (load in the air): p {e['load_pos_rms_m'] * 1e3:.2f} mm, v {e['load_vel_rms_m_s'] * 1e3:.1f} mm/s, "
+              f"P {e['vehicle_pos_rms_m'] * 1e3:.2f} mm, n {e['cable_dir_rms_deg']:.3f} deg, w {e['cable_rate_rms_rad_s']:.4f} rad/s rms")
+    print(f"simulated {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall ({s['realtime_factor']:.1f}x real time)")
+    write_json(args.json, s)
+    return 0 if s["completed"] else 1

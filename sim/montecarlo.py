@@ -1,0 +1,163 @@
+"""Monte Carlo robustness runs: one scenario, N random plants the flight code does not know.
+
+Each run draws (uniformly, independently, from ``numpy.random.default_rng(seed + i)``):
+
+=========================  =============================  =====================================
+quantity                   range                          the flight code assumes
+=========================  =============================  =====================================
+load mass m                [0.10, 0.20] kg                0.144 kg
+vehicle mass M             nominal x [0.95, 1.05]         1.442 kg
+cable length d             [0.48, 0.52] m                 0.50 m
+thrust disturbance b       [-0.25, 0.25] N                estimated (b_max = 0.25 N)
+mean wind                  [0, 1.0] m/s, random heading   not known
+gust rms                   [0, 0.3] m/s                   not known
+mocap position noise       [0.1, 0.5] mm                  its own sigma from the nominal
+mocap latency              [4, 12] ms                     compensated by prediction
+initial swing              [0, 15] deg (hanging starts)   not known
+=========================  =============================  =====================================
+
+A run *succeeds* when the mission completes (no failsafe, no crash); the summary gives the
+success rate, percentiles of the tracking rms / max error, swing and |b_hat - b|, and the
+failsafe reasons. Runs are independent single-vehicle simulations: the per-run cost is the
+flight code itself (estimator, phase machine and controller in Python at 250 Hz), not the
+physics (numba, a few per cent of the wall time), so the batch simulator would not speed
+this up; ``jobs > 1`` runs them in worker processes instead.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+import numpy as np
+
+from app.commands.common import percentiles
+from sim.scenarios import Scenario, load_scenario
+
+RANGES = {
+    "load_mass_kg": (0.10, 0.20),
+    "vehicle_mass_scale": (0.95, 1.05),
+    "cable_length_m": (0.48, 0.52),
+    "thrust_bias_n": (-0.25, 0.25),
+    "wind_speed_m_s": (0.0, 1.0),
+    "gust_sigma_m_s": (0.0, 0.3),
+    "mocap_noise_m": (0.0001, 0.0005),
+    "mocap_latency_s": (0.004, 0.012),
+    "initial_swing_deg": (0.0, 15.0),
+}
+
+
+def draw(scenario: Scenario, rng: np.random.Generator) -> tuple[Scenario, dict]:
+    """A randomised copy of ``scenario`` (the true plant only) and the drawn values."""
+    u = {k: float(rng.uniform(*r)) for k, r in RANGES.items()}
+    heading = float(rng.uniform(0.0, 2.0 * math.pi))
+    sp = scenario.sim
+    wind = (u["wind_speed_m_s"] * math.cos(heading), u["wind_speed_m_s"] * math.sin(heading), 0.0)
+    sim = dataclasses.replace(
+        sp,
+        vehicle=dataclasses.replace(sp.vehicle, mass_kg=sp.vehicle.mass_kg * u["vehicle_mass_scale"]),
+        load=dataclasses.replace(sp.load, mass_kg=u["load_mass_kg"], cable_length_m=u["cable_length_m"]),
+        disturbance=dataclasses.replace(sp.disturbance, thrust_bias_n=u["thrust_bias_n"]),
+        wind=dataclasses.replace(sp.wind, mean_m_s=wind, gust_sigma_m_s=u["gust_sigma_m_s"]),
+        mocap=dataclasses.replace(sp.mocap, pos_noise_m=u["mocap_noise_m"], latency_s=u["mocap_latency_s"]),
+    )
+    swing = u["initial_swing_deg"] if scenario.initial == "hanging" else 0.0
+    drawn = dict(u, wind_heading_rad=heading, initial_swing_deg=swing)
+    return dataclasses.replace(scenario, sim=sim, initial_swing_deg=swing), drawn
+
+
+def _one(args):
+    from sim.closed_loop import run_scenario
+
+    name, controller, seed, i, duration_s = args
+    sc = load_scenario(name)
+    rng = np.random.default_rng(seed + i)
+    sc_i, drawn = draw(sc, rng)
+    try:
+        s = run_scenario(sc_i, controller, seed=seed + i, duration_s=duration_s).summary
+    except ValueError as e:  # e.g. an initial condition the drawn plant cannot take
+        s = {"completed": False, "failsafe": f"run refused: {e}", "crash": False}
+    s.pop("events", None)
+    s["drawn"] = drawn
+    s["run"] = i
+    return s
+
+
+class _Bar:
+    """A plain stderr progress bar (no dependency)."""
+
+    def __init__(self, total: int, stream=sys.stderr, width: int = 30):
+        self.total, self.stream, self.width, self.t0 = total, stream, width, time.perf_counter()
+
+    def update(self, done: int, ok: int) -> None:
+        frac = done / max(self.total, 1)
+        fill = int(round(self.width * frac))
+        el = time.perf_counter() - self.t0
+        eta = el / done * (self.total - done) if done else math.nan
+        self.stream.write(f"\r[{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} ok {ok} "
+                          f"elapsed {el:5.1f} s eta {eta:5.1f} s")
+        self.stream.flush()
+        if done == self.total:
+            self.stream.write("\n")
+
+
+def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 0, jobs: int = 1,
+                   duration_s: float | None = None, progress: bool = True) -> dict:
+    """N randomised runs of scenario ``name``; returns the summary (see module docstring)."""
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    if jobs < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs}")
+    load_scenario(name)  # validate before starting workers
+    tasks = [(name, controller, seed, i, duration_s) for i in range(runs)]
+    bar = _Bar(runs) if progress else None
+    results = []
+    wall0 = time.perf_counter()
+    if jobs == 1:
+        for t in tasks:
+            results.append(_one(t))
+            if bar:
+                bar.update(len(results), sum(r["completed"] for r in results))
+    else:
+        with ProcessPoolExecutor(max_workers=jobs) as ex:
+            for r in ex.map(_one, tasks):
+                results.append(r)
+                if bar:
+                    bar.update(len(results), sum(x["completed"] for x in results))
+    return summarize_runs(name, controller, seed, results, time.perf_counter() - wall0)
+
+
+def summarize_runs(name, controller, seed, results, wall_s) -> dict:
+    ok = [r for r in results if r.get("completed")]
+
+    def pct(key, rs, qs=(50, 90, 99)):
+        vals = [r[key] for r in rs if r.get(key) is not None and math.isfinite(r[key])]
+        return percentiles(vals, qs) if vals else None
+
+    bh = [abs(r["bhat_final_n"] - r["b_true_n"]) for r in ok if r.get("bhat_final_n") is not None]
+    reasons: dict[str, int] = {}
+    for r in results:
+        if not r.get("completed"):
+            why = r.get("failsafe") or ("crash" if r.get("crash") else f"ended in {r.get('final_phase')}")
+            key = why.split(":")[0]
+            reasons[key] = reasons.get(key, 0) + 1
+    return {
+        "scenario": name,
+        "controller": controller,
+        "seed": seed,
+        "runs": len(results),
+        "success_rate": len(ok) / len(results),
+        "ranges": {k: list(v) for k, v in RANGES.items()},
+        "rms_err_m": pct("rms_err_m", ok),
+        "max_err_m": pct("max_err_m", ok),
+        "max_swing_deg": pct("max_swing_deg", ok),
+        "bhat_abs_err_n": percentiles(bh, (50, 90, 99)) if bh else None,
+        "slack_events_total": int(sum(r.get("slack_events") or 0 for r in results)),
+        "failures": reasons,
+        "wall_time_s": wall_s,
+        "per_run": [{k: r.get(k) for k in ("run", "completed", "rms_err_m", "max_err_m", "max_swing_deg", "bhat_final_n",
+                                           "b_true_n", "failsafe", "drawn")} for r in results],
+    }
