@@ -236,3 +236,18 @@ def test_deadline_schedule_validates_its_period():
         DeadlineSchedule(0)
     with pytest.raises(ValueError, match="max_catchup"):
         DeadlineSchedule(1000, max_catchup=0)
+
+
+def test_benchmark_loop_runs_end_to_end_and_writes_its_figures(tmp_path):
+    """The command works (figures are measured by `slung benchmark loop`, not asserted here)."""
+    out = tmp_path / "loop.json"
+    r = subprocess.run([sys.executable, "-m", "app.cli", "benchmark", "loop", "--duration", "1", "--json", str(out)],
+                       cwd=str(REPO), capture_output=True, text=True, timeout=50)
+    assert r.returncode == 0, r.stdout + r.stderr
+    fig = json.loads(out.read_text())
+    for k in ("setpoint_rate_hz", "jitter_p99_ms", "deadline_miss_pct"):
+        assert k in r.stdout and fig[k] is not None and math.isfinite(fig[k]), (k, fig)
+    assert fig["offboard_engaged"] is True, fig["notes"]
+    # Every setpoint sent reached the vehicle (loopback UDP loses none; MAVSDK's own 20 Hz
+    # re-send may add one if the sender stalled for 50 ms on a loaded machine).
+    assert fig["setpoints_received_in_window"] >= fig["setpoints_sent"] > 200
