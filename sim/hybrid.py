@@ -47,7 +47,7 @@ from numba import njit, prange
 
 from sim.dynamics import MODE_LOAD_FIXED, MODE_TAUT, MODE_VEH_FIXED, derivatives
 from sim.params import (
-    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_LEG, PI_M, PI_ML, PI_TAU_DN, PI_TAU_UP, PI_TMAX,
+    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_TAU_DN, PI_TAU_UP, PI_TMAX,
     PI_ZENO,
 )
 from sim.rate_loop import rate_control
@@ -173,19 +173,32 @@ def _cable_jerk(y, x, prm, t, ev, nev):
         iM = 0.0 if vg else 1.0 / prm[PI_M]
         im = 1.0 / prm[PI_ML]
         J = (1.0 + e) * ur / (iM + im)
-        y[3] -= J * iM * nx
-        y[4] -= J * iM * ny
-        y[5] -= J * iM * nz
-        y[16] += J * im * nx
-        y[17] += J * im * ny
-        y[18] += J * im * nz
-        nev = _emit(ev, nev, t, EV_IMPACT, J)
-        if lg:
-            if y[18] > 0.0:
-                x[SX_LGND] = 0.0
-                nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, 0.0)
-            else:
-                y[18] = 0.0
+        if lg and J * im * nz < prm[PI_HOP]:
+            # the jerk would barely lift the load: it stays on the floor, which takes the
+            # vertical part (impulse along the cable with the load's v_z held at zero)
+            den = iM + im * (1.0 - nz * nz)
+            J = (1.0 + e) * ur / den if den > 1e-12 else 0.0
+            y[3] -= J * iM * nx
+            y[4] -= J * iM * ny
+            y[5] -= J * iM * nz
+            y[16] += J * im * nx
+            y[17] += J * im * ny
+            y[18] = 0.0
+            nev = _emit(ev, nev, t, EV_IMPACT, J)
+        else:
+            y[3] -= J * iM * nx
+            y[4] -= J * iM * ny
+            y[5] -= J * iM * nz
+            y[16] += J * im * nx
+            y[17] += J * im * ny
+            y[18] += J * im * nz
+            nev = _emit(ev, nev, t, EV_IMPACT, J)
+            if lg:
+                if y[18] > 0.0:
+                    x[SX_LGND] = 0.0
+                    nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, 0.0)
+                else:
+                    y[18] = 0.0
         if e > 0.0:
             if was_taut:
                 x[SX_TAUT] = 0.0

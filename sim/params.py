@@ -242,11 +242,17 @@ class GroundParams:
         stability of the resulting damping); 0.01 m/s keeps that product below 0.5 at dt = 1 ms.
     load_restitution : float
         Vertical restitution of the load hitting the floor [-] (0: it stops).
+    load_hop_speed_m_s : float
+        A cable jerk that would lift a load resting on the floor at less than this vertical
+        speed leaves it on the floor instead (the floor takes the vertical part of the jerk)
+        [m/s]. 0.01 m/s is a 5 um hop: without it a load dragged along the floor makes a
+        Zeno sequence of ever smaller hops (jerk, hop, land, slack, jerk...).
     """
 
     load_friction_coeff: float = 0.5
     friction_reg_speed_m_s: float = 0.01
     load_restitution: float = 0.0
+    load_hop_speed_m_s: float = 0.01
 
     def __post_init__(self):
         c = "GroundParams"
@@ -255,6 +261,8 @@ class GroundParams:
         _check(math.isfinite(self.friction_reg_speed_m_s) and self.friction_reg_speed_m_s > 0, c,
                "friction_reg_speed_m_s", "must be > 0", self.friction_reg_speed_m_s)
         _check(0.0 <= self.load_restitution < 1.0, c, "load_restitution", "must be in [0, 1)", self.load_restitution)
+        _check(math.isfinite(self.load_hop_speed_m_s) and self.load_hop_speed_m_s >= 0, c, "load_hop_speed_m_s",
+               "must be >= 0", self.load_hop_speed_m_s)
 
 
 @dataclass(frozen=True)
@@ -624,7 +632,8 @@ PI_DT = 47         # physics step [s]
 PI_G = 48          # gravity [m/s^2]
 PI_CRASH_V = 49    # [m/s]
 PI_CRASH_TILT = 50  # [rad]
-PI_GUST_W = 51               # gust angular frequencies (3 * N_GUST) [rad/s]
+PI_HOP = 51        # load hop speed [m/s]
+PI_GUST_W = 52               # gust angular frequencies (3 * N_GUST) [rad/s]
 PI_GUST_A = PI_GUST_W + 3 * N_GUST  # amplitudes [m/s]
 PI_GUST_PH = PI_GUST_A + 3 * N_GUST  # phases [rad]
 N_PARAMS = PI_GUST_PH + 3 * N_GUST
@@ -681,6 +690,7 @@ def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
     a[PI_MU] = gr.load_friction_coeff
     a[PI_VREG] = gr.friction_reg_speed_m_s
     a[PI_EG] = gr.load_restitution
+    a[PI_HOP] = gr.load_hop_speed_m_s
     a[PI_B0] = ds.thrust_bias_n
     a[PI_BDRIFT] = ds.drift_n_per_s
     a[PI_BMAX] = ds.drift_max_n

@@ -382,3 +382,29 @@ def test_thrust_curve_and_rotor_lag():
     sim.step(9)
     np.testing.assert_allclose(sim.state.rotor_thrust_n, f_cmd + (f_hover - f_cmd) * (1 - alpha) ** 10, rtol=1e-12)
     assert p.collective_thrust_n(u) == pytest.approx(4 * f_cmd, rel=1e-12)
+
+
+def test_load_dragged_off_the_floor_by_a_climbing_vehicle_settles_without_chatter():
+    """The load beside the vehicle: the cable jerks taut at an angle, the load hops a few
+    times, then slides on the floor with the cable taut and lifts off when the cable's
+    vertical pull exceeds its weight (a force guard), not through endless micro-hops."""
+    p = SimParams.default()
+    sim = Simulator(p, InitialCondition.landed(p, load_offset_m=(0.4, 0.1)))
+    sim.set_armed(True)
+    slid_taut = 0
+    for _ in range(3000):
+        s = sim.state
+        hover = p.hover_thrust_norm(with_load=not s.load_on_ground)
+        sim.set_rate_setpoint((0, 0, 0), hover + 0.02 + 0.05 * (0.3 - s.vehicle_vel_m_s[2]))
+        sim.step()
+        s = sim.state
+        assert s.load_pos_m[2] >= 0.0 and s.cable_length_m <= p.load.cable_length_m + 1e-9
+        if s.load_on_ground and s.cable_taut:
+            slid_taut += 1
+            assert s.load_normal_force_n >= 0.0
+            assert s.load_normal_force_n < p.load.mass_kg * p.g_m_s2  # the cable carries part of it
+    assert len(sim.events) < 40
+    assert slid_taut > 50  # >= 50 ms sliding on the floor with a taut cable
+    assert not sim.state.load_on_ground and sim.state.cable_taut
+    last_liftoff = [ev for ev in sim.events if (ev.kind, ev.body) == ("liftoff", "load")][-1]
+    assert last_liftoff.value > 0.0  # released by the force guard: net upward force [N]
