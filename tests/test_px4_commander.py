@@ -162,6 +162,7 @@ def test_offboard_loss_hold_when_selected():
     stream(cmd, 0.0, 1.2)
     cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
     cmd.step(0.004, view(1.3, z_ned=-2.0, on_ground=False))
+    cmd.on_vision(2.29)
     cmd.step(0.004, view(2.3, z_ned=-2.0, on_ground=False))
     assert cmd.nav == C.NavState.HOLD and cmd.custom_mode == (3 << 24) | (4 << 16)
 
@@ -252,3 +253,44 @@ def test_position_controller_pushes_towards_the_setpoint():
     assert pc.update(0.004, st, PosSetpoint(np.array([0.0, 0.0, -1.0]), np.zeros(3), 0.0)).thrust_norm > hover
     pc.reset()
     assert pc.update(0.004, st, PosSetpoint(np.array([0.0, 0.0, 1.0]), np.zeros(3), 0.0)).thrust_norm < hover
+
+
+def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    cmd.on_vision(0.1)
+    cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
+    cmd.step(0.004, view(0.104, z_ned=-1.0, on_ground=False))
+    assert cmd.nav == C.NavState.HOLD
+    cmd.step(0.004, view(0.1 + C.VISION_TIMEOUT_S + 0.01, z_ned=-1.0, on_ground=False))
+    assert cmd.nav == C.NavState.LAND
+    assert any("no position estimate" in t for _, t in cmd.pop_status_texts())
+    # OFFBOARD with body rates needs no position: vision loss changes nothing there.
+    cmd2 = C.Commander(P.ParamStore())
+    cmd2.on_vision(0.0)
+    cmd2.step(0.004, view(0.0))
+    cmd2.arm()
+    stream(cmd2, 0.0, 3.0)
+    cmd2.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd2.step(0.004, view(2.9, z_ned=-1.0, on_ground=False))
+    cmd2.step(0.004, view(3.0, z_ned=-1.0, on_ground=False))
+    assert cmd2.nav == C.NavState.OFFBOARD
+
+
+def test_offboard_attitude_setpoint_turns_into_rates_towards_it():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    mask_rates_ignored = C.TM_ROLL_RATE_IGNORE | C.TM_PITCH_RATE_IGNORE | C.TM_YAW_RATE_IGNORE
+    q_sp = rotmat_to_quat(rotmat_from_euler_zyx(0.2, -0.1, 0.0))
+    t = 0.0
+    while t <= 1.2:
+        cmd.on_attitude_target(C.AttitudeTarget(t, mask_rates_ignored, tuple(q_sp), (9.0, 9.0, 9.0), 0.5))
+        t += 0.02
+    assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
+    out = cmd.step(0.004, view(1.21))
+    assert out.rate_frd_rad_s[0] > 0.5 and out.rate_frd_rad_s[1] < -0.2  # roll right, pitch down
+    assert out.thrust_norm == pytest.approx(0.5)

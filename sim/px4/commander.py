@@ -13,6 +13,7 @@ What it reproduces (PX4 v1.14-1.17, see ``/work/shared/design/interfaces.md``):
   least 1 s); SET_ATTITUDE_TARGET applied only in OFFBOARD, with PX4's type_mask rules;
 * offboard loss: no setpoint for COM_OF_LOSS_T -> the COM_OBL_RC_ACT action, announced; the
   failsafe clears (back to OFFBOARD) when the setpoint stream returns, as PX4 does;
+* position loss (no fused vision for VISION_TIMEOUT_S) in Hold or Takeoff -> Land, announced;
 * land detector (ground contact + low thrust + low speed for 0.5 s), "Landing detected",
   auto-disarm COM_DISARM_LAND after landing and COM_DISARM_PRFLT after arming without a
   takeoff.
@@ -427,6 +428,12 @@ class Commander:
         # The land detector judges the thrust of the previous tick (PX4 runs it on the last
         # published actuator setpoint), before this tick's control uses its verdict.
         self._land_detector(view, self.last_command)
+        # Position lost (no fused vision) in a mode that needs it: PX4's failsafe lands. Its
+        # Land would then descend without holding x/y; here x/y still comes from the truth.
+        if self.armed and not self.landed and self.nav in (NavState.HOLD, NavState.TAKEOFF) and not self.vision_ok():
+            self.say(SEV_CRITICAL, "Failsafe: no position estimate, Land")
+            self.failsafe_active = True
+            self._set_nav(NavState.LAND)
         cmd = self._control(dt_s, view)
         self._last_thrust = cmd.thrust_norm
         if not self.armed:
