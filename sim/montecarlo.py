@@ -5,16 +5,20 @@ Each run draws (uniformly, independently, from ``numpy.random.default_rng(seed +
 =========================  =============================  =====================================
 quantity                   range                          the flight code assumes
 =========================  =============================  =====================================
-load mass m                [0.10, 0.20] kg                0.144 kg
-vehicle mass M             nominal x [0.95, 1.05]         1.442 kg
-cable length d             [0.48, 0.52] m                 0.50 m
-thrust disturbance b       [-0.25, 0.25] N                estimated (b_max = 0.25 N)
+load mass m                [0.124, 0.164] kg              0.144 kg (weighed to +-20 g)
+vehicle mass M             nominal x [0.99, 1.01]         1.442 kg (weighed to +-1 %)
+cable length d             [0.48, 0.52] m                 0.50 m (measured to +-2 cm)
+thrust disturbance b       [-0.2, 0.2] N                  estimated (b_max = 0.25 N)
 mean wind                  [0, 1.0] m/s, random heading   not known
 gust rms                   [0, 0.3] m/s                   not known
 mocap position noise       [0.1, 0.5] mm                  its own sigma from the nominal
 mocap latency              [4, 12] ms                     compensated by prediction
 initial swing              [0, 15] deg (hanging starts)   not known
 =========================  =============================  =====================================
+
+Every mass error is a thrust disturbance too (``-g dM``, ``-g dm``): the ranges keep the
+worst total (0.2 + 0.196 + 0.14 = 0.54 N) inside what the estimator's projection allows
+(``b_max + eps = 0.55 N``); wider mass ranges need a larger ``b_max``.
 
 A run *succeeds* when the mission completes (no failsafe, no crash); the summary gives the
 success rate, percentiles of the tracking rms / max error, swing and |b_hat - b|, and the
@@ -38,10 +42,10 @@ from app.commands.common import percentiles
 from sim.scenarios import Scenario, load_scenario
 
 RANGES = {
-    "load_mass_kg": (0.10, 0.20),
-    "vehicle_mass_scale": (0.95, 1.05),
+    "load_mass_kg": (0.124, 0.164),
+    "vehicle_mass_scale": (0.99, 1.01),
     "cable_length_m": (0.48, 0.52),
-    "thrust_bias_n": (-0.25, 0.25),
+    "thrust_bias_n": (-0.2, 0.2),
     "wind_speed_m_s": (0.0, 1.0),
     "gust_sigma_m_s": (0.0, 0.3),
     "mocap_noise_m": (0.0001, 0.0005),

@@ -50,7 +50,8 @@ from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, 
                              ThrustModelParams, VehicleLimits)
 from app.core.phases import (SLUNG_PHASES, Action, Phase, PhaseInputs, PhaseMachine, PhaseParams)
 from app.core.reference import HoldReference, RefSample
-from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
+from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, model_accelerations
+from app.core.thrust_model import thrust_force_n
 from app.core.vehicle_control import VehicleGains, VehiclePositionController
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -212,6 +213,7 @@ class FlightComputer:
             # last line of defence: never send a non-finite setpoint (the phase machine has
             # already switched to a failsafe on the next step)
             rate, thrust_norm = np.zeros(3), out.get("fallback_thrust_norm", 0.0)
+        self._set_model_input(status, est, q, float(thrust_norm))
         tel = {
             "t_s": now_s, "phase": dec.phase.value, "b_hat_n": self.slung.b_hat_n,
             "load_pos_est_m": est.load_pos_m, "vehicle_pos_est_m": est.vehicle_pos_meas_m,
@@ -332,6 +334,27 @@ class FlightComputer:
             if was_slung:
                 self._hand_back(now_s)
             self.vehicle_ref = HoldReference(P)
+
+    def _set_model_input(self, status: VehicleStatus, est: StateEstimate, q, thrust_norm: float) -> None:
+        """Give the estimator the accelerations the sent command implies until the next step
+        (:func:`app.core.state_estimator.model_accelerations`): thrust from the thrust model
+        plus b_hat along the *current* body z axis (so the attitude loop's lag is in it)."""
+        c, s = self.config, self.config.system
+        if status.landed or not status.armed or not (est.vehicle_ok and est.load_ok):
+            self.estimator.set_model_acceleration(None, None)
+            return
+        U = thrust_force_n(thrust_norm, c.thrust_model) + self.slung.b_hat_n
+        F = U * _rot(q)[:, 2]
+        floor = self.mission.floor_z_m
+        on_floor = float(est.load_pos_m[2]) < floor + 0.01
+        taut = est.cable_dist_m > s.cable_length_m - 0.01 and not on_floor
+        aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, est.cable_dir,
+                                     est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut, on_floor,
+                                     c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m, s.gravity_m_s2)
+        if np.all(np.isfinite(aV)) and np.all(np.isfinite(al)):
+            self.estimator.set_model_acceleration(aV, al)
+        else:
+            self.estimator.set_model_acceleration(None, None)
 
     def _freeze_switch(self, now_s: float) -> None:
         if self.last_force_n is not None and np.all(np.isfinite(self.last_force_n)):

@@ -14,7 +14,9 @@ Nominal sequence (mission ``start = "floor"``)::
 * LIFTOFF (vehicle-only): slow climb; the cable goes taut and the load leaves the floor.
   Done when the load is ``liftoff_height_m`` above the floor with the cable taut. If the
   climb segment ends first: failsafe land ("load did not lift off").
-* SETTLE (vehicle-only hold): ``settle_s`` with the load speed below ``settle_speed_m_s``.
+* SETTLE (vehicle-only hold): ``settle_s`` with the load speed below ``settle_speed_m_s``;
+  after ``settle_max_s`` on a taut cable the hand-over happens anyway (the vehicle-only
+  cascade does not damp the swing, the slung-load law does).
 * HANDOVER: vehicle-only and slung-load commands blended over ``handover_blend_s``.
 * TRACK (slung-load controller): the mission reference, blended in from the load position.
   When it ends: SETDOWN if the mission lands, otherwise HOVER (hold the last reference).
@@ -116,6 +118,7 @@ class PhaseParams:
     taut_tol_m: float = 0.02
     settle_s: float = 2.0
     settle_speed_m_s: float = 0.1
+    settle_max_s: float = 6.0
     handover_blend_s: float = 0.5
     slack_margin_m: float = 0.1
     preflight_ok_s: float = 0.5
@@ -347,6 +350,10 @@ class PhaseMachine:
         if ph == Phase.SETTLE:
             if self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s:
                 self._go(now, Phase.HANDOVER, f"load settled (speed {x.load_speed_m_s:.3f} m/s): hand over to the slung-load controller")
+            elif t_in >= p.settle_max_s and x.load_ok and math.isfinite(x.cable_dist_m) \
+                    and x.cable_dist_m > p.cable_length_m - p.taut_tol_m:
+                self._go(now, Phase.HANDOVER, f"load still swinging (speed {x.load_speed_m_s:.3f} m/s) after {p.settle_max_s} s "
+                         "on a taut cable: hand over, the slung-load controller damps the swing")
             return
         if ph == Phase.HANDOVER:
             if t_in >= p.handover_blend_s:

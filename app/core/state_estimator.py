@@ -69,6 +69,10 @@ class EstimatorConfig:
         ``t_flight_s = capture_time_s + offset`` [s]; 0 in simulated time.
     init_frames : int
         Measurements needed before a point counts as converged.
+    model_jerk_psd : float
+        Jerk density [m^2/s^5] used instead of the ``*_jerk_psd`` while a model acceleration
+        is given (:meth:`StateEstimator.set_model_acceleration`): the model carries the
+        known part of the motion, so the filter can smooth harder without lag.
     """
 
     cable_length_m: float = 0.5
@@ -81,6 +85,7 @@ class EstimatorConfig:
     load_timeout_s: float = 0.15
     capture_clock_offset_s: float = 0.0
     init_frames: int = 10
+    model_jerk_psd: float = 0.02
 
     def __post_init__(self) -> None:
         for name in (
@@ -92,6 +97,7 @@ class EstimatorConfig:
             "load_jerk_psd",
             "vehicle_timeout_s",
             "load_timeout_s",
+            "model_jerk_psd",
         ):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -135,8 +141,12 @@ class PointFilter:
         self.t_s = None
         self.n_updates = 0
 
-    def update(self, t_s: float, pos_m) -> bool:
-        """Fuse one position measurement taken at ``t_s``; False if not newer than the last."""
+    def update(self, t_s: float, pos_m, u_acc=None, q=None) -> bool:
+        """Fuse one position measurement taken at ``t_s``; False if not newer than the last.
+
+        ``u_acc`` [m/s^2, (3,)]: a model acceleration held since the last update (the
+        flight code's prediction from the commanded thrust); the filter's acceleration state
+        is then the *unmodelled* part. ``q`` overrides the jerk density for this interval."""
         z = np.asarray(pos_m, dtype=float)
         if self.t_s is None:
             self.x = np.zeros((3, 3))
@@ -151,7 +161,11 @@ class PointFilter:
             return False
         F = _transition(dt)
         x = self.x @ F.T
-        P = F @ self.P @ F.T + _process_noise(dt, self.q)
+        if u_acc is not None:
+            u = np.asarray(u_acc, dtype=float)
+            x[:, 0] += 0.5 * dt * dt * u
+            x[:, 1] += dt * u
+        P = F @ self.P @ F.T + _process_noise(dt, self.q if q is None else q)
         s = P[0, 0] + self.r
         k = P[:, 0] / s  # Kalman gain (H = [1, 0, 0])
         innov = z - x[:, 0]
@@ -162,12 +176,18 @@ class PointFilter:
         self.n_updates += 1
         return True
 
-    def predict(self, t_s: float) -> np.ndarray:
-        """State (3x3) predicted to ``t_s`` without changing the filter."""
+    def predict(self, t_s: float, u_acc=None) -> np.ndarray:
+        """State (3x3) predicted to ``t_s`` without changing the filter (with the model
+        acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
         dt = t_s - (self.t_s if self.t_s is not None else t_s)
-        if dt <= 0.0:
-            return self.x.copy()
-        return self.x @ _transition(dt).T
+        x = self.x.copy() if dt <= 0.0 else self.x @ _transition(dt).T
+        if u_acc is not None:
+            u = np.asarray(u_acc, dtype=float)
+            dt = max(dt, 0.0)
+            x[:, 0] += 0.5 * dt * dt * u
+            x[:, 1] += dt * u
+            x[:, 2] += u
+        return x
 
 
 @dataclass(frozen=True)
@@ -226,6 +246,14 @@ class StateEstimator:
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
         self.last_frame_number: int | None = None
         self.stats = EstimatorStats()
+        self.u_vehicle: np.ndarray | None = None
+        self.u_load: np.ndarray | None = None
+
+    def set_model_acceleration(self, vehicle_acc_m_s2=None, load_acc_m_s2=None) -> None:
+        """Model accelerations [m/s^2, world] held from now until the next call (None: no
+        model, the plain constant-acceleration filter). See :func:`model_accelerations`."""
+        self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
+        self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
 
     def add_frame(self, frame: MocapFrame) -> None:
         """Fuse one mocap frame at its capture time (frames older than the last are ignored)."""
@@ -236,15 +264,16 @@ class StateEstimator:
         self.last_frame_number = frame.frame_number
         self.stats.frames += 1
         veh = frame.body(ROLE_VEHICLE)
+        qm = self.config.model_jerk_psd
         if veh is not None and veh.tracked and all(math.isfinite(c) for c in veh.pos_world_m):
-            self.vehicle.update(t_s, veh.pos_world_m)
+            self.vehicle.update(t_s, veh.pos_world_m, self.u_vehicle, qm if self.u_vehicle is not None else None)
             if all(math.isfinite(c) for c in veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
         load = frame.body(ROLE_LOAD)
         if load is not None and load.tracked and all(math.isfinite(c) for c in load.pos_world_m):
-            self.load.update(t_s, load.pos_world_m)
+            self.load.update(t_s, load.pos_world_m, self.u_load, qm if self.u_load is not None else None)
         else:
             self.stats.load_missing += 1
 
@@ -252,8 +281,8 @@ class StateEstimator:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
         c = self.config
-        xv, v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s)
-        xl, l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s)
+        xv, v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
+        xl, l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
         P, V = xv[:, 0], xv[:, 1]
         p, v, a = xl[:, 0], xl[:, 1], xl[:, 2]
         rel = P - p
@@ -287,11 +316,39 @@ class StateEstimator:
             load_ok=l_ok,
         )
 
-    def _point(self, f: PointFilter, now_s: float, timeout_s: float):
+    def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
         if f.t_s is None:
             return np.full((3, 3), math.nan), math.inf, False
         age = now_s - f.t_s
         ok = f.n_updates >= self.config.init_frames and age <= timeout_s
         # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
         # state at the timeout horizon rather than running away quadratically).
-        return f.predict(f.t_s + min(max(age, 0.0), timeout_s)), age, ok
+        return f.predict(f.t_s + min(max(age, 0.0), timeout_s), u), age, ok
+
+
+def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
+                        cable_dir, cable_rate_rad_s, vehicle_vel_m_s, load_vel_m_s, taut: bool,
+                        load_on_floor: bool, vehicle_drag_n_s_m: float = 0.0, load_drag_n_s_m: float = 0.0,
+                        g_m_s2: float = G_M_S2):
+    """(vehicle, load) accelerations [m/s^2, world] implied by the thrust vector F [N].
+
+    Taut cable (seed eqs. 1-3): the tension ``T_c`` follows from the constraint
+    ``n . (a_V - a_l) = -d |w|^2``, giving
+    ``T_c = (n . F_V / M + d |w|^2 - n . F_l / m) / (1/M + 1/m)`` with the non-cable forces
+    ``F_V = F - c_V V``, ``F_l = -c_l v`` (gravity cancels in the difference); then
+    ``a_V = (F_V - T_c n)/M - g e3`` and ``a_l = (F_l + T_c n)/m - g e3``.
+    Slack: ``a_V = F_V/M - g e3``; the load falls (``-g e3``) or rests (0) on the floor.
+    """
+    F = np.asarray(thrust_world_n, float)
+    V, v = np.asarray(vehicle_vel_m_s, float), np.asarray(load_vel_m_s, float)
+    M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
+    ge3 = np.array([0.0, 0.0, g_m_s2])
+    FV = F - vehicle_drag_n_s_m * V
+    Fl = -load_drag_n_s_m * v
+    if taut:
+        n = np.asarray(cable_dir, float)
+        w = np.asarray(cable_rate_rad_s, float)
+        Tc = (float(n @ FV) / M + d * float(w @ w) - float(n @ Fl) / m) / (1.0 / M + 1.0 / m)
+        Tc = max(Tc, 0.0)
+        return (FV - Tc * n) / M - ge3, (Fl + Tc * n) / m - ge3
+    return FV / M - ge3, (np.zeros(3) if load_on_floor else Fl / m - ge3)
