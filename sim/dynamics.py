@@ -18,8 +18,11 @@ Model (world z up, body FLU, ground z = 0):
   both bodies free ``tension = mu (n . (F_P / M - F_p / m) + |V - v|^2 / |P - p|)``,
   ``mu = M m / (M + m)``).
 * Contacts: a vehicle on its legs is fixed (infinite mass in the formula above); a load on
-  the floor has ``p_z' = v_z' = 0``, normal force ``N = -(F_p,z + tension n_z)`` and regularised
-  Coulomb friction ``-mu_f N v_h / sqrt(|v_h|^2 + v_reg^2)``.
+  the floor has ``p_z' = v_z' = 0``, normal force ``N = -(F_p,z + tension n_z)`` and Coulomb
+  friction: sliding, ``-mu_f N v_h / sqrt(|v_h|^2 + v_reg^2)`` (regularised); sticking, when
+  ``|v_h| < v_reg`` and the friction force that holds ``v_h' = -v_h / (2 dt)`` is within
+  ``mu_f N``, the load's horizontal velocity is damped out (no creep under a pull below
+  the friction limit; the load moves at most ``2 dt v_reg`` = 20 um before it sticks).
 
 Complementarity is resolved at every evaluation of the right-hand side
 (:func:`derivatives`): a taut cable whose closed-form tension would be below
@@ -35,8 +38,9 @@ import math
 
 from numba import njit
 
+import sim.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
 from sim.params import (
-    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
+    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_DT, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
     PI_J, PI_KM, PI_M, PI_ML, PI_MU, PI_RX, PI_RY, PI_TAU_DN, PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND,
 )
 
@@ -133,6 +137,10 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     sx = y[16] / vh
     sy = y[17] / vh
     mu = prm[PI_MU]
+    # stiction: a load on the floor slower than v_reg whose friction need stays within mu N
+    # has its horizontal velocity damped to zero with time constant 2 dt (no creep)
+    tau_s = 2.0 * prm[PI_DT]
+    stick = load_gnd and (y[16] * y[16] + y[17] * y[17] < vreg * vreg)
 
     cable = taut
     vfix = veh_gnd
@@ -147,7 +155,14 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
         if cable:
             iM = 0.0 if vfix else 1.0 / M
             # load acceleration a_l = a_l0 + tension * a_l1
-            if lfix:
+            if lfix and stick:
+                al0x = -y[16] / tau_s
+                al0y = -y[17] / tau_s
+                al0z = 0.0
+                al1x = 0.0
+                al1y = 0.0
+                al1z = 0.0
+            elif lfix:
                 al0x = (Flx + mu * Flz * sx) / m
                 al0y = (Fly + mu * Flz * sy) / m
                 al0z = 0.0
@@ -178,6 +193,13 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
                 lfix = False
                 rel_load = -nload
                 continue
+            if stick:
+                # friction needed to hold the damped velocity, against its capacity mu N
+                ffx = -m * y[16] / tau_s - (Flx + tension * nx)
+                ffy = -m * y[17] / tau_s - (Fly + tension * ny)
+                if ffx * ffx + ffy * ffy > (mu * nload) ** 2:
+                    stick = False
+                    continue
         nveh = 0.0
         if vfix:
             nveh = -(Fqz - tension * nz)
@@ -217,7 +239,12 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     # --- load
     dy[13] = y[16]
     dy[14] = y[17]
-    if lfix:
+    if lfix and stick:
+        dy[15] = 0.0
+        dy[16] = -y[16] / tau_s
+        dy[17] = -y[17] / tau_s
+        dy[18] = 0.0
+    elif lfix:
         fr = mu * (Flz + tension * nz)  # = -mu N (<= 0)
         dy[15] = 0.0
         dy[16] = (Flx + tension * nx + fr * sx) / m

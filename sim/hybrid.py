@@ -45,6 +45,8 @@ import math
 import numpy as np
 from numba import njit, prange
 
+
+
 from sim.dynamics import MODE_LOAD_FIXED, MODE_TAUT, MODE_VEH_FIXED, derivatives
 from sim.params import (
     PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_TAU_DN, PI_TAU_UP, PI_TMAX,

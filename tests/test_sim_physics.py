@@ -408,3 +408,27 @@ def test_load_dragged_off_the_floor_by_a_climbing_vehicle_settles_without_chatte
     assert not sim.state.load_on_ground and sim.state.cable_taut
     last_liftoff = [ev for ev in sim.events if (ev.kind, ev.body) == ("liftoff", "load")][-1]
     assert last_liftoff.value > 0.0  # released by the force guard: net upward force [N]
+
+
+def test_load_on_the_floor_sticks_under_a_pull_below_the_friction_limit():
+    """Vehicle hovering beside and above the load with the cable taut, carrying half the
+    load's weight: the sideways pull (~0.15 N) is below mu N (~0.35 N), so the load stays put
+    (static friction, no creep), while the floor carries the rest of its weight."""
+    p = SimParams.default()
+    d = p.load.cable_length_m
+    thr = p.thrust_norm_for((p.vehicle.mass_kg + 0.5 * p.load.mass_kg) * p.g_m_s2)
+    f = p.collective_thrust_n(thr) / 4
+    ic = InitialCondition(vehicle_pos_m=(0.1, 0.0, math.sqrt(d * d - 0.01)), load_pos_m=(0.0, 0.0, 0.0),
+                          rotor_thrust_n=(f,) * 4, cable_taut=True, vehicle_on_ground=False, load_on_ground=True,
+                          armed=True, thrust_norm=thr)
+    sim = Simulator(p, ic)
+    for _ in range(30):
+        sim.step(100)
+        s = sim.state
+        assert s.load_on_ground and s.cable_taut
+        n = (s.vehicle_pos_m - s.load_pos_m) / d
+        pull = s.cable_tension_n * math.hypot(n[0], n[1])
+        assert pull < p.ground.load_friction_coeff * s.load_normal_force_n
+        assert abs(s.load_normal_force_n + s.cable_tension_n * n[2] - p.load.mass_kg * p.g_m_s2) < 1e-9
+    np.testing.assert_allclose(sim.state.load_pos_m, 0.0, atol=1e-4)
+    assert sim.events == []
