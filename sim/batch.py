@@ -20,7 +20,7 @@ from sim import hybrid
 from sim.params import SimParams, pack_params
 from sim.simulator import InitialCondition
 from sim.state import (
-    EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_LGND, SX_P, SX_PL, SX_Q, SX_T, SX_TAUT,
+    EVENT_KINDS, N_INPUT, N_Y, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_LGND, SX_P, SX_PL, SX_Q, SX_T, SX_TAUT,
     SX_TENSION, SX_V, SX_VGND, SX_VL, SX_W, SimState, unpack_state,
 )
 
@@ -100,8 +100,12 @@ class BatchSimulator:
 
     # ---- stepping ----------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
-        """Advance every vehicle by ``n`` physics steps, inputs held."""
+        """Advance every vehicle by ``n`` physics steps, inputs held. Raises
+        FloatingPointError naming the vehicles whose state became non-finite."""
         hybrid.advance_batch(self.X, self.U, self.PRM, int(n), self.event_counts)
+        bad = ~np.isfinite(self.X[:, :N_Y]).all(axis=1)
+        if bad.any():
+            raise FloatingPointError(f"state became non-finite for vehicles {np.flatnonzero(bad)[:20].tolist()}")
 
     # ---- outputs (arrays over vehicles) ------------------------------------------------------
     @property

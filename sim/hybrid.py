@@ -423,11 +423,22 @@ def _outputs(x, prm, ws):
 
 
 @njit(cache=True)
+def _finite(x):
+    for i in range(N_Y):
+        if not math.isfinite(x[i]):
+            return False
+    return True
+
+
+@njit(cache=True)
 def advance(x, u, prm, n, ev, ws):
-    """Advance ``n`` physics steps with the input held; returns the number of event rows."""
+    """Advance ``n`` physics steps with the input held; returns the number of event rows,
+    or -1 when the state became non-finite (the wrapper raises; it never silently goes on)."""
     nev = 0
     for _ in range(n):
         nev = physics_step(x, u, prm, ws, ev, nev)
+    if not _finite(x):
+        return -1
     _outputs(x, prm, ws)
     return nev
 

@@ -218,6 +218,9 @@ class Simulator:
         nev = self._advance(self._x, self._u, self._prm, n, self._ev, self._ws)
         self._state = None
         if nev:
+            if nev < 0:
+                raise FloatingPointError(f"simulator state became non-finite by t = {self.t_s:.6f} s "
+                                         f"(rate setpoint {self._u[SU_RATE:SU_RATE + 3]}, thrust {self._u[SU_THRUST]})")
             self._collect(nev)
 
     def run_for(self, duration_s: float) -> None:

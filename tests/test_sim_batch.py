@@ -74,3 +74,20 @@ def test_batch_input_validation():
         b.set_rate_setpoints((np.nan, 0, 0), 0.5)
     with pytest.raises(ValueError, match="unknown event"):
         b.event_count("explode", "cable")
+
+
+def test_a_non_finite_state_raises_instead_of_running_on():
+    from sim.simulator import Simulator
+    from sim.state import SX_V
+
+    p = SimParams.default()
+    sim = Simulator(p, InitialCondition.hovering(p))
+    sim._x[SX_V] = np.nan  # corrupt the kernel state (no public way: the API refuses NaN inputs)
+    with pytest.raises(FloatingPointError, match="non-finite"):
+        sim.step()
+    b = BatchSimulator(p, n=3, initial=InitialCondition.hovering(p))
+    b.X[1, SX_V] = np.inf
+    with pytest.raises(FloatingPointError, match=r"\[1\]"):
+        b.step()
+    with pytest.raises(ValueError, match="non-finite"):
+        sim.set_rate_setpoint((0.0, np.nan, 0.0), 0.5)
