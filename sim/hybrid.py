@@ -34,8 +34,12 @@ tension guard, which needs the relative acceleration to point inwards (``|P - p|
 decreases: no immediate re-trigger). With e > 0, impacts slower than ``zeno_speed_m_s`` are
 made inelastic, so a bouncing load settles taut after finitely many bounces instead of an
 infinite (Zeno) sequence. The slack tolerance keeps a pair in free fall (tension exactly zero)
-from flipping modes on round-off. Floor contacts use the same pattern (zeno speed on
-restitution, force guard on liftoff).
+from flipping modes on round-off. Floor contacts use the same pattern: floor restitution
+below the zeno speed is dropped, liftoff is a force guard, and a cable jerk that would lift a
+resting load slower than ``load_hop_speed_m_s`` leaves it on the floor (otherwise a dragged
+load makes endless micro-hops: jerk, hop, land, slack, jerk...).
+
+A state that becomes non-finite makes :func:`advance` return -1; the Python wrappers raise.
 """
 
 from __future__ import annotations
