@@ -90,6 +90,9 @@ class FlightConfig:
     of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
     vehicle's drag acts where the thrust does) and the load's drag enters the law's
     reference acceleration (:meth:`FlightComputer._drag_compensated`).
+    swing_damping_1_s: gain of the vehicle-only cascade's swing damping [1/s] while the load
+    hangs on a taut cable (:meth:`VehiclePositionController.step`); never in the baseline's
+    tracking (the baseline is the plain cascade).
     The paper's model has no drag and its bounded law is soft (about 0.2 m/s^2 per metre
     of error), so an uncompensated 0.06 N of drag at 0.6 m/s costs ~0.17 m of tracking error;
     with the feed-forward the law sees the drag-free plant it was designed for. Wind is not
@@ -108,13 +111,14 @@ class FlightConfig:
     switch_blend_s: float = 0.3
     drag_ff_vehicle_n_s_m: float = 0.0
     drag_ff_load_n_s_m: float = 0.0
+    swing_damping_1_s: float = 2.5
 
     def __post_init__(self) -> None:
         if self.controller not in ("slung", "baseline"):
             raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
         if not self.switch_blend_s > 0:
             raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
-        for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m"):
+        for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FlightConfig.{k} must be finite and >= 0, got {v!r}")
@@ -385,15 +389,18 @@ class FlightComputer:
         f_height = (float(est.load_pos_m[2]) - self.mission.floor_z_m) / 0.03
         return min(max(min(f_geom, f_height), 0.0), 1.0)
 
-    def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None):
+    def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None, damp=True):
         ref = ref if ref is not None else self.vehicle_ref
         if ref is None:
             ref = HoldReference(est.vehicle_pos_meas_m)
             self.vehicle_ref = ref
         r = ref.sample(now_s)
         pos = np.asarray(r.pos_m) + (ref_offset if ref_offset is not None else 0.0)
+        f = self._taut_fraction(est) if taut is None else taut
+        rel = est.load_vel_m_s - est.vehicle_vel_meas_m_s if (damp and est.load_ok and f >= 1.0) else None
         vc = self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
-                               self._taut_fraction(est) if taut is None else taut, acc_m_s2=est.vehicle_acc_m_s2)
+                               f, acc_m_s2=est.vehicle_acc_m_s2, swing_rel_vel_m_s=rel,
+                               swing_damping_1_s=self.config.swing_damping_1_s)
         return vc
 
     def _drag_compensated(self, ref: RefSample) -> RefSample:
@@ -469,7 +476,8 @@ class FlightComputer:
                     out["fault"] = str(exc)
                     F_slung = None
             else:  # baseline: the vehicle at p* + d e3, taut weight feed-forward
-                vc = self._vehicle_force(now_s, dt, est, ref=self.load_ref, ref_offset=c.system.cable_length_m * E3, taut=1.0)
+                vc = self._vehicle_force(now_s, dt, est, ref=self.load_ref, ref_offset=c.system.cable_length_m * E3, taut=1.0,
+                                         damp=False)
                 F_slung = vc.force_world_n
                 out["ux_norm_n"] = vc.thrust_n
                 if ph != Phase.HANDOVER:

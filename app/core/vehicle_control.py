@@ -98,9 +98,16 @@ class VehiclePositionController:
         self._prev_vel = None
 
     def step(self, dt_s: float, pos_m, vel_m_s, ref_pos_m, ref_vel_m_s=None, ref_acc_m_s2=None,
-             taut_fraction: float = 1.0, acc_m_s2=None) -> VehicleCommand:
+             taut_fraction: float = 1.0, acc_m_s2=None, swing_rel_vel_m_s=None,
+             swing_damping_1_s: float = 0.0) -> VehicleCommand:
         """One step. ``acc_m_s2``: the vehicle's estimated acceleration for the D term (the
-        mocap filter's; a backward difference of the velocity is used when None)."""
+        mocap filter's; a backward difference of the velocity is used when None).
+
+        Swing damping (optional, off for the baseline): with the load's horizontal velocity
+        relative to the vehicle ``x_r'`` (``swing_rel_vel_m_s``), adding ``k x_r'`` to the
+        horizontal acceleration turns the cable pendulum ``x_r'' = -(g/d) x_r - a_V`` into
+        ``x_r'' = -(g/d) x_r - k x_r'``: damping ratio ``k / (2 sqrt(g/d))`` (0.28 for
+        k = 2.5 1/s on a 0.5 m cable)."""
         g = self.g
         P, V = np.asarray(pos_m, float), np.asarray(vel_m_s, float)
         Pr = np.asarray(ref_pos_m, float)
@@ -122,6 +129,9 @@ class VehiclePositionController:
             dv = np.zeros(3) if self._prev_vel is None or dt_s <= 0 else (V - self._prev_vel) / dt_s
         self._prev_vel = V.copy()
         a_sp = Ar + kv * e_v + ki * self.integral - kd * dv
+        if swing_rel_vel_m_s is not None and swing_damping_1_s > 0.0:
+            xr = np.asarray(swing_rel_vel_m_s, float)
+            a_sp[:2] += swing_damping_1_s * xr[:2]
         f = min(max(float(taut_fraction), 0.0), 1.0)
         F = self.M * (a_sp + G_M_S2 * E3) + f * self.m * G_M_S2 * E3
         # Tilt limit: keep the vertical component, shrink the horizontal one.
