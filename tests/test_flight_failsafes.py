@@ -1,0 +1,128 @@
+"""Failsafes of the flight computer: in closed loop on the simulator and with synthetic
+mocap frames; rejecting an infeasible mission before take-off."""
+
+import tomllib
+
+import numpy as np
+
+import app.core.controller as controller_mod
+from app.core.flight import FlightComputer, VehicleStatus
+from app.core.mission import mission_from_dict
+from app.core.mocap_types import BodySample, MocapFrame
+from app.core.phases import Action, Phase
+from sim.closed_loop import run_scenario
+from sim.scenarios import SCENARIO_DIR, load_scenario, scenario_from_dict
+
+SHORT_CIRCLE = {"mission": {"reference": {"duration_s": 20.0}}}
+
+
+def test_infeasible_mission_is_refused_before_takeoff_with_the_reason():
+    # 0.6 rev/s on a 1 m circle needs ~55 deg of tilt: over the 35 deg limit
+    data = tomllib.loads((SCENARIO_DIR / "liftoff.toml").read_text())
+    data["mission"]["reference"] = {"kind": "circle", "center_m": [0.0, 0.0, 1.0], "radius_m": 1.0, "rev_per_s": 0.6,
+                                    "duration_s": 10.0}
+    sc = scenario_from_dict(data, "liftoff-fast-circle")
+    res = run_scenario(sc, duration_s=8.0, keep_commands=True)
+    s = res.summary
+    assert s["final_phase"] == "refused" and not s["completed"]
+    assert any("tilt" in f for f in s["preflight_failures"]), s["preflight_failures"]
+    assert "tilt" in s["failsafe"]
+    assert all(c.action != Action.ARM for c in res.commands)
+    assert all(c.thrust_norm == 0.0 for c in res.commands)
+    assert not any(e["body"] == "vehicle" and e["kind"] == "liftoff" for e in s["events"])
+
+
+def test_geofence_too_small_for_the_mission_is_refused():
+    sc = load_scenario("liftoff", {"mission": {"geofence": {"min_m": [-0.5, -0.5, -0.2], "max_m": [0.5, 0.5, 3.0]}}})
+    s = run_scenario(sc, duration_s=6.0).summary
+    assert s["final_phase"] == "refused" and "geofence" in s["failsafe"]
+
+
+def test_operator_abort_lands_and_disarms():
+    sc = load_scenario("paper-circle", SHORT_CIRCLE)
+    s = run_scenario(sc, duration_s=30.0, abort_at_s=4.0).summary
+    names = [p["phase"] for p in s["phases"]]
+    assert "failsafe_land" in names and names[-1] == "done", names
+    assert s["failsafe"] == "operator abort"
+    assert not s["completed"] and not s["crash"]
+
+
+def test_load_occlusion_in_tracking_holds_with_the_reason():
+    sc = load_scenario("paper-circle", {**SHORT_CIRCLE, "mocap": {"occlusions": [{"role": "load", "t_start_s": 4.0,
+                                                                                   "t_end_s": 6.0}]}})
+    s = run_scenario(sc, duration_s=7.0).summary
+    hold = [p for p in s["phases"] if p["phase"] == "hold"]
+    assert hold and "load lost" in hold[0]["reason"], s["phases"]
+    # predicted for the bounded time first: the hold comes after the load timeout (0.15 s)
+    assert 3.995 + 0.15 <= hold[0]["t_s"] <= 4.3  # last capture 3.995 s
+    assert not s["crash"]
+
+
+def test_vehicle_occlusion_asks_the_autopilot_to_land():
+    sc = load_scenario("paper-circle", {**SHORT_CIRCLE, "mocap": {"occlusions": [{"role": "vehicle", "t_start_s": 4.0,
+                                                                                   "t_end_s": 30.0}]}})
+    res = run_scenario(sc, duration_s=5.0, keep_commands=True)
+    fl = [c for c in res.commands if c.phase == Phase.FAILSAFE_LAND]
+    assert fl and all(c.action == Action.LAND for c in fl)
+    assert "vehicle pose lost" in res.summary["failsafe"]
+    assert 3.995 + 0.1 <= fl[0].telemetry["t_s"] <= 4.2  # last capture 3.995 s
+
+
+def test_numerical_failure_of_the_law_holds(monkeypatch):
+    calls = {"n": 0}
+    orig = controller_mod.FlightController.step
+
+    def failing(self, *a, **k):
+        calls["n"] += 1
+        if calls["n"] > 300:  # ~1.2 s into the slung-load phases
+            raise controller_mod.ControllerFault("control law undefined: |U_x| = 0.0 N: the thrust direction r is undefined")
+        return orig(self, *a, **k)
+
+    monkeypatch.setattr(controller_mod.FlightController, "step", failing)
+    sc = load_scenario("paper-circle", SHORT_CIRCLE)
+    res = run_scenario(sc, duration_s=6.0, keep_commands=True)
+    hold = [p for p in res.summary["phases"] if p["phase"] == "hold"]
+    assert hold and "numerical failure" in hold[0]["reason"]
+    assert all(np.all(np.isfinite(c.rate_sp_frd_rad_s)) and np.isfinite(c.thrust_norm) for c in res.commands)
+    assert not res.summary["crash"]
+
+
+# ---- synthetic frames: no simulator ----------------------------------------------------------
+
+def _frame(k, t, P, p):
+    return MocapFrame(k, int(round(t * 1e6)), 0, (BodySample("vehicle", tuple(P), (1.0, 0.0, 0.0, 0.0), tracked=True),
+                                                  BodySample("load", tuple(p), tracked=True)))
+
+
+def _hanging_fc():
+    m = mission_from_dict({"start": "hanging", "reference": {"kind": "hold", "position_m": [0.0, 0.0, 1.5], "duration_s": 10.0}})
+    return FlightComputer(m)
+
+
+def test_geofence_breach_in_flight_lands():
+    fc = _hanging_fc()
+    st = VehicleStatus(armed=True, landed=False)
+    k, t = 0, 0.0
+    for _ in range(50):  # 0.25 s of a hovering vehicle: settle
+        fc.step(t, [_frame(k, t, (0, 0, 2.0), (0, 0, 1.5))], st)
+        k, t = k + 1, t + 0.005
+    assert fc.machine.phase == Phase.SETTLE
+    for _ in range(40):  # the mocap now sees the vehicle outside the 3 m box
+        cmd = fc.step(t, [_frame(k, t, (3.5, 0, 2.0), (3.5, 0, 1.5))], st)
+        k, t = k + 1, t + 0.005
+    assert cmd.phase == Phase.FAILSAFE_LAND and "geofence breach" in fc.machine.failsafe
+
+
+def test_stale_vehicle_pose_is_detected_after_the_timeout():
+    fc = _hanging_fc()
+    st = VehicleStatus(armed=True, landed=False)
+    t = 0.0
+    for k in range(50):
+        fc.step(t, [_frame(k, t, (0, 0, 2.0), (0, 0, 1.5))], st)
+        t += 0.005
+    last = t - 0.005
+    cmd = fc.step(last + 0.09, [], st)
+    assert cmd.phase == Phase.SETTLE  # within the 0.1 s timeout: predicted
+    cmd = fc.step(last + 0.11, [], st)
+    assert cmd.phase == Phase.FAILSAFE_LAND and cmd.action == Action.LAND
+    assert "0.110" in cmd.reason
