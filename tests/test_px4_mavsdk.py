@@ -78,12 +78,22 @@ class Bench:
         assert system is not None, f"no autopilot seen on udpin://127.0.0.1:{port}"
         return ms, system
 
-    def collect_status_texts(self, telemetry) -> None:
+    async def collect_status_texts(self, telemetry) -> None:
+        """Record every STATUSTEXT MAVSDK delivers (subscribed before this returns)."""
+        subscribed = asyncio.Event()
+
         async def run():
-            async for st in telemetry.subscribe_status_text():
+            gen = telemetry.subscribe_status_text()
+            first = asyncio.ensure_future(gen.__anext__())
+            await asyncio.sleep(0)  # the generator has registered its MAVSDK callback
+            subscribed.set()
+            self.texts.append((await first).text)
+            async for st in gen:
                 self.texts.append(st.text)
 
         self._tasks.append(asyncio.create_task(run()))
+        await subscribed.wait()
+        await asyncio.sleep(0.05)
 
     def start_vision(self, mocap, hz: float = 30.0) -> None:
         """Forward the simulator's truth as a vision estimate (as the app forwards mocap):
@@ -163,11 +173,12 @@ async def test_connect_identity_modes_and_refused_arming_without_vision():
         ms, system = await b.connect(b.app_port)
         try:
             action, tel, mocap, _, _ = plugins(system)
-            b.collect_status_texts(tel)
+            await b.collect_status_texts(tel)
             assert (await system.autopilot_type()).name == "PX4"
-            assert await tel.flight_mode() == FlightMode.HOLD
-            assert not await tel.armed()
-            assert await tel.landed_state() == LandedState.ON_GROUND
+            # (MAVSDK reports UNKNOWN until the first HEARTBEAT / EXTENDED_SYS_STATE is in.)
+            assert await _eventually(tel.flight_mode, FlightMode.HOLD)
+            assert await _eventually(tel.armed, False)
+            assert await _eventually(tel.landed_state, LandedState.ON_GROUND)
             # No vision estimate: PX4 refuses to arm, and says why.
             with pytest.raises(ActionError) as err:
                 await action.arm()
@@ -198,7 +209,7 @@ async def test_odometry_in_mocap_frame_is_not_fused():
         ms, system = await b.connect(b.app_port)
         try:
             action, tel, mocap, _, _ = plugins(system)
-            b.collect_status_texts(tel)
+            await b.collect_status_texts(tel)
             for _ in range(10):
                 await mocap.set_odometry(Odometry(frame_id=Odometry.MavFrame.MOCAP_NED, position_body=PositionBody(0.0, 0.0, -0.1),
                                                   q=Quaternion(1.0, 0.0, 0.0, 0.0), estimator_type=Odometry.MavEstimatorType.MOCAP,
@@ -217,7 +228,7 @@ async def test_offboard_start_needs_setpoints_then_body_rates_move_the_vehicle_i
         ms, system = await b.connect(b.app_port)
         try:
             action, tel, mocap, offboard, param = plugins(system)
-            b.collect_status_texts(tel)
+            await b.collect_status_texts(tel)
             b.start_vision(mocap)
             # MAVSDK itself refuses to start without a setpoint.
             with pytest.raises(OffboardError) as err:
@@ -290,7 +301,7 @@ async def test_offboard_loss_lands_and_disarms_on_the_ground():
         try:
             action, tel, mocap, offboard, _ = plugins(app_sys)
             gcs_tel = TelemetryAsync(gcs_sys)
-            b.collect_status_texts(gcs_tel)
+            await b.collect_status_texts(gcs_tel)
             b.start_vision(mocap)
             await take_off(b, action, tel, alt_m=1.0)
             hover = b.rt.vehicle.params.get("MPC_THR_HOVER")
@@ -327,7 +338,7 @@ async def test_kill_disarms_in_flight_and_telemetry_matches_truth_in_ned():
         ms, system = await b.connect(b.app_port)
         try:
             action, tel, mocap, _, _ = plugins(system)
-            b.collect_status_texts(tel)
+            await b.collect_status_texts(tel)
             b.start_vision(mocap)
             await take_off(b, action, tel, alt_m=1.0)
             await asyncio.sleep(0.5)
@@ -344,7 +355,7 @@ async def test_kill_disarms_in_flight_and_telemetry_matches_truth_in_ned():
             assert abs(_wrap(math.radians(e.yaw_deg))) < math.radians(5.0)  # facing north
             odo = await tel.odometry()
             np.testing.assert_allclose([odo.position_body.x_m, odo.position_body.y_m, odo.position_body.z_m], b.snap.pos_ned_m, atol=0.05)
-            assert await tel.landed_state() == LandedState.IN_AIR
+            assert await _eventually(tel.landed_state, LandedState.IN_AIR)
             bat = await tel.battery()
             assert bat.voltage_v == pytest.approx(b.snap.battery_v, abs=0.05)
             assert 0.0 < bat.remaining_percent <= 100.0
@@ -371,7 +382,7 @@ async def test_parameters_read_and_set_over_mavlink():
         ms, system = await b.connect(b.app_port)
         try:
             _, tel, _, _, param = plugins(system)
-            b.collect_status_texts(tel)
+            await b.collect_status_texts(tel)
             assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(0.8)
             assert await param.get_param_int("COM_OBL_RC_ACT") == 4
             await param.set_param_int("COM_OBL_RC_ACT", 5)
@@ -413,22 +424,22 @@ def _wrap(a: float) -> float:
     return (a + math.pi) % (2 * math.pi) - math.pi
 
 
-async def _flight_mode_soon(tel, mode, timeout_s: float = 2.5) -> bool:
+async def _eventually(getter, expected, timeout_s: float = 2.5) -> bool:
+    """True once ``await getter() == expected`` (telemetry arrives at its stream rate)."""
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
-        if await tel.flight_mode() == mode:
+        if await getter() == expected:
             return True
-        await asyncio.sleep(0.1)
+        await asyncio.sleep(0.05)
     return False
+
+
+async def _flight_mode_soon(tel, mode, timeout_s: float = 2.5) -> bool:
+    return await _eventually(tel.flight_mode, mode, timeout_s)
 
 
 async def _armed_soon(tel, armed: bool, timeout_s: float = 2.5) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if await tel.armed() == armed:
-            return True
-        await asyncio.sleep(0.1)
-    return False
+    return await _eventually(tel.armed, armed, timeout_s)
 
 
 async def test_raw_mavlink_acks_unsupported_requests_and_vision_position_estimate():
