@@ -47,7 +47,7 @@ SU_ARMED = 4     # 1.0 armed
 N_INPUT = 5
 
 # ---- events written by the kernel: rows (t_s, code, value) ----------------------------------
-EV_SLACK = 1            # cable taut -> slack; value: tension [N] at the switch
+EV_SLACK = 1            # cable taut -> slack (tension guard, or ends approaching after a contact); value 0
 EV_TAUT = 2             # cable slack -> taut by an impact; value: impulse [N s]
 EV_LOAD_LIFTOFF = 3     # value: net upward force [N] at the switch (0 when lifted by a cable jerk)
 EV_LOAD_TOUCHDOWN = 4   # value: vertical speed [m/s]
