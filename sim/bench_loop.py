@@ -102,11 +102,12 @@ def _stream(offboard_sync, rate_hz: float, duration_s: float, sent_ns: list[int]
     n = int(round(rate_hz * duration_s))
     for _ in range(n):
         sch.wait()
+        # Stamped before the call: the vehicle may receive it before the call returns.
+        sent_ns.append(time.monotonic_ns())
         try:
             offboard_sync.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))
         except Exception as exc:  # record and go on: the figures show the gap
             errors.append(repr(exc))
-        sent_ns.append(time.monotonic_ns())
         sch.done()
 
 
