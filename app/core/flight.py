@@ -90,6 +90,14 @@ class FlightConfig:
     of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
     vehicle's drag acts where the thrust does) and the load's drag enters the law's
     reference acceleration (:meth:`FlightComputer._drag_compensated`).
+    load_integral_1_s, load_integral_max_m: slow horizontal integral action on the load
+    error (beyond the paper): the law's reference is shifted by ``s = -k_I int(e_xy) dt``
+    (``s' = -k_I e_xy`` is added to the reference velocity; higher derivatives of the slow
+    shift are neglected), clamped to ``load_integral_max_m``. The paper's b_hat removes a
+    thrust *magnitude* error only; a constant horizontal force (wind: 0.1 N at 1 m/s) leaves
+    the soft bounded law ~0.9 m downwind without it (0.01 m with it, steady 1 m/s wind).
+    Vertical errors are left to b_hat.
+    Frozen while the law's thrust or tilt saturates; reset at each hand-over. 0 disables it.
     swing_damping_1_s: gain of the vehicle-only cascade's swing damping [1/s] while the load
     hangs on a taut cable (:meth:`VehiclePositionController.step`); never in the baseline's
     tracking (the baseline is the plain cascade).
@@ -112,13 +120,16 @@ class FlightConfig:
     drag_ff_vehicle_n_s_m: float = 0.0
     drag_ff_load_n_s_m: float = 0.0
     swing_damping_1_s: float = 2.5
+    load_integral_1_s: float = 0.3
+    load_integral_max_m: float = 1.0
 
     def __post_init__(self) -> None:
         if self.controller not in ("slung", "baseline"):
             raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
         if not self.switch_blend_s > 0:
             raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
-        for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s"):
+        for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
+                  "load_integral_max_m"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FlightConfig.{k} must be finite and >= 0, got {v!r}")
@@ -188,6 +199,7 @@ class FlightComputer:
         self.track_start_s = math.nan
         self.switch_t0_s = math.nan   # start of a frozen-force blend
         self.switch_force_n: np.ndarray | None = None
+        self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
         self.last_force_n: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------
@@ -290,6 +302,7 @@ class FlightComputer:
             b0 = -s.vehicle_mass_kg * float(self.vehicle.g.ki_z * self.vehicle.integral[2])
             bound = self.config.estimator_params.bound_n
             self.slung.reset(b_hat_n=min(max(b0, -bound), bound))
+            self.load_int_m_s = np.zeros(3)
             t_m0 = now_s + prof.handover_blend_s
             self.track_start_s = t_m0
             mission_ref = ShiftedRef(m.reference, t_m0)
@@ -403,6 +416,22 @@ class FlightComputer:
                                swing_damping_1_s=self.config.swing_damping_1_s)
         return vc
 
+    def _integral_shifted(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> RefSample:
+        """Reference shifted by the slow horizontal integral (see FlightConfig)."""
+        c = self.config
+        self._int_prev = self.load_int_m_s.copy()
+        if c.load_integral_1_s <= 0.0:
+            return ref
+        e = np.asarray(est.load_pos_m) - np.asarray(ref.pos_m)
+        e[2] = 0.0
+        if ph != Phase.HANDOVER and np.all(np.isfinite(e)):
+            lim = c.load_integral_max_m / c.load_integral_1_s
+            self.load_int_m_s = np.clip(self.load_int_m_s + e * dt, -lim, lim)
+        shift = -c.load_integral_1_s * self.load_int_m_s
+        shift_rate = -c.load_integral_1_s * e if ph != Phase.HANDOVER else np.zeros(3)
+        return RefSample(np.asarray(ref.pos_m) + shift, np.asarray(ref.vel_m_s) + shift_rate, ref.acc_m_s2,
+                         ref.jerk_m_s3, ref.snap_m_s4)
+
     def _drag_compensated(self, ref: RefSample) -> RefSample:
         """The law's reference with the load's drag folded into its acceleration:
         ``g(t) = g e3 + p*'' + (c_l/m) p*'`` (and its derivatives), so that at the equilibrium
@@ -449,8 +478,11 @@ class FlightComputer:
             out["load_ref"] = ref
             if c.controller == "slung":
                 try:
+                    ref_law = self._integral_shifted(self._drag_compensated(ref), est, dt, ph)
                     fo = self.slung.step(dt, est.load_pos_m, est.load_vel_m_s, est.vehicle_pos_m, est.vehicle_vel_m_s,
-                                         q, self._drag_compensated(ref), yaw)
+                                         q, ref_law, yaw)
+                    if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
+                        self.load_int_m_s = self._int_prev
                     F_slung = fo.thrust_sent_n * fo.thrust_dir_sent_world
                     # vehicle drag where the thrust acts; the load-drag term of the law's
                     # reference is taken back out of the vehicle's share (see _drag_compensated)
