@@ -93,8 +93,9 @@ def _one(args):
 class _Bar:
     """A plain stderr progress bar (no dependency)."""
 
-    def __init__(self, total: int, stream=sys.stderr, width: int = 30):
-        self.total, self.stream, self.width, self.t0 = total, stream, width, time.perf_counter()
+    def __init__(self, total: int, stream=None, width: int = 30):
+        self.total, self.width, self.t0 = total, width, time.perf_counter()
+        self.stream = stream if stream is not None else sys.stderr
 
     def update(self, done: int, ok: int) -> None:
         frac = done / max(self.total, 1)

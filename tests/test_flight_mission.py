@@ -1,0 +1,117 @@
+"""Mission and scenario parsing (errors name the field), C^4 blends, geometry checks."""
+
+import math
+
+import numpy as np
+import pytest
+
+from app.core.flight import FlightConfig, preflight_checks
+from app.core.mission import BlendRef, Figure8Ref, check_mission_geometry, mission_from_dict, smoothstep9
+from app.core.reference import CircleReference, HoldReference
+from sim.scenarios import builtin_names, load_scenario
+
+CIRCLE = {"kind": "circle", "center_m": [0.0, 0.0, 1.5], "radius_m": 1.0, "rev_per_s": 0.1, "duration_s": 60.0}
+
+
+@pytest.mark.parametrize("patch, field", [
+    ({"reference": {**CIRCLE, "radius_m": -1.0}}, "mission.reference.radius_m"),
+    ({"reference": {**CIRCLE, "kind": "spiral"}}, "mission.reference.kind"),
+    ({"reference": {**CIRCLE, "speed": 1.0}}, "speed"),
+    ({"reference": {"kind": "waypoints", "points_m": [[0, 0, 1]]}}, "mission.reference.points_m"),
+    ({"reference": {"kind": "waypoints", "points_m": [[0, 0, 1], [1, 0]]}}, "mission.reference.points_m[1]"),
+    ({"start": "roof"}, "mission.start"),
+    ({"geofence": {"min_m": [0, 0, 0], "max_m": [1, -1, 1]}}, "mission.geofence.min_m[1]"),
+    ({"profile": {"lower_speed_m_s": 0.0}}, "mission.profile.lower_speed_m_s"),
+    ({"profile": {"warp": 9}}, "warp"),
+    ({"setdown_xy_m": [1.0]}, "mission.setdown_xy_m"),
+    ({"max_tilt_deg": 85.0}, "mission.max_tilt_deg"),
+])
+def test_bad_mission_fields_are_named(patch, field):
+    d = {"reference": dict(CIRCLE), **patch}
+    with pytest.raises(ValueError) as e:
+        mission_from_dict(d)
+    assert field in str(e.value)
+
+
+def test_waypoints_plan_duration_and_too_short_duration():
+    pts = [[0, 0, 1.5], [1, 0, 1.5], [1, 1, 1.5]]
+    m = mission_from_dict({"reference": {"kind": "waypoints", "points_m": pts, "stop_s": 1.0}})
+    assert m.track_duration_s == pytest.approx(m.reference.duration_s)
+    with pytest.raises(ValueError, match="shorter than the waypoint plan"):
+        mission_from_dict({"reference": {"kind": "waypoints", "points_m": pts, "duration_s": 1.0}})
+
+
+def _fd_check(ref, ts, h=1e-4, tol=1e-5):
+    for t in ts:
+        s, sp, sm = ref.sample(t), ref.sample(t + h), ref.sample(t - h)
+        pairs = [(s.vel_m_s, sp.pos_m, sm.pos_m), (s.acc_m_s2, sp.vel_m_s, sm.vel_m_s),
+                 (s.jerk_m_s3, sp.acc_m_s2, sm.acc_m_s2), (s.snap_m_s4, sp.jerk_m_s3, sm.jerk_m_s3)]
+        for d, a, b in pairs:
+            np.testing.assert_allclose(d, (np.asarray(a) - np.asarray(b)) / (2 * h), atol=tol, rtol=1e-4)
+
+
+def test_blend_derivatives_match_finite_differences_and_ends_are_c4():
+    circle = CircleReference((0, 0, 1.5), 1.0, 10.0)
+    b = BlendRef(HoldReference((0.2, -0.1, 1.4)), circle, 2.0, 4.0)
+    _fd_check(b, [2.3, 3.1, 4.0, 5.7])
+    # at both ends the blend equals its neighbours in position and 1st-4th derivatives
+    for t, other in ((2.0, HoldReference((0.2, -0.1, 1.4))), (6.0, circle)):
+        s, o = b.sample(t), other.sample(t)
+        for f in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):
+            np.testing.assert_allclose(getattr(s, f), getattr(o, f), atol=1e-9)
+        s_in = b.sample(t + (1e-6 if t == 2.0 else -1e-6))
+        np.testing.assert_allclose(s_in.snap_m_s4, o.snap_m_s4, atol=1e-3)
+
+
+def test_figure8_derivatives():
+    _fd_check(Figure8Ref((0, 0, 1.5), 1.0, 0.5, 20.0), [0.0, 3.3, 11.1])
+
+
+def test_smoothstep_ends():
+    assert smoothstep9(0.0) == (0.0,) * 5 and smoothstep9(1.0)[0] == 1.0
+    s = smoothstep9(0.5)
+    assert s[0] == pytest.approx(0.5) and s[1] > 0
+
+
+def test_geometry_check_names_the_problem():
+    m = mission_from_dict({"reference": {"kind": "hold", "position_m": [2.95, 0.0, 1.5], "duration_s": 5.0}})
+    reasons = check_mission_geometry(m, 0.5)
+    assert any("geofence" in r for r in reasons)
+    low = mission_from_dict({"reference": {"kind": "hold", "position_m": [0.0, 0.0, 0.05], "duration_s": 5.0}})
+    assert any("lift-off height" in r for r in check_mission_geometry(low, 0.5))
+    aside = mission_from_dict({"reference": dict(CIRCLE), "profile": {"aside_m": 0.6}})
+    assert any("drag the load" in r for r in check_mission_geometry(aside, 0.5))
+
+
+def test_builtin_missions_pass_preflight():
+    for name in builtin_names():
+        sc = load_scenario(name)
+        assert preflight_checks(sc.mission, FlightConfig()) == [], name
+
+
+def test_builtins_exist():
+    assert {"paper-circle", "hover", "waypoints", "figure8", "liftoff", "gust"} <= set(builtin_names())
+
+
+@pytest.mark.parametrize("override, text", [
+    ({"scenario": {"initial": "upside-down"}}, "scenario.initial"),
+    ({"scenario": {"initial_swing_deg": 75.0}}, "scenario.initial_swing_deg"),
+    ({"load": {"mass_kg": -1.0}}, "mass_kg"),
+    ({"flight": {"thrust_model": "magic"}}, "flight.thrust_model"),
+    ({"rotors": {"nope": 1}}, "nope"),
+    ({"extra_table": {}}, "extra_table"),
+    ({"scenario": {"initial": "landed"}}, "does not match mission.start"),
+])
+def test_bad_scenarios_are_named(override, text):
+    with pytest.raises(ValueError) as e:
+        load_scenario("paper-circle", override)
+    assert text in str(e.value) and "paper-circle.toml" in str(e.value)
+
+
+def test_unknown_scenario_lists_builtins(tmp_path):
+    with pytest.raises(ValueError, match="built-ins are"):
+        load_scenario("no-such-scenario")
+    p = tmp_path / "bad.toml"
+    p.write_text("[mission\n")
+    with pytest.raises(ValueError, match="bad.toml: not valid TOML"):
+        load_scenario(p)

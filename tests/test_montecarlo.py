@@ -1,0 +1,89 @@
+"""Monte Carlo runner and the simulate / montecarlo commands."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from sim.montecarlo import RANGES, draw, run_montecarlo
+from sim.scenarios import load_scenario
+
+SHORT_HOVER = """
+[scenario]
+initial = "hanging"
+load_start_m = [0.0, 0.0, 1.5]
+[disturbance]
+thrust_bias_n = 0.1
+[mission]
+start = "hanging"
+[mission.reference]
+kind = "hold"
+position_m = [0.0, 0.0, 1.5]
+duration_s = 4.0
+"""
+
+
+@pytest.fixture()
+def short_hover(tmp_path):
+    p = tmp_path / "short-hover.toml"
+    p.write_text(SHORT_HOVER)
+    return str(p)
+
+
+def test_draws_stay_in_their_ranges_and_are_reproducible():
+    sc = load_scenario("hover")
+    a = [draw(sc, np.random.default_rng(i))[1] for i in range(20)]
+    b = [draw(sc, np.random.default_rng(i))[1] for i in range(20)]
+    assert a == b
+    for d in a:
+        for k, (lo, hi) in RANGES.items():
+            assert lo <= d[k] <= hi, (k, d[k])
+    assert len({d["load_mass_kg"] for d in a}) == 20
+    sc2, d = draw(sc, np.random.default_rng(3))
+    assert sc2.sim.load.mass_kg == d["load_mass_kg"] and sc2.sim.load.cable_length_m == d["cable_length_m"]
+    assert sc2.flight == sc.flight  # the flight code keeps its nominal model
+
+
+def test_montecarlo_runs_and_summarises(short_hover, capsys):
+    s = run_montecarlo(short_hover, runs=2, seed=5, duration_s=14.0)
+    err = capsys.readouterr().err
+    assert "2/2" in err and "[" in err  # the progress bar
+    assert s["runs"] == 2 and len(s["per_run"]) == 2
+    assert s["success_rate"] == 1.0, s["failures"]
+    assert s["rms_err_m"]["p50"] < 0.1
+    assert s["per_run"][0]["drawn"] != s["per_run"][1]["drawn"]
+
+
+def test_montecarlo_rejects_bad_input():
+    with pytest.raises(ValueError, match="runs"):
+        run_montecarlo("hover", runs=0)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        run_montecarlo("no-such", runs=1)
+
+
+def _cli(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=timeout)
+
+
+def test_simulate_command_writes_the_summary(short_hover, tmp_path):
+    out = tmp_path / "s.json"
+    r = _cli("simulate", short_hover, "--json", str(out), "--duration", "14")
+    assert r.returncode == 0, r.stderr
+    s = json.loads(out.read_text())
+    for k in ("completed", "phases", "rms_err_m", "max_err_m", "max_swing_deg", "slack_events", "bhat_final_n",
+              "min_tension_n", "failsafe"):
+        assert k in s
+    assert s["completed"] is True and s["failsafe"] is None
+    assert [p["phase"] for p in s["phases"]][:2] == ["preflight", "settle"]
+    assert "completed True" in r.stdout
+
+
+def test_commands_refuse_bad_input_by_name():
+    r = _cli("simulate", "no-such-scenario")
+    assert r.returncode == 2 and "no-such-scenario" in r.stderr
+    r = _cli("montecarlo", "no-such-scenario", "--runs", "1")
+    assert r.returncode == 2 and "no-such-scenario" in r.stderr
+    r = _cli("simulate", "--list")
+    assert r.returncode == 0 and "paper-circle" in r.stdout and "liftoff" in r.stdout
