@@ -50,6 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--seed", type=int, default=0, help="random seed of noise, wind and dropouts (default 0)")
     g.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
+    g.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the physics thread SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE; default 0: off)")
     g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S wall seconds (0: until stopped)")
     m = parser.add_argument_group("MAVLink")
     m.add_argument("--mavlink-host", default="127.0.0.1", help="where the offboard computer listens (default 127.0.0.1)")
@@ -256,7 +258,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     if args.gcs_port:
         targets.append((args.mavlink_host, args.gcs_port))
     endpoint = MavlinkEndpoint(vehicle, EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets)))
-    physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed)
+    physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority)
     rt = SimRuntime(vehicle=vehicle, endpoint=endpoint, physics=physics)
     try:
         endpoint.start()
@@ -287,6 +289,9 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
             log("slung sim: no mocap output (--mocap none): send ODOMETRY / VISION_POSITION_ESTIMATE yourself to arm")
         # Physics last, once every other thread is up: their start-up would cost it deadlines.
         physics.start()
+        if args.rt_priority:
+            time.sleep(0.05)
+            log(f"slung sim: physics thread priority: {physics.rt_status}")
     except BaseException:
         rt.stop()
         raise

@@ -14,6 +14,7 @@ hold the physics up for longer than a short lock.
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from dataclasses import dataclass, field
@@ -121,7 +122,8 @@ class PhysicsThread:
     stop the loop and are kept in :attr:`error` (the caller reports them and fails safe).
     """
 
-    def __init__(self, tick: Callable[[float], object], dt_sim_s: float, speed: float = 1.0, name: str = "physics"):
+    def __init__(self, tick: Callable[[float], object], dt_sim_s: float, speed: float = 1.0, name: str = "physics",
+                 rt_priority: int = 0):
         if not dt_sim_s > 0.0:
             raise ValueError(f"dt_sim_s must be > 0, got {dt_sim_s}")
         if not speed > 0.0:
@@ -130,6 +132,11 @@ class PhysicsThread:
         self.dt_sim_s = float(dt_sim_s)
         self.speed = float(speed)
         self.period_ns = int(round(dt_sim_s / speed * 1e9))
+        if not 0 <= rt_priority <= 99:
+            raise ValueError(f"rt_priority must be in 0..99, got {rt_priority}")
+        self.rt_priority = int(rt_priority)
+        #: what became of the rt_priority request ("off", "SCHED_FIFO N", or the OS's refusal)
+        self.rt_status = "off"
         self.schedule: DeadlineSchedule | None = None
         self._stop = threading.Event()
         self.error: BaseException | None = None
@@ -149,6 +156,14 @@ class PhysicsThread:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        if self.rt_priority > 0:
+            # Opt-in: the OS runs this thread before normal processes when it wakes (it sleeps
+            # most of each period). Needs CAP_SYS_NICE; refused -> reported, normal priority.
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                self.rt_status = f"SCHED_FIFO {self.rt_priority}"
+            except (OSError, AttributeError) as exc:
+                self.rt_status = f"refused ({exc})"
         self.schedule = DeadlineSchedule(self.period_ns)
         sch = self.schedule
         try:
@@ -174,6 +189,7 @@ class PhysicsThread:
             "wake_late_p99_ms": late["p99"],
             "wake_late_max_ms": late["max"],
             "period_ms": self.period_ns * 1e-6,
+            "rt_priority": self.rt_status,
             "first_miss_ticks": list(sch.stats.first_miss_ticks),
             "tick_work_p50_ms": float(np.percentile(work, 50)) if work.size else float("nan"),
             "tick_work_p99_ms": float(np.percentile(work, 99)) if work.size else float("nan"),
