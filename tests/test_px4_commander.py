@@ -294,3 +294,24 @@ def test_offboard_attitude_setpoint_turns_into_rates_towards_it():
     out = cmd.step(0.004, view(1.21))
     assert out.rate_frd_rad_s[0] > 0.5 and out.rate_frd_rad_s[1] < -0.2  # roll right, pitch down
     assert out.thrust_norm == pytest.approx(0.5)
+
+
+def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (math.nan, 0.0)).result == C.MAV_RESULT_DENIED
+    cmd.arm()
+    stream(cmd, 0.0, 1.2, rates=(0.1, 0.0, 0.0), thrust=0.4)
+    cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd.on_attitude_target(target(1.21, rates=(math.nan, 0.0, 0.0), thrust=0.9))
+    cmd.on_attitude_target(target(1.22, rates=(0.0, 0.0, 0.0), thrust=math.inf))
+    out = cmd.step(0.004, view(1.23))
+    np.testing.assert_allclose(out.rate_frd_rad_s, [0.1, 0.0, 0.0])
+    assert out.thrust_norm == pytest.approx(0.4)
+    assert cmd.stats.setpoints_rejected == 2
+    assert any("rejected" in t for _, t in cmd.pop_status_texts())
+    # A NaN yaw rate is fine when the yaw rate is ignored.
+    cmd.on_attitude_target(target(1.24, mask=128 | C.TM_YAW_RATE_IGNORE, rates=(0.2, 0.0, math.nan), thrust=0.5))
+    out = cmd.step(0.004, view(1.25))
+    np.testing.assert_allclose(out.rate_frd_rad_s, [0.2, 0.0, 0.0])

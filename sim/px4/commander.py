@@ -292,6 +292,22 @@ class Commander:
         if not (use_rates or use_att):
             self.stats.setpoints_rejected += 1
             return
+        # A non-finite value in a field that is used would reach the rate loop: reject the
+        # setpoint (the previous one stays; the stream still counts as alive, as on PX4).
+        used = list(sp.rate_frd_rad_s[:2]) if use_rates else list(sp.q_ned_frd_wxyz)
+        if use_rates and not sp.type_mask & TM_YAW_RATE_IGNORE:
+            used.append(sp.rate_frd_rad_s[2])
+        if not sp.type_mask & TM_THRUST_IGNORE:
+            used.append(sp.thrust_norm)
+        q_norm = math.sqrt(sum(c * c for c in sp.q_ned_frd_wxyz)) if use_att and not use_rates else 1.0
+        if not all(math.isfinite(x) for x in used) or not q_norm > 0.5:
+            self.stats.setpoints_rejected += 1
+            if self.stats.setpoints_rejected == 1 or self.stats.setpoints_rejected % 1000 == 0:
+                self.say(SEV_WARNING, f"Setpoint rejected: non-finite or bad q ({self.stats.setpoints_rejected})")
+            return
+        if use_att and not use_rates:
+            q = np.asarray(sp.q_ned_frd_wxyz, dtype=float) / q_norm
+            sp = AttitudeTarget(sp.t_s, sp.type_mask, tuple(float(c) for c in q), sp.rate_frd_rad_s, sp.thrust_norm)
         self._sp = sp
         if self.failsafe_active and self._intent == NavState.OFFBOARD and self.offboard_available():
             self.failsafe_active = False
@@ -303,6 +319,8 @@ class Commander:
         self.t_s = max(self.t_s, t_s)
         p = tuple(p) + (math.nan,) * (7 - len(p))
         if command == MAV_CMD_COMPONENT_ARM_DISARM:
+            if not math.isfinite(p[0]):
+                return CommandResult(MAV_RESULT_DENIED, "arm/disarm: param1 is not a number")
             force = int(round(p[1])) == FORCE_MAGIC if math.isfinite(p[1]) else False
             return self.arm(force) if p[0] >= 0.5 else self.disarm(force, "Disarmed by external command")
         if command == MAV_CMD_DO_SET_MODE:

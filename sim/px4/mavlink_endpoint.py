@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from app.core.frames import quat_to_rotmat
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
 from sim.px4.commander import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, SEV_WARNING
@@ -300,8 +301,6 @@ class MavlinkEndpoint:
             return mavlink.MAVLink_local_position_ned_message(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             # PX4 sends the velocity in the child frame (body FRD).
-            from app.core.frames import quat_to_rotmat
-
             vb = quat_to_rotmat(s.quat_ned_frd_wxyz).T @ np.asarray(v)
             nan21 = [math.nan] + [0.0] * 20
             return mavlink.MAVLink_odometry_message(
