@@ -102,6 +102,19 @@ def test_sim_prints_addresses_stops_cleanly_and_writes_stats(tmp_path, sig):
     assert any("stopped at t" in line for line in p.lines)
 
 
+def test_sim_speed_scales_simulated_time_and_duration_stops_it(tmp_path):
+    stats = tmp_path / "stats.json"
+    t0 = time.monotonic()
+    r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--mocap", "none", "--speed", "2", "--duration", "1.5",
+                        "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0", "--stats-json", str(stats)],
+                       cwd=str(REPO), capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert time.monotonic() - t0 < 20.0
+    fig = json.loads(stats.read_text())
+    assert fig["sim_time_s"] == pytest.approx(3.0, abs=0.2)  # 1.5 wall seconds at speed 2
+    assert fig["physics"]["period_ms"] == pytest.approx(2.0)  # the 4 ms tick runs every 2 ms
+
+
 def test_sim_rejects_bad_options_with_a_reason():
     r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--param", "load.mass_kg=-1", "--mocap", "none"],
                        cwd=str(REPO), capture_output=True, text=True, timeout=30)

@@ -72,7 +72,6 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _i("COM_OBL_RC_ACT", OBL_ACT_LAND, 0, 7, "", "offboard-loss action: 0 Position, 1 Altitude, 2 Manual, 3 RTL, 4 Land, 5 Hold, 6 Terminate, 7 Disarm"),
     _f("COM_DISARM_PRFLT", 10.0, -1.0, 20.0, "s", "auto-disarm when armed and not taken off (<= 0 disables)"),
     _f("COM_DISARM_LAND", 2.0, -1.0, 20.0, "s", "auto-disarm after landing detected (<= 0 disables)"),
-    _i("COM_ARM_WO_GPS", 1, 0, 1, "", "allow arming without a global position (vision only)"),
     _i("BAT1_N_CELLS", 3, 1, 16, "", "battery cells in series"),
     _f("BAT1_V_EMPTY", 3.5, 2.5, 4.5, "V", "cell voltage at 0 % remaining"),
     _f("BAT1_V_CHARGED", 4.05, 3.0, 5.0, "V", "cell voltage at 100 % remaining"),
