@@ -232,7 +232,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     if not (math.isfinite(args.tick_hz) and 50.0 <= args.tick_hz <= 2000.0):
         raise ValueError(f"--tick-hz {args.tick_hz}: must be in [50, 2000]")
     sim_params = sim_params_from_args(args.scenario, args.param)
-    steps = args.tick_hz and round(1.0 / (args.tick_hz * sim_params.dt_s))
+    steps = round(1.0 / (args.tick_hz * sim_params.dt_s))
     if steps < 1 or abs(steps * sim_params.dt_s * args.tick_hz - 1.0) > 1e-6:
         raise ValueError(f"--tick-hz {args.tick_hz}: the tick must be a whole number of simulator steps (dt_s = {sim_params.dt_s})")
     px4_overrides = {}
@@ -273,11 +273,14 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
             if args.mocap == "qtm":
                 from sim.qtm_server import QtmServer
 
-                rt.qtm = QtmServer([args.vehicle_body], [args.load_body], host=args.qtm_host, port=args.qtm_port,
+                marker = sim_params.mocap.load_is_marker
+                bodies = [args.vehicle_body] if marker else [args.vehicle_body, args.load_body]
+                rt.qtm = QtmServer(bodies, [args.load_body] if marker else [], host=args.qtm_host, port=args.qtm_port,
                                    capture_rate_hz=sim_params.mocap.rate_hz).start_in_thread()
-                sink = _qtm_sink(rt.qtm)
+                sink = _qtm_sink(rt.qtm, marker)
                 log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}, "
-                    f"3D marker {args.load_body!r}, {sim_params.mocap.rate_hz:g} Hz)  bridge: slung bridge --qtm "
+                    f"{'3D marker' if marker else '6D body'} {args.load_body!r}, {sim_params.mocap.rate_hz:g} Hz)  "
+                    f"bridge: slung bridge --qtm "
                     f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body} --body load={args.load_body}")
             else:
                 rt.zenoh_session, rt.zenoh_pub, key, desc = _zenoh_publisher(args)
@@ -298,19 +301,27 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     return rt
 
 
-def _qtm_sink(server):
+def _qtm_sink(server, load_is_marker: bool = True):
+    """Frame -> QtmServer.submit_frame: the vehicle is a 6D body; the load a labelled 3D
+    marker (default) or a second 6D body."""
+
     def sink(frame: MocapFrame) -> None:
         veh = frame.body(ROLE_VEHICLE)
         load = frame.body(ROLE_LOAD)
-        server.submit_frame(
-            frame_number=frame.frame_number,
-            capture_time_us=frame.capture_time_us,
-            body_pos_world_m=np.array([veh.pos_world_m]),
-            body_quat_wxyz=np.array([veh.quat_wxyz]),
-            body_residual_mm=np.array([veh.residual_mm]),
-            marker_pos_world_m=np.array([load.pos_world_m]) if load is not None else None,
-            marker_residual_mm=np.array([load.residual_mm]) if load is not None else None,
-        )
+        if load_is_marker:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm]),
+                marker_pos_world_m=np.array([load.pos_world_m]), marker_residual_mm=np.array([load.residual_mm]),
+            )
+        else:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m, load.pos_world_m]),
+                body_quat_wxyz=np.array([veh.quat_wxyz, load.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm, load.residual_mm]),
+            )
 
     return sink
 
