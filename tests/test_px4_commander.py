@@ -163,8 +163,13 @@ def test_offboard_loss_hold_when_selected():
     cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
     cmd.step(0.004, view(1.3, z_ned=-2.0, on_ground=False))
     cmd.on_vision(2.29)
-    cmd.step(0.004, view(2.3, z_ned=-2.0, on_ground=False))
+    out = cmd.step(0.004, view(2.3, z_ned=-2.0, on_ground=False))
     assert cmd.nav == C.NavState.HOLD and cmd.custom_mode == (3 << 24) | (4 << 16)
+    # ATTITUDE_TARGET now echoes the position controller's setpoint (attitude + rates + thrust).
+    e = cmd.echo_target
+    assert e.type_mask == 0 and e.thrust_norm == pytest.approx(out.thrust_norm)
+    np.testing.assert_allclose(e.rate_frd_rad_s, out.rate_frd_rad_s)
+    assert abs(math.sqrt(sum(c * c for c in e.q_ned_frd_wxyz)) - 1.0) < 1e-9
 
 
 def test_disarm_in_air_refused_kill_accepted():

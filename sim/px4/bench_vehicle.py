@@ -41,7 +41,7 @@ class VehicleSnapshot:
     prearm_ok: bool
     vision_ok: bool
     command: ActuatorCommand
-    applied_target: AttitudeTarget | None
+    applied_target: AttitudeTarget | None  # what ATTITUDE_TARGET echoes (see Commander.echo_target)
     sim_state: object  # the simulator's own SimState (world z-up), for the mocap side
 
 
@@ -104,7 +104,7 @@ class BenchVehicle:
                 prearm_ok=prearm_ok,
                 vision_ok=c.vision_ok(),
                 command=c.last_command,
-                applied_target=c.applied_target,
+                applied_target=c.echo_target,
             )
         return VehicleSnapshot(
             t_s=v.t_s,

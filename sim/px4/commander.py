@@ -212,7 +212,10 @@ class Commander:
         self._hold_pos = np.full(3, math.nan)
         self._hold_yaw = 0.0
         self._takeoff_z_ned = math.nan
-        self.applied_target: AttitudeTarget | None = None
+        self.applied_target: AttitudeTarget | None = None  # last OFFBOARD setpoint applied
+        #: what ATTITUDE_TARGET echoes: the OFFBOARD setpoint, or the position controller's
+        #: attitude / rate / thrust setpoint in Hold, Takeoff and Land (type_mask 0)
+        self.echo_target: AttitudeTarget | None = None
         self.last_command = ActuatorCommand(False, np.zeros(3), 0.0)
 
     # ------------------------------------------------------------------ outputs
@@ -495,6 +498,7 @@ class Commander:
             thrust = self._last_thrust if sp.type_mask & TM_THRUST_IGNORE else sp.thrust_norm
             self.stats.setpoints_applied += 1 if self.applied_target is not sp else 0
             self.applied_target = sp
+            self.echo_target = sp
             return ActuatorCommand(True, rate, float(min(max(thrust, 0.0), 1.0)))
 
         if self.landed and self.nav != NavState.TAKEOFF:
@@ -509,7 +513,7 @@ class Commander:
                 self._hold_yaw,
                 vel_limit_up_m_s=self.params.get("MPC_TKO_SPEED"),
             )
-            out = self.pos_ctl.update(dt_s, ned, sp)
+            out = self._pos_update(dt_s, ned, sp)
             if abs(v.pos_ned_m[2] - self._takeoff_z_ned) < TAKEOFF_DONE_TOL_M:
                 self.say(SEV_INFO, "Takeoff complete")
                 self._intent = NavState.HOLD
@@ -529,15 +533,22 @@ class Commander:
                 np.array([0.0, 0.0, self.params.get("MPC_LAND_SPEED")]),
                 self._hold_yaw,
             )
-            out = self.pos_ctl.update(dt_s, ned, sp)
+            out = self._pos_update(dt_s, ned, sp)
             return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
         # HOLD in the air
         if not np.all(np.isfinite(self._hold_pos)):
             self._hold_pos = np.array(v.pos_ned_m, dtype=float)
             self._hold_yaw = yaw_of_quat_ned(v.quat_ned_frd_wxyz)
         sp = PosSetpoint(self._hold_pos, np.zeros(3), self._hold_yaw)
-        out = self.pos_ctl.update(dt_s, ned, sp)
+        out = self._pos_update(dt_s, ned, sp)
         return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
+
+    def _pos_update(self, dt_s: float, ned: NedState, sp: PosSetpoint):
+        out = self.pos_ctl.update(dt_s, ned, sp)
+        q = out.q_sp_ned_frd_wxyz
+        self.echo_target = AttitudeTarget(self.t_s, 0, tuple(float(c) for c in q),
+                                          tuple(float(c) for c in out.rate_frd_rad_s), out.thrust_norm)
+        return out
 
     def _land_detector(self, v: VehicleView, cmd: ActuatorCommand) -> None:
         t = v.t_s

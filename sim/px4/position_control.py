@@ -67,6 +67,7 @@ class RateThrust:
 
     rate_frd_rad_s: np.ndarray
     thrust_norm: float
+    q_sp_ned_frd_wxyz: np.ndarray | None = None  # the attitude setpoint behind the rates
 
 
 def attitude_from_thrust_dir(body_z_ned: np.ndarray, yaw_ned_rad: float) -> np.ndarray:
@@ -149,7 +150,7 @@ class PositionController:
 
         q_sp = attitude_from_thrust_dir(body_z, sp.yaw_ned_rad)
         rate = attitude_rates(state.quat_ned_frd_wxyz, q_sp, p)
-        return RateThrust(rate, float(collective))
+        return RateThrust(rate, float(collective), q_sp)
 
 
 def yaw_of_quat_ned(q_ned_frd) -> float:
