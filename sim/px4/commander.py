@@ -22,7 +22,7 @@ What it reproduces (PX4 v1.14-1.17, see ``/work/shared/design/interfaces.md``):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
