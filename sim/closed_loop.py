@@ -289,6 +289,10 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "slack_events_liftoff_to_setdown": slack_lift,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" else None,
         "b_true_n": float(sim.thrust_disturbance_n()),
+        # what b_hat should converge to: b plus the weight the nominal masses miss
+        "b_effective_n": float(sim.thrust_disturbance_n() + G * (
+            scenario.flight.vehicle_mass_kg + scenario.flight.load_mass_kg
+            - scenario.sim.vehicle.mass_kg - scenario.sim.load.mass_kg)),
         "min_tension_n": min_tension,
         "failsafe": fc.machine.failsafe,
         "preflight_failures": list(fc.preflight_failures),

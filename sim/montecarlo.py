@@ -142,7 +142,7 @@ def summarize_runs(name, controller, seed, results, wall_s) -> dict:
         vals = [r[key] for r in rs if r.get(key) is not None and math.isfinite(r[key])]
         return percentiles(vals, qs) if vals else None
 
-    bh = [abs(r["bhat_final_n"] - r["b_true_n"]) for r in ok if r.get("bhat_final_n") is not None]
+    bh = [abs(r["bhat_final_n"] - r["b_effective_n"]) for r in ok if r.get("bhat_final_n") is not None]
     reasons: dict[str, int] = {}
     for r in results:
         if not r.get("completed"):
@@ -159,10 +159,11 @@ def summarize_runs(name, controller, seed, results, wall_s) -> dict:
         "rms_err_m": pct("rms_err_m", ok),
         "max_err_m": pct("max_err_m", ok),
         "max_swing_deg": pct("max_swing_deg", ok),
+        # |b_hat - b_eff|, b_eff = b + g (nominal - true total mass): what b_hat should reach
         "bhat_abs_err_n": percentiles(bh, (50, 90, 99)) if bh else None,
         "slack_events_total": int(sum(r.get("slack_events") or 0 for r in results)),
         "failures": reasons,
         "wall_time_s": wall_s,
         "per_run": [{k: r.get(k) for k in ("run", "completed", "rms_err_m", "max_err_m", "max_swing_deg", "bhat_final_n",
-                                           "b_true_n", "failsafe", "drawn")} for r in results],
+                                           "b_true_n", "b_effective_n", "failsafe", "drawn")} for r in results],
     }

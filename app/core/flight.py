@@ -328,7 +328,9 @@ class FlightComputer:
             self.segment_end_s = t2 + lower.duration_s + 1.0
         elif phase == Phase.RELEASE:
             self._hand_back(now_s)
-            drop = prof.setdown_low_m + prof.slack_margin_m + 0.1
+            # down until the cable is slack: from wherever the load really is (the soft law may
+            # hold it a few cm above its reference when the mass is off), plus the slack margin
+            drop = max(prof.setdown_low_m, float(p[2]) - m.floor_z_m) + prof.slack_margin_m + 0.1
             leg = rest_to_rest(P, P - drop * E3, prof.lower_speed_m_s, amax)
             self.vehicle_ref = ShiftedRef(leg, now_s)
             self.segment_end_s = now_s + leg.duration_s + 1.0
