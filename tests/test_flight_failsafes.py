@@ -38,13 +38,18 @@ def test_geofence_too_small_for_the_mission_is_refused():
     assert s["final_phase"] == "refused" and "geofence" in s["failsafe"]
 
 
-def test_operator_abort_lands_and_disarms():
+def test_operator_abort_lands_and_disarms_beside_the_load():
     sc = load_scenario("paper-circle", SHORT_CIRCLE)
-    s = run_scenario(sc, duration_s=30.0, abort_at_s=4.0).summary
+    res = run_scenario(sc, duration_s=30.0, abort_at_s=4.0, record=True)
+    s = res.summary
     names = [p["phase"] for p in s["phases"]]
     assert "failsafe_land" in names and names[-1] == "done", names
     assert s["failsafe"] == "operator abort"
     assert not s["completed"] and not s["crash"]
+    # the load went down first, then the vehicle stepped aside: it does not land on the load
+    veh, load = res.log["vehicle"][-1], res.log["load"][-1]
+    assert abs(load[2]) < 1e-6 and abs(veh[2] - sc.sim.vehicle.leg_height_m) < 1e-6
+    assert np.linalg.norm(veh[:2] - load[:2]) > 0.2
 
 
 def test_load_occlusion_in_tracking_holds_with_the_reason():

@@ -200,6 +200,7 @@ class FlightComputer:
         self.switch_t0_s = math.nan   # start of a frozen-force blend
         self.switch_force_n: np.ndarray | None = None
         self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
+        self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
 
     # ------------------------------------------------------------------------------------
@@ -218,6 +219,8 @@ class FlightComputer:
         yaw = self.yaw_sp_rad or 0.0
 
         ph = self.machine.phase
+        if ph == Phase.FAILSAFE_LAND:
+            self._failsafe_land_aside(now_s, est)
         out = self._command(ph, now_s, dt, est, q, yaw)
         inputs = self._phase_inputs(now_s, status, est, out, abort)
         dec = self.machine.step(inputs)
@@ -374,6 +377,29 @@ class FlightComputer:
             self.estimator.set_model_acceleration(aV, al)
         else:
             self.estimator.set_model_acceleration(None, None)
+
+    def _failsafe_land_aside(self, now_s: float, est: StateEstimate) -> None:
+        """During FAILSAFE_LAND with the load hanging, the vertical descent puts the load on
+        the floor first; once the cable is slack, step aside (as in the nominal ASIDE phase)
+        before the last part of the descent, so the vehicle does not land on the load."""
+        if self._fs_aside_planned or not (est.vehicle_ok and est.load_ok):
+            return
+        m, prof, d = self.mission, self.mission.profile, self.config.system.cable_length_m
+        on_floor = float(est.load_pos_m[2]) < m.floor_z_m + 0.03
+        if not (on_floor and est.cable_dist_m < d - prof.slack_margin_m):
+            return
+        P, p = est.vehicle_pos_meas_m.copy(), est.load_pos_m.copy()
+        if P[2] - m.floor_z_m < prof.aside_height_m:
+            return  # already low: just land
+        h = P[:2] - p[:2]
+        u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
+        target = np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
+        leg1 = rest_to_rest(P, target, prof.takeoff_speed_m_s, prof.max_acc_m_s2)
+        t1 = now_s + leg1.duration_s
+        leg2 = rest_to_rest(target, np.array([target[0], target[1], m.floor_z_m - 0.05]), prof.land_speed_m_s,
+                            prof.max_acc_m_s2)
+        self.vehicle_ref = _Piecewise([(now_s, ShiftedRef(leg1, now_s)), (t1, ShiftedRef(leg2, t1))])
+        self._fs_aside_planned = True
 
     def _freeze_switch(self, now_s: float) -> None:
         if self.last_force_n is not None and np.all(np.isfinite(self.last_force_n)):
