@@ -33,6 +33,20 @@ Switching without setpoint jumps:
 Baseline (``FlightConfig.controller = "baseline"``): in the slung-load phases the vehicle-only
 cascade flies the vehicle at ``p*(t) + d e3`` (the load reference shifted up by the cable) and
 ignores the swing: what a user would fly without this project.
+
+Beyond the paper (each one a :class:`FlightConfig` field, 0 turns it off; the law itself is
+:mod:`app.core.controller`, unchanged):
+
+* drag feed-forward (``drag_ff_*``): the paper's model has no drag, and its bounded law is
+  soft, so 0.06 N of drag at 0.6 m/s costs ~0.17 m of error on the paper's circle;
+* a slow horizontal integral on the load error (``load_integral_*``) for steady horizontal
+  forces (wind), which b_hat (a thrust-magnitude error) cannot remove;
+* swing damping in the vehicle-only phases (``swing_damping_1_s``), so a hanging start or a
+  HOLD does not keep a swinging load;
+* the estimator is told the accelerations the sent thrust implies
+  (:func:`app.core.state_estimator.model_accelerations`): mocap noise in the cable rate w
+  otherwise biases b_hat through the ``v_om e_w . tau`` term of its update (b_hat 0.27 N
+  instead of 0.2 N and 2.5 cm of height error on the paper's circle at 0.2 mm noise).
 """
 
 from __future__ import annotations

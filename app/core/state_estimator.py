@@ -18,6 +18,17 @@ white jerk of spectral density ``q`` [m^2/s^5], position measurement of standard
   a slung-load flight (centripetal ~0.4 m/s^2 on the paper circle) without a velocity lag, and
   its acceleration state gives the cable tension ``m n . (a_load + g e3)`` for slack detection.
 
+Model acceleration (optional, :meth:`StateEstimator.set_model_acceleration`): the flight
+code knows the thrust it sent and the vehicle's attitude, hence (through the taut-cable
+constraint, :func:`model_accelerations`) the accelerations of both bodies. Given as a known
+input to the prediction, the filter's acceleration state only carries the *unmodelled*
+part, so a much smaller jerk density (``model_jerk_psd``) smooths the velocities without
+lag. Why it matters: the disturbance estimator's update contains ``v_om e_w . tau`` with
+``tau`` itself linear in ``e_w``, so noise in the cable rate w has a non-zero mean effect on
+b_hat; on the paper's circle at 0.2 mm mocap noise the plain filter (q = 1) gives
+b_hat = 0.27 N for b = 0.2 N and 2.5 cm of height error, the model-aided one (q = 0.02)
+0.21 N and 4 mm.
+
 The three axes share one model and one measurement noise, so their covariances are equal:
 one 3x3 covariance per point serves all axes (the state is a 3x3 array, rows = axes).
 
