@@ -1,6 +1,5 @@
 """Mission and scenario parsing (errors name the field), C^4 blends, geometry checks."""
 
-import math
 
 import numpy as np
 import pytest

@@ -62,7 +62,7 @@ failsafe reason is kept in ``failsafe``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from enum import Enum
 
 

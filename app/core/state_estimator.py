@@ -51,7 +51,7 @@ simulated time both are the same clock and the offset is 0. Pure code: no clocks
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
