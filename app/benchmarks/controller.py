@@ -10,6 +10,7 @@ writes ``median_us``, ``p99_us`` and the rest. Speed is measured here, never ass
 from __future__ import annotations
 
 import argparse
+import os
 import math
 import time
 
@@ -88,7 +89,8 @@ def run(args: argparse.Namespace) -> int:
         "mean_us": float(us.mean()),
         "faults": faults,
         "first_call_and_warmup_s": warm_s,
-        "note": "2-core machine shared with other jobs: figures are pessimistic",
+        "cpu_count": os.cpu_count(),
+        "load_avg_1min": os.getloadavg()[0],
     }
     print(f"controller step ({figures['path']}), {args.steps} random states: median {pc['p50']:.1f} us, "
           f"p90 {pc['p90']:.1f} us, p99 {pc['p99']:.1f} us, max {figures['max_us']:.0f} us "
