@@ -19,6 +19,10 @@ from sim.paper_model import paper_rhs
 
 SYS = SystemParams()
 CTRL = SlungLoadController(jit=False)
+# a non-trivial time/length scaling of law (18): every identity must hold there too
+SCALED_GAINS = BacksteppingGains(di_length_m=0.5, di_time_s=0.4)
+CTRLS = {"paper": CTRL, "scaled": SlungLoadController(gains=SCALED_GAINS, jit=False)}
+GAINS = {"paper": BacksteppingGains(), "scaled": SCALED_GAINS}
 CIRCLE = CircleReference((0.0, 0.0, 0.0), 1.0, 10.0)
 
 
@@ -37,44 +41,46 @@ def _z(p, v, P, V):
     return tuple(np.concatenate([p, v, P, V]).tolist())
 
 
-def _V(z, t, ref, b_hat):
+def _V(z, t, ref, b_hat, ctrl=CTRL):
     z = np.asarray(z)
-    return CTRL.step(z[0:3], z[3:6], z[6:9], z[9:12], ref.sample(t), b_hat).lyapunov_v
+    return ctrl.step(z[0:3], z[3:6], z[6:9], z[9:12], ref.sample(t), b_hat).lyapunov_v
 
 
-def _dVdt_along_model(z, t, ref, b, b_hat, h=1e-6):
+def _dVdt_along_model(z, t, ref, b, b_hat, h=1e-6, ctrl=CTRL):
     s = ref.sample(t)
-    o = CTRL.step(np.array(z[0:3]), np.array(z[3:6]), np.array(z[6:9]), np.array(z[9:12]), s, b_hat)
+    o = ctrl.step(np.array(z[0:3]), np.array(z[3:6]), np.array(z[6:9]), np.array(z[9:12]), s, b_hat)
     dz, _ = paper_rhs(z, o.thrust_n, tuple(o.thrust_dir_world), b, SYS.vehicle_mass_kg,
                       SYS.load_mass_kg, SYS.cable_length_m, SYS.gravity_m_s2)
     zp = tuple(a + h * q for a, q in zip(z, dz))
     zm = tuple(a - h * q for a, q in zip(z, dz))
-    return (_V(zp, t + h, ref, b_hat) - _V(zm, t - h, ref, b_hat)) / (2 * h), o
+    return (_V(zp, t + h, ref, b_hat, ctrl) - _V(zm, t - h, ref, b_hat, ctrl)) / (2 * h), o
 
 
 @pytest.mark.parametrize("ref", [CIRCLE, WaypointReference([[0, 0, 0], [1.5, -1.0, 0.8]], 1.0, 1.5)],
                          ids=["circle", "waypoint"])
-def test_dV_dt_equals_minus_W_along_closed_loop(ref):
+@pytest.mark.parametrize("scaling", ["paper", "scaled"])
+def test_dV_dt_equals_minus_W_along_closed_loop(ref, scaling):
     rng = np.random.default_rng(3)
     checked = 0
     for _ in range(60):
         t = rng.uniform(0.0, 4.0)
         z = _z(*_random_state(rng, ref.sample(t)))
-        dV, o = _dVdt_along_model(z, t, ref, b=0.0, b_hat=0.0)
+        dV, o = _dVdt_along_model(z, t, ref, b=0.0, b_hat=0.0, ctrl=CTRLS[scaling])
         assert o.lyapunov_w >= 0.0
         assert dV == pytest.approx(-o.lyapunov_w, rel=1e-5, abs=1e-6 * (1 + o.lyapunov_w))
         checked += 1
     assert checked == 60
 
 
-def test_dV_dt_with_disturbance_has_the_phi_term():
+@pytest.mark.parametrize("scaling", ["paper", "scaled"])
+def test_dV_dt_with_disturbance_has_the_phi_term(scaling):
     rng = np.random.default_rng(4)
     significant = 0
     for _ in range(60):
         t = rng.uniform(0.0, 10.0)
         z = _z(*_random_state(rng, CIRCLE.sample(t)))
         b, b_hat = rng.uniform(-0.5, 0.5), rng.uniform(-0.5, 0.5)
-        dV, o = _dVdt_along_model(z, t, CIRCLE, b=b, b_hat=b_hat)
+        dV, o = _dVdt_along_model(z, t, CIRCLE, b=b, b_hat=b_hat, ctrl=CTRLS[scaling])
         tol = 1e-5 * abs(o.lyapunov_w) + 1e-6 * (1 + o.lyapunov_w)
         expected = -o.lyapunov_w + o.phi_dv * (b - b_hat)
         assert abs(dV - expected) <= tol
@@ -83,9 +89,10 @@ def test_dV_dt_with_disturbance_has_the_phi_term():
     assert significant >= 30
 
 
-def test_dV_dve_against_finite_differences():
+@pytest.mark.parametrize("scaling", ["paper", "scaled"])
+def test_dV_dve_against_finite_differences(scaling):
     rng = np.random.default_rng(5)
-    g = BacksteppingGains()
+    g = GAINS[scaling]
     for _ in range(80):
         e, ve = rng.normal(scale=0.8, size=3), rng.normal(scale=1.0, size=3)
         n = rng.normal(size=3)
@@ -96,7 +103,8 @@ def test_dV_dve_against_finite_differences():
         a, j, s = rng.normal(scale=0.5, size=3), rng.normal(scale=0.5, size=3), rng.normal(scale=0.5, size=3)
 
         def k(vv):
-            return backstepping_kernel(*e, *vv, *n, *w, *a, *j, *s, 9.81, g.v_th, g.k_th, g.v_om, g.k_om, g.k_di)
+            return backstepping_kernel(*e, *vv, *n, *w, *a, *j, *s, 9.81, g.v_th, g.k_th, g.v_om, g.k_om, g.k_di,
+                                       g.di_length_m, g.di_time_s)
 
         o = k(ve)
         h = 1e-6
@@ -145,12 +153,13 @@ def test_input_map_uses_vehicle_mass_and_tension():
         assert Tb == pytest.approx(m * o.tension_input, rel=1e-10)
 
 
-def test_jit_matches_pure_python_at_random_states():
+@pytest.mark.parametrize("scaling", ["paper", "scaled"])
+def test_jit_matches_pure_python_at_random_states(scaling):
     rng = np.random.default_rng(7)
     py, jt = get_kernel("control", jit=False), get_kernel("control", jit=True)
     pf, jf = get_kernel("flight", jit=False), get_kernel("flight", jit=True)
-    consts = CTRL._consts
-    for i in range(300):
+    consts = CTRLS[scaling]._consts
+    for i in range(150):
         t = rng.uniform(0, 10)
         s = CIRCLE.sample(t)
         st = _z(*_random_state(rng, s, max_tilt_deg=80.0))
@@ -190,3 +199,34 @@ def test_tension_input_is_positive_while_V_is_under_v_th():
             seen_small_V += 1
             assert o.tension_input > 0.0
     assert 50 < seen_small_V < 400  # both regimes were sampled
+
+
+def test_unit_scaling_is_the_paper_law_bit_for_bit():
+    """L = 1 m, tau = 1 s must give exactly the paper's law (the paper reproduction relies on it)."""
+    rng = np.random.default_rng(9)
+    explicit = SlungLoadController(gains=BacksteppingGains(di_length_m=1.0, di_time_s=1.0), jit=False)
+    for _ in range(30):
+        t = rng.uniform(0, 10)
+        p, v, P, V = _random_state(rng, CIRCLE.sample(t))
+        a = CTRL.step(p, v, P, V, CIRCLE.sample(t), 0.1).raw
+        b = explicit.step(p, v, P, V, CIRCLE.sample(t), 0.1).raw
+        assert a == b
+
+
+def test_scaled_law_is_stiffer_and_still_has_the_equilibrium():
+    """At a scaling the small-error response is (L/tau^2) times larger per metre of position error
+    (u_p = ubar_p / tau^2), and x* stays an equilibrium (V = W = 0, T = |g|)."""
+    s = CIRCLE.sample(1.0)
+    eq = equilibrium(s, SYS)
+    d = SYS.cable_length_m
+    P = s.pos_m + d * eq.n_star
+    V = s.vel_m_s + d * np.cross(eq.w_star_rad_s, eq.n_star)
+    o = CTRLS["scaled"].step(s.pos_m, s.vel_m_s, P, V, s, 0.0)
+    assert o.tension_input == pytest.approx(eq.tension_input, rel=1e-12)
+    assert abs(o.lyapunov_v) < 1e-12 and abs(o.lyapunov_w) < 1e-20
+    from app.core.double_integrator import di_axis
+
+    u_paper = di_axis(0.01, 0.0, 1.0)[0]
+    u_scaled = di_axis(0.01, 0.0, 1.0, 0.5, 0.4)[0]
+    # small error: u ~ -(0.425/tau^2) p in both; ratio 1/tau^2 = 6.25 to within the nonlinearity
+    assert u_scaled / u_paper == pytest.approx(1.0 / 0.4 ** 2, rel=2e-3)

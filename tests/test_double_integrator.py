@@ -5,7 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from app.core.double_integrator import di_axis, di_law, omega, sat_jet
+from app.core.double_integrator import di_axis, di_axis_unit, di_law, omega, sat_jet, u_bound_m_s2
+
+# (L [m], tau [s]): the paper's unit scales and a non-trivial time/length scaling
+SCALINGS = [(1.0, 1.0), (0.5, 0.4)]
 
 
 def _fd(f, x, h=1e-6):
@@ -51,13 +54,15 @@ def _random_pv(n, seed=1):
     return np.vstack([pts, extra])
 
 
-def test_partials_against_finite_differences():
+@pytest.mark.parametrize("L,tau", SCALINGS)
+def test_partials_against_finite_differences(L, tau):
     h = 1e-6
     for p, v in _random_pv(300):
-        if min(abs(abs(v) - 1), abs(abs(v) - 2)) < 1e-3:
+        p, v = p * L, v * L / tau   # same points of the scaled plane
+        if min(abs(abs(v * tau / L) - 1), abs(abs(v * tau / L) - 2)) < 1e-3:
             continue
-        o = di_axis(p, v, 1.0)
-        u = lambda a, b: di_axis(a, b, 1.0)
+        o = di_axis(p, v, 1.0, L, tau)
+        u = lambda a, b: di_axis(a, b, 1.0, L, tau)
         # first partials of u
         assert (u(p + h, v)[0] - u(p - h, v)[0]) / (2 * h) == pytest.approx(o[1], abs=2e-7)
         assert (u(p, v + h)[0] - u(p, v - h)[0]) / (2 * h) == pytest.approx(o[2], abs=2e-7)
@@ -73,15 +78,19 @@ def test_partials_against_finite_differences():
         assert (u(p, v + h)[9] - u(p, v - h)[9]) / (2 * h) == pytest.approx(o[11], abs=1e-6)
 
 
-def test_lyapunov_decrease_and_bounds():
+@pytest.mark.parametrize("L,tau", SCALINGS)
+def test_lyapunov_decrease_and_bounds(L, tau):
+    bound = u_bound_m_s2(L, tau)
+    assert bound == pytest.approx(1.380 * L / tau ** 2, rel=1e-15)
     for p, v in _random_pv(2000, seed=2):
-        u, *_rest = di_axis(p, v, 1.0)
-        o = di_axis(p, v, 1.0)
+        p, v = p * L * 1.3, v * 0.7   # not aligned with the unit-scale points
+        u, *_rest = di_axis(p, v, 1.0, L, tau)
+        o = di_axis(p, v, 1.0, L, tau)
         V, W, Vp, Vv = o[6], o[7], o[8], o[9]
         # dV/dt along p' = v, v' = u is exactly -W
         assert Vp * v + Vv * u == pytest.approx(-W, rel=1e-10, abs=1e-12)
         assert W >= 0.0 and V >= 0.0
-        assert abs(u) <= 1.380 + 1e-9           # sup |u| of controller.md section 2
+        assert abs(u) <= bound * (1 + 1e-12)     # sup |u| = 1.380 L/tau^2 (controller.md section 2, scaled)
     # V and W vanish only at the origin; u(0,0) = 0
     assert di_axis(0.0, 0.0, 1.0)[0] == 0.0 and di_axis(0.0, 0.0, 1.0)[6] == 0.0
 
@@ -100,3 +109,25 @@ def test_vector_form_sums_axes():
         o = di_axis(e[i], ve[i], 1.0)
         assert r.u[i] == o[0] and r.V_vv[i] == o[11]
     assert r.V == pytest.approx(sum(di_axis(e[i], ve[i], 1.0)[6] for i in range(3)), rel=1e-14)
+
+
+def test_scaling_relations_and_unit_scale_identity():
+    """u = (L/tau^2) ubar(p/L, v tau/L), V = (L/tau)^2 Vbar, W = (L^2/tau^3) Wbar; L = tau = 1
+    reproduces the unit-scale law bit for bit."""
+    L, tau = 0.5, 0.4
+    for p, v in _random_pv(100, seed=3):
+        assert di_axis(p, v, 1.0) == di_axis_unit(p, v, 1.0)
+        assert di_axis(p, v, 1.0, 1.0, 1.0) == di_axis_unit(p, v, 1.0)
+        o, ob = di_axis(p, v, 1.0, L, tau), di_axis_unit(p / L, v * tau / L, 1.0)
+        assert o[0] == pytest.approx(L / tau ** 2 * ob[0], rel=1e-13, abs=1e-15)
+        assert o[6] == pytest.approx((L / tau) ** 2 * ob[6], rel=1e-13, abs=1e-15)
+        assert o[7] == pytest.approx(L ** 2 / tau ** 3 * ob[7], rel=1e-13, abs=1e-15)
+
+
+def test_scaled_bound_is_approached():
+    """The bound 1.380 L/tau^2 (the sum of the three terms' bounds) holds at a scaling and is not
+    loose by more than ~25 %: on this grid the law reaches 3.34 of 4.31 m/s^2 (the terms do not
+    peak together), so the limits checks that use it are conservative but not absurd."""
+    L, tau = 0.5, 0.4
+    best = max(abs(di_axis(p, v, 1.0, L, tau)[0]) for p in np.linspace(-20, 20, 81) for v in np.linspace(-20, 20, 161))
+    assert 0.75 * u_bound_m_s2(L, tau) < best <= u_bound_m_s2(L, tau)

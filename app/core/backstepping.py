@@ -7,6 +7,8 @@ Reference terms: g(t) = g e3 + p*'' [m/s^2], g' = p*''' [m/s^3], g'' = p*'''' [m
 :func:`backstepping_kernel` computes, in plain floats,
 
     T   = n . Td,  Td = g + u(e, v_e)                                  (the tension input, m/s^2)
+          (u: law (18) scaled by L = gains.di_length_m, tau = gains.di_time_s; every partial of
+          u and V_xi below is the scaled one, so dV/dt = -W holds at any scaling)
     tau = n x ( -w_d' - (v_th/v_om)(n x nd) - (n . w_d)(n x w_d) ) + k_om e_w   [rad/s^2]
     V   = V_xi + v_th xi + (v_om/2)|e_w|^2
     W   = W_xi + v_th k_th |n x nd|^2 + v_om k_om |e_w|^2      (dV/dt = -W when b = 0)
@@ -36,20 +38,22 @@ def _cross(a0, a1, a2, b0, b1, b2):
 @register_jitable
 def backstepping_kernel(e0, e1, e2, v0, v1, v2, n0, n1, n2, w0, w1, w2,
                         a0, a1, a2, j0, j1, j2, s0, s1, s2,
-                        grav, v_th, k_th, v_om, k_om, k_di):
+                        grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time):
     """The ECC law of controller.md section 3 in scalars.
 
     Inputs: e [m], v_e [m/s], n (unit), w [rad/s], reference acceleration a = p*'' [m/s^2],
-    jerk j = p*''' [m/s^3], snap s = p*'''' [m/s^4], gravity [m/s^2] and the gains.
+    jerk j = p*''' [m/s^3], snap s = p*'''' [m/s^4], gravity [m/s^2] and the gains; di_len [m]
+    and di_time [s] are the length and time scales L, tau of law (18)
+    (:func:`app.core.double_integrator.di_axis`; 1, 1 = the paper's law).
     Returns the 27-tuple
     (T, tau0, tau1, tau2, V, W, nd0, nd1, nd2, xi, ew0, ew1, ew2, dV0, dV1, dV2,
      Td_norm, wd0, wd1, wd2, G0, G1, G2, u0, u1, u2, V_xi)
     where dV = dV/dv_e, G = grad_v V_xi, u = law (18) output.
     """
     # --- law (18) per axis
-    ux, upx, uvx, uppx, upvx, uvvx, Vx, Wx, Vpx, Vvx, Vpvx, Vvvx = di_axis(e0, v0, k_di)
-    uy, upy, uvy, uppy, upvy, uvvy, Vy, Wy, Vpy, Vvy, Vpvy, Vvvy = di_axis(e1, v1, k_di)
-    uz, upz, uvz, uppz, upvz, uvvz, Vz, Wz, Vpz, Vvz, Vpvz, Vvvz = di_axis(e2, v2, k_di)
+    ux, upx, uvx, uppx, upvx, uvvx, Vx, Wx, Vpx, Vvx, Vpvx, Vvvx = di_axis(e0, v0, k_di, di_len, di_time)
+    uy, upy, uvy, uppy, upvy, uvvy, Vy, Wy, Vpy, Vvy, Vpvy, Vvvy = di_axis(e1, v1, k_di, di_len, di_time)
+    uz, upz, uvz, uppz, upvz, uvvz, Vz, Wz, Vpz, Vvz, Vpvz, Vvvz = di_axis(e2, v2, k_di, di_len, di_time)
     V_xi = Vx + Vy + Vz
     W_xi = Wx + Wy + Wz
     # --- g(t), Td, T, nd, xi
@@ -176,7 +180,7 @@ def backstepping(e_m, v_e_m_s, n, w_rad_s, acc_ref_m_s2, jerk_ref_m_s3, snap_ref
     if len(vals) != 21:
         raise ValueError("backstepping: every vector argument must have 3 components")
     o = backstepping_kernel(*vals, float(gravity_m_s2), gains.v_th, gains.k_th, gains.v_om,
-                            gains.k_om, gains.k_di)
+                            gains.k_om, gains.k_di, gains.di_length_m, gains.di_time_s)
     return BacksteppingResult(o[0], np.array(o[1:4]), o[4], o[5], np.array(o[6:9]), o[9],
                               np.array(o[10:13]), np.array(o[13:16]), o[16], np.array(o[17:20]),
                               np.array(o[20:23]), np.array(o[23:26]), o[26])

@@ -56,7 +56,7 @@ class ControllerFault(ValueError):
 @register_jitable
 def control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                    rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
-                   b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di,
+                   b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
                    k_b, b_max, eps, delta, n_exp):
     """Law + input map + estimator rate from the physical state (controller.md sections 1-5).
 
@@ -75,7 +75,7 @@ def control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     w0, w1, w2 = n1 * dv2 - n2 * dv1, n2 * dv0 - n0 * dv2, n0 * dv1 - n1 * dv0
     b = backstepping_kernel(e0, e1, e2, ve0, ve1, ve2, n0, n1, n2, w0, w1, w2,
                             ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
-                            grav, v_th, k_th, v_om, k_om, k_di)
+                            grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time)
     T = b[0]
     tau0, tau1, tau2 = b[1], b[2], b[3]
     im = input_map_kernel(n0, n1, n2, w0, w1, w2, T, tau0, tau1, tau2, M, m, d)
@@ -92,7 +92,7 @@ def control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
 @register_jitable
 def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                   rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
-                  b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di,
+                  b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
                   k_b, b_max, eps, delta, n_exp,
                   qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
                   rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
@@ -106,7 +106,7 @@ def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     """
     c = control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                        rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
-                       b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di,
+                       b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
                        k_b, b_max, eps, delta, n_exp)
     U = c[0]
     r0, r1, r2 = c[1], c[2], c[3]
@@ -299,7 +299,7 @@ class SlungLoadController:
         self._kernel = get_kernel("control", jit)
         s, g, e = system, gains, estimator_params
         self._consts = (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
-                        g.v_th, g.k_th, g.v_om, g.k_om, g.k_di,
+                        g.v_th, g.k_th, g.v_om, g.k_om, g.k_di, g.di_length_m, g.di_time_s,
                         e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
 
     def step_floats(self, state12: tuple, ref15: tuple, b_hat_n: float) -> tuple:
@@ -363,13 +363,19 @@ class FlightController:
         self._kernel = get_kernel("flight", jit)
         s, g, e = system, gains, estimator_params
         self._consts1 = (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
-                         g.v_th, g.k_th, g.v_om, g.k_om, g.k_di,
+                         g.v_th, g.k_th, g.v_om, g.k_om, g.k_di, g.di_length_m, g.di_time_s,
                          e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
         a, lim, tm = attitude_gains, limits, thrust_model
         self._consts2 = (a.rdot_filter_tau_s, a.k_roll_pitch_1_s, a.k_yaw_1_s, lim.rate_max_rad_s,
                          lim.thrust_min_n, lim.thrust_max_n, lim.tilt_max_rad, tm.thrust_max_n, tm.curve_factor)
         self.b_hat_n = float(b_hat0_n)
         self.reset()
+
+    @property
+    def thrust_dir_rate_world_1_s(self) -> np.ndarray:
+        """Filtered rate of the sent thrust direction r [1/s, world frame z up] after the last
+        :meth:`step` (the attitude layer's feed-forward); zeros after :meth:`reset`. A copy."""
+        return np.array(self._rdot, dtype=float)
 
     def reset(self, b_hat_n: float | None = None) -> None:
         """Forget the previous r (feed-forward restarts at zero); optionally set b_hat [N]."""

@@ -9,6 +9,24 @@ controller.md section 2. Per axis, with (p, v) = (e_i, v_e_i):
 
 so that dV/dt = V_p v + V_v u = -W along p' = v, v' = u.
 
+Time/length scaling (beyond the paper; exact). At the paper's unit scales the law is soft
+(small errors: u ~ -0.95 v - 0.425 p, natural frequency 0.65 rad/s, |u| <= 1.380 m/s^2).
+For a length scale L [m] and a time scale tau [s], with ubar, Vbar, Wbar the law above,
+
+    u(p, v) = (L/tau^2) ubar(p/L, v tau/L)
+    V(p, v) = c Vbar(p/L, v tau/L),   W(p, v) = (c/tau) Wbar(p/L, v tau/L),   c = (L/tau)^2
+
+is again a bounded, globally stabilizing law of p'' = u: in the scaled time s = t/tau the
+scaled state (pb, vb) = (p/L, v tau/L) obeys pb' = vb, vb' = ubar, so dVbar/ds = -Wbar, i.e.
+dV/dt = (c/tau) dVbar/ds = -W exactly. Small errors: u ~ -(0.95/tau) v - (0.425/tau^2) p
+(natural frequency 0.65/tau rad/s, same damping 0.73); the linear region is |p| < ~L,
+|v| < L/tau; the bound is |u| <= 1.380 L/tau^2 per axis (:func:`u_bound_m_s2`).
+c = (L/tau)^2 keeps V in (m/s)^2 and keeps V_v = D Omega'(.) L/tau ~ v for small errors, as
+in the paper: the backstepping's cross term (|Td|/v_th) n x grad_v V_xi and the weight v_th
+of the cable-direction term xi in V keep the balance they have at L = tau = 1 whatever the
+scaling (c = 1 would shrink grad_v V_xi by tau/L and change that balance and the estimator's
+gain with every retuning). L = tau = 1 gives the paper's law bit for bit.
+
 The functions below are scalar, plain-float Python (``math`` only). They are registered with
 numba's ``register_jitable`` so that the same source is compiled inline into the controller's
 JIT kernel (:mod:`app.core.controller`); called from Python they run as ordinary Python. The
@@ -25,6 +43,17 @@ from numba.extending import register_jitable
 
 SIGMA_GAIN = 0.25
 RHO_GAIN = 0.70
+#: Bound on |u| per axis of the unit-scale law (18) at k = 1 [m/s^2] (controller.md section 2):
+#: |rho| < 0.70, |Psi sigma/Omega'| <= 0.25 (|Psi| <= 1, Omega' >= 1), |sigma' v/Omega'| <= 0.25 * 1.7192.
+U_BOUND_UNIT = 1.380
+
+
+def u_bound_m_s2(length_m: float = 1.0, time_s: float = 1.0, k: float = 1.0) -> float:
+    """Bound on |u| per axis of the scaled law [m/s^2]: 1.380 L/tau^2 at k = 1, and
+    (0.70 + 0.25 k + 0.25 * 1.7192) L/tau^2 for another gain k (the three terms of u bounded
+    one by one, as for 1.380)."""
+    unit = U_BOUND_UNIT if k == 1.0 else 0.70 + 0.25 * k + 0.25 * 1.7192
+    return unit * length_m / (time_s * time_s)
 
 
 @register_jitable
@@ -65,11 +94,12 @@ def sat_jet(c, s):
 
 
 @register_jitable
-def di_axis(p, v, k):
-    """Law (18) on one axis with its partials and Lyapunov terms.
+def di_axis_unit(p, v, k):
+    """Law (18) on one axis at unit scales (L = 1 m, tau = 1 s), with its partials and
+    Lyapunov terms: the paper's law exactly (controller.md section 2).
 
     Returns (u, u_p, u_v, u_pp, u_pv, u_vv, V, W, V_p, V_v, V_pv, V_vv) for position error
-    p [m] and velocity error v [m/s] of that axis (controller.md section 2).
+    p [m] and velocity error v [m/s] of that axis.
     """
     o, o1, o2, o3 = omega(v)
     s, s1, s2, s3 = sat_jet(SIGMA_GAIN, p)
@@ -136,6 +166,31 @@ def di_axis(p, v, k):
     return u, u_p, u_v, u_pp, u_pv, u_vv, Vl, Wl, V_p, V_v, V_pv, V_vv
 
 
+@register_jitable
+def di_axis(p, v, k, length_m=1.0, time_s=1.0):
+    """Time/length-scaled law (18) on one axis: the scaled law of the module docstring.
+
+    With L = ``length_m`` [m], tau = ``time_s`` [s], pb = p/L, vb = v tau/L and ubar, Vbar,
+    Wbar the unit-scale law (:func:`di_axis_unit` at (pb, vb)):
+
+        u = (L/tau^2) ubar,   V = (L/tau)^2 Vbar,   W = (L^2/tau^3) Wbar
+        u_p = ubar_p/tau^2,  u_v = ubar_v/tau,  u_pp = ubar_pp/(L tau^2),
+        u_pv = ubar_pv/(L tau),  u_vv = ubar_vv/L,
+        V_p = (L/tau^2) Vbar_p,  V_v = (L/tau) Vbar_v,  V_pv = Vbar_pv/tau,  V_vv = Vbar_vv
+
+    Returns (u, u_p, u_v, u_pp, u_pv, u_vv, V, W, V_p, V_v, V_pv, V_vv) for position error
+    p [m] and velocity error v [m/s]. At L = tau = 1 every factor is exactly 1.0, so the result
+    is bit-identical to :func:`di_axis_unit` (the paper's law).
+    """
+    iL = 1.0 / length_m
+    o = di_axis_unit(p * iL, v * time_s * iL, k)
+    it = 1.0 / time_s
+    us = length_m * it * it           # L/tau^2 [m/s^2]
+    c = (length_m * it) * (length_m * it)   # (L/tau)^2 [m^2/s^2]
+    return (us * o[0], it * it * o[1], it * o[2], iL * it * it * o[3], iL * it * o[4], iL * o[5],
+            c * o[6], c * it * o[7], us * o[8], length_m * it * o[9], it * o[10], o[11])
+
+
 class DIResult(NamedTuple):
     """Vector form of law (18): each field is a (3,) array over world axes x, y, z, except
     ``V`` and ``W`` (sums over the axes)."""
@@ -154,12 +209,13 @@ class DIResult(NamedTuple):
     V_vv: np.ndarray
 
 
-def di_law(e_m, v_e_m_s, k: float = 1.0) -> DIResult:
-    """Law (18) applied per axis to position error ``e_m`` [m] and velocity error ``v_e_m_s``
-    [m/s] (world frame); V and W summed over the axes (controller.md section 2, vector form)."""
+def di_law(e_m, v_e_m_s, k: float = 1.0, length_m: float = 1.0, time_s: float = 1.0) -> DIResult:
+    """Law (18), scaled by ``length_m`` L [m] and ``time_s`` tau [s], applied per axis to
+    position error ``e_m`` [m] and velocity error ``v_e_m_s`` [m/s] (world frame); V and W
+    summed over the axes (controller.md section 2, vector form)."""
     e = np.asarray(e_m, dtype=float).reshape(3)
     ve = np.asarray(v_e_m_s, dtype=float).reshape(3)
-    rows = np.array([di_axis(float(e[i]), float(ve[i]), float(k)) for i in range(3)])
+    rows = np.array([di_axis(float(e[i]), float(ve[i]), float(k), float(length_m), float(time_s)) for i in range(3)])
     return DIResult(rows[:, 0], rows[:, 1], rows[:, 2], rows[:, 3], rows[:, 4], rows[:, 5],
                     float(rows[:, 6].sum()), float(rows[:, 7].sum()),
                     rows[:, 8], rows[:, 9], rows[:, 10], rows[:, 11])

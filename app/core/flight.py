@@ -542,7 +542,7 @@ class FlightComputer:
                         if not drag_ff.any():
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        att = self._attitude(F_slung, dt, q, yaw, np.asarray(self.slung._rdot))
+                        att = self._attitude(F_slung, dt, q, yaw, self.slung.thrust_dir_rate_world_1_s)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
                                 "thrust_n": float(np.linalg.norm(F_slung)), "alpha": 1.0}
                 except ControllerFault as exc:
@@ -568,7 +568,7 @@ class FlightComputer:
                 F, alpha = F_v, 0.0
             else:
                 F = (1.0 - alpha) * F_v + alpha * F_slung
-            rdot = alpha * np.asarray(self.slung._rdot) if F_slung is not None else None
+            rdot = alpha * self.slung.thrust_dir_rate_world_1_s if F_slung is not None else None
             att = self._attitude(F, dt, q, yaw, rdot)
             self.last_force_n = F
             return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "blend",

@@ -72,6 +72,9 @@ class BacksteppingGains:
 
     v_th, v_om: weights of the direction and angular-velocity terms in V (dimensionless);
     k_th [1/s], k_om [1/s]: convergence gains; k_di: gain k of the double-integrator law (18).
+    di_length_m L [m], di_time_s tau [s]: length and time scales of law (18),
+    u(p, v) = (L/tau^2) ubar(p/L, v tau/L) (:mod:`app.core.double_integrator`): small-error
+    natural frequency 0.65/tau rad/s, |u| <= 1.380 L/tau^2 per axis. L = tau = 1 is the paper.
     """
 
     v_th: float = 50.0
@@ -79,10 +82,20 @@ class BacksteppingGains:
     v_om: float = 50.0
     k_om: float = 1.0
     k_di: float = 1.0
+    di_length_m: float = 1.0
+    di_time_s: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("v_th", "k_th", "v_om", "k_om", "k_di"):
+        for name in ("v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"):
             _check(name, getattr(self, name), lo=0.0)
+
+    @property
+    def u_bound_m_s2(self) -> float:
+        """Bound on |u| per axis of the scaled law (18) [m/s^2]: 1.380 L/tau^2 at k_di = 1
+        (:func:`app.core.double_integrator.u_bound_m_s2`)."""
+        from app.core.double_integrator import u_bound_m_s2
+
+        return u_bound_m_s2(self.di_length_m, self.di_time_s, self.k_di)
 
 
 @dataclass(frozen=True)
