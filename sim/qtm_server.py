@@ -236,8 +236,12 @@ class QtmServer:
         if self._server is not None:
             raise RuntimeError("QtmServer already started")
         self._loop = asyncio.get_running_loop()
-        self._server = await self._loop.create_server(lambda: _ClientProtocol(self), self.host,
-                                                      self._requested_port, reuse_address=True)
+        try:
+            self._server = await self._loop.create_server(lambda: _ClientProtocol(self), self.host,
+                                                          self._requested_port, reuse_address=True)
+        except OSError as e:
+            raise OSError(e.errno, f"QTM RT server cannot listen on tcp {self.host}:{self._requested_port}: "
+                                   f"{e.strerror} (another slung sim or QTM running? choose --qtm-port)") from e
         self._port = self._server.sockets[0].getsockname()[1]
         LOG.info("QTM RT server on %s:%d serving bodies %s markers %s", self.host, self._port,
                  self.bodies, self.markers)

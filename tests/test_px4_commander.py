@@ -165,6 +165,8 @@ def test_offboard_loss_hold_when_selected():
     cmd.on_vision(2.29)
     out = cmd.step(0.004, view(2.3, z_ned=-2.0, on_ground=False))
     assert cmd.nav == C.NavState.HOLD and cmd.custom_mode == (3 << 24) | (4 << 16)
+    assert cmd.armed and cmd.failsafe_active
+    assert any("Offboard lost" in t and "failsafe Hold" in t for _, t in cmd.pop_status_texts())
     # ATTITUDE_TARGET now echoes the position controller's setpoint (attitude + rates + thrust).
     e = cmd.echo_target
     assert e.type_mask == 0 and e.thrust_norm == pytest.approx(out.thrust_norm)
@@ -198,6 +200,21 @@ def test_preflight_auto_disarm_after_com_disarm_prflt():
     cmd.step(0.004, view(3.01))
     assert not cmd.armed
     assert any("preflight" in t for _, t in cmd.pop_status_texts())
+    # Once it has taken off, the preflight timer no longer applies: airborne past the limit,
+    # and back on the ground (COM_DISARM_LAND off) it stays armed.
+    store = P.ParamStore({"COM_DISARM_PRFLT": 3.0, "COM_DISARM_LAND": -1.0})
+    cmd = C.Commander(store)
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    cmd.arm()
+    cmd.step(0.004, view(1.0, z_ned=-1.0, on_ground=False))
+    cmd.step(0.004, view(4.0, z_ned=-1.0, on_ground=False))
+    t = 4.0
+    while t < 8.0:
+        cmd.step(0.01, view(t, z_ned=-0.1, on_ground=True))
+        t += 0.01
+    assert cmd.landed and cmd.armed
+    assert not any("preflight" in t for _, t in cmd.pop_status_texts())
 
 
 def test_land_detector_and_disarm_by_landing():

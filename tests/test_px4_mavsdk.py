@@ -517,3 +517,81 @@ async def test_raw_mavlink_acks_unsupported_requests_and_vision_position_estimat
             assert "POSCTL" in txt.text
         finally:
             sock.close()
+
+
+async def test_raw_mavlink_telemetry_streams_at_their_rates_and_echo_the_applied_setpoint():
+    """On the wire, as PX4 sends it: every telemetry stream of DEFAULT_STREAM_HZ arrives at
+    its rate (within a band wide enough for a loaded 2-core machine, narrow enough that a
+    missing, halved or doubled stream fails), and in OFFBOARD the ATTITUDE_TARGET echo carries
+    exactly the body rates, thrust and type_mask that were sent (float32 on the wire)."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sim.px4.mavlink_endpoint import DEFAULT_STREAM_HZ
+
+    async with bench() as b:
+        sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        sock.bind(("127.0.0.1", b.app_port))
+        sock.settimeout(0.02)
+        mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        rx = mavlink.MAVLink(None)
+        vehicle_addr = b.rt.endpoint.local_address
+        loop = asyncio.get_running_loop()
+        rates, thrust, mask = (0.1, -0.2, 0.05), 0.2, 128  # 128: attitude ignored, body rates FRD + thrust
+
+        def send(msg):
+            sock.sendto(msg.pack(mav), vehicle_addr)
+
+        def vision_and_setpoint():
+            send(mavlink.MAVLink_vision_position_estimate_message(int(time.time() * 1e6), 0.0, 0.0, -0.1, 0.0, 0.0, 0.0,
+                                                                  [math.nan] + [0.0] * 20, 0))
+            send(mavlink.MAVLink_set_attitude_target_message(0, 1, 1, mask, [1.0, 0.0, 0.0, 0.0], *rates, thrust))
+
+        async def collect(span_s: float, feed: bool) -> dict[str, list]:
+            got: dict[str, list] = {}
+            t_end = time.monotonic() + span_s
+            next_feed = time.monotonic()
+            while time.monotonic() < t_end:
+                if feed and time.monotonic() >= next_feed:
+                    vision_and_setpoint()
+                    next_feed += 0.02
+                try:
+                    data = await loop.run_in_executor(None, sock.recv, 65535)
+                except socket.timeout:
+                    continue
+                for m in rx.parse_buffer(data) or []:
+                    got.setdefault(m.get_type(), []).append(m)
+            return got
+
+        try:
+            # Armed in OFFBOARD on the ground (rates on the legs do nothing), so that every stream,
+            # ATTITUDE_TARGET included, is sent.
+            await collect(0.4, feed=True)
+            await b.wait_for(lambda: b.snap.vision_ok, 2.0, "vision from VISION_POSITION_ESTIMATE")
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
+            await collect(1.1, feed=True)  # PX4 wants a 1 s setpoint stream before OFFBOARD
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
+            await collect(0.2, feed=True)
+            assert b.snap.armed and b.commander.nav.name == "OFFBOARD", b.texts
+            span = 2.0
+            got = await collect(span, feed=True)
+            names = {mid: mavlink.mavlink_map[mid].msgname for mid in DEFAULT_STREAM_HZ}
+            for mid, hz in DEFAULT_STREAM_HZ.items():
+                n = len(got.get(names[mid], []))
+                expected = hz * span
+                # 1-2 Hz streams: +/- one message; faster ones: -25 % / +15 % of the count
+                lo, hi = (expected - 1, expected + 1) if hz < 5 else (0.75 * expected, 1.15 * expected)
+                assert lo <= n <= hi, f"{names[mid]}: {n} messages in {span} s, expected {expected:g} ({hz:g} Hz)"
+            for m in got["ATTITUDE_TARGET"]:
+                assert m.type_mask == mask
+                assert (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate) == pytest.approx(rates, abs=1e-7)
+                assert m.thrust == pytest.approx(thrust, abs=1e-7)
+            # the echo is in NED telemetry alongside: landed state on the ground, armed health bit set
+            assert got["EXTENDED_SYS_STATE"][-1].landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            st = got["SYS_STATUS"][-1]
+            assert st.onboard_control_sensors_health & mavlink.MAV_SYS_STATUS_PREARM_CHECK
+            assert got["HEARTBEAT"][-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        finally:
+            sock.close()

@@ -126,6 +126,36 @@ def test_sim_rejects_bad_options_with_a_reason():
     assert r.returncode == 2 and "tick" in r.stderr
 
 
+def test_a_port_in_use_is_named_in_the_error(capsys):
+    """Two benches on one machine: the error names the socket that could not be opened and
+    the option that moves it, not a bare errno."""
+    import argparse
+
+    from sim import cli as sim_cli
+
+    def run(*argv):
+        parser = argparse.ArgumentParser()
+        sim_cli.add_arguments(parser)
+        return sim_cli.run(parser.parse_args(["--quiet", "--duration", "0.2", *argv]))
+
+    udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    udp.bind(("127.0.0.1", 0))
+    tcp = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    tcp.bind(("127.0.0.1", 0))
+    tcp.listen(1)
+    try:
+        busy_udp, busy_tcp = udp.getsockname()[1], tcp.getsockname()[1]
+        assert run("--mocap", "none", "--mavlink-bind", f"127.0.0.1:{busy_udp}") == 2
+        err = capsys.readouterr().err
+        assert f"udp 127.0.0.1:{busy_udp}" in err and "--mavlink-bind" in err
+        assert run("--mocap", "qtm", "--mavlink-bind", "127.0.0.1:0", "--qtm-port", str(busy_tcp)) == 2
+        err = capsys.readouterr().err
+        assert f"tcp 127.0.0.1:{busy_tcp}" in err and "--qtm-port" in err
+    finally:
+        udp.close()
+        tcp.close()
+
+
 def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     import qtm_rt
 

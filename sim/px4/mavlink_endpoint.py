@@ -158,7 +158,13 @@ class MavlinkEndpoint:
         self.mav.robust_parsing = True
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.sock.bind((config.bind_host, config.bind_port))
+        try:
+            self.sock.bind((config.bind_host, config.bind_port))
+        except OSError as e:
+            self.sock.close()
+            # The bare errno says nothing about which socket: name it and the usual cause.
+            raise OSError(e.errno, f"MAVLink endpoint cannot bind udp {config.bind_host}:{config.bind_port}: "
+                                   f"{e.strerror} (another slung sim or PX4 SITL running? choose --mavlink-bind)") from e
         self.sock.setblocking(False)
         self.targets = [(h, int(p)) for h, p in config.targets]
         self._peers: set[tuple[str, int]] = set()
