@@ -340,9 +340,13 @@ class Bridge:
     @staticmethod
     def format_status(st: dict) -> str:
         track = " ".join(f"{role}={'--' if math.isnan(f) else f'{100 * f:.0f}%'}" for role, f in st["tracked_fraction"].items())
+        p50, pmax = st["proc_latency_p50_ms"], st["proc_latency_max_ms"]
+        # QTM stamps frames on its own clock: the bridge can only time its own part (packet in ->
+        # zenoh put returned); the whole chain's latency is `slung benchmark mocap`'s figure.
+        lat = "--" if math.isnan(p50) else f"{p50:.2f}/{pmax:.2f} ms"
         line = (f"[bridge] {st['state']:<9} qtm={st['qtm']} rate={st['rate_hz']:6.1f}Hz frames={st['frames']} "
                 f"drops={st['drops']} malformed={st['malformed']} reconnects={st['reconnects']} "
-                f"proc={st['proc_latency_p50_ms']:.2f}/{st['proc_latency_max_ms']:.2f}ms {track}")
+                f"bridge latency p50/max={lat} tracked: {track}")
         if st["detail"]:
             line += f" | {st['detail']}"
         return line

@@ -41,11 +41,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float, default=None, metavar="HZ",
                         help="stream rate asked of QTM (frequency:HZ); default every frame (allframes)")
     parser.add_argument("--protocol-version", default="1.25", help="QTM RT protocol version (default %(default)s)")
-    parser.add_argument("--connect-timeout", type=float, default=3.0, metavar="S", help="per connection attempt [s]")
-    parser.add_argument("--backoff-max", type=float, default=5.0, metavar="S", help="longest wait between retries [s]")
+    parser.add_argument("--connect-timeout", type=float, default=3.0, metavar="S", help="per connection attempt [s] (default %(default)s)")
+    parser.add_argument("--backoff-max", type=float, default=5.0, metavar="S", help="longest wait between retries [s] (default %(default)s)")
     parser.add_argument("--stall-timeout", type=float, default=3.0, metavar="S",
-                        help="reconnect when no frame came for this long [s]")
-    parser.add_argument("--status-period", type=float, default=1.0, metavar="S", help="status line period [s]")
+                        help="reconnect when no frame came for this long [s] (default %(default)s)")
+    parser.add_argument("--status-period", type=float, default=1.0, metavar="S", help="status line period [s] (default %(default)s)")
     parser.add_argument("--quiet", action="store_true", help="no status line on the terminal")
     parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     zenoh_config.add_arguments(parser)

@@ -407,11 +407,19 @@ def _status_line(rt: SimRuntime) -> str:
     c = rt.vehicle.commander
     from sim.px4.commander import NAV_NAMES
 
-    ph = rt.physics.figures()
+    ph = rt.physics.counts()  # not figures(): its percentiles would stall the physics thread
     p = s.pos_ned_m
-    return (f"t={s.t_s:7.2f}s {'ARMED' if s.armed else 'disarmed'} {NAV_NAMES[c.nav]:8s} "
-            f"pos_ned=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) thr={s.command.thrust_norm:.2f} "
-            f"vision={'ok' if s.vision_ok else 'NO'} misses={ph['deadline_misses']}")
+    st = s.sim_state  # the same instant as the snapshot (the physics thread owns the simulator)
+    cable = "taut" if st.cable_taut else "slack"
+    if st.load_on_ground:
+        cable += ", load on floor"
+    line = (f"t={s.t_s:7.2f}s {'ARMED' if s.armed else 'disarmed'} {NAV_NAMES[c.nav]:8s} "
+            f"pos_ned=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) m thrust={s.command.thrust_norm:.2f} (0..1) "
+            f"cable {cable} vision={'ok' if s.vision_ok else 'NO'} "
+            f"deadline misses {ph['deadline_misses']} ({ph['deadline_miss_pct']:.2f} %)")
+    if rt.qtm is not None:
+        line += f" qtm clients streaming {rt.qtm.streaming_clients}"
+    return line
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -174,7 +174,18 @@ class PhysicsThread:
         except BaseException as exc:  # noqa: BLE001 - reported by the owner
             self.error = exc
 
+    def counts(self) -> dict[str, float]:
+        """Tick and miss counters only: O(1), for a periodic status line. (:meth:`figures`
+        converts the per-tick lists, up to a million entries, while holding the GIL, which
+        would stall this very thread for tens of ms after a long run.)"""
+        sch = self.schedule
+        if sch is None:
+            return {"ticks": 0, "deadline_misses": 0, "deadline_miss_pct": 0.0}
+        st = sch.stats
+        return {"ticks": st.ticks, "deadline_misses": st.misses, "deadline_miss_pct": st.miss_pct}
+
     def figures(self) -> dict[str, float]:
+        """Every figure, percentiles included (costly after a long run: call at exit)."""
         sch = self.schedule
         if sch is None:
             return {"ticks": 0, "deadline_misses": 0, "deadline_miss_pct": 0.0}

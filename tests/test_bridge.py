@@ -3,6 +3,7 @@
 import asyncio
 import itertools
 import math
+import re
 import socket
 import struct
 
@@ -162,6 +163,9 @@ async def test_values_atomicity_order_and_tracking(zenoh_pair):
         await rig.wait_for(lambda: any(s["frames"] > 0 for s in rig.statuses))
         line = Bridge.format_status(rig.statuses[-1])
         assert "rate=" in line and "drops=0" in line and "vehicle=" in line and "load=" in line
+        assert re.search(r"bridge latency p50/max=\d+\.\d\d/\d+\.\d\d ms", line), line
+        # 1 frame in 7 has the vehicle lost, 1 in 11 the load: the per-body tracking says so
+        assert rig.bridge.stats.tracked_counts["vehicle"] < rig.bridge.stats.seen_counts["vehicle"]
 
 
 async def test_frame_gaps_are_counted_as_drops(zenoh_pair):
@@ -271,6 +275,10 @@ async def test_unreachable_qtm_at_start_retries_until_it_appears(zenoh_pair):
     async with Rig(zenoh_pair, server=False) as rig:
         await rig.wait_for(lambda: any(s["state"] == "backoff" for s in rig.statuses))
         assert "not reachable" in rig.bridge.stats.last_error
+        # What the operator reads while QTM is away: why, when the next try is, no "nan" figures.
+        line = Bridge.format_status(next(s for s in rig.statuses if s["state"] == "backoff"))
+        assert f"QTM not reachable at 127.0.0.1:{rig.port}" in line and "retry in" in line
+        assert "nan" not in line and "bridge latency p50/max=--" in line and "vehicle=--" in line
         rig.srv = QtmServer(["quad", "other"], ["ball"], port=rig.port)
         await rig.srv.start()
         await rig.prime()

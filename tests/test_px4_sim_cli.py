@@ -156,6 +156,32 @@ def test_a_port_in_use_is_named_in_the_error(capsys):
         tcp.close()
 
 
+def test_status_line_reads_counters_only_and_names_units():
+    """The periodic status line must not walk the per-tick lists (up to 1e6 entries after an
+    hour; converting them holds the GIL and stalls the physics thread): it must work with
+    them gone. It states units and the miss share."""
+    import argparse
+
+    from sim import cli as sim_cli
+
+    parser = argparse.ArgumentParser()
+    sim_cli.add_arguments(parser)
+    rt = sim_cli.build(parser.parse_args(["--mocap", "none", "--mavlink-bind", "127.0.0.1:0",
+                                          "--mavlink-port", str(free_port())]), log=lambda *a, **k: None)
+    try:
+        time.sleep(0.2)
+    finally:
+        rt.stop()
+    sch = rt.physics.schedule
+    sch.stats.misses = 3
+    sch.late_ns = sch.work_ns = None  # figures() would fail now; the status line must not care
+    line = sim_cli._status_line(rt)
+    pct = 100.0 * 3 / sch.stats.ticks
+    assert f"deadline misses 3 ({pct:.2f} %)" in line
+    assert "pos_ned=(" in line and ") m " in line and "cable slack, load on floor" in line and "vision=NO" in line
+    assert rt.physics.counts() == {"ticks": sch.stats.ticks, "deadline_misses": 3, "deadline_miss_pct": pytest.approx(pct)}
+
+
 def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     import qtm_rt
 
