@@ -326,17 +326,15 @@ def _qtm_sink(server, load_is_marker: bool = True):
 
 
 def _zenoh_publisher(args):
-    import zenoh
-
-    from mocap_bridge import codec, keys, zenoh_config
+    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge.bridge import declare_frame_publisher
 
     settings = zenoh_config.settings_from_args(args, default_role="listen")
     session = zenoh_config.open_session(settings)
-    key = keys.frame_key(args.prefix or keys.DEFAULT_PREFIX)
-    pub = session.declare_publisher(key, encoding=zenoh.Encoding(codec.ENCODING),
-                                    congestion_control=zenoh.CongestionControl.DROP,
-                                    priority=zenoh.Priority.REAL_TIME, express=True)
-    return session, pub, key, settings.describe()
+    prefix = args.prefix or keys.DEFAULT_PREFIX
+    # the bridge's publisher (key, encoding, real-time QoS): the app cannot tell the two apart
+    pub = declare_frame_publisher(session, prefix)
+    return session, pub, keys.frame_key(prefix), settings.describe()
 
 
 def _zenoh_sink(pub):

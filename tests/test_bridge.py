@@ -321,5 +321,21 @@ async def test_status_is_published_on_zenoh_as_json(zenoh_pair):
             st = json.loads(samples[-1].payload.to_bytes())
             assert st["state"] == "streaming" and st["frames"] >= 100 and st["drops"] == 0
             assert set(st["tracked_fraction"]) == {"vehicle", "load"}
+            # frames travel with the real-time QoS and the declared, versioned encoding
+            frame_sub = rig.sub_session.declare_subscriber(keys.frame_key(rig.cfg.prefix), zenoh.handlers.RingChannel(64))
+            try:
+                await asyncio.sleep(0.1)
+                await rig.feed(range(100, 120))
+                await asyncio.sleep(0.2)
+                got = []
+                while (s := frame_sub.try_recv()) is not None:
+                    got.append(s)
+                assert got
+                for s in got:
+                    assert str(s.encoding) == codec.ENCODING
+                    assert s.congestion_control == zenoh.CongestionControl.DROP
+                    assert s.priority == zenoh.Priority.REAL_TIME and s.express
+            finally:
+                frame_sub.undeclare()
         finally:
             status_sub.undeclare()

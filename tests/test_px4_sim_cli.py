@@ -232,7 +232,13 @@ def test_zenoh_mocap_path_publishes_codec_frames():
         conf.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{zport}"]))
         conf.insert_json5("listen/endpoints", "[]")
         with zenoh.open(conf) as session:
-            sub = session.declare_subscriber(keys.frame_key("benchtest"), lambda s: frames.append(codec.decode_frame(s.payload.to_bytes())))
+            qos = []
+
+            def on_sample(s):
+                qos.append((str(s.encoding), s.congestion_control, s.priority, s.express))
+                frames.append(codec.decode_frame(s.payload.to_bytes()))
+
+            sub = session.declare_subscriber(keys.frame_key("benchtest"), on_sample)
             t_end = time.monotonic() + 8.0
             while len(frames) < 50 and time.monotonic() < t_end:
                 time.sleep(0.05)
@@ -245,6 +251,8 @@ def test_zenoh_mocap_path_publishes_codec_frames():
     assert veh.tracked and veh.pos_world_m == pytest.approx((-1.0, 2.0, 0.1), abs=0.005)
     assert f.body("load") is not None
     assert all(b.frame_number > a.frame_number for a, b in zip(frames, frames[1:]))
+    # the same real-time QoS and declared encoding as the bridge's frames
+    assert qos and all(q == (codec.ENCODING, zenoh.CongestionControl.DROP, zenoh.Priority.REAL_TIME, True) for q in qos)
 
 
 # ---------------------------------------------------------------------------- deadline schedule
