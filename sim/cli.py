@@ -237,7 +237,10 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     px4_overrides = {}
     for item in args.px4_param:
         k, v = _parse_kv(item, "--px4-param")
-        px4_overrides[k] = float(v)
+        try:
+            px4_overrides[k] = float(v)
+        except ValueError:
+            raise ValueError(f"--px4-param {item!r}: the value of {k} must be a number") from None
     # PX4's hover-thrust estimator converges to the vehicle's true hover thrust; start there.
     px4_overrides.setdefault("MPC_THR_HOVER", round(sim_params.hover_thrust_norm(with_load=True), 3))
     px4_overrides.setdefault("BAT1_N_CELLS", max(1, round(sim_params.disturbance.battery_full_v / 4.2)))
@@ -360,7 +363,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             rt = build(args, log)
         except (ValueError, KeyError, OSError) as exc:
-            print(f"slung sim: {exc}", file=sys.stderr)
+            # str(KeyError) is the repr of its message: print the message itself
+            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            print(f"slung sim: {msg}", file=sys.stderr)
             return 2
         # Everything built so far lives until exit: keep the collector from re-scanning it
         # (full collections otherwise pause every thread, the physics included).

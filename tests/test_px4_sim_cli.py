@@ -182,6 +182,45 @@ def test_status_line_reads_counters_only_and_names_units():
     assert rt.physics.counts() == {"ticks": sch.stats.ticks, "deadline_misses": 3, "deadline_miss_pct": pytest.approx(pct)}
 
 
+def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
+    """--scenario sets vehicle/load/disturbance/wind, --param overrides one value, --seed seeds
+    the gusts (and the mocap noise); PX4's hover thrust starts at the plant's true one."""
+    import argparse
+
+    import numpy as np
+
+    from sim import cli as sim_cli
+    from sim.params import pack_params
+
+    parser = argparse.ArgumentParser()
+    sim_cli.add_arguments(parser)
+    rt = sim_cli.build(parser.parse_args(["--mocap", "none", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port",
+                                          str(free_port()), "--scenario", "gust", "--param", "load.mass_kg=0.2",
+                                          "--seed", "5"]), log=lambda *a, **k: None)
+    rt.stop()
+    sim = rt.vehicle.sim
+    p = sim.params
+    assert p.load.mass_kg == 0.2
+    assert tuple(p.wind.mean_m_s) == (1.0, 0.0, 0.0) and p.wind.gust_sigma_m_s == 0.5
+    assert p.disturbance.thrust_bias_n == 0.2
+    assert sim.seed == 5
+    np.testing.assert_array_equal(sim._prm, pack_params(p, 5))
+    assert not np.array_equal(pack_params(p, 5), pack_params(p, 0))  # the seed does reach the gusts
+    assert rt.vehicle.params.get("MPC_THR_HOVER") == pytest.approx(p.hover_thrust_norm(with_load=True), abs=1e-3)
+    assert sim.state.vehicle_on_ground  # the vehicle starts landed, whatever the scenario's start
+    # a scenario that does not exist: exit 2 with its name
+    assert sim_cli.run(parser.parse_args(["--quiet", "--mocap", "none", "--mavlink-bind", "127.0.0.1:0",
+                                          "--scenario", "no-such-scenario"])) == 2
+    assert "no-such-scenario" in capsys.readouterr().err
+    # a PX4 parameter the bench does not know, or a value that is not a number: named, no repr quotes
+    assert sim_cli.run(parser.parse_args(["--quiet", "--mocap", "none", "--px4-param", "NO_SUCH_P=1"])) == 2
+    err = capsys.readouterr().err
+    assert "unknown parameter 'NO_SUCH_P'" in err and not err.startswith('slung sim: "')
+    assert sim_cli.run(parser.parse_args(["--quiet", "--mocap", "none", "--px4-param", "COM_OF_LOSS_T=abc"])) == 2
+    err = capsys.readouterr().err
+    assert "COM_OF_LOSS_T" in err and "number" in err
+
+
 def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     import qtm_rt
 
