@@ -124,16 +124,29 @@ def _numba_threads() -> int:
     return int(numba.get_num_threads())
 
 
+#: Issue targets (RotorPy reaches about 6 single / 57,000 batched on this class of machine).
+TARGET_REALTIME_FACTOR = 200.0
+TARGET_VEHICLE_STEPS_PER_S = 200_000.0
+
+
+def _verdict(value: float, target: float) -> str:
+    return f"target >= {target:,.0f}  {'ok' if value >= target else 'BELOW TARGET'}"
+
+
 def run(args: argparse.Namespace) -> int:
     if args.batch is not None:
         fig = _batch(args.batch, args.duration)
+        fig["target_vehicle_steps_per_s"] = TARGET_VEHICLE_STEPS_PER_S
         print(f"sim batch: {fig['n_vehicles']} vehicles x {fig['steps']} steps of {fig['dt_s'] * 1e3:g} ms "
               f"in {fig['wall_s']:.3f} s wall -> vehicle_steps_per_s = {fig['vehicle_steps_per_s']:,.0f} "
-              f"({fig['numba_threads']} threads; warm-up {fig['warmup_s']:.2f} s)")
+              f"({_verdict(fig['vehicle_steps_per_s'], TARGET_VEHICLE_STEPS_PER_S)}; "
+              f"{fig['numba_threads']} threads; warm-up {fig['warmup_s']:.2f} s)")
     else:
         fig = _single(args.duration)
+        fig["target_realtime_factor"] = TARGET_REALTIME_FACTOR
         print(f"sim single: {fig['simulated_s']:g} s of hover with a swinging load at dt = {fig['dt_s'] * 1e3:g} ms "
-              f"in {fig['wall_s']:.3f} s wall -> realtime_factor = {fig['realtime_factor']:.0f}")
+              f"in {fig['wall_s']:.3f} s wall -> realtime_factor = {fig['realtime_factor']:.0f} "
+              f"({_verdict(fig['realtime_factor'], TARGET_REALTIME_FACTOR)})")
         print(f"  one step() call per physics step: realtime_factor_step1 = {fig['realtime_factor_step1']:.0f} "
               f"({fig['us_per_step_call']:.2f} us per call); warm-up {fig['warmup_s']:.2f} s")
     write_json(args.json, fig)

@@ -14,7 +14,9 @@ def test_benchmark_sim_single_writes_realtime_factor(tmp_path, capsys):
     assert fig["mode"] == "single" and fig["simulated_s"] == 2.0
     assert fig["realtime_factor"] > 0 and fig["realtime_factor_step1"] > 0
     assert fig["cable_length_error_m"] < 1e-9  # the swinging load stayed on its cable
-    assert "realtime_factor" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert "realtime_factor" in out_text and "target >= 200" in out_text
+    assert fig["target_realtime_factor"] == 200.0
 
 
 def test_benchmark_sim_batch_writes_vehicle_steps_per_s(tmp_path):
@@ -23,3 +25,4 @@ def test_benchmark_sim_batch_writes_vehicle_steps_per_s(tmp_path):
     fig = json.loads(out.read_text())
     assert fig["mode"] == "batch" and fig["n_vehicles"] == 16 and fig["steps"] == 1000
     assert fig["vehicle_steps_per_s"] > 0 and fig["all_taut"]
+    assert fig["target_vehicle_steps_per_s"] == 200_000.0
