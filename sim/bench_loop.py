@@ -120,6 +120,11 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
     from mavsdk.plugins.mocap import Covariance, Odometry, PositionBody, Quaternion
     from mavsdk.plugins.offboard import AttitudeRate
 
+    from mavsdk import LogLevel, log_subscribe
+
+    # MAVSDK's own debug/info lines (system discovered, mode changes...) would bury the figures:
+    # show its warnings and errors only.
+    log_subscribe(lambda level, msg, file, line: level < LogLevel.WARN)
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     out: dict = {"notes": []}
     async with Mavsdk(cfg) as ms:
