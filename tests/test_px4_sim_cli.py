@@ -254,6 +254,51 @@ def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     assert all(b > a for a, b in zip(nums, nums[1:]))
 
 
+def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
+    """With mocap.load_is_marker false the load is a second 6D body in QTM's parameters; a
+    scripted occlusion of the load reaches the qtm-rt client as NaN, the vehicle stays
+    tracked."""
+    import argparse
+    import math
+
+    import qtm_rt
+
+    from mocap_bridge.bridge import parse_parameters
+    from sim import cli as sim_cli
+
+    parser = argparse.ArgumentParser()
+    sim_cli.add_arguments(parser)
+    rt = sim_cli.build(parser.parse_args([
+        "--mocap", "qtm", "--qtm-port", "0", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port", str(free_port()),
+        "--start-xy", "1.5,-0.5", "--param", "mocap.load_is_marker=false",
+        "--param", 'mocap.occlusions=[{"role": "load", "t_start_s": 0.0, "t_end_s": 1000.0}]']), log=lambda *a, **k: None)
+
+    async def grab():
+        conn = await qtm_rt.connect("127.0.0.1", port=rt.qtm.port, version="1.25", timeout=5)
+        assert conn is not None
+        params = parse_parameters(await conn.get_parameters(["general", "6d", "3d"]))
+        got = []
+        await conn.stream_frames(frames="allframes", components=["6dres"], on_packet=got.append)
+        t_end = time.monotonic() + 5.0
+        while len(got) < 20 and time.monotonic() < t_end:
+            await asyncio.sleep(0.02)
+        await conn.stream_frames_stop()
+        conn.disconnect()
+        return params, got
+
+    try:
+        params, got = asyncio.run(grab())
+    finally:
+        rt.stop()
+    assert params.bodies_6d == ("vehicle", "load") and params.labels_3d == ()
+    assert len(got) >= 20
+    for pk in got:
+        _, bodies = pk.get_6d_residual()
+        (vpos, _, vres), (lpos, lrot, lres) = bodies
+        assert (vpos.x, vpos.y) == pytest.approx((1500.0, -500.0), abs=5.0) and math.isfinite(vres.residual)
+        assert all(math.isnan(c) for c in (lpos.x, lpos.y, lpos.z, *lrot.matrix, lres.residual))
+
+
 def test_zenoh_mocap_path_publishes_codec_frames():
     import zenoh
 
