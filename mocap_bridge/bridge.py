@@ -29,7 +29,9 @@ Behaviour
 
 Latency figures in the status are the bridge's own processing time (packet received by the
 client -> zenoh ``put`` returned); QTM's capture time is on QTM's clock, so end-to-end
-latency is measured by ``slung benchmark mocap`` on one clock instead.
+latency is measured by ``slung benchmark mocap`` on one clock instead. ``max gap`` is the
+longest time between two packets in the status period (stutter of QTM or the network: at
+200 Hz a healthy stream shows about 5-7 ms).
 """
 
 from __future__ import annotations
@@ -275,6 +277,7 @@ class _Window:
         self.drops = 0
         self.proc_ns: list[int] = []
         self.tracked: dict[str, int] = {}
+        self.rx_gap_max_ns = 0  # longest time between two packets in this window
 
 
 class Bridge:
@@ -307,6 +310,7 @@ class Bridge:
         self._step: int | None = 1
         self._window = _Window()
         self._last_packet_mono = 0.0
+        self._last_packet_ns = 0  # perf_counter_ns of the last packet of this connection (0: none yet)
         self._lost: asyncio.Event | None = None
         self._malformed_logged = 0.0
 
@@ -332,6 +336,7 @@ class Bridge:
             "malformed": s.malformed, "resets": s.resets, "reconnects": s.reconnects,
             "publish_errors": s.publish_errors, "last_frame_number": s.last_frame_number,
             "proc_latency_p50_ms": pct(0.5), "proc_latency_max_ms": proc[-1] / 1e6 if proc else math.nan,
+            "rx_gap_max_ms": w.rx_gap_max_ns / 1e6 if w.rx_gap_max_ns else math.nan,
             "tracked_fraction": {b.role: (w.tracked.get(b.role, 0) / w.frames if w.frames else math.nan)
                                  for b in self.cfg.bodies},
             "last_error": s.last_error,
@@ -344,9 +349,11 @@ class Bridge:
         # QTM stamps frames on its own clock: the bridge can only time its own part (packet in ->
         # zenoh put returned); the whole chain's latency is `slung benchmark mocap`'s figure.
         lat = "--" if math.isnan(p50) else f"{p50:.2f}/{pmax:.2f} ms"
+        gap = st.get("rx_gap_max_ms", math.nan)
+        gap_s = "--" if math.isnan(gap) else f"{gap:.1f} ms"
         line = (f"[bridge] {st['state']:<9} qtm={st['qtm']} rate={st['rate_hz']:6.1f}Hz frames={st['frames']} "
                 f"drops={st['drops']} malformed={st['malformed']} reconnects={st['reconnects']} "
-                f"bridge latency p50/max={lat} tracked: {track}")
+                f"bridge latency p50/max={lat} max gap={gap_s} tracked: {track}")
         if st["detail"]:
             line += f" | {st['detail']}"
         return line
@@ -380,6 +387,10 @@ class Bridge:
     def _on_packet(self, packet) -> None:
         rx_ns = time.time_ns()
         t0 = time.perf_counter_ns()
+        if self._last_packet_ns:
+            # arrival gaps: on QTM's clock-free side, the operator's view of stutter (network, QTM)
+            self._window.rx_gap_max_ns = max(self._window.rx_gap_max_ns, t0 - self._last_packet_ns)
+        self._last_packet_ns = t0
         self._last_packet_mono = time.monotonic()
         s = self.stats
         s.packets += 1
@@ -472,6 +483,7 @@ class Bridge:
             if cfg.rate_hz is not None:
                 self._step = max(1, round(params.frequency_hz / cfg.rate_hz)) if params.frequency_hz else None
             self.stats.last_frame_number = None
+            self._last_packet_ns = 0  # a reconnect is not an arrival gap
             self.stats.connects += 1
             if self.stats.connects > 1:
                 self.stats.reconnects += 1

@@ -130,21 +130,43 @@ def parse_host_port(text: str, what: str) -> tuple[str, int]:
 
 # ---------------------------------------------------------------------------- mocap side
 class MocapPump:
-    """Carries mocap frames from the physics thread to a sink on its own thread.
+    """Carries mocap frames from the physics thread to a sink on its own thread, each at its
+    own time.
 
     The physics thread calls :meth:`feed` with every new simulator state: the simulator's
-    :class:`sim.mocap_model.MocapModel` captures the frames due (noise, dropouts) and releases
-    those whose latency has elapsed; they go on a queue. The pump thread takes them off and
-    calls ``sink(frame)`` (QTM server submit, or zenoh put), so publishing never delays the
-    physics.
+    :class:`sim.mocap_model.MocapModel` captures the frames due (noise, dropouts) and hands
+    over those that become available within the next ``horizon_s`` simulated seconds (one
+    physics tick). The pump thread sends each one (``sink(frame)``: QTM server submit, or
+    zenoh put) when its available time comes on the wall clock, so the stream has QTM's
+    steady frame period and the configured latency, not the physics tick's granularity
+    (at 200 Hz on 4 ms ticks frames would otherwise come 4 or 8 ms apart and up to a tick
+    late). Publishing never delays the physics.
+
+    Simulated time maps to the wall clock affinely, ``wall = offset + t / speed`` (the physics
+    thread runs on a drift-free deadline schedule). ``offset`` is the earliest
+    ``now - t / speed`` seen at a feed, so a tick that ran late does not delay every later
+    frame; when the physics has fallen behind the map by more than ``resync_s`` (a stall,
+    after which the deadline schedule re-anchors too), the map is re-anchored at now. A
+    frame already late is sent at once. ``clock`` and ``wait`` (``wait(timeout_s)``
+    returning True on stop) are injectable for tests.
     """
 
-    def __init__(self, model, sink):
+    def __init__(self, model, sink, *, speed: float = 1.0, horizon_s: float = 0.0, resync_s: float = 0.05,
+                 clock=time.monotonic, wait=None):
+        if not (math.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"MocapPump speed must be > 0, got {speed!r}")
         self._model = model
         self._sink = sink
+        self.speed = float(speed)
+        self.horizon_s = float(horizon_s)
+        self.resync_s = float(resync_s)
+        self._clock = clock
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._stop = threading.Event()
+        self._wait = wait if wait is not None else self._stop.wait
+        self._offset: float | None = None  # wall - t / speed [s]
         self.frames_sent = 0
+        self.resyncs = 0
         self.errors = 0
         self.last_error: str | None = None
         self._thread = threading.Thread(target=self._run, name="mocap-pump", daemon=True)
@@ -158,16 +180,31 @@ class MocapPump:
         self._q.put(None)
         self._thread.join(timeout=2.0)
 
+    def wall_time_of(self, t_s: float) -> float:
+        """Wall clock time [s, ``clock``'s scale] of simulated time ``t_s`` (after the first feed)."""
+        return self._offset + t_s / self.speed
+
     def feed(self, state) -> None:
-        """Physics thread: poll the model with the new state, queue what became available."""
-        for _avail_t, frame in self._model.poll(state):
-            self._q.put(frame)
+        """Physics thread: poll the model with the new state, queue what becomes available
+        before the next tick, each with its wall-clock send time."""
+        off = self._clock() - state.t_s / self.speed
+        if self._offset is None or off < self._offset:
+            self._offset = off  # first feed, or this tick was earlier than the map: tighter
+        elif off - self._offset > self.resync_s:
+            self._offset = off  # the physics fell behind (stall): re-anchor
+            self.resyncs += 1
+        for avail_t, frame in self._model.poll(state, self.horizon_s):
+            self._q.put((self.wall_time_of(avail_t), frame))
 
     def _run(self) -> None:
         while not self._stop.is_set():
-            frame = self._q.get()
-            if frame is None:
+            item = self._q.get()
+            if item is None:
                 break
+            due, frame = item
+            rem = due - self._clock()
+            if rem > 0.0 and self._wait(rem):
+                break  # stopped while waiting
             try:
                 self._sink(frame)
                 self.frames_sent += 1
@@ -214,7 +251,8 @@ class SimRuntime:
             "sim_time_s": self.vehicle.snapshot.t_s,
         }
         if self.pump is not None:
-            fig["mocap"] = {"frames_sent": self.pump.frames_sent, "errors": self.pump.errors, "last_error": self.pump.last_error}
+            fig["mocap"] = {"frames_sent": self.pump.frames_sent, "resyncs": self.pump.resyncs, "errors": self.pump.errors,
+                            "last_error": self.pump.last_error}
         return fig
 
 
@@ -288,7 +326,9 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 rt.zenoh_session, rt.zenoh_pub, key, desc = _zenoh_publisher(args)
                 sink = _zenoh_sink(rt.zenoh_pub)
                 log(f"slung sim: mocap frames on zenoh key {key} ({desc}), {sim_params.mocap.rate_hz:g} Hz")
-            rt.pump = MocapPump(model, sink).start()
+            tick_s = steps * sim_params.dt_s
+            # resync after the physics is 3 ticks behind its schedule (it re-anchors at 10)
+            rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=tick_s, resync_s=3 * tick_s / args.speed).start()
             vehicle.observers.append(rt.pump.feed)
         else:
             log("slung sim: no mocap output (--mocap none): send ODOMETRY / VISION_POSITION_ESTIMATE yourself to arm")

@@ -70,8 +70,16 @@ class MocapModel:
     def next_capture_t_s(self) -> float:
         return self._k * self._period
 
-    def poll(self, state: SimState) -> list[tuple[float, MocapFrame]]:
-        """Capture every frame due up to ``state.t_s`` and return those now available."""
+    def poll(self, state: SimState, horizon_s: float = 0.0) -> list[tuple[float, MocapFrame]]:
+        """Capture every frame due up to ``state.t_s`` and return those available by
+        ``state.t_s + horizon_s``.
+
+        ``horizon_s > 0`` is for a real-time consumer that sends each frame at its own
+        available time instead of at the physics tick that computed it: with a horizon of one
+        tick, every frame that becomes available before the next tick is already in hand
+        (capture precedes availability by the latency, which exceeds a tick)."""
+        if not (math.isfinite(horizon_s) and horizon_s >= 0.0):
+            raise ValueError(f"horizon_s must be finite and >= 0, got {horizon_s!r}")
         t = state.t_s
         if self._prev is None:
             # first call: frames start at the first capture time not before this state
@@ -84,7 +92,7 @@ class MocapModel:
         self._prev = state
         out = []
         q = self._queue
-        while q and q[0][0] <= t + 1e-12:
+        while q and q[0][0] <= t + horizon_s + 1e-12:
             out.append(q.popleft())
         return out
 

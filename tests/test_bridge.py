@@ -178,6 +178,16 @@ async def test_frame_gaps_are_counted_as_drops(zenoh_pair):
         assert rig.bridge.stats.drops - d0 == 6
         assert [f.frame_number for f in rig.frames] == numbers
         assert rig.sub.stats.gaps >= 6
+        # a pause in the stream (no frame lost) shows as the arrival gap of its status period
+        n0 = len(rig.statuses)
+        await rig.feed(range(120, 130))
+        await asyncio.sleep(0.5)
+        await rig.feed(range(130, 140))
+        await rig.wait_for(lambda: rig.frames[-1].frame_number == 139)
+        await rig.wait_for(lambda: len(rig.statuses) > n0 + 3)
+        gaps = [st["rx_gap_max_ms"] for st in rig.statuses[n0:] if not math.isnan(st["rx_gap_max_ms"])]
+        assert max(gaps) > 400.0 and rig.bridge.stats.drops - d0 == 6
+        assert "max gap=" in Bridge.format_status(rig.statuses[-1])
 
 
 async def test_decimated_stream_counts_drops_in_decimated_steps(zenoh_pair):

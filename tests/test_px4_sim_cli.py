@@ -16,6 +16,7 @@ import threading
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from sim.realtime import DeadlineSchedule
@@ -337,6 +338,60 @@ def test_zenoh_mocap_path_publishes_codec_frames():
     assert all(b.frame_number > a.frame_number for a, b in zip(frames, frames[1:]))
     # the same real-time QoS and declared encoding as the bridge's frames
     assert qos and all(q == (codec.ENCODING, zenoh.CongestionControl.DROP, zenoh.Priority.REAL_TIME, True) for q in qos)
+
+
+def test_mocap_pump_sends_each_frame_at_its_available_time_not_at_the_tick():
+    """On an injected clock: physics ticks of 4 ms (simulated) feed the pump, frames are due
+    every 5 ms with 6.5 ms latency. Each frame must reach the sink at wall0 + (capture +
+    latency) / speed (not at the end of the tick that computed it); a tick that ran late
+    does not delay later frames; a stall re-anchors the map."""
+    import dataclasses as dc
+
+    from sim.cli import MocapPump
+    from sim.mocap_model import MocapModel
+    from sim.params import MocapParams, SimParams
+    from sim.simulator import InitialCondition, Simulator
+
+    clock = FakeClock()
+    sent = []
+    speed, tick_s, lat = 2.0, 0.004, 0.0065
+    mp = MocapParams(rate_hz=200.0, latency_s=lat, latency_jitter_s=0.0)
+    p = dc.replace(SimParams.default(), mocap=mp)
+    sim = Simulator(p, InitialCondition.hovering(p))
+    now = lambda: clock() * 1e-9  # noqa: E731
+
+    def wait(timeout_s):
+        clock.t += int(round(timeout_s * 1e9))
+        return False
+
+    pump = MocapPump(MocapModel(mp), lambda f: sent.append((now(), f)), speed=speed, horizon_s=tick_s,
+                     resync_s=3 * tick_s / speed, clock=now, wait=wait)
+    wall0 = now()
+    pump.feed(sim.state)  # t = 0: anchors the map
+    late_k, late_s = 40, 0.004  # one tick 4 ms (wall) late: below the 6 ms resync threshold
+    for k in range(1, 101):  # 0.4 s simulated
+        sim.step(4)
+        clock.t = int(round((wall0 + k * tick_s / speed + (late_s if k == late_k else 0.0)) * 1e9))
+        pump.feed(sim.state)
+        pump._q.put(None)
+        pump._run()  # drain what is queued, sleeping on the fake clock until each is due
+    late_feed = wall0 + late_k * tick_s / speed + late_s
+    assert len(sent) >= 75 and pump.resyncs == 0
+    late = []
+    for t_sent, f in sent:
+        due = wall0 + (f.capture_time_us * 1e-6 + lat) / speed
+        if abs(t_sent - due) > 1e-6:
+            late.append(f)
+            assert t_sent == pytest.approx(late_feed, abs=1e-6)  # sent as soon as it was in hand
+    # only frames due inside the late tick's delay are late; the map was not shifted by it
+    assert 1 <= len(late) <= 2
+    on_time = [t for t, f in sent if f not in late]
+    assert np.allclose(np.diff(on_time[:30]), 0.005 / speed, atol=1e-6)  # QTM's steady period
+    # a 100 ms stall: re-anchored
+    sim.step(4)
+    clock.t += int(0.1e9)
+    pump.feed(sim.state)
+    assert pump.resyncs == 1
 
 
 # ---------------------------------------------------------------------------- deadline schedule

@@ -142,3 +142,27 @@ def test_bad_mocap_parameters_are_named():
         Occlusion("load", 2.0, 1.0)
     with pytest.raises(ValueError, match="role"):
         MocapModel(MocapParams(), roles=("vehicle", "cat"))
+
+
+def test_poll_horizon_hands_over_frames_before_they_are_due_in_order():
+    """poll(state, horizon_s) returns the frames available by t + horizon (for a real-time
+    sender that releases each at its own time), never one beyond, in order, none twice."""
+    mp = MocapParams(rate_hz=200.0, latency_s=0.0065, latency_jitter_s=0.0005)
+    p = dc.replace(SimParams.default(), mocap=mp)
+    sim = Simulator(p, InitialCondition.hovering(p, pos_m=(0, 0, 2.0)))
+    model = MocapModel(mp, seed=2)
+    h = 0.004
+    got = []
+    for _ in range(250):
+        sim.step(4)
+        t = sim.state.t_s
+        for avail, f in model.poll(sim.state, horizon_s=h):
+            assert avail <= t + h + 1e-12
+            got.append((avail, t, f))
+    nums = [f.frame_number for _, _, f in got]
+    assert nums == sorted(set(nums)) and len(nums) >= 195
+    # with the latency longer than a tick, every frame is in hand before it is due
+    assert all(seen <= avail + 1e-12 for avail, seen, _ in got[1:])
+    assert sum(seen < avail for avail, seen, _ in got) > 0.5 * len(got)
+    with pytest.raises(ValueError, match="horizon_s"):
+        model.poll(sim.state, horizon_s=-1.0)
