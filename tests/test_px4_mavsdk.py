@@ -320,8 +320,17 @@ async def test_offboard_loss_lands_and_disarms_on_the_ground():
             assert loss_t - 0.1 < dt_failsafe < loss_t + 0.8
             assert b.commander.nav.name == "LAND"
             assert any("Land" in t for t in b.texts if "Offboard lost" in t)
-            await b.wait_for(lambda: not b.snap.armed, 15.0, "disarm after landing")
+            vz_down = []
+
+            def landed_and_disarmed():
+                vz_down.append(float(b.snap.vel_ned_m_s[2]))
+                return not b.snap.armed
+
+            await b.wait_for(landed_and_disarmed, 15.0, "disarm after landing")
             assert b.snap.on_ground and b.snap.pos_ned_m[2] > -0.2
+            # Land descends at MPC_LAND_SPEED (NED z velocity positive down), not faster
+            land_speed = b.rt.vehicle.params.get("MPC_LAND_SPEED")
+            assert 0.8 * land_speed <= max(vz_down) <= 1.3 * land_speed, max(vz_down)
             await b.text_seen("Landing detected", 1.0)
             await b.text_seen("Disarmed by landing", 1.0)
             assert await _armed_soon(gcs_tel, False)
