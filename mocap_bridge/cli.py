@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         return asyncio.run(_main(cfg, settings, args.quiet))
-    except BridgeConfigError as e:
+    except (BridgeConfigError, zenoh_config.ZenohOpenError) as e:
         print(f"slung bridge: error: {e}", file=sys.stderr)
         return 2
 

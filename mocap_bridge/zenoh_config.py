@@ -118,8 +118,22 @@ def settings_from_args(args: argparse.Namespace, *, default_role: str) -> ZenohS
                          multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config)
 
 
+class ZenohOpenError(OSError):
+    """The zenoh session could not be opened (an endpoint in use or unreachable, a bad
+    configuration): the message names the settings and zenoh's reason."""
+
+
 def open_session(settings: ZenohSettings):
-    """Open a zenoh session (caller closes it: ``session.close()`` in ``finally``)."""
+    """Open a zenoh session (caller closes it: ``session.close()`` in ``finally``).
+
+    Raises :class:`ZenohOpenError` (an ``OSError``) instead of zenoh's bare ``ZError``, so a
+    command can exit with one clear line instead of a traceback."""
     import zenoh
 
-    return zenoh.open(settings.to_config())
+    try:
+        return zenoh.open(settings.to_config())
+    except zenoh.ZError as e:
+        why = str(e).split(" at /", 1)[0]  # drop the Rust source locations
+        raise ZenohOpenError(f"zenoh session ({settings.describe()}) could not open: {why}"
+                             " (another bridge, or slung sim --mocap zenoh, on that endpoint? "
+                             "choose another with --listen / --connect)") from None

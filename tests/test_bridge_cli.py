@@ -49,6 +49,15 @@ def test_bad_flags_and_missing_body_exit_2_with_a_clear_message():
         _, err = p.communicate(timeout=30)
     assert p.returncode == 2
     assert "load=bucket" in err and "'quad'" in err and "'ball'" in err
+    # the zenoh endpoint already taken (a second bridge): one clear line, no traceback
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen(1)
+        ep = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
+        p = _bridge("--qtm", "127.0.0.1:1", "--body", "vehicle=quad", "--listen", ep, "--quiet")
+        _, err = p.communicate(timeout=30)
+    assert p.returncode == 2 and "Traceback" not in err
+    assert ep in err and "could not open" in err and "--listen" in err
 
 
 def test_bridge_process_streams_to_a_subscriber_and_stops_on_sigint():
