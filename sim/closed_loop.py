@@ -55,7 +55,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
         tm = from_hover_throttle(sp.hover_thrust_norm(with_load=True), sysp.hover_thrust_n, 0.0)
     est = EstimatorConfig(cable_length_m=fm.cable_length_m, load_mass_kg=fm.load_mass_kg,
                           vehicle_sigma_m=max(sp.mocap.pos_noise_m, 1e-4), load_sigma_m=max(sp.mocap.pos_noise_m, 1e-4),
-                          vehicle_jerk_psd=fm.estimator_jerk_psd, load_jerk_psd=fm.estimator_jerk_psd)
+                          vehicle_jerk_psd=fm.estimator_jerk_psd, load_jerk_psd=fm.estimator_jerk_psd,
+                          model_jerk_psd=fm.estimator_model_jerk_psd)
     return FlightConfig(system=sysp, thrust_model=tm, estimator=est, controller=controller,
                         drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m)
 

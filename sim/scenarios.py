@@ -19,7 +19,11 @@ A scenario file has these tables (every one optional except ``[mission]``):
   through the hover throttle with the load, PX4's THR_MDL_FAC = 0 default);
   ``vehicle_drag_n_s_m`` / ``load_drag_n_s_m`` (identified linear drag for the feed-forward,
   default 0.1 / 0.005, the simulator's defaults; 0 turns it off); ``estimator_jerk_psd``
-  (the mocap filters' white-jerk density q [m^2/s^5], default 1).
+  (the mocap filters' white-jerk density q [m^2/s^5], default 1); ``estimator_model_jerk_psd``
+  (the density used while the flight code gives the filters its model accelerations, default
+  0.0003: smoother velocities, hence a smaller noise-driven bias of b_hat under the stiffer
+  flight tuning of the law; 0.02, the estimator's own default, left b_hat 0.26 N for b = 0.2 N
+  on paper-circle).
 * ``[mission]``: :func:`app.core.mission.mission_from_dict`.
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
@@ -43,7 +47,7 @@ _TOP = _SIM_SECTIONS | {"scenario", "flight", "mission"}
 _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
               "control_rate_hz", "rms_window_s"}
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
-                "load_drag_n_s_m", "estimator_jerk_psd"}
+                "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd"}
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,7 @@ class FlightModel:
     vehicle_drag_n_s_m: float = 0.1
     load_drag_n_s_m: float = 0.005
     estimator_jerk_psd: float = 1.0
+    estimator_model_jerk_psd: float = 0.0003
 
 
 @dataclass(frozen=True)
@@ -160,7 +165,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, 0.0),
                          _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
                          _num(fl, "vehicle_drag_n_s_m", "flight", 0.1), _num(fl, "load_drag_n_s_m", "flight", 0.005),
-                         _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0))
+                         _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
+                         _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0))
     if flight.vehicle_drag_n_s_m < 0 or flight.load_drag_n_s_m < 0:
         raise ValueError("flight.vehicle_drag_n_s_m and flight.load_drag_n_s_m must be >= 0")
     if "mission" not in data:

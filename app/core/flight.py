@@ -39,8 +39,10 @@ Beyond the paper (each one a :class:`FlightConfig` field, 0 turns it off; the la
 
 * drag feed-forward (``drag_ff_*``): the paper's model has no drag, and its bounded law is
   soft, so 0.06 N of drag at 0.6 m/s costs ~0.17 m of error on the paper's circle;
-* a slow horizontal integral on the load error (``load_integral_*``) for steady horizontal
-  forces (wind), which b_hat (a thrust-magnitude error) cannot remove;
+* a horizontal integral force on the vehicle, driven by the load error
+  (``load_force_integral_*``), for steady horizontal forces (wind), which b_hat (a
+  thrust-magnitude error) cannot remove (the older reference-shift integral,
+  ``load_integral_*``, is kept but off by default);
 * swing damping in the vehicle-only phases (``swing_damping_1_s``), so a hanging start or a
   HOLD does not keep a swinging load;
 * the estimator is told the accelerations the sent thrust implies
@@ -69,6 +71,28 @@ from app.core.thrust_model import thrust_force_n
 from app.core.vehicle_control import VehicleGains, VehiclePositionController
 
 E3 = np.array([0.0, 0.0, 1.0])
+
+#: Flight tuning of the slung-load law (beyond the paper, whose gains stay the default of
+#: BacksteppingGains for the paper reproduction). Law (18) time-scaled by tau = 0.4 s: small-error
+#: natural frequency 0.65/tau = 1.6 rad/s (paper: 0.65), same damping 0.73; length scale
+#: L = 0.35 m keeps the law's own bound |u| <= 1.380 L/tau^2 = 3.02 m/s^2 per axis inside the
+#: vehicle's limits at hover (worst corner: tilt 32 deg < 35, thrust 21.4 N < 30; see
+#: app.core.feasibility, condition "law_tilt"). A stiffer outer law needs a faster cable loop:
+#: k_th = 2, k_om = 3 [1/s] (paper 1, 1), and v_om = 5 (paper 50) so that the cable-direction
+#: term (v_th/v_om)(n x nd) of tau is 10x stiffer; with the paper's inner gains the cable loop
+#: (~1 rad/s) was slower than the outer law and a steady force on the vehicle (wind) moved the
+#: load by metres per newton. All gains only enter the exact Lyapunov design (dV/dt = -W holds
+#: for any positive gains and scales), so the taut-cable guarantee V(0) < v_th is unchanged.
+FLIGHT_GAINS = BacksteppingGains(v_th=50.0, k_th=2.0, v_om=5.0, k_om=3.0, k_di=1.0,
+                                 di_length_m=0.35, di_time_s=0.4)
+#: Estimator for flight: k_b = 10 (paper 5) so b_hat settles within the hold phases (hover rms
+#: window 10 s); the projection bounds are the paper's.
+FLIGHT_ESTIMATOR = EstimatorParams(k_b=10.0)
+#: Jerk density [m^2/s^5] of the mocap filters while they are given the model accelerations
+#: (EstimatorConfig.model_jerk_psd, whose own default is 0.02): smoother v and w, so less
+#: noise-driven bias of b_hat under FLIGHT_GAINS (paper-circle, b = 0.2 N: b_hat 0.217 N at 0.0003,
+#: 0.225 N at 0.001, 0.263 N at 0.02; the bias vanishes without position noise).
+FLIGHT_MODEL_JERK_PSD = 0.0003
 
 
 @dataclass(frozen=True)
@@ -111,7 +135,25 @@ class FlightConfig:
     thrust *magnitude* error only; a constant horizontal force (wind: 0.1 N at 1 m/s) leaves
     the soft bounded law ~0.9 m downwind without it (0.01 m with it, steady 1 m/s wind).
     Vertical errors are left to b_hat.
-    Frozen while the law's thrust or tilt saturates; reset at each hand-over. 0 disables it.
+    Frozen while the law's thrust or tilt saturates; reset at each hand-over. 0 disables it
+    (the default: with the stiffer, time-scaled law the shift's rate term, fed into the
+    reference velocity, made a slowly growing horizontal oscillation in steady wind, and the
+    steady cable/thrust misalignment it leaves biased b_hat; the force integral below replaces it).
+    load_force_integral_n_m_s, load_force_integral_max_n: horizontal integral force on the
+    vehicle (beyond the paper): ``F_I' = -k_F e_xy`` [N/s] with e the load error, added to the
+    law's thrust vector ``U r`` like the drag feed-forward and clamped to
+    ``load_force_integral_max_n`` [N] per axis. A steady horizontal force on the vehicle (wind)
+    is then carried by F_I, so the law sees the drag-free plant it was designed for: its
+    equilibrium (n = nd, e_w = 0, tau = 0) is restored and the estimator, whose disturbance
+    model is a thrust *magnitude* error, is no longer biased by the wind (with the
+    reference shift, b_hat read -0.2 N instead of 0.2 N in the gust scenario and the load sat 7
+    cm high). Closed loop with the law's small-error stiffness (natural frequency
+    w = 0.65/tau, damping 0.73): s^3 + 1.46 w s^2 + w^2 s + k_F/(M+m) is stable for
+    k_F/(M+m) < 1.46 w^3 if the cable loop were instantaneous; it is not, and with the
+    paper's cable gains (k_th = k_om = 1) 0.4 N/(m s) already diverged. The default 1.5 N/(m s)
+    goes with FLIGHT_GAINS (measured stable there; 0.1 N/(m s) is safe with the paper's gains).
+    Frozen while the law's thrust or tilt saturates and during the hand-over blend, reset at
+    each hand-over. 0 disables it.
     swing_damping_1_s: gain of the vehicle-only cascade's swing damping [1/s] while the load
     hangs on a taut cable (:meth:`VehiclePositionController.step`); never in the baseline's
     tracking (the baseline is the plain cascade).
@@ -122,8 +164,8 @@ class FlightConfig:
     """
 
     system: SystemParams = SystemParams()
-    gains: BacksteppingGains = BacksteppingGains()
-    estimator_params: EstimatorParams = EstimatorParams()
+    gains: BacksteppingGains = FLIGHT_GAINS
+    estimator_params: EstimatorParams = FLIGHT_ESTIMATOR
     limits: VehicleLimits = VehicleLimits()
     thrust_model: ThrustModelParams = ThrustModelParams()
     attitude_gains: AttitudeGains = AttitudeGains()
@@ -134,8 +176,10 @@ class FlightConfig:
     drag_ff_vehicle_n_s_m: float = 0.0
     drag_ff_load_n_s_m: float = 0.0
     swing_damping_1_s: float = 2.5
-    load_integral_1_s: float = 0.3
+    load_integral_1_s: float = 0.0
     load_integral_max_m: float = 1.0
+    load_force_integral_n_m_s: float = 1.5
+    load_force_integral_max_n: float = 1.0
 
     def __post_init__(self) -> None:
         if self.controller not in ("slung", "baseline"):
@@ -143,7 +187,7 @@ class FlightConfig:
         if not self.switch_blend_s > 0:
             raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
-                  "load_integral_max_m"):
+                  "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n"):
             v = getattr(self, k)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"FlightConfig.{k} must be finite and >= 0, got {v!r}")
@@ -192,7 +236,8 @@ class FlightComputer:
         self.mission = mission
         self.config = c = config or FlightConfig()
         s = c.system
-        est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg)
+        est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
+                                                 model_jerk_psd=FLIGHT_MODEL_JERK_PSD)
         self.estimator = StateEstimator(est_cfg)
         prof = mission.profile
         self.machine = PhaseMachine(PhaseParams(
@@ -214,6 +259,7 @@ class FlightComputer:
         self.switch_t0_s = math.nan   # start of a frozen-force blend
         self.switch_force_n: np.ndarray | None = None
         self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
+        self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
 
@@ -320,6 +366,7 @@ class FlightComputer:
             bound = self.config.estimator_params.bound_n
             self.slung.reset(b_hat_n=min(max(b0, -bound), bound))
             self.load_int_m_s = np.zeros(3)
+            self.load_force_int_n = np.zeros(3)
             t_m0 = now_s + prof.handover_blend_s
             self.track_start_s = t_m0
             mission_ref = ShiftedRef(m.reference, t_m0)
@@ -474,6 +521,20 @@ class FlightComputer:
         return RefSample(np.asarray(ref.pos_m) + shift, np.asarray(ref.vel_m_s) + shift_rate, ref.acc_m_s2,
                          ref.jerk_m_s3, ref.snap_m_s4)
 
+    def _force_integral_step(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> None:
+        """Advance the horizontal integral force F_I [N, world] (see FlightConfig); the caller
+        restores ``_fint_prev`` when the law saturates (anti-windup)."""
+        c = self.config
+        self._fint_prev = self.load_force_int_n.copy()
+        k = c.load_force_integral_n_m_s
+        if k <= 0.0 or ph == Phase.HANDOVER:
+            return
+        e = np.asarray(est.load_pos_m, float) - np.asarray(ref.pos_m, float)
+        e[2] = 0.0
+        if np.all(np.isfinite(e)):
+            lim = c.load_force_integral_max_n
+            self.load_force_int_n = np.clip(self.load_force_int_n - k * e * dt, -lim, lim)
+
     def _drag_compensated(self, ref: RefSample) -> RefSample:
         """The law's reference with the load's drag folded into its acceleration:
         ``g(t) = g e3 + p*'' + (c_l/m) p*'`` (and its derivatives), so that at the equilibrium
@@ -521,16 +582,19 @@ class FlightComputer:
             if c.controller == "slung":
                 try:
                     ref_law = self._integral_shifted(self._drag_compensated(ref), est, dt, ph)
+                    self._force_integral_step(ref, est, dt, ph)
                     fo = self.slung.step(dt, est.load_pos_m, est.load_vel_m_s, est.vehicle_pos_m, est.vehicle_vel_m_s,
                                          q, ref_law, yaw)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
+                        self.load_force_int_n = self._fint_prev
                     F_slung = fo.thrust_sent_n * fo.thrust_dir_sent_world
                     # vehicle drag where the thrust acts; the load-drag term of the law's
                     # reference is taken back out of the vehicle's share (see _drag_compensated)
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
                     drag_ff = c.drag_ff_vehicle_n_s_m * est.vehicle_vel_m_s - c.system.vehicle_mass_kg * k_l * np.asarray(ref.vel_m_s)
-                    F_slung = F_slung + drag_ff
+                    F_slung = F_slung + drag_ff + self.load_force_int_n
+                    drag_ff = drag_ff + self.load_force_int_n   # anything added to U r: attitude recomputed below
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
                     if fo.thrust_limited or fo.tilt_limited:
