@@ -77,3 +77,18 @@ def test_baseline_flies_the_same_mission_without_b_hat():
     s = run_scenario(sc, "baseline").summary
     assert s["completed"] and s["controller"] == "baseline" and s["bhat_final_n"] is None
     assert math.isfinite(s["rms_err_m"])
+
+
+@pytest.mark.slow
+def test_gust_slung_law_at_least_as_good_as_the_baseline():
+    """Flight tuning (time-scaled law + horizontal integral force): in 1 m/s wind with 0.5 m/s
+    gusts the slung-load law must hold the load at least as well as the vehicle-only cascade
+    (with the paper's unscaled gains it was 15x worse), with b_hat near b = 0.2 N (the wind is
+    a horizontal force: it must not be read as a thrust error) and the cable taut."""
+    sc = load_scenario("gust")
+    s = run_scenario(sc).summary
+    b = run_scenario(sc, "baseline").summary
+    assert s["completed"] and b["completed"], (s["phases"], b["phases"])
+    assert s["rms_err_m"] <= b["rms_err_m"], (s["rms_err_m"], b["rms_err_m"])
+    assert abs(s["bhat_final_n"] - 0.2) <= 0.05, s["bhat_final_n"]
+    assert s["slack_events"] == 0 and s["min_tension_n"] > 0.5 * 0.144 * 9.81

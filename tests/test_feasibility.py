@@ -91,3 +91,26 @@ def test_bad_arguments():
         check_feasibility(CircleReference((0, 0, 0), 1, 10), SYS, LIM, dt_s=0.0)
     with pytest.raises(ValueError, match="t_end_s"):
         check_feasibility(CircleReference((0, 0, 0), 1, 10), SYS, LIM, t_end_s=math.inf)
+
+
+def test_law_bound_conditions_follow_the_scaling():
+    """With the gains given, the check bounds the thrust and tilt the bounded law may ask on top
+    of the reference: |u_i| <= 1.380 L/tau^2 (the scaled law). The paper's scales leave room; a
+    scaling whose bound tilts past the limit is refused, naming the condition."""
+    from app.core.feasibility import law_box_extremes
+    from app.core.params import BacksteppingGains
+
+    ref = CircleReference((0, 0, 0), 1.0, 10.0)
+    paper = check_feasibility(ref, SYS, LIM, t_end_s=10.0, dt_s=0.05, gains=BacksteppingGains())
+    assert paper.ok, paper.message
+    assert {"law_thrust_max", "law_thrust_min", "law_tilt"} <= set(paper.margins)
+    # hand check of the worst tilt at hover for a bound B: atan(sqrt(2) B / (g - B))
+    B = BacksteppingGains(di_length_m=0.35, di_time_s=0.4).u_bound_m_s2
+    assert B == pytest.approx(1.380 * 0.35 / 0.16, rel=1e-12)
+    _, _, tilt = law_box_extremes([0.0, 0.0, 9.81], B)
+    assert tilt == pytest.approx(math.atan2(math.sqrt(2) * B, 9.81 - B), rel=1e-12)
+    stiff = check_feasibility(ref, SYS, LIM, t_end_s=10.0, dt_s=0.05,
+                              gains=BacksteppingGains(di_length_m=1.0, di_time_s=0.4))
+    assert not stiff.ok
+    assert {f.condition for f in stiff.failures} >= {"law_tilt"}
+    assert "law_tilt" in stiff.message

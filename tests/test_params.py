@@ -14,6 +14,8 @@ def test_paper_defaults():
     assert s.hover_thrust_n == pytest.approx(1.586 * 9.81)
     g = BacksteppingGains()
     assert (g.v_th, g.k_th, g.v_om, g.k_om, g.k_di) == (50, 1, 50, 1, 1)
+    assert (g.di_length_m, g.di_time_s) == (1.0, 1.0)   # the paper's law, unscaled
+    assert g.u_bound_m_s2 == 1.380
     e = EstimatorParams()
     assert (e.k_b, e.b_max_n, e.eps_n, e.delta, e.n) == (5, 0.25, 0.3, 0.01, 1)
     assert e.bound_n == pytest.approx(0.55)
@@ -27,6 +29,9 @@ def test_paper_defaults():
     (BacksteppingGains, "v_th", 0.0),
     (BacksteppingGains, "k_om", -1.0),
     (BacksteppingGains, "k_di", math.inf),
+    (BacksteppingGains, "di_length_m", 0.0),
+    (BacksteppingGains, "di_time_s", -0.4),
+    (BacksteppingGains, "di_time_s", math.nan),
     (EstimatorParams, "k_b", -1.0),
     (EstimatorParams, "b_max_n", 0.0),
     (EstimatorParams, "eps_n", -0.3),

@@ -11,7 +11,17 @@ and p* is feasible when
   (iii) sup_t M d |g x p*'''|^2 / ((M+m) |g|^5) < 1   -> condition "cable_rate" (keeps n* . U_x* > 0);
 plus, for a real vehicle,
   (iv)  |U_x*(t)| in [thrust_min_n, thrust_max_n]   -> "thrust_min" / "thrust_max";
-  (v)   angle of r*(t) from vertical <= tilt_max_rad -> "tilt".
+  (v)   angle of r*(t) from vertical <= tilt_max_rad -> "tilt";
+and, when the law's gains are given, the room the bounded law (18) may use on top of the
+reference: each axis of u is bounded by B = 1.380 L/tau^2 (the time/length-scaled law,
+:attr:`app.core.params.BacksteppingGains.u_bound_m_s2`), so at the cable's quasi-static
+equilibrium n = nd the thrust is (M+m)|g(t) + u| with u in the box [-B, B]^3:
+  (vi)  max over the box of (M+m)|g + u| <= thrust_max_n   -> "law_thrust_max";
+  (vii) min over the box of (M+m)|g + u| >= thrust_min_n   -> "law_thrust_min";
+  (viii) max over the box of the tilt of g + u <= tilt_max_rad -> "law_tilt"
+(worst corners; conservative: the three terms of u do not peak together). A scaling whose
+bound breaks (viii) would have the flight kernel's tilt limit clip the law, which then loses
+its guarantee; the check says so before flight.
 The check samples the reference every ``dt_s`` on [0, t_end_s] and reports, per condition, the
 worst sample: its time, value and limit.
 """
@@ -94,9 +104,26 @@ class FeasibilityReport:
         return self.message
 
 
+def law_box_extremes(g_vec, bound_m_s2: float) -> tuple[float, float, float]:
+    """(max |g + u|, min |g + u|, max tilt of g + u [rad]) over the box |u_i| <= bound, for
+    g = g e3 + p*'' [m/s^2] (the extremes are at the box's corners or, for the minimum, at
+    the point of the box nearest to -g)."""
+    g = np.asarray(g_vec, dtype=float)
+    B = float(bound_m_s2)
+    far = g + B * np.where(g >= 0.0, 1.0, -1.0)
+    near = g - np.clip(g, -B, B)
+    h = math.hypot(abs(g[0]) + B, abs(g[1]) + B)
+    vz = g[2] - B
+    tilt = math.atan2(h, vz)
+    return float(np.linalg.norm(far)), float(np.linalg.norm(near)), tilt
+
+
 def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | None = None,
-                      t_end_s: float | None = None, dt_s: float = 0.01) -> FeasibilityReport:
+                      t_end_s: float | None = None, dt_s: float = 0.01, gains=None) -> FeasibilityReport:
     """Check Definition 1 (corrected) and the vehicle limits along ``reference`` on [0, t_end_s].
+
+    ``gains`` (:class:`app.core.params.BacksteppingGains`, with ``limits``) adds the law-bound
+    conditions (vi)-(viii) of the module docstring.
 
     ``t_end_s`` defaults to the reference's duration, or one period/20 s when that is infinite.
     """
@@ -136,6 +163,13 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
             track("thrust_min", eq.thrust_n, t, False)
             track("thrust_max", eq.thrust_n, t, True)
             track("tilt", eq.tilt_rad if math.isfinite(eq.tilt_rad) else math.pi, t, True)
+            if gains is not None:
+                gv = np.asarray(s.acc_m_s2, float) + np.array([0.0, 0.0, grav])
+                hi, lo, tl = law_box_extremes(gv, gains.u_bound_m_s2)
+                mt = system.total_mass_kg
+                track("law_thrust_max", mt * hi, t, True)
+                track("law_thrust_min", mt * lo, t, False)
+                track("law_tilt", tl, t, True)
 
     # name: (limit, passes(value, limit), text); Definition 1 holds with strict inequalities
     rules = {
@@ -152,6 +186,15 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
                                "equilibrium thrust |U_x*| [N] over the vehicle's maximum")
         rules["tilt"] = (limits.tilt_max_rad, lambda v, lim: v <= lim,
                          "tilt of r* from vertical [rad] over the vehicle's limit")
+        if gains is not None:
+            rules["law_thrust_max"] = (limits.thrust_max_n, lambda v, lim: v <= lim,
+                                       "thrust (M+m)|g + u| [N] with u at the law's bound 1.380 L/tau^2 "
+                                       "over the vehicle's maximum (smaller di_length_m or larger di_time_s)")
+            rules["law_thrust_min"] = (limits.thrust_min_n, lambda v, lim: v >= lim,
+                                       "thrust (M+m)|g + u| [N] with u at the law's bound under the vehicle's minimum")
+            rules["law_tilt"] = (limits.tilt_max_rad, lambda v, lim: v <= lim,
+                                 "tilt of g + u [rad] with u at the law's bound 1.380 L/tau^2 over the vehicle's "
+                                 "limit (smaller di_length_m or larger di_time_s)")
     failures = []
     margins = {}
     for name, (limit, passes, text) in rules.items():

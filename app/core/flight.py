@@ -221,8 +221,9 @@ def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
         from app.core import feasibility  # the controller package's check
     except ImportError:  # pragma: no cover - reported, never silently skipped
         return reasons + ["feasibility check unavailable (app.core.feasibility missing)"]
+    gains = config.gains if config.controller == "slung" else None
     rep = feasibility.check_feasibility(mission.reference, config.system, config.limits,
-                                        t_end_s=mission.track_duration_s, dt_s=0.02)
+                                        t_end_s=mission.track_duration_s, dt_s=0.02, gains=gains)
     if not rep.ok:
         for f in getattr(rep, "failures", []) or ["infeasible reference"]:
             reasons.append(f"reference infeasible: {getattr(f, 'message', f)}")
