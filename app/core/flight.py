@@ -73,18 +73,20 @@ from app.core.vehicle_control import VehicleGains, VehiclePositionController
 E3 = np.array([0.0, 0.0, 1.0])
 
 #: Flight tuning of the slung-load law (beyond the paper, whose gains stay the default of
-#: BacksteppingGains for the paper reproduction). Law (18) time-scaled by tau = 0.4 s: small-error
-#: natural frequency 0.65/tau = 1.6 rad/s (paper: 0.65), same damping 0.73; length scale
-#: L = 0.35 m keeps the law's own bound |u| <= 1.380 L/tau^2 = 3.02 m/s^2 per axis inside the
-#: vehicle's limits at hover (worst corner: tilt 32 deg < 35, thrust 21.4 N < 30; see
+#: BacksteppingGains for the paper reproduction). Law (18) time-scaled by tau = 0.35 s: small-error
+#: natural frequency 0.65/tau = 1.9 rad/s (paper: 0.65), same damping 0.73; length scale
+#: L = 0.27 m keeps the law's own bound |u| <= 1.380 L/tau^2 = 3.04 m/s^2 per axis inside the
+#: vehicle's limits at hover (worst corner: tilt 32.4 deg < 35, thrust 21.5 N < 30; see
 #: app.core.feasibility, condition "law_tilt"). A stiffer outer law needs a faster cable loop:
 #: k_th = 2, k_om = 3 [1/s] (paper 1, 1), and v_om = 5 (paper 50) so that the cable-direction
 #: term (v_th/v_om)(n x nd) of tau is 10x stiffer; with the paper's inner gains the cable loop
 #: (~1 rad/s) was slower than the outer law and a steady force on the vehicle (wind) moved the
 #: load by metres per newton. All gains only enter the exact Lyapunov design (dV/dt = -W holds
 #: for any positive gains and scales), so the taut-cable guarantee V(0) < v_th is unchanged.
+#: Stiffer still (tau = 0.3 s) does not fit: the bound (L = 0.2 m) tilts past 35 deg on the
+#: paper circle and the mission is refused; softer (tau = 0.5 s) doubles the Monte Carlo error.
 FLIGHT_GAINS = BacksteppingGains(v_th=50.0, k_th=2.0, v_om=5.0, k_om=3.0, k_di=1.0,
-                                 di_length_m=0.35, di_time_s=0.4)
+                                 di_length_m=0.27, di_time_s=0.35)
 #: Estimator for flight: k_b = 10 (paper 5) so b_hat settles within the hold phases (hover rms
 #: window 10 s); the projection bounds are the paper's.
 FLIGHT_ESTIMATOR = EstimatorParams(k_b=10.0)
@@ -422,13 +424,16 @@ class FlightComputer:
     def _set_model_input(self, status: VehicleStatus, est: StateEstimate, q, thrust_norm: float) -> None:
         """Give the estimator the accelerations the sent command implies until the next step
         (:func:`app.core.state_estimator.model_accelerations`): thrust from the thrust model
-        plus b_hat along the *current* body z axis (so the attitude loop's lag is in it)."""
+        plus b_hat along the *current* body z axis (so the attitude loop's lag is in it), and
+        the external force the horizontal integral has learned (-F_I)."""
         c, s = self.config, self.config.system
         if status.landed or not status.armed or not (est.vehicle_ok and est.load_ok):
             self.estimator.set_model_acceleration(None, None)
             return
         U = thrust_force_n(thrust_norm, c.thrust_model) + self.slung.b_hat_n
-        F = U * _rot(q)[:, 2]
+        # the horizontal integral force is the flight code's estimate of the steady external
+        # force on the vehicle (wind): F_I ~ -F_ext once settled, so the model carries -F_I
+        F = U * _rot(q)[:, 2] - self.load_force_int_n
         floor = self.mission.floor_z_m
         on_floor = float(est.load_pos_m[2]) < floor + 0.01
         taut = est.cable_dist_m > s.cable_length_m - 0.01 and not on_floor
