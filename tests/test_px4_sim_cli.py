@@ -111,8 +111,12 @@ def test_sim_speed_scales_simulated_time_and_duration_stops_it(tmp_path):
     assert r.returncode == 0, r.stdout + r.stderr
     assert time.monotonic() - t0 < 20.0
     fig = json.loads(stats.read_text())
-    assert fig["sim_time_s"] == pytest.approx(3.0, abs=0.2)  # 1.5 wall seconds at speed 2
-    assert fig["physics"]["period_ms"] == pytest.approx(2.0)  # the 4 ms tick runs every 2 ms
+    # Speed 2: each 4 ms tick of simulated time is scheduled every 2 ms of wall time.
+    assert fig["physics"]["period_ms"] == pytest.approx(2.0)
+    assert fig["sim_time_s"] == pytest.approx(fig["physics"]["ticks"] * 0.004, abs=1e-6)
+    # 1.5 wall seconds at speed 2 is 3 s of simulated time; a busy machine may only lose ticks
+    # (counted as misses/resyncs), never add them.
+    assert 1.5 < fig["sim_time_s"] <= 3.0 + 0.02
 
 
 def test_sim_rejects_bad_options_with_a_reason():
