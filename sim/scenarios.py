@@ -37,7 +37,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.core.mission import MissionSpec, mission_from_dict
+from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from sim.params import SimParams
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -145,20 +145,12 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError(f"unknown table(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_TOP))})")
     sim = SimParams.from_dict({k: v for k, v in data.items() if k in _SIM_SECTIONS})
     sc = data.get("scenario", {})
-    if not isinstance(sc, dict):
-        raise ValueError("scenario must be a table")
-    extra = sorted(set(sc) - _SCEN_KEYS)
-    if extra:
-        raise ValueError(f"scenario: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(_SCEN_KEYS))})")
+    check_table_keys(sc, _SCEN_KEYS, "scenario")
     initial = sc.get("initial", "hanging")
     if initial not in ("hanging", "landed"):
         raise ValueError(f"scenario.initial must be 'hanging' or 'landed', got {initial!r}")
     fl = data.get("flight", {})
-    if not isinstance(fl, dict):
-        raise ValueError("flight must be a table")
-    extra = sorted(set(fl) - _FLIGHT_KEYS)
-    if extra:
-        raise ValueError(f"flight: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(_FLIGHT_KEYS))})")
+    check_table_keys(fl, _FLIGHT_KEYS, "flight")
     tm = fl.get("thrust_model", "identified")
     if tm not in ("identified", "hover_linear"):
         raise ValueError(f"flight.thrust_model must be 'identified' or 'hover_linear', got {tm!r}")

@@ -241,7 +241,8 @@ def _vec(d: dict, key: str, path: str, n: int = 3, default=None) -> tuple:
     return tuple(float(x) for x in v)
 
 
-def _check_keys(d: dict, allowed: set[str], path: str) -> None:
+def check_table_keys(d: dict, allowed: set[str], path: str) -> None:
+    """Refuse a non-table or unknown keys, naming the table path and the allowed keys."""
     if not isinstance(d, dict):
         raise ValueError(f"{path} must be a table, got {type(d).__name__}")
     extra = sorted(set(d) - allowed)
@@ -269,7 +270,7 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
     kind = d.get("kind")
     if kind not in _REF_KEYS:
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
-    _check_keys(d, _REF_KEYS[kind], path)
+    check_table_keys(d, _REF_KEYS[kind], path)
     if kind == "hold":
         return HoldReference(_vec(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
     if kind == "circle":
@@ -302,7 +303,7 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
 
 def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> MissionSpec:
     """Parse and validate a mission table. Raises ValueError naming the bad field."""
-    _check_keys(d, {"start", "reference", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
+    check_table_keys(d, {"start", "reference", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
     start = d.get("start", "floor")
     if start not in ("floor", "hanging"):
         raise ValueError(f"{path}.start must be 'floor' or 'hanging', got {start!r}")
@@ -310,7 +311,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         raise ValueError(f"{path}.reference is required")
     ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
     gf_d = d.get("geofence", {})
-    _check_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
+    check_table_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
     gf = Geofence(_vec(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
                   _vec(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
     for i in range(3):
@@ -318,7 +319,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
             raise ValueError(f"{path}.geofence.min_m[{i}] must be < max_m[{i}]")
     pr_d = d.get("profile", {})
     fields = FlightProfile.__dataclass_fields__
-    _check_keys(pr_d, set(fields), f"{path}.profile")
+    check_table_keys(pr_d, set(fields), f"{path}.profile")
     prof = FlightProfile(**{k: _num(pr_d, k, f"{path}.profile", fields[k].default, positive=(k not in ("aside_m",)), nonneg=True) for k in fields})
     land_after = d.get("land_after", start == "floor")
     if not isinstance(land_after, bool):
