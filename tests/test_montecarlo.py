@@ -87,3 +87,18 @@ def test_commands_refuse_bad_input_by_name():
     assert r.returncode == 2 and "no-such-scenario" in r.stderr
     r = _cli("simulate", "--list")
     assert r.returncode == 0 and "paper-circle" in r.stdout and "liftoff" in r.stdout
+
+
+def test_simulate_both_controllers_on_the_same_scenario(short_hover, tmp_path):
+    out = tmp_path / "cmp.json"
+    r = _cli("simulate", short_hover, "--controller", "both", "--json", str(out), "--duration", "14")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(out.read_text())
+    (name,) = d
+    assert set(d[name]) == {"slung", "baseline"}
+    assert d[name]["slung"]["controller"] == "slung" and d[name]["baseline"]["controller"] == "baseline"
+    assert d[name]["slung"]["bhat_final_n"] is not None and d[name]["baseline"]["bhat_final_n"] is None
+    # the table has one row per controller, with the figures of the JSON
+    rows = [ln.split() for ln in r.stdout.splitlines() if ln.startswith(name)]
+    assert [row[1] for row in rows] == ["slung", "baseline"]
+    assert float(rows[0][3]) == pytest.approx(d[name]["slung"]["rms_err_m"], rel=1e-3)

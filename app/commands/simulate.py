@@ -6,6 +6,10 @@ attitude layer -> thrust model -> the simulator's rate loop and physics, with no
 (:mod:`sim.closed_loop`). Prints a short summary; ``--json FILE`` writes the full one.
 Exit code 0 when the mission completed, 1 when it did not (failsafe, crash, time limit),
 2 on bad input.
+
+``--controller both`` flies the slung-load law and the baseline on the same scenario and seed
+and prints them side by side; SCENARIO ``all`` flies every built-in. The JSON is then
+``{scenario: {controller: summary}}``.
 """
 
 from __future__ import annotations
@@ -18,11 +22,12 @@ from app.commands.common import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", nargs="?", help="built-in scenario name or path to a .toml file")
+    parser.add_argument("scenario", nargs="?", help="built-in scenario name, path to a .toml file, or 'all'")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the JSON summary to FILE")
     parser.add_argument("--seed", type=int, default=0, help="seed of gusts and mocap noise (default 0)")
-    parser.add_argument("--controller", choices=("slung", "baseline"), default="slung",
-                        help="slung: the paper's law (default); baseline: vehicle-only position controller ignoring the load")
+    parser.add_argument("--controller", choices=("slung", "baseline", "both"), default="slung",
+                        help="slung: the paper's law (default); baseline: vehicle-only position controller ignoring "
+                             "the load; both: fly each and compare")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit [s] (default: the scenario's)")
     parser.add_argument("--abort-at", type=float, default=None, metavar="T", help="operator abort at simulated time T [s]")
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
@@ -44,17 +49,60 @@ def run(args) -> int:
     if not args.scenario:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
+    names = builtin_names() if args.scenario == "all" else [args.scenario]
     try:
-        sc = load_scenario(args.scenario)
+        scenarios = [load_scenario(n) for n in names]
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise ValueError(f"--duration must be > 0, got {args.duration}")
     except ValueError as e:
         print(f"slung simulate: {e}", file=sys.stderr)
         return 2
+    if len(scenarios) == 1 and args.controller != "both":
+        return _run_one(scenarios[0], args)
+    return _compare(scenarios, args)
+
+
+def _fly(sc, controller: str, args) -> dict:
     from sim.closed_loop import run_scenario
 
-    res = run_scenario(sc, args.controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at)
-    s = res.summary
+    return run_scenario(sc, controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at).summary
+
+
+_COLUMNS = (("completed", "done", "{}"), ("rms_err_m", "rms [m]", "{:.4g}"), ("max_err_m", "max [m]", "{:.4g}"),
+            ("max_swing_deg", "swing [deg]", "{:.3g}"), ("slack_events", "slack", "{}"),
+            ("bhat_final_n", "b_hat [N]", "{:.4g}"), ("b_true_n", "b [N]", "{:.4g}"),
+            ("min_tension_n", "T_min [N]", "{:.4g}"), ("failsafe", "failsafe", "{}"))
+
+
+def _cell(summary: dict, key: str, fmt: str) -> str:
+    v = summary.get(key)
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v)
+
+
+def _compare(scenarios, args) -> int:
+    """Fly each scenario with each controller asked for and print one table."""
+    controllers = ("slung", "baseline") if args.controller == "both" else (args.controller,)
+    out: dict[str, dict[str, dict]] = {}
+    rows = []
+    for sc in scenarios:
+        for c in controllers:
+            s = _fly(sc, c, args)
+            out.setdefault(sc.name, {})[c] = s
+            rows.append([sc.name, c] + [_cell(s, k, f) for k, _, f in _COLUMNS])
+            print(f"  flew {sc.name} with {c}: completed {s['completed']}", file=sys.stderr)
+    head = ["scenario", "controller"] + [h for _, h, _ in _COLUMNS]
+    widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
+    print(f"seed {args.seed}; rms error over the tracking phase (or the scenario's rms window)")
+    for r in [head] + rows:
+        print("  ".join(x.ljust(w) for x, w in zip(r, widths)).rstrip())
+    write_json(args.json, out)
+    return 0 if all(s["completed"] for by_c in out.values() for s in by_c.values()) else 1
+
+
+def _run_one(sc, args) -> int:
+    s = _fly(sc, args.controller, args)
     print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}, seed {s['seed']}")
     for p in s["phases"]:
         print(f"  {p['t_s']:7.2f} s  {p['phase']:<13s} {p['reason']}")
