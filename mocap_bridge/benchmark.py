@@ -23,14 +23,12 @@ import time
 
 import numpy as np
 
-from app.commands.common import percentiles, write_json
+from app.commands.common import free_local_port, percentiles, write_json
 
 
 def free_tcp_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_local_port(socket.SOCK_STREAM)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

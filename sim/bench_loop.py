@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.commands.common import write_json
+from app.commands.common import free_local_port, write_json
 
 TARGETS = {"setpoint_rate_hz": (248.0, 252.0), "jitter_p99_ms": (0.0, 2.0), "deadline_miss_pct": (0.0, 0.1)}
 
@@ -46,11 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    """A UDP port on 127.0.0.1 that was free a moment ago."""
+    return free_local_port(socket.SOCK_DGRAM)
 
 
 def start_sim(port: int, stats_path: str, extra: list[str], timeout_s: float = 60.0) -> tuple[subprocess.Popen, list[str]]:

@@ -9,6 +9,8 @@ import struct
 
 import numpy as np
 import pytest
+
+from app.commands.common import free_local_port
 import zenoh
 
 from app.core.frames import quat_angle_between
@@ -24,9 +26,7 @@ _prefixes = itertools.count()
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_local_port(socket.SOCK_STREAM)
 
 
 @pytest.fixture(scope="module")

@@ -10,6 +10,8 @@ import time
 
 import pytest
 
+from app.commands.common import free_local_port
+
 from mocap_bridge import keys
 from mocap_bridge.cli import parse_qtm_address
 from mocap_bridge.subscriber import MocapSubscriber
@@ -21,9 +23,7 @@ ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    return free_local_port(socket.SOCK_STREAM)
 
 
 def _bridge(*args):

@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 import pytest
+
+from app.commands.common import free_local_port
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
@@ -35,11 +37,7 @@ pytestmark = pytest.mark.timeout(60)
 
 # ---------------------------------------------------------------------------- the bench harness
 def free_udp_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    return free_local_port(socket.SOCK_DGRAM)
 
 
 def sim_args(*extra: str) -> argparse.Namespace:

@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from app.commands.common import free_local_port
+
 from sim.realtime import DeadlineSchedule
 
 REPO = Path(__file__).resolve().parents[1]
@@ -26,11 +28,7 @@ pytestmark = pytest.mark.timeout(60)
 
 
 def free_port(kind=socket.SOCK_DGRAM) -> int:
-    s = socket.socket(socket.AF_INET, kind)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
+    return free_local_port(kind)
 
 
 class SimProcess:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -41,3 +42,11 @@ def percentiles(samples, qs=(50, 99)) -> dict[str, float]:
     """``{"p50": ..., "p99": ...}`` of a sample array."""
     a = np.asarray(samples, dtype=float)
     return {f"p{q:g}": float(np.percentile(a, q)) for q in qs}
+
+
+def free_local_port(kind: int = socket.SOCK_STREAM) -> int:
+    """A port on 127.0.0.1 that was free a moment ago (``socket.SOCK_STREAM`` TCP or
+    ``socket.SOCK_DGRAM`` UDP), for benchmarks and tests that start their own servers."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
