@@ -69,6 +69,7 @@ from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, model_accelerations
 from app.core.thrust_model import thrust_force_n
 from app.core.vehicle_control import VehicleGains, VehiclePositionController
+from app.core.validation import check_number
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -190,9 +191,7 @@ class FlightConfig:
             raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n"):
-            v = getattr(self, k)
-            if not (math.isfinite(v) and v >= 0):
-                raise ValueError(f"FlightConfig.{k} must be finite and >= 0, got {v!r}")
+            check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
 
 
 def _smooth(x: float) -> float:

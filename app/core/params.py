@@ -20,20 +20,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from app.core.validation import check_number
 
-def _check(name: str, value: float, *, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = True, hi_open: bool = False) -> None:
-    """Raise ValueError naming ``name`` if ``value`` is non-finite or out of its range."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and (v >= hi if hi_open else v > hi):
-        raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
+
+_check = check_number
 
 
 @dataclass(frozen=True)

@@ -65,6 +65,8 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from app.core.validation import check_number
+
 
 class Phase(str, Enum):
     PREFLIGHT = "preflight"
@@ -136,12 +138,7 @@ class PhaseParams:
             v = getattr(self, k)
             if k in ("start", "land_after"):
                 continue
-            if k == "floor_z_m":
-                if not math.isfinite(v):
-                    raise ValueError(f"PhaseParams.{k} must be finite, got {v!r}")
-                continue
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"PhaseParams.{k} must be a finite number > 0, got {v!r}")
+            check_number(f"PhaseParams.{k}", v, lo=None if k == "floor_z_m" else 0.0)
         if self.start not in ("floor", "hanging"):
             raise ValueError(f"PhaseParams.start must be 'floor' or 'hanging', got {self.start!r}")
         if not self.tension_min_frac < 1.0:

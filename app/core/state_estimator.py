@@ -56,6 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+from app.core.validation import check_number
 
 G_M_S2 = 9.81
 
@@ -110,11 +111,8 @@ class EstimatorConfig:
             "load_timeout_s",
             "model_jerk_psd",
         ):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"EstimatorConfig.{name} must be a finite number > 0, got {v!r}")
-        if not math.isfinite(self.capture_clock_offset_s):
-            raise ValueError(f"EstimatorConfig.capture_clock_offset_s must be finite, got {self.capture_clock_offset_s!r}")
+            check_number(f"EstimatorConfig.{name}", getattr(self, name), lo=0.0)
+        check_number("EstimatorConfig.capture_clock_offset_s", self.capture_clock_offset_s)
         if not (isinstance(self.init_frames, int) and self.init_frames >= 1):
             raise ValueError(f"EstimatorConfig.init_frames must be an int >= 1, got {self.init_frames!r}")
 

@@ -27,6 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.core.validation import check_number
+
 G_M_S2 = 9.81
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -50,9 +52,7 @@ class VehicleGains:
 
     def __post_init__(self) -> None:
         for k in self.__dataclass_fields__:
-            v = getattr(self, k)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"VehicleGains.{k} must be a finite number >= 0, got {v!r}")
+            check_number(f"VehicleGains.{k}", getattr(self, k), lo=0.0, lo_open=False)
         for k in ("max_vel_xy_m_s", "max_vel_z_m_s", "kp_xy", "kp_z", "kv_xy", "kv_z"):
             if not getattr(self, k) > 0:
                 raise ValueError(f"VehicleGains.{k} must be > 0")

@@ -1,0 +1,27 @@
+"""Checks shared by the validated parameter dataclasses: a bad value is refused with the
+field's name, so a typo in a mission or scenario file says where it is."""
+
+from __future__ import annotations
+
+import math
+
+
+def check_number(name: str, value, *, lo: float | None = None, hi: float | None = None,
+                 lo_open: bool = True, hi_open: bool = False) -> None:
+    """Raise ValueError naming ``name`` if ``value`` is not a finite number in its range.
+
+    ``lo``/``hi`` bound the value; ``lo_open`` (default) makes the lower bound strict
+    (``value > lo``), ``hi_open`` the upper one.
+    """
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} must be finite, got {value!r}")
+    if lo is not None and (v <= lo if lo_open else v < lo):
+        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
+    if hi is not None and (v >= hi if hi_open else v > hi):
+        raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
