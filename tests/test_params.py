@@ -59,3 +59,15 @@ def test_thrust_range_must_be_ordered():
 def test_frozen():
     with pytest.raises(Exception):
         SystemParams().load_mass_kg = 1.0
+
+
+def test_check_number_names_the_field_and_its_range():
+    from app.core.validation import check_number
+
+    check_number("x", 1.0, lo=0.0)
+    check_number("x", 0.0, lo=0.0, lo_open=False)
+    for value, kwargs, text in ((0.0, {"lo": 0.0}, "x must be > 0.0"), (float("nan"), {}, "x must be finite"),
+                                ("abc", {}, "x must be a number"), (True, {}, "x must be a number"),
+                                (2.0, {"hi": 1.0}, "x must be <= 1.0"), (1.0, {"hi": 1.0, "hi_open": True}, "x must be < 1.0")):
+        with pytest.raises(ValueError, match=text):
+            check_number("x", value, **kwargs)
