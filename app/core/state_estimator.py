@@ -146,10 +146,6 @@ class PointFilter:
         self.t_s: float | None = None  # time of the last update (flight clock)
         self.n_updates = 0
 
-    def reset(self) -> None:
-        self.t_s = None
-        self.n_updates = 0
-
     def update(self, t_s: float, pos_m, u_acc=None, q=None) -> bool:
         """Fuse one position measurement taken at ``t_s``; False if not newer than the last.
 
@@ -296,10 +292,8 @@ class StateEstimator:
         p, v, a = xl[:, 0], xl[:, 1], xl[:, 2]
         rel = P - p
         dist = float(math.sqrt(rel @ rel)) if np.all(np.isfinite(rel)) else math.nan
-        if dist > 1e-6:
-            n = rel / dist
-        else:
-            n = np.array([0.0, 0.0, 1.0]) if not math.isfinite(dist) else np.array([0.0, 0.0, 1.0])
+        # coincident or unseen points (dist NaN): the hanging direction e3
+        n = rel / dist if dist > 1e-6 else np.array([0.0, 0.0, 1.0])
         w = np.cross(n, V - v) / c.cable_length_m
         P_c = p + c.cable_length_m * n
         V_c = v + c.cable_length_m * np.cross(w, n)
