@@ -34,6 +34,21 @@ def stream(cmd: C.Commander, t0: float, t1: float, hz: float = 50.0, **kw):
         t += 1.0 / hz
 
 
+def armed_commander(store: P.ParamStore | None = None) -> C.Commander:
+    """A commander with a vision estimate at t = 0, one step on the ground, then armed."""
+    cmd = C.Commander(store if store is not None else P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    assert cmd.arm().result == C.MAV_RESULT_ACCEPTED
+    return cmd
+
+
+def enter_offboard(cmd: C.Commander, **kw) -> None:
+    """Stream setpoints at 50 Hz over t = 0 .. 1.2 s (PX4 wants 1 s), then switch to OFFBOARD."""
+    stream(cmd, 0.0, 1.2, **kw)
+    assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
+
+
 # ---------------------------------------------------------------------------- parameters
 def test_param_int_encoding_is_bytewise_like_px4():
     s = P.spec("COM_OBL_RC_ACT")
@@ -112,10 +127,7 @@ def test_offboard_needs_a_setpoint_stream_of_one_second():
 
 
 def test_setpoint_applied_only_in_offboard_with_type_mask_rules():
-    cmd = C.Commander(P.ParamStore())
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander()
     stream(cmd, 0.0, 1.2, rates=(0.1, -0.2, 0.3), thrust=0.3)
     out = cmd.step(0.004, view(1.2))
     assert out.thrust_norm == pytest.approx(P.ParamStore().get("MPC_THR_MIN"))  # Hold on ground: idle
@@ -135,12 +147,8 @@ def test_setpoint_applied_only_in_offboard_with_type_mask_rules():
 
 def test_offboard_loss_lands_then_regains_when_setpoints_return():
     store = P.ParamStore()
-    cmd = C.Commander(store)
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
-    stream(cmd, 0.0, 1.2)
-    cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd = armed_commander(store)
+    enter_offboard(cmd)
     cmd.pop_status_texts()
     cmd.step(0.004, view(1.25, z_ned=-2.0, on_ground=False))
     loss_t = store.get("COM_OF_LOSS_T")
@@ -155,12 +163,8 @@ def test_offboard_loss_lands_then_regains_when_setpoints_return():
 
 def test_offboard_loss_hold_when_selected():
     store = P.ParamStore({"COM_OBL_RC_ACT": P.OBL_ACT_HOLD})
-    cmd = C.Commander(store)
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
-    stream(cmd, 0.0, 1.2)
-    cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd = armed_commander(store)
+    enter_offboard(cmd)
     cmd.step(0.004, view(1.3, z_ned=-2.0, on_ground=False))
     cmd.on_vision(2.29)
     out = cmd.step(0.004, view(2.3, z_ned=-2.0, on_ground=False))
@@ -175,10 +179,7 @@ def test_offboard_loss_hold_when_selected():
 
 
 def test_disarm_in_air_refused_kill_accepted():
-    cmd = C.Commander(P.ParamStore())
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander()
     cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
     assert not cmd.landed
     r = cmd.handle_command(0.1, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
@@ -191,10 +192,7 @@ def test_disarm_in_air_refused_kill_accepted():
 
 def test_preflight_auto_disarm_after_com_disarm_prflt():
     store = P.ParamStore({"COM_DISARM_PRFLT": 3.0})
-    cmd = C.Commander(store)
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander(store)
     cmd.step(0.004, view(2.9))
     assert cmd.armed
     cmd.step(0.004, view(3.01))
@@ -203,10 +201,7 @@ def test_preflight_auto_disarm_after_com_disarm_prflt():
     # Once it has taken off, the preflight timer no longer applies: airborne past the limit,
     # and back on the ground (COM_DISARM_LAND off) it stays armed.
     store = P.ParamStore({"COM_DISARM_PRFLT": 3.0, "COM_DISARM_LAND": -1.0})
-    cmd = C.Commander(store)
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander(store)
     cmd.step(0.004, view(1.0, z_ned=-1.0, on_ground=False))
     cmd.step(0.004, view(4.0, z_ned=-1.0, on_ground=False))
     t = 4.0
@@ -219,10 +214,7 @@ def test_preflight_auto_disarm_after_com_disarm_prflt():
 
 def test_land_detector_and_disarm_by_landing():
     store = P.ParamStore({"COM_DISARM_LAND": 1.0})
-    cmd = C.Commander(store)
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander(store)
     cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
     assert cmd.landed_state == C.MAV_LANDED_STATE_IN_AIR
     cmd.handle_command(0.1, C.MAV_CMD_NAV_LAND, ())
@@ -278,10 +270,7 @@ def test_position_controller_pushes_towards_the_setpoint():
 
 
 def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
-    cmd = C.Commander(P.ParamStore())
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander()
     cmd.on_vision(0.1)
     cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
     cmd.step(0.004, view(0.104, z_ned=-1.0, on_ground=False))
@@ -290,10 +279,7 @@ def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
     assert cmd.nav == C.NavState.LAND
     assert any("no position estimate" in t for _, t in cmd.pop_status_texts())
     # OFFBOARD with body rates needs no position: vision loss changes nothing there.
-    cmd2 = C.Commander(P.ParamStore())
-    cmd2.on_vision(0.0)
-    cmd2.step(0.004, view(0.0))
-    cmd2.arm()
+    cmd2 = armed_commander()
     stream(cmd2, 0.0, 3.0)
     cmd2.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
     cmd2.step(0.004, view(2.9, z_ned=-1.0, on_ground=False))
@@ -302,10 +288,7 @@ def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
 
 
 def test_offboard_attitude_setpoint_turns_into_rates_towards_it():
-    cmd = C.Commander(P.ParamStore())
-    cmd.on_vision(0.0)
-    cmd.step(0.004, view(0.0))
-    cmd.arm()
+    cmd = armed_commander()
     mask_rates_ignored = C.TM_ROLL_RATE_IGNORE | C.TM_PITCH_RATE_IGNORE | C.TM_YAW_RATE_IGNORE
     q_sp = rotmat_to_quat(rotmat_from_euler_zyx(0.2, -0.1, 0.0))
     t = 0.0
@@ -324,8 +307,7 @@ def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
     cmd.step(0.004, view(0.0))
     assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (math.nan, 0.0)).result == C.MAV_RESULT_DENIED
     cmd.arm()
-    stream(cmd, 0.0, 1.2, rates=(0.1, 0.0, 0.0), thrust=0.4)
-    cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    enter_offboard(cmd, rates=(0.1, 0.0, 0.0), thrust=0.4)
     cmd.on_attitude_target(target(1.21, rates=(math.nan, 0.0, 0.0), thrust=0.9))
     cmd.on_attitude_target(target(1.22, rates=(0.0, 0.0, 0.0), thrust=math.inf))
     out = cmd.step(0.004, view(1.23))
