@@ -60,6 +60,7 @@ import numpy as np
 
 from app.core.attitude import attitude_setpoint
 from app.core.controller import ControllerFault, FlightController
+from app.core.frames import quat_to_rotmat
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
 from app.core.mocap_types import MocapFrame
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -276,7 +277,7 @@ class FlightComputer:
         self.last_now_s = now_s
         q = np.asarray(status.attitude_quat_wxyz if status.attitude_quat_wxyz is not None else est.vehicle_quat_wxyz, float)
         if self.yaw_sp_rad is None and est.vehicle_ok:
-            R = _rot(q)
+            R = quat_to_rotmat(q)
             self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
         yaw = self.yaw_sp_rad or 0.0
 
@@ -288,7 +289,7 @@ class FlightComputer:
         dec = self.machine.step(inputs)
         if dec.entered:
             self._enter(dec.phase, ph, now_s, est)
-            out = self._command(dec.phase, now_s, 0.0 if ph == dec.phase else dt, est, q, yaw, recompute=True)
+            out = self._command(dec.phase, now_s, 0.0 if ph == dec.phase else dt, est, q, yaw)
         rate, thrust_norm = out["rate"], out["thrust_norm"]
         if not (np.all(np.isfinite(rate)) and math.isfinite(thrust_norm)):
             # last line of defence: never send a non-finite setpoint (the phase machine has
@@ -401,9 +402,7 @@ class FlightComputer:
             self.vehicle_ref = ShiftedRef(leg, now_s)
             self.segment_end_s = now_s + leg.duration_s + 1.0
         elif phase == Phase.ASIDE:
-            h = P[:2] - p[:2]
-            u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
-            target = np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
+            target = self._aside_target(P, p)
             leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, amax)
             self.vehicle_ref = ShiftedRef(leg, now_s)
             self.segment_end_s = now_s + leg.duration_s
@@ -432,7 +431,7 @@ class FlightComputer:
         U = thrust_force_n(thrust_norm, c.thrust_model) + self.slung.b_hat_n
         # the horizontal integral force is the flight code's estimate of the steady external
         # force on the vehicle (wind): F_I ~ -F_ext once settled, so the model carries -F_I
-        F = U * _rot(q)[:, 2] - self.load_force_int_n
+        F = U * quat_to_rotmat(q)[:, 2] - self.load_force_int_n
         floor = self.mission.floor_z_m
         on_floor = float(est.load_pos_m[2]) < floor + 0.01
         taut = est.cable_dist_m > s.cable_length_m - 0.01 and not on_floor
@@ -457,15 +456,22 @@ class FlightComputer:
         P, p = est.vehicle_pos_meas_m.copy(), est.load_pos_m.copy()
         if P[2] - m.floor_z_m < prof.aside_height_m:
             return  # already low: just land
-        h = P[:2] - p[:2]
-        u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
-        target = np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
+        target = self._aside_target(P, p)
         leg1 = rest_to_rest(P, target, prof.takeoff_speed_m_s, prof.max_acc_m_s2)
         t1 = now_s + leg1.duration_s
         leg2 = rest_to_rest(target, np.array([target[0], target[1], m.floor_z_m - 0.05]), prof.land_speed_m_s,
                             prof.max_acc_m_s2)
         self.vehicle_ref = _Piecewise([(now_s, ShiftedRef(leg1, now_s)), (t1, ShiftedRef(leg2, t1))])
         self._fs_aside_planned = True
+
+    def _aside_target(self, P: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Where the vehicle goes beside the set-down load [m, world]: ``aside_m`` from the
+        load, horizontally away from it along the vehicle's offset (x if the vehicle is within
+        5 cm of straight above), at ``aside_height_m`` above the floor."""
+        m, prof = self.mission, self.mission.profile
+        h = P[:2] - p[:2]
+        u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
+        return np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
 
     def _freeze_switch(self, now_s: float) -> None:
         if self.last_force_n is not None and np.all(np.isfinite(self.last_force_n)):
@@ -554,7 +560,7 @@ class FlightComputer:
                          np.asarray(ref.jerk_m_s3) + k * np.asarray(ref.acc_m_s2),
                          np.asarray(ref.snap_m_s4) + k * np.asarray(ref.jerk_m_s3))
 
-    def _attitude(self, F: np.ndarray, dt: float, q, yaw, rdot=None):
+    def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
         thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
         loop has no such feed-forward: differencing a noisy direction would only add noise)."""
@@ -566,7 +572,7 @@ class FlightComputer:
         att = attitude_setpoint(U, r, yaw, q, c.attitude_gains, c.limits, c.thrust_model, rdot)
         return att
 
-    def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, recompute=False) -> dict:
+    def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw) -> dict:
         c = self.config
         out: dict = {"numeric_ok": True}
         if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
@@ -576,7 +582,7 @@ class FlightComputer:
             # no pose: the autopilot is asked to land (Action.LAND); until it takes over,
             # level attitude at 90 % of the nominal hover thrust (a slow open-loop descent)
             F = 0.9 * c.system.hover_thrust_n * E3
-            att = self._attitude(F, dt, q, yaw, rdot=np.zeros(3))
+            att = self._attitude(F, q, yaw, rdot=np.zeros(3))
             return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "open-loop",
                     "thrust_n": float(F[2])}
         slung_phase = ph in SLUNG_PHASES
@@ -611,7 +617,7 @@ class FlightComputer:
                         if not drag_ff.any():
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        att = self._attitude(F_slung, dt, q, yaw, self.slung.thrust_dir_rate_world_1_s)
+                        att = self._attitude(F_slung, q, yaw, self.slung.thrust_dir_rate_world_1_s)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
                                 "thrust_n": float(np.linalg.norm(F_slung)), "alpha": 1.0}
                 except ControllerFault as exc:
@@ -624,7 +630,7 @@ class FlightComputer:
                 F_slung = vc.force_world_n
                 out["ux_norm_n"] = vc.thrust_n
                 if ph != Phase.HANDOVER:
-                    att = self._attitude(F_slung, dt, q, yaw)
+                    att = self._attitude(F_slung, q, yaw)
                     self.last_force_n = F_slung
                     return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "baseline",
                             "thrust_n": vc.thrust_n, "alpha": 1.0}
@@ -638,7 +644,7 @@ class FlightComputer:
             else:
                 F = (1.0 - alpha) * F_v + alpha * F_slung
             rdot = alpha * self.slung.thrust_dir_rate_world_1_s if F_slung is not None else None
-            att = self._attitude(F, dt, q, yaw, rdot)
+            att = self._attitude(F, q, yaw, rdot)
             self.last_force_n = F
             return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "blend",
                     "thrust_n": float(np.linalg.norm(F)), "alpha": alpha}
@@ -653,13 +659,7 @@ class FlightComputer:
         if not np.all(np.isfinite(F)):
             out["numeric_ok"] = False
             F = 0.9 * c.system.hover_thrust_n * E3
-        att = self._attitude(F, dt, q, yaw)
+        att = self._attitude(F, q, yaw)
         self.last_force_n = F
         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "vehicle",
                 "thrust_n": float(np.linalg.norm(F))}
-
-
-def _rot(q) -> np.ndarray:
-    from app.core.frames import quat_to_rotmat
-
-    return quat_to_rotmat(q)
