@@ -24,12 +24,21 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from app.core.validation import check_number
+
 G_M_S2 = 9.81  # standard gravity used across the project [m/s^2] (design/controller.md)
 
 
 def _check(cond: bool, cls: str, name: str, msg: str, value) -> None:
     if not cond:
         raise ValueError(f"{cls}.{name} {msg}, got {value!r}")
+
+
+def _numbers(obj, names, **bounds) -> None:
+    """The project's number check (finite, in range, ``Class.field`` named) on each field."""
+    c = type(obj).__name__
+    for name in names:
+        check_number(f"{c}.{name}", getattr(obj, name), **bounds)
 
 
 def _finite(v) -> bool:
@@ -79,18 +88,17 @@ class VehicleParams:
 
     def __post_init__(self):
         c = "VehicleParams"
-        _check(math.isfinite(self.mass_kg) and self.mass_kg > 0, c, "mass_kg", "must be > 0", self.mass_kg)
+        _numbers(self, ("mass_kg", "leg_height_m"), lo=0.0)
+        _numbers(self, ("linear_drag_n_s_m",), lo=0.0, lo_open=False)
         j = _vec(self.inertia_kg_m2, 3, c, "inertia_kg_m2")
         _check(all(x > 0 for x in j), c, "inertia_kg_m2", "entries must be > 0", self.inertia_kg_m2)
         # Principal moments of a real body satisfy the triangle inequality.
         _check(j[0] + j[1] >= j[2] and j[1] + j[2] >= j[0] and j[0] + j[2] >= j[1], c, "inertia_kg_m2",
                "must satisfy the triangle inequality of a rigid body", self.inertia_kg_m2)
         object.__setattr__(self, "inertia_kg_m2", j)
-        _check(math.isfinite(self.leg_height_m) and self.leg_height_m > 0, c, "leg_height_m", "must be > 0", self.leg_height_m)
-        _check(math.isfinite(self.linear_drag_n_s_m) and self.linear_drag_n_s_m >= 0, c, "linear_drag_n_s_m", "must be >= 0",
-               self.linear_drag_n_s_m)
+        # may be infinite: touchdowns are then never reported as crashes for their speed
         _check(self.crash_speed_m_s > 0, c, "crash_speed_m_s", "must be > 0", self.crash_speed_m_s)
-        _check(0 < self.crash_tilt_rad <= math.pi, c, "crash_tilt_rad", "must be in (0, pi]", self.crash_tilt_rad)
+        _numbers(self, ("crash_tilt_rad",), lo=0.0, hi=math.pi)
 
 
 @dataclass(frozen=True)
@@ -136,12 +144,9 @@ class RotorParams:
     idle_u: float = 0.0
 
     def __post_init__(self):
-        c = "RotorParams"
-        for name in ("thrust_max_n", "rotor_x_m", "rotor_y_m", "yaw_moment_m", "tau_up_s", "tau_down_s"):
-            v = getattr(self, name)
-            _check(math.isfinite(v) and v > 0, c, name, "must be > 0", v)
-        _check(0.0 <= self.thrust_curve_fac <= 1.0, c, "thrust_curve_fac", "must be in [0, 1]", self.thrust_curve_fac)
-        _check(0.0 <= self.idle_u < 0.5, c, "idle_u", "must be in [0, 0.5)", self.idle_u)
+        _numbers(self, ("thrust_max_n", "rotor_x_m", "rotor_y_m", "yaw_moment_m", "tau_up_s", "tau_down_s"), lo=0.0)
+        _numbers(self, ("thrust_curve_fac",), lo=0.0, lo_open=False, hi=1.0)
+        _numbers(self, ("idle_u",), lo=0.0, lo_open=False, hi=0.5, hi_open=True)
 
 
 @dataclass(frozen=True)
@@ -181,9 +186,8 @@ class RateLoopParams:
             v = _vec(getattr(self, name), 3, c, name)
             _check(all(x >= 0 for x in v), c, name, "entries must be >= 0", getattr(self, name))
             object.__setattr__(self, name, v)
-        _check(math.isfinite(self.dgyro_cutoff_hz) and self.dgyro_cutoff_hz > 0, c, "dgyro_cutoff_hz", "must be > 0",
-               self.dgyro_cutoff_hz)
-        _check(0.0 <= self.thr_mdl_fac <= 1.0, c, "thr_mdl_fac", "must be in [0, 1]", self.thr_mdl_fac)
+        _numbers(self, ("dgyro_cutoff_hz",), lo=0.0)
+        _numbers(self, ("thr_mdl_fac",), lo=0.0, lo_open=False, hi=1.0)
 
 
 @dataclass(frozen=True)
@@ -218,14 +222,9 @@ class LoadParams:
     zeno_speed_m_s: float = 1e-3
 
     def __post_init__(self):
-        c = "LoadParams"
-        for name in ("mass_kg", "cable_length_m"):
-            v = getattr(self, name)
-            _check(math.isfinite(v) and v > 0, c, name, "must be > 0", v)
-        _check(0.0 <= self.restitution <= 1.0, c, "restitution", "must be in [0, 1]", self.restitution)
-        for name in ("linear_drag_n_s_m", "slack_tension_n", "zeno_speed_m_s"):
-            v = getattr(self, name)
-            _check(math.isfinite(v) and v >= 0, c, name, "must be >= 0", v)
+        _numbers(self, ("mass_kg", "cable_length_m"), lo=0.0)
+        _numbers(self, ("restitution",), lo=0.0, lo_open=False, hi=1.0)
+        _numbers(self, ("linear_drag_n_s_m", "slack_tension_n", "zeno_speed_m_s"), lo=0.0, lo_open=False)
 
 
 @dataclass(frozen=True)
@@ -255,14 +254,9 @@ class GroundParams:
     load_hop_speed_m_s: float = 0.01
 
     def __post_init__(self):
-        c = "GroundParams"
-        _check(math.isfinite(self.load_friction_coeff) and self.load_friction_coeff >= 0, c, "load_friction_coeff",
-               "must be >= 0", self.load_friction_coeff)
-        _check(math.isfinite(self.friction_reg_speed_m_s) and self.friction_reg_speed_m_s > 0, c,
-               "friction_reg_speed_m_s", "must be > 0", self.friction_reg_speed_m_s)
-        _check(0.0 <= self.load_restitution < 1.0, c, "load_restitution", "must be in [0, 1)", self.load_restitution)
-        _check(math.isfinite(self.load_hop_speed_m_s) and self.load_hop_speed_m_s >= 0, c, "load_hop_speed_m_s",
-               "must be >= 0", self.load_hop_speed_m_s)
+        _numbers(self, ("load_friction_coeff", "load_hop_speed_m_s"), lo=0.0, lo_open=False)
+        _numbers(self, ("friction_reg_speed_m_s",), lo=0.0)
+        _numbers(self, ("load_restitution",), lo=0.0, lo_open=False, hi=1.0, hi_open=True)
 
 
 @dataclass(frozen=True)
@@ -305,13 +299,9 @@ class DisturbanceParams:
                 - self.battery_internal_ohm * self.battery_amps_per_newton * total_rotor_thrust_n)
 
     def __post_init__(self):
-        c = "DisturbanceParams"
-        for f in fields(self):
-            v = getattr(self, f.name)
-            _check(math.isfinite(v), c, f.name, "must be finite", v)
-        for name in ("drift_max_n", "battery_full_v", "battery_sag_v_per_s", "battery_internal_ohm", "battery_amps_per_newton"):
-            v = getattr(self, name)
-            _check(v >= 0, c, name, "must be >= 0", v)
+        _numbers(self, ("thrust_bias_n", "drift_n_per_s"))
+        _numbers(self, ("drift_max_n", "battery_full_v", "battery_sag_v_per_s", "battery_internal_ohm",
+                        "battery_amps_per_newton"), lo=0.0, lo_open=False)
 
 
 @dataclass(frozen=True)
@@ -339,10 +329,8 @@ class WindParams:
     def __post_init__(self):
         c = "WindParams"
         object.__setattr__(self, "mean_m_s", _vec(self.mean_m_s, 3, c, "mean_m_s"))
-        _check(math.isfinite(self.gust_sigma_m_s) and self.gust_sigma_m_s >= 0, c, "gust_sigma_m_s", "must be >= 0",
-               self.gust_sigma_m_s)
-        _check(math.isfinite(self.gust_length_scale_m) and self.gust_length_scale_m > 0, c, "gust_length_scale_m",
-               "must be > 0", self.gust_length_scale_m)
+        _numbers(self, ("gust_sigma_m_s",), lo=0.0, lo_open=False)
+        _numbers(self, ("gust_length_scale_m",), lo=0.0)
 
 
 @dataclass(frozen=True)
@@ -398,13 +386,10 @@ class MocapParams:
 
     def __post_init__(self):
         c = "MocapParams"
-        _check(math.isfinite(self.rate_hz) and 0 < self.rate_hz <= 10000, c, "rate_hz", "must be in (0, 10000]", self.rate_hz)
-        for name in ("latency_s", "latency_jitter_s", "pos_noise_m", "att_noise_rad", "residual_mm"):
-            v = getattr(self, name)
-            _check(math.isfinite(v) and v >= 0, c, name, "must be >= 0", v)
-        for name in ("dropout_prob_vehicle", "dropout_prob_load", "frame_drop_prob"):
-            v = getattr(self, name)
-            _check(0.0 <= v <= 1.0, c, name, "must be in [0, 1]", v)
+        _numbers(self, ("rate_hz",), lo=0.0, hi=10000.0)
+        _numbers(self, ("latency_s", "latency_jitter_s", "pos_noise_m", "att_noise_rad", "residual_mm"), lo=0.0,
+                 lo_open=False)
+        _numbers(self, ("dropout_prob_vehicle", "dropout_prob_load", "frame_drop_prob"), lo=0.0, lo_open=False, hi=1.0)
         occ = []
         for o in self.occlusions:
             if isinstance(o, Occlusion):
@@ -458,7 +443,7 @@ class SimParams:
                 raise ValueError(f"{c}.{f.name} must be a {_SECTIONS[f.name].__name__}, got {type(v).__name__}")
         _check(math.isfinite(self.dt_s) and 1e-5 <= self.dt_s <= 0.004, c, "dt_s",
                "must be in [1e-5, 0.004] s (PX4's rate loop runs at >= 250 Hz)", self.dt_s)
-        _check(math.isfinite(self.g_m_s2) and self.g_m_s2 > 0, c, "g_m_s2", "must be > 0", self.g_m_s2)
+        _numbers(self, ("g_m_s2",), lo=0.0)
         _check(self.ground.friction_reg_speed_m_s * 2.7 > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
                c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 2.7)",
                self.ground.friction_reg_speed_m_s)
