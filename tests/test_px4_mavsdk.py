@@ -166,130 +166,126 @@ def plugins(system):
     return ActionAsync(system), TelemetryAsync(system), MocapAsync(system), OffboardAsync(system), ParamAsync(system)
 
 
-async def test_connect_identity_modes_and_refused_arming_without_vision():
-    async with bench() as b:
+@contextlib.asynccontextmanager
+async def app_link(*extra: str):
+    """A :func:`bench` with the app's MAVSDK connected on its port and STATUSTEXT recorded;
+    yields ``(bench, system, (action, telemetry, mocap, offboard, param))``."""
+    async with bench(*extra) as b:
         ms, system = await b.connect(b.app_port)
         try:
-            action, tel, mocap, _, _ = plugins(system)
-            await b.collect_status_texts(tel)
-            assert (await system.autopilot_type()).name == "PX4"
-            # (MAVSDK reports UNKNOWN until the first HEARTBEAT / EXTENDED_SYS_STATE is in.)
-            assert await _eventually(tel.flight_mode, FlightMode.HOLD)
-            assert await _eventually(tel.armed, False)
-            assert await _eventually(tel.landed_state, LandedState.ON_GROUND)
-            # No vision estimate: PX4 refuses to arm, and says why.
-            with pytest.raises(ActionError) as err:
-                await action.arm()
-            assert err.value.result == ActionResult.COMMAND_DENIED
-            await b.text_seen("no position estimate", 3.0)
-            assert not b.snap.armed
-            health = await tel.health()
-            assert not health.is_armable  # SYS_STATUS pre-arm bit clear
-            # With vision forwarded, arming succeeds; disarm on the ground works.
-            b.start_vision(mocap)
-            await b.wait_for(lambda: b.snap.vision_ok, 3.0, "vision fused")
-            await b.wait_for(lambda: b.snap.prearm_ok, 3.0, "pre-arm ok")
-            await action.arm()
-            assert b.commander.armed  # decided before the ACK went out
-            await b.wait_for(lambda: b.snap.armed, 1.0, "armed snapshot")
-            await b.wait_for(lambda: "Armed by external command" in b.texts, 3.0, "arm announcement")
-            await action.disarm()
-            assert not b.commander.armed
+            p = plugins(system)
+            await b.collect_status_texts(p[1])
+            yield b, system, p
         finally:
             ms.destroy()
+
+
+async def test_connect_identity_modes_and_refused_arming_without_vision():
+    async with app_link() as (b, system, (action, tel, mocap, _, _)):
+        assert (await system.autopilot_type()).name == "PX4"
+        # (MAVSDK reports UNKNOWN until the first HEARTBEAT / EXTENDED_SYS_STATE is in.)
+        assert await _eventually(tel.flight_mode, FlightMode.HOLD)
+        assert await _eventually(tel.armed, False)
+        assert await _eventually(tel.landed_state, LandedState.ON_GROUND)
+        # No vision estimate: PX4 refuses to arm, and says why.
+        with pytest.raises(ActionError) as err:
+            await action.arm()
+        assert err.value.result == ActionResult.COMMAND_DENIED
+        await b.text_seen("no position estimate", 3.0)
+        assert not b.snap.armed
+        health = await tel.health()
+        assert not health.is_armable  # SYS_STATUS pre-arm bit clear
+        # With vision forwarded, arming succeeds; disarm on the ground works.
+        b.start_vision(mocap)
+        await b.wait_for(lambda: b.snap.vision_ok, 3.0, "vision fused")
+        await b.wait_for(lambda: b.snap.prearm_ok, 3.0, "pre-arm ok")
+        await action.arm()
+        assert b.commander.armed  # decided before the ACK went out
+        await b.wait_for(lambda: b.snap.armed, 1.0, "armed snapshot")
+        await b.wait_for(lambda: "Armed by external command" in b.texts, 3.0, "arm announcement")
+        await action.disarm()
+        assert not b.commander.armed
 
 
 async def test_odometry_in_mocap_frame_is_not_fused():
     """MAVSDK's set_odometry defaults (MOCAP_NED, estimator MOCAP) are not fused by EKF2."""
     from mavsdk.plugins.mocap import Covariance, Odometry, PositionBody, Quaternion
 
-    async with bench() as b:
-        ms, system = await b.connect(b.app_port)
-        try:
-            action, tel, mocap, _, _ = plugins(system)
-            await b.collect_status_texts(tel)
-            for _ in range(10):
-                await mocap.set_odometry(Odometry(frame_id=Odometry.MavFrame.MOCAP_NED, position_body=PositionBody(0.0, 0.0, -0.1),
-                                                  q=Quaternion(1.0, 0.0, 0.0, 0.0), estimator_type=Odometry.MavEstimatorType.MOCAP,
-                                                  pose_covariance=Covariance([math.nan]), velocity_covariance=Covariance([math.nan])))
-                await asyncio.sleep(0.03)
-            await b.text_seen("not fused", 3.0)
-            assert not b.snap.vision_ok
-            with pytest.raises(ActionError):
-                await action.arm()
-        finally:
-            ms.destroy()
+    async with app_link() as (b, _, (action, _, mocap, _, _)):
+        for _ in range(10):
+            await mocap.set_odometry(Odometry(frame_id=Odometry.MavFrame.MOCAP_NED, position_body=PositionBody(0.0, 0.0, -0.1),
+                                              q=Quaternion(1.0, 0.0, 0.0, 0.0), estimator_type=Odometry.MavEstimatorType.MOCAP,
+                                              pose_covariance=Covariance([math.nan]), velocity_covariance=Covariance([math.nan])))
+            await asyncio.sleep(0.03)
+        await b.text_seen("not fused", 3.0)
+        assert not b.snap.vision_ok
+        with pytest.raises(ActionError):
+            await action.arm()
 
 
 async def test_offboard_start_needs_setpoints_then_body_rates_move_the_vehicle_in_frd():
-    async with bench() as b:
-        ms, system = await b.connect(b.app_port)
-        try:
-            action, tel, mocap, offboard, param = plugins(system)
-            await b.collect_status_texts(tel)
-            b.start_vision(mocap)
-            # MAVSDK itself refuses to start without a setpoint.
-            with pytest.raises(OffboardError) as err:
-                await offboard.start()
-            assert err.value.result == OffboardResult.NO_SETPOINT_SET
-            await take_off(b, action, tel, alt_m=1.5)
-            hover = await param.get_param_float("MPC_THR_HOVER")
-            assert hover == pytest.approx(b.rt.vehicle.params.get("MPC_THR_HOVER"), abs=1e-6)
-            # One setpoint just before start: the vehicle has not seen a stream yet -> denied.
-            await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
-            with pytest.raises(OffboardError) as err:
-                await offboard.start()
-            assert err.value.result == OffboardResult.COMMAND_DENIED
-            await b.text_seen("Offboard denied", 2.0)
-            assert b.commander.nav.name == "HOLD"
-            # After a second of MAVSDK's 20 Hz re-sends the stream is alive: OFFBOARD engages.
-            await asyncio.sleep(1.1)
+    async with app_link() as (b, _, (action, tel, mocap, offboard, param)):
+        b.start_vision(mocap)
+        # MAVSDK itself refuses to start without a setpoint.
+        with pytest.raises(OffboardError) as err:
             await offboard.start()
-            await b.wait_for(lambda: b.commander.nav.name == "OFFBOARD", 1.0, "OFFBOARD")
-            assert await _flight_mode_soon(tel, FlightMode.OFFBOARD)
+        assert err.value.result == OffboardResult.NO_SETPOINT_SET
+        await take_off(b, action, tel, alt_m=1.5)
+        hover = await param.get_param_float("MPC_THR_HOVER")
+        assert hover == pytest.approx(b.rt.vehicle.params.get("MPC_THR_HOVER"), abs=1e-6)
+        # One setpoint just before start: the vehicle has not seen a stream yet -> denied.
+        await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
+        with pytest.raises(OffboardError) as err:
+            await offboard.start()
+        assert err.value.result == OffboardResult.COMMAND_DENIED
+        await b.text_seen("Offboard denied", 2.0)
+        assert b.commander.nav.name == "HOLD"
+        # After a second of MAVSDK's 20 Hz re-sends the stream is alive: OFFBOARD engages.
+        await asyncio.sleep(1.1)
+        await offboard.start()
+        await b.wait_for(lambda: b.commander.nav.name == "OFFBOARD", 1.0, "OFFBOARD")
+        assert await _flight_mode_soon(tel, FlightMode.OFFBOARD)
 
-            # Each axis: a +40 deg/s pulse, then -40 deg/s back. The simulated vehicle's body
-            # rate (truth, FRD) must follow with the commanded sign on that axis only.
-            rate = 40.0
-            for axis in range(3):
-                cmd = [0.0, 0.0, 0.0]
-                cmd[axis] = rate
-                v0_body = _vel_body_frd(b.snap)
-                yaw0 = b.snap.euler_rad[2]
-                await offboard.set_attitude_rate(AttitudeRate(*cmd, hover))
-                await asyncio.sleep(0.15)
-                w = await _mean_rate_frd(b, 0.1)
-                assert w[axis] == pytest.approx(math.radians(rate), rel=0.25), f"axis {axis}: {np.degrees(w)}"
-                others = [w[i] for i in range(3) if i != axis]
-                assert max(abs(x) for x in others) < math.radians(8.0), f"axis {axis}: {np.degrees(w)}"
-                # Telemetry says the same, in FRD, through MAVSDK.
-                av = await tel.attitude_angular_velocity_body()
-                tel_w = [av.roll_rad_s, av.pitch_rad_s, av.yaw_rad_s]
-                assert tel_w[axis] > math.radians(rate) * 0.5
-                cmd[axis] = -rate
-                await offboard.set_attitude_rate(AttitudeRate(*cmd, hover))
-                if axis == 0:
-                    # Rolled right and still tilted: the thrust pushes the vehicle to its right.
-                    await asyncio.sleep(0.05)
-                    assert _vel_body_frd(b.snap)[1] - v0_body[1] > 0.02
-                elif axis == 1:
-                    # Pitched up: the thrust pushes it backwards.
-                    await asyncio.sleep(0.05)
-                    assert _vel_body_frd(b.snap)[0] - v0_body[0] < -0.02
-                else:
-                    # Positive yaw rate FRD: heading (NED, clockwise from north) increased.
-                    assert _wrap(b.snap.euler_rad[2] - yaw0) > math.radians(rate) * 0.1
-                await asyncio.sleep(0.2 if axis == 2 else 0.15)
-                await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
-                await asyncio.sleep(0.3)
-            # The echo of the applied setpoint (ATTITUDE_TARGET) carries type_mask 128 rates.
-            assert b.commander.applied_target is not None and b.commander.applied_target.type_mask & 128
-            # offboard.stop() switches to Hold, which holds position from there.
-            await offboard.stop()
-            await b.wait_for(lambda: b.commander.nav.name == "HOLD", 1.0, "HOLD after offboard.stop()")
-            await action.kill()
-        finally:
-            ms.destroy()
+        # Each axis: a +40 deg/s pulse, then -40 deg/s back. The simulated vehicle's body
+        # rate (truth, FRD) must follow with the commanded sign on that axis only.
+        rate = 40.0
+        for axis in range(3):
+            cmd = [0.0, 0.0, 0.0]
+            cmd[axis] = rate
+            v0_body = _vel_body_frd(b.snap)
+            yaw0 = b.snap.euler_rad[2]
+            await offboard.set_attitude_rate(AttitudeRate(*cmd, hover))
+            await asyncio.sleep(0.15)
+            w = await _mean_rate_frd(b, 0.1)
+            assert w[axis] == pytest.approx(math.radians(rate), rel=0.25), f"axis {axis}: {np.degrees(w)}"
+            others = [w[i] for i in range(3) if i != axis]
+            assert max(abs(x) for x in others) < math.radians(8.0), f"axis {axis}: {np.degrees(w)}"
+            # Telemetry says the same, in FRD, through MAVSDK.
+            av = await tel.attitude_angular_velocity_body()
+            tel_w = [av.roll_rad_s, av.pitch_rad_s, av.yaw_rad_s]
+            assert tel_w[axis] > math.radians(rate) * 0.5
+            cmd[axis] = -rate
+            await offboard.set_attitude_rate(AttitudeRate(*cmd, hover))
+            if axis == 0:
+                # Rolled right and still tilted: the thrust pushes the vehicle to its right.
+                await asyncio.sleep(0.05)
+                assert _vel_body_frd(b.snap)[1] - v0_body[1] > 0.02
+            elif axis == 1:
+                # Pitched up: the thrust pushes it backwards.
+                await asyncio.sleep(0.05)
+                assert _vel_body_frd(b.snap)[0] - v0_body[0] < -0.02
+            else:
+                # Positive yaw rate FRD: heading (NED, clockwise from north) increased.
+                assert _wrap(b.snap.euler_rad[2] - yaw0) > math.radians(rate) * 0.1
+            await asyncio.sleep(0.2 if axis == 2 else 0.15)
+            await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
+            await asyncio.sleep(0.3)
+        # The echo of the applied setpoint (ATTITUDE_TARGET) carries type_mask 128 rates.
+        assert b.commander.applied_target is not None and b.commander.applied_target.type_mask & 128
+        # offboard.stop() switches to Hold, which holds position from there.
+        await offboard.stop()
+        await b.wait_for(lambda: b.commander.nav.name == "HOLD", 1.0, "HOLD after offboard.stop()")
+        await action.kill()
 
 
 async def test_offboard_loss_lands_and_disarms_on_the_ground():
@@ -341,75 +337,63 @@ async def test_offboard_loss_lands_and_disarms_on_the_ground():
 async def test_kill_disarms_in_flight_and_telemetry_matches_truth_in_ned():
     # Start at (x, y) = (2, -1) world z-up, facing +y (yaw 90 deg): in NED that is north -1,
     # east 2, heading 0.
-    async with bench("--start-xy", "2,-1", "--start-yaw-deg", "90") as b:
-        ms, system = await b.connect(b.app_port)
-        try:
-            action, tel, mocap, _, _ = plugins(system)
-            await b.collect_status_texts(tel)
-            b.start_vision(mocap)
-            await take_off(b, action, tel, alt_m=1.0)
-            await asyncio.sleep(0.5)
-            pv = await tel.position_velocity_ned()
-            truth = b.snap
-            assert pv.position.north_m == pytest.approx(-1.0, abs=0.1)
-            assert pv.position.east_m == pytest.approx(2.0, abs=0.1)
-            assert pv.position.down_m == pytest.approx(-1.1, abs=0.1)
-            np.testing.assert_allclose([pv.position.north_m, pv.position.east_m, pv.position.down_m], truth.pos_ned_m, atol=0.05)
-            np.testing.assert_allclose([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], truth.vel_ned_m_s, atol=0.1)
-            q = await tel.attitude_quaternion()
-            assert quat_angle_between([q.w, q.x, q.y, q.z], b.snap.quat_ned_frd_wxyz) < math.radians(3.0)
-            e = await tel.attitude_euler()
-            assert abs(_wrap(math.radians(e.yaw_deg))) < math.radians(5.0)  # facing north
-            odo = await tel.odometry()
-            np.testing.assert_allclose([odo.position_body.x_m, odo.position_body.y_m, odo.position_body.z_m], b.snap.pos_ned_m, atol=0.05)
-            assert await _eventually(tel.landed_state, LandedState.IN_AIR)
-            bat = await tel.battery()
-            assert bat.voltage_v == pytest.approx(b.snap.battery_v, abs=0.05)
-            assert 0.0 < bat.remaining_percent <= 100.0
-            health = await tel.health()
-            assert health.is_armable
-            # A plain disarm in the air is refused; kill (force) disarms at once.
-            with pytest.raises(ActionError) as err:
-                await action.disarm()
-            assert err.value.result == ActionResult.COMMAND_DENIED
-            assert b.snap.armed
-            z0 = b.snap.pos_ned_m[2]
-            await action.kill()
-            assert not b.commander.armed
-            await asyncio.sleep(0.3)
-            assert not b.snap.armed and b.snap.command.thrust_norm == 0.0
-            assert b.snap.pos_ned_m[2] > z0 + 0.2  # falling (NED z grows downwards)
-            assert await _armed_soon(tel, False)
-        finally:
-            ms.destroy()
+    async with app_link("--start-xy", "2,-1", "--start-yaw-deg", "90") as (b, _, (action, tel, mocap, _, _)):
+        b.start_vision(mocap)
+        await take_off(b, action, tel, alt_m=1.0)
+        await asyncio.sleep(0.5)
+        pv = await tel.position_velocity_ned()
+        truth = b.snap
+        assert pv.position.north_m == pytest.approx(-1.0, abs=0.1)
+        assert pv.position.east_m == pytest.approx(2.0, abs=0.1)
+        assert pv.position.down_m == pytest.approx(-1.1, abs=0.1)
+        np.testing.assert_allclose([pv.position.north_m, pv.position.east_m, pv.position.down_m], truth.pos_ned_m, atol=0.05)
+        np.testing.assert_allclose([pv.velocity.north_m_s, pv.velocity.east_m_s, pv.velocity.down_m_s], truth.vel_ned_m_s, atol=0.1)
+        q = await tel.attitude_quaternion()
+        assert quat_angle_between([q.w, q.x, q.y, q.z], b.snap.quat_ned_frd_wxyz) < math.radians(3.0)
+        e = await tel.attitude_euler()
+        assert abs(_wrap(math.radians(e.yaw_deg))) < math.radians(5.0)  # facing north
+        odo = await tel.odometry()
+        np.testing.assert_allclose([odo.position_body.x_m, odo.position_body.y_m, odo.position_body.z_m], b.snap.pos_ned_m, atol=0.05)
+        assert await _eventually(tel.landed_state, LandedState.IN_AIR)
+        bat = await tel.battery()
+        assert bat.voltage_v == pytest.approx(b.snap.battery_v, abs=0.05)
+        assert 0.0 < bat.remaining_percent <= 100.0
+        health = await tel.health()
+        assert health.is_armable
+        # A plain disarm in the air is refused; kill (force) disarms at once.
+        with pytest.raises(ActionError) as err:
+            await action.disarm()
+        assert err.value.result == ActionResult.COMMAND_DENIED
+        assert b.snap.armed
+        z0 = b.snap.pos_ned_m[2]
+        await action.kill()
+        assert not b.commander.armed
+        await asyncio.sleep(0.3)
+        assert not b.snap.armed and b.snap.command.thrust_norm == 0.0
+        assert b.snap.pos_ned_m[2] > z0 + 0.2  # falling (NED z grows downwards)
+        assert await _armed_soon(tel, False)
 
 
 async def test_parameters_read_and_set_over_mavlink():
-    async with bench("--px4-param", "COM_OF_LOSS_T=0.8") as b:
-        ms, system = await b.connect(b.app_port)
-        try:
-            _, tel, _, _, param = plugins(system)
-            await b.collect_status_texts(tel)
-            assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(0.8)
-            assert await param.get_param_int("COM_OBL_RC_ACT") == 4
-            await param.set_param_int("COM_OBL_RC_ACT", 5)
-            assert await param.get_param_int("COM_OBL_RC_ACT") == 5
-            assert b.rt.vehicle.params.get("COM_OBL_RC_ACT") == 5
-            await param.set_param_float("COM_OF_LOSS_T", 1.5)
-            assert b.rt.vehicle.params.get("COM_OF_LOSS_T") == pytest.approx(1.5)
-            # Wrong type: an INT32 parameter read as float is an error, as on PX4.
-            with pytest.raises(ParamError):
-                await param.get_param_float("COM_OBL_RC_ACT")
-            # Out of range: refused, value unchanged, reason announced.
-            with pytest.raises(ParamError):
-                await param.set_param_float("COM_OF_LOSS_T", 100.0)
-            assert b.rt.vehicle.params.get("COM_OF_LOSS_T") == pytest.approx(1.5)
-            await b.text_seen("COM_OF_LOSS_T", 2.0)
-            allp = await param.get_all_params()
-            names = {p.name for p in allp.int_params} | {p.name for p in allp.float_params}
-            assert {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_PRFLT", "MPC_THR_HOVER"} <= names
-        finally:
-            ms.destroy()
+    async with app_link("--px4-param", "COM_OF_LOSS_T=0.8") as (b, _, (_, _, _, _, param)):
+        assert await param.get_param_float("COM_OF_LOSS_T") == pytest.approx(0.8)
+        assert await param.get_param_int("COM_OBL_RC_ACT") == 4
+        await param.set_param_int("COM_OBL_RC_ACT", 5)
+        assert await param.get_param_int("COM_OBL_RC_ACT") == 5
+        assert b.rt.vehicle.params.get("COM_OBL_RC_ACT") == 5
+        await param.set_param_float("COM_OF_LOSS_T", 1.5)
+        assert b.rt.vehicle.params.get("COM_OF_LOSS_T") == pytest.approx(1.5)
+        # Wrong type: an INT32 parameter read as float is an error, as on PX4.
+        with pytest.raises(ParamError):
+            await param.get_param_float("COM_OBL_RC_ACT")
+        # Out of range: refused, value unchanged, reason announced.
+        with pytest.raises(ParamError):
+            await param.set_param_float("COM_OF_LOSS_T", 100.0)
+        assert b.rt.vehicle.params.get("COM_OF_LOSS_T") == pytest.approx(1.5)
+        await b.text_seen("COM_OF_LOSS_T", 2.0)
+        allp = await param.get_all_params()
+        names = {p.name for p in allp.int_params} | {p.name for p in allp.float_params}
+        assert {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "COM_DISARM_PRFLT", "MPC_THR_HOVER"} <= names
 
 
 # ---------------------------------------------------------------------------- helpers
