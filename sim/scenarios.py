@@ -27,17 +27,17 @@ A scenario file has these tables (every one optional except ``[mission]``):
 * ``[mission]``: :func:`app.core.mission.mission_from_dict`.
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
-> 0, got -1``).
+> 0.0, got -1``).
 """
 
 from __future__ import annotations
 
-import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
+from app.core.validation import check_toml_number
 from sim.params import SimParams
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
@@ -117,25 +117,18 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def _num(d, k, path, default, lo=None):
-    if k not in d:
-        return default
-    v = d[k]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{path}.{k} must be a finite number, got {v!r}")
-    if lo is not None and not v > lo:
-        raise ValueError(f"{path}.{k} must be > {lo}, got {v!r}")
-    return float(v)
+def _num(d, k, path, default, lo=None, lo_open=True):
+    """``d[k]`` checked (finite, above ``lo``), or ``default`` when absent."""
+    return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open)
 
 
 def _vec(d, k, path, n, default):
     if k not in d:
         return default
     v = d[k]
-    if not isinstance(v, list) or len(v) != n or not all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in v):
-        raise ValueError(f"{path}.{k} must be a list of {n} finite numbers, got {v!r}")
-    return tuple(float(x) for x in v)
+    if not isinstance(v, list) or len(v) != n:
+        raise ValueError(f"{path}.{k} must be a list of {n} numbers, got {v!r}")
+    return tuple(check_toml_number(f"{path}.{k}[{i}]", x) for i, x in enumerate(v))
 
 
 def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
@@ -156,11 +149,10 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError(f"flight.thrust_model must be 'identified' or 'hover_linear', got {tm!r}")
     flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, 0.0),
                          _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
-                         _num(fl, "vehicle_drag_n_s_m", "flight", 0.1), _num(fl, "load_drag_n_s_m", "flight", 0.005),
+                         _num(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
+                         _num(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
                          _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
                          _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0))
-    if flight.vehicle_drag_n_s_m < 0 or flight.load_drag_n_s_m < 0:
-        raise ValueError("flight.vehicle_drag_n_s_m and flight.load_drag_n_s_m must be >= 0")
     if "mission" not in data:
         raise ValueError("mission table is required")
     mission = mission_from_dict(data["mission"], name=name)

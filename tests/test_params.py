@@ -71,3 +71,16 @@ def test_check_number_names_the_field_and_its_range():
                                 (2.0, {"hi": 1.0}, "x must be <= 1.0"), (1.0, {"hi": 1.0, "hi_open": True}, "x must be < 1.0")):
         with pytest.raises(ValueError, match=text):
             check_number("x", value, **kwargs)
+
+
+def test_check_toml_number_refuses_quoted_numbers_and_returns_a_float():
+    from app.core.validation import check_toml_number
+
+    v = check_toml_number("mission.x", 2, lo=0.0)
+    assert v == 2.0 and type(v) is float
+    for value, kwargs, text in (("1.5", {}, "mission.x must be a number, got '1.5'"),
+                                (True, {}, "mission.x must be a number"),
+                                (float("inf"), {}, "mission.x must be finite"),
+                                (-1, {"lo": 0.0, "lo_open": False}, "mission.x must be >= 0.0, got -1")):
+        with pytest.raises(ValueError, match=text):
+            check_toml_number("mission.x", value, **kwargs)

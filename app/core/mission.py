@@ -3,7 +3,7 @@ set-down point, the flight profile of the phases around tracking, limits and the
 
 Parsed from a plain dict (a TOML table: ``sim/scenarios/*.toml`` ``[mission]``) by
 :func:`mission_from_dict`; every bad or unknown value raises ``ValueError`` naming the field
-by its dotted path (``mission.reference.radius_m must be > 0, got -1``).
+by its dotted path (``mission.reference.radius_m must be > 0.0, got -1``).
 
 References are C^4 (the controller needs p* up to its 4th derivative, controller.md Sec. 1),
 objects with ``sample(t_s) -> RefSample``. Hold, circle and waypoints are the controller
@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference
+from app.core.validation import check_toml_number
 
 
 def _sample(d0, d1, d2, d3, d4) -> RefSample:
@@ -217,14 +218,7 @@ def _num(d: dict, key: str, path: str, default=None, *, positive=False, nonneg=F
         if default is None:
             raise ValueError(f"{path}.{key} is required")
         return float(default)
-    v = d[key]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{path}.{key} must be a finite number, got {v!r}")
-    if positive and not v > 0:
-        raise ValueError(f"{path}.{key} must be > 0, got {v!r}")
-    if nonneg and v < 0:
-        raise ValueError(f"{path}.{key} must be >= 0, got {v!r}")
-    return float(v)
+    return check_toml_number(f"{path}.{key}", d[key], lo=0.0 if (positive or nonneg) else None, lo_open=positive)
 
 
 def _vec(d: dict, key: str, path: str, n: int = 3, default=None) -> tuple:
@@ -235,10 +229,7 @@ def _vec(d: dict, key: str, path: str, n: int = 3, default=None) -> tuple:
     v = d[key]
     if not isinstance(v, (list, tuple)) or len(v) != n:
         raise ValueError(f"{path}.{key} must be a list of {n} numbers, got {v!r}")
-    for x in v:
-        if isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x):
-            raise ValueError(f"{path}.{key} must be a list of {n} finite numbers, got {v!r}")
-    return tuple(float(x) for x in v)
+    return tuple(check_toml_number(f"{path}.{key}[{i}]", x) for i, x in enumerate(v))
 
 
 def check_table_keys(d: dict, allowed: set[str], path: str) -> None:

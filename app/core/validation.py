@@ -25,3 +25,12 @@ def check_number(name: str, value, *, lo: float | None = None, hi: float | None 
         raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
     if hi is not None and (v >= hi if hi_open else v > hi):
         raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
+
+
+def check_toml_number(name: str, value, **bounds) -> float:
+    """:func:`check_number` for a value parsed from a file (TOML table, dict), returned as a
+    float: it must be a number itself, so a quoted ``"1.5"`` is refused rather than converted."""
+    if not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    check_number(name, value, **bounds)
+    return float(value)
