@@ -49,12 +49,9 @@ import math
 import numpy as np
 from numba import njit, prange
 
-
-
-from sim.dynamics import MODE_LOAD_FIXED, MODE_TAUT, MODE_VEH_FIXED, derivatives
+from sim.dynamics import MODE_LOAD_FIXED, MODE_TAUT, MODE_VEH_FIXED, derivatives, rotor_thrust_at
 from sim.params import (
-    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_TAU_DN, PI_TAU_UP, PI_TMAX,
-    PI_ZENO,
+    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_TMAX, PI_ZENO,
 )
 from sim.rate_loop import rate_control
 from sim.state import (
@@ -179,32 +176,28 @@ def _cable_jerk(y, x, prm, t, ev, nev):
         iM = 0.0 if vg else 1.0 / prm[PI_M]
         im = 1.0 / prm[PI_ML]
         J = (1.0 + e) * ur / (iM + im)
-        if lg and J * im * nz < prm[PI_HOP]:
-            # the jerk would barely lift the load: it stays on the floor, which takes the
-            # vertical part (impulse along the cable with the load's v_z held at zero)
+        # a jerk that would barely lift a resting load leaves it on the floor, which takes the
+        # vertical part (impulse along the cable with the load's v_z held at zero)
+        floor_holds = lg and J * im * nz < prm[PI_HOP]
+        if floor_holds:
             den = iM + im * (1.0 - nz * nz)
             J = (1.0 + e) * ur / den if den > 1e-12 else 0.0
-            y[3] -= J * iM * nx
-            y[4] -= J * iM * ny
-            y[5] -= J * iM * nz
-            y[16] += J * im * nx
-            y[17] += J * im * ny
+        y[3] -= J * iM * nx
+        y[4] -= J * iM * ny
+        y[5] -= J * iM * nz
+        y[16] += J * im * nx
+        y[17] += J * im * ny
+        if floor_holds:
             y[18] = 0.0
-            nev = _emit(ev, nev, t, EV_IMPACT, J)
         else:
-            y[3] -= J * iM * nx
-            y[4] -= J * iM * ny
-            y[5] -= J * iM * nz
-            y[16] += J * im * nx
-            y[17] += J * im * ny
             y[18] += J * im * nz
-            nev = _emit(ev, nev, t, EV_IMPACT, J)
-            if lg:
-                if y[18] > 0.0:
-                    x[SX_LGND] = 0.0
-                    nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, 0.0)
-                else:
-                    y[18] = 0.0
+        nev = _emit(ev, nev, t, EV_IMPACT, J)
+        if lg and not floor_holds:
+            if y[18] > 0.0:
+                x[SX_LGND] = 0.0
+                nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, 0.0)
+            else:
+                y[18] = 0.0
         if e > 0.0:
             if was_taut:
                 x[SX_TAUT] = 0.0
@@ -399,8 +392,7 @@ def physics_step(x, u, prm, ws, ev, nev):
         x[i] = y[i]
     # rotor thrusts at the end of the step: the exact solution of the lag
     for i in range(4):
-        tau = prm[PI_TAU_UP] if fc[i] > f0[i] else prm[PI_TAU_DN]
-        x[SX_F + i] = fc[i] + (f0[i] - fc[i]) * math.exp(-dt / tau)
+        x[SX_F + i] = rotor_thrust_at(f0, fc, dt, prm, i)
     x[SX_T] = t0 + dt
     for k in range(3):
         x[SX_ACC + k] = (y[3 + k] - v0[k]) / dt
@@ -409,6 +401,7 @@ def physics_step(x, u, prm, ws, ev, nev):
 
 @njit(cache=True)
 def make_workspace():
+    """Scratch of :func:`physics_step`: rows 0-6 RK4 stages and states, row 7 small buffers."""
     return np.zeros((8, 32))
 
 
@@ -453,7 +446,7 @@ def advance_batch(X, U, PRM, n, EVC):
     ``EVC[i, code]`` accumulates vehicle ``i``'s event counts by code."""
     N = X.shape[0]
     for i in prange(N):
-        ws = np.zeros((8, 32))
+        ws = make_workspace()
         ev = np.zeros((EVC.shape[1] + 8, 3))
         xi = X[i]
         ui = U[i]
