@@ -19,7 +19,8 @@ values, as QTM streams them:
 
 API: call :meth:`MocapModel.poll` once per physics step with the current state; it returns
 the frames that became available up to ``state.t_s`` as ``(available_t_s, MocapFrame)``, in
-order. Capture starts at the first capture time not before the first polled state. The load is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False.
+order. Capture starts at the first capture time not before the first polled state. The load
+is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False (then identity).
 """
 
 from __future__ import annotations
@@ -128,22 +129,21 @@ class MocapModel:
                 bodies.append(BodySample(role=role, pos_world_m=_NAN3, quat_wxyz=_NAN4, residual_mm=math.nan, tracked=False))
                 continue
             pos = (1.0 - s) * pa + s * pb + p.pos_noise_m * noise[:3]
-            if role == ROLE_VEHICLE or not p.load_is_marker:
-                if role == ROLE_VEHICLE:
-                    qa, qb = a.vehicle_quat_wxyz, b.vehicle_quat_wxyz
-                    if float(qa @ qb) < 0.0:
-                        qb = -qb
-                    qt = (1.0 - s) * qa + s * qb
-                    qt = qt / math.sqrt(float(qt @ qt))
-                    dq = _small_rotation(p.att_noise_rad * noise[3:6])
-                    qt = quat_mul(qt, dq)
-                    if qt[0] < 0.0:
-                        qt = -qt
-                    quat = (float(qt[0]), float(qt[1]), float(qt[2]), float(qt[3]))
-                else:
-                    quat = (1.0, 0.0, 0.0, 0.0)
+            if role == ROLE_VEHICLE:
+                qa, qb = a.vehicle_quat_wxyz, b.vehicle_quat_wxyz
+                if float(qa @ qb) < 0.0:
+                    qb = -qb
+                qt = (1.0 - s) * qa + s * qb
+                qt = qt / math.sqrt(float(qt @ qt))
+                dq = _small_rotation(p.att_noise_rad * noise[3:6])
+                qt = quat_mul(qt, dq)
+                if qt[0] < 0.0:
+                    qt = -qt
+                quat = (float(qt[0]), float(qt[1]), float(qt[2]), float(qt[3]))
+            elif p.load_is_marker:
+                quat = _NAN4  # a 3D marker has no orientation
             else:
-                quat = _NAN4
+                quat = (1.0, 0.0, 0.0, 0.0)  # a point-mass load as a rigid body: never rotates
             residual = abs(p.residual_mm * (1.0 + 0.2 * res_draw))
             bodies.append(BodySample(role=role, pos_world_m=(float(pos[0]), float(pos[1]), float(pos[2])),
                                      quat_wxyz=quat, residual_mm=residual, tracked=True))
