@@ -273,6 +273,13 @@ def _ref_floats(ref: RefSample) -> tuple:
             float(e[0]), float(e[1]), float(e[2]))
 
 
+def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tuple:
+    """The model, gain and estimator arguments of :func:`control_kernel`, in its order."""
+    return (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
+            g.v_th, g.k_th, g.v_om, g.k_om, g.k_di, g.di_length_m, g.di_time_s,
+            e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
+
+
 def _state_floats(*vecs) -> tuple:
     out = []
     for v in vecs:
@@ -290,17 +297,12 @@ class SlungLoadController:
     """
 
     def __init__(self, system: SystemParams = SystemParams(), gains: BacksteppingGains = BacksteppingGains(),
-                 estimator_params: EstimatorParams = EstimatorParams(), limits: VehicleLimits | None = None,
-                 *, jit: bool = True):
+                 estimator_params: EstimatorParams = EstimatorParams(), *, jit: bool = True):
         self.system = system
         self.gains = gains
         self.estimator_params = estimator_params
-        self.limits = limits
         self._kernel = get_kernel("control", jit)
-        s, g, e = system, gains, estimator_params
-        self._consts = (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
-                        g.v_th, g.k_th, g.v_om, g.k_om, g.k_di, g.di_length_m, g.di_time_s,
-                        e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
+        self._consts = _law_consts(system, gains, estimator_params)
 
     def step_floats(self, state12: tuple, ref15: tuple, b_hat_n: float) -> tuple:
         """Kernel call on flat floats (for integrators): returns the raw N_CONTROL_OUT-tuple
@@ -361,10 +363,7 @@ class FlightController:
         self.system, self.gains, self.estimator_params = system, gains, estimator_params
         self.limits, self.thrust_model, self.attitude_gains = limits, thrust_model, attitude_gains
         self._kernel = get_kernel("flight", jit)
-        s, g, e = system, gains, estimator_params
-        self._consts1 = (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2,
-                         g.v_th, g.k_th, g.v_om, g.k_om, g.k_di, g.di_length_m, g.di_time_s,
-                         e.k_b, e.b_max_n, e.eps_n, e.delta, int(e.n))
+        self._consts1 = _law_consts(system, gains, estimator_params)
         a, lim, tm = attitude_gains, limits, thrust_model
         self._consts2 = (a.rdot_filter_tau_s, a.k_roll_pitch_1_s, a.k_yaw_1_s, lim.rate_max_rad_s,
                          lim.thrust_min_n, lim.thrust_max_n, lim.tilt_max_rad, tm.thrust_max_n, tm.curve_factor)
