@@ -131,14 +131,11 @@ class PhaseParams:
     ux_min_frac: float = 0.2
     setpoint_persist_s: float = 0.3
     hold_timeout_s: float = 10.0
-    landed_height_m: float = 0.05
 
     def __post_init__(self) -> None:
-        for k, f in self.__dataclass_fields__.items():
-            v = getattr(self, k)
-            if k in ("start", "land_after"):
-                continue
-            check_number(f"PhaseParams.{k}", v, lo=None if k == "floor_z_m" else 0.0)
+        for k in self.__dataclass_fields__:
+            if k not in ("start", "land_after"):
+                check_number(f"PhaseParams.{k}", getattr(self, k), lo=None if k == "floor_z_m" else 0.0)
         if self.start not in ("floor", "hanging"):
             raise ValueError(f"PhaseParams.start must be 'floor' or 'hanging', got {self.start!r}")
         if not self.tension_min_frac < 1.0:
@@ -231,7 +228,7 @@ class PhaseMachine:
 
     # -- the step ---------------------------------------------------------------------------
     def step(self, x: PhaseInputs) -> PhaseDecision:
-        p, now = self.p, x.now_s
+        now = x.now_s
         if self.since_s is None:
             self.since_s = now
         before = len(self.transitions)
