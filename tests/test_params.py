@@ -84,3 +84,14 @@ def test_check_toml_number_refuses_quoted_numbers_and_returns_a_float():
                                 (-1, {"lo": 0.0, "lo_open": False}, "mission.x must be >= 0.0, got -1")):
         with pytest.raises(ValueError, match=text):
             check_toml_number("mission.x", value, **kwargs)
+
+
+def test_vehicle_gains_name_a_bad_gain():
+    from app.core.vehicle_control import VehicleGains
+
+    VehicleGains(ki_z=0.0)  # an integral gain may be off
+    for kwargs, text in (({"kp_z": 0.0}, "VehicleGains.kp_z must be > 0.0"),
+                         ({"ki_xy": -1.0}, "VehicleGains.ki_xy must be >= 0.0"),
+                         ({"max_vel_z_m_s": float("nan")}, "VehicleGains.max_vel_z_m_s must be finite")):
+        with pytest.raises(ValueError, match=text):
+            VehicleGains(**kwargs)

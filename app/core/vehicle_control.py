@@ -51,11 +51,9 @@ class VehicleGains:
     integral_limit_m_s2: float = 3.0
 
     def __post_init__(self) -> None:
+        positive = ("max_vel_xy_m_s", "max_vel_z_m_s", "kp_xy", "kp_z", "kv_xy", "kv_z")
         for k in self.__dataclass_fields__:
-            check_number(f"VehicleGains.{k}", getattr(self, k), lo=0.0, lo_open=False)
-        for k in ("max_vel_xy_m_s", "max_vel_z_m_s", "kp_xy", "kp_z", "kv_xy", "kv_z"):
-            if not getattr(self, k) > 0:
-                raise ValueError(f"VehicleGains.{k} must be > 0")
+            check_number(f"VehicleGains.{k}", getattr(self, k), lo=0.0, lo_open=k in positive)
 
 
 @dataclass(frozen=True)
@@ -150,6 +148,6 @@ class VehiclePositionController:
             U = float(np.linalg.norm(F))
         # Anti-windup: integrate only while not saturated (or when it unwinds).
         if dt_s > 0 and (not saturated):
-            self.integral = np.clip(self.integral + e_v * dt_s, -g.integral_limit_m_s2 / np.maximum(ki, 1e-9),
-                                    g.integral_limit_m_s2 / np.maximum(ki, 1e-9))
+            lim = g.integral_limit_m_s2 / np.maximum(ki, 1e-9)  # [m/s] per axis: |K_i int| <= limit
+            self.integral = np.clip(self.integral + e_v * dt_s, -lim, lim)
         return VehicleCommand(U, F / U, F, a_sp, v_sp, saturated)
