@@ -18,10 +18,10 @@ import numpy as np
 
 from sim import hybrid
 from sim.params import SimParams, pack_params
-from sim.simulator import InitialCondition
+from sim.simulator import InitialCondition, named_state
 from sim.state import (
-    EVENT_KINDS, N_INPUT, N_Y, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_LGND, SX_P, SX_PL, SX_Q, SX_T, SX_TAUT,
-    SX_TENSION, SX_V, SX_VGND, SX_VL, SX_W, SimState, unpack_state,
+    EVENT_KINDS, N_INPUT, N_Y, SU_ARMED, SU_RATE, SU_THRUST, SX_LGND, SX_P, SX_PL, SX_Q, SX_T, SX_TAUT, SX_TENSION,
+    SX_V, SX_VGND, SX_VL, SX_W, SimState,
 )
 
 _N_CODES = max(EVENT_KINDS) + 1
@@ -154,12 +154,7 @@ class BatchSimulator:
 
     def state(self, i: int) -> SimState:
         """The named state of vehicle ``i``."""
-        p = self.params[i]
-        x = self.X[i]
-        t = float(x[SX_T])
-        b = p.disturbance.thrust_disturbance_n(t)
-        v = p.disturbance.battery_voltage_v(t, float(np.sum(x[SX_F:SX_F + 4])))
-        return unpack_state(x, b, v, p.g_m_s2)
+        return named_state(self.X[i], self.params[i])
 
     def event_count(self, kind: str, body: str) -> np.ndarray:
         """Per-vehicle count of events of ``kind`` on ``body`` (e.g. ``"impact", "cable"``)."""

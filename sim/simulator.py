@@ -29,11 +29,21 @@ import numpy as np
 
 from app.core import frames
 from sim import hybrid
+from sim.dynamics import mechanical_energy
 from sim.params import SimParams, pack_params
 from sim.state import (
     EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_T, SimEvent, SimState, pack_initial,
     unpack_state,
 )
+
+
+def named_state(x: np.ndarray, params: SimParams) -> SimState:
+    """The named state of one vehicle's flat state vector, with the thrust disturbance b(t)
+    [N] and battery voltage [V] of its parameters at the state's time (single and batch)."""
+    t = float(x[SX_T])
+    d = params.disturbance
+    return unpack_state(x, d.thrust_disturbance_n(t), d.battery_voltage_v(t, float(np.sum(x[SX_F:SX_F + 4]))),
+                        params.g_m_s2)
 
 
 @dataclass(frozen=True)
@@ -241,8 +251,7 @@ class Simulator:
     def state(self) -> SimState:
         """The named state (cached until the next step)."""
         if self._state is None:
-            self._state = unpack_state(self._x, self.thrust_disturbance_n(), self.battery_voltage_v(),
-                                       self.params.g_m_s2)
+            self._state = named_state(self._x, self.params)
         return self._state
 
     @property
@@ -264,8 +273,6 @@ class Simulator:
 
     def mechanical_energy_j(self) -> float:
         """Kinetic (translational + rotational) plus potential energy of vehicle and load [J]."""
-        from sim.dynamics import mechanical_energy
-
         return float(mechanical_energy(self._x, self._prm))
 
     @property
