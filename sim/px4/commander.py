@@ -27,6 +27,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from app.core.frames import quat_to_rotmat
 from sim.px4 import params as P
 from sim.px4.params import ParamStore
 from sim.px4.position_control import (
@@ -90,6 +91,12 @@ ARM_MAX_TILT_DEG = 30.0
 LAND_THRUST_RAMP_S = 1.0
 #: Takeoff ends (-> Hold) within this vertical distance of the target [m].
 TAKEOFF_DONE_TOL_M = 0.1
+
+
+def _uses_body_rates(type_mask: int) -> bool:
+    """PX4 flies a SET_ATTITUDE_TARGET's body rates when neither roll nor pitch rate is ignored
+    (the yaw rate alone may be); otherwise its attitude, unless that is ignored too."""
+    return not type_mask & (TM_ROLL_RATE_IGNORE | TM_PITCH_RATE_IGNORE)
 
 
 class MainMode(IntEnum):
@@ -271,7 +278,7 @@ class Commander:
             rem = self.params.battery_remaining(v.battery_v)
             if not rem >= self.params.get("BAT_LOW_THR"):
                 reasons.append(f"Preflight Fail: low battery {v.battery_v:.2f} V")
-            z_body_down = _rot_z_axis(v.quat_ned_frd_wxyz)
+            z_body_down = quat_to_rotmat(v.quat_ned_frd_wxyz)[:, 2]  # body z (down) in NED
             tilt = math.degrees(math.acos(max(-1.0, min(1.0, z_body_down[2]))))
             if tilt > ARM_MAX_TILT_DEG:
                 reasons.append(f"Preflight Fail: vehicle tilted {tilt:.0f} deg")
@@ -290,7 +297,7 @@ class Commander:
         if sp.t_s - self._sp_last_s > OFFBOARD_STREAM_MAX_GAP_S:
             self._sp_stream_start_s = sp.t_s
         self._sp_last_s = sp.t_s
-        use_rates = not (sp.type_mask & TM_ROLL_RATE_IGNORE) and not (sp.type_mask & TM_PITCH_RATE_IGNORE)
+        use_rates = _uses_body_rates(sp.type_mask)
         use_att = not (sp.type_mask & TM_ATTITUDE_IGNORE)
         if not (use_rates or use_att):
             self.stats.setpoints_rejected += 1
@@ -455,10 +462,8 @@ class Commander:
             self.say(SEV_CRITICAL, "Failsafe: no position estimate, Land")
             self.failsafe_active = True
             self._set_nav(NavState.LAND)
-        cmd = self._control(dt_s, view)
+        cmd = self._control(dt_s, view)  # disarmed: (False, 0, 0)
         self._last_thrust = cmd.thrust_norm
-        if not self.armed:
-            cmd = ActuatorCommand(False, np.zeros(3), 0.0)
         self.last_command = cmd
         return cmd
 
@@ -488,8 +493,7 @@ class Commander:
             sp = self._sp
             if sp is None:
                 return ActuatorCommand(True, np.zeros(3), thr_min)
-            use_rates = not (sp.type_mask & TM_ROLL_RATE_IGNORE) and not (sp.type_mask & TM_PITCH_RATE_IGNORE)
-            if use_rates:
+            if _uses_body_rates(sp.type_mask):
                 rate = np.array(sp.rate_frd_rad_s, dtype=float)
                 if sp.type_mask & TM_YAW_RATE_IGNORE:
                     rate[2] = 0.0
@@ -583,8 +587,3 @@ class Commander:
         else:
             self._landed_candidate_since = math.inf
 
-
-def _rot_z_axis(q_wxyz) -> np.ndarray:
-    """Body z axis (third column of R(q)) in world coordinates."""
-    w, x, y, z = (float(c) for c in q_wxyz)
-    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
