@@ -138,7 +138,7 @@ def rate_control(x, u, prm, tbuf, sat):
         return
     landed = x[SX_VGND] > 0.5
     for k in range(3):
-        rk = r0 if k == 0 else (r1 if k == 1 else r2)
+        rk = x[SX_RPREV + k]  # this update's measured rate, FRD (stored above)
         sp = u[SU_RATE + k]
         e = sp - rk
         x[SX_TORQ + k] = prm[PI_KP + k] * e + x[SX_RI + k] - prm[PI_KD + k] * x[SX_RACC + k] + prm[PI_KFF + k] * sp
