@@ -32,10 +32,9 @@ from app.core.params import SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
 from app.core.thrust_model import from_hover_throttle
+from sim.params import G_M_S2 as G
 from sim.scenarios import Scenario
 from sim.simulator import InitialCondition, Simulator
-
-G = 9.81
 
 
 def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightConfig:
@@ -190,7 +189,7 @@ def _default_duration(s: Scenario) -> float:
 
 def _record(rows, t, s, cmd: Command, fc: FlightComputer) -> None:
     tel = cmd.telemetry
-    est = fc.estimator.estimate(t)
+    est = fc.last_estimate  # the estimate this step's command was computed from
     rel = np.asarray(s.vehicle_pos_m) - np.asarray(s.load_pos_m)
     n_true = rel / max(np.linalg.norm(rel), 1e-9)
     dv = np.asarray(s.vehicle_vel_m_s) - np.asarray(s.load_vel_m_s)

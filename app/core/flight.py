@@ -265,6 +265,7 @@ class FlightComputer:
         self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
+        self.last_estimate: StateEstimate | None = None  # what the last step flew on (for logs)
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -272,7 +273,7 @@ class FlightComputer:
         status = status or VehicleStatus(armed=False, landed=True)
         for f in frames:
             self.estimator.add_frame(f)
-        est = self.estimator.estimate(now_s)
+        est = self.last_estimate = self.estimator.estimate(now_s)
         dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
         self.last_now_s = now_s
         q = np.asarray(status.attitude_quat_wxyz if status.attitude_quat_wxyz is not None else est.vehicle_quat_wxyz, float)
