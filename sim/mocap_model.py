@@ -159,6 +159,7 @@ class MocapModel:
 
 
 def _small_rotation(rv) -> np.ndarray:
+    """Unit quaternion (w, x, y, z) of the rotation vector ``rv`` [rad] (axis times angle)."""
     a = float(np.linalg.norm(rv))
     if a < 1e-15:
         return np.array([1.0, 0.0, 0.0, 0.0])

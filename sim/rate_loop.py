@@ -58,8 +58,10 @@ def curve_inv(t, fac):
 
 @njit(cache=True)
 def mix(roll, pitch, yaw, thrust, out_t, sat):
-    """Quad-X mixer. ``out_t`` (4) receives per-motor normalized thrusts in [0, 1];
-    ``sat`` (6) receives saturation flags (positive roll/pitch/yaw, then negative)."""
+    """Quad-X mixer of the rate loop's torque demand ``roll, pitch, yaw`` (normalized
+    torque, FRD body axes) and the collective ``thrust`` (normalized, [0, 1]). ``out_t`` (4)
+    receives per-motor normalized thrusts in [0, 1] (PX4 motor order); ``sat`` (6) receives
+    saturation flags (positive roll/pitch/yaw, then negative)."""
     for k in range(6):
         sat[k] = 0.0
     c = min(1.0, max(0.0, thrust))
