@@ -50,6 +50,7 @@ from typing import Callable, TextIO
 import qtm_rt
 
 from app.core.mocap_types import BodySample, MocapFrame
+from app.core.validation import check_number
 from mocap_bridge import codec, keys
 from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
 
@@ -130,13 +131,11 @@ class BridgeConfig:
         if len(self.bodies) > codec.MAX_BODIES:
             raise ValueError(f"bodies: at most {codec.MAX_BODIES}")
         keys.validate_prefix(self.prefix)
-        if self.rate_hz is not None and not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
-            raise ValueError(f"rate_hz: must be finite > 0 or None, got {self.rate_hz!r}")
+        if self.rate_hz is not None:
+            check_number("rate_hz", self.rate_hz, lo=0.0)
         for name in ("connect_timeout_s", "command_timeout_s", "backoff_initial_s", "backoff_max_s",
                      "stall_timeout_s", "status_period_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v > 0):
-                raise ValueError(f"{name}: must be finite > 0, got {v!r}")
+            check_number(name, getattr(self, name), lo=0.0)
         if self.backoff_max_s < self.backoff_initial_s:
             raise ValueError("backoff_max_s: must be >= backoff_initial_s")
 
