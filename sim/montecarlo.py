@@ -121,17 +121,18 @@ def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 
     bar = _Bar(runs) if progress else None
     results = []
     wall0 = time.perf_counter()
-    if jobs == 1:
-        for t in tasks:
-            results.append(_one(t))
+
+    def collect(summaries) -> None:
+        for r in summaries:
+            results.append(r)
             if bar:
-                bar.update(len(results), sum(r["completed"] for r in results))
+                bar.update(len(results), sum(x["completed"] for x in results))
+
+    if jobs == 1:
+        collect(map(_one, tasks))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
-            for r in ex.map(_one, tasks):
-                results.append(r)
-                if bar:
-                    bar.update(len(results), sum(x["completed"] for x in results))
+            collect(ex.map(_one, tasks))
     return summarize_runs(name, controller, seed, results, time.perf_counter() - wall0)
 
 

@@ -56,6 +56,16 @@ def test_montecarlo_runs_and_summarises(short_hover, capsys):
     assert s["per_run"][0]["drawn"] != s["per_run"][1]["drawn"]
 
 
+def test_montecarlo_worker_processes_give_the_serial_runs(short_hover):
+    # each run depends on its seed only, so the pool path must reproduce the serial one
+    serial = run_montecarlo(short_hover, runs=2, seed=7, duration_s=6.0, progress=False)
+    pooled = run_montecarlo(short_hover, runs=2, seed=7, jobs=2, duration_s=6.0, progress=False)
+    assert [r["run"] for r in pooled["per_run"]] == [0, 1]
+    for a, b in zip(serial["per_run"], pooled["per_run"]):
+        assert a["drawn"] == b["drawn"]
+        assert a["rms_err_m"] == b["rms_err_m"] and a["bhat_final_n"] == b["bhat_final_n"]
+
+
 def test_montecarlo_rejects_bad_input():
     with pytest.raises(ValueError, match="runs"):
         run_montecarlo("hover", runs=0)
