@@ -18,6 +18,8 @@ import struct
 import threading
 from dataclasses import dataclass
 
+from app.core.validation import check_number
+
 #: MAVLink MAV_PARAM_TYPE values used here.
 MAV_PARAM_TYPE_INT32 = 6
 MAV_PARAM_TYPE_REAL32 = 9
@@ -145,15 +147,13 @@ class ParamStore:
             return self._values[name]
 
     def set(self, name: str, value: float) -> float:
-        """Set ``name``; ValueError naming it when out of range, not finite or not integral."""
+        """Set ``name``; ValueError naming it when not a finite number within the spec's inclusive
+        bounds, or not integral for an INT32 parameter."""
         s = spec(name)
+        check_number(name, value, lo=s.min_value, hi=s.max_value, lo_open=False)
         v = float(value)
-        if not math.isfinite(v):
-            raise ValueError(f"parameter {name}: value {value!r} is not finite")
         if s.is_int and v != int(v):
-            raise ValueError(f"parameter {name}: integer parameter, got {value!r}")
-        if not (s.min_value <= v <= s.max_value):
-            raise ValueError(f"parameter {name}: {v:g} outside [{s.min_value:g}, {s.max_value:g}] {s.unit}".rstrip())
+            raise ValueError(f"{name} must be an integer, got {value!r}")
         with self._lock:
             self._values[name] = v
         return v
