@@ -41,6 +41,7 @@ from xml.sax.saxutils import escape
 
 import numpy as np
 
+from app.core.validation import check_number
 from mocap_bridge.qtm_frames import world_m_to_qtm_position_mm, world_pose_to_qtm
 
 LOG = logging.getLogger("sim.qtm_server")
@@ -197,8 +198,7 @@ class QtmServer:
             raise ValueError("bodies: serve at least one body or marker")
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise ValueError(f"port: must be 0..65535, got {port!r}")
-        if not (math.isfinite(capture_rate_hz) and capture_rate_hz > 0):
-            raise ValueError(f"capture_rate_hz: must be finite > 0, got {capture_rate_hz!r}")
+        check_number("capture_rate_hz", capture_rate_hz, lo=0.0)
         self.bodies = bodies
         self.markers = markers
         self.host = host
@@ -368,8 +368,8 @@ class QtmServer:
             m3r.append(_MARK3R.pack(*xyz, r))
 
         def comp(ctype: int, count: int, items: list[bytes]) -> bytes:
-            body = _COMP_INFO.pack(count, 0, 0) + b"".join(items)
-            return _HDR.pack(_HDR.size + len(body), ctype) + body
+            # A component has the packet header layout: size (header included), type.
+            return _packet(ctype, _COMP_INFO.pack(count, 0, 0) + b"".join(items))
 
         comps = {"6d": comp(CT_6D, nb, b6), "6dres": comp(CT_6D_RES, nb, b6r),
                  "3d": comp(CT_3D, nm, m3), "3dres": comp(CT_3D_RES, nm, m3r)}
