@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.controller import ControllerFault, SlungLoadController
+from app.core.controller import ControllerFault, SlungLoadController, ref_floats
 from app.core.params import BacksteppingGains, EstimatorParams, SystemParams
 from app.core.reference import CircleReference
 
@@ -100,12 +100,6 @@ def run_paper(duration_s: float = 60.0, dt_s: float = 0.005, b_n: float = 0.2, e
     return _rk4_run(ctrl, ref, z0, n_steps, dt_s, b_n, estimator, log_every, system)
 
 
-def _ref15(ref, t):
-    s = ref.sample(t)
-    return (*s.pos_m.tolist(), *s.vel_m_s.tolist(), *s.acc_m_s2.tolist(), *s.jerk_m_s3.tolist(),
-            *s.snap_m_s4.tolist())
-
-
 def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
     M, m, d, grav = system.vehicle_mass_kg, system.load_mass_kg, system.cable_length_m, system.gravity_m_s2
     use_est = 1.0 if estimator else 0.0
@@ -131,7 +125,7 @@ def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
         key = round(tt / h * 2.0)  # stage times are multiples of h/2
         r = cache.get(key)
         if r is None:
-            r = _ref15(ref, tt)
+            r = ref_floats(ref.sample(tt))
             if len(cache) > 4:
                 cache.clear()
             cache[key] = r

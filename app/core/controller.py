@@ -266,7 +266,9 @@ def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
     return f"non-finite control outputs at indices {bad[:6]} (non-finite state or reference?)"
 
 
-def _ref_floats(ref: RefSample) -> tuple:
+def ref_floats(ref: RefSample) -> tuple:
+    """The 15 reference floats of the kernels (and of :meth:`SlungLoadController.step_floats`):
+    position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], snap [m/s^4], world z up."""
     a, b, c, d, e = ref.pos_m, ref.vel_m_s, ref.acc_m_s2, ref.jerk_m_s3, ref.snap_m_s4
     return (float(a[0]), float(a[1]), float(a[2]), float(b[0]), float(b[1]), float(b[2]),
             float(c[0]), float(c[1]), float(c[2]), float(d[0]), float(d[1]), float(d[2]),
@@ -312,7 +314,7 @@ class SlungLoadController:
     def step(self, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref: RefSample,
              b_hat_n: float = 0.0) -> ControlOutput:
         args = (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
-                *_ref_floats(ref), float(b_hat_n))
+                *ref_floats(ref), float(b_hat_n))
         try:
             raw = self._kernel(*args, *self._consts)
         except ZeroDivisionError as exc:  # pure-Python path; the JIT path yields inf/nan instead
@@ -391,7 +393,7 @@ class FlightController:
             raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
         q = q_world_flu
         args = (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
-                *_ref_floats(ref), self.b_hat_n)
+                *ref_floats(ref), self.b_hat_n)
         att = (float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(yaw_sp_rad), float(yaw_rate_ff_rad_s))
         try:
             raw = self._kernel(*args, *self._consts1, *att, dt, self._have_prev, *self._r_prev, *self._rdot,
