@@ -60,6 +60,7 @@ import numpy as np
 
 from app.core.attitude import attitude_setpoint
 from app.core.controller import ControllerFault, FlightController
+from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
 from app.core.mocap_types import MocapFrame
@@ -219,17 +220,10 @@ def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
     """Reasons the mission must not start (empty when it may): geometry, geofence and the
     controller's feasibility check along the reference (controller.md Sec. 6)."""
     reasons = check_mission_geometry(mission, config.system.cable_length_m)
-    try:
-        from app.core import feasibility  # the controller package's check
-    except ImportError:  # pragma: no cover - reported, never silently skipped
-        return reasons + ["feasibility check unavailable (app.core.feasibility missing)"]
     gains = config.gains if config.controller == "slung" else None
-    rep = feasibility.check_feasibility(mission.reference, config.system, config.limits,
-                                        t_end_s=mission.track_duration_s, dt_s=0.02, gains=gains)
-    if not rep.ok:
-        for f in getattr(rep, "failures", []) or ["infeasible reference"]:
-            reasons.append(f"reference infeasible: {getattr(f, 'message', f)}")
-    return reasons
+    rep = check_feasibility(mission.reference, config.system, config.limits,
+                            t_end_s=mission.track_duration_s, dt_s=0.02, gains=gains)
+    return reasons + [f"reference infeasible: {f.message}" for f in rep.failures]
 
 
 class FlightComputer:
