@@ -178,7 +178,6 @@ class MavlinkEndpoint:
         self.tx_errors = 0
         self._odom_warned = False
         self._last_hb = None
-        self._t0_mono = time.monotonic()
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -215,7 +214,7 @@ class MavlinkEndpoint:
             now = time.monotonic()
             self._send_due(now)
             self._flush_texts()
-            wait = min((t for t in self._next_due.values()), default=now + 0.05) - time.monotonic()
+            wait = min(self._next_due.values(), default=now + 0.05) - time.monotonic()
             try:
                 r, _, _ = select.select([self.sock], [], [], min(max(wait, 0.0), 0.01))
             except (OSError, ValueError):
@@ -232,8 +231,7 @@ class MavlinkEndpoint:
             except OSError:
                 return
             rx_ns = time.monotonic_ns()
-            if addr not in self._peers:
-                self._peers.add(addr)
+            self._peers.add(addr)
             try:
                 msgs = self.mav.parse_buffer(data) or []
             except mavlink.MAVError:
