@@ -29,7 +29,7 @@ from mavsdk.plugins.offboard import AttitudeRate, OffboardError, OffboardResult
 from mavsdk.plugins.param import ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState
 
-from app.core.frames import quat_angle_between, quat_to_rotmat
+from app.core.frames import quat_angle_between, quat_to_rotmat, wrap_pi
 from sim import cli as sim_cli
 
 pytestmark = pytest.mark.timeout(60)
@@ -276,7 +276,7 @@ async def test_offboard_start_needs_setpoints_then_body_rates_move_the_vehicle_i
                 assert _vel_body_frd(b.snap)[0] - v0_body[0] < -0.02
             else:
                 # Positive yaw rate FRD: heading (NED, clockwise from north) increased.
-                assert _wrap(b.snap.euler_rad[2] - yaw0) > math.radians(rate) * 0.1
+                assert wrap_pi(b.snap.euler_rad[2] - yaw0) > math.radians(rate) * 0.1
             await asyncio.sleep(0.2 if axis == 2 else 0.15)
             await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
             await asyncio.sleep(0.3)
@@ -351,7 +351,7 @@ async def test_kill_disarms_in_flight_and_telemetry_matches_truth_in_ned():
         q = await tel.attitude_quaternion()
         assert quat_angle_between([q.w, q.x, q.y, q.z], b.snap.quat_ned_frd_wxyz) < math.radians(3.0)
         e = await tel.attitude_euler()
-        assert abs(_wrap(math.radians(e.yaw_deg))) < math.radians(5.0)  # facing north
+        assert abs(wrap_pi(math.radians(e.yaw_deg))) < math.radians(5.0)  # facing north
         odo = await tel.odometry()
         np.testing.assert_allclose([odo.position_body.x_m, odo.position_body.y_m, odo.position_body.z_m], b.snap.pos_ned_m, atol=0.05)
         assert await _eventually(tel.landed_state, LandedState.IN_AIR)
@@ -409,10 +409,6 @@ async def _mean_rate_frd(b, span_s: float) -> np.ndarray:
         samples.append(np.asarray(b.snap.rate_frd_rad_s))
         await asyncio.sleep(0.004)
     return np.mean(samples, axis=0)
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 async def _eventually(getter, expected, timeout_s: float = 2.5) -> bool:
