@@ -2,8 +2,9 @@
 
 Public API
 ----------
-* :func:`transformed_state` / :func:`physical_state` -- controller.md section 1 maps
-  (p, v, P, V) <-> (e, v_e, n, w) for a reference sample.
+* :func:`control_kernel` / :func:`flight_kernel` -- the flat-float kernels; the first lines of
+  :func:`control_kernel` are controller.md section 1's map (p, v, P, V) -> (e, v_e, n, w), which
+  :class:`ControlOutput` reports (``e_m``, ``v_e_m_s``, ``n``, ``w_rad_s``).
 * :class:`SlungLoadController` -- pure: ``.step(load_pos_m, load_vel_m_s, vehicle_pos_m,
   vehicle_vel_m_s, ref, b_hat_n) -> ControlOutput``: law (18) + backstepping (T, tau) + input map
   (U, r) + estimator rate b_hat' (controller.md sections 2-5). No state, no clock.

@@ -167,8 +167,3 @@ def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
 def wrap_pi(a: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
-def skew(a) -> np.ndarray:
-    """S(a) with S(a) b = a x b."""
-    return np.array([[0.0, -a[2], a[1]], [a[2], 0.0, -a[0]], [-a[1], a[0], 0.0]])
