@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference
+from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
 from app.core.validation import check_toml_number
 
 
@@ -40,21 +40,6 @@ def _sample(d0, d1, d2, d3, d4) -> RefSample:
 def _derivs(s: RefSample) -> list[np.ndarray]:
     return [np.asarray(s.pos_m, float), np.asarray(s.vel_m_s, float), np.asarray(s.acc_m_s2, float),
             np.asarray(s.jerk_m_s3, float), np.asarray(s.snap_m_s4, float)]
-
-
-# 9th-order smoothstep (the polynomial of app.core.reference's waypoint legs): 1st-4th
-# derivatives vanish at tau = 0 and 1.
-_S_COEF = np.array([0, 0, 0, 0, 0, 126, -420, 540, -315, 70], dtype=float)
-_S_DERIV = [np.polynomial.polynomial.Polynomial(_S_COEF).deriv(k) for k in range(5)]
-
-
-def smoothstep9(tau: float) -> tuple:
-    """(s, ds, d2s, d3s, d4s) with respect to tau, clamped outside [0, 1]."""
-    if tau <= 0.0:
-        return (0.0, 0.0, 0.0, 0.0, 0.0)
-    if tau >= 1.0:
-        return (1.0, 0.0, 0.0, 0.0, 0.0)
-    return tuple(float(c(tau)) for c in _S_DERIV)
 
 
 class Figure8Ref:

@@ -117,6 +117,16 @@ S2_MAX = float(np.max(np.abs(np.polyval(_S_POLY[2], _TAU))))
 del _TAU, _k
 
 
+def smoothstep9(tau: float) -> tuple:
+    """(s, ds, d2s, d3s, d4s) of the rest-to-rest polynomial with respect to tau, clamped
+    outside [0, 1] (1st-4th derivatives vanish at both ends)."""
+    if tau <= 0.0:
+        return (0.0, 0.0, 0.0, 0.0, 0.0)
+    if tau >= 1.0:
+        return (1.0, 0.0, 0.0, 0.0, 0.0)
+    return tuple(float(np.polyval(c, tau)) for c in _S_POLY)
+
+
 class WaypointReference:
     """Rest-to-rest C^4 legs through ``points_m`` ((N, 3) [m], N >= 1), each timed from
     ``max_speed_m_s`` and ``max_acc_m_s2``, with a dwell of ``stop_s`` [s] after every leg."""
@@ -168,5 +178,5 @@ class WaypointReference:
         if tau_t >= dur:  # dwelling after leg i
             return RefSample.at_rest(p0 + delta) if i < len(self._legs) - 1 else self._last
         tau = tau_t / dur
-        d = [float(np.polyval(_S_POLY[k], tau)) / dur ** k for k in range(5)]
+        d = [s / dur ** k for k, s in enumerate(smoothstep9(tau))]
         return RefSample(p0 + d[0] * delta, d[1] * delta, d[2] * delta, d[3] * delta, d[4] * delta)
