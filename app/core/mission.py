@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from app.core.params import G_M_S2
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
 from app.core.validation import check_toml_number
 
@@ -329,7 +330,7 @@ def check_mission_geometry(spec: MissionSpec, cable_length_m: float, dt_s: float
     """
     reasons: list[str] = []
     prof = spec.profile
-    g = np.array([0.0, 0.0, 9.81])
+    g = np.array([0.0, 0.0, G_M_S2])
     T = float(spec.track_duration_s)
     for t in np.arange(0.0, T + 1e-9, dt_s):
         s = spec.reference.sample(float(t))

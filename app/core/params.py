@@ -25,6 +25,9 @@ from app.core.validation import check_number
 
 _check = check_number
 
+#: Standard gravity [m/s^2] of the project's models (the default of SystemParams.gravity_m_s2).
+G_M_S2 = 9.81
+
 
 @dataclass(frozen=True)
 class SystemParams:
@@ -37,7 +40,7 @@ class SystemParams:
     vehicle_mass_kg: float = 1.442
     load_mass_kg: float = 0.144
     cable_length_m: float = 0.5
-    gravity_m_s2: float = 9.81
+    gravity_m_s2: float = G_M_S2
 
     def __post_init__(self) -> None:
         _check("vehicle_mass_kg", self.vehicle_mass_kg, lo=0.0)

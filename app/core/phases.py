@@ -65,6 +65,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from app.core.params import G_M_S2
 from app.core.validation import check_number
 
 
@@ -111,8 +112,8 @@ class PhaseParams:
     """Thresholds of transitions and failsafes (see the module table). Units in the names."""
 
     cable_length_m: float = 0.5
-    load_weight_n: float = 0.144 * 9.81
-    total_weight_n: float = (1.442 + 0.144) * 9.81
+    load_weight_n: float = 0.144 * G_M_S2
+    total_weight_n: float = (1.442 + 0.144) * G_M_S2
     floor_z_m: float = 0.0
     start: str = "floor"
     land_after: bool = True

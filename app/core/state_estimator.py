@@ -56,9 +56,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+from app.core.params import G_M_S2
 from app.core.validation import check_number
-
-G_M_S2 = 9.81
 
 
 @dataclass(frozen=True)

@@ -27,9 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.core.params import G_M_S2
 from app.core.validation import check_number
 
-G_M_S2 = 9.81
 E3 = np.array([0.0, 0.0, 1.0])
 
 
