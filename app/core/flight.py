@@ -375,7 +375,7 @@ class FlightComputer:
             self.segment_end_s = self.track_start_s + m.track_duration_s
         elif phase == Phase.HOVER:
             last = self.load_ref.sample(now_s)
-            self.load_ref = BlendRef(self.load_ref, HoldReference(last.pos_m + 0.0 * last.vel_m_s), now_s, 4.0)
+            self.load_ref = BlendRef(self.load_ref, HoldReference(last.pos_m), now_s, 4.0)
         elif phase == Phase.SETDOWN:
             A = np.array([m.setdown_xy_m[0], m.setdown_xy_m[1], m.floor_z_m + prof.setdown_hover_m])
             low = A.copy()
@@ -506,10 +506,9 @@ class FlightComputer:
         pos = np.asarray(r.pos_m) + (ref_offset if ref_offset is not None else 0.0)
         f = self._taut_fraction(est) if taut is None else taut
         rel = est.load_vel_m_s - est.vehicle_vel_meas_m_s if (damp and est.load_ok and f >= 1.0) else None
-        vc = self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
-                               f, acc_m_s2=est.vehicle_acc_m_s2, swing_rel_vel_m_s=rel,
-                               swing_damping_1_s=self.config.swing_damping_1_s)
-        return vc
+        return self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
+                                 f, acc_m_s2=est.vehicle_acc_m_s2, swing_rel_vel_m_s=rel,
+                                 swing_damping_1_s=self.config.swing_damping_1_s)
 
     def _integral_shifted(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> RefSample:
         """Reference shifted by the slow horizontal integral (see FlightConfig)."""
@@ -560,12 +559,9 @@ class FlightComputer:
         thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
         loop has no such feed-forward: differencing a noisy direction would only add noise)."""
         U = float(np.linalg.norm(F))
-        r = F / U
-        if rdot is None:
-            rdot = np.zeros(3)
         c = self.config
-        att = attitude_setpoint(U, r, yaw, q, c.attitude_gains, c.limits, c.thrust_model, rdot)
-        return att
+        return attitude_setpoint(U, F / U, yaw, q, c.attitude_gains, c.limits, c.thrust_model,
+                                 np.zeros(3) if rdot is None else rdot)
 
     def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw) -> dict:
         c = self.config
