@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from app.core.params import SystemParams, VehicleLimits
+from app.core.validation import check_number
 
 
 class Equilibrium(NamedTuple):
@@ -130,10 +131,8 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
     if t_end_s is None:
         dur = getattr(reference, "duration_s", math.inf)
         t_end_s = dur if math.isfinite(dur) else float(getattr(reference, "period_s", 20.0))
-    if not (math.isfinite(t_end_s) and t_end_s >= 0.0):
-        raise ValueError(f"t_end_s must be finite and >= 0, got {t_end_s!r}")
-    if not (math.isfinite(dt_s) and dt_s > 0.0):
-        raise ValueError(f"dt_s must be > 0, got {dt_s!r}")
+    check_number("t_end_s", t_end_s, lo=0.0, lo_open=False)
+    check_number("dt_s", dt_s, lo=0.0)
     n = int(math.floor(t_end_s / dt_s + 1e-9)) + 1
     ts = [i * dt_s for i in range(n)]
     if ts[-1] < t_end_s:

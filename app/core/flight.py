@@ -189,8 +189,7 @@ class FlightConfig:
     def __post_init__(self) -> None:
         if self.controller not in ("slung", "baseline"):
             raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
-        if not self.switch_blend_s > 0:
-            raise ValueError(f"FlightConfig.switch_blend_s must be > 0, got {self.switch_blend_s!r}")
+        check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)

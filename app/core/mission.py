@@ -30,7 +30,7 @@ import numpy as np
 
 from app.core.params import G_M_S2
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
-from app.core.validation import check_toml_number
+from app.core.validation import check_number, check_toml_number
 
 
 def _sample(d0, d1, d2, d3, d4) -> RefSample:
@@ -79,8 +79,7 @@ class BlendRef:
     """
 
     def __init__(self, a, b, t0_s: float, blend_s: float):
-        if not blend_s > 0:
-            raise ValueError(f"BlendRef.blend_s must be > 0, got {blend_s!r}")
+        check_number("BlendRef.blend_s", blend_s, lo=0.0)
         self.a, self.b = a, b
         self.t0_s, self.blend_s = float(t0_s), float(blend_s)
 

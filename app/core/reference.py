@@ -24,6 +24,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from app.core.validation import check_number
+
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
@@ -77,12 +79,9 @@ class CircleReference:
     def __init__(self, center_m, radius_m: float, period_s: float, phase_rad: float = 0.0,
                  clockwise: bool = False):
         self.center_m = _vec3(center_m, "center_m")
-        if not (math.isfinite(radius_m) and radius_m > 0.0):
-            raise ValueError(f"radius_m must be > 0, got {radius_m!r}")
-        if not (math.isfinite(period_s) and period_s > 0.0):
-            raise ValueError(f"period_s must be > 0, got {period_s!r}")
-        if not math.isfinite(phase_rad):
-            raise ValueError(f"phase_rad must be finite, got {phase_rad!r}")
+        check_number("radius_m", radius_m, lo=0.0)
+        check_number("period_s", period_s, lo=0.0)
+        check_number("phase_rad", phase_rad)
         self.radius_m = float(radius_m)
         self.period_s = float(period_s)
         self.phase_rad = float(phase_rad)
@@ -137,12 +136,9 @@ class WaypointReference:
             raise ValueError(f"points_m must have shape (N, 3) with N >= 1, got {pts.shape}")
         if not np.all(np.isfinite(pts)):
             raise ValueError("points_m must be finite")
-        if not (math.isfinite(max_speed_m_s) and max_speed_m_s > 0.0):
-            raise ValueError(f"max_speed_m_s must be > 0, got {max_speed_m_s!r}")
-        if not (math.isfinite(max_acc_m_s2) and max_acc_m_s2 > 0.0):
-            raise ValueError(f"max_acc_m_s2 must be > 0, got {max_acc_m_s2!r}")
-        if not (math.isfinite(stop_s) and stop_s >= 0.0):
-            raise ValueError(f"stop_s must be >= 0, got {stop_s!r}")
+        check_number("max_speed_m_s", max_speed_m_s, lo=0.0)
+        check_number("max_acc_m_s2", max_acc_m_s2, lo=0.0)
+        check_number("stop_s", stop_s, lo=0.0, lo_open=False)
         self.points_m = pts.copy()
         self.max_speed_m_s = float(max_speed_m_s)
         self.max_acc_m_s2 = float(max_acc_m_s2)
