@@ -12,6 +12,7 @@ import math
 from numba.extending import register_jitable
 
 from app.core.params import ThrustModelParams
+from app.core.validation import check_number
 
 
 @register_jitable
@@ -41,13 +42,10 @@ def from_hover_throttle(hover_throttle: float, hover_force_n: float,
                         curve_factor: float = 0.0) -> ThrustModelParams:
     """Thrust model calibrated from a measured hover throttle: ``hover_force_n`` [N] (e.g.
     (M+m) g with the load hanging) is produced at normalized thrust ``hover_throttle``."""
+    check_number("hover_throttle", hover_throttle, lo=0.0, hi=1.0, hi_open=True)
+    check_number("hover_force_n", hover_force_n, lo=0.0)
+    check_number("curve_factor", curve_factor, lo=0.0, lo_open=False, hi=1.0)
     h = float(hover_throttle)
-    if not (0.0 < h < 1.0):
-        raise ValueError(f"hover_throttle must be in (0, 1), got {hover_throttle!r}")
-    if not (math.isfinite(hover_force_n) and hover_force_n > 0.0):
-        raise ValueError(f"hover_force_n must be > 0, got {hover_force_n!r}")
-    if not (0.0 <= curve_factor <= 1.0):
-        raise ValueError(f"curve_factor must be in [0, 1], got {curve_factor!r}")
     return ThrustModelParams(thrust_max_n=hover_force_n / (curve_factor * h * h + (1.0 - curve_factor) * h),
                              curve_factor=curve_factor)
 
