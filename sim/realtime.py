@@ -22,6 +22,8 @@ from typing import Callable
 
 import numpy as np
 
+from app.commands.common import percentiles
+
 #: Sleep until this close [ns] to a deadline, then spin: Linux wakes a sleeper 50-100 us late.
 _SPIN_NS = 200_000
 
@@ -109,10 +111,8 @@ class DeadlineSchedule:
             self.t0_ns = now - self.k * self.period_ns  # re-anchor: next tick due now
 
     def late_percentiles_ms(self) -> dict[str, float]:
-        a = np.asarray(self.late_ns, dtype=float) * 1e-6
-        if a.size == 0:
-            return {"p50": float("nan"), "p99": float("nan"), "max": float("nan")}
-        return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+        """Wake-up lateness [ms]: ``p50``, ``p99``, ``max`` (NaN before the first tick)."""
+        return _ms_figures(self.late_ns, with_max=True)
 
 
 class PhysicsThread:
@@ -190,7 +190,7 @@ class PhysicsThread:
         if sch is None:
             return {"ticks": 0, "deadline_misses": 0, "deadline_miss_pct": 0.0}
         late = sch.late_percentiles_ms()
-        work = np.asarray(sch.work_ns, dtype=float) * 1e-6
+        work = _ms_figures(sch.work_ns)
         return {
             "ticks": sch.stats.ticks,
             "deadline_misses": sch.stats.misses,
@@ -202,6 +202,17 @@ class PhysicsThread:
             "period_ms": self.period_ns * 1e-6,
             "rt_priority": self.rt_status,
             "first_miss_ticks": list(sch.stats.first_miss_ticks),
-            "tick_work_p50_ms": float(np.percentile(work, 50)) if work.size else float("nan"),
-            "tick_work_p99_ms": float(np.percentile(work, 99)) if work.size else float("nan"),
+            "tick_work_p50_ms": work["p50"],
+            "tick_work_p99_ms": work["p99"],
         }
+
+
+def _ms_figures(samples_ns, with_max: bool = False) -> dict[str, float]:
+    """``p50`` / ``p99`` (and ``max``) [ms] of durations in ns; NaN when there are none."""
+    a = np.asarray(samples_ns, dtype=float) * 1e-6
+    if a.size == 0:
+        return dict.fromkeys(("p50", "p99", "max") if with_max else ("p50", "p99"), float("nan"))
+    fig = percentiles(a, (50, 99))
+    if with_max:
+        fig["max"] = float(a.max())
+    return fig
