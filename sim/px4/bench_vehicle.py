@@ -11,7 +11,6 @@ once, with :mod:`app.core.frames`.
 
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import dataclass
 
@@ -55,13 +54,14 @@ def view_from_sim_state(t_s: float, s) -> VehicleView:
         quat_ned_frd_wxyz=q,
         rate_frd_rad_s=flu_to_frd(s.vehicle_rate_flu_rad_s),
         on_ground=bool(s.vehicle_on_ground),
-        battery_v=float(getattr(s, "battery_voltage_v", math.nan)),
+        battery_v=float(s.battery_voltage_v),
     )
 
 
 class BenchVehicle:
     """Simulator + commander. ``sim`` must offer ``t_s``, ``state``, ``set_armed(bool)``,
-    ``set_rate_setpoint(rate_sp_frd_rad_s, thrust_norm)`` and ``step(n)``."""
+    ``set_rate_setpoint(rate_sp_frd_rad_s, thrust_norm)`` and ``step(n)``; only :meth:`tick`
+    steps it (the commander's view of a tick is the state the previous tick left)."""
 
     def __init__(self, sim, params: ParamStore | None = None, steps_per_tick: int = 1):
         if steps_per_tick < 1:
@@ -73,20 +73,20 @@ class BenchVehicle:
         self.lock = threading.Lock()
         #: callables(sim_state) run on the physics thread after every tick (keep them short)
         self.observers: list = []
-        self.snapshot: VehicleSnapshot = self._make_snapshot(view_from_sim_state(sim.t_s, sim.state), sim.state)
+        self._view = view_from_sim_state(sim.t_s, sim.state)  # NED / FRD view of the current state
+        self.snapshot: VehicleSnapshot = self._make_snapshot(self._view, sim.state)
 
     # ---------------------------------------------------------------- physics thread
     def tick(self, dt_s: float) -> VehicleSnapshot:
         """One control + physics tick of ``dt_s`` simulated seconds (``steps_per_tick`` steps)."""
-        state = self.sim.state
-        view = view_from_sim_state(self.sim.t_s, state)
         with self.lock:
-            cmd = self.commander.step(dt_s, view)
+            cmd = self.commander.step(dt_s, self._view)
         self.sim.set_armed(cmd.armed)
         self.sim.set_rate_setpoint(np.asarray(cmd.rate_frd_rad_s, dtype=float), float(cmd.thrust_norm))
         self.sim.step(self.steps_per_tick)
         state = self.sim.state
-        snap = self._make_snapshot(view_from_sim_state(self.sim.t_s, state), state)
+        self._view = view_from_sim_state(self.sim.t_s, state)  # converted once per tick
+        snap = self._make_snapshot(self._view, state)
         self.snapshot = snap
         for obs in self.observers:
             obs(state)
