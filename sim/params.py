@@ -24,9 +24,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
+from app.core.params import G_M_S2  # standard gravity [m/s^2], one constant for the project
 from app.core.validation import check_number
-
-G_M_S2 = 9.81  # standard gravity used across the project [m/s^2] (design/controller.md)
 
 
 def _check(cond: bool, cls: str, name: str, msg: str, value) -> None:

@@ -33,9 +33,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.frames import quat_conj, quat_mul, quat_to_rotmat, rotmat_to_quat
+from app.core.params import G_M_S2  # standard gravity [m/s^2]
 from sim.px4.params import ParamStore
-
-G_M_S2 = 9.81
 
 
 @dataclass(frozen=True, slots=True)
