@@ -1,0 +1,1 @@
+"""The flight application at run time: the loop body, mocap in, the vehicle link, supervision."""
