@@ -319,3 +319,25 @@ def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
     cmd.on_attitude_target(target(1.24, mask=128 | C.TM_YAW_RATE_IGNORE, rates=(0.2, 0.0, math.nan), thrust=0.5))
     out = cmd.step(0.004, view(1.25))
     np.testing.assert_allclose(out.rate_frd_rad_s, [0.2, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("param1", [math.nan, math.inf, 5.0, 0.5, 2.0, -1.0, 1.0000001])
+def test_arm_disarm_with_param1_other_than_0_or_1_is_denied_with_a_reason(param1):
+    """PX4 arms only for param1 = 1 and disarms only for 0; anything else (NaN, 5, 0.5) is
+    'Unsupported ARM_DISARM param', denied and announced, the vehicle's state unchanged."""
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    assert not cmd.prearm_failures()  # param1 = 1 would arm now
+    res = cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (param1, 0.0))
+    assert res.result == C.MAV_RESULT_DENIED and not cmd.armed
+    texts = [t for sev, t in cmd.pop_status_texts() if sev <= C.SEV_CRITICAL]
+    assert texts == [res.text] and res.text.startswith("Unsupported ARM_DISARM param")
+    assert len(res.text) <= 50  # fits one STATUSTEXT
+    assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0)).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.armed
+    # ... and armed, the same values do not disarm either (nor does the force magic help)
+    res = cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (param1, float(C.FORCE_MAGIC)))
+    assert res.result == C.MAV_RESULT_DENIED and cmd.armed
+    assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0)).result == C.MAV_RESULT_ACCEPTED
+    assert not cmd.armed

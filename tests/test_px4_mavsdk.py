@@ -582,3 +582,59 @@ async def test_raw_mavlink_telemetry_streams_at_their_rates_and_echo_the_applied
             assert got["HEARTBEAT"][-1].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         finally:
             sock.close()
+
+
+async def test_stray_bytes_garbage_and_a_bad_arm_command_leave_mavsdk_arming():
+    """While the real MAVSDK is connected, another sender throws stray bytes and garbage at
+    the vehicle between MAVSDK's datagrams and a third sends COMPONENT_ARM_DISARM with
+    param1 = 5: the arm with 5 is denied and said (MAVSDK sees the STATUSTEXT), the garbage
+    sender gets no telemetry, and MAVSDK then arms, and disarms, as usual."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+
+    async with app_link() as (b, _, (action, tel, mocap, _, _)):
+        ep = b.rt.endpoint
+        vehicle_addr = ep.local_address
+        junk_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        bad_arm_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        bad_arm_sock.bind(("127.0.0.1", 0))
+        bad_arm_addr = bad_arm_sock.getsockname()
+        stop = asyncio.Event()
+
+        async def throw_junk():
+            k = 0
+            while not stop.is_set():
+                junk_sock.sendto(b"\xfd" if k % 2 else bytes([0xFD, 0x20, 0x00, 0x00, k & 0xFF]), vehicle_addr)
+                k += 1
+                await asyncio.sleep(0.005)
+
+        junk_task = asyncio.create_task(throw_junk())
+        try:
+            await asyncio.sleep(0.5)  # junk between MAVSDK's heartbeats before anything else
+            b.start_vision(mocap)
+            await b.wait_for(lambda: b.snap.prearm_ok, 5.0, "pre-arm ok")
+            mav = mavlink.MAVLink(None, srcSystem=246, srcComponent=190)
+            bad_arm_sock.sendto(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                                     5.0, 0, 0, 0, 0, 0, 0).pack(mav), vehicle_addr)
+            await b.text_seen("Unsupported ARM_DISARM param: 5.000", 5.0)
+            assert not b.commander.armed
+            await action.arm()
+            assert b.commander.armed
+            assert await _armed_soon(tel, True)
+            await action.disarm()
+            assert not b.commander.armed
+        finally:
+            stop.set()
+            await junk_task
+            junk_sock.setblocking(False)
+            got_junk = []
+            with contextlib.suppress(BlockingIOError):
+                while True:
+                    got_junk.append(junk_sock.recv(65535))
+            junk_sock.close()
+            bad_arm_sock.close()
+        assert got_junk == []  # garbage never makes its sender a telemetry destination
+        assert ep.rx.bad_datagrams >= 20 and ep.rx.bad_bytes >= ep.rx.bad_datagrams
+        assert ep.peers == [bad_arm_addr]  # a valid sender; MAVSDK's port is a target already, not a peer

@@ -129,6 +129,47 @@ def test_sim_rejects_bad_options_with_a_reason():
     assert r.returncode == 2 and "tick" in r.stderr
 
 
+def test_status_line_and_stats_show_bad_bytes_and_peers(tmp_path):
+    """Datagrams into the `slung sim` process: 3 stray bytes (one datagram), then a GCS
+    HEARTBEAT. The status line counts them (bad bytes, bad datagrams, one peer) and so does
+    --stats-json; the GCS gets telemetry, the stray sender none."""
+    import os
+
+    os.environ.setdefault("MAVLINK20", "1")
+    from pymavlink.dialects.v20 import common as mavlink
+
+    stats = tmp_path / "stats.json"
+    p = SimProcess("--mocap", "none", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
+                   "--status-period", "0.2", "--stats-json", str(stats))
+    stray, gcs = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    try:
+        p.wait_ready()
+        vehicle = ("127.0.0.1", int(p.find(r"MAVLink udp 127\.0\.0\.1:(\d+)").group(1)))
+        stray.bind(("127.0.0.1", 0))
+        gcs.bind(("127.0.0.1", 0))
+        stray.sendto(b"\xfd\x10\x00", vehicle)
+        time.sleep(0.1)
+        mav = mavlink.MAVLink(None, srcSystem=245, srcComponent=190)
+        gcs.sendto(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mav), vehicle)
+        gcs.settimeout(5.0)
+        assert gcs.recv(65535)[0] == 0xFD  # telemetry to the peer
+        t_end = time.monotonic() + 10.0
+        want = "bad 3 B in 1 datagrams, peers 1"
+        while not any(want in line for line in p.lines) and time.monotonic() < t_end:
+            time.sleep(0.05)
+        assert any(want in line for line in p.lines), p.lines[-3:]
+        stray.setblocking(False)
+        with pytest.raises(BlockingIOError):
+            stray.recv(65535)
+    finally:
+        stray.close()
+        gcs.close()
+        assert p.stop() == 0, p.lines
+    fig = json.loads(stats.read_text())["mavlink"]
+    assert fig["bad_bytes"] == 3 and fig["bad_datagrams"] == 1 and fig["peers"] == 1
+    assert fig["datagrams"] == fig["messages"] + 1 >= 2
+
+
 def test_a_port_in_use_is_named_in_the_error(capsys):
     """Two benches on one machine: the error names the socket that could not be opened and
     the option that moves it, not a bare errno."""

@@ -6,6 +6,8 @@ What it reproduces (PX4 v1.14-1.17, see ``/work/shared/design/interfaces.md``):
 
 * modes OFFBOARD, Hold (AUTO.LOITER), Takeoff (AUTO.TAKEOFF), Land (AUTO.LAND); other main
   modes are refused with a reason (the bench vehicle has no RC and no mission);
+* arm/disarm (400) only with param1 exactly 1 or 0: any other value (NaN, 5, 0.5) is denied
+  with a STATUSTEXT reason, as PX4 does;
 * arming refused with a STATUSTEXT reason when pre-arm checks fail (no fused vision
   estimate, low battery, vehicle tilted, OFFBOARD without setpoints), forced arming
   (param2 = 21196) skips them; disarm refused in the air unless forced (kill);
@@ -329,10 +331,14 @@ class Commander:
         self.t_s = max(self.t_s, t_s)
         p = tuple(p) + (math.nan,) * (7 - len(p))
         if command == MAV_CMD_COMPONENT_ARM_DISARM:
-            if not math.isfinite(p[0]):
-                return CommandResult(MAV_RESULT_DENIED, "arm/disarm: param1 is not a number")
+            # param1 is 1 (arm) or 0 (disarm), nothing else: PX4 refuses any other value
+            # ("Unsupported ARM_DISARM param") rather than reading 5 or NaN as a wish to arm.
+            if p[0] not in (0.0, 1.0):
+                text = f"Unsupported ARM_DISARM param: {p[0]:.3f}"
+                self.say(SEV_CRITICAL, text)
+                return CommandResult(MAV_RESULT_DENIED, text)
             force = int(round(p[1])) == FORCE_MAGIC if math.isfinite(p[1]) else False
-            return self.arm(force) if p[0] >= 0.5 else self.disarm(force, "Disarmed by external command")
+            return self.arm(force) if p[0] == 1.0 else self.disarm(force, "Disarmed by external command")
         if command == MAV_CMD_DO_SET_MODE:
             return self._set_mode_cmd(p)
         if command == MAV_CMD_NAV_LAND:

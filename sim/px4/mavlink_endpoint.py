@@ -22,6 +22,14 @@ What it speaks (PX4 v1.14-1.17 behaviour, ``/work/shared/design/interfaces.md``)
   EXTENDED_SYS_STATE, SYS_STATUS (pre-arm health bit), BATTERY_STATUS, ATTITUDE_TARGET,
   STATUSTEXT; TIMESYNC answered.
 
+Receive path: each UDP datagram is parsed on its own (:func:`parse_datagram`, no parser state
+carried from one datagram to the next), so a stray or truncated datagram costs nothing but
+its own bytes; bytes that are not part of a valid message (bad prefix, bad CRC, truncated,
+unknown message id) are counted (:class:`RxStats`). Telemetry goes to the configured targets
+and to *peers*: source addresses that sent a valid message from another system than the
+vehicle itself (a GCS, MAVSDK, an offboard computer), at most ``max_peers`` of them, each
+dropped after ``peer_timeout_s`` of silence. Garbage never makes its sender a destination.
+
 The telemetry is the simulator's truth (a perfect EKF2): say so when comparing estimators.
 """
 
@@ -67,6 +75,11 @@ DEFAULT_STREAM_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 50.0,
 }
 
+#: Peers (senders of valid MAVLink) that get telemetry besides the configured targets.
+DEFAULT_MAX_PEERS = 8
+#: A peer that sent nothing valid for this long [s] gets no more telemetry.
+DEFAULT_PEER_TIMEOUT_S = 5.0
+
 #: MAV_FRAME_MOCAP_NED (not in pymavlink's common.xml here).
 MAV_FRAME_MOCAP_NED = 14
 _FUSED_ODOM_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
@@ -100,14 +113,27 @@ class EndpointConfig:
     """Where the endpoint listens and sends.
 
     ``bind_host``/``bind_port``: local UDP address (port 0: any free port; PX4 SITL uses
-    14580). ``targets``: (host, port) pairs telemetry is sent to (MAVSDK's udpin port, a GCS).
+    14580). ``targets``: (host, port) pairs telemetry is always sent to (MAVSDK's udpin port,
+    a GCS).
+
+    ``max_peers``: how many other senders of valid MAVLink (GCS, offboard computers) get
+    telemetry besides the targets; a new peer beyond it is refused (counted) until one
+    expires. ``peer_timeout_s``: a peer silent this long [s] is dropped (MAVSDK and every GCS
+    send a HEARTBEAT at 1 Hz, so 5 s is five missed heartbeats).
     """
 
     bind_host: str = "127.0.0.1"
     bind_port: int = 0
     targets: tuple[tuple[str, int], ...] = (("127.0.0.1", 14540),)
+    max_peers: int = DEFAULT_MAX_PEERS
+    peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S
 
     def __post_init__(self) -> None:
+        if isinstance(self.max_peers, bool) or not isinstance(self.max_peers, int) or not 0 <= self.max_peers <= 64:
+            raise ValueError(f"EndpointConfig.max_peers {self.max_peers!r} outside 0..64")
+        if not (isinstance(self.peer_timeout_s, (int, float)) and math.isfinite(self.peer_timeout_s)
+                and self.peer_timeout_s > 0.0):
+            raise ValueError(f"EndpointConfig.peer_timeout_s must be a finite number > 0, got {self.peer_timeout_s!r}")
         if not (0 <= self.bind_port <= 65535):
             raise ValueError(f"EndpointConfig.bind_port {self.bind_port} outside 0..65535")
         if not self.targets:
@@ -115,6 +141,68 @@ class EndpointConfig:
         for h, p in self.targets:
             if not (0 < int(p) <= 65535):
                 raise ValueError(f"EndpointConfig.targets port {p} of {h} outside 1..65535")
+
+
+_V1_MARKER = 0xFE
+_V2_MARKER = 0xFD
+_V1_OVERHEAD = 6 + 2  # header + CRC
+_V2_OVERHEAD = 10 + 2
+_SIGNATURE_LEN = 13
+_IFLAG_SIGNED = 0x01
+
+
+def parse_datagram(data: bytes, decoder: "mavlink.MAVLink") -> tuple[list, int]:
+    """The valid MAVLink messages in one datagram, and the number of bytes that belong to none.
+
+    Framing starts afresh at the datagram's first byte (nothing is carried over from earlier
+    datagrams). At each offset a MAVLink 1/2 start marker opens a candidate frame whose length
+    the header gives; it is accepted when it lies inside the datagram and ``decoder.decode``
+    checks its length and CRC; otherwise the scan moves on by one byte, so garbage in front of
+    a valid message does not swallow it. Messages of an id the dialect does not know cannot
+    have their CRC checked and are counted as bad bytes. ``decoder`` is only used for its
+    stateless :meth:`decode` (no signing key set).
+    """
+    msgs = []
+    good = 0
+    n = len(data)
+    i = 0
+    while i < n:
+        b = data[i]
+        if b == _V2_MARKER and i + 3 <= n:
+            flags = data[i + 2]
+            size = _V2_OVERHEAD + data[i + 1] + (_SIGNATURE_LEN if flags & _IFLAG_SIGNED else 0)
+            ok_flags = not flags & ~_IFLAG_SIGNED
+        elif b == _V1_MARKER and i + 2 <= n:
+            size = _V1_OVERHEAD + data[i + 1]
+            ok_flags = True
+        else:
+            i += 1
+            continue
+        if ok_flags and i + size <= n:
+            try:
+                msg = decoder.decode(bytearray(data[i:i + size]))
+            except mavlink.MAVError:
+                msg = None
+            if msg is not None and msg.get_msgId() != mavlink.MAVLINK_MSG_ID_UNKNOWN:
+                msgs.append(msg)
+                good += size
+                i += size
+                continue
+        i += 1
+    return msgs, n - good
+
+
+@dataclass
+class RxStats:
+    """Receive counters: datagrams, valid messages, bytes in no valid message and the
+    datagrams that had any, peers refused because ``max_peers`` were active, peers expired."""
+
+    datagrams: int = 0
+    messages: int = 0
+    bad_bytes: int = 0
+    bad_datagrams: int = 0
+    peers_refused: int = 0
+    peers_expired: int = 0
 
 
 class SetpointRxLog:
@@ -154,8 +242,7 @@ class MavlinkEndpoint:
     def __init__(self, vehicle: BenchVehicle, config: EndpointConfig = EndpointConfig()):
         self.vehicle = vehicle
         self.config = config
-        self.mav = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)
-        self.mav.robust_parsing = True
+        self.mav = mavlink.MAVLink(None, srcSystem=SYSID, srcComponent=COMPID)  # packs what is sent
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
@@ -167,13 +254,15 @@ class MavlinkEndpoint:
                                    f"{e.strerror} (another slung sim or PX4 SITL running? choose --mavlink-bind)") from e
         self.sock.setblocking(False)
         self.targets = [(h, int(p)) for h, p in config.targets]
-        self._peers: set[tuple[str, int]] = set()
+        #: peer address -> time.monotonic() of its last valid message (insertion-ordered)
+        self._peers: dict[tuple[str, int], float] = {}
+        self._decoder = mavlink.MAVLink(None)  # stateless decode() of single frames only
+        self.rx = RxStats()
         self.stream_hz = dict(DEFAULT_STREAM_HZ)
         self._next_due: dict[int, float] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.setpoint_log = SetpointRxLog()
-        self.rx_count = 0
         self.tx_count = 0
         self.tx_errors = 0
         self._odom_warned = False
@@ -231,17 +320,53 @@ class MavlinkEndpoint:
             except OSError:
                 return
             rx_ns = time.monotonic_ns()
-            self._peers.add(addr)
-            try:
-                msgs = self.mav.parse_buffer(data) or []
-            except mavlink.MAVError:
-                continue
+            msgs, bad = parse_datagram(data, self._decoder)
+            rx = self.rx
+            rx.datagrams += 1
+            rx.messages += len(msgs)
+            if bad:
+                rx.bad_bytes += bad
+                rx.bad_datagrams += 1
+            if any(_from_peer(m) for m in msgs):
+                self._heard_from(addr, rx_ns * 1e-9)
             for msg in msgs:
-                self.rx_count += 1
                 try:
                     self._handle(msg, addr, rx_ns)
                 except Exception as exc:  # a malformed message must not kill the link
                     self.vehicle.say(SEV_WARNING, f"MAVLink {msg.get_type()} dropped: {exc}"[:50])
+
+    @property
+    def rx_count(self) -> int:
+        """Valid MAVLink messages received."""
+        return self.rx.messages
+
+    def _heard_from(self, addr, now_s: float) -> None:
+        """A valid message from another system came from ``addr``: (re)admit it as a peer."""
+        peers = self._peers
+        if addr in peers or addr in self.targets:
+            if addr in peers:
+                peers[addr] = now_s
+            return
+        self._expire_peers(now_s)
+        if len(peers) >= self.config.max_peers:
+            self.rx.peers_refused += 1
+            return
+        peers[addr] = now_s
+
+    def _expire_peers(self, now_s: float) -> None:
+        limit = now_s - self.config.peer_timeout_s
+        for a in [a for a, t in self._peers.items() if t < limit]:
+            del self._peers[a]
+            self.rx.peers_expired += 1
+
+    @property
+    def peers(self) -> list[tuple[str, int]]:
+        """Addresses that get telemetry besides the targets (a snapshot, any thread)."""
+        return list(self._peers)
+
+    def rx_figures(self) -> dict:
+        """The receive counters and the active peers (for the status line and --stats-json)."""
+        return {**vars(self.rx), "rx": self.rx.messages, "peers": len(self._peers)}
 
     def _send(self, msg, addr=None) -> None:
         buf = msg.pack(self.mav)
@@ -254,11 +379,9 @@ class MavlinkEndpoint:
                 self.tx_errors += 1
 
     def _destinations(self):
-        dests = list(self.targets)
-        for p in self._peers:
-            if p not in dests:
-                dests.append(p)
-        return dests
+        if self._peers:
+            self._expire_peers(time.monotonic())  # on the I/O thread, the only one that mutates
+        return self.targets + list(self._peers)
 
     def _flush_texts(self) -> None:
         for sev, text in self.vehicle.pop_status_texts():
@@ -390,7 +513,8 @@ class MavlinkEndpoint:
                 self._param_set(msg, addr)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
-                self._send(mavlink.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1, msg.get_srcSystem(), msg.get_srcComponent()), addr)
+                # (this dialect's TIMESYNC has no target fields: tc1, ts1 only)
+                self._send(mavlink.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1), addr)
 
     def _command(self, command: int, p, addr) -> int:
         if command == MAV_CMD_SET_MESSAGE_INTERVAL:
@@ -464,6 +588,13 @@ class MavlinkEndpoint:
     # ---------------------------------------------------------------- stats
     def setpoint_figures(self) -> dict[str, float]:
         return setpoint_stream_figures(self.setpoint_log.times_ns())
+
+
+def _from_peer(msg) -> bool:
+    """A message from a system that may receive telemetry: not the vehicle's own identity
+    (an echo or another autopilot claiming sysid 1 / compid 1) and not the invalid source 0."""
+    sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+    return sysid != 0 and (sysid, compid) != (SYSID, COMPID)
 
 
 def _mv(volts: float) -> int:
