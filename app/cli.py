@@ -3,6 +3,10 @@
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; modules are imported only when their subcommand runs, so the CLI starts
 fast and a heavy dependency of one subcommand never slows another.
+
+Bad input is one line on stderr and exit code 2, never a traceback: output paths
+(``--json``, ``--out``, ``--stats-json``) are checked here before any command runs, and a
+command's own argument checks raise :class:`app.commands.common.UsageError`, printed here.
 """
 
 from __future__ import annotations
@@ -44,7 +48,15 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog=f"slung {name}", description=text)
     module.add_arguments(parser)
     args = parser.parse_args(rest)
-    return int(module.run(args) or 0)
+    from app.commands.common import UsageError, check_output_options
+
+    try:
+        # Output paths first: a typo there must not cost the whole run it would have saved.
+        check_output_options(args)
+        return int(module.run(args) or 0)
+    except UsageError as e:
+        print(f"slung {name}: {e}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":  # pragma: no cover

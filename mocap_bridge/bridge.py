@@ -7,8 +7,9 @@ from the same frame. Status about once a second on the terminal and on
 
 Behaviour
 ---------
-* Connect with ``qtm_rt.connect`` (bounded by ``connect_timeout_s``: the client itself waits
-  forever for the version reply), read ``getparameters general 6d 3d``, map each configured
+* Connect with the ``qtm-rt`` client's protocol (what ``qtm_rt.connect`` does, bounded by
+  ``connect_timeout_s``: the client itself waits forever for the version reply), read
+  ``getparameters general 6d 3d``, map each configured
   role to a 6D body name or, failing that, a labelled 3D marker (6D wins if a name is both).
 * A configured name absent from QTM's parameters: :class:`BridgeConfigError` on the first
   connection (the bridge exits with a clear message); after a reconnect the bridge keeps
@@ -22,6 +23,10 @@ Behaviour
   ``frequency:N`` with F QTM's capture frequency, or the first step seen when QTM does not
   report F); a backwards jump (QTM restarted its
   measurement) is counted as a reset, not a drop. Counting restarts after a reconnect.
+* QTM answers the ``version`` command with an error ("Version NOT supported"): that is
+  no network trouble, so :class:`QtmVersionRefused` (a :class:`BridgeConfigError`) stops the
+  bridge with QTM's reason instead of retrying as if QTM were unreachable. (``qtm_rt.connect``
+  returns None for this and for a refused TCP connection alike.)
 * QTM unreachable, gone, or silent for ``stall_timeout_s``: reconnect with exponential
   backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``, reset by a good stream).
 * Publisher QoS: congestion control DROP, priority REAL_TIME, express, declared encoding
@@ -40,6 +45,7 @@ import asyncio
 import json
 import logging
 import math
+import re
 import struct
 import sys
 import time
@@ -48,6 +54,7 @@ from dataclasses import dataclass, field
 from typing import Callable, TextIO
 
 import qtm_rt
+from qtm_rt.protocol import QTMProtocol
 
 from app.core.mocap_types import BodySample, MocapFrame
 from app.core.validation import check_number
@@ -74,6 +81,10 @@ def declare_frame_publisher(session, prefix: str = keys.DEFAULT_PREFIX):
 
 class BridgeConfigError(ValueError):
     """The bridge's configuration does not match what QTM serves (fatal at start)."""
+
+
+class QtmVersionRefused(BridgeConfigError):
+    """QTM refused the RT protocol version asked for (``--protocol-version``)."""
 
 
 @dataclass(frozen=True)
@@ -131,6 +142,8 @@ class BridgeConfig:
         if len(self.bodies) > codec.MAX_BODIES:
             raise ValueError(f"bodies: at most {codec.MAX_BODIES}")
         keys.validate_prefix(self.prefix)
+        if not re.fullmatch(r"[0-9]+\.[0-9]+", str(self.protocol_version)):
+            raise ValueError(f"protocol_version: expected MAJOR.MINOR such as 1.25, got {self.protocol_version!r}")
         if self.rate_hz is not None:
             check_number("rate_hz", self.rate_hz, lo=0.0)
         for name in ("connect_timeout_s", "command_timeout_s", "backoff_initial_s", "backoff_max_s",
@@ -435,13 +448,29 @@ class Bridge:
 
     # ------------------------------------------------------------------ main loop
     async def _connect(self):
+        """A connection with the protocol version set, or None when QTM is not reachable
+        (refused, timed out). QtmVersionRefused when QTM answers the version with an error."""
         cfg = self.cfg
+        loop = asyncio.get_running_loop()
+        protocol = None
+
+        async def open_and_set_version():
+            nonlocal protocol
+            _, protocol = await loop.create_connection(
+                lambda: QTMProtocol(loop=loop, on_disconnect=self._on_disconnect), cfg.qtm_host, cfg.qtm_port)
+            await protocol.set_version(cfg.protocol_version)
+            return qtm_rt.QRTConnection(protocol, timeout=cfg.command_timeout_s)
+
         try:
-            return await asyncio.wait_for(
-                qtm_rt.connect(cfg.qtm_host, cfg.qtm_port, version=cfg.protocol_version,
-                               on_disconnect=self._on_disconnect, timeout=cfg.command_timeout_s),
-                cfg.connect_timeout_s)
+            return await asyncio.wait_for(open_and_set_version(), cfg.connect_timeout_s)
+        except qtm_rt.QRTCommandException as e:
+            _close(protocol)
+            reply = e.value.decode("utf-8", "replace") if isinstance(e.value, bytes) else str(e.value)
+            raise QtmVersionRefused(
+                f"QTM at {cfg.qtm_host}:{cfg.qtm_port} refused RT protocol version {cfg.protocol_version}: "
+                f"{reply.rstrip(chr(0)).strip() or 'error'} (choose another --protocol-version)") from None
         except (asyncio.TimeoutError, OSError) as e:
+            _close(protocol)
             LOG.info("connect failed: %r", e)
             return None
 
@@ -546,6 +575,11 @@ class Bridge:
                 p.undeclare()
             except Exception:  # noqa: BLE001 - already gone with the session
                 pass
+
+
+def _close(protocol) -> None:
+    if protocol is not None and protocol.transport is not None:
+        protocol.transport.close()
 
 
 def _json_safe(obj):

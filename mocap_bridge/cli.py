@@ -6,8 +6,8 @@ Example::
     slung bridge --qtm 127.0.0.1:22223 --body vehicle=quad --body load=load_marker \\
                  --listen tcp/127.0.0.1:7447 --prefix slung
 
-Exit codes: 0 stopped by SIGINT/SIGTERM, 2 configuration error (bad flag, or a configured
-body that QTM does not serve), 1 unexpected failure.
+Exit codes: 0 stopped by SIGINT/SIGTERM, 2 configuration error (bad flag, a configured body
+that QTM does not serve, or a protocol version QTM refuses), 1 unexpected failure.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stall-timeout", type=float, default=3.0, metavar="S",
                         help="reconnect when no frame came for this long [s] (default %(default)s)")
     parser.add_argument("--status-period", type=float, default=1.0, metavar="S", help="status line period [s] (default %(default)s)")
-    parser.add_argument("--quiet", action="store_true", help="no status line on the terminal")
+    parser.add_argument("--quiet", action="store_true", help="no start-up or status lines on the terminal (errors only)")
     parser.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     zenoh_config.add_arguments(parser)
 
@@ -69,7 +69,8 @@ async def _main(cfg: BridgeConfig, settings: zenoh_config.ZenohSettings, quiet: 
     bridge = None
     try:
         bridge = Bridge(cfg, session, status_stream=None if quiet else sys.stderr)
-        print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)}", file=sys.stderr, flush=True)
+        if not quiet:
+            print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)}", file=sys.stderr, flush=True)
         await bridge.run(stop)
         return 0
     finally:

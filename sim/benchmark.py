@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from app.commands.common import write_json
+from app.commands.common import UsageError, check_option, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -133,7 +133,16 @@ def _verdict(value: float, target: float) -> str:
     return f"target >= {target:,.0f}  {'ok' if value >= target else 'BELOW TARGET'}"
 
 
+#: Largest --batch: the initial conditions are built one by one in Python (about 20 us each).
+MAX_BATCH = 100_000
+#: Longest --duration [s] (the single-run mode steps once per physics step from Python too).
+MAX_DURATION_S = 3600.0
+
+
 def run(args: argparse.Namespace) -> int:
+    check_option("--duration", args.duration, lo=0.0, hi=MAX_DURATION_S)
+    if args.batch is not None and not 1 <= args.batch <= MAX_BATCH:
+        raise UsageError(f"--batch must be an integer in [1, {MAX_BATCH}] (vehicles stepped together), got {args.batch}")
     if args.batch is not None:
         fig = _batch(args.batch, args.duration)
         fig["target_vehicle_steps_per_s"] = TARGET_VEHICLE_STEPS_PER_S

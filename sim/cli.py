@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.commands.common import write_json
+from app.commands.common import UsageError, check_option, check_output_file, write_json
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 
 #: Physics tick [Hz]: PX4 SIH runs its physics and rate control at 250 Hz; setpoints faster
@@ -58,6 +58,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--mavlink-bind", default="127.0.0.1:14580", metavar="HOST:PORT",
                    help="local UDP address of the vehicle (default 127.0.0.1:14580; port 0: any)")
     m.add_argument("--gcs-port", type=int, default=0, help="also send telemetry to this port on --mavlink-host (e.g. 14550; 0: off)")
+    m.add_argument("--mavlink-max-peers", type=int, default=None, metavar="N",
+                   help="other senders of valid MAVLink that also get telemetry, at most N (default 8)")
+    m.add_argument("--mavlink-peer-timeout", type=float, default=None, metavar="S",
+                   help="stop sending telemetry to a peer silent for S seconds (default 5)")
     q = parser.add_argument_group("mocap")
     q.add_argument("--mocap", choices=("qtm", "zenoh", "none"), default="qtm",
                    help="qtm: serve the QTM RT protocol (run `slung bridge` against it); zenoh: publish frames "
@@ -246,7 +250,7 @@ class SimRuntime:
         fig = {
             "physics": self.physics.figures(),
             "setpoints": ep.setpoint_figures(),
-            "mavlink": {"rx": ep.rx_count, "tx": ep.tx_count, "tx_errors": ep.tx_errors},
+            "mavlink": {**ep.rx_figures(), "tx": ep.tx_count, "tx_errors": ep.tx_errors},
             "commander": vars(self.vehicle.commander.stats).copy(),
             "sim_time_s": self.vehicle.snapshot.t_s,
         }
@@ -256,19 +260,41 @@ class SimRuntime:
         return fig
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """The plain option checks, before anything starts (UsageError naming the option)."""
+    if not (math.isfinite(args.speed) and 0.05 <= args.speed <= 20.0):
+        raise UsageError(f"--speed {args.speed}: must be in [0.05, 20]")
+    if not (math.isfinite(args.tick_hz) and 50.0 <= args.tick_hz <= 2000.0):
+        raise UsageError(f"--tick-hz {args.tick_hz}: must be in [50, 2000]")
+    check_option("--duration", args.duration, lo=0.0, lo_open=False)  # 0: until stopped
+    check_option("--status-period", args.status_period, lo=0.0, lo_open=False)
+    check_option("--start-yaw-deg", args.start_yaw_deg)
+    if not 0 <= args.rt_priority <= 99:
+        raise UsageError(f"--rt-priority must be in 0..99, got {args.rt_priority}")
+    for opt, port in (("--mavlink-port", args.mavlink_port), ("--gcs-port", args.gcs_port), ("--qtm-port", args.qtm_port)):
+        if not 0 <= port <= 65535:
+            raise UsageError(f"{opt} must be in 0..65535, got {port}")
+    if args.mavlink_port == 0:
+        raise UsageError("--mavlink-port must be in 1..65535 (the port the offboard computer listens on), got 0")
+    if args.mavlink_max_peers is not None and not 0 <= args.mavlink_max_peers <= 64:
+        raise UsageError(f"--mavlink-max-peers must be in 0..64, got {args.mavlink_max_peers}")
+    if args.mavlink_peer_timeout is not None:
+        check_option("--mavlink-peer-timeout", args.mavlink_peer_timeout, lo=0.0)
+    check_output_file(args.stats_json, "--stats-json")
+
+
 def build(args: argparse.Namespace, log=print) -> SimRuntime:
     """Construct and start every part from parsed arguments (ValueError on bad input)."""
     from sim.px4.bench_vehicle import BenchVehicle
     from sim.px4.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
     from sim.px4.params import ParamStore
     from sim.realtime import PhysicsThread
+    from sim.params import check_liftable
     from sim.simulator import Simulator
 
-    if not (math.isfinite(args.speed) and 0.05 <= args.speed <= 20.0):
-        raise ValueError(f"--speed {args.speed}: must be in [0.05, 20]")
-    if not (math.isfinite(args.tick_hz) and 50.0 <= args.tick_hz <= 2000.0):
-        raise ValueError(f"--tick-hz {args.tick_hz}: must be in [50, 2000]")
+    check_arguments(args)
     sim_params = sim_params_from_args(args.scenario, args.param)
+    check_liftable(sim_params)
     steps = round(1.0 / (args.tick_hz * sim_params.dt_s))
     if steps < 1 or abs(steps * sim_params.dt_s * args.tick_hz - 1.0) > 1e-6:
         raise ValueError(f"--tick-hz {args.tick_hz}: the tick must be a whole number of simulator steps (dt_s = {sim_params.dt_s})")
@@ -288,6 +314,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         sx, sy = (float(v) for v in args.start_xy.split(","))
     except ValueError:
         raise ValueError(f"--start-xy {args.start_xy!r}: expected X,Y in metres") from None
+    if not (math.isfinite(sx) and math.isfinite(sy)):
+        raise ValueError(f"--start-xy {args.start_xy!r}: X and Y must be finite")
     from sim.simulator import InitialCondition
 
     initial = InitialCondition.landed(sim_params, vehicle_xy_m=(sx, sy), yaw_rad=math.radians(args.start_yaw_deg))
@@ -297,7 +325,13 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     targets = [(args.mavlink_host, args.mavlink_port)]
     if args.gcs_port:
         targets.append((args.mavlink_host, args.gcs_port))
-    endpoint = MavlinkEndpoint(vehicle, EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets)))
+    peer_opts = {}
+    if args.mavlink_max_peers is not None:
+        peer_opts["max_peers"] = args.mavlink_max_peers
+    if args.mavlink_peer_timeout is not None:
+        peer_opts["peer_timeout_s"] = args.mavlink_peer_timeout
+    ep_config = EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets), **peer_opts)
+    endpoint = MavlinkEndpoint(vehicle, ep_config)
     physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority)
     rt = SimRuntime(vehicle=vehicle, endpoint=endpoint, physics=physics)
     try:
@@ -460,6 +494,9 @@ def _status_line(rt: SimRuntime) -> str:
             f"pos_ned=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) m thrust={s.command.thrust_norm:.2f} (0..1) "
             f"cable {cable} vision={'ok' if s.vision_ok else 'NO'} "
             f"deadline misses {ph['deadline_misses']} ({ph['deadline_miss_pct']:.2f} %)")
+    rx = rt.endpoint.rx  # plain counters of the MAVLink thread: reading them costs nothing
+    line += (f" mavlink rx {rx.messages} msgs, bad {rx.bad_bytes} B in {rx.bad_datagrams} datagrams, "
+             f"peers {len(rt.endpoint.peers)}")
     if rt.qtm is not None:
         line += f" qtm clients streaming {rt.qtm.streaming_clients}"
     return line

@@ -3,7 +3,8 @@
 Compose them with :class:`SimParams`; override with :func:`dataclasses.replace` or from a
 (possibly nested) dict with :meth:`SimParams.from_dict` (the runner's scenario TOML files use
 it). A bad value raises ``ValueError`` naming the field; an unknown key raises ``ValueError``
-naming the key and listing the known ones.
+naming the key and listing the known ones. Values from a dict are taken as written: a quoted
+``"0.2"`` or ``"300"`` where a number or a list is expected is refused, never converted.
 
 Defaults describe a 3DR IRIS+ class quadrotor (M = 1.442 kg) carrying a 0.144 kg point load on a
 0.5 m cable (the paper's Sec. VII numbers). Sources or reasons are given next to each default.
@@ -25,7 +26,19 @@ from dataclasses import dataclass, field, fields
 import numpy as np
 
 from app.core.params import G_M_S2  # standard gravity [m/s^2], one constant for the project
-from app.core.validation import check_number
+from app.core.validation import check_number, check_toml_number
+
+#: Lightest load [kg] the simulator takes: 1 g, lighter than any load worth a cable and a
+#: mocap marker. Far below it the load's weight vanishes against the 1e-6 N slack tolerance
+#: and its drag time constant m / c against the step (1e-300 kg went non-finite in 4 ms).
+MIN_LOAD_MASS_KG = 0.001
+#: Highest hover thrust (normalized, vehicle + hanging load) a configuration may need: PX4
+#: bounds MPC_THR_HOVER to [0.1, 0.8]; above 0.8 nothing is left to climb and to hold the
+#: attitude with.
+MAX_HOVER_THRUST_NORM = 0.8
+#: Explicit RK4 damps a linear drag term ``-c v / m`` stably only for ``c dt / m`` below
+#: about 2.785; the simulator's checks keep it under this.
+RK4_DAMPING_LIMIT = 2.7
 
 
 def _check(cond: bool, cls: str, name: str, msg: str, value) -> None:
@@ -196,7 +209,8 @@ class LoadParams:
     Attributes
     ----------
     mass_kg : float
-        Load mass m [kg] (paper Sec. VII: 0.144).
+        Load mass m [kg] (paper Sec. VII: 0.144), at least :data:`MIN_LOAD_MASS_KG` (1 g); the
+        runners also refuse a load the vehicle cannot carry (:func:`check_liftable`).
     cable_length_m : float
         Cable length d [m] (paper: 0.5).
     restitution : float
@@ -221,7 +235,8 @@ class LoadParams:
     zeno_speed_m_s: float = 1e-3
 
     def __post_init__(self):
-        _numbers(self, ("mass_kg", "cable_length_m"), lo=0.0)
+        _numbers(self, ("mass_kg",), lo=MIN_LOAD_MASS_KG, lo_open=False)
+        _numbers(self, ("cable_length_m",), lo=0.0)
         _numbers(self, ("restitution",), lo=0.0, lo_open=False, hi=1.0)
         _numbers(self, ("linear_drag_n_s_m", "slack_tension_n", "zeno_speed_m_s"), lo=0.0, lo_open=False)
 
@@ -443,9 +458,13 @@ class SimParams:
         _check(math.isfinite(self.dt_s) and 1e-5 <= self.dt_s <= 0.004, c, "dt_s",
                "must be in [1e-5, 0.004] s (PX4's rate loop runs at >= 250 Hz)", self.dt_s)
         _numbers(self, ("g_m_s2",), lo=0.0)
-        _check(self.ground.friction_reg_speed_m_s * 2.7 > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
+        _check(self.ground.friction_reg_speed_m_s * RK4_DAMPING_LIMIT > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
                c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 2.7)",
                self.ground.friction_reg_speed_m_s)
+        for sec, body in (("load", self.load), ("vehicle", self.vehicle)):
+            _check(body.linear_drag_n_s_m * self.dt_s < RK4_DAMPING_LIMIT * body.mass_kg, c, f"{sec}.linear_drag_n_s_m",
+                   f"too large for {sec}.mass_kg = {body.mass_kg:g} kg and dt_s (needs c dt / m < {RK4_DAMPING_LIMIT})",
+                   body.linear_drag_n_s_m)
 
     # ---- constructors ----------------------------------------------------------------------
     @classmethod
@@ -497,6 +516,29 @@ class SimParams:
         return self.thrust_norm_for(m * self.g_m_s2 - self.disturbance.thrust_bias_n)
 
 
+def max_load_mass_kg(p: SimParams) -> float:
+    """Heaviest load [kg] the vehicle of ``p`` hovers with at :data:`MAX_HOVER_THRUST_NORM`
+    (the constant thrust bias ``b`` included): ``(T(0.8) + b) / g - M``. May be <= 0 when the
+    vehicle alone needs more."""
+    return (p.collective_thrust_n(MAX_HOVER_THRUST_NORM) + p.disturbance.thrust_bias_n) / p.g_m_s2 - p.vehicle.mass_kg
+
+
+def check_liftable(p: SimParams) -> None:
+    """Raise ValueError (naming ``load.mass_kg`` and its bound) unless the vehicle hovers with
+    its load at no more than :data:`MAX_HOVER_THRUST_NORM`. The simulator itself can simulate
+    an overloaded vehicle (it stays on the floor); a flight or a bench session with one is
+    nonsense, so the runners call this before they start."""
+    m_max = max_load_mass_kg(p)
+    full = f"4 rotors x {p.rotors.thrust_max_n:g} N at full thrust"
+    if m_max <= 0.0:
+        raise ValueError(f"vehicle.mass_kg = {p.vehicle.mass_kg:g} kg: the vehicle alone needs more than "
+                         f"{MAX_HOVER_THRUST_NORM:.0%} of its thrust ({full}) to hover (PX4's MPC_THR_HOVER limit)")
+    if p.load.mass_kg >= m_max:
+        raise ValueError(f"load.mass_kg = {p.load.mass_kg:g} kg is more than the vehicle can carry: it must be "
+                         f"< {m_max:.3g} kg, the load the {p.vehicle.mass_kg:g} kg vehicle hovers with at "
+                         f"{MAX_HOVER_THRUST_NORM:.0%} of its thrust ({full}; PX4's MPC_THR_HOVER limit)")
+
+
 def _curve(u: float, fac: float) -> float:
     return fac * u * u + (1.0 - fac) * u
 
@@ -533,6 +575,54 @@ def _to_plain(o):
     return o
 
 
+def _number(value, path: str):
+    """A number as written in the file: an int or float itself, never a quoted string or a
+    boolean (:func:`check_toml_number`, as in the mission tables). Non-finite values pass on
+    to the field's own check (``crash_speed_m_s`` may be infinite; NaN is refused there)."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return value
+    return check_toml_number(path, value)
+
+
+def _typed(hint, value, path: str):
+    """``value`` of a field annotated ``hint``, type-checked without conversion from strings;
+    ValueError naming ``path`` and what was expected."""
+    origin = typing.get_origin(hint)
+    if hint is float:
+        expected = "a number"
+    elif hint is int:
+        expected = "an integer"
+    elif hint is bool:
+        expected = "true or false"
+    elif origin is tuple and typing.get_args(hint)[-1] is Ellipsis:
+        expected = "a list"
+    elif origin is tuple:
+        expected = f"a list of {len(typing.get_args(hint))} numbers"
+    else:
+        return value
+    try:
+        if hint is float:
+            return _number(value, path)
+        if hint is int:
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+                raise ValueError
+            return int(value)
+        if hint is bool:
+            if not isinstance(value, bool):
+                raise ValueError
+            return value
+        if not isinstance(value, (list, tuple)):
+            raise ValueError
+        if expected == "a list":
+            return tuple(value)
+        return tuple(_number(x, f"{path}[{i}]") for i, x in enumerate(value))
+    except (TypeError, ValueError, OverflowError):
+        hint_s = ""
+        if isinstance(value, str):
+            hint_s = ", not a string" + (": write it without quotes" if hint in (float, int) else "")
+        raise ValueError(f"parameter {path!r} has a bad value {value!r} (expected {expected}{hint_s})") from None
+
+
 def _from_dict(cls, d, prefix: str, base=None):
     if not isinstance(d, dict):
         raise ValueError(f"{prefix or cls.__name__} must be a table/dict, got {type(d).__name__}")
@@ -547,26 +637,7 @@ def _from_dict(cls, d, prefix: str, base=None):
         if sub is not None:
             kwargs[key] = _from_dict(sub, value, path, base=getattr(base, key) if base is not None else None)
             continue
-        hint = hints[key]
-        try:
-            if hint in (float,):
-                if isinstance(value, bool):
-                    raise TypeError
-                value = float(value)
-            elif hint in (int,):
-                if isinstance(value, bool) or int(value) != value:
-                    raise TypeError
-                value = int(value)
-            elif hint in (bool,):
-                if not isinstance(value, bool):
-                    raise TypeError
-            elif typing.get_origin(hint) is tuple and key != "occlusions":
-                value = tuple(float(x) for x in value)
-            elif key == "occlusions":
-                value = tuple(value)
-        except (TypeError, ValueError):
-            raise ValueError(f"parameter {path!r} has a bad value {value!r} (expected {hint})") from None
-        kwargs[key] = value
+        kwargs[key] = _typed(hints[key], value, path)
     try:
         if base is not None:
             return dataclasses.replace(base, **kwargs)

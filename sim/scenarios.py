@@ -26,21 +26,31 @@ A scenario file has these tables (every one optional except ``[mission]``):
   on paper-circle).
 * ``[mission]``: :func:`app.core.mission.mission_from_dict`.
 
+Checked at load, before a run: the plant's load must be liftable
+(:func:`sim.params.check_liftable`), the start above the floor with the cable fitting, the run
+(``duration_s``, the mission's tracking phase) at most :data:`MAX_DURATION_S`.
+
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
 > 0.0, got -1``).
 """
 
 from __future__ import annotations
 
+import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.validation import check_toml_number
-from sim.params import SimParams
+from sim.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
+
+#: Longest simulated run [s]: 15 min, one battery of the bench vehicle (the default battery
+#: sags from 12.6 V to 10.5 V in that time). The runner keeps per-step records, so a longer
+#: run only fills memory.
+MAX_DURATION_S = 900.0
 
 _SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbance", "wind", "mocap", "dt_s"}
 _TOP = _SIM_SECTIONS | {"scenario", "flight", "mission"}
@@ -89,7 +99,9 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
     """A built-in scenario by name (``paper-circle``) or a TOML file by path."""
     p = Path(name_or_path)
     if p.suffix == ".toml" or p.exists():
-        if not p.is_file():
+        if p.is_dir():
+            raise ValueError(f"scenario file {str(p)!r} is a directory, not a .toml file")
+        if not p.exists():
             raise ValueError(f"scenario file {str(p)!r} does not exist")
         label = p.name
     else:
@@ -99,7 +111,14 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
                              "(or give a path to a .toml file)")
         label = p.name
     try:
-        data = tomllib.loads(p.read_text())
+        text = p.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ValueError(f"scenario file {str(p)!r} is not a text (UTF-8) TOML file: byte 0x{e.object[e.start]:02x} "
+                         f"at offset {e.start}") from None
+    except OSError as e:
+        raise ValueError(f"scenario file {str(p)!r} cannot be read: {e.strerror or e}") from None
+    try:
+        data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{label}: not valid TOML: {e}") from None
     if overrides:
@@ -137,6 +156,7 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     if unknown:
         raise ValueError(f"unknown table(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_TOP))})")
     sim = SimParams.from_dict({k: v for k, v in data.items() if k in _SIM_SECTIONS})
+    check_liftable(sim)
     sc = data.get("scenario", {})
     check_table_keys(sc, _SCEN_KEYS, "scenario")
     initial = sc.get("initial", "hanging")
@@ -147,7 +167,7 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     tm = fl.get("thrust_model", "identified")
     if tm not in ("identified", "hover_linear"):
         raise ValueError(f"flight.thrust_model must be 'identified' or 'hover_linear', got {tm!r}")
-    flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, 0.0),
+    flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, MIN_LOAD_MASS_KG, lo_open=False),
                          _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
                          _num(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
                          _num(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
@@ -161,14 +181,45 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     swing = _num(sc, "initial_swing_deg", "scenario", 0.0)
     if not -60.0 < swing < 60.0:
         raise ValueError(f"scenario.initial_swing_deg must be within (-60, 60), got {swing}")
+    if mission.track_duration_s > MAX_DURATION_S:
+        raise ValueError(f"the mission's tracking phase lasts {mission.track_duration_s:g} s, more than the longest "
+                         f"simulated run ({MAX_DURATION_S:g} s, one battery)")
     dur = _num(sc, "duration_s", "scenario", None, 0.0)
+    if dur is not None and dur > MAX_DURATION_S:
+        raise ValueError(f"scenario.duration_s must be <= {MAX_DURATION_S:g} s (15 min, one battery), got {dur:g}")
     rate = _num(sc, "control_rate_hz", "scenario", 250.0, 0.0)
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
     rms_w = _num(sc, "rms_window_s", "scenario", None, 0.0)
+    load_start = _vec(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
+    vehicle_start = _vec(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
+    _check_start(sim, initial, load_start, vehicle_start, swing)
     return Scenario(
         name=name, description=str(sc.get("description", name)), sim=sim, mission=mission, flight=flight,
-        initial=initial, load_start_m=_vec(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0)),
-        vehicle_start_m=_vec(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0)), initial_swing_deg=swing,
+        initial=initial, load_start_m=load_start, vehicle_start_m=vehicle_start, initial_swing_deg=swing,
         duration_s=dur, control_rate_hz=rate, rms_window_s=rms_w, source=data,
     )
+
+
+def _check_start(sim: SimParams, initial: str, load_m, vehicle_xy_m, swing_deg: float) -> None:
+    """The start pose is above the floor (world z up, floor z = 0) and the cable fits: a
+    hanging load at or above the floor with the vehicle ``d cos(swing)`` above it no lower
+    than its legs; a landed load on the floor within the cable's reach of the landed vehicle."""
+    d = sim.load.cable_length_m
+    legs = sim.vehicle.leg_height_m
+    if initial == "hanging":
+        if load_m[2] < 0.0:
+            raise ValueError(f"scenario.load_start_m z = {load_m[2]:g} m is below the floor (z = 0)")
+        vehicle_z = load_m[2] + d * math.cos(math.radians(swing_deg))
+        if vehicle_z < legs:
+            raise ValueError(f"scenario.load_start_m z = {load_m[2]:g} m puts the vehicle at z = {vehicle_z:.3f} m, "
+                             f"below its leg height {legs:g} m above the floor")
+        return
+    if load_m[2] != 0.0:
+        raise ValueError(f"scenario.load_start_m z must be 0 for a landed start (the load rests on the floor), "
+                         f"got {load_m[2]:g}")
+    reach = math.sqrt(max(d * d - legs * legs, 0.0))
+    off = math.hypot(load_m[0] - vehicle_xy_m[0], load_m[1] - vehicle_xy_m[1])
+    if off >= reach:
+        raise ValueError(f"scenario.load_start_m is {off:.3f} m from the landed vehicle: the load must lie within "
+                         f"{reach:.3f} m (cable {d:g} m, legs {legs:g} m) for a slack cable")

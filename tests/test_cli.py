@@ -18,3 +18,23 @@ def test_unknown_command_is_refused_by_name():
     out = subprocess.run([sys.executable, "-m", "app.cli", "fly-to-the-moon"], capture_output=True, text=True, timeout=60)
     assert out.returncode == 2
     assert "fly-to-the-moon" in out.stderr
+
+
+def test_output_path_checks_accept_what_can_be_written_and_create_nothing(tmp_path):
+    import pytest
+
+    from app.commands.common import UsageError, check_output_dir, check_output_file, write_json
+
+    nested = tmp_path / "a" / "b" / "out.json"
+    check_output_file(nested, "--json")  # missing folders are fine: write_json creates them
+    assert not (tmp_path / "a").exists()  # ... but the check itself creates nothing
+    write_json(nested, {"x": 1})
+    check_output_file(nested, "--json")  # an existing file is fine too
+    check_output_dir(tmp_path / "new-folder", "--out")
+    assert not (tmp_path / "new-folder").exists()
+    with pytest.raises(UsageError, match=r"--json .*is a directory"):
+        check_output_file(tmp_path, "--json")
+    with pytest.raises(UsageError, match=r"--out .*is a file"):
+        check_output_dir(nested, "--out")
+    with pytest.raises(UsageError, match=r"--stats-json .*out\.json' is a file, not a folder"):
+        check_output_file(nested / "deeper" / "s.json", "--stats-json")

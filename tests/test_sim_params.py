@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses as dc
 import math
+import re
 
 import pytest
 
@@ -80,3 +81,48 @@ def test_initial_condition_helpers_validate():
         InitialCondition.hovering(p, pos_m=(0, 0, 0.3))
     with pytest.raises(ValueError, match="exceeds the cable length"):
         InitialCondition(vehicle_pos_m=(0, 0, 2.0), load_pos_m=(0, 0, 1.0)).pack(p)
+
+
+@pytest.mark.parametrize("table, bad", [
+    ({"load": {"mass_kg": "0.2"}}, "load.mass_kg"),
+    ({"wind": {"mean_m_s": "300"}}, "wind.mean_m_s"),
+    ({"wind": {"mean_m_s": [1, "0", 0]}}, "wind.mean_m_s"),
+    ({"mocap": {"first_frame_number": "3"}}, "mocap.first_frame_number"),
+    ({"mocap": {"load_is_marker": "true"}}, "mocap.load_is_marker"),
+    ({"dt_s": "0.001"}, "dt_s"),
+    ({"mocap": {"occlusions": [{"role": "load", "t_start_s": "1", "t_end_s": 2}]}}, "t_start_s"),
+])
+def test_from_dict_refuses_strings_for_numbers_naming_the_field(table, bad):
+    """A quoted number in a simulator table is refused, as in the mission tables: "300" was
+    read as the 3-vector (3, 0, 0) and "0.2" as 0.2 kg."""
+    with pytest.raises(ValueError, match=re.escape(bad)) as err:
+        SimParams.from_dict(table)
+    assert "has a bad value" in str(err.value)
+
+
+def test_from_dict_takes_numbers_as_written():
+    p = SimParams.from_dict({"load": {"mass_kg": 1}, "wind": {"mean_m_s": [1, 0.5, 0]},
+                             "vehicle": {"crash_speed_m_s": math.inf}, "mocap": {"first_frame_number": 7}})
+    assert p.load.mass_kg == 1.0 and isinstance(p.load.mass_kg, float)
+    assert p.wind.mean_m_s == (1.0, 0.5, 0.0) and p.vehicle.crash_speed_m_s == math.inf
+    assert p.mocap.first_frame_number == 7
+
+
+def test_load_mass_bounds_are_physical():
+    """Lower: 1 g (MIN_LOAD_MASS_KG). Upper: the load the vehicle hovers with at PX4's highest
+    hover thrust MPC_THR_HOVER = 0.8, b included; the drag term must stay RK4-stable."""
+    from sim.params import MAX_HOVER_THRUST_NORM, MIN_LOAD_MASS_KG, check_liftable, max_load_mass_kg
+
+    with pytest.raises(ValueError, match=r"LoadParams\.mass_kg must be >= 0\.001"):
+        LoadParams(mass_kg=1e-300)
+    LoadParams(mass_kg=MIN_LOAD_MASS_KG)
+    for b in (0.0, 0.5):
+        p = SimParams.from_dict({"disturbance": {"thrust_bias_n": b}})
+        m_max = max_load_mass_kg(p)
+        at_max = dc.replace(p, load=dc.replace(p.load, mass_kg=m_max))
+        assert at_max.hover_thrust_norm(with_load=True) == pytest.approx(MAX_HOVER_THRUST_NORM, abs=1e-9)
+        check_liftable(dc.replace(p, load=dc.replace(p.load, mass_kg=0.999 * m_max)))
+        with pytest.raises(ValueError, match=r"load\.mass_kg = .* must be < "):
+            check_liftable(dc.replace(p, load=dc.replace(p.load, mass_kg=1.001 * m_max)))
+    with pytest.raises(ValueError, match=r"load\.linear_drag_n_s_m too large for load\.mass_kg"):
+        SimParams.from_dict({"load": {"mass_kg": 0.001, "linear_drag_n_s_m": 3.0}})

@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 import importlib
 
+from app.commands.common import check_output_options
+
 #: target -> (module, one-line help)
 TARGETS: dict[str, tuple[str, str]] = {
     "controller": ("app.benchmarks.controller", "one full control step (law, estimator, input map, attitude layer)"),
@@ -31,4 +33,6 @@ def run(args: argparse.Namespace) -> int:
     module = importlib.import_module(TARGETS[args.target][0])
     parser = argparse.ArgumentParser(prog=f"slung benchmark {args.target}", description=TARGETS[args.target][1])
     module.add_arguments(parser)
-    return int(module.run(parser.parse_args(args.rest)) or 0)
+    target_args = parser.parse_args(args.rest)
+    check_output_options(target_args)  # before the measurement, not after it
+    return int(module.run(target_args) or 0)

@@ -18,7 +18,7 @@ import argparse
 import math
 import sys
 
-from app.commands.common import write_json
+from app.commands.common import check_option, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -40,7 +40,7 @@ def _fmt(v, unit="", nd=4):
 
 
 def run(args) -> int:
-    from sim.scenarios import builtin_names, load_scenario
+    from sim.scenarios import MAX_DURATION_S, builtin_names, load_scenario
 
     if args.list:
         for n in builtin_names():
@@ -51,9 +51,11 @@ def run(args) -> int:
         return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
     try:
+        if args.duration is not None:
+            check_option("--duration", args.duration, lo=0.0, hi=MAX_DURATION_S)
+        if args.abort_at is not None:
+            check_option("--abort-at", args.abort_at, lo=0.0, lo_open=False)
         scenarios = [load_scenario(n) for n in names]
-        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration must be > 0, got {args.duration}")
     except ValueError as e:
         print(f"slung simulate: {e}", file=sys.stderr)
         return 2
