@@ -19,17 +19,24 @@ Model (world z up, body FLU, ground z = 0):
   ``mu = M m / (M + m)``).
 * Contacts: a vehicle on its legs is fixed (infinite mass in the formula above); a load on
   the floor has ``p_z' = v_z' = 0``, normal force ``N = -(F_p,z + tension n_z)`` and Coulomb
-  friction: sliding, ``-mu_f N v_h / sqrt(|v_h|^2 + v_reg^2)`` (regularised); sticking, when
-  ``|v_h| < v_reg`` and the friction force that holds ``v_h' = -v_h / (2 dt)`` is within
-  ``mu_f N``, the load's horizontal velocity is damped out (no creep under a pull below
-  the friction limit; the load moves at most ``2 dt v_reg`` = 20 um before it sticks).
+  friction with one coefficient ``mu_f`` for sticking and sliding. Stuck (a load slower than
+  ``v_reg`` whose holding friction, the horizontal force on it, is within ``mu_f N``): its
+  horizontal acceleration is zero (the hybrid integrator zeroes the residual velocity, at most
+  ``v_reg``, when the load sticks). Sliding: friction ``-mu_f N s`` with ``s`` the unit
+  velocity at ``|v_h| >= v_reg`` and, below, the unit of ``v_h + (v_reg - |v_h|) t`` with
+  ``t`` the unit horizontal force that broke the stuck guess: at breakaway (``v_h = 0``)
+  the friction is still ``mu_f N`` against the pull, continuous with the stuck friction at
+  its limit (no drop in tension).
 
 Complementarity is resolved at every evaluation of the right-hand side
 (:func:`derivatives`): a taut cable whose closed-form tension would be below
-``-slack_tension_n`` is treated as slack, a floor reaction that would pull is dropped (the
-body lifts). The modes only relax (fixed -> free, taut -> slack), so the resolution takes at
-most three passes. The hybrid integrator (:mod:`sim.hybrid`) takes the resolved modes at the
-start of each step as the new mode flags.
+``-slack_tension_n`` is treated as slack; a stuck load whose holding friction exceeds
+``mu_f N`` (or whose N would be negative) slides; a floor reaction that would pull in the
+mode that holds is dropped (the body lifts). The friction capacity is tested before the
+floor is released: a load dragged from rest slides, it does not lift off while the cable's
+vertical pull is below its weight. The modes only relax (fixed -> free, stuck -> sliding,
+taut -> slack), so the resolution takes at most five passes. The hybrid integrator
+(:mod:`sim.hybrid`) takes the resolved modes at the start of each step as the new mode flags.
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from numba import njit
 
 import sim.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
 from sim.params import (
-    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_DT, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
+    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
     PI_J, PI_KM, PI_M, PI_ML, PI_MU, PI_RX, PI_RY, PI_TAU_DN, PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND,
 )
 
@@ -48,6 +55,7 @@ from sim.params import (
 MODE_TAUT = 1
 MODE_VEH_FIXED = 2
 MODE_LOAD_FIXED = 4
+MODE_LOAD_STUCK = 8  # on the floor and held by static friction
 
 
 @njit(cache=True, inline="always")
@@ -131,16 +139,21 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     rvy = y[4] - y[17]
     rvz = y[5] - y[18]
     rv2 = rvx * rvx + rvy * rvy + rvz * rvz
-    # regularised friction direction of the load on the floor
+    # Floor contact of the load (Coulomb friction, one coefficient mu for sticking and sliding).
+    # Stuck: horizontal acceleration zero, friction whatever holds it, within mu N. Sliding:
+    # friction mu N against the direction s: the velocity's at |v_h| >= v_reg; below, the
+    # velocity blended with the direction of the applied tangential force t (so that at
+    # breakaway, v_h = 0, the friction is still mu N against the pull: no drop in tension).
     vreg = prm[PI_VREG]
-    vh = math.sqrt(y[16] * y[16] + y[17] * y[17] + vreg * vreg)
-    sx = y[16] / vh
-    sy = y[17] / vh
     mu = prm[PI_MU]
-    # stiction: a load on the floor slower than v_reg whose friction need stays within mu N
-    # has its horizontal velocity damped to zero with time constant 2 dt (no creep)
-    tau_s = 2.0 * prm[PI_DT]
-    stick = load_gnd and (y[16] * y[16] + y[17] * y[17] < vreg * vreg)
+    vh2 = y[16] * y[16] + y[17] * y[17]
+    stick = load_gnd and vh2 < vreg * vreg
+    sx = 0.0
+    sy = 0.0
+    if load_gnd and not stick:
+        vh = math.sqrt(vh2)
+        sx = y[16] / vh
+        sy = y[17] / vh
 
     cable = taut
     vfix = veh_gnd
@@ -150,14 +163,14 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     nveh = 0.0
     rel_load = 0.0
     rel_veh = 0.0
-    for _ in range(4):
+    for _ in range(6):
         tension = 0.0
         if cable:
             iM = 0.0 if vfix else 1.0 / M
             # load acceleration a_l = a_l0 + tension * a_l1
             if lfix and stick:
-                al0x = -y[16] / tau_s
-                al0y = -y[17] / tau_s
+                al0x = 0.0
+                al0y = 0.0
                 al0z = 0.0
                 al1x = 0.0
                 al1y = 0.0
@@ -189,17 +202,31 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
         nload = 0.0
         if lfix:
             nload = -(Flz + tension * nz)
+            if stick:
+                # the friction that holds the load, against its capacity mu N (tested before
+                # the normal force: a stuck guess that fails slides, it does not lift)
+                ftx = Flx + tension * nx
+                fty = Fly + tension * ny
+                ft2 = ftx * ftx + fty * fty
+                if nload < 0.0 or ft2 > (mu * nload) ** 2:
+                    stick = False
+                    # sliding direction: velocity blended with the applied tangential force
+                    ft = math.sqrt(ft2)
+                    vh = math.sqrt(vh2)
+                    wx = y[16]
+                    wy = y[17]
+                    if ft > 0.0:
+                        wx += (vreg - vh) * ftx / ft
+                        wy += (vreg - vh) * fty / ft
+                    wn = math.sqrt(wx * wx + wy * wy)
+                    if wn > 1e-15:
+                        sx = wx / wn
+                        sy = wy / wn
+                    continue
             if nload < 0.0:
                 lfix = False
                 rel_load = -nload
                 continue
-            if stick:
-                # friction needed to hold the damped velocity, against its capacity mu N
-                ffx = -m * y[16] / tau_s - (Flx + tension * nx)
-                ffy = -m * y[17] / tau_s - (Fly + tension * ny)
-                if ffx * ffx + ffy * ffy > (mu * nload) ** 2:
-                    stick = False
-                    continue
         nveh = 0.0
         if vfix:
             nveh = -(Fqz - tension * nz)
@@ -241,8 +268,8 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     dy[14] = y[17]
     if lfix and stick:
         dy[15] = 0.0
-        dy[16] = -y[16] / tau_s
-        dy[17] = -y[17] / tau_s
+        dy[16] = 0.0
+        dy[17] = 0.0
         dy[18] = 0.0
     elif lfix:
         fr = mu * (Flz + tension * nz)  # = -mu N (<= 0)
@@ -262,6 +289,8 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     out[4] = rel_load
     out[5] = rel_veh
     mode = 0
+    if lfix and stick:
+        mode |= MODE_LOAD_STUCK
     if cable:
         mode |= MODE_TAUT
     if vfix:

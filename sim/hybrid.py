@@ -49,7 +49,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from sim.dynamics import MODE_LOAD_FIXED, MODE_TAUT, MODE_VEH_FIXED, derivatives, rotor_thrust_at
+from sim.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, rotor_thrust_at
 from sim.params import (
     PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_TMAX, PI_ZENO,
 )
@@ -289,6 +289,27 @@ def _apply_guards(y, x, gb, t, prm, ev, nev):
 
 
 @njit(cache=True)
+def _stop_load(y, taut, vg):
+    """A load that sticks to the floor: its residual horizontal velocity (below the friction
+    regularisation speed) is removed, and with a taut cable the vehicle loses the relative
+    velocity along the cable this made (the stuck load does not move)."""
+    y[16] = 0.0
+    y[17] = 0.0
+    if taut and not vg:
+        rx = y[0] - y[13]
+        ry = y[1] - y[14]
+        rz = y[2] - y[15]
+        rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if rn < 1e-12:
+            return
+        nx, ny, nz = rx / rn, ry / rn, rz / rn
+        ur = nx * (y[3] - y[16]) + ny * (y[4] - y[17]) + nz * (y[5] - y[18])
+        y[3] -= ur * nx
+        y[4] -= ur * ny
+        y[5] -= ur * nz
+
+
+@njit(cache=True)
 def _set_modes(x, mode, t, aux, ev, nev):
     """Adopt the modes resolved by the right-hand side (they only relax)."""
     if x[SX_TAUT] > 0.5 and not (mode & MODE_TAUT):
@@ -346,6 +367,9 @@ def physics_step(x, u, prm, ws, ev, nev):
         taut = x[SX_TAUT] > 0.5
         vg = x[SX_VGND] > 0.5
         lg = x[SX_LGND] > 0.5
+        if (mode & MODE_LOAD_STUCK) and (y[16] != 0.0 or y[17] != 0.0):
+            _stop_load(y, taut, vg)
+            derivatives(y, t0 + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
         _rk4(y, k1, t0 + tl, tl, rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
         gb = _guards(ytr, taut, vg, lg, prm)
         if gb == 0 or it == _MAX_EVENTS_PER_STEP - 1:

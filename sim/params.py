@@ -235,9 +235,12 @@ class GroundParams:
     load_friction_coeff : float
         Coulomb friction coefficient between load and floor [-].
     friction_reg_speed_m_s : float
-        Regularisation speed of the friction law ``F = -mu N v / sqrt(|v|^2 + v_reg^2)`` [m/s].
-        It must be large enough for the explicit integrator: ``mu g dt / v_reg`` < 2.7 (RK4
-        stability of the resulting damping); 0.01 m/s keeps that product below 0.5 at dt = 1 ms.
+        Stick speed of the Coulomb friction law [m/s] (:mod:`sim.dynamics`): a load on the floor
+        slower than this sticks when the friction it needs is within ``mu N`` (its residual
+        velocity is removed); below it, the sliding friction's direction is blended towards
+        the pull, so breakaway is continuous. It must exceed the speed friction takes off in
+        one step, ``mu g dt`` (a sliding load then always stops inside the band instead of
+        reversing); 0.01 m/s keeps that ratio at 0.5 at dt = 1 ms.
     load_restitution : float
         Vertical restitution of the load hitting the floor [-] (0: it stops).
     load_hop_speed_m_s : float
@@ -443,8 +446,8 @@ class SimParams:
         _check(math.isfinite(self.dt_s) and 1e-5 <= self.dt_s <= 0.004, c, "dt_s",
                "must be in [1e-5, 0.004] s (PX4's rate loop runs at >= 250 Hz)", self.dt_s)
         _numbers(self, ("g_m_s2",), lo=0.0)
-        _check(self.ground.friction_reg_speed_m_s * 2.7 > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
-               c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 2.7)",
+        _check(self.ground.friction_reg_speed_m_s > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
+               c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 1)",
                self.ground.friction_reg_speed_m_s)
 
     # ---- constructors ----------------------------------------------------------------------
