@@ -82,6 +82,10 @@ class BatchSimulator:
             self.U[i, SU_ARMED] = 1.0 if ic.armed else 0.0
         #: event_counts[i, code]: cumulative events of vehicle i (codes: sim.state.EV_*)
         self.event_counts = np.zeros((N, _N_CODES), dtype=np.int64)
+        ev = np.zeros((16, 3))
+        for i in range(N):  # a cable at full length whose ends separate jerks at the start
+            for j in range(hybrid.initial_jerk(self.X[i], self.PRM[i], ev)):
+                self.event_counts[i, int(ev[j, 1])] += 1
         hybrid.advance_batch(self.X, self.U, self.PRM, 0, self.event_counts)
 
     # ---- inputs ------------------------------------------------------------------------------

@@ -424,6 +424,25 @@ def physics_step(x, u, prm, ws, ev, nev):
 
 
 @njit(cache=True)
+def initial_jerk(x, prm, ev):
+    """An initial state with a slack cable at full length whose ends separate: the cable's
+    jerk at the initial time (impulse, restitution, events); returns the event rows."""
+    if x[SX_TAUT] > 0.5:
+        return 0
+    rx = x[0] - x[13]
+    ry = x[1] - x[14]
+    rz = x[2] - x[15]
+    d = prm[PI_D]
+    rn = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if rn < d * (1.0 - 1e-9) or rn < 1e-12:
+        return 0
+    ur = (rx * (x[3] - x[16]) + ry * (x[4] - x[17]) + rz * (x[5] - x[18])) / rn
+    if ur <= 0.0:
+        return 0
+    return _cable_jerk(x[:N_Y], x, prm, x[SX_T], ev, 0)
+
+
+@njit(cache=True)
 def make_workspace():
     """Scratch of :func:`physics_step`: rows 0-6 RK4 stages and states, row 7 small buffers."""
     return np.zeros((8, 32))

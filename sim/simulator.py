@@ -37,6 +37,9 @@ from sim.state import (
 )
 
 
+_RADIAL_TOL_M_S = 1e-9  # relative speed along the cable below which a full-length cable starts taut
+
+
 def named_state(x: np.ndarray, params: SimParams) -> SimState:
     """The named state of one vehicle's flat state vector, with the thrust disturbance b(t)
     [N] and battery voltage [V] of its parameters at the state's time (single and batch)."""
@@ -62,7 +65,7 @@ class InitialCondition:
     vehicle_rate_flu_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     load_vel_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotor_thrust_n: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    cable_taut: bool | None = None  # None: taut iff |P - p| >= d - 1e-9
+    cable_taut: bool | None = None  # None: taut iff at full length with no speed along the cable (see pack)
     vehicle_on_ground: bool | None = None  # None: iff z <= leg height + 1e-9 and at rest
     load_on_ground: bool | None = None  # None: iff z <= 1e-9 and not rising
     armed: bool = False
@@ -120,6 +123,12 @@ class InitialCondition:
         )
 
     def pack(self, params: SimParams) -> np.ndarray:
+        """The kernel's flat state. The cable is taut only at full length (``|P - p| >= d -
+        1e-9``) with no relative speed along it (1e-9 m/s): ends that approach start slack (an
+        explicit ``cable_taut=True`` is refused: a cable cannot push); ends that separate start
+        slack at full length, and the simulator applies the cable's jerk at ``t_s`` (impulse,
+        restitution and its ``impact`` / ``taut`` events, as for any jerk), also when
+        ``cable_taut=False`` says slack: a slack cable at full length with separating ends jerks."""
         P = np.asarray(self.vehicle_pos_m, dtype=float)
         pl = np.asarray(self.load_pos_m, dtype=float)
         V = np.asarray(self.vehicle_vel_m_s, dtype=float)
@@ -134,22 +143,32 @@ class InitialCondition:
             raise ValueError(f"initial vehicle_pos_m z = {P[2]} is below the leg height {params.vehicle.leg_height_m} m")
         if not (0.0 <= self.thrust_norm <= 1.0):
             raise ValueError(f"thrust_norm={self.thrust_norm!r} must be in [0, 1]")
-        taut = self.cable_taut if self.cable_taut is not None else dist >= d - 1e-9
+        full = dist >= d - 1e-9 or (bool(self.cable_taut) and dist >= d * (1.0 - 1e-6))
+        if self.cable_taut and not full:
+            raise ValueError(f"cable_taut=True but |P - p| = {dist:.6f} m < cable length {d} m")
         vg = self.vehicle_on_ground
         if vg is None:
             vg = P[2] <= params.vehicle.leg_height_m + 1e-9 and not np.any(V)
         lg = self.load_on_ground if self.load_on_ground is not None else (pl[2] <= 1e-9 and vl[2] <= 0.0)
-        if taut and dist < d * (1.0 - 1e-6):
-            raise ValueError(f"cable_taut=True but |P - p| = {dist:.6f} m < cable length {d} m")
         if vg:
             P[2] = params.vehicle.leg_height_m
             V = np.zeros(3)
         if lg:
             pl[2] = 0.0
             vl = np.array([vl[0], vl[1], 0.0])
-        if taut:  # start exactly on the constraint
+        taut = False
+        if full and self.cable_taut is not False:
             n = (P - pl) / dist
-            pl = P - d * n
+            pl = P - d * n  # exactly on the constraint
+            u = float(n @ (V - vl))  # separating speed of the ends along the cable [m/s]
+            if u < -_RADIAL_TOL_M_S:
+                if self.cable_taut:
+                    raise ValueError(f"cable_taut=True but the ends approach at {-u:.6g} m/s along the cable: a taut "
+                                     f"cable cannot push (leave cable_taut unset to start slack)")
+            elif u > _RADIAL_TOL_M_S:
+                pass  # starts slack at full length; the simulator applies the cable's jerk at t_s
+            else:
+                taut = True
         return pack_initial(
             t_s=self.t_s, vehicle_pos_m=P, vehicle_vel_m_s=V, vehicle_quat_wxyz=self.vehicle_quat_wxyz,
             vehicle_rate_flu_rad_s=(0.0, 0.0, 0.0) if vg else self.vehicle_rate_flu_rad_s,
@@ -186,7 +205,11 @@ class Simulator:
         self._events: list[SimEvent] = []
         self._state: SimState | None = None
         self._advance = hybrid.advance
-        # fill the output slots (tension, floor reaction) of the initial state
+        # a cable at full length whose ends separate jerks now; then fill the output slots
+        # (tension, floor reaction) of the initial state
+        nev = hybrid.initial_jerk(self._x, self._prm, self._ev)
+        if nev:
+            self._collect(nev)
         hybrid.advance(self._x, self._u, self._prm, 0, self._ev, self._ws)
 
     # ---- inputs ------------------------------------------------------------------------------

@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 
+from sim.batch import BatchSimulator
 from sim.dynamics import derivatives
 from sim.params import SimParams, pack_params
 from sim.simulator import InitialCondition, Simulator
@@ -432,3 +433,64 @@ def test_load_on_the_floor_sticks_under_a_pull_below_the_friction_limit():
         assert abs(s.load_normal_force_n + s.cable_tension_n * n[2] - p.load.mass_kg * p.g_m_s2) < 1e-9
     np.testing.assert_allclose(sim.state.load_pos_m, 0.0, atol=1e-4)
     assert sim.events == []
+
+
+# ---- initial states at full cable length: the cable never pushes ----------------------------
+def _full_length_pair(p, u_m_s, taut=None, e=0.0):
+    """A load hanging d under a vehicle at rest in the air, the load moving up (u < 0: the ends
+    approach) or down (u > 0: they separate) at |u| m/s."""
+    q = dc.replace(p, load=dc.replace(p.load, restitution=e))
+    d = q.load.cable_length_m
+    P = np.array([0.0, 0.0, 50.0])
+    return q, _free_pair(q, P, (0.0, 0.0, 0.0), P - [0.0, 0.0, d], (0.0, 0.0, -u_m_s), taut=taut)
+
+
+def test_initial_state_with_the_ends_approaching_starts_slack_and_flies_ballistic(P0):
+    """A load moving up at 1 m/s at full length: the cable cannot push, so it starts slack and
+    both bodies fly free (before, the cable was marked taut and the load was merged with the
+    vehicle silently)."""
+    p, ic = _full_length_pair(P0, -1.0)
+    sim = Simulator(p, ic)
+    assert not sim.state.cable_taut and sim.events == []
+    sim.run_for(0.1)
+    s = sim.state
+    t = s.t_s
+    np.testing.assert_allclose(s.load_vel_m_s, (0.0, 0.0, 1.0 - G * t), atol=1e-9)
+    np.testing.assert_allclose(s.vehicle_vel_m_s, (0.0, 0.0, -G * t), atol=1e-9)
+    assert sim.events == []
+    # an explicit taut cable is refused, naming the speed
+    _, ic_taut = _full_length_pair(P0, -1.0, taut=True)
+    with pytest.raises(ValueError, match="cable_taut=True but the ends approach at 1 m/s"):
+        Simulator(p, ic_taut)
+
+
+@pytest.mark.parametrize("e", [0.0, 0.5])
+def test_initial_state_with_the_ends_separating_jerks_the_cable_at_the_start(P0, e):
+    """A load moving down at 1 m/s at full length: the cable's jerk is applied at t = 0 with
+    its events, the impulse (1 + e) mu u and momentum conserved; restitution 0.5 bounces the
+    ends apart (slack), 0 leaves the cable taut (before, the bounce was dropped)."""
+    u = 1.0
+    for taut in (None, True, False):
+        p, ic = _full_length_pair(P0, u, taut=taut, e=e)
+        M, m = p.vehicle.mass_kg, p.load.mass_kg
+        mu = M * m / (M + m)
+        sim = Simulator(p, ic)
+        kinds = [(ev.kind, ev.t_s) for ev in sim.events]
+        assert kinds == ([("impact", 0.0), ("taut", 0.0)] if e == 0.0 else [("impact", 0.0)])
+        assert sim.events[0].impulse_n_s == pytest.approx((1 + e) * mu * u, rel=1e-12)
+        s = sim.state
+        assert s.cable_taut == (e == 0.0)
+        np.testing.assert_allclose(_momentum(s, p), (0.0, 0.0, -m * u), atol=1e-12)
+        # relative speed along the cable after the jerk: -e u (the ends approach again)
+        assert s.vehicle_vel_m_s[2] - s.load_vel_m_s[2] == pytest.approx(-e * u, abs=1e-12)
+        # the batch simulator applies the same jerk and counts its events
+        b = BatchSimulator(p, initial=[ic])
+        np.testing.assert_array_equal(b.X[0], sim.flat_state)
+        assert b.event_count("impact", "cable")[0] == 1
+        assert b.event_count("taut", "cable")[0] == (1 if e == 0.0 else 0)
+    # and the motion goes on from there in free fall: with e = 0 the pair falls together,
+    # taut; with e = 0.5 the relative motion is uniform, the ends approach at e u
+    n0 = len(sim.events)
+    sim.run_for(0.2)
+    assert len(sim.events) == n0
+    assert sim.state.cable_length_m == pytest.approx(p.load.cable_length_m - e * u * 0.2, abs=1e-9)
