@@ -2,8 +2,12 @@
 
 One physics step of length ``dt`` (:func:`physics_step`):
 
-1. The rate loop (:mod:`sim.rate_loop`) runs once on the state at the step start and sets
-   the motor commands, held over the step (zero-order hold, like PX4's output).
+1. The rate loop (:mod:`sim.rate_loop`) runs on its own clock (``rate_loop.rate_hz``,
+   ticks at ``t_first + k T``): at each tick it reads the state and sets the motor commands,
+   held until its next tick (zero-order hold, like PX4's output). A tick inside a physics
+   step splits the step there (steps 2-3 below run on each part), so the controller's
+   sampling does not depend on the physics step and refining the step refines only the
+   integration.
 2. The right-hand side is evaluated at the step start; the modes it resolves (a taut cable
    whose tension would drop below ``-slack_tension_n`` goes slack, a floor reaction that would
    pull is released: liftoff) become the mode flags, with an event at that time. These
@@ -51,12 +55,12 @@ from numba import njit, prange
 
 from sim.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, rotor_thrust_at
 from sim.params import (
-    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_TMAX, PI_ZENO,
+    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_RDT, PI_TMAX, PI_ZENO,
 )
 from sim.rate_loop import rate_control
 from sim.state import (
     EV_CRASH, EV_IMPACT, EV_LOAD_LIFTOFF, EV_LOAD_TOUCHDOWN, EV_OVERFLOW, EV_SLACK, EV_TAUT, EV_VEH_LIFTOFF, EV_VEH_TOUCHDOWN,
-    N_Y, SX_ACC, SX_F, SX_LGND, SX_LNORMAL, SX_T, SX_TAUT, SX_TENSION, SX_UCMD, SX_VGND,
+    N_Y, SX_ACC, SX_F, SX_LGND, SX_LNORMAL, SX_RK, SX_RT0, SX_T, SX_TAUT, SX_TENSION, SX_UCMD, SX_VGND,
 )
 
 G_CABLE = 1
@@ -325,52 +329,31 @@ def _set_modes(x, mode, t, aux, ev, nev):
 
 
 @njit(cache=True)
-def physics_step(x, u, prm, ws, ev, nev):
-    """Advance the flat state ``x`` by one physics step ``dt`` with input ``u`` held."""
-    dt = prm[PI_DT]
-    y = ws[0]
+def _integrate(x, y, ta, h_total, f0, fc, prm, ws, ev, nev):
+    """Integrate ``y`` over ``h_total`` from absolute time ``ta`` with the rotor commands held
+    (``f0``: thrusts at ``ta``, ``fc``: their targets), switching modes and locating events."""
     k1 = ws[1]
     k2 = ws[2]
     k3 = ws[3]
     k4 = ws[4]
     tmp = ws[5]
     ytr = ws[6]
-    misc = ws[7]
-    f0 = misc[0:4]
-    fc = misc[4:8]
-    tbuf = misc[12:16]
-    sat = misc[16:22]
-    v0 = misc[22:25]
-    aux = misc[25:31]
-
-    rate_control(x, u, prm, tbuf, sat)
-    tmax = prm[PI_TMAX]
-    fac = prm[PI_FAC]
-    for i in range(4):
-        f0[i] = x[SX_F + i]
-        uc = x[SX_UCMD + i]
-        fc[i] = tmax * (fac * uc * uc + (1.0 - fac) * uc)
-    for i in range(N_Y):
-        y[i] = x[i]
-    v0[0] = y[3]
-    v0[1] = y[4]
-    v0[2] = y[5]
-    t0 = x[SX_T]
+    aux = ws[7][25:31]
     tl = 0.0
-    rem = dt
+    rem = h_total
     for it in range(_MAX_EVENTS_PER_STEP):
         taut = x[SX_TAUT] > 0.5
         vg = x[SX_VGND] > 0.5
         lg = x[SX_LGND] > 0.5
-        mode = derivatives(y, t0 + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
-        nev = _set_modes(x, mode, t0 + tl, aux, ev, nev)
+        mode = derivatives(y, ta + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
+        nev = _set_modes(x, mode, ta + tl, aux, ev, nev)
         taut = x[SX_TAUT] > 0.5
         vg = x[SX_VGND] > 0.5
         lg = x[SX_LGND] > 0.5
         if (mode & MODE_LOAD_STUCK) and (y[16] != 0.0 or y[17] != 0.0):
             _stop_load(y, taut, vg)
-            derivatives(y, t0 + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
-        _rk4(y, k1, t0 + tl, tl, rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
+            derivatives(y, ta + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
+        _rk4(y, k1, ta + tl, tl, rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
         gb = _guards(ytr, taut, vg, lg, prm)
         if gb == 0 or it == _MAX_EVENTS_PER_STEP - 1:
             for i in range(N_Y):
@@ -381,7 +364,7 @@ def physics_step(x, u, prm, ws, ev, nev):
         hi = 1.0
         while (hi - lo) * rem > _T_TOL_S:
             mid = 0.5 * (lo + hi)
-            _rk4(y, k1, t0 + tl, tl, mid * rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
+            _rk4(y, k1, ta + tl, tl, mid * rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
             g = _guards(ytr, taut, vg, lg, prm)
             if g != 0:
                 hi = mid
@@ -390,13 +373,59 @@ def physics_step(x, u, prm, ws, ev, nev):
                 lo = mid
         h = lo * rem
         if h > 0.0:
-            _rk4(y, k1, t0 + tl, tl, h, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
+            _rk4(y, k1, ta + tl, tl, h, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
             for i in range(N_Y):
                 y[i] = ytr[i]
         tl += h
         rem -= h
-        nev = _apply_guards(y, x, gb, t0 + tl, prm, ev, nev)
+        nev = _apply_guards(y, x, gb, ta + tl, prm, ev, nev)
         if rem <= 0.0:
+            break
+    return nev
+
+
+@njit(cache=True)
+def physics_step(x, u, prm, ws, ev, nev):
+    """Advance the flat state ``x`` by one physics step ``dt`` with input ``u`` held.
+
+    The rate loop ticks on its own clock (``t_k = t_first + k T``): a tick inside the step
+    splits it there; the motor commands of a tick hold until the next one."""
+    dt = prm[PI_DT]
+    rdt = prm[PI_RDT]
+    y = ws[0]
+    misc = ws[7]
+    f0 = misc[0:4]
+    fc = misc[4:8]
+    tbuf = misc[12:16]
+    sat = misc[16:22]
+    v0 = misc[22:25]
+    tmax = prm[PI_TMAX]
+    fac = prm[PI_FAC]
+    for i in range(N_Y):
+        y[i] = x[i]
+    v0[0] = y[3]
+    v0[1] = y[4]
+    v0[2] = y[5]
+    t0 = x[SX_T]
+    seg = 0.0  # start of the current segment, from t0 [s]
+    for _ in range(100000):
+        # the rate-loop ticks due now (a tick within 1e-9 s of a step boundary is taken there)
+        for _k in range(64):
+            if x[SX_RT0] + x[SX_RK] * rdt > t0 + seg + _T_TOL_S:
+                break
+            rate_control(x, y[10:13], u, prm, tbuf, sat)
+        for i in range(4):
+            f0[i] = x[SX_F + i]
+            uc = x[SX_UCMD + i]
+            fc[i] = tmax * (fac * uc * uc + (1.0 - fac) * uc)
+        tick = x[SX_RT0] + x[SX_RK] * rdt - t0
+        end = dt if tick >= dt - _T_TOL_S else tick
+        nev = _integrate(x, y, t0 + seg, end - seg, f0, fc, prm, ws, ev, nev)
+        # rotor thrusts at the end of the segment: the exact solution of the lag
+        for i in range(4):
+            x[SX_F + i] = rotor_thrust_at(f0, fc, end - seg, prm, i)
+        seg = end
+        if seg >= dt:
             break
     # contacts hold exactly; the constraint is projected back
     if x[SX_VGND] > 0.5:
@@ -414,9 +443,6 @@ def physics_step(x, u, prm, ws, ev, nev):
         y[6 + k] /= qn
     for i in range(N_Y):
         x[i] = y[i]
-    # rotor thrusts at the end of the step: the exact solution of the lag
-    for i in range(4):
-        x[SX_F + i] = rotor_thrust_at(f0, fc, dt, prm, i)
     x[SX_T] = t0 + dt
     for k in range(3):
         x[SX_ACC + k] = (y[3 + k] - v0[k]) / dt

@@ -150,13 +150,21 @@ class RotorParams:
 
 @dataclass(frozen=True)
 class RateLoopParams:
-    """PX4 ``mc_rate_control`` gains and limits (FRD body axes roll, pitch, yaw).
+    """PX4 ``mc_rate_control`` gains, limits, clock and gyro filters (FRD body axes roll,
+    pitch, yaw).
 
-    The controller: ``torque = P e + I_int - D ang_acc_filtered + FF rate_sp`` with
-    ``e = rate_sp - rate`` (normalized torque, PX4 units), integrator ``I_int += i_factor I e dt``
-    with PX4's ``i_factor = max(0, 1 - (e / 400 deg/s)^2)``, clamped to ``+-int_lim``, frozen in a
+    The controller runs on its own clock, ``rate_hz`` (PX4 runs it at the gyro rate,
+    IMU_GYRO_RATEMAX), independent of the physics step; its motor commands are held between
+    its ticks. Each tick: gyro = true body rate + Gaussian noise, low-passed by PX4's
+    second-order Butterworth (``LowPassFilter2p``) at ``gyro_cutoff_hz``; the angular
+    acceleration for the D term is the finite difference of the unfiltered gyro, low-passed
+    the same way at ``dgyro_cutoff_hz``; then
+    ``torque = P e + I_int - D ang_acc + FF rate_sp`` with ``e = rate_sp - gyro``
+    (normalized torque, PX4 units), integrator ``I_int += i_factor I e dt`` with PX4's
+    ``i_factor = max(0, 1 - (e / 400 deg/s)^2)``, clamped to ``+-int_lim``, frozen in a
     direction in which the mixer saturated, reset while landed or disarmed. Defaults are PX4
-    v1.14 parameter defaults (MC_ROLLRATE_*, MC_PITCHRATE_*, MC_YAWRATE_*, IMU_DGYRO_CUTOFF).
+    v1.14 parameter defaults (MC_ROLLRATE_*, MC_PITCHRATE_*, MC_YAWRATE_*, IMU_GYRO_RATEMAX,
+    IMU_GYRO_CUTOFF, IMU_DGYRO_CUTOFF).
 
     Attributes
     ----------
@@ -164,8 +172,19 @@ class RateLoopParams:
         Gains [normalized torque per rad/s (P, FF), per rad (I), per rad/s^2 (D)].
     int_lim : (roll, pitch, yaw)
         Integrator limits [normalized torque].
+    rate_hz : float
+        Rate-loop clock [Hz]. 400: PX4's IMU_GYRO_RATEMAX default.
+    gyro_cutoff_hz : float
+        Gyro low-pass cutoff [Hz] (IMU_GYRO_CUTOFF, 40). 0, or at or above half the rate,
+        disables it (as PX4 does).
     dgyro_cutoff_hz : float
-        Low-pass cutoff of the angular-acceleration estimate used by the D term [Hz].
+        Low-pass cutoff of the angular-acceleration estimate used by the D term [Hz]
+        (IMU_DGYRO_CUTOFF, 30); 0 disables it.
+    gyro_noise_rad_s : float
+        Standard deviation of the white gyro noise per sample and axis [rad/s], seeded by
+        the simulator's seed. 0 (default): a noiseless gyro, so that an equilibrium stays
+        exact; about 0.005 is a Pixhawk-class IMU at 400 Hz (the ADIS16448 of PX4's Gazebo
+        model, 0.00034 rad/s/sqrt(Hz)).
     thr_mdl_fac : float
         PX4's THR_MDL_FAC: the autopilot's model of the motor curve, used to linearize thrust
         (0 = PX4 default: the normalized thrust is the motor command).
@@ -176,7 +195,10 @@ class RateLoopParams:
     d: tuple[float, float, float] = (0.003, 0.003, 0.0)
     ff: tuple[float, float, float] = (0.0, 0.0, 0.0)
     int_lim: tuple[float, float, float] = (0.3, 0.3, 0.3)
+    rate_hz: float = 400.0
+    gyro_cutoff_hz: float = 40.0
     dgyro_cutoff_hz: float = 30.0
+    gyro_noise_rad_s: float = 0.0
     thr_mdl_fac: float = 0.0
 
     def __post_init__(self):
@@ -185,7 +207,8 @@ class RateLoopParams:
             v = _vec(getattr(self, name), 3, c, name)
             _check(all(x >= 0 for x in v), c, name, "entries must be >= 0", getattr(self, name))
             object.__setattr__(self, name, v)
-        _numbers(self, ("dgyro_cutoff_hz",), lo=0.0)
+        _numbers(self, ("rate_hz",), lo=50.0, lo_open=False, hi=10000.0)
+        _numbers(self, ("gyro_cutoff_hz", "dgyro_cutoff_hz", "gyro_noise_rad_s"), lo=0.0, lo_open=False)
         _numbers(self, ("thr_mdl_fac",), lo=0.0, lo_open=False, hi=1.0)
 
 
@@ -416,10 +439,9 @@ class SimParams:
     Attributes
     ----------
     dt_s : float
-        Physics step [s] and rate-loop period. 0.001 s (1 kHz, PX4 on a Pixhawk runs the rate
-        loop at up to 1-2 kHz, at least 250 Hz): halving it moves a 10 s trajectory by far less
-        than 1 mm (``tests/test_sim_accuracy.py``) and the kernel still runs hundreds of times
-        faster than real time.
+        Physics step [s]. 0.001 s. The rate loop has its own clock (``rate_loop.rate_hz``;
+        a tick inside a step splits it there), so refining the step refines the integration
+        only: the trajectory converges at fourth order (``tests/test_sim_accuracy.py``).
     g_m_s2 : float
         Gravity [m/s^2].
     """
@@ -444,7 +466,7 @@ class SimParams:
             if not isinstance(v, _SECTIONS[f.name]):
                 raise ValueError(f"{c}.{f.name} must be a {_SECTIONS[f.name].__name__}, got {type(v).__name__}")
         _check(math.isfinite(self.dt_s) and 1e-5 <= self.dt_s <= 0.004, c, "dt_s",
-               "must be in [1e-5, 0.004] s (PX4's rate loop runs at >= 250 Hz)", self.dt_s)
+               "must be in [1e-5, 0.004] s", self.dt_s)
         _numbers(self, ("g_m_s2",), lo=0.0)
         _check(self.ground.friction_reg_speed_m_s > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
                c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 1)",
@@ -599,7 +621,7 @@ PI_KI = 17         # rate I (3)
 PI_KD = 20         # rate D (3)
 PI_KFF = 23        # rate FF (3)
 PI_ILIM = 26       # integrator limits (3)
-PI_DGYRO_A = 29    # LPF coefficient of the angular-acceleration estimate, 1 - exp(-2 pi fc dt)
+PI_RDT = 29        # rate-loop period [s]
 PI_PXFAC = 30      # PX4 THR_MDL_FAC
 PI_ML = 31         # load mass [kg]
 PI_D = 32          # cable length [m]
@@ -623,7 +645,35 @@ PI_HOP = 51        # load hop speed [m/s]
 PI_GUST_W = 52               # gust angular frequencies (3 * N_GUST) [rad/s]
 PI_GUST_A = PI_GUST_W + 3 * N_GUST  # amplitudes [m/s]
 PI_GUST_PH = PI_GUST_A + 3 * N_GUST  # phases [rad]
-N_PARAMS = PI_GUST_PH + 3 * N_GUST
+PI_GLP = PI_GUST_PH + 3 * N_GUST  # gyro low-pass biquad (b0, b1, b2, a1, a2)
+PI_DLP = PI_GLP + 5               # angular-acceleration low-pass biquad (b0, b1, b2, a1, a2)
+PI_GNOISE = PI_DLP + 5            # gyro noise standard deviation [rad/s]
+PI_GSEED = PI_GNOISE + 1          # gyro noise generator seeds (2)
+N_PARAMS = PI_GSEED + 2
+
+
+def lpf2p_coefficients(sample_hz: float, cutoff_hz: float) -> tuple[float, float, float, float, float]:
+    """(b0, b1, b2, a1, a2) of PX4's ``math::LowPassFilter2p``: a second-order Butterworth
+    low-pass (bilinear transform); pass-through (1, 0, 0, 0, 0) when the cutoff is 0 or at
+    or above half the sample rate, as PX4 disables it."""
+    if cutoff_hz <= 0.0 or cutoff_hz >= 0.5 * sample_hz:
+        return (1.0, 0.0, 0.0, 0.0, 0.0)
+    ohm = math.tan(math.pi * cutoff_hz / sample_hz)
+    c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
+    b0 = ohm * ohm / c
+    return (b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c)
+
+
+#: moduli of the gyro noise generator (L'Ecuyer's combined multiplicative congruential one,
+#: exact in float64 arithmetic: the kernel and plain Python draw the same numbers)
+RNG_M1 = 2147483563.0
+RNG_M2 = 2147483399.0
+
+
+def gyro_noise_seeds(seed: int) -> tuple[float, float]:
+    """Initial states (in [1, m - 1]) of the gyro noise generator for a simulator seed."""
+    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x6779726F])
+    return float(rng.integers(1, int(RNG_M1) - 1)), float(rng.integers(1, int(RNG_M2) - 1))
 
 
 def gust_components(wind: WindParams, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -666,7 +716,11 @@ def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
     a[PI_KD:PI_KD + 3] = rl.d
     a[PI_KFF:PI_KFF + 3] = rl.ff
     a[PI_ILIM:PI_ILIM + 3] = rl.int_lim
-    a[PI_DGYRO_A] = 1.0 - math.exp(-2.0 * math.pi * rl.dgyro_cutoff_hz * p.dt_s)
+    a[PI_RDT] = 1.0 / rl.rate_hz
+    a[PI_GLP:PI_GLP + 5] = lpf2p_coefficients(rl.rate_hz, rl.gyro_cutoff_hz)
+    a[PI_DLP:PI_DLP + 5] = lpf2p_coefficients(rl.rate_hz, rl.dgyro_cutoff_hz)
+    a[PI_GNOISE] = rl.gyro_noise_rad_s
+    a[PI_GSEED:PI_GSEED + 2] = gyro_noise_seeds(seed)
     a[PI_PXFAC] = rl.thr_mdl_fac
     a[PI_ML] = ld.mass_kg
     a[PI_D] = ld.cable_length_m

@@ -1,14 +1,24 @@
 """PX4-like multicopter rate controller and quad-X mixer (numba kernels).
 
-Rate controller (PX4 ``RateControl::update`` of ``mc_rate_control``), per FRD axis:
+Rate controller (PX4 ``RateControl::update`` of ``mc_rate_control``) on its own clock
+(``RateLoopParams.rate_hz``, period ``T``), per FRD axis and tick:
 
-    e      = rate_sp - rate
-    torque = P e + I_int - D ang_acc + FF rate_sp                    (normalized torque)
-    I_int += max(0, 1 - (e / 400 deg/s)^2) * I * e * dt,  |I_int| <= int_lim
+    gyro_raw = rate + noise                                          (seeded, white)
+    gyro     = LPF2p_gyro(gyro_raw)                                  (IMU_GYRO_CUTOFF)
+    ang_acc  = LPF2p_dgyro((gyro_raw - gyro_raw_prev) / T)           (IMU_DGYRO_CUTOFF)
+    e        = rate_sp - gyro
+    torque   = P e + I_int - D ang_acc + FF rate_sp                  (normalized torque)
+    I_int   += max(0, 1 - (e / 400 deg/s)^2) * I * e * T,  |I_int| <= int_lim
 
-``ang_acc`` is the finite difference of the measured rate low-passed at ``dgyro_cutoff_hz``
-(PX4's IMU_DGYRO_CUTOFF). Anti-windup as PX4: the integrator does not move in a direction in
-which the mixer saturated at the previous update; it is reset while landed or disarmed.
+``LPF2p`` is PX4's ``math::LowPassFilter2p`` (second-order Butterworth, direct form II,
+reset to the first sample), run at the rate-loop clock. Anti-windup as PX4: the integrator
+does not move in a direction in which the mixer saturated at the previous update; it is reset
+while landed or disarmed. The motor commands are held until the next tick (the hybrid
+integrator splits a physics step at a tick inside it).
+
+Gyro noise: L'Ecuyer's combined multiplicative congruential generator (its state in the
+vehicle's flat state, seeded from the simulator's seed), exact in float64 arithmetic, and
+Box-Muller: the same numbers in the kernel, in plain Python and in every batch row.
 
 Mixer: PX4's legacy ``quad_x`` table (FRD roll, pitch, yaw scales per motor, motors 1..4)
 
@@ -30,10 +40,12 @@ import math
 from numba import njit
 
 from sim.params import (
-    PI_DGYRO_A, PI_DT, PI_IDLE, PI_ILIM, PI_KD, PI_KFF, PI_KI, PI_KP, PI_PXFAC,
+    PI_DLP, PI_GLP, PI_GNOISE, PI_GSEED, PI_IDLE, PI_ILIM, PI_KD, PI_KFF, PI_KI, PI_KP, PI_PXFAC, PI_RDT, RNG_M1,
+    RNG_M2,
 )
 from sim.state import (
-    SU_ARMED, SU_RATE, SU_THRUST, SX_RACC, SX_RI, SX_RPREV, SX_SATN, SX_SATP, SX_TORQ, SX_UCMD, SX_VGND, SX_W,
+    SU_ARMED, SU_RATE, SU_THRUST, SX_DLP, SX_GLP, SX_GYRO, SX_RACC, SX_RI, SX_RK, SX_RNG, SX_RPREV, SX_SATN, SX_SATP,
+    SX_TORQ, SX_UCMD, SX_VGND,
 )
 
 _S = 0.7071067811865476
@@ -110,24 +122,67 @@ def mix(roll, pitch, yaw, thrust, out_t, sat):
 
 
 @njit(cache=True)
-def rate_control(x, u, prm, tbuf, sat):
-    """One rate-loop update at the start of a physics step; writes the motor commands.
+def uniform(x):
+    """Next uniform number in (0, 1) of the generator whose state is ``x[SX_RNG:SX_RNG + 2]``."""
+    s1 = (40014.0 * x[SX_RNG]) % RNG_M1
+    s2 = (40692.0 * x[SX_RNG + 1]) % RNG_M2
+    x[SX_RNG] = s1
+    x[SX_RNG + 1] = s2
+    z = s1 - s2
+    if z < 1.0:
+        z += RNG_M1 - 1.0
+    return z / RNG_M1
 
-    Reads the measured body rate from the state (FLU, converted to FRD here), the setpoint
-    from ``u`` (FRD rates, normalized thrust, armed flag). ``tbuf`` (4) and ``sat`` (6) are
+
+@njit(cache=True)
+def gaussian(x):
+    """Standard normal number (Box-Muller, cosine branch)."""
+    u1 = uniform(x)
+    u2 = uniform(x)
+    return math.sqrt(-2.0 * math.log(u1)) * math.cos(2.0 * math.pi * u2)
+
+
+@njit(cache=True, inline="always")
+def _lpf2p(x, i, c, prm, sample):
+    """One sample through PX4's LowPassFilter2p, delay elements ``x[i], x[i + 1]``,
+    coefficients ``prm[c:c + 5]`` = (b0, b1, b2, a1, a2)."""
+    d0 = sample - x[i] * prm[c + 3] - x[i + 1] * prm[c + 4]
+    out = d0 * prm[c] + x[i] * prm[c + 1] + x[i + 1] * prm[c + 2]
+    x[i + 1] = x[i]
+    x[i] = d0
+    return out
+
+
+@njit(cache=True)
+def rate_control(x, w_flu, u, prm, tbuf, sat):
+    """One rate-loop tick; writes the motor commands (held until the next tick).
+
+    ``w_flu`` is the true body rate FLU at the tick (converted to FRD here); the setpoint is
+    ``u`` (FRD rates, normalized thrust, armed flag). ``tbuf`` (4) and ``sat`` (6) are
     scratch arrays.
     """
-    dt = prm[PI_DT]
-    # measured rate FLU -> FRD: (x, -y, -z)
-    r0 = x[SX_W]
-    r1 = -x[SX_W + 1]
-    r2 = -x[SX_W + 2]
-    a = prm[PI_DGYRO_A]
+    dt = prm[PI_RDT]
+    first = x[SX_RK] < 0.5
+    noise = prm[PI_GNOISE]
+    if noise > 0.0 and x[SX_RNG] < 0.5:
+        x[SX_RNG] = prm[PI_GSEED]
+        x[SX_RNG + 1] = prm[PI_GSEED + 1]
     for k in range(3):
-        rk = r0 if k == 0 else (r1 if k == 1 else r2)
-        acc_raw = (rk - x[SX_RPREV + k]) / dt
-        x[SX_RACC + k] += a * (acc_raw - x[SX_RACC + k])
-        x[SX_RPREV + k] = rk
+        # true rate FLU -> FRD: (x, -y, -z)
+        raw = w_flu[0] if k == 0 else -w_flu[k]
+        if noise > 0.0:
+            raw += noise * gaussian(x)
+        i = SX_GLP + 2 * k
+        if first:
+            # PX4's reset: the filter starts at the first sample (d = sample / sum(b))
+            v = raw / (prm[PI_GLP] + prm[PI_GLP + 1] + prm[PI_GLP + 2])
+            x[i] = v
+            x[i + 1] = v
+        x[SX_GYRO + k] = _lpf2p(x, i, PI_GLP, prm, raw)
+        acc_raw = 0.0 if first else (raw - x[SX_RPREV + k]) / dt
+        x[SX_RACC + k] = _lpf2p(x, SX_DLP + 2 * k, PI_DLP, prm, acc_raw)
+        x[SX_RPREV + k] = raw
+    x[SX_RK] += 1.0
     armed = u[SU_ARMED] > 0.5
     if not armed:
         for k in range(3):
@@ -140,7 +195,7 @@ def rate_control(x, u, prm, tbuf, sat):
         return
     landed = x[SX_VGND] > 0.5
     for k in range(3):
-        rk = x[SX_RPREV + k]  # this update's measured rate, FRD (stored above)
+        rk = x[SX_GYRO + k]  # this tick's filtered gyro, FRD
         sp = u[SU_RATE + k]
         e = sp - rk
         x[SX_TORQ + k] = prm[PI_KP + k] * e + x[SX_RI + k] - prm[PI_KD + k] * x[SX_RACC + k] + prm[PI_KFF + k] * sp

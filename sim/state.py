@@ -25,7 +25,7 @@ SX_VL = 16       # load velocity, world [m/s] (3)
 N_Y = 19         # the continuously integrated part is x[0:N_Y]
 SX_F = 19        # rotor thrusts (lagged) [N] (4), PX4 motor order
 SX_RI = 23       # rate-loop integrator, FRD [normalized torque] (3)
-SX_RPREV = 26    # previous measured rate, FRD [rad/s] (3)
+SX_RPREV = 26    # previous raw gyro sample, FRD [rad/s] (3)
 SX_RACC = 29     # filtered angular acceleration, FRD [rad/s^2] (3)
 SX_SATP = 32     # mixer saturation flags, positive direction, roll/pitch/yaw (3)
 SX_SATN = 35     # mixer saturation flags, negative direction (3)
@@ -38,7 +38,13 @@ SX_ACC = 43      # vehicle mean acceleration over the last step, world [m/s^2] (
 SX_LNORMAL = 46  # floor normal force on the load [N]
 SX_UCMD = 47     # motor commands in [0, 1] (4)
 SX_TORQ = 51     # rate-loop normalized torque demand, FRD (3)
-N_STATE = 54
+SX_GLP = 54      # gyro low-pass delay elements, 2 per FRD axis (6)
+SX_DLP = 60      # angular-acceleration low-pass delay elements, 2 per FRD axis (6)
+SX_GYRO = 66     # filtered gyro, the rate loop's feedback, FRD [rad/s] (3)
+SX_RK = 69       # rate-loop ticks done
+SX_RT0 = 70      # time of the first rate-loop tick [s]
+SX_RNG = 71      # gyro noise generator state (2; 0: not seeded yet)
+N_STATE = 73
 
 # ---- flat input vector (held over a call of the kernel) -------------------------------------
 SU_RATE = 0      # body-rate setpoint, FRD [rad/s] (3)
@@ -115,6 +121,7 @@ class SimState:
     battery_voltage_v : [V]
     rate_integral_frd : rate-loop integrator (normalized torque), FRD
     torque_sp_frd : rate-loop output (normalized torque), FRD
+    gyro_frd_rad_s : the rate loop's filtered gyro at its last tick (noise included), FRD
     """
 
     t_s: float
@@ -138,6 +145,7 @@ class SimState:
     battery_voltage_v: float
     rate_integral_frd: np.ndarray
     torque_sp_frd: np.ndarray
+    gyro_frd_rad_s: np.ndarray
 
     @property
     def vehicle_rate_frd_rad_s(self) -> np.ndarray:
@@ -185,6 +193,7 @@ def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: 
         battery_voltage_v=float(battery_v),
         rate_integral_frd=c[SX_RI:SX_RI + 3],
         torque_sp_frd=c[SX_TORQ:SX_TORQ + 3],
+        gyro_frd_rad_s=c[SX_GYRO:SX_GYRO + 3],
     )
 
 
@@ -216,6 +225,7 @@ def pack_initial(
     x[SX_VGND] = 1.0 if vehicle_on_ground else 0.0
     x[SX_LGND] = 1.0 if load_on_ground else 0.0
     x[SX_T] = t_s
+    x[SX_RT0] = t_s
     if not np.all(np.isfinite(x)):
         raise ValueError("initial state has non-finite entries")
     return x

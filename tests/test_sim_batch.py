@@ -22,6 +22,8 @@ def _varied(n):
             load=dc.replace(base.load, mass_kg=0.1 + 0.02 * i, restitution=0.1 * (i % 3)),
             disturbance=dc.replace(base.disturbance, thrust_bias_n=0.05 * i),
             wind=dc.replace(base.wind, mean_m_s=(0.3 * i, 0.0, 0.0), gust_sigma_m_s=0.2 * (i % 2)),
+            # seeded gyro noise and different rate-loop clocks (a tick inside a step or not)
+            rate_loop=dc.replace(base.rate_loop, gyro_noise_rad_s=0.005 * (i % 2), rate_hz=(400.0, 1000.0, 250.0)[i % 3]),
         )
         out.append(p)
     return out

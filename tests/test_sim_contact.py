@@ -60,8 +60,8 @@ def test_steady_sideways_pull_below_the_limit_holds_the_load_without_events():
     # start 5 deg off the static angle: the vehicle swings about the stuck load
     th = math.atan2(ic.vehicle_pos_m[0], ic.vehicle_pos_m[2]) + math.radians(5.0)
     d = p.load.cable_length_m
-    # and the load creeping at 4 mm/s (below the stick speed): the floor stops it at once
-    ic = dc.replace(ic, vehicle_pos_m=(d * math.sin(th), 0.0, d * math.cos(th)), load_vel_m_s=(0.004, -0.002, 0.0))
+    # and the load creeping sideways at 4 mm/s (below the stick speed): the floor stops it at once
+    ic = dc.replace(ic, vehicle_pos_m=(d * math.sin(th), 0.0, d * math.cos(th)), load_vel_m_s=(0.0, 0.004, 0.0))
     sim = Simulator(p, ic)
     tensions = []
     for _ in range(3000):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses as dc
+
 import numpy as np
 import pytest
 
@@ -75,7 +77,7 @@ def test_anti_windup_freezes_the_integrator_when_the_mixer_saturates():
     s = sim.state
     # one update before the first saturation flag (PX4 uses the previous mix's flags too),
     # then frozen; unfrozen it would reach the 0.3 limit (I e t = 0.2 * 2 * 0.5 = 0.2 + ...)
-    one_step = p.rate_loop.i[0] * 2.0 * p.dt_s
+    one_step = p.rate_loop.i[0] * 2.0 / p.rate_loop.rate_hz  # one tick of the rate loop
     assert abs(s.rate_integral_frd[0]) <= one_step * (1 + 1e-9)
     assert np.allclose(s.motor_cmd, 0.0)
 
@@ -97,3 +99,100 @@ def test_mixer_respects_limits_and_flags_saturation():
                    0.2 * 0.70710678 + 0.1 * 0.70710678, -0.2 * 0.70710678 - 0.1 * 0.70710678])
     np.testing.assert_allclose(out - out.mean(), rp - rp.mean(), atol=1e-7)
     assert out.max() == pytest.approx(1.0)
+
+
+# ---- PX4's gyro filters and gyro noise, on the rate loop's own clock ------------------------
+def _ticks(p: SimParams, w_frd_of_k, n: int):
+    """Run the rate-loop kernel ``n`` ticks on a true body rate (FRD, a function of the tick
+    index); returns the filtered gyro and the filtered angular acceleration, (n, 3) each."""
+    from sim.params import pack_params
+    from sim.rate_loop import rate_control
+    from sim.state import N_STATE, SU_ARMED, SX_GYRO, SX_RACC
+
+    prm = pack_params(p, seed=7)
+    x = np.zeros(N_STATE)
+    u = np.zeros(5)
+    u[SU_ARMED] = 1.0
+    tbuf, sat = np.zeros(4), np.zeros(6)
+    gyro, acc = np.zeros((n, 3)), np.zeros((n, 3))
+    for k in range(n):
+        w = np.asarray(w_frd_of_k(k), float)
+        rate_control(x, np.array([w[0], -w[1], -w[2]]), u, prm, tbuf, sat)  # FLU in
+        gyro[k] = x[SX_GYRO:SX_GYRO + 3]
+        acc[k] = x[SX_RACC:SX_RACC + 3]
+    return gyro, acc
+
+
+def _amplitude(sig, omega, t):
+    a = np.column_stack([np.sin(omega * t), np.cos(omega * t), np.ones_like(t)])
+    c, *_ = np.linalg.lstsq(a, sig, rcond=None)
+    return float(np.hypot(c[0], c[1]))
+
+
+def test_gyro_and_dgyro_filters_are_px4_butterworths_at_their_cutoffs():
+    """PX4's LowPassFilter2p (second-order Butterworth, bilinear with prewarping) at the
+    rate-loop clock: DC gain 1, gain 1/sqrt(2) at IMU_GYRO_CUTOFF (40 Hz) for the gyro and
+    at IMU_DGYRO_CUTOFF (30 Hz) for the finite-difference angular acceleration."""
+    p = SimParams.default()
+    rl = p.rate_loop
+    fs = rl.rate_hz
+    T = 1.0 / fs
+    n = 4000
+    t = np.arange(n) * T
+    late = slice(n // 2, n)
+    # DC: a constant rate passes exactly (the filter starts at its first sample, as PX4's reset)
+    gyro, acc = _ticks(p, lambda k: (0.3, -0.2, 0.1), 50)
+    np.testing.assert_allclose(gyro, np.tile((0.3, -0.2, 0.1), (50, 1)), rtol=1e-12)
+    np.testing.assert_allclose(acc, 0.0, atol=1e-12)
+    for axis in range(3):
+        w = 2 * np.pi * rl.gyro_cutoff_hz
+        sp = np.zeros(3)
+
+        def rate(k, w=w, axis=axis):
+            sp[:] = 0.0
+            sp[axis] = 0.1 * np.sin(w * k * T)
+            return sp.copy()
+
+        gyro, _ = _ticks(p, rate, n)
+        assert _amplitude(gyro[late, axis], w, t[late]) == pytest.approx(0.1 / np.sqrt(2), rel=2e-3)
+        wd = 2 * np.pi * rl.dgyro_cutoff_hz
+
+        def rate_d(k, wd=wd, axis=axis):
+            sp[:] = 0.0
+            sp[axis] = 0.1 * np.sin(wd * k * T)
+            return sp.copy()
+
+        _, acc = _ticks(p, rate_d, n)
+        # the finite difference of a sampled sine has amplitude (2 / T) sin(w T / 2) A
+        fd = 0.1 * 2.0 / T * np.sin(wd * T / 2)
+        assert _amplitude(acc[late, axis], wd, t[late]) == pytest.approx(fd / np.sqrt(2), rel=2e-3)
+    # a cutoff of 0 disables the gyro filter (pass-through, as PX4)
+    p0 = dc.replace(p, rate_loop=dc.replace(rl, gyro_cutoff_hz=0.0))
+    gyro, _ = _ticks(p0, lambda k: (np.sin(k), 0.0, 0.0), 20)
+    np.testing.assert_allclose(gyro[:, 0], np.sin(np.arange(20)), rtol=1e-15)
+
+
+def test_gyro_noise_is_white_with_the_configured_deviation_and_seeded():
+    sigma = 0.01
+    p = SimParams.default()
+    p = dc.replace(p, rate_loop=dc.replace(p.rate_loop, gyro_noise_rad_s=sigma, gyro_cutoff_hz=0.0))
+    gyro, _ = _ticks(p, lambda k: (0.0, 0.0, 0.0), 4000)
+    z = gyro.ravel() / sigma
+    assert abs(np.mean(z)) < 4.0 / np.sqrt(z.size)
+    assert np.std(z) == pytest.approx(1.0, rel=0.03)
+    for axis in range(3):
+        g = gyro[:, axis]
+        assert abs(np.corrcoef(g[:-1], g[1:])[0, 1]) < 0.06  # white from tick to tick
+    assert abs(np.corrcoef(gyro[:, 0], gyro[:, 1])[0, 1]) < 0.06  # independent axes
+    # the simulator's seed sets the sequence: same seed, same run; another seed, another run
+    runs = []
+    for seed in (3, 3, 4):
+        sim = Simulator(p, InitialCondition.hovering(p, pos_m=(0, 0, 20.0)), seed=seed)
+        sim.run_for(0.5)
+        runs.append(sim.flat_state)
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert np.max(np.abs(runs[0] - runs[2])) > 0.0
+    # the noise moves the vehicle only a little (the loop rejects it): under 1 deg in 0.5 s
+    s = Simulator(p, InitialCondition.hovering(p, pos_m=(0, 0, 20.0)), seed=3)
+    s.run_for(0.5)
+    assert abs(s.state.vehicle_rotmat[2, 2] - 1.0) < 1.5e-4
