@@ -307,21 +307,25 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
             + f"  (MAVSDK: add_any_connection(\"udpin://{args.mavlink_host}:{args.mavlink_port}\"))")
         log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}")
         if args.mocap != "none":
-            from sim.mocap_model import MocapModel
+            from sim.mocap_model import MocapModel, mocap_roles
 
-            model = MocapModel(sim_params.mocap, seed=args.seed)
+            model = MocapModel(sim_params.mocap, seed=args.seed, roles=mocap_roles(sim_params))
             if args.mocap == "qtm":
                 from sim.qtm_server import QtmServer
 
+                has_load = sim_params.load.enabled
                 marker = sim_params.mocap.load_is_marker
-                bodies = [args.vehicle_body] if marker else [args.vehicle_body, args.load_body]
-                rt.qtm = QtmServer(bodies, [args.load_body] if marker else [], host=args.qtm_host, port=args.qtm_port,
+                bodies = [args.vehicle_body] if marker or not has_load else [args.vehicle_body, args.load_body]
+                markers = [args.load_body] if marker and has_load else []
+                rt.qtm = QtmServer(bodies, markers, host=args.qtm_host, port=args.qtm_port,
                                    capture_rate_hz=sim_params.mocap.rate_hz).start_in_thread()
                 sink = _qtm_sink(rt.qtm, marker)
-                log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}, "
-                    f"{'3D marker' if marker else '6D body'} {args.load_body!r}, {sim_params.mocap.rate_hz:g} Hz)  "
-                    f"bridge: slung bridge --qtm "
-                    f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body} --body load={args.load_body}")
+                load_desc = (f", {'3D marker' if marker else '6D body'} {args.load_body!r}" if has_load
+                             else "; no load (load.enabled = false)")
+                log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}"
+                    f"{load_desc}, {sim_params.mocap.rate_hz:g} Hz)  bridge: slung bridge --qtm "
+                    f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body}"
+                    + (f" --body load={args.load_body}" if has_load else ""))
             else:
                 rt.zenoh_session, rt.zenoh_pub, key, desc = _zenoh_publisher(args)
                 sink = _zenoh_sink(rt.zenoh_pub)
@@ -345,12 +349,19 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
 
 def _qtm_sink(server, load_is_marker: bool = True):
     """Frame -> QtmServer.submit_frame: the vehicle is a 6D body; the load a labelled 3D
-    marker (default) or a second 6D body."""
+    marker (default) or a second 6D body; a frame without a load (a bare vehicle) has the
+    vehicle only."""
 
     def sink(frame: MocapFrame) -> None:
         veh = frame.body(ROLE_VEHICLE)
         load = frame.body(ROLE_LOAD)
-        if load_is_marker:
+        if load is None:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm]),
+            )
+        elif load_is_marker:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
                 body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
@@ -454,7 +465,9 @@ def _status_line(rt: SimRuntime) -> str:
     p = s.pos_ned_m
     st = s.sim_state  # the same instant as the snapshot (the physics thread owns the simulator)
     cable = "taut" if st.cable_taut else "slack"
-    if st.load_on_ground:
+    if not st.has_load:
+        cable = "none (no load)"
+    elif st.load_on_ground:
         cable += ", load on floor"
     line = (f"t={s.t_s:7.2f}s {'ARMED' if s.armed else 'disarmed'} {NAV_NAMES[c.nav]:8s} "
             f"pos_ned=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) m thrust={s.command.thrust_norm:.2f} (0..1) "

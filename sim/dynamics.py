@@ -48,7 +48,7 @@ from numba import njit
 import sim.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
 from sim.params import (
     N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
-    PI_J, PI_KM, PI_M, PI_ML, PI_MU, PI_RX, PI_RY, PI_TAU_DN, PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND,
+    PI_J, PI_KM, PI_LOAD_ON, PI_M, PI_ML, PI_MU, PI_RX, PI_RY, PI_TAU_DN, PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND,
 )
 
 # Bits of the resolved mode returned by derivatives().
@@ -155,9 +155,10 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
         sx = y[16] / vh
         sy = y[17] / vh
 
-    cable = taut
+    load_on = prm[PI_LOAD_ON] > 0.5  # a bare vehicle: no cable, the load's slots stay still
+    cable = taut and load_on
     vfix = veh_gnd
-    lfix = load_gnd
+    lfix = load_gnd and load_on
     tension = 0.0
     nload = 0.0
     nveh = 0.0
@@ -266,7 +267,10 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     # --- load
     dy[13] = y[16]
     dy[14] = y[17]
-    if lfix and stick:
+    if not load_on:
+        for k in range(13, 19):
+            dy[k] = 0.0
+    elif lfix and stick:
         dy[15] = 0.0
         dy[16] = 0.0
         dy[17] = 0.0

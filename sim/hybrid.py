@@ -55,7 +55,8 @@ from numba import njit, prange
 
 from sim.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, rotor_thrust_at
 from sim.params import (
-    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_M, PI_ML, PI_RDT, PI_TMAX, PI_ZENO,
+    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_LOAD_ON, PI_M, PI_ML, PI_RDT,
+    PI_TMAX, PI_ZENO,
 )
 from sim.rate_loop import rate_control
 from sim.state import (
@@ -108,6 +109,10 @@ def _rk4(y, k1, t_abs, tl, h, f0, fc, taut, vg, lg, prm, yout, k2, k3, k4, tmp, 
 @njit(cache=True)
 def _guards(y, taut, vg, lg, prm):
     g = 0
+    if prm[PI_LOAD_ON] < 0.5:
+        if not vg and y[2] < prm[PI_LEG]:
+            g |= G_VEH
+        return g
     if not taut:
         rx = y[0] - y[13]
         ry = y[1] - y[14]
@@ -453,7 +458,7 @@ def physics_step(x, u, prm, ws, ev, nev):
 def initial_jerk(x, prm, ev):
     """An initial state with a slack cable at full length whose ends separate: the cable's
     jerk at the initial time (impulse, restitution, events); returns the event rows."""
-    if x[SX_TAUT] > 0.5:
+    if x[SX_TAUT] > 0.5 or prm[PI_LOAD_ON] < 0.5:
         return 0
     rx = x[0] - x[13]
     ry = x[1] - x[14]

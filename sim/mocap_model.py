@@ -20,7 +20,8 @@ values, as QTM streams them:
 API: call :meth:`MocapModel.poll` once per physics step with the current state; it returns
 the frames that became available up to ``state.t_s`` as ``(available_t_s, MocapFrame)``, in
 order. Capture starts at the first capture time not before the first polled state. The load
-is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False (then identity).
+is a 3D marker (NaN quaternion) unless ``load_is_marker`` is False (then identity). A bare
+vehicle (``load.enabled = false``) has no load body: ``roles=mocap_roles(sim_params)``.
 """
 
 from __future__ import annotations
@@ -37,6 +38,12 @@ from sim.state import SimState
 
 _NAN3 = (math.nan, math.nan, math.nan)
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
+
+
+def mocap_roles(sim_params) -> tuple[str, ...]:
+    """The bodies QTM tracks for a simulated plant: vehicle and load, or the vehicle alone
+    for a bare vehicle (``load.enabled = false``)."""
+    return (ROLE_VEHICLE, ROLE_LOAD) if sim_params.load.enabled else (ROLE_VEHICLE,)
 
 
 class MocapModel:
@@ -82,6 +89,9 @@ class MocapModel:
         if not (math.isfinite(horizon_s) and horizon_s >= 0.0):
             raise ValueError(f"horizon_s must be finite and >= 0, got {horizon_s!r}")
         t = state.t_s
+        if ROLE_LOAD in self.roles and not state.has_load:
+            raise ValueError("MocapModel roles include the load but the simulated vehicle has none "
+                             "(load.enabled = false): use roles=mocap_roles(sim_params)")
         if self._prev is None:
             # first call: frames start at the first capture time not before this state
             self._k = max(self._k, math.ceil(t / self._period - 1e-9))

@@ -218,8 +218,11 @@ class LoadParams:
 
     Attributes
     ----------
+    enabled : bool
+        False: a bare vehicle, no cable and no load (the other fields are then ignored; the
+        mocap model and the QTM server serve the vehicle only).
     mass_kg : float
-        Load mass m [kg] (paper Sec. VII: 0.144).
+        Load mass m [kg] (paper Sec. VII: 0.144); a bare vehicle is ``enabled = false``.
     cable_length_m : float
         Cable length d [m] (paper: 0.5).
     restitution : float
@@ -236,6 +239,7 @@ class LoadParams:
         load (e > 0) settles taut in finite time instead of chattering [m/s].
     """
 
+    enabled: bool = True
     mass_kg: float = 0.144
     cable_length_m: float = 0.5
     restitution: float = 0.0
@@ -244,6 +248,9 @@ class LoadParams:
     zeno_speed_m_s: float = 1e-3
 
     def __post_init__(self):
+        _check(isinstance(self.enabled, bool), "LoadParams", "enabled", "must be true or false", self.enabled)
+        _check(not (isinstance(self.mass_kg, (int, float)) and self.mass_kg == 0), "LoadParams", "mass_kg",
+               "must be > 0 (a vehicle without a load: load.enabled = false)", self.mass_kg)
         _numbers(self, ("mass_kg", "cable_length_m"), lo=0.0)
         _numbers(self, ("restitution",), lo=0.0, lo_open=False, hi=1.0)
         _numbers(self, ("linear_drag_n_s_m", "slack_tension_n", "zeno_speed_m_s"), lo=0.0, lo_open=False)
@@ -493,8 +500,13 @@ class SimParams:
 
     # ---- thrust model helpers (what a flight tool needs to turn newtons into thrust_norm) ---
     @property
+    def load_mass_kg(self) -> float:
+        """The load's mass [kg], 0 for a bare vehicle (``load.enabled = false``)."""
+        return self.load.mass_kg if self.load.enabled else 0.0
+
+    @property
     def total_mass_kg(self) -> float:
-        return self.vehicle.mass_kg + self.load.mass_kg
+        return self.vehicle.mass_kg + self.load_mass_kg
 
     def collective_thrust_n(self, thrust_norm: float) -> float:
         """Total rotor thrust [N] in steady state for a collective normalized thrust with zero
@@ -649,7 +661,8 @@ PI_GLP = PI_GUST_PH + 3 * N_GUST  # gyro low-pass biquad (b0, b1, b2, a1, a2)
 PI_DLP = PI_GLP + 5               # angular-acceleration low-pass biquad (b0, b1, b2, a1, a2)
 PI_GNOISE = PI_DLP + 5            # gyro noise standard deviation [rad/s]
 PI_GSEED = PI_GNOISE + 1          # gyro noise generator seeds (2)
-N_PARAMS = PI_GSEED + 2
+PI_LOAD_ON = PI_GSEED + 2         # 1.0 with a load, 0.0 for a bare vehicle
+N_PARAMS = PI_LOAD_ON + 1
 
 
 def lpf2p_coefficients(sample_hz: float, cutoff_hz: float) -> tuple[float, float, float, float, float]:
@@ -722,7 +735,8 @@ def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
     a[PI_GNOISE] = rl.gyro_noise_rad_s
     a[PI_GSEED:PI_GSEED + 2] = gyro_noise_seeds(seed)
     a[PI_PXFAC] = rl.thr_mdl_fac
-    a[PI_ML] = ld.mass_kg
+    a[PI_LOAD_ON] = 1.0 if ld.enabled else 0.0
+    a[PI_ML] = ld.mass_kg if ld.enabled else 0.0
     a[PI_D] = ld.cable_length_m
     a[PI_E] = ld.restitution
     a[PI_CDL] = ld.linear_drag_n_s_m

@@ -46,7 +46,7 @@ def named_state(x: np.ndarray, params: SimParams) -> SimState:
     t = float(x[SX_T])
     d = params.disturbance
     return unpack_state(x, d.thrust_disturbance_n(t), d.battery_voltage_v(t, float(np.sum(x[SX_F:SX_F + 4]))),
-                        params.g_m_s2)
+                        params.g_m_s2, has_load=params.load.enabled)
 
 
 @dataclass(frozen=True)
@@ -76,11 +76,12 @@ class InitialCondition:
     def landed(cls, params: SimParams, vehicle_xy_m=(0.0, 0.0), yaw_rad: float = 0.0,
                load_offset_m=(0.3, 0.0)) -> "InitialCondition":
         """Vehicle standing on its legs, disarmed; load resting on the floor at a horizontal
-        offset from the vehicle (``(0, 0)``: right below it), cable slack."""
+        offset from the vehicle (``(0, 0)``: right below it), cable slack (a bare vehicle,
+        ``load.enabled = false``: the vehicle only)."""
         x, y = (float(v) for v in vehicle_xy_m)
         ox, oy = (float(v) for v in load_offset_m)
         h = params.vehicle.leg_height_m
-        if math.hypot(math.hypot(ox, oy), h) >= params.load.cable_length_m:
+        if params.load.enabled and math.hypot(math.hypot(ox, oy), h) >= params.load.cable_length_m:
             raise ValueError(f"load_offset_m={load_offset_m!r} puts the load at or beyond the cable length "
                              f"{params.load.cable_length_m} m from the landed vehicle (the cable must be slack)")
         return cls(
@@ -89,7 +90,7 @@ class InitialCondition:
             vehicle_quat_wxyz=tuple(frames.rotmat_to_quat(frames.rotmat_from_euler_zyx(0.0, 0.0, yaw_rad))),
             cable_taut=False,
             vehicle_on_ground=True,
-            load_on_ground=True,
+            load_on_ground=params.load.enabled,
         )
 
     @classmethod
@@ -98,7 +99,8 @@ class InitialCondition:
         """Vehicle at rest at ``pos_m``, level, rotors at the hover thrust of vehicle + load
         (with the constant thrust bias), armed with the hover thrust held; load at rest on
         the taut cable, ``swing_rad`` from the vertical towards ``swing_azimuth_rad`` (world
-        azimuth from +x). With ``swing_rad = 0`` this is an exact equilibrium (no wind)."""
+        azimuth from +x). With ``swing_rad = 0`` this is an exact equilibrium (no wind). A bare
+        vehicle (``load.enabled = false``) hovers at its own hover thrust."""
         P = np.asarray(pos_m, dtype=float)
         d = params.load.cable_length_m
         if not 0.0 <= swing_rad < math.pi / 2:
@@ -106,7 +108,7 @@ class InitialCondition:
         n = np.array([math.sin(swing_rad) * math.cos(swing_azimuth_rad),
                       math.sin(swing_rad) * math.sin(swing_azimuth_rad), math.cos(swing_rad)])
         pl = P - d * n
-        if pl[2] < 0.0 or P[2] < params.vehicle.leg_height_m:
+        if (params.load.enabled and pl[2] < 0.0) or P[2] < params.vehicle.leg_height_m:
             raise ValueError(f"pos_m={pos_m!r} too low: the hanging load would be below the floor")
         thr = params.hover_thrust_norm()
         f = params.collective_thrust_n(thr) / 4.0
@@ -115,9 +117,9 @@ class InitialCondition:
             load_pos_m=tuple(pl),
             vehicle_quat_wxyz=tuple(frames.rotmat_to_quat(frames.rotmat_from_euler_zyx(0.0, 0.0, yaw_rad))),
             rotor_thrust_n=(f, f, f, f),
-            cable_taut=True,
+            cable_taut=params.load.enabled,
             vehicle_on_ground=False,
-            load_on_ground=bool(pl[2] <= 1e-9),
+            load_on_ground=bool(params.load.enabled and pl[2] <= 1e-9),
             armed=armed,
             thrust_norm=thr,
         )
@@ -133,6 +135,13 @@ class InitialCondition:
         pl = np.asarray(self.load_pos_m, dtype=float)
         V = np.asarray(self.vehicle_vel_m_s, dtype=float)
         vl = np.asarray(self.load_vel_m_s, dtype=float)
+        if not params.load.enabled:
+            # a bare vehicle: the load's slots hold zeros (never integrated), cable slack
+            pl = np.zeros(3)
+            vl = np.zeros(3)
+            if self.cable_taut:
+                raise ValueError("cable_taut=True for a vehicle without a load (load.enabled = false)")
+            return self._pack_vehicle_only(params, P, V)
         d = params.load.cable_length_m
         dist = float(np.linalg.norm(P - pl))
         if dist > d * (1.0 + 1e-9):
@@ -169,6 +178,23 @@ class InitialCondition:
                 pass  # starts slack at full length; the simulator applies the cable's jerk at t_s
             else:
                 taut = True
+        return self._pack(P, V, pl, vl, taut, vg, lg)
+
+    def _pack_vehicle_only(self, params: SimParams, P, V) -> np.ndarray:
+        if P[2] < params.vehicle.leg_height_m - 1e-12:
+            raise ValueError(f"initial vehicle_pos_m z = {P[2]} is below the leg height {params.vehicle.leg_height_m} m")
+        if not (0.0 <= self.thrust_norm <= 1.0):
+            raise ValueError(f"thrust_norm={self.thrust_norm!r} must be in [0, 1]")
+        vg = self.vehicle_on_ground
+        if vg is None:
+            vg = P[2] <= params.vehicle.leg_height_m + 1e-9 and not np.any(V)
+        if vg:
+            P = P.copy()
+            P[2] = params.vehicle.leg_height_m
+            V = np.zeros(3)
+        return self._pack(P, V, np.zeros(3), np.zeros(3), False, vg, False)
+
+    def _pack(self, P, V, pl, vl, taut, vg, lg) -> np.ndarray:
         return pack_initial(
             t_s=self.t_s, vehicle_pos_m=P, vehicle_vel_m_s=V, vehicle_quat_wxyz=self.vehicle_quat_wxyz,
             vehicle_rate_flu_rad_s=(0.0, 0.0, 0.0) if vg else self.vehicle_rate_flu_rad_s,

@@ -122,6 +122,8 @@ class SimState:
     rate_integral_frd : rate-loop integrator (normalized torque), FRD
     torque_sp_frd : rate-loop output (normalized torque), FRD
     gyro_frd_rad_s : the rate loop's filtered gyro at its last tick (noise included), FRD
+    has_load : False for a bare vehicle (``load.enabled = false``): the load's positions and
+        velocities and the cable length are NaN, the cable slack with zero tension
     """
 
     t_s: float
@@ -146,6 +148,7 @@ class SimState:
     rate_integral_frd: np.ndarray
     torque_sp_frd: np.ndarray
     gyro_frd_rad_s: np.ndarray
+    has_load: bool = True
 
     @property
     def vehicle_rate_frd_rad_s(self) -> np.ndarray:
@@ -156,12 +159,16 @@ class SimState:
         return frames.quat_to_rotmat(self.vehicle_quat_wxyz)
 
 
-def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: float) -> SimState:
+def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: float,
+                 has_load: bool = True) -> SimState:
     """The named state of a flat state vector (the only unpacking of the layout).
 
     The arrays are read-only views into one private copy of ``x`` (cheap: the real-time bench
     reads the state every millisecond)."""
     c = x.copy()
+    if not has_load:
+        c[SX_PL:SX_PL + 3] = np.nan
+        c[SX_VL:SX_VL + 3] = np.nan
     c.flags.writeable = False
     q = c[SX_Q:SX_Q + 4]
     R = frames.quat_to_rotmat(q)
@@ -194,6 +201,7 @@ def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: 
         rate_integral_frd=c[SX_RI:SX_RI + 3],
         torque_sp_frd=c[SX_TORQ:SX_TORQ + 3],
         gyro_frd_rad_s=c[SX_GYRO:SX_GYRO + 3],
+        has_load=bool(has_load),
     )
 
 
