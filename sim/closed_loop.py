@@ -37,6 +37,14 @@ from sim.scenarios import Scenario
 from sim.simulator import InitialCondition, Simulator
 
 
+def check_flyable(scenario: Scenario) -> None:
+    """ValueError when the flight code cannot fly ``scenario`` in simulated time: a bare
+    vehicle (``load.enabled = false``; the flight code flies a slung load only)."""
+    if not scenario.sim.load.enabled:
+        raise ValueError(f"{scenario.name}: load.enabled = false (a bare vehicle): the flight code flies a slung "
+                         f"load only, so this scenario cannot be flown in simulated time yet")
+
+
 def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightConfig:
     """The flight code's configuration: its nominal model, not the plant's truth.
 
@@ -121,6 +129,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     abort at that time."""
     wall0 = time.perf_counter()
     sp = scenario.sim
+    check_flyable(scenario)
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
     mocap, real_mocap = _mocap(scenario, seed)
     cfg = flight_config or flight_config_for(scenario, controller)

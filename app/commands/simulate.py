@@ -50,8 +50,12 @@ def run(args) -> int:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
+    from sim.closed_loop import check_flyable
+
     try:
         scenarios = [load_scenario(n) for n in names]
+        for sc in scenarios:
+            check_flyable(sc)
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise ValueError(f"--duration must be > 0, got {args.duration}")
     except ValueError as e:
