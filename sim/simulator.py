@@ -212,7 +212,7 @@ class Simulator:
     initial : InitialCondition, optional
         Default: :meth:`InitialCondition.landed`.
     seed : int
-        Seeds the gust realisation (the mocap model has its own seed).
+        Seeds the gust realisation and the gyro noise (the mocap model has its own seed).
     """
 
     def __init__(self, params: SimParams | None = None, initial: InitialCondition | None = None, seed: int = 0):
