@@ -50,12 +50,16 @@ def run(args) -> int:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
+    from sim.closed_loop import check_flyable
+
     try:
         if args.duration is not None:
             check_option("--duration", args.duration, lo=0.0, hi=MAX_DURATION_S)
         if args.abort_at is not None:
             check_option("--abort-at", args.abort_at, lo=0.0, lo_open=False)
         scenarios = [load_scenario(n) for n in names]
+        for sc in scenarios:
+            check_flyable(sc)
     except ValueError as e:
         print(f"slung simulate: {e}", file=sys.stderr)
         return 2
