@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--start-yaw-deg", type=float, default=0.0,
                    help="heading at start, world frame (z up, from +x counter-clockwise) [deg]")
     g.add_argument("--seed", type=int, default=0, help="random seed of noise, wind and dropouts (default 0)")
+    g.add_argument("--telemetry", choices=("ekf", "truth"), default="ekf",
+                   help="what the vehicle reports and its autonomous modes fly on: ekf = a model of EKF2 fusing "
+                        "vision (lagged, noisy: sim.px4.ekf_model), truth = the simulator's state (default ekf)")
     g.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
     g.add_argument("--rt-priority", type=int, default=0, metavar="N",
@@ -292,7 +295,12 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
 
     initial = InitialCondition.landed(sim_params, vehicle_xy_m=(sx, sy), yaw_rad=math.radians(args.start_yaw_deg))
     sim = Simulator(sim_params, initial=initial, seed=args.seed)
-    vehicle = BenchVehicle(sim, params, steps_per_tick=steps)
+    estimator = None
+    if args.telemetry == "ekf":
+        from sim.px4.ekf_model import VisionEkfModel
+
+        estimator = VisionEkfModel(seed=args.seed)
+    vehicle = BenchVehicle(sim, params, steps_per_tick=steps, estimator=estimator)
     bind = parse_host_port(args.mavlink_bind, "--mavlink-bind")
     targets = [(args.mavlink_host, args.mavlink_port)]
     if args.gcs_port:
@@ -305,7 +313,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         host, port = endpoint.local_address
         log(f"slung sim: MAVLink udp {host}:{port} -> " + ", ".join(f"{h}:{p}" for h, p in targets)
             + f"  (MAVSDK: add_any_connection(\"udpin://{args.mavlink_host}:{args.mavlink_port}\"))")
-        log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}")
+        log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}, "
+            f"telemetry {'EKF2 vision-fusion model' if estimator is not None else 'truth'}")
         if args.mocap != "none":
             from sim.mocap_model import MocapModel
 

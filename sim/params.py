@@ -124,8 +124,11 @@ class RotorParams:
         Rotor offsets from the centre of mass along body forward / lateral axes [m].
         0.13 m / 0.22 m: the rotor positions of PX4's Gazebo ``iris`` model.
     yaw_moment_m : float
-        Rotor drag torque per newton of thrust [N m / N]. 0.06: ``momentConstant`` of the
-        Gazebo ``iris`` motors.
+        Rotor drag torque per newton of thrust [N m / N]. 0.016: a 10x4.7 propeller's static
+        torque-to-thrust ratio ``C_P D / (2 pi C_T)`` (C_T ~ 0.11, C_P ~ 0.045, D = 0.254 m). It
+        sets the yaw authority: with PX4's default yaw-rate gains a +45 deg/s yaw-rate step
+        held 1 s turns the vehicle 28 deg (a PX4 v1.17 SIH quad, whose SIH_Q_MAX / SIH_T_MAX is
+        0.02, turned 26 deg); the Gazebo ``iris`` ``momentConstant`` 0.06 gave 41 deg.
     tau_up_s, tau_down_s : float
         First-order thrust time constants when spinning up / down [s]. 0.0125 / 0.025: the
         ``timeConstantUp`` / ``timeConstantDown`` of the Gazebo ``iris`` motors.
@@ -137,7 +140,7 @@ class RotorParams:
     thrust_curve_fac: float = 0.3
     rotor_x_m: float = 0.13
     rotor_y_m: float = 0.22
-    yaw_moment_m: float = 0.06
+    yaw_moment_m: float = 0.016
     tau_up_s: float = 0.0125
     tau_down_s: float = 0.025
     idle_u: float = 0.0

@@ -44,7 +44,7 @@ def armed_commander(store: P.ParamStore | None = None) -> C.Commander:
 
 
 def enter_offboard(cmd: C.Commander, **kw) -> None:
-    """Stream setpoints at 50 Hz over t = 0 .. 1.2 s (PX4 wants 1 s), then switch to OFFBOARD."""
+    """Stream setpoints at 50 Hz over t = 0 .. 1.2 s, then switch to OFFBOARD."""
     stream(cmd, 0.0, 1.2, **kw)
     assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
 
@@ -113,17 +113,64 @@ def test_arming_refused_on_low_battery_and_when_tilted_force_arm_skips_checks():
     assert r.result == C.MAV_RESULT_ACCEPTED and cmd.armed
 
 
-def test_offboard_needs_a_setpoint_stream_of_one_second():
-    cmd = C.Commander(P.ParamStore())
+def test_offboard_available_while_the_last_setpoint_is_younger_than_com_of_loss_t():
+    """PX4's OffboardChecks: available iff a setpoint arrived less than COM_OF_LOSS_T ago; no
+    minimum stream age (a 1.0 s pre-stream, or even one setpoint, is enough)."""
+    store = P.ParamStore()
+    loss_t = store.get("COM_OF_LOSS_T")
+    cmd = C.Commander(store)
     cmd.step(0.004, view(0.0))
     set_offboard = (1.0, float(C.MainMode.OFFBOARD), 0.0)
+    set_hold = (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LOITER))
     assert cmd.handle_command(0.0, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
-    stream(cmd, 0.0, 0.5)
-    cmd.t_s = 0.5
-    assert cmd.handle_command(0.5, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
-    stream(cmd, 0.52, 1.1)
-    assert cmd.handle_command(1.1, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_ACCEPTED
+    assert any("no setpoint stream" in t for _, t in cmd.pop_status_texts())
+    cmd.on_attitude_target(target(0.0))
+    cmd.step(0.004, view(loss_t - 0.01))
+    assert cmd.offboard_available()
+    assert cmd.handle_command(loss_t - 0.01, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_ACCEPTED
     assert cmd.nav == C.NavState.OFFBOARD and cmd.custom_mode == 6 << 16
+    assert cmd.handle_command(loss_t - 0.01, C.MAV_CMD_DO_SET_MODE, set_hold).result == C.MAV_RESULT_ACCEPTED
+    cmd.step(0.004, view(loss_t + 0.01))  # the setpoint is now older than COM_OF_LOSS_T
+    assert not cmd.offboard_available()
+    assert cmd.handle_command(loss_t + 0.01, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
+    assert cmd.nav == C.NavState.HOLD
+    # A 1.0 s pre-stream at 100 Hz, as measured on PX4 v1.17 SITL: accepted at its end.
+    stream(cmd, 2.0, 3.0, hz=100.0)
+    cmd.step(0.004, view(3.0))
+    assert cmd.handle_command(3.0, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_ACCEPTED
+
+
+def test_after_an_offboard_loss_landing_and_disarm_the_mode_is_offboard_again():
+    """PX4 v1.17: the failsafe ends with the disarm and the requested mode (OFFBOARD) shows."""
+    store = P.ParamStore({"COM_DISARM_LAND": 0.5})
+    cmd = armed_commander(store)
+    enter_offboard(cmd)
+    cmd.step(0.004, view(1.25, z_ned=-1.0, on_ground=False))
+    cmd.step(0.004, view(2.3, z_ned=-1.0, on_ground=False))
+    assert cmd.nav == C.NavState.LAND and cmd.failsafe_active
+    t = 2.4
+    while t < 8.0 and cmd.armed:
+        cmd.step(0.01, view(t, z_ned=-0.1, on_ground=True))
+        t += 0.01
+    assert not cmd.armed and not cmd.failsafe_active
+    assert cmd.nav == C.NavState.OFFBOARD and cmd.custom_mode == 6 << 16
+    assert not cmd.offboard_available()  # no setpoints: re-arming in OFFBOARD is refused
+    cmd.on_vision(t)
+    r = cmd.arm()
+    assert r.result == C.MAV_RESULT_DENIED and "no offboard setpoints" in r.text
+
+
+def test_land_descent_speed_profile_is_px4s():
+    """PX4 FlightTaskAuto: math::gradual(height, ALT2, ALT1, MPC_LAND_SPEED, MPC_Z_V_AUTO_DN)."""
+    store = P.ParamStore()
+    assert store.get("MPC_LAND_SPEED") == 0.7 and store.get("MPC_Z_V_AUTO_DN") == 1.5
+    assert store.get("MPC_LAND_ALT1") == 10.0 and store.get("MPC_LAND_ALT2") == 5.0
+    cmd = C.Commander(store)
+    for h, v in ((0.0, 0.7), (1.0, 0.7), (5.0, 0.7), (7.5, 1.1), (10.0, 1.5), (30.0, 1.5)):
+        assert cmd.land_speed_m_s(h) == pytest.approx(v, abs=1e-12), h
+    # ALT1 below ALT2: PX4 raises ALT1 to ALT2 (a step at ALT2)
+    store.set("MPC_LAND_ALT1", 2.0)
+    assert cmd.land_speed_m_s(4.99) == pytest.approx(0.7) and cmd.land_speed_m_s(5.01) == pytest.approx(1.5)
 
 
 def test_setpoint_applied_only_in_offboard_with_type_mask_rules():
@@ -319,3 +366,46 @@ def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
     cmd.on_attitude_target(target(1.24, mask=128 | C.TM_YAW_RATE_IGNORE, rates=(0.2, 0.0, math.nan), thrust=0.5))
     out = cmd.step(0.004, view(1.25))
     np.testing.assert_allclose(out.rate_frd_rad_s, [0.2, 0.0, 0.0])
+
+
+# ---------------------------------------------------------------------------- EKF2 model
+def test_ekf_model_lags_by_its_delay_and_scatters_by_its_sigmas():
+    """Fed a truth moving at 1 m/s north, the model's position is the truth ``delay_s`` ago
+    plus a zero-mean error of standard deviation ``pos_sigma_m`` (60 s at 250 Hz: about 240
+    correlation times, so the sample std is within +/- 20 %); attitude error ~ its sigmas."""
+    from app.core.frames import quat_angle_between
+    from sim.px4.ekf_model import EkfModelParams, VisionEkfModel
+
+    prm = EkfModelParams(delay_s=0.02, pos_sigma_m=0.002, vel_sigma_m_s=0.02)
+    model = VisionEkfModel(prm, seed=3)
+    dt = 0.004
+    err, verr, aerr = [], [], []
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for k in range(15000):
+        t = k * dt
+        truth = C.VehicleView(t, np.array([1.0 * t, 0.0, -1.0]), np.array([1.0, 0.0, 0.0]), q, np.zeros(3), False, 12.0)
+        est = model.update(truth)
+        assert est.t_s == t and est.on_ground is False and est.battery_v == 12.0
+        if t > prm.delay_s:
+            err.append(est.pos_ned_m - np.array([1.0 * (t - prm.delay_s), 0.0, -1.0]))
+            verr.append(est.vel_ned_m_s - truth.vel_ned_m_s)
+            aerr.append(quat_angle_between(est.quat_ned_frd_wxyz, q))
+    err, verr = np.array(err), np.array(verr)
+    assert np.all(np.abs(err.mean(axis=0)) < 0.3 * prm.pos_sigma_m)
+    np.testing.assert_allclose(err.std(axis=0), prm.pos_sigma_m, rtol=0.2)
+    np.testing.assert_allclose(verr.std(axis=0), prm.vel_sigma_m_s, rtol=0.2)
+    # angle of a 3-axis Gaussian rotation vector: rms = sqrt(2 tilt^2 + yaw^2)
+    rms = math.sqrt(float(np.mean(np.square(aerr))))
+    assert rms == pytest.approx(math.sqrt(2 * prm.tilt_sigma_rad**2 + prm.yaw_sigma_rad**2), rel=0.3)
+    # no error, no delay: the truth itself
+    exact = VisionEkfModel(EkfModelParams(delay_s=0.0, pos_sigma_m=0.0, vel_sigma_m_s=0.0, tilt_sigma_rad=0.0,
+                                          yaw_sigma_rad=0.0))
+    for k in range(5):
+        truth = C.VehicleView(k * dt, np.array([k * 0.1, 2.0, -1.0]), np.array([0.5, 0.0, 0.0]), q, np.zeros(3), False, 12.0)
+        est = exact.update(truth)
+        np.testing.assert_array_equal(est.pos_ned_m, truth.pos_ned_m)
+        np.testing.assert_array_equal(est.vel_ned_m_s, truth.vel_ned_m_s)
+    with pytest.raises(ValueError, match="delay_s"):
+        EkfModelParams(delay_s=-0.1)
+    with pytest.raises(ValueError, match="tau_pos_s"):
+        EkfModelParams(tau_pos_s=0.0)

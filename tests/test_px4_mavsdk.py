@@ -233,15 +233,10 @@ async def test_offboard_start_needs_setpoints_then_body_rates_move_the_vehicle_i
         await take_off(b, action, tel, alt_m=1.5)
         hover = await param.get_param_float("MPC_THR_HOVER")
         assert hover == pytest.approx(b.rt.vehicle.params.get("MPC_THR_HOVER"), abs=1e-6)
-        # One setpoint just before start: the vehicle has not seen a stream yet -> denied.
+        # MAVSDK sends the setpoint at once and re-sends it at 20 Hz: the stream is alive
+        # (the last setpoint younger than COM_OF_LOSS_T), so OFFBOARD engages, as on PX4.
         await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, hover))
-        with pytest.raises(OffboardError) as err:
-            await offboard.start()
-        assert err.value.result == OffboardResult.COMMAND_DENIED
-        await b.text_seen("Offboard denied", 2.0)
-        assert b.commander.nav.name == "HOLD"
-        # After a second of MAVSDK's 20 Hz re-sends the stream is alive: OFFBOARD engages.
-        await asyncio.sleep(1.1)
+        await asyncio.sleep(0.3)
         await offboard.start()
         await b.wait_for(lambda: b.commander.nav.name == "OFFBOARD", 1.0, "OFFBOARD")
         assert await _flight_mode_soon(tel, FlightMode.OFFBOARD)
@@ -255,7 +250,8 @@ async def test_offboard_start_needs_setpoints_then_body_rates_move_the_vehicle_i
             v0_body = _vel_body_frd(b.snap)
             yaw0 = b.snap.euler_rad[2]
             await offboard.set_attitude_rate(AttitudeRate(*cmd, hover))
-            await asyncio.sleep(0.15)
+            # yaw authority is small (rotor drag torque): PX4 too reaches a yaw-rate step in ~0.7 s
+            await asyncio.sleep(0.6 if axis == 2 else 0.15)
             w = await _mean_rate_frd(b, 0.1)
             assert w[axis] == pytest.approx(math.radians(rate), rel=0.25), f"axis {axis}: {np.degrees(w)}"
             others = [w[i] for i in range(3) if i != axis]
@@ -322,12 +318,18 @@ async def test_offboard_loss_lands_and_disarms_on_the_ground():
 
             await b.wait_for(landed_and_disarmed, 15.0, "disarm after landing")
             assert b.snap.on_ground and b.snap.pos_ned_m[2] > -0.2
-            # Land descends at MPC_LAND_SPEED (NED z velocity positive down), not faster
+            # Land descends at MPC_LAND_SPEED (NED z velocity positive down), not faster:
+            # PX4's 0.7 m/s below MPC_LAND_ALT2
             land_speed = b.rt.vehicle.params.get("MPC_LAND_SPEED")
+            assert land_speed == pytest.approx(0.7)
             assert 0.8 * land_speed <= max(vz_down) <= 1.3 * land_speed, max(vz_down)
             await b.text_seen("Landing detected", 1.0)
             await b.text_seen("Disarmed by landing", 1.0)
             assert await _armed_soon(gcs_tel, False)
+            # PX4 v1.17: after the failsafe landing and disarm the mode is OFFBOARD again (the
+            # requested one), not Hold.
+            assert await _flight_mode_soon(gcs_tel, FlightMode.OFFBOARD)
+            assert b.commander.nav.name == "OFFBOARD"
         finally:
             if app_ms is not None:
                 app_ms.destroy()
@@ -342,7 +344,7 @@ async def test_kill_disarms_in_flight_and_telemetry_matches_truth_in_ned():
         await take_off(b, action, tel, alt_m=1.0)
         await asyncio.sleep(0.5)
         pv = await tel.position_velocity_ned()
-        truth = b.snap
+        truth = b.snap.truth  # the simulator's state (the telemetry is the EKF2 model's estimate of it)
         assert pv.position.north_m == pytest.approx(-1.0, abs=0.1)
         assert pv.position.east_m == pytest.approx(2.0, abs=0.1)
         assert pv.position.down_m == pytest.approx(-1.1, abs=0.1)
@@ -558,13 +560,19 @@ async def test_raw_mavlink_telemetry_streams_at_their_rates_and_echo_the_applied
             await collect(0.4, feed=True)
             await b.wait_for(lambda: b.snap.vision_ok, 2.0, "vision from VISION_POSITION_ESTIMATE")
             send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
-            await collect(1.1, feed=True)  # PX4 wants a 1 s setpoint stream before OFFBOARD
+            await collect(1.1, feed=True)  # setpoints streaming before OFFBOARD
             send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0))
             await collect(0.2, feed=True)
             assert b.snap.armed and b.commander.nav.name == "OFFBOARD", b.texts
             span = 2.0
             got = await collect(span, feed=True)
             names = {mid: mavlink.mavlink_map[mid].msgname for mid in DEFAULT_STREAM_HZ}
+            # PX4's onboard-link rates (ATTITUDE 100, ATTITUDE_QUATERNION 50, ATTITUDE_TARGET 10
+            # Hz measured on PX4 v1.17 SITL; the others PX4's MAVLINK_MODE_ONBOARD defaults)
+            px4_hz = {"HEARTBEAT": 1.0, "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 10.0,
+                      "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0,
+                      "BATTERY_STATUS": 0.5}
+            assert {names[mid]: hz for mid, hz in DEFAULT_STREAM_HZ.items()} == px4_hz
             for mid, hz in DEFAULT_STREAM_HZ.items():
                 n = len(got.get(names[mid], []))
                 expected = hz * span

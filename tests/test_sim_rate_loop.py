@@ -17,15 +17,16 @@ def test_rate_step_is_tracked_in_frd(axis, step):
     sp = np.zeros(3)
     sp[axis] = step
     sim.set_rate_setpoint(sp, p.hover_thrust_norm())
-    rise = {0: 0.15, 1: 0.2, 2: 0.6}[axis]  # yaw authority is small (rotor drag torque)
+    rise = {0: 0.15, 1: 0.2, 2: 0.9}[axis]  # yaw authority is small (rotor drag torque)
     sim.run_for(rise)
     frd = sim.state.vehicle_rate_frd_rad_s
     assert abs(frd[axis] - step) < 0.15 * abs(step)
-    sim.run_for(1.5 - rise)
+    # yaw: PX4's small yaw I gain (0.1) leaves a slowly decaying overshoot (14 % at 1.8 s)
+    settle = 6.0 if axis == 2 else 1.5
+    sim.run_for(settle - rise)
     s = sim.state
     frd = s.vehicle_rate_frd_rad_s
-    # yaw: PX4's small yaw I gain (0.1) leaves a slowly decaying few-percent overshoot
-    tol = 0.05 if axis == 2 else 0.03
+    tol = 0.02 if axis == 2 else 0.03
     assert frd[axis] == pytest.approx(step, rel=tol)
     others = [k for k in range(3) if k != axis]
     assert np.max(np.abs(frd[others])) < 0.02 * abs(step)
@@ -59,7 +60,7 @@ def test_steady_yaw_rate_is_held_with_bounded_integrators():
     sim = Simulator(p, InitialCondition.hovering(p, pos_m=(0, 0, 20.0)))
     # a yaw rate makes roll/pitch coupling through the inertia; the integrators must stay bounded
     sim.set_rate_setpoint((0.0, 0.0, 1.0), p.hover_thrust_norm())
-    sim.run_for(3.0)
+    sim.run_for(6.0)  # the yaw overshoot of PX4's small yaw I gain decays over seconds
     s = sim.state
     assert np.all(np.abs(s.rate_integral_frd) <= np.array(p.rate_loop.int_lim) + 1e-12)
     assert s.vehicle_rate_frd_rad_s[2] == pytest.approx(1.0, rel=0.02)

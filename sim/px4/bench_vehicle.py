@@ -4,6 +4,10 @@ The physics thread calls :meth:`BenchVehicle.tick`; the MAVLink thread calls the
 ``command`` methods and reads :attr:`BenchVehicle.snapshot` (an immutable value swapped in
 one assignment, so readers never see a half-written state and never block the physics).
 
+What PX4 would report (telemetry, and what the commander's autonomous modes fly on) is the
+estimator's view of the truth: :class:`sim.px4.ekf_model.VisionEkfModel` (EKF2 fusing
+vision: lagged, noisy) when one is given, else the truth itself. The snapshot carries both.
+
 Frames: the simulator works in the project frames (world z-up ENU, body FLU, quaternion
 ``(w, x, y, z)`` FLU -> world); PX4 and MAVLink in NED / FRD. The conversion happens here,
 once, with :mod:`app.core.frames`.
@@ -23,7 +27,11 @@ from sim.px4.params import ParamStore
 
 @dataclass(frozen=True, slots=True)
 class VehicleSnapshot:
-    """Everything telemetry needs, at one simulated instant (NED / FRD unless named)."""
+    """Everything telemetry needs, at one simulated instant (NED / FRD unless named).
+
+    ``pos_ned_m`` .. ``euler_rad`` are the estimate PX4 reports; ``truth`` and
+    ``truth_euler_rad`` the simulator's truth at the same instant (equal without an
+    estimator model)."""
 
     t_s: float
     pos_ned_m: np.ndarray
@@ -42,6 +50,8 @@ class VehicleSnapshot:
     command: ActuatorCommand
     applied_target: AttitudeTarget | None  # what ATTITUDE_TARGET echoes (see Commander.echo_target)
     sim_state: object  # the simulator's own SimState (world z-up), for the mocap side
+    truth: VehicleView
+    truth_euler_rad: tuple[float, float, float]
 
 
 def view_from_sim_state(t_s: float, s) -> VehicleView:
@@ -63,7 +73,7 @@ class BenchVehicle:
     ``set_rate_setpoint(rate_sp_frd_rad_s, thrust_norm)`` and ``step(n)``; only :meth:`tick`
     steps it (the commander's view of a tick is the state the previous tick left)."""
 
-    def __init__(self, sim, params: ParamStore | None = None, steps_per_tick: int = 1):
+    def __init__(self, sim, params: ParamStore | None = None, steps_per_tick: int = 1, estimator=None):
         if steps_per_tick < 1:
             raise ValueError(f"steps_per_tick must be >= 1, got {steps_per_tick}")
         self.sim = sim
@@ -71,10 +81,16 @@ class BenchVehicle:
         self.commander = Commander(self.params)
         self.steps_per_tick = int(steps_per_tick)
         self.lock = threading.Lock()
+        #: ``update(truth: VehicleView) -> VehicleView`` once per tick, or None: report truth
+        self.estimator = estimator
         #: callables(sim_state) run on the physics thread after every tick (keep them short)
         self.observers: list = []
-        self._view = view_from_sim_state(sim.t_s, sim.state)  # NED / FRD view of the current state
+        self._truth = view_from_sim_state(sim.t_s, sim.state)  # NED / FRD view of the current state
+        self._view = self._estimate(self._truth)  # what PX4 reports and flies on
         self.snapshot: VehicleSnapshot = self._make_snapshot(self._view, sim.state)
+
+    def _estimate(self, truth: VehicleView) -> VehicleView:
+        return truth if self.estimator is None else self.estimator.update(truth)
 
     # ---------------------------------------------------------------- physics thread
     def tick(self, dt_s: float) -> VehicleSnapshot:
@@ -85,7 +101,8 @@ class BenchVehicle:
         self.sim.set_rate_setpoint(np.asarray(cmd.rate_frd_rad_s, dtype=float), float(cmd.thrust_norm))
         self.sim.step(self.steps_per_tick)
         state = self.sim.state
-        self._view = view_from_sim_state(self.sim.t_s, state)  # converted once per tick
+        self._truth = view_from_sim_state(self.sim.t_s, state)  # converted once per tick
+        self._view = self._estimate(self._truth)
         snap = self._make_snapshot(self._view, state)
         self.snapshot = snap
         for obs in self.observers:
@@ -106,13 +123,17 @@ class BenchVehicle:
                 command=c.last_command,
                 applied_target=c.echo_target,
             )
+        tr = self._truth
+        euler = euler_zyx_from_rotmat(quat_to_rotmat(v.quat_ned_frd_wxyz))
         return VehicleSnapshot(
             t_s=v.t_s,
             pos_ned_m=v.pos_ned_m,
             vel_ned_m_s=v.vel_ned_m_s,
             quat_ned_frd_wxyz=v.quat_ned_frd_wxyz,
             rate_frd_rad_s=v.rate_frd_rad_s,
-            euler_rad=euler_zyx_from_rotmat(quat_to_rotmat(v.quat_ned_frd_wxyz)),
+            euler_rad=euler,
+            truth=tr,
+            truth_euler_rad=euler if tr is v else euler_zyx_from_rotmat(quat_to_rotmat(tr.quat_ned_frd_wxyz)),
             on_ground=v.on_ground,
             battery_v=v.battery_v,
             sim_state=state,

@@ -9,10 +9,14 @@ What it reproduces (PX4 v1.14-1.17, see ``/work/shared/design/interfaces.md``):
 * arming refused with a STATUSTEXT reason when pre-arm checks fail (no fused vision
   estimate, low battery, vehicle tilted, OFFBOARD without setpoints), forced arming
   (param2 = 21196) skips them; disarm refused in the air unless forced (kill);
-* OFFBOARD refused unless setpoints have been arriving (gaps < 0.5 s, i.e. > 2 Hz, for at
-  least 1 s); SET_ATTITUDE_TARGET applied only in OFFBOARD, with PX4's type_mask rules;
+* OFFBOARD available while setpoints keep arriving: the last one is younger than COM_OF_LOSS_T
+  (PX4's ``OffboardChecks``: no minimum stream age, so a 1 s pre-stream is plenty);
+  SET_ATTITUDE_TARGET applied only in OFFBOARD, with PX4's type_mask rules;
 * offboard loss: no setpoint for COM_OF_LOSS_T -> the COM_OBL_RC_ACT action, announced; the
-  failsafe clears (back to OFFBOARD) when the setpoint stream returns, as PX4 does;
+  failsafe clears (back to OFFBOARD) when the setpoint stream returns, as PX4 does; after a
+  failsafe ends in a disarm the reported mode is the requested one again (OFFBOARD), as PX4;
+* Land descends at PX4's speed profile: MPC_Z_V_AUTO_DN above MPC_LAND_ALT1, MPC_LAND_SPEED
+  below MPC_LAND_ALT2, linear in between (height above home, the arming position);
 * position loss (no fused vision for VISION_TIMEOUT_S) in Hold or Takeoff -> Land, announced;
 * land detector (ground contact + low thrust + low speed for 0.5 s), "Landing detected",
   auto-disarm COM_DISARM_LAND after landing and COM_DISARM_PRFLT after arming without a
@@ -75,10 +79,6 @@ TM_YAW_RATE_IGNORE = 4
 TM_THRUST_IGNORE = 64
 TM_ATTITUDE_IGNORE = 128
 
-#: A setpoint stream counts as "arriving" when no gap exceeds this [s] (PX4: > 2 Hz) ...
-OFFBOARD_STREAM_MAX_GAP_S = 0.5
-#: ... and it has lasted at least this long [s] before OFFBOARD may be entered.
-OFFBOARD_STREAM_MIN_AGE_S = 1.0
 #: A fused vision estimate older than this [s] fails the pre-arm position check
 #: (EKF2 drops external vision after about 0.3-0.5 s).
 VISION_TIMEOUT_S = 0.5
@@ -202,7 +202,6 @@ class Commander:
         self.stats = _Stats()
         # setpoint stream
         self._sp: AttitudeTarget | None = None
-        self._sp_stream_start_s = -math.inf
         self._sp_last_s = -math.inf
         # vision
         self._vision_last_s = -math.inf
@@ -219,6 +218,8 @@ class Commander:
         self._hold_pos = np.full(3, math.nan)
         self._hold_yaw = 0.0
         self._takeoff_z_ned = math.nan
+        self._home_z_ned = 0.0
+        self._land_vz_sp = 0.0  # Land's descent setpoint, ramped at MPC_ACC_DOWN_MAX [m/s]
         self.applied_target: AttitudeTarget | None = None  # last OFFBOARD setpoint applied
         #: what ATTITUDE_TARGET echoes: the OFFBOARD setpoint, or the position controller's
         #: attitude / rate / thrust setpoint in Hold, Takeoff and Land (type_mask 0)
@@ -263,10 +264,8 @@ class Commander:
         return self.t_s - self._vision_last_s <= VISION_TIMEOUT_S
 
     def offboard_available(self) -> bool:
-        return (
-            self.t_s - self._sp_last_s <= OFFBOARD_STREAM_MAX_GAP_S
-            and self._sp_last_s - self._sp_stream_start_s >= OFFBOARD_STREAM_MIN_AGE_S
-        )
+        """PX4: the last offboard setpoint is younger than COM_OF_LOSS_T."""
+        return self.t_s - self._sp_last_s < self.params.get("COM_OF_LOSS_T")
 
     def prearm_failures(self) -> list[str]:
         """Reasons arming would be refused now (empty when the checks pass)."""
@@ -294,8 +293,6 @@ class Commander:
     def on_attitude_target(self, sp: AttitudeTarget) -> None:
         """A SET_ATTITUDE_TARGET arrived (always recorded; applied only in OFFBOARD)."""
         self.stats.setpoints_received += 1
-        if sp.t_s - self._sp_last_s > OFFBOARD_STREAM_MAX_GAP_S:
-            self._sp_stream_start_s = sp.t_s
         self._sp_last_s = sp.t_s
         use_rates = _uses_body_rates(sp.type_mask)
         use_att = not (sp.type_mask & TM_ATTITUDE_IGNORE)
@@ -358,6 +355,8 @@ class Commander:
                 return CommandResult(MAV_RESULT_DENIED, reasons[0])
         self.armed = True
         self._armed_at_s = self.t_s
+        # PX4 sets home at arming; Land's speed profile uses the height above it.
+        self._home_z_ned = float(self._view.pos_ned_m[2]) if self._view is not None else 0.0
         self._took_off = False
         self.pos_ctl.reset()
         self.say(SEV_INFO, "Armed by external command" + (" (forced)" if force else ""))
@@ -377,8 +376,10 @@ class Commander:
             self.armed = False
             self.say(SEV_INFO, why)
         if self.failsafe_active:
+            # PX4: a disarm ends the failsafe, and the mode shown is the requested one again
+            # (after an offboard-loss landing: OFFBOARD, even with no setpoints arriving).
             self.failsafe_active = False
-            self._set_nav(NavState.OFFBOARD if self._intent == NavState.OFFBOARD and self.offboard_available() else NavState.HOLD)
+            self._set_nav(self._intent if self._intent != NavState.TAKEOFF else NavState.HOLD)
         if self.nav == NavState.TAKEOFF:
             self._set_nav(NavState.HOLD)
 
@@ -441,6 +442,8 @@ class Commander:
                 self.pos_ctl.reset()
         self._land_ramp_from = self._last_thrust
         self._ground_contact_since = math.inf
+        if v is not None:
+            self._land_vz_sp = float(v.vel_ned_m_s[2])  # the descent setpoint starts at the velocity
         self.say(SEV_INFO, f"Mode: {NAV_NAMES[nav]}")
 
     # ------------------------------------------------------------------ the tick
@@ -532,10 +535,18 @@ class Commander:
                 frac = min(1.0, (v.t_s - self._ground_contact_since) / LAND_THRUST_RAMP_S)
                 thrust = self._land_ramp_from + (thr_min - self._land_ramp_from) * frac
                 return ActuatorCommand(True, np.zeros(3), float(thrust))
+            # PX4's trajectory generator limits the setpoint's acceleration (MPC_ACC_DOWN_MAX)
+            # and feeds that acceleration forward
+            target = self.land_speed_m_s(self._home_z_ned - float(v.pos_ned_m[2]))
+            dv = self.params.get("MPC_ACC_DOWN_MAX") * dt_s
+            prev = self._land_vz_sp
+            self._land_vz_sp = min(max(target, prev - dv), prev + dv)
             sp = PosSetpoint(
                 np.array([self._hold_pos[0], self._hold_pos[1], math.nan]),
-                np.array([0.0, 0.0, self.params.get("MPC_LAND_SPEED")]),
+                np.array([0.0, 0.0, self._land_vz_sp]),
                 self._hold_yaw,
+                vel_limit_dn_m_s=self.params.get("MPC_Z_V_AUTO_DN"),
+                acc_ff_ned_m_s2=np.array([0.0, 0.0, (self._land_vz_sp - prev) / dt_s if dt_s > 0.0 else 0.0]),
             )
             out = self._pos_update(dt_s, ned, sp)
             return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
@@ -546,6 +557,20 @@ class Commander:
         sp = PosSetpoint(self._hold_pos, np.zeros(3), self._hold_yaw)
         out = self._pos_update(dt_s, ned, sp)
         return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
+
+    def land_speed_m_s(self, height_m: float) -> float:
+        """Land's descent speed [m/s] at ``height_m`` above home (PX4 ``math::gradual``):
+        MPC_LAND_SPEED at or below MPC_LAND_ALT2, MPC_Z_V_AUTO_DN at or above MPC_LAND_ALT1
+        (PX4 raises ALT1 to ALT2 when set below it), linear in between."""
+        p = self.params
+        slow, fast = p.get("MPC_LAND_SPEED"), p.get("MPC_Z_V_AUTO_DN")
+        alt2 = p.get("MPC_LAND_ALT2")
+        alt1 = max(p.get("MPC_LAND_ALT1"), alt2)
+        if not height_m > alt2:
+            return slow
+        if height_m >= alt1:
+            return fast
+        return slow + (fast - slow) * (height_m - alt2) / (alt1 - alt2)
 
     def _pos_update(self, dt_s: float, ned: NedState, sp: PosSetpoint):
         out = self.pos_ctl.update(dt_s, ned, sp)

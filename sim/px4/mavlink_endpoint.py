@@ -22,7 +22,8 @@ What it speaks (PX4 v1.14-1.17 behaviour, ``/work/shared/design/interfaces.md``)
   EXTENDED_SYS_STATE, SYS_STATUS (pre-arm health bit), BATTERY_STATUS, ATTITUDE_TARGET,
   STATUSTEXT; TIMESYNC answered.
 
-The telemetry is the simulator's truth (a perfect EKF2): say so when comparing estimators.
+The telemetry is the vehicle's snapshot estimate: a model of EKF2 fusing vision by default
+(``slung sim --telemetry ekf``, :mod:`sim.px4.ekf_model`), or the simulator's truth.
 """
 
 from __future__ import annotations
@@ -54,17 +55,21 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
-#: Default telemetry streams: message id -> rate [Hz] (PX4 "onboard" link, measured rates).
+#: Default telemetry streams: message id -> rate [Hz]. PX4's MAVLINK_MODE_ONBOARD defaults
+#: (``mavlink_main.cpp`` ``configure_streams_to_default``; the SITL offboard link on 14540 is
+#: an onboard link), which PX4 v1.17 SITL showed through MAVSDK: ATTITUDE ~100 Hz,
+#: ATTITUDE_QUATERNION ~50 Hz (angular velocity, carried by both, ~150 Hz), position ~30 Hz,
+#: ATTITUDE_TARGET ~10 Hz.
 DEFAULT_STREAM_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 100.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
     mavlink.MAVLINK_MSG_ID_ODOMETRY: 30.0,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 50.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
 }
 
 #: MAV_FRAME_MOCAP_NED (not in pymavlink's common.xml here).

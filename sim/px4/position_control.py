@@ -15,7 +15,7 @@ Equations (PX4 v1.14 ``PositionControl.cpp`` / ``AttitudeControl.cpp``):
 
 * velocity setpoint ``v_sp = v_ff + K_p (p_sp - p)`` (per axis, where a position is set),
   limited by MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP / _DN;
-* acceleration ``a_sp = K_v (v_sp - v) + K_i int(v_sp - v) dt`` (D term dropped: the
+* acceleration ``a_sp = a_ff + K_v (v_sp - v) + K_i int(v_sp - v) dt`` (D term dropped: the
   simulator's velocity is noise-free, and PX4 differentiates a filtered estimate);
 * thrust direction ``z_b = normalize(-a_x, -a_y, g)`` tilted at most MPC_TILTMAX_AIR,
   collective ``T = (a_z T_h / g - T_h) / z_b,z`` clipped to [MPC_THR_MIN, MPC_THR_MAX],
@@ -51,13 +51,15 @@ class NedState:
 class PosSetpoint:
     """Position-mode setpoint. A NaN position component makes that axis velocity-controlled
     with ``vel_ff_ned_m_s``; ``vel_limit_up_m_s`` / ``_dn`` override the climb/descent limits
-    (NaN: use the parameters)."""
+    (NaN: use the parameters); ``acc_ff_ned_m_s2`` is the trajectory's acceleration, fed
+    forward as PX4's trajectory generators do (None: zero)."""
 
     pos_ned_m: np.ndarray
     vel_ff_ned_m_s: np.ndarray
     yaw_ned_rad: float
     vel_limit_up_m_s: float = math.nan
     vel_limit_dn_m_s: float = math.nan
+    acc_ff_ned_m_s2: np.ndarray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -127,6 +129,8 @@ class PositionController:
         ki = np.array([p.get("MPC_XY_VEL_I_ACC"), p.get("MPC_XY_VEL_I_ACC"), p.get("MPC_Z_VEL_I_ACC")])
         err = v_sp - vel
         acc_sp = kv * err + self._vel_int
+        if sp.acc_ff_ned_m_s2 is not None:
+            acc_sp = acc_sp + np.asarray(sp.acc_ff_ned_m_s2, dtype=float)
 
         thr_hover = p.get("MPC_THR_HOVER")
         thr_min, thr_max = p.get("MPC_THR_MIN"), p.get("MPC_THR_MAX")
