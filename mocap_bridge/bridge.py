@@ -494,6 +494,7 @@ class Bridge:
                 self.stats.last_error = f"streamframes refused: {e}"
                 return False
             what = ", ".join(f"{r.role}={r.kind.upper()}#{r.index}" for r in resolved)
+            self.stats.last_error = ""  # streaming again: an old error no longer describes the link
             self._set_state("streaming", ("reconnected, " if self.stats.reconnects else "") + what)
             before = self.stats.published
             await self._lost.wait()

@@ -67,6 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "directly; none: no mocap (default qtm)")
     q.add_argument("--qtm-host", default="127.0.0.1", help="QTM server bind address (default 127.0.0.1)")
     q.add_argument("--qtm-port", type=int, default=22223, help="QTM server port (default 22223; 0: any)")
+    q.add_argument("--qtm-password", default=None, metavar="PASSWORD",
+                   help="password QTM's takecontrol must give (default: none set, any accepted, as QTM without one)")
     q.add_argument("--vehicle-body", default="vehicle", help="QTM 6D body name of the vehicle (default vehicle)")
     q.add_argument("--load-body", default="load", help="QTM name of the load (3D marker or 6D body, default load)")
     q.add_argument("--prefix", default=None, help="zenoh key prefix for --mocap zenoh (default slung)")
@@ -325,7 +327,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 marker = sim_params.mocap.load_is_marker
                 bodies = [args.vehicle_body] if marker else [args.vehicle_body, args.load_body]
                 rt.qtm = QtmServer(bodies, [args.load_body] if marker else [], host=args.qtm_host, port=args.qtm_port,
-                                   capture_rate_hz=sim_params.mocap.rate_hz).start_in_thread()
+                                   capture_rate_hz=sim_params.mocap.rate_hz, password=args.qtm_password).start_in_thread()
                 sink = _qtm_sink(rt.qtm, marker)
                 log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}, "
                     f"{'3D marker' if marker else '6D body'} {args.load_body!r}, {sim_params.mocap.rate_hz:g} Hz)  "

@@ -6,14 +6,30 @@ real QTM:
 
 * on connect: Command packet ``"QTM RT Interface connected"``;
 * ``version X`` -> ``"Version set to X"`` (Error ``"Version NOT supported"`` outside 1.8-1.25),
-  ``version`` -> ``"Version is X"``; ``qtmversion``; ``byteorder``; ``getstate`` (Event);
-  ``takecontrol`` / ``releasecontrol``;
+  ``version`` -> ``"Version is X"``; ``qtmversion``; ``byteorder``;
+* the measurement state of a QTM with its live preview running (a "connection" in QTM's
+  words): ``getstate`` answers the Event of the state, EventConnected in live preview
+  before a measurement is started, EventCaptureStarted while capturing, EventCaptureStopped
+  after ``stop``, EventConnectionClosed after ``close``; every change is also sent to every
+  client as an Event. ``new`` ("Creating new connection" / "Already connected"), ``start``
+  ("Starting measurement"), ``stop`` ("Stopping measurement"), ``close`` ("Closing
+  connection" / "Closing file" / "No connection to close") need control; ``new`` and
+  ``start`` restart the frame numbers (at 1) and the capture clock (at 0 us) from the next
+  frame; no frames stream while the connection is closed or the measurement stopped;
+* ``takecontrol [PASSWORD]`` -> "You are now master", checked against the configured
+  password (none configured: any is accepted, as QTM without a password); one master at a
+  time; ``releasecontrol``;
 * ``getparameters general|3d|6d|all ...`` -> one XML packet
   ``<QTM_Parameters_Ver_X><General>..<The_3D>..<The_6D>..`` (bodies and labels indexed by
-  order, which is the order of the data in every frame);
+  order, which is the order of the data in every frame); each 6D body with its marker
+  points, and the Euler angle definition (:data:`EULER_AXES`);
 * ``streamframes allframes|frequency:N|frequencydivisor:N COMPONENTS`` with components
-  ``6d 6dres 3d 3dres``; no text reply, Data packets start (or NoMoreData while no frame
-  has been submitted for :data:`IDLE_AFTER_S`, as QTM does when not measuring);
+  ``6d 6dres 6deuler 6deulerres 3d 3dres 3dnolabels 3dnolabelsres``; no text reply, Data
+  packets start (or NoMoreData while no frame has been submitted for :data:`IDLE_AFTER_S`,
+  as QTM does when not measuring). 6DEuler angles [deg] follow QTM's default definition,
+  rotations about X, then the rotated Y, then the rotated Z (``R = Rx(a1) Ry(a2) Rz(a3)``);
+  3DNoLabels carries the labelled markers that are seen, each with its id (index + 1), as
+  the unidentified markers of a QTM without the labels would be;
   ``frequency:N`` keeps frames whose number is a multiple of ``round(capture_rate / N)``;
   ``streamframes stop`` (no reply); ``getcurrentframe COMPONENTS``;
 * anything else -> an Error packet naming what was not understood (the connection stays);
@@ -61,9 +77,22 @@ IDLE_AFTER_S = 1.0
 # Packet types (QTM RT protocol).
 PT_ERROR, PT_COMMAND, PT_XML, PT_DATA, PT_NO_MORE_DATA, PT_EVENT = 0, 1, 2, 3, 4, 6
 # Component types.
-CT_3D, CT_6D, CT_3D_RES, CT_6D_RES = 1, 5, 9, 11
-_COMPONENT_TYPES = {"3d": CT_3D, "3dres": CT_3D_RES, "6d": CT_6D, "6dres": CT_6D_RES}
-_EVENT_CONNECTED, _EVENT_CAPTURE_STARTED = 1, 3
+CT_3D, CT_3D_NO_LABELS, CT_6D, CT_6D_EULER, CT_3D_RES, CT_3D_NO_LABELS_RES, CT_6D_RES, CT_6D_EULER_RES = 1, 2, 5, 6, 9, 10, 11, 12
+_COMPONENT_TYPES = {"3d": CT_3D, "3dres": CT_3D_RES, "3dnolabels": CT_3D_NO_LABELS, "3dnolabelsres": CT_3D_NO_LABELS_RES,
+                    "6d": CT_6D, "6dres": CT_6D_RES, "6deuler": CT_6D_EULER, "6deulerres": CT_6D_EULER_RES}
+_EVENT_CONNECTED, _EVENT_CONNECTION_CLOSED, _EVENT_CAPTURE_STARTED, _EVENT_CAPTURE_STOPPED = 1, 2, 3, 4
+#: Measurement states (see the module docstring) and the Event each reports.
+ST_PREVIEW, ST_CAPTURING, ST_STOPPED, ST_CLOSED = "preview", "capturing", "stopped", "closed"
+_STATE_EVENT = {ST_PREVIEW: _EVENT_CONNECTED, ST_CAPTURING: _EVENT_CAPTURE_STARTED, ST_STOPPED: _EVENT_CAPTURE_STOPPED,
+                ST_CLOSED: _EVENT_CONNECTION_CLOSED}
+#: QTM's default Euler definition: rotations about X, rotated Y, rotated Z (degrees).
+EULER_AXES = ("X", "Y", "Z")
+#: Delay [s] between a state command's reply and its Event (QTM needs a moment to switch; a
+#: client awaiting the Event after the reply must not miss it).
+EVENT_DELAY_S = 0.05
+#: Marker layout of a body when none is given: a quad-X arm cross plus one top marker [mm],
+#: in the body frame (x forward, y left, z up).
+DEFAULT_BODY_POINTS_MM = ((120.0, 0.0, 20.0), (0.0, 150.0, 20.0), (-120.0, 0.0, 20.0), (0.0, -100.0, 20.0), (30.0, 30.0, 70.0))
 
 _HDR = struct.Struct("<II")
 _DATA_HDR = struct.Struct("<qII")
@@ -72,6 +101,10 @@ _BODY6 = struct.Struct("<3f9f")
 _BODY6R = struct.Struct("<3f9ff")
 _MARK3 = struct.Struct("<3f")
 _MARK3R = struct.Struct("<4f")
+_MARK3NL = struct.Struct("<3fI")
+_MARK3NLR = struct.Struct("<3fIf")
+_BODY6E = struct.Struct("<3f3f")
+_BODY6ER = struct.Struct("<3f3ff")
 
 
 def _packet(ptype: int, body: bytes) -> bytes:
@@ -94,6 +127,9 @@ class _PackedFrame:
         comps = [self.components[n] for n in names]
         body = _DATA_HDR.pack(self.capture_time_us, self.frame_number, len(comps)) + b"".join(comps)
         return _packet(PT_DATA, body)
+
+    def renumbered(self, frame_number: int, capture_time_us: int) -> "_PackedFrame":
+        return _PackedFrame(frame_number, capture_time_us, self.components)
 
 
 @dataclass
@@ -135,6 +171,8 @@ class _ClientProtocol(asyncio.Protocol):
 
     def connection_lost(self, exc):
         if self._client is not None:
+            if self._server._master is self._client:
+                self._server._master = None
             self._server._clients.discard(self._client)
             self._server.stats.clients_connected -= 1
             LOG.info("client %s disconnected", self._client.peer)
@@ -182,11 +220,17 @@ class QtmServer:
     on_sent : callable(frame_number) or None
         Called on the server's loop right after a frame was written to the clients that get
         it (used by the latency benchmark to stamp send times).
+    password : str or None
+        The password ``takecontrol`` must give (None: QTM without a password, any accepted).
+    body_points_mm : dict name -> sequence of (x, y, z) or None
+        Marker points of each 6D body in its own frame [mm], reported in the 6D parameters
+        (default :data:`DEFAULT_BODY_POINTS_MM`).
     """
 
     def __init__(self, bodies: Sequence[str], markers: Sequence[str] = (), *, host: str = "127.0.0.1",
                  port: int = DEFAULT_PORT, capture_rate_hz: float = 300.0,
-                 on_sent: Callable[[int], None] | None = None):
+                 on_sent: Callable[[int], None] | None = None, password: str | None = None,
+                 body_points_mm: dict | None = None):
         bodies, markers = tuple(bodies), tuple(markers)
         for what, names in (("bodies", bodies), ("markers", markers)):
             for n in names:
@@ -199,6 +243,23 @@ class QtmServer:
         if not (isinstance(port, int) and 0 <= port <= 65535):
             raise ValueError(f"port: must be 0..65535, got {port!r}")
         check_number("capture_rate_hz", capture_rate_hz, lo=0.0)
+        if password is not None and (not isinstance(password, str) or any(c.isspace() for c in password) or "\0" in password):
+            raise ValueError(f"password: must be a string without spaces, got {password!r}")
+        points = {}
+        for name in bodies:
+            pts = np.asarray((body_points_mm or {}).get(name, DEFAULT_BODY_POINTS_MM), dtype=float)
+            if pts.ndim != 2 or pts.shape[1] != 3 or len(pts) < 3 or not np.all(np.isfinite(pts)):
+                raise ValueError(f"body_points_mm[{name!r}]: expected at least 3 finite (x, y, z) points")
+            points[name] = pts
+        unknown = set(body_points_mm or {}) - set(bodies)
+        if unknown:
+            raise ValueError(f"body_points_mm: no body named {sorted(unknown)[0]!r}")
+        self.password = password
+        self.body_points_mm = points
+        self.state = ST_PREVIEW
+        self._master: _Client | None = None
+        self._epoch: tuple[int, int] | None = None  # (frame number, capture time) of frame 1
+        self._restart_pending = False
         self.bodies = bodies
         self.markers = markers
         self.host = host
@@ -360,19 +421,32 @@ class QtmServer:
             r = float(res[i]) if math.isfinite(xyz[0]) else math.nan
             b6.append(_BODY6.pack(*xyz, *rot))
             b6r.append(_BODY6R.pack(*xyz, *rot, r))
-        m3, m3r = [], []
+        b6e, b6er = [], []
+        for i in range(nb):
+            xyz, rot = world_pose_to_qtm(pos[i], quat[i])
+            r = float(res[i]) if math.isfinite(xyz[0]) else math.nan
+            ang = euler_xyz_deg(np.asarray(rot, dtype=float).reshape(3, 3, order="F"))
+            b6e.append(_BODY6E.pack(*xyz, *ang))
+            b6er.append(_BODY6ER.pack(*xyz, *ang, r))
+        m3, m3r, m3nl, m3nlr = [], [], [], []
         for i in range(nm):
             xyz = world_m_to_qtm_position_mm(mpos[i])
             r = float(mres[i]) if math.isfinite(xyz[0]) else math.nan
             m3.append(_MARK3.pack(*xyz))
             m3r.append(_MARK3R.pack(*xyz, r))
+            if math.isfinite(xyz[0]):  # QTM sends only the unidentified markers it sees
+                m3nl.append(_MARK3NL.pack(*xyz, i + 1))
+                m3nlr.append(_MARK3NLR.pack(*xyz, i + 1, r))
 
         def comp(ctype: int, count: int, items: list[bytes]) -> bytes:
             # A component has the packet header layout: size (header included), type.
             return _packet(ctype, _COMP_INFO.pack(count, 0, 0) + b"".join(items))
 
         comps = {"6d": comp(CT_6D, nb, b6), "6dres": comp(CT_6D_RES, nb, b6r),
-                 "3d": comp(CT_3D, nm, m3), "3dres": comp(CT_3D_RES, nm, m3r)}
+                 "6deuler": comp(CT_6D_EULER, nb, b6e), "6deulerres": comp(CT_6D_EULER_RES, nb, b6er),
+                 "3d": comp(CT_3D, nm, m3), "3dres": comp(CT_3D_RES, nm, m3r),
+                 "3dnolabels": comp(CT_3D_NO_LABELS, len(m3nl), m3nl),
+                 "3dnolabelsres": comp(CT_3D_NO_LABELS_RES, len(m3nlr), m3nlr)}
         return _PackedFrame(int(frame_number), int(capture_time_us), comps)
 
     def _submit_packed(self, packed: _PackedFrame) -> None:
@@ -399,8 +473,16 @@ class QtmServer:
                 c.transport.write(data)
 
     def _broadcast(self, packed: _PackedFrame) -> None:
-        self._latest = packed
         self._latest_mono = time.monotonic()
+        if self.state in (ST_CLOSED, ST_STOPPED):
+            return  # no connection / measurement over: QTM streams nothing
+        if self._restart_pending:
+            self._epoch = (packed.frame_number, packed.capture_time_us)
+            self._restart_pending = False
+        if self._epoch is not None:
+            f0, t0 = self._epoch
+            packed = packed.renumbered((packed.frame_number - f0 + 1) & 0xFFFFFFFF, packed.capture_time_us - t0)
+        self._latest = packed
         cache: dict[tuple[str, ...], bytes] = {}
         sent = False
         for c in list(self._clients):
@@ -449,12 +531,22 @@ class QtmServer:
         elif cmd == "byteorder":
             self._send(c, _text_packet(PT_COMMAND, "Byte order is little endian"))
         elif cmd == "getstate":
-            ev = _EVENT_CAPTURE_STARTED if self._measuring() else _EVENT_CONNECTED
-            self._send(c, _packet(PT_EVENT, bytes([ev])))
+            self._send(c, _packet(PT_EVENT, bytes([_STATE_EVENT[self.state]])))
         elif cmd == "takecontrol":
-            self._send(c, _text_packet(PT_COMMAND, "You are now master"))
+            given = args[0] if args else None
+            if self._master is not None and self._master is not c:
+                self._send_error(c, "Another client is already master")
+            elif self.password is not None and given != self.password:
+                self._send_error(c, "Wrong or missing password")
+            else:
+                self._master = c
+                self._send(c, _text_packet(PT_COMMAND, "You are now master"))
         elif cmd == "releasecontrol":
+            if self._master is c:
+                self._master = None
             self._send(c, _text_packet(PT_COMMAND, "You are now a regular client"))
+        elif cmd in ("new", "start", "stop", "close"):
+            self._measurement_command(c, cmd)
         elif cmd == "getparameters":
             self._get_parameters(c, args)
         elif cmd == "streamframes":
@@ -470,8 +562,58 @@ class QtmServer:
         else:
             self._send_error(c, f"Parse error: command {words[0]!r} not supported by this server")
 
+    def _measurement_command(self, c: _Client, cmd: str) -> None:
+        if self._master is not c:
+            self._send_error(c, "You must be master to issue this command")
+            return
+        st = self.state
+        if cmd == "new":
+            if st == ST_PREVIEW:
+                self._send(c, _text_packet(PT_COMMAND, "Already connected"))
+                return
+            if st != ST_CLOSED:
+                self._send_error(c, "Close the measurement first (stop and close)" if st == ST_CAPTURING
+                                 else "Close the measurement first (close)")
+                return
+            self._send(c, _text_packet(PT_COMMAND, "Creating new connection"))
+            self._set_state(ST_PREVIEW, restart=True)
+        elif cmd == "start":
+            if st != ST_PREVIEW:
+                self._send_error(c, "Measurement is already running" if st == ST_CAPTURING else "No connection: send new first")
+                return
+            self._send(c, _text_packet(PT_COMMAND, "Starting measurement"))
+            self._set_state(ST_CAPTURING, restart=True)
+        elif cmd == "stop":
+            if st != ST_CAPTURING:
+                self._send_error(c, "No measurement is running")
+                return
+            self._send(c, _text_packet(PT_COMMAND, "Stopping measurement"))
+            self._set_state(ST_STOPPED)
+        else:  # close
+            if st == ST_CLOSED:
+                self._send(c, _text_packet(PT_COMMAND, "No connection to close"))
+                return
+            self._send(c, _text_packet(PT_COMMAND, "Closing connection" if st == ST_PREVIEW else "Closing file"))
+            self._set_state(ST_CLOSED)
+
+    def _set_state(self, state: str, restart: bool = False) -> None:
+        """Enter ``state``; frame numbers and clock restart at the next frame if ``restart``;
+        the state's Event goes to every client shortly after the command's reply."""
+        self.state = state
+        if restart:
+            self._restart_pending = True
+        if state in (ST_CLOSED, ST_STOPPED):
+            self._latest = None
+        pkt = _packet(PT_EVENT, bytes([_STATE_EVENT[state]]))
+
+        def announce():
+            for cl in list(self._clients):
+                self._send(cl, pkt)
+
+        self._loop.call_later(EVENT_DELAY_S, announce)
+
     def _measuring(self) -> bool:
-        return time.monotonic() - self._latest_mono < IDLE_AFTER_S
+        return self.state in (ST_PREVIEW, ST_CAPTURING) and time.monotonic() - self._latest_mono < IDLE_AFTER_S
 
     def _parse_components(self, c: _Client, names: list[str]) -> tuple[str, ...] | None:
         if not names:
@@ -481,7 +623,8 @@ class QtmServer:
         for n in names:
             key = n.lower()
             if key not in _COMPONENT_TYPES:
-                self._send_error(c, f"Parse error: component {n!r} not served (this server serves 6D 6DRes 3D 3DRes)")
+                self._send_error(c, f"Parse error: component {n!r} not served (this server serves 6D 6DRes 6DEuler "
+                                    "6DEulerRes 3D 3DRes 3DNoLabels 3DNoLabelsRes)")
                 return None
             if key not in out:
                 out.append(key)
@@ -545,12 +688,39 @@ class QtmServer:
         if every or "6d" in want:
             parts.append(f"<The_6D><Bodies>{len(self.bodies)}</Bodies>")
             for name in self.bodies:
-                parts.append(f"<Body><Name>{escape(name)}</Name><Enabled>true</Enabled>"
-                             '<Color R="255" G="0" B="0"/><MaximumResidual>10</MaximumResidual>'
-                             "<MinimumMarkersInBody>3</MinimumMarkersInBody><Points/></Body>")
+                n = escape(name)
+                pts = "".join(f'<Point X="{x:.6f}" Y="{y:.6f}" Z="{z:.6f}" Virtual="0" PhysicalId="0" '
+                              f'Name="{n} - {k + 1}"/>' for k, (x, y, z) in enumerate(self.body_points_mm[name]))
+                parts.append(f"<Body><Name>{n}</Name><Enabled>true</Enabled>"
+                             '<Color R="255" G="0" B="0"/><MaximumResidual>10.000000</MaximumResidual>'
+                             "<MinimumMarkersInBody>3</MinimumMarkersInBody><BoneLengthTolerance>10.000000</BoneLengthTolerance>"
+                             '<Filter Preset="No filter"/>'
+                             f"<Points>{pts}</Points>"
+                             '<Data_origin X="0.000000" Y="0.000000" Z="0.000000" Relative_body="0">0</Data_origin>'
+                             '<Data_orientation R11="1.000000" R12="0.000000" R13="0.000000" R21="0.000000" '
+                             'R22="1.000000" R23="0.000000" R31="0.000000" R32="0.000000" R33="1.000000" '
+                             'Relative_body="0">0</Data_orientation></Body>')
+            a1, a2, a3 = EULER_AXES
+            parts.append(f"<Euler><First>{a1}</First><Second>{a2}</Second><Third>{a3}</Third></Euler>")
             parts.append("</The_6D>")
         parts.append(f"</QTM_Parameters_Ver_{c.version}>")
         self._send(c, _text_packet(PT_XML, "".join(parts)))
+
+
+def euler_xyz_deg(R: np.ndarray) -> tuple[float, float, float]:
+    """QTM's default Euler angles [deg] of a rotation matrix: ``R = Rx(a1) Ry(a2) Rz(a3)``
+    (X, then the rotated Y, then the rotated Z), ``a2`` in [-90, 90]; NaN in -> NaN out."""
+    if not np.all(np.isfinite(R)):
+        return (math.nan, math.nan, math.nan)
+    s2 = min(1.0, max(-1.0, float(R[0, 2])))
+    a2 = math.asin(s2)
+    if abs(s2) < 1.0 - 1e-12:
+        a1 = math.atan2(-float(R[1, 2]), float(R[2, 2]))
+        a3 = math.atan2(-float(R[0, 1]), float(R[0, 0]))
+    else:  # gimbal lock: a1 and a3 rotate about the same axis; put it all in a1
+        a1 = math.atan2(float(R[2, 1]), float(R[1, 1]))
+        a3 = 0.0
+    return (math.degrees(a1), math.degrees(a2), math.degrees(a3))
 
 
 def _version_ok(v: str) -> bool:
@@ -592,8 +762,10 @@ def _demo(argv: list[str] | None = None) -> int:
     p.add_argument("--body", default="quad", help="6D body name (default %(default)s)")
     p.add_argument("--marker", default="load", help="labelled 3D marker name (default %(default)s)")
     p.add_argument("--rate", type=float, default=300.0, help="capture rate [Hz]")
+    p.add_argument("--password", default=None, help="password takecontrol must give (default: none)")
     a = p.parse_args(argv)
-    srv = QtmServer([a.body], [a.marker], host=a.host, port=a.port, capture_rate_hz=a.rate).start_in_thread()
+    srv = QtmServer([a.body], [a.marker], host=a.host, port=a.port, capture_rate_hz=a.rate,
+                    password=a.password).start_in_thread()
     print(f"QTM RT demo server on {a.host}:{srv.port}: body {a.body!r}, marker {a.marker!r}, {a.rate:g} Hz", flush=True)
     period = 1.0 / a.rate
     t0 = time.monotonic()

@@ -287,6 +287,7 @@ async def test_qtm_restart_mid_stream_reconnects_with_backoff(zenoh_pair):
         await rig.wait_for(lambda: rig.bridge.stats.state == "streaming", timeout=10)
         assert rig.bridge.stats.reconnects == 1
         assert "reconnected" in rig.bridge.stats.detail
+        assert rig.bridge.stats.last_error == ""  # streaming again: the outage's error is cleared
         rig.frames.clear()
         await rig.feed(range(0, 30))  # a restarted QTM counts from 0 again
         await rig.wait_for(lambda: rig.frames and rig.frames[-1].frame_number == 29)

@@ -228,7 +228,7 @@ def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     import qtm_rt
 
     p = SimProcess("--mocap", "qtm", "--qtm-port", "0", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
-                   "--start-xy", "1.5,-0.5", "--param", "mocap.pos_noise_m=0")
+                   "--start-xy", "1.5,-0.5", "--param", "mocap.pos_noise_m=0", "--qtm-password", "lab42")
     try:
         p.wait_ready()
         qport = int(p.find(r"QTM RT server tcp 127\.0\.0\.1:(\d+)").group(1))
@@ -236,6 +236,10 @@ def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
         async def grab():
             conn = await qtm_rt.connect("127.0.0.1", port=qport, version="1.25", timeout=5)
             assert conn is not None
+            with pytest.raises(qtm_rt.QRTCommandException, match="password"):
+                await conn.take_control("wrong")
+            assert await conn.take_control("lab42") == b"You are now master"
+            assert await conn.get_state() == qtm_rt.QRTEvent.EventConnected  # live preview
             got = []
             await conn.stream_frames(frames="allframes", components=["6d", "3d"], on_packet=got.append)
             t_end = time.monotonic() + 5.0

@@ -239,3 +239,141 @@ def test_thread_mode_submit_from_another_thread():
         nums = [p.framenumber for p in got]
         assert len(nums) > 5 and nums == list(range(nums[0], nums[0] + len(nums)))
     assert not srv.running
+
+
+# ---------------------------------------------------------------------------- QTM parity
+def _rot_xyz(a1, a2, a3):
+    """Rx(a1) Ry(a2) Rz(a3), angles in degrees (QTM's default Euler definition)."""
+    a1, a2, a3 = np.radians([a1, a2, a3])
+    c1, s1, c2, s2, c3, s3 = np.cos(a1), np.sin(a1), np.cos(a2), np.sin(a2), np.cos(a3), np.sin(a3)
+    rx = np.array([[1, 0, 0], [0, c1, -s1], [0, s1, c1]])
+    ry = np.array([[c2, 0, s2], [0, 1, 0], [-s2, 0, c2]])
+    rz = np.array([[c3, -s3, 0], [s3, c3, 0], [0, 0, 1]])
+    return rx @ ry @ rz
+
+
+async def test_6deuler_6deulerres_and_3dnolabels_components(server):
+    """6DEuler angles recompose to the 6D rotation matrix of the same frame (1e-4 rad); lost
+    bodies are NaN; 3DNoLabels lists only the markers seen, each with its id."""
+    conn = await _connect(server)
+    got = await _stream(conn, server, range(8), ["6d", "6deuler", "6deulerres", "3dnolabels", "3dnolabelsres"])
+    assert [p.framenumber for p in got] == list(range(8))
+    for p in got:
+        k = p.framenumber
+        pos, quat, res, mpos, mres = _frame_values(k)
+        _, bodies6 = p.get_6d()
+        info, eul = p.get_6d_euler()
+        _, eulr = p.get_6d_euler_residual()
+        assert info.body_count == 2
+        (xyz, ang), (xyz_r, ang_r, r) = eul[0], eulr[0]
+        np.testing.assert_allclose([xyz.x, xyz.y, xyz.z], pos[0] * 1000.0, rtol=1e-6, atol=1e-4)
+        R6 = np.array(bodies6[0][1].matrix).reshape(3, 3, order="F")
+        np.testing.assert_allclose(_rot_xyz(ang.a1, ang.a2, ang.a3), R6, atol=1e-4)
+        assert -90.0 <= ang.a2 <= 90.0
+        assert (ang_r.a1, ang_r.a2, ang_r.a3) == (ang.a1, ang.a2, ang.a3) and r.residual == pytest.approx(res[0], abs=1e-6)
+        if k % 2:
+            assert all(math.isnan(v) for v in (*eul[1][0], *eul[1][1], eulr[1][2].residual))
+        info3, nolabel = p.get_3d_markers_no_label()
+        assert info3.marker_count == 1 and len(nolabel) == 1  # 'tip' is never seen
+        m = nolabel[0]
+        assert m.id == 1
+        np.testing.assert_allclose([m.x, m.y, m.z], mpos[0] * 1000.0, rtol=1e-6, atol=1e-4)
+        _, nolabel_r = p.get_3d_markers_no_label_residual()
+        assert nolabel_r[0].id == 1 and nolabel_r[0].residual == pytest.approx(0.5)
+    conn.disconnect()
+
+
+async def test_6d_parameters_have_marker_points_and_the_euler_definition():
+    import xml.etree.ElementTree as ET
+
+    pts = {"quad": [(100.0, 0.0, 10.0), (0.0, 120.0, 10.0), (-100.0, 0.0, 10.0), (0.0, -80.0, 30.0)]}
+    async with QtmServer(BODIES, MARKERS, port=0, body_points_mm=pts) as srv:
+        conn = await _connect(srv)
+        root = ET.fromstring(await conn.get_parameters(["6d"]))
+        six = root.find("The_6D")
+        bodies = six.findall("Body")
+        assert [b.findtext("Name") for b in bodies] == BODIES and six.findtext("Bodies") == "2"
+        quad = [(float(p.get("X")), float(p.get("Y")), float(p.get("Z"))) for p in bodies[0].find("Points")]
+        assert quad == pts["quad"]
+        assert [p.get("Name") for p in bodies[0].find("Points")] == [f"quad - {i}" for i in range(1, 5)]
+        assert len(bodies[1].find("Points")) >= 3  # the default layout
+        assert bodies[0].find("Data_orientation").get("R11") == "1.000000"
+        e = six.find("Euler")
+        assert (e.findtext("First"), e.findtext("Second"), e.findtext("Third")) == ("X", "Y", "Z")
+        conn.disconnect()
+    with pytest.raises(ValueError, match="body_points_mm"):
+        QtmServer(["quad"], body_points_mm={"quad": [(0, 0, 0)]})
+    with pytest.raises(ValueError, match="body_points_mm"):
+        QtmServer(["quad"], body_points_mm={"nobody": [(0, 0, 0)] * 3})
+
+
+async def test_take_control_checks_the_password_and_one_master():
+    async with QtmServer(BODIES, MARKERS, port=0, password="gandalf") as srv:
+        a, b = await _connect(srv), await _connect(srv)
+        with pytest.raises(qtm_rt.QRTCommandException, match="password"):
+            await a.take_control("frodo")
+        with pytest.raises(qtm_rt.QRTCommandException, match="password"):
+            await a.take_control("")
+        with pytest.raises(qtm_rt.QRTCommandException, match="master"):
+            await a.start()  # control is needed
+        assert await a.take_control("gandalf") == b"You are now master"
+        with pytest.raises(qtm_rt.QRTCommandException, match="already master"):
+            await b.take_control("gandalf")
+        await a.release_control()
+        assert await b.take_control("gandalf") == b"You are now master"
+        a.disconnect()
+        b.disconnect()
+    async with QtmServer(BODIES, port=0) as srv:  # no password configured: any is accepted
+        c = await _connect(srv)
+        assert await c.take_control("anything") == b"You are now master"
+        c.disconnect()
+
+
+async def test_qtm_rt_measurement_pattern_new_start_stop_close_with_restarting_frames(server):
+    """The qtm-rt example pattern: take control, get state, new if not connected; start
+    restarts the frame numbers (1) and the capture clock (0 us) as QTM does; stop ends the
+    stream; close, then new, opens a fresh live preview numbered from 1 again."""
+    events = []
+    conn = await qtm_rt.connect("127.0.0.1", server.port, timeout=2, on_event=events.append)
+    assert conn is not None
+    feeder = asyncio.create_task(_feed(server, range(100, 100000), period=0.003))
+    try:
+        await asyncio.sleep(0.05)
+        assert await conn.take_control("") == b"You are now master"
+        assert await conn.get_state() == qtm_rt.QRTEvent.EventConnected  # live preview, not capturing
+        assert await conn.new() == b"Already connected"
+        got = []
+        await conn.stream_frames(components=["6d"], on_packet=got.append)
+        await _until(lambda: len(got) >= 3)
+        assert got[0].framenumber >= 100  # the preview keeps the running numbers
+        n0 = len(got)
+        assert await conn.start() == b"Starting measurement"
+        await conn.await_event(qtm_rt.QRTEvent.EventCaptureStarted, timeout=2)
+        assert await conn.get_state() == qtm_rt.QRTEvent.EventCaptureStarted
+        await _until(lambda: any(p.framenumber == 3 for p in got[n0:]))
+        meas = [p for p in got[n0:] if p.framenumber < 50]
+        first = next(i for i, p in enumerate(meas) if p.framenumber == 1)
+        run = meas[first:]
+        assert [p.framenumber for p in run] == list(range(1, len(run) + 1))
+        assert run[0].timestamp == 0
+        np.testing.assert_array_equal(np.diff([p.timestamp for p in run]), 3333)  # the capture clock
+        assert await conn.stop() == b"Stopping measurement"
+        await conn.await_event(qtm_rt.QRTEvent.EventCaptureStopped, timeout=2)
+        await asyncio.sleep(0.05)
+        n_stopped = len(got)
+        await asyncio.sleep(0.1)
+        assert len(got) == n_stopped  # nothing streams after stop
+        assert await conn.close() == b"Closing file"
+        await conn.await_event(qtm_rt.QRTEvent.EventConnectionClosed, timeout=2)
+        assert await conn.get_state() == qtm_rt.QRTEvent.EventConnectionClosed
+        assert await conn.close() == b"No connection to close"
+        assert await conn.new() == b"Creating new connection"
+        await conn.await_event(qtm_rt.QRTEvent.EventConnected, timeout=2)
+        await _until(lambda: len(got) > n_stopped + 2)
+        assert got[n_stopped].framenumber == 1 and got[n_stopped].timestamp == 0
+        assert qtm_rt.QRTEvent.EventCaptureStarted in events  # every change is also pushed
+        with pytest.raises(qtm_rt.QRTCommandException):
+            await conn.stop()  # no measurement running
+    finally:
+        feeder.cancel()
+        conn.disconnect()
