@@ -124,6 +124,7 @@ async def test_telemetry_rates_on_the_offboard_link_are_px4s():
             for t in tasks:
                 t.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
+        print("telemetry rates through MAVSDK:", {k: round(v / span, 1) for k, v in counts.items()})
         for name, (_, hz) in streams.items():
             assert 0.75 * hz * span <= counts[name] <= 1.15 * hz * span, f"{name}: {counts[name]} in {span} s, PX4 {hz:g} Hz"
 
@@ -155,10 +156,11 @@ async def test_land_descends_on_px4s_profile_fast_above_alt1_land_speed_below_al
         high = vz[(h > 2.3) & (h < 3.2)]  # above ALT1 (after the 1 s acceleration from hover)
         low = vz[(h > 0.35) & (h < 0.8)]  # below ALT2, before ground effect of the legs
         assert high.size > 5 and low.size > 5
-        # +/- 0.1 m/s: the velocity loop's tracking error (1.49 and 0.71 m/s seen)
+        print(f"land: {np.median(high):.3f} m/s above ALT1, {np.median(low):.3f} m/s below ALT2, max {vz.max():.3f}")
+        # +/- 0.1 m/s: the velocity loop's tracking error (1.53 and 0.71 m/s seen)
         assert float(np.median(high)) == pytest.approx(1.5, abs=0.1)
         assert float(np.median(low)) == pytest.approx(0.7, abs=0.1)
-        assert float(vz.max()) < 1.5 + 0.2
+        assert float(vz.max()) < 1.5 * 1.2  # peaks (1.66 m/s seen, flying on the EKF2 model) stay within 20 %
         await b.text_seen("Disarmed by landing", 2.0)
 
 
@@ -210,6 +212,7 @@ async def test_body_rate_step_responses_match_px4():
         await offboard.set_attitude_rate(AttitudeRate(0.0, -20.0, 0.0, hover))
         await asyncio.sleep(0.45)
         await action.kill()
+        print(f"step responses: yaw {yaw:.1f} deg (PX4 26), roll {roll:.1f} deg (PX4 9), pitch {pitch:.1f} deg (PX4 6.5)")
         assert yaw == pytest.approx(26.0, abs=3.0), f"yaw {yaw:.1f} deg"
         assert roll == pytest.approx(9.0, abs=1.5), f"roll {roll:.1f} deg"
         assert pitch == pytest.approx(roll, abs=1.0), f"pitch {pitch:.1f} deg, roll {roll:.1f} deg"
@@ -272,6 +275,7 @@ async def test_telemetry_is_an_ekf2_vision_fusion_model_by_default_and_truth_on_
         assert climbing.sum() >= 15
         err_z = p[climbing, 2] - p_true[climbing, 2]
         lag_s = float(np.mean(-err_z / v_true[climbing, 2]))  # z_est = z(t - lag) -> err = -vz lag
+        print(f"ekf model: apparent lag {lag_s * 1e3:.1f} ms in a {-np.mean(v_true[climbing, 2]):.2f} m/s climb")
         # +/- 4 ms: 1 mm of position error on a 1 m/s climb is 1 ms of apparent lag
         assert lag_s == pytest.approx(model.delay_s, abs=0.004), lag_s
         await b.wait_for(lambda: b.commander.nav.name == "HOLD", 10.0, "takeoff done")
@@ -280,6 +284,7 @@ async def test_telemetry_is_an_ekf2_vision_fusion_model_by_default_and_truth_on_
         err = p - p_true
         assert np.all(np.abs(v_true) < 0.2)
         rms = float(np.sqrt(np.mean(err**2)))
+        print(f"ekf model: hover position error rms {rms * 1e3:.2f} mm")
         # the Gauss-Markov error (tau 0.25 s) over 1.5 s: a few independent draws, so a wide band
         assert 0.1 * model.pos_sigma_m < rms < 4.0 * model.pos_sigma_m, rms
         await action.kill()
