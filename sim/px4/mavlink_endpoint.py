@@ -30,7 +30,8 @@ and to *peers*: source addresses that sent a valid message from another system t
 vehicle itself (a GCS, MAVSDK, an offboard computer), at most ``max_peers`` of them, each
 dropped after ``peer_timeout_s`` of silence. Garbage never makes its sender a destination.
 
-The telemetry is the simulator's truth (a perfect EKF2): say so when comparing estimators.
+The telemetry is the vehicle's snapshot estimate: a model of EKF2 fusing vision by default
+(``slung sim --telemetry ekf``, :mod:`sim.px4.ekf_model`), or the simulator's truth.
 """
 
 from __future__ import annotations
@@ -62,17 +63,21 @@ MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_CMD_REQUEST_MESSAGE = 512
 MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
-#: Default telemetry streams: message id -> rate [Hz] (PX4 "onboard" link, measured rates).
+#: Default telemetry streams: message id -> rate [Hz]. PX4's MAVLINK_MODE_ONBOARD defaults
+#: (``mavlink_main.cpp`` ``configure_streams_to_default``; the SITL offboard link on 14540 is
+#: an onboard link), which PX4 v1.17 SITL showed through MAVSDK: ATTITUDE ~100 Hz,
+#: ATTITUDE_QUATERNION ~50 Hz (angular velocity, carried by both, ~150 Hz), position ~30 Hz,
+#: ATTITUDE_TARGET ~10 Hz.
 DEFAULT_STREAM_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 100.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE: 50.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: 100.0,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 50.0,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
     mavlink.MAVLINK_MSG_ID_ODOMETRY: 30.0,
     mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
-    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 1.0,
-    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 50.0,
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
 }
 
 #: Peers (senders of valid MAVLink) that get telemetry besides the configured targets.
