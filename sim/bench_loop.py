@@ -93,7 +93,7 @@ def _stream(offboard_sync, rate_hz: float, duration_s: float, sent_ns: list[int]
     """Send set_attitude_rate on a deadline schedule (own thread, off the asyncio loop)."""
     from mavsdk.plugins.offboard import AttitudeRate
 
-    from sim.realtime import DeadlineSchedule
+    from app.plumbing.deadline import DeadlineSchedule
 
     sch = DeadlineSchedule(int(round(1e9 / rate_hz)))
     n = int(round(rate_hz * duration_s))

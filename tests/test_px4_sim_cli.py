@@ -21,7 +21,7 @@ import pytest
 
 from app.commands.common import free_local_port
 
-from sim.realtime import DeadlineSchedule
+from app.plumbing.deadline import DeadlineSchedule
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(60)

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from app.plumbing.stats import percentiles  # noqa: F401 - the commands' import path
+
 
 def _clean(obj):
     """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
@@ -36,12 +38,6 @@ def write_json(path: str | Path | None, summary: dict) -> None:
     if p.parent != Path(""):
         p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(_clean(summary), indent=2, sort_keys=True) + "\n")
-
-
-def percentiles(samples, qs=(50, 99)) -> dict[str, float]:
-    """``{"p50": ..., "p99": ...}`` of a sample array."""
-    a = np.asarray(samples, dtype=float)
-    return {f"p{q:g}": float(np.percentile(a, q)) for q in qs}
 
 
 def free_local_port(kind: int = socket.SOCK_STREAM) -> int:
