@@ -1,0 +1,223 @@
+"""Mocap in: the frame gate's contracts, the capture clock offset, and the real zenoh path."""
+
+from __future__ import annotations
+
+import itertools
+import socket
+import time
+
+import pytest
+import zenoh
+
+from app.commands.common import free_local_port
+from app.core.mocap_types import BodySample, MocapFrame
+from app.core.state_estimator import EstimatorConfig, StateEstimator
+from app.runtime.mocap_in import (CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict,
+                                  set_capture_clock_offset)
+from mocap_bridge import codec
+from mocap_bridge.keys import frame_key
+from mocap_bridge.zenoh_config import ZenohSettings, open_session
+
+pytestmark = pytest.mark.timeout(60)
+MS = 1_000_000
+
+
+def frame(k: int, capture_us: int) -> MocapFrame:
+    return MocapFrame(frame_number=k, capture_time_us=capture_us, bodies=(
+        BodySample("vehicle", (0.0, 0.0, 1.0), (1.0, 0.0, 0.0, 0.0), 0.1, True),
+        BodySample("load", (0.0, 0.0, 0.5), residual_mm=0.2, tracked=True)))
+
+
+# ---------------------------------------------------------------------------- clock offset
+def test_offset_is_window_minimum_less_nominal_latency():
+    c = CaptureClockOffset(window_s=1.0, nominal_latency_s=0.006)
+    deltas = [9, 7, 12, 8, 15]  # ms of recv - capture, one sample per 100 ms
+    for i, d in enumerate(deltas):
+        c.add(i * 100 * MS, d * MS)
+    assert c.min_delta_ns() == 7 * MS
+    assert c.offset_ns() == 1 * MS
+    # after the 7 ms sample leaves the 1 s window the minimum follows the newer samples
+    for i in range(5, 13):
+        c.add(i * 100 * MS, 10 * MS)
+    # window [0.2, 1.2] s: samples 12 (0.2 s), 8 (0.3 s), 15 (0.4 s), then 10s
+    assert c.min_delta_ns() == 8 * MS
+
+
+def test_offset_matches_brute_force_sliding_minimum():
+    import random
+
+    rng = random.Random(3)
+    c = CaptureClockOffset(window_s=0.5, nominal_latency_s=0.0)
+    hist = []
+    t = 0
+    for _ in range(2000):
+        t += rng.randint(1, 10) * MS
+        d = rng.randint(0, 20) * MS
+        hist.append((t, d))
+        c.add(t, d)
+        want = min(dd for tt, dd in hist if tt >= t - 500 * MS)
+        assert c.min_delta_ns() == want
+
+
+# ---------------------------------------------------------------------------- gate
+def stream(gate, ks, t0_ns=10_000 * MS, lat_ms=7, period_ms=5):
+    """Offer frames k at capture k*period, arriving lat_ms later; return the verdicts."""
+    return [gate.offer(frame(k, k * period_ms * 1000), t0_ns + (k * period_ms + lat_ms) * MS) for k in ks]
+
+
+def test_gate_drops_duplicates_and_out_of_order_and_counts_gaps():
+    g = FrameGate()
+    v = stream(g, [1, 2, 2, 4, 3, 5])
+    assert v == [Verdict.ACCEPT, Verdict.ACCEPT, Verdict.DUPLICATE, Verdict.ACCEPT, Verdict.OUT_OF_ORDER, Verdict.ACCEPT]
+    s = g.stats
+    assert (s.accepted, s.duplicate, s.out_of_order, s.gaps) == (4, 1, 1, 1)
+    assert g.offset_s() == pytest.approx(10.007, abs=1e-9)
+
+
+def test_gate_drops_stale_frames():
+    g = FrameGate(MocapInConfig(stale_s=0.05, offset_jump_s=0.25))
+    stream(g, range(1, 50))
+    # frame 50 arrives 80 ms late: older than stale_s, younger than a clock jump
+    assert g.offer(frame(50, 250_000), 10_000 * MS + (250 + 7 + 80) * MS) == Verdict.STALE
+    assert g.offer(frame(51, 255_000), 10_000 * MS + (255 + 7) * MS) == Verdict.ACCEPT
+    assert g.stats.stale == 1
+
+
+def test_gate_burst_after_network_stall_is_not_a_clock_jump():
+    g = FrameGate(MocapInConfig(stale_s=0.1, offset_jump_s=0.25, jump_confirm_s=0.1))
+    stream(g, range(1, 100))
+    off = g.offset_s()
+    # 400 ms stall: frames 100..180 all arrive at one instant
+    t_burst = 10_000 * MS + (180 * 5 + 7) * MS
+    verdicts = [g.offer(frame(k, k * 5000), t_burst) for k in range(100, 181)]
+    assert Verdict.JUMP not in verdicts
+    assert g.stats.offset_jumps == 0
+    assert verdicts[-1] == Verdict.ACCEPT
+    assert g.offset_s() == pytest.approx(off, abs=1e-9)
+
+
+def test_gate_clock_restart_is_confirmed_then_re_estimated():
+    cfg = MocapInConfig(offset_jump_s=0.25, jump_confirm_s=0.1)
+    g = FrameGate(cfg)
+    stream(g, range(1000, 1200))
+    t_restart = 10_000 * MS + (1200 * 5 + 7) * MS + 2000 * MS  # 2 s outage, then QTM counts from 0
+    vs = []
+    for k in range(0, 60):
+        vs.append(g.offer(frame(k, k * 5000), t_restart + (k * 5 + 7) * MS))
+    # suspects for jump_confirm_s (0.1 s = 20 frames), then one JUMP, then accepted again
+    n_sus = vs.index(Verdict.JUMP)
+    assert all(v == Verdict.CLOCK_SUSPECT for v in vs[:n_sus])
+    assert 20 <= n_sus <= 21
+    assert all(v == Verdict.ACCEPT for v in vs[n_sus + 1:])
+    assert g.stats.offset_jumps == 1
+    assert g.offset_s() == pytest.approx(t_restart * 1e-9 + 0.007, abs=1e-9)
+
+
+def test_adapter_sets_the_estimator_offset_and_restarts_its_numbering():
+    est = StateEstimator(EstimatorConfig())
+    est.add_frame(frame(500, 0))
+    set_capture_clock_offset(est, 12.5, clock_restarted=True)
+    assert est.config.capture_clock_offset_s == 12.5
+    assert est.last_frame_number is None
+    est.add_frame(frame(1, 5000))
+    assert est.vehicle.t_s == pytest.approx(12.505, abs=1e-12)
+
+
+# ---------------------------------------------------------------------------- real zenoh
+_prefixes = itertools.count()
+
+
+#: The publisher's TX queue may stay full for a moment on a loaded machine: wait up to 0.5 s
+#: before dropping (zenoh's default is 1 ms), since these tests count every frame.
+_LOOPBACK_ZENOH_JSON5 = """{
+  listen: { endpoints: [] }, connect: { endpoints: [] },
+  transport: { link: { tx: { queue: { congestion_control: { drop: { wait_before_drop: 500000 } } } } } },
+}"""
+
+
+@pytest.fixture(scope="module")
+def zenoh_pair(tmp_path_factory):
+    conf = tmp_path_factory.mktemp("zenoh") / "loopback.json5"
+    conf.write_text(_LOOPBACK_ZENOH_JSON5)
+    ep = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
+    pub = open_session(ZenohSettings(listen=(ep,), config_file=str(conf)))
+    try:
+        sub = open_session(ZenohSettings(connect=(ep,), config_file=str(conf)))
+        try:
+            yield pub, sub
+        finally:
+            sub.close()
+    finally:
+        pub.close()
+
+
+def wait_until(cond, timeout_s=10.0):
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return False
+
+
+def test_zenoh_every_frame_in_order_and_wrong_inputs_counted(zenoh_pair):
+    pub_s, sub_s = zenoh_pair
+    prefix = f"t{next(_prefixes)}"
+    mi = MocapIn(sub_s, MocapInConfig(prefix=prefix))
+    try:
+        enc = zenoh.Encoding(codec.ENCODING)
+        pub = pub_s.declare_publisher(frame_key(prefix), encoding=enc)
+        # wait for the route
+        t_end = time.monotonic() + 10
+        k = 0
+        while mi.stats().accepted == 0 and time.monotonic() < t_end:
+            k += 1
+            pub.put(codec.encode_frame(frame(k, int(time.monotonic_ns() // 1000))))
+            time.sleep(0.02)
+        assert mi.stats().accepted > 0
+        mi.drain()
+        before = mi.stats().received
+        first = k + 1
+        n = 200
+        for j in range(first, first + n):
+            pub.put(codec.encode_frame(frame(j, int(time.monotonic_ns() // 1000))))
+        # duplicates, a wrong schema version, a wrong encoding, garbage
+        pub.put(codec.encode_frame(frame(first + n - 1, int(time.monotonic_ns() // 1000))))
+        bad_v = bytearray(codec.encode_frame(frame(first + n, 0)))
+        bad_v[4] = 2
+        pub.put(bytes(bad_v))
+        pub_s.put(frame_key(prefix), codec.encode_frame(frame(first + n + 1, 0)), encoding=zenoh.Encoding("text/plain"))
+        pub.put(b"SLMF\x01\x00garbage")
+        assert wait_until(lambda: mi.stats().received >= before + n + 4), mi.stats()
+        got = []
+        d = mi.drain()
+        got.extend(r.frame.frame_number for r in d.frames)
+        assert got == list(range(first, first + n))
+        recv = [r.recv_ns for r in d.frames]
+        assert recv == sorted(recv)
+        assert all(abs(r - time.monotonic_ns()) < 10_000 * MS for r in recv)
+        s = mi.stats()
+        assert (s.duplicate, s.wrong_schema, s.wrong_encoding, s.malformed) == (1, 1, 1, 1)
+        # capture times were stamped on the monotonic clock itself: offset = min latency, a few ms
+        assert 0.0 <= d.offset_s < 0.05
+        assert any(kind == "mocap_clock" for _, kind, _ in d.notes) or mi.gate.offset_s() is not None
+        assert mi.age_s(time.monotonic_ns()) < 5.0
+        pub.undeclare()
+    finally:
+        mi.close()
+
+
+def test_other_prefix_is_not_delivered(zenoh_pair):
+    pub_s, sub_s = zenoh_pair
+    mi = MocapIn(sub_s, MocapInConfig(prefix=f"t{next(_prefixes)}"))
+    try:
+        other = frame_key(f"t{next(_prefixes)}")
+        for j in range(20):
+            pub_s.put(other, codec.encode_frame(frame(j + 1, 0)), encoding=zenoh.Encoding(codec.ENCODING))
+        time.sleep(0.3)
+        assert mi.stats().received == 0 and mi.drain().frames == ()
+        # a sample on another key handed to the handler (a wildcard route) is refused and counted
+        assert mi.handle(other, codec.encode_frame(frame(1, 0)), codec.ENCODING, 1) is None
+        assert mi.stats().wrong_key == 1
+    finally:
+        mi.close()
