@@ -16,6 +16,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "paper": ("app.commands.paper", "reproduce the paper's Sec. VII simulation (Fig. 2)"),
     "simulate": ("app.commands.simulate", "fly a scenario in simulated time through the flight code"),
     "montecarlo": ("app.commands.montecarlo", "Monte Carlo robustness runs of a scenario"),
+    "fly": ("app.commands.fly", "fly a mission: pre-flight report, confirmation, the flight, its log"),
+    "bench": ("app.commands.bench", "the whole application against the bench: slung sim + slung bridge + slung fly"),
     "sim": ("sim.cli", "run the simulator in real time with PX4-like MAVLink and mocap endpoints"),
     "bridge": ("mocap_bridge.cli", "stream Qualisys (QTM) 6D data onto zenoh"),
     "benchmark": ("app.commands.benchmark", "measure speed targets and print the figures"),

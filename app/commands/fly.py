@@ -1,0 +1,526 @@
+"""``slung fly``: fly a mission with the vehicle, from the load on the floor back to the floor
+(or from a hanging start).
+
+    slung fly hover --at X,Y,Z --duration S
+    slung fly circle --center X,Y,Z --radius R --period S --laps N
+    slung fly waypoints FILE.toml
+    slung fly mission NAME|FILE.toml
+
+Missions are the ``[mission]`` table of the scenario format (:mod:`sim.scenarios`,
+:func:`app.core.mission.mission_from_dict`): ``hover`` and ``circle`` build its
+``reference`` from the flags, ``waypoints`` and ``mission`` read a file of that format (for
+``waypoints`` its reference must be of kind ``waypoints``). ``--config FILE`` (same format)
+gives the rest: the flight code's nominal model (``[flight]``; ``[vehicle]``/``[rotors]`` for
+the identified thrust curve), the mission's start, set-down point, geofence and profile.
+
+Sequence: connect (MAVLink, zenoh) -> pre-flight report (mocap rate and tracking of both
+bodies, link and armability, battery, PX4 parameters, geofence, feasibility of the whole
+mission) -> explicit confirmation (``--yes`` skips it; without a terminal on stdin the flight
+is refused unless ``--yes``) -> the mission with a live status line -> the log's path and a
+summary.
+
+Exit codes: 0 mission completed, 1 not completed (a failsafe, a lost link), 2 bad input or
+refused before arming.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+EXIT_COMPLETED = 0
+EXIT_NOT_COMPLETED = 1
+EXIT_REFUSED = 2
+
+DEFAULT_MAVLINK_URL = "udpin://0.0.0.0:14540"
+RATE_RANGE_HZ = (100.0, 500.0)
+
+
+class BadInput(ValueError):
+    """A bad argument or file: one line naming it, exit code 2."""
+
+
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse errors as one line naming the bad argument (exit 2), no usage dump."""
+
+    def error(self, message: str):  # noqa: D401 - argparse's hook
+        self.exit(EXIT_REFUSED, f"{self.prog}: {message}\n")
+
+
+def _one_line_errors(parser: argparse.ArgumentParser) -> None:
+    def error(message: str):
+        parser.exit(EXIT_REFUSED, f"{parser.prog}: {message}\n")
+
+    parser.error = error  # the parser is built by app.cli; only its error hook changes
+
+
+# ------------------------------------------------------------------------------ arguments
+def add_common_arguments(parser: argparse.ArgumentParser) -> None:
+    """Addresses, rate, configuration, confirmation, live view and log options."""
+    from mocap_bridge import keys, zenoh_config
+
+    a = parser.add_argument_group("addresses")
+    a.add_argument("--mavlink", default=DEFAULT_MAVLINK_URL, metavar="URL",
+                   help=f"MAVSDK connection URL of the autopilot (default {DEFAULT_MAVLINK_URL}; "
+                        "a serial link: serial:///dev/ttyUSB0:921600)")
+    a.add_argument("--prefix", default=keys.DEFAULT_PREFIX,
+                   help="zenoh key prefix of the bridge's frames (default %(default)s)")
+    zenoh_config.add_arguments(parser)
+    f = parser.add_argument_group("flight")
+    f.add_argument("--config", metavar="NAME|FILE",
+                   help="scenario-format TOML (or built-in name): [flight] nominal model, [vehicle]/[rotors], "
+                        "[mission] start, set-down, geofence and profile")
+    f.add_argument("--rate", type=float, default=250.0, metavar="HZ",
+                   help=f"control loop rate [Hz] (default 250, {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g})")
+    f.add_argument("--start", choices=("floor", "hanging"), default=None,
+                   help="floor: vehicle landed, load on the floor (default); hanging: in hover with the load hanging")
+    f.add_argument("--setdown", metavar="X,Y", default=None,
+                   help="where the load is put down, world x,y [m] (default: the config's, else 0,0)")
+    f.add_argument("--yes", action="store_true", help="arm without asking (the pre-flight report is still printed)")
+    o = parser.add_argument_group("output")
+    o.add_argument("--log-dir", default="flight_logs", metavar="DIR", help="where the MCAP flight log goes (default %(default)s)")
+    o.add_argument("--live", action="store_true", help="stream the log's channels to the Foxglove app (WebSocket)")
+    o.add_argument("--live-host", default="127.0.0.1", help="Foxglove live view bind address (default %(default)s)")
+    o.add_argument("--live-port", type=int, default=8765, help="Foxglove live view port (default %(default)s)")
+    o.add_argument("--status-period", type=float, default=0.5, metavar="S",
+                   help="live status line period [s] (default %(default)s; 0: off)")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    _one_line_errors(parser)
+    sub = parser.add_subparsers(dest="mission_kind", metavar="MISSION", parser_class=_OneLineParser)
+    sub.required = True
+    h = sub.add_parser("hover", help="lift the load, hold it at a point, set it down and land")
+    h.add_argument("--at", required=True, metavar="X,Y,Z", help="load hold point, world frame, z up [m]")
+    h.add_argument("--duration", required=True, type=float, metavar="S", help="hold time [s]")
+    c = sub.add_parser("circle", help="carry the load around a horizontal circle")
+    c.add_argument("--center", required=True, metavar="X,Y,Z", help="circle centre, world frame, z up [m]")
+    c.add_argument("--radius", required=True, type=float, metavar="R", help="radius [m]")
+    c.add_argument("--period", required=True, type=float, metavar="S", help="time of one lap [s]")
+    c.add_argument("--laps", type=float, default=1.0, metavar="N", help="number of laps (default 1)")
+    c.add_argument("--clockwise", action="store_true", help="clockwise seen from above (default counter-clockwise)")
+    w = sub.add_parser("waypoints", help="carry the load through the waypoints of a mission file")
+    w.add_argument("file", metavar="FILE.toml", help="mission file ([mission] with reference kind = \"waypoints\")")
+    m = sub.add_parser("mission", help="fly the [mission] of a scenario-format file or built-in scenario as it stands")
+    m.add_argument("file", metavar="NAME|FILE.toml", help="built-in scenario name or TOML file")
+    for p in (h, c, w, m):
+        add_common_arguments(p)
+
+
+# ------------------------------------------------------------------------------ mission
+def parse_vector(text: str, n: int, what: str) -> tuple[float, ...]:
+    """``"1,2,3"`` -> (1.0, 2.0, 3.0); BadInput naming ``what`` otherwise."""
+    parts = [p.strip() for p in str(text).split(",")]
+    if len(parts) != n:
+        raise BadInput(f"{what} {text!r}: expected {n} comma-separated numbers")
+    try:
+        v = tuple(float(p) for p in parts)
+    except ValueError:
+        raise BadInput(f"{what} {text!r}: expected {n} comma-separated numbers") from None
+    if not all(math.isfinite(x) for x in v):
+        raise BadInput(f"{what} {text!r}: every number must be finite")
+    return v
+
+
+def _positive(value: float, what: str) -> float:
+    if not (math.isfinite(value) and value > 0.0):
+        raise BadInput(f"{what} {value!r}: must be a finite number > 0")
+    return float(value)
+
+
+def _read_toml(name_or_path: str, what: str) -> tuple[dict, str]:
+    """(parsed table, label) of a TOML file or a built-in scenario name."""
+    from sim.scenarios import SCENARIO_DIR, builtin_names
+
+    p = Path(name_or_path)
+    if p.suffix != ".toml" and not p.exists():
+        p = SCENARIO_DIR / f"{name_or_path}.toml"
+        if not p.is_file():
+            raise BadInput(f"{what} {name_or_path!r}: no such file or built-in scenario "
+                           f"(built-ins: {', '.join(builtin_names())})")
+    if not p.is_file():
+        raise BadInput(f"{what} {name_or_path!r}: no such file")
+    try:
+        return tomllib.loads(p.read_text()), p.name
+    except tomllib.TOMLDecodeError as e:
+        raise BadInput(f"{what} {p.name}: not valid TOML: {e}") from None
+    except OSError as e:
+        raise BadInput(f"{what} {name_or_path!r}: {e.strerror}") from None
+
+
+@dataclass(frozen=True)
+class FlyPlan:
+    """Everything ``slung fly`` flies with, validated: the scenario (plant tables, nominal
+    model, mission), the flight computer's configuration, the loop rate and the addresses."""
+
+    scenario: object          # sim.scenarios.Scenario
+    flight_config: object     # app.core.flight.FlightConfig
+    rate_hz: float
+    mavlink_url: str
+    zenoh: object             # mocap_bridge.zenoh_config.ZenohSettings
+    prefix: str
+    label: str                # where the mission came from, for the report
+
+    @property
+    def mission(self):
+        return self.scenario.mission
+
+
+def mission_reference(args: argparse.Namespace) -> dict | None:
+    """The ``[mission.reference]`` table the flags describe (None: it comes from a file)."""
+    kind = args.mission_kind
+    if kind == "hover":
+        return {"kind": "hold", "position_m": list(parse_vector(args.at, 3, "--at")),
+                "duration_s": _positive(args.duration, "--duration")}
+    if kind == "circle":
+        period = _positive(args.period, "--period")
+        laps = _positive(args.laps, "--laps")
+        return {"kind": "circle", "center_m": list(parse_vector(args.center, 3, "--center")),
+                "radius_m": _positive(args.radius, "--radius"), "rev_per_s": 1.0 / period,
+                "duration_s": laps * period}
+    return None
+
+
+def build_plan(args: argparse.Namespace) -> FlyPlan:
+    """Parse and validate everything before any connection is made (BadInput names the bad
+    argument or field)."""
+    from mocap_bridge import zenoh_config
+    from sim.closed_loop import flight_config_for
+    from sim.scenarios import scenario_from_dict
+
+    if not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
+        raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
+    if not (math.isfinite(args.status_period) and args.status_period >= 0.0):
+        raise BadInput(f"--status-period {args.status_period!r}: must be >= 0")
+    if not 0 < args.live_port < 65536:
+        raise BadInput(f"--live-port {args.live_port}: must be within 1..65535")
+    if not args.mavlink or "://" not in args.mavlink:
+        raise BadInput(f"--mavlink {args.mavlink!r}: expected a MAVSDK URL such as {DEFAULT_MAVLINK_URL}")
+    try:
+        zset = zenoh_config.settings_from_args(args, default_role="connect")
+    except ValueError as e:
+        raise BadInput(f"zenoh: {e}") from None
+
+    data: dict = {}
+    label = args.mission_kind
+    if args.config:
+        data, label = _read_toml(args.config, "--config")
+    if args.mission_kind in ("waypoints", "mission"):
+        fdata, flabel = _read_toml(args.file, args.mission_kind)
+        if "mission" not in fdata:
+            raise BadInput(f"{flabel}: the file has no [mission] table")
+        ref = fdata["mission"].get("reference") if isinstance(fdata["mission"], dict) else None
+        if args.mission_kind == "waypoints" and not (isinstance(ref, dict) and ref.get("kind") == "waypoints"):
+            kind = ref.get("kind") if isinstance(ref, dict) else None
+            raise BadInput(f"{flabel}: mission.reference.kind must be \"waypoints\" for `slung fly waypoints`, got {kind!r}")
+        if args.config:
+            # the file's mission on top of the config's tables
+            data = {**data, **{k: v for k, v in fdata.items() if k != "mission"}}
+            base = dict(data.get("mission", {}))
+            base.update(fdata["mission"])
+            data["mission"] = base
+        else:
+            data = fdata
+        label = flabel
+    else:
+        mission = dict(data.get("mission", {}))
+        mission["reference"] = mission_reference(args)
+        data = {**data, "mission": mission}
+    mission = data["mission"]
+    if not isinstance(mission, dict):
+        raise BadInput(f"{label}: mission must be a table")
+    if args.start is not None:
+        mission["start"] = args.start
+    if args.setdown is not None:
+        mission["setdown_xy_m"] = list(parse_vector(args.setdown, 2, "--setdown"))
+    start = mission.get("start", "floor")
+    scen = dict(data.get("scenario", {}))
+    # the plant's initial state follows the mission's start (a config written for the other
+    # start would otherwise be refused for a mismatch the operator did not ask for)
+    scen["initial"] = "landed" if start == "floor" else "hanging"
+    data["scenario"] = scen
+    name = Path(label).stem if label.endswith(".toml") else label
+    try:
+        scenario = scenario_from_dict(data, name=name)
+        cfg = flight_config_for(scenario)
+    except ValueError as e:
+        raise BadInput(f"{label}: {e}") from None
+    return FlyPlan(scenario=scenario, flight_config=cfg, rate_hz=float(args.rate), mavlink_url=args.mavlink,
+                   zenoh=zset, prefix=args.prefix, label=label)
+
+
+# ------------------------------------------------------------------------------ pre-flight report
+@dataclass(frozen=True)
+class Check:
+    """One row of the pre-flight report. ``ok``: True pass, False fail (blocks arming),
+    None information only."""
+
+    group: str
+    item: str
+    value: str
+    ok: bool | None = None
+    note: str = ""
+
+
+def mission_checks(plan: FlyPlan) -> list[Check]:
+    """The mission's own rows: what it is, the geofence, and the feasibility of the whole
+    mission (:func:`app.core.flight.preflight_checks`)."""
+    from app.core.flight import preflight_checks
+
+    m = plan.mission
+    rows = [Check("mission", "source", plan.label), Check("mission", "start", m.start),
+            Check("mission", "reference", _describe_reference(m)),
+            Check("mission", "tracking time", f"{m.track_duration_s:.1f} s"),
+            Check("mission", "set-down", f"({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m"
+                  if m.land_after else "none (hover at the end)")]
+    gf = m.geofence
+    rows.append(Check("geofence", "box", f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
+                      f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m"))
+    failures = preflight_checks(m, plan.flight_config)
+    if failures:
+        rows += [Check("feasibility", "mission", "refused", False, r) for r in failures]
+    else:
+        s = plan.flight_config.system
+        rows.append(Check("feasibility", "mission", "feasible", True,
+                          f"reference, geofence, tension, thrust and tilt over {m.track_duration_s:.1f} s "
+                          f"(M {s.vehicle_mass_kg:g} kg, m {s.load_mass_kg:g} kg, d {s.cable_length_m:g} m)"))
+    return rows
+
+
+def _describe_reference(m) -> str:
+    r = m.reference
+    kind = m.reference_kind
+    if kind == "hold":
+        p = r.sample(0.0).pos_m
+        return f"hold at ({p[0]:+.2f}, {p[1]:+.2f}, {p[2]:+.2f}) m"
+    if kind == "circle":
+        c = r.center_m
+        return (f"circle r {r.radius_m:.2f} m around ({c[0]:+.2f}, {c[1]:+.2f}, {c[2]:+.2f}) m, "
+                f"{r.period_s:.1f} s per lap, {m.track_duration_s / r.period_s:.3g} laps")
+    if kind == "waypoints":
+        n = len(getattr(r, "points_m", getattr(r, "points", [])))
+        return f"waypoints ({n} points)" if n else "waypoints"
+    return kind
+
+
+def format_table(rows: Sequence[Check]) -> str:
+    """The report as an aligned text table: group, item, value, status, note."""
+    mark = {True: "ok", False: "FAIL", None: ""}
+    cols = [("check", [r.group for r in rows]), ("item", [r.item for r in rows]),
+            ("value", [r.value for r in rows]), ("status", [mark[r.ok] for r in rows]), ("note", [r.note for r in rows])]
+    widths = [max(len(h), *(len(v) for v in vals)) if vals else len(h) for h, vals in cols]
+    widths[-1] = 0  # the note runs to the end of the line
+    def line(cells):
+        return "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+    out = [line([h for h, _ in cols]), line(["-" * w if w else "----" for w in widths])]
+    prev = None
+    for r in rows:
+        out.append(line([r.group if r.group != prev else "", r.item, r.value, mark[r.ok], r.note]))
+        prev = r.group
+    return "\n".join(out)
+
+
+def report_passes(rows: Sequence[Check]) -> bool:
+    return not any(r.ok is False for r in rows)
+
+
+def confirm(prompt: str, *, yes: bool, stdin=None, stdout=None) -> tuple[bool, str]:
+    """(go, why). ``--yes`` goes; otherwise stdin must be a terminal and the operator types
+    ``yes``. No terminal (a pipe, /dev/null, CI) refuses: nothing arms by accident."""
+    stdin = sys.stdin if stdin is None else stdin
+    stdout = sys.stdout if stdout is None else stdout
+    if yes:
+        return True, "--yes"
+    if stdin is None or stdin.closed or not stdin.isatty():
+        return False, "no terminal on stdin to confirm arming: run with --yes to arm without asking"
+    stdout.write(f"{prompt} [type 'yes' to arm, anything else refuses]: ")
+    stdout.flush()
+    answer = stdin.readline()
+    if answer.strip().lower() == "yes":
+        return True, "operator confirmed"
+    return False, f"operator answered {answer.strip()!r}: not armed"
+
+
+# ------------------------------------------------------------------------------ status line
+def format_status(s: dict) -> str:
+    """One live status line from the runtime's status dict (missing fields shown as '-'):
+    phase, load error [m], tension [N], b_hat [N], setpoint rate [Hz], mocap rate [Hz] and
+    age [ms], link."""
+    def f(key, fmt):
+        v = s.get(key)
+        if v is None or (isinstance(v, float) and not math.isfinite(v)):
+            return "-"
+        return fmt.format(v)
+    return (f"t={f('t_s', '{:7.2f}')}s {f('phase', '{:<13s}')} err={f('load_err_m', '{:.3f}')}m "
+            f"T={f('tension_n', '{:.2f}')}N b_hat={f('b_hat_n', '{:+.3f}')}N sp={f('setpoint_rate_hz', '{:.0f}')}Hz "
+            f"mocap={f('mocap_rate_hz', '{:.0f}')}Hz age={f('mocap_age_ms', '{:.1f}')}ms link={f('link', '{}')}")
+
+
+def format_summary(summary: dict) -> str:
+    """The end of flight: outcome, phases with reasons, failsafe, tracking and the log's path."""
+    lines = [f"mission {'COMPLETED' if summary.get('completed') else 'NOT completed'}"
+             + (f": {summary['failsafe']}" if summary.get("failsafe") else "")]
+    for ph in summary.get("phases", []):
+        lines.append(f"  {ph.get('t_s', float('nan')):8.2f} s  {ph.get('phase', '?'):<13s} {ph.get('reason', '')}")
+    for key, label, fmt in (("rms_err_m", "tracking rms error", "{:.4f} m"), ("max_err_m", "max error", "{:.4f} m"),
+                            ("min_tension_n", "min tension", "{:.3f} N"), ("bhat_final_n", "b_hat final", "{:+.3f} N"),
+                            ("overruns", "loop overruns", "{}"), ("duration_s", "flight time", "{:.1f} s")):
+        v = summary.get(key)
+        if v is not None and not (isinstance(v, float) and not math.isfinite(v)):
+            lines.append(f"  {label}: {fmt.format(v)}")
+    if summary.get("log_path"):
+        lines.append(f"flight log: {summary['log_path']}")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------ run
+def live_checks(report) -> list[Check]:
+    """The runtime's pre-flight rows (mocap, link, armability, battery, PX4 parameters) as
+    report rows: ``(item, value, ok)``; an item ``group: name`` keeps its group."""
+    rows = []
+    for item, value, ok in report.rows:
+        group, sep, name = str(item).partition(":")
+        rows.append(Check(group.strip() if sep else "vehicle", name.strip() if sep else str(item), str(value), bool(ok)))
+    return rows
+
+
+class _StatusPrinter:
+    """Prints the runtime's StatusLine at most every ``period_s``: on a terminal one line
+    rewritten in place, otherwise one line each time."""
+
+    def __init__(self, period_s: float, stream=None):
+        self.period_s = period_s
+        self.stream = stream or sys.stdout
+        self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
+        self._last = -math.inf
+        self.dirty = False
+
+    def __call__(self, st) -> None:
+        import time
+
+        now = time.monotonic()
+        if self.period_s <= 0 or now - self._last < self.period_s:
+            return
+        self._last = now
+        text = format_status(st if isinstance(st, dict) else vars(st) if hasattr(st, "__dict__") else _fields(st))
+        if self.tty:
+            self.stream.write("\r" + text + "\x1b[K")
+            self.dirty = True
+        else:
+            self.stream.write(text + "\n")
+        self.stream.flush()
+
+    def end_line(self) -> None:
+        if self.dirty:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.dirty = False
+
+
+def _fields(obj) -> dict:
+    from dataclasses import fields
+
+    return {f.name: getattr(obj, f.name) for f in fields(obj)}
+
+
+def open_recorder(plan: FlyPlan, args: argparse.Namespace):
+    """The MCAP flight log of this flight (and the Foxglove live view with ``--live``)."""
+    from app.flightlog import FlightRecorder
+
+    return FlightRecorder.create(Path(args.log_dir), plan=plan, live=args.live, live_host=args.live_host,
+                                 live_port=args.live_port)
+
+
+async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], *, runtime=None) -> int:
+    """Connect, report, confirm, fly; the exit code. ``runtime``: a RuntimeConfig (tests)."""
+    import asyncio
+    import signal
+
+    from app.runtime.app import FlightApp
+
+    loop = asyncio.get_running_loop()
+    status = _StatusPrinter(args.status_period)
+    recorder = open_recorder(plan, args)
+    outcome = None
+    armed_phase = False
+    main = asyncio.current_task()
+    interrupted = {"before_arming": False}
+
+    def on_sigint_before_arming():
+        interrupted["before_arming"] = True
+        main.cancel()
+
+    def on_sigterm():
+        # the process is being stopped (bench teardown, service manager): stop as on link loss
+        main.cancel()
+
+    loop.add_signal_handler(signal.SIGINT, on_sigint_before_arming)
+    loop.add_signal_handler(signal.SIGTERM, on_sigterm)
+    try:
+        async with FlightApp(plan.mission, plan.flight_config, mavlink_url=plan.mavlink_url, zenoh=plan.zenoh,
+                             prefix=plan.prefix, rate_hz=plan.rate_hz, recorder=recorder, on_status=status,
+                             runtime=runtime) as app:
+            print(f"slung fly: connecting to the autopilot ({plan.mavlink_url}) and mocap "
+                  f"({plan.zenoh.describe()}, prefix {plan.prefix})", flush=True)
+            report = await app.prepare()
+            all_rows = rows + live_checks(report)
+            print(format_table(all_rows), flush=True)
+            if not report.ok:
+                for r in report.reasons:
+                    print(f"slung fly: refused before arming: {r}", file=sys.stderr)
+                return EXIT_REFUSED
+            go, why = await loop.run_in_executor(None, lambda: confirm(
+                f"Fly {plan.label} ({plan.mission.reference_kind}, start {plan.mission.start})?", yes=args.yes))
+            if not go:
+                print(f"slung fly: refused before arming: {why}", file=sys.stderr)
+                return EXIT_REFUSED
+
+            def on_sigint_flying():
+                status.end_line()
+                print(f"slung fly: Ctrl-C: {app.interrupt()}", file=sys.stderr, flush=True)
+
+            loop.remove_signal_handler(signal.SIGINT)
+            loop.add_signal_handler(signal.SIGINT, on_sigint_flying)
+            armed_phase = True
+            print(f"slung fly: arming ({why}); Ctrl-C once: set the load down and land, twice: LAND now", flush=True)
+            outcome = await app.fly()
+    except asyncio.CancelledError:
+        status.end_line()
+        if interrupted["before_arming"] and not armed_phase:
+            print("slung fly: interrupted before arming: not armed", file=sys.stderr)
+            return EXIT_REFUSED
+        print("slung fly: stopped by SIGTERM", file=sys.stderr)
+        return EXIT_NOT_COMPLETED
+    finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            loop.remove_signal_handler(sig)
+        status.end_line()
+        recorder.close()
+    summary = {"completed": outcome.completed, "failsafe": None if outcome.completed else outcome.reason,
+               "final_phase": outcome.final_phase, **outcome.figures, "log_path": str(recorder.path)}
+    summary.update(getattr(recorder, "summary", lambda: {})())
+    print(format_summary(summary), flush=True)
+    for f in outcome.failsafes:
+        print(f"  failsafe: {f}")
+    return outcome.exit_code
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    try:
+        plan = build_plan(args)
+    except BadInput as e:
+        print(f"slung fly: {e}", file=sys.stderr)
+        return EXIT_REFUSED
+    rows = mission_checks(plan)
+    if not report_passes(rows):
+        print(format_table(rows))
+        print("slung fly: refused before arming: the mission is not feasible (see FAIL above)", file=sys.stderr)
+        return EXIT_REFUSED
+    return asyncio.run(fly_async(plan, args, rows))

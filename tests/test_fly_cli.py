@@ -1,0 +1,168 @@
+"""`slung fly` before any connection: arguments, the mission it builds (the scenario format's
+[mission] table, not a second format), the pre-flight table's mission rows, the confirmation
+rule, the status line and exit code 2 with one line naming the bad argument."""
+
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.commands import fly
+from app.core.mission import mission_from_dict
+from sim.scenarios import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _plan(*argv):
+    p = argparse.ArgumentParser(prog="slung fly")
+    fly.add_arguments(p)
+    return fly.build_plan(p.parse_args(list(argv)))
+
+
+def _same_reference(a, b, t_end_s):
+    for t in np.linspace(0.0, t_end_s, 37):
+        sa, sb = a.sample(float(t)), b.sample(float(t))
+        for x, y in zip((sa.pos_m, sa.vel_m_s, sa.acc_m_s2, sa.jerk_m_s3, sa.snap_m_s4),
+                        (sb.pos_m, sb.vel_m_s, sb.acc_m_s2, sb.jerk_m_s3, sb.snap_m_s4)):
+            np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
+
+
+def test_circle_flags_build_the_mission_table_a_file_would():
+    plan = _plan("circle", "--center", "0.3,0,1", "--radius", "0.5", "--period", "12", "--laps", "2")
+    m = plan.mission
+    ref = mission_from_dict({"reference": {"kind": "circle", "center_m": [0.3, 0.0, 1.0], "radius_m": 0.5,
+                                           "rev_per_s": 1 / 12, "duration_s": 24.0}})
+    assert m.reference_kind == "circle" and m.start == "floor" and m.land_after
+    assert m.track_duration_s == pytest.approx(24.0, abs=1e-12)
+    _same_reference(m.reference, ref.reference, 24.0)
+    # one lap per period: the reference returns to its start after 12 s
+    np.testing.assert_allclose(m.reference.sample(12.0).pos_m, m.reference.sample(0.0).pos_m, atol=1e-12)
+    assert plan.rate_hz == 250.0 and plan.mavlink_url == fly.DEFAULT_MAVLINK_URL
+    assert plan.zenoh.connect == ("tcp/127.0.0.1:7447",) and plan.prefix == "slung"
+
+
+def test_hover_with_a_config_keeps_the_configs_mission_settings_and_model():
+    plan = _plan("hover", "--at", "0.3,0,1.2", "--duration", "5", "--config", "bench", "--rate", "200",
+                 "--mavlink", "udpin://127.0.0.1:14999", "--connect", "tcp/127.0.0.1:7999", "--prefix", "lab")
+    bench = load_scenario("bench")
+    m = plan.mission
+    assert m.reference_kind == "hold" and m.track_duration_s == 5.0
+    np.testing.assert_allclose(m.reference.sample(3.0).pos_m, [0.3, 0.0, 1.2], atol=0)
+    assert m.setdown_xy_m == bench.mission.setdown_xy_m == (0.3, 0.0)
+    assert plan.scenario.sim == bench.sim   # the config's plant tables (thrust model, masses)
+    assert (plan.rate_hz, plan.mavlink_url, plan.zenoh.connect, plan.prefix) == (
+        200.0, "udpin://127.0.0.1:14999", ("tcp/127.0.0.1:7999",), "lab")
+
+
+def test_mission_and_waypoint_files_are_the_scenario_format():
+    plan = _plan("mission", "bench")
+    _same_reference(plan.mission.reference, load_scenario("bench").mission.reference, 12.0)
+    wp = _plan("waypoints", str(REPO / "sim" / "scenarios" / "waypoints.toml"))
+    ref = load_scenario("waypoints").mission
+    assert wp.mission.reference_kind == "waypoints" and wp.mission.start == ref.start
+    _same_reference(wp.mission.reference, ref.reference, ref.track_duration_s)
+    # start and set-down flags override the file
+    hanging = _plan("hover", "--at", "0,0,1.5", "--duration", "3", "--start", "hanging")
+    assert hanging.mission.start == "hanging" and not hanging.mission.land_after
+    sd = _plan("hover", "--at", "0,0,1.5", "--duration", "3", "--setdown", "0.5,-0.25")
+    assert sd.mission.setdown_xy_m == (0.5, -0.25)
+
+
+def test_mission_rows_report_feasibility_and_refuse_an_infeasible_mission():
+    ok = fly.mission_checks(_plan("mission", "bench"))
+    assert fly.report_passes(ok)
+    assert [r.ok for r in ok if r.group == "feasibility"] == [True]
+    table = fly.format_table(ok)
+    lines = table.splitlines()
+    assert lines[0].split() == ["check", "item", "value", "status", "note"]
+    assert any("circle r 0.50 m" in ln for ln in lines) and any("geofence" in ln for ln in lines)
+    # columns aligned: every row's value starts where the header's does
+    col = lines[0].index("value")
+    assert all(ln[col - 2:col] == "  " for ln in lines[2:])
+    bad = fly.mission_checks(_plan("hover", "--at", "2.95,0,1", "--duration", "5"))
+    assert not fly.report_passes(bad)
+    fails = [r for r in bad if r.ok is False]
+    assert fails and all("geofence" in r.note for r in fails)
+    assert "FAIL" in fly.format_table(bad)
+
+
+def test_infeasible_mission_is_refused_before_any_connection():
+    out = subprocess.run([sys.executable, "-m", "app.cli", "fly", "circle", "--center", "0,0,1", "--radius", "2.95",
+                          "--period", "10", "--yes", "--mavlink", "udpin://127.0.0.1:9"],
+                         cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "refused before arming" in out.stderr and "FAIL" in out.stdout
+    assert "connecting" not in out.stdout
+
+
+@pytest.mark.parametrize("argv, named", [
+    (["hover", "--at", "1,2", "--duration", "3"], "--at"),
+    (["hover", "--at", "0,0,nan", "--duration", "3"], "--at"),
+    (["hover", "--at", "0,0,1", "--duration", "-3"], "--duration"),
+    (["hover", "--duration", "3"], "--at"),
+    (["circle", "--center", "0,0,1", "--radius", "0.5", "--period", "x"], "--period"),
+    (["circle", "--center", "0,0,1", "--radius", "0", "--period", "10"], "--radius"),
+    (["circle", "--center", "0,0,1", "--radius", "0.5", "--period", "10", "--laps", "inf"], "--laps"),
+    (["waypoints", "sim/scenarios/hover.toml"], "mission.reference.kind"),
+    (["waypoints", "no/such/file.toml"], "no/such/file.toml"),
+    (["mission", "nope"], "'nope'"),
+    (["hover", "--at", "0,0,1", "--duration", "3", "--rate", "50"], "--rate"),
+    (["hover", "--at", "0,0,1", "--duration", "3", "--connect", "nowhere"], "nowhere"),
+    (["hover", "--at", "0,0,1", "--duration", "3", "--mavlink", "14540"], "--mavlink"),
+    (["hover", "--at", "0,0,1", "--duration", "3", "--setdown", "1"], "--setdown"),
+    (["hover", "--at", "0,0,1", "--duration", "3", "--live-port", "0"], "--live-port"),
+    (["hover", "--at", "0,0,1", "--duration", "3", "--config", "bench", "--start", "sideways"], "--start"),
+    (["orbit"], "orbit"),
+])
+def test_bad_arguments_exit_2_with_one_line_naming_them(argv, named):
+    out = subprocess.run([sys.executable, "-m", "app.cli", "fly", *argv], cwd=REPO, capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and named in lines[0], out.stderr
+    assert "Traceback" not in out.stderr and out.stdout == ""
+
+
+def test_bad_field_in_a_config_file_is_named(tmp_path):
+    f = tmp_path / "lab.toml"
+    f.write_text("[flight]\nload_mass_kg = -0.1\n[mission.geofence]\nmax_m = [3, 3, 3]\n")
+    out = subprocess.run([sys.executable, "-m", "app.cli", "fly", "hover", "--at", "0,0,1", "--duration", "3",
+                          "--config", str(f)], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2
+    assert "lab.toml" in out.stderr and "flight.load_mass_kg" in out.stderr
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_confirmation_needs_a_terminal_and_an_explicit_yes():
+    assert fly.confirm("Fly?", yes=True, stdin=io.StringIO(""))[0]
+    go, why = fly.confirm("Fly?", yes=False, stdin=io.StringIO("yes\n"))   # a pipe, not a terminal
+    assert not go and "--yes" in why
+    out = io.StringIO()
+    assert fly.confirm("Fly?", yes=False, stdin=_Tty("yes\n"), stdout=out)[0]
+    assert "Fly?" in out.getvalue()
+    for answer in ("y\n", "no\n", "\n", ""):
+        go, why = fly.confirm("Fly?", yes=False, stdin=_Tty(answer), stdout=io.StringIO())
+        assert not go and "not armed" in why
+
+
+def test_status_line_shows_every_field_with_units():
+    line = fly.format_status({"t_s": 12.5, "phase": "track", "load_err_m": 0.0123, "tension_n": 1.41,
+                              "b_hat_n": 0.102, "setpoint_rate_hz": 250.0, "mocap_rate_hz": 199.6,
+                              "mocap_age_ms": 7.4, "link": "armed OFFBOARD"})
+    for part in ("12.50s", "track", "err=0.012m", "T=1.41N", "b_hat=+0.102N", "sp=250Hz", "mocap=200Hz",
+                 "age=7.4ms", "link=armed OFFBOARD"):
+        assert part in line, (part, line)
+    missing = fly.format_status({"phase": "preflight", "load_err_m": math.nan})
+    assert "err=-m" in missing and "T=-N" in missing
