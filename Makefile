@@ -24,8 +24,9 @@ $(STAMP_DEV): pyproject.toml | $(PY)
 
 venv: $(STAMP)
 
+# the flight application against the bench: slung sim + slung bridge + slung fly (a couple of minutes)
 bench: $(STAMP)
-	$(SLUNG) paper --out flight_logs/paper
+	$(SLUNG) bench
 
 test: $(STAMP_DEV)
 	$(PY) -m pytest -q

@@ -74,6 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--stats-json", metavar="FILE", help="write figures (deadline misses, setpoint stream) at exit")
     o.add_argument("--stats-setpoint-times", action="store_true",
                    help="also write the receive time (CLOCK_MONOTONIC ns) of every SET_ATTITUDE_TARGET")
+    o.add_argument("--stats-mocap-times", action="store_true",
+                   help="also write, per mocap frame sent, its number, send time and capture time on the wall "
+                        "clock (CLOCK_MONOTONIC ns), for end-to-end latency figures")
     o.add_argument("--status-period", type=float, default=0.0, metavar="S", help="print a status line every S s (0: off)")
     o.add_argument("--quiet", action="store_true", help="print only errors")
 
@@ -149,10 +152,15 @@ class MocapPump:
     after which the deadline schedule re-anchors too), the map is re-anchored at now. A
     frame already late is sent at once. ``clock`` and ``wait`` (``wait(timeout_s)``
     returning True on stop) are injectable for tests.
+
+    With ``record_times`` the pump keeps, per frame sent, ``(frame_number, sent_ns,
+    capture_ns)``: the send time and the capture instant on ``time.monotonic_ns``'s clock (the
+    capture mapped through the same affine map, so ``sent - capture`` is the modelled latency
+    plus the pump's own lateness).
     """
 
     def __init__(self, model, sink, *, speed: float = 1.0, horizon_s: float = 0.0, resync_s: float = 0.05,
-                 clock=time.monotonic, wait=None):
+                 clock=time.monotonic, wait=None, record_times: bool = False):
         if not (math.isfinite(speed) and speed > 0.0):
             raise ValueError(f"MocapPump speed must be > 0, got {speed!r}")
         self._model = model
@@ -170,6 +178,8 @@ class MocapPump:
         self.errors = 0
         self.last_error: str | None = None
         self._thread = threading.Thread(target=self._run, name="mocap-pump", daemon=True)
+        self.times: list[tuple[int, int, int]] | None = [] if record_times else None
+        self._capture_offset_s = getattr(getattr(model, "params", None), "clock_offset_us", 0) * 1e-6
 
     def start(self) -> "MocapPump":
         self._thread.start()
@@ -194,20 +204,23 @@ class MocapPump:
             self._offset = off  # the physics fell behind (stall): re-anchor
             self.resyncs += 1
         for avail_t, frame in self._model.poll(state, self.horizon_s):
-            self._q.put((self.wall_time_of(avail_t), frame))
+            capture = self.wall_time_of(frame.capture_time_us * 1e-6 - self._capture_offset_s) if self.times is not None else 0.0
+            self._q.put((self.wall_time_of(avail_t), frame, capture))
 
     def _run(self) -> None:
         while not self._stop.is_set():
             item = self._q.get()
             if item is None:
                 break
-            due, frame = item
+            due, frame, capture = item
             rem = due - self._clock()
             if rem > 0.0 and self._wait(rem):
                 break  # stopped while waiting
             try:
                 self._sink(frame)
                 self.frames_sent += 1
+                if self.times is not None:
+                    self.times.append((frame.frame_number, time.monotonic_ns(), int(capture * 1e9)))
             except Exception as exc:  # keep pumping; counted and shown at exit
                 self.errors += 1
                 self.last_error = f"{type(exc).__name__}: {exc}"
@@ -328,7 +341,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 log(f"slung sim: mocap frames on zenoh key {key} ({desc}), {sim_params.mocap.rate_hz:g} Hz")
             tick_s = steps * sim_params.dt_s
             # resync after the physics is 3 ticks behind its schedule (it re-anchors at 10)
-            rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=tick_s, resync_s=3 * tick_s / args.speed).start()
+            rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=tick_s, resync_s=3 * tick_s / args.speed,
+                                record_times=getattr(args, "stats_mocap_times", False)).start()
             vehicle.observers.append(rt.pump.feed)
         else:
             log("slung sim: no mocap output (--mocap none): send ODOMETRY / VISION_POSITION_ESTIMATE yourself to arm")
@@ -433,6 +447,10 @@ def run(args: argparse.Namespace) -> int:
         fig = rt.figures()
         if args.stats_setpoint_times:
             fig["setpoint_rx_ns"] = rt.endpoint.setpoint_log.times_ns().tolist()
+        if args.stats_mocap_times and rt.pump is not None and rt.pump.times is not None:
+            t = rt.pump.times
+            fig["mocap_tx"] = {"frame_number": [r[0] for r in t], "sent_ns": [r[1] for r in t],
+                               "capture_ns": [r[2] for r in t]}
         write_json(args.stats_json, fig)
         ph = fig["physics"]
         sp = fig["setpoints"]

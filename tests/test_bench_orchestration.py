@@ -13,7 +13,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from app.commands.bench import Bench, BenchError, spawn
+from sim.bench_rig import Bench, BenchError, Child, spawn
 from mocap_bridge import keys
 from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
@@ -87,8 +87,6 @@ def test_a_start_failure_names_the_process_and_leaves_nothing_behind(tmp_path):
 def test_a_child_that_ignores_sigterm_is_killed_within_the_bound(tmp_path):
     code = "import signal, time; signal.signal(signal.SIGTERM, signal.SIG_IGN); print('up', flush=True); time.sleep(60)"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True, start_new_session=True)
-    from app.commands.bench import Child
-
     child = Child("stubborn", proc)
     child.start_reader()
     child.wait_for("up", 30)

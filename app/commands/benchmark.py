@@ -15,6 +15,8 @@ TARGETS: dict[str, tuple[str, str]] = {
     "sim": ("sim.benchmark", "simulated seconds per wall second; --batch N for vectorized vehicle steps"),
     "mocap": ("mocap_bridge.benchmark", "QTM server -> qtm-rt -> bridge -> zenoh latency and delivery"),
     "loop": ("sim.bench_loop", "MAVSDK body-rate setpoint stream into `slung sim`: rate, jitter, misses"),
+    "bench": ("app.benchmarks.bench", "the whole bench flying (sim, bridge, app): mocap-to-setpoint latency, "
+                                      "loop jitter, overruns, sim deadline misses, CPU per process"),
 }
 
 

@@ -33,6 +33,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from app.commands.common import write_json
+
 EXIT_COMPLETED = 0
 EXIT_NOT_COMPLETED = 1
 EXIT_REFUSED = 2
@@ -87,6 +89,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--live", action="store_true", help="stream the log's channels to the Foxglove app (WebSocket)")
     o.add_argument("--live-host", default="127.0.0.1", help="Foxglove live view bind address (default %(default)s)")
     o.add_argument("--live-port", type=int, default=8765, help="Foxglove live view port (default %(default)s)")
+    o.add_argument("--json", metavar="FILE", help="write the flight summary (outcome, figures, log path) as JSON")
     o.add_argument("--status-period", type=float, default=0.5, metavar="S",
                    help="live status line period [s] (default %(default)s; 0: off)")
 
@@ -429,11 +432,23 @@ def _fields(obj) -> dict:
 
 
 def open_recorder(plan: FlyPlan, args: argparse.Namespace):
-    """The MCAP flight log of this flight (and the Foxglove live view with ``--live``)."""
-    from app.flightlog import FlightRecorder
+    """The MCAP flight log of this flight in ``--log-dir`` (and the Foxglove live view with
+    ``--live``), with the full configuration: flight model, mission and its source table."""
+    from app.flightlog import FlightRecorder, LiveView, flight_metadata, log_path
 
-    return FlightRecorder.create(Path(args.log_dir), plan=plan, live=args.live, live_host=args.live_host,
-                                 live_port=args.live_port)
+    live = None
+    if args.live:
+        live = LiveView(host=args.live_host, port=args.live_port)
+        print(f"slung fly: Foxglove live view on {live.url} (open it in the Foxglove app)", flush=True)
+    meta = flight_metadata(plan.flight_config, plan.mission, mission_source=plan.scenario.source,
+                           extra={"mission_label": plan.label, "rate_hz": plan.rate_hz, "mavlink_url": plan.mavlink_url,
+                                  "zenoh": plan.zenoh.describe(), "prefix": plan.prefix})
+    try:
+        return FlightRecorder(log_path("fly", args.log_dir), meta, live=live)
+    except BaseException:
+        if live is not None:
+            live.close()
+        raise
 
 
 async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], *, runtime=None) -> int:
@@ -503,10 +518,12 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         recorder.close()
     summary = {"completed": outcome.completed, "failsafe": None if outcome.completed else outcome.reason,
                "final_phase": outcome.final_phase, **outcome.figures, "log_path": str(recorder.path)}
-    summary.update(getattr(recorder, "summary", lambda: {})())
+    summary["failsafes"] = list(outcome.failsafes)
+    summary["exit_code"] = outcome.exit_code
     print(format_summary(summary), flush=True)
     for f in outcome.failsafes:
         print(f"  failsafe: {f}")
+    write_json(args.json, summary)
     return outcome.exit_code
 
 

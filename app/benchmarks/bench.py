@@ -1,0 +1,209 @@
+"""``slung benchmark bench``: the whole bench running (simulator, bridge, app), measured.
+
+Runs the bench mission (:mod:`sim.bench_rig`: ``slung sim --mocap qtm``, ``slung bridge`` and
+``slung fly`` as three processes on 127.0.0.1) with the simulator recording the send time and
+capture instant of every mocap frame (``--stats-mocap-times``) and the receive time of every
+setpoint (``--stats-setpoint-times``), all on CLOCK_MONOTONIC, which the three processes share.
+The app's flight log gives each setpoint's send time and the newest mocap frame it used.
+
+Figures (printed; ``--json FILE`` writes them):
+
+* ``mocap_to_setpoint_p50_ms`` / ``_p99_ms``: per mocap frame, from its sending by the
+  simulator's QTM server (the capture plus the modelled mocap latency, which is not the
+  software's) to the arrival at the simulator of the first setpoint computed with it: QTM
+  protocol -> bridge -> zenoh -> app -> the next control tick -> MAVSDK -> MAVLink. Target
+  p99 <= 3 ms. ``mocap_to_setpoint_total_p50_ms`` / ``_p99_ms``: the same from the capture
+  instant (modelled latency included).
+* ``period_jitter_p99_ms``: 99th percentile of |setpoint send period - 1/rate| on the app's
+  side (target <= 1 ms); ``overruns``: the app's loop ticks that missed their deadline (0).
+* ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %).
+* ``cpu_pct``: CPU share of each process (sim, bridge, app) over the flight [% of one core].
+
+A setpoint is matched to its arrival as the first SET_ATTITUDE_TARGET the simulator received
+at or after its send time (MAVSDK's own 20 Hz re-sends of the last setpoint can only make a
+match early, never late, so the figures are not inflated by the matching).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from app.commands.common import write_json
+
+TARGETS = {"mocap_to_setpoint_p99_ms": 3.0, "period_jitter_p99_ms": 1.0, "overruns": 0, "deadline_miss_pct": 0.1}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", nargs="?", default="bench", help="built-in scenario or TOML file (default bench)")
+    parser.add_argument("--json", metavar="FILE", help="write the figures as JSON")
+    parser.add_argument("--log-dir", default=None, metavar="DIR",
+                        help="parent of the run's folder (default: the repository's flight_logs)")
+    parser.add_argument("--fly-arg", action="append", default=[], metavar="ARG", help="extra `slung fly` argument")
+    parser.add_argument("--sim-arg", action="append", default=[], metavar="ARG", help="extra `slung sim` argument")
+
+
+class CpuMeter:
+    """CPU time of processes sampled while they run (psutil), for their share of the window."""
+
+    def __init__(self):
+        import psutil
+
+        self._psutil = psutil
+        self.procs: dict[str, object] = {}
+        self.first: dict[str, tuple[float, float]] = {}
+        self.last: dict[str, tuple[float, float]] = {}
+
+    def add(self, name: str, pid: int) -> None:
+        try:
+            self.procs[name] = self._psutil.Process(pid)
+        except self._psutil.NoSuchProcess:
+            pass
+
+    def sample(self) -> None:
+        now = time.monotonic()
+        for name, p in self.procs.items():
+            try:
+                t = p.cpu_times()
+            except (self._psutil.NoSuchProcess, self._psutil.ZombieProcess, self._psutil.AccessDenied):
+                continue
+            cpu = t.user + t.system
+            self.first.setdefault(name, (now, cpu))
+            self.last[name] = (now, cpu)
+
+    def shares_pct(self) -> dict[str, float]:
+        out = {}
+        for name in self.procs:
+            if name in self.first and self.last[name][0] > self.first[name][0]:
+                (t0, c0), (t1, c1) = self.first[name], self.last[name]
+                out[name] = 100.0 * (c1 - c0) / (t1 - t0)
+            else:
+                out[name] = math.nan
+        return out
+
+
+def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_sent_ns, tx_capture_ns) -> dict:
+    """The mocap -> setpoint figures from the app's setpoints (send time, newest frame used,
+    frames consumed by the tick) and the simulator's records (setpoint arrivals; per frame
+    sent: number, send time, capture instant), all in CLOCK_MONOTONIC ns."""
+    sent = np.asarray(sent_ns, dtype=np.int64)
+    fn = np.asarray(frame_numbers, dtype=float)
+    fresh = np.asarray(frames_in_tick, dtype=float) > 0
+    rx = np.sort(np.asarray(rx_ns, dtype=np.int64))
+    tx_index = {int(f): i for i, f in enumerate(tx_frame)}
+    tx_sent = np.asarray(tx_sent_ns, dtype=np.int64)
+    tx_cap = np.asarray(tx_capture_ns, dtype=np.int64)
+    lat, tot = [], []
+    seen: set[int] = set()
+    unmatched = 0
+    for s, f, new in zip(sent, fn, fresh):
+        if not new or not math.isfinite(f) or int(f) in seen:
+            continue
+        seen.add(int(f))
+        i = tx_index.get(int(f))
+        k = int(np.searchsorted(rx, s, side="left"))
+        if i is None or k >= rx.size or rx[k] - s > 50_000_000:
+            unmatched += 1
+            continue
+        lat.append((rx[k] - tx_sent[i]) * 1e-6)
+        tot.append((rx[k] - tx_cap[i]) * 1e-6)
+    lat_a, tot_a = np.asarray(lat), np.asarray(tot)
+
+    def pct(a, q):
+        return float(np.percentile(a, q)) if a.size else math.nan
+
+    return {"mocap_to_setpoint_p50_ms": pct(lat_a, 50), "mocap_to_setpoint_p99_ms": pct(lat_a, 99),
+            "mocap_to_setpoint_max_ms": float(lat_a.max()) if lat_a.size else math.nan,
+            "mocap_to_setpoint_total_p50_ms": pct(tot_a, 50), "mocap_to_setpoint_total_p99_ms": pct(tot_a, 99),
+            "frames_matched": int(lat_a.size), "frames_unmatched": unmatched}
+
+
+def jitter_p99_ms(sent_ns, rate_hz: float) -> float:
+    d = np.diff(np.asarray(sent_ns, dtype=np.int64)) * 1e-6
+    if d.size < 2:
+        return math.nan
+    return float(np.percentile(np.abs(d - 1000.0 / rate_hz), 99))
+
+
+def run(args: argparse.Namespace) -> int:
+    from app.flightlog import read_log
+    from sim.bench_rig import REPO, Bench, BenchError
+    from sim.scenarios import load_scenario
+
+    try:
+        load_scenario(args.mission)
+    except ValueError as e:
+        print(f"slung benchmark bench: {e}", file=sys.stderr)
+        return 2
+    parent = Path(args.log_dir) if args.log_dir else REPO / "flight_logs"
+    run_dir = parent / f"benchmark-bench-{time.strftime('%Y%m%d-%H%M%S')}"
+    bench = Bench(args.mission, run_dir, sim_args=["--stats-setpoint-times", "--stats-mocap-times", *args.sim_arg])
+    summary_path = run_dir / "fly_summary.json"
+    cpu = CpuMeter()
+    wall0 = time.monotonic()
+    try:
+        with bench:
+            app = bench.start_app(["--json", str(summary_path), "--status-period", "0", *args.fly_arg])
+            for name, child in (("sim", bench.sim), ("bridge", bench.bridge), ("app", app)):
+                cpu.add(name, child.pid)
+            while app.proc.poll() is None:
+                cpu.sample()
+                time.sleep(0.25)
+            app_rc = app.proc.returncode
+    except BenchError as e:
+        print(f"slung benchmark bench: {e}", file=sys.stderr)
+        return 1
+    wall_s = time.monotonic() - wall0
+    if not bench.stats_path.is_file():
+        print(f"slung benchmark bench: the simulator wrote no figures:\n{bench.sim.tail()}", file=sys.stderr)
+        return 1
+    stats = json.loads(bench.stats_path.read_text())
+    logs = bench.flight_logs()
+    if not logs:
+        print(f"slung benchmark bench: the app wrote no flight log (exit {app_rc}):\n{app.tail()}", file=sys.stderr)
+        return 1
+    log = read_log(logs[-1])
+    sp = log["/setpoint"]
+    rate_hz = 250.0
+    fly_summary = json.loads(summary_path.read_text()) if summary_path.is_file() else {}
+    meta = log.metadata.get("slung", {})
+    rate_hz = float(meta.get("rate_hz", rate_hz)) if isinstance(meta, dict) else rate_hz
+    tx = stats.get("mocap_tx", {})
+    fig = latency_figures(sp.field("sent_ns"), sp.field("mocap_frame_number"), sp.field("frames_in_tick"),
+                          stats.get("setpoint_rx_ns", []), tx.get("frame_number", []), tx.get("sent_ns", []),
+                          tx.get("capture_ns", []))
+    fig["period_jitter_p99_ms"] = jitter_p99_ms(sp.field("sent_ns"), rate_hz)
+    loop = log["/telemetry/loop"] if "/telemetry/loop" in log.channels else None
+    overruns = fly_summary.get("overruns")
+    if overruns is None and loop is not None and len(loop):
+        overruns = int(np.nanmax(loop.field("overruns")))
+    fig["overruns"] = overruns
+    fig["deadline_miss_pct"] = stats["physics"]["deadline_miss_pct"]
+    fig["cpu_pct"] = cpu.shares_pct()
+    fig.update({"setpoints_logged": len(sp), "setpoints_received_by_sim": len(stats.get("setpoint_rx_ns", [])),
+                "mocap_frames_sent_by_sim": len(tx.get("frame_number", [])), "mission_completed": app_rc == 0,
+                "app_exit_code": app_rc, "rate_hz": rate_hz, "wall_s": wall_s, "cpu_count": os.cpu_count(),
+                "load_avg_1min": os.getloadavg()[0], "flight_log": str(logs[-1]), "log_truncated": log.truncated})
+    print(f"slung benchmark bench: mission {args.mission} on the whole bench (sim, bridge, app), "
+          f"{wall_s:.0f} s, app exit {app_rc}")
+    for key, target in TARGETS.items():
+        v = fig[key]
+        ok = v is not None and not (isinstance(v, float) and math.isnan(v)) and v <= target
+        print(f"  {key:30s} {'-' if v is None else f'{v:.3f}' if isinstance(v, float) else v:>10}   target <= {target:g}  "
+              f"{'ok' if ok else 'MISSED'}")
+    print(f"  mocap_to_setpoint_p50_ms       {fig['mocap_to_setpoint_p50_ms']:10.3f}   (max {fig['mocap_to_setpoint_max_ms']:.3f}; "
+          f"{fig['frames_matched']} frames matched, {fig['frames_unmatched']} not)")
+    print(f"  with the modelled mocap latency: p50 {fig['mocap_to_setpoint_total_p50_ms']:.3f} ms, "
+          f"p99 {fig['mocap_to_setpoint_total_p99_ms']:.3f} ms")
+    print("  cpu share [% of one core]: " + ", ".join(f"{k} {v:.1f}" for k, v in fig["cpu_pct"].items())
+          + f"; load average {fig['load_avg_1min']:.2f} on {fig['cpu_count']} CPUs")
+    print(f"  flight log {fig['flight_log']}")
+    write_json(args.json, fig)
+    return 0

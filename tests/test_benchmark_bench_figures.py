@@ -1,0 +1,39 @@
+"""The figures of `slung benchmark bench` computed from known records (no timing asserted):
+per frame, the first setpoint computed with it, matched to its arrival at the simulator."""
+
+import math
+
+import numpy as np
+import pytest
+
+from app.benchmarks.bench import jitter_p99_ms, latency_figures
+
+MS = 1_000_000
+
+
+def test_latency_is_measured_from_the_frames_send_to_the_first_setpoint_using_it():
+    # frames 10, 11 sent by the sim at 100 ms and 105 ms, captured 6.5 ms before each
+    tx_frame, tx_sent, tx_cap = [10, 11], [100 * MS, 105 * MS], [int(93.5 * MS), int(98.5 * MS)]
+    # app ticks at 101, 102 (no new frame), 106 (frame 11), 110 (frame 11 again, stale)
+    sent = [101 * MS, 102 * MS, 106 * MS, 110 * MS]
+    used = [10, 10, 11, 11]
+    fresh = [1, 0, 1, 0]
+    # arrivals: a MAVSDK re-send at 100.5 (before the first send), then each setpoint 0.3 ms later
+    rx = [int(100.5 * MS), int(101.3 * MS), int(102.3 * MS), int(106.3 * MS), int(110.3 * MS)]
+    fig = latency_figures(sent, used, fresh, rx, tx_frame, tx_sent, tx_cap)
+    assert fig["frames_matched"] == 2 and fig["frames_unmatched"] == 0
+    lat = sorted([1.3, 1.3])
+    assert fig["mocap_to_setpoint_p50_ms"] == pytest.approx(np.percentile(lat, 50), abs=1e-9)
+    assert fig["mocap_to_setpoint_total_p99_ms"] == pytest.approx(1.3 + 6.5, abs=1e-9)
+    assert fig["mocap_to_setpoint_max_ms"] == pytest.approx(1.3, abs=1e-9)
+
+
+def test_a_setpoint_never_received_is_counted_not_matched_to_a_later_one():
+    fig = latency_figures([100 * MS], [5], [1], [int(300 * MS)], [5], [99 * MS], [92 * MS])
+    assert fig["frames_matched"] == 0 and fig["frames_unmatched"] == 1
+    assert math.isnan(fig["mocap_to_setpoint_p99_ms"])
+
+
+def test_period_jitter_is_the_deviation_from_the_nominal_period():
+    sent = np.cumsum([0] + [4 * MS] * 98 + [6 * MS])
+    assert jitter_p99_ms(sent, 250.0) == pytest.approx(np.percentile([0.0] * 98 + [2.0], 99), abs=1e-9)
