@@ -31,16 +31,31 @@ input, pre-flight failure, vehicle refused to arm or to take offboard).
 from __future__ import annotations
 
 import asyncio
+import inspect
+import logging
 import math
-from dataclasses import dataclass, field
+import signal
+import sys
+import time
+from dataclasses import dataclass, field, replace
 from typing import Awaitable, Callable
 
-from app.core.flight import FlightConfig
+import numpy as np
+
+from app.core.flight import FlightComputer, FlightConfig
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
+from app.core.phases import Phase
 from app.core.mission import MissionSpec
 from app.core.validation import check_number
-from app.runtime.loop import Recorder
+from app.runtime.loop import FlightLoop, Recorder
+from app.runtime.mavsdk_link import LinkRefused, MavsdkLink
+from app.runtime.mocap_in import MocapIn, MocapInConfig
+from app.runtime.realtime import RealtimeLoop
+from app.runtime.supervisor import Supervisor, SupervisorConfig
 from mocap_bridge.keys import DEFAULT_PREFIX, validate_prefix
-from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings
+from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings, open_session
+
+LOG = logging.getLogger("app.runtime.app")
 
 #: The bench's and PX4 SITL's offboard link (the vehicle sends to this port).
 DEFAULT_MAVLINK_URL = "udpin://0.0.0.0:14540"
@@ -62,7 +77,8 @@ class RuntimeConfig:
         minimum observed ``recv - capture`` to give the capture clock offset.
     offset_window_s: window of the running minimum of ``recv - capture`` [s].
     offset_jump_s: a frame whose ``recv - capture`` differs from the current estimate by more
-        than this is a clock jump candidate (QTM restarted) [s].
+        than this is a clock jump candidate (QTM restarted) [s]; confirmed after the
+        candidates agree for ``jump_confirm_s`` [s] (:mod:`app.runtime.mocap_in`).
     stale_s: frames whose capture time maps to more than this before their receipt are stale
         and dropped [s].
     vision_rate_hz: rate of the vision pose forwarded to PX4 [Hz] (>= 50).
@@ -74,6 +90,8 @@ class RuntimeConfig:
     kill_confirm_s: validity of a kill confirmation code [s].
     status_hz: rate of the ``on_status`` callback [Hz].
     connect_timeout_s: wait for the autopilot, its health and the first mocap frames [s].
+    max_flight_s: the flight ends (supervisor LAND) after this long [s]; None: the mission's
+        tracking time + 180 s.
     tick_hook: test hook called inside every tick with the tick time [ns] (None in flight):
         the end-to-end tests use it to stall the loop of the real app process.
     """
@@ -85,7 +103,8 @@ class RuntimeConfig:
     heartbeat_loss_s: float = 3.0
     mocap_nominal_latency_s: float = 0.0
     offset_window_s: float = 2.0
-    offset_jump_s: float = 0.05
+    offset_jump_s: float = 0.25
+    jump_confirm_s: float = 0.1
     stale_s: float = 0.1
     vision_rate_hz: float = 50.0
     offboard_prestream_s: float = 1.2
@@ -95,11 +114,12 @@ class RuntimeConfig:
     kill_confirm_s: float = 10.0
     status_hz: float = 5.0
     connect_timeout_s: float = 20.0
+    max_flight_s: float | None = None
     tick_hook: Callable[[int], None] | None = None
 
     def __post_init__(self) -> None:
         check_number("RuntimeConfig.rate_hz", self.rate_hz, lo=100.0, hi=500.0, lo_open=False)
-        for k in ("stall_s", "mocap_loss_s", "heartbeat_loss_s", "offset_window_s", "offset_jump_s", "stale_s",
+        for k in ("stall_s", "mocap_loss_s", "heartbeat_loss_s", "offset_window_s", "offset_jump_s", "jump_confirm_s", "stale_s",
                   "offboard_loss_timeout_s", "kill_confirm_s", "status_hz", "connect_timeout_s"):
             check_number(f"RuntimeConfig.{k}", getattr(self, k), lo=0.0)
         check_number("RuntimeConfig.mocap_nominal_latency_s", self.mocap_nominal_latency_s, lo=0.0, lo_open=False)
@@ -164,14 +184,31 @@ class FlightOutcome:
     figures: dict = field(default_factory=dict)
 
 
+def warm_up_kernels(config: FlightConfig) -> None:
+    """Run the flight law's compiled kernel once on a hanging equilibrium (a throwaway
+    controller, so the flight's own state is untouched)."""
+    from app.core.controller import FlightController
+    from app.core.reference import HoldReference
+
+    s, c = config.system, config
+    ctrl = FlightController(s, c.gains, c.estimator_params, c.limits, c.thrust_model, c.attitude_gains)
+    p = np.array([0.0, 0.0, 1.0])
+    ctrl.step(0.004, p, np.zeros(3), p + np.array([0.0, 0.0, s.cable_length_m]), np.zeros(3),
+              np.array([1.0, 0.0, 0.0, 0.0]), HoldReference(p).sample(0.0), 0.0)
+
+
 class FlightApp:
-    """See the module docstring. One instance flies one mission."""
+    """See the module docstring. One instance flies one mission.
+
+    Recorder calls come from the control-loop thread and the asyncio thread: the recorder
+    must queue (``app.flightlog.FlightRecorder`` does)."""
 
     def __init__(self, mission: MissionSpec, config: FlightConfig | None = None, *,
                  mavlink_url: str = DEFAULT_MAVLINK_URL,
                  zenoh: ZenohSettings | None = None, prefix: str = DEFAULT_PREFIX,
                  rate_hz: float | None = None, recorder: Recorder | None = None,
                  on_status: Callable[[StatusLine], None] | None = None,
+                 on_reason: Callable[[str], None] | None = None,
                  runtime: RuntimeConfig | None = None):
         self.mission = mission
         self.config = config or FlightConfig()
@@ -180,11 +217,21 @@ class FlightApp:
         self.prefix = validate_prefix(prefix)
         rt = runtime or RuntimeConfig()
         if rate_hz is not None and rate_hz != rt.rate_hz:
-            from dataclasses import replace
             rt = replace(rt, rate_hz=rate_hz)
         self.runtime = rt
         self.recorder = recorder
         self.on_status = on_status
+        self.on_reason = on_reason
+        self.computer: FlightComputer | None = None
+        self.session = None
+        self.mocap: MocapIn | None = None
+        self.link: MavsdkLink | None = None
+        self.loop: RealtimeLoop | None = None
+        self.supervisor: Supervisor | None = None
+        self.report: PreflightReport | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._pending_interrupts = 0
+        self._closed = False
 
     async def __aenter__(self) -> "FlightApp":
         return self
@@ -192,31 +239,240 @@ class FlightApp:
     async def __aexit__(self, *exc) -> None:
         await self.close()
 
+    def _event(self, kind: str, text: str, severity: str = "info") -> None:
+        if self.recorder is not None:
+            self.recorder.event(time.monotonic_ns(), kind, text, severity)
+
+    # ------------------------------------------------------------------ prepare
     async def prepare(self) -> PreflightReport:
         """Open zenoh and MAVSDK, wait for the autopilot, its health and mocap of both bodies,
         read (and where allowed set and read back) COM_OF_LOSS_T and COM_OBL_RC_ACT, start the
         vision forwarding, and run the mission's pre-flight checks. Never arms."""
-        raise NotImplementedError
+        rt = self.runtime
+        rows: list[tuple[str, str, bool]] = []
+        reasons: list[str] = []
+        self.computer = FlightComputer(self.mission, self.config)
+        # The slung-load law is a numba kernel compiled (or loaded from the disk cache) on its
+        # first call, which would take a tick of 0.1-10 s at the hand-over: call it here once.
+        await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels, self.config)
+        self.link = MavsdkLink(self.mavlink_url, recorder=self.recorder, vision_rate_hz=rt.vision_rate_hz,
+                               offboard_prestream_s=rt.offboard_prestream_s)
+        self.session = await asyncio.get_running_loop().run_in_executor(None, open_session, self.zenoh)
+        self.mocap = MocapIn(self.session, MocapInConfig(
+            prefix=self.prefix, nominal_latency_s=rt.mocap_nominal_latency_s, offset_window_s=rt.offset_window_s,
+            offset_jump_s=rt.offset_jump_s, jump_confirm_s=rt.jump_confirm_s, stale_s=rt.stale_s),
+            on_accept=self.link.post_vision)
+        try:
+            await self.link.connect(rt.connect_timeout_s)
+            rows.append(("link", f"{self.mavlink_url}, autopilot {self.link.autopilot_version}", True))
+        except LinkRefused as e:
+            rows.append(("link", str(e), False))
+            reasons.append(str(e))
+            self.report = PreflightReport(tuple(rows), tuple(reasons))
+            return self.report
+        # mocap: rate and tracking of both bodies over one second
+        t_end = time.monotonic() + rt.connect_timeout_s
+        while self.mocap.last_frame is None and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        n0 = self.mocap.stats().accepted
+        await asyncio.sleep(1.0)
+        rate = self.mocap.stats().accepted - n0
+        f = self.mocap.last_frame
+        ok_rate = rate >= 50
+        rows.append(("mocap", f"{rate} frames/s on {self.mocap.key}, clock offset "
+                     f"{self.mocap.gate.offset_s() if f else float('nan'):.6f} s", ok_rate))
+        if not ok_rate:
+            reasons.append(f"mocap: {rate} frames/s on {self.mocap.key} (need >= 50)")
+        for role in (ROLE_VEHICLE, ROLE_LOAD):
+            b = f.body(role) if f is not None else None
+            ok = b is not None and b.tracked
+            rows.append((f"mocap {role}", (f"tracked at {np.round(b.pos_world_m, 3).tolist()} m" if ok else
+                                           "NOT tracked" if b is not None else "not in the frames"), ok))
+            if not ok:
+                reasons.append(f"mocap: {role} not tracked")
+        armable = await self.link.wait_armable(min(rt.connect_timeout_s, 10.0))
+        rows.append(("armable", "yes (vision fused)" if armable else
+                     f"no: {self.link.info.last_status_text or 'the autopilot reports not armable'}", armable))
+        if not armable:
+            reasons.append(f"vehicle not armable: {self.link.info.last_status_text or 'no reason given'}")
+        i = self.link.info
+        rows.append(("battery", f"{i.battery_v:.2f} V, {i.battery_pct:.0f} %" if math.isfinite(i.battery_v) else "unknown",
+                     True))
+        prow = await self.link.ensure_params(rt.offboard_loss_timeout_s, rt.offboard_loss_action, rt.set_params)
+        rows.extend(prow)
+        reasons.extend(f"parameter {n}: {v}" for n, v, ok in prow if not ok)
+        if f is not None:
+            fence = self.mission.geofence
+            inside = all(fence.contains(b.pos_world_m) for b in f.bodies if b.tracked)
+            rows.append(("geofence", f"{fence.min_m} .. {fence.max_m} m, bodies inside: {inside}", inside))
+            if not inside:
+                reasons.append("a tracked body is outside the mission's geofence")
+        fail = self.computer.preflight_failures
+        rows.append(("mission", "feasible" if not fail else "; ".join(fail), not fail))
+        reasons.extend(fail)
+        self.report = PreflightReport(tuple(rows), tuple(reasons))
+        self._event("preflight", "ok" if self.report.ok else "refused: " + "; ".join(reasons),
+                    "info" if self.report.ok else "error")
+        return self.report
 
+    # ------------------------------------------------------------------ fly
     async def fly(self) -> FlightOutcome:
         """Fly the prepared mission to its end (or a failsafe) and return the outcome."""
-        raise NotImplementedError
+        if self.report is None or not self.report.ok:
+            why = "not prepared" if self.report is None else "; ".join(self.report.reasons)
+            return FlightOutcome(False, 2, Phase.PREFLIGHT.value, f"refused before arming: {why}")
+        import psutil
 
+        rt = self.runtime
+        sys.setswitchinterval(0.0005)  # a GIL-bound helper thread must not hold the tick for 5 ms
+        proc = psutil.Process()
+        cpu0, wall0 = proc.cpu_times(), time.monotonic()
+        floop = FlightLoop(self.computer, self.link, self.recorder)
+        self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
+                                 mocap_stats=self.mocap.stats)
+        self.supervisor = sup = Supervisor(SupervisorConfig(
+            stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
+            heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),
+            self.loop, self.link, self.mocap, recorder=self.recorder, on_reason=self.on_reason)
+        for name, t in zip(("armed", "mode", "landed", "attitude", "battery", "health", "status_text", "connection"),
+                           self.link.tasks):
+            sup.watch(f"telemetry:{name}", t)
+        self._event("flight", f"start: mission {self.mission.name}, {rt.rate_hz:g} Hz")
+        self.loop.start()
+        st = asyncio.create_task(sup.run())
+        self._tasks.append(st)
+        if self.on_status is not None:
+            self._tasks.append(asyncio.create_task(self._status_task()))
+            sup.watch("status", self._tasks[-1])
+        for _ in range(self._pending_interrupts):
+            sup.interrupt()
+        max_s = rt.max_flight_s if rt.max_flight_s is not None else self.mission.track_duration_s + 180.0
+        t_start = time.monotonic()
+        was_armed = False
+        disarmed_since = None
+        outcome = None
+        while outcome is None:
+            await asyncio.sleep(0.05)
+            if st.done():
+                exc = st.exception() if not st.cancelled() else None
+                self._event("supervisor", f"supervisor task ended: {exc!r}", "error")
+                await self.link.do_action("land", f"supervisor task died: {exc!r}")
+                outcome = (1, f"supervisor task died: {exc!r}")
+                break
+            s = self.link.status()
+            cmd = floop.last_command
+            phase = cmd.phase if cmd is not None else Phase.PREFLIGHT
+            was_armed = was_armed or s.armed
+            if phase == Phase.REFUSED:
+                outcome = (2, f"refused before arming: {cmd.reason}")
+            elif self.link.fatal is not None and not was_armed:
+                outcome = (2, f"refused before arming: {self.link.fatal}")
+            elif was_armed and not s.armed:
+                disarmed_since = disarmed_since or time.monotonic()
+                if time.monotonic() - disarmed_since > 0.5:
+                    done = phase == Phase.DONE and sup.took_over is None
+                    outcome = (0, "mission completed") if done else (1, self._why_not(floop, sup))
+            elif self.link.fatal is not None:
+                outcome = (1, self.link.fatal)
+            else:
+                disarmed_since = None
+            if outcome is None and time.monotonic() - t_start > max_s:
+                sup._take_over(f"flight time limit {max_s:g} s reached", "land")
+                max_s += 60.0
+            if outcome is None and sup.heartbeat_lost and time.monotonic() - (sup._lost_since_ns or 0) * 1e-9 > 10.0:
+                outcome = (1, "autopilot link lost (the vehicle's own failsafe acts)")
+        self.loop.stop()
+        cpu1, wall1 = proc.cpu_times(), time.monotonic()
+        code, reason = outcome
+        figures = dict(self.loop.figures())
+        figures.update(self.link.setpoint_figures())
+        ms = self.mocap.stats()
+        figures.update({f"mocap_{k}": v for k, v in ms.__dict__.items() if isinstance(v, int)})
+        figures["cpu_pct"] = 100.0 * ((cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)) / max(wall1 - wall0, 1e-9)
+        figures["vision_sent"] = self.link.counters.vision_sent
+        fails = tuple(t.reason for t in self.computer.machine.transitions
+                      if t.to_phase in (Phase.HOLD, Phase.FAILSAFE_LAND)) + tuple(sup.reasons)
+        last = floop.last_command
+        out = FlightOutcome(code == 0, code, (last.phase.value if last else Phase.PREFLIGHT.value), reason, fails, figures)
+        self._event("flight", f"end: exit {code}: {reason}", "info" if code == 0 else "error")
+        if self.recorder is not None:
+            self.recorder.telemetry(time.monotonic_ns(), "loop_summary", figures)
+        return out
+
+    @staticmethod
+    def _why_not(floop, sup) -> str:
+        if sup.took_over is not None:
+            return f"supervisor: {sup.took_over}"
+        fs = floop.computer.machine.failsafe
+        if fs is not None:
+            return f"failsafe: {fs}"
+        cmd = floop.last_command
+        return f"vehicle disarmed in phase {cmd.phase.value if cmd else 'preflight'}"
+
+    async def _status_task(self) -> None:
+        period = 1.0 / self.runtime.status_hz
+        last_n, last_sp, last_t = self.mocap.stats().accepted, self.link.counters.setpoints_sent, time.monotonic()
+        while True:
+            await asyncio.sleep(period)
+            now = time.monotonic()
+            n, sp = self.mocap.stats().accepted, self.link.counters.setpoints_sent
+            dt = max(now - last_t, 1e-9)
+            cmd = self.loop.flight_loop.last_command
+            tel = cmd.telemetry if cmd is not None else {}
+            ref, pos = tel.get("load_ref_m"), tel.get("load_pos_est_m")
+            err = float(np.linalg.norm(np.asarray(ref) - np.asarray(pos))) if ref is not None and pos is not None else math.nan
+            i, s = self.link.info, self.link.status()
+            link = "lost" if not i.connected else f"{'armed' if s.armed else 'disarmed'} {i.flight_mode} {i.landed_state}"
+            line = StatusLine(t_s=time.monotonic_ns() * 1e-9, phase=cmd.phase.value if cmd else "preflight",
+                              load_err_m=err, tension_n=float(tel.get("tension_est_n", math.nan)),
+                              b_hat_n=float(tel.get("b_hat_n", math.nan)), setpoint_rate_hz=(sp - last_sp) / dt,
+                              mocap_rate_hz=(n - last_n) / dt, mocap_age_ms=self.mocap.age_s(time.monotonic_ns()) * 1e3,
+                              link=link, overruns=self.loop.schedule.stats.misses if self.loop.schedule else 0)
+            last_n, last_sp, last_t = n, sp, now
+            self.on_status(line)
+
+    # ------------------------------------------------------------------ operator
     def interrupt(self) -> str:
         """Ctrl-C: the first call asks for a controlled set-down and landing, the second for an
         immediate LAND. Returns what was done, for the operator."""
-        raise NotImplementedError
+        if self.supervisor is None:
+            self._pending_interrupts += 1
+            return "interrupt before the flight started: nothing is armed"
+        return self.supervisor.interrupt()
 
     def request_kill(self) -> str:
         """First step of the emergency kill: returns the one-time code that confirms it."""
-        raise NotImplementedError
+        if self.supervisor is None:
+            raise RuntimeError("request_kill: no flight running")
+        return self.supervisor.request_kill()
 
     def confirm_kill(self, code: str) -> bool:
         """Kill the motors now if ``code`` is the pending one (the vehicle falls)."""
-        raise NotImplementedError
+        return self.supervisor is not None and self.supervisor.confirm_kill(code)
 
     async def close(self) -> None:
         """Stop every task and thread, close MAVSDK and zenoh (idempotent)."""
+        if self._closed:
+            return
+        self._closed = True
+        if self.loop is not None:
+            self.loop.stop()
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            try:
+                await t
+            except BaseException:  # noqa: BLE001 - cancelled, or failed and already reported
+                pass
+        if self.link is not None:
+            await self.link.close()
+        if self.mocap is not None:
+            self.mocap.close()
+        if self.session is not None:
+            try:
+                self.session.close()
+            except Exception:  # noqa: BLE001
+                pass
 
 
 async def run(mission: MissionSpec, config: FlightConfig | None = None, *,
@@ -224,9 +480,34 @@ async def run(mission: MissionSpec, config: FlightConfig | None = None, *,
               prefix: str = DEFAULT_PREFIX, rate_hz: float | None = None, recorder: Recorder | None = None,
               on_status: Callable[[StatusLine], None] | None = None, runtime: RuntimeConfig | None = None,
               confirm: Callable[[PreflightReport], bool | Awaitable[bool]] | None = None,
+              on_reason: Callable[[str], None] | None = None,
               handle_sigint: bool = True) -> FlightOutcome:
     """Prepare, ask ``confirm(report)`` (None: go on when the report is ok), fly, close.
 
     A failed pre-flight or a denied confirmation returns exit code 2 without arming.
     With ``handle_sigint`` SIGINT calls :meth:`FlightApp.interrupt` while flying."""
-    raise NotImplementedError
+    app = FlightApp(mission, config, mavlink_url=mavlink_url, zenoh=zenoh, prefix=prefix, rate_hz=rate_hz,
+                    recorder=recorder, on_status=on_status, on_reason=on_reason, runtime=runtime)
+    aloop = asyncio.get_running_loop()
+    installed = False
+    try:
+        report = await app.prepare()
+        if not report.ok:
+            return FlightOutcome(False, 2, Phase.PREFLIGHT.value, "refused before arming: " + "; ".join(report.reasons))
+        if confirm is not None:
+            ok = confirm(report)
+            if inspect.isawaitable(ok):
+                ok = await ok
+            if not ok:
+                return FlightOutcome(False, 2, Phase.PREFLIGHT.value, "refused before arming: the operator declined")
+        if handle_sigint:
+            try:
+                aloop.add_signal_handler(signal.SIGINT, lambda: print(app.interrupt(), file=sys.stderr, flush=True))
+                installed = True
+            except (NotImplementedError, RuntimeError, ValueError):  # not the main thread
+                pass
+        return await app.fly()
+    finally:
+        if installed:
+            aloop.remove_signal_handler(signal.SIGINT)
+        await app.close()

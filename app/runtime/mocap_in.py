@@ -249,7 +249,8 @@ _VERSION_AT = struct.Struct("<4sH")
 class MocapIn:
     """The zenoh subscriber (module docstring). ``session`` is owned by the caller."""
 
-    def __init__(self, session, config: MocapInConfig | None = None, *, clock=time.monotonic_ns):
+    def __init__(self, session, config: MocapInConfig | None = None, *, clock=time.monotonic_ns,
+                 on_accept=None):
         import zenoh
 
         self.config = c = config or MocapInConfig()
@@ -264,6 +265,9 @@ class MocapIn:
         self._last_log = 0.0
         self.last_accept_ns: int | None = None
         self.last_frame: MocapFrame | None = None
+        #: ``on_accept(frame, capture_flight_ns)`` in zenoh's thread for every accepted frame,
+        #: outside the lock (the vision forwarding to the autopilot: independent of the loop)
+        self._on_accept = on_accept
         self._sub = session.declare_subscriber(self.key, self._on_sample)
 
     # ------------------------------------------------------------------ zenoh thread
@@ -300,7 +304,8 @@ class MocapIn:
                 self._complain(f"malformed mocap payload: {e}")
                 return None
             v = self.gate.offer(frame, recv_ns)
-            if v in (Verdict.ACCEPT, Verdict.JUMP):
+            accepted = v in (Verdict.ACCEPT, Verdict.JUMP)
+            if accepted:
                 if v is Verdict.JUMP:
                     self._restarted = True
                     self._pending.clear()  # frames on the old clock must not follow the new ones
@@ -317,7 +322,10 @@ class MocapIn:
                 self._pending.append(ReceivedFrame(frame, recv_ns))
                 self.last_accept_ns = recv_ns
                 self.last_frame = frame
-            return v
+                off = self.gate.clock.offset_ns()
+        if accepted and self._on_accept is not None:
+            self._on_accept(frame, frame.capture_time_us * 1000 + off)
+        return v
 
     def _complain(self, msg: str) -> None:
         self.gate.stats.last_error = msg

@@ -1,0 +1,496 @@
+"""The vehicle link on MAVSDK 4.x: body-rate + thrust setpoints out, vision out, telemetry in.
+
+:class:`MavsdkLink` is the :class:`~app.runtime.loop.VehicleLink` of the real-time app. Its
+three loop-facing calls return at once:
+
+* :meth:`send_setpoint` stores the newest setpoint in a one-slot mailbox; a sender thread
+  calls MAVSDK's ``Offboard.set_attitude_rate`` (the native, synchronous plugin: one UDP
+  send) with whatever is newest when it wakes. Nothing queues up: a setpoint superseded
+  before it was sent is counted (``superseded``), never sent late.
+* :meth:`post_vision` (called from the mocap thread for every accepted frame) does the same
+  for the vision pose, rate-limited to ``vision_rate_hz``: ``Mocap.set_odometry`` with
+  estimator VISION, frame LOCAL_FRD, position NED and attitude FRD -> NED through
+  :mod:`app.core.frames`, the capture time on the flight clock [us] as ``time_usec``, unknown
+  velocities NaN and ``Covariance([nan])`` (what PX4's EKF2 fuses; MAVSDK's defaults are not).
+* :meth:`request_action` hands ARM / LAND / DISARM / HOLD to the asyncio loop, which runs the
+  MAVSDK call in its thread pool and checks its result: a refusal becomes a recorder event
+  with MAVSDK's result and the newest STATUSTEXT.
+
+ARM is the flight's start: the link waits until setpoints have streamed for
+``offboard_prestream_s`` (> 1 s, PX4 wants a stream before OFFBOARD), arms, then calls
+``offboard.start()``; if OFFBOARD is refused the vehicle is disarmed and :attr:`fatal` says why.
+
+Telemetry (asyncio tasks on MAVSDK's subscriptions): armed, flight mode, landed state,
+attitude, battery, health, status texts and the connection state -> :meth:`status` (a
+:class:`~app.core.flight.VehicleStatus` replaced atomically, read by the loop thread) and the
+recorder (``telemetry`` channels ``vehicle`` / ``battery``, events ``status_text``, ``mode``).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from app.core.flight import VehicleStatus
+from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
+from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
+from app.core.phases import Action
+
+LOG = logging.getLogger("app.runtime.mavsdk_link")
+_RAD2DEG = 180.0 / math.pi
+
+
+class LinkRefused(RuntimeError):
+    """The autopilot refused what the flight needs (a parameter, arming, OFFBOARD); says why."""
+
+
+@dataclass
+class LinkCounters:
+    setpoints_sent: int = 0
+    superseded: int = 0
+    send_errors: int = 0
+    vision_sent: int = 0
+    vision_errors: int = 0
+    actions: int = 0
+    refusals: int = 0
+    last_send_ns: int = 0
+    first_send_ns: int = 0
+    send_times_ns: list = field(default_factory=list)  # bounded below
+
+
+@dataclass(frozen=True)
+class VehicleInfo:
+    """Newest telemetry beyond :class:`VehicleStatus` (for the status line and reports)."""
+
+    connected: bool = False
+    flight_mode: str = "UNKNOWN"
+    landed_state: str = "UNKNOWN"
+    battery_v: float = math.nan
+    battery_pct: float = math.nan
+    armable: bool = False
+    last_status_text: str = ""
+
+
+class _Mailbox:
+    """One-slot mailbox: ``put`` replaces, ``take`` returns the newest and empties it."""
+
+    __slots__ = ("item", "pending")
+
+    def __init__(self):
+        self.item = None
+        self.pending = False
+
+
+class MavsdkLink:
+    """See the module docstring. Construct, then ``await connect()`` on the app's asyncio loop."""
+
+    def __init__(self, url: str, *, recorder=None, vision_rate_hz: float = 50.0,
+                 offboard_prestream_s: float = 1.2, clock: Callable[[], int] = time.monotonic_ns,
+                 on_fatal: Callable[[str], None] | None = None):
+        self.url = url
+        self.recorder = recorder
+        self.vision_period_ns = int(round(1e9 / vision_rate_hz))
+        self.prestream_ns = int(round(offboard_prestream_s * 1e9))
+        self._clock = clock
+        self._on_fatal = on_fatal
+        self.counters = LinkCounters()
+        self._status = VehicleStatus(armed=False, landed=True)
+        self.info = VehicleInfo()
+        self.fatal: str | None = None
+        self.offboard_started = False
+        self.autopilot_version = ""
+        self._cv = threading.Condition()
+        self._sp = _Mailbox()
+        self._vis = _Mailbox()
+        self._last_vis_ns = 0
+        self._stop = False
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._tasks: list[asyncio.Task] = []
+        self._action_lock: asyncio.Lock | None = None
+        self._ms = None
+        self.system = None
+
+    # ------------------------------------------------------------------ connect (asyncio)
+    async def connect(self, timeout_s: float = 20.0) -> None:
+        """Open MAVSDK on ``url`` and wait for the autopilot; start telemetry and the sender."""
+        from mavsdk import ComponentType, LogLevel, log_subscribe
+        from mavsdk.asyncio import Configuration, Mavsdk
+        from mavsdk.asyncio.plugins.action import ActionAsync
+        from mavsdk.asyncio.plugins.info import InfoAsync
+        from mavsdk.asyncio.plugins.mocap import MocapAsync
+        from mavsdk.asyncio.plugins.offboard import OffboardAsync
+        from mavsdk.asyncio.plugins.param import ParamAsync
+        from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+
+        log_subscribe(lambda level, msg, file, line: level < LogLevel.WARN)
+        self._loop = asyncio.get_running_loop()
+        self._action_lock = asyncio.Lock()
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        self._ms = Mavsdk(cfg)
+        try:
+            await self._ms.add_any_connection(self.url)
+        except Exception as e:  # noqa: BLE001 - MavsdkConnectionError, with its reason
+            raise LinkRefused(f"MAVLink connection {self.url!r} could not open: {e}") from None
+        system = await self._ms.first_autopilot(timeout_s=timeout_s)
+        if system is None:
+            raise LinkRefused(f"no autopilot seen on {self.url} within {timeout_s:g} s")
+        self.system = system
+        self.action = ActionAsync(system)
+        self.offboard = OffboardAsync(system)
+        self.telemetry = TelemetryAsync(system)
+        self.param = ParamAsync(system)
+        self.mocap = MocapAsync(system)
+        self._info = InfoAsync(system)
+        self._offboard_sync = self.offboard._plugin
+        self._mocap_sync = self.mocap._plugin
+        self.info = VehicleInfo(connected=True)
+        for coro in (self._watch_armed(), self._watch_mode(), self._watch_landed(), self._watch_attitude(),
+                     self._watch_battery(), self._watch_health(), self._watch_text(), self._watch_connection()):
+            self._tasks.append(asyncio.create_task(coro))
+        self._thread = threading.Thread(target=self._sender, name="mavsdk-sender", daemon=True)
+        self._thread.start()
+        try:
+            v = await asyncio.wait_for(self._info.get_version(), 3.0)
+            self.autopilot_version = (f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
+                                      f" ({v.flight_sw_git_hash[:8] if v.flight_sw_git_hash else 'no hash'})")
+        except Exception as e:  # noqa: BLE001 - optional: not every autopilot answers
+            self.autopilot_version = f"unknown ({type(e).__name__})"
+
+    @property
+    def tasks(self) -> list[asyncio.Task]:
+        """The telemetry tasks (the supervisor watches them)."""
+        return list(self._tasks)
+
+    async def wait_armable(self, timeout_s: float) -> bool:
+        """True once the autopilot reports it could arm (EKF2 fused vision, checks passed)."""
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if self.info.armable:
+                return True
+            await asyncio.sleep(0.05)
+        return self.info.armable
+
+    async def ensure_params(self, offboard_loss_timeout_s: float, offboard_loss_action: int,
+                            set_params: bool) -> list[tuple[str, str, bool]]:
+        """Read COM_OF_LOSS_T and COM_OBL_RC_ACT; set them (and read back) where they differ and
+        ``set_params``; returns report rows ``(name, value, ok)``. PX4 ships COM_OBL_RC_ACT = 0
+        (Position), which needs a position estimate a mocap-only vehicle loses with mocap: only
+        4 (Land) or 5 (Hold) are accepted."""
+        from mavsdk.plugins.param import ParamError
+
+        rows = []
+        names = {4: "Land", 5: "Hold"}
+        for name, want, kind in (("COM_OF_LOSS_T", float(offboard_loss_timeout_s), "float"),
+                                 ("COM_OBL_RC_ACT", int(offboard_loss_action), "int")):
+            get = self.param.get_param_float if kind == "float" else self.param.get_param_int
+            put = self.param.set_param_float if kind == "float" else self.param.set_param_int
+            try:
+                have = await get(name)
+            except ParamError as e:
+                rows.append((name, f"not readable: {e.result.name}", False))
+                continue
+            same = math.isclose(have, want, abs_tol=1e-6) if kind == "float" else have == want
+            shown = lambda v: f"{v:g} s" if kind == "float" else f"{v} ({names.get(v, 'not Land/Hold')})"  # noqa: E731
+            if same:
+                rows.append((name, shown(have), True))
+                continue
+            if not set_params:
+                why = (" (PX4's default 0 = Position needs a position estimate; a mocap-only vehicle needs Land or Hold)"
+                       if name == "COM_OBL_RC_ACT" else "")
+                rows.append((name, f"{shown(have)}, want {shown(want)}{why}", False))
+                continue
+            try:
+                await put(name, want)
+                back = await get(name)
+            except ParamError as e:
+                rows.append((name, f"{shown(have)}: setting {shown(want)} refused ({e.result.name})", False))
+                continue
+            ok = math.isclose(back, want, abs_tol=1e-6) if kind == "float" else back == want
+            rows.append((name, f"{shown(back)} (was {shown(have)}, set by the app)", ok))
+            self._event("param", f"{name}: {shown(have)} -> {shown(back)}", "info" if ok else "error")
+        return rows
+
+    # ------------------------------------------------------------------ loop-facing (any thread)
+    def status(self) -> VehicleStatus:
+        return self._status
+
+    def send_setpoint(self, t_ns: int, rate_sp_frd_rad_s: np.ndarray, thrust_norm: float) -> None:
+        r = rate_sp_frd_rad_s
+        item = (t_ns, float(r[0]) * _RAD2DEG, float(r[1]) * _RAD2DEG, float(r[2]) * _RAD2DEG,
+                min(max(float(thrust_norm), 0.0), 1.0))
+        with self._cv:
+            if self._sp.pending:
+                self.counters.superseded += 1
+            self._sp.item, self._sp.pending = item, True
+            self._cv.notify()
+
+    def post_vision(self, frame: MocapFrame, capture_flight_ns: int) -> None:
+        """Forward the vehicle's pose of ``frame`` (rate-limited); ``capture_flight_ns`` is its
+        capture time on the flight clock."""
+        if capture_flight_ns - self._last_vis_ns < self.vision_period_ns * 0.9:
+            return
+        b = frame.body(ROLE_VEHICLE)
+        if b is None or not b.tracked or not all(math.isfinite(c) for c in b.quat_wxyz):
+            return  # no pose: send nothing, PX4's vision timeout then says so
+        self._last_vis_ns = capture_flight_ns
+        with self._cv:
+            self._vis.item, self._vis.pending = (capture_flight_ns, b.pos_world_m, b.quat_wxyz), True
+            self._cv.notify()
+
+    def request_action(self, t_ns: int, action: Action) -> None:
+        loop = self._loop
+        if loop is None or loop.is_closed():
+            return
+        loop.call_soon_threadsafe(self._spawn_action, action, "flight computer")
+
+    def setpoint_figures(self) -> dict:
+        """Rate and jitter of the setpoints handed to MAVSDK (send times on the flight clock)."""
+        from app.plumbing.stats import percentiles
+
+        t = np.asarray(self.counters.send_times_ns, dtype=np.int64)
+        if t.size < 3:
+            return {"setpoints_sent": int(self.counters.setpoints_sent)}
+        d = np.diff(t) * 1e-6
+        jit = np.abs(d - d.mean())
+        return {"setpoints_sent": int(self.counters.setpoints_sent), "superseded": self.counters.superseded,
+                "setpoint_rate_hz": float((t.size - 1) / ((t[-1] - t[0]) * 1e-9)),
+                "setpoint_jitter_p99_ms": percentiles(jit, (99,))["p99"], "setpoint_period_max_ms": float(d.max())}
+
+    # ------------------------------------------------------------------ sender thread
+    def _sender(self) -> None:
+        from mavsdk.plugins.mocap import AngularVelocityBody, Covariance, Odometry, PositionBody, Quaternion, SpeedBody
+        from mavsdk.plugins.offboard import AttitudeRate
+
+        nan = math.nan
+        c = self.counters
+        while True:
+            with self._cv:
+                while not (self._sp.pending or self._vis.pending or self._stop):
+                    self._cv.wait()
+                if self._stop:
+                    return
+                sp = self._sp.item if self._sp.pending else None
+                vis = self._vis.item if self._vis.pending else None
+                self._sp.pending = self._vis.pending = False
+            if sp is not None:
+                try:
+                    self._offboard_sync.set_attitude_rate(AttitudeRate(sp[1], sp[2], sp[3], sp[4]))
+                    now = self._clock()
+                    c.setpoints_sent += 1
+                    c.last_send_ns = now
+                    if not c.first_send_ns:
+                        c.first_send_ns = now
+                    if len(c.send_times_ns) < 500_000:
+                        c.send_times_ns.append(now)
+                except Exception as e:  # noqa: BLE001 - counted and logged, the stream goes on
+                    c.send_errors += 1
+                    if c.send_errors <= 3:
+                        LOG.warning("set_attitude_rate failed: %s", e)
+            if vis is not None:
+                t_ns, pos_enu, q_enu_flu = vis
+                p = enu_to_ned(pos_enu)
+                q = quat_enu_flu_to_ned_frd(q_enu_flu)
+                odo = Odometry(time_usec=int(t_ns // 1000), frame_id=Odometry.MavFrame.LOCAL_FRD,
+                               position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
+                               q=Quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                               speed_body=SpeedBody(nan, nan, nan), angular_velocity_body=AngularVelocityBody(nan, nan, nan),
+                               pose_covariance=Covariance([nan]), velocity_covariance=Covariance([nan]),
+                               estimator_type=Odometry.MavEstimatorType.VISION, quality_percent=100)
+                try:
+                    self._mocap_sync.set_odometry(odo)
+                    c.vision_sent += 1
+                except Exception as e:  # noqa: BLE001
+                    c.vision_errors += 1
+                    if c.vision_errors <= 3:
+                        LOG.warning("set_odometry failed: %s", e)
+
+    # ------------------------------------------------------------------ actions (asyncio)
+    def _spawn_action(self, action: Action, why: str) -> None:
+        t = asyncio.get_running_loop().create_task(self.do_action(action, why))
+        self._tasks.append(t)
+        self._tasks[:] = [x for x in self._tasks if not x.done() or x is t]
+
+    async def do_action(self, action: Action | str, why: str = "") -> bool:
+        """Run one action and check its result; True on success. ``"kill"`` kills the motors."""
+        from mavsdk.plugins.action import ActionError
+        from mavsdk.plugins.offboard import OffboardError
+
+        name = action.value if isinstance(action, Action) else str(action)
+        self.counters.actions += 1
+        async with self._action_lock:
+            try:
+                if name == "arm":
+                    if self._status.armed:
+                        return True
+                    await self._wait_prestream()
+                    await self.action.arm()
+                    self._event("action", f"armed ({why})")
+                    if not self.offboard_started:
+                        try:
+                            await self.offboard.start()
+                        except OffboardError as e:
+                            self._refused("offboard.start", e, why)
+                            self._fail(f"OFFBOARD refused: {self._reason(e)}")
+                            try:
+                                await self.action.disarm()
+                            except ActionError:
+                                pass
+                            return False
+                        self.offboard_started = True
+                        self._event("action", f"OFFBOARD started ({why})")
+                elif name == "land":
+                    await self.action.land()
+                    self._event("action", f"LAND ({why})", "warning")
+                elif name == "hold":
+                    await self.action.hold()
+                    self._event("action", f"HOLD ({why})", "warning")
+                elif name == "disarm":
+                    if not self._status.armed:
+                        return True
+                    await self.action.disarm()
+                    self._event("action", f"disarmed ({why})")
+                elif name == "kill":
+                    await self.action.kill()
+                    self._event("action", f"KILL: motors stopped ({why})", "error")
+                else:
+                    return True
+                return True
+            except ActionError as e:
+                self._refused(name, e, why)
+                return False
+
+    async def _wait_prestream(self) -> None:
+        while True:
+            c = self.counters
+            if c.first_send_ns and self._clock() - c.first_send_ns >= self.prestream_ns:
+                return
+            await asyncio.sleep(0.02)
+
+    def _reason(self, e) -> str:
+        res = getattr(e, "result", None)
+        rname = getattr(res, "name", str(res))
+        txt = self.info.last_status_text
+        return f"{rname}" + (f"; vehicle says: {txt!r}" if txt else "")
+
+    def _refused(self, what: str, e, why: str) -> None:
+        self.counters.refusals += 1
+        msg = f"{what} refused ({why}): {self._reason(e)}"
+        LOG.warning(msg)
+        self._event("refused", msg, "error")
+
+    def _fail(self, reason: str) -> None:
+        if self.fatal is None:
+            self.fatal = reason
+            if self._on_fatal is not None:
+                self._on_fatal(reason)
+
+    def _event(self, kind: str, text: str, severity: str = "info") -> None:
+        if self.recorder is not None:
+            self.recorder.event(self._clock(), kind, text, severity)
+
+    def _tel(self, kind: str, data: dict) -> None:
+        if self.recorder is not None:
+            self.recorder.telemetry(self._clock(), kind, data)
+
+    # ------------------------------------------------------------------ telemetry (asyncio)
+    def _set(self, **kw) -> None:
+        s = self._status
+        self._status = VehicleStatus(armed=kw.get("armed", s.armed), landed=kw.get("landed", s.landed),
+                                     attitude_quat_wxyz=kw.get("attitude_quat_wxyz", s.attitude_quat_wxyz))
+
+    def _info_set(self, **kw) -> None:
+        d = self.info.__dict__.copy()
+        d.update(kw)
+        self.info = VehicleInfo(**d)
+
+    async def _watch_armed(self):
+        async for armed in self.telemetry.subscribe_armed():
+            if armed != self._status.armed:
+                self._event("armed", "armed" if armed else "disarmed")
+            self._set(armed=bool(armed))
+
+    async def _watch_mode(self):
+        async for m in self.telemetry.subscribe_flight_mode():
+            if m.name != self.info.flight_mode:
+                self._event("mode", f"{self.info.flight_mode} -> {m.name}")
+            self._info_set(flight_mode=m.name)
+
+    async def _watch_landed(self):
+        from mavsdk.plugins.telemetry import LandedState
+
+        async for ls in self.telemetry.subscribe_landed_state():
+            if ls.name != self.info.landed_state:
+                self._event("landed_state", ls.name)
+            self._info_set(landed_state=ls.name)
+            if ls in (LandedState.ON_GROUND, LandedState.IN_AIR, LandedState.TAKING_OFF, LandedState.LANDING):
+                self._set(landed=ls == LandedState.ON_GROUND)
+
+    async def _watch_attitude(self):
+        n = 0
+        async for q in self.telemetry.subscribe_attitude_quaternion():
+            q_enu = quat_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z))
+            self._set(attitude_quat_wxyz=tuple(float(v) for v in q_enu))
+            n += 1
+            if n % 10 == 0:  # ~5-10 Hz into the log is plenty for review
+                s = self._status
+                self._tel("vehicle", {"armed": s.armed, "landed": s.landed, "flight_mode": self.info.flight_mode,
+                                      "landed_state": self.info.landed_state,
+                                      "attitude_quat_wxyz_enu_flu": list(q_enu), "attitude_quat_wxyz_ned_frd":
+                                      [q.w, q.x, q.y, q.z]})
+
+    async def _watch_battery(self):
+        async for b in self.telemetry.subscribe_battery():
+            self._info_set(battery_v=float(b.voltage_v), battery_pct=float(b.remaining_percent))
+            self._tel("battery", {"voltage_v": float(b.voltage_v), "remaining_pct": float(b.remaining_percent),
+                                  "current_a": float(b.current_battery_a)})
+
+    async def _watch_health(self):
+        async for h in self.telemetry.subscribe_health():
+            self._info_set(armable=bool(h.is_armable))
+
+    async def _watch_text(self):
+        async for st in self.telemetry.subscribe_status_text():
+            self._info_set(last_status_text=st.text)
+            sev = st.type.name.lower()
+            if self.recorder is not None:
+                self._tel("status_text", {"severity": sev, "text": st.text})
+                self._event("status_text", st.text,
+                            "error" if sev in ("emergency", "alert", "critical", "error") else
+                            "warning" if sev == "warning" else "info")
+
+    async def _watch_connection(self):
+        async for ok in self.system.is_connected_state():
+            if ok != self.info.connected:
+                self._event("link", "autopilot heartbeat back" if ok else "autopilot heartbeat lost",
+                            "info" if ok else "error")
+            self._info_set(connected=bool(ok))
+
+    # ------------------------------------------------------------------ close
+    async def close(self) -> None:
+        with self._cv:
+            self._stop = True
+            self._cv.notify()
+        if self._thread is not None:
+            await asyncio.get_running_loop().run_in_executor(None, self._thread.join, 2.0)
+        for t in self._tasks:
+            t.cancel()
+        for t in self._tasks:
+            try:
+                await t
+            except BaseException:  # noqa: BLE001 - cancelled or already failed (reported)
+                pass
+        self._tasks.clear()
+        if self._ms is not None:
+            try:
+                self._ms.destroy()
+            except Exception:  # noqa: BLE001
+                pass
+            self._ms = None
