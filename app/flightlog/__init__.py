@@ -1,0 +1,9 @@
+"""The MCAP flight log: channels and schemas (:mod:`.schemas`), the recorder that writes them off
+the control loop with an optional live view for the Foxglove app (:mod:`.writer`), and the reader
+(:mod:`.reader`)."""
+
+from app.flightlog.reader import ChannelData, FlightLog, LogReadError, read_log
+from app.flightlog.writer import FlightRecorder, LiveView, as_data, flight_metadata, log_path, versions
+
+__all__ = ["ChannelData", "FlightLog", "FlightRecorder", "LiveView", "LogReadError", "as_data", "flight_metadata",
+           "log_path", "read_log", "versions"]

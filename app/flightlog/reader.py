@@ -1,0 +1,212 @@
+"""Read a flight log back: ``read_log(path) -> FlightLog``.
+
+A complete file and a truncated one (the recorder was killed) read the same way: the bytes up to
+the end of the last complete MCAP record go through the ``mcap`` package's stream reader (chunk
+CRCs checked); whatever follows (the chunk being written at the crash) is reported in
+``FlightLog.note`` with the byte offset and the last log time read.
+
+    log = read_log("flight_logs/2026-12-16T07-30-00Z_bench.mcap")
+    sp = log["/setpoint"]                        # ChannelData
+    sp.t_ns                                      # int64 log times [ns, flight clock]
+    sp.field("rate_sp_frd_rad_s")                # (N, 3) float, null -> NaN
+    sp.field("mocap_frame_number")               # (N,) float (null -> NaN) or int64 when never null
+    log.metadata["slung"]["config"]              # the configuration as written
+    log.truncated, log.note
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from mcap.exceptions import EndOfFile, McapError
+from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.stream_reader import CRCValidationError, StreamReader
+
+_MAGIC = b"\x89MCAP0\r\n"
+_OP_FOOTER = 0x02
+
+
+class LogReadError(ValueError):
+    """The file is not a readable flight log (names the file and why)."""
+
+
+@dataclass
+class ChannelData:
+    """One channel's messages in file order (the writer's order)."""
+
+    topic: str
+    schema_name: str
+    schema: dict
+    records: list[dict] = field(default_factory=list)
+    log_time_list: list[int] = field(default_factory=list)
+
+    def __len__(self) -> int:
+        return len(self.records)
+
+    @property
+    def t_ns(self) -> np.ndarray:
+        """MCAP log times [ns, flight clock], int64."""
+        return np.asarray(self.log_time_list, dtype=np.int64)
+
+    def fields(self) -> list[str]:
+        names: dict[str, None] = {}
+        for r in self.records:
+            names.update(dict.fromkeys(r))
+        return list(names)
+
+    def field(self, name: str) -> np.ndarray:
+        """Field ``name`` of every message as an array: numbers (null -> NaN) as float (int64 when
+        all are integers), arrays of numbers as (N, k) float, booleans as bool, anything else as
+        an object array. A message without the field counts as null."""
+        vals = [r.get(name) for r in self.records]
+        if not self.records:
+            return np.zeros(0)
+        if all(isinstance(v, bool) for v in vals):
+            return np.asarray(vals, dtype=bool)
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
+            return np.asarray(vals, dtype=np.int64)
+        if all(v is None or (isinstance(v, (int, float)) and not isinstance(v, bool)) for v in vals):
+            return np.asarray([math.nan if v is None else float(v) for v in vals], dtype=float)
+        lists = [v for v in vals if isinstance(v, list)]
+        if lists and all(v is None or isinstance(v, list) for v in vals):
+            k = len(lists[0])
+            if all(len(v) == k for v in lists) and all(x is None or isinstance(x, (int, float)) for v in lists for x in v):
+                out = np.full((len(vals), k), math.nan)
+                for i, v in enumerate(vals):
+                    if v is not None:
+                        out[i] = [math.nan if x is None else x for x in v]
+                return out
+        arr = np.empty(len(vals), dtype=object)
+        arr[:] = vals
+        return arr
+
+
+@dataclass
+class FlightLog:
+    """A flight log read back (:func:`read_log`)."""
+
+    path: str
+    channels: dict[str, ChannelData]
+    metadata: dict[str, dict]
+    truncated: bool
+    note: str
+    size_bytes: int
+    complete_bytes: int
+    start_ns: int | None
+    end_ns: int | None
+    message_count: int
+
+    def __getitem__(self, topic: str) -> ChannelData:
+        try:
+            return self.channels[topic]
+        except KeyError:
+            raise KeyError(f"{self.path} has no channel {topic!r} (it has: {', '.join(sorted(self.channels))})") from None
+
+    def __contains__(self, topic: str) -> bool:
+        return topic in self.channels
+
+    def get(self, topic: str) -> ChannelData | None:
+        return self.channels.get(topic)
+
+    @property
+    def topics(self) -> list[str]:
+        return sorted(self.channels)
+
+    @property
+    def events(self) -> list[dict]:
+        ch = self.channels.get("/events")
+        return list(ch.records) if ch else []
+
+    @property
+    def duration_s(self) -> float:
+        if self.start_ns is None or self.end_ns is None:
+            return 0.0
+        return (self.end_ns - self.start_ns) * 1e-9
+
+
+def _complete_prefix(data: bytes) -> tuple[int, bool]:
+    """(end of the last complete record, footer seen) by walking the record framing
+    (opcode u8, length u64 little-endian, body)."""
+    n = len(data)
+    pos = len(_MAGIC)
+    end = pos
+    while pos + 9 <= n:
+        op, length = struct.unpack_from("<BQ", data, pos)
+        nxt = pos + 9 + length
+        if nxt > n:
+            break
+        pos = end = nxt
+        if op == _OP_FOOTER:  # complete only with the closing magic
+            if data[end:end + len(_MAGIC)] == _MAGIC:
+                return end + len(_MAGIC), True
+            return end, False
+    return end, False
+
+
+def read_log(path: str | Path) -> FlightLog:
+    """Read a flight log (complete or truncated by a crash); see the module docstring."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise LogReadError(f"cannot read flight log {p}: {exc.strerror or exc}") from None
+    if len(data) < len(_MAGIC) or data[:len(_MAGIC)] != _MAGIC:
+        raise LogReadError(f"{p} is not an MCAP file (bad or missing magic bytes)")
+    end, footer = _complete_prefix(data)
+    schemas: dict[int, Schema] = {}
+    chans: dict[int, Channel] = {}
+    out: dict[str, ChannelData] = {}
+    meta: dict[str, dict] = {}
+    count = 0
+    t_min = t_max = None
+    problem = ""
+    reader = StreamReader(io.BytesIO(data[:end]), validate_crcs=True)
+    try:
+        for rec in reader.records:
+            if isinstance(rec, Message):
+                ch = chans.get(rec.channel_id)
+                if ch is None:
+                    continue
+                cd = out.get(ch.topic)
+                if cd is None:
+                    sch = schemas.get(ch.schema_id)
+                    cd = out[ch.topic] = ChannelData(ch.topic, sch.name if sch else "",
+                                                     json.loads(sch.data) if sch and sch.data else {})
+                cd.records.append(json.loads(rec.data))
+                cd.log_time_list.append(rec.log_time)
+                count += 1
+                t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
+                t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
+            elif isinstance(rec, Schema):
+                schemas[rec.id] = rec
+            elif isinstance(rec, Channel):
+                chans[rec.id] = rec
+            elif isinstance(rec, Metadata):
+                text = rec.metadata.get("json")
+                meta[rec.name] = json.loads(text) if text is not None else dict(rec.metadata)
+            elif isinstance(rec, Footer):
+                break
+    except EndOfFile:
+        pass  # no footer: the end of the complete prefix
+    except (CRCValidationError, McapError, ValueError, struct.error) as exc:
+        problem = f"; reading stopped at a damaged record ({exc})"
+    for name, cd in out.items():  # the /metadata channel holds the same records; fill gaps
+        if name == "/metadata":
+            for r in cd.records:
+                meta.setdefault(r.get("name", ""), r.get("data", {}))
+    truncated = not footer or bool(problem)
+    note = ""
+    if truncated:
+        span = "no messages" if t_max is None else (
+            f"the last message read is at log time {t_max} ns, {(t_max - t_min) * 1e-9:.3f} s after the first")
+        note = (f"truncated log (the writer did not finish: a crash or kill?): {len(data)} bytes on disk, "
+                f"the last complete record ends at byte {end}, {len(data) - end} bytes after it unreadable; "
+                f"{span}{problem}")
+    return FlightLog(path=str(p), channels=out, metadata=meta, truncated=truncated, note=note,
+                     size_bytes=len(data), complete_bytes=end, start_ns=t_min, end_ns=t_max, message_count=count)

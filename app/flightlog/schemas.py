@@ -1,0 +1,283 @@
+"""The flight log's channels: one topic, one schema each, all JSON (``message_encoding =
+"json"``, ``schema encoding = "jsonschema"``).
+
+Conventions of every ``slung.*`` schema:
+
+* ``t_ns``: integer nanoseconds on the *flight clock* (``time.monotonic_ns()`` in real time,
+  the simulated clock in simulated time); the MCAP ``log_time`` of a message is its ``t_ns``
+  (for mocap frames: the receive time ``recv_ns``). Capture times keep their own clock and
+  unit (``capture_time_us``, QTM's clock).
+* units and frames in every field name (``pos_world_m``, ``rate_sp_frd_rad_s``); world is
+  z up (ENU-like), body FLU unless a name says FRD; quaternions ``(w, x, y, z)`` body -> world.
+* JSON has no NaN or infinity: a non-finite or unknown number is ``null`` (the reader turns it
+  back into NaN).
+
+The 3D view uses Foxglove's well-known schemas by their exact names (``foxglove.FrameTransform``,
+``foxglove.SceneUpdate``, ``foxglove.PosesInFrame``, ``foxglove.Log``); the definitions below
+are the subset of their fields this log writes (field names and types as Foxglove defines
+them; Foxglove's 3D view is z up, like the project's world frame).
+
+Telemetry (``Recorder.telemetry(t_ns, kind, data)``) goes to ``/telemetry/<kind>``; the kinds
+in :data:`TELEMETRY_FIELDS` have documented fields, any other kind gets the generic
+``slung.Telemetry`` schema. Extra fields are allowed on telemetry and controller channels
+(numbers, strings, booleans, null or arrays of numbers): name them with their unit.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass
+
+# --------------------------------------------------------------------------------------------
+# building blocks
+
+NUM = {"type": ["number", "null"]}
+INT = {"type": "integer"}
+T_NS = {"type": "integer", "description": "flight clock [ns]"}
+STR = {"type": "string"}
+BOOL = {"type": "boolean"}
+
+
+def _vec(n: int, desc: str = "") -> dict:
+    d = {"type": "array", "items": NUM, "minItems": n, "maxItems": n}
+    if desc:
+        d["description"] = desc
+    return d
+
+
+def _opt(schema: dict) -> dict:
+    """``schema`` or null (absent value)."""
+    return {"anyOf": [schema, {"type": "null"}]}
+
+
+VEC3 = _vec(3)
+QUAT = _vec(4, "(w, x, y, z), body FLU -> world")
+#: value of an extra (undocumented) field of a telemetry or controller message
+EXTRA = {"anyOf": [{"type": ["number", "string", "boolean", "null"]},
+                   {"type": "array", "items": {"type": ["number", "null"]}}]}
+
+
+def _obj(title: str, description: str, props: dict, required: list[str] | None = None,
+         extra: bool = False) -> dict:
+    return {"title": title, "description": description, "type": "object", "properties": props,
+            "required": list(props) if required is None else required,
+            "additionalProperties": EXTRA if extra else False}
+
+
+# --------------------------------------------------------------------------------------------
+# Foxglove well-known schemas (subset written here)
+
+_TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
+         "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "required": ["sec", "nsec"]}
+_DURATION = {"type": "object", "title": "duration", "properties": {"sec": {"type": "integer"},
+             "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}}, "required": ["sec", "nsec"]}
+_XYZ = {"type": "object", "properties": {k: {"type": "number"} for k in "xyz"}, "required": list("xyz")}
+_QUAT_XYZW = {"type": "object", "properties": {k: {"type": "number"} for k in "xyzw"}, "required": list("xyzw")}
+_COLOR = {"type": "object", "properties": {k: {"type": "number", "minimum": 0, "maximum": 1} for k in "rgba"},
+          "required": list("rgba")}
+_POSE = {"type": "object", "properties": {"position": _XYZ, "orientation": _QUAT_XYZW},
+         "required": ["position", "orientation"]}
+_EMPTY_LIST = {"type": "array", "maxItems": 0}
+
+FOXGLOVE_FRAME_TRANSFORM = {
+    "title": "foxglove.FrameTransform", "description": "A transform between two reference frames in 3D space",
+    "type": "object",
+    "properties": {"timestamp": _TIME, "parent_frame_id": STR, "child_frame_id": STR,
+                   "translation": _XYZ, "rotation": _QUAT_XYZW},
+    "required": ["timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"],
+}
+FOXGLOVE_POSES_IN_FRAME = {
+    "title": "foxglove.PosesInFrame", "description": "An array of timestamped poses for an object or reference frame in 3D space",
+    "type": "object",
+    "properties": {"timestamp": _TIME, "frame_id": STR, "poses": {"type": "array", "items": _POSE}},
+    "required": ["timestamp", "frame_id", "poses"],
+}
+_SPHERE = {"type": "object", "properties": {"pose": _POSE, "size": _XYZ, "color": _COLOR},
+           "required": ["pose", "size", "color"]}
+_CUBE = _SPHERE
+_LINE = {"type": "object", "properties": {
+    "type": {"type": "integer", "enum": [0, 1, 2], "description": "0 LINE_STRIP, 1 LINE_LOOP, 2 LINE_LIST"},
+    "pose": _POSE, "thickness": {"type": "number", "minimum": 0}, "scale_invariant": BOOL,
+    "points": {"type": "array", "items": _XYZ}, "color": _COLOR,
+    "colors": {"type": "array", "items": _COLOR}, "indices": {"type": "array", "items": {"type": "integer", "minimum": 0}}},
+    "required": ["type", "pose", "thickness", "scale_invariant", "points", "color", "colors", "indices"]}
+_ENTITY = {"type": "object", "properties": {
+    "timestamp": _TIME, "frame_id": STR, "id": STR, "lifetime": _DURATION, "frame_locked": BOOL,
+    "metadata": {"type": "array", "items": {"type": "object", "properties": {"key": STR, "value": STR},
+                                            "required": ["key", "value"]}},
+    "arrows": _EMPTY_LIST, "cubes": {"type": "array", "items": _CUBE}, "spheres": {"type": "array", "items": _SPHERE},
+    "cylinders": _EMPTY_LIST, "lines": {"type": "array", "items": _LINE}, "triangles": _EMPTY_LIST,
+    "texts": _EMPTY_LIST, "models": _EMPTY_LIST},
+    "required": ["timestamp", "frame_id", "id", "lifetime", "frame_locked", "metadata", "arrows", "cubes",
+                 "spheres", "cylinders", "lines", "triangles", "texts", "models"]}
+FOXGLOVE_SCENE_UPDATE = {
+    "title": "foxglove.SceneUpdate", "description": "An update to the entities displayed in a 3D scene",
+    "type": "object",
+    "properties": {"deletions": _EMPTY_LIST, "entities": {"type": "array", "items": _ENTITY}},
+    "required": ["deletions", "entities"],
+}
+#: foxglove.Log levels
+LOG_LEVEL = {"debug": 1, "info": 2, "warning": 3, "error": 4, "fatal": 5}
+FOXGLOVE_LOG = {
+    "title": "foxglove.Log", "description": "A log message", "type": "object",
+    "properties": {"timestamp": _TIME, "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5],
+                                                 "description": "0 UNKNOWN, 1 DEBUG, 2 INFO, 3 WARNING, 4 ERROR, 5 FATAL"},
+                   "message": STR, "name": STR, "file": STR, "line": {"type": "integer", "minimum": 0}},
+    "required": ["timestamp", "level", "message", "name", "file", "line"],
+}
+
+# --------------------------------------------------------------------------------------------
+# the project's schemas
+
+_BODY = {"type": "object", "properties": {
+    "role": STR, "pos_world_m": _vec(3, "world z up [m]; null when untracked"),
+    "quat_wxyz": QUAT, "residual_mm": NUM, "tracked": BOOL},
+    "required": ["role", "pos_world_m", "quat_wxyz", "residual_mm", "tracked"], "additionalProperties": False}
+
+MOCAP_FRAME = _obj("slung.MocapFrame", "One mocap frame as received (log_time = recv_ns).", {
+    "frame_number": INT, "capture_time_us": {"type": "integer", "description": "QTM capture time [us], QTM clock"},
+    "recv_ns": {"type": "integer", "description": "receive time by the app [ns], flight clock"},
+    "bridge_rx_time_ns": {"type": "integer", "description": "bridge receive time [ns], wall clock (0 unknown)"},
+    "tick_ns": {"type": "integer", "description": "the tick that consumed the frame [ns], flight clock"},
+    "bodies": {"type": "array", "items": _BODY}})
+
+TICK = _obj("slung.Tick", "The loop body's inputs of one tick (what replay needs besides the frames).", {
+    "t_ns": T_NS, "sent_ns": {"type": "integer", "description": "setpoint handed to the link [ns], flight clock"},
+    "frame_numbers": {"type": "array", "items": INT, "description": "mocap frames consumed by this tick, in order"},
+    "armed": BOOL, "landed": BOOL, "attitude_quat_wxyz": _opt(QUAT), "phase": STR, "action": STR})
+
+ESTIMATE = _obj("slung.Estimate", "StateEstimate the tick flew on (world z up, SI).", {
+    "t_ns": T_NS, "load_pos_m": VEC3, "load_vel_m_s": VEC3, "load_acc_m_s2": VEC3,
+    "vehicle_pos_m": _vec(3, "consistent with the taut cable, p + d n"), "vehicle_vel_m_s": VEC3,
+    "vehicle_pos_meas_m": _vec(3, "vehicle filter's own"), "vehicle_vel_meas_m_s": VEC3, "vehicle_acc_m_s2": VEC3,
+    "cable_dir": _vec(3, "unit n, load -> vehicle"), "cable_rate_rad_s": VEC3, "cable_dist_m": NUM,
+    "tension_est_n": NUM, "vehicle_quat_wxyz": QUAT, "vehicle_age_s": NUM, "load_age_s": NUM,
+    "vehicle_ok": BOOL, "load_ok": BOOL})
+
+REFERENCE = _obj("slung.Reference", "Load reference of the slung-load phases, and the tracking error.", {
+    "t_ns": T_NS, "phase": STR, "load_ref_m": VEC3, "load_ref_acc_m_s2": _opt(VEC3),
+    "load_err_m": _vec(3, "estimated load position - reference [m]")})
+
+#: Command.telemetry fields (app.core.flight.FlightComputer.step); others are allowed (EXTRA)
+CONTROLLER_FIELDS = {
+    "t_ns": T_NS, "t_s": NUM, "phase": STR, "reason": STR, "controller": STR, "b_hat_n": NUM,
+    "load_pos_est_m": _opt(VEC3), "vehicle_pos_est_m": _opt(VEC3), "cable_dist_m": NUM, "tension_est_n": NUM,
+    "load_ref_m": _opt(VEC3), "load_ref_acc_m_s2": _opt(VEC3), "thrust_n": NUM, "tension_cmd_n": NUM,
+    "ux_norm_n": NUM, "alpha": NUM,
+}
+CONTROLLER = _obj("slung.Controller", "Controller internals: Command.telemetry as computed, plus phase and "
+                  "reason. Extra fields carry their unit in the name.", CONTROLLER_FIELDS,
+                  required=["t_ns", "phase", "reason"], extra=True)
+
+SETPOINT = _obj("slung.Setpoint", "The setpoint as handed to the vehicle link.", {
+    "t_ns": T_NS, "sent_ns": {"type": "integer", "description": "handed to the link [ns], flight clock"},
+    "rate_sp_frd_rad_s": _vec(3, "body FRD [rad/s]"), "thrust_norm": {"type": "number", "minimum": 0, "maximum": 1},
+    "action": STR, "mocap_frame_number": _opt(INT),
+    "mocap_capture_time_us": _opt(INT), "frames_in_tick": {"type": "integer", "minimum": 0}})
+
+PHASE = _obj("slung.Phase", "A phase transition (seen on the ticks).", {
+    "t_ns": T_NS, "phase": STR, "previous": _opt(STR), "reason": STR})
+
+SEVERITIES = ("debug", "info", "warning", "error", "fatal")
+EVENT = _obj("slung.Event", "Phase change, failsafe, refused command, status text, operator input.", {
+    "t_ns": T_NS, "kind": STR, "text": STR, "severity": {"type": "string", "enum": list(SEVERITIES)}})
+
+RECORDER_STATS = _obj("slung.RecorderStats", "The recorder's own health (about once a second and at close).", {
+    "t_ns": T_NS, "enqueued": INT, "dropped": INT, "written": INT, "write_errors": INT,
+    "queue_depth": INT, "queue_depth_max": INT, "chunks": INT, "writer_cpu_s": {"type": "number"}})
+
+METADATA = _obj("slung.Metadata", "Configuration and versions (also an MCAP metadata record of the same name).", {
+    "t_ns": T_NS, "name": STR, "data": {"type": "object"}})
+
+#: documented fields of the known telemetry kinds (all optional but t_ns)
+TELEMETRY_FIELDS: dict[str, dict] = {
+    "vehicle": {"armed": BOOL, "flight_mode": STR, "landed_state": STR, "in_air": BOOL, "health_ok": BOOL,
+                "attitude_quat_wxyz": QUAT, "angular_velocity_frd_rad_s": VEC3,
+                "position_ned_m": VEC3, "velocity_ned_m_s": VEC3},
+    "battery": {"voltage_v": NUM, "current_a": NUM, "remaining_frac": NUM},
+    "loop": {"period_ns": INT, "lateness_ns": INT, "work_ns": INT, "ticks": INT, "overruns": INT,
+             "lateness_p99_ns": INT, "work_p99_ns": INT},
+    "link": {"setpoints_sent": INT, "setpoint_rate_hz": NUM, "heartbeat_age_s": NUM, "connected": BOOL,
+             "commands_refused": INT},
+    "mocap": {"frames_accepted": INT, "frames_stale": INT, "frames_duplicate": INT, "frames_out_of_order": INT,
+              "rate_hz": NUM, "age_ms": NUM, "clock_offset_ns": INT, "clock_jumps": INT,
+              "capture_to_recv_min_ns": INT},
+}
+
+
+def telemetry_schema(kind: str) -> dict:
+    """Schema of ``/telemetry/<kind>``."""
+    fields = TELEMETRY_FIELDS.get(kind)
+    if fields is None:
+        return _obj("slung.Telemetry", "Telemetry of a kind without documented fields; names carry units.",
+                    {"t_ns": T_NS}, required=["t_ns"], extra=True)
+    title = "slung." + "".join(p.capitalize() for p in kind.split("_")) + "Telemetry"
+    return _obj(title, f"Telemetry '{kind}'.", {"t_ns": T_NS, **fields}, required=["t_ns"], extra=True)
+
+
+# --------------------------------------------------------------------------------------------
+# the channel table
+
+
+@dataclass(frozen=True)
+class ChannelSpec:
+    topic: str
+    schema: dict
+
+    @property
+    def schema_name(self) -> str:
+        return self.schema["title"]
+
+    def schema_bytes(self) -> bytes:
+        return json.dumps(self.schema, separators=(",", ":")).encode()
+
+
+TOPIC_MOCAP = "/mocap/frames"
+TOPIC_TICK = "/tick"
+TOPIC_ESTIMATE = "/estimate"
+TOPIC_REFERENCE = "/reference"
+TOPIC_CONTROLLER = "/controller"
+TOPIC_SETPOINT = "/setpoint"
+TOPIC_PHASE = "/phase"
+TOPIC_EVENTS = "/events"
+TOPIC_LOG = "/log"
+TOPIC_TF = "/tf"
+TOPIC_SCENE = "/scene"
+TOPIC_PATH_REFERENCE = "/path/reference"
+TOPIC_PATH_LOAD = "/path/load"
+TOPIC_STATS = "/flightlog/stats"
+TOPIC_METADATA = "/metadata"
+TELEMETRY_PREFIX = "/telemetry/"
+
+#: every fixed channel (telemetry channels are made per kind, :func:`telemetry_channel`)
+CHANNELS: dict[str, ChannelSpec] = {c.topic: c for c in (
+    ChannelSpec(TOPIC_MOCAP, MOCAP_FRAME),
+    ChannelSpec(TOPIC_TICK, TICK),
+    ChannelSpec(TOPIC_ESTIMATE, ESTIMATE),
+    ChannelSpec(TOPIC_REFERENCE, REFERENCE),
+    ChannelSpec(TOPIC_CONTROLLER, CONTROLLER),
+    ChannelSpec(TOPIC_SETPOINT, SETPOINT),
+    ChannelSpec(TOPIC_PHASE, PHASE),
+    ChannelSpec(TOPIC_EVENTS, EVENT),
+    ChannelSpec(TOPIC_LOG, FOXGLOVE_LOG),
+    ChannelSpec(TOPIC_TF, FOXGLOVE_FRAME_TRANSFORM),
+    ChannelSpec(TOPIC_SCENE, FOXGLOVE_SCENE_UPDATE),
+    ChannelSpec(TOPIC_PATH_REFERENCE, FOXGLOVE_POSES_IN_FRAME),
+    ChannelSpec(TOPIC_PATH_LOAD, FOXGLOVE_POSES_IN_FRAME),
+    ChannelSpec(TOPIC_STATS, RECORDER_STATS),
+    ChannelSpec(TOPIC_METADATA, METADATA),
+)}
+
+_KIND_RE = re.compile(r"[^a-z0-9_]+")
+
+
+def telemetry_topic(kind: str) -> str:
+    """``/telemetry/<kind>`` with the kind lower-cased and anything but ``[a-z0-9_]`` as ``_``."""
+    k = _KIND_RE.sub("_", str(kind).lower()).strip("_") or "unnamed"
+    return TELEMETRY_PREFIX + k
+
+
+def telemetry_channel(kind: str) -> ChannelSpec:
+    topic = telemetry_topic(kind)
+    return ChannelSpec(topic, telemetry_schema(topic[len(TELEMETRY_PREFIX):]))

@@ -1,0 +1,673 @@
+"""The flight recorder: :class:`app.runtime.loop.Recorder` onto an MCAP file, off the control loop.
+
+How the runtime uses it::
+
+    from app.flightlog import FlightRecorder, LiveView, flight_metadata, log_path
+
+    meta = flight_metadata(config, mission, runtime=runtime_config, mission_source=toml_dict)
+    live = LiveView(host="127.0.0.1", port=8765) if args.live else None   # Foxglove app: ws://127.0.0.1:8765
+    with FlightRecorder(log_path("bench"), meta, live=live) as rec:       # flight_logs/2026-12-16T07-30-00Z_bench.mcap
+        loop = FlightLoop(computer, link, recorder=rec)                   # rec.tick(...) every tick
+        rec.add_metadata("autopilot", {"version": "v1.17.0", ...})       # once the link knows it
+        rec.event(now_ns, "failsafe", "mocap lost for 0.5 s: land", "error")
+        rec.telemetry(now_ns, "battery", {"voltage_v": 15.8, "remaining_frac": 0.82})
+        ...
+    if live: live.close()
+    print(rec.path, rec.stats())
+
+* Every ``tick`` / ``event`` / ``telemetry`` / ``add_metadata`` call appends one tuple to a
+  bounded deque and returns (about a microsecond; nothing is serialised or copied on the
+  caller's side except ``tuple(frames)``). Pass objects that are not mutated afterwards
+  (``FlightLoop``'s commands, estimates and frames are fresh every tick). Calls are safe from any
+  thread; times are integer nanoseconds on the flight clock.
+* When the queue is full the call is dropped and counted (``stats()["dropped"]``, and the
+  ``/flightlog/stats`` channel); ticks are dropped first: the last ``reserve`` places are kept for
+  events, telemetry and metadata. Nothing blocks the caller, whatever the disk does.
+* A writer thread serialises (JSON), writes MCAP (LZ4 chunks) and closes a chunk at least every
+  ``chunk_max_age_s`` (default 0.5 s) or ``chunk_size_bytes``, so a ``kill -9`` loses less than a
+  second and the file reads back up to its last complete chunk (:func:`app.flightlog.read_log`).
+  It sleeps ``yield_s`` between queued items so the control loop can take the GIL quickly (it
+  holds it for one tick's serialisation at a time, about 0.1-0.3 ms).
+* ``close()`` drains the queue, writes the summary and closes the file; idempotent; the context
+  manager calls it.
+
+Channels and their schemas: :mod:`app.flightlog.schemas`.
+"""
+
+from __future__ import annotations
+
+import collections
+import datetime as _dt
+import enum
+import json
+import math
+import os
+import platform
+import re
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import fields, is_dataclass
+from importlib import metadata as _im
+from pathlib import Path
+from typing import IO, Any, Sequence
+
+import numpy as np
+from mcap.writer import CompressionType, Writer
+
+from app.flightlog import schemas as S
+
+DEFAULT_LOG_DIR = "flight_logs"
+_KIND_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
+
+# queue item tags
+_TICK, _EVENT, _TELEMETRY, _METADATA = 0, 1, 2, 3
+
+_SEVERITY_ALIASES = {"warn": "warning", "err": "error", "critical": "fatal", "information": "info"}
+
+
+# --------------------------------------------------------------------------------------------
+# file names and metadata
+
+def log_path(kind: str, directory: str | os.PathLike = DEFAULT_LOG_DIR, now: _dt.datetime | None = None) -> Path:
+    """A new log file name ``DIR/2026-12-16T07-30-00Z_<kind>.mcap`` (UTC; ``_2``, ``_3``, ... appended
+    when the name exists). Creates ``directory``. ``kind``: letters, digits, ``_`` or ``-``."""
+    if not isinstance(kind, str) or not _KIND_RE.match(kind):
+        raise ValueError(f"log kind must be letters, digits, '_' or '-', got {kind!r}")
+    now = now or _dt.datetime.now(_dt.timezone.utc)
+    stamp = now.astimezone(_dt.timezone.utc).strftime("%Y-%m-%dT%H-%M-%SZ")
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    p = d / f"{stamp}_{kind}.mcap"
+    n = 2
+    while p.exists():
+        p = d / f"{stamp}_{kind}_{n}.mcap"
+        n += 1
+    return p
+
+
+def as_data(obj: Any, _depth: int = 0) -> Any:
+    """Configuration objects as JSON data: dataclasses as dicts of their fields, other objects as
+    ``{"class": name, <public attributes>}``, enums by value, numpy to lists; non-finite floats as
+    the strings ``"nan"``, ``"inf"``, ``"-inf"`` (exact, unlike JSON's null)."""
+    if _depth > 24:
+        return repr(obj)
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, enum.Enum):
+        return as_data(obj.value, _depth + 1)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else ("nan" if f != f else ("inf" if f > 0 else "-inf"))
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return as_data(obj.tolist(), _depth + 1)
+    if isinstance(obj, dict):
+        return {str(k): as_data(v, _depth + 1) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple, set, frozenset)):
+        return [as_data(v, _depth + 1) for v in obj]
+    if isinstance(obj, (Path, os.PathLike)):
+        return str(obj)
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {f.name: as_data(getattr(obj, f.name), _depth + 1) for f in fields(obj)}
+    if callable(obj) and not hasattr(obj, "__dict__"):
+        return repr(obj)
+    attrs = getattr(obj, "__dict__", None)
+    if attrs is None or callable(obj):
+        return repr(obj)
+    return {"class": type(obj).__name__,
+            **{k: as_data(v, _depth + 1) for k, v in attrs.items() if not k.startswith("_")}}
+
+
+def _dist_version(name: str) -> str | None:
+    try:
+        return _im.version(name)
+    except _im.PackageNotFoundError:
+        return None
+
+
+def _git_commit() -> str | None:
+    root = Path(__file__).resolve().parents[2]
+    if not (root / ".git").exists():
+        return None
+    try:
+        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                             timeout=5)
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
+
+
+def versions(autopilot: str | None = None) -> dict:
+    """Versions of this package (and its git commit when run from a checkout), mavsdk, the
+    libraries the log depends on, Python, and the autopilot's reported version (if known)."""
+    return {"slung": _dist_version("slung"), "slung_git": _git_commit(), "mavsdk": _dist_version("mavsdk"),
+            "numpy": _dist_version("numpy"), "mcap": _dist_version("mcap"),
+            "foxglove_sdk": _dist_version("foxglove-sdk"), "python": platform.python_version(),
+            "autopilot": autopilot}
+
+
+def flight_metadata(config: Any = None, mission: Any = None, *, runtime: Any = None, mission_source: Any = None,
+                    autopilot_version: str | None = None, clock: str = "monotonic", extra: dict | None = None) -> dict:
+    """The metadata record of a flight log: the full configuration (``FlightConfig``, the
+    ``MissionSpec``, the runtime settings, and the mission's source data such as its TOML table)
+    as data (:func:`as_data`), the versions (:func:`versions`), the clock of the log times
+    (``"monotonic"``: ``time.monotonic_ns()``, with ``wall_minus_flight_ns`` to convert to UTC;
+    ``"simulated"``: the simulated clock) and the command line."""
+    if clock not in ("monotonic", "simulated"):
+        raise ValueError(f"clock must be 'monotonic' or 'simulated', got {clock!r}")
+    clk: dict = {"log_time": clock}
+    if clock == "monotonic":
+        clk["wall_minus_flight_ns"] = time.time_ns() - time.monotonic_ns()
+    return {
+        "versions": versions(autopilot_version),
+        "config": as_data(config), "mission": as_data(mission), "runtime": as_data(runtime),
+        "mission_source": as_data(mission_source), "clock": clk,
+        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "argv": list(sys.argv), "host": platform.node(), **as_data(extra or {}),
+    }
+
+
+# --------------------------------------------------------------------------------------------
+# JSON-safe values (writer thread)
+
+def _f(x) -> float | None:
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _v(a) -> list | None:
+    if a is None:
+        return None
+    lst = a.tolist() if isinstance(a, np.ndarray) else list(a)
+    return [x if math.isfinite(x) else None for x in map(float, lst)]
+
+
+def _jsonable(obj):
+    """Telemetry values as JSON: non-finite -> None, numpy -> Python, enums by value."""
+    if obj is None or isinstance(obj, (bool, str, int)):
+        return obj
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, np.ndarray):
+        return [_jsonable(v) for v in obj.tolist()]
+    if isinstance(obj, np.generic):
+        return _jsonable(obj.item())
+    if isinstance(obj, enum.Enum):
+        return _jsonable(obj.value)
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "pos_m"):  # a reference sample
+        return _jsonable(obj.pos_m)
+    return str(obj)
+
+
+def _time(t_ns: int) -> dict:
+    s, ns = divmod(int(t_ns), 1_000_000_000)
+    return {"sec": max(s, 0), "nsec": ns if s >= 0 else 0}
+
+
+def _xyz(v) -> dict:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _quat_xyzw(q_wxyz) -> dict:
+    return {"x": float(q_wxyz[1]), "y": float(q_wxyz[2]), "z": float(q_wxyz[3]), "w": float(q_wxyz[0])}
+
+
+def _finite3(v) -> bool:
+    return v is not None and len(v) >= 3 and all(math.isfinite(float(x)) for x in v[:3])
+
+
+_IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+_ORIGIN = {"position": {"x": 0.0, "y": 0.0, "z": 0.0}, "orientation": _IDENTITY}
+_FOREVER = {"sec": 0, "nsec": 0}
+
+
+def _entity(t: dict, frame_id: str, id_: str, *, spheres=(), cubes=(), lines=(), frame_locked=False) -> dict:
+    return {"timestamp": t, "frame_id": frame_id, "id": id_, "lifetime": _FOREVER, "frame_locked": frame_locked,
+            "metadata": [], "arrows": [], "cubes": list(cubes), "spheres": list(spheres), "cylinders": [],
+            "lines": list(lines), "triangles": [], "texts": [], "models": []}
+
+
+def _color(r, g, b, a=1.0) -> dict:
+    return {"r": r, "g": g, "b": b, "a": a}
+
+
+# --------------------------------------------------------------------------------------------
+# live view
+
+class LiveView:
+    """The Foxglove app's live connection: a foxglove-sdk WebSocket server (``ws://host:port``),
+    bound to 127.0.0.1 unless told otherwise. A :class:`FlightRecorder` given this view sends it
+    every message it writes to the file. ``port=0`` picks a free port (see :attr:`port`)."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 8765, name: str = "slung"):
+        import foxglove  # the live view is optional: the file does not need the SDK
+
+        if not isinstance(port, int) or not 0 <= port <= 65535:
+            raise ValueError(f"LiveView port must be an integer 0..65535, got {port!r}")
+        self._fg = foxglove
+        self.context = foxglove.Context()
+        self.host = host
+        self._server = foxglove.start_server(name=name, host=host, port=port, context=self.context)
+        self.port: int = self._server.port
+        self._channels: dict[str, Any] = {}
+        self._closed = False
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def _channel(self, spec: S.ChannelSpec):
+        ch = self._channels.get(spec.topic)
+        if ch is None:
+            schema = self._fg.Schema(name=spec.schema_name, encoding="jsonschema", data=spec.schema_bytes())
+            ch = self._fg.Channel(spec.topic, schema=schema, message_encoding="json", context=self.context)
+            self._channels[spec.topic] = ch
+        return ch
+
+    def _log(self, spec: S.ChannelSpec, data: bytes, log_time_ns: int) -> None:
+        if not self._closed:
+            self._channel(spec).log(data, log_time=max(int(log_time_ns), 0))
+
+    def close(self) -> None:
+        """Stop the server (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._server.stop()
+
+    def __enter__(self) -> "LiveView":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+# --------------------------------------------------------------------------------------------
+# the recorder
+
+class FlightRecorder:
+    """:class:`app.runtime.loop.Recorder` writing an MCAP flight log (module docstring).
+
+    Parameters
+    ----------
+    path : str, Path or binary stream
+        The new log file (never overwritten: an existing file is an error), or a writable
+        binary stream (tests: ``io.BytesIO``; not closed by the recorder).
+    metadata : dict
+        The configuration and versions (:func:`flight_metadata`), written first as the MCAP
+        metadata record ``"slung"`` and on ``/metadata``.
+    live : LiveView, optional
+        Also stream every message to the Foxglove app.
+    queue_size : int
+        Queued calls at most (default 4096, 16 s of ticks at 250 Hz); ``reserve`` of them only
+        for events, telemetry and metadata.
+    chunk_max_age_s, chunk_size_bytes : float, int
+        A chunk is closed (and the file flushed to the OS) when it is this old or this big.
+    viz_rate_hz : float
+        Rate of the 3D view's ``/tf`` and ``/scene`` messages (decimated from the ticks).
+    path_rate_hz, path_sample_hz, path_history_s : float
+        ``/path/*`` messages per second, the spacing of their poses, and how far back they reach.
+    poll_s, yield_s : float
+        Writer thread: sleep when idle, and pause between two queued items (GIL hand-over).
+    start_ns : int, optional
+        Flight-clock time of the opening metadata message [ns] (default ``time.monotonic_ns()``;
+        the simulated-time runner passes its start time).
+    """
+
+    def __init__(self, path: str | os.PathLike | IO[bytes], metadata: dict, *, live: LiveView | None = None,
+                 queue_size: int = 4096, reserve: int = 256, chunk_max_age_s: float = 0.5,
+                 chunk_size_bytes: int = 512 * 1024, viz_rate_hz: float = 50.0, path_rate_hz: float = 2.0,
+                 path_sample_hz: float = 10.0, path_history_s: float = 30.0, poll_s: float = 0.02,
+                 yield_s: float = 5e-5, start_ns: int | None = None):
+        if not isinstance(metadata, dict):
+            raise TypeError(f"FlightRecorder metadata must be a dict, got {type(metadata).__name__}")
+        if not (isinstance(queue_size, int) and isinstance(reserve, int) and 0 <= reserve < queue_size):
+            raise ValueError(f"FlightRecorder needs integers 0 <= reserve < queue_size, got {reserve!r}, {queue_size!r}")
+        for name, val in (("chunk_max_age_s", chunk_max_age_s), ("viz_rate_hz", viz_rate_hz),
+                          ("path_rate_hz", path_rate_hz), ("path_sample_hz", path_sample_hz),
+                          ("path_history_s", path_history_s), ("poll_s", poll_s)):
+            if not (isinstance(val, (int, float)) and math.isfinite(val) and val > 0):
+                raise ValueError(f"FlightRecorder.{name} must be finite and > 0, got {val!r}")
+        if chunk_max_age_s > 1.0:
+            raise ValueError(f"FlightRecorder.chunk_max_age_s must be <= 1 s (a crash loses one chunk), got {chunk_max_age_s!r}")
+        self._meta = as_data(metadata)
+        json.dumps(self._meta, allow_nan=False)  # fails here, not in the writer thread
+        if isinstance(path, (str, os.PathLike)):
+            self.path: Path | None = Path(path)
+            self._stream = open(self.path, "xb")  # never overwrite a log
+            self._own_stream = True
+        else:
+            self.path, self._stream, self._own_stream = None, path, False
+        self.live = live
+        self._writer = Writer(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4)
+        self._writer.start(profile="", library="slung flightlog")
+        self._chunk_max_age_s = float(chunk_max_age_s)
+        self._viz_period_ns = int(1e9 / viz_rate_hz)
+        self._path_period_ns = int(1e9 / path_rate_hz)
+        self._path_sample_ns = int(1e9 / path_sample_hz)
+        self._poll_s, self._yield_s = float(poll_s), float(yield_s)
+        n_path = max(2, int(round(path_history_s * path_sample_hz)))
+        self._path_ref: collections.deque = collections.deque(maxlen=n_path)
+        self._path_load: collections.deque = collections.deque(maxlen=n_path)
+
+        # caller side
+        self._q: collections.deque = collections.deque()
+        self._limit = queue_size
+        self._tick_limit = queue_size - reserve
+        self._closed = False
+        self._enqueued = 0
+        self._dropped = 0
+        # writer side
+        self._channel_ids: dict[str, int] = {}
+        self._schema_ids: dict[tuple[str, bytes], int] = {}
+        self._seq: dict[str, int] = {}
+        self._specs: dict[str, S.ChannelSpec] = dict(S.CHANNELS)
+        self._written = 0
+        self._write_errors = 0
+        self._first_error: str | None = None
+        self._chunks = 0
+        self._depth_max = 0
+        self._cpu_s = 0.0
+        self._last_t_ns = time.monotonic_ns() if start_ns is None else int(start_ns)
+        self._written_at_flush = 0
+        self._last_phase: str | None = None
+        self._last_frame: tuple[int, int] | None = None
+        self._last_viz_ns: int | None = None
+        self._last_path_ns: int | None = None
+        self._last_path_sample_ns: int | None = None
+        self._finished = False
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._write_metadata(None, "slung", self._meta)
+        self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
+        self._thread.start()
+
+    # ---------------------------------------------------------------- caller side (Recorder)
+    def tick(self, t_ns: int, frames: Sequence, status, command, estimate, sent_ns: int) -> None:
+        q = self._q
+        if self._closed or len(q) >= self._tick_limit:
+            self._dropped += 1
+            return
+        q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns))
+        self._enqueued += 1
+
+    def event(self, t_ns: int, kind: str, text: str, severity: str = "info") -> None:
+        self._put((_EVENT, t_ns, kind, text, severity))
+
+    def telemetry(self, t_ns: int, kind: str, data: dict) -> None:
+        self._put((_TELEMETRY, t_ns, kind, data))
+
+    def add_metadata(self, name: str, data: dict, t_ns: int | None = None) -> None:
+        """Another metadata record (e.g. the autopilot's version once connected); ``data`` as
+        :func:`as_data` makes it. Queued like the other calls."""
+        self._put((_METADATA, t_ns, str(name), data))
+
+    def _put(self, item) -> None:
+        if self._closed or len(self._q) >= self._limit:
+            self._dropped += 1
+            return
+        self._q.append(item)
+        self._enqueued += 1
+
+    def stats(self) -> dict:
+        """Counters: enqueued, dropped (queue full or after close), written messages, write
+        errors (and the first one's text), queue depth now and at most, chunks, writer CPU [s]."""
+        return {"enqueued": self._enqueued, "dropped": self._dropped, "written": self._written,
+                "write_errors": self._write_errors, "first_error": self._first_error, "queue_depth": len(self._q),
+                "queue_depth_max": self._depth_max, "chunks": self._chunks, "writer_cpu_s": self._cpu_s}
+
+    def close(self, timeout_s: float | None = None) -> None:
+        """Drain the queue, write the summary, close the file (idempotent). ``timeout_s``: give
+        up waiting for a stuck writer after this long (the file then stays as it is on disk)."""
+        self._closed = True
+        self._stop.set()
+        if self._thread.is_alive() and threading.current_thread() is not self._thread:
+            self._thread.join(timeout_s)
+
+    def __enter__(self) -> "FlightRecorder":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- writer thread
+    def _run(self) -> None:
+        cpu0 = time.thread_time()
+        last_flush = last_stats = time.monotonic()
+        q = self._q
+        try:
+            while True:
+                stopping = self._stop.is_set()
+                depth = len(q)
+                if depth > self._depth_max:
+                    self._depth_max = depth
+                while q:
+                    self._process(q.popleft())
+                    if q and self._yield_s:
+                        time.sleep(self._yield_s)
+                now = time.monotonic()
+                if now - last_stats >= 1.0:
+                    self._cpu_s = time.thread_time() - cpu0
+                    self._write_stats()
+                    last_stats = now
+                if now - last_flush >= self._chunk_max_age_s:
+                    self._flush()
+                    last_flush = now
+                if stopping and not q:
+                    break
+                self._stop.wait(self._poll_s)
+        finally:
+            self._cpu_s = time.thread_time() - cpu0
+            self._finish()
+
+    def _finish(self) -> None:
+        with self._lock:
+            if self._finished:
+                return
+            self._finished = True
+            try:
+                self._write_stats()
+                self._writer.finish()
+                self._stream.flush()
+            except Exception as exc:  # noqa: BLE001 - the file is as far as it got
+                self._error(exc)
+            finally:
+                if self._own_stream:
+                    try:
+                        self._stream.close()
+                    except OSError as exc:
+                        self._error(exc)
+
+    def _flush(self) -> None:
+        try:
+            self._writer.flush()
+            if self._written != self._written_at_flush:
+                self._chunks += 1
+                self._written_at_flush = self._written
+        except Exception as exc:  # noqa: BLE001
+            self._error(exc)
+
+    def _error(self, exc: BaseException) -> None:
+        self._write_errors += 1
+        if self._first_error is None:
+            self._first_error = f"{type(exc).__name__}: {exc}"
+
+    def _process(self, item) -> None:
+        try:
+            tag = item[0]
+            if tag == _TICK:
+                self._tick(*item[1:])
+            elif tag == _EVENT:
+                self._event(*item[1:])
+            elif tag == _TELEMETRY:
+                self._telemetry(*item[1:])
+            else:
+                self._write_metadata(*item[1:])
+        except Exception as exc:  # noqa: BLE001 - one bad item must not stop the log
+            self._error(exc)
+
+    def _emit(self, spec: S.ChannelSpec, log_time_ns: int, msg: dict) -> None:
+        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+        topic = spec.topic
+        cid = self._channel_ids.get(topic)
+        if cid is None:
+            key = (spec.schema_name, spec.schema_bytes())
+            sid = self._schema_ids.get(key)
+            if sid is None:
+                sid = self._schema_ids[key] = self._writer.register_schema(key[0], "jsonschema", key[1])
+            cid = self._channel_ids[topic] = self._writer.register_channel(topic, "json", sid)
+            self._seq[topic] = 0
+        seq = self._seq[topic] = self._seq[topic] + 1
+        t = max(int(log_time_ns), 0)
+        self._writer.add_message(cid, t, data, t, seq)
+        self._written += 1
+        if self.live is not None:
+            self.live._log(spec, data, t)
+
+    # ---------------------------------------------------------------- messages
+    def _tick(self, t_ns, frames, status, cmd, est, sent_ns) -> None:
+        t_ns = int(t_ns)
+        self._last_t_ns = t_ns
+        C = self._specs
+        numbers = []
+        for rf in frames:
+            f = rf.frame
+            numbers.append(int(f.frame_number))
+            self._emit(C[S.TOPIC_MOCAP], rf.recv_ns, {
+                "frame_number": int(f.frame_number), "capture_time_us": int(f.capture_time_us),
+                "recv_ns": int(rf.recv_ns), "bridge_rx_time_ns": int(f.bridge_rx_time_ns), "tick_ns": t_ns,
+                "bodies": [{"role": b.role, "pos_world_m": _v(b.pos_world_m), "quat_wxyz": _v(b.quat_wxyz),
+                            "residual_mm": _f(b.residual_mm), "tracked": bool(b.tracked)} for b in f.bodies]})
+            if self._last_frame is None or f.frame_number > self._last_frame[0]:
+                self._last_frame = (int(f.frame_number), int(f.capture_time_us))
+        phase = cmd.phase.value if hasattr(cmd.phase, "value") else str(cmd.phase)
+        action = cmd.action.value if hasattr(cmd.action, "value") else str(cmd.action)
+        att = status.attitude_quat_wxyz
+        self._emit(C[S.TOPIC_TICK], t_ns, {
+            "t_ns": t_ns, "sent_ns": int(sent_ns), "frame_numbers": numbers, "armed": bool(status.armed),
+            "landed": bool(status.landed), "attitude_quat_wxyz": None if att is None else _v(att),
+            "phase": phase, "action": action})
+        lf = self._last_frame
+        self._emit(C[S.TOPIC_SETPOINT], t_ns, {
+            "t_ns": t_ns, "sent_ns": int(sent_ns), "rate_sp_frd_rad_s": _v(cmd.rate_sp_frd_rad_s),
+            "thrust_norm": float(cmd.thrust_norm), "action": action,
+            "mocap_frame_number": None if lf is None else lf[0], "mocap_capture_time_us": None if lf is None else lf[1],
+            "frames_in_tick": len(numbers)})
+        tel = cmd.telemetry or {}
+        ctl = _jsonable(tel)
+        ctl["t_ns"], ctl["phase"], ctl["reason"] = t_ns, phase, str(cmd.reason)
+        self._emit(C[S.TOPIC_CONTROLLER], t_ns, ctl)
+        if est is not None:
+            self._emit(C[S.TOPIC_ESTIMATE], t_ns, {
+                "t_ns": t_ns, "load_pos_m": _v(est.load_pos_m), "load_vel_m_s": _v(est.load_vel_m_s),
+                "load_acc_m_s2": _v(est.load_acc_m_s2), "vehicle_pos_m": _v(est.vehicle_pos_m),
+                "vehicle_vel_m_s": _v(est.vehicle_vel_m_s), "vehicle_pos_meas_m": _v(est.vehicle_pos_meas_m),
+                "vehicle_vel_meas_m_s": _v(est.vehicle_vel_meas_m_s), "vehicle_acc_m_s2": _v(est.vehicle_acc_m_s2),
+                "cable_dir": _v(est.cable_dir), "cable_rate_rad_s": _v(est.cable_rate_rad_s),
+                "cable_dist_m": _f(est.cable_dist_m), "tension_est_n": _f(est.tension_est_n),
+                "vehicle_quat_wxyz": _v(est.vehicle_quat_wxyz), "vehicle_age_s": _f(est.vehicle_age_s),
+                "load_age_s": _f(est.load_age_s), "vehicle_ok": bool(est.vehicle_ok), "load_ok": bool(est.load_ok)})
+        ref = tel.get("load_ref_m")
+        ref = None if ref is None else np.asarray(ref, float)
+        if ref is not None and ref.shape == (3,):
+            acc = tel.get("load_ref_acc_m_s2")
+            err = (np.asarray(est.load_pos_m, float) - ref) if est is not None else np.full(3, math.nan)
+            self._emit(C[S.TOPIC_REFERENCE], t_ns, {
+                "t_ns": t_ns, "phase": phase, "load_ref_m": _v(ref), "load_ref_acc_m_s2": _v(acc) if acc is not None else None,
+                "load_err_m": _v(err)})
+        if phase != self._last_phase:
+            self._emit(C[S.TOPIC_PHASE], t_ns, {"t_ns": t_ns, "phase": phase, "previous": self._last_phase,
+                                                 "reason": str(cmd.reason)})
+            self._last_phase = phase
+        if est is not None:
+            self._viz(t_ns, est, ref)
+
+    def _viz(self, t_ns: int, est, ref) -> None:
+        C = self._specs
+        P, p, q = est.vehicle_pos_meas_m, est.load_pos_m, est.vehicle_quat_wxyz
+        v_ok = _finite3(P) and q is not None and all(math.isfinite(float(x)) for x in q)
+        l_ok = _finite3(p)
+        if self._last_path_sample_ns is None or t_ns - self._last_path_sample_ns >= self._path_sample_ns:
+            self._last_path_sample_ns = t_ns
+            if l_ok:
+                self._path_load.append(_xyz(p))
+            if ref is not None and _finite3(ref):
+                self._path_ref.append(_xyz(ref))
+        if self._last_viz_ns is None or t_ns - self._last_viz_ns >= self._viz_period_ns:
+            self._last_viz_ns = t_ns
+            ts = _time(t_ns)
+            if v_ok:
+                self._emit(C[S.TOPIC_TF], t_ns, {"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "vehicle",
+                                                  "translation": _xyz(P), "rotation": _quat_xyzw(q)})
+            ents = []
+            if v_ok:
+                ents.append(_entity(ts, "vehicle", "vehicle", frame_locked=True, cubes=[
+                    {"pose": _ORIGIN, "size": {"x": 0.35, "y": 0.35, "z": 0.08}, "color": _color(0.2, 0.4, 0.9, 0.8)}]))
+            if l_ok:
+                ents.append(_entity(ts, "world", "load", spheres=[
+                    {"pose": {"position": _xyz(p), "orientation": _IDENTITY}, "size": {"x": 0.08, "y": 0.08, "z": 0.08},
+                     "color": _color(1.0, 0.55, 0.0)}]))
+            if v_ok and l_ok:
+                ents.append(_entity(ts, "world", "cable", lines=[
+                    {"type": 0, "pose": _ORIGIN, "thickness": 0.01, "scale_invariant": False,
+                     "points": [_xyz(P), _xyz(p)], "color": _color(0.9, 0.9, 0.9), "colors": [], "indices": []}]))
+            if ref is not None and _finite3(ref):
+                ents.append(_entity(ts, "world", "load_reference", spheres=[
+                    {"pose": {"position": _xyz(ref), "orientation": _IDENTITY}, "size": {"x": 0.05, "y": 0.05, "z": 0.05},
+                     "color": _color(0.1, 0.9, 0.3, 0.6)}]))
+            if ents:
+                self._emit(C[S.TOPIC_SCENE], t_ns, {"deletions": [], "entities": ents})
+        if self._last_path_ns is None or t_ns - self._last_path_ns >= self._path_period_ns:
+            self._last_path_ns = t_ns
+            ts = _time(t_ns)
+            for topic, pts in ((S.TOPIC_PATH_LOAD, self._path_load), (S.TOPIC_PATH_REFERENCE, self._path_ref)):
+                if pts:
+                    self._emit(C[topic], t_ns, {"timestamp": ts, "frame_id": "world",
+                                                "poses": [{"position": x, "orientation": _IDENTITY} for x in pts]})
+
+    def _event(self, t_ns, kind, text, severity) -> None:
+        t_ns = int(t_ns)
+        sev = _SEVERITY_ALIASES.get(str(severity).lower(), str(severity).lower())
+        text = str(text)
+        if sev not in S.SEVERITIES:
+            text, sev = f"[{severity}] {text}", "info"
+        C = self._specs
+        self._emit(C[S.TOPIC_EVENTS], t_ns, {"t_ns": t_ns, "kind": str(kind), "text": text, "severity": sev})
+        self._emit(C[S.TOPIC_LOG], t_ns, {"timestamp": _time(t_ns), "level": S.LOG_LEVEL[sev], "message": text,
+                                          "name": f"slung/{kind}", "file": "", "line": 0})
+
+    def _telemetry(self, t_ns, kind, data) -> None:
+        t_ns = int(t_ns)
+        topic = S.telemetry_topic(kind)
+        spec = self._specs.get(topic)
+        if spec is None:
+            spec = self._specs[topic] = S.telemetry_channel(kind)
+        msg = _jsonable(dict(data))
+        msg["t_ns"] = t_ns
+        self._emit(spec, t_ns, msg)
+
+    def _write_metadata(self, t_ns, name, data) -> None:
+        t = self._last_t_ns if t_ns is None else int(t_ns)
+        d = as_data(data)
+        text = json.dumps(d, separators=(",", ":"), allow_nan=False)
+        self._writer.add_metadata(name, {"json": text})
+        self._emit(self._specs[S.TOPIC_METADATA], t, {"t_ns": t, "name": name, "data": d})
+
+    def _write_stats(self) -> None:
+        s = self.stats()
+        self._emit(self._specs[S.TOPIC_STATS], self._last_t_ns, {
+            "t_ns": self._last_t_ns, **{k: s[k] for k in ("enqueued", "dropped", "written", "write_errors",
+                                                          "queue_depth", "queue_depth_max", "chunks")},
+            "writer_cpu_s": float(s["writer_cpu_s"])})

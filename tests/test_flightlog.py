@@ -1,0 +1,393 @@
+"""The MCAP flight log: every channel written by the real loop body reads back and validates
+against its schema; a stalled disk never blocks the caller (counted, not timed); a truncated
+file reads up to its last complete record; file names; metadata."""
+
+from __future__ import annotations
+
+import datetime as dt
+import io
+import json
+import math
+import re
+import threading
+
+import jsonschema
+import numpy as np
+import pytest
+from mcap.reader import make_reader
+
+from app.core.flight import Command, FlightComputer, FlightConfig, VehicleStatus
+from app.core.mission import mission_from_dict
+from app.core.mocap_types import BodySample, MocapFrame
+from app.core.phases import Action, Phase
+from app.flightlog import FlightRecorder, as_data, flight_metadata, log_path, read_log
+from app.flightlog import schemas as S
+from app.runtime.loop import FlightLoop, ReceivedFrame
+
+RATE_HZ = 250
+PERIOD_NS = 1_000_000_000 // RATE_HZ
+NAN4 = (math.nan,) * 4
+
+
+class _Link:
+    """A vehicle in hover (armed, in the air) that accepts every setpoint."""
+
+    def __init__(self):
+        self.actions = []
+
+    def status(self):
+        return VehicleStatus(armed=True, landed=False, attitude_quat_wxyz=(1.0, 0.0, 0.0, 0.0))
+
+    def send_setpoint(self, t_ns, rate, thrust):
+        pass
+
+    def request_action(self, t_ns, action):
+        self.actions.append(action)
+
+
+def _frames(k: int, fn0: int, t_ns: int, load_tracked: bool = True):
+    """Two frames per tick (500 Hz mocap) of a vehicle hovering with the load hanging below."""
+    out = []
+    for j in range(2):
+        fn = fn0 + j
+        cap_us = (t_ns - PERIOD_NS + j * PERIOD_NS // 2) // 1000
+        load = (BodySample("load", (0.001 * math.sin(0.01 * k), 0.0, 1.0), NAN4, 0.7, True) if load_tracked
+                else BodySample("load"))
+        out.append(ReceivedFrame(MocapFrame(fn, cap_us, 1_700_000_000_000_000_000 + t_ns,
+                                            (BodySample("vehicle", (0.0, 0.0, 1.5), (1.0, 0.0, 0.0, 0.0), 0.5, True),
+                                             load)), t_ns - 1000 * (1 - j)))
+    return out
+
+
+def _fly(rec, n_ticks: int):
+    """Run the real loop body (FlightComputer, hanging start, hold) for n_ticks into ``rec``;
+    returns the commands and the frames per tick."""
+    mission = mission_from_dict({"start": "hanging",
+                                 "reference": {"kind": "hold", "position_m": [0.0, 0.0, 1.0], "duration_s": 1.0}})
+    loop = FlightLoop(FlightComputer(mission, FlightConfig()), _Link(), rec)
+    cmds, frames_per_tick = [], []
+    fn = 1
+    for k in range(n_ticks):
+        t_ns = 10_000_000_000 + k * PERIOD_NS
+        fr = _frames(k, fn, t_ns, load_tracked=(k % 97 != 50))
+        fn += len(fr)
+        cmds.append(loop.tick(t_ns, fr))
+        frames_per_tick.append(fr)
+        if k % 50 == 0:
+            rec.telemetry(t_ns, "vehicle", {"armed": True, "flight_mode": "OFFBOARD", "landed_state": "IN_AIR",
+                                            "in_air": True, "attitude_quat_wxyz": np.array([1.0, 0, 0, 0])})
+            rec.telemetry(t_ns, "battery", {"voltage_v": 15.9, "current_a": 12.5, "remaining_frac": 0.8})
+            rec.telemetry(t_ns, "loop", {"period_ns": PERIOD_NS, "lateness_ns": 12_000, "work_ns": 380_000,
+                                         "ticks": k, "overruns": 0})
+            rec.telemetry(t_ns, "link", {"setpoints_sent": k, "setpoint_rate_hz": 250.0, "heartbeat_age_s": 0.4,
+                                         "connected": True})
+            rec.telemetry(t_ns, "mocap", {"frames_accepted": 2 * k, "rate_hz": 500.0, "age_ms": 1.1,
+                                          "clock_offset_ns": 1_234_567, "clock_jumps": 0})
+            rec.telemetry(t_ns, "Status Texts!", {"count": 1, "note_s": math.inf})
+    rec.event(t_ns, "failsafe", "mocap lost for 0.5 s: land", "error")
+    rec.event(t_ns, "status_text", "Landing detected", "warn")
+    rec.event(t_ns, "operator", "Ctrl-C: set down and land", "loud")
+    return cmds, frames_per_tick, mission
+
+
+def _validator(schema: dict):
+    jsonschema.Draft202012Validator.check_schema(schema)
+    return jsonschema.Draft202012Validator(schema)
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory):
+    path = tmp_path_factory.mktemp("log") / "flight.mcap"
+    config = FlightConfig()
+    meta = flight_metadata(config, None, mission_source={"start": "hanging"}, extra={"note_for_test": 1})
+    with FlightRecorder(path, meta, start_ns=9_000_000_000) as rec:
+        cmds, frames, mission = _fly(rec, 900)  # 3.6 s: preflight, settle, hand-over, track, hover
+        rec.add_metadata("autopilot", {"version": "v1.17.0", "vendor": "bench"}, t_ns=12_000_000_000)
+    assert rec.stats()["dropped"] == 0 and rec.stats()["write_errors"] == 0, rec.stats()
+    return path, read_log(path), cmds, frames, meta, config
+
+
+def test_every_channel_present_and_every_message_valid(flown):
+    path, log, *_ = flown
+    assert not log.truncated and log.note == ""
+    telemetry = {S.telemetry_topic(k) for k in ("vehicle", "battery", "loop", "link", "mocap", "Status Texts!")}
+    assert set(log.topics) == set(S.CHANNELS) | telemetry
+    assert "/telemetry/status_texts" in log.topics
+    for topic in log.topics:
+        ch = log[topic]
+        assert len(ch) > 0, topic
+        v = _validator(ch.schema)
+        for rec in ch.records:
+            v.validate(rec)
+        # the schema stored in the file is the one the table defines
+        spec = S.CHANNELS.get(topic) or S.telemetry_channel(topic[len(S.TELEMETRY_PREFIX):])
+        assert ch.schema == spec.schema and ch.schema_name == spec.schema_name
+    for topic, name in ((S.TOPIC_TF, "foxglove.FrameTransform"), (S.TOPIC_SCENE, "foxglove.SceneUpdate"),
+                        (S.TOPIC_PATH_REFERENCE, "foxglove.PosesInFrame"), (S.TOPIC_PATH_LOAD, "foxglove.PosesInFrame"),
+                        (S.TOPIC_LOG, "foxglove.Log")):
+        assert log[topic].schema_name == name
+    assert log["/telemetry/battery"].schema_name == "slung.BatteryTelemetry"
+    assert log["/telemetry/status_texts"].schema_name == "slung.Telemetry"
+
+
+def test_mcap_library_reads_the_file_with_its_summary(flown):
+    path, log, *_ = flown
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        n = sum(1 for _ in reader.iter_messages())
+        assert summary.statistics.message_count == n == log.message_count
+        topics = {c.topic for c in summary.channels.values()}
+        assert topics == set(log.topics)
+        encodings = {(summary.schemas[c.schema_id].encoding, c.message_encoding) for c in summary.channels.values()}
+        assert encodings == {("jsonschema", "json")}
+
+
+def test_ticks_setpoints_and_frames_round_trip_exactly(flown):
+    _, log, cmds, frames, *_ = flown
+    n = len(cmds)
+    t = 10_000_000_000 + np.arange(n, dtype=np.int64) * PERIOD_NS
+    sp = log["/setpoint"]
+    assert len(sp) == n
+    np.testing.assert_array_equal(sp.t_ns, t)
+    np.testing.assert_array_equal(sp.field("t_ns"), t)
+    rate = sp.field("rate_sp_frd_rad_s")
+    assert rate.shape == (n, 3)
+    np.testing.assert_array_equal(rate, np.array([c.rate_sp_frd_rad_s for c in cmds]))   # exact: JSON repr floats
+    np.testing.assert_array_equal(sp.field("thrust_norm"), [c.thrust_norm for c in cmds])
+    assert list(sp.field("action")) == [c.action.value for c in cmds]
+    last_fn = [fr[-1].frame.frame_number for fr in frames]
+    np.testing.assert_array_equal(sp.field("mocap_frame_number"), last_fn)
+    np.testing.assert_array_equal(sp.field("frames_in_tick"), [len(fr) for fr in frames])
+
+    tick = log["/tick"]
+    assert [r["frame_numbers"] for r in tick.records] == [[f.frame.frame_number for f in fr] for fr in frames]
+    assert all(r["armed"] and not r["landed"] and r["attitude_quat_wxyz"] == [1.0, 0.0, 0.0, 0.0] for r in tick.records)
+
+    mf = log["/mocap/frames"]
+    flat = [f for fr in frames for f in fr]
+    assert len(mf) == len(flat)
+    np.testing.assert_array_equal(mf.t_ns, [f.recv_ns for f in flat])     # log time = receive time
+    np.testing.assert_array_equal(mf.field("capture_time_us"), [f.frame.capture_time_us for f in flat])
+    np.testing.assert_array_equal(mf.field("bridge_rx_time_ns"), [f.frame.bridge_rx_time_ns for f in flat])
+    # untracked load: NaN position -> null in the file -> NaN again; tracked flag kept
+    lost = [r for r in mf.records if not r["bodies"][1]["tracked"]]
+    assert len(lost) == 2 * sum(1 for k in range(len(cmds)) if k % 97 == 50)
+    assert all(r["bodies"][1]["pos_world_m"] == [None, None, None] for r in lost)
+    ok = mf.records[0]["bodies"]
+    assert ok[0]["role"] == "vehicle" and ok[0]["pos_world_m"] == [0.0, 0.0, 1.5] and ok[0]["residual_mm"] == 0.5
+    assert ok[1]["quat_wxyz"] == [None] * 4
+
+
+def test_controller_estimate_reference_and_phases(flown):
+    _, log, cmds, *_ = flown
+    ctl = log["/controller"]
+    assert len(ctl) == len(cmds)
+    for rec, c in zip(ctl.records, cmds):
+        assert rec["phase"] == c.phase.value and rec["reason"] == c.reason
+        bh = c.telemetry["b_hat_n"]
+        assert rec["b_hat_n"] == (bh if math.isfinite(bh) else None)
+    tension = ctl.field("tension_cmd_n")
+    assert np.isnan(tension[0]) and np.isfinite(tension[-1])  # NaN before the slung-load law runs
+    # phase transitions as the commands saw them
+    seq = [cmds[0].phase.value] + [b.phase.value for a, b in zip(cmds, cmds[1:]) if a.phase != b.phase]
+    ph = log["/phase"]
+    assert [r["phase"] for r in ph.records] == seq
+    assert {"settle", "handover", "track", "hover"} <= set(seq)
+    assert [r["previous"] for r in ph.records] == [None] + seq[:-1]
+    # reference only in the slung-load phases, with the error estimate - reference
+    ref = log["/reference"]
+    slung = sum(1 for c in cmds if c.telemetry.get("load_ref_m") is not None)
+    assert len(ref) == slung > 0
+    est = log["/estimate"]
+    idx = np.searchsorted(est.t_ns, ref.t_ns)
+    np.testing.assert_allclose(ref.field("load_err_m"), est.field("load_pos_m")[idx] - ref.field("load_ref_m"),
+                               rtol=0, atol=1e-15)
+    cd = est.field("cable_dist_m")
+    assert np.nanmax(np.abs(cd[-100:] - 0.5)) < 1e-3
+    assert est.field("vehicle_ok").dtype == bool
+
+
+def test_events_log_and_telemetry(flown):
+    _, log, *_ = flown
+    ev = log.events
+    kinds = [(e["kind"], e["severity"]) for e in ev]
+    assert ("failsafe", "error") in kinds and ("status_text", "warning") in kinds  # "warn" normalised
+    assert ("operator", "info") in kinds and any(e["text"].startswith("[loud] ") for e in ev)
+    assert sum(1 for e in ev if e["kind"] == "phase") == len(log["/phase"])
+    levels = {r["message"]: r["level"] for r in log["/log"].records}
+    assert levels["mocap lost for 0.5 s: land"] == 4 and levels["Landing detected"] == 3
+    bat = log["/telemetry/battery"]
+    np.testing.assert_array_equal(bat.field("voltage_v"), 15.9)
+    assert log["/telemetry/vehicle"].records[0]["attitude_quat_wxyz"] == [1.0, 0.0, 0.0, 0.0]
+    assert log["/telemetry/status_texts"].records[0]["note_s"] is None        # inf -> null
+    stats = log["/flightlog/stats"].records[-1]
+    assert stats["dropped"] == 0 and stats["written"] > 0
+
+
+def test_metadata_round_trip(flown):
+    _, log, _, _, meta, config = flown
+    assert log.metadata["slung"] == json.loads(json.dumps(meta))
+    assert log.metadata["slung"]["config"] == as_data(config)
+    assert log.metadata["slung"]["config"]["gains"]["k_th"] == config.gains.k_th
+    assert log.metadata["autopilot"] == {"version": "v1.17.0", "vendor": "bench"}
+    v = log.metadata["slung"]["versions"]
+    assert v["slung"] and v["mavsdk"] and v["python"]
+    assert log.metadata["slung"]["clock"]["log_time"] == "monotonic"
+    names = [r["name"] for r in log["/metadata"].records]
+    assert names == ["slung", "autopilot"]
+    assert log["/metadata"].t_ns.tolist() == [9_000_000_000, 12_000_000_000]
+
+
+def test_viz_channels_are_decimated_and_z_up(flown):
+    _, log, cmds, *_ = flown
+    tf = log["/tf"]
+    dt_ns = np.diff(tf.t_ns)
+    assert dt_ns.min() >= 20_000_000 and len(tf) >= len(cmds) // 6   # 50 Hz of the 250 Hz ticks
+    r = tf.records[-1]
+    assert (r["parent_frame_id"], r["child_frame_id"]) == ("world", "vehicle")
+    est = log["/estimate"]
+    e = est.records[int(np.searchsorted(est.t_ns, tf.t_ns[-1]))]
+    assert [r["translation"][k] for k in "xyz"] == e["vehicle_pos_meas_m"]       # what the tick flew on
+    assert [r["rotation"][k] for k in "wxyz"] == e["vehicle_quat_wxyz"] == [1.0, 0.0, 0.0, 0.0]
+    assert r["translation"]["z"] == pytest.approx(1.5, abs=1e-4)
+    ents = {e["id"]: e for e in log["/scene"].records[-1]["entities"]}
+    assert set(ents) == {"vehicle", "load", "cable", "load_reference"}
+    cable = ents["cable"]["lines"][0]["points"]
+    assert cable[0]["z"] - cable[1]["z"] == pytest.approx(0.5, abs=1e-3)      # vehicle above the load: z up
+    paths = log["/path/reference"].records[-1]["poses"]
+    assert 1 < len(paths) <= 300
+    refs = {tuple(r["load_ref_m"]) for r in log["/reference"].records}
+    assert all((p["position"]["x"], p["position"]["y"], p["position"]["z"]) in refs for p in paths)
+
+
+def _stalling_stream():
+    """A BytesIO whose writes block, once ``stall`` is set, until ``release`` is set."""
+    class Stalling(io.BytesIO):
+        def __init__(self):
+            super().__init__()
+            self.stall, self.release, self.stuck = threading.Event(), threading.Event(), threading.Event()
+
+        def write(self, b):
+            if self.stall.is_set() and not self.release.is_set():
+                self.stuck.set()
+                self.release.wait(60)
+            return super().write(b)
+    return Stalling()
+
+
+def _cmd(k: int) -> Command:
+    return Command(np.array([0.01 * k, 0.0, -0.02]), 0.5, Action.NONE, Phase.TRACK, "tracking",
+                   {"t_s": k * 0.004, "phase": "track", "b_hat_n": 0.2, "load_ref_m": np.array([0.0, 0.0, 1.0])})
+
+
+def test_stalled_disk_never_blocks_the_caller_and_drops_are_counted():
+    stream = _stalling_stream()
+    rec = FlightRecorder(stream, {"what": "stall test"}, queue_size=400, reserve=50, chunk_max_age_s=0.05,
+                         poll_s=0.005, start_ns=0)
+    status = VehicleStatus(armed=True, landed=False)
+    try:
+        for k in range(10):
+            rec.tick(k * PERIOD_NS, _frames(k, 2 * k + 1, k * PERIOD_NS), status, _cmd(k), None, k * PERIOD_NS)
+        stream.stall.set()
+        assert stream.stuck.wait(30), "the writer thread never wrote (it flushes every 0.05 s)"
+        # the writer thread is now blocked inside write(); the caller goes on
+        depth0 = rec.stats()["queue_depth"]
+        n_calls = 5000
+        done = []
+
+        def caller():
+            for k in range(10, 10 + n_calls):
+                rec.tick(k * PERIOD_NS, (), status, _cmd(k), None, k * PERIOD_NS)
+                done.append(k)
+            rec.event(n_calls * PERIOD_NS, "failsafe", "still recorded: events have a reserve", "error")
+            rec.telemetry(n_calls * PERIOD_NS, "battery", {"voltage_v": 15.0})
+
+        th = threading.Thread(target=caller)
+        th.start()
+        th.join(60)
+        assert not th.is_alive() and len(done) == n_calls
+        assert not stream.release.is_set() and stream.stuck.is_set()   # every call returned during the stall
+        s = rec.stats()
+        tick_room = 400 - 50 - depth0
+        assert s["dropped"] == n_calls - tick_room
+        assert s["queue_depth"] == 400 - 50 + 2                        # full of ticks + the event and telemetry
+        assert s["enqueued"] == 10 + tick_room + 2
+    finally:
+        stream.release.set()
+        rec.close(timeout_s=60)
+    path_bytes = stream.getvalue()
+    s = rec.stats()
+    assert s["queue_depth"] == 0 and s["write_errors"] == 0
+    log = _read_bytes(path_bytes)
+    assert not log.truncated
+    assert len(log["/tick"]) == 10 + 400 - 50 - depth0
+    assert log["/flightlog/stats"].records[-1]["dropped"] == n_calls - (400 - 50 - depth0)
+    assert [e["kind"] for e in log.events] == ["failsafe"]
+    # a closed recorder drops and counts, never raises
+    rec.tick(0, (), status, _cmd(0), None, 0)
+    rec.event(0, "x", "y")
+    assert rec.stats()["dropped"] == s["dropped"] + 2
+
+
+_TMP_COUNTER = iter(range(10**9))
+
+
+def _read_bytes(data: bytes):
+    import tempfile
+    import os
+    fd, name = tempfile.mkstemp(suffix=f"_{next(_TMP_COUNTER)}.mcap")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        return read_log(name)
+    finally:
+        os.unlink(name)
+
+
+def test_truncated_file_reads_up_to_the_last_complete_record():
+    buf = io.BytesIO()
+    status = VehicleStatus(armed=True, landed=False)
+    with FlightRecorder(buf, {"what": "cut test"}, chunk_size_bytes=4096, start_ns=0) as rec:
+        for k in range(600):
+            rec.tick(k * PERIOD_NS, _frames(k, 2 * k + 1, k * PERIOD_NS), status, _cmd(k), None, k * PERIOD_NS)
+    full = buf.getvalue()
+    whole = _read_bytes(full)
+    assert not whole.truncated and len(whole["/tick"]) == 600
+    prev = -1
+    for cut in np.linspace(len(full) * 0.05, len(full) - 1, 25).astype(int):
+        log = _read_bytes(full[:cut])
+        assert log.truncated
+        assert f"{cut} bytes on disk" in log.note and f"ends at byte {log.complete_bytes}" in log.note
+        n = len(log["/tick"]) if "/tick" in log else 0
+        assert n >= prev                                    # more bytes, never fewer messages
+        prev = n
+        if n:  # what was read is an exact prefix of the full log
+            np.testing.assert_array_equal(log["/tick"].t_ns, whole["/tick"].t_ns[:n])
+            assert log.end_ns <= whole.end_ns
+    assert prev > 500                                       # a cut near the end loses one 4 KiB chunk at most
+    with pytest.raises(ValueError, match="not an MCAP file"):
+        _read_bytes(b"hello world, not a log")
+
+
+def test_log_path_names_and_never_overwrites(tmp_path):
+    now = dt.datetime(2026, 12, 16, 7, 30, 0, tzinfo=dt.timezone.utc)
+    p = log_path("bench", tmp_path / "flight_logs", now=now)
+    assert p == tmp_path / "flight_logs" / "2026-12-16T07-30-00Z_bench.mcap"
+    p.write_bytes(b"")
+    p2 = log_path("bench", tmp_path / "flight_logs", now=now)
+    assert p2.name == "2026-12-16T07-30-00Z_bench_2.mcap"
+    assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d-\d\d-\d\dZ_fly\.mcap", log_path("fly", tmp_path).name)
+    with pytest.raises(ValueError, match="log kind"):
+        log_path("../etc", tmp_path)
+    with pytest.raises(FileExistsError):
+        FlightRecorder(p, {})
+
+
+def test_bad_settings_name_the_field(tmp_path):
+    with pytest.raises(ValueError, match="chunk_max_age_s"):
+        FlightRecorder(tmp_path / "a.mcap", {}, chunk_max_age_s=2.0)
+    with pytest.raises(ValueError, match="reserve"):
+        FlightRecorder(tmp_path / "b.mcap", {}, queue_size=10, reserve=10)
+    with pytest.raises(TypeError, match="metadata"):
+        FlightRecorder(tmp_path / "c.mcap", [1, 2])
