@@ -1,0 +1,285 @@
+"""The real-time flight application against the real bench, end to end on 127.0.0.1.
+
+``slung sim`` runs as its own process (real physics thread, the PX4-like MAVLink endpoint,
+mocap on zenoh directly or through a QTM server and a real ``slung bridge`` process); this
+test process is the app: :class:`app.runtime.app.FlightApp` with the real MAVSDK and a real
+zenoh session. Each test flies the ``liftoff`` scenario (floor to floor) or part of it and
+checks the documented outcome and its reason in the recorder.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from app.commands.common import free_local_port
+from app.core.phases import Phase
+from app.runtime.app import FlightApp, RuntimeConfig
+from mocap_bridge.zenoh_config import ZenohSettings
+from sim.closed_loop import flight_config_for
+from sim.scenarios import load_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(240)
+SCENARIO = "liftoff"
+
+
+class ListRecorder:
+    """The Recorder protocol into lists (thread-safe appends)."""
+
+    def __init__(self):
+        self.events: list[tuple[int, str, str, str]] = []
+        self.telemetry_rows: list[tuple[int, str, dict]] = []
+        self.ticks = 0
+        self.frames = 0
+
+    def tick(self, t_ns, frames, status, command, estimate, sent_ns):
+        self.ticks += 1
+        self.frames += len(frames)
+
+    def event(self, t_ns, kind, text, severity="info"):
+        self.events.append((t_ns, kind, text, severity))
+
+    def telemetry(self, t_ns, kind, data):
+        self.telemetry_rows.append((t_ns, kind, data))
+
+    def find(self, kind: str, needle: str = "") -> list[tuple[int, str, str, str]]:
+        return [e for e in self.events if e[1] == kind and needle in e[2]]
+
+    def dump(self) -> str:
+        return "\n".join(f"{(t * 1e-9):.3f} {k}: {x} [{s}]" for t, k, x, s in self.events[-60:])
+
+
+class Proc:
+    """A ``python -m app.cli ...`` child with its output collected; always stopped."""
+
+    def __init__(self, *args: str, ready: str):
+        self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", *args], cwd=str(REPO), text=True,
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1)
+        self.lines: list[str] = []
+        self._ready = threading.Event()
+        self._needle = ready
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip())
+            if self._needle in line:
+                self._ready.set()
+        self._ready.set()
+
+    def wait_ready(self, timeout_s: float = 60.0) -> None:
+        assert self._ready.wait(timeout_s) and self.proc.poll() is None, f"did not start: {self.lines[-20:]}"
+
+    def stop(self, sig=signal.SIGINT) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5)
+
+
+class Bench:
+    def __init__(self, mocap: str):
+        self.mav_port = free_local_port(socket.SOCK_DGRAM)
+        self.zenoh_port = free_local_port()
+        self.prefix = f"rt{os.getpid()}"
+        self.procs: list[Proc] = []
+        common = ["sim", "--scenario", SCENARIO, "--mavlink-port", str(self.mav_port), "--mavlink-bind", "127.0.0.1:0"]
+        if mocap == "zenoh":
+            self.sim = Proc(*common, "--mocap", "zenoh", "--listen", f"tcp/127.0.0.1:{self.zenoh_port}",
+                            "--prefix", self.prefix, ready="running")
+            self.procs.append(self.sim)
+            self.sim.wait_ready()
+            self.bridge = None
+        else:
+            qtm_port = free_local_port()
+            self.sim = Proc(*common, "--mocap", "qtm", "--qtm-port", str(qtm_port), ready="running")
+            self.procs.append(self.sim)
+            self.sim.wait_ready()
+            self.bridge = Proc("bridge", "--qtm", f"127.0.0.1:{qtm_port}", "--body", "vehicle=vehicle",
+                               "--body", "load=load", "--listen", f"tcp/127.0.0.1:{self.zenoh_port}",
+                               "--prefix", self.prefix, "--status-period", "0.5", ready="frames on")
+            self.procs.append(self.bridge)
+            time.sleep(1.0)
+
+    def stop(self):
+        for p in reversed(self.procs):
+            p.stop()
+
+
+@pytest.fixture
+def bench_zenoh():
+    b = Bench("zenoh")
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
+@pytest.fixture
+def bench_bridge():
+    b = Bench("qtm")
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
+def fly(bench: Bench, during=None, **runtime_kw):
+    """Prepare and fly the scenario's mission; ``during(app)`` runs as a task while flying."""
+    sc = load_scenario(SCENARIO)
+    rec = ListRecorder()
+    runtime_kw.setdefault("max_flight_s", 90.0)
+    runtime = RuntimeConfig(**runtime_kw)
+
+    async def main():
+        app = FlightApp(sc.mission, flight_config_for(sc), mavlink_url=f"udpin://127.0.0.1:{bench.mav_port}",
+                        zenoh=ZenohSettings(connect=(f"tcp/127.0.0.1:{bench.zenoh_port}",)), prefix=bench.prefix,
+                        recorder=rec, runtime=runtime)
+        async with app:
+            report = await app.prepare()
+            assert report.ok, report.table()
+            t = asyncio.create_task(during(app)) if during is not None else None
+            out = await app.fly()
+            if t is not None:
+                t.cancel()
+            return app, report, out
+
+    app, report, out = asyncio.run(main())
+    return app, report, out, rec
+
+
+def phase_of(app) -> Phase | None:
+    lp = app.loop
+    cmd = lp.flight_loop.last_command if lp is not None else None
+    return cmd.phase if cmd is not None else None
+
+
+async def wait_phase(app, phase: Phase, timeout_s: float = 60.0) -> None:
+    t_end = time.monotonic() + timeout_s
+    while phase_of(app) != phase:
+        assert time.monotonic() < t_end, f"phase {phase.value} not reached (now {phase_of(app)})"
+        await asyncio.sleep(0.02)
+
+
+# ---------------------------------------------------------------------------- nominal
+def test_liftoff_mission_flies_floor_to_floor(bench_zenoh):
+    app, report, out, rec = fly(bench_zenoh)
+    names = [r[0] for r in report.rows]
+    for item in ("link", "mocap", "mocap vehicle", "mocap load", "armable", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "mission"):
+        assert item in names, report.table()
+    assert out.exit_code == 0 and out.completed, f"{out.reason}\n{rec.dump()}"
+    assert out.final_phase == "done"
+    # the documented sequence: armed, OFFBOARD, every nominal phase, disarmed, in this order
+    order = [e for e in rec.events if e[1] in ("action", "phase", "armed")]
+    texts = [e[2] for e in order]
+
+    def idx(needle):
+        return next(i for i, t in enumerate(texts) if needle in t)
+
+    seq = [idx("armed ("), idx("OFFBOARD started"), idx("takeoff:"), idx("liftoff:"), idx("track:"), idx("setdown:"),
+           idx("land:"), idx("done:"), idx("disarmed")]
+    assert seq == sorted(seq), texts
+    f = out.figures
+    # every tick handed its setpoint to MAVSDK: the send rate follows the loop rate
+    assert f["ticks"] > 0 and f["setpoints_sent"] >= 0.9 * f["ticks"]
+    assert 0.8 * 250.0 <= f["setpoint_rate_hz"] <= 1.05 * 250.0, f
+    # vision forwarded at >= 50 Hz over the flight (ticks / 250 Hz = flight time)
+    assert f["vision_sent"] >= 0.8 * 50.0 * f["ticks"] / 250.0, f
+    # the loop saw every accepted frame once
+    assert rec.frames <= f["mocap_accepted"] and rec.frames >= 0.95 * f["mocap_accepted"], (rec.frames, f)
+    assert any(k == "mocap_clock" for _, k, _ in rec.telemetry_rows)
+    assert any(k == "loop" for _, k, _ in rec.telemetry_rows)
+    print("figures:", {k: (round(v, 3) if isinstance(v, float) else v) for k, v in f.items()})
+
+
+# ---------------------------------------------------------------------------- supervision
+def test_loop_stall_makes_the_supervisor_land(bench_zenoh):
+    stall = {"t_ns": None}
+    app_ref = {}
+
+    def hook(now_ns):
+        app = app_ref.get("app")
+        if stall["t_ns"] is None and app is not None and phase_of(app) == Phase.SETTLE:
+            stall["t_ns"] = time.monotonic_ns()
+            time.sleep(1.5)  # the app's own loop stalls; MAVSDK keeps re-sending the setpoint
+
+    async def during(app):
+        app_ref["app"] = app
+
+    app, report, out, rec = fly(bench_zenoh, during=during, tick_hook=hook, stall_s=0.25)
+    assert stall["t_ns"] is not None, rec.dump()
+    assert out.exit_code == 1 and not out.completed
+    assert "control loop stalled" in out.reason, out.reason
+    sup = rec.find("supervisor", "control loop stalled")
+    assert sup, rec.dump()
+    # detected within the stall time plus a few supervisor periods (loaded machine: 0.3 s)
+    assert 0.25 <= (sup[0][0] - stall["t_ns"]) * 1e-9 <= 0.25 + 0.3, (sup[0][0] - stall["t_ns"]) * 1e-9
+    assert rec.find("action", "LAND (supervisor: control loop stalled"), rec.dump()
+    assert rec.find("mode", "-> LAND"), rec.dump()
+    assert rec.find("armed", "disarmed"), rec.dump()
+    assert app.link.status().landed
+
+
+def test_mocap_loss_lands(bench_bridge):
+    killed = {"t_ns": None}
+
+    async def during(app):
+        await wait_phase(app, Phase.SETTLE)
+        killed["t_ns"] = time.monotonic_ns()
+        bench_bridge.bridge.proc.kill()  # the bridge dies: no more mocap
+
+    app, report, out, rec = fly(bench_bridge, during=during)
+    assert killed["t_ns"] is not None
+    assert out.exit_code == 1, out.reason
+    # the flight computer's pose-lost failsafe asks the autopilot to land, the supervisor backs it
+    assert rec.find("phase", "failsafe_land: vehicle pose lost"), rec.dump()
+    assert rec.find("action", "LAND ("), rec.dump()
+    assert rec.find("supervisor", "mocap lost"), rec.dump()
+    assert rec.find("mode", "-> LAND"), rec.dump()
+    assert rec.find("armed", "disarmed"), rec.dump()
+
+
+def test_ctrl_c_once_sets_down_and_lands_twice_lands_at_once(bench_zenoh):
+    async def during(app):
+        await wait_phase(app, Phase.SETTLE)
+        app.interrupt()
+        await asyncio.sleep(1.0)
+        app.interrupt()
+
+    app, report, out, rec = fly(bench_zenoh, during=during)
+    assert out.exit_code == 1
+    assert rec.find("supervisor", "operator interrupt: controlled set-down"), rec.dump()
+    assert rec.find("phase", "failsafe_land: operator abort"), rec.dump()
+    assert rec.find("action", "LAND (supervisor: operator interrupt (second)"), rec.dump()
+    assert rec.find("mode", "-> LAND"), rec.dump()
+    assert rec.find("armed", "disarmed"), rec.dump()
+
+
+def test_kill_needs_the_confirmation_code(bench_zenoh):
+    res = {}
+
+    async def during(app):
+        await wait_phase(app, Phase.LIFTOFF)
+        code = app.request_kill()
+        res["wrong"] = app.confirm_kill("not-" + code)
+        res["right"] = app.confirm_kill(code)
+
+    app, report, out, rec = fly(bench_zenoh, during=during)
+    assert res == {"wrong": False, "right": True}
+    assert rec.find("supervisor", "NOT confirmed"), rec.dump()
+    assert rec.find("action", "KILL"), rec.dump()
+    assert out.exit_code == 1
+    assert rec.find("armed", "disarmed"), rec.dump()
