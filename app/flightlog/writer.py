@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import IO, Any, Sequence
 
 import numpy as np
+import orjson
 from mcap.writer import CompressionType, Writer
 
 from app.flightlog import schemas as S
@@ -177,39 +178,25 @@ def flight_metadata(config: Any = None, mission: Any = None, *, runtime: Any = N
 
 
 # --------------------------------------------------------------------------------------------
-# JSON-safe values (writer thread)
+# JSON (writer thread): orjson writes numpy arrays and scalars, enums and dataclasses itself, and
+# every non-finite float as null; it is ~20x faster than the json module on float-heavy messages.
 
-def _f(x) -> float | None:
-    x = float(x)
-    return x if math.isfinite(x) else None
-
-
-def _v(a) -> list | None:
-    if a is None:
-        return None
-    lst = a.tolist() if isinstance(a, np.ndarray) else list(a)
-    return [x if math.isfinite(x) else None for x in map(float, lst)]
+_ORJSON_OPTS = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
 
 
-def _jsonable(obj):
-    """Telemetry values as JSON: non-finite -> None, numpy -> Python, enums by value."""
-    if obj is None or isinstance(obj, (bool, str, int)):
-        return obj
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
+def _default(obj):
+    """What orjson does not write itself: non-contiguous or odd-dtype arrays, reference samples."""
     if isinstance(obj, np.ndarray):
-        return [_jsonable(v) for v in obj.tolist()]
+        return obj.tolist()
     if isinstance(obj, np.generic):
-        return _jsonable(obj.item())
-    if isinstance(obj, enum.Enum):
-        return _jsonable(obj.value)
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return obj.item()
     if hasattr(obj, "pos_m"):  # a reference sample
-        return _jsonable(obj.pos_m)
+        return obj.pos_m
     return str(obj)
+
+
+def _dumps(msg) -> bytes:
+    return orjson.dumps(msg, default=_default, option=_ORJSON_OPTS)
 
 
 def _time(t_ns: int) -> dict:
@@ -519,7 +506,7 @@ class FlightRecorder:
             self._error(exc)
 
     def _emit(self, spec: S.ChannelSpec, log_time_ns: int, msg: dict) -> None:
-        data = json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
+        data = _dumps(msg)
         topic = spec.topic
         cid = self._channel_ids.get(topic)
         if cid is None:
@@ -548,8 +535,8 @@ class FlightRecorder:
             self._emit(C[S.TOPIC_MOCAP], rf.recv_ns, {
                 "frame_number": int(f.frame_number), "capture_time_us": int(f.capture_time_us),
                 "recv_ns": int(rf.recv_ns), "bridge_rx_time_ns": int(f.bridge_rx_time_ns), "tick_ns": t_ns,
-                "bodies": [{"role": b.role, "pos_world_m": _v(b.pos_world_m), "quat_wxyz": _v(b.quat_wxyz),
-                            "residual_mm": _f(b.residual_mm), "tracked": bool(b.tracked)} for b in f.bodies]})
+                "bodies": [{"role": b.role, "pos_world_m": b.pos_world_m, "quat_wxyz": b.quat_wxyz,
+                            "residual_mm": b.residual_mm, "tracked": bool(b.tracked)} for b in f.bodies]})
             if self._last_frame is None or f.frame_number > self._last_frame[0]:
                 self._last_frame = (int(f.frame_number), int(f.capture_time_us))
         phase = cmd.phase.value if hasattr(cmd.phase, "value") else str(cmd.phase)
@@ -557,36 +544,35 @@ class FlightRecorder:
         att = status.attitude_quat_wxyz
         self._emit(C[S.TOPIC_TICK], t_ns, {
             "t_ns": t_ns, "sent_ns": int(sent_ns), "frame_numbers": numbers, "armed": bool(status.armed),
-            "landed": bool(status.landed), "attitude_quat_wxyz": None if att is None else _v(att),
+            "landed": bool(status.landed), "attitude_quat_wxyz": att,
             "phase": phase, "action": action})
         lf = self._last_frame
         self._emit(C[S.TOPIC_SETPOINT], t_ns, {
-            "t_ns": t_ns, "sent_ns": int(sent_ns), "rate_sp_frd_rad_s": _v(cmd.rate_sp_frd_rad_s),
+            "t_ns": t_ns, "sent_ns": int(sent_ns), "rate_sp_frd_rad_s": cmd.rate_sp_frd_rad_s,
             "thrust_norm": float(cmd.thrust_norm), "action": action,
             "mocap_frame_number": None if lf is None else lf[0], "mocap_capture_time_us": None if lf is None else lf[1],
             "frames_in_tick": len(numbers)})
         tel = cmd.telemetry or {}
-        ctl = _jsonable(tel)
-        ctl["t_ns"], ctl["phase"], ctl["reason"] = t_ns, phase, str(cmd.reason)
+        ctl = {**tel, "t_ns": t_ns, "phase": phase, "reason": str(cmd.reason)}
         self._emit(C[S.TOPIC_CONTROLLER], t_ns, ctl)
         if est is not None:
             self._emit(C[S.TOPIC_ESTIMATE], t_ns, {
-                "t_ns": t_ns, "load_pos_m": _v(est.load_pos_m), "load_vel_m_s": _v(est.load_vel_m_s),
-                "load_acc_m_s2": _v(est.load_acc_m_s2), "vehicle_pos_m": _v(est.vehicle_pos_m),
-                "vehicle_vel_m_s": _v(est.vehicle_vel_m_s), "vehicle_pos_meas_m": _v(est.vehicle_pos_meas_m),
-                "vehicle_vel_meas_m_s": _v(est.vehicle_vel_meas_m_s), "vehicle_acc_m_s2": _v(est.vehicle_acc_m_s2),
-                "cable_dir": _v(est.cable_dir), "cable_rate_rad_s": _v(est.cable_rate_rad_s),
-                "cable_dist_m": _f(est.cable_dist_m), "tension_est_n": _f(est.tension_est_n),
-                "vehicle_quat_wxyz": _v(est.vehicle_quat_wxyz), "vehicle_age_s": _f(est.vehicle_age_s),
-                "load_age_s": _f(est.load_age_s), "vehicle_ok": bool(est.vehicle_ok), "load_ok": bool(est.load_ok)})
+                "t_ns": t_ns, "load_pos_m": est.load_pos_m, "load_vel_m_s": est.load_vel_m_s,
+                "load_acc_m_s2": est.load_acc_m_s2, "vehicle_pos_m": est.vehicle_pos_m,
+                "vehicle_vel_m_s": est.vehicle_vel_m_s, "vehicle_pos_meas_m": est.vehicle_pos_meas_m,
+                "vehicle_vel_meas_m_s": est.vehicle_vel_meas_m_s, "vehicle_acc_m_s2": est.vehicle_acc_m_s2,
+                "cable_dir": est.cable_dir, "cable_rate_rad_s": est.cable_rate_rad_s,
+                "cable_dist_m": est.cable_dist_m, "tension_est_n": est.tension_est_n,
+                "vehicle_quat_wxyz": est.vehicle_quat_wxyz, "vehicle_age_s": est.vehicle_age_s,
+                "load_age_s": est.load_age_s, "vehicle_ok": bool(est.vehicle_ok), "load_ok": bool(est.load_ok)})
         ref = tel.get("load_ref_m")
         ref = None if ref is None else np.asarray(ref, float)
         if ref is not None and ref.shape == (3,):
             acc = tel.get("load_ref_acc_m_s2")
             err = (np.asarray(est.load_pos_m, float) - ref) if est is not None else np.full(3, math.nan)
             self._emit(C[S.TOPIC_REFERENCE], t_ns, {
-                "t_ns": t_ns, "phase": phase, "load_ref_m": _v(ref), "load_ref_acc_m_s2": _v(acc) if acc is not None else None,
-                "load_err_m": _v(err)})
+                "t_ns": t_ns, "phase": phase, "load_ref_m": ref, "load_ref_acc_m_s2": acc,
+                "load_err_m": err})
         if phase != self._last_phase:
             self._emit(C[S.TOPIC_PHASE], t_ns, {"t_ns": t_ns, "phase": phase, "previous": self._last_phase,
                                                  "reason": str(cmd.reason)})
@@ -654,8 +640,7 @@ class FlightRecorder:
         spec = self._specs.get(topic)
         if spec is None:
             spec = self._specs[topic] = S.telemetry_channel(kind)
-        msg = _jsonable(dict(data))
-        msg["t_ns"] = t_ns
+        msg = {**data, "t_ns": t_ns}
         self._emit(spec, t_ns, msg)
 
     def _write_metadata(self, t_ns, name, data) -> None:
