@@ -1,22 +1,28 @@
 """Closed-loop runner: fly a scenario in simulated time through exactly the flight code path.
 
-    mocap model (noise, latency, dropouts) -> FlightComputer.step (estimator -> phases ->
-    controller -> attitude layer -> thrust model) -> Simulator.set_rate_setpoint -> the
-    simulator's rate loop and hybrid physics
+    mocap model (noise, latency, dropouts) -> FlightLoop.tick (FlightComputer.step: estimator
+    -> phases -> controller -> attitude layer -> thrust model) -> SimTimeLink -> the PX4-like
+    commander of ``slung sim`` -> the simulator's rate loop and hybrid physics
 
-The flight computer runs at ``Scenario.control_rate_hz`` (250 Hz) on the simulated clock; the
-physics steps at ``SimParams.dt_s`` (1 kHz); the mocap model samples the true state at every
-capture instant and delivers each frame ``latency`` later. No network, no wall clock.
-The autopilot's status comes from the simulator: ``armed``, ``landed`` (the vehicle standing
-on its legs) and the attitude (PX4's attitude estimate is accurate to a fraction of a degree,
-so the true attitude stands in for it). Actions: ARM / DISARM arm and disarm the simulator;
-LAND (ask the autopilot to land) has no autopilot mode here, so the flight code's own
-fallback setpoint is flown, as it would be flown until PX4 takes over.
+The loop body is :class:`app.runtime.loop.FlightLoop`, the same code the real-time runtime
+ticks; only its clock (simulated, integer ns) and its vehicle link differ:
+:class:`sim.sim_link.SimTimeLink` speaks to :class:`sim.px4.bench_vehicle.BenchVehicle` as
+MAVSDK speaks to PX4 (SET_ATTITUDE_TARGET body rates, COMMAND_LONG actions, OFFBOARD entered by
+the shared :class:`app.runtime.offboard.OffboardSequencer` after a > 1 s setpoint stream, the
+mocap pose forwarded as vision). So the autopilot side behaves like ``slung sim``: OFFBOARD
+rules, arming checks, offboard-loss failsafe, its land mode and land detector (LAND asked by
+the flight code is flown by the autopilot; "landed" and the disarm come from its land
+detector). A hanging start is a vehicle armed and holding (AUTO.LOITER) when the app takes over.
+
+The flight loop and the autopilot tick at ``Scenario.control_rate_hz`` (250 Hz, as ``slung
+sim``); the physics steps at ``SimParams.dt_s`` (1 kHz) inside each tick; the mocap model
+samples the truth at its capture instants (between two physics states) and delivers each frame
+``latency`` later. No network, no wall clock.
 
 :func:`run_scenario` returns a :class:`RunResult`: the JSON summary (``completed``, ``phases``,
 ``rms_err_m``, ``max_err_m``, ``max_swing_deg``, ``slack_events``, ``bhat_final_n``,
-``min_tension_n``, ``failsafe`` and more, see :func:`summarize`) and, when asked, the
-per-control-step log arrays.
+``min_tension_n``, ``failsafe``, ``autopilot`` (commands, answers, status texts) and more, see
+:func:`summarize`) and, when asked, the per-control-step log arrays.
 """
 
 from __future__ import annotations
@@ -27,14 +33,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.core.flight import Command, FlightComputer, FlightConfig, VehicleStatus
+from app.core.flight import Command, FlightComputer, FlightConfig
 from app.core.params import SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
 from app.core.thrust_model import from_hover_throttle
+from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
 from sim.params import G_M_S2 as G
+from sim.px4.bench_vehicle import BenchVehicle
+from sim.px4.commander import MAV_LANDED_STATE_ON_GROUND, MAV_RESULT_ACCEPTED
+from sim.px4.params import ParamStore
 from sim.scenarios import Scenario
 from sim.simulator import InitialCondition, Simulator
+from sim.sim_link import ACTION_COMMANDS, SimTimeLink, main_mode
 
 
 def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightConfig:
@@ -112,13 +123,31 @@ class RunResult:
     commands: list = field(default_factory=list)
 
 
+def _bench_vehicle(scenario: Scenario, sim: Simulator, steps_per_tick: int) -> BenchVehicle:
+    """The PX4-like vehicle of ``slung sim`` around ``sim``, with the parameters a lab sets:
+    the hover thrust PX4's hover-thrust estimator converges to (as ``slung sim`` starts it).
+    A hanging start is a vehicle armed and holding (AUTO.LOITER) with the load on its cable,
+    as the operator leaves it when the app takes over."""
+    sp = scenario.sim
+    hover = min(max(round(sp.hover_thrust_norm(with_load=True), 3), 0.1), 0.8)
+    vehicle = BenchVehicle(sim, ParamStore({"MPC_THR_HOVER": hover}), steps_per_tick=steps_per_tick)
+    if scenario.initial == "hanging":
+        vehicle.on_vision()
+        res = vehicle.command(*ACTION_COMMANDS[Action.ARM][1:])
+        if res.result != MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"hanging start: the bench vehicle refused to arm: {res.text}")
+        vehicle.pop_status_texts()
+    return vehicle
+
+
 def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *, duration_s: float | None = None,
                  record: bool = False, abort_at_s: float | None = None, keep_commands: bool = False,
-                 flight_config: FlightConfig | None = None) -> RunResult:
+                 flight_config: FlightConfig | None = None, recorder: Recorder | None = None) -> RunResult:
     """Fly ``scenario`` to its end (DONE, REFUSED, the hover after a hanging mission, a crash,
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
-    abort at that time."""
+    abort at that time; ``recorder`` (an :class:`app.runtime.loop.Recorder`, e.g. the flight
+    log) gets what the flight loop and the link report, on the simulated clock in ns."""
     wall0 = time.perf_counter()
     sp = scenario.sim
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
@@ -127,55 +156,44 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     fc = FlightComputer(scenario.mission, cfg)
     dt = sp.dt_s
     n_ctrl = max(1, int(round(1.0 / (scenario.control_rate_hz * dt))))
-    n_cap = max(1, int(round(1.0 / (sp.mocap.rate_hz * dt))))
+    tick_ns = int(round(n_ctrl * dt * 1e9))
+    tick_s = n_ctrl * dt
+    vehicle = _bench_vehicle(scenario, sim, n_ctrl)
+    link = SimTimeLink(vehicle, recorder)
+    loop = FlightLoop(fc, link, recorder)
     limit = duration_s or scenario.duration_s or _default_duration(scenario)
-    n_total = int(math.ceil(limit / dt))
-    pending: list = []
-    rows: dict[str, list] = {k: [] for k in ("t", "phase", "load", "load_ref", "vehicle", "load_est", "load_vel",
-                                             "load_vel_est", "vehicle_est", "n_true", "n_est", "w_true", "w_est",
-                                             "tension", "bhat", "thrust_norm", "rate_sp", "rotor_sum", "ref_acc", "controller")}
+    n_ticks = int(math.ceil(limit / tick_s - 1e-9))
+    abort_ns = None if abort_at_s is None else int(round(abort_at_s * 1e9))
+    rows: dict[str, list] = {k: [] for k in _ROW_KEYS}
     cmds: list[Command] = []
     end_reason = "time limit"
-    k = 0
     stop_at = None
-    last_cmd: Command | None = None
-    while k < n_total:
-        if k % n_cap == 0 or k % n_ctrl == 0:
-            # the model samples the truth at capture instants and releases each frame once its
-            # latency has passed
-            pending.extend(f for _, f in mocap.poll(sim.state))
-        if k % n_ctrl == 0:
-            s = sim.state
-            t = sim.t_s
-            status = VehicleStatus(armed=sim.armed, landed=bool(s.vehicle_on_ground),
-                                   attitude_quat_wxyz=tuple(map(float, s.vehicle_quat_wxyz)))
-            cmd = fc.step(t, pending, status, abort=abort_at_s is not None and t >= abort_at_s)
-            pending = []
-            last_cmd = cmd
-            if cmd.action == Action.ARM:
-                sim.set_armed(True)
-            elif cmd.action == Action.DISARM:
-                sim.set_armed(False)
-            sim.set_rate_setpoint(cmd.rate_sp_frd_rad_s, cmd.thrust_norm if sim.armed else 0.0)
-            if keep_commands:
-                cmds.append(cmd)
-            _record(rows, t, s, cmd, fc)
-            if stop_at is None:
-                if cmd.phase in TERMINAL:
-                    stop_at, end_reason = t + 0.5, cmd.phase.value
-                elif cmd.phase == Phase.HOVER and not scenario.mission.land_after:
-                    stop_at, end_reason = t + 1.0, "hover after the mission"
-                elif any(e.kind == "crash" for e in sim.events):
-                    stop_at, end_reason = t, "crash"
-            if stop_at is not None and t >= stop_at:
-                break
-        # advance to the next capture or control instant
-        nxt = min(n_cap - k % n_cap, n_ctrl - k % n_ctrl, n_total - k)
-        sim.step(nxt)
-        k += nxt
+    for k in range(n_ticks):
+        t_ns = k * tick_ns
+        t = t_ns * 1e-9
+        s = sim.state
+        # the model samples the truth at its capture instants (between the last two physics
+        # states) and hands over each frame once its latency has passed
+        frames = [ReceivedFrame(f, int(round(avail_s * 1e9))) for avail_s, f in mocap.poll(s)]
+        link.forward_vision(frames)
+        cmd = loop.tick(t_ns, frames, abort=abort_ns is not None and t_ns >= abort_ns)
+        if keep_commands:
+            cmds.append(cmd)
+        _record(rows, t, s, cmd, fc)
+        if stop_at is None:
+            if cmd.phase in TERMINAL:
+                stop_at, end_reason = t + 0.5, cmd.phase.value
+            elif cmd.phase == Phase.HOVER and not scenario.mission.land_after:
+                stop_at, end_reason = t + 1.0, "hover after the mission"
+            elif any(e.kind == "crash" for e in sim.events):
+                stop_at, end_reason = t, "crash"
+        if stop_at is not None and t >= stop_at - 1e-12:
+            break
+        vehicle.tick(tick_s)  # the commander flies what it was sent, then the physics
     wall = time.perf_counter() - wall0
-    log = {k2: np.asarray(v) for k2, v in rows.items()}
+    log = _log_arrays(rows, fc.config.system.cable_length_m)
     summary = summarize(scenario, fc, sim, log, controller, seed, end_reason)
+    summary["autopilot"] = _autopilot_summary(link, vehicle)
     summary["mocap_model"] = "sim.mocap_model" if real_mocap else "exact (sim.mocap_model missing)"
     summary["wall_time_s"] = wall
     summary["sim_time_s"] = sim.t_s
@@ -183,38 +201,70 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     return RunResult(summary, log if record else {}, cmds)
 
 
+def _autopilot_summary(link: SimTimeLink, vehicle: BenchVehicle) -> dict:
+    """What the autopilot side did: commands and their answers, status texts, final state."""
+    offboard = [c.t_ns * 1e-9 for c in link.commands if c.name == "offboard" and c.accepted]
+    snap = vehicle.snapshot
+    return {
+        "offboard_at_s": offboard[0] if offboard else None,
+        "commands": [{"t_s": c.t_ns * 1e-9, "command": c.name, "accepted": c.accepted, "text": c.text}
+                     for c in link.commands[:100]],
+        "status_texts": [{"t_s": t * 1e-9, "text": text} for t, _, text in link.status_texts[:100]],
+        "armed": bool(snap.armed),
+        "landed": snap.landed_state == MAV_LANDED_STATE_ON_GROUND,
+        "mode": main_mode(snap.custom_mode),
+    }
+
+
 def _default_duration(s: Scenario) -> float:
     return s.mission.track_duration_s + (90.0 if s.mission.start == "floor" else 30.0)
 
 
+_ROW_KEYS = ("t", "phase", "load", "load_ref", "vehicle", "vehicle_vel", "load_est", "load_vel", "load_vel_est",
+             "vehicle_est", "n_est", "w_est", "tension", "bhat", "thrust_norm", "rate_sp", "rotor_sum", "ref_acc",
+             "controller")
+_NAN3 = np.full(3, np.nan)
+
+
 def _record(rows, t, s, cmd: Command, fc: FlightComputer) -> None:
+    """One control step's truth and flight-code values (derived truth: :func:`_log_arrays`)."""
     tel = cmd.telemetry
     est = fc.last_estimate  # the estimate this step's command was computed from
-    rel = np.asarray(s.vehicle_pos_m) - np.asarray(s.load_pos_m)
-    n_true = rel / max(np.linalg.norm(rel), 1e-9)
-    dv = np.asarray(s.vehicle_vel_m_s) - np.asarray(s.load_vel_m_s)
-    w_true = np.cross(n_true, dv) / fc.config.system.cable_length_m
     ref = tel.get("load_ref_m")
+    acc = tel.get("load_ref_acc_m_s2")
     rows["t"].append(t)
     rows["phase"].append(cmd.phase.value)
-    rows["load"].append(np.asarray(s.load_pos_m))
-    rows["load_vel"].append(np.asarray(s.load_vel_m_s))
-    rows["vehicle"].append(np.asarray(s.vehicle_pos_m))
-    rows["load_ref"].append(np.full(3, np.nan) if ref is None else np.asarray(ref))
-    rows["ref_acc"].append(np.full(3, np.nan) if tel.get("load_ref_acc_m_s2") is None else tel["load_ref_acc_m_s2"])
+    rows["load"].append(s.load_pos_m)
+    rows["load_vel"].append(s.load_vel_m_s)
+    rows["vehicle"].append(s.vehicle_pos_m)
+    rows["vehicle_vel"].append(s.vehicle_vel_m_s)
+    rows["load_ref"].append(_NAN3 if ref is None else ref)
+    rows["ref_acc"].append(_NAN3 if acc is None else acc)
     rows["load_est"].append(est.load_pos_m)
     rows["load_vel_est"].append(est.load_vel_m_s)
     rows["vehicle_est"].append(est.vehicle_pos_meas_m)
-    rows["n_true"].append(n_true)
     rows["n_est"].append(est.cable_dir)
-    rows["w_true"].append(w_true)
     rows["w_est"].append(est.cable_rate_rad_s)
     rows["tension"].append(float(s.cable_tension_n))
     rows["bhat"].append(float(tel.get("b_hat_n", math.nan)))
     rows["thrust_norm"].append(cmd.thrust_norm)
-    rows["rate_sp"].append(np.asarray(cmd.rate_sp_frd_rad_s, float))
+    rows["rate_sp"].append(cmd.rate_sp_frd_rad_s)
     rows["rotor_sum"].append(float(np.sum(s.rotor_thrust_n)))
     rows["controller"].append(tel.get("controller", ""))
+
+
+def _log_arrays(rows: dict, cable_length_m: float) -> dict:
+    """The per-step arrays, with the true cable direction ``n_true`` = (P - p)/|P - p| and
+    cable rate ``w_true`` = n x (V - v)/d computed for all steps at once."""
+    log = {k: np.asarray(v, dtype=None if k in ("phase", "controller") else float) for k, v in rows.items()}
+    if len(log["t"]) == 0:
+        for k in ("load", "load_vel", "vehicle", "vehicle_vel"):
+            log[k] = np.zeros((0, 3))
+    rel = log["vehicle"] - log["load"]
+    n_true = rel / np.maximum(np.linalg.norm(rel, axis=1, keepdims=True), 1e-9)
+    log["n_true"] = n_true
+    log["w_true"] = np.cross(n_true, log["vehicle_vel"] - log["load_vel"]) / cable_length_m
+    return log
 
 
 def _events_between(events, t0, t1, kind):

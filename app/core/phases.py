@@ -23,7 +23,10 @@ Nominal sequence (mission ``start = "floor"``)::
 * SETDOWN (slung-load): to the set-down point and down to ``setdown_low_m`` above the floor.
 * RELEASE (vehicle-only): descend until the cable is slack (load on the floor).
 * ASIDE (vehicle-only): move to the landing point beside the load (cable stays slack).
-* LAND (vehicle-only): descend until landed -> DONE (action DISARM).
+* LAND (vehicle-only): descend until landed -> DONE (action DISARM). Below
+  ``land_handoff_height_m`` above the floor the touchdown is the autopilot's (action LAND):
+  PX4 reports "landed" (and so lets the app disarm) only from its land detector, which needs
+  its own land mode or idle thrust; an offboard descent onto the floor never gets there.
 
 Mission ``start = "hanging"``: PREFLIGHT sees the vehicle armed and flying with the load
 hanging and goes straight to SETTLE.
@@ -54,7 +57,8 @@ hold timeout                 ``hold_timeout_s`` (10 s) in HOLD              FAIL
 HOLD is a vehicle-only position hold at the vehicle's position when it triggered (the load
 weight feed-forward kept), the safe state when the slung-load law cannot be trusted.
 FAILSAFE_LAND is a vehicle-only controlled descent at the current horizontal position;
-without a vehicle pose the flight code asks the autopilot to land (action LAND).
+without a vehicle pose the flight code asks the autopilot to land (action LAND), and so it
+does below ``land_handoff_height_m``, as in LAND.
 Every transition is recorded as :class:`Transition` (time, from, to, reason); the first
 failsafe reason is kept in ``failsafe``.
 """
@@ -132,6 +136,9 @@ class PhaseParams:
     ux_min_frac: float = 0.2
     setpoint_persist_s: float = 0.3
     hold_timeout_s: float = 10.0
+    #: in LAND / FAILSAFE_LAND the autopilot lands the vehicle from below this height of its
+    #: mocap position above the floor [m] (above its standing height: legs, marker offset)
+    land_handoff_height_m: float = 0.2
 
     def __post_init__(self) -> None:
         for k in self.__dataclass_fields__:
@@ -246,6 +253,9 @@ class PhaseMachine:
         if self.phase == Phase.DONE and x.armed:
             action = Action.DISARM
         if self.phase == Phase.FAILSAFE_LAND and not x.vehicle_ok:
+            action = Action.LAND
+        elif self.phase in (Phase.LAND, Phase.FAILSAFE_LAND) and x.armed and not x.landed \
+                and x.vehicle_pos_m[2] - self.p.floor_z_m < self.p.land_handoff_height_m:
             action = Action.LAND
         return PhaseDecision(self.phase, action, self.reason, entered)
 
