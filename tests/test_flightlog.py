@@ -74,16 +74,19 @@ def _fly(rec, n_ticks: int):
         cmds.append(loop.tick(t_ns, fr))
         frames_per_tick.append(fr)
         if k % 50 == 0:
-            rec.telemetry(t_ns, "vehicle", {"armed": True, "flight_mode": "OFFBOARD", "landed_state": "IN_AIR",
-                                            "in_air": True, "attitude_quat_wxyz": np.array([1.0, 0, 0, 0])})
-            rec.telemetry(t_ns, "battery", {"voltage_v": 15.9, "current_a": 12.5, "remaining_frac": 0.8})
-            rec.telemetry(t_ns, "loop", {"period_ns": PERIOD_NS, "lateness_ns": 12_000, "work_ns": 380_000,
-                                         "ticks": k, "overruns": 0})
+            rec.telemetry(t_ns, "vehicle", {"armed": True, "landed": False, "flight_mode": "OFFBOARD",
+                                            "landed_state": "IN_AIR", "attitude_quat_wxyz_enu_flu": [1.0, 0, 0, 0],
+                                            "attitude_quat_wxyz_ned_frd": np.array([0.0, 0.7071, 0.7071, 0.0])})
+            rec.telemetry(t_ns, "battery", {"voltage_v": 15.9, "current_a": 12.5, "remaining_pct": 80.0})
+            rec.telemetry(t_ns, "loop", {"ticks": k, "overruns": 0, "resyncs": 0, "max_late_ms": 0.4, "rate_hz": 250.0})
+            rec.telemetry(t_ns, "mocap_clock", {"capture_clock_offset_s": 0.0012, "accepted": 2 * k})
+            rec.telemetry(t_ns, "status_text", {"severity": "info", "text": "Armed by external command"})
             rec.telemetry(t_ns, "link", {"setpoints_sent": k, "setpoint_rate_hz": 250.0, "heartbeat_age_s": 0.4,
                                          "connected": True})
             rec.telemetry(t_ns, "mocap", {"frames_accepted": 2 * k, "rate_hz": 500.0, "age_ms": 1.1,
                                           "clock_offset_ns": 1_234_567, "clock_jumps": 0})
             rec.telemetry(t_ns, "Status Texts!", {"count": 1, "note_s": math.inf})
+    rec.telemetry(t_ns, "loop_summary", {"ticks": n_ticks, "work_us": {"p50": 350.0, "p99": 1200.0}, "phases": ["a"]})
     rec.event(t_ns, "failsafe", "mocap lost for 0.5 s: land", "error")
     rec.event(t_ns, "status_text", "Landing detected", "warn")
     rec.event(t_ns, "operator", "Ctrl-C: set down and land", "loud")
@@ -110,7 +113,8 @@ def flown(tmp_path_factory):
 def test_every_channel_present_and_every_message_valid(flown):
     path, log, *_ = flown
     assert not log.truncated and log.note == ""
-    telemetry = {S.telemetry_topic(k) for k in ("vehicle", "battery", "loop", "link", "mocap", "Status Texts!")}
+    telemetry = {S.telemetry_topic(k) for k in ("vehicle", "battery", "loop", "link", "mocap", "mocap_clock",
+                                                  "status_text", "loop_summary", "Status Texts!")}
     assert set(log.topics) == set(S.CHANNELS) | telemetry
     assert "/telemetry/status_texts" in log.topics
     for topic in log.topics:
@@ -219,7 +223,8 @@ def test_events_log_and_telemetry(flown):
     assert levels["mocap lost for 0.5 s: land"] == 4 and levels["Landing detected"] == 3
     bat = log["/telemetry/battery"]
     np.testing.assert_array_equal(bat.field("voltage_v"), 15.9)
-    assert log["/telemetry/vehicle"].records[0]["attitude_quat_wxyz"] == [1.0, 0.0, 0.0, 0.0]
+    assert log["/telemetry/vehicle"].records[0]["attitude_quat_wxyz_ned_frd"] == [0.0, 0.7071, 0.7071, 0.0]
+    assert log["/telemetry/loop_summary"].records[0]["work_us"] == {"p50": 350.0, "p99": 1200.0}
     assert log["/telemetry/status_texts"].records[0]["note_s"] is None        # inf -> null
     stats = log["/flightlog/stats"].records[-1]
     assert stats["dropped"] == 0 and stats["written"] > 0
@@ -391,3 +396,22 @@ def test_bad_settings_name_the_field(tmp_path):
         FlightRecorder(tmp_path / "b.mcap", {}, queue_size=10, reserve=10)
     with pytest.raises(TypeError, match="metadata"):
         FlightRecorder(tmp_path / "c.mcap", [1, 2])
+
+
+def test_schemas_reject_what_they_document_otherwise():
+    """The schemas are not vacuous: a documented field of the wrong type, a missing required
+    field or an unknown field of a closed schema fails validation."""
+    sp = {"t_ns": 1, "sent_ns": 1, "rate_sp_frd_rad_s": [0.0, 0.0, 0.0], "thrust_norm": 0.5, "action": "none",
+          "mocap_frame_number": 3, "mocap_capture_time_us": 4, "frames_in_tick": 1}
+    v = _validator(S.SETPOINT)
+    v.validate(sp)
+    for bad in ({**sp, "thrust_norm": 1.5}, {**sp, "t_ns": 1.5}, {k: x for k, x in sp.items() if k != "sent_ns"},
+                {**sp, "rate_sp_frd_rad_s": [0.0, 0.0]}, {**sp, "thrust": 0.5}):
+        assert not v.is_valid(bad), bad
+    bat = _validator(S.telemetry_schema("battery"))
+    assert bat.is_valid({"t_ns": 1, "voltage_v": 15.0, "cells_v": [3.9, 3.9]})
+    assert not bat.is_valid({"t_ns": 1, "voltage_v": "high"}) and not bat.is_valid({"voltage_v": 15.0})
+    tf = _validator(S.FOXGLOVE_FRAME_TRANSFORM)
+    assert not tf.is_valid({"timestamp": {"sec": 0, "nsec": 2_000_000_000}, "parent_frame_id": "world",
+                            "child_frame_id": "vehicle", "translation": {"x": 0, "y": 0, "z": 0},
+                            "rotation": {"x": 0, "y": 0, "z": 0, "w": 1}})

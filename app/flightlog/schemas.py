@@ -20,7 +20,7 @@ them; Foxglove's 3D view is z up, like the project's world frame).
 Telemetry (``Recorder.telemetry(t_ns, kind, data)``) goes to ``/telemetry/<kind>``; the kinds
 in :data:`TELEMETRY_FIELDS` have documented fields, any other kind gets the generic
 ``slung.Telemetry`` schema. Extra fields are allowed on telemetry and controller channels
-(numbers, strings, booleans, null or arrays of numbers): name them with their unit.
+(any JSON value): name them with their unit.
 """
 
 from __future__ import annotations
@@ -53,9 +53,9 @@ def _opt(schema: dict) -> dict:
 
 VEC3 = _vec(3)
 QUAT = _vec(4, "(w, x, y, z), body FLU -> world")
-#: value of an extra (undocumented) field of a telemetry or controller message
-EXTRA = {"anyOf": [{"type": ["number", "string", "boolean", "null"]},
-                   {"type": "array", "items": {"type": ["number", "null"]}}]}
+#: value of an extra (undocumented) field of a telemetry or controller message: any JSON value
+#: (the documented fields keep their types; an extra field's name carries its unit)
+EXTRA = {"description": "undocumented field, any JSON value; its name carries its unit"}
 
 
 def _obj(title: str, description: str, props: dict, required: list[str] | None = None,
@@ -192,17 +192,22 @@ METADATA = _obj("slung.Metadata", "Configuration and versions (also an MCAP meta
 
 #: documented fields of the known telemetry kinds (all optional but t_ns)
 TELEMETRY_FIELDS: dict[str, dict] = {
-    "vehicle": {"armed": BOOL, "flight_mode": STR, "landed_state": STR, "in_air": BOOL, "health_ok": BOOL,
+    # app.runtime.mavsdk_link: the autopilot's view (about 10 Hz)
+    "vehicle": {"armed": BOOL, "landed": BOOL, "flight_mode": STR, "landed_state": STR, "in_air": BOOL,
+                "health_ok": BOOL, "attitude_quat_wxyz_enu_flu": QUAT,
+                "attitude_quat_wxyz_ned_frd": _vec(4, "(w, x, y, z), body FRD -> NED"),
                 "attitude_quat_wxyz": QUAT, "angular_velocity_frd_rad_s": VEC3,
                 "position_ned_m": VEC3, "velocity_ned_m_s": VEC3},
-    "battery": {"voltage_v": NUM, "current_a": NUM, "remaining_frac": NUM},
-    "loop": {"period_ns": INT, "lateness_ns": INT, "work_ns": INT, "ticks": INT, "overruns": INT,
-             "lateness_p99_ns": INT, "work_p99_ns": INT},
+    "battery": {"voltage_v": NUM, "current_a": NUM, "remaining_pct": NUM, "remaining_frac": NUM},
+    "status_text": {"severity": STR, "text": STR},
+    # app.runtime.realtime: once a second
+    "loop": {"ticks": INT, "overruns": INT, "resyncs": INT, "max_late_ms": NUM, "rate_hz": NUM,
+             "period_ns": INT, "lateness_ns": INT, "work_ns": INT},
+    "mocap_clock": {"capture_clock_offset_s": NUM},
     "link": {"setpoints_sent": INT, "setpoint_rate_hz": NUM, "heartbeat_age_s": NUM, "connected": BOOL,
              "commands_refused": INT},
     "mocap": {"frames_accepted": INT, "frames_stale": INT, "frames_duplicate": INT, "frames_out_of_order": INT,
-              "rate_hz": NUM, "age_ms": NUM, "clock_offset_ns": INT, "clock_jumps": INT,
-              "capture_to_recv_min_ns": INT},
+              "rate_hz": NUM, "age_ms": NUM, "clock_offset_ns": INT, "clock_jumps": INT},
 }
 
 
