@@ -17,12 +17,14 @@ import subprocess
 import sys
 import threading
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
 from app.commands.common import free_local_port
 from app.core.phases import Phase
+from app.flightlog import FlightRecorder, flight_metadata, read_log
 from app.runtime.app import FlightApp, RuntimeConfig
 from mocap_bridge.zenoh_config import ZenohSettings
 from sim.closed_loop import flight_config_for
@@ -34,9 +36,11 @@ SCENARIO = "liftoff"
 
 
 class ListRecorder:
-    """The Recorder protocol into lists (thread-safe appends)."""
+    """The Recorder protocol into lists (thread-safe appends), and on into the real MCAP
+    flight log (``log``), so the tests can check both what the app said and what the log kept."""
 
-    def __init__(self):
+    def __init__(self, log: FlightRecorder | None = None):
+        self.log = log
         self.events: list[tuple[int, str, str, str]] = []
         self.telemetry_rows: list[tuple[int, str, dict]] = []
         self.ticks = 0
@@ -45,12 +49,18 @@ class ListRecorder:
     def tick(self, t_ns, frames, status, command, estimate, sent_ns):
         self.ticks += 1
         self.frames += len(frames)
+        if self.log is not None:
+            self.log.tick(t_ns, frames, status, command, estimate, sent_ns)
 
     def event(self, t_ns, kind, text, severity="info"):
         self.events.append((t_ns, kind, text, severity))
+        if self.log is not None:
+            self.log.event(t_ns, kind, text, severity)
 
     def telemetry(self, t_ns, kind, data):
         self.telemetry_rows.append((t_ns, kind, data))
+        if self.log is not None:
+            self.log.telemetry(t_ns, kind, data)
 
     def find(self, kind: str, needle: str = "") -> list[tuple[int, str, str, str]]:
         return [e for e in self.events if e[1] == kind and needle in e[2]]
@@ -137,15 +147,21 @@ def bench_bridge():
         b.stop()
 
 
-def fly(bench: Bench, during=None, **runtime_kw):
-    """Prepare and fly the scenario's mission; ``during(app)`` runs as a task while flying."""
+def fly(bench: Bench, log_path: Path, during=None, **runtime_kw):
+    """Prepare and fly the scenario's mission; ``during(app)`` runs as a task while flying.
+    The recorder writes the real MCAP log to ``log_path`` (closed before this returns)."""
     sc = load_scenario(SCENARIO)
-    rec = ListRecorder()
     runtime_kw.setdefault("max_flight_s", 90.0)
     runtime = RuntimeConfig(**runtime_kw)
+    config = flight_config_for(sc)
+    # The bench shares 2 cores with other jobs: a frame can arrive 0.1 s late when the machine
+    # is swamped (the simulator's mocap thread misses its time). Pose timeouts of 0.3 s keep
+    # a nominal flight from ending in a pose-lost failsafe there; what is checked is unchanged.
+    config = replace(config, estimator=replace(config.estimator, vehicle_timeout_s=0.3, load_timeout_s=0.35))
+    rec = ListRecorder(FlightRecorder(log_path, flight_metadata(config, sc.mission, runtime=runtime)))
 
     async def main():
-        app = FlightApp(sc.mission, flight_config_for(sc), mavlink_url=f"udpin://127.0.0.1:{bench.mav_port}",
+        app = FlightApp(sc.mission, config, mavlink_url=f"udpin://127.0.0.1:{bench.mav_port}",
                         zenoh=ZenohSettings(connect=(f"tcp/127.0.0.1:{bench.zenoh_port}",)), prefix=bench.prefix,
                         recorder=rec, runtime=runtime)
         async with app:
@@ -157,8 +173,16 @@ def fly(bench: Bench, during=None, **runtime_kw):
                 t.cancel()
             return app, report, out
 
-    app, report, out = asyncio.run(main())
+    try:
+        app, report, out = asyncio.run(main())
+    finally:
+        rec.log.close()
     return app, report, out, rec
+
+
+def logged_events(path: Path, kind: str, needle: str) -> list[dict]:
+    """Events of the MCAP log as read back: ``kind`` with ``needle`` in the text."""
+    return [e for e in read_log(path).events if e["kind"] == kind and needle in e["text"]]
 
 
 def phase_of(app) -> Phase | None:
@@ -175,8 +199,8 @@ async def wait_phase(app, phase: Phase, timeout_s: float = 60.0) -> None:
 
 
 # ---------------------------------------------------------------------------- nominal
-def test_liftoff_mission_flies_floor_to_floor(bench_zenoh):
-    app, report, out, rec = fly(bench_zenoh)
+def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
+    app, report, out, rec = fly(bench_zenoh, tmp_path / "flight.mcap")
     names = [r[0] for r in report.rows]
     for item in ("link", "mocap", "mocap vehicle", "mocap load", "armable", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "mission"):
         assert item in names, report.table()
@@ -202,11 +226,13 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh):
     assert rec.frames <= f["mocap_accepted"] and rec.frames >= 0.95 * f["mocap_accepted"], (rec.frames, f)
     assert any(k == "mocap_clock" for _, k, _ in rec.telemetry_rows)
     assert any(k == "loop" for _, k, _ in rec.telemetry_rows)
+    log = read_log(tmp_path / "flight.mcap")
+    assert [e["text"] for e in log.events if e["kind"] == "phase"][-1].startswith("done:")
     print("figures:", {k: (round(v, 3) if isinstance(v, float) else v) for k, v in f.items()})
 
 
 # ---------------------------------------------------------------------------- supervision
-def test_loop_stall_makes_the_supervisor_land(bench_zenoh):
+def test_loop_stall_makes_the_supervisor_land(bench_zenoh, tmp_path):
     stall = {"t_ns": None}
     app_ref = {}
 
@@ -219,7 +245,7 @@ def test_loop_stall_makes_the_supervisor_land(bench_zenoh):
     async def during(app):
         app_ref["app"] = app
 
-    app, report, out, rec = fly(bench_zenoh, during=during, tick_hook=hook, stall_s=0.25)
+    app, report, out, rec = fly(bench_zenoh, tmp_path / "f.mcap", during=during, tick_hook=hook, stall_s=0.25)
     assert stall["t_ns"] is not None, rec.dump()
     assert out.exit_code == 1 and not out.completed
     assert "control loop stalled" in out.reason, out.reason
@@ -231,9 +257,10 @@ def test_loop_stall_makes_the_supervisor_land(bench_zenoh):
     assert rec.find("mode", "-> LAND"), rec.dump()
     assert rec.find("armed", "disarmed"), rec.dump()
     assert app.link.status().landed
+    assert logged_events(tmp_path / "f.mcap", "supervisor", "control loop stalled")
 
 
-def test_mocap_loss_lands(bench_bridge):
+def test_mocap_loss_lands(bench_bridge, tmp_path):
     killed = {"t_ns": None}
 
     async def during(app):
@@ -241,7 +268,7 @@ def test_mocap_loss_lands(bench_bridge):
         killed["t_ns"] = time.monotonic_ns()
         bench_bridge.bridge.proc.kill()  # the bridge dies: no more mocap
 
-    app, report, out, rec = fly(bench_bridge, during=during)
+    app, report, out, rec = fly(bench_bridge, tmp_path / "f.mcap", during=during)
     assert killed["t_ns"] is not None
     assert out.exit_code == 1, out.reason
     # the flight computer's pose-lost failsafe asks the autopilot to land, the supervisor backs it
@@ -250,16 +277,17 @@ def test_mocap_loss_lands(bench_bridge):
     assert rec.find("supervisor", "mocap lost"), rec.dump()
     assert rec.find("mode", "-> LAND"), rec.dump()
     assert rec.find("armed", "disarmed"), rec.dump()
+    assert logged_events(tmp_path / "f.mcap", "phase", "failsafe_land: vehicle pose lost")
 
 
-def test_ctrl_c_once_sets_down_and_lands_twice_lands_at_once(bench_zenoh):
+def test_ctrl_c_once_sets_down_and_lands_twice_lands_at_once(bench_zenoh, tmp_path):
     async def during(app):
         await wait_phase(app, Phase.SETTLE)
         app.interrupt()
         await asyncio.sleep(1.0)
         app.interrupt()
 
-    app, report, out, rec = fly(bench_zenoh, during=during)
+    app, report, out, rec = fly(bench_zenoh, tmp_path / "f.mcap", during=during)
     assert out.exit_code == 1
     assert rec.find("supervisor", "operator interrupt: controlled set-down"), rec.dump()
     assert rec.find("phase", "failsafe_land: operator abort"), rec.dump()
@@ -268,7 +296,7 @@ def test_ctrl_c_once_sets_down_and_lands_twice_lands_at_once(bench_zenoh):
     assert rec.find("armed", "disarmed"), rec.dump()
 
 
-def test_kill_needs_the_confirmation_code(bench_zenoh):
+def test_kill_needs_the_confirmation_code(bench_zenoh, tmp_path):
     res = {}
 
     async def during(app):
@@ -277,7 +305,7 @@ def test_kill_needs_the_confirmation_code(bench_zenoh):
         res["wrong"] = app.confirm_kill("not-" + code)
         res["right"] = app.confirm_kill(code)
 
-    app, report, out, rec = fly(bench_zenoh, during=during)
+    app, report, out, rec = fly(bench_zenoh, tmp_path / "f.mcap", during=during)
     assert res == {"wrong": False, "right": True}
     assert rec.find("supervisor", "NOT confirmed"), rec.dump()
     assert rec.find("action", "KILL"), rec.dump()

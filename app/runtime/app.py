@@ -102,7 +102,7 @@ class RuntimeConfig:
     mocap_loss_s: float = 0.5
     heartbeat_loss_s: float = 3.0
     mocap_nominal_latency_s: float = 0.0
-    offset_window_s: float = 2.0
+    offset_window_s: float = 0.5
     offset_jump_s: float = 0.25
     jump_confirm_s: float = 0.1
     stale_s: float = 0.1
@@ -370,7 +370,8 @@ class FlightApp:
             elif was_armed and not s.armed:
                 disarmed_since = disarmed_since or time.monotonic()
                 if time.monotonic() - disarmed_since > 0.5:
-                    done = phase == Phase.DONE and sup.took_over is None
+                    # DONE is also reached by landing after a failsafe: that is not a completion
+                    done = phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
                     outcome = (0, "mission completed") if done else (1, self._why_not(floop, sup))
             elif self.link.fatal is not None:
                 outcome = (1, self.link.fatal)

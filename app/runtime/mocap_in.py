@@ -22,7 +22,8 @@ Capture clock -> flight clock (:class:`CaptureClockOffset`). QTM stamps frames o
 clock [us]; the state estimator needs them on the flight clock. Each accepted frame gives a
 sample ``r_k - c_k`` (receive time minus capture time [s]) = offset + latency_k with latency_k
 >= the true transport latency; the running minimum over ``offset_window_s`` is the sample with
-the least queueing, so
+the least queueing (over 0.5 s by default: short enough that a step of the capture clock
+below the jump threshold, or a drift, is followed within half a second), so
 
     offset_s = min_{k in window} (r_k - c_k) - nominal_latency_s,
     t_flight = t_capture + offset_s            (EstimatorConfig.capture_clock_offset_s)
@@ -64,7 +65,7 @@ class MocapInConfig:
 
     prefix: str = DEFAULT_PREFIX
     nominal_latency_s: float = 0.0
-    offset_window_s: float = 2.0
+    offset_window_s: float = 0.5
     offset_jump_s: float = 0.25
     jump_confirm_s: float = 0.1
     stale_s: float = 0.1
