@@ -116,6 +116,23 @@ def test_sigkill_mid_write_leaves_a_log_readable_to_within_1s(tmp_path, child_pr
     assert n == log.message_count
 
 
+def test_a_program_that_never_closes_its_recorder_still_finishes_the_file(tmp_path, child_procs):
+    path = tmp_path / "unclosed.mcap"
+    code = ("import sys\n"
+            "from app.flightlog import FlightRecorder\n"
+            "rec = FlightRecorder(sys.argv[1], {'what': 'unclosed'}, start_ns=0)\n"
+            "for k in range(500):\n"
+            "    rec.event(k * 1000, 'test', f'event {k}')\n")
+    proc = subprocess.Popen([sys.executable, "-c", code, str(path)], cwd=REPO,
+                            env={**os.environ, "PYTHONPATH": str(REPO)}, stderr=subprocess.PIPE, text=True)
+    child_procs.append(proc)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 0, err
+    log = read_log(path)
+    assert not log.truncated, log.note
+    assert [e["text"] for e in log.events] == [f"event {k}" for k in range(500)]
+
+
 def _recv_json(ws, op: str, timeout_s: float):
     end = time.monotonic() + timeout_s
     while time.monotonic() < end:

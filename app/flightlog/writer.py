@@ -36,6 +36,7 @@ Channels and their schemas: :mod:`app.flightlog.schemas`.
 
 from __future__ import annotations
 
+import atexit
 import collections
 import datetime as _dt
 import enum
@@ -48,6 +49,7 @@ import subprocess
 import sys
 import threading
 import time
+import weakref
 from dataclasses import fields, is_dataclass
 from importlib import metadata as _im
 from pathlib import Path
@@ -284,6 +286,16 @@ class LiveView:
 # --------------------------------------------------------------------------------------------
 # the recorder
 
+#: recorders not closed yet: closed at interpreter exit, so a program that forgets close() (or
+#: leaves through an exception) still gets a complete file (the writer thread is a daemon)
+_OPEN: "weakref.WeakSet[FlightRecorder]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_open_recorders() -> None:
+    for rec in list(_OPEN):
+        rec.close(timeout_s=10.0)
+
 class FlightRecorder:
     """:class:`app.runtime.loop.Recorder` writing an MCAP flight log (module docstring).
 
@@ -380,6 +392,7 @@ class FlightRecorder:
         self._write_metadata(None, "slung", self._meta)
         self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
         self._thread.start()
+        _OPEN.add(self)
 
     # ---------------------------------------------------------------- caller side (Recorder)
     def tick(self, t_ns: int, frames: Sequence, status, command, estimate, sent_ns: int) -> None:
@@ -420,6 +433,7 @@ class FlightRecorder:
         up waiting for a stuck writer after this long (the file then stays as it is on disk)."""
         self._closed = True
         self._stop.set()
+        _OPEN.discard(self)
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout_s)
 
