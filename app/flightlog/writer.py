@@ -10,13 +10,13 @@ How the runtime uses it::
         loop = FlightLoop(computer, link, recorder=rec)                   # rec.tick(...) every tick
         rec.add_metadata("autopilot", {"version": "v1.17.0", ...})       # once the link knows it
         rec.event(now_ns, "failsafe", "mocap lost for 0.5 s: land", "error")
-        rec.telemetry(now_ns, "battery", {"voltage_v": 15.8, "remaining_frac": 0.82})
+        rec.telemetry(now_ns, "battery", {"voltage_v": 15.8, "remaining_pct": 82.0})
         ...
     if live: live.close()
     print(rec.path, rec.stats())
 
 * Every ``tick`` / ``event`` / ``telemetry`` / ``add_metadata`` call appends one tuple to a
-  bounded deque and returns (about a microsecond; nothing is serialised or copied on the
+  bounded deque and returns (a few microseconds; nothing is serialised or copied on the
   caller's side except ``tuple(frames)``). Pass objects that are not mutated afterwards
   (``FlightLoop``'s commands, estimates and frames are fresh every tick). Calls are safe from any
   thread; times are integer nanoseconds on the flight clock.
@@ -27,9 +27,14 @@ How the runtime uses it::
   ``chunk_max_age_s`` (default 0.5 s) or ``chunk_size_bytes``, so a ``kill -9`` loses less than a
   second and the file reads back up to its last complete chunk (:func:`app.flightlog.read_log`).
   It sleeps ``yield_s`` between queued items so the control loop can take the GIL quickly (it
-  holds it for one tick's serialisation at a time, about 0.1-0.3 ms).
+  holds it for one tick's serialisation at a time, about 0.1 ms).
 * ``close()`` drains the queue, writes the summary and closes the file; idempotent; the context
-  manager calls it.
+  manager calls it, and so does interpreter exit for a recorder still open.
+* Costs measured here at 250 Hz with ticks of the real loop body (``python -m
+  app.flightlog.bench``): ``tick()`` 2.6 us median on the caller's side; the writer thread about
+  90 us of CPU per tick on an idle core (2-6 % of a core), ~1750 messages/s, ~310 KiB/s on disk.
+  The writer holds the GIL for one tick's messages at a time, and for about 0.5 ms when it closes
+  a chunk; a loop that cannot wait that long for the GIL can lower ``sys.setswitchinterval``.
 
 Channels and their schemas: :mod:`app.flightlog.schemas`.
 """
