@@ -415,3 +415,37 @@ def test_schemas_reject_what_they_document_otherwise():
     assert not tf.is_valid({"timestamp": {"sec": 0, "nsec": 2_000_000_000}, "parent_frame_id": "world",
                             "child_frame_id": "vehicle", "translation": {"x": 0, "y": 0, "z": 0},
                             "rotation": {"x": 0, "y": 0, "z": 0, "w": 1}})
+
+
+def test_tick_inputs_replay_the_flight_exactly(flown):
+    """The log holds everything the loop body consumed: the recorded frames and statuses, fed
+    to a fresh flight computer at the recorded tick times, give the recorded setpoints bit for bit."""
+    _, log, cmds, frames, *_ = flown
+    inputs = log.tick_inputs()
+    assert len(inputs) == len(cmds)
+    for got, want in zip(inputs[:60], frames[:60]):
+        assert [f.frame.frame_number for f in got.frames] == [f.frame.frame_number for f in want]
+        for g, w in zip(got.frames, want):
+            assert g.recv_ns == w.recv_ns and g.frame.capture_time_us == w.frame.capture_time_us
+            for gb, wb in zip(g.frame.bodies, w.frame.bodies):
+                assert gb.role == wb.role and gb.tracked == wb.tracked
+                np.testing.assert_array_equal(gb.pos_world_m + gb.quat_wxyz, wb.pos_world_m + wb.quat_wxyz)
+
+    class Replayed(_Link):
+        st = None
+
+        def status(self):
+            return self.st
+
+    mission = mission_from_dict({"start": "hanging",
+                                 "reference": {"kind": "hold", "position_m": [0.0, 0.0, 1.0], "duration_s": 1.0}})
+    link = Replayed()
+    loop = FlightLoop(FlightComputer(mission, FlightConfig()), link)
+    out = []
+    for ti in inputs:
+        link.st = ti.status
+        out.append(loop.tick(ti.t_ns, ti.frames))
+    sp = log["/setpoint"]
+    np.testing.assert_array_equal(np.array([c.rate_sp_frd_rad_s for c in out]), sp.field("rate_sp_frd_rad_s"))
+    np.testing.assert_array_equal([c.thrust_norm for c in out], sp.field("thrust_norm"))
+    assert [c.phase.value for c in out] == [c.phase.value for c in cmds]

@@ -12,6 +12,7 @@ CRCs checked); whatever follows (the chunk being written at the crash) is report
     sp.field("mocap_frame_number")               # (N,) float (null -> NaN) or int64 when never null
     log.metadata["slung"]["config"]              # the configuration as written
     log.truncated, log.note
+    for t in log.tick_inputs(): ...              # what each tick consumed, for replay
 """
 
 from __future__ import annotations
@@ -24,9 +25,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import orjson
 from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
+
+from app.core.flight import VehicleStatus
+from app.core.mocap_types import BodySample, MocapFrame
+from app.runtime.loop import ReceivedFrame
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
@@ -87,6 +93,32 @@ class ChannelData:
         return arr
 
 
+def _num(x) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _tuple(v, n: int) -> tuple:
+    return (math.nan,) * n if v is None else tuple(_num(x) for x in v)
+
+
+def frame_from_record(r: dict) -> ReceivedFrame:
+    """A ``/mocap/frames`` record as the :class:`ReceivedFrame` the loop consumed (null -> NaN)."""
+    bodies = tuple(BodySample(b["role"], _tuple(b["pos_world_m"], 3), _tuple(b["quat_wxyz"], 4), _num(b["residual_mm"]),
+                              bool(b["tracked"])) for b in r["bodies"])
+    return ReceivedFrame(MocapFrame(int(r["frame_number"]), int(r["capture_time_us"]), int(r["bridge_rx_time_ns"]),
+                                    bodies), int(r["recv_ns"]))
+
+
+@dataclass(frozen=True)
+class TickInput:
+    """What one recorded tick consumed: its time [ns, flight clock], the frames (in order) and
+    the vehicle status it read."""
+
+    t_ns: int
+    frames: tuple
+    status: VehicleStatus
+
+
 @dataclass
 class FlightLog:
     """A flight log read back (:func:`read_log`)."""
@@ -122,6 +154,23 @@ class FlightLog:
     def events(self) -> list[dict]:
         ch = self.channels.get("/events")
         return list(ch.records) if ch else []
+
+    def tick_inputs(self) -> list[TickInput]:
+        """The loop body's inputs of every recorded tick (``/tick`` with its ``/mocap/frames``),
+        in order: feed them to a ``FlightLoop`` to replay the flight."""
+        frames = {}
+        mf = self.channels.get("/mocap/frames")
+        for r in (mf.records if mf else ()):
+            frames[(r["tick_ns"], r["frame_number"])] = r
+        out = []
+        tk = self.channels.get("/tick")
+        for r in (tk.records if tk else ()):
+            t = r["t_ns"]
+            fr = tuple(frame_from_record(frames[(t, n)]) for n in r["frame_numbers"] if (t, n) in frames)
+            att = r["attitude_quat_wxyz"]
+            out.append(TickInput(t, fr, VehicleStatus(armed=bool(r["armed"]), landed=bool(r["landed"]),
+                                                      attitude_quat_wxyz=None if att is None else _tuple(att, 4))))
+        return out
 
     @property
     def duration_s(self) -> float:
@@ -178,7 +227,7 @@ def read_log(path: str | Path) -> FlightLog:
                     sch = schemas.get(ch.schema_id)
                     cd = out[ch.topic] = ChannelData(ch.topic, sch.name if sch else "",
                                                      json.loads(sch.data) if sch and sch.data else {})
-                cd.records.append(json.loads(rec.data))
+                cd.records.append(orjson.loads(rec.data))
                 cd.log_time_list.append(rec.log_time)
                 count += 1
                 t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
