@@ -449,3 +449,20 @@ def test_tick_inputs_replay_the_flight_exactly(flown):
     np.testing.assert_array_equal(np.array([c.rate_sp_frd_rad_s for c in out]), sp.field("rate_sp_frd_rad_s"))
     np.testing.assert_array_equal([c.thrust_norm for c in out], sp.field("thrust_norm"))
     assert [c.phase.value for c in out] == [c.phase.value for c in cmds]
+
+
+def test_wait_mode_loses_nothing_when_the_caller_outruns_the_writer():
+    buf = io.BytesIO()
+    status = VehicleStatus(armed=True, landed=False)
+    with FlightRecorder(buf, {}, queue_size=40, reserve=5, when_full="wait", start_ns=0) as rec:
+        for k in range(1500):
+            rec.tick(k * PERIOD_NS, _frames(k, 2 * k + 1, k * PERIOD_NS), status, _cmd(k), None, k * PERIOD_NS)
+            if k % 100 == 0:
+                rec.event(k * PERIOD_NS, "test", f"event {k}")
+    s = rec.stats()
+    assert s["dropped"] == 0 and s["queue_depth_max"] >= 35                 # it was full, and waited
+    log = _read_bytes(buf.getvalue())
+    np.testing.assert_array_equal(log["/tick"].t_ns, np.arange(1500) * PERIOD_NS)
+    assert len(log.events) == 15
+    with pytest.raises(ValueError, match="when_full"):
+        FlightRecorder(io.BytesIO(), {}, when_full="block")

@@ -325,6 +325,10 @@ class FlightRecorder:
         ``/path/*`` messages per second, the spacing of their poses, and how far back they reach.
     poll_s, yield_s : float
         Writer thread: sleep when idle, and pause between two queued items (GIL hand-over).
+    when_full : ``"drop"`` or ``"wait"``
+        ``"drop"`` (real time): a call that finds the queue full is dropped and counted.
+        ``"wait"`` (simulated time, offline tools): the call waits for room instead, so a run
+        faster than the disk loses nothing. Never use ``"wait"`` on the control loop.
     start_ns : int, optional
         Flight-clock time of the opening metadata message [ns] (default ``time.monotonic_ns()``;
         the simulated-time runner passes its start time).
@@ -334,7 +338,7 @@ class FlightRecorder:
                  queue_size: int = 4096, reserve: int = 256, chunk_max_age_s: float = 0.5,
                  chunk_size_bytes: int = 512 * 1024, viz_rate_hz: float = 50.0, path_rate_hz: float = 2.0,
                  path_sample_hz: float = 10.0, path_history_s: float = 30.0, poll_s: float = 0.02,
-                 yield_s: float = 5e-5, start_ns: int | None = None):
+                 yield_s: float = 5e-5, start_ns: int | None = None, when_full: str = "drop"):
         if not isinstance(metadata, dict):
             raise TypeError(f"FlightRecorder metadata must be a dict, got {type(metadata).__name__}")
         if not (isinstance(queue_size, int) and isinstance(reserve, int) and 0 <= reserve < queue_size):
@@ -346,6 +350,9 @@ class FlightRecorder:
                 raise ValueError(f"FlightRecorder.{name} must be finite and > 0, got {val!r}")
         if chunk_max_age_s > 1.0:
             raise ValueError(f"FlightRecorder.chunk_max_age_s must be <= 1 s (a crash loses one chunk), got {chunk_max_age_s!r}")
+        if when_full not in ("drop", "wait"):
+            raise ValueError(f"FlightRecorder.when_full must be 'drop' or 'wait', got {when_full!r}")
+        self._wait = when_full == "wait"
         self._meta = as_data(metadata)
         json.dumps(self._meta, allow_nan=False)  # fails here, not in the writer thread
         if isinstance(path, (str, os.PathLike)):
@@ -403,8 +410,9 @@ class FlightRecorder:
     def tick(self, t_ns: int, frames: Sequence, status, command, estimate, sent_ns: int) -> None:
         q = self._q
         if self._closed or len(q) >= self._tick_limit:
-            self._dropped += 1
-            return
+            if not (self._wait and self._room(self._tick_limit)):
+                self._dropped += 1
+                return
         q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns))
         self._enqueued += 1
 
@@ -421,10 +429,20 @@ class FlightRecorder:
 
     def _put(self, item) -> None:
         if self._closed or len(self._q) >= self._limit:
-            self._dropped += 1
-            return
+            if not (self._wait and self._room(self._limit)):
+                self._dropped += 1
+                return
         self._q.append(item)
         self._enqueued += 1
+
+    def _room(self, limit: int) -> bool:
+        """``when_full="wait"``: wait until the queue is below ``limit`` (False: closed or the
+        writer thread is gone)."""
+        while len(self._q) >= limit:
+            if self._closed or not self._thread.is_alive():
+                return False
+            time.sleep(self._poll_s / 4)
+        return not self._closed
 
     def stats(self) -> dict:
         """Counters: enqueued, dropped (queue full or after close), written messages, write
