@@ -53,7 +53,15 @@ from sim.px4.commander import (
 #: SET_ATTITUDE_TARGET type_mask of a body-rate + thrust setpoint (MAVSDK set_attitude_rate).
 TYPE_MASK_BODY_RATES = TM_ATTITUDE_IGNORE
 _Q_UNUSED = (1.0, 0.0, 0.0, 0.0)
-_SEVERITY = {0: "critical", 1: "critical", 2: "critical", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
+_SEVERITY = {0: "error", 1: "error", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
+_SEVERITY_NAME = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info", 7: "debug"}
+#: PX4 custom mode (main, sub) -> the flight mode name MAVSDK reports
+_MODE_NAMES = {(MainMode.OFFBOARD, 0): "OFFBOARD", (MainMode.AUTO, AutoSubMode.LOITER): "HOLD",
+               (MainMode.AUTO, AutoSubMode.LAND): "LAND", (MainMode.AUTO, AutoSubMode.TAKEOFF): "TAKEOFF"}
+_LANDED_NAMES = {0: "UNKNOWN", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKING_OFF", 4: "LANDING"}
+#: vehicle telemetry into the log every this many ticks (10 Hz at 250 Hz, as the MAVSDK link)
+VEHICLE_TELEMETRY_EVERY = 25
+BATTERY_TELEMETRY_EVERY = 250
 
 
 def _params(*p: float) -> tuple[float, ...]:
@@ -85,6 +93,11 @@ def main_mode(custom_mode: int) -> int:
     return (int(custom_mode) >> 16) & 0xFF
 
 
+def flight_mode_name(custom_mode: int) -> str:
+    """The flight mode name MAVSDK reports for a PX4 custom_mode."""
+    return _MODE_NAMES.get((main_mode(custom_mode), (int(custom_mode) >> 24) & 0xFF), "UNKNOWN")
+
+
 class SimTimeLink:
     """:class:`app.runtime.loop.VehicleLink` onto a :class:`BenchVehicle` (module docstring)."""
 
@@ -99,6 +112,8 @@ class SimTimeLink:
         self.vision_forwarded = 0
         self._snap = None
         self._status: VehicleStatus | None = None
+        self._seen: tuple | None = None  # (armed, mode, landed state) last reported to the recorder
+        self._n_status = 0
 
     # ------------------------------------------------------------------ VehicleLink
     def status(self) -> VehicleStatus:
@@ -111,7 +126,38 @@ class SimTimeLink:
             q = snap.sim_state.vehicle_quat_wxyz
             self._status = VehicleStatus(armed=bool(snap.armed), landed=snap.landed_state == MAV_LANDED_STATE_ON_GROUND,
                                          attitude_quat_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+            if self.recorder is not None:
+                self._report(snap)
         return self._status
+
+    def _report(self, snap) -> None:
+        """Telemetry and state-change events into the log, as the MAVSDK link writes them."""
+        rec, t_ns = self.recorder, int(round(snap.t_s * 1e9))
+        mode, landed = flight_mode_name(snap.custom_mode), _LANDED_NAMES.get(snap.landed_state, "UNKNOWN")
+        seen = (bool(snap.armed), mode, landed)
+        if seen != self._seen:
+            old = self._seen or (None, None, None)
+            if seen[0] != old[0]:
+                rec.event(t_ns, "armed", "armed" if seen[0] else "disarmed")
+            if mode != old[1]:
+                rec.event(t_ns, "mode", mode if old[1] is None else f"{old[1]} -> {mode}")
+            if landed != old[2]:
+                rec.event(t_ns, "landed_state", landed)
+            self._seen = seen
+        n = self._n_status
+        self._n_status += 1
+        if n % VEHICLE_TELEMETRY_EVERY == 0:
+            st = self._status
+            rec.telemetry(t_ns, "vehicle", {
+                "armed": st.armed, "landed": st.landed, "flight_mode": mode, "landed_state": landed,
+                "in_air": landed != "ON_GROUND", "attitude_quat_wxyz_enu_flu": list(st.attitude_quat_wxyz),
+                "attitude_quat_wxyz_ned_frd": [float(x) for x in snap.quat_ned_frd_wxyz],
+                "angular_velocity_frd_rad_s": [float(x) for x in snap.rate_frd_rad_s],
+                "position_ned_m": [float(x) for x in snap.pos_ned_m], "velocity_ned_m_s": [float(x) for x in snap.vel_ned_m_s]})
+        if n % BATTERY_TELEMETRY_EVERY == 0:
+            rem = self.vehicle.params.battery_remaining(snap.battery_v)
+            rec.telemetry(t_ns, "battery", {"voltage_v": float(snap.battery_v),
+                                            "remaining_frac": float(rem) if math.isfinite(rem) else None})
 
     def send_setpoint(self, t_ns: int, rate_sp_frd_rad_s: np.ndarray, thrust_norm: float) -> None:
         r = rate_sp_frd_rad_s
@@ -160,8 +206,11 @@ class SimTimeLink:
         ok = res.result == MAV_RESULT_ACCEPTED
         self.commands.append(CommandRecord(t_ns, name, ok, res.text))
         if self.recorder is not None:
-            self.recorder.event(t_ns, "command", f"{name}: " + ("accepted" if ok else f"refused: {res.text or res.result}"),
-                                "info" if ok else "warning")
+            if ok:
+                self.recorder.event(t_ns, "action", f"{name} accepted")
+            else:
+                self.recorder.event(t_ns, "refused", f"{name} refused (MAV_RESULT {res.result}): {res.text or 'no reason'}",
+                                    "error")
         return ok, res.text
 
     def _drain(self, t_ns: int) -> None:
@@ -175,4 +224,5 @@ class SimTimeLink:
             for e in events:
                 rec.event(e.t_ns, e.kind, e.text, e.severity)
             for sev, text in texts:
-                rec.event(t_ns, "statustext", text, _SEVERITY.get(sev, "info"))
+                rec.telemetry(t_ns, "status_text", {"severity": _SEVERITY_NAME.get(sev, "info"), "text": text})
+                rec.event(t_ns, "status_text", text, _SEVERITY.get(sev, "info"))

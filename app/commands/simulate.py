@@ -3,7 +3,8 @@
 SCENARIO is a built-in name (``slung simulate --list``) or a TOML file (format in
 :mod:`sim.scenarios`). The run goes mocap model -> estimator -> phases -> controller ->
 attitude layer -> thrust model -> the simulator's rate loop and physics, with no network
-(:mod:`sim.closed_loop`). Prints a short summary; ``--json FILE`` writes the full one.
+(:mod:`sim.closed_loop`). Prints a short summary; ``--json FILE`` writes the full one; ``--log FILE.mcap`` writes the
+flight log (the channels of ``slung fly``'s log, :mod:`app.flightlog`, on the simulated clock).
 Exit code 0 when the mission completed, 1 when it did not (failsafe, crash, time limit),
 2 on bad input.
 
@@ -17,6 +18,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from app.commands.common import write_json
 
@@ -31,6 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit [s] (default: the scenario's)")
     parser.add_argument("--abort-at", type=float, default=None, metavar="T", help="operator abort at simulated time T [s]")
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
+    parser.add_argument("--log", default=None, metavar="FILE.mcap",
+                        help="write the MCAP flight log of the run (one scenario, one controller) to FILE.mcap")
 
 
 def _fmt(v, unit="", nd=4):
@@ -54,6 +58,10 @@ def run(args) -> int:
         scenarios = [load_scenario(n) for n in names]
         if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
             raise ValueError(f"--duration must be > 0, got {args.duration}")
+        if args.log is not None and (len(scenarios) != 1 or args.controller == "both"):
+            raise ValueError("--log writes the log of one run: give one SCENARIO and --controller slung or baseline")
+        if args.log is not None and Path(args.log).exists():
+            raise ValueError(f"--log {args.log}: the file exists (a flight log is never overwritten)")
     except ValueError as e:
         print(f"slung simulate: {e}", file=sys.stderr)
         return 2
@@ -65,7 +73,38 @@ def run(args) -> int:
 def _fly(sc, controller: str, args) -> dict:
     from sim.closed_loop import run_scenario
 
-    return run_scenario(sc, controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at).summary
+    if getattr(args, "log", None) is None:
+        return run_scenario(sc, controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at).summary
+    return _fly_logged(sc, controller, args)
+
+
+def _fly_logged(sc, controller: str, args) -> dict:
+    """One run with its MCAP flight log: the configuration the flight code flew with, the
+    scenario's source tables, and every tick, event and telemetry message on the simulated clock."""
+    from app.flightlog import FlightRecorder, flight_metadata
+    from sim.closed_loop import flight_config_for, run_scenario
+
+    cfg = flight_config_for(sc, controller)
+    meta = flight_metadata(cfg, sc.mission, mission_source=sc.source, clock="simulated",
+                           extra={"simulation": {"scenario": sc.name, "controller": controller, "seed": args.seed,
+                                                 "control_rate_hz": sc.control_rate_hz, "abort_at_s": args.abort_at}})
+    path = Path(args.log)
+    if path.parent != Path(""):
+        path.parent.mkdir(parents=True, exist_ok=True)
+    # no control deadline to yield the GIL to in simulated time: the writer runs flat out
+    with FlightRecorder(path, meta, start_ns=0, yield_s=0.0) as rec:
+        s = run_scenario(sc, controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at,
+                         flight_config=cfg, recorder=rec).summary
+        rec.add_metadata("simulation_summary", {k: s[k] for k in (
+            "scenario", "controller", "seed", "completed", "end", "final_phase", "failsafe", "rms_err_m", "max_err_m",
+            "bhat_final_n", "b_true_n", "min_tension_n", "sim_time_s")}, int(round(s["sim_time_s"] * 1e9)))
+    st = rec.stats()
+    s["log_path"] = str(path)
+    s["log_stats"] = st
+    if st["dropped"] or st["write_errors"]:
+        print(f"slung simulate: flight log {path}: {st['dropped']} calls dropped, {st['write_errors']} write errors "
+              f"({st['first_error']})", file=sys.stderr)
+    return s
 
 
 _COLUMNS = (("completed", "done", "{}"), ("rms_err_m", "rms [m]", "{:.4g}"), ("max_err_m", "max [m]", "{:.4g}"),
@@ -117,5 +156,7 @@ def _run_one(sc, args) -> int:
         print(f"estimator vs truth (load in the air): p {e['load_pos_rms_m'] * 1e3:.2f} mm, v {e['load_vel_rms_m_s'] * 1e3:.1f} mm/s, "
               f"P {e['vehicle_pos_rms_m'] * 1e3:.2f} mm, n {e['cable_dir_rms_deg']:.3f} deg, w {e['cable_rate_rms_rad_s']:.4f} rad/s rms")
     print(f"simulated {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall ({s['realtime_factor']:.1f}x real time)")
+    if s.get("log_path"):
+        print(f"flight log: {s['log_path']}")
     write_json(args.json, s)
     return 0 if s["completed"] else 1
