@@ -194,3 +194,19 @@ def test_bad_params_name_the_field():
         PhaseParams(slack_tol_m=-1.0)
     with pytest.raises(ValueError, match="start"):
         PhaseParams(start="roof")
+
+
+@pytest.mark.parametrize("phase", [Phase.LAND, Phase.FAILSAFE_LAND])
+def test_the_touchdown_is_handed_to_the_autopilot_below_the_handoff_height(phase):
+    # PX4 reports "landed" only from its land detector (its land mode, or idle thrust): the
+    # flight code's own descent asks for the autopilot's land mode for the last part
+    m = machine_in(phase, floor_z_m=0.2, land_handoff_height_m=0.2)
+    for z, want in ((1.0, Action.NONE), (0.41, Action.NONE), (0.39, Action.LAND), (0.3, Action.LAND)):
+        d = fly(m, now_s=1, armed=True, landed=False, cable_dist_m=0.3, vehicle_pos_m=(0, 0, z))
+        assert d.phase == phase and d.action == want, (z, d)
+    d = fly(m, now_s=2, armed=True, landed=True, cable_dist_m=0.3, vehicle_pos_m=(0, 0, 0.3))
+    assert d.phase == Phase.DONE and d.action == Action.DISARM
+    # not once disarmed, and not in the other vehicle-only phases at the same height
+    assert fly(machine_in(phase), now_s=1, armed=False, landed=False, vehicle_pos_m=(0, 0, 0.1)).action == Action.NONE
+    assert fly(machine_in(Phase.ASIDE), now_s=1, armed=True, landed=False, cable_dist_m=0.3,
+               vehicle_pos_m=(0, 0, 0.1)).action == Action.NONE
