@@ -71,12 +71,12 @@ class Child:
             with self._cond:
                 self._cond.notify_all()
 
-    def wait_for(self, pattern: str, timeout_s: float) -> re.Match:
-        """The first output line matching ``pattern``; BenchError if the process exits or
-        ``timeout_s`` passes first (the error quotes the process's last lines)."""
+    def wait_for(self, pattern: str, timeout_s: float, since: int = 0) -> re.Match:
+        """The first output line from line ``since`` on matching ``pattern``; BenchError if the
+        process exits or ``timeout_s`` passes first (the error quotes the process's last lines)."""
         rx = re.compile(pattern)
         deadline = time.monotonic() + timeout_s
-        seen = 0
+        seen = since
         with self._cond:
             while True:
                 for line in self.lines[seen:]:
@@ -163,13 +163,13 @@ class Bench:
 
     def __init__(self, mission: str = DEFAULT_MISSION, run_dir: Path | None = None, *,
                  sim_args: list[str] | None = None, sim_mavlink_port: int | None = None,
-                 ready_timeout_s: float = 90.0):
+                 app_mavlink_port: int | None = None, ready_timeout_s: float = 90.0):
         self.mission = mission
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(run_dir) if run_dir is not None else REPO / "flight_logs" / f"bench-{stamp}"
         self.run_dir = self.run_dir.resolve()
         self.sim_args = list(sim_args or [])
-        self.addr = BenchAddresses(mavlink_port=free_local_port(socket.SOCK_DGRAM),
+        self.addr = BenchAddresses(mavlink_port=app_mavlink_port or free_local_port(socket.SOCK_DGRAM),
                                    zenoh_endpoint=f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}")
         self.sim_mavlink_port = sim_mavlink_port or self.addr.mavlink_port
         self.ready_timeout_s = ready_timeout_s
@@ -213,13 +213,22 @@ class Bench:
         m = self.sim.wait_for(r"QTM RT server tcp [\d.]+:(\d+)", self.ready_timeout_s)
         self.addr.qtm_port = int(m.group(1))
         self.sim.wait_for(r"slung sim: running", self.ready_timeout_s)
-        self.bridge = spawn("bridge", ["bridge", "--qtm", f"127.0.0.1:{self.addr.qtm_port}",
-                                       "--body", f"vehicle={VEHICLE_BODY}", "--body", f"load={LOAD_BODY}",
-                                       "--listen", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix,
-                                       "--status-period", "1"],
-                            log_path=self.run_dir / "bridge.log")
-        self.children.append(self.bridge)
-        self.bridge.wait_for(r"\[bridge\] streaming", self.ready_timeout_s)
+        for attempt in range(3):
+            self.bridge = spawn("bridge", ["bridge", "--qtm", f"127.0.0.1:{self.addr.qtm_port}",
+                                           "--body", f"vehicle={VEHICLE_BODY}", "--body", f"load={LOAD_BODY}",
+                                           "--listen", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix,
+                                           "--status-period", "1"],
+                                log_path=self.run_dir / "bridge.log")
+            self.children.append(self.bridge)
+            try:
+                self.bridge.wait_for(r"\[bridge\] streaming", self.ready_timeout_s)
+                return
+            except BenchError:
+                # the free port was taken between its choice and the bridge's bind: another one
+                if attempt == 2 or not any("already in use" in line for line in self.bridge.lines):
+                    raise
+                self.bridge.stop()
+                self.addr.zenoh_endpoint = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
 
     def fly_argv(self, extra: list[str] = ()) -> list[str]:
         """``slung fly mission MISSION`` against this bench (``--yes``: nobody types on the bench)."""

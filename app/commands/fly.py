@@ -89,6 +89,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--live", action="store_true", help="stream the log's channels to the Foxglove app (WebSocket)")
     o.add_argument("--live-host", default="127.0.0.1", help="Foxglove live view bind address (default %(default)s)")
     o.add_argument("--live-port", type=int, default=8765, help="Foxglove live view port (default %(default)s)")
+    # End-to-end tests only: SIGUSR1 blocks one control tick for S seconds (an app loop stall,
+    # which MAVSDK's 20 Hz re-sends hide from the vehicle); not for flight.
+    o.add_argument("--test-stall-on-sigusr1", type=float, default=None, metavar="S", help=argparse.SUPPRESS)
     o.add_argument("--json", metavar="FILE", help="write the flight summary (outcome, figures, log path) as JSON")
     o.add_argument("--status-period", type=float, default=0.5, metavar="S",
                    help="live status line period [s] (default %(default)s; 0: off)")
@@ -200,6 +203,9 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
     if not (math.isfinite(args.status_period) and args.status_period >= 0.0):
         raise BadInput(f"--status-period {args.status_period!r}: must be >= 0")
+    stall = getattr(args, "test_stall_on_sigusr1", None)
+    if stall is not None and not (math.isfinite(stall) and 0.0 < stall <= 30.0):
+        raise BadInput(f"--test-stall-on-sigusr1 {stall!r}: must be within (0, 30] s")
     if not 0 < args.live_port < 65536:
         raise BadInput(f"--live-port {args.live_port}: must be within 1..65535")
     if not args.mavlink or "://" not in args.mavlink:
@@ -401,6 +407,7 @@ class _StatusPrinter:
         self.stream = stream or sys.stdout
         self.tty = hasattr(self.stream, "isatty") and self.stream.isatty()
         self._last = -math.inf
+        self._t0 = None
         self.dirty = False
 
     def __call__(self, st) -> None:
@@ -410,7 +417,11 @@ class _StatusPrinter:
         if self.period_s <= 0 or now - self._last < self.period_s:
             return
         self._last = now
-        text = format_status(st if isinstance(st, dict) else vars(st) if hasattr(st, "__dict__") else _fields(st))
+        d = dict(st) if isinstance(st, dict) else _fields(st)
+        if isinstance(d.get("t_s"), (int, float)):   # the flight clock -> time since the first line
+            self._t0 = d["t_s"] if self._t0 is None else self._t0
+            d["t_s"] = d["t_s"] - self._t0
+        text = format_status(d)
         if self.tty:
             self.stream.write("\r" + text + "\x1b[K")
             self.dirty = True
@@ -451,14 +462,40 @@ def open_recorder(plan: FlyPlan, args: argparse.Namespace):
         raise
 
 
+def _stall_hook(stall_s: float):
+    """(tick_hook, arm): ``arm()`` (from SIGUSR1) makes the next tick block ``stall_s``."""
+    import threading
+    import time
+
+    pending = threading.Event()
+
+    def hook(_now_ns: int) -> None:
+        if pending.is_set():
+            pending.clear()
+            time.sleep(stall_s)
+
+    return hook, pending.set
+
+
 async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], *, runtime=None) -> int:
     """Connect, report, confirm, fly; the exit code. ``runtime``: a RuntimeConfig (tests)."""
     import asyncio
     import signal
+    from dataclasses import replace
 
-    from app.runtime.app import FlightApp
+    from app.runtime.app import FlightApp, RuntimeConfig
 
     loop = asyncio.get_running_loop()
+    stall = getattr(args, "test_stall_on_sigusr1", None)
+    if stall is not None:
+        hook, arm_stall = _stall_hook(stall)
+        runtime = replace(runtime or RuntimeConfig(rate_hz=plan.rate_hz), tick_hook=hook)
+        loop.add_signal_handler(signal.SIGUSR1, arm_stall)
+
+    def on_reason(text: str) -> None:
+        status.end_line()
+        print(f"slung fly: {text}", file=sys.stderr, flush=True)
+
     status = _StatusPrinter(args.status_period)
     recorder = open_recorder(plan, args)
     outcome = None
@@ -479,7 +516,7 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
     try:
         async with FlightApp(plan.mission, plan.flight_config, mavlink_url=plan.mavlink_url, zenoh=plan.zenoh,
                              prefix=plan.prefix, rate_hz=plan.rate_hz, recorder=recorder, on_status=status,
-                             runtime=runtime) as app:
+                             on_reason=on_reason, runtime=runtime) as app:
             print(f"slung fly: connecting to the autopilot ({plan.mavlink_url}) and mocap "
                   f"({plan.zenoh.describe()}, prefix {plan.prefix})", flush=True)
             report = await app.prepare()
@@ -512,7 +549,7 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         print("slung fly: stopped by SIGTERM", file=sys.stderr)
         return EXIT_NOT_COMPLETED
     finally:
-        for sig in (signal.SIGINT, signal.SIGTERM):
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
         status.end_line()
         recorder.close()
@@ -540,4 +577,40 @@ def run(args: argparse.Namespace) -> int:
         print(format_table(rows))
         print("slung fly: refused before arming: the mission is not feasible (see FAIL above)", file=sys.stderr)
         return EXIT_REFUSED
-    return asyncio.run(fly_async(plan, args, rows))
+    return _run_bounded(fly_async(plan, args, rows))
+
+
+def _run_bounded(coro, exit_wait_s: float = 5.0) -> int:
+    """``asyncio.run`` whose exit is bounded: MAVSDK runs its calls in the loop's default thread
+    pool, and a call stuck on a lost link (``action.land`` waits out its own timeouts) would
+    keep the process alive after the flight, the log closed and the summary printed. The pool
+    is ours; when its threads have not finished ``exit_wait_s`` after the flight the process
+    exits with the flight's code."""
+    import asyncio
+    import os
+    import threading
+    import time
+    from concurrent.futures import ThreadPoolExecutor
+
+    prefix = "slung-fly-pool"
+    pool = ThreadPoolExecutor(thread_name_prefix=prefix)
+    loop = asyncio.new_event_loop()
+    loop.set_default_executor(pool)
+    try:
+        rc = loop.run_until_complete(coro)
+    finally:
+        pool.shutdown(wait=False, cancel_futures=True)
+        loop.close()
+    deadline = time.monotonic() + exit_wait_s
+    while True:
+        busy = [t for t in threading.enumerate() if t.name.startswith(prefix) and t.is_alive()]
+        if not busy:
+            return rc
+        if time.monotonic() > deadline:
+            break
+        time.sleep(0.05)
+    print(f"slung fly: {len(busy)} autopilot call(s) still pending {exit_wait_s:g} s after the flight: exiting",
+          file=sys.stderr)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(rc)

@@ -1,0 +1,357 @@
+"""End to end through real processes on 127.0.0.1: `slung sim --mocap qtm`, `slung bridge` and
+`slung fly` (real MAVSDK, real zenoh, the real qtm-rt client), each fault injected from outside
+the app as it happens in a lab:
+
+* the bench mission completes; its log has every channel and reads back with the mcap reader;
+* offboard loss on the vehicle side (a UDP relay between vehicle and app drops the app's
+  packets): PX4's failsafe lands the vehicle, the app ends not completed;
+* mocap loss (the bridge is killed): the app lands;
+* vehicle link loss (the relay drops both ways): the vehicle lands on its own failsafe, the
+  app ends not completed;
+* an app loop stall (a tick blocked; MAVSDK's re-sends hide it from the vehicle): the app's
+  supervisor lands;
+* Ctrl-C (to `slung bench`, passed to the app): controlled set-down and landing, every process
+  stopped;
+* `kill -9` of the app mid-flight: the log reads back up to < 1 s before the kill.
+
+Every test starts its own bench (a fresh vehicle on the floor) and stops every process it
+started; each checks that none is left.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import selectors
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+from app.commands.common import free_local_port
+from app.flightlog import read_log
+from sim.bench_rig import Bench, BenchError
+
+REPO = Path(__file__).resolve().parents[1]
+pytestmark = pytest.mark.timeout(240)
+
+#: channels every flight log of a bench flight has
+CHANNELS = {"/mocap/frames", "/tick", "/estimate", "/reference", "/controller", "/setpoint", "/phase", "/events",
+            "/tf", "/scene", "/path/reference", "/path/load", "/metadata", "/telemetry/vehicle",
+            "/telemetry/loop", "/telemetry/mocap_clock"}
+#: an app status line with the vehicle flying the mission in the air (the earliest point a
+#: fault can be injected; kept early so each test is short)
+AIRBORNE = r"s (takeoff|liftoff|settle|handover|track)\s.*link=armed OFFBOARD IN_AIR"
+
+
+def _alive(pids) -> list[int]:
+    out = []
+    for pid in pids:
+        try:
+            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
+                out.append(pid)
+        except psutil.NoSuchProcess:
+            pass
+    return out
+
+
+def _assert_none_left(pids, timeout_s=10.0):
+    deadline = time.monotonic() + timeout_s
+    while _alive(pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _alive(pids) == [], "processes left behind"
+
+
+def _events(log) -> list[str]:
+    ev = log.channels.get("/events")
+    return [f"{r.get('kind')}: {r.get('text')}" for r in ev.records] if ev else []
+
+
+#: a simulator missing more of its physics deadlines than this [%] is not running in real time:
+#: the machine is swamped (other jobs), and a real-time flight on it proves nothing either way
+SWAMPED_MISS_PCT = 2.0
+
+
+def _miss_pct(lines) -> float:
+    """The simulator's deadline-miss share [%] from its newest status line (0 if none yet)."""
+    for line in reversed(lines):
+        m = re.search(r"deadline misses \d+ \(([\d.]+) %\)", line)
+        if m:
+            return float(m.group(1))
+    return 0.0
+
+
+def _skip_if_swamped(lines, what: str) -> None:
+    pct = _miss_pct(lines)
+    if pct > SWAMPED_MISS_PCT:
+        pytest.skip(f"{what}, and the machine is too busy for a real-time bench: the simulator missed "
+                    f"{pct:.1f} % of its deadlines (> {SWAMPED_MISS_PCT} %)")
+
+
+def _airborne(bench: Bench, app) -> int:
+    """Wait until the app flies the mission in the air; the simulator's line count then."""
+    try:
+        app.wait_for(AIRBORNE, 90)
+    except BenchError:
+        _skip_if_swamped(bench.sim.lines, "the flight ended before the fault could be injected")
+        raise
+    return len(bench.sim.lines)
+
+
+def _sim_mark(bench: Bench) -> int:
+    return len(bench.sim.lines)
+
+
+def _sim_final(bench: Bench, pattern: str, timeout_s: float, since: int) -> None:
+    """Wait for a simulator status line from ``since`` on to match ``pattern`` (the vehicle's
+    own state: "ARMED Land", "disarmed")."""
+    bench.sim.wait_for(pattern, timeout_s, since=since)
+
+
+class UdpRelay:
+    """A UDP relay between the vehicle (``slung sim`` sends to :attr:`port`) and the app (its
+    MAVSDK ``udpin`` port), standing for the radio or cable between them: it can drop the
+    app's packets (``drop_up``: the vehicle stops getting setpoints) and the vehicle's
+    (``drop_down``)."""
+
+    def __init__(self, app_port: int):
+        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.port = self.vehicle_side.getsockname()[1]
+        self.app_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.app_side.bind(("127.0.0.1", 0))
+        self.app_addr = ("127.0.0.1", app_port)
+        self.vehicle_addr = None
+        self.drop_up = threading.Event()
+        self.drop_down = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        sel = selectors.DefaultSelector()
+        sel.register(self.vehicle_side, selectors.EVENT_READ)
+        sel.register(self.app_side, selectors.EVENT_READ)
+        while not self._stop.is_set():
+            for key, _ in sel.select(0.1):
+                try:
+                    data, addr = key.fileobj.recvfrom(65536)
+                except OSError:
+                    continue
+                if key.fileobj is self.vehicle_side:
+                    self.vehicle_addr = addr
+                    if not self.drop_down.is_set():
+                        self.app_side.sendto(data, self.app_addr)
+                elif self.vehicle_addr is not None and not self.drop_up.is_set():
+                    self.vehicle_side.sendto(data, self.vehicle_addr)
+        sel.close()
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(2.0)
+        self.vehicle_side.close()
+        self.app_side.close()
+
+
+@pytest.fixture
+def bench_factory(tmp_path):
+    """Start a bench (optionally behind a relay); stops everything and checks nothing is left."""
+    made: list[tuple[Bench, UdpRelay | None]] = []
+
+    def make(relay: bool = False, sim_args=()):
+        r = None
+        sim_port = None
+        app_port = free_local_port(socket.SOCK_DGRAM)
+        if relay:
+            r = UdpRelay(app_port)
+            sim_port = r.port
+        b = Bench("bench", tmp_path / f"run{len(made)}", sim_mavlink_port=sim_port, app_mavlink_port=app_port,
+                  sim_args=list(sim_args))
+        made.append((b, r))
+        b.start()
+        return b, r
+
+    yield make
+    pids = []
+    for b, r in made:
+        pids += [c.pid for c in b.children]
+        b.stop()
+        if r is not None:
+            r.close()
+    _assert_none_left(pids)
+
+
+def _fly(bench: Bench, *extra) -> subprocess.Popen:
+    return bench.start_app(["--status-period", "0.25", *extra])
+
+
+def _wait_exit(child, timeout_s: float) -> int:
+    try:
+        return child.proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"the app did not end within {timeout_s} s:\n{child.tail(30)}") from None
+
+
+def _log(bench: Bench):
+    logs = bench.flight_logs()
+    assert len(logs) == 1, logs
+    return read_log(logs[0])
+
+
+# ---------------------------------------------------------------------------------------------
+def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path):
+    out = tmp_path / "out.txt"
+    with open(out, "w") as f:
+        p = subprocess.Popen([sys.executable, "-m", "app.cli", "bench", "--log-dir", str(tmp_path)], cwd=REPO,
+                             stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            rc = p.wait(200)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+    text = out.read_text()
+    pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
+    assert len(pids) == 2, text
+    _assert_none_left(pids)
+    if rc != 0:
+        _skip_if_swamped(text.splitlines(), f"the mission did not complete (exit {rc})")
+    assert rc == 0, text[-4000:]
+    assert "mission COMPLETED" in text and "check" in text and "feasibility" in text
+    logs = list(tmp_path.glob("bench-*/*.mcap"))
+    assert len(logs) == 1 and f"flight log {logs[0]}" in text
+    # the mcap package's own reader: every message of every channel decodes
+    topics = {}
+    with open(logs[0], "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+            if channel.message_encoding == "json":
+                json.loads(message.data)
+    missing = CHANNELS - set(topics)
+    assert not missing, (missing, sorted(topics))
+    log = read_log(logs[0])
+    assert not log.truncated
+    phases = [r["phase"] for r in log.channels["/phase"].records]
+    for ph in ("takeoff", "liftoff", "track", "setdown", "land", "done"):
+        assert ph in phases, phases
+    assert (tmp_path.glob("bench-*/sim_stats.json"))
+
+
+def test_offboard_loss_on_the_vehicle_side_lands(bench_factory):
+    bench, relay = bench_factory(relay=True)
+    app = _fly(bench)
+    mark = _airborne(bench, app)
+    relay.drop_up.set()          # the vehicle stops hearing the app; the app still hears it
+    _sim_final(bench, r"ARMED\s+Land", 15, mark)    # PX4's offboard-loss failsafe (COM_OBL_RC_ACT = 4)
+    _sim_final(bench, r"disarmed", 40, mark)        # ... lands and disarms ("Disarmed by landing")
+    rc = _wait_exit(app, 30)
+    assert rc == 1, app.tail(30)
+    text = "\n".join(_events(_log(bench))).lower()
+    assert "offboard" in text or "land" in text, text
+
+
+def test_mocap_loss_lands(bench_factory):
+    bench, _ = bench_factory()
+    app = _fly(bench)
+    mark = _airborne(bench, app)
+    bench.bridge.stop(signal.SIGKILL)
+    rc = _wait_exit(app, 60)
+    assert rc == 1, app.tail(30)
+    _sim_final(bench, r"disarmed", 30, mark)
+    text = "\n".join(_events(_log(bench))).lower()
+    assert "mocap lost" in text or "vehicle pose lost" in text, text
+
+
+def test_vehicle_link_loss_ends_not_completed_and_the_vehicle_lands_itself(bench_factory):
+    bench, relay = bench_factory(relay=True)
+    app = _fly(bench)
+    mark = _airborne(bench, app)
+    relay.drop_up.set()
+    relay.drop_down.set()
+    _sim_final(bench, r"ARMED\s+Land", 15, mark)
+    _sim_final(bench, r"disarmed", 40, mark)
+    rc = _wait_exit(app, 40)
+    assert rc == 1, app.tail(30)
+    text = "\n".join(_events(_log(bench))).lower()
+    assert "heartbeat" in text or "link" in text, text
+
+
+def test_app_loop_stall_is_caught_by_the_app_itself(bench_factory):
+    bench, _ = bench_factory()
+    app = _fly(bench, "--test-stall-on-sigusr1", "2.0")
+    mark = _airborne(bench, app)
+    os.kill(app.pid, signal.SIGUSR1)
+    rc = _wait_exit(app, 60)
+    assert rc == 1, app.tail(30)
+    _sim_final(bench, r"disarmed", 30, mark)
+    text = "\n".join(_events(_log(bench))).lower()
+    assert "stall" in text, text
+
+
+def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path):
+    out = tmp_path / "out.txt"
+    with open(out, "w") as f:
+        p = subprocess.Popen([sys.executable, "-m", "app.cli", "bench", "--log-dir", str(tmp_path)], cwd=REPO,
+                             stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            deadline = time.monotonic() + 90
+            while not re.search(AIRBORNE, out.read_text()) and time.monotonic() < deadline and p.poll() is None:
+                time.sleep(0.2)
+            if not re.search(AIRBORNE, out.read_text()):
+                _skip_if_swamped(out.read_text().splitlines(), "the flight ended before Ctrl-C")
+            assert re.search(AIRBORNE, out.read_text()), out.read_text()[-3000:]
+            os.kill(p.pid, signal.SIGINT)      # the bench only: the others are in their own groups
+            rc = p.wait(90)
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+    text = out.read_text()
+    pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
+    _assert_none_left(pids)
+    assert rc == 1, text[-3000:]
+    assert "controlled set-down" in text
+    logs = list(tmp_path.glob("bench-*/*.mcap"))
+    assert len(logs) == 1
+    log = read_log(logs[0])
+    ev = "\n".join(_events(log)).lower()
+    assert "ctrl-c" in ev or "operator" in ev or "abort" in ev, ev
+    phases = [r["phase"] for r in log.channels["/phase"].records]
+    assert phases[-1] == "done", phases      # landed and disarmed, not left hovering
+    stats = json.loads(next(tmp_path.glob("bench-*/sim_stats.json")).read_text())
+    assert stats["commander"], stats
+
+
+def test_kill_9_of_the_app_leaves_a_log_readable_to_within_a_second(bench_factory):
+    bench, _ = bench_factory()
+    app = _fly(bench)
+    mark = _airborne(bench, app)
+    time.sleep(1.5)
+    kill_ns = time.monotonic_ns()
+    os.killpg(app.pid, signal.SIGKILL)
+    app.proc.wait(10)
+    log = _log(bench)
+    assert log.end_ns is not None and kill_ns - log.end_ns < 1_000_000_000, (kill_ns - (log.end_ns or 0)) / 1e9
+    assert "/setpoint" in log.channels and len(log.channels["/setpoint"]) > 100
+    # what is on disk up to the last complete chunk reads with the mcap package too
+    n, last_ns = 0, 0
+    with open(bench.flight_logs()[0], "rb") as fh:
+        try:
+            for rec in StreamReader(fh).records:
+                if isinstance(rec, Message):
+                    n, last_ns = n + 1, max(last_ns, rec.log_time)
+        except Exception:  # noqa: BLE001 - the chunk open at the kill is cut; everything before it read
+            pass
+    assert n > 100 and kill_ns - last_ns < 1_000_000_000
+    # and the vehicle, without setpoints, lands on its own failsafe
+    _sim_final(bench, r"disarmed", 40, mark)
