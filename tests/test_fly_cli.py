@@ -166,3 +166,34 @@ def test_status_line_shows_every_field_with_units():
         assert part in line, (part, line)
     missing = fly.format_status({"phase": "preflight", "load_err_m": math.nan})
     assert "err=-m" in missing and "T=-N" in missing
+
+
+class _KillApp:
+    """The two FlightApp methods the terminal's kill protocol calls, recorded."""
+
+    def __init__(self):
+        self.requested = 0
+        self.confirmed: list[str] = []
+
+    def request_kill(self):
+        self.requested += 1
+        return f"c0de{self.requested}"
+
+    def confirm_kill(self, code):
+        self.confirmed.append(code)
+        return code == f"c0de{self.requested}"
+
+
+def test_emergency_kill_from_the_terminal_needs_the_one_time_code(monkeypatch, capsys):
+    app = _KillApp()
+    status = fly._StatusPrinter(0.0, io.StringIO())
+    k = fly._KillInput(app, status)
+    feed = iter(["kill\n", "c0de0\n", "kill\n", "c0de2\n", "hello\n"])
+    monkeypatch.setattr(sys, "stdin", io.StringIO("".join(feed)))
+    for _ in range(5):
+        k.on_line()
+    err = capsys.readouterr().err
+    # the first code is mistyped: no kill; the second request's code confirms
+    assert app.requested == 2 and app.confirmed == ["c0de2"]
+    assert "type c0de1" in err and "NOT confirmed" in err and "EMERGENCY KILL confirmed" in err
+    assert "'hello' ignored" in err

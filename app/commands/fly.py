@@ -462,6 +462,34 @@ def open_recorder(plan: FlyPlan, args: argparse.Namespace):
         raise
 
 
+class _KillInput:
+    """The emergency kill from the terminal while flying: ``kill`` asks the runtime for a
+    one-time code, and only typing that code (within the runtime's confirmation time) stops
+    the motors. Anything else typed is ignored with a note."""
+
+    def __init__(self, app, status):
+        self.app, self.status = app, status
+        self.code: str | None = None
+
+    def on_line(self) -> None:
+        line = sys.stdin.readline().strip()
+        self.status.end_line()
+        if not line:
+            return
+        if self.code is not None:
+            code, self.code = self.code, None
+            if line == code and self.app.confirm_kill(line):
+                print("slung fly: EMERGENCY KILL confirmed: motors stopped", file=sys.stderr, flush=True)
+            else:
+                print("slung fly: kill NOT confirmed (wrong or expired code); flying on", file=sys.stderr, flush=True)
+        elif line.lower() == "kill":
+            self.code = self.app.request_kill()
+            print(f"slung fly: EMERGENCY KILL stops the motors and the vehicle FALLS. To confirm type {self.code} "
+                  "and Enter (anything else cancels)", file=sys.stderr, flush=True)
+        else:
+            print(f"slung fly: {line!r} ignored (Ctrl-C: land; 'kill': emergency motor kill)", file=sys.stderr, flush=True)
+
+
 def _stall_hook(stall_s: float):
     """(tick_hook, arm): ``arm()`` (from SIGUSR1) makes the next tick block ``stall_s``."""
     import threading
@@ -539,8 +567,16 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
             loop.remove_signal_handler(signal.SIGINT)
             loop.add_signal_handler(signal.SIGINT, on_sigint_flying)
             armed_phase = True
-            print(f"slung fly: arming ({why}); Ctrl-C once: set the load down and land, twice: LAND now", flush=True)
-            outcome = await app.fly()
+            kill_input = _KillInput(app, status) if sys.stdin is not None and sys.stdin.isatty() else None
+            print(f"slung fly: arming ({why}); Ctrl-C once: set the load down and land, twice: LAND now"
+                  + ("; type 'kill' + Enter for the emergency motor kill" if kill_input else ""), flush=True)
+            if kill_input:
+                loop.add_reader(sys.stdin.fileno(), kill_input.on_line)
+            try:
+                outcome = await app.fly()
+            finally:
+                if kill_input:
+                    loop.remove_reader(sys.stdin.fileno())
     except asyncio.CancelledError:
         status.end_line()
         if interrupted["before_arming"] and not armed_phase:
