@@ -29,10 +29,12 @@ from __future__ import annotations
 
 import argparse
 import signal
+import socket
 import sys
 import time
 from pathlib import Path
 
+from app.commands.common import free_local_port
 from sim.bench_rig import DEFAULT_MISSION, REPO, Bench, BenchError
 
 
@@ -105,7 +107,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"slung bench: vehicle MAVLink -> {a.mavlink_url}, QTM 127.0.0.1:{a.qtm_port}, "
               f"zenoh {a.zenoh_endpoint} (prefix {a.prefix}); sim pid {bench.sim.pid}, bridge pid {bench.bridge.pid}",
               flush=True)
-        extra = list(args.fly_arg) + (["--live"] if args.live else [])
+        extra = list(args.fly_arg)
+        if args.live:  # a free port, so a second bench (or a test's) does not collide on 8765
+            extra += ["--live", "--live-port", str(free_local_port(socket.SOCK_STREAM))]
         app = bench.start_app(extra, capture=False)
         rc = app.proc.wait()
         if rc < 0:

@@ -370,6 +370,48 @@ def format_status(s: dict) -> str:
             f"mocap={f('mocap_rate_hz', '{:.0f}')}Hz age={f('mocap_age_ms', '{:.1f}')}ms link={f('link', '{}')}")
 
 
+def log_summary(path) -> dict:
+    """The flight's short summary read back from its log: phases (time since the first, reason),
+    load tracking error over the tracking phase (rms, max [m]), the lowest estimated tension in
+    the slung-load phases [N] and the final b_hat [N]. A log that does not read gives a note."""
+    import numpy as np
+
+    from app.core.phases import SLUNG_PHASES
+    from app.flightlog import LogReadError, read_log
+
+    try:
+        log = read_log(path)
+    except (LogReadError, OSError) as e:
+        return {"log_note": f"log not read back: {e}"}
+    out: dict = {}
+    ph = log.channels.get("/phase")
+    if ph is not None and len(ph):
+        t0 = int(ph.t_ns[0])
+        out["phases"] = [{"t_s": (int(t) - t0) * 1e-9, "phase": r.get("phase"), "reason": r.get("reason", "")}
+                         for t, r in zip(ph.t_ns, ph.records)]
+        out["duration_s"] = (int(log.end_ns or t0) - t0) * 1e-9
+    ref = log.channels.get("/reference")
+    if ref is not None and len(ref):
+        err = np.asarray([np.linalg.norm(np.asarray(r["load_err_m"], dtype=float)) for r in ref.records
+                          if r.get("phase") == "track" and r.get("load_err_m") is not None])
+        err = err[np.isfinite(err)]
+        if err.size:
+            out["rms_err_m"], out["max_err_m"] = float(np.sqrt(np.mean(err**2))), float(err.max())
+    ctl = log.channels.get("/controller")
+    if ctl is not None and len(ctl):
+        slung = {p.value for p in SLUNG_PHASES}
+        ten = [r.get("tension_est_n") for r in ctl.records if r.get("phase") in slung]
+        ten = [t for t in ten if isinstance(t, (int, float)) and math.isfinite(t)]
+        if ten:
+            out["min_tension_n"] = float(min(ten))
+        b = ctl.records[-1].get("b_hat_n")
+        if isinstance(b, (int, float)):
+            out["bhat_final_n"] = float(b)
+    if log.truncated:
+        out["log_note"] = log.note
+    return out
+
+
 def format_summary(summary: dict) -> str:
     """The end of flight: outcome, phases with reasons, failsafe, tracking and the log's path."""
     lines = [f"mission {'COMPLETED' if summary.get('completed') else 'NOT completed'}"
@@ -382,6 +424,8 @@ def format_summary(summary: dict) -> str:
         v = summary.get(key)
         if v is not None and not (isinstance(v, float) and not math.isfinite(v)):
             lines.append(f"  {label}: {fmt.format(v)}")
+    if summary.get("log_note"):
+        lines.append(f"  note: {summary['log_note']}")
     if summary.get("log_path"):
         lines.append(f"flight log: {summary['log_path']}")
     return "\n".join(lines)
@@ -591,6 +635,7 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         recorder.close()
     summary = {"completed": outcome.completed, "failsafe": None if outcome.completed else outcome.reason,
                "final_phase": outcome.final_phase, **outcome.figures, "log_path": str(recorder.path)}
+    summary.update(log_summary(recorder.path))
     summary["failsafes"] = list(outcome.failsafes)
     summary["exit_code"] = outcome.exit_code
     print(format_summary(summary), flush=True)
