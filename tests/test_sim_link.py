@@ -157,7 +157,7 @@ def test_land_asked_by_the_flight_code_is_flown_by_the_commander_land_mode_to_a_
     # the descent is the land mode's (constant MPC_LAND_SPEED), not an open-loop thrust
     v_land = ParamStore().get("MPC_LAND_SPEED")
     t, z = L["t"], L["vehicle"][:, 2]
-    mid = (t > land[0]["t_s"] + 1.5) & (z > sc.sim.vehicle.leg_height_m + 0.3)
+    mid = (t > land[0]["t_s"] + 1.0) & (z > sc.sim.vehicle.leg_height_m + 0.3)  # at its steady descent
     assert mid.sum() > 50
     vz = np.diff(z[mid]) / np.diff(t[mid])
     assert np.median(-vz) == pytest.approx(v_land, rel=0.15), (np.median(-vz), v_land)
