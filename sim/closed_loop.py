@@ -147,7 +147,9 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
     abort at that time; ``recorder`` (an :class:`app.runtime.loop.Recorder`, e.g. the flight
-    log) gets what the flight loop and the link report, on the simulated clock in ns."""
+    log) gets what the flight loop and the link report, on the simulated clock in ns (a
+    recorder writing from its own thread should wait when full, not drop: simulated time runs
+    faster than the disk may, and has no deadline to keep)."""
     wall0 = time.perf_counter()
     sp = scenario.sim
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
@@ -164,9 +166,6 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     limit = duration_s or scenario.duration_s or _default_duration(scenario)
     n_ticks = int(math.ceil(limit / tick_s - 1e-9))
     abort_ns = None if abort_at_s is None else int(round(abort_at_s * 1e9))
-    # a recorder that writes from its own thread (the flight log) is waited for: simulated time
-    # runs faster than the disk may, and has no deadline to keep (real time never waits)
-    backlog = getattr(recorder, "stats", None)
     rows: dict[str, list] = {k: [] for k in _ROW_KEYS}
     cmds: list[Command] = []
     end_reason = "time limit"
@@ -193,8 +192,6 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
         if stop_at is not None and t >= stop_at - 1e-12:
             break
         vehicle.tick(tick_s)  # the commander flies what it was sent, then the physics
-        if backlog is not None and k % 32 == 0:
-            _wait_for_recorder(backlog)
     if recorder is not None:
         recorder.event(int(round(sim.t_s * 1e9)), "run", f"simulation ended: {end_reason}")
     wall = time.perf_counter() - wall0
@@ -206,25 +203,6 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     summary["sim_time_s"] = sim.t_s
     summary["realtime_factor"] = sim.t_s / wall if wall > 0 else math.inf
     return RunResult(summary, log if record else {}, cmds)
-
-
-#: queued recorder calls above which the simulated-time runner waits for the writer
-RECORDER_BACKLOG_MAX = 512
-
-
-def _wait_for_recorder(stats, stall_s: float = 10.0) -> None:
-    """Wait (wall clock) until the recorder's queue is below :data:`RECORDER_BACKLOG_MAX`;
-    RuntimeError when it has not shrunk for ``stall_s`` (its writer is stuck or dead)."""
-    depth = stats().get("queue_depth", 0)
-    t_progress = time.monotonic()
-    while depth > RECORDER_BACKLOG_MAX:
-        time.sleep(0.002)
-        d = stats().get("queue_depth", 0)
-        if d < depth:
-            t_progress = time.monotonic()
-        elif time.monotonic() - t_progress > stall_s:
-            raise RuntimeError(f"flight log writer stalled: {d} calls queued for {stall_s:g} s ({stats()})")
-        depth = d
 
 
 def _autopilot_summary(link: SimTimeLink, vehicle: BenchVehicle) -> dict:

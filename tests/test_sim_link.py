@@ -2,6 +2,7 @@
 commander of ``slung sim``: the offboard sequence, the commander's land mode and land detector,
 the same FlightLoop.tick for both clocks, and ``slung simulate --log``."""
 
+import json
 import subprocess
 import sys
 import threading
@@ -261,8 +262,10 @@ def test_simulate_log_writes_a_flight_log_with_every_channel_on_the_simulated_cl
     from app.flightlog import schemas as S
 
     path = tmp_path / "logs" / "circle.mcap"
-    out = _cli("paper-circle", "--duration", "4", "--log", str(path))
+    out = _cli("paper-circle", "--duration", "4", "--log", str(path), "--json", str(tmp_path / "s.json"))
     assert out.returncode == 1, out.stderr  # 4 s: the mission did not complete (time limit)
+    st = json.loads((tmp_path / "s.json").read_text())["log_stats"]
+    assert st["dropped"] == 0 and st["write_errors"] == 0, st
     assert f"flight log: {path}" in out.stdout
     log = read_log(path)
     assert not log.truncated

@@ -91,8 +91,8 @@ def _fly_logged(sc, controller: str, args) -> dict:
     path = Path(args.log)
     if path.parent != Path(""):
         path.parent.mkdir(parents=True, exist_ok=True)
-    # no control deadline to yield the GIL to in simulated time: the writer runs flat out
-    with FlightRecorder(path, meta, start_ns=0, yield_s=0.0) as rec:
+    # no control deadline in simulated time: the writer runs flat out and the run waits for it
+    with FlightRecorder(path, meta, start_ns=0, yield_s=0.0, when_full="wait") as rec:
         s = run_scenario(sc, controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at,
                          flight_config=cfg, recorder=rec).summary
         rec.add_metadata("simulation_summary", {k: s[k] for k in (
