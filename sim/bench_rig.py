@@ -19,7 +19,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_MISSION = "bench"

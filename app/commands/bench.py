@@ -34,7 +34,7 @@ import sys
 import time
 from pathlib import Path
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 from sim.bench_rig import DEFAULT_MISSION, REPO, Bench, BenchError
 
 

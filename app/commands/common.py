@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 import math
-import socket
 from pathlib import Path
 
 import numpy as np
+
+from app.plumbing.net import free_local_port  # noqa: F401 - re-exported for the commands and tests
 
 from app.plumbing.stats import percentiles  # noqa: F401 - the commands' import path
 
@@ -38,11 +39,3 @@ def write_json(path: str | Path | None, summary: dict) -> None:
     if p.parent != Path(""):
         p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(_clean(summary), indent=2, sort_keys=True) + "\n")
-
-
-def free_local_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port on 127.0.0.1 that was free a moment ago (``socket.SOCK_STREAM`` TCP or
-    ``socket.SOCK_DGRAM`` UDP), for benchmarks and tests that start their own servers."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
