@@ -101,12 +101,13 @@ class Proc:
 
 
 class Bench:
-    def __init__(self, mocap: str):
+    def __init__(self, mocap: str, status_period_s: float = 0.0):
         self.mav_port = free_local_port(socket.SOCK_DGRAM)
         self.zenoh_port = free_local_port()
         self.prefix = f"rt{os.getpid()}"
         self.procs: list[Proc] = []
-        common = ["sim", "--scenario", SCENARIO, "--mavlink-port", str(self.mav_port), "--mavlink-bind", "127.0.0.1:0"]
+        common = ["sim", "--scenario", SCENARIO, "--mavlink-port", str(self.mav_port), "--mavlink-bind", "127.0.0.1:0",
+                  "--status-period", str(status_period_s)]
         if mocap == "zenoh":
             self.sim = Proc(*common, "--mocap", "zenoh", "--listen", f"tcp/127.0.0.1:{self.zenoh_port}",
                             "--prefix", self.prefix, ready="running")
@@ -132,6 +133,16 @@ class Bench:
 @pytest.fixture
 def bench_zenoh():
     b = Bench("zenoh")
+    try:
+        yield b
+    finally:
+        b.stop()
+
+
+@pytest.fixture
+def bench_status():
+    """The bench with the vehicle's status line every 0.2 s (its mode, as the vehicle has it)."""
+    b = Bench("zenoh", status_period_s=0.2)
     try:
         yield b
     finally:
@@ -207,13 +218,16 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
     assert out.exit_code == 0 and out.completed, f"{out.reason}\n{rec.dump()}"
     assert out.final_phase == "done"
     # the documented sequence: armed, OFFBOARD, every nominal phase, disarmed, in this order
-    order = [e for e in rec.events if e[1] in ("action", "phase", "armed")]
+    # (OFFBOARD first, disarmed, after the setpoint stream; the ARM held back until then)
+    order = [e for e in rec.events if e[1] in ("action", "phase", "armed", "offboard")]
     texts = [e[2] for e in order]
 
     def idx(needle):
         return next(i for i, t in enumerate(texts) if needle in t)
 
-    seq = [idx("armed ("), idx("OFFBOARD started"), idx("takeoff:"), idx("liftoff:"), idx("track:"), idx("setdown:"),
+    stream_s = float(texts[idx("autopilot in offboard after a")].split("after a ")[1].split(" s")[0])
+    assert stream_s >= 1.0, texts
+    seq = [idx("autopilot in offboard"), idx("armed ("), idx("takeoff:"), idx("liftoff:"), idx("track:"), idx("setdown:"),
            idx("land:"), idx("done:"), idx("disarmed")]
     assert seq == sorted(seq), texts
     f = out.figures
@@ -311,3 +325,29 @@ def test_kill_needs_the_confirmation_code(bench_zenoh, tmp_path):
     assert rec.find("action", "KILL"), rec.dump()
     assert out.exit_code == 1
     assert rec.find("armed", "disarmed"), rec.dump()
+
+
+def test_offboard_link_loss_leaves_it_to_the_vehicles_failsafe(bench_status, tmp_path):
+    cut = {}
+
+    async def during(app):
+        await wait_phase(app, Phase.SETTLE)
+        link = app.link
+        cut["lines_before"] = len(bench_status.sim.lines)
+        # the MAVLink link goes: no setpoint, no heartbeat either way
+        await link.mavsdk.remove_connection(link.connection_handle)
+        cut["done"] = True
+
+    app, report, out, rec = fly(bench_status, tmp_path / "f.mcap", during=during)
+    assert cut.get("done"), rec.dump()
+    time.sleep(0.5)
+    modes = [ln for ln in bench_status.sim.lines[cut["lines_before"]:] if ln.startswith("t=")]
+    # what the vehicle did on its own (COM_OF_LOSS_T 1 s -> COM_OBL_RC_ACT Land): Offboard ->
+    # Land while armed, then disarmed by landing, all while the app could not reach it
+    land = next((i for i, ln in enumerate(modes) if "ARMED" in ln and "Land" in ln), None)
+    assert land is not None, modes[-10:]
+    assert any("disarmed" in ln for ln in modes[land:]), modes[-10:]
+    assert out.exit_code == 1 and not out.completed
+    assert "autopilot link lost" in out.reason, out.reason
+    assert rec.find("supervisor", "autopilot heartbeat lost"), rec.dump()
+    assert logged_events(tmp_path / "f.mcap", "supervisor", "autopilot heartbeat lost")

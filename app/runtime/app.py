@@ -371,7 +371,8 @@ class FlightApp:
                 disarmed_since = disarmed_since or time.monotonic()
                 if time.monotonic() - disarmed_since > 0.5:
                     # DONE is also reached by landing after a failsafe: that is not a completion
-                    done = phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
+                    done = (phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
+                            and sup.link_lost_reason is None)
                     outcome = (0, "mission completed") if done else (1, self._why_not(floop, sup))
             elif self.link.fatal is not None:
                 outcome = (1, self.link.fatal)
@@ -404,6 +405,8 @@ class FlightApp:
     def _why_not(floop, sup) -> str:
         if sup.took_over is not None:
             return f"supervisor: {sup.took_over}"
+        if sup.link_lost_reason is not None:
+            return sup.link_lost_reason
         fs = floop.computer.machine.failsafe
         if fs is not None:
             return f"failsafe: {fs}"

@@ -16,9 +16,14 @@ three loop-facing calls return at once:
   MAVSDK call in its thread pool and checks its result: a refusal becomes a recorder event
   with MAVSDK's result and the newest STATUSTEXT.
 
-ARM is the flight's start: the link waits until setpoints have streamed for
-``offboard_prestream_s`` (> 1 s, PX4 wants a stream before OFFBOARD), arms, then calls
-``offboard.start()``; if OFFBOARD is refused the vehicle is disarmed and :attr:`fatal` says why.
+OFFBOARD and ARM follow :class:`app.runtime.offboard.OffboardSequencer`, the sequence the
+simulated-time link runs too: setpoints stream for ``offboard_prestream_s`` (> 1 s, PX4 wants a
+stream), then ``offboard.start()`` (disarmed: an ARM the flight code asks for is held back until
+the vehicle reports OFFBOARD, then sent); a refusal is reported with its reason and retried;
+after ``max_offboard_refusals`` refusals before arming :attr:`fatal` says why. A hanging start
+(already armed, no ARM asked) takes OFFBOARD from the stream alone. LAND, HOLD, DISARM and KILL
+hand control to the autopilot for good (the sequencer never asks OFFBOARD again). Actions are
+not sent while the heartbeat is lost: MAVSDK would block a thread for each, to no effect.
 
 Telemetry (asyncio tasks on MAVSDK's subscriptions): armed, flight mode, landed state,
 attitude, battery, health, status texts and the connection state -> :meth:`status` (a
@@ -42,6 +47,7 @@ from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
 from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.phases import Action
+from app.runtime.offboard import OffboardConfig, OffboardSequencer
 
 LOG = logging.getLogger("app.runtime.mavsdk_link")
 _RAD2DEG = 180.0 / math.pi
@@ -93,11 +99,10 @@ class MavsdkLink:
 
     def __init__(self, url: str, *, recorder=None, vision_rate_hz: float = 50.0,
                  offboard_prestream_s: float = 1.2, clock: Callable[[], int] = time.monotonic_ns,
-                 on_fatal: Callable[[str], None] | None = None):
+                 on_fatal: Callable[[str], None] | None = None, max_offboard_refusals: int = 5):
         self.url = url
         self.recorder = recorder
         self.vision_period_ns = int(round(1e9 / vision_rate_hz))
-        self.prestream_ns = int(round(offboard_prestream_s * 1e9))
         self._clock = clock
         self._on_fatal = on_fatal
         self.counters = LinkCounters()
@@ -105,6 +110,10 @@ class MavsdkLink:
         self.info = VehicleInfo()
         self.fatal: str | None = None
         self.offboard_started = False
+        self.seq = OffboardSequencer(OffboardConfig(prestream_s=offboard_prestream_s))
+        self._seq_lock = threading.Lock()
+        self._max_refusals = int(max_offboard_refusals)
+        self._offboard_refusals = 0
         self.autopilot_version = ""
         self._cv = threading.Condition()
         self._sp = _Mailbox()
@@ -116,6 +125,7 @@ class MavsdkLink:
         self._tasks: list[asyncio.Task] = []
         self._action_lock: asyncio.Lock | None = None
         self._ms = None
+        self.connection_handle = None
         self.system = None
 
     # ------------------------------------------------------------------ connect (asyncio)
@@ -136,7 +146,7 @@ class MavsdkLink:
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._ms = Mavsdk(cfg)
         try:
-            await self._ms.add_any_connection(self.url)
+            self.connection_handle = await self._ms.add_any_connection(self.url)
         except Exception as e:  # noqa: BLE001 - MavsdkConnectionError, with its reason
             raise LinkRefused(f"MAVLink connection {self.url!r} could not open: {e}") from None
         system = await self._ms.first_autopilot(timeout_s=timeout_s)
@@ -163,6 +173,11 @@ class MavsdkLink:
                                       f" ({v.flight_sw_git_hash[:8] if v.flight_sw_git_hash else 'no hash'})")
         except Exception as e:  # noqa: BLE001 - optional: not every autopilot answers
             self.autopilot_version = f"unknown ({type(e).__name__})"
+
+    @property
+    def mavsdk(self):
+        """The MAVSDK instance (``remove_connection(connection_handle)`` cuts the link: tests)."""
+        return self._ms
 
     @property
     def tasks(self) -> list[asyncio.Task]:
@@ -231,6 +246,16 @@ class MavsdkLink:
                 self.counters.superseded += 1
             self._sp.item, self._sp.pending = item, True
             self._cv.notify()
+        with self._seq_lock:
+            self.seq.on_setpoint(t_ns)
+            orders = self.seq.poll(t_ns, self.info.flight_mode == "OFFBOARD")
+            events = self.seq.pop_events()
+        for e in events:
+            self._event_at(e.t_ns, e.kind, e.text, e.severity)
+        if orders.request_offboard:
+            self._to_loop(self._start_offboard)
+        if orders.arm:
+            self._to_loop(self._spawn_action, Action.ARM, "flight computer (held back until OFFBOARD)")
 
     def post_vision(self, frame: MocapFrame, capture_flight_ns: int) -> None:
         """Forward the vehicle's pose of ``frame`` (rate-limited); ``capture_flight_ns`` is its
@@ -246,10 +271,49 @@ class MavsdkLink:
             self._cv.notify()
 
     def request_action(self, t_ns: int, action: Action) -> None:
+        if action == Action.ARM:
+            with self._seq_lock:
+                now_ok = self.seq.request_arm(t_ns)
+                events = self.seq.pop_events()
+            for e in events:
+                self._event_at(e.t_ns, e.kind, e.text, e.severity)
+            if not now_ok:
+                return
+        self._to_loop(self._spawn_action, action, "flight computer")
+
+    def _to_loop(self, fn, *args) -> None:
         loop = self._loop
         if loop is None or loop.is_closed():
             return
-        loop.call_soon_threadsafe(self._spawn_action, action, "flight computer")
+        try:
+            loop.call_soon_threadsafe(fn, *args)
+        except RuntimeError:  # loop closed meanwhile
+            pass
+
+    def _start_offboard(self) -> None:
+        t = asyncio.get_running_loop().create_task(self._offboard_start())
+        self._tasks.append(t)
+
+    async def _offboard_start(self) -> None:
+        from mavsdk.plugins.offboard import OffboardError
+
+        try:
+            await self.offboard.start()
+            ok, why = True, None
+        except OffboardError as e:
+            ok, why = False, self._reason(e)
+            self._refused("offboard.start", e, "offboard sequence")
+        with self._seq_lock:
+            self.seq.on_offboard_result(self._clock(), ok, why)
+            events = self.seq.pop_events()
+        for e in events:
+            self._event_at(e.t_ns, e.kind, e.text, e.severity)
+        if ok:
+            self.offboard_started = True
+        else:
+            self._offboard_refusals += 1
+            if self._offboard_refusals >= self._max_refusals and not self._status.armed:
+                self._fail(f"OFFBOARD refused {self._offboard_refusals} times: {why}")
 
     def setpoint_figures(self) -> dict:
         """Rate and jitter of the setpoints handed to MAVSDK (send times on the flight clock)."""
@@ -321,31 +385,26 @@ class MavsdkLink:
     async def do_action(self, action: Action | str, why: str = "") -> bool:
         """Run one action and check its result; True on success. ``"kill"`` kills the motors."""
         from mavsdk.plugins.action import ActionError
-        from mavsdk.plugins.offboard import OffboardError
 
         name = action.value if isinstance(action, Action) else str(action)
         self.counters.actions += 1
         async with self._action_lock:
             try:
+                if name != "arm":
+                    with self._seq_lock:
+                        self.seq.release(self._clock(), f"{name} ({why})")
+                        events = self.seq.pop_events()
+                    for e in events:
+                        self._event_at(e.t_ns, e.kind, e.text, e.severity)
+                if not self.info.connected:
+                    self.counters.refusals += 1
+                    self._event("refused", f"{name} not sent ({why}): autopilot heartbeat lost", "error")
+                    return False
                 if name == "arm":
                     if self._status.armed:
                         return True
-                    await self._wait_prestream()
                     await self.action.arm()
                     self._event("action", f"armed ({why})")
-                    if not self.offboard_started:
-                        try:
-                            await self.offboard.start()
-                        except OffboardError as e:
-                            self._refused("offboard.start", e, why)
-                            self._fail(f"OFFBOARD refused: {self._reason(e)}")
-                            try:
-                                await self.action.disarm()
-                            except ActionError:
-                                pass
-                            return False
-                        self.offboard_started = True
-                        self._event("action", f"OFFBOARD started ({why})")
                 elif name == "land":
                     await self.action.land()
                     self._event("action", f"LAND ({why})", "warning")
@@ -367,13 +426,6 @@ class MavsdkLink:
                 self._refused(name, e, why)
                 return False
 
-    async def _wait_prestream(self) -> None:
-        while True:
-            c = self.counters
-            if c.first_send_ns and self._clock() - c.first_send_ns >= self.prestream_ns:
-                return
-            await asyncio.sleep(0.02)
-
     def _reason(self, e) -> str:
         res = getattr(e, "result", None)
         rname = getattr(res, "name", str(res))
@@ -393,8 +445,11 @@ class MavsdkLink:
                 self._on_fatal(reason)
 
     def _event(self, kind: str, text: str, severity: str = "info") -> None:
+        self._event_at(self._clock(), kind, text, severity)
+
+    def _event_at(self, t_ns: int, kind: str, text: str, severity: str = "info") -> None:
         if self.recorder is not None:
-            self.recorder.event(self._clock(), kind, text, severity)
+            self.recorder.event(t_ns, kind, text, severity)
 
     def _tel(self, kind: str, data: dict) -> None:
         if self.recorder is not None:

@@ -70,6 +70,7 @@ class Supervisor:
         self.took_over: str | None = None      # the reason of the first takeover
         self.reasons: list[str] = []           # every supervisor action, in order
         self.heartbeat_lost = False
+        self.link_lost_reason: str | None = None   # the first heartbeat loss, for the outcome
         self.interrupts = 0
         self._kill_code: str | None = None
         self._kill_until_ns = 0
@@ -152,8 +153,9 @@ class Supervisor:
         if not connected:
             if self._lost_since_ns is None:
                 self._lost_since_ns = now
-            elif not self.heartbeat_lost and (now - self._lost_since_ns) * 1e-9 >= 0.0:
+            elif not self.heartbeat_lost:  # MAVSDK already waited heartbeat_loss_s
                 self.heartbeat_lost = True
+                self.link_lost_reason = self.link_lost_reason or "autopilot link lost (the vehicle's own failsafe acted)"
                 self._note(f"autopilot heartbeat lost (MAVSDK timeout {self.c.heartbeat_loss_s:g} s): the vehicle's "
                            "own offboard-loss failsafe (COM_OBL_RC_ACT) acts", "error")
         else:
