@@ -20,12 +20,16 @@ def test_latency_is_measured_from_the_frames_send_to_the_first_setpoint_using_it
     fresh = [1, 0, 1, 0]
     # arrivals: a MAVSDK re-send at 100.5 (before the first send), then each setpoint 0.3 ms later
     rx = [int(100.5 * MS), int(101.3 * MS), int(102.3 * MS), int(106.3 * MS), int(110.3 * MS)]
-    fig = latency_figures(sent, used, fresh, rx, tx_frame, tx_sent, tx_cap)
+    fig = latency_figures(sent, used, fresh, rx, tx_frame, tx_sent, tx_cap,
+                          app_recv={10: int(100.4 * MS), 11: int(105.6 * MS)})
     assert fig["frames_matched"] == 2 and fig["frames_unmatched"] == 0
     lat = sorted([1.3, 1.3])
     assert fig["mocap_to_setpoint_p50_ms"] == pytest.approx(np.percentile(lat, 50), abs=1e-9)
     assert fig["mocap_to_setpoint_total_p99_ms"] == pytest.approx(1.3 + 6.5, abs=1e-9)
     assert fig["mocap_to_setpoint_max_ms"] == pytest.approx(1.3, abs=1e-9)
+    # the three parts add up to the whole: 0.4 + 0.6 + 0.3 (frame 10), 0.6 + 0.4 + 0.3 (frame 11)
+    assert fig["mavlink_out_p99_ms"] == pytest.approx(0.3, abs=1e-9)
+    assert fig["mocap_in_p50_ms"] + fig["in_app_p50_ms"] + fig["mavlink_out_p50_ms"] == pytest.approx(1.3, abs=1e-9)
 
 
 def test_a_setpoint_never_received_is_counted_not_matched_to_a_later_one():

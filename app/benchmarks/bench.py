@@ -89,10 +89,13 @@ class CpuMeter:
         return out
 
 
-def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_sent_ns, tx_capture_ns) -> dict:
+def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_sent_ns, tx_capture_ns,
+                    app_recv: dict | None = None) -> dict:
     """The mocap -> setpoint figures from the app's setpoints (send time, newest frame used,
     frames consumed by the tick) and the simulator's records (setpoint arrivals; per frame
-    sent: number, send time, capture instant), all in CLOCK_MONOTONIC ns."""
+    sent: number, send time, capture instant), all in CLOCK_MONOTONIC ns. ``app_recv``
+    (frame number -> the app's receive time) splits the path into mocap in (sim -> bridge ->
+    zenoh -> app), in the app (receipt -> setpoint handed to MAVSDK) and MAVLink out."""
     sent = np.asarray(sent_ns, dtype=np.int64)
     fn = np.asarray(frame_numbers, dtype=float)
     fresh = np.asarray(frames_in_tick, dtype=float) > 0
@@ -100,7 +103,7 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
     tx_index = {int(f): i for i, f in enumerate(tx_frame)}
     tx_sent = np.asarray(tx_sent_ns, dtype=np.int64)
     tx_cap = np.asarray(tx_capture_ns, dtype=np.int64)
-    lat, tot = [], []
+    lat, tot, part_in, part_app, part_out = [], [], [], [], []
     seen: set[int] = set()
     unmatched = 0
     for s, f, new in zip(sent, fn, fresh):
@@ -114,6 +117,11 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
             continue
         lat.append((rx[k] - tx_sent[i]) * 1e-6)
         tot.append((rx[k] - tx_cap[i]) * 1e-6)
+        r = app_recv.get(int(f)) if app_recv else None
+        if r is not None:
+            part_in.append((r - tx_sent[i]) * 1e-6)
+            part_app.append((s - r) * 1e-6)
+            part_out.append((rx[k] - s) * 1e-6)
     lat_a, tot_a = np.asarray(lat), np.asarray(tot)
 
     def pct(a, q):
@@ -122,7 +130,9 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
     return {"mocap_to_setpoint_p50_ms": pct(lat_a, 50), "mocap_to_setpoint_p99_ms": pct(lat_a, 99),
             "mocap_to_setpoint_max_ms": float(lat_a.max()) if lat_a.size else math.nan,
             "mocap_to_setpoint_total_p50_ms": pct(tot_a, 50), "mocap_to_setpoint_total_p99_ms": pct(tot_a, 99),
-            "frames_matched": int(lat_a.size), "frames_unmatched": unmatched}
+            "frames_matched": int(lat_a.size), "frames_unmatched": unmatched,
+            **{f"{name}_{q}_ms": pct(np.asarray(v), int(q[1:])) for name, v in
+               (("mocap_in", part_in), ("in_app", part_app), ("mavlink_out", part_out)) for q in ("p50", "p99")}}
 
 
 def jitter_p99_ms(sent_ns, rate_hz: float) -> float:
@@ -176,9 +186,11 @@ def run(args: argparse.Namespace) -> int:
     meta = log.metadata.get("slung", {})
     rate_hz = float(meta.get("rate_hz", rate_hz)) if isinstance(meta, dict) else rate_hz
     tx = stats.get("mocap_tx", {})
+    mf = log["/mocap/frames"]
+    app_recv = {int(n): int(t) for n, t in zip(mf.field("frame_number"), mf.field("recv_ns"))}
     fig = latency_figures(sp.field("sent_ns"), sp.field("mocap_frame_number"), sp.field("frames_in_tick"),
                           stats.get("setpoint_rx_ns", []), tx.get("frame_number", []), tx.get("sent_ns", []),
-                          tx.get("capture_ns", []))
+                          tx.get("capture_ns", []), app_recv)
     fig["period_jitter_p99_ms"] = jitter_p99_ms(sp.field("sent_ns"), rate_hz)
     loop = log["/telemetry/loop"] if "/telemetry/loop" in log.channels else None
     overruns = fly_summary.get("overruns")
@@ -200,6 +212,9 @@ def run(args: argparse.Namespace) -> int:
               f"{'ok' if ok else 'MISSED'}")
     print(f"  mocap_to_setpoint_p50_ms       {fig['mocap_to_setpoint_p50_ms']:10.3f}   (max {fig['mocap_to_setpoint_max_ms']:.3f}; "
           f"{fig['frames_matched']} frames matched, {fig['frames_unmatched']} not)")
+    print(f"  split p50 / p99 [ms]: mocap in (sim -> bridge -> zenoh -> app) {fig['mocap_in_p50_ms']:.3f} / "
+          f"{fig['mocap_in_p99_ms']:.3f}, in the app (receipt -> setpoint) {fig['in_app_p50_ms']:.3f} / "
+          f"{fig['in_app_p99_ms']:.3f}, MAVLink out {fig['mavlink_out_p50_ms']:.3f} / {fig['mavlink_out_p99_ms']:.3f}")
     print(f"  with the modelled mocap latency: p50 {fig['mocap_to_setpoint_total_p50_ms']:.3f} ms, "
           f"p99 {fig['mocap_to_setpoint_total_p99_ms']:.3f} ms")
     print("  cpu share [% of one core]: " + ", ".join(f"{k} {v:.1f}" for k, v in fig["cpu_pct"].items())
