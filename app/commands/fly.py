@@ -310,7 +310,7 @@ def _describe_reference(m) -> str:
     if kind == "circle":
         c = r.center_m
         return (f"circle r {r.radius_m:.2f} m around ({c[0]:+.2f}, {c[1]:+.2f}, {c[2]:+.2f}) m, "
-                f"{r.period_s:.1f} s per lap, {m.track_duration_s / r.period_s:.3g} laps")
+                f"{r.period_s:.1f} s per lap, {m.track_duration_s / r.period_s:.3g} lap(s)")
     if kind == "waypoints":
         n = len(getattr(r, "points_m", getattr(r, "points", [])))
         return f"waypoints ({n} points)" if n else "waypoints"
