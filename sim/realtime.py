@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import os
 import threading
-import time
-from dataclasses import dataclass, field
 from typing import Callable
 
 from app.plumbing.deadline import DeadlineSchedule
