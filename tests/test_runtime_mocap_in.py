@@ -113,8 +113,23 @@ def test_gate_clock_restart_is_confirmed_then_re_estimated():
     assert g.offset_s() == pytest.approx(t_restart * 1e-9 + 0.007, abs=1e-9)
 
 
+def test_adapter_uses_the_estimators_setter_when_it_has_one():
+    class WithSetter:
+        def __init__(self):
+            self.calls = []
+
+        def set_capture_clock_offset(self, offset_s):
+            self.calls.append(offset_s)
+
+    est = WithSetter()
+    set_capture_clock_offset(est, 3.25, clock_restarted=True)
+    assert est.calls == [3.25] and not hasattr(est, "last_frame_number")
+
+
 def test_adapter_sets_the_estimator_offset_and_restarts_its_numbering():
     est = StateEstimator(EstimatorConfig())
+    if hasattr(est, "set_capture_clock_offset"):
+        pytest.skip("the estimator sets its own offset (covered by its tests)")
     est.add_frame(frame(500, 0))
     set_capture_clock_offset(est, 12.5, clock_restarted=True)
     assert est.config.capture_clock_offset_s == 12.5

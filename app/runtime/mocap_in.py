@@ -220,15 +220,16 @@ class FrameGate:
 def set_capture_clock_offset(estimator, offset_s: float, *, clock_restarted: bool = False) -> None:
     """Give the state estimator the capture clock offset [s] (``t_flight = t_capture + offset``).
 
-    Calls ``StateEstimator.set_capture_clock_offset`` where it exists; until then replaces the
-    frozen ``EstimatorConfig`` with one carrying the new offset. After a clock restart the
-    estimator's frame numbering restarts too (QTM counts from 0 again), so its last frame
-    number is forgotten, else it would refuse every new frame as old."""
+    Calls ``StateEstimator.set_capture_clock_offset`` where it exists (that estimator tells a
+    new capture clock from a better estimate by the size of the change, and handles QTM's
+    restarted frame numbering itself); for an estimator without it, replaces the frozen
+    ``EstimatorConfig`` with one carrying the new offset and, after a clock restart, forgets
+    the last frame number (QTM counts from 0 again), else every new frame would be refused."""
     setter = getattr(estimator, "set_capture_clock_offset", None)
     if setter is not None:
         setter(offset_s)
-    else:
-        estimator.config = dataclasses.replace(estimator.config, capture_clock_offset_s=float(offset_s))
+        return
+    estimator.config = dataclasses.replace(estimator.config, capture_clock_offset_s=float(offset_s))
     if clock_restarted:
         estimator.last_frame_number = None
 
