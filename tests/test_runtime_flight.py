@@ -66,7 +66,10 @@ class ListRecorder:
         return [e for e in self.events if e[1] == kind and needle in e[2]]
 
     def dump(self) -> str:
-        return "\n".join(f"{(t * 1e-9):.3f} {k}: {x} [{s}]" for t, k, x, s in self.events[-60:])
+        return ("\n".join(f"{(t * 1e-9):.3f} {k}: {x} [{s}]" for t, k, x, s in self.events[-60:])
+                + "\nbench: " + "\n".join(self.bench_lines()))
+
+    bench_lines = staticmethod(lambda: [])
 
 
 class Proc:
@@ -158,23 +161,26 @@ def bench_bridge():
         b.stop()
 
 
-def fly(bench: Bench, log_path: Path, during=None, **runtime_kw):
+def fly(bench: Bench, log_path: Path, during=None, on_status=None, **runtime_kw):
     """Prepare and fly the scenario's mission; ``during(app)`` runs as a task while flying.
     The recorder writes the real MCAP log to ``log_path`` (closed before this returns)."""
     sc = load_scenario(SCENARIO)
     runtime_kw.setdefault("max_flight_s", 90.0)
-    runtime = RuntimeConfig(**runtime_kw)
     config = flight_config_for(sc)
-    # The bench shares 2 cores with other jobs: a frame can arrive 0.1 s late when the machine
-    # is swamped (the simulator's mocap thread misses its time). Pose timeouts of 0.3 s keep
-    # a nominal flight from ending in a pose-lost failsafe there; what is checked is unchanged.
+    # The bench shares 2 cores with other jobs: a frame can arrive 0.1-0.2 s late when the
+    # machine is busy (the simulator's mocap thread misses its time). Pose timeouts of 0.3 s
+    # keep a nominal flight from ending in a pose-lost failsafe there; what is checked is
+    # unchanged. (When the machine is swamped the simulator process itself stalls for ~0.5 s:
+    # its frames then arrive with consecutive numbers but 0.5 s late; no flight survives that.)
     config = replace(config, estimator=replace(config.estimator, vehicle_timeout_s=0.3, load_timeout_s=0.35))
+    runtime = RuntimeConfig(**runtime_kw)
     rec = ListRecorder(FlightRecorder(log_path, flight_metadata(config, sc.mission, runtime=runtime)))
+    rec.bench_lines = lambda: [ln for p in bench.procs for ln in p.lines[-4:]]
 
     async def main():
         app = FlightApp(sc.mission, config, mavlink_url=f"udpin://127.0.0.1:{bench.mav_port}",
                         zenoh=ZenohSettings(connect=(f"tcp/127.0.0.1:{bench.zenoh_port}",)), prefix=bench.prefix,
-                        recorder=rec, runtime=runtime)
+                        recorder=rec, runtime=runtime, on_status=on_status)
         async with app:
             report = await app.prepare()
             assert report.ok, report.table()
@@ -211,7 +217,8 @@ async def wait_phase(app, phase: Phase, timeout_s: float = 60.0) -> None:
 
 # ---------------------------------------------------------------------------- nominal
 def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
-    app, report, out, rec = fly(bench_zenoh, tmp_path / "flight.mcap")
+    lines = []
+    app, report, out, rec = fly(bench_zenoh, tmp_path / "flight.mcap", on_status=lines.append)
     names = [r[0] for r in report.rows]
     for item in ("link", "mocap", "mocap vehicle", "mocap load", "armable", "COM_OF_LOSS_T", "COM_OBL_RC_ACT", "mission"):
         assert item in names, report.table()
@@ -231,8 +238,9 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
            idx("land:"), idx("done:"), idx("disarmed")]
     assert seq == sorted(seq), texts
     f = out.figures
-    # every tick handed its setpoint to MAVSDK: the send rate follows the loop rate
-    assert f["ticks"] > 0 and f["setpoints_sent"] >= 0.9 * f["ticks"]
+    # every tick handed its setpoint to the link: each one was sent or superseded by a newer
+    # one before the sender got to it (never queued), and the send rate follows the loop rate
+    assert f["ticks"] > 0 and f["ticks"] - 2 <= f["setpoints_sent"] + f["superseded"] <= f["ticks"], f
     assert 0.8 * 250.0 <= f["setpoint_rate_hz"] <= 1.05 * 250.0, f
     # vision forwarded at >= 50 Hz over the flight (ticks / 250 Hz = flight time)
     assert f["vision_sent"] >= 0.8 * 50.0 * f["ticks"] / 250.0, f
@@ -240,6 +248,16 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
     assert rec.frames <= f["mocap_accepted"] and rec.frames >= 0.95 * f["mocap_accepted"], (rec.frames, f)
     assert any(k == "mocap_clock" for _, k, _ in rec.telemetry_rows)
     assert any(k == "loop" for _, k, _ in rec.telemetry_rows)
+    # the live status line: about status_hz (5 Hz) over the flight, and while tracking it shows
+    # the mocap (200 Hz) and setpoint (250 Hz) rates and a fresh mocap frame
+    assert len(lines) >= 0.8 * 5.0 * f["ticks"] / 250.0
+    track = [ln for ln in lines if ln.phase == "track"]
+    assert track
+    assert sorted(ln.mocap_rate_hz for ln in track)[len(track) // 2] == pytest.approx(200.0, rel=0.15)
+    assert sorted(ln.setpoint_rate_hz for ln in track)[len(track) // 2] == pytest.approx(250.0, rel=0.15)
+    assert sorted(ln.mocap_age_ms for ln in track)[len(track) // 2] < 50.0
+    assert all("armed OFFBOARD" in ln.link for ln in track)
+    assert all(ln.load_err_m < 0.2 and ln.tension_n > 0.0 for ln in track)
     log = read_log(tmp_path / "flight.mcap")
     assert [e["text"] for e in log.events if e["kind"] == "phase"][-1].startswith("done:")
     print("figures:", {k: (round(v, 3) if isinstance(v, float) else v) for k, v in f.items()})

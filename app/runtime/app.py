@@ -172,7 +172,8 @@ class FlightOutcome:
     completed: the mission reached DONE. exit_code: 0 completed, 1 not completed, 2 refused
     before arming. final_phase: the phase machine's last phase. reason: one line saying why it
     ended. failsafes: every failsafe and supervisor action with its reason, in order.
-    figures: loop timing (ticks, overruns, tick work p50/p99 [us], period jitter p99 [ms]),
+    figures: loop timing (ticks run, skipped_ticks, overruns, tick work p50/p99 [us], period
+    jitter p99 [ms]),
     mocap counters, setpoints sent, CPU share of the process.
     """
 

@@ -123,8 +123,10 @@ class RealtimeLoop:
             return {"ticks": 0, "overruns": 0}
         work = np.asarray(sch.work_ns, dtype=float) * 1e-3
         starts = np.asarray(self.tick_start_ns, dtype=np.int64)
-        out = {"ticks": sch.stats.ticks, "overruns": sch.stats.misses, "resyncs": sch.stats.resyncs,
-               "rate_hz": self.rate_hz}
+        ran = self.flight_loop.counters.ticks
+        # the schedule books the periods skipped at a re-anchoring as ticks (and misses) too
+        out = {"ticks": ran, "skipped_ticks": max(sch.stats.ticks - ran, 0), "overruns": sch.stats.misses,
+               "resyncs": sch.stats.resyncs, "rate_hz": self.rate_hz}
         if work.size:
             w = percentiles(work, (50, 99))
             out.update(tick_work_p50_us=w["p50"], tick_work_p99_us=w["p99"], tick_work_max_us=float(work.max()))
