@@ -7,12 +7,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import socket
 from pathlib import Path
 
 import numpy as np
 
 from app.core.validation import check_number
+from app.plumbing.net import free_local_port  # noqa: F401 - re-exported for the commands and tests
+from app.plumbing.stats import percentiles  # noqa: F401 - the commands' import path
 
 
 class UsageError(ValueError):
@@ -88,7 +89,6 @@ def check_output_options(args) -> None:
     for dest, option in OUTPUT_DIR_OPTIONS.items():
         check_output_dir(getattr(args, dest, None), option)
 
-
 def _clean(obj):
     """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
     if isinstance(obj, dict):
@@ -106,7 +106,6 @@ def _clean(obj):
         return bool(obj)
     return obj
 
-
 def write_json(path: str | Path | None, summary: dict) -> None:
     """Write ``summary`` as indented JSON to ``path`` (no-op when path is None)."""
     if path is None:
@@ -115,17 +114,3 @@ def write_json(path: str | Path | None, summary: dict) -> None:
     if p.parent != Path(""):
         p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(json.dumps(_clean(summary), indent=2, sort_keys=True) + "\n")
-
-
-def percentiles(samples, qs=(50, 99)) -> dict[str, float]:
-    """``{"p50": ..., "p99": ...}`` of a sample array."""
-    a = np.asarray(samples, dtype=float)
-    return {f"p{q:g}": float(np.percentile(a, q)) for q in qs}
-
-
-def free_local_port(kind: int = socket.SOCK_STREAM) -> int:
-    """A port on 127.0.0.1 that was free a moment ago (``socket.SOCK_STREAM`` TCP or
-    ``socket.SOCK_DGRAM`` UDP), for benchmarks and tests that start their own servers."""
-    with socket.socket(socket.AF_INET, kind) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]

@@ -1,0 +1,133 @@
+"""``slung bench [MISSION] [--live]``: the whole flight application against the bench.
+
+Starts ``slung sim --mocap qtm`` (the vehicle, its load and a QTM RT server) and
+``slung bridge`` (QTM -> zenoh) as separate processes on free ports of 127.0.0.1, then flies
+``slung fly mission MISSION`` against them as a third process, through the real MAVSDK and
+the real zenoh: exactly the program and the command a lab runs, apart from the addresses.
+MISSION is a built-in scenario name or a scenario-format TOML file (default ``bench``:
+lift-off from the floor, one lap of a 0.5 m circle at 1 m, set-down and landing); the same
+file sets the simulated plant (``slung sim --scenario``) and the flight code's nominal model
+(``slung fly --config``).
+
+Why ``slung fly`` as its own process rather than in-process: the bench then tests the
+operator command itself (its arguments, pre-flight report, signals and exit codes), the
+app's CPU share is measured apart from the simulator's, and a fault of the app (a crash,
+``kill -9``) is the app's alone, as on the vehicle.
+
+Every process is started in its own process group and stopped on every way out (mission
+end, failure, Ctrl-C): SIGTERM to the group, then SIGKILL after a bounded wait. Ctrl-C is
+passed to the app: the first asks for a controlled set-down and landing, the second for an
+immediate LAND; a third stops everything at once.
+
+Output: the app's pre-flight report, status line and summary on the terminal; the run's
+folder ``LOG_DIR/bench-YYYYmmdd-HHMMSS/`` holds the flight log (MCAP), ``sim.log``,
+``bridge.log`` and the simulator's figures ``sim_stats.json``. Exit code: the app's (0
+completed, 1 not completed, 2 refused), 1 when the bench itself could not start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import socket
+import sys
+import time
+from pathlib import Path
+
+from app.plumbing.net import free_local_port
+from sim.bench_rig import DEFAULT_MISSION, REPO, Bench, BenchError
+
+
+# ------------------------------------------------------------------------------ command
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", nargs="?", default=DEFAULT_MISSION, metavar="MISSION",
+                        help=f"built-in scenario name or scenario-format TOML file (default {DEFAULT_MISSION})")
+    parser.add_argument("--live", action="store_true", help="stream the flight to the Foxglove app (WebSocket on 127.0.0.1)")
+    parser.add_argument("--log-dir", default=str(REPO / "flight_logs"), metavar="DIR",
+                        help="parent folder of the run's folder (default: the repository's flight_logs)")
+    parser.add_argument("--sim-arg", action="append", default=[], metavar="ARG",
+                        help="extra argument for `slung sim` (repeatable), e.g. --sim-arg=--seed=3")
+    parser.add_argument("--fly-arg", action="append", default=[], metavar="ARG",
+                        help="extra argument for `slung fly` (repeatable), e.g. --fly-arg=--rate=200")
+
+
+def _summary_lines(bench: Bench) -> list[str]:
+    import json
+
+    out = []
+    if bench.stats_path.is_file():
+        st = json.loads(bench.stats_path.read_text())
+        ph, sp = st.get("physics", {}), st.get("setpoints", {})
+        line = (f"bench: simulator {st.get('sim_time_s', float('nan')):.1f} s, deadline misses "
+                f"{ph.get('deadline_misses', '?')} ({ph.get('deadline_miss_pct', float('nan')):.3f} %)")
+        if sp.get("count", 0) >= 3:
+            line += f"; setpoints received {sp['count']} at {sp['setpoint_rate_hz']:.1f} Hz, jitter p99 {sp['jitter_p99_ms']:.2f} ms"
+        out.append(line)
+    for p in bench.flight_logs():
+        out.append(f"bench: flight log {p}")
+    out.append(f"bench: run folder {bench.run_dir} (sim.log, bridge.log, sim_stats.json)")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from sim.scenarios import load_scenario
+
+    try:
+        load_scenario(args.mission)
+    except ValueError as e:
+        print(f"slung bench: {e}", file=sys.stderr)
+        return 2
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg)
+    presses = {"n": 0}
+
+    def on_sigint(signum, frame):
+        presses["n"] += 1
+        app = bench.app
+        if app is None or app.proc.poll() is not None or presses["n"] >= 3:
+            raise KeyboardInterrupt
+        app.signal_group(signal.SIGINT)
+        if presses["n"] == 1:
+            print("\nslung bench: Ctrl-C passed to the app: controlled set-down and landing "
+                  "(again: immediate LAND, a third time: stop everything)", file=sys.stderr, flush=True)
+        else:
+            print("\nslung bench: Ctrl-C again: immediate LAND asked (a third time stops everything)",
+                  file=sys.stderr, flush=True)
+
+    old_int = signal.signal(signal.SIGINT, on_sigint)
+    def on_sigterm(signum, frame):
+        raise KeyboardInterrupt
+
+    old_term = signal.signal(signal.SIGTERM, on_sigterm)
+    rc = 1
+    try:
+        print(f"slung bench: mission {args.mission}; starting slung sim and slung bridge in {bench.run_dir}", flush=True)
+        bench.start()
+        a = bench.addr
+        print(f"slung bench: vehicle MAVLink -> {a.mavlink_url}, QTM 127.0.0.1:{a.qtm_port}, "
+              f"zenoh {a.zenoh_endpoint} (prefix {a.prefix}); sim pid {bench.sim.pid}, bridge pid {bench.bridge.pid}",
+              flush=True)
+        extra = list(args.fly_arg)
+        if args.live:  # a free port, so a second bench (or a test's) does not collide on 8765
+            extra += ["--live", "--live-port", str(free_local_port(socket.SOCK_STREAM))]
+        app = bench.start_app(extra, capture=False)
+        rc = app.proc.wait()
+        if rc < 0:
+            print(f"slung bench: the app was stopped by signal {-rc}", file=sys.stderr)
+            rc = 1
+    except BenchError as e:
+        print(f"slung bench: {e}", file=sys.stderr)
+        rc = 1
+    except KeyboardInterrupt:
+        print("slung bench: stopped", file=sys.stderr)
+        rc = 1
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the teardown itself is not interruptible
+        try:
+            bench.stop()
+        finally:
+            signal.signal(signal.SIGINT, old_int)
+            signal.signal(signal.SIGTERM, old_term)
+    for line in _summary_lines(bench):
+        print(line)
+    return rc
