@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from app.core.flight import Command, FlightComputer, FlightConfig, VehicleStatus
+from app.core.mocap_types import MocapFrame
 from app.core.params import SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
@@ -114,11 +116,15 @@ class RunResult:
 
 def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *, duration_s: float | None = None,
                  record: bool = False, abort_at_s: float | None = None, keep_commands: bool = False,
-                 flight_config: FlightConfig | None = None) -> RunResult:
+                 flight_config: FlightConfig | None = None,
+                 mocap_glitch: Callable[[float, MocapFrame], MocapFrame | None] | None = None) -> RunResult:
     """Fly ``scenario`` to its end (DONE, REFUSED, the hover after a hanging mission, a crash,
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
-    abort at that time."""
+    abort at that time. ``mocap_glitch(t_s, frame)``, called on every frame as it is
+    delivered, returns the frame the flight code receives instead (None: the frame is lost):
+    bad motion-capture data of the kind a lab produces (a restarted QTM, a swapped marker, a
+    glitched timestamp)."""
     wall0 = time.perf_counter()
     sp = scenario.sim
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
@@ -143,7 +149,10 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
         if k % n_cap == 0 or k % n_ctrl == 0:
             # the model samples the truth at capture instants and releases each frame once its
             # latency has passed
-            pending.extend(f for _, f in mocap.poll(sim.state))
+            got = [f for _, f in mocap.poll(sim.state)]
+            if mocap_glitch is not None:
+                got = [g for g in (mocap_glitch(sim.t_s, f) for f in got) if g is not None]
+            pending.extend(got)
         if k % n_ctrl == 0:
             s = sim.state
             t = sim.t_s
@@ -297,6 +306,8 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "failsafe": fc.machine.failsafe,
         "preflight_failures": list(fc.preflight_failures),
         "crash": any(e.kind == "crash" for e in events),
+        "estimator_counters": fc.estimator.stats.as_dict(),
+        "estimator_events": [{"t_s": t_ev, "text": txt} for t_ev, txt in fc.estimator_events[:100]],
         "estimator": est_stats,
         "events": [{"t_s": e.t_s, "kind": e.kind, "body": e.body} for e in events[:200]],
     }

@@ -112,10 +112,15 @@ def test_geofence_breach_in_flight_lands():
         fc.step(t, [_frame(k, t, (0, 0, 2.0), (0, 0, 1.5))], st)
         k, t = k + 1, t + 0.005
     assert fc.machine.phase == Phase.SETTLE
-    for _ in range(40):  # the mocap now sees the vehicle outside the 3 m box
-        cmd = fc.step(t, [_frame(k, t, (3.5, 0, 2.0), (3.5, 0, 1.5))], st)
+    # the mocap now sees the vehicle fly out of the 3 m box at 1.5 m/s (a jump there would be
+    # rejected by the innovation gate as a bad frame)
+    x = 0.0
+    while x < 3.3:
+        x += 1.5 * 0.005
+        cmd = fc.step(t, [_frame(k, t, (x, 0, 2.0), (x, 0, 1.5))], st)
         k, t = k + 1, t + 0.005
     assert cmd.phase == Phase.FAILSAFE_LAND and "geofence breach" in fc.machine.failsafe
+    assert cmd.telemetry["estimator"]["rejected_by_gate"] == 0
 
 
 def test_stale_vehicle_pose_is_detected_after_the_timeout():

@@ -106,7 +106,13 @@ def _run_one(sc, args) -> int:
     print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}, seed {s['seed']}")
     for p in s["phases"]:
         print(f"  {p['t_s']:7.2f} s  {p['phase']:<13s} {p['reason']}")
-    print(f"completed {s['completed']}  end: {s['end']}  failsafe: {s['failsafe']}")
+    if s["preflight_failures"]:
+        print("mission refused: " + "; ".join(s["preflight_failures"]))
+    print(f"completed {s['completed']}  end: {s['end']}  failsafe: {s['failsafe'] or 'none'}")
+    bad = {k: v for k, v in s["estimator_counters"].items() if v and k not in ("frames", "vehicle_missing", "load_missing")}
+    if bad:
+        print("mocap frames rejected: " + ", ".join(f"{k} {v}" for k, v in bad.items())
+              + f" (of {s['estimator_counters']['frames']} fused)")
     w = f" over the last {s['rms_window_s']:g} s" if s.get("rms_window_s") else ""
     print(f"tracking: rms error {_fmt(s['rms_err_m'], ' m')}{w}, max {_fmt(s['max_err_m'], ' m')}, "
           f"max swing {_fmt(s['max_swing_deg'], ' deg')}, min tension {_fmt(s['min_tension_n'], ' N')}")

@@ -70,6 +70,7 @@ from app.core.phases import (SLUNG_PHASES, Action, Phase, PhaseInputs, PhaseMach
 from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, model_accelerations
 from app.core.thrust_model import thrust_force_n
+from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.vehicle_control import VehicleGains, VehiclePositionController
 from app.core.validation import check_number
 
@@ -259,37 +260,59 @@ class FlightComputer:
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
         self.last_estimate: StateEstimate | None = None  # what the last step flew on (for logs)
+        #: every estimator event of the flight, ``(time_s, text)`` (also in each step's telemetry)
+        self.estimator_events: list = []
+        self._nonfinite_setpoint = False
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
              abort: bool = False) -> Command:
         status = status or VehicleStatus(armed=False, landed=True)
+        estimator = self.estimator
         for f in frames:
-            self.estimator.add_frame(f)
-        est = self.last_estimate = self.estimator.estimate(now_s)
+            estimator.add_frame(f, now_s)
+        est = self.last_estimate = estimator.estimate(now_s)
         dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
         self.last_now_s = now_s
-        q = np.asarray(status.attitude_quat_wxyz if status.attitude_quat_wxyz is not None else est.vehicle_quat_wxyz, float)
+        q = est.vehicle_quat_wxyz
+        if status.attitude_quat_wxyz is not None:
+            qa = np.asarray(status.attitude_quat_wxyz, float)
+            if qa.shape == (4,) and np.all(np.isfinite(qa)) and float(qa @ qa) > 0.25:
+                q = qa  # the autopilot's estimate; a non-finite one falls back to the mocap attitude
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
             self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
         yaw = self.yaw_sp_rad or 0.0
 
+        airborne = status.armed and not status.landed
         ph = self.machine.phase
         if ph == Phase.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
-        out = self._command(ph, now_s, dt, est, q, yaw)
+        # The old phase's command gives the phase machine its inputs (tension, |U_x|, limits);
+        # on a transition the integrators (b_hat, the force integral, the vehicle integral)
+        # are put back as they were before it, so that only the command sent (the new
+        # phase's) advances them: each integrator steps exactly once per tick.
+        saved = self._save_integrators()
+        out = self._command_safe(ph, now_s, dt, est, q, yaw, airborne)
+        if self._nonfinite_setpoint:  # the last tick's setpoint had to be replaced
+            out["numeric_ok"] = False
         inputs = self._phase_inputs(now_s, status, est, out, abort)
         dec = self.machine.step(inputs)
         if dec.entered:
-            self._enter(dec.phase, ph, now_s, est)
-            out = self._command(dec.phase, now_s, 0.0 if ph == dec.phase else dt, est, q, yaw)
+            self._restore_integrators(saved)
+            self._enter(dec.phase, ph, now_s, est, airborne)
+            out = self._command_safe(dec.phase, now_s, dt, est, q, yaw, airborne)
         rate, thrust_norm = out["rate"], out["thrust_norm"]
-        if not (np.all(np.isfinite(rate)) and math.isfinite(thrust_norm)):
-            # last line of defence: never send a non-finite setpoint (the phase machine has
-            # already switched to a failsafe on the next step)
-            rate, thrust_norm = np.zeros(3), out.get("fallback_thrust_norm", 0.0)
+        self._nonfinite_setpoint = not (np.all(np.isfinite(rate)) and math.isfinite(thrust_norm))
+        if self._nonfinite_setpoint:
+            # last line of defence: never send a non-finite setpoint (the phase machine
+            # switches to a failsafe on the next step): level at the hold thrust
+            rate, thrust_norm = self._fallback_setpoint(est, q, yaw, airborne)
+            out["source"] = "fallback"
         self._set_model_input(status, est, q, float(thrust_norm))
+        events = estimator.drain_events() if estimator.events else ()
+        if events:
+            self.estimator_events.extend(events)
         tel = {
             "t_s": now_s, "phase": dec.phase.value, "b_hat_n": self.slung.b_hat_n,
             "load_pos_est_m": est.load_pos_m, "vehicle_pos_est_m": est.vehicle_pos_meas_m,
@@ -299,10 +322,57 @@ class FlightComputer:
             "thrust_n": out.get("thrust_n", 0.0), "tension_cmd_n": out.get("tension_cmd_n", math.nan),
             "ux_norm_n": out.get("ux_norm_n", math.nan), "alpha": out.get("alpha", math.nan),
             "controller": out.get("source", "none"),
+            "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
+            "estimator": estimator.stats.as_dict(), "estimator_events": events,
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
     # ------------------------------------------------------------------------------------
+    def _save_integrators(self) -> tuple:
+        """Everything one command advances: b_hat and the law's r history, the vehicle
+        cascade's integral and velocity memory, the load integrals, the switch blend, the
+        vehicle reference made on demand and the last force."""
+        sl, ve = self.slung, self.vehicle
+        return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
+                self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n)
+
+    def _restore_integrators(self, saved: tuple) -> None:
+        sl, ve = self.slung, self.vehicle
+        (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
+         self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n) = saved
+
+    def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
+        """:meth:`_command`, with any arithmetic or input error turned into a non-finite
+        command (replaced by the level hold fallback, and a numerical-failure failsafe)."""
+        try:
+            return self._command(ph, now_s, dt, est, q, yaw, airborne)
+        except (ValueError, ArithmeticError) as exc:
+            return {"numeric_ok": False, "fault": str(exc), "rate": np.full(3, math.nan), "thrust_norm": math.nan,
+                    "source": "fault", "thrust_n": math.nan}
+
+    def _hold_force_n(self, est: StateEstimate) -> np.ndarray:
+        """Level hold thrust [N, world]: the vehicle's weight plus the share of the load's
+        the cable carries (all of it when the load is not tracked)."""
+        s = self.config.system
+        return (s.vehicle_mass_kg + self._taut_fraction(est) * s.load_mass_kg) * s.gravity_m_s2 * E3
+
+    def _fallback_setpoint(self, est: StateEstimate, q, yaw: float, airborne: bool):
+        """(rate [rad/s, FRD], thrust_norm) replacing a non-finite setpoint: level at the
+        nominal hold thrust through the thrust model (0 only on the ground, disarmed or landed)."""
+        if not airborne and self.machine.phase in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
+            return np.zeros(3), 0.0
+        F = self._hold_force_n(est)
+        U = float(F[2])
+        u = force_to_thrust_norm(U, self.config.thrust_model)
+        try:
+            att = self._attitude(F, q, yaw, rdot=np.zeros(3))
+            rate = att.rate_sp_frd_rad_s
+            if np.all(np.isfinite(rate)) and math.isfinite(att.thrust_norm):
+                return np.asarray(rate, float), float(att.thrust_norm)
+        except (ValueError, ZeroDivisionError, ArithmeticError):
+            pass
+        return np.zeros(3), u
+
     def _phase_inputs(self, now_s, status, est: StateEstimate, out, abort) -> PhaseInputs:
         gf = self.mission.geofence
         breach = None
@@ -310,13 +380,16 @@ class FlightComputer:
             breach = f"vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
         elif est.load_ok and not gf.contains(est.load_pos_m):
             breach = f"load at {np.round(est.load_pos_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
+        pre = self.preflight_failures
+        if breach is not None and self.machine.phase == Phase.PREFLIGHT:
+            pre = pre + (f"geofence: {breach}",)
         return PhaseInputs(
             now_s=now_s, armed=status.armed, landed=status.landed,
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
             vehicle_pos_m=tuple(est.vehicle_pos_meas_m), load_pos_m=tuple(est.load_pos_m),
             load_speed_m_s=float(np.linalg.norm(est.load_vel_m_s)) if est.load_ok else math.inf,
-            cable_dist_m=est.cable_dist_m, preflight_failures=self.preflight_failures,
+            cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
             numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
@@ -330,7 +403,7 @@ class FlightComputer:
         return True
 
     # ------------------------------------------------------------------------------------
-    def _enter(self, phase: Phase, prev: Phase, now_s: float, est: StateEstimate) -> None:
+    def _enter(self, phase: Phase, prev: Phase, now_s: float, est: StateEstimate, airborne: bool = False) -> None:
         """Plan the new phase's motion from the current state."""
         m, prof, s = self.mission, self.mission.profile, self.config.system
         d = s.cable_length_m
@@ -353,8 +426,10 @@ class FlightComputer:
             self.segment_end_s = now_s + leg.duration_s + 2.0
         elif phase == Phase.SETTLE:
             if prev == Phase.PREFLIGHT:  # hanging start: hold where we are
-                self.vehicle.reset()
-                self.vehicle_ref = HoldReference(P)
+                if self.vehicle_ref is None:  # not yet held in PREFLIGHT: start the hold here
+                    self.vehicle.reset()
+                    self.vehicle_ref = HoldReference(P)
+                    self._freeze_switch(now_s)  # from the level hold thrust of PREFLIGHT
             # from LIFTOFF the climb segment continues to its (rest) end
         elif phase == Phase.HANDOVER:
             hold_vehicle = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
@@ -405,9 +480,7 @@ class FlightComputer:
                 self._hand_back(now_s)
             elif phase == Phase.FAILSAFE_LAND:
                 self._freeze_switch(now_s)
-            target = np.array([P[0], P[1], m.floor_z_m - 0.05])
-            leg = rest_to_rest(P, target, prof.land_speed_m_s, amax)
-            self.vehicle_ref = ShiftedRef(leg, now_s)
+            self._plan_descent(now_s, P)
         elif phase == Phase.HOLD:
             if was_slung:
                 self._hand_back(now_s)
@@ -437,10 +510,22 @@ class FlightComputer:
         else:
             self.estimator.set_model_acceleration(None, None)
 
+    def _plan_descent(self, now_s: float, P: np.ndarray) -> None:
+        """Vertical descent from P [m] to below the floor (landed ends it); none without a
+        pose (the command is then open-loop and the descent is planned once it is tracked)."""
+        if not np.all(np.isfinite(P)):
+            self.vehicle_ref = None
+            return
+        prof = self.mission.profile
+        target = np.array([P[0], P[1], self.mission.floor_z_m - 0.05])
+        self.vehicle_ref = ShiftedRef(rest_to_rest(P, target, prof.land_speed_m_s, prof.max_acc_m_s2), now_s)
+
     def _failsafe_land_aside(self, now_s: float, est: StateEstimate) -> None:
         """During FAILSAFE_LAND with the load hanging, the vertical descent puts the load on
         the floor first; once the cable is slack, step aside (as in the nominal ASIDE phase)
         before the last part of the descent, so the vehicle does not land on the load."""
+        if self.vehicle_ref is None and est.vehicle_ok:
+            self._plan_descent(now_s, est.vehicle_pos_meas_m.copy())
         if self._fs_aside_planned or not (est.vehicle_ok and est.load_ok):
             return
         m, prof, d = self.mission, self.mission.profile, self.config.system.cable_length_m
@@ -562,13 +647,23 @@ class FlightComputer:
         return attitude_setpoint(U, F / U, yaw, q, c.attitude_gains, c.limits, c.thrust_model,
                                  np.zeros(3) if rdot is None else rdot)
 
-    def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw) -> dict:
+    def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, airborne: bool = False) -> dict:
         c = self.config
         out: dict = {"numeric_ok": True}
         if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
-            self.last_force_n = None
-            return {**out, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
-        if not est.vehicle_ok:
+            if not airborne:
+                self.last_force_n = None
+                return {**out, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
+            # armed in the air (a hanging start before its checks pass, or a mission that
+            # cannot start): never zero thrust; a vehicle-only hold with the load's weight,
+            # level at the hold thrust until the pose is tracked
+            if not est.vehicle_ok:
+                F = self._hold_force_n(est)
+                att = self._attitude(F, q, yaw, rdot=np.zeros(3))
+                self.last_force_n = F
+                return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "level-hold",
+                        "thrust_n": float(F[2])}
+        elif not est.vehicle_ok:
             # no pose: the autopilot is asked to land (Action.LAND); until it takes over,
             # level attitude at 90 % of the nominal hover thrust (a slow open-loop descent)
             F = 0.9 * c.system.hover_thrust_n * E3
@@ -648,7 +743,7 @@ class FlightComputer:
                 self.switch_t0_s, self.switch_force_n = math.nan, None
         if not np.all(np.isfinite(F)):
             out["numeric_ok"] = False
-            F = 0.9 * c.system.hover_thrust_n * E3
+            F = self._hold_force_n(est)
         att = self._attitude(F, q, yaw)
         self.last_force_n = F
         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "vehicle",

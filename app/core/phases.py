@@ -8,7 +8,9 @@ Nominal sequence (mission ``start = "floor"``)::
 * PREFLIGHT: vehicle and load tracked and converged, the mission feasible (the flight code
   passes the list of failures). After ``preflight_ok_s`` of passing checks the machine asks
   to ARM; once armed -> TAKEOFF. Failures that last ``preflight_timeout_s`` -> REFUSED (the
-  vehicle never arms; the reason names every failed check).
+  vehicle never arms; the reason names every failed check). A vehicle that is armed and in
+  the air is never refused into zero thrust: the flight code holds it during PREFLIGHT, and a
+  mission that cannot start goes to FAILSAFE_LAND instead (the reason names the checks).
 * TAKEOFF (vehicle-only control, cable slack): move to the point above the load at
   ``d - slack_margin``; done when that segment is finished.
 * LIFTOFF (vehicle-only): slow climb; the cable goes taut and the load leaves the floor.
@@ -243,7 +245,7 @@ class PhaseMachine:
         action = self._pending_action
         if self.phase == Phase.PREFLIGHT and self._timers.get("arm_request") is not None and not x.armed:
             action = Action.ARM
-        if self.phase == Phase.DONE and x.armed:
+        if self.phase == Phase.DONE and x.armed or self.phase == Phase.REFUSED and x.armed and x.landed:
             action = Action.DISARM
         if self.phase == Phase.FAILSAFE_LAND and not x.vehicle_ok:
             action = Action.LAND
@@ -306,18 +308,24 @@ class PhaseMachine:
                 fails.append("vehicle not tracked")
             if not x.load_ok:
                 fails.append("load not tracked")
+            airborne = x.armed and not x.landed
             if p.start == "hanging":
                 if fails:
                     if t_in >= p.preflight_timeout_s:
-                        self._go(now, Phase.REFUSED, "pre-flight checks failed: " + "; ".join(fails), True)
+                        why = "pre-flight checks failed: " + "; ".join(fails)
+                        if airborne:  # held so far; never dropped: land
+                            self._go(now, Phase.FAILSAFE_LAND, f"mission refused in the air ({why}): land", True)
+                        else:
+                            self._go(now, Phase.REFUSED, why, True)
                     return
-                if x.armed and not x.landed:
+                if airborne:
                     self._go(now, Phase.SETTLE, "in the air with the load hanging: hold, then hand over")
                 elif t_in >= p.preflight_timeout_s:
                     self._go(now, Phase.REFUSED, "mission starts hanging but the vehicle is not armed and flying", True)
                 return
-            if x.armed and not x.landed:
-                self._go(now, Phase.REFUSED, "mission starts on the floor but the vehicle is already flying", True)
+            if airborne:
+                self._go(now, Phase.FAILSAFE_LAND,
+                         "mission refused in the air (it starts on the floor but the vehicle is already flying): land", True)
                 return
             if fails:
                 self._timers.pop("arm_request", None)

@@ -40,17 +40,46 @@ the measured distance ``|P - p|`` is reported separately for slack detection.
 
 Missing data: a frame whose load is untracked updates the vehicle only. A point not updated
 for longer than its timeout (``vehicle_timeout_s``, ``load_timeout_s``) is reported *lost*:
-until then its estimate is the bounded-time prediction. Out-of-order or repeated frames are
-ignored and counted.
+until then its estimate is the bounded-time prediction. The age of a point is measured on the
+flight clock from the earlier of its last measurement's capture time and the flight time at
+which that measurement was fused, so it is never negative and a point whose good data stops
+is lost after its timeout whatever the timestamps said. A lost point is re-acquired by the
+next good measurement (its filter restarts there and converges again over ``init_frames``).
+
+Bad data (every rejection is counted in :class:`EstimatorStats` and, for the first of a run,
+logged as an event, :meth:`StateEstimator.drain_events`):
+
+* *frame sequence*: frame numbers must increase (older or repeated frames: ``stale``), and
+  the capture time must advance with the frame number at the learned capture period
+  (``|dc - dn T| <= seq_time_tol``): a frame that breaks this is ``out_of_line`` and cannot
+  poison the sequence (one absurd frame number or timestamp is simply dropped);
+* *flight clock* (when :meth:`add_frame` is given ``now_s``): a frame captured more than
+  ``future_tolerance_s`` after now is ``future_stamped``, one older than ``max_frame_age_s``
+  is ``out_of_line``;
+* *restart* (QTM restarted its measurement: frame numbers from 1, capture clock from 0; or the
+  capture clock jumped): ``restart_frames`` consecutive rejected frames that are consistent
+  among themselves are accepted as the new sequence (``restarts``), and, if their capture
+  times do not map near now, the capture clock is re-aligned so that they arrive with the
+  latency seen before the restart;
+* *positions*: a coordinate beyond ``workspace_bound_m`` is ``out_of_bounds`` (the codec
+  accepts any finite number); a measurement whose innovation is outside the filter's predicted
+  covariance (``|z - x|^2 / S > gate_chi2``, S = predicted position variance + sigma^2,
+  chi-square with 3 degrees of freedom) *and* farther than ``gate_min_m`` from the prediction is
+  ``gated`` (a marker swap, a reflection). The distance floor keeps real but unmodelled motion
+  (an impact, a model-acceleration error) from being rejected by a sub-millimetre noise model.
+  Rejections that persist make the point lost after its timeout (then re-acquired).
 
 Clocks: capture timestamps are on the mocap clock [us]; ``now_s`` is on the flight clock.
 ``capture_clock_offset_s`` maps one onto the other (``t_flight = t_capture + offset``); in
-simulated time both are the same clock and the offset is 0. Pure code: no clocks read here.
+simulated time both are the same clock and the offset is 0. The real-time app estimates the
+offset online and updates it with :meth:`StateEstimator.set_capture_clock_offset`. Pure code:
+no clocks read here.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,6 +113,23 @@ class EstimatorConfig:
         Jerk density [m^2/s^5] used instead of the ``*_jerk_psd`` while a model acceleration
         is given (:meth:`StateEstimator.set_model_acceleration`): the model carries the
         known part of the motion, so the filter can smooth harder without lag.
+    future_tolerance_s : float
+        A frame captured more than this after ``now_s`` (flight clock) is rejected [s].
+    max_frame_age_s : float
+        A frame captured more than this before ``now_s`` is rejected [s] (beyond every
+        timeout: it could not make a point fresh anyway).
+    seq_time_tol_s : float
+        Tolerance of the capture time against the frame number at the learned capture period
+        [s] (at least 0.4 periods, plus 1 % of the gap).
+    restart_frames : int
+        Consecutive, mutually consistent rejected frames accepted as a new frame sequence.
+    gate_chi2 : float
+        Innovation gate: squared innovation over its predicted variance (3 degrees of
+        freedom; 30 has a false-alarm probability of about 1e-6 per measurement).
+    gate_min_m : float
+        Innovations shorter than this are never gated [m].
+    workspace_bound_m : float
+        A position with a coordinate beyond +-this is rejected as a bad frame [m].
     """
 
     cable_length_m: float = 0.5
@@ -97,6 +143,13 @@ class EstimatorConfig:
     capture_clock_offset_s: float = 0.0
     init_frames: int = 10
     model_jerk_psd: float = 0.02
+    future_tolerance_s: float = 0.02
+    max_frame_age_s: float = 0.5
+    seq_time_tol_s: float = 0.002
+    restart_frames: int = 5
+    gate_chi2: float = 30.0
+    gate_min_m: float = 0.05
+    workspace_bound_m: float = 100.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -109,11 +162,22 @@ class EstimatorConfig:
             "vehicle_timeout_s",
             "load_timeout_s",
             "model_jerk_psd",
+            "future_tolerance_s",
+            "max_frame_age_s",
+            "seq_time_tol_s",
+            "gate_chi2",
+            "gate_min_m",
+            "workspace_bound_m",
         ):
             check_number(f"EstimatorConfig.{name}", getattr(self, name), lo=0.0)
         check_number("EstimatorConfig.capture_clock_offset_s", self.capture_clock_offset_s)
         if not (isinstance(self.init_frames, int) and self.init_frames >= 1):
             raise ValueError(f"EstimatorConfig.init_frames must be an int >= 1, got {self.init_frames!r}")
+        if not (isinstance(self.restart_frames, int) and self.restart_frames >= 2):
+            raise ValueError(f"EstimatorConfig.restart_frames must be an int >= 2, got {self.restart_frames!r}")
+        for name in ("gate_chi2", "workspace_bound_m", "max_frame_age_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"EstimatorConfig.{name} must be > 0, got {getattr(self, name)!r}")
 
 
 def _transition(dt: float) -> np.ndarray:
@@ -130,6 +194,10 @@ def _process_noise(dt: float, q: float) -> np.ndarray:
     )
 
 
+#: :meth:`PointFilter.update` results
+STALE, UPDATED, GATED, REACQUIRED = 0, 1, 2, 3
+
+
 class PointFilter:
     """Three per-axis constant-acceleration Kalman filters sharing one covariance.
 
@@ -143,26 +211,38 @@ class PointFilter:
         self.x = np.zeros((3, 3))
         self.P = np.zeros((3, 3))
         self.t_s: float | None = None  # time of the last update (flight clock)
+        self.t_fused_s: float | None = None  # flight time at which the last update was fused
         self.n_updates = 0
+        self.last_d2 = 0.0  # squared normalised innovation of the last gated measurement
 
-    def update(self, t_s: float, pos_m, u_acc=None, q=None) -> bool:
-        """Fuse one position measurement taken at ``t_s``; False if not newer than the last.
+    def _start(self, t_s: float, z: np.ndarray) -> None:
+        self.x = np.zeros((3, 3))
+        self.x[:, 0] = z
+        # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
+        self.P = np.diag([self.r, 1.0, 100.0])
+        self.t_s = t_s
+        self.n_updates = 1
+
+    def update(self, t_s: float, pos_m, u_acc=None, q=None, *, gate_chi2: float = math.inf,
+               gate_min_m: float = 0.0, lost_after_s: float = math.inf) -> int:
+        """Fuse one position measurement taken at ``t_s``. Returns :data:`UPDATED`,
+        :data:`STALE` (not newer than the last update: ignored), :data:`GATED` (innovation
+        outside the gate: ignored) or :data:`REACQUIRED` (the point was lost, more than
+        ``lost_after_s`` since its last update: the filter restarts at this measurement).
 
         ``u_acc`` [m/s^2, (3,)]: a model acceleration held since the last update (the
         flight code's prediction from the commanded thrust); the filter's acceleration state
         is then the *unmodelled* part. ``q`` overrides the jerk density for this interval."""
         z = np.asarray(pos_m, dtype=float)
         if self.t_s is None:
-            self.x = np.zeros((3, 3))
-            self.x[:, 0] = z
-            # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
-            self.P = np.diag([self.r, 1.0, 100.0])
-            self.t_s = t_s
-            self.n_updates = 1
-            return True
+            self._start(t_s, z)
+            return UPDATED
         dt = t_s - self.t_s
         if not dt > 0.0:
-            return False
+            return STALE
+        if dt > lost_after_s:
+            self._start(t_s, z)
+            return REACQUIRED
         F = _transition(dt)
         x = self.x @ F.T
         if u_acc is not None:
@@ -171,14 +251,18 @@ class PointFilter:
             x[:, 1] += dt * u
         P = F @ self.P @ F.T + _process_noise(dt, self.q if q is None else q)
         s = P[0, 0] + self.r
-        k = P[:, 0] / s  # Kalman gain (H = [1, 0, 0])
         innov = z - x[:, 0]
+        e2 = float(innov @ innov)
+        if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
+            self.last_d2 = e2 / s
+            return GATED
+        k = P[:, 0] / s  # Kalman gain (H = [1, 0, 0])
         self.x = x + np.outer(innov, k)
         self.P = P - np.outer(k, P[0, :])
         self.P = 0.5 * (self.P + self.P.T)
         self.t_s = t_s
         self.n_updates += 1
-        return True
+        return UPDATED
 
     def predict(self, t_s: float, u_acc=None) -> np.ndarray:
         """State (3x3) predicted to ``t_s`` without changing the filter (with the model
@@ -233,10 +317,32 @@ class StateEstimate:
 
 @dataclass
 class EstimatorStats:
+    """Counters of :class:`StateEstimator` (see the module docstring): ``frames`` fused,
+    ``stale`` (frame number not newer), ``out_of_line`` (capture time inconsistent with the
+    frame number, or too old for the flight clock), ``future_stamped``, ``restarts`` (new frame
+    sequences accepted), ``out_of_bounds`` and ``gated`` body positions, ``reacquired`` points,
+    ``vehicle_missing`` / ``load_missing`` (untracked or rejected in a fused frame)."""
+
     frames: int = 0
     stale_frames: int = 0
+    out_of_line: int = 0
+    future_stamped: int = 0
+    restarts: int = 0
+    out_of_bounds: int = 0
+    gated: int = 0
+    reacquired: int = 0
     vehicle_missing: int = 0
     load_missing: int = 0
+
+    def as_dict(self) -> dict:
+        """Plain ints, for telemetry."""
+        return {"frames": self.frames, "stale": self.stale_frames, "out_of_line": self.out_of_line,
+                "future_stamped": self.future_stamped, "restarts": self.restarts,
+                "out_of_bounds": self.out_of_bounds, "rejected_by_gate": self.gated, "reacquired": self.reacquired,
+                "vehicle_missing": self.vehicle_missing, "load_missing": self.load_missing}
+
+
+_MAX_EVENTS = 200
 
 
 class StateEstimator:
@@ -252,6 +358,42 @@ class StateEstimator:
         self.stats = EstimatorStats()
         self.u_vehicle: np.ndarray | None = None
         self.u_load: np.ndarray | None = None
+        self.offset_s = float(c.capture_clock_offset_s)  # capture clock -> flight clock [s]
+        self._align_s = 0.0          # extra offset of the current sequence after a restart [s]
+        self._last_capture_s: float | None = None  # raw capture time of the last fused frame [s]
+        self._period_s: float | None = None       # learned capture period [s]
+        self._lag_s = 0.0            # now - capture time of fused frames (smoothed) [s]
+        self._candidates: deque = deque(maxlen=c.restart_frames)  # consecutive rejected frames
+        self._run = {"vehicle": 0, "load": 0, "frame": 0}  # lengths of the current rejection runs
+        self.events: deque = deque(maxlen=_MAX_EVENTS)  # (time [s], text), oldest dropped
+        self.events_total = 0
+
+    # -- configuration and events -----------------------------------------------------------
+    def set_capture_clock_offset(self, offset_s: float) -> None:
+        """Set ``t_flight = t_capture + offset_s`` for the frames added from now on (the
+        real-time app's online estimate). A change of at most ``max_frame_age_s`` is a better
+        estimate of the same capture clock: the stored times are re-expressed on it, so the
+        filters see no jump and nothing is rejected. A larger change is a new capture clock
+        (QTM restarted): stored estimates keep their flight times, and any re-alignment this
+        estimator made after a detected restart is dropped (the new offset covers it)."""
+        check_number("capture_clock_offset_s", offset_s)
+        new = float(offset_s)
+        delta = new - (self.offset_s + self._align_s)
+        if abs(delta) <= self.config.max_frame_age_s:
+            for f in (self.vehicle, self.load):
+                if f.t_s is not None:
+                    f.t_s += delta
+        self.offset_s, self._align_s = new, 0.0
+
+    def _event(self, t_s: float, text: str) -> None:
+        self.events.append((t_s, text))
+        self.events_total += 1
+
+    def drain_events(self) -> list:
+        """The events logged since the last call, oldest first, as ``(time_s, text)``."""
+        out = list(self.events)
+        self.events.clear()
+        return out
 
     def set_model_acceleration(self, vehicle_acc_m_s2=None, load_acc_m_s2=None) -> None:
         """Model accelerations [m/s^2, world] held from now until the next call (None: no
@@ -259,27 +401,158 @@ class StateEstimator:
         self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
         self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
 
-    def add_frame(self, frame: MocapFrame) -> None:
-        """Fuse one mocap frame at its capture time (frames older than the last are ignored)."""
-        t_s = frame.capture_time_us * 1e-6 + self.config.capture_clock_offset_s
-        if self.last_frame_number is not None and frame.frame_number <= self.last_frame_number:
-            self.stats.stale_frames += 1
+    # -- frames -----------------------------------------------------------------------------
+    def _in_line(self, n: int, c_s: float) -> bool:
+        """Capture time ``c_s`` consistent with frame number ``n`` after the last fused frame."""
+        dn = n - self.last_frame_number
+        dc = c_s - self._last_capture_s
+        if not dc > 0.0:
+            return False
+        T = self._period_s
+        if T is None:
+            return dc <= 0.1 * dn
+        return abs(dc - dn * T) <= max(self.config.seq_time_tol_s, 0.4 * T) + 0.01 * dn * T
+
+    def _reject(self, frame: MocapFrame, c_s: float, t_s: float, why: str) -> None:
+        self._candidates.append((frame, c_s))
+        if self._run["frame"] == 0:
+            self._event(t_s, f"frame {frame.frame_number} rejected: {why}")
+        self._run["frame"] += 1
+
+    def add_frame(self, frame: MocapFrame, now_s: float | None = None) -> None:
+        """Fuse one mocap frame at its capture time. ``now_s`` [s, flight clock]: the time the
+        frame is handed over, for the clock checks and the age of its points (without it, only
+        the frame sequence is checked). Rejected frames are counted (module docstring)."""
+        c = self.config
+        n = frame.frame_number
+        c_s = frame.capture_time_us * 1e-6
+        t_s = c_s + self.offset_s + self._align_s
+        if self.last_frame_number is not None:
+            if n <= self.last_frame_number:
+                self.stats.stale_frames += 1
+                if n < self.last_frame_number:
+                    self._reject(frame, c_s, t_s, f"frame number not newer than {self.last_frame_number}")
+                    self._try_restart(now_s)
+                return
+        if now_s is not None and t_s > now_s + c.future_tolerance_s:
+            self.stats.future_stamped += 1
+            self._reject(frame, c_s, t_s, f"captured {t_s - now_s:.3f} s after now (future-stamped)")
+            self._try_restart(now_s)
             return
-        self.last_frame_number = frame.frame_number
+        if now_s is not None and t_s < now_s - c.max_frame_age_s:
+            self.stats.out_of_line += 1
+            self._reject(frame, c_s, t_s, f"captured {now_s - t_s:.3f} s before now (too old)")
+            self._try_restart(now_s)
+            return
+        if self.last_frame_number is not None and not self._in_line(n, c_s):
+            self.stats.out_of_line += 1
+            self._reject(frame, c_s, t_s, f"capture time {c_s:.6f} s out of line with frame number {n} "
+                                          f"(last {self.last_frame_number} at {self._last_capture_s:.6f} s)")
+            self._try_restart(now_s)
+            return
+        if self.last_frame_number is not None:
+            dn = n - self.last_frame_number
+            if dn == 1:
+                per = c_s - self._last_capture_s
+                self._period_s = per if self._period_s is None else self._period_s + 0.05 * (per - self._period_s)
+        self._accept(frame, n, c_s, t_s, now_s)
+
+    def _accept(self, frame: MocapFrame, n: int, c_s: float, t_s: float, now_s: float | None) -> None:
+        if self._run["frame"]:
+            self._event(t_s, f"frames in line again after {self._run['frame']} rejected")
+            self._run["frame"] = 0
+        self._candidates.clear()
+        self.last_frame_number = n
+        self._last_capture_s = c_s
+        if now_s is not None:
+            lag = now_s - t_s
+            self._lag_s = lag if self.stats.frames == 0 else self._lag_s + 0.1 * (lag - self._lag_s)
         self.stats.frames += 1
-        veh = frame.body(ROLE_VEHICLE)
-        qm = self.config.model_jerk_psd
-        if veh is not None and veh.tracked and all(math.isfinite(c) for c in veh.pos_world_m):
-            self.vehicle.update(t_s, veh.pos_world_m, self.u_vehicle, qm if self.u_vehicle is not None else None)
-            if all(math.isfinite(c) for c in veh.quat_wxyz):
+        c = self.config
+        t_fused = t_s if now_s is None else now_s
+        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self.u_vehicle, t_s, t_fused):
+            veh = frame.body(ROLE_VEHICLE)
+            if all(math.isfinite(x) for x in veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
-        load = frame.body(ROLE_LOAD)
-        if load is not None and load.tracked and all(math.isfinite(c) for c in load.pos_world_m):
-            self.load.update(t_s, load.pos_world_m, self.u_load, qm if self.u_load is not None else None)
-        else:
+        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self.u_load, t_s, t_fused):
             self.stats.load_missing += 1
+
+    def _fuse(self, frame: MocapFrame, role: str, f: PointFilter, timeout_s: float, u, t_s: float,
+              t_fused: float) -> bool:
+        """Check one body's sample and fuse it; False when it was not used."""
+        c = self.config
+        b = frame.body(role)
+        if b is None or not b.tracked:
+            return False
+        pos = b.pos_world_m
+        if not all(math.isfinite(x) for x in pos):
+            return False
+        lim = c.workspace_bound_m
+        if not all(-lim <= x <= lim for x in pos):
+            self.stats.out_of_bounds += 1
+            self._body_rejected(role, t_s, f"{role} at {tuple(float(f'{x:.4g}') for x in pos)} m is beyond the "
+                                           f"workspace bound {lim:g} m")
+            return False
+        res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
+                       gate_min_m=c.gate_min_m, lost_after_s=timeout_s)
+        if res == GATED:
+            self.stats.gated += 1
+            self._body_rejected(role, t_s, f"{role} measurement rejected by the innovation gate "
+                                           f"(d^2 = {f.last_d2:.3g} > {c.gate_chi2:g})")
+            return False
+        if res == STALE:
+            return False
+        if res == REACQUIRED:
+            self.stats.reacquired += 1
+            self._event(t_s, f"{role} re-acquired at {tuple(round(float(x), 3) for x in pos)} m after "
+                             f"{self._run[role]} rejected samples")
+        elif self._run[role]:
+            self._event(t_s, f"{role} measurements accepted again after {self._run[role]} rejected")
+        self._run[role] = 0
+        f.t_fused_s = t_fused
+        return True
+
+    def _body_rejected(self, role: str, t_s: float, text: str) -> None:
+        if self._run[role] == 0:
+            self._event(t_s, text)
+        self._run[role] += 1
+
+    def _try_restart(self, now_s: float | None) -> None:
+        """Accept the rejected frames as a new sequence when ``restart_frames`` of them in a
+        row are consistent among themselves (numbers and capture times increasing at one
+        period)."""
+        K = self.config.restart_frames
+        cand = list(self._candidates)
+        if len(cand) < K:
+            return
+        pers = []
+        for (f0, c0), (f1, c1) in zip(cand, cand[1:]):
+            dn, dc = f1.frame_number - f0.frame_number, c1 - c0
+            if dn < 1 or not (0.0 < dc <= 0.1 * dn):
+                return
+            pers.append(dc / dn)
+        T = sorted(pers)[len(pers) // 2]
+        if any(abs(p - T) > max(self.config.seq_time_tol_s, 0.4 * T) for p in pers):
+            return
+        frame_k, c_k = cand[-1]
+        old_n = self.last_frame_number
+        t_k = c_k + self.offset_s + self._align_s
+        realigned = ""
+        c = self.config
+        if now_s is not None and not (now_s - c.max_frame_age_s <= t_k <= now_s + c.future_tolerance_s):
+            lag = min(max(self._lag_s, 0.0), c.max_frame_age_s / 2)
+            self._align_s = (now_s - lag) - c_k - self.offset_s
+            realigned = f"; capture clock re-aligned by {t_k - (now_s - lag):+.3f} s"
+        self.stats.restarts += 1
+        self._event(now_s if now_s is not None else t_k,
+                    f"frame sequence restarted: frame {frame_k.frame_number} after {old_n}{realigned}")
+        self._run["frame"] = 0
+        self._period_s = T
+        self._candidates.clear()
+        for fr, cs in cand:
+            self._accept(fr, fr.frame_number, cs, cs + self.offset_s + self._align_s, now_s)
 
     def estimate(self, now_s: float) -> StateEstimate:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
@@ -321,11 +594,13 @@ class StateEstimator:
     def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
         if f.t_s is None:
             return np.full((3, 3), math.nan), math.inf, False
-        age = now_s - f.t_s
+        # age on the flight clock: since the earlier of the capture time and the time the
+        # sample was fused, so it is never negative and grows whatever the timestamps said
+        age = max(now_s - f.t_s, 0.0 if f.t_fused_s is None else now_s - f.t_fused_s, 0.0)
         ok = f.n_updates >= self.config.init_frames and age <= timeout_s
         # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
         # state at the timeout horizon rather than running away quadratically).
-        return f.predict(f.t_s + min(max(age, 0.0), timeout_s), u), age, ok
+        return f.predict(f.t_s + min(max(now_s - f.t_s, 0.0), timeout_s), u), age, ok
 
 
 def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
