@@ -117,14 +117,16 @@ class RunResult:
 def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *, duration_s: float | None = None,
                  record: bool = False, abort_at_s: float | None = None, keep_commands: bool = False,
                  flight_config: FlightConfig | None = None,
-                 mocap_glitch: Callable[[float, MocapFrame], MocapFrame | None] | None = None) -> RunResult:
+                 mocap_glitch: Callable[[float, MocapFrame], MocapFrame | None] | None = None,
+                 tick_inputs: list | None = None) -> RunResult:
     """Fly ``scenario`` to its end (DONE, REFUSED, the hover after a hanging mission, a crash,
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
     abort at that time. ``mocap_glitch(t_s, frame)``, called on every frame as it is
     delivered, returns the frame the flight code receives instead (None: the frame is lost):
     bad motion-capture data of the kind a lab produces (a restarted QTM, a swapped marker, a
-    glitched timestamp)."""
+    glitched timestamp). ``tick_inputs``, if given, receives every step's inputs
+    ``(now_s, frames, status, abort)`` (to replay the flight code alone, e.g. to time it)."""
     wall0 = time.perf_counter()
     sp = scenario.sim
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
@@ -158,7 +160,10 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
             t = sim.t_s
             status = VehicleStatus(armed=sim.armed, landed=bool(s.vehicle_on_ground),
                                    attitude_quat_wxyz=tuple(map(float, s.vehicle_quat_wxyz)))
-            cmd = fc.step(t, pending, status, abort=abort_at_s is not None and t >= abort_at_s)
+            abort = abort_at_s is not None and t >= abort_at_s
+            if tick_inputs is not None:
+                tick_inputs.append((t, tuple(pending), status, abort))
+            cmd = fc.step(t, pending, status, abort=abort)
             pending = []
             last_cmd = cmd
             if cmd.action == Action.ARM:

@@ -12,6 +12,7 @@ import importlib
 #: target -> (module, one-line help)
 TARGETS: dict[str, tuple[str, str]] = {
     "controller": ("app.benchmarks.controller", "one full control step (law, estimator, input map, attitude layer)"),
+    "tick": ("app.benchmarks.tick", "FlightComputer.step over recorded paper-circle and liftoff runs: median, p99"),
     "sim": ("sim.benchmark", "simulated seconds per wall second; --batch N for vectorized vehicle steps"),
     "mocap": ("mocap_bridge.benchmark", "QTM server -> qtm-rt -> bridge -> zenoh latency and delivery"),
     "loop": ("sim.bench_loop", "MAVSDK body-rate setpoint stream into `slung sim`: rate, jitter, misses"),

@@ -1,0 +1,180 @@
+"""``slung benchmark tick``: cost of one :meth:`app.core.flight.FlightComputer.step`.
+
+The inputs of every step (mocap frames, autopilot status) are recorded from closed-loop runs
+of built-in scenarios in simulated time (``paper-circle`` and ``liftoff`` by default), then
+replayed through a fresh flight computer with each step timed alone
+(``time.perf_counter_ns``), so the figures are the flight code's own, without the simulator.
+The replay must give the commands of the recorded run (checked, to 1e-12). Prints
+``median_us`` and ``p99_us`` over all steps, and per scenario; ``--json FILE`` writes them.
+Speed is measured here, never asserted in tests.
+
+:func:`record_ticks` / :func:`replay` / :func:`save_ticks` / :func:`load_ticks` are also what
+the equivalence test uses: a recorded short run with its commands, replayed after a change
+of the flight code, must give the same commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import time
+
+import numpy as np
+
+from app.commands.common import percentiles, write_json
+
+DEFAULT_SCENARIOS = ("paper-circle", "liftoff")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--scenario", action="append", default=None, metavar="NAME",
+                        help="built-in scenario to record and replay (repeatable; default paper-circle and liftoff)")
+    parser.add_argument("--duration", type=float, default=None, metavar="S",
+                        help="simulated seconds recorded per scenario (default: the whole mission)")
+    parser.add_argument("--repeat", type=int, default=3, help="replays per scenario; the figures pool them (default 3)")
+    parser.add_argument("--profile", default=None, metavar="FILE",
+                        help="also write a cProfile of one replay of the first scenario to FILE (pstats format)")
+    parser.add_argument("--json", default=None, metavar="FILE", help="write the figures to FILE")
+
+
+# ---- recording and replay ---------------------------------------------------------------------
+
+def record_ticks(name: str, duration_s: float | None = None, controller: str = "slung"):
+    """Fly built-in scenario ``name`` in simulated time and return
+    ``(mission, flight_config, inputs, commands)``: every step's ``(now_s, frames, status,
+    abort)`` and the :class:`~app.core.flight.Command` it gave."""
+    from sim.closed_loop import flight_config_for, run_scenario
+    from sim.scenarios import load_scenario
+
+    sc = load_scenario(name)
+    cfg = flight_config_for(sc, controller)
+    inputs: list = []
+    res = run_scenario(sc, controller, duration_s=duration_s, keep_commands=True, flight_config=cfg, tick_inputs=inputs)
+    return sc.mission, cfg, inputs, res.commands
+
+
+def replay(mission, config, inputs, timer=None):
+    """Step a fresh flight computer through ``inputs``; returns the commands (and, with
+    ``timer`` a list, appends each step's wall time [ns] to it)."""
+    from app.core.flight import FlightComputer
+
+    fc = FlightComputer(mission, config)
+    out = []
+    if timer is None:
+        for now_s, frames, status, abort in inputs:
+            out.append(fc.step(now_s, frames, status, abort))
+        return out
+    clock = time.perf_counter_ns
+    for now_s, frames, status, abort in inputs:
+        t0 = clock()
+        cmd = fc.step(now_s, frames, status, abort)
+        timer.append(clock() - t0)
+        out.append(cmd)
+    return out
+
+
+def command_array(commands) -> np.ndarray:
+    """(n, 5): rate setpoint FRD [rad/s] x3, normalized thrust, phase index."""
+    from app.core.phases import Phase
+
+    order = {p: i for i, p in enumerate(Phase)}
+    return np.array([[*map(float, c.rate_sp_frd_rad_s), float(c.thrust_norm), float(order[c.phase])] for c in commands])
+
+
+def max_command_difference(a, b) -> float:
+    """Largest absolute difference of two command arrays (inf if their shapes differ)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.shape != b.shape:
+        return math.inf
+    return float(np.max(np.abs(a - b))) if a.size else 0.0
+
+
+def save_ticks(path, inputs, commands) -> None:
+    """Write recorded inputs and their commands to an ``.npz`` file (frames as arrays)."""
+    rows, frames = [], []
+    for i, (now_s, frs, status, abort) in enumerate(inputs):
+        q = status.attitude_quat_wxyz if status.attitude_quat_wxyz is not None else (math.nan,) * 4
+        rows.append([now_s, float(status.armed), float(status.landed), float(abort), *map(float, q)])
+        for f in frs:
+            v, ld = f.body("vehicle"), f.body("load")
+            frames.append([i, f.frame_number, f.capture_time_us, float(v.tracked), *v.pos_world_m, *v.quat_wxyz,
+                           v.residual_mm, float(ld.tracked), *ld.pos_world_m, *ld.quat_wxyz, ld.residual_mm])
+    np.savez_compressed(path, ticks=np.array(rows, float), frames=np.array(frames, float).reshape(-1, 21),
+                        commands=command_array(commands))
+
+
+def load_ticks(path):
+    """(inputs, command array) from :func:`save_ticks`'s file."""
+    from app.core.flight import VehicleStatus
+    from app.core.mocap_types import BodySample, MocapFrame
+
+    z = np.load(path)
+    ticks, fr = z["ticks"], z["frames"]
+    per: list[list] = [[] for _ in range(len(ticks))]
+    for r in fr:
+        v = BodySample("vehicle", tuple(map(float, r[4:7])), tuple(map(float, r[7:11])), float(r[11]), bool(r[3]))
+        ld = BodySample("load", tuple(map(float, r[13:16])), tuple(map(float, r[16:20])), float(r[20]), bool(r[12]))
+        per[int(r[0])].append(MocapFrame(int(r[1]), int(r[2]), 0, (v, ld)))
+    inputs = []
+    for row, frs in zip(ticks, per):
+        q = tuple(map(float, row[4:8]))
+        status = VehicleStatus(armed=bool(row[1]), landed=bool(row[2]),
+                               attitude_quat_wxyz=None if any(math.isnan(x) for x in q) else q)
+        inputs.append((float(row[0]), tuple(frs), status, bool(row[3])))
+    return inputs, z["commands"]
+
+
+# ---- the benchmark ---------------------------------------------------------------------------
+
+def run(args) -> int:
+    names = args.scenario or list(DEFAULT_SCENARIOS)
+    if args.repeat < 1:
+        print("slung benchmark tick: --repeat must be >= 1", flush=True)
+        return 2
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        print(f"slung benchmark tick: --duration must be > 0, got {args.duration}", flush=True)
+        return 2
+    from sim.scenarios import builtin_names
+
+    for n in names:
+        if n not in builtin_names():
+            print(f"slung benchmark tick: unknown scenario {n!r} (built-ins: {', '.join(builtin_names())})")
+            return 2
+    results: dict = {"scenarios": {}}
+    pooled: list[int] = []
+    for i, name in enumerate(names):
+        mission, cfg, inputs, cmds = record_ticks(name, args.duration)
+        ref = command_array(cmds)
+        replay(mission, cfg, inputs)  # warm-up (JIT kernels, caches)
+        samples: list[int] = []
+        worst = 0.0
+        for _ in range(args.repeat):
+            gc.collect()
+            gc.disable()
+            try:
+                out = replay(mission, cfg, inputs, samples)
+            finally:
+                gc.enable()
+            worst = max(worst, max_command_difference(command_array(out), ref))
+        if args.profile and i == 0:
+            import cProfile
+
+            prof = cProfile.Profile()
+            prof.runcall(replay, mission, cfg, inputs)
+            prof.dump_stats(args.profile)
+        us = np.asarray(samples, float) * 1e-3
+        pc = percentiles(us, (50, 90, 99, 99.9))
+        results["scenarios"][name] = {"steps": len(inputs), "median_us": pc["p50"], "p90_us": pc["p90"],
+                                      "p99_us": pc["p99"], "p99_9_us": pc["p99.9"], "max_us": float(us.max()),
+                                      "replay_max_command_diff": worst}
+        pooled.extend(samples)
+        r = results["scenarios"][name]
+        print(f"{name:14s} {r['steps']:6d} steps  median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
+              f"max {r['max_us']:8.1f} us  (replay = recorded run to {worst:.1e})")
+    us = np.asarray(pooled, float) * 1e-3
+    pc = percentiles(us, (50, 99))
+    results.update({"median_us": pc["p50"], "p99_us": pc["p99"], "steps": int(us.size), "repeat": args.repeat})
+    print(f"FlightComputer.step: median_us {pc['p50']:.1f}  p99_us {pc['p99']:.1f}  over {us.size} steps")
+    write_json(args.json, results)
+    return 0
