@@ -180,20 +180,6 @@ class EstimatorConfig:
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {getattr(self, name)!r}")
 
 
-def _transition(dt: float) -> np.ndarray:
-    """State transition of the constant-acceleration model over dt [s]."""
-    return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-
-
-def _process_noise(dt: float, q: float) -> np.ndarray:
-    """Discretised white-jerk process noise (Bar-Shalom, 'Estimation with applications to
-    tracking and navigation', Sec. 6.2.3, continuous Wiener-process acceleration model)."""
-    d2, d3, d4, d5 = dt * dt, dt**3, dt**4, dt**5
-    return q * np.array(
-        [[d5 / 20.0, d4 / 8.0, d3 / 6.0], [d4 / 8.0, d3 / 3.0, d2 / 2.0], [d3 / 6.0, d2 / 2.0, dt]]
-    )
-
-
 #: :meth:`PointFilter.update` results
 STALE, UPDATED, GATED, REACQUIRED = 0, 1, 2, 3
 
@@ -201,25 +187,35 @@ STALE, UPDATED, GATED, REACQUIRED = 0, 1, 2, 3
 class PointFilter:
     """Three per-axis constant-acceleration Kalman filters sharing one covariance.
 
-    ``x`` is a 3x3 array: row i = axis i, columns = (position [m], velocity [m/s],
-    acceleration [m/s^2]).
+    State: for each axis i, ``(position [m], velocity [m/s], acceleration [m/s^2])``; the
+    shared covariance is symmetric 3x3. Written out in scalars (the matrices are 3x3: numpy's
+    per-call overhead would be most of the cost); :attr:`x` and :attr:`P` give them as arrays.
     """
 
     def __init__(self, sigma_m: float, jerk_psd: float):
         self.r = sigma_m * sigma_m
         self.q = jerk_psd
-        self.x = np.zeros((3, 3))
-        self.P = np.zeros((3, 3))
+        self._x = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # rows = axes
+        self._P = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # p00, p01, p02, p11, p12, p22
         self.t_s: float | None = None  # time of the last update (flight clock)
         self.t_fused_s: float | None = None  # flight time at which the last update was fused
         self.n_updates = 0
         self.last_d2 = 0.0  # squared normalised innovation of the last gated measurement
 
-    def _start(self, t_s: float, z: np.ndarray) -> None:
-        self.x = np.zeros((3, 3))
-        self.x[:, 0] = z
+    @property
+    def x(self) -> np.ndarray:
+        """State (3x3): row i = axis i, columns = (position, velocity, acceleration). A copy."""
+        return np.array(self._x, dtype=float)
+
+    @property
+    def P(self) -> np.ndarray:
+        p00, p01, p02, p11, p12, p22 = self._P
+        return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
+
+    def _start(self, t_s: float, z) -> None:
+        self._x = [[float(z[0]), 0.0, 0.0], [float(z[1]), 0.0, 0.0], [float(z[2]), 0.0, 0.0]]
         # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
-        self.P = np.diag([self.r, 1.0, 100.0])
+        self._P = (self.r, 0.0, 0.0, 1.0, 0.0, 100.0)
         self.t_s = t_s
         self.n_updates = 1
 
@@ -233,49 +229,84 @@ class PointFilter:
         ``u_acc`` [m/s^2, (3,)]: a model acceleration held since the last update (the
         flight code's prediction from the commanded thrust); the filter's acceleration state
         is then the *unmodelled* part. ``q`` overrides the jerk density for this interval."""
-        z = np.asarray(pos_m, dtype=float)
         if self.t_s is None:
-            self._start(t_s, z)
+            self._start(t_s, pos_m)
             return UPDATED
         dt = t_s - self.t_s
         if not dt > 0.0:
             return STALE
         if dt > lost_after_s:
-            self._start(t_s, z)
+            self._start(t_s, pos_m)
             return REACQUIRED
-        F = _transition(dt)
-        x = self.x @ F.T
+        h = 0.5 * dt * dt
+        # prediction x <- F x (+ the model acceleration), P <- F P F^T + Q with
+        # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
+        # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
+        # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
+        xp = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
         if u_acc is not None:
-            u = np.asarray(u_acc, dtype=float)
-            x[:, 0] += 0.5 * dt * dt * u
-            x[:, 1] += dt * u
-        P = F @ self.P @ F.T + _process_noise(dt, self.q if q is None else q)
-        s = P[0, 0] + self.r
-        innov = z - x[:, 0]
-        e2 = float(innov @ innov)
+            for row, ui in zip(xp, u_acc):
+                ui = float(ui)
+                row[0] += h * ui
+                row[1] += dt * ui
+        p00, p01, p02, p11, p12, p22 = self._P
+        r00 = p00 + dt * p01 + h * p02
+        r01 = p01 + dt * p11 + h * p12
+        r02 = p02 + dt * p12 + h * p22
+        r11 = p11 + dt * p12
+        r12 = p12 + dt * p22
+        qq = self.q if q is None else q
+        d2 = dt * dt
+        d3 = d2 * dt
+        d4 = d3 * dt
+        n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
+        n01 = r01 + dt * r02 + qq * (d4 / 8.0)
+        n02 = r02 + qq * (d3 / 6.0)
+        n11 = r11 + dt * r12 + qq * (d3 / 3.0)
+        n12 = r12 + qq * (d2 / 2.0)
+        n22 = p22 + qq * dt
+        s = n00 + self.r
+        i0 = float(pos_m[0]) - xp[0][0]
+        i1 = float(pos_m[1]) - xp[1][0]
+        i2 = float(pos_m[2]) - xp[2][0]
+        e2 = i0 * i0 + i1 * i1 + i2 * i2
         if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
             self.last_d2 = e2 / s
             return GATED
-        k = P[:, 0] / s  # Kalman gain (H = [1, 0, 0])
-        self.x = x + np.outer(innov, k)
-        self.P = P - np.outer(k, P[0, :])
-        self.P = 0.5 * (self.P + self.P.T)
+        k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
+        self._x = [[row[0] + i * k0, row[1] + i * k1, row[2] + i * k2] for row, i in zip(xp, (i0, i1, i2))]
+        # P - k P[0, :], symmetrised
+        self._P = (n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)),
+                   0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)), n11 - k1 * n01,
+                   0.5 * ((n12 - k1 * n02) + (n12 - k2 * n01)), n22 - k2 * n02)
         self.t_s = t_s
         self.n_updates += 1
         return UPDATED
 
-    def predict(self, t_s: float, u_acc=None) -> np.ndarray:
-        """State (3x3) predicted to ``t_s`` without changing the filter (with the model
-        acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
+    def predict_rows(self, t_s: float, u_acc=None) -> list:
+        """State predicted to ``t_s`` without changing the filter (with the model acceleration
+        ``u_acc`` held, if given), as three rows (position, velocity, total acceleration) of
+        3-tuples over the axes."""
         dt = t_s - (self.t_s if self.t_s is not None else t_s)
-        x = self.x.copy() if dt <= 0.0 else self.x @ _transition(dt).T
+        if dt <= 0.0:
+            x = [list(r) for r in self._x]
+        else:
+            h = 0.5 * dt * dt
+            x = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
         if u_acc is not None:
-            u = np.asarray(u_acc, dtype=float)
             dt = max(dt, 0.0)
-            x[:, 0] += 0.5 * dt * dt * u
-            x[:, 1] += dt * u
-            x[:, 2] += u
-        return x
+            h = 0.5 * dt * dt
+            for row, ui in zip(x, u_acc):
+                ui = float(ui)
+                row[0] += h * ui
+                row[1] += dt * ui
+                row[2] += ui
+        return [(x[0][0], x[1][0], x[2][0]), (x[0][1], x[1][1], x[2][1]), (x[0][2], x[1][2], x[2][2])]
+
+    def predict(self, t_s: float, u_acc=None) -> np.ndarray:
+        """State (3x3, rows = axes) predicted to ``t_s`` without changing the filter (with the
+        model acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
+        return np.array(self.predict_rows(t_s, u_acc)).T
 
 
 @dataclass(frozen=True)
@@ -558,30 +589,35 @@ class StateEstimator:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
         c = self.config
-        xv, v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
-        xl, l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
-        P, V = xv[:, 0], xv[:, 1]
-        p, v, a = xl[:, 0], xl[:, 1], xl[:, 2]
-        rel = P - p
-        dist = float(math.sqrt(rel @ rel)) if np.all(np.isfinite(rel)) else math.nan
+        d = c.cable_length_m
+        (P, V, Av), v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
+        (p, v, a), l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
+        r0, r1, r2 = P[0] - p[0], P[1] - p[1], P[2] - p[2]
+        isf = math.isfinite
+        dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
         # coincident or unseen points (dist NaN): the hanging direction e3
-        n = rel / dist if dist > 1e-6 else np.array([0.0, 0.0, 1.0])
-        w = np.cross(n, V - v) / c.cable_length_m
-        P_c = p + c.cable_length_m * n
-        V_c = v + c.cable_length_m * np.cross(w, n)
-        tension = c.load_mass_kg * float(n @ (a + np.array([0.0, 0.0, G_M_S2])))
+        if dist > 1e-6:
+            n0, n1, n2 = r0 / dist, r1 / dist, r2 / dist
+        else:
+            n0, n1, n2 = 0.0, 0.0, 1.0
+        # w = n x (V - v) / d, V_c = v + d w x n
+        e0, e1, e2 = V[0] - v[0], V[1] - v[1], V[2] - v[2]
+        w0, w1, w2 = (n1 * e2 - n2 * e1) / d, (n2 * e0 - n0 * e2) / d, (n0 * e1 - n1 * e0) / d
+        c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
+        tension = c.load_mass_kg * (n0 * a[0] + n1 * a[1] + n2 * (a[2] + G_M_S2))
+        arr = np.array
         return StateEstimate(
             time_s=now_s,
-            load_pos_m=p,
-            load_vel_m_s=v,
-            load_acc_m_s2=a,
-            vehicle_pos_m=P_c,
-            vehicle_vel_m_s=V_c,
-            vehicle_pos_meas_m=P,
-            vehicle_vel_meas_m_s=V,
-            vehicle_acc_m_s2=xv[:, 2],
-            cable_dir=n,
-            cable_rate_rad_s=w,
+            load_pos_m=arr(p),
+            load_vel_m_s=arr(v),
+            load_acc_m_s2=arr(a),
+            vehicle_pos_m=arr((p[0] + d * n0, p[1] + d * n1, p[2] + d * n2)),
+            vehicle_vel_m_s=arr((v[0] + d * c0, v[1] + d * c1, v[2] + d * c2)),
+            vehicle_pos_meas_m=arr(P),
+            vehicle_vel_meas_m_s=arr(V),
+            vehicle_acc_m_s2=arr(Av),
+            cable_dir=arr((n0, n1, n2)),
+            cable_rate_rad_s=arr((w0, w1, w2)),
             cable_dist_m=dist,
             tension_est_n=tension,
             vehicle_quat_wxyz=self.vehicle_quat_wxyz.copy(),
@@ -593,14 +629,15 @@ class StateEstimator:
 
     def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
         if f.t_s is None:
-            return np.full((3, 3), math.nan), math.inf, False
+            nan3 = (math.nan, math.nan, math.nan)
+            return (nan3, nan3, nan3), math.inf, False
         # age on the flight clock: since the earlier of the capture time and the time the
         # sample was fused, so it is never negative and grows whatever the timestamps said
         age = max(now_s - f.t_s, 0.0 if f.t_fused_s is None else now_s - f.t_fused_s, 0.0)
         ok = f.n_updates >= self.config.init_frames and age <= timeout_s
         # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
         # state at the timeout horizon rather than running away quadratically).
-        return f.predict(f.t_s + min(max(now_s - f.t_s, 0.0), timeout_s), u), age, ok
+        return f.predict_rows(f.t_s + min(max(now_s - f.t_s, 0.0), timeout_s), u), age, ok
 
 
 def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
