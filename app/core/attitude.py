@@ -26,6 +26,8 @@ from typing import NamedTuple
 import numpy as np
 from numba.extending import register_jitable
 
+from app.core.validation import all_finite
+
 from app.core.thrust_model import force_to_norm
 
 
@@ -108,12 +110,18 @@ def attitude_setpoint(thrust_n: float, thrust_dir_world, yaw_sp_rad: float, q_wo
     limits: VehicleLimits (rate_max_rad_s); thrust_model: ThrustModelParams;
     rdot_world_1_s: rate of r [1/s] for the feed-forward.
     """
-    r = np.asarray(thrust_dir_world, dtype=float).reshape(3)
-    q = np.asarray(q_world_flu, dtype=float).reshape(4)
-    rd = np.asarray(rdot_world_1_s, dtype=float).reshape(3)
-    if not (np.all(np.isfinite(r)) and np.all(np.isfinite(q)) and math.isfinite(thrust_n)):
+    # plain floats: numpy's per-call overhead would dominate on 3- and 4-vectors
+    r = [float(x) for x in np.ravel(thrust_dir_world)] if not isinstance(thrust_dir_world, np.ndarray) \
+        else thrust_dir_world.reshape(3).tolist()
+    q = [float(x) for x in np.ravel(q_world_flu)] if not isinstance(q_world_flu, np.ndarray) \
+        else q_world_flu.reshape(4).tolist()
+    rd = [float(x) for x in np.ravel(rdot_world_1_s)] if not isinstance(rdot_world_1_s, np.ndarray) \
+        else rdot_world_1_s.reshape(3).tolist()
+    if len(r) != 3 or len(q) != 4 or len(rd) != 3:
+        raise ValueError("attitude_setpoint: thrust direction and rate need 3 components, the quaternion 4")
+    if not (all_finite(r) and all_finite(q) and math.isfinite(thrust_n)):
         raise ValueError("attitude_setpoint: non-finite thrust, thrust direction or attitude")
-    if not np.linalg.norm(r) > 0.0 or not np.linalg.norm(q) > 0.0:
+    if not (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) > 0.0 or not (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]) > 0.0:
         raise ValueError("attitude_setpoint: zero thrust direction or quaternion")
     o = attitude_kernel(float(thrust_n), r[0], r[1], r[2], float(yaw_sp_rad), q[0], q[1], q[2], q[3],
                         rd[0], rd[1], rd[2], float(yaw_rate_ff_rad_s), gains.k_roll_pitch_1_s,

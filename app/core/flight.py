@@ -72,7 +72,7 @@ from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstima
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.vehicle_control import VehicleGains, VehiclePositionController
-from app.core.validation import check_number
+from app.core.validation import all_finite, check_number
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -196,6 +196,12 @@ class FlightConfig:
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
 
 
+def _norm3(v) -> float:
+    """|v| of a 3-vector (scalar arithmetic: numpy's overhead dominates on 3 elements)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return math.sqrt(x * x + y * y + z * z)
+
+
 def _smooth(x: float) -> float:
     """C^1 smoothstep 3x^2 - 2x^3 on [0, 1] (blend weight)."""
     x = min(max(x, 0.0), 1.0)
@@ -277,7 +283,7 @@ class FlightComputer:
         q = est.vehicle_quat_wxyz
         if status.attitude_quat_wxyz is not None:
             qa = np.asarray(status.attitude_quat_wxyz, float)
-            if qa.shape == (4,) and np.all(np.isfinite(qa)) and float(qa @ qa) > 0.25:
+            if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
                 q = qa  # the autopilot's estimate; a non-finite one falls back to the mocap attitude
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
@@ -303,7 +309,7 @@ class FlightComputer:
             self._enter(dec.phase, ph, now_s, est, airborne)
             out = self._command_safe(dec.phase, now_s, dt, est, q, yaw, airborne)
         rate, thrust_norm = out["rate"], out["thrust_norm"]
-        self._nonfinite_setpoint = not (np.all(np.isfinite(rate)) and math.isfinite(thrust_norm))
+        self._nonfinite_setpoint = not (all_finite(rate) and math.isfinite(thrust_norm))
         if self._nonfinite_setpoint:
             # last line of defence: never send a non-finite setpoint (the phase machine
             # switches to a failsafe on the next step): level at the hold thrust
@@ -367,7 +373,7 @@ class FlightComputer:
         try:
             att = self._attitude(F, q, yaw, rdot=np.zeros(3))
             rate = att.rate_sp_frd_rad_s
-            if np.all(np.isfinite(rate)) and math.isfinite(att.thrust_norm):
+            if all_finite(rate) and math.isfinite(att.thrust_norm):
                 return np.asarray(rate, float), float(att.thrust_norm)
         except (ValueError, ZeroDivisionError, ArithmeticError):
             pass
@@ -388,7 +394,7 @@ class FlightComputer:
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
             vehicle_pos_m=tuple(est.vehicle_pos_meas_m), load_pos_m=tuple(est.load_pos_m),
-            load_speed_m_s=float(np.linalg.norm(est.load_vel_m_s)) if est.load_ok else math.inf,
+            load_speed_m_s=_norm3(est.load_vel_m_s) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
@@ -498,14 +504,15 @@ class FlightComputer:
         U = thrust_force_n(thrust_norm, c.thrust_model) + self.slung.b_hat_n
         # the horizontal integral force is the flight code's estimate of the steady external
         # force on the vehicle (wind): F_I ~ -F_ext once settled, so the model carries -F_I
-        F = U * quat_to_rotmat(q)[:, 2] - self.load_force_int_n
+        w, x, y, z = (float(c) for c in q)  # body z axis in world: quat_to_rotmat(q)[:, 2]
+        F = U * np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))) - self.load_force_int_n
         floor = self.mission.floor_z_m
         on_floor = float(est.load_pos_m[2]) < floor + 0.01
         taut = est.cable_dist_m > s.cable_length_m - 0.01 and not on_floor
         aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, est.cable_dir,
                                      est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut, on_floor,
                                      c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m, s.gravity_m_s2)
-        if np.all(np.isfinite(aV)) and np.all(np.isfinite(al)):
+        if all_finite(aV) and all_finite(al):
             self.estimator.set_model_acceleration(aV, al)
         else:
             self.estimator.set_model_acceleration(None, None)
@@ -513,7 +520,7 @@ class FlightComputer:
     def _plan_descent(self, now_s: float, P: np.ndarray) -> None:
         """Vertical descent from P [m] to below the floor (landed ends it); none without a
         pose (the command is then open-loop and the descent is planned once it is tracked)."""
-        if not np.all(np.isfinite(P)):
+        if not all_finite(P):
             self.vehicle_ref = None
             return
         prof = self.mission.profile
@@ -553,7 +560,7 @@ class FlightComputer:
         return np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
 
     def _freeze_switch(self, now_s: float) -> None:
-        if self.last_force_n is not None and np.all(np.isfinite(self.last_force_n)):
+        if self.last_force_n is not None and all_finite(self.last_force_n):
             self.switch_t0_s, self.switch_force_n = now_s, self.last_force_n.copy()
 
     def _hand_back(self, now_s: float) -> None:
@@ -602,7 +609,7 @@ class FlightComputer:
             return ref
         e = np.asarray(est.load_pos_m) - np.asarray(ref.pos_m)
         e[2] = 0.0
-        if ph != Phase.HANDOVER and np.all(np.isfinite(e)):
+        if ph != Phase.HANDOVER and all_finite(e):
             lim = c.load_integral_max_m / c.load_integral_1_s
             self.load_int_m_s = np.clip(self.load_int_m_s + e * dt, -lim, lim)
         shift = -c.load_integral_1_s * self.load_int_m_s
@@ -620,7 +627,7 @@ class FlightComputer:
             return
         e = np.asarray(est.load_pos_m, float) - np.asarray(ref.pos_m, float)
         e[2] = 0.0
-        if np.all(np.isfinite(e)):
+        if all_finite(e):
             lim = c.load_force_integral_max_n
             self.load_force_int_n = np.clip(self.load_force_int_n - k * e * dt, -lim, lim)
 
@@ -642,7 +649,7 @@ class FlightComputer:
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
         thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
         loop has no such feed-forward: differencing a noisy direction would only add noise)."""
-        U = float(np.linalg.norm(F))
+        U = _norm3(F)
         c = self.config
         return attitude_setpoint(U, F / U, yaw, q, c.attitude_gains, c.limits, c.thrust_model,
                                  np.zeros(3) if rdot is None else rdot)
@@ -704,7 +711,7 @@ class FlightComputer:
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
                         att = self._attitude(F_slung, q, yaw, self.slung.thrust_dir_rate_world_1_s)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
-                                "thrust_n": float(np.linalg.norm(F_slung)), "alpha": 1.0}
+                                "thrust_n": _norm3(F_slung), "alpha": 1.0}
                 except ControllerFault as exc:
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)
@@ -732,7 +739,7 @@ class FlightComputer:
             att = self._attitude(F, q, yaw, rdot)
             self.last_force_n = F
             return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "blend",
-                    "thrust_n": float(np.linalg.norm(F)), "alpha": alpha}
+                    "thrust_n": _norm3(F), "alpha": alpha}
         # vehicle-only phases (and a slung phase whose law just failed)
         vc = self._vehicle_force(now_s, dt, est)
         F = vc.force_world_n
@@ -741,10 +748,10 @@ class FlightComputer:
             F = (1.0 - a) * self.switch_force_n + a * F
             if a >= 1.0:
                 self.switch_t0_s, self.switch_force_n = math.nan, None
-        if not np.all(np.isfinite(F)):
+        if not all_finite(F):
             out["numeric_ok"] = False
             F = self._hold_force_n(est)
         att = self._attitude(F, q, yaw)
         self.last_force_n = F
         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "vehicle",
-                "thrust_n": float(np.linalg.norm(F))}
+                "thrust_n": _norm3(F)}

@@ -125,8 +125,12 @@ class Geofence:
     max_m: tuple[float, float, float] = (3.0, 3.0, 3.0)
 
     def contains(self, pos_m, margin_m: float = 0.0) -> bool:
-        p = np.asarray(pos_m, float)
-        return bool(np.all(p >= np.array(self.min_m) + margin_m) and np.all(p <= np.array(self.max_m) - margin_m))
+        lo, hi = self.min_m, self.max_m
+        for i in range(3):
+            x = float(pos_m[i])
+            if not (lo[i] + margin_m <= x <= hi[i] - margin_m):
+                return False
+        return True
 
 
 @dataclass(frozen=True)

@@ -34,3 +34,13 @@ def check_toml_number(name: str, value, **bounds) -> float:
         raise ValueError(f"{name} must be a number, got {value!r}")
     check_number(name, value, **bounds)
     return float(value)
+
+
+def all_finite(values) -> bool:
+    """True when every number of a short sequence (a 3-vector, a quaternion) is finite:
+    the per-tick check, far cheaper than ``np.all(np.isfinite(...))`` on tiny arrays."""
+    isf = math.isfinite
+    for x in values:
+        if not isf(x):
+            return False
+    return True
