@@ -45,6 +45,7 @@ from app.core.input_map import input_map_kernel
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
                              ThrustModelParams, VehicleLimits)
 from app.core.reference import RefSample
+from app.core.validation import all_finite
 
 #: Length of the tuple returned by :func:`control_kernel`.
 N_CONTROL_OUT = 42
@@ -251,7 +252,7 @@ class ControlOutput:
 
 def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
     """Reason the law is undefined at this output, or None when every output is finite."""
-    if all(math.isfinite(x) for x in raw):
+    if all_finite(raw):
         return None
     bad_in = [i for i, x in enumerate(inputs) if not math.isfinite(x)]
     if bad_in:

@@ -621,15 +621,17 @@ class FlightComputer:
         """Advance the horizontal integral force F_I [N, world] (see FlightConfig); the caller
         restores ``_fint_prev`` when the law saturates (anti-windup)."""
         c = self.config
-        self._fint_prev = self.load_force_int_n.copy()
+        self._fint_prev = self.load_force_int_n  # never modified in place: replaced below
         k = c.load_force_integral_n_m_s
         if k <= 0.0 or ph == Phase.HANDOVER:
             return
-        e = np.asarray(est.load_pos_m, float) - np.asarray(ref.pos_m, float)
-        e[2] = 0.0
-        if all_finite(e):
+        p, r = est.load_pos_m, ref.pos_m
+        e0, e1 = float(p[0]) - float(r[0]), float(p[1]) - float(r[1])
+        if math.isfinite(e0) and math.isfinite(e1):
             lim = c.load_force_integral_max_n
-            self.load_force_int_n = np.clip(self.load_force_int_n - k * e * dt, -lim, lim)
+            f0, f1, f2 = (float(x) for x in self.load_force_int_n)
+            self.load_force_int_n = np.array((min(max(f0 - k * e0 * dt, -lim), lim),
+                                              min(max(f1 - k * e1 * dt, -lim), lim), min(max(f2, -lim), lim)))
 
     def _drag_compensated(self, ref: RefSample) -> RefSample:
         """The law's reference with the load's drag folded into its acceleration:

@@ -86,7 +86,7 @@ import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 from app.core.params import G_M_S2
-from app.core.validation import check_number
+from app.core.validation import all_finite, check_number
 
 
 @dataclass(frozen=True)
@@ -503,7 +503,7 @@ class StateEstimator:
         t_fused = t_s if now_s is None else now_s
         if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self.u_vehicle, t_s, t_fused):
             veh = frame.body(ROLE_VEHICLE)
-            if all(math.isfinite(x) for x in veh.quat_wxyz):
+            if all_finite(veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
@@ -518,10 +518,10 @@ class StateEstimator:
         if b is None or not b.tracked:
             return False
         pos = b.pos_world_m
-        if not all(math.isfinite(x) for x in pos):
+        if not all_finite(pos):
             return False
         lim = c.workspace_bound_m
-        if not all(-lim <= x <= lim for x in pos):
+        if not (-lim <= pos[0] <= lim and -lim <= pos[1] <= lim and -lim <= pos[2] <= lim):
             self.stats.out_of_bounds += 1
             self._body_rejected(role, t_s, f"{role} at {tuple(float(f'{x:.4g}') for x in pos)} m is beyond the "
                                            f"workspace bound {lim:g} m")
@@ -653,16 +653,27 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
     ``a_V = (F_V - T_c n)/M - g e3`` and ``a_l = (F_l + T_c n)/m - g e3``.
     Slack: ``a_V = F_V/M - g e3``; the load falls (``-g e3``) or rests (0) on the floor.
     """
-    F = np.asarray(thrust_world_n, float)
-    V, v = np.asarray(vehicle_vel_m_s, float), np.asarray(load_vel_m_s, float)
+    # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
-    ge3 = np.array([0.0, 0.0, g_m_s2])
-    FV = F - vehicle_drag_n_s_m * V
-    Fl = -load_drag_n_s_m * v
+    cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
+    FV = [float(thrust_world_n[i]) - cV * float(vehicle_vel_m_s[i]) for i in range(3)]
+    Fl = [-cl * float(load_vel_m_s[i]) for i in range(3)]
     if taut:
-        n = np.asarray(cable_dir, float)
-        w = np.asarray(cable_rate_rad_s, float)
-        Tc = (float(n @ FV) / M + d * float(w @ w) - float(n @ Fl) / m) / (1.0 / M + 1.0 / m)
-        Tc = max(Tc, 0.0)
-        return (FV - Tc * n) / M - ge3, (Fl + Tc * n) / m - ge3
-    return FV / M - ge3, (np.zeros(3) if load_on_floor else Fl / m - ge3)
+        n = [float(cable_dir[i]) for i in range(3)]
+        w = [float(cable_rate_rad_s[i]) for i in range(3)]
+        nFV = n[0] * FV[0] + n[1] * FV[1] + n[2] * FV[2]
+        nFl = n[0] * Fl[0] + n[1] * Fl[1] + n[2] * Fl[2]
+        ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        Tc = max((nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m), 0.0)
+        aV = np.array([(FV[i] - Tc * n[i]) / M for i in range(3)])
+        al = np.array([(Fl[i] + Tc * n[i]) / m for i in range(3)])
+        aV[2] -= g_m_s2
+        al[2] -= g_m_s2
+        return aV, al
+    aV = np.array([FV[i] / M for i in range(3)])
+    aV[2] -= g_m_s2
+    if load_on_floor:
+        return aV, np.zeros(3)
+    al = np.array([Fl[i] / m for i in range(3)])
+    al[2] -= g_m_s2
+    return aV, al
