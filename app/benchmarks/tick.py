@@ -5,7 +5,9 @@ of built-in scenarios in simulated time (``paper-circle`` and ``liftoff`` by def
 replayed through a fresh flight computer with each step timed alone
 (``time.perf_counter_ns``), so the figures are the flight code's own, without the simulator.
 The replay must give the commands of the recorded run (checked, to 1e-12). Prints
-``median_us`` and ``p99_us`` over all steps, and per scenario; ``--json FILE`` writes them.
+``median_us`` and ``p99_us`` over all steps, and per scenario, and the same of the thread's
+CPU time per step (``cpu_median_us``, ``cpu_p99_us``: what the step costs without the
+preemptions of a loaded machine); ``--json FILE`` writes them.
 Speed is measured here, never asserted in tests.
 
 :func:`record_ticks` / :func:`replay` / :func:`save_ticks` / :func:`load_ticks` are also what
@@ -54,9 +56,10 @@ def record_ticks(name: str, duration_s: float | None = None, controller: str = "
     return sc.mission, cfg, inputs, res.commands
 
 
-def replay(mission, config, inputs, timer=None):
+def replay(mission, config, inputs, timer=None, cpu_timer=None):
     """Step a fresh flight computer through ``inputs``; returns the commands (and, with
-    ``timer`` a list, appends each step's wall time [ns] to it)."""
+    ``timer`` a list, appends each step's wall time [ns] to it, and to ``cpu_timer`` the
+    thread's CPU time [ns], which a loaded machine's preemptions do not inflate)."""
     from app.core.flight import FlightComputer
 
     fc = FlightComputer(mission, config)
@@ -65,11 +68,15 @@ def replay(mission, config, inputs, timer=None):
         for now_s, frames, status, abort in inputs:
             out.append(fc.step(now_s, frames, status, abort))
         return out
-    clock = time.perf_counter_ns
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    cpu_timer = [] if cpu_timer is None else cpu_timer
     for now_s, frames, status, abort in inputs:
+        c0 = cpu()
         t0 = clock()
         cmd = fc.step(now_s, frames, status, abort)
-        timer.append(clock() - t0)
+        t1 = clock()
+        cpu_timer.append(cpu() - c0)
+        timer.append(t1 - t0)
         out.append(cmd)
     return out
 
@@ -143,17 +150,19 @@ def run(args) -> int:
             return 2
     results: dict = {"scenarios": {}}
     pooled: list[int] = []
+    pooled_cpu: list[int] = []
     for i, name in enumerate(names):
         mission, cfg, inputs, cmds = record_ticks(name, args.duration)
         ref = command_array(cmds)
         replay(mission, cfg, inputs)  # warm-up (JIT kernels, caches)
         samples: list[int] = []
+        cpu_samples: list[int] = []
         worst = 0.0
         for _ in range(args.repeat):
             gc.collect()
             gc.disable()
             try:
-                out = replay(mission, cfg, inputs, samples)
+                out = replay(mission, cfg, inputs, samples, cpu_samples)
             finally:
                 gc.enable()
             worst = max(worst, max_command_difference(command_array(out), ref))
@@ -165,16 +174,23 @@ def run(args) -> int:
             prof.dump_stats(args.profile)
         us = np.asarray(samples, float) * 1e-3
         pc = percentiles(us, (50, 90, 99, 99.9))
+        cc = percentiles(np.asarray(cpu_samples, float) * 1e-3, (50, 99))
         results["scenarios"][name] = {"steps": len(inputs), "median_us": pc["p50"], "p90_us": pc["p90"],
                                       "p99_us": pc["p99"], "p99_9_us": pc["p99.9"], "max_us": float(us.max()),
+                                      "cpu_median_us": cc["p50"], "cpu_p99_us": cc["p99"],
                                       "replay_max_command_diff": worst}
         pooled.extend(samples)
+        pooled_cpu.extend(cpu_samples)
         r = results["scenarios"][name]
         print(f"{name:14s} {r['steps']:6d} steps  median {r['median_us']:7.1f} us  p99 {r['p99_us']:7.1f} us  "
-              f"max {r['max_us']:8.1f} us  (replay = recorded run to {worst:.1e})")
+              f"max {r['max_us']:8.1f} us  cpu median {cc['p50']:6.1f} us p99 {cc['p99']:6.1f} us  "
+              f"(replay = recorded run to {worst:.1e})")
     us = np.asarray(pooled, float) * 1e-3
     pc = percentiles(us, (50, 99))
-    results.update({"median_us": pc["p50"], "p99_us": pc["p99"], "steps": int(us.size), "repeat": args.repeat})
-    print(f"FlightComputer.step: median_us {pc['p50']:.1f}  p99_us {pc['p99']:.1f}  over {us.size} steps")
+    cc = percentiles(np.asarray(pooled_cpu, float) * 1e-3, (50, 99))
+    results.update({"median_us": pc["p50"], "p99_us": pc["p99"], "cpu_median_us": cc["p50"], "cpu_p99_us": cc["p99"],
+                    "steps": int(us.size), "repeat": args.repeat})
+    print(f"FlightComputer.step: median_us {pc['p50']:.1f}  p99_us {pc['p99']:.1f}  over {us.size} steps "
+          f"(thread CPU time: median {cc['p50']:.1f} us, p99 {cc['p99']:.1f} us)")
     write_json(args.json, results)
     return 0

@@ -252,7 +252,8 @@ class ControlOutput:
 
 def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
     """Reason the law is undefined at this output, or None when every output is finite."""
-    if all_finite(raw):
+    # a sum of finite values is finite unless it overflows (then the element-wise check decides)
+    if math.isfinite(sum(raw)) or all_finite(raw):
         return None
     bad_in = [i for i, x in enumerate(inputs) if not math.isfinite(x)]
     if bad_in:

@@ -269,6 +269,7 @@ class FlightComputer:
         #: every estimator event of the flight, ``(time_s, text)`` (also in each step's telemetry)
         self.estimator_events: list = []
         self._nonfinite_setpoint = False
+        self._segment_target: tuple = (None, math.nan, None)  # (reference, end time, its end point)
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -404,8 +405,11 @@ class FlightComputer:
 
     def _segment_extra_ok(self, est: StateEstimate) -> bool:
         if self.machine.phase in (Phase.TAKEOFF, Phase.ASIDE) and self.vehicle_ref is not None:
-            target = self.vehicle_ref.sample(self.segment_end_s).pos_m
-            return bool(np.linalg.norm(est.vehicle_pos_meas_m - target) < 0.08)
+            ref, t_end, target = self._segment_target
+            if ref is not self.vehicle_ref or t_end != self.segment_end_s:  # the end point, sampled once
+                target = self.vehicle_ref.sample(self.segment_end_s).pos_m
+                self._segment_target = (self.vehicle_ref, self.segment_end_s, target)
+            return _norm3(est.vehicle_pos_meas_m - target) < 0.08
         return True
 
     # ------------------------------------------------------------------------------------

@@ -114,6 +114,7 @@ _TAU = np.linspace(0.0, 1.0, 20001)
 S1_MAX = float(np.max(np.abs(np.polyval(_S_POLY[1], _TAU))))  # 630/256
 S2_MAX = float(np.max(np.abs(np.polyval(_S_POLY[2], _TAU))))
 del _TAU, _k
+_S_COEFFS = tuple(tuple(float(c) for c in poly) for poly in _S_POLY)
 
 
 def smoothstep9(tau: float) -> tuple:
@@ -123,7 +124,13 @@ def smoothstep9(tau: float) -> tuple:
         return (0.0, 0.0, 0.0, 0.0, 0.0)
     if tau >= 1.0:
         return (1.0, 0.0, 0.0, 0.0, 0.0)
-    return tuple(float(np.polyval(c, tau)) for c in _S_POLY)
+    out = []
+    for coeffs in _S_COEFFS:  # Horner's rule in numpy.polyval's order, on floats
+        y = 0.0
+        for c in coeffs:
+            y = y * tau + c
+        out.append(y)
+    return tuple(out)
 
 
 class WaypointReference:
