@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import gc
 import math
+import sys
 import time
 
 import numpy as np
@@ -137,16 +138,17 @@ def load_ticks(path):
 def run(args) -> int:
     names = args.scenario or list(DEFAULT_SCENARIOS)
     if args.repeat < 1:
-        print("slung benchmark tick: --repeat must be >= 1", flush=True)
+        print("slung benchmark tick: --repeat must be >= 1", file=sys.stderr)
         return 2
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-        print(f"slung benchmark tick: --duration must be > 0, got {args.duration}", flush=True)
+        print(f"slung benchmark tick: --duration must be > 0, got {args.duration}", file=sys.stderr)
         return 2
     from sim.scenarios import builtin_names
 
     for n in names:
         if n not in builtin_names():
-            print(f"slung benchmark tick: unknown scenario {n!r} (built-ins: {', '.join(builtin_names())})")
+            print(f"slung benchmark tick: unknown scenario {n!r} (built-ins: {', '.join(builtin_names())})",
+                  file=sys.stderr)
             return 2
     results: dict = {"scenarios": {}}
     pooled: list[int] = []
