@@ -29,11 +29,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from app.core.flight import Command, FlightComputer, FlightConfig
+from app.core.mocap_types import MocapFrame
 from app.core.params import SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
@@ -145,19 +147,27 @@ def _bench_vehicle(scenario: Scenario, sim: Simulator, steps_per_tick: int) -> B
         if res.result != MAV_RESULT_ACCEPTED:
             raise RuntimeError(f"hanging start: the bench vehicle refused to arm: {res.text}")
         vehicle.pop_status_texts()
+        vehicle.refresh()  # the first tick's status shows the vehicle armed, as it is
     return vehicle
 
 
 def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *, duration_s: float | None = None,
                  record: bool = False, abort_at_s: float | None = None, keep_commands: bool = False,
-                 flight_config: FlightConfig | None = None, recorder: Recorder | None = None) -> RunResult:
+                 flight_config: FlightConfig | None = None, recorder: Recorder | None = None,
+                 mocap_glitch: Callable[[float, MocapFrame], MocapFrame | None] | None = None,
+                 tick_inputs: list | None = None) -> RunResult:
     """Fly ``scenario`` to its end (DONE, REFUSED, the hover after a hanging mission, a crash,
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
     abort at that time; ``recorder`` (an :class:`app.runtime.loop.Recorder`, e.g. the flight
     log) gets what the flight loop and the link report, on the simulated clock in ns (a
     recorder writing from its own thread should wait when full, not drop: simulated time runs
-    faster than the disk may, and has no deadline to keep)."""
+    faster than the disk may, and has no deadline to keep). ``mocap_glitch(t_s, frame)``,
+    called on every frame as it is delivered, returns the frame the flight code receives
+    instead (None: the frame is lost): bad motion-capture data of the kind a lab produces (a
+    restarted QTM, a swapped marker, a glitched timestamp). ``tick_inputs``, if given, receives
+    every step's inputs ``(now_s, frames, status, abort)`` (to replay the flight code alone,
+    e.g. to time it)."""
     wall0 = time.perf_counter()
     sp = scenario.sim
     check_flyable(scenario)
@@ -186,8 +196,14 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
         # the model samples the truth at its capture instants (between the last two physics
         # states) and hands over each frame once its latency has passed
         frames = [ReceivedFrame(f, int(round(avail_s * 1e9))) for avail_s, f in mocap.poll(s)]
+        if mocap_glitch is not None:
+            frames = [ReceivedFrame(g, r.recv_ns) for r in frames
+                      if (g := mocap_glitch(r.recv_ns * 1e-9, r.frame)) is not None]
         link.forward_vision(frames)
-        cmd = loop.tick(t_ns, frames, abort=abort_ns is not None and t_ns >= abort_ns)
+        abort = abort_ns is not None and t_ns >= abort_ns
+        if tick_inputs is not None:
+            tick_inputs.append((t, tuple(r.frame for r in frames), link.status(), abort))
+        cmd = loop.tick(t_ns, frames, abort=abort)
         if keep_commands:
             cmds.append(cmd)
         _record(rows, t, s, cmd, fc)
@@ -360,6 +376,8 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "failsafe": fc.machine.failsafe,
         "preflight_failures": list(fc.preflight_failures),
         "crash": any(e.kind == "crash" for e in events),
+        "estimator_counters": fc.estimator.stats.as_dict(),
+        "estimator_events": [{"t_s": t_ev, "text": txt} for t_ev, txt in fc.estimator_events[:100]],
         "estimator": est_stats,
         "events": [{"t_s": e.t_s, "kind": e.kind, "body": e.body} for e in events[:200]],
     }

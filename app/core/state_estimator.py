@@ -40,24 +40,53 @@ the measured distance ``|P - p|`` is reported separately for slack detection.
 
 Missing data: a frame whose load is untracked updates the vehicle only. A point not updated
 for longer than its timeout (``vehicle_timeout_s``, ``load_timeout_s``) is reported *lost*:
-until then its estimate is the bounded-time prediction. Out-of-order or repeated frames are
-ignored and counted.
+until then its estimate is the bounded-time prediction. The age of a point is measured on the
+flight clock from the earlier of its last measurement's capture time and the flight time at
+which that measurement was fused, so it is never negative and a point whose good data stops
+is lost after its timeout whatever the timestamps said. A lost point is re-acquired by the
+next good measurement (its filter restarts there and converges again over ``init_frames``).
+
+Bad data (every rejection is counted in :class:`EstimatorStats` and, for the first of a run,
+logged as an event, :meth:`StateEstimator.drain_events`):
+
+* *frame sequence*: frame numbers must increase (older or repeated frames: ``stale``), and
+  the capture time must advance with the frame number at the learned capture period
+  (``|dc - dn T| <= seq_time_tol``): a frame that breaks this is ``out_of_line`` and cannot
+  poison the sequence (one absurd frame number or timestamp is simply dropped);
+* *flight clock* (when :meth:`add_frame` is given ``now_s``): a frame captured more than
+  ``future_tolerance_s`` after now is ``future_stamped``, one older than ``max_frame_age_s``
+  is ``out_of_line``;
+* *restart* (QTM restarted its measurement: frame numbers from 1, capture clock from 0; or the
+  capture clock jumped): ``restart_frames`` consecutive rejected frames that are consistent
+  among themselves are accepted as the new sequence (``restarts``), and, if their capture
+  times do not map near now, the capture clock is re-aligned so that they arrive with the
+  latency seen before the restart;
+* *positions*: a coordinate beyond ``workspace_bound_m`` is ``out_of_bounds`` (the codec
+  accepts any finite number); a measurement whose innovation is outside the filter's predicted
+  covariance (``|z - x|^2 / S > gate_chi2``, S = predicted position variance + sigma^2,
+  chi-square with 3 degrees of freedom) *and* farther than ``gate_min_m`` from the prediction is
+  ``gated`` (a marker swap, a reflection). The distance floor keeps real but unmodelled motion
+  (an impact, a model-acceleration error) from being rejected by a sub-millimetre noise model.
+  Rejections that persist make the point lost after its timeout (then re-acquired).
 
 Clocks: capture timestamps are on the mocap clock [us]; ``now_s`` is on the flight clock.
 ``capture_clock_offset_s`` maps one onto the other (``t_flight = t_capture + offset``); in
-simulated time both are the same clock and the offset is 0. Pure code: no clocks read here.
+simulated time both are the same clock and the offset is 0. The real-time app estimates the
+offset online and updates it with :meth:`StateEstimator.set_capture_clock_offset`. Pure code:
+no clocks read here.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 from app.core.params import G_M_S2
-from app.core.validation import check_number
+from app.core.validation import all_finite, check_number
 
 
 @dataclass(frozen=True)
@@ -84,6 +113,23 @@ class EstimatorConfig:
         Jerk density [m^2/s^5] used instead of the ``*_jerk_psd`` while a model acceleration
         is given (:meth:`StateEstimator.set_model_acceleration`): the model carries the
         known part of the motion, so the filter can smooth harder without lag.
+    future_tolerance_s : float
+        A frame captured more than this after ``now_s`` (flight clock) is rejected [s].
+    max_frame_age_s : float
+        A frame captured more than this before ``now_s`` is rejected [s] (beyond every
+        timeout: it could not make a point fresh anyway).
+    seq_time_tol_s : float
+        Tolerance of the capture time against the frame number at the learned capture period
+        [s] (at least 0.4 periods, plus 1 % of the gap).
+    restart_frames : int
+        Consecutive, mutually consistent rejected frames accepted as a new frame sequence.
+    gate_chi2 : float
+        Innovation gate: squared innovation over its predicted variance (3 degrees of
+        freedom; 30 has a false-alarm probability of about 1e-6 per measurement).
+    gate_min_m : float
+        Innovations shorter than this are never gated [m].
+    workspace_bound_m : float
+        A position with a coordinate beyond +-this is rejected as a bad frame [m].
     """
 
     cable_length_m: float = 0.5
@@ -97,6 +143,13 @@ class EstimatorConfig:
     capture_clock_offset_s: float = 0.0
     init_frames: int = 10
     model_jerk_psd: float = 0.02
+    future_tolerance_s: float = 0.02
+    max_frame_age_s: float = 0.5
+    seq_time_tol_s: float = 0.002
+    restart_frames: int = 5
+    gate_chi2: float = 30.0
+    gate_min_m: float = 0.05
+    workspace_bound_m: float = 100.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -109,89 +162,151 @@ class EstimatorConfig:
             "vehicle_timeout_s",
             "load_timeout_s",
             "model_jerk_psd",
+            "future_tolerance_s",
+            "max_frame_age_s",
+            "seq_time_tol_s",
+            "gate_chi2",
+            "gate_min_m",
+            "workspace_bound_m",
         ):
             check_number(f"EstimatorConfig.{name}", getattr(self, name), lo=0.0)
         check_number("EstimatorConfig.capture_clock_offset_s", self.capture_clock_offset_s)
         if not (isinstance(self.init_frames, int) and self.init_frames >= 1):
             raise ValueError(f"EstimatorConfig.init_frames must be an int >= 1, got {self.init_frames!r}")
+        if not (isinstance(self.restart_frames, int) and self.restart_frames >= 2):
+            raise ValueError(f"EstimatorConfig.restart_frames must be an int >= 2, got {self.restart_frames!r}")
+        for name in ("gate_chi2", "workspace_bound_m", "max_frame_age_s"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"EstimatorConfig.{name} must be > 0, got {getattr(self, name)!r}")
 
 
-def _transition(dt: float) -> np.ndarray:
-    """State transition of the constant-acceleration model over dt [s]."""
-    return np.array([[1.0, dt, 0.5 * dt * dt], [0.0, 1.0, dt], [0.0, 0.0, 1.0]])
-
-
-def _process_noise(dt: float, q: float) -> np.ndarray:
-    """Discretised white-jerk process noise (Bar-Shalom, 'Estimation with applications to
-    tracking and navigation', Sec. 6.2.3, continuous Wiener-process acceleration model)."""
-    d2, d3, d4, d5 = dt * dt, dt**3, dt**4, dt**5
-    return q * np.array(
-        [[d5 / 20.0, d4 / 8.0, d3 / 6.0], [d4 / 8.0, d3 / 3.0, d2 / 2.0], [d3 / 6.0, d2 / 2.0, dt]]
-    )
+#: :meth:`PointFilter.update` results
+STALE, UPDATED, GATED, REACQUIRED = 0, 1, 2, 3
 
 
 class PointFilter:
     """Three per-axis constant-acceleration Kalman filters sharing one covariance.
 
-    ``x`` is a 3x3 array: row i = axis i, columns = (position [m], velocity [m/s],
-    acceleration [m/s^2]).
+    State: for each axis i, ``(position [m], velocity [m/s], acceleration [m/s^2])``; the
+    shared covariance is symmetric 3x3. Written out in scalars (the matrices are 3x3: numpy's
+    per-call overhead would be most of the cost); :attr:`x` and :attr:`P` give them as arrays.
     """
 
     def __init__(self, sigma_m: float, jerk_psd: float):
         self.r = sigma_m * sigma_m
         self.q = jerk_psd
-        self.x = np.zeros((3, 3))
-        self.P = np.zeros((3, 3))
+        self._x = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # rows = axes
+        self._P = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # p00, p01, p02, p11, p12, p22
         self.t_s: float | None = None  # time of the last update (flight clock)
+        self.t_fused_s: float | None = None  # flight time at which the last update was fused
         self.n_updates = 0
+        self.last_d2 = 0.0  # squared normalised innovation of the last gated measurement
 
-    def update(self, t_s: float, pos_m, u_acc=None, q=None) -> bool:
-        """Fuse one position measurement taken at ``t_s``; False if not newer than the last.
+    @property
+    def x(self) -> np.ndarray:
+        """State (3x3): row i = axis i, columns = (position, velocity, acceleration). A copy."""
+        return np.array(self._x, dtype=float)
+
+    @property
+    def P(self) -> np.ndarray:
+        p00, p01, p02, p11, p12, p22 = self._P
+        return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
+
+    def _start(self, t_s: float, z) -> None:
+        self._x = [[float(z[0]), 0.0, 0.0], [float(z[1]), 0.0, 0.0], [float(z[2]), 0.0, 0.0]]
+        # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
+        self._P = (self.r, 0.0, 0.0, 1.0, 0.0, 100.0)
+        self.t_s = t_s
+        self.n_updates = 1
+
+    def update(self, t_s: float, pos_m, u_acc=None, q=None, *, gate_chi2: float = math.inf,
+               gate_min_m: float = 0.0, lost_after_s: float = math.inf) -> int:
+        """Fuse one position measurement taken at ``t_s``. Returns :data:`UPDATED`,
+        :data:`STALE` (not newer than the last update: ignored), :data:`GATED` (innovation
+        outside the gate: ignored) or :data:`REACQUIRED` (the point was lost, more than
+        ``lost_after_s`` since its last update: the filter restarts at this measurement).
 
         ``u_acc`` [m/s^2, (3,)]: a model acceleration held since the last update (the
         flight code's prediction from the commanded thrust); the filter's acceleration state
         is then the *unmodelled* part. ``q`` overrides the jerk density for this interval."""
-        z = np.asarray(pos_m, dtype=float)
         if self.t_s is None:
-            self.x = np.zeros((3, 3))
-            self.x[:, 0] = z
-            # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
-            self.P = np.diag([self.r, 1.0, 100.0])
-            self.t_s = t_s
-            self.n_updates = 1
-            return True
+            self._start(t_s, pos_m)
+            return UPDATED
         dt = t_s - self.t_s
         if not dt > 0.0:
-            return False
-        F = _transition(dt)
-        x = self.x @ F.T
+            return STALE
+        if dt > lost_after_s:
+            self._start(t_s, pos_m)
+            return REACQUIRED
+        h = 0.5 * dt * dt
+        # prediction x <- F x (+ the model acceleration), P <- F P F^T + Q with
+        # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
+        # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
+        # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
+        xp = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
         if u_acc is not None:
-            u = np.asarray(u_acc, dtype=float)
-            x[:, 0] += 0.5 * dt * dt * u
-            x[:, 1] += dt * u
-        P = F @ self.P @ F.T + _process_noise(dt, self.q if q is None else q)
-        s = P[0, 0] + self.r
-        k = P[:, 0] / s  # Kalman gain (H = [1, 0, 0])
-        innov = z - x[:, 0]
-        self.x = x + np.outer(innov, k)
-        self.P = P - np.outer(k, P[0, :])
-        self.P = 0.5 * (self.P + self.P.T)
+            for row, ui in zip(xp, u_acc):
+                ui = float(ui)
+                row[0] += h * ui
+                row[1] += dt * ui
+        p00, p01, p02, p11, p12, p22 = self._P
+        r00 = p00 + dt * p01 + h * p02
+        r01 = p01 + dt * p11 + h * p12
+        r02 = p02 + dt * p12 + h * p22
+        r11 = p11 + dt * p12
+        r12 = p12 + dt * p22
+        qq = self.q if q is None else q
+        d2 = dt * dt
+        d3 = d2 * dt
+        d4 = d3 * dt
+        n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
+        n01 = r01 + dt * r02 + qq * (d4 / 8.0)
+        n02 = r02 + qq * (d3 / 6.0)
+        n11 = r11 + dt * r12 + qq * (d3 / 3.0)
+        n12 = r12 + qq * (d2 / 2.0)
+        n22 = p22 + qq * dt
+        s = n00 + self.r
+        i0 = float(pos_m[0]) - xp[0][0]
+        i1 = float(pos_m[1]) - xp[1][0]
+        i2 = float(pos_m[2]) - xp[2][0]
+        e2 = i0 * i0 + i1 * i1 + i2 * i2
+        if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
+            self.last_d2 = e2 / s
+            return GATED
+        k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
+        self._x = [[row[0] + i * k0, row[1] + i * k1, row[2] + i * k2] for row, i in zip(xp, (i0, i1, i2))]
+        # P - k P[0, :], symmetrised
+        self._P = (n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)),
+                   0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)), n11 - k1 * n01,
+                   0.5 * ((n12 - k1 * n02) + (n12 - k2 * n01)), n22 - k2 * n02)
         self.t_s = t_s
         self.n_updates += 1
-        return True
+        return UPDATED
+
+    def predict_rows(self, t_s: float, u_acc=None) -> list:
+        """State predicted to ``t_s`` without changing the filter (with the model acceleration
+        ``u_acc`` held, if given), as three rows (position, velocity, total acceleration) of
+        3-tuples over the axes."""
+        dt = t_s - (self.t_s if self.t_s is not None else t_s)
+        if dt <= 0.0:
+            x = [list(r) for r in self._x]
+        else:
+            h = 0.5 * dt * dt
+            x = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
+        if u_acc is not None:
+            dt = max(dt, 0.0)
+            h = 0.5 * dt * dt
+            for row, ui in zip(x, u_acc):
+                ui = float(ui)
+                row[0] += h * ui
+                row[1] += dt * ui
+                row[2] += ui
+        return [(x[0][0], x[1][0], x[2][0]), (x[0][1], x[1][1], x[2][1]), (x[0][2], x[1][2], x[2][2])]
 
     def predict(self, t_s: float, u_acc=None) -> np.ndarray:
-        """State (3x3) predicted to ``t_s`` without changing the filter (with the model
-        acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
-        dt = t_s - (self.t_s if self.t_s is not None else t_s)
-        x = self.x.copy() if dt <= 0.0 else self.x @ _transition(dt).T
-        if u_acc is not None:
-            u = np.asarray(u_acc, dtype=float)
-            dt = max(dt, 0.0)
-            x[:, 0] += 0.5 * dt * dt * u
-            x[:, 1] += dt * u
-            x[:, 2] += u
-        return x
+        """State (3x3, rows = axes) predicted to ``t_s`` without changing the filter (with the
+        model acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
+        return np.array(self.predict_rows(t_s, u_acc)).T
 
 
 @dataclass(frozen=True)
@@ -233,10 +348,32 @@ class StateEstimate:
 
 @dataclass
 class EstimatorStats:
+    """Counters of :class:`StateEstimator` (see the module docstring): ``frames`` fused,
+    ``stale`` (frame number not newer), ``out_of_line`` (capture time inconsistent with the
+    frame number, or too old for the flight clock), ``future_stamped``, ``restarts`` (new frame
+    sequences accepted), ``out_of_bounds`` and ``gated`` body positions, ``reacquired`` points,
+    ``vehicle_missing`` / ``load_missing`` (untracked or rejected in a fused frame)."""
+
     frames: int = 0
     stale_frames: int = 0
+    out_of_line: int = 0
+    future_stamped: int = 0
+    restarts: int = 0
+    out_of_bounds: int = 0
+    gated: int = 0
+    reacquired: int = 0
     vehicle_missing: int = 0
     load_missing: int = 0
+
+    def as_dict(self) -> dict:
+        """Plain ints, for telemetry."""
+        return {"frames": self.frames, "stale": self.stale_frames, "out_of_line": self.out_of_line,
+                "future_stamped": self.future_stamped, "restarts": self.restarts,
+                "out_of_bounds": self.out_of_bounds, "rejected_by_gate": self.gated, "reacquired": self.reacquired,
+                "vehicle_missing": self.vehicle_missing, "load_missing": self.load_missing}
+
+
+_MAX_EVENTS = 200
 
 
 class StateEstimator:
@@ -252,6 +389,42 @@ class StateEstimator:
         self.stats = EstimatorStats()
         self.u_vehicle: np.ndarray | None = None
         self.u_load: np.ndarray | None = None
+        self.offset_s = float(c.capture_clock_offset_s)  # capture clock -> flight clock [s]
+        self._align_s = 0.0          # extra offset of the current sequence after a restart [s]
+        self._last_capture_s: float | None = None  # raw capture time of the last fused frame [s]
+        self._period_s: float | None = None       # learned capture period [s]
+        self._lag_s = 0.0            # now - capture time of fused frames (smoothed) [s]
+        self._candidates: deque = deque(maxlen=c.restart_frames)  # consecutive rejected frames
+        self._run = {"vehicle": 0, "load": 0, "frame": 0}  # lengths of the current rejection runs
+        self.events: deque = deque(maxlen=_MAX_EVENTS)  # (time [s], text), oldest dropped
+        self.events_total = 0
+
+    # -- configuration and events -----------------------------------------------------------
+    def set_capture_clock_offset(self, offset_s: float) -> None:
+        """Set ``t_flight = t_capture + offset_s`` for the frames added from now on (the
+        real-time app's online estimate). A change of at most ``max_frame_age_s`` is a better
+        estimate of the same capture clock: the stored times are re-expressed on it, so the
+        filters see no jump and nothing is rejected. A larger change is a new capture clock
+        (QTM restarted): stored estimates keep their flight times, and any re-alignment this
+        estimator made after a detected restart is dropped (the new offset covers it)."""
+        check_number("capture_clock_offset_s", offset_s)
+        new = float(offset_s)
+        delta = new - (self.offset_s + self._align_s)
+        if abs(delta) <= self.config.max_frame_age_s:
+            for f in (self.vehicle, self.load):
+                if f.t_s is not None:
+                    f.t_s += delta
+        self.offset_s, self._align_s = new, 0.0
+
+    def _event(self, t_s: float, text: str) -> None:
+        self.events.append((t_s, text))
+        self.events_total += 1
+
+    def drain_events(self) -> list:
+        """The events logged since the last call, oldest first, as ``(time_s, text)``."""
+        out = list(self.events)
+        self.events.clear()
+        return out
 
     def set_model_acceleration(self, vehicle_acc_m_s2=None, load_acc_m_s2=None) -> None:
         """Model accelerations [m/s^2, world] held from now until the next call (None: no
@@ -259,56 +432,192 @@ class StateEstimator:
         self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
         self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
 
-    def add_frame(self, frame: MocapFrame) -> None:
-        """Fuse one mocap frame at its capture time (frames older than the last are ignored)."""
-        t_s = frame.capture_time_us * 1e-6 + self.config.capture_clock_offset_s
-        if self.last_frame_number is not None and frame.frame_number <= self.last_frame_number:
-            self.stats.stale_frames += 1
+    # -- frames -----------------------------------------------------------------------------
+    def _in_line(self, n: int, c_s: float) -> bool:
+        """Capture time ``c_s`` consistent with frame number ``n`` after the last fused frame."""
+        dn = n - self.last_frame_number
+        dc = c_s - self._last_capture_s
+        if not dc > 0.0:
+            return False
+        T = self._period_s
+        if T is None:
+            return dc <= 0.1 * dn
+        return abs(dc - dn * T) <= max(self.config.seq_time_tol_s, 0.4 * T) + 0.01 * dn * T
+
+    def _reject(self, frame: MocapFrame, c_s: float, t_s: float, why: str) -> None:
+        self._candidates.append((frame, c_s))
+        if self._run["frame"] == 0:
+            self._event(t_s, f"frame {frame.frame_number} rejected: {why}")
+        self._run["frame"] += 1
+
+    def add_frame(self, frame: MocapFrame, now_s: float | None = None) -> None:
+        """Fuse one mocap frame at its capture time. ``now_s`` [s, flight clock]: the time the
+        frame is handed over, for the clock checks and the age of its points (without it, only
+        the frame sequence is checked). Rejected frames are counted (module docstring)."""
+        c = self.config
+        n = frame.frame_number
+        c_s = frame.capture_time_us * 1e-6
+        t_s = c_s + self.offset_s + self._align_s
+        if self.last_frame_number is not None:
+            if n <= self.last_frame_number:
+                self.stats.stale_frames += 1
+                if n < self.last_frame_number:
+                    self._reject(frame, c_s, t_s, f"frame number not newer than {self.last_frame_number}")
+                    self._try_restart(now_s)
+                return
+        if now_s is not None and t_s > now_s + c.future_tolerance_s:
+            self.stats.future_stamped += 1
+            self._reject(frame, c_s, t_s, f"captured {t_s - now_s:.3f} s after now (future-stamped)")
+            self._try_restart(now_s)
             return
-        self.last_frame_number = frame.frame_number
+        if now_s is not None and t_s < now_s - c.max_frame_age_s:
+            self.stats.out_of_line += 1
+            self._reject(frame, c_s, t_s, f"captured {now_s - t_s:.3f} s before now (too old)")
+            self._try_restart(now_s)
+            return
+        if self.last_frame_number is not None and not self._in_line(n, c_s):
+            self.stats.out_of_line += 1
+            self._reject(frame, c_s, t_s, f"capture time {c_s:.6f} s out of line with frame number {n} "
+                                          f"(last {self.last_frame_number} at {self._last_capture_s:.6f} s)")
+            self._try_restart(now_s)
+            return
+        if self.last_frame_number is not None:
+            dn = n - self.last_frame_number
+            if dn == 1:
+                per = c_s - self._last_capture_s
+                self._period_s = per if self._period_s is None else self._period_s + 0.05 * (per - self._period_s)
+        self._accept(frame, n, c_s, t_s, now_s)
+
+    def _accept(self, frame: MocapFrame, n: int, c_s: float, t_s: float, now_s: float | None) -> None:
+        if self._run["frame"]:
+            self._event(t_s, f"frames in line again after {self._run['frame']} rejected")
+            self._run["frame"] = 0
+        self._candidates.clear()
+        self.last_frame_number = n
+        self._last_capture_s = c_s
+        if now_s is not None:
+            lag = now_s - t_s
+            self._lag_s = lag if self.stats.frames == 0 else self._lag_s + 0.1 * (lag - self._lag_s)
         self.stats.frames += 1
-        veh = frame.body(ROLE_VEHICLE)
-        qm = self.config.model_jerk_psd
-        if veh is not None and veh.tracked and all(math.isfinite(c) for c in veh.pos_world_m):
-            self.vehicle.update(t_s, veh.pos_world_m, self.u_vehicle, qm if self.u_vehicle is not None else None)
-            if all(math.isfinite(c) for c in veh.quat_wxyz):
+        c = self.config
+        t_fused = t_s if now_s is None else now_s
+        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self.u_vehicle, t_s, t_fused):
+            veh = frame.body(ROLE_VEHICLE)
+            if all_finite(veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
-        load = frame.body(ROLE_LOAD)
-        if load is not None and load.tracked and all(math.isfinite(c) for c in load.pos_world_m):
-            self.load.update(t_s, load.pos_world_m, self.u_load, qm if self.u_load is not None else None)
-        else:
+        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self.u_load, t_s, t_fused):
             self.stats.load_missing += 1
+
+    def _fuse(self, frame: MocapFrame, role: str, f: PointFilter, timeout_s: float, u, t_s: float,
+              t_fused: float) -> bool:
+        """Check one body's sample and fuse it; False when it was not used."""
+        c = self.config
+        b = frame.body(role)
+        if b is None or not b.tracked:
+            return False
+        pos = b.pos_world_m
+        if not all_finite(pos):
+            return False
+        lim = c.workspace_bound_m
+        if not (-lim <= pos[0] <= lim and -lim <= pos[1] <= lim and -lim <= pos[2] <= lim):
+            self.stats.out_of_bounds += 1
+            self._body_rejected(role, t_s, f"{role} at {tuple(float(f'{x:.4g}') for x in pos)} m is beyond the "
+                                           f"workspace bound {lim:g} m")
+            return False
+        res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
+                       gate_min_m=c.gate_min_m, lost_after_s=timeout_s)
+        if res == GATED:
+            self.stats.gated += 1
+            self._body_rejected(role, t_s, f"{role} measurement rejected by the innovation gate "
+                                           f"(d^2 = {f.last_d2:.3g} > {c.gate_chi2:g})")
+            return False
+        if res == STALE:
+            return False
+        if res == REACQUIRED:
+            self.stats.reacquired += 1
+            self._event(t_s, f"{role} re-acquired at {tuple(round(float(x), 3) for x in pos)} m after "
+                             f"{self._run[role]} rejected samples")
+        elif self._run[role]:
+            self._event(t_s, f"{role} measurements accepted again after {self._run[role]} rejected")
+        self._run[role] = 0
+        f.t_fused_s = t_fused
+        return True
+
+    def _body_rejected(self, role: str, t_s: float, text: str) -> None:
+        if self._run[role] == 0:
+            self._event(t_s, text)
+        self._run[role] += 1
+
+    def _try_restart(self, now_s: float | None) -> None:
+        """Accept the rejected frames as a new sequence when ``restart_frames`` of them in a
+        row are consistent among themselves (numbers and capture times increasing at one
+        period)."""
+        K = self.config.restart_frames
+        cand = list(self._candidates)
+        if len(cand) < K:
+            return
+        pers = []
+        for (f0, c0), (f1, c1) in zip(cand, cand[1:]):
+            dn, dc = f1.frame_number - f0.frame_number, c1 - c0
+            if dn < 1 or not (0.0 < dc <= 0.1 * dn):
+                return
+            pers.append(dc / dn)
+        T = sorted(pers)[len(pers) // 2]
+        if any(abs(p - T) > max(self.config.seq_time_tol_s, 0.4 * T) for p in pers):
+            return
+        frame_k, c_k = cand[-1]
+        old_n = self.last_frame_number
+        t_k = c_k + self.offset_s + self._align_s
+        realigned = ""
+        c = self.config
+        if now_s is not None and not (now_s - c.max_frame_age_s <= t_k <= now_s + c.future_tolerance_s):
+            lag = min(max(self._lag_s, 0.0), c.max_frame_age_s / 2)
+            self._align_s = (now_s - lag) - c_k - self.offset_s
+            realigned = f"; capture clock re-aligned by {t_k - (now_s - lag):+.3f} s"
+        self.stats.restarts += 1
+        self._event(now_s if now_s is not None else t_k,
+                    f"frame sequence restarted: frame {frame_k.frame_number} after {old_n}{realigned}")
+        self._run["frame"] = 0
+        self._period_s = T
+        self._candidates.clear()
+        for fr, cs in cand:
+            self._accept(fr, fr.frame_number, cs, cs + self.offset_s + self._align_s, now_s)
 
     def estimate(self, now_s: float) -> StateEstimate:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
         c = self.config
-        xv, v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
-        xl, l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
-        P, V = xv[:, 0], xv[:, 1]
-        p, v, a = xl[:, 0], xl[:, 1], xl[:, 2]
-        rel = P - p
-        dist = float(math.sqrt(rel @ rel)) if np.all(np.isfinite(rel)) else math.nan
+        d = c.cable_length_m
+        (P, V, Av), v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
+        (p, v, a), l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
+        r0, r1, r2 = P[0] - p[0], P[1] - p[1], P[2] - p[2]
+        isf = math.isfinite
+        dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
         # coincident or unseen points (dist NaN): the hanging direction e3
-        n = rel / dist if dist > 1e-6 else np.array([0.0, 0.0, 1.0])
-        w = np.cross(n, V - v) / c.cable_length_m
-        P_c = p + c.cable_length_m * n
-        V_c = v + c.cable_length_m * np.cross(w, n)
-        tension = c.load_mass_kg * float(n @ (a + np.array([0.0, 0.0, G_M_S2])))
+        if dist > 1e-6:
+            n0, n1, n2 = r0 / dist, r1 / dist, r2 / dist
+        else:
+            n0, n1, n2 = 0.0, 0.0, 1.0
+        # w = n x (V - v) / d, V_c = v + d w x n
+        e0, e1, e2 = V[0] - v[0], V[1] - v[1], V[2] - v[2]
+        w0, w1, w2 = (n1 * e2 - n2 * e1) / d, (n2 * e0 - n0 * e2) / d, (n0 * e1 - n1 * e0) / d
+        c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
+        tension = c.load_mass_kg * (n0 * a[0] + n1 * a[1] + n2 * (a[2] + G_M_S2))
+        arr = np.array
         return StateEstimate(
             time_s=now_s,
-            load_pos_m=p,
-            load_vel_m_s=v,
-            load_acc_m_s2=a,
-            vehicle_pos_m=P_c,
-            vehicle_vel_m_s=V_c,
-            vehicle_pos_meas_m=P,
-            vehicle_vel_meas_m_s=V,
-            vehicle_acc_m_s2=xv[:, 2],
-            cable_dir=n,
-            cable_rate_rad_s=w,
+            load_pos_m=arr(p),
+            load_vel_m_s=arr(v),
+            load_acc_m_s2=arr(a),
+            vehicle_pos_m=arr((p[0] + d * n0, p[1] + d * n1, p[2] + d * n2)),
+            vehicle_vel_m_s=arr((v[0] + d * c0, v[1] + d * c1, v[2] + d * c2)),
+            vehicle_pos_meas_m=arr(P),
+            vehicle_vel_meas_m_s=arr(V),
+            vehicle_acc_m_s2=arr(Av),
+            cable_dir=arr((n0, n1, n2)),
+            cable_rate_rad_s=arr((w0, w1, w2)),
             cable_dist_m=dist,
             tension_est_n=tension,
             vehicle_quat_wxyz=self.vehicle_quat_wxyz.copy(),
@@ -320,12 +629,15 @@ class StateEstimator:
 
     def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
         if f.t_s is None:
-            return np.full((3, 3), math.nan), math.inf, False
-        age = now_s - f.t_s
+            nan3 = (math.nan, math.nan, math.nan)
+            return (nan3, nan3, nan3), math.inf, False
+        # age on the flight clock: since the earlier of the capture time and the time the
+        # sample was fused, so it is never negative and grows whatever the timestamps said
+        age = max(now_s - f.t_s, 0.0 if f.t_fused_s is None else now_s - f.t_fused_s, 0.0)
         ok = f.n_updates >= self.config.init_frames and age <= timeout_s
         # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
         # state at the timeout horizon rather than running away quadratically).
-        return f.predict(f.t_s + min(max(age, 0.0), timeout_s), u), age, ok
+        return f.predict_rows(f.t_s + min(max(now_s - f.t_s, 0.0), timeout_s), u), age, ok
 
 
 def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
@@ -341,16 +653,27 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
     ``a_V = (F_V - T_c n)/M - g e3`` and ``a_l = (F_l + T_c n)/m - g e3``.
     Slack: ``a_V = F_V/M - g e3``; the load falls (``-g e3``) or rests (0) on the floor.
     """
-    F = np.asarray(thrust_world_n, float)
-    V, v = np.asarray(vehicle_vel_m_s, float), np.asarray(load_vel_m_s, float)
+    # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
-    ge3 = np.array([0.0, 0.0, g_m_s2])
-    FV = F - vehicle_drag_n_s_m * V
-    Fl = -load_drag_n_s_m * v
+    cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
+    FV = [float(thrust_world_n[i]) - cV * float(vehicle_vel_m_s[i]) for i in range(3)]
+    Fl = [-cl * float(load_vel_m_s[i]) for i in range(3)]
     if taut:
-        n = np.asarray(cable_dir, float)
-        w = np.asarray(cable_rate_rad_s, float)
-        Tc = (float(n @ FV) / M + d * float(w @ w) - float(n @ Fl) / m) / (1.0 / M + 1.0 / m)
-        Tc = max(Tc, 0.0)
-        return (FV - Tc * n) / M - ge3, (Fl + Tc * n) / m - ge3
-    return FV / M - ge3, (np.zeros(3) if load_on_floor else Fl / m - ge3)
+        n = [float(cable_dir[i]) for i in range(3)]
+        w = [float(cable_rate_rad_s[i]) for i in range(3)]
+        nFV = n[0] * FV[0] + n[1] * FV[1] + n[2] * FV[2]
+        nFl = n[0] * Fl[0] + n[1] * Fl[1] + n[2] * Fl[2]
+        ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        Tc = max((nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m), 0.0)
+        aV = np.array([(FV[i] - Tc * n[i]) / M for i in range(3)])
+        al = np.array([(Fl[i] + Tc * n[i]) / m for i in range(3)])
+        aV[2] -= g_m_s2
+        al[2] -= g_m_s2
+        return aV, al
+    aV = np.array([FV[i] / M for i in range(3)])
+    aV[2] -= g_m_s2
+    if load_on_floor:
+        return aV, np.zeros(3)
+    al = np.array([Fl[i] / m for i in range(3)])
+    al[2] -= g_m_s2
+    return aV, al

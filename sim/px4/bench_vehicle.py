@@ -86,6 +86,7 @@ class BenchVehicle:
         #: callables(sim_state) run on the physics thread after every tick (keep them short)
         self.observers: list = []
         self._truth = view_from_sim_state(sim.t_s, sim.state)  # NED / FRD view of the current state
+        self.commander.start_land_detector(self._truth.on_ground)
         self._view = self._estimate(self._truth)  # what PX4 reports and flies on
         self.snapshot: VehicleSnapshot = self._make_snapshot(self._view, sim.state)
 
@@ -139,6 +140,13 @@ class BenchVehicle:
             sim_state=state,
             **args,
         )
+
+    def refresh(self) -> VehicleSnapshot:
+        """A new snapshot of the current state (no time passes): what telemetry shows right
+        after a change made between ticks (e.g. a vehicle armed before the first tick)."""
+        snap = self._make_snapshot(self._view, self.sim.state)
+        self.snapshot = snap
+        return snap
 
     # ---------------------------------------------------------------- MAVLink thread
     def command(self, command_id: int, p: tuple[float, ...]) -> CommandResult:

@@ -363,7 +363,7 @@ class Commander:
         self._armed_at_s = self.t_s
         # PX4 sets home at arming; Land's speed profile uses the height above it.
         self._home_z_ned = float(self._view.pos_ned_m[2]) if self._view is not None else 0.0
-        self._took_off = False
+        self._took_off = not self.landed  # armed in the air: flying already
         self.pos_ctl.reset()
         self.say(SEV_INFO, "Armed by external command" + (" (forced)" if force else ""))
         return CommandResult(MAV_RESULT_ACCEPTED)
@@ -584,6 +584,12 @@ class Commander:
         self.echo_target = AttitudeTarget(self.t_s, 0, tuple(float(c) for c in q),
                                           tuple(float(c) for c in out.rate_frd_rad_s), out.thrust_norm)
         return out
+
+    def start_land_detector(self, on_ground: bool) -> None:
+        """Start the land detector in the state of the vehicle it is attached to (a commander
+        taking over a vehicle already in the air, as in a hanging start, is not 'landed')."""
+        self.landed = bool(on_ground)
+        self._landed_candidate_since = math.inf
 
     def _land_detector(self, v: VehicleView, cmd: ActuatorCommand) -> None:
         t = v.t_s
