@@ -26,6 +26,13 @@ failsafe reasons. Runs are independent single-vehicle simulations: the per-run c
 flight code itself (estimator, phase machine and controller in Python at 250 Hz), not the
 physics (numba, a few per cent of the wall time), so the batch simulator would not speed
 this up; ``jobs > 1`` runs them in worker processes instead.
+
+Beyond one machine, ``cluster="tcp://HOST:8786"`` sends the runs to an existing Dask
+``distributed`` scheduler (``dask scheduler`` on one machine, ``dask worker tcp://HOST:8786`` on
+each of the others, every one with this project installed at the same version). A run depends
+on its seed only and the scenario travels with the task (a scenario file need not exist on the
+workers), so a cluster campaign gives the runs of a local one bit for bit, in run order; only
+``wall_time_s`` and the new ``cluster`` field differ.
 """
 
 from __future__ import annotations
@@ -76,8 +83,7 @@ def draw(scenario: Scenario, rng: np.random.Generator) -> tuple[Scenario, dict]:
 def _one(args):
     from sim.closed_loop import run_scenario
 
-    name, controller, seed, i, duration_s = args
-    sc = load_scenario(name)
+    sc, controller, seed, i, duration_s = args
     rng = np.random.default_rng(seed + i)
     sc_i, drawn = draw(sc, rng)
     try:
@@ -109,15 +115,54 @@ class _Bar:
             self.stream.write("\n")
 
 
+#: How long to wait for a Dask scheduler to answer [s].
+CLUSTER_CONNECT_TIMEOUT_S = 10.0
+
+
+def _check_cluster_address(address: str) -> str:
+    if not isinstance(address, str) or "://" not in address or not address.split("://", 1)[1]:
+        raise ValueError(f"cluster: {address!r} is not a scheduler address like tcp://127.0.0.1:8786")
+    return address
+
+
+def _map_on_cluster(address: str, tasks: list, on_result) -> None:
+    """Run ``_one`` over ``tasks`` on the Dask scheduler at ``address``; ``on_result`` sees each
+    summary as it finishes (any order)."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise ValueError("cluster: needs Dask distributed (pip install 'slung[cluster]')") from None
+    try:
+        client = Client(address, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+    except (OSError, TimeoutError) as e:
+        raise ValueError(f"cluster: no Dask scheduler answers at {address!r} within "
+                         f"{CLUSTER_CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
+    try:
+        if not client.scheduler_info().get("workers"):
+            client.wait_for_workers(1, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+        futures = client.map(_one, tasks, pure=False)
+        for fut in as_completed(futures):
+            on_result(fut.result())
+    except TimeoutError:
+        raise ValueError(f"cluster: the scheduler at {address!r} has no worker") from None
+    finally:
+        client.close()
+
+
 def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 0, jobs: int = 1,
-                   duration_s: float | None = None, progress: bool = True) -> dict:
-    """N randomised runs of scenario ``name``; returns the summary (see module docstring)."""
+                   duration_s: float | None = None, progress: bool = True, cluster: str | None = None) -> dict:
+    """N randomised runs of scenario ``name``; returns the summary (see module docstring).
+
+    ``cluster``: a Dask scheduler address (``tcp://HOST:PORT``) to run on instead of local
+    processes (``jobs`` is then ignored)."""
     if runs < 1:
         raise ValueError(f"runs must be >= 1, got {runs}")
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
-    load_scenario(name)  # validate before starting workers
-    tasks = [(name, controller, seed, i, duration_s) for i in range(runs)]
+    if cluster is not None:
+        _check_cluster_address(cluster)
+    sc = load_scenario(name)  # validate before starting workers; the task carries it
+    tasks = [(sc, controller, seed, i, duration_s) for i in range(runs)]
     bar = _Bar(runs) if progress else None
     results = []
     wall0 = time.perf_counter()
@@ -128,12 +173,17 @@ def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 
             if bar:
                 bar.update(len(results), sum(x["completed"] for x in results))
 
-    if jobs == 1:
+    if cluster is not None:
+        _map_on_cluster(cluster, tasks, lambda r: collect([r]))
+        results.sort(key=lambda r: r["run"])
+    elif jobs == 1:
         collect(map(_one, tasks))
     else:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
             collect(ex.map(_one, tasks))
-    return summarize_runs(name, controller, seed, results, time.perf_counter() - wall0)
+    out = summarize_runs(name, controller, seed, results, time.perf_counter() - wall0)
+    out["cluster"] = cluster
+    return out
 
 
 def summarize_runs(name, controller, seed, results, wall_s) -> dict:

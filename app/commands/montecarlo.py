@@ -3,7 +3,8 @@
 Random load mass, vehicle mass, cable length, thrust disturbance b, wind, mocap noise and
 latency and initial swing within the ranges of :mod:`sim.montecarlo` (the flight code keeps
 its nominal model). Prints the success rate and error percentiles, writes them with
-``--json FILE``; a progress bar runs on stderr. Exit code 0 when every run completed.
+``--json FILE``; a progress bar runs on stderr. ``--cluster tcp://HOST:PORT`` runs them on an
+existing Dask distributed scheduler and its workers instead of local processes. Exit code 0 when every run completed.
 """
 
 from __future__ import annotations
@@ -22,6 +23,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=("slung", "baseline"), default="slung")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit per run [s]")
+    parser.add_argument("--cluster", default=None, metavar="ADDRESS",
+                        help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of local processes")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -30,7 +33,7 @@ def run(args) -> int:
 
     try:
         s = run_montecarlo(args.scenario, args.runs, args.controller, args.seed, args.jobs, args.duration,
-                           progress=not args.no_progress)
+                           progress=not args.no_progress, cluster=args.cluster)
     except ValueError as e:
         print(f"slung montecarlo: {e}", file=sys.stderr)
         return 2
