@@ -43,6 +43,8 @@ samples that declare another one.
 from __future__ import annotations
 
 import math
+import numbers
+import operator
 import struct
 
 from app.core.mocap_types import BodySample, MocapFrame
@@ -79,22 +81,48 @@ def payload_size(n_bodies: int) -> int:
 
 def _check_body(i: int, role: str, pos, quat, residual: float, tracked: bool) -> None:
     where = f"body {i} ({role!r})"
-    pos_finite = [math.isfinite(v) for v in pos]
-    quat_finite = [math.isfinite(v) for v in quat]
+    # NaN marks "no value"; an infinity is never valid (it is neither a value nor "none")
+    quat_nan = [math.isnan(v) for v in quat]
     if tracked:
-        if not all(pos_finite):
+        if not all(math.isfinite(v) for v in pos):
             raise CodecError(f"{where}: tracked but pos_world_m is not finite: {tuple(pos)}")
-        if any(quat_finite):
-            if not all(quat_finite):
-                raise CodecError(f"{where}: quat_wxyz partly NaN: {tuple(quat)}")
+        if not all(quat_nan):
+            if not all(math.isfinite(v) for v in quat):
+                raise CodecError(f"{where}: quat_wxyz partly NaN or infinite (must be all finite or all NaN): {tuple(quat)}")
             n = math.sqrt(sum(c * c for c in quat))
             if abs(n - 1.0) > _QUAT_NORM_TOL:
                 raise CodecError(f"{where}: quat_wxyz not unit norm (|q| = {n!r})")
     else:
-        if any(pos_finite) or any(quat_finite):
-            raise CodecError(f"{where}: not tracked but pose is not all NaN")
+        if not (all(math.isnan(v) for v in pos) and all(quat_nan)):
+            raise CodecError(f"{where}: not tracked but pose is not all NaN: {tuple(pos)} {tuple(quat)}")
     if not (math.isnan(residual) or (math.isfinite(residual) and residual >= 0.0)):
         raise CodecError(f"{where}: residual_mm must be NaN or finite >= 0, got {residual!r}")
+
+
+def _int_field(name: str, v, lo: int, hi: int) -> int:
+    """An integer header field (Python or numpy integer, not bool) inside [lo, hi]."""
+    if isinstance(v, bool):
+        raise CodecError(f"{name} must be an integer, got {v!r}")
+    try:
+        i = operator.index(v)
+    except TypeError:
+        raise CodecError(f"{name} must be an integer, got {v!r}") from None
+    if not lo <= i <= hi:
+        raise CodecError(f"{name} out of range {lo}..{hi}: {i}")
+    return i
+
+
+def _real_tuple(where: str, name: str, seq, n: int) -> tuple[float, ...]:
+    """``n`` real numbers (NaN allowed) as floats; anything else is a CodecError naming ``name``."""
+    try:
+        items = tuple(seq)
+    except TypeError:
+        raise CodecError(f"{where}: {name} must be {n} numbers, got {seq!r}") from None
+    if len(items) != n:
+        raise CodecError(f"{where}: {name} has {len(items)} elements (pos_world_m needs 3 and quat_wxyz 4)")
+    if not all(isinstance(v, numbers.Real) and not isinstance(v, bool) for v in items):
+        raise CodecError(f"{where}: {name} must be {n} numbers, got {seq!r}")
+    return tuple(float(v) for v in items)
 
 
 def encode_frame(frame: MocapFrame) -> bytes:
@@ -103,14 +131,11 @@ def encode_frame(frame: MocapFrame) -> bytes:
     n = len(bodies)
     if n > MAX_BODIES:
         raise CodecError(f"bodies: {n} bodies exceed MAX_BODIES = {MAX_BODIES}")
-    if not (0 <= frame.frame_number <= _U64_MAX):
-        raise CodecError(f"frame_number out of uint64 range: {frame.frame_number}")
-    for name in ("capture_time_us", "bridge_rx_time_ns"):
-        v = getattr(frame, name)
-        if not (_I64_MIN <= v <= _I64_MAX):
-            raise CodecError(f"{name} out of int64 range: {v}")
+    frame_number = _int_field("frame_number", frame.frame_number, 0, _U64_MAX)
+    capture_us = _int_field("capture_time_us", frame.capture_time_us, _I64_MIN, _I64_MAX)
+    rx_ns = _int_field("bridge_rx_time_ns", frame.bridge_rx_time_ns, _I64_MIN, _I64_MAX)
     out = bytearray(payload_size(n))
-    _HEADER.pack_into(out, 0, MAGIC, SCHEMA_VERSION, n, frame.frame_number, frame.capture_time_us, frame.bridge_rx_time_ns)
+    _HEADER.pack_into(out, 0, MAGIC, SCHEMA_VERSION, n, frame_number, capture_us, rx_ns)
     seen = set()
     for i, b in enumerate(bodies):
         role = b.role
@@ -123,11 +148,14 @@ def encode_frame(frame: MocapFrame) -> bytes:
         if role in seen:
             raise CodecError(f"body {i}: role {role!r} appears twice in one frame")
         seen.add(role)
-        if len(b.pos_world_m) != 3 or len(b.quat_wxyz) != 4:
-            raise CodecError(f"body {i} ({role!r}): pos_world_m needs 3 and quat_wxyz 4 elements")
-        pos = tuple(float(v) for v in b.pos_world_m)
-        quat = tuple(float(v) for v in b.quat_wxyz)
+        where = f"body {i} ({role!r})"
+        pos = _real_tuple(where, "pos_world_m", b.pos_world_m, 3)
+        quat = _real_tuple(where, "quat_wxyz", b.quat_wxyz, 4)
+        if not isinstance(b.residual_mm, numbers.Real) or isinstance(b.residual_mm, bool):
+            raise CodecError(f"{where}: residual_mm must be a number (NaN when unknown), got {b.residual_mm!r}")
         residual = float(b.residual_mm)
+        if b.tracked not in (True, False):
+            raise CodecError(f"{where}: tracked must be True or False, got {b.tracked!r}")
         _check_body(i, role, pos, quat, residual, bool(b.tracked))
         _BODY.pack_into(out, HEADER_SIZE + i * BODY_SIZE, role_b, *pos, *quat, residual,
                         _FLAG_TRACKED if b.tracked else 0)

@@ -244,7 +244,7 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
     if not isinstance(d, dict):
         raise ValueError(f"{path} must be a table")
     kind = d.get("kind")
-    if kind not in _REF_KEYS:
+    if not isinstance(kind, str) or kind not in _REF_KEYS:  # (a list or table is no kind, and unhashable)
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
     check_table_keys(d, _REF_KEYS[kind], path)
     if kind == "hold":

@@ -517,6 +517,9 @@ class MavlinkEndpoint:
                 self._send(mavlink.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1), addr)
 
     def _command(self, command: int, p, addr) -> int:
+        if command in (MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE) and not (
+                math.isfinite(p[0]) and 0 <= p[0] < 2**24):
+            return MAV_RESULT_DENIED  # a message id is a 24-bit integer: NaN, inf, -1 name none
         if command == MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0])
             if mid not in DEFAULT_STREAM_HZ:
