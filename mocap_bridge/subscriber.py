@@ -36,6 +36,7 @@ class SubscriberStats:
     decoded: int = 0
     malformed: int = 0
     wrong_encoding: int = 0
+    wrong_key: int = 0
     gaps: int = 0
     backwards: int = 0
     last_error: str = ""
@@ -70,6 +71,8 @@ class MocapSubscriber:
                  on_frame_async: Callable[[MocapFrame], None] | None = None, check_encoding: bool = True):
         import zenoh
 
+        if not isinstance(key, str) or not key or any(w in key for w in ("*", "$", "?", "#")):
+            raise ValueError(f"key: must be one concrete key (e.g. slung/mocap/frame), not a pattern: {key!r}")
         if not (isinstance(ring_capacity, int) and ring_capacity >= 1):
             raise ValueError(f"ring_capacity: must be an int >= 1, got {ring_capacity!r}")
         if on_frame_async is not None and loop is None:
@@ -105,6 +108,11 @@ class MocapSubscriber:
             except Exception:  # noqa: BLE001 - channel closed: subscriber undeclared
                 return
             recv_ns = time.perf_counter_ns()
+            if str(sample.key_expr) != self.key:  # only the configured key, never a neighbour
+                self.stats.received += 1
+                self.stats.wrong_key += 1
+                self._complain(f"sample on {sample.key_expr}, expected {self.key}")
+                continue
             self._handle(sample.payload.to_bytes(), sample.encoding, recv_ns)
 
     def _complain(self, msg: str) -> None:

@@ -6,9 +6,14 @@ the bridge *listens* on :data:`DEFAULT_ENDPOINT` and subscribers (the app, ``slu
 *connect* to it, so both ends meet on the loopback interface of the flight computer.
 
 Precedence: the JSON5 file given by ``--zenoh-config`` is loaded first, then the flags
-override it. ``scouting/multicast/enabled`` is always written from the settings (False
-unless ``--multicast-scouting``), so a file copied from the zenoh examples cannot silently
-turn multicast discovery back on.
+override it. ``scouting/multicast/enabled`` and ``scouting/gossip/enabled`` are always written
+from the settings (False unless ``--multicast-scouting``), so a file copied from the zenoh
+examples cannot silently turn discovery back on. A file that names no listen endpoint listens
+on none (zenoh's own default would be every interface, ``tcp/[::]:0``).
+
+TLS and user/password authentication come from zenoh's own keys in the file
+(``transport/link/tls``, ``transport/auth/usrpwd``, endpoints ``tls/HOST:PORT``); the lab
+set-up's files are in ``mocap_bridge/zenoh_configs`` (see the README, "Trust model").
 """
 
 from __future__ import annotations
@@ -22,6 +27,8 @@ from pathlib import Path
 #: Where the bridge listens and subscribers connect when nothing else is configured.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 _MODES = ("peer", "client")
+#: Where the example configurations of the lab set-up live (package data).
+CONFIG_DIR = Path(__file__).resolve().parent / "zenoh_configs"
 _ENDPOINT_RE = re.compile(r"^[a-z][a-z0-9]*/\S+$")
 
 
@@ -68,12 +75,20 @@ class ZenohSettings:
         """Build a ``zenoh.Config`` (imports zenoh lazily)."""
         import zenoh
 
-        conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        conf.insert_json5("mode", json.dumps(self.mode))
-        conf.insert_json5("scouting/multicast/enabled", json.dumps(bool(self.multicast_scouting)))
+        try:
+            conf = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        except zenoh.ZError as e:
+            raise ValueError(f"config_file: {self.config_file!r} is not a valid zenoh configuration: "
+                             f"{str(e).split(' at /', 1)[0]}") from None
+        # the default mode (peer) does not override a mode the file sets (the lab files are clients)
+        if self.mode != "peer" or self.config_file is None or conf.get_json("mode") in ("null", '"peer"'):
+            conf.insert_json5("mode", json.dumps(self.mode))
+        discovery = json.dumps(bool(self.multicast_scouting))
+        conf.insert_json5("scouting/multicast/enabled", discovery)
+        conf.insert_json5("scouting/gossip/enabled", discovery)
         if self.connect or self.config_file is None:
             conf.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        if self.listen or self.config_file is None:
+        if self.listen or self.config_file is None or _default_listen(conf):
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         return conf
 
@@ -88,6 +103,12 @@ class ZenohSettings:
             parts.append(f"file={self.config_file}")
         parts.append(f"multicast={'on' if self.multicast_scouting else 'off'}")
         return " ".join(parts)
+
+
+def _default_listen(conf) -> bool:
+    """True when ``listen/endpoints`` is zenoh's built-in per-mode default (every interface)."""
+    v = json.loads(conf.get_json("listen/endpoints"))
+    return isinstance(v, dict) and any("[::]" in ep or "0.0.0.0" in ep for eps in v.values() for ep in (eps or []))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -123,15 +144,23 @@ class ZenohOpenError(OSError):
     configuration): the message names the settings and zenoh's reason."""
 
 
-def open_session(settings: ZenohSettings):
+def open_session(settings: ZenohSettings, *, router: bool = False):
     """Open a zenoh session (caller closes it: ``session.close()`` in ``finally``).
+
+    ``router=True`` opens it in zenoh's router mode (the file's mode is ignored).
 
     Raises :class:`ZenohOpenError` (an ``OSError``) instead of zenoh's bare ``ZError``, so a
     command can exit with one clear line instead of a traceback."""
     import zenoh
 
     try:
-        return zenoh.open(settings.to_config())
+        conf = settings.to_config()
+    except ValueError as e:  # a configuration file zenoh cannot read
+        raise ZenohOpenError(f"zenoh session could not open: {e}") from None
+    if router:  # a zenoh router (mocap_bridge.router): same endpoint and discovery rules
+        conf.insert_json5("mode", json.dumps("router"))
+    try:
+        return zenoh.open(conf)
     except zenoh.ZError as e:
         why = str(e).split(" at /", 1)[0]  # drop the Rust source locations
         raise ZenohOpenError(f"zenoh session ({settings.describe()}) could not open: {why}"

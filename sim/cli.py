@@ -62,6 +62,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="other senders of valid MAVLink that also get telemetry, at most N (default 8)")
     m.add_argument("--mavlink-peer-timeout", type=float, default=None, metavar="S",
                    help="stop sending telemetry to a peer silent for S seconds (default 5)")
+    m.add_argument("--mavlink-allow-sysid", type=int, action="append", default=[], metavar="ID",
+                   help="accept MAVLink only from this system id (repeatable; default: any but the vehicle's own)")
     q = parser.add_argument_group("mocap")
     q.add_argument("--mocap", choices=("qtm", "zenoh", "none"), default="qtm",
                    help="qtm: serve the QTM RT protocol (run `slung bridge` against it); zenoh: publish frames "
@@ -280,6 +282,9 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--mavlink-max-peers must be in 0..64, got {args.mavlink_max_peers}")
     if args.mavlink_peer_timeout is not None:
         check_option("--mavlink-peer-timeout", args.mavlink_peer_timeout, lo=0.0)
+    for sid in args.mavlink_allow_sysid:
+        if not 1 <= sid <= 255:
+            raise UsageError(f"--mavlink-allow-sysid must be in 1..255, got {sid}")
     check_output_file(args.stats_json, "--stats-json")
 
 
@@ -330,6 +335,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         peer_opts["max_peers"] = args.mavlink_max_peers
     if args.mavlink_peer_timeout is not None:
         peer_opts["peer_timeout_s"] = args.mavlink_peer_timeout
+    if args.mavlink_allow_sysid:
+        peer_opts["allowed_sysids"] = tuple(args.mavlink_allow_sysid)
     ep_config = EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets), **peer_opts)
     endpoint = MavlinkEndpoint(vehicle, ep_config)
     physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority)

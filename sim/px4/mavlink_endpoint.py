@@ -127,8 +127,13 @@ class EndpointConfig:
     targets: tuple[tuple[str, int], ...] = (("127.0.0.1", 14540),)
     max_peers: int = DEFAULT_MAX_PEERS
     peer_timeout_s: float = DEFAULT_PEER_TIMEOUT_S
+    #: accept messages only from these MAVLink system ids (empty: any); others are counted in
+    #: ``RxStats.refused_sysid`` and dropped unread (no command, no setpoint, no telemetry)
+    allowed_sysids: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
+        if not all(isinstance(s, int) and 1 <= s <= 255 for s in self.allowed_sysids):
+            raise ValueError(f"EndpointConfig.allowed_sysids {self.allowed_sysids!r}: system ids are 1..255")
         if isinstance(self.max_peers, bool) or not isinstance(self.max_peers, int) or not 0 <= self.max_peers <= 64:
             raise ValueError(f"EndpointConfig.max_peers {self.max_peers!r} outside 0..64")
         if not (isinstance(self.peer_timeout_s, (int, float)) and math.isfinite(self.peer_timeout_s)
@@ -195,7 +200,8 @@ def parse_datagram(data: bytes, decoder: "mavlink.MAVLink") -> tuple[list, int]:
 @dataclass
 class RxStats:
     """Receive counters: datagrams, valid messages, bytes in no valid message and the
-    datagrams that had any, peers refused because ``max_peers`` were active, peers expired."""
+    datagrams that had any, peers refused because ``max_peers`` were active, peers expired,
+    messages dropped because their system id is not in ``allowed_sysids``."""
 
     datagrams: int = 0
     messages: int = 0
@@ -203,6 +209,7 @@ class RxStats:
     bad_datagrams: int = 0
     peers_refused: int = 0
     peers_expired: int = 0
+    refused_sysid: int = 0
 
 
 class SetpointRxLog:
@@ -322,6 +329,11 @@ class MavlinkEndpoint:
             rx_ns = time.monotonic_ns()
             msgs, bad = parse_datagram(data, self._decoder)
             rx = self.rx
+            allowed = self.config.allowed_sysids
+            if allowed and msgs:
+                kept = [m for m in msgs if m.get_srcSystem() in allowed]
+                rx.refused_sysid += len(msgs) - len(kept)
+                msgs = kept
             rx.datagrams += 1
             rx.messages += len(msgs)
             if bad:
