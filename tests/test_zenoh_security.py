@@ -64,14 +64,15 @@ def make_ca(out: Path, stem: str):
     return key, cert
 
 
-def make_server_cert(out: Path, stem: str, ca_key, ca_cert):
+def make_server_cert(out: Path, stem: str, ca_key, ca_cert, ips=("127.0.0.1",)):
+    """A server certificate for ``localhost`` and the addresses ``ips``, signed by the CA."""
     key = ec.generate_private_key(ec.SECP256R1())
     now = datetime.datetime.now(datetime.timezone.utc)
     cert = (x509.CertificateBuilder().subject_name(_name("localhost")).issuer_name(ca_cert.subject)
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
             .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=1))
-            .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost"),
-                                                        x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]), critical=False)
+            .add_extension(x509.SubjectAlternativeName([x509.DNSName("localhost")] + [
+                x509.IPAddress(ipaddress.ip_address(a)) for a in ips]), critical=False)
             .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
             .sign(ca_key, hashes.SHA256()))
     (out / f"{stem}.pem").write_bytes(cert.public_bytes(serialization.Encoding.PEM))
