@@ -402,10 +402,14 @@ def _alive_and_finite(rt) -> None:
         time.sleep(0.005)
     assert rt.vehicle.snapshot.t_s > t0, "simulated time stopped"
     assert rt.physics.alive
-    c = rt.vehicle.commander
-    sp = c.applied_target
-    if sp is not None:  # what the rate loop flies: finite in every field it uses
-        assert math.isfinite(sp.thrust_norm) or sp.type_mask & 0x40
+    sp = rt.vehicle.commander.applied_target
+    if sp is not None:  # the offboard setpoint the rate loop flies: finite in every field it uses
+        m = sp.type_mask
+        if not m & 0x03:  # body rates flown (as PX4: roll and pitch not ignored; yaw unless ignored)
+            assert all(math.isfinite(v) for v in sp.rate_frd_rad_s[:2] + (() if m & 0x04 else sp.rate_frd_rad_s[2:])), sp
+        else:
+            assert all(math.isfinite(v) for v in sp.q_ned_frd_wxyz), sp
+        assert m & 0x40 or math.isfinite(sp.thrust_norm), sp
     snap = rt.vehicle.snapshot
     assert all(math.isfinite(v) for v in snap.pos_ned_m) and all(math.isfinite(v) for v in snap.rate_frd_rad_s), s
 
@@ -460,7 +464,12 @@ def prop_mavlink_hostile(bench, datagrams):
 
 def test_mavlink_hostile_datagrams(bench):
     rt, sock = bench
+    rx0 = dict(vars(rt.endpoint.rx))
     prop_mavlink_hostile(bench)
+    rx = vars(rt.endpoint.rx)
+    # both paths were exercised: valid hostile messages reached the handler, garbage was counted
+    assert rx["messages"] > rx0["messages"] and rx["bad_bytes"] > rx0["bad_bytes"], (rx0, rx)
+    assert rt.vehicle.commander.stats.setpoints_received > 0
     assert _timesync_answered(rt), "the endpoint stopped answering after the fuzzing"
 
 
@@ -603,7 +612,11 @@ def prop_qtm_hostile(qtm, packets, split):
 def test_qtm_server_hostile_packets(qtm):
     prop_qtm_hostile(qtm)
     assert _qtm_answers(qtm), "the QTM server stopped answering after the fuzzing"
-    assert qtm.stats.clients_connected == 0 or qtm.stats.clients_connected < 3
+    # every fuzzing connection is gone from the server (no client state left behind)
+    t_end = time.monotonic() + 10.0
+    while qtm.stats.clients_connected > 0 and time.monotonic() < t_end:
+        time.sleep(0.02)
+    assert qtm.stats.clients_connected == 0
 
 
 # ============================================================================ the long run
