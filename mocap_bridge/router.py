@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     try:
-        print(f"router up: {settings.describe().replace('mode=peer', 'mode=router')} zid={session.info.zid()}", flush=True)
+        print(f"router up: {settings.describe().replace('mode=per file', 'mode=router').replace('mode=peer', 'mode=router')} zid={session.info.zid()}", flush=True)
         while not stop.wait(0.5):
             pass
     finally:

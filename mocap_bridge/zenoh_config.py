@@ -94,7 +94,8 @@ class ZenohSettings:
 
     def describe(self) -> str:
         """One line for logs and status output."""
-        parts = [f"mode={self.mode}"]
+        # the default mode does not override a file's mode (see to_config): do not claim it
+        parts = [f"mode={self.mode}" if self.mode != "peer" or not self.config_file else "mode=per file"]
         if self.listen:
             parts.append("listen=" + ",".join(self.listen))
         if self.connect:
