@@ -21,6 +21,9 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("sim.cli", "run the simulator in real time with PX4-like MAVLink and mocap endpoints"),
     "bridge": ("mocap_bridge.cli", "stream Qualisys (QTM) 6D data onto zenoh"),
     "benchmark": ("app.commands.benchmark", "measure speed targets and print the figures"),
+    "review": ("app.commands.review", "review a flight log: tables, figures, HTML report, CSV"),
+    "replay": ("app.commands.replay", "re-run a flight log's inputs through the flight code and compare"),
+    "check": ("app.commands.check", "validate a mission file before flight (fields, geofence, feasibility, battery)"),
 }
 
 

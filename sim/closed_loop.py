@@ -67,7 +67,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                           vehicle_sigma_m=max(sp.mocap.pos_noise_m, 1e-4), load_sigma_m=max(sp.mocap.pos_noise_m, 1e-4),
                           vehicle_jerk_psd=fm.estimator_jerk_psd, load_jerk_psd=fm.estimator_jerk_psd,
                           model_jerk_psd=fm.estimator_model_jerk_psd)
-    return FlightConfig(system=sysp, thrust_model=tm, estimator=est, controller=controller,
+    return FlightConfig(system=sysp, gains=fm.gains, estimator_params=fm.estimator_params, limits=fm.limits,
+                        thrust_model=tm, estimator=est, controller=controller,
                         drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m)
 
 

@@ -24,6 +24,18 @@ A scenario file has these tables (every one optional except ``[mission]``):
   0.0003: smoother velocities, hence a smaller noise-driven bias of b_hat under the stiffer
   flight tuning of the law; 0.02, the estimator's own default, left b_hat 0.26 N for b = 0.2 N
   on paper-circle).
+  Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
+  :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
+  di_time_s``; default ``app.core.flight.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
+  :class:`app.core.params.EstimatorParams`: ``k_b b_max_n eps_n delta``; default
+  ``FLIGHT_ESTIMATOR``), ``[flight.limits]`` (``thrust_min_n thrust_max_n tilt_max_deg
+  rate_max_deg_s``, :class:`app.core.params.VehicleLimits`).
+* ``[battery]``: what ``slung check`` holds the flight time against: ``capacity_mah`` (5100),
+  ``amps_per_newton`` (0.75 A per newton of thrust), ``start_pct`` (100: the charge at take-off)
+  and ``reserve_pct`` (30: never planned below).
+* ``[link]``: the addresses ``slung fly`` / ``slung bench`` use unless flags say otherwise:
+  ``mavlink_url`` (MAVSDK URL, e.g. ``udpin://0.0.0.0:14540``), ``zenoh_connect`` (the
+  bridge's zenoh endpoint, e.g. ``tcp/192.168.1.10:7447``) and ``prefix`` (zenoh key prefix).
 * ``[mission]``: :func:`app.core.mission.mission_from_dict`.
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
@@ -36,18 +48,27 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import math
+
+from app.core.flight import FLIGHT_ESTIMATOR, FLIGHT_GAINS
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
+from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import check_toml_number
 from sim.params import SimParams
 
 SCENARIO_DIR = Path(__file__).with_name("scenarios")
 
 _SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbance", "wind", "mocap", "dt_s"}
-_TOP = _SIM_SECTIONS | {"scenario", "flight", "mission"}
+_TOP = _SIM_SECTIONS | {"scenario", "flight", "mission", "battery", "link"}
 _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
               "control_rate_hz", "rms_window_s"}
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
-                "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd"}
+                "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "gains", "estimator", "limits"}
+_GAIN_KEYS = {"v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"}
+_EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
+_LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
+_BATTERY_KEYS = {"capacity_mah", "amps_per_newton", "start_pct", "reserve_pct"}
+_LINK_KEYS = {"mavlink_url", "zenoh_connect", "prefix"}
 
 
 @dataclass(frozen=True)
@@ -62,6 +83,34 @@ class FlightModel:
     load_drag_n_s_m: float = 0.005
     estimator_jerk_psd: float = 1.0
     estimator_model_jerk_psd: float = 0.0003
+    gains: BacksteppingGains = FLIGHT_GAINS
+    estimator_params: EstimatorParams = FLIGHT_ESTIMATOR
+    limits: VehicleLimits = VehicleLimits()
+
+
+@dataclass(frozen=True)
+class Battery:
+    """What the flight time is checked against (``slung check``): usable charge
+    ``capacity_mah * (start_pct - reserve_pct) / 100`` at ``amps_per_newton`` A per N of thrust."""
+
+    capacity_mah: float = 5100.0
+    amps_per_newton: float = 0.75
+    start_pct: float = 100.0
+    reserve_pct: float = 30.0
+
+    def endurance_s(self, thrust_n: float) -> float:
+        """Flight time [s] at a steady thrust [N] from ``start_pct`` down to ``reserve_pct``."""
+        amps = self.amps_per_newton * thrust_n
+        return self.capacity_mah * 1e-3 * (self.start_pct - self.reserve_pct) / 100.0 / amps * 3600.0
+
+
+@dataclass(frozen=True)
+class Link:
+    """Addresses of the flight (``None``: the command's default or its flag)."""
+
+    mavlink_url: str | None = None
+    zenoh_connect: str | None = None
+    prefix: str | None = None
 
 
 @dataclass(frozen=True)
@@ -78,6 +127,8 @@ class Scenario:
     duration_s: float | None = None
     control_rate_hz: float = 250.0
     rms_window_s: float | None = None
+    battery: Battery = Battery()
+    link: Link = Link()
     source: dict = field(default_factory=dict, repr=False, compare=False)
 
 
@@ -152,7 +203,10 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          _num(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
                          _num(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
                          _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
-                         _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0))
+                         _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0),
+                         *_flight_tables(fl))
+    battery = _battery(data.get("battery", {}))
+    link = _link(data.get("link", {}))
     if "mission" not in data:
         raise ValueError("mission table is required")
     mission = mission_from_dict(data["mission"], name=name)
@@ -170,5 +224,68 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         name=name, description=str(sc.get("description", name)), sim=sim, mission=mission, flight=flight,
         initial=initial, load_start_m=_vec(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0)),
         vehicle_start_m=_vec(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0)), initial_swing_deg=swing,
-        duration_s=dur, control_rate_hz=rate, rms_window_s=rms_w, source=data,
+        duration_s=dur, control_rate_hz=rate, rms_window_s=rms_w, battery=battery, link=link, source=data,
     )
+
+
+def _table_values(d, keys, path) -> dict:
+    check_table_keys(d, keys, path)
+    return {k: check_toml_number(f"{path}.{k}", v) for k, v in d.items()}
+
+
+def _built(cls, path, **kw):
+    try:
+        return cls(**kw)
+    except ValueError as e:  # the dataclass's own check: name the table
+        raise ValueError(f"{path}: {e}") from None
+
+
+def _flight_tables(fl: dict) -> tuple:
+    """(gains, estimator params, limits) from ``[flight.gains]``, ``[flight.estimator]``, ``[flight.limits]``."""
+    g = _table_values(fl.get("gains", {}), _GAIN_KEYS, "flight.gains")
+    for k, v in g.items():
+        if not v > 0:
+            raise ValueError(f"flight.gains.{k} must be > 0, got {v:g}")
+    gains = _built(BacksteppingGains, "flight.gains", **{**FLIGHT_GAINS.__dict__, **g})
+    e = _table_values(fl.get("estimator", {}), _EST_KEYS, "flight.estimator")
+    for k, v in e.items():
+        if not v > 0:
+            raise ValueError(f"flight.estimator.{k} must be > 0, got {v:g}")
+    est = _built(EstimatorParams, "flight.estimator", **{**FLIGHT_ESTIMATOR.__dict__, **e})
+    lim = _table_values(fl.get("limits", {}), _LIMIT_KEYS, "flight.limits")
+    base = VehicleLimits()
+    if "tilt_max_deg" in lim and not 0 < lim["tilt_max_deg"] < 90:
+        raise ValueError(f"flight.limits.tilt_max_deg must be within (0, 90), got {lim['tilt_max_deg']:g}")
+    if "rate_max_deg_s" in lim and not lim["rate_max_deg_s"] > 0:
+        raise ValueError(f"flight.limits.rate_max_deg_s must be > 0, got {lim['rate_max_deg_s']:g}")
+    limits = _built(VehicleLimits, "flight.limits", thrust_min_n=lim.get("thrust_min_n", base.thrust_min_n),
+                    thrust_max_n=lim.get("thrust_max_n", base.thrust_max_n),
+                    tilt_max_rad=math.radians(lim["tilt_max_deg"]) if "tilt_max_deg" in lim else base.tilt_max_rad,
+                    rate_max_rad_s=math.radians(lim["rate_max_deg_s"]) if "rate_max_deg_s" in lim else base.rate_max_rad_s)
+    return gains, est, limits
+
+
+def _battery(d: dict) -> Battery:
+    b = _table_values(d, _BATTERY_KEYS, "battery")
+    for k in ("capacity_mah", "amps_per_newton"):
+        if k in b and not b[k] > 0:
+            raise ValueError(f"battery.{k} must be > 0, got {b[k]:g}")
+    for k in ("start_pct", "reserve_pct"):
+        if k in b and not 0 <= b[k] <= 100:
+            raise ValueError(f"battery.{k} must be within 0..100 %, got {b[k]:g}")
+    bat = Battery(**b)
+    if not bat.start_pct > bat.reserve_pct:
+        raise ValueError(f"battery.start_pct ({bat.start_pct:g} %) must be above battery.reserve_pct ({bat.reserve_pct:g} %)")
+    return bat
+
+
+def _link(d: dict) -> Link:
+    check_table_keys(d, _LINK_KEYS, "link")
+    for k, v in d.items():
+        if not isinstance(v, str) or not v:
+            raise ValueError(f"link.{k} must be a non-empty string, got {v!r}")
+    if "mavlink_url" in d and "://" not in d["mavlink_url"]:
+        raise ValueError(f"link.mavlink_url must be a MAVSDK URL such as udpin://0.0.0.0:14540, got {d['mavlink_url']!r}")
+    if "zenoh_connect" in d and "/" not in d["zenoh_connect"]:
+        raise ValueError(f"link.zenoh_connect must be a zenoh endpoint such as tcp/127.0.0.1:7447, got {d['zenoh_connect']!r}")
+    return Link(**d)

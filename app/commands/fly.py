@@ -192,7 +192,9 @@ def mission_reference(args: argparse.Namespace) -> dict | None:
 def build_plan(args: argparse.Namespace) -> FlyPlan:
     """Parse and validate everything before any connection is made (BadInput names the bad
     argument or field)."""
-    from mocap_bridge import zenoh_config
+    import dataclasses
+
+    from mocap_bridge import keys, zenoh_config
     from sim.closed_loop import flight_config_for
     from sim.scenarios import scenario_from_dict
 
@@ -253,8 +255,14 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         cfg = flight_config_for(scenario)
     except ValueError as e:
         raise BadInput(f"{label}: {e}") from None
-    return FlyPlan(scenario=scenario, flight_config=cfg, rate_hz=float(args.rate), mavlink_url=args.mavlink,
-                   zenoh=zset, prefix=args.prefix, label=label)
+    # the mission file's [link] addresses, unless a flag gave one
+    link = scenario.link
+    mavlink_url = link.mavlink_url if (link.mavlink_url and args.mavlink == DEFAULT_MAVLINK_URL) else args.mavlink
+    prefix = link.prefix if (link.prefix and args.prefix == keys.DEFAULT_PREFIX) else args.prefix
+    if link.zenoh_connect and not (args.connect or args.listen or args.zenoh_config):
+        zset = dataclasses.replace(zset, connect=(link.zenoh_connect,))
+    return FlyPlan(scenario=scenario, flight_config=cfg, rate_hz=float(args.rate), mavlink_url=mavlink_url,
+                   zenoh=zset, prefix=prefix, label=label)
 
 
 # ------------------------------------------------------------------------------ pre-flight report
@@ -273,7 +281,7 @@ class Check:
 def mission_checks(plan: FlyPlan) -> list[Check]:
     """The mission's own rows: what it is, the geofence, and the feasibility of the whole
     mission (:func:`app.core.flight.preflight_checks`)."""
-    from app.core.flight import preflight_checks
+    from sim.mission_check import mission_problems
 
     m = plan.mission
     rows = [Check("mission", "source", plan.label), Check("mission", "start", m.start),
@@ -284,7 +292,7 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
     gf = m.geofence
     rows.append(Check("geofence", "box", f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
                       f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m"))
-    failures = preflight_checks(m, plan.flight_config)
+    failures = mission_problems(plan.scenario, plan.flight_config)  # the lines `slung check` prints
     if failures:
         rows += [Check("feasibility", "mission", "refused", False, r) for r in failures]
     else:

@@ -1,0 +1,36 @@
+"""``slung check MISSION.toml``: validate a mission before it flies (:mod:`sim.mission_check`).
+
+MISSION is a mission file (the scenario format of :mod:`sim.scenarios`) or a built-in name.
+Prints the mission, the geofence, the reference's peak speed, acceleration, tilt and tension,
+the planned flight time against the battery, and every reason to refuse it, one per line
+(``refused: ...``, the lines ``slung fly`` prints when it refuses before arming). A bad field is
+one line naming the field, its value and the reason. Exit code 0 ok, 2 refused or bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from app.commands.common import write_json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("mission", metavar="MISSION.toml", help="mission file (scenario format) or built-in name")
+    parser.add_argument("--controller", choices=("slung", "baseline"), default="slung",
+                        help="the controller the mission will be flown with (default slung)")
+    parser.add_argument("--json", default=None, metavar="FILE", help="write the check as JSON")
+
+
+def run(args) -> int:
+    from sim.mission_check import check_mission_file
+
+    try:
+        mc = check_mission_file(args.mission, args.controller)
+    except ValueError as e:
+        print(f"slung check: {e}", file=sys.stderr)
+        return 2
+    print("\n".join(mc.lines))
+    write_json(args.json, {"mission": mc.label, "ok": mc.ok, "problems": mc.problems, "peaks": mc.peaks,
+                           "geofence": mc.geofence, "plan_time_s": mc.plan_time_s, "endurance_s": mc.endurance_s})
+    return 0 if mc.ok else 2

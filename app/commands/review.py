@@ -1,0 +1,59 @@
+"""``slung review LOG.mcap [LOG2.mcap]``: what happened in a flight, and was it healthy.
+
+Prints the review tables (:func:`app.flightlog.review.format_summary`); ``--out DIR`` writes
+the PNG figures and ``DIR/report.html`` (self-contained: the figures embedded); ``--json FILE``
+the summary and every figure's series as data; ``--csv DIR`` every channel as CSV. With two
+logs the figures show both: the path figure as two columns, the time plots overlaid (the first
+log solid and phase-shaded, the second dashed with its phase changes dotted). A truncated log
+(the recorder was killed) is reviewed up to its last complete record, with a note of where it
+ends. Exit code 0, or 2 when a log cannot be read.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from app.commands.common import write_json
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("logs", nargs="+", metavar="LOG.mcap", help="one flight log, or two to compare")
+    parser.add_argument("--out", default=None, metavar="DIR", help="write the PNG figures and report.html to DIR")
+    parser.add_argument("--json", default=None, metavar="FILE", help="write the summary and the figures' data to FILE")
+    parser.add_argument("--csv", default=None, metavar="DIR",
+                        help="write every channel as CSV to DIR (with two logs: DIR/<log name>/)")
+
+
+def run(args) -> int:
+    from app.flightlog import LogReadError, read_log
+    from app.flightlog import review as R
+
+    if len(args.logs) > 2:
+        print(f"slung review: give one or two logs, got {len(args.logs)}", file=sys.stderr)
+        return 2
+    logs = []
+    for p in args.logs:
+        try:
+            logs.append(read_log(p))
+        except LogReadError as e:
+            print(f"slung review: {e}", file=sys.stderr)
+            return 2
+    summaries = [R.summarize(lg) for lg in logs]
+    texts = [R.format_summary(s) for s in summaries]
+    print(("\n\n" + "=" * 100 + "\n\n").join(texts))
+    datas = [R.figure_data(lg) for lg in logs]
+    if args.out:
+        pngs = R.write_figures(datas, args.out)
+        page = R.write_html(summaries, pngs, Path(args.out) / "report.html", "\n\n".join(texts))
+        print(f"\nfigures: {', '.join(str(p) for p in pngs.values())}\nreport: {page}")
+    if args.json:
+        write_json(args.json, {"summaries": summaries, **R.figures_json(datas)})
+        print(f"json: {args.json}")
+    if args.csv:
+        for lg in logs:
+            d = Path(args.csv) if len(logs) == 1 else Path(args.csv) / Path(lg.path).stem
+            files = R.write_csv(lg, d)
+            print(f"csv: {len(files)} channels in {d}")
+    return 0

@@ -1,0 +1,739 @@
+"""Post-flight review of a flight log: what happened, was it healthy.
+
+    from app.flightlog import read_log
+    from app.flightlog.review import summarize, format_summary, figure_data, write_figures, write_html, write_csv
+
+    log = read_log("flight_logs/2026-12-16T07-30-00Z_bench.mcap")
+    s = summarize(log)                 # JSON-ready dict: phases, events, tracking per phase, b_hat, health
+    print(format_summary(s))           # the terminal tables (units in every header)
+    data = figure_data(log)            # every figure's series as data (what --json writes)
+    pngs = write_figures([data], "out")          # PNG files; two flights: write_figures([a, b], ...)
+    write_html([s], pngs, "out/report.html")     # one self-contained page (PNG embedded as base64)
+    write_csv(log, "out/csv")          # every channel as CSV, units in the column names
+
+Times are seconds from the first tick of the log (``t [s]``). Quantities:
+
+* tracking error: ``|p_hat - p*|`` from ``/reference`` (estimated load position minus the
+  reference), per phase: rms, max and final value [m];
+* swing: angle of the estimated cable direction n from vertical [deg]; tension: the
+  estimator's cable tension [N]; a slack event is the estimated vehicle-load distance dropping
+  below ``d - 1 cm`` in a slung-load phase (d from the log's configuration);
+* b_hat: final value, and the time from the start of the hand-over until it stays within 10 %
+  of its final value ("time to 90 %");
+* mocap: frame rate, frame-number gaps, the longest interval between capture times, capture ->
+  receive latency (receive time minus capture time minus the capture clock offset), residuals
+  and the share of frames each body was tracked;
+* link: setpoint rate and period jitter (|period - nominal|), refused commands, status texts;
+  loop: overruns reported by the runtime (``/telemetry/loop``) and tick periods over 1.5
+  nominal; battery: first and last voltage and remaining charge.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+
+from app.flightlog.reader import FlightLog
+
+G = 9.81
+SLUNG = ("handover", "track", "hover", "setdown")
+_PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d4ff", "settle": "#d9f2d9",
+                  "handover": "#fff2b3", "track": "#ffe0c2", "hover": "#ffd6e7", "setdown": "#e6d9ff",
+                  "release": "#d6f5f5", "aside": "#e0e0ff", "land": "#cce0cc", "hold": "#ffc9c9",
+                  "failsafe_land": "#ff9e9e", "done": "#eeeeee", "refused": "#ff8080"}
+
+
+def _nan(x) -> float:
+    return math.nan if x is None else float(x)
+
+
+def _clean(obj):
+    if isinstance(obj, dict):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return round(f, 9) if math.isfinite(f) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    return obj
+
+
+def _t0(log: FlightLog) -> int:
+    tk = log.get("/tick")
+    if tk is not None and len(tk):
+        return int(tk.t_ns[0])
+    return int(log.start_ns or 0)
+
+
+def _cable_length(log: FlightLog) -> float:
+    cfg = log.metadata.get("slung", {}).get("config") or {}
+    return float((cfg.get("system") or {}).get("cable_length_m", 0.5))
+
+
+def _phases(log: FlightLog, t0: int, t_end_s: float) -> list[dict]:
+    ph = log.get("/phase")
+    out = []
+    for r in (ph.records if ph else ()):
+        out.append({"t_s": (int(r["t_ns"]) - t0) * 1e-9, "phase": r["phase"], "reason": r.get("reason", "")})
+    for i, p in enumerate(out):
+        p["end_s"] = out[i + 1]["t_s"] if i + 1 < len(out) else t_end_s
+        p["duration_s"] = p["end_s"] - p["t_s"]
+    return out
+
+
+def _phase_at(phases: list[dict], t_s: np.ndarray) -> np.ndarray:
+    """The phase in force at each time (a phase starts at the tick that entered it)."""
+    names = np.array([""] * len(t_s), dtype=object)
+    for p in phases:
+        names[t_s >= p["t_s"] - 1e-12] = p["phase"]
+    return names
+
+
+def _pct(x: np.ndarray, q: float) -> float:
+    x = x[np.isfinite(x)]
+    return float(np.percentile(x, q)) if x.size else math.nan
+
+
+def _stat_max(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(x.max()) if x.size else math.nan
+
+
+def _stat_min(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(x.min()) if x.size else math.nan
+
+
+# --------------------------------------------------------------------------------------------
+# figure data: every series the figures draw (and --json writes)
+
+
+def figure_data(log: FlightLog) -> dict:
+    """The series of every figure, as arrays (times in s from the first tick)."""
+    t0 = _t0(log)
+    d: dict = {"label": Path(log.path).name, "truncated": log.truncated, "note": log.note}
+    tk = log.get("/tick")
+    t_end = ((int(tk.t_ns[-1]) - t0) * 1e-9) if tk is not None and len(tk) else log.duration_s
+    d["t_end_s"] = t_end
+    d["phases"] = _phases(log, t0, t_end)
+    ref = log.get("/reference")
+    if ref is not None and len(ref):
+        d["reference"] = {"t_s": (ref.t_ns - t0) * 1e-9, "load_ref_m": ref.field("load_ref_m"),
+                          "load_err_m": ref.field("load_err_m"), "phase": ref.field("phase")}
+        acc = ref.field("load_ref_acc_m_s2")
+        if acc.dtype == object:
+            acc = np.array([[math.nan] * 3 if a is None else a for a in acc], float)
+        gv = acc + np.array([0.0, 0.0, G])
+        d["reference"]["n_star"] = gv / np.linalg.norm(gv, axis=1, keepdims=True)
+    est = log.get("/estimate")
+    if est is not None and len(est):
+        q = est.field("vehicle_quat_wxyz")
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
+        pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1, 1)))
+        n = est.field("cable_dir")
+        d["estimate"] = {"t_s": (est.t_ns - t0) * 1e-9, "load_pos_m": est.field("load_pos_m"),
+                         "vehicle_pos_m": est.field("vehicle_pos_meas_m"), "cable_dir": n,
+                         "swing_deg": np.degrees(np.arccos(np.clip(n[:, 2], -1, 1))),
+                         "cable_dist_m": est.field("cable_dist_m").astype(float),
+                         "tension_est_n": est.field("tension_est_n").astype(float),
+                         "roll_deg": roll, "pitch_deg": pitch}
+    ctl = log.get("/controller")
+    if ctl is not None and len(ctl):
+        d["controller"] = {"t_s": (ctl.t_ns - t0) * 1e-9, "b_hat_n": ctl.field("b_hat_n").astype(float),
+                           "thrust_n": ctl.field("thrust_n").astype(float),
+                           "tension_cmd_n": ctl.field("tension_cmd_n").astype(float)}
+    sp = log.get("/setpoint")
+    if sp is not None and len(sp):
+        sent = sp.field("sent_ns").astype(np.int64)
+        d["setpoint"] = {"t_s": (sp.t_ns - t0) * 1e-9, "thrust_norm": sp.field("thrust_norm").astype(float),
+                         "rate_sp_frd_rad_s": sp.field("rate_sp_frd_rad_s"),
+                         "period_ms": np.concatenate([[math.nan], np.diff(sent) * 1e-6]),
+                         "frames_in_tick": sp.field("frames_in_tick").astype(float)}
+    mf = log.get("/mocap/frames")
+    if mf is not None and len(mf):
+        cap_us = mf.field("capture_time_us").astype(np.int64)
+        recv = mf.field("recv_ns").astype(np.int64)
+        off_s = 0.0
+        clk = log.get("/telemetry/mocap_clock")
+        if clk is not None and len(clk):
+            offs = clk.field("capture_clock_offset_s").astype(float)
+            if np.isfinite(offs).any():
+                off_s = float(np.nanmedian(offs))
+        lat_ms = (recv - cap_us * 1000) * 1e-6 - off_s * 1e3
+        roles: dict[str, dict] = {}
+        for r in mf.records:
+            for b in r["bodies"]:
+                e = roles.setdefault(b["role"], {"tracked": [], "residual_mm": []})
+                e["tracked"].append(bool(b["tracked"]))
+                e["residual_mm"].append(_nan(b["residual_mm"]))
+        d["mocap"] = {"t_s": (recv - t0) * 1e-9, "frame_number": mf.field("frame_number").astype(float),
+                      "capture_s": cap_us * 1e-6, "latency_ms": lat_ms,
+                      "interval_ms": np.concatenate([[math.nan], np.diff(cap_us) * 1e-3]),
+                      "bodies": {k: {"tracked": np.array(v["tracked"]), "residual_mm": np.array(v["residual_mm"])}
+                                 for k, v in roles.items()}}
+    bat = log.get("/telemetry/battery")
+    if bat is not None and len(bat):
+        d["battery"] = {"t_s": (bat.t_ns - t0) * 1e-9,
+                        "voltage_v": bat.field("voltage_v").astype(float) if "voltage_v" in bat.fields()
+                        else np.full(len(bat), math.nan)}
+    return d
+
+
+# --------------------------------------------------------------------------------------------
+# the summary
+
+
+def _bhat_t90(t: np.ndarray, b: np.ndarray, t_start: float) -> tuple[float, float]:
+    """(final b_hat, time from t_start until b_hat stays within 10 % of its final value)."""
+    m = (t >= t_start) & np.isfinite(b)
+    if not m.any():
+        return math.nan, math.nan
+    tt, bb = t[m], b[m]
+    final = float(bb[-1])
+    band = 0.1 * max(abs(final - bb[0]), 1e-12)
+    out = np.nonzero(np.abs(bb - final) > band)[0]
+    if out.size == 0:
+        return final, 0.0
+    i = out[-1] + 1
+    return final, (float(tt[i] - t_start) if i < tt.size else math.nan)
+
+
+def summarize(log: FlightLog) -> dict:
+    """The review summary (module docstring) as a JSON-ready dict."""
+    d = figure_data(log)
+    t0 = _t0(log)
+    phases = d["phases"]
+    meta = log.metadata.get("slung", {})
+    s: dict = {"file": Path(log.path).name, "truncated": log.truncated, "note": log.note,
+               "size_bytes": log.size_bytes, "messages": log.message_count,
+               "clock": (meta.get("clock") or {}).get("log_time"),
+               "versions": {k: (meta.get("versions") or {}).get(k) for k in ("slung", "slung_git")},
+               "duration_s": d["t_end_s"], "ticks": len(log["/tick"]) if "/tick" in log else 0}
+    s["phases"] = [{k: p[k] for k in ("t_s", "phase", "duration_s", "reason")} for p in phases]
+    s["final_phase"] = phases[-1]["phase"] if phases else None
+    s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": e["kind"], "severity": e["severity"],
+                    "text": e["text"]} for e in log.events if e["kind"] != "phase"]
+    # tracking per phase
+    tr = []
+    if "reference" in d:
+        r = d["reference"]
+        err = np.linalg.norm(r["load_err_m"], axis=1)
+        ph = _phase_at(phases, r["t_s"])
+        for p in phases:
+            m = (ph == p["phase"]) & (r["t_s"] >= p["t_s"] - 1e-12) & (r["t_s"] < p["end_s"] - 1e-12) & np.isfinite(err)
+            if p is phases[-1]:
+                m = (ph == p["phase"]) & (r["t_s"] >= p["t_s"] - 1e-12) & np.isfinite(err)
+            if m.any():
+                e = err[m]
+                tr.append({"phase": p["phase"], "t_s": p["t_s"], "samples": int(m.sum()),
+                           "rms_m": float(np.sqrt(np.mean(e * e))), "max_m": float(e.max()), "final_m": float(e[-1])})
+    s["tracking"] = tr
+    # cable
+    cab: dict = {"cable_length_m": _cable_length(log)}
+    if "estimate" in d:
+        e = d["estimate"]
+        ph = _phase_at(phases, e["t_s"])
+        slung = np.isin(ph, SLUNG)
+        cab["max_swing_deg"] = _stat_max(e["swing_deg"][slung]) if slung.any() else math.nan
+        cab["min_tension_n"] = _stat_min(e["tension_est_n"][slung]) if slung.any() else math.nan
+        slack = slung & (e["cable_dist_m"] < cab["cable_length_m"] - 0.01)
+        starts = np.nonzero(slack & ~np.concatenate([[False], slack[:-1]]))[0]
+        cab["slack_events"] = int(starts.size)
+        cab["slack_at_s"] = [float(e["t_s"][i]) for i in starts[:10]]
+    s["cable"] = cab
+    # b_hat
+    bh: dict = {}
+    if "controller" in d:
+        c = d["controller"]
+        hand = [p["t_s"] for p in phases if p["phase"] == "handover"]
+        t_start = hand[0] if hand else 0.0
+        final, t90 = _bhat_t90(c["t_s"], c["b_hat_n"], t_start)
+        bh = {"final_n": final, "from_s": t_start, "t90_s": t90, "max_abs_n": _stat_max(np.abs(c["b_hat_n"]))}
+    s["b_hat"] = bh
+    # mocap health
+    mo: dict = {}
+    if "mocap" in d:
+        m = d["mocap"]
+        span = float(m["capture_s"][-1] - m["capture_s"][0]) if m["capture_s"].size > 1 else math.nan
+        fn = m["frame_number"]
+        gaps = np.diff(fn) - 1 if fn.size > 1 else np.zeros(0)
+        mo = {"frames": int(fn.size), "rate_hz": (fn.size - 1) / span if span and span > 0 else math.nan,
+              "frame_gaps": int((gaps > 0).sum()), "frames_missing": int(gaps[gaps > 0].sum()),
+              "max_interval_ms": _stat_max(m["interval_ms"]),
+              "latency_median_ms": _pct(m["latency_ms"], 50), "latency_p99_ms": _pct(m["latency_ms"], 99),
+              "latency_max_ms": _stat_max(m["latency_ms"]),
+              "bodies": {k: {"tracked_pct": 100.0 * float(v["tracked"].mean()),
+                             "residual_median_mm": _pct(v["residual_mm"], 50),
+                             "residual_max_mm": _stat_max(v["residual_mm"])} for k, v in m["bodies"].items()}}
+    s["mocap"] = mo
+    # link and loop
+    li: dict = {}
+    if "setpoint" in d:
+        sp = d["setpoint"]
+        per = sp["period_ms"][1:]
+        nominal = float(np.median(per)) if per.size else math.nan
+        jit = np.abs(per - nominal)
+        li = {"setpoints": int(sp["t_s"].size),
+              "rate_hz": (sp["t_s"].size - 1) / float(sp["t_s"][-1] - sp["t_s"][0]) if sp["t_s"].size > 1 else math.nan,
+              "period_nominal_ms": nominal, "jitter_p99_ms": _pct(jit, 99), "jitter_max_ms": _stat_max(jit),
+              "late_ticks": int((per > 1.5 * nominal).sum()) if per.size else 0}
+    li["refused"] = sum(1 for e in s["events"] if e["kind"] == "refused" or "refused" in e["text"].lower())
+    st = log.get("/telemetry/status_text")
+    li["status_texts"] = [{"t_s": (int(t) - t0) * 1e-9, "severity": r.get("severity"), "text": r.get("text")}
+                          for t, r in zip(st.t_ns, st.records)] if st else []
+    lp = log.get("/telemetry/loop")
+    if lp is not None and len(lp):
+        last = lp.records[-1]
+        li["loop_overruns"] = last.get("overruns")
+        li["loop_max_late_ms"] = _stat_max(lp.field("max_late_ms").astype(float)) if "max_late_ms" in lp.fields() else None
+    s["link"] = li
+    ba: dict = {}
+    bat = log.get("/telemetry/battery")
+    if bat is not None and len(bat):
+        v = bat.field("voltage_v").astype(float) if "voltage_v" in bat.fields() else np.full(len(bat), math.nan)
+        rem = None
+        for k, scale in (("remaining_pct", 1.0), ("remaining_frac", 100.0)):
+            if k in bat.fields():
+                rr = bat.field(k).astype(float) * scale
+                rem = (float(rr[0]), float(rr[-1]))
+                break
+        ba = {"voltage_first_v": float(v[0]), "voltage_last_v": float(v[-1]), "voltage_min_v": _stat_min(v),
+              "remaining_first_pct": rem[0] if rem else None, "remaining_last_pct": rem[1] if rem else None}
+    s["battery"] = ba
+    rs = log.get("/flightlog/stats")
+    if rs is not None and len(rs):
+        s["recorder"] = {k: rs.records[-1].get(k) for k in ("written", "dropped", "write_errors")}
+    return _clean(s)
+
+
+def _f(v, fmt="{:.4g}") -> str:
+    if v is None or (isinstance(v, float) and not math.isfinite(v)):
+        return "-"
+    return fmt.format(v) if isinstance(v, (int, float)) else str(v)
+
+
+def _table(head, rows) -> list[str]:
+    widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
+    out = ["  ".join(str(x).ljust(w) for x, w in zip(head, widths)).rstrip(), "  ".join("-" * w for w in widths)]
+    return out + ["  ".join(str(x).ljust(w) for x, w in zip(r, widths)).rstrip() for r in rows]
+
+
+def format_summary(s: dict) -> str:
+    """The terminal report of :func:`summarize` (tables, units in every header)."""
+    L = [f"flight log {s['file']}: {_f(s['duration_s'], '{:.3f}')} s, {s['ticks']} ticks, {s['messages']} messages, "
+         f"clock {s['clock']}, slung {s['versions'].get('slung')} ({s['versions'].get('slung_git')})"]
+    if s["truncated"]:
+        L.append(f"NOTE: {s['note']}")
+    L += ["", "phases"]
+    L += _table(["t [s]", "phase", "duration [s]", "reason"],
+                [[_f(p["t_s"], "{:.3f}"), p["phase"], _f(p["duration_s"], "{:.3f}"), p["reason"]] for p in s["phases"]])
+    L += ["", "events"]
+    ev = [e for e in s["events"] if e["severity"] != "debug"]
+    L += _table(["t [s]", "kind", "severity", "text"],
+                [[_f(e["t_s"], "{:.3f}"), e["kind"], e["severity"], e["text"]] for e in ev]) if ev else ["  (none)"]
+    L += ["", "load tracking error |p_hat - p*| per phase"]
+    L += _table(["phase", "from t [s]", "samples", "rms [m]", "max [m]", "final [m]"],
+                [[t["phase"], _f(t["t_s"], "{:.3f}"), t["samples"], _f(t["rms_m"]), _f(t["max_m"]), _f(t["final_m"])]
+                 for t in s["tracking"]]) if s["tracking"] else ["  (no reference: no slung-load phase)"]
+    c, b = s["cable"], s["b_hat"]
+    L += ["", "cable and disturbance estimate (slung-load phases)"]
+    L += _table(["max swing [deg]", "min tension [N]", "slack events [-]", "b_hat final [N]",
+                 "b_hat time to 90 % [s]", "from t [s]"],
+                [[_f(c.get("max_swing_deg")), _f(c.get("min_tension_n")), _f(c.get("slack_events")),
+                  _f(b.get("final_n")), _f(b.get("t90_s")), _f(b.get("from_s"), "{:.3f}")]])
+    m = s["mocap"]
+    L += ["", "mocap health"]
+    if m:
+        L += _table(["frames [-]", "rate [Hz]", "gaps [-]", "missing [frames]", "max interval [ms]",
+                     "latency median [ms]", "latency p99 [ms]", "latency max [ms]"],
+                    [[m["frames"], _f(m["rate_hz"]), m["frame_gaps"], m["frames_missing"], _f(m["max_interval_ms"]),
+                      _f(m["latency_median_ms"]), _f(m["latency_p99_ms"]), _f(m["latency_max_ms"])]])
+        L += _table(["body", "tracked [%]", "residual median [mm]", "residual max [mm]"],
+                    [[k, _f(v["tracked_pct"], "{:.2f}"), _f(v["residual_median_mm"]), _f(v["residual_max_mm"])]
+                     for k, v in m["bodies"].items()])
+    else:
+        L.append("  (no mocap frames)")
+    li = s["link"]
+    L += ["", "link and loop"]
+    L += _table(["setpoints [-]", "rate [Hz]", "period [ms]", "jitter p99 [ms]", "jitter max [ms]",
+                 "late ticks (> 1.5 period) [-]", "loop overruns [-]", "refused commands [-]", "status texts [-]"],
+                [[_f(li.get("setpoints")), _f(li.get("rate_hz")), _f(li.get("period_nominal_ms")),
+                  _f(li.get("jitter_p99_ms")), _f(li.get("jitter_max_ms")), _f(li.get("late_ticks")),
+                  _f(li.get("loop_overruns")), _f(li.get("refused")), len(li.get("status_texts", []))]])
+    for t in li.get("status_texts", [])[:20]:
+        L.append(f"  status text at {t['t_s']:.3f} s [{t['severity']}]: {t['text']}")
+    ba = s["battery"]
+    L += ["", "battery"]
+    L += _table(["first [V]", "last [V]", "min [V]", "remaining first [%]", "remaining last [%]"],
+                [[_f(ba.get("voltage_first_v")), _f(ba.get("voltage_last_v")), _f(ba.get("voltage_min_v")),
+                  _f(ba.get("remaining_first_pct")), _f(ba.get("remaining_last_pct"))]]) if ba else ["  (no battery telemetry)"]
+    if s.get("recorder"):
+        r = s["recorder"]
+        L.append(f"\nrecorder: {r['written']} messages written, {r['dropped']} dropped, {r['write_errors']} write errors")
+    return "\n".join(L)
+
+
+# --------------------------------------------------------------------------------------------
+# figures
+
+_STYLES = ("-", "--")
+
+
+def _shade(ax, data: dict, first: bool) -> None:
+    """Phase shading of flight ``data`` (the first flight shaded, the second's transitions dashed)."""
+    for p in data["phases"]:
+        if first:
+            ax.axvspan(p["t_s"], p["end_s"], color=_PHASE_COLOURS.get(p["phase"], "#eeeeee"), alpha=0.45, lw=0)
+        else:
+            ax.axvline(p["t_s"], color="0.4", ls=":", lw=0.8)
+    if data.get("truncated"):
+        ax.axvline(data["t_end_s"], color="red", lw=1.5)
+
+
+def _phase_legend(fig, datas) -> None:
+    import matplotlib.patches as mpatches
+
+    seen = []
+    for p in datas[0]["phases"]:
+        if p["phase"] not in seen:
+            seen.append(p["phase"])
+    handles = [mpatches.Patch(color=_PHASE_COLOURS.get(n, "#eeeeee"), alpha=0.6, label=n) for n in seen]
+    if len(datas) > 1:
+        import matplotlib.lines as mlines
+        handles += [mlines.Line2D([], [], color="k", ls=_STYLES[i], label=d["label"]) for i, d in enumerate(datas)]
+    if any(d.get("truncated") for d in datas):
+        import matplotlib.lines as mlines
+        handles.append(mlines.Line2D([], [], color="red", label="log ends (truncated)"))
+    fig.legend(handles=handles, loc="lower center", ncol=min(len(handles), 8), fontsize=8, frameon=False,
+               title="phases (shaded)" + (f" of {datas[0]['label']}; dotted lines: phases of {datas[1]['label']}"
+                                          if len(datas) > 1 else ""), title_fontsize=8)
+
+
+def _time_fig(datas, title, panels):
+    """One figure of stacked time plots. ``panels``: [(ylabel, [(key path getter, label, colour)])]."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.4 * len(panels) + 1.2), sharex=True, squeeze=False)
+    axes = axes[:, 0]
+    for ax, (ylabel, series) in zip(axes, panels):
+        for i, d in enumerate(datas):
+            _shade(ax, d, i == 0)
+            for get, label, colour in series:
+                xy = get(d)
+                if xy is None:
+                    continue
+                x, y = xy
+                lab = label if len(datas) == 1 else f"{label} ({d['label']})"
+                ax.plot(x, y, _STYLES[i % 2], color=colour, lw=1.1, label=lab)
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        if any(s[1] for s in series):
+            ax.legend(loc="upper right", fontsize=7, ncol=2)
+    axes[-1].set_xlabel("time since the first tick [s]")
+    fig.suptitle(title, fontsize=11)
+    _phase_legend(fig, datas)
+    fig.tight_layout(rect=(0, 0.07, 1, 0.97))
+    return fig
+
+
+def _get(*keys, col=None, fn=None):
+    def g(d):
+        cur = d
+        for k in keys[:-1]:
+            if k not in cur:
+                return None
+            cur = cur[k]
+        y = cur.get(keys[-1])
+        if y is None:
+            return None
+        y = np.asarray(y, float)
+        if col is not None:
+            y = y[:, col]
+        if fn is not None:
+            y = fn(y)
+        return cur["t_s"], y
+    return g
+
+
+def _path_fig(datas):
+    import matplotlib.pyplot as plt
+
+    ncol = len(datas)
+    fig = plt.figure(figsize=(6.2 * ncol, 10))
+    for i, d in enumerate(datas):
+        ax3 = fig.add_subplot(2, ncol, i + 1, projection="3d")
+        ax2 = fig.add_subplot(2, ncol, ncol + i + 1)
+        if "estimate" in d:
+            p = d["estimate"]["load_pos_m"]
+            P = d["estimate"]["vehicle_pos_m"]
+            ax3.plot(p[:, 0], p[:, 1], p[:, 2], color="tab:orange", lw=1.2, label="load (estimated)")
+            ax3.plot(P[:, 0], P[:, 1], P[:, 2], color="tab:blue", lw=0.6, alpha=0.5, label="vehicle (mocap)")
+            ax2.plot(p[:, 0], p[:, 1], color="tab:orange", lw=1.2, label="load (estimated)")
+            ax2.plot(P[:, 0], P[:, 1], color="tab:blue", lw=0.6, alpha=0.5, label="vehicle (mocap)")
+            ax2.plot(p[0, 0], p[0, 1], "o", color="tab:orange", ms=5, label="load at start")
+        if "reference" in d:
+            r = d["reference"]["load_ref_m"]
+            ax3.plot(r[:, 0], r[:, 1], r[:, 2], "--", color="tab:green", lw=1.2, label="load reference p*")
+            ax2.plot(r[:, 0], r[:, 1], "--", color="tab:green", lw=1.2, label="load reference p*")
+        ax3.set_xlabel("x [m]")
+        ax3.set_ylabel("y [m]")
+        ax3.set_zlabel("z [m]")
+        ax3.set_title(f"{d['label']}\nload path and reference, 3D (world, z up)", fontsize=9)
+        ax3.legend(fontsize=7, loc="upper left")
+        ax2.set_xlabel("x [m]")
+        ax2.set_ylabel("y [m]")
+        ax2.set_aspect("equal", adjustable="datalim")
+        ax2.grid(True, alpha=0.3)
+        ax2.set_title("top view (x-y)", fontsize=9)
+        ax2.legend(fontsize=7, loc="best")
+    fig.tight_layout()
+    return fig
+
+
+def _n_angle(d):
+    if "estimate" not in d or "reference" not in d:
+        return None
+    e, r = d["estimate"], d["reference"]
+    idx = np.searchsorted(e["t_s"], r["t_s"])
+    idx = np.clip(idx, 0, len(e["t_s"]) - 1)
+    n = e["cable_dir"][idx]
+    c = np.clip(np.sum(n * r["n_star"], axis=1), -1, 1)
+    return r["t_s"], np.degrees(np.arccos(c))
+
+
+def _n_comp(k):
+    def g(d):
+        if "estimate" not in d:
+            return None
+        return d["estimate"]["t_s"], d["estimate"]["cable_dir"][:, k]
+    return g
+
+
+def _nstar_comp(k):
+    def g(d):
+        if "reference" not in d:
+            return None
+        return d["reference"]["t_s"], d["reference"]["n_star"][:, k]
+    return g
+
+
+def _bhat_final(d):
+    if "controller" not in d:
+        return None
+    t, b = d["controller"]["t_s"], d["controller"]["b_hat_n"]
+    ok = np.isfinite(b)
+    if not ok.any():
+        return None
+    return t, np.full_like(t, b[ok][-1])
+
+
+def _body(role, key, fn=None):
+    def g(d):
+        m = d.get("mocap")
+        if m is None or role not in m["bodies"]:
+            return None
+        y = m["bodies"][role][key].astype(float)
+        return m["t_s"], (fn(y) if fn else y)
+    return g
+
+
+def _running_tracked(y):
+    """Share of the last 50 frames (fewer at the start) in which the body was tracked [%]."""
+    k = 50
+    c = np.concatenate([[0.0], np.cumsum(y)])
+    i = np.arange(1, y.size + 1)
+    lo = np.maximum(i - k, 0)
+    return 100.0 * (c[i] - c[lo]) / (i - lo)
+
+
+def _battery(d):
+    b = d.get("battery")
+    return None if b is None else (b["t_s"], b["voltage_v"])
+
+
+FIGURES = ("path", "error", "cable", "thrust_attitude", "b_hat", "timing", "health")
+
+
+def make_figures(datas: list[dict]) -> dict:
+    """matplotlib figures (name -> Figure) of one flight or two overlaid / side by side."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    figs = {"path": _path_fig(datas)}
+    figs["error"] = _time_fig(datas, "Load tracking error p_hat - p* per axis (world) and its norm", [
+        ("x error [m]", [(_get("reference", "load_err_m", col=0), "", "tab:red")]),
+        ("y error [m]", [(_get("reference", "load_err_m", col=1), "", "tab:green")]),
+        ("z error [m]", [(_get("reference", "load_err_m", col=2), "", "tab:blue")]),
+        ("|error| [m]", [(_get("reference", "load_err_m", fn=lambda y: np.linalg.norm(y, axis=1)), "", "k")])])
+    figs["cable"] = _time_fig(datas, "Cable direction n (estimated, load -> vehicle) against the reference's n*", [
+        ("n_x [-]", [(_n_comp(0), "n", "tab:red"), (_nstar_comp(0), "n*", "k")]),
+        ("n_y [-]", [(_n_comp(1), "n", "tab:green"), (_nstar_comp(1), "n*", "k")]),
+        ("angle(n, n*) [deg]", [(_n_angle, "", "tab:purple")]),
+        ("swing from vertical [deg]", [(_get("estimate", "swing_deg"), "", "tab:brown")])])
+    figs["thrust_attitude"] = _time_fig(datas, "Thrust and attitude", [
+        ("thrust [N]", [(_get("controller", "thrust_n"), "commanded thrust U", "tab:blue")]),
+        ("thrust setpoint [0..1]", [(_get("setpoint", "thrust_norm"), "", "tab:cyan")]),
+        ("attitude [deg]", [(_get("estimate", "roll_deg"), "roll", "tab:red"),
+                            (_get("estimate", "pitch_deg"), "pitch", "tab:green")]),
+        ("cable tension [N]", [(_get("estimate", "tension_est_n"), "estimated", "tab:orange"),
+                               (_get("controller", "tension_cmd_n"), "commanded", "k")])])
+    figs["b_hat"] = _time_fig(datas, "Thrust-disturbance estimate b_hat", [
+        ("b_hat [N]", [(_get("controller", "b_hat_n"), "b_hat", "tab:purple"), (_bhat_final, "final value", "0.5")])])
+    figs["timing"] = _time_fig(datas, "Timing: control ticks and mocap frames", [
+        ("setpoint period [ms]", [(_get("setpoint", "period_ms"), "", "tab:blue")]),
+        ("frames per tick [-]", [(_get("setpoint", "frames_in_tick"), "", "tab:gray")]),
+        ("mocap capture -> receive [ms]", [(_get("mocap", "latency_ms"), "", "tab:red")]),
+        ("mocap capture interval [ms]", [(_get("mocap", "interval_ms"), "", "tab:green")])])
+    roles = sorted({r for d in datas for r in (d.get("mocap") or {}).get("bodies", {})})
+    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
+    figs["health"] = _time_fig(datas, "Health: mocap tracking, residuals, battery", [
+        ("tracked, running share of 50 frames [%]", [(_body(r, "tracked", _running_tracked), r, colours[i % 4])
+                                                    for i, r in enumerate(roles)]),
+        ("residual [mm]", [(_body(r, "residual_mm"), r, colours[i % 4]) for i, r in enumerate(roles)]),
+        ("battery [V]", [(_battery, "", "tab:olive")])])
+    return figs
+
+
+def write_figures(datas: list[dict], out_dir: str | Path) -> dict[str, Path]:
+    """PNG files of :func:`make_figures` in ``out_dir`` (name -> path)."""
+    import matplotlib.pyplot as plt
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for name, fig in make_figures(datas).items():
+        p = out / f"{name}.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        paths[name] = p
+    return paths
+
+
+_CAPTIONS = {
+    "path": "Load path (estimated) against the load reference p*, in 3D and from above; the vehicle's path is faint.",
+    "error": "Tracking error of the load, per world axis and its norm; background colour = phase.",
+    "cable": "Cable direction n against n* = (g e3 + p*'')/|g e3 + p*''| (what the reference asks for), the angle "
+             "between them and the swing from vertical.",
+    "thrust_attitude": "Commanded thrust U [N], the normalized thrust setpoint, roll/pitch of the vehicle and the "
+                       "estimated against the commanded cable tension.",
+    "b_hat": "The estimate of the constant thrust disturbance b, with its final value.",
+    "timing": "Setpoint period, mocap frames consumed per tick, capture -> receive latency and capture intervals.",
+    "health": "Share of frames each body was tracked, marker residuals, battery voltage.",
+}
+
+
+def write_html(summaries: list[dict], pngs: dict[str, Path], path: str | Path, text: str = "") -> Path:
+    """One self-contained HTML report: the summary tables and the PNGs embedded as base64."""
+    p = Path(path)
+    parts = ["<!doctype html><html><head><meta charset='utf-8'><title>slung flight review</title>",
+             "<style>body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}"
+             "pre{background:#f6f6f6;padding:0.8em;overflow-x:auto;font-size:12px}"
+             "img{max-width:100%;border:1px solid #ddd}.note{color:#b00;font-weight:bold}</style></head><body>",
+             "<h1>Flight review: " + html.escape(" vs ".join(s["file"] for s in summaries)) + "</h1>"]
+    for s in summaries:
+        if s.get("truncated"):
+            parts.append(f"<p class='note'>{html.escape(s['file'])}: {html.escape(s['note'])}</p>")
+    if text:
+        parts.append("<h2>Summary</h2><pre>" + html.escape(text) + "</pre>")
+    parts.append("<h2>Figures</h2>")
+    for name, png in pngs.items():
+        b64 = base64.b64encode(Path(png).read_bytes()).decode()
+        parts.append(f"<h3>{html.escape(name)}</h3><p>{html.escape(_CAPTIONS.get(name, ''))}</p>"
+                     f"<img alt='{html.escape(name)}' src='data:image/png;base64,{b64}'>")
+    parts.append("</body></html>")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(parts))
+    return p
+
+
+def figures_json(datas: list[dict]) -> dict:
+    """The figures' series as JSON data (what ``--json`` writes): per flight, per figure group."""
+    out = []
+    for d in datas:
+        out.append(_clean({k: v for k, v in d.items()}))
+    return {"flights": out, "figures": list(FIGURES),
+            "units": {"t_s": "s from the first tick", "load_err_m": "m", "load_ref_m": "m", "load_pos_m": "m",
+                      "vehicle_pos_m": "m", "swing_deg": "deg", "cable_dist_m": "m", "tension_est_n": "N",
+                      "roll_deg": "deg", "pitch_deg": "deg", "b_hat_n": "N", "thrust_n": "N", "tension_cmd_n": "N",
+                      "thrust_norm": "1", "rate_sp_frd_rad_s": "rad/s (FRD)", "period_ms": "ms",
+                      "latency_ms": "ms", "interval_ms": "ms", "residual_mm": "mm", "voltage_v": "V",
+                      "n_star": "unit vector", "cable_dir": "unit vector"}}
+
+
+# --------------------------------------------------------------------------------------------
+# CSV
+
+_UNIT_RE = re.compile(r"_(m_s2|m_s3|m_s|rad_s|n_m_s|n_s_m|1_s|m|rad|deg|n|s|ns|us|ms|mm|v|a|pct|frac|hz)$")
+_COMP = {3: ("x", "y", "z"), 4: ("w", "x", "y", "z")}
+
+
+def split_unit(name: str) -> tuple[str, str]:
+    """``"load_pos_m"`` -> ``("load_pos", "m")``; no unit suffix -> ``(name, "")``."""
+    m = _UNIT_RE.search(name)
+    return (name[:m.start()], m.group(1)) if m else (name, "")
+
+
+def _col(name: str, comp: str) -> str:
+    base, unit = split_unit(name)
+    if name.endswith("_wxyz") or name == "quat_wxyz":
+        return f"{name[:-5]}_{comp}"
+    return f"{base}_{comp}_{unit}" if unit else f"{base}_{comp}"
+
+
+def _flatten(rec: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in rec.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_flatten(v, key + "."))
+        elif isinstance(v, list) and v and all(isinstance(b, dict) and "role" in b for b in v):
+            for b in v:
+                out.update(_flatten({kk: vv for kk, vv in b.items() if kk != "role"}, f"{key}.{b['role']}."))
+        elif isinstance(v, list) and len(v) in _COMP and all(x is None or isinstance(x, (int, float)) for x in v):
+            comps = _COMP[len(v)] if not k.endswith("_wxyz") else ("w", "x", "y", "z")
+            for c, x in zip(comps, v):
+                out[(prefix + _col(k, c))] = x
+        elif isinstance(v, list):
+            out[key] = json.dumps(v)
+        else:
+            out[key] = v
+    return out
+
+
+def write_csv(log: FlightLog, out_dir: str | Path) -> dict[str, Path]:
+    """Every channel as ``out_dir/<topic with / as __>.csv``: a ``log_time_ns`` column, then the
+    fields flattened (vectors as ``<name>_<x|y|z>_<unit>``, quaternions ``<name>_<w|x|y|z>``,
+    mocap bodies as ``bodies.<role>.<field>``, nested tables dotted, other lists as JSON);
+    null (NaN) is an empty cell."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for topic in log.topics:
+        ch = log[topic]
+        rows = [_flatten(r) for r in ch.records]
+        cols: dict[str, None] = {}
+        for r in rows:
+            cols.update(dict.fromkeys(r))
+        p = out / (topic.strip("/").replace("/", "__") + ".csv")
+        with p.open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["log_time_ns"] + list(cols))
+            for t, r in zip(ch.log_time_list, rows):
+                w.writerow([t] + ["" if r.get(c) is None else (repr(r[c]) if isinstance(r[c], float) else r[c])
+                                  for c in cols])
+        paths[topic] = p
+    return paths

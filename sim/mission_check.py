@@ -1,0 +1,158 @@
+"""Everything checked before a mission flies: ``slung check MISSION.toml`` prints it, and
+``slung fly`` refuses a mission before arming with the same lines (:func:`mission_problems`).
+
+A mission file is the scenario format (:mod:`sim.scenarios`): the same file flies in
+``slung simulate``, ``slung bench`` and ``slung fly``. The checks:
+
+* every field (names the bad field, its value and the reason; parsing stops at the first);
+* the geofence: the load reference and the vehicle's equilibrium above it inside it with a
+  0.1 m margin, the set-down point, the aside / slack geometry
+  (:func:`app.core.mission.check_mission_geometry`);
+* the whole reference's feasibility: vertical acceleration, cable rate, thrust range, tilt
+  and the law's bound on top of the reference (:func:`app.core.feasibility.check_feasibility`,
+  through :func:`app.core.flight.preflight_checks`);
+* the flight time (an estimate of the whole plan: take-off, lift-off, settle, hand-over,
+  tracking, set-down, release, aside, landing) against the battery (``[battery]``).
+
+It also reports the reference's peaks: speed, acceleration, tilt of the thrust direction r*
+and cable tension ``m |g e3 + p*''|`` along the equilibrium (controller.md Sec. 6).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from app.core.feasibility import equilibrium
+from app.core.flight import FlightConfig, preflight_checks
+from app.core.mission import rest_to_rest
+from sim.scenarios import Scenario, load_scenario
+
+#: sampling step of the reference peaks [s]
+PEAK_DT_S = 0.02
+
+
+@dataclass
+class MissionCheck:
+    """What :func:`check_mission` found. ``problems`` empty: the mission may fly."""
+
+    label: str
+    problems: list[str]
+    peaks: dict
+    geofence: str
+    plan_time_s: float
+    endurance_s: float
+    lines: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def plan_time_s(scenario: Scenario, config: FlightConfig) -> float:
+    """Estimated duration of the whole flight plan [s] (the legs the flight code plans, at the
+    profile's speeds; the phase machine's waits add a little)."""
+    m, prof, d = scenario.mission, scenario.mission.profile, config.system.cable_length_m
+    amax = prof.max_acc_m_s2
+    t = 0.0
+    if m.start == "floor":
+        P0 = np.array([*scenario.vehicle_start_m, m.floor_z_m])
+        p0 = np.array([scenario.load_start_m[0], scenario.load_start_m[1], m.floor_z_m])
+        above = p0 + np.array([0.0, 0.0, d - prof.slack_margin_m])
+        t += rest_to_rest(P0, above, prof.takeoff_speed_m_s, amax).duration_s
+        climb = prof.slack_margin_m + prof.liftoff_height_m + 0.05
+        t += rest_to_rest(above, above + [0, 0, climb], prof.liftoff_speed_m_s, amax).duration_s + 2.0
+    t += prof.settle_s + prof.handover_blend_s + m.track_duration_s
+    if m.land_after:
+        end = np.asarray(m.reference.sample(m.track_duration_s).pos_m, float)
+        A = np.array([m.setdown_xy_m[0], m.setdown_xy_m[1], m.floor_z_m + prof.setdown_hover_m])
+        t += max(6.0, 2.5 * float(np.linalg.norm(end - A)) / prof.max_speed_m_s) + 1.0
+        t += rest_to_rest(A, A - [0, 0, prof.setdown_hover_m - prof.setdown_low_m], prof.lower_speed_m_s, amax).duration_s + 1.0
+        drop = prof.setdown_low_m + prof.slack_margin_m + 0.1
+        t += rest_to_rest([0, 0, 0], [0, 0, drop], prof.lower_speed_m_s, amax).duration_s + 1.0
+        t += rest_to_rest([0, 0, 0], [prof.aside_m, 0, 0], prof.takeoff_speed_m_s, amax).duration_s
+        t += rest_to_rest([0, 0, 0], [0, 0, prof.aside_height_m + 0.05], prof.land_speed_m_s, amax).duration_s
+    return t
+
+
+def reference_peaks(scenario: Scenario, config: FlightConfig, dt_s: float = PEAK_DT_S) -> dict:
+    """Peak speed [m/s], acceleration [m/s^2], tilt of r* [deg], tension [N] and thrust [N]
+    of the tracking reference along its equilibrium, and when they occur [s]."""
+    m, s = scenario.mission, config.system
+    best = {k: (-math.inf, 0.0) for k in ("speed_m_s", "acc_m_s2", "tilt_deg", "tension_n", "thrust_n")}
+    thrust_sum, n = 0.0, 0
+    for t in np.arange(0.0, m.track_duration_s + 1e-9, dt_s):
+        r = m.reference.sample(float(t))
+        eq = equilibrium(r, s)
+        vals = {"speed_m_s": float(np.linalg.norm(r.vel_m_s)), "acc_m_s2": float(np.linalg.norm(r.acc_m_s2)),
+                "tilt_deg": math.degrees(eq.tilt_rad), "tension_n": s.load_mass_kg * eq.tension_input,
+                "thrust_n": eq.thrust_n}
+        for k, v in vals.items():
+            if v > best[k][0]:
+                best[k] = (v, float(t))
+        thrust_sum += eq.thrust_n
+        n += 1
+    out = {k: v for k, (v, _) in best.items()}
+    out.update({f"{k}_at_s": t for k, (_, t) in best.items()})
+    out["thrust_mean_n"] = thrust_sum / max(n, 1)
+    return out
+
+
+def mission_problems(scenario: Scenario, config: FlightConfig) -> list[str]:
+    """Why the mission must not fly (empty: it may): geometry and geofence, the reference's
+    feasibility with the law's bound, and the flight time against the battery. ``slung check``
+    and ``slung fly`` print these same lines."""
+    problems = list(preflight_checks(scenario.mission, config))
+    t_plan = plan_time_s(scenario, config)
+    thrust = max(config.system.hover_thrust_n, reference_peaks(scenario, config)["thrust_mean_n"])
+    endurance = scenario.battery.endurance_s(thrust)
+    if t_plan > endurance:
+        b = scenario.battery
+        problems.append(f"flight time {t_plan:.0f} s exceeds the battery's {endurance:.0f} s "
+                        f"({b.capacity_mah:g} mAh from {b.start_pct:g} % to the {b.reserve_pct:g} % reserve "
+                        f"at {b.amps_per_newton * thrust:.1f} A)")
+    return problems
+
+
+def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> MissionCheck:
+    """All the checks and the report lines of ``slung check``."""
+    m = scenario.mission
+    problems = mission_problems(scenario, config)
+    peaks = reference_peaks(scenario, config)
+    t_plan = plan_time_s(scenario, config)
+    thrust = max(config.system.hover_thrust_n, peaks["thrust_mean_n"])
+    endurance = scenario.battery.endurance_s(thrust)
+    gf = m.geofence
+    fence = (f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
+             f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m")
+    s, L = config.system, config.limits
+    g = config.gains
+    lines = [f"mission {label or scenario.name}: start {m.start}, reference {m.reference_kind}, "
+             f"tracking {m.track_duration_s:.1f} s" + (f", set-down at ({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m"
+                                                       if m.land_after else ", no set-down (hover at the end)"),
+             f"vehicle {s.vehicle_mass_kg:g} kg, load {s.load_mass_kg:g} kg, cable {s.cable_length_m:g} m; thrust "
+             f"{L.thrust_min_n:g}..{L.thrust_max_n:g} N, tilt <= {math.degrees(L.tilt_max_rad):.1f} deg; law tau "
+             f"{g.di_time_s:g} s, L {g.di_length_m:g} m (bound {g.u_bound_m_s2:.2f} m/s^2 per axis), k_b "
+             f"{config.estimator_params.k_b:g}",
+             f"geofence: {fence}",
+             f"reference peaks: speed {peaks['speed_m_s']:.3f} m/s (t = {peaks['speed_m_s_at_s']:.2f} s), "
+             f"acceleration {peaks['acc_m_s2']:.3f} m/s^2 (t = {peaks['acc_m_s2_at_s']:.2f} s), "
+             f"tilt {peaks['tilt_deg']:.2f} deg (t = {peaks['tilt_deg_at_s']:.2f} s), "
+             f"tension {peaks['tension_n']:.3f} N (t = {peaks['tension_n_at_s']:.2f} s), "
+             f"thrust {peaks['thrust_n']:.2f} N",
+             f"flight time: about {t_plan:.0f} s planned, battery allows {endurance:.0f} s "
+             f"({scenario.battery.start_pct:g} % -> {scenario.battery.reserve_pct:g} % reserve)"]
+    lines += [f"refused: {p}" for p in problems]
+    lines.append("OK: the mission may fly" if not problems else f"REFUSED: {len(problems)} problem(s)")
+    return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines)
+
+
+def check_mission_file(path: str | Path, controller: str = "slung") -> MissionCheck:
+    """Load and check a mission file (ValueError: a bad field, named with its value)."""
+    from sim.closed_loop import flight_config_for
+
+    sc = load_scenario(path)
+    return check_mission(sc, flight_config_for(sc, controller), Path(path).name)
