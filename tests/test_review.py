@@ -236,3 +236,16 @@ def test_unreadable_log_is_one_line_exit_2(tmp_path):
     r = _cli("review", str(bad))
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "not an MCAP file" in r.stderr
+
+
+def test_align_at_a_phase(log, tmp_path):
+    d = R.figure_data(log)
+    a = R.align(d, "track")
+    t_track = next(p["t_s"] for p in d["phases"] if p["phase"] == "track")
+    assert next(p["t_s"] for p in a["phases"] if p["phase"] == "track") == 0.0
+    assert np.allclose(a["reference"]["t_s"], d["reference"]["t_s"] - t_track)
+    assert np.array_equal(a["reference"]["load_err_m"], d["reference"]["load_err_m"])
+    with pytest.raises(ValueError, match="never entered phase 'land'"):
+        R.align(d, "land")
+    r = _cli("review", str(LOG), "--align", "land")
+    assert r.returncode == 2 and "never entered phase 'land'" in r.stderr and r.stdout == ""

@@ -6,7 +6,7 @@ the summary and every figure's series as data; ``--csv DIR`` every channel as CS
 logs the figures show both: the path figure as two columns, the time plots overlaid (the first
 log solid and phase-shaded, the second dashed with its phase changes dotted). A truncated log
 (the recorder was killed) is reviewed up to its last complete record, with a note of where it
-ends. Exit code 0, or 2 when a log cannot be read.
+ends. ``--align PHASE`` puts time zero of the figures at the first entry into PHASE. Exit code 0, or 2 when a log cannot be read.
 """
 
 from __future__ import annotations
@@ -22,6 +22,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", nargs="+", metavar="LOG.mcap", help="one flight log, or two to compare")
     parser.add_argument("--out", default=None, metavar="DIR", help="write the PNG figures and report.html to DIR")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the summary and the figures' data to FILE")
+    parser.add_argument("--align", default=None, metavar="PHASE",
+                        help="time zero of the figures at the first entry into PHASE (e.g. track), so two flights "
+                             "line up (default: each log's first tick)")
     parser.add_argument("--csv", default=None, metavar="DIR",
                         help="write every channel as CSV to DIR (with two logs: DIR/<log name>/)")
 
@@ -40,10 +43,16 @@ def run(args) -> int:
         except LogReadError as e:
             print(f"slung review: {e}", file=sys.stderr)
             return 2
+    datas = [R.figure_data(lg) for lg in logs]
+    if args.align:
+        try:
+            datas = [R.align(d, args.align) for d in datas]
+        except ValueError as e:
+            print(f"slung review: --align: {e}", file=sys.stderr)
+            return 2
     summaries = [R.summarize(lg) for lg in logs]
     texts = [R.format_summary(s) for s in summaries]
     print(("\n\n" + "=" * 100 + "\n\n").join(texts))
-    datas = [R.figure_data(lg) for lg in logs]
     if args.out:
         pngs = R.write_figures(datas, args.out)
         page = R.write_html(summaries, pngs, Path(args.out) / "report.html", "\n\n".join(texts))

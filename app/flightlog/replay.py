@@ -20,9 +20,15 @@ Overrides (``--set``): ``flight.<field>`` for a field of ``FlightConfig`` (``fli
 name is unique among the nested tables (``flight.k_b``, ``flight.di_time_s``);
 ``mission.<path>`` sets a field of the mission's TOML table (``mission.profile.settle_s``).
 
+The replay is open loop: the recorded vehicle motion is fed back whatever the replayed setpoints
+are, so after a change the differences show where and how far the commands first diverge.
+
 Limits: the operator's abort is not an input of ``/tick``, so a flight aborted by the operator
-diverges at the abort; in a real-time log the capture clock offset is recorded about once a
-second (``/telemetry/mocap_clock``), and replay applies those values at their times.
+diverges at the abort. In a real-time log the capture clock offset (which the runtime estimates
+from the frames, :class:`app.runtime.mocap_in.CaptureClockOffset`) is rebuilt from the recorded
+frames; frames the runtime dropped as stale also entered its estimate but are not in the log, so
+after a mocap stall the replay can differ (measured on a bench log: bit for bit for 37.6 s, up to
+the stall that ended it in a failsafe).
 """
 
 from __future__ import annotations
@@ -307,13 +313,14 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
         notes.append(log.note)
     if not inputs:
         raise ConfigError(f"{log.path} has no recorded ticks (/tick) to replay")
-    offsets = []
-    clk = log.get("/telemetry/mocap_clock")
-    if clk is not None and len(clk):
-        offsets = [(int(t), r.get("capture_clock_offset_s")) for t, r in zip(clk.t_ns, clk.records)
-                   if isinstance(r.get("capture_clock_offset_s"), (int, float))]
-        notes.append("real-time log: the capture clock offset is applied as recorded on /telemetry/mocap_clock "
-                     f"({len(offsets)} values, about 1 Hz); a change between two records is not seen by the replay")
+    realtime = (meta.get("clock") or {}).get("log_time") == "monotonic"
+    clock = None
+    if realtime:
+        # the runtime's capture clock offset (app.runtime.mocap_in), rebuilt from the frames
+        clock = _capture_clock(meta)
+        notes.append("real-time log: the capture clock offset is rebuilt from the recorded frames (the runtime's "
+                     "windowed minimum of receive - capture time); frames the runtime dropped as stale are not in "
+                     "the log, and could have moved it")
     computer = FlightComputer(mission, config)
     link = _ReplayLink()
     loop = FlightLoop(computer, link)
@@ -327,16 +334,17 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
     rates = np.full((n, 3), math.nan)
     thr = np.full(n, math.nan)
     phases, actions = [], []
-    k_off = 0
     cur_off = None
     for i in range(n):
         ti = inputs[i]
-        while k_off < len(offsets) and offsets[k_off][0] <= ti.t_ns:
-            k_off += 1
-        off = offsets[max(k_off - 1, 0)][1] if offsets else None
-        if off is not None and off != cur_off:
-            set_capture_clock_offset(computer.estimator, float(off))
-            cur_off = off
+        if clock is not None:
+            for rf in ti.frames:
+                clock.add(rf.recv_ns, rf.recv_ns - rf.frame.capture_time_us * 1000)
+            o = clock.offset_ns()
+            off = None if o is None else o * 1e-9
+            if off is not None and off != cur_off:
+                set_capture_clock_offset(computer.estimator, off)
+                cur_off = off
         link.status_now = ti.status
         cmd: Command = loop.tick(ti.t_ns, ti.frames)
         rates[i] = cmd.rate_sp_frd_rad_s
@@ -376,6 +384,18 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
         action_mismatches=sum(1 for i in range(n) if actions[i] != tick_action[i]), notes=notes,
         t_s=t_s, recorded={"rate_sp_frd_rad_s": rec_rate[:n], "thrust_norm": rec_thr[:n]},
         replayed={"rate_sp_frd_rad_s": rates, "thrust_norm": thr})
+
+
+def _capture_clock(meta: dict):
+    """The runtime's capture clock offset estimator with the log's settings (defaults when the
+    log does not record them)."""
+    from app.runtime.mocap_in import CaptureClockOffset, MocapInConfig
+
+    rt = meta.get("runtime") if isinstance(meta.get("runtime"), dict) else {}
+    mc = rt.get("mocap") if isinstance(rt.get("mocap"), dict) else {}
+    c = MocapInConfig()
+    return CaptureClockOffset(float(mc.get("offset_window_s", c.offset_window_s)),
+                              float(mc.get("nominal_latency_s", c.nominal_latency_s)))
 
 
 def format_replay(res: ReplayResult) -> str:

@@ -193,6 +193,29 @@ def figure_data(log: FlightLog) -> dict:
     return d
 
 
+def align(data: dict, phase: str) -> dict:
+    """``data`` with time zero moved to the first entry into ``phase`` (so two flights of the
+    same mission line up at, e.g., the start of tracking); ValueError when the flight never
+    entered it."""
+    t = next((p["t_s"] for p in data["phases"] if p["phase"] == phase), None)
+    if t is None:
+        raise ValueError(f"{data['label']} never entered phase {phase!r} "
+                         f"(its phases: {', '.join(dict.fromkeys(p['phase'] for p in data['phases']))})")
+
+    def shift(obj):
+        if isinstance(obj, dict):
+            return {k: (v - t if k in ("t_s", "end_s") else shift(v)) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [shift(v) for v in obj]
+        return obj
+
+    out = shift(data)
+    out["time_axis"] = f"time since the start of {phase} [s]"
+    out["t_end_s"] = data["t_end_s"] - t
+    out["label"] = data["label"]
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # the summary
 
@@ -227,6 +250,7 @@ def summarize(log: FlightLog) -> dict:
     s["final_phase"] = phases[-1]["phase"] if phases else None
     s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": e["kind"], "severity": e["severity"],
                     "text": e["text"]} for e in log.events if e["kind"] != "phase"]
+    s["events"].sort(key=lambda e: e["t_s"])  # stable: same-time events keep the file's order
     # tracking per phase
     tr = []
     if "reference" in d:
@@ -427,7 +451,8 @@ def _time_fig(datas, title, panels):
     """One figure of stacked time plots. ``panels``: [(ylabel, [(key path getter, label, colour)])]."""
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(len(panels), 1, figsize=(11, 2.4 * len(panels) + 1.2), sharex=True, squeeze=False)
+    height_in = 2.4 * len(panels) + 1.6
+    fig, axes = plt.subplots(len(panels), 1, figsize=(11, height_in), sharex=True, squeeze=False)
     axes = axes[:, 0]
     for ax, (ylabel, series) in zip(axes, panels):
         for i, d in enumerate(datas):
@@ -443,10 +468,10 @@ def _time_fig(datas, title, panels):
         ax.grid(True, alpha=0.3)
         if any(s[1] for s in series):
             ax.legend(loc="upper right", fontsize=7, ncol=2)
-    axes[-1].set_xlabel("time since the first tick [s]")
+    axes[-1].set_xlabel(datas[0].get("time_axis", "time since the first tick [s]"))
     fig.suptitle(title, fontsize=11)
     _phase_legend(fig, datas)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.97))
+    fig.tight_layout(rect=(0, 1.0 / height_in, 1, 1 - 0.35 / height_in))  # 1 in for the phase legend
     return fig
 
 
