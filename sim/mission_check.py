@@ -150,9 +150,74 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
     return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines)
 
 
+class MissionFieldErrors(ValueError):
+    """Bad fields of a mission file: ``errors`` holds one line per bad field."""
+
+    def __init__(self, errors: list[str]):
+        super().__init__("\n".join(errors))
+        self.errors = errors
+
+
+_HOLD = {"kind": "hold", "position_m": [0.0, 0.0, 1.5], "duration_s": 1.0}
+
+
+def field_errors(data: dict) -> list[str]:
+    """Every bad field of a parsed mission file, one message each: each table (and each part
+    of ``[mission]``) is validated on its own with valid stand-ins for the others, so one
+    error does not hide the next (within one table, parsing stops at its first bad field)."""
+    from sim.scenarios import scenario_from_dict
+
+    if not isinstance(data.get("mission"), dict):
+        try:
+            scenario_from_dict(data)
+        except ValueError as e:
+            return [str(e)]
+        return []
+    mission = data["mission"]
+    start = mission.get("start", "floor") if mission.get("start") in ("floor", "hanging") else "floor"
+    initial = "hanging" if start == "hanging" else "landed"
+    base_mission = {"start": start, "reference": _HOLD}
+    probes = []
+    for table, value in data.items():
+        if table == "mission":
+            continue
+        scen = {"initial": initial} if table != "scenario" else value
+        probes.append({table: value, "scenario": scen, "mission": base_mission})
+    ref = mission.get("reference")
+    probes.append({"scenario": {"initial": initial}, "mission": {**mission, "reference": _HOLD}})
+    if ref is not None:
+        probes.append({"scenario": {"initial": initial}, "mission": {**base_mission, "reference": ref}})
+    errors: list[str] = []
+    for probe in probes:
+        try:
+            scenario_from_dict(probe)
+        except ValueError as e:
+            if str(e) not in errors:
+                errors.append(str(e))
+    if not errors:  # an error that only the whole file shows (a mismatch between tables)
+        try:
+            scenario_from_dict(data)
+        except ValueError as e:
+            errors.append(str(e))
+    return errors
+
+
 def check_mission_file(path: str | Path, controller: str = "slung") -> MissionCheck:
-    """Load and check a mission file (ValueError: a bad field, named with its value)."""
+    """Load and check a mission file. Raises ValueError for a file that cannot be read, and
+    :class:`MissionFieldErrors` (one line per bad field, each naming the file, the field, its
+    value and the reason) for bad fields."""
+    import tomllib
+
     from sim.closed_loop import flight_config_for
 
-    sc = load_scenario(path)
+    try:
+        sc = load_scenario(path)
+    except ValueError as first:
+        p = Path(path)
+        try:
+            data = tomllib.loads(p.read_text())
+        except (OSError, tomllib.TOMLDecodeError):
+            raise first from None
+        errs = field_errors(data) or [str(first).split(": ", 1)[-1]]
+        raise MissionFieldErrors([f"{p.name}: {e}" for e in errs]) from None
     return check_mission(sc, flight_config_for(sc, controller), Path(path).name)

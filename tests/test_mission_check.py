@@ -124,3 +124,20 @@ def test_examples_fly_in_simulated_time(name, end):
     assert s["end"] == end
     assert s["failsafe"] is None and s["slack_events"] == 0
     assert s["max_err_m"] < 0.05
+
+
+def test_check_names_every_bad_field_of_different_tables(tmp_path, capsys):
+    text = _edit(_edit(_edit(HOVER, "reserve_pct = 30", "reserve_pct = 120"), "di_time_s = 0.35", "di_time_s = -1"),
+                 'position_m = [0.3, 0.0, 1.0]', 'position_m = [0.3, 0.0]')
+    text = _edit(text, "max_m = [2.0, 2.0, 2.5]", "max_m = [2.0, -3.0, 2.5]")
+    p = tmp_path / "bad.toml"
+    p.write_text(text)
+    rc = main(["check", str(p)])
+    out, err = capsys.readouterr()
+    assert rc == 2 and out == ""
+    assert sorted(err.splitlines()) == sorted([
+        "slung check: bad.toml: battery.reserve_pct must be within 0..100 %, got 120",
+        "slung check: bad.toml: flight.gains.di_time_s must be > 0, got -1",
+        "slung check: bad.toml: mission.reference.position_m must be a list of 3 numbers, got [0.3, 0.0]",
+        "slung check: bad.toml: mission.geofence.min_m[1] = -2 must be < max_m[1] = -3",
+    ])

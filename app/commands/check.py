@@ -3,8 +3,9 @@
 MISSION is a mission file (the scenario format of :mod:`sim.scenarios`) or a built-in name.
 Prints the mission, the geofence, the reference's peak speed, acceleration, tilt and tension,
 the planned flight time against the battery, and every reason to refuse it, one per line
-(``refused: ...``, the lines ``slung fly`` prints when it refuses before arming). A bad field is
-one line naming the field, its value and the reason. Exit code 0 ok, 2 refused or bad input.
+(``refused: ...``, the lines ``slung fly`` prints when it refuses before arming). Each bad field is
+one line naming the field, its value and the reason (every table is checked, so one bad field
+does not hide a bad field of another table). Exit code 0 ok, 2 refused or bad input.
 """
 
 from __future__ import annotations
@@ -23,10 +24,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from sim.mission_check import check_mission_file
+    from sim.mission_check import MissionFieldErrors, check_mission_file
 
     try:
         mc = check_mission_file(args.mission, args.controller)
+    except MissionFieldErrors as e:
+        for line in e.errors:
+            print(f"slung check: {line}", file=sys.stderr)
+        return 2
     except ValueError as e:
         print(f"slung check: {e}", file=sys.stderr)
         return 2

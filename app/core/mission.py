@@ -292,7 +292,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
                   _vec(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
     for i in range(3):
         if not gf.min_m[i] < gf.max_m[i]:
-            raise ValueError(f"{path}.geofence.min_m[{i}] must be < max_m[{i}]")
+            raise ValueError(f"{path}.geofence.min_m[{i}] = {gf.min_m[i]:g} must be < max_m[{i}] = {gf.max_m[i]:g}")
     pr_d = d.get("profile", {})
     fields = FlightProfile.__dataclass_fields__
     check_table_keys(pr_d, set(fields), f"{path}.profile")
