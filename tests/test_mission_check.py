@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from app.cli import main
@@ -141,3 +142,20 @@ def test_check_names_every_bad_field_of_different_tables(tmp_path, capsys):
         "slung check: bad.toml: mission.reference.position_m must be a list of 3 numbers, got [0.3, 0.0]",
         "slung check: bad.toml: mission.geofence.min_m[1] = -2 must be < max_m[1] = -3",
     ])
+
+
+def test_waypoint_leg_speeds():
+    sc = load_scenario(EXAMPLES / "waypoints.toml")
+    ref = sc.mission.reference
+    assert ref.leg_speeds_m_s == [0.4, 0.2, 0.4]
+    for (t0, dur), v in zip(ref.leg_times_s, ref.leg_speeds_m_s):
+        peak = max(float(np.linalg.norm(ref.sample(t).vel_m_s)) for t in np.linspace(t0, t0 + dur, 401))
+        assert peak <= v * (1 + 1e-9)          # each leg within its own limit
+    t0, dur = ref.leg_times_s[1]               # the 0.2 m/s leg is speed-limited: it reaches its limit
+    peak1 = max(float(np.linalg.norm(ref.sample(t).vel_m_s)) for t in np.linspace(t0, t0 + dur, 2001))
+    assert peak1 == pytest.approx(0.2, rel=1e-3)
+    # the 0.2 m/s leg is the slow one: its duration is set by its speed limit
+    (_, d0), (_, d1), _ = ref.leg_times_s
+    L0 = np.linalg.norm(ref.points_m[1] - ref.points_m[0])
+    L1 = np.linalg.norm(ref.points_m[2] - ref.points_m[1])
+    assert d1 / L1 > d0 / L0

@@ -230,7 +230,7 @@ _REF_KEYS = {
     "hold": {"kind", "position_m", "duration_s"},
     "circle": {"kind", "center_m", "radius_m", "rev_per_s", "phase_rad", "duration_s"},
     "figure8": {"kind", "center_m", "half_width_m", "half_height_m", "period_s", "duration_s"},
-    "waypoints": {"kind", "points_m", "max_speed_m_s", "max_acc_m_s2", "stop_s", "duration_s"},
+    "waypoints": {"kind", "points_m", "max_speed_m_s", "leg_speeds_m_s", "max_acc_m_s2", "stop_s", "duration_s"},
 }
 
 
@@ -239,7 +239,8 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
 
     hold: position_m, duration_s. circle: center_m, radius_m, rev_per_s, phase_rad, duration_s.
     figure8: center_m, half_width_m, half_height_m, period_s, duration_s. waypoints: points_m,
-    max_speed_m_s (0.5), max_acc_m_s2 (0.5), stop_s (2), duration_s (default: the plan's).
+    max_speed_m_s (0.5), leg_speeds_m_s (optional: one speed limit per leg instead of
+    max_speed_m_s), max_acc_m_s2 (0.5), stop_s (2), duration_s (default: the plan's).
     """
     if not isinstance(d, dict):
         raise ValueError(f"{path} must be a table")
@@ -263,11 +264,18 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         raise ValueError(f"{path}.points_m must be a list of at least 2 [x, y, z] points")
     for i, p in enumerate(pts):
         _vec({"p": p}, "p", f"{path}.points_m[{i}]")
+    legs = None
+    if "leg_speeds_m_s" in d:
+        v = d["leg_speeds_m_s"]
+        if not isinstance(v, list) or len(v) != len(pts) - 1:
+            raise ValueError(f"{path}.leg_speeds_m_s must be a list of {len(pts) - 1} speeds (one per leg), got {v!r}")
+        legs = [check_toml_number(f"{path}.leg_speeds_m_s[{i}]", x, lo=0.0) for i, x in enumerate(v)]
     ref = WaypointReference(
         np.asarray(pts, float),
         _num(d, "max_speed_m_s", path, 0.5, positive=True),
         _num(d, "max_acc_m_s2", path, 0.5, positive=True),
         _num(d, "stop_s", path, 2.0, nonneg=True),
+        leg_speeds_m_s=legs,
     )
     dur = ref.duration_s
     if "duration_s" in d:

@@ -128,9 +128,12 @@ def smoothstep9(tau: float) -> tuple:
 
 class WaypointReference:
     """Rest-to-rest C^4 legs through ``points_m`` ((N, 3) [m], N >= 1), each timed from
-    ``max_speed_m_s`` and ``max_acc_m_s2``, with a dwell of ``stop_s`` [s] after every leg."""
+    ``max_speed_m_s`` and ``max_acc_m_s2``, with a dwell of ``stop_s`` [s] after every leg.
+    ``leg_speeds_m_s`` (optional, N - 1 values): the speed limit of each leg instead of
+    ``max_speed_m_s``."""
 
-    def __init__(self, points_m, max_speed_m_s: float, max_acc_m_s2: float, stop_s: float = 0.0):
+    def __init__(self, points_m, max_speed_m_s: float, max_acc_m_s2: float, stop_s: float = 0.0,
+                 leg_speeds_m_s=None):
         pts = np.asarray(points_m, dtype=float)
         if pts.ndim != 2 or pts.shape[1] != 3 or pts.shape[0] < 1:
             raise ValueError(f"points_m must have shape (N, 3) with N >= 1, got {pts.shape}")
@@ -143,15 +146,24 @@ class WaypointReference:
         self.max_speed_m_s = float(max_speed_m_s)
         self.max_acc_m_s2 = float(max_acc_m_s2)
         self.stop_s = float(stop_s)
+        if leg_speeds_m_s is None:
+            speeds = [self.max_speed_m_s] * (len(pts) - 1)
+        else:
+            speeds = [float(v) for v in leg_speeds_m_s]
+            if len(speeds) != len(pts) - 1:
+                raise ValueError(f"leg_speeds_m_s needs one speed per leg ({len(pts) - 1}), got {len(speeds)}")
+            for i, v in enumerate(speeds):
+                check_number(f"leg_speeds_m_s[{i}]", v, lo=0.0)
+        self.leg_speeds_m_s = speeds
         self._legs = []  # (t_start, duration, p0, delta)
         t = 0.0
-        for a, b in zip(pts[:-1], pts[1:]):
+        for (a, b), v in zip(zip(pts[:-1], pts[1:]), speeds):
             delta = b - a
             L = float(np.linalg.norm(delta))
             if L == 0.0:
                 dur = 0.0
             else:
-                dur = max(S1_MAX * L / self.max_speed_m_s, math.sqrt(S2_MAX * L / self.max_acc_m_s2))
+                dur = max(S1_MAX * L / v, math.sqrt(S2_MAX * L / self.max_acc_m_s2))
             self._legs.append((t, dur, a.copy(), delta))
             t += dur + self.stop_s
         self._starts = [leg[0] for leg in self._legs]
