@@ -249,3 +249,15 @@ def test_align_at_a_phase(log, tmp_path):
         R.align(d, "land")
     r = _cli("review", str(LOG), "--align", "land")
     assert r.returncode == 2 and "never entered phase 'land'" in r.stderr and r.stdout == ""
+
+
+def test_log_cut_before_the_first_tick(tmp_path):
+    cut = tmp_path / "tiny.mcap"
+    cut.write_bytes(LOG.read_bytes()[:3000])
+    r = _cli("review", str(cut), "--out", str(tmp_path / "o"))
+    assert r.returncode == 0, r.stderr
+    assert "NOTE: truncated log" in r.stdout and "(no mocap frames)" in r.stdout
+    assert "Warning" not in r.stderr
+    assert sorted(p.name for p in (tmp_path / "o").glob("*.png")) == sorted(f"{n}.png" for n in R.FIGURES)
+    r = _cli("replay", str(cut))
+    assert r.returncode == 2 and "has no recorded ticks" in r.stderr

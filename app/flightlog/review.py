@@ -467,12 +467,20 @@ def _time_fig(datas, title, panels):
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
         if any(s[1] for s in series):
-            ax.legend(loc="upper right", fontsize=7, ncol=2)
+            _legend(ax, loc="upper right", fontsize=7, ncol=2)
     axes[-1].set_xlabel(datas[0].get("time_axis", "time since the first tick [s]"))
     fig.suptitle(title, fontsize=11)
     _phase_legend(fig, datas)
     fig.tight_layout(rect=(0, 1.0 / height_in, 1, 1 - 0.35 / height_in))  # 1 in for the phase legend
     return fig
+
+
+def _legend(ax, **kw) -> None:
+    """A legend when the axes has labelled lines, else a "no data" note."""
+    if ax.get_legend_handles_labels()[1]:
+        ax.legend(**kw)
+    elif not ax.get_lines():
+        ax.text(0.5, 0.5, "no data in this log", transform=ax.transAxes, ha="center", va="center", color="0.4")
 
 
 def _get(*keys, col=None, fn=None):
@@ -518,13 +526,13 @@ def _path_fig(datas):
         ax3.set_ylabel("y [m]")
         ax3.set_zlabel("z [m]")
         ax3.set_title(f"{d['label']}\nload path and reference, 3D (world, z up)", fontsize=9)
-        ax3.legend(fontsize=7, loc="upper left")
+        _legend(ax3, fontsize=7, loc="upper left")
         ax2.set_xlabel("x [m]")
         ax2.set_ylabel("y [m]")
         ax2.set_aspect("equal", adjustable="datalim")
         ax2.grid(True, alpha=0.3)
         ax2.set_title("top view (x-y)", fontsize=9)
-        ax2.legend(fontsize=7, loc="best")
+        _legend(ax2, fontsize=7, loc="best")
     fig.tight_layout()
     return fig
 
