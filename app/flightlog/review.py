@@ -480,7 +480,10 @@ def _legend(ax, **kw) -> None:
     if ax.get_legend_handles_labels()[1]:
         ax.legend(**kw)
     elif not ax.get_lines():
-        ax.text(0.5, 0.5, "no data in this log", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        if hasattr(ax, "text2D"):  # 3D axes
+            ax.text2D(0.5, 0.5, "no data in this log", transform=ax.transAxes, ha="center", va="center", color="0.4")
+        else:
+            ax.text(0.5, 0.5, "no data in this log", transform=ax.transAxes, ha="center", va="center", color="0.4")
 
 
 def _get(*keys, col=None, fn=None):
