@@ -11,9 +11,8 @@ import zenoh
 
 from app.commands.common import free_local_port
 from app.core.mocap_types import BodySample, MocapFrame
-from app.core.state_estimator import EstimatorConfig, StateEstimator
-from app.runtime.mocap_in import (CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict,
-                                  set_capture_clock_offset)
+from app.runtime.mocap_in import CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict
+
 from mocap_bridge import codec
 from mocap_bridge.keys import frame_key
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
@@ -111,31 +110,6 @@ def test_gate_clock_restart_is_confirmed_then_re_estimated():
     assert all(v == Verdict.ACCEPT for v in vs[n_sus + 1:])
     assert g.stats.offset_jumps == 1
     assert g.offset_s() == pytest.approx(t_restart * 1e-9 + 0.007, abs=1e-9)
-
-
-def test_adapter_uses_the_estimators_setter_when_it_has_one():
-    class WithSetter:
-        def __init__(self):
-            self.calls = []
-
-        def set_capture_clock_offset(self, offset_s):
-            self.calls.append(offset_s)
-
-    est = WithSetter()
-    set_capture_clock_offset(est, 3.25, clock_restarted=True)
-    assert est.calls == [3.25] and not hasattr(est, "last_frame_number")
-
-
-def test_adapter_sets_the_estimator_offset_and_restarts_its_numbering():
-    est = StateEstimator(EstimatorConfig())
-    if hasattr(est, "set_capture_clock_offset"):
-        pytest.skip("the estimator sets its own offset (covered by its tests)")
-    est.add_frame(frame(500, 0))
-    set_capture_clock_offset(est, 12.5, clock_restarted=True)
-    assert est.config.capture_clock_offset_s == 12.5
-    assert est.last_frame_number is None
-    est.add_frame(frame(1, 5000))
-    assert est.vehicle.t_s == pytest.approx(12.505, abs=1e-12)
 
 
 # ---------------------------------------------------------------------------- real zenoh

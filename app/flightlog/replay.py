@@ -45,7 +45,6 @@ from app.core.mission import MissionSpec, mission_from_dict
 from app.core.phases import Action
 from app.flightlog.reader import FlightLog
 from app.runtime.loop import FlightLoop
-from app.runtime.mocap_in import set_capture_clock_offset
 
 #: A replay of a log by the same version with the same configuration differs from the recorded
 #: setpoints by at most this [rad/s for rates, 1 for thrust]: the computation is the same
@@ -343,7 +342,7 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
             o = clock.offset_ns()
             off = None if o is None else o * 1e-9
             if off is not None and off != cur_off:
-                set_capture_clock_offset(computer.estimator, off)
+                computer.estimator.set_capture_clock_offset(off)
                 cur_off = off
         link.status_now = ti.status
         cmd: Command = loop.tick(ti.t_ns, ti.frames)

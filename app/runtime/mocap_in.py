@@ -26,7 +26,7 @@ the least queueing (over 0.5 s by default: short enough that a step of the captu
 below the jump threshold, or a drift, is followed within half a second), so
 
     offset_s = min_{k in window} (r_k - c_k) - nominal_latency_s,
-    t_flight = t_capture + offset_s            (EstimatorConfig.capture_clock_offset_s)
+    t_flight = t_capture + offset_s            (StateEstimator.set_capture_clock_offset)
 
 where ``nominal_latency_s`` is the known part of the latency the minimum cannot see (QTM's
 processing, about 6 ms in labs; 0 leaves it to the estimator's prediction to make up). The
@@ -215,23 +215,6 @@ class FrameGate:
         self.stats.offset_jumps += 1
         self.stats.accepted += 1
         return Verdict.JUMP
-
-
-def set_capture_clock_offset(estimator, offset_s: float, *, clock_restarted: bool = False) -> None:
-    """Give the state estimator the capture clock offset [s] (``t_flight = t_capture + offset``).
-
-    Calls ``StateEstimator.set_capture_clock_offset`` where it exists (that estimator tells a
-    new capture clock from a better estimate by the size of the change, and handles QTM's
-    restarted frame numbering itself); for an estimator without it, replaces the frozen
-    ``EstimatorConfig`` with one carrying the new offset and, after a clock restart, forgets
-    the last frame number (QTM counts from 0 again), else every new frame would be refused."""
-    setter = getattr(estimator, "set_capture_clock_offset", None)
-    if setter is not None:
-        setter(offset_s)
-        return
-    estimator.config = dataclasses.replace(estimator.config, capture_clock_offset_s=float(offset_s))
-    if clock_restarted:
-        estimator.last_frame_number = None
 
 
 @dataclass(frozen=True)

@@ -30,7 +30,6 @@ from app.core.validation import check_number
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import percentiles
 from app.runtime.loop import FlightLoop
-from app.runtime.mocap_in import set_capture_clock_offset
 
 LOG = logging.getLogger("app.runtime.realtime")
 
@@ -96,7 +95,9 @@ class RealtimeLoop:
         d = self.mocap.drain()
         est = self.flight_loop.computer.estimator
         if d.offset_s is not None and (d.offset_s != self.offset_s or d.clock_restarted):
-            set_capture_clock_offset(est, d.offset_s, clock_restarted=d.clock_restarted)
+            # a change the estimator tells apart: a better estimate of the same clock, or a
+            # new capture clock (QTM restarted), whose frame numbering it restarts itself
+            est.set_capture_clock_offset(d.offset_s)
             self.offset_s = d.offset_s
         rec = self.recorder
         if rec is not None:
