@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.commands.common import write_json
+from app.commands.common import UsageError, check_option, check_output_file, write_json
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 
 #: Physics tick [Hz]: PX4 SIH runs its physics and rate control at 250 Hz; setpoints faster
@@ -47,6 +47,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--start-yaw-deg", type=float, default=0.0,
                    help="heading at start, world frame (z up, from +x counter-clockwise) [deg]")
     g.add_argument("--seed", type=int, default=0, help="random seed of noise, wind and dropouts (default 0)")
+    g.add_argument("--telemetry", choices=("ekf", "truth"), default="ekf",
+                   help="what the vehicle reports and its autonomous modes fly on: ekf = a model of EKF2 fusing "
+                        "vision (lagged, noisy: sim.px4.ekf_model), truth = the simulator's state (default ekf)")
     g.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
     g.add_argument("--rt-priority", type=int, default=0, metavar="N",
@@ -58,12 +61,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     m.add_argument("--mavlink-bind", default="127.0.0.1:14580", metavar="HOST:PORT",
                    help="local UDP address of the vehicle (default 127.0.0.1:14580; port 0: any)")
     m.add_argument("--gcs-port", type=int, default=0, help="also send telemetry to this port on --mavlink-host (e.g. 14550; 0: off)")
+    m.add_argument("--mavlink-max-peers", type=int, default=None, metavar="N",
+                   help="other senders of valid MAVLink that also get telemetry, at most N (default 8)")
+    m.add_argument("--mavlink-peer-timeout", type=float, default=None, metavar="S",
+                   help="stop sending telemetry to a peer silent for S seconds (default 5)")
     q = parser.add_argument_group("mocap")
     q.add_argument("--mocap", choices=("qtm", "zenoh", "none"), default="qtm",
                    help="qtm: serve the QTM RT protocol (run `slung bridge` against it); zenoh: publish frames "
                         "directly; none: no mocap (default qtm)")
     q.add_argument("--qtm-host", default="127.0.0.1", help="QTM server bind address (default 127.0.0.1)")
     q.add_argument("--qtm-port", type=int, default=22223, help="QTM server port (default 22223; 0: any)")
+    q.add_argument("--qtm-password", default=None, metavar="PASSWORD",
+                   help="password QTM's takecontrol must give (default: none set, any accepted, as QTM without one)")
     q.add_argument("--vehicle-body", default="vehicle", help="QTM 6D body name of the vehicle (default vehicle)")
     q.add_argument("--load-body", default="load", help="QTM name of the load (3D marker or 6D body, default load)")
     q.add_argument("--prefix", default=None, help="zenoh key prefix for --mocap zenoh (default slung)")
@@ -259,7 +268,7 @@ class SimRuntime:
         fig = {
             "physics": self.physics.figures(),
             "setpoints": ep.setpoint_figures(),
-            "mavlink": {"rx": ep.rx_count, "tx": ep.tx_count, "tx_errors": ep.tx_errors},
+            "mavlink": {**ep.rx_figures(), "tx": ep.tx_count, "tx_errors": ep.tx_errors},
             "commander": vars(self.vehicle.commander.stats).copy(),
             "sim_time_s": self.vehicle.snapshot.t_s,
         }
@@ -269,19 +278,41 @@ class SimRuntime:
         return fig
 
 
+def check_arguments(args: argparse.Namespace) -> None:
+    """The plain option checks, before anything starts (UsageError naming the option)."""
+    if not (math.isfinite(args.speed) and 0.05 <= args.speed <= 20.0):
+        raise UsageError(f"--speed {args.speed}: must be in [0.05, 20]")
+    if not (math.isfinite(args.tick_hz) and 50.0 <= args.tick_hz <= 2000.0):
+        raise UsageError(f"--tick-hz {args.tick_hz}: must be in [50, 2000]")
+    check_option("--duration", args.duration, lo=0.0, lo_open=False)  # 0: until stopped
+    check_option("--status-period", args.status_period, lo=0.0, lo_open=False)
+    check_option("--start-yaw-deg", args.start_yaw_deg)
+    if not 0 <= args.rt_priority <= 99:
+        raise UsageError(f"--rt-priority must be in 0..99, got {args.rt_priority}")
+    for opt, port in (("--mavlink-port", args.mavlink_port), ("--gcs-port", args.gcs_port), ("--qtm-port", args.qtm_port)):
+        if not 0 <= port <= 65535:
+            raise UsageError(f"{opt} must be in 0..65535, got {port}")
+    if args.mavlink_port == 0:
+        raise UsageError("--mavlink-port must be in 1..65535 (the port the offboard computer listens on), got 0")
+    if args.mavlink_max_peers is not None and not 0 <= args.mavlink_max_peers <= 64:
+        raise UsageError(f"--mavlink-max-peers must be in 0..64, got {args.mavlink_max_peers}")
+    if args.mavlink_peer_timeout is not None:
+        check_option("--mavlink-peer-timeout", args.mavlink_peer_timeout, lo=0.0)
+    check_output_file(args.stats_json, "--stats-json")
+
+
 def build(args: argparse.Namespace, log=print) -> SimRuntime:
     """Construct and start every part from parsed arguments (ValueError on bad input)."""
     from sim.px4.bench_vehicle import BenchVehicle
     from sim.px4.mavlink_endpoint import EndpointConfig, MavlinkEndpoint
     from sim.px4.params import ParamStore
     from sim.realtime import PhysicsThread
+    from sim.params import check_liftable
     from sim.simulator import Simulator
 
-    if not (math.isfinite(args.speed) and 0.05 <= args.speed <= 20.0):
-        raise ValueError(f"--speed {args.speed}: must be in [0.05, 20]")
-    if not (math.isfinite(args.tick_hz) and 50.0 <= args.tick_hz <= 2000.0):
-        raise ValueError(f"--tick-hz {args.tick_hz}: must be in [50, 2000]")
+    check_arguments(args)
     sim_params = sim_params_from_args(args.scenario, args.param)
+    check_liftable(sim_params)
     steps = round(1.0 / (args.tick_hz * sim_params.dt_s))
     if steps < 1 or abs(steps * sim_params.dt_s * args.tick_hz - 1.0) > 1e-6:
         raise ValueError(f"--tick-hz {args.tick_hz}: the tick must be a whole number of simulator steps (dt_s = {sim_params.dt_s})")
@@ -301,16 +332,29 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         sx, sy = (float(v) for v in args.start_xy.split(","))
     except ValueError:
         raise ValueError(f"--start-xy {args.start_xy!r}: expected X,Y in metres") from None
+    if not (math.isfinite(sx) and math.isfinite(sy)):
+        raise ValueError(f"--start-xy {args.start_xy!r}: X and Y must be finite")
     from sim.simulator import InitialCondition
 
     initial = InitialCondition.landed(sim_params, vehicle_xy_m=(sx, sy), yaw_rad=math.radians(args.start_yaw_deg))
     sim = Simulator(sim_params, initial=initial, seed=args.seed)
-    vehicle = BenchVehicle(sim, params, steps_per_tick=steps)
+    estimator = None
+    if args.telemetry == "ekf":
+        from sim.px4.ekf_model import VisionEkfModel
+
+        estimator = VisionEkfModel(seed=args.seed)
+    vehicle = BenchVehicle(sim, params, steps_per_tick=steps, estimator=estimator)
     bind = parse_host_port(args.mavlink_bind, "--mavlink-bind")
     targets = [(args.mavlink_host, args.mavlink_port)]
     if args.gcs_port:
         targets.append((args.mavlink_host, args.gcs_port))
-    endpoint = MavlinkEndpoint(vehicle, EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets)))
+    peer_opts = {}
+    if args.mavlink_max_peers is not None:
+        peer_opts["max_peers"] = args.mavlink_max_peers
+    if args.mavlink_peer_timeout is not None:
+        peer_opts["peer_timeout_s"] = args.mavlink_peer_timeout
+    ep_config = EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets), **peer_opts)
+    endpoint = MavlinkEndpoint(vehicle, ep_config)
     physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority)
     rt = SimRuntime(vehicle=vehicle, endpoint=endpoint, physics=physics)
     try:
@@ -318,23 +362,28 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         host, port = endpoint.local_address
         log(f"slung sim: MAVLink udp {host}:{port} -> " + ", ".join(f"{h}:{p}" for h, p in targets)
             + f"  (MAVSDK: add_any_connection(\"udpin://{args.mavlink_host}:{args.mavlink_port}\"))")
-        log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}")
+        log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}, "
+            f"telemetry {'EKF2 vision-fusion model' if estimator is not None else 'truth'}")
         if args.mocap != "none":
-            from sim.mocap_model import MocapModel
+            from sim.mocap_model import MocapModel, mocap_roles
 
-            model = MocapModel(sim_params.mocap, seed=args.seed)
+            model = MocapModel(sim_params.mocap, seed=args.seed, roles=mocap_roles(sim_params))
             if args.mocap == "qtm":
                 from sim.qtm_server import QtmServer
 
+                has_load = sim_params.load.enabled
                 marker = sim_params.mocap.load_is_marker
-                bodies = [args.vehicle_body] if marker else [args.vehicle_body, args.load_body]
-                rt.qtm = QtmServer(bodies, [args.load_body] if marker else [], host=args.qtm_host, port=args.qtm_port,
-                                   capture_rate_hz=sim_params.mocap.rate_hz).start_in_thread()
+                bodies = [args.vehicle_body] if marker or not has_load else [args.vehicle_body, args.load_body]
+                markers = [args.load_body] if marker and has_load else []
+                rt.qtm = QtmServer(bodies, markers, host=args.qtm_host, port=args.qtm_port,
+                                   capture_rate_hz=sim_params.mocap.rate_hz, password=args.qtm_password).start_in_thread()
                 sink = _qtm_sink(rt.qtm, marker)
-                log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}, "
-                    f"{'3D marker' if marker else '6D body'} {args.load_body!r}, {sim_params.mocap.rate_hz:g} Hz)  "
-                    f"bridge: slung bridge --qtm "
-                    f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body} --body load={args.load_body}")
+                load_desc = (f", {'3D marker' if marker else '6D body'} {args.load_body!r}" if has_load
+                             else "; no load (load.enabled = false)")
+                log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}"
+                    f"{load_desc}, {sim_params.mocap.rate_hz:g} Hz)  bridge: slung bridge --qtm "
+                    f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body}"
+                    + (f" --body load={args.load_body}" if has_load else ""))
             else:
                 rt.zenoh_session, rt.zenoh_pub, key, desc = _zenoh_publisher(args)
                 sink = _zenoh_sink(rt.zenoh_pub)
@@ -359,12 +408,19 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
 
 def _qtm_sink(server, load_is_marker: bool = True):
     """Frame -> QtmServer.submit_frame: the vehicle is a 6D body; the load a labelled 3D
-    marker (default) or a second 6D body."""
+    marker (default) or a second 6D body; a frame without a load (a bare vehicle) has the
+    vehicle only."""
 
     def sink(frame: MocapFrame) -> None:
         veh = frame.body(ROLE_VEHICLE)
         load = frame.body(ROLE_LOAD)
-        if load_is_marker:
+        if load is None:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm]),
+            )
+        elif load_is_marker:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
                 body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
@@ -472,12 +528,17 @@ def _status_line(rt: SimRuntime) -> str:
     p = s.pos_ned_m
     st = s.sim_state  # the same instant as the snapshot (the physics thread owns the simulator)
     cable = "taut" if st.cable_taut else "slack"
-    if st.load_on_ground:
+    if not st.has_load:
+        cable = "none (no load)"
+    elif st.load_on_ground:
         cable += ", load on floor"
     line = (f"t={s.t_s:7.2f}s {'ARMED' if s.armed else 'disarmed'} {NAV_NAMES[c.nav]:8s} "
             f"pos_ned=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) m thrust={s.command.thrust_norm:.2f} (0..1) "
             f"cable {cable} vision={'ok' if s.vision_ok else 'NO'} "
             f"deadline misses {ph['deadline_misses']} ({ph['deadline_miss_pct']:.2f} %)")
+    rx = rt.endpoint.rx  # plain counters of the MAVLink thread: reading them costs nothing
+    line += (f" mavlink rx {rx.messages} msgs, bad {rx.bad_bytes} B in {rx.bad_datagrams} datagrams, "
+             f"peers {len(rt.endpoint.peers)}")
     if rt.qtm is not None:
         line += f" qtm clients streaming {rt.qtm.streaming_clients}"
     return line

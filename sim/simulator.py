@@ -37,13 +37,16 @@ from sim.state import (
 )
 
 
+_RADIAL_TOL_M_S = 1e-9  # relative speed along the cable below which a full-length cable starts taut
+
+
 def named_state(x: np.ndarray, params: SimParams) -> SimState:
     """The named state of one vehicle's flat state vector, with the thrust disturbance b(t)
     [N] and battery voltage [V] of its parameters at the state's time (single and batch)."""
     t = float(x[SX_T])
     d = params.disturbance
     return unpack_state(x, d.thrust_disturbance_n(t), d.battery_voltage_v(t, float(np.sum(x[SX_F:SX_F + 4]))),
-                        params.g_m_s2)
+                        params.g_m_s2, has_load=params.load.enabled)
 
 
 @dataclass(frozen=True)
@@ -62,7 +65,7 @@ class InitialCondition:
     vehicle_rate_flu_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     load_vel_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
     rotor_thrust_n: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    cable_taut: bool | None = None  # None: taut iff |P - p| >= d - 1e-9
+    cable_taut: bool | None = None  # None: taut iff at full length with no speed along the cable (see pack)
     vehicle_on_ground: bool | None = None  # None: iff z <= leg height + 1e-9 and at rest
     load_on_ground: bool | None = None  # None: iff z <= 1e-9 and not rising
     armed: bool = False
@@ -73,11 +76,12 @@ class InitialCondition:
     def landed(cls, params: SimParams, vehicle_xy_m=(0.0, 0.0), yaw_rad: float = 0.0,
                load_offset_m=(0.3, 0.0)) -> "InitialCondition":
         """Vehicle standing on its legs, disarmed; load resting on the floor at a horizontal
-        offset from the vehicle (``(0, 0)``: right below it), cable slack."""
+        offset from the vehicle (``(0, 0)``: right below it), cable slack (a bare vehicle,
+        ``load.enabled = false``: the vehicle only)."""
         x, y = (float(v) for v in vehicle_xy_m)
         ox, oy = (float(v) for v in load_offset_m)
         h = params.vehicle.leg_height_m
-        if math.hypot(math.hypot(ox, oy), h) >= params.load.cable_length_m:
+        if params.load.enabled and math.hypot(math.hypot(ox, oy), h) >= params.load.cable_length_m:
             raise ValueError(f"load_offset_m={load_offset_m!r} puts the load at or beyond the cable length "
                              f"{params.load.cable_length_m} m from the landed vehicle (the cable must be slack)")
         return cls(
@@ -86,7 +90,7 @@ class InitialCondition:
             vehicle_quat_wxyz=tuple(frames.rotmat_to_quat(frames.rotmat_from_euler_zyx(0.0, 0.0, yaw_rad))),
             cable_taut=False,
             vehicle_on_ground=True,
-            load_on_ground=True,
+            load_on_ground=params.load.enabled,
         )
 
     @classmethod
@@ -95,7 +99,8 @@ class InitialCondition:
         """Vehicle at rest at ``pos_m``, level, rotors at the hover thrust of vehicle + load
         (with the constant thrust bias), armed with the hover thrust held; load at rest on
         the taut cable, ``swing_rad`` from the vertical towards ``swing_azimuth_rad`` (world
-        azimuth from +x). With ``swing_rad = 0`` this is an exact equilibrium (no wind)."""
+        azimuth from +x). With ``swing_rad = 0`` this is an exact equilibrium (no wind). A bare
+        vehicle (``load.enabled = false``) hovers at its own hover thrust."""
         P = np.asarray(pos_m, dtype=float)
         d = params.load.cable_length_m
         if not 0.0 <= swing_rad < math.pi / 2:
@@ -103,7 +108,7 @@ class InitialCondition:
         n = np.array([math.sin(swing_rad) * math.cos(swing_azimuth_rad),
                       math.sin(swing_rad) * math.sin(swing_azimuth_rad), math.cos(swing_rad)])
         pl = P - d * n
-        if pl[2] < 0.0 or P[2] < params.vehicle.leg_height_m:
+        if (params.load.enabled and pl[2] < 0.0) or P[2] < params.vehicle.leg_height_m:
             raise ValueError(f"pos_m={pos_m!r} too low: the hanging load would be below the floor")
         thr = params.hover_thrust_norm()
         f = params.collective_thrust_n(thr) / 4.0
@@ -112,18 +117,31 @@ class InitialCondition:
             load_pos_m=tuple(pl),
             vehicle_quat_wxyz=tuple(frames.rotmat_to_quat(frames.rotmat_from_euler_zyx(0.0, 0.0, yaw_rad))),
             rotor_thrust_n=(f, f, f, f),
-            cable_taut=True,
+            cable_taut=params.load.enabled,
             vehicle_on_ground=False,
-            load_on_ground=bool(pl[2] <= 1e-9),
+            load_on_ground=bool(params.load.enabled and pl[2] <= 1e-9),
             armed=armed,
             thrust_norm=thr,
         )
 
     def pack(self, params: SimParams) -> np.ndarray:
+        """The kernel's flat state. The cable is taut only at full length (``|P - p| >= d -
+        1e-9``) with no relative speed along it (1e-9 m/s): ends that approach start slack (an
+        explicit ``cable_taut=True`` is refused: a cable cannot push); ends that separate start
+        slack at full length, and the simulator applies the cable's jerk at ``t_s`` (impulse,
+        restitution and its ``impact`` / ``taut`` events, as for any jerk), also when
+        ``cable_taut=False`` says slack: a slack cable at full length with separating ends jerks."""
         P = np.asarray(self.vehicle_pos_m, dtype=float)
         pl = np.asarray(self.load_pos_m, dtype=float)
         V = np.asarray(self.vehicle_vel_m_s, dtype=float)
         vl = np.asarray(self.load_vel_m_s, dtype=float)
+        if not params.load.enabled:
+            # a bare vehicle: the load's slots hold zeros (never integrated), cable slack
+            pl = np.zeros(3)
+            vl = np.zeros(3)
+            if self.cable_taut:
+                raise ValueError("cable_taut=True for a vehicle without a load (load.enabled = false)")
+            return self._pack_vehicle_only(params, P, V)
         d = params.load.cable_length_m
         dist = float(np.linalg.norm(P - pl))
         if dist > d * (1.0 + 1e-9):
@@ -134,22 +152,49 @@ class InitialCondition:
             raise ValueError(f"initial vehicle_pos_m z = {P[2]} is below the leg height {params.vehicle.leg_height_m} m")
         if not (0.0 <= self.thrust_norm <= 1.0):
             raise ValueError(f"thrust_norm={self.thrust_norm!r} must be in [0, 1]")
-        taut = self.cable_taut if self.cable_taut is not None else dist >= d - 1e-9
+        full = dist >= d - 1e-9 or (bool(self.cable_taut) and dist >= d * (1.0 - 1e-6))
+        if self.cable_taut and not full:
+            raise ValueError(f"cable_taut=True but |P - p| = {dist:.6f} m < cable length {d} m")
         vg = self.vehicle_on_ground
         if vg is None:
             vg = P[2] <= params.vehicle.leg_height_m + 1e-9 and not np.any(V)
         lg = self.load_on_ground if self.load_on_ground is not None else (pl[2] <= 1e-9 and vl[2] <= 0.0)
-        if taut and dist < d * (1.0 - 1e-6):
-            raise ValueError(f"cable_taut=True but |P - p| = {dist:.6f} m < cable length {d} m")
         if vg:
             P[2] = params.vehicle.leg_height_m
             V = np.zeros(3)
         if lg:
             pl[2] = 0.0
             vl = np.array([vl[0], vl[1], 0.0])
-        if taut:  # start exactly on the constraint
+        taut = False
+        if full and self.cable_taut is not False:
             n = (P - pl) / dist
-            pl = P - d * n
+            pl = P - d * n  # exactly on the constraint
+            u = float(n @ (V - vl))  # separating speed of the ends along the cable [m/s]
+            if u < -_RADIAL_TOL_M_S:
+                if self.cable_taut:
+                    raise ValueError(f"cable_taut=True but the ends approach at {-u:.6g} m/s along the cable: a taut "
+                                     f"cable cannot push (leave cable_taut unset to start slack)")
+            elif u > _RADIAL_TOL_M_S:
+                pass  # starts slack at full length; the simulator applies the cable's jerk at t_s
+            else:
+                taut = True
+        return self._pack(P, V, pl, vl, taut, vg, lg)
+
+    def _pack_vehicle_only(self, params: SimParams, P, V) -> np.ndarray:
+        if P[2] < params.vehicle.leg_height_m - 1e-12:
+            raise ValueError(f"initial vehicle_pos_m z = {P[2]} is below the leg height {params.vehicle.leg_height_m} m")
+        if not (0.0 <= self.thrust_norm <= 1.0):
+            raise ValueError(f"thrust_norm={self.thrust_norm!r} must be in [0, 1]")
+        vg = self.vehicle_on_ground
+        if vg is None:
+            vg = P[2] <= params.vehicle.leg_height_m + 1e-9 and not np.any(V)
+        if vg:
+            P = P.copy()
+            P[2] = params.vehicle.leg_height_m
+            V = np.zeros(3)
+        return self._pack(P, V, np.zeros(3), np.zeros(3), False, vg, False)
+
+    def _pack(self, P, V, pl, vl, taut, vg, lg) -> np.ndarray:
         return pack_initial(
             t_s=self.t_s, vehicle_pos_m=P, vehicle_vel_m_s=V, vehicle_quat_wxyz=self.vehicle_quat_wxyz,
             vehicle_rate_flu_rad_s=(0.0, 0.0, 0.0) if vg else self.vehicle_rate_flu_rad_s,
@@ -167,7 +212,7 @@ class Simulator:
     initial : InitialCondition, optional
         Default: :meth:`InitialCondition.landed`.
     seed : int
-        Seeds the gust realisation (the mocap model has its own seed).
+        Seeds the gust realisation and the gyro noise (the mocap model has its own seed).
     """
 
     def __init__(self, params: SimParams | None = None, initial: InitialCondition | None = None, seed: int = 0):
@@ -186,7 +231,11 @@ class Simulator:
         self._events: list[SimEvent] = []
         self._state: SimState | None = None
         self._advance = hybrid.advance
-        # fill the output slots (tension, floor reaction) of the initial state
+        # a cable at full length whose ends separate jerks now; then fill the output slots
+        # (tension, floor reaction) of the initial state
+        nev = hybrid.initial_jerk(self._x, self._prm, self._ev)
+        if nev:
+            self._collect(nev)
         hybrid.advance(self._x, self._u, self._prm, 0, self._ev, self._ws)
 
     # ---- inputs ------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ import math
 import sys
 from pathlib import Path
 
-from app.commands.common import write_json
+from app.commands.common import check_option, write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -44,7 +44,7 @@ def _fmt(v, unit="", nd=4):
 
 
 def run(args) -> int:
-    from sim.scenarios import builtin_names, load_scenario
+    from sim.scenarios import MAX_DURATION_S, builtin_names, load_scenario
 
     if args.list:
         for n in builtin_names():
@@ -54,10 +54,16 @@ def run(args) -> int:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
+    from sim.closed_loop import check_flyable
+
     try:
+        if args.duration is not None:
+            check_option("--duration", args.duration, lo=0.0, hi=MAX_DURATION_S)
+        if args.abort_at is not None:
+            check_option("--abort-at", args.abort_at, lo=0.0, lo_open=False)
         scenarios = [load_scenario(n) for n in names]
-        if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
-            raise ValueError(f"--duration must be > 0, got {args.duration}")
+        for sc in scenarios:
+            check_flyable(sc)
         if args.log is not None and (len(scenarios) != 1 or args.controller == "both"):
             raise ValueError("--log writes the log of one run: give one SCENARIO and --controller slung or baseline")
         if args.log is not None and Path(args.log).exists():
