@@ -22,6 +22,8 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "montecarlo": ("app.commands.montecarlo", "Monte Carlo robustness runs of a scenario"),
     "fly": ("app.commands.fly", "fly a mission: pre-flight report, confirmation, the flight, its log"),
     "bench": ("app.commands.bench", "the whole application against the bench: slung sim + slung bridge + slung fly"),
+    "faults": ("app.commands.faults", "the fault campaign on the bench: each fault injected, its outcome checked"),
+    "soak": ("app.commands.soak", "endurance: a long bench hover measured for memory growth, loop timing drift, log rate"),
     "sim": ("sim.cli", "run the simulator in real time with PX4-like MAVLink and mocap endpoints"),
     "bridge": ("mocap_bridge.cli", "stream Qualisys (QTM) 6D data onto zenoh"),
     "benchmark": ("app.commands.benchmark", "measure speed targets and print the figures"),

@@ -54,6 +54,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
     g.add_argument("--rt-priority", type=int, default=0, metavar="N",
                    help="run the physics thread SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE; default 0: off)")
+    g.add_argument("--fault-port", type=int, default=None, metavar="PORT",
+                   help="take fault-injection commands on this UDP port of 127.0.0.1 (0: any; see sim/faults.py)")
     g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S wall seconds (0: until stopped)")
     m = parser.add_argument_group("MAVLink")
     m.add_argument("--mavlink-host", default="127.0.0.1", help="where the offboard computer listens (default 127.0.0.1)")
@@ -247,8 +249,12 @@ class SimRuntime:
     qtm: object | None = None
     zenoh_session: object | None = None
     zenoh_pub: object | None = None
+    faults: object | None = None
+    fault_control: object | None = None
 
     def stop(self) -> None:
+        if self.fault_control is not None:
+            self.fault_control.stop()
         if self.pump is not None:
             self.pump.stop()
         self.physics.stop()
@@ -275,6 +281,8 @@ class SimRuntime:
         if self.pump is not None:
             fig["mocap"] = {"frames_sent": self.pump.frames_sent, "resyncs": self.pump.resyncs, "errors": self.pump.errors,
                             "last_error": self.pump.last_error}
+        if self.faults is not None:
+            fig["faults"] = self.faults.figures()
         return fig
 
 
@@ -298,6 +306,8 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise UsageError(f"--mavlink-max-peers must be in 0..64, got {args.mavlink_max_peers}")
     if args.mavlink_peer_timeout is not None:
         check_option("--mavlink-peer-timeout", args.mavlink_peer_timeout, lo=0.0)
+    if args.fault_port is not None and not 0 <= args.fault_port <= 65535:
+        raise UsageError(f"--fault-port must be in 0..65535, got {args.fault_port}")
     check_output_file(args.stats_json, "--stats-json")
 
 
@@ -388,6 +398,14 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 rt.zenoh_session, rt.zenoh_pub, key, desc = _zenoh_publisher(args)
                 sink = _zenoh_sink(rt.zenoh_pub)
                 log(f"slung sim: mocap frames on zenoh key {key} ({desc}), {sim_params.mocap.rate_hz:g} Hz")
+            if args.fault_port is not None:
+                from sim.faults import FaultControl, FaultInjector
+
+                rt.faults = FaultInjector(sim, rt.qtm, clock_offset_us=sim_params.mocap.clock_offset_us)
+                sink = rt.faults.wrap_sink(sink)
+                vehicle.observers.append(rt.faults.on_tick)
+                rt.fault_control = FaultControl(rt.faults, args.fault_port).start()
+                log(f"slung sim: fault control udp 127.0.0.1:{rt.fault_control.port}")
             tick_s = steps * sim_params.dt_s
             # resync after the physics is 3 ticks behind its schedule (it re-anchors at 10)
             rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=tick_s, resync_s=3 * tick_s / args.speed,

@@ -78,7 +78,9 @@ class RuntimeConfig:
     offset_window_s: window of the running minimum of ``recv - capture`` [s].
     offset_jump_s: a frame whose ``recv - capture`` differs from the current estimate by more
         than this is a clock jump candidate (QTM restarted) [s]; confirmed after the
-        candidates agree for ``jump_confirm_s`` [s] (:mod:`app.runtime.mocap_in`).
+        candidates agree for ``jump_confirm_s`` [s] (:mod:`app.runtime.mocap_in`); the frames
+        are dropped meanwhile, so it stays well below the estimator's ``vehicle_timeout_s``
+        (0.1 s) or every QTM restart would end the flight in a failsafe.
     stale_s: frames whose capture time maps to more than this before their receipt are stale
         and dropped [s].
     vision_rate_hz: rate of the vision pose forwarded to PX4 [Hz] (>= 50).
@@ -104,7 +106,7 @@ class RuntimeConfig:
     mocap_nominal_latency_s: float = 0.0
     offset_window_s: float = 0.5
     offset_jump_s: float = 0.25
-    jump_confirm_s: float = 0.1
+    jump_confirm_s: float = 0.05
     stale_s: float = 0.1
     vision_rate_hz: float = 50.0
     offboard_prestream_s: float = 1.2

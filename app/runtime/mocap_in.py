@@ -67,7 +67,8 @@ class MocapInConfig:
     nominal_latency_s: float = 0.0
     offset_window_s: float = 0.5
     offset_jump_s: float = 0.25
-    jump_confirm_s: float = 0.1
+    # below the estimator's vehicle_timeout_s (0.1 s): the candidates are dropped meanwhile
+    jump_confirm_s: float = 0.05
     stale_s: float = 0.1
     max_pending: int = 1000
 
