@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import socket
 import subprocess
 import sys
@@ -22,6 +23,8 @@ from sim.faults import Fault, FaultControl, FaultInjector, parse_command, send_f
 from sim.relays import TcpRelay, UdpRelay
 
 REPO = Path(__file__).resolve().parents[1]
+#: see tests/test_soak.py: a machine this busy cannot fly the real-time bench reliably
+SWAMPED_LOAD_PER_CORE = 2.0
 
 SHORT_MISSION = """[scenario]
 description = "faults CI: lift-off, 6 s hold at 1 m, set-down, land"
@@ -224,7 +227,7 @@ def test_cli_list_only_and_bad_names():
     assert p.returncode == 0
     for c in campaign.FAULTS:
         assert c.name in p.stdout and c.expect_text in p.stdout
-    assert len(campaign.FAULTS) >= 22
+    assert len(campaign.FAULTS) >= 23
     p = run("--list", "--only", "gust,app_killed")
     assert p.returncode == 0 and "gust" in p.stdout and "app_killed" in p.stdout and "bridge_killed" not in p.stdout
     p = run("--only", "gust,nonsense")
@@ -247,9 +250,12 @@ def test_ci_subset_on_the_bench(name, tmp_path):
     r = campaign.run_fault(case, tmp_path / name, str(mission))
     left = [p for p in psutil.Process().children(recursive=True) if p.pid not in before and p.status() != "zombie"]
     assert not left, left
-    if not r["passed"] and (r.get("sim_deadline_miss_pct") or 0.0) > campaign.SWAMPED_MISS_PCT:
+    load_per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
+    if not r["passed"] and ((r.get("sim_deadline_miss_pct") or 0.0) > campaign.SWAMPED_MISS_PCT
+                            or load_per_core > SWAMPED_LOAD_PER_CORE):
         pytest.skip(f"{name}: the machine is too busy for a real-time bench: the simulator missed "
-                    f"{r['sim_deadline_miss_pct']:.1f} % of its deadlines; {r['problems']}")
+                    f"{r.get('sim_deadline_miss_pct') or 0.0:.1f} % of its deadlines, load average "
+                    f"{load_per_core:.1f} per core; {r['problems']}")
     assert r["passed"], json.dumps(r, indent=1, default=str)
     assert r["log"] and Path(r["log"]).is_file()
     if case.expected == "ride":

@@ -133,6 +133,7 @@ def _ride(e=RIDE_MAX_ERR_M):
 
 
 FAULTS: list[FaultCase] = [
+    FaultCase("none", "no fault: the reference flight", "ride", _ride(), lambda ctx: None),
     FaultCase("load_occluded_0.1s", "load marker occluded 0.1 s", "ride", _ride(), _sim_fault("occlude_load", 0.1)),
     FaultCase("load_occluded_0.5s", "load marker occluded 0.5 s", "failsafe", LAND_LOAD, _sim_fault("occlude_load", 0.5),
               reason_words=("load",)),

@@ -202,6 +202,11 @@ def run(args: argparse.Namespace) -> int:
             sampler.stop()
         bench.stop()
     res["app_exit_code"] = rc
+    try:
+        st = json.loads(bench.stats_path.read_text())
+        res["sim_deadline_miss_pct"] = st.get("physics", {}).get("deadline_miss_pct")
+    except (OSError, ValueError):
+        res["sim_deadline_miss_pct"] = None
     passed = rc == 0
     if sampler is not None and t_hold0 is not None:
         res["memory"] = {n: memory_figures(s, t_hold0, t_hold1) for n, s in sampler.samples.items()}
@@ -249,7 +254,9 @@ def run(args: argparse.Namespace) -> int:
     if lg:
         print(f"slung soak: log {lg['size_mb']:.1f} MB over {lg['duration_s']:.0f} s: {lg['write_rate_mb_h']:.0f} MB/h "
               f"({lg['write_rate_kb_s']:.0f} kB/s), {'complete' if lg['complete'] else 'INCOMPLETE'}")
-    print(f"slung soak: {'PASS' if passed else 'FAIL'} (app exit {rc})")
+    print(f"slung soak: {'PASS' if passed else 'FAIL'} (app exit {rc}; the simulator missed "
+          f"{res['sim_deadline_miss_pct'] if res['sim_deadline_miss_pct'] is not None else float('nan'):.2f} % "
+          "of its deadlines)")
     if args.json:
         Path(args.json).write_text(json.dumps(res, indent=1))
     return 0 if passed else 1

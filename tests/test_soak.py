@@ -1,0 +1,56 @@
+"""`slung soak --minutes 1` on the real bench (three processes): the figures it reports are
+there and consistent, and its bounds hold for a one-minute hold."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SWAMPED_MISS_PCT = 2.0
+#: a 1-minute load average above this per core: the processes wait for a CPU for tens of ms, and
+#: the flight code's 0.1 s vehicle-pose timeout trips on mocap frames that arrive late
+SWAMPED_LOAD_PER_CORE = 2.0
+
+
+@pytest.mark.timeout(300)
+def test_soak_one_minute(tmp_path):
+    out = tmp_path / "soak.json"
+    p = subprocess.Popen([sys.executable, "-m", "app.cli", "soak", "--minutes", "1", "--json", str(out),
+                          "--log-dir", str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                         text=True, start_new_session=True)
+    try:
+        text, _ = p.communicate(timeout=280)
+    finally:
+        if p.poll() is None:
+            import os
+            import signal
+
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait(5)
+    assert out.is_file(), text[-3000:]
+    r = json.loads(out.read_text())
+    load_per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
+    if p.returncode != 0 and ((r.get("sim_deadline_miss_pct") or 0.0) > SWAMPED_MISS_PCT
+                              or load_per_core > SWAMPED_LOAD_PER_CORE):
+        pytest.skip(f"the machine is too busy for a real-time soak: the simulator missed "
+                    f"{r.get('sim_deadline_miss_pct') or 0.0:.1f} % of its deadlines, load average "
+                    f"{load_per_core:.1f} per core; {text.strip().splitlines()[-1]}")
+    assert p.returncode == 0, text[-3000:]
+    assert r["passed"] and r["app_exit_code"] == 0
+    for name in ("sim", "bridge", "app"):
+        m = r["memory"][name]
+        assert m["samples"] >= 10 and m["passed"], (name, m)
+        assert 20.0 < m["rss_start_mb"] < 2000.0 and m["growth_mb"] < m["bound_mb"]
+    t = r["timing"]
+    assert len(t["windows"]) == 4 and all(w["ticks"] > 0.8 * 250 * t["window_s"] for w in t["windows"]), t
+    assert t["p99_growth_ms"] < 1.0
+    lg = r["log"]
+    assert lg["complete"] and lg["duration_s"] > 60.0 and lg["size_mb"] > 1.0
+    assert abs(lg["write_rate_kb_s"] - lg["size_mb"] * 1e3 / lg["duration_s"]) < 1e-6
+    assert "slung soak: PASS" in text
