@@ -235,6 +235,9 @@ def test_cli_list_only_and_bad_names():
     p = subprocess.run([sys.executable, "-m", "app.cli", "soak", "--minutes", "100"], cwd=REPO, capture_output=True,
                        text=True, timeout=60)
     assert p.returncode == 2 and "--minutes" in p.stderr and "Traceback" not in p.stderr
+    p = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--fault-port", "70000"], cwd=REPO, capture_output=True,
+                       text=True, timeout=60)
+    assert p.returncode == 2 and "--fault-port" in p.stderr and "Traceback" not in p.stderr
 
 
 # ---------------------------------------------------------------------------------------------

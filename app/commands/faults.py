@@ -396,13 +396,20 @@ def select(only: str | None) -> list[FaultCase]:
 
 
 def format_table(results: list[dict]) -> str:
-    lines = ["| fault | expected | outcome | max err [m] | reason | passed |", "|---|---|---|---|---|---|"]
+    """The results as a Markdown table (the README's)."""
+    lines = ["| fault | expected | outcome | max err [m] | reason in the log | sim deadline misses | passed |",
+             "|---|---|---|---|---|---|---|"]
     for r in results:
         e = r.get("max_err_m")
         es = f"{e:.3f}" if isinstance(e, float) else "-"
-        reason = (r.get("reason") or "").replace("|", "/")[:90]
-        lines.append(f"| {r['name']} | {r['expected']} | {r['outcome']} | {es} | {reason} | "
-                     f"{'yes' if r['passed'] else 'NO: ' + '; '.join(r['problems'])[:120]} |")
+        reason = (r.get("reason") or "-").replace("|", "/")[:80]
+        miss = r.get("sim_deadline_miss_pct")
+        ms = f"{miss:.1f} %" if isinstance(miss, (int, float)) else "-"
+        if "first_attempt" in r:
+            fm = r["first_attempt"].get("sim_deadline_miss_pct")
+            ms += f" (first run {fm:.1f} %)" if isinstance(fm, (int, float)) else ""
+        verdict = "yes" if r["passed"] else "NO: " + "; ".join(r["problems"]).replace("|", "/")[:110]
+        lines.append(f"| {r['name']} | {r['expected']} | {r['outcome']} | {es} | {reason} | {ms} | {verdict} |")
     return "\n".join(lines)
 
 
