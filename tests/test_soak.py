@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -28,9 +29,6 @@ def test_soak_one_minute(tmp_path):
         text, _ = p.communicate(timeout=280)
     finally:
         if p.poll() is None:
-            import os
-            import signal
-
             os.killpg(p.pid, signal.SIGKILL)
             p.wait(5)
     assert out.is_file(), text[-3000:]

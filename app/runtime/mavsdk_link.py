@@ -33,6 +33,7 @@ import logging
 import math
 import threading
 import time
+from array import array
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -62,7 +63,7 @@ class LinkCounters:
     refusals: int = 0
     last_send_ns: int = 0
     first_send_ns: int = 0
-    send_times_ns: list = field(default_factory=list)  # bounded below
+    send_times_ns: array = field(default_factory=lambda: array("q"))  # 8 B each, bounded below
 
 
 @dataclass(frozen=True)

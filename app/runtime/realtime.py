@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from array import array
 import time
 from typing import Callable
 
@@ -57,7 +58,8 @@ class RealtimeLoop:
         self.schedule: DeadlineSchedule | None = None
         self.abort = False            # the flight computer's abort input (operator, supervisor)
         self.last_tick_ns: int | None = None
-        self.tick_start_ns: list[int] = []
+        # 8 bytes a tick (a list of ints costs 36): 2 kB/s at 250 Hz, capped at 1e6 ticks
+        self.tick_start_ns: array = array("q")
         self.error: BaseException | None = None
         self.offset_s: float | None = None
         self._stop = threading.Event()
