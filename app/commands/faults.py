@@ -249,8 +249,9 @@ def evaluate(case: FaultCase, *, rc: int | None, log_path: Path | None, stats: d
                             if r.get("phase") in ("hold", "failsafe_land")]
             ev = log.channels.get("/events")
             if ev is not None:
-                reasons += [str(r.get("text")) for r in ev.records
-                            if r.get("kind") in ("supervisor",) or r.get("severity") in ("error", "warning")]
+                # the app's own actions (the mission's LAND, disarm) are not reasons
+                reasons += [str(r.get("text")) for r in ev.records if r.get("kind") != "action"
+                            and (r.get("kind") == "supervisor" or r.get("severity") in ("error", "warning"))]
             summ = log_summary(log_path)
             res["max_err_m"] = summ.get("max_err_m")
         except (LogReadError, OSError) as e:
