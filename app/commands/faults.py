@@ -172,8 +172,9 @@ FAULTS: list[FaultCase] = [
               _kill_app, killed=True),
 ]
 BY_NAME = {f.name: f for f in FAULTS}
-#: the CI subset: cheap and covering the three injection points
-CI_SUBSET = ("load_occluded_0.1s", "vehicle_lost_1s", "mavlink_loss_10pct")
+#: the CI subset: cheap, one failsafe injected at the simulator's QTM stream and one ride-through
+#: on the MAVLink path (with the 1-minute soak, about 3 minutes)
+CI_SUBSET = ("vehicle_lost_1s", "mavlink_loss_10pct")
 
 
 # ------------------------------------------------------------------------------ checks
