@@ -316,7 +316,7 @@ def run_fault(case: FaultCase, run_dir: Path, mission: str = "bench", *, extra_f
                   app_mavlink_port=app_port)
     tcp = None
     rc, kill_ns, notes = None, None, []
-    injected = False
+    injected = bool(case.sim_args)    # a plant that differs from the configuration does so from the start
     t0 = time.monotonic()
     try:
         bench.start()
