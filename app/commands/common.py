@@ -89,6 +89,7 @@ def check_output_options(args) -> None:
     for dest, option in OUTPUT_DIR_OPTIONS.items():
         check_output_dir(getattr(args, dest, None), option)
 
+
 def _clean(obj):
     """JSON-safe copy: numpy scalars to Python, non-finite floats to None."""
     if isinstance(obj, dict):
