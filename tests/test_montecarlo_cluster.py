@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from app.commands.common import _clean  # noqa: E402
+from app.plumbing.jsonsafe import json_safe  # noqa: E402
 from sim.montecarlo import run_montecarlo  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -119,7 +119,7 @@ def test_cluster_campaign_equals_the_local_one(cluster, short_hover, tmp_path):
     assert remote["cluster"] == cluster and local["cluster"] is None
     assert [p["run"] for p in remote["per_run"]] == [0, 1, 2]
     # every run, every figure and every drawn value identical (JSON round trip of the local one)
-    local_j = json.loads(json.dumps(_clean(local)))  # as `--json` writes it: NaN -> null
+    local_j = json.loads(json.dumps(json_safe(local)))  # as `--json` writes it: NaN -> null
     for a, b in zip(remote["per_run"], local_j["per_run"]):
         assert _same(a, b), (a, b)
     assert any(p["rms_err_m"] is not None and math.isfinite(p["rms_err_m"]) for p in remote["per_run"])

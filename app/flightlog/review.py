@@ -41,6 +41,7 @@ from pathlib import Path
 import numpy as np
 
 from app.flightlog.reader import FlightLog
+from app.plumbing.jsonsafe import json_safe
 
 G = 9.81
 SLUNG = ("handover", "track", "hover", "setdown")
@@ -52,23 +53,6 @@ _PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d
 
 def _nan(x) -> float:
     return math.nan if x is None else float(x)
-
-
-def _clean(obj):
-    if isinstance(obj, dict):
-        return {str(k): _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _clean(obj.tolist())
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return round(f, 9) if math.isfinite(f) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj
 
 
 def _t0(log: FlightLog) -> int:
@@ -341,7 +325,7 @@ def summarize(log: FlightLog) -> dict:
     rs = log.get("/flightlog/stats")
     if rs is not None and len(rs):
         s["recorder"] = {k: rs.records[-1].get(k) for k in ("written", "dropped", "write_errors")}
-    return _clean(s)
+    return json_safe(s, 9)
 
 
 def _f(v, fmt="{:.4g}") -> str:
@@ -700,7 +684,7 @@ def figures_json(datas: list[dict]) -> dict:
     """The figures' series as JSON data (what ``--json`` writes): per flight, per figure group."""
     out = []
     for d in datas:
-        out.append(_clean({k: v for k, v in d.items()}))
+        out.append(json_safe(d, 9))
     return {"flights": out, "figures": list(FIGURES),
             "units": {"t_s": "s from the first tick", "load_err_m": "m", "load_ref_m": "m", "load_pos_m": "m",
                       "vehicle_pos_m": "m", "swing_deg": "deg", "cable_dist_m": "m", "tension_est_n": "N",
