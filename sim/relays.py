@@ -16,7 +16,9 @@ import threading
 
 class UdpRelay:
     """Vehicle (``slung sim --mavlink-port PORT``: :attr:`port`) <-> app (its MAVSDK ``udpin``
-    port). ``loss`` is the probability each packet is dropped, either way; ``cut`` drops all."""
+    port). ``loss`` is the probability each packet is dropped, either way; ``cut`` drops all;
+    ``cut_up`` only the app's packets (the vehicle stops getting setpoints, the app still hears
+    it), ``cut_down`` only the vehicle's."""
 
     def __init__(self, app_port: int, *, seed: int = 0):
         self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -28,14 +30,16 @@ class UdpRelay:
         self.vehicle_addr = None
         self.loss = 0.0
         self.cut = threading.Event()
+        self.cut_up = threading.Event()
+        self.cut_down = threading.Event()
         self.passed = self.dropped = 0
         self._rng = random.Random(seed)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="udp-relay", daemon=True)
         self._thread.start()
 
-    def _drop(self) -> bool:
-        if self.cut.is_set() or (self.loss > 0.0 and self._rng.random() < self.loss):
+    def _drop(self, one_way: threading.Event) -> bool:
+        if self.cut.is_set() or one_way.is_set() or (self.loss > 0.0 and self._rng.random() < self.loss):
             self.dropped += 1
             return True
         self.passed += 1
@@ -54,9 +58,9 @@ class UdpRelay:
                 try:
                     if key.fileobj is self.vehicle_side:
                         self.vehicle_addr = addr
-                        if not self._drop():
+                        if not self._drop(self.cut_down):
                             self.app_side.sendto(data, self.app_addr)
-                    elif self.vehicle_addr is not None and not self._drop():
+                    elif self.vehicle_addr is not None and not self._drop(self.cut_up):
                         self.vehicle_side.sendto(data, self.vehicle_addr)
                 except OSError:
                     pass  # the other end is not there (yet): a radio drops it too

@@ -23,12 +23,10 @@ from __future__ import annotations
 import json
 import os
 import re
-import selectors
 import signal
 import socket
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -41,6 +39,7 @@ from mcap.stream_reader import StreamReader
 from app.commands.common import free_local_port
 from app.flightlog import read_log
 from sim.bench_rig import Bench, BenchError
+from sim.relays import UdpRelay
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(240)
@@ -116,51 +115,6 @@ def _sim_final(bench: Bench, pattern: str, timeout_s: float, since: int) -> None
     """Wait for a simulator status line from ``since`` on to match ``pattern`` (the vehicle's
     own state: "ARMED Land", "disarmed")."""
     bench.sim.wait_for(pattern, timeout_s, since=since)
-
-
-class UdpRelay:
-    """A UDP relay between the vehicle (``slung sim`` sends to :attr:`port`) and the app (its
-    MAVSDK ``udpin`` port), standing for the radio or cable between them: it can drop the
-    app's packets (``drop_up``: the vehicle stops getting setpoints) and the vehicle's
-    (``drop_down``)."""
-
-    def __init__(self, app_port: int):
-        self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.vehicle_side.bind(("127.0.0.1", 0))
-        self.port = self.vehicle_side.getsockname()[1]
-        self.app_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.app_side.bind(("127.0.0.1", 0))
-        self.app_addr = ("127.0.0.1", app_port)
-        self.vehicle_addr = None
-        self.drop_up = threading.Event()
-        self.drop_down = threading.Event()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        sel = selectors.DefaultSelector()
-        sel.register(self.vehicle_side, selectors.EVENT_READ)
-        sel.register(self.app_side, selectors.EVENT_READ)
-        while not self._stop.is_set():
-            for key, _ in sel.select(0.1):
-                try:
-                    data, addr = key.fileobj.recvfrom(65536)
-                except OSError:
-                    continue
-                if key.fileobj is self.vehicle_side:
-                    self.vehicle_addr = addr
-                    if not self.drop_down.is_set():
-                        self.app_side.sendto(data, self.app_addr)
-                elif self.vehicle_addr is not None and not self.drop_up.is_set():
-                    self.vehicle_side.sendto(data, self.vehicle_addr)
-        sel.close()
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(2.0)
-        self.vehicle_side.close()
-        self.app_side.close()
 
 
 @pytest.fixture
@@ -251,7 +205,7 @@ def test_offboard_loss_on_the_vehicle_side_lands(bench_factory):
     bench, relay = bench_factory(relay=True)
     app = _fly(bench)
     mark = _airborne(bench, app)
-    relay.drop_up.set()          # the vehicle stops hearing the app; the app still hears it
+    relay.cut_up.set()          # the vehicle stops hearing the app; the app still hears it
     _sim_final(bench, r"ARMED\s+Land", 15, mark)    # PX4's offboard-loss failsafe (COM_OBL_RC_ACT = 4)
     _sim_final(bench, r"disarmed", 40, mark)        # ... lands and disarms ("Disarmed by landing")
     rc = _wait_exit(app, 30)
@@ -276,8 +230,8 @@ def test_vehicle_link_loss_ends_not_completed_and_the_vehicle_lands_itself(bench
     bench, relay = bench_factory(relay=True)
     app = _fly(bench)
     mark = _airborne(bench, app)
-    relay.drop_up.set()
-    relay.drop_down.set()
+    relay.cut_up.set()
+    relay.cut_down.set()
     _sim_final(bench, r"ARMED\s+Land", 15, mark)
     _sim_final(bench, r"disarmed", 40, mark)
     rc = _wait_exit(app, 40)
