@@ -17,7 +17,6 @@ from app.core.frames import quat_angle_between
 from mocap_bridge import codec, keys
 from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, BodySpec
 from mocap_bridge.subscriber import MocapSubscriber
-from mocap_bridge.zenoh_config import ZenohSettings, open_session
 from sim.qtm_server import QtmServer
 
 pytestmark = pytest.mark.timeout(60)
@@ -27,33 +26,6 @@ _prefixes = itertools.count()
 
 def free_port() -> int:
     return free_local_port(socket.SOCK_STREAM)
-
-
-#: The bridge publishes with congestion control DROP: zenoh drops a sample when its TX queue
-#: stays full for ``wait_before_drop`` (1 ms by default), and a loaded 2-core CI machine can
-#: keep zenoh's TX thread off the CPU that long, losing frames on loopback. These tests check
-#: which frames the bridge publishes, so their sessions wait up to 0.5 s instead (same QoS).
-_LOOPBACK_ZENOH_JSON5 = """{
-  listen: { endpoints: [] }, connect: { endpoints: [] },
-  transport: { link: { tx: { queue: { congestion_control: { drop: { wait_before_drop: 500000 } } } } } },
-}"""
-
-
-@pytest.fixture(scope="module")
-def zenoh_pair(tmp_path_factory):
-    """Two zenoh sessions linked over loopback TCP, multicast scouting off."""
-    conf = tmp_path_factory.mktemp("zenoh") / "loopback.json5"
-    conf.write_text(_LOOPBACK_ZENOH_JSON5)
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    pub = open_session(ZenohSettings(listen=(ep,), config_file=str(conf)))
-    try:
-        sub = open_session(ZenohSettings(connect=(ep,), config_file=str(conf)))
-        try:
-            yield pub, sub
-        finally:
-            sub.close()
-    finally:
-        pub.close()
 
 
 def _cfg(port, bodies=(("vehicle", "quad"), ("load", "ball")), **kw):

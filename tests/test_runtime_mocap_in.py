@@ -3,19 +3,16 @@
 from __future__ import annotations
 
 import itertools
-import socket
 import time
 
 import pytest
 import zenoh
 
-from app.commands.common import free_local_port
 from app.core.mocap_types import BodySample, MocapFrame
 from app.runtime.mocap_in import CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict
 
 from mocap_bridge import codec
 from mocap_bridge.keys import frame_key
-from mocap_bridge.zenoh_config import ZenohSettings, open_session
 
 pytestmark = pytest.mark.timeout(60)
 MS = 1_000_000
@@ -116,28 +113,6 @@ def test_gate_clock_restart_is_confirmed_then_re_estimated():
 _prefixes = itertools.count()
 
 
-#: The publisher's TX queue may stay full for a moment on a loaded machine: wait up to 0.5 s
-#: before dropping (zenoh's default is 1 ms), since these tests count every frame.
-_LOOPBACK_ZENOH_JSON5 = """{
-  listen: { endpoints: [] }, connect: { endpoints: [] },
-  transport: { link: { tx: { queue: { congestion_control: { drop: { wait_before_drop: 500000 } } } } } },
-}"""
-
-
-@pytest.fixture(scope="module")
-def zenoh_pair(tmp_path_factory):
-    conf = tmp_path_factory.mktemp("zenoh") / "loopback.json5"
-    conf.write_text(_LOOPBACK_ZENOH_JSON5)
-    ep = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
-    pub = open_session(ZenohSettings(listen=(ep,), config_file=str(conf)))
-    try:
-        sub = open_session(ZenohSettings(connect=(ep,), config_file=str(conf)))
-        try:
-            yield pub, sub
-        finally:
-            sub.close()
-    finally:
-        pub.close()
 
 
 def wait_until(cond, timeout_s=10.0):

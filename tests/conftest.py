@@ -1,0 +1,37 @@
+"""Fixtures several test files share."""
+
+from __future__ import annotations
+
+import socket
+
+import pytest
+
+from app.plumbing.net import free_local_port
+from mocap_bridge.zenoh_config import ZenohSettings, open_session
+
+#: The bridge publishes with congestion control DROP: zenoh drops a sample when its TX queue
+#: stays full for ``wait_before_drop`` (1 ms by default), and a loaded 2-core CI machine can
+#: keep zenoh's TX thread off the CPU that long, losing frames on loopback. Tests that count
+#: every frame use sessions that wait up to 0.5 s instead (same QoS otherwise).
+LOOPBACK_ZENOH_JSON5 = """{
+  listen: { endpoints: [] }, connect: { endpoints: [] },
+  transport: { link: { tx: { queue: { congestion_control: { drop: { wait_before_drop: 500000 } } } } } },
+}"""
+
+
+@pytest.fixture(scope="module")
+def zenoh_pair(tmp_path_factory):
+    """Two zenoh sessions linked over loopback TCP (publisher listens, subscriber connects),
+    multicast and gossip scouting off; closed at the end of the module."""
+    conf = tmp_path_factory.mktemp("zenoh") / "loopback.json5"
+    conf.write_text(LOOPBACK_ZENOH_JSON5)
+    ep = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
+    pub = open_session(ZenohSettings(listen=(ep,), config_file=str(conf)))
+    try:
+        sub = open_session(ZenohSettings(connect=(ep,), config_file=str(conf)))
+        try:
+            yield pub, sub
+        finally:
+            sub.close()
+    finally:
+        pub.close()
