@@ -195,7 +195,7 @@ class PointFilter:
     def __init__(self, sigma_m: float, jerk_psd: float):
         self.r = sigma_m * sigma_m
         self.q = jerk_psd
-        self._x = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # rows = axes
+        self._x = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # rows = axes
         self._P = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # p00, p01, p02, p11, p12, p22
         self.t_s: float | None = None  # time of the last update (flight clock)
         self.t_fused_s: float | None = None  # flight time at which the last update was fused
@@ -213,7 +213,7 @@ class PointFilter:
         return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
 
     def _start(self, t_s: float, z) -> None:
-        self._x = [[float(z[0]), 0.0, 0.0], [float(z[1]), 0.0, 0.0], [float(z[2]), 0.0, 0.0]]
+        self._x = ((float(z[0]), 0.0, 0.0), (float(z[1]), 0.0, 0.0), (float(z[2]), 0.0, 0.0))
         # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
         self._P = (self.r, 0.0, 0.0, 1.0, 0.0, 100.0)
         self.t_s = t_s
@@ -243,12 +243,18 @@ class PointFilter:
         # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
         # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
         # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
-        xp = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x  # rows = axes x, y, z
+        x0, v0 = a0 + dt * a1 + h * a2, a1 + dt * a2
+        y0, w0 = b0 + dt * b1 + h * b2, b1 + dt * b2
+        z0, u0 = c0 + dt * c1 + h * c2, c1 + dt * c2
         if u_acc is not None:
-            for row, ui in zip(xp, u_acc):
-                ui = float(ui)
-                row[0] += h * ui
-                row[1] += dt * ui
+            ux, uy, uz = u_acc
+            x0 += h * ux
+            v0 += dt * ux
+            y0 += h * uy
+            w0 += dt * uy
+            z0 += h * uz
+            u0 += dt * uz
         p00, p01, p02, p11, p12, p22 = self._P
         r00 = p00 + dt * p01 + h * p02
         r01 = p01 + dt * p11 + h * p12
@@ -266,15 +272,16 @@ class PointFilter:
         n12 = r12 + qq * (d2 / 2.0)
         n22 = p22 + qq * dt
         s = n00 + self.r
-        i0 = float(pos_m[0]) - xp[0][0]
-        i1 = float(pos_m[1]) - xp[1][0]
-        i2 = float(pos_m[2]) - xp[2][0]
+        i0 = float(pos_m[0]) - x0
+        i1 = float(pos_m[1]) - y0
+        i2 = float(pos_m[2]) - z0
         e2 = i0 * i0 + i1 * i1 + i2 * i2
         if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
             self.last_d2 = e2 / s
             return GATED
         k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
-        self._x = [[row[0] + i * k0, row[1] + i * k1, row[2] + i * k2] for row, i in zip(xp, (i0, i1, i2))]
+        self._x = ((x0 + i0 * k0, v0 + i0 * k1, a2 + i0 * k2), (y0 + i1 * k0, w0 + i1 * k1, b2 + i1 * k2),
+                   (z0 + i2 * k0, u0 + i2 * k1, c2 + i2 * k2))
         # P - k P[0, :], symmetrised
         self._P = (n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)),
                    0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)), n11 - k1 * n01,
@@ -288,20 +295,26 @@ class PointFilter:
         ``u_acc`` held, if given), as three rows (position, velocity, total acceleration) of
         3-tuples over the axes."""
         dt = t_s - (self.t_s if self.t_s is not None else t_s)
-        if dt <= 0.0:
-            x = [list(r) for r in self._x]
-        else:
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x  # rows = axes x, y, z
+        if dt > 0.0:
             h = 0.5 * dt * dt
-            x = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
+            a0, a1 = a0 + dt * a1 + h * a2, a1 + dt * a2
+            b0, b1 = b0 + dt * b1 + h * b2, b1 + dt * b2
+            c0, c1 = c0 + dt * c1 + h * c2, c1 + dt * c2
         if u_acc is not None:
             dt = max(dt, 0.0)
             h = 0.5 * dt * dt
-            for row, ui in zip(x, u_acc):
-                ui = float(ui)
-                row[0] += h * ui
-                row[1] += dt * ui
-                row[2] += ui
-        return [(x[0][0], x[1][0], x[2][0]), (x[0][1], x[1][1], x[2][1]), (x[0][2], x[1][2], x[2][2])]
+            ux, uy, uz = (float(ui) for ui in u_acc)
+            a0 += h * ux
+            a1 += dt * ux
+            a2 += ux
+            b0 += h * uy
+            b1 += dt * uy
+            b2 += uy
+            c0 += h * uz
+            c1 += dt * uz
+            c2 += uz
+        return [(a0, b0, c0), (a1, b1, c1), (a2, b2, c2)]
 
     def predict(self, t_s: float, u_acc=None) -> np.ndarray:
         """State (3x3, rows = axes) predicted to ``t_s`` without changing the filter (with the
@@ -344,6 +357,18 @@ class StateEstimate:
     @property
     def valid(self) -> bool:
         return self.vehicle_ok and self.load_ok
+
+
+_ESTIMATE_FIELDS = tuple(StateEstimate.__dataclass_fields__)
+
+
+def _state_estimate(*values) -> StateEstimate:
+    """``StateEstimate(*values)`` without the frozen dataclass's per-field
+    ``object.__setattr__`` (a third of :meth:`StateEstimator.estimate`'s cost): the same
+    object, its fields filled in declaration order."""
+    e = object.__new__(StateEstimate)
+    e.__dict__.update(zip(_ESTIMATE_FIELDS, values))
+    return e
 
 
 @dataclass
@@ -389,6 +414,8 @@ class StateEstimator:
         self.stats = EstimatorStats()
         self.u_vehicle: np.ndarray | None = None
         self.u_load: np.ndarray | None = None
+        self._u_vehicle: tuple | None = None
+        self._u_load: tuple | None = None
         self.offset_s = float(c.capture_clock_offset_s)  # capture clock -> flight clock [s]
         self._align_s = 0.0          # extra offset of the current sequence after a restart [s]
         self._last_capture_s: float | None = None  # raw capture time of the last fused frame [s]
@@ -431,6 +458,9 @@ class StateEstimator:
         model, the plain constant-acceleration filter). See :func:`model_accelerations`."""
         self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
         self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
+        # the same as float tuples for the filters' scalar arithmetic
+        self._u_vehicle = None if self.u_vehicle is None else tuple(self.u_vehicle.reshape(3).tolist())
+        self._u_load = None if self.u_load is None else tuple(self.u_load.reshape(3).tolist())
 
     # -- frames -----------------------------------------------------------------------------
     def _in_line(self, n: int, c_s: float) -> bool:
@@ -501,13 +531,13 @@ class StateEstimator:
         self.stats.frames += 1
         c = self.config
         t_fused = t_s if now_s is None else now_s
-        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self.u_vehicle, t_s, t_fused):
+        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self._u_vehicle, t_s, t_fused):
             veh = frame.body(ROLE_VEHICLE)
             if all_finite(veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
-        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self.u_load, t_s, t_fused):
+        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self._u_load, t_s, t_fused):
             self.stats.load_missing += 1
 
     def _fuse(self, frame: MocapFrame, role: str, f: PointFilter, timeout_s: float, u, t_s: float,
@@ -590,8 +620,8 @@ class StateEstimator:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
         c = self.config
         d = c.cable_length_m
-        (P, V, Av), v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
-        (p, v, a), l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
+        (P, V, Av), v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self._u_vehicle)
+        (p, v, a), l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self._u_load)
         r0, r1, r2 = P[0] - p[0], P[1] - p[1], P[2] - p[2]
         isf = math.isfinite
         dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
@@ -606,26 +636,10 @@ class StateEstimator:
         c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
         tension = c.load_mass_kg * (n0 * a[0] + n1 * a[1] + n2 * (a[2] + G_M_S2))
         arr = np.array
-        return StateEstimate(
-            time_s=now_s,
-            load_pos_m=arr(p),
-            load_vel_m_s=arr(v),
-            load_acc_m_s2=arr(a),
-            vehicle_pos_m=arr((p[0] + d * n0, p[1] + d * n1, p[2] + d * n2)),
-            vehicle_vel_m_s=arr((v[0] + d * c0, v[1] + d * c1, v[2] + d * c2)),
-            vehicle_pos_meas_m=arr(P),
-            vehicle_vel_meas_m_s=arr(V),
-            vehicle_acc_m_s2=arr(Av),
-            cable_dir=arr((n0, n1, n2)),
-            cable_rate_rad_s=arr((w0, w1, w2)),
-            cable_dist_m=dist,
-            tension_est_n=tension,
-            vehicle_quat_wxyz=self.vehicle_quat_wxyz.copy(),
-            vehicle_age_s=v_age,
-            load_age_s=l_age,
-            vehicle_ok=v_ok,
-            load_ok=l_ok,
-        )
+        return _state_estimate(now_s, arr(p), arr(v), arr(a), arr((p[0] + d * n0, p[1] + d * n1, p[2] + d * n2)),
+                               arr((v[0] + d * c0, v[1] + d * c1, v[2] + d * c2)), arr(P), arr(V), arr(Av),
+                               arr((n0, n1, n2)), arr((w0, w1, w2)), dist, tension, self.vehicle_quat_wxyz.copy(),
+                               v_age, l_age, v_ok, l_ok)
 
     def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
         if f.t_s is None:
@@ -656,24 +670,29 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
     # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
     cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
-    FV = [float(thrust_world_n[i]) - cV * float(vehicle_vel_m_s[i]) for i in range(3)]
-    Fl = [-cl * float(load_vel_m_s[i]) for i in range(3)]
+    t0, t1, t2 = _floats3(thrust_world_n)
+    V0, V1, V2 = _floats3(vehicle_vel_m_s)
+    v0, v1, v2 = _floats3(load_vel_m_s)
+    FV0, FV1, FV2 = t0 - cV * V0, t1 - cV * V1, t2 - cV * V2
+    Fl0, Fl1, Fl2 = -cl * v0, -cl * v1, -cl * v2
     if taut:
-        n = [float(cable_dir[i]) for i in range(3)]
-        w = [float(cable_rate_rad_s[i]) for i in range(3)]
-        nFV = n[0] * FV[0] + n[1] * FV[1] + n[2] * FV[2]
-        nFl = n[0] * Fl[0] + n[1] * Fl[1] + n[2] * Fl[2]
-        ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        n0, n1, n2 = _floats3(cable_dir)
+        w0, w1, w2 = _floats3(cable_rate_rad_s)
+        nFV = n0 * FV0 + n1 * FV1 + n2 * FV2
+        nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
+        ww = w0 * w0 + w1 * w1 + w2 * w2
         Tc = max((nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m), 0.0)
-        aV = np.array([(FV[i] - Tc * n[i]) / M for i in range(3)])
-        al = np.array([(Fl[i] + Tc * n[i]) / m for i in range(3)])
-        aV[2] -= g_m_s2
-        al[2] -= g_m_s2
-        return aV, al
-    aV = np.array([FV[i] / M for i in range(3)])
-    aV[2] -= g_m_s2
+        return (np.array(((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g_m_s2)),
+                np.array(((Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g_m_s2)))
+    aV = np.array((FV0 / M, FV1 / M, FV2 / M - g_m_s2))
     if load_on_floor:
         return aV, np.zeros(3)
-    al = np.array([Fl[i] / m for i in range(3)])
-    al[2] -= g_m_s2
-    return aV, al
+    return aV, np.array((Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2))
+
+
+def _floats3(v) -> tuple:
+    """The three components of a 3-vector as Python floats (``tolist`` for an array: numpy
+    scalars would make the arithmetic after it several times slower)."""
+    if isinstance(v, np.ndarray):
+        return tuple(v.tolist())
+    return float(v[0]), float(v[1]), float(v[2])
