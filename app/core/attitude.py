@@ -100,10 +100,24 @@ class AttitudeSetpoint(NamedTuple):
     tilt_rad: float                 # angle of r from world vertical [rad]
 
 
+_compiled_kernel = None
+
+
+def _kernel():
+    """:func:`attitude_kernel` compiled by numba (:mod:`app.core.tick_kernels`), made on
+    first use (imported here: that module imports this one)."""
+    global _compiled_kernel
+    if _compiled_kernel is None:
+        from app.core.tick_kernels import get_tick_kernel
+
+        _compiled_kernel = get_tick_kernel("attitude")
+    return _compiled_kernel
+
+
 def attitude_setpoint(thrust_n: float, thrust_dir_world, yaw_sp_rad: float, q_world_flu,
                       gains, limits, thrust_model, rdot_world_1_s=(0.0, 0.0, 0.0),
                       yaw_rate_ff_rad_s: float = 0.0) -> AttitudeSetpoint:
-    """Named form of :func:`attitude_kernel`.
+    """Named form of :func:`attitude_kernel` (run compiled by numba).
 
     thrust_n: U [N]; thrust_dir_world: r (world z up); yaw_sp_rad: ENU yaw [rad];
     q_world_flu: current attitude (w, x, y, z) body FLU -> world; gains: AttitudeGains;
@@ -123,7 +137,7 @@ def attitude_setpoint(thrust_n: float, thrust_dir_world, yaw_sp_rad: float, q_wo
         raise ValueError("attitude_setpoint: non-finite thrust, thrust direction or attitude")
     if not (r[0] * r[0] + r[1] * r[1] + r[2] * r[2]) > 0.0 or not (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]) > 0.0:
         raise ValueError("attitude_setpoint: zero thrust direction or quaternion")
-    o = attitude_kernel(float(thrust_n), r[0], r[1], r[2], float(yaw_sp_rad), q[0], q[1], q[2], q[3],
+    o = (_compiled_kernel or _kernel())(float(thrust_n), r[0], r[1], r[2], float(yaw_sp_rad), q[0], q[1], q[2], q[3],
                         rd[0], rd[1], rd[2], float(yaw_rate_ff_rad_s), gains.k_roll_pitch_1_s,
                         gains.k_yaw_1_s, limits.rate_max_rad_s, thrust_model.thrust_max_n,
                         thrust_model.curve_factor)

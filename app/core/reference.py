@@ -30,7 +30,7 @@ _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class RefSample:
     """Desired load position and its 1st-4th time derivatives, world frame z up, (3,) arrays."""
 
@@ -39,6 +39,13 @@ class RefSample:
     acc_m_s2: np.ndarray
     jerk_m_s3: np.ndarray
     snap_m_s4: np.ndarray
+
+    def __init__(self, pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4):
+        # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
+        # several times slower; one is made every control step
+        d = self.__dict__
+        d["pos_m"], d["vel_m_s"], d["acc_m_s2"], d["jerk_m_s3"], d["snap_m_s4"] = (
+            pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4)
 
     @staticmethod
     def at_rest(point_m) -> "RefSample":
@@ -193,5 +200,13 @@ class WaypointReference:
         if tau_t >= dur:  # dwelling after leg i
             return RefSample.at_rest(p0 + delta) if i < len(self._legs) - 1 else self._last
         tau = tau_t / dur
-        d = [s / dur ** k for k, s in enumerate(smoothstep9(tau))]
-        return RefSample(p0 + d[0] * delta, d[1] * delta, d[2] * delta, d[3] * delta, d[4] * delta)
+        s0, s1, s2, s3, s4 = smoothstep9(tau)
+        # per component, as numpy's p0 + (s / dur^k) delta would compute it (3-vectors: its
+        # per-call overhead would dominate)
+        d0, d1, d2, d3, d4 = s0, s1 / dur, s2 / dur ** 2, s3 / dur ** 3, s4 / dur ** 4
+        a0, a1, a2 = p0.tolist()
+        e0, e1, e2 = delta.tolist()
+        arr = np.array
+        return RefSample(arr((a0 + d0 * e0, a1 + d0 * e1, a2 + d0 * e2)), arr((d1 * e0, d1 * e1, d1 * e2)),
+                         arr((d2 * e0, d2 * e1, d2 * e2)), arr((d3 * e0, d3 * e1, d3 * e2)),
+                         arr((d4 * e0, d4 * e1, d4 * e2)))
