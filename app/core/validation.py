@@ -40,6 +40,9 @@ def all_finite(values) -> bool:
     """True when every number of a short sequence (a 3-vector, a quaternion) is finite:
     the per-tick check, far cheaper than ``np.all(np.isfinite(...))`` on tiny arrays."""
     isf = math.isfinite
+    cls = type(values)
+    if cls is not tuple and cls is not list and hasattr(values, "tolist"):
+        values = values.tolist()  # a numpy array: iterating its Python floats is several times faster
     for x in values:
         if not isf(x):
             return False
