@@ -114,3 +114,24 @@ def test_bad_attitude_input_is_refused():
         attitude_setpoint(15.0, [0, 0, math.nan], 0.0, [1, 0, 0, 0], GAINS, LIM, TM)
     with pytest.raises(ValueError, match="zero"):
         attitude_setpoint(15.0, [0, 0, 1], 0.0, [0, 0, 0, 0], GAINS, LIM, TM)
+
+
+def test_compiled_attitude_layer_equals_the_python_source():
+    """attitude_setpoint runs the numba-compiled kernel; the same source run as Python gives
+    the same rates, thrust, error angle and tilt at random attitudes, directions and rates
+    (including the degenerate r along the yaw heading, which takes the body y axis)."""
+    from app.core.attitude import attitude_kernel
+
+    rng = np.random.default_rng(7)
+    cases = [((1.0, 0.0, 0.0), 0.0)] + [(tuple(rng.normal(size=3)), float(rng.uniform(-math.pi, math.pi)))
+                                        for _ in range(300)]
+    for r, yaw in cases:
+        q = rng.normal(size=4)
+        rd = rng.normal(size=3)
+        U = float(rng.uniform(0.0, 40.0))
+        sp = attitude_setpoint(U, r, yaw, q, GAINS, LIM, TM, rdot_world_1_s=rd)
+        py = attitude_kernel(U, *r, yaw, *q.tolist(), *rd.tolist(), 0.0, GAINS.k_roll_pitch_1_s, GAINS.k_yaw_1_s,
+                             LIM.rate_max_rad_s, TM.thrust_max_n, TM.curve_factor)
+        assert np.allclose(sp.rate_sp_frd_rad_s, py[0:3], rtol=0, atol=1e-12)
+        assert abs(sp.thrust_norm - py[3]) <= 1e-12
+        assert abs(sp.attitude_error_rad - py[4]) <= 1e-9 and abs(sp.tilt_rad - py[5]) <= 1e-9

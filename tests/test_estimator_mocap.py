@@ -153,3 +153,37 @@ def test_never_seen_body_is_nan_and_lost():
 def test_bad_config_names_the_field(field, value):
     with pytest.raises(ValueError, match=field):
         EstimatorConfig(**{field: value})
+
+
+def test_compiled_estimate_equals_the_python_source():
+    """The numba-compiled estimate (default) and the same source run as Python (jit=False)
+    give the same state, through a load dropout (lost, then re-acquired), with and without a
+    model acceleration, before the vehicle is seen and before convergence."""
+    fr = frames(1.5, drop_load=(0.6, 0.9))
+    fields = ("load_pos_m", "load_vel_m_s", "load_acc_m_s2", "vehicle_pos_m", "vehicle_vel_m_s",
+              "vehicle_pos_meas_m", "vehicle_vel_meas_m_s", "vehicle_acc_m_s2", "cable_dir", "cable_rate_rad_s")
+    scalars = ("cable_dist_m", "tension_est_n", "vehicle_age_s", "load_age_s")
+    ests = [StateEstimator(jit=True), StateEstimator(jit=False)]
+    assert ests[0]._estimate_kernel is not ests[1]._estimate_kernel
+    seen_lost = seen_ok = 0
+    for k, (t, f) in enumerate([(0.0, None)] + fr):
+        for e in ests:
+            if f is not None:
+                e.add_frame(f, t + 0.004)
+            if k % 3 == 0:  # a model acceleration on some steps
+                e.set_model_acceleration((0.1, -0.2, 0.05 * math.sin(t)), (-0.3, 0.2, 0.0))
+            elif k % 3 == 1:
+                e.set_model_acceleration(None, None)
+        for dt_now in (0.004, 0.05, 0.3):  # the last one beyond both timeouts
+            a, b = (e.estimate(t + dt_now) for e in ests)
+            for name in fields:
+                x, y = getattr(a, name), getattr(b, name)
+                assert x.shape == (3,) and np.array_equal(np.isnan(x), np.isnan(y)), name
+                assert np.allclose(x, y, rtol=0, atol=1e-12, equal_nan=True), (name, x, y)
+            for name in scalars:
+                x, y = getattr(a, name), getattr(b, name)
+                assert (math.isnan(x) and math.isnan(y)) or x == pytest.approx(y, rel=1e-12, abs=1e-12), name
+            assert (a.vehicle_ok, a.load_ok) == (b.vehicle_ok, b.load_ok)
+            seen_lost += not a.load_ok
+            seen_ok += a.valid
+    assert seen_lost > 0 and seen_ok > 0

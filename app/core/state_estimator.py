@@ -83,6 +83,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba.extending import register_jitable
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 from app.core.params import G_M_S2
@@ -404,9 +405,13 @@ _MAX_EVENTS = 200
 class StateEstimator:
     """Mocap frames in, :class:`StateEstimate` out (see the module docstring for the filter)."""
 
-    def __init__(self, config: EstimatorConfig | None = None):
+    def __init__(self, config: EstimatorConfig | None = None, *, jit: bool = True):
         self.config = config or EstimatorConfig()
         c = self.config
+        # estimate_kernel, compiled by numba (jit=False: the same source run as Python)
+        from app.core.tick_kernels import get_tick_kernel
+
+        self._estimate_kernel = get_tick_kernel("estimate", jit)
         self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd)
         self.load = PointFilter(c.load_sigma_m, c.load_jerk_psd)
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
@@ -619,39 +624,98 @@ class StateEstimator:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
         c = self.config
-        d = c.cable_length_m
-        (P, V, Av), v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self._u_vehicle)
-        (p, v, a), l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self._u_load)
-        r0, r1, r2 = P[0] - p[0], P[1] - p[1], P[2] - p[2]
-        isf = math.isfinite
-        dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
-        # coincident or unseen points (dist NaN): the hanging direction e3
-        if dist > 1e-6:
-            n0, n1, n2 = r0 / dist, r1 / dist, r2 / dist
-        else:
-            n0, n1, n2 = 0.0, 0.0, 1.0
-        # w = n x (V - v) / d, V_c = v + d w x n
-        e0, e1, e2 = V[0] - v[0], V[1] - v[1], V[2] - v[2]
-        w0, w1, w2 = (n1 * e2 - n2 * e1) / d, (n2 * e0 - n0 * e2) / d, (n0 * e1 - n1 * e0) / d
-        c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
-        tension = c.load_mass_kg * (n0 * a[0] + n1 * a[1] + n2 * (a[2] + G_M_S2))
+        vf, lf = self.vehicle, self.load
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = vf._x
+        (d0, d1, d2), (e0, e1, e2), (f0, f1, f2) = lf._x
+        uv, ul = self._u_vehicle, self._u_load
+        ux, uy, uz = uv if uv is not None else _ZERO_U
+        vx, vy, vz = ul if ul is not None else _ZERO_U
+        o = self._estimate_kernel(
+            float(now_s), c.cable_length_m, c.load_mass_kg, G_M_S2, c.init_frames,
+            vf.t_s is not None, vf.t_s or 0.0, vf.t_fused_s is not None, vf.t_fused_s or 0.0, vf.n_updates,
+            c.vehicle_timeout_s, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
+            lf.t_s is not None, lf.t_s or 0.0, lf.t_fused_s is not None, lf.t_fused_s or 0.0, lf.n_updates,
+            c.load_timeout_s, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         arr = np.array
-        return _state_estimate(now_s, arr(p), arr(v), arr(a), arr((p[0] + d * n0, p[1] + d * n1, p[2] + d * n2)),
-                               arr((v[0] + d * c0, v[1] + d * c1, v[2] + d * c2)), arr(P), arr(V), arr(Av),
-                               arr((n0, n1, n2)), arr((w0, w1, w2)), dist, tension, self.vehicle_quat_wxyz.copy(),
-                               v_age, l_age, v_ok, l_ok)
+        return _state_estimate(now_s, arr(o[9:12]), arr(o[12:15]), arr(o[15:18]), arr(o[18:21]), arr(o[21:24]),
+                               arr(o[0:3]), arr(o[3:6]), arr(o[6:9]), arr(o[24:27]), arr(o[27:30]), o[30], o[31],
+                               self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
 
-    def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
-        if f.t_s is None:
-            nan3 = (math.nan, math.nan, math.nan)
-            return (nan3, nan3, nan3), math.inf, False
-        # age on the flight clock: since the earlier of the capture time and the time the
-        # sample was fused, so it is never negative and grows whatever the timestamps said
-        age = max(now_s - f.t_s, 0.0 if f.t_fused_s is None else now_s - f.t_fused_s, 0.0)
-        ok = f.n_updates >= self.config.init_frames and age <= timeout_s
-        # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
-        # state at the timeout horizon rather than running away quadratically).
-        return f.predict_rows(f.t_s + min(max(now_s - f.t_s, 0.0), timeout_s), u), age, ok
+
+
+_ZERO_U = (0.0, 0.0, 0.0)
+
+
+@register_jitable
+def point_kernel(now_s, known, t_s, fused, t_fused_s, n_updates, init_frames, timeout_s,
+                 a0, a1, a2, b0, b1, b2, c0, c1, c2, has_u, ux, uy, uz):
+    """One point of :meth:`StateEstimator.estimate`: the filter (state rows a, b, c = axes x,
+    y, z of (position, velocity, acceleration), last update at ``t_s``, fused at
+    ``t_fused_s``) predicted to ``now_s`` with the model acceleration u held (if ``has_u``),
+    never beyond ``timeout_s`` after its last update. Returns (position x3, velocity x3,
+    total acceleration x3, age [s], ok); NaN, inf and False for a point never seen."""
+    if not known:
+        nan = math.nan
+        return nan, nan, nan, nan, nan, nan, nan, nan, nan, math.inf, False
+    # age on the flight clock: since the earlier of the capture time and the time the
+    # sample was fused, so it is never negative and grows whatever the timestamps said
+    age = max(max(now_s - t_s, now_s - t_fused_s if fused else 0.0), 0.0)
+    ok = n_updates >= init_frames and age <= timeout_s
+    # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
+    # state at the timeout horizon rather than running away quadratically).
+    dt = (t_s + min(max(now_s - t_s, 0.0), timeout_s)) - t_s
+    if dt > 0.0:  # as PointFilter.predict_rows
+        h = 0.5 * dt * dt
+        a0, a1 = a0 + dt * a1 + h * a2, a1 + dt * a2
+        b0, b1 = b0 + dt * b1 + h * b2, b1 + dt * b2
+        c0, c1 = c0 + dt * c1 + h * c2, c1 + dt * c2
+    if has_u:
+        dt = max(dt, 0.0)
+        h = 0.5 * dt * dt
+        a0 += h * ux
+        a1 += dt * ux
+        a2 += ux
+        b0 += h * uy
+        b1 += dt * uy
+        b2 += uy
+        c0 += h * uz
+        c1 += dt * uz
+        c2 += uz
+    return a0, b0, c0, a1, b1, c1, a2, b2, c2, age, ok
+
+
+@register_jitable
+def estimate_kernel(now_s, d, load_mass_kg, g, init_frames,
+                    v_known, v_t_s, v_fused, v_t_fused_s, v_n, v_timeout_s,
+                    va0, va1, va2, vb0, vb1, vb2, vc0, vc1, vc2, v_has_u, vux, vuy, vuz,
+                    l_known, l_t_s, l_fused, l_t_fused_s, l_n, l_timeout_s,
+                    la0, la1, la2, lb0, lb1, lb2, lc0, lc1, lc2, l_has_u, lux, luy, luz):
+    """:meth:`StateEstimator.estimate` on plain numbers (vehicle ``v_*`` and load ``l_*``
+    filters as in :func:`point_kernel`). Returns the vehicle filter's P, V, A (0-8), the load's
+    p, v, a (9-17), the taut-cable vehicle state P_c (18-20), V_c (21-23), n (24-26), w (27-29),
+    |P - p| (30), the tension estimate (31), vehicle age (32), ok (33), load age (34), ok (35)."""
+    P0, P1, P2, V0, V1, V2, A0, A1, A2, v_age, v_ok = point_kernel(
+        now_s, v_known, v_t_s, v_fused, v_t_fused_s, v_n, init_frames, v_timeout_s,
+        va0, va1, va2, vb0, vb1, vb2, vc0, vc1, vc2, v_has_u, vux, vuy, vuz)
+    p0, p1, p2, q0, q1, q2, a0, a1, a2, l_age, l_ok = point_kernel(
+        now_s, l_known, l_t_s, l_fused, l_t_fused_s, l_n, init_frames, l_timeout_s,
+        la0, la1, la2, lb0, lb1, lb2, lc0, lc1, lc2, l_has_u, lux, luy, luz)
+    r0, r1, r2 = P0 - p0, P1 - p1, P2 - p2
+    isf = math.isfinite
+    dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
+    # coincident or unseen points (dist NaN): the hanging direction e3
+    if dist > 1e-6:
+        n0, n1, n2 = r0 / dist, r1 / dist, r2 / dist
+    else:
+        n0, n1, n2 = 0.0, 0.0, 1.0
+    # w = n x (V - v) / d, V_c = v + d w x n
+    e0, e1, e2 = V0 - q0, V1 - q1, V2 - q2
+    w0, w1, w2 = (n1 * e2 - n2 * e1) / d, (n2 * e0 - n0 * e2) / d, (n0 * e1 - n1 * e0) / d
+    c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
+    tension = load_mass_kg * (n0 * a0 + n1 * a1 + n2 * (a2 + g))
+    return (P0, P1, P2, V0, V1, V2, A0, A1, A2, p0, p1, p2, q0, q1, q2, a0, a1, a2,
+            p0 + d * n0, p1 + d * n1, p2 + d * n2, q0 + d * c0, q1 + d * c1, q2 + d * c2,
+            n0, n1, n2, w0, w1, w2, dist, tension, v_age, v_ok, l_age, l_ok)
 
 
 def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
