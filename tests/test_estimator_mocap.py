@@ -187,3 +187,29 @@ def test_compiled_estimate_equals_the_python_source():
             seen_lost += not a.load_ok
             seen_ok += a.valid
     assert seen_lost > 0 and seen_ok > 0
+
+
+def test_compiled_filter_update_equals_the_python_source():
+    """PointFilter.update compiled (default) and as Python (jit=False): the same state,
+    covariance and result codes through model accelerations, a gated outlier, a stale sample
+    and a re-acquisition after a gap."""
+    from app.core.state_estimator import GATED, REACQUIRED, STALE, PointFilter
+
+    rng = np.random.default_rng(3)
+    fs = [PointFilter(0.0005, 20.0, jit=True), PointFilter(0.0005, 20.0, jit=False)]
+    codes = set()
+    t = 0.0
+    for k in range(400):
+        t += 0.005 if k != 300 else 0.5  # one gap beyond lost_after_s
+        z = (math.cos(t), math.sin(t), 1.0 + 0.1 * t) + rng.normal(0.0, 0.0005, 3)
+        if k == 200:
+            z = z + 1.0  # an outlier
+        u = (0.2, -0.1, 0.3) if k % 2 else None
+        q = 0.02 if u is not None else None
+        tt = t if k != 250 else t - 0.01  # one sample older than the last update
+        res = [f.update(tt, z, u, q, gate_chi2=30.0, gate_min_m=0.05, lost_after_s=0.1) for f in fs]
+        assert res[0] == res[1]
+        codes.add(res[0])
+        assert np.allclose(fs[0].x, fs[1].x, rtol=0, atol=1e-12)
+        assert np.allclose(fs[0].P, fs[1].P, rtol=1e-12, atol=0)
+    assert {GATED, REACQUIRED, STALE} <= codes

@@ -193,8 +193,12 @@ class PointFilter:
     per-call overhead would be most of the cost); :attr:`x` and :attr:`P` give them as arrays.
     """
 
-    def __init__(self, sigma_m: float, jerk_psd: float):
-        self.r = sigma_m * sigma_m
+    def __init__(self, sigma_m: float, jerk_psd: float, *, jit: bool = True):
+        self.r = float(sigma_m) * float(sigma_m)
+        # filter_update_kernel, compiled by numba (jit=False: the same source run as Python)
+        from app.core.tick_kernels import get_tick_kernel
+
+        self._update_kernel = get_tick_kernel("filter_update", jit)
         self.q = jerk_psd
         self._x = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # rows = axes
         self._P = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # p00, p01, p02, p11, p12, p22
@@ -239,54 +243,18 @@ class PointFilter:
         if dt > lost_after_s:
             self._start(t_s, pos_m)
             return REACQUIRED
-        h = 0.5 * dt * dt
-        # prediction x <- F x (+ the model acceleration), P <- F P F^T + Q with
-        # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
-        # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
-        # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x  # rows = axes x, y, z
-        x0, v0 = a0 + dt * a1 + h * a2, a1 + dt * a2
-        y0, w0 = b0 + dt * b1 + h * b2, b1 + dt * b2
-        z0, u0 = c0 + dt * c1 + h * c2, c1 + dt * c2
-        if u_acc is not None:
-            ux, uy, uz = u_acc
-            x0 += h * ux
-            v0 += dt * ux
-            y0 += h * uy
-            w0 += dt * uy
-            z0 += h * uz
-            u0 += dt * uz
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x
         p00, p01, p02, p11, p12, p22 = self._P
-        r00 = p00 + dt * p01 + h * p02
-        r01 = p01 + dt * p11 + h * p12
-        r02 = p02 + dt * p12 + h * p22
-        r11 = p11 + dt * p12
-        r12 = p12 + dt * p22
-        qq = self.q if q is None else q
-        d2 = dt * dt
-        d3 = d2 * dt
-        d4 = d3 * dt
-        n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
-        n01 = r01 + dt * r02 + qq * (d4 / 8.0)
-        n02 = r02 + qq * (d3 / 6.0)
-        n11 = r11 + dt * r12 + qq * (d3 / 3.0)
-        n12 = r12 + qq * (d2 / 2.0)
-        n22 = p22 + qq * dt
-        s = n00 + self.r
-        i0 = float(pos_m[0]) - x0
-        i1 = float(pos_m[1]) - y0
-        i2 = float(pos_m[2]) - z0
-        e2 = i0 * i0 + i1 * i1 + i2 * i2
-        if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
-            self.last_d2 = e2 / s
+        ux, uy, uz = (0.0, 0.0, 0.0) if u_acc is None else u_acc
+        o = self._update_kernel(float(dt), a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22,
+                                float(pos_m[0]), float(pos_m[1]), float(pos_m[2]), u_acc is not None,
+                                float(ux), float(uy), float(uz), float(self.q if q is None else q), self.r,
+                                float(gate_chi2), float(gate_min_m))
+        if o[0]:
+            self.last_d2 = o[1]
             return GATED
-        k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
-        self._x = ((x0 + i0 * k0, v0 + i0 * k1, a2 + i0 * k2), (y0 + i1 * k0, w0 + i1 * k1, b2 + i1 * k2),
-                   (z0 + i2 * k0, u0 + i2 * k1, c2 + i2 * k2))
-        # P - k P[0, :], symmetrised
-        self._P = (n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)),
-                   0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)), n11 - k1 * n01,
-                   0.5 * ((n12 - k1 * n02) + (n12 - k2 * n01)), n22 - k2 * n02)
+        self._x = (o[2:5], o[5:8], o[8:11])
+        self._P = o[11:17]
         self.t_s = t_s
         self.n_updates += 1
         return UPDATED
@@ -321,6 +289,58 @@ class PointFilter:
         """State (3x3, rows = axes) predicted to ``t_s`` without changing the filter (with the
         model acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
         return np.array(self.predict_rows(t_s, u_acc)).T
+
+
+@register_jitable
+def filter_update_kernel(dt, a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22,
+                         z0, z1, z2, has_u, ux, uy, uz, qq, r, gate_chi2, gate_min_m):
+    """One step of :meth:`PointFilter.update` on plain numbers: the state rows a, b, c (axes
+    x, y, z of (position, velocity, acceleration)) and the shared covariance p predicted over
+    ``dt`` > 0 (with the model acceleration u if ``has_u``, jerk density ``qq``), then the
+    position measurement z (variance ``r``) fused unless gated. Returns (gated, d^2, the new
+    rows a, b, c (2-10), the new covariance p00, p01, p02, p11, p12, p22 (11-16))."""
+    h = 0.5 * dt * dt
+    # prediction x <- F x (+ the model acceleration), P <- F P F^T + Q with
+    # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
+    # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
+    # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
+    x0, v0 = a0 + dt * a1 + h * a2, a1 + dt * a2
+    y0, w0 = b0 + dt * b1 + h * b2, b1 + dt * b2
+    zz0, u0 = c0 + dt * c1 + h * c2, c1 + dt * c2
+    if has_u:
+        x0 += h * ux
+        v0 += dt * ux
+        y0 += h * uy
+        w0 += dt * uy
+        zz0 += h * uz
+        u0 += dt * uz
+    r00 = p00 + dt * p01 + h * p02
+    r01 = p01 + dt * p11 + h * p12
+    r02 = p02 + dt * p12 + h * p22
+    r11 = p11 + dt * p12
+    r12 = p12 + dt * p22
+    d2 = dt * dt
+    d3 = d2 * dt
+    d4 = d3 * dt
+    n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
+    n01 = r01 + dt * r02 + qq * (d4 / 8.0)
+    n02 = r02 + qq * (d3 / 6.0)
+    n11 = r11 + dt * r12 + qq * (d3 / 3.0)
+    n12 = r12 + qq * (d2 / 2.0)
+    n22 = p22 + qq * dt
+    s = n00 + r
+    i0 = z0 - x0
+    i1 = z1 - y0
+    i2 = z2 - zz0
+    e2 = i0 * i0 + i1 * i1 + i2 * i2
+    if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
+        return True, e2 / s, a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22
+    k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
+    # P - k P[0, :], symmetrised
+    return (False, 0.0, x0 + i0 * k0, v0 + i0 * k1, a2 + i0 * k2, y0 + i1 * k0, w0 + i1 * k1, b2 + i1 * k2,
+            zz0 + i2 * k0, u0 + i2 * k1, c2 + i2 * k2,
+            n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)), 0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)),
+            n11 - k1 * n01, 0.5 * ((n12 - k1 * n02) + (n12 - k2 * n01)), n22 - k2 * n02)
 
 
 @dataclass(frozen=True)
@@ -412,8 +432,8 @@ class StateEstimator:
         from app.core.tick_kernels import get_tick_kernel
 
         self._estimate_kernel = get_tick_kernel("estimate", jit)
-        self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd)
-        self.load = PointFilter(c.load_sigma_m, c.load_jerk_psd)
+        self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd, jit=jit)
+        self.load = PointFilter(c.load_sigma_m, c.load_jerk_psd, jit=jit)
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
         self.last_frame_number: int | None = None
         self.stats = EstimatorStats()

@@ -12,14 +12,14 @@ from __future__ import annotations
 
 from app.core.attitude import attitude_kernel
 from app.core.controller import _invalidate_stale_cache
-from app.core.state_estimator import estimate_kernel
+from app.core.state_estimator import estimate_kernel, filter_update_kernel
 
-_KERNELS = {"attitude": attitude_kernel, "estimate": estimate_kernel}
+_KERNELS = {"attitude": attitude_kernel, "estimate": estimate_kernel, "filter_update": filter_update_kernel}
 _JIT: dict[str, object] = {}
 
 
 def get_tick_kernel(name: str, jit: bool = True):
-    """The kernel ``name`` ('attitude', 'estimate'), JIT-compiled (cached on disk) or pure Python."""
+    """The kernel ``name`` ('attitude', 'estimate', 'filter_update'), JIT-compiled (cached on disk) or pure Python."""
     py = _KERNELS[name]
     if not jit:
         return py
