@@ -432,6 +432,8 @@ class StateEstimator:
         from app.core.tick_kernels import get_tick_kernel
 
         self._estimate_kernel = get_tick_kernel("estimate", jit)
+        self._consts = (float(c.cable_length_m), float(c.load_mass_kg), int(c.init_frames), float(c.vehicle_timeout_s),
+                        float(c.load_timeout_s))
         self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd, jit=jit)
         self.load = PointFilter(c.load_sigma_m, c.load_jerk_psd, jit=jit)
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
@@ -643,19 +645,19 @@ class StateEstimator:
     def estimate(self, now_s: float) -> StateEstimate:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
-        c = self.config
         vf, lf = self.vehicle, self.load
         (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = vf._x
         (d0, d1, d2), (e0, e1, e2), (f0, f1, f2) = lf._x
         uv, ul = self._u_vehicle, self._u_load
         ux, uy, uz = uv if uv is not None else _ZERO_U
         vx, vy, vz = ul if ul is not None else _ZERO_U
+        d, m, init, v_timeout, l_timeout = self._consts
         o = self._estimate_kernel(
-            float(now_s), c.cable_length_m, c.load_mass_kg, G_M_S2, c.init_frames,
-            vf.t_s is not None, vf.t_s or 0.0, vf.t_fused_s is not None, vf.t_fused_s or 0.0, vf.n_updates,
-            c.vehicle_timeout_s, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
-            lf.t_s is not None, lf.t_s or 0.0, lf.t_fused_s is not None, lf.t_fused_s or 0.0, lf.n_updates,
-            c.load_timeout_s, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
+            float(now_s), d, m, G_M_S2, init,
+            vf.t_s is not None, float(vf.t_s or 0.0), vf.t_fused_s is not None, float(vf.t_fused_s or 0.0),
+            vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
+            lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
+            lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         arr = np.array
         return _state_estimate(now_s, arr(o[9:12]), arr(o[12:15]), arr(o[15:18]), arr(o[18:21]), arr(o[21:24]),
                                arr(o[0:3]), arr(o[3:6]), arr(o[6:9]), arr(o[24:27]), arr(o[27:30]), o[30], o[31],

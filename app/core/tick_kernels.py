@@ -1,9 +1,15 @@
-"""Numba-compiled forms of the per-tick scalar kernels used outside the slung-load law.
+"""Numba-compiled forms of the per-tick scalar kernels used outside the slung-load law: the
+attitude layer (:func:`app.core.attitude.attitude_kernel`), the point filters' update and the
+state estimate (:func:`app.core.state_estimator.filter_update_kernel`,
+:func:`~app.core.state_estimator.estimate_kernel`).
 
 :func:`get_tick_kernel` compiles a ``register_jitable`` kernel (the very source that runs as
-Python with ``jit=False``) with ``numba.njit(cache=True, error_model="python")`` on first use,
-so a division by zero still raises ``ZeroDivisionError`` as the Python source does (the flight
-computer turns it into a fault). Its disk cache is guarded like the controller's
+Python with ``jit=False``) with ``numba.njit(cache=True, error_model="python")``, so a
+division by zero still raises ``ZeroDivisionError`` as the Python source does (the flight
+computer turns it into a fault). The first request compiles (or loads from the disk cache)
+*all* of them and runs each once on the argument types of the flight code, so that this
+happens where the estimator is made (the flight computer's construction, before flight) and
+never in a control step. The disk cache is guarded like the controller's
 (:func:`app.core.controller.get_kernel`): a digest of the kernel modules' sources, flushed
 when any of them changed.
 """
@@ -15,19 +21,31 @@ from app.core.controller import _invalidate_stale_cache
 from app.core.state_estimator import estimate_kernel, filter_update_kernel
 
 _KERNELS = {"attitude": attitude_kernel, "estimate": estimate_kernel, "filter_update": filter_update_kernel}
+
+_F9 = (0.0,) * 9
+#: one call of each kernel with the argument types of the flight code (floats, bools, ints)
+_WARM_UP_ARGS = {
+    "attitude": (15.0, 0.0, 0.0, 1.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 6.0, 4.0, 10.0, 30.0, 0.3),
+    "estimate": (0.01, 0.5, 0.1, 9.81, 10, True, 0.0, True, 0.0, 1, 0.1, *_F9, True, 0.0, 0.0, 0.0,
+                 True, 0.0, True, 0.0, 1, 0.1, *_F9, False, 0.0, 0.0, 0.0),
+    "filter_update": (0.005, *_F9, 1e-6, 0.0, 0.0, 1.0, 0.0, 100.0, 0.0, 0.0, 0.0, True, 0.0, 0.0, 0.0, 20.0,
+                      2.5e-7, 30.0, 0.05),
+}
 _JIT: dict[str, object] = {}
 
 
 def get_tick_kernel(name: str, jit: bool = True):
-    """The kernel ``name`` ('attitude', 'estimate', 'filter_update'), JIT-compiled (cached on disk) or pure Python."""
+    """The kernel ``name`` ('attitude', 'estimate', 'filter_update'), JIT-compiled (cached on
+    disk) or pure Python."""
     py = _KERNELS[name]
     if not jit:
         return py
-    k = _JIT.get(name)
-    if k is None:
+    if not _JIT:
         import numba
 
-        k = numba.njit(cache=True, error_model="python")(py)
-        _invalidate_stale_cache(k, f"tick_{name}")
-        _JIT[name] = k
-    return k
+        for n, f in _KERNELS.items():
+            k = numba.njit(cache=True, error_model="python")(f)
+            _invalidate_stale_cache(k, f"tick_{n}")
+            k(*_WARM_UP_ARGS[n])
+            _JIT[n] = k
+    return _JIT[name]
