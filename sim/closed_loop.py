@@ -374,6 +374,10 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
             scenario.flight.vehicle_mass_kg + scenario.flight.load_mass_kg
             - scenario.sim.vehicle.mass_kg - scenario.sim.load.mass_kg)),
         "min_tension_n": min_tension,
+        # the law's length and time scales flown (fitted by preflight); None for the cascades
+        "law_length_m": fc.gains.di_length_m if fc.law_scale is not None else None,
+        "law_time_s": fc.gains.di_time_s if fc.law_scale is not None else None,
+        "law_scale": None if fc.law_scale is None else {**fc.law_scale.as_dict(), "text": fc.law_scale.describe()},
         "failsafe": fc.machine.failsafe,
         "preflight_failures": list(fc.preflight_failures),
         "crash": any(e.kind == "crash" for e in events),

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from app.core.feasibility import equilibrium
-from app.core.flight import FlightConfig, preflight_checks
+from app.core.flight import FlightConfig, preflight_report
 from app.core.mission import rest_to_rest
 from sim.scenarios import Scenario, load_scenario
 
@@ -46,6 +46,9 @@ class MissionCheck:
     plan_time_s: float
     endurance_s: float
     lines: list[str] = field(default_factory=list)
+    #: the law's length and time scales chosen by preflight (:meth:`app.core.envelope.LawScale.as_dict`;
+    #: None for the vehicle-only controllers)
+    law_scale: dict | None = None
 
     @property
     def ok(self) -> bool:
@@ -101,11 +104,12 @@ def reference_peaks(scenario: Scenario, config: FlightConfig, dt_s: float = PEAK
     return out
 
 
-def mission_problems(scenario: Scenario, config: FlightConfig) -> list[str]:
+def mission_problems(scenario: Scenario, config: FlightConfig, _pre=None) -> list[str]:
     """Why the mission must not fly (empty: it may): geometry and geofence, the reference's
-    feasibility with the law's bound, and the flight time against the battery. ``slung check``
-    and ``slung fly`` print these same lines."""
-    problems = list(preflight_checks(scenario.mission, config))
+    feasibility with the law's bound (its scales fitted to the mission), and the flight time
+    against the battery. ``slung check`` and ``slung fly`` print these same lines."""
+    pre = _pre if _pre is not None else preflight_report(scenario.mission, config)
+    problems = list(pre[0])
     t_plan = plan_time_s(scenario, config)
     thrust = max(config.system.hover_thrust_n, reference_peaks(scenario, config)["thrust_mean_n"])
     endurance = scenario.battery.endurance_s(thrust)
@@ -120,7 +124,9 @@ def mission_problems(scenario: Scenario, config: FlightConfig) -> list[str]:
 def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> MissionCheck:
     """All the checks and the report lines of ``slung check``."""
     m = scenario.mission
-    problems = mission_problems(scenario, config)
+    pre = preflight_report(scenario.mission, config)
+    problems = mission_problems(scenario, config, pre)
+    fit = pre[1]
     peaks = reference_peaks(scenario, config)
     t_plan = plan_time_s(scenario, config)
     thrust = max(config.system.hover_thrust_n, peaks["thrust_mean_n"])
@@ -129,7 +135,7 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
     fence = (f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
              f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m")
     s, L = config.system, config.limits
-    g = config.gains
+    g = fit.gains if fit is not None and fit.ok else config.gains
     lines = [f"mission {label or scenario.name}: start {m.start}, reference {m.reference_kind}, "
              f"tracking {m.track_duration_s:.1f} s" + (f", set-down at ({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m"
                                                        if m.land_after else ", no set-down (hover at the end)"),
@@ -137,6 +143,8 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
              f"{L.thrust_min_n:g}..{L.thrust_max_n:g} N, tilt <= {math.degrees(L.tilt_max_rad):.1f} deg; law tau "
              f"{g.di_time_s:g} s, L {g.di_length_m:g} m (bound {g.u_bound_m_s2:.2f} m/s^2 per axis), k_b "
              f"{config.estimator_params.k_b:g}",
+             *([f"controller {config.controller}: " + fit.describe()] if fit is not None else
+               [f"controller {config.controller}: the load-unaware PX4 cascade (no law scales)"]),
              f"geofence: {fence}",
              f"reference peaks: speed {peaks['speed_m_s']:.3f} m/s (t = {peaks['speed_m_s_at_s']:.2f} s), "
              f"acceleration {peaks['acc_m_s2']:.3f} m/s^2 (t = {peaks['acc_m_s2_at_s']:.2f} s), "
@@ -147,7 +155,8 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
              f"({scenario.battery.start_pct:g} % -> {scenario.battery.reserve_pct:g} % reserve)"]
     lines += [f"refused: {p}" for p in problems]
     lines.append("OK: the mission may fly" if not problems else f"REFUSED: {len(problems)} problem(s)")
-    return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines)
+    return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines,
+                        None if fit is None else fit.as_dict())
 
 
 class MissionFieldErrors(ValueError):

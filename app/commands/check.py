@@ -18,7 +18,7 @@ from app.commands.common import write_json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", metavar="MISSION.toml", help="mission file (scenario format) or built-in name")
-    parser.add_argument("--controller", choices=("slung", "baseline"), default="slung",
+    parser.add_argument("--controller", choices=("slung", "baseline", "shaped"), default="slung",
                         help="the controller the mission will be flown with (default slung)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the check as JSON")
 
@@ -37,5 +37,6 @@ def run(args) -> int:
         return 2
     print("\n".join(mc.lines))
     write_json(args.json, {"mission": mc.label, "ok": mc.ok, "problems": mc.problems, "peaks": mc.peaks,
-                           "geofence": mc.geofence, "plan_time_s": mc.plan_time_s, "endurance_s": mc.endurance_s})
+                           "geofence": mc.geofence, "plan_time_s": mc.plan_time_s, "endurance_s": mc.endurance_s,
+                           "law_scale": mc.law_scale})
     return 0 if mc.ok else 2

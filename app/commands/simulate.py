@@ -8,8 +8,10 @@ flight log (the channels of ``slung fly``'s log, :mod:`app.flightlog`, on the si
 Exit code 0 when the mission completed, 1 when it did not (failsafe, crash, time limit),
 2 on bad input.
 
-``--controller both`` flies the slung-load law and the baseline on the same scenario and seed
-and prints them side by side; SCENARIO ``all`` flies every built-in. The JSON is then
+``--controller`` picks the controller: ``slung`` (the paper's law, its length and time scales
+fitted to the mission by preflight), ``baseline`` (the load-unaware PX4 cascade), ``shaped``
+(that cascade with a ZV input shaper on the pendulum frequency and the cable feed-forward
+p* + d n*), ``both`` (slung and baseline, side by side) or ``all`` (the three side by side); SCENARIO ``all`` flies every built-in. The JSON is then
 ``{scenario: {controller: summary}}``.
 """
 
@@ -23,13 +25,19 @@ from pathlib import Path
 from app.commands.common import check_option, write_json
 
 
+#: --controller value -> the controllers flown
+CONTROLLER_CHOICES = {"slung": ("slung",), "baseline": ("baseline",), "shaped": ("shaped",),
+                      "both": ("slung", "baseline"), "all": ("slung", "baseline", "shaped")}
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", nargs="?", help="built-in scenario name, path to a .toml file, or 'all'")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the JSON summary to FILE")
     parser.add_argument("--seed", type=int, default=0, help="seed of gusts and mocap noise (default 0)")
-    parser.add_argument("--controller", choices=("slung", "baseline", "both"), default="slung",
-                        help="slung: the paper's law (default); baseline: vehicle-only position controller ignoring "
-                             "the load; both: fly each and compare")
+    parser.add_argument("--controller", choices=tuple(CONTROLLER_CHOICES), default="slung",
+                        help="slung: the paper's law (default); baseline: the load-unaware PX4 cascade; shaped: that "
+                             "cascade with a ZV input shaper and the cable feed-forward; both: slung and baseline; "
+                             "all: the three side by side")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit [s] (default: the scenario's)")
     parser.add_argument("--abort-at", type=float, default=None, metavar="T", help="operator abort at simulated time T [s]")
     parser.add_argument("--list", action="store_true", help="list the built-in scenarios and exit")
@@ -64,14 +72,15 @@ def run(args) -> int:
         scenarios = [load_scenario(n) for n in names]
         for sc in scenarios:
             check_flyable(sc)
-        if args.log is not None and (len(scenarios) != 1 or args.controller == "both"):
-            raise ValueError("--log writes the log of one run: give one SCENARIO and --controller slung or baseline")
+        if args.log is not None and (len(scenarios) != 1 or len(CONTROLLER_CHOICES[args.controller]) != 1):
+            raise ValueError("--log writes the log of one run: give one SCENARIO and --controller slung, baseline "
+                             "or shaped")
         if args.log is not None and Path(args.log).exists():
             raise ValueError(f"--log {args.log}: the file exists (a flight log is never overwritten)")
     except ValueError as e:
         print(f"slung simulate: {e}", file=sys.stderr)
         return 2
-    if len(scenarios) == 1 and args.controller != "both":
+    if len(scenarios) == 1 and len(CONTROLLER_CHOICES[args.controller]) == 1:
         return _run_one(scenarios[0], args)
     return _compare(scenarios, args)
 
@@ -116,7 +125,8 @@ def _fly_logged(sc, controller: str, args) -> dict:
 _COLUMNS = (("completed", "done", "{}"), ("rms_err_m", "rms [m]", "{:.4g}"), ("max_err_m", "max [m]", "{:.4g}"),
             ("max_swing_deg", "swing [deg]", "{:.3g}"), ("slack_events", "slack", "{}"),
             ("bhat_final_n", "b_hat [N]", "{:.4g}"), ("b_true_n", "b [N]", "{:.4g}"),
-            ("min_tension_n", "T_min [N]", "{:.4g}"), ("failsafe", "failsafe", "{}"))
+            ("min_tension_n", "T_min [N]", "{:.4g}"), ("law_length_m", "L [m]", "{:.3g}"),
+            ("law_time_s", "tau [s]", "{:.3g}"), ("failsafe", "failsafe", "{}"))
 
 
 def _cell(summary: dict, key: str, fmt: str) -> str:
@@ -128,7 +138,7 @@ def _cell(summary: dict, key: str, fmt: str) -> str:
 
 def _compare(scenarios, args) -> int:
     """Fly each scenario with each controller asked for and print one table."""
-    controllers = ("slung", "baseline") if args.controller == "both" else (args.controller,)
+    controllers = CONTROLLER_CHOICES[args.controller]
     out: dict[str, dict[str, dict]] = {}
     rows = []
     for sc in scenarios:
@@ -151,6 +161,8 @@ def _run_one(sc, args) -> int:
     print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}, seed {s['seed']}")
     for p in s["phases"]:
         print(f"  {p['t_s']:7.2f} s  {p['phase']:<13s} {p['reason']}")
+    if s.get("law_scale"):
+        print(s["law_scale"]["text"])
     if s["preflight_failures"]:
         print("mission refused: " + "; ".join(s["preflight_failures"]))
     print(f"completed {s['completed']}  end: {s['end']}  failsafe: {s['failsafe'] or 'none'}")

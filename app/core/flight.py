@@ -30,9 +30,16 @@ Switching without setpoint jumps:
   thrust vector is frozen and blended into the new controller's over ``switch_blend_s``; the
   vehicle controller's integral is pre-loaded with ``-b_hat / M``.
 
-Baseline (``FlightConfig.controller = "baseline"``): in the slung-load phases the vehicle-only
-cascade flies the vehicle at ``p*(t) + d e3`` (the load reference shifted up by the cable) and
-ignores the swing: what a user would fly without this project.
+Baseline (``FlightConfig.controller = "baseline"``): in the slung-load phases the load-unaware
+PX4 cascade (PX4's default gains and limits, its hover thrust learned with the load hanging:
+force (M + m)(a_sp + g e3)) flies the vehicle at ``p*(t) + d e3`` (the load reference shifted
+up by the cable) and ignores the swing: what a user would fly without this project.
+Shaped (``"shaped"``): the same cascade on the ZV-shaped load reference (pendulum frequency
+sqrt(g/d)) with the cable feed-forward ``p_s + d n*`` (:mod:`app.core.shaper`): what a careful
+user could build without this project.
+
+The slung-load law flies with the length and time scales preflight fitted to the mission
+(:func:`preflight_report`, :mod:`app.core.envelope`): ``FlightComputer.law_scale``.
 
 Beyond the paper (each one a :class:`FlightConfig` field, 0 turns it off; the law itself is
 :mod:`app.core.controller`, unchanged):
@@ -60,6 +67,7 @@ import numpy as np
 
 from app.core.attitude import attitude_setpoint
 from app.core.controller import ControllerFault, FlightController
+from app.core.envelope import DEFAULT_MARGIN, LawScale, fit_law_scale
 from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
@@ -71,7 +79,9 @@ from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, model_accelerations
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
-from app.core.vehicle_control import VehicleGains, VehiclePositionController
+from app.core.shaper import CableFeedForwardRef, ShapedRef, pendulum_frequency_rad_s, zv_impulses
+from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehicleGains,
+                                      VehiclePositionController)
 from app.core.validation import all_finite, check_number
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -99,6 +109,8 @@ FLIGHT_ESTIMATOR = EstimatorParams(k_b=10.0)
 #: noise-driven bias of b_hat under FLIGHT_GAINS (paper-circle, b = 0.2 N: b_hat 0.217 N at 0.0003,
 #: 0.225 N at 0.001, 0.263 N at 0.02; the bias vanishes without position noise).
 FLIGHT_MODEL_JERK_PSD = 0.0003
+#: The controllers a mission can be flown with (FlightConfig.controller).
+CONTROLLERS = ("slung", "baseline", "shaped")
 
 
 @dataclass(frozen=True)
@@ -128,7 +140,13 @@ class FlightConfig:
     """Everything the flight computer knows about the system (the *nominal* model: the real
     vehicle differs, which is what b_hat and the integrators absorb).
 
-    controller: ``"slung"`` (the paper's law) or ``"baseline"`` (vehicle-only cascade).
+    controller: ``"slung"`` (the paper's law), ``"baseline"`` (the load-unaware PX4 cascade,
+    :data:`app.core.vehicle_control.PX4_BASELINE_GAINS`) or ``"shaped"`` (that cascade on the
+    ZV-shaped load reference with the cable feed-forward p* + d n*, :mod:`app.core.shaper`).
+    law_scale_fit, law_scale_margin: preflight fits the law's length and time scales to the
+    mission so that the feasibility check passes with the limits tightened by the margin
+    (:func:`app.core.envelope.fit_law_scale`; the configured ``gains`` give the largest L and
+    the shortest tau); False flies the configured scales (refused when they do not fit).
     switch_blend_s: blend window of non-hand-over controller switches [s].
     drag_ff_vehicle_n_s_m, drag_ff_load_n_s_m: identified linear drag coefficients [N s/m]
     of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
@@ -186,10 +204,13 @@ class FlightConfig:
     load_integral_max_m: float = 1.0
     load_force_integral_n_m_s: float = 1.5
     load_force_integral_max_n: float = 1.0
+    law_scale_fit: bool = True
+    law_scale_margin: float = DEFAULT_MARGIN
 
     def __post_init__(self) -> None:
-        if self.controller not in ("slung", "baseline"):
-            raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"FlightConfig.controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}")
+        check_number("FlightConfig.law_scale_margin", self.law_scale_margin, lo=0.0, hi=0.5, lo_open=False)
         check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n"):
@@ -222,14 +243,32 @@ class _Piecewise:
         return ref.sample(t_s)
 
 
-def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
-    """Reasons the mission must not start (empty when it may): geometry, geofence and the
-    controller's feasibility check along the reference (controller.md Sec. 6)."""
+def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
+    """(reasons the mission must not start, the law's scales) for ``config``: geometry,
+    geofence and the feasibility check along the reference (controller.md Sec. 6); for the
+    slung-load law the scales are fitted to the mission (:func:`app.core.envelope.fit_law_scale`,
+    ``FlightConfig.law_scale_fit``) and the check includes the law's bound. The scales are None
+    for the vehicle-only controllers."""
     reasons = check_mission_geometry(mission, config.system.cable_length_m)
-    gains = config.gains if config.controller == "slung" else None
-    rep = check_feasibility(mission.reference, config.system, config.limits,
-                            t_end_s=mission.track_duration_s, dt_s=0.02, gains=gains)
-    return reasons + [f"reference infeasible: {f.message}" for f in rep.failures]
+    if config.controller != "slung":
+        rep = check_feasibility(mission.reference, config.system, config.limits,
+                                t_end_s=mission.track_duration_s, dt_s=0.02)
+        return reasons + [f"reference infeasible: {f.message}" for f in rep.failures], None
+    if config.law_scale_fit:
+        fit = fit_law_scale(mission.reference, config.system, config.limits, config.gains,
+                            t_end_s=mission.track_duration_s, dt_s=0.02, margin=config.law_scale_margin)
+    else:
+        g = config.gains
+        rep = check_feasibility(mission.reference, config.system, config.limits,
+                                t_end_s=mission.track_duration_s, dt_s=0.02, gains=g)
+        fit = LawScale(rep.ok, g, g.di_length_m, g.di_time_s, g.u_bound_m_s2, float("nan"), 0.0, False,
+                       tuple(f.message for f in rep.failures), rep)
+    return reasons + [f"reference infeasible: {r}" for r in fit.reasons], fit
+
+
+def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
+    """Reasons the mission must not start (empty when it may): :func:`preflight_report`."""
+    return preflight_report(mission, config)[0]
 
 
 class FlightComputer:
@@ -248,11 +287,23 @@ class FlightComputer:
             total_weight_n=s.hover_thrust_n, floor_z_m=mission.floor_z_m, start=mission.start,
             land_after=mission.land_after, liftoff_height_m=prof.liftoff_height_m, settle_s=prof.settle_s,
             handover_blend_s=prof.handover_blend_s, slack_margin_m=prof.slack_margin_m))
-        self.slung = FlightController(s, c.gains, c.estimator_params, c.limits, c.thrust_model, c.attitude_gains)
+        pre, self.law_scale = preflight_report(mission, c)
+        #: the law's gains flown: the configured ones with the fitted length and time scales
+        self.gains = self.law_scale.gains if self.law_scale is not None and self.law_scale.ok else c.gains
+        self.slung = FlightController(s, self.gains, c.estimator_params, c.limits, c.thrust_model, c.attitude_gains)
         self.vehicle = VehiclePositionController(s.vehicle_mass_kg, s.load_mass_kg, c.vehicle_gains,
                                                  tilt_max_rad=min(c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
                                                  thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
-        self.preflight_failures = tuple(preflight_checks(mission, c))
+        self.preflight_failures = tuple(pre)
+        #: the load-unaware PX4 cascade of ``baseline`` and ``shaped`` in the slung-load phases
+        #: (PX4 defaults, hover thrust learned with the load hanging)
+        self.tracker = VehiclePositionController(
+            s.vehicle_mass_kg, s.load_mass_kg, PX4_BASELINE_GAINS,
+            tilt_max_rad=min(PX4_TILTMAX_AIR_RAD, c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
+            thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
+        self._shaper = zv_impulses(pendulum_frequency_rad_s(s.cable_length_m, s.gravity_m_s2))
+        self._shaped_src = None       # the load reference the shaped vehicle reference was built on
+        self._shaped_ref = None
         self.last_now_s: float | None = None
         self.yaw_sp_rad: float | None = None
         self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
@@ -331,6 +382,7 @@ class FlightComputer:
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
+            "law_length_m": self.gains.di_length_m, "law_time_s": self.gains.di_time_s,
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
@@ -339,14 +391,16 @@ class FlightComputer:
         """Everything one command advances: b_hat and the law's r history, the vehicle
         cascade's integral and velocity memory, the load integrals, the switch blend, the
         vehicle reference made on demand and the last force."""
-        sl, ve = self.slung, self.vehicle
+        sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
-                self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n)
+                self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n,
+                tr.integral, tr._prev_vel)
 
     def _restore_integrators(self, saved: tuple) -> None:
-        sl, ve = self.slung, self.vehicle
+        sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
-         self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n) = saved
+         self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n,
+         tr.integral, tr._prev_vel) = saved
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
         """:meth:`_command`, with any arithmetic or input error turned into a non-finite
@@ -442,6 +496,7 @@ class FlightComputer:
                     self._freeze_switch(now_s)  # from the level hold thrust of PREFLIGHT
             # from LIFTOFF the climb segment continues to its (rest) end
         elif phase == Phase.HANDOVER:
+            self.tracker.reset()
             hold_vehicle = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref = HoldReference(hold_vehicle)
             b0 = -s.vehicle_mass_kg * float(self.vehicle.g.ki_z * self.vehicle.integral[2])
@@ -574,8 +629,10 @@ class FlightComputer:
         integ = np.zeros(3)
         if ki_z > 0 and self.config.controller == "slung":
             integ[2] = -self.slung.b_hat_n / (M * ki_z)
-        elif self.config.controller == "baseline":
-            integ = self.vehicle.integral.copy()
+        elif self.config.controller in ("baseline", "shaped"):
+            # the tracker's integral acts on (M + m)(a + g); the vehicle cascade's on M (a + g)
+            s = self.config.system
+            integ = self.tracker.integral * ((M + s.load_mass_kg) / M)
         self.vehicle.reset(integ)
         self._freeze_switch(now_s)
 
@@ -604,6 +661,25 @@ class FlightComputer:
         return self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
                                  f, acc_m_s2=est.vehicle_acc_m_s2, swing_rel_vel_m_s=rel,
                                  swing_damping_1_s=self.config.swing_damping_1_s)
+
+    def _tracker_force(self, now_s, dt, est: StateEstimate):
+        """The baseline's / shaped comparison's command in the slung-load phases: the PX4
+        cascade (:data:`PX4_BASELINE_GAINS`, hover thrust with the load) flying the vehicle at
+        ``p* + d e3`` (baseline) or at ``p_s + d n*(p_s'')`` with p_s the ZV-shaped load
+        reference (shaped, :mod:`app.core.shaper`)."""
+        s = self.config.system
+        if self.config.controller == "shaped":
+            if self._shaped_src is not self.load_ref:
+                self._shaped_src = self.load_ref
+                self._shaped_ref = CableFeedForwardRef(ShapedRef(self.load_ref, self._shaper), s.cable_length_m,
+                                                       s.gravity_m_s2)
+            r = self._shaped_ref.sample(now_s)
+            pos = r.pos_m
+        else:
+            r = self.load_ref.sample(now_s)
+            pos = np.asarray(r.pos_m) + s.cable_length_m * E3
+        return self.tracker.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
+                                 1.0, acc_m_s2=est.vehicle_acc_m_s2, hover_with_load=True)
 
     def _integral_shifted(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> RefSample:
         """Reference shifted by the slow horizontal integral (see FlightConfig)."""
@@ -722,15 +798,14 @@ class FlightComputer:
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)
                     F_slung = None
-            else:  # baseline: the vehicle at p* + d e3, taut weight feed-forward
-                vc = self._vehicle_force(now_s, dt, est, ref=self.load_ref, ref_offset=c.system.cable_length_m * E3, taut=1.0,
-                                         damp=False)
+            else:  # baseline / shaped: the PX4 cascade with the load in its hover thrust
+                vc = self._tracker_force(now_s, dt, est)
                 F_slung = vc.force_world_n
                 out["ux_norm_n"] = vc.thrust_n
                 if ph != Phase.HANDOVER:
                     att = self._attitude(F_slung, q, yaw)
                     self.last_force_n = F_slung
-                    return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "baseline",
+                    return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": c.controller,
                             "thrust_n": vc.thrust_n, "alpha": 1.0}
         if ph == Phase.HANDOVER:
             t0 = self.machine.since_s if self.machine.since_s is not None else now_s

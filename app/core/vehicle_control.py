@@ -49,11 +49,28 @@ class VehicleGains:
     max_vel_xy_m_s: float = 2.0
     max_vel_z_m_s: float = 1.0
     integral_limit_m_s2: float = 3.0
+    #: upward velocity limit [m/s] (None: ``max_vel_z_m_s`` both ways; PX4 MPC_Z_VEL_MAX_UP)
+    max_vel_z_up_m_s: float | None = None
 
     def __post_init__(self) -> None:
-        positive = ("max_vel_xy_m_s", "max_vel_z_m_s", "kp_xy", "kp_z", "kv_xy", "kv_z")
+        positive = ("max_vel_xy_m_s", "max_vel_z_m_s", "kp_xy", "kp_z", "kv_xy", "kv_z", "max_vel_z_up_m_s")
         for k in self.__dataclass_fields__:
+            if getattr(self, k) is None and k == "max_vel_z_up_m_s":
+                continue
             check_number(f"VehicleGains.{k}", getattr(self, k), lo=0.0, lo_open=k in positive)
+
+
+#: The load-unaware PX4 cascade a user would fly (``--controller baseline`` and ``shaped``):
+#: PX4 v1.14 defaults MPC_XY_P 0.95, MPC_XY_VEL_P_ACC 1.8, MPC_XY_VEL_I_ACC 0.4,
+#: MPC_XY_VEL_D_ACC 0.2, MPC_Z_P 1.0, MPC_Z_VEL_P_ACC 4.0, MPC_Z_VEL_I_ACC 2.0,
+#: MPC_Z_VEL_D_ACC 0, MPC_XY_VEL_MAX 12 m/s, MPC_Z_VEL_MAX_UP 3 m/s, MPC_Z_VEL_MAX_DN 1.5 m/s.
+PX4_BASELINE_GAINS = VehicleGains(max_vel_xy_m_s=12.0, max_vel_z_m_s=1.5, max_vel_z_up_m_s=3.0)
+#: PX4's MPC_TILTMAX_AIR default [rad] (the cascade's own tilt limit; the vehicle's limit
+#: ``VehicleLimits.tilt_max_rad`` and the mission's ``max_tilt_deg`` still apply on top).
+PX4_TILTMAX_AIR_RAD = math.radians(45.0)
+#: PX4's MPC_ACC_HOR default [m/s^2]: the acceleration its trajectory generator plans with
+#: (here the mission's profile plans the legs; reported with the baseline for reference).
+PX4_ACC_HOR_M_S2 = 3.0
 
 
 @dataclass(frozen=True)
@@ -97,7 +114,7 @@ class VehiclePositionController:
 
     def step(self, dt_s: float, pos_m, vel_m_s, ref_pos_m, ref_vel_m_s=None, ref_acc_m_s2=None,
              taut_fraction: float = 1.0, acc_m_s2=None, swing_rel_vel_m_s=None,
-             swing_damping_1_s: float = 0.0) -> VehicleCommand:
+             swing_damping_1_s: float = 0.0, hover_with_load: bool = False) -> VehicleCommand:
         """One step. ``acc_m_s2``: the vehicle's estimated acceleration for the D term (the
         mocap filter's; a backward difference of the velocity is used when None).
 
@@ -105,7 +122,11 @@ class VehiclePositionController:
         relative to the vehicle ``x_r'`` (``swing_rel_vel_m_s``), adding ``k x_r'`` to the
         horizontal acceleration turns the cable pendulum ``x_r'' = -(g/d) x_r - a_V`` into
         ``x_r'' = -(g/d) x_r - k x_r'``: damping ratio ``k / (2 sqrt(g/d))`` (0.28 for
-        k = 2.5 1/s on a 0.5 m cable)."""
+        k = 2.5 1/s on a 0.5 m cable).
+
+        ``hover_with_load``: the force is ``(M + f m)(a_sp + g e3)``, as PX4 scales its
+        acceleration setpoint by the hover thrust its estimator has learned with the load
+        hanging (instead of ``M (a_sp + g e3) + f m g e3``)."""
         g = self.g
         P, V = np.asarray(pos_m, float), np.asarray(vel_m_s, float)
         Pr = np.asarray(ref_pos_m, float)
@@ -119,7 +140,8 @@ class VehiclePositionController:
         h = math.hypot(v_sp[0], v_sp[1])
         if h > g.max_vel_xy_m_s:
             v_sp[:2] *= g.max_vel_xy_m_s / h
-        v_sp[2] = min(max(v_sp[2], -g.max_vel_z_m_s), g.max_vel_z_m_s)
+        v_up = g.max_vel_z_m_s if g.max_vel_z_up_m_s is None else g.max_vel_z_up_m_s
+        v_sp[2] = min(max(v_sp[2], -g.max_vel_z_m_s), v_up)
         e_v = v_sp - V
         if acc_m_s2 is not None:
             dv = np.asarray(acc_m_s2, float)
@@ -131,7 +153,10 @@ class VehiclePositionController:
             xr = np.asarray(swing_rel_vel_m_s, float)
             a_sp[:2] += swing_damping_1_s * xr[:2]
         f = min(max(float(taut_fraction), 0.0), 1.0)
-        F = self.M * (a_sp + G_M_S2 * E3) + f * self.m * G_M_S2 * E3
+        if hover_with_load:
+            F = (self.M + f * self.m) * (a_sp + G_M_S2 * E3)
+        else:
+            F = self.M * (a_sp + G_M_S2 * E3) + f * self.m * G_M_S2 * E3
         # Tilt limit: keep the vertical component, shrink the horizontal one.
         saturated = False
         Fz = max(F[2], 1e-3)
