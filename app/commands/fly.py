@@ -298,7 +298,13 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
     gf = m.geofence
     rows.append(Check("geofence", "box", f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
                       f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m"))
-    failures = mission_problems(plan.scenario, plan.flight_config)  # the lines `slung check` prints
+    from app.core.flight import preflight_report
+
+    pre = preflight_report(m, plan.flight_config)
+    if pre[1] is not None:  # the slung-load law: the length and time scales preflight chose
+        rows.append(Check("controller", "law scales", f"L {pre[1].length_m:.4g} m, tau {pre[1].time_s:.4g} s",
+                          pre[1].ok or None, pre[1].describe()))
+    failures = mission_problems(plan.scenario, plan.flight_config, pre)  # the lines `slung check` prints
     if failures:
         rows += [Check("feasibility", "mission", "refused", False, r) for r in failures]
     else:

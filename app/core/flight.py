@@ -99,6 +99,8 @@ E3 = np.array([0.0, 0.0, 1.0])
 #: for any positive gains and scales), so the taut-cable guarantee V(0) < v_th is unchanged.
 #: Stiffer still (tau = 0.3 s) does not fit: the bound (L = 0.2 m) tilts past 35 deg on the
 #: paper circle and the mission is refused; softer (tau = 0.5 s) doubles the Monte Carlo error.
+#: These are the largest L and shortest tau a flight uses: preflight shrinks L (then lengthens
+#: tau) to fit each mission with a 10 % margin on tilt and thrust (app.core.envelope).
 FLIGHT_GAINS = BacksteppingGains(v_th=50.0, k_th=2.0, v_om=5.0, k_om=3.0, k_di=1.0,
                                  di_length_m=0.27, di_time_s=0.35)
 #: Estimator for flight: k_b = 10 (paper 5) so b_hat settles within the hold phases (hover rms
