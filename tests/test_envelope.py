@@ -96,3 +96,20 @@ def test_preflight_fits_the_fast_builtins_and_fixed_scales_refuse_them():
         assert any("law_tilt fails" in r for r in reasons), (name, reasons)
     # the vehicle-only controllers have no law scales
     assert preflight_report(load_scenario("hover").mission, FlightConfig(controller="baseline"))[1] is None
+
+
+def test_slung_check_prints_the_chosen_scales(capsys, tmp_path):
+    import json
+
+    from app.cli import main
+
+    out_json = tmp_path / "c.json"
+    assert main(["check", "circle-fast", "--json", str(out_json)]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith("controller slung: law scales"))
+    fit = fit_law_scale(_circle(0.2), SYS, LIM, FLIGHT_GAINS, t_end_s=30.0)
+    assert f"L {fit.length_m:.4g} m, tau 0.35 s (fitted to the mission" in line
+    js = json.loads(out_json.read_text())["law_scale"]
+    assert js["ok"] and js["changed"] and js["di_length_m"] == pytest.approx(fit.length_m, rel=1e-9)
+    assert main(["check", "circle-fast", "--controller", "baseline"]) == 0
+    assert "no law scales" in capsys.readouterr().out
