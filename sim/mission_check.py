@@ -184,9 +184,13 @@ def field_errors(data: dict) -> list[str]:
         scen = {"initial": initial} if table != "scenario" else value
         probes.append({table: value, "scenario": scen, "mission": base_mission})
     ref = mission.get("reference")
-    probes.append({"scenario": {"initial": initial}, "mission": {**mission, "reference": _HOLD}})
+    rest = {k: v for k, v in mission.items() if k != "legs"}  # (the legs are probed on their own)
+    probes.append({"scenario": {"initial": initial}, "mission": {**rest, "reference": _HOLD}})
     if ref is not None:
         probes.append({"scenario": {"initial": initial}, "mission": {**base_mission, "reference": ref}})
+    if "legs" in mission:
+        legs_only = {k: v for k, v in base_mission.items() if k != "reference"}
+        probes.append({"scenario": {"initial": initial}, "mission": {**legs_only, "legs": mission["legs"]}})
     errors: list[str] = []
     for probe in probes:
         try:

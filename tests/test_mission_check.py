@@ -21,6 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = SCENARIO_DIR / "examples"
 CIRCLE = (EXAMPLES / "circle.toml").read_text()
 HOVER = (EXAMPLES / "hover.toml").read_text()
+LEGS = (EXAMPLES / "legs.toml").read_text()
 
 
 def _edit(text: str, old: str, new: str) -> str:
@@ -33,8 +34,8 @@ BROKEN = [
     ("negative radius", _edit(CIRCLE, "radius_m = 0.5", "radius_m = -0.5"),
      "slung check: bad.toml: mission.reference.radius_m must be > 0.0, got -0.5", "err"),
     ("unknown mission field", _edit(CIRCLE, 'start = "hanging"', 'start = "hanging"\nspeed = 3'),
-     "slung check: bad.toml: mission: unknown field(s) speed (allowed: floor_z_m, geofence, land_after, max_tilt_deg, "
-     "profile, reference, setdown_xy_m, start)", "err"),
+     "slung check: bad.toml: mission: unknown field(s) speed (allowed: floor_z_m, geofence, land_after, legs, "
+     "max_tilt_deg, profile, reference, setdown_xy_m, start)", "err"),
     ("quoted number", _edit(CIRCLE, "radius_m = 0.5", 'radius_m = "0.5"'),
      "slung check: bad.toml: mission.reference.radius_m must be a number, got '0.5'", "err"),
     ("zero law time scale", _edit(HOVER, "di_time_s = 0.35", "di_time_s = 0"),
@@ -55,6 +56,22 @@ BROKEN = [
      "refused: reference infeasible: law_thrust_max fails at t=0.620 s: value 43.2323, limit 30", "out"),
     ("thrust limit below the hover thrust", HOVER.replace("thrust_max_n = 30.0", "thrust_max_n = 15.0"),
      "refused: reference infeasible: thrust_max fails at t=", "out"),
+    ("negative radius of a leg", _edit(LEGS, "radius_m = 0.4", "radius_m = -0.4"),
+     "slung check: bad.toml: mission.legs[2].radius_m must be > 0.0, got -0.4", "err"),
+    ("unknown field of a leg", _edit(LEGS, "period_s = 12.0", "period_s = 12.0\nspeed = 1"),
+     "slung check: bad.toml: mission.legs[4]: unknown field(s) speed (allowed: center_m, duration_s, half_height_m, "
+     "half_width_m, kind, period_s)", "err"),
+    ("leg joined with a jump", _edit(LEGS, "duration_s = 12.0\nblend_s = 6.0", "duration_s = 12.0"),
+     "slung check: bad.toml: mission.legs[2] starts with a position [0.4, 0.0, 1.2] but mission.legs[1] ends with "
+     "[0.0, 0.0, 1.2]: set mission.legs[2].blend_s > 0 to blend into it", "err"),
+    ("blend longer than its leg", _edit(LEGS, "duration_s = 6.0\nblend_s = 6.0", "duration_s = 6.0\nblend_s = 7.0"),
+     "slung check: bad.toml: mission.legs[3].blend_s = 7 must be at most the leg's duration_s = 6", "err"),
+    ("both a reference and legs", LEGS.replace("\n[[mission.legs]]\n", "\n[mission.reference]\nkind = \"hold\"\n"
+                                                "position_m = [0.0, 0.0, 1.2]\nduration_s = 1.0\n\n[[mission.legs]]\n", 1),
+     "slung check: bad.toml: mission needs exactly one of mission.reference (one reference) or mission.legs "
+     "(a list of legs), got both", "err"),
+    ("legs' blend too short for the law", _edit(LEGS, "duration_s = 12.0\nblend_s = 6.0", "duration_s = 12.0\nblend_s = 1.0"),
+     "refused: reference infeasible: law_tilt fails at t=", "out"),
     ("battery too small", _edit(HOVER, "capacity_mah = 5100", "capacity_mah = 100"),
      "refused: flight time 45 s exceeds the battery's 22 s (100 mAh from 100 % to the 30 % reserve at 11.7 A)", "out"),
 ]
@@ -77,7 +94,7 @@ def test_check_refuses_broken_mission(tmp_path, capsys, name, text, expected, st
         assert err == ""
 
 
-@pytest.mark.parametrize("name", ["hover", "waypoints", "circle"])
+@pytest.mark.parametrize("name", ["hover", "waypoints", "circle", "legs"])
 def test_examples_pass_the_check(capsys, name):
     rc = main(["check", str(EXAMPLES / f"{name}.toml")])
     out = capsys.readouterr().out
@@ -117,7 +134,7 @@ def test_fly_refuses_before_arming_with_the_same_line(tmp_path):
 
 
 @pytest.mark.parametrize("name,end", [("hover", "done"), ("waypoints", "hover after the mission"),
-                                      ("circle", "hover after the mission")])
+                                      ("circle", "hover after the mission"), ("legs", "hover after the mission")])
 def test_examples_fly_in_simulated_time(name, end):
     sc = load_scenario(EXAMPLES / f"{name}.toml")
     s = run_scenario(sc, "slung", seed=0).summary
@@ -159,3 +176,32 @@ def test_waypoint_leg_speeds():
     L0 = np.linalg.norm(ref.points_m[1] - ref.points_m[0])
     L1 = np.linalg.norm(ref.points_m[2] - ref.points_m[1])
     assert d1 / L1 > d0 / L0
+
+
+def test_legs_are_one_c4_reference_flown_leg_after_leg():
+    sc = load_scenario(EXAMPLES / "legs.toml")
+    m = sc.mission
+    assert m.reference_kind == "legs"
+    ref = m.reference
+    kinds = [type(r).__name__ for r, _, _ in ref.legs]
+    assert kinds == ["HoldReference", "WaypointReference", "CircleReference", "HoldReference", "Figure8Ref"]
+    durs = [d for _, d, _ in ref.legs]
+    assert m.track_duration_s == pytest.approx(sum(durs), abs=1e-12)
+    # after each blend window, the reference is the leg itself on its own time
+    for (leg, dur, blend), t0 in zip(ref.legs, ref.starts_s):
+        for tau in np.linspace(blend, dur, 7)[:-1]:
+            a, b = ref.sample(t0 + tau), leg.sample(tau)
+            for name in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):  # (t0 + tau) - t0 rounds
+                assert np.allclose(getattr(a, name), getattr(b, name), rtol=0.0, atol=1e-12), (t0, tau, name)
+    # C^4 at every joint: position and 1st-4th derivatives continuous across each leg's start
+    # and the end of its blend
+    h = 1e-7
+    for t0, (_, _, blend) in zip(ref.starts_s[1:], ref.legs[1:]):
+        for t in (t0, t0 + blend):
+            lo, hi = ref.sample(t - h), ref.sample(t + h)
+            for name in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):
+                assert np.max(np.abs(getattr(hi, name) - getattr(lo, name))) < 1e-4, (t, name)
+    # the joint without a blend meets at rest: hold -> waypoints from the hold's point
+    assert ref.legs[1][2] == 0.0
+    s = ref.sample(ref.starts_s[1])
+    assert np.array_equal(s.pos_m, [0.0, 0.0, 1.2]) and not np.any(s.vel_m_s)

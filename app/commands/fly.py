@@ -322,6 +322,8 @@ def _describe_reference(m) -> str:
     if kind == "waypoints":
         n = len(getattr(r, "points_m", getattr(r, "points", [])))
         return f"waypoints ({n} points)" if n else "waypoints"
+    if kind == "legs":
+        return f"{len(r.legs)} legs over {r.duration_s:.1f} s"
     return kind
 
 

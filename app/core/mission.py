@@ -14,7 +14,12 @@ package's (:mod:`app.core.reference`); this module adds
   (1st-4th derivatives zero at both ends): a C^4 hand-over from one reference to another
   (derivatives by Leibniz's rule), used to start tracking from the current load position and
   to leave the mission for the set-down point without a jump;
-* :class:`ShiftedRef` - a reference started at a given flight time.
+* :class:`ShiftedRef` - a reference started at a given flight time;
+* :class:`LegsRef` - a mission made of legs (``[[mission.legs]]``), each one of the reference
+  kinds for its ``duration_s``, one after the other: leg i + 1 starts at the end of leg i and
+  takes over from it through a :class:`BlendRef` of ``blend_s`` [s] (C^4); ``blend_s = 0`` (the
+  default) joins two legs that meet at rest at the same point (a hold or a waypoint plan's end
+  and the next leg's start), and is refused where they would not.
 
 The tracking phase lasts ``MissionSpec.track_duration_s`` (mission time 0 = end of the
 hand-over).
@@ -111,6 +116,51 @@ class ShiftedRef:
 
     def sample(self, t_s: float) -> RefSample:
         return self.ref.sample(t_s - self.t0_s)
+
+
+class _Switch:
+    """``A`` before ``t0_s``, ``B`` from it on."""
+
+    def __init__(self, a, b, t0_s: float):
+        self.a, self.b, self.t0_s = a, b, float(t0_s)
+
+    def sample(self, t_s: float) -> RefSample:
+        return self.a.sample(t_s) if t_s < self.t0_s else self.b.sample(t_s)
+
+
+class LegsRef:
+    """Legs ``(reference, duration_s, blend_s)`` flown one after the other (module docstring).
+
+    Leg i runs on its own time from its start ``T_i = sum of the earlier durations``; over
+    ``[T_i, T_i + blend_s_i]`` the reference blends from leg i - 1 (continued) into leg i.
+    After the last leg: the last leg continued."""
+
+    def __init__(self, legs):
+        if not legs:
+            raise ValueError("LegsRef needs at least one leg")
+        self.legs = [(ref, float(dur), float(blend)) for ref, dur, blend in legs]
+        self.starts_s = []
+        t = 0.0
+        joined = None
+        for ref, dur, blend in self.legs:
+            self.starts_s.append(t)
+            leg = ShiftedRef(ref, t)
+            if joined is None:
+                joined = leg
+            elif blend > 0.0:
+                joined = BlendRef(joined, leg, t, blend)
+            else:  # the legs meet at rest at the same point (checked by legs_from_list)
+                joined = _Switch(joined, leg, t)
+            t += dur
+        self.duration_s = t
+        self._ref = joined
+
+    def sample(self, t_s: float) -> RefSample:
+        return self._ref.sample(t_s)
+
+
+#: a joint with blend_s = 0 must match to this [m, m/s, ...] in position and 1st-4th derivatives
+LEG_JOINT_TOL = 1e-9
 
 
 # --------------------------------------------------------------------------------------------
@@ -289,15 +339,55 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
     return ref, dur
 
 
+def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
+    """(reference, tracking duration [s]) of ``[[mission.legs]]``: each leg a reference table
+    (:func:`reference_from_dict`, its ``duration_s`` required except for waypoints) plus
+    ``blend_s`` [s] (>= 0, at most the leg's duration; 0 by default, which needs the leg to
+    start where and as the previous one ends: at rest at the same point)."""
+    if not isinstance(legs, list) or not legs:
+        raise ValueError(f"{path} must be a non-empty list of leg tables ([[{path}]])")
+    out = []
+    for i, leg in enumerate(legs):
+        lp = f"{path}[{i}]"
+        if not isinstance(leg, dict):
+            raise ValueError(f"{lp} must be a table, got {type(leg).__name__}")
+        body = {k: v for k, v in leg.items() if k != "blend_s"}
+        ref, dur = reference_from_dict(body, lp)
+        blend = _num(leg, "blend_s", lp, 0.0, nonneg=True)
+        if i == 0 and blend != 0.0:
+            raise ValueError(f"{lp}.blend_s must be 0 for the first leg (tracking starts from the hand-over), got {blend:g}")
+        if blend > dur:
+            raise ValueError(f"{lp}.blend_s = {blend:g} must be at most the leg's duration_s = {dur:g}")
+        if i > 0 and blend == 0.0:
+            prev_ref, prev_dur, _ = out[-1]
+            a, b = _derivs(prev_ref.sample(prev_dur)), _derivs(ref.sample(0.0))
+            names = ("position", "velocity", "acceleration", "jerk", "snap")
+            for k in range(5):
+                gap = float(np.max(np.abs(a[k] - b[k])))
+                if gap > LEG_JOINT_TOL:
+                    raise ValueError(
+                        f"{lp} starts with a {names[k]} {np.round(b[k], 4).tolist()} but {path}[{i - 1}] ends with "
+                        f"{np.round(a[k], 4).tolist()}: set {lp}.blend_s > 0 to blend into it")
+        out.append((ref, dur, blend))
+    ref = LegsRef(out)
+    return ref, ref.duration_s
+
+
 def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> MissionSpec:
     """Parse and validate a mission table. Raises ValueError naming the bad field."""
-    check_table_keys(d, {"start", "reference", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
+    check_table_keys(d, {"start", "reference", "legs", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
     start = d.get("start", "floor")
     if start not in ("floor", "hanging"):
         raise ValueError(f"{path}.start must be 'floor' or 'hanging', got {start!r}")
-    if "reference" not in d:
-        raise ValueError(f"{path}.reference is required")
-    ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
+    if ("reference" in d) == ("legs" in d):
+        raise ValueError(f"{path} needs exactly one of {path}.reference (one reference) or {path}.legs "
+                         f"(a list of legs), got {'both' if 'reference' in d else 'neither'}")
+    if "legs" in d:
+        ref, duration = legs_from_list(d["legs"], f"{path}.legs")
+        kind = "legs"
+    else:
+        ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
+        kind = d["reference"]["kind"]
     gf_d = d.get("geofence", {})
     check_table_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
     gf = Geofence(_vec(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
@@ -322,7 +412,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         start=start,
         reference=ref,
         track_duration_s=duration,
-        reference_kind=d["reference"]["kind"],
+        reference_kind=kind,
         setdown_xy_m=setdown,
         floor_z_m=floor,
         land_after=land_after,
