@@ -46,7 +46,7 @@ class ListRecorder:
         self.ticks = 0
         self.frames = 0
 
-    def tick(self, t_ns, frames, status, command, estimate, sent_ns):
+    def tick(self, t_ns, frames, status, command, estimate, sent_ns, **_):
         self.ticks += 1
         self.frames += len(frames)
         if self.log is not None:

@@ -36,7 +36,7 @@ class _Capture:
     def __init__(self):
         self.ticks = []
 
-    def tick(self, t_ns, frames, status, command, estimate, sent_ns):
+    def tick(self, t_ns, frames, status, command, estimate, sent_ns, **_):
         self.ticks.append((tuple(frames), status, command, estimate))
 
     def event(self, *a, **k):

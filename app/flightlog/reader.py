@@ -112,11 +112,16 @@ def frame_from_record(r: dict) -> ReceivedFrame:
 @dataclass(frozen=True)
 class TickInput:
     """What one recorded tick consumed: its time [ns, flight clock], the frames (in order) and
-    the vehicle status it read."""
+    the vehicle status it read; ``abort`` the abort input it stepped with and
+    ``capture_clock_offset_s`` the capture clock offset [s] applied before its step (None: none;
+    ``has_inputs``: false for a log written before both were recorded)."""
 
     t_ns: int
     frames: tuple
     status: VehicleStatus
+    abort: bool = False
+    capture_clock_offset_s: float | None = None
+    has_inputs: bool = False
 
 
 @dataclass
@@ -168,8 +173,11 @@ class FlightLog:
             t = r["t_ns"]
             fr = tuple(frame_from_record(frames[(t, n)]) for n in r["frame_numbers"] if (t, n) in frames)
             att = r["attitude_quat_wxyz"]
+            off = r.get("capture_clock_offset_s")
             out.append(TickInput(t, fr, VehicleStatus(armed=bool(r["armed"]), landed=bool(r["landed"]),
-                                                      attitude_quat_wxyz=None if att is None else _tuple(att, 4))))
+                                                      attitude_quat_wxyz=None if att is None else _tuple(att, 4)),
+                                 abort=bool(r.get("abort", False)), capture_clock_offset_s=None if off is None else float(off),
+                                 has_inputs="abort" in r))
         return out
 
     @property

@@ -23,12 +23,13 @@ name is unique among the nested tables (``flight.k_b``, ``flight.di_time_s``);
 The replay is open loop: the recorded vehicle motion is fed back whatever the replayed setpoints
 are, so after a change the differences show where and how far the commands first diverge.
 
-Limits: the operator's abort is not an input of ``/tick``, so a flight aborted by the operator
-diverges at the abort. In a real-time log the capture clock offset (which the runtime estimates
-from the frames, :class:`app.runtime.mocap_in.CaptureClockOffset`) is rebuilt from the recorded
+Each ``/tick`` record carries the abort input the tick stepped with and the capture clock offset
+the runtime applied before its step (``abort``, ``capture_clock_offset_s``): the replay feeds
+both back, so a real-time log replays exactly by construction (an operator's abort included).
+Logs written before these were recorded: the abort is taken as never given, and in a real-time
+log the offset (:class:`app.runtime.mocap_in.CaptureClockOffset`) is rebuilt from the recorded
 frames; frames the runtime dropped as stale also entered its estimate but are not in the log, so
-after a mocap stall the replay can differ (measured on a bench log: bit for bit for 37.6 s, up to
-the stall that ended it in a failsafe).
+after a mocap stall such a replay can differ.
 """
 
 from __future__ import annotations
@@ -313,8 +314,9 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
     if not inputs:
         raise ConfigError(f"{log.path} has no recorded ticks (/tick) to replay")
     realtime = (meta.get("clock") or {}).get("log_time") == "monotonic"
+    recorded_inputs = all(ti.has_inputs for ti in inputs)
     clock = None
-    if realtime:
+    if realtime and not recorded_inputs:
         # the runtime's capture clock offset (app.runtime.mocap_in), rebuilt from the frames
         clock = _capture_clock(meta)
         notes.append("real-time log: the capture clock offset is rebuilt from the recorded frames (the runtime's "
@@ -345,7 +347,10 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
                 computer.estimator.set_capture_clock_offset(off)
                 cur_off = off
         link.status_now = ti.status
-        cmd: Command = loop.tick(ti.t_ns, ti.frames)
+        if recorded_inputs:
+            cmd: Command = loop.tick(ti.t_ns, ti.frames, ti.abort, capture_clock_offset_s=ti.capture_clock_offset_s)
+        else:
+            cmd = loop.tick(ti.t_ns, ti.frames)
         rates[i] = cmd.rate_sp_frd_rad_s
         thr[i] = cmd.thrust_norm
         phases.append(cmd.phase.value)

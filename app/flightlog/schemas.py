@@ -145,7 +145,13 @@ MOCAP_FRAME = _obj("slung.MocapFrame", "One mocap frame as received (log_time = 
 TICK = _obj("slung.Tick", "The loop body's inputs of one tick (what replay needs besides the frames).", {
     "t_ns": T_NS, "sent_ns": {"type": "integer", "description": "setpoint handed to the link [ns], flight clock"},
     "frame_numbers": {"type": "array", "items": INT, "description": "mocap frames consumed by this tick, in order"},
-    "armed": BOOL, "landed": BOOL, "attitude_quat_wxyz": _opt(QUAT), "phase": STR, "action": STR})
+    "armed": BOOL, "landed": BOOL, "attitude_quat_wxyz": _opt(QUAT), "phase": STR, "action": STR,
+    "abort": {"type": "boolean", "description": "the abort input the tick stepped with (operator, supervisor)"},
+    "capture_clock_offset_s": {"type": ["number", "null"], "description": "capture clock offset [s] applied to "
+                               "the estimator before this tick's step (real time: the runtime's new estimate), "
+                               "null when unchanged"}},
+    # (logs written before abort / capture_clock_offset_s were recorded lack them)
+    required=["t_ns", "sent_ns", "frame_numbers", "armed", "landed", "attitude_quat_wxyz", "phase", "action"])
 
 ESTIMATE = _obj("slung.Estimate", "StateEstimate the tick flew on (world z up, SI).", {
     "t_ns": T_NS, "load_pos_m": VEC3, "load_vel_m_s": VEC3, "load_acc_m_s2": VEC3,

@@ -407,13 +407,14 @@ class FlightRecorder:
         _OPEN.add(self)
 
     # ---------------------------------------------------------------- caller side (Recorder)
-    def tick(self, t_ns: int, frames: Sequence, status, command, estimate, sent_ns: int) -> None:
+    def tick(self, t_ns: int, frames: Sequence, status, command, estimate, sent_ns: int, abort: bool = False,
+             capture_clock_offset_s: float | None = None) -> None:
         q = self._q
         if self._closed or len(q) >= self._tick_limit:
             if not (self._wait and self._room(self._tick_limit)):
                 self._dropped += 1
                 return
-        q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns))
+        q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns, abort, capture_clock_offset_s))
         self._enqueued += 1
 
     def event(self, t_ns: int, kind: str, text: str, severity: str = "info") -> None:
@@ -561,7 +562,7 @@ class FlightRecorder:
             self.live._log(spec, data, t)
 
     # ---------------------------------------------------------------- messages
-    def _tick(self, t_ns, frames, status, cmd, est, sent_ns) -> None:
+    def _tick(self, t_ns, frames, status, cmd, est, sent_ns, abort=False, offset_s=None) -> None:
         t_ns = int(t_ns)
         self._last_t_ns = t_ns
         C = self._specs
@@ -582,7 +583,8 @@ class FlightRecorder:
         self._emit(C[S.TOPIC_TICK], t_ns, {
             "t_ns": t_ns, "sent_ns": int(sent_ns), "frame_numbers": numbers, "armed": bool(status.armed),
             "landed": bool(status.landed), "attitude_quat_wxyz": att,
-            "phase": phase, "action": action})
+            "phase": phase, "action": action, "abort": bool(abort),
+            "capture_clock_offset_s": None if offset_s is None else float(offset_s)})
         lf = self._last_frame
         self._emit(C[S.TOPIC_SETPOINT], t_ns, {
             "t_ns": t_ns, "sent_ns": int(sent_ns), "rate_sp_frd_rad_s": cmd.rate_sp_frd_rad_s,

@@ -54,9 +54,12 @@ class Recorder(Protocol):
     """The flight log as the loop body sees it. Every call queues and returns at once."""
 
     def tick(self, t_ns: int, frames: Sequence[ReceivedFrame], status: VehicleStatus, command: Command,
-             estimate: StateEstimate | None, sent_ns: int) -> None:
+             estimate: StateEstimate | None, sent_ns: int, abort: bool = False,
+             capture_clock_offset_s: float | None = None) -> None:
         """One control tick: the frames it consumed, the status it read, what it commanded and
-        the estimate it flew on; ``sent_ns`` the time the setpoint was handed to the link."""
+        the estimate it flew on; ``sent_ns`` the time the setpoint was handed to the link;
+        ``abort`` the abort input it stepped with; ``capture_clock_offset_s`` the capture clock
+        offset [s] it applied to the estimator before stepping (None: none this tick)."""
 
     def event(self, t_ns: int, kind: str, text: str, severity: str = "info") -> None:
         """A phase change, failsafe, refused command, status text or operator input."""
@@ -89,7 +92,13 @@ class FlightLoop:
         self._last_action_ns: int | None = None
         self._last_phase = None
 
-    def tick(self, now_ns: int, frames: Sequence[ReceivedFrame] = (), abort: bool = False) -> Command:
+    def tick(self, now_ns: int, frames: Sequence[ReceivedFrame] = (), abort: bool = False,
+             capture_clock_offset_s: float | None = None) -> Command:
+        """One tick at ``now_ns``. ``capture_clock_offset_s`` (real time: the runtime's new
+        estimate of the capture clock offset [s]) is applied to the estimator before the step
+        and recorded with the tick, as is ``abort``, so a replay is exact by construction."""
+        if capture_clock_offset_s is not None:
+            self.computer.estimator.set_capture_clock_offset(capture_clock_offset_s)
         status = self.link.status()
         cmd = self.computer.step(now_ns * 1e-9, [r.frame for r in frames], status, abort)
         self.link.send_setpoint(now_ns, cmd.rate_sp_frd_rad_s, cmd.thrust_norm)
@@ -100,7 +109,8 @@ class FlightLoop:
         if self.recorder is not None:
             if cmd.phase != self._last_phase:
                 self.recorder.event(now_ns, "phase", f"{cmd.phase.value}: {cmd.reason}")
-            self.recorder.tick(now_ns, frames, status, cmd, self.computer.last_estimate, now_ns)
+            self.recorder.tick(now_ns, frames, status, cmd, self.computer.last_estimate, now_ns,
+                               abort=bool(abort), capture_clock_offset_s=capture_clock_offset_s)
         self._last_phase = cmd.phase
         self.last_command = cmd
         return cmd

@@ -95,11 +95,12 @@ class RealtimeLoop:
 
     def _tick(self, now: int) -> None:
         d = self.mocap.drain()
-        est = self.flight_loop.computer.estimator
+        new_offset_s = None
         if d.offset_s is not None and (d.offset_s != self.offset_s or d.clock_restarted):
             # a change the estimator tells apart: a better estimate of the same clock, or a
-            # new capture clock (QTM restarted), whose frame numbering it restarts itself
-            est.set_capture_clock_offset(d.offset_s)
+            # new capture clock (QTM restarted), whose frame numbering it restarts itself;
+            # the loop applies it before the step and records it with the tick (/tick)
+            new_offset_s = d.offset_s
             self.offset_s = d.offset_s
         rec = self.recorder
         if rec is not None:
@@ -107,7 +108,7 @@ class RealtimeLoop:
                 rec.event(t, kind, text, "warning" if kind == "mocap_clock_jump" else "info")
         if self.tick_hook is not None:
             self.tick_hook(now)
-        self.flight_loop.tick(now, d.frames, self.abort)
+        self.flight_loop.tick(now, d.frames, self.abort, capture_clock_offset_s=new_offset_s)
         if rec is not None and now >= self._next_log_ns:
             self._next_log_ns = now + 1_000_000_000
             st = self.schedule.stats
