@@ -2,7 +2,8 @@
 `slung fly` (real MAVSDK, real zenoh, the real qtm-rt client), each fault injected from outside
 the app as it happens in a lab:
 
-* the bench mission completes; its log has every channel and reads back with the mcap reader;
+* the bench mission completes; its log has every channel, reads back with the mcap reader and
+  replays identically (slung replay, within REPLAY_TOLERANCE);
 * offboard loss on the vehicle side (a UDP relay between vehicle and app drops the app's
   packets): PX4's failsafe lands the vehicle, the app ends not completed;
 * mocap loss (the bridge is killed): the app lands;
@@ -38,6 +39,7 @@ from mcap.stream_reader import StreamReader
 
 from app.commands.common import free_local_port
 from app.flightlog import read_log
+from app.flightlog.replay import REPLAY_TOLERANCE, replay
 from sim.bench_rig import Bench, BenchError
 from sim.relays import UdpRelay
 
@@ -198,6 +200,10 @@ def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path):
     phases = [r["phase"] for r in log.channels["/phase"].records]
     for ph in ("takeoff", "liftoff", "track", "setdown", "land", "done"):
         assert ph in phases, phases
+    # the log replays exactly: every /tick carries the capture clock offset and abort it stepped with
+    res = replay(log)
+    assert res.ticks > 1000 and res.max_abs_diff() <= REPLAY_TOLERANCE, [(c.name, c.max_abs, c.at_t_s) for c in res.channels]
+    assert res.phases_replayed == res.phases_recorded and res.action_mismatches == 0
     assert (tmp_path.glob("bench-*/sim_stats.json"))
 
 
