@@ -47,8 +47,9 @@ from numba import njit
 
 import sim.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
 from sim.params import (
-    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_W, PI_GUSTON,
-    PI_J, PI_KM, PI_LOAD_ON, PI_M, PI_ML, PI_MU, PI_RX, PI_RY, PI_TAU_DN, PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND,
+    N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_REF, PI_GUST_SIG0,
+    PI_GUST_W, PI_GUSTON, PI_J, PI_KM, PI_LOAD_ON, PI_M, PI_ML, PI_MU, PI_NSCHED, PI_RX, PI_RY, PI_SCHED, PI_TAU_DN,
+    PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND, SC_DB, SC_DSIG, SC_DW, SC_KIND, SC_T0, SC_T1, SCHED_W, SCHEDULE_TOL_S,
 )
 
 # Bits of the resolved mode returned by derivatives().
@@ -65,27 +66,80 @@ def rotor_thrust_at(f0, fc, t_local, prm, i):
     return fc[i] + (f0[i] - fc[i]) * math.exp(-t_local / tau)
 
 
+@njit(cache=True, inline="always")
+def schedule_weight(prm, j, t_s, t_edge_s):
+    """Fraction in effect of scheduled change ``j`` (:class:`sim.params.ScheduledChange`):
+    a ramp at ``t_s``; the edges of a step or a pulse at ``t_edge_s``, the start of the
+    integration segment (the hybrid integrator splits its steps at every edge, so the whole
+    segment sees one side of it; an edge within ``SCHEDULE_TOL_S`` of the start is in effect)."""
+    row = PI_SCHED + j * SCHED_W
+    t0 = prm[row + SC_T0]
+    kind = prm[row + SC_KIND]
+    if kind == 1.0:
+        t1 = prm[row + SC_T1]
+        if t_s <= t0:
+            return 0.0
+        if t_s >= t1:
+            return 1.0
+        return (t_s - t0) / (t1 - t0)
+    if t_edge_s < t0 - SCHEDULE_TOL_S:
+        return 0.0
+    if kind == 2.0 and t_edge_s >= prm[row + SC_T1] - SCHEDULE_TOL_S:
+        return 0.0
+    return 1.0
+
+
 @njit(cache=True)
-def thrust_disturbance(t_s, prm):
-    """``b(t) = b0 + clip(drift * t, -max, max)`` [N] along body z."""
+def thrust_disturbance(t_s, prm, t_edge_s):
+    """``b(t) = b0 + clip(drift * t, -max, max) + scheduled changes`` [N] along body z
+    (``t_edge_s``: see :func:`schedule_weight`)."""
     dr = prm[PI_BDRIFT] * t_s
     m = prm[PI_BMAX]
     if dr > m:
         dr = m
     elif dr < -m:
         dr = -m
-    return prm[PI_B0] + dr
+    b = prm[PI_B0] + dr
+    for j in range(int(prm[PI_NSCHED])):
+        db = prm[PI_SCHED + j * SCHED_W + SC_DB]
+        if db != 0.0:
+            b += db * schedule_weight(prm, j, t_s, t_edge_s)
+    return b
 
 
 @njit(cache=True)
-def wind_component(t_s, prm, k):
-    """Wind velocity along world axis ``k`` [m/s] at ``t_s``: mean + sum of gust sinusoids."""
+def wind_component(t_s, prm, k, t_edge_s):
+    """Wind velocity along world axis ``k`` [m/s] at ``t_s``: mean + sum of gust sinusoids
+    scaled to the gust rms, both with their scheduled changes."""
     w = prm[PI_WIND + k]
+    sig = prm[PI_GUST_SIG0]
+    for j in range(int(prm[PI_NSCHED])):
+        row = PI_SCHED + j * SCHED_W
+        dw = prm[row + SC_DW + k]
+        ds = prm[row + SC_DSIG]
+        if dw != 0.0 or ds != 0.0:
+            f = schedule_weight(prm, j, t_s, t_edge_s)
+            w += dw * f
+            sig += ds * f
     if prm[PI_GUSTON] > 0.5:
+        gf = sig / prm[PI_GUST_REF]  # exactly 1 without a scheduled gust change
         base = k * N_GUST
         for j in range(N_GUST):
-            w += prm[PI_GUST_A + base + j] * math.sin(prm[PI_GUST_W + base + j] * t_s + prm[PI_GUST_PH + base + j])
+            w += (gf * prm[PI_GUST_A + base + j]) * math.sin(prm[PI_GUST_W + base + j] * t_s
+                                                             + prm[PI_GUST_PH + base + j])
     return w
+
+
+@njit(cache=True)
+def next_schedule_edge(prm, t_from_s, t_to_s):
+    """The first scheduled start or end in ``(t_from_s + tol, t_to_s - tol)``, else ``inf``."""
+    t_next = math.inf
+    for j in range(int(prm[PI_NSCHED])):
+        row = PI_SCHED + j * SCHED_W
+        for t_e in (prm[row + SC_T0], prm[row + SC_T1]):
+            if t_from_s + SCHEDULE_TOL_S < t_e < t_to_s - SCHEDULE_TOL_S and t_e < t_next:
+                t_next = t_e
+    return t_next
 
 
 @njit(cache=True)
@@ -108,16 +162,17 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     f3 = rotor_thrust_at(f0, fc, t_local, prm, 2)
     f4 = rotor_thrust_at(f0, fc, t_local, prm, 3)
     fsum = f1 + f2 + f3 + f4
-    T = fsum + thrust_disturbance(t_abs, prm)
+    t_edge = t_abs - t_local  # the start of the integration segment (see schedule_weight)
+    T = fsum + thrust_disturbance(t_abs, prm, t_edge)
     qw, qx, qy, qz = y[6], y[7], y[8], y[9]
     # third column of R(q): the thrust axis in world
     r13 = 2.0 * (qx * qz + qw * qy)
     r23 = 2.0 * (qy * qz - qw * qx)
     r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
     # --- wind (world)
-    wx = wind_component(t_abs, prm, 0)
-    wy = wind_component(t_abs, prm, 1)
-    wz = wind_component(t_abs, prm, 2)
+    wx = wind_component(t_abs, prm, 0, t_edge)
+    wy = wind_component(t_abs, prm, 1, t_edge)
+    wz = wind_component(t_abs, prm, 2, t_edge)
     # --- external forces (no cable, no contact)
     Fqx = T * r13 - cdv * (y[3] - wx)
     Fqy = T * r23 - cdv * (y[4] - wy)

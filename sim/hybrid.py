@@ -7,7 +7,9 @@ One physics step of length ``dt`` (:func:`physics_step`):
    held until its next tick (zero-order hold, like PX4's output). A tick inside a physics
    step splits the step there (steps 2-3 below run on each part), so the controller's
    sampling does not depend on the physics step and refining the step refines only the
-   integration.
+   integration. A scheduled disturbance edge (the start or the end of a step, ramp or pulse,
+   :class:`sim.params.ScheduledChange`) inside a step splits it the same way, so a step change
+   of b or of the wind acts from its stated time exactly.
 2. The right-hand side is evaluated at the step start; the modes it resolves (a taut cable
    whose tension would drop below ``-slack_tension_n`` goes slack, a floor reaction that would
    pull is released: liftoff) become the mode flags, with an event at that time. These
@@ -53,9 +55,11 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from sim.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, rotor_thrust_at
+from sim.dynamics import (
+    MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, next_schedule_edge, rotor_thrust_at,
+)
 from sim.params import (
-    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_LOAD_ON, PI_M, PI_ML, PI_RDT,
+    PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_NSCHED, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_LOAD_ON, PI_M, PI_ML, PI_RDT,
     PI_TMAX, PI_ZENO,
 )
 from sim.rate_loop import rate_control
@@ -425,6 +429,11 @@ def physics_step(x, u, prm, ws, ev, nev):
             fc[i] = tmax * (fac * uc * uc + (1.0 - fac) * uc)
         tick = x[SX_RT0] + x[SX_RK] * rdt - t0
         end = dt if tick >= dt - _T_TOL_S else tick
+        # a scheduled disturbance edge inside the segment splits it there
+        if prm[PI_NSCHED] > 0.0:
+            edge = next_schedule_edge(prm, t0 + seg, t0 + end)
+            if edge < math.inf:
+                end = edge - t0
         nev = _integrate(x, y, t0 + seg, end - seg, f0, fc, prm, ws, ev, nev)
         # rotor thrusts at the end of the segment: the exact solution of the lag
         for i in range(4):

@@ -310,13 +310,96 @@ class GroundParams:
         _numbers(self, ("load_restitution",), lo=0.0, lo_open=False, hi=1.0, hi_open=True)
 
 
+#: Kinds of a scheduled disturbance change (:class:`ScheduledChange`), in the kernel's code order.
+SCHEDULE_KINDS = ("step", "ramp", "pulse")
+#: Most scheduled changes one run takes (the kernels' parameter vector has a slot for each).
+MAX_SCHEDULE = 32
+#: Scheduled edges within this of a physics-step boundary take effect there [s].
+SCHEDULE_TOL_S = 1e-9
+
+
+@dataclass(frozen=True)
+class ScheduledChange:
+    """A change of the disturbance at a stated simulated time (``[[disturbance.schedule]]``).
+
+    ``kind`` ``"step"``: the change applies from ``t_s`` on; ``"ramp"``: it grows linearly
+    from 0 at ``t_s`` to the full change at ``t_s + duration_s`` (rate change / duration_s) and
+    stays; ``"pulse"``: it applies on ``[t_s, t_s + duration_s)`` and is then removed. The
+    changes (added to the configured values, several quantities may change at once):
+    ``thrust_bias_n`` (b [N]), ``wind_mean_m_s`` (mean wind, world (x, y, z) [m/s]) and
+    ``gust_sigma_m_s`` (gust rms per axis [m/s]; from 0 it turns gusts on, back to 0 off).
+
+    Attributes
+    ----------
+    t_s : float  start [s], simulated time
+    kind : str  ``"step" | "ramp" | "pulse"``
+    duration_s : float  ramp / pulse length [s] (> 0); 0 for a step
+    thrust_bias_n : float  change of b [N]
+    wind_mean_m_s : (x, y, z)  change of the mean wind [m/s]
+    gust_sigma_m_s : float  change of the gust rms [m/s]
+    """
+
+    t_s: float
+    kind: str = "step"
+    duration_s: float = 0.0
+    thrust_bias_n: float = 0.0
+    wind_mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_sigma_m_s: float = 0.0
+
+    def __post_init__(self):
+        c = "ScheduledChange"
+        _check(self.kind in SCHEDULE_KINDS, c, "kind", f"must be one of {', '.join(SCHEDULE_KINDS)}", self.kind)
+        _numbers(self, ("t_s",), lo=0.0, lo_open=False)
+        if self.kind == "step":
+            _check(self.duration_s == 0, c, "duration_s", "must be 0 (or absent) for a step", self.duration_s)
+        else:
+            _numbers(self, ("duration_s",), lo=0.0)
+        _numbers(self, ("thrust_bias_n", "gust_sigma_m_s"))
+        object.__setattr__(self, "wind_mean_m_s", _vec(self.wind_mean_m_s, 3, c, "wind_mean_m_s"))
+        _check(self.thrust_bias_n != 0 or any(self.wind_mean_m_s) or self.gust_sigma_m_s != 0, c, "thrust_bias_n",
+               "changes nothing: give thrust_bias_n, wind_mean_m_s or gust_sigma_m_s", 0.0)
+
+    @property
+    def end_s(self) -> float:
+        return self.t_s + self.duration_s
+
+    def weight(self, t_s: float, left: bool = False) -> float:
+        """The fraction of the change in effect at ``t_s`` (``left``: just before ``t_s``)."""
+        if self.kind == "ramp":
+            return min(1.0, max(0.0, (t_s - self.t_s) / self.duration_s))
+        on = t_s > self.t_s if left else t_s >= self.t_s
+        if self.kind == "pulse":
+            on = on and (t_s <= self.end_s if left else t_s < self.end_s)
+        return 1.0 if on else 0.0
+
+
+def _schedule(entries, path: str) -> tuple:
+    out = []
+    for i, o in enumerate(entries):
+        if isinstance(o, ScheduledChange):
+            out.append(o)
+        elif isinstance(o, dict):
+            out.append(_from_dict(ScheduledChange, o, f"{path}[{i}]"))
+        else:
+            raise ValueError(f"{path}[{i}] must be a table (t_s, kind, duration_s, thrust_bias_n, wind_mean_m_s, "
+                             f"gust_sigma_m_s), got {o!r}")
+    if len(out) > MAX_SCHEDULE:
+        raise ValueError(f"{path} has {len(out)} entries, at most {MAX_SCHEDULE}")
+    return tuple(out)
+
+
 @dataclass(frozen=True)
 class DisturbanceParams:
-    """Thrust disturbance and battery.
+    """Thrust disturbance and battery, and the schedule of disturbance changes.
 
     The actual collective thrust is the rotors' thrust plus ``b(t)`` along the body z axis:
-    ``b(t) = thrust_bias_n + clip(drift_n_per_s * t, -drift_max_n, +drift_max_n)`` (the paper's b,
-    plus a slow drift such as battery sag). The battery voltage is reported only (it does not
+    ``b(t) = thrust_bias_n + clip(drift_n_per_s * t, -drift_max_n, +drift_max_n)
+    + sum_k w_k(t) schedule[k].thrust_bias_n`` (the paper's b, a slow drift such as battery sag,
+    and the scheduled steps, ramps and pulses, :class:`ScheduledChange`, whose ``w_k(t)`` is
+    the fraction in effect). The schedule changes the wind's mean and gust rms the same way
+    (:meth:`wind_mean_m_s` / :meth:`gust_sigma_m_s`). The simulator applies a step or a pulse
+    edge exactly at its time (a physics step is split there; an edge within 1e-9 s of a step
+    boundary is taken at the boundary). The battery voltage is reported only (it does not
     change the thrust; model its effect with the drift):
     ``V = full_v - sag_v_per_s * t - internal_ohm * amps_per_newton * total_rotor_thrust``.
 
@@ -329,6 +412,7 @@ class DisturbanceParams:
     battery_sag_v_per_s : float  [V/s] 0.0023: 12.6 V -> 10.5 V in a 15 min flight.
     battery_internal_ohm : float  [ohm]
     battery_amps_per_newton : float  [A/N] 0.75: about 12 A at the 15.6 N hover with the load.
+    schedule : tuple of ScheduledChange  (at most :data:`MAX_SCHEDULE`)
     """
 
     thrust_bias_n: float = 0.0
@@ -338,11 +422,29 @@ class DisturbanceParams:
     battery_sag_v_per_s: float = 0.0023
     battery_internal_ohm: float = 0.03
     battery_amps_per_newton: float = 0.75
+    schedule: tuple[ScheduledChange, ...] = ()
 
     def thrust_disturbance_n(self, t_s: float) -> float:
         """b(t) [N] along body z (the kernel's :func:`sim.dynamics.thrust_disturbance`)."""
         drift = min(self.drift_max_n, max(-self.drift_max_n, self.drift_n_per_s * t_s))
-        return self.thrust_bias_n + drift
+        b = self.thrust_bias_n + drift
+        for e in self.schedule:
+            if e.thrust_bias_n != 0:
+                b += e.thrust_bias_n * e.weight(t_s)
+        return b
+
+    def wind_mean_m_s(self, base_m_s, t_s: float, left: bool = False) -> tuple[float, float, float]:
+        """The mean wind [m/s] at ``t_s``: ``base_m_s`` (``WindParams.mean_m_s``) plus the schedule."""
+        w = [float(x) for x in base_m_s]
+        for e in self.schedule:
+            f = e.weight(t_s, left)
+            for k in range(3):
+                w[k] += e.wind_mean_m_s[k] * f
+        return (w[0], w[1], w[2])
+
+    def gust_sigma_m_s(self, base_m_s: float, t_s: float, left: bool = False) -> float:
+        """The gust rms [m/s] at ``t_s``: ``base_m_s`` (``WindParams.gust_sigma_m_s``) plus the schedule."""
+        return base_m_s + sum(e.gust_sigma_m_s * e.weight(t_s, left) for e in self.schedule)
 
     def battery_voltage_v(self, t_s: float, total_rotor_thrust_n: float) -> float:
         """Reported battery voltage [V] at ``t_s`` with the rotors producing a total thrust [N]."""
@@ -353,6 +455,9 @@ class DisturbanceParams:
         _numbers(self, ("thrust_bias_n", "drift_n_per_s"))
         _numbers(self, ("drift_max_n", "battery_full_v", "battery_sag_v_per_s", "battery_internal_ohm",
                         "battery_amps_per_newton"), lo=0.0, lo_open=False)
+        if not isinstance(self.schedule, (list, tuple)):
+            raise ValueError(f"DisturbanceParams.schedule must be a list of scheduled changes, got {self.schedule!r}")
+        object.__setattr__(self, "schedule", _schedule(self.schedule, "disturbance.schedule"))
 
 
 @dataclass(frozen=True)
@@ -497,6 +602,12 @@ class SimParams:
         _check(self.ground.friction_reg_speed_m_s > self.ground.load_friction_coeff * self.g_m_s2 * self.dt_s,
                c, "ground.friction_reg_speed_m_s", "too small for dt_s (needs mu g dt / v_reg < 1)",
                self.ground.friction_reg_speed_m_s)
+        for e in self.disturbance.schedule:
+            for t in (e.t_s, e.end_s):
+                for left in (False, True):
+                    sg = self.disturbance.gust_sigma_m_s(self.wind.gust_sigma_m_s, t, left)
+                    _check(sg >= -1e-12, c, "disturbance.schedule",
+                           f"takes the gust rms to {sg:g} m/s at t = {t:g} s (it must stay >= 0)", e)
         for sec, body in (("load", self.load), ("vehicle", self.vehicle)):
             _check(body.linear_drag_n_s_m * self.dt_s < RK4_DAMPING_LIMIT * body.mass_kg, c, f"{sec}.linear_drag_n_s_m",
                    f"too large for {sec}.mass_kg = {body.mass_kg:g} kg and dt_s (needs c dt / m < {RK4_DAMPING_LIMIT})",
@@ -737,7 +848,18 @@ PI_DLP = PI_GLP + 5               # angular-acceleration low-pass biquad (b0, b1
 PI_GNOISE = PI_DLP + 5            # gyro noise standard deviation [rad/s]
 PI_GSEED = PI_GNOISE + 1          # gyro noise generator seeds (2)
 PI_LOAD_ON = PI_GSEED + 2         # 1.0 with a load, 0.0 for a bare vehicle
-N_PARAMS = PI_LOAD_ON + 1
+PI_GUST_SIG0 = PI_LOAD_ON + 1     # configured gust rms [m/s]
+PI_GUST_REF = PI_GUST_SIG0 + 1    # the rms the packed gust amplitudes have [m/s]
+PI_NSCHED = PI_GUST_REF + 1       # number of scheduled changes
+PI_SCHED = PI_NSCHED + 1          # MAX_SCHEDULE rows of SCHED_W: the SC_* fields below
+SC_T0 = 0        # start [s]
+SC_T1 = 1        # end [s] (= start for a step)
+SC_KIND = 2      # index in SCHEDULE_KINDS
+SC_DB = 3        # change of b [N]
+SC_DW = 4        # change of the mean wind (3) [m/s]
+SC_DSIG = 7      # change of the gust rms [m/s]
+SCHED_W = 8
+N_PARAMS = PI_SCHED + MAX_SCHEDULE * SCHED_W
 
 
 def lpf2p_coefficients(sample_hz: float, cutoff_hz: float) -> tuple[float, float, float, float, float]:
@@ -825,13 +947,28 @@ def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
     a[PI_BDRIFT] = ds.drift_n_per_s
     a[PI_BMAX] = ds.drift_max_n
     a[PI_WIND:PI_WIND + 3] = wd.mean_m_s
-    a[PI_GUSTON] = 1.0 if wd.gust_sigma_m_s > 0 else 0.0
+    gusty = wd.gust_sigma_m_s > 0 or any(e.gust_sigma_m_s != 0 for e in ds.schedule)
+    a[PI_GUSTON] = 1.0 if gusty else 0.0
+    # gust amplitudes at the configured rms, or at 1 m/s when only the schedule turns gusts on;
+    # the kernel scales them by (configured + scheduled rms) / this reference
+    ref = wd.gust_sigma_m_s if wd.gust_sigma_m_s > 0 else 1.0
+    a[PI_GUST_SIG0] = wd.gust_sigma_m_s
+    a[PI_GUST_REF] = ref
+    a[PI_NSCHED] = len(ds.schedule)
+    for j, e in enumerate(ds.schedule):
+        row = PI_SCHED + j * SCHED_W
+        a[row + SC_T0] = e.t_s
+        a[row + SC_T1] = e.end_s
+        a[row + SC_KIND] = SCHEDULE_KINDS.index(e.kind)
+        a[row + SC_DB] = e.thrust_bias_n
+        a[row + SC_DW:row + SC_DW + 3] = e.wind_mean_m_s
+        a[row + SC_DSIG] = e.gust_sigma_m_s
     a[PI_DT] = p.dt_s
     a[PI_G] = p.g_m_s2
     a[PI_CRASH_V] = v.crash_speed_m_s
     a[PI_CRASH_TILT] = v.crash_tilt_rad
-    if wd.gust_sigma_m_s > 0:
-        w, amp, ph = gust_components(wd, seed)
+    if gusty:
+        w, amp, ph = gust_components(dataclasses.replace(wd, gust_sigma_m_s=ref), seed)
         a[PI_GUST_W:PI_GUST_W + 3 * N_GUST] = w.ravel()
         a[PI_GUST_A:PI_GUST_A + 3 * N_GUST] = amp.ravel()
         a[PI_GUST_PH:PI_GUST_PH + 3 * N_GUST] = ph.ravel()

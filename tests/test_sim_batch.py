@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim.batch import BatchSimulator
-from sim.params import SimParams
+from sim.params import ScheduledChange, SimParams
 from sim.simulator import InitialCondition, Simulator
 
 
@@ -20,7 +20,11 @@ def _varied(n):
         p = dc.replace(
             base,
             load=dc.replace(base.load, mass_kg=0.1 + 0.02 * i, restitution=0.1 * (i % 3)),
-            disturbance=dc.replace(base.disturbance, thrust_bias_n=0.05 * i),
+            # scheduled changes inside and on physics-step boundaries, some of them, none on others
+            disturbance=dc.replace(base.disturbance, thrust_bias_n=0.05 * i, schedule=() if i % 2 == 0 else (
+                ScheduledChange(t_s=0.5004 + 0.1 * i, kind="step", thrust_bias_n=0.2),
+                ScheduledChange(t_s=0.3, kind="ramp", duration_s=0.77, wind_mean_m_s=(0.5, -0.2, 0.0)),
+                ScheduledChange(t_s=1.2, kind="pulse", duration_s=0.3333, gust_sigma_m_s=0.4, thrust_bias_n=-0.1))),
             wind=dc.replace(base.wind, mean_m_s=(0.3 * i, 0.0, 0.0), gust_sigma_m_s=0.2 * (i % 2)),
             # seeded gyro noise and different rate-loop clocks (a tick inside a step or not)
             rate_loop=dc.replace(base.rate_loop, gyro_noise_rad_s=0.005 * (i % 2), rate_hz=(400.0, 1000.0, 250.0)[i % 3]),
