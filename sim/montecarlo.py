@@ -1,31 +1,40 @@
 """Monte Carlo robustness runs: one scenario, N random plants the flight code does not know.
 
-Each run draws (uniformly, independently, from ``numpy.random.default_rng(seed + i)``):
+The question a campaign asks is stated in the scenario's ``[montecarlo]`` table or by flags
+(flags win, key by key)::
 
-=========================  =============================  =====================================
-quantity                   range                          the flight code assumes
-=========================  =============================  =====================================
-load mass m                [0.124, 0.164] kg              0.144 kg (weighed to +-20 g)
-vehicle mass M             nominal x [0.99, 1.01]         1.442 kg (weighed to +-1 %)
-cable length d             [0.48, 0.52] m                 0.50 m (measured to +-2 cm)
-thrust disturbance b       [-0.2, 0.2] N                  estimated (b_max = 0.25 N)
-mean wind                  [0, 1.0] m/s, random heading   not known
-gust rms                   [0, 0.3] m/s                   not known
-mocap position noise       [0.1, 0.5] mm                  its own sigma from the nominal
-mocap latency              [4, 12] ms                     compensated by prediction
-initial swing              [0, 15] deg (hanging starts)   not known
-=========================  =============================  =====================================
+    [montecarlo]
+    runs = 100
+    max_rms_m = 0.02        # success: completed AND rms load error <= this [m] (default 0.02)
+    max_swing_deg = 10.0    # ... AND max swing from the equilibrium direction <= this (default 10)
+    [montecarlo.ranges]
+    load.mass_kg = "x0.7:1.3"            # a factor of what [flight] believes (0.144 kg)
+    load.cable_length_m = "x0.8:1.2"     # a factor of flight.cable_length_m
+    disturbance.thrust_bias_n = "0:0.25" # an offset from what the flight code assumes (b = 0)
 
-Every mass error is a thrust disturbance too (``-g dM``, ``-g dm``): the ranges keep the
-worst total (0.2 + 0.196 + 0.14 = 0.54 N) inside what the estimator's projection allows
-(``b_max + eps = 0.55 N``); wider mass ranges need a larger ``b_max``.
+Each range draws its quantity uniformly, ``"xLO:HI"`` as ``reference * U(LO, HI)``, ``"LO:HI"``
+as ``reference + U(LO, HI)``. The *reference* is what the flight code believes
+(:func:`reference_value`): ``vehicle.mass_kg``, ``load.mass_kg``, ``load.cable_length_m``,
+``vehicle.linear_drag_n_s_m`` and ``load.linear_drag_n_s_m`` are relative to ``[flight]``;
+``disturbance.thrust_bias_n`` / ``drift_n_per_s``, ``wind.speed_m_s`` (horizontal mean wind,
+heading uniform), ``wind.gust_sigma_m_s`` and ``scenario.initial_swing_deg`` to 0 (the flight
+code assumes none); any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
+value. Without ranges a campaign draws :data:`sim.scenarios.MC_DEFAULT_RANGES` (mass +-30 %,
+cable +-20 %, b in [0, 0.25] N). Quantities not drawn keep the scenario's plant values.
 
-A run *succeeds* when the mission completes (no failsafe, no crash); the summary gives the
-success rate, percentiles of the tracking rms / max error, swing and |b_hat - b|, and the
-failsafe reasons. Runs are independent single-vehicle simulations: the per-run cost is the
-flight code itself (estimator, phase machine and controller in Python at 250 Hz), not the
-physics (numba, a few per cent of the wall time), so the batch simulator would not speed
-this up; ``jobs > 1`` runs them in worker processes instead.
+Run ``i`` draws from ``numpy.random.default_rng(seed + i)``, the ranges in key order, so a run
+depends on its seed only. A run *succeeds* when the mission completes (no failsafe, no crash)
+and its rms and swing are within the bounds; every other run is listed in ``failure_list``
+with its reason and its drawn values, classified as ``refused before hand-over`` (the flight
+code stopped in preflight, take-off, lift-off, settle or hand-over, before it flew the law:
+its reason says why), ``failsafe`` / ``crash`` / ``incomplete`` after hand-over, ``rms`` or
+``swing`` (completed outside the bounds) or ``run refused`` (the drawn plant cannot be set up).
+The summary gives the success rate, the percentiles of the tracking rms / max error, swing and
+|b_hat - b| over the completed runs, and the failure counts by class. Runs are independent
+single-vehicle simulations: the per-run cost is the flight code itself (estimator, phase
+machine and controller in Python at 250 Hz), not the physics (numba, a few per cent of the
+wall time), so the batch simulator would not speed this up; ``jobs > 1`` runs them in worker
+processes instead.
 
 Beyond one machine, ``cluster="tcp://HOST:8786"`` sends the runs to an existing Dask
 ``distributed`` scheduler (``dask scheduler`` on one machine, ``dask worker tcp://HOST:8786`` on
@@ -46,51 +55,149 @@ from concurrent.futures import ProcessPoolExecutor
 import numpy as np
 
 from app.commands.common import percentiles
-from sim.scenarios import Scenario, load_scenario
+from app.core.phases import Phase
+from sim.scenarios import (
+    MC_DEFAULT_RANGES, MC_MAX_RMS_M, MC_MAX_SWING_DEG, MonteCarloRange, Scenario, load_scenario, parse_range,
+)
 
-RANGES = {
-    "load_mass_kg": (0.124, 0.164),
-    "vehicle_mass_scale": (0.99, 1.01),
-    "cable_length_m": (0.48, 0.52),
-    "thrust_bias_n": (-0.2, 0.2),
-    "wind_speed_m_s": (0.0, 1.0),
-    "gust_sigma_m_s": (0.0, 0.3),
-    "mocap_noise_m": (0.0001, 0.0005),
-    "mocap_latency_s": (0.004, 0.012),
-    "initial_swing_deg": (0.0, 15.0),
+#: plant quantity -> the [flight] field the flight code believes it to be
+FLIGHT_REFERENCE = {
+    "vehicle.mass_kg": "vehicle_mass_kg",
+    "load.mass_kg": "load_mass_kg",
+    "load.cable_length_m": "cable_length_m",
+    "vehicle.linear_drag_n_s_m": "vehicle_drag_n_s_m",
+    "load.linear_drag_n_s_m": "load_drag_n_s_m",
 }
+#: quantities the flight code assumes to be zero (it estimates b, it does not know the wind)
+ZERO_REFERENCE = {"disturbance.thrust_bias_n", "disturbance.drift_n_per_s", "wind.speed_m_s", "wind.gust_sigma_m_s",
+                  "scenario.initial_swing_deg"}
+#: phases before the flight code flies the law with the load: a stop there is a refusal
+PRE_HANDOVER = {p.value for p in (Phase.PREFLIGHT, Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE, Phase.HANDOVER)}
 
 
-def draw(scenario: Scenario, rng: np.random.Generator) -> tuple[Scenario, dict]:
-    """A randomised copy of ``scenario`` (the true plant only) and the drawn values."""
-    u = {k: float(rng.uniform(*r)) for k, r in RANGES.items()}
-    heading = float(rng.uniform(0.0, 2.0 * math.pi))
+def reference_value(scenario: Scenario, key: str) -> tuple[float, str]:
+    """(value, where it comes from) that range ``key`` is relative to."""
+    if key in FLIGHT_REFERENCE:
+        f = FLIGHT_REFERENCE[key]
+        return float(getattr(scenario.flight, f)), f"flight.{f}"
+    if key in ZERO_REFERENCE:
+        return 0.0, "assumed 0 by the flight code"
+    sec, name = key.split(".", 1)
+    return float(getattr(getattr(scenario.sim, sec), name)), f"plant {key}"
+
+
+def resolve_ranges(scenario: Scenario, ranges=None) -> tuple[MonteCarloRange, ...]:
+    """The campaign's ranges: the scenario's ``[montecarlo.ranges]`` with ``ranges`` (flags)
+    replacing them key by key; :data:`MC_DEFAULT_RANGES` when neither gives any. A factor
+    range on a zero reference is refused (it could only draw 0)."""
+    table = {r.key: r for r in (scenario.montecarlo.ranges if scenario.montecarlo else ())}
+    for r in ranges or ():
+        table[r.key] = r if isinstance(r, MonteCarloRange) else parse_range(*r)
+    if not table:
+        table = {k: parse_range(k, v, "default range") for k, v in MC_DEFAULT_RANGES}
+    out = tuple(table[k] for k in sorted(table))
+    for r in out:
+        ref, src = reference_value(scenario, r.key)
+        if r.factor and ref == 0.0:
+            raise ValueError(f"range {r.key} = {r.text!r}: a factor of {src} (= 0) draws only 0; give an offset "
+                             f"range \"LO:HI\"")
+    # both ends must make a plant the simulator takes (a bad range fails here, not in run 37)
+    for end in ("lo", "hi"):
+        vals = {r.key: _value(scenario, r, getattr(r, end)) for r in out}
+        try:
+            apply_values(scenario, vals, heading_rad=0.0)
+        except ValueError as e:
+            raise ValueError(f"ranges at their {'lower' if end == 'lo' else 'upper'} ends "
+                             f"({', '.join(f'{k} = {v:.6g}' for k, v in vals.items())}): {e}") from None
+    return out
+
+
+def _value(scenario: Scenario, r: MonteCarloRange, u: float) -> float:
+    ref, _ = reference_value(scenario, r.key)
+    return ref * u if r.factor else ref + u
+
+
+def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0) -> Scenario:
+    """A copy of ``scenario`` whose plant (only: the flight code keeps ``[flight]``) has the
+    drawn ``values``; ValueError when they make an impossible plant."""
+    from sim.params import check_liftable
+
     sp = scenario.sim
-    wind = (u["wind_speed_m_s"] * math.cos(heading), u["wind_speed_m_s"] * math.sin(heading), 0.0)
-    sim = dataclasses.replace(
-        sp,
-        vehicle=dataclasses.replace(sp.vehicle, mass_kg=sp.vehicle.mass_kg * u["vehicle_mass_scale"]),
-        load=dataclasses.replace(sp.load, mass_kg=u["load_mass_kg"], cable_length_m=u["cable_length_m"]),
-        disturbance=dataclasses.replace(sp.disturbance, thrust_bias_n=u["thrust_bias_n"]),
-        wind=dataclasses.replace(sp.wind, mean_m_s=wind, gust_sigma_m_s=u["gust_sigma_m_s"]),
-        mocap=dataclasses.replace(sp.mocap, pos_noise_m=u["mocap_noise_m"], latency_s=u["mocap_latency_s"]),
-    )
-    swing = u["initial_swing_deg"] if scenario.initial == "hanging" else 0.0
-    drawn = dict(u, wind_heading_rad=heading, initial_swing_deg=swing)
-    return dataclasses.replace(scenario, sim=sim, initial_swing_deg=swing), drawn
+    secs: dict[str, dict] = {}
+    swing = scenario.initial_swing_deg
+    for key, v in values.items():
+        sec, name = key.split(".", 1)
+        if key == "wind.speed_m_s":
+            secs.setdefault("wind", {})["mean_m_s"] = (v * math.cos(heading_rad), v * math.sin(heading_rad),
+                                                       sp.wind.mean_m_s[2])
+        elif key == "scenario.initial_swing_deg":
+            swing = v if scenario.initial == "hanging" else 0.0
+        else:
+            secs.setdefault(sec, {})[name] = v
+    try:
+        sim = dataclasses.replace(sp, **{sec: dataclasses.replace(getattr(sp, sec), **kw) for sec, kw in secs.items()})
+    except (TypeError, ValueError) as e:
+        raise ValueError(str(e)) from None
+    check_liftable(sim)
+    return dataclasses.replace(scenario, sim=sim, initial_swing_deg=swing)
+
+
+def draw(scenario: Scenario, rng: np.random.Generator, ranges=None) -> tuple[Scenario, dict]:
+    """A randomised copy of ``scenario`` (the true plant only) and the drawn values (keyed as
+    the ranges, plus ``wind.heading_rad`` when the wind speed is drawn)."""
+    rs = resolve_ranges(scenario, ranges) if ranges is None or not all(isinstance(r, MonteCarloRange) for r in ranges) \
+        else tuple(sorted(ranges, key=lambda r: r.key))
+    vals = {r.key: _value(scenario, r, float(rng.uniform(r.lo, r.hi))) for r in rs}
+    heading = float(rng.uniform(0.0, 2.0 * math.pi)) if "wind.speed_m_s" in vals else 0.0
+    drawn = dict(vals)
+    if "wind.speed_m_s" in vals:
+        drawn["wind.heading_rad"] = heading
+    return apply_values(scenario, vals, heading), drawn
+
+
+def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, str | None, str | None]:
+    """(success, failure class, reason) of one run's summary against the bounds."""
+    if summary.get("refused_run"):
+        return False, "run refused", summary["failsafe"]
+    reached = [p["phase"] for p in summary.get("phases", [])]
+    if not summary.get("completed"):
+        why = summary.get("failsafe")
+        if summary.get("crash"):
+            return False, "crash", f"crash ({why or 'no failsafe'})"
+        if Phase.TRACK.value not in reached and why:
+            ph = summary.get("phases", [])
+            at = next((i for i, p in enumerate(ph) if p.get("reason") == why), len(ph))
+            last = ph[at - 1]["phase"] if 0 < at <= len(ph) else "preflight"
+            return False, "refused before hand-over", f"{why} (in {last})"
+        if why:
+            return False, "failsafe", why
+        return False, "incomplete", f"ended in {summary.get('final_phase')} ({summary.get('end')})"
+    rms, swing = summary.get("rms_err_m"), summary.get("max_swing_deg")
+    if rms is None or not math.isfinite(rms) or rms > max_rms_m:
+        return False, "rms", f"rms load error {rms:.4f} m > {max_rms_m:g} m"
+    if swing is None or not math.isfinite(swing) or swing > max_swing_deg:
+        return False, "swing", f"max swing {swing:.2f} deg > {max_swing_deg:g} deg"
+    return True, None, None
 
 
 def _one(args):
     from sim.closed_loop import run_scenario
 
-    sc, controller, seed, i, duration_s = args
+    sc, ranges, bounds, controller, seed, i, duration_s = args
     rng = np.random.default_rng(seed + i)
-    sc_i, drawn = draw(sc, rng)
     try:
-        s = run_scenario(sc_i, controller, seed=seed + i, duration_s=duration_s).summary
-    except ValueError as e:  # e.g. an initial condition the drawn plant cannot take
-        s = {"completed": False, "failsafe": f"run refused: {e}", "crash": False}
+        sc_i, drawn = draw(sc, rng, ranges)
+    except ValueError as e:
+        s = {"completed": False, "failsafe": f"run refused: {e}", "crash": False, "refused_run": True, "drawn": None}
+        drawn = None
+    else:
+        try:
+            s = run_scenario(sc_i, controller, seed=seed + i, duration_s=duration_s).summary
+        except ValueError as e:  # e.g. an initial condition the drawn plant cannot take
+            s = {"completed": False, "failsafe": f"run refused: {e}", "crash": False, "refused_run": True}
     s.pop("events", None)
+    ok, cls, why = judge(s, *bounds)
+    s["success"], s["failure_class"], s["failure_reason"] = ok, cls, why
     s["drawn"] = drawn
     s["run"] = i
     return s
@@ -149,20 +256,35 @@ def _map_on_cluster(address: str, tasks: list, on_result) -> None:
         client.close()
 
 
-def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 0, jobs: int = 1,
-                   duration_s: float | None = None, progress: bool = True, cluster: str | None = None) -> dict:
+def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung", seed: int | None = None,
+                   jobs: int = 1, duration_s: float | None = None, progress: bool = True, cluster: str | None = None,
+                   ranges=None, max_rms_m: float | None = None, max_swing_deg: float | None = None) -> dict:
     """N randomised runs of scenario ``name``; returns the summary (see module docstring).
 
-    ``cluster``: a Dask scheduler address (``tcp://HOST:PORT``) to run on instead of local
-    processes (``jobs`` is then ignored)."""
-    if runs < 1:
-        raise ValueError(f"runs must be >= 1, got {runs}")
+    ``runs``, ``seed``, ``max_rms_m``, ``max_swing_deg``: ``None`` takes the scenario's
+    ``[montecarlo]`` value, else 20 runs, seed 0, :data:`MC_MAX_RMS_M`, :data:`MC_MAX_SWING_DEG`.
+    ``ranges``: :class:`MonteCarloRange` (or ``(key, "xLO:HI")`` pairs) replacing the table's
+    ranges key by key. ``cluster``: a Dask scheduler address (``tcp://HOST:PORT``) to run on
+    instead of local processes (``jobs`` is then ignored)."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
     if cluster is not None:
         _check_cluster_address(cluster)
     sc = load_scenario(name)  # validate before starting workers; the task carries it
-    tasks = [(sc, controller, seed, i, duration_s) for i in range(runs)]
+    spec = sc.montecarlo
+    runs = runs if runs is not None else (spec.runs if spec and spec.runs is not None else 20)
+    seed = seed if seed is not None else (spec.seed if spec and spec.seed is not None else 0)
+    if runs < 1:
+        raise ValueError(f"runs must be >= 1, got {runs}")
+    bounds = []
+    for val, attr, default, flag in ((max_rms_m, "max_rms_m", MC_MAX_RMS_M, "max-rms-m"),
+                                     (max_swing_deg, "max_swing_deg", MC_MAX_SWING_DEG, "max-swing-deg")):
+        v = val if val is not None else (getattr(spec, attr) if spec and getattr(spec, attr) is not None else default)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            raise ValueError(f"--{flag} must be a number > 0, got {v!r}")
+        bounds.append(float(v))
+    rs = resolve_ranges(sc, ranges)
+    tasks = [(sc, rs, tuple(bounds), controller, seed, i, duration_s) for i in range(runs)]
     bar = _Bar(runs) if progress else None
     results = []
     wall0 = time.perf_counter()
@@ -171,7 +293,7 @@ def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 
         for r in summaries:
             results.append(r)
             if bar:
-                bar.update(len(results), sum(x["completed"] for x in results))
+                bar.update(len(results), sum(x["success"] for x in results))
 
     if cluster is not None:
         _map_on_cluster(cluster, tasks, lambda r: collect([r]))
@@ -181,40 +303,54 @@ def run_montecarlo(name: str, runs: int, controller: str = "slung", seed: int = 
     else:
         with ProcessPoolExecutor(max_workers=jobs) as ex:
             collect(ex.map(_one, tasks))
-    out = summarize_runs(name, controller, seed, results, time.perf_counter() - wall0)
+    out = summarize_runs(sc, controller, seed, results, time.perf_counter() - wall0, rs, bounds)
     out["cluster"] = cluster
     return out
 
 
-def summarize_runs(name, controller, seed, results, wall_s) -> dict:
-    ok = [r for r in results if r.get("completed")]
+def summarize_runs(sc: Scenario, controller, seed, results, wall_s, ranges, bounds) -> dict:
+    done = [r for r in results if r.get("completed")]
+    ok = [r for r in results if r.get("success")]
 
     def pct(key, rs, qs=(50, 90, 99)):
         vals = [r[key] for r in rs if r.get(key) is not None and math.isfinite(r[key])]
         return percentiles(vals, qs) if vals else None
 
-    bh = [abs(r["bhat_final_n"] - r["b_effective_n"]) for r in ok if r.get("bhat_final_n") is not None]
-    reasons: dict[str, int] = {}
+    bh = [abs(r["bhat_final_n"] - r["b_effective_n"]) for r in done if r.get("bhat_final_n") is not None]
+    classes: dict[str, int] = {}
+    failure_list = []
     for r in results:
-        if not r.get("completed"):
-            why = r.get("failsafe") or ("crash" if r.get("crash") else f"ended in {r.get('final_phase')}")
-            key = why.split(":")[0]
-            reasons[key] = reasons.get(key, 0) + 1
+        if not r.get("success"):
+            classes[r["failure_class"]] = classes.get(r["failure_class"], 0) + 1
+            failure_list.append({"run": r["run"], "class": r["failure_class"], "reason": r["failure_reason"],
+                                 "drawn": r.get("drawn"), "rms_err_m": r.get("rms_err_m"),
+                                 "max_swing_deg": r.get("max_swing_deg")})
+    range_list = []
+    for r in ranges:
+        ref, src = reference_value(sc, r.key)
+        range_list.append({"key": r.key, "range": r.text, "kind": "factor" if r.factor else "offset",
+                           "reference": ref, "reference_from": src,
+                           "min": _value(sc, r, r.lo), "max": _value(sc, r, r.hi)})
     return {
-        "scenario": name,
+        "scenario": sc.name,
         "controller": controller,
         "seed": seed,
         "runs": len(results),
         "success_rate": len(ok) / len(results),
-        "ranges": {k: list(v) for k, v in RANGES.items()},
-        "rms_err_m": pct("rms_err_m", ok),
-        "max_err_m": pct("max_err_m", ok),
-        "max_swing_deg": pct("max_swing_deg", ok),
+        "completed_rate": len(done) / len(results),
+        "success_means": {"completed": True, "max_rms_m": bounds[0], "max_swing_deg": bounds[1]},
+        "ranges": range_list,
+        # percentiles over the completed runs
+        "rms_err_m": pct("rms_err_m", done),
+        "max_err_m": pct("max_err_m", done),
+        "max_swing_deg": pct("max_swing_deg", done),
         # |b_hat - b_eff|, b_eff = b + g (nominal - true total mass): what b_hat should reach
         "bhat_abs_err_n": percentiles(bh, (50, 90, 99)) if bh else None,
         "slack_events_total": int(sum(r.get("slack_events") or 0 for r in results)),
-        "failures": reasons,
+        "failures": classes,
+        "failure_list": failure_list,
         "wall_time_s": wall_s,
-        "per_run": [{k: r.get(k) for k in ("run", "completed", "rms_err_m", "max_err_m", "max_swing_deg", "bhat_final_n",
-                                           "b_true_n", "b_effective_n", "failsafe", "drawn")} for r in results],
+        "per_run": [{k: r.get(k) for k in ("run", "success", "completed", "failure_class", "failure_reason",
+                                           "rms_err_m", "max_err_m", "max_swing_deg", "bhat_final_n", "b_true_n",
+                                           "b_effective_n", "failsafe", "drawn")} for r in results],
     }

@@ -37,6 +37,12 @@ A scenario file has these tables (every one optional except ``[mission]``):
   ``mavlink_url`` (MAVSDK URL, e.g. ``udpin://0.0.0.0:14540``), ``zenoh_connect`` (the
   bridge's zenoh endpoint, e.g. ``tcp/192.168.1.10:7447``) and ``prefix`` (zenoh key prefix).
 * ``[mission]``: :func:`app.core.mission.mission_from_dict`.
+* ``[montecarlo]``: what ``slung montecarlo`` asks (:class:`MonteCarloSpec`): ``runs``,
+  ``seed``, ``max_rms_m``, ``max_swing_deg`` and ``[montecarlo.ranges]``, each ``KEY =
+  "xLO:HI"`` (a factor of what ``[flight]`` believes) or ``"LO:HI"`` (an offset), see
+  :mod:`sim.montecarlo`. ``[[disturbance.schedule]]`` entries (steps, ramps, pulses of b, the
+  mean wind and the gust rms at stated times) belong to the plant:
+  :class:`sim.params.ScheduledChange`.
 
 Checked at load, before a run: the plant's load must be liftable
 (:func:`sim.params.check_liftable`), the start above the floor with the cable fitting, the run
@@ -67,7 +73,7 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 MAX_DURATION_S = 900.0
 
 _SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbance", "wind", "mocap", "dt_s"}
-_TOP = _SIM_SECTIONS | {"scenario", "flight", "mission", "battery", "link"}
+_TOP = _SIM_SECTIONS | {"scenario", "flight", "mission", "battery", "link", "montecarlo"}
 _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
               "control_rate_hz", "rms_window_s"}
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
@@ -77,6 +83,21 @@ _EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
 _LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
 _BATTERY_KEYS = {"capacity_mah", "amps_per_newton", "start_pct", "reserve_pct"}
 _LINK_KEYS = {"mavlink_url", "zenoh_connect", "prefix"}
+_MC_KEYS = {"runs", "seed", "max_rms_m", "max_swing_deg", "ranges"}
+
+#: Monte Carlo success bounds unless ``[montecarlo]`` or the flags say otherwise: the rms load
+#: error of the goal (2 cm) and a swing from the cable's equilibrium direction of 10 deg (the
+#: slung-load law keeps it near 1 deg on the built-in missions).
+MC_MAX_RMS_M = 0.02
+MC_MAX_SWING_DEG = 10.0
+#: Quantities a Monte Carlo range may draw besides every scalar of the plant's tables
+#: (``load.mass_kg`` ...): the mean wind's horizontal speed (its heading is drawn uniformly)
+#: and the initial swing of a hanging start.
+MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg"}
+#: The ranges of a campaign with neither ``[montecarlo.ranges]`` nor ``--range``: the goal's
+#: robustness ranges, relative to ``[flight]`` (b relative to the flight code's b = 0).
+MC_DEFAULT_RANGES = (("load.mass_kg", "x0.7:1.3"), ("load.cable_length_m", "x0.8:1.2"),
+                     ("disturbance.thrust_bias_n", "0:0.25"))
 
 
 @dataclass(frozen=True)
@@ -137,6 +158,7 @@ class Scenario:
     rms_window_s: float | None = None
     battery: Battery = Battery()
     link: Link = Link()
+    montecarlo: "MonteCarloSpec | None" = None
     source: dict = field(default_factory=dict, repr=False, compare=False)
 
 
@@ -246,11 +268,119 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     load_start = _vec(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
     vehicle_start = _vec(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
     _check_start(sim, initial, load_start, vehicle_start, swing)
+    mc = montecarlo_from_dict(data["montecarlo"]) if "montecarlo" in data else None
     return Scenario(
         name=name, description=str(sc.get("description", name)), sim=sim, mission=mission, flight=flight,
         initial=initial, load_start_m=load_start, vehicle_start_m=vehicle_start, initial_swing_deg=swing,
-        duration_s=dur, control_rate_hz=rate, rms_window_s=rms_w, battery=battery, link=link, source=data,
+        duration_s=dur, control_rate_hz=rate, rms_window_s=rms_w, battery=battery, link=link, montecarlo=mc,
+        source=data,
     )
+
+
+@dataclass(frozen=True)
+class MonteCarloRange:
+    """One drawn quantity: ``key`` (``load.mass_kg``) uniform in ``[lo, hi]`` times the
+    reference value (``factor``) or added to it (an offset); the reference is what the flight
+    code believes (:func:`sim.montecarlo.reference_value`)."""
+
+    key: str
+    lo: float
+    hi: float
+    factor: bool
+
+    @property
+    def text(self) -> str:
+        return f"{'x' if self.factor else ''}{self.lo:g}:{self.hi:g}"
+
+
+@dataclass(frozen=True)
+class MonteCarloSpec:
+    """``[montecarlo]``: ``runs``, ``seed``, the success bounds ``max_rms_m`` /
+    ``max_swing_deg`` and ``[montecarlo.ranges]`` (each ``KEY = "xLO:HI"`` or ``"LO:HI"``);
+    ``None`` where the table does not say."""
+
+    runs: int | None = None
+    seed: int | None = None
+    max_rms_m: float | None = None
+    max_swing_deg: float | None = None
+    ranges: tuple = ()
+
+
+def _range_keys() -> set[str]:
+    keys = set(MC_SPECIAL_KEYS)
+    for sec, sub in SimParams().__dict__.items():
+        if hasattr(sub, "__dataclass_fields__"):
+            keys |= {f"{sec}.{k}" for k, v in sub.__dict__.items() if isinstance(v, float) and not isinstance(v, bool)}
+    return keys
+
+
+def parse_range(key: str, text, where: str = "range") -> MonteCarloRange:
+    """``("load.mass_kg", "x0.7:1.3")`` -> a factor range; ``"0:0.25"`` -> an offset range.
+    ValueError naming ``where`` and what is wrong."""
+    known = _range_keys()
+    if key not in known:
+        raise ValueError(f"{where}: unknown quantity {key!r} (a plant scalar such as load.mass_kg, "
+                         f"load.cable_length_m, vehicle.mass_kg, disturbance.thrust_bias_n, wind.gust_sigma_m_s, "
+                         f"or {', '.join(sorted(MC_SPECIAL_KEYS))})")
+    if not isinstance(text, str):
+        raise ValueError(f"{where}: {key} must be a string \"xLO:HI\" (factors) or \"LO:HI\" (offsets), got {text!r}")
+    t = text.strip()
+    factor = t.startswith("x")
+    parts = (t[1:] if factor else t).split(":")
+    try:
+        if len(parts) != 2:
+            raise ValueError
+        lo, hi = float(parts[0]), float(parts[1])
+    except ValueError:
+        raise ValueError(f"{where}: {key} = {text!r} is not \"xLO:HI\" (factors) or \"LO:HI\" (offsets)") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
+        raise ValueError(f"{where}: {key} = {text!r} needs finite LO <= HI")
+    if factor and lo < 0.0:
+        raise ValueError(f"{where}: {key} = {text!r}: factors must be >= 0")
+    return MonteCarloRange(key, lo, hi, factor)
+
+
+def parse_range_flag(text: str) -> MonteCarloRange:
+    """``--range load.mass_kg=x0.7:1.3``."""
+    if not isinstance(text, str) or "=" not in text:
+        raise ValueError(f"--range {text!r} is not KEY=xLO:HI or KEY=LO:HI (e.g. load.mass_kg=x0.7:1.3)")
+    key, val = text.split("=", 1)
+    return parse_range(key.strip(), val, "--range")
+
+
+def _flatten(d: dict, prefix: str = "") -> dict:
+    out = {}
+    for k, v in d.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(_flatten(v, key))
+        else:
+            out[key] = v
+    return out
+
+
+def montecarlo_from_dict(d: dict) -> MonteCarloSpec:
+    """``[montecarlo]`` validated (ValueError naming the field)."""
+    if not isinstance(d, dict):
+        raise ValueError("montecarlo must be a table")
+    check_table_keys(d, _MC_KEYS, "montecarlo")
+    runs = seed = None
+    for k in ("runs", "seed"):
+        if k in d:
+            v = d[k]
+            if isinstance(v, bool) or not isinstance(v, int) or v < (1 if k == "runs" else 0):
+                raise ValueError(f"montecarlo.{k} must be an integer >= {1 if k == 'runs' else 0}, got {v!r}")
+            if k == "runs":
+                runs = v
+            else:
+                seed = v
+    rms = _num(d, "max_rms_m", "montecarlo", None, 0.0)
+    swing = _num(d, "max_swing_deg", "montecarlo", None, 0.0)
+    rt = d.get("ranges", {})
+    if not isinstance(rt, dict):
+        raise ValueError("montecarlo.ranges must be a table of KEY = \"xLO:HI\" / \"LO:HI\"")
+    ranges = tuple(parse_range(k, v, f"montecarlo.ranges.{k}") for k, v in sorted(_flatten(rt).items()))
+    return MonteCarloSpec(runs, seed, rms, swing, ranges)
 
 
 def _check_start(sim: SimParams, initial: str, load_m, vehicle_xy_m, swing_deg: float) -> None:

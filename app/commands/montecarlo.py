@@ -1,10 +1,13 @@
-"""``slung montecarlo SCENARIO --runs N``: robustness of the flight code over random plants.
+"""``slung montecarlo SCENARIO``: robustness of the flight code over random plants.
 
-Random load mass, vehicle mass, cable length, thrust disturbance b, wind, mocap noise and
-latency and initial swing within the ranges of :mod:`sim.montecarlo` (the flight code keeps
-its nominal model). Prints the success rate and error percentiles, writes them with
-``--json FILE``; a progress bar runs on stderr. ``--cluster tcp://HOST:PORT`` runs them on an
-existing Dask distributed scheduler and its workers instead of local processes. Exit code 0 when every run completed.
+The ranges come from the scenario's ``[montecarlo.ranges]`` or ``--range KEY=xLO:HI`` (a
+factor of what ``[flight]`` believes) / ``--range KEY=LO:HI`` (an offset from it), flags
+replacing the table key by key (see :mod:`sim.montecarlo`); the flight code keeps its
+configuration. A run succeeds when it completes within ``--max-rms-m`` and
+``--max-swing-deg``. Prints the success rate, error percentiles and each failure with its
+reason and drawn values, writes them with ``--json FILE``; a progress bar runs on stderr.
+``--cluster tcp://HOST:PORT`` runs them on an existing Dask distributed scheduler and its
+workers instead of local processes. Exit code 0 when every run succeeded.
 """
 
 from __future__ import annotations
@@ -17,34 +20,56 @@ from app.commands.common import write_json
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="built-in scenario name or path to a .toml file")
-    parser.add_argument("--runs", type=int, default=20, help="number of random runs (default 20)")
+    parser.add_argument("--runs", type=int, default=None, help="number of random runs (default: [montecarlo] runs, else 20)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the summary (with every run) to FILE")
-    parser.add_argument("--seed", type=int, default=0, help="base seed; run i uses seed + i (default 0)")
+    parser.add_argument("--seed", type=int, default=None, help="base seed; run i uses seed + i (default: [montecarlo] seed, else 0)")
     parser.add_argument("--controller", choices=("slung", "baseline"), default="slung")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit per run [s]")
+    parser.add_argument("--range", action="append", default=[], metavar="KEY=RANGE", dest="ranges",
+                        help="draw KEY uniformly: xLO:HI times what [flight] believes, or LO:HI added to it "
+                             "(e.g. load.mass_kg=x0.7:1.3, disturbance.thrust_bias_n=0:0.25); repeatable")
+    parser.add_argument("--max-rms-m", type=float, default=None,
+                        help="success needs the rms load error <= this [m] (default: [montecarlo], else 0.02)")
+    parser.add_argument("--max-swing-deg", type=float, default=None,
+                        help="success needs the max swing <= this [deg] (default: [montecarlo], else 10)")
     parser.add_argument("--cluster", default=None, metavar="ADDRESS",
                         help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of local processes")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _fmt_drawn(d) -> str:
+    if not d:
+        return "-"
+    return ", ".join(f"{k} {v:.4g}" for k, v in d.items())
+
+
 def run(args) -> int:
-    from sim.montecarlo import RANGES, run_montecarlo
+    from sim.montecarlo import run_montecarlo
+    from sim.scenarios import parse_range_flag
 
     try:
+        ranges = [parse_range_flag(t) for t in args.ranges]
         s = run_montecarlo(args.scenario, args.runs, args.controller, args.seed, args.jobs, args.duration,
-                           progress=not args.no_progress, cluster=args.cluster)
+                           progress=not args.no_progress, cluster=args.cluster, ranges=ranges,
+                           max_rms_m=args.max_rms_m, max_swing_deg=args.max_swing_deg)
     except ValueError as e:
         print(f"slung montecarlo: {e}", file=sys.stderr)
         return 2
-    print(f"scenario {s['scenario']}, controller {s['controller']}, {s['runs']} runs: success rate {s['success_rate']:.0%}")
+    sm = s["success_means"]
+    print(f"scenario {s['scenario']}, controller {s['controller']}, {s['runs']} runs: success rate {s['success_rate']:.0%} "
+          f"(completed, rms <= {sm['max_rms_m']:g} m, swing <= {sm['max_swing_deg']:g} deg); "
+          f"completed {s['completed_rate']:.0%}")
+    print("  ranges: " + ", ".join(f"{r['key']} {r['range']} of {r['reference']:g} ({r['reference_from']}) = "
+                                   f"{r['min']:.4g}..{r['max']:.4g}" for r in s["ranges"]))
     for k in ("rms_err_m", "max_err_m", "max_swing_deg", "bhat_abs_err_n"):
         v = s[k]
         if v:
-            print(f"  {k:16s} " + "  ".join(f"{q} {x:.4g}" for q, x in v.items()))
+            print(f"  {k:16s} " + "  ".join(f"{q} {x:.4g}" for q, x in v.items()) + "  (completed runs)")
     if s["failures"]:
         print("  failures: " + "; ".join(f"{k} x{n}" for k, n in s["failures"].items()))
-    print("  ranges: " + ", ".join(f"{k} {lo:g}..{hi:g}" for k, (lo, hi) in RANGES.items()))
+        for f in s["failure_list"]:
+            print(f"    run {f['run']}: {f['class']}: {f['reason']} [{_fmt_drawn(f['drawn'])}]")
     print(f"  wall time {s['wall_time_s']:.1f} s")
     write_json(args.json, s)
     return 0 if s["success_rate"] == 1.0 else 1
