@@ -210,3 +210,95 @@ def test_other_prefix_is_not_delivered(zenoh_pair):
         assert mi.stats().wrong_key == 1
     finally:
         mi.close()
+
+
+# ---------------------------------------------------------------------------- after a loop gap
+def test_after_a_process_stall_the_tick_waits_for_the_queued_fresh_frames(zenoh_pair):
+    """The app stopped 200 ms (SIGSTOP): at SIGCONT the loop thread wakes before zenoh's thread
+    has handled the 40 frames queued meanwhile. The newest accepted frame is then 200 ms old
+    (the vehicle timeout, 0.1 s, would land). The resume wait polls while the queued frames
+    arrive (here: handed to the gate on the wait's first sleep, at the resume time): the older
+    half is stale and dropped, the newest is accepted and a few ms old, and the tick runs at
+    once on it. With no frame coming, the wait ends after its bound and the frame stays old."""
+    from app.runtime.realtime import await_fresh_mocap
+
+    _, sub_s = zenoh_pair
+    mi = MocapIn(sub_s, MocapInConfig(prefix=f"t{next(_prefixes)}"))
+    try:
+        enc = str(zenoh.Encoding(codec.ENCODING))
+        lat_ns = 2 * MS
+        t0 = 10_000 * MS  # flight clock [ns]; capture clock = flight clock - 3 s
+        cap_us = lambda t_ns: (t_ns - 3_000 * MS) // 1000  # noqa: E731
+        k = 0
+        for i in range(100):  # 0.5 s of frames at 200 Hz before the stall
+            k += 1
+            assert mi.handle(mi.key, codec.encode_frame(frame(k, cap_us(t0 + i * 5 * MS))), enc,
+                             t0 + i * 5 * MS + lat_ns) is Verdict.ACCEPT
+        t_stop = t0 + 99 * 5 * MS + lat_ns
+        t_resume = t_stop + 200 * MS
+        assert mi.newest_age_s(t_resume) == pytest.approx(0.2, abs=1e-3)
+        queued = [(k + j, cap_us(t_stop - lat_ns + j * 5 * MS)) for j in range(1, 41)]
+        clock = {"now": t_resume}
+        verdicts = []
+
+        def sleep(dt_s):  # zenoh's thread runs while the loop thread sleeps
+            if not verdicts:
+                verdicts.extend(mi.handle(mi.key, codec.encode_frame(frame(n, c)), enc, clock["now"]) for n, c in queued)
+            clock["now"] += int(dt_s * 1e9)
+
+        t = await_fresh_mocap(t_resume, mi.newest_age_s, lambda: clock["now"], sleep, fresh_s=0.05, max_wait_s=0.03)
+        assert t - t_resume <= 1 * MS  # one poll: the frames were there
+        assert verdicts.count(Verdict.STALE) >= 15 and verdicts[-1] is Verdict.ACCEPT, verdicts
+        assert mi.newest_age_s(t) < 0.01
+        d = mi.drain()
+        assert d.frames[-1].frame.frame_number == queued[-1][0]
+
+        # no fresh frame comes: bounded wait, and the newest frame is still reported as old
+        t_late = t + 300 * MS
+        clock["now"] = t_late
+        sleeps = []
+
+        def idle(dt_s):
+            sleeps.append(dt_s)
+            clock["now"] += int(dt_s * 1e9)
+
+        t2 = await_fresh_mocap(t_late, mi.newest_age_s, lambda: clock["now"], idle, fresh_s=0.05, max_wait_s=0.03)
+        assert 30 * MS <= t2 - t_late <= 31 * MS and len(sleeps) >= 50
+        assert mi.newest_age_s(t2) > 0.3
+    finally:
+        mi.close()
+
+
+def test_realtime_loop_resume_wait_only_after_a_gap_and_bounded():
+    """RealtimeLoop._resume: no wait when the newest frame is fresh or no age source is given;
+    after a gap with old mocap it waits at most resume_wait_max_s and logs the resume."""
+    from app.runtime.realtime import RealtimeLoop
+
+    class _Loop:
+        computer = None
+
+    events = []
+
+    class _Rec:
+        def event(self, t, kind, text, severity="info"):
+            events.append((t, kind, text))
+
+    clock = {"now": 0}
+
+    def sleep(dt_s):
+        clock["now"] += int(dt_s * 1e9)
+
+    age = {"s": 0.2}
+    rl = RealtimeLoop(_Loop(), None, 250.0, recorder=_Rec(), clock=lambda: clock["now"],
+                      mocap_age_s=lambda now: age["s"] + (now - start) * 1e-9, sleep=sleep)
+    start = clock["now"] = 5_000 * MS
+    t = rl._resume(start, 200 * MS)
+    assert 30 * MS <= t - start <= 31 * MS  # never fresh: bounded by resume_wait_max_s
+    assert rl.resumes == 1 and 30.0 <= rl.resume_wait_max_ms <= 31.0 and events and events[0][1] == "loop_resume" and "200 ms gap" in events[0][2]
+    age["s"] = 0.004
+    start = clock["now"] = 6_000 * MS
+    assert rl._resume(start, 200 * MS) == start  # fresh: the tick runs at once
+    rl2 = RealtimeLoop(_Loop(), None, 250.0, clock=lambda: clock["now"], sleep=sleep)
+    assert rl2._resume(start, 200 * MS) == start and rl2.resumes == 0
+    with pytest.raises(ValueError, match="resume_wait_max_s"):
+        RealtimeLoop(_Loop(), None, 250.0, resume_wait_max_s=-1.0)

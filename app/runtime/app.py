@@ -332,7 +332,8 @@ class FlightApp:
         cpu0, wall0 = proc.cpu_times(), time.monotonic()
         floop = FlightLoop(self.computer, self.link, self.recorder)
         self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
-                                 mocap_stats=self.mocap.stats)
+                                 mocap_stats=self.mocap.stats, mocap_age_s=self.mocap.newest_age_s,
+                                 resume_wait_max_s=min(0.03, 0.12 * rt.stall_s))
         self.supervisor = sup = Supervisor(SupervisorConfig(
             stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),

@@ -251,6 +251,9 @@ class MocapIn:
         self._last_log = 0.0
         self.last_accept_ns: int | None = None
         self.last_frame: MocapFrame | None = None
+        #: capture time of the newest accepted frame on the flight clock [ns] (one int: read
+        #: without the lock by the loop's resume wait, :func:`app.runtime.realtime.await_fresh_mocap`)
+        self.last_capture_flight_ns: int | None = None
         #: ``on_accept(frame, capture_flight_ns)`` in zenoh's thread for every accepted frame,
         #: outside the lock (the vision forwarding to the autopilot: independent of the loop)
         self._on_accept = on_accept
@@ -309,6 +312,7 @@ class MocapIn:
                 self.last_accept_ns = recv_ns
                 self.last_frame = frame
                 off = self.gate.clock.offset_ns()
+                self.last_capture_flight_ns = frame.capture_time_us * 1000 + off
         if accepted and self._on_accept is not None:
             self._on_accept(frame, frame.capture_time_us * 1000 + off)
         return v
@@ -338,6 +342,12 @@ class MocapIn:
         """Time since the last accepted frame arrived [s] (inf before the first)."""
         last = self.last_accept_ns
         return math.inf if last is None else (now_ns - last) * 1e-9
+
+    def newest_age_s(self, now_ns: int) -> float:
+        """Age of the newest accepted frame's capture on the flight clock [s] (inf before the
+        first): what the estimator's vehicle timeout measures once that frame is fused."""
+        c = self.last_capture_flight_ns
+        return math.inf if c is None else (now_ns - c) * 1e-9
 
     def close(self) -> None:
         try:

@@ -13,6 +13,16 @@ call a tick makes returns at once (the link's mailboxes, the recorder's queue), 
 waits on the network or the disk. The schedule is :class:`app.plumbing.deadline.DeadlineSchedule`
 (``t0 + k * period``, overruns counted as misses, re-anchored after a long stall).
 
+After a loop gap (the process stopped or starved for longer than ``resume_gap_s``) the first
+tick would see only the frames zenoh's thread had handled before the loop thread woke: the
+newest one from before the gap, as old as the gap, and the estimator's vehicle timeout (0.1 s)
+would land a vehicle whose fresh frames are a few milliseconds away (the frames queued during
+the gap arrive at once, the older ones dropped as stale). So after such a gap, when the newest
+accepted frame is older than ``resume_fresh_s``, the tick first waits (polling, at most
+``resume_wait_max_s``, well inside the supervisor's stall bound) for a fresh frame
+(:func:`await_fresh_mocap`). It never makes up freshness: if none comes, the tick runs on what
+there is and the estimator declares the pose lost on its own timeout, as before.
+
 :attr:`RealtimeLoop.last_tick_ns` is the supervisor's view of the loop: the end of the last
 completed tick on ``time.monotonic_ns()``. ``tick_hook`` (tests only) runs inside every tick.
 """
@@ -35,6 +45,20 @@ from app.runtime.loop import FlightLoop
 LOG = logging.getLogger("app.runtime.realtime")
 
 
+def await_fresh_mocap(start_ns: int, age_s: Callable[[int], float], clock: Callable[[], int],
+                      sleep: Callable[[float], None], fresh_s: float, max_wait_s: float,
+                      poll_s: float = 0.0005) -> int:
+    """Wait until ``age_s(now) <= fresh_s`` or ``max_wait_s`` after ``start_ns``; returns the
+    time [ns, ``clock``] it stopped waiting (the tick's time). ``age_s`` is the newest accepted
+    mocap frame's capture age (:meth:`app.runtime.mocap_in.MocapIn.newest_age_s`)."""
+    deadline = start_ns + int(round(max_wait_s * 1e9))
+    now = start_ns
+    while age_s(now) > fresh_s and now < deadline:
+        sleep(poll_s)  # releases the GIL: zenoh's thread handles the queued samples meanwhile
+        now = clock()
+    return now
+
+
 class RealtimeLoop:
     """Runs :meth:`FlightLoop.tick` at ``rate_hz`` on its own thread (module docstring).
 
@@ -43,8 +67,22 @@ class RealtimeLoop:
 
     def __init__(self, flight_loop: FlightLoop, mocap, rate_hz: float = 250.0, *, recorder=None,
                  tick_hook: Callable[[int], None] | None = None, spin_ns: int = 200_000,
-                 clock: Callable[[], int] = time.monotonic_ns, mocap_stats: Callable[[], object] | None = None):
+                 clock: Callable[[], int] = time.monotonic_ns, mocap_stats: Callable[[], object] | None = None,
+                 mocap_age_s: Callable[[int], float] | None = None, resume_gap_s: float = 0.05,
+                 resume_fresh_s: float = 0.05, resume_wait_max_s: float = 0.03,
+                 sleep: Callable[[float], None] = time.sleep):
         check_number("rate_hz", rate_hz, lo=100.0, hi=500.0, lo_open=False)
+        for k, v in (("resume_gap_s", resume_gap_s), ("resume_fresh_s", resume_fresh_s),
+                     ("resume_wait_max_s", resume_wait_max_s)):
+            check_number(f"RealtimeLoop.{k}", v, lo=0.0)
+        #: the module docstring's resume wait (None: no wait, e.g. a replayed mocap source)
+        self._mocap_age_s = mocap_age_s
+        self._resume_gap_ns = int(round(resume_gap_s * 1e9))
+        self.resume_fresh_s = float(resume_fresh_s)
+        self.resume_wait_max_s = float(resume_wait_max_s)
+        self._sleep = sleep
+        self.resumes = 0              # gaps after which the tick waited for fresh mocap
+        self.resume_wait_max_ms = 0.0
         self.flight_loop = flight_loop
         self.mocap = mocap
         self.rate_hz = float(rate_hz)
@@ -81,9 +119,13 @@ class RealtimeLoop:
     def _run(self) -> None:
         self.schedule = sch = DeadlineSchedule(self.period_ns, spin_ns=self._spin_ns, clock=self._clock)
         try:
+            prev = None
             while not self._stop.is_set():
                 sch.wait()
                 now = self._clock()
+                if prev is not None and now - prev > self._resume_gap_ns:
+                    now = self._resume(now, now - prev)
+                prev = now
                 if len(self.tick_start_ns) < 1_000_000:
                     self.tick_start_ns.append(now)
                 self._tick(now)
@@ -92,6 +134,22 @@ class RealtimeLoop:
         except BaseException as exc:  # noqa: BLE001 - the supervisor sees it and fails safe
             self.error = exc
             LOG.exception("control loop died")
+
+    def _resume(self, now: int, gap_ns: int) -> int:
+        age = self._mocap_age_s
+        if age is None or age(now) <= self.resume_fresh_s:
+            return now
+        age0 = age(now)
+        t = await_fresh_mocap(now, age, self._clock, self._sleep, self.resume_fresh_s, self.resume_wait_max_s)
+        self.resumes += 1
+        waited_ms = (t - now) * 1e-6
+        self.resume_wait_max_ms = max(self.resume_wait_max_ms, waited_ms)
+        msg = (f"loop resumed after a {gap_ns * 1e-6:.0f} ms gap with mocap {age0 * 1e3:.0f} ms old: waited "
+               f"{waited_ms:.1f} ms, newest frame now {age(t) * 1e3:.0f} ms old")
+        LOG.warning(msg)
+        if self.recorder is not None:
+            self.recorder.event(t, "loop_resume", msg, "warning")
+        return t
 
     def _tick(self, now: int) -> None:
         d = self.mocap.drain()
@@ -129,7 +187,8 @@ class RealtimeLoop:
         ran = self.flight_loop.counters.ticks
         # the schedule books the periods skipped at a re-anchoring as ticks (and misses) too
         out = {"ticks": ran, "skipped_ticks": max(sch.stats.ticks - ran, 0), "overruns": sch.stats.misses,
-               "resyncs": sch.stats.resyncs, "rate_hz": self.rate_hz}
+               "resyncs": sch.stats.resyncs, "rate_hz": self.rate_hz, "resumes": self.resumes,
+               "resume_wait_max_ms": self.resume_wait_max_ms}
         if work.size:
             w = percentiles(work, (50, 99))
             out.update(tick_work_p50_us=w["p50"], tick_work_p99_us=w["p99"], tick_work_max_us=float(work.max()))
