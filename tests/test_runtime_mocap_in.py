@@ -298,6 +298,16 @@ def test_realtime_loop_resume_wait_only_after_a_gap_and_bounded():
     age["s"] = 0.004
     start = clock["now"] = 6_000 * MS
     assert rl._resume(start, 200 * MS) == start  # fresh: the tick runs at once
+    # mocap already late before the gap (200 ms old after a 100 ms gap): no wait
+    age["s"] = 0.2
+    start = clock["now"] = 7_000 * MS
+    assert rl._resume(start, 100 * MS) == start and rl.resumes == 1
+    # gap + wait never past resume_budget_s (0.23 s): a 220 ms gap waits at most 10 ms
+    age["s"] = 0.22
+    start = clock["now"] = 8_000 * MS
+    t = rl._resume(start, 220 * MS)
+    assert 10 * MS <= t - start <= 11 * MS and rl.resumes == 2
+    assert rl._resume(start, 240 * MS) == start
     rl2 = RealtimeLoop(_Loop(), None, 250.0, clock=lambda: clock["now"], sleep=sleep)
     assert rl2._resume(start, 200 * MS) == start and rl2.resumes == 0
     with pytest.raises(ValueError, match="resume_wait_max_s"):

@@ -333,7 +333,7 @@ class FlightApp:
         floop = FlightLoop(self.computer, self.link, self.recorder)
         self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
                                  mocap_stats=self.mocap.stats, mocap_age_s=self.mocap.newest_age_s,
-                                 resume_wait_max_s=min(0.03, 0.12 * rt.stall_s))
+                                 resume_wait_max_s=0.03, resume_budget_s=0.92 * rt.stall_s)
         self.supervisor = sup = Supervisor(SupervisorConfig(
             stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),

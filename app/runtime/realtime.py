@@ -18,8 +18,10 @@ tick would see only the frames zenoh's thread had handled before the loop thread
 newest one from before the gap, as old as the gap, and the estimator's vehicle timeout (0.1 s)
 would land a vehicle whose fresh frames are a few milliseconds away (the frames queued during
 the gap arrive at once, the older ones dropped as stale). So after such a gap, when the newest
-accepted frame is older than ``resume_fresh_s``, the tick first waits (polling, at most
-``resume_wait_max_s``, well inside the supervisor's stall bound) for a fresh frame
+accepted frame is older than ``resume_fresh_s`` but was fresh when the gap began (older than
+that, mocap itself stalled: no wait), the tick first waits (polling, at most
+``resume_wait_max_s``, and gap + wait at most ``resume_budget_s``, inside the supervisor's
+stall bound) for a fresh frame
 (:func:`await_fresh_mocap`). It never makes up freshness: if none comes, the tick runs on what
 there is and the estimator declares the pose lost on its own timeout, as before.
 
@@ -69,17 +71,18 @@ class RealtimeLoop:
                  tick_hook: Callable[[int], None] | None = None, spin_ns: int = 200_000,
                  clock: Callable[[], int] = time.monotonic_ns, mocap_stats: Callable[[], object] | None = None,
                  mocap_age_s: Callable[[int], float] | None = None, resume_gap_s: float = 0.05,
-                 resume_fresh_s: float = 0.05, resume_wait_max_s: float = 0.03,
+                 resume_fresh_s: float = 0.05, resume_wait_max_s: float = 0.03, resume_budget_s: float = 0.23,
                  sleep: Callable[[float], None] = time.sleep):
         check_number("rate_hz", rate_hz, lo=100.0, hi=500.0, lo_open=False)
         for k, v in (("resume_gap_s", resume_gap_s), ("resume_fresh_s", resume_fresh_s),
-                     ("resume_wait_max_s", resume_wait_max_s)):
+                     ("resume_wait_max_s", resume_wait_max_s), ("resume_budget_s", resume_budget_s)):
             check_number(f"RealtimeLoop.{k}", v, lo=0.0)
         #: the module docstring's resume wait (None: no wait, e.g. a replayed mocap source)
         self._mocap_age_s = mocap_age_s
         self._resume_gap_ns = int(round(resume_gap_s * 1e9))
         self.resume_fresh_s = float(resume_fresh_s)
         self.resume_wait_max_s = float(resume_wait_max_s)
+        self.resume_budget_s = float(resume_budget_s)
         self._sleep = sleep
         self.resumes = 0              # gaps after which the tick waited for fresh mocap
         self.resume_wait_max_ms = 0.0
@@ -137,10 +140,18 @@ class RealtimeLoop:
 
     def _resume(self, now: int, gap_ns: int) -> int:
         age = self._mocap_age_s
-        if age is None or age(now) <= self.resume_fresh_s:
+        if age is None:
             return now
-        age0 = age(now)
-        t = await_fresh_mocap(now, age, self._clock, self._sleep, self.resume_fresh_s, self.resume_wait_max_s)
+        age0, gap_s = age(now), gap_ns * 1e-9
+        # only when the frames were fresh up to the gap (they are queued behind it); mocap
+        # already late before the gap is not waited for (the bridge or the network stalled)
+        if age0 <= self.resume_fresh_s or age0 > gap_s + self.resume_fresh_s:
+            return now
+        # and never past the supervisor's stall bound: gap + wait <= resume_budget_s
+        max_wait_s = min(self.resume_wait_max_s, self.resume_budget_s - gap_s)
+        if max_wait_s <= 0.0:
+            return now
+        t = await_fresh_mocap(now, age, self._clock, self._sleep, self.resume_fresh_s, max_wait_s)
         self.resumes += 1
         waited_ms = (t - now) * 1e-6
         self.resume_wait_max_ms = max(self.resume_wait_max_ms, waited_ms)
