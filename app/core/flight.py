@@ -104,8 +104,7 @@ FLIGHT_MODEL_JERK_PSD = 0.0003
 @dataclass(frozen=True)
 class VehicleStatus:
     """What the autopilot reports: armed, landed (PX4's land detector), and its attitude
-    estimate ``(w, x, y, z)`` body FLU -> world, used only while mocap has no fresh vehicle
-    attitude (the mocap one is fresher; None: mocap only)."""
+    estimate ``(w, x, y, z)`` body FLU -> world (None: use the mocap attitude)."""
 
     armed: bool
     landed: bool
@@ -282,13 +281,8 @@ class FlightComputer:
         est = self.last_estimate = estimator.estimate(now_s)
         dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
         self.last_now_s = now_s
-        # The attitude layer closes its loop on the freshest attitude: the mocap one (every
-        # frame, a few ms old) while the vehicle is tracked. The autopilot's (telemetry at
-        # ~50 Hz, 5-25 ms old on arrival) only stands in when mocap has no vehicle attitude:
-        # fed that late, the tilt loop and the cable swing oscillate (~2 Hz) and the e_w . tau
-        # term of the b_hat law rectifies it, b_hat -> -b_max and the load climbs.
         q = est.vehicle_quat_wxyz
-        if status.attitude_quat_wxyz is not None and not (est.vehicle_ok and all_finite(q)):
+        if status.attitude_quat_wxyz is not None:
             qa = np.asarray(status.attitude_quat_wxyz, float)
             if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
                 q = qa  # the autopilot's estimate; a non-finite one falls back to the mocap attitude
