@@ -172,10 +172,9 @@ FAULTS: list[FaultCase] = [
               _kill_app, killed=True),
 ]
 BY_NAME = {f.name: f for f in FAULTS}
-#: the CI subset: cheap, one failsafe injected at the simulator's QTM stream, one ride-through
-#: on the MAVLink path and one through a 200 ms stop of the app process (the loop's resume
-#: wait, app.runtime.realtime); with the 1-minute soak, about 4 minutes
-CI_SUBSET = ("vehicle_lost_1s", "mavlink_loss_10pct", "app_stalled_200ms")
+#: the CI subset: cheap, one failsafe injected at the simulator's QTM stream and one ride-through
+#: on the MAVLink path (with the 1-minute soak, about 3 minutes)
+CI_SUBSET = ("vehicle_lost_1s", "mavlink_loss_10pct")
 
 
 # ------------------------------------------------------------------------------ checks
