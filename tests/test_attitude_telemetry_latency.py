@@ -1,0 +1,83 @@
+"""The bench mission in simulated time with the vehicle status's attitude delivered as the real
+link delivers it: PX4's ATTITUDE_QUATERNION at 50 Hz (sim/px4/mavlink_endpoint.py, as PX4
+SITL streams it), each sample arriving 10 ms after it was taken (MAVLink, MAVSDK, asyncio).
+
+The flight computer closes its attitude layer on that telemetry attitude (simulated time gives
+it the truth). Fed that late, the tilt loop and the cable swing oscillate at about 2.2 Hz, the
+e_w . tau term of the b_hat law rectifies the oscillation, b_hat runs to -b_max (-0.444 N, the
+plant's b being +0.1 N) and the load climbs above the reference with the thrust at hover: the
+campaign's "load climbs without any fault". This run reproduces it deterministically (max error
+0.44 m, b_hat -0.444 N). Flying on the mocap attitude while the vehicle is tracked removes it
+here (6.5 mm, b_hat +0.127 N) but moves paper-circle's b_hat to 0.225 N (target 0.2 +- 0.02,
+tests/test_closed_loop.py) through the mocap's own 6.5 ms latency, so the fix is not in yet:
+a strict expected failure until the attitude the layer flies on is made fresh (README)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+import sim.sim_link as sim_link
+from sim.closed_loop import run_scenario
+from sim.scenarios import load_scenario
+
+pytestmark = pytest.mark.timeout(900)
+
+TELEMETRY_RATE_HZ = 50.0
+TELEMETRY_DELAY_S = 0.010
+
+
+class _TelemetryAttitude:
+    """Zero-order hold of the status attitude on a 1/rate grid, each sample delivered
+    ``delay_s`` after it was taken (simulated clock: the vehicle snapshot's time)."""
+
+    def __init__(self, rate_hz: float, delay_s: float):
+        self.rate_hz, self.delay_s = rate_hz, delay_s
+        self._k = None
+        self._queue: list[tuple[float, tuple]] = []
+        self.q = None
+        self.samples = 0
+
+    def __call__(self, t_s: float, q_truth: tuple) -> tuple:
+        k = math.floor(t_s * self.rate_hz + 1e-9)
+        if k != self._k:
+            self._k = k
+            self._queue.append((t_s + self.delay_s, q_truth))
+            self.samples += 1
+        while self._queue and self._queue[0][0] <= t_s + 1e-12:
+            self.q = self._queue.pop(0)[1]
+        return self.q if self.q is not None else q_truth
+
+
+@pytest.mark.xfail(strict=True, reason="known: late telemetry attitude in the attitude layer -> b_hat drifts "
+                   "to -b_max and the load climbs (0.44 m, b_hat -0.444 N); see the module docstring")
+def test_bench_mission_with_telemetry_rate_and_latency_attitude_tracks_and_b_hat_converges(monkeypatch):
+    tel = _TelemetryAttitude(TELEMETRY_RATE_HZ, TELEMETRY_DELAY_S)
+    orig = sim_link.SimTimeLink.status
+    seen = {"differs": 0, "n": 0}
+
+    def status(self):
+        st = orig(self)
+        if st.attitude_quat_wxyz is None:
+            return st
+        q = tel(self.vehicle.snapshot.t_s, st.attitude_quat_wxyz)
+        seen["n"] += 1
+        seen["differs"] += q != st.attitude_quat_wxyz
+        return dataclasses.replace(st, attitude_quat_wxyz=q)
+
+    monkeypatch.setattr(sim_link.SimTimeLink, "status", status)
+    r = run_scenario(load_scenario("bench"), record=True)
+    s = r.summary
+    # the telemetry model was in the loop: held and late on most ticks
+    assert seen["n"] > 5000 and seen["differs"] > 0.5 * seen["n"], seen
+    assert s["completed"], s["end"]
+    # without the fix: max error 0.44 m, b_hat at -b_max = -0.444 N
+    assert s["max_err_m"] < 0.03, s["max_err_m"]
+    b = np.asarray(r.log["bhat"], float)
+    b = b[np.isfinite(b)]
+    assert b.min() > -0.2, b.min()
+    assert abs(s["bhat_final_n"] - s["b_effective_n"]) < 0.1, (s["bhat_final_n"], s["b_effective_n"])
+
