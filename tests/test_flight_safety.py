@@ -13,6 +13,7 @@ import pytest
 
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
+from app.core.params import G_M_S2
 from app.core.mocap_types import BodySample, MocapFrame
 from app.core.phases import SLUNG_PHASES, Action, Phase
 from app.core.thrust_model import thrust_norm
@@ -139,12 +140,16 @@ def test_vehicle_starting_50_m_outside_the_geofence_is_refused_in_preflight():
 
 # ---- 7. integrators once per tick, real fallback ------------------------------------------
 
-def _b_equiv(c, M, ki_z):
+def _b_equiv(c, M, ki_z, m_cfg):
     """The thrust correction the flight code has learned [N]: b_hat in the slung-load
     phases, -M k_i I_z of the vehicle cascade otherwise (the hand-over maps one onto the other)."""
+    # against the configured model: both controllers fly the identified load mass from the
+    # hand-over on, so their corrections are relative to that mass
+    m_id = c.telemetry["load_mass_id_kg"]
+    shift = G_M_S2 * (m_id - m_cfg) if np.isfinite(m_id) else 0.0
     if c.phase in SLUNG_PHASES:
-        return c.telemetry["b_hat_n"]
-    return -M * ki_z * float(c.telemetry["vehicle_integral_m_s"][2])
+        return c.telemetry["b_hat_n"] - shift
+    return -M * ki_z * float(c.telemetry["vehicle_integral_m_s"][2]) - shift
 
 
 def _check_once_per_tick(x, k, what, trans):
@@ -164,7 +169,7 @@ def test_integrators_advance_once_per_tick_across_every_transition(name, kw):
     b = np.array([c.telemetry["b_hat_n"] for c in cmds])
     vi = np.array([c.telemetry["vehicle_integral_m_s"] for c in cmds])
     fi = np.array([c.telemetry["force_integral_n"] for c in cmds])
-    be = np.array([_b_equiv(c, M, ki_z) for c in cmds])
+    be = np.array([_b_equiv(c, M, ki_z, sc.flight.load_mass_kg) for c in cmds])
     seen = set()
     for k in range(3, len(cmds) - 3):
         a, z = cmds[k - 1].phase, cmds[k].phase

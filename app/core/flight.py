@@ -54,7 +54,7 @@ Beyond the paper (each one a :class:`FlightConfig` field, 0 turns it off; the la
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -62,6 +62,7 @@ from app.core.attitude import attitude_setpoint
 from app.core.controller import ControllerFault, FlightController
 from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
+from app.core.identification import IdentificationResult, LoadIdentifier
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
 from app.core.mocap_types import MocapFrame
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -167,6 +168,23 @@ class FlightConfig:
     of error), so an uncompensated 0.06 N of drag at 0.6 m/s costs ~0.17 m of tracking error;
     with the feed-forward the law sees the drag-free plant it was designed for. Wind is not
     known, so the ground velocity stands in for the air-relative one.
+
+    Identification on lift-off (:mod:`app.core.identification`): ``identify_load`` (on by
+    default) measures the cable length (taut mocap distance) and the load mass (added thrust)
+    during LIFTOFF and SETTLE; the hand-over is refused (HOLD, then land) when they differ
+    from ``system`` by more than ``cable_tolerance_frac`` (0.25) or ``load_mass_tolerance_frac``
+    (0.4), and otherwise the slung-load law, the estimator and the phase thresholds fly the
+    identified values from the hand-over on. A hanging start measures the length only.
+
+    Bound of the disturbance estimator: the projection's prior bound is derived, not guessed,
+    ``b_max = g (vehicle_mass_uncertainty_kg + load_mass_uncertainty_frac m) + b_dist`` [N],
+    with ``b_dist = thrust_disturbance_bound_n`` (None: ``estimator_params.b_max_n``, 0.25 N)
+    the stated bound of the thrust disturbance and m the mass flown (identified or
+    configured). ``load_mass_uncertainty_frac`` (0.1) is what remains unknown of the load
+    mass: the identification's accuracy after a floor start, the configuration's stated
+    uncertainty otherwise. A b_hat past b_max means the errors exceed what was stated: it is
+    flagged in the telemetry (``b_saturated``) and as an event, and held for
+    ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
     """
 
     system: SystemParams = SystemParams()
@@ -186,14 +204,36 @@ class FlightConfig:
     load_integral_max_m: float = 1.0
     load_force_integral_n_m_s: float = 1.5
     load_force_integral_max_n: float = 1.0
+    identify_load: bool = True
+    cable_tolerance_frac: float = 0.25
+    load_mass_tolerance_frac: float = 0.4
+    load_mass_uncertainty_frac: float = 0.1
+    vehicle_mass_uncertainty_kg: float = 0.0
+    thrust_disturbance_bound_n: float | None = None
+    saturation_persist_s: float = 2.0
 
     def __post_init__(self) -> None:
         if self.controller not in ("slung", "baseline"):
             raise ValueError(f"FlightConfig.controller must be 'slung' or 'baseline', got {self.controller!r}")
         check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
-                  "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n"):
+                  "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
+                  "load_mass_uncertainty_frac", "vehicle_mass_uncertainty_kg"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
+        for k in ("cable_tolerance_frac", "load_mass_tolerance_frac", "saturation_persist_s"):
+            check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
+        if self.thrust_disturbance_bound_n is not None:
+            check_number("FlightConfig.thrust_disturbance_bound_n", self.thrust_disturbance_bound_n, lo=0.0)
+
+
+def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None) -> float:
+    """The projection's prior bound b_max [N] from the stated uncertainties (FlightConfig):
+    ``g (dM + frac m) + b_dist``, m the load mass flown (default: the configured one)."""
+    s = config.system
+    m = s.load_mass_kg if load_mass_kg is None else load_mass_kg
+    b_dist = config.estimator_params.b_max_n if config.thrust_disturbance_bound_n is None \
+        else config.thrust_disturbance_bound_n
+    return s.gravity_m_s2 * (config.vehicle_mass_uncertainty_kg + config.load_mass_uncertainty_frac * m) + b_dist
 
 
 def _norm3(v) -> float:
@@ -247,8 +287,21 @@ class FlightComputer:
             cable_length_m=s.cable_length_m, load_weight_n=s.load_mass_kg * s.gravity_m_s2,
             total_weight_n=s.hover_thrust_n, floor_z_m=mission.floor_z_m, start=mission.start,
             land_after=mission.land_after, liftoff_height_m=prof.liftoff_height_m, settle_s=prof.settle_s,
-            handover_blend_s=prof.handover_blend_s, slack_margin_m=prof.slack_margin_m))
+            handover_blend_s=prof.handover_blend_s, slack_margin_m=prof.slack_margin_m,
+            saturation_persist_s=c.saturation_persist_s))
+        #: the configuration as given (``config`` flies the identified values after the hand-over)
+        self.configured = c
+        self.config = c = replace(c, estimator_params=replace(c.estimator_params, b_max_n=derived_b_max_n(c)))
         self.slung = FlightController(s, c.gains, c.estimator_params, c.limits, c.thrust_model, c.attitude_gains)
+        self.identifier = LoadIdentifier(s.cable_length_m, s.load_mass_kg, s.vehicle_mass_kg, s.gravity_m_s2,
+                                         c.cable_tolerance_frac, c.load_mass_tolerance_frac)
+        #: the identification flown from the hand-over on (None before, or when off)
+        self.identification: IdentificationResult | None = None
+        self._cable_length_id_m = math.nan  # identified length the phase machine uses [m]
+        self._liftoff_extended = False
+        self._b_saturated = False
+        self._b_sat_reported = False
+        self._pending_events: list = []  # (time_s, text) made in _enter, reported with the step's events
         self.vehicle = VehiclePositionController(s.vehicle_mass_kg, s.load_mass_kg, c.vehicle_gains,
                                                  tilt_max_rad=min(c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
                                                  thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
@@ -318,6 +371,9 @@ class FlightComputer:
             out["source"] = "fallback"
         self._set_model_input(status, est, q, float(thrust_norm))
         events = estimator.drain_events() if estimator.events else ()
+        extra = self._identify_step(dec.phase, now_s, est, q, float(thrust_norm), airborne)
+        if extra:
+            events = list(events) + extra
         if events:
             self.estimator_events.extend(events)
         tel = {
@@ -331,6 +387,9 @@ class FlightComputer:
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
+            "b_max_n": self.slung.estimator_params.b_max_n, "b_saturated": self._b_saturated,
+            "cable_length_id_m": self._cable_length_id_m,
+            "load_mass_id_kg": self.identification.load_mass_kg if self.identification is not None else math.nan,
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
@@ -397,13 +456,105 @@ class FlightComputer:
             vehicle_pos_m=tuple(est.vehicle_pos_meas_m), load_pos_m=tuple(est.load_pos_m),
             load_speed_m_s=_norm3(est.load_vel_m_s) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
-            segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est),
+            segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
             numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
             abort=abort, geofence_breach=breach,
+            cable_length_est_m=self._cable_length_id_m, handover_refusal=self._handover_refusal(),
+            estimator_saturation=self._saturation_text(),
         )
 
-    def _segment_extra_ok(self, est: StateEstimate) -> bool:
+    # -- identification and estimator saturation ---------------------------------------------
+    def _handover_refusal(self) -> str | None:
+        """Why the identification forbids the hand-over (only asked in SETTLE)."""
+        if self.machine.phase != Phase.SETTLE or not self.config.identify_load:
+            return None
+        res = self.identifier.result()
+        return None if res is None else res.refusal
+
+    def _saturation_text(self) -> str | None:
+        """Text when b_hat is past its prior bound b_max (slung-load phases, the slung law)."""
+        sat = self.machine.phase in SLUNG_PHASES and self.config.controller == "slung" \
+            and abs(self.slung.b_hat_n) > self.slung.estimator_params.b_max_n
+        self._b_saturated = sat
+        if not sat:
+            return None
+        return (f"b_hat = {self.slung.b_hat_n:+.3f} N past b_max = {self.slung.estimator_params.b_max_n:.3f} N "
+                "(thrust disturbance or mass error beyond the stated uncertainty)")
+
+    def _identify_step(self, ph: Phase, now_s: float, est: StateEstimate, q, thrust_norm: float,
+                       airborne: bool) -> list:
+        """Feed the identifier (TAKEOFF / LIFTOFF: before lift-off, SETTLE: load hanging) with
+        the vertical force sent [N] and the accelerations; the events of this step."""
+        ev = self._pending_events
+        self._pending_events = []
+        if self._b_saturated != self._b_sat_reported:
+            self._b_sat_reported = self._b_saturated
+            ev.append((now_s, "warning: estimator saturated: " + (self._saturation_text() or "") if self._b_saturated
+                       else f"estimator back within its bound: b_hat = {self.slung.b_hat_n:+.3f} N"
+                       if self.machine.phase in SLUNG_PHASES else
+                       f"estimator saturation no longer checked: the slung-load law is off ({self.machine.phase.value})"))
+        if not (self.config.identify_load and airborne and est.vehicle_ok and est.load_ok and math.isfinite(thrust_norm)):
+            return ev
+        if ph not in (Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE):
+            return ev
+        w, x, y, z = (float(v) for v in q)
+        Fz = thrust_force_n(thrust_norm, self.config.thrust_model) * (1.0 - 2.0 * (x * x + y * y))
+        floor = self.mission.floor_z_m
+        lz = float(est.load_pos_m[2]) - floor
+        if ph == Phase.SETTLE:
+            if lz > 0.03:
+                self.identifier.add_after(est.cable_dist_m, Fz, float(est.vehicle_acc_m_s2[2]), float(est.load_acc_m_s2[2]))
+                self._cable_length_id_m = self.identifier.cable_length_estimate_m()
+        else:
+            self.identifier.add_before(now_s, float(est.vehicle_pos_meas_m[2]), lz < 0.01, est.cable_dist_m, Fz,
+                                       float(est.vehicle_acc_m_s2[2]))
+        return ev
+
+    def _apply_identification(self, now_s: float) -> None:
+        """At the hand-over: fly the identified cable length and load mass (law, estimator,
+        phase thresholds, the vehicle cascade's feed-forward with its integral shifted so its
+        force does not step)."""
+        if not self.config.identify_load:
+            return
+        res = self.identifier.result()
+        if res is None:
+            self._pending_events.append((now_s, "warning: cable and load not identified (no samples with the load "
+                                                "hanging): flying the configured values"))
+            return
+        c, s = self.config, self.config.system
+        sysp = replace(s, load_mass_kg=res.load_mass_kg, cable_length_m=res.cable_length_m)
+        ep = replace(c.estimator_params, b_max_n=derived_b_max_n(self.configured, res.load_mass_kg))
+        self.config = c = replace(c, system=sysp, estimator_params=ep)
+        self.slung = FlightController(sysp, c.gains, ep, c.limits, c.thrust_model, c.attitude_gains,
+                                      b_hat0_n=self.slung.b_hat_n)
+        self.estimator.config = replace(self.estimator.config, cable_length_m=res.cable_length_m,
+                                        load_mass_kg=res.load_mass_kg)
+        dm = res.load_mass_kg - self.vehicle.m
+        ki_z = self.vehicle.g.ki_z
+        if ki_z > 0:
+            integ = self.vehicle.integral.copy()
+            integ[2] -= dm * s.gravity_m_s2 / (s.vehicle_mass_kg * ki_z)
+            self.vehicle.integral = integ
+        self.vehicle.m = res.load_mass_kg
+        self.machine.p = replace(self.machine.p, cable_length_m=res.cable_length_m,
+                                 load_weight_n=res.load_mass_kg * s.gravity_m_s2, total_weight_n=sysp.hover_thrust_n)
+        self._cable_length_id_m = res.cable_length_m
+        self.identification = res
+        self._pending_events.append((now_s, res.describe() + f"; b_max {ep.b_max_n:.3f} N: flying these"))
+
+    def _segment_extra_ok(self, est: StateEstimate, now_s: float = math.nan) -> bool:
+        if self.machine.phase == Phase.LIFTOFF and not self._liftoff_extended and self.vehicle_ref is not None \
+                and math.isfinite(now_s):
+            # the cable may be longer than configured (by up to its tolerance): climb on once
+            self._liftoff_extended = True
+            prof = self.mission.profile
+            start = np.asarray(self.vehicle_ref.sample(now_s).pos_m, float)
+            climb = self.configured.cable_tolerance_frac * self.configured.system.cable_length_m + 0.02
+            leg = rest_to_rest(start, start + climb * E3, prof.liftoff_speed_m_s, prof.max_acc_m_s2)
+            self.vehicle_ref = ShiftedRef(leg, now_s)
+            self.segment_end_s = now_s + leg.duration_s + 2.0
+            return False
         if self.machine.phase in (Phase.TAKEOFF, Phase.ASIDE) and self.vehicle_ref is not None:
             ref, t_end, target = self._segment_target
             if ref is not self.vehicle_ref or t_end != self.segment_end_s:  # the end point, sampled once
@@ -442,6 +593,8 @@ class FlightComputer:
                     self._freeze_switch(now_s)  # from the level hold thrust of PREFLIGHT
             # from LIFTOFF the climb segment continues to its (rest) end
         elif phase == Phase.HANDOVER:
+            self._apply_identification(now_s)
+            s = self.config.system
             hold_vehicle = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref = HoldReference(hold_vehicle)
             b0 = -s.vehicle_mass_kg * float(self.vehicle.g.ki_z * self.vehicle.integral[2])
@@ -512,8 +665,17 @@ class FlightComputer:
         F = U * np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))) - self.load_force_int_n
         floor = self.mission.floor_z_m
         on_floor = float(est.load_pos_m[2]) < floor + 0.01
-        taut = est.cable_dist_m > s.cable_length_m - 0.01 and not on_floor
-        aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, est.cable_dir,
+        # the measured cable length once known (SETTLE on); before, a load off the floor on a
+        # cable no shorter than the tolerance allows is taken as hanging
+        d_id = self._cable_length_id_m
+        if math.isfinite(d_id):
+            d, taut = d_id, est.cable_dist_m > d_id - 0.01 and not on_floor
+        else:
+            d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
+            d = s.cable_length_m
+            taut = est.cable_dist_m > min(d, d_min) - 0.01 and float(est.load_pos_m[2]) > floor + 0.03 \
+                if est.cable_dist_m < d - 0.01 else not on_floor
+        aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, d, est.cable_dir,
                                      est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut, on_floor,
                                      c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m, s.gravity_m_s2)
         if all_finite(aV) and all_finite(al):
@@ -587,8 +749,12 @@ class FlightComputer:
         (otherwise the vehicle, suddenly m g lighter, jumps and lifts it again)."""
         if not (math.isfinite(est.cable_dist_m) and est.load_ok):
             return 1.0
-        d = self.config.system.cable_length_m
+        # the identified length once measured; before, the shortest the tolerance allows (a
+        # load off the floor hangs on a taut cable: the height estimate decides there)
+        d = self._cable_length_id_m if math.isfinite(self._cable_length_id_m) else \
+            self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
         f_geom = (est.cable_dist_m - (d - 0.05)) / 0.05
+
         f_height = (float(est.load_pos_m[2]) - self.mission.floor_z_m) / 0.03
         return min(max(min(f_geom, f_height), 0.0), 1.0)
 

@@ -14,11 +14,16 @@ Nominal sequence (mission ``start = "floor"``)::
 * TAKEOFF (vehicle-only control, cable slack): move to the point above the load at
   ``d - slack_margin``; done when that segment is finished.
 * LIFTOFF (vehicle-only): slow climb; the cable goes taut and the load leaves the floor.
-  Done when the load is ``liftoff_height_m`` above the floor with the cable taut. If the
-  climb segment ends first: failsafe land ("load did not lift off").
+  Done when the load is ``liftoff_height_m`` above the floor (it can only be there carried
+  by the cable: no test against the configured length, which may be wrong). If the climb
+  segment ends first: failsafe land ("load did not lift off"); the flight code extends the
+  climb once by the configured cable tolerance before that.
 * SETTLE (vehicle-only hold): ``settle_s`` with the load speed below ``settle_speed_m_s``;
   after ``settle_max_s`` on a taut cable the hand-over happens anyway (the vehicle-only
-  cascade does not damp the swing, the slung-load law does).
+  cascade does not damp the swing, the slung-load law does). Meanwhile the flight code
+  identifies the cable length and the load mass (:mod:`app.core.identification`); if they
+  are out of tolerance (``inputs.handover_refusal``) the hand-over is refused: HOLD, then
+  the hold timeout lands.
 * HANDOVER: vehicle-only and slung-load commands blended over ``handover_blend_s``.
 * TRACK (slung-load controller): the mission reference, blended in from the load position.
   When it ends: SETDOWN if the mission lands, otherwise HOVER (hold the last reference).
@@ -50,7 +55,11 @@ load lost                    no load sample for ``load_timeout_s``         HOLD 
                              (0.15 s; predicted until then)                FAILSAFE_LAND (lift-off)
 cable slack / tension low    |P - p| < d - ``slack_tol_m`` (0.03 m), or    HOLD
 (slung-load phases)          commanded tension m T < ``tension_min_frac``
-                             m g (0.25), for ``slack_persist_s`` (0.1 s)
+                             m g (0.25), for ``slack_persist_s`` (0.1 s);
+                             d the identified length
+                             (``inputs.cable_length_est_m``)
+estimator saturated          ``inputs.estimator_saturation`` (b_hat past   HOLD
+(slung-load phases)          b_max) for ``saturation_persist_s`` (2 s)
 setpoint out of limits       tilt > max tilt or thrust outside limits      HOLD
                              for ``setpoint_persist_s`` (0.3 s)
 hold timeout                 ``hold_timeout_s`` (10 s) in HOLD              FAILSAFE_LAND
@@ -141,6 +150,8 @@ class PhaseParams:
     #: in LAND / FAILSAFE_LAND the autopilot lands the vehicle from below this height of its
     #: mocap position above the floor [m] (above its standing height: legs, marker offset)
     land_handoff_height_m: float = 0.2
+    #: a b_hat held past b_max this long [s] is a failed check (HOLD, then land)
+    saturation_persist_s: float = 2.0
 
     def __post_init__(self) -> None:
         for k in self.__dataclass_fields__:
@@ -163,7 +174,10 @@ class PhaseInputs:
     tension_cmd_n: physical tension m T commanded by the slung-load law [N] (NaN when not
     running); ux_norm_n: |U_x| [N] (NaN when not running); numeric_ok: every command finite;
     setpoint_violation: why the raw command broke a limit, or None; abort: operator abort;
-    inside_geofence: None when inside, else the reason.
+    inside_geofence: None when inside, else the reason; cable_length_est_m: the identified
+    cable length [m] (NaN: the configured one is used); handover_refusal: why the
+    identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
+    is past its prior bound b_max this step, or None.
     """
 
     now_s: float
@@ -185,6 +199,9 @@ class PhaseInputs:
     setpoint_violation: str | None = None
     abort: bool = False
     geofence_breach: str | None = None
+    cable_length_est_m: float = math.nan
+    handover_refusal: str | None = None
+    estimator_saturation: str | None = None
 
 
 @dataclass(frozen=True)
@@ -293,12 +310,17 @@ class PhaseMachine:
                 self._go(now, Phase.FAILSAFE_LAND, why + " before the hand-over", True)
             return
         if slung:
-            slack = math.isfinite(x.cable_dist_m) and x.cable_dist_m < p.cable_length_m - p.slack_tol_m
+            d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
+            slack = math.isfinite(x.cable_dist_m) and x.cable_dist_m < d - p.slack_tol_m
             low = math.isfinite(x.tension_cmd_n) and x.tension_cmd_n < p.tension_min_frac * p.load_weight_n
             if self._persist("slack", slack or low, now, p.slack_persist_s):
                 why = (f"cable slack: |P - p| = {x.cable_dist_m:.3f} m < d - {p.slack_tol_m} m" if slack else
                        f"tension too low: commanded {x.tension_cmd_n:.3f} N < {p.tension_min_frac} m g")
                 self._go(now, Phase.HOLD, why, True)
+                return
+            if self._persist("saturation", x.estimator_saturation is not None, now, p.saturation_persist_s):
+                self._go(now, Phase.HOLD, f"estimator saturated for {p.saturation_persist_s} s: {x.estimator_saturation}",
+                         True)
                 return
             if self._persist("setpoint", x.setpoint_violation is not None, now, p.setpoint_persist_s):
                 self._go(now, Phase.HOLD, f"setpoint out of limits for {p.setpoint_persist_s} s: {x.setpoint_violation}", True)
@@ -353,18 +375,24 @@ class PhaseMachine:
                 self._go(now, Phase.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
             return
         if ph == Phase.LIFTOFF:
-            lifted = x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
-            taut = math.isfinite(x.cable_dist_m) and x.cable_dist_m > p.cable_length_m - p.taut_tol_m
-            if lifted and taut:
-                self._go(now, Phase.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable: lifted off")
+            lifted = x.load_ok and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
+            hanging = math.isfinite(x.cable_dist_m)
+            if lifted and hanging:
+                self._go(now, Phase.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable "
+                         f"(|P - p| = {x.cable_dist_m:.3f} m): lifted off")
             elif x.segment_done:
                 self._go(now, Phase.FAILSAFE_LAND, "load did not lift off by the end of the climb", True)
             return
         if ph == Phase.SETTLE:
-            if self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s:
+            d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
+            settled = self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s
+            overdue = t_in >= p.settle_max_s and x.load_ok and math.isfinite(x.cable_dist_m) \
+                and x.cable_dist_m > d - p.taut_tol_m
+            if (settled or overdue) and x.handover_refusal is not None:
+                self._go(now, Phase.HOLD, f"hand-over refused: {x.handover_refusal}", True)
+            elif settled:
                 self._go(now, Phase.HANDOVER, f"load settled (speed {x.load_speed_m_s:.3f} m/s): hand over to the slung-load controller")
-            elif t_in >= p.settle_max_s and x.load_ok and math.isfinite(x.cable_dist_m) \
-                    and x.cable_dist_m > p.cable_length_m - p.taut_tol_m:
+            elif overdue:
                 self._go(now, Phase.HANDOVER, f"load still swinging (speed {x.load_speed_m_s:.3f} m/s) after {p.settle_max_s} s "
                          "on a taut cable: hand over, the slung-load controller damps the swing")
             return
@@ -384,7 +412,8 @@ class PhaseMachine:
                 self._go(now, Phase.RELEASE, "load just above the floor: vehicle-only descent to release the tension")
             return
         if ph == Phase.RELEASE:
-            if math.isfinite(x.cable_dist_m) and x.cable_dist_m < p.cable_length_m - p.slack_margin_m:
+            d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
+            if math.isfinite(x.cable_dist_m) and x.cable_dist_m < d - p.slack_margin_m:
                 self._go(now, Phase.ASIDE, f"cable slack (|P - p| = {x.cable_dist_m:.3f} m): load on the floor")
             elif x.segment_done:
                 self._go(now, Phase.FAILSAFE_LAND, "cable still taut at the end of the release descent", True)
