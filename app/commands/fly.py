@@ -432,6 +432,8 @@ def format_summary(summary: dict) -> str:
         v = summary.get(key)
         if v is not None and not (isinstance(v, float) and not math.isfinite(v)):
             lines.append(f"  {label}: {fmt.format(v)}")
+    if summary.get("identification"):
+        lines.append(f"  identification: {summary['identification']}")
     if summary.get("log_note"):
         lines.append(f"  note: {summary['log_note']}")
     if summary.get("log_path"):

@@ -465,7 +465,23 @@ class FlightComputer:
         )
 
     # -- identification and estimator saturation ---------------------------------------------
+    def identification_summary(self) -> dict:
+        """For the operator and the summaries: ``text`` (one line), the identification's fields
+        (:meth:`IdentificationResult.as_dict`; the result so far when the hand-over was refused
+        or has not happened), ``flown`` (True once the law flies the identified values),
+        ``b_max_n`` (the projection's prior bound now) and ``saturated`` (b_hat past it now)."""
+        res = self.identification or self.identifier.result()
+        out = {"flown": self.identification is not None, "b_max_n": self.slung.estimator_params.b_max_n,
+               "saturated": self._b_saturated}
+        if not self.config.identify_load:
+            return {**out, "text": "identification off: flying the configured cable length and load mass"}
+        if res is None:
+            return {**out, "text": "cable and load not identified (the load never hung in SETTLE)"}
+        text = res.describe() if res.refusal is None else res.refusal
+        return {**res.as_dict(), **out, "text": text}
+
     def _handover_refusal(self) -> str | None:
+
         """Why the identification forbids the hand-over (only asked in SETTLE)."""
         if self.machine.phase != Phase.SETTLE or not self.config.identify_load:
             return None

@@ -393,6 +393,7 @@ class FlightApp:
         figures.update({f"mocap_{k}": v for k, v in ms.__dict__.items() if isinstance(v, int)})
         figures["cpu_pct"] = 100.0 * ((cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)) / max(wall1 - wall0, 1e-9)
         figures["vision_sent"] = self.link.counters.vision_sent
+        figures["identification"] = self.computer.identification_summary()["text"]
         fails = tuple(t.reason for t in self.computer.machine.transitions
                       if t.to_phase in (Phase.HOLD, Phase.FAILSAFE_LAND)) + tuple(sup.reasons)
         last = floop.last_command

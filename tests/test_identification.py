@@ -1,0 +1,118 @@
+"""Cable length and load mass identified on lift-off; estimator saturation is a failed check.
+
+The plant is set through the scenario's simulator tables ([load] cable_length_m, mass_kg)
+while [flight] keeps what the flight code believes (0.5 m, 0.144 kg)."""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import replace
+
+import pytest
+
+from app.core.flight import derived_b_max_n
+from app.core.identification import LoadIdentifier
+from app.core.params import G_M_S2
+from app.core.phases import Phase
+from sim.closed_loop import flight_config_for, run_scenario
+from sim.scenarios import load_scenario
+
+CABLE_TOL_M = 0.01    # identified cable length vs the plant's
+MASS_TOL_FRAC = 0.10  # identified load mass vs the plant's
+RMS_MAX_M = 0.02      # tracking rms on liftoff
+
+
+def _plant(name: str, cable_m: float, mass_kg: float):
+    return load_scenario(name, {"load": {"cable_length_m": cable_m, "mass_kg": mass_kg}})
+
+
+@pytest.mark.parametrize("cable_m, mass_kg", [(0.4, 0.144 * 1.3), (0.6, 0.144 * 0.7)])
+def test_liftoff_identifies_wrong_cable_and_mass_and_flies_them(cable_m, mass_kg):
+    sc = _plant("liftoff", cable_m, mass_kg)
+    assert sc.flight.cable_length_m == 0.5 and sc.flight.load_mass_kg == 0.144
+    res = run_scenario(sc, keep_commands=True)
+    s = res.summary
+    assert s["completed"], s["failsafe"]
+    phases = [p["phase"] for p in s["phases"]]
+    assert Phase.HANDOVER.value in phases and Phase.TRACK.value in phases
+    ident = s["identification"]
+    assert ident["flown"] and ident["refusal"] is None and ident["mass_source"] == "thrust"
+    assert abs(ident["cable_length_m"] - cable_m) <= CABLE_TOL_M, ident
+    assert abs(ident["load_mass_kg"] / mass_kg - 1.0) <= MASS_TOL_FRAC, ident
+    assert s["rms_err_m"] <= RMS_MAX_M, s["rms_err_m"]
+    # shown to the operator: an event with the figures, and the telemetry from the hand-over on
+    texts = [e["text"] for e in s["estimator_events"]]
+    assert any(t.startswith("identified cable") and f"{ident['cable_length_m']:.3f} m" in t for t in texts), texts
+    track = [c for c in res.commands if c.phase == Phase.TRACK]
+    assert track and all(abs(c.telemetry["cable_length_id_m"] - ident["cable_length_m"]) < 1e-12 for c in track)
+    assert all(abs(c.telemetry["load_mass_id_kg"] - ident["load_mass_kg"]) < 1e-12 for c in track)
+    # b_max follows the identified mass (FlightConfig's derivation)
+    cfg = flight_config_for(sc)
+    assert ident["b_max_n"] == pytest.approx(derived_b_max_n(cfg, ident["load_mass_kg"]), abs=1e-12)
+
+
+def test_hand_over_refused_beyond_the_mass_tolerance_with_the_identified_values():
+    sc = _plant("liftoff", 0.5, 0.25)  # +74 % against the configured 0.144 kg (tolerance 40 %)
+    s = run_scenario(sc).summary
+    assert not s["completed"]
+    assert s["failsafe"].startswith("hand-over refused: identification out of tolerance")
+    phases = [p["phase"] for p in s["phases"]]
+    assert Phase.HANDOVER.value not in phases and Phase.TRACK.value not in phases
+    assert phases[-3:] == [Phase.HOLD.value, Phase.FAILSAFE_LAND.value, Phase.DONE.value]
+    m = re.search(r"identified cable ([0-9.]+) m, load mass ([0-9.]+) kg", s["failsafe"])
+    assert m, s["failsafe"]
+    assert abs(float(m.group(1)) - 0.5) <= CABLE_TOL_M
+    assert abs(float(m.group(2)) / 0.25 - 1.0) <= MASS_TOL_FRAC
+    assert not s["identification"]["flown"]
+
+
+def test_heavy_load_with_too_small_b_max_saturates_and_fails_the_check():
+    # hanging start: no thrust before lift-off, so the configured 0.144 kg is flown (and said)
+    sc = _plant("paper-circle", 0.5, 0.25)
+    res = run_scenario(sc, keep_commands=True)
+    s = res.summary
+    b_max = s["identification"]["b_max_n"]
+    assert b_max == pytest.approx(G_M_S2 * 0.1 * 0.144 + 0.25, abs=1e-9)
+    assert s["identification"]["mass_source"] == "configuration"
+    assert not s["completed"]
+    assert s["failsafe"].startswith("estimator saturated for 2.0 s")
+    texts = [e["text"] for e in s["estimator_events"]]
+    assert any(t.startswith("warning: estimator saturated") for t in texts), texts
+    flagged = [c for c in res.commands if c.telemetry["b_saturated"]]
+    assert flagged and all(abs(c.telemetry["b_hat_n"]) > b_max for c in flagged)
+    hold = next(p for p in s["phases"] if p["phase"] == Phase.HOLD.value)
+    first = min(c.telemetry["t_s"] for c in flagged)
+    assert hold["t_s"] - first >= 2.0 - 1e-6
+
+
+def test_b_max_from_the_stated_uncertainty_and_the_same_heavy_load_flies():
+    sc = _plant("paper-circle", 0.5, 0.25)
+    cfg = replace(flight_config_for(sc), load_mass_uncertainty_frac=0.9)
+    b_max = derived_b_max_n(cfg)
+    assert b_max == pytest.approx(G_M_S2 * 0.9 * 0.144 + cfg.estimator_params.b_max_n, abs=1e-12)
+    assert b_max > G_M_S2 * (0.25 - 0.144) + 0.2  # covers the true error
+    s = run_scenario(sc, flight_config=cfg, duration_s=30.0).summary
+    assert s["failsafe"] is None, s["failsafe"]
+    assert not any(e["text"].startswith("warning: estimator saturated") for e in s["estimator_events"])
+
+
+def test_identifier_cancels_a_constant_disturbance_and_refuses_a_long_cable():
+    M, m, d, b, g = 1.442, 0.2, 0.7, 0.3, G_M_S2
+    ident = LoadIdentifier(0.5, 0.144, M, g, 0.25, 0.4)
+    for k in range(200):  # airborne, load on the floor, cable slack; the vehicle accelerating
+        a = 0.5 * math.sin(0.1 * k)
+        ident.add_before(k * 0.01, 0.05 if k == 0 else 0.5, True, 0.4, M * g - b + M * a, a)
+    for k in range(300):
+        a, al = 0.2 * math.cos(0.07 * k), 0.1 * math.sin(0.05 * k)
+        ident.add_after(d, (M + m) * g - b + M * a + 0.144 * al, a, al)
+    r = ident.result()
+    assert r.cable_length_m == pytest.approx(d, abs=1e-12)
+    assert r.load_mass_kg == pytest.approx(m, rel=1e-9)
+    assert r.mass_source == "thrust"
+    assert r.refusal is not None and "cable length 0.700 m" in r.refusal and "load mass 0.200 kg" in r.refusal
+    hanging = LoadIdentifier(0.5, 0.144, M, g)
+    hanging.add_after(0.52, (M + m) * g, 0.0, 0.0)
+    h = hanging.result()
+    assert h.mass_source == "configuration" and h.load_mass_kg == 0.144 and h.refusal is None
+    assert "not measured" in h.describe()
