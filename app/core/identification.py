@@ -72,8 +72,8 @@ class IdentificationResult:
 class LoadIdentifier:
     """Collects the samples (module docstring) and gives the :class:`IdentificationResult`.
 
-    Call :meth:`add_before` in TAKEOFF / LIFTOFF, :meth:`lifted` once at lift-off (with the
-    distance then), :meth:`add_after` in SETTLE, then :meth:`result`."""
+    Call :meth:`add_before` in TAKEOFF / LIFTOFF, :meth:`add_after` in SETTLE, then
+    :meth:`result`."""
 
     def __init__(self, cable_length_m: float, load_mass_kg: float, vehicle_mass_kg: float, gravity_m_s2: float,
                  cable_tolerance_frac: float = 0.25, mass_tolerance_frac: float = 0.4, *,
@@ -90,10 +90,10 @@ class LoadIdentifier:
         self.airborne_height_m = float(airborne_height_m)
         self._before: deque = deque(maxlen=max_before_samples)  # (t_s, dist_m, W_n)
         self._vehicle_z0: float | None = None
-        self._lift_dist_m = math.nan
         self._n_after = 0
         self._sum_dist = 0.0
         self._sum_w_after = 0.0
+        self._before_mean: tuple = (math.nan, 0)  # (mean W before lift-off [N], samples)
         self.result_cache: IdentificationResult | None = None
 
     # -- samples ------------------------------------------------------------------------
@@ -111,13 +111,12 @@ class LoadIdentifier:
         if math.isfinite(w) and math.isfinite(dist_m):
             self._before.append((t_s, dist_m, w))
 
-    def lifted(self, dist_m: float) -> None:
-        """The load left the floor; ``dist_m`` the cable distance then [m]."""
-        self._lift_dist_m = float(dist_m)
-
     def add_after(self, dist_m: float, thrust_z_n: float, vehicle_acc_z_m_s2: float, load_acc_z_m_s2: float) -> None:
         w = self.vertical_weight_n(thrust_z_n, vehicle_acc_z_m_s2) - self.m0 * load_acc_z_m_s2
         if math.isfinite(w) and math.isfinite(dist_m):
+            if self._n_after == 0:  # the slack window, once (the 3 cm gap dwarfs the length's refinement)
+                self._before_mean = self._before_weight_n(dist_m)
+                self._before.clear()
             self._n_after += 1
             self._sum_dist += dist_m
             self._sum_w_after += w
@@ -151,7 +150,7 @@ class LoadIdentifier:
         if self.result_cache is not None:
             return self.result_cache
         d_hat = self._sum_dist / self._n_after
-        w_before, n_before = self._before_weight_n(d_hat)
+        w_before, n_before = self._before_mean
         if n_before:
             m_hat, src = (self._sum_w_after / self._n_after - w_before) / self.g, "thrust"
         else:
