@@ -3,20 +3,16 @@
 from __future__ import annotations
 
 import itertools
-import socket
 import time
 
 import pytest
 import zenoh
 
-from app.commands.common import free_local_port
 from app.core.mocap_types import BodySample, MocapFrame
-from app.core.state_estimator import EstimatorConfig, StateEstimator
-from app.runtime.mocap_in import (CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict,
-                                  set_capture_clock_offset)
+from app.runtime.mocap_in import CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict
+
 from mocap_bridge import codec
 from mocap_bridge.keys import frame_key
-from mocap_bridge.zenoh_config import ZenohSettings, open_session
 
 pytestmark = pytest.mark.timeout(60)
 MS = 1_000_000
@@ -113,57 +109,10 @@ def test_gate_clock_restart_is_confirmed_then_re_estimated():
     assert g.offset_s() == pytest.approx(t_restart * 1e-9 + 0.007, abs=1e-9)
 
 
-def test_adapter_uses_the_estimators_setter_when_it_has_one():
-    class WithSetter:
-        def __init__(self):
-            self.calls = []
-
-        def set_capture_clock_offset(self, offset_s):
-            self.calls.append(offset_s)
-
-    est = WithSetter()
-    set_capture_clock_offset(est, 3.25, clock_restarted=True)
-    assert est.calls == [3.25] and not hasattr(est, "last_frame_number")
-
-
-def test_adapter_sets_the_estimator_offset_and_restarts_its_numbering():
-    est = StateEstimator(EstimatorConfig())
-    if hasattr(est, "set_capture_clock_offset"):
-        pytest.skip("the estimator sets its own offset (covered by its tests)")
-    est.add_frame(frame(500, 0))
-    set_capture_clock_offset(est, 12.5, clock_restarted=True)
-    assert est.config.capture_clock_offset_s == 12.5
-    assert est.last_frame_number is None
-    est.add_frame(frame(1, 5000))
-    assert est.vehicle.t_s == pytest.approx(12.505, abs=1e-12)
-
-
 # ---------------------------------------------------------------------------- real zenoh
 _prefixes = itertools.count()
 
 
-#: The publisher's TX queue may stay full for a moment on a loaded machine: wait up to 0.5 s
-#: before dropping (zenoh's default is 1 ms), since these tests count every frame.
-_LOOPBACK_ZENOH_JSON5 = """{
-  listen: { endpoints: [] }, connect: { endpoints: [] },
-  transport: { link: { tx: { queue: { congestion_control: { drop: { wait_before_drop: 500000 } } } } } },
-}"""
-
-
-@pytest.fixture(scope="module")
-def zenoh_pair(tmp_path_factory):
-    conf = tmp_path_factory.mktemp("zenoh") / "loopback.json5"
-    conf.write_text(_LOOPBACK_ZENOH_JSON5)
-    ep = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
-    pub = open_session(ZenohSettings(listen=(ep,), config_file=str(conf)))
-    try:
-        sub = open_session(ZenohSettings(connect=(ep,), config_file=str(conf)))
-        try:
-            yield pub, sub
-        finally:
-            sub.close()
-    finally:
-        pub.close()
 
 
 def wait_until(cond, timeout_s=10.0):

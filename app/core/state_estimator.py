@@ -83,6 +83,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from numba.extending import register_jitable
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 from app.core.params import G_M_S2
@@ -192,10 +193,14 @@ class PointFilter:
     per-call overhead would be most of the cost); :attr:`x` and :attr:`P` give them as arrays.
     """
 
-    def __init__(self, sigma_m: float, jerk_psd: float):
-        self.r = sigma_m * sigma_m
+    def __init__(self, sigma_m: float, jerk_psd: float, *, jit: bool = True):
+        self.r = float(sigma_m) * float(sigma_m)
+        # filter_update_kernel, compiled by numba (jit=False: the same source run as Python)
+        from app.core.tick_kernels import get_tick_kernel
+
+        self._update_kernel = get_tick_kernel("filter_update", jit)
         self.q = jerk_psd
-        self._x = [[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]]  # rows = axes
+        self._x = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # rows = axes
         self._P = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)  # p00, p01, p02, p11, p12, p22
         self.t_s: float | None = None  # time of the last update (flight clock)
         self.t_fused_s: float | None = None  # flight time at which the last update was fused
@@ -213,7 +218,7 @@ class PointFilter:
         return np.array([[p00, p01, p02], [p01, p11, p12], [p02, p12, p22]])
 
     def _start(self, t_s: float, z) -> None:
-        self._x = [[float(z[0]), 0.0, 0.0], [float(z[1]), 0.0, 0.0], [float(z[2]), 0.0, 0.0]]
+        self._x = ((float(z[0]), 0.0, 0.0), (float(z[1]), 0.0, 0.0), (float(z[2]), 0.0, 0.0))
         # Velocity/acceleration unknown at first: large prior (1 m/s, 10 m/s^2).
         self._P = (self.r, 0.0, 0.0, 1.0, 0.0, 100.0)
         self.t_s = t_s
@@ -238,47 +243,18 @@ class PointFilter:
         if dt > lost_after_s:
             self._start(t_s, pos_m)
             return REACQUIRED
-        h = 0.5 * dt * dt
-        # prediction x <- F x (+ the model acceleration), P <- F P F^T + Q with
-        # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
-        # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
-        # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
-        xp = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
-        if u_acc is not None:
-            for row, ui in zip(xp, u_acc):
-                ui = float(ui)
-                row[0] += h * ui
-                row[1] += dt * ui
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x
         p00, p01, p02, p11, p12, p22 = self._P
-        r00 = p00 + dt * p01 + h * p02
-        r01 = p01 + dt * p11 + h * p12
-        r02 = p02 + dt * p12 + h * p22
-        r11 = p11 + dt * p12
-        r12 = p12 + dt * p22
-        qq = self.q if q is None else q
-        d2 = dt * dt
-        d3 = d2 * dt
-        d4 = d3 * dt
-        n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
-        n01 = r01 + dt * r02 + qq * (d4 / 8.0)
-        n02 = r02 + qq * (d3 / 6.0)
-        n11 = r11 + dt * r12 + qq * (d3 / 3.0)
-        n12 = r12 + qq * (d2 / 2.0)
-        n22 = p22 + qq * dt
-        s = n00 + self.r
-        i0 = float(pos_m[0]) - xp[0][0]
-        i1 = float(pos_m[1]) - xp[1][0]
-        i2 = float(pos_m[2]) - xp[2][0]
-        e2 = i0 * i0 + i1 * i1 + i2 * i2
-        if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
-            self.last_d2 = e2 / s
+        ux, uy, uz = (0.0, 0.0, 0.0) if u_acc is None else u_acc
+        o = self._update_kernel(float(dt), a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22,
+                                float(pos_m[0]), float(pos_m[1]), float(pos_m[2]), u_acc is not None,
+                                float(ux), float(uy), float(uz), float(self.q if q is None else q), self.r,
+                                float(gate_chi2), float(gate_min_m))
+        if o[0]:
+            self.last_d2 = o[1]
             return GATED
-        k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
-        self._x = [[row[0] + i * k0, row[1] + i * k1, row[2] + i * k2] for row, i in zip(xp, (i0, i1, i2))]
-        # P - k P[0, :], symmetrised
-        self._P = (n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)),
-                   0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)), n11 - k1 * n01,
-                   0.5 * ((n12 - k1 * n02) + (n12 - k2 * n01)), n22 - k2 * n02)
+        self._x = (o[2:5], o[5:8], o[8:11])
+        self._P = o[11:17]
         self.t_s = t_s
         self.n_updates += 1
         return UPDATED
@@ -288,25 +264,83 @@ class PointFilter:
         ``u_acc`` held, if given), as three rows (position, velocity, total acceleration) of
         3-tuples over the axes."""
         dt = t_s - (self.t_s if self.t_s is not None else t_s)
-        if dt <= 0.0:
-            x = [list(r) for r in self._x]
-        else:
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x  # rows = axes x, y, z
+        if dt > 0.0:
             h = 0.5 * dt * dt
-            x = [[x0 + dt * x1 + h * x2, x1 + dt * x2, x2] for x0, x1, x2 in self._x]
+            a0, a1 = a0 + dt * a1 + h * a2, a1 + dt * a2
+            b0, b1 = b0 + dt * b1 + h * b2, b1 + dt * b2
+            c0, c1 = c0 + dt * c1 + h * c2, c1 + dt * c2
         if u_acc is not None:
             dt = max(dt, 0.0)
             h = 0.5 * dt * dt
-            for row, ui in zip(x, u_acc):
-                ui = float(ui)
-                row[0] += h * ui
-                row[1] += dt * ui
-                row[2] += ui
-        return [(x[0][0], x[1][0], x[2][0]), (x[0][1], x[1][1], x[2][1]), (x[0][2], x[1][2], x[2][2])]
+            ux, uy, uz = (float(ui) for ui in u_acc)
+            a0 += h * ux
+            a1 += dt * ux
+            a2 += ux
+            b0 += h * uy
+            b1 += dt * uy
+            b2 += uy
+            c0 += h * uz
+            c1 += dt * uz
+            c2 += uz
+        return [(a0, b0, c0), (a1, b1, c1), (a2, b2, c2)]
 
     def predict(self, t_s: float, u_acc=None) -> np.ndarray:
         """State (3x3, rows = axes) predicted to ``t_s`` without changing the filter (with the
         model acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
         return np.array(self.predict_rows(t_s, u_acc)).T
+
+
+@register_jitable
+def filter_update_kernel(dt, a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22,
+                         z0, z1, z2, has_u, ux, uy, uz, qq, r, gate_chi2, gate_min_m):
+    """One step of :meth:`PointFilter.update` on plain numbers: the state rows a, b, c (axes
+    x, y, z of (position, velocity, acceleration)) and the shared covariance p predicted over
+    ``dt`` > 0 (with the model acceleration u if ``has_u``, jerk density ``qq``), then the
+    position measurement z (variance ``r``) fused unless gated. Returns (gated, d^2, the new
+    rows a, b, c (2-10), the new covariance p00, p01, p02, p11, p12, p22 (11-16))."""
+    h = 0.5 * dt * dt
+    # prediction x <- F x (+ the model acceleration), P <- F P F^T + Q with
+    # F = [[1, dt, dt^2/2], [0, 1, dt], [0, 0, 1]] and the discretised white-jerk noise
+    # Q = q [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
+    # 'Estimation with applications to tracking and navigation', Sec. 6.2.3)
+    x0, v0 = a0 + dt * a1 + h * a2, a1 + dt * a2
+    y0, w0 = b0 + dt * b1 + h * b2, b1 + dt * b2
+    zz0, u0 = c0 + dt * c1 + h * c2, c1 + dt * c2
+    if has_u:
+        x0 += h * ux
+        v0 += dt * ux
+        y0 += h * uy
+        w0 += dt * uy
+        zz0 += h * uz
+        u0 += dt * uz
+    r00 = p00 + dt * p01 + h * p02
+    r01 = p01 + dt * p11 + h * p12
+    r02 = p02 + dt * p12 + h * p22
+    r11 = p11 + dt * p12
+    r12 = p12 + dt * p22
+    d2 = dt * dt
+    d3 = d2 * dt
+    d4 = d3 * dt
+    n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
+    n01 = r01 + dt * r02 + qq * (d4 / 8.0)
+    n02 = r02 + qq * (d3 / 6.0)
+    n11 = r11 + dt * r12 + qq * (d3 / 3.0)
+    n12 = r12 + qq * (d2 / 2.0)
+    n22 = p22 + qq * dt
+    s = n00 + r
+    i0 = z0 - x0
+    i1 = z1 - y0
+    i2 = z2 - zz0
+    e2 = i0 * i0 + i1 * i1 + i2 * i2
+    if e2 > gate_min_m * gate_min_m and e2 > gate_chi2 * s:
+        return True, e2 / s, a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22
+    k0, k1, k2 = n00 / s, n01 / s, n02 / s  # Kalman gain (H = [1, 0, 0])
+    # P - k P[0, :], symmetrised
+    return (False, 0.0, x0 + i0 * k0, v0 + i0 * k1, a2 + i0 * k2, y0 + i1 * k0, w0 + i1 * k1, b2 + i1 * k2,
+            zz0 + i2 * k0, u0 + i2 * k1, c2 + i2 * k2,
+            n00 - k0 * n00, 0.5 * ((n01 - k0 * n01) + (n01 - k1 * n00)), 0.5 * ((n02 - k0 * n02) + (n02 - k2 * n00)),
+            n11 - k1 * n01, 0.5 * ((n12 - k1 * n02) + (n12 - k2 * n01)), n22 - k2 * n02)
 
 
 @dataclass(frozen=True)
@@ -346,6 +380,18 @@ class StateEstimate:
         return self.vehicle_ok and self.load_ok
 
 
+_ESTIMATE_FIELDS = tuple(StateEstimate.__dataclass_fields__)
+
+
+def _state_estimate(*values) -> StateEstimate:
+    """``StateEstimate(*values)`` without the frozen dataclass's per-field
+    ``object.__setattr__`` (a third of :meth:`StateEstimator.estimate`'s cost): the same
+    object, its fields filled in declaration order."""
+    e = object.__new__(StateEstimate)
+    e.__dict__.update(zip(_ESTIMATE_FIELDS, values))
+    return e
+
+
 @dataclass
 class EstimatorStats:
     """Counters of :class:`StateEstimator` (see the module docstring): ``frames`` fused,
@@ -379,16 +425,24 @@ _MAX_EVENTS = 200
 class StateEstimator:
     """Mocap frames in, :class:`StateEstimate` out (see the module docstring for the filter)."""
 
-    def __init__(self, config: EstimatorConfig | None = None):
+    def __init__(self, config: EstimatorConfig | None = None, *, jit: bool = True):
         self.config = config or EstimatorConfig()
         c = self.config
-        self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd)
-        self.load = PointFilter(c.load_sigma_m, c.load_jerk_psd)
+        # estimate_kernel, compiled by numba (jit=False: the same source run as Python)
+        from app.core.tick_kernels import get_tick_kernel
+
+        self._estimate_kernel = get_tick_kernel("estimate", jit)
+        self._consts = (float(c.cable_length_m), float(c.load_mass_kg), int(c.init_frames), float(c.vehicle_timeout_s),
+                        float(c.load_timeout_s))
+        self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd, jit=jit)
+        self.load = PointFilter(c.load_sigma_m, c.load_jerk_psd, jit=jit)
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
         self.last_frame_number: int | None = None
         self.stats = EstimatorStats()
         self.u_vehicle: np.ndarray | None = None
         self.u_load: np.ndarray | None = None
+        self._u_vehicle: tuple | None = None
+        self._u_load: tuple | None = None
         self.offset_s = float(c.capture_clock_offset_s)  # capture clock -> flight clock [s]
         self._align_s = 0.0          # extra offset of the current sequence after a restart [s]
         self._last_capture_s: float | None = None  # raw capture time of the last fused frame [s]
@@ -431,6 +485,9 @@ class StateEstimator:
         model, the plain constant-acceleration filter). See :func:`model_accelerations`."""
         self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
         self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
+        # the same as float tuples for the filters' scalar arithmetic
+        self._u_vehicle = None if self.u_vehicle is None else tuple(self.u_vehicle.reshape(3).tolist())
+        self._u_load = None if self.u_load is None else tuple(self.u_load.reshape(3).tolist())
 
     # -- frames -----------------------------------------------------------------------------
     def _in_line(self, n: int, c_s: float) -> bool:
@@ -501,13 +558,13 @@ class StateEstimator:
         self.stats.frames += 1
         c = self.config
         t_fused = t_s if now_s is None else now_s
-        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self.u_vehicle, t_s, t_fused):
+        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self._u_vehicle, t_s, t_fused):
             veh = frame.body(ROLE_VEHICLE)
             if all_finite(veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
-        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self.u_load, t_s, t_fused):
+        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self._u_load, t_s, t_fused):
             self.stats.load_missing += 1
 
     def _fuse(self, frame: MocapFrame, role: str, f: PointFilter, timeout_s: float, u, t_s: float,
@@ -588,56 +645,99 @@ class StateEstimator:
     def estimate(self, now_s: float) -> StateEstimate:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
-        c = self.config
-        d = c.cable_length_m
-        (P, V, Av), v_age, v_ok = self._point(self.vehicle, now_s, c.vehicle_timeout_s, self.u_vehicle)
-        (p, v, a), l_age, l_ok = self._point(self.load, now_s, c.load_timeout_s, self.u_load)
-        r0, r1, r2 = P[0] - p[0], P[1] - p[1], P[2] - p[2]
-        isf = math.isfinite
-        dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
-        # coincident or unseen points (dist NaN): the hanging direction e3
-        if dist > 1e-6:
-            n0, n1, n2 = r0 / dist, r1 / dist, r2 / dist
-        else:
-            n0, n1, n2 = 0.0, 0.0, 1.0
-        # w = n x (V - v) / d, V_c = v + d w x n
-        e0, e1, e2 = V[0] - v[0], V[1] - v[1], V[2] - v[2]
-        w0, w1, w2 = (n1 * e2 - n2 * e1) / d, (n2 * e0 - n0 * e2) / d, (n0 * e1 - n1 * e0) / d
-        c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
-        tension = c.load_mass_kg * (n0 * a[0] + n1 * a[1] + n2 * (a[2] + G_M_S2))
+        vf, lf = self.vehicle, self.load
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = vf._x
+        (d0, d1, d2), (e0, e1, e2), (f0, f1, f2) = lf._x
+        uv, ul = self._u_vehicle, self._u_load
+        ux, uy, uz = uv if uv is not None else _ZERO_U
+        vx, vy, vz = ul if ul is not None else _ZERO_U
+        d, m, init, v_timeout, l_timeout = self._consts
+        o = self._estimate_kernel(
+            float(now_s), d, m, G_M_S2, init,
+            vf.t_s is not None, float(vf.t_s or 0.0), vf.t_fused_s is not None, float(vf.t_fused_s or 0.0),
+            vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
+            lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
+            lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         arr = np.array
-        return StateEstimate(
-            time_s=now_s,
-            load_pos_m=arr(p),
-            load_vel_m_s=arr(v),
-            load_acc_m_s2=arr(a),
-            vehicle_pos_m=arr((p[0] + d * n0, p[1] + d * n1, p[2] + d * n2)),
-            vehicle_vel_m_s=arr((v[0] + d * c0, v[1] + d * c1, v[2] + d * c2)),
-            vehicle_pos_meas_m=arr(P),
-            vehicle_vel_meas_m_s=arr(V),
-            vehicle_acc_m_s2=arr(Av),
-            cable_dir=arr((n0, n1, n2)),
-            cable_rate_rad_s=arr((w0, w1, w2)),
-            cable_dist_m=dist,
-            tension_est_n=tension,
-            vehicle_quat_wxyz=self.vehicle_quat_wxyz.copy(),
-            vehicle_age_s=v_age,
-            load_age_s=l_age,
-            vehicle_ok=v_ok,
-            load_ok=l_ok,
-        )
+        return _state_estimate(now_s, arr(o[9:12]), arr(o[12:15]), arr(o[15:18]), arr(o[18:21]), arr(o[21:24]),
+                               arr(o[0:3]), arr(o[3:6]), arr(o[6:9]), arr(o[24:27]), arr(o[27:30]), o[30], o[31],
+                               self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
 
-    def _point(self, f: PointFilter, now_s: float, timeout_s: float, u=None):
-        if f.t_s is None:
-            nan3 = (math.nan, math.nan, math.nan)
-            return (nan3, nan3, nan3), math.inf, False
-        # age on the flight clock: since the earlier of the capture time and the time the
-        # sample was fused, so it is never negative and grows whatever the timestamps said
-        age = max(now_s - f.t_s, 0.0 if f.t_fused_s is None else now_s - f.t_fused_s, 0.0)
-        ok = f.n_updates >= self.config.init_frames and age <= timeout_s
-        # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
-        # state at the timeout horizon rather than running away quadratically).
-        return f.predict_rows(f.t_s + min(max(now_s - f.t_s, 0.0), timeout_s), u), age, ok
+
+
+_ZERO_U = (0.0, 0.0, 0.0)
+
+
+@register_jitable
+def point_kernel(now_s, known, t_s, fused, t_fused_s, n_updates, init_frames, timeout_s,
+                 a0, a1, a2, b0, b1, b2, c0, c1, c2, has_u, ux, uy, uz):
+    """One point of :meth:`StateEstimator.estimate`: the filter (state rows a, b, c = axes x,
+    y, z of (position, velocity, acceleration), last update at ``t_s``, fused at
+    ``t_fused_s``) predicted to ``now_s`` with the model acceleration u held (if ``has_u``),
+    never beyond ``timeout_s`` after its last update. Returns (position x3, velocity x3,
+    total acceleration x3, age [s], ok); NaN, inf and False for a point never seen."""
+    if not known:
+        nan = math.nan
+        return nan, nan, nan, nan, nan, nan, nan, nan, nan, math.inf, False
+    # age on the flight clock: since the earlier of the capture time and the time the
+    # sample was fused, so it is never negative and grows whatever the timestamps said
+    age = max(max(now_s - t_s, now_s - t_fused_s if fused else 0.0), 0.0)
+    ok = n_updates >= init_frames and age <= timeout_s
+    # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
+    # state at the timeout horizon rather than running away quadratically).
+    dt = (t_s + min(max(now_s - t_s, 0.0), timeout_s)) - t_s
+    if dt > 0.0:  # as PointFilter.predict_rows
+        h = 0.5 * dt * dt
+        a0, a1 = a0 + dt * a1 + h * a2, a1 + dt * a2
+        b0, b1 = b0 + dt * b1 + h * b2, b1 + dt * b2
+        c0, c1 = c0 + dt * c1 + h * c2, c1 + dt * c2
+    if has_u:
+        dt = max(dt, 0.0)
+        h = 0.5 * dt * dt
+        a0 += h * ux
+        a1 += dt * ux
+        a2 += ux
+        b0 += h * uy
+        b1 += dt * uy
+        b2 += uy
+        c0 += h * uz
+        c1 += dt * uz
+        c2 += uz
+    return a0, b0, c0, a1, b1, c1, a2, b2, c2, age, ok
+
+
+@register_jitable
+def estimate_kernel(now_s, d, load_mass_kg, g, init_frames,
+                    v_known, v_t_s, v_fused, v_t_fused_s, v_n, v_timeout_s,
+                    va0, va1, va2, vb0, vb1, vb2, vc0, vc1, vc2, v_has_u, vux, vuy, vuz,
+                    l_known, l_t_s, l_fused, l_t_fused_s, l_n, l_timeout_s,
+                    la0, la1, la2, lb0, lb1, lb2, lc0, lc1, lc2, l_has_u, lux, luy, luz):
+    """:meth:`StateEstimator.estimate` on plain numbers (vehicle ``v_*`` and load ``l_*``
+    filters as in :func:`point_kernel`). Returns the vehicle filter's P, V, A (0-8), the load's
+    p, v, a (9-17), the taut-cable vehicle state P_c (18-20), V_c (21-23), n (24-26), w (27-29),
+    |P - p| (30), the tension estimate (31), vehicle age (32), ok (33), load age (34), ok (35)."""
+    P0, P1, P2, V0, V1, V2, A0, A1, A2, v_age, v_ok = point_kernel(
+        now_s, v_known, v_t_s, v_fused, v_t_fused_s, v_n, init_frames, v_timeout_s,
+        va0, va1, va2, vb0, vb1, vb2, vc0, vc1, vc2, v_has_u, vux, vuy, vuz)
+    p0, p1, p2, q0, q1, q2, a0, a1, a2, l_age, l_ok = point_kernel(
+        now_s, l_known, l_t_s, l_fused, l_t_fused_s, l_n, init_frames, l_timeout_s,
+        la0, la1, la2, lb0, lb1, lb2, lc0, lc1, lc2, l_has_u, lux, luy, luz)
+    r0, r1, r2 = P0 - p0, P1 - p1, P2 - p2
+    isf = math.isfinite
+    dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2) if (isf(r0) and isf(r1) and isf(r2)) else math.nan
+    # coincident or unseen points (dist NaN): the hanging direction e3
+    if dist > 1e-6:
+        n0, n1, n2 = r0 / dist, r1 / dist, r2 / dist
+    else:
+        n0, n1, n2 = 0.0, 0.0, 1.0
+    # w = n x (V - v) / d, V_c = v + d w x n
+    e0, e1, e2 = V0 - q0, V1 - q1, V2 - q2
+    w0, w1, w2 = (n1 * e2 - n2 * e1) / d, (n2 * e0 - n0 * e2) / d, (n0 * e1 - n1 * e0) / d
+    c0, c1, c2 = w1 * n2 - w2 * n1, w2 * n0 - w0 * n2, w0 * n1 - w1 * n0
+    tension = load_mass_kg * (n0 * a0 + n1 * a1 + n2 * (a2 + g))
+    return (P0, P1, P2, V0, V1, V2, A0, A1, A2, p0, p1, p2, q0, q1, q2, a0, a1, a2,
+            p0 + d * n0, p1 + d * n1, p2 + d * n2, q0 + d * c0, q1 + d * c1, q2 + d * c2,
+            n0, n1, n2, w0, w1, w2, dist, tension, v_age, v_ok, l_age, l_ok)
 
 
 def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
@@ -656,24 +756,29 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
     # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
     cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
-    FV = [float(thrust_world_n[i]) - cV * float(vehicle_vel_m_s[i]) for i in range(3)]
-    Fl = [-cl * float(load_vel_m_s[i]) for i in range(3)]
+    t0, t1, t2 = _floats3(thrust_world_n)
+    V0, V1, V2 = _floats3(vehicle_vel_m_s)
+    v0, v1, v2 = _floats3(load_vel_m_s)
+    FV0, FV1, FV2 = t0 - cV * V0, t1 - cV * V1, t2 - cV * V2
+    Fl0, Fl1, Fl2 = -cl * v0, -cl * v1, -cl * v2
     if taut:
-        n = [float(cable_dir[i]) for i in range(3)]
-        w = [float(cable_rate_rad_s[i]) for i in range(3)]
-        nFV = n[0] * FV[0] + n[1] * FV[1] + n[2] * FV[2]
-        nFl = n[0] * Fl[0] + n[1] * Fl[1] + n[2] * Fl[2]
-        ww = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+        n0, n1, n2 = _floats3(cable_dir)
+        w0, w1, w2 = _floats3(cable_rate_rad_s)
+        nFV = n0 * FV0 + n1 * FV1 + n2 * FV2
+        nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
+        ww = w0 * w0 + w1 * w1 + w2 * w2
         Tc = max((nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m), 0.0)
-        aV = np.array([(FV[i] - Tc * n[i]) / M for i in range(3)])
-        al = np.array([(Fl[i] + Tc * n[i]) / m for i in range(3)])
-        aV[2] -= g_m_s2
-        al[2] -= g_m_s2
-        return aV, al
-    aV = np.array([FV[i] / M for i in range(3)])
-    aV[2] -= g_m_s2
+        return (np.array(((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g_m_s2)),
+                np.array(((Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g_m_s2)))
+    aV = np.array((FV0 / M, FV1 / M, FV2 / M - g_m_s2))
     if load_on_floor:
         return aV, np.zeros(3)
-    al = np.array([Fl[i] / m for i in range(3)])
-    al[2] -= g_m_s2
-    return aV, al
+    return aV, np.array((Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2))
+
+
+def _floats3(v) -> tuple:
+    """The three components of a 3-vector as Python floats (``tolist`` for an array: numpy
+    scalars would make the arithmetic after it several times slower)."""
+    if isinstance(v, np.ndarray):
+        return tuple(v.tolist())
+    return float(v[0]), float(v[1]), float(v[2])

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import logging
 import threading
+from array import array
 import time
 from typing import Callable
 
@@ -30,7 +31,6 @@ from app.core.validation import check_number
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import percentiles
 from app.runtime.loop import FlightLoop
-from app.runtime.mocap_in import set_capture_clock_offset
 
 LOG = logging.getLogger("app.runtime.realtime")
 
@@ -57,7 +57,8 @@ class RealtimeLoop:
         self.schedule: DeadlineSchedule | None = None
         self.abort = False            # the flight computer's abort input (operator, supervisor)
         self.last_tick_ns: int | None = None
-        self.tick_start_ns: list[int] = []
+        # 8 bytes a tick (a list of ints costs 36): 2 kB/s at 250 Hz, capped at 1e6 ticks
+        self.tick_start_ns: array = array("q")
         self.error: BaseException | None = None
         self.offset_s: float | None = None
         self._stop = threading.Event()
@@ -96,7 +97,9 @@ class RealtimeLoop:
         d = self.mocap.drain()
         est = self.flight_loop.computer.estimator
         if d.offset_s is not None and (d.offset_s != self.offset_s or d.clock_restarted):
-            set_capture_clock_offset(est, d.offset_s, clock_restarted=d.clock_restarted)
+            # a change the estimator tells apart: a better estimate of the same clock, or a
+            # new capture clock (QTM restarted), whose frame numbering it restarts itself
+            est.set_capture_clock_offset(d.offset_s)
             self.offset_s = d.offset_s
         rec = self.recorder
         if rec is not None:
