@@ -493,7 +493,11 @@ class MavsdkLink:
         n = 0
         async for q in self.telemetry.subscribe_attitude_quaternion():
             q_enu = quat_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z))
-            self._set(attitude_quat_wxyz=tuple(float(v) for v in q_enu))
+            # Logged, not flown: the flight computer's attitude layer closes on the mocap
+            # attitude (VehicleStatus.attitude_quat_wxyz stays None). PX4's attitude arrives
+            # here at 50 Hz and some 10 ms late, and fed that late the tilt loop and the cable
+            # swing oscillate at ~2 Hz and b_hat runs to -b_max with the load climbing
+            # (tests/test_attitude_telemetry_latency.py reproduces it in simulated time).
             n += 1
             if n % 10 == 0:  # ~5-10 Hz into the log is plenty for review
                 s = self._status
