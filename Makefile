@@ -4,7 +4,6 @@
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
-SLUNG  := $(VENV)/bin/slung
 STAMP  := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 
@@ -26,7 +25,7 @@ venv: $(STAMP)
 
 # the flight application against the bench: slung sim + slung bridge + slung fly (a couple of minutes)
 bench: $(STAMP)
-	$(SLUNG) bench
+	$(VENV)/bin/slung bench
 
 test: $(STAMP_DEV)
 	$(PY) -m pytest -q
