@@ -259,37 +259,6 @@ class PointFilter:
         self.n_updates += 1
         return UPDATED
 
-    def predict_rows(self, t_s: float, u_acc=None) -> list:
-        """State predicted to ``t_s`` without changing the filter (with the model acceleration
-        ``u_acc`` held, if given), as three rows (position, velocity, total acceleration) of
-        3-tuples over the axes."""
-        dt = t_s - (self.t_s if self.t_s is not None else t_s)
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x  # rows = axes x, y, z
-        if dt > 0.0:
-            h = 0.5 * dt * dt
-            a0, a1 = a0 + dt * a1 + h * a2, a1 + dt * a2
-            b0, b1 = b0 + dt * b1 + h * b2, b1 + dt * b2
-            c0, c1 = c0 + dt * c1 + h * c2, c1 + dt * c2
-        if u_acc is not None:
-            dt = max(dt, 0.0)
-            h = 0.5 * dt * dt
-            ux, uy, uz = (float(ui) for ui in u_acc)
-            a0 += h * ux
-            a1 += dt * ux
-            a2 += ux
-            b0 += h * uy
-            b1 += dt * uy
-            b2 += uy
-            c0 += h * uz
-            c1 += dt * uz
-            c2 += uz
-        return [(a0, b0, c0), (a1, b1, c1), (a2, b2, c2)]
-
-    def predict(self, t_s: float, u_acc=None) -> np.ndarray:
-        """State (3x3, rows = axes) predicted to ``t_s`` without changing the filter (with the
-        model acceleration ``u_acc`` held, if given); column 2 is the total acceleration."""
-        return np.array(self.predict_rows(t_s, u_acc)).T
-
 
 @register_jitable
 def filter_update_kernel(dt, a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22,
@@ -686,7 +655,7 @@ def point_kernel(now_s, known, t_s, fused, t_fused_s, n_updates, init_frames, ti
     # Bounded prediction: never extrapolate beyond the timeout (a lost point keeps the
     # state at the timeout horizon rather than running away quadratically).
     dt = (t_s + min(max(now_s - t_s, 0.0), timeout_s)) - t_s
-    if dt > 0.0:  # as PointFilter.predict_rows
+    if dt > 0.0:  # the constant-acceleration prediction over dt
         h = 0.5 * dt * dt
         a0, a1 = a0 + dt * a1 + h * a2, a1 + dt * a2
         b0, b1 = b0 + dt * b1 + h * b2, b1 + dt * b2
