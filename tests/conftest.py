@@ -35,3 +35,27 @@ def zenoh_pair(tmp_path_factory):
             sub.close()
     finally:
         pub.close()
+
+
+async def qtm_stream(port: int, component: str, n: int = 20, timeout_s: float = 5.0):
+    """Connect the real qtm-rt client to a QTM-protocol server on 127.0.0.1:``port``, read the
+    general/6d/3d parameters, and stream ``component`` until ``n`` packets (or ``timeout_s``).
+    Returns (parsed parameters, packets)."""
+    import asyncio
+    import time
+
+    import qtm_rt
+
+    from mocap_bridge.bridge import parse_parameters
+
+    conn = await qtm_rt.connect("127.0.0.1", port=port, version="1.25", timeout=5)
+    assert conn is not None
+    params = parse_parameters(await conn.get_parameters(["general", "6d", "3d"]))
+    got = []
+    await conn.stream_frames(frames="allframes", components=[component], on_packet=got.append)
+    t_end = time.monotonic() + timeout_s
+    while len(got) < n and time.monotonic() < t_end:
+        await asyncio.sleep(0.02)
+    await conn.stream_frames_stop()
+    conn.disconnect()
+    return params, got

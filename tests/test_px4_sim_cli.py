@@ -309,10 +309,9 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
     import argparse
     import math
 
-    import qtm_rt
-
-    from mocap_bridge.bridge import parse_parameters
     from sim import cli as sim_cli
+
+    from conftest import qtm_stream
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
@@ -321,21 +320,9 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
         "--start-xy", "1.5,-0.5", "--param", "mocap.load_is_marker=false",
         "--param", 'mocap.occlusions=[{"role": "load", "t_start_s": 0.0, "t_end_s": 1000.0}]']), log=lambda *a, **k: None)
 
-    async def grab():
-        conn = await qtm_rt.connect("127.0.0.1", port=rt.qtm.port, version="1.25", timeout=5)
-        assert conn is not None
-        params = parse_parameters(await conn.get_parameters(["general", "6d", "3d"]))
-        got = []
-        await conn.stream_frames(frames="allframes", components=["6dres"], on_packet=got.append)
-        t_end = time.monotonic() + 5.0
-        while len(got) < 20 and time.monotonic() < t_end:
-            await asyncio.sleep(0.02)
-        await conn.stream_frames_stop()
-        conn.disconnect()
-        return params, got
 
     try:
-        params, got = asyncio.run(grab())
+        params, got = asyncio.run(qtm_stream(rt.qtm.port, "6dres", timeout_s=5.0))
     finally:
         rt.stop()
     assert params.bodies_6d == ("vehicle", "load") and params.labels_3d == ()

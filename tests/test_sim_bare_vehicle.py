@@ -118,10 +118,9 @@ def test_slung_sim_serves_a_bare_vehicle_over_the_qtm_protocol():
     as the only 6D body and no 3D labels; the real qtm-rt client streams its pose."""
     import argparse
 
-    import qtm_rt
-
-    from mocap_bridge.bridge import parse_parameters
     from sim import cli as sim_cli
+
+    from conftest import qtm_stream
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
@@ -130,21 +129,9 @@ def test_slung_sim_serves_a_bare_vehicle_over_the_qtm_protocol():
         "--mocap", "qtm", "--qtm-port", "0", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port", str(free_local_port()),
         "--start-xy", "1.5,-0.5", "--param", "load.enabled=false", "--param", "mocap.pos_noise_m=0"]), log=lines.append)
 
-    async def grab():
-        conn = await qtm_rt.connect("127.0.0.1", port=rt.qtm.port, version="1.25", timeout=5)
-        assert conn is not None
-        params = parse_parameters(await conn.get_parameters(["general", "6d", "3d"]))
-        got = []
-        await conn.stream_frames(frames="allframes", components=["6d"], on_packet=got.append)
-        t_end = time.monotonic() + 10.0
-        while len(got) < 20 and time.monotonic() < t_end:
-            await asyncio.sleep(0.02)
-        await conn.stream_frames_stop()
-        conn.disconnect()
-        return params, got
 
     try:
-        params, got = asyncio.run(grab())
+        params, got = asyncio.run(qtm_stream(rt.qtm.port, "6d", timeout_s=10.0))
         state = rt.vehicle.snapshot.sim_state
     finally:
         rt.stop()
