@@ -18,18 +18,18 @@ import logging
 import signal
 import sys
 
+from app.plumbing.net import parse_host_port
 from mocap_bridge import keys, zenoh_config
 from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, parse_body_spec
 
 
+#: QTM's little-endian RT port, the bridge's default.
+QTM_DEFAULT_PORT = 22223
+
+
 def parse_qtm_address(text: str) -> tuple[str, int]:
-    """``HOST[:PORT]`` -> (host, port); default port 22223 (QTM's little-endian RT port)."""
-    host, sep, port = text.rpartition(":")
-    if not sep:
-        return text, 22223
-    if not host or not port.isdigit() or not 0 < int(port) < 65536:
-        raise ValueError(f"--qtm {text!r}: expected HOST[:PORT] with PORT in 1..65535")
-    return host, int(port)
+    """``--qtm HOST[:PORT]`` -> (host, port); default port 22223 (QTM's little-endian RT port)."""
+    return parse_host_port(text, "--qtm", default_port=QTM_DEFAULT_PORT, min_port=1)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

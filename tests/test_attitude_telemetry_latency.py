@@ -20,9 +20,9 @@ import math
 import numpy as np
 import pytest
 
-import sim.sim_link as sim_link
-from sim.closed_loop import run_scenario
-from sim.scenarios import load_scenario
+import sim.scenarios.sim_link as sim_link
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import load_scenario
 
 pytestmark = pytest.mark.timeout(900)
 

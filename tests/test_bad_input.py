@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from app.commands.common import free_local_port
-from sim.scenarios import SCENARIO_DIR
+from app.plumbing.net import free_local_port
+from sim.scenarios.loader import SCENARIO_DIR
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(120)
@@ -94,7 +94,7 @@ def _binary(t: Path) -> Path:
 @pytest.fixture(scope="module")
 def qtm_port():
     """The project's QTM-protocol server (answers "Version NOT supported" to 9.99)."""
-    from sim.qtm_server import QtmServer
+    from sim.bench.qtm_server import QtmServer
 
     with QtmServer(["quad"], ["ball"], port=0) as srv:
         yield srv.port

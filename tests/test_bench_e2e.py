@@ -37,11 +37,11 @@ from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 from app.flightlog import read_log
 from app.flightlog.replay import REPLAY_TOLERANCE, replay
-from sim.bench_rig import Bench, BenchError
-from sim.relays import UdpRelay
+from sim.bench.rig import Bench, BenchError
+from sim.bench.relays import UdpRelay
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(240)

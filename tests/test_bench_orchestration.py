@@ -13,7 +13,7 @@ from pathlib import Path
 import psutil
 import pytest
 
-from sim.bench_rig import Bench, BenchError, Child, spawn
+from sim.bench.rig import Bench, BenchError, Child, spawn
 from mocap_bridge import keys
 from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session

@@ -13,10 +13,10 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from app.commands.common import free_local_port  # noqa: E402
+from app.plumbing.net import free_local_port  # noqa: E402
 from mocap_bridge import cli as bridge_cli  # noqa: E402
 from mocap_bridge import zenoh_config  # noqa: E402
-from sim import cli as sim_cli  # noqa: E402
+from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)

@@ -10,14 +10,14 @@ import struct
 import numpy as np
 import pytest
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 import zenoh
 
 from app.core.frames import quat_angle_between
 from mocap_bridge import codec, keys
 from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, BodySpec
 from mocap_bridge.subscriber import MocapSubscriber
-from sim.qtm_server import QtmServer
+from sim.bench.qtm_server import QtmServer
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -10,13 +10,13 @@ import time
 
 import pytest
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 
 from mocap_bridge import keys
 from mocap_bridge.cli import parse_qtm_address
 from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
-from sim.qtm_server import QtmServer
+from sim.bench.qtm_server import QtmServer
 
 pytestmark = pytest.mark.timeout(90)
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")

@@ -23,7 +23,9 @@ def test_unknown_command_is_refused_by_name():
 def test_output_path_checks_accept_what_can_be_written_and_create_nothing(tmp_path):
     import pytest
 
-    from app.commands.common import UsageError, check_output_dir, check_output_file, write_json
+    from app.plumbing.jsonsafe import write_json
+
+    from app.plumbing.options import UsageError, check_output_dir, check_output_file
 
     nested = tmp_path / "a" / "b" / "out.json"
     check_output_file(nested, "--json")  # missing folders are fine: write_json creates them

@@ -6,8 +6,8 @@ import math
 import numpy as np
 import pytest
 
-from sim.closed_loop import run_scenario
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import load_scenario
 
 
 @pytest.fixture(scope="module")

@@ -5,8 +5,8 @@ the load-unaware PX4 baseline and the ZV-shaped cascade with the cable feed-forw
 import pytest
 
 from app.core.flight import FLIGHT_GAINS
-from sim.closed_loop import run_scenario
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import load_scenario
 
 
 @pytest.mark.parametrize("name", ["circle-fast", "waypoint-fast"])

@@ -12,7 +12,7 @@ from app.core.feasibility import check_feasibility
 from app.core.flight import FLIGHT_GAINS, FlightConfig, preflight_report
 from app.core.params import BacksteppingGains, SystemParams, VehicleLimits
 from app.core.reference import CircleReference, HoldReference, WaypointReference
-from sim.scenarios import load_scenario
+from sim.scenarios.loader import load_scenario
 
 SYS = SystemParams()
 LIM = VehicleLimits()

@@ -19,8 +19,8 @@ import pytest
 from app.commands import faults as campaign
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.mission import Geofence
-from sim.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault
-from sim.relays import TcpRelay, UdpRelay
+from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault
+from sim.bench.relays import TcpRelay, UdpRelay
 
 REPO = Path(__file__).resolve().parents[1]
 #: see tests/test_soak.py: a machine this busy cannot fly the real-time bench reliably
@@ -50,7 +50,7 @@ class _FakeSim:
     """Only the packed parameter vector and armed flag the injector touches."""
 
     def __init__(self):
-        from sim.params import PI_B0, PI_WIND, SimParams, pack_params
+        from sim.physics.params import PI_B0, PI_WIND, SimParams, pack_params
 
         self._prm = pack_params(SimParams.default(), 0)
         self.armed = True

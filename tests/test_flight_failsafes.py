@@ -10,8 +10,8 @@ from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
 from app.core.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
-from sim.closed_loop import run_scenario
-from sim.scenarios import SCENARIO_DIR, load_scenario, scenario_from_dict
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import SCENARIO_DIR, load_scenario, scenario_from_dict
 
 SHORT_CIRCLE = {"mission": {"reference": {"duration_s": 20.0}}}
 

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from sim.closed_loop import run_scenario
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import load_scenario
 
 #: Stated bounds on successive setpoints (one 4 ms control period apart) around the hand-over.
 MAX_DTHRUST_NORM = 0.002

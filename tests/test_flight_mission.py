@@ -7,7 +7,7 @@ import pytest
 from app.core.flight import FlightConfig, preflight_checks
 from app.core.mission import BlendRef, Figure8Ref, check_mission_geometry, mission_from_dict, smoothstep9
 from app.core.reference import CircleReference, HoldReference
-from sim.scenarios import builtin_names, load_scenario
+from sim.scenarios.loader import builtin_names, load_scenario
 
 CIRCLE = {"kind": "circle", "center_m": [0.0, 0.0, 1.5], "radius_m": 1.0, "rev_per_s": 0.1, "duration_s": 60.0}
 

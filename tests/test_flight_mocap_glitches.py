@@ -13,8 +13,8 @@ from app.core.mission import mission_from_dict
 from app.core.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.core.state_estimator import EstimatorConfig, StateEstimator
-from sim.closed_loop import run_scenario
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import load_scenario
 
 RATE_HZ = 200.0
 AIR = VehicleStatus(armed=True, landed=False)

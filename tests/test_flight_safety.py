@@ -17,8 +17,8 @@ from app.core.params import G_M_S2
 from app.core.mocap_types import BodySample, MocapFrame
 from app.core.phases import SLUNG_PHASES, Action, Phase
 from app.core.thrust_model import thrust_norm
-from sim.closed_loop import run_scenario
-from sim.scenarios import SCENARIO_DIR, builtin_names, load_scenario, scenario_from_dict
+from sim.scenarios.runner import run_scenario
+from sim.scenarios.loader import SCENARIO_DIR, builtin_names, load_scenario, scenario_from_dict
 
 REPO = Path(__file__).resolve().parents[1]
 AIR = VehicleStatus(armed=True, landed=False)

@@ -16,8 +16,8 @@ import pytest
 
 from app.benchmarks.tick import command_array, load_ticks, max_command_difference, replay
 from app.core.phases import Phase
-from sim.closed_loop import flight_config_for
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import flight_config_for
+from sim.scenarios.loader import load_scenario
 
 DATA = Path(__file__).parent / "data"
 

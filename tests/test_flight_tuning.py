@@ -11,8 +11,8 @@ from app.core.feasibility import law_box_extremes
 from app.core.flight import FLIGHT_GAINS, FlightConfig
 from app.core.params import AttitudeGains, BacksteppingGains, SystemParams, VehicleLimits
 from app.core.reference import CircleReference
-from sim.closed_loop import flight_config_for
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import flight_config_for
+from sim.scenarios.loader import load_scenario
 
 SYS = SystemParams()
 

@@ -16,7 +16,7 @@ import pytest
 
 from app.commands import fly
 from app.core.mission import mission_from_dict
-from sim.scenarios import load_scenario
+from sim.scenarios.loader import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 

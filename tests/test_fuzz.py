@@ -28,14 +28,14 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from app.commands.common import free_local_port  # noqa: E402
+from app.plumbing.net import free_local_port  # noqa: E402
 from app.core.mocap_types import BodySample, MocapFrame  # noqa: E402
 from mocap_bridge.codec import (BODY_SIZE, HEADER_SIZE, MAGIC, SCHEMA_VERSION, CodecError,  # noqa: E402
                                 decode_frame, encode_frame)
-from sim import cli as sim_cli  # noqa: E402
+from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
-from sim.qtm_server import QtmServer  # noqa: E402
-from sim.scenarios import SCENARIO_DIR, builtin_names, load_scenario  # noqa: E402
+from sim.bench.qtm_server import QtmServer  # noqa: E402
+from sim.scenarios.loader import SCENARIO_DIR, builtin_names, load_scenario  # noqa: E402
 
 
 def _env_number(name: str, default: float) -> float:

@@ -15,8 +15,8 @@ from app.core.flight import derived_b_max_n
 from app.core.identification import LoadIdentifier
 from app.core.params import G_M_S2
 from app.core.phases import Phase
-from sim.closed_loop import flight_config_for, run_scenario
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import flight_config_for, run_scenario
+from sim.scenarios.loader import load_scenario
 
 CABLE_TOL_M = 0.01    # identified cable length vs the plant's
 MASS_TOL_FRAC = 0.10  # identified load mass vs the plant's

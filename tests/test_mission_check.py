@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from app.cli import main
-from sim.closed_loop import flight_config_for, run_scenario
-from sim.mission_check import check_mission_file, mission_problems
-from sim.scenarios import SCENARIO_DIR, load_scenario
+from sim.scenarios.runner import flight_config_for, run_scenario
+from sim.scenarios.mission_check import check_mission_file, mission_problems
+from sim.scenarios.loader import SCENARIO_DIR, load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLES = SCENARIO_DIR / "examples"

@@ -8,8 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from sim.montecarlo import draw, judge, reference_value, resolve_ranges, run_montecarlo
-from sim.scenarios import MC_DEFAULT_RANGES, load_scenario, parse_range, parse_range_flag
+from sim.scenarios.montecarlo import draw, judge, reference_value, resolve_ranges, run_montecarlo
+from sim.scenarios.loader import MC_DEFAULT_RANGES, load_scenario, parse_range, parse_range_flag
 
 SHORT_HOVER = """
 [scenario]

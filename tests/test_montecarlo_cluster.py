@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("distributed")
 
 from app.plumbing.jsonsafe import json_safe  # noqa: E402
-from sim.montecarlo import run_montecarlo  # noqa: E402
+from sim.scenarios.montecarlo import run_montecarlo  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT_HOVER = """

@@ -21,8 +21,8 @@ import pytest
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from app.commands.common import free_local_port  # noqa: E402
-from sim import cli as sim_cli  # noqa: E402
+from app.plumbing.net import free_local_port  # noqa: E402
+from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
 
 pytestmark = pytest.mark.timeout(90)
@@ -71,7 +71,7 @@ def _sim_args(*extra: str) -> argparse.Namespace:
 
 @contextlib.contextmanager
 def bench(*extra: str):
-    """A running bench (:class:`sim.cli.SimRuntime`) and a factory of UDP client sockets on
+    """A running bench (:class:`sim.bench.runtime.SimRuntime`) and a factory of UDP client sockets on
     127.0.0.1; everything is closed and stopped at exit, also when the test fails."""
     rt = sim_cli.build(_sim_args(*extra), log=lambda *a, **k: None)
     socks: list[socket.socket] = []

@@ -18,7 +18,7 @@ import time
 import numpy as np
 import pytest
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 from mavsdk.asyncio.plugins.action import ActionAsync
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
@@ -30,7 +30,7 @@ from mavsdk.plugins.param import ParamError
 from mavsdk.plugins.telemetry import FlightMode, LandedState
 
 from app.core.frames import quat_angle_between, quat_to_rotmat, wrap_pi
-from sim import cli as sim_cli
+from app.commands import sim as sim_cli
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -47,7 +47,7 @@ def sim_args(*extra: str) -> argparse.Namespace:
 
 
 class Bench:
-    """A running bench (``rt``: :class:`sim.cli.SimRuntime`) and MAVSDK handles."""
+    """A running bench (``rt``: :class:`sim.bench.runtime.SimRuntime`) and MAVSDK handles."""
 
     def __init__(self, rt, app_port: int, gcs_port: int | None):
         self.rt = rt

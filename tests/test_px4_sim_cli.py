@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 
 from app.plumbing.deadline import DeadlineSchedule
 
@@ -175,7 +175,7 @@ def test_a_port_in_use_is_named_in_the_error(capsys):
     the option that moves it, not a bare errno."""
     import argparse
 
-    from sim import cli as sim_cli
+    from app.commands import sim as sim_cli
 
     def run(*argv):
         parser = argparse.ArgumentParser()
@@ -206,7 +206,7 @@ def test_status_line_reads_counters_only_and_names_units():
     them gone. It states units and the miss share."""
     import argparse
 
-    from sim import cli as sim_cli
+    from app.commands import sim as sim_cli
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
@@ -233,8 +233,8 @@ def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
 
     import numpy as np
 
-    from sim import cli as sim_cli
-    from sim.params import pack_params
+    from app.commands import sim as sim_cli
+    from sim.physics.params import pack_params
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
@@ -309,7 +309,7 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
     import argparse
     import math
 
-    from sim import cli as sim_cli
+    from app.commands import sim as sim_cli
 
     from conftest import qtm_stream
 
@@ -381,10 +381,10 @@ def test_mocap_pump_sends_each_frame_at_its_available_time_not_at_the_tick():
     does not delay later frames; a stall re-anchors the map."""
     import dataclasses as dc
 
-    from sim.cli import MocapPump
-    from sim.mocap_model import MocapModel
-    from sim.params import MocapParams, SimParams
-    from sim.simulator import InitialCondition, Simulator
+    from sim.bench.mocap_pump import MocapPump
+    from sim.physics.mocap_model import MocapModel
+    from sim.physics.params import MocapParams, SimParams
+    from sim.physics.simulator import InitialCondition, Simulator
 
     clock = FakeClock()
     sent = []

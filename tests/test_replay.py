@@ -18,8 +18,8 @@ from app.core.flight import FlightConfig
 from app.flightlog import read_log
 from app.flightlog.replay import (REPLAY_TOLERANCE, ConfigError, apply_overrides, flight_config_from_metadata,
                                   mission_from_metadata, parse_set, replay)
-from sim.closed_loop import flight_config_for
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import flight_config_for
+from sim.scenarios.loader import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIO = REPO / "tests" / "data" / "review_circle.toml"

@@ -22,13 +22,13 @@ from pathlib import Path
 
 import pytest
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 from app.core.phases import Phase
 from app.flightlog import FlightRecorder, flight_metadata, read_log
 from app.runtime.app import FlightApp, RuntimeConfig
 from mocap_bridge.zenoh_config import ZenohSettings
-from sim.closed_loop import flight_config_for
-from sim.scenarios import load_scenario
+from sim.scenarios.runner import flight_config_for
+from sim.scenarios.loader import load_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(240)

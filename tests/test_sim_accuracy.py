@@ -12,8 +12,8 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
-from sim.params import SimParams
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.params import SimParams
+from sim.physics.simulator import InitialCondition, Simulator
 
 # a large roll, pitch and yaw doublet, then free swinging (10 s in all)
 BIG_DOUBLET = [((1.5, 0.0, 0.0), 0.25), ((-1.5, 0.0, 0.0), 0.25), ((0.0, 1.5, 0.0), 0.25), ((0.0, -1.5, 0.0), 0.25),

@@ -11,12 +11,12 @@ import time
 import numpy as np
 import pytest
 
-from app.commands.common import free_local_port
+from app.plumbing.net import free_local_port
 from app.core.mocap_types import ROLE_VEHICLE
-from sim.batch import BatchSimulator
-from sim.mocap_model import MocapModel, mocap_roles
-from sim.params import SimParams
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.batch import BatchSimulator
+from sim.physics.mocap_model import MocapModel, mocap_roles
+from sim.physics.params import SimParams
+from sim.physics.simulator import InitialCondition, Simulator
 
 BARE = {"load": {"enabled": False}}
 
@@ -118,7 +118,7 @@ def test_slung_sim_serves_a_bare_vehicle_over_the_qtm_protocol():
     as the only 6D body and no 3D labels; the real qtm-rt client streams its pose."""
     import argparse
 
-    from sim import cli as sim_cli
+    from app.commands import sim as sim_cli
 
     from conftest import qtm_stream
 

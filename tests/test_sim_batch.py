@@ -8,9 +8,9 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from sim.batch import BatchSimulator
-from sim.params import ScheduledChange, SimParams
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.batch import BatchSimulator
+from sim.physics.params import ScheduledChange, SimParams
+from sim.physics.simulator import InitialCondition, Simulator
 
 
 def _varied(n):
@@ -83,8 +83,8 @@ def test_batch_input_validation():
 
 
 def test_a_non_finite_state_raises_instead_of_running_on():
-    from sim.simulator import Simulator
-    from sim.state import SX_V
+    from sim.physics.simulator import Simulator
+    from sim.physics.state import SX_V
 
     p = SimParams.default()
     sim = Simulator(p, InitialCondition.hovering(p))

@@ -17,10 +17,10 @@ import math
 import numpy as np
 import pytest
 
-from sim.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, derivatives
-from sim.params import SimParams, pack_params
-from sim.simulator import InitialCondition, Simulator
-from sim.state import N_Y
+from sim.physics.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, derivatives
+from sim.physics.params import SimParams, pack_params
+from sim.physics.simulator import InitialCondition, Simulator
+from sim.physics.state import N_Y
 
 WIND_M_S = 1.0
 

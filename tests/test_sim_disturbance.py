@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sim.params import SimParams, WindParams, gust_components
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.params import SimParams, WindParams, gust_components
+from sim.physics.simulator import InitialCondition, Simulator
 
 
 def test_thrust_bias_and_drift_accelerate_the_hovering_pair():

@@ -16,12 +16,12 @@ from app.runtime.loop import FlightLoop
 from app.runtime.mocap_in import Drained
 from app.runtime.offboard import OffboardConfig, OffboardSequencer, OffboardStage
 from app.runtime.realtime import RealtimeLoop
-from sim.closed_loop import flight_config_for, initial_condition, run_scenario
+from sim.scenarios.runner import flight_config_for, initial_condition, run_scenario
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
-from sim.scenarios import load_scenario
-from sim.sim_link import SimTimeLink, flight_mode_name
-from sim.simulator import Simulator
+from sim.scenarios.loader import load_scenario
+from sim.scenarios.sim_link import SimTimeLink, flight_mode_name
+from sim.physics.simulator import Simulator
 
 MS = 1_000_000
 SHORT_CIRCLE = {"mission": {"reference": {"duration_s": 20.0}}}

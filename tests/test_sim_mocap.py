@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from app.core.frames import quat_angle_between
-from sim.mocap_model import MocapModel
-from sim.params import MocapParams, Occlusion, SimParams
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.mocap_model import MocapModel
+from sim.physics.params import MocapParams, Occlusion, SimParams
+from sim.physics.simulator import InitialCondition, Simulator
 
 
 def _run(mp: MocapParams, duration_s: float, seed: int = 0, swing: float = 0.2):

@@ -8,8 +8,8 @@ import re
 
 import pytest
 
-from sim.params import LoadParams, RotorParams, SimParams, VehicleParams
-from sim.simulator import InitialCondition
+from sim.physics.params import LoadParams, RotorParams, SimParams, VehicleParams
+from sim.physics.simulator import InitialCondition
 
 
 def test_defaults_are_the_paper_vehicle_and_load():
@@ -111,7 +111,7 @@ def test_from_dict_takes_numbers_as_written():
 def test_load_mass_bounds_are_physical():
     """Lower: 1 g (MIN_LOAD_MASS_KG). Upper: the load the vehicle hovers with at PX4's highest
     hover thrust MPC_THR_HOVER = 0.8, b included; the drag term must stay RK4-stable."""
-    from sim.params import MAX_HOVER_THRUST_NORM, MIN_LOAD_MASS_KG, check_liftable, max_load_mass_kg
+    from sim.physics.params import MAX_HOVER_THRUST_NORM, MIN_LOAD_MASS_KG, check_liftable, max_load_mass_kg
 
     with pytest.raises(ValueError, match=r"LoadParams\.mass_kg must be >= 0\.001"):
         LoadParams(mass_kg=1e-300)

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from sim.batch import BatchSimulator
-from sim.dynamics import derivatives
-from sim.params import SimParams, pack_params
-from sim.simulator import InitialCondition, Simulator
-from sim.state import N_Y
+from sim.physics.batch import BatchSimulator
+from sim.physics.dynamics import derivatives
+from sim.physics.params import SimParams, pack_params
+from sim.physics.simulator import InitialCondition, Simulator
+from sim.physics.state import N_Y
 
 G = 9.81
 

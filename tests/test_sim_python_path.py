@@ -18,8 +18,8 @@ ROOT = Path(__file__).resolve().parents[1]
 SCRIPT = r"""
 import json, sys
 import dataclasses as dc
-from sim.params import SimParams
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.params import SimParams
+from sim.physics.simulator import InitialCondition, Simulator
 p = SimParams.default()
 p = dc.replace(p, rate_loop=dc.replace(p.rate_loop, gyro_noise_rad_s=0.004),
                wind=dc.replace(p.wind, mean_m_s=(0.5, 0.2, 0.0), gust_sigma_m_s=0.3))

@@ -7,9 +7,9 @@ import dataclasses as dc
 import numpy as np
 import pytest
 
-from sim.params import SimParams
-from sim.rate_loop import mix
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.params import SimParams
+from sim.physics.rate_loop import mix
+from sim.physics.simulator import InitialCondition, Simulator
 
 
 @pytest.mark.parametrize("axis, step", [(0, 0.5), (1, 0.5), (2, 0.5), (0, -0.5), (1, -0.5), (2, -0.5)])
@@ -106,9 +106,9 @@ def test_mixer_respects_limits_and_flags_saturation():
 def _ticks(p: SimParams, w_frd_of_k, n: int):
     """Run the rate-loop kernel ``n`` ticks on a true body rate (FRD, a function of the tick
     index); returns the filtered gyro and the filtered angular acceleration, (n, 3) each."""
-    from sim.params import pack_params
-    from sim.rate_loop import rate_control
-    from sim.state import N_STATE, SU_ARMED, SX_GYRO, SX_RACC
+    from sim.physics.params import pack_params
+    from sim.physics.rate_loop import rate_control
+    from sim.physics.state import N_STATE, SU_ARMED, SX_GYRO, SX_RACC
 
     prm = pack_params(p, seed=7)
     x = np.zeros(N_STATE)

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
-from sim.dynamics import thrust_disturbance, wind_component
-from sim.params import ScheduledChange, SimParams, pack_params
-from sim.simulator import InitialCondition, Simulator
+from sim.physics.dynamics import thrust_disturbance, wind_component
+from sim.physics.params import ScheduledChange, SimParams, pack_params
+from sim.physics.simulator import InitialCondition, Simulator
 
 SCHEDULE_TOML = """
 [scenario]
@@ -166,8 +166,8 @@ def test_no_schedule_leaves_the_run_unchanged_bit_for_bit():
 
 
 def test_schedule_in_the_scenario_format(tmp_path):
-    from sim.cli import sim_params_from_args
-    from sim.scenarios import load_scenario
+    from sim.bench.runtime import sim_params_from_args
+    from sim.scenarios.loader import load_scenario
 
     f = tmp_path / "sched.toml"
     f.write_text(SCHEDULE_TOML)
@@ -197,7 +197,7 @@ def test_schedule_in_the_scenario_format(tmp_path):
     ('t_s = 1.0\nwind_mean_m_s = [1.0, 0.0]', "wind_mean_m_s"),
 ])
 def test_bad_schedule_entries_are_refused_by_name(tmp_path, entry, needle):
-    from sim.scenarios import load_scenario
+    from sim.scenarios.loader import load_scenario
 
     f = tmp_path / "bad.toml"
     f.write_text(SCHEDULE_TOML.replace("[mission]\n", f"[[disturbance.schedule]]\n{entry}\n[mission]\n", 1))
@@ -212,7 +212,7 @@ def re_escape(s: str) -> str:
 
 
 def test_too_many_entries_are_refused():
-    from sim.params import MAX_SCHEDULE
+    from sim.physics.params import MAX_SCHEDULE
 
     with pytest.raises(ValueError, match=f"at most {MAX_SCHEDULE}"):
         SimParams.from_dict({"disturbance": {"schedule": [{"t_s": float(i), "thrust_bias_n": 0.01}

@@ -1,6 +1,6 @@
 """``slung benchmark bench``: the whole bench running (simulator, bridge, app), measured.
 
-Runs the bench mission (:mod:`sim.bench_rig`: ``slung sim --mocap qtm``, ``slung bridge`` and
+Runs the bench mission (:mod:`sim.bench.rig`: ``slung sim --mocap qtm``, ``slung bridge`` and
 ``slung fly`` as three processes on 127.0.0.1) with the simulator recording the send time and
 capture instant of every mocap frame (``--stats-mocap-times``) and the receive time of every
 setpoint (``--stats-setpoint-times``), all on CLOCK_MONOTONIC, which the three processes share.
@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 TARGETS = {"mocap_to_setpoint_p99_ms": 3.0, "period_jitter_p99_ms": 1.0, "overruns": 0, "deadline_miss_pct": 0.1}
 
@@ -144,8 +144,8 @@ def jitter_p99_ms(sent_ns, rate_hz: float) -> float:
 
 def run(args: argparse.Namespace) -> int:
     from app.flightlog import read_log
-    from sim.bench_rig import REPO, Bench, BenchError
-    from sim.scenarios import load_scenario
+    from sim.bench.rig import REPO, Bench, BenchError
+    from sim.scenarios.loader import load_scenario
 
     try:
         load_scenario(args.mission)

@@ -16,7 +16,9 @@ import time
 
 import numpy as np
 
-from app.commands.common import percentiles, write_json
+from app.plumbing.jsonsafe import write_json
+
+from app.plumbing.stats import percentiles
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

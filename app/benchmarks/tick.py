@@ -25,7 +25,9 @@ import time
 
 import numpy as np
 
-from app.commands.common import percentiles, write_json
+from app.plumbing.jsonsafe import write_json
+
+from app.plumbing.stats import percentiles
 
 DEFAULT_SCENARIOS = ("paper-circle", "liftoff")
 
@@ -47,8 +49,8 @@ def record_ticks(name: str, duration_s: float | None = None, controller: str = "
     """Fly built-in scenario ``name`` in simulated time and return
     ``(mission, flight_config, inputs, commands)``: every step's ``(now_s, frames, status,
     abort)`` and the :class:`~app.core.flight.Command` it gave."""
-    from sim.closed_loop import flight_config_for, run_scenario
-    from sim.scenarios import load_scenario
+    from sim.scenarios.runner import flight_config_for, run_scenario
+    from sim.scenarios.loader import load_scenario
 
     sc = load_scenario(name)
     cfg = flight_config_for(sc, controller)
@@ -143,7 +145,7 @@ def run(args) -> int:
     if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
         print(f"slung benchmark tick: --duration must be > 0, got {args.duration}", file=sys.stderr)
         return 2
-    from sim.scenarios import builtin_names
+    from sim.scenarios.loader import builtin_names
 
     for n in names:
         if n not in builtin_names():

@@ -35,7 +35,7 @@ import time
 from pathlib import Path
 
 from app.plumbing.net import free_local_port
-from sim.bench_rig import DEFAULT_MISSION, REPO, Bench, BenchError
+from sim.bench.rig import DEFAULT_MISSION, REPO, Bench, BenchError
 
 
 # ------------------------------------------------------------------------------ command
@@ -70,7 +70,7 @@ def _summary_lines(bench: Bench) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sim.scenarios import load_scenario
+    from sim.scenarios.loader import load_scenario
 
     try:
         load_scenario(args.mission)

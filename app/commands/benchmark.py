@@ -7,34 +7,56 @@ figures; ``--json FILE`` writes them.
 from __future__ import annotations
 
 import argparse
-import importlib
 
-from app.commands.common import check_output_options
+from app.plumbing.options import check_output_options
 
-#: target -> (module, one-line help)
-TARGETS: dict[str, tuple[str, str]] = {
-    "controller": ("app.benchmarks.controller", "one full control step (law, estimator, input map, attitude layer)"),
-    "tick": ("app.benchmarks.tick", "FlightComputer.step over recorded paper-circle and liftoff runs: median, p99"),
-    "sim": ("sim.benchmark", "simulated seconds per wall second; --batch N for vectorized vehicle steps"),
-    "mocap": ("mocap_bridge.benchmark", "QTM server -> qtm-rt -> bridge -> zenoh latency and delivery"),
-    "loop": ("sim.bench_loop", "MAVSDK body-rate setpoint stream into `slung sim`: rate, jitter, misses"),
-    "bench": ("app.benchmarks.bench", "the whole bench flying (sim, bridge, app): mocap-to-setpoint latency, "
-                                      "loop jitter, overruns, sim deadline misses, CPU per process"),
+#: target -> one-line help (the module is :func:`target_module`)
+TARGETS: dict[str, str] = {
+    "controller": "one full control step (law, estimator, input map, attitude layer)",
+    "tick": "FlightComputer.step over recorded paper-circle and liftoff runs: median, p99",
+    "sim": "simulated seconds per wall second; --batch N for vectorized vehicle steps",
+    "mocap": "QTM server -> qtm-rt -> bridge -> zenoh latency and delivery",
+    "loop": "MAVSDK body-rate setpoint stream into `slung sim`: rate, jitter, misses",
+    "bench": ("the whole bench flying (sim, bridge, app): mocap-to-setpoint latency, "
+              "loop jitter, overruns, sim deadline misses, CPU per process"),
 }
+
+
+def target_module(name: str):
+    """The module of benchmark target ``name`` (:mod:`app.benchmarks`), imported now."""
+    if name == "controller":
+        from app.benchmarks import controller as module
+        return module
+    if name == "tick":
+        from app.benchmarks import tick as module
+        return module
+    if name == "sim":
+        from app.benchmarks import sim as module
+        return module
+    if name == "mocap":
+        from app.benchmarks import mocap as module
+        return module
+    if name == "loop":
+        from app.benchmarks import loop as module
+        return module
+    if name == "bench":
+        from app.benchmarks import bench as module
+        return module
+    raise KeyError(name)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     # A positional + REMAINDER (not subparsers): a subparser's REMAINDER refuses a first
     # argument that looks like an option, so `slung benchmark mocap --json F` failed.
     parser.add_argument("target", choices=list(TARGETS), metavar="TARGET",
-                        help="; ".join(f"{name}: {text}" for name, (_, text) in TARGETS.items()))
+                        help="; ".join(f"{name}: {text}" for name, text in TARGETS.items()))
     # Options are parsed by the target itself (`slung benchmark TARGET --help`).
     parser.add_argument("rest", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
 
 
 def run(args: argparse.Namespace) -> int:
-    module = importlib.import_module(TARGETS[args.target][0])
-    parser = argparse.ArgumentParser(prog=f"slung benchmark {args.target}", description=TARGETS[args.target][1])
+    module = target_module(args.target)
+    parser = argparse.ArgumentParser(prog=f"slung benchmark {args.target}", description=TARGETS[args.target])
     module.add_arguments(parser)
     target_args = parser.parse_args(args.rest)
     check_output_options(target_args)  # before the measurement, not after it

@@ -1,6 +1,6 @@
-"""``slung check MISSION.toml``: validate a mission before it flies (:mod:`sim.mission_check`).
+"""``slung check MISSION.toml``: validate a mission before it flies (:mod:`sim.scenarios.mission_check`).
 
-MISSION is a mission file (the scenario format of :mod:`sim.scenarios`) or a built-in name.
+MISSION is a mission file (the scenario format of :mod:`sim.scenarios.loader`) or a built-in name.
 Prints the mission, the geofence, the reference's peak speed, acceleration, tilt and tension,
 the planned flight time against the battery, and every reason to refuse it, one per line
 (``refused: ...``, the lines ``slung fly`` prints when it refuses before arming). Each bad field is
@@ -13,7 +13,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -24,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from sim.mission_check import MissionFieldErrors, check_mission_file
+    from sim.scenarios.mission_check import MissionFieldErrors, check_mission_file
 
     try:
         mc = check_mission_file(args.mission, args.controller)

@@ -4,11 +4,11 @@ Each fault flies the bench mission once on a fresh bench (``slung sim --mocap qt
 bridge``, ``slung fly`` as separate processes, real MAVSDK, zenoh and qtm-rt client) and injects
 the fault where it happens, never inside the app:
 
-* the simulator and its QTM server (``slung sim --fault-port``, :mod:`sim.faults`): occlusions,
+* the simulator and its QTM server (``slung sim --fault-port``, :mod:`sim.bench.faults`): occlusions,
   latency, QTM restarts, duplicated / out-of-order frames, a marker swap, thrust steps, gusts,
   battery sag;
 * the plant differs from the configuration (``slung sim --param``; the app is told the nominal);
-* the network (:mod:`sim.relays`): a TCP relay between the app and the bridge's zenoh endpoint
+* the network (:mod:`sim.bench.relays`): a TCP relay between the app and the bridge's zenoh endpoint
   that stops carrying bytes, a UDP relay between the vehicle and the app that drops packets;
 * processes: the bridge killed, the app stopped (SIGSTOP / SIGCONT) or killed (SIGKILL).
 
@@ -37,8 +37,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-from app.commands.common import UsageError, free_local_port
-from sim.bench_rig import REPO, Bench, BenchError
+from app.plumbing.net import free_local_port
+
+from app.plumbing.options import UsageError
+from sim.bench.rig import REPO, Bench, BenchError
 
 #: an app status line with the vehicle tracking the reference in the air
 TRACKING = r"s track\s.*link=armed OFFBOARD IN_AIR"
@@ -77,7 +79,7 @@ class Ctx:
 
 def _sim_fault(kind: str, duration_s: float = 0.0, value: float = 0.0):
     def inject(ctx: Ctx) -> None:
-        from sim.faults import send_fault
+        from sim.bench.faults import send_fault
 
         r = send_fault(ctx.fault_port, kind, duration_s, value)
         if not r.get("ok"):
@@ -180,7 +182,7 @@ CI_SUBSET = ("vehicle_lost_1s", "mavlink_loss_10pct")
 # ------------------------------------------------------------------------------ checks
 def _resolve_sim_args(case: FaultCase, mission: str) -> list[str]:
     """``--param key=@F``: F times the configured value (the app keeps the configured one)."""
-    from sim.cli import sim_params_from_args
+    from sim.bench.runtime import sim_params_from_args
 
     out = []
     args = list(case.sim_args)
@@ -304,8 +306,8 @@ def evaluate(case: FaultCase, *, rc: int | None, log_path: Path | None, stats: d
 # ------------------------------------------------------------------------------ one run
 def run_fault(case: FaultCase, run_dir: Path, mission: str = "bench", *, extra_fly: list[str] = (),
               echo=print) -> dict:
-    from sim.relays import TcpRelay, UdpRelay
-    from sim.scenarios import load_scenario
+    from sim.bench.relays import TcpRelay, UdpRelay
+    from sim.scenarios.loader import load_scenario
 
     geofence = load_scenario(mission).mission.geofence
     fault_port = free_local_port(socket.SOCK_DGRAM)
@@ -421,7 +423,7 @@ def run(args: argparse.Namespace) -> int:
         for c in cases:
             print(f"{c.name:22s} {c.what}\n{'':22s}   expected: {c.expect_text}")
         return 0
-    from sim.scenarios import load_scenario
+    from sim.scenarios.loader import load_scenario
 
     try:
         load_scenario(args.mission)

@@ -6,7 +6,7 @@
     slung fly waypoints FILE.toml
     slung fly mission NAME|FILE.toml
 
-Missions are the ``[mission]`` table of the scenario format (:mod:`sim.scenarios`,
+Missions are the ``[mission]`` table of the scenario format (:mod:`sim.scenarios.loader`,
 :func:`app.core.mission.mission_from_dict`): ``hover`` and ``circle`` build its
 ``reference`` from the flags, ``waypoints`` and ``mission`` read a file of that format (for
 ``waypoints`` its reference must be of kind ``waypoints``). ``--config FILE`` (same format)
@@ -33,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 EXIT_COMPLETED = 0
 EXIT_NOT_COMPLETED = 1
@@ -141,7 +141,7 @@ def _positive(value: float, what: str) -> float:
 
 def _read_toml(name_or_path: str, what: str) -> tuple[dict, str]:
     """(parsed table, label) of a TOML file or a built-in scenario name."""
-    from sim.scenarios import SCENARIO_DIR, builtin_names
+    from sim.scenarios.loader import SCENARIO_DIR, builtin_names
 
     p = Path(name_or_path)
     if p.suffix != ".toml" and not p.exists():
@@ -164,7 +164,7 @@ class FlyPlan:
     """Everything ``slung fly`` flies with, validated: the scenario (plant tables, nominal
     model, mission), the flight computer's configuration, the loop rate and the addresses."""
 
-    scenario: object          # sim.scenarios.Scenario
+    scenario: object          # sim.scenarios.loader.Scenario
     flight_config: object     # app.core.flight.FlightConfig
     rate_hz: float
     mavlink_url: str
@@ -198,8 +198,8 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     import dataclasses
 
     from mocap_bridge import keys, zenoh_config
-    from sim.closed_loop import flight_config_for
-    from sim.scenarios import scenario_from_dict
+    from sim.scenarios.runner import flight_config_for
+    from sim.scenarios.loader import scenario_from_dict
 
     if not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
         raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
@@ -287,7 +287,7 @@ class Check:
 def mission_checks(plan: FlyPlan) -> list[Check]:
     """The mission's own rows: what it is, the geofence, and the feasibility of the whole
     mission (:func:`app.core.flight.preflight_checks`)."""
-    from sim.mission_check import mission_problems
+    from sim.scenarios.mission_check import mission_problems
 
     m = plan.mission
     rows = [Check("mission", "source", plan.label), Check("mission", "start", m.start),

@@ -2,7 +2,7 @@
 
 The ranges come from the scenario's ``[montecarlo.ranges]`` or ``--range KEY=xLO:HI`` (a
 factor of what ``[flight]`` believes) / ``--range KEY=LO:HI`` (an offset from it), flags
-replacing the table key by key (see :mod:`sim.montecarlo`); the flight code keeps its
+replacing the table key by key (see :mod:`sim.scenarios.montecarlo`); the flight code keeps its
 configuration. A run succeeds when it completes within ``--max-rms-m`` and
 ``--max-swing-deg``. Prints the success rate, error percentiles and each failure with its
 reason and drawn values, writes them with ``--json FILE``; a progress bar runs on stderr.
@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -45,8 +45,8 @@ def _fmt_drawn(d) -> str:
 
 
 def run(args) -> int:
-    from sim.montecarlo import run_montecarlo
-    from sim.scenarios import parse_range_flag
+    from sim.scenarios.montecarlo import run_montecarlo
+    from sim.scenarios.loader import parse_range_flag
 
     try:
         ranges = [parse_range_flag(t) for t in args.ranges]

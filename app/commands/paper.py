@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 CHECK_TIMES_S = (5, 10, 20, 60)
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

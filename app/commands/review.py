@@ -15,7 +15,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from app.commands.common import write_json
+from app.plumbing.jsonsafe import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -1,9 +1,9 @@
 """``slung simulate SCENARIO``: fly a scenario in simulated time through the flight code.
 
 SCENARIO is a built-in name (``slung simulate --list``) or a TOML file (format in
-:mod:`sim.scenarios`). The run goes mocap model -> estimator -> phases -> controller ->
+:mod:`sim.scenarios.loader`). The run goes mocap model -> estimator -> phases -> controller ->
 attitude layer -> thrust model -> the simulator's rate loop and physics, with no network
-(:mod:`sim.closed_loop`). Prints a short summary; ``--json FILE`` writes the full one; ``--log FILE.mcap`` writes the
+(:mod:`sim.scenarios.runner`). Prints a short summary; ``--json FILE`` writes the full one; ``--log FILE.mcap`` writes the
 flight log (the channels of ``slung fly``'s log, :mod:`app.flightlog`, on the simulated clock).
 Exit code 0 when the mission completed, 1 when it did not (failsafe, crash, time limit),
 2 on bad input.
@@ -22,7 +22,12 @@ import math
 import sys
 from pathlib import Path
 
-from app.commands.common import check_option, write_json
+from app.plumbing.jsonsafe import write_json
+
+
+#: --controller value -> the controllers flown
+
+from app.plumbing.options import check_option
 
 
 #: --controller value -> the controllers flown
@@ -52,7 +57,7 @@ def _fmt(v, unit="", nd=4):
 
 
 def run(args) -> int:
-    from sim.scenarios import MAX_DURATION_S, builtin_names, load_scenario
+    from sim.scenarios.loader import MAX_DURATION_S, builtin_names, load_scenario
 
     if args.list:
         for n in builtin_names():
@@ -62,7 +67,7 @@ def run(args) -> int:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
-    from sim.closed_loop import check_flyable
+    from sim.scenarios.runner import check_flyable
 
     try:
         if args.duration is not None:
@@ -86,7 +91,7 @@ def run(args) -> int:
 
 
 def _fly(sc, controller: str, args) -> dict:
-    from sim.closed_loop import run_scenario
+    from sim.scenarios.runner import run_scenario
 
     if getattr(args, "log", None) is None:
         return run_scenario(sc, controller, seed=args.seed, duration_s=args.duration, abort_at_s=args.abort_at).summary
@@ -97,7 +102,7 @@ def _fly_logged(sc, controller: str, args) -> dict:
     """One run with its MCAP flight log: the configuration the flight code flew with, the
     scenario's source tables, and every tick, event and telemetry message on the simulated clock."""
     from app.flightlog import FlightRecorder, flight_metadata
-    from sim.closed_loop import flight_config_for, run_scenario
+    from sim.scenarios.runner import flight_config_for, run_scenario
 
     cfg = flight_config_for(sc, controller)
     meta = flight_metadata(cfg, sc.mission, mission_source=sc.source, clock="simulated",

@@ -28,8 +28,8 @@ import threading
 import time
 from pathlib import Path
 
-from app.commands.common import UsageError
-from sim.bench_rig import REPO, Bench, BenchError
+from app.plumbing.options import UsageError
+from sim.bench.rig import REPO, Bench, BenchError
 
 RSS_SLOPE_MB_H = 10.0
 RSS_ALLOWANCE_MB = 2.0

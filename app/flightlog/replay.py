@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from dataclasses import dataclass, field, fields, is_dataclass
 
@@ -82,7 +83,7 @@ def _from_data(cls, data, path: str):
 def _value(tp, v, path: str):
     origin = typing.get_origin(tp)
     args = typing.get_args(tp)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, types.UnionType):
         if v is None and type(None) in args:
             return None
         for a in args:

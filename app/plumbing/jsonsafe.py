@@ -1,9 +1,12 @@
 """JSON-safe copies of result data (summaries, review figures): numpy scalars and arrays to
-Python, non-finite floats to None (JSON has no NaN), keys to strings."""
+Python, non-finite floats to None (JSON has no NaN), keys to strings; and the JSON report
+writer of every command and benchmark (``--json FILE``)."""
 
 from __future__ import annotations
 
+import json
 import math
+from pathlib import Path
 
 import numpy as np
 
@@ -27,3 +30,13 @@ def json_safe(obj, digits: int | None = None):
     if isinstance(obj, np.bool_):
         return bool(obj)
     return obj
+
+
+def write_json(path: str | Path | None, summary: dict) -> None:
+    """Write ``summary`` as indented JSON to ``path`` (no-op when path is None)."""
+    if path is None:
+        return
+    p = Path(path)
+    if p.parent != Path(""):
+        p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n")

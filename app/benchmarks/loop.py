@@ -32,7 +32,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.commands.common import free_local_port, write_json
+from app.plumbing.jsonsafe import write_json
+
+from app.plumbing.net import free_local_port
 
 TARGETS = {"setpoint_rate_hz": (248.0, 252.0), "jitter_p99_ms": (0.0, 2.0), "deadline_miss_pct": (0.0, 0.1)}
 
@@ -56,7 +58,7 @@ def start_sim(port: int, stats_path: str, extra: list[str], timeout_s: float = 6
            "--mavlink-bind", "127.0.0.1:0", "--stats-json", stats_path, "--stats-setpoint-times",
            "--px4-param", "COM_DISARM_PRFLT=-1", *extra]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, bufsize=1,
-                            cwd=str(Path(__file__).resolve().parents[1]))
+                            cwd=str(Path(__file__).resolve().parents[2]))
     lines: list[str] = []
     deadline = time.monotonic() + timeout_s
     ready = threading.Event()

@@ -6,7 +6,7 @@
 
 The loop body is :class:`app.runtime.loop.FlightLoop`, the same code the real-time runtime
 ticks; only its clock (simulated, integer ns) and its vehicle link differ:
-:class:`sim.sim_link.SimTimeLink` speaks to :class:`sim.px4.bench_vehicle.BenchVehicle` as
+:class:`sim.scenarios.sim_link.SimTimeLink` speaks to :class:`sim.px4.bench_vehicle.BenchVehicle` as
 MAVSDK speaks to PX4 (SET_ATTITUDE_TARGET body rates, COMMAND_LONG actions, OFFBOARD entered by
 the shared :class:`app.runtime.offboard.OffboardSequencer` after a > 1 s setpoint stream, the
 mocap pose forwarded as vision). So the autopilot side behaves like ``slung sim``: OFFBOARD
@@ -41,13 +41,13 @@ from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
 from app.core.thrust_model import from_hover_throttle
 from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
-from sim.params import G_M_S2 as G
+from sim.physics.params import G_M_S2 as G
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.commander import MAV_LANDED_STATE_ON_GROUND, MAV_RESULT_ACCEPTED
 from sim.px4.params import ParamStore
-from sim.scenarios import Scenario
-from sim.simulator import InitialCondition, Simulator
-from sim.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_name
+from sim.scenarios.loader import Scenario
+from sim.physics.simulator import InitialCondition, Simulator
+from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_name
 
 
 def check_flyable(scenario: Scenario) -> None:
@@ -121,7 +121,7 @@ class _ExactMocap:
 
 def _mocap(scenario: Scenario, seed: int):
     try:
-        from sim.mocap_model import MocapModel
+        from sim.physics.mocap_model import MocapModel
     except ImportError:
         return _ExactMocap(scenario.sim.mocap.rate_hz), False
     return MocapModel(scenario.sim.mocap, seed=seed), True
@@ -224,7 +224,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     log = _log_arrays(rows, fc.config.system.cable_length_m)
     summary = summarize(scenario, fc, sim, log, controller, seed, end_reason)
     summary["autopilot"] = _autopilot_summary(link, vehicle)
-    summary["mocap_model"] = "sim.mocap_model" if real_mocap else "exact (sim.mocap_model missing)"
+    summary["mocap_model"] = "sim.physics.mocap_model" if real_mocap else "exact (sim.mocap_model missing)"
     summary["wall_time_s"] = wall
     summary["sim_time_s"] = sim.t_s
     summary["realtime_factor"] = sim.t_s / wall if wall > 0 else math.inf

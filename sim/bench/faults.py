@@ -79,7 +79,7 @@ class FaultInjector:
     """Faults on the mocap stream and the plant; commands from :meth:`command` (any thread)."""
 
     def __init__(self, sim, qtm=None, *, track_period_s: float = 0.05, clock_offset_us: int = 0):
-        from sim.params import PI_B0, PI_WIND
+        from sim.physics.params import PI_B0, PI_WIND
 
         self._sim = sim
         self._qtm = qtm
@@ -196,7 +196,7 @@ class FaultInjector:
         q = self._qtm
         if q is None or q._loop is None:
             return
-        from sim.qtm_server import ST_CLOSED, ST_PREVIEW
+        from sim.bench.qtm_server import ST_CLOSED, ST_PREVIEW
 
         def close():
             q._set_state(ST_CLOSED)

@@ -11,7 +11,7 @@ values, as QTM streams them:
 * Noise: per-axis Gaussian position noise, small-angle Gaussian attitude noise (vehicle), a
   reported residual around ``residual_mm``.
 * Losses: a body is lost with probability ``dropout_prob_<role>`` per frame, or when a scripted
-  :class:`sim.params.Occlusion` covers the capture time: it is then in the frame with NaN pose,
+  :class:`sim.physics.params.Occlusion` covers the capture time: it is then in the frame with NaN pose,
   NaN residual and ``tracked = False``. A whole frame is dropped with ``frame_drop_prob`` (its
   frame number is skipped: a gap, as when QTM's real-time stream skips a frame).
 * Latency: a frame becomes available at ``t_k + latency_s + U(0, latency_jitter_s)``, never
@@ -33,8 +33,8 @@ import numpy as np
 
 from app.core.frames import quat_mul
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
-from sim.params import MocapParams
-from sim.state import SimState
+from sim.physics.params import MocapParams
+from sim.physics.state import SimState
 
 _NAN3 = (math.nan, math.nan, math.nan)
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)

@@ -36,7 +36,7 @@ mode that holds is dropped (the body lifts). The friction capacity is tested bef
 floor is released: a load dragged from rest slides, it does not lift off while the cable's
 vertical pull is below its weight. The modes only relax (fixed -> free, stuck -> sliding,
 taut -> slack), so the resolution takes at most five passes. The hybrid integrator
-(:mod:`sim.hybrid`) takes the resolved modes at the start of each step as the new mode flags.
+(:mod:`sim.physics.hybrid`) takes the resolved modes at the start of each step as the new mode flags.
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ import math
 
 from numba import njit
 
-import sim.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
-from sim.params import (
+import sim.physics.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
+from sim.physics.params import (
     N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_REF, PI_GUST_SIG0,
     PI_GUST_W, PI_GUSTON, PI_J, PI_KM, PI_LOAD_ON, PI_M, PI_ML, PI_MU, PI_NSCHED, PI_RX, PI_RY, PI_SCHED, PI_TAU_DN,
     PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND, SC_DB, SC_DSIG, SC_DW, SC_KIND, SC_T0, SC_T1, SCHED_W, SCHEDULE_TOL_S,
@@ -68,7 +68,7 @@ def rotor_thrust_at(f0, fc, t_local, prm, i):
 
 @njit(cache=True, inline="always")
 def schedule_weight(prm, j, t_s, t_edge_s):
-    """Fraction in effect of scheduled change ``j`` (:class:`sim.params.ScheduledChange`):
+    """Fraction in effect of scheduled change ``j`` (:class:`sim.physics.params.ScheduledChange`):
     a ramp at ``t_s``; the edges of a step or a pulse at ``t_edge_s``, the start of the
     integration segment (the hybrid integrator splits its steps at every edge, so the whole
     segment sees one side of it; an edge within ``SCHEDULE_TOL_S`` of the start is in effect)."""
@@ -144,7 +144,7 @@ def next_schedule_edge(prm, t_from_s, t_to_s):
 
 @njit(cache=True)
 def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out):
-    """Right-hand side ``dy = f(y)`` of the 19 integrated states (see :mod:`sim.state`).
+    """Right-hand side ``dy = f(y)`` of the 19 integrated states (see :mod:`sim.physics.state`).
 
     ``out`` (6) receives ``[tension_n, load_normal_n, vehicle_normal_n, total_rotor_thrust_n,
     load_release_n, vehicle_release_n]``: the last two are the net upward force [N] on a body

@@ -39,11 +39,11 @@ import math
 
 from numba import njit
 
-from sim.params import (
+from sim.physics.params import (
     PI_DLP, PI_GLP, PI_GNOISE, PI_GSEED, PI_IDLE, PI_ILIM, PI_KD, PI_KFF, PI_KI, PI_KP, PI_PXFAC, PI_RDT, RNG_M1,
     RNG_M2,
 )
-from sim.state import (
+from sim.physics.state import (
     SU_ARMED, SU_RATE, SU_THRUST, SX_DLP, SX_GLP, SX_GYRO, SX_RACC, SX_RI, SX_RK, SX_RNG, SX_RPREV, SX_SATN, SX_SATP,
     SX_TORQ, SX_UCMD, SX_VGND,
 )

@@ -2,13 +2,13 @@
 
 One physics step of length ``dt`` (:func:`physics_step`):
 
-1. The rate loop (:mod:`sim.rate_loop`) runs on its own clock (``rate_loop.rate_hz``,
+1. The rate loop (:mod:`sim.physics.rate_loop`) runs on its own clock (``rate_loop.rate_hz``,
    ticks at ``t_first + k T``): at each tick it reads the state and sets the motor commands,
    held until its next tick (zero-order hold, like PX4's output). A tick inside a physics
    step splits the step there (steps 2-3 below run on each part), so the controller's
    sampling does not depend on the physics step and refining the step refines only the
    integration. A scheduled disturbance edge (the start or the end of a step, ramp or pulse,
-   :class:`sim.params.ScheduledChange`) inside a step splits it the same way, so a step change
+   :class:`sim.physics.params.ScheduledChange`) inside a step splits it the same way, so a step change
    of b or of the wind acts from its stated time exactly.
 2. The right-hand side is evaluated at the step start; the modes it resolves (a taut cable
    whose tension would drop below ``-slack_tension_n`` goes slack, a floor reaction that would
@@ -55,15 +55,15 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from sim.dynamics import (
+from sim.physics.dynamics import (
     MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, next_schedule_edge, rotor_thrust_at,
 )
-from sim.params import (
+from sim.physics.params import (
     PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_NSCHED, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_LOAD_ON, PI_M, PI_ML, PI_RDT,
     PI_TMAX, PI_ZENO,
 )
-from sim.rate_loop import rate_control
-from sim.state import (
+from sim.physics.rate_loop import rate_control
+from sim.physics.state import (
     EV_CRASH, EV_IMPACT, EV_LOAD_LIFTOFF, EV_LOAD_TOUCHDOWN, EV_OVERFLOW, EV_SLACK, EV_TAUT, EV_VEH_LIFTOFF, EV_VEH_TOUCHDOWN,
     N_Y, SX_ACC, SX_F, SX_LGND, SX_LNORMAL, SX_RK, SX_RT0, SX_T, SX_TAUT, SX_TENSION, SX_UCMD, SX_VGND,
 )

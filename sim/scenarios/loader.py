@@ -10,7 +10,7 @@ A scenario file has these tables (every one optional except ``[mission]``):
   time limit, default: the mission's plan + 60 s); ``control_rate_hz`` (250); ``rms_window_s``
   (rms error over the last N s of tracking; default: the whole tracking phase).
 * ``[vehicle] [rotors] [rate_loop] [load] [ground] [disturbance] [wind] [mocap]`` and
-  ``dt_s``: the simulator's parameters (:meth:`sim.params.SimParams.from_dict`), i.e. the
+  ``dt_s``: the simulator's parameters (:meth:`sim.physics.params.SimParams.from_dict`), i.e. the
   *true* plant.
 * ``[flight]``: what the flight code is told (its nominal model): ``vehicle_mass_kg``,
   ``load_mass_kg``, ``cable_length_m`` (default: the nominal paper values 1.442 / 0.144 / 0.5,
@@ -40,12 +40,12 @@ A scenario file has these tables (every one optional except ``[mission]``):
 * ``[montecarlo]``: what ``slung montecarlo`` asks (:class:`MonteCarloSpec`): ``runs``,
   ``seed``, ``max_rms_m``, ``max_swing_deg`` and ``[montecarlo.ranges]``, each ``KEY =
   "xLO:HI"`` (a factor of what ``[flight]`` believes) or ``"LO:HI"`` (an offset), see
-  :mod:`sim.montecarlo`. ``[[disturbance.schedule]]`` entries (steps, ramps, pulses of b, the
+  :mod:`sim.scenarios.montecarlo`. ``[[disturbance.schedule]]`` entries (steps, ramps, pulses of b, the
   mean wind and the gust rms at stated times) belong to the plant:
-  :class:`sim.params.ScheduledChange`.
+  :class:`sim.physics.params.ScheduledChange`.
 
 Checked at load, before a run: the plant's load must be liftable
-(:func:`sim.params.check_liftable`), the start above the floor with the cable fitting, the run
+(:func:`sim.physics.params.check_liftable`), the start above the floor with the cable fitting, the run
 (``duration_s``, the mission's tracking phase) at most :data:`MAX_DURATION_S`.
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
@@ -63,9 +63,9 @@ from app.core.flight import FLIGHT_ESTIMATOR, FLIGHT_GAINS
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import check_toml_number
-from sim.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
+from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
-SCENARIO_DIR = Path(__file__).with_name("scenarios")
+SCENARIO_DIR = Path(__file__).parent
 
 #: Longest simulated run [s]: 15 min, one battery of the bench vehicle (the default battery
 #: sags from 12.6 V to 10.5 V in that time). The runner keeps per-step records, so a longer
@@ -281,7 +281,7 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
 class MonteCarloRange:
     """One drawn quantity: ``key`` (``load.mass_kg``) uniform in ``[lo, hi]`` times the
     reference value (``factor``) or added to it (an offset); the reference is what the flight
-    code believes (:func:`sim.montecarlo.reference_value`)."""
+    code believes (:func:`sim.scenarios.montecarlo.reference_value`)."""
 
     key: str
     lo: float

@@ -21,7 +21,7 @@ from pathlib import Path
 
 from app.plumbing.net import free_local_port
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MISSION = "bench"
 #: The roles' QTM names on the bench (the simulator serves them, the bridge maps them).
 VEHICLE_BODY, LOAD_BODY = "vehicle", "load"
@@ -194,7 +194,7 @@ class Bench:
         self.stop()
 
     def sim_argv(self) -> list[str]:
-        from sim.scenarios import load_scenario
+        from sim.scenarios.loader import load_scenario
 
         sc = load_scenario(self.mission)  # ValueError names the file and field
         vx, vy = sc.vehicle_start_m

@@ -60,7 +60,7 @@ import numpy as np
 from app.core.validation import check_number
 from mocap_bridge.qtm_frames import world_m_to_qtm_position_mm, world_pose_to_qtm
 
-LOG = logging.getLogger("sim.qtm_server")
+LOG = logging.getLogger("sim.bench.qtm_server")
 
 #: QTM's default little-endian RT port.
 DEFAULT_PORT = 22223
@@ -749,14 +749,14 @@ def _vec(a, n: int, name: str, default: float) -> np.ndarray:
 
 
 def _demo(argv: list[str] | None = None) -> int:
-    """``python -m sim.qtm_server``: serve a demo stream (a body circling, a marker 0.5 m below).
+    """``python -m sim.bench.qtm_server``: serve a demo stream (a body circling, a marker 0.5 m below).
 
     For bring-up of the bridge without the simulator: the body flies a 1 m circle at 1.5 m
     height at 0.2 Hz, the marker hangs 0.5 m below it and is occluded 0.1 s every 2 s.
     """
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m sim.qtm_server", description=_demo.__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m sim.bench.qtm_server", description=_demo.__doc__.splitlines()[0])
     p.add_argument("--host", default="127.0.0.1")
     p.add_argument("--port", type=int, default=DEFAULT_PORT)
     p.add_argument("--body", default="quad", help="6D body name (default %(default)s)")

@@ -22,7 +22,9 @@ import time
 
 import numpy as np
 
-from app.commands.common import UsageError, check_option, write_json
+from app.plumbing.jsonsafe import write_json
+
+from app.plumbing.options import UsageError, check_option
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -34,8 +36,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _single(duration_s: float) -> dict:
-    from sim.params import SimParams
-    from sim.simulator import InitialCondition, Simulator
+    from sim.physics.params import SimParams
+    from sim.physics.simulator import InitialCondition, Simulator
 
     p = SimParams.default()
     t0 = time.perf_counter()
@@ -82,9 +84,9 @@ def _single(duration_s: float) -> dict:
 
 
 def _batch(n_vehicles: int, duration_s: float) -> dict:
-    from sim.batch import BatchSimulator
-    from sim.params import SimParams
-    from sim.simulator import InitialCondition
+    from sim.physics.batch import BatchSimulator
+    from sim.physics.params import SimParams
+    from sim.physics.simulator import InitialCondition
 
     if n_vehicles < 1:
         raise ValueError(f"--batch must be >= 1, got {n_vehicles}")

@@ -19,7 +19,7 @@ as ``reference + U(LO, HI)``. The *reference* is what the flight code believes
 ``disturbance.thrust_bias_n`` / ``drift_n_per_s``, ``wind.speed_m_s`` (horizontal mean wind,
 heading uniform), ``wind.gust_sigma_m_s`` and ``scenario.initial_swing_deg`` to 0 (the flight
 code assumes none); any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
-value. Without ranges a campaign draws :data:`sim.scenarios.MC_DEFAULT_RANGES` (mass +-30 %,
+value. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
 cable +-20 %, b in [0, 0.25] N). Quantities not drawn keep the scenario's plant values.
 
 Run ``i`` draws from ``numpy.random.default_rng(seed + i)``, the ranges in key order, so a run
@@ -54,9 +54,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
-from app.commands.common import percentiles
+from app.plumbing.stats import percentiles
 from app.core.phases import Phase
-from sim.scenarios import (
+from sim.scenarios.loader import (
     MC_DEFAULT_RANGES, MC_MAX_RMS_M, MC_MAX_SWING_DEG, MonteCarloRange, Scenario, load_scenario, parse_range,
 )
 
@@ -120,7 +120,7 @@ def _value(scenario: Scenario, r: MonteCarloRange, u: float) -> float:
 def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0) -> Scenario:
     """A copy of ``scenario`` whose plant (only: the flight code keeps ``[flight]``) has the
     drawn ``values``; ValueError when they make an impossible plant."""
-    from sim.params import check_liftable
+    from sim.physics.params import check_liftable
 
     sp = scenario.sim
     secs: dict[str, dict] = {}
@@ -181,7 +181,7 @@ def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, 
 
 
 def _one(args):
-    from sim.closed_loop import run_scenario
+    from sim.scenarios.runner import run_scenario
 
     sc, ranges, bounds, controller, seed, i, duration_s = args
     rng = np.random.default_rng(seed + i)

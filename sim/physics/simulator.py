@@ -3,8 +3,8 @@ runner and the real-time bench).
 
 Usage::
 
-    from sim.params import SimParams
-    from sim.simulator import InitialCondition, Simulator
+    from sim.physics.params import SimParams
+    from sim.physics.simulator import InitialCondition, Simulator
 
     p = SimParams.default()
     sim = Simulator(p, initial=InitialCondition.hovering(p, pos_m=(0, 0, 1.5), swing_rad=0.2))
@@ -15,7 +15,7 @@ Usage::
     for ev in sim.pop_events(): print(ev.t_s, ev.kind, ev.body)
 
 The physics (rate loop, rotor lag, rigid body, cable, contacts, events) runs in the numba
-kernel :func:`sim.hybrid.advance`; ``step(n)`` holds the setpoint for the ``n`` steps. The
+kernel :func:`sim.physics.hybrid.advance`; ``step(n)`` holds the setpoint for the ``n`` steps. The
 named state is built lazily (only when ``state`` is read), so stepping once per millisecond
 from Python stays cheap.
 """
@@ -28,10 +28,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import frames
-from sim import hybrid
-from sim.dynamics import mechanical_energy
-from sim.params import SimParams, pack_params
-from sim.state import (
+from sim.physics import hybrid
+from sim.physics.dynamics import mechanical_energy
+from sim.physics.params import SimParams, pack_params
+from sim.physics.state import (
     EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_T, SimEvent, SimState, pack_initial,
     unpack_state,
 )
@@ -313,11 +313,11 @@ class Simulator:
         return ev
 
     def thrust_disturbance_n(self) -> float:
-        """b(t) [N] (see :class:`sim.params.DisturbanceParams`)."""
+        """b(t) [N] (see :class:`sim.physics.params.DisturbanceParams`)."""
         return self.params.disturbance.thrust_disturbance_n(self.t_s)
 
     def battery_voltage_v(self) -> float:
-        """Reported battery voltage [V] (see :class:`sim.params.DisturbanceParams`)."""
+        """Reported battery voltage [V] (see :class:`sim.physics.params.DisturbanceParams`)."""
         return self.params.disturbance.battery_voltage_v(self.t_s, float(np.sum(self._x[SX_F:SX_F + 4])))
 
     def mechanical_energy_j(self) -> float:
@@ -326,5 +326,5 @@ class Simulator:
 
     @property
     def flat_state(self) -> np.ndarray:
-        """A copy of the kernel's flat state vector (layout in :mod:`sim.state`)."""
+        """A copy of the kernel's flat state vector (layout in :mod:`sim.physics.state`)."""
         return self._x.copy()

@@ -1,9 +1,9 @@
 """Many independent vehicles stepped at once (Monte Carlo).
 
 :class:`BatchSimulator` holds N flat states, inputs and parameter vectors as (N, k) arrays and
-advances them with :func:`sim.hybrid.advance_batch`: a numba ``prange`` loop over the vehicles
-that calls the *same* one-vehicle step kernel as :class:`sim.simulator.Simulator`
-(:func:`sim.hybrid.physics_step`), so batch and single runs are the same physics, bit for bit.
+advances them with :func:`sim.physics.hybrid.advance_batch`: a numba ``prange`` loop over the vehicles
+that calls the *same* one-vehicle step kernel as :class:`sim.physics.simulator.Simulator`
+(:func:`sim.physics.hybrid.physics_step`), so batch and single runs are the same physics, bit for bit.
 Each vehicle has its own parameters (e.g. randomised masses or thrust biases) and gust seed.
 
 Events are counted per vehicle and kind (:attr:`BatchSimulator.event_counts`) rather than
@@ -16,10 +16,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from sim import hybrid
-from sim.params import SimParams, pack_params
-from sim.simulator import InitialCondition, named_state
-from sim.state import (
+from sim.physics import hybrid
+from sim.physics.params import SimParams, pack_params
+from sim.physics.simulator import InitialCondition, named_state
+from sim.physics.state import (
     EVENT_KINDS, N_INPUT, N_Y, SU_ARMED, SU_RATE, SU_THRUST, SX_LGND, SX_P, SX_PL, SX_Q, SX_T, SX_TAUT, SX_TENSION,
     SX_V, SX_VGND, SX_VL, SX_W, SimState,
 )

@@ -1,17 +1,13 @@
-"""Small helpers shared by subcommands: JSON summaries, percentiles, free ports, and the
-checks of command-line arguments that every command shares (numbers in range, output paths
-writable), each raising :class:`UsageError` with one line naming the option."""
+"""The checks of command-line arguments that every command and benchmark shares (numbers in
+range, output paths writable), each raising :class:`UsageError` with one line naming the
+option; ``slung`` prints it and exits with code 2."""
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 from app.core.validation import check_number
-from app.plumbing.jsonsafe import json_safe
-from app.plumbing.net import free_local_port  # noqa: F401 - re-exported for the commands and tests
-from app.plumbing.stats import percentiles  # noqa: F401 - the commands' import path
 
 
 class UsageError(ValueError):
@@ -86,13 +82,3 @@ def check_output_options(args) -> None:
         check_output_file(getattr(args, dest, None), option)
     for dest, option in OUTPUT_DIR_OPTIONS.items():
         check_output_dir(getattr(args, dest, None), option)
-
-
-def write_json(path: str | Path | None, summary: dict) -> None:
-    """Write ``summary`` as indented JSON to ``path`` (no-op when path is None)."""
-    if path is None:
-        return
-    p = Path(path)
-    if p.parent != Path(""):
-        p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(json.dumps(json_safe(summary), indent=2, sort_keys=True) + "\n")

@@ -284,7 +284,7 @@ class GroundParams:
     load_friction_coeff : float
         Coulomb friction coefficient between load and floor [-].
     friction_reg_speed_m_s : float
-        Stick speed of the Coulomb friction law [m/s] (:mod:`sim.dynamics`): a load on the floor
+        Stick speed of the Coulomb friction law [m/s] (:mod:`sim.physics.dynamics`): a load on the floor
         slower than this sticks when the friction it needs is within ``mu N`` (its residual
         velocity is removed); below it, the sliding friction's direction is blended towards
         the pull, so breakaway is continuous. It must exceed the speed friction takes off in
@@ -425,7 +425,7 @@ class DisturbanceParams:
     schedule: tuple[ScheduledChange, ...] = ()
 
     def thrust_disturbance_n(self, t_s: float) -> float:
-        """b(t) [N] along body z (the kernel's :func:`sim.dynamics.thrust_disturbance`)."""
+        """b(t) [N] along body z (the kernel's :func:`sim.physics.dynamics.thrust_disturbance`)."""
         drift = min(self.drift_max_n, max(-self.drift_max_n, self.drift_n_per_s * t_s))
         b = self.thrust_bias_n + drift
         for e in self.schedule:
@@ -505,7 +505,7 @@ class Occlusion:
 
 @dataclass(frozen=True)
 class MocapParams:
-    """What QTM reports: see :mod:`sim.mocap_model`.
+    """What QTM reports: see :mod:`sim.physics.mocap_model`.
 
     Attributes
     ----------

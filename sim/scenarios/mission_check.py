@@ -1,7 +1,7 @@
 """Everything checked before a mission flies: ``slung check MISSION.toml`` prints it, and
 ``slung fly`` refuses a mission before arming with the same lines (:func:`mission_problems`).
 
-A mission file is the scenario format (:mod:`sim.scenarios`): the same file flies in
+A mission file is the scenario format (:mod:`sim.scenarios.loader`): the same file flies in
 ``slung simulate``, ``slung bench`` and ``slung fly``. The checks:
 
 * every field (names the bad field, its value and the reason; parsing stops at the first);
@@ -29,7 +29,7 @@ import numpy as np
 from app.core.feasibility import equilibrium
 from app.core.flight import FlightConfig, preflight_report
 from app.core.mission import rest_to_rest
-from sim.scenarios import Scenario, load_scenario
+from sim.scenarios.loader import Scenario, load_scenario
 
 #: sampling step of the reference peaks [s]
 PEAK_DT_S = 0.02
@@ -174,7 +174,7 @@ def field_errors(data: dict) -> list[str]:
     """Every bad field of a parsed mission file, one message each: each table (and each part
     of ``[mission]``) is validated on its own with valid stand-ins for the others, so one
     error does not hide the next (within one table, parsing stops at its first bad field)."""
-    from sim.scenarios import scenario_from_dict
+    from sim.scenarios.loader import scenario_from_dict
 
     if not isinstance(data.get("mission"), dict):
         try:
@@ -221,7 +221,7 @@ def check_mission_file(path: str | Path, controller: str = "slung") -> MissionCh
     value and the reason) for bad fields."""
     import tomllib
 
-    from sim.closed_loop import flight_config_for
+    from sim.scenarios.runner import flight_config_for
 
     try:
         sc = load_scenario(path)

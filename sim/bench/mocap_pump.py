@@ -1,0 +1,163 @@
+"""The mocap side of ``slung sim``: frames from the physics thread to the QTM-protocol server
+or a zenoh publisher, each sent at its own time on its own thread."""
+
+from __future__ import annotations
+
+import math
+import queue
+import threading
+import time
+
+import numpy as np
+
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+
+
+# ---------------------------------------------------------------------------- mocap side
+class MocapPump:
+    """Carries mocap frames from the physics thread to a sink on its own thread, each at its
+    own time.
+
+    The physics thread calls :meth:`feed` with every new simulator state: the simulator's
+    :class:`sim.physics.mocap_model.MocapModel` captures the frames due (noise, dropouts) and hands
+    over those that become available within the next ``horizon_s`` simulated seconds (one
+    physics tick). The pump thread sends each one (``sink(frame)``: QTM server submit, or
+    zenoh put) when its available time comes on the wall clock, so the stream has QTM's
+    steady frame period and the configured latency, not the physics tick's granularity
+    (at 200 Hz on 4 ms ticks frames would otherwise come 4 or 8 ms apart and up to a tick
+    late). Publishing never delays the physics.
+
+    Simulated time maps to the wall clock affinely, ``wall = offset + t / speed`` (the physics
+    thread runs on a drift-free deadline schedule). ``offset`` is the earliest
+    ``now - t / speed`` seen at a feed, so a tick that ran late does not delay every later
+    frame; when the physics has fallen behind the map by more than ``resync_s`` (a stall,
+    after which the deadline schedule re-anchors too), the map is re-anchored at now. A
+    frame already late is sent at once. ``clock`` and ``wait`` (``wait(timeout_s)``
+    returning True on stop) are injectable for tests.
+
+    With ``record_times`` the pump keeps, per frame sent, ``(frame_number, sent_ns,
+    capture_ns)``: the send time and the capture instant on ``time.monotonic_ns``'s clock (the
+    capture mapped through the same affine map, so ``sent - capture`` is the modelled latency
+    plus the pump's own lateness).
+    """
+
+    def __init__(self, model, sink, *, speed: float = 1.0, horizon_s: float = 0.0, resync_s: float = 0.05,
+                 clock=time.monotonic, wait=None, record_times: bool = False):
+        if not (math.isfinite(speed) and speed > 0.0):
+            raise ValueError(f"MocapPump speed must be > 0, got {speed!r}")
+        self._model = model
+        self._sink = sink
+        self.speed = float(speed)
+        self.horizon_s = float(horizon_s)
+        self.resync_s = float(resync_s)
+        self._clock = clock
+        self._q: queue.SimpleQueue = queue.SimpleQueue()
+        self._stop = threading.Event()
+        self._wait = wait if wait is not None else self._stop.wait
+        self._offset: float | None = None  # wall - t / speed [s]
+        self.frames_sent = 0
+        self.resyncs = 0
+        self.errors = 0
+        self.last_error: str | None = None
+        self._thread = threading.Thread(target=self._run, name="mocap-pump", daemon=True)
+        self.times: list[tuple[int, int, int]] | None = [] if record_times else None
+        self._capture_offset_s = getattr(getattr(model, "params", None), "clock_offset_us", 0) * 1e-6
+
+    def start(self) -> "MocapPump":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._q.put(None)
+        self._thread.join(timeout=2.0)
+
+    def wall_time_of(self, t_s: float) -> float:
+        """Wall clock time [s, ``clock``'s scale] of simulated time ``t_s`` (after the first feed)."""
+        return self._offset + t_s / self.speed
+
+    def feed(self, state) -> None:
+        """Physics thread: poll the model with the new state, queue what becomes available
+        before the next tick, each with its wall-clock send time."""
+        off = self._clock() - state.t_s / self.speed
+        if self._offset is None or off < self._offset:
+            self._offset = off  # first feed, or this tick was earlier than the map: tighter
+        elif off - self._offset > self.resync_s:
+            self._offset = off  # the physics fell behind (stall): re-anchor
+            self.resyncs += 1
+        for avail_t, frame in self._model.poll(state, self.horizon_s):
+            capture = self.wall_time_of(frame.capture_time_us * 1e-6 - self._capture_offset_s) if self.times is not None else 0.0
+            self._q.put((self.wall_time_of(avail_t), frame, capture))
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            item = self._q.get()
+            if item is None:
+                break
+            due, frame, capture = item
+            rem = due - self._clock()
+            if rem > 0.0 and self._wait(rem):
+                break  # stopped while waiting
+            try:
+                self._sink(frame)
+                self.frames_sent += 1
+                if self.times is not None:
+                    self.times.append((frame.frame_number, time.monotonic_ns(), int(capture * 1e9)))
+            except Exception as exc:  # keep pumping; counted and shown at exit
+                self.errors += 1
+                self.last_error = f"{type(exc).__name__}: {exc}"
+
+
+def qtm_sink(server, load_is_marker: bool = True):
+    """Frame -> QtmServer.submit_frame: the vehicle is a 6D body; the load a labelled 3D
+    marker (default) or a second 6D body; a frame without a load (a bare vehicle) has the
+    vehicle only."""
+
+    def sink(frame: MocapFrame) -> None:
+        veh = frame.body(ROLE_VEHICLE)
+        load = frame.body(ROLE_LOAD)
+        if load is None:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm]),
+            )
+        elif load_is_marker:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm]),
+                marker_pos_world_m=np.array([load.pos_world_m]), marker_residual_mm=np.array([load.residual_mm]),
+            )
+        else:
+            server.submit_frame(
+                frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
+                body_pos_world_m=np.array([veh.pos_world_m, load.pos_world_m]),
+                body_quat_wxyz=np.array([veh.quat_wxyz, load.quat_wxyz]),
+                body_residual_mm=np.array([veh.residual_mm, load.residual_mm]),
+            )
+
+    return sink
+
+
+def zenoh_publisher(args):
+    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge.bridge import declare_frame_publisher
+
+    settings = zenoh_config.settings_from_args(args, default_role="listen")
+    session = zenoh_config.open_session(settings)
+    prefix = args.prefix or keys.DEFAULT_PREFIX
+    # the bridge's publisher (key, encoding, real-time QoS): the app cannot tell the two apart
+    pub = declare_frame_publisher(session, prefix)
+    return session, pub, keys.frame_key(prefix), settings.describe()
+
+
+def zenoh_sink(pub):
+    from mocap_bridge import codec
+
+    def sink(frame: MocapFrame) -> None:
+        # The sim is the capture system here: stamp the send time as the "bridge" receive time.
+        f = MocapFrame(frame.frame_number, frame.capture_time_us, time.time_ns(), frame.bodies)
+        pub.put(codec.encode_frame(f))
+
+    return sink

@@ -1,0 +1,149 @@
+"""Every import in the project runs one way, down the data flow.
+
+Layers, each allowed to import only those listed (and itself):
+
+    app.core         pure math and flight logic: nothing of the project
+    app.plumbing     JSON reports, percentiles, ports, options, the deadline schedule
+    mocap_bridge     QTM -> zenoh, and the mocap payload codec
+    app.runtime      the real-time flight application (mocap in, MAVSDK out)
+    app.flightlog    the MCAP flight log, its review and replay
+    sim.physics      the vehicle + cable + load model
+    sim.px4          the PX4-like autopilot
+    sim.scenarios    the flight code flown in simulated time (the shared loop body of app.runtime)
+    sim.bench        the real-time bench endpoints and the process rig
+    app.benchmarks   measurements (the top, below the command line)
+    app.commands     the command line's subcommands; app.cli dispatches to them
+
+The check reads every file's syntax tree, imports inside functions included, so a lazy import
+cannot get around it; and no module may import by string (``importlib.import_module``,
+``__import__``).
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+PACKAGES = ("app", "sim", "mocap_bridge")
+
+_BASE = {"app.core"}
+ALLOWED: dict[str, set[str]] = {
+    "app.core": set(),
+    "app.plumbing": _BASE,
+    "mocap_bridge": _BASE | {"app.plumbing"},
+    "app.runtime": _BASE | {"app.plumbing", "mocap_bridge"},
+    "app.flightlog": _BASE | {"app.plumbing", "app.runtime"},
+    "sim": _BASE | {"app.plumbing"},  # sim/__init__.py and the paper model
+    "sim.physics": _BASE | {"app.plumbing"},
+    "sim.px4": _BASE | {"app.plumbing", "sim.physics"},
+    "sim.scenarios": _BASE | {"app.plumbing", "app.runtime", "sim.physics", "sim.px4"},
+    "sim.bench": _BASE | {"app.plumbing", "mocap_bridge", "sim.physics", "sim.px4", "sim.scenarios"},
+}
+_BELOW_TOP = set(ALLOWED)
+ALLOWED["app.benchmarks"] = _BELOW_TOP | {"app.benchmarks"}
+ALLOWED["app.commands"] = _BELOW_TOP | {"app.benchmarks"}
+ALLOWED["app"] = _BELOW_TOP | {"app.benchmarks", "app.commands"}  # app/cli.py, app/__init__.py
+
+
+def layer(module: str) -> str:
+    """The layer a dotted module name belongs to (a key of ALLOWED)."""
+    parts = module.split(".")
+    if parts[0] == "mocap_bridge":
+        return "mocap_bridge"
+    if len(parts) >= 2 and ".".join(parts[:2]) in ALLOWED:
+        return ".".join(parts[:2])
+    return parts[0]
+
+
+def module_name(path: Path) -> str:
+    parts = list(path.relative_to(REPO).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def violations(module: str, source: str, is_package: bool = False) -> list[str]:
+    """Every import of ``source`` (the text of ``module``) that breaks the layering, and every
+    import by string, as readable lines."""
+    own = layer(module)
+    allowed = ALLOWED.get(own, set()) | {own}
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        targets: list[str] = []
+        if isinstance(node, ast.Import):
+            targets = [a.name for a in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = module.split(".")
+                base = base[: len(base) - node.level + (1 if is_package else 0)]
+                prefix = ".".join(base + ([node.module] if node.module else []))
+                targets = [prefix]
+            else:
+                targets = [node.module or ""]
+            # `from app import commands` imports app.commands
+            targets += [f"{targets[0]}.{a.name}" for a in node.names]
+        elif isinstance(node, ast.Call):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", None)
+            if name in ("import_module", "__import__"):
+                out.append(f"{module}:{node.lineno} imports by string ({name})")
+            continue
+        for t in targets:
+            if t.split(".")[0] not in PACKAGES:
+                continue
+            tl = layer(t)
+            # `from app import x`: the package `app` itself is not a layer to depend on
+            if t in PACKAGES and isinstance(node, ast.ImportFrom):
+                continue
+            if tl not in allowed:
+                out.append(f"{module}:{node.lineno} ({own}) imports {t} ({tl})")
+    return sorted(set(out))
+
+
+def _project_files():
+    for pkg in PACKAGES:
+        yield from sorted((REPO / pkg).rglob("*.py"))
+
+
+def test_every_import_runs_down_the_layers():
+    problems = []
+    files = list(_project_files())
+    assert len(files) > 100, "the walk must see the whole tree"
+    for path in files:
+        problems += violations(module_name(path), path.read_text(), path.name == "__init__.py")
+    assert not problems, "wrong-way imports:\n" + "\n".join(problems)
+
+
+def test_every_module_is_in_a_layer():
+    unknown = sorted({layer(module_name(p)) for p in _project_files()} - set(ALLOWED))
+    assert not unknown, f"modules outside every layer: {unknown}"
+
+
+@pytest.mark.parametrize("module, source", [
+    # the physics thread depending on the command line
+    ("sim.bench.realtime", "from app.commands.common import write_json\n"),
+    ("sim.scenarios.montecarlo", "def f():\n    from app.commands.common import percentiles\n"),
+    # the bridge depending on the simulator
+    ("mocap_bridge.benchmark", "def f():\n    from sim.bench.qtm_server import QtmServer\n"),
+    ("mocap_bridge.bridge", "import sim\n"),
+    # the pure core doing I/O through another layer
+    ("app.core.controller", "from app.plumbing.net import free_local_port\n"),
+    ("app.core.flight", "from sim.physics.params import G_M_S2\n"),
+    # string imports that reach around the check
+    ("app.cli", "import importlib\nm = importlib.import_module('sim.cli')\n"),
+    ("app.commands.benchmark", "m = __import__('mocap_bridge.benchmark')\n"),
+    # below the command line, nothing imports it
+    ("app.benchmarks.sim", "from app.commands import common\n"),
+    ("app.runtime.app", "from app.commands.fly import run\n"),
+    ("sim.px4.commander", "from sim.scenarios.runner import run_scenario\n"),
+    ("app.flightlog.replay", "from ..commands import replay\n"),
+])
+def test_the_check_catches_wrong_way_imports(module, source):
+    assert violations(module, source), f"{module}: {source!r} was let through"
+
+
+def test_the_check_lets_the_right_way_through():
+    assert violations("app.commands.sim", "from sim.bench.runtime import build\nfrom app.benchmarks import sim\n") == []
+    assert violations("sim.scenarios.runner", "from app.runtime.loop import FlightLoop\n") == []
+    assert violations("app.core.flight", "from app.core import phases\nfrom . import phases\n") == []
