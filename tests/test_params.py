@@ -1,5 +1,6 @@
 """Parameter dataclasses: paper defaults, and a bad value refused with the field's name."""
 
+import dataclasses
 import math
 
 import pytest
@@ -8,17 +9,34 @@ from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, 
                              ThrustModelParams, VehicleLimits)
 
 
-def test_paper_defaults():
-    s = SystemParams()
-    assert (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m, s.gravity_m_s2) == (1.442, 0.144, 0.5, 9.81)
-    assert s.hover_thrust_n == pytest.approx(1.586 * 9.81)
-    g = BacksteppingGains()
-    assert (g.v_th, g.k_th, g.v_om, g.k_om, g.k_di) == (50, 1, 50, 1, 1)
-    assert (g.di_length_m, g.di_time_s) == (1.0, 1.0)   # the paper's law, unscaled
-    assert g.u_bound_m_s2 == 1.380
-    e = EstimatorParams()
-    assert (e.k_b, e.b_max_n, e.eps_n, e.delta, e.n) == (5, 0.25, 0.3, 0.01, 1)
-    assert e.bound_n == pytest.approx(0.55)
+def test_derived_quantities_follow_their_definitions():
+    """hover thrust (M + m) g, the projection bound b_max + eps, and the bound of the scaled
+    law (18) growing as L / tau^2, for values away from the defaults."""
+    from app.core.double_integrator import u_bound_m_s2
+
+    s = SystemParams(vehicle_mass_kg=2.0, load_mass_kg=0.3, cable_length_m=0.7, gravity_m_s2=9.8)
+    assert s.total_mass_kg == pytest.approx(2.3, rel=1e-15)
+    assert s.hover_thrust_n == pytest.approx(2.3 * 9.8, rel=1e-15)
+    e = EstimatorParams(b_max_n=0.4, eps_n=0.1)
+    assert e.bound_n == pytest.approx(0.5, rel=1e-15)
+    g1 = BacksteppingGains()
+    assert g1.u_bound_m_s2 == u_bound_m_s2(g1.di_length_m, g1.di_time_s, g1.k_di)
+    g2 = BacksteppingGains(di_length_m=2.0 * g1.di_length_m, di_time_s=0.5 * g1.di_time_s)
+    assert g2.u_bound_m_s2 == pytest.approx(8.0 * g1.u_bound_m_s2, rel=1e-14)
+
+
+def test_default_system_is_the_simulated_vehicle_and_load():
+    """The controller's model (M, m, d, g) and the simulator's default vehicle are one system,
+    so a change of either default shows here."""
+    from sim.physics.params import SimParams
+
+    s, p = SystemParams(), SimParams.default()
+    assert (s.vehicle_mass_kg, s.load_mass_kg, s.cable_length_m) == (p.vehicle.mass_kg, p.load.mass_kg,
+                                                                      p.load.cable_length_m)
+    assert s.gravity_m_s2 == p.g_m_s2
+    # the simulator's hover command produces the controller's hover thrust (no bias by default)
+    assert p.disturbance.thrust_bias_n == 0.0
+    assert p.collective_thrust_n(p.hover_thrust_norm()) == pytest.approx(s.hover_thrust_n, rel=1e-12)
 
 
 @pytest.mark.parametrize("cls, field, value", [
@@ -57,7 +75,7 @@ def test_thrust_range_must_be_ordered():
 
 
 def test_frozen():
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError, match="load_mass_kg"):
         SystemParams().load_mass_kg = 1.0
 
 

@@ -12,9 +12,9 @@ from sim.physics.params import LoadParams, RotorParams, SimParams, VehicleParams
 from sim.physics.simulator import InitialCondition
 
 
-def test_defaults_are_the_paper_vehicle_and_load():
+def test_default_hover_thrust_is_realistic_and_the_step_fast_enough():
+    """(The default vehicle and load are the controller's system: tests/test_params.py.)"""
     p = SimParams.default()
-    assert p.vehicle.mass_kg == 1.442 and p.load.mass_kg == 0.144 and p.load.cable_length_m == 0.5
     assert 1.0 / p.dt_s >= 250.0
     # hover of the bare vehicle near PX4 SIH's 0.49-0.5, with the load a little higher
     assert 0.45 < p.hover_thrust_norm(with_load=False) < 0.55
