@@ -16,7 +16,7 @@ def _fd(f, x, h=1e-6):
 
 
 def test_omega_table_and_oddness():
-    # closed forms of controller.md section 2 at hand-computed points
+    # closed forms of the paper's eq. (18) at hand-computed points
     assert omega(0.5) == (0.5, 1.0, 0.0, 0.0)
     o = omega(1.5)
     assert o[0] == pytest.approx(1.5 + 0.5 ** 4 / 24, abs=1e-15)
@@ -90,7 +90,7 @@ def test_lyapunov_decrease_and_bounds(L, tau):
         # dV/dt along p' = v, v' = u is exactly -W
         assert Vp * v + Vv * u == pytest.approx(-W, rel=1e-10, abs=1e-12)
         assert W >= 0.0 and V >= 0.0
-        assert abs(u) <= bound * (1 + 1e-12)     # sup |u| = 1.380 L/tau^2 (controller.md section 2, scaled)
+        assert abs(u) <= bound * (1 + 1e-12)     # sup |u| = 1.380 L/tau^2 (the paper's eq. (18), scaled)
     # V and W vanish only at the origin; u(0,0) = 0
     assert di_axis(0.0, 0.0, 1.0)[0] == 0.0 and di_axis(0.0, 0.0, 1.0)[6] == 0.0
 

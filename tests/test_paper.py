@@ -31,7 +31,7 @@ def test_paper_criteria_at_60_s(paper_60s):
     e = s["err_at_s"]
     assert e["5"] > e["10"] > e["20"] > e["60"]
     assert set(s["bhat_at_s"]) == {"5", "10", "20", "60"}
-    # V < v_th keeps xi < 1, hence T > 0 (controller.md section 3)
+    # V < v_th keeps xi < 1, hence T > 0 (the ECC 2016 law)
     assert s["lyapunov_v0"] <= s["lyapunov_v_max"] < 50.0
 
 

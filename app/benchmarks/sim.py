@@ -126,7 +126,7 @@ def _numba_threads() -> int:
     return int(numba.get_num_threads())
 
 
-#: Issue targets (RotorPy reaches about 6 single / 57,000 batched on this class of machine).
+#: Speed targets, printed beside the figures (``ok`` or ``BELOW TARGET``), never asserted in tests.
 TARGET_REALTIME_FACTOR = 200.0
 TARGET_VEHICLE_STEPS_PER_S = 200_000.0
 
@@ -135,7 +135,7 @@ def _verdict(value: float, target: float) -> str:
     return f"target >= {target:,.0f}  {'ok' if value >= target else 'BELOW TARGET'}"
 
 
-#: Largest --batch: the initial conditions are built one by one in Python (about 20 us each).
+#: Largest --batch: the initial conditions are built one by one in Python.
 MAX_BATCH = 100_000
 #: Longest --duration [s] (the single-run mode steps once per physics step from Python too).
 MAX_DURATION_S = 3600.0

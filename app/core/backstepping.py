@@ -1,6 +1,6 @@
-"""Cable-direction backstepping (the ECC 2016 law), V_x, W_x and dV/dv_e (controller.md section 3, 5).
+"""Cable-direction backstepping (the ECC 2016 law), V_x, W_x and dV/dv_e (for the paper's Sec. VI estimator).
 
-Transformed state (controller.md section 1), all world frame z up:
+Transformed state (the paper's Sec. IV), all world frame z up:
     e = p - p* [m], v_e = v - p*' [m/s], n = (P - p)/d (unit), w = n x (V - v)/d [rad/s].
 Reference terms: g(t) = g e3 + p*'' [m/s^2], g' = p*''' [m/s^3], g'' = p*'''' [m/s^4].
 
@@ -12,7 +12,7 @@ Reference terms: g(t) = g e3 + p*'' [m/s^2], g' = p*''' [m/s^3], g'' = p*'''' [m
     tau = n x ( -w_d' - (v_th/v_om)(n x nd) - (n . w_d)(n x w_d) ) + k_om e_w   [rad/s^2]
     V   = V_xi + v_th xi + (v_om/2)|e_w|^2
     W   = W_xi + v_th k_th |n x nd|^2 + v_om k_om |e_w|^2      (dV/dt = -W when b = 0)
-    dV/dv_e = G - v_th (dnd/dv)^T n + v_om (dw_d/dv)^T (n x e_w)   (controller.md section 5)
+    dV/dv_e = G - v_th (dnd/dv)^T n + v_om (dw_d/dv)^T (n x e_w)   (the paper's Sec. VI)
 
 with every intermediate of section 3. It is numba-``register_jitable``: the controller's JIT
 kernel inlines this very source; from Python it runs as plain Python (the reference path used
@@ -39,7 +39,7 @@ def _cross(a0, a1, a2, b0, b1, b2):
 def backstepping_kernel(e0, e1, e2, v0, v1, v2, n0, n1, n2, w0, w1, w2,
                         a0, a1, a2, j0, j1, j2, s0, s1, s2,
                         grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time):
-    """The ECC law of controller.md section 3 in scalars.
+    """The ECC 2016 law in scalars.
 
     Inputs: e [m], v_e [m/s], n (unit), w [rad/s], reference acceleration a = p*'' [m/s^2],
     jerk j = p*''' [m/s^3], snap s = p*'''' [m/s^4], gravity [m/s^2] and the gains; di_len [m]
@@ -114,7 +114,7 @@ def backstepping_kernel(e0, e1, e2, v0, v1, v2, n0, n1, n2, w0, w1, w2,
     ew2n = ew0 * ew0 + ew1 * ew1 + ew2 * ew2
     V = V_xi + v_th * xi + 0.5 * v_om * ew2n
     W = W_xi + v_th * k_th * (nxnd0 * nxnd0 + nxnd1 * nxnd1 + nxnd2 * nxnd2) + v_om * k_om * ew2n
-    # --- dV/dv_e (controller.md section 5), as transposed products, never 3x3 matrices:
+    # --- dV/dv_e (the paper's Sec. VI), as transposed products, never 3x3 matrices:
     # J = dnd/dv = Pi(nd) Uv/|Td|,  J^T z = u_v * Pi(nd) z / |Td|.
     y0, y1, y2 = _cross(n0, n1, n2, ew0, ew1, ew2)              # y = n x e_w
     # (dw_d/dv)^T y = J^T (c x y + k_th (y x n))

@@ -3,11 +3,12 @@
 Public API
 ----------
 * :func:`control_kernel` / :func:`flight_kernel` -- the flat-float kernels; the first lines of
-  :func:`control_kernel` are controller.md section 1's map (p, v, P, V) -> (e, v_e, n, w), which
+  :func:`control_kernel` are the paper's Sec. IV map (p, v, P, V) -> (e, v_e, n, w), which
   :class:`ControlOutput` reports (``e_m``, ``v_e_m_s``, ``n``, ``w_rad_s``).
 * :class:`SlungLoadController` -- pure: ``.step(load_pos_m, load_vel_m_s, vehicle_pos_m,
   vehicle_vel_m_s, ref, b_hat_n) -> ControlOutput``: law (18) + backstepping (T, tau) + input map
-  (U, r) + estimator rate b_hat' (controller.md sections 2-5). No state, no clock.
+  (U, r) + estimator rate b_hat' (the paper's eq. (18), the ECC 2016 law, eqs. (8)-(9), Sec. VI).
+  No state, no clock.
 * :class:`FlightController` -- stateful wrapper for flight: ``.step(dt_s, load_pos_m,
   load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, q_world_flu, ref, yaw_sp_rad) -> FlightOutput``
   adds the thrust/tilt limits, the attitude layer (:mod:`app.core.attitude`), the rate of r
@@ -60,7 +61,7 @@ def control_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                    rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
                    b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
                    k_b, b_max, eps, delta, n_exp):
-    """Law + input map + estimator rate from the physical state (controller.md sections 1-5).
+    """Law + input map + estimator rate from the physical state (the paper's Secs. IV-VI).
 
     Returns the N_CONTROL_OUT-tuple (index: meaning):
     0 U [N] (= |U_x| - b_hat), 1-3 r, 4-6 U_x [N], 7 |U_x| [N], 8 T [m/s^2], 9-11 tau [rad/s^2],
@@ -293,7 +294,7 @@ def _state_floats(*vecs) -> tuple:
 
 
 class SlungLoadController:
-    """Pure control step (controller.md sections 1-5): no state, no clock.
+    """Pure control step (the paper's Secs. IV-VI): no state, no clock.
 
     ``step(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref, b_hat_n)`` with
     world-frame (z up) positions [m] and velocities [m/s], ``ref`` a

@@ -1,6 +1,6 @@
 """Bounded double-integrator law, seed eq. (18), with its analytic partials, V and W.
 
-controller.md section 2. Per axis, with (p, v) = (e_i, v_e_i):
+the paper's eq. (18). Per axis, with (p, v) = (e_i, v_e_i):
 
     sigma(s) = 0.25 s / sqrt(1+s^2),   rho(s) = 0.70 s / sqrt(1+s^2)
     D = Omega(v) + sigma(p),   Psi = (v + sigma(p)) / D   (Psi = 1 where |v| <= 1)
@@ -43,7 +43,7 @@ from numba.extending import register_jitable
 
 SIGMA_GAIN = 0.25
 RHO_GAIN = 0.70
-#: Bound on |u| per axis of the unit-scale law (18) at k = 1 [m/s^2] (controller.md section 2):
+#: Bound on |u| per axis of the unit-scale law (18) at k = 1 [m/s^2] (the paper's eq. (18)):
 #: |rho| < 0.70, |Psi sigma/Omega'| <= 0.25 (|Psi| <= 1, Omega' >= 1), |sigma' v/Omega'| <= 0.25 * 1.7192.
 U_BOUND_UNIT = 1.380
 
@@ -61,7 +61,7 @@ def omega(s):
     """Omega(s) of Sec. VII and its 1st-3rd derivatives: (O, O', O'', O''').
 
     Odd, C^3, Omega''' = 0 on [0,1), s-1 on [1,2], 1 beyond, Omega(0)=0, Omega'(0)=1,
-    Omega''(0)=0 (closed form: controller.md section 2 table). O and O'' are odd, O', O''' even.
+    Omega''(0)=0 (closed form: the paper's Sec. VII). O and O'' are odd, O', O''' even.
     """
     a = abs(s)
     if a <= 1.0:
@@ -96,7 +96,7 @@ def sat_jet(c, s):
 @register_jitable
 def di_axis_unit(p, v, k):
     """Law (18) on one axis at unit scales (L = 1 m, tau = 1 s), with its partials and
-    Lyapunov terms: the paper's law exactly (controller.md section 2).
+    Lyapunov terms: the paper's law exactly (the paper's eq. (18)).
 
     Returns (u, u_p, u_v, u_pp, u_pv, u_vv, V, W, V_p, V_v, V_pv, V_vv) for position error
     p [m] and velocity error v [m/s] of that axis.
@@ -212,7 +212,7 @@ class DIResult(NamedTuple):
 def di_law(e_m, v_e_m_s, k: float = 1.0, length_m: float = 1.0, time_s: float = 1.0) -> DIResult:
     """Law (18), scaled by ``length_m`` L [m] and ``time_s`` tau [s], applied per axis to
     position error ``e_m`` [m] and velocity error ``v_e_m_s`` [m/s] (world frame); V and W
-    summed over the axes (controller.md section 2, vector form)."""
+    summed over the axes (the paper's eq. (18), vector form)."""
     e = np.asarray(e_m, dtype=float).reshape(3)
     ve = np.asarray(v_e_m_s, dtype=float).reshape(3)
     rows = np.array([di_axis(float(e[i]), float(ve[i]), float(k), float(length_m), float(time_s)) for i in range(3)])

@@ -1,4 +1,4 @@
-"""Thrust-disturbance estimator with the Cai smooth projection (controller.md section 5).
+"""Thrust-disturbance estimator with the Cai smooth projection (the paper's Sec. VI).
 
 The disturbance b [N] adds to the thrust along r. In x-coordinates it enters through
     Phi = [0; n (n . r)/(M+m); 0; (n x r)/(M d)]
@@ -36,7 +36,7 @@ def cai_projection(mu, bh, b_max, eps, delta, n):
 @register_jitable
 def phi_dot_grad_v(T, ww, n0, n1, n2, dV0, dV1, dV2, ew0, ew1, ew2, tau0, tau1, tau2,
                    ux_norm, M, m, d, v_om):
-    """Phi^T dV/dx (controller.md section 5): ww = |w|^2 [rad^2/s^2], dV = dV/dv_e,
+    """Phi^T dV/dx (the paper's Sec. VI): ww = |w|^2 [rad^2/s^2], dV = dV/dv_e,
     ux_norm = |U_x| [N]. Returns the scalar [unit of V per N]."""
     along = ((M + m) * T - M * d * ww) / (M + m)
     ndv = n0 * dV0 + n1 * dV1 + n2 * dV2

@@ -1,6 +1,6 @@
 """Feasibility of a load reference (seed Definition 1, corrected) and of the vehicle's limits.
 
-controller.md section 6. Along the equilibrium of the closed loop, with g(t) = g e3 + p*'':
+the paper's Definition 1. Along the equilibrium of the closed loop, with g(t) = g e3 + p*'':
 
     n*  = g/|g|,   w* = n* x p*'''/|g|,   T* = |g|,   tau* = -n* x w*'
     U_x* = n* ((M+m)|g| - M d |w*|^2) + M d Pi(n*) tau*,   r* = U_x*/|U_x*|
@@ -39,7 +39,7 @@ from app.core.validation import check_number
 
 
 class Equilibrium(NamedTuple):
-    """Equilibrium x*(t), u*(t) of controller.md section 6 at one time (world frame z up)."""
+    """Equilibrium x*(t), u*(t) of the paper's Definition 1 at one time (world frame z up)."""
 
     n_star: np.ndarray          # cable direction
     w_star_rad_s: np.ndarray    # cable angular velocity
@@ -54,7 +54,7 @@ class Equilibrium(NamedTuple):
 
 
 def equilibrium(ref_sample, system: SystemParams) -> Equilibrium:
-    """x*, u* and U_x* at one reference sample (controller.md section 6)."""
+    """x*, u* and U_x* at one reference sample (the paper's Definition 1)."""
     M, m, d = system.vehicle_mass_kg, system.load_mass_kg, system.cable_length_m
     g = np.asarray(ref_sample.acc_m_s2, dtype=float) + np.array([0.0, 0.0, system.gravity_m_s2])
     j = np.asarray(ref_sample.jerk_m_s3, dtype=float)

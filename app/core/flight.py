@@ -287,7 +287,7 @@ class _Piecewise:
 
 def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
     """(reasons the mission must not start, the law's scales) for ``config``: geometry,
-    geofence and the feasibility check along the reference (controller.md Sec. 6); for the
+    geofence and the feasibility check along the reference (the paper's Definition 1); for the
     slung-load law the scales are fitted to the mission (:func:`app.core.envelope.fit_law_scale`,
     ``FlightConfig.law_scale_fit``) and the check includes the law's bound. The scales are None
     for the vehicle-only controllers."""

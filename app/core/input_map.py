@@ -1,4 +1,5 @@
-"""From (T, tau) to the vehicle's thrust vector, seed eqs. (8)-(9) corrected (controller.md section 4).
+"""From (T, tau) to the vehicle's thrust vector, the paper's eqs. (8)-(9) with M
+where the paper prints m.
 
     U_x = n ((M+m) T - M d |w|^2) + M d Pi(n) tau        [N], world frame z up
     r   = U_x / |U_x|                                    (thrust direction, unit)

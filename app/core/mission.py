@@ -5,7 +5,7 @@ Parsed from a plain dict (a TOML table: ``sim/scenarios/*.toml`` ``[mission]``) 
 :func:`mission_from_dict`; every bad or unknown value raises ``ValueError`` naming the field
 by its dotted path (``mission.reference.radius_m must be > 0.0, got -1``).
 
-References are C^4 (the controller needs p* up to its 4th derivative, controller.md Sec. 1),
+References are C^4 (the controller needs p* up to its 4th derivative, the paper's Sec. IV),
 objects with ``sample(t_s) -> RefSample``. Hold, circle and waypoints are the controller
 package's (:mod:`app.core.reference`); this module adds
 
@@ -427,7 +427,7 @@ def check_mission_geometry(spec: MissionSpec, cable_length_m: float, dt_s: float
     """Reasons the mission cannot be flown inside its geofence / above its floor (empty = ok).
 
     Checks the load reference and the vehicle's equilibrium position above it
-    (``p* + d n*``, ``n* = (g e3 + p*'')/|g e3 + p*''|``, controller.md Sec. 6) at ``dt_s``.
+    (``p* + d n*``, ``n* = (g e3 + p*'')/|g e3 + p*''|``, the paper's Definition 1) at ``dt_s``.
     """
     reasons: list[str] = []
     prof = spec.profile

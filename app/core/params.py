@@ -2,7 +2,7 @@
 
 Every class is a frozen dataclass checked in ``__post_init__``: a bad value raises
 ``ValueError`` naming the field. Defaults are the paper's Sec. VII constants
-(``/work/shared/design/controller.md`` section 8) unless said otherwise.
+(the paper's Sec. VII) unless said otherwise.
 
 Public API
 ----------
@@ -61,7 +61,7 @@ class SystemParams:
 
 @dataclass(frozen=True)
 class BacksteppingGains:
-    """Gains of the cable-direction backstepping (controller.md section 3) and of law (18).
+    """Gains of the cable-direction backstepping (the ECC 2016 law) and of law (18).
 
     v_th, v_om: weights of the direction and angular-velocity terms in V (dimensionless);
     k_th [1/s], k_om [1/s]: convergence gains; k_di: gain k of the double-integrator law (18).
@@ -93,7 +93,7 @@ class BacksteppingGains:
 
 @dataclass(frozen=True)
 class EstimatorParams:
-    """Thrust-disturbance estimator with the Cai projection (controller.md section 5).
+    """Thrust-disturbance estimator with the Cai projection (the paper's Sec. VI).
 
     k_b: adaptation gain [N^2 per unit of V per s]; b_max_n: prior bound on |b| [N];
     eps_n: projection margin [N] (|b_hat| <= b_max_n + eps_n); delta: smoothing constant;
@@ -157,7 +157,7 @@ class ThrustModelParams:
 
 @dataclass(frozen=True)
 class AttitudeGains:
-    """Attitude layer gains (controller.md section 7): body-rate command =
+    """Attitude layer gains (README "The controller and the paper reproduction"): body-rate command =
     feed-forward + k * attitude error, per FLU body axis. k_roll_pitch_1_s, k_yaw_1_s in [1/s];
     rdot_filter_tau_s: time constant [s] of the low-pass filter on the finite-difference rate of r
     used as feed-forward by the stateful flight controller (0 = no filter)."""

@@ -17,7 +17,7 @@ shaped reference is centred on the impulses' mean time (``advance``, A2 t2),
 
 (same for every derivative), which keeps p_s in phase with p* (a causal shaper lags it by
 A2 t2 = 0.35 s on a 0.5 m cable: 22 cm on the paper's circle). The vehicle reference is the
-load reference shifted along the cable at its equilibrium (controller.md Sec. 6):
+load reference shifted along the cable at its equilibrium (the paper's Definition 1):
 
     P_ref = p_s + d n(t),   n = (g e3 + p_s'')/|g e3 + p_s''|,
 

@@ -35,7 +35,7 @@ one 3x3 covariance per point serves all axes (the state is a 3x3 array, rows = a
 Cable direction (constraint-aware): ``n = (P - p)/|P - p|`` from the filtered positions, and
 ``w = n x (V - v)/d`` keeps only the tangential part of the relative velocity, so ``n . w = 0``
 exactly (seed Sec. IV). The state handed to the controller is made consistent with the taut
-cable: ``P_c = p + d n`` and ``V_c = v + d (w x n)`` (the inverse map of controller.md Sec. 1);
+cable: ``P_c = p + d n`` and ``V_c = v + d (w x n)`` (the inverse map of the paper's Sec. IV);
 the measured distance ``|P - p|`` is reported separately for slack detection.
 
 Missing data: a frame whose load is untracked updates the vehicle only. A point not updated

@@ -511,7 +511,7 @@ class MocapParams:
     ----------
     rate_hz : float  capture rate [Hz] (200)
     latency_s : float  capture -> available delay [s]; 0.0065: measured Qualisys end-to-end
-        latency in labs is about 6-7 ms at 160-200 Hz (design/interfaces.md).
+        latency in labs is about 6-7 ms at 160-200 Hz.
     latency_jitter_s : float  uniform extra delay in [0, jitter] per frame [s]
     pos_noise_m : float  per-axis Gaussian position noise [m] (0.2 mm)
     att_noise_rad : float  per-axis small-angle Gaussian attitude noise [rad] (0.1 deg)

@@ -2,7 +2,7 @@
 detector. Pure logic on simulated time: no I/O, no clock, no threads (the endpoint serializes
 access with a lock).
 
-What it reproduces (PX4 v1.14-1.17, see ``/work/shared/design/interfaces.md``):
+What it reproduces (PX4 v1.14-1.17, see README "The bench vehicle: `slung sim`"):
 
 * modes OFFBOARD, Hold (AUTO.LOITER), Takeoff (AUTO.TAKEOFF), Land (AUTO.LAND); other main
   modes are refused with a reason (the bench vehicle has no RC and no mission);

@@ -15,7 +15,7 @@ A mission file is the scenario format (:mod:`sim.scenarios.loader`): the same fi
   tracking, set-down, release, aside, landing) against the battery (``[battery]``).
 
 It also reports the reference's peaks: speed, acceleration, tilt of the thrust direction r*
-and cable tension ``m |g e3 + p*''|`` along the equilibrium (controller.md Sec. 6).
+and cable tension ``m |g e3 + p*''|`` along the equilibrium (the paper's Definition 1).
 """
 
 from __future__ import annotations
