@@ -8,16 +8,14 @@ run (a simulation, a benchmark, the bench vehicle, the bridge) starts.
 from __future__ import annotations
 
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from app.plumbing.net import free_local_port
 from sim.scenarios.loader import SCENARIO_DIR
 
-REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(120)
 
 HOVER = (SCENARIO_DIR / "hover.toml").read_text()
@@ -103,8 +101,7 @@ def qtm_port():
 @pytest.mark.parametrize("build, needles", [c[1:] for c in CASES], ids=[c[0] for c in CASES])
 def test_bad_input_exits_2_with_one_line_naming_the_problem(tmp_path, qtm_port, build, needles):
     argv = build(tmp_path, qtm_port)
-    r = subprocess.run([sys.executable, "-m", "app.cli", *argv], cwd=str(REPO), capture_output=True, text=True,
-                       timeout=90)
+    r = run_cli(*argv, timeout_s=90)
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2, (r.returncode, r.stdout[-500:], r.stderr[-2000:])
     assert "Traceback" not in r.stderr

@@ -27,9 +27,7 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import psutil
 import pytest
@@ -43,7 +41,6 @@ from app.flightlog.replay import REPLAY_TOLERANCE, replay
 from sim.bench.rig import Bench, BenchError
 from sim.bench.relays import UdpRelay
 
-REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(240)
 
 #: channels every flight log of a bench flight has
@@ -165,18 +162,10 @@ def _log(bench: Bench):
 
 
 # ---------------------------------------------------------------------------------------------
-def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path):
-    out = tmp_path / "out.txt"
-    with open(out, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", "app.cli", "bench", "--log-dir", str(tmp_path)], cwd=REPO,
-                             stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            rc = p.wait(200)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
-    text = out.read_text()
+def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path, cli_process):
+    p = cli_process("bench", "--log-dir", str(tmp_path), log_name="out.txt")
+    rc = p.wait(200)
+    text = p.text()
     pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
     assert len(pids) == 2, text
     _assert_none_left(pids)
@@ -258,25 +247,14 @@ def test_app_loop_stall_is_caught_by_the_app_itself(bench_factory):
     assert "stall" in text, text
 
 
-def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path):
-    out = tmp_path / "out.txt"
-    with open(out, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", "app.cli", "bench", "--log-dir", str(tmp_path)], cwd=REPO,
-                             stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            deadline = time.monotonic() + 90
-            while not re.search(AIRBORNE, out.read_text()) and time.monotonic() < deadline and p.poll() is None:
-                time.sleep(0.2)
-            if not re.search(AIRBORNE, out.read_text()):
-                _skip_if_swamped(out.read_text().splitlines(), "the flight ended before Ctrl-C")
-            assert re.search(AIRBORNE, out.read_text()), out.read_text()[-3000:]
-            os.kill(p.pid, signal.SIGINT)      # the bench only: the others are in their own groups
-            rc = p.wait(90)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
-    text = out.read_text()
+def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path, cli_process):
+    p = cli_process("bench", "--log-dir", str(tmp_path), log_name="out.txt")
+    if not p.wait_for(AIRBORNE, 90):
+        _skip_if_swamped(p.text().splitlines(), "the flight ended before Ctrl-C")
+    assert re.search(AIRBORNE, p.text()), p.text()[-3000:]
+    p.interrupt()      # the bench only: the others are in their own groups
+    rc = p.wait(90)
+    text = p.text()
     pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
     _assert_none_left(pids)
     assert rc == 1, text[-3000:]

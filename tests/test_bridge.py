@@ -4,7 +4,6 @@ import asyncio
 import itertools
 import math
 import re
-import socket
 import struct
 
 import numpy as np
@@ -22,10 +21,6 @@ from sim.bench.qtm_server import QtmServer
 pytestmark = pytest.mark.timeout(60)
 
 _prefixes = itertools.count()
-
-
-def free_port() -> int:
-    return free_local_port(socket.SOCK_STREAM)
 
 
 def _cfg(port, bodies=(("vehicle", "quad"), ("load", "ball")), **kw):
@@ -59,7 +54,7 @@ class Rig:
 
     def __init__(self, zenoh_pair, server=True, **cfg_kw):
         self.pub_session, self.sub_session = zenoh_pair
-        self.port = free_port()
+        self.port = free_local_port()
         self.srv = QtmServer(["quad", "other"], ["ball"], port=self.port) if server else None
         self.cfg = _cfg(self.port, **cfg_kw)
         self.frames = []
@@ -231,7 +226,7 @@ async def test_malformed_and_foreign_zenoh_payloads_are_counted_by_the_subscribe
 
 
 async def test_body_missing_from_qtm_is_a_clear_error_at_start(zenoh_pair):
-    port = free_port()
+    port = free_local_port()
     srv = QtmServer(["quad"], ["ball"], port=port)
     await srv.start()
     try:

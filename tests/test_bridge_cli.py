@@ -2,13 +2,11 @@
 
 import math
 import os
-import signal
 import socket
-import subprocess
-import sys
 import time
 
 import pytest
+from conftest import run_cli
 
 from app.plumbing.net import free_local_port
 
@@ -22,13 +20,9 @@ pytestmark = pytest.mark.timeout(90)
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 
-def free_port() -> int:
-    return free_local_port(socket.SOCK_STREAM)
-
-
 def _bridge(*args):
-    return subprocess.Popen([sys.executable, "-m", "app.cli", "bridge", *args], env=ENV, text=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    """``slung bridge ARGS`` to its end (30 s at most)."""
+    return run_cli("bridge", *args, timeout_s=30, env=ENV)
 
 
 def test_parse_qtm_address():
@@ -41,12 +35,12 @@ def test_parse_qtm_address():
 
 def test_bad_flags_and_missing_body_exit_2_with_a_clear_message():
     p = _bridge("--qtm", "127.0.0.1:1", "--body", "vehicle")
-    _, err = p.communicate(timeout=30)
+    err = p.stderr
     assert p.returncode == 2 and "ROLE=NAME" in err
     with QtmServer(["quad"], ["ball"], port=0) as srv:
         p = _bridge("--qtm", f"127.0.0.1:{srv.port}", "--body", "vehicle=quad", "--body", "load=bucket",
-                    "--listen", f"tcp/127.0.0.1:{free_port()}", "--quiet")
-        _, err = p.communicate(timeout=30)
+                    "--listen", f"tcp/127.0.0.1:{free_local_port()}", "--quiet")
+        err = p.stderr
     assert p.returncode == 2
     assert "load=bucket" in err and "'quad'" in err and "'ball'" in err
     # the zenoh endpoint already taken (a second bridge): one clear line, no traceback
@@ -55,23 +49,23 @@ def test_bad_flags_and_missing_body_exit_2_with_a_clear_message():
         busy.listen(1)
         ep = f"tcp/127.0.0.1:{busy.getsockname()[1]}"
         p = _bridge("--qtm", "127.0.0.1:1", "--body", "vehicle=quad", "--listen", ep, "--quiet")
-        _, err = p.communicate(timeout=30)
+        err = p.stderr
     assert p.returncode == 2 and "Traceback" not in err
     assert ep in err and "could not open" in err and "--listen" in err
 
 
-def test_bridge_process_streams_to_a_subscriber_and_stops_on_sigint():
-    ep = f"tcp/127.0.0.1:{free_port()}"
+def test_bridge_process_streams_to_a_subscriber_and_stops_on_sigint(cli_process):
+    ep = f"tcp/127.0.0.1:{free_local_port()}"
     with QtmServer(["quad"], ["ball"], port=0) as srv:
-        p = _bridge("--qtm", f"127.0.0.1:{srv.port}", "--body", "vehicle=quad", "--body", "load=ball",
-                    "--listen", ep, "--prefix", "cli", "--status-period", "0.3")
+        p = cli_process("bridge", "--qtm", f"127.0.0.1:{srv.port}", "--body", "vehicle=quad", "--body", "load=ball",
+                        "--listen", ep, "--prefix", "cli", "--status-period", "0.3", env=ENV)
         session = open_session(ZenohSettings(connect=(ep,)))
         got = []
         sub = MocapSubscriber(session, keys.frame_key("cli"), ring_capacity=1024, on_frame=lambda f, t: got.append(f))
         try:
             k = 0
             deadline = time.monotonic() + 30
-            while len(got) < 100 and time.monotonic() < deadline and p.poll() is None:
+            while len(got) < 100 and time.monotonic() < deadline and p.proc.poll() is None:
                 srv.submit_frame(frame_number=k, capture_time_us=k * 3333, body_pos_world_m=[[0.0, 0.0, 1.0]],
                                  body_quat_wxyz=[[1, 0, 0, 0]],
                                  marker_pos_world_m=[[0.0, 0.0, 0.5] if k % 2 else [math.nan] * 3])
@@ -79,13 +73,14 @@ def test_bridge_process_streams_to_a_subscriber_and_stops_on_sigint():
                 time.sleep(0.003)
             time.sleep(0.4)  # at least one status line
         finally:
-            p.send_signal(signal.SIGINT)
+            p.interrupt()
             try:
-                _, err = p.communicate(timeout=15)
+                rc = p.wait(15)
             finally:
                 sub.close()
                 session.close()
-    assert p.returncode == 0, err
+    err = p.text()   # stdout and stderr
+    assert rc == 0, err
     assert len(got) >= 100
     nums = [f.frame_number for f in got]
     assert nums == sorted(nums) and len(set(nums)) == len(nums)
@@ -99,8 +94,7 @@ def test_benchmark_command_runs_the_whole_chain(tmp_path):
     import json
 
     out = tmp_path / "mocap.json"
-    p = subprocess.run([sys.executable, "-m", "app.cli", "benchmark", "mocap", "--duration", "1", "--warmup", "0.2",
-                        "--json", str(out)], env=ENV, capture_output=True, text=True, timeout=60)
+    p = run_cli("benchmark", "mocap", "--duration", "1", "--warmup", "0.2", "--json", str(out), timeout_s=60, env=ENV)
     assert p.returncode == 0, p.stderr
     fig = json.loads(out.read_text())
     assert fig["frames_sent"] == 300  # 1 s at 300 Hz, every frame written to the bridge's socket

@@ -4,15 +4,12 @@ import math
 
 import numpy as np
 import pytest
+from conftest import central_difference, numeric_jacobian
 
 from app.core.double_integrator import di_axis, di_axis_unit, di_law, omega, sat_jet, u_bound_m_s2
 
 # (L [m], tau [s]): the paper's unit scales and a non-trivial time/length scaling
 SCALINGS = [(1.0, 1.0), (0.5, 0.4)]
-
-
-def _fd(f, x, h=1e-6):
-    return (f(x + h) - f(x - h)) / (2 * h)
 
 
 def test_omega_table_and_oddness():
@@ -42,9 +39,9 @@ def test_omega_and_sat_derivatives_against_finite_differences():
         if min(abs(abs(s) - 1), abs(abs(s) - 2)) < 1e-4:
             continue
         for k in range(3):
-            assert _fd(lambda x: omega(x)[k], s) == pytest.approx(omega(s)[k + 1], abs=1e-6)
+            assert central_difference(lambda x: omega(x)[k], s, 1e-6) == pytest.approx(omega(s)[k + 1], abs=1e-6)
             for c in (0.25, 0.7):
-                assert _fd(lambda x: sat_jet(c, x)[k], s) == pytest.approx(sat_jet(c, s)[k + 1], abs=1e-6)
+                assert central_difference(lambda x: sat_jet(c, x)[k], s, 1e-6) == pytest.approx(sat_jet(c, s)[k + 1], abs=1e-6)
 
 
 def _random_pv(n, seed=1):
@@ -62,20 +59,15 @@ def test_partials_against_finite_differences(L, tau):
         if min(abs(abs(v * tau / L) - 1), abs(abs(v * tau / L) - 2)) < 1e-3:
             continue
         o = di_axis(p, v, 1.0, L, tau)
-        u = lambda a, b: di_axis(a, b, 1.0, L, tau)
-        # first partials of u
-        assert (u(p + h, v)[0] - u(p - h, v)[0]) / (2 * h) == pytest.approx(o[1], abs=2e-7)
-        assert (u(p, v + h)[0] - u(p, v - h)[0]) / (2 * h) == pytest.approx(o[2], abs=2e-7)
-        # second partials from the analytic first ones
-        assert (u(p + h, v)[1] - u(p - h, v)[1]) / (2 * h) == pytest.approx(o[3], abs=2e-7)
-        assert (u(p, v + h)[1] - u(p, v - h)[1]) / (2 * h) == pytest.approx(o[4], abs=2e-7)
-        assert (u(p + h, v)[2] - u(p - h, v)[2]) / (2 * h) == pytest.approx(o[4], abs=2e-7)
-        assert (u(p, v + h)[2] - u(p, v - h)[2]) / (2 * h) == pytest.approx(o[5], abs=2e-7)
-        # gradient and Hessian terms of V
-        assert (u(p + h, v)[6] - u(p - h, v)[6]) / (2 * h) == pytest.approx(o[8], abs=1e-6)
-        assert (u(p, v + h)[6] - u(p, v - h)[6]) / (2 * h) == pytest.approx(o[9], abs=1e-6)
-        assert (u(p + h, v)[9] - u(p - h, v)[9]) / (2 * h) == pytest.approx(o[10], abs=1e-6)
-        assert (u(p, v + h)[9] - u(p, v - h)[9]) / (2 * h) == pytest.approx(o[11], abs=1e-6)
+        # rows: u and its analytic first partials u_p, u_v, then the V terms 6 and 9; columns d/dp, d/dv
+        jac = numeric_jacobian(lambda x: np.take(di_axis(x[0], x[1], 1.0, L, tau), [0, 1, 2, 6, 9]), (p, v), h)
+        analytic = np.array([[o[1], o[2]],       # first partials of u
+                             [o[3], o[4]],       # second partials from the analytic first ones
+                             [o[4], o[5]],
+                             [o[8], o[9]],       # gradient and Hessian terms of V
+                             [o[10], o[11]]])
+        np.testing.assert_allclose(jac[:3], analytic[:3], rtol=0, atol=2e-7, err_msg=f"p={p}, v={v}")
+        np.testing.assert_allclose(jac[3:], analytic[3:], rtol=0, atol=1e-6, err_msg=f"p={p}, v={v}")
 
 
 @pytest.mark.parametrize("L,tau", SCALINGS)

@@ -3,6 +3,7 @@
 
 import numpy as np
 import pytest
+from conftest import REF_FIELDS, assert_reference_derivatives
 
 from app.core.flight import FlightConfig, preflight_checks
 from app.core.mission import BlendRef, Figure8Ref, check_mission_geometry, mission_from_dict, smoothstep9
@@ -40,13 +41,8 @@ def test_waypoints_plan_duration_and_too_short_duration():
         mission_from_dict({"reference": {"kind": "waypoints", "points_m": pts, "duration_s": 1.0}})
 
 
-def _fd_check(ref, ts, h=1e-4, tol=1e-5):
-    for t in ts:
-        s, sp, sm = ref.sample(t), ref.sample(t + h), ref.sample(t - h)
-        pairs = [(s.vel_m_s, sp.pos_m, sm.pos_m), (s.acc_m_s2, sp.vel_m_s, sm.vel_m_s),
-                 (s.jerk_m_s3, sp.acc_m_s2, sm.acc_m_s2), (s.snap_m_s4, sp.jerk_m_s3, sm.jerk_m_s3)]
-        for d, a, b in pairs:
-            np.testing.assert_allclose(d, (np.asarray(a) - np.asarray(b)) / (2 * h), atol=tol, rtol=1e-4)
+def _fd_check(ref, ts):
+    assert_reference_derivatives(ref, ts, h=1e-4, atol=1e-5, rtol=1e-4)
 
 
 def test_blend_derivatives_match_finite_differences_and_ends_are_c4():
@@ -56,7 +52,7 @@ def test_blend_derivatives_match_finite_differences_and_ends_are_c4():
     # at both ends the blend equals its neighbours in position and 1st-4th derivatives
     for t, other in ((2.0, HoldReference((0.2, -0.1, 1.4))), (6.0, circle)):
         s, o = b.sample(t), other.sample(t)
-        for f in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):
+        for f in REF_FIELDS:
             np.testing.assert_allclose(getattr(s, f), getattr(o, f), atol=1e-9)
         s_in = b.sample(t + (1e-6 if t == 2.0 else -1e-6))
         np.testing.assert_allclose(s_in.snap_m_s4, o.snap_m_s4, atol=1e-3)

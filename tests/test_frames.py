@@ -6,14 +6,13 @@ import sys
 
 import numpy as np
 import pytest
+from conftest import random_unit_quaternions
 
 from app.core import frames as F
 
 
 def _random_quats(n, seed=0):
-    rng = np.random.default_rng(seed)
-    q = rng.normal(size=(n, 4))
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
+    return random_unit_quaternions(np.random.default_rng(seed), n)
 
 
 def test_vector_conversions_hand_cases():

@@ -5,6 +5,7 @@ import struct
 
 import numpy as np
 import pytest
+from conftest import random_unit_quaternions
 
 from app.core.mocap_types import BodySample, MocapFrame
 from mocap_bridge import codec
@@ -66,8 +67,7 @@ def _random_frame(rng, n):
     for i in range(n):
         kind = rng.integers(3)
         if kind == 0:  # tracked 6D body
-            q = rng.normal(size=4)
-            q /= np.linalg.norm(q)
+            q = random_unit_quaternions(rng, 1)[0]
             bodies.append(BodySample(f"b{i}", tuple(rng.normal(size=3) * 5), tuple(q), float(rng.uniform(0, 3)), True))
         elif kind == 1:  # tracked 3D marker: no orientation
             bodies.append(BodySample(f"m{i}", tuple(rng.normal(size=3)), (NAN,) * 4, NAN, True))

@@ -4,14 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from conftest import random_unit_quaternions
 
 from app.core.frames import quat_angle_between, quat_to_rotmat
 from mocap_bridge import qtm_frames as qf
-
-
-def _random_quats(rng, n):
-    q = rng.normal(size=(n, 4))
-    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def test_column_major_layout_of_a_yaw_of_90_degrees():
@@ -29,7 +25,7 @@ def test_column_major_layout_of_a_yaw_of_90_degrees():
 def test_row_major_reading_would_be_the_inverse_rotation():
     # Guards the layout: reading QTM's floats row-major gives R^T, a different attitude.
     rng = np.random.default_rng(1)
-    q = _random_quats(rng, 1)[0]
+    q = random_unit_quaternions(rng, 1)[0]
     rot9 = np.array(qf.quat_wxyz_to_qtm_rotation(q))
     R_wrong = rot9.reshape(3, 3)  # row-major
     np.testing.assert_allclose(R_wrong, quat_to_rotmat(q).T, atol=1e-12)
@@ -38,7 +34,7 @@ def test_row_major_reading_would_be_the_inverse_rotation():
 
 def test_rotation_round_trips_both_ways():
     rng = np.random.default_rng(2)
-    for q in _random_quats(rng, 200):
+    for q in random_unit_quaternions(rng, 200):
         q2 = qf.qtm_rotation_to_quat_wxyz(qf.quat_wxyz_to_qtm_rotation(q))
         assert q2[0] >= 0.0
         assert quat_angle_between(q, q2) < 1e-7
@@ -49,7 +45,7 @@ def test_rotation_round_trips_both_ways():
 
 def test_float32_wire_rotation_is_accepted_and_accurate():
     rng = np.random.default_rng(3)
-    for q in _random_quats(rng, 100):
+    for q in random_unit_quaternions(rng, 100):
         rot32 = np.float32(qf.quat_wxyz_to_qtm_rotation(q)).astype(float)
         assert quat_angle_between(q, qf.qtm_rotation_to_quat_wxyz(rot32)) < 1e-6
 

@@ -2,11 +2,10 @@
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from sim.scenarios.montecarlo import draw, judge, reference_value, resolve_ranges, run_montecarlo
 from sim.scenarios.loader import MC_DEFAULT_RANGES, load_scenario, parse_range, parse_range_flag
@@ -220,7 +219,7 @@ def test_montecarlo_rejects_bad_input():
 
 
 def _cli(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], capture_output=True, text=True, timeout=timeout)
+    return run_cli(*args, timeout_s=timeout)
 
 
 def test_simulate_command_writes_the_summary(short_hover, tmp_path):

@@ -4,7 +4,6 @@ worker processes (started here on 127.0.0.1) gives the runs of a local campaign 
 import json
 import math
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -15,6 +14,7 @@ import pytest
 pytest.importorskip("distributed")
 
 from app.plumbing.jsonsafe import json_safe  # noqa: E402
+from app.plumbing.net import free_local_port  # noqa: E402
 from sim.scenarios.montecarlo import run_montecarlo  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -31,12 +31,6 @@ kind = "hold"
 position_m = [0.0, 0.0, 1.5]
 duration_s = 2.0
 """
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _same(a, b) -> bool:
@@ -71,7 +65,7 @@ def _stop(procs):
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory):
     """A `dask scheduler` and two single-threaded `dask worker` processes on 127.0.0.1."""
-    port = _free_port()
+    port = free_local_port()
     addr = f"tcp://127.0.0.1:{port}"
     logs = tmp_path_factory.mktemp("dask")
     procs = []
@@ -139,7 +133,7 @@ def test_cluster_has_two_worker_processes(cluster):
 
 
 def test_cluster_address_errors_are_one_line_exit_2(short_hover):
-    dead = f"tcp://127.0.0.1:{_free_port()}"
+    dead = f"tcp://127.0.0.1:{free_local_port()}"
     for addr, needle in (("nonsense", "not a scheduler address"), (dead, "no Dask scheduler answers")):
         t0 = time.monotonic()
         r = subprocess.run([sys.executable, "-m", "app.cli", "montecarlo", short_hover, "--runs", "1",

@@ -27,10 +27,6 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(60)
 
 
-def free_port(kind=socket.SOCK_DGRAM) -> int:
-    return free_local_port(kind)
-
-
 class SimProcess:
     """``python -m app.cli sim ...`` with its stdout collected on a thread."""
 
@@ -73,7 +69,7 @@ class SimProcess:
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_sim_prints_addresses_stops_cleanly_and_writes_stats(tmp_path, sig):
-    port = free_port()
+    port = free_local_port(socket.SOCK_DGRAM)
     stats = tmp_path / "stats.json"
     p = SimProcess("--mocap", "none", "--mavlink-port", str(port), "--mavlink-bind", "127.0.0.1:0",
                    "--stats-json", str(stats))
@@ -104,7 +100,7 @@ def test_sim_speed_scales_simulated_time_and_duration_stops_it(tmp_path):
     stats = tmp_path / "stats.json"
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--mocap", "none", "--speed", "2", "--duration", "1.5",
-                        "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0", "--stats-json", str(stats)],
+                        "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0", "--stats-json", str(stats)],
                        cwd=str(REPO), capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stdout + r.stderr
     assert time.monotonic() - t0 < 20.0
@@ -139,7 +135,7 @@ def test_status_line_and_stats_show_bad_bytes_and_peers(tmp_path):
     from pymavlink.dialects.v20 import common as mavlink
 
     stats = tmp_path / "stats.json"
-    p = SimProcess("--mocap", "none", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
+    p = SimProcess("--mocap", "none", "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0",
                    "--status-period", "0.2", "--stats-json", str(stats))
     stray, gcs = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
     try:
@@ -211,7 +207,7 @@ def test_status_line_reads_counters_only_and_names_units():
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     rt = sim_cli.build(parser.parse_args(["--mocap", "none", "--mavlink-bind", "127.0.0.1:0",
-                                          "--mavlink-port", str(free_port())]), log=lambda *a, **k: None)
+                                          "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM))]), log=lambda *a, **k: None)
     try:
         time.sleep(0.2)
     finally:
@@ -239,7 +235,7 @@ def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     rt = sim_cli.build(parser.parse_args(["--mocap", "none", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port",
-                                          str(free_port()), "--scenario", "gust", "--param", "load.mass_kg=0.2",
+                                          str(free_local_port(socket.SOCK_DGRAM)), "--scenario", "gust", "--param", "load.mass_kg=0.2",
                                           "--seed", "5"]), log=lambda *a, **k: None)
     rt.stop()
     sim = rt.vehicle.sim
@@ -268,7 +264,7 @@ def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
 def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     import qtm_rt
 
-    p = SimProcess("--mocap", "qtm", "--qtm-port", "0", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
+    p = SimProcess("--mocap", "qtm", "--qtm-port", "0", "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0",
                    "--start-xy", "1.5,-0.5", "--param", "mocap.pos_noise_m=0", "--qtm-password", "lab42")
     try:
         p.wait_ready()
@@ -316,7 +312,7 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     rt = sim_cli.build(parser.parse_args([
-        "--mocap", "qtm", "--qtm-port", "0", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port", str(free_port()),
+        "--mocap", "qtm", "--qtm-port", "0", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)),
         "--start-xy", "1.5,-0.5", "--param", "mocap.load_is_marker=false",
         "--param", 'mocap.occlusions=[{"role": "load", "t_start_s": 0.0, "t_end_s": 1000.0}]']), log=lambda *a, **k: None)
 
@@ -339,9 +335,9 @@ def test_zenoh_mocap_path_publishes_codec_frames():
 
     from mocap_bridge import codec, keys
 
-    zport = free_port(socket.SOCK_STREAM)
+    zport = free_local_port(socket.SOCK_STREAM)
     p = SimProcess("--mocap", "zenoh", "--listen", f"tcp/127.0.0.1:{zport}", "--prefix", "benchtest",
-                   "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0", "--start-xy=-1,2")
+                   "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0", "--start-xy=-1,2")
     frames = []
     try:
         p.wait_ready()

@@ -4,20 +4,15 @@ import math
 
 import numpy as np
 import pytest
+from conftest import REF_FIELDS, assert_reference_derivatives
 
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, S1_MAX, S2_MAX
 
-FIELDS = ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4")
+FIELDS = REF_FIELDS
 
 
-def _check_derivatives(ref, times, h=1e-5, tol=1e-6):
-    for t in times:
-        for k in range(4):
-            fp = getattr(ref.sample(t + h), FIELDS[k])
-            fm = getattr(ref.sample(t - h), FIELDS[k])
-            fd = (fp - fm) / (2 * h)
-            np.testing.assert_allclose(fd, getattr(ref.sample(t), FIELDS[k + 1]), atol=tol * max(1.0, np.abs(fd).max()),
-                                       err_msg=f"derivative {k + 1} at t={t}")
+def _check_derivatives(ref, times):
+    assert_reference_derivatives(ref, times, h=1e-5, atol=1e-6, rtol=1e-7, atol_relative=True)
 
 
 @pytest.mark.parametrize("clockwise", [False, True])

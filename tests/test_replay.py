@@ -8,11 +8,10 @@ non-zero difference that starts where that gain starts to act."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_cli
 
 from app.core.flight import FlightConfig
 from app.flightlog import read_log
@@ -26,8 +25,7 @@ SCENARIO = REPO / "tests" / "data" / "review_circle.toml"
 
 
 def _cli(*args):
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=240)
+    return run_cli(*args, timeout_s=240)
 
 
 @pytest.fixture(scope="module")

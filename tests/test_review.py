@@ -11,13 +11,12 @@ import csv
 import json
 import math
 import os
-import subprocess
-import sys
 from pathlib import Path
 
 import jsonschema
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from app.flightlog import read_log
 from app.flightlog import review as R
@@ -46,8 +45,7 @@ def _num(cell: str) -> float:
 
 
 def _cli(*args, timeout=240):
-    return subprocess.run([sys.executable, "-m", "app.cli", *args], cwd=REPO, capture_output=True, text=True,
-                          timeout=timeout)
+    return run_cli(*args, timeout_s=timeout)
 
 
 def test_committed_log_is_small_and_complete(log):

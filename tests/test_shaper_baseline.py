@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import central_difference
 
 from app.core.feasibility import equilibrium
 from app.core.params import SystemParams
@@ -88,8 +89,8 @@ def test_cable_feedforward_is_the_equilibrium_and_its_derivatives_match():
         s = ff.sample(t)
         n = equilibrium(ref.sample(t), sysp).n_star
         np.testing.assert_allclose(s.pos_m, ref.sample(t).pos_m + sysp.cable_length_m * n, atol=1e-12)
-        fd_v = (ff.sample(t + h).pos_m - ff.sample(t - h).pos_m) / (2 * h)
-        fd_a = (ff.sample(t + h).vel_m_s - ff.sample(t - h).vel_m_s) / (2 * h)
+        fd_v = central_difference(lambda x: ff.sample(x).pos_m, t, h)
+        fd_a = central_difference(lambda x: ff.sample(x).vel_m_s, t, h)
         np.testing.assert_allclose(s.vel_m_s, fd_v, atol=1e-5)
         np.testing.assert_allclose(s.acc_m_s2, fd_a, atol=1e-4)
 

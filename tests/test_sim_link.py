@@ -3,13 +3,11 @@ commander of ``slung sim``: the offboard sequence, the commander's land mode and
 the same FlightLoop.tick for both clocks, and ``slung simulate --log``."""
 
 import json
-import subprocess
-import sys
 import threading
-from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import run_cli
 
 from app.core.flight import FlightComputer
 from app.runtime.loop import FlightLoop
@@ -258,8 +256,7 @@ def test_the_real_time_loop_gives_the_simulated_runs_commands_from_the_same_inpu
 # ---- slung simulate --log -----------------------------------------------------------------------
 
 def _cli(*args, timeout=600):
-    return subprocess.run([sys.executable, "-m", "app.cli", "simulate", *args], capture_output=True, text=True,
-                          timeout=timeout, cwd=str(Path(__file__).resolve().parents[1]))
+    return run_cli("simulate", *args, timeout_s=timeout)
 
 
 def test_simulate_log_writes_a_flight_log_with_every_channel_on_the_simulated_clock(tmp_path):

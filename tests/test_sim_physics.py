@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import random_unit_quaternions
 
 from sim.physics.batch import BatchSimulator
 from sim.physics.dynamics import derivatives
@@ -49,8 +50,7 @@ def test_closed_form_tension_keeps_the_constraint_acceleration_zero(P0):
     checked = 0
     for trial in range(60):
         y = np.zeros(N_Y)
-        q = rng.normal(size=4)
-        y[6:10] = q / np.linalg.norm(q)
+        y[6:10] = random_unit_quaternions(rng, 1)[0]
         y[10:13] = rng.normal(size=3)
         case = trial % 3
         n = rng.normal(size=3)

@@ -5,14 +5,9 @@ from __future__ import annotations
 
 import json
 import os
-import signal
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
 SWAMPED_MISS_PCT = 2.0
 #: a 1-minute load average above this per core: the processes wait for a CPU for tens of ms, and
 #: the flight code's 0.1 s vehicle-pose timeout trips on mocap frames that arrive late
@@ -23,17 +18,11 @@ SWAMPED_LOAD_PER_CORE = 2.0
 @pytest.mark.xfail(strict=False, reason="known, open: in a real-time hold of about a minute b_hat runs past "
                    "b_max (-0.60 N against 0.39 N) and the estimator-saturation failsafe lands the vehicle "
                    "(app exit 1); the loop's p99 jitter also grows from 0.7 to 2.8 ms over the hold")
-def test_soak_one_minute(tmp_path):
+def test_soak_one_minute(tmp_path, cli_process):
     out = tmp_path / "soak.json"
-    p = subprocess.Popen([sys.executable, "-m", "app.cli", "soak", "--minutes", "1", "--json", str(out),
-                          "--log-dir", str(tmp_path)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                         text=True, start_new_session=True)
-    try:
-        text, _ = p.communicate(timeout=280)
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(5)
+    p = cli_process("soak", "--minutes", "1", "--json", str(out), "--log-dir", str(tmp_path))
+    p.wait(280)
+    text = p.text()
     assert out.is_file(), text[-3000:]
     r = json.loads(out.read_text())
     load_per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
