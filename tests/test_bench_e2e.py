@@ -6,9 +6,8 @@ the app as it happens in a lab:
   replays identically (slung replay, within REPLAY_TOLERANCE);
 * offboard loss on the vehicle side (a UDP relay between vehicle and app drops the app's
   packets): PX4's failsafe lands the vehicle, the app ends not completed;
-* mocap loss (the bridge is killed): the app lands;
-* vehicle link loss (the relay drops both ways): the vehicle lands on its own failsafe, the
-  app ends not completed;
+* (mocap loss, the bridge killed, and vehicle link loss both ways, with the vehicle landing on
+  its own failsafe: tests/test_runtime_flight.py, against the same simulator and bridge processes);
 * an app loop stall (a tick blocked; MAVSDK's re-sends hide it from the vehicle): the app's
   supervisor lands;
 * Ctrl-C (to `slung bench`, passed to the app): controlled set-down and landing, every process
@@ -207,32 +206,6 @@ def test_offboard_loss_on_the_vehicle_side_lands(bench_factory):
     assert rc == 1, app.tail(30)
     text = "\n".join(_events(_log(bench))).lower()
     assert "offboard" in text or "land" in text, text
-
-
-def test_mocap_loss_lands(bench_factory):
-    bench, _ = bench_factory()
-    app = _fly(bench)
-    mark = _airborne(bench, app)
-    bench.bridge.stop(signal.SIGKILL)
-    rc = _wait_exit(app, 60)
-    assert rc == 1, app.tail(30)
-    _sim_final(bench, r"disarmed", 30, mark)
-    text = "\n".join(_events(_log(bench))).lower()
-    assert "mocap lost" in text or "vehicle pose lost" in text, text
-
-
-def test_vehicle_link_loss_ends_not_completed_and_the_vehicle_lands_itself(bench_factory):
-    bench, relay = bench_factory(relay=True)
-    app = _fly(bench)
-    mark = _airborne(bench, app)
-    relay.cut_up.set()
-    relay.cut_down.set()
-    _sim_final(bench, r"ARMED\s+Land", 15, mark)
-    _sim_final(bench, r"disarmed", 40, mark)
-    rc = _wait_exit(app, 40)
-    assert rc == 1, app.tail(30)
-    text = "\n".join(_events(_log(bench))).lower()
-    assert "heartbeat" in text or "link" in text, text
 
 
 def test_app_loop_stall_is_caught_by_the_app_itself(bench_factory):

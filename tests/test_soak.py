@@ -15,6 +15,9 @@ SWAMPED_LOAD_PER_CORE = 2.0
 
 
 @pytest.mark.timeout(300)
+# A known failure (below) cannot fail the suite, so `make test` does not spend its real-time
+# minute on it: SLUNG_SOAK=1 runs it (and it becomes a plain test once the failure is fixed).
+@pytest.mark.skipif(os.environ.get("SLUNG_SOAK") != "1", reason="the one-minute real-time soak: SLUNG_SOAK=1 runs it")
 @pytest.mark.xfail(strict=False, reason="known, open: in a real-time hold of about a minute b_hat runs past "
                    "b_max (-0.60 N against 0.39 N) and the estimator-saturation failsafe lands the vehicle "
                    "(app exit 1); the loop's p99 jitter also grows from 0.7 to 2.8 ms over the hold")
