@@ -385,7 +385,7 @@ def test_log_path_names_and_never_overwrites(tmp_path):
     assert re.fullmatch(r"\d{4}-\d\d-\d\dT\d\d-\d\d-\d\dZ_fly\.mcap", log_path("fly", tmp_path).name)
     with pytest.raises(ValueError, match="log kind"):
         log_path("../etc", tmp_path)
-    with pytest.raises(FileExistsError):
+    with pytest.raises(FileExistsError, match=re.escape(str(p))):   # never overwritten, and named
         FlightRecorder(p, {})
 
 
