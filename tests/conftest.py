@@ -156,12 +156,13 @@ def run_cli(*args: str, timeout_s: float, env: dict | None = None, cwd: Path = R
 
 class CliProcess:
     """``python -m app.cli ARGS`` running in its own process group (cwd = the repository), its
-    stdout and stderr in the file ``log_path``. :meth:`stop` (and leaving ``with``) kills the
-    whole group, also when the test failed."""
+    stdout and stderr in the file ``log_path`` (unbuffered, so it can be read while it runs).
+    :meth:`stop` (and leaving ``with``) kills the whole group, also when the test failed."""
 
     def __init__(self, *args: str, log_path: Path, env: dict | None = None):
         self.args = args
         self.log_path = Path(log_path)
+        env = dict(os.environ if env is None else env, PYTHONUNBUFFERED="1")
         self._out = open(self.log_path, "w")
         try:
             self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", *args], cwd=str(REPO), env=env,

@@ -7,17 +7,19 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import re
 import signal
 import socket
 import subprocess
 import sys
-import threading
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CliProcess
 
 from app.plumbing.net import free_local_port
 
@@ -27,26 +29,22 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(60)
 
 
-class SimProcess:
-    """``python -m app.cli sim ...`` with its stdout collected on a thread."""
+class SimProcess(CliProcess):
+    """``slung sim ARGS`` as a :class:`conftest.CliProcess` (its own process group, its output
+    in a temporary file); :meth:`stop` stops it with a signal and kills the group in any case."""
 
     def __init__(self, *args: str):
-        self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", "sim", *args], cwd=str(REPO), text=True,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1)
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
+        fd, path = tempfile.mkstemp(prefix="slung-sim-", suffix=".txt")
+        os.close(fd)
+        self._final: str | None = None
+        super().__init__("sim", *args, log_path=Path(path))
 
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-            if "running" in line:
-                self._ready.set()
-        self._ready.set()
+    @property
+    def lines(self) -> list[str]:
+        return (self.text() if self._final is None else self._final).splitlines()
 
     def wait_ready(self, timeout_s: float = 30.0) -> None:
-        assert self._ready.wait(timeout_s), f"slung sim did not start: {self.lines}"
-        assert any("running" in line for line in self.lines), f"slung sim did not start: {self.lines}"
+        assert self.wait_for(r"running", timeout_s), f"slung sim did not start: {self.lines}"
 
     def find(self, pattern: str) -> re.Match:
         for line in self.lines:
@@ -56,15 +54,19 @@ class SimProcess:
         raise AssertionError(f"{pattern!r} not in {self.lines}")
 
     def stop(self, sig=signal.SIGINT, timeout_s: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-                raise AssertionError(f"slung sim ignored {sig!r}: {self.lines}")
-        return self.proc.returncode
+        try:
+            if self.proc.poll() is None:
+                self.proc.send_signal(sig)
+                try:
+                    self.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    raise AssertionError(f"slung sim ignored {sig!r}: {self.lines}") from None
+            return self.proc.returncode
+        finally:
+            super().stop()
+            if self._final is None:
+                self._final = self.text()
+                self.log_path.unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
