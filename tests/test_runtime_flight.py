@@ -14,13 +14,14 @@ import os
 import signal
 import socket
 import subprocess
-import sys
-import threading
+import re
+import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from conftest import CliProcess
 
 from app.plumbing.net import free_local_port
 from app.core.phases import Phase
@@ -30,7 +31,6 @@ from mocap_bridge.zenoh_config import ZenohSettings
 from sim.scenarios.runner import flight_config_for
 from sim.scenarios.loader import load_scenario
 
-REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(240)
 SCENARIO = "liftoff"
 
@@ -72,26 +72,23 @@ class ListRecorder:
     bench_lines = staticmethod(lambda: [])
 
 
-class Proc:
-    """A ``python -m app.cli ...`` child with its output collected; always stopped."""
+class Proc(CliProcess):
+    """A ``python -m app.cli ...`` child (a :class:`conftest.CliProcess`: its own process group,
+    its output in a temporary file); :meth:`stop` signals it, then kills the group in any case."""
 
     def __init__(self, *args: str, ready: str):
-        self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", *args], cwd=str(REPO), text=True,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1)
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        self._needle = ready
-        threading.Thread(target=self._read, daemon=True).start()
+        fd, path = tempfile.mkstemp(prefix="slung-", suffix=".txt")
+        os.close(fd)
+        self._ready = re.escape(ready)
+        self._final: str | None = None
+        super().__init__(*args, log_path=Path(path))
 
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-            if self._needle in line:
-                self._ready.set()
-        self._ready.set()
+    @property
+    def lines(self) -> list[str]:
+        return (self.text() if self._final is None else self._final).splitlines()
 
     def wait_ready(self, timeout_s: float = 60.0) -> None:
-        assert self._ready.wait(timeout_s) and self.proc.poll() is None, f"did not start: {self.lines[-20:]}"
+        assert self.wait_for(self._ready, timeout_s) and self.proc.poll() is None, f"did not start: {self.lines[-20:]}"
 
     def stop(self, sig=signal.SIGINT) -> None:
         if self.proc.poll() is None:
@@ -99,8 +96,11 @@ class Proc:
             try:
                 self.proc.wait(10)
             except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+                pass
+        super().stop()
+        if self._final is None:
+            self._final = self.text()
+            self.log_path.unlink(missing_ok=True)
 
 
 class Bench:
@@ -109,6 +109,13 @@ class Bench:
         self.zenoh_port = free_local_port()
         self.prefix = f"rt{os.getpid()}"
         self.procs: list[Proc] = []
+        try:
+            self._start(mocap, status_period_s)
+        except BaseException:
+            self.stop()     # a bench that did not come up leaves nothing running
+            raise
+
+    def _start(self, mocap: str, status_period_s: float) -> None:
         common = ["sim", "--scenario", SCENARIO, "--mavlink-port", str(self.mav_port), "--mavlink-bind", "127.0.0.1:0",
                   "--status-period", str(status_period_s)]
         if mocap == "zenoh":
