@@ -6,9 +6,8 @@ the app as it happens in a lab:
   replays identically (slung replay, within REPLAY_TOLERANCE);
 * offboard loss on the vehicle side (a UDP relay between vehicle and app drops the app's
   packets): PX4's failsafe lands the vehicle, the app ends not completed;
-* mocap loss (the bridge is killed): the app lands;
-* vehicle link loss (the relay drops both ways): the vehicle lands on its own failsafe, the
-  app ends not completed;
+* (mocap loss, the bridge killed, and vehicle link loss both ways, with the vehicle landing on
+  its own failsafe: tests/test_runtime_flight.py, against the same simulator and bridge processes);
 * an app loop stall (a tick blocked; MAVSDK's re-sends hide it from the vehicle): the app's
   supervisor lands;
 * Ctrl-C (to `slung bench`, passed to the app): controlled set-down and landing, every process
@@ -27,9 +26,7 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 import time
-from pathlib import Path
 
 import psutil
 import pytest
@@ -43,7 +40,6 @@ from app.flightlog.replay import REPLAY_TOLERANCE, replay
 from sim.bench.rig import Bench, BenchError
 from sim.bench.relays import UdpRelay
 
-REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(240)
 
 #: channels every flight log of a bench flight has
@@ -165,18 +161,10 @@ def _log(bench: Bench):
 
 
 # ---------------------------------------------------------------------------------------------
-def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path):
-    out = tmp_path / "out.txt"
-    with open(out, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", "app.cli", "bench", "--log-dir", str(tmp_path)], cwd=REPO,
-                             stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            rc = p.wait(200)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
-    text = out.read_text()
+def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path, cli_process):
+    p = cli_process("bench", "--log-dir", str(tmp_path), log_name="out.txt")
+    rc = p.wait(200)
+    text = p.text()
     pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
     assert len(pids) == 2, text
     _assert_none_left(pids)
@@ -220,32 +208,6 @@ def test_offboard_loss_on_the_vehicle_side_lands(bench_factory):
     assert "offboard" in text or "land" in text, text
 
 
-def test_mocap_loss_lands(bench_factory):
-    bench, _ = bench_factory()
-    app = _fly(bench)
-    mark = _airborne(bench, app)
-    bench.bridge.stop(signal.SIGKILL)
-    rc = _wait_exit(app, 60)
-    assert rc == 1, app.tail(30)
-    _sim_final(bench, r"disarmed", 30, mark)
-    text = "\n".join(_events(_log(bench))).lower()
-    assert "mocap lost" in text or "vehicle pose lost" in text, text
-
-
-def test_vehicle_link_loss_ends_not_completed_and_the_vehicle_lands_itself(bench_factory):
-    bench, relay = bench_factory(relay=True)
-    app = _fly(bench)
-    mark = _airborne(bench, app)
-    relay.cut_up.set()
-    relay.cut_down.set()
-    _sim_final(bench, r"ARMED\s+Land", 15, mark)
-    _sim_final(bench, r"disarmed", 40, mark)
-    rc = _wait_exit(app, 40)
-    assert rc == 1, app.tail(30)
-    text = "\n".join(_events(_log(bench))).lower()
-    assert "heartbeat" in text or "link" in text, text
-
-
 def test_app_loop_stall_is_caught_by_the_app_itself(bench_factory):
     bench, _ = bench_factory()
     app = _fly(bench, "--test-stall-on-sigusr1", "2.0")
@@ -258,25 +220,14 @@ def test_app_loop_stall_is_caught_by_the_app_itself(bench_factory):
     assert "stall" in text, text
 
 
-def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path):
-    out = tmp_path / "out.txt"
-    with open(out, "w") as f:
-        p = subprocess.Popen([sys.executable, "-m", "app.cli", "bench", "--log-dir", str(tmp_path)], cwd=REPO,
-                             stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
-        try:
-            deadline = time.monotonic() + 90
-            while not re.search(AIRBORNE, out.read_text()) and time.monotonic() < deadline and p.poll() is None:
-                time.sleep(0.2)
-            if not re.search(AIRBORNE, out.read_text()):
-                _skip_if_swamped(out.read_text().splitlines(), "the flight ended before Ctrl-C")
-            assert re.search(AIRBORNE, out.read_text()), out.read_text()[-3000:]
-            os.kill(p.pid, signal.SIGINT)      # the bench only: the others are in their own groups
-            rc = p.wait(90)
-        finally:
-            if p.poll() is None:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
-    text = out.read_text()
+def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path, cli_process):
+    p = cli_process("bench", "--log-dir", str(tmp_path), log_name="out.txt")
+    if not p.wait_for(AIRBORNE, 90):
+        _skip_if_swamped(p.text().splitlines(), "the flight ended before Ctrl-C")
+    assert re.search(AIRBORNE, p.text()), p.text()[-3000:]
+    p.interrupt()      # the bench only: the others are in their own groups
+    rc = p.wait(90)
+    text = p.text()
     pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
     _assert_none_left(pids)
     assert rc == 1, text[-3000:]

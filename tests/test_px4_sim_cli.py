@@ -7,17 +7,19 @@ from __future__ import annotations
 import asyncio
 import json
 import math
+import os
 import re
 import signal
 import socket
 import subprocess
 import sys
-import threading
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import CliProcess
 
 from app.plumbing.net import free_local_port
 
@@ -27,30 +29,22 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.timeout(60)
 
 
-def free_port(kind=socket.SOCK_DGRAM) -> int:
-    return free_local_port(kind)
-
-
-class SimProcess:
-    """``python -m app.cli sim ...`` with its stdout collected on a thread."""
+class SimProcess(CliProcess):
+    """``slung sim ARGS`` as a :class:`conftest.CliProcess` (its own process group, its output
+    in a temporary file); :meth:`stop` stops it with a signal and kills the group in any case."""
 
     def __init__(self, *args: str):
-        self.proc = subprocess.Popen([sys.executable, "-m", "app.cli", "sim", *args], cwd=str(REPO), text=True,
-                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, bufsize=1)
-        self.lines: list[str] = []
-        self._ready = threading.Event()
-        threading.Thread(target=self._read, daemon=True).start()
+        fd, path = tempfile.mkstemp(prefix="slung-sim-", suffix=".txt")
+        os.close(fd)
+        self._final: str | None = None
+        super().__init__("sim", *args, log_path=Path(path))
 
-    def _read(self):
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip())
-            if "running" in line:
-                self._ready.set()
-        self._ready.set()
+    @property
+    def lines(self) -> list[str]:
+        return (self.text() if self._final is None else self._final).splitlines()
 
     def wait_ready(self, timeout_s: float = 30.0) -> None:
-        assert self._ready.wait(timeout_s), f"slung sim did not start: {self.lines}"
-        assert any("running" in line for line in self.lines), f"slung sim did not start: {self.lines}"
+        assert self.wait_for(r"running", timeout_s), f"slung sim did not start: {self.lines}"
 
     def find(self, pattern: str) -> re.Match:
         for line in self.lines:
@@ -60,20 +54,24 @@ class SimProcess:
         raise AssertionError(f"{pattern!r} not in {self.lines}")
 
     def stop(self, sig=signal.SIGINT, timeout_s: float = 10.0) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig)
-            try:
-                self.proc.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
-                raise AssertionError(f"slung sim ignored {sig!r}: {self.lines}")
-        return self.proc.returncode
+        try:
+            if self.proc.poll() is None:
+                self.proc.send_signal(sig)
+                try:
+                    self.proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    raise AssertionError(f"slung sim ignored {sig!r}: {self.lines}") from None
+            return self.proc.returncode
+        finally:
+            super().stop()
+            if self._final is None:
+                self._final = self.text()
+                self.log_path.unlink(missing_ok=True)
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_sim_prints_addresses_stops_cleanly_and_writes_stats(tmp_path, sig):
-    port = free_port()
+    port = free_local_port(socket.SOCK_DGRAM)
     stats = tmp_path / "stats.json"
     p = SimProcess("--mocap", "none", "--mavlink-port", str(port), "--mavlink-bind", "127.0.0.1:0",
                    "--stats-json", str(stats))
@@ -104,7 +102,7 @@ def test_sim_speed_scales_simulated_time_and_duration_stops_it(tmp_path):
     stats = tmp_path / "stats.json"
     t0 = time.monotonic()
     r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--mocap", "none", "--speed", "2", "--duration", "1.5",
-                        "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0", "--stats-json", str(stats)],
+                        "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0", "--stats-json", str(stats)],
                        cwd=str(REPO), capture_output=True, text=True, timeout=30)
     assert r.returncode == 0, r.stdout + r.stderr
     assert time.monotonic() - t0 < 20.0
@@ -139,7 +137,7 @@ def test_status_line_and_stats_show_bad_bytes_and_peers(tmp_path):
     from pymavlink.dialects.v20 import common as mavlink
 
     stats = tmp_path / "stats.json"
-    p = SimProcess("--mocap", "none", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
+    p = SimProcess("--mocap", "none", "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0",
                    "--status-period", "0.2", "--stats-json", str(stats))
     stray, gcs = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
     try:
@@ -211,7 +209,7 @@ def test_status_line_reads_counters_only_and_names_units():
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     rt = sim_cli.build(parser.parse_args(["--mocap", "none", "--mavlink-bind", "127.0.0.1:0",
-                                          "--mavlink-port", str(free_port())]), log=lambda *a, **k: None)
+                                          "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM))]), log=lambda *a, **k: None)
     try:
         time.sleep(0.2)
     finally:
@@ -239,7 +237,7 @@ def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     rt = sim_cli.build(parser.parse_args(["--mocap", "none", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port",
-                                          str(free_port()), "--scenario", "gust", "--param", "load.mass_kg=0.2",
+                                          str(free_local_port(socket.SOCK_DGRAM)), "--scenario", "gust", "--param", "load.mass_kg=0.2",
                                           "--seed", "5"]), log=lambda *a, **k: None)
     rt.stop()
     sim = rt.vehicle.sim
@@ -268,7 +266,7 @@ def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
 def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     import qtm_rt
 
-    p = SimProcess("--mocap", "qtm", "--qtm-port", "0", "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0",
+    p = SimProcess("--mocap", "qtm", "--qtm-port", "0", "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0",
                    "--start-xy", "1.5,-0.5", "--param", "mocap.pos_noise_m=0", "--qtm-password", "lab42")
     try:
         p.wait_ready()
@@ -316,7 +314,7 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
     rt = sim_cli.build(parser.parse_args([
-        "--mocap", "qtm", "--qtm-port", "0", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port", str(free_port()),
+        "--mocap", "qtm", "--qtm-port", "0", "--mavlink-bind", "127.0.0.1:0", "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)),
         "--start-xy", "1.5,-0.5", "--param", "mocap.load_is_marker=false",
         "--param", 'mocap.occlusions=[{"role": "load", "t_start_s": 0.0, "t_end_s": 1000.0}]']), log=lambda *a, **k: None)
 
@@ -339,9 +337,9 @@ def test_zenoh_mocap_path_publishes_codec_frames():
 
     from mocap_bridge import codec, keys
 
-    zport = free_port(socket.SOCK_STREAM)
+    zport = free_local_port(socket.SOCK_STREAM)
     p = SimProcess("--mocap", "zenoh", "--listen", f"tcp/127.0.0.1:{zport}", "--prefix", "benchtest",
-                   "--mavlink-port", str(free_port()), "--mavlink-bind", "127.0.0.1:0", "--start-xy=-1,2")
+                   "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-bind", "127.0.0.1:0", "--start-xy=-1,2")
     frames = []
     try:
         p.wait_ready()
