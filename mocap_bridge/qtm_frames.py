@@ -18,7 +18,7 @@ position or rotation makes the whole pose "not tracked" here (NaN position and q
 so a half-valid pose never reaches the estimator.
 
 Both directions live here: QTM -> project (bridge) and project -> QTM (the simulator's
-QTM-protocol server in :mod:`sim.bench.qtm_server`).
+QTM-protocol server in :mod:`sim.bench.qtm`).
 """
 
 from __future__ import annotations

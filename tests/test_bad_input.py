@@ -94,7 +94,7 @@ def _binary(t: Path) -> Path:
 @pytest.fixture(scope="module")
 def qtm_port():
     """The project's QTM-protocol server (answers "Version NOT supported" to 9.99)."""
-    from sim.bench.qtm_server import QtmServer
+    from sim.bench.qtm.server import QtmServer
 
     with QtmServer(["quad"], ["ball"], port=0) as srv:
         yield srv.port

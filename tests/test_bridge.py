@@ -17,7 +17,7 @@ from app.core.frames import quat_angle_between
 from mocap_bridge import codec, keys
 from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, BodySpec
 from mocap_bridge.subscriber import MocapSubscriber
-from sim.bench.qtm_server import QtmServer
+from sim.bench.qtm.server import QtmServer
 
 pytestmark = pytest.mark.timeout(60)
 

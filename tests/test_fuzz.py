@@ -34,7 +34,7 @@ from mocap_bridge.codec import (BODY_SIZE, HEADER_SIZE, MAGIC, SCHEMA_VERSION, C
                                 decode_frame, encode_frame)
 from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
-from sim.bench.qtm_server import QtmServer  # noqa: E402
+from sim.bench.qtm.server import QtmServer  # noqa: E402
 from sim.scenarios.loader import SCENARIO_DIR, builtin_names, load_scenario  # noqa: E402
 
 

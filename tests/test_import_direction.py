@@ -125,7 +125,7 @@ def test_every_module_is_in_a_layer():
     ("sim.bench.realtime", "from app.commands.common import write_json\n"),
     ("sim.scenarios.montecarlo", "def f():\n    from app.commands.common import percentiles\n"),
     # the bridge depending on the simulator
-    ("mocap_bridge.benchmark", "def f():\n    from sim.bench.qtm_server import QtmServer\n"),
+    ("mocap_bridge.benchmark", "def f():\n    from sim.bench.qtm.server import QtmServer\n"),
     ("mocap_bridge.bridge", "import sim\n"),
     # the pure core doing I/O through another layer
     ("app.core.controller", "from app.plumbing.net import free_local_port\n"),

@@ -11,7 +11,7 @@ from qtm_rt.packet import QRTComponentType
 
 from app.core.frames import quat_to_rotmat
 from mocap_bridge.bridge import parse_parameters
-from sim.bench.qtm_server import QtmServer
+from sim.bench.qtm.server import QtmServer
 
 pytestmark = pytest.mark.timeout(60)
 

@@ -93,7 +93,7 @@ def _stop(p: subprocess.Popen) -> None:
 
 QTM_PUMP = textwrap.dedent("""
     import sys, time
-    from sim.bench.qtm_server import QtmServer
+    from sim.bench.qtm.server import QtmServer
     srv = QtmServer(["vehicle", "load"], host="127.0.0.1", port=0).start_in_thread()
     print(srv.port, flush=True)
     k = 0

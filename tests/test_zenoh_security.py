@@ -35,7 +35,7 @@ from app.core.mocap_types import BodySample, MocapFrame  # noqa: E402
 from mocap_bridge import codec, keys  # noqa: E402
 from mocap_bridge.subscriber import MocapSubscriber  # noqa: E402
 from mocap_bridge.zenoh_config import CONFIG_DIR, ZenohOpenError, ZenohSettings, open_session  # noqa: E402
-from sim.bench.qtm_server import QtmServer  # noqa: E402
+from sim.bench.qtm.server import QtmServer  # noqa: E402
 
 pytestmark = pytest.mark.timeout(180)
 REPO = Path(__file__).resolve().parents[1]

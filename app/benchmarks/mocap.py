@@ -1,6 +1,6 @@
 """``slung benchmark mocap``: added latency and delivery of QTM server -> qtm-rt -> bridge -> zenoh.
 
-Set-up, as a user runs it: the bench QTM server (:mod:`sim.bench.qtm_server`) and a zenoh
+Set-up, as a user runs it: the bench QTM server (:mod:`sim.bench.qtm`) and a zenoh
 subscriber (:mod:`mocap_bridge.subscriber`) in this process, the bridge as its own process
 (``python -m app.cli bridge``), all on loopback. A generator thread submits frames at the
 capture rate on a deadline schedule (two bodies: a 6D vehicle and a 3D-marker load).
@@ -45,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from mocap_bridge import keys, zenoh_config
     from mocap_bridge.subscriber import MocapSubscriber
-    from sim.bench.qtm_server import QtmServer
+    from sim.bench.qtm.server import QtmServer
 
     if not (args.rate > 0 and args.duration > 0 and args.warmup >= 0):
         print("slung benchmark mocap: error: --rate and --duration must be > 0, --warmup >= 0", file=sys.stderr)

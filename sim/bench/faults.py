@@ -196,7 +196,7 @@ class FaultInjector:
         q = self._qtm
         if q is None or q._loop is None:
             return
-        from sim.bench.qtm_server import ST_CLOSED, ST_PREVIEW
+        from sim.bench.qtm.commands import ST_CLOSED, ST_PREVIEW
 
         def close():
             q._set_state(ST_CLOSED)

@@ -172,7 +172,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
 
             model = MocapModel(sim_params.mocap, seed=args.seed, roles=mocap_roles(sim_params))
             if args.mocap == "qtm":
-                from sim.bench.qtm_server import QtmServer
+                from sim.bench.qtm.server import QtmServer
 
                 has_load = sim_params.load.enabled
                 marker = sim_params.mocap.load_is_marker
