@@ -1,5 +1,10 @@
 """The Qualisys bridge: QTM (RT protocol, official ``qtm-rt`` client) -> zenoh.
 
+This file is the connection's life and the reconnect loop; the configuration is
+:mod:`mocap_bridge.config`, QTM's parameters :mod:`mocap_bridge.qtm_parameters`, the mapping
+of packets to frames :mod:`mocap_bridge.frame_mapping`, the counters and status line
+:mod:`mocap_bridge.stats`, the zenoh publishers :mod:`mocap_bridge.publisher`.
+
 One zenoh sample per QTM frame on ``<prefix>/mocap/frame`` (:mod:`mocap_bridge.keys`), every
 configured body inside (:mod:`mocap_bridge.codec`), so the app sees the vehicle and the load
 from the same frame. Status about once a second on the terminal and on
@@ -44,252 +49,22 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import math
-import re
 import struct
 import sys
 import time
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass, field
 from typing import Callable, TextIO
 
 import qtm_rt
 from qtm_rt.protocol import QTMProtocol
 
-from app.core.mocap_types import BodySample, MocapFrame
-from app.core.validation import check_number
-from mocap_bridge import codec, keys
-from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
+from mocap_bridge import codec
+from mocap_bridge.config import BridgeConfig, BridgeConfigError, QtmVersionRefused
+from mocap_bridge.frame_mapping import FrameMapper, resolve_bodies
+from mocap_bridge.publisher import declare_frame_publisher, declare_status_publisher
+from mocap_bridge.qtm_parameters import parse_parameters
+from mocap_bridge.stats import BridgeStats, StatusWindow, format_status, frame_gap, json_safe, status_dict
 
 LOG = logging.getLogger("mocap_bridge")
-
-KIND_6D = "6d"
-KIND_3D = "3d"
-
-
-def declare_frame_publisher(session, prefix: str = keys.DEFAULT_PREFIX):
-    """The frame publisher with the real-time QoS: ``<prefix>/mocap/frame``, encoding
-    :data:`codec.ENCODING`, congestion control DROP (a stale pose is worthless, never block),
-    priority REAL_TIME, express (no batching). ``slung sim`` uses it to publish frames
-    directly; put ``codec.encode_frame(frame)`` on it."""
-    import zenoh
-
-    return session.declare_publisher(
-        keys.frame_key(prefix), encoding=zenoh.Encoding(codec.ENCODING),
-        congestion_control=zenoh.CongestionControl.DROP, priority=zenoh.Priority.REAL_TIME, express=True)
-
-
-class BridgeConfigError(ValueError):
-    """The bridge's configuration does not match what QTM serves (fatal at start)."""
-
-
-class QtmVersionRefused(BridgeConfigError):
-    """QTM refused the RT protocol version asked for (``--protocol-version``)."""
-
-
-@dataclass(frozen=True)
-class BodySpec:
-    """One configured body: the role the app knows it by, and its name in QTM."""
-
-    role: str
-    qtm_name: str
-
-    def __post_init__(self):
-        if not self.role or len(self.role.encode("utf-8")) > codec.MAX_ROLE_LEN or not self.role.isascii():
-            raise ValueError(f"role: must be 1..{codec.MAX_ROLE_LEN} ASCII characters, got {self.role!r}")
-        if not self.qtm_name:
-            raise ValueError(f"qtm_name: empty name for role {self.role!r}")
-
-
-def parse_body_spec(text: str) -> BodySpec:
-    """``"ROLE=NAME"`` -> :class:`BodySpec` (ValueError naming the problem)."""
-    role, eq, name = text.partition("=")
-    if not eq or not role.strip() or not name.strip():
-        raise ValueError(f"--body {text!r}: expected ROLE=NAME, e.g. vehicle=quad1")
-    return BodySpec(role.strip(), name.strip())
-
-
-@dataclass(frozen=True)
-class BridgeConfig:
-    """Validated bridge settings (times in seconds, rate in Hz)."""
-
-    qtm_host: str
-    bodies: tuple[BodySpec, ...]
-    qtm_port: int = 22223
-    prefix: str = keys.DEFAULT_PREFIX
-    rate_hz: float | None = None  # None: every frame ("allframes")
-    protocol_version: str = "1.25"
-    connect_timeout_s: float = 3.0
-    command_timeout_s: float = 3.0
-    backoff_initial_s: float = 0.2
-    backoff_max_s: float = 5.0
-    stall_timeout_s: float = 3.0
-    status_period_s: float = 1.0
-
-    def __post_init__(self):
-        if not self.qtm_host:
-            raise ValueError("qtm_host: empty")
-        if not (isinstance(self.qtm_port, int) and 0 < self.qtm_port < 65536):
-            raise ValueError(f"qtm_port: must be 1..65535, got {self.qtm_port!r}")
-        if not self.bodies:
-            raise ValueError("bodies: configure at least one --body ROLE=NAME")
-        roles = [b.role for b in self.bodies]
-        if len(set(roles)) != len(roles):
-            raise ValueError(f"bodies: duplicate roles in {roles}")
-        names = [b.qtm_name for b in self.bodies]
-        if len(set(names)) != len(names):
-            raise ValueError(f"bodies: one QTM name mapped to two roles in {names}")
-        if len(self.bodies) > codec.MAX_BODIES:
-            raise ValueError(f"bodies: at most {codec.MAX_BODIES}")
-        keys.validate_prefix(self.prefix)
-        if not re.fullmatch(r"[0-9]+\.[0-9]+", str(self.protocol_version)):
-            raise ValueError(f"protocol_version: expected MAJOR.MINOR such as 1.25, got {self.protocol_version!r}")
-        if self.rate_hz is not None:
-            check_number("rate_hz", self.rate_hz, lo=0.0)
-        for name in ("connect_timeout_s", "command_timeout_s", "backoff_initial_s", "backoff_max_s",
-                     "stall_timeout_s", "status_period_s"):
-            check_number(name, getattr(self, name), lo=0.0)
-        if self.backoff_max_s < self.backoff_initial_s:
-            raise ValueError("backoff_max_s: must be >= backoff_initial_s")
-
-    @property
-    def frames_arg(self) -> str:
-        return "allframes" if self.rate_hz is None else f"frequency:{self.rate_hz:g}"
-
-
-@dataclass(frozen=True)
-class QtmParameters:
-    """What the bridge needs from QTM's XML parameters."""
-
-    bodies_6d: tuple[str, ...]
-    labels_3d: tuple[str, ...]
-    frequency_hz: float | None
-    axis_upwards: str | None
-
-
-def parse_parameters(xml_text: bytes | str) -> QtmParameters:
-    """Parse ``getparameters general 6d 3d`` XML (ValueError when it is not QTM XML)."""
-    if isinstance(xml_text, bytes):
-        xml_text = xml_text.decode("utf-8", "replace")
-    try:
-        root = ET.fromstring(xml_text)
-    except ET.ParseError as e:
-        raise ValueError(f"QTM parameters are not valid XML: {e}") from None
-    bodies = tuple((b.findtext("Name") or "").strip() for b in root.findall("The_6D/Body"))
-    labels = tuple((lab.findtext("Name") or "").strip() for lab in root.findall("The_3D/Label"))
-    freq_text = root.findtext("General/Frequency")
-    try:
-        freq = float(freq_text) if freq_text else None
-    except ValueError:
-        freq = None
-    axis = root.findtext("The_3D/AxisUpwards")
-    return QtmParameters(bodies, labels, freq if freq and freq > 0 else None, axis.strip() if axis else None)
-
-
-@dataclass(frozen=True)
-class ResolvedBody:
-    role: str
-    kind: str  # KIND_6D or KIND_3D
-    index: int  # position in QTM's 6D body list or 3D label list
-
-
-def resolve_bodies(cfg: BridgeConfig, params: QtmParameters) -> tuple[ResolvedBody, ...]:
-    """Map every configured name to a 6D body or a labelled marker; BridgeConfigError if absent."""
-    out, missing = [], []
-    for spec in cfg.bodies:
-        if spec.qtm_name in params.bodies_6d:
-            out.append(ResolvedBody(spec.role, KIND_6D, params.bodies_6d.index(spec.qtm_name)))
-        elif spec.qtm_name in params.labels_3d:
-            out.append(ResolvedBody(spec.role, KIND_3D, params.labels_3d.index(spec.qtm_name)))
-        else:
-            missing.append(f"{spec.role}={spec.qtm_name}")
-    if missing:
-        raise BridgeConfigError(
-            f"not in QTM's parameters: {', '.join(missing)}; QTM serves 6D bodies {list(params.bodies_6d)} "
-            f"and labelled 3D markers {list(params.labels_3d)}")
-    return tuple(out)
-
-
-class FrameMapper:
-    """QTM data packet -> :class:`MocapFrame` for one set of resolved bodies."""
-
-    def __init__(self, resolved: tuple[ResolvedBody, ...], params: QtmParameters):
-        self.resolved = resolved
-        self.n6 = len(params.bodies_6d)
-        self.n3 = len(params.labels_3d)
-        self.needs_6d = any(r.kind == KIND_6D for r in resolved)
-        self.needs_3d = any(r.kind == KIND_3D for r in resolved)
-
-    @property
-    def components(self) -> list[str]:
-        return (["6dres"] if self.needs_6d else []) + (["3dres"] if self.needs_3d else [])
-
-    def to_frame(self, packet, rx_time_ns: int) -> MocapFrame:
-        """Raises ValueError (or struct.error) when the packet does not hold what QTM promised."""
-        six = three = None
-        if self.needs_6d:
-            got = packet.get_6d_residual()
-            if got is None:
-                raise ValueError("packet has no 6DRes component")
-            info, six = got
-            if info.body_count != self.n6 or len(six) != self.n6:
-                raise ValueError(f"6DRes has {info.body_count} bodies, QTM's parameters list {self.n6}")
-        if self.needs_3d:
-            got = packet.get_3d_markers_residual()
-            if got is None:
-                raise ValueError("packet has no 3DRes component")
-            info, three = got
-            if info.marker_count != self.n3 or len(three) != self.n3:
-                raise ValueError(f"3DRes has {info.marker_count} markers, QTM's parameters list {self.n3} labels")
-        bodies = []
-        for r in self.resolved:
-            if r.kind == KIND_6D:
-                pos_mm, rot, res = six[r.index]
-                pos, quat, tracked = qtm_pose_to_world(pos_mm, rot.matrix)
-                residual = float(res.residual)
-            else:
-                m = three[r.index]
-                pos = qtm_position_mm_to_world_m((m.x, m.y, m.z))
-                quat = (math.nan,) * 4
-                tracked = math.isfinite(pos[0])
-                residual = float(m.residual)
-            if not math.isfinite(residual) or residual < 0.0:
-                residual = math.nan
-            bodies.append(BodySample(role=r.role, pos_world_m=pos, quat_wxyz=quat, residual_mm=residual, tracked=tracked))
-        return MocapFrame(frame_number=int(packet.framenumber), capture_time_us=int(packet.timestamp),
-                          bridge_rx_time_ns=rx_time_ns, bodies=tuple(bodies))
-
-
-@dataclass
-class BridgeStats:
-    """Counters since start (plain ints/floats, read by the status line and tests)."""
-
-    state: str = "starting"
-    detail: str = ""
-    connects: int = 0
-    reconnects: int = 0
-    packets: int = 0
-    published: int = 0
-    malformed: int = 0
-    drops: int = 0
-    resets: int = 0
-    publish_errors: int = 0
-    last_frame_number: int | None = None
-    last_error: str = ""
-    tracked_counts: dict[str, int] = field(default_factory=dict)
-    seen_counts: dict[str, int] = field(default_factory=dict)
-
-
-class _Window:
-    """Figures over one status period."""
-
-    def __init__(self):
-        self.t0 = time.monotonic()
-        self.frames = 0
-        self.drops = 0
-        self.proc_ns: list[int] = []
-        self.tracked: dict[str, int] = {}
-        self.rx_gap_max_ns = 0  # longest time between two packets in this window
 
 
 class Bridge:
@@ -308,19 +83,15 @@ class Bridge:
 
     def __init__(self, cfg: BridgeConfig, session, *, status_stream: TextIO | None = sys.stderr,
                  on_status: Callable[[dict], None] | None = None):
-        import zenoh
-
         self.cfg = cfg
         self.stats = BridgeStats()
         self._status_stream = status_stream
         self._on_status = on_status
         self._pub = declare_frame_publisher(session, cfg.prefix)
-        self._status_pub = session.declare_publisher(
-            keys.status_key(cfg.prefix), encoding=zenoh.Encoding("application/json"),
-            congestion_control=zenoh.CongestionControl.DROP)
+        self._status_pub = declare_status_publisher(session, cfg.prefix)
         self._mapper: FrameMapper | None = None
         self._step: int | None = 1
-        self._window = _Window()
+        self._window = StatusWindow()
         self._last_packet_mono = 0.0
         self._last_packet_ns = 0  # perf_counter_ns of the last packet of this connection (0: none yet)
         self._lost: asyncio.Event | None = None
@@ -334,48 +105,15 @@ class Bridge:
 
     def status(self) -> dict:
         """Current status and the figures of the window since the last call."""
-        w, self._window = self._window, _Window()
-        dt = max(1e-9, time.monotonic() - w.t0)
-        proc = sorted(w.proc_ns)
-
-        def pct(q):
-            return proc[min(len(proc) - 1, int(q * len(proc)))] / 1e6 if proc else math.nan
-
-        s = self.stats
-        return {
-            "state": s.state, "detail": s.detail, "qtm": f"{self.cfg.qtm_host}:{self.cfg.qtm_port}",
-            "rate_hz": w.frames / dt, "frames": s.published, "drops": s.drops, "window_drops": w.drops,
-            "malformed": s.malformed, "resets": s.resets, "reconnects": s.reconnects,
-            "publish_errors": s.publish_errors, "last_frame_number": s.last_frame_number,
-            "proc_latency_p50_ms": pct(0.5), "proc_latency_max_ms": proc[-1] / 1e6 if proc else math.nan,
-            "rx_gap_max_ms": w.rx_gap_max_ns / 1e6 if w.rx_gap_max_ns else math.nan,
-            "tracked_fraction": {b.role: (w.tracked.get(b.role, 0) / w.frames if w.frames else math.nan)
-                                 for b in self.cfg.bodies},
-            "last_error": s.last_error,
-        }
-
-    @staticmethod
-    def format_status(st: dict) -> str:
-        track = " ".join(f"{role}={'--' if math.isnan(f) else f'{100 * f:.0f}%'}" for role, f in st["tracked_fraction"].items())
-        p50, pmax = st["proc_latency_p50_ms"], st["proc_latency_max_ms"]
-        # QTM stamps frames on its own clock: the bridge can only time its own part (packet in ->
-        # zenoh put returned); the whole chain's latency is `slung benchmark mocap`'s figure.
-        lat = "--" if math.isnan(p50) else f"{p50:.2f}/{pmax:.2f} ms"
-        gap = st.get("rx_gap_max_ms", math.nan)
-        gap_s = "--" if math.isnan(gap) else f"{gap:.1f} ms"
-        line = (f"[bridge] {st['state']:<9} qtm={st['qtm']} rate={st['rate_hz']:6.1f}Hz frames={st['frames']} "
-                f"drops={st['drops']} malformed={st['malformed']} reconnects={st['reconnects']} "
-                f"bridge latency p50/max={lat} max gap={gap_s} tracked: {track}")
-        if st["detail"]:
-            line += f" | {st['detail']}"
-        return line
+        w, self._window = self._window, StatusWindow()
+        return status_dict(self.cfg, self.stats, w)
 
     def _emit_status(self) -> None:
         st = self.status()
         if self._status_stream is not None:
-            print(self.format_status(st), file=self._status_stream, flush=True)
+            print(format_status(st), file=self._status_stream, flush=True)
         try:
-            self._status_pub.put(json.dumps(_json_safe(st)))
+            self._status_pub.put(json.dumps(json_safe(st)))
         except Exception as e:  # noqa: BLE001 - status is best effort, frames matter
             LOG.debug("status put failed: %s", e)
         if self._on_status is not None:
@@ -418,17 +156,11 @@ class Bridge:
                 LOG.warning("malformed QTM packet #%d (total %d): %s", s.packets, s.malformed, e)
             return
         fn = frame.frame_number
-        last = s.last_frame_number
-        if last is not None:
-            delta = fn - last
-            if delta <= 0:
-                s.resets += 1
-            else:
-                if self._step is None:
-                    self._step = delta
-                missed = max(0, round(delta / self._step) - 1)
-                s.drops += missed
-                self._window.drops += missed
+        gap = frame_gap(s.last_frame_number, fn, self._step)
+        self._step = gap.step
+        s.resets += gap.reset
+        s.drops += gap.missed
+        self._window.drops += gap.missed
         s.last_frame_number = fn
         try:
             self._pub.put(payload)
@@ -581,11 +313,3 @@ class Bridge:
 def _close(protocol) -> None:
     if protocol is not None and protocol.transport is not None:
         protocol.transport.close()
-
-
-def _json_safe(obj):
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    return obj

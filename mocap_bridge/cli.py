@@ -20,7 +20,8 @@ import sys
 
 from app.plumbing.net import parse_host_port
 from mocap_bridge import keys, zenoh_config
-from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, parse_body_spec
+from mocap_bridge.bridge import Bridge
+from mocap_bridge.config import BridgeConfig, BridgeConfigError, parse_body_spec
 
 
 #: QTM's little-endian RT port, the bridge's default.

@@ -46,7 +46,7 @@ async def qtm_stream(port: int, component: str, n: int = 20, timeout_s: float = 
 
     import qtm_rt
 
-    from mocap_bridge.bridge import parse_parameters
+    from mocap_bridge.qtm_parameters import parse_parameters
 
     conn = await qtm_rt.connect("127.0.0.1", port=port, version="1.25", timeout=5)
     assert conn is not None

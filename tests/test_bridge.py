@@ -15,7 +15,9 @@ import zenoh
 
 from app.core.frames import quat_angle_between
 from mocap_bridge import codec, keys
-from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, BodySpec
+from mocap_bridge.bridge import Bridge
+from mocap_bridge.config import BodySpec, BridgeConfig, BridgeConfigError
+from mocap_bridge.stats import format_status
 from mocap_bridge.subscriber import MocapSubscriber
 from sim.bench.qtm.server import QtmServer
 
@@ -145,7 +147,7 @@ async def test_values_atomicity_order_and_tracking(zenoh_pair):
         latest = await rig.sub.next_frame(timeout=2)
         assert latest.frame_number == n - 1
         await rig.wait_for(lambda: any(s["frames"] > 0 for s in rig.statuses))
-        line = Bridge.format_status(rig.statuses[-1])
+        line = format_status(rig.statuses[-1])
         assert "rate=" in line and "drops=0" in line and "vehicle=" in line and "load=" in line
         assert re.search(r"bridge latency p50/max=\d+\.\d\d/\d+\.\d\d ms", line), line
         # 1 frame in 7 has the vehicle lost, 1 in 11 the load: the per-body tracking says so
@@ -171,7 +173,7 @@ async def test_frame_gaps_are_counted_as_drops(zenoh_pair):
         await rig.wait_for(lambda: len(rig.statuses) > n0 + 3)
         gaps = [st["rx_gap_max_ms"] for st in rig.statuses[n0:] if not math.isnan(st["rx_gap_max_ms"])]
         assert max(gaps) > 400.0 and rig.bridge.stats.drops - d0 == 6
-        assert "max gap=" in Bridge.format_status(rig.statuses[-1])
+        assert "max gap=" in format_status(rig.statuses[-1])
 
 
 async def test_decimated_stream_counts_drops_in_decimated_steps(zenoh_pair):
@@ -271,7 +273,7 @@ async def test_unreachable_qtm_at_start_retries_until_it_appears(zenoh_pair):
         await rig.wait_for(lambda: any(s["state"] == "backoff" for s in rig.statuses))
         assert "not reachable" in rig.bridge.stats.last_error
         # What the operator reads while QTM is away: why, when the next try is, no "nan" figures.
-        line = Bridge.format_status(next(s for s in rig.statuses if s["state"] == "backoff"))
+        line = format_status(next(s for s in rig.statuses if s["state"] == "backoff"))
         assert f"QTM not reachable at 127.0.0.1:{rig.port}" in line and "retry in" in line
         assert "nan" not in line and "bridge latency p50/max=--" in line and "vehicle=--" in line
         rig.srv = QtmServer(["quad", "other"], ["ball"], port=rig.port)

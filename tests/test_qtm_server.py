@@ -10,7 +10,7 @@ import qtm_rt
 from qtm_rt.packet import QRTComponentType
 
 from app.core.frames import quat_to_rotmat
-from mocap_bridge.bridge import parse_parameters
+from mocap_bridge.qtm_parameters import parse_parameters
 from sim.bench.qtm.server import QtmServer
 
 pytestmark = pytest.mark.timeout(60)

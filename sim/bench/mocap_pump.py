@@ -142,7 +142,7 @@ def qtm_sink(server, load_is_marker: bool = True):
 
 def zenoh_publisher(args):
     from mocap_bridge import keys, zenoh_config
-    from mocap_bridge.bridge import declare_frame_publisher
+    from mocap_bridge.publisher import declare_frame_publisher
 
     settings = zenoh_config.settings_from_args(args, default_role="listen")
     session = zenoh_config.open_session(settings)

@@ -1,0 +1,89 @@
+"""Configured bodies -> QTM's 6D bodies or labelled markers, and a QTM data packet ->
+:class:`~app.core.mocap_types.MocapFrame` (untracked bodies kept, with ``tracked = False``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from app.core.mocap_types import BodySample, MocapFrame
+from mocap_bridge.config import BridgeConfig, BridgeConfigError
+from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
+from mocap_bridge.qtm_parameters import QtmParameters
+
+KIND_6D = "6d"
+KIND_3D = "3d"
+
+
+@dataclass(frozen=True)
+class ResolvedBody:
+    role: str
+    kind: str  # KIND_6D or KIND_3D
+    index: int  # position in QTM's 6D body list or 3D label list
+
+
+def resolve_bodies(cfg: BridgeConfig, params: QtmParameters) -> tuple[ResolvedBody, ...]:
+    """Map every configured name to a 6D body or a labelled marker; BridgeConfigError if absent."""
+    out, missing = [], []
+    for spec in cfg.bodies:
+        if spec.qtm_name in params.bodies_6d:
+            out.append(ResolvedBody(spec.role, KIND_6D, params.bodies_6d.index(spec.qtm_name)))
+        elif spec.qtm_name in params.labels_3d:
+            out.append(ResolvedBody(spec.role, KIND_3D, params.labels_3d.index(spec.qtm_name)))
+        else:
+            missing.append(f"{spec.role}={spec.qtm_name}")
+    if missing:
+        raise BridgeConfigError(
+            f"not in QTM's parameters: {', '.join(missing)}; QTM serves 6D bodies {list(params.bodies_6d)} "
+            f"and labelled 3D markers {list(params.labels_3d)}")
+    return tuple(out)
+
+
+class FrameMapper:
+    """QTM data packet -> :class:`MocapFrame` for one set of resolved bodies."""
+
+    def __init__(self, resolved: tuple[ResolvedBody, ...], params: QtmParameters):
+        self.resolved = resolved
+        self.n6 = len(params.bodies_6d)
+        self.n3 = len(params.labels_3d)
+        self.needs_6d = any(r.kind == KIND_6D for r in resolved)
+        self.needs_3d = any(r.kind == KIND_3D for r in resolved)
+
+    @property
+    def components(self) -> list[str]:
+        return (["6dres"] if self.needs_6d else []) + (["3dres"] if self.needs_3d else [])
+
+    def to_frame(self, packet, rx_time_ns: int) -> MocapFrame:
+        """Raises ValueError (or struct.error) when the packet does not hold what QTM promised."""
+        six = three = None
+        if self.needs_6d:
+            got = packet.get_6d_residual()
+            if got is None:
+                raise ValueError("packet has no 6DRes component")
+            info, six = got
+            if info.body_count != self.n6 or len(six) != self.n6:
+                raise ValueError(f"6DRes has {info.body_count} bodies, QTM's parameters list {self.n6}")
+        if self.needs_3d:
+            got = packet.get_3d_markers_residual()
+            if got is None:
+                raise ValueError("packet has no 3DRes component")
+            info, three = got
+            if info.marker_count != self.n3 or len(three) != self.n3:
+                raise ValueError(f"3DRes has {info.marker_count} markers, QTM's parameters list {self.n3} labels")
+        bodies = []
+        for r in self.resolved:
+            if r.kind == KIND_6D:
+                pos_mm, rot, res = six[r.index]
+                pos, quat, tracked = qtm_pose_to_world(pos_mm, rot.matrix)
+                residual = float(res.residual)
+            else:
+                m = three[r.index]
+                pos = qtm_position_mm_to_world_m((m.x, m.y, m.z))
+                quat = (math.nan,) * 4
+                tracked = math.isfinite(pos[0])
+                residual = float(m.residual)
+            if not math.isfinite(residual) or residual < 0.0:
+                residual = math.nan
+            bodies.append(BodySample(role=r.role, pos_world_m=pos, quat_wxyz=quat, residual_mm=residual, tracked=tracked))
+        return MocapFrame(frame_number=int(packet.framenumber), capture_time_us=int(packet.timestamp),
+                          bridge_rx_time_ns=rx_time_ns, bodies=tuple(bodies))
