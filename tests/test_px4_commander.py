@@ -12,6 +12,7 @@ import struct
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat, rotmat_from_euler_zyx, rotmat_to_quat
 from sim.px4 import commander as C
@@ -39,14 +40,14 @@ def armed_commander(store: P.ParamStore | None = None) -> C.Commander:
     cmd = C.Commander(store if store is not None else P.ParamStore())
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
-    assert cmd.arm().result == C.MAV_RESULT_ACCEPTED
+    assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED
     return cmd
 
 
 def enter_offboard(cmd: C.Commander, **kw) -> None:
     """Stream setpoints at 50 Hz over t = 0 .. 1.2 s, then switch to OFFBOARD."""
     stream(cmd, 0.0, 1.2, **kw)
-    assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(1.2, mavlink.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == mavlink.MAV_RESULT_ACCEPTED
 
 
 # ---------------------------------------------------------------------------- parameters
@@ -54,9 +55,9 @@ def test_param_int_encoding_is_bytewise_like_px4():
     s = P.spec("COM_OBL_RC_ACT")
     wire = P.encode_value(s, 5)
     assert struct.pack("<f", wire) == struct.pack("<i", 5)
-    assert P.decode_value(s, wire, P.MAV_PARAM_TYPE_INT32) == 5.0
+    assert P.decode_value(s, wire, mavlink.MAV_PARAM_TYPE_INT32) == 5.0
     with pytest.raises(ValueError, match="COM_OBL_RC_ACT"):
-        P.decode_value(s, wire, P.MAV_PARAM_TYPE_REAL32)
+        P.decode_value(s, wire, mavlink.MAV_PARAM_TYPE_REAL32)
 
 
 def test_param_store_validates_and_names_the_field():
@@ -84,21 +85,21 @@ def test_mode_encoding_matches_px4():
     cmd = C.Commander(P.ParamStore())
     assert cmd.nav == C.NavState.HOLD
     assert cmd.custom_mode == (3 << 24) | (4 << 16)
-    assert cmd.base_mode & C.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert not cmd.base_mode & C.MAV_MODE_FLAG_SAFETY_ARMED
+    assert cmd.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not cmd.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_arming_refused_without_vision_with_reason_and_allowed_with_it():
     cmd = C.Commander(P.ParamStore())
     cmd.step(0.004, view(0.0))
     r = cmd.arm()
-    assert r.result == C.MAV_RESULT_DENIED and "position estimate" in r.text
+    assert r.result == mavlink.MAV_RESULT_DENIED and "position estimate" in r.text
     assert any("position estimate" in t for _, t in cmd.pop_status_texts())
     assert not cmd.armed
     cmd.on_vision(0.01)
     cmd.step(0.004, view(0.02))
-    assert cmd.arm().result == C.MAV_RESULT_ACCEPTED and cmd.armed
-    assert cmd.base_mode & C.MAV_MODE_FLAG_SAFETY_ARMED
+    assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED and cmd.armed
+    assert cmd.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
 def test_arming_refused_on_low_battery_and_when_tilted_force_arm_skips_checks():
@@ -109,8 +110,8 @@ def test_arming_refused_on_low_battery_and_when_tilted_force_arm_skips_checks():
     tilted = rotmat_to_quat(rotmat_from_euler_zyx(math.radians(40), 0.0, 0.0))
     cmd.step(0.004, view(0.01, q=tilted))
     assert "tilted" in cmd.arm().text
-    r = cmd.handle_command(0.02, C.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, C.FORCE_MAGIC))
-    assert r.result == C.MAV_RESULT_ACCEPTED and cmd.armed
+    r = cmd.handle_command(0.02, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, C.FORCE_MAGIC))
+    assert r.result == mavlink.MAV_RESULT_ACCEPTED and cmd.armed
 
 
 def test_offboard_available_while_the_last_setpoint_is_younger_than_com_of_loss_t():
@@ -122,22 +123,22 @@ def test_offboard_available_while_the_last_setpoint_is_younger_than_com_of_loss_
     cmd.step(0.004, view(0.0))
     set_offboard = (1.0, float(C.MainMode.OFFBOARD), 0.0)
     set_hold = (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LOITER))
-    assert cmd.handle_command(0.0, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
+    assert cmd.handle_command(0.0, mavlink.MAV_CMD_DO_SET_MODE, set_offboard).result == mavlink.MAV_RESULT_DENIED
     assert any("no setpoint stream" in t for _, t in cmd.pop_status_texts())
     cmd.on_attitude_target(target(0.0))
     cmd.step(0.004, view(loss_t - 0.01))
     assert cmd.offboard_available()
-    assert cmd.handle_command(loss_t - 0.01, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(loss_t - 0.01, mavlink.MAV_CMD_DO_SET_MODE, set_offboard).result == mavlink.MAV_RESULT_ACCEPTED
     assert cmd.nav == C.NavState.OFFBOARD and cmd.custom_mode == 6 << 16
-    assert cmd.handle_command(loss_t - 0.01, C.MAV_CMD_DO_SET_MODE, set_hold).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(loss_t - 0.01, mavlink.MAV_CMD_DO_SET_MODE, set_hold).result == mavlink.MAV_RESULT_ACCEPTED
     cmd.step(0.004, view(loss_t + 0.01))  # the setpoint is now older than COM_OF_LOSS_T
     assert not cmd.offboard_available()
-    assert cmd.handle_command(loss_t + 0.01, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_DENIED
+    assert cmd.handle_command(loss_t + 0.01, mavlink.MAV_CMD_DO_SET_MODE, set_offboard).result == mavlink.MAV_RESULT_DENIED
     assert cmd.nav == C.NavState.HOLD
     # A 1.0 s pre-stream at 100 Hz, as measured on PX4 v1.17 SITL: accepted at its end.
     stream(cmd, 2.0, 3.0, hz=100.0)
     cmd.step(0.004, view(3.0))
-    assert cmd.handle_command(3.0, C.MAV_CMD_DO_SET_MODE, set_offboard).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(3.0, mavlink.MAV_CMD_DO_SET_MODE, set_offboard).result == mavlink.MAV_RESULT_ACCEPTED
 
 
 def test_after_an_offboard_loss_landing_and_disarm_the_mode_is_offboard_again():
@@ -157,7 +158,7 @@ def test_after_an_offboard_loss_landing_and_disarm_the_mode_is_offboard_again():
     assert not cmd.offboard_available()  # no setpoints: re-arming in OFFBOARD is refused
     cmd.on_vision(t)
     r = cmd.arm()
-    assert r.result == C.MAV_RESULT_DENIED and "no offboard setpoints" in r.text
+    assert r.result == mavlink.MAV_RESULT_DENIED and "no offboard setpoints" in r.text
 
 
 def test_land_descent_speed_profile_is_px4s():
@@ -178,15 +179,15 @@ def test_setpoint_applied_only_in_offboard_with_type_mask_rules():
     stream(cmd, 0.0, 1.2, rates=(0.1, -0.2, 0.3), thrust=0.3)
     out = cmd.step(0.004, view(1.2))
     assert out.thrust_norm == pytest.approx(P.ParamStore().get("MPC_THR_MIN"))  # Hold on ground: idle
-    assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(1.2, mavlink.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == mavlink.MAV_RESULT_ACCEPTED
     out = cmd.step(0.004, view(1.21))
     np.testing.assert_allclose(out.rate_frd_rad_s, [0.1, -0.2, 0.3])
     assert out.thrust_norm == pytest.approx(0.3)
-    cmd.on_attitude_target(target(1.22, mask=128 | C.TM_YAW_RATE_IGNORE, rates=(0.4, 0.5, 0.6), thrust=0.35))
+    cmd.on_attitude_target(target(1.22, mask=128 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, rates=(0.4, 0.5, 0.6), thrust=0.35))
     out = cmd.step(0.004, view(1.23))
     np.testing.assert_allclose(out.rate_frd_rad_s, [0.4, 0.5, 0.0])
     # Roll-rate ignored and attitude ignored: nothing usable, PX4 keeps the previous setpoint.
-    cmd.on_attitude_target(target(1.24, mask=128 | C.TM_ROLL_RATE_IGNORE, rates=(9.0, 9.0, 9.0)))
+    cmd.on_attitude_target(target(1.24, mask=128 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, rates=(9.0, 9.0, 9.0)))
     out = cmd.step(0.004, view(1.25))
     np.testing.assert_allclose(out.rate_frd_rad_s, [0.4, 0.5, 0.0])
     assert cmd.stats.setpoints_rejected == 1
@@ -229,10 +230,10 @@ def test_disarm_in_air_refused_kill_accepted():
     cmd = armed_commander()
     cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
     assert not cmd.landed
-    r = cmd.handle_command(0.1, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
-    assert r.result == C.MAV_RESULT_DENIED and "not landed" in r.text and cmd.armed
-    r = cmd.handle_command(0.1, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, C.FORCE_MAGIC))
-    assert r.result == C.MAV_RESULT_ACCEPTED and not cmd.armed
+    r = cmd.handle_command(0.1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0))
+    assert r.result == mavlink.MAV_RESULT_DENIED and "not landed" in r.text and cmd.armed
+    r = cmd.handle_command(0.1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, C.FORCE_MAGIC))
+    assert r.result == mavlink.MAV_RESULT_ACCEPTED and not cmd.armed
     out = cmd.step(0.004, view(0.11, z_ned=-1.0, on_ground=False))
     assert not out.armed and out.thrust_norm == 0.0
 
@@ -263,9 +264,9 @@ def test_land_detector_and_disarm_by_landing():
     store = P.ParamStore({"COM_DISARM_LAND": 1.0})
     cmd = armed_commander(store)
     cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
-    assert cmd.landed_state == C.MAV_LANDED_STATE_IN_AIR
-    cmd.handle_command(0.1, C.MAV_CMD_NAV_LAND, ())
-    assert cmd.landed_state == C.MAV_LANDED_STATE_LANDING
+    assert cmd.landed_state == mavlink.MAV_LANDED_STATE_IN_AIR
+    cmd.handle_command(0.1, mavlink.MAV_CMD_NAV_LAND, ())
+    assert cmd.landed_state == mavlink.MAV_LANDED_STATE_LANDING
     t = 0.2
     while t < 5.0 and cmd.armed:
         cmd.step(0.01, view(t, z_ned=-0.1, on_ground=True))
@@ -328,7 +329,7 @@ def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
     # OFFBOARD with body rates needs no position: vision loss changes nothing there.
     cmd2 = armed_commander()
     stream(cmd2, 0.0, 3.0)
-    cmd2.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
+    cmd2.handle_command(1.2, mavlink.MAV_CMD_DO_SET_MODE, (1.0, 6.0))
     cmd2.step(0.004, view(2.9, z_ned=-1.0, on_ground=False))
     cmd2.step(0.004, view(3.0, z_ned=-1.0, on_ground=False))
     assert cmd2.nav == C.NavState.OFFBOARD
@@ -336,13 +337,13 @@ def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
 
 def test_offboard_attitude_setpoint_turns_into_rates_towards_it():
     cmd = armed_commander()
-    mask_rates_ignored = C.TM_ROLL_RATE_IGNORE | C.TM_PITCH_RATE_IGNORE | C.TM_YAW_RATE_IGNORE
+    mask_rates_ignored = mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
     q_sp = rotmat_to_quat(rotmat_from_euler_zyx(0.2, -0.1, 0.0))
     t = 0.0
     while t <= 1.2:
         cmd.on_attitude_target(C.AttitudeTarget(t, mask_rates_ignored, tuple(q_sp), (9.0, 9.0, 9.0), 0.5))
         t += 0.02
-    assert cmd.handle_command(1.2, C.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(1.2, mavlink.MAV_CMD_DO_SET_MODE, (1.0, 6.0)).result == mavlink.MAV_RESULT_ACCEPTED
     out = cmd.step(0.004, view(1.21))
     assert out.rate_frd_rad_s[0] > 0.5 and out.rate_frd_rad_s[1] < -0.2  # roll right, pitch down
     assert out.thrust_norm == pytest.approx(0.5)
@@ -352,7 +353,7 @@ def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
     cmd = C.Commander(P.ParamStore())
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
-    assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (math.nan, 0.0)).result == C.MAV_RESULT_DENIED
+    assert cmd.handle_command(0.0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (math.nan, 0.0)).result == mavlink.MAV_RESULT_DENIED
     cmd.arm()
     enter_offboard(cmd, rates=(0.1, 0.0, 0.0), thrust=0.4)
     cmd.on_attitude_target(target(1.21, rates=(math.nan, 0.0, 0.0), thrust=0.9))
@@ -363,7 +364,7 @@ def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
     assert cmd.stats.setpoints_rejected == 2
     assert any("rejected" in t for _, t in cmd.pop_status_texts())
     # A NaN yaw rate is fine when the yaw rate is ignored.
-    cmd.on_attitude_target(target(1.24, mask=128 | C.TM_YAW_RATE_IGNORE, rates=(0.2, 0.0, math.nan), thrust=0.5))
+    cmd.on_attitude_target(target(1.24, mask=128 | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, rates=(0.2, 0.0, math.nan), thrust=0.5))
     out = cmd.step(0.004, view(1.25))
     np.testing.assert_allclose(out.rate_frd_rad_s, [0.2, 0.0, 0.0])
 
@@ -376,17 +377,17 @@ def test_arm_disarm_with_param1_other_than_0_or_1_is_denied_with_a_reason(param1
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
     assert not cmd.prearm_failures()  # param1 = 1 would arm now
-    res = cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (param1, 0.0))
-    assert res.result == C.MAV_RESULT_DENIED and not cmd.armed
-    texts = [t for sev, t in cmd.pop_status_texts() if sev <= C.SEV_CRITICAL]
+    res = cmd.handle_command(0.0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (param1, 0.0))
+    assert res.result == mavlink.MAV_RESULT_DENIED and not cmd.armed
+    texts = [t for sev, t in cmd.pop_status_texts() if sev <= mavlink.MAV_SEVERITY_CRITICAL]
     assert texts == [res.text] and res.text.startswith("Unsupported ARM_DISARM param")
     assert len(res.text) <= 50  # fits one STATUSTEXT
-    assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0)).result == C.MAV_RESULT_ACCEPTED
+    assert cmd.handle_command(0.0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0, 0.0)).result == mavlink.MAV_RESULT_ACCEPTED
     assert cmd.armed
     # ... and armed, the same values do not disarm either (nor does the force magic help)
-    res = cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (param1, float(C.FORCE_MAGIC)))
-    assert res.result == C.MAV_RESULT_DENIED and cmd.armed
-    assert cmd.handle_command(0.0, C.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0)).result == C.MAV_RESULT_ACCEPTED
+    res = cmd.handle_command(0.0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (param1, float(C.FORCE_MAGIC)))
+    assert res.result == mavlink.MAV_RESULT_DENIED and cmd.armed
+    assert cmd.handle_command(0.0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 0.0)).result == mavlink.MAV_RESULT_ACCEPTED
     assert not cmd.armed
 
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat
 from sim.px4 import params as P
@@ -44,42 +45,8 @@ from sim.px4.position_control import (
     yaw_of_quat_ned,
 )
 
-# MAVLink constants used by the commander (common.xml).
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_TEMPORARILY_REJECTED = 1
-MAV_RESULT_DENIED = 2
-MAV_RESULT_UNSUPPORTED = 3
-MAV_RESULT_FAILED = 4
-
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_DO_FLIGHTTERMINATION = 185
-MAV_CMD_COMPONENT_ARM_DISARM = 400
+#: PX4's magic param2 of arm/disarm (400) and flight termination that forces the command.
 FORCE_MAGIC = 21196
-
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
-MAV_MODE_FLAG_GUIDED_ENABLED = 8
-MAV_MODE_FLAG_STABILIZE_ENABLED = 16
-MAV_MODE_FLAG_AUTO_ENABLED = 4
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-
-MAV_LANDED_STATE_ON_GROUND = 1
-MAV_LANDED_STATE_IN_AIR = 2
-MAV_LANDED_STATE_TAKEOFF = 3
-MAV_LANDED_STATE_LANDING = 4
-
-SEV_CRITICAL = 2
-SEV_WARNING = 4
-SEV_NOTICE = 5
-SEV_INFO = 6
-
-# SET_ATTITUDE_TARGET type_mask bits (ATTITUDE_TARGET_TYPEMASK).
-TM_ROLL_RATE_IGNORE = 1
-TM_PITCH_RATE_IGNORE = 2
-TM_YAW_RATE_IGNORE = 4
-TM_THRUST_IGNORE = 64
-TM_ATTITUDE_IGNORE = 128
 
 #: A fused vision estimate older than this [s] fails the pre-arm position check
 #: (EKF2 drops external vision after about 0.3-0.5 s).
@@ -98,7 +65,8 @@ TAKEOFF_DONE_TOL_M = 0.1
 def _uses_body_rates(type_mask: int) -> bool:
     """PX4 flies a SET_ATTITUDE_TARGET's body rates when neither roll nor pitch rate is ignored
     (the yaw rate alone may be); otherwise its attitude, unless that is ignored too."""
-    return not type_mask & (TM_ROLL_RATE_IGNORE | TM_PITCH_RATE_IGNORE)
+    return not type_mask & (mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                            | mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
 
 
 class MainMode(IntEnum):
@@ -238,13 +206,14 @@ class Commander:
 
     @property
     def base_mode(self) -> int:
-        b = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        b = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
         if self.armed:
-            b |= MAV_MODE_FLAG_SAFETY_ARMED
+            b |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
         if self.nav == NavState.OFFBOARD:
-            b |= MAV_MODE_FLAG_GUIDED_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+            b |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
         else:
-            b |= MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+            b |= (mavlink.MAV_MODE_FLAG_AUTO_ENABLED | mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+                  | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED)
         return b
 
     @property
@@ -255,12 +224,12 @@ class Commander:
     @property
     def landed_state(self) -> int:
         if self.landed:
-            return MAV_LANDED_STATE_ON_GROUND
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
         if self.nav == NavState.TAKEOFF:
-            return MAV_LANDED_STATE_TAKEOFF
+            return mavlink.MAV_LANDED_STATE_TAKEOFF
         if self.nav == NavState.LAND:
-            return MAV_LANDED_STATE_LANDING
-        return MAV_LANDED_STATE_IN_AIR
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def vision_ok(self) -> bool:
         return self.t_s - self._vision_last_s <= VISION_TIMEOUT_S
@@ -297,22 +266,23 @@ class Commander:
         self.stats.setpoints_received += 1
         self._sp_last_s = sp.t_s
         use_rates = _uses_body_rates(sp.type_mask)
-        use_att = not (sp.type_mask & TM_ATTITUDE_IGNORE)
+        use_att = not (sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE)
         if not (use_rates or use_att):
             self.stats.setpoints_rejected += 1
             return
         # A non-finite value in a field that is used would reach the rate loop: reject the
         # setpoint (the previous one stays; the stream still counts as alive, as on PX4).
         used = list(sp.rate_frd_rad_s[:2]) if use_rates else list(sp.q_ned_frd_wxyz)
-        if use_rates and not sp.type_mask & TM_YAW_RATE_IGNORE:
+        if use_rates and not sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
             used.append(sp.rate_frd_rad_s[2])
-        if not sp.type_mask & TM_THRUST_IGNORE:
+        if not sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
             used.append(sp.thrust_norm)
         q_norm = math.sqrt(sum(c * c for c in sp.q_ned_frd_wxyz)) if use_att and not use_rates else 1.0
         if not all(math.isfinite(x) for x in used) or not q_norm > 0.5:
             self.stats.setpoints_rejected += 1
             if self.stats.setpoints_rejected == 1 or self.stats.setpoints_rejected % 1000 == 0:
-                self.say(SEV_WARNING, f"Setpoint rejected: non-finite or bad q ({self.stats.setpoints_rejected})")
+                self.say(mavlink.MAV_SEVERITY_WARNING,
+                         f"Setpoint rejected: non-finite or bad q ({self.stats.setpoints_rejected})")
             return
         if use_att and not use_rates:
             q = np.asarray(sp.q_ned_frd_wxyz, dtype=float) / q_norm
@@ -321,66 +291,66 @@ class Commander:
         if self.failsafe_active and self._intent == NavState.OFFBOARD and self.offboard_available():
             self.failsafe_active = False
             self._set_nav(NavState.OFFBOARD)
-            self.say(SEV_INFO, "Offboard setpoints regained: Offboard")
+            self.say(mavlink.MAV_SEVERITY_INFO, "Offboard setpoints regained: Offboard")
 
     def handle_command(self, t_s: float, command: int, p: tuple[float, ...]) -> CommandResult:
         """Answer one COMMAND_LONG of the commander's set (ids above); others UNSUPPORTED."""
         self.t_s = max(self.t_s, t_s)
         p = tuple(p) + (math.nan,) * (7 - len(p))
-        if command == MAV_CMD_COMPONENT_ARM_DISARM:
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
             # param1 is 1 (arm) or 0 (disarm), nothing else: PX4 refuses any other value
             # ("Unsupported ARM_DISARM param") rather than reading 5 or NaN as a wish to arm.
             if p[0] not in (0.0, 1.0):
                 text = f"Unsupported ARM_DISARM param: {p[0]:.3f}"
-                self.say(SEV_CRITICAL, text)
-                return CommandResult(MAV_RESULT_DENIED, text)
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
+                return CommandResult(mavlink.MAV_RESULT_DENIED, text)
             force = int(round(p[1])) == FORCE_MAGIC if math.isfinite(p[1]) else False
             return self.arm(force) if p[0] == 1.0 else self.disarm(force, "Disarmed by external command")
-        if command == MAV_CMD_DO_SET_MODE:
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
             return self._set_mode_cmd(p)
-        if command == MAV_CMD_NAV_LAND:
+        if command == mavlink.MAV_CMD_NAV_LAND:
             return self._request_nav(NavState.LAND)
-        if command == MAV_CMD_NAV_TAKEOFF:
+        if command == mavlink.MAV_CMD_NAV_TAKEOFF:
             return self._takeoff_cmd(p[6])
-        if command == MAV_CMD_DO_FLIGHTTERMINATION:
+        if command == mavlink.MAV_CMD_DO_FLIGHTTERMINATION:
             if p[0] >= 0.5:
-                self.say(SEV_CRITICAL, "Flight termination active")
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Flight termination active")
                 self._do_disarm("Disarmed by flight termination")
-            return CommandResult(MAV_RESULT_ACCEPTED)
-        return CommandResult(MAV_RESULT_UNSUPPORTED)
+            return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
+        return CommandResult(mavlink.MAV_RESULT_UNSUPPORTED)
 
     # ------------------------------------------------------------------ actions
     def arm(self, force: bool = False) -> CommandResult:
         if self.armed:
-            return CommandResult(MAV_RESULT_ACCEPTED)
+            return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
         if not force:
             reasons = self.prearm_failures()
             if reasons:
                 for r in reasons:
-                    self.say(SEV_CRITICAL, r)
-                return CommandResult(MAV_RESULT_DENIED, reasons[0])
+                    self.say(mavlink.MAV_SEVERITY_CRITICAL, r)
+                return CommandResult(mavlink.MAV_RESULT_DENIED, reasons[0])
         self.armed = True
         self._armed_at_s = self.t_s
         # PX4 sets home at arming; Land's speed profile uses the height above it.
         self._home_z_ned = float(self._view.pos_ned_m[2]) if self._view is not None else 0.0
         self._took_off = not self.landed  # armed in the air: flying already
         self.pos_ctl.reset()
-        self.say(SEV_INFO, "Armed by external command" + (" (forced)" if force else ""))
-        return CommandResult(MAV_RESULT_ACCEPTED)
+        self.say(mavlink.MAV_SEVERITY_INFO, "Armed by external command" + (" (forced)" if force else ""))
+        return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
 
     def disarm(self, force: bool, why: str) -> CommandResult:
         if not self.armed:
-            return CommandResult(MAV_RESULT_ACCEPTED)
+            return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
         if not force and not self.landed:
-            self.say(SEV_CRITICAL, "Disarming denied: not landed")
-            return CommandResult(MAV_RESULT_DENIED, "Disarming denied: not landed")
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
+            return CommandResult(mavlink.MAV_RESULT_DENIED, "Disarming denied: not landed")
         self._do_disarm(why + (" (kill)" if force and not self.landed else ""))
-        return CommandResult(MAV_RESULT_ACCEPTED)
+        return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
 
     def _do_disarm(self, why: str) -> None:
         if self.armed:
             self.armed = False
-            self.say(SEV_INFO, why)
+            self.say(mavlink.MAV_SEVERITY_INFO, why)
         if self.failsafe_active:
             # PX4: a disarm ends the failsafe, and the mode shown is the requested one again
             # (after an offboard-loss landing: OFFBOARD, even with no setpoints arriving).
@@ -391,9 +361,9 @@ class Commander:
 
     def _set_mode_cmd(self, p) -> CommandResult:
         base = int(p[0]) if math.isfinite(p[0]) else 0
-        if not base & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            self.say(SEV_WARNING, "Set mode denied: custom mode flag not set")
-            return CommandResult(MAV_RESULT_UNSUPPORTED, "custom mode flag not set")
+        if not base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self.say(mavlink.MAV_SEVERITY_WARNING, "Set mode denied: custom mode flag not set")
+            return CommandResult(mavlink.MAV_RESULT_UNSUPPORTED, "custom mode flag not set")
         main = int(p[1]) if math.isfinite(p[1]) else 0
         sub = int(p[2]) if math.isfinite(p[2]) else 0
         if main == MainMode.OFFBOARD:
@@ -406,24 +376,24 @@ class Commander:
             return self._takeoff_cmd(math.nan)
         name = MainMode(main).name if main in MainMode._value2member_map_ else str(main)
         text = f"Mode {name}/{sub} not available on the bench vehicle"
-        self.say(SEV_CRITICAL, text)
-        return CommandResult(MAV_RESULT_DENIED, text)
+        self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
+        return CommandResult(mavlink.MAV_RESULT_DENIED, text)
 
     def _request_nav(self, nav: NavState) -> CommandResult:
         if nav == NavState.OFFBOARD and not self.offboard_available():
             text = "Switching to Offboard denied: no setpoint stream"
-            self.say(SEV_CRITICAL, text)
-            return CommandResult(MAV_RESULT_DENIED, text)
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
+            return CommandResult(mavlink.MAV_RESULT_DENIED, text)
         self._intent = nav
         self.failsafe_active = False
         self._set_nav(nav)
-        return CommandResult(MAV_RESULT_ACCEPTED)
+        return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
 
     def _takeoff_cmd(self, alt_amsl_m: float) -> CommandResult:
         if not self.armed:
             text = "Takeoff denied: disarmed"
-            self.say(SEV_CRITICAL, text)
-            return CommandResult(MAV_RESULT_DENIED, text)
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
+            return CommandResult(mavlink.MAV_RESULT_DENIED, text)
         v = self._view
         z0 = float(v.pos_ned_m[2]) if v is not None else 0.0
         # Home is at 0 m AMSL on the bench: a finite param7 is an altitude above the origin.
@@ -432,7 +402,7 @@ class Commander:
         self._intent = NavState.TAKEOFF
         self.failsafe_active = False
         self._set_nav(NavState.TAKEOFF)
-        return CommandResult(MAV_RESULT_ACCEPTED)
+        return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
 
     def _set_nav(self, nav: NavState) -> None:
         if nav == self.nav:
@@ -450,7 +420,7 @@ class Commander:
         self._ground_contact_since = math.inf
         if v is not None:
             self._land_vz_sp = float(v.vel_ned_m_s[2])  # the descent setpoint starts at the velocity
-        self.say(SEV_INFO, f"Mode: {NAV_NAMES[nav]}")
+        self.say(mavlink.MAV_SEVERITY_INFO, f"Mode: {NAV_NAMES[nav]}")
 
     # ------------------------------------------------------------------ the tick
     def step(self, dt_s: float, view: VehicleView) -> ActuatorCommand:
@@ -468,7 +438,7 @@ class Commander:
         # Position lost (no fused vision) in a mode that needs it: PX4's failsafe lands. Its
         # Land would then descend without holding x/y; here x/y still comes from the truth.
         if self.armed and not self.landed and self.nav in (NavState.HOLD, NavState.TAKEOFF) and not self.vision_ok():
-            self.say(SEV_CRITICAL, "Failsafe: no position estimate, Land")
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: no position estimate, Land")
             self.failsafe_active = True
             self._set_nav(NavState.LAND)
         cmd = self._control(dt_s, view)  # disarmed: (False, 0, 0)
@@ -480,7 +450,8 @@ class Commander:
         self.stats.offboard_losses += 1
         act = int(self.params.get("COM_OBL_RC_ACT"))
         names = {P.OBL_ACT_LAND: "Land", P.OBL_ACT_HOLD: "Hold", P.OBL_ACT_TERMINATE: "Terminate", P.OBL_ACT_DISARM: "Disarm"}
-        self.say(SEV_CRITICAL, f"Offboard lost ({age_s:.1f}s): failsafe {names.get(act, 'Land' if act in (2, 3) else 'Hold')}")
+        self.say(mavlink.MAV_SEVERITY_CRITICAL,
+                 f"Offboard lost ({age_s:.1f}s): failsafe {names.get(act, 'Land' if act in (2, 3) else 'Hold')}")
         self.failsafe_active = True
         self._intent = NavState.OFFBOARD
         if act in (P.OBL_ACT_TERMINATE, P.OBL_ACT_DISARM):
@@ -504,11 +475,11 @@ class Commander:
                 return ActuatorCommand(True, np.zeros(3), thr_min)
             if _uses_body_rates(sp.type_mask):
                 rate = np.array(sp.rate_frd_rad_s, dtype=float)
-                if sp.type_mask & TM_YAW_RATE_IGNORE:
+                if sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
                     rate[2] = 0.0
             else:
                 rate = attitude_rates(v.quat_ned_frd_wxyz, np.array(sp.q_ned_frd_wxyz), self.params)
-            thrust = self._last_thrust if sp.type_mask & TM_THRUST_IGNORE else sp.thrust_norm
+            thrust = self._last_thrust if sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE else sp.thrust_norm
             self.stats.setpoints_applied += 1 if self.applied_target is not sp else 0
             self.applied_target = sp
             self.echo_target = sp
@@ -528,7 +499,7 @@ class Commander:
             )
             out = self._pos_update(dt_s, ned, sp)
             if abs(v.pos_ned_m[2] - self._takeoff_z_ned) < TAKEOFF_DONE_TOL_M:
-                self.say(SEV_INFO, "Takeoff complete")
+                self.say(mavlink.MAV_SEVERITY_INFO, "Takeoff complete")
                 self._intent = NavState.HOLD
                 self._set_nav(NavState.HOLD)
                 self._hold_pos = np.array([self._hold_pos[0], self._hold_pos[1], self._takeoff_z_ned])
@@ -620,7 +591,7 @@ class Commander:
                 self.landed = True
                 self._landed_at_s = t
                 self._landed_candidate_since = math.inf
-                self.say(SEV_INFO, "Landing detected")
+                self.say(mavlink.MAV_SEVERITY_INFO, "Landing detected")
         else:
             self._landed_candidate_since = math.inf
 

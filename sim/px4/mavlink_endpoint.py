@@ -54,14 +54,9 @@ from pymavlink.dialects.v20 import common as mavlink
 from app.core.frames import quat_to_rotmat
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
-from sim.px4.commander import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, SEV_WARNING
 
 SYSID = 1
 COMPID = 1
-
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_CMD_REQUEST_MESSAGE = 512
-MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 
 #: Default telemetry streams: message id -> rate [Hz]. PX4's MAVLINK_MODE_ONBOARD defaults
 #: (``mavlink_main.cpp`` ``configure_streams_to_default``; the SITL offboard link on 14540 is
@@ -350,7 +345,7 @@ class MavlinkEndpoint:
                 try:
                     self._handle(msg, addr, rx_ns)
                 except Exception as exc:  # a malformed message must not kill the link
-                    self.vehicle.say(SEV_WARNING, f"MAVLink {msg.get_type()} dropped: {exc}"[:50])
+                    self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, f"MAVLink {msg.get_type()} dropped: {exc}"[:50])
 
     @property
     def rx_count(self) -> int:
@@ -511,8 +506,8 @@ class MavlinkEndpoint:
                 self.vehicle.on_vision()
             elif not self._odom_warned:
                 self._odom_warned = True
-                self.vehicle.say(SEV_WARNING, f"ODOMETRY frame {msg.frame_id} est {msg.estimator_type} not fused")
-                self.vehicle.say(SEV_WARNING, "use estimator VISION + frame LOCAL_FRD/LOCAL_NED")
+                self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, f"ODOMETRY frame {msg.frame_id} est {msg.estimator_type} not fused")
+                self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, "use estimator VISION + frame LOCAL_FRD/LOCAL_NED")
         elif mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
             if _finite(msg.x, msg.y, msg.z):
                 self.vehicle.on_vision()
@@ -534,13 +529,13 @@ class MavlinkEndpoint:
                 self._send(mavlink.MAVLink_timesync_message(time.monotonic_ns(), msg.ts1), addr)
 
     def _command(self, command: int, p, addr) -> int:
-        if command in (MAV_CMD_SET_MESSAGE_INTERVAL, MAV_CMD_REQUEST_MESSAGE) and not (
+        if command in (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE) and not (
                 math.isfinite(p[0]) and 0 <= p[0] < 2**24):
-            return MAV_RESULT_DENIED  # a message id is a 24-bit integer: NaN, inf, -1 name none
-        if command == MAV_CMD_SET_MESSAGE_INTERVAL:
+            return mavlink.MAV_RESULT_DENIED  # a message id is a 24-bit integer: NaN, inf, -1 name none
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
             mid = int(p[0])
             if mid not in DEFAULT_STREAM_HZ:
-                return MAV_RESULT_UNSUPPORTED
+                return mavlink.MAV_RESULT_UNSUPPORTED
             us = p[1]
             if us == -1:
                 self.stream_hz[mid] = 0.0
@@ -549,22 +544,22 @@ class MavlinkEndpoint:
             elif us > 0:
                 self.stream_hz[mid] = min(1e6 / us, 250.0)
             else:
-                return MAV_RESULT_DENIED
+                return mavlink.MAV_RESULT_DENIED
             self._next_due[mid] = time.monotonic()
-            return MAV_RESULT_ACCEPTED
-        if command == MAV_CMD_REQUEST_MESSAGE:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
             mid = int(p[0])
             if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._send(self._autopilot_version(), addr)
-                return MAV_RESULT_ACCEPTED
+                return mavlink.MAV_RESULT_ACCEPTED
             msg = self._telemetry(mid, self.vehicle.snapshot) if mid in DEFAULT_STREAM_HZ else None
             if msg is None:
-                return MAV_RESULT_UNSUPPORTED
+                return mavlink.MAV_RESULT_UNSUPPORTED
             self._send(msg, addr)
-            return MAV_RESULT_ACCEPTED
-        if command == MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return mavlink.MAV_RESULT_ACCEPTED
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._send(self._autopilot_version(), addr)
-            return MAV_RESULT_ACCEPTED
+            return mavlink.MAV_RESULT_ACCEPTED
         return self.vehicle.command(command, p).result
 
     def _autopilot_version(self):
@@ -595,13 +590,13 @@ class MavlinkEndpoint:
         idx = self._param_index(msg.param_id, -1)
         if idx is None:
             name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode("ascii", "ignore")
-            self.vehicle.say(SEV_WARNING, f"Parameter {name.rstrip(chr(0))} unknown")
+            self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, f"Parameter {name.rstrip(chr(0))} unknown")
             return
         s = P.PARAM_SPECS[idx]
         try:
             self.vehicle.params.set(s.name, P.decode_value(s, msg.param_value, msg.param_type))
         except ValueError as exc:
-            self.vehicle.say(SEV_WARNING, str(exc)[:50])
+            self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, str(exc)[:50])
         # PX4 answers with the (possibly unchanged) current value.
         self._send_param(idx, addr)
 

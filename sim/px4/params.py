@@ -18,11 +18,9 @@ import struct
 import threading
 from dataclasses import dataclass
 
-from app.core.validation import check_number
+from pymavlink.dialects.v20 import common as mavlink
 
-#: MAVLink MAV_PARAM_TYPE values used here.
-MAV_PARAM_TYPE_INT32 = 6
-MAV_PARAM_TYPE_REAL32 = 9
+from app.core.validation import check_number
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,7 +43,7 @@ class ParamSpec:
 
     @property
     def mav_type(self) -> int:
-        return MAV_PARAM_TYPE_INT32 if self.is_int else MAV_PARAM_TYPE_REAL32
+        return mavlink.MAV_PARAM_TYPE_INT32 if self.is_int else mavlink.MAV_PARAM_TYPE_REAL32
 
 
 def _f(name, default, lo, hi, unit, text):

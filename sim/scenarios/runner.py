@@ -33,6 +33,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.flight import Command, FlightComputer, FlightConfig
 from app.core.mocap_types import MocapFrame
@@ -43,7 +44,6 @@ from app.core.thrust_model import from_hover_throttle
 from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
 from sim.physics.params import G_M_S2 as G
 from sim.px4.bench_vehicle import BenchVehicle
-from sim.px4.commander import MAV_LANDED_STATE_ON_GROUND, MAV_RESULT_ACCEPTED
 from sim.px4.params import ParamStore
 from sim.scenarios.loader import Scenario
 from sim.physics.simulator import InitialCondition, Simulator
@@ -145,7 +145,7 @@ def _bench_vehicle(scenario: Scenario, sim: Simulator, steps_per_tick: int) -> B
     if scenario.initial == "hanging":
         vehicle.on_vision()
         res = vehicle.command(*ACTION_COMMANDS[Action.ARM][1:])
-        if res.result != MAV_RESULT_ACCEPTED:
+        if res.result != mavlink.MAV_RESULT_ACCEPTED:
             raise RuntimeError(f"hanging start: the bench vehicle refused to arm: {res.text}")
         vehicle.pop_status_texts()
         vehicle.refresh()  # the first tick's status shows the vehicle armed, as it is
@@ -241,7 +241,7 @@ def _autopilot_summary(link: SimTimeLink, vehicle: BenchVehicle) -> dict:
                      for c in link.commands[:100]],
         "status_texts": [{"t_s": t * 1e-9, "text": text} for t, _, text in link.status_texts[:100]],
         "armed": bool(snap.armed),
-        "landed": snap.landed_state == MAV_LANDED_STATE_ON_GROUND,
+        "landed": snap.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
         "flight_mode": flight_mode_name(snap.custom_mode),
     }
 

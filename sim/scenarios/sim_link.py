@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.flight import VehicleStatus
 from app.core.mocap_types import ROLE_VEHICLE
@@ -38,20 +39,10 @@ from app.core.phases import Action
 from app.runtime.loop import ReceivedFrame, Recorder
 from app.runtime.offboard import OffboardSequencer
 from sim.px4.bench_vehicle import BenchVehicle
-from sim.px4.commander import (
-    MAV_CMD_COMPONENT_ARM_DISARM,
-    MAV_CMD_DO_SET_MODE,
-    MAV_CMD_NAV_LAND,
-    MAV_LANDED_STATE_ON_GROUND,
-    MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-    MAV_RESULT_ACCEPTED,
-    TM_ATTITUDE_IGNORE,
-    AutoSubMode,
-    MainMode,
-)
+from sim.px4.commander import AutoSubMode, MainMode
 
 #: SET_ATTITUDE_TARGET type_mask of a body-rate + thrust setpoint (MAVSDK set_attitude_rate).
-TYPE_MASK_BODY_RATES = TM_ATTITUDE_IGNORE
+TYPE_MASK_BODY_RATES = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
 _Q_UNUSED = (1.0, 0.0, 0.0, 0.0)
 _SEVERITY = {0: "error", 1: "error", 2: "error", 3: "error", 4: "warning", 5: "info", 6: "info", 7: "debug"}
 _SEVERITY_NAME = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info", 7: "debug"}
@@ -70,12 +61,14 @@ def _params(*p: float) -> tuple[float, ...]:
 
 #: Action -> (name, command id, params): the COMMAND_LONGs MAVSDK's action plugin sends.
 ACTION_COMMANDS = {
-    Action.ARM: ("arm", MAV_CMD_COMPONENT_ARM_DISARM, _params(1.0)),
-    Action.DISARM: ("disarm", MAV_CMD_COMPONENT_ARM_DISARM, _params(0.0)),
-    Action.LAND: ("land", MAV_CMD_NAV_LAND, _params(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)),
-    Action.HOLD: ("hold", MAV_CMD_DO_SET_MODE, _params(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MainMode.AUTO, AutoSubMode.LOITER)),
+    Action.ARM: ("arm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, _params(1.0)),
+    Action.DISARM: ("disarm", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, _params(0.0)),
+    Action.LAND: ("land", mavlink.MAV_CMD_NAV_LAND, _params(math.nan, math.nan, math.nan, math.nan, math.nan, math.nan, math.nan)),
+    Action.HOLD: ("hold", mavlink.MAV_CMD_DO_SET_MODE,
+                  _params(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MainMode.AUTO, AutoSubMode.LOITER)),
 }
-OFFBOARD_COMMAND = ("offboard", MAV_CMD_DO_SET_MODE, _params(MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MainMode.OFFBOARD))
+OFFBOARD_COMMAND = ("offboard", mavlink.MAV_CMD_DO_SET_MODE,
+                    _params(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, MainMode.OFFBOARD))
 
 
 @dataclass(frozen=True, slots=True)
@@ -124,7 +117,7 @@ class SimTimeLink:
             # for it, taken in the app's frames (z-up world, FLU) from the simulator state the
             # snapshot's NED / FRD quaternion was converted from (one conversion fewer per tick)
             q = snap.sim_state.vehicle_quat_wxyz
-            self._status = VehicleStatus(armed=bool(snap.armed), landed=snap.landed_state == MAV_LANDED_STATE_ON_GROUND,
+            self._status = VehicleStatus(armed=bool(snap.armed), landed=snap.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
                                          attitude_quat_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
             if self.recorder is not None:
                 self._report(snap)
@@ -203,7 +196,7 @@ class SimTimeLink:
 
     def _send(self, t_ns: int, name: str, command_id: int, p: tuple[float, ...]) -> tuple[bool, str | None]:
         res = self.vehicle.command(command_id, p)
-        ok = res.result == MAV_RESULT_ACCEPTED
+        ok = res.result == mavlink.MAV_RESULT_ACCEPTED
         self.commands.append(CommandRecord(t_ns, name, ok, res.text))
         if self.recorder is not None:
             if ok:
