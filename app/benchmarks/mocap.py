@@ -3,7 +3,8 @@
 Set-up, as a user runs it: the bench QTM server (:mod:`sim.bench.qtm`) and a zenoh
 subscriber (:mod:`mocap_bridge.subscriber`) in this process, the bridge as its own process
 (``python -m app.cli bridge``), all on loopback. A generator thread submits frames at the
-capture rate on a deadline schedule (two bodies: a 6D vehicle and a 3D-marker load).
+capture rate on :class:`~app.plumbing.deadline.DeadlineSchedule` (a generator overrun is a
+tick the schedule books as missed; two bodies: a 6D vehicle and a 3D-marker load).
 
 Latency is measured on one clock (``time.perf_counter_ns`` of this process): from the moment
 the server has written frame N to the bridge's socket to the moment the subscriber's reader
@@ -23,10 +24,9 @@ import time
 
 import numpy as np
 
+from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.jsonsafe import write_json
-
 from app.plumbing.net import free_local_port
-
 from app.plumbing.stats import percentiles
 
 
@@ -94,22 +94,17 @@ def run(args: argparse.Namespace) -> int:
         time.sleep(0.2)
 
         period_ns = int(round(1e9 / args.rate))
-        t0 = time.perf_counter_ns() + 10_000_000
-        for k in range(n_total):
-            target = t0 + k * period_ns
-            while True:
-                now = time.perf_counter_ns()
-                if now >= target:
-                    break
-                time.sleep(max(0.0, (target - now) / 1e9 - 0.0002) if target - now > 300_000 else 0)
-            if now - target > period_ns:
-                overruns += 1
+        schedule = DeadlineSchedule(period_ns)
+        for _ in range(n_total):
+            k = schedule.wait()
             th = 2 * math.pi * 0.5 * k / args.rate
             srv.submit_frame(
                 frame_number=k, capture_time_us=k * period_ns // 1000,
                 body_pos_world_m=[[math.cos(th), math.sin(th), 1.5]],
                 body_quat_wxyz=[[math.cos(th / 2), 0.0, 0.0, math.sin(th / 2)]],
                 marker_pos_world_m=[[math.cos(th), math.sin(th), 1.0]])
+            schedule.done()
+        overruns = schedule.stats.misses
         time.sleep(0.5)  # let the last frames arrive
     finally:
         if sub is not None:
