@@ -31,6 +31,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from enum import StrEnum
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -42,6 +43,7 @@ from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
 from app.core.thrust_model import from_hover_throttle
 from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
+from sim.physics.mocap_model import MocapModel
 from sim.physics.params import G_M_S2 as G
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
@@ -96,35 +98,14 @@ def initial_condition(scenario: Scenario) -> InitialCondition:
     return InitialCondition.landed(p, vehicle_xy_m=(vx, vy), load_offset_m=(lx - vx, ly - vy))
 
 
-class _ExactMocap:
-    """Stand-in when sim.mocap_model is missing: exact frames at the capture rate, no latency."""
+class EndReason(StrEnum):
+    """Why a simulated run ended (the text is what the JSON ``end`` and the log say)."""
 
-    def __init__(self, rate_hz: float):
-        from app.core.mocap_types import BodySample, MocapFrame
-
-        self._B, self._F = BodySample, MocapFrame
-        self.period = 1.0 / rate_hz
-        self.next_t = 0.0
-        self.n = 0
-
-    def poll(self, s):
-        t_s = s.t_s
-        out = []
-        if t_s + 1e-12 >= self.next_t:
-            self.n += 1
-            self.next_t += self.period
-            out.append((t_s, self._F(self.n, int(round(t_s * 1e6)), 0, (
-                self._B("vehicle", tuple(map(float, s.vehicle_pos_m)), tuple(map(float, s.vehicle_quat_wxyz)), 0.5, True),
-                self._B("load", tuple(map(float, s.load_pos_m)), (math.nan,) * 4, 0.5, True)))))
-        return out
-
-
-def _mocap(scenario: Scenario, seed: int):
-    try:
-        from sim.physics.mocap_model import MocapModel
-    except ImportError:
-        return _ExactMocap(scenario.sim.mocap.rate_hz), False
-    return MocapModel(scenario.sim.mocap, seed=seed), True
+    TIME_LIMIT = "time limit"
+    DONE = Phase.DONE.value  # the mission ended in a terminal phase: done ...
+    REFUSED = Phase.REFUSED.value  # ... or refused
+    HOVER_AFTER_MISSION = "hover after the mission"
+    CRASH = "crash"
 
 
 @dataclass
@@ -173,7 +154,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     sp = scenario.sim
     check_flyable(scenario)
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
-    mocap, real_mocap = _mocap(scenario, seed)
+    mocap = MocapModel(sp.mocap, seed=seed)
     cfg = flight_config or flight_config_for(scenario, controller)
     fc = FlightComputer(scenario.mission, cfg)
     dt = sp.dt_s
@@ -188,7 +169,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     abort_ns = None if abort_at_s is None else int(round(abort_at_s * 1e9))
     rows: dict[str, list] = {k: [] for k in _ROW_KEYS}
     cmds: list[Command] = []
-    end_reason = "time limit"
+    end_reason = EndReason.TIME_LIMIT
     stop_at = None
     for k in range(n_ticks):
         t_ns = k * tick_ns
@@ -210,21 +191,20 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
         _record(rows, t, s, cmd, fc)
         if stop_at is None:
             if cmd.phase in TERMINAL:
-                stop_at, end_reason = t + 0.5, cmd.phase.value
+                stop_at, end_reason = t + 0.5, EndReason(cmd.phase.value)
             elif cmd.phase == Phase.HOVER and not scenario.mission.land_after:
-                stop_at, end_reason = t + 1.0, "hover after the mission"
+                stop_at, end_reason = t + 1.0, EndReason.HOVER_AFTER_MISSION
             elif any(e.kind == "crash" for e in sim.events):
-                stop_at, end_reason = t, "crash"
+                stop_at, end_reason = t, EndReason.CRASH
         if stop_at is not None and t >= stop_at - 1e-12:
             break
         vehicle.tick(tick_s)  # the commander flies what it was sent, then the physics
     if recorder is not None:
-        recorder.event(int(round(sim.t_s * 1e9)), "run", f"simulation ended: {end_reason}")
+        recorder.event(int(round(sim.t_s * 1e9)), "run", f"simulation ended: {end_reason.value}")
     wall = time.perf_counter() - wall0
     log = _log_arrays(rows, fc.config.system.cable_length_m)
     summary = summarize(scenario, fc, sim, log, controller, seed, end_reason)
     summary["autopilot"] = _autopilot_summary(link, vehicle)
-    summary["mocap_model"] = "sim.physics.mocap_model" if real_mocap else "exact (sim.mocap_model missing)"
     summary["wall_time_s"] = wall
     summary["sim_time_s"] = sim.t_s
     summary["realtime_factor"] = sim.t_s / wall if wall > 0 else math.inf
@@ -302,7 +282,7 @@ def _events_between(events, t0, t1, kind):
 
 
 def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict, controller: str, seed: int,
-              end_reason: str) -> dict:
+              end_reason: EndReason) -> dict:
     """The JSON summary of one run (see the module docstring)."""
     tr = fc.machine.transitions
     phases = [{"phase": Phase.PREFLIGHT.value, "t_s": 0.0, "reason": "start"}] + [
@@ -358,7 +338,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "controller": controller,
         "seed": seed,
         "completed": bool(completed),
-        "end": end_reason,
+        "end": end_reason.value,
         "final_phase": final.value,
         "phases": phases,
         "rms_err_m": rms,
