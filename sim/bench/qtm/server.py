@@ -337,15 +337,11 @@ class QtmServer:
             Labelled marker positions [m]; NaN = occluded.
         marker_residual_mm : array (n_markers,) or None
         """
-        packed = self.pack_frame(frame_number=frame_number, capture_time_us=capture_time_us,
-                                 body_pos_world_m=body_pos_world_m, body_quat_wxyz=body_quat_wxyz,
-                                 body_residual_mm=body_residual_mm, marker_pos_world_m=marker_pos_world_m,
-                                 marker_residual_mm=marker_residual_mm)
+        packed = pack_frame(len(self.bodies), len(self.markers), frame_number=frame_number,
+                            capture_time_us=capture_time_us, body_pos_world_m=body_pos_world_m,
+                            body_quat_wxyz=body_quat_wxyz, body_residual_mm=body_residual_mm,
+                            marker_pos_world_m=marker_pos_world_m, marker_residual_mm=marker_residual_mm)
         self._submit_packed(packed)
-
-    def pack_frame(self, **frame) -> PackedFrame:
-        """Validate and pack one frame (no I/O); :meth:`submit_frame` = this + broadcast."""
-        return pack_frame(len(self.bodies), len(self.markers), **frame)
 
     def _submit_packed(self, packed: PackedFrame) -> None:
         loop = self._loop
