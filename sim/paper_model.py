@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.controller import ControllerFault, SlungLoadController, ref_floats
+from app.core.controller import ControllerFault, CtlOut, SlungLoadController, ref_floats
 from app.core.params import BacksteppingGains, EstimatorParams, SystemParams
 from app.core.reference import CircleReference
 
@@ -103,14 +103,17 @@ def run_paper(duration_s: float = 60.0, dt_s: float = 0.005, b_n: float = 0.2, e
 def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
     M, m, d, grav = system.vehicle_mass_kg, system.load_mass_kg, system.cable_length_m, system.gravity_m_s2
     use_est = 1.0 if estimator else 0.0
+    # plain ints for the inner loop (the kernel output's layout, app.core.controller.CtlOut)
+    i_u, i_r, i_bdot = int(CtlOut.THRUST_N), int(CtlOut.R), int(CtlOut.B_HAT_DOT_N_S)
+    n_check = int(CtlOut.PHI_DV) + 1  # the law's outputs up to the estimator's
 
     def f(t, y, rs):
         z, bh = y[:12], y[12]
         raw = ctrl.step_floats(z, rs, bh)
-        if not all(math.isfinite(x) for x in raw[:16]):
+        if not all(math.isfinite(x) for x in raw[:n_check]):
             raise ControllerFault(f"control law undefined at t = {t:.4f} s")
-        dz, Tb = paper_rhs(z, raw[0], (raw[1], raw[2], raw[3]), b, M, m, d, grav)
-        return dz + (use_est * raw[14],), raw, Tb
+        dz, Tb = paper_rhs(z, raw[i_u], (raw[i_r], raw[i_r + 1], raw[i_r + 2]), b, M, m, d, grav)
+        return dz + (use_est * raw[i_bdot],), raw, Tb
 
     t = 0.0
     y = tuple(z0) + (0.0,)
@@ -134,10 +137,10 @@ def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
     for k in range(n_steps + 1):
         r0 = refs(t)
         k1, raw, Tb = f(t, y, r0)
-        L = raw[35]
+        L = raw[CtlOut.CABLE_LENGTH_M]
         drift = max(drift, abs(L - d))
         tension_min = min(tension_min, Tb)
-        vmax = max(vmax, raw[12])
+        vmax = max(vmax, raw[CtlOut.LYAPUNOV_V])
         if k % log_every == 0 or k == n_steps:
             logs.append((t, y, raw, Tb, r0))
         if k == n_steps:
@@ -157,9 +160,11 @@ def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
     n_star = g_vec / np.linalg.norm(g_vec, axis=1, keepdims=True)
     return PaperRun(
         t_s=ts, load_pos_m=Y[:, 0:3], load_vel_m_s=Y[:, 3:6], vehicle_pos_m=Y[:, 6:9],
-        vehicle_vel_m_s=Y[:, 9:12], ref_pos_m=REF[:, 0:3], e_m=RAW[:, 16:19], n=RAW[:, 22:25],
-        n_star=n_star, thrust_n=RAW[:, 0], thrust_dir=RAW[:, 1:4], b_hat_n=Y[:, 12],
-        tension_n=np.array([row[3] for row in logs]), lyapunov_v=RAW[:, 12], cable_length_m=RAW[:, 35],
+        vehicle_vel_m_s=Y[:, 9:12], ref_pos_m=REF[:, 0:3], e_m=RAW[:, CtlOut.E_M:CtlOut.E_M + 3],
+        n=RAW[:, CtlOut.N:CtlOut.N + 3], n_star=n_star, thrust_n=RAW[:, CtlOut.THRUST_N],
+        thrust_dir=RAW[:, CtlOut.R:CtlOut.R + 3], b_hat_n=Y[:, 12],
+        tension_n=np.array([row[3] for row in logs]), lyapunov_v=RAW[:, CtlOut.LYAPUNOV_V],
+        cable_length_m=RAW[:, CtlOut.CABLE_LENGTH_M],
         tension_min_n=float(tension_min), cable_length_drift_m=float(drift), lyapunov_v_max=float(vmax),
         dt_s=float(dt), b_n=float(b), estimator=bool(estimator),
     )

@@ -4,7 +4,7 @@ the load-unaware PX4 baseline and the ZV-shaped cascade with the cable feed-forw
 
 import pytest
 
-from app.core.flight import FLIGHT_GAINS
+from app.core.flight_config import FLIGHT_GAINS
 from sim.scenarios.runner import run_scenario
 from sim.scenarios.loader import load_scenario
 

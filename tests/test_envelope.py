@@ -9,7 +9,8 @@ import pytest
 
 from app.core.envelope import LENGTH_MIN_M, TIME_MAX_S, fit_law_scale, law_box_ok, tightened_limits
 from app.core.feasibility import check_feasibility
-from app.core.flight import FLIGHT_GAINS, FlightConfig, preflight_report
+from app.core.flight_config import FLIGHT_GAINS, FlightConfig
+from app.core.flight import preflight_report
 from app.core.params import BacksteppingGains, SystemParams, VehicleLimits
 from app.core.reference import CircleReference, HoldReference, WaypointReference
 from sim.scenarios.loader import load_scenario

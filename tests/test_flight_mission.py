@@ -4,7 +4,8 @@
 import numpy as np
 import pytest
 
-from app.core.flight import FlightConfig, preflight_checks
+from app.core.flight_config import FlightConfig
+from app.core.flight import preflight_checks
 from app.core.mission import BlendRef, Figure8Ref, check_mission_geometry, mission_from_dict, smoothstep9
 from app.core.reference import CircleReference, HoldReference
 from sim.scenarios.loader import builtin_names, load_scenario

@@ -8,7 +8,7 @@ import pytest
 
 from app.core.controller import FlightController
 from app.core.feasibility import law_box_extremes
-from app.core.flight import FLIGHT_GAINS, FlightConfig
+from app.core.flight_config import FLIGHT_GAINS, FlightConfig
 from app.core.params import AttitudeGains, BacksteppingGains, SystemParams, VehicleLimits
 from app.core.reference import CircleReference
 from sim.scenarios.runner import flight_config_for

@@ -16,7 +16,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from app.core.flight import Command, FlightComputer, FlightConfig, VehicleStatus
+from app.core.flight_config import FlightConfig
+from app.core.flight import Command, FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
 from app.core.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase

@@ -11,7 +11,7 @@ from dataclasses import replace
 
 import pytest
 
-from app.core.flight import derived_b_max_n
+from app.core.flight_config import derived_b_max_n
 from app.core.identification import LoadIdentifier
 from app.core.params import G_M_S2
 from app.core.phases import Phase

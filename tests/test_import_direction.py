@@ -147,3 +147,46 @@ def test_the_check_lets_the_right_way_through():
     assert violations("app.commands.sim", "from sim.bench.runtime import build\nfrom app.benchmarks import sim\n") == []
     assert violations("sim.scenarios.runner", "from app.runtime.loop import FlightLoop\n") == []
     assert violations("app.core.flight", "from app.core import phases\nfrom . import phases\n") == []
+
+
+# ---- app.core does no file I/O ---------------------------------------------------------------
+#: modules whose import in app.core means file or process I/O
+IO_MODULES = {"os", "pathlib", "shutil", "io", "tempfile", "glob", "subprocess", "socket"}
+#: attribute calls that read or write files (Path methods, os functions)
+IO_CALLS = {"read_text", "write_text", "read_bytes", "write_bytes", "unlink", "mkdir", "rmdir", "makedirs",
+            "remove", "rename", "replace_file", "glob", "rglob", "touch"}
+
+
+def io_uses(module: str, source: str) -> list[str]:
+    """Every file I/O in ``source``: ``open(...)``, an import of an I/O module, a file-method call."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import):
+            out += [f"{module}:{node.lineno} imports {a.name}" for a in node.names if a.name.split(".")[0] in IO_MODULES]
+        elif isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] in IO_MODULES:
+            out.append(f"{module}:{node.lineno} imports from {node.module}")
+        elif isinstance(node, ast.Call):
+            f = node.func
+            if isinstance(f, ast.Name) and f.id == "open":
+                out.append(f"{module}:{node.lineno} calls open()")
+            elif isinstance(f, ast.Attribute) and f.attr in IO_CALLS:
+                out.append(f"{module}:{node.lineno} calls .{f.attr}()")
+    return out
+
+
+def test_the_core_does_no_file_io():
+    files = sorted((REPO / "app" / "core").rglob("*.py"))
+    assert len(files) > 10
+    problems = [p for path in files for p in io_uses(module_name(path), path.read_text())]
+    assert not problems, "file I/O in the pure core:\n" + "\n".join(problems)
+
+
+@pytest.mark.parametrize("source", [
+    "def f(p):\n    with open(p) as fh:\n        return fh.read()\n",
+    "import os\n",
+    "from pathlib import Path\n",
+    "def f(p):\n    p.write_text('x')\n",
+    "def f(d):\n    import os.path\n",
+])
+def test_the_io_check_catches_file_io(source):
+    assert io_uses("app.core.x", source)

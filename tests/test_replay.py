@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from app.core.flight import FlightConfig
+from app.core.flight_config import FlightConfig
 from app.flightlog import read_log
 from app.flightlog.replay import (REPLAY_TOLERANCE, ConfigError, apply_overrides, flight_config_from_metadata,
                                   mission_from_metadata, parse_set, replay)

@@ -27,12 +27,13 @@ from app.plumbing.jsonsafe import write_json
 
 #: --controller value -> the controllers flown
 
+from app.core.flight_config import Controller
 from app.plumbing.options import check_option
 
 
 #: --controller value -> the controllers flown
-CONTROLLER_CHOICES = {"slung": ("slung",), "baseline": ("baseline",), "shaped": ("shaped",),
-                      "both": ("slung", "baseline"), "all": ("slung", "baseline", "shaped")}
+CONTROLLER_CHOICES = {**{c.value: (c.value,) for c in Controller}, "both": (Controller.SLUNG.value, Controller.BASELINE.value),
+                      "all": tuple(c.value for c in Controller)}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

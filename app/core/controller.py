@@ -26,14 +26,15 @@ One implementation of the math: the kernels below and the functions they call ar
 Python registered with numba's ``register_jitable``. ``jit=True`` (default) compiles the very
 same source with ``numba.njit(cache=True)`` on first use; ``jit=False`` runs it as Python (the
 reference path; tests check both agree at many random states).
-numba keys its disk cache on this file only, so :func:`get_kernel` also keeps a digest of every
-kernel module's source next to the cache and flushes the cache when any of them changed.
+numba keys its disk cache on this file only; the cache is flushed when any kernel module's source
+changed by :mod:`app.plumbing.numba_cache`, which ``app/__init__.py`` runs before any kernel loads.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from enum import IntEnum
 
 import numpy as np
 from numba.extending import register_jitable
@@ -47,8 +48,86 @@ from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, 
 from app.core.reference import RefSample
 from app.core.validation import all_finite
 
+class CtlIn(IntEnum):
+    """Start of each argument group of :func:`control_kernel` (the first :data:`N_CONTROL_IN`
+    arguments of :func:`flight_kernel`); packed only by :func:`pack_control_args`."""
+
+    LOAD_POS = 0      # p [m], 3
+    LOAD_VEL = 3      # v [m/s], 3
+    VEHICLE_POS = 6   # P [m], 3
+    VEHICLE_VEL = 9   # V [m/s], 3
+    REF = 12          # reference pos, vel, acc, jerk, snap (ref_floats), 15
+    B_HAT = 27        # b_hat [N]
+    LAW = 28          # model, gains, estimator (_law_consts), 16
+
+
+#: Number of arguments of :func:`control_kernel`.
+N_CONTROL_IN = 44
+
+
+class FltIn(IntEnum):
+    """Start of each argument group :func:`flight_kernel` takes after the control arguments;
+    packed only by :func:`pack_flight_args`."""
+
+    ATTITUDE = 44     # q (w, x, y, z) body FLU -> world, yaw setpoint [rad], yaw rate ff [rad/s], 6
+    DT = 50           # time since the previous step [s]
+    HAVE_PREV = 51    # 1.0 when R_PREV holds the previous sent r
+    R_PREV = 52       # previous sent r, 3
+    RDOT_PREV = 55    # filtered r' [1/s], 3
+    LIMITS = 58       # attitude gains, limits, thrust model (FlightController._consts2), 9
+
+
+#: Number of arguments of :func:`flight_kernel`.
+N_FLIGHT_IN = 67
+
+
+class CtlOut(IntEnum):
+    """Index (start of a 3-vector, or a scalar) in the tuple :func:`control_kernel` returns
+    (also the first :data:`N_CONTROL_OUT` entries of :func:`flight_kernel`'s)."""
+
+    THRUST_N = 0         # U = |U_x| - b_hat [N]
+    R = 1                # thrust direction r, 3 (flight_kernel: the sent r)
+    UX_N = 4             # U_x [N], 3
+    UX_NORM_N = 7        # |U_x| [N]
+    TENSION_INPUT = 8    # T [m/s^2]
+    TAU = 9              # tau [rad/s^2], 3
+    LYAPUNOV_V = 12
+    LYAPUNOV_W = 13
+    B_HAT_DOT_N_S = 14
+    PHI_DV = 15          # Phi^T dV/dx
+    E_M = 16             # e [m], 3
+    V_E_M_S = 19         # v_e [m/s], 3
+    N = 22               # n, 3
+    W_RAD_S = 25         # w [rad/s], 3
+    ND = 28              # nd, 3
+    XI = 31
+    E_W = 32             # e_w [rad/s], 3
+    CABLE_LENGTH_M = 35  # |P - p| [m]
+    TD_NORM = 36         # |Td| [m/s^2]
+    W_D = 37             # w_d [rad/s], 3
+    V_XI = 40
+    N_DOT_UX_N = 41      # n . U_x [N]
+
+
 #: Length of the tuple returned by :func:`control_kernel`.
 N_CONTROL_OUT = 42
+
+
+class FltOut(IntEnum):
+    """Index in the tuple :func:`flight_kernel` returns, after the control part."""
+
+    RATE_SP = 42         # body-rate setpoint FRD [rad/s], 3
+    THRUST_NORM = 45
+    ATTITUDE_ERROR = 46  # [rad]
+    TILT = 47            # tilt of the sent r [rad]
+    B_HAT = 48           # b_hat after dt [N]
+    RDOT = 49            # filtered r' [1/s], 3
+    THRUST_SENT = 52     # thrust sent [N] (after limits)
+    FLAGS = 53           # 1 = thrust limited, 2 = tilt limited, 3 = both
+
+
+#: Length of the tuple returned by :func:`flight_kernel`.
+N_FLIGHT_OUT = 54
 
 
 class ControllerFault(ValueError):
@@ -159,45 +238,8 @@ def get_kernel(name: str, jit: bool = True):
         import numba
 
         k = numba.njit(cache=True, error_model="numpy")(py)
-        _invalidate_stale_cache(k, name)
         _JIT_CACHE[name] = k
     return k
-
-
-def _kernel_sources_digest() -> str:
-    """SHA-256 of every module whose source is compiled into the kernels."""
-    import hashlib
-    import sys
-
-    h = hashlib.sha256()
-    for mod in ("app.core.double_integrator", "app.core.backstepping", "app.core.input_map",
-                "app.core.estimator", "app.core.thrust_model", "app.core.attitude", "app.core.controller"):
-        with open(sys.modules[mod].__file__, "rb") as f:
-            h.update(f.read())
-    return h.hexdigest()
-
-
-def _invalidate_stale_cache(dispatcher, name: str) -> None:
-    """numba keys its on-disk cache on this file's timestamp only; an edit of a helper module
-    would silently reuse stale machine code. Keep a digest of all kernel sources next to the
-    cache and flush the cache when it changes."""
-    import os
-
-    try:
-        cache = dispatcher._cache
-        stamp = os.path.join(cache.cache_path, f"slung_{name}_kernel.sha256")
-        digest = _kernel_sources_digest()
-        old = None
-        if os.path.exists(stamp):
-            with open(stamp) as f:
-                old = f.read().strip()
-        if old != digest:
-            cache.flush()
-            os.makedirs(cache.cache_path, exist_ok=True)
-            with open(stamp, "w") as f:
-                f.write(digest)
-    except (AttributeError, OSError):  # no cache available: numba compiles in memory
-        pass
 
 
 class ControlOutput:
@@ -218,28 +260,28 @@ class ControlOutput:
         r = self.raw
         return np.array((r[i], r[i + 1], r[i + 2]))
 
-    thrust_n = property(lambda s: s.raw[0])
-    thrust_dir_world = property(lambda s: s._v(1))
-    ux_n = property(lambda s: s._v(4))
-    ux_norm_n = property(lambda s: s.raw[7])
-    tension_input = property(lambda s: s.raw[8])
-    tau = property(lambda s: s._v(9))
-    lyapunov_v = property(lambda s: s.raw[12])
-    lyapunov_w = property(lambda s: s.raw[13])
-    b_hat_dot_n_s = property(lambda s: s.raw[14])
-    phi_dv = property(lambda s: s.raw[15])
-    e_m = property(lambda s: s._v(16))
-    v_e_m_s = property(lambda s: s._v(19))
-    n = property(lambda s: s._v(22))
-    w_rad_s = property(lambda s: s._v(25))
-    nd = property(lambda s: s._v(28))
-    xi = property(lambda s: s.raw[31])
-    e_w = property(lambda s: s._v(32))
-    cable_length_m = property(lambda s: s.raw[35])
-    td_norm = property(lambda s: s.raw[36])
-    w_d = property(lambda s: s._v(37))
-    v_xi = property(lambda s: s.raw[40])
-    n_dot_ux_n = property(lambda s: s.raw[41])
+    thrust_n = property(lambda s: s.raw[CtlOut.THRUST_N])
+    thrust_dir_world = property(lambda s: s._v(CtlOut.R))
+    ux_n = property(lambda s: s._v(CtlOut.UX_N))
+    ux_norm_n = property(lambda s: s.raw[CtlOut.UX_NORM_N])
+    tension_input = property(lambda s: s.raw[CtlOut.TENSION_INPUT])
+    tau = property(lambda s: s._v(CtlOut.TAU))
+    lyapunov_v = property(lambda s: s.raw[CtlOut.LYAPUNOV_V])
+    lyapunov_w = property(lambda s: s.raw[CtlOut.LYAPUNOV_W])
+    b_hat_dot_n_s = property(lambda s: s.raw[CtlOut.B_HAT_DOT_N_S])
+    phi_dv = property(lambda s: s.raw[CtlOut.PHI_DV])
+    e_m = property(lambda s: s._v(CtlOut.E_M))
+    v_e_m_s = property(lambda s: s._v(CtlOut.V_E_M_S))
+    n = property(lambda s: s._v(CtlOut.N))
+    w_rad_s = property(lambda s: s._v(CtlOut.W_RAD_S))
+    nd = property(lambda s: s._v(CtlOut.ND))
+    xi = property(lambda s: s.raw[CtlOut.XI])
+    e_w = property(lambda s: s._v(CtlOut.E_W))
+    cable_length_m = property(lambda s: s.raw[CtlOut.CABLE_LENGTH_M])
+    td_norm = property(lambda s: s.raw[CtlOut.TD_NORM])
+    w_d = property(lambda s: s._v(CtlOut.W_D))
+    v_xi = property(lambda s: s.raw[CtlOut.V_XI])
+    n_dot_ux_n = property(lambda s: s.raw[CtlOut.N_DOT_UX_N])
     # short aliases of the transformed state
     e = e_m
     v_e = v_e_m_s
@@ -257,14 +299,16 @@ def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
         return None
     bad_in = [i for i, x in enumerate(inputs) if not math.isfinite(x)]
     if bad_in:
-        return (f"non-finite input at flat indices {bad_in[:6]} (0-11 load p, v, vehicle P, V; "
-                f"12-26 reference pos..snap; then b_hat, attitude, ...)")
-    if not (math.isfinite(raw[35]) and raw[35] > 1e-6 * d):
-        return f"cable vector P - p is degenerate (|P - p| = {raw[35]!r} m)"
-    if not (math.isfinite(raw[36]) and raw[36] > 0.0):
-        return f"|Td| = {raw[36]!r}: the desired cable direction is undefined"
-    if not (math.isfinite(raw[7]) and raw[7] > 0.0):
-        return f"|U_x| = {raw[7]!r} N: the thrust direction r is undefined"
+        names = {int(g): g.name.lower() for g in (*CtlIn, *FltIn)}
+        where = [f"{i} ({names[max(k for k in names if k <= i)]})" for i in bad_in[:6]]
+        return f"non-finite input at flat indices {', '.join(where)}"
+    L, td, uxn = raw[CtlOut.CABLE_LENGTH_M], raw[CtlOut.TD_NORM], raw[CtlOut.UX_NORM_N]
+    if not (math.isfinite(L) and L > 1e-6 * d):
+        return f"cable vector P - p is degenerate (|P - p| = {L!r} m)"
+    if not (math.isfinite(td) and td > 0.0):
+        return f"|Td| = {td!r}: the desired cable direction is undefined"
+    if not (math.isfinite(uxn) and uxn > 0.0):
+        return f"|U_x| = {uxn!r} N: the thrust direction r is undefined"
     bad = [i for i, x in enumerate(raw) if not math.isfinite(x)]
     return f"non-finite control outputs at indices {bad[:6]} (non-finite state or reference?)"
 
@@ -292,6 +336,26 @@ def _state_floats(*vecs) -> tuple:
     return tuple(out)
 
 
+def pack_control_args(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref: RefSample, b_hat_n: float,
+                      law_consts: tuple) -> tuple:
+    """The :data:`N_CONTROL_IN` arguments of :func:`control_kernel` (layout :class:`CtlIn`)."""
+    return (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s), *ref_floats(ref),
+            float(b_hat_n), *law_consts)
+
+
+def pack_flight_args(control_args: tuple, q_world_flu, yaw_sp_rad: float, yaw_rate_ff_rad_s: float, dt_s: float,
+                     have_prev: float, r_prev: tuple, rdot_prev: tuple, limit_consts: tuple) -> tuple:
+    """The :data:`N_FLIGHT_IN` arguments of :func:`flight_kernel` (layout :class:`CtlIn` then
+    :class:`FltIn`): the control arguments, the attitude, and the r-rate filter's memory."""
+    q = q_world_flu
+    return (*control_args, float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(yaw_sp_rad),
+            float(yaw_rate_ff_rad_s), dt_s, have_prev, *r_prev, *rdot_prev, *limit_consts)
+
+
+def _vec3(raw: tuple, i: int) -> tuple:
+    return (raw[i], raw[i + 1], raw[i + 2])
+
+
 class SlungLoadController:
     """Pure control step (controller.md sections 1-5): no state, no clock.
 
@@ -316,10 +380,10 @@ class SlungLoadController:
 
     def step(self, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref: RefSample,
              b_hat_n: float = 0.0) -> ControlOutput:
-        args = (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
-                *ref_floats(ref), float(b_hat_n))
+        args = pack_control_args(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref, b_hat_n,
+                                 self._consts)
         try:
-            raw = self._kernel(*args, *self._consts)
+            raw = self._kernel(*args)
         except ZeroDivisionError as exc:  # pure-Python path; the JIT path yields inf/nan instead
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
         why = _diagnose(raw, self.system.cable_length_m, args)
@@ -394,34 +458,32 @@ class FlightController:
         dt = float(dt_s)
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
-        q = q_world_flu
-        args = (*_state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
-                *ref_floats(ref), self.b_hat_n)
-        att = (float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(yaw_sp_rad), float(yaw_rate_ff_rad_s))
+        args = pack_flight_args(
+            pack_control_args(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref, self.b_hat_n,
+                              self._consts1),
+            q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev, self._rdot, self._consts2)
         try:
-            raw = self._kernel(*args, *self._consts1, *att, dt, self._have_prev, *self._r_prev, *self._rdot,
-                               *self._consts2)
+            raw = self._kernel(*args)
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
-        why = _diagnose(raw, self.system.cable_length_m, args + att)
+        why = _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
             raise ControllerFault(f"control law undefined: {why}")
-        k = N_CONTROL_OUT
-        self.b_hat_n = raw[k + 6]
-        self._r_prev = (raw[1], raw[2], raw[3])
-        self._rdot = (raw[k + 7], raw[k + 8], raw[k + 9])
+        self.b_hat_n = raw[FltOut.B_HAT]
+        self._r_prev = _vec3(raw, CtlOut.R)
+        self._rdot = _vec3(raw, FltOut.RDOT)
         self._have_prev = 1.0
-        flags = raw[k + 11]
+        flags = raw[FltOut.FLAGS]
         return FlightOutput(
-            rate_sp_frd_rad_s=np.array((raw[k], raw[k + 1], raw[k + 2])),
-            thrust_norm=raw[k + 3],
-            thrust_sent_n=raw[k + 10],
-            thrust_dir_sent_world=np.array((raw[1], raw[2], raw[3])),
+            rate_sp_frd_rad_s=np.array(_vec3(raw, FltOut.RATE_SP)),
+            thrust_norm=raw[FltOut.THRUST_NORM],
+            thrust_sent_n=raw[FltOut.THRUST_SENT],
+            thrust_dir_sent_world=np.array(self._r_prev),
             thrust_limited=flags in (1.0, 3.0),
             tilt_limited=flags >= 2.0,
             b_hat_n=self.b_hat_n,
-            attitude_error_rad=raw[k + 4],
-            tilt_rad=raw[k + 5],
+            attitude_error_rad=raw[FltOut.ATTITUDE_ERROR],
+            tilt_rad=raw[FltOut.TILT],
             control=ControlOutput(raw),
         )

@@ -9,15 +9,14 @@ division by zero still raises ``ZeroDivisionError`` as the Python source does (t
 computer turns it into a fault). The first request compiles (or loads from the disk cache)
 *all* of them and runs each once on the argument types of the flight code, so that this
 happens where the estimator is made (the flight computer's construction, before flight) and
-never in a control step. The disk cache is guarded like the controller's
-(:func:`app.core.controller.get_kernel`): a digest of the kernel modules' sources, flushed
-when any of them changed.
+never in a control step. The disk cache is guarded before any kernel is loaded
+(:mod:`app.plumbing.numba_cache`, called from ``app/__init__.py``): a digest of the kernel
+modules' sources, the cache flushed when any of them changed.
 """
 
 from __future__ import annotations
 
 from app.core.attitude import attitude_kernel
-from app.core.controller import _invalidate_stale_cache
 from app.core.state_estimator import estimate_kernel, filter_update_kernel
 
 _KERNELS = {"attitude": attitude_kernel, "estimate": estimate_kernel, "filter_update": filter_update_kernel}
@@ -45,7 +44,6 @@ def get_tick_kernel(name: str, jit: bool = True):
 
         for n, f in _KERNELS.items():
             k = numba.njit(cache=True, error_model="python")(f)
-            _invalidate_stale_cache(k, f"tick_{n}")
             k(*_WARM_UP_ARGS[n])
             _JIT[n] = k
     return _JIT[name]

@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.core.flight import FlightComputer, FlightConfig, VehicleStatus
+from app.core.flight_config import FlightConfig
+from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
 from app.core.mocap_types import BodySample, MocapFrame
 from app.flightlog.writer import FlightRecorder, flight_metadata

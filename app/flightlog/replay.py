@@ -42,7 +42,8 @@ from dataclasses import dataclass, field, fields, is_dataclass
 
 import numpy as np
 
-from app.core.flight import Command, FlightComputer, FlightConfig, VehicleStatus
+from app.core.flight_config import FlightConfig
+from app.core.flight import Command, FlightComputer, VehicleStatus
 from app.core.mission import MissionSpec, mission_from_dict
 from app.core.phases import Action
 from app.flightlog.reader import FlightLog

@@ -42,7 +42,8 @@ from typing import Awaitable, Callable
 
 import numpy as np
 
-from app.core.flight import FlightComputer, FlightConfig
+from app.core.flight_config import FlightConfig
+from app.core.flight import FlightComputer
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec

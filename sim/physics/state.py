@@ -6,10 +6,8 @@ World frame z up (ENU-like), metres; body FLU; quaternions ``(w, x, y, z)`` body
 
 from __future__ import annotations
 
-import hashlib
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -246,37 +244,3 @@ def pack_input(rate_sp_frd_rad_s, thrust_norm: float, armed: bool, out: np.ndarr
     u[SU_THRUST] = thrust_norm
     u[SU_ARMED] = 1.0 if armed else 0.0
     return u
-
-
-def _invalidate_stale_kernel_cache() -> None:
-    """numba's on-disk cache of a function is keyed on its own source file only: a change in
-    a callee defined in another module, or in the layout constants it compiled in (the
-    ``PI_*`` / ``SX_*`` globals), would silently reuse the old machine code. Key the caches of
-    all kernel modules on all the kernel sources instead. Runs when this module is imported,
-    which every kernel module does before defining (let alone calling) a kernel."""
-    here = Path(__file__).resolve().parent
-    h = hashlib.sha256()
-    for name in ("hybrid.py", "dynamics.py", "rate_loop.py", "params.py", "state.py"):
-        try:
-            h.update((here / name).read_bytes())
-        except OSError:
-            return
-    cache = here / "__pycache__"
-    stamp = cache / "hybrid.kernels.sha256"
-    digest = h.hexdigest()
-    try:
-        if stamp.read_text() == digest:
-            return
-    except OSError:
-        pass
-    try:
-        cache.mkdir(exist_ok=True)
-        for prefix in ("hybrid", "dynamics", "rate_loop"):
-            for f in cache.glob(prefix + ".*.nb[ic]"):
-                f.unlink(missing_ok=True)
-        stamp.write_text(digest)
-    except OSError:
-        pass  # read-only install: numba then falls back to its own cache location
-
-
-_invalidate_stale_kernel_cache()

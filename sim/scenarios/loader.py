@@ -26,7 +26,7 @@ A scenario file has these tables (every one optional except ``[mission]``):
   on paper-circle).
   Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
   :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
-  di_time_s``; default ``app.core.flight.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
+  di_time_s``; default ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
   :class:`app.core.params.EstimatorParams`: ``k_b b_max_n eps_n delta``; default
   ``FLIGHT_ESTIMATOR``), ``[flight.limits]`` (``thrust_min_n thrust_max_n tilt_max_deg
   rate_max_deg_s``, :class:`app.core.params.VehicleLimits`).
@@ -59,7 +59,7 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.core.flight import FLIGHT_ESTIMATOR, FLIGHT_GAINS
+from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import check_toml_number

@@ -27,7 +27,8 @@ from pathlib import Path
 import numpy as np
 
 from app.core.feasibility import equilibrium
-from app.core.flight import FlightConfig, preflight_report
+from app.core.flight_config import FlightConfig
+from app.core.flight import preflight_report
 from app.core.mission import rest_to_rest
 from sim.scenarios.loader import Scenario, load_scenario
 

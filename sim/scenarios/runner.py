@@ -34,7 +34,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from app.core.flight import Command, FlightComputer, FlightConfig
+from app.core.flight_config import FlightConfig
+from app.core.flight import Command, FlightComputer
 from app.core.mocap_types import MocapFrame
 from app.core.params import SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase

@@ -1,0 +1,192 @@
+"""What the flight computer is told: the flight tuning constants (:data:`FLIGHT_GAINS`,
+:data:`FLIGHT_ESTIMATOR`, :data:`FLIGHT_MODEL_JERK_PSD`), the :class:`Controller` choice and the
+:class:`FlightConfig` (the nominal model, the limits, the beyond-paper add-ons' gains), with the
+estimator's derived prior bound :func:`derived_b_max_n`. A bad value raises
+:class:`app.core.errors.ConfigurationError` naming the field."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+from app.core.envelope import DEFAULT_MARGIN
+from app.core.errors import ConfigurationError
+from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
+                             ThrustModelParams, VehicleLimits)
+from app.core.state_estimator import EstimatorConfig
+from app.core.validation import check_number
+from app.core.vehicle_control import VehicleGains
+
+#: Flight tuning of the slung-load law (beyond the paper, whose gains stay the default of
+#: BacksteppingGains for the paper reproduction). Law (18) time-scaled by tau = 0.35 s: small-error
+#: natural frequency 0.65/tau = 1.9 rad/s (paper: 0.65), same damping 0.73; length scale
+#: L = 0.27 m keeps the law's own bound |u| <= 1.380 L/tau^2 = 3.04 m/s^2 per axis inside the
+#: vehicle's limits at hover (worst corner: tilt 32.4 deg < 35, thrust 21.5 N < 30; see
+#: app.core.feasibility, condition "law_tilt"). A stiffer outer law needs a faster cable loop:
+#: k_th = 2, k_om = 3 [1/s] (paper 1, 1), and v_om = 5 (paper 50) so that the cable-direction
+#: term (v_th/v_om)(n x nd) of tau is 10x stiffer; with the paper's inner gains the cable loop
+#: (~1 rad/s) was slower than the outer law and a steady force on the vehicle (wind) moved the
+#: load by metres per newton. All gains only enter the exact Lyapunov design (dV/dt = -W holds
+#: for any positive gains and scales), so the taut-cable guarantee V(0) < v_th is unchanged.
+#: Stiffer still (tau = 0.3 s) does not fit: the bound (L = 0.2 m) tilts past 35 deg on the
+#: paper circle and the mission is refused; softer (tau = 0.5 s) doubles the Monte Carlo error.
+#: These are the largest L and shortest tau a flight uses: preflight shrinks L (then lengthens
+#: tau) to fit each mission with a 10 % margin on tilt and thrust (app.core.envelope).
+FLIGHT_GAINS = BacksteppingGains(v_th=50.0, k_th=2.0, v_om=5.0, k_om=3.0, k_di=1.0,
+                                 di_length_m=0.27, di_time_s=0.35)
+#: Estimator for flight: k_b = 10 (paper 5) so b_hat settles within the hold phases (hover rms
+#: window 10 s); the projection bounds are the paper's.
+FLIGHT_ESTIMATOR = EstimatorParams(k_b=10.0)
+#: Jerk density [m^2/s^5] of the mocap filters while they are given the model accelerations
+#: (EstimatorConfig.model_jerk_psd, whose own default is 0.02): smoother v and w, so less
+#: noise-driven bias of b_hat under FLIGHT_GAINS (paper-circle, b = 0.2 N: b_hat 0.217 N at 0.0003,
+#: 0.225 N at 0.001, 0.263 N at 0.02; the bias vanishes without position noise).
+FLIGHT_MODEL_JERK_PSD = 0.0003
+
+
+class Controller(str, Enum):
+    """The controllers a mission can be flown with (:attr:`FlightConfig.controller`). A ``str``
+    enum: each member equals its text (``Controller.SLUNG == "slung"``), so TOML, the command
+    line, JSON and logs keep the same words."""
+
+    SLUNG = "slung"        # the paper's slung-load law (app.core.controller)
+    BASELINE = "baseline"  # the load-unaware PX4 cascade (app.core.vehicle_control)
+    SHAPED = "shaped"      # that cascade on the ZV-shaped load reference (app.core.shaper)
+
+    def __str__(self) -> str:
+        return self.value
+
+    @property
+    def is_cascade(self) -> bool:
+        """True for the vehicle-only cascades (no slung-load law, no law scales)."""
+        return self is not Controller.SLUNG
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """Everything the flight computer knows about the system (the *nominal* model: the real
+    vehicle differs, which is what b_hat and the integrators absorb).
+
+    controller: ``"slung"`` (the paper's law), ``"baseline"`` (the load-unaware PX4 cascade,
+    :data:`app.core.vehicle_control.PX4_BASELINE_GAINS`) or ``"shaped"`` (that cascade on the
+    ZV-shaped load reference with the cable feed-forward p* + d n*, :mod:`app.core.shaper`).
+    law_scale_fit, law_scale_margin: preflight fits the law's length and time scales to the
+    mission so that the feasibility check passes with the limits tightened by the margin
+    (:func:`app.core.envelope.fit_law_scale`; the configured ``gains`` give the largest L and
+    the shortest tau); False flies the configured scales (refused when they do not fit).
+    switch_blend_s: blend window of non-hand-over controller switches [s].
+    drag_ff_vehicle_n_s_m, drag_ff_load_n_s_m: identified linear drag coefficients [N s/m]
+    of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
+    vehicle's drag acts where the thrust does) and the load's drag enters the law's
+    reference acceleration (:meth:`FlightComputer._drag_compensated`).
+    load_integral_1_s, load_integral_max_m: slow horizontal integral action on the load
+    error (beyond the paper): the law's reference is shifted by ``s = -k_I int(e_xy) dt``
+    (``s' = -k_I e_xy`` is added to the reference velocity; higher derivatives of the slow
+    shift are neglected), clamped to ``load_integral_max_m``. The paper's b_hat removes a
+    thrust *magnitude* error only; a constant horizontal force (wind: 0.1 N at 1 m/s) leaves
+    the soft bounded law ~0.9 m downwind without it (0.01 m with it, steady 1 m/s wind).
+    Vertical errors are left to b_hat.
+    Frozen while the law's thrust or tilt saturates; reset at each hand-over. 0 disables it
+    (the default: with the stiffer, time-scaled law the shift's rate term, fed into the
+    reference velocity, made a slowly growing horizontal oscillation in steady wind, and the
+    steady cable/thrust misalignment it leaves biased b_hat; the force integral below replaces it).
+    load_force_integral_n_m_s, load_force_integral_max_n: horizontal integral force on the
+    vehicle (beyond the paper): ``F_I' = -k_F e_xy`` [N/s] with e the load error, added to the
+    law's thrust vector ``U r`` like the drag feed-forward and clamped to
+    ``load_force_integral_max_n`` [N] per axis. A steady horizontal force on the vehicle (wind)
+    is then carried by F_I, so the law sees the drag-free plant it was designed for: its
+    equilibrium (n = nd, e_w = 0, tau = 0) is restored and the estimator, whose disturbance
+    model is a thrust *magnitude* error, is no longer biased by the wind (with the
+    reference shift, b_hat read -0.2 N instead of 0.2 N in the gust scenario and the load sat 7
+    cm high). Closed loop with the law's small-error stiffness (natural frequency
+    w = 0.65/tau, damping 0.73): s^3 + 1.46 w s^2 + w^2 s + k_F/(M+m) is stable for
+    k_F/(M+m) < 1.46 w^3 if the cable loop were instantaneous; it is not, and with the
+    paper's cable gains (k_th = k_om = 1) 0.4 N/(m s) already diverged. The default 1.5 N/(m s)
+    goes with FLIGHT_GAINS (measured stable there; 0.1 N/(m s) is safe with the paper's gains).
+    Frozen while the law's thrust or tilt saturates and during the hand-over blend, reset at
+    each hand-over. 0 disables it.
+    swing_damping_1_s: gain of the vehicle-only cascade's swing damping [1/s] while the load
+    hangs on a taut cable (:meth:`VehiclePositionController.step`); never in the baseline's
+    tracking (the baseline is the plain cascade).
+    The paper's model has no drag and its bounded law is soft (about 0.2 m/s^2 per metre
+    of error), so an uncompensated 0.06 N of drag at 0.6 m/s costs ~0.17 m of tracking error;
+    with the feed-forward the law sees the drag-free plant it was designed for. Wind is not
+    known, so the ground velocity stands in for the air-relative one.
+
+    Identification on lift-off (:mod:`app.core.identification`): ``identify_load`` (on by
+    default) measures the cable length (taut mocap distance) and the load mass (added thrust)
+    during LIFTOFF and SETTLE; the hand-over is refused (HOLD, then land) when they differ
+    from ``system`` by more than ``cable_tolerance_frac`` (0.25) or ``load_mass_tolerance_frac``
+    (0.4), and otherwise the slung-load law, the estimator and the phase thresholds fly the
+    identified values from the hand-over on. A hanging start measures the length only.
+
+    Bound of the disturbance estimator: the projection's prior bound is derived, not guessed,
+    ``b_max = g (vehicle_mass_uncertainty_kg + load_mass_uncertainty_frac m) + b_dist`` [N],
+    with ``b_dist = thrust_disturbance_bound_n`` (None: ``estimator_params.b_max_n``, 0.25 N)
+    the stated bound of the thrust disturbance and m the mass flown (identified or
+    configured). ``load_mass_uncertainty_frac`` (0.1) is what remains unknown of the load
+    mass: the identification's accuracy after a floor start, the configuration's stated
+    uncertainty otherwise. A b_hat past b_max means the errors exceed what was stated: it is
+    flagged in the telemetry (``b_saturated``) and as an event, and held for
+    ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
+    """
+
+    system: SystemParams = SystemParams()
+    gains: BacksteppingGains = FLIGHT_GAINS
+    estimator_params: EstimatorParams = FLIGHT_ESTIMATOR
+    limits: VehicleLimits = VehicleLimits()
+    thrust_model: ThrustModelParams = ThrustModelParams()
+    attitude_gains: AttitudeGains = AttitudeGains()
+    estimator: EstimatorConfig | None = None
+    vehicle_gains: VehicleGains = VehicleGains()
+    controller: Controller = Controller.SLUNG
+    switch_blend_s: float = 0.3
+    drag_ff_vehicle_n_s_m: float = 0.0
+    drag_ff_load_n_s_m: float = 0.0
+    swing_damping_1_s: float = 2.5
+    load_integral_1_s: float = 0.0
+    load_integral_max_m: float = 1.0
+    load_force_integral_n_m_s: float = 1.5
+    load_force_integral_max_n: float = 1.0
+    identify_load: bool = True
+    cable_tolerance_frac: float = 0.25
+    load_mass_tolerance_frac: float = 0.4
+    load_mass_uncertainty_frac: float = 0.1
+    vehicle_mass_uncertainty_kg: float = 0.0
+    thrust_disturbance_bound_n: float | None = None
+    saturation_persist_s: float = 2.0
+    law_scale_fit: bool = True
+    law_scale_margin: float = DEFAULT_MARGIN
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "controller", Controller(self.controller))
+        except ValueError:
+            raise ConfigurationError(f"FlightConfig.controller must be one of {', '.join(c.value for c in Controller)}, "
+                                     f"got {self.controller!r}") from None
+        try:
+            self._check_numbers()
+        except ValueError as exc:
+            raise ConfigurationError(str(exc)) from None
+
+    def _check_numbers(self) -> None:
+        check_number("FlightConfig.law_scale_margin", self.law_scale_margin, lo=0.0, hi=0.5, lo_open=False)
+        check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
+        for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
+                  "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
+                  "load_mass_uncertainty_frac", "vehicle_mass_uncertainty_kg"):
+            check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
+        for k in ("cable_tolerance_frac", "load_mass_tolerance_frac", "saturation_persist_s"):
+            check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
+        if self.thrust_disturbance_bound_n is not None:
+            check_number("FlightConfig.thrust_disturbance_bound_n", self.thrust_disturbance_bound_n, lo=0.0)
+
+
+def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None) -> float:
+    """The projection's prior bound b_max [N] from the stated uncertainties (FlightConfig):
+    ``g (dM + frac m) + b_dist``, m the load mass flown (default: the configured one)."""
+    s = config.system
+    m = s.load_mass_kg if load_mass_kg is None else load_mass_kg
+    b_dist = config.estimator_params.b_max_n if config.thrust_disturbance_bound_n is None \
+        else config.thrust_disturbance_bound_n
+    return s.gravity_m_s2 * (config.vehicle_mass_uncertainty_kg + config.load_mass_uncertainty_frac * m) + b_dist
