@@ -18,17 +18,19 @@ a transition the new phase's motion is planned from the current state and its co
 computed at once -> attitude layer (:func:`app.core.attitude.attitude_setpoint`) with the
 thrust model.
 
-Switching without setpoint jumps:
+Each job has its own module, composed here:
 
-* vehicle-only -> slung-load (HANDOVER): both controllers run and their thrust vectors
-  ``F = U r`` [N, world] are blended, ``F = (1 - a) F_vehicle + a F_slung`` with
-  ``a = smoothstep(t / handover_blend_s)``; the slung-load reference starts *at the current
-  load position at rest* and blends into the mission (:class:`app.core.mission.BlendRef`);
-  b_hat starts from the vehicle controller's vertical integral (``b_hat0 = -M k_i I_z``: the
-  thrust error it had learned), so the thrust does not step.
-* any other switch of controller (failsafe HOLD, hand-back for the release): the last sent
-  thrust vector is frozen and blended into the new controller's over ``switch_blend_s``; the
-  vehicle controller's integral is pre-loaded with ``-b_hat / M``.
+* :mod:`app.core.flight_config` - the tuning constants, the :class:`~app.core.flight_config.Controller`
+  choice and :class:`~app.core.flight_config.FlightConfig`;
+* :mod:`app.core.flight_planning` - the motion each phase flies, planned on entering it;
+* :mod:`app.core.flight_blending` - which controller flies, and the blends that keep a switch
+  (the hand-over, a failsafe HOLD, the hand-back) free of setpoint jumps;
+* :mod:`app.core.flight_addons` - beyond the paper: drag feed-forward, the horizontal
+  integral force (and the older reference-shift integral); swing damping is in the cascade;
+* :mod:`app.core.flight_model_input` - the accelerations the sent command implies, given to
+  the estimator;
+* here: the step itself, preflight (:func:`preflight_report`, :func:`require_preflight`), the
+  load identification on lift-off and the estimator-saturation check.
 
 Baseline (``FlightConfig.controller = "baseline"``): in the slung-load phases the load-unaware
 PX4 cascade (PX4's default gains and limits, its hover thrust learned with the load hanging:
@@ -40,22 +42,6 @@ user could build without this project.
 
 The slung-load law flies with the length and time scales preflight fitted to the mission
 (:func:`preflight_report`, :mod:`app.core.envelope`): ``FlightComputer.law_scale``.
-
-Beyond the paper (each one a :class:`FlightConfig` field, 0 turns it off; the law itself is
-:mod:`app.core.controller`, unchanged):
-
-* drag feed-forward (``drag_ff_*``): the paper's model has no drag, and its bounded law is
-  soft, so 0.06 N of drag at 0.6 m/s costs ~0.17 m of error on the paper's circle;
-* a horizontal integral force on the vehicle, driven by the load error
-  (``load_force_integral_*``), for steady horizontal forces (wind), which b_hat (a
-  thrust-magnitude error) cannot remove (the older reference-shift integral,
-  ``load_integral_*``, is kept but off by default);
-* swing damping in the vehicle-only phases (``swing_damping_1_s``), so a hanging start or a
-  HOLD does not keep a swinging load;
-* the estimator is told the accelerations the sent thrust implies
-  (:func:`app.core.state_estimator.model_accelerations`): mocap noise in the cable rate w
-  otherwise biases b_hat through the ``v_om e_w . tau`` term of its update (b_hat 0.27 N
-  instead of 0.2 N and 2.5 cm of height error on the paper's circle at 0.2 mm noise).
 """
 
 from __future__ import annotations
@@ -72,15 +58,19 @@ from app.core.errors import MissionRefused
 from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
+from app.core.flight_addons import drag_compensated, drag_feedforward_n, force_integral_step, integral_shifted
+from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
+                                      smoothstep)
+from app.core.flight_model_input import model_input
+from app.core.flight_planning import PhasePlanner
+from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
 from app.core.phases import (SLUNG_PHASES, Action, Phase, PhaseInputs, PhaseMachine, PhaseParams)
 from app.core.reference import HoldReference, RefSample
-from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, model_accelerations
+from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
-from app.core.shaper import CableFeedForwardRef, ShapedRef, pendulum_frequency_rad_s, zv_impulses
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 from app.core.validation import all_finite
 
@@ -112,26 +102,6 @@ def _norm3(v) -> float:
     """|v| of a 3-vector (scalar arithmetic: numpy's overhead dominates on 3 elements)."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     return math.sqrt(x * x + y * y + z * z)
-
-
-def _smooth(x: float) -> float:
-    """C^1 smoothstep 3x^2 - 2x^3 on [0, 1] (blend weight)."""
-    x = min(max(x, 0.0), 1.0)
-    return x * x * (3.0 - 2.0 * x)
-
-
-class _Piecewise:
-    """Reference made of (start time, reference) pieces; the last started piece applies."""
-
-    def __init__(self, pieces):
-        self.pieces = list(pieces)
-
-    def sample(self, t_s: float) -> RefSample:
-        ref = self.pieces[0][1]
-        for t0, r in self.pieces:
-            if t_s >= t0:
-                ref = r
-        return ref.sample(t_s)
 
 
 def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
@@ -214,17 +184,16 @@ class FlightComputer:
             s.vehicle_mass_kg, s.load_mass_kg, PX4_BASELINE_GAINS,
             tilt_max_rad=min(PX4_TILTMAX_AIR_RAD, c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
             thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
-        self._shaper = zv_impulses(pendulum_frequency_rad_s(s.cable_length_m, s.gravity_m_s2))
-        self._shaped_src = None       # the load reference the shaped vehicle reference was built on
-        self._shaped_ref = None
+        #: the vehicle target of ``baseline`` / ``shaped`` in the slung-load phases
+        self.cascade_target = CascadeTarget(c.controller, s.cable_length_m, s.gravity_m_s2)
+        self.planner = PhasePlanner(mission)
         self.last_now_s: float | None = None
         self.yaw_sp_rad: float | None = None
         self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
         self.load_ref = None          # reference of the load position (slung-load phases)
         self.segment_end_s = math.inf
         self.track_start_s = math.nan
-        self.switch_t0_s = math.nan   # start of a frozen-force blend
-        self.switch_force_n: np.ndarray | None = None
+        self.switch = SwitchBlend(c.switch_blend_s)  # frozen-force blend of a controller switch
         self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
         self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
         self._fs_aside_planned = False
@@ -312,14 +281,15 @@ class FlightComputer:
         vehicle reference made on demand and the last force."""
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
-                self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n,
+                self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
                 tr.integral, tr._prev_vel)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
-         self.load_force_int_n, self.switch_t0_s, self.switch_force_n, self.vehicle_ref, self.last_force_n,
+         self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
          tr.integral, tr._prev_vel) = saved
+        self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
         """:meth:`_command`, with any arithmetic or input error turned into a non-finite
@@ -478,12 +448,9 @@ class FlightComputer:
                 and math.isfinite(now_s):
             # the cable may be longer than configured (by up to its tolerance): climb on once
             self._liftoff_extended = True
-            prof = self.mission.profile
             start = np.asarray(self.vehicle_ref.sample(now_s).pos_m, float)
-            climb = self.configured.cable_tolerance_frac * self.configured.system.cable_length_m + 0.02
-            leg = rest_to_rest(start, start + climb * E3, prof.liftoff_speed_m_s, prof.max_acc_m_s2)
-            self.vehicle_ref = ShiftedRef(leg, now_s)
-            self.segment_end_s = now_s + leg.duration_s + 2.0
+            self.vehicle_ref, self.segment_end_s = self.planner.liftoff_extension(
+                now_s, start, self.configured.system.cable_length_m, self.configured.cable_tolerance_frac)
             return False
         if self.machine.phase in (Phase.TAKEOFF, Phase.ASIDE) and self.vehicle_ref is not None:
             ref, t_end, target = self._segment_target
@@ -495,26 +462,19 @@ class FlightComputer:
 
     # ------------------------------------------------------------------------------------
     def _enter(self, phase: Phase, prev: Phase, now_s: float, est: StateEstimate, airborne: bool = False) -> None:
-        """Plan the new phase's motion from the current state."""
-        m, prof, s = self.mission, self.mission.profile, self.config.system
-        d = s.cable_length_m
+        """Enter ``phase``: reset or hand over the controllers it needs and plan its motion
+        from the current state (:class:`app.core.flight_planning.PhasePlanner`)."""
+        plan = self.planner
         P = est.vehicle_pos_meas_m.copy()
         p = est.load_pos_m.copy()
-        vmax, amax = prof.max_speed_m_s, prof.max_acc_m_s2
         was_slung = prev in SLUNG_PHASES
         self.segment_end_s = math.inf
         if phase == Phase.TAKEOFF:
             self.vehicle.reset()
-            target = np.array([p[0], p[1], p[2] + d - prof.slack_margin_m])
-            leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, amax)
-            self.vehicle_ref = ShiftedRef(leg, now_s)
-            self.segment_end_s = now_s + leg.duration_s
+            self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self.config.system.cable_length_m)
         elif phase == Phase.LIFTOFF:
             start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
-            climb = prof.slack_margin_m + prof.liftoff_height_m + 0.05
-            leg = rest_to_rest(start, np.asarray(start) + climb * E3, prof.liftoff_speed_m_s, amax)
-            self.vehicle_ref = ShiftedRef(leg, now_s)
-            self.segment_end_s = now_s + leg.duration_s + 2.0
+            self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start)
         elif phase == Phase.SETTLE:
             if prev == Phase.PREFLIGHT:  # hanging start: hold where we are
                 if self.vehicle_ref is None:  # not yet held in PREFLIGHT: start the hold here
@@ -528,47 +488,22 @@ class FlightComputer:
             s = self.config.system
             hold_vehicle = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref = HoldReference(hold_vehicle)
-            b0 = -s.vehicle_mass_kg * float(self.vehicle.g.ki_z * self.vehicle.integral[2])
-            bound = self.config.estimator_params.bound_n
-            self.slung.reset(b_hat_n=min(max(b0, -bound), bound))
+            self.slung.reset(b_hat_n=handover_b_hat0(s.vehicle_mass_kg, self.vehicle.g.ki_z, self.vehicle.integral[2],
+                                                     self.config.estimator_params.bound_n))
             self.load_int_m_s = np.zeros(3)
             self.load_force_int_n = np.zeros(3)
-            t_m0 = now_s + prof.handover_blend_s
-            self.track_start_s = t_m0
-            mission_ref = ShiftedRef(m.reference, t_m0)
-            dist = float(np.linalg.norm(mission_ref.sample(t_m0).pos_m - p))
-            T = max(prof.blend_in_s, 2.5 * dist / vmax)
-            self.load_ref = BlendRef(HoldReference(p), mission_ref, t_m0, T)
+            self.load_ref, self.track_start_s = plan.handover(now_s, p)
         elif phase == Phase.TRACK:
-            self.segment_end_s = self.track_start_s + m.track_duration_s
+            self.segment_end_s = self.track_start_s + self.mission.track_duration_s
         elif phase == Phase.HOVER:
-            last = self.load_ref.sample(now_s)
-            self.load_ref = BlendRef(self.load_ref, HoldReference(last.pos_m), now_s, 4.0)
+            self.load_ref = plan.hover(now_s, self.load_ref)
         elif phase == Phase.SETDOWN:
-            A = np.array([m.setdown_xy_m[0], m.setdown_xy_m[1], m.floor_z_m + prof.setdown_hover_m])
-            low = A.copy()
-            low[2] = m.floor_z_m + prof.setdown_low_m
-            cur = self.load_ref.sample(now_s)
-            dist = float(np.linalg.norm(cur.pos_m - A))
-            T_out = max(6.0, 2.5 * dist / vmax + 2.0 * float(np.linalg.norm(cur.vel_m_s)) / amax)
-            t2 = now_s + T_out + 1.0
-            lower = rest_to_rest(A, low, prof.lower_speed_m_s, amax)
-            self.load_ref = _Piecewise([(now_s, BlendRef(self.load_ref, HoldReference(A), now_s, T_out)),
-                                        (t2, ShiftedRef(lower, t2))])
-            self.segment_end_s = t2 + lower.duration_s + 1.0
+            self.load_ref, self.segment_end_s = plan.setdown(now_s, self.load_ref)
         elif phase == Phase.RELEASE:
             self._hand_back(now_s)
-            # down until the cable is slack: from wherever the load really is (the soft law may
-            # hold it a few cm above its reference when the mass is off), plus the slack margin
-            drop = max(prof.setdown_low_m, float(p[2]) - m.floor_z_m) + prof.slack_margin_m + 0.1
-            leg = rest_to_rest(P, P - drop * E3, prof.lower_speed_m_s, amax)
-            self.vehicle_ref = ShiftedRef(leg, now_s)
-            self.segment_end_s = now_s + leg.duration_s + 1.0
+            self.vehicle_ref, self.segment_end_s = plan.release(now_s, P, p)
         elif phase == Phase.ASIDE:
-            target = self._aside_target(P, p)
-            leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, amax)
-            self.vehicle_ref = ShiftedRef(leg, now_s)
-            self.segment_end_s = now_s + leg.duration_s
+            self.vehicle_ref, self.segment_end_s = plan.aside(now_s, P, p)
         elif phase in (Phase.LAND, Phase.FAILSAFE_LAND):
             if was_slung or prev == Phase.HANDOVER:
                 self._hand_back(now_s)
@@ -582,47 +517,19 @@ class FlightComputer:
 
     def _set_model_input(self, status: VehicleStatus, est: StateEstimate, q, thrust_norm: float) -> None:
         """Give the estimator the accelerations the sent command implies until the next step
-        (:func:`app.core.state_estimator.model_accelerations`): thrust from the thrust model
-        plus b_hat along the *current* body z axis (so the attitude loop's lag is in it), and
-        the external force the horizontal integral has learned (-F_I)."""
+        (:mod:`app.core.flight_model_input`)."""
         c, s = self.config, self.config.system
         if status.landed or not status.armed or not (est.vehicle_ok and est.load_ok):
             self.estimator.set_model_acceleration(None, None)
             return
-        U = thrust_force_n(thrust_norm, c.thrust_model) + self.slung.b_hat_n
-        # the horizontal integral force is the flight code's estimate of the steady external
-        # force on the vehicle (wind): F_I ~ -F_ext once settled, so the model carries -F_I
-        w, x, y, z = (float(c) for c in q)  # body z axis in world: quat_to_rotmat(q)[:, 2]
-        F = U * np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))) - self.load_force_int_n
-        floor = self.mission.floor_z_m
-        on_floor = float(est.load_pos_m[2]) < floor + 0.01
-        # the measured cable length once known (SETTLE on); before, a load off the floor on a
-        # cable no shorter than the tolerance allows is taken as hanging
-        d_id = self._cable_length_id_m
-        if math.isfinite(d_id):
-            d, taut = d_id, est.cable_dist_m > d_id - 0.01 and not on_floor
-        else:
-            d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
-            d = s.cable_length_m
-            taut = est.cable_dist_m > min(d, d_min) - 0.01 and float(est.load_pos_m[2]) > floor + 0.03 \
-                if est.cable_dist_m < d - 0.01 else not on_floor
-        aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, d, est.cable_dir,
-                                     est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut, on_floor,
-                                     c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m, s.gravity_m_s2)
-        if all_finite(aV) and all_finite(al):
-            self.estimator.set_model_acceleration(aV, al)
-        else:
-            self.estimator.set_model_acceleration(None, None)
+        d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
+        acc = model_input(est, thrust_norm, q, self.slung.b_hat_n, self.load_force_int_n, s, c.thrust_model,
+                          self.mission.floor_z_m, self._cable_length_id_m, d_min, c.drag_ff_vehicle_n_s_m,
+                          c.drag_ff_load_n_s_m)
+        self.estimator.set_model_acceleration(*(acc if acc is not None else (None, None)))
 
     def _plan_descent(self, now_s: float, P: np.ndarray) -> None:
-        """Vertical descent from P [m] to below the floor (landed ends it); none without a
-        pose (the command is then open-loop and the descent is planned once it is tracked)."""
-        if not all_finite(P):
-            self.vehicle_ref = None
-            return
-        prof = self.mission.profile
-        target = np.array([P[0], P[1], self.mission.floor_z_m - 0.05])
-        self.vehicle_ref = ShiftedRef(rest_to_rest(P, target, prof.land_speed_m_s, prof.max_acc_m_s2), now_s)
+        self.vehicle_ref = self.planner.descent(now_s, P)
 
     def _failsafe_land_aside(self, now_s: float, est: StateEstimate) -> None:
         """During FAILSAFE_LAND with the load hanging, the vertical descent puts the load on
@@ -639,39 +546,17 @@ class FlightComputer:
         P, p = est.vehicle_pos_meas_m.copy(), est.load_pos_m.copy()
         if P[2] - m.floor_z_m < prof.aside_height_m:
             return  # already low: just land
-        target = self._aside_target(P, p)
-        leg1 = rest_to_rest(P, target, prof.takeoff_speed_m_s, prof.max_acc_m_s2)
-        t1 = now_s + leg1.duration_s
-        leg2 = rest_to_rest(target, np.array([target[0], target[1], m.floor_z_m - 0.05]), prof.land_speed_m_s,
-                            prof.max_acc_m_s2)
-        self.vehicle_ref = _Piecewise([(now_s, ShiftedRef(leg1, now_s)), (t1, ShiftedRef(leg2, t1))])
+        self.vehicle_ref = self.planner.aside_then_land(now_s, P, p)
         self._fs_aside_planned = True
 
-    def _aside_target(self, P: np.ndarray, p: np.ndarray) -> np.ndarray:
-        """Where the vehicle goes beside the set-down load [m, world]: ``aside_m`` from the
-        load, horizontally away from it along the vehicle's offset (x if the vehicle is within
-        5 cm of straight above), at ``aside_height_m`` above the floor."""
-        m, prof = self.mission, self.mission.profile
-        h = P[:2] - p[:2]
-        u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
-        return np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
-
     def _freeze_switch(self, now_s: float) -> None:
-        if self.last_force_n is not None and all_finite(self.last_force_n):
-            self.switch_t0_s, self.switch_force_n = now_s, self.last_force_n.copy()
+        self.switch.freeze(now_s, self.last_force_n)
 
     def _hand_back(self, now_s: float) -> None:
         """Slung-load -> vehicle-only: pre-load the integral with b_hat, blend from the last force."""
-        M = self.config.system.vehicle_mass_kg
-        ki_z = self.vehicle.g.ki_z
-        integ = np.zeros(3)
-        if ki_z > 0 and self.config.controller is Controller.SLUNG:
-            integ[2] = -self.slung.b_hat_n / (M * ki_z)
-        elif self.config.controller.is_cascade:
-            # the tracker's integral acts on (M + m)(a + g); the vehicle cascade's on M (a + g)
-            s = self.config.system
-            integ = self.tracker.integral * ((M + s.load_mass_kg) / M)
-        self.vehicle.reset(integ)
+        s = self.config.system
+        self.vehicle.reset(hand_back_integral(self.config.controller, self.slung.b_hat_n, s.vehicle_mass_kg,
+                                              s.load_mass_kg, self.vehicle.g.ki_z, self.tracker.integral))
         self._freeze_switch(now_s)
 
     # ------------------------------------------------------------------------------------
@@ -707,67 +592,28 @@ class FlightComputer:
     def _tracker_force(self, now_s, dt, est: StateEstimate):
         """The baseline's / shaped comparison's command in the slung-load phases: the PX4
         cascade (:data:`PX4_BASELINE_GAINS`, hover thrust with the load) flying the vehicle at
-        ``p* + d e3`` (baseline) or at ``p_s + d n*(p_s'')`` with p_s the ZV-shaped load
-        reference (shaped, :mod:`app.core.shaper`)."""
+        the :class:`~app.core.flight_blending.CascadeTarget` of the load reference."""
         s = self.config.system
-        if self.config.controller is Controller.SHAPED:
-            if self._shaped_src is not self.load_ref:
-                self._shaped_src = self.load_ref
-                self._shaped_ref = CableFeedForwardRef(ShapedRef(self.load_ref, self._shaper), s.cable_length_m,
-                                                       s.gravity_m_s2)
-            r = self._shaped_ref.sample(now_s)
-            pos = r.pos_m
-        else:
-            r = self.load_ref.sample(now_s)
-            pos = np.asarray(r.pos_m) + s.cable_length_m * E3
+        pos, r = self.cascade_target.sample(self.load_ref, now_s, s.cable_length_m, s.gravity_m_s2)
         return self.tracker.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
                                  1.0, acc_m_s2=est.vehicle_acc_m_s2, hover_with_load=True)
 
-    def _integral_shifted(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> RefSample:
-        """Reference shifted by the slow horizontal integral (see FlightConfig)."""
+    def _law_reference(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> RefSample:
+        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`): the
+        load drag folded in, shifted by the slow horizontal integral; advances the integral
+        force F_I. The integrals before this step are kept in ``_int_prev`` / ``_fint_prev``
+        for the anti-windup (the caller restores them when the law saturates)."""
         c = self.config
+        k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
         self._int_prev = self.load_int_m_s.copy()
-        if c.load_integral_1_s <= 0.0:
-            return ref
-        e = np.asarray(est.load_pos_m) - np.asarray(ref.pos_m)
-        e[2] = 0.0
-        if ph != Phase.HANDOVER and all_finite(e):
-            lim = c.load_integral_max_m / c.load_integral_1_s
-            self.load_int_m_s = np.clip(self.load_int_m_s + e * dt, -lim, lim)
-        shift = -c.load_integral_1_s * self.load_int_m_s
-        shift_rate = -c.load_integral_1_s * e if ph != Phase.HANDOVER else np.zeros(3)
-        return RefSample(np.asarray(ref.pos_m) + shift, np.asarray(ref.vel_m_s) + shift_rate, ref.acc_m_s2,
-                         ref.jerk_m_s3, ref.snap_m_s4)
-
-    def _force_integral_step(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> None:
-        """Advance the horizontal integral force F_I [N, world] (see FlightConfig); the caller
-        restores ``_fint_prev`` when the law saturates (anti-windup)."""
-        c = self.config
-        self._fint_prev = self.load_force_int_n  # never modified in place: replaced below
-        k = c.load_force_integral_n_m_s
-        if k <= 0.0 or ph == Phase.HANDOVER:
-            return
-        p, r = est.load_pos_m, ref.pos_m
-        e0, e1 = float(p[0]) - float(r[0]), float(p[1]) - float(r[1])
-        if math.isfinite(e0) and math.isfinite(e1):
-            lim = c.load_force_integral_max_n
-            f0, f1, f2 = (float(x) for x in self.load_force_int_n)
-            self.load_force_int_n = np.array((min(max(f0 - k * e0 * dt, -lim), lim),
-                                              min(max(f1 - k * e1 * dt, -lim), lim), min(max(f2, -lim), lim)))
-
-    def _drag_compensated(self, ref: RefSample) -> RefSample:
-        """The law's reference with the load's drag folded into its acceleration:
-        ``g(t) = g e3 + p*'' + (c_l/m) p*'`` (and its derivatives), so that at the equilibrium
-        the cable supplies ``m (g e3 + p*'') + c_l p*'`` and the load follows p* despite the
-        drag (which the law, with its soft gains, would otherwise leave as an error ~ F/(0.2 m)).
-        The input map then asks ``(M+m)(c_l/m) p*'`` more thrust, of which only ``c_l p*'`` is
-        needed: the caller subtracts ``M (c_l/m) p*'`` from the thrust vector."""
-        k = self.config.drag_ff_load_n_s_m / self.config.system.load_mass_kg
-        if k == 0.0:
-            return ref
-        return RefSample(ref.pos_m, ref.vel_m_s, np.asarray(ref.acc_m_s2) + k * np.asarray(ref.vel_m_s),
-                         np.asarray(ref.jerk_m_s3) + k * np.asarray(ref.acc_m_s2),
-                         np.asarray(ref.snap_m_s4) + k * np.asarray(ref.jerk_m_s3))
+        ref_law, self.load_int_m_s = integral_shifted(drag_compensated(ref, k_l), est.load_pos_m, self.load_int_m_s,
+                                                      dt, c.load_integral_1_s, c.load_integral_max_m,
+                                                      ph != Phase.HANDOVER)
+        self._fint_prev = self.load_force_int_n
+        if c.load_force_integral_n_m_s > 0.0 and ph != Phase.HANDOVER:
+            self.load_force_int_n = force_integral_step(self.load_force_int_n, est.load_pos_m, ref.pos_m, dt,
+                                                        c.load_force_integral_n_m_s, c.load_force_integral_max_n)
+        return ref_law
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
@@ -808,8 +654,7 @@ class FlightComputer:
             out["load_ref"] = ref
             if c.controller is Controller.SLUNG:
                 try:
-                    ref_law = self._integral_shifted(self._drag_compensated(ref), est, dt, ph)
-                    self._force_integral_step(ref, est, dt, ph)
+                    ref_law = self._law_reference(ref, est, dt, ph)
                     fo = self.slung.step(dt, est.load_pos_m, est.load_vel_m_s, est.vehicle_pos_m, est.vehicle_vel_m_s,
                                          q, ref_law, yaw)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
@@ -817,9 +662,10 @@ class FlightComputer:
                         self.load_force_int_n = self._fint_prev
                     F_slung = fo.thrust_sent_n * fo.thrust_dir_sent_world
                     # vehicle drag where the thrust acts; the load-drag term of the law's
-                    # reference is taken back out of the vehicle's share (see _drag_compensated)
+                    # reference is taken back out of the vehicle's share (flight_addons)
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
-                    drag_ff = c.drag_ff_vehicle_n_s_m * est.vehicle_vel_m_s - c.system.vehicle_mass_kg * k_l * np.asarray(ref.vel_m_s)
+                    drag_ff = drag_feedforward_n(c.drag_ff_vehicle_n_s_m, est.vehicle_vel_m_s, c.system.vehicle_mass_kg,
+                                                 k_l, ref.vel_m_s)
                     F_slung = F_slung + drag_ff + self.load_force_int_n
                     drag_ff = drag_ff + self.load_force_int_n   # anything added to U r: attitude recomputed below
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
@@ -851,13 +697,13 @@ class FlightComputer:
                             "thrust_n": vc.thrust_n, "alpha": 1.0}
         if ph == Phase.HANDOVER:
             t0 = self.machine.since_s if self.machine.since_s is not None else now_s
-            alpha = _smooth((now_s - t0) / self.mission.profile.handover_blend_s)
+            alpha = smoothstep((now_s - t0) / self.mission.profile.handover_blend_s)
             vc = self._vehicle_force(now_s, dt, est, taut=1.0)
             F_v = vc.force_world_n
             if F_slung is None:  # fault: keep the vehicle-only command; the machine fails safe
                 F, alpha = F_v, 0.0
             else:
-                F = (1.0 - alpha) * F_v + alpha * F_slung
+                F = blend(F_v, F_slung, alpha)
             rdot = alpha * self.slung.thrust_dir_rate_world_1_s if F_slung is not None else None
             att = self._attitude(F, q, yaw, rdot)
             self.last_force_n = F
@@ -866,11 +712,7 @@ class FlightComputer:
         # vehicle-only phases (and a slung phase whose law just failed)
         vc = self._vehicle_force(now_s, dt, est)
         F = vc.force_world_n
-        if math.isfinite(self.switch_t0_s) and self.switch_force_n is not None:
-            a = _smooth((now_s - self.switch_t0_s) / c.switch_blend_s)
-            F = (1.0 - a) * self.switch_force_n + a * F
-            if a >= 1.0:
-                self.switch_t0_s, self.switch_force_n = math.nan, None
+        F = self.switch.apply(now_s, F)
         if not all_finite(F):
             out["numeric_ok"] = False
             F = self._hold_force_n(est)

@@ -78,7 +78,7 @@ class FlightConfig:
     drag_ff_vehicle_n_s_m, drag_ff_load_n_s_m: identified linear drag coefficients [N s/m]
     of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
     vehicle's drag acts where the thrust does) and the load's drag enters the law's
-    reference acceleration (:meth:`FlightComputer._drag_compensated`).
+    reference acceleration (:func:`app.core.flight_addons.drag_compensated`).
     load_integral_1_s, load_integral_max_m: slow horizontal integral action on the load
     error (beyond the paper): the law's reference is shifted by ``s = -k_I int(e_xy) dt``
     (``s' = -k_I e_xy`` is added to the reference velocity; higher derivatives of the slow

@@ -1,0 +1,82 @@
+"""The flight computer's additions to the paper's law (each a :class:`FlightConfig` gain, 0
+turns it off; the law itself, :mod:`app.core.controller`, is unchanged):
+
+* drag feed-forward (:func:`drag_compensated`, :func:`drag_feedforward_n`): the paper's model
+  has no drag and its bounded law is soft, so 0.06 N of drag at 0.6 m/s would cost ~0.17 m of
+  error on the paper's circle;
+* a horizontal integral force on the vehicle driven by the load error
+  (:func:`force_integral_step`), for steady horizontal forces (wind), which b_hat (a
+  thrust-magnitude error) cannot remove; the older reference-shift integral
+  (:func:`integral_shifted`) is kept but off by default;
+* swing damping in the vehicle-only phases lives in the cascade
+  (:meth:`app.core.vehicle_control.VehiclePositionController.step`, ``swing_damping_1_s``).
+
+All functions are pure: they take the integrator state and return the new one, so the flight
+computer decides when a step is undone (anti-windup while the law saturates).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.core.reference import RefSample
+from app.core.validation import all_finite
+
+
+def drag_compensated(ref: RefSample, k_load_1_s: float) -> RefSample:
+    """The law's reference with the load's drag folded into its acceleration,
+    ``k = c_l / m`` [1/s]: ``g(t) = g e3 + p*'' + k p*'`` (and its derivatives), so that at the
+    equilibrium the cable supplies ``m (g e3 + p*'') + c_l p*'`` and the load follows p* despite
+    the drag (which the law, with its soft gains, would otherwise leave as an error ~ F/(0.2 m)).
+    The input map then asks ``(M+m) k p*'`` more thrust, of which only ``c_l p*'`` is needed:
+    :func:`drag_feedforward_n` takes ``M k p*'`` back out of the thrust vector."""
+    k = k_load_1_s
+    if k == 0.0:
+        return ref
+    return RefSample(ref.pos_m, ref.vel_m_s, np.asarray(ref.acc_m_s2) + k * np.asarray(ref.vel_m_s),
+                     np.asarray(ref.jerk_m_s3) + k * np.asarray(ref.acc_m_s2),
+                     np.asarray(ref.snap_m_s4) + k * np.asarray(ref.jerk_m_s3))
+
+
+def drag_feedforward_n(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg: float, k_load_1_s: float,
+                       ref_vel_m_s) -> np.ndarray:
+    """Force added to the law's ``U r`` [N, world]: the vehicle's drag ``c_V V`` where the
+    thrust acts, less the vehicle's share ``M k p*'`` of the load-drag term
+    :func:`drag_compensated` put in the reference."""
+    return c_vehicle_n_s_m * vehicle_vel_m_s - vehicle_mass_kg * k_load_1_s * np.asarray(ref_vel_m_s)
+
+
+def integral_shifted(ref: RefSample, load_pos_m, integral_m_s: np.ndarray, dt_s: float, k_1_s: float,
+                     max_shift_m: float, integrate: bool) -> tuple[RefSample, np.ndarray]:
+    """(the reference shifted by the slow horizontal integral, the new integral [m s]): the
+    shift is ``s = -k int(e_xy) dt`` clamped to ``max_shift_m``, and ``s' = -k e_xy`` is added
+    to the reference velocity (higher derivatives of the slow shift are neglected). ``integrate``
+    False (the hand-over blend) holds the integral and adds no rate. k = 0: ``ref`` unchanged."""
+    if k_1_s <= 0.0:
+        return ref, integral_m_s
+    e = np.asarray(load_pos_m) - np.asarray(ref.pos_m)
+    e[2] = 0.0
+    if integrate and all_finite(e):
+        lim = max_shift_m / k_1_s
+        integral_m_s = np.clip(integral_m_s + e * dt_s, -lim, lim)
+    shift = -k_1_s * integral_m_s
+    shift_rate = -k_1_s * e if integrate else np.zeros(3)
+    return RefSample(np.asarray(ref.pos_m) + shift, np.asarray(ref.vel_m_s) + shift_rate, ref.acc_m_s2,
+                     ref.jerk_m_s3, ref.snap_m_s4), integral_m_s
+
+
+def force_integral_step(force_n: np.ndarray, load_pos_m, ref_pos_m, dt_s: float, k_n_m_s: float,
+                        max_n: float) -> np.ndarray:
+    """The horizontal integral force after one step [N, world]: ``F_I' = -k e_xy`` with e the
+    load error, each axis clamped to ``max_n``; unchanged for a non-finite error. A new array
+    (``force_n`` is never modified, so the caller can keep it to undo the step)."""
+    p, r = load_pos_m, ref_pos_m
+    e0, e1 = float(p[0]) - float(r[0]), float(p[1]) - float(r[1])
+    if not (math.isfinite(e0) and math.isfinite(e1)):
+        return force_n
+    f0, f1, f2 = (float(x) for x in force_n)
+    k, lim = k_n_m_s, max_n
+    return np.array((min(max(f0 - k * e0 * dt_s, -lim), lim), min(max(f1 - k * e1 * dt_s, -lim), lim),
+                     min(max(f2, -lim), lim)))

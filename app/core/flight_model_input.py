@@ -1,0 +1,61 @@
+"""The estimator's model input: the accelerations the sent command implies until the next
+step (:func:`app.core.state_estimator.model_accelerations`), which the mocap filters predict
+with. Without it, mocap noise in the cable rate w biases b_hat through the ``v_om e_w . tau``
+term of its update (b_hat 0.27 N instead of 0.2 N and 2.5 cm of height error on the paper's
+circle at 0.2 mm noise).
+
+The force on the vehicle is the thrust model's thrust plus b_hat along the *current* body z
+axis (so the attitude loop's lag is in it), less the horizontal integral force F_I (the
+flight code's estimate of the steady external force, wind: F_I ~ -F_ext once settled).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from app.core.params import SystemParams, ThrustModelParams
+from app.core.state_estimator import StateEstimate, model_accelerations
+from app.core.thrust_model import thrust_force_n
+from app.core.validation import all_finite
+
+
+def model_force_n(thrust_norm: float, thrust_model: ThrustModelParams, b_hat_n: float, q_wxyz,
+                  force_integral_n: np.ndarray) -> np.ndarray:
+    """Force the command puts on the vehicle [N, world]: ``(U(thrust_norm) + b_hat) z_body - F_I``."""
+    U = thrust_force_n(thrust_norm, thrust_model) + b_hat_n
+    w, x, y, z = (float(c) for c in q_wxyz)  # body z axis in world: quat_to_rotmat(q)[:, 2]
+    return U * np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))) - force_integral_n
+
+
+def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, cable_length_m: float,
+                cable_length_min_m: float) -> tuple[float, bool, bool]:
+    """(cable length d [m], taut, load on the floor) the model flies: the measured length once
+    known (then taut within 1 cm of it, off the floor); before, the configured length, and a
+    load off the floor on a cable no shorter than the tolerance allows (``cable_length_min_m``)
+    counts as hanging."""
+    on_floor = float(est.load_pos_m[2]) < floor_z_m + 0.01
+    d_id = cable_length_id_m
+    if math.isfinite(d_id):
+        return d_id, est.cable_dist_m > d_id - 0.01 and not on_floor, on_floor
+    d = cable_length_m
+    taut = est.cable_dist_m > min(d, cable_length_min_m) - 0.01 and float(est.load_pos_m[2]) > floor_z_m + 0.03 \
+        if est.cable_dist_m < d - 0.01 else not on_floor
+    return d, taut, on_floor
+
+
+def model_input(est: StateEstimate, thrust_norm: float, q_wxyz, b_hat_n: float, force_integral_n: np.ndarray,
+                system: SystemParams, thrust_model: ThrustModelParams, floor_z_m: float, cable_length_id_m: float,
+                cable_length_min_m: float, drag_vehicle_n_s_m: float, drag_load_n_s_m: float):
+    """(vehicle, load) accelerations [m/s^2, world] to give the estimator, or None when they
+    are not finite."""
+    s = system
+    F = model_force_n(thrust_norm, thrust_model, b_hat_n, q_wxyz, force_integral_n)
+    d, taut, on_floor = cable_model(est, floor_z_m, cable_length_id_m, s.cable_length_m, cable_length_min_m)
+    aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, d, est.cable_dir,
+                                 est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut, on_floor,
+                                 drag_vehicle_n_s_m, drag_load_n_s_m, s.gravity_m_s2)
+    if all_finite(aV) and all_finite(al):
+        return aV, al
+    return None

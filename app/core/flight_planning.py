@@ -1,0 +1,138 @@
+"""Per-phase motion planning of the flight computer: the reference each phase flies, planned
+from the current state when the phase is entered (:meth:`app.core.flight.FlightComputer.step`).
+
+Vehicle-only phases get a *vehicle* position reference, the slung-load phases a *load*
+position reference; every leg is a rest-to-rest move (:func:`app.core.mission.rest_to_rest`)
+at the mission profile's speeds and acceleration, so each phase starts and ends at rest and
+the switch between references never steps the setpoint. Each planner returns the reference
+and the time its segment ends (``segment_end_s``, when the phase machine may move on).
+"""
+
+from __future__ import annotations
+
+
+import numpy as np
+
+from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
+from app.core.reference import HoldReference, RefSample
+from app.core.validation import all_finite
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+class Piecewise:
+    """Reference made of (start time, reference) pieces; the last started piece applies."""
+
+    def __init__(self, pieces):
+        self.pieces = list(pieces)
+
+    def sample(self, t_s: float) -> RefSample:
+        ref = self.pieces[0][1]
+        for t0, r in self.pieces:
+            if t_s >= t0:
+                ref = r
+        return ref.sample(t_s)
+
+
+class PhasePlanner:
+    """The references of one mission's phases (positions [m] world z up, times [s] on the
+    flight computer's clock)."""
+
+    def __init__(self, mission: MissionSpec):
+        self.mission = mission
+        self.profile = mission.profile
+
+    # -- vehicle-only phases ---------------------------------------------------------------
+    def takeoff(self, now_s: float, P: np.ndarray, p: np.ndarray, cable_length_m: float):
+        """Up to just below a taut cable: the vehicle ``d - slack_margin`` above the load."""
+        prof = self.profile
+        target = np.array([p[0], p[1], p[2] + cable_length_m - prof.slack_margin_m])
+        leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, prof.max_acc_m_s2)
+        return ShiftedRef(leg, now_s), now_s + leg.duration_s
+
+    def liftoff(self, now_s: float, start) -> tuple:
+        """Climb by the slack margin, the lift-off height and 5 cm, then 2 s to settle."""
+        prof = self.profile
+        climb = prof.slack_margin_m + prof.liftoff_height_m + 0.05
+        leg = rest_to_rest(start, np.asarray(start) + climb * E3, prof.liftoff_speed_m_s, prof.max_acc_m_s2)
+        return ShiftedRef(leg, now_s), now_s + leg.duration_s + 2.0
+
+    def liftoff_extension(self, now_s: float, start: np.ndarray, cable_length_m: float, tolerance_frac: float):
+        """A further climb once, for a cable longer than configured (up to its tolerance)."""
+        prof = self.profile
+        climb = tolerance_frac * cable_length_m + 0.02
+        leg = rest_to_rest(start, start + climb * E3, prof.liftoff_speed_m_s, prof.max_acc_m_s2)
+        return ShiftedRef(leg, now_s), now_s + leg.duration_s + 2.0
+
+    def release(self, now_s: float, P: np.ndarray, p: np.ndarray):
+        """Down until the cable is slack: from wherever the load really is (the soft law may
+        hold it a few cm above its reference when the mass is off), plus the slack margin."""
+        m, prof = self.mission, self.profile
+        drop = max(prof.setdown_low_m, float(p[2]) - m.floor_z_m) + prof.slack_margin_m + 0.1
+        leg = rest_to_rest(P, P - drop * E3, prof.lower_speed_m_s, prof.max_acc_m_s2)
+        return ShiftedRef(leg, now_s), now_s + leg.duration_s + 1.0
+
+    def aside_target(self, P: np.ndarray, p: np.ndarray) -> np.ndarray:
+        """Where the vehicle goes beside the set-down load [m, world]: ``aside_m`` from the
+        load, horizontally away from it along the vehicle's offset (x if the vehicle is within
+        5 cm of straight above), at ``aside_height_m`` above the floor."""
+        m, prof = self.mission, self.profile
+        h = P[:2] - p[:2]
+        u = h / np.linalg.norm(h) if np.linalg.norm(h) > 0.05 else np.array([1.0, 0.0])
+        return np.array([p[0] + prof.aside_m * u[0], p[1] + prof.aside_m * u[1], m.floor_z_m + prof.aside_height_m])
+
+    def aside(self, now_s: float, P: np.ndarray, p: np.ndarray):
+        prof = self.profile
+        leg = rest_to_rest(P, self.aside_target(P, p), prof.takeoff_speed_m_s, prof.max_acc_m_s2)
+        return ShiftedRef(leg, now_s), now_s + leg.duration_s
+
+    def descent(self, now_s: float, P: np.ndarray):
+        """Vertical descent from P [m] to 5 cm below the floor (landed ends it); None without a
+        pose (the command is then open-loop and the descent is planned once it is tracked)."""
+        if not all_finite(P):
+            return None
+        prof = self.profile
+        target = np.array([P[0], P[1], self.mission.floor_z_m - 0.05])
+        return ShiftedRef(rest_to_rest(P, target, prof.land_speed_m_s, prof.max_acc_m_s2), now_s)
+
+    def aside_then_land(self, now_s: float, P: np.ndarray, p: np.ndarray) -> Piecewise:
+        """Beside the set-down load (:meth:`aside_target`), then straight down."""
+        m, prof = self.mission, self.profile
+        target = self.aside_target(P, p)
+        leg1 = rest_to_rest(P, target, prof.takeoff_speed_m_s, prof.max_acc_m_s2)
+        t1 = now_s + leg1.duration_s
+        leg2 = rest_to_rest(target, np.array([target[0], target[1], m.floor_z_m - 0.05]), prof.land_speed_m_s,
+                            prof.max_acc_m_s2)
+        return Piecewise([(now_s, ShiftedRef(leg1, now_s)), (t1, ShiftedRef(leg2, t1))])
+
+    # -- slung-load phases -----------------------------------------------------------------
+    def handover(self, now_s: float, p: np.ndarray):
+        """(load reference, tracking start [s]): the load held where it is at rest, blended
+        into the mission's reference (started at the end of the hand-over blend) over at least
+        ``blend_in_s`` and 2.5 |distance| / v_max."""
+        m, prof = self.mission, self.profile
+        t_m0 = now_s + prof.handover_blend_s
+        mission_ref = ShiftedRef(m.reference, t_m0)
+        dist = float(np.linalg.norm(mission_ref.sample(t_m0).pos_m - p))
+        T = max(prof.blend_in_s, 2.5 * dist / prof.max_speed_m_s)
+        return BlendRef(HoldReference(p), mission_ref, t_m0, T), t_m0
+
+    @staticmethod
+    def hover(now_s: float, load_ref):
+        """Blend (4 s) from the current load reference to holding where it is now."""
+        last = load_ref.sample(now_s)
+        return BlendRef(load_ref, HoldReference(last.pos_m), now_s, 4.0)
+
+    def setdown(self, now_s: float, load_ref):
+        """To ``setdown_hover_m`` above the set-down point, then lowered to ``setdown_low_m``."""
+        m, prof = self.mission, self.profile
+        A = np.array([m.setdown_xy_m[0], m.setdown_xy_m[1], m.floor_z_m + prof.setdown_hover_m])
+        low = A.copy()
+        low[2] = m.floor_z_m + prof.setdown_low_m
+        cur = load_ref.sample(now_s)
+        dist = float(np.linalg.norm(cur.pos_m - A))
+        T_out = max(6.0, 2.5 * dist / prof.max_speed_m_s + 2.0 * float(np.linalg.norm(cur.vel_m_s)) / prof.max_acc_m_s2)
+        t2 = now_s + T_out + 1.0
+        lower = rest_to_rest(A, low, prof.lower_speed_m_s, prof.max_acc_m_s2)
+        ref = Piecewise([(now_s, BlendRef(load_ref, HoldReference(A), now_s, T_out)), (t2, ShiftedRef(lower, t2))])
+        return ref, t2 + lower.duration_s + 1.0

@@ -1,0 +1,126 @@
+"""Per-phase motion planning (app.core.flight_planning.PhasePlanner): every leg starts where
+the vehicle (or the load reference) is, at rest, ends at rest where the phase needs it, stays
+within the profile's speed, and its segment ends no earlier than the leg."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from app.core.flight_planning import Piecewise, PhasePlanner
+from app.core.mission import mission_from_dict
+from app.core.reference import HoldReference
+
+MISSION = mission_from_dict({"reference": {"kind": "circle", "center_m": [0.0, 0.0, 1.2], "radius_m": 0.5,
+                                           "rev_per_s": 0.1, "duration_s": 20.0}, "setdown_xy_m": [0.4, -0.3]})
+PLAN = PhasePlanner(MISSION)
+PROF = MISSION.profile
+D = 0.5
+
+
+def _check_leg(ref, t0, t_end, start, end, speed, tol=1e-9):
+    s0, s1 = ref.sample(t0), ref.sample(t_end)
+    np.testing.assert_allclose(s0.pos_m, start, atol=tol)
+    np.testing.assert_allclose(s1.pos_m, end, atol=1e-6)
+    for s in (s0, s1):
+        assert np.linalg.norm(s.vel_m_s) < 1e-6 and np.linalg.norm(s.acc_m_s2) < 1e-6, "a leg starts and ends at rest"
+    ts = np.linspace(t0, t_end, 400)
+    vmax = max(float(np.linalg.norm(ref.sample(t).vel_m_s)) for t in ts)
+    assert vmax <= speed * (1 + 1e-6), f"leg speed {vmax:.4f} > profile {speed}"
+
+
+def test_takeoff_goes_to_a_slack_cable_above_the_load():
+    P, p = np.array([0.3, 0.1, 0.0]), np.array([0.0, 0.0, 0.0])
+    ref, end = PLAN.takeoff(7.0, P, p, D)
+    target = np.array([0.0, 0.0, D - PROF.slack_margin_m])
+    _check_leg(ref, 7.0, end, P, target, PROF.takeoff_speed_m_s)
+    assert np.linalg.norm(target - p) < D, "the cable must still be slack at the end of take-off"
+
+
+def test_liftoff_climbs_past_the_liftoff_height_and_leaves_time_to_settle():
+    start = np.array([0.0, 0.0, 0.4])
+    ref, end = PLAN.liftoff(2.0, start)
+    climb = PROF.slack_margin_m + PROF.liftoff_height_m + 0.05
+    leg_end = end - 2.0
+    _check_leg(ref, 2.0, leg_end, start, start + [0, 0, climb], PROF.liftoff_speed_m_s)
+    assert climb > PROF.slack_margin_m + PROF.liftoff_height_m
+
+
+def test_liftoff_extension_covers_the_cable_tolerance():
+    start = np.array([0.0, 0.0, 0.6])
+    ref, end = PLAN.liftoff_extension(1.0, start, D, 0.25)
+    top = ref.sample(end).pos_m
+    assert top[2] - start[2] >= 0.25 * D, "the extra climb must cover a cable longer by the tolerance"
+
+
+def test_release_lowers_the_vehicle_until_the_cable_is_slack():
+    p = np.array([0.4, -0.3, MISSION.floor_z_m + 0.06])  # the load held a little above its reference
+    P = p + [0.0, 0.0, D]
+    ref, end = PLAN.release(3.0, P, p)
+    bottom = ref.sample(end).pos_m
+    assert bottom[2] <= MISSION.floor_z_m + D - PROF.slack_margin_m, "the load sits on the floor: cable slack"
+    assert bottom[2] < P[2] and np.allclose(bottom[:2], P[:2])
+
+
+@pytest.mark.parametrize("offset", [np.array([0.2, 0.1]), np.array([0.0, 0.0])])
+def test_aside_target_is_away_from_the_load_at_the_aside_height(offset):
+    p = np.array([0.4, -0.3, MISSION.floor_z_m])
+    P = np.array([p[0] + offset[0], p[1] + offset[1], 0.6])
+    t = PLAN.aside_target(P, p)
+    assert np.linalg.norm(t[:2] - p[:2]) == pytest.approx(PROF.aside_m, rel=1e-12)
+    assert t[2] == pytest.approx(MISSION.floor_z_m + PROF.aside_height_m)
+    if np.linalg.norm(offset) > 0.05:  # along the vehicle's offset, away from the load
+        assert float((t[:2] - p[:2]) @ offset) > 0
+
+
+def test_descent_ends_below_the_floor_and_needs_a_pose():
+    P = np.array([0.1, 0.2, 0.8])
+    ref = PLAN.descent(4.0, P)
+    s = ref.sample(100.0)
+    assert s.pos_m[2] < MISSION.floor_z_m and np.allclose(s.pos_m[:2], P[:2])
+    assert PLAN.descent(4.0, np.array([np.nan, 0.0, 1.0])) is None
+
+
+def test_aside_then_land_lands_beside_the_load():
+    P, p = np.array([0.4, -0.3, 0.8]), np.array([0.4, -0.3, MISSION.floor_z_m])
+    ref = PLAN.aside_then_land(0.0, P, p)
+    end = ref.sample(100.0).pos_m
+    assert np.linalg.norm(end[:2] - p[:2]) == pytest.approx(PROF.aside_m) and end[2] < MISSION.floor_z_m
+    np.testing.assert_allclose(ref.sample(0.0).pos_m, P, atol=1e-12)
+
+
+def test_handover_starts_the_load_at_rest_and_joins_the_mission():
+    p = np.array([0.1, 0.0, 0.6])
+    ref, t_track = PLAN.handover(10.0, p)
+    assert t_track == pytest.approx(10.0 + PROF.handover_blend_s)
+    s0 = ref.sample(10.0)
+    np.testing.assert_allclose(s0.pos_m, p, atol=1e-12)
+    assert np.linalg.norm(s0.vel_m_s) < 1e-12
+    T = max(PROF.blend_in_s, 2.5 * float(np.linalg.norm(MISSION.reference.sample(0.0).pos_m - p)) / PROF.max_speed_m_s)
+    t = t_track + T + 1.0
+    np.testing.assert_allclose(ref.sample(t).pos_m, MISSION.reference.sample(t - t_track).pos_m, atol=1e-9)
+
+
+def test_hover_holds_where_the_reference_was():
+    ref, _ = PLAN.handover(0.0, np.array([0.1, 0.0, 0.6]))
+    here = ref.sample(20.0).pos_m
+    h = PLAN.hover(20.0, ref)
+    np.testing.assert_allclose(h.sample(20.0).pos_m, here, atol=1e-12)
+    np.testing.assert_allclose(h.sample(30.0).pos_m, here, atol=1e-9)
+    assert np.linalg.norm(h.sample(30.0).vel_m_s) < 1e-9
+
+
+def test_setdown_lowers_the_load_over_the_setdown_point():
+    start = HoldReference((0.0, 0.0, 1.2))
+    ref, end = PLAN.setdown(5.0, start)
+    s = ref.sample(end)
+    np.testing.assert_allclose(s.pos_m, [*MISSION.setdown_xy_m, MISSION.floor_z_m + PROF.setdown_low_m], atol=1e-6)
+    assert np.linalg.norm(s.vel_m_s) < 1e-6
+    np.testing.assert_allclose(ref.sample(5.0).pos_m, (0.0, 0.0, 1.2), atol=1e-12)
+
+
+def test_piecewise_switches_at_each_start_time():
+    a, b = HoldReference((0.0, 0.0, 1.0)), HoldReference((1.0, 0.0, 1.0))
+    pw = Piecewise([(0.0, a), (2.0, b)])
+    assert pw.sample(1.999).pos_m[0] == 0.0 and pw.sample(2.0).pos_m[0] == 1.0
+    assert pw.sample(-1.0).pos_m[0] == 0.0, "before the first start the first piece applies"
