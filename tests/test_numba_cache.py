@@ -70,3 +70,17 @@ def test_importing_app_stamps_the_core_kernel_sources():
         pytest.skip(f"{d} is not writable: numba caches elsewhere")
     assert stamp.read_text() == numba_cache.sources_digest(core / s for s in app.CORE_KERNEL_SOURCES)
     assert all((core / s).exists() for s in app.CORE_KERNEL_SOURCES)
+
+
+def test_the_physics_kernel_sources_are_all_there():
+    """A renamed kernel module would switch the guard off silently: every listed source exists,
+    and every module of sim/physics that compiles a cached kernel is among them."""
+    import sim.physics as physics
+
+    here = Path(physics.__file__).resolve().parent
+    assert all((here / s).exists() for s in physics.KERNEL_SOURCES), physics.KERNEL_SOURCES
+    with_kernels = {f.stem for f in here.glob("*.py") if "cache=True" in f.read_text()}
+    assert with_kernels <= set(physics.KERNEL_MODULES), with_kernels - set(physics.KERNEL_MODULES)
+    core = Path(app.__file__).resolve().parent / "core"
+    assert all(f"{m}.py" in app.CORE_KERNEL_SOURCES for m in app.CORE_KERNEL_MODULES)
+    assert {f.name for f in core.glob("*.py") if "register_jitable" in f.read_text()} <= set(app.CORE_KERNEL_SOURCES)

@@ -13,12 +13,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from app.core.flight_config import Controller
 from app.plumbing.jsonsafe import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("mission", metavar="MISSION.toml", help="mission file (scenario format) or built-in name")
-    parser.add_argument("--controller", choices=("slung", "baseline", "shaped"), default="slung",
+    parser.add_argument("--controller", choices=tuple(c.value for c in Controller), default=Controller.SLUNG.value,
                         help="the controller the mission will be flown with (default slung)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the check as JSON")
 
