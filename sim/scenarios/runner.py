@@ -36,7 +36,8 @@ from enum import StrEnum
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
-from app.core.flight import Command, FlightComputer, FlightConfig
+from app.core.flight_config import FlightConfig
+from app.core.flight import Command, FlightComputer
 from app.core.mocap_types import MocapFrame
 from app.core.params import SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
