@@ -28,6 +28,7 @@ import math
 import numpy as np
 
 from app.core.frames import quat_to_rotmat, rotmat_to_quat
+from app.core.validation import all_finite
 
 #: Millimetres per metre (QTM's length unit).
 MM_PER_M = 1000.0
@@ -41,14 +42,10 @@ _NAN9 = (math.nan,) * 9
 ROTATION_ORTHONORMAL_TOL = 1e-3
 
 
-def _finite(values) -> bool:
-    return all(math.isfinite(v) for v in values)
-
-
 def qtm_position_mm_to_world_m(xyz_mm) -> tuple[float, float, float]:
     """QTM world position [mm] -> project world position [m] (NaN triple when not finite)."""
     x, y, z = (float(v) for v in xyz_mm)
-    if not _finite((x, y, z)):
+    if not all_finite((x, y, z)):
         return _NAN3
     return (x / MM_PER_M, y / MM_PER_M, z / MM_PER_M)
 
@@ -56,7 +53,7 @@ def qtm_position_mm_to_world_m(xyz_mm) -> tuple[float, float, float]:
 def world_m_to_qtm_position_mm(pos_world_m) -> tuple[float, float, float]:
     """Project world position [m] -> QTM world position [mm] (NaN triple when not finite)."""
     x, y, z = (float(v) for v in pos_world_m)
-    if not _finite((x, y, z)):
+    if not all_finite((x, y, z)):
         return _NAN3
     return (x * MM_PER_M, y * MM_PER_M, z * MM_PER_M)
 
@@ -87,7 +84,7 @@ def qtm_rotation_to_quat_wxyz(rot9) -> tuple[float, float, float, float]:
     r = tuple(float(v) for v in rot9)
     if len(r) != 9:
         raise ValueError(f"QTM rotation must have 9 elements, got {len(r)}")
-    if not _finite(r):
+    if not all_finite(r):
         return _NAN4
     # Columns of R are r[0:3], r[3:6], r[6:9]: orthonormal with det +1 for a rotation. Checked in
     # plain floats (this runs once per body per frame in the bridge; numpy's overhead dominates).
@@ -124,7 +121,7 @@ def qtm_pose_to_world(xyz_mm, rot9) -> tuple[tuple[float, float, float], tuple[f
     """QTM 6D pose -> ``(pos_world_m, quat_wxyz, tracked)``; NaN pose and False when lost."""
     pos = qtm_position_mm_to_world_m(xyz_mm)
     quat = qtm_rotation_to_quat_wxyz(rot9)
-    if not (_finite(pos) and _finite(quat)):
+    if not (all_finite(pos) and all_finite(quat)):
         return _NAN3, _NAN4, False
     return pos, quat, True
 
@@ -133,6 +130,6 @@ def world_pose_to_qtm(pos_world_m, quat_wxyz) -> tuple[tuple[float, float, float
     """Project pose -> QTM ``(xyz_mm, rot9_colmajor)``; all NaN when either part is lost."""
     pos = world_m_to_qtm_position_mm(pos_world_m)
     rot = quat_wxyz_to_qtm_rotation(quat_wxyz)
-    if not (_finite(pos) and _finite(rot)):
+    if not (all_finite(pos) and all_finite(rot)):
         return _NAN3, _NAN9
     return pos, rot

@@ -35,7 +35,7 @@ import numpy as np
 
 from app.core.params import G_M_S2
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
-from app.core.validation import check_number, check_toml_number
+from app.core.validation import check_number, check_toml_number, table_vector
 
 
 def _sample(d0, d1, d2, d3, d4) -> RefSample:
@@ -260,17 +260,6 @@ def _num(d: dict, key: str, path: str, default=None, *, positive=False, nonneg=F
     return check_toml_number(f"{path}.{key}", d[key], lo=0.0 if (positive or nonneg) else None, lo_open=positive)
 
 
-def _vec(d: dict, key: str, path: str, n: int = 3, default=None) -> tuple:
-    if key not in d:
-        if default is None:
-            raise ValueError(f"{path}.{key} is required")
-        return tuple(float(x) for x in default)
-    v = d[key]
-    if not isinstance(v, (list, tuple)) or len(v) != n:
-        raise ValueError(f"{path}.{key} must be a list of {n} numbers, got {v!r}")
-    return tuple(check_toml_number(f"{path}.{key}[{i}]", x) for i, x in enumerate(v))
-
-
 def check_table_keys(d: dict, allowed: set[str], path: str) -> None:
     """Refuse a non-table or unknown keys, naming the table path and the allowed keys."""
     if not isinstance(d, dict):
@@ -303,21 +292,21 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
     check_table_keys(d, _REF_KEYS[kind], path)
     if kind == "hold":
-        return HoldReference(_vec(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
+        return HoldReference(table_vector(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
     if kind == "circle":
         rev = _num(d, "rev_per_s", path, positive=True)
-        ref = CircleReference(_vec(d, "center_m", path), _num(d, "radius_m", path, positive=True),
+        ref = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, positive=True),
                               1.0 / rev, _num(d, "phase_rad", path, 0.0))
         return ref, _num(d, "duration_s", path, positive=True)
     if kind == "figure8":
-        ref = Figure8Ref(_vec(d, "center_m", path), _num(d, "half_width_m", path, positive=True),
+        ref = Figure8Ref(table_vector(d, "center_m", path), _num(d, "half_width_m", path, positive=True),
                          _num(d, "half_height_m", path, positive=True), _num(d, "period_s", path, positive=True))
         return ref, _num(d, "duration_s", path, positive=True)
     pts = d.get("points_m")
     if not isinstance(pts, list) or len(pts) < 2:
         raise ValueError(f"{path}.points_m must be a list of at least 2 [x, y, z] points")
     for i, p in enumerate(pts):
-        _vec({"p": p}, "p", f"{path}.points_m[{i}]")
+        table_vector({"p": p}, "p", f"{path}.points_m[{i}]")
     legs = None
     if "leg_speeds_m_s" in d:
         v = d["leg_speeds_m_s"]
@@ -390,8 +379,8 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         kind = d["reference"]["kind"]
     gf_d = d.get("geofence", {})
     check_table_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
-    gf = Geofence(_vec(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
-                  _vec(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
+    gf = Geofence(table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
+                  table_vector(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
     for i in range(3):
         if not gf.min_m[i] < gf.max_m[i]:
             raise ValueError(f"{path}.geofence.min_m[{i}] = {gf.min_m[i]:g} must be < max_m[{i}] = {gf.max_m[i]:g}")
@@ -406,7 +395,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
     if tilt >= 80.0:
         raise ValueError(f"{path}.max_tilt_deg must be < 80, got {tilt}")
     floor = _num(d, "floor_z_m", path, 0.0)
-    setdown = _vec(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
+    setdown = table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
     spec = MissionSpec(
         name=name,
         start=start,

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.validation import check_number
+from app.core.validation import check_number, check_vector
 
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
@@ -54,12 +54,8 @@ class RefSample:
 
 
 def _vec3(v, name: str) -> np.ndarray:
-    a = np.asarray(v, dtype=float)
-    if a.shape != (3,):
-        raise ValueError(f"{name} must be a 3-vector [m], got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite, got {a.tolist()}")
-    a = a.copy()
+    """A read-only copy of the 3-vector ``v`` (:func:`app.core.validation.check_vector`)."""
+    a = np.array(check_vector(name, v, 3))
     a.setflags(write=False)
     return a
 

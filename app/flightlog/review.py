@@ -40,10 +40,10 @@ from pathlib import Path
 
 import numpy as np
 
+from app.core.params import G_M_S2
 from app.flightlog.reader import FlightLog
 from app.plumbing.jsonsafe import json_safe
 
-G = 9.81
 SLUNG = ("handover", "track", "hover", "setdown")
 _PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d4ff", "settle": "#d9f2d9",
                   "handover": "#fff2b3", "track": "#ffe0c2", "hover": "#ffd6e7", "setdown": "#e6d9ff",
@@ -120,7 +120,7 @@ def figure_data(log: FlightLog) -> dict:
         acc = ref.field("load_ref_acc_m_s2")
         if acc.dtype == object:
             acc = np.array([[math.nan] * 3 if a is None else a for a in acc], float)
-        gv = acc + np.array([0.0, 0.0, G])
+        gv = acc + np.array([0.0, 0.0, G_M_S2])
         d["reference"]["n_star"] = gv / np.linalg.norm(gv, axis=1, keepdims=True)
     est = log.get("/estimate")
     if est is not None and len(est):

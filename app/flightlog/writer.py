@@ -64,6 +64,7 @@ import numpy as np
 import orjson
 from mcap.writer import CompressionType, Writer
 
+from app.core.validation import all_finite
 from app.flightlog import schemas as S
 
 DEFAULT_LOG_DIR = "flight_logs"
@@ -217,10 +218,6 @@ def _xyz(v) -> dict:
 
 def _quat_xyzw(q_wxyz) -> dict:
     return {"x": float(q_wxyz[1]), "y": float(q_wxyz[2]), "z": float(q_wxyz[3]), "w": float(q_wxyz[0])}
-
-
-def _finite3(v) -> bool:
-    return v is not None and len(v) >= 3 and all(math.isfinite(float(x)) for x in v[:3])
 
 
 _IDENTITY = {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
@@ -622,13 +619,13 @@ class FlightRecorder:
     def _viz(self, t_ns: int, est, ref) -> None:
         C = self._specs
         P, p, q = est.vehicle_pos_meas_m, est.load_pos_m, est.vehicle_quat_wxyz
-        v_ok = _finite3(P) and q is not None and all(math.isfinite(float(x)) for x in q)
-        l_ok = _finite3(p)
+        v_ok = P is not None and len(P) >= 3 and all_finite(P[:3]) and q is not None and all_finite(q)
+        l_ok = p is not None and len(p) >= 3 and all_finite(p[:3])
         if self._last_path_sample_ns is None or t_ns - self._last_path_sample_ns >= self._path_sample_ns:
             self._last_path_sample_ns = t_ns
             if l_ok:
                 self._path_load.append(_xyz(p))
-            if ref is not None and _finite3(ref):
+            if ref is not None and len(ref) >= 3 and all_finite(ref[:3]):
                 self._path_ref.append(_xyz(ref))
         if self._last_viz_ns is None or t_ns - self._last_viz_ns >= self._viz_period_ns:
             self._last_viz_ns = t_ns
@@ -648,7 +645,7 @@ class FlightRecorder:
                 ents.append(_entity(ts, "world", "cable", lines=[
                     {"type": 0, "pose": _ORIGIN, "thickness": 0.01, "scale_invariant": False,
                      "points": [_xyz(P), _xyz(p)], "color": _color(0.9, 0.9, 0.9), "colors": [], "indices": []}]))
-            if ref is not None and _finite3(ref):
+            if ref is not None and len(ref) >= 3 and all_finite(ref[:3]):
                 ents.append(_entity(ts, "world", "load_reference", spheres=[
                     {"pose": {"position": _xyz(ref), "orientation": _IDENTITY}, "size": {"x": 0.05, "y": 0.05, "z": 0.05},
                      "color": _color(0.1, 0.9, 0.3, 0.6)}]))

@@ -52,6 +52,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat
+from app.core.validation import all_finite
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
 from sim.px4.commander import MAV_RESULT_ACCEPTED, MAV_RESULT_DENIED, MAV_RESULT_UNSUPPORTED, SEV_WARNING
@@ -507,14 +508,14 @@ class MavlinkEndpoint:
             self._send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
             self._flush_texts()
         elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
-            if msg.frame_id in _FUSED_ODOM_FRAMES and msg.estimator_type in _FUSED_ESTIMATORS and _finite(msg.x, msg.y, msg.z):
+            if msg.frame_id in _FUSED_ODOM_FRAMES and msg.estimator_type in _FUSED_ESTIMATORS and all_finite((msg.x, msg.y, msg.z)):
                 self.vehicle.on_vision()
             elif not self._odom_warned:
                 self._odom_warned = True
                 self.vehicle.say(SEV_WARNING, f"ODOMETRY frame {msg.frame_id} est {msg.estimator_type} not fused")
                 self.vehicle.say(SEV_WARNING, "use estimator VISION + frame LOCAL_FRD/LOCAL_NED")
         elif mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
-            if _finite(msg.x, msg.y, msg.z):
+            if all_finite((msg.x, msg.y, msg.z)):
                 self.vehicle.on_vision()
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_us(msg):
@@ -621,7 +622,3 @@ def _mv(volts: float) -> int:
     if not math.isfinite(volts):
         return 65535
     return int(min(max(volts * 1000.0, 0.0), 65534.0))
-
-
-def _finite(*xs) -> bool:
-    return all(math.isfinite(float(x)) for x in xs)

@@ -54,6 +54,7 @@ Errors name the file and the field (``paper-circle.toml: mission.reference.radiu
 
 from __future__ import annotations
 
+import enum
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -62,7 +63,7 @@ from pathlib import Path
 from app.core.flight import FLIGHT_ESTIMATOR, FLIGHT_GAINS
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
-from app.core.validation import check_toml_number
+from app.core.validation import check_toml_number, table_vector
 from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
 SCENARIO_DIR = Path(__file__).parent
@@ -100,6 +101,16 @@ MC_DEFAULT_RANGES = (("load.mass_kg", "x0.7:1.3"), ("load.cable_length_m", "x0.8
                      ("disturbance.thrust_bias_n", "0:0.25"))
 
 
+class ThrustModelKind(enum.StrEnum):
+    """How the flight code's thrust model is calibrated (``[flight] thrust_model``; the enum's
+    values are the text of the TOML file and of the JSON reports)."""
+
+    #: the motors' curve measured on a thrust stand (without the disturbance b)
+    IDENTIFIED = "identified"
+    #: PX4's default linear curve (THR_MDL_FAC = 0) through the measured hover throttle
+    HOVER_LINEAR = "hover_linear"
+
+
 @dataclass(frozen=True)
 class FlightModel:
     """The flight code's nominal model (it does not know the plant exactly)."""
@@ -107,7 +118,7 @@ class FlightModel:
     vehicle_mass_kg: float = 1.442
     load_mass_kg: float = 0.144
     cable_length_m: float = 0.5
-    thrust_model: str = "identified"
+    thrust_model: ThrustModelKind = ThrustModelKind.IDENTIFIED
     vehicle_drag_n_s_m: float = 0.1
     load_drag_n_s_m: float = 0.005
     estimator_jerk_psd: float = 1.0
@@ -212,15 +223,6 @@ def _num(d, k, path, default, lo=None, lo_open=True):
     return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open)
 
 
-def _vec(d, k, path, n, default):
-    if k not in d:
-        return default
-    v = d[k]
-    if not isinstance(v, list) or len(v) != n:
-        raise ValueError(f"{path}.{k} must be a list of {n} numbers, got {v!r}")
-    return tuple(check_toml_number(f"{path}.{k}[{i}]", x) for i, x in enumerate(v))
-
-
 def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     """Validate a parsed scenario; ValueError names the bad field."""
     unknown = sorted(set(data) - _TOP)
@@ -235,9 +237,11 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError(f"scenario.initial must be 'hanging' or 'landed', got {initial!r}")
     fl = data.get("flight", {})
     check_table_keys(fl, _FLIGHT_KEYS, "flight")
-    tm = fl.get("thrust_model", "identified")
-    if tm not in ("identified", "hover_linear"):
-        raise ValueError(f"flight.thrust_model must be 'identified' or 'hover_linear', got {tm!r}")
+    tm = fl.get("thrust_model", ThrustModelKind.IDENTIFIED.value)
+    if not isinstance(tm, str) or tm not in ThrustModelKind._value2member_map_:
+        raise ValueError(f"flight.thrust_model must be one of {', '.join(repr(k.value) for k in ThrustModelKind)}, "
+                         f"got {tm!r}")
+    tm = ThrustModelKind(tm)
     flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, MIN_LOAD_MASS_KG, lo_open=False),
                          _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
                          _num(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
@@ -265,8 +269,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
     rms_w = _num(sc, "rms_window_s", "scenario", None, 0.0)
-    load_start = _vec(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
-    vehicle_start = _vec(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
+    load_start = table_vector(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
+    vehicle_start = table_vector(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
     _check_start(sim, initial, load_start, vehicle_start, swing)
     mc = montecarlo_from_dict(data["montecarlo"]) if "montecarlo" in data else None
     return Scenario(

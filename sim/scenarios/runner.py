@@ -36,16 +36,15 @@ import numpy as np
 
 from app.core.flight import Command, FlightComputer, FlightConfig
 from app.core.mocap_types import MocapFrame
-from app.core.params import SystemParams, ThrustModelParams
+from app.core.params import G_M_S2, SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
 from app.core.thrust_model import from_hover_throttle
 from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
-from sim.physics.params import G_M_S2 as G
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.commander import MAV_LANDED_STATE_ON_GROUND, MAV_RESULT_ACCEPTED
 from sim.px4.params import ParamStore
-from sim.scenarios.loader import Scenario
+from sim.scenarios.loader import Scenario, ThrustModelKind
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_name
 
@@ -67,9 +66,9 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
     the load hanging (measured with b present, so b is partly calibrated away).
     """
     fm = scenario.flight
-    sysp = SystemParams(fm.vehicle_mass_kg, fm.load_mass_kg, fm.cable_length_m, G)
+    sysp = SystemParams(fm.vehicle_mass_kg, fm.load_mass_kg, fm.cable_length_m, G_M_S2)
     sp = scenario.sim
-    if fm.thrust_model == "identified":
+    if fm.thrust_model is ThrustModelKind.IDENTIFIED:
         tm = ThrustModelParams(thrust_max_n=4.0 * sp.rotors.thrust_max_n, curve_factor=sp.rotors.thrust_curve_fac)
     else:
         tm = from_hover_throttle(sp.hover_thrust_norm(with_load=True), sysp.hover_thrust_n, 0.0)
@@ -321,7 +320,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         max_err = float(np.max(err[track]))
         # swing: angle of the true cable from its equilibrium direction (g e3 + p*'')/|.|
         acc = log["ref_acc"][track]
-        geq = acc + np.array([0.0, 0.0, G])
+        geq = acc + np.array([0.0, 0.0, G_M_S2])
         neq = geq / np.linalg.norm(geq, axis=1, keepdims=True)
         cosang = np.clip(np.sum(neq * log["n_true"][track], axis=1), -1.0, 1.0)
         max_swing = float(np.degrees(np.max(np.arccos(cosang))))
@@ -370,7 +369,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" else None,
         "b_true_n": float(sim.thrust_disturbance_n()),
         # what b_hat should converge to: b plus the weight the nominal masses miss
-        "b_effective_n": float(sim.thrust_disturbance_n() + G * (
+        "b_effective_n": float(sim.thrust_disturbance_n() + G_M_S2 * (
             scenario.flight.vehicle_mass_kg + scenario.flight.load_mass_kg
             - scenario.sim.vehicle.mass_kg - scenario.sim.load.mass_kg)),
         "min_tension_n": min_tension,
