@@ -50,7 +50,8 @@ class _FakeSim:
     """Only the packed parameter vector and armed flag the injector touches."""
 
     def __init__(self):
-        from sim.physics.params import PI_B0, PI_WIND, SimParams, pack_params
+        from sim.physics.packing import PI_B0, PI_WIND, pack_params
+        from sim.physics.params import SimParams
 
         self._prm = pack_params(SimParams.default(), 0)
         self.armed = True

@@ -234,7 +234,7 @@ def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
     import numpy as np
 
     from app.commands import sim as sim_cli
-    from sim.physics.params import pack_params
+    from sim.physics.packing import pack_params
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)

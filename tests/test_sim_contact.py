@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from sim.physics.dynamics import MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, derivatives
-from sim.physics.params import SimParams, pack_params
+from sim.physics.packing import pack_params
+from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.physics.state import N_Y
 

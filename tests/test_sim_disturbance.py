@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from sim.physics.params import SimParams, WindParams, gust_components
+from sim.physics.packing import gust_components
+from sim.physics.params import SimParams, WindParams
 from sim.physics.simulator import InitialCondition, Simulator
 
 

@@ -10,7 +10,8 @@ import pytest
 
 from sim.physics.batch import BatchSimulator
 from sim.physics.dynamics import derivatives
-from sim.physics.params import SimParams, pack_params
+from sim.physics.packing import pack_params
+from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.physics.state import N_Y
 

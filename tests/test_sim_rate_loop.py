@@ -106,7 +106,7 @@ def test_mixer_respects_limits_and_flags_saturation():
 def _ticks(p: SimParams, w_frd_of_k, n: int):
     """Run the rate-loop kernel ``n`` ticks on a true body rate (FRD, a function of the tick
     index); returns the filtered gyro and the filtered angular acceleration, (n, 3) each."""
-    from sim.physics.params import pack_params
+    from sim.physics.packing import pack_params
     from sim.physics.rate_loop import rate_control
     from sim.physics.state import N_STATE, SU_ARMED, SX_GYRO, SX_RACC
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from sim.physics.dynamics import thrust_disturbance, wind_component
-from sim.physics.params import ScheduledChange, SimParams, pack_params
+from sim.physics.packing import pack_params
+from sim.physics.params import ScheduledChange, SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 
 SCHEDULE_TOML = """

@@ -16,26 +16,48 @@ from app.core.validation import check_number
 
 
 @register_jitable
+def curve(u, curve_factor):
+    """PX4's THR_MDL_FAC curve ``f u^2 + (1 - f) u`` (f = ``curve_factor``), not clamped."""
+    return curve_factor * u * u + (1.0 - curve_factor) * u
+
+
+@register_jitable
+def curve_inverse(t, curve_factor):
+    """The u in [0, 1] with ``curve(u, curve_factor) == t``, for t clamped to [0, 1] (NaN gives 0).
+
+    The one inverse of the curve in the project, callable from numba kernels and from Python.
+    It is the positive root of ``f u^2 + (1 - f) u - t = 0`` written as
+    ``2 t / (b + sqrt(b^2 + 4 f t))`` with ``b = 1 - f``: no cancellation as f -> 0 (the
+    textbook ``(-b + sqrt(...)) / (2 f)`` loses every digit there), and exactly ``t`` at f = 0.
+    """
+    if not t > 0.0:
+        return 0.0
+    if t >= 1.0:
+        return 1.0
+    b = 1.0 - curve_factor
+    u = 2.0 * t / (b + math.sqrt(b * b + 4.0 * curve_factor * t))
+    return min(1.0, u)
+
+
+@register_jitable
+def motor_command(thrust_norm, curve_factor, idle):
+    """PX4's output stage: the motor command in [idle, 1] for a per-motor normalized thrust
+    (clamped to [0, 1]) through the inverse THR_MDL_FAC curve and the idle offset."""
+    return idle + (1.0 - idle) * curve_inverse(thrust_norm, curve_factor)
+
+
+@register_jitable
 def force_to_norm(force_n, thrust_max_n, curve_factor):
     """Normalized thrust u in [0, 1] giving ``force_n`` [N] (clamped; NaN force gives 0)."""
     if not force_n > 0.0:
         return 0.0
-    f = force_n / thrust_max_n
-    if f >= 1.0:
-        return 1.0
-    if curve_factor <= 1e-9:
-        return f
-    b = 1.0 - curve_factor
-    # positive root of fac u^2 + (1-fac) u - f = 0, written to avoid cancellation
-    u = 2.0 * f / (b + math.sqrt(b * b + 4.0 * curve_factor * f))
-    return min(1.0, max(0.0, u))
+    return curve_inverse(force_n / thrust_max_n, curve_factor)
 
 
 @register_jitable
 def norm_to_force(u, thrust_max_n, curve_factor):
     """Thrust force [N] of normalized thrust u (clamped to [0, 1])."""
-    u = min(1.0, max(0.0, u))
-    return thrust_max_n * (curve_factor * u * u + (1.0 - curve_factor) * u)
+    return thrust_max_n * curve(min(1.0, max(0.0, u)), curve_factor)
 
 
 def from_hover_throttle(hover_throttle: float, hover_force_n: float,
@@ -46,7 +68,7 @@ def from_hover_throttle(hover_throttle: float, hover_force_n: float,
     check_number("hover_force_n", hover_force_n, lo=0.0)
     check_number("curve_factor", curve_factor, lo=0.0, lo_open=False, hi=1.0)
     h = float(hover_throttle)
-    return ThrustModelParams(thrust_max_n=hover_force_n / (curve_factor * h * h + (1.0 - curve_factor) * h),
+    return ThrustModelParams(thrust_max_n=hover_force_n / curve(h, curve_factor),
                              curve_factor=curve_factor)
 
 

@@ -79,7 +79,7 @@ class FaultInjector:
     """Faults on the mocap stream and the plant; commands from :meth:`command` (any thread)."""
 
     def __init__(self, sim, qtm=None, *, track_period_s: float = 0.05, clock_offset_us: int = 0):
-        from sim.physics.params import PI_B0, PI_WIND
+        from sim.physics.packing import PI_B0, PI_WIND
 
         self._sim = sim
         self._qtm = qtm

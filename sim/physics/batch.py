@@ -17,7 +17,8 @@ from collections.abc import Sequence
 import numpy as np
 
 from sim.physics import hybrid
-from sim.physics.params import SimParams, pack_params
+from sim.physics.packing import pack_params
+from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, named_state
 from sim.physics.state import (
     EVENT_KINDS, N_INPUT, N_Y, SU_ARMED, SU_RATE, SU_THRUST, SX_LGND, SX_P, SX_PL, SX_Q, SX_T, SX_TAUT, SX_TENSION,

@@ -46,11 +46,22 @@ import math
 from numba import njit
 
 import sim.physics.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
-from sim.physics.params import (
+from sim.physics.packing import (
     N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_REF, PI_GUST_SIG0,
     PI_GUST_W, PI_GUSTON, PI_J, PI_KM, PI_LOAD_ON, PI_M, PI_ML, PI_MU, PI_NSCHED, PI_RX, PI_RY, PI_SCHED, PI_TAU_DN,
-    PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND, SC_DB, SC_DSIG, SC_DW, SC_KIND, SC_T0, SC_T1, SCHED_W, SCHEDULE_TOL_S,
+    PI_TAU_UP, PI_TSLACK, PI_VREG, PI_WIND, SC_DB, SC_DSIG, SC_DW, SC_KIND, SC_T0, SC_T1, SCHED_W,
 )
+from sim.physics.params import SCHEDULE_TOL_S
+from sim.physics.state import N_Y, SX_P, SX_PL, SX_Q, SX_V, SX_VL, SX_W
+
+# What derivatives() writes to its ``out`` (6): written here and read by name elsewhere.
+OUT_TENSION = 0      # cable tension [N]
+OUT_LOAD_NORMAL = 1  # floor normal force on the load [N]
+OUT_VEH_NORMAL = 2   # floor normal force on the vehicle [N]
+OUT_THRUST_SUM = 3   # total rotor thrust [N]
+OUT_REL_LOAD = 4     # net upward force on the load at a floor switch [N]
+OUT_REL_VEH = 5      # net upward force on the vehicle at a floor switch [N]
+N_OUT = 6
 
 # Bits of the resolved mode returned by derivatives().
 MODE_TAUT = 1
@@ -164,7 +175,7 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     fsum = f1 + f2 + f3 + f4
     t_edge = t_abs - t_local  # the start of the integration segment (see schedule_weight)
     T = fsum + thrust_disturbance(t_abs, prm, t_edge)
-    qw, qx, qy, qz = y[6], y[7], y[8], y[9]
+    qw, qx, qy, qz = y[SX_Q], y[SX_Q + 1], y[SX_Q + 2], y[SX_Q + 3]
     # third column of R(q): the thrust axis in world
     r13 = 2.0 * (qx * qz + qw * qy)
     r23 = 2.0 * (qy * qz - qw * qx)
@@ -174,25 +185,25 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     wy = wind_component(t_abs, prm, 1, t_edge)
     wz = wind_component(t_abs, prm, 2, t_edge)
     # --- external forces (no cable, no contact)
-    Fqx = T * r13 - cdv * (y[3] - wx)
-    Fqy = T * r23 - cdv * (y[4] - wy)
-    Fqz = T * r33 - M * g - cdv * (y[5] - wz)
-    Flx = -cdl * (y[16] - wx)
-    Fly = -cdl * (y[17] - wy)
-    Flz = -m * g - cdl * (y[18] - wz)
+    Fqx = T * r13 - cdv * (y[SX_V] - wx)
+    Fqy = T * r23 - cdv * (y[SX_V + 1] - wy)
+    Fqz = T * r33 - M * g - cdv * (y[SX_V + 2] - wz)
+    Flx = -cdl * (y[SX_VL] - wx)
+    Fly = -cdl * (y[SX_VL + 1] - wy)
+    Flz = -m * g - cdl * (y[SX_VL + 2] - wz)
     # --- cable geometry
-    rx = y[0] - y[13]
-    ry = y[1] - y[14]
-    rz = y[2] - y[15]
+    rx = y[SX_P] - y[SX_PL]
+    ry = y[SX_P + 1] - y[SX_PL + 1]
+    rz = y[SX_P + 2] - y[SX_PL + 2]
     rn = math.sqrt(rx * rx + ry * ry + rz * rz)
     if rn > 1e-12:
         nx, ny, nz = rx / rn, ry / rn, rz / rn
     else:
         nx, ny, nz = 0.0, 0.0, 1.0
         rn = 1e-12
-    rvx = y[3] - y[16]
-    rvy = y[4] - y[17]
-    rvz = y[5] - y[18]
+    rvx = y[SX_V] - y[SX_VL]
+    rvy = y[SX_V + 1] - y[SX_VL + 1]
+    rvz = y[SX_V + 2] - y[SX_VL + 2]
     rv2 = rvx * rvx + rvy * rvy + rvz * rvz
     # Floor contact of the load (Coulomb friction, one coefficient mu for sticking and sliding).
     # Stuck: horizontal acceleration zero, friction whatever holds it, within mu N. Sliding:
@@ -201,14 +212,14 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
     # breakaway, v_h = 0, the friction is still mu N against the pull: no drop in tension).
     vreg = prm[PI_VREG]
     mu = prm[PI_MU]
-    vh2 = y[16] * y[16] + y[17] * y[17]
+    vh2 = y[SX_VL] * y[SX_VL] + y[SX_VL + 1] * y[SX_VL + 1]
     stick = load_gnd and vh2 < vreg * vreg
     sx = 0.0
     sy = 0.0
     if load_gnd and not stick:
         vh = math.sqrt(vh2)
-        sx = y[16] / vh
-        sy = y[17] / vh
+        sx = y[SX_VL] / vh
+        sy = y[SX_VL + 1] / vh
 
     load_on = prm[PI_LOAD_ON] > 0.5  # a bare vehicle: no cable, the load's slots stay still
     cable = taut and load_on
@@ -269,8 +280,8 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
                     # sliding direction: velocity blended with the applied tangential force
                     ft = math.sqrt(ft2)
                     vh = math.sqrt(vh2)
-                    wx = y[16]
-                    wy = y[17]
+                    wx = y[SX_VL]
+                    wy = y[SX_VL + 1]
                     if ft > 0.0:
                         wx += (vreg - vh) * ftx / ft
                         wy += (vreg - vh) * fty / ft
@@ -294,21 +305,21 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
 
     # --- vehicle
     if vfix:
-        for k in range(13):
+        for k in range(SX_P, SX_PL):
             dy[k] = 0.0
     else:
         iM = 1.0 / M
-        dy[0] = y[3]
-        dy[1] = y[4]
-        dy[2] = y[5]
-        dy[3] = iM * (Fqx - tension * nx)
-        dy[4] = iM * (Fqy - tension * ny)
-        dy[5] = iM * (Fqz - tension * nz)
-        wbx, wby, wbz = y[10], y[11], y[12]
-        dy[6] = 0.5 * (-qx * wbx - qy * wby - qz * wbz)
-        dy[7] = 0.5 * (qw * wbx + qy * wbz - qz * wby)
-        dy[8] = 0.5 * (qw * wby - qx * wbz + qz * wbx)
-        dy[9] = 0.5 * (qw * wbz + qx * wby - qy * wbx)
+        dy[SX_P] = y[SX_V]
+        dy[SX_P + 1] = y[SX_V + 1]
+        dy[SX_P + 2] = y[SX_V + 2]
+        dy[SX_V] = iM * (Fqx - tension * nx)
+        dy[SX_V + 1] = iM * (Fqy - tension * ny)
+        dy[SX_V + 2] = iM * (Fqz - tension * nz)
+        wbx, wby, wbz = y[SX_W], y[SX_W + 1], y[SX_W + 2]
+        dy[SX_Q] = 0.5 * (-qx * wbx - qy * wby - qz * wbz)
+        dy[SX_Q + 1] = 0.5 * (qw * wbx + qy * wbz - qz * wby)
+        dy[SX_Q + 2] = 0.5 * (qw * wby - qx * wbz + qz * wbx)
+        dy[SX_Q + 3] = 0.5 * (qw * wbz + qx * wby - qy * wbx)
         Jx, Jy, Jz = prm[PI_J], prm[PI_J + 1], prm[PI_J + 2]
         ax = prm[PI_RX]
         ay = prm[PI_RY]
@@ -316,37 +327,37 @@ def derivatives(y, t_abs, t_local, f0, fc, taut, veh_gnd, load_gnd, prm, dy, out
         tx = ay * (f2 + f3 - f1 - f4)
         ty = -ax * (f1 + f3 - f2 - f4)
         tz = km * (-f1 - f2 + f3 + f4)
-        dy[10] = (tx - (Jz - Jy) * wby * wbz) / Jx
-        dy[11] = (ty - (Jx - Jz) * wbz * wbx) / Jy
-        dy[12] = (tz - (Jy - Jx) * wbx * wby) / Jz
+        dy[SX_W] = (tx - (Jz - Jy) * wby * wbz) / Jx
+        dy[SX_W + 1] = (ty - (Jx - Jz) * wbz * wbx) / Jy
+        dy[SX_W + 2] = (tz - (Jy - Jx) * wbx * wby) / Jz
     # --- load
-    dy[13] = y[16]
-    dy[14] = y[17]
+    dy[SX_PL] = y[SX_VL]
+    dy[SX_PL + 1] = y[SX_VL + 1]
     if not load_on:
-        for k in range(13, 19):
+        for k in range(SX_PL, N_Y):
             dy[k] = 0.0
     elif lfix and stick:
-        dy[15] = 0.0
-        dy[16] = 0.0
-        dy[17] = 0.0
-        dy[18] = 0.0
+        dy[SX_PL + 2] = 0.0
+        dy[SX_VL] = 0.0
+        dy[SX_VL + 1] = 0.0
+        dy[SX_VL + 2] = 0.0
     elif lfix:
         fr = mu * (Flz + tension * nz)  # = -mu N (<= 0)
-        dy[15] = 0.0
-        dy[16] = (Flx + tension * nx + fr * sx) / m
-        dy[17] = (Fly + tension * ny + fr * sy) / m
-        dy[18] = 0.0
+        dy[SX_PL + 2] = 0.0
+        dy[SX_VL] = (Flx + tension * nx + fr * sx) / m
+        dy[SX_VL + 1] = (Fly + tension * ny + fr * sy) / m
+        dy[SX_VL + 2] = 0.0
     else:
-        dy[15] = y[18]
-        dy[16] = (Flx + tension * nx) / m
-        dy[17] = (Fly + tension * ny) / m
-        dy[18] = (Flz + tension * nz) / m
-    out[0] = tension
-    out[1] = nload
-    out[2] = nveh
-    out[3] = fsum
-    out[4] = rel_load
-    out[5] = rel_veh
+        dy[SX_PL + 2] = y[SX_VL + 2]
+        dy[SX_VL] = (Flx + tension * nx) / m
+        dy[SX_VL + 1] = (Fly + tension * ny) / m
+        dy[SX_VL + 2] = (Flz + tension * nz) / m
+    out[OUT_TENSION] = tension
+    out[OUT_LOAD_NORMAL] = nload
+    out[OUT_VEH_NORMAL] = nveh
+    out[OUT_THRUST_SUM] = fsum
+    out[OUT_REL_LOAD] = rel_load
+    out[OUT_REL_VEH] = rel_veh
     mode = 0
     if lfix and stick:
         mode |= MODE_LOAD_STUCK
@@ -365,7 +376,7 @@ def mechanical_energy(y, prm):
     M = prm[PI_M]
     m = prm[PI_ML]
     g = prm[PI_G]
-    ek = 0.5 * M * (y[3] ** 2 + y[4] ** 2 + y[5] ** 2) + 0.5 * m * (y[16] ** 2 + y[17] ** 2 + y[18] ** 2)
-    er = 0.5 * (prm[PI_J] * y[10] ** 2 + prm[PI_J + 1] * y[11] ** 2 + prm[PI_J + 2] * y[12] ** 2)
-    return ek + er + M * g * y[2] + m * g * y[15]
+    ek = 0.5 * M * (y[SX_V] ** 2 + y[SX_V + 1] ** 2 + y[SX_V + 2] ** 2) + 0.5 * m * (y[SX_VL] ** 2 + y[SX_VL + 1] ** 2 + y[SX_VL + 2] ** 2)
+    er = 0.5 * (prm[PI_J] * y[SX_W] ** 2 + prm[PI_J + 1] * y[SX_W + 1] ** 2 + prm[PI_J + 2] * y[SX_W + 2] ** 2)
+    return ek + er + M * g * y[SX_P + 2] + m * g * y[SX_PL + 2]
 

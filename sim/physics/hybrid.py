@@ -56,17 +56,37 @@ import numpy as np
 from numba import njit, prange
 
 from sim.physics.dynamics import (
-    MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, derivatives, next_schedule_edge, rotor_thrust_at,
+    MODE_LOAD_FIXED, MODE_LOAD_STUCK, MODE_TAUT, MODE_VEH_FIXED, N_OUT, OUT_LOAD_NORMAL, OUT_REL_LOAD, OUT_REL_VEH,
+    OUT_TENSION, derivatives, next_schedule_edge, rotor_thrust_at,
 )
-from sim.physics.params import (
+from sim.physics.packing import (
     PI_CRASH_TILT, PI_CRASH_V, PI_D, PI_DT, PI_NSCHED, PI_E, PI_EG, PI_FAC, PI_HOP, PI_LEG, PI_LOAD_ON, PI_M, PI_ML, PI_RDT,
     PI_TMAX, PI_ZENO,
 )
 from sim.physics.rate_loop import rate_control
 from sim.physics.state import (
     EV_CRASH, EV_IMPACT, EV_LOAD_LIFTOFF, EV_LOAD_TOUCHDOWN, EV_OVERFLOW, EV_SLACK, EV_TAUT, EV_VEH_LIFTOFF, EV_VEH_TOUCHDOWN,
-    N_Y, SX_ACC, SX_F, SX_LGND, SX_LNORMAL, SX_RK, SX_RT0, SX_T, SX_TAUT, SX_TENSION, SX_UCMD, SX_VGND,
+    N_Y, SX_ACC, SX_F, SX_LGND, SX_LNORMAL, SX_P, SX_PL, SX_Q, SX_RK, SX_RT0, SX_T, SX_TAUT, SX_TENSION, SX_UCMD, SX_V,
+    SX_VGND, SX_VL, SX_W,
 )
+
+# ---- scratch of physics_step (make_workspace): rows, and the small buffers of row WS_MISC ------
+WS_Y = 0          # the integrated state being advanced (N_Y)
+WS_K1 = 1         # RK4 stages (N_Y each)
+WS_K2 = 2
+WS_K3 = 3
+WS_K4 = 4
+WS_TMP = 5        # RK4 intermediate state
+WS_YTR = 6        # trial state of a step
+WS_MISC = 7
+N_WS_ROWS = 8
+N_WS = 32         # columns
+MISC_F0 = 0       # rotor thrusts at the start of a segment [N] (4)
+MISC_FC = 4       # rotor thrust targets (commanded) [N] (4)
+MISC_TBUF = 12    # per-motor normalized thrusts of the mixer (4)
+MISC_SAT = 16     # mixer saturation flags (6)
+MISC_V0 = 22      # vehicle velocity at the start of the step [m/s] (3)
+MISC_OUT = 25     # derivatives()' out (N_OUT)
 
 G_CABLE = 1
 G_LOAD = 2
@@ -114,19 +134,19 @@ def _rk4(y, k1, t_abs, tl, h, f0, fc, taut, vg, lg, prm, yout, k2, k3, k4, tmp, 
 def _guards(y, taut, vg, lg, prm):
     g = 0
     if prm[PI_LOAD_ON] < 0.5:
-        if not vg and y[2] < prm[PI_LEG]:
+        if not vg and y[SX_P + 2] < prm[PI_LEG]:
             g |= G_VEH
         return g
     if not taut:
-        rx = y[0] - y[13]
-        ry = y[1] - y[14]
-        rz = y[2] - y[15]
+        rx = y[SX_P] - y[SX_PL]
+        ry = y[SX_P + 1] - y[SX_PL + 1]
+        rz = y[SX_P + 2] - y[SX_PL + 2]
         d = prm[PI_D]
         if rx * rx + ry * ry + rz * rz > d * d:
             g |= G_CABLE
-    if not lg and y[15] < 0.0:
+    if not lg and y[SX_PL + 2] < 0.0:
         g |= G_LOAD
-    if not vg and y[2] < prm[PI_LEG]:
+    if not vg and y[SX_P + 2] < prm[PI_LEG]:
         g |= G_VEH
     return g
 
@@ -140,31 +160,31 @@ def _project_cable(y, vg, lg, prm):
     im = 1.0 / prm[PI_ML]
     wq = iM / (iM + im)
     wl = im / (iM + im)
-    rx = y[0] - y[13]
-    ry = y[1] - y[14]
-    rz = y[2] - y[15]
+    rx = y[SX_P] - y[SX_PL]
+    ry = y[SX_P + 1] - y[SX_PL + 1]
+    rz = y[SX_P + 2] - y[SX_PL + 2]
     rn = math.sqrt(rx * rx + ry * ry + rz * rz)
     if rn < 1e-12:
         return
     nx, ny, nz = rx / rn, ry / rn, rz / rn
     dl = rn - d
-    y[0] -= wq * dl * nx
-    y[1] -= wq * dl * ny
-    y[2] -= wq * dl * nz
-    y[13] += wl * dl * nx
-    y[14] += wl * dl * ny
-    y[15] += wl * dl * nz
+    y[SX_P] -= wq * dl * nx
+    y[SX_P + 1] -= wq * dl * ny
+    y[SX_P + 2] -= wq * dl * nz
+    y[SX_PL] += wl * dl * nx
+    y[SX_PL + 1] += wl * dl * ny
+    y[SX_PL + 2] += wl * dl * nz
     if lg:
-        y[15] = 0.0
-    ur = nx * (y[3] - y[16]) + ny * (y[4] - y[17]) + nz * (y[5] - y[18])
-    y[3] -= wq * ur * nx
-    y[4] -= wq * ur * ny
-    y[5] -= wq * ur * nz
-    y[16] += wl * ur * nx
-    y[17] += wl * ur * ny
-    y[18] += wl * ur * nz
+        y[SX_PL + 2] = 0.0
+    ur = nx * (y[SX_V] - y[SX_VL]) + ny * (y[SX_V + 1] - y[SX_VL + 1]) + nz * (y[SX_V + 2] - y[SX_VL + 2])
+    y[SX_V] -= wq * ur * nx
+    y[SX_V + 1] -= wq * ur * ny
+    y[SX_V + 2] -= wq * ur * nz
+    y[SX_VL] += wl * ur * nx
+    y[SX_VL + 1] += wl * ur * ny
+    y[SX_VL + 2] += wl * ur * nz
     if lg:
-        y[18] = 0.0
+        y[SX_VL + 2] = 0.0
 
 
 @njit(cache=True)
@@ -173,14 +193,14 @@ def _cable_jerk(y, x, prm, t, ev, nev):
     inelastic impulse if the ends separate, slack if they approach."""
     vg = x[SX_VGND] > 0.5
     lg = x[SX_LGND] > 0.5
-    rx = y[0] - y[13]
-    ry = y[1] - y[14]
-    rz = y[2] - y[15]
+    rx = y[SX_P] - y[SX_PL]
+    ry = y[SX_P + 1] - y[SX_PL + 1]
+    rz = y[SX_P + 2] - y[SX_PL + 2]
     rn = math.sqrt(rx * rx + ry * ry + rz * rz)
     if rn < 1e-12:
         return nev
     nx, ny, nz = rx / rn, ry / rn, rz / rn
-    ur = nx * (y[3] - y[16]) + ny * (y[4] - y[17]) + nz * (y[5] - y[18])
+    ur = nx * (y[SX_V] - y[SX_VL]) + ny * (y[SX_V + 1] - y[SX_VL + 1]) + nz * (y[SX_V + 2] - y[SX_VL + 2])
     was_taut = x[SX_TAUT] > 0.5
     if ur > 0.0:
         e = prm[PI_E]
@@ -195,22 +215,22 @@ def _cable_jerk(y, x, prm, t, ev, nev):
         if floor_holds:
             den = iM + im * (1.0 - nz * nz)
             J = (1.0 + e) * ur / den if den > 1e-12 else 0.0
-        y[3] -= J * iM * nx
-        y[4] -= J * iM * ny
-        y[5] -= J * iM * nz
-        y[16] += J * im * nx
-        y[17] += J * im * ny
+        y[SX_V] -= J * iM * nx
+        y[SX_V + 1] -= J * iM * ny
+        y[SX_V + 2] -= J * iM * nz
+        y[SX_VL] += J * im * nx
+        y[SX_VL + 1] += J * im * ny
         if floor_holds:
-            y[18] = 0.0
+            y[SX_VL + 2] = 0.0
         else:
-            y[18] += J * im * nz
+            y[SX_VL + 2] += J * im * nz
         nev = _emit(ev, nev, t, EV_IMPACT, J)
         if lg and not floor_holds:
-            if y[18] > 0.0:
+            if y[SX_VL + 2] > 0.0:
                 x[SX_LGND] = 0.0
                 nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, 0.0)
             else:
-                y[18] = 0.0
+                y[SX_VL + 2] = 0.0
         if e > 0.0:
             if was_taut:
                 x[SX_TAUT] = 0.0
@@ -244,55 +264,55 @@ def _clamp_length(y, vg, lg, prm):
     d = prm[PI_D]
     iM = 0.0 if vg else 1.0 / prm[PI_M]
     im = 1.0 / prm[PI_ML]
-    rx = y[0] - y[13]
-    ry = y[1] - y[14]
-    rz = y[2] - y[15]
+    rx = y[SX_P] - y[SX_PL]
+    ry = y[SX_P + 1] - y[SX_PL + 1]
+    rz = y[SX_P + 2] - y[SX_PL + 2]
     rn = math.sqrt(rx * rx + ry * ry + rz * rz)
     if rn <= d:
         return
     dl = (rn - d) / rn
     wq = iM / (iM + im)
     wl = im / (iM + im)
-    y[0] -= wq * dl * rx
-    y[1] -= wq * dl * ry
-    y[2] -= wq * dl * rz
-    y[13] += wl * dl * rx
-    y[14] += wl * dl * ry
+    y[SX_P] -= wq * dl * rx
+    y[SX_P + 1] -= wq * dl * ry
+    y[SX_P + 2] -= wq * dl * rz
+    y[SX_PL] += wl * dl * rx
+    y[SX_PL + 1] += wl * dl * ry
     if not lg:
-        y[15] += wl * dl * rz
+        y[SX_PL + 2] += wl * dl * rz
 
 
 @njit(cache=True)
 def _apply_guards(y, x, gb, t, prm, ev, nev):
     if gb & G_VEH:
-        qw, qx, qy, qz = y[6], y[7], y[8], y[9]
+        qw, qx, qy, qz = y[SX_Q], y[SX_Q + 1], y[SX_Q + 2], y[SX_Q + 3]
         r33 = 1.0 - 2.0 * (qx * qx + qy * qy)
-        speed = math.sqrt(y[3] * y[3] + y[4] * y[4] + y[5] * y[5])
+        speed = math.sqrt(y[SX_V] * y[SX_V] + y[SX_V + 1] * y[SX_V + 1] + y[SX_V + 2] * y[SX_V + 2])
         tilt = math.acos(min(1.0, max(-1.0, r33)))
         nev = _emit(ev, nev, t, EV_VEH_TOUCHDOWN, speed)
         if speed > prm[PI_CRASH_V] or tilt > prm[PI_CRASH_TILT]:
             nev = _emit(ev, nev, t, EV_CRASH, speed)
         yaw = math.atan2(2.0 * (qx * qy + qw * qz), 1.0 - 2.0 * (qy * qy + qz * qz))
-        y[2] = prm[PI_LEG]
+        y[SX_P + 2] = prm[PI_LEG]
         for k in range(3):
-            y[3 + k] = 0.0
-            y[10 + k] = 0.0
-        y[6] = math.cos(0.5 * yaw)
-        y[7] = 0.0
-        y[8] = 0.0
-        y[9] = math.sin(0.5 * yaw)
+            y[SX_V + k] = 0.0
+            y[SX_W + k] = 0.0
+        y[SX_Q] = math.cos(0.5 * yaw)
+        y[SX_Q + 1] = 0.0
+        y[SX_Q + 2] = 0.0
+        y[SX_Q + 3] = math.sin(0.5 * yaw)
         x[SX_VGND] = 1.0
         if x[SX_TAUT] > 0.5:
             nev = _cable_jerk(y, x, prm, t, ev, nev)
     if gb & G_LOAD:
-        vz = y[18]
+        vz = y[SX_VL + 2]
         nev = _emit(ev, nev, t, EV_LOAD_TOUCHDOWN, -vz)
-        y[15] = 0.0
+        y[SX_PL + 2] = 0.0
         eg = prm[PI_EG]
         if eg > 0.0 and -vz * eg > prm[PI_ZENO]:
-            y[18] = -eg * vz
+            y[SX_VL + 2] = -eg * vz
         else:
-            y[18] = 0.0
+            y[SX_VL + 2] = 0.0
             x[SX_LGND] = 1.0
         if x[SX_TAUT] > 0.5:
             nev = _cable_jerk(y, x, prm, t, ev, nev)
@@ -306,20 +326,20 @@ def _stop_load(y, taut, vg):
     """A load that sticks to the floor: its residual horizontal velocity (below the friction
     regularisation speed) is removed, and with a taut cable the vehicle loses the relative
     velocity along the cable this made (the stuck load does not move)."""
-    y[16] = 0.0
-    y[17] = 0.0
+    y[SX_VL] = 0.0
+    y[SX_VL + 1] = 0.0
     if taut and not vg:
-        rx = y[0] - y[13]
-        ry = y[1] - y[14]
-        rz = y[2] - y[15]
+        rx = y[SX_P] - y[SX_PL]
+        ry = y[SX_P + 1] - y[SX_PL + 1]
+        rz = y[SX_P + 2] - y[SX_PL + 2]
         rn = math.sqrt(rx * rx + ry * ry + rz * rz)
         if rn < 1e-12:
             return
         nx, ny, nz = rx / rn, ry / rn, rz / rn
-        ur = nx * (y[3] - y[16]) + ny * (y[4] - y[17]) + nz * (y[5] - y[18])
-        y[3] -= ur * nx
-        y[4] -= ur * ny
-        y[5] -= ur * nz
+        ur = nx * (y[SX_V] - y[SX_VL]) + ny * (y[SX_V + 1] - y[SX_VL + 1]) + nz * (y[SX_V + 2] - y[SX_VL + 2])
+        y[SX_V] -= ur * nx
+        y[SX_V + 1] -= ur * ny
+        y[SX_V + 2] -= ur * nz
 
 
 @njit(cache=True)
@@ -330,10 +350,10 @@ def _set_modes(x, mode, t, aux, ev, nev):
         nev = _emit(ev, nev, t, EV_SLACK, 0.0)
     if x[SX_LGND] > 0.5 and not (mode & MODE_LOAD_FIXED):
         x[SX_LGND] = 0.0
-        nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, aux[4])
+        nev = _emit(ev, nev, t, EV_LOAD_LIFTOFF, aux[OUT_REL_LOAD])
     if x[SX_VGND] > 0.5 and not (mode & MODE_VEH_FIXED):
         x[SX_VGND] = 0.0
-        nev = _emit(ev, nev, t, EV_VEH_LIFTOFF, aux[5])
+        nev = _emit(ev, nev, t, EV_VEH_LIFTOFF, aux[OUT_REL_VEH])
     return nev
 
 
@@ -341,13 +361,13 @@ def _set_modes(x, mode, t, aux, ev, nev):
 def _integrate(x, y, ta, h_total, f0, fc, prm, ws, ev, nev):
     """Integrate ``y`` over ``h_total`` from absolute time ``ta`` with the rotor commands held
     (``f0``: thrusts at ``ta``, ``fc``: their targets), switching modes and locating events."""
-    k1 = ws[1]
-    k2 = ws[2]
-    k3 = ws[3]
-    k4 = ws[4]
-    tmp = ws[5]
-    ytr = ws[6]
-    aux = ws[7][25:31]
+    k1 = ws[WS_K1]
+    k2 = ws[WS_K2]
+    k3 = ws[WS_K3]
+    k4 = ws[WS_K4]
+    tmp = ws[WS_TMP]
+    ytr = ws[WS_YTR]
+    aux = ws[WS_MISC][MISC_OUT:MISC_OUT + N_OUT]
     tl = 0.0
     rem = h_total
     for it in range(_MAX_EVENTS_PER_STEP):
@@ -359,7 +379,7 @@ def _integrate(x, y, ta, h_total, f0, fc, prm, ws, ev, nev):
         taut = x[SX_TAUT] > 0.5
         vg = x[SX_VGND] > 0.5
         lg = x[SX_LGND] > 0.5
-        if (mode & MODE_LOAD_STUCK) and (y[16] != 0.0 or y[17] != 0.0):
+        if (mode & MODE_LOAD_STUCK) and (y[SX_VL] != 0.0 or y[SX_VL + 1] != 0.0):
             _stop_load(y, taut, vg)
             derivatives(y, ta + tl, tl, f0, fc, taut, vg, lg, prm, k1, aux)
         _rk4(y, k1, ta + tl, tl, rem, f0, fc, taut, vg, lg, prm, ytr, k2, k3, k4, tmp, aux)
@@ -401,20 +421,20 @@ def physics_step(x, u, prm, ws, ev, nev):
     splits it there; the motor commands of a tick hold until the next one."""
     dt = prm[PI_DT]
     rdt = prm[PI_RDT]
-    y = ws[0]
-    misc = ws[7]
-    f0 = misc[0:4]
-    fc = misc[4:8]
-    tbuf = misc[12:16]
-    sat = misc[16:22]
-    v0 = misc[22:25]
+    y = ws[WS_Y]
+    misc = ws[WS_MISC]
+    f0 = misc[MISC_F0:MISC_F0 + 4]
+    fc = misc[MISC_FC:MISC_FC + 4]
+    tbuf = misc[MISC_TBUF:MISC_TBUF + 4]
+    sat = misc[MISC_SAT:MISC_SAT + 6]
+    v0 = misc[MISC_V0:MISC_V0 + 3]
     tmax = prm[PI_TMAX]
     fac = prm[PI_FAC]
     for i in range(N_Y):
         y[i] = x[i]
-    v0[0] = y[3]
-    v0[1] = y[4]
-    v0[2] = y[5]
+    v0[0] = y[SX_V]
+    v0[1] = y[SX_V + 1]
+    v0[2] = y[SX_V + 2]
     t0 = x[SX_T]
     seg = 0.0  # start of the current segment, from t0 [s]
     for _ in range(100000):
@@ -422,7 +442,7 @@ def physics_step(x, u, prm, ws, ev, nev):
         for _k in range(64):
             if x[SX_RT0] + x[SX_RK] * rdt > t0 + seg + _T_TOL_S:
                 break
-            rate_control(x, y[10:13], u, prm, tbuf, sat)
+            rate_control(x, y[SX_W:SX_W + 3], u, prm, tbuf, sat)
         for i in range(4):
             f0[i] = x[SX_F + i]
             uc = x[SX_UCMD + i]
@@ -443,23 +463,23 @@ def physics_step(x, u, prm, ws, ev, nev):
             break
     # contacts hold exactly; the constraint is projected back
     if x[SX_VGND] > 0.5:
-        y[2] = prm[PI_LEG]
+        y[SX_P + 2] = prm[PI_LEG]
         for k in range(3):
-            y[3 + k] = 0.0
-            y[10 + k] = 0.0
+            y[SX_V + k] = 0.0
+            y[SX_W + k] = 0.0
     if x[SX_LGND] > 0.5:
-        y[15] = 0.0
-        y[18] = 0.0
+        y[SX_PL + 2] = 0.0
+        y[SX_VL + 2] = 0.0
     if x[SX_TAUT] > 0.5:
         _project_cable(y, x[SX_VGND] > 0.5, x[SX_LGND] > 0.5, prm)
-    qn = math.sqrt(y[6] * y[6] + y[7] * y[7] + y[8] * y[8] + y[9] * y[9])
+    qn = math.sqrt(y[SX_Q] * y[SX_Q] + y[SX_Q + 1] * y[SX_Q + 1] + y[SX_Q + 2] * y[SX_Q + 2] + y[SX_Q + 3] * y[SX_Q + 3])
     for k in range(4):
-        y[6 + k] /= qn
+        y[SX_Q + k] /= qn
     for i in range(N_Y):
         x[i] = y[i]
     x[SX_T] = t0 + dt
     for k in range(3):
-        x[SX_ACC + k] = (y[3 + k] - v0[k]) / dt
+        x[SX_ACC + k] = (y[SX_V + k] - v0[k]) / dt
     return nev
 
 
@@ -469,14 +489,14 @@ def initial_jerk(x, prm, ev):
     jerk at the initial time (impulse, restitution, events); returns the event rows."""
     if x[SX_TAUT] > 0.5 or prm[PI_LOAD_ON] < 0.5:
         return 0
-    rx = x[0] - x[13]
-    ry = x[1] - x[14]
-    rz = x[2] - x[15]
+    rx = x[SX_P] - x[SX_PL]
+    ry = x[SX_P + 1] - x[SX_PL + 1]
+    rz = x[SX_P + 2] - x[SX_PL + 2]
     d = prm[PI_D]
     rn = math.sqrt(rx * rx + ry * ry + rz * rz)
     if rn < d * (1.0 - 1e-9) or rn < 1e-12:
         return 0
-    ur = (rx * (x[3] - x[16]) + ry * (x[4] - x[17]) + rz * (x[5] - x[18])) / rn
+    ur = (rx * (x[SX_V] - x[SX_VL]) + ry * (x[SX_V + 1] - x[SX_VL + 1]) + rz * (x[SX_V + 2] - x[SX_VL + 2])) / rn
     if ur <= 0.0:
         return 0
     return _cable_jerk(x[:N_Y], x, prm, x[SX_T], ev, 0)
@@ -484,26 +504,28 @@ def initial_jerk(x, prm, ev):
 
 @njit(cache=True)
 def make_workspace():
-    """Scratch of :func:`physics_step`: rows 0-6 RK4 stages and states, row 7 small buffers."""
-    return np.zeros((8, 32))
+    """Scratch of :func:`physics_step` (layout: the ``WS_*`` rows and ``MISC_*`` buffers)."""
+    return np.zeros((N_WS_ROWS, N_WS))
 
 
 @njit(cache=True)
 def _outputs(x, prm, ws):
     """Tension and floor reaction at the current state (for the named state)."""
-    misc = ws[7]
-    f0 = misc[0:4]
-    aux = misc[25:31]
+    misc = ws[WS_MISC]
+    f0 = misc[MISC_F0:MISC_F0 + 4]
+    aux = misc[MISC_OUT:MISC_OUT + N_OUT]
     for i in range(4):
         f0[i] = x[SX_F + i]
     derivatives(x[:N_Y], x[SX_T], 0.0, f0, f0, x[SX_TAUT] > 0.5, x[SX_VGND] > 0.5, x[SX_LGND] > 0.5, prm,
-                ws[1], aux)
-    x[SX_TENSION] = aux[0]
-    x[SX_LNORMAL] = aux[1]
+                ws[WS_K1], aux)
+    x[SX_TENSION] = aux[OUT_TENSION]
+    x[SX_LNORMAL] = aux[OUT_LOAD_NORMAL]
 
 
 @njit(cache=True)
 def _finite(x):
+    """The kernel form of :func:`app.core.validation.all_finite` on the integrated part of
+    the state, ``x[:N_Y]`` (that one is plain Python, which numba does not compile)."""
     for i in range(N_Y):
         if not math.isfinite(x[i]):
             return False

@@ -12,21 +12,21 @@ Defaults describe a 3DR IRIS+ class quadrotor (M = 1.442 kg) carrying a 0.144 kg
 Frames: world z up (ENU-like), body FLU, as in :mod:`app.core.frames`. The autopilot side
 (rate setpoints, mixer) is in PX4's FRD body frame.
 
-The flat ``float64`` parameter vector that the numba kernels read is built in exactly one
-place, :func:`pack_params`, with the index constants ``PI_*`` below.
+Reading them from a nested dict is :mod:`sim.physics.params_toml`; the flat ``float64``
+parameter vector that the numba kernels read is built in :mod:`sim.physics.packing`. The
+thrust curve is :mod:`app.core.thrust_model`'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import typing
 from dataclasses import dataclass, field, fields
 
-import numpy as np
-
 from app.core.params import G_M_S2  # standard gravity [m/s^2], one constant for the project
-from app.core.validation import check_number, check_toml_number
+from app.core.thrust_model import curve, motor_command
+from app.core.validation import check_number, check_vector
+from sim.physics import params_toml
 
 #: Lightest load [kg] the simulator takes: 1 g, lighter than any load worth a cable and a
 #: mocap marker. Far below it the load's weight vanishes against the 1e-6 N slack tolerance
@@ -51,20 +51,6 @@ def _numbers(obj, names, **bounds) -> None:
     c = type(obj).__name__
     for name in names:
         check_number(f"{c}.{name}", getattr(obj, name), **bounds)
-
-
-def _finite(v) -> bool:
-    return all(math.isfinite(float(x)) for x in np.ravel(np.asarray(v, dtype=float)))
-
-
-def _vec(value, n: int, cls: str, name: str) -> tuple[float, ...]:
-    try:
-        t = tuple(float(x) for x in value)
-    except TypeError:
-        raise ValueError(f"{cls}.{name} must be a sequence of {n} numbers, got {value!r}") from None
-    _check(len(t) == n, cls, name, f"must have {n} entries", value)
-    _check(_finite(t), cls, name, "must be finite", value)
-    return t
 
 
 # --------------------------------------------------------------------------------------------
@@ -102,7 +88,7 @@ class VehicleParams:
         c = "VehicleParams"
         _numbers(self, ("mass_kg", "leg_height_m"), lo=0.0)
         _numbers(self, ("linear_drag_n_s_m",), lo=0.0, lo_open=False)
-        j = _vec(self.inertia_kg_m2, 3, c, "inertia_kg_m2")
+        j = check_vector(f"{c}.inertia_kg_m2", self.inertia_kg_m2, 3)
         _check(all(x > 0 for x in j), c, "inertia_kg_m2", "entries must be > 0", self.inertia_kg_m2)
         # Principal moments of a real body satisfy the triangle inequality.
         _check(j[0] + j[1] >= j[2] and j[1] + j[2] >= j[0] and j[0] + j[2] >= j[1], c, "inertia_kg_m2",
@@ -220,7 +206,7 @@ class RateLoopParams:
     def __post_init__(self):
         c = "RateLoopParams"
         for name in ("p", "i", "d", "ff", "int_lim"):
-            v = _vec(getattr(self, name), 3, c, name)
+            v = check_vector(f"{c}.{name}", getattr(self, name), 3)
             _check(all(x >= 0 for x in v), c, name, "entries must be >= 0", getattr(self, name))
             object.__setattr__(self, name, v)
         _numbers(self, ("rate_hz",), lo=50.0, lo_open=False, hi=10000.0)
@@ -355,7 +341,7 @@ class ScheduledChange:
         else:
             _numbers(self, ("duration_s",), lo=0.0)
         _numbers(self, ("thrust_bias_n", "gust_sigma_m_s"))
-        object.__setattr__(self, "wind_mean_m_s", _vec(self.wind_mean_m_s, 3, c, "wind_mean_m_s"))
+        object.__setattr__(self, "wind_mean_m_s", check_vector(f"{c}.wind_mean_m_s", self.wind_mean_m_s, 3))
         _check(self.thrust_bias_n != 0 or any(self.wind_mean_m_s) or self.gust_sigma_m_s != 0, c, "thrust_bias_n",
                "changes nothing: give thrust_bias_n, wind_mean_m_s or gust_sigma_m_s", 0.0)
 
@@ -379,7 +365,7 @@ def _schedule(entries, path: str) -> tuple:
         if isinstance(o, ScheduledChange):
             out.append(o)
         elif isinstance(o, dict):
-            out.append(_from_dict(ScheduledChange, o, f"{path}[{i}]"))
+            out.append(params_toml.from_dict(ScheduledChange, o, f"{path}[{i}]"))
         else:
             raise ValueError(f"{path}[{i}] must be a table (t_s, kind, duration_s, thrust_bias_n, wind_mean_m_s, "
                              f"gust_sigma_m_s), got {o!r}")
@@ -464,8 +450,8 @@ class DisturbanceParams:
 class WindParams:
     """Wind: constant plus gusts, world frame.
 
-    Gusts are a sum of ``gust_components`` sinusoids per axis with random phases (from the
-    simulator's seed), log-spaced frequencies in [0.05, 20] rad/s and amplitudes that follow
+    Gusts are a sum of :data:`sim.physics.packing.N_GUST` sinusoids per axis
+    (:func:`sim.physics.packing.gust_components`) with random phases (from the simulator's seed), log-spaced frequencies in [0.05, 20] rad/s and amplitudes that follow
     the Dryden-like spectrum ``Phi(w) = sigma^2 (2 L / (pi V)) / (1 + (L w / V)^2)`` with
     ``V = max(|mean|, 1 m/s)``: deterministic given the seed, identical in single and batch runs.
     Drag acts on the air-relative velocity of both bodies (linear coefficients in
@@ -484,7 +470,7 @@ class WindParams:
 
     def __post_init__(self):
         c = "WindParams"
-        object.__setattr__(self, "mean_m_s", _vec(self.mean_m_s, 3, c, "mean_m_s"))
+        object.__setattr__(self, "mean_m_s", check_vector(f"{c}.mean_m_s", self.mean_m_s, 3))
         _numbers(self, ("gust_sigma_m_s",), lo=0.0, lo_open=False)
         _numbers(self, ("gust_length_scale_m",), lo=0.0)
 
@@ -551,7 +537,7 @@ class MocapParams:
             if isinstance(o, Occlusion):
                 occ.append(o)
             elif isinstance(o, dict):
-                occ.append(_from_dict(Occlusion, o, "mocap.occlusions[]"))
+                occ.append(params_toml.from_dict(Occlusion, o, "mocap.occlusions[]"))
             else:
                 try:
                     occ.append(Occlusion(*o))
@@ -560,6 +546,19 @@ class MocapParams:
         object.__setattr__(self, "occlusions", tuple(occ))
         _check(int(self.first_frame_number) == self.first_frame_number and self.first_frame_number >= 0, c,
                "first_frame_number", "must be an integer >= 0", self.first_frame_number)
+
+
+_SECTIONS = {
+    "vehicle": VehicleParams,
+    "rotors": RotorParams,
+    "rate_loop": RateLoopParams,
+    "load": LoadParams,
+    "ground": GroundParams,
+    "disturbance": DisturbanceParams,
+    "wind": WindParams,
+    "mocap": MocapParams,
+}
+
 
 
 # --------------------------------------------------------------------------------------------
@@ -626,11 +625,11 @@ class SimParams:
         ``{"dt_s": 0.002, "load": {"mass_kg": 0.2}, "wind": {"mean_m_s": [1, 0, 0]}}``.
         Unknown keys and bad values raise ``ValueError`` naming them.
         """
-        return _from_dict(cls, d, "", base=base if base is not None else cls.default())
+        return params_toml.from_dict(cls, d, "", base=base if base is not None else cls.default())
 
     def to_dict(self) -> dict:
         """Plain nested dict (JSON/TOML-friendly) that :meth:`from_dict` reads back."""
-        return _to_plain(dataclasses.asdict(self))
+        return params_toml.to_plain(dataclasses.asdict(self))
 
     # ---- thrust model helpers (what a flight tool needs to turn newtons into thrust_norm) ---
     @property
@@ -645,27 +644,35 @@ class SimParams:
     def collective_thrust_n(self, thrust_norm: float) -> float:
         """Total rotor thrust [N] in steady state for a collective normalized thrust with zero
         torque demand (equal motor commands), disturbance not included."""
-        u = _motor_u(float(thrust_norm), self.rate_loop.thr_mdl_fac, self.rotors.idle_u)
-        return 4.0 * self.rotors.thrust_max_n * _curve(u, self.rotors.thrust_curve_fac)
+        u = motor_command(float(thrust_norm), self.rate_loop.thr_mdl_fac, self.rotors.idle_u)
+        return 4.0 * self.rotors.thrust_max_n * curve(u, self.rotors.thrust_curve_fac)
 
     def thrust_norm_for(self, total_thrust_n: float) -> float:
         """Inverse of :meth:`collective_thrust_n`: the normalized thrust giving a total rotor
         thrust [N]; raises ValueError outside the achievable range."""
         r = self.rotors
         frac = float(total_thrust_n) / (4.0 * r.thrust_max_n)
-        u = _curve_inv(frac, r.thrust_curve_fac)
-        if not (r.idle_u - 1e-12 <= u <= 1.0 + 1e-12):
+        u = _textbook_curve_inverse(frac, r.thrust_curve_fac) if frac <= 1.0 + 1e-12 else math.nan
+        if not u >= r.idle_u - 1e-12:
             raise ValueError(f"total_thrust_n={total_thrust_n!r} outside the achievable range "
                              f"[{self.collective_thrust_n(0.0):.3f}, {self.collective_thrust_n(1.0):.3f}] N")
         t_lin = (u - r.idle_u) / (1.0 - r.idle_u)
-        f = self.rate_loop.thr_mdl_fac
-        return min(1.0, max(0.0, f * t_lin * t_lin + (1.0 - f) * t_lin))
+        return min(1.0, max(0.0, curve(t_lin, self.rate_loop.thr_mdl_fac)))
 
     def hover_thrust_norm(self, with_load: bool = True) -> float:
         """Normalized thrust that holds the vehicle (and the hanging load) in hover with the
         configured constant thrust bias ``b`` (drift and drag not included)."""
         m = self.total_mass_kg if with_load else self.vehicle.mass_kg
         return self.thrust_norm_for(m * self.g_m_s2 - self.disturbance.thrust_bias_n)
+
+
+def _textbook_curve_inverse(t: float, fac: float) -> float:
+    # The root (-b + sqrt(b^2 + 4 f t)) / (2 f), kept bit for bit for now; the next change
+    # replaces it with app.core.thrust_model.curve_inverse.
+    if fac <= 1e-12:
+        return t
+    b = 1.0 - fac
+    return (-b + math.sqrt(b * b + 4.0 * fac * max(t, 0.0))) / (2.0 * fac)
 
 
 def max_load_mass_kg(p: SimParams) -> float:
@@ -689,287 +696,3 @@ def check_liftable(p: SimParams) -> None:
         raise ValueError(f"load.mass_kg = {p.load.mass_kg:g} kg is more than the vehicle can carry: it must be "
                          f"< {m_max:.3g} kg, the load the {p.vehicle.mass_kg:g} kg vehicle hovers with at "
                          f"{MAX_HOVER_THRUST_NORM:.0%} of its thrust ({full}; PX4's MPC_THR_HOVER limit)")
-
-
-def _curve(u: float, fac: float) -> float:
-    return fac * u * u + (1.0 - fac) * u
-
-
-def _curve_inv(y: float, fac: float) -> float:
-    if fac <= 1e-12:
-        return y
-    b = 1.0 - fac
-    return (-b + math.sqrt(b * b + 4.0 * fac * max(y, 0.0))) / (2.0 * fac)
-
-
-def _motor_u(t_norm: float, px4_fac: float, idle: float) -> float:
-    t = min(1.0, max(0.0, t_norm))
-    return idle + (1.0 - idle) * _curve_inv(t, px4_fac)
-
-
-_SECTIONS = {
-    "vehicle": VehicleParams,
-    "rotors": RotorParams,
-    "rate_loop": RateLoopParams,
-    "load": LoadParams,
-    "ground": GroundParams,
-    "disturbance": DisturbanceParams,
-    "wind": WindParams,
-    "mocap": MocapParams,
-}
-
-
-def _to_plain(o):
-    if isinstance(o, dict):
-        return {k: _to_plain(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_to_plain(v) for v in o]
-    return o
-
-
-def _number(value, path: str):
-    """A number as written in the file: an int or float itself, never a quoted string or a
-    boolean (:func:`check_toml_number`, as in the mission tables). Non-finite values pass on
-    to the field's own check (``crash_speed_m_s`` may be infinite; NaN is refused there)."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return value
-    return check_toml_number(path, value)
-
-
-def _typed(hint, value, path: str):
-    """``value`` of a field annotated ``hint``, type-checked without conversion from strings;
-    ValueError naming ``path`` and what was expected."""
-    origin = typing.get_origin(hint)
-    if hint is float:
-        expected = "a number"
-    elif hint is int:
-        expected = "an integer"
-    elif hint is bool:
-        expected = "true or false"
-    elif origin is tuple and typing.get_args(hint)[-1] is Ellipsis:
-        expected = "a list"
-    elif origin is tuple:
-        expected = f"a list of {len(typing.get_args(hint))} numbers"
-    else:
-        return value
-    try:
-        if hint is float:
-            return _number(value, path)
-        if hint is int:
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
-                raise ValueError
-            return int(value)
-        if hint is bool:
-            if not isinstance(value, bool):
-                raise ValueError
-            return value
-        if not isinstance(value, (list, tuple)):
-            raise ValueError
-        if expected == "a list":
-            return tuple(value)
-        return tuple(_number(x, f"{path}[{i}]") for i, x in enumerate(value))
-    except (TypeError, ValueError, OverflowError):
-        hint_s = ""
-        if isinstance(value, str):
-            hint_s = ", not a string" + (": write it without quotes" if hint in (float, int) else "")
-        raise ValueError(f"parameter {path!r} has a bad value {value!r} (expected {expected}{hint_s})") from None
-
-
-def _from_dict(cls, d, prefix: str, base=None):
-    if not isinstance(d, dict):
-        raise ValueError(f"{prefix or cls.__name__} must be a table/dict, got {type(d).__name__}")
-    known = {f.name: f for f in fields(cls)}
-    hints = typing.get_type_hints(cls)
-    kwargs = {}
-    for key, value in d.items():
-        path = f"{prefix}.{key}" if prefix else key
-        if key not in known:
-            raise ValueError(f"unknown parameter {path!r} (known in {cls.__name__}: {', '.join(sorted(known))})")
-        sub = _SECTIONS.get(key) if cls is SimParams else None
-        if sub is not None:
-            kwargs[key] = _from_dict(sub, value, path, base=getattr(base, key) if base is not None else None)
-            continue
-        kwargs[key] = _typed(hints[key], value, path)
-    try:
-        if base is not None:
-            return dataclasses.replace(base, **kwargs)
-        return cls(**kwargs)
-    except ValueError as e:
-        raise ValueError(f"{prefix + ': ' if prefix else ''}{e}") from None
-
-
-# --------------------------------------------------------------------------------------------
-# The flat parameter vector read by the numba kernels: built here and nowhere else.
-N_GUST = 12  # sinusoids per axis
-
-PI_M = 0           # vehicle mass [kg]
-PI_J = 1           # inertia (3) [kg m^2]
-PI_LEG = 4         # leg height [m]
-PI_CDV = 5         # vehicle linear drag [N s/m]
-PI_TMAX = 6        # rotor max thrust [N]
-PI_FAC = 7         # true motor curve factor
-PI_RX = 8          # rotor x offset [m]
-PI_RY = 9          # rotor y offset [m]
-PI_KM = 10         # yaw moment [m]
-PI_TAU_UP = 11     # [s]
-PI_TAU_DN = 12     # [s]
-PI_IDLE = 13       # idle command
-PI_KP = 14         # rate P (3)
-PI_KI = 17         # rate I (3)
-PI_KD = 20         # rate D (3)
-PI_KFF = 23        # rate FF (3)
-PI_ILIM = 26       # integrator limits (3)
-PI_RDT = 29        # rate-loop period [s]
-PI_PXFAC = 30      # PX4 THR_MDL_FAC
-PI_ML = 31         # load mass [kg]
-PI_D = 32          # cable length [m]
-PI_E = 33          # cable restitution
-PI_CDL = 34        # load drag [N s/m]
-PI_TSLACK = 35     # slack tension tolerance [N]
-PI_ZENO = 36       # Zeno speed [m/s]
-PI_MU = 37         # load friction coefficient
-PI_VREG = 38       # friction regularisation speed [m/s]
-PI_EG = 39         # load ground restitution
-PI_B0 = 40         # thrust bias [N]
-PI_BDRIFT = 41     # [N/s]
-PI_BMAX = 42       # [N]
-PI_WIND = 43       # mean wind (3) [m/s]
-PI_GUSTON = 46     # 1.0 when gusts are active
-PI_DT = 47         # physics step [s]
-PI_G = 48          # gravity [m/s^2]
-PI_CRASH_V = 49    # [m/s]
-PI_CRASH_TILT = 50  # [rad]
-PI_HOP = 51        # load hop speed [m/s]
-PI_GUST_W = 52               # gust angular frequencies (3 * N_GUST) [rad/s]
-PI_GUST_A = PI_GUST_W + 3 * N_GUST  # amplitudes [m/s]
-PI_GUST_PH = PI_GUST_A + 3 * N_GUST  # phases [rad]
-PI_GLP = PI_GUST_PH + 3 * N_GUST  # gyro low-pass biquad (b0, b1, b2, a1, a2)
-PI_DLP = PI_GLP + 5               # angular-acceleration low-pass biquad (b0, b1, b2, a1, a2)
-PI_GNOISE = PI_DLP + 5            # gyro noise standard deviation [rad/s]
-PI_GSEED = PI_GNOISE + 1          # gyro noise generator seeds (2)
-PI_LOAD_ON = PI_GSEED + 2         # 1.0 with a load, 0.0 for a bare vehicle
-PI_GUST_SIG0 = PI_LOAD_ON + 1     # configured gust rms [m/s]
-PI_GUST_REF = PI_GUST_SIG0 + 1    # the rms the packed gust amplitudes have [m/s]
-PI_NSCHED = PI_GUST_REF + 1       # number of scheduled changes
-PI_SCHED = PI_NSCHED + 1          # MAX_SCHEDULE rows of SCHED_W: the SC_* fields below
-SC_T0 = 0        # start [s]
-SC_T1 = 1        # end [s] (= start for a step)
-SC_KIND = 2      # index in SCHEDULE_KINDS
-SC_DB = 3        # change of b [N]
-SC_DW = 4        # change of the mean wind (3) [m/s]
-SC_DSIG = 7      # change of the gust rms [m/s]
-SCHED_W = 8
-N_PARAMS = PI_SCHED + MAX_SCHEDULE * SCHED_W
-
-
-def lpf2p_coefficients(sample_hz: float, cutoff_hz: float) -> tuple[float, float, float, float, float]:
-    """(b0, b1, b2, a1, a2) of PX4's ``math::LowPassFilter2p``: a second-order Butterworth
-    low-pass (bilinear transform); pass-through (1, 0, 0, 0, 0) when the cutoff is 0 or at
-    or above half the sample rate, as PX4 disables it."""
-    if cutoff_hz <= 0.0 or cutoff_hz >= 0.5 * sample_hz:
-        return (1.0, 0.0, 0.0, 0.0, 0.0)
-    ohm = math.tan(math.pi * cutoff_hz / sample_hz)
-    c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
-    b0 = ohm * ohm / c
-    return (b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c)
-
-
-#: moduli of the gyro noise generator (L'Ecuyer's combined multiplicative congruential one,
-#: exact in float64 arithmetic: the kernel and plain Python draw the same numbers)
-RNG_M1 = 2147483563.0
-RNG_M2 = 2147483399.0
-
-
-def gyro_noise_seeds(seed: int) -> tuple[float, float]:
-    """Initial states (in [1, m - 1]) of the gyro noise generator for a simulator seed."""
-    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x6779726F])
-    return float(rng.integers(1, int(RNG_M1) - 1)), float(rng.integers(1, int(RNG_M2) - 1))
-
-
-def gust_components(wind: WindParams, seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(omega [rad/s], amplitude [m/s], phase [rad]), each (3, N_GUST), of the gust sum of
-    sinusoids (see :class:`WindParams`); the per-axis RMS equals ``gust_sigma_m_s`` exactly."""
-    w = np.geomspace(0.05, 20.0, N_GUST)
-    edges = np.sqrt(w[:-1] * w[1:])
-    lo = np.concatenate([[w[0] ** 2 / edges[0]], edges])
-    hi = np.concatenate([edges, [w[-1] ** 2 / edges[-1]]])
-    dw = hi - lo
-    v_ref = max(float(np.linalg.norm(wind.mean_m_s)), 1.0)
-    L = wind.gust_length_scale_m
-    psd = (2.0 * L / (math.pi * v_ref)) / (1.0 + (L * w / v_ref) ** 2)
-    amp = np.sqrt(2.0 * psd * dw)
-    # Scale so that the RMS of the sum is sigma (sum of a_k^2 / 2 = sigma^2).
-    amp *= wind.gust_sigma_m_s / math.sqrt(float(np.sum(amp**2)) / 2.0)
-    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x67757374])
-    phase = rng.uniform(0.0, 2.0 * math.pi, size=(3, N_GUST))
-    return np.tile(w, (3, 1)), np.tile(amp, (3, 1)), phase
-
-
-def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
-    """The flat float64 parameter vector of the kernels (layout: the ``PI_*`` constants)."""
-    a = np.zeros(N_PARAMS)
-    v, r, rl, ld, gr, ds, wd = p.vehicle, p.rotors, p.rate_loop, p.load, p.ground, p.disturbance, p.wind
-    a[PI_M] = v.mass_kg
-    a[PI_J:PI_J + 3] = v.inertia_kg_m2
-    a[PI_LEG] = v.leg_height_m
-    a[PI_CDV] = v.linear_drag_n_s_m
-    a[PI_TMAX] = r.thrust_max_n
-    a[PI_FAC] = r.thrust_curve_fac
-    a[PI_RX] = r.rotor_x_m
-    a[PI_RY] = r.rotor_y_m
-    a[PI_KM] = r.yaw_moment_m
-    a[PI_TAU_UP] = r.tau_up_s
-    a[PI_TAU_DN] = r.tau_down_s
-    a[PI_IDLE] = r.idle_u
-    a[PI_KP:PI_KP + 3] = rl.p
-    a[PI_KI:PI_KI + 3] = rl.i
-    a[PI_KD:PI_KD + 3] = rl.d
-    a[PI_KFF:PI_KFF + 3] = rl.ff
-    a[PI_ILIM:PI_ILIM + 3] = rl.int_lim
-    a[PI_RDT] = 1.0 / rl.rate_hz
-    a[PI_GLP:PI_GLP + 5] = lpf2p_coefficients(rl.rate_hz, rl.gyro_cutoff_hz)
-    a[PI_DLP:PI_DLP + 5] = lpf2p_coefficients(rl.rate_hz, rl.dgyro_cutoff_hz)
-    a[PI_GNOISE] = rl.gyro_noise_rad_s
-    a[PI_GSEED:PI_GSEED + 2] = gyro_noise_seeds(seed)
-    a[PI_PXFAC] = rl.thr_mdl_fac
-    a[PI_LOAD_ON] = 1.0 if ld.enabled else 0.0
-    a[PI_ML] = ld.mass_kg if ld.enabled else 0.0
-    a[PI_D] = ld.cable_length_m
-    a[PI_E] = ld.restitution
-    a[PI_CDL] = ld.linear_drag_n_s_m
-    a[PI_TSLACK] = ld.slack_tension_n
-    a[PI_ZENO] = ld.zeno_speed_m_s
-    a[PI_MU] = gr.load_friction_coeff
-    a[PI_VREG] = gr.friction_reg_speed_m_s
-    a[PI_EG] = gr.load_restitution
-    a[PI_HOP] = gr.load_hop_speed_m_s
-    a[PI_B0] = ds.thrust_bias_n
-    a[PI_BDRIFT] = ds.drift_n_per_s
-    a[PI_BMAX] = ds.drift_max_n
-    a[PI_WIND:PI_WIND + 3] = wd.mean_m_s
-    gusty = wd.gust_sigma_m_s > 0 or any(e.gust_sigma_m_s != 0 for e in ds.schedule)
-    a[PI_GUSTON] = 1.0 if gusty else 0.0
-    # gust amplitudes at the configured rms, or at 1 m/s when only the schedule turns gusts on;
-    # the kernel scales them by (configured + scheduled rms) / this reference
-    ref = wd.gust_sigma_m_s if wd.gust_sigma_m_s > 0 else 1.0
-    a[PI_GUST_SIG0] = wd.gust_sigma_m_s
-    a[PI_GUST_REF] = ref
-    a[PI_NSCHED] = len(ds.schedule)
-    for j, e in enumerate(ds.schedule):
-        row = PI_SCHED + j * SCHED_W
-        a[row + SC_T0] = e.t_s
-        a[row + SC_T1] = e.end_s
-        a[row + SC_KIND] = SCHEDULE_KINDS.index(e.kind)
-        a[row + SC_DB] = e.thrust_bias_n
-        a[row + SC_DW:row + SC_DW + 3] = e.wind_mean_m_s
-        a[row + SC_DSIG] = e.gust_sigma_m_s
-    a[PI_DT] = p.dt_s
-    a[PI_G] = p.g_m_s2
-    a[PI_CRASH_V] = v.crash_speed_m_s
-    a[PI_CRASH_TILT] = v.crash_tilt_rad
-    if gusty:
-        w, amp, ph = gust_components(dataclasses.replace(wd, gust_sigma_m_s=ref), seed)
-        a[PI_GUST_W:PI_GUST_W + 3 * N_GUST] = w.ravel()
-        a[PI_GUST_A:PI_GUST_A + 3 * N_GUST] = amp.ravel()
-        a[PI_GUST_PH:PI_GUST_PH + 3 * N_GUST] = ph.ravel()
-    return a

@@ -30,7 +30,8 @@ with PX4's priorities when outputs leave [0, 1] ("airmode disabled"): roll/pitch
 reducing the thrust near full throttle and are scaled down near zero throttle (thrust is not
 raised), and yaw gets what headroom is left. Every reduction sets the axis's saturation
 flag. The per-motor normalized thrust is turned into a motor command with PX4's THR_MDL_FAC
-inverse curve and the idle offset: ``u = idle + (1 - idle) * curve_inv(t)``.
+inverse curve and the idle offset: ``u = idle + (1 - idle) * curve_inverse(t)``
+(:func:`app.core.thrust_model.motor_command`).
 """
 
 from __future__ import annotations
@@ -39,7 +40,8 @@ import math
 
 from numba import njit
 
-from sim.physics.params import (
+from app.core.thrust_model import motor_command
+from sim.physics.packing import (
     PI_DLP, PI_GLP, PI_GNOISE, PI_GSEED, PI_IDLE, PI_ILIM, PI_KD, PI_KFF, PI_KI, PI_KP, PI_PXFAC, PI_RDT, RNG_M1,
     RNG_M2,
 )
@@ -53,19 +55,6 @@ MIX_ROLL = (-_S, _S, _S, -_S)
 MIX_PITCH = (_S, -_S, _S, -_S)
 MIX_YAW = (1.0, 1.0, -1.0, -1.0)
 _I_ERR_REF = math.radians(400.0)  # PX4's i_factor reference rate error [rad/s]
-
-
-@njit(cache=True)
-def curve_inv(t, fac):
-    """Inverse of ``fac u^2 + (1 - fac) u`` on [0, 1]."""
-    if t <= 0.0:
-        return 0.0
-    if t >= 1.0:
-        return 1.0
-    if fac <= 1e-12:
-        return t
-    b = 1.0 - fac
-    return (-b + math.sqrt(b * b + 4.0 * fac * t)) / (2.0 * fac)
 
 
 @njit(cache=True)
@@ -220,4 +209,4 @@ def rate_control(x, w_flu, u, prm, tbuf, sat):
     idle = prm[PI_IDLE]
     fac = prm[PI_PXFAC]
     for i in range(4):
-        x[SX_UCMD + i] = idle + (1.0 - idle) * curve_inv(tbuf[i], fac)
+        x[SX_UCMD + i] = motor_command(tbuf[i], fac, idle)

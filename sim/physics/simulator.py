@@ -30,7 +30,8 @@ import numpy as np
 from app.core import frames
 from sim.physics import hybrid
 from sim.physics.dynamics import mechanical_energy
-from sim.physics.params import SimParams, pack_params
+from sim.physics.packing import pack_params
+from sim.physics.params import SimParams
 from sim.physics.state import (
     EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_T, SimEvent, SimState, pack_initial,
     unpack_state,
