@@ -79,7 +79,7 @@ def test_force_and_motor_command_are_the_curve_inverse_scaled():
 
 
 @pytest.mark.parametrize("px4_fac", (0.0, 0.4))
-@pytest.mark.parametrize("motor_fac", (0.0, 0.3, 1.0))
+@pytest.mark.parametrize("motor_fac", (0.0, 1e-11, 0.3, 1.0))  # 1e-11: no cancellation
 def test_sim_params_thrust_norm_inverts_the_collective_thrust(px4_fac, motor_fac):
     p = SimParams(rotors=RotorParams(thrust_curve_fac=motor_fac, idle_u=0.1),
                   rate_loop=RateLoopParams(thr_mdl_fac=px4_fac))

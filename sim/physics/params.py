@@ -24,7 +24,7 @@ import math
 from dataclasses import dataclass, field, fields
 
 from app.core.params import G_M_S2  # standard gravity [m/s^2], one constant for the project
-from app.core.thrust_model import curve, motor_command
+from app.core.thrust_model import curve, curve_inverse, motor_command
 from app.core.validation import check_number, check_vector
 from sim.physics import params_toml
 
@@ -652,7 +652,7 @@ class SimParams:
         thrust [N]; raises ValueError outside the achievable range."""
         r = self.rotors
         frac = float(total_thrust_n) / (4.0 * r.thrust_max_n)
-        u = _textbook_curve_inverse(frac, r.thrust_curve_fac) if frac <= 1.0 + 1e-12 else math.nan
+        u = curve_inverse(frac, r.thrust_curve_fac) if frac <= 1.0 + 1e-12 else math.nan
         if not u >= r.idle_u - 1e-12:
             raise ValueError(f"total_thrust_n={total_thrust_n!r} outside the achievable range "
                              f"[{self.collective_thrust_n(0.0):.3f}, {self.collective_thrust_n(1.0):.3f}] N")
@@ -664,15 +664,6 @@ class SimParams:
         configured constant thrust bias ``b`` (drift and drag not included)."""
         m = self.total_mass_kg if with_load else self.vehicle.mass_kg
         return self.thrust_norm_for(m * self.g_m_s2 - self.disturbance.thrust_bias_n)
-
-
-def _textbook_curve_inverse(t: float, fac: float) -> float:
-    # The root (-b + sqrt(b^2 + 4 f t)) / (2 f), kept bit for bit for now; the next change
-    # replaces it with app.core.thrust_model.curve_inverse.
-    if fac <= 1e-12:
-        return t
-    b = 1.0 - fac
-    return (-b + math.sqrt(b * b + 4.0 * fac * max(t, 0.0))) / (2.0 * fac)
 
 
 def max_load_mass_kg(p: SimParams) -> float:
