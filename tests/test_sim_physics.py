@@ -11,7 +11,8 @@ from conftest import random_unit_quaternions
 
 from sim.physics.batch import BatchSimulator
 from sim.physics.dynamics import derivatives
-from sim.physics.params import SimParams, pack_params
+from sim.physics.packing import pack_params
+from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.physics.state import N_Y
 
