@@ -81,3 +81,81 @@ def test_bench_mission_with_telemetry_rate_and_latency_attitude_tracks_and_b_hat
     assert b.min() > -0.2, b.min()
     assert abs(s["bhat_final_n"] - s["b_effective_n"]) < 0.1, (s["bhat_final_n"], s["b_effective_n"])
 
+
+
+# --------------------------------------------------------------------------------------------
+# The real-time attitude path: the mocap attitude, and the bench's setpoint transport delay.
+#
+# `slung fly` flies on the mocap attitude (the link hands no telemetry attitude): the newest
+# frame's quaternion as it is, not predicted to the tick (6.5 ms of modelled QTM latency, the
+# 200 Hz frame hold and the wait for the tick behind it). On the real-time bench a setpoint
+# then takes a little longer to reach the rate loop than in simulated time (MAVSDK, UDP, and the
+# simulator's own 250 Hz physics tick, not synchronous with the app's: 0..4 ms). Measured in a
+# one-minute real-time hold (`slung soak --minutes 1`, 2026-12-16 10:06 UTC): a 2.5 Hz pitch
+# oscillation (FRD y; the pitch arm is 0.13 m against 0.22 m for roll) grows from 36 s into
+# the hold (rate setpoint std 0.05 -> 2.1 rad/s), b_hat leaves +0.117 N and runs to -0.60 N,
+# failsafe. The same hold in simulated time: truth attitude 0.028 rad/s, b_hat +0.110 N;
+# mocap attitude, no setpoint delay: 0.03..0.09 rad/s (as the real-time hold before its onset),
+# b_hat +0.120 N; mocap attitude and ONE tick (4 ms) of setpoint delay: the real-time failure,
+# b_hat -0.602 N and the saturation failsafe; truth attitude and the same delay: b_hat +0.110 N.
+# So the attitude layer flown on the raw mocap attitude has less than 4 ms of delay margin.
+
+SOAK_HOLD_TOML = """
+[scenario]
+description = "hold the load at 1 m for 60 s (the soak's mission)"
+initial = "landed"
+vehicle_start_m = [0.0, 0.0]
+load_start_m = [0.3, 0.0, 0.0]
+
+[disturbance]
+thrust_bias_n = 0.1
+battery_sag_v_per_s = 0.0
+
+[mission]
+start = "floor"
+setdown_xy_m = [0.3, 0.0]
+
+[mission.reference]
+kind = "hold"
+position_m = [0.3, 0.0, 1.0]
+duration_s = 60
+"""
+
+SETPOINT_DELAY_TICKS = 1
+
+
+@pytest.mark.xfail(strict=True, reason="known, open: flown on the mocap attitude (as slung fly flies), one tick "
+                   "(4 ms) of setpoint delay makes the pitch loop oscillate and b_hat run to -0.60 N "
+                   "(the real-time soak's failure); see the comment above")
+def test_soak_hold_on_mocap_attitude_with_one_tick_setpoint_delay_keeps_b_hat(monkeypatch, tmp_path):
+    import collections
+
+    orig_status = sim_link.SimTimeLink.status
+    orig_send = sim_link.SimTimeLink.send_setpoint
+    seen = {"sent": 0, "delayed": 0}
+
+    def status(self):  # what the real-time link hands: no autopilot attitude
+        return dataclasses.replace(orig_status(self), attitude_quat_wxyz=None)
+
+    def send_setpoint(self, t_ns, rate_sp_frd_rad_s, thrust_norm):
+        q = self.__dict__.setdefault("_delay_queue", collections.deque())
+        q.append((np.array(rate_sp_frd_rad_s, float), float(thrust_norm)))
+        r, u = q.popleft() if len(q) > SETPOINT_DELAY_TICKS else q[0]
+        seen["sent"] += 1
+        seen["delayed"] += not np.array_equal(r, rate_sp_frd_rad_s)
+        orig_send(self, t_ns, r, u)
+
+    monkeypatch.setattr(sim_link.SimTimeLink, "status", status)
+    monkeypatch.setattr(sim_link.SimTimeLink, "send_setpoint", send_setpoint)
+    path = tmp_path / "soak_hold.toml"
+    path.write_text(SOAK_HOLD_TOML)
+    r = run_scenario(load_scenario(str(path)), record=True)
+    s = r.summary
+    # the delay was in the loop (the rates change on most ticks in flight)
+    assert seen["sent"] > 15000 and seen["delayed"] > 0.5 * seen["sent"], seen
+    b = np.asarray(r.log["bhat"], float)
+    b = b[np.isfinite(b)]
+    assert s["completed"], s["end"]
+    # without the fix: b_hat -0.602 N, past b_max 0.39 N -> saturation failsafe
+    assert b.min() > -0.2, b.min()
+    assert abs(s["bhat_final_n"] - s["b_effective_n"]) < 0.1, (s["bhat_final_n"], s["b_effective_n"])
