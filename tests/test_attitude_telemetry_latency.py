@@ -98,7 +98,12 @@ def test_bench_mission_with_telemetry_rate_and_latency_attitude_tracks_and_b_hat
 # mocap attitude, no setpoint delay: 0.03..0.09 rad/s (as the real-time hold before its onset),
 # b_hat +0.120 N; mocap attitude and ONE tick (4 ms) of setpoint delay: the real-time failure,
 # b_hat -0.602 N and the saturation failsafe; truth attitude and the same delay: b_hat +0.110 N.
-# So the attitude layer flown on the raw mocap attitude has less than 4 ms of delay margin.
+# So the attitude layer flown on the raw mocap attitude had less than 4 ms of delay margin.
+# Fixed: the flight computer predicts the mocap attitude to the tick with the body rates it
+# commanded (app.core.attitude_prediction; and `slung fly` gives the runtime the config's stated
+# mocap latency, so the frames' age includes it): this hold then keeps b_hat at +0.118 N with
+# one tick of delay and with two (8 ms), and fails at three (12 ms); the true attitude fails at
+# none of these.
 
 SOAK_HOLD_TOML = """
 [scenario]
@@ -121,13 +126,11 @@ position_m = [0.3, 0.0, 1.0]
 duration_s = 60
 """
 
-SETPOINT_DELAY_TICKS = 1
+#: two ticks (8 ms): about three times what the real-time bench adds
+SETPOINT_DELAY_TICKS = 2
 
 
-@pytest.mark.xfail(strict=True, reason="known, open: flown on the mocap attitude (as slung fly flies), one tick "
-                   "(4 ms) of setpoint delay makes the pitch loop oscillate and b_hat run to -0.60 N "
-                   "(the real-time soak's failure); see the comment above")
-def test_soak_hold_on_mocap_attitude_with_one_tick_setpoint_delay_keeps_b_hat(monkeypatch, tmp_path):
+def test_soak_hold_on_mocap_attitude_with_setpoint_delay_keeps_b_hat(monkeypatch, tmp_path):
     import collections
 
     orig_status = sim_link.SimTimeLink.status
@@ -156,6 +159,6 @@ def test_soak_hold_on_mocap_attitude_with_one_tick_setpoint_delay_keeps_b_hat(mo
     b = np.asarray(r.log["bhat"], float)
     b = b[np.isfinite(b)]
     assert s["completed"], s["end"]
-    # without the fix: b_hat -0.602 N, past b_max 0.39 N -> saturation failsafe
+    # without the prediction: b_hat -0.602 N, past b_max 0.39 N -> saturation failsafe (one tick already)
     assert b.min() > -0.2, b.min()
     assert abs(s["bhat_final_n"] - s["b_effective_n"]) < 0.1, (s["bhat_final_n"], s["b_effective_n"])

@@ -576,6 +576,13 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
     from app.runtime.app import FlightApp, RuntimeConfig
 
     loop = asyncio.get_running_loop()
+    # the capture system's stated processing latency (the config's [mocap] latency_s: QTM's,
+    # about 6 ms in labs) is part of every frame's age that the capture clock offset cannot
+    # see; without it the estimator and the attitude prediction take the frames as that much
+    # fresher than they are
+    runtime = replace(runtime or RuntimeConfig(rate_hz=plan.rate_hz),
+                      mocap_nominal_latency_s=float(plan.scenario.sim.mocap.latency_s)) \
+        if runtime is None or runtime.mocap_nominal_latency_s == 0.0 else runtime
     stall = getattr(args, "test_stall_on_sigusr1", None)
     if stall is not None:
         hook, arm_stall = _stall_hook(stall)

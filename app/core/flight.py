@@ -66,6 +66,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from app.core.attitude import attitude_setpoint
+from app.core.attitude_prediction import CommandedRates
 from app.core.controller import ControllerFault, FlightController
 from app.core.envelope import DEFAULT_MARGIN, LawScale, fit_law_scale
 from app.core.feasibility import check_feasibility
@@ -360,6 +361,8 @@ class FlightComputer:
         self._shaped_src = None       # the load reference the shaped vehicle reference was built on
         self._shaped_ref = None
         self.last_now_s: float | None = None
+        #: the body rates sent, to predict the mocap attitude to the tick (attitude_prediction)
+        self.commanded_rates = CommandedRates()
         self.yaw_sp_rad: float | None = None
         self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
         self.load_ref = None          # reference of the load position (slung-load phases)
@@ -392,6 +395,9 @@ class FlightComputer:
             qa = np.asarray(status.attitude_quat_wxyz, float)
             if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
                 q = qa  # the autopilot's estimate; a non-finite one falls back to the mocap attitude
+        if q is est.vehicle_quat_wxyz and est.vehicle_ok and 0.0 < est.vehicle_age_s < 0.1:
+            # the mocap attitude is vehicle_age_s old: turn it by the rates commanded since
+            q = np.array(self.commanded_rates.predict(q, now_s - est.vehicle_age_s, now_s))
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
             self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
@@ -422,6 +428,7 @@ class FlightComputer:
             # switches to a failsafe on the next step): level at the hold thrust
             rate, thrust_norm = self._fallback_setpoint(est, q, yaw, airborne)
             out["source"] = "fallback"
+        self.commanded_rates.record(now_s, rate)
         self._set_model_input(status, est, q, float(thrust_norm))
         events = estimator.drain_events() if estimator.events else ()
         extra = self._identify_step(dec.phase, now_s, est, q, float(thrust_norm), airborne)
