@@ -68,7 +68,10 @@ class CommandedRates:
         t_from_s -= self.rate_lag_s
         t_to_s -= self.rate_lag_s
         n = len(h)
-        for i in range(n):
+        i0 = n - 1  # the first setpoint that overlaps the window: scan back from the newest
+        while i0 > 0 and h[i0][0] > t_from_s:
+            i0 -= 1
+        for i in range(i0, n):
             t0 = h[i][0]
             t1 = h[i + 1][0] if i + 1 < n else max(t_to_s, t0)
             lo, hi = max(t0, t_from_s), min(t1, t_to_s)
