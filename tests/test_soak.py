@@ -20,11 +20,6 @@ SWAMPED_LOAD_PER_CORE = 2.0
 
 
 @pytest.mark.timeout(300)
-@pytest.mark.xfail(strict=False, reason="not yet confirmed on a quiet machine: the b_hat runaway of the "
-                   "real-time hold (-0.60 N against b_max 0.39 N, 2026-12-16 10:06 UTC) is fixed by the mocap "
-                   "attitude's prediction (tests/test_attitude_telemetry_latency.py), but the only run since "
-                   "(load average 14, 21 % simulator deadline misses) ended in the busy-machine stale-pose "
-                   "failsafe at 37 s; the loop's p99 jitter growth over the hold is still open")
 def test_soak_one_minute(tmp_path):
     out = tmp_path / "soak.json"
     p = subprocess.Popen([sys.executable, "-m", "app.cli", "soak", "--minutes", "1", "--json", str(out),
