@@ -15,12 +15,10 @@ SWAMPED_LOAD_PER_CORE = 2.0
 
 
 @pytest.mark.timeout(300)
-# A known failure (below) cannot fail the suite, so `make test` does not spend its real-time
-# minute on it: SLUNG_SOAK=1 runs it (and it becomes a plain test once the failure is fixed).
+# A minute of real time: opt-in, so `make test` keeps its time budget (SLUNG_SOAK=1 runs it).
+# The cause it found (b_hat running away in a real-time hold) is also caught in simulated time by
+# tests/test_attitude_telemetry_latency.py::test_soak_hold_on_mocap_attitude_with_setpoint_delay_keeps_b_hat.
 @pytest.mark.skipif(os.environ.get("SLUNG_SOAK") != "1", reason="the one-minute real-time soak: SLUNG_SOAK=1 runs it")
-@pytest.mark.xfail(strict=False, reason="known, open: in a real-time hold of about a minute b_hat runs past "
-                   "b_max (-0.60 N against 0.39 N) and the estimator-saturation failsafe lands the vehicle "
-                   "(app exit 1); the loop's p99 jitter also grows from 0.7 to 2.8 ms over the hold")
 def test_soak_one_minute(tmp_path, cli_process):
     out = tmp_path / "soak.json"
     p = cli_process("soak", "--minutes", "1", "--json", str(out), "--log-dir", str(tmp_path))
