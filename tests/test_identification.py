@@ -14,9 +14,10 @@ import pytest
 from app.core.flight import derived_b_max_n
 from app.core.identification import LoadIdentifier
 from app.core.params import G_M_S2
-from app.core.phases import Phase
+from app.core.phases import Phase, PhaseParams
 from sim.scenarios.runner import flight_config_for, run_scenario
 from sim.scenarios.loader import load_scenario
+from sim.scenarios.montecarlo import judge
 
 CABLE_TOL_M = 0.01    # identified cable length vs the plant's
 MASS_TOL_FRAC = 0.10  # identified load mass vs the plant's
@@ -59,7 +60,7 @@ def test_hand_over_refused_beyond_the_mass_tolerance_with_the_identified_values(
     assert s["failsafe"].startswith("hand-over refused: identification out of tolerance")
     phases = [p["phase"] for p in s["phases"]]
     assert Phase.HANDOVER.value not in phases and Phase.TRACK.value not in phases
-    assert phases[-3:] == [Phase.HOLD.value, Phase.FAILSAFE_LAND.value, Phase.DONE.value]
+    assert phases[-3:] == [Phase.SETTLE.value, Phase.FAILSAFE_LAND.value, Phase.DONE.value]  # no hold first
     m = re.search(r"identified cable ([0-9.]+) m, load mass ([0-9.]+) kg", s["failsafe"])
     assert m, s["failsafe"]
     assert abs(float(m.group(1)) - 0.5) <= CABLE_TOL_M
@@ -116,3 +117,25 @@ def test_identifier_cancels_a_constant_disturbance_and_refuses_a_long_cable():
     h = hanging.result()
     assert h.mass_source == "configuration" and h.load_mass_kg == 0.144 and h.refusal is None
     assert "not measured" in h.describe()
+
+
+def test_hanging_start_refuses_as_soon_as_the_identification_is_decided():
+    # hanging start, the plant's cable 30 % longer than configured (tolerance 25 %): refused
+    # when the load has settled (within settle_max_s of SETTLE), not after a 10 s hold
+    sc = _plant("paper-circle", 0.65, 0.144)
+    s = run_scenario(sc, duration_s=40.0).summary
+    assert not s["completed"] and s["final_phase"] == Phase.DONE.value, (s["final_phase"], s["failsafe"])
+    assert s["failsafe"].startswith("hand-over refused: identification out of tolerance: cable length")
+    ph = s["phases"]
+    names = [p["phase"] for p in ph]
+    assert names[:3] == [Phase.PREFLIGHT.value, Phase.SETTLE.value, Phase.FAILSAFE_LAND.value], names
+    assert Phase.HOLD.value not in names and Phase.HANDOVER.value not in names
+    settle_s = ph[2]["t_s"] - ph[1]["t_s"]
+    params = PhaseParams()
+    assert params.settle_s <= settle_s <= params.settle_max_s + 0.01, settle_s
+    m = re.search(r"identified cable ([0-9.]+) m, load mass ([0-9.]+) kg", s["failsafe"])
+    assert m, s["failsafe"]
+    assert abs(float(m.group(1)) - 0.65) <= CABLE_TOL_M and float(m.group(2)) == pytest.approx(0.144, abs=5e-4)
+    # Monte Carlo counts it as a refusal before hand-over, reason with the identified values
+    ok, cls, why = judge(s, 0.02, 10.0)
+    assert (ok, cls) == (False, "refused before hand-over") and "identified cable" in why and "(in settle)" in why

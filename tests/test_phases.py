@@ -2,6 +2,7 @@
 
 import math
 
+import numpy as np
 import pytest
 
 from app.core.phases import Action, Phase, PhaseInputs, PhaseMachine, PhaseParams
@@ -210,3 +211,19 @@ def test_the_touchdown_is_handed_to_the_autopilot_below_the_handoff_height(phase
     assert fly(machine_in(phase), now_s=1, armed=False, landed=False, vehicle_pos_m=(0, 0, 0.1)).action == Action.NONE
     assert fly(machine_in(Phase.ASIDE), now_s=1, armed=True, landed=False, cable_dist_m=0.3,
                vehicle_pos_m=(0, 0, 0.1)).action == Action.NONE
+
+
+def test_refused_hand_over_lands_as_soon_as_the_load_has_settled():
+    # the identification is decided when the load has settled: land then, not after a hold
+    why = "identification out of tolerance: cable length 0.650 m ... (identified cable 0.650 m, load mass 0.144 kg)"
+    m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0, hold_timeout_s=10.0)
+    for t in np.arange(0.0, 2.0, 0.1):  # still settling: no decision yet
+        assert fly(m, now_s=float(t), **AIR, load_speed_m_s=0.01, handover_refusal=why).phase == Phase.SETTLE
+    d = fly(m, now_s=2.0, **AIR, load_speed_m_s=0.01, handover_refusal=why)
+    assert d.phase == Phase.FAILSAFE_LAND and d.entered
+    assert m.failsafe.startswith("hand-over refused: " + why)
+    assert [tr.to_phase for tr in m.transitions] == [Phase.FAILSAFE_LAND]  # no HOLD on the way
+    # a load that keeps swinging: decided (and refused) when overdue, on a taut cable
+    m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0)
+    assert fly(m, now_s=5.9, **AIR, load_speed_m_s=0.5, handover_refusal=why).phase == Phase.SETTLE
+    assert fly(m, now_s=6.0, **AIR, load_speed_m_s=0.5, handover_refusal=why).phase == Phase.FAILSAFE_LAND

@@ -191,7 +191,7 @@ class FlightConfig:
 
     Identification on lift-off (:mod:`app.core.identification`): ``identify_load`` (on by
     default) measures the cable length (taut mocap distance) and the load mass (added thrust)
-    during LIFTOFF and SETTLE; the hand-over is refused (HOLD, then land) when they differ
+    during LIFTOFF and SETTLE; the hand-over is refused (land at once) when they differ
     from ``system`` by more than ``cable_tolerance_frac`` (0.25) or ``load_mass_tolerance_frac``
     (0.4), and otherwise the slung-load law, the estimator and the phase thresholds fly the
     identified values from the hand-over on. A hanging start measures the length only.

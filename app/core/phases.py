@@ -22,8 +22,9 @@ Nominal sequence (mission ``start = "floor"``)::
   after ``settle_max_s`` on a taut cable the hand-over happens anyway (the vehicle-only
   cascade does not damp the swing, the slung-load law does). Meanwhile the flight code
   identifies the cable length and the load mass (:mod:`app.core.identification`); if they
-  are out of tolerance (``inputs.handover_refusal``) the hand-over is refused: HOLD, then
-  the hold timeout lands.
+  are out of tolerance (``inputs.handover_refusal``) when the load is settled (or overdue)
+  the hand-over is refused at once: FAILSAFE_LAND (the reason has the identified values; no
+  HOLD first: the identification is decided, waiting for the hold timeout would change nothing).
 * HANDOVER: vehicle-only and slung-load commands blended over ``handover_blend_s``.
 * TRACK (slung-load controller): the mission reference, blended in from the load position.
   When it ends: SETDOWN if the mission lands, otherwise HOVER (hold the last reference).
@@ -389,7 +390,8 @@ class PhaseMachine:
             overdue = t_in >= p.settle_max_s and x.load_ok and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
             if (settled or overdue) and x.handover_refusal is not None:
-                self._go(now, Phase.HOLD, f"hand-over refused: {x.handover_refusal}", True)
+                # decided: holding longer changes nothing (the identification is over), so land now
+                self._go(now, Phase.FAILSAFE_LAND, f"hand-over refused: {x.handover_refusal}: land", True)
             elif settled:
                 self._go(now, Phase.HANDOVER, f"load settled (speed {x.load_speed_m_s:.3f} m/s): hand over to the slung-load controller")
             elif overdue:
