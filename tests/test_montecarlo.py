@@ -263,3 +263,19 @@ def test_simulate_both_controllers_on_the_same_scenario(short_hover, tmp_path):
     rows = [ln.split() for ln in r.stdout.splitlines() if ln.startswith(name)]
     assert [row[1] for row in rows] == ["slung", "baseline"]
     assert float(rows[0][3]) == pytest.approx(d[name]["slung"]["rms_err_m"], rel=1e-3)
+
+
+def test_montecarlo_flies_each_controller_of_simulate(short_hover, tmp_path):
+    # the three controllers of `slung simulate --controller`, each flown in every run
+    out = tmp_path / "shaped.json"
+    r = _cli("montecarlo", short_hover, "--runs", "1", "--seed", "3", "--controller", "shaped", "--duration", "14",
+             "--max-rms-m", "0.1", "--no-progress", "--json", str(out), timeout=900)  # a loaded machine
+    assert r.returncode in (0, 1) and "Traceback" not in r.stderr, r.stderr
+    s = json.loads(out.read_text())
+    assert s["controller"] == "shaped" and [p["controller"] for p in s["per_run"]] == ["shaped"]
+    assert s["per_run"][0]["completed"], s["failure_list"]
+    assert s["per_run"][0]["bhat_final_n"] is None  # no b_hat: the slung-load law did not fly
+    r = _cli("montecarlo", short_hover, "--runs", "1", "--controller", "nope")
+    assert r.returncode == 2 and "shaped" in r.stderr
+    with pytest.raises(ValueError, match="controller must be one of slung, baseline, shaped"):
+        run_montecarlo(short_hover, runs=1, controller="both")

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from app.core.flight import CONTROLLERS
 from app.plumbing.jsonsafe import write_json
 
 
@@ -23,7 +24,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=None, help="number of random runs (default: [montecarlo] runs, else 20)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the summary (with every run) to FILE")
     parser.add_argument("--seed", type=int, default=None, help="base seed; run i uses seed + i (default: [montecarlo] seed, else 0)")
-    parser.add_argument("--controller", choices=("slung", "baseline"), default="slung")
+    parser.add_argument("--controller", choices=CONTROLLERS, default="slung",
+                        help="slung: the paper's law (default); baseline: the load-unaware PX4 cascade; shaped: that "
+                             "cascade with a ZV input shaper and the cable feed-forward")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit per run [s]")
     parser.add_argument("--range", action="append", default=[], metavar="KEY=RANGE", dest="ranges",

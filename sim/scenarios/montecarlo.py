@@ -54,6 +54,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from app.core.flight import CONTROLLERS
 from app.plumbing.stats import percentiles
 from app.core.phases import Phase
 from sim.scenarios.loader import (
@@ -268,6 +269,8 @@ def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung"
     instead of local processes (``jobs`` is then ignored)."""
     if jobs < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs}")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {', '.join(CONTROLLERS)}, got {controller!r}")
     if cluster is not None:
         _check_cluster_address(cluster)
     sc = load_scenario(name)  # validate before starting workers; the task carries it
@@ -350,7 +353,7 @@ def summarize_runs(sc: Scenario, controller, seed, results, wall_s, ranges, boun
         "failures": classes,
         "failure_list": failure_list,
         "wall_time_s": wall_s,
-        "per_run": [{k: r.get(k) for k in ("run", "success", "completed", "failure_class", "failure_reason",
+        "per_run": [{k: r.get(k) for k in ("run", "controller", "success", "completed", "failure_class", "failure_reason",
                                            "rms_err_m", "max_err_m", "max_swing_deg", "bhat_final_n", "b_true_n",
                                            "b_effective_n", "failsafe", "drawn")} for r in results],
     }
