@@ -12,7 +12,7 @@ from dataclasses import replace
 import pytest
 
 from app.core.flight import derived_b_max_n
-from app.core.identification import LoadIdentifier
+from app.core.identification import MASS_ID_ACCURACY_FRAC, LoadIdentifier
 from app.core.params import G_M_S2
 from app.core.phases import Phase, PhaseParams
 from sim.scenarios.runner import flight_config_for, run_scenario
@@ -50,7 +50,8 @@ def test_liftoff_identifies_wrong_cable_and_mass_and_flies_them(cable_m, mass_kg
     assert all(abs(c.telemetry["load_mass_id_kg"] - ident["load_mass_kg"]) < 1e-12 for c in track)
     # b_max follows the identified mass (FlightConfig's derivation)
     cfg = flight_config_for(sc)
-    assert ident["b_max_n"] == pytest.approx(derived_b_max_n(cfg, ident["load_mass_kg"]), abs=1e-12)
+    assert ident["b_max_n"] == pytest.approx(derived_b_max_n(cfg, ident["load_mass_kg"], measured=True), abs=1e-12)
+    assert ident["b_max_n"] == pytest.approx(G_M_S2 * MASS_ID_ACCURACY_FRAC * ident["load_mass_kg"] + 0.25, abs=1e-9)
 
 
 def test_hand_over_refused_beyond_the_mass_tolerance_with_the_identified_values():
@@ -71,7 +72,9 @@ def test_hand_over_refused_beyond_the_mass_tolerance_with_the_identified_values(
 def test_heavy_load_with_too_small_b_max_saturates_and_fails_the_check():
     # hanging start: no thrust before lift-off, so the configured 0.144 kg is flown (and said)
     sc = _plant("paper-circle", 0.5, 0.25)
-    res = run_scenario(sc, keep_commands=True)
+    # the configuration states the mass to 10 % (default for a mass flown unmeasured: 40 %)
+    cfg = replace(flight_config_for(sc), load_mass_uncertainty_frac=0.1)
+    res = run_scenario(sc, keep_commands=True, flight_config=cfg)
     s = res.summary
     b_max = s["identification"]["b_max_n"]
     assert b_max == pytest.approx(G_M_S2 * 0.1 * 0.144 + 0.25, abs=1e-9)
@@ -96,6 +99,22 @@ def test_b_max_from_the_stated_uncertainty_and_the_same_heavy_load_flies():
     s = run_scenario(sc, flight_config=cfg, duration_s=30.0).summary
     assert s["failsafe"] is None, s["failsafe"]
     assert not any(e["text"].startswith("warning: estimator saturated") for e in s["estimator_events"])
+
+
+def test_hanging_start_with_the_mass_unmeasured_covers_the_stated_tolerance():
+    # a hanging start cannot weigh the load (no thrust before lift-off): b_max covers the mass
+    # the configuration is trusted to (40 %), so a load 30 % light with b = 0.25 N (b_hat must
+    # reach b + g dm = 0.67 N) flies without saturating the estimator (with the
+    # identification's 10 %, b_max = 0.39 N, it saturated)
+    sc = load_scenario("paper-circle", {"load": {"mass_kg": 0.144 * 0.7}, "disturbance": {"thrust_bias_n": 0.25}})
+    b_eff = 0.25 + G_M_S2 * 0.144 * 0.3
+    assert derived_b_max_n(flight_config_for(sc), measured=True) < b_eff < derived_b_max_n(flight_config_for(sc))
+    s = run_scenario(sc, duration_s=30.0).summary
+    assert s["failsafe"] is None, s["failsafe"]
+    assert s["identification"]["mass_source"] == "configuration"
+    assert s["identification"]["b_max_n"] == pytest.approx(G_M_S2 * 0.4 * 0.144 + 0.25, abs=1e-9)
+    assert not any(e["text"].startswith("warning: estimator saturated") for e in s["estimator_events"])
+    assert abs(s["bhat_final_n"] - b_eff) < 0.1 * b_eff, (s["bhat_final_n"], b_eff)
 
 
 def test_identifier_cancels_a_constant_disturbance_and_refuses_a_long_cable():

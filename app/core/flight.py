@@ -70,7 +70,7 @@ from app.core.controller import ControllerFault, FlightController
 from app.core.envelope import DEFAULT_MARGIN, LawScale, fit_law_scale
 from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
-from app.core.identification import IdentificationResult, LoadIdentifier
+from app.core.identification import MASS_ID_ACCURACY_FRAC, IdentificationResult, LoadIdentifier
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, check_mission_geometry, rest_to_rest
 from app.core.mocap_types import MocapFrame
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -200,9 +200,12 @@ class FlightConfig:
     ``b_max = g (vehicle_mass_uncertainty_kg + load_mass_uncertainty_frac m) + b_dist`` [N],
     with ``b_dist = thrust_disturbance_bound_n`` (None: ``estimator_params.b_max_n``, 0.25 N)
     the stated bound of the thrust disturbance and m the mass flown (identified or
-    configured). ``load_mass_uncertainty_frac`` (0.1) is what remains unknown of the load
-    mass: the identification's accuracy after a floor start, the configuration's stated
-    uncertainty otherwise. A b_hat past b_max means the errors exceed what was stated: it is
+    configured). ``load_mass_uncertainty_frac`` is what remains unknown of the load mass; None
+    (default): the identification's accuracy
+    (:data:`app.core.identification.MASS_ID_ACCURACY_FRAC`, 0.1) when the mass was measured
+    (floor start), else ``load_mass_tolerance_frac`` (0.4): a mass flown unmeasured (hanging
+    start, identification off) is only known to be within what the configuration is trusted
+    to. A b_hat past b_max means the errors exceed what was stated: it is
     flagged in the telemetry (``b_saturated``) and as an event, and held for
     ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
     """
@@ -227,7 +230,7 @@ class FlightConfig:
     identify_load: bool = True
     cable_tolerance_frac: float = 0.25
     load_mass_tolerance_frac: float = 0.4
-    load_mass_uncertainty_frac: float = 0.1
+    load_mass_uncertainty_frac: float | None = None
     vehicle_mass_uncertainty_kg: float = 0.0
     thrust_disturbance_bound_n: float | None = None
     saturation_persist_s: float = 2.0
@@ -241,22 +244,29 @@ class FlightConfig:
         check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
-                  "load_mass_uncertainty_frac", "vehicle_mass_uncertainty_kg"):
+                  "vehicle_mass_uncertainty_kg"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
         for k in ("cable_tolerance_frac", "load_mass_tolerance_frac", "saturation_persist_s"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
+        if self.load_mass_uncertainty_frac is not None:
+            check_number("FlightConfig.load_mass_uncertainty_frac", self.load_mass_uncertainty_frac, lo=0.0,
+                         lo_open=False)
         if self.thrust_disturbance_bound_n is not None:
             check_number("FlightConfig.thrust_disturbance_bound_n", self.thrust_disturbance_bound_n, lo=0.0)
 
 
-def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None) -> float:
+def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None, measured: bool = False) -> float:
     """The projection's prior bound b_max [N] from the stated uncertainties (FlightConfig):
-    ``g (dM + frac m) + b_dist``, m the load mass flown (default: the configured one)."""
+    ``g (dM + frac m) + b_dist``, m the load mass flown (default: the configured one),
+    ``measured``: m was identified from the thrust (it picks the default ``frac``)."""
     s = config.system
     m = s.load_mass_kg if load_mass_kg is None else load_mass_kg
+    frac = config.load_mass_uncertainty_frac
+    if frac is None:
+        frac = MASS_ID_ACCURACY_FRAC if measured else config.load_mass_tolerance_frac
     b_dist = config.estimator_params.b_max_n if config.thrust_disturbance_bound_n is None \
         else config.thrust_disturbance_bound_n
-    return s.gravity_m_s2 * (config.vehicle_mass_uncertainty_kg + config.load_mass_uncertainty_frac * m) + b_dist
+    return s.gravity_m_s2 * (config.vehicle_mass_uncertainty_kg + frac * m) + b_dist
 
 
 def _norm3(v) -> float:
@@ -596,7 +606,8 @@ class FlightComputer:
             return
         c, s = self.config, self.config.system
         sysp = replace(s, load_mass_kg=res.load_mass_kg, cable_length_m=res.cable_length_m)
-        ep = replace(c.estimator_params, b_max_n=derived_b_max_n(self.configured, res.load_mass_kg))
+        ep = replace(c.estimator_params, b_max_n=derived_b_max_n(self.configured, res.load_mass_kg,
+                                                                 measured=res.mass_source == "thrust"))
         self.config = c = replace(c, system=sysp, estimator_params=ep)
         self.slung = FlightController(sysp, self.gains, ep, c.limits, c.thrust_model, c.attitude_gains,
                                       b_hat0_n=self.slung.b_hat_n)

@@ -32,6 +32,10 @@ from dataclasses import dataclass
 
 from app.core.validation import check_number
 
+#: What remains unknown of a load mass measured from the thrust (fraction of it): the
+#: identification's accuracy (within 2 % in the simulated lift-offs at +-30 %; 10 % stated).
+MASS_ID_ACCURACY_FRAC = 0.1
+
 
 @dataclass(frozen=True)
 class IdentificationResult:
