@@ -431,7 +431,8 @@ class FlightComputer:
             return
         c, s = self.config, self.config.system
         sysp = replace(s, load_mass_kg=res.load_mass_kg, cable_length_m=res.cable_length_m)
-        ep = replace(c.estimator_params, b_max_n=derived_b_max_n(self.configured, res.load_mass_kg))
+        ep = replace(c.estimator_params, b_max_n=derived_b_max_n(self.configured, res.load_mass_kg,
+                                                                 measured=res.mass_source == "thrust"))
         self.config = c = replace(c, system=sysp, estimator_params=ep)
         self.slung = FlightController(sysp, self.gains, ep, c.limits, c.thrust_model, c.attitude_gains,
                                       b_hat0_n=self.slung.b_hat_n)
