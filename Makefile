@@ -1,11 +1,15 @@
 # Two commands do all the set-up on a fresh machine:
 #   make bench   creates .venv, installs the project, runs the main job
-#   make test    creates .venv if needed, installs the dev extras, runs the whole suite
+#   make test    creates .venv if needed, installs the dev extras, runs the whole suite: the
+#                simulated-time tests on TEST_WORKERS cores (pytest-xdist), then the real-time
+#                ones (marker `realtime`: real processes, wall-clock timing) one at a time; both
+#                parts always run and both must pass. `pytest -q` alone runs everything serially.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
+TEST_WORKERS ?= 2
 
 .PHONY: bench test venv clean
 
@@ -28,7 +32,12 @@ bench: $(STAMP)
 	$(VENV)/bin/slung bench
 
 test: $(STAMP_DEV)
-	$(PY) -m pytest -q
+	@status=0; \
+	echo "== simulated-time tests, $(TEST_WORKERS) workers"; \
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime" $(PYTEST_ARGS) || status=1; \
+	echo "== real-time tests, one at a time"; \
+	$(PY) -m pytest -q -m realtime $(PYTEST_ARGS) || status=1; \
+	exit $$status
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -1,6 +1,11 @@
 """Helpers and fixtures several test files share: derivative checks, random quaternions,
-``slung`` processes started and always stopped, zenoh sessions, a qtm-rt stream. (Free ports:
-:func:`app.plumbing.net.free_local_port`.)"""
+``slung`` processes started and always stopped, zenoh sessions, a qtm-rt stream, the
+``realtime`` marker for tests using those. (Free ports: :func:`app.plumbing.net.free_local_port`.)
+
+A test that starts real-time processes or servers, or depends on wall-clock timing, is marked
+``realtime`` (``pytestmark`` in its module): `make test` runs the others on every core with
+pytest-xdist, then these one at a time on an otherwise quiet machine. Tests running in parallel
+share nothing fixed: files go to ``tmp_path``, ports come from ``free_local_port``."""
 
 from __future__ import annotations
 
@@ -27,6 +32,19 @@ LOOPBACK_ZENOH_JSON5 = """{
   listen: { endpoints: [] }, connect: { endpoints: [] },
   transport: { link: { tx: { queue: { congestion_control: { drop: { wait_before_drop: 500000 } } } } } },
 }"""
+
+
+# ---- the realtime marker ------------------------------------------------------------------------
+#: Fixtures that start real-time processes or servers: a test that uses one is ``realtime``
+#: whether or not its module says so (`make test` runs those serially, the rest with pytest-xdist).
+REALTIME_FIXTURES = frozenset({"cli_process", "zenoh_pair"})
+
+
+@pytest.hookimpl(tryfirst=True)     # before ``-m`` selects on the markers
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if REALTIME_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.realtime)
 
 
 @pytest.fixture(scope="module")

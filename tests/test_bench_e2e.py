@@ -40,7 +40,7 @@ from app.flightlog.replay import REPLAY_TOLERANCE, replay
 from sim.bench.rig import Bench, BenchError
 from sim.bench.relays import UdpRelay
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240)]
 
 #: channels every flight log of a bench flight has
 CHANNELS = {"/mocap/frames", "/tick", "/estimate", "/reference", "/controller", "/setpoint", "/phase", "/events",

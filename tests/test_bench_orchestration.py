@@ -19,7 +19,7 @@ from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
 
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(150)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(150)]
 
 
 def _gone(pids, timeout_s=5.0) -> list[int]:

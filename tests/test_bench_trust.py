@@ -19,7 +19,7 @@ from mocap_bridge import zenoh_config  # noqa: E402
 from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 
 
 def _sim_args(*extra):

@@ -18,7 +18,7 @@ from mocap_bridge.bridge import Bridge, BridgeConfig, BridgeConfigError, BodySpe
 from mocap_bridge.subscriber import MocapSubscriber
 from sim.bench.qtm_server import QtmServer
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 
 _prefixes = itertools.count()
 

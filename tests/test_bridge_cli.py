@@ -16,7 +16,7 @@ from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
 from sim.bench.qtm_server import QtmServer
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1")
 
 

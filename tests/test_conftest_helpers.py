@@ -14,6 +14,8 @@ from conftest import (CliProcess, assert_reference_derivatives, central_differen
 from app.core.reference import CircleReference
 from app.plumbing.net import free_local_port
 
+pytestmark = pytest.mark.realtime
+
 
 def test_central_difference_and_jacobian_are_exact_on_quadratics():
     assert central_difference(lambda x: 3.0 * x * x - x, 2.0, 1e-3) == pytest.approx(11.0, rel=1e-12)

@@ -22,6 +22,8 @@ from app.core.mission import Geofence
 from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault
 from sim.bench.relays import TcpRelay, UdpRelay
 
+pytestmark = pytest.mark.realtime
+
 REPO = Path(__file__).resolve().parents[1]
 #: see tests/test_soak.py: a machine this busy cannot fly the real-time bench reliably
 SWAMPED_LOAD_PER_CORE = 2.0

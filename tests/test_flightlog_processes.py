@@ -27,6 +27,8 @@ from app.flightlog import FlightRecorder, LiveView, read_log
 from app.flightlog import schemas as S
 from app.runtime.loop import ReceivedFrame
 
+pytestmark = pytest.mark.realtime
+
 REPO = Path(__file__).resolve().parents[1]
 
 # A recorder at 250 Hz on a monotonic deadline schedule; prints "<ticks> <t_ns>" twice a second.

@@ -37,6 +37,8 @@ from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
 from sim.bench.qtm_server import QtmServer  # noqa: E402
 from sim.scenarios.loader import SCENARIO_DIR, builtin_names, load_scenario  # noqa: E402
 
+pytestmark = pytest.mark.realtime
+
 
 def _env_number(name: str, default: float) -> float:
     raw = os.environ.get(name, "")

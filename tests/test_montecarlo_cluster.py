@@ -17,6 +17,8 @@ from app.plumbing.jsonsafe import json_safe  # noqa: E402
 from app.plumbing.net import free_local_port  # noqa: E402
 from sim.scenarios.montecarlo import run_montecarlo  # noqa: E402
 
+pytestmark = pytest.mark.realtime
+
 REPO = Path(__file__).resolve().parents[1]
 SHORT_HOVER = """
 [scenario]

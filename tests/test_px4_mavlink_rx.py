@@ -25,7 +25,7 @@ from app.plumbing.net import free_local_port  # noqa: E402
 from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 
 GCS_SYSID, GCS_COMPID = 245, 190
 

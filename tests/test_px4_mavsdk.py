@@ -32,7 +32,7 @@ from mavsdk.plugins.telemetry import FlightMode, LandedState
 from app.core.frames import quat_angle_between, quat_to_rotmat, wrap_pi
 from app.commands import sim as sim_cli
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 
 
 # ---------------------------------------------------------------------------- the bench harness

@@ -22,7 +22,7 @@ from mavsdk.plugins.telemetry import FlightMode
 from app.core.frames import wrap_pi
 from test_px4_mavsdk import _armed_soon, _flight_mode_soon, app_link, bench, plugins, take_off
 
-pytestmark = pytest.mark.timeout(90)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 
 
 async def _prestream(offboard, thrust: float, span_s: float = 1.0, hz: float = 100.0) -> int:

@@ -26,7 +26,7 @@ from app.plumbing.net import free_local_port
 from app.plumbing.deadline import DeadlineSchedule
 
 REPO = Path(__file__).resolve().parents[1]
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 
 
 class SimProcess(CliProcess):

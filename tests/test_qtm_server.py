@@ -13,7 +13,7 @@ from app.core.frames import quat_to_rotmat
 from mocap_bridge.bridge import parse_parameters
 from sim.bench.qtm_server import QtmServer
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 
 BODIES = ["quad", "spare"]
 MARKERS = ["load", "tip"]

@@ -31,7 +31,7 @@ from mocap_bridge.zenoh_config import ZenohSettings
 from sim.scenarios.runner import flight_config_for
 from sim.scenarios.loader import load_scenario
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240)]
 SCENARIO = "liftoff"
 
 

@@ -14,7 +14,7 @@ from app.runtime.mocap_in import CaptureClockOffset, FrameGate, MocapIn, MocapIn
 from mocap_bridge import codec
 from mocap_bridge.keys import frame_key
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 MS = 1_000_000
 
 

@@ -18,6 +18,8 @@ from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 
+pytestmark = pytest.mark.realtime
+
 BARE = {"load": {"enabled": False}}
 
 

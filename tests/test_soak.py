@@ -8,6 +8,8 @@ import os
 
 import pytest
 
+pytestmark = pytest.mark.realtime
+
 SWAMPED_MISS_PCT = 2.0
 #: a 1-minute load average above this per core: the processes wait for a CPU for tens of ms, and
 #: the flight code's 0.1 s vehicle-pose timeout trips on mocap frames that arrive late

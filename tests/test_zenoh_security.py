@@ -37,7 +37,7 @@ from mocap_bridge.subscriber import MocapSubscriber  # noqa: E402
 from mocap_bridge.zenoh_config import CONFIG_DIR, ZenohOpenError, ZenohSettings, open_session  # noqa: E402
 from sim.bench.qtm_server import QtmServer  # noqa: E402
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(180)]
 REPO = Path(__file__).resolve().parents[1]
 ENV = dict(os.environ, PYTHONUNBUFFERED="1", PYTHONPATH=str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", ""))
 LAB_ENDPOINT = "192.168.1.10:7447"  # what the shipped files name; the tests put 127.0.0.1:PORT there
