@@ -32,11 +32,14 @@ bench: $(STAMP)
 	$(VENV)/bin/slung bench
 
 test: $(STAMP_DEV)
-	@status=0; \
+	@status=0; t0=$$(date +%s); \
 	echo "== simulated-time tests, $(TEST_WORKERS) workers"; \
 	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime" $(PYTEST_ARGS) || status=1; \
+	t1=$$(date +%s); \
 	echo "== real-time tests, one at a time"; \
 	$(PY) -m pytest -q -m realtime $(PYTEST_ARGS) || status=1; \
+	t2=$$(date +%s); \
+	echo "== make test: simulated-time $$((t1 - t0)) s, real-time $$((t2 - t1)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
 	exit $$status
 
 clean:
