@@ -2,7 +2,7 @@
 `slung fly` (real MAVSDK, real zenoh, the real qtm-rt client), each fault injected from outside
 the app as it happens in a lab:
 
-* the bench mission completes; its log has every channel, reads back with the mcap reader and
+* the bench mission (a quarter of its lap) completes; its log has every channel, reads back with the mcap reader and
   replays identically (slung replay, within REPLAY_TOLERANCE);
 * offboard loss on the vehicle side (a UDP relay between vehicle and app drops the app's
   packets): PX4's failsafe lands the vehicle, the app ends not completed;
@@ -160,9 +160,35 @@ def _log(bench: Bench):
     return read_log(logs[0])
 
 
+#: the bench's default mission (sim/scenarios/bench.toml) with a quarter of its lap: the same
+#: floor-to-floor phases, processes and log, 9 s less of real-time tracking
+SHORT_BENCH_MISSION = """[scenario]
+description = "bench, short: lift-off, a quarter lap of a 0.5 m circle at 1 m, set-down, land"
+initial = "landed"
+vehicle_start_m = [0.0, 0.0]
+load_start_m = [0.3, 0.0, 0.0]
+
+[disturbance]
+thrust_bias_n = 0.1
+
+[mission]
+start = "floor"
+setdown_xy_m = [0.3, 0.0]
+
+[mission.reference]
+kind = "circle"
+center_m = [0.3, 0.0, 1.0]
+radius_m = 0.5
+rev_per_s = 0.08333333333333333
+duration_s = 3.0
+"""
+
+
 # ---------------------------------------------------------------------------------------------
 def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path, cli_process):
-    p = cli_process("bench", "--log-dir", str(tmp_path), log_name="out.txt")
+    mission = tmp_path / "bench_short.toml"
+    mission.write_text(SHORT_BENCH_MISSION)
+    p = cli_process("bench", str(mission), "--log-dir", str(tmp_path), log_name="out.txt")
     rc = p.wait(200)
     text = p.text()
     pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
