@@ -20,7 +20,7 @@ from mocap_bridge.stats import format_status
 from mocap_bridge.subscriber import MocapSubscriber
 from sim.bench.qtm.server import QtmServer
 
-pytestmark = pytest.mark.timeout(60)
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 
 _prefixes = itertools.count()
 
