@@ -92,4 +92,4 @@ def test_mavlink_only_from_the_allowed_system_id():
 def test_allowed_sysid_out_of_range_is_a_usage_error():
     _, args = _sim_args("--mocap", "none", "--mavlink-allow-sysid", "0")
     with pytest.raises(sim_cli.UsageError, match="--mavlink-allow-sysid"):
-        sim_cli.build(args, log=lambda *a, **k: None)
+        sim_cli.check_arguments(args)  # what `slung sim` runs before it builds anything
