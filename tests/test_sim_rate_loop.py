@@ -45,7 +45,7 @@ def test_positive_frd_rates_turn_the_vehicle_the_px4_way():
         sp = np.zeros(3)
         sp[axis] = 0.5
         sim.set_rate_setpoint(sp, p.hover_thrust_norm())
-        sim.run_for(0.4)
+        sim.run_for(0.4 if axis < 2 else 0.6)  # yaw: slower through MC_YAW_TQ_CUTOFF's low-pass
         R = sim.state.vehicle_rotmat  # FLU -> world
         if axis == 0:
             assert R[2, 1] > 0.05  # right side down: body left (+y FLU) points up

@@ -64,7 +64,8 @@ PI_LOAD_ON = PI_GSEED + 2         # 1.0 with a load, 0.0 for a bare vehicle
 PI_GUST_SIG0 = PI_LOAD_ON + 1     # configured gust rms [m/s]
 PI_GUST_REF = PI_GUST_SIG0 + 1    # the rms the packed gust amplitudes have [m/s]
 PI_NSCHED = PI_GUST_REF + 1       # number of scheduled changes
-PI_SCHED = PI_NSCHED + 1          # MAX_SCHEDULE rows of SCHED_W: the SC_* fields below
+PI_YTQ = PI_NSCHED + 1            # yaw torque low-pass factor per rate-loop tick (1: no filter)
+PI_SCHED = PI_YTQ + 1             # MAX_SCHEDULE rows of SCHED_W: the SC_* fields below
 SC_T0 = 0        # start [s]
 SC_T1 = 1        # end [s] (= start for a step)
 SC_KIND = 2      # index in SCHEDULE_KINDS
@@ -80,7 +81,7 @@ PARAM_WIDTHS = {
     PI_ML: 1, PI_D: 1, PI_E: 1, PI_CDL: 1, PI_TSLACK: 1, PI_ZENO: 1, PI_MU: 1, PI_VREG: 1, PI_EG: 1, PI_B0: 1,
     PI_BDRIFT: 1, PI_BMAX: 1, PI_WIND: 3, PI_GUSTON: 1, PI_DT: 1, PI_G: 1, PI_CRASH_V: 1, PI_CRASH_TILT: 1,
     PI_HOP: 1, PI_GUST_W: 3 * N_GUST, PI_GUST_A: 3 * N_GUST, PI_GUST_PH: 3 * N_GUST, PI_GLP: 5, PI_DLP: 5,
-    PI_GNOISE: 1, PI_GSEED: 2, PI_LOAD_ON: 1, PI_GUST_SIG0: 1, PI_GUST_REF: 1, PI_NSCHED: 1,
+    PI_GNOISE: 1, PI_GSEED: 2, PI_LOAD_ON: 1, PI_GUST_SIG0: 1, PI_GUST_REF: 1, PI_NSCHED: 1, PI_YTQ: 1,
     PI_SCHED: MAX_SCHEDULE * SCHED_W,
 }
 #: start -> width of the fields of one schedule row: together they tile [0, SCHED_W)
@@ -97,6 +98,16 @@ def lpf2p_coefficients(sample_hz: float, cutoff_hz: float) -> tuple[float, float
     c = 1.0 + 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm
     b0 = ohm * ohm / c
     return (b0, 2.0 * b0, b0, 2.0 * (ohm * ohm - 1.0) / c, (1.0 - 2.0 * math.cos(math.pi / 4.0) * ohm + ohm * ohm) / c)
+
+
+def alpha_filter_factor(sample_hz: float, cutoff_hz: float) -> float:
+    """Factor ``a`` of PX4's first-order ``AlphaFilter`` (``y += a (x - y)``) at a sample rate:
+    ``a = T / (T + 1 / (2 pi f_c))`` with ``T = 1 / sample_hz``; 1 (pass-through) when the
+    cutoff is 0, as PX4's ``setCutoffFreq`` leaves a zero time constant."""
+    if cutoff_hz <= 0.0:
+        return 1.0
+    T = 1.0 / sample_hz
+    return T / (T + 1.0 / (2.0 * math.pi * cutoff_hz))
 
 
 #: moduli of the gyro noise generator (L'Ecuyer's combined multiplicative congruential one,
@@ -154,6 +165,7 @@ def pack_params(p: SimParams, seed: int = 0) -> np.ndarray:
     a[PI_RDT] = 1.0 / rl.rate_hz
     a[PI_GLP:PI_GLP + 5] = lpf2p_coefficients(rl.rate_hz, rl.gyro_cutoff_hz)
     a[PI_DLP:PI_DLP + 5] = lpf2p_coefficients(rl.rate_hz, rl.dgyro_cutoff_hz)
+    a[PI_YTQ] = alpha_filter_factor(rl.rate_hz, rl.yaw_torque_cutoff_hz)
     a[PI_GNOISE] = rl.gyro_noise_rad_s
     a[PI_GSEED:PI_GSEED + 2] = gyro_noise_seeds(seed)
     a[PI_PXFAC] = rl.thr_mdl_fac

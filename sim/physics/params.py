@@ -190,6 +190,11 @@ class RateLoopParams:
     thr_mdl_fac : float
         PX4's THR_MDL_FAC: the autopilot's model of the motor curve, used to linearize thrust
         (0 = PX4 default: the normalized thrust is the motor command).
+    yaw_torque_cutoff_hz : float
+        PX4's MC_YAW_TQ_CUTOFF [Hz] (2, PX4 v1.15+ default): a first-order low-pass
+        (``AlphaFilter``) of the yaw torque demand, applied after the PID and before the mixer
+        on every tick (``y += a (tau - y)``, ``a = T / (T + 1 / (2 pi f_c))``); 0 disables it.
+        Reset while disarmed.
     """
 
     p: tuple[float, float, float] = (0.15, 0.15, 0.2)
@@ -202,6 +207,7 @@ class RateLoopParams:
     dgyro_cutoff_hz: float = 30.0
     gyro_noise_rad_s: float = 0.0
     thr_mdl_fac: float = 0.0
+    yaw_torque_cutoff_hz: float = 2.0
 
     def __post_init__(self):
         c = "RateLoopParams"
@@ -210,7 +216,8 @@ class RateLoopParams:
             _check(all(x >= 0 for x in v), c, name, "entries must be >= 0", getattr(self, name))
             object.__setattr__(self, name, v)
         _numbers(self, ("rate_hz",), lo=50.0, lo_open=False, hi=10000.0)
-        _numbers(self, ("gyro_cutoff_hz", "dgyro_cutoff_hz", "gyro_noise_rad_s"), lo=0.0, lo_open=False)
+        _numbers(self, ("gyro_cutoff_hz", "dgyro_cutoff_hz", "gyro_noise_rad_s", "yaw_torque_cutoff_hz"), lo=0.0,
+                 lo_open=False)
         _numbers(self, ("thr_mdl_fac",), lo=0.0, lo_open=False, hi=1.0)
 
 

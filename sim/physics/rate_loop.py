@@ -8,10 +8,14 @@ Rate controller (PX4 ``RateControl::update`` of ``mc_rate_control``) on its own 
     ang_acc  = LPF2p_dgyro((gyro_raw - gyro_raw_prev) / T)           (IMU_DGYRO_CUTOFF)
     e        = rate_sp - gyro
     torque   = P e + I_int - D ang_acc + FF rate_sp                  (normalized torque)
+    torque_yaw <- torque_yaw_prev + a (torque_yaw - torque_yaw_prev) (MC_YAW_TQ_CUTOFF)
     I_int   += max(0, 1 - (e / 400 deg/s)^2) * I * e * T,  |I_int| <= int_lim
 
 ``LPF2p`` is PX4's ``math::LowPassFilter2p`` (second-order Butterworth, direct form II,
-reset to the first sample), run at the rate-loop clock. Anti-windup as PX4: the integrator
+reset to the first sample), run at the rate-loop clock. The yaw torque then goes through
+PX4's first-order ``AlphaFilter`` at MC_YAW_TQ_CUTOFF (``a`` from
+:func:`sim.physics.packing.alpha_filter_factor`; 1 disables it), as ``mc_rate_control`` filters
+it before publishing the torque setpoint. Anti-windup as PX4: the integrator
 does not move in a direction in which the mixer saturated at the previous update; it is reset
 while landed or disarmed. The motor commands are held until the next tick (the hybrid
 integrator splits a physics step at a tick inside it).
@@ -42,12 +46,12 @@ from numba import njit
 
 from app.core.thrust_model import motor_command
 from sim.physics.packing import (
-    PI_DLP, PI_GLP, PI_GNOISE, PI_GSEED, PI_IDLE, PI_ILIM, PI_KD, PI_KFF, PI_KI, PI_KP, PI_PXFAC, PI_RDT, RNG_M1,
+    PI_DLP, PI_GLP, PI_GNOISE, PI_GSEED, PI_IDLE, PI_ILIM, PI_KD, PI_KFF, PI_KI, PI_KP, PI_PXFAC, PI_RDT, PI_YTQ, RNG_M1,
     RNG_M2,
 )
 from sim.physics.state import (
     SU_ARMED, SU_RATE, SU_THRUST, SX_DLP, SX_GLP, SX_GYRO, SX_RACC, SX_RI, SX_RK, SX_RNG, SX_RPREV, SX_SATN, SX_SATP,
-    SX_TORQ, SX_UCMD, SX_VGND,
+    SX_TORQ, SX_UCMD, SX_VGND, SX_YTQ,
 )
 
 _S = 0.7071067811865476
@@ -179,6 +183,7 @@ def rate_control(x, w_flu, u, prm, tbuf, sat):
             x[SX_TORQ + k] = 0.0
             x[SX_SATP + k] = 0.0
             x[SX_SATN + k] = 0.0
+        x[SX_YTQ] = 0.0
         for i in range(4):
             x[SX_UCMD + i] = 0.0
         return
@@ -202,6 +207,9 @@ def rate_control(x, w_flu, u, prm, tbuf, sat):
         ri = x[SX_RI + k] + ifac * prm[PI_KI + k] * ei * dt
         lim = prm[PI_ILIM + k]
         x[SX_RI + k] = min(lim, max(-lim, ri))
+    # PX4's yaw torque low-pass (MC_YAW_TQ_CUTOFF), on the demand the mixer gets
+    x[SX_YTQ] += prm[PI_YTQ] * (x[SX_TORQ + 2] - x[SX_YTQ])
+    x[SX_TORQ + 2] = x[SX_YTQ]
     mix(x[SX_TORQ], x[SX_TORQ + 1], x[SX_TORQ + 2], u[SU_THRUST], tbuf, sat)
     for k in range(3):
         x[SX_SATP + k] = sat[k]

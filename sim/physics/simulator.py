@@ -22,6 +22,8 @@ from Python stays cheap.
 
 from __future__ import annotations
 
+import dataclasses
+
 import math
 from dataclasses import dataclass
 
@@ -30,7 +32,7 @@ import numpy as np
 from app.core import frames
 from sim.physics import hybrid
 from sim.physics.dynamics import mechanical_energy
-from sim.physics.packing import pack_params
+from sim.physics.packing import PI_YTQ, alpha_filter_factor, pack_params
 from sim.physics.params import SimParams
 from sim.physics.state import (
     EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_T, SimEvent, SimState, pack_initial,
@@ -240,6 +242,13 @@ class Simulator:
         hybrid.advance(self._x, self._u, self._prm, 0, self._ev, self._ws)
 
     # ---- inputs ------------------------------------------------------------------------------
+    def set_yaw_torque_cutoff(self, cutoff_hz: float) -> None:
+        """Change PX4's MC_YAW_TQ_CUTOFF of the rate loop [Hz] (0 disables the filter) from
+        the next tick on (``params.rate_loop.yaw_torque_cutoff_hz`` follows)."""
+        rl = dataclasses.replace(self.params.rate_loop, yaw_torque_cutoff_hz=cutoff_hz)  # checks the value
+        self.params = dataclasses.replace(self.params, rate_loop=rl)
+        self._prm[PI_YTQ] = alpha_filter_factor(rl.rate_hz, rl.yaw_torque_cutoff_hz)
+
     def set_armed(self, armed: bool) -> None:
         """Arm (motors follow the mixer, idle at zero thrust) or disarm (motors off)."""
         self._u[SU_ARMED] = 1.0 if armed else 0.0

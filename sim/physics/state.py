@@ -42,12 +42,13 @@ SX_GYRO = 66     # filtered gyro, the rate loop's feedback, FRD [rad/s] (3)
 SX_RK = 69       # rate-loop ticks done
 SX_RT0 = 70      # time of the first rate-loop tick [s]
 SX_RNG = 71      # gyro noise generator state (2; 0: not seeded yet)
-N_STATE = 73
+SX_YTQ = 73      # yaw torque low-pass state, FRD [normalized torque] (MC_YAW_TQ_CUTOFF)
+N_STATE = 74
 #: start -> width of every named block of the state vector: together they tile [0, N_STATE)
 STATE_WIDTHS = {
     SX_P: 3, SX_V: 3, SX_Q: 4, SX_W: 3, SX_PL: 3, SX_VL: 3, SX_F: 4, SX_RI: 3, SX_RPREV: 3, SX_RACC: 3,
     SX_SATP: 3, SX_SATN: 3, SX_TAUT: 1, SX_VGND: 1, SX_LGND: 1, SX_T: 1, SX_TENSION: 1, SX_ACC: 3,
-    SX_LNORMAL: 1, SX_UCMD: 4, SX_TORQ: 3, SX_GLP: 6, SX_DLP: 6, SX_GYRO: 3, SX_RK: 1, SX_RT0: 1, SX_RNG: 2,
+    SX_LNORMAL: 1, SX_UCMD: 4, SX_TORQ: 3, SX_GLP: 6, SX_DLP: 6, SX_GYRO: 3, SX_RK: 1, SX_RT0: 1, SX_RNG: 2, SX_YTQ: 1,
 }
 
 # ---- flat input vector (held over a call of the kernel) -------------------------------------

@@ -15,6 +15,8 @@ once, with :mod:`app.core.frames`.
 
 from __future__ import annotations
 
+import math
+
 import threading
 from dataclasses import dataclass
 
@@ -22,7 +24,7 @@ import numpy as np
 
 from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_rotmat, euler_zyx_from_rotmat
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
-from sim.px4.params import ParamStore
+from sim.px4.params import ParamStore, spec
 
 
 @dataclass(frozen=True, slots=True)
@@ -85,6 +87,15 @@ class BenchVehicle:
         self.estimator = estimator
         #: callables(sim_state) run on the physics thread after every tick (keep them short)
         self.observers: list = []
+        # MC_YAW_TQ_CUTOFF is the simulator's rate loop's: the store starts at the plant's value
+        # unless it was given another one, and a change over MAVLink applies at the next tick
+        self._set_ytq = getattr(sim, "set_yaw_torque_cutoff", None)
+        self._ytq_hz = math.nan
+        if self._set_ytq is not None:
+            plant_hz = float(sim.params.rate_loop.yaw_torque_cutoff_hz)
+            if params is None or self.params.get("MC_YAW_TQ_CUTOFF") == spec("MC_YAW_TQ_CUTOFF").default:
+                self.params.set("MC_YAW_TQ_CUTOFF", plant_hz)
+            self._apply_params()
         self._truth = view_from_sim_state(sim.t_s, sim.state)  # NED / FRD view of the current state
         self.commander.start_land_detector(self._truth.on_ground)
         self._view = self._estimate(self._truth)  # what PX4 reports and flies on
@@ -93,11 +104,20 @@ class BenchVehicle:
     def _estimate(self, truth: VehicleView) -> VehicleView:
         return truth if self.estimator is None else self.estimator.update(truth)
 
+    def _apply_params(self) -> None:
+        """Hand the rate loop's PX4 parameters (MC_YAW_TQ_CUTOFF) to the simulator when changed."""
+        hz = self.params.get("MC_YAW_TQ_CUTOFF")
+        if hz != self._ytq_hz:
+            self._set_ytq(hz)
+            self._ytq_hz = hz
+
     # ---------------------------------------------------------------- physics thread
     def tick(self, dt_s: float) -> VehicleSnapshot:
         """One control + physics tick of ``dt_s`` simulated seconds (``steps_per_tick`` steps)."""
         with self.lock:
             cmd = self.commander.step(dt_s, self._view)
+        if self._set_ytq is not None:
+            self._apply_params()
         self.sim.set_armed(cmd.armed)
         self.sim.set_rate_setpoint(np.asarray(cmd.rate_frd_rad_s, dtype=float), float(cmd.thrust_norm))
         self.sim.step(self.steps_per_tick)

@@ -2,7 +2,7 @@
 
 Only parameters that change the emulator's behaviour are listed; names, units and defaults
 follow PX4 v1.14-1.17 (``src/modules/commander/commander_params.c``,
-``src/modules/mc_pos_control/multicopter_*_params.c``, ``mc_att_control_params.c``), except
+``src/modules/mc_pos_control/multicopter_*_params.c``, ``mc_att_control_params.c``, ``mc_rate_control_params.c``), except
 where the docstring of :data:`PARAM_SPECS` says the bench default differs (a lab without RC:
 offboard loss lands).
 
@@ -104,6 +104,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _f("MC_ROLLRATE_MAX", 220.0, 0.0, 1800.0, "deg/s", "roll rate limit of the attitude controller"),
     _f("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "deg/s", "pitch rate limit of the attitude controller"),
     _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "deg/s", "yaw rate limit of the attitude controller"),
+    _f("MC_YAW_TQ_CUTOFF", 2.0, 0.0, 10.0, "Hz", "yaw torque low-pass cutoff of the rate controller (0 disables)"),
 )
 
 _BY_NAME = {s.name: s for s in PARAM_SPECS}
