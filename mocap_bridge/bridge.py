@@ -16,7 +16,8 @@ Behaviour
   ``connect_timeout_s``: the client itself waits forever for the version reply), read
   ``getparameters general 6d 3d``, map each configured
   role to a 6D body name or, failing that, a labelled 3D marker (6D wins if a name is both).
-* A configured name absent from QTM's parameters: :class:`BridgeConfigError` on the first
+* A configured name absent from QTM's parameters (other than the load's, which is then
+  published untracked with a warning: a bare vehicle flies without it): :class:`BridgeConfigError` on the first
   connection (the bridge exits with a clear message); after a reconnect the bridge keeps
   retrying with backoff (QTM may still be loading its project) and says so.
 * Stream ``6dres`` / ``3dres`` at ``allframes`` or ``frequency:N``. Each packet becomes one
@@ -59,7 +60,7 @@ from qtm_rt.protocol import QTMProtocol
 
 from mocap_bridge import codec
 from mocap_bridge.config import BridgeConfig, BridgeConfigError, QtmVersionRefused
-from mocap_bridge.frame_mapping import FrameMapper, resolve_bodies
+from mocap_bridge.frame_mapping import KIND_ABSENT, FrameMapper, resolve_bodies
 from mocap_bridge.publisher import declare_frame_publisher, declare_status_publisher
 from mocap_bridge.qtm_parameters import parse_parameters
 from mocap_bridge.stats import BridgeStats, StatusWindow, format_status, frame_gap, json_safe, status_dict
@@ -236,6 +237,10 @@ class Bridge:
                     raise
                 self.stats.last_error = str(e)
                 return False
+            for r in resolved:
+                if r.kind == KIND_ABSENT:
+                    LOG.warning("the %s body is not in QTM's parameters: published untracked (a bare vehicle "
+                                "flies without it)", r.role)
             self._mapper = FrameMapper(resolved, params)
             # Expected frame-number step: 1 for every frame; round(F / N) at frequency:N. When QTM
             # does not report F, the first step seen is taken as the expected one.

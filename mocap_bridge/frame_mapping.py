@@ -6,30 +6,35 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from app.core.mocap_types import BodySample, MocapFrame
+from app.core.mocap_types import ROLE_LOAD, BodySample, MocapFrame
 from mocap_bridge.config import BridgeConfig, BridgeConfigError
 from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
 from mocap_bridge.qtm_parameters import QtmParameters
 
 KIND_6D = "6d"
 KIND_3D = "3d"
+KIND_ABSENT = "absent"  # a configured load body QTM does not serve: published untracked
 
 
 @dataclass(frozen=True)
 class ResolvedBody:
     role: str
-    kind: str  # KIND_6D or KIND_3D
+    kind: str  # KIND_6D, KIND_3D or KIND_ABSENT
     index: int  # position in QTM's 6D body list or 3D label list
 
 
 def resolve_bodies(cfg: BridgeConfig, params: QtmParameters) -> tuple[ResolvedBody, ...]:
-    """Map every configured name to a 6D body or a labelled marker; BridgeConfigError if absent."""
+    """Map every configured name to a 6D body or a labelled marker; BridgeConfigError if absent,
+    except the load's (a bare vehicle flies without one): it is published with ``tracked =
+    False`` in every frame (:data:`KIND_ABSENT`), and the flight app decides whether it needs it."""
     out, missing = [], []
     for spec in cfg.bodies:
         if spec.qtm_name in params.bodies_6d:
             out.append(ResolvedBody(spec.role, KIND_6D, params.bodies_6d.index(spec.qtm_name)))
         elif spec.qtm_name in params.labels_3d:
             out.append(ResolvedBody(spec.role, KIND_3D, params.labels_3d.index(spec.qtm_name)))
+        elif spec.role == ROLE_LOAD:
+            out.append(ResolvedBody(spec.role, KIND_ABSENT, -1))
         else:
             missing.append(f"{spec.role}={spec.qtm_name}")
     if missing:
@@ -72,6 +77,9 @@ class FrameMapper:
                 raise ValueError(f"3DRes has {info.marker_count} markers, QTM's parameters list {self.n3} labels")
         bodies = []
         for r in self.resolved:
+            if r.kind == KIND_ABSENT:
+                bodies.append(BodySample(role=r.role))
+                continue
             if r.kind == KIND_6D:
                 pos_mm, rot, res = six[r.index]
                 pos, quat, tracked = qtm_pose_to_world(pos_mm, rot.matrix)

@@ -63,9 +63,9 @@ def replay(mission, config, inputs, timer=None, cpu_timer=None):
     """Step a fresh flight computer through ``inputs``; returns the commands (and, with
     ``timer`` a list, appends each step's wall time [ns] to it, and to ``cpu_timer`` the
     thread's CPU time [ns], which a loaded machine's preemptions do not inflate)."""
-    from app.core.flight import FlightComputer
+    from app.core.flight import make_flight_computer
 
-    fc = FlightComputer(mission, config)
+    fc = make_flight_computer(mission, config)
     out = []
     if timer is None:
         for now_s, frames, status, abort in inputs:

@@ -290,10 +290,16 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
     from sim.scenarios.mission_check import mission_problems
 
     m = plan.mission
-    rows = [Check("mission", "source", plan.label), Check("mission", "start", m.start),
+    bare = not plan.flight_config.has_load
+    rows = [Check("mission", "source", plan.label),
+            Check("mission", "load", "no load (a bare vehicle): the vehicle tracks the reference; no slung-load law, "
+                  "identification, cable or load failsafes" if bare else
+                  f"{plan.flight_config.system.load_mass_kg:g} kg on {plan.flight_config.system.cable_length_m:g} m"),
+            Check("mission", "start", m.start),
             Check("mission", "reference", _describe_reference(m)),
             Check("mission", "tracking time", f"{m.track_duration_s:.1f} s"),
-            Check("mission", "set-down", f"({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m"
+            Check("mission", "set-down", ("none (no load): lands below the end of the reference" if bare else
+                                          f"({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m")
                   if m.land_after else "none (hover at the end)")]
     gf = m.geofence
     rows.append(Check("geofence", "box", f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
@@ -310,6 +316,8 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
     else:
         s = plan.flight_config.system
         rows.append(Check("feasibility", "mission", "feasible", True,
+                          f"reference, geofence, thrust and tilt over {m.track_duration_s:.1f} s "
+                          f"(M {s.vehicle_mass_kg:g} kg, no load)" if bare else
                           f"reference, geofence, tension, thrust and tilt over {m.track_duration_s:.1f} s "
                           f"(M {s.vehicle_mass_kg:g} kg, m {s.load_mass_kg:g} kg, d {s.cable_length_m:g} m)"))
     return rows

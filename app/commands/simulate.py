@@ -179,6 +179,17 @@ def _run_one(sc, args) -> int:
         print("mocap frames rejected: " + ", ".join(f"{k} {v}" for k, v in bad.items())
               + f" (of {s['estimator_counters']['frames']} fused)")
     w = f" over the last {s['rms_window_s']:g} s" if s.get("rms_window_s") else ""
+    if not s.get("has_load", True):
+        print(f"no load (a bare vehicle): vehicle tracking rms error {_fmt(s['rms_err_m'], ' m')}{w}, "
+              f"max {_fmt(s['max_err_m'], ' m')}"
+              + (f"; {s['ignored_load_samples']} load samples ignored" if s.get("ignored_load_samples") else ""))
+        if s.get("estimator"):
+            print(f"estimator vs truth (in the air): P {s['estimator']['vehicle_pos_rms_m'] * 1e3:.2f} mm rms")
+        print(f"simulated {s['sim_time_s']:.1f} s in {s['wall_time_s']:.1f} s wall ({s['realtime_factor']:.1f}x real time)")
+        if s.get("log_path"):
+            print(f"flight log: {s['log_path']}")
+        write_json(args.json, s)
+        return 0 if s["completed"] else 1
     print(f"tracking: rms error {_fmt(s['rms_err_m'], ' m')}{w}, max {_fmt(s['max_err_m'], ' m')}, "
           f"max swing {_fmt(s['max_swing_deg'], ' deg')}, min tension {_fmt(s['min_tension_n'], ' N')}")
     print(f"slack events: tracking {s['slack_events']}, lift-off to set-down {s['slack_events_liftoff_to_setdown']}")

@@ -54,7 +54,7 @@ import numpy as np
 from app.core.attitude import attitude_setpoint
 from app.core.controller import ControllerFault, FlightController
 from app.core.envelope import LawScale, fit_law_scale
-from app.core.errors import MissionRefused
+from app.core.errors import ConfigurationError, MissionRefused
 from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
 from app.core.identification import IdentificationResult, LoadIdentifier
@@ -110,6 +110,9 @@ def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[s
     slung-load law the scales are fitted to the mission (:func:`app.core.envelope.fit_law_scale`,
     ``FlightConfig.law_scale_fit``) and the check includes the law's bound. The scales are None
     for the vehicle-only controllers."""
+    if not config.has_load:
+        from app.core.bare_flight import bare_preflight_checks
+        return bare_preflight_checks(mission, config), None
     reasons = check_mission_geometry(mission, config.system.cable_length_m)
     if config.controller.is_cascade:
         rep = check_feasibility(mission.reference, config.system, config.limits,
@@ -141,12 +144,26 @@ def require_preflight(mission: MissionSpec, config: FlightConfig) -> LawScale | 
     return scale
 
 
+def make_flight_computer(mission: MissionSpec, config: FlightConfig | None = None):
+    """The flight computer of ``config``: :class:`FlightComputer` with a load, the bare
+    vehicle's :class:`app.core.bare_flight.BareFlightComputer` (same interface) without one
+    (``FlightConfig.has_load = False``)."""
+    if config is not None and not config.has_load:
+        from app.core.bare_flight import BareFlightComputer
+        return BareFlightComputer(mission, config)
+    return FlightComputer(mission, config)
+
+
 class FlightComputer:
-    """See the module docstring. One instance flies one mission."""
+    """See the module docstring. One instance flies one mission (with a load; a bare vehicle:
+    :func:`make_flight_computer`)."""
 
     def __init__(self, mission: MissionSpec, config: FlightConfig | None = None):
         self.mission = mission
         self.config = c = config or FlightConfig()
+        if not c.has_load:
+            raise ConfigurationError("FlightConfig.has_load is false (a bare vehicle): make the flight computer "
+                                     "with app.core.flight.make_flight_computer")
         s = c.system
         est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
                                                  model_jerk_psd=FLIGHT_MODEL_JERK_PSD)

@@ -129,6 +129,12 @@ class FlightConfig:
     uncertainty otherwise. A b_hat past b_max means the errors exceed what was stated: it is
     flagged in the telemetry (``b_saturated``) and as an event, and held for
     ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
+
+    has_load: False for a bare vehicle (no load on the cable: tuning, hover checks): the
+    vehicle itself is the tracked point, flown by the vehicle-only PX4-like cascade
+    (:mod:`app.core.bare_flight`, made by :func:`app.core.flight.make_flight_computer`);
+    ``system``'s load mass and cable length, the law's gains, the estimator of b, the
+    identification and the load and cable failsafes are not used.
     """
 
     system: SystemParams = SystemParams()
@@ -157,6 +163,7 @@ class FlightConfig:
     saturation_persist_s: float = 2.0
     law_scale_fit: bool = True
     law_scale_margin: float = DEFAULT_MARGIN
+    has_load: bool = True
 
     def __post_init__(self) -> None:
         try:
@@ -164,6 +171,8 @@ class FlightConfig:
         except ValueError:
             raise ConfigurationError(f"FlightConfig.controller must be one of {', '.join(c.value for c in Controller)}, "
                                      f"got {self.controller!r}") from None
+        if not isinstance(self.has_load, bool):
+            raise ConfigurationError(f"FlightConfig.has_load must be true or false, got {self.has_load!r}")
         try:
             self._check_numbers()
         except ValueError as exc:

@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 import numpy as np
 
 from app.core.flight_config import FlightConfig
-from app.core.flight import Command, FlightComputer, VehicleStatus
+from app.core.flight import Command, FlightComputer, VehicleStatus, make_flight_computer
 from app.core.mission import MissionSpec, mission_from_dict
 from app.core.phases import Action
 from app.flightlog.reader import FlightLog
@@ -324,7 +324,7 @@ def replay(log: FlightLog, overrides: dict | None = None, tolerance: float = REP
         notes.append("real-time log: the capture clock offset is rebuilt from the recorded frames (the runtime's "
                      "windowed minimum of receive - capture time); frames the runtime dropped as stale are not in "
                      "the log, and could have moved it")
-    computer = FlightComputer(mission, config)
+    computer = make_flight_computer(mission, config)
     link = _ReplayLink()
     loop = FlightLoop(computer, link)
     sp = log["/setpoint"]

@@ -230,6 +230,7 @@ def summarize(log: FlightLog) -> dict:
                "clock": (meta.get("clock") or {}).get("log_time"),
                "versions": {k: (meta.get("versions") or {}).get(k) for k in ("slung", "slung_git")},
                "duration_s": d["t_end_s"], "ticks": len(log["/tick"]) if "/tick" in log else 0}
+    s["has_load"] = bool((meta.get("config") or {}).get("has_load", True))
     s["phases"] = [{k: p[k] for k in ("t_s", "phase", "duration_s", "reason")} for p in phases]
     s["final_phase"] = phases[-1]["phase"] if phases else None
     s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": e["kind"], "severity": e["severity"],
@@ -353,7 +354,16 @@ def format_summary(s: dict) -> str:
     ev = [e for e in s["events"] if e["severity"] != "debug"]
     L += _table(["t [s]", "kind", "severity", "text"],
                 [[_f(e["t_s"], "{:.3f}"), e["kind"], e["severity"], e["text"]] for e in ev]) if ev else ["  (none)"]
-    L += ["", "load tracking error |p_hat - p*| per phase"]
+    if not s.get("has_load", True):
+        L += ["", "no load (a bare vehicle): no load tracking, cable or disturbance estimate"]
+    else:
+        L += _load_sections(s)
+    return _format_rest(s, L)
+
+
+def _load_sections(s: dict) -> list[str]:
+    """The load tracking and cable / b_hat tables of :func:`format_summary`."""
+    L = ["", "load tracking error |p_hat - p*| per phase"]
     L += _table(["phase", "from t [s]", "samples", "rms [m]", "max [m]", "final [m]"],
                 [[t["phase"], _f(t["t_s"], "{:.3f}"), t["samples"], _f(t["rms_m"]), _f(t["max_m"]), _f(t["final_m"])]
                  for t in s["tracking"]]) if s["tracking"] else ["  (no reference: no slung-load phase)"]
@@ -363,6 +373,11 @@ def format_summary(s: dict) -> str:
                  "b_hat time to 90 % [s]", "from t [s]"],
                 [[_f(c.get("max_swing_deg")), _f(c.get("min_tension_n")), _f(c.get("slack_events")),
                   _f(b.get("final_n")), _f(b.get("t90_s")), _f(b.get("from_s"), "{:.3f}")]])
+    return L
+
+
+def _format_rest(s: dict, L: list[str]) -> str:
+    """:func:`format_summary` from the mocap health on."""
     m = s["mocap"]
     L += ["", "mocap health"]
     if m:

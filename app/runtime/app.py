@@ -43,7 +43,7 @@ from typing import Awaitable, Callable
 import numpy as np
 
 from app.core.flight_config import FlightConfig
-from app.core.flight import FlightComputer
+from app.core.flight import FlightComputer, make_flight_computer
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
@@ -255,7 +255,7 @@ class FlightApp:
         rt = self.runtime
         rows: list[tuple[str, str, bool]] = []
         reasons: list[str] = []
-        self.computer = FlightComputer(self.mission, self.config)
+        self.computer = make_flight_computer(self.mission, self.config)
         # The slung-load law is a numba kernel compiled (or loaded from the disk cache) on its
         # first call, which would take a tick of 0.1-10 s at the hand-over: call it here once.
         await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels, self.config)
@@ -287,7 +287,12 @@ class FlightApp:
                      f"{self.mocap.gate.offset_s() if f else float('nan'):.6f} s", ok_rate))
         if not ok_rate:
             reasons.append(f"mocap: {rate} frames/s on {self.mocap.key} (need >= 50)")
-        for role in (ROLE_VEHICLE, ROLE_LOAD):
+        bare = not self.config.has_load
+        if bare:
+            b = f.body(ROLE_LOAD) if f is not None else None
+            rows.append((f"mocap {ROLE_LOAD}", "no load configured" + (
+                "; a load body is in the frames: ignored (counted)" if b is not None and b.tracked else ""), True))
+        for role in (ROLE_VEHICLE,) if bare else (ROLE_VEHICLE, ROLE_LOAD):
             b = f.body(role) if f is not None else None
             ok = b is not None and b.tracked
             rows.append((f"mocap {role}", (f"tracked at {np.round(b.pos_world_m, 3).tolist()} m" if ok else
@@ -307,7 +312,8 @@ class FlightApp:
         reasons.extend(f"parameter {n}: {v}" for n, v, ok in prow if not ok)
         if f is not None:
             fence = self.mission.geofence
-            inside = all(fence.contains(b.pos_world_m) for b in f.bodies if b.tracked)
+            inside = all(fence.contains(b.pos_world_m) for b in f.bodies
+                         if b.tracked and not (bare and b.role == ROLE_LOAD))
             rows.append(("geofence", f"{fence.min_m} .. {fence.max_m} m, bodies inside: {inside}", inside))
             if not inside:
                 reasons.append("a tracked body is outside the mission's geofence")

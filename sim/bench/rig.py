@@ -204,6 +204,12 @@ class Bench:
                 "--start-xy", f"{vx},{vy}", "--stats-json", str(self.stats_path), "--status-period", "1",
                 *self.sim_args]
 
+    def _load_body_args(self) -> list[str]:
+        """The bridge's load body, unless the mission flies a bare vehicle (``load.enabled = false``)."""
+        from sim.scenarios.loader import load_scenario
+
+        return ["--body", f"load={LOAD_BODY}"] if load_scenario(self.mission).sim.load.enabled else []
+
     def start(self) -> None:
         """Start the simulator, then the bridge against its QTM server; return when frames stream."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -215,7 +221,7 @@ class Bench:
         self.sim.wait_for(r"slung sim: running", self.ready_timeout_s)
         for attempt in range(3):
             self.bridge = spawn("bridge", ["bridge", "--qtm", f"127.0.0.1:{self.addr.qtm_port}",
-                                           "--body", f"vehicle={VEHICLE_BODY}", "--body", f"load={LOAD_BODY}",
+                                           "--body", f"vehicle={VEHICLE_BODY}", *self._load_body_args(),
                                            "--listen", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix,
                                            "--status-period", "1"],
                                 log_path=self.run_dir / "bridge.log")

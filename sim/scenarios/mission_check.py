@@ -28,6 +28,7 @@ import numpy as np
 
 from app.core.feasibility import equilibrium
 from app.core.flight_config import FlightConfig
+from app.core.bare_flight import bare_system
 from app.core.flight import preflight_report
 from app.core.mission import rest_to_rest
 from sim.scenarios.loader import Scenario, load_scenario
@@ -56,12 +57,30 @@ class MissionCheck:
         return not self.problems
 
 
+def _hover_n(config: FlightConfig) -> float:
+    """The thrust [N] that holds the system (the vehicle alone without a load)."""
+    s = config.system
+    return s.hover_thrust_n if config.has_load else s.vehicle_mass_kg * s.gravity_m_s2
+
+
 def plan_time_s(scenario: Scenario, config: FlightConfig) -> float:
     """Estimated duration of the whole flight plan [s] (the legs the flight code plans, at the
     profile's speeds; the phase machine's waits add a little)."""
     m, prof, d = scenario.mission, scenario.mission.profile, config.system.cable_length_m
     amax = prof.max_acc_m_s2
     t = 0.0
+    if not config.has_load:  # a bare vehicle: take-off, the mission, landing
+        if m.start == "floor":
+            P0 = np.array([*scenario.vehicle_start_m, m.floor_z_m])
+            r0 = np.asarray(m.reference.sample(0.0).pos_m, float)
+            up = np.array([P0[0], P0[1], r0[2]])
+            t += rest_to_rest(P0, up, prof.takeoff_speed_m_s, amax).duration_s
+            t += rest_to_rest(up, r0, prof.takeoff_speed_m_s, amax).duration_s + 0.5
+        t += m.track_duration_s
+        if m.land_after:
+            end = np.asarray(m.reference.sample(m.track_duration_s).pos_m, float)
+            t += rest_to_rest(end, [end[0], end[1], m.floor_z_m], prof.land_speed_m_s, amax).duration_s
+        return t
     if m.start == "floor":
         P0 = np.array([*scenario.vehicle_start_m, m.floor_z_m])
         p0 = np.array([scenario.load_start_m[0], scenario.load_start_m[1], m.floor_z_m])
@@ -85,7 +104,7 @@ def plan_time_s(scenario: Scenario, config: FlightConfig) -> float:
 def reference_peaks(scenario: Scenario, config: FlightConfig, dt_s: float = PEAK_DT_S) -> dict:
     """Peak speed [m/s], acceleration [m/s^2], tilt of r* [deg], tension [N] and thrust [N]
     of the tracking reference along its equilibrium, and when they occur [s]."""
-    m, s = scenario.mission, config.system
+    m, s = scenario.mission, config.system if config.has_load else bare_system(config)
     best = {k: (-math.inf, 0.0) for k in ("speed_m_s", "acc_m_s2", "tilt_deg", "tension_n", "thrust_n")}
     thrust_sum, n = 0.0, 0
     for t in np.arange(0.0, m.track_duration_s + 1e-9, dt_s):
@@ -112,7 +131,7 @@ def mission_problems(scenario: Scenario, config: FlightConfig, _pre=None) -> lis
     pre = _pre if _pre is not None else preflight_report(scenario.mission, config)
     problems = list(pre[0])
     t_plan = plan_time_s(scenario, config)
-    thrust = max(config.system.hover_thrust_n, reference_peaks(scenario, config)["thrust_mean_n"])
+    thrust = max(_hover_n(config), reference_peaks(scenario, config)["thrust_mean_n"])
     endurance = scenario.battery.endurance_s(thrust)
     if t_plan > endurance:
         b = scenario.battery
@@ -130,13 +149,31 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
     fit = pre[1]
     peaks = reference_peaks(scenario, config)
     t_plan = plan_time_s(scenario, config)
-    thrust = max(config.system.hover_thrust_n, peaks["thrust_mean_n"])
+    thrust = max(_hover_n(config), peaks["thrust_mean_n"])
     endurance = scenario.battery.endurance_s(thrust)
     gf = m.geofence
     fence = (f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
              f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m")
     s, L = config.system, config.limits
     g = fit.gains if fit is not None and fit.ok else config.gains
+    if not config.has_load:
+        lines = [f"mission {label or scenario.name}: no load (a bare vehicle), start {m.start}, reference "
+                 f"{m.reference_kind}, tracking {m.track_duration_s:.1f} s"
+                 + (", then landing" if m.land_after else ", hover at the end"),
+                 f"vehicle {s.vehicle_mass_kg:g} kg, no load; thrust {L.thrust_min_n:g}..{L.thrust_max_n:g} N, "
+                 f"tilt <= {math.degrees(L.tilt_max_rad):.1f} deg",
+                 "controller: the vehicle-only PX4 cascade, the vehicle tracks the reference (no slung-load law, "
+                 "no b_hat, no identification, no cable or load failsafes)",
+                 f"geofence: {fence}",
+                 f"reference peaks: speed {peaks['speed_m_s']:.3f} m/s (t = {peaks['speed_m_s_at_s']:.2f} s), "
+                 f"acceleration {peaks['acc_m_s2']:.3f} m/s^2 (t = {peaks['acc_m_s2_at_s']:.2f} s), "
+                 f"tilt {peaks['tilt_deg']:.2f} deg (t = {peaks['tilt_deg_at_s']:.2f} s), "
+                 f"thrust {peaks['thrust_n']:.2f} N",
+                 f"flight time: about {t_plan:.0f} s planned, battery allows {endurance:.0f} s "
+                 f"({scenario.battery.start_pct:g} % -> {scenario.battery.reserve_pct:g} % reserve)"]
+        lines += [f"refused: {p}" for p in problems]
+        lines.append("OK: the mission may fly" if not problems else f"REFUSED: {len(problems)} problem(s)")
+        return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines, None)
     lines = [f"mission {label or scenario.name}: start {m.start}, reference {m.reference_kind}, "
              f"tracking {m.track_duration_s:.1f} s" + (f", set-down at ({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m"
                                                        if m.land_after else ", no set-down (hover at the end)"),

@@ -93,8 +93,13 @@ def resolve_ranges(scenario: Scenario, ranges=None) -> tuple[MonteCarloRange, ..
     table = {r.key: r for r in (scenario.montecarlo.ranges if scenario.montecarlo else ())}
     for r in ranges or ():
         table[r.key] = r if isinstance(r, MonteCarloRange) else parse_range(*r)
+    bare = not scenario.sim.load.enabled
     if not table:
-        table = {k: parse_range(k, v, "default range") for k, v in MC_DEFAULT_RANGES}
+        table = {k: parse_range(k, v, "default range") for k, v in MC_DEFAULT_RANGES
+                 if not (bare and k.startswith("load."))}  # a bare vehicle: no load to vary
+    if bare and (loads := sorted(k for k in table if k.startswith("load."))):
+        raise ValueError(f"range {loads[0]}: the scenario flies a bare vehicle (load.enabled = false), "
+                         f"there is no load to vary")
     out = tuple(table[k] for k in sorted(table))
     for r in out:
         ref, src = reference_value(scenario, r.key)
@@ -175,7 +180,7 @@ def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, 
     rms, swing = summary.get("rms_err_m"), summary.get("max_swing_deg")
     if rms is None or not math.isfinite(rms) or rms > max_rms_m:
         return False, "rms", f"rms load error {rms:.4f} m > {max_rms_m:g} m"
-    if swing is None or not math.isfinite(swing) or swing > max_swing_deg:
+    if summary.get("has_load", True) and (swing is None or not math.isfinite(swing) or swing > max_swing_deg):
         return False, "swing", f"max swing {swing:.2f} deg > {max_swing_deg:g} deg"
     return True, None, None
 

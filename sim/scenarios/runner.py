@@ -37,14 +37,14 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.flight_config import FlightConfig
-from app.core.flight import Command, FlightComputer
+from app.core.flight import Command, FlightComputer, make_flight_computer
 from app.core.mocap_types import MocapFrame
 from app.core.params import G_M_S2, SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig
 from app.core.thrust_model import from_hover_throttle
 from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
-from sim.physics.mocap_model import MocapModel
+from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
 from sim.scenarios.loader import Scenario, ThrustModelKind
@@ -53,11 +53,11 @@ from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_nam
 
 
 def check_flyable(scenario: Scenario) -> None:
-    """ValueError when the flight code cannot fly ``scenario`` in simulated time: a bare
-    vehicle (``load.enabled = false``; the flight code flies a slung load only)."""
-    if not scenario.sim.load.enabled:
-        raise ValueError(f"{scenario.name}: load.enabled = false (a bare vehicle): the flight code flies a slung "
-                         f"load only, so this scenario cannot be flown in simulated time yet")
+    """ValueError when the flight code cannot fly ``scenario`` in simulated time. Every
+    loadable scenario can be flown: a bare vehicle (``load.enabled = false``) by the
+    vehicle-only flight computer (:mod:`app.core.bare_flight`)."""
+    if scenario.mission is None:
+        raise ValueError(f"{scenario.name}: no mission to fly")
 
 
 def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightConfig:
@@ -74,14 +74,16 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
     if fm.thrust_model is ThrustModelKind.IDENTIFIED:
         tm = ThrustModelParams(thrust_max_n=4.0 * sp.rotors.thrust_max_n, curve_factor=sp.rotors.thrust_curve_fac)
     else:
-        tm = from_hover_throttle(sp.hover_thrust_norm(with_load=True), sysp.hover_thrust_n, 0.0)
+        hover_n = sysp.hover_thrust_n if sp.load.enabled else fm.vehicle_mass_kg * G_M_S2
+        tm = from_hover_throttle(sp.hover_thrust_norm(with_load=True), hover_n, 0.0)
     est = EstimatorConfig(cable_length_m=fm.cable_length_m, load_mass_kg=fm.load_mass_kg,
                           vehicle_sigma_m=max(sp.mocap.pos_noise_m, 1e-4), load_sigma_m=max(sp.mocap.pos_noise_m, 1e-4),
                           vehicle_jerk_psd=fm.estimator_jerk_psd, load_jerk_psd=fm.estimator_jerk_psd,
                           model_jerk_psd=fm.estimator_model_jerk_psd)
     return FlightConfig(system=sysp, gains=fm.gains, estimator_params=fm.estimator_params, limits=fm.limits,
                         thrust_model=tm, estimator=est, controller=controller,
-                        drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m)
+                        drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m,
+                        has_load=sp.load.enabled, identify_load=sp.load.enabled)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
@@ -154,9 +156,9 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     sp = scenario.sim
     check_flyable(scenario)
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
-    mocap = MocapModel(sp.mocap, seed=seed)
+    mocap = MocapModel(sp.mocap, seed=seed, roles=mocap_roles(sp))
     cfg = flight_config or flight_config_for(scenario, controller)
-    fc = FlightComputer(scenario.mission, cfg)
+    fc = make_flight_computer(scenario.mission, cfg)
     dt = sp.dt_s
     n_ctrl = max(1, int(round(1.0 / (scenario.control_rate_hz * dt))))
     tick_ns = int(round(n_ctrl * dt * 1e9))
@@ -230,7 +232,7 @@ def _default_duration(s: Scenario) -> float:
     return s.mission.track_duration_s + (90.0 if s.mission.start == "floor" else 30.0)
 
 
-_ROW_KEYS = ("t", "phase", "load", "load_ref", "vehicle", "vehicle_vel", "load_est", "load_vel", "load_vel_est",
+_ROW_KEYS = ("t", "phase", "load", "load_ref", "vehicle_ref", "vehicle", "vehicle_vel", "load_est", "load_vel", "load_vel_est",
              "vehicle_est", "n_est", "w_est", "tension", "bhat", "thrust_norm", "rate_sp", "rotor_sum", "ref_acc",
              "controller")
 _NAN3 = np.full(3, np.nan)
@@ -249,6 +251,8 @@ def _record(rows, t, s, cmd: Command, fc: FlightComputer) -> None:
     rows["vehicle"].append(s.vehicle_pos_m)
     rows["vehicle_vel"].append(s.vehicle_vel_m_s)
     rows["load_ref"].append(_NAN3 if ref is None else ref)
+    vref = tel.get("vehicle_ref_m")
+    rows["vehicle_ref"].append(_NAN3 if vref is None else vref)
     rows["ref_acc"].append(_NAN3 if acc is None else acc)
     rows["load_est"].append(est.load_pos_m)
     rows["load_vel_est"].append(est.load_vel_m_s)
@@ -292,8 +296,18 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
     track = ph == Phase.TRACK.value
     t_track = t[track]
     rms_window = scenario.rms_window_s
-    err = np.linalg.norm(log["load"] - log["load_ref"], axis=1) if len(t) else np.zeros(0)
-    if track.any():
+    bare = not scenario.sim.load.enabled
+    # the tracked point: the load, or the vehicle itself for a bare vehicle
+    point, point_ref = (log["vehicle"], log["vehicle_ref"]) if bare else (log["load"], log["load_ref"])
+    err = np.linalg.norm(point - point_ref, axis=1) if len(t) else np.zeros(0)
+    if track.any() and bare:
+        w = track.copy()
+        if rms_window is not None:
+            w &= t >= t_track[-1] - rms_window
+        rms = float(np.sqrt(np.mean(err[w] ** 2)))
+        max_err = float(np.max(err[track]))
+        max_swing = min_tension = math.nan
+    elif track.any():
         w = track.copy()
         if rms_window is not None:
             w &= t >= t_track[-1] - rms_window
@@ -324,7 +338,10 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
     # estimator error against simulator truth while the load is in the air (cable taut)
     air = np.isin(ph, [p.value for p in (Phase.SETTLE, Phase.HANDOVER, Phase.TRACK, Phase.HOVER, Phase.SETDOWN)])
     est_stats = None
-    if air.any():
+    if air.any() and bare:
+        est_stats = {"vehicle_pos_rms_m": float(np.sqrt(np.mean(np.sum((log["vehicle_est"][air]
+                                                                        - log["vehicle"][air]) ** 2, axis=1))))}
+    elif air.any():
         ang = np.degrees(np.arccos(np.clip(np.sum(log["n_true"][air] * log["n_est"][air], axis=1), -1, 1)))
         est_stats = {
             "load_pos_rms_m": float(np.sqrt(np.mean(np.sum((log["load_est"][air] - log["load"][air]) ** 2, axis=1)))),
@@ -347,12 +364,14 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "max_swing_deg": max_swing,
         "slack_events": slack_track,
         "slack_events_liftoff_to_setdown": slack_lift,
-        "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" else None,
+        "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" and not bare else None,
+        "has_load": not bare,
+        "ignored_load_samples": getattr(fc, "ignored_load_samples", 0),
         "b_true_n": float(sim.thrust_disturbance_n()),
         # what b_hat should converge to: b plus the weight the nominal masses miss
         "b_effective_n": float(sim.thrust_disturbance_n() + G_M_S2 * (
-            scenario.flight.vehicle_mass_kg + scenario.flight.load_mass_kg
-            - scenario.sim.vehicle.mass_kg - scenario.sim.load.mass_kg)),
+            scenario.flight.vehicle_mass_kg + (0.0 if bare else scenario.flight.load_mass_kg)
+            - scenario.sim.vehicle.mass_kg - scenario.sim.load_mass_kg)),
         "min_tension_n": min_tension,
         # the law's length and time scales flown (fitted by preflight); None for the cascades
         "law_length_m": fc.gains.di_length_m if fc.law_scale is not None else None,

@@ -1,0 +1,349 @@
+"""The flight computer of a bare vehicle (no load: ``FlightConfig.has_load = False``).
+
+Same interface as :class:`app.core.flight.FlightComputer` (``step(now_s, frames, status,
+abort) -> Command``, ``machine.phase / transitions / failsafe``, ``preflight_failures``,
+``estimator``, ``last_estimate``, ``estimator_events``, ``identification_summary()``), so the
+real-time app, the simulated-time runner, replay and the benchmarks fly it unchanged; make one
+with :func:`app.core.flight.make_flight_computer`.
+
+There is no load: the slung-load law, the disturbance estimator b_hat, the load identification
+and the cable-slack / tension / load-lost failsafes do not apply. The vehicle is the tracked
+point and flies the vehicle-only PX4-like cascade of the baseline
+(:data:`app.core.vehicle_control.PX4_BASELINE_GAINS`, hover force ``M (a_sp + g e3)``).
+
+Phases (start ``"floor"``)::
+
+    PREFLIGHT -> TAKEOFF -> TRACK -> (HOVER) -> LAND -> DONE
+
+* PREFLIGHT: the vehicle tracked and converged, the mission feasible; after
+  ``preflight_ok_s`` ARM, armed -> TAKEOFF; failures for ``preflight_timeout_s`` -> REFUSED.
+  A ``"hanging"`` start (the vehicle armed and hovering) goes straight to TRACK.
+* TAKEOFF: straight up to the height of the reference's first point, then over to it.
+* TRACK: the mission's reference, blended in from where the vehicle is (``blend_in_s``).
+  At its end LAND if the mission lands, otherwise HOVER (hold the last reference point).
+* LAND: down at the profile's land speed; below ``land_handoff_height_m`` the autopilot lands
+  (action LAND); landed -> DONE (DISARM).
+
+Failsafes (every air phase): operator abort -> FAILSAFE_LAND; vehicle pose lost -> FAILSAFE_LAND
+with action LAND; numerical failure -> FAILSAFE_LAND with action LAND; geofence breach ->
+FAILSAFE_LAND; setpoint out of limits (tilt or thrust) for ``setpoint_persist_s`` -> HOLD;
+``hold_timeout_s`` in HOLD -> FAILSAFE_LAND. A load body that appears in the mocap frames is
+ignored and counted (``ignored_load_samples``; one event on the first).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+
+from app.core.attitude import attitude_setpoint
+from app.core.feasibility import check_feasibility
+from app.core.flight import Command, VehicleStatus
+from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, FlightConfig
+from app.core.flight_planning import PhasePlanner
+from app.core.frames import quat_to_rotmat
+from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
+from app.core.mocap_types import ROLE_LOAD, MocapFrame
+from app.core.params import SystemParams
+from app.core.phases import Action, Phase, PhaseParams, Transition
+from app.core.reference import HoldReference, WaypointReference
+from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
+from app.core.validation import all_finite
+from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
+
+E3 = np.array([0.0, 0.0, 1.0])
+_AIR = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOVER, Phase.LAND, Phase.HOLD, Phase.FAILSAFE_LAND})
+
+
+def bare_system(config: FlightConfig) -> SystemParams:
+    """The system of a bare vehicle for the checks that take one: the vehicle alone (a
+    vanishing load mass, which no check of the vehicle alone reads)."""
+    return replace(config.system, load_mass_kg=1e-9)
+
+
+def bare_preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
+    """Reasons a bare-vehicle mission must not start: the reference outside the geofence, or
+    infeasible for the vehicle alone (thrust and tilt along the reference, mass M)."""
+    reasons: list[str] = []
+    gf = mission.geofence
+    T = mission.track_duration_s
+    n = max(2, int(math.ceil(T / 0.05)) + 1)
+    for t in np.linspace(0.0, T, n):
+        p = mission.reference.sample(float(t)).pos_m
+        if not gf.contains(p):
+            reasons.append(f"reference at t = {t:.2f} s, {np.round(p, 3).tolist()}, outside the geofence "
+                           f"{gf.min_m}..{gf.max_m}")
+            break
+        if float(p[2]) < mission.floor_z_m + 0.1:
+            reasons.append(f"reference at t = {t:.2f} s is {float(p[2]) - mission.floor_z_m:.3f} m above the floor "
+                           f"(at least 0.1 m)")
+            break
+    rep = check_feasibility(mission.reference, bare_system(config), config.limits, t_end_s=T, dt_s=0.02)
+    return reasons + [f"reference infeasible: {f.message}" for f in rep.failures]
+
+
+class _BareMachine:
+    """The phase record of a bare flight: ``phase``, ``transitions``, ``failsafe``."""
+
+    def __init__(self, start: str):
+        self.phase = Phase.PREFLIGHT
+        self.transitions: list[Transition] = []
+        self.failsafe: str | None = None
+        self.start = start
+
+
+class BareFlightComputer:
+    """See the module docstring. One instance flies one mission."""
+
+    def __init__(self, mission: MissionSpec, config: FlightConfig):
+        self.mission = mission
+        self.config = self.configured = c = config
+        s = c.system
+        est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
+                                                 model_jerk_psd=FLIGHT_MODEL_JERK_PSD)
+        self.estimator = StateEstimator(est_cfg)
+        self.pp = PhaseParams(floor_z_m=mission.floor_z_m, start=mission.start, land_after=mission.land_after)
+        self.machine = _BareMachine(mission.start)
+        self.preflight_failures = tuple(bare_preflight_checks(mission, c))
+        self.law_scale = None
+        self.gains = c.gains
+        self.identification = None
+        self.slung = None
+        self.vehicle = VehiclePositionController(
+            s.vehicle_mass_kg, 0.0, PX4_BASELINE_GAINS,
+            tilt_max_rad=min(PX4_TILTMAX_AIR_RAD, c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
+            thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
+        self.planner = PhasePlanner(mission)
+        self.ref = None
+        self.segment_end_s = math.inf
+        self.last_now_s: float | None = None
+        self.yaw_sp_rad: float | None = None
+        self.last_estimate: StateEstimate | None = None
+        self.estimator_events: list = []
+        #: load samples seen in the mocap frames and ignored (no load is configured)
+        self.ignored_load_samples = 0
+        self._phase_t0 = 0.0
+        self._ok_since: float | None = None
+        self._fail_since: float | None = None
+        self._limit_since: float | None = None
+        self._pending: list = []
+
+    # ------------------------------------------------------------------------------------
+    def identification_summary(self) -> dict:
+        return {"identified": False, "text": "no load: nothing to identify"}
+
+    def _drop_load(self, f: MocapFrame) -> MocapFrame:
+        if not any(b.role == ROLE_LOAD for b in f.bodies):
+            return f
+        if any(b.role == ROLE_LOAD and b.tracked for b in f.bodies):
+            if self.ignored_load_samples == 0:
+                self._pending.append((f.capture_time_us * 1e-6, "a load body is tracked but no load is configured: "
+                                                                 "ignored (counted in ignored_load_samples)"))
+            self.ignored_load_samples += 1
+        return replace(f, bodies=tuple(b for b in f.bodies if b.role != ROLE_LOAD))
+
+    def _go(self, now_s: float, to: Phase, reason: str, est: StateEstimate, failsafe: bool = False) -> None:
+        m = self.machine
+        m.transitions.append(Transition(now_s, m.phase, to, reason))
+        if failsafe and m.failsafe is None:
+            m.failsafe = reason
+        m.phase = to
+        self._phase_t0 = now_s
+        self._limit_since = None
+        P = est.vehicle_pos_meas_m.copy()
+        plan, prof = self.planner, self.mission.profile
+        if to == Phase.TAKEOFF:
+            p0 = np.asarray(self.mission.reference.sample(0.0).pos_m, float)
+            up = np.array([P[0], P[1], p0[2]])
+            leg = WaypointReference([P, up, p0], prof.takeoff_speed_m_s, prof.max_acc_m_s2) \
+                if float(np.linalg.norm(up[:2] - p0[:2])) > 1e-3 else rest_to_rest(P, p0, prof.takeoff_speed_m_s,
+                                                                                   prof.max_acc_m_s2)
+            self.ref, self.segment_end_s = ShiftedRef(leg, now_s), now_s + leg.duration_s + 0.5
+        elif to == Phase.TRACK:
+            t_m0 = now_s
+            mref = ShiftedRef(self.mission.reference, t_m0)
+            dist = float(np.linalg.norm(mref.sample(t_m0).pos_m - P))
+            T = max(prof.blend_in_s, 2.5 * dist / prof.max_speed_m_s)
+            self.ref = BlendRef(HoldReference(P), mref, t_m0, T)
+            self.segment_end_s = t_m0 + self.mission.track_duration_s
+        elif to == Phase.HOVER:
+            self.ref, self.segment_end_s = plan.hover(now_s, self.ref), math.inf
+        elif to in (Phase.LAND, Phase.FAILSAFE_LAND):
+            d = plan.descent(now_s, P)
+            self.ref, self.segment_end_s = d, math.inf
+        elif to == Phase.HOLD:
+            self.ref, self.segment_end_s = HoldReference(P), math.inf
+
+    # ------------------------------------------------------------------------------------
+    def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
+             abort: bool = False) -> Command:
+        status = status or VehicleStatus(armed=False, landed=True)
+        for f in frames:
+            self.estimator.add_frame(self._drop_load(f), now_s)
+        est = self.last_estimate = self.estimator.estimate(now_s)
+        dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
+        self.last_now_s = now_s
+        q = est.vehicle_quat_wxyz
+        if status.attitude_quat_wxyz is not None:
+            qa = np.asarray(status.attitude_quat_wxyz, float)
+            if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
+                q = qa
+        if self.yaw_sp_rad is None and est.vehicle_ok:
+            R = quat_to_rotmat(q)
+            self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
+        yaw = self.yaw_sp_rad or 0.0
+        airborne = status.armed and not status.landed
+        action = self._transitions(now_s, est, status, abort, airborne)
+        out = self._command(now_s, dt, est, q, yaw, airborne)
+        if not out["numeric_ok"] and self.machine.phase in _AIR and self.machine.phase != Phase.FAILSAFE_LAND:
+            self._go(now_s, Phase.FAILSAFE_LAND, f"numerical failure: {out.get('fault', 'non-finite setpoint')}",
+                     est, failsafe=True)
+            action = Action.LAND
+        if not (all_finite(out["rate"]) and math.isfinite(out["thrust_norm"])):
+            out = self._level(q, yaw, self.config.system.vehicle_mass_kg * self.config.system.gravity_m_s2, airborne)
+        if self.machine.phase == Phase.FAILSAFE_LAND and not est.vehicle_ok:
+            action = Action.LAND
+        self._limits(now_s, out, est)
+        events = list(self.estimator.drain_events()) if self.estimator.events else []
+        if self._pending:
+            events += self._pending
+            self._pending = []
+        if events:
+            self.estimator_events.extend(events)
+        m = self.machine
+        reason = m.transitions[-1].reason if m.transitions else ""
+        ref = out.get("ref")
+        tel = {
+            "t_s": now_s, "phase": m.phase.value, "b_hat_n": math.nan,
+            "load_pos_est_m": np.full(3, math.nan), "vehicle_pos_est_m": est.vehicle_pos_meas_m,
+            "cable_dist_m": math.nan, "tension_est_n": math.nan,
+            "load_ref_m": None, "load_ref_acc_m_s2": None,
+            "vehicle_ref_m": None if ref is None else ref.pos_m,
+            "thrust_n": out.get("thrust_n", 0.0), "tension_cmd_n": math.nan, "ux_norm_n": math.nan,
+            "alpha": math.nan, "controller": out.get("source", "none"),
+            "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": np.zeros(3),
+            "estimator": self.estimator.stats.as_dict(), "estimator_events": tuple(events),
+            "b_max_n": math.nan, "b_saturated": False, "cable_length_id_m": math.nan, "load_mass_id_kg": math.nan,
+            "law_length_m": math.nan, "law_time_s": math.nan, "ignored_load_samples": self.ignored_load_samples,
+        }
+        return Command(np.asarray(out["rate"], float), float(out["thrust_norm"]), action, m.phase, reason, tel)
+
+    # ------------------------------------------------------------------------------------
+    def _transitions(self, now_s, est: StateEstimate, status: VehicleStatus, abort: bool, airborne: bool) -> Action:
+        m, pp, mis = self.machine, self.pp, self.mission
+        ph = m.phase
+        if ph in (Phase.DONE, Phase.REFUSED):
+            return Action.NONE
+        if ph == Phase.PREFLIGHT:
+            fails = list(self.preflight_failures)
+            if not est.vehicle_ok:
+                fails.append("vehicle not tracked")
+            if status.armed and airborne and mis.start == "hanging" and not fails:
+                self._go(now_s, Phase.TRACK, "armed in the air: tracking (no load)", est)
+                return Action.NONE
+            if status.armed and mis.start == "floor" and not fails and self._ok_since is not None:
+                self._go(now_s, Phase.TAKEOFF, "armed: taking off (no load)", est)
+                return Action.NONE
+            if fails:
+                self._ok_since = None
+                self._fail_since = now_s if self._fail_since is None else self._fail_since
+                if now_s - self._fail_since >= pp.preflight_timeout_s:
+                    if airborne:
+                        self._go(now_s, Phase.FAILSAFE_LAND, "mission cannot start: " + "; ".join(fails), est,
+                                 failsafe=True)
+                        return Action.LAND if not est.vehicle_ok else Action.NONE
+                    self._go(now_s, Phase.REFUSED, "preflight failed: " + "; ".join(fails), est)
+                return Action.NONE
+            self._fail_since = None
+            self._ok_since = now_s if self._ok_since is None else self._ok_since
+            if mis.start == "floor" and not status.armed and now_s - self._ok_since >= pp.preflight_ok_s:
+                return Action.ARM
+            return Action.NONE
+        # air phases: failsafes first
+        if abort and ph != Phase.FAILSAFE_LAND:
+            self._go(now_s, Phase.FAILSAFE_LAND, "operator abort", est, failsafe=True)
+            return Action.NONE
+        if not est.vehicle_ok:
+            if ph != Phase.FAILSAFE_LAND:
+                self._go(now_s, Phase.FAILSAFE_LAND, f"vehicle pose lost or stale (last sample {est.vehicle_age_s:.3f} s "
+                                                     f"ago): autopilot lands", est, failsafe=True)
+            return Action.LAND
+        if ph != Phase.FAILSAFE_LAND and not mis.geofence.contains(est.vehicle_pos_meas_m):
+            gf = mis.geofence
+            self._go(now_s, Phase.FAILSAFE_LAND, f"geofence: vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} "
+                                                 f"outside {gf.min_m}..{gf.max_m}", est, failsafe=True)
+            return Action.NONE
+        if ph not in (Phase.HOLD, Phase.FAILSAFE_LAND, Phase.LAND) and self._limit_since is not None \
+                and now_s - self._limit_since >= pp.setpoint_persist_s:
+            self._go(now_s, Phase.HOLD, "setpoint out of limits (tilt or thrust)", est, failsafe=True)
+            return Action.NONE
+        if ph == Phase.HOLD and now_s - self._phase_t0 >= pp.hold_timeout_s:
+            self._go(now_s, Phase.FAILSAFE_LAND, f"hold timeout ({pp.hold_timeout_s:g} s)", est, failsafe=True)
+            return Action.NONE
+        if ph == Phase.TAKEOFF and now_s >= self.segment_end_s:
+            self._go(now_s, Phase.TRACK, "take-off done", est)
+        elif ph == Phase.TRACK and now_s >= self.segment_end_s:
+            if mis.land_after:
+                self._go(now_s, Phase.LAND, "mission done: landing", est)
+            else:
+                self._go(now_s, Phase.HOVER, "mission done: hovering", est)
+        if m.phase in (Phase.LAND, Phase.FAILSAFE_LAND):
+            if status.armed and status.landed and now_s - self._phase_t0 > 0.5:
+                self._go(now_s, Phase.DONE, "landed", est, failsafe=False)
+                return Action.DISARM
+            if not status.armed and now_s - self._phase_t0 > 0.5:
+                self._go(now_s, Phase.DONE, "disarmed", est)
+                return Action.NONE
+            if float(est.vehicle_pos_meas_m[2]) - mis.floor_z_m < pp.land_handoff_height_m:
+                return Action.LAND
+        return Action.NONE
+
+    def _level(self, q, yaw, F_up_n: float, airborne: bool) -> dict:
+        if not airborne:
+            return {"numeric_ok": True, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
+        att = self._attitude(F_up_n * E3, q, yaw)
+        return {"numeric_ok": True, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm,
+                "source": "level-hold", "thrust_n": F_up_n}
+
+    def _attitude(self, F: np.ndarray, q, yaw):
+        U = float(np.linalg.norm(F))
+        c = self.config
+        return attitude_setpoint(U, F / U, yaw, q, c.attitude_gains, c.limits, c.thrust_model, np.zeros(3))
+
+    def _command(self, now_s, dt, est: StateEstimate, q, yaw, airborne: bool) -> dict:
+        ph = self.machine.phase
+        s = self.config.system
+        if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED) or self.ref is None or not est.vehicle_ok:
+            if not airborne:
+                return {"numeric_ok": True, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
+            if ph in (Phase.PREFLIGHT,) and est.vehicle_ok:
+                self.ref = self.ref or HoldReference(est.vehicle_pos_meas_m.copy())
+            else:
+                # no pose (the autopilot is asked to land): level at 90 % of the hover thrust
+                return self._level(q, yaw, (0.9 if not est.vehicle_ok else 1.0) * s.vehicle_mass_kg * s.gravity_m_s2,
+                                   airborne)
+        try:
+            r = self.ref.sample(now_s)
+            vc = self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, r.pos_m, r.vel_m_s, r.acc_m_s2,
+                                   taut_fraction=0.0, acc_m_s2=est.vehicle_acc_m_s2)
+            att = self._attitude(vc.force_world_n, q, yaw)
+            return {"numeric_ok": True, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm,
+                    "source": "cascade", "thrust_n": vc.thrust_n, "ref": r, "saturated": vc.saturated,
+                    "tilt_rad": math.acos(max(-1.0, min(1.0, float(vc.thrust_dir_world[2]))))}
+        except (ValueError, ArithmeticError) as exc:
+            return {"numeric_ok": False, "fault": str(exc), "rate": np.full(3, math.nan), "thrust_norm": math.nan,
+                    "source": "fault", "thrust_n": math.nan}
+
+    def _limits(self, now_s: float, out: dict, est: StateEstimate) -> None:
+        """Setpoint out of limits (tilt past the vehicle's, thrust outside its range)."""
+        c = self.config
+        tilt = out.get("tilt_rad", 0.0)
+        U = out.get("thrust_n", 0.0)
+        bad = self.machine.phase in _AIR and (tilt > c.limits.tilt_max_rad + 1e-9 or
+                                              (math.isfinite(U) and U > c.limits.thrust_max_n + 1e-9))
+        if bad:
+            self._limit_since = now_s if self._limit_since is None else self._limit_since
+        else:
+            self._limit_since = None

@@ -1,0 +1,217 @@
+"""A bare vehicle (``[load] enabled = false``) through the flight code and every command:
+the vehicle-only flight computer (app.core.bare_flight), ``slung simulate`` / ``check`` /
+``review`` / ``replay`` / ``montecarlo`` in simulated time, the bridge without a load body, and
+one short ``slung bench`` on the real-time bench."""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import math
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from app.core.bare_flight import BareFlightComputer
+from app.core.errors import ConfigurationError
+from app.core.flight import FlightComputer, make_flight_computer
+from app.core.flight_config import FlightConfig
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample
+from app.core.phases import Action, Phase
+from mocap_bridge.config import BodySpec, BridgeConfig, BridgeConfigError
+from mocap_bridge.frame_mapping import KIND_6D, KIND_ABSENT, resolve_bodies
+from mocap_bridge.qtm_parameters import QtmParameters
+from sim.scenarios.loader import load_scenario, parse_range, scenario_from_dict
+from sim.scenarios.mission_check import check_mission
+from sim.scenarios.montecarlo import judge, resolve_ranges
+from sim.scenarios.runner import flight_config_for, run_scenario
+
+REPO = Path(__file__).resolve().parents[1]
+EXAMPLE = REPO / "sim" / "scenarios" / "examples" / "hover-bare.toml"
+BARE_PHASES = ["preflight", "takeoff", "track", "land", "done"]
+
+
+def _bare(reference: dict, start: str = "floor", **mission) -> dict:
+    data = {"scenario": {"initial": "landed" if start == "floor" else "hanging"}, "load": {"enabled": False},
+            "mission": {"start": start, "reference": reference, **mission}}
+    if start == "hanging":
+        data["scenario"]["load_start_m"] = [0.0, 0.0, 0.5]  # the vehicle hovers d = 0.5 m above it
+    return data
+
+
+SHORT_HOLD = {"kind": "hold", "position_m": [0.2, -0.1, 0.6], "duration_s": 2.0}
+
+
+def _cable_events(summary: dict) -> list:
+    return [e for e in summary["events"] if e["body"] != "vehicle"]
+
+
+# ------------------------------------------------------------------------ flight config / core
+def test_bare_config_makes_the_vehicle_only_flight_computer():
+    sc = scenario_from_dict(_bare(SHORT_HOLD), name="bare")
+    cfg = flight_config_for(sc)
+    assert cfg.has_load is False and cfg.identify_load is False
+    fc = make_flight_computer(sc.mission, cfg)
+    assert isinstance(fc, BareFlightComputer) and fc.preflight_failures == ()
+    assert fc.identification_summary()["identified"] is False
+    # a loaded configuration still makes the slung-load computer
+    assert isinstance(make_flight_computer(sc.mission, dc.replace(cfg, has_load=True)), FlightComputer)
+    with pytest.raises(ConfigurationError, match="has_load is false.*make_flight_computer"):
+        FlightComputer(sc.mission, cfg)
+    with pytest.raises(ConfigurationError, match="has_load must be true or false"):
+        FlightConfig(has_load="no")
+
+
+def test_bare_preflight_refuses_a_reference_outside_the_geofence_and_never_arms():
+    ref = {"kind": "hold", "position_m": [0.0, 0.0, 3.3], "duration_s": 2.0}
+    sc = scenario_from_dict(_bare(ref), name="bare-fence")
+    chk = check_mission(sc, flight_config_for(sc))
+    assert not chk.ok and any("outside the geofence" in p for p in chk.problems), chk.problems
+    assert "no load" in chk.lines[0]
+    r = run_scenario(sc, duration_s=8.0)
+    s = r.summary
+    assert s["final_phase"] == "refused" and not s["completed"]
+    assert "outside the geofence" in s["phases"][-1]["reason"]
+    assert not any(c["command"] == "arm" for c in s["autopilot"]["commands"])
+
+
+def test_bare_hold_mission_flies_floor_to_floor_with_vehicle_events_only():
+    sc = scenario_from_dict(_bare(SHORT_HOLD), name="bare-hold")
+    r = run_scenario(sc, record=True)
+    s = r.summary
+    assert s["completed"] and s["end"] == "done" and s["failsafe"] is None, s["phases"]
+    assert [p["phase"] for p in s["phases"]] == BARE_PHASES
+    assert s["has_load"] is False and s["bhat_final_n"] is None and s["ignored_load_samples"] == 0
+    # the vehicle is the tracked point: it holds the reference to a few millimetres
+    assert s["rms_err_m"] < 0.01 and s["max_err_m"] < 0.02
+    track = r.log["phase"] == "track"
+    # the reference is blended in from where the take-off left the vehicle, towards the hold point
+    dist = np.linalg.norm(r.log["vehicle_ref"][track] - SHORT_HOLD["position_m"], axis=1)
+    assert dist.max() < 0.03 and np.all(np.diff(dist) <= 1e-12) and dist[-1] < 0.6 * dist[0]  # half-way through the 4 s blend
+    # no cable or load in the plant: only the vehicle's own lift-off and touchdown
+    assert not _cable_events(s) and s["events"][0]["kind"] == "liftoff"
+    assert s["autopilot"]["armed"] is False and s["autopilot"]["landed"] is True
+
+
+def test_bare_circle_from_a_hover_ends_in_hover_and_tracks_the_circle():
+    circle = {"kind": "circle", "center_m": [0.0, 0.0, 1.0], "radius_m": 0.4, "rev_per_s": 1.0 / 6.0,
+              "duration_s": 6.0}
+    sc = scenario_from_dict(_bare(circle, start="hanging"), name="bare-circle")
+    r = run_scenario(sc, record=True)
+    s = r.summary
+    assert s["completed"] and s["end"] == "hover after the mission", s["phases"]
+    assert [p["phase"] for p in s["phases"]] == ["preflight", "track", "hover"]
+    # the PX4 cascade lags a moving reference (no slung-load law): within 10 cm on a 0.4 m circle
+    assert s["max_err_m"] < 0.10, s["max_err_m"]
+    track = r.log["phase"] == "track"
+    radius = np.linalg.norm(r.log["vehicle"][track][-300:, :2], axis=1)
+    assert np.all(np.abs(radius - 0.4) < 0.06), (radius.min(), radius.max())
+
+
+def test_a_load_body_in_the_frames_is_ignored_counted_and_changes_nothing():
+    sc = scenario_from_dict(_bare(SHORT_HOLD), name="bare-extra")
+    plain = run_scenario(sc, keep_commands=True, duration_s=6.0)
+
+    def add_load(t_s, frame):
+        ld = BodySample(ROLE_LOAD, (0.3, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), 0.5, True)
+        return dc.replace(frame, bodies=frame.bodies + (ld,))
+
+    extra = run_scenario(sc, keep_commands=True, duration_s=6.0, mocap_glitch=add_load)
+    n = extra.summary["ignored_load_samples"]
+    assert n > 500 and plain.summary["ignored_load_samples"] == 0
+    notes = [e for e in extra.summary["estimator_events"] if "no load is configured" in e["text"]]
+    assert len(notes) == 1
+    a = np.array([c.rate_sp_frd_rad_s for c in plain.commands])
+    b = np.array([c.rate_sp_frd_rad_s for c in extra.commands])
+    assert a.shape == b.shape and np.array_equal(a, b)
+    assert [c.thrust_norm for c in plain.commands] == [c.thrust_norm for c in extra.commands]
+
+
+def test_vehicle_failsafes_stay_abort_and_pose_loss():
+    hold = {"kind": "hold", "position_m": [0.0, 0.0, 1.0], "duration_s": 6.0}
+    sc = scenario_from_dict(_bare(hold, start="hanging", land_after=True), name="bare-fs")
+    r = run_scenario(sc, abort_at_s=1.0, duration_s=20.0)
+    s = r.summary
+    assert s["failsafe"] == "operator abort" and s["final_phase"] == "done" and not s["completed"]
+    assert s["autopilot"]["armed"] is False and not s["crash"]
+
+    def lose_vehicle(t_s, frame):
+        if 1.0 <= t_s < 2.0:
+            return dc.replace(frame, bodies=tuple(BodySample(b.role) for b in frame.bodies))
+        return frame
+
+    r = run_scenario(sc, duration_s=20.0, keep_commands=True, mocap_glitch=lose_vehicle)
+    s = r.summary
+    assert s["failsafe"].startswith("vehicle pose lost"), s["failsafe"]
+    lost = [c for c in r.commands if c.phase == Phase.FAILSAFE_LAND]
+    assert lost and lost[0].action == Action.LAND
+    assert s["autopilot"]["armed"] is False and not s["crash"]
+
+
+def test_montecarlo_of_a_bare_vehicle_varies_no_load_and_judges_no_swing():
+    sc = load_scenario(EXAMPLE)
+    keys = [r.key for r in resolve_ranges(sc)]
+    assert keys and not any(k.startswith("load.") for k in keys)
+    with pytest.raises(ValueError, match="range load.mass_kg: the scenario flies a bare vehicle"):
+        resolve_ranges(sc, [parse_range("load.mass_kg", "x0.7:1.3", "--range")])
+    ok = {"completed": True, "rms_err_m": 0.001, "max_swing_deg": math.nan, "has_load": False, "phases": []}
+    assert judge(ok, 0.02, 10.0) == (True, None, None)
+    assert judge({**ok, "has_load": True}, 0.02, 10.0)[1] == "swing"
+
+
+def test_bridge_publishes_an_absent_load_body_untracked_but_requires_the_vehicle():
+    params = QtmParameters(("vehicle",), (), 100.0, "+Z")
+    cfg = BridgeConfig(qtm_host="127.0.0.1", bodies=(BodySpec(ROLE_VEHICLE, "vehicle"), BodySpec(ROLE_LOAD, "ball")))
+    got = resolve_bodies(cfg, params)
+    assert [(r.role, r.kind) for r in got] == [(ROLE_VEHICLE, KIND_6D), (ROLE_LOAD, KIND_ABSENT)]
+    with pytest.raises(BridgeConfigError, match="vehicle=quad"):
+        resolve_bodies(BridgeConfig(qtm_host="127.0.0.1", bodies=(BodySpec(ROLE_VEHICLE, "quad"),)), params)
+
+
+# ------------------------------------------------------------------------ the commands
+def _cli(*args, cwd=REPO, timeout=400) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "app.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def test_check_simulate_review_replay_of_the_bare_example(tmp_path):
+    chk = _cli("check", str(EXAMPLE))
+    assert chk.returncode == 0, chk.stderr
+    assert "no load (a bare vehicle)" in chk.stdout and "OK: the mission may fly" in chk.stdout
+    assert "tension" not in chk.stdout and "set-down at" not in chk.stdout
+    log, js = tmp_path / "bare.mcap", tmp_path / "bare.json"
+    sim = _cli("simulate", str(EXAMPLE), "--log", str(log), "--json", str(js))
+    assert sim.returncode == 0, sim.stdout + sim.stderr
+    s = json.loads(js.read_text())
+    assert s["completed"] and [p["phase"] for p in s["phases"]] == BARE_PHASES
+    assert "no load (a bare vehicle): vehicle tracking rms error" in sim.stdout
+    rev = _cli("review", str(log))
+    assert rev.returncode == 0, rev.stderr
+    assert "no load (a bare vehicle)" in rev.stdout and "load tracking error" not in rev.stdout
+    rep = _cli("replay", str(log))
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert "IDENTICAL" in rep.stdout and "phases: the same sequence at the same ticks" in rep.stdout
+
+
+@pytest.mark.timeout(300)
+def test_bench_flies_the_bare_example_in_real_time(tmp_path, cli_process):
+    p = cli_process("bench", str(EXAMPLE), "--log-dir", str(tmp_path), log_name="bench.txt")
+    rc = p.wait(240)
+    text = p.text()
+    if rc != 0:
+        m = re.search(r"deadline misses \d+ \(([\d.]+) %\)", text)
+        if m and float(m.group(1)) > 2.0:
+            pytest.skip(f"the bare bench flight did not complete (exit {rc}) on a swamped machine: the simulator "
+                        f"missed {m.group(1)} % of its deadlines")
+    assert rc == 0, text[-4000:]
+    assert "mission COMPLETED" in text
+    assert re.search(r"load\s+no load \(a bare vehicle\)", text) and re.search(r"mocap load\s+no load configured", text)
+    for ph in ("takeoff", "track", "land", "done"):
+        assert re.search(rf"\d+\.\d+ s  {ph}\b", text), ph
+    assert "liftoff" not in text and "setdown" not in text
+    logs = list(tmp_path.glob("bench-*/*.mcap"))
+    assert len(logs) == 1
