@@ -173,6 +173,35 @@ def test_bridge_publishes_an_absent_load_body_untracked_but_requires_the_vehicle
 
 
 # ------------------------------------------------------------------------ the commands
+def _fly_plan(*argv):
+    import argparse
+
+    from app.commands import fly
+
+    p = argparse.ArgumentParser(prog="slung fly")
+    fly.add_arguments(p)
+    return fly, fly.build_plan(p.parse_args(list(argv)))
+
+
+def test_fly_preflight_report_says_no_load_for_a_mission_file_and_a_config():
+    fly, plan = _fly_plan("mission", str(EXAMPLE))
+    assert plan.flight_config.has_load is False
+    rows = fly.mission_checks(plan)
+    assert fly.report_passes(rows)
+    load = [r for r in rows if r.item == "load"]
+    assert len(load) == 1 and load[0].value.startswith("no load (a bare vehicle)")
+    assert [r.note for r in rows if r.group == "feasibility"][0].endswith("(M 1.442 kg, no load)")
+    # a flag-built mission with a bare --config flies bare too; an infeasible one is refused
+    _, plan = _fly_plan("circle", "--center", "0,0,1", "--radius", "0.4", "--period", "8", "--config", str(EXAMPLE))
+    assert plan.flight_config.has_load is False and fly.report_passes(fly.mission_checks(plan))
+    _, plan = _fly_plan("hover", "--at", "1.95,0,1", "--duration", "3", "--config", str(EXAMPLE),
+                        "--start", "floor")
+    assert plan.flight_config.has_load is False
+    _, bad = _fly_plan("hover", "--at", "0,0,2.9", "--duration", "3", "--config", str(EXAMPLE))
+    rows = fly.mission_checks(bad)
+    assert not fly.report_passes(rows) and any("outside the geofence" in r.note for r in rows if r.ok is False)
+
+
 def _cli(*args, cwd=REPO, timeout=400) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "app.cli", *args], cwd=cwd, capture_output=True, text=True,
                           timeout=timeout)

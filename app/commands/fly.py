@@ -638,7 +638,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
             loop.add_signal_handler(signal.SIGINT, on_sigint_flying)
             armed_phase = True
             kill_input = _KillInput(app, status) if sys.stdin is not None and sys.stdin.isatty() else None
-            print(f"slung fly: arming ({why}); Ctrl-C once: set the load down and land, twice: LAND now"
+            once = "set the load down and land" if plan.flight_config.has_load else "land"
+            print(f"slung fly: arming ({why}); Ctrl-C once: {once}, twice: LAND now"
                   + ("; type 'kill' + Enter for the emergency motor kill" if kill_input else ""), flush=True)
             if kill_input:
                 loop.add_reader(sys.stdin.fileno(), kill_input.on_line)

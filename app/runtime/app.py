@@ -142,7 +142,7 @@ class StatusLine:
 
     t_s: float                    # flight clock [s]
     phase: str
-    load_err_m: float             # |load - reference| [m] (NaN without a reference)
+    load_err_m: float             # |load - reference| [m] (a bare vehicle: its own; NaN without a reference)
     tension_n: float              # estimated cable tension [N]
     b_hat_n: float                # thrust-disturbance estimate [N]
     setpoint_rate_hz: float       # setpoints handed to MAVSDK per second
@@ -436,6 +436,8 @@ class FlightApp:
             cmd = self.loop.flight_loop.last_command
             tel = cmd.telemetry if cmd is not None else {}
             ref, pos = tel.get("load_ref_m"), tel.get("load_pos_est_m")
+            if ref is None and tel.get("vehicle_ref_m") is not None:  # a bare vehicle: its own error
+                ref, pos = tel["vehicle_ref_m"], tel.get("vehicle_pos_est_m")
             err = float(np.linalg.norm(np.asarray(ref) - np.asarray(pos))) if ref is not None and pos is not None else math.nan
             i, s = self.link.info, self.link.status()
             link = "lost" if not i.connected else f"{'armed' if s.armed else 'disarmed'} {i.flight_mode} {i.landed_state}"
