@@ -232,12 +232,29 @@ async def test_body_missing_from_qtm_is_a_clear_error_at_start(zenoh_pair):
     srv = QtmServer(["quad"], ["ball"], port=port)
     await srv.start()
     try:
-        bridge = Bridge(_cfg(port, bodies=(("vehicle", "quad"), ("load", "bucket"))), zenoh_pair[0], status_stream=None)
-        with pytest.raises(BridgeConfigError, match=r"load=bucket.*\['quad'\].*\['ball'\]"):
+        bridge = Bridge(_cfg(port, bodies=(("vehicle", "quadx"), ("load", "ball"))), zenoh_pair[0], status_stream=None)
+        with pytest.raises(BridgeConfigError, match=r"vehicle=quadx.*\['quad'\].*\['ball'\]"):
             await asyncio.wait_for(bridge.run(), 10)
         bridge.close()
     finally:
         await srv.stop()
+
+
+async def test_a_load_body_missing_from_qtm_is_published_untracked(zenoh_pair):
+    """A bare vehicle flies without a load: the configured load body QTM does not serve is in
+    every frame, untracked (the flight app decides whether it needs it)."""
+    async with Rig(zenoh_pair, bodies=(("vehicle", "quad"), ("load", "bucket"))) as rig:
+        await rig.prime()
+        await rig.feed(range(0, 20))
+        await rig.wait_for(lambda: rig.frames and rig.frames[-1].frame_number == 19)
+        for f in rig.frames:
+            assert [b.role for b in f.bodies] == ["vehicle", "load"]
+            veh, _, _, veh_ok, _ = expected(f.frame_number)
+            assert f.body("vehicle").tracked == veh_ok and not f.body("load").tracked
+            if veh_ok:
+                assert f.body("vehicle").pos_world_m == pytest.approx(veh, abs=1e-6)
+            assert all(math.isnan(x) for x in f.body("load").pos_world_m)
+        assert sum(f.body("vehicle").tracked for f in rig.frames) >= 10
 
 
 async def test_qtm_restart_mid_stream_reconnects_with_backoff(zenoh_pair):
