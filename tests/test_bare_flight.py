@@ -112,6 +112,21 @@ def test_bare_circle_from_a_hover_ends_in_hover_and_tracks_the_circle():
     assert np.all(np.abs(radius - 0.4) < 0.06), (radius.min(), radius.max())
 
 
+def test_bare_waypoints_from_the_floor_pass_every_point_and_land():
+    pts = [[0.0, 0.0, 0.7], [0.6, 0.0, 0.7], [0.6, 0.5, 0.9]]
+    wp = {"kind": "waypoints", "points_m": pts, "max_speed_m_s": 0.5, "max_acc_m_s2": 0.5, "stop_s": 0.5}
+    sc = scenario_from_dict(_bare(wp), name="bare-waypoints")
+    r = run_scenario(sc, record=True)
+    s = r.summary
+    assert s["completed"] and [p["phase"] for p in s["phases"]] == BARE_PHASES, s["phases"]
+    assert s["max_err_m"] < 0.08, s["max_err_m"]  # the PX4 cascade lags a 0.5 m/s leg by about 5 cm
+    track = r.log["phase"] == "track"
+    P = r.log["vehicle"][track]
+    for q in pts:
+        assert np.min(np.linalg.norm(P - q, axis=1)) < 0.03, q
+    assert not _cable_events(s) and s["autopilot"]["armed"] is False
+
+
 def test_a_load_body_in_the_frames_is_ignored_counted_and_changes_nothing():
     sc = scenario_from_dict(_bare(SHORT_HOLD), name="bare-extra")
     plain = run_scenario(sc, keep_commands=True, duration_s=6.0)
