@@ -43,7 +43,7 @@ from typing import Awaitable, Callable
 import numpy as np
 
 from app.core.flight_config import FlightConfig
-from app.core.flight import FlightComputer
+from app.core.flight import FlightComputer, make_flight_computer
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
@@ -142,7 +142,7 @@ class StatusLine:
 
     t_s: float                    # flight clock [s]
     phase: str
-    load_err_m: float             # |load - reference| [m] (NaN without a reference)
+    load_err_m: float             # |load - reference| [m] (a bare vehicle: its own; NaN without a reference)
     tension_n: float              # estimated cable tension [N]
     b_hat_n: float                # thrust-disturbance estimate [N]
     setpoint_rate_hz: float       # setpoints handed to MAVSDK per second
@@ -255,7 +255,7 @@ class FlightApp:
         rt = self.runtime
         rows: list[tuple[str, str, bool]] = []
         reasons: list[str] = []
-        self.computer = FlightComputer(self.mission, self.config)
+        self.computer = make_flight_computer(self.mission, self.config)
         # The slung-load law is a numba kernel compiled (or loaded from the disk cache) on its
         # first call, which would take a tick of 0.1-10 s at the hand-over: call it here once.
         await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels, self.config)
@@ -287,7 +287,12 @@ class FlightApp:
                      f"{self.mocap.gate.offset_s() if f else float('nan'):.6f} s", ok_rate))
         if not ok_rate:
             reasons.append(f"mocap: {rate} frames/s on {self.mocap.key} (need >= 50)")
-        for role in (ROLE_VEHICLE, ROLE_LOAD):
+        bare = not self.config.has_load
+        if bare:
+            b = f.body(ROLE_LOAD) if f is not None else None
+            rows.append((f"mocap {ROLE_LOAD}", "no load configured" + (
+                "; a load body is in the frames: ignored (counted)" if b is not None and b.tracked else ""), True))
+        for role in (ROLE_VEHICLE,) if bare else (ROLE_VEHICLE, ROLE_LOAD):
             b = f.body(role) if f is not None else None
             ok = b is not None and b.tracked
             rows.append((f"mocap {role}", (f"tracked at {np.round(b.pos_world_m, 3).tolist()} m" if ok else
@@ -307,7 +312,8 @@ class FlightApp:
         reasons.extend(f"parameter {n}: {v}" for n, v, ok in prow if not ok)
         if f is not None:
             fence = self.mission.geofence
-            inside = all(fence.contains(b.pos_world_m) for b in f.bodies if b.tracked)
+            inside = all(fence.contains(b.pos_world_m) for b in f.bodies
+                         if b.tracked and not (bare and b.role == ROLE_LOAD))
             rows.append(("geofence", f"{fence.min_m} .. {fence.max_m} m, bodies inside: {inside}", inside))
             if not inside:
                 reasons.append("a tracked body is outside the mission's geofence")
@@ -430,6 +436,8 @@ class FlightApp:
             cmd = self.loop.flight_loop.last_command
             tel = cmd.telemetry if cmd is not None else {}
             ref, pos = tel.get("load_ref_m"), tel.get("load_pos_est_m")
+            if ref is None and tel.get("vehicle_ref_m") is not None:  # a bare vehicle: its own error
+                ref, pos = tel["vehicle_ref_m"], tel.get("vehicle_pos_est_m")
             err = float(np.linalg.norm(np.asarray(ref) - np.asarray(pos))) if ref is not None and pos is not None else math.nan
             i, s = self.link.info, self.link.status()
             link = "lost" if not i.connected else f"{'armed' if s.armed else 'disarmed'} {i.flight_mode} {i.landed_state}"
