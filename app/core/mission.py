@@ -93,19 +93,38 @@ class BlendRef:
             return self.a.sample(t_s)
         if t_s >= self.t0_s + self.blend_s:
             return self.b.sample(t_s)
-        A = _derivs(self.a.sample(t_s))
-        B = _derivs(self.b.sample(t_s))
+        # on Python floats, per component in the order of the vector form (numpy's per-call
+        # overhead would dominate on the 3-vectors)
+        A = _deriv_floats(self.a.sample(t_s))
+        B = _deriv_floats(self.b.sample(t_s))
         T = self.blend_s
         s = smoothstep9((t_s - self.t0_s) / T)
         sj = [s[j] / T**j for j in range(5)]
-        D = [B[k] - A[k] for k in range(5)]
+        D = [[b - a for a, b in zip(Ak, Bk)] for Ak, Bk in zip(A, B)]
         out = []
         for k in range(5):
-            acc = A[k].copy()
+            x, y, z = A[k]
             for j in range(k + 1):
-                acc = acc + math.comb(k, j) * sj[j] * D[k - j]
-            out.append(acc)
-        return _sample(*out)
+                c = _COMB[k][j] * sj[j]
+                dx, dy, dz = D[k - j]
+                x, y, z = x + c * dx, y + c * dy, z + c * dz
+            out.append(np.array((x, y, z)))
+        return RefSample(*out)
+
+
+#: binomial coefficients C(k, j) as floats, k, j <= 4 (Leibniz's rule of :class:`BlendRef`)
+_COMB = tuple(tuple(float(math.comb(k, j)) for j in range(k + 1)) for k in range(5))
+
+
+def _deriv_floats(s: RefSample) -> list:
+    """The five derivatives of a sample as lists of 3 Python floats."""
+    out = []
+    for v in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
+        v = v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+        if len(v) != 3:
+            raise ValueError(f"reference sample components must have 3 elements, got {len(v)}")
+        out.append(v)
+    return out
 
 
 class ShiftedRef:

@@ -73,21 +73,39 @@ PX4_TILTMAX_AIR_RAD = math.radians(45.0)
 PX4_ACC_HOR_M_S2 = 3.0
 
 
-@dataclass(frozen=True)
 class VehicleCommand:
-    """Output of :class:`VehiclePositionController` (world frame, z up)."""
+    """Output of :class:`VehiclePositionController` (world frame, z up): ``thrust_n`` [N],
+    ``thrust_dir_world``, ``force_world_n`` [N], ``acc_sp_m_s2``, ``vel_sp_m_s``, ``saturated``.
+    Read-only by convention (a plain class: one is made every control step)."""
 
-    thrust_n: float
-    thrust_dir_world: np.ndarray
-    force_world_n: np.ndarray
-    acc_sp_m_s2: np.ndarray
-    vel_sp_m_s: np.ndarray
-    saturated: bool
+    __slots__ = ("thrust_n", "thrust_dir_world", "force_world_n", "acc_sp_m_s2", "vel_sp_m_s", "saturated")
+
+    def __init__(self, thrust_n: float, thrust_dir_world: np.ndarray, force_world_n: np.ndarray,
+                 acc_sp_m_s2: np.ndarray, vel_sp_m_s: np.ndarray, saturated: bool):
+        self.thrust_n, self.thrust_dir_world, self.force_world_n = thrust_n, thrust_dir_world, force_world_n
+        self.acc_sp_m_s2, self.vel_sp_m_s, self.saturated = acc_sp_m_s2, vel_sp_m_s, saturated
+
+    def __repr__(self) -> str:
+        return (f"VehicleCommand(thrust_n={self.thrust_n!r}, thrust_dir_world={self.thrust_dir_world!r}, "
+                f"force_world_n={self.force_world_n!r}, acc_sp_m_s2={self.acc_sp_m_s2!r}, "
+                f"vel_sp_m_s={self.vel_sp_m_s!r}, saturated={self.saturated!r})")
+
+
+def _floats3(v, name: str) -> tuple:
+    """(x, y, z) as Python floats from a 3-vector (array, tuple or list)."""
+    if type(v) is np.ndarray:
+        v = v.tolist()
+    if len(v) != 3:
+        raise ValueError(f"{name} must have 3 components, got {len(v)}")
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 class VehiclePositionController:
     """Cascaded P-PID position controller (module docstring). Stateful: the velocity integral
-    and the previous velocity for the derivative term."""
+    and the previous velocity for the derivative term.
+
+    The step runs on Python floats (numpy's per-call overhead dominates on 3-vectors), with the
+    operations of the vector form in the same order, so it computes the same numbers."""
 
     def __init__(self, vehicle_mass_kg: float, load_mass_kg: float, gains: VehicleGains | None = None,
                  tilt_max_rad: float = math.radians(35.0), thrust_min_n: float = 0.5,
@@ -104,8 +122,25 @@ class VehiclePositionController:
         self.g = gains or VehicleGains()
         self.tilt_max_rad = float(tilt_max_rad)
         self.thrust_min_n, self.thrust_max_n = float(thrust_min_n), float(thrust_max_n)
+        #: velocity integral [m/s] (replaced, never modified in place: callers keep references)
         self.integral = np.zeros(3)
-        self._prev_vel: np.ndarray | None = None
+        self._prev_vel: tuple | None = None
+        self._gains_src = None
+        self._consts: tuple = ()
+
+    def _gain_consts(self) -> tuple:
+        """The gains as floats, remade when ``self.g`` is replaced."""
+        g = self.g
+        if g is not self._gains_src:
+            v_up = g.max_vel_z_m_s if g.max_vel_z_up_m_s is None else g.max_vel_z_up_m_s
+            il = g.integral_limit_m_s2
+            self._consts = (float(g.kp_xy), float(g.kp_z), float(g.kv_xy), float(g.kv_z), float(g.ki_xy),
+                            float(g.ki_z), float(g.kd_xy), float(g.kd_z), float(g.max_vel_xy_m_s),
+                            float(g.max_vel_z_m_s), float(v_up),
+                            # [m/s] per axis: |K_i int| <= limit (numpy.maximum's NaN rule kept)
+                            il / _max_nan(g.ki_xy, 1e-9), il / _max_nan(g.ki_z, 1e-9))
+            self._gains_src = g
+        return self._consts
 
     def reset(self, integral_m_s2=None) -> None:
         """Clear the state; ``integral_m_s2`` pre-loads the integral (bumpless hand-back)."""
@@ -127,52 +162,71 @@ class VehiclePositionController:
         ``hover_with_load``: the force is ``(M + f m)(a_sp + g e3)``, as PX4 scales its
         acceleration setpoint by the hover thrust its estimator has learned with the load
         hanging (instead of ``M (a_sp + g e3) + f m g e3``)."""
-        g = self.g
-        P, V = np.asarray(pos_m, float), np.asarray(vel_m_s, float)
-        Pr = np.asarray(ref_pos_m, float)
-        Vr = np.zeros(3) if ref_vel_m_s is None else np.asarray(ref_vel_m_s, float)
-        Ar = np.zeros(3) if ref_acc_m_s2 is None else np.asarray(ref_acc_m_s2, float)
-        kp = np.array([g.kp_xy, g.kp_xy, g.kp_z])
-        kv = np.array([g.kv_xy, g.kv_xy, g.kv_z])
-        ki = np.array([g.ki_xy, g.ki_xy, g.ki_z])
-        kd = np.array([g.kd_xy, g.kd_xy, g.kd_z])
-        v_sp = Vr + kp * (Pr - P)
-        h = math.hypot(v_sp[0], v_sp[1])
-        if h > g.max_vel_xy_m_s:
-            v_sp[:2] *= g.max_vel_xy_m_s / h
-        v_up = g.max_vel_z_m_s if g.max_vel_z_up_m_s is None else g.max_vel_z_up_m_s
-        v_sp[2] = min(max(v_sp[2], -g.max_vel_z_m_s), v_up)
-        e_v = v_sp - V
+        kp_xy, kp_z, kv_xy, kv_z, ki_xy, ki_z, kd_xy, kd_z, vmax_xy, vmax_z, v_up, lim_xy, lim_z = \
+            self._gain_consts()
+        px, py, pz = _floats3(pos_m, "pos_m")
+        vx, vy, vz = _floats3(vel_m_s, "vel_m_s")
+        rx, ry, rz = _floats3(ref_pos_m, "ref_pos_m")
+        rvx, rvy, rvz = (0.0, 0.0, 0.0) if ref_vel_m_s is None else _floats3(ref_vel_m_s, "ref_vel_m_s")
+        rax, ray, raz = (0.0, 0.0, 0.0) if ref_acc_m_s2 is None else _floats3(ref_acc_m_s2, "ref_acc_m_s2")
+        dt = float(dt_s)
+        # velocity setpoint, clamped
+        sx, sy, sz = rvx + kp_xy * (rx - px), rvy + kp_xy * (ry - py), rvz + kp_z * (rz - pz)
+        h = math.hypot(sx, sy)
+        if h > vmax_xy:
+            c = vmax_xy / h
+            sx, sy = sx * c, sy * c
+        sz = min(max(sz, -vmax_z), v_up)
+        ex, ey, ez = sx - vx, sy - vy, sz - vz
         if acc_m_s2 is not None:
-            dv = np.asarray(acc_m_s2, float)
+            dx, dy, dz = _floats3(acc_m_s2, "acc_m_s2")
+        elif self._prev_vel is None or dt <= 0:
+            dx = dy = dz = 0.0
         else:
-            dv = np.zeros(3) if self._prev_vel is None or dt_s <= 0 else (V - self._prev_vel) / dt_s
-        self._prev_vel = V.copy()
-        a_sp = Ar + kv * e_v + ki * self.integral - kd * dv
+            qx, qy, qz = self._prev_vel
+            dx, dy, dz = (vx - qx) / dt, (vy - qy) / dt, (vz - qz) / dt
+        self._prev_vel = (vx, vy, vz)
+        ix, iy, iz = self.integral.tolist()
+        ax = rax + kv_xy * ex + ki_xy * ix - kd_xy * dx
+        ay = ray + kv_xy * ey + ki_xy * iy - kd_xy * dy
+        az = raz + kv_z * ez + ki_z * iz - kd_z * dz
         if swing_rel_vel_m_s is not None and swing_damping_1_s > 0.0:
-            xr = np.asarray(swing_rel_vel_m_s, float)
-            a_sp[:2] += swing_damping_1_s * xr[:2]
+            k = float(swing_damping_1_s)
+            wx, wy, _ = _floats3(swing_rel_vel_m_s, "swing_rel_vel_m_s")
+            ax, ay = ax + k * wx, ay + k * wy
         f = min(max(float(taut_fraction), 0.0), 1.0)
+        M = self.M
         if hover_with_load:
-            F = (self.M + f * self.m) * (a_sp + G_M_S2 * E3)
+            Mt = M + f * self.m
+            Fx, Fy, Fz = Mt * (ax + 0.0), Mt * (ay + 0.0), Mt * (az + G_M_S2)
         else:
-            F = self.M * (a_sp + G_M_S2 * E3) + f * self.m * G_M_S2 * E3
+            w = f * self.m * G_M_S2
+            Fx, Fy, Fz = M * (ax + 0.0) + w * 0.0, M * (ay + 0.0) + w * 0.0, M * (az + G_M_S2) + w
         # Tilt limit: keep the vertical component, shrink the horizontal one.
         saturated = False
-        Fz = max(F[2], 1e-3)
-        Fh = math.hypot(F[0], F[1])
+        Fz = max(Fz, 1e-3)
+        Fh = math.hypot(Fx, Fy)
         Fh_max = Fz * math.tan(self.tilt_max_rad)
         if Fh > Fh_max:
-            F[:2] *= Fh_max / Fh
+            c = Fh_max / Fh
+            Fx, Fy = Fx * c, Fy * c
             saturated = True
-        F[2] = Fz
-        U = float(np.linalg.norm(F))
+        U = math.sqrt(Fx * Fx + Fy * Fy + Fz * Fz)
         if U > self.thrust_max_n or U < self.thrust_min_n:
             saturated = True
-            F *= min(max(U, self.thrust_min_n), self.thrust_max_n) / U
-            U = float(np.linalg.norm(F))
+            c = min(max(U, self.thrust_min_n), self.thrust_max_n) / U
+            Fx, Fy, Fz = Fx * c, Fy * c, Fz * c
+            U = math.sqrt(Fx * Fx + Fy * Fy + Fz * Fz)
         # Anti-windup: integrate only while not saturated (or when it unwinds).
-        if dt_s > 0 and (not saturated):
-            lim = g.integral_limit_m_s2 / np.maximum(ki, 1e-9)  # [m/s] per axis: |K_i int| <= limit
-            self.integral = np.clip(self.integral + e_v * dt_s, -lim, lim)
-        return VehicleCommand(U, F / U, F, a_sp, v_sp, saturated)
+        if dt > 0 and (not saturated):
+            self.integral = np.array((min(max(ix + ex * dt, -lim_xy), lim_xy), min(max(iy + ey * dt, -lim_xy), lim_xy),
+                                      min(max(iz + ez * dt, -lim_z), lim_z)))
+        arr = np.array
+        return VehicleCommand(U, arr((Fx / U, Fy / U, Fz / U)), arr((Fx, Fy, Fz)), arr((ax, ay, az)),
+                              arr((sx, sy, sz)), saturated)
+
+
+def _max_nan(a: float, b: float) -> float:
+    """``numpy.maximum`` of two floats (NaN if either is NaN)."""
+    a, b = float(a), float(b)
+    return a if (a != a or a >= b) else b if b == b else b
