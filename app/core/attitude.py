@@ -114,6 +114,18 @@ def _kernel():
     return _compiled_kernel
 
 
+def _floats(v) -> list:
+    """A short vector's components as a list of Python floats (flattened)."""
+    if isinstance(v, np.ndarray):
+        return v.reshape(-1).tolist()
+    if type(v) is tuple or type(v) is list:
+        try:
+            return [float(x) for x in v]
+        except TypeError:  # nested: flattened below
+            pass
+    return [float(x) for x in np.ravel(v)]
+
+
 def attitude_setpoint(thrust_n: float, thrust_dir_world, yaw_sp_rad: float, q_world_flu,
                       gains, limits, thrust_model, rdot_world_1_s=(0.0, 0.0, 0.0),
                       yaw_rate_ff_rad_s: float = 0.0) -> AttitudeSetpoint:
@@ -125,12 +137,7 @@ def attitude_setpoint(thrust_n: float, thrust_dir_world, yaw_sp_rad: float, q_wo
     rdot_world_1_s: rate of r [1/s] for the feed-forward.
     """
     # plain floats: numpy's per-call overhead would dominate on 3- and 4-vectors
-    r = [float(x) for x in np.ravel(thrust_dir_world)] if not isinstance(thrust_dir_world, np.ndarray) \
-        else thrust_dir_world.reshape(3).tolist()
-    q = [float(x) for x in np.ravel(q_world_flu)] if not isinstance(q_world_flu, np.ndarray) \
-        else q_world_flu.reshape(4).tolist()
-    rd = [float(x) for x in np.ravel(rdot_world_1_s)] if not isinstance(rdot_world_1_s, np.ndarray) \
-        else rdot_world_1_s.reshape(3).tolist()
+    r, q, rd = _floats(thrust_dir_world), _floats(q_world_flu), _floats(rdot_world_1_s)
     if len(r) != 3 or len(q) != 4 or len(rd) != 3:
         raise ValueError("attitude_setpoint: thrust direction and rate need 3 components, the quaternion 4")
     if not (all_finite(r) and all_finite(q) and math.isfinite(thrust_n)):

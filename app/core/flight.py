@@ -104,6 +104,21 @@ def _norm3(v) -> float:
     return math.sqrt(x * x + y * y + z * z)
 
 
+def _quat_floats(q) -> tuple | None:
+    """A quaternion's 4 components as Python floats, or None when it is not 4 numbers."""
+    if type(q) is np.ndarray:
+        q = q.tolist() if q.shape == (4,) else ()
+    if len(q) != 4:
+        return None
+    try:
+        return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    except (TypeError, ValueError):
+        return None
+
+
+_ZERO3 = (0.0, 0.0, 0.0)
+
+
 def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
     """(reasons the mission must not start, the law's scales) for ``config``: geometry,
     geofence and the feasibility check along the reference (the paper's Definition 1); for the
@@ -216,8 +231,8 @@ class FlightComputer:
         self.last_now_s = now_s
         q = est.vehicle_quat_wxyz
         if status.attitude_quat_wxyz is not None:
-            qa = np.asarray(status.attitude_quat_wxyz, float)
-            if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
+            qa = _quat_floats(status.attitude_quat_wxyz)
+            if qa is not None and all_finite(qa) and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
                 q = qa  # the autopilot's estimate; a non-finite one falls back to the mocap attitude
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
@@ -337,7 +352,7 @@ class FlightComputer:
             now_s=now_s, armed=status.armed, landed=status.landed,
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
-            vehicle_pos_m=tuple(est.vehicle_pos_meas_m), load_pos_m=tuple(est.load_pos_m),
+            vehicle_pos_m=tuple(est.vehicle_pos_meas_m.tolist()), load_pos_m=tuple(est.load_pos_m.tolist()),
             load_speed_m_s=_norm3(est.load_vel_m_s) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
@@ -619,10 +634,11 @@ class FlightComputer:
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
         thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
         loop has no such feed-forward: differencing a noisy direction would only add noise)."""
-        U = _norm3(F)
+        f0, f1, f2 = F.tolist() if type(F) is np.ndarray else (float(F[0]), float(F[1]), float(F[2]))
+        U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
         c = self.config
-        return attitude_setpoint(U, F / U, yaw, q, c.attitude_gains, c.limits, c.thrust_model,
-                                 np.zeros(3) if rdot is None else rdot)
+        return attitude_setpoint(U, (f0 / U, f1 / U, f2 / U), yaw, q, c.attitude_gains, c.limits, c.thrust_model,
+                                 _ZERO3 if rdot is None else rdot)
 
     def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, airborne: bool = False) -> dict:
         c = self.config
@@ -660,14 +676,17 @@ class FlightComputer:
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                         self.load_force_int_n = self._fint_prev
-                    F_slung = fo.thrust_sent_n * fo.thrust_dir_sent_world
                     # vehicle drag where the thrust acts; the load-drag term of the law's
                     # reference is taken back out of the vehicle's share (flight_addons)
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
                     drag_ff = drag_feedforward_n(c.drag_ff_vehicle_n_s_m, est.vehicle_vel_m_s, c.system.vehicle_mass_kg,
                                                  k_l, ref.vel_m_s)
-                    F_slung = F_slung + drag_ff + self.load_force_int_n
-                    drag_ff = drag_ff + self.load_force_int_n   # anything added to U r: attitude recomputed below
+                    # U r + drag_ff + F_I, and drag_ff + F_I (anything added to U r: attitude
+                    # recomputed below), per component on floats
+                    U_s, (r0, r1, r2) = fo.thrust_sent_n, fo.thrust_dir_sent_world.tolist()
+                    (d0, d1, d2), (i0, i1, i2) = drag_ff.tolist(), self.load_force_int_n.tolist()
+                    F_slung = np.array(((U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2))
+                    drag_ff = (d0 + i0, d1 + i1, d2 + i2)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
                     if fo.thrust_limited or fo.tilt_limited:
@@ -676,7 +695,7 @@ class FlightComputer:
                                             f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
                     if ph != Phase.HANDOVER:
                         self.last_force_n = F_slung
-                        if not drag_ff.any():
+                        if not (drag_ff[0] != 0.0 or drag_ff[1] != 0.0 or drag_ff[2] != 0.0):
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
                         att = self._attitude(F_slung, q, yaw, self.slung.thrust_dir_rate_world_1_s)

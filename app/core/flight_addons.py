@@ -35,9 +35,23 @@ def drag_compensated(ref: RefSample, k_load_1_s: float) -> RefSample:
     k = k_load_1_s
     if k == 0.0:
         return ref
-    return RefSample(ref.pos_m, ref.vel_m_s, np.asarray(ref.acc_m_s2) + k * np.asarray(ref.vel_m_s),
-                     np.asarray(ref.jerk_m_s3) + k * np.asarray(ref.acc_m_s2),
-                     np.asarray(ref.snap_m_s4) + k * np.asarray(ref.jerk_m_s3))
+    # per component on Python floats, as the vector form computes it
+    v0, v1, v2 = _floats3(ref.vel_m_s)
+    a0, a1, a2 = _floats3(ref.acc_m_s2)
+    j0, j1, j2 = _floats3(ref.jerk_m_s3)
+    s0, s1, s2 = _floats3(ref.snap_m_s4)
+    arr = np.array
+    return RefSample(ref.pos_m, ref.vel_m_s, arr((a0 + k * v0, a1 + k * v1, a2 + k * v2)),
+                     arr((j0 + k * a0, j1 + k * a1, j2 + k * a2)), arr((s0 + k * j0, s1 + k * j1, s2 + k * j2)))
+
+
+def _floats3(v) -> tuple:
+    """A 3-vector's components as Python floats (numpy's overhead dominates on 3 elements)."""
+    if type(v) is np.ndarray:
+        v = v.tolist()
+    if len(v) != 3:
+        raise ValueError(f"expected a 3-vector, got {len(v)} components")
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 def drag_feedforward_n(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg: float, k_load_1_s: float,
@@ -45,7 +59,10 @@ def drag_feedforward_n(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg:
     """Force added to the law's ``U r`` [N, world]: the vehicle's drag ``c_V V`` where the
     thrust acts, less the vehicle's share ``M k p*'`` of the load-drag term
     :func:`drag_compensated` put in the reference."""
-    return c_vehicle_n_s_m * vehicle_vel_m_s - vehicle_mass_kg * k_load_1_s * np.asarray(ref_vel_m_s)
+    c, mk = c_vehicle_n_s_m, vehicle_mass_kg * k_load_1_s
+    V0, V1, V2 = _floats3(vehicle_vel_m_s)
+    r0, r1, r2 = _floats3(ref_vel_m_s)
+    return np.array((c * V0 - mk * r0, c * V1 - mk * r1, c * V2 - mk * r2))
 
 
 def integral_shifted(ref: RefSample, load_pos_m, integral_m_s: np.ndarray, dt_s: float, k_1_s: float,

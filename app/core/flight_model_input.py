@@ -26,7 +26,10 @@ def model_force_n(thrust_norm: float, thrust_model: ThrustModelParams, b_hat_n: 
     """Force the command puts on the vehicle [N, world]: ``(U(thrust_norm) + b_hat) z_body - F_I``."""
     U = thrust_force_n(thrust_norm, thrust_model) + b_hat_n
     w, x, y, z = (float(c) for c in q_wxyz)  # body z axis in world: quat_to_rotmat(q)[:, 2]
-    return U * np.array((2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y))) - force_integral_n
+    f0, f1, f2 = force_integral_n.tolist() if type(force_integral_n) is np.ndarray else \
+        (float(force_integral_n[0]), float(force_integral_n[1]), float(force_integral_n[2]))
+    # per component on Python floats (numpy's overhead dominates on 3 elements)
+    return np.array((U * (2 * (x * z + w * y)) - f0, U * (2 * (y * z - w * x)) - f1, U * (1 - 2 * (x * x + y * y)) - f2))
 
 
 def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, cable_length_m: float,
