@@ -86,7 +86,7 @@ class VehicleStatus:
     attitude_quat_wxyz: tuple | None = None
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class Command:
     """One step's output. ``rate_sp_frd_rad_s`` body FRD [rad/s], ``thrust_norm`` in [0, 1]."""
 
@@ -96,6 +96,14 @@ class Command:
     phase: Phase
     reason: str
     telemetry: dict = field(default_factory=dict)
+
+    def __init__(self, rate_sp_frd_rad_s, thrust_norm, action, phase, reason, telemetry=None):
+        # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
+        # several times slower; one is made every control step
+        d = self.__dict__
+        d["rate_sp_frd_rad_s"], d["thrust_norm"], d["action"], d["phase"], d["reason"] = (
+            rate_sp_frd_rad_s, thrust_norm, action, phase, reason)
+        d["telemetry"] = {} if telemetry is None else telemetry
 
 
 def _norm3(v) -> float:
@@ -698,7 +706,7 @@ class FlightComputer:
                         if not (drag_ff[0] != 0.0 or drag_ff[1] != 0.0 or drag_ff[2] != 0.0):
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        att = self._attitude(F_slung, q, yaw, self.slung.thrust_dir_rate_world_1_s)
+                        att = self._attitude(F_slung, q, yaw, self.slung._rdot)  # (its filtered r rate)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
                                 "thrust_n": _norm3(F_slung), "alpha": 1.0}
                 except ControllerFault as exc:
