@@ -317,10 +317,16 @@ def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
 def ref_floats(ref: RefSample) -> tuple:
     """The 15 reference floats of the kernels (and of :meth:`SlungLoadController.step_floats`):
     position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], snap [m/s^4], world z up."""
-    a, b, c, d, e = ref.pos_m, ref.vel_m_s, ref.acc_m_s2, ref.jerk_m_s3, ref.snap_m_s4
-    return (float(a[0]), float(a[1]), float(a[2]), float(b[0]), float(b[1]), float(b[2]),
-            float(c[0]), float(c[1]), float(c[2]), float(d[0]), float(d[1]), float(d[2]),
-            float(e[0]), float(e[1]), float(e[2]))
+    f = _floats3
+    return (*f(ref.pos_m), *f(ref.vel_m_s), *f(ref.acc_m_s2), *f(ref.jerk_m_s3), *f(ref.snap_m_s4))
+
+
+def _floats3(v) -> tuple | list:
+    """The first three components of a vector as Python floats (``tolist`` for a float array:
+    cheaper than indexing it)."""
+    if type(v) is np.ndarray and v.dtype.char == "d" and v.shape == (3,):
+        return v.tolist()
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tuple:
@@ -333,7 +339,7 @@ def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tu
 def _state_floats(*vecs) -> tuple:
     out = []
     for v in vecs:
-        out.extend((float(v[0]), float(v[1]), float(v[2])))
+        out.extend(_floats3(v))
     return tuple(out)
 
 
@@ -393,7 +399,7 @@ class SlungLoadController:
         return ControlOutput(raw)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class FlightOutput:
     """One flight control step: setpoints for PX4 and what produced them.
 
@@ -414,6 +420,16 @@ class FlightOutput:
     attitude_error_rad: float
     tilt_rad: float
     control: ControlOutput = field(repr=False)
+
+    def __init__(self, rate_sp_frd_rad_s, thrust_norm, thrust_sent_n, thrust_dir_sent_world, thrust_limited,
+                 tilt_limited, b_hat_n, attitude_error_rad, tilt_rad, control):
+        # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
+        # several times slower; one is made every control step
+        d = self.__dict__
+        d["rate_sp_frd_rad_s"], d["thrust_norm"], d["thrust_sent_n"] = rate_sp_frd_rad_s, thrust_norm, thrust_sent_n
+        d["thrust_dir_sent_world"], d["thrust_limited"], d["tilt_limited"] = (thrust_dir_sent_world, thrust_limited,
+                                                                              tilt_limited)
+        d["b_hat_n"], d["attitude_error_rad"], d["tilt_rad"], d["control"] = b_hat_n, attitude_error_rad, tilt_rad, control
 
 
 class FlightController:
