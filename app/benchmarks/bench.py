@@ -14,10 +14,16 @@ Figures (printed; ``--json FILE`` writes them):
   protocol -> bridge -> zenoh -> app -> the next control tick -> MAVSDK -> MAVLink. Target
   p99 <= 3 ms. ``mocap_to_setpoint_total_p50_ms`` / ``_p99_ms``: the same from the capture
   instant (modelled latency included).
-* ``period_jitter_p99_ms``: 99th percentile of |setpoint send period - 1/rate| on the app's
-  side (target <= 1 ms); ``overruns``: the app's loop ticks that missed their deadline (0).
+* ``period_jitter_p99_ms``: on a fixed grid (``slung fly --fixed-tick``) the 99th percentile
+  of |setpoint send period - 1/rate| on the app's side; with the tick on the frame (the
+  default) the 99th percentile of each tick's start behind its due time (the frame's arrival
+  or the fixed-rate deadline), the app's own figure (target <= 1 ms either way).
+  ``setpoint_gap_p99_ms`` / ``_max_ms``: the gaps between setpoints sent (<= 1/rate plus
+  wake-up lateness). ``overruns``: the app's loop ticks that missed their deadline (0).
 * ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %).
-* ``cpu_pct``: CPU share of each process (sim, bridge, app) over the flight [% of one core].
+* ``cpu_pct``: CPU share of each process (sim, bridge, app) over the flight [% of one core],
+  from its CPU time (``cpu_s``), which the machine's load distorts less than the latencies;
+  ``load_avg_1min_start`` / ``load_avg_1min`` the load average before and after.
 
 A setpoint is matched to its arrival as the first SET_ATTITUDE_TARGET the simulator received
 at or after its send time (MAVSDK's own 20 Hz re-sends of the last setpoint can only make a
@@ -77,6 +83,11 @@ class CpuMeter:
             cpu = t.user + t.system
             self.first.setdefault(name, (now, cpu))
             self.last[name] = (now, cpu)
+
+    def cpu_s(self) -> dict[str, float]:
+        """CPU time [s] each process used between its first and last sample."""
+        return {name: self.last[name][1] - self.first[name][1] if name in self.first else math.nan
+                for name in self.procs}
 
     def shares_pct(self) -> dict[str, float]:
         out = {}
@@ -157,6 +168,7 @@ def run(args: argparse.Namespace) -> int:
     bench = Bench(args.mission, run_dir, sim_args=["--stats-setpoint-times", "--stats-mocap-times", *args.sim_arg])
     summary_path = run_dir / "fly_summary.json"
     cpu = CpuMeter()
+    load0 = os.getloadavg()[0]
     wall0 = time.monotonic()
     try:
         with bench:
@@ -191,7 +203,14 @@ def run(args: argparse.Namespace) -> int:
     fig = latency_figures(sp.field("sent_ns"), sp.field("mocap_frame_number"), sp.field("frames_in_tick"),
                           stats.get("setpoint_rx_ns", []), tx.get("frame_number", []), tx.get("sent_ns", []),
                           tx.get("capture_ns", []), app_recv)
-    fig["period_jitter_p99_ms"] = jitter_p99_ms(sp.field("sent_ns"), rate_hz)
+    on_frame = bool(fly_summary.get("tick_on_frame", False))
+    fig["tick_on_frame"] = on_frame
+    fig["period_jitter_p99_ms"] = (float(fly_summary.get("period_jitter_p99_ms", math.nan)) if on_frame
+                                   else jitter_p99_ms(sp.field("sent_ns"), rate_hz))
+    gaps = np.diff(np.asarray(sp.field("sent_ns"), dtype=np.int64)) * 1e-6
+    fig["setpoint_gap_p99_ms"] = float(np.percentile(gaps, 99)) if gaps.size else math.nan
+    fig["setpoint_gap_max_ms"] = float(gaps.max()) if gaps.size else math.nan
+    fig["ticks"], fig["frame_ticks"] = fly_summary.get("ticks"), fly_summary.get("frame_ticks")
     loop = log["/telemetry/loop"] if "/telemetry/loop" in log.channels else None
     overruns = fly_summary.get("overruns")
     if overruns is None and loop is not None and len(loop):
@@ -199,9 +218,11 @@ def run(args: argparse.Namespace) -> int:
     fig["overruns"] = overruns
     fig["deadline_miss_pct"] = stats["physics"]["deadline_miss_pct"]
     fig["cpu_pct"] = cpu.shares_pct()
+    fig["cpu_s"] = cpu.cpu_s()
     fig.update({"setpoints_logged": len(sp), "setpoints_received_by_sim": len(stats.get("setpoint_rx_ns", [])),
                 "mocap_frames_sent_by_sim": len(tx.get("frame_number", [])), "mission_completed": app_rc == 0,
                 "app_exit_code": app_rc, "rate_hz": rate_hz, "wall_s": wall_s, "cpu_count": os.cpu_count(),
+                "load_avg_1min_start": load0,
                 "load_avg_1min": os.getloadavg()[0], "flight_log": str(logs[-1]), "log_truncated": log.truncated})
     print(f"slung benchmark bench: mission {args.mission} on the whole bench (sim, bridge, app), "
           f"{wall_s:.0f} s, app exit {app_rc}")
@@ -217,8 +238,11 @@ def run(args: argparse.Namespace) -> int:
           f"{fig['in_app_p99_ms']:.3f}, MAVLink out {fig['mavlink_out_p50_ms']:.3f} / {fig['mavlink_out_p99_ms']:.3f}")
     print(f"  with the modelled mocap latency: p50 {fig['mocap_to_setpoint_total_p50_ms']:.3f} ms, "
           f"p99 {fig['mocap_to_setpoint_total_p99_ms']:.3f} ms")
+    print(f"  ticks {fig['ticks']} ({fig['frame_ticks'] or 0} on a frame, tick on frame {on_frame}); setpoint gap "
+          f"p99 {fig['setpoint_gap_p99_ms']:.3f} ms, max {fig['setpoint_gap_max_ms']:.3f} ms")
     print("  cpu share [% of one core]: " + ", ".join(f"{k} {v:.1f}" for k, v in fig["cpu_pct"].items())
-          + f"; load average {fig['load_avg_1min']:.2f} on {fig['cpu_count']} CPUs")
+          + " (cpu time " + ", ".join(f"{k} {v:.1f} s" for k, v in fig["cpu_s"].items()) + ")"
+          + f"; load average {load0:.2f} at start, {fig['load_avg_1min']:.2f} at end on {fig['cpu_count']} CPUs")
     print(f"  flight log {fig['flight_log']}")
     write_json(args.json, fig)
     return 0

@@ -79,6 +79,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         "[mission] start, set-down, geofence and profile")
     f.add_argument("--rate", type=float, default=250.0, metavar="HZ",
                    help=f"control loop rate [Hz] (default 250, {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g})")
+    f.add_argument("--fixed-tick", action="store_true",
+                   help="tick on the fixed-rate grid only (default: also on each mocap frame, the rate as fallback)")
     f.add_argument("--start", choices=("floor", "hanging"), default=None,
                    help="floor: vehicle landed, load on the floor (default); hanging: in hover with the load hanging")
     f.add_argument("--setdown", metavar="X,Y", default=None,
@@ -583,6 +585,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
     runtime = replace(runtime or RuntimeConfig(rate_hz=plan.rate_hz),
                       mocap_nominal_latency_s=float(plan.scenario.sim.mocap.latency_s)) \
         if runtime is None or runtime.mocap_nominal_latency_s == 0.0 else runtime
+    if getattr(args, "fixed_tick", False):
+        runtime = replace(runtime, tick_on_frame=False)
     stall = getattr(args, "test_stall_on_sigusr1", None)
     if stall is not None:
         hook, arm_stall = _stall_hook(stall)

@@ -67,6 +67,8 @@ class RuntimeConfig:
     """Timing and safety settings of the runtime (validated; a bad value names its field).
 
     rate_hz: control rate [Hz], 100..500 (default 250).
+    tick_on_frame: the loop also ticks when a mocap frame is accepted, with ``rate_hz`` as the
+        fallback deadline (:mod:`app.runtime.realtime`); False: the fixed-rate grid only.
     stall_s: the app's own loop is stalled when no tick completed for this long [s]; the
         supervisor then commands the autopilot itself (``stall_action``). MAVSDK keeps
         re-sending the last setpoint at 20 Hz, so PX4 alone would not notice.
@@ -100,6 +102,7 @@ class RuntimeConfig:
     """
 
     rate_hz: float = 250.0
+    tick_on_frame: bool = True
     stall_s: float = 0.25
     stall_action: str = "land"
     mocap_loss_s: float = 0.5
@@ -334,7 +337,8 @@ class FlightApp:
         floop = FlightLoop(self.computer, self.link, self.recorder)
         self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
                                  mocap_stats=self.mocap.stats, mocap_age_s=self.mocap.newest_age_s,
-                                 resume_wait_max_s=0.03, resume_budget_s=0.92 * rt.stall_s)
+                                 resume_wait_max_s=0.03, resume_budget_s=0.92 * rt.stall_s,
+                                 wake=self.mocap.wake if rt.tick_on_frame else None)
         self.supervisor = sup = Supervisor(SupervisorConfig(
             stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),
@@ -342,7 +346,8 @@ class FlightApp:
         for name, t in zip(("armed", "mode", "landed", "attitude", "battery", "health", "status_text", "connection"),
                            self.link.tasks):
             sup.watch(f"telemetry:{name}", t)
-        self._event("flight", f"start: mission {self.mission.name}, {rt.rate_hz:g} Hz")
+        self._event("flight", f"start: mission {self.mission.name}, {rt.rate_hz:g} Hz"
+                    + (" (and on each mocap frame)" if rt.tick_on_frame else " (fixed grid)"))
         self.loop.start()
         st = asyncio.create_task(sup.run())
         self._tasks.append(st)

@@ -6,6 +6,8 @@ with :mod:`mocap_bridge.codec` in zenoh's callback thread, stamps its receive ti
 accepted frames wait in a list that the control loop takes whole at each tick
 (:meth:`MocapIn.drain`), so the loop sees *every* frame that arrived since its last tick, in
 arrival order (the bridge's own subscriber keeps only the latest on its asyncio path).
+:attr:`MocapIn.wake` is set while accepted frames wait, so the loop can tick on a frame's
+arrival (:class:`app.plumbing.deadline.WakeSignal`).
 
 What is dropped, and counted (:class:`MocapInStats`):
 
@@ -52,6 +54,7 @@ from enum import Enum
 
 from app.core.mocap_types import MocapFrame
 from app.core.validation import check_number
+from app.plumbing.deadline import WakeSignal
 from app.runtime.loop import ReceivedFrame
 from mocap_bridge import codec
 from mocap_bridge.keys import DEFAULT_PREFIX, frame_key
@@ -257,6 +260,9 @@ class MocapIn:
         #: ``on_accept(frame, capture_flight_ns)`` in zenoh's thread for every accepted frame,
         #: outside the lock (the vision forwarding to the autopilot: independent of the loop)
         self._on_accept = on_accept
+        #: set (with the first waiting frame's receive time) while accepted frames wait for
+        #: :meth:`drain`: what wakes the control loop on a frame's arrival (RealtimeLoop ``wake``)
+        self.wake = WakeSignal()
         self._sub = session.declare_subscriber(self.key, self._on_sample)
 
     # ------------------------------------------------------------------ zenoh thread
@@ -309,6 +315,7 @@ class MocapIn:
                     self._pending.pop(0)
                     s.overflow += 1
                 self._pending.append(ReceivedFrame(frame, recv_ns))
+                self.wake.set(recv_ns)
                 self.last_accept_ns = recv_ns
                 self.last_frame = frame
                 off = self.gate.clock.offset_ns()
@@ -332,6 +339,7 @@ class MocapIn:
             notes, self._notes = self._notes, []
             restarted, self._restarted = self._restarted, False
             off = self.gate.clock.offset_ns()
+            self.wake.clear()
         return Drained(tuple(frames), None if off is None else off * 1e-9, restarted, tuple(notes))
 
     def stats(self) -> MocapInStats:

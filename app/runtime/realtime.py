@@ -13,6 +13,18 @@ call a tick makes returns at once (the link's mailboxes, the recorder's queue), 
 waits on the network or the disk. The schedule is :class:`app.plumbing.deadline.DeadlineSchedule`
 (``t0 + k * period``, overruns counted as misses, re-anchored after a long stall).
 
+Tick on the frame (``wake``: :attr:`app.runtime.mocap_in.MocapIn.wake`, the app's default): the
+QTM frames and the fixed-rate grid are not aligned (200 Hz frames on a 250 Hz grid), so on a
+fixed grid a frame waits 0-4 ms for the next tick. A woken schedule starts the tick when a frame
+is accepted instead (at most one tick per ``min_gap_ns``, an eighth of the period by default), and at
+the fixed-rate deadline ``previous tick's due time + period`` when no frame came: without
+mocap the loop still ticks at ``rate_hz`` (the estimator's timeouts and the phase machine's
+failsafes run), and a stalled loop still stops ticking (the supervisor's ``last_tick_ns``).
+With frames slower than the rate the loop ticks at both (200 Hz frames, 250 Hz: a frame tick
+and a deadline tick each 5 ms); every gap between ticks stays <= period (plus wake-up lateness).
+The period jitter figure is then the lateness of each tick's start behind its due time (the
+frame's arrival or the deadline), which on a fixed grid is the same thing.
+
 After a loop gap (the process stopped or starved for longer than ``resume_gap_s``) the first
 tick would see only the frames zenoh's thread had handled before the loop thread woke: the
 newest one from before the gap, as old as the gap, and the estimator's vehicle timeout (0.1 s)
@@ -40,7 +52,7 @@ from typing import Callable
 import numpy as np
 
 from app.core.validation import check_number
-from app.plumbing.deadline import DeadlineSchedule
+from app.plumbing.deadline import DeadlineSchedule, WakeSignal
 from app.plumbing.stats import percentiles
 from app.runtime.loop import FlightLoop
 
@@ -72,7 +84,8 @@ class RealtimeLoop:
                  clock: Callable[[], int] = time.monotonic_ns, mocap_stats: Callable[[], object] | None = None,
                  mocap_age_s: Callable[[int], float] | None = None, resume_gap_s: float = 0.05,
                  resume_fresh_s: float = 0.05, resume_wait_max_s: float = 0.03, resume_budget_s: float = 0.23,
-                 sleep: Callable[[float], None] = time.sleep):
+                 sleep: Callable[[float], None] = time.sleep, wake: WakeSignal | None = None,
+                 min_gap_ns: int | None = None):
         check_number("rate_hz", rate_hz, lo=100.0, hi=500.0, lo_open=False)
         for k, v in (("resume_gap_s", resume_gap_s), ("resume_fresh_s", resume_fresh_s),
                      ("resume_wait_max_s", resume_wait_max_s), ("resume_budget_s", resume_budget_s)):
@@ -95,6 +108,8 @@ class RealtimeLoop:
         self._spin_ns = spin_ns
         self._clock = clock
         self._mocap_stats = mocap_stats
+        self._wake = wake
+        self._min_gap_ns = min_gap_ns
         self.schedule: DeadlineSchedule | None = None
         self.abort = False            # the flight computer's abort input (operator, supervisor)
         self.last_tick_ns: int | None = None
@@ -120,7 +135,8 @@ class RealtimeLoop:
         return self._thread.is_alive()
 
     def _run(self) -> None:
-        self.schedule = sch = DeadlineSchedule(self.period_ns, spin_ns=self._spin_ns, clock=self._clock)
+        self.schedule = sch = DeadlineSchedule(self.period_ns, spin_ns=self._spin_ns, clock=self._clock,
+                                               sleep=self._sleep, wake=self._wake, min_gap_ns=self._min_gap_ns)
         try:
             prev = None
             while not self._stop.is_set():
@@ -200,14 +216,17 @@ class RealtimeLoop:
         # the schedule books the periods skipped at a re-anchoring as ticks (and misses) too
         out = {"ticks": ran, "skipped_ticks": max(sch.stats.ticks - ran, 0), "overruns": sch.stats.misses,
                "resyncs": sch.stats.resyncs, "rate_hz": self.rate_hz, "resumes": self.resumes,
-               "resume_wait_max_ms": self.resume_wait_max_ms}
+               "resume_wait_max_ms": self.resume_wait_max_ms, "tick_on_frame": sch.woken,
+               "frame_ticks": sch.stats.woken}
         if work.size:
             w = percentiles(work, (50, 99))
             out.update(tick_work_p50_us=w["p50"], tick_work_p99_us=w["p99"], tick_work_max_us=float(work.max()))
         if starts.size > 2:
             per = np.diff(starts) * 1e-6
-            jit = np.abs(per - self.period_ns * 1e-6)
-            out.update(period_jitter_p99_ms=percentiles(jit, (99,))["p99"], period_max_ms=float(per.max()))
             late = np.asarray(sch.late_ns, dtype=float) * 1e-6
+            # fixed grid: |period - 1/rate|; woken: each start behind its due time (docstring)
+            jit = late if sch.woken else np.abs(per - self.period_ns * 1e-6)
+            out.update(period_jitter_p99_ms=percentiles(jit, (99,))["p99"], period_max_ms=float(per.max()),
+                       period_p99_ms=percentiles(per, (99,))["p99"])
             out.update(wake_late_p99_ms=percentiles(late, (99,))["p99"])
         return out

@@ -24,7 +24,7 @@ class PhysicsThread:
     """
 
     def __init__(self, tick: Callable[[float], object], dt_sim_s: float, speed: float = 1.0, name: str = "physics",
-                 rt_priority: int = 0):
+                 rt_priority: int = 0, spin_ns: int = 0):
         if not dt_sim_s > 0.0:
             raise ValueError(f"dt_sim_s must be > 0, got {dt_sim_s}")
         if not speed > 0.0:
@@ -36,6 +36,10 @@ class PhysicsThread:
         if not 0 <= rt_priority <= 99:
             raise ValueError(f"rt_priority must be in 0..99, got {rt_priority}")
         self.rt_priority = int(rt_priority)
+        #: spin this close to a deadline instead of sleeping [ns]. 0 (sleep only): the physics
+        #: needs no sub-0.1 ms wake-up, and a spinning Python thread burns a core's CPU and
+        #: holds the GIL from the MAVLink and mocap threads meanwhile
+        self.spin_ns = int(spin_ns)
         #: what became of the rt_priority request ("off", "SCHED_FIFO N", or the OS's refusal)
         self.rt_status = "off"
         self.schedule: DeadlineSchedule | None = None
@@ -65,7 +69,7 @@ class PhysicsThread:
                 self.rt_status = f"SCHED_FIFO {self.rt_priority}"
             except (OSError, AttributeError) as exc:
                 self.rt_status = f"refused ({exc})"
-        self.schedule = DeadlineSchedule(self.period_ns)
+        self.schedule = DeadlineSchedule(self.period_ns, spin_ns=self.spin_ns)
         sch = self.schedule
         try:
             while not self._stop.is_set():
