@@ -120,16 +120,12 @@ def pack_frame(n_bodies: int, n_markers: int, *, frame_number, capture_time_us, 
     mpos = _rows(marker_pos_world_m, nm, 3, "marker_pos_world_m")
     mres = _vec(marker_residual_mm, nm, "marker_residual_mm", 0.0)
 
-    b6, b6r = [], []
-    for i in range(nb):
+    b6, b6r, b6e, b6er = [], [], [], []
+    for i in range(nb):  # one conversion per body for all four 6D components
         xyz, rot = world_pose_to_qtm(pos[i], quat[i])
         r = float(res[i]) if math.isfinite(xyz[0]) else math.nan
         b6.append(_BODY6.pack(*xyz, *rot))
         b6r.append(_BODY6R.pack(*xyz, *rot, r))
-    b6e, b6er = [], []
-    for i in range(nb):
-        xyz, rot = world_pose_to_qtm(pos[i], quat[i])
-        r = float(res[i]) if math.isfinite(xyz[0]) else math.nan
         ang = euler_xyz_deg(np.asarray(rot, dtype=float).reshape(3, 3, order="F"))
         b6e.append(_BODY6E.pack(*xyz, *ang))
         b6er.append(_BODY6ER.pack(*xyz, *ang, r))
