@@ -248,20 +248,23 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
     # every tick handed its setpoint to the link: each one was sent or superseded by a newer
     # one before the sender got to it (never queued), and the send rate follows the loop rate
     assert f["ticks"] > 0 and f["ticks"] - 2 <= f["setpoints_sent"] + f["superseded"] <= f["ticks"], f
-    assert 0.8 * 250.0 <= f["setpoint_rate_hz"] <= 1.05 * 250.0, f
-    # vision forwarded at >= 50 Hz over the flight (ticks / 250 Hz = flight time)
-    assert f["vision_sent"] >= 0.8 * 50.0 * f["ticks"] / 250.0, f
+    # at the loop's rate at least; with the tick on the frame at most a deadline tick and a
+    # frame tick per frame (250 Hz + 200 Hz)
+    assert 0.8 * 250.0 <= f["setpoint_rate_hz"] <= 1.05 * (250.0 + 200.0), f
+    assert f["tick_on_frame"] and f["frame_ticks"] >= 0.5 * f["mocap_accepted"], f
+    # vision forwarded at >= 50 Hz over the flight
+    assert f["vision_sent"] >= 0.8 * 50.0 * f["run_s"], f
     # the loop saw every accepted frame once
     assert rec.frames <= f["mocap_accepted"] and rec.frames >= 0.95 * f["mocap_accepted"], (rec.frames, f)
     assert any(k == "mocap_clock" for _, k, _ in rec.telemetry_rows)
     assert any(k == "loop" for _, k, _ in rec.telemetry_rows)
     # the live status line: about status_hz (5 Hz) over the flight, and while tracking it shows
     # the mocap (200 Hz) and setpoint (250 Hz) rates and a fresh mocap frame
-    assert len(lines) >= 0.8 * 5.0 * f["ticks"] / 250.0
+    assert len(lines) >= 0.8 * 5.0 * f["run_s"]
     track = [ln for ln in lines if ln.phase == "track"]
     assert track
     assert sorted(ln.mocap_rate_hz for ln in track)[len(track) // 2] == pytest.approx(200.0, rel=0.15)
-    assert sorted(ln.setpoint_rate_hz for ln in track)[len(track) // 2] == pytest.approx(250.0, rel=0.15)
+    assert 0.85 * 250.0 <= sorted(ln.setpoint_rate_hz for ln in track)[len(track) // 2] <= 1.15 * (250.0 + 200.0)
     assert sorted(ln.mocap_age_ms for ln in track)[len(track) // 2] < 50.0
     assert all("armed OFFBOARD" in ln.link for ln in track)
     assert all(ln.load_err_m < 0.2 and ln.tension_n > 0.0 for ln in track)

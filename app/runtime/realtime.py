@@ -206,7 +206,8 @@ class RealtimeLoop:
                 rec.telemetry(now, "mocap_clock", data)
 
     def figures(self) -> dict:
-        """Tick timing: ticks, overruns, work p50/p99 [us], period jitter p99 [ms] (at exit)."""
+        """Tick timing: ticks, overruns, work p50/p99 [us], period jitter p99 [ms], ``run_s`` the
+        time from the first tick to the last [s] (at exit)."""
         sch = self.schedule
         if sch is None:
             return {"ticks": 0, "overruns": 0}
@@ -228,5 +229,5 @@ class RealtimeLoop:
             jit = late if sch.woken else np.abs(per - self.period_ns * 1e-6)
             out.update(period_jitter_p99_ms=percentiles(jit, (99,))["p99"], period_max_ms=float(per.max()),
                        period_p99_ms=percentiles(per, (99,))["p99"])
-            out.update(wake_late_p99_ms=percentiles(late, (99,))["p99"])
+            out.update(wake_late_p99_ms=percentiles(late, (99,))["p99"], run_s=float(starts[-1] - starts[0]) * 1e-9)
         return out
