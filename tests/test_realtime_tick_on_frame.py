@@ -215,9 +215,12 @@ def test_a_frame_starts_its_tick_at_arrival_and_without_frames_the_loop_ticks_at
     assert not any(recvs for t, recvs, _ in ticks if t > t_stop + 300 * MS)
     lost = [t for t, _, ph in ticks if ph == Phase.FAILSAFE_LAND]
     assert lost, [ph for _, _, ph in ticks[-3:]]
-    # the estimator's 0.1 s vehicle timeout after the last frame's capture (a few ms before receipt)
-    last_recv = max(r for _, recvs, _ in ticks for r in recvs)
+    # on a tick without frames, the estimator's 0.1 s vehicle timeout after the last frame's
+    # capture (a few ms before its receipt): after the feed ends, or earlier when a loaded
+    # machine held the feeder back for longer than that
+    last_recv = max(r for _, recvs, _ in ticks for r in recvs if r < lost[0])
     assert 90 * MS <= lost[0] - last_recv <= 600 * MS, (lost[0] - last_recv) * 1e-6
+    assert all(ph in (Phase.FAILSAFE_LAND, Phase.DONE) for t, _, ph in ticks if t > t_stop + 700 * MS)
     assert any(a == Action.LAND for _, a in link.actions)
     assert len(link.setpoints) == len(ticks) and rl.figures()["tick_on_frame"] is True
     assert n_frames > 0
