@@ -23,6 +23,7 @@ import pytest
 import sim.scenarios.sim_link as sim_link
 from sim.scenarios.runner import run_scenario
 from sim.scenarios.loader import load_scenario
+from app.commands.soak import SCENARIO as SOAK_SCENARIO
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -105,26 +106,8 @@ def test_bench_mission_with_telemetry_rate_and_latency_attitude_tracks_and_b_hat
 # one tick of delay and with two (8 ms), and fails at three (12 ms); the true attitude fails at
 # none of these.
 
-SOAK_HOLD_TOML = """
-[scenario]
-description = "hold the load at 1 m for 60 s (the soak's mission)"
-initial = "landed"
-vehicle_start_m = [0.0, 0.0]
-load_start_m = [0.3, 0.0, 0.0]
-
-[disturbance]
-thrust_bias_n = 0.1
-battery_sag_v_per_s = 0.0
-
-[mission]
-start = "floor"
-setdown_xy_m = [0.3, 0.0]
-
-[mission.reference]
-kind = "hold"
-position_m = [0.3, 0.0, 1.0]
-duration_s = 60
-"""
+#: the soak's own mission (`slung soak --minutes 1`), flown here in simulated time
+SOAK_HOLD_TOML = SOAK_SCENARIO.format(minutes=1, seconds=60.0)
 
 #: two ticks (8 ms): about three times what the real-time bench adds
 SETPOINT_DELAY_TICKS = 2
