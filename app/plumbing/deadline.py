@@ -185,31 +185,29 @@ class DeadlineSchedule:
             self._done_woken(now)
             return
         self.k += 1
-        behind = now - self.due_ns()  # > 0: the next tick is already late
+        if self._count_late(now - self.due_ns()):  # > 0: the next tick is already late
+            self.t0_ns = now - self.k * self.period_ns  # re-anchor: next tick due now
+
+    def _count_late(self, behind: int) -> bool:
+        """Count a tick that ends ``behind`` ns past the next deadline (> 0: a miss); True when
+        it is more than ``max_catchup`` periods behind: the skipped ticks are counted as missed
+        and the caller re-anchors the schedule on now."""
         if behind > 0:
             self.stats.misses += 1
             if len(self.stats.first_miss_ticks) < 100:
                 self.stats.first_miss_ticks.append(self.k - 1)
-        if behind > self.max_catchup * self.period_ns:
-            skipped = behind // self.period_ns
-            self.stats.misses += int(skipped)
-            self.stats.ticks += int(skipped)
-            self.stats.resyncs += 1
-            self.t0_ns = now - self.k * self.period_ns  # re-anchor: next tick due now
+        if behind <= self.max_catchup * self.period_ns:
+            return False
+        skipped = behind // self.period_ns
+        self.stats.misses += int(skipped)
+        self.stats.ticks += int(skipped)
+        self.stats.resyncs += 1
+        return True
 
     def _done_woken(self, now: int) -> None:
         self.k += 1
         nxt = self._due_ns + self.period_ns
-        behind = now - nxt  # > 0: the fallback deadline passed during the work
-        if behind > 0:
-            self.stats.misses += 1
-            if len(self.stats.first_miss_ticks) < 100:
-                self.stats.first_miss_ticks.append(self.k - 1)
-        if behind > self.max_catchup * self.period_ns:
-            skipped = behind // self.period_ns
-            self.stats.misses += int(skipped)
-            self.stats.ticks += int(skipped)
-            self.stats.resyncs += 1
+        if self._count_late(now - nxt):  # > 0: the fallback deadline passed during the work
             nxt = now  # re-anchor: next tick due now
         self._next_ns = nxt
         self._earliest_ns = self._due_ns + self.min_gap_ns
