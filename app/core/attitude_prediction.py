@@ -48,6 +48,10 @@ class CommandedRates:
     def clear(self) -> None:
         self._hist.clear()
 
+    def __len__(self) -> int:
+        """How many setpoints are kept."""
+        return len(self._hist)
+
     def record(self, t_s: float, rate_frd_rad_s) -> None:
         """The setpoint sent at ``t_s`` (held until the next one); non-finite ones are not kept."""
         x, y, z = float(rate_frd_rad_s[0]), float(rate_frd_rad_s[1]), float(rate_frd_rad_s[2])

@@ -39,6 +39,7 @@ from dataclasses import replace
 import numpy as np
 
 from app.core.attitude import attitude_setpoint
+from app.core.attitude_prediction import CommandedRates
 from app.core.feasibility import check_feasibility
 from app.core.flight import Command, VehicleStatus
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, FlightConfig
@@ -119,6 +120,8 @@ class BareFlightComputer:
         self.ref = None
         self.segment_end_s = math.inf
         self.last_now_s: float | None = None
+        #: the body rates sent, to predict the mocap attitude to the tick (attitude_prediction)
+        self.commanded_rates = CommandedRates(rate_lag_s=config.attitude_rate_lag_s)
         self.yaw_sp_rad: float | None = None
         self.last_estimate: StateEstimate | None = None
         self.estimator_events: list = []
@@ -190,6 +193,9 @@ class BareFlightComputer:
             qa = np.asarray(status.attitude_quat_wxyz, float)
             if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
                 q = qa
+        if q is est.vehicle_quat_wxyz and est.vehicle_ok and 0.0 < est.vehicle_age_s < 0.1:
+            # the mocap attitude is vehicle_age_s old: turn it by the rates commanded since
+            q = np.array(self.commanded_rates.predict(q, now_s - est.vehicle_age_s, now_s))
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
             self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
@@ -206,6 +212,7 @@ class BareFlightComputer:
         if self.machine.phase == Phase.FAILSAFE_LAND and not est.vehicle_ok:
             action = Action.LAND
         self._limits(now_s, out, est)
+        self.commanded_rates.record(now_s, out["rate"])
         events = list(self.estimator.drain_events()) if self.estimator.events else []
         if self._pending:
             events += self._pending

@@ -230,7 +230,7 @@ class FlightComputer:
         self.planner = PhasePlanner(mission)
         self.last_now_s: float | None = None
         #: the body rates sent, to predict the mocap attitude to the tick (attitude_prediction)
-        self.commanded_rates = CommandedRates()
+        self.commanded_rates = CommandedRates(rate_lag_s=self.config.attitude_rate_lag_s)
         self.yaw_sp_rad: float | None = None
         self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
         self.load_ref = None          # reference of the load position (slung-load phases)

@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import Enum
 
+from app.core.attitude_prediction import RATE_LAG_S
 from app.core.envelope import DEFAULT_MARGIN
 from app.core.errors import ConfigurationError
 from app.core.identification import MASS_ID_ACCURACY_FRAC
@@ -134,6 +135,11 @@ class FlightConfig:
     flagged in the telemetry (``b_saturated``) and as an event, and held for
     ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
 
+    attitude_rate_lag_s: how late the autopilot's rate loop follows a body-rate setpoint [s]
+    (its response, motors included): the mocap attitude, ``vehicle_age_s`` old at the tick, is
+    turned by the rates commanded over that age, this much earlier
+    (:mod:`app.core.attitude_prediction`; 0.02 s fits the bench's PX4 rate loop; identify the
+    vehicle's own from a rate step before flight; ``[flight] attitude_rate_lag_s``).
     has_load: False for a bare vehicle (no load on the cable: tuning, hover checks): the
     vehicle itself is the tracked point, flown by the vehicle-only PX4-like cascade
     (:mod:`app.core.bare_flight`, made by :func:`app.core.flight.make_flight_computer`);
@@ -168,6 +174,7 @@ class FlightConfig:
     law_scale_fit: bool = True
     law_scale_margin: float = DEFAULT_MARGIN
     has_load: bool = True
+    attitude_rate_lag_s: float = RATE_LAG_S
 
     def __post_init__(self) -> None:
         try:
@@ -185,6 +192,7 @@ class FlightConfig:
     def _check_numbers(self) -> None:
         check_number("FlightConfig.law_scale_margin", self.law_scale_margin, lo=0.0, hi=0.5, lo_open=False)
         check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
+        check_number("FlightConfig.attitude_rate_lag_s", self.attitude_rate_lag_s, lo=0.0, hi=0.2, lo_open=False)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
                   "vehicle_mass_uncertainty_kg"):

@@ -23,7 +23,9 @@ A scenario file has these tables (every one optional except ``[mission]``):
   (the density used while the flight code gives the filters its model accelerations, default
   0.0003: smoother velocities, hence a smaller noise-driven bias of b_hat under the stiffer
   flight tuning of the law; 0.02, the estimator's own default, left b_hat 0.26 N for b = 0.2 N
-  on paper-circle).
+  on paper-circle); ``attitude_rate_lag_s`` (how late the autopilot's rate loop follows a
+  body-rate setpoint, used to predict the mocap attitude to the tick; default 0.02 s, the
+  bench's; identify the vehicle's own).
   Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
   :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
   di_time_s``; default ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
@@ -64,6 +66,7 @@ from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import check_toml_number, table_vector
+from app.core.attitude_prediction import RATE_LAG_S
 from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
 SCENARIO_DIR = Path(__file__).parent
@@ -78,7 +81,8 @@ _TOP = _SIM_SECTIONS | {"scenario", "flight", "mission", "battery", "link", "mon
 _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
               "control_rate_hz", "rms_window_s"}
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
-                "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "gains", "estimator", "limits"}
+                "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
+                "estimator", "limits"}
 _GAIN_KEYS = {"v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"}
 _EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
 _LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
@@ -126,6 +130,7 @@ class FlightModel:
     gains: BacksteppingGains = FLIGHT_GAINS
     estimator_params: EstimatorParams = FLIGHT_ESTIMATOR
     limits: VehicleLimits = VehicleLimits()
+    attitude_rate_lag_s: float = RATE_LAG_S
 
 
 @dataclass(frozen=True)
@@ -218,9 +223,9 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def _num(d, k, path, default, lo=None, lo_open=True):
-    """``d[k]`` checked (finite, above ``lo``), or ``default`` when absent."""
-    return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open)
+def _num(d, k, path, default, lo=None, lo_open=True, hi=None):
+    """``d[k]`` checked (finite, above ``lo``, up to ``hi``), or ``default`` when absent."""
+    return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open, hi=hi)
 
 
 def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
@@ -248,7 +253,9 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          _num(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
                          _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
                          _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0),
-                         *_flight_tables(fl))
+                         *_flight_tables(fl),
+                         attitude_rate_lag_s=_num(fl, "attitude_rate_lag_s", "flight", RATE_LAG_S, 0.0, hi=0.2,
+                                                  lo_open=False))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:

@@ -83,7 +83,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
     return FlightConfig(system=sysp, gains=fm.gains, estimator_params=fm.estimator_params, limits=fm.limits,
                         thrust_model=tm, estimator=est, controller=controller,
                         drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m,
-                        has_load=sp.load.enabled, identify_load=sp.load.enabled)
+                        has_load=sp.load.enabled, identify_load=sp.load.enabled,
+                        attitude_rate_lag_s=fm.attitude_rate_lag_s)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
