@@ -1,5 +1,5 @@
 """FlightConfig's controller choice is an enum that reads and writes as its text, bad values
-raise ConfigurationError naming the field, and preflight refusal is a typed MissionRefused."""
+raise ConfigurationError naming the field."""
 
 from __future__ import annotations
 
@@ -8,8 +8,7 @@ import json
 
 import pytest
 
-from app.core.errors import ConfigurationError, MissionRefused
-from app.core.flight import preflight_checks, require_preflight
+from app.core.errors import ConfigurationError
 from app.core.flight_config import Controller, FlightConfig
 from app.core.mission import mission_from_dict
 
@@ -36,15 +35,3 @@ def _mission(rev_per_s):
                                             "rev_per_s": rev_per_s, "duration_s": 10.0}})
 
 
-def test_require_preflight_refuses_with_every_reason():
-    cfg = FlightConfig()
-    m = _mission(0.8)  # far too fast for the tilt limit
-    reasons = preflight_checks(m, cfg)
-    assert reasons
-    with pytest.raises(MissionRefused) as exc:
-        require_preflight(m, cfg)
-    assert exc.value.reasons == tuple(reasons) and isinstance(exc.value, ValueError)
-    assert all(r in str(exc.value) for r in reasons)
-    scale = require_preflight(_mission(0.1), cfg)
-    assert scale is not None and scale.ok
-    assert require_preflight(_mission(0.1), FlightConfig(controller="baseline")) is None

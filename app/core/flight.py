@@ -29,7 +29,7 @@ Each job has its own module, composed here:
   integral force (and the older reference-shift integral); swing damping is in the cascade;
 * :mod:`app.core.flight_model_input` - the accelerations the sent command implies, given to
   the estimator;
-* here: the step itself, preflight (:func:`preflight_report`, :func:`require_preflight`), the
+* here: the step itself, preflight (:func:`preflight_report`), the
   load identification on lift-off and the estimator-saturation check.
 
 Baseline (``FlightConfig.controller = "baseline"``): in the slung-load phases the load-unaware
@@ -55,7 +55,7 @@ from app.core.attitude import attitude_setpoint
 from app.core.attitude_prediction import CommandedRates
 from app.core.controller import ControllerFault, FlightController
 from app.core.envelope import LawScale, fit_law_scale
-from app.core.errors import ConfigurationError, MissionRefused
+from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import quat_to_rotmat
 from app.core.identification import IdentificationResult, LoadIdentifier
@@ -157,15 +157,6 @@ def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[s
 def preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
     """Reasons the mission must not start (empty when it may): :func:`preflight_report`."""
     return preflight_report(mission, config)[0]
-
-
-def require_preflight(mission: MissionSpec, config: FlightConfig) -> LawScale | None:
-    """The law's scales (:func:`preflight_report`) when the mission may start; raises
-    :class:`app.core.errors.MissionRefused` with every reason when it may not."""
-    reasons, scale = preflight_report(mission, config)
-    if reasons:
-        raise MissionRefused(reasons)
-    return scale
 
 
 def make_flight_computer(mission: MissionSpec, config: FlightConfig | None = None):
