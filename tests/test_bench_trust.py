@@ -89,6 +89,30 @@ def test_mavlink_only_from_the_allowed_system_id():
         rt.stop()
 
 
+def test_by_default_only_mavsdk_s_system_id_is_taken_and_any_opens_it():
+    # the safe default: MAVSDK's own system id (245, the app) only
+    _, args = _sim_args("--mocap", "none", "--mavlink-bind", "127.0.0.1:0",
+                        "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)))
+    rt = sim_cli.build(args, log=lambda *a, **k: None)
+    try:
+        assert rt.endpoint.config.allowed_sysids == (245,)
+        assert _arm_ack(rt, 200, 1.5) is None and rt.endpoint.rx.refused_sysid >= 1
+        ack = _arm_ack(rt, 245, 10.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_DENIED
+    finally:
+        rt.stop()
+    # 'any': every system but the vehicle's own (the permissive bench of before)
+    _, args = _sim_args("--mocap", "none", "--mavlink-bind", "127.0.0.1:0",
+                        "--mavlink-port", str(free_local_port(socket.SOCK_DGRAM)), "--mavlink-allow-sysid", "any")
+    rt = sim_cli.build(args, log=lambda *a, **k: None)
+    try:
+        assert rt.endpoint.config.allowed_sysids == ()
+        ack = _arm_ack(rt, 200, 10.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_DENIED and rt.endpoint.rx.refused_sysid == 0
+    finally:
+        rt.stop()
+
+
 def test_allowed_sysid_out_of_range_is_a_usage_error():
     _, args = _sim_args("--mocap", "none", "--mavlink-allow-sysid", "0")
     with pytest.raises(sim_cli.UsageError, match="--mavlink-allow-sysid"):

@@ -176,8 +176,9 @@ def test_a_stray_datagram_costs_no_valid_datagram(stray):
 def test_only_senders_of_valid_mavlink_from_another_system_get_telemetry():
     """A garbage-only sender, and one that sends valid MAVLink under the vehicle's own
     identity (sysid 1 / compid 1, an echo), get nothing; a GCS that sends one HEARTBEAT gets
-    the telemetry streams from then on."""
-    with bench() as (rt, client):
+    the telemetry streams from then on. (With any system id allowed: the echo is refused
+    for its identity, not by the default allow-list of MAVSDK's system id.)"""
+    with bench("--mavlink-allow-sysid", "any") as (rt, client):
         ep = rt.endpoint
         addr = ep.local_address
         garbage, echo, gcs = client(), client(), client()

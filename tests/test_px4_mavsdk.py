@@ -602,7 +602,7 @@ async def test_stray_bytes_garbage_and_a_bad_arm_command_leave_mavsdk_arming():
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink.dialects.v20 import common as mavlink
 
-    async with app_link() as (b, _, (action, tel, mocap, _, _)):
+    async with app_link("--mavlink-allow-sysid", "245", "--mavlink-allow-sysid", "246") as (b, _, (action, tel, mocap, _, _)):
         ep = b.rt.endpoint
         vehicle_addr = ep.local_address
         junk_sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -623,7 +623,7 @@ async def test_stray_bytes_garbage_and_a_bad_arm_command_leave_mavsdk_arming():
             await asyncio.sleep(0.5)  # junk between MAVSDK's heartbeats before anything else
             b.start_vision(mocap)
             await b.wait_for(lambda: b.snap.prearm_ok, 5.0, "pre-arm ok")
-            mav = mavlink.MAVLink(None, srcSystem=246, srcComponent=190)
+            mav = mavlink.MAVLink(None, srcSystem=246, srcComponent=190)  # allowed by app_link below
             bad_arm_sock.sendto(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
                                                                      5.0, 0, 0, 0, 0, 0, 0).pack(mav), vehicle_addr)
             await b.text_seen("Unsupported ARM_DISARM param: 5.000", 5.0)

@@ -70,6 +70,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     a.add_argument("--mavlink", default=DEFAULT_MAVLINK_URL, metavar="URL",
                    help=f"MAVSDK connection URL of the autopilot (default {DEFAULT_MAVLINK_URL}; "
                         "a serial link: serial:///dev/ttyUSB0:921600)")
+    a.add_argument("--autopilot-sysid", type=int, default=None, metavar="ID",
+                   help="fly only the autopilot with this MAVLink system id (default: the first one seen; "
+                        "another system on the link is reported, never commanded)")
     a.add_argument("--prefix", default=keys.DEFAULT_PREFIX,
                    help="zenoh key prefix of the bridge's frames (default %(default)s)")
     zenoh_config.add_arguments(parser)
@@ -210,6 +213,9 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         raise BadInput(f"--test-stall-on-sigusr1 {stall!r}: must be within (0, 30] s")
     if not 0 < args.live_port < 65536:
         raise BadInput(f"--live-port {args.live_port}: must be within 1..65535")
+    sysid = getattr(args, "autopilot_sysid", None)
+    if sysid is not None and not 1 <= sysid <= 255:
+        raise BadInput(f"--autopilot-sysid {sysid}: must be a MAVLink system id within 1..255")
     if not args.mavlink or "://" not in args.mavlink:
         raise BadInput(f"--mavlink {args.mavlink!r}: expected a MAVSDK URL such as {DEFAULT_MAVLINK_URL}")
     try:
@@ -583,6 +589,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
     runtime = replace(runtime or RuntimeConfig(rate_hz=plan.rate_hz),
                       mocap_nominal_latency_s=float(plan.scenario.sim.mocap.latency_s)) \
         if runtime is None or runtime.mocap_nominal_latency_s == 0.0 else runtime
+    if getattr(args, "autopilot_sysid", None) is not None:
+        runtime = replace(runtime or RuntimeConfig(rate_hz=plan.rate_hz), autopilot_sysid=args.autopilot_sysid)
     stall = getattr(args, "test_stall_on_sigusr1", None)
     if stall is not None:
         hook, arm_stall = _stall_hook(stall)

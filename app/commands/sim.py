@@ -21,11 +21,20 @@ import time
 
 from app.plumbing.jsonsafe import write_json
 from app.plumbing.options import UsageError, check_option, check_output_file
-from sim.bench.runtime import SimRuntime, build
+from sim.bench.runtime import DEFAULT_ALLOWED_SYSID, SimRuntime, build
 
 #: Physics tick [Hz]: PX4 SIH runs its physics and rate control at 250 Hz; setpoints faster
 #: than the tick add nothing. Each tick advances the simulator by tick / SimParams.dt_s steps.
 DEFAULT_TICK_HZ = 250.0
+
+
+def _sysid_or_any(text: str):
+    if text.strip().lower() == "any":
+        return "any"
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a system id 1..255 or 'any', got {text!r}") from None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -63,8 +72,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="other senders of valid MAVLink that also get telemetry, at most N (default 8)")
     m.add_argument("--mavlink-peer-timeout", type=float, default=None, metavar="S",
                    help="stop sending telemetry to a peer silent for S seconds (default 5)")
-    m.add_argument("--mavlink-allow-sysid", type=int, action="append", default=[], metavar="ID",
-                   help="accept MAVLink only from this system id (repeatable; default: any but the vehicle's own)")
+    m.add_argument("--mavlink-allow-sysid", type=_sysid_or_any, action="append", default=[], metavar="ID|any",
+                   help=f"accept MAVLink only from this system id (repeatable; default {DEFAULT_ALLOWED_SYSID}, "
+                        "MAVSDK's own, i.e. the flight app; 'any': any system but the vehicle's own)")
     q = parser.add_argument_group("mocap")
     q.add_argument("--mocap", choices=("qtm", "zenoh", "none"), default="qtm",
                    help="qtm: serve the QTM RT protocol (run `slung bridge` against it); zenoh: publish frames "
@@ -111,8 +121,10 @@ def check_arguments(args: argparse.Namespace) -> None:
     if args.mavlink_peer_timeout is not None:
         check_option("--mavlink-peer-timeout", args.mavlink_peer_timeout, lo=0.0)
     for sid in args.mavlink_allow_sysid:
-        if not 1 <= sid <= 255:
-            raise UsageError(f"--mavlink-allow-sysid must be in 1..255, got {sid}")
+        if sid != "any" and not 1 <= sid <= 255:
+            raise UsageError(f"--mavlink-allow-sysid must be in 1..255 or 'any', got {sid}")
+    if "any" in args.mavlink_allow_sysid and len(args.mavlink_allow_sysid) > 1:
+        raise UsageError("--mavlink-allow-sysid any cannot be combined with system ids")
     if args.fault_port is not None and not 0 <= args.fault_port <= 65535:
         raise UsageError(f"--fault-port must be in 0..65535, got {args.fault_port}")
     check_output_file(args.stats_json, "--stats-json")

@@ -95,6 +95,8 @@ class RuntimeConfig:
     connect_timeout_s: wait for the autopilot, its health and the first mocap frames [s].
     max_flight_s: the flight ends (supervisor LAND) after this long [s]; None: the mission's
         tracking time + 180 s.
+    autopilot_sysid: the MAVLink system id of the autopilot to fly (None: the first one seen);
+        an autopilot with another id is refused (:class:`app.runtime.mavsdk_link.MavsdkLink`).
     tick_hook: test hook called inside every tick with the tick time [ns] (None in flight):
         the end-to-end tests use it to stall the loop of the real app process.
     """
@@ -118,6 +120,7 @@ class RuntimeConfig:
     status_hz: float = 5.0
     connect_timeout_s: float = 20.0
     max_flight_s: float | None = None
+    autopilot_sysid: int | None = None
     tick_hook: Callable[[int], None] | None = None
 
     def __post_init__(self) -> None:
@@ -130,6 +133,10 @@ class RuntimeConfig:
         check_number("RuntimeConfig.offboard_prestream_s", self.offboard_prestream_s, lo=1.0)
         if self.stall_action not in ("land", "hold"):
             raise ValueError(f"RuntimeConfig.stall_action must be 'land' or 'hold', got {self.stall_action!r}")
+        if self.autopilot_sysid is not None and (isinstance(self.autopilot_sysid, bool)
+                                                 or not isinstance(self.autopilot_sysid, int)
+                                                 or not 1 <= self.autopilot_sysid <= 255):
+            raise ValueError(f"RuntimeConfig.autopilot_sysid must be a MAVLink system id 1..255, got {self.autopilot_sysid!r}")
         if self.offboard_loss_action not in (4, 5):
             raise ValueError("RuntimeConfig.offboard_loss_action must be 4 (Land) or 5 (Hold), got "
                              f"{self.offboard_loss_action!r}: PX4's default 0 (Position) needs a position "
@@ -260,7 +267,7 @@ class FlightApp:
         # first call, which would take a tick of 0.1-10 s at the hand-over: call it here once.
         await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels, self.config)
         self.link = MavsdkLink(self.mavlink_url, recorder=self.recorder, vision_rate_hz=rt.vision_rate_hz,
-                               offboard_prestream_s=rt.offboard_prestream_s)
+                               offboard_prestream_s=rt.offboard_prestream_s, autopilot_sysid=rt.autopilot_sysid)
         self.session = await asyncio.get_running_loop().run_in_executor(None, open_session, self.zenoh)
         self.mocap = MocapIn(self.session, MocapInConfig(
             prefix=self.prefix, nominal_latency_s=rt.mocap_nominal_latency_s, offset_window_s=rt.offset_window_s,
@@ -268,7 +275,8 @@ class FlightApp:
             on_accept=self.link.post_vision)
         try:
             await self.link.connect(rt.connect_timeout_s)
-            rows.append(("link", f"{self.mavlink_url}, autopilot {self.link.autopilot_version}", True))
+            rows.append(("link", f"{self.mavlink_url}, autopilot {self.link.autopilot_version}, MAVLink system id "
+                                 f"{self.link.autopilot_sysid}", True))
         except LinkRefused as e:
             rows.append(("link", str(e), False))
             reasons.append(str(e))

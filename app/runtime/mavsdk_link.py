@@ -29,6 +29,15 @@ Telemetry (asyncio tasks on MAVSDK's subscriptions): armed, flight mode, landed 
 attitude, battery, health, status texts and the connection state -> :meth:`status` (a
 :class:`~app.core.flight.VehicleStatus` replaced atomically, read by the loop thread) and the
 recorder (``telemetry`` channels ``vehicle`` / ``battery``, events ``status_text``, ``mode``).
+
+Whom it talks to: the link binds to one autopilot, the first MAVSDK reports (or, given
+``autopilot_sysid``, the one with that MAVLink system id; another first autopilot is refused
+with :class:`LinkRefused` naming both ids). Its system id and component ids are kept
+(:attr:`MavsdkLink.autopilot_sysid`, :attr:`MavsdkLink.autopilot_compids`); every plugin
+targets that system only, so a second system on the link is never commanded. A second system
+that appears later is reported as an error event (``link``: its system id, what the link is
+bound to) and counted in :attr:`MavsdkLink.foreign_systems`: on a lab network it is another
+vehicle or a spoofer, and the operator must know.
 """
 
 from __future__ import annotations
@@ -100,8 +109,17 @@ class MavsdkLink:
 
     def __init__(self, url: str, *, recorder=None, vision_rate_hz: float = 50.0,
                  offboard_prestream_s: float = 1.2, clock: Callable[[], int] = time.monotonic_ns,
-                 on_fatal: Callable[[str], None] | None = None, max_offboard_refusals: int = 5):
+                 on_fatal: Callable[[str], None] | None = None, max_offboard_refusals: int = 5,
+                 autopilot_sysid: int | None = None):
+        if autopilot_sysid is not None and (isinstance(autopilot_sysid, bool) or not isinstance(autopilot_sysid, int)
+                                            or not 1 <= autopilot_sysid <= 255):
+            raise ValueError(f"MavsdkLink.autopilot_sysid must be a MAVLink system id 1..255, got {autopilot_sysid!r}")
         self.url = url
+        #: the system id the link must bind to (None: the first autopilot seen), then the one it did
+        self.expect_sysid = autopilot_sysid
+        self.autopilot_sysid: int | None = None
+        self.autopilot_compids: tuple[int, ...] = ()
+        self.foreign_systems: set[int] = set()
         self.recorder = recorder
         self.vision_period_ns = int(round(1e9 / vision_rate_hz))
         self._clock = clock
@@ -153,7 +171,16 @@ class MavsdkLink:
         system = await self._ms.first_autopilot(timeout_s=timeout_s)
         if system is None:
             raise LinkRefused(f"no autopilot seen on {self.url} within {timeout_s:g} s")
+        sysid = await system.get_system_id()
+        if self.expect_sysid is not None and sysid != self.expect_sysid:
+            raise LinkRefused(f"the autopilot on {self.url} has MAVLink system id {sysid}, this app flies only "
+                              f"system id {self.expect_sysid}")
         self.system = system
+        self.autopilot_sysid = int(sysid)
+        try:
+            self.autopilot_compids = tuple(int(c) for c in await system.component_ids())
+        except Exception:  # noqa: BLE001 - informative only
+            self.autopilot_compids = ()
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
         self.telemetry = TelemetryAsync(system)
@@ -164,7 +191,8 @@ class MavsdkLink:
         self._mocap_sync = self.mocap._plugin
         self.info = VehicleInfo(connected=True)
         for coro in (self._watch_armed(), self._watch_mode(), self._watch_landed(), self._watch_attitude(),
-                     self._watch_battery(), self._watch_health(), self._watch_text(), self._watch_connection()):
+                     self._watch_battery(), self._watch_health(), self._watch_text(), self._watch_connection(),
+                     self._watch_systems()):
             self._tasks.append(asyncio.create_task(coro))
         self._thread = threading.Thread(target=self._sender, name="mavsdk-sender", daemon=True)
         self._thread.start()
@@ -532,6 +560,22 @@ class MavsdkLink:
                 self._event("link", "autopilot heartbeat back" if ok else "autopilot heartbeat lost",
                             "info" if ok else "error")
             self._info_set(connected=bool(ok))
+
+    async def _watch_systems(self):
+        """A system with another id than the bound autopilot's: an error event, once per id."""
+        await self._check_systems()
+        async for _ in self._ms.on_new_system():
+            await self._check_systems()
+
+    async def _check_systems(self) -> None:
+        for s in await self._ms.get_systems():
+            sid = int(await s.get_system_id())
+            if sid != self.autopilot_sysid and sid not in self.foreign_systems:
+                self.foreign_systems.add(sid)
+                msg = (f"another MAVLink system (id {sid}) on {self.url}: ignored, the link commands only the "
+                       f"autopilot with system id {self.autopilot_sysid}")
+                LOG.error(msg)
+                self._event("link", msg, "error")
 
     # ------------------------------------------------------------------ close
     async def close(self) -> None:

@@ -16,7 +16,13 @@ import time
 from dataclasses import dataclass
 
 from app.plumbing.net import parse_host_port
+from app.plumbing.options import UsageError
 from sim.bench.mocap_pump import MocapPump, qtm_sink, zenoh_publisher, zenoh_sink
+
+#: the one MAVLink system id the bench vehicle takes messages from by default: MAVSDK's own (the
+#: flight app's link; a ground station or any other sender is refused unless allowed, ``slung sim
+#: --mavlink-allow-sysid ID|any``)
+DEFAULT_ALLOWED_SYSID = 245
 
 
 def _parse_kv(text: str, what: str) -> tuple[str, str]:
@@ -154,8 +160,14 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         peer_opts["max_peers"] = args.mavlink_max_peers
     if args.mavlink_peer_timeout is not None:
         peer_opts["peer_timeout_s"] = args.mavlink_peer_timeout
-    if args.mavlink_allow_sysid:
-        peer_opts["allowed_sysids"] = tuple(args.mavlink_allow_sysid)
+    # the safe default: MAVLink only from MAVSDK's system id (the app); 'any': any system but
+    # the vehicle's own (allowed_sysids empty)
+    allow = list(getattr(args, "mavlink_allow_sysid", None) or [DEFAULT_ALLOWED_SYSID])
+    bad = [s for s in allow if s != "any" and not (isinstance(s, int) and 1 <= s <= 255)]
+    if bad or ("any" in allow and len(allow) > 1):
+        raise UsageError(f"--mavlink-allow-sysid must be system ids in 1..255 or one 'any', got {allow}")
+    if "any" not in allow:
+        peer_opts["allowed_sysids"] = tuple(allow)
     ep_config = EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets), **peer_opts)
     endpoint = MavlinkEndpoint(vehicle, ep_config)
     physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority)
