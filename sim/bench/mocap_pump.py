@@ -35,6 +35,16 @@ class MocapPump:
     frame already late is sent at once. ``clock`` and ``wait`` (``wait(timeout_s)``
     returning True on stop) are injectable for tests.
 
+    QTM's capture clock is a real-time clock: when the physics falls behind the wall clock for
+    good (the machine is swamped, the physics schedule re-anchors and simulated time loses what
+    it skipped), a real QTM would have gone on counting frames. The pump therefore stamps the
+    frames it sends on the wall clock's side of the map: the frame numbers and capture times
+    advance by the whole frame periods the map has been re-anchored by beyond its tightest
+    offset (:attr:`shift_frames`, never decreasing), so a stall shows as a gap of frames (lost
+    frames, counted by the app) and the frames after it keep the latency they had, instead of
+    arriving with a capture clock that stepped back by the stall and reads as stale mocap for
+    as long as the app's clock-offset window remembers the old offset.
+
     With ``record_times`` the pump keeps, per frame sent, ``(frame_number, sent_ns,
     capture_ns)``: the send time and the capture instant on ``time.monotonic_ns``'s clock (the
     capture mapped through the same affine map, so ``sent - capture`` is the modelled latency
@@ -62,6 +72,11 @@ class MocapPump:
         self._thread = threading.Thread(target=self._run, name="mocap-pump", daemon=True)
         self.times: list[tuple[int, int, int]] | None = [] if record_times else None
         self._capture_offset_s = getattr(getattr(model, "params", None), "clock_offset_us", 0) * 1e-6
+        rate = getattr(getattr(model, "params", None), "rate_hz", None)
+        self._period_s = 1.0 / float(rate) if rate else None
+        self._offset_min: float | None = None   # the tightest map offset seen [s]
+        #: frame periods the stamps are advanced by (the module docstring's real-time capture clock)
+        self.shift_frames = 0
 
     def start(self) -> "MocapPump":
         self._thread.start()
@@ -85,8 +100,18 @@ class MocapPump:
         elif off - self._offset > self.resync_s:
             self._offset = off  # the physics fell behind (stall): re-anchor
             self.resyncs += 1
+        if self._offset_min is None or self._offset < self._offset_min:
+            self._offset_min = self._offset
+        elif self._period_s is not None:
+            k = int(round((self._offset - self._offset_min) * self.speed / self._period_s))
+            if k > self.shift_frames:
+                self.shift_frames = k
         for avail_t, frame in self._model.poll(state, self.horizon_s):
             capture = self.wall_time_of(frame.capture_time_us * 1e-6 - self._capture_offset_s) if self.times is not None else 0.0
+            if self.shift_frames:
+                k = self.shift_frames
+                frame = MocapFrame(frame.frame_number + k, frame.capture_time_us + int(round(k * self._period_s * 1e6)),
+                                   frame.bridge_rx_time_ns, frame.bodies)
             self._q.put((self.wall_time_of(avail_t), frame, capture))
 
     def _run(self) -> None:
