@@ -164,6 +164,16 @@ FAULTS: list[FaultCase] = [
               reason_words=("mocap lost", "vehicle pose")),
     FaultCase("mavlink_loss_10pct", "MAVLink 10 % packet loss both ways for 6 s", "ride", _ride(), _mav_loss(0.10, 6.0),
               mav_relay=True),
+    # 50 % loss: PX4 stays in OFFBOARD (the 250 Hz setpoints still arrive at ~125 Hz, far above
+    # the 2 Hz it needs; COM_OF_LOSS_T = 1 s would take 250 losses in a row), so the vehicle's
+    # own failsafe must not trigger and the app has no reason to end the mission. MAVSDK may
+    # report the heartbeat lost (1 Hz HEARTBEATs, its 3 s timeout: 3 losses in a row, 1 in 8
+    # per 3 s); the supervisor notes it and can do nothing else (no action reaches a vehicle it
+    # does not hear). What the loss costs is the setpoints' age: each is held one period more
+    # on average, tens of milliseconds at the tail, against the pitch loop's delay margin. The
+    # expectation stays a ride-through with the nominal bound: a lab flies through a lossy radio
+    # only if the error stays bounded as stated, and a failure here says the loop's delay
+    # margin, not the expectation, is what to fix.
     FaultCase("mavlink_loss_50pct", "MAVLink 50 % packet loss both ways for 6 s", "ride", _ride(), _mav_loss(0.50, 6.0),
               mav_relay=True),
     FaultCase("mavlink_cut", "MAVLink link cut both ways for good", "failsafe", LAND_PX4, _mav_cut,
