@@ -128,6 +128,8 @@ LAND_LOAD = "failsafe: load lost -> HOLD, then land (not completed), vehicle dis
 LAND_VEH = "failsafe: vehicle pose lost -> autopilot LAND, vehicle disarmed on the floor"
 LAND_MOCAP = "failsafe: mocap lost (supervisor) -> LAND, vehicle disarmed on the floor"
 LAND_PX4 = "failsafe: the vehicle's own offboard-loss failsafe lands it, app ends not completed"
+LAND_SAT = ("failsafe: disturbance beyond b_max -> estimator saturated -> HOLD, then land (not completed), "
+            "vehicle disarmed on the floor")
 
 
 def _ride(e=RIDE_MAX_ERR_M):
@@ -150,8 +152,13 @@ FAULTS: list[FaultCase] = [
     FaultCase("frames_duplicated", "every frame sent twice for 1 s", "ride", _ride(), _sim_fault("duplicate", 1.0)),
     FaultCase("frames_out_of_order", "frames swapped in pairs for 1 s", "ride", _ride(), _sim_fault("reorder", 1.0)),
     FaultCase("marker_swap_2m", "one frame with the vehicle 2 m off", "ride", _ride(), _sim_fault("marker_swap", 0.0, 2.0)),
-    FaultCase("thrust_step_0.5N", "thrust disturbance steps by +0.5 N (above b_max) for good", "ride", _ride(),
-              _sim_fault("thrust_step", 0.0, 0.5)),
+    # +0.5 N on the bench's +0.1 N is 0.6 N against b_max = 0.39 N (the bound the flight
+    # configuration derives from the stated uncertainties): beyond what the law's estimator is
+    # stated to handle, so the flight code's estimator-saturation check (b_hat past b_max for
+    # saturation_persist_s) is the designed outcome: HOLD, then land, named in the log. A
+    # ride-through would mean the check failed to see a disturbance outside its bound.
+    FaultCase("thrust_step_0.5N", "thrust disturbance steps by +0.5 N (above b_max) for good", "failsafe", LAND_SAT,
+              _sim_fault("thrust_step", 0.0, 0.5), reason_words=("estimator saturated",)),
     FaultCase("gust", "a 3 m/s gust along x for 2 s", "ride", _ride(), _sim_fault("gust", 2.0, 3.0)),
     FaultCase("battery_sag", "thrust lost 0.4 N over 5 s (battery sag)", "ride", _ride(), _sim_fault("battery_sag", 5.0, 0.4)),
     FaultCase("load_30pct_heavier", "the load 30 % heavier than configured", "ride", _ride(), lambda ctx: None,
