@@ -128,6 +128,8 @@ LAND_LOAD = "failsafe: load lost -> HOLD, then land (not completed), vehicle dis
 LAND_VEH = "failsafe: vehicle pose lost -> autopilot LAND, vehicle disarmed on the floor"
 LAND_MOCAP = "failsafe: mocap lost (supervisor) -> LAND, vehicle disarmed on the floor"
 LAND_PX4 = "failsafe: the vehicle's own offboard-loss failsafe lands it, app ends not completed"
+LAND_SAT = ("failsafe: disturbance beyond b_max -> estimator saturated -> HOLD, then land (not completed), "
+            "vehicle disarmed on the floor")
 
 
 def _ride(e=RIDE_MAX_ERR_M):
@@ -150,8 +152,13 @@ FAULTS: list[FaultCase] = [
     FaultCase("frames_duplicated", "every frame sent twice for 1 s", "ride", _ride(), _sim_fault("duplicate", 1.0)),
     FaultCase("frames_out_of_order", "frames swapped in pairs for 1 s", "ride", _ride(), _sim_fault("reorder", 1.0)),
     FaultCase("marker_swap_2m", "one frame with the vehicle 2 m off", "ride", _ride(), _sim_fault("marker_swap", 0.0, 2.0)),
-    FaultCase("thrust_step_0.5N", "thrust disturbance steps by +0.5 N (above b_max) for good", "ride", _ride(),
-              _sim_fault("thrust_step", 0.0, 0.5)),
+    # +0.5 N on the bench's +0.1 N is 0.6 N against b_max = 0.39 N (the bound the flight
+    # configuration derives from the stated uncertainties): beyond what the law's estimator is
+    # stated to handle, so the flight code's estimator-saturation check (b_hat past b_max for
+    # saturation_persist_s) is the designed outcome: HOLD, then land, named in the log. A
+    # ride-through would mean the check failed to see a disturbance outside its bound.
+    FaultCase("thrust_step_0.5N", "thrust disturbance steps by +0.5 N (above b_max) for good", "failsafe", LAND_SAT,
+              _sim_fault("thrust_step", 0.0, 0.5), reason_words=("estimator saturated",)),
     FaultCase("gust", "a 3 m/s gust along x for 2 s", "ride", _ride(), _sim_fault("gust", 2.0, 3.0)),
     FaultCase("battery_sag", "thrust lost 0.4 N over 5 s (battery sag)", "ride", _ride(), _sim_fault("battery_sag", 5.0, 0.4)),
     FaultCase("load_30pct_heavier", "the load 30 % heavier than configured", "ride", _ride(), lambda ctx: None,
@@ -164,6 +171,16 @@ FAULTS: list[FaultCase] = [
               reason_words=("mocap lost", "vehicle pose")),
     FaultCase("mavlink_loss_10pct", "MAVLink 10 % packet loss both ways for 6 s", "ride", _ride(), _mav_loss(0.10, 6.0),
               mav_relay=True),
+    # 50 % loss: PX4 stays in OFFBOARD (the 250 Hz setpoints still arrive at ~125 Hz, far above
+    # the 2 Hz it needs; COM_OF_LOSS_T = 1 s would take 250 losses in a row), so the vehicle's
+    # own failsafe must not trigger and the app has no reason to end the mission. MAVSDK may
+    # report the heartbeat lost (1 Hz HEARTBEATs, its 3 s timeout: 3 losses in a row, 1 in 8
+    # per 3 s); the supervisor notes it and can do nothing else (no action reaches a vehicle it
+    # does not hear). What the loss costs is the setpoints' age: each is held one period more
+    # on average, tens of milliseconds at the tail, against the pitch loop's delay margin. The
+    # expectation stays a ride-through with the nominal bound: a lab flies through a lossy radio
+    # only if the error stays bounded as stated, and a failure here says the loop's delay
+    # margin, not the expectation, is what to fix.
     FaultCase("mavlink_loss_50pct", "MAVLink 50 % packet loss both ways for 6 s", "ride", _ride(), _mav_loss(0.50, 6.0),
               mav_relay=True),
     FaultCase("mavlink_cut", "MAVLink link cut both ways for good", "failsafe", LAND_PX4, _mav_cut,
