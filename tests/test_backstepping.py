@@ -13,8 +13,8 @@ import pytest
 from app.core.backstepping import backstepping_kernel
 from app.core.controller import ControllerFault, SlungLoadController, get_kernel
 from app.core.feasibility import equilibrium
-from app.core.params import BacksteppingGains, EstimatorParams, SystemParams
-from app.core.reference import CircleReference, RefSample, WaypointReference
+from app.core.params import BacksteppingGains, SystemParams
+from app.core.reference import CircleReference, WaypointReference
 from sim.paper_model import paper_rhs
 
 SYS = SystemParams()

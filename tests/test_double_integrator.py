@@ -1,6 +1,5 @@
 """Law (18): Omega, sigma/rho, the analytic partials against finite differences, V and W."""
 
-import math
 
 import numpy as np
 import pytest

@@ -1,7 +1,6 @@
 """Disturbance estimator: the Cai projection's bound and monotonicity, and b_hat converging in
 a closed loop run by the stateful flight controller (zero-order hold at 200 Hz)."""
 
-import math
 
 import numpy as np
 import pytest

@@ -3,7 +3,6 @@ broken condition with its reason, time, value and limit."""
 
 import math
 
-import numpy as np
 import pytest
 
 from app.core.feasibility import check_feasibility, equilibrium

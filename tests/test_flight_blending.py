@@ -5,7 +5,6 @@ reference."""
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import pytest

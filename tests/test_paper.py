@@ -1,7 +1,6 @@
 """`slung paper`: the seed's Sec. VII reproduced with the paper's criteria, through the CLI."""
 
 import json
-import math
 
 import numpy as np
 import pytest

@@ -19,8 +19,7 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.offboard import AttitudeRate
 from mavsdk.plugins.telemetry import FlightMode
 
-from app.core.frames import wrap_pi
-from test_px4_mavsdk import _armed_soon, _flight_mode_soon, app_link, bench, plugins, take_off
+from test_px4_mavsdk import _flight_mode_soon, app_link, bench, plugins, take_off
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 

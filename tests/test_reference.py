@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from conftest import REF_FIELDS, assert_reference_derivatives
 
-from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, S1_MAX, S2_MAX
+from app.core.reference import CircleReference, HoldReference, WaypointReference, S1_MAX
 
 FIELDS = REF_FIELDS
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import asyncio
 import dataclasses as dc
 import math
-import time
 
 import numpy as np
 import pytest

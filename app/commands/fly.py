@@ -692,7 +692,6 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
 
 
 def run(args: argparse.Namespace) -> int:
-    import asyncio
 
     try:
         plan = build_plan(args)

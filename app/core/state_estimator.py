@@ -85,7 +85,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba.extending import register_jitable
 
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.params import G_M_S2
 from app.core.validation import all_finite, check_number
 

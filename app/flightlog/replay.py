@@ -43,7 +43,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 import numpy as np
 
 from app.core.flight_config import FlightConfig
-from app.core.flight import Command, FlightComputer, VehicleStatus, make_flight_computer
+from app.core.flight import Command, VehicleStatus, make_flight_computer
 from app.core.mission import MissionSpec, mission_from_dict
 from app.core.phases import Action
 from app.flightlog.reader import FlightLog
