@@ -140,6 +140,17 @@ def random_unit_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
 REPO = Path(__file__).resolve().parents[1]
 
 
+def floor_mission_toml(description: str, reference: str) -> str:
+    """A bench scenario file like sim/scenarios/bench.toml (load on the floor at (0.3, 0), the
+    bench's 0.1 N thrust bias, set-down where it started) with its own ``[mission.reference]``
+    body (``reference``: TOML lines), for the real-time tests that fly shorter missions."""
+    return (f'[scenario]\ndescription = "{description}"\ninitial = "landed"\n'
+            'vehicle_start_m = [0.0, 0.0]\nload_start_m = [0.3, 0.0, 0.0]\n\n'
+            '[disturbance]\nthrust_bias_n = 0.1\n\n'
+            '[mission]\nstart = "floor"\nsetdown_xy_m = [0.3, 0.0]\n\n'
+            f'[mission.reference]\n{reference.strip()}\n')
+
+
 def _kill_group(proc: subprocess.Popen) -> None:
     """SIGKILL the process group of ``proc`` (its own, see start_new_session) and reap it."""
     if proc.poll() is None:

@@ -39,6 +39,7 @@ from app.flightlog import read_log
 from app.flightlog.replay import REPLAY_TOLERANCE, replay
 from sim.bench.rig import Bench, BenchError
 from sim.bench.relays import UdpRelay
+from conftest import floor_mission_toml
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240)]
 
@@ -162,26 +163,15 @@ def _log(bench: Bench):
 
 #: the bench's default mission (sim/scenarios/bench.toml) with a quarter of its lap: the same
 #: floor-to-floor phases, processes and log, 9 s less of real-time tracking
-SHORT_BENCH_MISSION = """[scenario]
-description = "bench, short: lift-off, a quarter lap of a 0.5 m circle at 1 m, set-down, land"
-initial = "landed"
-vehicle_start_m = [0.0, 0.0]
-load_start_m = [0.3, 0.0, 0.0]
-
-[disturbance]
-thrust_bias_n = 0.1
-
-[mission]
-start = "floor"
-setdown_xy_m = [0.3, 0.0]
-
-[mission.reference]
+SHORT_BENCH_MISSION = floor_mission_toml(
+    "bench, short: lift-off, a quarter lap of a 0.5 m circle at 1 m, set-down, land",
+    """
 kind = "circle"
 center_m = [0.3, 0.0, 1.0]
 radius_m = 0.5
 rev_per_s = 0.08333333333333333
 duration_s = 3.0
-"""
+""")
 
 
 # ---------------------------------------------------------------------------------------------

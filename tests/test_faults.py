@@ -21,6 +21,7 @@ from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.mission import Geofence
 from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault
 from sim.bench.relays import TcpRelay, UdpRelay
+from conftest import floor_mission_toml
 
 pytestmark = pytest.mark.realtime
 
@@ -28,24 +29,13 @@ REPO = Path(__file__).resolve().parents[1]
 #: see tests/test_soak.py: a machine this busy cannot fly the real-time bench reliably
 SWAMPED_LOAD_PER_CORE = 2.0
 
-SHORT_MISSION = """[scenario]
-description = "faults CI: lift-off, 6 s hold at 1 m, set-down, land"
-initial = "landed"
-vehicle_start_m = [0.0, 0.0]
-load_start_m = [0.3, 0.0, 0.0]
-
-[disturbance]
-thrust_bias_n = 0.1
-
-[mission]
-start = "floor"
-setdown_xy_m = [0.3, 0.0]
-
-[mission.reference]
+SHORT_MISSION = floor_mission_toml(
+    "faults CI: lift-off, 6 s hold at 1 m, set-down, land",
+    """
 kind = "hold"
 position_m = [0.3, 0.0, 1.0]
 duration_s = 6.0
-"""
+""")
 
 
 class _FakeSim:
