@@ -38,11 +38,13 @@ def test_bad_flags_and_missing_body_exit_2_with_a_clear_message():
     err = p.stderr
     assert p.returncode == 2 and "ROLE=NAME" in err
     with QtmServer(["quad"], ["ball"], port=0) as srv:
-        p = _bridge("--qtm", f"127.0.0.1:{srv.port}", "--body", "vehicle=quad", "--body", "load=bucket",
+        # the vehicle's body is required (a configured load QTM does not serve is published
+        # untracked, for a bare vehicle; the app's pre-flight refuses a slung flight without it)
+        p = _bridge("--qtm", f"127.0.0.1:{srv.port}", "--body", "vehicle=drone", "--body", "load=ball",
                     "--listen", f"tcp/127.0.0.1:{free_local_port()}", "--quiet")
         err = p.stderr
     assert p.returncode == 2
-    assert "load=bucket" in err and "'quad'" in err and "'ball'" in err
+    assert "vehicle=drone" in err and "'quad'" in err and "'ball'" in err
     # the zenoh endpoint already taken (a second bridge): one clear line, no traceback
     with socket.socket() as busy:
         busy.bind(("127.0.0.1", 0))
