@@ -1,9 +1,11 @@
 # Two commands do all the set-up on a fresh machine:
 #   make bench   creates .venv, installs the project, runs the main job
-#   make test    creates .venv if needed, installs the dev extras, runs the whole suite: the
-#                simulated-time tests on TEST_WORKERS cores (pytest-xdist), then the real-time
-#                ones (marker `realtime`: real processes, wall-clock timing) one at a time; both
-#                parts always run and both must pass. `pytest -q` alone runs everything serially.
+#   make test    creates .venv if needed, installs the dev extras, runs the whole suite in two
+#                parts at once: the real-time tests (marker `realtime`: real processes,
+#                wall-clock timing) one at a time at normal priority, and beside them the
+#                simulated-time tests on TEST_WORKERS workers (pytest-xdist) at the lowest CPU
+#                priority (nice 19), so they only take the CPU the real-time ones leave idle;
+#                both must pass. `pytest -q` alone runs everything serially.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -32,14 +34,15 @@ bench: $(STAMP)
 	$(VENV)/bin/slung bench
 
 test: $(STAMP_DEV)
-	@status=0; t0=$$(date +%s); \
-	echo "== simulated-time tests, $(TEST_WORKERS) workers"; \
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime" $(PYTEST_ARGS) || status=1; \
-	t1=$$(date +%s); \
-	echo "== real-time tests, one at a time"; \
-	$(PY) -m pytest -q -m realtime $(PYTEST_ARGS) || status=1; \
-	t2=$$(date +%s); \
-	echo "== make test: simulated-time $$((t1 - t0)) s, real-time $$((t2 - t1)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
+	@t0=$$(date +%s); simlog=$$(mktemp); \
+	( nice -n 19 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime" $(PYTEST_ARGS) \
+	    > $$simlog 2>&1; echo $$? >> $$simlog.rc ) & simpid=$$!; \
+	echo "== real-time tests, one at a time (simulated-time tests beside them, $(TEST_WORKERS) workers, nice 19)"; \
+	rt=0; $(PY) -m pytest -q -m realtime $(PYTEST_ARGS) || rt=1; \
+	t1=$$(date +%s); wait $$simpid; t2=$$(date +%s); \
+	echo "== simulated-time tests"; cat $$simlog; st=$$(cat $$simlog.rc); rm -f $$simlog $$simlog.rc; \
+	status=$$( [ $$rt = 0 ] && [ "$$st" = 0 ] && echo 0 || echo 1); \
+	echo "== make test: real-time part $$((t1 - t0)) s, all done at $$((t2 - t0)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
 	exit $$status
 
 clean:
