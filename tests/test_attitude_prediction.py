@@ -71,3 +71,20 @@ def test_a_clock_that_goes_back_starts_the_history_again():
     cr.record(0.0, (1.0, 0.0, 0.0))
     q = cr.predict((1.0, 0.0, 0.0, 0.0), 0.0, 0.01)
     np.testing.assert_allclose(q, _axis_angle((1, 0, 0), 0.01), atol=1e-12)
+
+
+def test_attitude_to_fly_prefers_a_usable_autopilot_estimate_then_the_predicted_mocap_one():
+    from app.core.attitude_prediction import attitude_to_fly
+
+    rates = CommandedRates(rate_lag_s=0.0)
+    rates.record(0.0, (1.0, 0.0, 0.0))  # 1 rad/s roll
+    mocap = np.array([1.0, 0.0, 0.0, 0.0])
+    ap = (0.0, 1.0, 0.0, 0.0)
+    assert attitude_to_fly(rates, 0.01, mocap, True, 0.01, ap) == ap
+    # unusable autopilot estimates: NaN, too short, not numbers -> the mocap one, predicted
+    for bad in ((math.nan, 0.0, 0.0, 1.0), (0.1, 0.0, 0.0, 0.0), (1.0, 0.0, 0.0), ("a", 0, 0, 0)):
+        q = attitude_to_fly(rates, 0.01, mocap, True, 0.01, bad)
+        assert 2.0 * math.atan2(q[1], q[0]) == pytest.approx(0.01, rel=1e-9), bad
+    # not tracked, or too old to predict: the mocap quaternion as it is
+    assert attitude_to_fly(rates, 0.01, mocap, False, 0.01) is mocap
+    assert attitude_to_fly(rates, 0.2, mocap, True, 0.2) is mocap

@@ -28,11 +28,43 @@ from __future__ import annotations
 import math
 from collections import deque
 
+import numpy as np
+
 #: setpoints kept [count]: 64 ticks cover 0.256 s at 250 Hz, 0.128 s at 500 Hz (the flight
 #: code rejects a vehicle sample older than 0.1 s)
 HISTORY_LEN = 64
 #: how late the autopilot's rate loop follows a body-rate setpoint [s] (see the module docstring)
 RATE_LAG_S = 0.02
+#: a mocap attitude older than this is not predicted (the flight code rejects the sample) [s]
+MAX_PREDICTION_AGE_S = 0.1
+
+
+def quat_floats(q) -> tuple | None:
+    """A quaternion's 4 components as Python floats, or None when it is not 4 numbers."""
+    if type(q) is np.ndarray:
+        q = q.tolist() if q.shape == (4,) else ()
+    if len(q) != 4:
+        return None
+    try:
+        return float(q[0]), float(q[1]), float(q[2]), float(q[3])
+    except (TypeError, ValueError):
+        return None
+
+
+def attitude_to_fly(rates: "CommandedRates", now_s: float, mocap_quat, mocap_ok: bool, mocap_age_s: float,
+                    autopilot_quat=None):
+    """The attitude the attitude layer flies on at ``now_s``: the autopilot's estimate when it
+    gives a usable one (4 finite numbers, norm above 0.5); else the mocap quaternion, turned by
+    the rates commanded over its age when it is tracked and younger than
+    :data:`MAX_PREDICTION_AGE_S`; else the mocap quaternion as it is."""
+    if autopilot_quat is not None:
+        qa = quat_floats(autopilot_quat)
+        if qa is not None and all(math.isfinite(v) for v in qa) \
+                and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
+            return qa
+    if mocap_ok and 0.0 < mocap_age_s < MAX_PREDICTION_AGE_S:
+        return np.array(rates.predict(mocap_quat, now_s - mocap_age_s, now_s))
+    return mocap_quat
 
 
 class CommandedRates:

@@ -39,7 +39,7 @@ from dataclasses import replace
 import numpy as np
 
 from app.core.attitude import attitude_setpoint
-from app.core.attitude_prediction import CommandedRates
+from app.core.attitude_prediction import CommandedRates, attitude_to_fly
 from app.core.feasibility import check_feasibility
 from app.core.flight import Command, VehicleStatus
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, FlightConfig
@@ -188,14 +188,9 @@ class BareFlightComputer:
         est = self.last_estimate = self.estimator.estimate(now_s)
         dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
         self.last_now_s = now_s
-        q = est.vehicle_quat_wxyz
-        if status.attitude_quat_wxyz is not None:
-            qa = np.asarray(status.attitude_quat_wxyz, float)
-            if qa.shape == (4,) and all_finite(qa) and float(qa @ qa) > 0.25:
-                q = qa
-        if q is est.vehicle_quat_wxyz and est.vehicle_ok and 0.0 < est.vehicle_age_s < 0.1:
-            # the mocap attitude is vehicle_age_s old: turn it by the rates commanded since
-            q = np.array(self.commanded_rates.predict(q, now_s - est.vehicle_age_s, now_s))
+        # the autopilot's estimate, else the mocap attitude predicted over its age
+        q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
+                            status.attitude_quat_wxyz)
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
             self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])

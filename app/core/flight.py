@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from app.core.attitude import attitude_setpoint
-from app.core.attitude_prediction import CommandedRates
+from app.core.attitude_prediction import CommandedRates, attitude_to_fly
 from app.core.controller import ControllerFault, FlightController
 from app.core.envelope import LawScale, fit_law_scale
 from app.core.errors import ConfigurationError
@@ -111,18 +111,6 @@ def _norm3(v) -> float:
     """|v| of a 3-vector (scalar arithmetic: numpy's overhead dominates on 3 elements)."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     return math.sqrt(x * x + y * y + z * z)
-
-
-def _quat_floats(q) -> tuple | None:
-    """A quaternion's 4 components as Python floats, or None when it is not 4 numbers."""
-    if type(q) is np.ndarray:
-        q = q.tolist() if q.shape == (4,) else ()
-    if len(q) != 4:
-        return None
-    try:
-        return float(q[0]), float(q[1]), float(q[2]), float(q[3])
-    except (TypeError, ValueError):
-        return None
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
@@ -248,14 +236,9 @@ class FlightComputer:
         est = self.last_estimate = estimator.estimate(now_s)
         dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
         self.last_now_s = now_s
-        q = est.vehicle_quat_wxyz
-        if status.attitude_quat_wxyz is not None:
-            qa = _quat_floats(status.attitude_quat_wxyz)
-            if qa is not None and all_finite(qa) and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
-                q = qa  # the autopilot's estimate; a non-finite one falls back to the mocap attitude
-        if q is est.vehicle_quat_wxyz and est.vehicle_ok and 0.0 < est.vehicle_age_s < 0.1:
-            # the mocap attitude is vehicle_age_s old: turn it by the rates commanded since
-            q = np.array(self.commanded_rates.predict(q, now_s - est.vehicle_age_s, now_s))
+        # the autopilot's estimate, else the mocap attitude predicted over its age
+        q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
+                            status.attitude_quat_wxyz)
         if self.yaw_sp_rad is None and est.vehicle_ok:
             R = quat_to_rotmat(q)
             self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
