@@ -140,6 +140,24 @@ def random_unit_quaternions(rng: np.random.Generator, n: int) -> np.ndarray:
 REPO = Path(__file__).resolve().parents[1]
 
 
+def assert_every_message_valid(log) -> None:
+    """Every message of a read flight log (:func:`app.flightlog.reader.read_log`) is valid
+    against its channel's JSON schema (itself a valid Draft 2020-12 schema), and every message
+    of the file was checked."""
+    import jsonschema
+
+    n = 0
+    for topic in log.topics:
+        ch = log[topic]
+        jsonschema.Draft202012Validator.check_schema(ch.schema)
+        v = jsonschema.Draft202012Validator(ch.schema)
+        for rec in ch.records:
+            errs = list(v.iter_errors(rec))
+            assert not errs, f"{topic}: {errs[0].message}"
+            n += 1
+    assert n == log.message_count
+
+
 def floor_mission_toml(description: str, reference: str) -> str:
     """A bench scenario file like sim/scenarios/bench.toml (load on the floor at (0.3, 0), the
     bench's 0.1 N thrust bias, set-down where it started) with its own ``[mission.reference]``

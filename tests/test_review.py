@@ -13,10 +13,9 @@ import math
 import os
 from pathlib import Path
 
-import jsonschema
 import numpy as np
 import pytest
-from conftest import run_cli
+from conftest import assert_every_message_valid, run_cli
 
 from app.flightlog import read_log
 from app.flightlog import review as R
@@ -62,16 +61,7 @@ def test_summary_matches_golden_file(summary):
 
 
 def test_every_message_valid_against_its_channel_schema(log):
-    n = 0
-    for topic in log.topics:
-        ch = log[topic]
-        jsonschema.Draft202012Validator.check_schema(ch.schema)
-        v = jsonschema.Draft202012Validator(ch.schema)
-        for rec in ch.records:
-            errs = list(v.iter_errors(rec))
-            assert not errs, f"{topic}: {errs[0].message}"
-            n += 1
-    assert n == log.message_count
+    assert_every_message_valid(log)
 
 
 def test_phases_and_tracking_from_raw_channels(log, summary):

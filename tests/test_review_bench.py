@@ -17,12 +17,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import jsonschema
 import pytest
 
 from app.flightlog import read_log
 from app.flightlog import review as R
 from app.flightlog.replay import replay
+from conftest import assert_every_message_valid
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 LOG = DATA / "review_bench.mcap"
@@ -57,15 +57,7 @@ def test_bench_summary_matches_golden_file(log):
 
 
 def test_every_bench_message_valid_against_its_channel_schema(log):
-    n = 0
-    for topic in log.topics:
-        ch = log[topic]
-        v = jsonschema.Draft202012Validator(ch.schema)
-        for rec in ch.records:
-            errs = list(v.iter_errors(rec))
-            assert not errs, f"{topic}: {errs[0].message}"
-            n += 1
-    assert n == log.message_count
+    assert_every_message_valid(log)
 
 
 def test_replay_with_a_changed_gain_differs_on_the_bench_log(log):
