@@ -88,3 +88,12 @@ def test_core_imports_no_io_libraries():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "", f"app.core imported I/O libraries: {out.stdout.strip()}"
+
+
+def test_yaw_of_quat_is_the_zyx_heading():
+    from app.core.frames import euler_zyx_from_rotmat, quat_to_rotmat, rotmat_from_euler_zyx, rotmat_to_quat, yaw_of_quat
+
+    for roll, pitch, yaw in ((0.0, 0.0, 0.7), (0.3, -0.2, -2.5), (-0.5, 0.4, 3.0)):
+        q = rotmat_to_quat(rotmat_from_euler_zyx(roll, pitch, yaw))
+        assert yaw_of_quat(q) == pytest.approx(yaw, abs=1e-12)
+        assert yaw_of_quat(q) == euler_zyx_from_rotmat(quat_to_rotmat(q))[2]

@@ -44,7 +44,7 @@ from app.core.feasibility import check_feasibility
 from app.core.flight import Command, VehicleStatus
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, FlightConfig
 from app.core.flight_planning import PhasePlanner
-from app.core.frames import quat_to_rotmat
+from app.core.frames import yaw_of_quat
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
 from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
@@ -192,8 +192,7 @@ class BareFlightComputer:
         q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
                             status.attitude_quat_wxyz)
         if self.yaw_sp_rad is None and est.vehicle_ok:
-            R = quat_to_rotmat(q)
-            self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
+            self.yaw_sp_rad = yaw_of_quat(q)  # hold the heading the vehicle starts with
         yaw = self.yaw_sp_rad or 0.0
         airborne = status.armed and not status.landed
         action = self._transitions(now_s, est, status, abort, airborne)

@@ -57,7 +57,7 @@ from app.core.controller import ControllerFault, FlightController
 from app.core.envelope import LawScale, fit_law_scale
 from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
-from app.core.frames import quat_to_rotmat
+from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
 from app.core.flight_addons import drag_compensated, drag_feedforward_n, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
@@ -240,8 +240,7 @@ class FlightComputer:
         q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
                             status.attitude_quat_wxyz)
         if self.yaw_sp_rad is None and est.vehicle_ok:
-            R = quat_to_rotmat(q)
-            self.yaw_sp_rad = math.atan2(R[1, 0], R[0, 0])
+            self.yaw_sp_rad = yaw_of_quat(q)  # hold the heading the vehicle starts with
         yaw = self.yaw_sp_rad or 0.0
 
         airborne = status.armed and not status.landed

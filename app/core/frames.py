@@ -114,6 +114,14 @@ def quat_angle_between(a, b) -> float:
     return 2.0 * math.acos(min(1.0, d))
 
 
+def yaw_of_quat(q_wxyz) -> float:
+    """Yaw [rad] of a body -> world quaternion ``(w, x, y, z)``: the z-y'-x'' heading about the
+    world z axis from the world x axis (ENU/FLU: from +x, counter-clockwise; NED/FRD: from
+    north, clockwise)."""
+    R = quat_to_rotmat(q_wxyz)
+    return math.atan2(R[1, 0], R[0, 0])
+
+
 def euler_zyx_from_rotmat(R) -> tuple[float, float, float]:
     """(roll, pitch, yaw) [rad], intrinsic z-y'-x'' (aerospace) of a body->world matrix."""
     R = np.asarray(R, dtype=float)

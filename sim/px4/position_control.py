@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.frames import quat_conj, quat_mul, quat_to_rotmat, rotmat_to_quat
+from app.core.frames import quat_conj, quat_mul, rotmat_to_quat, yaw_of_quat
 from app.core.params import G_M_S2  # standard gravity [m/s^2]
 from sim.px4.params import ParamStore
 
@@ -158,5 +158,4 @@ class PositionController:
 
 def yaw_of_quat_ned(q_ned_frd) -> float:
     """Heading [rad] (NED, from north, clockwise) of an FRD->NED quaternion."""
-    R = quat_to_rotmat(q_ned_frd)
-    return math.atan2(R[1, 0], R[0, 0])
+    return yaw_of_quat(q_ned_frd)
