@@ -18,6 +18,7 @@ import logging
 import signal
 import sys
 
+from app.plumbing.gc_watch import freeze_startup_objects
 from app.plumbing.net import parse_host_port
 from mocap_bridge import keys, zenoh_config
 from mocap_bridge.bridge import Bridge
@@ -72,6 +73,9 @@ async def _main(cfg: BridgeConfig, settings: zenoh_config.ZenohSettings, quiet: 
         bridge = Bridge(cfg, session, status_stream=None if quiet else sys.stderr)
         if not quiet:
             print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)}", file=sys.stderr, flush=True)
+        # what is built so far lives until exit: full collections need not walk it (they stop
+        # the frame path while they run)
+        freeze_startup_objects()
         await bridge.run(stop)
         return 0
     finally:

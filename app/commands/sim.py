@@ -11,7 +11,6 @@ with ``--stats-json``, writes its figures (deadline misses, setpoint stream, cou
 from __future__ import annotations
 
 import argparse
-import gc
 import math
 import signal
 import sys
@@ -19,6 +18,7 @@ import threading
 import time
 
 
+from app.plumbing.gc_watch import freeze_startup_objects
 from app.plumbing.jsonsafe import write_json
 from app.plumbing.options import UsageError, check_option, check_output_file
 from sim.bench.runtime import DEFAULT_ALLOWED_SYSID, SimRuntime, build
@@ -149,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
             return 2
         # Everything built so far lives until exit: keep the collector from re-scanning it
         # (full collections otherwise pause every thread, the physics included).
-        gc.freeze()
+        freeze_startup_objects()
         # Threads hand the interpreter over every 0.5 ms instead of 5 ms, so a setpoint that
         # arrives while the physics thread computes waits at most about that long.
         sys.setswitchinterval(0.0005)

@@ -208,7 +208,11 @@ TELEMETRY_FIELDS: dict[str, dict] = {
     "status_text": {"severity": STR, "text": STR},
     # app.runtime.realtime: once a second
     "loop": {"ticks": INT, "overruns": INT, "resyncs": INT, "max_late_ms": NUM, "rate_hz": NUM,
-             "period_ns": INT, "lateness_ns": INT, "work_ns": INT},
+             "period_ns": INT, "lateness_ns": INT, "work_ns": INT,
+             # app.plumbing.gc_watch: the process's garbage collections since the flight began
+             "gc_gen0_collections": INT, "gc_gen1_collections": INT, "gc_gen2_collections": INT,
+             "gc_gen0_max_ms": NUM, "gc_gen1_max_ms": NUM, "gc_gen2_max_ms": NUM, "gc_total_ms": NUM,
+             "gc_long_pauses": INT},
     "mocap_clock": {"capture_clock_offset_s": NUM},
     "link": {"setpoints_sent": INT, "setpoint_rate_hz": NUM, "heartbeat_age_s": NUM, "connected": BOOL,
              "commands_refused": INT},

@@ -48,6 +48,7 @@ from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
 from app.core.validation import check_number
+from app.plumbing.gc_watch import GcPauses, freeze_startup_objects
 from app.runtime.loop import FlightLoop, Recorder
 from app.runtime.mavsdk_link import LinkRefused, MavsdkLink
 from app.runtime.mocap_in import MocapIn, MocapInConfig
@@ -349,10 +350,14 @@ class FlightApp:
         proc = psutil.Process()
         cpu0, wall0 = proc.cpu_times(), time.monotonic()
         floop = FlightLoop(self.computer, self.link, self.recorder)
+        # Everything built so far (modules, kernels, the mission's plan) lives until exit: keep the
+        # collector from walking it again (a full collection stops the loop for tens of ms).
+        frozen = freeze_startup_objects()
+        gcp = GcPauses().install()
         self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
                                  mocap_stats=self.mocap.stats, mocap_age_s=self.mocap.newest_age_s,
                                  resume_wait_max_s=0.03, resume_budget_s=0.92 * rt.stall_s,
-                                 wake=self.mocap.wake if rt.tick_on_frame else None)
+                                 wake=self.mocap.wake if rt.tick_on_frame else None, gc_pauses=gcp)
         self.supervisor = sup = Supervisor(SupervisorConfig(
             stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),
@@ -408,12 +413,14 @@ class FlightApp:
             if outcome is None and sup.heartbeat_lost and time.monotonic() - (sup._lost_since_ns or 0) * 1e-9 > 10.0:
                 outcome = (1, "autopilot link lost (the vehicle's own failsafe acts)")
         self.loop.stop()
+        gcp.remove()
         cpu1, wall1 = proc.cpu_times(), time.monotonic()
         code, reason = outcome
         figures = dict(self.loop.figures())
         figures.update(self.link.setpoint_figures())
         ms = self.mocap.stats()
         figures.update({f"mocap_{k}": v for k, v in ms.__dict__.items() if isinstance(v, int)})
+        figures.update(gcp.figures(), gc_frozen_objects=frozen)
         figures["cpu_pct"] = 100.0 * ((cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)) / max(wall1 - wall0, 1e-9)
         figures["vision_sent"] = self.link.counters.vision_sent
         figures["identification"] = self.computer.identification_summary()["text"]

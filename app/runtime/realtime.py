@@ -53,6 +53,7 @@ import numpy as np
 
 from app.core.validation import check_number
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
+from app.plumbing.gc_watch import GcPauses
 from app.plumbing.stats import percentiles
 from app.runtime.loop import FlightLoop
 
@@ -85,7 +86,7 @@ class RealtimeLoop:
                  mocap_age_s: Callable[[int], float] | None = None, resume_gap_s: float = 0.05,
                  resume_fresh_s: float = 0.05, resume_wait_max_s: float = 0.03, resume_budget_s: float = 0.23,
                  sleep: Callable[[float], None] = time.sleep, wake: WakeSignal | None = None,
-                 min_gap_ns: int | None = None):
+                 min_gap_ns: int | None = None, gc_pauses: GcPauses | None = None):
         check_number("rate_hz", rate_hz, lo=100.0, hi=500.0, lo_open=False)
         for k, v in (("resume_gap_s", resume_gap_s), ("resume_fresh_s", resume_fresh_s),
                      ("resume_wait_max_s", resume_wait_max_s), ("resume_budget_s", resume_budget_s)):
@@ -110,6 +111,10 @@ class RealtimeLoop:
         self._mocap_stats = mocap_stats
         self._wake = wake
         self._min_gap_ns = min_gap_ns
+        #: the process's garbage-collection timer: its figures go into the ``loop`` telemetry and
+        #: each pause >= its ``note_ms`` becomes a ``gc_pause`` event (once a second, on this thread)
+        self.gc_pauses = gc_pauses
+        self._gc_noted = 0
         self.schedule: DeadlineSchedule | None = None
         self.abort = False            # the flight computer's abort input (operator, supervisor)
         self.last_tick_ns: int | None = None
@@ -197,8 +202,18 @@ class RealtimeLoop:
         if rec is not None and now >= self._next_log_ns:
             self._next_log_ns = now + 1_000_000_000
             st = self.schedule.stats
-            rec.telemetry(now, "loop", {"ticks": st.ticks, "overruns": st.misses, "resyncs": st.resyncs,
-                                        "max_late_ms": st.max_late_ns * 1e-6, "rate_hz": self.rate_hz})
+            data = {"ticks": st.ticks, "overruns": st.misses, "resyncs": st.resyncs,
+                    "max_late_ms": st.max_late_ns * 1e-6, "rate_hz": self.rate_hz}
+            gcp = self.gc_pauses
+            if gcp is not None:
+                data.update(gcp.figures())
+                new = gcp.long_total - self._gc_noted
+                if new > 0:
+                    for t_ns, gen, ms in list(gcp.long)[-min(new, len(gcp.long)):]:
+                        rec.event(t_ns, "gc_pause", f"garbage collection (generation {gen}) stopped every "
+                                  f"thread for {ms:.1f} ms", "warning")
+                    self._gc_noted = gcp.long_total
+            rec.telemetry(now, "loop", data)
             if self.offset_s is not None:
                 data = {"capture_clock_offset_s": self.offset_s}
                 if self._mocap_stats is not None:
