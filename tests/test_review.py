@@ -252,3 +252,36 @@ def test_log_cut_before_the_first_tick(tmp_path):
     # cut before the first tick (and, depending on the metadata's size, before the configuration)
     assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
     assert "has no recorded ticks" in r.stderr or "has no flight configuration" in r.stderr, r.stderr
+
+
+def test_jitter_of_a_loop_ticking_on_frames_is_the_loops_own_figure(log):
+    """Ticks on each mocap frame and at the fixed rate are unevenly spaced by design: the review
+    then reports the loop's lateness (its summary), not |period - nominal|, and infers the mode
+    from the extra ticks when the summary is missing (a log cut short)."""
+    import copy
+    import dataclasses
+
+    from app.flightlog.reader import ChannelData
+
+    sp = copy.deepcopy(log["/setpoint"])
+    t = [r["sent_ns"] for r in sp.records]
+    # two ticks per 10 ms period, 3 ms and 7 ms apart
+    for i, r in enumerate(sp.records):
+        r["sent_ns"] = t[0] + (i // 2) * 10_000_000 + (i % 2) * 3_000_000
+    sp.log_time_list = [r["sent_ns"] for r in sp.records]
+    chans = dict(log.channels, **{"/setpoint": sp})
+    summ = ChannelData("/telemetry/loop_summary", "slung.LoopSummaryTelemetry", {},
+                       [{"t_ns": log.end_ns, "rate_hz": 100.0, "tick_on_frame": True, "period_jitter_p99_ms": 0.7}],
+                       [log.end_ns])
+    woken = R.summarize(dataclasses.replace(log, channels=dict(chans, **{"/telemetry/loop_summary": summ})))["link"]
+    assert woken["tick_on_frame"] and woken["jitter_p99_ms"] == 0.7 and woken["period_nominal_ms"] == pytest.approx(10.0)
+    assert woken["gap_max_ms"] == pytest.approx(7.0, abs=1e-6) and woken["late_ticks"] == 0
+    # without the summary (the loop's once-a-second telemetry has the rate): twice the rate's
+    # ticks -> ticking on frames; the lateness is not in the log
+    loop = ChannelData("/telemetry/loop", "slung.LoopTelemetry", {}, [{"t_ns": log.end_ns, "rate_hz": 100.0}],
+                       [log.end_ns])
+    cut = R.summarize(dataclasses.replace(log, channels=dict(chans, **{"/telemetry/loop": loop})))["link"]
+    assert cut["tick_on_frame"] and cut["jitter_p99_ms"] is None  # unknown: null in the summary
+    # the same stream on a fixed grid would have read as 3-7 ms of jitter
+    grid = R.summarize(log)["link"]
+    assert not grid["tick_on_frame"] and grid["jitter_p99_ms"] < 0.5

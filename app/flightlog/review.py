@@ -23,9 +23,12 @@ Times are seconds from the first tick of the log (``t [s]``). Quantities:
 * mocap: frame rate, frame-number gaps, the longest interval between capture times, capture ->
   receive latency (receive time minus capture time minus the capture clock offset), residuals
   and the share of frames each body was tracked;
-* link: setpoint rate and period jitter (|period - nominal|), refused commands, status texts;
-  loop: overruns reported by the runtime (``/telemetry/loop``) and tick periods over 1.5
-  nominal; battery: first and last voltage and remaining charge.
+* link: setpoint rate, the longest gap between setpoints, refused commands, status texts, and
+  the period jitter: on a fixed grid ``|period - 1/rate|``; when the loop ticks on each mocap
+  frame (and at the fixed rate without one) the spacing is uneven by design, so the jitter is
+  the loop's own figure, each tick's start behind its due time (``/telemetry/loop_summary``);
+  loop: overruns reported by the runtime (``/telemetry/loop``) and setpoint gaps over 1.5
+  periods of the loop's rate; battery: first and last voltage and remaining charge.
 """
 
 from __future__ import annotations
@@ -291,20 +294,38 @@ def summarize(log: FlightLog) -> dict:
     s["mocap"] = mo
     # link and loop
     li: dict = {}
+    lp = log.get("/telemetry/loop")
+    summ = log.get("/telemetry/loop_summary")
+    summary = summ.records[-1] if summ is not None and len(summ) else {}
+    rate_cfg = summary.get("rate_hz")
+    if rate_cfg is None and lp is not None and len(lp) and "rate_hz" in lp.fields():
+        rate_cfg = lp.records[-1].get("rate_hz")
     if "setpoint" in d:
         sp = d["setpoint"]
         per = sp["period_ms"][1:]
-        nominal = float(np.median(per)) if per.size else math.nan
-        jit = np.abs(per - nominal)
-        li = {"setpoints": int(sp["t_s"].size),
-              "rate_hz": (sp["t_s"].size - 1) / float(sp["t_s"][-1] - sp["t_s"][0]) if sp["t_s"].size > 1 else math.nan,
-              "period_nominal_ms": nominal, "jitter_p99_ms": _pct(jit, 99), "jitter_max_ms": _stat_max(jit),
+        # the loop's fixed rate when the log has it (the median period otherwise)
+        nominal = 1e3 / float(rate_cfg) if rate_cfg else (float(np.median(per)) if per.size else math.nan)
+        rate = (sp["t_s"].size - 1) / float(sp["t_s"][-1] - sp["t_s"][0]) if sp["t_s"].size > 1 else math.nan
+        woken = summary.get("tick_on_frame")
+        if woken is None:  # a log cut short (no summary): ticking on frames shows as extra ticks
+            woken = bool(rate_cfg) and rate > 1.1 * float(rate_cfg)
+        li = {"setpoints": int(sp["t_s"].size), "rate_hz": rate, "period_nominal_ms": nominal,
+              "tick_on_frame": bool(woken), "gap_max_ms": _stat_max(per),
+              # gaps the fixed-rate schedule should not leave: past 1.5 periods
               "late_ticks": int((per > 1.5 * nominal).sum()) if per.size else 0}
+        if woken:
+            # ticks start on frames and at the deadline: their spacing is uneven by design, so
+            # the jitter is each tick's start behind its due time (the loop's own figure)
+            li.update(jitter_basis="tick start behind its due time (frame or deadline)",
+                      jitter_p99_ms=summary.get("period_jitter_p99_ms", math.nan), jitter_max_ms=math.nan)
+        else:
+            jit = np.abs(per - nominal)
+            li.update(jitter_basis="|setpoint period - 1/rate|", jitter_p99_ms=_pct(jit, 99),
+                      jitter_max_ms=_stat_max(jit))
     li["refused"] = sum(1 for e in s["events"] if e["kind"] == "refused" or "refused" in e["text"].lower())
     st = log.get("/telemetry/status_text")
     li["status_texts"] = [{"t_s": (int(t) - t0) * 1e-9, "severity": r.get("severity"), "text": r.get("text")}
                           for t, r in zip(st.t_ns, st.records)] if st else []
-    lp = log.get("/telemetry/loop")
     if lp is not None and len(lp):
         last = lp.records[-1]
         li["loop_overruns"] = last.get("overruns")
@@ -392,11 +413,15 @@ def _format_rest(s: dict, L: list[str]) -> str:
         L.append("  (no mocap frames)")
     li = s["link"]
     L += ["", "link and loop"]
-    L += _table(["setpoints [-]", "rate [Hz]", "period [ms]", "jitter p99 [ms]", "jitter max [ms]",
+    L += _table(["setpoints [-]", "rate [Hz]", "period [ms]", "jitter p99 [ms]", "jitter max [ms]", "longest gap [ms]",
                  "late ticks (> 1.5 period) [-]", "loop overruns [-]", "refused commands [-]", "status texts [-]"],
                 [[_f(li.get("setpoints")), _f(li.get("rate_hz")), _f(li.get("period_nominal_ms")),
-                  _f(li.get("jitter_p99_ms")), _f(li.get("jitter_max_ms")), _f(li.get("late_ticks")),
-                  _f(li.get("loop_overruns")), _f(li.get("refused")), len(li.get("status_texts", []))]])
+                  _f(li.get("jitter_p99_ms")), _f(li.get("jitter_max_ms")), _f(li.get("gap_max_ms")),
+                  _f(li.get("late_ticks")), _f(li.get("loop_overruns")), _f(li.get("refused")),
+                  len(li.get("status_texts", []))]])
+    if li.get("jitter_basis"):
+        L.append(f"  jitter: {li['jitter_basis']}" + ("; ticks on each mocap frame and at the fixed rate"
+                                                     if li.get("tick_on_frame") else ""))
     for t in li.get("status_texts", [])[:20]:
         L.append(f"  status text at {t['t_s']:.3f} s [{t['severity']}]: {t['text']}")
     ba = s["battery"]
