@@ -467,3 +467,33 @@ def test_wait_mode_loses_nothing_when_the_caller_outruns_the_writer():
     assert len(log.events) == 15
     with pytest.raises(ValueError, match="when_full"):
         FlightRecorder(io.BytesIO(), {}, when_full="block")
+
+
+def test_selected_topics_and_streamed_records_match_the_full_read(tmp_path):
+    """read_log(topics=..., on_record=...): only the chosen channels are decoded, handed over in
+    file order instead of kept, with the same counts, times and truncation as a full read."""
+    buf = io.BytesIO()
+    status = VehicleStatus(armed=True, landed=False)
+    with FlightRecorder(buf, {"what": "stream test"}, chunk_size_bytes=4096, start_ns=0) as rec:
+        for k in range(300):
+            rec.tick(k * PERIOD_NS, _frames(k, 2 * k + 1, k * PERIOD_NS), status, _cmd(k), None, k * PERIOD_NS)
+    full = buf.getvalue()
+    for data in (full, full[:len(full) * 2 // 3]):
+        p = tmp_path / "x.mcap"
+        p.write_bytes(data)
+        whole = read_log(p)
+        only = read_log(p, topics={"/tick"})
+        assert set(only.channels) == {"/tick"} and only.channels["/tick"].records == whole["/tick"].records
+        got = []
+        streamed = read_log(p, topics={"/tick", "/setpoint"}, on_record=lambda t, ns, r: got.append((t, ns, r)))
+        assert not streamed.channels
+        for topic in ("/tick", "/setpoint"):
+            mine = [(ns, r) for t, ns, r in got if t == topic]
+            assert [r for _, r in mine] == whole[topic].records
+            assert [ns for ns, _ in mine] == list(whole[topic].t_ns)
+        for log in (only, streamed):
+            assert (log.message_count, log.start_ns, log.end_ns, log.truncated) == \
+                (whole.message_count, whole.start_ns, whole.end_ns, whole.truncated)
+    (tmp_path / "empty.mcap").write_bytes(b"")
+    with pytest.raises(ValueError, match="not an MCAP file"):
+        read_log(tmp_path / "empty.mcap")

@@ -405,40 +405,51 @@ def format_status(s: dict) -> str:
 def log_summary(path) -> dict:
     """The flight's short summary read back from its log: phases (time since the first, reason),
     load tracking error over the tracking phase (rms, max [m]), the lowest estimated tension in
-    the slung-load phases [N] and the final b_hat [N]. A log that does not read gives a note."""
-    import numpy as np
-
+    the slung-load phases [N] and the final b_hat [N]. A log that does not read gives a note.
+    The log is read in one pass in constant memory (a long flight's log is hundreds of MB)."""
     from app.core.phases import SLUNG_PHASES
     from app.flightlog import LogReadError, read_log
 
+    slung = {p.value for p in SLUNG_PHASES}
+    phases: list = []
+    acc = {"n": 0, "sq": 0.0, "max": None, "tmin": None, "bhat": None}
+
+    def on_record(topic: str, t_ns: int, r: dict) -> None:
+        if topic == "/phase":
+            phases.append((t_ns, r.get("phase"), r.get("reason", "")))
+        elif topic == "/reference":
+            e = r.get("load_err_m")
+            if r.get("phase") == "track" and e is not None:
+                try:
+                    v = math.sqrt(sum(float(x) * float(x) for x in e))
+                except (TypeError, ValueError):
+                    return
+                if math.isfinite(v):
+                    acc["n"] += 1
+                    acc["sq"] += v * v
+                    acc["max"] = v if acc["max"] is None else max(acc["max"], v)
+        elif topic == "/controller":
+            t = r.get("tension_est_n")
+            if r.get("phase") in slung and isinstance(t, (int, float)) and math.isfinite(t):
+                acc["tmin"] = t if acc["tmin"] is None else min(acc["tmin"], t)
+            b = r.get("b_hat_n")
+            acc["bhat"] = b if isinstance(b, (int, float)) else None
+
     try:
-        log = read_log(path)
+        log = read_log(path, topics={"/phase", "/reference", "/controller"}, on_record=on_record)
     except (LogReadError, OSError) as e:
         return {"log_note": f"log not read back: {e}"}
     out: dict = {}
-    ph = log.channels.get("/phase")
-    if ph is not None and len(ph):
-        t0 = int(ph.t_ns[0])
-        out["phases"] = [{"t_s": (int(t) - t0) * 1e-9, "phase": r.get("phase"), "reason": r.get("reason", "")}
-                         for t, r in zip(ph.t_ns, ph.records)]
+    if phases:
+        t0 = int(phases[0][0])
+        out["phases"] = [{"t_s": (int(t) - t0) * 1e-9, "phase": ph, "reason": why} for t, ph, why in phases]
         out["duration_s"] = (int(log.end_ns or t0) - t0) * 1e-9
-    ref = log.channels.get("/reference")
-    if ref is not None and len(ref):
-        err = np.asarray([np.linalg.norm(np.asarray(r["load_err_m"], dtype=float)) for r in ref.records
-                          if r.get("phase") == "track" and r.get("load_err_m") is not None])
-        err = err[np.isfinite(err)]
-        if err.size:
-            out["rms_err_m"], out["max_err_m"] = float(np.sqrt(np.mean(err**2))), float(err.max())
-    ctl = log.channels.get("/controller")
-    if ctl is not None and len(ctl):
-        slung = {p.value for p in SLUNG_PHASES}
-        ten = [r.get("tension_est_n") for r in ctl.records if r.get("phase") in slung]
-        ten = [t for t in ten if isinstance(t, (int, float)) and math.isfinite(t)]
-        if ten:
-            out["min_tension_n"] = float(min(ten))
-        b = ctl.records[-1].get("b_hat_n")
-        if isinstance(b, (int, float)):
-            out["bhat_final_n"] = float(b)
+    if acc["n"]:
+        out["rms_err_m"], out["max_err_m"] = math.sqrt(acc["sq"] / acc["n"]), float(acc["max"])
+    if acc["tmin"] is not None:
+        out["min_tension_n"] = float(acc["tmin"])
+    if acc["bhat"] is not None:
+        out["bhat_final_n"] = float(acc["bhat"])
     if log.truncated:
         out["log_note"] = log.note
     return out

@@ -20,9 +20,12 @@ from __future__ import annotations
 import io
 import json
 import math
+import mmap
+import os
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import orjson
@@ -206,13 +209,47 @@ def _complete_prefix(data: bytes) -> tuple[int, bool]:
     return end, False
 
 
-def read_log(path: str | Path) -> FlightLog:
-    """Read a flight log (complete or truncated by a crash); see the module docstring."""
+class _Prefix(io.RawIOBase):
+    """The first ``end`` bytes of a buffer (a memory-mapped file) as a stream, without a copy."""
+
+    def __init__(self, buf, end: int):
+        self._buf, self._end, self._pos = buf, end, 0
+
+    def readable(self) -> bool:
+        return True
+
+    def readinto(self, b) -> int:
+        n = min(len(b), self._end - self._pos)
+        if n <= 0:
+            return 0
+        b[:n] = self._buf[self._pos:self._pos + n]
+        self._pos += n
+        return n
+
+
+def read_log(path: str | Path, topics=None,
+             on_record: Callable[[str, int, dict], None] | None = None) -> FlightLog:
+    """Read a flight log (complete or truncated by a crash); see the module docstring.
+
+    ``topics`` (a set of channel topics) decodes only those channels' messages (the others are
+    still counted and timed); ``on_record(topic, log_time_ns, record)`` receives each decoded
+    message instead of keeping it in ``FlightLog.channels``, so a long flight's log is read
+    in constant memory (the file itself is memory-mapped, not copied)."""
     p = Path(path)
     try:
-        data = p.read_bytes()
-    except OSError as exc:
-        raise LogReadError(f"cannot read flight log {p}: {exc.strerror or exc}") from None
+        with open(p, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            data = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
+    except (OSError, ValueError) as exc:
+        raise LogReadError(f"cannot read flight log {p}: {getattr(exc, 'strerror', None) or exc}") from None
+    try:
+        return _read(p, data, topics, on_record)
+    finally:
+        if isinstance(data, mmap.mmap):
+            data.close()
+
+
+def _read(p: Path, data, topics, on_record) -> FlightLog:
     if len(data) < len(_MAGIC) or data[:len(_MAGIC)] != _MAGIC:
         raise LogReadError(f"{p} is not an MCAP file (bad or missing magic bytes)")
     end, footer = _complete_prefix(data)
@@ -223,12 +260,20 @@ def read_log(path: str | Path) -> FlightLog:
     count = 0
     t_min = t_max = None
     problem = ""
-    reader = StreamReader(io.BytesIO(data[:end]), validate_crcs=True)
+    reader = StreamReader(io.BufferedReader(_Prefix(data, end), 1 << 20), validate_crcs=True)
     try:
         for rec in reader.records:
             if isinstance(rec, Message):
                 ch = chans.get(rec.channel_id)
                 if ch is None:
+                    continue
+                count += 1
+                t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
+                t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
+                if topics is not None and ch.topic not in topics:
+                    continue
+                if on_record is not None:
+                    on_record(ch.topic, rec.log_time, orjson.loads(rec.data))
                     continue
                 cd = out.get(ch.topic)
                 if cd is None:
@@ -237,9 +282,6 @@ def read_log(path: str | Path) -> FlightLog:
                                                      json.loads(sch.data) if sch and sch.data else {})
                 cd.records.append(orjson.loads(rec.data))
                 cd.log_time_list.append(rec.log_time)
-                count += 1
-                t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
-                t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
