@@ -472,13 +472,19 @@ class FlightController:
 
     def step(self, dt_s: float, load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, q_world_flu,
              ref: RefSample, yaw_sp_rad: float, yaw_rate_ff_rad_s: float = 0.0) -> FlightOutput:
+        return self.step_floats(dt_s, _state_floats(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s),
+                                ref_floats(ref), q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s)
+
+    def step_floats(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
+                    yaw_rate_ff_rad_s: float = 0.0) -> FlightOutput:
+        """:meth:`step` with the state (p, v, P, V) and the reference (:func:`ref_floats`) as
+        flat Python floats (the flight computer's per-tick form)."""
         dt = float(dt_s)
         if not (dt >= 0.0 and math.isfinite(dt)):
             raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
-        args = pack_flight_args(
-            pack_control_args(load_pos_m, load_vel_m_s, vehicle_pos_m, vehicle_vel_m_s, ref, self.b_hat_n,
-                              self._consts1),
-            q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev, self._rdot, self._consts2)
+        args = pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
+                                q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
+                                self._rdot, self._consts2)
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:

@@ -53,13 +53,14 @@ import numpy as np
 
 from app.core.attitude import attitude_setpoint
 from app.core.attitude_prediction import CommandedRates, attitude_to_fly
-from app.core.controller import ControllerFault, FlightController
+from app.core.controller import ControllerFault, FlightController, ref_floats
 from app.core.envelope import LawScale, fit_law_scale
 from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.flight_addons import drag_compensated, drag_feedforward_n, force_integral_step, integral_shifted
+from app.core.flight_addons import (drag_compensated, drag_compensated_floats, drag_feedforward_floats,
+                                    force_integral_step, integral_shifted)
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
                                       smoothstep)
 from app.core.flight_model_input import model_input
@@ -346,9 +347,10 @@ class FlightComputer:
     def _phase_inputs(self, now_s, status, est: StateEstimate, out, abort) -> PhaseInputs:
         gf = self.mission.geofence
         breach = None
-        if est.vehicle_ok and not gf.contains(est.vehicle_pos_meas_m):
+        P, p = tuple(est.vehicle_pos_meas_m.tolist()), tuple(est.load_pos_m.tolist())
+        if est.vehicle_ok and not gf.contains(P):
             breach = f"vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
-        elif est.load_ok and not gf.contains(est.load_pos_m):
+        elif est.load_ok and not gf.contains(p):
             breach = f"load at {np.round(est.load_pos_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
         pre = self.preflight_failures
         if breach is not None and self.machine.phase == Phase.PREFLIGHT:
@@ -357,7 +359,7 @@ class FlightComputer:
             now_s=now_s, armed=status.armed, landed=status.landed,
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
-            vehicle_pos_m=tuple(est.vehicle_pos_meas_m.tolist()), load_pos_m=tuple(est.load_pos_m.tolist()),
+            vehicle_pos_m=P, load_pos_m=p,
             load_speed_m_s=_norm3(est.load_vel_m_s) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
@@ -619,22 +621,28 @@ class FlightComputer:
         return self.tracker.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
                                  1.0, acc_m_s2=est.vehicle_acc_m_s2, hover_with_load=True)
 
-    def _law_reference(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> RefSample:
-        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`): the
-        load drag folded in, shifted by the slow horizontal integral; advances the integral
-        force F_I. The integrals before this step are kept in ``_int_prev`` / ``_fint_prev``
-        for the anti-windup (the caller restores them when the law saturates)."""
+    def _law_reference(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> tuple:
+        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`), as
+        the 15 floats of :func:`app.core.controller.ref_floats`: the load drag folded in,
+        shifted by the slow horizontal integral; advances the integral force F_I. The
+        integrals before this step are kept in ``_int_prev`` / ``_fint_prev`` for the
+        anti-windup (the caller restores them when the law saturates)."""
         c = self.config
         k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
-        self._int_prev = self.load_int_m_s.copy()
-        ref_law, self.load_int_m_s = integral_shifted(drag_compensated(ref, k_l), est.load_pos_m, self.load_int_m_s,
-                                                      dt, c.load_integral_1_s, c.load_integral_max_m,
-                                                      ph != Phase.HANDOVER)
+        if c.load_integral_1_s > 0.0:  # the older reference-shift integral (off by default)
+            self._int_prev = self.load_int_m_s.copy()
+            ref_law, self.load_int_m_s = integral_shifted(drag_compensated(ref, k_l), est.load_pos_m,
+                                                          self.load_int_m_s, dt, c.load_integral_1_s,
+                                                          c.load_integral_max_m, ph != Phase.HANDOVER)
+            ref15 = ref_floats(ref_law)
+        else:  # integral_shifted leaves the reference and the (never modified) integral as they are
+            self._int_prev = self.load_int_m_s
+            ref15 = drag_compensated_floats(ref, k_l)
         self._fint_prev = self.load_force_int_n
         if c.load_force_integral_n_m_s > 0.0 and ph != Phase.HANDOVER:
             self.load_force_int_n = force_integral_step(self.load_force_int_n, est.load_pos_m, ref.pos_m, dt,
                                                         c.load_force_integral_n_m_s, c.load_force_integral_max_n)
-        return ref_law
+        return ref15
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
@@ -676,21 +684,22 @@ class FlightComputer:
             out["load_ref"] = ref
             if c.controller is Controller.SLUNG:
                 try:
-                    ref_law = self._law_reference(ref, est, dt, ph)
-                    fo = self.slung.step(dt, est.load_pos_m, est.load_vel_m_s, est.vehicle_pos_m, est.vehicle_vel_m_s,
-                                         q, ref_law, yaw)
+                    ref15 = self._law_reference(ref, est, dt, ph)
+                    state12 = (*est.load_pos_m.tolist(), *est.load_vel_m_s.tolist(), *est.vehicle_pos_m.tolist(),
+                               *est.vehicle_vel_m_s.tolist())
+                    fo = self.slung.step_floats(dt, state12, ref15, q, yaw)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                         self.load_force_int_n = self._fint_prev
                     # vehicle drag where the thrust acts; the load-drag term of the law's
                     # reference is taken back out of the vehicle's share (flight_addons)
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
-                    drag_ff = drag_feedforward_n(c.drag_ff_vehicle_n_s_m, est.vehicle_vel_m_s, c.system.vehicle_mass_kg,
-                                                 k_l, ref.vel_m_s)
+                    d0, d1, d2 = drag_feedforward_floats(c.drag_ff_vehicle_n_s_m, est.vehicle_vel_m_s,
+                                                         c.system.vehicle_mass_kg, k_l, ref.vel_m_s)
                     # U r + drag_ff + F_I, and drag_ff + F_I (anything added to U r: attitude
                     # recomputed below), per component on floats
-                    U_s, (r0, r1, r2) = fo.thrust_sent_n, fo.thrust_dir_sent_world.tolist()
-                    (d0, d1, d2), (i0, i1, i2) = drag_ff.tolist(), self.load_force_int_n.tolist()
+                    U_s, (r0, r1, r2) = fo.thrust_sent_n, self.slung._r_prev
+                    i0, i1, i2 = self.load_force_int_n.tolist()
                     F_slung = np.array(((U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2))
                     drag_ff = (d0 + i0, d1 + i1, d2 + i2)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input

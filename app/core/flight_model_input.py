@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from app.core.params import SystemParams, ThrustModelParams
-from app.core.state_estimator import StateEstimate, model_accelerations
+from app.core.state_estimator import StateEstimate, model_accelerations_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.validation import all_finite
 
@@ -24,12 +24,19 @@ from app.core.validation import all_finite
 def model_force_n(thrust_norm: float, thrust_model: ThrustModelParams, b_hat_n: float, q_wxyz,
                   force_integral_n: np.ndarray) -> np.ndarray:
     """Force the command puts on the vehicle [N, world]: ``(U(thrust_norm) + b_hat) z_body - F_I``."""
+    return np.array(_model_force_floats(thrust_norm, thrust_model, b_hat_n, q_wxyz, force_integral_n))
+
+
+def _model_force_floats(thrust_norm: float, thrust_model: ThrustModelParams, b_hat_n: float, q_wxyz,
+                        force_integral_n) -> tuple:
+    """:func:`model_force_n` as a tuple of 3 Python floats."""
     U = thrust_force_n(thrust_norm, thrust_model) + b_hat_n
-    w, x, y, z = (float(c) for c in q_wxyz)  # body z axis in world: quat_to_rotmat(q)[:, 2]
+    w, x, y, z = q_wxyz.tolist() if type(q_wxyz) is np.ndarray else (float(c) for c in q_wxyz)
+    # body z axis in world: quat_to_rotmat(q)[:, 2]
     f0, f1, f2 = force_integral_n.tolist() if type(force_integral_n) is np.ndarray else \
         (float(force_integral_n[0]), float(force_integral_n[1]), float(force_integral_n[2]))
     # per component on Python floats (numpy's overhead dominates on 3 elements)
-    return np.array((U * (2 * (x * z + w * y)) - f0, U * (2 * (y * z - w * x)) - f1, U * (1 - 2 * (x * x + y * y)) - f2))
+    return (U * (2 * (x * z + w * y)) - f0, U * (2 * (y * z - w * x)) - f1, U * (1 - 2 * (x * x + y * y)) - f2)
 
 
 def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, cable_length_m: float,
@@ -51,14 +58,14 @@ def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, 
 def model_input(est: StateEstimate, thrust_norm: float, q_wxyz, b_hat_n: float, force_integral_n: np.ndarray,
                 system: SystemParams, thrust_model: ThrustModelParams, floor_z_m: float, cable_length_id_m: float,
                 cable_length_min_m: float, drag_vehicle_n_s_m: float, drag_load_n_s_m: float):
-    """(vehicle, load) accelerations [m/s^2, world] to give the estimator, or None when they
-    are not finite."""
+    """(vehicle, load) accelerations [m/s^2, world], each a tuple of 3 Python floats, to give
+    the estimator, or None when they are not finite."""
     s = system
-    F = model_force_n(thrust_norm, thrust_model, b_hat_n, q_wxyz, force_integral_n)
+    F = _model_force_floats(thrust_norm, thrust_model, b_hat_n, q_wxyz, force_integral_n)
     d, taut, on_floor = cable_model(est, floor_z_m, cable_length_id_m, s.cable_length_m, cable_length_min_m)
-    aV, al = model_accelerations(F, s.vehicle_mass_kg, s.load_mass_kg, d, est.cable_dir,
-                                 est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut, on_floor,
-                                 drag_vehicle_n_s_m, drag_load_n_s_m, s.gravity_m_s2)
+    aV, al = model_accelerations_floats(F, s.vehicle_mass_kg, s.load_mass_kg, d, est.cable_dir,
+                                        est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut,
+                                        on_floor, drag_vehicle_n_s_m, drag_load_n_s_m, s.gravity_m_s2)
     if all_finite(aV) and all_finite(al):
         return aV, al
     return None

@@ -164,7 +164,7 @@ class PhaseParams:
             raise ValueError("PhaseParams.tension_min_frac must be < 1")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class PhaseInputs:
     """What the phase machine sees at one step (the flight code fills it every step).
 
@@ -204,6 +204,24 @@ class PhaseInputs:
     handover_refusal: str | None = None
     estimator_saturation: str | None = None
 
+    def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
+                 load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
+                 cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
+                 ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
+                 cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None):
+        # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
+        # several times slower; one is made every control step (the defaults are the fields')
+        d = self.__dict__
+        d["now_s"], d["armed"], d["landed"], d["vehicle_ok"], d["vehicle_age_s"] = (now_s, armed, landed, vehicle_ok,
+                                                                                   vehicle_age_s)
+        d["load_ok"], d["load_age_s"], d["vehicle_pos_m"], d["load_pos_m"] = load_ok, load_age_s, vehicle_pos_m, load_pos_m
+        d["load_speed_m_s"], d["cable_dist_m"], d["preflight_failures"] = load_speed_m_s, cable_dist_m, preflight_failures
+        d["segment_done"], d["tension_cmd_n"], d["ux_norm_n"], d["numeric_ok"] = (segment_done, tension_cmd_n, ux_norm_n,
+                                                                                  numeric_ok)
+        d["setpoint_violation"], d["abort"], d["geofence_breach"] = setpoint_violation, abort, geofence_breach
+        d["cable_length_est_m"], d["handover_refusal"], d["estimator_saturation"] = (cable_length_est_m, handover_refusal,
+                                                                                     estimator_saturation)
+
 
 @dataclass(frozen=True)
 class Transition:
@@ -213,12 +231,17 @@ class Transition:
     reason: str
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class PhaseDecision:
     phase: Phase
     action: Action
     reason: str
     entered: bool  # True on the step the phase was entered
+
+    def __init__(self, phase, action, reason, entered):
+        # as PhaseInputs: one is made every control step
+        d = self.__dict__
+        d["phase"], d["action"], d["reason"], d["entered"] = phase, action, reason, entered
 
 
 class PhaseMachine:

@@ -408,8 +408,6 @@ class StateEstimator:
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
         self.last_frame_number: int | None = None
         self.stats = EstimatorStats()
-        self.u_vehicle: np.ndarray | None = None
-        self.u_load: np.ndarray | None = None
         self._u_vehicle: tuple | None = None
         self._u_load: tuple | None = None
         self.offset_s = float(c.capture_clock_offset_s)  # capture clock -> flight clock [s]
@@ -452,11 +450,19 @@ class StateEstimator:
     def set_model_acceleration(self, vehicle_acc_m_s2=None, load_acc_m_s2=None) -> None:
         """Model accelerations [m/s^2, world] held from now until the next call (None: no
         model, the plain constant-acceleration filter). See :func:`model_accelerations`."""
-        self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
-        self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
-        # the same as float tuples for the filters' scalar arithmetic
-        self._u_vehicle = None if self.u_vehicle is None else tuple(self.u_vehicle.reshape(3).tolist())
-        self._u_load = None if self.u_load is None else tuple(self.u_load.reshape(3).tolist())
+        # kept as float tuples for the filters' scalar arithmetic
+        self._u_vehicle = _acc_floats(vehicle_acc_m_s2)
+        self._u_load = _acc_floats(load_acc_m_s2)
+
+    @property
+    def u_vehicle(self) -> np.ndarray | None:
+        """The vehicle's model acceleration held [m/s^2, world] (None: no model). A copy."""
+        return None if self._u_vehicle is None else np.array(self._u_vehicle)
+
+    @property
+    def u_load(self) -> np.ndarray | None:
+        """The load's model acceleration held [m/s^2, world] (None: no model). A copy."""
+        return None if self._u_load is None else np.array(self._u_load)
 
     # -- frames -----------------------------------------------------------------------------
     def _in_line(self, n: int, c_s: float) -> bool:
@@ -627,14 +633,24 @@ class StateEstimator:
             vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
             lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
-        arr = np.array
-        return _state_estimate(now_s, arr(o[9:12]), arr(o[12:15]), arr(o[15:18]), arr(o[18:21]), arr(o[21:24]),
-                               arr(o[0:3]), arr(o[3:6]), arr(o[6:9]), arr(o[24:27]), arr(o[27:30]), o[30], o[31],
+        # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
+        m = np.array(o[0:30]).reshape(10, 3)
+        return _state_estimate(now_s, m[3], m[4], m[5], m[6], m[7], m[0], m[1], m[2], m[8], m[9], o[30], o[31],
                                self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
 
 
 
 _ZERO_U = (0.0, 0.0, 0.0)
+
+
+def _acc_floats(v) -> tuple | None:
+    """A model acceleration as a tuple of 3 Python floats (None stays None); a tuple of 3
+    floats is taken as it is."""
+    if v is None:
+        return None
+    if type(v) is tuple and len(v) == 3 and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float:
+        return v
+    return tuple(np.asarray(v, float).reshape(3).tolist())
 
 
 @register_jitable
@@ -722,6 +738,17 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
     ``a_V = (F_V - T_c n)/M - g e3`` and ``a_l = (F_l + T_c n)/m - g e3``.
     Slack: ``a_V = F_V/M - g e3``; the load falls (``-g e3``) or rests (0) on the floor.
     """
+    aV, al = model_accelerations_floats(thrust_world_n, vehicle_mass_kg, load_mass_kg, cable_length_m, cable_dir,
+                                        cable_rate_rad_s, vehicle_vel_m_s, load_vel_m_s, taut, load_on_floor,
+                                        vehicle_drag_n_s_m, load_drag_n_s_m, g_m_s2)
+    return np.array(aV), np.array(al)
+
+
+def model_accelerations_floats(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
+                               cable_dir, cable_rate_rad_s, vehicle_vel_m_s, load_vel_m_s, taut: bool,
+                               load_on_floor: bool, vehicle_drag_n_s_m: float = 0.0, load_drag_n_s_m: float = 0.0,
+                               g_m_s2: float = G_M_S2):
+    """:func:`model_accelerations` as two tuples of 3 Python floats (the per-tick form)."""
     # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
     cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
@@ -737,12 +764,12 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
         nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
         ww = w0 * w0 + w1 * w1 + w2 * w2
         Tc = max((nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m), 0.0)
-        return (np.array(((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g_m_s2)),
-                np.array(((Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g_m_s2)))
-    aV = np.array((FV0 / M, FV1 / M, FV2 / M - g_m_s2))
+        return (((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g_m_s2),
+                ((Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g_m_s2))
+    aV = (FV0 / M, FV1 / M, FV2 / M - g_m_s2)
     if load_on_floor:
-        return aV, np.zeros(3)
-    return aV, np.array((Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2))
+        return aV, (0.0, 0.0, 0.0)
+    return aV, (Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2)
 
 
 def _floats3(v) -> tuple:
