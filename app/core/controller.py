@@ -130,6 +130,11 @@ class FltOut(IntEnum):
 #: Length of the tuple returned by :func:`flight_kernel`.
 N_FLIGHT_OUT = 54
 
+# the indices FlightController.step reads, as plain ints (an enum member's lookup costs more)
+_I_R, _I_B_HAT, _I_RDOT, _I_FLAGS = int(CtlOut.R), int(FltOut.B_HAT), int(FltOut.RDOT), int(FltOut.FLAGS)
+_I_RATE_SP, _I_THRUST_NORM, _I_THRUST_SENT = int(FltOut.RATE_SP), int(FltOut.THRUST_NORM), int(FltOut.THRUST_SENT)
+_I_ATTITUDE_ERROR, _I_TILT = int(FltOut.ATTITUDE_ERROR), int(FltOut.TILT)
+
 
 class ControllerFault(ValueError):
     """The control law is undefined at this state; the message says why. Fail safe."""
@@ -359,10 +364,6 @@ def pack_flight_args(control_args: tuple, q_world_flu, yaw_sp_rad: float, yaw_ra
             float(yaw_rate_ff_rad_s), dt_s, have_prev, *r_prev, *rdot_prev, *limit_consts)
 
 
-def _vec3(raw: tuple, i: int) -> tuple:
-    return (raw[i], raw[i + 1], raw[i + 2])
-
-
 class SlungLoadController:
     """Pure control step (the paper's Secs. IV-VI): no state, no clock.
 
@@ -493,20 +494,11 @@ class FlightController:
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
             raise ControllerFault(f"control law undefined: {why}")
-        self.b_hat_n = raw[FltOut.B_HAT]
-        self._r_prev = _vec3(raw, CtlOut.R)
-        self._rdot = _vec3(raw, FltOut.RDOT)
+        self.b_hat_n = raw[_I_B_HAT]
+        self._r_prev = raw[_I_R:_I_R + 3]
+        self._rdot = raw[_I_RDOT:_I_RDOT + 3]
         self._have_prev = 1.0
-        flags = raw[FltOut.FLAGS]
-        return FlightOutput(
-            rate_sp_frd_rad_s=np.array(_vec3(raw, FltOut.RATE_SP)),
-            thrust_norm=raw[FltOut.THRUST_NORM],
-            thrust_sent_n=raw[FltOut.THRUST_SENT],
-            thrust_dir_sent_world=np.array(self._r_prev),
-            thrust_limited=flags in (1.0, 3.0),
-            tilt_limited=flags >= 2.0,
-            b_hat_n=self.b_hat_n,
-            attitude_error_rad=raw[FltOut.ATTITUDE_ERROR],
-            tilt_rad=raw[FltOut.TILT],
-            control=ControlOutput(raw),
-        )
+        flags = raw[_I_FLAGS]
+        return FlightOutput(np.array(raw[_I_RATE_SP:_I_RATE_SP + 3]), raw[_I_THRUST_NORM], raw[_I_THRUST_SENT],
+                            np.array(self._r_prev), flags in (1.0, 3.0), flags >= 2.0, self.b_hat_n,
+                            raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw))

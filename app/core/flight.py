@@ -70,7 +70,7 @@ from app.core.mocap_types import MocapFrame
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
 from app.core.phases import (SLUNG_PHASES, Action, Phase, PhaseInputs, PhaseMachine, PhaseParams)
 from app.core.reference import HoldReference, RefSample
-from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
+from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
@@ -347,7 +347,8 @@ class FlightComputer:
     def _phase_inputs(self, now_s, status, est: StateEstimate, out, abort) -> PhaseInputs:
         gf = self.mission.geofence
         breach = None
-        P, p = tuple(est.vehicle_pos_meas_m.tolist()), tuple(est.load_pos_m.tolist())
+        f = estimate_floats(est)
+        P, p = f[0:3], f[9:12]
         if est.vehicle_ok and not gf.contains(P):
             breach = f"vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
         elif est.load_ok and not gf.contains(p):
@@ -360,7 +361,7 @@ class FlightComputer:
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
             vehicle_pos_m=P, load_pos_m=p,
-            load_speed_m_s=_norm3(est.load_vel_m_s) if est.load_ok else math.inf,
+            load_speed_m_s=_norm3(f[12:15]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
@@ -596,7 +597,7 @@ class FlightComputer:
             self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
         f_geom = (est.cable_dist_m - (d - 0.05)) / 0.05
 
-        f_height = (float(est.load_pos_m[2]) - self.mission.floor_z_m) / 0.03
+        f_height = (estimate_floats(est)[11] - self.mission.floor_z_m) / 0.03
         return min(max(min(f_geom, f_height), 0.0), 1.0)
 
     def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None, damp=True):
@@ -640,7 +641,7 @@ class FlightComputer:
             ref15 = drag_compensated_floats(ref, k_l)
         self._fint_prev = self.load_force_int_n
         if c.load_force_integral_n_m_s > 0.0 and ph != Phase.HANDOVER:
-            self.load_force_int_n = force_integral_step(self.load_force_int_n, est.load_pos_m, ref.pos_m, dt,
+            self.load_force_int_n = force_integral_step(self.load_force_int_n, estimate_floats(est)[9:12], ref.pos_m, dt,
                                                         c.load_force_integral_n_m_s, c.load_force_integral_max_n)
         return ref15
 
@@ -685,8 +686,8 @@ class FlightComputer:
             if c.controller is Controller.SLUNG:
                 try:
                     ref15 = self._law_reference(ref, est, dt, ph)
-                    state12 = (*est.load_pos_m.tolist(), *est.load_vel_m_s.tolist(), *est.vehicle_pos_m.tolist(),
-                               *est.vehicle_vel_m_s.tolist())
+                    ef = estimate_floats(est)
+                    state12 = ef[9:15] + ef[18:24]  # p, v, and the taut-cable P, V
                     fo = self.slung.step_floats(dt, state12, ref15, q, yaw)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
@@ -694,7 +695,7 @@ class FlightComputer:
                     # vehicle drag where the thrust acts; the load-drag term of the law's
                     # reference is taken back out of the vehicle's share (flight_addons)
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
-                    d0, d1, d2 = drag_feedforward_floats(c.drag_ff_vehicle_n_s_m, est.vehicle_vel_m_s,
+                    d0, d1, d2 = drag_feedforward_floats(c.drag_ff_vehicle_n_s_m, ef[21:24],
                                                          c.system.vehicle_mass_kg, k_l, ref.vel_m_s)
                     # U r + drag_ff + F_I, and drag_ff + F_I (anything added to U r: attitude
                     # recomputed below), per component on floats

@@ -16,7 +16,7 @@ import math
 import numpy as np
 
 from app.core.params import SystemParams, ThrustModelParams
-from app.core.state_estimator import StateEstimate, model_accelerations_floats
+from app.core.state_estimator import StateEstimate, estimate_floats, model_accelerations_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.validation import all_finite
 
@@ -45,12 +45,13 @@ def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, 
     known (then taut within 1 cm of it, off the floor); before, the configured length, and a
     load off the floor on a cable no shorter than the tolerance allows (``cable_length_min_m``)
     counts as hanging."""
-    on_floor = float(est.load_pos_m[2]) < floor_z_m + 0.01
+    lz = float(est.load_pos_m[2])
+    on_floor = lz < floor_z_m + 0.01
     d_id = cable_length_id_m
     if math.isfinite(d_id):
         return d_id, est.cable_dist_m > d_id - 0.01 and not on_floor, on_floor
     d = cable_length_m
-    taut = est.cable_dist_m > min(d, cable_length_min_m) - 0.01 and float(est.load_pos_m[2]) > floor_z_m + 0.03 \
+    taut = est.cable_dist_m > min(d, cable_length_min_m) - 0.01 and lz > floor_z_m + 0.03 \
         if est.cable_dist_m < d - 0.01 else not on_floor
     return d, taut, on_floor
 
@@ -63,9 +64,9 @@ def model_input(est: StateEstimate, thrust_norm: float, q_wxyz, b_hat_n: float, 
     s = system
     F = _model_force_floats(thrust_norm, thrust_model, b_hat_n, q_wxyz, force_integral_n)
     d, taut, on_floor = cable_model(est, floor_z_m, cable_length_id_m, s.cable_length_m, cable_length_min_m)
-    aV, al = model_accelerations_floats(F, s.vehicle_mass_kg, s.load_mass_kg, d, est.cable_dir,
-                                        est.cable_rate_rad_s, est.vehicle_vel_meas_m_s, est.load_vel_m_s, taut,
-                                        on_floor, drag_vehicle_n_s_m, drag_load_n_s_m, s.gravity_m_s2)
+    f = estimate_floats(est)  # n, w, the vehicle filter's V, the load's v
+    aV, al = model_accelerations_floats(F, s.vehicle_mass_kg, s.load_mass_kg, d, f[24:27], f[27:30], f[3:6], f[12:15],
+                                        taut, on_floor, drag_vehicle_n_s_m, drag_load_n_s_m, s.gravity_m_s2)
     if all_finite(aV) and all_finite(al):
         return aV, al
     return None

@@ -361,6 +361,23 @@ def _state_estimate(*values) -> StateEstimate:
     return e
 
 
+def estimate_floats(est: StateEstimate) -> tuple:
+    """The numbers of ``est`` as Python floats in the layout :func:`estimate_kernel` returns
+    (vehicle filter P, V, A 0-8; load p, v, a 9-17; taut-cable P 18-20, V 21-23; n 24-26;
+    w 27-29; |P - p| 30; tension 31; vehicle age 32, ok 33; load age 34, ok 35): the kernel's
+    own tuple for an estimate of :meth:`StateEstimator.estimate` (the flight code's per-tick
+    reads), else made from the fields."""
+    f = est.__dict__.get("_floats")
+    if f is None:
+        f = (*est.vehicle_pos_meas_m.tolist(), *est.vehicle_vel_meas_m_s.tolist(), *est.vehicle_acc_m_s2.tolist(),
+             *est.load_pos_m.tolist(), *est.load_vel_m_s.tolist(), *est.load_acc_m_s2.tolist(),
+             *est.vehicle_pos_m.tolist(), *est.vehicle_vel_m_s.tolist(), *est.cable_dir.tolist(),
+             *est.cable_rate_rad_s.tolist(), est.cable_dist_m, est.tension_est_n, est.vehicle_age_s,
+             est.vehicle_ok, est.load_age_s, est.load_ok)
+        f = tuple(map(float, f[:33])) + (f[33], float(f[34]), f[35])
+    return f
+
+
 @dataclass
 class EstimatorStats:
     """Counters of :class:`StateEstimator` (see the module docstring): ``frames`` fused,
@@ -635,8 +652,10 @@ class StateEstimator:
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
         m = np.array(o[0:30]).reshape(10, 3)
-        return _state_estimate(now_s, m[3], m[4], m[5], m[6], m[7], m[0], m[1], m[2], m[8], m[9], o[30], o[31],
-                               self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
+        e = _state_estimate(now_s, m[3], m[4], m[5], m[6], m[7], m[0], m[1], m[2], m[8], m[9], o[30], o[31],
+                            self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
+        e.__dict__["_floats"] = o  # the same numbers as floats (estimate_floats), not a field
+        return e
 
 
 
@@ -775,6 +794,8 @@ def model_accelerations_floats(thrust_world_n, vehicle_mass_kg: float, load_mass
 def _floats3(v) -> tuple:
     """The three components of a 3-vector as Python floats (``tolist`` for an array: numpy
     scalars would make the arithmetic after it several times slower)."""
+    if type(v) is tuple and len(v) == 3 and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float:
+        return v
     if isinstance(v, np.ndarray):
         return tuple(v.tolist())
     return float(v[0]), float(v[1]), float(v[2])
