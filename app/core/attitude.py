@@ -120,7 +120,7 @@ def _floats(v) -> list:
         return v.reshape(-1).tolist()
     if type(v) is tuple or type(v) is list:
         try:
-            return [float(x) for x in v]
+            return list(map(float, v))
         except TypeError:  # nested: flattened below
             pass
     return [float(x) for x in np.ravel(v)]

@@ -59,7 +59,8 @@ def attitude_to_fly(rates: "CommandedRates", now_s: float, mocap_quat, mocap_ok:
     :data:`MAX_PREDICTION_AGE_S`; else the mocap quaternion as it is."""
     if autopilot_quat is not None:
         qa = quat_floats(autopilot_quat)
-        if qa is not None and all(math.isfinite(v) for v in qa) \
+        isf = math.isfinite
+        if qa is not None and isf(qa[0]) and isf(qa[1]) and isf(qa[2]) and isf(qa[3]) \
                 and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
             return qa
     if mocap_ok and 0.0 < mocap_age_s < MAX_PREDICTION_AGE_S:

@@ -48,7 +48,7 @@ from app.core.frames import yaw_of_quat
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
 from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
-from app.core.phases import Action, Phase, PhaseParams, Transition
+from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
 from app.core.reference import HoldReference, WaypointReference
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
 from app.core.validation import all_finite
@@ -157,26 +157,26 @@ class BareFlightComputer:
         self._limit_since = None
         P = est.vehicle_pos_meas_m.copy()
         plan, prof = self.planner, self.mission.profile
-        if to == Phase.TAKEOFF:
+        if to == Ph.TAKEOFF:
             p0 = np.asarray(self.mission.reference.sample(0.0).pos_m, float)
             up = np.array([P[0], P[1], p0[2]])
             leg = WaypointReference([P, up, p0], prof.takeoff_speed_m_s, prof.max_acc_m_s2) \
                 if float(np.linalg.norm(up[:2] - p0[:2])) > 1e-3 else rest_to_rest(P, p0, prof.takeoff_speed_m_s,
                                                                                    prof.max_acc_m_s2)
             self.ref, self.segment_end_s = ShiftedRef(leg, now_s), now_s + leg.duration_s + 0.5
-        elif to == Phase.TRACK:
+        elif to == Ph.TRACK:
             t_m0 = now_s
             mref = ShiftedRef(self.mission.reference, t_m0)
             dist = float(np.linalg.norm(mref.sample(t_m0).pos_m - P))
             T = max(prof.blend_in_s, 2.5 * dist / prof.max_speed_m_s)
             self.ref = BlendRef(HoldReference(P), mref, t_m0, T)
             self.segment_end_s = t_m0 + self.mission.track_duration_s
-        elif to == Phase.HOVER:
+        elif to == Ph.HOVER:
             self.ref, self.segment_end_s = plan.hover(now_s, self.ref), math.inf
-        elif to in (Phase.LAND, Phase.FAILSAFE_LAND):
+        elif to in (Ph.LAND, Ph.FAILSAFE_LAND):
             d = plan.descent(now_s, P)
             self.ref, self.segment_end_s = d, math.inf
-        elif to == Phase.HOLD:
+        elif to == Ph.HOLD:
             self.ref, self.segment_end_s = HoldReference(P), math.inf
 
     # ------------------------------------------------------------------------------------
@@ -197,14 +197,14 @@ class BareFlightComputer:
         airborne = status.armed and not status.landed
         action = self._transitions(now_s, est, status, abort, airborne)
         out = self._command(now_s, dt, est, q, yaw, airborne)
-        if not out["numeric_ok"] and self.machine.phase in _AIR and self.machine.phase != Phase.FAILSAFE_LAND:
-            self._go(now_s, Phase.FAILSAFE_LAND, f"numerical failure: {out.get('fault', 'non-finite setpoint')}",
+        if not out["numeric_ok"] and self.machine.phase in _AIR and self.machine.phase != Ph.FAILSAFE_LAND:
+            self._go(now_s, Ph.FAILSAFE_LAND, f"numerical failure: {out.get('fault', 'non-finite setpoint')}",
                      est, failsafe=True)
-            action = Action.LAND
+            action = Act.LAND
         if not (all_finite(out["rate"]) and math.isfinite(out["thrust_norm"])):
             out = self._level(q, yaw, self.config.system.vehicle_mass_kg * self.config.system.gravity_m_s2, airborne)
-        if self.machine.phase == Phase.FAILSAFE_LAND and not est.vehicle_ok:
-            action = Action.LAND
+        if self.machine.phase == Ph.FAILSAFE_LAND and not est.vehicle_ok:
+            action = Act.LAND
         self._limits(now_s, out, est)
         self.commanded_rates.record(now_s, out["rate"])
         events = list(self.estimator.drain_events()) if self.estimator.events else []
@@ -235,71 +235,71 @@ class BareFlightComputer:
     def _transitions(self, now_s, est: StateEstimate, status: VehicleStatus, abort: bool, airborne: bool) -> Action:
         m, pp, mis = self.machine, self.pp, self.mission
         ph = m.phase
-        if ph in (Phase.DONE, Phase.REFUSED):
-            return Action.NONE
-        if ph == Phase.PREFLIGHT:
+        if ph in (Ph.DONE, Ph.REFUSED):
+            return Act.NONE
+        if ph == Ph.PREFLIGHT:
             fails = list(self.preflight_failures)
             if not est.vehicle_ok:
                 fails.append("vehicle not tracked")
             if status.armed and airborne and mis.start == "hanging" and not fails:
-                self._go(now_s, Phase.TRACK, "armed in the air: tracking (no load)", est)
-                return Action.NONE
+                self._go(now_s, Ph.TRACK, "armed in the air: tracking (no load)", est)
+                return Act.NONE
             if status.armed and mis.start == "floor" and not fails and self._ok_since is not None:
-                self._go(now_s, Phase.TAKEOFF, "armed: taking off (no load)", est)
-                return Action.NONE
+                self._go(now_s, Ph.TAKEOFF, "armed: taking off (no load)", est)
+                return Act.NONE
             if fails:
                 self._ok_since = None
                 self._fail_since = now_s if self._fail_since is None else self._fail_since
                 if now_s - self._fail_since >= pp.preflight_timeout_s:
                     if airborne:
-                        self._go(now_s, Phase.FAILSAFE_LAND, "mission cannot start: " + "; ".join(fails), est,
+                        self._go(now_s, Ph.FAILSAFE_LAND, "mission cannot start: " + "; ".join(fails), est,
                                  failsafe=True)
-                        return Action.LAND if not est.vehicle_ok else Action.NONE
-                    self._go(now_s, Phase.REFUSED, "preflight failed: " + "; ".join(fails), est)
-                return Action.NONE
+                        return Act.LAND if not est.vehicle_ok else Act.NONE
+                    self._go(now_s, Ph.REFUSED, "preflight failed: " + "; ".join(fails), est)
+                return Act.NONE
             self._fail_since = None
             self._ok_since = now_s if self._ok_since is None else self._ok_since
             if mis.start == "floor" and not status.armed and now_s - self._ok_since >= pp.preflight_ok_s:
-                return Action.ARM
-            return Action.NONE
+                return Act.ARM
+            return Act.NONE
         # air phases: failsafes first
-        if abort and ph != Phase.FAILSAFE_LAND:
-            self._go(now_s, Phase.FAILSAFE_LAND, "operator abort", est, failsafe=True)
-            return Action.NONE
+        if abort and ph != Ph.FAILSAFE_LAND:
+            self._go(now_s, Ph.FAILSAFE_LAND, "operator abort", est, failsafe=True)
+            return Act.NONE
         if not est.vehicle_ok:
-            if ph != Phase.FAILSAFE_LAND:
-                self._go(now_s, Phase.FAILSAFE_LAND, f"vehicle pose lost or stale (last sample {est.vehicle_age_s:.3f} s "
+            if ph != Ph.FAILSAFE_LAND:
+                self._go(now_s, Ph.FAILSAFE_LAND, f"vehicle pose lost or stale (last sample {est.vehicle_age_s:.3f} s "
                                                      f"ago): autopilot lands", est, failsafe=True)
-            return Action.LAND
-        if ph != Phase.FAILSAFE_LAND and not mis.geofence.contains(est.vehicle_pos_meas_m):
+            return Act.LAND
+        if ph != Ph.FAILSAFE_LAND and not mis.geofence.contains(est.vehicle_pos_meas_m):
             gf = mis.geofence
-            self._go(now_s, Phase.FAILSAFE_LAND, f"geofence: vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} "
+            self._go(now_s, Ph.FAILSAFE_LAND, f"geofence: vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} "
                                                  f"outside {gf.min_m}..{gf.max_m}", est, failsafe=True)
-            return Action.NONE
-        if ph not in (Phase.HOLD, Phase.FAILSAFE_LAND, Phase.LAND) and self._limit_since is not None \
+            return Act.NONE
+        if ph not in (Ph.HOLD, Ph.FAILSAFE_LAND, Ph.LAND) and self._limit_since is not None \
                 and now_s - self._limit_since >= pp.setpoint_persist_s:
-            self._go(now_s, Phase.HOLD, "setpoint out of limits (tilt or thrust)", est, failsafe=True)
-            return Action.NONE
-        if ph == Phase.HOLD and now_s - self._phase_t0 >= pp.hold_timeout_s:
-            self._go(now_s, Phase.FAILSAFE_LAND, f"hold timeout ({pp.hold_timeout_s:g} s)", est, failsafe=True)
-            return Action.NONE
-        if ph == Phase.TAKEOFF and now_s >= self.segment_end_s:
-            self._go(now_s, Phase.TRACK, "take-off done", est)
-        elif ph == Phase.TRACK and now_s >= self.segment_end_s:
+            self._go(now_s, Ph.HOLD, "setpoint out of limits (tilt or thrust)", est, failsafe=True)
+            return Act.NONE
+        if ph == Ph.HOLD and now_s - self._phase_t0 >= pp.hold_timeout_s:
+            self._go(now_s, Ph.FAILSAFE_LAND, f"hold timeout ({pp.hold_timeout_s:g} s)", est, failsafe=True)
+            return Act.NONE
+        if ph == Ph.TAKEOFF and now_s >= self.segment_end_s:
+            self._go(now_s, Ph.TRACK, "take-off done", est)
+        elif ph == Ph.TRACK and now_s >= self.segment_end_s:
             if mis.land_after:
-                self._go(now_s, Phase.LAND, "mission done: landing", est)
+                self._go(now_s, Ph.LAND, "mission done: landing", est)
             else:
-                self._go(now_s, Phase.HOVER, "mission done: hovering", est)
-        if m.phase in (Phase.LAND, Phase.FAILSAFE_LAND):
+                self._go(now_s, Ph.HOVER, "mission done: hovering", est)
+        if m.phase in (Ph.LAND, Ph.FAILSAFE_LAND):
             if status.armed and status.landed and now_s - self._phase_t0 > 0.5:
-                self._go(now_s, Phase.DONE, "landed", est, failsafe=False)
-                return Action.DISARM
+                self._go(now_s, Ph.DONE, "landed", est, failsafe=False)
+                return Act.DISARM
             if not status.armed and now_s - self._phase_t0 > 0.5:
-                self._go(now_s, Phase.DONE, "disarmed", est)
-                return Action.NONE
+                self._go(now_s, Ph.DONE, "disarmed", est)
+                return Act.NONE
             if float(est.vehicle_pos_meas_m[2]) - mis.floor_z_m < pp.land_handoff_height_m:
-                return Action.LAND
-        return Action.NONE
+                return Act.LAND
+        return Act.NONE
 
     def _level(self, q, yaw, F_up_n: float, airborne: bool) -> dict:
         if not airborne:
@@ -316,10 +316,10 @@ class BareFlightComputer:
     def _command(self, now_s, dt, est: StateEstimate, q, yaw, airborne: bool) -> dict:
         ph = self.machine.phase
         s = self.config.system
-        if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED) or self.ref is None or not est.vehicle_ok:
+        if ph in (Ph.PREFLIGHT, Ph.DONE, Ph.REFUSED) or self.ref is None or not est.vehicle_ok:
             if not airborne:
                 return {"numeric_ok": True, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
-            if ph in (Phase.PREFLIGHT,) and est.vehicle_ok:
+            if ph in (Ph.PREFLIGHT,) and est.vehicle_ok:
                 self.ref = self.ref or HoldReference(est.vehicle_pos_meas_m.copy())
             else:
                 # no pose (the autopilot is asked to land): level at 90 % of the hover thrust

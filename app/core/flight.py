@@ -68,7 +68,7 @@ from app.core.flight_planning import PhasePlanner
 from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
-from app.core.phases import (SLUNG_PHASES, Action, Phase, PhaseInputs, PhaseMachine, PhaseParams)
+from app.core.phases import SLUNG_PHASES, Act, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
 from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
@@ -246,7 +246,7 @@ class FlightComputer:
 
         airborne = status.armed and not status.landed
         ph = self.machine.phase
-        if ph == Phase.FAILSAFE_LAND:
+        if ph == Ph.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
         # The old phase's command gives the phase machine its inputs (tension, |U_x|, limits);
         # on a transition the integrators (b_hat, the force integral, the vehicle integral)
@@ -330,7 +330,7 @@ class FlightComputer:
     def _fallback_setpoint(self, est: StateEstimate, q, yaw: float, airborne: bool):
         """(rate [rad/s, FRD], thrust_norm) replacing a non-finite setpoint: level at the
         nominal hold thrust through the thrust model (0 only on the ground, disarmed or landed)."""
-        if not airborne and self.machine.phase in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
+        if not airborne and self.machine.phase in (Ph.PREFLIGHT, Ph.DONE, Ph.REFUSED):
             return np.zeros(3), 0.0
         F = self._hold_force_n(est)
         U = float(F[2])
@@ -354,7 +354,7 @@ class FlightComputer:
         elif est.load_ok and not gf.contains(p):
             breach = f"load at {np.round(est.load_pos_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
         pre = self.preflight_failures
-        if breach is not None and self.machine.phase == Phase.PREFLIGHT:
+        if breach is not None and self.machine.phase == Ph.PREFLIGHT:
             pre = pre + (f"geofence: {breach}",)
         return PhaseInputs(
             now_s=now_s, armed=status.armed, landed=status.landed,
@@ -390,7 +390,7 @@ class FlightComputer:
     def _handover_refusal(self) -> str | None:
 
         """Why the identification forbids the hand-over (only asked in SETTLE)."""
-        if self.machine.phase != Phase.SETTLE or not self.config.identify_load:
+        if self.machine.phase != Ph.SETTLE or not self.config.identify_load:
             return None
         res = self.identifier.result()
         return None if res is None else res.refusal
@@ -419,13 +419,13 @@ class FlightComputer:
                        f"estimator saturation no longer checked: the slung-load law is off ({self.machine.phase.value})"))
         if not (self.config.identify_load and airborne and est.vehicle_ok and est.load_ok and math.isfinite(thrust_norm)):
             return ev
-        if ph not in (Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE):
+        if ph not in (Ph.TAKEOFF, Ph.LIFTOFF, Ph.SETTLE):
             return ev
         w, x, y, z = (float(v) for v in q)
         Fz = thrust_force_n(thrust_norm, self.config.thrust_model) * (1.0 - 2.0 * (x * x + y * y))
         floor = self.mission.floor_z_m
         lz = float(est.load_pos_m[2]) - floor
-        if ph == Phase.SETTLE:
+        if ph == Ph.SETTLE:
             if lz > 0.03:
                 self.identifier.add_after(est.cable_dist_m, Fz, float(est.vehicle_acc_m_s2[2]), float(est.load_acc_m_s2[2]))
                 self._cable_length_id_m = self.identifier.cable_length_estimate_m()
@@ -468,7 +468,7 @@ class FlightComputer:
         self._pending_events.append((now_s, res.describe() + f"; b_max {ep.b_max_n:.3f} N: flying these"))
 
     def _segment_extra_ok(self, est: StateEstimate, now_s: float = math.nan) -> bool:
-        if self.machine.phase == Phase.LIFTOFF and not self._liftoff_extended and self.vehicle_ref is not None \
+        if self.machine.phase == Ph.LIFTOFF and not self._liftoff_extended and self.vehicle_ref is not None \
                 and math.isfinite(now_s):
             # the cable may be longer than configured (by up to its tolerance): climb on once
             self._liftoff_extended = True
@@ -476,7 +476,7 @@ class FlightComputer:
             self.vehicle_ref, self.segment_end_s = self.planner.liftoff_extension(
                 now_s, start, self.configured.system.cable_length_m, self.configured.cable_tolerance_frac)
             return False
-        if self.machine.phase in (Phase.TAKEOFF, Phase.ASIDE) and self.vehicle_ref is not None:
+        if self.machine.phase in (Ph.TAKEOFF, Ph.ASIDE) and self.vehicle_ref is not None:
             ref, t_end, target = self._segment_target
             if ref is not self.vehicle_ref or t_end != self.segment_end_s:  # the end point, sampled once
                 target = self.vehicle_ref.sample(self.segment_end_s).pos_m
@@ -493,20 +493,20 @@ class FlightComputer:
         p = est.load_pos_m.copy()
         was_slung = prev in SLUNG_PHASES
         self.segment_end_s = math.inf
-        if phase == Phase.TAKEOFF:
+        if phase == Ph.TAKEOFF:
             self.vehicle.reset()
             self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self.config.system.cable_length_m)
-        elif phase == Phase.LIFTOFF:
+        elif phase == Ph.LIFTOFF:
             start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start)
-        elif phase == Phase.SETTLE:
-            if prev == Phase.PREFLIGHT:  # hanging start: hold where we are
+        elif phase == Ph.SETTLE:
+            if prev == Ph.PREFLIGHT:  # hanging start: hold where we are
                 if self.vehicle_ref is None:  # not yet held in PREFLIGHT: start the hold here
                     self.vehicle.reset()
                     self.vehicle_ref = HoldReference(P)
                     self._freeze_switch(now_s)  # from the level hold thrust of PREFLIGHT
             # from LIFTOFF the climb segment continues to its (rest) end
-        elif phase == Phase.HANDOVER:
+        elif phase == Ph.HANDOVER:
             self.tracker.reset()
             self._apply_identification(now_s)
             s = self.config.system
@@ -517,24 +517,24 @@ class FlightComputer:
             self.load_int_m_s = np.zeros(3)
             self.load_force_int_n = np.zeros(3)
             self.load_ref, self.track_start_s = plan.handover(now_s, p)
-        elif phase == Phase.TRACK:
+        elif phase == Ph.TRACK:
             self.segment_end_s = self.track_start_s + self.mission.track_duration_s
-        elif phase == Phase.HOVER:
+        elif phase == Ph.HOVER:
             self.load_ref = plan.hover(now_s, self.load_ref)
-        elif phase == Phase.SETDOWN:
+        elif phase == Ph.SETDOWN:
             self.load_ref, self.segment_end_s = plan.setdown(now_s, self.load_ref)
-        elif phase == Phase.RELEASE:
+        elif phase == Ph.RELEASE:
             self._hand_back(now_s)
             self.vehicle_ref, self.segment_end_s = plan.release(now_s, P, p)
-        elif phase == Phase.ASIDE:
+        elif phase == Ph.ASIDE:
             self.vehicle_ref, self.segment_end_s = plan.aside(now_s, P, p)
-        elif phase in (Phase.LAND, Phase.FAILSAFE_LAND):
-            if was_slung or prev == Phase.HANDOVER:
+        elif phase in (Ph.LAND, Ph.FAILSAFE_LAND):
+            if was_slung or prev == Ph.HANDOVER:
                 self._hand_back(now_s)
-            elif phase == Phase.FAILSAFE_LAND:
+            elif phase == Ph.FAILSAFE_LAND:
                 self._freeze_switch(now_s)
             self._plan_descent(now_s, P)
-        elif phase == Phase.HOLD:
+        elif phase == Ph.HOLD:
             if was_slung:
                 self._hand_back(now_s)
             self.vehicle_ref = HoldReference(P)
@@ -634,13 +634,13 @@ class FlightComputer:
             self._int_prev = self.load_int_m_s.copy()
             ref_law, self.load_int_m_s = integral_shifted(drag_compensated(ref, k_l), est.load_pos_m,
                                                           self.load_int_m_s, dt, c.load_integral_1_s,
-                                                          c.load_integral_max_m, ph != Phase.HANDOVER)
+                                                          c.load_integral_max_m, ph != Ph.HANDOVER)
             ref15 = ref_floats(ref_law)
         else:  # integral_shifted leaves the reference and the (never modified) integral as they are
             self._int_prev = self.load_int_m_s
             ref15 = drag_compensated_floats(ref, k_l)
         self._fint_prev = self.load_force_int_n
-        if c.load_force_integral_n_m_s > 0.0 and ph != Phase.HANDOVER:
+        if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
             self.load_force_int_n = force_integral_step(self.load_force_int_n, estimate_floats(est)[9:12], ref.pos_m, dt,
                                                         c.load_force_integral_n_m_s, c.load_force_integral_max_n)
         return ref15
@@ -658,7 +658,7 @@ class FlightComputer:
     def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, airborne: bool = False) -> dict:
         c = self.config
         out: dict = {"numeric_ok": True}
-        if ph in (Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED):
+        if ph in (Ph.PREFLIGHT, Ph.DONE, Ph.REFUSED):
             if not airborne:
                 self.last_force_n = None
                 return {**out, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
@@ -672,7 +672,7 @@ class FlightComputer:
                 return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "level-hold",
                         "thrust_n": float(F[2])}
         elif not est.vehicle_ok:
-            # no pose: the autopilot is asked to land (Action.LAND); until it takes over,
+            # no pose: the autopilot is asked to land (Act.LAND); until it takes over,
             # level attitude at 90 % of the nominal hover thrust (a slow open-loop descent)
             F = 0.9 * c.system.hover_thrust_n * E3
             att = self._attitude(F, q, yaw, rdot=np.zeros(3))
@@ -709,7 +709,7 @@ class FlightComputer:
                         what = " and ".join(w for w, f in (("thrust", fo.thrust_limited), ("tilt", fo.tilt_limited)) if f)
                         out["violation"] = (f"{what} limited (law asks U = {fo.control.thrust_n:.2f} N; "
                                             f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
-                    if ph != Phase.HANDOVER:
+                    if ph != Ph.HANDOVER:
                         self.last_force_n = F_slung
                         if not (drag_ff[0] != 0.0 or drag_ff[1] != 0.0 or drag_ff[2] != 0.0):
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
@@ -725,12 +725,12 @@ class FlightComputer:
                 vc = self._tracker_force(now_s, dt, est)
                 F_slung = vc.force_world_n
                 out["ux_norm_n"] = vc.thrust_n
-                if ph != Phase.HANDOVER:
+                if ph != Ph.HANDOVER:
                     att = self._attitude(F_slung, q, yaw)
                     self.last_force_n = F_slung
                     return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": c.controller.value,
                             "thrust_n": vc.thrust_n, "alpha": 1.0}
-        if ph == Phase.HANDOVER:
+        if ph == Ph.HANDOVER:
             t0 = self.machine.since_s if self.machine.since_s is not None else now_s
             alpha = smoothstep((now_s - t0) / self.mission.profile.handover_blend_s)
             vc = self._vehicle_force(now_s, dt, est, taut=1.0)

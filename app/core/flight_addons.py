@@ -63,6 +63,8 @@ def drag_compensated_floats(ref: RefSample, k_load_1_s: float) -> tuple:
 def _floats3(v) -> tuple:
     """A 3-vector's components as Python floats (numpy's overhead dominates on 3 elements)."""
     if type(v) is np.ndarray:
+        if v.dtype.char == "d" and v.shape == (3,):  # its components are floats already
+            return tuple(v.tolist())
         v = v.tolist()
     if len(v) != 3:
         raise ValueError(f"expected a 3-vector, got {len(v)} components")

@@ -31,7 +31,8 @@ def _model_force_floats(thrust_norm: float, thrust_model: ThrustModelParams, b_h
                         force_integral_n) -> tuple:
     """:func:`model_force_n` as a tuple of 3 Python floats."""
     U = thrust_force_n(thrust_norm, thrust_model) + b_hat_n
-    w, x, y, z = q_wxyz.tolist() if type(q_wxyz) is np.ndarray else (float(c) for c in q_wxyz)
+    q = q_wxyz.tolist() if type(q_wxyz) is np.ndarray else q_wxyz
+    w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
     # body z axis in world: quat_to_rotmat(q)[:, 2]
     f0, f1, f2 = force_integral_n.tolist() if type(force_integral_n) is np.ndarray else \
         (float(force_integral_n[0]), float(force_integral_n[1]), float(force_integral_n[2]))

@@ -113,6 +113,38 @@ class Action(str, Enum):
     HOLD = "hold"
 
 
+class Ph:
+    """The members of :class:`Phase` as plain class attributes (``Ph.TRACK is Phase.TRACK``),
+    for the per-tick code: on Python 3.11 a member looked up on its enum class costs about
+    three times a plain class attribute."""
+
+    PREFLIGHT = Phase.PREFLIGHT
+    TAKEOFF = Phase.TAKEOFF
+    LIFTOFF = Phase.LIFTOFF
+    SETTLE = Phase.SETTLE
+    HANDOVER = Phase.HANDOVER
+    TRACK = Phase.TRACK
+    HOVER = Phase.HOVER
+    SETDOWN = Phase.SETDOWN
+    RELEASE = Phase.RELEASE
+    ASIDE = Phase.ASIDE
+    LAND = Phase.LAND
+    DONE = Phase.DONE
+    HOLD = Phase.HOLD
+    FAILSAFE_LAND = Phase.FAILSAFE_LAND
+    REFUSED = Phase.REFUSED
+
+
+class Act:
+    """The members of :class:`Action` as plain class attributes (as :class:`Ph`)."""
+
+    NONE = Action.NONE
+    ARM = Action.ARM
+    LAND = Action.LAND
+    DISARM = Action.DISARM
+    HOLD = Action.HOLD
+
+
 #: Phases flown by the slung-load controller (load feedback, cable assumed taut).
 SLUNG_PHASES = frozenset({Phase.HANDOVER, Phase.TRACK, Phase.HOVER, Phase.SETDOWN})
 #: Phases flown by the vehicle-only position controller.
@@ -249,16 +281,16 @@ class PhaseMachine:
 
     def __init__(self, params: PhaseParams | None = None):
         self.p = params or PhaseParams()
-        self.phase = Phase.PREFLIGHT
+        self.phase = Ph.PREFLIGHT
         self.since_s: float | None = None
         self.reason = "start"
         self.failsafe: str | None = None
         self.transitions: list[Transition] = []
         self._timers: dict[str, float] = {}
-        self._pending_action = Action.NONE
+        self._pending_action = Act.NONE
 
     # -- helpers ----------------------------------------------------------------------------
-    def _go(self, now_s: float, to: Phase, reason: str, failsafe: bool = False, action: Action = Action.NONE) -> None:
+    def _go(self, now_s: float, to: Phase, reason: str, failsafe: bool = False, action: Action = Act.NONE) -> None:
         self.transitions.append(Transition(now_s, self.phase, to, reason))
         self.phase, self.since_s, self.reason = to, now_s, reason
         self._timers.clear()
@@ -283,7 +315,7 @@ class PhaseMachine:
         if self.since_s is None:
             self.since_s = now
         before = len(self.transitions)
-        self._pending_action = Action.NONE
+        self._pending_action = Act.NONE
         ph = self.phase
         if ph in AIR_PHASES:
             self._failsafes(x)
@@ -291,47 +323,47 @@ class PhaseMachine:
             self._nominal(x)
         entered = len(self.transitions) > before
         action = self._pending_action
-        if self.phase == Phase.PREFLIGHT and self._timers.get("arm_request") is not None and not x.armed:
-            action = Action.ARM
-        if self.phase == Phase.DONE and x.armed or self.phase == Phase.REFUSED and x.armed and x.landed:
-            action = Action.DISARM
-        if self.phase == Phase.FAILSAFE_LAND and not x.vehicle_ok:
-            action = Action.LAND
-        elif self.phase in (Phase.LAND, Phase.FAILSAFE_LAND) and x.armed and not x.landed \
+        if self.phase == Ph.PREFLIGHT and self._timers.get("arm_request") is not None and not x.armed:
+            action = Act.ARM
+        if self.phase == Ph.DONE and x.armed or self.phase == Ph.REFUSED and x.armed and x.landed:
+            action = Act.DISARM
+        if self.phase == Ph.FAILSAFE_LAND and not x.vehicle_ok:
+            action = Act.LAND
+        elif self.phase in (Ph.LAND, Ph.FAILSAFE_LAND) and x.armed and not x.landed \
                 and x.vehicle_pos_m[2] - self.p.floor_z_m < self.p.land_handoff_height_m:
-            action = Action.LAND
+            action = Act.LAND
         return PhaseDecision(self.phase, action, self.reason, entered)
 
     def _failsafes(self, x: PhaseInputs) -> None:
         p, now, ph = self.p, x.now_s, self.phase
         slung = ph in SLUNG_PHASES
-        if x.abort and ph not in (Phase.FAILSAFE_LAND,):
-            self._go(now, Phase.FAILSAFE_LAND, "operator abort", True)
+        if x.abort and ph not in (Ph.FAILSAFE_LAND,):
+            self._go(now, Ph.FAILSAFE_LAND, "operator abort", True)
             return
-        if not x.vehicle_ok and ph != Phase.FAILSAFE_LAND:
-            self._go(now, Phase.FAILSAFE_LAND,
-                     f"vehicle pose lost or stale (last sample {x.vehicle_age_s:.3f} s ago): autopilot land", True, Action.LAND)
+        if not x.vehicle_ok and ph != Ph.FAILSAFE_LAND:
+            self._go(now, Ph.FAILSAFE_LAND,
+                     f"vehicle pose lost or stale (last sample {x.vehicle_age_s:.3f} s ago): autopilot land", True, Act.LAND)
             return
-        if ph == Phase.FAILSAFE_LAND:
+        if ph == Ph.FAILSAFE_LAND:
             return
         if not x.numeric_ok or (slung and math.isfinite(x.ux_norm_n) and x.ux_norm_n < p.ux_min_frac * p.total_weight_n) \
                 or (slung and not math.isfinite(x.ux_norm_n)):
             why = "non-finite command" if not x.numeric_ok or not math.isfinite(x.ux_norm_n) else \
                 f"|U_x| = {x.ux_norm_n:.3f} N < {p.ux_min_frac * p.total_weight_n:.3f} N (thrust direction undefined)"
             if slung:
-                self._go(now, Phase.HOLD, f"numerical failure: {why}", True)
+                self._go(now, Ph.HOLD, f"numerical failure: {why}", True)
             else:
-                self._go(now, Phase.FAILSAFE_LAND, f"numerical failure: {why}", True, Action.LAND)
+                self._go(now, Ph.FAILSAFE_LAND, f"numerical failure: {why}", True, Act.LAND)
             return
         if x.geofence_breach is not None:
-            self._go(now, Phase.FAILSAFE_LAND, f"geofence breach: {x.geofence_breach}", True)
+            self._go(now, Ph.FAILSAFE_LAND, f"geofence breach: {x.geofence_breach}", True)
             return
-        if not x.load_ok and ph in frozenset({Phase.LIFTOFF, Phase.SETTLE}) | SLUNG_PHASES:
+        if not x.load_ok and ph in frozenset({Ph.LIFTOFF, Ph.SETTLE}) | SLUNG_PHASES:
             why = f"load lost (last sample {x.load_age_s:.3f} s ago)"
             if slung:
-                self._go(now, Phase.HOLD, why, True)
+                self._go(now, Ph.HOLD, why, True)
             else:
-                self._go(now, Phase.FAILSAFE_LAND, why + " before the hand-over", True)
+                self._go(now, Ph.FAILSAFE_LAND, why + " before the hand-over", True)
             return
         if slung:
             d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
@@ -340,24 +372,24 @@ class PhaseMachine:
             if self._persist("slack", slack or low, now, p.slack_persist_s):
                 why = (f"cable slack: |P - p| = {x.cable_dist_m:.3f} m < d - {p.slack_tol_m} m" if slack else
                        f"tension too low: commanded {x.tension_cmd_n:.3f} N < {p.tension_min_frac} m g")
-                self._go(now, Phase.HOLD, why, True)
+                self._go(now, Ph.HOLD, why, True)
                 return
             if self._persist("saturation", x.estimator_saturation is not None, now, p.saturation_persist_s):
-                self._go(now, Phase.HOLD, f"estimator saturated for {p.saturation_persist_s} s: {x.estimator_saturation}",
+                self._go(now, Ph.HOLD, f"estimator saturated for {p.saturation_persist_s} s: {x.estimator_saturation}",
                          True)
                 return
             if self._persist("setpoint", x.setpoint_violation is not None, now, p.setpoint_persist_s):
-                self._go(now, Phase.HOLD, f"setpoint out of limits for {p.setpoint_persist_s} s: {x.setpoint_violation}", True)
+                self._go(now, Ph.HOLD, f"setpoint out of limits for {p.setpoint_persist_s} s: {x.setpoint_violation}", True)
                 return
-        if ph == Phase.HOLD and self.time_in_phase(now) >= p.hold_timeout_s:
-            self._go(now, Phase.FAILSAFE_LAND, f"hold timeout ({p.hold_timeout_s} s)", True)
+        if ph == Ph.HOLD and self.time_in_phase(now) >= p.hold_timeout_s:
+            self._go(now, Ph.FAILSAFE_LAND, f"hold timeout ({p.hold_timeout_s} s)", True)
 
     def _nominal(self, x: PhaseInputs) -> None:
         p, now, ph = self.p, x.now_s, self.phase
         t_in = self.time_in_phase(now)
-        if ph == Phase.PREFLIGHT:
+        if ph == Ph.PREFLIGHT:
             if x.abort:
-                self._go(now, Phase.REFUSED, "operator abort before take-off", True)
+                self._go(now, Ph.REFUSED, "operator abort before take-off", True)
                 return
             fails = list(x.preflight_failures)
             if not x.vehicle_ok:
@@ -370,84 +402,84 @@ class PhaseMachine:
                     if t_in >= p.preflight_timeout_s:
                         why = "pre-flight checks failed: " + "; ".join(fails)
                         if airborne:  # held so far; never dropped: land
-                            self._go(now, Phase.FAILSAFE_LAND, f"mission refused in the air ({why}): land", True)
+                            self._go(now, Ph.FAILSAFE_LAND, f"mission refused in the air ({why}): land", True)
                         else:
-                            self._go(now, Phase.REFUSED, why, True)
+                            self._go(now, Ph.REFUSED, why, True)
                     return
                 if airborne:
-                    self._go(now, Phase.SETTLE, "in the air with the load hanging: hold, then hand over")
+                    self._go(now, Ph.SETTLE, "in the air with the load hanging: hold, then hand over")
                 elif t_in >= p.preflight_timeout_s:
-                    self._go(now, Phase.REFUSED, "mission starts hanging but the vehicle is not armed and flying", True)
+                    self._go(now, Ph.REFUSED, "mission starts hanging but the vehicle is not armed and flying", True)
                 return
             if airborne:
-                self._go(now, Phase.FAILSAFE_LAND,
+                self._go(now, Ph.FAILSAFE_LAND,
                          "mission refused in the air (it starts on the floor but the vehicle is already flying): land", True)
                 return
             if fails:
                 self._timers.pop("arm_request", None)
                 self._timers.pop("ok", None)
                 if t_in >= p.preflight_timeout_s:
-                    self._go(now, Phase.REFUSED, "pre-flight checks failed: " + "; ".join(fails), True)
+                    self._go(now, Ph.REFUSED, "pre-flight checks failed: " + "; ".join(fails), True)
                 return
             if self._persist("ok", True, now, p.preflight_ok_s):
                 self._timers.setdefault("arm_request", now)
                 if x.armed:
-                    self._go(now, Phase.TAKEOFF, "pre-flight checks passed and armed: climb with the cable slack")
+                    self._go(now, Ph.TAKEOFF, "pre-flight checks passed and armed: climb with the cable slack")
             return
-        if ph == Phase.TAKEOFF:
+        if ph == Ph.TAKEOFF:
             if x.segment_done:
-                self._go(now, Phase.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
+                self._go(now, Ph.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
             return
-        if ph == Phase.LIFTOFF:
+        if ph == Ph.LIFTOFF:
             lifted = x.load_ok and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
             hanging = math.isfinite(x.cable_dist_m)
             if lifted and hanging:
-                self._go(now, Phase.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable "
+                self._go(now, Ph.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable "
                          f"(|P - p| = {x.cable_dist_m:.3f} m): lifted off")
             elif x.segment_done:
-                self._go(now, Phase.FAILSAFE_LAND, "load did not lift off by the end of the climb", True)
+                self._go(now, Ph.FAILSAFE_LAND, "load did not lift off by the end of the climb", True)
             return
-        if ph == Phase.SETTLE:
+        if ph == Ph.SETTLE:
             d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
             settled = self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s
             overdue = t_in >= p.settle_max_s and x.load_ok and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
             if (settled or overdue) and x.handover_refusal is not None:
                 # decided: holding longer changes nothing (the identification is over), so land now
-                self._go(now, Phase.FAILSAFE_LAND, f"hand-over refused: {x.handover_refusal}: land", True)
+                self._go(now, Ph.FAILSAFE_LAND, f"hand-over refused: {x.handover_refusal}: land", True)
             elif settled:
-                self._go(now, Phase.HANDOVER, f"load settled (speed {x.load_speed_m_s:.3f} m/s): hand over to the slung-load controller")
+                self._go(now, Ph.HANDOVER, f"load settled (speed {x.load_speed_m_s:.3f} m/s): hand over to the slung-load controller")
             elif overdue:
-                self._go(now, Phase.HANDOVER, f"load still swinging (speed {x.load_speed_m_s:.3f} m/s) after {p.settle_max_s} s "
+                self._go(now, Ph.HANDOVER, f"load still swinging (speed {x.load_speed_m_s:.3f} m/s) after {p.settle_max_s} s "
                          "on a taut cable: hand over, the slung-load controller damps the swing")
             return
-        if ph == Phase.HANDOVER:
+        if ph == Ph.HANDOVER:
             if t_in >= p.handover_blend_s:
-                self._go(now, Phase.TRACK, "hand-over blend complete: tracking the mission reference")
+                self._go(now, Ph.TRACK, "hand-over blend complete: tracking the mission reference")
             return
-        if ph == Phase.TRACK:
+        if ph == Ph.TRACK:
             if x.segment_done:
                 if p.land_after:
-                    self._go(now, Phase.SETDOWN, "mission reference finished: set the load down")
+                    self._go(now, Ph.SETDOWN, "mission reference finished: set the load down")
                 else:
-                    self._go(now, Phase.HOVER, "mission reference finished: holding the last reference")
+                    self._go(now, Ph.HOVER, "mission reference finished: holding the last reference")
             return
-        if ph == Phase.SETDOWN:
+        if ph == Ph.SETDOWN:
             if x.segment_done:
-                self._go(now, Phase.RELEASE, "load just above the floor: vehicle-only descent to release the tension")
+                self._go(now, Ph.RELEASE, "load just above the floor: vehicle-only descent to release the tension")
             return
-        if ph == Phase.RELEASE:
+        if ph == Ph.RELEASE:
             d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
             if math.isfinite(x.cable_dist_m) and x.cable_dist_m < d - p.slack_margin_m:
-                self._go(now, Phase.ASIDE, f"cable slack (|P - p| = {x.cable_dist_m:.3f} m): load on the floor")
+                self._go(now, Ph.ASIDE, f"cable slack (|P - p| = {x.cable_dist_m:.3f} m): load on the floor")
             elif x.segment_done:
-                self._go(now, Phase.FAILSAFE_LAND, "cable still taut at the end of the release descent", True)
+                self._go(now, Ph.FAILSAFE_LAND, "cable still taut at the end of the release descent", True)
             return
-        if ph == Phase.ASIDE:
+        if ph == Ph.ASIDE:
             if x.segment_done:
-                self._go(now, Phase.LAND, "beside the load: land")
+                self._go(now, Ph.LAND, "beside the load: land")
             return
-        if ph in (Phase.LAND, Phase.FAILSAFE_LAND):
+        if ph in (Ph.LAND, Ph.FAILSAFE_LAND):
             if x.landed:
-                self._go(now, Phase.DONE, "landed: disarm" if ph == Phase.LAND else f"landed after failsafe ({self.failsafe}): disarm")
+                self._go(now, Ph.DONE, "landed: disarm" if ph == Ph.LAND else f"landed after failsafe ({self.failsafe}): disarm")
             return

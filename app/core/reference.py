@@ -97,7 +97,7 @@ class CircleReference:
         th = w * float(t_s) + self.phase_rad
         c, s = math.cos(th), sgn * math.sin(th)
         R = self.radius_m
-        c0 = self.center_m
+        c0 = self.center_m.tolist()  # floats (indexing the array costs more)
         # with s = sgn sin(th): (c, s)' = w (-sgn s, sgn c); each derivative applies it once more.
         Rw, Rw2, Rw3, Rw4 = R * w, R * w * w, R * w ** 3, R * w ** 4
         return RefSample(

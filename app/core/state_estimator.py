@@ -651,7 +651,7 @@ class StateEstimator:
             lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
-        m = np.array(o[0:30]).reshape(10, 3)
+        m = np.fromiter(o, float, 30).reshape(10, 3)
         e = _state_estimate(now_s, m[3], m[4], m[5], m[6], m[7], m[0], m[1], m[2], m[8], m[9], o[30], o[31],
                             self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
         e.__dict__["_floats"] = o  # the same numbers as floats (estimate_floats), not a field
