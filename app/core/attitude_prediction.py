@@ -87,7 +87,8 @@ class CommandedRates:
 
     def record(self, t_s: float, rate_frd_rad_s) -> None:
         """The setpoint sent at ``t_s`` (held until the next one); non-finite ones are not kept."""
-        x, y, z = float(rate_frd_rad_s[0]), float(rate_frd_rad_s[1]), float(rate_frd_rad_s[2])
+        r = rate_frd_rad_s.tolist() if type(rate_frd_rad_s) is np.ndarray else rate_frd_rad_s
+        x, y, z = float(r[0]), float(r[1]), float(r[2])
         if not (math.isfinite(t_s) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             return
         if self._hist and t_s < self._hist[-1][0]:

@@ -110,11 +110,15 @@ class Command:
 
 def _norm3(v) -> float:
     """|v| of a 3-vector (scalar arithmetic: numpy's overhead dominates on 3 elements)."""
+    if type(v) is np.ndarray:
+        v = v.tolist()
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     return math.sqrt(x * x + y * y + z * z)
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+#: the phases commanded idle on the ground (zero thrust unless airborne)
+_GROUND_PHASES = frozenset({Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED})
 
 
 def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
@@ -421,7 +425,8 @@ class FlightComputer:
             return ev
         if ph not in (Ph.TAKEOFF, Ph.LIFTOFF, Ph.SETTLE):
             return ev
-        w, x, y, z = (float(v) for v in q)
+        q = q.tolist() if type(q) is np.ndarray else q
+        w, x, y, z = float(q[0]), float(q[1]), float(q[2]), float(q[3])
         Fz = thrust_force_n(thrust_norm, self.config.thrust_model) * (1.0 - 2.0 * (x * x + y * y))
         floor = self.mission.floor_z_m
         lz = float(est.load_pos_m[2]) - floor
@@ -658,7 +663,7 @@ class FlightComputer:
     def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, airborne: bool = False) -> dict:
         c = self.config
         out: dict = {"numeric_ok": True}
-        if ph in (Ph.PREFLIGHT, Ph.DONE, Ph.REFUSED):
+        if ph in _GROUND_PHASES:
             if not airborne:
                 self.last_force_n = None
                 return {**out, "rate": np.zeros(3), "thrust_norm": 0.0, "source": "idle", "thrust_n": 0.0}
@@ -701,7 +706,8 @@ class FlightComputer:
                     # recomputed below), per component on floats
                     U_s, (r0, r1, r2) = fo.thrust_sent_n, self.slung._r_prev
                     i0, i1, i2 = self.load_force_int_n.tolist()
-                    F_slung = np.array(((U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2))
+                    F_f = ((U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2)
+                    F_slung = np.array(F_f)
                     drag_ff = (d0 + i0, d1 + i1, d2 + i2)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
@@ -714,9 +720,9 @@ class FlightComputer:
                         if not (drag_ff[0] != 0.0 or drag_ff[1] != 0.0 or drag_ff[2] != 0.0):
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        att = self._attitude(F_slung, q, yaw, self.slung._rdot)  # (its filtered r rate)
+                        att = self._attitude(F_f, q, yaw, self.slung._rdot)  # (its filtered r rate)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
-                                "thrust_n": _norm3(F_slung), "alpha": 1.0}
+                                "thrust_n": _norm3(F_f), "alpha": 1.0}
                 except ControllerFault as exc:
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)

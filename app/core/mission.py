@@ -194,12 +194,9 @@ class Geofence:
     max_m: tuple[float, float, float] = (3.0, 3.0, 3.0)
 
     def contains(self, pos_m, margin_m: float = 0.0) -> bool:
-        lo, hi = self.min_m, self.max_m
-        for i in range(3):
-            x = float(pos_m[i])
-            if not (lo[i] + margin_m <= x <= hi[i] - margin_m):
-                return False
-        return True
+        lo, hi, m = self.min_m, self.max_m, margin_m
+        x, y, z = float(pos_m[0]), float(pos_m[1]), float(pos_m[2])
+        return (lo[0] + m <= x <= hi[0] - m) and (lo[1] + m <= y <= hi[1] - m) and (lo[2] + m <= z <= hi[2] - m)
 
 
 @dataclass(frozen=True)
