@@ -349,15 +349,12 @@ class StateEstimate:
         return self.vehicle_ok and self.load_ok
 
 
-_ESTIMATE_FIELDS = tuple(StateEstimate.__dataclass_fields__)
-
-
-def _state_estimate(*values) -> StateEstimate:
-    """``StateEstimate(*values)`` without the frozen dataclass's per-field
+def _state_estimate(fields: dict) -> StateEstimate:
+    """``StateEstimate(**fields)`` without the frozen dataclass's per-field
     ``object.__setattr__`` (a third of :meth:`StateEstimator.estimate`'s cost): the same
-    object, its fields filled in declaration order."""
+    object, ``fields`` (every field, and nothing else but ``_floats``) as its ``__dict__``."""
     e = object.__new__(StateEstimate)
-    e.__dict__.update(zip(_ESTIMATE_FIELDS, values))
+    object.__setattr__(e, "__dict__", fields)
     return e
 
 
@@ -652,10 +649,14 @@ class StateEstimator:
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
         m = np.fromiter(o, float, 30).reshape(10, 3)
-        e = _state_estimate(now_s, m[3], m[4], m[5], m[6], m[7], m[0], m[1], m[2], m[8], m[9], o[30], o[31],
-                            self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
-        e.__dict__["_floats"] = o  # the same numbers as floats (estimate_floats), not a field
-        return e
+        return _state_estimate({
+            "time_s": now_s, "load_pos_m": m[3], "load_vel_m_s": m[4], "load_acc_m_s2": m[5],
+            "vehicle_pos_m": m[6], "vehicle_vel_m_s": m[7], "vehicle_pos_meas_m": m[0], "vehicle_vel_meas_m_s": m[1],
+            "vehicle_acc_m_s2": m[2], "cable_dir": m[8], "cable_rate_rad_s": m[9], "cable_dist_m": o[30],
+            "tension_est_n": o[31], "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
+            "load_age_s": o[34], "vehicle_ok": o[33], "load_ok": o[35],
+            "_floats": o,  # the same numbers as floats (estimate_floats), not a field
+        })
 
 
 
