@@ -85,7 +85,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba.extending import register_jitable
 
-from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
 from app.core.validation import all_finite, check_number
 
@@ -547,40 +547,40 @@ class StateEstimator:
         self.stats.frames += 1
         c = self.config
         t_fused = t_s if now_s is None else now_s
-        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self._u_vehicle, t_s, t_fused):
-            veh = frame.body(ROLE_VEHICLE)
+        veh = self._fuse(frame, ROLE_VEHICLE, self.vehicle, c.vehicle_timeout_s, self._u_vehicle, t_s, t_fused)
+        if veh is not None:
             if all_finite(veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
-        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self._u_load, t_s, t_fused):
+        if self._fuse(frame, ROLE_LOAD, self.load, c.load_timeout_s, self._u_load, t_s, t_fused) is None:
             self.stats.load_missing += 1
 
     def _fuse(self, frame: MocapFrame, role: str, f: PointFilter, timeout_s: float, u, t_s: float,
-              t_fused: float) -> bool:
-        """Check one body's sample and fuse it; False when it was not used."""
+              t_fused: float) -> BodySample | None:
+        """Check one body's sample and fuse it; the sample, or None when it was not used."""
         c = self.config
         b = frame.body(role)
         if b is None or not b.tracked:
-            return False
+            return None
         pos = b.pos_world_m
         if not all_finite(pos):
-            return False
+            return None
         lim = c.workspace_bound_m
         if not (-lim <= pos[0] <= lim and -lim <= pos[1] <= lim and -lim <= pos[2] <= lim):
             self.stats.out_of_bounds += 1
             self._body_rejected(role, t_s, f"{role} at {tuple(float(f'{x:.4g}') for x in pos)} m is beyond the "
                                            f"workspace bound {lim:g} m")
-            return False
+            return None
         res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
                        gate_min_m=c.gate_min_m, lost_after_s=timeout_s)
         if res == GATED:
             self.stats.gated += 1
             self._body_rejected(role, t_s, f"{role} measurement rejected by the innovation gate "
                                            f"(d^2 = {f.last_d2:.3g} > {c.gate_chi2:g})")
-            return False
+            return None
         if res == STALE:
-            return False
+            return None
         if res == REACQUIRED:
             self.stats.reacquired += 1
             self._event(t_s, f"{role} re-acquired at {tuple(round(float(x), 3) for x in pos)} m after "
@@ -589,7 +589,7 @@ class StateEstimator:
             self._event(t_s, f"{role} measurements accepted again after {self._run[role]} rejected")
         self._run[role] = 0
         f.t_fused_s = t_fused
-        return True
+        return b
 
     def _body_rejected(self, role: str, t_s: float, text: str) -> None:
         if self._run[role] == 0:
