@@ -59,7 +59,8 @@ def attitude_to_fly(rates: "CommandedRates", now_s: float, mocap_quat, mocap_ok:
     :data:`MAX_PREDICTION_AGE_S`; else the mocap quaternion as it is."""
     if autopilot_quat is not None:
         qa = quat_floats(autopilot_quat)
-        if qa is not None and all(math.isfinite(v) for v in qa) \
+        isf = math.isfinite
+        if qa is not None and isf(qa[0]) and isf(qa[1]) and isf(qa[2]) and isf(qa[3]) \
                 and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
             return qa
     if mocap_ok and 0.0 < mocap_age_s < MAX_PREDICTION_AGE_S:
@@ -86,7 +87,8 @@ class CommandedRates:
 
     def record(self, t_s: float, rate_frd_rad_s) -> None:
         """The setpoint sent at ``t_s`` (held until the next one); non-finite ones are not kept."""
-        x, y, z = float(rate_frd_rad_s[0]), float(rate_frd_rad_s[1]), float(rate_frd_rad_s[2])
+        r = rate_frd_rad_s.tolist() if type(rate_frd_rad_s) is np.ndarray else rate_frd_rad_s
+        x, y, z = float(r[0]), float(r[1]), float(r[2])
         if not (math.isfinite(t_s) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
             return
         if self._hist and t_s < self._hist[-1][0]:

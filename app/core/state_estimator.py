@@ -85,7 +85,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba.extending import register_jitable
 
-from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
+from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
 from app.core.validation import all_finite, check_number
 
@@ -349,16 +349,30 @@ class StateEstimate:
         return self.vehicle_ok and self.load_ok
 
 
-_ESTIMATE_FIELDS = tuple(StateEstimate.__dataclass_fields__)
-
-
-def _state_estimate(*values) -> StateEstimate:
-    """``StateEstimate(*values)`` without the frozen dataclass's per-field
+def _state_estimate(fields: dict) -> StateEstimate:
+    """``StateEstimate(**fields)`` without the frozen dataclass's per-field
     ``object.__setattr__`` (a third of :meth:`StateEstimator.estimate`'s cost): the same
-    object, its fields filled in declaration order."""
+    object, ``fields`` (every field, and nothing else but ``_floats``) as its ``__dict__``."""
     e = object.__new__(StateEstimate)
-    e.__dict__.update(zip(_ESTIMATE_FIELDS, values))
+    object.__setattr__(e, "__dict__", fields)
     return e
+
+
+def estimate_floats(est: StateEstimate) -> tuple:
+    """The numbers of ``est`` as Python floats in the layout :func:`estimate_kernel` returns
+    (vehicle filter P, V, A 0-8; load p, v, a 9-17; taut-cable P 18-20, V 21-23; n 24-26;
+    w 27-29; |P - p| 30; tension 31; vehicle age 32, ok 33; load age 34, ok 35): the kernel's
+    own tuple for an estimate of :meth:`StateEstimator.estimate` (the flight code's per-tick
+    reads), else made from the fields."""
+    f = est.__dict__.get("_floats")
+    if f is None:
+        f = (*est.vehicle_pos_meas_m.tolist(), *est.vehicle_vel_meas_m_s.tolist(), *est.vehicle_acc_m_s2.tolist(),
+             *est.load_pos_m.tolist(), *est.load_vel_m_s.tolist(), *est.load_acc_m_s2.tolist(),
+             *est.vehicle_pos_m.tolist(), *est.vehicle_vel_m_s.tolist(), *est.cable_dir.tolist(),
+             *est.cable_rate_rad_s.tolist(), est.cable_dist_m, est.tension_est_n, est.vehicle_age_s,
+             est.vehicle_ok, est.load_age_s, est.load_ok)
+        f = tuple(map(float, f[:33])) + (f[33], float(f[34]), f[35])
+    return f
 
 
 @dataclass
@@ -408,8 +422,6 @@ class StateEstimator:
         self.vehicle_quat_wxyz = np.array([1.0, 0.0, 0.0, 0.0])
         self.last_frame_number: int | None = None
         self.stats = EstimatorStats()
-        self.u_vehicle: np.ndarray | None = None
-        self.u_load: np.ndarray | None = None
         self._u_vehicle: tuple | None = None
         self._u_load: tuple | None = None
         self.offset_s = float(c.capture_clock_offset_s)  # capture clock -> flight clock [s]
@@ -452,11 +464,19 @@ class StateEstimator:
     def set_model_acceleration(self, vehicle_acc_m_s2=None, load_acc_m_s2=None) -> None:
         """Model accelerations [m/s^2, world] held from now until the next call (None: no
         model, the plain constant-acceleration filter). See :func:`model_accelerations`."""
-        self.u_vehicle = None if vehicle_acc_m_s2 is None else np.asarray(vehicle_acc_m_s2, float)
-        self.u_load = None if load_acc_m_s2 is None else np.asarray(load_acc_m_s2, float)
-        # the same as float tuples for the filters' scalar arithmetic
-        self._u_vehicle = None if self.u_vehicle is None else tuple(self.u_vehicle.reshape(3).tolist())
-        self._u_load = None if self.u_load is None else tuple(self.u_load.reshape(3).tolist())
+        # kept as float tuples for the filters' scalar arithmetic
+        self._u_vehicle = _acc_floats(vehicle_acc_m_s2)
+        self._u_load = _acc_floats(load_acc_m_s2)
+
+    @property
+    def u_vehicle(self) -> np.ndarray | None:
+        """The vehicle's model acceleration held [m/s^2, world] (None: no model). A copy."""
+        return None if self._u_vehicle is None else np.array(self._u_vehicle)
+
+    @property
+    def u_load(self) -> np.ndarray | None:
+        """The load's model acceleration held [m/s^2, world] (None: no model). A copy."""
+        return None if self._u_load is None else np.array(self._u_load)
 
     # -- frames -----------------------------------------------------------------------------
     def _in_line(self, n: int, c_s: float) -> bool:
@@ -527,40 +547,40 @@ class StateEstimator:
         self.stats.frames += 1
         c = self.config
         t_fused = t_s if now_s is None else now_s
-        if self._fuse(frame, "vehicle", self.vehicle, c.vehicle_timeout_s, self._u_vehicle, t_s, t_fused):
-            veh = frame.body(ROLE_VEHICLE)
+        veh = self._fuse(frame, ROLE_VEHICLE, self.vehicle, c.vehicle_timeout_s, self._u_vehicle, t_s, t_fused)
+        if veh is not None:
             if all_finite(veh.quat_wxyz):
                 self.vehicle_quat_wxyz = np.asarray(veh.quat_wxyz, dtype=float)
         else:
             self.stats.vehicle_missing += 1
-        if not self._fuse(frame, "load", self.load, c.load_timeout_s, self._u_load, t_s, t_fused):
+        if self._fuse(frame, ROLE_LOAD, self.load, c.load_timeout_s, self._u_load, t_s, t_fused) is None:
             self.stats.load_missing += 1
 
     def _fuse(self, frame: MocapFrame, role: str, f: PointFilter, timeout_s: float, u, t_s: float,
-              t_fused: float) -> bool:
-        """Check one body's sample and fuse it; False when it was not used."""
+              t_fused: float) -> BodySample | None:
+        """Check one body's sample and fuse it; the sample, or None when it was not used."""
         c = self.config
         b = frame.body(role)
         if b is None or not b.tracked:
-            return False
+            return None
         pos = b.pos_world_m
         if not all_finite(pos):
-            return False
+            return None
         lim = c.workspace_bound_m
         if not (-lim <= pos[0] <= lim and -lim <= pos[1] <= lim and -lim <= pos[2] <= lim):
             self.stats.out_of_bounds += 1
             self._body_rejected(role, t_s, f"{role} at {tuple(float(f'{x:.4g}') for x in pos)} m is beyond the "
                                            f"workspace bound {lim:g} m")
-            return False
+            return None
         res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
                        gate_min_m=c.gate_min_m, lost_after_s=timeout_s)
         if res == GATED:
             self.stats.gated += 1
             self._body_rejected(role, t_s, f"{role} measurement rejected by the innovation gate "
                                            f"(d^2 = {f.last_d2:.3g} > {c.gate_chi2:g})")
-            return False
+            return None
         if res == STALE:
-            return False
+            return None
         if res == REACQUIRED:
             self.stats.reacquired += 1
             self._event(t_s, f"{role} re-acquired at {tuple(round(float(x), 3) for x in pos)} m after "
@@ -569,7 +589,7 @@ class StateEstimator:
             self._event(t_s, f"{role} measurements accepted again after {self._run[role]} rejected")
         self._run[role] = 0
         f.t_fused_s = t_fused
-        return True
+        return b
 
     def _body_rejected(self, role: str, t_s: float, text: str) -> None:
         if self._run[role] == 0:
@@ -627,14 +647,30 @@ class StateEstimator:
             vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
             lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
-        arr = np.array
-        return _state_estimate(now_s, arr(o[9:12]), arr(o[12:15]), arr(o[15:18]), arr(o[18:21]), arr(o[21:24]),
-                               arr(o[0:3]), arr(o[3:6]), arr(o[6:9]), arr(o[24:27]), arr(o[27:30]), o[30], o[31],
-                               self.vehicle_quat_wxyz.copy(), o[32], o[34], o[33], o[35])
+        # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
+        m = np.fromiter(o, float, 30).reshape(10, 3)
+        return _state_estimate({
+            "time_s": now_s, "load_pos_m": m[3], "load_vel_m_s": m[4], "load_acc_m_s2": m[5],
+            "vehicle_pos_m": m[6], "vehicle_vel_m_s": m[7], "vehicle_pos_meas_m": m[0], "vehicle_vel_meas_m_s": m[1],
+            "vehicle_acc_m_s2": m[2], "cable_dir": m[8], "cable_rate_rad_s": m[9], "cable_dist_m": o[30],
+            "tension_est_n": o[31], "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
+            "load_age_s": o[34], "vehicle_ok": o[33], "load_ok": o[35],
+            "_floats": o,  # the same numbers as floats (estimate_floats), not a field
+        })
 
 
 
 _ZERO_U = (0.0, 0.0, 0.0)
+
+
+def _acc_floats(v) -> tuple | None:
+    """A model acceleration as a tuple of 3 Python floats (None stays None); a tuple of 3
+    floats is taken as it is."""
+    if v is None:
+        return None
+    if type(v) is tuple and len(v) == 3 and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float:
+        return v
+    return tuple(np.asarray(v, float).reshape(3).tolist())
 
 
 @register_jitable
@@ -722,6 +758,17 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
     ``a_V = (F_V - T_c n)/M - g e3`` and ``a_l = (F_l + T_c n)/m - g e3``.
     Slack: ``a_V = F_V/M - g e3``; the load falls (``-g e3``) or rests (0) on the floor.
     """
+    aV, al = model_accelerations_floats(thrust_world_n, vehicle_mass_kg, load_mass_kg, cable_length_m, cable_dir,
+                                        cable_rate_rad_s, vehicle_vel_m_s, load_vel_m_s, taut, load_on_floor,
+                                        vehicle_drag_n_s_m, load_drag_n_s_m, g_m_s2)
+    return np.array(aV), np.array(al)
+
+
+def model_accelerations_floats(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: float, cable_length_m: float,
+                               cable_dir, cable_rate_rad_s, vehicle_vel_m_s, load_vel_m_s, taut: bool,
+                               load_on_floor: bool, vehicle_drag_n_s_m: float = 0.0, load_drag_n_s_m: float = 0.0,
+                               g_m_s2: float = G_M_S2):
+    """:func:`model_accelerations` as two tuples of 3 Python floats (the per-tick form)."""
     # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
     cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
@@ -737,17 +784,19 @@ def model_accelerations(thrust_world_n, vehicle_mass_kg: float, load_mass_kg: fl
         nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
         ww = w0 * w0 + w1 * w1 + w2 * w2
         Tc = max((nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m), 0.0)
-        return (np.array(((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g_m_s2)),
-                np.array(((Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g_m_s2)))
-    aV = np.array((FV0 / M, FV1 / M, FV2 / M - g_m_s2))
+        return (((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g_m_s2),
+                ((Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g_m_s2))
+    aV = (FV0 / M, FV1 / M, FV2 / M - g_m_s2)
     if load_on_floor:
-        return aV, np.zeros(3)
-    return aV, np.array((Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2))
+        return aV, (0.0, 0.0, 0.0)
+    return aV, (Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2)
 
 
 def _floats3(v) -> tuple:
     """The three components of a 3-vector as Python floats (``tolist`` for an array: numpy
     scalars would make the arithmetic after it several times slower)."""
+    if type(v) is tuple and len(v) == 3 and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float:
+        return v
     if isinstance(v, np.ndarray):
         return tuple(v.tolist())
     return float(v[0]), float(v[1]), float(v[2])
