@@ -50,7 +50,12 @@ def test_before_identification_a_lifted_load_on_a_shorter_cable_counts_as_hangin
     # the cable may be shorter than configured, by up to its tolerance (d_min = 0.375 m)
     d, taut, _ = cable_model(_est(0.1, 0.42), 0.0, math.nan, 0.5, 0.375)
     assert d == 0.5 and taut
-    _, taut, _ = cable_model(_est(0.02, 0.42), 0.0, math.nan, 0.5, 0.375)
-    assert not taut, "2 cm above the floor on a short distance: still resting"
+    # off the floor by more than the 1 cm a resting load reads within, on a distance the
+    # tolerance allows: carried by the cable (modelled as falling, the estimate lags the lift
+    # of a cable shorter than configured by centimetres and the lift-off is declared early)
+    _, taut, on_floor = cable_model(_est(0.02, 0.42), 0.0, math.nan, 0.5, 0.375)
+    assert taut and not on_floor, "2 cm above the floor on a cable the tolerance allows: hanging"
+    _, taut, on_floor = cable_model(_est(0.005, 0.42), 0.0, math.nan, 0.5, 0.375)
+    assert on_floor and not taut, "5 mm above the floor: still resting"
     _, taut, _ = cable_model(_est(0.1, 0.30), 0.0, math.nan, 0.5, 0.375)
     assert not taut, "shorter than any cable the tolerance allows: slack"

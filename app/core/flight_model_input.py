@@ -36,14 +36,15 @@ def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, 
                 cable_length_min_m: float) -> tuple[float, bool, bool]:
     """(cable length d [m], taut, load on the floor) the model flies: the measured length once
     known (then taut within 1 cm of it, off the floor); before, the configured length, and a
-    load off the floor on a cable no shorter than the tolerance allows (``cable_length_min_m``)
+    load off the floor (by the same 1 cm as ``on floor``: a load there on a cable that short
+    is carried by it) on a cable no shorter than the tolerance allows (``cable_length_min_m``)
     counts as hanging."""
     on_floor = float(est.load_pos_m[2]) < floor_z_m + 0.01
     d_id = cable_length_id_m
     if math.isfinite(d_id):
         return d_id, est.cable_dist_m > d_id - 0.01 and not on_floor, on_floor
     d = cable_length_m
-    taut = est.cable_dist_m > min(d, cable_length_min_m) - 0.01 and float(est.load_pos_m[2]) > floor_z_m + 0.03 \
+    taut = est.cable_dist_m > min(d, cable_length_min_m) - 0.01 and not on_floor \
         if est.cable_dist_m < d - 0.01 else not on_floor
     return d, taut, on_floor
 
