@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from app.core.flight_planning import Piecewise, PhasePlanner
+from app.core.flight_planning import LIFTOFF_STOP_S, Piecewise, PhasePlanner
 from app.core.mission import mission_from_dict
 from app.core.reference import HoldReference
 
@@ -29,28 +29,51 @@ def _check_leg(ref, t0, t_end, start, end, speed, tol=1e-9):
     assert vmax <= speed * (1 + 1e-6), f"leg speed {vmax:.4f} > profile {speed}"
 
 
+TOL = 0.25
+D_MIN, D_MAX = D * (1 - TOL), D * (1 + TOL)
+
+
 def test_takeoff_goes_to_a_slack_cable_above_the_load():
     P, p = np.array([0.3, 0.1, 0.0]), np.array([0.0, 0.0, 0.0])
-    ref, end = PLAN.takeoff(7.0, P, p, D)
-    target = np.array([0.0, 0.0, D - PROF.slack_margin_m])
+    ref, end = PLAN.takeoff(7.0, P, p, D_MIN)
+    target = np.array([0.0, 0.0, D_MIN - PROF.slack_margin_m])
     _check_leg(ref, 7.0, end, P, target, PROF.takeoff_speed_m_s)
-    assert np.linalg.norm(target - p) < D, "the cable must still be slack at the end of take-off"
+    ts = np.linspace(7.0, end, 200)
+    far = max(float(np.linalg.norm(ref.sample(t).pos_m - p)) for t in ts)
+    assert far < D_MIN, "the shortest cable the tolerance allows must still be slack during the take-off"
 
 
-def test_liftoff_climbs_past_the_liftoff_height_and_leaves_time_to_settle():
-    start = np.array([0.0, 0.0, 0.4])
-    ref, end = PLAN.liftoff(2.0, start)
-    climb = PROF.slack_margin_m + PROF.liftoff_height_m + 0.05
+def test_liftoff_climbs_through_the_cable_tolerance_and_leaves_time_to_give_up():
+    floor = MISSION.floor_z_m
+    start = np.array([0.0, 0.0, floor + D_MIN - PROF.slack_margin_m])  # where the take-off ends
+    ref, end = PLAN.liftoff(2.0, start, D_MIN, D_MAX)
     leg_end = end - 2.0
-    _check_leg(ref, 2.0, leg_end, start, start + [0, 0, climb], PROF.liftoff_speed_m_s)
-    assert climb > PROF.slack_margin_m + PROF.liftoff_height_m
+    top = start + [0, 0, (D_MAX - D_MIN) + PROF.slack_margin_m + PROF.liftoff_height_m + 0.05]
+    _check_leg(ref, 2.0, leg_end, start, top, PROF.liftoff_speed_m_s)
+    # at the top, the longest cable the tolerance allows holds the load 5 cm above the lift-off height
+    assert top[2] - D_MAX - floor == pytest.approx(PROF.liftoff_height_m + 0.05, abs=1e-12)
+    # it climbs all the way: no pause before the top (the old climb stopped 5 cm above a taut
+    # configured cable and waited)
+    ts = np.linspace(2.0 + 0.05 * (leg_end - 2.0), leg_end - 0.05 * (leg_end - 2.0), 200)
+    assert min(float(ref.sample(t).vel_m_s[2]) for t in ts) > 0.0
 
 
-def test_liftoff_extension_covers_the_cable_tolerance():
-    start = np.array([0.0, 0.0, 0.6])
-    ref, end = PLAN.liftoff_extension(1.0, start, D, 0.25)
-    top = ref.sample(end).pos_m
-    assert top[2] - start[2] >= 0.25 * D, "the extra climb must cover a cable longer by the tolerance"
+@pytest.mark.parametrize("load_z", [0.101, 0.13, 0.2])
+def test_liftoff_stop_blends_the_climb_into_a_hold_with_the_load_5cm_higher(load_z):
+    floor = MISSION.floor_z_m
+    start = np.array([0.1, -0.2, floor + D_MIN - PROF.slack_margin_m])
+    climb, _ = PLAN.liftoff(2.0, start, D_MIN, D_MAX)
+    now = 4.0
+    P = np.array([0.1, -0.2, floor + load_z + 0.55])  # as measured: the cable taut, 0.55 m
+    p = np.array([0.1, -0.2, floor + load_z])
+    ref = PLAN.liftoff_stop(now, climb, P, p)
+    a, b = ref.sample(now), climb.sample(now)
+    for f in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):
+        np.testing.assert_allclose(getattr(a, f), getattr(b, f), atol=1e-12)  # no step at the switch
+    held = ref.sample(now + LIFTOFF_STOP_S)
+    rise = max(0.0, PROF.liftoff_height_m + 0.05 - load_z)
+    np.testing.assert_allclose(held.pos_m, [0.1, -0.2, P[2] + rise], atol=1e-12)
+    assert np.linalg.norm(held.vel_m_s) < 1e-12 and ref.sample(now + 10.0).pos_m[2] == pytest.approx(P[2] + rise)
 
 
 def test_release_lowers_the_vehicle_until_the_cable_is_slack():

@@ -227,3 +227,31 @@ def test_refused_hand_over_lands_as_soon_as_the_load_has_settled():
     m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0)
     assert fly(m, now_s=5.9, **AIR, load_speed_m_s=0.5, handover_refusal=why).phase == Phase.SETTLE
     assert fly(m, now_s=6.0, **AIR, load_speed_m_s=0.5, handover_refusal=why).phase == Phase.FAILSAFE_LAND
+
+
+def test_liftoff_needs_the_cable_measured_taut_within_its_tolerance():
+    # the load up, but the vehicle closer to it than the shortest cable the tolerance allows:
+    # not carried by the cable (held, or a bad measurement): no lift-off
+    m = machine_in(Phase.LIFTOFF, cable_length_m=D, cable_tolerance_frac=0.25, taut_tol_m=0.02)
+    up = dict(armed=True, landed=False, load_pos_m=(0, 0, 0.15))
+    assert fly(m, now_s=1, **up, cable_dist_m=D * 0.75 - 0.03).phase == Phase.LIFTOFF
+    assert fly(m, now_s=2, **up, cable_dist_m=math.nan).phase == Phase.LIFTOFF
+    # a cable 20 % shorter or longer than configured, measured taut: lifted off
+    for dist in (0.8 * D, 1.2 * D):
+        m = machine_in(Phase.LIFTOFF, cable_length_m=D, cable_tolerance_frac=0.25)
+        d = fly(m, now_s=1, **up, cable_dist_m=dist)
+        assert d.phase == Phase.SETTLE and f"{dist:.3f} m" in m.reason
+
+
+def test_no_handover_before_the_load_is_measured_clear_of_the_floor():
+    m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0, liftoff_height_m=0.1)
+    low = {**AIR, "load_pos_m": (0, 0, 0.06), "load_speed_m_s": 0.01}
+    for t in np.arange(0.0, 5.95, 0.1):
+        assert fly(m, now_s=float(t), **low).phase == Phase.SETTLE  # still and taut, but low
+    d = fly(m, now_s=6.0, **low)
+    assert d.phase == Phase.FAILSAFE_LAND and "not clear" in m.failsafe and "0.060 m" in m.failsafe
+    # the same load 0.1 m up hands over once settled
+    m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0, liftoff_height_m=0.1)
+    for t in np.arange(0.0, 2.05, 0.1):
+        d = fly(m, now_s=float(t), **{**low, "load_pos_m": (0, 0, 0.12)})
+    assert d.phase == Phase.HANDOVER

@@ -177,7 +177,7 @@ class FlightComputer:
             total_weight_n=s.hover_thrust_n, floor_z_m=mission.floor_z_m, start=mission.start,
             land_after=mission.land_after, liftoff_height_m=prof.liftoff_height_m, settle_s=prof.settle_s,
             handover_blend_s=prof.handover_blend_s, slack_margin_m=prof.slack_margin_m,
-            saturation_persist_s=c.saturation_persist_s))
+            cable_tolerance_frac=c.cable_tolerance_frac, saturation_persist_s=c.saturation_persist_s))
         pre, self.law_scale = preflight_report(mission, c)
         #: the law's gains flown: the configured ones with the fitted length and time scales
         self.gains = self.law_scale.gains if self.law_scale is not None and self.law_scale.ok else c.gains
@@ -190,7 +190,6 @@ class FlightComputer:
         #: the identification flown from the hand-over on (None before, or when off)
         self.identification: IdentificationResult | None = None
         self._cable_length_id_m = math.nan  # identified length the phase machine uses [m]
-        self._liftoff_extended = False
         self._b_saturated = False
         self._b_sat_reported = False
         self._pending_events: list = []  # (time_s, text) made in _enter, reported with the step's events
@@ -464,15 +463,12 @@ class FlightComputer:
         self.identification = res
         self._pending_events.append((now_s, res.describe() + f"; b_max {ep.b_max_n:.3f} N: flying these"))
 
+    def _cable_range_m(self) -> tuple[float, float]:
+        """The shortest and longest cable [m] the configured length and its tolerance allow."""
+        d, tol = self.configured.system.cable_length_m, self.configured.cable_tolerance_frac
+        return d * (1.0 - tol), d * (1.0 + tol)
+
     def _segment_extra_ok(self, est: StateEstimate, now_s: float = math.nan) -> bool:
-        if self.machine.phase == Phase.LIFTOFF and not self._liftoff_extended and self.vehicle_ref is not None \
-                and math.isfinite(now_s):
-            # the cable may be longer than configured (by up to its tolerance): climb on once
-            self._liftoff_extended = True
-            start = np.asarray(self.vehicle_ref.sample(now_s).pos_m, float)
-            self.vehicle_ref, self.segment_end_s = self.planner.liftoff_extension(
-                now_s, start, self.configured.system.cable_length_m, self.configured.cable_tolerance_frac)
-            return False
         if self.machine.phase in (Phase.TAKEOFF, Phase.ASIDE) and self.vehicle_ref is not None:
             ref, t_end, target = self._segment_target
             if ref is not self.vehicle_ref or t_end != self.segment_end_s:  # the end point, sampled once
@@ -492,17 +488,18 @@ class FlightComputer:
         self.segment_end_s = math.inf
         if phase == Phase.TAKEOFF:
             self.vehicle.reset()
-            self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self.config.system.cable_length_m)
+            self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self._cable_range_m()[0])
         elif phase == Phase.LIFTOFF:
             start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
-            self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start)
+            self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start, *self._cable_range_m())
         elif phase == Phase.SETTLE:
             if prev == Phase.PREFLIGHT:  # hanging start: hold where we are
                 if self.vehicle_ref is None:  # not yet held in PREFLIGHT: start the hold here
                     self.vehicle.reset()
                     self.vehicle_ref = HoldReference(P)
                     self._freeze_switch(now_s)  # from the level hold thrust of PREFLIGHT
-            # from LIFTOFF the climb segment continues to its (rest) end
+            elif prev == Phase.LIFTOFF and self.vehicle_ref is not None:  # lifted: end the climb
+                self.vehicle_ref = plan.liftoff_stop(now_s, self.vehicle_ref, P, p)
         elif phase == Phase.HANDOVER:
             self.tracker.reset()
             self._apply_identification(now_s)
@@ -585,7 +582,10 @@ class FlightComputer:
         """Share of the load weight on the cable: the smaller of the geometric estimate (0
         below |P - p| = d - 5 cm, 1 at d) and the height estimate (0 with the load on the
         floor, 1 from 3 cm above it), so a load that touches down stops being carried at once
-        (otherwise the vehicle, suddenly m g lighter, jumps and lifts it again)."""
+        (otherwise the vehicle, suddenly m g lighter, jumps and lifts it again). In LIFTOFF the
+        height estimate reaches 1 from 1 cm: a load that has left the floor hangs on the cable
+        with its whole weight, and a vehicle that takes it on only over 3 cm sags back and lets
+        the load touch the floor again."""
         if not (math.isfinite(est.cable_dist_m) and est.load_ok):
             return 1.0
         # the identified length once measured; before, the shortest the tolerance allows (a
@@ -594,7 +594,8 @@ class FlightComputer:
             self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
         f_geom = (est.cable_dist_m - (d - 0.05)) / 0.05
 
-        f_height = (float(est.load_pos_m[2]) - self.mission.floor_z_m) / 0.03
+        ramp_m = 0.01 if self.machine.phase == Phase.LIFTOFF else 0.03
+        f_height = (float(est.load_pos_m[2]) - self.mission.floor_z_m) / ramp_m
         return min(max(min(f_geom, f_height), 0.0), 1.0)
 
     def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None, damp=True):

@@ -18,6 +18,8 @@ from app.core.reference import HoldReference, RefSample
 from app.core.validation import all_finite
 
 E3 = np.array([0.0, 0.0, 1.0])
+#: how long the lift-off climb takes to blend into its hold once the load is lifted [s]
+LIFTOFF_STOP_S = 1.0
 
 
 class Piecewise:
@@ -43,26 +45,39 @@ class PhasePlanner:
         self.profile = mission.profile
 
     # -- vehicle-only phases ---------------------------------------------------------------
-    def takeoff(self, now_s: float, P: np.ndarray, p: np.ndarray, cable_length_m: float):
-        """Up to just below a taut cable: the vehicle ``d - slack_margin`` above the load."""
+    def takeoff(self, now_s: float, P: np.ndarray, p: np.ndarray, cable_min_m: float):
+        """Up to below a taut cable: the vehicle ``d_min - slack_margin`` above the load, with
+        ``d_min`` [m] the shortest the cable may be (the configured length less its tolerance),
+        so that no cable within the tolerance goes taut (and drags the load) during the move."""
         prof = self.profile
-        target = np.array([p[0], p[1], p[2] + cable_length_m - prof.slack_margin_m])
+        target = np.array([p[0], p[1], p[2] + cable_min_m - prof.slack_margin_m])
         leg = rest_to_rest(P, target, prof.takeoff_speed_m_s, prof.max_acc_m_s2)
         return ShiftedRef(leg, now_s), now_s + leg.duration_s
 
-    def liftoff(self, now_s: float, start) -> tuple:
-        """Climb by the slack margin, the lift-off height and 5 cm, then 2 s to settle."""
+    def liftoff(self, now_s: float, start, cable_min_m: float, cable_max_m: float) -> tuple:
+        """One slow climb from the take-off's end (``cable_min_m - slack_margin`` above the load)
+        through every cable length the tolerance allows: up to where a cable of ``cable_max_m``
+        [m] holds the load ``liftoff_height_m`` and 5 cm above the floor, then 2 s more before
+        the segment ends (when the phase machine gives up: the load did not lift off). The climb
+        does not stop when the cable goes taut: the phase machine ends it as soon as the load is
+        measured lifted (:meth:`liftoff_stop`), so the load never hangs at the floor on a
+        cable longer than configured, nor is lifted higher than it needs on a shorter one."""
         prof = self.profile
-        climb = prof.slack_margin_m + prof.liftoff_height_m + 0.05
+        climb = (cable_max_m - cable_min_m) + prof.slack_margin_m + prof.liftoff_height_m + 0.05
         leg = rest_to_rest(start, np.asarray(start) + climb * E3, prof.liftoff_speed_m_s, prof.max_acc_m_s2)
         return ShiftedRef(leg, now_s), now_s + leg.duration_s + 2.0
 
-    def liftoff_extension(self, now_s: float, start: np.ndarray, cable_length_m: float, tolerance_frac: float):
-        """A further climb once, for a cable longer than configured (up to its tolerance)."""
-        prof = self.profile
-        climb = tolerance_frac * cable_length_m + 0.02
-        leg = rest_to_rest(start, start + climb * E3, prof.liftoff_speed_m_s, prof.max_acc_m_s2)
-        return ShiftedRef(leg, now_s), now_s + leg.duration_s + 2.0
+    def liftoff_stop(self, now_s: float, climb_ref, P: np.ndarray, p: np.ndarray):
+        """The end of the lift-off climb once the load is measured lifted: blended (C^4, over
+        ``LIFTOFF_STOP_S``) from the climb into a hold where the load, on the cable as measured
+        (taut: the vehicle and the load rise together), is 5 cm above ``liftoff_height_m``: the
+        vehicle [m] ``liftoff_height_m + 0.05`` minus the load's measured height above the
+        floor higher than it is now (never lower), at the climb's horizontal position."""
+        m, prof = self.mission, self.profile
+        rise = max(0.0, m.floor_z_m + prof.liftoff_height_m + 0.05 - float(p[2]))
+        xy = climb_ref.sample(now_s).pos_m
+        target = np.array([xy[0], xy[1], float(P[2]) + rise])
+        return BlendRef(climb_ref, HoldReference(target), now_s, LIFTOFF_STOP_S)
 
     def release(self, now_s: float, P: np.ndarray, p: np.ndarray):
         """Down until the cable is slack: from wherever the load really is (the soft law may

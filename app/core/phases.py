@@ -12,15 +12,20 @@ Nominal sequence (mission ``start = "floor"``)::
   the air is never refused into zero thrust: the flight code holds it during PREFLIGHT, and a
   mission that cannot start goes to FAILSAFE_LAND instead (the reason names the checks).
 * TAKEOFF (vehicle-only control, cable slack): move to the point above the load at
-  ``d - slack_margin``; done when that segment is finished.
-* LIFTOFF (vehicle-only): slow climb; the cable goes taut and the load leaves the floor.
-  Done when the load is ``liftoff_height_m`` above the floor (it can only be there carried
-  by the cable: no test against the configured length, which may be wrong). If the climb
-  segment ends first: failsafe land ("load did not lift off"); the flight code extends the
-  climb once by the configured cable tolerance before that.
+  ``d_min - slack_margin`` (``d_min`` the shortest cable the tolerance allows); done when
+  that segment is finished.
+* LIFTOFF (vehicle-only): one slow climb through every cable length the tolerance allows;
+  the cable goes taut and the load leaves the floor. Done when the load is *measured*
+  ``liftoff_height_m`` above the floor on a cable measured taut (``|P - p|`` at least the
+  shortest length the tolerance allows, ``d (1 - cable_tolerance_frac) - taut_tol_m``): the
+  configured length, which may be wrong by that tolerance, decides nothing else. The flight
+  code then ends the climb (blended into a hold with the load 5 cm higher). If the climb
+  segment ends first: failsafe land ("load did not lift off").
 * SETTLE (vehicle-only hold): ``settle_s`` with the load speed below ``settle_speed_m_s``;
   after ``settle_max_s`` on a taut cable the hand-over happens anyway (the vehicle-only
-  cascade does not damp the swing, the slung-load law does). Meanwhile the flight code
+  cascade does not damp the swing, the slung-load law does). Either way only with the load
+  measured ``liftoff_height_m`` above the floor (the hand-over starts the horizontal motion):
+  a load not clear of it by ``settle_max_s`` is a failsafe land. Meanwhile the flight code
   identifies the cable length and the load mass (:mod:`app.core.identification`); if they
   are out of tolerance (``inputs.handover_refusal``) when the load is settled (or overdue)
   the hand-over is refused at once: FAILSAFE_LAND (the reason has the identified values; no
@@ -135,6 +140,8 @@ class PhaseParams:
     land_after: bool = True
     liftoff_height_m: float = 0.1
     taut_tol_m: float = 0.02
+    #: the cable may be this fraction shorter or longer than ``cable_length_m`` (lift-off)
+    cable_tolerance_frac: float = 0.25
     settle_s: float = 2.0
     settle_speed_m_s: float = 0.1
     settle_max_s: float = 6.0
@@ -377,7 +384,8 @@ class PhaseMachine:
             return
         if ph == Phase.LIFTOFF:
             lifted = x.load_ok and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
-            hanging = math.isfinite(x.cable_dist_m)
+            d_min = p.cable_length_m * (1.0 - p.cable_tolerance_frac)
+            hanging = math.isfinite(x.cable_dist_m) and x.cable_dist_m >= d_min - p.taut_tol_m
             if lifted and hanging:
                 self._go(now, Phase.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable "
                          f"(|P - p| = {x.cable_dist_m:.3f} m): lifted off")
@@ -386,8 +394,10 @@ class PhaseMachine:
             return
         if ph == Phase.SETTLE:
             d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
-            settled = self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s
-            overdue = t_in >= p.settle_max_s and x.load_ok and math.isfinite(x.cable_dist_m) \
+            clear = x.load_ok and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
+            settled = self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s \
+                and clear
+            overdue = t_in >= p.settle_max_s and clear and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
             if (settled or overdue) and x.handover_refusal is not None:
                 # decided: holding longer changes nothing (the identification is over), so land now
@@ -397,6 +407,10 @@ class PhaseMachine:
             elif overdue:
                 self._go(now, Phase.HANDOVER, f"load still swinging (speed {x.load_speed_m_s:.3f} m/s) after {p.settle_max_s} s "
                          "on a taut cable: hand over, the slung-load controller damps the swing")
+            elif t_in >= p.settle_max_s and x.load_ok and not clear:
+                self._go(now, Phase.FAILSAFE_LAND, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor after "
+                         f"{p.settle_max_s} s of settling, not clear of it ({p.liftoff_height_m} m): no hand-over, land",
+                         True)
             return
         if ph == Phase.HANDOVER:
             if t_in >= p.handover_blend_s:
