@@ -46,6 +46,8 @@ def test_operator_abort_lands_and_disarms_beside_the_load():
     assert "failsafe_land" in names and names[-1] == "done", names
     assert s["failsafe"] == "operator abort"
     assert not s["completed"] and not s["crash"]
+    # the simulator saw the load put on the floor once, and not by a set-down
+    assert s["load_touchdowns_before_setdown"] == 1
     # the load went down first, then the vehicle stepped aside: it does not land on the load
     veh, load = res.log["vehicle"][-1], res.log["load"][-1]
     assert abs(load[2]) < 1e-6 and abs(veh[2] - sc.sim.vehicle.leg_height_m) < 1e-6

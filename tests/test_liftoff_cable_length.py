@@ -70,6 +70,8 @@ def test_load_leaves_the_floor_once_before_the_setdown(flight):
     off = lz[before] > ON_FLOOR_M
     leaves = int(np.sum(off[1:] & ~off[:-1]))
     assert leaves == 1, f"cable x{factor}: the load left the floor {leaves} times before the set-down (grazing)"
+    # the summary's figure (from the simulator's contact events, what the Monte Carlo judges) agrees
+    assert s["load_touchdowns_before_setdown"] == 0
 
 
 def test_load_clear_of_the_floor_from_liftoff_to_setdown(flight):

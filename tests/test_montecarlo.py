@@ -162,6 +162,10 @@ def test_success_needs_completion_and_the_error_and_swing_bounds():
     assert judge(after, 0.02, 10.0)[:2] == (False, "failsafe")
     assert judge(_summary(completed=False, crash=True), 0.02, 10.0)[1] == "crash"
     assert judge(_summary(completed=False), 0.02, 10.0)[1] == "incomplete"
+    # completed, within the bounds, but the load touched the floor between lift-off and set-down
+    ok, cls, why = judge(_summary(load_touchdowns_before_setdown=3), 0.02, 10.0)
+    assert (ok, cls) == (False, "floor contact") and "3 times" in why
+    assert judge(_summary(load_touchdowns_before_setdown=0), 0.02, 10.0) == (True, None, None)
 
 
 def test_failures_are_listed_with_their_reason_and_drawn_values(off_nominal):

@@ -23,12 +23,15 @@ value. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RA
 cable +-20 %, b in [0, 0.25] N). Quantities not drawn keep the scenario's plant values.
 
 Run ``i`` draws from ``numpy.random.default_rng(seed + i)``, the ranges in key order, so a run
-depends on its seed only. A run *succeeds* when the mission completes (no failsafe, no crash)
-and its rms and swing are within the bounds; every other run is listed in ``failure_list``
+depends on its seed only. A run *succeeds* when the mission completes (no failsafe, no crash), the
+load never touches the floor again between its lift-off and its set-down
+(``load_touchdowns_before_setdown`` of the summary, from the simulator's contact events) and
+its rms and swing are within the bounds; every other run is listed in ``failure_list``
 with its reason and its drawn values, classified as ``refused before hand-over`` (the flight
 code stopped in preflight, take-off, lift-off, settle or hand-over, before it flew the law:
 its reason says why), ``failsafe`` / ``crash`` / ``incomplete`` after hand-over, ``rms`` or
-``swing`` (completed outside the bounds) or ``run refused`` (the drawn plant cannot be set up).
+``swing`` (completed outside the bounds), ``floor contact`` (completed, but the load touched
+the floor before its set-down) or ``run refused`` (the drawn plant cannot be set up).
 The summary gives the success rate, the percentiles of the tracking rms / max error, swing and
 |b_hat - b| over the completed runs, and the failure counts by class. Runs are independent
 single-vehicle simulations: the per-run cost is the flight code itself (estimator, phase
@@ -178,6 +181,9 @@ def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, 
         if why:
             return False, "failsafe", why
         return False, "incomplete", f"ended in {summary.get('final_phase')} ({summary.get('end')})"
+    touchdowns = summary.get("load_touchdowns_before_setdown")
+    if touchdowns:
+        return False, "floor contact", f"the load touched the floor {touchdowns} times between lift-off and set-down"
     rms, swing = summary.get("rms_err_m"), summary.get("max_swing_deg")
     if rms is None or not math.isfinite(rms) or rms > max_rms_m:
         return False, "rms", f"rms load error {rms:.4f} m > {max_rms_m:g} m"

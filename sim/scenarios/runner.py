@@ -20,7 +20,8 @@ samples the truth at its capture instants (between two physics states) and deliv
 ``latency`` later. No network, no wall clock.
 
 :func:`run_scenario` returns a :class:`RunResult`: the JSON summary (``completed``, ``phases``,
-``rms_err_m``, ``max_err_m``, ``max_swing_deg``, ``slack_events``, ``bhat_final_n``,
+``rms_err_m``, ``max_err_m``, ``max_swing_deg``, ``slack_events``, ``load_touchdowns_before_setdown``
+(the load back on the floor after it first left it, before the end of its set-down), ``bhat_final_n``,
 ``min_tension_n``, ``failsafe``, ``autopilot`` (commands, answers, status texts) and more, see
 :func:`summarize`) and, when asked, the per-control-step log arrays.
 """
@@ -331,6 +332,14 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
     t_lift = times.get(Phase.SETTLE, math.inf) if scenario.mission.start == "floor" else math.inf
     t_set = min([x.time_s for x in tr if x.from_phase == Phase.SETDOWN] + [sim.t_s])
     slack_lift = _events_between(events, t_lift, t_set, "slack") if math.isfinite(t_lift) else None
+    # the load back on the floor before its set-down (the simulator's own contact events): from
+    # its first leaving the floor (a floor start) or from the start (hanging) to SETDOWN's end
+    if bare:
+        floor_contacts = None
+    else:
+        t_off = next((e.t_s for e in events if e.kind == "liftoff" and e.body == "load"), math.inf) \
+            if scenario.mission.start == "floor" else 0.0
+        floor_contacts = sum(1 for e in events if e.kind == "touchdown" and e.body == "load" and t_off <= e.t_s < t_set)
     final = fc.machine.phase
     if scenario.mission.land_after:
         completed = final == Phase.DONE and fc.machine.failsafe is None
@@ -365,6 +374,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "max_swing_deg": max_swing,
         "slack_events": slack_track,
         "slack_events_liftoff_to_setdown": slack_lift,
+        "load_touchdowns_before_setdown": floor_contacts,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" and not bare else None,
         "has_load": not bare,
         "ignored_load_samples": getattr(fc, "ignored_load_samples", 0),
