@@ -74,7 +74,7 @@ BROKEN = [
     ("legs' blend too short to fly", _edit(LEGS, "duration_s = 12.0\nblend_s = 6.0", "duration_s = 12.0\nblend_s = 1.0"),
      "refused: reference infeasible: tilt fails at t=14.180 s", "out"),
     ("battery too small", _edit(HOVER, "capacity_mah = 5100", "capacity_mah = 100"),
-     "refused: flight time 45 s exceeds the battery's 22 s (100 mAh from 100 % to the 30 % reserve at 11.7 A)", "out"),
+     "refused: flight time 49 s exceeds the battery's 22 s (100 mAh from 100 % to the 30 % reserve at 11.7 A)", "out"),
 ]
 
 

@@ -28,6 +28,7 @@ import numpy as np
 
 from app.core.feasibility import equilibrium
 from app.core.flight_config import FlightConfig
+from app.core.flight_planning import PhasePlanner
 from app.core.bare_flight import bare_system
 from app.core.flight import preflight_report
 from app.core.mission import rest_to_rest
@@ -84,10 +85,13 @@ def plan_time_s(scenario: Scenario, config: FlightConfig) -> float:
     if m.start == "floor":
         P0 = np.array([*scenario.vehicle_start_m, m.floor_z_m])
         p0 = np.array([scenario.load_start_m[0], scenario.load_start_m[1], m.floor_z_m])
-        above = p0 + np.array([0.0, 0.0, d - prof.slack_margin_m])
-        t += rest_to_rest(P0, above, prof.takeoff_speed_m_s, amax).duration_s
-        climb = prof.slack_margin_m + prof.liftoff_height_m + 0.05
-        t += rest_to_rest(above, above + [0, 0, climb], prof.liftoff_speed_m_s, amax).duration_s + 2.0
+        # the flight code's own take-off and lift-off climb (through the cable tolerance; the
+        # climb ends once the load is up, so its whole length bounds the time from above)
+        tol = config.cable_tolerance_frac
+        plan = PhasePlanner(m)
+        ref, t_up = plan.takeoff(0.0, P0, p0, d * (1.0 - tol))
+        _, t_lift = plan.liftoff(0.0, ref.sample(t_up).pos_m, d * (1.0 - tol), d * (1.0 + tol))
+        t += t_up + t_lift
     t += prof.settle_s + prof.handover_blend_s + m.track_duration_s
     if m.land_after:
         end = np.asarray(m.reference.sample(m.track_duration_s).pos_m, float)
