@@ -58,7 +58,7 @@ def _fmt(v, unit="", nd=4):
 
 
 def run(args) -> int:
-    from sim.scenarios.loader import MAX_DURATION_S, builtin_names, load_scenario
+    from sim.scenarios.loader import builtin_names, load_scenario
 
     if args.list:
         for n in builtin_names():
@@ -68,11 +68,12 @@ def run(args) -> int:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
-    from sim.scenarios.runner import check_flyable
+    from sim.scenarios.runner import check_flyable, check_sim_duration
 
     try:
         if args.duration is not None:
-            check_option("--duration", args.duration, lo=0.0, hi=MAX_DURATION_S)
+            check_option("--duration", args.duration, lo=0.0)
+            check_sim_duration(args.duration, "--duration")
         if args.abort_at is not None:
             check_option("--abort-at", args.abort_at, lo=0.0, lo_open=False)
         scenarios = [load_scenario(n) for n in names]

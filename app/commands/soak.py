@@ -24,6 +24,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -48,6 +51,17 @@ load_start_m = [0.3, 0.0, 0.0]
 thrust_bias_n = 0.1
 battery_sag_v_per_s = 0.0
 
+# A bench endurance run on a simulated supply, not a flight on a battery: the simulated
+# vehicle's voltage does not sag (battery_sag_v_per_s = 0 above), and the pre-flight check holds
+# the flight against this capacity: {capacity_mah:g} mAh covers the {minutes:g} min hold plus
+# {margin_s:g} s of lift-off, set-down and landing at {thrust_factor:g} x the hover thrust
+# ({hover_n:.2f} N) with the {reserve_pct:g} % reserve kept.
+[battery]
+capacity_mah = {capacity_mah:g}
+amps_per_newton = {amps_per_newton:g}
+start_pct = 100.0
+reserve_pct = {reserve_pct:g}
+
 [mission]
 start = "floor"
 setdown_xy_m = [0.3, 0.0]
@@ -59,8 +73,33 @@ duration_s = {seconds:g}
 """
 
 
+#: ``--minutes`` range: the longest is the longest real-time flight
+#: (:data:`sim.scenarios.loader.MAX_FLIGHT_DURATION_S`, 1 h)
+MINUTES_MIN, MINUTES_MAX = 0.5, 60.0
+#: the simulated supply's capacity covers the hold plus this long [s] at this factor of the
+#: nominal hover thrust (the reference's mean thrust in a hold is the hover thrust)
+SUPPLY_MARGIN_S = 600.0
+SUPPLY_THRUST_FACTOR = 1.2
+
+
+def scenario_text(minutes: float) -> str:
+    """The soak's scenario file: the hold, and the simulated supply as its ``[battery]``."""
+    from app.core.params import G_M_S2
+    from sim.scenarios.loader import Battery, FlightModel
+
+    fm, bat = FlightModel(), Battery()
+    hover_n = (fm.vehicle_mass_kg + fm.load_mass_kg) * G_M_S2
+    amps = bat.amps_per_newton * SUPPLY_THRUST_FACTOR * hover_n
+    need_mah = amps * (minutes * 60.0 + SUPPLY_MARGIN_S) / 3.6 / ((100.0 - bat.reserve_pct) / 100.0)
+    capacity = 100.0 * math.ceil(need_mah / 100.0)
+    return SCENARIO.format(minutes=minutes, seconds=minutes * 60.0, capacity_mah=capacity, margin_s=SUPPLY_MARGIN_S,
+                           thrust_factor=SUPPLY_THRUST_FACTOR, hover_n=hover_n, reserve_pct=bat.reserve_pct,
+                           amps_per_newton=bat.amps_per_newton)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--minutes", type=float, default=1.0, help="how long the load is held (0.5 .. 14, default 1)")
+    parser.add_argument("--minutes", type=float, default=1.0,
+                        help=f"how long the load is held ({MINUTES_MIN:g} .. {MINUTES_MAX:g}, default 1)")
     parser.add_argument("--sample-s", type=float, default=2.0, help="RSS sampling period [s] (default 2)")
     parser.add_argument("--json", metavar="FILE", help="write the figures to FILE")
     parser.add_argument("--log-dir", default=str(REPO / "flight_logs"), metavar="DIR",
@@ -86,6 +125,7 @@ class RssSampler:
         self.procs = {n: psutil.Process(p) for n, p in pids.items()}
         self.period_s = period_s
         self.samples: dict[str, list[tuple[float, float]]] = {n: [] for n in pids}
+        self.load_avg: list[tuple[float, float]] = []  # (t, the 1-minute load average)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="rss-sampler", daemon=True)
 
@@ -98,6 +138,7 @@ class RssSampler:
 
         while not self._stop.is_set():
             now = time.monotonic()
+            self.load_avg.append((now, os.getloadavg()[0]))
             for n, p in self.procs.items():
                 try:
                     self.samples[n].append((now, p.memory_info().rss / 1e6))
@@ -170,8 +211,9 @@ def timing_figures(log, hold_t0_ns: int, hold_t1_ns: int, period_s: float) -> di
 
 
 def run(args: argparse.Namespace) -> int:
-    if not (0.5 <= args.minutes <= 14.0):
-        raise UsageError(f"--minutes {args.minutes}: must be in [0.5, 14] (one mission, one battery)")
+    if not (MINUTES_MIN <= args.minutes <= MINUTES_MAX):
+        raise UsageError(f"--minutes {args.minutes}: must be in [{MINUTES_MIN:g}, {MINUTES_MAX:g}] "
+                         "(the longest real-time flight is 1 h)")
     if not (0.2 <= args.sample_s <= 60.0):
         raise UsageError(f"--sample-s {args.sample_s}: must be in [0.2, 60]")
     from app.flightlog import read_log
@@ -179,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     run_dir = (Path(args.log_dir) / f"soak-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     scen = run_dir / "soak.toml"
-    scen.write_text(SCENARIO.format(minutes=args.minutes, seconds=args.minutes * 60.0))
+    scen.write_text(scenario_text(args.minutes))
     bench = Bench(str(scen), run_dir)
     res: dict = {"minutes": args.minutes, "bounds": {"rss_slope_mb_h": RSS_SLOPE_MB_H, "rss_allowance_mb": RSS_ALLOWANCE_MB,
                                                    "p99_growth_ms": P99_GROWTH_MS, "warmup_frac": WARMUP_FRAC}}
@@ -197,10 +239,14 @@ def run(args: argparse.Namespace) -> int:
         t_hold1 = min(time.monotonic(), t_hold0 + args.minutes * 60.0)
     except BenchError as e:
         res["error"] = str(e).splitlines()[0]
+    except subprocess.TimeoutExpired:
+        res["error"] = f"the app did not end within {args.minutes * 60.0 + 180.0:.0f} s of the hold's start"
     finally:
         if sampler is not None:
             sampler.stop()
         bench.stop()
+    if t_hold0 is not None and t_hold1 is None:
+        t_hold1 = min(time.monotonic(), t_hold0 + args.minutes * 60.0)
     res["app_exit_code"] = rc
     try:
         st = json.loads(bench.stats_path.read_text())
@@ -208,22 +254,31 @@ def run(args: argparse.Namespace) -> int:
     except (OSError, ValueError):
         res["sim_deadline_miss_pct"] = None
     passed = rc == 0
+    logs = bench.flight_logs()
+    log = None
+    if logs and t_hold0 is not None:
+        log = read_log(logs[0])
+        # the tracking phase on the log's clock (the app's CLOCK_MONOTONIC, this process's
+        # time.monotonic): the memory window ends with the hold, before the app reads its log
+        # back for the summary (hundreds of MB, freed at exit) and when a failsafe cut it short
+        ph = log.channels["/phase"]
+        t_tr = [int(t) for t, r in zip(ph.t_ns, ph.records) if r.get("phase") == "track"]
+        t_end = [int(t) for t, r in zip(ph.t_ns, ph.records) if r.get("phase") != "track" and t_tr and int(t) > t_tr[0]]
+        if t_tr and t_end:
+            t_hold1 = min(t_hold1, t_end[0] * 1e-9)
     if sampler is not None and t_hold0 is not None:
         res["memory"] = {n: memory_figures(s, t_hold0, t_hold1) for n, s in sampler.samples.items()}
         passed &= all(m["passed"] for m in res["memory"].values())
-    logs = bench.flight_logs()
-    if logs and t_hold0 is not None:
-        log = read_log(logs[0])
+        la = [v for t, v in sampler.load_avg if t_hold0 <= t <= t_hold1]
+        if la:
+            res["load_avg_1min"] = {"mean": sum(la) / len(la), "max": max(la), "cores": os.cpu_count()}
+    if log is not None:
         size_mb = logs[0].stat().st_size / 1e6
         dur_s = log.duration_s
         res["log"] = {"path": str(logs[0]), "size_mb": size_mb, "duration_s": dur_s,
                       "write_rate_mb_h": size_mb / dur_s * 3600.0, "write_rate_kb_s": size_mb * 1e3 / dur_s,
                       "complete": not log.truncated}
         passed &= not log.truncated
-        # the hold on the log's clock (the app's monotonic clock, as this process's)
-        ph = log.channels["/phase"]
-        t_tr = [int(t) for t, r in zip(ph.t_ns, ph.records) if r.get("phase") == "track"]
-        t_end = [int(t) for t, r in zip(ph.t_ns, ph.records) if r.get("phase") != "track" and t_tr and int(t) > t_tr[0]]
         if t_tr:
             h0 = t_tr[0]
             h1 = t_end[0] if t_end else int(log.channels["/tick"].t_ns[-1])
@@ -254,6 +309,9 @@ def run(args: argparse.Namespace) -> int:
     if lg:
         print(f"slung soak: log {lg['size_mb']:.1f} MB over {lg['duration_s']:.0f} s: {lg['write_rate_mb_h']:.0f} MB/h "
               f"({lg['write_rate_kb_s']:.0f} kB/s), {'complete' if lg['complete'] else 'INCOMPLETE'}")
+    if "load_avg_1min" in res:
+        la = res["load_avg_1min"]
+        print(f"slung soak: load average over the hold {la['mean']:.2f} (max {la['max']:.2f}) on {la['cores']} cores")
     print(f"slung soak: {'PASS' if passed else 'FAIL'} (app exit {rc}; the simulator missed "
           f"{res['sim_deadline_miss_pct'] if res['sim_deadline_miss_pct'] is not None else float('nan'):.2f} % "
           "of its deadlines)")

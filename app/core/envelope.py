@@ -33,6 +33,7 @@ import numpy as np
 from app.core.double_integrator import u_bound_m_s2
 from app.core.feasibility import FeasibilityReport, check_feasibility
 from app.core.params import BacksteppingGains, SystemParams, VehicleLimits
+from app.core.reference import sample_times
 from app.core.validation import check_number
 
 #: Default margin on tilt and thrust limits of the fit (fraction of each limit).
@@ -88,10 +89,7 @@ def tightened_limits(limits: VehicleLimits, margin: float) -> VehicleLimits:
 
 
 def _g_vectors(reference, t_end_s: float, dt_s: float, gravity_m_s2: float) -> np.ndarray:
-    n = int(math.floor(t_end_s / dt_s + 1e-9)) + 1
-    ts = [i * dt_s for i in range(n)]
-    if ts[-1] < t_end_s:
-        ts.append(t_end_s)
+    ts = sample_times(reference, t_end_s, dt_s)
     acc = np.array([np.asarray(reference.sample(t).acc_m_s2, float) for t in ts]).reshape(-1, 3)
     acc[:, 2] += gravity_m_s2
     return acc

@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from app.core.params import SystemParams, VehicleLimits
+from app.core.reference import sample_times
 from app.core.validation import check_number
 
 
@@ -133,10 +134,7 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
         t_end_s = dur if math.isfinite(dur) else float(getattr(reference, "period_s", 20.0))
     check_number("t_end_s", t_end_s, lo=0.0, lo_open=False)
     check_number("dt_s", dt_s, lo=0.0)
-    n = int(math.floor(t_end_s / dt_s + 1e-9)) + 1
-    ts = [i * dt_s for i in range(n)]
-    if ts[-1] < t_end_s:
-        ts.append(t_end_s)
+    ts = sample_times(reference, t_end_s, dt_s)
     grav = system.gravity_m_s2
     # worst (value, t) per condition; "low" conditions track the minimum, "high" the maximum
     worst: dict[str, list[float]] = {}

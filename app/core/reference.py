@@ -60,10 +60,25 @@ def _vec3(v, name: str) -> np.ndarray:
     return a
 
 
+def sample_times(reference, t_end_s: float, dt_s: float) -> list[float]:
+    """The times [s] a check along ``reference`` on [0, t_end_s] samples: every ``dt_s`` and
+    ``t_end_s``, or the start alone for a reference that declares itself ``constant`` (its
+    sample is the same at every time, so one sample is the whole check: an hour-long hold is
+    checked as fast as a second-long one)."""
+    if getattr(reference, "constant", False):
+        return [0.0]
+    n = int(math.floor(t_end_s / dt_s + 1e-9)) + 1
+    ts = [i * dt_s for i in range(n)]
+    if ts[-1] < t_end_s:
+        ts.append(t_end_s)
+    return ts
+
+
 class HoldReference:
     """Hold the load at ``point_m`` [m] (world frame)."""
 
     duration_s = math.inf
+    constant = True  # the same sample at every time (:func:`sample_times`)
 
     def __init__(self, point_m):
         self.point_m = _vec3(point_m, "point_m")

@@ -24,7 +24,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from app.plumbing.stats import ms_figures
+from app.plumbing.stats import RING_CAPACITY, Int64Ring, ms_figures
 
 #: Sleep until this close [ns] to a deadline, then spin: Linux wakes a sleeper 50-100 us late.
 _SPIN_NS = 200_000
@@ -83,12 +83,14 @@ class DeadlineSchedule:
     after the tick's work and books a miss when the work ended past the following deadline.
     ``clock`` and ``sleep`` are injectable for tests (defaults: ``time.monotonic_ns`` and
     ``time.sleep``). ``wake`` makes it a woken schedule (module docstring); ``min_gap_ns``
-    (default an eighth of the period) bounds its rate when data floods in.
+    (default an eighth of the period) bounds its rate when data floods in. :attr:`late_ns` and
+    :attr:`work_ns` keep the newest ``record_capacity`` ticks (:class:`app.plumbing.stats.Int64Ring`,
+    allocated at construction).
     """
 
     def __init__(self, period_ns: int, max_catchup: int = 10, clock: Callable[[], int] = time.monotonic_ns,
                  sleep: Callable[[float], None] = time.sleep, spin_ns: int = _SPIN_NS,
-                 wake: WakeSignal | None = None, min_gap_ns: int | None = None):
+                 wake: WakeSignal | None = None, min_gap_ns: int | None = None, record_capacity: int = RING_CAPACITY):
         if period_ns <= 0:
             raise ValueError(f"period_ns must be > 0, got {period_ns}")
         if max_catchup < 1:
@@ -101,10 +103,11 @@ class DeadlineSchedule:
         self.t0_ns = clock()
         self.k = 0
         self.stats = DeadlineStats()
-        self.late_ns: list[int] = []  # wake-up lateness of each tick (bounded below)
-        self.work_ns: list[int] = []  # wake-up -> done() of each tick (bounded below)
+        # wake-up lateness and wake-up -> done() of the newest ``record_capacity`` ticks (8 MB
+        # each by default, allocated here: a long run's memory does not grow with its ticks)
+        self.late_ns = Int64Ring(record_capacity)
+        self.work_ns = Int64Ring(record_capacity)
         self._woke_ns = 0
-        self._late_cap = 1_000_000
         self._wake = wake
         self.min_gap_ns = self.period_ns // 8 if min_gap_ns is None else int(min_gap_ns)
         if not 0 <= self.min_gap_ns <= self.period_ns:
@@ -136,8 +139,7 @@ class DeadlineSchedule:
                 self._sleep((rem - self._spin_ns) * 1e-9)
         late = now - due
         self._woke_ns = now
-        if len(self.late_ns) < self._late_cap:
-            self.late_ns.append(late)
+        self.late_ns.append(late)
         if late > self.stats.max_late_ns:
             self.stats.max_late_ns = late
         return self.k
@@ -169,8 +171,7 @@ class DeadlineSchedule:
         self._due_ns = due
         late = max(now - due, 0)
         self._woke_ns = now
-        if len(self.late_ns) < self._late_cap:
-            self.late_ns.append(late)
+        self.late_ns.append(late)
         if late > self.stats.max_late_ns:
             self.stats.max_late_ns = late
         return self.k
@@ -179,8 +180,7 @@ class DeadlineSchedule:
         """Book the tick just worked; advance to the next deadline."""
         self.stats.ticks += 1
         now = self._clock()
-        if len(self.work_ns) < self._late_cap:
-            self.work_ns.append(now - self._woke_ns)
+        self.work_ns.append(now - self._woke_ns)
         if self._wake is not None:
             self._done_woken(now)
             return

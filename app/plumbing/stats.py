@@ -20,3 +20,49 @@ def ms_figures(samples_ns, with_max: bool = False) -> dict[str, float]:
     if with_max:
         fig["max"] = float(a.max())
     return fig
+
+
+#: Default capacity of an :class:`Int64Ring`: 2**20 samples, 8 MB; 70 min of a 250 Hz loop.
+RING_CAPACITY = 1 << 20
+
+
+class Int64Ring:
+    """The newest ``capacity`` int64 samples of a per-tick series (times, durations [ns]), in a
+    buffer allocated and written once at construction: appending never allocates, so a long
+    run's memory stays what it was after the first tick (a Python list of ints grows by 36
+    bytes a sample). ``len()``, iteration and ``numpy.asarray()`` give the kept samples, oldest
+    first; :attr:`total` counts every sample appended."""
+
+    __slots__ = ("_a", "_i", "total", "capacity")
+
+    def __init__(self, capacity: int = RING_CAPACITY):
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise ValueError(f"Int64Ring capacity must be an integer >= 1, got {capacity!r}")
+        self.capacity = capacity
+        self._a = np.empty(capacity, dtype=np.int64)
+        self._a.fill(0)  # touch every page now: the resident memory does not grow later
+        self._i = 0
+        self.total = 0
+
+    def append(self, v: int) -> None:
+        i = self._i
+        self._a[i] = v
+        i += 1
+        self._i = 0 if i == self.capacity else i
+        self.total += 1
+
+    def __len__(self) -> int:
+        return min(self.total, self.capacity)
+
+    def values(self) -> np.ndarray:
+        """A copy of the kept samples, oldest first."""
+        if self.total <= self.capacity:
+            return self._a[: self.total].copy()
+        return np.concatenate((self._a[self._i:], self._a[: self._i]))
+
+    def __array__(self, dtype=None, copy=None):
+        v = self.values()
+        return v if dtype is None else v.astype(dtype)
+
+    def __iter__(self):
+        return iter(self.values().tolist())

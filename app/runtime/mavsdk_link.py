@@ -47,7 +47,6 @@ import logging
 import math
 import threading
 import time
-from array import array
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -57,6 +56,7 @@ from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
 from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.phases import Action
+from app.plumbing.stats import Int64Ring
 from app.runtime.offboard import OffboardConfig, OffboardSequencer
 
 LOG = logging.getLogger("app.runtime.mavsdk_link")
@@ -78,7 +78,8 @@ class LinkCounters:
     refusals: int = 0
     last_send_ns: int = 0
     first_send_ns: int = 0
-    send_times_ns: array = field(default_factory=lambda: array("q"))  # 8 B each, bounded below
+    # the newest 2**19 send times (35 min at 250 Hz, 4 MB allocated here: no growth per send)
+    send_times_ns: Int64Ring = field(default_factory=lambda: Int64Ring(1 << 19))
 
 
 @dataclass(frozen=True)
@@ -381,8 +382,7 @@ class MavsdkLink:
                     c.last_send_ns = now
                     if not c.first_send_ns:
                         c.first_send_ns = now
-                    if len(c.send_times_ns) < 500_000:
-                        c.send_times_ns.append(now)
+                    c.send_times_ns.append(now)
                 except Exception as e:  # noqa: BLE001 - counted and logged, the stream goes on
                     c.send_errors += 1
                     if c.send_errors <= 3:

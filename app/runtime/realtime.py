@@ -45,7 +45,6 @@ from __future__ import annotations
 
 import logging
 import threading
-from array import array
 import time
 from typing import Callable
 
@@ -53,7 +52,7 @@ import numpy as np
 
 from app.core.validation import check_number
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
-from app.plumbing.stats import percentiles
+from app.plumbing.stats import Int64Ring, percentiles
 from app.runtime.loop import FlightLoop
 
 LOG = logging.getLogger("app.runtime.realtime")
@@ -113,8 +112,9 @@ class RealtimeLoop:
         self.schedule: DeadlineSchedule | None = None
         self.abort = False            # the flight computer's abort input (operator, supervisor)
         self.last_tick_ns: int | None = None
-        # 8 bytes a tick (a list of ints costs 36): 2 kB/s at 250 Hz, capped at 1e6 ticks
-        self.tick_start_ns: array = array("q")
+        # the newest 2**20 tick starts (70 min at 250 Hz), in a buffer allocated here: a long
+        # flight's memory does not grow with its ticks
+        self.tick_start_ns = Int64Ring()
         self.error: BaseException | None = None
         self.offset_s: float | None = None
         self._stop = threading.Event()
@@ -145,8 +145,7 @@ class RealtimeLoop:
                 if prev is not None and now - prev > self._resume_gap_ns:
                     now = self._resume(now, now - prev)
                 prev = now
-                if len(self.tick_start_ns) < 1_000_000:
-                    self.tick_start_ns.append(now)
+                self.tick_start_ns.append(now)
                 self._tick(now)
                 sch.done()
                 self.last_tick_ns = self._clock()

@@ -45,7 +45,6 @@ import select
 import socket
 import threading
 import time
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +52,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat
 from app.core.validation import all_finite
+from app.plumbing.stats import Int64Ring
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
 
@@ -214,16 +214,18 @@ class RxStats:
 
 
 class SetpointRxLog:
-    """Receive times (CLOCK_MONOTONIC [ns]) of SET_ATTITUDE_TARGET, for rate / jitter figures."""
+    """Receive times (CLOCK_MONOTONIC [ns]) of SET_ATTITUDE_TARGET, for rate / jitter figures:
+    the newest ``maxlen`` (26 min at 250 Hz), in a buffer allocated here (3.2 MB; a deque of
+    ints grew by 40 bytes a setpoint until full)."""
 
     def __init__(self, maxlen: int = 400_000):
-        self._t = deque(maxlen=maxlen)
+        self._t = Int64Ring(maxlen)
 
     def add(self, t_ns: int) -> None:
         self._t.append(t_ns)
 
     def times_ns(self) -> np.ndarray:
-        return np.array(self._t, dtype=np.int64)
+        return self._t.values()
 
 
 def setpoint_stream_figures(times_ns: np.ndarray) -> dict[str, float]:

@@ -48,7 +48,10 @@ A scenario file has these tables (every one optional except ``[mission]``):
 
 Checked at load, before a run: the plant's load must be liftable
 (:func:`sim.physics.params.check_liftable`), the start above the floor with the cable fitting, the run
-(``duration_s``, the mission's tracking phase) at most :data:`MAX_DURATION_S`.
+(``duration_s``, the mission's tracking phase) at most :data:`MAX_FLIGHT_DURATION_S` (a
+real-time flight, ``slung fly`` / ``slung bench``); a run in simulated time (``slung simulate``,
+the runner, Monte Carlo) at most :data:`MAX_SIM_DURATION_S`
+(:func:`sim.scenarios.runner.check_flyable`).
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
 > 0.0, got -1``).
@@ -71,10 +74,14 @@ from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
 SCENARIO_DIR = Path(__file__).parent
 
-#: Longest simulated run [s]: 15 min, one battery of the bench vehicle (the default battery
-#: sags from 12.6 V to 10.5 V in that time). The runner keeps per-step records, so a longer
-#: run only fills memory.
-MAX_DURATION_S = 900.0
+#: Longest run in simulated time [s]: 15 min. The simulated-time runner keeps per-step records
+#: (about 20 arrays a tick), so a longer run only fills memory; checked by
+#: :func:`sim.scenarios.runner.check_flyable` (``slung simulate``, the runner, Monte Carlo).
+MAX_SIM_DURATION_S = 900.0
+#: Longest real-time flight [s] (``slung fly``, ``slung bench``, ``slung soak``): 1 h. The app
+#: keeps nothing per tick beyond fixed buffers (its timing records hold the newest 2**20 ticks,
+#: 70 min at 250 Hz); whether the battery lasts is the pre-flight check's (``[battery]``).
+MAX_FLIGHT_DURATION_S = 3600.0
 
 _SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbance", "wind", "mocap", "dt_s"}
 _TOP = _SIM_SECTIONS | {"scenario", "flight", "mission", "battery", "link", "montecarlo"}
@@ -266,12 +273,13 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     swing = _num(sc, "initial_swing_deg", "scenario", 0.0)
     if not -60.0 < swing < 60.0:
         raise ValueError(f"scenario.initial_swing_deg must be within (-60, 60), got {swing}")
-    if mission.track_duration_s > MAX_DURATION_S:
+    if mission.track_duration_s > MAX_FLIGHT_DURATION_S:
         raise ValueError(f"the mission's tracking phase lasts {mission.track_duration_s:g} s, more than the longest "
-                         f"simulated run ({MAX_DURATION_S:g} s, one battery)")
+                         f"flight ({MAX_FLIGHT_DURATION_S:g} s, 1 h)")
     dur = _num(sc, "duration_s", "scenario", None, 0.0)
-    if dur is not None and dur > MAX_DURATION_S:
-        raise ValueError(f"scenario.duration_s must be <= {MAX_DURATION_S:g} s (15 min, one battery), got {dur:g}")
+    if dur is not None and dur > MAX_FLIGHT_DURATION_S:
+        raise ValueError(f"scenario.duration_s must be <= {MAX_FLIGHT_DURATION_S:g} s (1 h, the longest flight), "
+                         f"got {dur:g}")
     rate = _num(sc, "control_rate_hz", "scenario", 250.0, 0.0)
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")

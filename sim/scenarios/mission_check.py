@@ -107,7 +107,9 @@ def reference_peaks(scenario: Scenario, config: FlightConfig, dt_s: float = PEAK
     m, s = scenario.mission, config.system if config.has_load else bare_system(config)
     best = {k: (-math.inf, 0.0) for k in ("speed_m_s", "acc_m_s2", "tilt_deg", "tension_n", "thrust_n")}
     thrust_sum, n = 0.0, 0
-    for t in np.arange(0.0, m.track_duration_s + 1e-9, dt_s):
+    # every dt_s, or once for a constant reference (a hold): its sample is the same throughout
+    ts = [0.0] if getattr(m.reference, "constant", False) else np.arange(0.0, m.track_duration_s + 1e-9, dt_s)
+    for t in ts:
         r = m.reference.sample(float(t))
         eq = equilibrium(r, s)
         vals = {"speed_m_s": float(np.linalg.norm(r.vel_m_s)), "acc_m_s2": float(np.linalg.norm(r.acc_m_s2)),

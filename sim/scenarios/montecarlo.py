@@ -279,6 +279,10 @@ def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung"
     if cluster is not None:
         _check_cluster_address(cluster)
     sc = load_scenario(name)  # validate before starting workers; the task carries it
+    from sim.scenarios.runner import check_flyable, check_sim_duration
+
+    check_flyable(sc)  # the simulated-time limit, before any worker starts
+    check_sim_duration(duration_s)
     spec = sc.montecarlo
     runs = runs if runs is not None else (spec.runs if spec and spec.runs is not None else 20)
     seed = seed if seed is not None else (spec.seed if spec and spec.seed is not None else 0)

@@ -47,7 +47,7 @@ from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
 from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
-from sim.scenarios.loader import Scenario, ThrustModelKind
+from sim.scenarios.loader import MAX_FLIGHT_DURATION_S, MAX_SIM_DURATION_S, Scenario, ThrustModelKind
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_name
 
@@ -55,9 +55,25 @@ from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_nam
 def check_flyable(scenario: Scenario) -> None:
     """ValueError when the flight code cannot fly ``scenario`` in simulated time. Every
     loadable scenario can be flown: a bare vehicle (``load.enabled = false``) by the
-    vehicle-only flight computer (:mod:`app.core.bare_flight`)."""
+    vehicle-only flight computer (:mod:`app.core.bare_flight`), within the simulated-time limit
+    :data:`sim.scenarios.loader.MAX_SIM_DURATION_S` (the runner keeps per-step records; a
+    real-time flight may last up to :data:`sim.scenarios.loader.MAX_FLIGHT_DURATION_S`)."""
     if scenario.mission is None:
         raise ValueError(f"{scenario.name}: no mission to fly")
+    track_s = scenario.mission.track_duration_s
+    if track_s > MAX_SIM_DURATION_S:
+        raise ValueError(f"{scenario.name}: the mission's tracking phase lasts {track_s:g} s, more than the longest "
+                         f"run in simulated time ({MAX_SIM_DURATION_S:g} s: the runner keeps per-step records; "
+                         f"fly it in real time, slung bench, up to {MAX_FLIGHT_DURATION_S:g} s)")
+    check_sim_duration(scenario.duration_s, f"{scenario.name}: scenario.duration_s")
+
+
+def check_sim_duration(duration_s: float | None, what: str = "duration_s") -> None:
+    """ValueError naming ``what`` when a simulated run's time limit exceeds
+    :data:`sim.scenarios.loader.MAX_SIM_DURATION_S`."""
+    if duration_s is not None and duration_s > MAX_SIM_DURATION_S:
+        raise ValueError(f"{what} = {duration_s:g} s is more than the longest run in simulated time "
+                         f"({MAX_SIM_DURATION_S:g} s: the runner keeps per-step records)")
 
 
 def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightConfig:
@@ -156,6 +172,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     wall0 = time.perf_counter()
     sp = scenario.sim
     check_flyable(scenario)
+    check_sim_duration(duration_s)
     sim = Simulator(sp, initial=initial_condition(scenario), seed=seed)
     mocap = MocapModel(sp.mocap, seed=seed, roles=mocap_roles(sp))
     cfg = flight_config or flight_config_for(scenario, controller)

@@ -1,0 +1,193 @@
+"""What a long soak needs, without flying one: the flight-duration limits (a real-time flight up
+to 1 h, a run in simulated time up to 900 s), the soak's simulated supply as its ``[battery]``
+(the pre-flight endurance check runs and passes for a stated reason), and per-tick records that
+do not grow with the ticks (a fixed ring instead of lists)."""
+
+from __future__ import annotations
+
+import tomllib
+import tracemalloc
+
+import numpy as np
+import pytest
+from conftest import run_cli
+
+from app.commands.soak import MINUTES_MAX, scenario_text
+from app.plumbing.deadline import DeadlineSchedule
+from app.plumbing.stats import Int64Ring
+from sim.px4.mavlink_endpoint import SetpointRxLog
+from sim.scenarios.loader import MAX_FLIGHT_DURATION_S, MAX_SIM_DURATION_S, scenario_from_dict
+from sim.scenarios.mission_check import mission_problems
+from sim.scenarios.runner import check_flyable, flight_config_for
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _soak(minutes: float, **edit):
+    data = tomllib.loads(scenario_text(minutes))
+    for k, v in edit.items():
+        sec, key = k.split("__")
+        if v is None:
+            data[sec].pop(key)
+        else:
+            data[sec][key] = v
+    return scenario_from_dict(data, name="soak")
+
+
+# ---------------------------------------------------------------------------- duration limits
+@pytest.mark.parametrize("minutes", [0.5, 30.0, MINUTES_MAX])
+def test_soak_mission_loads_and_passes_the_battery_check_on_the_stated_supply(minutes):
+    sc = _soak(minutes)
+    assert sc.mission.track_duration_s == pytest.approx(minutes * 60.0)
+    assert sc.sim.disturbance.battery_sag_v_per_s == 0.0  # the supply does not sag
+    text = scenario_text(minutes)
+    assert "simulated supply" in text and "[battery]" in text  # the reason is written in the file
+    assert mission_problems(sc, flight_config_for(sc)) == []
+    # the capacity is the reason the check passes: the default 5100 mAh pack refuses 30 min and more
+    plain = _soak(minutes, battery__capacity_mah=None)
+    probs = mission_problems(plain, flight_config_for(plain))
+    if minutes >= 30.0:
+        assert len(probs) == 1 and "exceeds the battery" in probs[0] and "5100 mAh" in probs[0], probs
+    # the supply covers the hold with the reserve and the stated margin, and not wildly more
+    thrust_n = (1.442 + 0.144) * 9.81
+    need_s = minutes * 60.0 + 600.0
+    assert sc.battery.endurance_s(1.2 * thrust_n) >= need_s
+    assert sc.battery.endurance_s(1.2 * thrust_n) < need_s + 120.0
+
+
+def test_loader_refuses_a_flight_over_one_hour_naming_the_limit():
+    assert MAX_FLIGHT_DURATION_S == 3600.0 and MAX_SIM_DURATION_S == 900.0
+    data = tomllib.loads(scenario_text(30.0))
+    data["mission"]["reference"]["duration_s"] = 3601.0
+    with pytest.raises(ValueError, match=r"tracking phase lasts 3601 s, more than the longest flight \(3600 s, 1 h\)"):
+        scenario_from_dict(data)
+    data["mission"]["reference"]["duration_s"] = 3600.0
+    assert scenario_from_dict(data).mission.track_duration_s == 3600.0
+    data["scenario"]["duration_s"] = 3700.0
+    with pytest.raises(ValueError, match=r"scenario.duration_s must be <= 3600 s"):
+        scenario_from_dict(data)
+
+
+def test_simulated_time_refuses_more_than_900_s_naming_its_limit():
+    check_flyable(_soak(15.0))  # 900 s: the simulated-time limit itself
+    with pytest.raises(ValueError, match=r"tracking phase lasts 1800 s, more than the longest run in simulated "
+                                         r"time \(900 s: the runner keeps per-step records"):
+        check_flyable(_soak(30.0))
+    from sim.scenarios.runner import run_scenario
+
+    with pytest.raises(ValueError, match=r"duration_s = 901 s is more than the longest run in simulated time"):
+        run_scenario(_soak(1.0), duration_s=901.0)
+
+
+@pytest.mark.parametrize("minutes", ["0.4", "60.5", "nan"])
+def test_soak_minutes_out_of_range_is_one_line_exit_2(minutes):
+    r = run_cli("soak", "--minutes", minutes, timeout_s=60)
+    assert r.returncode == 2, (r.stdout[-500:], r.stderr[-1500:])
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "--minutes" in lines[0] and "[0.5, 60]" in lines[0], r.stderr
+    assert "Traceback" not in r.stderr
+
+
+# ---------------------------------------------------------------------------- bounded records
+def test_int64_ring_keeps_the_newest_in_order():
+    r = Int64Ring(5)
+    assert len(r) == 0 and np.asarray(r).size == 0
+    for v in range(3):
+        r.append(v)
+    assert list(r) == [0, 1, 2] and r.total == 3
+    for v in range(3, 12):
+        r.append(v)
+    assert list(r) == [7, 8, 9, 10, 11] and len(r) == 5 and r.total == 12
+    assert np.asarray(r, dtype=float).tolist() == [7.0, 8.0, 9.0, 10.0, 11.0]
+    a = r.values()
+    a[0] = -1  # a copy: the ring is not changed through it
+    assert list(r)[0] == 7
+    for bad in (0, -1, 2.5, True):
+        with pytest.raises(ValueError, match="capacity"):
+            Int64Ring(bad)
+
+
+def _traced_growth(setup, step, n: int) -> int:
+    """Bytes still allocated after ``n`` calls of ``step(obj, i)`` on ``setup()``'s object."""
+    tracemalloc.start()
+    try:
+        obj = setup()
+        step(obj, 0)
+        base = tracemalloc.get_traced_memory()[0]
+        for i in range(1, n):
+            step(obj, i)
+        return tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+
+
+def test_deadline_schedule_records_do_not_grow_with_the_ticks():
+    """50 000 ticks on a simulated clock: the lateness and work records keep their size (the
+    former lists of ints grew 36 bytes a tick each, 65 MB/h at 250 Hz), and the figures over
+    the kept ticks are right."""
+    clock = {"now": 0}
+
+    def sleep(dt_s):
+        clock["now"] += int(round(dt_s * 1e9))
+
+    def setup():
+        return DeadlineSchedule(4_000_000, clock=lambda: clock["now"], sleep=sleep, spin_ns=0, record_capacity=1 << 16)
+
+    def step(sch, i):
+        sch.wait()
+        clock["now"] += 1000 + i % 7  # 1-1.006 us of work
+        sch.done()
+
+    growth = _traced_growth(setup, step, 50_000)
+    assert growth < 32_000, growth  # a list would have grown by 3.6 MB
+
+
+def test_ring_of_the_schedule_gives_the_right_figures():
+    clock = {"now": 0}
+    sch = DeadlineSchedule(4_000_000, clock=lambda: clock["now"], sleep=lambda s: clock.__setitem__(
+        "now", clock["now"] + int(round(s * 1e9))), spin_ns=0, record_capacity=100)
+    for i in range(250):
+        sch.wait()
+        clock["now"] += 2000 * (i + 1)
+        sch.done()
+    work = np.asarray(sch.work_ns)
+    assert work.tolist() == [2000 * (i + 1) for i in range(150, 250)]  # the newest 100 ticks, oldest first
+    assert sch.stats.ticks == 250 and sch.work_ns.total == 250 and sch.late_ns.total == 250
+
+
+def test_setpoint_rx_log_keeps_the_newest_without_growing():
+    growth = _traced_growth(lambda: SetpointRxLog(maxlen=1000), lambda log, i: log.add(10**12 + i), 20_000)
+    assert growth < 16_000, growth  # the former deque grew 40 bytes a setpoint up to its maxlen
+    log = SetpointRxLog(maxlen=1000)
+    for i in range(2500):
+        log.add(i * 4_000_000)
+    t = log.times_ns()
+    assert t.dtype == np.int64 and t.size == 1000 and t[0] == 1500 * 4_000_000 and t[-1] == 2499 * 4_000_000
+
+
+def test_a_constant_reference_is_checked_once_with_the_same_result():
+    """An hour-long hold is checked as fast as a short one (one sample: the reference says it
+    is constant), with the same law scales and lines as the full grid."""
+    import time
+
+    from app.core.reference import HoldReference, sample_times
+    from sim.scenarios.mission_check import check_mission, preflight_report
+
+    assert sample_times(HoldReference([0.0, 0.0, 1.0]), 3600.0, 0.02) == [0.0]
+    assert len(sample_times(object(), 1.0, 0.02)) == 51  # others: the grid, both ends included
+    sc_long = _soak(MINUTES_MAX)
+    cfg = flight_config_for(sc_long)
+    t0 = time.perf_counter()
+    pre_long = preflight_report(sc_long.mission, cfg)
+    assert time.perf_counter() - t0 < 10.0  # the grid took about 2 min for an hour
+    sc = _soak(0.5)
+    fast, fast_lines = preflight_report(sc.mission, cfg), check_mission(sc, cfg).lines
+    HoldReference.constant = False
+    try:
+        grid, grid_lines = preflight_report(sc.mission, cfg), check_mission(sc, cfg).lines
+    finally:
+        HoldReference.constant = True
+    assert fast[0] == grid[0] == pre_long[0] == []
+    assert (fast[1].length_m, fast[1].time_s) == (grid[1].length_m, grid[1].time_s) == (pre_long[1].length_m,
+                                                                                       pre_long[1].time_s)
+    assert fast_lines == grid_lines
