@@ -1,9 +1,14 @@
 """``slung soak --minutes N [--json FILE]``: a long hover on the bench, measured for endurance.
 
 The bench (``slung sim``, ``slung bridge``, ``slung fly`` as separate processes) flies a mission
-that lifts the load off the floor, holds it at 1 m for N minutes, sets it down and lands.
-Meanwhile every process's resident memory (psutil RSS) is sampled every ``--sample-s``
-seconds; afterwards the flight log gives the loop's timing and its own size.
+that lifts the load off the floor, holds it at 1 m for N minutes (:data:`MINUTES_MIN` ..
+:data:`MINUTES_MAX`: the longest real-time flight, 1 h), sets it down and lands. The scenario
+declares the bench's simulated supply honestly: no voltage sag, and a ``[battery]`` whose
+capacity covers the hold with the reserve (:func:`scenario_text`, the reason written in the
+file), so the pre-flight endurance check runs and passes. Meanwhile every process's resident
+memory (psutil RSS) and the load average are sampled every ``--sample-s`` seconds; afterwards
+the flight log gives the loop's timing, the hold's end (the memory window stops there, before
+the app reads its log back for the summary) and its own size.
 
 Reported and checked (the bounds are :data:`RSS_SLOPE_MB_H`, :data:`RSS_ALLOWANCE_MB`,
 :data:`P99_GROWTH_MS`):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from array import array
+
 import numpy as np
 
 
@@ -39,8 +41,9 @@ class Int64Ring:
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise ValueError(f"Int64Ring capacity must be an integer >= 1, got {capacity!r}")
         self.capacity = capacity
-        self._a = np.empty(capacity, dtype=np.int64)
-        self._a.fill(0)  # touch every page now: the resident memory does not grow later
+        # the repetition writes every page now: the resident memory does not grow later; an
+        # array's item assignment costs a third of a numpy scalar's on the tick's path
+        self._a = array("q", [0]) * capacity
         self._i = 0
         self.total = 0
 
@@ -56,9 +59,10 @@ class Int64Ring:
 
     def values(self) -> np.ndarray:
         """A copy of the kept samples, oldest first."""
+        a = np.frombuffer(self._a, dtype=np.int64)
         if self.total <= self.capacity:
-            return self._a[: self.total].copy()
-        return np.concatenate((self._a[self._i:], self._a[: self._i]))
+            return a[: self.total].copy()
+        return np.concatenate((a[self._i:], a[: self._i]))
 
     def __array__(self, dtype=None, copy=None):
         v = self.values()
