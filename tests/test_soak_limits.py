@@ -191,3 +191,17 @@ def test_a_constant_reference_is_checked_once_with_the_same_result():
     assert (fast[1].length_m, fast[1].time_s) == (grid[1].length_m, grid[1].time_s) == (pre_long[1].length_m,
                                                                                        pre_long[1].time_s)
     assert fast_lines == grid_lines
+
+
+def test_memory_figures_tell_a_leak_from_a_flat_run_with_its_trace():
+    from app.commands.soak import RSS_ALLOWANCE_MB, RSS_SLOPE_MB_H, memory_figures
+
+    t1 = 1800.0  # a 30-minute hold sampled every 2 s
+    flat = [(t, 150.0 + (0.5 if t > 300.0 else 0.0)) for t in np.arange(0.0, t1 + 1e-9, 2.0)]  # one arena step
+    leak = [(t, 150.0 + 20.0 * t / 3600.0) for t in np.arange(0.0, t1 + 1e-9, 2.0)]  # 20 MB/h
+    f, m = memory_figures(flat, 0.0, t1), memory_figures(leak, 0.0, t1)
+    assert f["passed"] and f["growth_mb"] < 1.0
+    assert not m["passed"] and m["slope_mb_h"] == pytest.approx(20.0, rel=1e-6)
+    assert m["bound_mb"] == pytest.approx(RSS_SLOPE_MB_H * m["window_s"] / 3600.0 + RSS_ALLOWANCE_MB)
+    warm = max(10.0, 0.2 * t1)
+    assert m["trace"][0][0] >= warm and m["trace"][-1][0] == t1 and len(m["trace"]) == m["samples"]

@@ -171,7 +171,10 @@ def memory_figures(samples: list[tuple[float, float]], t0: float, t1: float) -> 
     growth = slope_mb_s * (ts[-1] - ts[0])
     bound = RSS_SLOPE_MB_H * span_h + RSS_ALLOWANCE_MB
     out.update(slope_mb_h=slope_mb_s * 3600.0, growth_mb=growth, bound_mb=bound, rss_max_mb=max(rs),
-               window_s=ts[-1] - ts[0], passed=bool(growth < bound))
+               window_s=ts[-1] - ts[0], passed=bool(growth < bound),
+               # the window's samples [s after the hold's start, MB]: a step (an allocator arena)
+               # and a steady slope (a leak) read differently
+               trace=[[round(t - t0, 1), round(r, 3)] for t, r in win])
     return out
 
 
