@@ -23,7 +23,7 @@ import pytest
 import sim.scenarios.sim_link as sim_link
 from sim.scenarios.runner import run_scenario
 from sim.scenarios.loader import load_scenario
-from app.commands.soak import SCENARIO as SOAK_SCENARIO
+from app.commands.soak import scenario_text as soak_scenario_text
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -107,7 +107,7 @@ def test_bench_mission_with_telemetry_rate_and_latency_attitude_tracks_and_b_hat
 # none of these.
 
 #: the soak's own mission (`slung soak --minutes 1`), flown here in simulated time
-SOAK_HOLD_TOML = SOAK_SCENARIO.format(minutes=1, seconds=60.0)
+SOAK_HOLD_TOML = soak_scenario_text(1.0)
 
 #: two ticks (8 ms): about three times what the real-time bench adds
 SETPOINT_DELAY_TICKS = 2

@@ -5,6 +5,7 @@ do not grow with the ticks (a fixed ring instead of lists)."""
 
 from __future__ import annotations
 
+import time
 import tomllib
 import tracemalloc
 
@@ -205,3 +206,44 @@ def test_memory_figures_tell_a_leak_from_a_flat_run_with_its_trace():
     assert m["bound_mb"] == pytest.approx(RSS_SLOPE_MB_H * m["window_s"] / 3600.0 + RSS_ALLOWANCE_MB)
     warm = max(10.0, 0.2 * t1)
     assert m["trace"][0][0] >= warm and m["trace"][-1][0] == t1 and len(m["trace"]) == m["samples"]
+
+
+def test_flight_recorder_memory_per_chunk_stays_small_and_the_log_reads_back(tmp_path):
+    """The MCAP writer keeps each chunk's index until close: with message indexes that was 1.2 kB
+    a chunk (16 MB/h at the 4 chunks/s of a hold), without them about 0.3 kB; the log still reads
+    back whole, through the project's reader and mcap's indexed reader."""
+    from mcap.reader import make_reader
+
+    from app.flightlog import FlightRecorder, flight_metadata, read_log
+
+    path = tmp_path / "chunks.mcap"
+    n = 3000
+    rec = FlightRecorder(path, flight_metadata(None, None), chunk_size_bytes=2048, chunk_max_age_s=1e-3,
+                         start_ns=0, when_full="wait", yield_s=0.0)
+    tracemalloc.start()
+    try:
+        for i in range(n):
+            t = (i + 1) * 4_000_000
+            for k in ("loop", "mocap_clock", "link", "battery", "estimator", "identification", "sequencer", "rate"):
+                rec.telemetry(t, k, {"ticks": i, "x": 0.25 * i})
+            rec.event(t, "note", f"message {i}")
+            if i == 499:
+                while rec.stats()["queue_depth"]:
+                    time.sleep(0.01)
+                base = tracemalloc.get_traced_memory()[0]
+        while rec.stats()["queue_depth"]:
+            time.sleep(0.01)
+        grown = tracemalloc.get_traced_memory()[0] - base
+    finally:
+        tracemalloc.stop()
+        rec.close()
+    log = read_log(path)
+    assert not log.truncated and len(log.channels["/telemetry/loop"].records) == n
+    with open(path, "rb") as fh:
+        reader = make_reader(fh)
+        total = len(reader.get_summary().chunk_indexes)
+        loop = [m for _, ch, m in reader.iter_messages(topics=["/telemetry/loop"])]
+    assert len(loop) == n
+    chunks = total * (n - 500) / n  # the chunks written after the baseline (they are even)
+    assert chunks > 500, total
+    assert grown / chunks < 600.0, (grown, chunks)  # with message indexes: about 1 kB for 9 channels

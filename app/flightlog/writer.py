@@ -62,7 +62,7 @@ from typing import IO, Any, Sequence
 
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from app.core.validation import all_finite
 from app.flightlog import schemas as S
@@ -359,7 +359,12 @@ class FlightRecorder:
         else:
             self.path, self._stream, self._own_stream = None, path, False
         self.live = live
-        self._writer = Writer(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4)
+        # No per-chunk message indexes: the writer keeps every chunk's index in memory for the
+        # summary written at close, and with them it grew by 1.2 kB a chunk (11 channels in a
+        # chunk, about 4 chunks/s in a hold: 16 MB/h); without them 0.3 kB (4 MB/h, 0.3 % of
+        # the log's size). The chunk indexes (time ranges) stay; readers scan a chunk instead.
+        self._writer = Writer(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4,
+                              index_types=IndexType.ALL & ~IndexType.MESSAGE)
         self._writer.start(profile="", library="slung flightlog")
         self._chunk_max_age_s = float(chunk_max_age_s)
         self._viz_period_ns = int(1e9 / viz_rate_hz)
