@@ -247,3 +247,33 @@ def test_flight_recorder_memory_per_chunk_stays_small_and_the_log_reads_back(tmp
     chunks = total * (n - 500) / n  # the chunks written after the baseline (they are even)
     assert chunks > 500, total
     assert grown / chunks < 600.0, (grown, chunks)  # with message indexes: about 1 kB for 9 channels
+
+
+def test_soak_timing_is_on_tick_gaps_and_catches_a_degrading_loop():
+    """timing_figures: gaps between ticks per window (uneven by design when ticking on frames),
+    late ticks over 1.5 periods, and the trend of the gap p99 over the hold."""
+    import numpy as np
+
+    from app.commands.soak import timing_figures
+
+    period = 0.004
+    # 200 Hz frames plus 250 Hz deadline ticks for 8 minutes: gaps of 1 to 4 ms, none late
+    frames = np.arange(0, 480.0, 0.005)
+    steady = np.unique(np.concatenate([frames, np.arange(0, 480.0, period)]))
+    t_ns = (steady * 1e9).astype(np.int64)
+    ok = timing_figures(t_ns, int(t_ns[0]), int(t_ns[-1]), period)
+    assert ok["passed"] and len(ok["windows"]) == 8 and ok["window_s"] == 60.0
+    assert all(w["late_ticks"] == 0 and w["gap_max_ms"] <= 4.0 + 1e-6 for w in ok["windows"])
+    assert abs(ok["p99_growth_ms"]) < 0.1
+    # the same loop getting slower: from minute 4 on, every 20th gap stretches by 3 ms more a minute
+    slow = steady.copy()
+    for k in range(4, 8):
+        m = (slow >= 60.0 * k) & (slow < 60.0 * (k + 1))
+        idx = np.flatnonzero(m)[::20]
+        extra = np.zeros_like(slow)
+        extra[idx] = 0.003 * (k - 3)
+        slow = slow + np.cumsum(extra)
+    t2 = (slow * 1e9).astype(np.int64)
+    bad = timing_figures(t2, int(t2[0]), int(t2[-1]), period)
+    assert not bad["passed"] and bad["p99_growth_ms"] > 1.0
+    assert bad["windows"][-1]["late_ticks"] > 0 and bad["windows"][0]["late_ticks"] == 0

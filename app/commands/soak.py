@@ -17,9 +17,11 @@ Reported and checked (the bounds are :data:`RSS_SLOPE_MB_H`, :data:`RSS_ALLOWANC
   :data:`WARMUP_FRAC` of it, at least 10 s) [MB/h], and the growth over that window [MB];
   passes while the growth is below ``RSS_SLOPE_MB_H`` x the window + ``RSS_ALLOWANCE_MB``
   (allocator arenas come in MB steps: a 1-minute run cannot tell 10 MB/h from one arena);
-* loop timing: per window of a minute (of ``duration / 4`` below 4 minutes), the p99 of the
-  tick interval's deviation from the period [ms] and the overruns; passes while the
-  least-squares trend of the windows' p99 over the hold adds less than ``P99_GROWTH_MS``;
+* loop timing: per window of a minute (of ``duration / 4`` below 4 minutes), the gaps between
+  ticks [ms] (p50, p99, max; the loop ticks on each mocap frame and at its rate without one, so
+  a gap is at most a period plus the wake-up lateness) and the late ticks (a gap over 1.5
+  periods); passes while the least-squares trend of the windows' gap p99 over the hold adds
+  less than ``P99_GROWTH_MS``;
 * the log: size [MB], write rate [MB/h, kB/s], complete and readable.
 
 Exit code 0 when every check passes, 1 otherwise (or when the mission did not complete).
@@ -28,6 +30,7 @@ Exit code 0 when every check passes, 1 otherwise (or when the mission did not co
 from __future__ import annotations
 
 import argparse
+from array import array
 import json
 import math
 import os
@@ -178,12 +181,13 @@ def memory_figures(samples: list[tuple[float, float]], t0: float, t1: float) -> 
     return out
 
 
-def timing_figures(log, hold_t0_ns: int, hold_t1_ns: int, period_s: float) -> dict:
-    """Tick-interval jitter p99 and overruns per window over the hold, and the p99 trend."""
+def timing_figures(tick_t_ns, hold_t0_ns: int, hold_t1_ns: int, period_s: float) -> dict:
+    """The gaps between ticks per window over the hold (p50, p99, max [ms]), the late ticks
+    (a gap over 1.5 periods) and the trend of the gap p99
+    (``tick_t_ns``: the log time of every ``/tick`` [ns])."""
     import numpy as np
 
-    tick = log.channels["/tick"]
-    t = np.asarray(tick.t_ns, dtype=np.int64)
+    t = np.asarray(tick_t_ns, dtype=np.int64)
     sel = (t >= hold_t0_ns) & (t <= hold_t1_ns)
     t = t[sel]
     span_s = (hold_t1_ns - hold_t0_ns) * 1e-9
@@ -191,7 +195,7 @@ def timing_figures(log, hold_t0_ns: int, hold_t1_ns: int, period_s: float) -> di
     windows = []
     if t.size > 10:
         dt = np.diff(t) * 1e-9
-        dev_ms = np.abs(dt - period_s) * 1e3
+        gap_ms = dt * 1e3
         mid = t[1:]
         k = 0
         w0 = hold_t0_ns
@@ -199,16 +203,17 @@ def timing_figures(log, hold_t0_ns: int, hold_t1_ns: int, period_s: float) -> di
             w1 = w0 + int(win_s * 1e9)
             m = (mid >= w0) & (mid < w1)
             if m.sum() > 10:
+                late = int(np.sum(dt[m] > 1.5 * period_s))
                 windows.append({"t_s": (w0 - hold_t0_ns) * 1e-9, "ticks": int(m.sum()),
-                                "jitter_p99_ms": float(np.percentile(dev_ms[m], 99)),
-                                "jitter_p50_ms": float(np.percentile(dev_ms[m], 50)),
-                                "overruns": int(np.sum(dt[m] > 2 * period_s)),
-                                "overruns_per_min": float(np.sum(dt[m] > 2 * period_s) / (win_s / 60.0))})
+                                "gap_p50_ms": float(np.percentile(gap_ms[m], 50)),
+                                "gap_p99_ms": float(np.percentile(gap_ms[m], 99)),
+                                "gap_max_ms": float(gap_ms[m].max()),
+                                "late_ticks": late, "late_ticks_per_min": late / (win_s / 60.0)})
             w0 = w1
             k += 1
     out = {"window_s": win_s, "windows": windows}
     if len(windows) >= 2:
-        slope = _slope([w["t_s"] for w in windows], [w["jitter_p99_ms"] for w in windows])
+        slope = _slope([w["t_s"] for w in windows], [w["gap_p99_ms"] for w in windows])
         out["p99_trend_ms_per_min"] = slope * 60.0
         out["p99_growth_ms"] = slope * span_s
         out["passed"] = bool(slope * span_s < P99_GROWTH_MS)
@@ -265,13 +270,26 @@ def run(args: argparse.Namespace) -> int:
     logs = bench.flight_logs()
     log = None
     if logs and t_hold0 is not None:
-        log = read_log(logs[0])
+        # one pass in constant memory (a 30-minute log is about 0.9 GB): the tick times, the
+        # phases and the loop's rate
+        tick_t = array("q")
+        phases: list[tuple[int, str]] = []
+        loop_rate = [250.0]
+
+        def on_record(topic: str, t_ns: int, r: dict) -> None:
+            if topic == "/tick":
+                tick_t.append(t_ns)
+            elif topic == "/phase":
+                phases.append((t_ns, r.get("phase")))
+            elif r.get("rate_hz") is not None:
+                loop_rate[0] = float(r["rate_hz"])
+
+        log = read_log(logs[0], topics={"/tick", "/phase", "/telemetry/loop"}, on_record=on_record)
         # the tracking phase on the log's clock (the app's CLOCK_MONOTONIC, this process's
         # time.monotonic): the memory window ends with the hold, before the app reads its log
-        # back for the summary (hundreds of MB, freed at exit) and when a failsafe cut it short
-        ph = log.channels["/phase"]
-        t_tr = [int(t) for t, r in zip(ph.t_ns, ph.records) if r.get("phase") == "track"]
-        t_end = [int(t) for t, r in zip(ph.t_ns, ph.records) if r.get("phase") != "track" and t_tr and int(t) > t_tr[0]]
+        # back for the summary, and when a failsafe cut it short
+        t_tr = [int(t) for t, ph in phases if ph == "track"]
+        t_end = [int(t) for t, ph in phases if ph != "track" and t_tr and int(t) > t_tr[0]]
         if t_tr and t_end:
             t_hold1 = min(t_hold1, t_end[0] * 1e-9)
     if sampler is not None and t_hold0 is not None:
@@ -289,9 +307,8 @@ def run(args: argparse.Namespace) -> int:
         passed &= not log.truncated
         if t_tr:
             h0 = t_tr[0]
-            h1 = t_end[0] if t_end else int(log.channels["/tick"].t_ns[-1])
-            rate = float(log.channels["/telemetry/loop"].records[-1].get("rate_hz", 250.0))
-            res["timing"] = timing_figures(log, h0, h1, 1.0 / rate)
+            h1 = t_end[0] if t_end else int(tick_t[-1])
+            res["timing"] = timing_figures(tick_t, h0, h1, 1.0 / loop_rate[0])
             passed &= res["timing"]["passed"]
         else:
             passed = False
@@ -308,10 +325,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"slung soak: {n:6s} {m.get('note')}")
     tm = res.get("timing", {})
     for w in tm.get("windows", []):
-        print(f"slung soak: loop at +{w['t_s']:6.1f} s: jitter p50 {w['jitter_p50_ms']:.3f} ms, p99 "
-              f"{w['jitter_p99_ms']:.3f} ms, overruns {w['overruns_per_min']:.1f}/min")
+        print(f"slung soak: loop at +{w['t_s']:6.1f} s: tick gap p50 {w['gap_p50_ms']:.3f} ms, p99 "
+              f"{w['gap_p99_ms']:.3f} ms, max {w['gap_max_ms']:.1f} ms, late ticks {w['late_ticks_per_min']:.1f}/min")
     if "p99_growth_ms" in tm:
-        print(f"slung soak: p99 jitter trend {tm['p99_trend_ms_per_min']:+.3f} ms/min, growth over the hold "
+        print(f"slung soak: tick gap p99 trend {tm['p99_trend_ms_per_min']:+.3f} ms/min, growth over the hold "
               f"{tm['p99_growth_ms']:+.3f} ms (bound {P99_GROWTH_MS} ms) {'ok' if tm['passed'] else 'FAIL'}")
     lg = res.get("log")
     if lg:
