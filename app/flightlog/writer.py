@@ -62,10 +62,11 @@ from typing import IO, Any, Sequence
 
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType
 
 from app.core.validation import all_finite
 from app.flightlog import schemas as S
+from app.flightlog.fast_mcap import FastWriter
 
 DEFAULT_LOG_DIR = "flight_logs"
 _KIND_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
@@ -359,7 +360,7 @@ class FlightRecorder:
         else:
             self.path, self._stream, self._own_stream = None, path, False
         self.live = live
-        self._writer = Writer(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4)
+        self._writer = FastWriter(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4)
         self._writer.start(profile="", library="slung flightlog")
         self._chunk_max_age_s = float(chunk_max_age_s)
         self._viz_period_ns = int(1e9 / viz_rate_hz)

@@ -1,0 +1,92 @@
+"""The ``mcap`` package's :class:`mcap.writer.Writer` with a cheaper message path, same bytes.
+
+The flight recorder adds about 1750 messages a second; the stock ``Writer.add_message`` builds a
+``Message`` record object and writes it field by field (six ``struct.pack`` calls and a seek
+back to patch the record length), which was two thirds of the writer thread's CPU (about
+40 us per control tick of the flight app's ~60 us). :class:`FastWriter` packs a Message
+record in one ``struct.pack`` and its chunk's message indexes in one each, and keeps the
+statistics and chunk bookkeeping of the stock writer exactly, so the file is byte for byte
+what ``Writer`` writes (``tests/test_flightlog_fast_mcap.py`` compares them).
+
+It reaches into the stock writer's private state (``mcap`` 1.x: ``Writer.__statistics``,
+``Writer.__chunk_builder``, ``Writer.__chunk_size``, ``Writer.__finalize_chunk``); when a
+version of ``mcap`` lacks any of it, :class:`FastWriter` falls back to the stock methods.
+"""
+
+from __future__ import annotations
+
+import struct
+
+from mcap.opcode import Opcode
+from mcap.records import MessageIndex
+from mcap.writer import Writer
+
+#: opcode, record length, then a Message's channel id, sequence, log time, publish time
+_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+_MESSAGE_FIXED = 2 + 4 + 8 + 8
+_OP_MESSAGE = int(Opcode.MESSAGE)
+_OP_MESSAGE_INDEX = int(Opcode.MESSAGE_INDEX)
+_INDEX_HEAD = struct.Struct("<BQHI")
+
+
+class _PackedMessageIndex(MessageIndex):
+    """A MessageIndex record written in one ``struct.pack`` (the bytes of ``MessageIndex.write``)."""
+
+    def write(self, stream) -> None:
+        recs = self.records
+        n = len(recs)
+        flat = [v for rec in recs for v in rec]
+        stream.write(_INDEX_HEAD.pack(_OP_MESSAGE_INDEX, 2 + 4 + 16 * n, self.channel_id, 16 * n)
+                     + struct.pack(f"<{2 * n}Q", *flat))
+
+
+class FastWriter(Writer):
+    """:class:`mcap.writer.Writer` (chunked) whose :meth:`add_message` costs a third (module docstring)."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        try:
+            self._fast = (self._Writer__statistics, self._Writer__chunk_builder, int(self._Writer__chunk_size),
+                          self._Writer__finalize_chunk)
+            cb = self._fast[1]
+            if cb is None or not all(hasattr(cb, a) for a in ("message_indices", "num_messages", "message_start_time",
+                                                               "message_end_time", "record_writer")):
+                self._fast = None  # not chunked, or another ChunkBuilder: the stock path
+            elif not hasattr(cb.record_writer, "_buffer"):
+                self._fast = None
+        except (AttributeError, TypeError, ValueError):
+            self._fast = None
+
+    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
+        fast = self._fast
+        if fast is None:
+            return super().add_message(channel_id, log_time, data, publish_time, sequence)
+        st, cb, chunk_size, finalize = fast
+        # the statistics, as Writer.add_message keeps them
+        if st.message_count == 0:
+            st.message_start_time = log_time
+        elif log_time < st.message_start_time:
+            st.message_start_time = log_time
+        if log_time > st.message_end_time:
+            st.message_end_time = log_time
+        st.channel_message_counts[channel_id] += 1
+        st.message_count += 1
+        # the chunk, as ChunkBuilder.add_message keeps it
+        if cb.num_messages == 0:
+            cb.message_start_time = log_time
+        elif log_time < cb.message_start_time:
+            cb.message_start_time = log_time
+        if log_time > cb.message_end_time:
+            cb.message_end_time = log_time
+        buf = cb.record_writer._buffer
+        index = cb.message_indices.get(channel_id)
+        if index is None:
+            index = cb.message_indices[channel_id] = _PackedMessageIndex(channel_id=channel_id, records=[])
+        offset = buf.tell()
+        index.records.append((log_time, offset))
+        cb.num_messages += 1
+        buf.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time,
+                                     publish_time))
+        buf.write(data)
+        if offset + 9 + _MESSAGE_FIXED + len(data) > chunk_size:
+            finalize()

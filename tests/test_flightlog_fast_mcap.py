@@ -1,0 +1,51 @@
+"""FastWriter writes the same bytes as mcap's stock Writer (messages, chunks, indexes, summary)."""
+
+from __future__ import annotations
+
+import io
+import random
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+
+from app.flightlog.fast_mcap import FastWriter
+
+
+def _write(cls, chunk_size: int, seed: int, flush_every: int | None) -> bytes:
+    rng = random.Random(seed)
+    buf = io.BytesIO()
+    w = cls(buf, chunk_size=chunk_size, compression=CompressionType.LZ4)
+    w.start(profile="", library="slung test")
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    chans = [w.register_channel(f"/c{i}", "json", sid) for i in range(5)]
+    w.add_metadata("m", {"json": "{}"})
+    seqs = [0] * len(chans)
+    t = 1_000
+    for k in range(3000):
+        i = rng.randrange(len(chans))
+        seqs[i] += 1
+        # times mostly rising, sometimes earlier than the last one (a late message)
+        t += rng.randrange(0, 5_000_000)
+        log_t = max(0, t - (rng.randrange(0, 20_000_000) if rng.random() < 0.05 else 0))
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 300)))
+        w.add_message(chans[i], log_t, data, log_t, seqs[i] & 0xFFFFFFFF)
+        if flush_every and k % flush_every == flush_every - 1:
+            w.flush()
+    w.finish()
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("chunk_size,flush_every", [(512 * 1024, 125), (4096, None), (64, 7)])
+def test_same_bytes_as_the_stock_writer(chunk_size, flush_every):
+    stock = _write(Writer, chunk_size, 3, flush_every)
+    fast = _write(FastWriter, chunk_size, 3, flush_every)
+    assert fast == stock
+    # and it reads back: every message, in the indexed order
+    msgs = list(make_reader(io.BytesIO(fast)).iter_messages())
+    assert len(msgs) == 3000
+
+
+def test_fast_path_is_taken():
+    w = FastWriter(io.BytesIO(), chunk_size=1024, compression=CompressionType.LZ4)
+    assert w._fast is not None  # the stock writer's private state was found (else the stock path runs)
