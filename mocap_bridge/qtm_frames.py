@@ -72,7 +72,7 @@ def rotmat_to_qtm_rotation_colmajor(R) -> tuple[float, ...]:
     R = np.asarray(R, dtype=float)
     if R.shape != (3, 3):
         raise ValueError(f"rotation matrix must be 3x3, got shape {R.shape}")
-    return tuple(float(v) for v in R.reshape(9, order="F"))
+    return tuple(R.reshape(9, order="F").tolist())
 
 
 def qtm_rotation_to_quat_wxyz(rot9) -> tuple[float, float, float, float]:

@@ -139,27 +139,25 @@ def qtm_sink(server, load_is_marker: bool = True):
     vehicle only."""
 
     def sink(frame: MocapFrame) -> None:
+        # plain sequences, not numpy arrays: submit_frame validates them as arrays once
         veh = frame.body(ROLE_VEHICLE)
         load = frame.body(ROLE_LOAD)
         if load is None:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
-                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
-                body_residual_mm=np.array([veh.residual_mm]),
+                body_pos_world_m=[veh.pos_world_m], body_quat_wxyz=[veh.quat_wxyz], body_residual_mm=[veh.residual_mm],
             )
         elif load_is_marker:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
-                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
-                body_residual_mm=np.array([veh.residual_mm]),
-                marker_pos_world_m=np.array([load.pos_world_m]), marker_residual_mm=np.array([load.residual_mm]),
+                body_pos_world_m=[veh.pos_world_m], body_quat_wxyz=[veh.quat_wxyz], body_residual_mm=[veh.residual_mm],
+                marker_pos_world_m=[load.pos_world_m], marker_residual_mm=[load.residual_mm],
             )
         else:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
-                body_pos_world_m=np.array([veh.pos_world_m, load.pos_world_m]),
-                body_quat_wxyz=np.array([veh.quat_wxyz, load.quat_wxyz]),
-                body_residual_mm=np.array([veh.residual_mm, load.residual_mm]),
+                body_pos_world_m=[veh.pos_world_m, load.pos_world_m], body_quat_wxyz=[veh.quat_wxyz, load.quat_wxyz],
+                body_residual_mm=[veh.residual_mm, load.residual_mm],
             )
 
     return sink

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import math
 import struct
-from dataclasses import dataclass
 from typing import Iterator
 
 import numpy as np
@@ -87,68 +86,95 @@ def command_text(body: bytes) -> str:
     return body.split(b"\0", 1)[0].decode("utf-8", "replace").strip()
 
 
-@dataclass(frozen=True)
 class PackedFrame:
-    """One frame, each component already packed (component header included)."""
+    """One frame in QTM units, its components packed (component header included) when first
+    asked for and kept: a client streaming ``6dres 3dres`` costs only those two, whichever
+    of the eight components the frame could give. Read by the server's loop thread only
+    after it was made (the cache needs no lock)."""
 
-    frame_number: int
-    capture_time_us: int
-    components: dict[str, bytes]
+    __slots__ = ("frame_number", "capture_time_us", "_bodies", "_markers", "_packed")
+
+    def __init__(self, frame_number: int, capture_time_us: int, bodies: tuple, markers: tuple,
+                 _packed: dict | None = None):
+        self.frame_number = frame_number
+        self.capture_time_us = capture_time_us
+        self._bodies = bodies  # per 6D body: (xyz_mm, rot9_colmajor, residual_mm)
+        self._markers = markers  # per labelled marker: (xyz_mm, residual_mm)
+        self._packed: dict[str, bytes] = {} if _packed is None else _packed
+
+    def component(self, name: str) -> bytes:
+        """The packed component ``name`` (a key of :data:`COMPONENT_TYPES`); KeyError for others."""
+        c = self._packed.get(name)
+        if c is None:
+            c = self._packed[name] = _pack_component(name, self._bodies, self._markers)
+        return c
+
+    @property
+    def components(self) -> dict[str, bytes]:
+        """Every component, packed."""
+        return {n: self.component(n) for n in COMPONENT_TYPES}
 
     def data_packet(self, names: tuple[str, ...]) -> bytes:
-        comps = [self.components[n] for n in names]
+        comps = [self.component(n) for n in names]
         body = _DATA_HDR.pack(self.capture_time_us, self.frame_number, len(comps)) + b"".join(comps)
         return packet(PT_DATA, body)
 
     def renumbered(self, frame_number: int, capture_time_us: int) -> "PackedFrame":
-        return PackedFrame(frame_number, capture_time_us, self.components)
+        # the components do not carry the frame number or time: the renumbered frame shares them
+        return PackedFrame(frame_number, capture_time_us, self._bodies, self._markers, self._packed)
 
 
 def pack_frame(n_bodies: int, n_markers: int, *, frame_number, capture_time_us, body_pos_world_m=None,
                body_quat_wxyz=None, body_residual_mm=None, marker_pos_world_m=None,
                marker_residual_mm=None) -> PackedFrame:
-    """Validate and pack one frame of ``n_bodies`` 6D bodies and ``n_markers`` labelled markers
-    into every component (no I/O). Arguments as :meth:`sim.bench.qtm.server.QtmServer.submit_frame`."""
+    """Validate one frame of ``n_bodies`` 6D bodies and ``n_markers`` labelled markers and
+    convert it to QTM units (no I/O); its components are packed on demand
+    (:meth:`PackedFrame.component`). Arguments as :meth:`sim.bench.qtm.server.QtmServer.submit_frame`."""
     nb, nm = n_bodies, n_markers
     if not (isinstance(frame_number, (int, np.integer)) and 0 <= frame_number < 2**32):
         raise ValueError(f"frame_number: must be an int in 0..2^32-1, got {frame_number!r}")
     if not (isinstance(capture_time_us, (int, np.integer)) and -(2**63) <= capture_time_us < 2**63):
         raise ValueError(f"capture_time_us: must be an int64, got {capture_time_us!r}")
-    pos = _rows(body_pos_world_m, nb, 3, "body_pos_world_m")
-    quat = _rows(body_quat_wxyz, nb, 4, "body_quat_wxyz")
-    res = _vec(body_residual_mm, nb, "body_residual_mm", 0.0)
-    mpos = _rows(marker_pos_world_m, nm, 3, "marker_pos_world_m")
-    mres = _vec(marker_residual_mm, nm, "marker_residual_mm", 0.0)
-
-    b6, b6r, b6e, b6er = [], [], [], []
+    # validated as arrays, then plain floats (the per-body conversion is scalar code)
+    pos = _rows(body_pos_world_m, nb, 3, "body_pos_world_m").tolist()
+    quat = _rows(body_quat_wxyz, nb, 4, "body_quat_wxyz").tolist()
+    res = _vec(body_residual_mm, nb, "body_residual_mm", 0.0).tolist()
+    mpos = _rows(marker_pos_world_m, nm, 3, "marker_pos_world_m").tolist()
+    mres = _vec(marker_residual_mm, nm, "marker_residual_mm", 0.0).tolist()
+    bodies = []
     for i in range(nb):  # one conversion per body for all four 6D components
         xyz, rot = world_pose_to_qtm(pos[i], quat[i])
-        r = float(res[i]) if math.isfinite(xyz[0]) else math.nan
-        b6.append(_BODY6.pack(*xyz, *rot))
-        b6r.append(_BODY6R.pack(*xyz, *rot, r))
-        ang = euler_xyz_deg(np.asarray(rot, dtype=float).reshape(3, 3, order="F"))
-        b6e.append(_BODY6E.pack(*xyz, *ang))
-        b6er.append(_BODY6ER.pack(*xyz, *ang, r))
-    m3, m3r, m3nl, m3nlr = [], [], [], []
+        bodies.append((xyz, rot, res[i] if math.isfinite(xyz[0]) else math.nan))
+    markers = []
     for i in range(nm):
         xyz = world_m_to_qtm_position_mm(mpos[i])
-        r = float(mres[i]) if math.isfinite(xyz[0]) else math.nan
-        m3.append(_MARK3.pack(*xyz))
-        m3r.append(_MARK3R.pack(*xyz, r))
-        if math.isfinite(xyz[0]):  # QTM sends only the unidentified markers it sees
-            m3nl.append(_MARK3NL.pack(*xyz, i + 1))
-            m3nlr.append(_MARK3NLR.pack(*xyz, i + 1, r))
+        markers.append((xyz, mres[i] if math.isfinite(xyz[0]) else math.nan))
+    return PackedFrame(int(frame_number), int(capture_time_us), tuple(bodies), tuple(markers))
 
-    def comp(ctype: int, count: int, items: list[bytes]) -> bytes:
-        # A component has the packet header layout: size (header included), type.
-        return packet(ctype, _COMP_INFO.pack(count, 0, 0) + b"".join(items))
 
-    comps = {"6d": comp(CT_6D, nb, b6), "6dres": comp(CT_6D_RES, nb, b6r),
-             "6deuler": comp(CT_6D_EULER, nb, b6e), "6deulerres": comp(CT_6D_EULER_RES, nb, b6er),
-             "3d": comp(CT_3D, nm, m3), "3dres": comp(CT_3D_RES, nm, m3r),
-             "3dnolabels": comp(CT_3D_NO_LABELS, len(m3nl), m3nl),
-             "3dnolabelsres": comp(CT_3D_NO_LABELS_RES, len(m3nlr), m3nlr)}
-    return PackedFrame(int(frame_number), int(capture_time_us), comps)
+def _pack_component(name: str, bodies: tuple, markers: tuple) -> bytes:
+    """One component of a frame (QTM units) with its header: size (header included), type,
+    then count, drop, out-of-sync."""
+    ctype = COMPONENT_TYPES[name]
+    if ctype in (CT_6D, CT_6D_RES):
+        items = ([_BODY6.pack(*xyz, *rot) for xyz, rot, _ in bodies] if ctype == CT_6D
+                 else [_BODY6R.pack(*xyz, *rot, r) for xyz, rot, r in bodies])
+        count = len(bodies)
+    elif ctype in (CT_6D_EULER, CT_6D_EULER_RES):
+        angs = [euler_xyz_deg(np.asarray(rot, dtype=float).reshape(3, 3, order="F")) for _, rot, _ in bodies]
+        items = ([_BODY6E.pack(*b[0], *a) for b, a in zip(bodies, angs)] if ctype == CT_6D_EULER
+                 else [_BODY6ER.pack(*b[0], *a, b[2]) for b, a in zip(bodies, angs)])
+        count = len(bodies)
+    elif ctype in (CT_3D, CT_3D_RES):
+        items = ([_MARK3.pack(*xyz) for xyz, _ in markers] if ctype == CT_3D
+                 else [_MARK3R.pack(*xyz, r) for xyz, r in markers])
+        count = len(markers)
+    else:  # QTM sends only the unidentified markers it sees, each with its id (index + 1)
+        seen = [(i, xyz, r) for i, (xyz, r) in enumerate(markers) if math.isfinite(xyz[0])]
+        items = ([_MARK3NL.pack(*xyz, i + 1) for i, xyz, _ in seen] if ctype == CT_3D_NO_LABELS
+                 else [_MARK3NLR.pack(*xyz, i + 1, r) for i, xyz, r in seen])
+        count = len(seen)
+    return packet(ctype, _COMP_INFO.pack(count, 0, 0) + b"".join(items))
 
 
 def euler_xyz_deg(R: np.ndarray) -> tuple[float, float, float]:
