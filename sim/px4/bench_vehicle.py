@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_to_rotmat, euler_zyx_from_rotmat
+from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
 from sim.px4.params import ParamStore, spec
 
@@ -40,7 +40,6 @@ class VehicleSnapshot:
     vel_ned_m_s: np.ndarray
     quat_ned_frd_wxyz: np.ndarray
     rate_frd_rad_s: np.ndarray
-    euler_rad: tuple[float, float, float]  # roll, pitch, yaw (NED / FRD, z-y-x)
     on_ground: bool
     battery_v: float
     armed: bool
@@ -53,7 +52,30 @@ class VehicleSnapshot:
     applied_target: AttitudeTarget | None  # what ATTITUDE_TARGET echoes (see Commander.echo_target)
     sim_state: object  # the simulator's own SimState (world z-up), for the mocap side
     truth: VehicleView
-    truth_euler_rad: tuple[float, float, float]
+
+    @property
+    def euler_rad(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw [rad] of the reported attitude (NED / FRD, z-y-x)."""
+        return euler_zyx_of_quat(self.quat_ned_frd_wxyz)
+
+    @property
+    def truth_euler_rad(self) -> tuple[float, float, float]:
+        """Roll, pitch, yaw [rad] of the true attitude (NED / FRD, z-y-x)."""
+        return euler_zyx_of_quat(self.truth.quat_ned_frd_wxyz)
+
+
+def euler_zyx_of_quat(q_wxyz) -> tuple[float, float, float]:
+    """``frames.euler_zyx_from_rotmat(frames.quat_to_rotmat(q))`` bit for bit, without the
+    3x3 array: the five matrix entries it reads, each the same float expression as in
+    :func:`app.core.frames.quat_to_rotmat` (computed on demand, for ATTITUDE at 100 Hz, instead
+    of twice per 250 Hz physics tick)."""
+    w, x, y, z = (float(c) for c in q_wxyz)
+    r00 = 1 - 2 * (y * y + z * z)
+    r10 = 2 * (x * y + w * z)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    return math.atan2(r21, r22), -math.asin(max(-1.0, min(1.0, r20))), math.atan2(r10, r00)
 
 
 def view_from_sim_state(t_s: float, s) -> VehicleView:
@@ -133,7 +155,7 @@ class BenchVehicle:
     def _make_snapshot(self, v: VehicleView, state) -> VehicleSnapshot:
         c = self.commander
         with self.lock:
-            prearm_ok = not c.prearm_failures()
+            prearm_ok = c.prearm_ok()
             args = dict(
                 armed=c.armed,
                 base_mode=c.base_mode,
@@ -144,17 +166,13 @@ class BenchVehicle:
                 command=c.last_command,
                 applied_target=c.echo_target,
             )
-        tr = self._truth
-        euler = euler_zyx_from_rotmat(quat_to_rotmat(v.quat_ned_frd_wxyz))
         return VehicleSnapshot(
             t_s=v.t_s,
             pos_ned_m=v.pos_ned_m,
             vel_ned_m_s=v.vel_ned_m_s,
             quat_ned_frd_wxyz=v.quat_ned_frd_wxyz,
             rate_frd_rad_s=v.rate_frd_rad_s,
-            euler_rad=euler,
-            truth=tr,
-            truth_euler_rad=euler if tr is v else euler_zyx_from_rotmat(quat_to_rotmat(tr.quat_ned_frd_wxyz)),
+            truth=self._truth,
             on_ground=v.on_ground,
             battery_v=v.battery_v,
             sim_state=state,

@@ -238,6 +238,21 @@ class Commander:
         """PX4: the last offboard setpoint is younger than COM_OF_LOSS_T."""
         return self.t_s - self._sp_last_s < self.params.get("COM_OF_LOSS_T")
 
+    def prearm_ok(self) -> bool:
+        """``not prearm_failures()``, without building the reasons (the bench vehicle asks on
+        every physics tick for the SYS_STATUS health bit)."""
+        if not self.vision_ok():
+            return False
+        v = self._view
+        if v is not None:
+            if not self.params.battery_remaining(v.battery_v) >= self.params.get("BAT_LOW_THR"):
+                return False
+            # R[2, 2] of quat_to_rotmat, the same float expression: the NED z of body z (down)
+            _, x, y, _ = (float(c) for c in v.quat_ned_frd_wxyz)
+            if math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))) > ARM_MAX_TILT_DEG:
+                return False
+        return not (self.nav == NavState.OFFBOARD and not self.offboard_available())
+
     def prearm_failures(self) -> list[str]:
         """Reasons arming would be refused now (empty when the checks pass)."""
         reasons = []
