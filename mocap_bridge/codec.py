@@ -80,23 +80,27 @@ def payload_size(n_bodies: int) -> int:
 
 
 def _check_body(i: int, role: str, pos, quat, residual: float, tracked: bool) -> None:
-    where = f"body {i} ({role!r})"
+    """``pos`` a 3-tuple and ``quat`` a 4-tuple of floats (per frame and body, on the bridge's
+    and the app's mocap path: plain float tests, no generators)."""
+    isnan, isfinite = math.isnan, math.isfinite
     # NaN marks "no value"; an infinity is never valid (it is neither a value nor "none")
-    quat_nan = [math.isnan(v) for v in quat]
     if tracked:
-        if not all(math.isfinite(v) for v in pos):
-            raise CodecError(f"{where}: tracked but pos_world_m is not finite: {tuple(pos)}")
-        if not all(quat_nan):
-            if not all(math.isfinite(v) for v in quat):
-                raise CodecError(f"{where}: quat_wxyz partly NaN or infinite (must be all finite or all NaN): {tuple(quat)}")
-            n = math.sqrt(sum(c * c for c in quat))
+        if not (isfinite(pos[0]) and isfinite(pos[1]) and isfinite(pos[2])):
+            raise CodecError(f"body {i} ({role!r}): tracked but pos_world_m is not finite: {tuple(pos)}")
+        w, x, y, z = quat
+        if not (isnan(w) and isnan(x) and isnan(y) and isnan(z)):
+            if not (isfinite(w) and isfinite(x) and isfinite(y) and isfinite(z)):
+                raise CodecError(f"body {i} ({role!r}): quat_wxyz partly NaN or infinite (must be all finite or all "
+                                 f"NaN): {tuple(quat)}")
+            n = math.sqrt(w * w + x * x + y * y + z * z)
             if abs(n - 1.0) > _QUAT_NORM_TOL:
-                raise CodecError(f"{where}: quat_wxyz not unit norm (|q| = {n!r})")
+                raise CodecError(f"body {i} ({role!r}): quat_wxyz not unit norm (|q| = {n!r})")
     else:
-        if not (all(math.isnan(v) for v in pos) and all(quat_nan)):
-            raise CodecError(f"{where}: not tracked but pose is not all NaN: {tuple(pos)} {tuple(quat)}")
-    if not (math.isnan(residual) or (math.isfinite(residual) and residual >= 0.0)):
-        raise CodecError(f"{where}: residual_mm must be NaN or finite >= 0, got {residual!r}")
+        if not (isnan(pos[0]) and isnan(pos[1]) and isnan(pos[2])
+                and isnan(quat[0]) and isnan(quat[1]) and isnan(quat[2]) and isnan(quat[3])):
+            raise CodecError(f"body {i} ({role!r}): not tracked but pose is not all NaN: {tuple(pos)} {tuple(quat)}")
+    if not (isnan(residual) or (isfinite(residual) and residual >= 0.0)):
+        raise CodecError(f"body {i} ({role!r}): residual_mm must be NaN or finite >= 0, got {residual!r}")
 
 
 def _int_field(name: str, v, lo: int, hi: int) -> int:
@@ -112,8 +116,15 @@ def _int_field(name: str, v, lo: int, hi: int) -> int:
     return i
 
 
-def _real_tuple(where: str, name: str, seq, n: int) -> tuple[float, ...]:
+def _real_tuple(i: int, role: str, name: str, seq, n: int) -> tuple[float, ...]:
     """``n`` real numbers (NaN allowed) as floats; anything else is a CodecError naming ``name``."""
+    if type(seq) is tuple and len(seq) == n:
+        for v in seq:
+            if type(v) is not float:
+                break
+        else:
+            return seq  # the usual case (the bridge's and the simulator's frames): already n floats
+    where = f"body {i} ({role!r})"
     try:
         items = tuple(seq)
     except TypeError:
@@ -148,18 +159,38 @@ def encode_frame(frame: MocapFrame) -> bytes:
         if role in seen:
             raise CodecError(f"body {i}: role {role!r} appears twice in one frame")
         seen.add(role)
-        where = f"body {i} ({role!r})"
-        pos = _real_tuple(where, "pos_world_m", b.pos_world_m, 3)
-        quat = _real_tuple(where, "quat_wxyz", b.quat_wxyz, 4)
-        if not isinstance(b.residual_mm, numbers.Real) or isinstance(b.residual_mm, bool):
-            raise CodecError(f"{where}: residual_mm must be a number (NaN when unknown), got {b.residual_mm!r}")
-        residual = float(b.residual_mm)
+        pos = _real_tuple(i, role, "pos_world_m", b.pos_world_m, 3)
+        quat = _real_tuple(i, role, "quat_wxyz", b.quat_wxyz, 4)
+        residual = b.residual_mm
+        if type(residual) is not float:
+            if not isinstance(residual, numbers.Real) or isinstance(residual, bool):
+                raise CodecError(f"body {i} ({role!r}): residual_mm must be a number (NaN when unknown), got {residual!r}")
+            residual = float(residual)
         if b.tracked not in (True, False):
-            raise CodecError(f"{where}: tracked must be True or False, got {b.tracked!r}")
+            raise CodecError(f"body {i} ({role!r}): tracked must be True or False, got {b.tracked!r}")
         _check_body(i, role, pos, quat, residual, bool(b.tracked))
         _BODY.pack_into(out, HEADER_SIZE + i * BODY_SIZE, role_b, *pos, *quat, residual,
                         _FLAG_TRACKED if b.tracked else 0)
     return bytes(out)
+
+
+_PADDING = b"\0" * 7
+#: role fields seen (16 bytes) -> their checked role: a stream has a few roles, parsed once each
+_ROLES: dict[bytes, str] = {}
+
+
+def _role_of_field(i: int, role_b: bytes) -> str:
+    """The role of a 16-byte role field, checked (CodecError naming the defect); remembered."""
+    name, nul, rest = role_b.partition(b"\0")
+    if not nul or rest.strip(b"\0") or not name:
+        raise CodecError(f"body {i}: role field is not a NUL-padded non-empty string: {role_b!r}")
+    try:
+        role = name.decode("ascii")
+    except UnicodeDecodeError:
+        raise CodecError(f"body {i}: role is not ASCII: {name!r}") from None
+    if len(_ROLES) < 256:
+        _ROLES[bytes(role_b)] = role
+    return role
 
 
 def decode_frame(payload: bytes | bytearray | memoryview) -> MocapFrame:
@@ -181,15 +212,11 @@ def decode_frame(payload: bytes | bytearray | memoryview) -> MocapFrame:
     for i in range(n):
         off = HEADER_SIZE + i * BODY_SIZE
         role_b, px, py, pz, qw, qx, qy, qz, residual, flags = _BODY.unpack_from(data, off)
-        if data[off + BODY_SIZE - 7 : off + BODY_SIZE] != b"\0" * 7:
+        if data[off + BODY_SIZE - 7 : off + BODY_SIZE] != _PADDING:
             raise CodecError(f"body {i}: padding bytes are not zero")
-        name, nul, rest = role_b.partition(b"\0")
-        if not nul or rest.strip(b"\0") or not name:
-            raise CodecError(f"body {i}: role field is not a NUL-padded non-empty string: {role_b!r}")
-        try:
-            role = name.decode("ascii")
-        except UnicodeDecodeError:
-            raise CodecError(f"body {i}: role is not ASCII: {name!r}") from None
+        role = _ROLES.get(role_b)
+        if role is None:
+            role = _role_of_field(i, role_b)
         if role in seen:
             raise CodecError(f"body {i}: role {role!r} appears twice in one frame")
         seen.add(role)
