@@ -192,13 +192,21 @@ class BenchVehicle:
             return self.commander.handle_command(self.snapshot.t_s, command_id, p)
 
     def on_attitude_target(self, type_mask: int, q, rates_frd, thrust: float) -> None:
-        sp = AttitudeTarget(self.snapshot.t_s, int(type_mask), tuple(float(x) for x in q), tuple(float(x) for x in rates_frd), float(thrust))
+        q0, q1, q2, q3 = q
+        r0, r1, r2 = rates_frd
+        sp = AttitudeTarget(self.snapshot.t_s, int(type_mask), (float(q0), float(q1), float(q2), float(q3)),
+                            (float(r0), float(r1), float(r2)), float(thrust))
         with self.lock:
             self.commander.on_attitude_target(sp)
 
     def on_vision(self) -> None:
         with self.lock:
             self.commander.on_vision(self.snapshot.t_s)
+
+    def has_status_texts(self) -> bool:
+        """Whether a status text waits (no lock: a read of the commander's list, which is only
+        ever replaced or appended to; a text appended meanwhile is seen on the next call)."""
+        return bool(self.commander._texts)
 
     def pop_status_texts(self) -> list[tuple[int, str]]:
         with self.lock:

@@ -287,13 +287,19 @@ class Commander:
             return
         # A non-finite value in a field that is used would reach the rate loop: reject the
         # setpoint (the previous one stays; the stream still counts as alive, as on PX4).
-        used = list(sp.rate_frd_rad_s[:2]) if use_rates else list(sp.q_ned_frd_wxyz)
-        if use_rates and not sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
-            used.append(sp.rate_frd_rad_s[2])
+        isf = math.isfinite
+        if use_rates:
+            r = sp.rate_frd_rad_s
+            ok = isf(r[0]) and isf(r[1]) and (bool(sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+                                              or isf(r[2]))
+            q_norm = 1.0
+        else:
+            w, x, y, z = sp.q_ned_frd_wxyz
+            ok = isf(w) and isf(x) and isf(y) and isf(z)
+            q_norm = math.sqrt(w * w + x * x + y * y + z * z) if use_att else 1.0
         if not sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
-            used.append(sp.thrust_norm)
-        q_norm = math.sqrt(sum(c * c for c in sp.q_ned_frd_wxyz)) if use_att and not use_rates else 1.0
-        if not all(math.isfinite(x) for x in used) or not q_norm > 0.5:
+            ok = ok and isf(sp.thrust_norm)
+        if not ok or not q_norm > 0.5:
             self.stats.setpoints_rejected += 1
             if self.stats.setpoints_rejected == 1 or self.stats.setpoints_rejected % 1000 == 0:
                 self.say(mavlink.MAV_SEVERITY_WARNING,

@@ -275,6 +275,7 @@ class MavlinkEndpoint:
         self.tx_errors = 0
         self._odom_warned = False
         self._last_hb = None
+        self._has_texts = getattr(vehicle, "has_status_texts", None)
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -394,9 +395,13 @@ class MavlinkEndpoint:
     def _destinations(self):
         if self._peers:
             self._expire_peers(time.monotonic())  # on the I/O thread, the only one that mutates
-        return self.targets + list(self._peers)
+            return self.targets + list(self._peers)
+        return self.targets
 
     def _flush_texts(self) -> None:
+        has = self._has_texts
+        if has is not None and not has():
+            return  # the usual case on every pass of the I/O loop: no lock taken
         for sev, text in self.vehicle.pop_status_texts():
             self._send(mavlink.MAVLink_statustext_message(sev, text.encode("ascii", "replace")[:50], 0, 0))
 
@@ -409,16 +414,18 @@ class MavlinkEndpoint:
         if hb != self._last_hb:
             self._last_hb = hb
             self._send(self._telemetry(mavlink.MAVLINK_MSG_ID_HEARTBEAT, snap))
-        for mid, due in list(self._next_due.items()):
+        next_due = self._next_due
+        for mid, due in next_due.items():  # replaces values of existing keys only: no copy needed
+            if now < due:
+                continue
             hz = self.stream_hz.get(mid, 0.0)
             if hz <= 0.0:
                 continue
-            if now >= due:
-                msg = self._telemetry(mid, snap)
-                if msg is not None:
-                    self._send(msg)
-                nxt = due + 1.0 / hz
-                self._next_due[mid] = nxt if nxt > now else now + 1.0 / hz
+            msg = self._telemetry(mid, snap)
+            if msg is not None:
+                self._send(msg)
+            nxt = due + 1.0 / hz
+            next_due[mid] = nxt if nxt > now else now + 1.0 / hz
 
     def _telemetry(self, mid: int, s: VehicleSnapshot):
         t_ms = int(s.t_s * 1000.0) & 0xFFFFFFFF
@@ -428,15 +435,15 @@ class MavlinkEndpoint:
             return mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, s.base_mode, s.custom_mode, status, 3
             )
-        q = [float(x) for x in s.quat_ned_frd_wxyz]
-        r = [float(x) for x in s.rate_frd_rad_s]
+        q = _floats(s.quat_ned_frd_wxyz)
+        r = _floats(s.rate_frd_rad_s)
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             return mavlink.MAVLink_attitude_quaternion_message(t_ms, q[0], q[1], q[2], q[3], r[0], r[1], r[2], [0.0] * 4)
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             roll, pitch, yaw = s.euler_rad
             return mavlink.MAVLink_attitude_message(t_ms, roll, pitch, yaw, r[0], r[1], r[2])
-        p = [float(x) for x in s.pos_ned_m]
-        v = [float(x) for x in s.vel_ned_m_s]
+        p = _floats(s.pos_ned_m)
+        v = _floats(s.vel_ned_m_s)
         if mid == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink.MAVLink_local_position_ned_message(t_ms, p[0], p[1], p[2], v[0], v[1], v[2])
         if mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
@@ -611,6 +618,11 @@ def _from_peer(msg) -> bool:
     (an echo or another autopilot claiming sysid 1 / compid 1) and not the invalid source 0."""
     sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
     return sysid != 0 and (sysid, compid) != (SYSID, COMPID)
+
+
+def _floats(a) -> list[float]:
+    """A short vector as a list of Python floats (``tolist`` of an array: one call, not one per element)."""
+    return a.tolist() if type(a) is np.ndarray and a.dtype == np.float64 else [float(x) for x in a]
 
 
 def _mv(volts: float) -> int:
