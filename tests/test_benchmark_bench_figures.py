@@ -41,3 +41,44 @@ def test_a_setpoint_never_received_is_counted_not_matched_to_a_later_one():
 def test_period_jitter_is_the_deviation_from_the_nominal_period():
     sent = np.cumsum([0] + [4 * MS] * 98 + [6 * MS])
     assert jitter_p99_ms(sent, 250.0) == pytest.approx(np.percentile([0.0] * 98 + [2.0], 99), abs=1e-9)
+
+
+@pytest.mark.realtime
+def test_cpu_meter_gives_each_named_thread_its_share():
+    """A child process with a thread that names itself and burns CPU, and one that sleeps:
+    the burner's share is most of a core, the sleeper's about nothing, both under their names."""
+    import subprocess
+    import sys
+    import time
+
+    from app.benchmarks.bench import CpuMeter
+
+    code = ("import threading, time\n"
+            "from app.plumbing.threadname import name_os_thread\n"
+            "def burn():\n"
+            "    name_os_thread('burner')\n"
+            "    end = time.monotonic() + 3.0\n"
+            "    while time.monotonic() < end: pass\n"
+            "def sleep():\n"
+            "    name_os_thread('sleeper')\n"
+            "    time.sleep(3.0)\n"
+            "ts = [threading.Thread(target=burn), threading.Thread(target=sleep)]\n"
+            "[t.start() for t in ts]; [t.join() for t in ts]\n")
+    proc = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        meter = CpuMeter()
+        meter.add("child", proc.pid)
+        t_end = time.monotonic() + 2.5
+        while time.monotonic() < t_end:
+            meter.sample()
+            time.sleep(0.1)
+        threads = meter.thread_shares_pct()["child"]
+        total = meter.shares_pct()["child"]
+    finally:
+        proc.kill()
+        proc.wait(10)
+    assert "burner" in threads and "sleeper" in threads, threads
+    # on a loaded 2-core machine the burner gets at least a fifth of a core; the sleeper ~0
+    assert threads["burner"] > 20.0, threads
+    assert threads["sleeper"] < 2.0, threads
+    assert sum(threads.values()) == pytest.approx(total, abs=15.0)

@@ -23,6 +23,8 @@ Figures (printed; ``--json FILE`` writes them):
 * ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %).
 * ``cpu_pct``: CPU share of each process (sim, bridge, app) over the flight [% of one core],
   from its CPU time (``cpu_s``), which the machine's load distorts less than the latencies;
+  ``cpu_threads_pct``: the same per thread of each process, by the thread's OS name (physics,
+  mavlink-endpoint, mocap-pump, qtm-server; control-loop, flightlog-writ, mavsdk-sender, ...);
   ``load_avg_1min_start`` / ``load_avg_1min`` the load average before and after.
 
 A setpoint is matched to its arrival as the first SET_ATTITUDE_TARGET the simulator received
@@ -57,7 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 class CpuMeter:
-    """CPU time of processes sampled while they run (psutil), for their share of the window."""
+    """CPU time of processes, and of each of their threads, sampled while they run (psutil),
+    for their share of the window. A thread is named by its OS name (``comm``: the project's
+    threads name themselves, :func:`app.plumbing.threadname.name_os_thread`; the main thread
+    carries the program's name); threads of one name are summed."""
 
     def __init__(self):
         import psutil
@@ -66,6 +71,9 @@ class CpuMeter:
         self.procs: dict[str, object] = {}
         self.first: dict[str, tuple[float, float]] = {}
         self.last: dict[str, tuple[float, float]] = {}
+        #: (process, thread id) -> (first sample (t, cpu), last sample (t, cpu))
+        self._threads: dict[tuple[str, int], list] = {}
+        self._names: dict[tuple[str, int], str] = {}
 
     def add(self, name: str, pid: int) -> None:
         try:
@@ -78,11 +86,31 @@ class CpuMeter:
         for name, p in self.procs.items():
             try:
                 t = p.cpu_times()
+                threads = p.threads()
             except (self._psutil.NoSuchProcess, self._psutil.ZombieProcess, self._psutil.AccessDenied):
                 continue
             cpu = t.user + t.system
             self.first.setdefault(name, (now, cpu))
             self.last[name] = (now, cpu)
+            for th in threads:
+                key = (name, th.id)
+                c = th.user_time + th.system_time
+                rec = self._threads.get(key)
+                if rec is None:
+                    self._threads[key] = [(now, c), (now, c)]
+                    self._names[key] = self._thread_name(p.pid, th.id)
+                else:
+                    rec[1] = (now, c)
+                    if now - rec[0][0] < 2.0:  # a thread names itself when it starts: read again
+                        self._names[key] = self._thread_name(p.pid, th.id)
+
+    @staticmethod
+    def _thread_name(pid: int, tid: int) -> str:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                return f.read().strip() or str(tid)
+        except OSError:
+            return str(tid)
 
     def cpu_s(self) -> dict[str, float]:
         """CPU time [s] each process used between its first and last sample."""
@@ -97,6 +125,22 @@ class CpuMeter:
                 out[name] = 100.0 * (c1 - c0) / (t1 - t0)
             else:
                 out[name] = math.nan
+        return out
+
+    def thread_shares_pct(self) -> dict[str, dict[str, float]]:
+        """Per process, the CPU share of each thread name over the process's window [% of one
+        core], largest first (a thread's CPU time from its first to its last sample)."""
+        out: dict[str, dict[str, float]] = {}
+        for name in self.procs:
+            if not (name in self.first and self.last[name][0] > self.first[name][0]):
+                continue
+            span = self.last[name][0] - self.first[name][0]
+            acc: dict[str, float] = {}
+            for (proc, tid), ((_, c0), (_, c1)) in self._threads.items():
+                if proc == name:
+                    n = self._names[(proc, tid)]
+                    acc[n] = acc.get(n, 0.0) + 100.0 * (c1 - c0) / span
+            out[name] = dict(sorted(acc.items(), key=lambda kv: -kv[1]))
         return out
 
 
@@ -219,6 +263,7 @@ def run(args: argparse.Namespace) -> int:
     fig["deadline_miss_pct"] = stats["physics"]["deadline_miss_pct"]
     fig["cpu_pct"] = cpu.shares_pct()
     fig["cpu_s"] = cpu.cpu_s()
+    fig["cpu_threads_pct"] = cpu.thread_shares_pct()
     fig.update({"setpoints_logged": len(sp), "setpoints_received_by_sim": len(stats.get("setpoint_rx_ns", [])),
                 "mocap_frames_sent_by_sim": len(tx.get("frame_number", [])), "mission_completed": app_rc == 0,
                 "app_exit_code": app_rc, "rate_hz": rate_hz, "wall_s": wall_s, "cpu_count": os.cpu_count(),
@@ -243,6 +288,9 @@ def run(args: argparse.Namespace) -> int:
     print("  cpu share [% of one core]: " + ", ".join(f"{k} {v:.1f}" for k, v in fig["cpu_pct"].items())
           + " (cpu time " + ", ".join(f"{k} {v:.1f} s" for k, v in fig["cpu_s"].items()) + ")"
           + f"; load average {load0:.2f} at start, {fig['load_avg_1min']:.2f} at end on {fig['cpu_count']} CPUs")
+    for proc, threads in fig["cpu_threads_pct"].items():
+        shown = [f"{n} {v:.1f}" for n, v in threads.items() if v >= 0.3]
+        print(f"    {proc} threads [% of one core]: " + ", ".join(shown))
     print(f"  flight log {fig['flight_log']}")
     write_json(args.json, fig)
     return 0

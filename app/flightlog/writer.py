@@ -65,6 +65,7 @@ import orjson
 from mcap.writer import CompressionType
 
 from app.core.validation import all_finite
+from app.plumbing.threadname import name_os_thread
 from app.flightlog import schemas as S
 from app.flightlog.fast_mcap import FastWriter
 
@@ -467,6 +468,7 @@ class FlightRecorder:
 
     # ---------------------------------------------------------------- writer thread
     def _run(self) -> None:
+        name_os_thread()
         cpu0 = time.thread_time()
         last_flush = last_stats = time.monotonic()
         q = self._q

@@ -57,6 +57,7 @@ from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
 from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.phases import Action
+from app.plumbing.threadname import name_os_thread
 from app.runtime.offboard import OffboardConfig, OffboardSequencer
 
 LOG = logging.getLogger("app.runtime.mavsdk_link")
@@ -359,6 +360,7 @@ class MavsdkLink:
 
     # ------------------------------------------------------------------ sender thread
     def _sender(self) -> None:
+        name_os_thread()
         from mavsdk.plugins.mocap import AngularVelocityBody, Covariance, Odometry, PositionBody, Quaternion, SpeedBody
         from mavsdk.plugins.offboard import AttitudeRate
 

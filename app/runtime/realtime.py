@@ -55,6 +55,7 @@ from app.core.validation import check_number
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
 from app.plumbing.gc_watch import GcPauses
 from app.plumbing.stats import percentiles
+from app.plumbing.threadname import name_os_thread
 from app.runtime.loop import FlightLoop
 
 LOG = logging.getLogger("app.runtime.realtime")
@@ -140,6 +141,7 @@ class RealtimeLoop:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        name_os_thread()
         self.schedule = sch = DeadlineSchedule(self.period_ns, spin_ns=self._spin_ns, clock=self._clock,
                                                sleep=self._sleep, wake=self._wake, min_gap_ns=self._min_gap_ns)
         try:

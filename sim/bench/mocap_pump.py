@@ -11,6 +11,7 @@ import time
 import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+from app.plumbing.threadname import name_os_thread
 
 
 # ---------------------------------------------------------------------------- mocap side
@@ -115,6 +116,7 @@ class MocapPump:
             self._q.put((self.wall_time_of(avail_t), frame, capture))
 
     def _run(self) -> None:
+        name_os_thread()
         while not self._stop.is_set():
             item = self._q.get()
             if item is None:

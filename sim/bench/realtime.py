@@ -14,6 +14,7 @@ from typing import Callable
 
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import ms_figures
+from app.plumbing.threadname import name_os_thread
 
 
 class PhysicsThread:
@@ -61,6 +62,7 @@ class PhysicsThread:
         return self._thread.is_alive()
 
     def _run(self) -> None:
+        name_os_thread()
         if self.rt_priority > 0:
             # Opt-in: the OS runs this thread before normal processes when it wakes (it sleeps
             # most of each period). Needs CAP_SYS_NICE; refused -> reported, normal priority.

@@ -53,6 +53,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat
 from app.core.validation import all_finite
+from app.plumbing.threadname import name_os_thread
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
 
@@ -305,6 +306,7 @@ class MavlinkEndpoint:
 
     # ---------------------------------------------------------------- I/O loop
     def _run(self) -> None:
+        name_os_thread()
         now = time.monotonic()
         for mid in self.stream_hz:
             self._next_due[mid] = now

@@ -54,6 +54,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from app.core.validation import check_number
+from app.plumbing.threadname import name_os_thread
 from sim.bench.qtm.commands import (
     MEASUREMENT_COMMANDS, PROTOCOL_VERSION, ST_CAPTURING, ST_CLOSED, ST_PREVIEW, ST_STOPPED, STATE_EVENT,
     CommandRefused, measurement_transition, parse_components, parse_parameter_groups, parse_streamframes, version_ok,
@@ -277,6 +278,7 @@ class QtmServer:
         loop = asyncio.new_event_loop()
 
         def main():
+            name_os_thread()
             asyncio.set_event_loop(loop)
             try:
                 loop.run_until_complete(self.start())
