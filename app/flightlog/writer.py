@@ -62,10 +62,12 @@ from typing import IO, Any, Sequence
 
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, IndexType, Writer
+from mcap.writer import CompressionType, IndexType
 
 from app.core.validation import all_finite
+from app.plumbing.threadname import name_os_thread
 from app.flightlog import schemas as S
+from app.flightlog.fast_mcap import FastWriter
 
 DEFAULT_LOG_DIR = "flight_logs"
 _KIND_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
@@ -363,8 +365,8 @@ class FlightRecorder:
         # summary written at close, and with them it grew by 1.2 kB a chunk (11 channels in a
         # chunk, about 4 chunks/s in a hold: 16 MB/h); without them 0.3 kB (4 MB/h, 0.3 % of
         # the log's size). The chunk indexes (time ranges) stay; readers scan a chunk instead.
-        self._writer = Writer(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4,
-                              index_types=IndexType.ALL & ~IndexType.MESSAGE)
+        self._writer = FastWriter(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4,
+                                  index_types=IndexType.ALL & ~IndexType.MESSAGE)
         self._writer.start(profile="", library="slung flightlog")
         self._chunk_max_age_s = float(chunk_max_age_s)
         self._viz_period_ns = int(1e9 / viz_rate_hz)
@@ -471,6 +473,7 @@ class FlightRecorder:
 
     # ---------------------------------------------------------------- writer thread
     def _run(self) -> None:
+        name_os_thread()
         cpu0 = time.thread_time()
         last_flush = last_stats = time.monotonic()
         q = self._q

@@ -8,9 +8,9 @@ import queue
 import threading
 import time
 
-import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+from app.plumbing.threadname import name_os_thread
 
 
 # ---------------------------------------------------------------------------- mocap side
@@ -115,6 +115,7 @@ class MocapPump:
             self._q.put((self.wall_time_of(avail_t), frame, capture))
 
     def _run(self) -> None:
+        name_os_thread()
         while not self._stop.is_set():
             item = self._q.get()
             if item is None:
@@ -139,27 +140,25 @@ def qtm_sink(server, load_is_marker: bool = True):
     vehicle only."""
 
     def sink(frame: MocapFrame) -> None:
+        # plain sequences, not numpy arrays: submit_frame validates them as arrays once
         veh = frame.body(ROLE_VEHICLE)
         load = frame.body(ROLE_LOAD)
         if load is None:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
-                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
-                body_residual_mm=np.array([veh.residual_mm]),
+                body_pos_world_m=[veh.pos_world_m], body_quat_wxyz=[veh.quat_wxyz], body_residual_mm=[veh.residual_mm],
             )
         elif load_is_marker:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
-                body_pos_world_m=np.array([veh.pos_world_m]), body_quat_wxyz=np.array([veh.quat_wxyz]),
-                body_residual_mm=np.array([veh.residual_mm]),
-                marker_pos_world_m=np.array([load.pos_world_m]), marker_residual_mm=np.array([load.residual_mm]),
+                body_pos_world_m=[veh.pos_world_m], body_quat_wxyz=[veh.quat_wxyz], body_residual_mm=[veh.residual_mm],
+                marker_pos_world_m=[load.pos_world_m], marker_residual_mm=[load.residual_mm],
             )
         else:
             server.submit_frame(
                 frame_number=frame.frame_number, capture_time_us=frame.capture_time_us,
-                body_pos_world_m=np.array([veh.pos_world_m, load.pos_world_m]),
-                body_quat_wxyz=np.array([veh.quat_wxyz, load.quat_wxyz]),
-                body_residual_mm=np.array([veh.residual_mm, load.residual_mm]),
+                body_pos_world_m=[veh.pos_world_m, load.pos_world_m], body_quat_wxyz=[veh.quat_wxyz, load.quat_wxyz],
+                body_residual_mm=[veh.residual_mm, load.residual_mm],
             )
 
     return sink

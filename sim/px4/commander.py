@@ -238,6 +238,21 @@ class Commander:
         """PX4: the last offboard setpoint is younger than COM_OF_LOSS_T."""
         return self.t_s - self._sp_last_s < self.params.get("COM_OF_LOSS_T")
 
+    def prearm_ok(self) -> bool:
+        """``not prearm_failures()``, without building the reasons (the bench vehicle asks on
+        every physics tick for the SYS_STATUS health bit)."""
+        if not self.vision_ok():
+            return False
+        v = self._view
+        if v is not None:
+            if not self.params.battery_remaining(v.battery_v) >= self.params.get("BAT_LOW_THR"):
+                return False
+            # R[2, 2] of quat_to_rotmat, the same float expression: the NED z of body z (down)
+            _, x, y, _ = (float(c) for c in v.quat_ned_frd_wxyz)
+            if math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))) > ARM_MAX_TILT_DEG:
+                return False
+        return not (self.nav == NavState.OFFBOARD and not self.offboard_available())
+
     def prearm_failures(self) -> list[str]:
         """Reasons arming would be refused now (empty when the checks pass)."""
         reasons = []
@@ -272,13 +287,19 @@ class Commander:
             return
         # A non-finite value in a field that is used would reach the rate loop: reject the
         # setpoint (the previous one stays; the stream still counts as alive, as on PX4).
-        used = list(sp.rate_frd_rad_s[:2]) if use_rates else list(sp.q_ned_frd_wxyz)
-        if use_rates and not sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE:
-            used.append(sp.rate_frd_rad_s[2])
+        isf = math.isfinite
+        if use_rates:
+            r = sp.rate_frd_rad_s
+            ok = isf(r[0]) and isf(r[1]) and (bool(sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+                                              or isf(r[2]))
+            q_norm = 1.0
+        else:
+            w, x, y, z = sp.q_ned_frd_wxyz
+            ok = isf(w) and isf(x) and isf(y) and isf(z)
+            q_norm = math.sqrt(w * w + x * x + y * y + z * z) if use_att else 1.0
         if not sp.type_mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
-            used.append(sp.thrust_norm)
-        q_norm = math.sqrt(sum(c * c for c in sp.q_ned_frd_wxyz)) if use_att and not use_rates else 1.0
-        if not all(math.isfinite(x) for x in used) or not q_norm > 0.5:
+            ok = ok and isf(sp.thrust_norm)
+        if not ok or not q_norm > 0.5:
             self.stats.setpoints_rejected += 1
             if self.stats.setpoints_rejected == 1 or self.stats.setpoints_rejected % 1000 == 0:
                 self.say(mavlink.MAV_SEVERITY_WARNING,
