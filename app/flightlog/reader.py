@@ -20,7 +20,6 @@ from __future__ import annotations
 import io
 import json
 import math
-import mmap
 import os
 import struct
 from dataclasses import dataclass, field
@@ -190,30 +189,36 @@ class FlightLog:
         return (self.end_ns - self.start_ns) * 1e-9
 
 
-def _complete_prefix(data: bytes) -> tuple[int, bool]:
-    """(end of the last complete record, footer seen) by walking the record framing
-    (opcode u8, length u64 little-endian, body)."""
-    n = len(data)
+def _complete_prefix(fh, n: int) -> tuple[int, bool]:
+    """(end of the last complete record, footer seen) by walking the record framing (opcode u8,
+    length u64 little-endian, body) of the open file ``fh`` of ``n`` bytes: 9 bytes read a record."""
     pos = len(_MAGIC)
     end = pos
     while pos + 9 <= n:
-        op, length = struct.unpack_from("<BQ", data, pos)
+        fh.seek(pos)
+        head = fh.read(9)
+        if len(head) < 9:
+            break
+        op, length = struct.unpack("<BQ", head)
         nxt = pos + 9 + length
         if nxt > n:
             break
         pos = end = nxt
         if op == _OP_FOOTER:  # complete only with the closing magic
-            if data[end:end + len(_MAGIC)] == _MAGIC:
+            fh.seek(end)
+            if fh.read(len(_MAGIC)) == _MAGIC:
                 return end + len(_MAGIC), True
             return end, False
     return end, False
 
 
 class _Prefix(io.RawIOBase):
-    """The first ``end`` bytes of a buffer (a memory-mapped file) as a stream, without a copy."""
+    """The first ``end`` bytes of an open file as a stream (read, not mapped: the pages read
+    stay the page cache's, not this process's resident memory)."""
 
-    def __init__(self, buf, end: int):
-        self._buf, self._end, self._pos = buf, end, 0
+    def __init__(self, fh, end: int):
+        self._fh, self._end, self._pos = fh, end, 0
+        fh.seek(0)
 
     def readable(self) -> bool:
         return True
@@ -222,9 +227,9 @@ class _Prefix(io.RawIOBase):
         n = min(len(b), self._end - self._pos)
         if n <= 0:
             return 0
-        b[:n] = self._buf[self._pos:self._pos + n]
-        self._pos += n
-        return n
+        got = self._fh.readinto(memoryview(b)[:n])
+        self._pos += got or 0
+        return got or 0
 
 
 def read_log(path: str | Path, topics=None,
@@ -234,25 +239,25 @@ def read_log(path: str | Path, topics=None,
     ``topics`` (a set of channel topics) decodes only those channels' messages (the others are
     still counted and timed); ``on_record(topic, log_time_ns, record)`` receives each decoded
     message instead of keeping it in ``FlightLog.channels``, so a long flight's log is read
-    in constant memory (the file itself is memory-mapped, not copied)."""
+    in constant memory (the file is read in 1 MB pieces, never whole)."""
     p = Path(path)
     try:
-        with open(p, "rb") as fh:
+        fh = open(p, "rb")
+    except OSError as exc:
+        raise LogReadError(f"cannot read flight log {p}: {exc.strerror or exc}") from None
+    with fh:
+        try:
             size = os.fstat(fh.fileno()).st_size
-            data = mmap.mmap(fh.fileno(), 0, access=mmap.ACCESS_READ) if size else b""
-    except (OSError, ValueError) as exc:
-        raise LogReadError(f"cannot read flight log {p}: {getattr(exc, 'strerror', None) or exc}") from None
-    try:
-        return _read(p, data, topics, on_record)
-    finally:
-        if isinstance(data, mmap.mmap):
-            data.close()
+            magic = fh.read(len(_MAGIC))
+        except OSError as exc:
+            raise LogReadError(f"cannot read flight log {p}: {exc.strerror or exc}") from None
+        return _read(p, fh, size, magic, topics, on_record)
 
 
-def _read(p: Path, data, topics, on_record) -> FlightLog:
-    if len(data) < len(_MAGIC) or data[:len(_MAGIC)] != _MAGIC:
+def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
+    if magic != _MAGIC:
         raise LogReadError(f"{p} is not an MCAP file (bad or missing magic bytes)")
-    end, footer = _complete_prefix(data)
+    end, footer = _complete_prefix(fh, size)
     schemas: dict[int, Schema] = {}
     chans: dict[int, Channel] = {}
     out: dict[str, ChannelData] = {}
@@ -260,7 +265,7 @@ def _read(p: Path, data, topics, on_record) -> FlightLog:
     count = 0
     t_min = t_max = None
     problem = ""
-    reader = StreamReader(io.BufferedReader(_Prefix(data, end), 1 << 20), validate_crcs=True)
+    reader = StreamReader(io.BufferedReader(_Prefix(fh, end), 1 << 20), validate_crcs=True)
     try:
         for rec in reader.records:
             if isinstance(rec, Message):
@@ -304,8 +309,8 @@ def _read(p: Path, data, topics, on_record) -> FlightLog:
     if truncated:
         span = "no messages" if t_max is None else (
             f"the last message read is at log time {t_max} ns, {(t_max - t_min) * 1e-9:.3f} s after the first")
-        note = (f"truncated log (the writer did not finish: a crash or kill?): {len(data)} bytes on disk, "
-                f"the last complete record ends at byte {end}, {len(data) - end} bytes after it unreadable; "
+        note = (f"truncated log (the writer did not finish: a crash or kill?): {size} bytes on disk, "
+                f"the last complete record ends at byte {end}, {size - end} bytes after it unreadable; "
                 f"{span}{problem}")
     return FlightLog(path=str(p), channels=out, metadata=meta, truncated=truncated, note=note,
-                     size_bytes=len(data), complete_bytes=end, start_ns=t_min, end_ns=t_max, message_count=count)
+                     size_bytes=size, complete_bytes=end, start_ns=t_min, end_ns=t_max, message_count=count)
