@@ -351,13 +351,18 @@ def _read_bytes(data: bytes):
         os.unlink(name)
 
 
-def test_truncated_file_reads_up_to_the_last_complete_record():
+def _recorded_ticks(n: int, what: str) -> bytes:
+    """The bytes of a log of ``n`` ticks in 4 KiB chunks."""
     buf = io.BytesIO()
     status = VehicleStatus(armed=True, landed=False)
-    with FlightRecorder(buf, {"what": "cut test"}, chunk_size_bytes=4096, start_ns=0) as rec:
-        for k in range(600):
+    with FlightRecorder(buf, {"what": what}, chunk_size_bytes=4096, start_ns=0) as rec:
+        for k in range(n):
             rec.tick(k * PERIOD_NS, _frames(k, 2 * k + 1, k * PERIOD_NS), status, _cmd(k), None, k * PERIOD_NS)
-    full = buf.getvalue()
+    return buf.getvalue()
+
+
+def test_truncated_file_reads_up_to_the_last_complete_record():
+    full = _recorded_ticks(600, "cut test")
     whole = _read_bytes(full)
     assert not whole.truncated and len(whole["/tick"]) == 600
     prev = -1
@@ -472,12 +477,7 @@ def test_wait_mode_loses_nothing_when_the_caller_outruns_the_writer():
 def test_selected_topics_and_streamed_records_match_the_full_read(tmp_path):
     """read_log(topics=..., on_record=...): only the chosen channels are decoded, handed over in
     file order instead of kept, with the same counts, times and truncation as a full read."""
-    buf = io.BytesIO()
-    status = VehicleStatus(armed=True, landed=False)
-    with FlightRecorder(buf, {"what": "stream test"}, chunk_size_bytes=4096, start_ns=0) as rec:
-        for k in range(300):
-            rec.tick(k * PERIOD_NS, _frames(k, 2 * k + 1, k * PERIOD_NS), status, _cmd(k), None, k * PERIOD_NS)
-    full = buf.getvalue()
+    full = _recorded_ticks(300, "stream test")
     for data in (full, full[:len(full) * 2 // 3]):
         p = tmp_path / "x.mcap"
         p.write_bytes(data)
