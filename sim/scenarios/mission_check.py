@@ -171,14 +171,8 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
                  "controller: the vehicle-only PX4 cascade, the vehicle tracks the reference (no slung-load law, "
                  "no b_hat, no identification, no cable or load failsafes)",
                  f"geofence: {fence}",
-                 f"reference peaks: speed {peaks['speed_m_s']:.3f} m/s (t = {peaks['speed_m_s_at_s']:.2f} s), "
-                 f"acceleration {peaks['acc_m_s2']:.3f} m/s^2 (t = {peaks['acc_m_s2_at_s']:.2f} s), "
-                 f"tilt {peaks['tilt_deg']:.2f} deg (t = {peaks['tilt_deg_at_s']:.2f} s), "
-                 f"thrust {peaks['thrust_n']:.2f} N",
-                 f"flight time: about {t_plan:.0f} s planned, battery allows {endurance:.0f} s "
-                 f"({scenario.battery.start_pct:g} % -> {scenario.battery.reserve_pct:g} % reserve)"]
-        lines += [f"refused: {p}" for p in problems]
-        lines.append("OK: the mission may fly" if not problems else f"REFUSED: {len(problems)} problem(s)")
+                 _peaks_line(peaks, with_tension=False), _time_line(t_plan, endurance, scenario.battery)]
+        lines += _verdict_lines(problems)
         return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines, None)
     lines = [f"mission {label or scenario.name}: start {m.start}, reference {m.reference_kind}, "
              f"tracking {m.track_duration_s:.1f} s" + (f", set-down at ({m.setdown_xy_m[0]:+.2f}, {m.setdown_xy_m[1]:+.2f}) m"
@@ -190,15 +184,8 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
              *([f"controller {config.controller}: " + fit.describe()] if fit is not None else
                [f"controller {config.controller}: the load-unaware PX4 cascade (no law scales)"]),
              f"geofence: {fence}",
-             f"reference peaks: speed {peaks['speed_m_s']:.3f} m/s (t = {peaks['speed_m_s_at_s']:.2f} s), "
-             f"acceleration {peaks['acc_m_s2']:.3f} m/s^2 (t = {peaks['acc_m_s2_at_s']:.2f} s), "
-             f"tilt {peaks['tilt_deg']:.2f} deg (t = {peaks['tilt_deg_at_s']:.2f} s), "
-             f"tension {peaks['tension_n']:.3f} N (t = {peaks['tension_n_at_s']:.2f} s), "
-             f"thrust {peaks['thrust_n']:.2f} N",
-             f"flight time: about {t_plan:.0f} s planned, battery allows {endurance:.0f} s "
-             f"({scenario.battery.start_pct:g} % -> {scenario.battery.reserve_pct:g} % reserve)"]
-    lines += [f"refused: {p}" for p in problems]
-    lines.append("OK: the mission may fly" if not problems else f"REFUSED: {len(problems)} problem(s)")
+             _peaks_line(peaks, with_tension=True), _time_line(t_plan, endurance, scenario.battery)]
+    lines += _verdict_lines(problems)
     return MissionCheck(label or scenario.name, problems, peaks, fence, t_plan, endurance, lines,
                         None if fit is None else fit.as_dict())
 
@@ -278,3 +265,22 @@ def check_mission_file(path: str | Path, controller: str = "slung") -> MissionCh
         errs = field_errors(data) or [str(first).split(": ", 1)[-1]]
         raise MissionFieldErrors([f"{p.name}: {e}" for e in errs]) from None
     return check_mission(sc, flight_config_for(sc, controller), Path(path).name)
+
+
+def _peaks_line(peaks: dict, with_tension: bool) -> str:
+    """The reference's peaks as ``slung check`` prints them (the tension for a slung load)."""
+    ten = (f"tension {peaks['tension_n']:.3f} N (t = {peaks['tension_n_at_s']:.2f} s), " if with_tension else "")
+    return (f"reference peaks: speed {peaks['speed_m_s']:.3f} m/s (t = {peaks['speed_m_s_at_s']:.2f} s), "
+            f"acceleration {peaks['acc_m_s2']:.3f} m/s^2 (t = {peaks['acc_m_s2_at_s']:.2f} s), "
+            f"tilt {peaks['tilt_deg']:.2f} deg (t = {peaks['tilt_deg_at_s']:.2f} s), " + ten
+            + f"thrust {peaks['thrust_n']:.2f} N")
+
+
+def _time_line(t_plan: float, endurance: float, battery) -> str:
+    return (f"flight time: about {t_plan:.0f} s planned, battery allows {endurance:.0f} s "
+            f"({battery.start_pct:g} % -> {battery.reserve_pct:g} % reserve)")
+
+
+def _verdict_lines(problems) -> list[str]:
+    return [f"refused: {p}" for p in problems] + ["OK: the mission may fly" if not problems
+                                                  else f"REFUSED: {len(problems)} problem(s)"]
