@@ -237,25 +237,38 @@ def test_app_loop_stall_is_caught_by_the_app_itself(bench_factory):
 
 
 def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path, cli_process):
-    p = cli_process("bench", "--log-dir", str(tmp_path), log_name="out.txt")
-    if not p.wait_for(AIRBORNE, 90):
+    # Ctrl-C needs a flight in the air. A flight that ended before it in the pose-lost failsafe
+    # (the bench's mocap stalled past the 0.1 s timeout on the shared machine: not what this
+    # test is about; the failsafe itself is tested elsewhere) is flown once more, and says so.
+    runs, earlier = tmp_path / "runs", ""
+    for attempt in (1, 2):
+        log_dir = runs / f"attempt-{attempt}"
+        p = cli_process("bench", "--log-dir", str(log_dir), log_name=f"out-{attempt}.txt")
+        if p.wait_for(AIRBORNE, 90):
+            break
         _skip_if_swamped(p.text().splitlines(), "the flight ended before Ctrl-C")
+        if attempt == 1 and "vehicle pose lost or stale" in p.text():
+            assert p.wait(90) == 1, p.text()[-3000:]   # the failsafe flight lands and the bench stops
+            earlier = p.text()
+            print(f"first flight ended before Ctrl-C in the pose-lost failsafe: {earlier[-600:]}")
+            continue
+        break
     assert re.search(AIRBORNE, p.text()), p.text()[-3000:]
     p.interrupt()      # the bench only: the others are in their own groups
     rc = p.wait(90)
     text = p.text()
-    pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
+    pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", earlier + text)]
     _assert_none_left(pids)
     assert rc == 1, text[-3000:]
     assert "controlled set-down" in text
-    logs = list(tmp_path.glob("bench-*/*.mcap"))
+    logs = list(log_dir.glob("bench-*/*.mcap"))
     assert len(logs) == 1
     log = read_log(logs[0])
     ev = "\n".join(_events(log)).lower()
     assert "ctrl-c" in ev or "operator" in ev or "abort" in ev, ev
     phases = [r["phase"] for r in log.channels["/phase"].records]
     assert phases[-1] == "done", phases      # landed and disarmed, not left hovering
-    stats = json.loads(next(tmp_path.glob("bench-*/sim_stats.json")).read_text())
+    stats = json.loads(next(log_dir.glob("bench-*/sim_stats.json")).read_text())
     assert stats["commander"], stats
 
 
