@@ -7,15 +7,15 @@ import random
 
 import pytest
 from mcap.reader import make_reader
-from mcap.writer import CompressionType, Writer
+from mcap.writer import CompressionType, IndexType, Writer
 
 from app.flightlog.fast_mcap import FastWriter
 
 
-def _write(cls, chunk_size: int, seed: int, flush_every: int | None) -> bytes:
+def _write(cls, chunk_size: int, seed: int, flush_every: int | None, index_types=IndexType.ALL) -> bytes:
     rng = random.Random(seed)
     buf = io.BytesIO()
-    w = cls(buf, chunk_size=chunk_size, compression=CompressionType.LZ4)
+    w = cls(buf, chunk_size=chunk_size, compression=CompressionType.LZ4, index_types=index_types)
     w.start(profile="", library="slung test")
     sid = w.register_schema("s", "jsonschema", b"{}")
     chans = [w.register_channel(f"/c{i}", "json", sid) for i in range(5)]
@@ -36,10 +36,15 @@ def _write(cls, chunk_size: int, seed: int, flush_every: int | None) -> bytes:
     return buf.getvalue()
 
 
+#: the flight recorder's indexes: no per-chunk message indexes (app.flightlog.writer)
+RECORDER_INDEXES = IndexType.ALL & ~IndexType.MESSAGE
+
+
+@pytest.mark.parametrize("index_types", [IndexType.ALL, RECORDER_INDEXES])
 @pytest.mark.parametrize("chunk_size,flush_every", [(512 * 1024, 125), (4096, None), (64, 7)])
-def test_same_bytes_as_the_stock_writer(chunk_size, flush_every):
-    stock = _write(Writer, chunk_size, 3, flush_every)
-    fast = _write(FastWriter, chunk_size, 3, flush_every)
+def test_same_bytes_as_the_stock_writer(chunk_size, flush_every, index_types):
+    stock = _write(Writer, chunk_size, 3, flush_every, index_types)
+    fast = _write(FastWriter, chunk_size, 3, flush_every, index_types)
     assert fast == stock
     # and it reads back: every message, in the indexed order
     msgs = list(make_reader(io.BytesIO(fast)).iter_messages())

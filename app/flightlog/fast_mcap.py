@@ -4,7 +4,7 @@ The flight recorder adds about 1750 messages a second; the stock ``Writer.add_me
 ``Message`` record object and writes it field by field (six ``struct.pack`` calls and a seek
 back to patch the record length), which was two thirds of the writer thread's CPU (about
 40 us per control tick of the flight app's ~60 us). :class:`FastWriter` packs a Message
-record in one ``struct.pack`` and its chunk's message indexes in one each, and keeps the
+record in one ``struct.pack`` and its chunk's message indexes (when written) in one each, and keeps the
 statistics and chunk bookkeeping of the stock writer exactly, so the file is byte for byte
 what ``Writer`` writes (``tests/test_flightlog_fast_mcap.py`` compares them).
 
@@ -19,7 +19,7 @@ import struct
 
 from mcap.opcode import Opcode
 from mcap.records import MessageIndex
-from mcap.writer import Writer
+from mcap.writer import IndexType, Writer
 
 #: opcode, record length, then a Message's channel id, sequence, log time, publish time
 _MESSAGE_HEAD = struct.Struct("<BQHIQQ")
@@ -45,6 +45,7 @@ class FastWriter(Writer):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self._index_messages = bool(kwargs.get("index_types", IndexType.ALL) & IndexType.MESSAGE)
         try:
             self._fast = (self._Writer__statistics, self._Writer__chunk_builder, int(self._Writer__chunk_size),
                           self._Writer__finalize_chunk)
@@ -79,11 +80,12 @@ class FastWriter(Writer):
         if log_time > cb.message_end_time:
             cb.message_end_time = log_time
         buf = cb.record_writer._buffer
-        index = cb.message_indices.get(channel_id)
-        if index is None:
-            index = cb.message_indices[channel_id] = _PackedMessageIndex(channel_id=channel_id, records=[])
         offset = buf.tell()
-        index.records.append((log_time, offset))
+        if self._index_messages:  # kept per chunk only when written after it (IndexType.MESSAGE)
+            index = cb.message_indices.get(channel_id)
+            if index is None:
+                index = cb.message_indices[channel_id] = _PackedMessageIndex(channel_id=channel_id, records=[])
+            index.records.append((log_time, offset))
         cb.num_messages += 1
         buf.write(_MESSAGE_HEAD.pack(_OP_MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence, log_time,
                                      publish_time))
