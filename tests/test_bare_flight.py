@@ -236,9 +236,36 @@ def test_check_simulate_review_replay_of_the_bare_example(tmp_path):
     rev = _cli("review", str(log))
     assert rev.returncode == 0, rev.stderr
     assert "no load (a bare vehicle)" in rev.stdout and "load tracking error" not in rev.stdout
+    assert "vehicle tracking error |P_hat - P*| per phase" in rev.stdout
+    _check_vehicle_tracking(log, rev.stdout)
     rep = _cli("replay", str(log))
     assert rep.returncode == 0, rep.stdout + rep.stderr
     assert "IDENTICAL" in rep.stdout and "phases: the same sequence at the same ticks" in rep.stdout
+
+
+def _check_vehicle_tracking(log_path: Path, review_text: str) -> None:
+    """The review's vehicle tracking table against the raw /controller records of the log:
+    per phase, the rms and max of |vehicle_pos_est_m - vehicle_ref_m| over the ticks that
+    carry a reference."""
+    from app.flightlog import read_log
+    from app.flightlog.review import summarize
+
+    recs = read_log(log_path)["/controller"].records
+    per: dict[str, list[float]] = {}
+    for r in recs:
+        if r.get("vehicle_ref_m") is not None:
+            e = np.asarray(r["vehicle_pos_est_m"], float) - np.asarray(r["vehicle_ref_m"], float)
+            per.setdefault(r["phase"], []).append(float(np.linalg.norm(e)))
+    assert "track" in per and len(per["track"]) > 100, sorted(per)
+    rows = {t["phase"]: t for t in summarize(read_log(log_path))["vehicle_tracking"]}
+    for phase, errs in per.items():
+        e = np.asarray(errs)
+        assert rows[phase]["samples"] == e.size, phase
+        assert rows[phase]["rms_m"] == pytest.approx(float(np.sqrt(np.mean(e * e))), abs=1e-9), phase  # the summary keeps 9 decimals
+        assert rows[phase]["max_m"] == pytest.approx(float(e.max()), abs=1e-9), phase
+    assert rows["track"]["rms_m"] < 0.05  # the hover-bare example tracks to millimetres in simulated time
+    line = next(ln for ln in review_text.splitlines() if ln.startswith("track "))
+    assert f"{rows['track']['rms_m']:.4g}" in line, line
 
 
 @pytest.mark.timeout(300)

@@ -14,7 +14,8 @@
 Times are seconds from the first tick of the log (``t [s]``). Quantities:
 
 * tracking error: ``|p_hat - p*|`` from ``/reference`` (estimated load position minus the
-  reference), per phase: rms, max and final value [m];
+  reference), per phase: rms, max and final value [m]; for a bare vehicle (no load) the
+  vehicle's own, ``|P_hat - P*|`` from ``/controller`` (``vehicle_pos_est_m - vehicle_ref_m``);
 * swing: angle of the estimated cable direction n from vertical [deg]; tension: the
   estimator's cable tension [N]; a slack event is the estimated vehicle-load distance dropping
   below ``d - 1 cm`` in a slung-load phase (d from the log's configuration);
@@ -89,6 +90,29 @@ def _phase_at(phases: list[dict], t_s: np.ndarray) -> np.ndarray:
     return names
 
 
+def _vec3s(col: np.ndarray) -> np.ndarray:
+    """An (N, 3) float array of a logged optional 3-vector field (None -> NaN)."""
+    if col.dtype != object and col.ndim == 2 and col.shape[1] == 3:
+        return col.astype(float)
+    return np.array([[math.nan] * 3 if v is None else v for v in col], float).reshape(-1, 3)
+
+
+def _tracking_per_phase(phases: list[dict], t_s: np.ndarray, err_m: np.ndarray) -> list[dict]:
+    """rms, max and final of ``|err_m|`` per phase (the rows of a tracking table)."""
+    err = np.linalg.norm(err_m, axis=1)
+    ph = _phase_at(phases, t_s)
+    rows = []
+    for p in phases:
+        m = (ph == p["phase"]) & (t_s >= p["t_s"] - 1e-12) & np.isfinite(err)
+        if p is not phases[-1]:
+            m &= t_s < p["end_s"] - 1e-12
+        if m.any():
+            e = err[m]
+            rows.append({"phase": p["phase"], "t_s": p["t_s"], "samples": int(m.sum()),
+                         "rms_m": float(np.sqrt(np.mean(e * e))), "max_m": float(e.max()), "final_m": float(e[-1])})
+    return rows
+
+
 def _pct(x: np.ndarray, q: float) -> float:
     x = x[np.isfinite(x)]
     return float(np.percentile(x, q)) if x.size else math.nan
@@ -143,6 +167,12 @@ def figure_data(log: FlightLog) -> dict:
         d["controller"] = {"t_s": (ctl.t_ns - t0) * 1e-9, "b_hat_n": ctl.field("b_hat_n").astype(float),
                            "thrust_n": ctl.field("thrust_n").astype(float),
                            "tension_cmd_n": ctl.field("tension_cmd_n").astype(float)}
+        if "vehicle_ref_m" in ctl.fields():  # a bare vehicle: the reference is the vehicle's own
+            ref_v, pos_v = _vec3s(ctl.field("vehicle_ref_m")), _vec3s(ctl.field("vehicle_pos_est_m"))
+            have = np.isfinite(ref_v).all(axis=1)
+            if have.any():
+                d["vehicle_reference"] = {"t_s": ((ctl.t_ns - t0) * 1e-9)[have], "vehicle_ref_m": ref_v[have],
+                                          "vehicle_err_m": (pos_v - ref_v)[have]}
     sp = log.get("/setpoint")
     if sp is not None and len(sp):
         sent = sp.field("sent_ns").astype(np.int64)
@@ -239,21 +269,11 @@ def summarize(log: FlightLog) -> dict:
     s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": e["kind"], "severity": e["severity"],
                     "text": e["text"]} for e in log.events if e["kind"] != "phase"]
     s["events"].sort(key=lambda e: e["t_s"])  # stable: same-time events keep the file's order
-    # tracking per phase
-    tr = []
-    if "reference" in d:
-        r = d["reference"]
-        err = np.linalg.norm(r["load_err_m"], axis=1)
-        ph = _phase_at(phases, r["t_s"])
-        for p in phases:
-            m = (ph == p["phase"]) & (r["t_s"] >= p["t_s"] - 1e-12) & (r["t_s"] < p["end_s"] - 1e-12) & np.isfinite(err)
-            if p is phases[-1]:
-                m = (ph == p["phase"]) & (r["t_s"] >= p["t_s"] - 1e-12) & np.isfinite(err)
-            if m.any():
-                e = err[m]
-                tr.append({"phase": p["phase"], "t_s": p["t_s"], "samples": int(m.sum()),
-                           "rms_m": float(np.sqrt(np.mean(e * e))), "max_m": float(e.max()), "final_m": float(e[-1])})
-    s["tracking"] = tr
+    # tracking per phase: the load's, and a bare vehicle's own
+    s["tracking"] = (_tracking_per_phase(phases, d["reference"]["t_s"], d["reference"]["load_err_m"])
+                     if "reference" in d else [])
+    vr = d.get("vehicle_reference")
+    s["vehicle_tracking"] = _tracking_per_phase(phases, vr["t_s"], vr["vehicle_err_m"]) if vr else []
     # cable
     cab: dict = {"cable_length_m": _cable_length(log)}
     if "estimate" in d:
@@ -377,6 +397,9 @@ def format_summary(s: dict) -> str:
                 [[_f(e["t_s"], "{:.3f}"), e["kind"], e["severity"], e["text"]] for e in ev]) if ev else ["  (none)"]
     if not s.get("has_load", True):
         L += ["", "no load (a bare vehicle): no load tracking, cable or disturbance estimate"]
+        L += ["", "vehicle tracking error |P_hat - P*| per phase"]
+        vt = s.get("vehicle_tracking") or []
+        L += _tracking_table(vt) if vt else ["  (no vehicle reference in the log)"]
     else:
         L += _load_sections(s)
     return _format_rest(s, L)
@@ -385,9 +408,7 @@ def format_summary(s: dict) -> str:
 def _load_sections(s: dict) -> list[str]:
     """The load tracking and cable / b_hat tables of :func:`format_summary`."""
     L = ["", "load tracking error |p_hat - p*| per phase"]
-    L += _table(["phase", "from t [s]", "samples", "rms [m]", "max [m]", "final [m]"],
-                [[t["phase"], _f(t["t_s"], "{:.3f}"), t["samples"], _f(t["rms_m"]), _f(t["max_m"]), _f(t["final_m"])]
-                 for t in s["tracking"]]) if s["tracking"] else ["  (no reference: no slung-load phase)"]
+    L += _tracking_table(s["tracking"]) if s["tracking"] else ["  (no reference: no slung-load phase)"]
     c, b = s["cable"], s["b_hat"]
     L += ["", "cable and disturbance estimate (slung-load phases)"]
     L += _table(["max swing [deg]", "min tension [N]", "slack events [-]", "b_hat final [N]",
@@ -395,6 +416,12 @@ def _load_sections(s: dict) -> list[str]:
                 [[_f(c.get("max_swing_deg")), _f(c.get("min_tension_n")), _f(c.get("slack_events")),
                   _f(b.get("final_n")), _f(b.get("t90_s")), _f(b.get("from_s"), "{:.3f}")]])
     return L
+
+
+def _tracking_table(rows: list[dict]) -> list[str]:
+    return _table(["phase", "from t [s]", "samples", "rms [m]", "max [m]", "final [m]"],
+                  [[t["phase"], _f(t["t_s"], "{:.3f}"), t["samples"], _f(t["rms_m"]), _f(t["max_m"]), _f(t["final_m"])]
+                   for t in rows])
 
 
 def _format_rest(s: dict, L: list[str]) -> str:
@@ -549,6 +576,10 @@ def _path_fig(datas):
             r = d["reference"]["load_ref_m"]
             ax3.plot(r[:, 0], r[:, 1], r[:, 2], "--", color="tab:green", lw=1.2, label="load reference p*")
             ax2.plot(r[:, 0], r[:, 1], "--", color="tab:green", lw=1.2, label="load reference p*")
+        if "vehicle_reference" in d:
+            r = d["vehicle_reference"]["vehicle_ref_m"]
+            ax3.plot(r[:, 0], r[:, 1], r[:, 2], "--", color="tab:green", lw=1.2, label="vehicle reference P*")
+            ax2.plot(r[:, 0], r[:, 1], "--", color="tab:green", lw=1.2, label="vehicle reference P*")
         ax3.set_xlabel("x [m]")
         ax3.set_ylabel("y [m]")
         ax3.set_zlabel("z [m]")
@@ -634,11 +665,14 @@ def make_figures(datas: list[dict]) -> dict:
 
     matplotlib.use("Agg")
     figs = {"path": _path_fig(datas)}
-    figs["error"] = _time_fig(datas, "Load tracking error p_hat - p* per axis (world) and its norm", [
-        ("x error [m]", [(_get("reference", "load_err_m", col=0), "", "tab:red")]),
-        ("y error [m]", [(_get("reference", "load_err_m", col=1), "", "tab:green")]),
-        ("z error [m]", [(_get("reference", "load_err_m", col=2), "", "tab:blue")]),
-        ("|error| [m]", [(_get("reference", "load_err_m", fn=lambda y: np.linalg.norm(y, axis=1)), "", "k")])])
+    bare = not any("reference" in d for d in datas) and any("vehicle_reference" in d for d in datas)
+    src, key, title = (("vehicle_reference", "vehicle_err_m", "Vehicle tracking error P_hat - P* (a bare vehicle)")
+                       if bare else ("reference", "load_err_m", "Load tracking error p_hat - p*"))
+    figs["error"] = _time_fig(datas, f"{title} per axis (world) and its norm", [
+        ("x error [m]", [(_get(src, key, col=0), "", "tab:red")]),
+        ("y error [m]", [(_get(src, key, col=1), "", "tab:green")]),
+        ("z error [m]", [(_get(src, key, col=2), "", "tab:blue")]),
+        ("|error| [m]", [(_get(src, key, fn=lambda y: np.linalg.norm(y, axis=1)), "", "k")])])
     figs["cable"] = _time_fig(datas, "Cable direction n (estimated, load -> vehicle) against the reference's n*", [
         ("n_x [-]", [(_n_comp(0), "n", "tab:red"), (_nstar_comp(0), "n*", "k")]),
         ("n_y [-]", [(_n_comp(1), "n", "tab:green"), (_nstar_comp(1), "n*", "k")]),
@@ -685,7 +719,8 @@ def write_figures(datas: list[dict], out_dir: str | Path) -> dict[str, Path]:
 
 _CAPTIONS = {
     "path": "Load path (estimated) against the load reference p*, in 3D and from above; the vehicle's path is faint.",
-    "error": "Tracking error of the load, per world axis and its norm; background colour = phase.",
+    "error": "Tracking error of the load (for a bare vehicle: of the vehicle), per world axis and its norm; "
+             "background colour = phase.",
     "cable": "Cable direction n against n* = (g e3 + p*'')/|g e3 + p*''| (what the reference asks for), the angle "
              "between them and the swing from vertical.",
     "thrust_attitude": "Commanded thrust U [N], the normalized thrust setpoint, roll/pitch of the vehicle and the "
@@ -727,6 +762,7 @@ def figures_json(datas: list[dict]) -> dict:
         out.append(json_safe(d, 9))
     return {"flights": out, "figures": list(FIGURES),
             "units": {"t_s": "s from the first tick", "load_err_m": "m", "load_ref_m": "m", "load_pos_m": "m",
+                      "vehicle_err_m": "m", "vehicle_ref_m": "m",
                       "vehicle_pos_m": "m", "swing_deg": "deg", "cable_dist_m": "m", "tension_est_n": "N",
                       "roll_deg": "deg", "pitch_deg": "deg", "b_hat_n": "N", "thrust_n": "N", "tension_cmd_n": "N",
                       "thrust_norm": "1", "rate_sp_frd_rad_s": "rad/s (FRD)", "period_ms": "ms",
