@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.core.bare_flight import BareFlightComputer
+from app.core.bare_flight import BARE_CONTROLLER, BareFlightComputer
 from app.core.errors import ConfigurationError
 from app.core.flight import FlightComputer, make_flight_computer
 from app.core.flight_config import FlightConfig
@@ -86,6 +86,7 @@ def test_bare_hold_mission_flies_floor_to_floor_with_vehicle_events_only():
     assert s["completed"] and s["end"] == "done" and s["failsafe"] is None, s["phases"]
     assert [p["phase"] for p in s["phases"]] == BARE_PHASES
     assert s["has_load"] is False and s["bhat_final_n"] is None and s["ignored_load_samples"] == 0
+    assert s["controller"] == BARE_CONTROLLER  # what flew, not the (load) controller asked for
     # the vehicle is the tracked point: it holds the reference to a few millimetres
     assert s["rms_err_m"] < 0.01 and s["max_err_m"] < 0.02
     track = r.log["phase"] == "track"
@@ -233,6 +234,12 @@ def test_check_simulate_review_replay_of_the_bare_example(tmp_path):
     s = json.loads(js.read_text())
     assert s["completed"] and [p["phase"] for p in s["phases"]] == BARE_PHASES
     assert "no load (a bare vehicle): vehicle tracking rms error" in sim.stdout
+    assert f"controller {BARE_CONTROLLER} (a bare vehicle flies the vehicle-only PX4 cascade" in sim.stdout
+    # every load controller asked for: the one bare cascade flies once, under its own name
+    js_all = tmp_path / "all.json"
+    every = _cli("simulate", str(EXAMPLE), "--controller", "all", "--json", str(js_all))
+    assert every.returncode == 0, every.stdout + every.stderr
+    assert list(json.loads(js_all.read_text())["hover-bare"]) == [BARE_CONTROLLER]
     rev = _cli("review", str(log))
     assert rev.returncode == 0, rev.stderr
     assert "no load (a bare vehicle)" in rev.stdout and "load tracking error" not in rev.stdout

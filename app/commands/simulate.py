@@ -149,11 +149,12 @@ def _compare(scenarios, args) -> int:
     out: dict[str, dict[str, dict]] = {}
     rows = []
     for sc in scenarios:
-        for c in controllers:
+        # a bare vehicle has one controller (the vehicle-only cascade): flown once, under its own name
+        for c in controllers if sc.sim.load.enabled else controllers[:1]:
             s = _fly(sc, c, args)
-            out.setdefault(sc.name, {})[c] = s
-            rows.append([sc.name, c] + [_cell(s, k, f) for k, _, f in _COLUMNS])
-            print(f"  flew {sc.name} with {c}: completed {s['completed']}", file=sys.stderr)
+            out.setdefault(sc.name, {})[s["controller"]] = s
+            rows.append([sc.name, s["controller"]] + [_cell(s, k, f) for k, _, f in _COLUMNS])
+            print(f"  flew {sc.name} with {s['controller']}: completed {s['completed']}", file=sys.stderr)
     head = ["scenario", "controller"] + [h for _, h, _ in _COLUMNS]
     widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
     print(f"seed {args.seed}; rms error over the tracking phase (or the scenario's rms window)")
@@ -165,7 +166,8 @@ def _compare(scenarios, args) -> int:
 
 def _run_one(sc, args) -> int:
     s = _fly(sc, args.controller, args)
-    print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}, seed {s['seed']}")
+    bare = "" if s.get("has_load", True) else " (a bare vehicle flies the vehicle-only PX4 cascade: --controller does not apply)"
+    print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}{bare}, seed {s['seed']}")
     for p in s["phases"]:
         print(f"  {p['t_s']:7.2f} s  {p['phase']:<13s} {p['reason']}")
     if s.get("law_scale"):

@@ -55,6 +55,10 @@ from app.core.validation import all_finite
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 
 E3 = np.array([0.0, 0.0, 1.0])
+#: the controller a bare vehicle flies, whatever FlightConfig.controller says: the vehicle-only
+#: PX4 cascade of this module (the slung-load law and the shaper need a load)
+BARE_CONTROLLER = "bare-cascade"
+
 _AIR = frozenset({Phase.TAKEOFF, Phase.TRACK, Phase.HOVER, Phase.LAND, Phase.HOLD, Phase.FAILSAFE_LAND})
 
 

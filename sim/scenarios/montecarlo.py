@@ -57,6 +57,7 @@ from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 
+from app.core.bare_flight import BARE_CONTROLLER
 from app.core.flight_config import Controller
 from app.plumbing.stats import percentiles
 from app.core.phases import Phase
@@ -351,7 +352,7 @@ def summarize_runs(sc: Scenario, controller, seed, results, wall_s, ranges, boun
                            "min": _value(sc, r, r.lo), "max": _value(sc, r, r.hi)})
     return {
         "scenario": sc.name,
-        "controller": controller,
+        "controller": controller if sc.sim.load.enabled else BARE_CONTROLLER,
         "seed": seed,
         "runs": len(results),
         "success_rate": len(ok) / len(results),

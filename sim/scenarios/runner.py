@@ -37,6 +37,7 @@ from enum import StrEnum
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from app.core.bare_flight import BARE_CONTROLLER
 from app.core.flight_config import FlightConfig
 from app.core.flight import Command, FlightComputer, make_flight_computer
 from app.core.mocap_types import MocapFrame
@@ -379,7 +380,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         }
     return {
         "scenario": scenario.name,
-        "controller": controller,
+        "controller": BARE_CONTROLLER if bare else controller,
         "seed": seed,
         "completed": bool(completed),
         "end": end_reason.value,
