@@ -28,7 +28,7 @@ from mocap_bridge.qtm_parameters import QtmParameters
 from sim.scenarios.loader import load_scenario, parse_range, scenario_from_dict
 from sim.scenarios.mission_check import check_mission
 from sim.scenarios.montecarlo import judge, resolve_ranges
-from sim.scenarios.runner import flight_config_for, run_scenario
+from sim.scenarios.runner import flight_config_for, initial_condition, run_scenario
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "sim" / "scenarios" / "examples" / "hover-bare.toml"
@@ -39,7 +39,7 @@ def _bare(reference: dict, start: str = "floor", **mission) -> dict:
     data = {"scenario": {"initial": "landed" if start == "floor" else "hanging"}, "load": {"enabled": False},
             "mission": {"start": start, "reference": reference, **mission}}
     if start == "hanging":
-        data["scenario"]["load_start_m"] = [0.0, 0.0, 0.5]  # the vehicle hovers d = 0.5 m above it
+        data["scenario"]["vehicle_start_m"] = [0.0, 0.0, 1.0]  # hovering there (no load to place)
     return data
 
 
@@ -96,6 +96,26 @@ def test_bare_hold_mission_flies_floor_to_floor_with_vehicle_events_only():
     # no cable or load in the plant: only the vehicle's own lift-off and touchdown
     assert not _cable_events(s) and s["events"][0]["kind"] == "liftoff"
     assert s["autopilot"]["armed"] is False and s["autopilot"]["landed"] is True
+
+
+def test_bare_hovering_start_is_the_vehicle_start_and_refuses_a_load_position():
+    sc = scenario_from_dict(_bare(SHORT_HOLD, start="hanging"), name="bare-hover")
+    ic = initial_condition(sc)
+    assert ic.vehicle_pos_m == (0.0, 0.0, 1.0) and not ic.vehicle_on_ground and ic.armed
+    sc = scenario_from_dict({**_bare(SHORT_HOLD, start="hanging"), "scenario": {"initial": "hanging"}}, name="d")
+    assert initial_condition(sc).vehicle_pos_m == (0.0, 0.0, 1.5)  # the stated default
+    bad = _bare(SHORT_HOLD, start="hanging")
+    bad["scenario"]["load_start_m"] = [0.0, 0.0, 0.5]
+    with pytest.raises(ValueError, match=r"scenario.load_start_m: a bare vehicle .*scenario.vehicle_start_m = \[x, y, z\]"):
+        scenario_from_dict(bad)
+    low = _bare(SHORT_HOLD, start="hanging")
+    low["scenario"]["vehicle_start_m"] = [0.0, 0.0, 0.01]
+    with pytest.raises(ValueError, match="vehicle_start_m z = 0.01 m is below the vehicle's leg height"):
+        scenario_from_dict(low)
+    two = _bare(SHORT_HOLD, start="hanging")
+    two["scenario"]["vehicle_start_m"] = [0.0, 0.0]
+    with pytest.raises(ValueError, match="vehicle_start_m"):
+        scenario_from_dict(two)
 
 
 def test_bare_circle_from_a_hover_ends_in_hover_and_tracks_the_circle():

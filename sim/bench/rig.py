@@ -197,7 +197,7 @@ class Bench:
         from sim.scenarios.loader import load_scenario
 
         sc = load_scenario(self.mission)  # ValueError names the file and field
-        vx, vy = sc.vehicle_start_m
+        vx, vy = sc.vehicle_start_m[:2]
         return ["sim", "--scenario", self.mission, "--mocap", "qtm", "--qtm-port", "0",
                 "--vehicle-body", VEHICLE_BODY, "--load-body", LOAD_BODY,
                 "--mavlink-port", str(self.sim_mavlink_port), "--mavlink-bind", "127.0.0.1:0",

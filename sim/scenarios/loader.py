@@ -5,7 +5,9 @@ A scenario file has these tables (every one optional except ``[mission]``):
 * ``[scenario]``: ``description``; ``initial`` = ``"hanging"`` (hover, load hanging at rest
   under the vehicle) or ``"landed"`` (vehicle on its legs, load on the floor);
   ``load_start_m`` (hanging: the load position; landed: the load's floor position [m]);
-  ``vehicle_start_m`` (landed: the vehicle's floor position [x, y] [m]); ``initial_swing_deg``
+  ``vehicle_start_m`` (landed: the vehicle's floor position [x, y] [m]; a bare vehicle's
+  hanging start, i.e. hovering: its position [x, y, z] [m], default [0, 0, 1.5], and no
+  ``load_start_m``); ``initial_swing_deg``
   (hanging: initial cable angle from vertical, about +y [deg]); ``duration_s`` (simulated
   time limit, default: the mission's plan + 60 s); ``control_rate_hz`` (250); ``rms_window_s``
   (rms error over the last N s of tracking; default: the whole tracking phase).
@@ -174,6 +176,7 @@ class Scenario:
     flight: FlightModel
     initial: str = "hanging"
     load_start_m: tuple = (0.0, 0.0, 1.5)
+    #: (x, y) on the floor; a bare vehicle's hovering start: (x, y, z)
     vehicle_start_m: tuple = (0.0, 0.0)
     initial_swing_deg: float = 0.0
     duration_s: float | None = None
@@ -284,9 +287,12 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
     rms_w = _num(sc, "rms_window_s", "scenario", None, 0.0)
-    load_start = table_vector(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
-    vehicle_start = table_vector(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
-    _check_start(sim, initial, load_start, vehicle_start, swing)
+    if not sim.load.enabled and initial == "hanging":
+        load_start, vehicle_start = _bare_hover_start(sim, sc)
+    else:
+        load_start = table_vector(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
+        vehicle_start = table_vector(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
+        _check_start(sim, initial, load_start, vehicle_start, swing)
     mc = montecarlo_from_dict(data["montecarlo"]) if "montecarlo" in data else None
     return Scenario(
         name=name, description=str(sc.get("description", name)), sim=sim, mission=mission, flight=flight,
@@ -400,6 +406,22 @@ def montecarlo_from_dict(d: dict) -> MonteCarloSpec:
         raise ValueError("montecarlo.ranges must be a table of KEY = \"xLO:HI\" / \"LO:HI\"")
     ranges = tuple(parse_range(k, v, f"montecarlo.ranges.{k}") for k, v in sorted(_flatten(rt).items()))
     return MonteCarloSpec(runs, seed, rms, swing, ranges)
+
+
+def _bare_hover_start(sim: SimParams, sc: dict) -> tuple[tuple, tuple]:
+    """``(load_start_m, vehicle_start_m)`` of a bare vehicle's hovering (``hanging``) start: the
+    vehicle's own position [x, y, z] from ``vehicle_start_m``; there is no load to place."""
+    if "load_start_m" in sc:
+        raise ValueError("scenario.load_start_m: a bare vehicle (load.enabled = false) has no load; its hovering "
+                         "start is scenario.vehicle_start_m = [x, y, z] [m]")
+    if "initial_swing_deg" in sc:
+        raise ValueError("scenario.initial_swing_deg: a bare vehicle (load.enabled = false) has no cable to swing")
+    vehicle = table_vector(sc, "vehicle_start_m", "scenario", 3, (0.0, 0.0, 1.5))
+    legs = sim.vehicle.leg_height_m
+    if vehicle[2] < legs:
+        raise ValueError(f"scenario.vehicle_start_m z = {vehicle[2]:g} m is below the vehicle's leg height {legs:g} m "
+                         f"above the floor (a hovering start)")
+    return (vehicle[0], vehicle[1], 0.0), vehicle
 
 
 def _check_start(sim: SimParams, initial: str, load_m, vehicle_xy_m, swing_deg: float) -> None:

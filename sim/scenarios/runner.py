@@ -108,6 +108,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
 def initial_condition(scenario: Scenario) -> InitialCondition:
     p = scenario.sim
     d = p.load.cable_length_m
+    if scenario.initial == "hanging" and not p.load.enabled:  # a bare vehicle hovering where it is told
+        return InitialCondition.hovering(p, pos_m=tuple(float(v) for v in scenario.vehicle_start_m))
     if scenario.initial == "hanging":
         ls = np.asarray(scenario.load_start_m, float)
         sw = math.radians(abs(scenario.initial_swing_deg))
