@@ -77,7 +77,7 @@ def test_vehicle_occlusion_asks_the_autopilot_to_land():
 
 def test_numerical_failure_of_the_law_holds(monkeypatch):
     calls = {"n": 0}
-    orig = controller_mod.FlightController.step_floats  # the form the flight computer calls
+    orig = controller_mod.FlightController.step_floats_addons  # the form the flight computer calls
 
     def failing(self, *a, **k):
         calls["n"] += 1
@@ -85,7 +85,7 @@ def test_numerical_failure_of_the_law_holds(monkeypatch):
             raise controller_mod.ControllerFault("control law undefined: |U_x| = 0.0 N: the thrust direction r is undefined")
         return orig(self, *a, **k)
 
-    monkeypatch.setattr(controller_mod.FlightController, "step_floats", failing)
+    monkeypatch.setattr(controller_mod.FlightController, "step_floats_addons", failing)
     sc = load_scenario("paper-circle", SHORT_CIRCLE)
     res = run_scenario(sc, duration_s=6.0, keep_commands=True)
     hold = [p for p in res.summary["phases"] if p["phase"] == "hold"]

@@ -231,12 +231,66 @@ def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                                           rdf0, rdf1, rdf2, U, flags)
 
 
+@register_jitable
+def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                         rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                         b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
+                         k_b, b_max, eps, delta, n_exp,
+                         qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
+                         rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
+                         thrust_min, thrust_max, tilt_max, tm_max, tm_fac,
+                         c_v, mk, pv0, pv1, pv2, fi0, fi1, fi2, fp0, fp1, fp2):
+    """:func:`flight_kernel` (controller.md Secs. 1-5 and 7: law (18), backstepping, input map
+    (8)-(9), estimator, limits, attitude layer), then in the same call the flight computer's
+    add-ons on its result (:mod:`app.core.flight_addons`) and the attitude layer (Sec. 7) on
+    the thrust vector they give, as the flight computer computed them one after the other:
+
+    * drag feed-forward ``D = c_V V - M k p*'`` (``c_v`` = c_V, ``mk`` = M k, ``pv`` = p*'
+      of the unshifted reference, V the taut-cable vehicle velocity of the arguments);
+    * the integral force F_I: ``fi`` after this step, ``fp`` before it (the anti-windup keeps
+      ``fp`` when the law's thrust or tilt was limited);
+    * ``F = U_s r + D + F_I`` (U_s, r: the thrust and direction sent) and its attitude layer:
+      :func:`app.core.attitude.attitude_kernel` on ``(|F|, F/|F|)`` with the filtered r' and
+      no yaw-rate feed-forward.
+
+    Returns ``(flight tuple, add-on tuple)``: the flight tuple is :func:`flight_kernel`'s; the
+    add-on tuple holds F (0-2) [N], D + F_I (3-5) [N], |F| (6) [N], 1.0 when F is finite
+    with |F| > 0 (7; else 0.0 and the attitude entries are NaN), then the attitude layer's
+    rate_sp FRD (8-10) [rad/s], thrust_norm (11), attitude error (12) [rad], tilt (13) [rad].
+    """
+    o = flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                      rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                      b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
+                      k_b, b_max, eps, delta, n_exp,
+                      qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
+                      rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
+                      thrust_min, thrust_max, tilt_max, tm_max, tm_fac)
+    d0, d1, d2 = c_v * V0 - mk * pv0, c_v * V1 - mk * pv1, c_v * V2 - mk * pv2
+    if o[53] != 0.0:  # thrust or tilt limited: F_I as before this step
+        i0, i1, i2 = fp0, fp1, fp2
+    else:
+        i0, i1, i2 = fi0, fi1, fi2
+    U_s, r0, r1, r2 = o[52], o[1], o[2], o[3]
+    f0, f1, f2 = (U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2
+    U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    if U > 0.0 and math.isfinite(U):
+        a = attitude_kernel(U, f0 / U, f1 / U, f2 / U, yaw, qw, qx, qy, qz, o[49], o[50], o[51], 0.0,
+                            k_rp, k_yaw, rate_max, tm_max, tm_fac)
+        ok = 1.0
+    else:
+        nan = math.nan
+        a = (nan, nan, nan, nan, nan, nan)
+        ok = 0.0
+    return o, (f0, f1, f2, d0 + i0, d1 + i1, d2 + i2, U, ok, a[0], a[1], a[2], a[3], a[4], a[5])
+
+
 _JIT_CACHE: dict[str, object] = {}
 
 
 def get_kernel(name: str, jit: bool = True):
-    """The kernel ``name`` ('control' or 'flight'), JIT-compiled (cached on disk) or pure Python."""
-    py = {"control": control_kernel, "flight": flight_kernel}[name]
+    """The kernel ``name`` ('control', 'flight' or 'flight_addons'), JIT-compiled (cached on
+    disk) or pure Python."""
+    py = {"control": control_kernel, "flight": flight_kernel, "flight_addons": flight_addons_kernel}[name]
     if not jit:
         return py
     k = _JIT_CACHE.get(name)
@@ -322,6 +376,8 @@ def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
 def ref_floats(ref: RefSample) -> tuple:
     """The 15 reference floats of the kernels (and of :meth:`SlungLoadController.step_floats`):
     position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], snap [m/s^4], world z up."""
+    if type(ref) is RefSample:
+        return ref.floats()
     f = _floats3
     return (*f(ref.pos_m), *f(ref.vel_m_s), *f(ref.acc_m_s2), *f(ref.jerk_m_s3), *f(ref.snap_m_s4))
 
@@ -450,6 +506,7 @@ class FlightController:
         self.system, self.gains, self.estimator_params = system, gains, estimator_params
         self.limits, self.thrust_model, self.attitude_gains = limits, thrust_model, attitude_gains
         self._kernel = get_kernel("flight", jit)
+        self._addons_kernel = get_kernel("flight_addons", jit)
         self._consts1 = _law_consts(system, gains, estimator_params)
         a, lim, tm = attitude_gains, limits, thrust_model
         self._consts2 = (a.rdot_filter_tau_s, a.k_roll_pitch_1_s, a.k_yaw_1_s, lim.rate_max_rad_s,
@@ -480,16 +537,39 @@ class FlightController:
                     yaw_rate_ff_rad_s: float = 0.0) -> FlightOutput:
         """:meth:`step` with the state (p, v, P, V) and the reference (:func:`ref_floats`) as
         flat Python floats (the flight computer's per-tick form)."""
-        dt = float(dt_s)
-        if not (dt >= 0.0 and math.isfinite(dt)):
-            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
-        args = pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
-                                q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
-                                self._rdot, self._consts2)
+        args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s)
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+        return self._advance(raw, args)
+
+    def step_floats_addons(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
+                           drag_vehicle_n_s_m: float, vehicle_mass_times_k_1_s: float, ref_vel_m_s: tuple,
+                           force_integral_n: tuple, force_integral_prev_n: tuple) -> tuple[FlightOutput, tuple]:
+        """:meth:`step_floats` (no yaw-rate feed-forward) and, in the same kernel call, the
+        flight computer's add-ons and their attitude layer (:func:`flight_addons_kernel`):
+        ``(FlightOutput, add-on tuple)``. ``ref_vel_m_s``: p*' of the reference before the
+        add-ons (3 floats); ``force_integral_n`` / ``force_integral_prev_n``: F_I after and
+        before this step (3 floats each)."""
+        args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, 0.0)
+        try:
+            raw, addons = self._addons_kernel(*args, drag_vehicle_n_s_m, vehicle_mass_times_k_1_s, *ref_vel_m_s, *force_integral_n,
+                            *force_integral_prev_n)
+        except ZeroDivisionError as exc:
+            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+        return self._advance(raw, args), addons
+
+    def _flight_args(self, dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s) -> tuple:
+        dt = float(dt_s)
+        if not (dt >= 0.0 and math.isfinite(dt)):
+            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
+        return pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
+                                q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
+                                self._rdot, self._consts2)
+
+    def _advance(self, raw: tuple, args: tuple) -> FlightOutput:
+        """Check the flight kernel's tuple, keep its state (b_hat, r and its rate), and name it."""
         why = _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid

@@ -59,8 +59,8 @@ from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.flight_addons import (drag_compensated, drag_compensated_floats, drag_feedforward_floats,
-                                    force_integral_step, integral_shifted)
+from app.core.flight_addons import (drag_compensated, drag_compensated_floats, floats3, force_integral_step,
+                                    integral_shifted)
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
                                       smoothstep)
 from app.core.flight_model_input import model_input
@@ -428,14 +428,14 @@ class FlightComputer:
         x, y = float(q[1]), float(q[2])
         Fz = thrust_force_n(thrust_norm, self.config.thrust_model) * (1.0 - 2.0 * (x * x + y * y))
         floor = self.mission.floor_z_m
-        lz = float(est.load_pos_m[2]) - floor
+        ef = estimate_floats(est)
+        lz = ef[11] - floor  # the load's height above the floor [m]
         if ph == Ph.SETTLE:
             if lz > 0.03:
-                self.identifier.add_after(est.cable_dist_m, Fz, float(est.vehicle_acc_m_s2[2]), float(est.load_acc_m_s2[2]))
+                self.identifier.add_after(est.cable_dist_m, Fz, ef[8], ef[17])  # vertical accelerations
                 self._cable_length_id_m = self.identifier.cable_length_estimate_m()
         else:
-            self.identifier.add_before(now_s, float(est.vehicle_pos_meas_m[2]), lz < 0.01, est.cable_dist_m, Fz,
-                                       float(est.vehicle_acc_m_s2[2]))
+            self.identifier.add_before(now_s, ef[2], lz < 0.01, est.cable_dist_m, Fz, ef[8])
         return ev
 
     def _apply_identification(self, now_s: float) -> None:
@@ -647,7 +647,8 @@ class FlightComputer:
             ref15 = drag_compensated_floats(ref, k_l)
         self._fint_prev = self.load_force_int_n
         if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
-            self.load_force_int_n = force_integral_step(self.load_force_int_n, estimate_floats(est)[9:12], ref.pos_m, dt,
+            self.load_force_int_n = force_integral_step(self.load_force_int_n, estimate_floats(est)[9:12],
+                                                        ref.floats()[0:3], dt,
                                                         c.load_force_integral_n_m_s, c.load_force_integral_max_n)
         return ref15
 
@@ -694,22 +695,21 @@ class FlightComputer:
                     ref15 = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
                     state12 = ef[9:15] + ef[18:24]  # p, v, and the taut-cable P, V
-                    fo = self.slung.step_floats(dt, state12, ref15, q, yaw)
+                    # the law, and in the same kernel its add-ons: the vehicle drag where the
+                    # thrust acts, the load-drag term of the law's reference taken back out of
+                    # the vehicle's share (flight_addons), the integral force F_I (as before
+                    # this step when the law saturates: anti-windup), and the attitude layer on
+                    # U r + drag_ff + F_I
+                    k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
+                    fo, ad = self.slung.step_floats_addons(
+                        dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
+                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[3:6],
+                        floats3(self.load_force_int_n), floats3(self._fint_prev))
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                         self.load_force_int_n = self._fint_prev
-                    # vehicle drag where the thrust acts; the load-drag term of the law's
-                    # reference is taken back out of the vehicle's share (flight_addons)
-                    k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
-                    d0, d1, d2 = drag_feedforward_floats(c.drag_ff_vehicle_n_s_m, ef[21:24],
-                                                         c.system.vehicle_mass_kg, k_l, ref.vel_m_s)
-                    # U r + drag_ff + F_I, and drag_ff + F_I (anything added to U r: attitude
-                    # recomputed below), per component on floats
-                    U_s, (r0, r1, r2) = fo.thrust_sent_n, self.slung._r_prev
-                    i0, i1, i2 = self.load_force_int_n.tolist()
-                    F_f = ((U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2)
+                    F_f = ad[0:3]  # U r + drag_ff + F_I [N]
                     F_slung = np.array(F_f)
-                    drag_ff = (d0 + i0, d1 + i1, d2 + i2)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
                     if fo.thrust_limited or fo.tilt_limited:
@@ -718,10 +718,14 @@ class FlightComputer:
                                             f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
                     if ph != Ph.HANDOVER:
                         self.last_force_n = F_slung
-                        if not (drag_ff[0] != 0.0 or drag_ff[1] != 0.0 or drag_ff[2] != 0.0):
+                        if not (ad[3] != 0.0 or ad[4] != 0.0 or ad[5] != 0.0):  # drag_ff + F_I = 0
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        att = self._attitude(F_f, q, yaw, self.slung._rdot)  # (its filtered r rate)
+                        if ad[7] == 1.0:  # the kernel's attitude layer on F_f (its filtered r rate)
+                            return {**out, "rate": np.array(ad[8:11]), "thrust_norm": ad[11], "source": "slung",
+                                    "thrust_n": ad[6], "alpha": 1.0}
+                        # F_f not finite or zero: the attitude layer raises (a fault)
+                        att = self._attitude(F_f, q, yaw, self.slung._rdot)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
                                 "thrust_n": _norm3(F_f), "alpha": 1.0}
                 except ControllerFault as exc:

@@ -36,10 +36,10 @@ def drag_compensated(ref: RefSample, k_load_1_s: float) -> RefSample:
     if k == 0.0:
         return ref
     # per component on Python floats, as the vector form computes it
-    v0, v1, v2 = _floats3(ref.vel_m_s)
-    a0, a1, a2 = _floats3(ref.acc_m_s2)
-    j0, j1, j2 = _floats3(ref.jerk_m_s3)
-    s0, s1, s2 = _floats3(ref.snap_m_s4)
+    v0, v1, v2 = floats3(ref.vel_m_s)
+    a0, a1, a2 = floats3(ref.acc_m_s2)
+    j0, j1, j2 = floats3(ref.jerk_m_s3)
+    s0, s1, s2 = floats3(ref.snap_m_s4)
     arr = np.array
     return RefSample(ref.pos_m, ref.vel_m_s, arr((a0 + k * v0, a1 + k * v1, a2 + k * v2)),
                      arr((j0 + k * a0, j1 + k * a1, j2 + k * a2)), arr((s0 + k * j0, s1 + k * j1, s2 + k * j2)))
@@ -48,19 +48,16 @@ def drag_compensated(ref: RefSample, k_load_1_s: float) -> RefSample:
 def drag_compensated_floats(ref: RefSample, k_load_1_s: float) -> tuple:
     """:func:`drag_compensated` as the 15 floats of
     :func:`app.core.controller.ref_floats` (position, velocity, acceleration, jerk, snap)."""
-    p0, p1, p2 = _floats3(ref.pos_m)
-    v0, v1, v2 = _floats3(ref.vel_m_s)
-    a0, a1, a2 = _floats3(ref.acc_m_s2)
-    j0, j1, j2 = _floats3(ref.jerk_m_s3)
-    s0, s1, s2 = _floats3(ref.snap_m_s4)
+    f = ref.floats()
     k = k_load_1_s
     if k == 0.0:
-        return (p0, p1, p2, v0, v1, v2, a0, a1, a2, j0, j1, j2, s0, s1, s2)
+        return f
+    p0, p1, p2, v0, v1, v2, a0, a1, a2, j0, j1, j2, s0, s1, s2 = f
     return (p0, p1, p2, v0, v1, v2, a0 + k * v0, a1 + k * v1, a2 + k * v2, j0 + k * a0, j1 + k * a1, j2 + k * a2,
             s0 + k * j0, s1 + k * j1, s2 + k * j2)
 
 
-def _floats3(v) -> tuple:
+def floats3(v) -> tuple:
     """A 3-vector's components as Python floats (numpy's overhead dominates on 3 elements)."""
     if type(v) is np.ndarray:
         if v.dtype.char == "d" and v.shape == (3,):  # its components are floats already
@@ -84,8 +81,8 @@ def drag_feedforward_floats(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mas
                             ref_vel_m_s) -> tuple:
     """:func:`drag_feedforward_n` as a tuple of 3 Python floats."""
     c, mk = c_vehicle_n_s_m, vehicle_mass_kg * k_load_1_s
-    V0, V1, V2 = _floats3(vehicle_vel_m_s)
-    r0, r1, r2 = _floats3(ref_vel_m_s)
+    V0, V1, V2 = floats3(vehicle_vel_m_s)
+    r0, r1, r2 = floats3(ref_vel_m_s)
     return (c * V0 - mk * r0, c * V1 - mk * r1, c * V2 - mk * r2)
 
 
@@ -113,12 +110,12 @@ def force_integral_step(force_n: np.ndarray, load_pos_m, ref_pos_m, dt_s: float,
     """The horizontal integral force after one step [N, world]: ``F_I' = -k e_xy`` with e the
     load error, each axis clamped to ``max_n``; unchanged for a non-finite error. A new array
     (``force_n`` is never modified, so the caller can keep it to undo the step)."""
-    p0, p1, _ = _floats3(load_pos_m)
-    r0, r1, _ = _floats3(ref_pos_m)
+    p0, p1, _ = floats3(load_pos_m)
+    r0, r1, _ = floats3(ref_pos_m)
     e0, e1 = p0 - r0, p1 - r1
     if not (math.isfinite(e0) and math.isfinite(e1)):
         return force_n
-    f0, f1, f2 = _floats3(force_n)
+    f0, f1, f2 = floats3(force_n)
     k, lim = k_n_m_s, max_n
     return np.array((min(max(f0 - k * e0 * dt_s, -lim), lim), min(max(f1 - k * e1 * dt_s, -lim), lim),
                      min(max(f2, -lim), lim)))

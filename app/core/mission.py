@@ -101,15 +101,15 @@ class BlendRef:
         s = smoothstep9((t_s - self.t0_s) / T)
         sj = [s[j] / T**j for j in range(5)]
         D = [[b - a for a, b in zip(Ak, Bk)] for Ak, Bk in zip(A, B)]
-        out = []
+        out: list = []
         for k in range(5):
             x, y, z = A[k]
             for j in range(k + 1):
                 c = _COMB[k][j] * sj[j]
                 dx, dy, dz = D[k - j]
                 x, y, z = x + c * dx, y + c * dy, z + c * dz
-            out.append(np.array((x, y, z)))
-        return RefSample(*out)
+            out += (x, y, z)
+        return RefSample.from_floats(tuple(out))
 
 
 #: binomial coefficients C(k, j) as floats, k, j <= 4 (Leibniz's rule of :class:`BlendRef`)
@@ -118,6 +118,9 @@ _COMB = tuple(tuple(float(math.comb(k, j)) for j in range(k + 1)) for k in range
 
 def _deriv_floats(s: RefSample) -> list:
     """The five derivatives of a sample as lists of 3 Python floats."""
+    f = s.__dict__.get("_floats")
+    if f is not None:  # RefSample.from_floats
+        return [list(f[i:i + 3]) for i in (0, 3, 6, 9, 12)]
     out = []
     for v in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
         v = v.tolist() if type(v) is np.ndarray else [float(x) for x in v]

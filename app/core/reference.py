@@ -32,7 +32,8 @@ _ZERO3.setflags(write=False)
 
 @dataclass(frozen=True, init=False)
 class RefSample:
-    """Desired load position and its 1st-4th time derivatives, world frame z up, (3,) arrays."""
+    """Desired load position and its 1st-4th time derivatives, world frame z up, (3,) arrays
+    (also as 15 floats: :meth:`floats`)."""
 
     pos_m: np.ndarray
     vel_m_s: np.ndarray
@@ -51,6 +52,45 @@ class RefSample:
     def at_rest(point_m) -> "RefSample":
         """A sample at rest at ``point_m`` [m]."""
         return RefSample(_vec3(point_m, "point_m"), _ZERO3, _ZERO3, _ZERO3, _ZERO3)
+
+    @staticmethod
+    def from_floats(f15: tuple) -> "RefSample":
+        """The sample of the 15 Python floats ``f15`` (position, velocity, acceleration, jerk,
+        snap, 3 each): each field is made as an array when first read, and :meth:`floats`
+        gives ``f15`` itself (a control step reads the floats and only two of the arrays)."""
+        s = object.__new__(RefSample)
+        s.__dict__["_floats"] = f15
+        return s
+
+    def floats(self) -> tuple:
+        """The 15 components as Python floats: position [m], velocity [m/s], acceleration
+        [m/s^2], jerk [m/s^3], snap [m/s^4]."""
+        f = self.__dict__.get("_floats")
+        if f is not None:
+            return f
+        out: list = []
+        for v in (self.pos_m, self.vel_m_s, self.acc_m_s2, self.jerk_m_s3, self.snap_m_s4):
+            if type(v) is np.ndarray and v.dtype.char == "d" and v.shape == (3,):
+                out.extend(v.tolist())
+            else:
+                if len(v) != 3:
+                    raise ValueError(f"reference sample components must have 3 elements, got {len(v)}")
+                out.extend((float(v[0]), float(v[1]), float(v[2])))
+        return tuple(out)
+
+    def __getattr__(self, name: str):
+        # only called when ``name`` is not in the instance's __dict__: a sample made by
+        # from_floats makes each field from its floats when first read
+        i = _REF_FIELDS.get(name)
+        f = self.__dict__.get("_floats") if i is not None else None
+        if f is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        a = self.__dict__[name] = np.array(f[i:i + 3])
+        return a
+
+
+#: the fields of :class:`RefSample` and where each starts in :meth:`RefSample.floats`
+_REF_FIELDS = {"pos_m": 0, "vel_m_s": 3, "acc_m_s2": 6, "jerk_m_s3": 9, "snap_m_s4": 12}
 
 
 def _vec3(v, name: str) -> np.ndarray:
@@ -115,13 +155,13 @@ class CircleReference:
         c0 = self.center_m.tolist()  # floats (indexing the array costs more)
         # with s = sgn sin(th): (c, s)' = w (-sgn s, sgn c); each derivative applies it once more.
         Rw, Rw2, Rw3, Rw4 = R * w, R * w * w, R * w ** 3, R * w ** 4
-        return RefSample(
-            np.array([c0[0] + R * c, c0[1] + R * s, c0[2]]),
-            np.array([-sgn * Rw * s, sgn * Rw * c, 0.0]),
-            np.array([-Rw2 * c, -Rw2 * s, 0.0]),
-            np.array([sgn * Rw3 * s, -sgn * Rw3 * c, 0.0]),
-            np.array([Rw4 * c, Rw4 * s, 0.0]),
-        )
+        return RefSample.from_floats((
+            c0[0] + R * c, c0[1] + R * s, c0[2],
+            -sgn * Rw * s, sgn * Rw * c, 0.0,
+            -Rw2 * c, -Rw2 * s, 0.0,
+            sgn * Rw3 * s, -sgn * Rw3 * c, 0.0,
+            Rw4 * c, Rw4 * s, 0.0,
+        ))
 
 
 # 9th-order rest-to-rest polynomial, coefficients highest power first (numpy.polyval order).
@@ -217,7 +257,6 @@ class WaypointReference:
         d0, d1, d2, d3, d4 = s0, s1 / dur, s2 / dur ** 2, s3 / dur ** 3, s4 / dur ** 4
         a0, a1, a2 = p0.tolist()
         e0, e1, e2 = delta.tolist()
-        arr = np.array
-        return RefSample(arr((a0 + d0 * e0, a1 + d0 * e1, a2 + d0 * e2)), arr((d1 * e0, d1 * e1, d1 * e2)),
-                         arr((d2 * e0, d2 * e1, d2 * e2)), arr((d3 * e0, d3 * e1, d3 * e2)),
-                         arr((d4 * e0, d4 * e1, d4 * e2)))
+        return RefSample.from_floats((a0 + d0 * e0, a1 + d0 * e1, a2 + d0 * e2, d1 * e0, d1 * e1, d1 * e2,
+                                      d2 * e0, d2 * e1, d2 * e2, d3 * e0, d3 * e1, d3 * e2,
+                                      d4 * e0, d4 * e1, d4 * e2))

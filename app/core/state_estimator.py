@@ -348,11 +348,29 @@ class StateEstimate:
     def valid(self) -> bool:
         return self.vehicle_ok and self.load_ok
 
+    def __getattr__(self, name: str):
+        # only called when ``name`` is not in the instance's __dict__: an estimate of
+        # StateEstimator.estimate makes each 3-vector field from its floats when first read
+        # (most ticks read only a few of them; the flight code reads the floats)
+        i = _VECTOR_FIELDS.get(name)
+        f = self.__dict__.get("_floats") if i is not None else None
+        if f is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        a = self.__dict__[name] = np.array(f[i:i + 3])
+        return a
+
+
+#: the 3-vector fields of :class:`StateEstimate` and where each starts in :func:`estimate_floats`
+_VECTOR_FIELDS = {"vehicle_pos_meas_m": 0, "vehicle_vel_meas_m_s": 3, "vehicle_acc_m_s2": 6, "load_pos_m": 9,
+                  "load_vel_m_s": 12, "load_acc_m_s2": 15, "vehicle_pos_m": 18, "vehicle_vel_m_s": 21,
+                  "cable_dir": 24, "cable_rate_rad_s": 27}
+
 
 def _state_estimate(fields: dict) -> StateEstimate:
     """``StateEstimate(**fields)`` without the frozen dataclass's per-field
     ``object.__setattr__`` (a third of :meth:`StateEstimator.estimate`'s cost): the same
-    object, ``fields`` (every field, and nothing else but ``_floats``) as its ``__dict__``."""
+    object, ``fields`` as its ``__dict__``: every scalar field and ``_floats`` (the
+    :func:`estimate_floats` tuple), from which each 3-vector field is made when first read."""
     e = object.__new__(StateEstimate)
     object.__setattr__(e, "__dict__", fields)
     return e
@@ -647,13 +665,10 @@ class StateEstimator:
             vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
             lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
-        # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
-        m = np.fromiter(o, float, 30).reshape(10, 3)
+        # the ten 3-vector fields are made from ``o`` when first read (StateEstimate.__getattr__)
         return _state_estimate({
-            "time_s": now_s, "load_pos_m": m[3], "load_vel_m_s": m[4], "load_acc_m_s2": m[5],
-            "vehicle_pos_m": m[6], "vehicle_vel_m_s": m[7], "vehicle_pos_meas_m": m[0], "vehicle_vel_meas_m_s": m[1],
-            "vehicle_acc_m_s2": m[2], "cable_dir": m[8], "cable_rate_rad_s": m[9], "cable_dist_m": o[30],
-            "tension_est_n": o[31], "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
+            "time_s": now_s, "cable_dist_m": o[30], "tension_est_n": o[31],
+            "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
             "load_age_s": o[34], "vehicle_ok": o[33], "load_ok": o[35],
             "_floats": o,  # the same numbers as floats (estimate_floats), not a field
         })

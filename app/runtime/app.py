@@ -200,7 +200,7 @@ class FlightOutcome:
 
 
 def warm_up_kernels(config: FlightConfig) -> None:
-    """Run the flight law's compiled kernel once on a hanging equilibrium (a throwaway
+    """Run the flight law's compiled kernels once on a hanging equilibrium (a throwaway
     controller, so the flight's own state is untouched)."""
     from app.core.controller import FlightController
     from app.core.reference import HoldReference
@@ -210,6 +210,10 @@ def warm_up_kernels(config: FlightConfig) -> None:
     p = np.array([0.0, 0.0, 1.0])
     ctrl.step(0.004, p, np.zeros(3), p + np.array([0.0, 0.0, s.cable_length_m]), np.zeros(3),
               np.array([1.0, 0.0, 0.0, 0.0]), HoldReference(p).sample(0.0), 0.0)
+    # the same step with the flight computer's add-ons in one kernel (its slung-load phases)
+    ctrl.step_floats_addons(0.004, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 + s.cable_length_m, 0.0, 0.0, 0.0),
+                            (0.0, 0.0, 1.0) + (0.0,) * 12, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0,) * 3,
+                            (0.0,) * 3, (0.0,) * 3)
 
 
 class FlightApp:
