@@ -7,8 +7,18 @@ replayed through a fresh flight computer with each step timed alone
 The replay must give the commands of the recorded run (checked, to 1e-12). Prints
 ``median_us`` and ``p99_us`` over all steps, and per scenario, and the same of the thread's
 CPU time per step (``cpu_median_us``, ``cpu_p99_us``: what the step costs without the
-preemptions of a loaded machine); ``--json FILE`` writes them.
+preemptions of a loaded machine), and ``best_of_repeats_p99_us``: the p99 over the steps of
+each step's fastest time in the ``--repeat`` replays (what a quiet machine would give);
+``--json FILE`` writes them.
 Speed is measured here, never asserted in tests.
+
+The timed replays run under the real app's garbage-collector conditions
+(:meth:`app.runtime.app.FlightApp.fly`): the flight computer is built first, then every object
+that exists is frozen (:func:`app.plumbing.gc_watch.freeze_startup_objects`) and the
+collector stays on, so the collections the steps' own allocations cause are in the figures
+(``gc_collections`` counts them per generation). Each step's command is reduced to its
+numbers outside the timed region and then dropped, as the app hands it on, so the replay does
+not grow the heap the collector walks.
 
 :func:`record_ticks` / :func:`replay` / :func:`save_ticks` / :func:`load_ticks` are also what
 the equivalence test uses: a recorded short run with its commands, replayed after a change
@@ -84,6 +94,54 @@ def replay(mission, config, inputs, timer=None, cpu_timer=None):
     return out
 
 
+def timed_replay(mission, config, inputs, timer: list, cpu_timer: list, gc_counts: list | None = None) -> np.ndarray:
+    """Like :func:`replay` with timers, under the app's collector conditions (module
+    docstring): returns the :func:`command_array` of the commands; adds the collections per
+    generation during the steps to ``gc_counts`` (3 ints)."""
+    from app.core.flight import make_flight_computer
+    from app.plumbing.gc_watch import freeze_startup_objects
+
+    fc = make_flight_computer(mission, config)
+    rows = []
+    clock, cpu = time.perf_counter_ns, time.thread_time_ns
+    was_enabled = gc.isenabled()
+    freeze_startup_objects()
+    gc.enable()
+    before = [g["collections"] for g in gc.get_stats()]
+    try:
+        for now_s, frames, status, abort in inputs:
+            c0 = cpu()
+            t0 = clock()
+            cmd = fc.step(now_s, frames, status, abort)
+            t1 = clock()
+            cpu_timer.append(cpu() - c0)
+            timer.append(t1 - t0)
+            rows.append(_command_row(cmd))
+            del cmd
+    finally:
+        after = [g["collections"] for g in gc.get_stats()]
+        gc.unfreeze()
+        if not was_enabled:
+            gc.disable()
+    if gc_counts is not None:
+        for i in range(3):
+            gc_counts[i] += after[i] - before[i]
+    return np.array(rows, float).reshape(-1, 5)
+
+
+_PHASE_INDEX: dict = {}
+
+
+def _command_row(c) -> list:
+    """One row of :func:`command_array`."""
+    if not _PHASE_INDEX:
+        from app.core.phases import Phase
+
+        _PHASE_INDEX.update({p: i for i, p in enumerate(Phase)})
+    r = c.rate_sp_frd_rad_s
+    return [float(r[0]), float(r[1]), float(r[2]), float(c.thrust_norm), float(_PHASE_INDEX[c.phase])]
+
+
 def command_array(commands) -> np.ndarray:
     """(n, 5): rate setpoint FRD [rad/s] x3, normalized thrust, phase index."""
     from app.core.phases import Phase
@@ -137,6 +195,15 @@ def load_ticks(path):
 
 # ---- the benchmark ---------------------------------------------------------------------------
 
+def _loadavg() -> str:
+    """The 1, 5 and 15 minute load averages (empty where /proc/loadavg does not exist)."""
+    try:
+        with open("/proc/loadavg") as f:
+            return " ".join(f.read().split()[:3])
+    except OSError:
+        return ""
+
+
 def run(args) -> int:
     names = args.scenario or list(DEFAULT_SCENARIOS)
     if args.repeat < 1:
@@ -153,6 +220,8 @@ def run(args) -> int:
                   file=sys.stderr)
             return 2
     results: dict = {"scenarios": {}}
+    gc_counts = [0, 0, 0]
+    pooled_best: list = []
     pooled: list[int] = []
     pooled_cpu: list[int] = []
     for i, name in enumerate(names):
@@ -162,14 +231,13 @@ def run(args) -> int:
         samples: list[int] = []
         cpu_samples: list[int] = []
         worst = 0.0
+        per_repeat = []
         for _ in range(args.repeat):
-            gc.collect()
-            gc.disable()
-            try:
-                out = replay(mission, cfg, inputs, samples, cpu_samples)
-            finally:
-                gc.enable()
-            worst = max(worst, max_command_difference(command_array(out), ref))
+            n0 = len(samples)
+            got = timed_replay(mission, cfg, inputs, samples, cpu_samples, gc_counts)
+            per_repeat.append(samples[n0:])
+            worst = max(worst, max_command_difference(got, ref))
+        best = np.min(np.asarray(per_repeat, float), axis=0) * 1e-3
         if args.profile and i == 0:
             import cProfile
 
@@ -182,7 +250,9 @@ def run(args) -> int:
         results["scenarios"][name] = {"steps": len(inputs), "median_us": pc["p50"], "p90_us": pc["p90"],
                                       "p99_us": pc["p99"], "p99_9_us": pc["p99.9"], "max_us": float(us.max()),
                                       "cpu_median_us": cc["p50"], "cpu_p99_us": cc["p99"],
+                                      "best_of_repeats_p99_us": float(np.percentile(best, 99)),
                                       "replay_max_command_diff": worst}
+        pooled_best.extend(best.tolist())
         pooled.extend(samples)
         pooled_cpu.extend(cpu_samples)
         r = results["scenarios"][name]
@@ -192,9 +262,16 @@ def run(args) -> int:
     us = np.asarray(pooled, float) * 1e-3
     pc = percentiles(us, (50, 99))
     cc = percentiles(np.asarray(pooled_cpu, float) * 1e-3, (50, 99))
+    best_p99 = float(np.percentile(pooled_best, 99))
     results.update({"median_us": pc["p50"], "p99_us": pc["p99"], "cpu_median_us": cc["p50"], "cpu_p99_us": cc["p99"],
-                    "steps": int(us.size), "repeat": args.repeat})
+                    "best_of_repeats_p99_us": best_p99, "steps": int(us.size), "repeat": args.repeat,
+                    "gc_collections": {"gen0": gc_counts[0], "gen1": gc_counts[1], "gen2": gc_counts[2]},
+                    "gc": "collector on, start-up objects frozen (as the app flies)",
+                    "loadavg": _loadavg()})
     print(f"FlightComputer.step: median_us {pc['p50']:.1f}  p99_us {pc['p99']:.1f}  over {us.size} steps "
-          f"(thread CPU time: median {cc['p50']:.1f} us, p99 {cc['p99']:.1f} us)")
+          f"(thread CPU time: median {cc['p50']:.1f} us, p99 {cc['p99']:.1f} us; each step's best of "
+          f"{args.repeat}: p99 {best_p99:.1f} us)")
+    print(f"collector on with the start-up objects frozen, as the app flies: {gc_counts[0]} / {gc_counts[1]} / "
+          f"{gc_counts[2]} collections of generation 0 / 1 / 2 during the timed steps; load average {_loadavg()}")
     write_json(args.json, results)
     return 0
