@@ -488,6 +488,31 @@ class FlightOutput:
                                                                               tilt_limited)
         d["b_hat_n"], d["attitude_error_rad"], d["tilt_rad"], d["control"] = b_hat_n, attitude_error_rad, tilt_rad, control
 
+    @staticmethod
+    def _of_raw(raw: tuple, b_hat_n: float) -> "FlightOutput":
+        """The output of :func:`flight_kernel`'s tuple ``raw``: the same fields, its two arrays
+        (``rate_sp_frd_rad_s``, ``thrust_dir_sent_world``) made when first read."""
+        o = object.__new__(FlightOutput)
+        d = o.__dict__
+        flags = raw[_I_FLAGS]
+        d["thrust_norm"], d["thrust_sent_n"] = raw[_I_THRUST_NORM], raw[_I_THRUST_SENT]
+        d["thrust_limited"], d["tilt_limited"], d["b_hat_n"] = flags in (1.0, 3.0), flags >= 2.0, b_hat_n
+        d["attitude_error_rad"], d["tilt_rad"], d["control"] = raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw)
+        return o
+
+    def __getattr__(self, name: str):
+        # only called for a field not in __dict__: the arrays of an output made by _of_raw
+        i = _FLIGHT_OUTPUT_VECTORS.get(name)
+        c = self.__dict__.get("control") if i is not None else None
+        if c is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        a = self.__dict__[name] = np.array(c.raw[i:i + 3])
+        return a
+
+
+#: the array fields of :class:`FlightOutput` and where each starts in :func:`flight_kernel`'s tuple
+_FLIGHT_OUTPUT_VECTORS = {"rate_sp_frd_rad_s": _I_RATE_SP, "thrust_dir_sent_world": _I_R}
+
 
 class FlightController:
     """Stateful controller for flight: holds b_hat and the r-rate filter between steps.
@@ -578,7 +603,4 @@ class FlightController:
         self._r_prev = raw[_I_R:_I_R + 3]
         self._rdot = raw[_I_RDOT:_I_RDOT + 3]
         self._have_prev = 1.0
-        flags = raw[_I_FLAGS]
-        return FlightOutput(np.array(raw[_I_RATE_SP:_I_RATE_SP + 3]), raw[_I_THRUST_NORM], raw[_I_THRUST_SENT],
-                            np.array(self._r_prev), flags in (1.0, 3.0), flags >= 2.0, self.b_hat_n,
-                            raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw))
+        return FlightOutput._of_raw(raw, self.b_hat_n)

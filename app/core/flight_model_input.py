@@ -16,9 +16,8 @@ import math
 import numpy as np
 
 from app.core.params import SystemParams, ThrustModelParams
-from app.core.state_estimator import StateEstimate, estimate_floats, model_accelerations_floats
+from app.core.state_estimator import StateEstimate, estimate_floats
 from app.core.thrust_model import thrust_force_n
-from app.core.validation import all_finite
 
 
 def model_force_n(thrust_norm: float, thrust_model: ThrustModelParams, b_hat_n: float, q_wxyz,
@@ -47,7 +46,8 @@ def cable_model(est: StateEstimate, floor_z_m: float, cable_length_id_m: float, 
     load off the floor (by the same 1 cm as ``on floor``: a load there on a cable that short
     is carried by it) on a cable no shorter than the tolerance allows (``cable_length_min_m``)
     counts as hanging."""
-    lz = float(est.load_pos_m[2])
+    f = est.__dict__.get("_floats")  # an estimate of StateEstimator.estimate: its floats
+    lz = f[11] if f is not None else float(est.load_pos_m[2])
     on_floor = lz < floor_z_m + 0.01
     d_id = cable_length_id_m
     if math.isfinite(d_id):
@@ -64,11 +64,28 @@ def model_input(est: StateEstimate, thrust_norm: float, q_wxyz, b_hat_n: float, 
     """(vehicle, load) accelerations [m/s^2, world], each a tuple of 3 Python floats, to give
     the estimator, or None when they are not finite."""
     s = system
-    F = _model_force_floats(thrust_norm, thrust_model, b_hat_n, q_wxyz, force_integral_n)
     d, taut, on_floor = cable_model(est, floor_z_m, cable_length_id_m, s.cable_length_m, cable_length_min_m)
     f = estimate_floats(est)  # n, w, the vehicle filter's V, the load's v
-    aV, al = model_accelerations_floats(F, s.vehicle_mass_kg, s.load_mass_kg, d, f[24:27], f[27:30], f[3:6], f[12:15],
-                                        taut, on_floor, drag_vehicle_n_s_m, drag_load_n_s_m, s.gravity_m_s2)
-    if all_finite(aV) and all_finite(al):
-        return aV, al
+    q = q_wxyz.tolist() if type(q_wxyz) is np.ndarray else q_wxyz
+    fi = force_integral_n.tolist() if type(force_integral_n) is np.ndarray else force_integral_n
+    # _model_force_floats and model_accelerations_floats in one compiled call
+    o = (_kernel or _get_kernel())(
+        float(thrust_norm), float(thrust_model.thrust_max_n), float(thrust_model.curve_factor), float(b_hat_n),
+        float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(fi[0]), float(fi[1]), float(fi[2]),
+        float(s.vehicle_mass_kg), float(s.load_mass_kg), float(d), *f[24:30], *f[3:6], *f[12:15], bool(taut),
+        bool(on_floor), float(drag_vehicle_n_s_m), float(drag_load_n_s_m), float(s.gravity_m_s2))
+    if o[0] == 1.0:
+        return o[1:4], o[4:7]
     return None
+
+
+_kernel = None
+
+
+def _get_kernel():
+    """:func:`app.core.state_estimator.model_input_kernel`, compiled (:mod:`app.core.tick_kernels`)."""
+    global _kernel
+    from app.core.tick_kernels import get_tick_kernel
+
+    _kernel = get_tick_kernel("model_input")
+    return _kernel

@@ -87,6 +87,7 @@ from numba.extending import register_jitable
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
+from app.core.thrust_model import norm_to_force
 from app.core.validation import all_finite, check_number
 
 
@@ -805,6 +806,39 @@ def model_accelerations_floats(thrust_world_n, vehicle_mass_kg: float, load_mass
     if load_on_floor:
         return aV, (0.0, 0.0, 0.0)
     return aV, (Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2)
+
+
+@register_jitable
+def model_input_kernel(u, thrust_max_n, curve_factor, b_hat, qw, qx, qy, qz, fi0, fi1, fi2,
+                       M, m, d, n0, n1, n2, w0, w1, w2, V0, V1, V2, v0, v1, v2, taut, on_floor, cV, cl, g):
+    """The flight computer's model input on plain numbers
+    (:func:`app.core.flight_model_input.model_input`): the force the command puts on the
+    vehicle ``F = (U(u) + b_hat) z_body(q) - F_I`` (U: the thrust model, z_body the third
+    column of q's rotation, F_I = ``fi``), then :func:`model_accelerations_floats` of it (seed
+    eqs. 1-3, controller.md Sec. 1: the taut-cable tension from the constraint, or the slack
+    cases), each in the same operations and order as the Python forms. Returns (1.0 when all
+    six are finite else 0.0, a_V (3) [m/s^2], a_l (3) [m/s^2])."""
+    U = norm_to_force(u, thrust_max_n, curve_factor) + b_hat
+    t0 = U * (2 * (qx * qz + qw * qy)) - fi0
+    t1 = U * (2 * (qy * qz - qw * qx)) - fi1
+    t2 = U * (1 - 2 * (qx * qx + qy * qy)) - fi2
+    FV0, FV1, FV2 = t0 - cV * V0, t1 - cV * V1, t2 - cV * V2
+    Fl0, Fl1, Fl2 = -cl * v0, -cl * v1, -cl * v2
+    if taut:
+        nFV = n0 * FV0 + n1 * FV1 + n2 * FV2
+        nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
+        ww = w0 * w0 + w1 * w1 + w2 * w2
+        x = (nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m)
+        Tc = 0.0 if 0.0 > x else x  # Python's max(x, 0.0), NaN kept
+        a = ((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g,
+             (Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g)
+    elif on_floor:
+        a = (FV0 / M, FV1 / M, FV2 / M - g, 0.0, 0.0, 0.0)
+    else:
+        a = (FV0 / M, FV1 / M, FV2 / M - g, Fl0 / m, Fl1 / m, Fl2 / m - g)
+    isf = math.isfinite
+    ok = 1.0 if (isf(a[0]) and isf(a[1]) and isf(a[2]) and isf(a[3]) and isf(a[4]) and isf(a[5])) else 0.0
+    return ok, a[0], a[1], a[2], a[3], a[4], a[5]
 
 
 def _floats3(v) -> tuple:
