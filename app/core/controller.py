@@ -239,25 +239,46 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                          qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
                          rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
                          thrust_min, thrust_max, tilt_max, tm_max, tm_fac,
-                         c_v, mk, pv0, pv1, pv2, fi0, fi1, fi2, fp0, fp1, fp2):
-    """:func:`flight_kernel` (controller.md Secs. 1-5 and 7: law (18), backstepping, input map
-    (8)-(9), estimator, limits, attitude layer), then in the same call the flight computer's
-    add-ons on its result (:mod:`app.core.flight_addons`) and the attitude layer (Sec. 7) on
-    the thrust vector they give, as the flight computer computed them one after the other:
+                         c_v, mk, pp0, pp1, pv0, pv1, pv2, integrate, k_i, i_max, fp0, fp1, fp2):
+    """The flight computer's slung-load command in one call, computed as it computed it one
+    function after the other:
 
-    * drag feed-forward ``D = c_V V - M k p*'`` (``c_v`` = c_V, ``mk`` = M k, ``pv`` = p*'
-      of the unshifted reference, V the taut-cable vehicle velocity of the arguments);
-    * the integral force F_I: ``fi`` after this step, ``fp`` before it (the anti-windup keeps
-      ``fp`` when the law's thrust or tilt was limited);
-    * ``F = U_s r + D + F_I`` (U_s, r: the thrust and direction sent) and its attitude layer:
-      :func:`app.core.attitude.attitude_kernel` on ``(|F|, F/|F|)`` with the filtered r' and
-      no yaw-rate feed-forward.
+    * the integral force F_I on the vehicle (:func:`app.core.flight_addons.force_integral_step`):
+      with ``integrate``, ``F_I + dt F_I'`` with ``F_I' = -k_i e_xy`` (e the load error p - p*,
+      ``pp`` = p* of the reference before the add-ons), each axis clamped to ``i_max``;
+      unchanged for a non-finite error (``fp`` = F_I before this step);
+    * :func:`flight_kernel` (controller.md Secs. 1-5 and 7: the law (18), the backstepping, the
+      input map (8)-(9), the estimator, the limits and the attitude layer) on the reference the
+      add-ons made (the ``r*`` arguments);
+    * the anti-windup: F_I as before this step when the law's thrust or tilt was limited;
+    * the drag feed-forward ``D = c_V V - M k p*'`` (``c_v`` = c_V, ``mk`` = M k, ``pv`` = p*'
+      before the add-ons, V the taut-cable vehicle velocity of the arguments,
+      :func:`app.core.flight_addons.drag_feedforward_floats`);
+    * ``F = U_s r + D + F_I`` (U_s, r: the thrust and direction sent) and the attitude layer
+      (:func:`app.core.attitude.attitude_kernel`) on ``(|F|, F/|F|)`` with the filtered r' and no
+      yaw-rate feed-forward.
 
     Returns ``(flight tuple, add-on tuple)``: the flight tuple is :func:`flight_kernel`'s; the
     add-on tuple holds F (0-2) [N], D + F_I (3-5) [N], |F| (6) [N], 1.0 when F is finite
-    with |F| > 0 (7; else 0.0 and the attitude entries are NaN), then the attitude layer's
-    rate_sp FRD (8-10) [rad/s], thrust_norm (11), attitude error (12) [rad], tilt (13) [rad].
+    with |F| > 0 (7; else 0.0 and the attitude entries are NaN), the attitude layer's rate_sp
+    FRD (8-10) [rad/s], thrust_norm (11), attitude error (12) [rad], tilt (13) [rad], the F_I
+    flown after this step (14-16) [N], 1.0 when that is a new value (17; 0.0: ``fp`` kept),
+    and 1.0 when every entry of the flight tuple is finite (18).
     """
+    stepped = False
+    i0, i1, i2 = fp0, fp1, fp2
+    if integrate:
+        e0, e1 = p0 - pp0, p1 - pp1
+        if math.isfinite(e0) and math.isfinite(e1):
+            # min(max(x, -lim), lim) as Python evaluates it
+            x0, x1, x2 = fp0 - k_i * e0 * dt, fp1 - k_i * e1 * dt, fp2
+            x0 = -i_max if -i_max > x0 else x0
+            x1 = -i_max if -i_max > x1 else x1
+            x2 = -i_max if -i_max > x2 else x2
+            i0 = i_max if i_max < x0 else x0
+            i1 = i_max if i_max < x1 else x1
+            i2 = i_max if i_max < x2 else x2
+            stepped = True
     o = flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                       rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
                       b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
@@ -265,11 +286,15 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                       qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
                       rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
                       thrust_min, thrust_max, tilt_max, tm_max, tm_fac)
-    d0, d1, d2 = c_v * V0 - mk * pv0, c_v * V1 - mk * pv1, c_v * V2 - mk * pv2
+    finite = 1.0
+    for x in o:
+        if not math.isfinite(x):
+            finite = 0.0
+            break
     if o[53] != 0.0:  # thrust or tilt limited: F_I as before this step
         i0, i1, i2 = fp0, fp1, fp2
-    else:
-        i0, i1, i2 = fi0, fi1, fi2
+        stepped = False
+    d0, d1, d2 = c_v * V0 - mk * pv0, c_v * V1 - mk * pv1, c_v * V2 - mk * pv2
     U_s, r0, r1, r2 = o[52], o[1], o[2], o[3]
     f0, f1, f2 = (U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2
     U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
@@ -281,7 +306,8 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
         nan = math.nan
         a = (nan, nan, nan, nan, nan, nan)
         ok = 0.0
-    return o, (f0, f1, f2, d0 + i0, d1 + i1, d2 + i2, U, ok, a[0], a[1], a[2], a[3], a[4], a[5])
+    return o, (f0, f1, f2, d0 + i0, d1 + i1, d2 + i2, U, ok, a[0], a[1], a[2], a[3], a[4], a[5],
+               i0, i1, i2, 1.0 if stepped else 0.0, finite)
 
 
 _JIT_CACHE: dict[str, object] = {}
@@ -570,20 +596,23 @@ class FlightController:
         return self._advance(raw, args)
 
     def step_floats_addons(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
-                           drag_vehicle_n_s_m: float, vehicle_mass_times_k_1_s: float, ref_vel_m_s: tuple,
-                           force_integral_n: tuple, force_integral_prev_n: tuple) -> tuple[FlightOutput, tuple]:
-        """:meth:`step_floats` (no yaw-rate feed-forward) and, in the same kernel call, the
+                           drag_vehicle_n_s_m: float, vehicle_mass_times_k_1_s: float, ref_pos_vel: tuple,
+                           integrate: bool, k_integral_n_m_s: float, integral_max_n: float,
+                           force_integral_n: tuple) -> tuple[FlightOutput, tuple]:
+        """:meth:`step_floats` (no yaw-rate feed-forward) with, in the same kernel call, the
         flight computer's add-ons and their attitude layer (:func:`flight_addons_kernel`):
-        ``(FlightOutput, add-on tuple)``. ``ref_vel_m_s``: p*' of the reference before the
-        add-ons (3 floats); ``force_integral_n`` / ``force_integral_prev_n``: F_I after and
-        before this step (3 floats each)."""
+        ``(FlightOutput, add-on tuple)``. ``ref_pos_vel``: p* and p*' of the reference before
+        the add-ons (6 floats); the integral force F_I (``force_integral_n``, 3 floats, before
+        this step) is stepped when ``integrate``, with gain ``k_integral_n_m_s`` [N/(m s)] and
+        the clamp ``integral_max_n`` [N]."""
         args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, 0.0)
         try:
-            raw, addons = self._addons_kernel(*args, drag_vehicle_n_s_m, vehicle_mass_times_k_1_s, *ref_vel_m_s, *force_integral_n,
-                            *force_integral_prev_n)
+            raw, addons = self._addons_kernel(*args, drag_vehicle_n_s_m, vehicle_mass_times_k_1_s, ref_pos_vel[0],
+                                              ref_pos_vel[1], ref_pos_vel[3], ref_pos_vel[4], ref_pos_vel[5],
+                                              bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n)
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
-        return self._advance(raw, args), addons
+        return self._advance(raw, args, addons[18] == 1.0), addons
 
     def _flight_args(self, dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s) -> tuple:
         dt = float(dt_s)
@@ -593,9 +622,10 @@ class FlightController:
                                 q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
                                 self._rdot, self._consts2)
 
-    def _advance(self, raw: tuple, args: tuple) -> FlightOutput:
-        """Check the flight kernel's tuple, keep its state (b_hat, r and its rate), and name it."""
-        why = _diagnose(raw, self.system.cable_length_m, args)
+    def _advance(self, raw: tuple, args: tuple, finite: bool = False) -> FlightOutput:
+        """Check the flight kernel's tuple (``finite``: the kernel found every entry finite),
+        keep its state (b_hat, r and its rate), and name it."""
+        why = None if finite else _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
             raise ControllerFault(f"control law undefined: {why}")

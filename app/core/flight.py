@@ -631,9 +631,10 @@ class FlightComputer:
     def _law_reference(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> tuple:
         """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`), as
         the 15 floats of :func:`app.core.controller.ref_floats`: the load drag folded in,
-        shifted by the slow horizontal integral; advances the integral force F_I. The
-        integrals before this step are kept in ``_int_prev`` / ``_fint_prev`` for the
-        anti-windup (the caller restores them when the law saturates)."""
+        shifted by the slow horizontal integral (off by default). The integrals before this
+        step are kept in ``_int_prev`` / ``_fint_prev`` for the anti-windup (the caller restores
+        them when the law saturates); the integral force F_I is stepped in the law's kernel
+        (:meth:`app.core.controller.FlightController.step_floats_addons`)."""
         c = self.config
         k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
         if c.load_integral_1_s > 0.0:  # the older reference-shift integral (off by default)
@@ -646,10 +647,6 @@ class FlightComputer:
             self._int_prev = self.load_int_m_s
             ref15 = drag_compensated_floats(ref, k_l)
         self._fint_prev = self.load_force_int_n
-        if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
-            self.load_force_int_n = force_integral_step(self.load_force_int_n, estimate_floats(est)[9:12],
-                                                        ref.floats()[0:3], dt,
-                                                        c.load_force_integral_n_m_s, c.load_force_integral_max_n)
         return ref15
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
@@ -695,19 +692,21 @@ class FlightComputer:
                     ref15 = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
                     state12 = ef[9:15] + ef[18:24]  # p, v, and the taut-cable P, V
-                    # the law, and in the same kernel its add-ons: the vehicle drag where the
+                    # the law, and in the same kernel its add-ons: the integral force F_I's step
+                    # (undone when the law saturates: anti-windup), the vehicle drag where the
                     # thrust acts, the load-drag term of the law's reference taken back out of
-                    # the vehicle's share (flight_addons), the integral force F_I (as before
-                    # this step when the law saturates: anti-windup), and the attitude layer on
+                    # the vehicle's share (flight_addons), and the attitude layer on
                     # U r + drag_ff + F_I
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
                     fo, ad = self.slung.step_floats_addons(
                         dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
-                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[3:6],
-                        floats3(self.load_force_int_n), floats3(self._fint_prev))
+                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
+                        c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
+                        float(c.load_force_integral_max_n), floats3(self.load_force_int_n))
+                    if ad[17] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
+                        self.load_force_int_n = np.array(ad[14:17])
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
-                        self.load_force_int_n = self._fint_prev
                     F_f = ad[0:3]  # U r + drag_ff + F_I [N]
                     F_slung = np.array(F_f)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
@@ -732,6 +731,11 @@ class FlightComputer:
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)
                     F_slung = None
+                    if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
+                        # the law failed: F_I still takes this step's integration (no anti-windup)
+                        self.load_force_int_n = force_integral_step(
+                            self._fint_prev, estimate_floats(est)[9:12], ref.floats()[0:3], dt,
+                            c.load_force_integral_n_m_s, c.load_force_integral_max_n)
             else:  # baseline / shaped: the PX4 cascade with the load in its hover thrust
                 vc = self._tracker_force(now_s, dt, est)
                 F_slung = vc.force_world_n

@@ -212,8 +212,8 @@ def warm_up_kernels(config: FlightConfig) -> None:
               np.array([1.0, 0.0, 0.0, 0.0]), HoldReference(p).sample(0.0), 0.0)
     # the same step with the flight computer's add-ons in one kernel (its slung-load phases)
     ctrl.step_floats_addons(0.004, (0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0 + s.cable_length_m, 0.0, 0.0, 0.0),
-                            (0.0, 0.0, 1.0) + (0.0,) * 12, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0, (0.0,) * 3,
-                            (0.0,) * 3, (0.0,) * 3)
+                            (0.0, 0.0, 1.0) + (0.0,) * 12, (1.0, 0.0, 0.0, 0.0), 0.0, 0.0, 0.0,
+                            (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), True, 0.1, 1.0, (0.0,) * 3)
 
 
 class FlightApp:
