@@ -1,7 +1,8 @@
 """The flight computer's one-call slung-load command (app.core.controller.flight_addons_kernel,
 FlightController.step_floats_addons) equals the functions it stands for, called one after the
-other as the flight computer called them: force_integral_step, FlightController.step_floats,
-the anti-windup, drag_feedforward_floats and attitude_setpoint on U r + drag_ff + F_I."""
+other as the flight computer called them: drag_compensated_floats, force_integral_step,
+FlightController.step_floats, the anti-windup, drag_feedforward_floats and attitude_setpoint on
+U r + drag_ff + F_I."""
 
 from __future__ import annotations
 
@@ -68,7 +69,12 @@ def test_one_call_equals_the_pieces_one_after_the_other(jit, scale, limits, satu
         integrate = k % 5 != 0
         fo1, F1, ff1, U1, att1, i1 = _separate(a, 0.004, state12, ref15, q, yaw, 0.05, 0.4, rpv, integrate, 0.8,
                                                0.3, fint)
-        fo2, ad = b.step_floats_addons(0.004, state12, ref15, q, yaw, 0.05, 0.4, rpv, integrate, 0.8, 0.3, fint)
+        # the load-drag compensation in the kernel (odd steps) or done before (even steps)
+        if k % 2:
+            fo2, ad = b.step_floats_addons(0.004, state12, ref.floats(), q, yaw, 0.05, 0.4, rpv, integrate, 0.8, 0.3,
+                                           fint, 0.3)
+        else:
+            fo2, ad = b.step_floats_addons(0.004, state12, ref15, q, yaw, 0.05, 0.4, rpv, integrate, 0.8, 0.3, fint)
         np.testing.assert_allclose(fo2.control.raw, fo1.control.raw, rtol=0, atol=TOL)
         assert b.b_hat_n == pytest.approx(a.b_hat_n, abs=TOL)
         np.testing.assert_allclose(ad[0:3], F1, rtol=0, atol=TOL)

@@ -239,10 +239,14 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                          qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
                          rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
                          thrust_min, thrust_max, tilt_max, tm_max, tm_fac,
-                         c_v, mk, pp0, pp1, pv0, pv1, pv2, integrate, k_i, i_max, fp0, fp1, fp2):
+                         c_v, mk, pp0, pp1, pv0, pv1, pv2, integrate, k_i, i_max, fp0, fp1, fp2, k_l):
     """The flight computer's slung-load command in one call, computed as it computed it one
     function after the other:
 
+    * the load-drag compensation of the law's reference
+      (:func:`app.core.flight_addons.drag_compensated_floats`, ``k_l`` = c_l / m [1/s], 0: none):
+      the acceleration, jerk and snap arguments (``ra``, ``rj``, ``rs``) each plus ``k_l``
+      times the derivative below it (``rv``, ``ra``, ``rj``);
     * the integral force F_I on the vehicle (:func:`app.core.flight_addons.force_integral_step`):
       with ``integrate``, ``F_I + dt F_I'`` with ``F_I' = -k_i e_xy`` (e the load error p - p*,
       ``pp`` = p* of the reference before the add-ons), each axis clamped to ``i_max``;
@@ -265,6 +269,10 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     flown after this step (14-16) [N], 1.0 when that is a new value (17; 0.0: ``fp`` kept),
     and 1.0 when every entry of the flight tuple is finite (18).
     """
+    if k_l != 0.0:
+        ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2 = (ra0 + k_l * rv0, ra1 + k_l * rv1, ra2 + k_l * rv2,
+                                                       rj0 + k_l * ra0, rj1 + k_l * ra1, rj2 + k_l * ra2,
+                                                       rs0 + k_l * rj0, rs1 + k_l * rj1, rs2 + k_l * rj2)
     stepped = False
     i0, i1, i2 = fp0, fp1, fp2
     if integrate:
@@ -598,18 +606,20 @@ class FlightController:
     def step_floats_addons(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
                            drag_vehicle_n_s_m: float, vehicle_mass_times_k_1_s: float, ref_pos_vel: tuple,
                            integrate: bool, k_integral_n_m_s: float, integral_max_n: float,
-                           force_integral_n: tuple) -> tuple[FlightOutput, tuple]:
+                           force_integral_n: tuple, load_drag_k_1_s: float = 0.0) -> tuple[FlightOutput, tuple]:
         """:meth:`step_floats` (no yaw-rate feed-forward) with, in the same kernel call, the
         flight computer's add-ons and their attitude layer (:func:`flight_addons_kernel`):
-        ``(FlightOutput, add-on tuple)``. ``ref_pos_vel``: p* and p*' of the reference before
-        the add-ons (6 floats); the integral force F_I (``force_integral_n``, 3 floats, before
+        ``(FlightOutput, add-on tuple)``. ``ref15``: the law's reference before the load-drag
+        compensation with ``load_drag_k_1_s`` [1/s] (0: none, ``ref15`` as it is);
+        ``ref_pos_vel``: p* and p*' of the reference before the add-ons (6 floats); the integral force F_I (``force_integral_n``, 3 floats, before
         this step) is stepped when ``integrate``, with gain ``k_integral_n_m_s`` [N/(m s)] and
         the clamp ``integral_max_n`` [N]."""
         args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, 0.0)
         try:
             raw, addons = self._addons_kernel(*args, drag_vehicle_n_s_m, vehicle_mass_times_k_1_s, ref_pos_vel[0],
                                               ref_pos_vel[1], ref_pos_vel[3], ref_pos_vel[4], ref_pos_vel[5],
-                                              bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n)
+                                              bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n,
+                                              float(load_drag_k_1_s))
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
         return self._advance(raw, args, addons[18] == 1.0), addons

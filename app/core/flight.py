@@ -59,8 +59,7 @@ from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.flight_addons import (drag_compensated, drag_compensated_floats, floats3, force_integral_step,
-                                    integral_shifted)
+from app.core.flight_addons import drag_compensated, floats3, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
                                       smoothstep)
 from app.core.flight_model_input import model_input
@@ -629,25 +628,26 @@ class FlightComputer:
                                  1.0, acc_m_s2=est.vehicle_acc_m_s2, hover_with_load=True)
 
     def _law_reference(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> tuple:
-        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`), as
-        the 15 floats of :func:`app.core.controller.ref_floats`: the load drag folded in,
-        shifted by the slow horizontal integral (off by default). The integrals before this
-        step are kept in ``_int_prev`` / ``_fint_prev`` for the anti-windup (the caller restores
-        them when the law saturates); the integral force F_I is stepped in the law's kernel
-        (:meth:`app.core.controller.FlightController.step_floats_addons`)."""
+        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`):
+        ``(15 floats, k)``, the floats as :func:`app.core.controller.ref_floats` lays them out,
+        to be compensated for the load drag with ``k`` [1/s] in the law's kernel
+        (:meth:`app.core.controller.FlightController.step_floats_addons`; k = 0: already
+        done). With the older reference-shift integral (off by default) the reference is
+        compensated here and shifted by it. The integrals before this step are kept in
+        ``_int_prev`` / ``_fint_prev`` for the anti-windup (the caller restores them when the
+        law saturates); the integral force F_I is stepped in the law's kernel."""
         c = self.config
         k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
+        self._fint_prev = self.load_force_int_n
         if c.load_integral_1_s > 0.0:  # the older reference-shift integral (off by default)
             self._int_prev = self.load_int_m_s.copy()
             ref_law, self.load_int_m_s = integral_shifted(drag_compensated(ref, k_l), est.load_pos_m,
                                                           self.load_int_m_s, dt, c.load_integral_1_s,
                                                           c.load_integral_max_m, ph != Ph.HANDOVER)
-            ref15 = ref_floats(ref_law)
-        else:  # integral_shifted leaves the reference and the (never modified) integral as they are
-            self._int_prev = self.load_int_m_s
-            ref15 = drag_compensated_floats(ref, k_l)
-        self._fint_prev = self.load_force_int_n
-        return ref15
+            return ref_floats(ref_law), 0.0
+        # integral_shifted leaves the reference and the (never modified) integral as they are
+        self._int_prev = self.load_int_m_s
+        return ref.floats(), k_l
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
@@ -689,10 +689,11 @@ class FlightComputer:
             out["load_ref"] = ref
             if c.controller is Controller.SLUNG:
                 try:
-                    ref15 = self._law_reference(ref, est, dt, ph)
+                    ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
                     state12 = ef[9:15] + ef[18:24]  # p, v, and the taut-cable P, V
-                    # the law, and in the same kernel its add-ons: the integral force F_I's step
+                    # the law, and in the same kernel its add-ons: the load-drag compensation of
+                    # its reference (unless _law_reference made it), the integral force F_I's step
                     # (undone when the law saturates: anti-windup), the vehicle drag where the
                     # thrust acts, the load-drag term of the law's reference taken back out of
                     # the vehicle's share (flight_addons), and the attitude layer on
@@ -702,7 +703,7 @@ class FlightComputer:
                         dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
                         float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
-                        float(c.load_force_integral_max_n), floats3(self.load_force_int_n))
+                        float(c.load_force_integral_max_n), floats3(self.load_force_int_n), k_ref)
                     if ad[17] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
                         self.load_force_int_n = np.array(ad[14:17])
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
