@@ -363,7 +363,7 @@ class FlightComputer:
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
             vehicle_pos_m=P, load_pos_m=p,
-            load_speed_m_s=_norm3(f[12:15]) if est.load_ok else math.inf,
+            load_speed_m_s=math.sqrt(f[12] * f[12] + f[13] * f[13] + f[14] * f[14]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
@@ -611,12 +611,13 @@ class FlightComputer:
             ref = HoldReference(est.vehicle_pos_meas_m)
             self.vehicle_ref = ref
         r = ref.sample(now_s)
-        pos = np.asarray(r.pos_m) + (ref_offset if ref_offset is not None else 0.0)
+        rf, ef = r.floats(), estimate_floats(est)
+        # on floats, as the array forms computed them (p* + 0, v - V)
+        pos = (rf[0] + 0.0, rf[1] + 0.0, rf[2] + 0.0) if ref_offset is None else np.asarray(r.pos_m) + ref_offset
         f = self._taut_fraction(est) if taut is None else taut
-        rel = est.load_vel_m_s - est.vehicle_vel_meas_m_s if (damp and est.load_ok and f >= 1.0) else None
-        return self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
-                                 f, acc_m_s2=est.vehicle_acc_m_s2, swing_rel_vel_m_s=rel,
-                                 swing_damping_1_s=self.config.swing_damping_1_s)
+        rel = (ef[12] - ef[3], ef[13] - ef[4], ef[14] - ef[5]) if (damp and est.load_ok and f >= 1.0) else None
+        return self.vehicle.step(dt, ef[0:3], ef[3:6], pos, rf[3:6], rf[6:9], f, acc_m_s2=ef[6:9],
+                                 swing_rel_vel_m_s=rel, swing_damping_1_s=self.config.swing_damping_1_s)
 
     def _tracker_force(self, now_s, dt, est: StateEstimate):
         """The baseline's / shaped comparison's command in the slung-load phases: the PX4

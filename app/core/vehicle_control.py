@@ -76,14 +76,42 @@ PX4_ACC_HOR_M_S2 = 3.0
 class VehicleCommand:
     """Output of :class:`VehiclePositionController` (world frame, z up): ``thrust_n`` [N],
     ``thrust_dir_world``, ``force_world_n`` [N], ``acc_sp_m_s2``, ``vel_sp_m_s``, ``saturated``.
-    Read-only by convention (a plain class: one is made every control step)."""
+    Read-only by convention (a plain class: one is made every control step; the controller's
+    own makes ``thrust_dir_world``, ``acc_sp_m_s2`` and ``vel_sp_m_s`` when first read)."""
 
-    __slots__ = ("thrust_n", "thrust_dir_world", "force_world_n", "acc_sp_m_s2", "vel_sp_m_s", "saturated")
+    __slots__ = ("thrust_n", "force_world_n", "saturated", "_floats", "_dir", "_acc", "_vel")
 
     def __init__(self, thrust_n: float, thrust_dir_world: np.ndarray, force_world_n: np.ndarray,
                  acc_sp_m_s2: np.ndarray, vel_sp_m_s: np.ndarray, saturated: bool):
-        self.thrust_n, self.thrust_dir_world, self.force_world_n = thrust_n, thrust_dir_world, force_world_n
-        self.acc_sp_m_s2, self.vel_sp_m_s, self.saturated = acc_sp_m_s2, vel_sp_m_s, saturated
+        self.thrust_n, self.force_world_n, self.saturated = thrust_n, force_world_n, saturated
+        self._floats, self._dir, self._acc, self._vel = None, thrust_dir_world, acc_sp_m_s2, vel_sp_m_s
+
+    @staticmethod
+    def _of_floats(thrust_n: float, force_world_n: np.ndarray, f9: tuple, saturated: bool) -> "VehicleCommand":
+        """The command with thrust direction, acceleration and velocity setpoints as the 9
+        floats ``f9`` (made into arrays when first read)."""
+        c = object.__new__(VehicleCommand)
+        c.thrust_n, c.force_world_n, c.saturated = thrust_n, force_world_n, saturated
+        c._floats, c._dir, c._acc, c._vel = f9, None, None, None
+        return c
+
+    @property
+    def thrust_dir_world(self) -> np.ndarray:
+        if self._dir is None:
+            self._dir = np.array(self._floats[0:3])
+        return self._dir
+
+    @property
+    def acc_sp_m_s2(self) -> np.ndarray:
+        if self._acc is None:
+            self._acc = np.array(self._floats[3:6])
+        return self._acc
+
+    @property
+    def vel_sp_m_s(self) -> np.ndarray:
+        if self._vel is None:
+            self._vel = np.array(self._floats[6:9])
+        return self._vel
 
     def __repr__(self) -> str:
         return (f"VehicleCommand(thrust_n={self.thrust_n!r}, thrust_dir_world={self.thrust_dir_world!r}, "
@@ -221,9 +249,8 @@ class VehiclePositionController:
         if dt > 0 and (not saturated):
             self.integral = np.array((min(max(ix + ex * dt, -lim_xy), lim_xy), min(max(iy + ey * dt, -lim_xy), lim_xy),
                                       min(max(iz + ez * dt, -lim_z), lim_z)))
-        arr = np.array
-        return VehicleCommand(U, arr((Fx / U, Fy / U, Fz / U)), arr((Fx, Fy, Fz)), arr((ax, ay, az)),
-                              arr((sx, sy, sz)), saturated)
+        return VehicleCommand._of_floats(U, np.array((Fx, Fy, Fz)), (Fx / U, Fy / U, Fz / U, ax, ay, az, sx, sy, sz),
+                                         saturated)
 
 
 def _max_nan(a: float, b: float) -> float:
