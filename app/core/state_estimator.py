@@ -666,9 +666,11 @@ class StateEstimator:
             vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
             lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
-        # the ten 3-vector fields are made from ``o`` when first read (StateEstimate.__getattr__)
+        # the 3-vector fields are made from ``o`` when first read (StateEstimate.__getattr__),
+        # but for the two the flight computer's telemetry reads every step
         return _state_estimate({
-            "time_s": now_s, "cable_dist_m": o[30], "tension_est_n": o[31],
+            "time_s": now_s, "vehicle_pos_meas_m": np.array(o[0:3]), "load_pos_m": np.array(o[9:12]),
+            "cable_dist_m": o[30], "tension_est_n": o[31],
             "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
             "load_age_s": o[34], "vehicle_ok": o[33], "load_ok": o[35],
             "_floats": o,  # the same numbers as floats (estimate_floats), not a field
