@@ -231,12 +231,100 @@ def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                                           rdf0, rdf1, rdf2, U, flags)
 
 
+@register_jitable
+def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                         rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                         b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
+                         k_b, b_max, eps, delta, n_exp,
+                         qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
+                         rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
+                         thrust_min, thrust_max, tilt_max, tm_max, tm_fac,
+                         c_v, mk, pp0, pp1, pv0, pv1, pv2, integrate, k_i, i_max, fp0, fp1, fp2, k_l):
+    """The flight computer's slung-load command in one call, computed as it computed it one
+    function after the other:
+
+    * the load-drag compensation of the law's reference
+      (:func:`app.core.flight_addons.drag_compensated_floats`, ``k_l`` = c_l / m [1/s], 0: none):
+      the acceleration, jerk and snap arguments (``ra``, ``rj``, ``rs``) each plus ``k_l``
+      times the derivative below it (``rv``, ``ra``, ``rj``);
+    * the integral force F_I on the vehicle (:func:`app.core.flight_addons.force_integral_step`):
+      with ``integrate``, ``F_I + dt F_I'`` with ``F_I' = -k_i e_xy`` (e the load error p - p*,
+      ``pp`` = p* of the reference before the add-ons), each axis clamped to ``i_max``;
+      unchanged for a non-finite error (``fp`` = F_I before this step);
+    * :func:`flight_kernel` (controller.md Secs. 1-5 and 7: the law (18), the backstepping, the
+      input map (8)-(9), the estimator, the limits and the attitude layer) on the reference the
+      add-ons made (the ``r*`` arguments);
+    * the anti-windup: F_I as before this step when the law's thrust or tilt was limited;
+    * the drag feed-forward ``D = c_V V - M k p*'`` (``c_v`` = c_V, ``mk`` = M k, ``pv`` = p*'
+      before the add-ons, V the taut-cable vehicle velocity of the arguments,
+      :func:`app.core.flight_addons.drag_feedforward_floats`);
+    * ``F = U_s r + D + F_I`` (U_s, r: the thrust and direction sent) and the attitude layer
+      (:func:`app.core.attitude.attitude_kernel`) on ``(|F|, F/|F|)`` with the filtered r' and no
+      yaw-rate feed-forward.
+
+    Returns ``(flight tuple, add-on tuple)``: the flight tuple is :func:`flight_kernel`'s; the
+    add-on tuple holds F (0-2) [N], D + F_I (3-5) [N], |F| (6) [N], 1.0 when F is finite
+    with |F| > 0 (7; else 0.0 and the attitude entries are NaN), the attitude layer's rate_sp
+    FRD (8-10) [rad/s], thrust_norm (11), attitude error (12) [rad], tilt (13) [rad], the F_I
+    flown after this step (14-16) [N], 1.0 when that is a new value (17; 0.0: ``fp`` kept),
+    and 1.0 when every entry of the flight tuple is finite (18).
+    """
+    if k_l != 0.0:
+        ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2 = (ra0 + k_l * rv0, ra1 + k_l * rv1, ra2 + k_l * rv2,
+                                                       rj0 + k_l * ra0, rj1 + k_l * ra1, rj2 + k_l * ra2,
+                                                       rs0 + k_l * rj0, rs1 + k_l * rj1, rs2 + k_l * rj2)
+    stepped = False
+    i0, i1, i2 = fp0, fp1, fp2
+    if integrate:
+        e0, e1 = p0 - pp0, p1 - pp1
+        if math.isfinite(e0) and math.isfinite(e1):
+            # min(max(x, -lim), lim) as Python evaluates it
+            x0, x1, x2 = fp0 - k_i * e0 * dt, fp1 - k_i * e1 * dt, fp2
+            x0 = -i_max if -i_max > x0 else x0
+            x1 = -i_max if -i_max > x1 else x1
+            x2 = -i_max if -i_max > x2 else x2
+            i0 = i_max if i_max < x0 else x0
+            i1 = i_max if i_max < x1 else x1
+            i2 = i_max if i_max < x2 else x2
+            stepped = True
+    o = flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
+                      rp0, rp1, rp2, rv0, rv1, rv2, ra0, ra1, ra2, rj0, rj1, rj2, rs0, rs1, rs2,
+                      b_hat, M, m, d, grav, v_th, k_th, v_om, k_om, k_di, di_len, di_time,
+                      k_b, b_max, eps, delta, n_exp,
+                      qw, qx, qy, qz, yaw, yaw_rate_ff, dt, have_prev, rpr0, rpr1, rpr2,
+                      rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
+                      thrust_min, thrust_max, tilt_max, tm_max, tm_fac)
+    finite = 1.0
+    for x in o:
+        if not math.isfinite(x):
+            finite = 0.0
+            break
+    if o[53] != 0.0:  # thrust or tilt limited: F_I as before this step
+        i0, i1, i2 = fp0, fp1, fp2
+        stepped = False
+    d0, d1, d2 = c_v * V0 - mk * pv0, c_v * V1 - mk * pv1, c_v * V2 - mk * pv2
+    U_s, r0, r1, r2 = o[52], o[1], o[2], o[3]
+    f0, f1, f2 = (U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2
+    U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
+    if U > 0.0 and math.isfinite(U):
+        a = attitude_kernel(U, f0 / U, f1 / U, f2 / U, yaw, qw, qx, qy, qz, o[49], o[50], o[51], 0.0,
+                            k_rp, k_yaw, rate_max, tm_max, tm_fac)
+        ok = 1.0
+    else:
+        nan = math.nan
+        a = (nan, nan, nan, nan, nan, nan)
+        ok = 0.0
+    return o, (f0, f1, f2, d0 + i0, d1 + i1, d2 + i2, U, ok, a[0], a[1], a[2], a[3], a[4], a[5],
+               i0, i1, i2, 1.0 if stepped else 0.0, finite)
+
+
 _JIT_CACHE: dict[str, object] = {}
 
 
 def get_kernel(name: str, jit: bool = True):
-    """The kernel ``name`` ('control' or 'flight'), JIT-compiled (cached on disk) or pure Python."""
-    py = {"control": control_kernel, "flight": flight_kernel}[name]
+    """The kernel ``name`` ('control', 'flight' or 'flight_addons'), JIT-compiled (cached on
+    disk) or pure Python."""
+    py = {"control": control_kernel, "flight": flight_kernel, "flight_addons": flight_addons_kernel}[name]
     if not jit:
         return py
     k = _JIT_CACHE.get(name)
@@ -322,6 +410,8 @@ def _diagnose(raw: tuple, d: float, inputs: tuple = ()) -> str | None:
 def ref_floats(ref: RefSample) -> tuple:
     """The 15 reference floats of the kernels (and of :meth:`SlungLoadController.step_floats`):
     position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], snap [m/s^4], world z up."""
+    if type(ref) is RefSample:
+        return ref.floats()
     f = _floats3
     return (*f(ref.pos_m), *f(ref.vel_m_s), *f(ref.acc_m_s2), *f(ref.jerk_m_s3), *f(ref.snap_m_s4))
 
@@ -432,6 +522,31 @@ class FlightOutput:
                                                                               tilt_limited)
         d["b_hat_n"], d["attitude_error_rad"], d["tilt_rad"], d["control"] = b_hat_n, attitude_error_rad, tilt_rad, control
 
+    @staticmethod
+    def _of_raw(raw: tuple, b_hat_n: float) -> "FlightOutput":
+        """The output of :func:`flight_kernel`'s tuple ``raw``: the same fields, its two arrays
+        (``rate_sp_frd_rad_s``, ``thrust_dir_sent_world``) made when first read."""
+        o = object.__new__(FlightOutput)
+        d = o.__dict__
+        flags = raw[_I_FLAGS]
+        d["thrust_norm"], d["thrust_sent_n"] = raw[_I_THRUST_NORM], raw[_I_THRUST_SENT]
+        d["thrust_limited"], d["tilt_limited"], d["b_hat_n"] = flags in (1.0, 3.0), flags >= 2.0, b_hat_n
+        d["attitude_error_rad"], d["tilt_rad"], d["control"] = raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw)
+        return o
+
+    def __getattr__(self, name: str):
+        # only called for a field not in __dict__: the arrays of an output made by _of_raw
+        i = _FLIGHT_OUTPUT_VECTORS.get(name)
+        c = self.__dict__.get("control") if i is not None else None
+        if c is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        a = self.__dict__[name] = np.array(c.raw[i:i + 3])
+        return a
+
+
+#: the array fields of :class:`FlightOutput` and where each starts in :func:`flight_kernel`'s tuple
+_FLIGHT_OUTPUT_VECTORS = {"rate_sp_frd_rad_s": _I_RATE_SP, "thrust_dir_sent_world": _I_R}
+
 
 class FlightController:
     """Stateful controller for flight: holds b_hat and the r-rate filter between steps.
@@ -450,6 +565,7 @@ class FlightController:
         self.system, self.gains, self.estimator_params = system, gains, estimator_params
         self.limits, self.thrust_model, self.attitude_gains = limits, thrust_model, attitude_gains
         self._kernel = get_kernel("flight", jit)
+        self._addons_kernel = get_kernel("flight_addons", jit)
         self._consts1 = _law_consts(system, gains, estimator_params)
         a, lim, tm = attitude_gains, limits, thrust_model
         self._consts2 = (a.rdot_filter_tau_s, a.k_roll_pitch_1_s, a.k_yaw_1_s, lim.rate_max_rad_s,
@@ -480,17 +596,46 @@ class FlightController:
                     yaw_rate_ff_rad_s: float = 0.0) -> FlightOutput:
         """:meth:`step` with the state (p, v, P, V) and the reference (:func:`ref_floats`) as
         flat Python floats (the flight computer's per-tick form)."""
-        dt = float(dt_s)
-        if not (dt >= 0.0 and math.isfinite(dt)):
-            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
-        args = pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
-                                q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
-                                self._rdot, self._consts2)
+        args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s)
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
-        why = _diagnose(raw, self.system.cable_length_m, args)
+        return self._advance(raw, args)
+
+    def step_floats_addons(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
+                           drag_vehicle_n_s_m: float, vehicle_mass_times_k_1_s: float, ref_pos_vel: tuple,
+                           integrate: bool, k_integral_n_m_s: float, integral_max_n: float,
+                           force_integral_n: tuple, load_drag_k_1_s: float = 0.0) -> tuple[FlightOutput, tuple]:
+        """:meth:`step_floats` (no yaw-rate feed-forward) with, in the same kernel call, the
+        flight computer's add-ons and their attitude layer (:func:`flight_addons_kernel`):
+        ``(FlightOutput, add-on tuple)``. ``ref15``: the law's reference before the load-drag
+        compensation with ``load_drag_k_1_s`` [1/s] (0: none, ``ref15`` as it is);
+        ``ref_pos_vel``: p* and p*' of the reference before the add-ons (6 floats); the integral force F_I (``force_integral_n``, 3 floats, before
+        this step) is stepped when ``integrate``, with gain ``k_integral_n_m_s`` [N/(m s)] and
+        the clamp ``integral_max_n`` [N]."""
+        args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, 0.0)
+        try:
+            raw, addons = self._addons_kernel(*args, drag_vehicle_n_s_m, vehicle_mass_times_k_1_s, ref_pos_vel[0],
+                                              ref_pos_vel[1], ref_pos_vel[3], ref_pos_vel[4], ref_pos_vel[5],
+                                              bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n,
+                                              float(load_drag_k_1_s))
+        except ZeroDivisionError as exc:
+            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+        return self._advance(raw, args, addons[18] == 1.0), addons
+
+    def _flight_args(self, dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s) -> tuple:
+        dt = float(dt_s)
+        if not (dt >= 0.0 and math.isfinite(dt)):
+            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
+        return pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
+                                q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
+                                self._rdot, self._consts2)
+
+    def _advance(self, raw: tuple, args: tuple, finite: bool = False) -> FlightOutput:
+        """Check the flight kernel's tuple (``finite``: the kernel found every entry finite),
+        keep its state (b_hat, r and its rate), and name it."""
+        why = None if finite else _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
             raise ControllerFault(f"control law undefined: {why}")
@@ -498,7 +643,4 @@ class FlightController:
         self._r_prev = raw[_I_R:_I_R + 3]
         self._rdot = raw[_I_RDOT:_I_RDOT + 3]
         self._have_prev = 1.0
-        flags = raw[_I_FLAGS]
-        return FlightOutput(np.array(raw[_I_RATE_SP:_I_RATE_SP + 3]), raw[_I_THRUST_NORM], raw[_I_THRUST_SENT],
-                            np.array(self._r_prev), flags in (1.0, 3.0), flags >= 2.0, self.b_hat_n,
-                            raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw))
+        return FlightOutput._of_raw(raw, self.b_hat_n)

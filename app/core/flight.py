@@ -59,8 +59,7 @@ from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.flight_addons import (drag_compensated, drag_compensated_floats, drag_feedforward_floats,
-                                    force_integral_step, integral_shifted)
+from app.core.flight_addons import drag_compensated, floats3, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
                                       smoothstep)
 from app.core.flight_model_input import model_input
@@ -364,7 +363,7 @@ class FlightComputer:
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
             vehicle_pos_m=P, load_pos_m=p,
-            load_speed_m_s=_norm3(f[12:15]) if est.load_ok else math.inf,
+            load_speed_m_s=math.sqrt(f[12] * f[12] + f[13] * f[13] + f[14] * f[14]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
@@ -428,14 +427,14 @@ class FlightComputer:
         x, y = float(q[1]), float(q[2])
         Fz = thrust_force_n(thrust_norm, self.config.thrust_model) * (1.0 - 2.0 * (x * x + y * y))
         floor = self.mission.floor_z_m
-        lz = float(est.load_pos_m[2]) - floor
+        ef = estimate_floats(est)
+        lz = ef[11] - floor  # the load's height above the floor [m]
         if ph == Ph.SETTLE:
             if lz > 0.03:
-                self.identifier.add_after(est.cable_dist_m, Fz, float(est.vehicle_acc_m_s2[2]), float(est.load_acc_m_s2[2]))
+                self.identifier.add_after(est.cable_dist_m, Fz, ef[8], ef[17])  # vertical accelerations
                 self._cable_length_id_m = self.identifier.cable_length_estimate_m()
         else:
-            self.identifier.add_before(now_s, float(est.vehicle_pos_meas_m[2]), lz < 0.01, est.cable_dist_m, Fz,
-                                       float(est.vehicle_acc_m_s2[2]))
+            self.identifier.add_before(now_s, ef[2], lz < 0.01, est.cable_dist_m, Fz, ef[8])
         return ev
 
     def _apply_identification(self, now_s: float) -> None:
@@ -612,12 +611,13 @@ class FlightComputer:
             ref = HoldReference(est.vehicle_pos_meas_m)
             self.vehicle_ref = ref
         r = ref.sample(now_s)
-        pos = np.asarray(r.pos_m) + (ref_offset if ref_offset is not None else 0.0)
+        rf, ef = r.floats(), estimate_floats(est)
+        # on floats, as the array forms computed them (p* + 0, v - V)
+        pos = (rf[0] + 0.0, rf[1] + 0.0, rf[2] + 0.0) if ref_offset is None else np.asarray(r.pos_m) + ref_offset
         f = self._taut_fraction(est) if taut is None else taut
-        rel = est.load_vel_m_s - est.vehicle_vel_meas_m_s if (damp and est.load_ok and f >= 1.0) else None
-        return self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, pos, r.vel_m_s, r.acc_m_s2,
-                                 f, acc_m_s2=est.vehicle_acc_m_s2, swing_rel_vel_m_s=rel,
-                                 swing_damping_1_s=self.config.swing_damping_1_s)
+        rel = (ef[12] - ef[3], ef[13] - ef[4], ef[14] - ef[5]) if (damp and est.load_ok and f >= 1.0) else None
+        return self.vehicle.step(dt, ef[0:3], ef[3:6], pos, rf[3:6], rf[6:9], f, acc_m_s2=ef[6:9],
+                                 swing_rel_vel_m_s=rel, swing_damping_1_s=self.config.swing_damping_1_s)
 
     def _tracker_force(self, now_s, dt, est: StateEstimate):
         """The baseline's / shaped comparison's command in the slung-load phases: the PX4
@@ -629,27 +629,26 @@ class FlightComputer:
                                  1.0, acc_m_s2=est.vehicle_acc_m_s2, hover_with_load=True)
 
     def _law_reference(self, ref: RefSample, est: StateEstimate, dt: float, ph: Phase) -> tuple:
-        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`), as
-        the 15 floats of :func:`app.core.controller.ref_floats`: the load drag folded in,
-        shifted by the slow horizontal integral; advances the integral force F_I. The
-        integrals before this step are kept in ``_int_prev`` / ``_fint_prev`` for the
-        anti-windup (the caller restores them when the law saturates)."""
+        """The slung-load law's reference with the add-ons (:mod:`app.core.flight_addons`):
+        ``(15 floats, k)``, the floats as :func:`app.core.controller.ref_floats` lays them out,
+        to be compensated for the load drag with ``k`` [1/s] in the law's kernel
+        (:meth:`app.core.controller.FlightController.step_floats_addons`; k = 0: already
+        done). With the older reference-shift integral (off by default) the reference is
+        compensated here and shifted by it. The integrals before this step are kept in
+        ``_int_prev`` / ``_fint_prev`` for the anti-windup (the caller restores them when the
+        law saturates); the integral force F_I is stepped in the law's kernel."""
         c = self.config
         k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
+        self._fint_prev = self.load_force_int_n
         if c.load_integral_1_s > 0.0:  # the older reference-shift integral (off by default)
             self._int_prev = self.load_int_m_s.copy()
             ref_law, self.load_int_m_s = integral_shifted(drag_compensated(ref, k_l), est.load_pos_m,
                                                           self.load_int_m_s, dt, c.load_integral_1_s,
                                                           c.load_integral_max_m, ph != Ph.HANDOVER)
-            ref15 = ref_floats(ref_law)
-        else:  # integral_shifted leaves the reference and the (never modified) integral as they are
-            self._int_prev = self.load_int_m_s
-            ref15 = drag_compensated_floats(ref, k_l)
-        self._fint_prev = self.load_force_int_n
-        if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
-            self.load_force_int_n = force_integral_step(self.load_force_int_n, estimate_floats(est)[9:12], ref.pos_m, dt,
-                                                        c.load_force_integral_n_m_s, c.load_force_integral_max_n)
-        return ref15
+            return ref_floats(ref_law), 0.0
+        # integral_shifted leaves the reference and the (never modified) integral as they are
+        self._int_prev = self.load_int_m_s
+        return ref.floats(), k_l
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
@@ -691,25 +690,27 @@ class FlightComputer:
             out["load_ref"] = ref
             if c.controller is Controller.SLUNG:
                 try:
-                    ref15 = self._law_reference(ref, est, dt, ph)
+                    ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
                     state12 = ef[9:15] + ef[18:24]  # p, v, and the taut-cable P, V
-                    fo = self.slung.step_floats(dt, state12, ref15, q, yaw)
+                    # the law, and in the same kernel its add-ons: the load-drag compensation of
+                    # its reference (unless _law_reference made it), the integral force F_I's step
+                    # (undone when the law saturates: anti-windup), the vehicle drag where the
+                    # thrust acts, the load-drag term of the law's reference taken back out of
+                    # the vehicle's share (flight_addons), and the attitude layer on
+                    # U r + drag_ff + F_I
+                    k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
+                    fo, ad = self.slung.step_floats_addons(
+                        dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
+                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
+                        c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
+                        float(c.load_force_integral_max_n), floats3(self.load_force_int_n), k_ref)
+                    if ad[17] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
+                        self.load_force_int_n = np.array(ad[14:17])
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
-                        self.load_force_int_n = self._fint_prev
-                    # vehicle drag where the thrust acts; the load-drag term of the law's
-                    # reference is taken back out of the vehicle's share (flight_addons)
-                    k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
-                    d0, d1, d2 = drag_feedforward_floats(c.drag_ff_vehicle_n_s_m, ef[21:24],
-                                                         c.system.vehicle_mass_kg, k_l, ref.vel_m_s)
-                    # U r + drag_ff + F_I, and drag_ff + F_I (anything added to U r: attitude
-                    # recomputed below), per component on floats
-                    U_s, (r0, r1, r2) = fo.thrust_sent_n, self.slung._r_prev
-                    i0, i1, i2 = self.load_force_int_n.tolist()
-                    F_f = ((U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2)
+                    F_f = ad[0:3]  # U r + drag_ff + F_I [N]
                     F_slung = np.array(F_f)
-                    drag_ff = (d0 + i0, d1 + i1, d2 + i2)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
                     if fo.thrust_limited or fo.tilt_limited:
@@ -718,16 +719,25 @@ class FlightComputer:
                                             f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
                     if ph != Ph.HANDOVER:
                         self.last_force_n = F_slung
-                        if not (drag_ff[0] != 0.0 or drag_ff[1] != 0.0 or drag_ff[2] != 0.0):
+                        if not (ad[3] != 0.0 or ad[4] != 0.0 or ad[5] != 0.0):  # drag_ff + F_I = 0
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        att = self._attitude(F_f, q, yaw, self.slung._rdot)  # (its filtered r rate)
+                        if ad[7] == 1.0:  # the kernel's attitude layer on F_f (its filtered r rate)
+                            return {**out, "rate": np.array(ad[8:11]), "thrust_norm": ad[11], "source": "slung",
+                                    "thrust_n": ad[6], "alpha": 1.0}
+                        # F_f not finite or zero: the attitude layer raises (a fault)
+                        att = self._attitude(F_f, q, yaw, self.slung._rdot)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
                                 "thrust_n": _norm3(F_f), "alpha": 1.0}
                 except ControllerFault as exc:
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)
                     F_slung = None
+                    if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
+                        # the law failed: F_I still takes this step's integration (no anti-windup)
+                        self.load_force_int_n = force_integral_step(
+                            self._fint_prev, estimate_floats(est)[9:12], ref.floats()[0:3], dt,
+                            c.load_force_integral_n_m_s, c.load_force_integral_max_n)
             else:  # baseline / shaped: the PX4 cascade with the load in its hover thrust
                 vc = self._tracker_force(now_s, dt, est)
                 F_slung = vc.force_world_n

@@ -87,6 +87,7 @@ from numba.extending import register_jitable
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
+from app.core.thrust_model import norm_to_force
 from app.core.validation import all_finite, check_number
 
 
@@ -348,11 +349,29 @@ class StateEstimate:
     def valid(self) -> bool:
         return self.vehicle_ok and self.load_ok
 
+    def __getattr__(self, name: str):
+        # only called when ``name`` is not in the instance's __dict__: an estimate of
+        # StateEstimator.estimate makes each 3-vector field from its floats when first read
+        # (most ticks read only a few of them; the flight code reads the floats)
+        i = _VECTOR_FIELDS.get(name)
+        f = self.__dict__.get("_floats") if i is not None else None
+        if f is None:
+            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
+        a = self.__dict__[name] = np.array(f[i:i + 3])
+        return a
+
+
+#: the 3-vector fields of :class:`StateEstimate` and where each starts in :func:`estimate_floats`
+_VECTOR_FIELDS = {"vehicle_pos_meas_m": 0, "vehicle_vel_meas_m_s": 3, "vehicle_acc_m_s2": 6, "load_pos_m": 9,
+                  "load_vel_m_s": 12, "load_acc_m_s2": 15, "vehicle_pos_m": 18, "vehicle_vel_m_s": 21,
+                  "cable_dir": 24, "cable_rate_rad_s": 27}
+
 
 def _state_estimate(fields: dict) -> StateEstimate:
     """``StateEstimate(**fields)`` without the frozen dataclass's per-field
     ``object.__setattr__`` (a third of :meth:`StateEstimator.estimate`'s cost): the same
-    object, ``fields`` (every field, and nothing else but ``_floats``) as its ``__dict__``."""
+    object, ``fields`` as its ``__dict__``: every scalar field and ``_floats`` (the
+    :func:`estimate_floats` tuple), from which each 3-vector field is made when first read."""
     e = object.__new__(StateEstimate)
     object.__setattr__(e, "__dict__", fields)
     return e
@@ -647,13 +666,12 @@ class StateEstimator:
             vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
             lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
-        # the ten 3-vectors as the rows of one array (a row is a view: cheaper than ten arrays)
-        m = np.fromiter(o, float, 30).reshape(10, 3)
+        # the 3-vector fields are made from ``o`` when first read (StateEstimate.__getattr__),
+        # but for the two the flight computer's telemetry reads every step
         return _state_estimate({
-            "time_s": now_s, "load_pos_m": m[3], "load_vel_m_s": m[4], "load_acc_m_s2": m[5],
-            "vehicle_pos_m": m[6], "vehicle_vel_m_s": m[7], "vehicle_pos_meas_m": m[0], "vehicle_vel_meas_m_s": m[1],
-            "vehicle_acc_m_s2": m[2], "cable_dir": m[8], "cable_rate_rad_s": m[9], "cable_dist_m": o[30],
-            "tension_est_n": o[31], "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
+            "time_s": now_s, "vehicle_pos_meas_m": np.array(o[0:3]), "load_pos_m": np.array(o[9:12]),
+            "cable_dist_m": o[30], "tension_est_n": o[31],
+            "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
             "load_age_s": o[34], "vehicle_ok": o[33], "load_ok": o[35],
             "_floats": o,  # the same numbers as floats (estimate_floats), not a field
         })
@@ -790,6 +808,39 @@ def model_accelerations_floats(thrust_world_n, vehicle_mass_kg: float, load_mass
     if load_on_floor:
         return aV, (0.0, 0.0, 0.0)
     return aV, (Fl0 / m, Fl1 / m, Fl2 / m - g_m_s2)
+
+
+@register_jitable
+def model_input_kernel(u, thrust_max_n, curve_factor, b_hat, qw, qx, qy, qz, fi0, fi1, fi2,
+                       M, m, d, n0, n1, n2, w0, w1, w2, V0, V1, V2, v0, v1, v2, taut, on_floor, cV, cl, g):
+    """The flight computer's model input on plain numbers
+    (:func:`app.core.flight_model_input.model_input`): the force the command puts on the
+    vehicle ``F = (U(u) + b_hat) z_body(q) - F_I`` (U: the thrust model, z_body the third
+    column of q's rotation, F_I = ``fi``), then :func:`model_accelerations_floats` of it (seed
+    eqs. 1-3, controller.md Sec. 1: the taut-cable tension from the constraint, or the slack
+    cases), each in the same operations and order as the Python forms. Returns (1.0 when all
+    six are finite else 0.0, a_V (3) [m/s^2], a_l (3) [m/s^2])."""
+    U = norm_to_force(u, thrust_max_n, curve_factor) + b_hat
+    t0 = U * (2 * (qx * qz + qw * qy)) - fi0
+    t1 = U * (2 * (qy * qz - qw * qx)) - fi1
+    t2 = U * (1 - 2 * (qx * qx + qy * qy)) - fi2
+    FV0, FV1, FV2 = t0 - cV * V0, t1 - cV * V1, t2 - cV * V2
+    Fl0, Fl1, Fl2 = -cl * v0, -cl * v1, -cl * v2
+    if taut:
+        nFV = n0 * FV0 + n1 * FV1 + n2 * FV2
+        nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
+        ww = w0 * w0 + w1 * w1 + w2 * w2
+        x = (nFV / M + d * ww - nFl / m) / (1.0 / M + 1.0 / m)
+        Tc = 0.0 if 0.0 > x else x  # Python's max(x, 0.0), NaN kept
+        a = ((FV0 - Tc * n0) / M, (FV1 - Tc * n1) / M, (FV2 - Tc * n2) / M - g,
+             (Fl0 + Tc * n0) / m, (Fl1 + Tc * n1) / m, (Fl2 + Tc * n2) / m - g)
+    elif on_floor:
+        a = (FV0 / M, FV1 / M, FV2 / M - g, 0.0, 0.0, 0.0)
+    else:
+        a = (FV0 / M, FV1 / M, FV2 / M - g, Fl0 / m, Fl1 / m, Fl2 / m - g)
+    isf = math.isfinite
+    ok = 1.0 if (isf(a[0]) and isf(a[1]) and isf(a[2]) and isf(a[3]) and isf(a[4]) and isf(a[5])) else 0.0
+    return ok, a[0], a[1], a[2], a[3], a[4], a[5]
 
 
 def _floats3(v) -> tuple:
