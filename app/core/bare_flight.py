@@ -39,18 +39,16 @@ from dataclasses import replace
 import numpy as np
 
 from app.core.attitude import attitude_setpoint
-from app.core.attitude_prediction import CommandedRates, attitude_to_fly
 from app.core.feasibility import check_feasibility
-from app.core.flight import Command, VehicleStatus
-from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, FlightConfig
+from app.core.flight import Command, StepFront, VehicleStatus
+from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
-from app.core.frames import yaw_of_quat
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
 from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
 from app.core.reference import HoldReference, WaypointReference
-from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator
+from app.core.state_estimator import StateEstimate
 from app.core.validation import all_finite
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 
@@ -99,16 +97,14 @@ class _BareMachine:
         self.start = start
 
 
-class BareFlightComputer:
+class BareFlightComputer(StepFront):
     """See the module docstring. One instance flies one mission."""
 
     def __init__(self, mission: MissionSpec, config: FlightConfig):
         self.mission = mission
         self.config = self.configured = c = config
         s = c.system
-        est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
-                                                 model_jerk_psd=FLIGHT_MODEL_JERK_PSD)
-        self.estimator = StateEstimator(est_cfg)
+        self._init_front(c)
         self.pp = PhaseParams(floor_z_m=mission.floor_z_m, start=mission.start, land_after=mission.land_after)
         self.machine = _BareMachine(mission.start)
         self.preflight_failures = tuple(bare_preflight_checks(mission, c))
@@ -123,12 +119,6 @@ class BareFlightComputer:
         self.planner = PhasePlanner(mission)
         self.ref = None
         self.segment_end_s = math.inf
-        self.last_now_s: float | None = None
-        #: the body rates sent, to predict the mocap attitude to the tick (attitude_prediction)
-        self.commanded_rates = CommandedRates(rate_lag_s=config.attitude_rate_lag_s)
-        self.yaw_sp_rad: float | None = None
-        self.last_estimate: StateEstimate | None = None
-        self.estimator_events: list = []
         #: load samples seen in the mocap frames and ignored (no load is configured)
         self.ignored_load_samples = 0
         self._phase_t0 = 0.0
@@ -150,6 +140,8 @@ class BareFlightComputer:
                                                                  "ignored (counted in ignored_load_samples)"))
             self.ignored_load_samples += 1
         return replace(f, bodies=tuple(b for b in f.bodies if b.role != ROLE_LOAD))
+
+    _frame_filter = _drop_load  # StepFront: the estimator sees no load body
 
     def _go(self, now_s: float, to: Phase, reason: str, est: StateEstimate, failsafe: bool = False) -> None:
         m = self.machine
@@ -186,18 +178,7 @@ class BareFlightComputer:
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
              abort: bool = False) -> Command:
-        status = status or VehicleStatus(armed=False, landed=True)
-        for f in frames:
-            self.estimator.add_frame(self._drop_load(f), now_s)
-        est = self.last_estimate = self.estimator.estimate(now_s)
-        dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
-        self.last_now_s = now_s
-        # the autopilot's estimate, else the mocap attitude predicted over its age
-        q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
-                            status.attitude_quat_wxyz)
-        if self.yaw_sp_rad is None and est.vehicle_ok:
-            self.yaw_sp_rad = yaw_of_quat(q)  # hold the heading the vehicle starts with
-        yaw = self.yaw_sp_rad or 0.0
+        status, est, dt, q, yaw = self._front(now_s, frames, status)
         airborne = status.armed and not status.landed
         action = self._transitions(now_s, est, status, abort, airborne)
         out = self._command(now_s, dt, est, q, yaw, airborne)

@@ -161,7 +161,52 @@ def make_flight_computer(mission: MissionSpec, config: FlightConfig | None = Non
     return FlightComputer(mission, config)
 
 
-class FlightComputer:
+class StepFront:
+    """What both flight computers (:class:`FlightComputer`, and the bare vehicle's
+    :class:`app.core.bare_flight.BareFlightComputer`) do first in a step: the tick's mocap
+    frames into the estimator, the estimate, the tick's dt, the attitude to fly and the
+    heading held. A subclass may set ``_frame_filter`` (frame -> frame) for what reaches the
+    estimator."""
+
+    #: applied to each frame before the estimator (None: every frame as received)
+    _frame_filter = None
+
+    def _init_front(self, config: FlightConfig) -> None:
+        s = config.system
+        est_cfg = config.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
+                                                      model_jerk_psd=FLIGHT_MODEL_JERK_PSD)
+        self.estimator = StateEstimator(est_cfg)
+        self.last_now_s: float | None = None
+        #: the body rates sent, to predict the mocap attitude to the tick (attitude_prediction)
+        self.commanded_rates = CommandedRates(rate_lag_s=config.attitude_rate_lag_s)
+        self.yaw_sp_rad: float | None = None
+        self.last_estimate: StateEstimate | None = None  # what the last step flew on (for logs)
+        #: every estimator event of the flight, ``(time_s, text)`` (also in each step's telemetry)
+        self.estimator_events: list = []
+
+    def _front(self, now_s: float, frames, status: VehicleStatus | None):
+        """``(status, estimate, dt_s, attitude quaternion to fly, yaw setpoint)`` of this tick."""
+        status = status or VehicleStatus(armed=False, landed=True)
+        estimator = self.estimator
+        flt = self._frame_filter
+        if flt is None:
+            for f in frames:
+                estimator.add_frame(f, now_s)
+        else:
+            for f in frames:
+                estimator.add_frame(flt(f), now_s)
+        est = self.last_estimate = estimator.estimate(now_s)
+        dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
+        self.last_now_s = now_s
+        # the autopilot's estimate, else the mocap attitude predicted over its age
+        q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
+                            status.attitude_quat_wxyz)
+        if self.yaw_sp_rad is None and est.vehicle_ok:
+            self.yaw_sp_rad = yaw_of_quat(q)  # hold the heading the vehicle starts with
+        return status, est, dt, q, self.yaw_sp_rad or 0.0
+
+
+class FlightComputer(StepFront):
     """See the module docstring. One instance flies one mission (with a load; a bare vehicle:
     :func:`make_flight_computer`)."""
 
@@ -172,9 +217,7 @@ class FlightComputer:
             raise ConfigurationError("FlightConfig.has_load is false (a bare vehicle): make the flight computer "
                                      "with app.core.flight.make_flight_computer")
         s = c.system
-        est_cfg = c.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
-                                                 model_jerk_psd=FLIGHT_MODEL_JERK_PSD)
-        self.estimator = StateEstimator(est_cfg)
+        self._init_front(c)
         prof = mission.profile
         self.machine = PhaseMachine(PhaseParams(
             cable_length_m=s.cable_length_m, load_weight_n=s.load_mass_kg * s.gravity_m_s2,
@@ -210,10 +253,6 @@ class FlightComputer:
         #: the vehicle target of ``baseline`` / ``shaped`` in the slung-load phases
         self.cascade_target = CascadeTarget(c.controller, s.cable_length_m, s.gravity_m_s2)
         self.planner = PhasePlanner(mission)
-        self.last_now_s: float | None = None
-        #: the body rates sent, to predict the mocap attitude to the tick (attitude_prediction)
-        self.commanded_rates = CommandedRates(rate_lag_s=self.config.attitude_rate_lag_s)
-        self.yaw_sp_rad: float | None = None
         self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
         self.load_ref = None          # reference of the load position (slung-load phases)
         self.segment_end_s = math.inf
@@ -223,29 +262,14 @@ class FlightComputer:
         self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
-        self.last_estimate: StateEstimate | None = None  # what the last step flew on (for logs)
-        #: every estimator event of the flight, ``(time_s, text)`` (also in each step's telemetry)
-        self.estimator_events: list = []
         self._nonfinite_setpoint = False
         self._segment_target: tuple = (None, math.nan, None)  # (reference, end time, its end point)
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
              abort: bool = False) -> Command:
-        status = status or VehicleStatus(armed=False, landed=True)
+        status, est, dt, q, yaw = self._front(now_s, frames, status)
         estimator = self.estimator
-        for f in frames:
-            estimator.add_frame(f, now_s)
-        est = self.last_estimate = estimator.estimate(now_s)
-        dt = 0.0 if self.last_now_s is None else max(0.0, now_s - self.last_now_s)
-        self.last_now_s = now_s
-        # the autopilot's estimate, else the mocap attitude predicted over its age
-        q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
-                            status.attitude_quat_wxyz)
-        if self.yaw_sp_rad is None and est.vehicle_ok:
-            self.yaw_sp_rad = yaw_of_quat(q)  # hold the heading the vehicle starts with
-        yaw = self.yaw_sp_rad or 0.0
-
         airborne = status.armed and not status.landed
         ph = self.machine.phase
         if ph == Ph.FAILSAFE_LAND:
