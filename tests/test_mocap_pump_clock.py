@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses as dc
 
 import numpy as np
+import pytest
 
 from sim.bench.mocap_pump import MocapPump
 from sim.physics.mocap_model import MocapModel
@@ -68,3 +69,61 @@ def test_without_a_stall_the_stamps_are_the_simulated_capture_times():
     assert pump.shift_frames == 0 and np.all(np.diff(n) == 1)
     c = np.array([f.capture_time_us for _, f in sent])
     assert np.all(c == np.round((n - n[0]) * T * 1e6) + c[0])
+
+
+@pytest.mark.realtime
+def test_on_the_qtm_servers_loop_every_frame_is_sent_in_order_never_early_with_few_wake_ups_by_the_physics():
+    """Loop mode (``MocapPump(loop=...)``, what ``slung sim --mocap qtm`` runs): the frames go out
+    on a timer of the QTM server's event loop (its select() loop) at their available times, in
+    order; with a horizon covering the modelled latency the timer is re-armed from the queue
+    after each send when the next frame is already captured, so the physics thread wakes the
+    loop only for the others: 6.5 ms latency, 5 ms frames and 4 ms ticks give a frame captured
+    in time for 1.5 ms of each 4 ms tick, about 40 % of the frames need the physics' wake-up
+    (on the pump's own thread every frame took three)."""
+    import asyncio
+    import threading
+    import time
+
+    from sim.bench.qtm.server import QtmServer
+
+    tick_s, lat, T = 0.004, 0.0065, 0.005
+    mp = MocapParams(rate_hz=1.0 / T, latency_s=lat, latency_jitter_s=0.0005)
+    p = dc.replace(SimParams.default(), mocap=mp)
+    sim = Simulator(p, InitialCondition.hovering(p))
+    server = QtmServer(["vehicle"], port=0, capture_rate_hz=1.0 / T).start_in_thread()
+    try:
+        loop = server.thread_loop
+        assert loop is not None
+        sent = []
+
+        def sink(f):
+            assert asyncio.get_running_loop() is loop  # sent on the server's loop thread
+            sent.append((time.monotonic(), f))
+
+        pump = MocapPump(MocapModel(mp), sink, horizon_s=tick_s + lat + mp.latency_jitter_s,
+                         resync_s=3 * tick_s, loop=loop, record_times=True).start()
+        assert not pump._thread.is_alive()  # no thread of its own
+        t0 = time.monotonic()
+        due = []
+        orig_wall = pump.wall_time_of
+        for k in range(100):  # 0.4 s of physics ticks on the wall clock
+            if k:
+                sim.step(4)
+            rem = t0 + k * tick_s - time.monotonic()
+            if rem > 0:
+                time.sleep(rem)
+            pump.feed(sim.state)
+        time.sleep(0.05)
+        pump.stop()
+        assert pump.errors == 0 and len(sent) >= 70
+        n = [f.frame_number for _, f in sent]
+        assert n == sorted(n) and len(set(n)) == len(n)
+        # never before its available time on the pump's map (capture + latency + jitter)
+        for t_sent, f in sent:
+            avail = orig_wall(f.capture_time_us * 1e-6 + lat)
+            assert t_sent >= avail - 1e-6, (t_sent, avail)
+        assert 1 <= pump.pokes <= 0.6 * len(sent), pump.pokes
+        assert [r[0] for r in pump.times] == n
+    finally:
+        server.stop_thread()
+        assert not threading.current_thread().daemon

@@ -253,3 +253,88 @@ def test_a_stalled_tick_stops_last_tick_ns_while_frames_keep_coming(mocap_loop):
     age_ms = max((now - last) * 1e-6 for now, last in seen)
     assert age_ms >= 300.0, age_ms
     assert rl.schedule.stats.misses >= 1  # the stalled tick overran its deadline
+
+
+def _fifo_allowed() -> bool:
+    from app.plumbing.rtsched import request_fifo
+
+    out = []
+    th = threading.Thread(target=lambda: out.append(request_fifo(1)))
+    th.start()
+    th.join()
+    return out[0] == "SCHED_FIFO 1"
+
+
+def test_rt_priority_puts_the_loop_and_the_mocap_intake_on_sched_fifo_and_a_refusal_is_reported(mocap_loop):
+    """``rt_priority`` (``slung fly --rt-priority N``): the loop thread asks SCHED_FIFO N itself
+    when it starts, zenoh's delivering thread on its next sample; the OS sees them so (not just
+    a flag), the loop ticks on the frames as before, and a refused request is text, not fatal."""
+    import os
+
+    from app.plumbing.rtsched import request_fifo, thread_policy
+
+    refused = request_fifo(7, tid=2 ** 22 + 4321)  # no such thread: the OS refuses
+    assert refused.startswith("refused (") and "SCHED_FIFO" not in refused
+    with pytest.raises(ValueError, match="0..99"):
+        request_fifo(100)
+    with pytest.raises(ValueError, match="rt_priority"):
+        RealtimeLoop(None, None, 250.0, rt_priority=-1)
+    if not _fifo_allowed():
+        pytest.skip(f"SCHED_FIFO not permitted here (euid {os.geteuid()})")
+    mi, put, floop, link, start = mocap_loop
+    mi.set_rt_priority(9)
+    rl = start(rt_priority=9)
+    assert rl.wait_started(5.0)
+    try:
+        _feed(put, 0.5)
+        assert rl.rt_status == "SCHED_FIFO 9"
+        assert thread_policy(rl._thread.native_id) == "SCHED_FIFO 9"  # what the kernel says
+        assert mi.rt_status == "SCHED_FIFO 9"
+        assert thread_policy(threading.get_native_id()) == "SCHED_OTHER"  # the caller untouched
+    finally:
+        rl.stop()
+        tids = list(mi._rt_threads)
+        mi.set_rt_priority(0)
+        for tid in tids:
+            try:  # zenoh's threads outlive this test: back to normal priority
+                os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+            except OSError:
+                pass
+    assert rl.error is None
+    assert rl.figures()["rt_priority"] == "SCHED_FIFO 9"
+    recvs = [r for _, rs, _ in floop.ticks for r in rs]
+    assert len(recvs) >= 0.8 * 0.5 * 200  # the frames still reach their ticks
+
+
+def test_woken_schedule_after_a_late_wake_up_one_miss_and_no_catch_up_burst():
+    """The thread woke 15 ms late (preempted) with no frames: that tick is one miss and one late
+    start; the next tick comes a period after it, not back to back for the deadlines slept
+    through (three ticks without new data, each booked as a miss, on the grid)."""
+    period = 4 * MS
+    clock = {"now": 0}
+    late_at = {5}
+
+    def sleep(dt_s):
+        clock["now"] += int(round(dt_s * 1e9))
+
+    class _LateWake(_SimWake):
+        def wait(self, timeout_s):
+            r = super().wait(timeout_s)
+            if len(starts) in late_at and not r:
+                clock["now"] += 15 * MS  # the OS ran something else
+                late_at.discard(len(starts))
+            return r
+
+    starts = []
+    sch = DeadlineSchedule(period, clock=lambda: clock["now"], sleep=sleep, wake=_LateWake(clock, []))
+    for _ in range(12):
+        sch.wait()
+        starts.append(clock["now"])
+        clock["now"] += 100_000
+        sch.done()
+    gaps = np.diff(starts)
+    assert gaps[4] == period + 15 * MS            # the late wake-up itself
+    assert np.all(gaps[5:] == period), gaps        # then a period apart: no catch-up ticks
+    assert sch.stats.misses == 1 and sch.stats.first_miss_ticks == [5]
+    late_ms = np.asarray(sch.late_ns) * 1e-6
+    assert late_ms[5] == pytest.approx(15.0) and np.count_nonzero(late_ms) == 1

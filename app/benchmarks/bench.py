@@ -45,6 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from app.plumbing.jsonsafe import write_json
+from app.plumbing.rtsched import rt_throttle, thread_policy
 
 TARGETS = {"mocap_to_setpoint_p99_ms": 3.0, "period_jitter_p99_ms": 1.0, "overruns": 0, "deadline_miss_pct": 0.1}
 
@@ -56,6 +57,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="parent of the run's folder (default: the repository's flight_logs)")
     parser.add_argument("--fly-arg", action="append", default=[], metavar="ARG", help="extra `slung fly` argument")
     parser.add_argument("--sim-arg", action="append", default=[], metavar="ARG", help="extra `slung sim` argument")
+    parser.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                        help="SCHED_FIFO priority N (1..99) for the mocap -> setpoint path of the three processes "
+                             "(`slung bench --rt-priority`; default 0: normal priority); the JSON's `scheduling` "
+                             "records what each process got")
 
 
 class CpuMeter:
@@ -207,9 +212,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"slung benchmark bench: {e}", file=sys.stderr)
         return 2
+    if not 0 <= args.rt_priority <= 99:
+        print(f"slung benchmark bench: --rt-priority {args.rt_priority}: must be within 0..99 (0: off)", file=sys.stderr)
+        return 2
     parent = Path(args.log_dir) if args.log_dir else REPO / "flight_logs"
     run_dir = parent / f"benchmark-bench-{time.strftime('%Y%m%d-%H%M%S')}"
-    bench = Bench(args.mission, run_dir, sim_args=["--stats-setpoint-times", "--stats-mocap-times", *args.sim_arg])
+    bench = Bench(args.mission, run_dir, sim_args=["--stats-setpoint-times", "--stats-mocap-times", *args.sim_arg],
+                  rt_priority=args.rt_priority)
+    bridge_policy = "?"
     summary_path = run_dir / "fly_summary.json"
     cpu = CpuMeter()
     load0 = os.getloadavg()[0]
@@ -219,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
             app = bench.start_app(["--json", str(summary_path), "--status-period", "0", *args.fly_arg])
             for name, child in (("sim", bench.sim), ("bridge", bench.bridge), ("app", app)):
                 cpu.add(name, child.pid)
+            bridge_policy = thread_policy(bench.bridge.pid)
             while app.proc.poll() is None:
                 cpu.sample()
                 time.sleep(0.25)
@@ -264,6 +275,10 @@ def run(args: argparse.Namespace) -> int:
     fig["cpu_pct"] = cpu.shares_pct()
     fig["cpu_s"] = cpu.cpu_s()
     fig["cpu_threads_pct"] = cpu.thread_shares_pct()
+    fig["scheduling"] = {"rt_priority_requested": args.rt_priority, "sim": stats.get("rt_priority", "off"),
+                         "bridge": bridge_policy, "app": fly_summary.get("rt_priority", "?"),
+                         "kernel_rt_throttle": rt_throttle(),
+                         "mocap_pump": stats.get("mocap", {}).get("pump", "?")}
     fig.update({"setpoints_logged": len(sp), "setpoints_received_by_sim": len(stats.get("setpoint_rx_ns", [])),
                 "mocap_frames_sent_by_sim": len(tx.get("frame_number", [])), "mission_completed": app_rc == 0,
                 "app_exit_code": app_rc, "rate_hz": rate_hz, "wall_s": wall_s, "cpu_count": os.cpu_count(),
@@ -291,6 +306,9 @@ def run(args: argparse.Namespace) -> int:
     for proc, threads in fig["cpu_threads_pct"].items():
         shown = [f"{n} {v:.1f}" for n, v in threads.items() if v >= 0.3]
         print(f"    {proc} threads [% of one core]: " + ", ".join(shown))
+    sch = fig["scheduling"]
+    print(f"  scheduling: rt priority {args.rt_priority or 'off'}; sim {sch['sim']}; bridge {sch['bridge']}; "
+          f"app {sch['app']}; kernel throttle {sch['kernel_rt_throttle']}; mocap pump {sch['mocap_pump']}")
     print(f"  flight log {fig['flight_log']}")
     write_json(args.json, fig)
     return 0

@@ -49,6 +49,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="extra argument for `slung sim` (repeatable), e.g. --sim-arg=--seed=3")
     parser.add_argument("--fly-arg", action="append", default=[], metavar="ARG",
                         help="extra argument for `slung fly` (repeatable), e.g. --fly-arg=--rate=200")
+    parser.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                        help="SCHED_FIFO priority N (1..99) for the mocap -> setpoint path: `slung sim --rt-priority N`, "
+                             "`slung fly --rt-priority N` and the bridge process (needs CAP_SYS_NICE; default 0: "
+                             "every process at normal priority)")
 
 
 def _summary_lines(bench: Bench) -> list[str]:
@@ -77,8 +81,12 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"slung bench: {e}", file=sys.stderr)
         return 2
+    if not 0 <= args.rt_priority <= 99:
+        print(f"slung bench: --rt-priority {args.rt_priority}: must be within 0..99 (0: off)", file=sys.stderr)
+        return 2
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg)
+    bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
+                  rt_priority=args.rt_priority)
     presses = {"n": 0}
 
     def on_sigint(signum, frame):

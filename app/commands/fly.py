@@ -82,6 +82,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         "[mission] start, set-down, geofence and profile")
     f.add_argument("--rate", type=float, default=250.0, metavar="HZ",
                    help=f"control loop rate [Hz] (default 250, {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g})")
+    f.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="run the threads on the mocap -> setpoint path (control loop, mocap intake, MAVSDK sender) "
+                        "SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE; a refusal is shown and the flight "
+                        "goes on at normal priority; default 0: off)")
     f.add_argument("--fixed-tick", action="store_true",
                    help="tick on the fixed-rate grid only (default: also on each mocap frame, the rate as fallback)")
     f.add_argument("--start", choices=("floor", "hanging"), default=None,
@@ -210,6 +214,9 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
     if not (math.isfinite(args.status_period) and args.status_period >= 0.0):
         raise BadInput(f"--status-period {args.status_period!r}: must be >= 0")
+    rtp = getattr(args, "rt_priority", 0)
+    if not 0 <= rtp <= 99:
+        raise BadInput(f"--rt-priority {rtp}: must be within 0..99 (0: off)")
     stall = getattr(args, "test_stall_on_sigusr1", None)
     if stall is not None and not (math.isfinite(stall) and 0.0 < stall <= 30.0):
         raise BadInput(f"--test-stall-on-sigusr1 {stall!r}: must be within (0, 30] s")
@@ -612,6 +619,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         if runtime is None or runtime.mocap_nominal_latency_s == 0.0 else runtime
     if getattr(args, "fixed_tick", False):
         runtime = replace(runtime, tick_on_frame=False)
+    if getattr(args, "rt_priority", 0):
+        runtime = replace(runtime, rt_priority=args.rt_priority)
     if getattr(args, "autopilot_sysid", None) is not None:
         runtime = replace(runtime, autopilot_sysid=args.autopilot_sysid)
     stall = getattr(args, "test_stall_on_sigusr1", None)

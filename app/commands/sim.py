@@ -58,7 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--speed", type=float, default=1.0, help="simulated seconds per wall second (default 1)")
     g.add_argument("--tick-hz", type=float, default=DEFAULT_TICK_HZ, help="physics/control tick (default 250)")
     g.add_argument("--rt-priority", type=int, default=0, metavar="N",
-                   help="run the physics thread SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE; default 0: off)")
+                   help="run the physics thread, the QTM server's loop (it times the mocap frames) and the MAVLink "
+                        "endpoint SCHED_FIFO at priority N (1..99; needs CAP_SYS_NICE; a refusal is reported and "
+                        "they run at normal priority; default 0: off)")
     g.add_argument("--fault-port", type=int, default=None, metavar="PORT",
                    help="take fault-injection commands on this UDP port of 127.0.0.1 (0: any; see sim/bench/faults.py)")
     g.add_argument("--duration", type=float, default=0.0, metavar="S", help="stop after S wall seconds (0: until stopped)")
@@ -85,6 +87,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="password QTM's takecontrol must give (default: none set, any accepted, as QTM without one)")
     q.add_argument("--vehicle-body", default="vehicle", help="QTM 6D body name of the vehicle (default vehicle)")
     q.add_argument("--load-body", default="load", help="QTM name of the load (3D marker or 6D body, default load)")
+    q.add_argument("--mocap-pump", choices=("loop", "thread"), default="loop",
+                   help="with --mocap qtm, who sends each frame at its time: loop = a timer on the QTM server's "
+                        "event loop (one wake-up per frame), thread = a pump thread of its own (three wake-ups in "
+                        "two threads per frame); the same frames at the same times (default loop)")
     q.add_argument("--prefix", default=None, help="zenoh key prefix for --mocap zenoh (default slung)")
     from mocap_bridge import zenoh_config
 

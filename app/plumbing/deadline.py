@@ -15,6 +15,10 @@ by a sensor runs at the sensor's arrival instead of waiting up to a period for t
 point, and still at ``period`` at least when the data stops (the fallback deadline). A tick
 misses when its work ends past its fallback deadline ``due + period``. The wait blocks on the
 signal (no spinning): the fallback deadline is met to the OS's timer wake-up (tens of us).
+The fallback deadline keeps a minimum rate, it is not a grid: after a miss the next one is a
+period after the late tick's start (at once when its work overran), so one stall of the
+thread is one miss and one late start, not a burst of catch-up ticks without new data, each
+counted again (a fixed-rate schedule, unwoken, does catch up: the simulator's physics must).
 """
 
 from __future__ import annotations
@@ -209,6 +213,13 @@ class DeadlineSchedule:
         nxt = self._due_ns + self.period_ns
         if self._count_late(now - nxt):  # > 0: the fallback deadline passed during the work
             nxt = now  # re-anchor: next tick due now
+        elif now > nxt:
+            # A miss: the fallback deadline is not a grid to catch up on (module docstring).
+            # The next one is a period after this tick's start, so a tick that woke late is
+            # followed by the next in a period, not by back-to-back ticks for the deadlines
+            # it slept through (each without new data, each booked as another miss); a tick
+            # whose work overran is still followed at once.
+            nxt = max(nxt, self._woke_ns + self.period_ns)
         self._next_ns = nxt
         self._earliest_ns = self._due_ns + self.min_gap_ns
 

@@ -53,6 +53,7 @@ from app.runtime.loop import FlightLoop, Recorder
 from app.runtime.mavsdk_link import LinkRefused, MavsdkLink
 from app.runtime.mocap_in import MocapIn, MocapInConfig
 from app.runtime.realtime import RealtimeLoop
+from app.plumbing.rtsched import request_fifo, rt_throttle
 from app.runtime.supervisor import Supervisor, SupervisorConfig
 from mocap_bridge.keys import DEFAULT_PREFIX, validate_prefix
 from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings, open_session
@@ -102,6 +103,10 @@ class RuntimeConfig:
         an autopilot with another id is refused (:class:`app.runtime.mavsdk_link.MavsdkLink`).
     tick_hook: test hook called inside every tick with the tick time [ns] (None in flight):
         the end-to-end tests use it to stall the loop of the real app process.
+    rt_priority: SCHED_FIFO priority 1..99 of the threads on the mocap -> setpoint path (the
+        control loop, zenoh's thread that delivers the frames, the MAVSDK sender); 0 (default):
+        normal priority. Needs CAP_SYS_NICE; a refusal is logged and shown, not fatal
+        (:mod:`app.plumbing.rtsched`).
     """
 
     rate_hz: float = 250.0
@@ -126,8 +131,11 @@ class RuntimeConfig:
     max_flight_s: float | None = None
     autopilot_sysid: int | None = None
     tick_hook: Callable[[int], None] | None = None
+    rt_priority: int = 0
 
     def __post_init__(self) -> None:
+        if isinstance(self.rt_priority, bool) or not isinstance(self.rt_priority, int) or not 0 <= self.rt_priority <= 99:
+            raise ValueError(f"RuntimeConfig.rt_priority must be an int in 0..99 (0: off), got {self.rt_priority!r}")
         check_number("RuntimeConfig.rate_hz", self.rate_hz, lo=100.0, hi=500.0, lo_open=False)
         for k in ("stall_s", "mocap_loss_s", "heartbeat_loss_s", "offset_window_s", "offset_jump_s", "jump_confirm_s", "stale_s",
                   "offboard_loss_timeout_s", "kill_confirm_s", "status_hz", "connect_timeout_s"):
@@ -241,6 +249,7 @@ class FlightApp:
         self.session = None
         self.mocap: MocapIn | None = None
         self.link: MavsdkLink | None = None
+        self.rt_status: dict = {}
         self.loop: RealtimeLoop | None = None
         self.supervisor: Supervisor | None = None
         self.report: PreflightReport | None = None
@@ -357,7 +366,8 @@ class FlightApp:
         self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
                                  mocap_stats=self.mocap.stats, mocap_age_s=self.mocap.newest_age_s,
                                  resume_wait_max_s=0.03, resume_budget_s=0.92 * rt.stall_s,
-                                 wake=self.mocap.wake if rt.tick_on_frame else None, gc_pauses=gcp)
+                                 wake=self.mocap.wake if rt.tick_on_frame else None, gc_pauses=gcp,
+                                 rt_priority=rt.rt_priority)
         self.supervisor = sup = Supervisor(SupervisorConfig(
             stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),
@@ -368,6 +378,8 @@ class FlightApp:
         self._event("flight", f"start: mission {self.mission.name}, {rt.rate_hz:g} Hz"
                     + (" (and on each mocap frame)" if rt.tick_on_frame else " (fixed grid)"))
         self.loop.start()
+        if rt.rt_priority:
+            self._real_time_priority(rt.rt_priority)
         st = asyncio.create_task(sup.run())
         self._tasks.append(st)
         if self.on_status is not None:
@@ -417,6 +429,7 @@ class FlightApp:
         cpu1, wall1 = proc.cpu_times(), time.monotonic()
         code, reason = outcome
         figures = dict(self.loop.figures())
+        figures["rt_priority"] = dict(self.rt_status, **{"mocap-intake": self.mocap.rt_status}) if self.rt_status else "off"
         figures.update(self.link.setpoint_figures())
         ms = self.mocap.stats()
         figures.update({f"mocap_{k}": v for k, v in ms.__dict__.items() if isinstance(v, int)})
@@ -432,6 +445,23 @@ class FlightApp:
         if self.recorder is not None:
             self.recorder.telemetry(time.monotonic_ns(), "loop_summary", figures)
         return out
+
+    def _real_time_priority(self, priority: int) -> None:
+        """The mocap -> setpoint path's threads SCHED_FIFO at ``priority`` (RuntimeConfig.rt_priority):
+        the control loop (it asks itself when it starts), the MAVSDK sender, zenoh's delivering
+        thread (:meth:`MocapIn.set_rt_priority`, on its next sample); the outcome is logged."""
+        self.loop.wait_started()
+        sender = getattr(getattr(self.link, "_thread", None), "native_id", None)
+        status = {"control-loop": self.loop.rt_status,
+                  "mavsdk-sender": request_fifo(priority, sender) if sender else "no thread"}
+        self.mocap.set_rt_priority(priority)
+        self.rt_status = status
+        text = ("real-time priority: " + ", ".join(f"{k} {v}" for k, v in status.items())
+                + f", mocap intake SCHED_FIFO {priority} asked (kernel throttle {rt_throttle()})")
+        refused = any(v.startswith("refused") for v in status.values())
+        self._event("scheduling", text, "warning" if refused else "info")
+        if refused and self.on_reason is not None:
+            self.on_reason(text + ": flying at normal priority")
 
     @staticmethod
     def _why_not(floop, sup) -> str:

@@ -55,6 +55,7 @@ from enum import Enum
 from app.core.mocap_types import MocapFrame
 from app.core.validation import check_number
 from app.plumbing.deadline import WakeSignal
+from app.plumbing.rtsched import request_fifo
 from app.runtime.loop import ReceivedFrame
 from mocap_bridge import codec
 from mocap_bridge.keys import DEFAULT_PREFIX, frame_key
@@ -263,11 +264,19 @@ class MocapIn:
         #: set (with the first waiting frame's receive time) while accepted frames wait for
         #: :meth:`drain`: what wakes the control loop on a frame's arrival (RealtimeLoop ``wake``)
         self.wake = WakeSignal()
+        #: SCHED_FIFO priority for the threads that deliver the samples (0: leave them), asked
+        #: by each such thread on its next sample (:meth:`set_rt_priority`), and the outcome
+        self._rt_priority = 0
+        self._rt_threads: set[int] = set()
+        self.rt_status = "off"
         self._sub = session.declare_subscriber(self.key, self._on_sample)
 
     # ------------------------------------------------------------------ zenoh thread
     def _on_sample(self, sample) -> None:
         recv_ns = self._clock()
+        if self._rt_priority and threading.get_native_id() not in self._rt_threads:
+            self._rt_threads.add(threading.get_native_id())
+            self.rt_status = request_fifo(self._rt_priority)
         try:
             self.handle(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), recv_ns)
         except Exception:  # noqa: BLE001 - a bug here must not kill zenoh's thread silently
@@ -330,6 +339,14 @@ class MocapIn:
         if now - self._last_log > 1.0:
             self._last_log = now
             LOG.warning(msg)
+
+    def set_rt_priority(self, priority: int) -> None:
+        """Zenoh's thread(s) delivering the samples become SCHED_FIFO at ``priority`` (1..99),
+        each on its next sample; :attr:`rt_status` tells what became of the newest request."""
+        if isinstance(priority, bool) or not isinstance(priority, int) or not 0 <= priority <= 99:
+            raise ValueError(f"MocapIn rt priority must be an int in 0..99, got {priority!r}")
+        self._rt_threads = set()
+        self._rt_priority = priority
 
     # ------------------------------------------------------------------ loop side
     def drain(self) -> Drained:

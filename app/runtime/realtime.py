@@ -53,6 +53,7 @@ import numpy as np
 from app.core.validation import check_number
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
 from app.plumbing.gc_watch import GcPauses
+from app.plumbing.rtsched import request_fifo
 from app.plumbing.stats import Int64Ring, percentiles
 from app.plumbing.threadname import name_os_thread
 from app.runtime.loop import FlightLoop
@@ -86,7 +87,7 @@ class RealtimeLoop:
                  mocap_age_s: Callable[[int], float] | None = None, resume_gap_s: float = 0.05,
                  resume_fresh_s: float = 0.05, resume_wait_max_s: float = 0.03, resume_budget_s: float = 0.23,
                  sleep: Callable[[float], None] = time.sleep, wake: WakeSignal | None = None,
-                 min_gap_ns: int | None = None, gc_pauses: GcPauses | None = None):
+                 min_gap_ns: int | None = None, gc_pauses: GcPauses | None = None, rt_priority: int = 0):
         check_number("rate_hz", rate_hz, lo=100.0, hi=500.0, lo_open=False)
         for k, v in (("resume_gap_s", resume_gap_s), ("resume_fresh_s", resume_fresh_s),
                      ("resume_wait_max_s", resume_wait_max_s), ("resume_budget_s", resume_budget_s)):
@@ -115,6 +116,14 @@ class RealtimeLoop:
         #: each pause >= its ``note_ms`` becomes a ``gc_pause`` event (once a second, on this thread)
         self.gc_pauses = gc_pauses
         self._gc_noted = 0
+        #: SCHED_FIFO priority the loop thread asks for when it starts (0: normal priority) and
+        #: what became of it (:func:`app.plumbing.rtsched.request_fifo`: a refusal is reported
+        #: here and the loop runs at normal priority)
+        if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
+            raise ValueError(f"RealtimeLoop.rt_priority must be an int in 0..99, got {rt_priority!r}")
+        self.rt_priority = rt_priority
+        self.rt_status = "off"
+        self._rt_ready = threading.Event()
         self.schedule: DeadlineSchedule | None = None
         self.abort = False            # the flight computer's abort input (operator, supervisor)
         self.last_tick_ns: int | None = None
@@ -140,8 +149,14 @@ class RealtimeLoop:
     def alive(self) -> bool:
         return self._thread.is_alive()
 
+    def wait_started(self, timeout_s: float = 1.0) -> bool:
+        """True once the loop thread has set its scheduling (:attr:`rt_status` is final)."""
+        return self._rt_ready.wait(timeout_s)
+
     def _run(self) -> None:
         name_os_thread()
+        self.rt_status = request_fifo(self.rt_priority)
+        self._rt_ready.set()
         self.schedule = sch = DeadlineSchedule(self.period_ns, spin_ns=self._spin_ns, clock=self._clock,
                                                sleep=self._sleep, wake=self._wake, min_gap_ns=self._min_gap_ns)
         try:
@@ -226,7 +241,7 @@ class RealtimeLoop:
         time from the first tick to the last [s] (at exit)."""
         sch = self.schedule
         if sch is None:
-            return {"ticks": 0, "overruns": 0}
+            return {"ticks": 0, "overruns": 0, "rt_priority": self.rt_status}
         work = np.asarray(sch.work_ns, dtype=float) * 1e-3
         starts = np.asarray(self.tick_start_ns, dtype=np.int64)
         ran = self.flight_loop.counters.ticks
@@ -234,7 +249,7 @@ class RealtimeLoop:
         out = {"ticks": ran, "skipped_ticks": max(sch.stats.ticks - ran, 0), "overruns": sch.stats.misses,
                "resyncs": sch.stats.resyncs, "rate_hz": self.rate_hz, "resumes": self.resumes,
                "resume_wait_max_ms": self.resume_wait_max_ms, "tick_on_frame": sch.woken,
-               "frame_ticks": sch.stats.woken}
+               "frame_ticks": sch.stats.woken, "rt_priority": self.rt_status}
         if work.size:
             w = percentiles(work, (50, 99))
             out.update(tick_work_p50_us=w["p50"], tick_work_p99_us=w["p99"], tick_work_max_us=float(work.max()))

@@ -1,8 +1,10 @@
 """The mocap side of ``slung sim``: frames from the physics thread to the QTM-protocol server
-or a zenoh publisher, each sent at its own time on its own thread."""
+or a zenoh publisher, each sent at its own time, on the pump's own thread or on the QTM
+server's event loop."""
 
 from __future__ import annotations
 
+import collections
 import math
 import queue
 import threading
@@ -49,10 +51,23 @@ class MocapPump:
     capture_ns)``: the send time and the capture instant on ``time.monotonic_ns``'s clock (the
     capture mapped through the same affine map, so ``sent - capture`` is the modelled latency
     plus the pump's own lateness).
+
+    ``loop`` (an asyncio event loop running on another thread, the QTM server's): the pump has
+    no thread of its own; each frame is sent by a timer on that loop at its time (``sink`` is
+    then called on the loop's thread, where the QTM server writes it to its clients at once).
+    The frames wait in a deque; the physics thread wakes the loop only when no timer is armed
+    (the loop re-arms for the next queued frame after each send), so with a ``horizon_s`` that
+    covers the modelled latency (every frame is in hand from its capture on) the process wakes
+    once per frame, where the pump thread took three wake-ups in two threads (the queue, the
+    timed wait, the server loop's call_soon_threadsafe). The loop's timers must have a finer
+    resolution than epoll's millisecond (the QTM server's thread uses a select() selector:
+    :meth:`sim.bench.qtm.server.QtmServer.start_in_thread`), and ``clock`` must be the loop's
+    ``time()`` (``time.monotonic``, the default). What is sent, and when (the frame's
+    available time on the map above), is the same as on the pump's thread.
     """
 
     def __init__(self, model, sink, *, speed: float = 1.0, horizon_s: float = 0.0, resync_s: float = 0.05,
-                 clock=time.monotonic, wait=None, record_times: bool = False):
+                 clock=time.monotonic, wait=None, record_times: bool = False, loop=None):
         if not (math.isfinite(speed) and speed > 0.0):
             raise ValueError(f"MocapPump speed must be > 0, got {speed!r}")
         self._model = model
@@ -77,15 +92,40 @@ class MocapPump:
         self._offset_min: float | None = None   # the tightest map offset seen [s]
         #: frame periods the stamps are advanced by (the module docstring's real-time capture clock)
         self.shift_frames = 0
+        #: loop mode (class docstring): the frames waiting for their time, whether a timer (or a
+        #: wake-up) of the loop is pending for them, and that timer
+        self._loop = loop
+        self._pending: collections.deque = collections.deque()
+        self._armed = False
+        self._arm_lock = threading.Lock()
+        self._timer = None
+        #: loop mode: the loop was woken by the physics thread (no timer armed) this many times
+        self.pokes = 0
 
     def start(self) -> "MocapPump":
-        self._thread.start()
+        if self._loop is None:
+            self._thread.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
-        self._q.put(None)
-        self._thread.join(timeout=2.0)
+        if self._loop is None:
+            self._q.put(None)
+            self._thread.join(timeout=2.0)
+            return
+        done = threading.Event()
+
+        def cancel():
+            if self._timer is not None:
+                self._timer.cancel()
+                self._timer = None
+            done.set()
+
+        try:
+            self._loop.call_soon_threadsafe(cancel)
+        except RuntimeError:  # the loop is closed: no timer can fire
+            return
+        done.wait(2.0)
 
     def wall_time_of(self, t_s: float) -> float:
         """Wall clock time [s, ``clock``'s scale] of simulated time ``t_s`` (after the first feed)."""
@@ -112,7 +152,29 @@ class MocapPump:
                 k = self.shift_frames
                 frame = MocapFrame(frame.frame_number + k, frame.capture_time_us + int(round(k * self._period_s * 1e6)),
                                    frame.bridge_rx_time_ns, frame.bodies)
-            self._q.put((self.wall_time_of(avail_t), frame, capture))
+            item = (self.wall_time_of(avail_t), frame, capture)
+            if self._loop is None:
+                self._q.put(item)
+                continue
+            with self._arm_lock:
+                self._pending.append(item)
+                poke, self._armed = not self._armed, True
+            if poke:
+                self.pokes += 1
+                try:
+                    self._loop.call_soon_threadsafe(self._fire)
+                except RuntimeError:  # the loop closed (stopping): nothing is sent any more
+                    pass
+
+    def _send(self, frame, capture: float) -> None:
+        try:
+            self._sink(frame)
+            self.frames_sent += 1
+            if self.times is not None:
+                self.times.append((frame.frame_number, time.monotonic_ns(), int(capture * 1e9)))
+        except Exception as exc:  # keep pumping; counted and shown at exit
+            self.errors += 1
+            self.last_error = f"{type(exc).__name__}: {exc}"
 
     def _run(self) -> None:
         name_os_thread()
@@ -124,14 +186,27 @@ class MocapPump:
             rem = due - self._clock()
             if rem > 0.0 and self._wait(rem):
                 break  # stopped while waiting
-            try:
-                self._sink(frame)
-                self.frames_sent += 1
-                if self.times is not None:
-                    self.times.append((frame.frame_number, time.monotonic_ns(), int(capture * 1e9)))
-            except Exception as exc:  # keep pumping; counted and shown at exit
-                self.errors += 1
-                self.last_error = f"{type(exc).__name__}: {exc}"
+            self._send(frame, capture)
+
+    def _fire(self) -> None:
+        """Loop mode, on the loop: send every queued frame whose time has come, in order, then
+        arm a timer for the next one (or note that none is armed, so the next feed wakes us)."""
+        self._timer = None
+        pending = self._pending
+        while not self._stop.is_set():
+            with self._arm_lock:
+                if not pending:
+                    self._armed = False
+                    return
+                due, frame, capture = pending[0]
+                rem = due - self._clock()
+                if rem > 0.0:
+                    break
+                pending.popleft()
+            self._send(frame, capture)
+        else:
+            return
+        self._timer = self._loop.call_at(due, self._fire)  # the loop's time() is the pump's clock
 
 
 def qtm_sink(server, load_is_marker: bool = True):

@@ -8,11 +8,11 @@ hold the physics up for longer than a short lock.
 
 from __future__ import annotations
 
-import os
 import threading
 from typing import Callable
 
 from app.plumbing.deadline import DeadlineSchedule
+from app.plumbing.rtsched import request_fifo
 from app.plumbing.stats import ms_figures
 from app.plumbing.threadname import name_os_thread
 
@@ -63,14 +63,9 @@ class PhysicsThread:
 
     def _run(self) -> None:
         name_os_thread()
-        if self.rt_priority > 0:
-            # Opt-in: the OS runs this thread before normal processes when it wakes (it sleeps
-            # most of each period). Needs CAP_SYS_NICE; refused -> reported, normal priority.
-            try:
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
-                self.rt_status = f"SCHED_FIFO {self.rt_priority}"
-            except (OSError, AttributeError) as exc:
-                self.rt_status = f"refused ({exc})"
+        # Opt-in: the OS runs this thread before normal processes when it wakes (it sleeps
+        # most of each period). Needs CAP_SYS_NICE; refused -> reported, normal priority.
+        self.rt_status = request_fifo(self.rt_priority)
         self.schedule = DeadlineSchedule(self.period_ns, spin_ns=self.spin_ns)
         sch = self.schedule
         try:

@@ -126,16 +126,24 @@ class Child:
 
 
 def spawn(name: str, argv: list[str], *, log_path: Path | None = None, capture: bool = True,
-          env: dict | None = None, stdin=subprocess.DEVNULL) -> Child:
+          env: dict | None = None, stdin=subprocess.DEVNULL, rt_priority: int = 0) -> Child:
     """Start ``python -m app.cli ARGV`` (this interpreter, this source tree) in a new process
-    group. ``capture``: stdout+stderr into the reader (and ``log_path``); otherwise inherited."""
+    group. ``capture``: stdout+stderr into the reader (and ``log_path``); otherwise inherited.
+    ``rt_priority`` (1..99): the whole process SCHED_FIFO at that priority, every thread it
+    starts inheriting it (refused: normal priority; :func:`app.plumbing.rtsched.process_fifo`)."""
     e = dict(os.environ if env is None else env)
     e["PYTHONUNBUFFERED"] = "1"
     e.setdefault("PYTHONPATH", str(REPO))
+    pre = None
+    if rt_priority:
+        from app.plumbing.rtsched import process_fifo
+
+        def pre():
+            process_fifo(rt_priority)
     proc = subprocess.Popen([sys.executable, "-m", "app.cli", *argv], cwd=str(REPO), env=e, stdin=stdin,
                             stdout=subprocess.PIPE if capture else None,
                             stderr=subprocess.STDOUT if capture else None,
-                            text=True, bufsize=1, start_new_session=True)
+                            text=True, bufsize=1, start_new_session=True, preexec_fn=pre)
     child = Child(name, proc, log_path)
     child.start_reader()
     return child
@@ -159,11 +167,20 @@ class Bench:
 
     Use as a context manager: leaving it stops every process it started (reverse order).
     ``sim_mavlink_port`` lets a caller put something between the vehicle and the app (the
-    end-to-end tests put a UDP relay there to cut the link)."""
+    end-to-end tests put a UDP relay there to cut the link).
+
+    ``rt_priority`` (1..99; 0, the default: every process at normal priority): real-time
+    scheduling for the mocap -> setpoint path, as a lab would give it: ``slung sim
+    --rt-priority N`` (physics, QTM server loop, MAVLink endpoint), ``slung fly --rt-priority N``
+    (control loop, mocap intake, MAVSDK sender) and the bridge process as a whole (every
+    thread of it: it has no option of its own)."""
 
     def __init__(self, mission: str = DEFAULT_MISSION, run_dir: Path | None = None, *,
                  sim_args: list[str] | None = None, sim_mavlink_port: int | None = None,
-                 app_mavlink_port: int | None = None, ready_timeout_s: float = 90.0):
+                 app_mavlink_port: int | None = None, ready_timeout_s: float = 90.0, rt_priority: int = 0):
+        if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
+            raise ValueError(f"rt_priority must be an int in 0..99 (0: off), got {rt_priority!r}")
+        self.rt_priority = rt_priority
         self.mission = mission
         stamp = time.strftime("%Y%m%d-%H%M%S")
         self.run_dir = Path(run_dir) if run_dir is not None else REPO / "flight_logs" / f"bench-{stamp}"
@@ -202,7 +219,7 @@ class Bench:
                 "--vehicle-body", VEHICLE_BODY, "--load-body", LOAD_BODY,
                 "--mavlink-port", str(self.sim_mavlink_port), "--mavlink-bind", "127.0.0.1:0",
                 "--start-xy", f"{vx},{vy}", "--stats-json", str(self.stats_path), "--status-period", "1",
-                *self.sim_args]
+                *(["--rt-priority", str(self.rt_priority)] if self.rt_priority else []), *self.sim_args]
 
     def _load_body_args(self) -> list[str]:
         """The bridge's load body, unless the mission flies a bare vehicle (``load.enabled = false``)."""
@@ -224,7 +241,7 @@ class Bench:
                                            "--body", f"vehicle={VEHICLE_BODY}", *self._load_body_args(),
                                            "--listen", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix,
                                            "--status-period", "1"],
-                                log_path=self.run_dir / "bridge.log")
+                                log_path=self.run_dir / "bridge.log", rt_priority=self.rt_priority)
             self.children.append(self.bridge)
             try:
                 self.bridge.wait_for(r"\[bridge\] streaming", self.ready_timeout_s)
@@ -240,7 +257,8 @@ class Bench:
         """``slung fly mission MISSION`` against this bench (``--yes``: nobody types on the bench)."""
         return ["fly", "mission", self.mission, "--config", self.mission, "--mavlink", self.addr.mavlink_url,
                 "--connect", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix, "--yes",
-                "--log-dir", str(self.run_dir), *extra]
+                "--log-dir", str(self.run_dir), *(["--rt-priority", str(self.rt_priority)] if self.rt_priority else []),
+                *extra]
 
     def start_app(self, extra: list[str] = (), capture: bool = True) -> Child:
         self.app = spawn("app", self.fly_argv(list(extra)), log_path=self.run_dir / "app.log" if capture else None,

@@ -2,8 +2,9 @@
 mocap side, built from the command's parsed options and stopped in the right order.
 
 Threads: physics (deadline schedule, :mod:`sim.bench.realtime`), MAVLink I/O
-(:mod:`sim.px4.mavlink_endpoint`), the mocap pump (:mod:`sim.bench.mocap_pump`) and the QTM
-server's own event loop. The physics never waits on I/O: the other threads read immutable
+(:mod:`sim.px4.mavlink_endpoint`) and the QTM server's own event loop, which also sends each
+mocap frame at its time (:mod:`sim.bench.mocap_pump`; ``--mocap-pump thread`` or ``--mocap
+zenoh``: the pump's own thread). The physics never waits on I/O: the other threads read immutable
 snapshots.
 """
 
@@ -13,10 +14,11 @@ import argparse
 import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from app.plumbing.net import parse_host_port
 from app.plumbing.options import UsageError
+from app.plumbing.rtsched import request_fifo, rt_throttle
 from sim.bench.mocap_pump import MocapPump, qtm_sink, zenoh_publisher, zenoh_sink
 
 #: the one MAVLink system id the bench vehicle takes messages from by default: MAVSDK's own (the
@@ -74,6 +76,8 @@ class SimRuntime:
     zenoh_pub: object | None = None
     faults: object | None = None
     fault_control: object | None = None
+    #: thread name -> what became of its real-time priority request (``--rt-priority``)
+    rt_status: dict = field(default_factory=dict)
 
     def stop(self) -> None:
         if self.fault_control is not None:
@@ -100,10 +104,12 @@ class SimRuntime:
             "mavlink": {**ep.rx_figures(), "tx": ep.tx_count, "tx_errors": ep.tx_errors},
             "commander": vars(self.vehicle.commander.stats).copy(),
             "sim_time_s": self.vehicle.snapshot.t_s,
+            "rt_priority": dict(self.rt_status) or "off",
         }
         if self.pump is not None:
             fig["mocap"] = {"frames_sent": self.pump.frames_sent, "resyncs": self.pump.resyncs, "errors": self.pump.errors,
-                            "last_error": self.pump.last_error}
+                            "last_error": self.pump.last_error, "pump": "thread" if self.pump._loop is None else "loop",
+                            "loop_wakeups_by_physics": self.pump.pokes}
         if self.faults is not None:
             fig["faults"] = self.faults.figures()
         return fig
@@ -212,17 +218,33 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 rt.fault_control = FaultControl(rt.faults, args.fault_port).start()
                 log(f"slung sim: fault control udp 127.0.0.1:{rt.fault_control.port}")
             tick_s = steps * sim_params.dt_s
+            loop = rt.qtm.thread_loop if rt.qtm is not None and getattr(args, "mocap_pump", "loop") == "loop" else None
+            # on the QTM server's loop every frame is queued from its capture on (horizon: the
+            # modelled latency and a tick), so the loop's timer is armed for the next frame when
+            # it sends one and the physics thread need not wake it: one wake-up per frame
+            mp = sim_params.mocap
+            horizon_s = tick_s + (mp.latency_s + mp.latency_jitter_s if loop is not None else 0.0)
             # resync after the physics is 3 ticks behind its schedule (it re-anchors at 10)
-            rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=tick_s, resync_s=3 * tick_s / args.speed,
-                                record_times=getattr(args, "stats_mocap_times", False)).start()
+            rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=horizon_s, resync_s=3 * tick_s / args.speed,
+                                record_times=getattr(args, "stats_mocap_times", False), loop=loop).start()
             vehicle.observers.append(rt.pump.feed)
         else:
             log("slung sim: no mocap output (--mocap none): send ODOMETRY / VISION_POSITION_ESTIMATE yourself to arm")
         # Physics last, once every other thread is up: their start-up would cost it deadlines.
         physics.start()
         if args.rt_priority:
+            # the threads that time the bench's I/O too: the QTM server's loop sends each mocap
+            # frame at its time, the MAVLink endpoint stamps each setpoint's arrival
+            io = [("mavlink-endpoint", getattr(endpoint, "_thread", None))]
+            if rt.qtm is not None:
+                io.append(("qtm-server", rt.qtm._thread))
+            for name, th in io:
+                tid = getattr(th, "native_id", None)
+                rt.rt_status[name] = request_fifo(args.rt_priority, tid) if tid else "no thread"
             time.sleep(0.05)
-            log(f"slung sim: physics thread priority: {physics.rt_status}")
+            rt.rt_status["physics"] = physics.rt_status
+            log("slung sim: real-time priority: " + ", ".join(f"{k} {v}" for k, v in rt.rt_status.items())
+                + f" (kernel throttle {rt_throttle()})")
     except BaseException:
         rt.stop()
         raise

@@ -46,6 +46,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import selectors
 import threading
 import time
 from dataclasses import dataclass, field
@@ -270,12 +271,17 @@ class QtmServer:
         await self.stop()
 
     def start_in_thread(self) -> "QtmServer":
-        """Run the server on its own event loop in a daemon thread (for non-asyncio callers)."""
+        """Run the server on its own event loop in a daemon thread (for non-asyncio callers).
+
+        The loop waits in ``select()`` (microsecond timeouts), not epoll, whose timeouts are
+        rounded up to the next millisecond: timers on this loop (the mocap pump's frame times,
+        :class:`sim.bench.mocap_pump.MocapPump` with ``loop``) fire on time. The server has a
+        handful of sockets, far below select's descriptor limit. :attr:`thread_loop` is the loop."""
         if self._thread is not None:
             raise RuntimeError("QtmServer already running in a thread")
         ready = threading.Event()
         failure: list[BaseException] = []
-        loop = asyncio.new_event_loop()
+        loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
 
         def main():
             name_os_thread()
@@ -302,6 +308,11 @@ class QtmServer:
             raise failure[0]
         self._thread_loop = loop
         return self
+
+    @property
+    def thread_loop(self) -> asyncio.AbstractEventLoop | None:
+        """The event loop of :meth:`start_in_thread` (None when not running in a thread)."""
+        return self._thread_loop if self._thread is not None else None
 
     def stop_thread(self, timeout_s: float = 5.0) -> None:
         """Stop a server started with :meth:`start_in_thread` (idempotent)."""
