@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from app.benchmarks.bench import jitter_p99_ms, latency_figures
+from app.benchmarks.bench import flight_window_misses, jitter_p99_ms, latency_figures
 
 MS = 1_000_000
 
@@ -36,6 +36,19 @@ def test_a_setpoint_never_received_is_counted_not_matched_to_a_later_one():
     fig = latency_figures([100 * MS], [5], [1], [int(300 * MS)], [5], [99 * MS], [92 * MS])
     assert fig["frames_matched"] == 0 and fig["frames_unmatched"] == 1
     assert math.isnan(fig["mocap_to_setpoint_p99_ms"])
+
+
+def test_simulator_misses_while_the_app_flew_count_only_the_flight_window():
+    # the app sent setpoints from 1.0 s to 5.0 s: 1000 physics ticks of 4 ms
+    sent = [1000 * MS, 3000 * MS, 5000 * MS]
+    # misses: 3 at the start-up (one a re-anchoring booking 2), 2 in flight (one booking 3), 1 after
+    at = [[100 * MS, 1], [200 * MS, 2], [1500 * MS, 1], [4200 * MS, 3], [5000 * MS, 1], [6000 * MS, 1]]
+    fig = flight_window_misses({"misses_at_ns": at, "period_ms": 4.0}, sent)
+    assert fig["deadline_misses_in_flight"] == 5  # 1 + 3 + 1 (at the last setpoint: inside)
+    assert fig["deadline_miss_pct_in_flight"] == pytest.approx(100.0 * 5 / 1000, rel=1e-12)
+    # a simulator without the record (older): no figure, not zero
+    fig = flight_window_misses({"period_ms": 4.0}, sent)
+    assert fig["deadline_misses_in_flight"] is None and math.isnan(fig["deadline_miss_pct_in_flight"])
 
 
 def test_period_jitter_is_the_deviation_from_the_nominal_period():

@@ -253,6 +253,9 @@ def test_a_stalled_tick_stops_last_tick_ns_while_frames_keep_coming(mocap_loop):
     age_ms = max((now - last) * 1e-6 for now, last in seen)
     assert age_ms >= 300.0, age_ms
     assert rl.schedule.stats.misses >= 1  # the stalled tick overran its deadline
+    # and the figures say which tick it was: on time, working 0.4 s
+    at = rl.figures()["overruns_t_s_late_ms_work_ms"]
+    assert any(work_ms >= 390.0 for _, _, work_ms in at), at
 
 
 def _fifo_allowed() -> bool:
@@ -338,3 +341,26 @@ def test_woken_schedule_after_a_late_wake_up_one_miss_and_no_catch_up_burst():
     assert sch.stats.misses == 1 and sch.stats.first_miss_ticks == [5]
     late_ms = np.asarray(sch.late_ns) * 1e-6
     assert late_ms[5] == pytest.approx(15.0) and np.count_nonzero(late_ms) == 1
+
+
+@pytest.mark.parametrize("woken", [False, True])
+def test_the_first_tick_is_due_after_the_schedules_set_up_not_before_it(monkeypatch, woken):
+    """Writing the schedule's two 8 MB rings takes 5-15 ms: the first tick is due when the set-up
+    is over, or every loop (the app's, the simulator's physics) would start with a late tick
+    booked as an overrun."""
+    import app.plumbing.deadline as dl
+
+    clock = {"now": 0}
+
+    class _SlowRing(dl.Int64Ring):
+        def __init__(self, *a, **k):
+            super().__init__(*a, **k)
+            clock["now"] += 10 * MS  # the allocation's cost, on the schedule's clock
+
+    monkeypatch.setattr(dl, "Int64Ring", _SlowRing)
+    sch = DeadlineSchedule(4 * MS, clock=lambda: clock["now"], sleep=lambda s: None,
+                           wake=_SimWake(clock, []) if woken else None, record_capacity=16)
+    sch.wait()
+    clock["now"] += 100_000
+    sch.done()
+    assert list(sch.late_ns) == [0] and sch.stats.misses == 0

@@ -20,7 +20,11 @@ Figures (printed; ``--json FILE`` writes them):
   or the fixed-rate deadline), the app's own figure (target <= 1 ms either way).
   ``setpoint_gap_p99_ms`` / ``_max_ms``: the gaps between setpoints sent (<= 1/rate plus
   wake-up lateness). ``overruns``: the app's loop ticks that missed their deadline (0).
-* ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %).
+* ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %), over its
+  whole run; ``deadline_miss_pct_in_flight`` the same from the app's first setpoint to its
+  last (:func:`flight_window_misses`). ``overruns_t_s_late_ms_work_ms``: per overrun (the
+  first 100), its time since the app's first tick, how late the tick started, how long it
+  worked.
 * ``cpu_pct``: CPU share of each process (sim, bridge, app) over the flight [% of one core],
   from its CPU time (``cpu_s``), which the machine's load distorts less than the latencies;
   ``cpu_threads_pct``: the same per thread of each process, by the thread's OS name (physics,
@@ -195,6 +199,21 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
                (("mocap_in", part_in), ("in_app", part_app), ("mavlink_out", part_out)) for q in ("p50", "p99")}}
 
 
+def flight_window_misses(physics: dict, sent_ns) -> dict:
+    """The simulator's deadline misses while the app flew (from its first setpoint sent to its
+    last), from the physics thread's miss times (``misses_at_ns``, CLOCK_MONOTONIC): the whole
+    run's ``deadline_miss_pct`` also counts the simulator's own start and the bridge's and the
+    app's start-up (imports, MAVSDK, the pre-flight checks) on the same two cores."""
+    at = physics.get("misses_at_ns")
+    sent = np.asarray(sent_ns, dtype=np.int64)
+    if at is None or sent.size < 2:
+        return {"deadline_misses_in_flight": None, "deadline_miss_pct_in_flight": math.nan}
+    t0, t1 = int(sent.min()), int(sent.max())
+    n = sum(int(k) for t, k in at if t0 <= t <= t1)
+    ticks = (t1 - t0) / (float(physics.get("period_ms", 4.0)) * 1e6)
+    return {"deadline_misses_in_flight": n, "deadline_miss_pct_in_flight": 100.0 * n / ticks if ticks > 0 else math.nan}
+
+
 def jitter_p99_ms(sent_ns, rate_hz: float) -> float:
     d = np.diff(np.asarray(sent_ns, dtype=np.int64)) * 1e-6
     if d.size < 2:
@@ -272,6 +291,8 @@ def run(args: argparse.Namespace) -> int:
         overruns = int(np.nanmax(loop.field("overruns")))
     fig["overruns"] = overruns
     fig["deadline_miss_pct"] = stats["physics"]["deadline_miss_pct"]
+    fig.update(flight_window_misses(stats["physics"], sp.field("sent_ns")))
+    fig["overruns_t_s_late_ms_work_ms"] = fly_summary.get("overruns_t_s_late_ms_work_ms")
     fig["cpu_pct"] = cpu.shares_pct()
     fig["cpu_s"] = cpu.cpu_s()
     fig["cpu_threads_pct"] = cpu.thread_shares_pct()
@@ -291,6 +312,9 @@ def run(args: argparse.Namespace) -> int:
         ok = v is not None and not (isinstance(v, float) and math.isnan(v)) and v <= target
         print(f"  {key:30s} {'-' if v is None else f'{v:.3f}' if isinstance(v, float) else v:>10}   target <= {target:g}  "
               f"{'ok' if ok else 'MISSED'}")
+    print(f"  simulator misses while the app flew: {fig['deadline_misses_in_flight']} "
+          f"({fig['deadline_miss_pct_in_flight']:.3f} %); overruns [t s, late ms, work ms]: "
+          f"{(fig['overruns_t_s_late_ms_work_ms'] or [])[:12]}")
     print(f"  mocap_to_setpoint_p50_ms       {fig['mocap_to_setpoint_p50_ms']:10.3f}   (max {fig['mocap_to_setpoint_max_ms']:.3f}; "
           f"{fig['frames_matched']} frames matched, {fig['frames_unmatched']} not)")
     print(f"  split p50 / p99 [ms]: mocap in (sim -> bridge -> zenoh -> app) {fig['mocap_in_p50_ms']:.3f} / "

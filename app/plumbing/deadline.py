@@ -104,13 +104,15 @@ class DeadlineSchedule:
         self._clock = clock
         self._sleep = sleep
         self._spin_ns = int(spin_ns)
-        self.t0_ns = clock()
         self.k = 0
         self.stats = DeadlineStats()
         # wake-up lateness and wake-up -> done() of the newest ``record_capacity`` ticks (8 MB
         # each by default, allocated here: a long run's memory does not grow with its ticks)
         self.late_ns = Int64Ring(record_capacity)
         self.work_ns = Int64Ring(record_capacity)
+        # the first tick is due now, after the set-up: writing the two rings takes 5-15 ms,
+        # which would otherwise make every loop's first tick late (and a miss) by that much
+        self.t0_ns = clock()
         self._woke_ns = 0
         self._wake = wake
         self.min_gap_ns = self.period_ns // 8 if min_gap_ns is None else int(min_gap_ns)

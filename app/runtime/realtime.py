@@ -250,6 +250,18 @@ class RealtimeLoop:
                "resyncs": sch.stats.resyncs, "rate_hz": self.rate_hz, "resumes": self.resumes,
                "resume_wait_max_ms": self.resume_wait_max_ms, "tick_on_frame": sch.woken,
                "frame_ticks": sch.stats.woken, "rt_priority": self.rt_status}
+        # the first overruns (at most 100): when, and whether the tick woke late or worked long
+        # (one entry per tick in each ring, in order, while none has wrapped)
+        at = []
+        rings = (self.tick_start_ns, sch.late_ns, sch.work_ns)
+        if all(r.total <= r.capacity for r in rings) and starts.size:
+            late_a = np.asarray(sch.late_ns)
+            work_a = np.asarray(sch.work_ns)
+            for k in sch.stats.first_miss_ticks:
+                if 0 <= k < min(starts.size, late_a.size, work_a.size):
+                    at.append([round(float(starts[k] - starts[0]) * 1e-9, 4), round(float(late_a[k]) * 1e-6, 3),
+                               round(float(work_a[k]) * 1e-6, 3)])
+        out["overruns_t_s_late_ms_work_ms"] = at  # since the first tick; its late start; its work
         if work.size:
             w = percentiles(work, (50, 99))
             out.update(tick_work_p50_us=w["p50"], tick_work_p99_us=w["p99"], tick_work_max_us=float(work.max()))

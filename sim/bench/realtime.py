@@ -9,6 +9,7 @@ hold the physics up for longer than a short lock.
 from __future__ import annotations
 
 import threading
+import time
 from typing import Callable
 
 from app.plumbing.deadline import DeadlineSchedule
@@ -43,6 +44,10 @@ class PhysicsThread:
         self.spin_ns = int(spin_ns)
         #: what became of the rt_priority request ("off", "SCHED_FIFO N", or the OS's refusal)
         self.rt_status = "off"
+        #: (time.monotonic_ns() at the end of the tick, misses booked by it) for each tick that
+        #: booked deadline misses (a re-anchoring books the skipped ticks too), the first 10 000:
+        #: when they came, on the clock the other bench processes share
+        self.misses_at_ns: list[tuple[int, int]] = []
         self.schedule: DeadlineSchedule | None = None
         self._stop = threading.Event()
         self.error: BaseException | None = None
@@ -68,11 +73,16 @@ class PhysicsThread:
         self.rt_status = request_fifo(self.rt_priority)
         self.schedule = DeadlineSchedule(self.period_ns, spin_ns=self.spin_ns)
         sch = self.schedule
+        st = sch.stats
+        seen = 0
         try:
             while not self._stop.is_set():
                 sch.wait()
                 self._tick(self.dt_sim_s)
                 sch.done()
+                if st.misses != seen and len(self.misses_at_ns) < 10_000:
+                    self.misses_at_ns.append((time.monotonic_ns(), st.misses - seen))
+                    seen = st.misses
         except BaseException as exc:  # noqa: BLE001 - reported by the owner
             self.error = exc
 
@@ -104,6 +114,7 @@ class PhysicsThread:
             "period_ms": self.period_ns * 1e-6,
             "rt_priority": self.rt_status,
             "first_miss_ticks": list(sch.stats.first_miss_ticks),
+            "misses_at_ns": [list(m) for m in self.misses_at_ns],
             "tick_work_p50_ms": work["p50"],
             "tick_work_p99_ms": work["p99"],
         }
