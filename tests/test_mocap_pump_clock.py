@@ -81,7 +81,6 @@ def test_on_the_qtm_servers_loop_every_frame_is_sent_in_order_never_early_with_f
     in time for 1.5 ms of each 4 ms tick, about 40 % of the frames need the physics' wake-up
     (on the pump's own thread every frame took three)."""
     import asyncio
-    import threading
     import time
 
     from sim.bench.qtm.server import QtmServer
@@ -104,8 +103,6 @@ def test_on_the_qtm_servers_loop_every_frame_is_sent_in_order_never_early_with_f
                          resync_s=3 * tick_s, loop=loop, record_times=True).start()
         assert not pump._thread.is_alive()  # no thread of its own
         t0 = time.monotonic()
-        due = []
-        orig_wall = pump.wall_time_of
         for k in range(100):  # 0.4 s of physics ticks on the wall clock
             if k:
                 sim.step(4)
@@ -120,10 +117,9 @@ def test_on_the_qtm_servers_loop_every_frame_is_sent_in_order_never_early_with_f
         assert n == sorted(n) and len(set(n)) == len(n)
         # never before its available time on the pump's map (capture + latency + jitter)
         for t_sent, f in sent:
-            avail = orig_wall(f.capture_time_us * 1e-6 + lat)
+            avail = pump.wall_time_of(f.capture_time_us * 1e-6 + lat)
             assert t_sent >= avail - 1e-6, (t_sent, avail)
         assert 1 <= pump.pokes <= 0.6 * len(sent), pump.pokes
         assert [r[0] for r in pump.times] == n
     finally:
         server.stop_thread()
-        assert not threading.current_thread().daemon
