@@ -20,7 +20,11 @@ Figures (printed; ``--json FILE`` writes them):
   or the fixed-rate deadline), the app's own figure (target <= 1 ms either way).
   ``setpoint_gap_p99_ms`` / ``_max_ms``: the gaps between setpoints sent (<= 1/rate plus
   wake-up lateness). ``overruns``: the app's loop ticks that missed their deadline (0).
-* ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %).
+* ``deadline_miss_pct``: the simulator's physics ticks that missed theirs (<= 0.1 %), over its
+  whole run; ``deadline_miss_pct_in_flight`` the same from the app's first setpoint to its
+  last (:func:`flight_window_misses`). ``overruns_t_s_late_ms_work_ms``: per overrun (the
+  first 100), its time since the app's first tick, how late the tick started, how long it
+  worked.
 * ``cpu_pct``: CPU share of each process (sim, bridge, app) over the flight [% of one core],
   from its CPU time (``cpu_s``), which the machine's load distorts less than the latencies;
   ``cpu_threads_pct``: the same per thread of each process, by the thread's OS name (physics,
@@ -45,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from app.plumbing.jsonsafe import write_json
+from app.plumbing.rtsched import rt_throttle, thread_policy
 
 TARGETS = {"mocap_to_setpoint_p99_ms": 3.0, "period_jitter_p99_ms": 1.0, "overruns": 0, "deadline_miss_pct": 0.1}
 
@@ -56,6 +61,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="parent of the run's folder (default: the repository's flight_logs)")
     parser.add_argument("--fly-arg", action="append", default=[], metavar="ARG", help="extra `slung fly` argument")
     parser.add_argument("--sim-arg", action="append", default=[], metavar="ARG", help="extra `slung sim` argument")
+    parser.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                        help="SCHED_FIFO priority N (1..99) for the mocap -> setpoint path of the three processes "
+                             "(`slung bench --rt-priority`; default 0: normal priority); the JSON's `scheduling` "
+                             "records what each process got")
 
 
 class CpuMeter:
@@ -190,6 +199,21 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
                (("mocap_in", part_in), ("in_app", part_app), ("mavlink_out", part_out)) for q in ("p50", "p99")}}
 
 
+def flight_window_misses(physics: dict, sent_ns) -> dict:
+    """The simulator's deadline misses while the app flew (from its first setpoint sent to its
+    last), from the physics thread's miss times (``misses_at_ns``, CLOCK_MONOTONIC): the whole
+    run's ``deadline_miss_pct`` also counts the simulator's own start and the bridge's and the
+    app's start-up (imports, MAVSDK, the pre-flight checks) on the same two cores."""
+    at = physics.get("misses_at_ns")
+    sent = np.asarray(sent_ns, dtype=np.int64)
+    if at is None or sent.size < 2:
+        return {"deadline_misses_in_flight": None, "deadline_miss_pct_in_flight": math.nan}
+    t0, t1 = int(sent.min()), int(sent.max())
+    n = sum(int(k) for t, k in at if t0 <= t <= t1)
+    ticks = (t1 - t0) / (float(physics.get("period_ms", 4.0)) * 1e6)
+    return {"deadline_misses_in_flight": n, "deadline_miss_pct_in_flight": 100.0 * n / ticks if ticks > 0 else math.nan}
+
+
 def jitter_p99_ms(sent_ns, rate_hz: float) -> float:
     d = np.diff(np.asarray(sent_ns, dtype=np.int64)) * 1e-6
     if d.size < 2:
@@ -207,9 +231,14 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         print(f"slung benchmark bench: {e}", file=sys.stderr)
         return 2
+    if not 0 <= args.rt_priority <= 99:
+        print(f"slung benchmark bench: --rt-priority {args.rt_priority}: must be within 0..99 (0: off)", file=sys.stderr)
+        return 2
     parent = Path(args.log_dir) if args.log_dir else REPO / "flight_logs"
     run_dir = parent / f"benchmark-bench-{time.strftime('%Y%m%d-%H%M%S')}"
-    bench = Bench(args.mission, run_dir, sim_args=["--stats-setpoint-times", "--stats-mocap-times", *args.sim_arg])
+    bench = Bench(args.mission, run_dir, sim_args=["--stats-setpoint-times", "--stats-mocap-times", *args.sim_arg],
+                  rt_priority=args.rt_priority)
+    bridge_policy = "?"
     summary_path = run_dir / "fly_summary.json"
     cpu = CpuMeter()
     load0 = os.getloadavg()[0]
@@ -219,6 +248,7 @@ def run(args: argparse.Namespace) -> int:
             app = bench.start_app(["--json", str(summary_path), "--status-period", "0", *args.fly_arg])
             for name, child in (("sim", bench.sim), ("bridge", bench.bridge), ("app", app)):
                 cpu.add(name, child.pid)
+            bridge_policy = thread_policy(bench.bridge.pid)
             while app.proc.poll() is None:
                 cpu.sample()
                 time.sleep(0.25)
@@ -261,9 +291,15 @@ def run(args: argparse.Namespace) -> int:
         overruns = int(np.nanmax(loop.field("overruns")))
     fig["overruns"] = overruns
     fig["deadline_miss_pct"] = stats["physics"]["deadline_miss_pct"]
+    fig.update(flight_window_misses(stats["physics"], sp.field("sent_ns")))
+    fig["overruns_t_s_late_ms_work_ms"] = fly_summary.get("overruns_t_s_late_ms_work_ms")
     fig["cpu_pct"] = cpu.shares_pct()
     fig["cpu_s"] = cpu.cpu_s()
     fig["cpu_threads_pct"] = cpu.thread_shares_pct()
+    fig["scheduling"] = {"rt_priority_requested": args.rt_priority, "sim": stats.get("rt_priority", "off"),
+                         "bridge": bridge_policy, "app": fly_summary.get("rt_priority", "?"),
+                         "kernel_rt_throttle": rt_throttle(),
+                         "mocap_pump": stats.get("mocap", {}).get("pump", "?")}
     fig.update({"setpoints_logged": len(sp), "setpoints_received_by_sim": len(stats.get("setpoint_rx_ns", [])),
                 "mocap_frames_sent_by_sim": len(tx.get("frame_number", [])), "mission_completed": app_rc == 0,
                 "app_exit_code": app_rc, "rate_hz": rate_hz, "wall_s": wall_s, "cpu_count": os.cpu_count(),
@@ -276,6 +312,9 @@ def run(args: argparse.Namespace) -> int:
         ok = v is not None and not (isinstance(v, float) and math.isnan(v)) and v <= target
         print(f"  {key:30s} {'-' if v is None else f'{v:.3f}' if isinstance(v, float) else v:>10}   target <= {target:g}  "
               f"{'ok' if ok else 'MISSED'}")
+    print(f"  simulator misses while the app flew: {fig['deadline_misses_in_flight']} "
+          f"({fig['deadline_miss_pct_in_flight']:.3f} %); overruns [t s, late ms, work ms]: "
+          f"{(fig['overruns_t_s_late_ms_work_ms'] or [])[:12]}")
     print(f"  mocap_to_setpoint_p50_ms       {fig['mocap_to_setpoint_p50_ms']:10.3f}   (max {fig['mocap_to_setpoint_max_ms']:.3f}; "
           f"{fig['frames_matched']} frames matched, {fig['frames_unmatched']} not)")
     print(f"  split p50 / p99 [ms]: mocap in (sim -> bridge -> zenoh -> app) {fig['mocap_in_p50_ms']:.3f} / "
@@ -291,6 +330,9 @@ def run(args: argparse.Namespace) -> int:
     for proc, threads in fig["cpu_threads_pct"].items():
         shown = [f"{n} {v:.1f}" for n, v in threads.items() if v >= 0.3]
         print(f"    {proc} threads [% of one core]: " + ", ".join(shown))
+    sch = fig["scheduling"]
+    print(f"  scheduling: rt priority {args.rt_priority or 'off'}; sim {sch['sim']}; bridge {sch['bridge']}; "
+          f"app {sch['app']}; kernel throttle {sch['kernel_rt_throttle']}; mocap pump {sch['mocap_pump']}")
     print(f"  flight log {fig['flight_log']}")
     write_json(args.json, fig)
     return 0

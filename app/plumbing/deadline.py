@@ -15,6 +15,10 @@ by a sensor runs at the sensor's arrival instead of waiting up to a period for t
 point, and still at ``period`` at least when the data stops (the fallback deadline). A tick
 misses when its work ends past its fallback deadline ``due + period``. The wait blocks on the
 signal (no spinning): the fallback deadline is met to the OS's timer wake-up (tens of us).
+The fallback deadline keeps a minimum rate, it is not a grid: after a miss the next one is a
+period after the late tick's start (at once when its work overran), so one stall of the
+thread is one miss and one late start, not a burst of catch-up ticks without new data, each
+counted again (a fixed-rate schedule, unwoken, does catch up: the simulator's physics must).
 """
 
 from __future__ import annotations
@@ -100,13 +104,15 @@ class DeadlineSchedule:
         self._clock = clock
         self._sleep = sleep
         self._spin_ns = int(spin_ns)
-        self.t0_ns = clock()
         self.k = 0
         self.stats = DeadlineStats()
         # wake-up lateness and wake-up -> done() of the newest ``record_capacity`` ticks (8 MB
         # each by default, allocated here: a long run's memory does not grow with its ticks)
         self.late_ns = Int64Ring(record_capacity)
         self.work_ns = Int64Ring(record_capacity)
+        # the first tick is due now, after the set-up: writing the two rings takes 5-15 ms,
+        # which would otherwise make every loop's first tick late (and a miss) by that much
+        self.t0_ns = clock()
         self._woke_ns = 0
         self._wake = wake
         self.min_gap_ns = self.period_ns // 8 if min_gap_ns is None else int(min_gap_ns)
@@ -209,6 +215,13 @@ class DeadlineSchedule:
         nxt = self._due_ns + self.period_ns
         if self._count_late(now - nxt):  # > 0: the fallback deadline passed during the work
             nxt = now  # re-anchor: next tick due now
+        elif now > nxt:
+            # A miss: the fallback deadline is not a grid to catch up on (module docstring).
+            # The next one is a period after this tick's start, so a tick that woke late is
+            # followed by the next in a period, not by back-to-back ticks for the deadlines
+            # it slept through (each without new data, each booked as another miss); a tick
+            # whose work overran is still followed at once.
+            nxt = max(nxt, self._woke_ns + self.period_ns)
         self._next_ns = nxt
         self._earliest_ns = self._due_ns + self.min_gap_ns
 
