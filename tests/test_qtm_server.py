@@ -208,6 +208,27 @@ async def test_bad_submissions_are_refused(server):
         QtmServer(["a"], port=70000)
 
 
+def test_thread_mode_lifecycle_start_stop_and_a_failed_start():
+    """start_in_thread runs the server on its own select() loop in a named thread; stop_thread
+    stops it and joins; a start that cannot listen raises its error and leaves no thread."""
+    srv = QtmServer(["quad"], port=0).start_in_thread()
+    try:
+        th, loop = srv.thread, srv.thread_loop
+        assert th.is_alive() and th.name == "qtm-server" and loop.is_running() and srv.running
+        with pytest.raises(RuntimeError, match="already running"):
+            srv.start_in_thread()
+        taken = QtmServer(["quad"], port=srv.port)
+        with pytest.raises(OSError, match="cannot listen"):
+            taken.start_in_thread()
+        assert taken.thread is None and taken.thread_loop is None and not taken.running
+        assert threading.active_count() >= 2 and "qtm-server" in [t.name for t in threading.enumerate()]
+    finally:
+        srv.stop_thread()
+    assert not th.is_alive() and srv.thread is None and srv.thread_loop is None and not srv.running
+    srv.stop_thread()  # idempotent
+    assert [t for t in threading.enumerate() if t.name == "qtm-server"] == []
+
+
 def test_thread_mode_submit_from_another_thread():
     """A non-asyncio simulator runs the server in its own thread and submits from its loop."""
     with QtmServer(["quad"], port=0) as srv:

@@ -237,7 +237,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
             # frame at its time, the MAVLink endpoint stamps each setpoint's arrival
             io = [("mavlink-endpoint", getattr(endpoint, "_thread", None))]
             if rt.qtm is not None:
-                io.append(("qtm-server", rt.qtm._thread))
+                io.append(("qtm-server", rt.qtm.thread))
             for name, th in io:
                 tid = getattr(th, "native_id", None)
                 rt.rt_status[name] = request_fifo(args.rt_priority, tid) if tid else "no thread"

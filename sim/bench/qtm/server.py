@@ -145,6 +145,64 @@ class _ClientProtocol(asyncio.Protocol):
             c.buf.clear()
 
 
+class ServerThread:
+    """An asyncio server (``await server.start()`` / ``await server.stop()``) run on its own
+    event loop in a daemon thread, for callers without an event loop.
+
+    The loop waits in ``select()`` (microsecond timeouts), not epoll, whose timeouts are
+    rounded up to the next millisecond: timers on this loop (the mocap pump's frame times,
+    :class:`sim.bench.mocap_pump.MocapPump` with ``loop``) fire on time. A server here has a
+    handful of sockets, far below select's descriptor limit. :meth:`start` returns once the
+    server listens, or raises what its start raised."""
+
+    def __init__(self, server, name: str):
+        self.server = server
+        self.name = name
+        self.loop: asyncio.AbstractEventLoop | None = None
+        self.thread: threading.Thread | None = None
+
+    def start(self) -> "ServerThread":
+        if self.thread is not None:
+            raise RuntimeError(f"{self.name}: already running")
+        ready = threading.Event()
+        failure: list[BaseException] = []
+        loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
+
+        def main():
+            name_os_thread()
+            asyncio.set_event_loop(loop)
+            try:
+                loop.run_until_complete(self.server.start())
+            except BaseException as e:  # noqa: BLE001 - handed to the caller below
+                failure.append(e)
+                ready.set()
+                loop.close()
+                return
+            ready.set()
+            try:
+                loop.run_forever()
+            finally:
+                loop.run_until_complete(self.server.stop())
+                loop.close()
+
+        th = threading.Thread(target=main, name=self.name, daemon=True)
+        th.start()
+        ready.wait()
+        if failure:
+            th.join(5.0)
+            raise failure[0]
+        self.loop, self.thread = loop, th
+        return self
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Stop the loop (the server stops on it) and join the thread (idempotent)."""
+        th, self.thread = self.thread, None
+        if th is None:
+            return
+        self.loop.call_soon_threadsafe(self.loop.stop)
+        th.join(timeout_s)
+
+
 class QtmServer:
     """QTM RT protocol server serving rigid bodies (6D) and labelled markers (3D).
 
@@ -214,7 +272,7 @@ class QtmServer:
         self._clients: set[_Client] = set()
         self._server: asyncio.base_events.Server | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
-        self._thread: threading.Thread | None = None
+        self._runner: ServerThread | None = None  # start_in_thread's
         self._latest: PackedFrame | None = None
         self._latest_mono = -math.inf
         self._port: int | None = None
@@ -271,56 +329,28 @@ class QtmServer:
         await self.stop()
 
     def start_in_thread(self) -> "QtmServer":
-        """Run the server on its own event loop in a daemon thread (for non-asyncio callers).
-
-        The loop waits in ``select()`` (microsecond timeouts), not epoll, whose timeouts are
-        rounded up to the next millisecond: timers on this loop (the mocap pump's frame times,
-        :class:`sim.bench.mocap_pump.MocapPump` with ``loop``) fire on time. The server has a
-        handful of sockets, far below select's descriptor limit. :attr:`thread_loop` is the loop."""
-        if self._thread is not None:
+        """Run the server on its own event loop in a daemon thread (for non-asyncio callers):
+        :class:`ServerThread` owns that thread and its loop; :attr:`thread_loop` is the loop."""
+        if self._runner is not None:
             raise RuntimeError("QtmServer already running in a thread")
-        ready = threading.Event()
-        failure: list[BaseException] = []
-        loop = asyncio.SelectorEventLoop(selectors.SelectSelector())
-
-        def main():
-            name_os_thread()
-            asyncio.set_event_loop(loop)
-            try:
-                loop.run_until_complete(self.start())
-            except BaseException as e:  # noqa: BLE001 - handed to the caller below
-                failure.append(e)
-                ready.set()
-                loop.close()
-                return
-            ready.set()
-            try:
-                loop.run_forever()
-            finally:
-                loop.run_until_complete(self.stop())
-                loop.close()
-
-        self._thread = threading.Thread(target=main, name="qtm-server", daemon=True)
-        self._thread.start()
-        ready.wait()
-        if failure:
-            self._thread = None
-            raise failure[0]
-        self._thread_loop = loop
+        self._runner = ServerThread(self, name="qtm-server").start()
         return self
 
     @property
     def thread_loop(self) -> asyncio.AbstractEventLoop | None:
         """The event loop of :meth:`start_in_thread` (None when not running in a thread)."""
-        return self._thread_loop if self._thread is not None else None
+        return self._runner.loop if self._runner is not None else None
+
+    @property
+    def thread(self) -> threading.Thread | None:
+        """The thread of :meth:`start_in_thread` (None when not running in a thread)."""
+        return self._runner.thread if self._runner is not None else None
 
     def stop_thread(self, timeout_s: float = 5.0) -> None:
         """Stop a server started with :meth:`start_in_thread` (idempotent)."""
-        th, self._thread = self._thread, None
-        if th is None:
-            return
-        self._thread_loop.call_soon_threadsafe(self._thread_loop.stop)
-        th.join(timeout_s)
+        runner, self._runner = self._runner, None
+        if runner is not None:
+            runner.stop(timeout_s)
 
     def __enter__(self):
         return self.start_in_thread()
