@@ -5,7 +5,9 @@
 #                wall-clock timing) one at a time at normal priority, and beside them the
 #                simulated-time tests on TEST_WORKERS workers (pytest-xdist) at the lowest CPU
 #                priority (nice 19), so they only take the CPU the real-time ones leave idle;
-#                both must pass. `pytest -q` alone runs everything serially.
+#                then, alone on the machine, the one-minute soak (marker `soak`: `slung soak
+#                --minutes 1`, whose timing-drift bound needs an idle machine); all must pass.
+#                `pytest -q` alone runs everything serially.
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -36,13 +38,16 @@ bench: $(STAMP)
 test: $(STAMP_DEV)
 	@t0=$$(date +%s); simlog=$$(mktemp); \
 	( nice -n 19 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime" $(PYTEST_ARGS) \
-	    > $$simlog 2>&1; echo $$? >> $$simlog.rc ) & simpid=$$!; \
+	    > $$simlog 2>&1; echo $$? >> $$simlog.rc; date +%s > $$simlog.t ) & simpid=$$!; \
 	echo "== real-time tests, one at a time (simulated-time tests beside them, $(TEST_WORKERS) workers, nice 19)"; \
-	rt=0; $(PY) -m pytest -q -m realtime $(PYTEST_ARGS) || rt=1; \
+	rt=0; $(PY) -m pytest -q -m "realtime and not soak" $(PYTEST_ARGS) || rt=1; \
 	t1=$$(date +%s); wait $$simpid; t2=$$(date +%s); \
-	echo "== simulated-time tests"; cat $$simlog; st=$$(cat $$simlog.rc); rm -f $$simlog $$simlog.rc; \
-	status=$$( [ $$rt = 0 ] && [ "$$st" = 0 ] && echo 0 || echo 1); \
-	echo "== make test: real-time part $$((t1 - t0)) s, all done at $$((t2 - t0)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
+	echo "== simulated-time tests (done at $$(( $$(cat $$simlog.t) - t0 )) s)"; cat $$simlog; st=$$(cat $$simlog.rc); \
+	rm -f $$simlog $$simlog.rc $$simlog.t; \
+	echo "== the one-minute soak, alone on the machine"; \
+	sk=0; $(PY) -m pytest -q -m soak tests/test_soak.py $(PYTEST_ARGS) || { [ $$? = 5 ] || sk=1; }; t3=$$(date +%s); \
+	status=$$( [ $$rt = 0 ] && [ "$$st" = 0 ] && [ $$sk = 0 ] && echo 0 || echo 1); \
+	echo "== make test: real-time part $$((t1 - t0)) s, soak $$((t3 - t2)) s, all done at $$((t3 - t0)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
 	exit $$status
 
 clean:

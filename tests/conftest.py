@@ -3,9 +3,10 @@
 ``realtime`` marker for tests using those. (Free ports: :func:`app.plumbing.net.free_local_port`.)
 
 A test that starts real-time processes or servers, or depends on wall-clock timing, is marked
-``realtime`` (``pytestmark`` in its module): `make test` runs the others on every core with
-pytest-xdist, then these one at a time on an otherwise quiet machine. Tests running in parallel
-share nothing fixed: files go to ``tmp_path``, ports come from ``free_local_port``."""
+``realtime`` (``pytestmark`` in its module): `make test` runs these one at a time at normal
+priority, the others beside them with pytest-xdist at nice 19, and the one-minute soak (marker
+``soak``) alone after both. Tests running in parallel share nothing fixed: files go to
+``tmp_path``, ports come from ``free_local_port``."""
 
 from __future__ import annotations
 

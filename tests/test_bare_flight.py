@@ -243,7 +243,15 @@ def test_check_simulate_review_replay_of_the_bare_example(tmp_path):
 
 @pytest.mark.timeout(300)
 def test_bench_flies_the_bare_example_in_real_time(tmp_path, cli_process):
-    p = cli_process("bench", str(EXAMPLE), "--log-dir", str(tmp_path), log_name="bench.txt")
+    # the example as shipped but for its hold, 2 s instead of 8 (what is checked needs no more);
+    # `slung bench MISSION` to its end: the command's output, its processes gone, its run folder
+    import psutil
+
+    text = EXAMPLE.read_text()
+    assert text.count("duration_s = 8.0") == 1
+    mission = tmp_path / EXAMPLE.name
+    mission.write_text(text.replace("duration_s = 8.0", "duration_s = 2.0"))
+    p = cli_process("bench", str(mission), "--log-dir", str(tmp_path), log_name="bench.txt")
     rc = p.wait(240)
     text = p.text()
     if rc != 0:
@@ -253,9 +261,22 @@ def test_bench_flies_the_bare_example_in_real_time(tmp_path, cli_process):
                         f"missed {m.group(1)} % of its deadlines")
     assert rc == 0, text[-4000:]
     assert "mission COMPLETED" in text
+    assert re.search(r"tracking time\s+2\.0 s", text) and re.search(r"feasibility\s+mission\s+feasible", text)
     assert re.search(r"load\s+no load \(a bare vehicle\)", text) and re.search(r"mocap load\s+no load configured", text)
     for ph in ("takeoff", "track", "land", "done"):
         assert re.search(rf"\d+\.\d+ s  {ph}\b", text), ph
     assert "liftoff" not in text and "setdown" not in text
+    # the simulator and the bridge it started are gone
+    pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
+    assert len(pids) == 2, text
+
+    def alive(pid):
+        try:
+            return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+        except psutil.NoSuchProcess:
+            return False
+
+    assert not [pid for pid in pids if alive(pid)], "processes left behind"
     logs = list(tmp_path.glob("bench-*/*.mcap"))
-    assert len(logs) == 1
+    assert len(logs) == 1 and f"flight log {logs[0]}" in text
+    assert len(list(tmp_path.glob("bench-*/sim_stats.json"))) == 1

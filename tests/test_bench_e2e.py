@@ -2,8 +2,9 @@
 `slung fly` (real MAVSDK, real zenoh, the real qtm-rt client), each fault injected from outside
 the app as it happens in a lab:
 
-* the bench mission (a quarter of its lap) completes; its log has every channel, reads back with the mcap reader and
-  replays identically (slung replay, within REPLAY_TOLERANCE);
+* (a nominal flight to its end: the bare example through `slung bench`, tests/test_bare_flight.py;
+  a slung-load flight with every channel in its log, read back with the mcap reader and replayed
+  identically: the one-minute soak's, tests/test_soak.py);
 * offboard loss on the vehicle side (a UDP relay between vehicle and app drops the app's
   packets): PX4's failsafe lands the vehicle, the app ends not completed;
 * (mocap loss, the bridge killed, and vehicle link loss both ways, with the vehicle landing on
@@ -30,23 +31,16 @@ import time
 
 import psutil
 import pytest
-from mcap.reader import make_reader
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from app.plumbing.net import free_local_port
 from app.flightlog import read_log
-from app.flightlog.replay import REPLAY_TOLERANCE, replay
 from sim.bench.rig import Bench, BenchError
 from sim.bench.relays import UdpRelay
-from conftest import floor_mission_toml
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240)]
 
-#: channels every flight log of a bench flight has
-CHANNELS = {"/mocap/frames", "/tick", "/estimate", "/reference", "/controller", "/setpoint", "/phase", "/events",
-            "/tf", "/scene", "/path/reference", "/path/load", "/metadata", "/telemetry/vehicle",
-            "/telemetry/loop", "/telemetry/mocap_clock"}
 #: an app status line with the vehicle flying the mission in the air (the earliest point a
 #: fault can be injected; kept early so each test is short)
 AIRBORNE = r"s (takeoff|liftoff|settle|handover|track)\s.*link=armed OFFBOARD IN_AIR"
@@ -161,56 +155,7 @@ def _log(bench: Bench):
     return read_log(logs[0])
 
 
-#: the bench's default mission (sim/scenarios/bench.toml) with a quarter of its lap: the same
-#: floor-to-floor phases, processes and log, 9 s less of real-time tracking
-SHORT_BENCH_MISSION = floor_mission_toml(
-    "bench, short: lift-off, a quarter lap of a 0.5 m circle at 1 m, set-down, land",
-    """
-kind = "circle"
-center_m = [0.3, 0.0, 1.0]
-radius_m = 0.5
-rev_per_s = 0.08333333333333333
-duration_s = 3.0
-""")
-
-
 # ---------------------------------------------------------------------------------------------
-def test_bench_command_flies_the_mission_and_its_log_reads_back(tmp_path, cli_process):
-    mission = tmp_path / "bench_short.toml"
-    mission.write_text(SHORT_BENCH_MISSION)
-    p = cli_process("bench", str(mission), "--log-dir", str(tmp_path), log_name="out.txt")
-    rc = p.wait(200)
-    text = p.text()
-    pids = [int(x) for x in re.findall(r"(?:sim|bridge) pid (\d+)", text)]
-    assert len(pids) == 2, text
-    _assert_none_left(pids)
-    if rc != 0:
-        _skip_if_swamped(text.splitlines(), f"the mission did not complete (exit {rc})")
-    assert rc == 0, text[-4000:]
-    assert "mission COMPLETED" in text and "check" in text and "feasibility" in text
-    logs = list(tmp_path.glob("bench-*/*.mcap"))
-    assert len(logs) == 1 and f"flight log {logs[0]}" in text
-    # the mcap package's own reader: every message of every channel decodes
-    topics = {}
-    with open(logs[0], "rb") as fh:
-        for schema, channel, message in make_reader(fh).iter_messages():
-            topics[channel.topic] = topics.get(channel.topic, 0) + 1
-            if channel.message_encoding == "json":
-                json.loads(message.data)
-    missing = CHANNELS - set(topics)
-    assert not missing, (missing, sorted(topics))
-    log = read_log(logs[0])
-    assert not log.truncated
-    phases = [r["phase"] for r in log.channels["/phase"].records]
-    for ph in ("takeoff", "liftoff", "track", "setdown", "land", "done"):
-        assert ph in phases, phases
-    # the log replays exactly: every /tick carries the capture clock offset and abort it stepped with
-    res = replay(log)
-    assert res.ticks > 1000 and res.max_abs_diff() <= REPLAY_TOLERANCE, [(c.name, c.max_abs, c.at_t_s) for c in res.channels]
-    assert res.phases_replayed == res.phases_recorded and res.action_mismatches == 0
-    assert (tmp_path.glob("bench-*/sim_stats.json"))
-
-
 def test_offboard_loss_on_the_vehicle_side_lands(bench_factory):
     bench, relay = bench_factory(relay=True)
     app = _fly(bench)

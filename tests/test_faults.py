@@ -23,7 +23,9 @@ from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, 
 from sim.bench.relays import TcpRelay, UdpRelay
 from conftest import floor_mission_toml
 
-pytestmark = pytest.mark.realtime
+#: real-time: the relays (wall-clock timeouts), the control socket and the CI subset on the bench;
+#: the injectors, the verdicts and the command's refusals run with the simulated-time tests
+realtime = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[1]
 #: see tests/test_soak.py: a machine this busy cannot fly the real-time bench reliably
@@ -128,6 +130,7 @@ def test_plant_faults_change_the_simulators_parameters_and_the_truth_track():
     assert [r[0] for r in fig["truth"]] == [0.0, 1.0, 2.0, 5.0] and len(fig["truth_columns"]) == len(fig["truth"][0])
 
 
+@realtime
 def test_fault_control_socket_answers():
     inj = FaultInjector(_FakeSim())
     ctl = FaultControl(inj).start()
@@ -140,6 +143,7 @@ def test_fault_control_socket_answers():
     assert [a["fault"] for a in inj.figures()["applied"]] == ["gust"]
 
 
+@realtime
 def test_relays_drop_and_cut():
     # UDP: 50 % loss drops about half; cut drops all
     sink = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -234,6 +238,7 @@ def test_cli_list_only_and_bad_names():
 
 
 # ---------------------------------------------------------------------------------------------
+@realtime
 @pytest.mark.timeout(300)
 @pytest.mark.parametrize("name", campaign.CI_SUBSET)
 def test_ci_subset_on_the_bench(name, tmp_path):

@@ -17,7 +17,6 @@ from app.plumbing.jsonsafe import json_safe  # noqa: E402
 from app.plumbing.net import free_local_port  # noqa: E402
 from sim.scenarios.montecarlo import run_montecarlo  # noqa: E402
 
-pytestmark = pytest.mark.realtime
 
 REPO = Path(__file__).resolve().parents[1]
 SHORT_HOVER = """
@@ -53,6 +52,13 @@ def _env():
 
 
 def _stop(procs):
+    """The workers first (they close at once while their scheduler is there to take their
+    leave), then the scheduler."""
+    _terminate(procs[1:])
+    _terminate(procs[:1])
+
+
+def _terminate(procs):
     for p in procs:
         if p.poll() is None:
             p.terminate()
@@ -104,6 +110,7 @@ def short_hover(tmp_path):
     return str(p)
 
 
+@pytest.mark.realtime     # the cluster's processes
 def test_cluster_campaign_equals_the_local_one(cluster, short_hover, tmp_path):
     local = run_montecarlo(short_hover, runs=3, seed=11, duration_s=5.0, progress=False)
     out = tmp_path / "mc.json"
@@ -124,6 +131,7 @@ def test_cluster_campaign_equals_the_local_one(cluster, short_hover, tmp_path):
         assert _same(remote[k], local_j[k]), k
 
 
+@pytest.mark.realtime
 def test_cluster_has_two_worker_processes(cluster):
     # two separate worker processes, neither of them this one
     from distributed import Client
@@ -134,6 +142,7 @@ def test_cluster_has_two_worker_processes(cluster):
     assert len(pids) == 2 and os.getpid() not in pids
 
 
+# no cluster, no real-time process: one-line refusals of the command, with the simulated-time tests
 def test_cluster_address_errors_are_one_line_exit_2(short_hover):
     dead = f"tcp://127.0.0.1:{free_local_port()}"
     for addr, needle in (("nonsense", "not a scheduler address"), (dead, "no Dask scheduler answers")):

@@ -131,9 +131,9 @@ class Bench:
             self.sim.wait_ready()
             self.bridge = Proc("bridge", "--qtm", f"127.0.0.1:{qtm_port}", "--body", "vehicle=vehicle",
                                "--body", "load=load", "--listen", f"tcp/127.0.0.1:{self.zenoh_port}",
-                               "--prefix", self.prefix, "--status-period", "0.5", ready="frames on")
+                               "--prefix", self.prefix, "--status-period", "0.5", ready="[bridge] streaming")
             self.procs.append(self.bridge)
-            time.sleep(1.0)
+            self.bridge.wait_ready()    # its first status line with frames streaming
 
     def stop(self):
         for p in reversed(self.procs):

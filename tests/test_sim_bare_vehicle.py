@@ -17,8 +17,6 @@ from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 
-pytestmark = pytest.mark.realtime
-
 BARE = {"load": {"enabled": False}}
 
 
@@ -114,6 +112,7 @@ def test_mocap_model_of_a_bare_vehicle_has_the_vehicle_body_only():
         MocapModel(p.mocap).poll(sim.state)
 
 
+@pytest.mark.realtime     # `slung sim` and its QTM server in real time (the others are simulated time)
 def test_slung_sim_serves_a_bare_vehicle_over_the_qtm_protocol():
     """``slung sim --param load.enabled=false --mocap qtm``: QTM's parameters list the vehicle
     as the only 6D body and no 3D labels; the real qtm-rt client streams its pose."""

@@ -1,31 +1,50 @@
-"""`slung soak --minutes 1` on the real bench (three processes): the figures it reports are
-there and consistent, and its bounds hold for a one-minute hold."""
+"""`slung soak --minutes 1` on the real bench (three processes), as a user runs it: the figures it
+reports are there and consistent, its bounds hold for a one-minute hold (memory growth of every
+process, loop-timing drift, a complete log), and the flight log of that nominal floor-to-floor
+flight has every channel, decodes with the mcap package's own reader and replays exactly.
+
+Part of `make test` (marker ``soak``): the Makefile runs it alone after the other real-time
+tests and the simulated-time part, so the timing bound is judged on an otherwise idle machine.
+`pytest -m "not soak"` leaves it out."""
 
 from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import pytest
+from mcap.reader import make_reader
 
-pytestmark = pytest.mark.realtime
+from app.flightlog import read_log
+from app.flightlog.replay import REPLAY_TOLERANCE, replay
+
+pytestmark = [pytest.mark.realtime, pytest.mark.soak]
 
 SWAMPED_MISS_PCT = 2.0
 #: a 1-minute load average above this per core: the processes wait for a CPU for tens of ms, and
 #: the flight code's 0.1 s vehicle-pose timeout trips on mocap frames that arrive late
 SWAMPED_LOAD_PER_CORE = 2.0
+#: channels every flight log of a bench flight with a load has
+CHANNELS = {"/mocap/frames", "/tick", "/estimate", "/reference", "/controller", "/setpoint", "/phase", "/events",
+            "/tf", "/scene", "/path/reference", "/path/load", "/metadata", "/telemetry/vehicle",
+            "/telemetry/loop", "/telemetry/mocap_clock"}
 
 
 @pytest.mark.timeout(300)
-# A minute of real time: opt-in, so `make test` keeps its time budget (SLUNG_SOAK=1 runs it).
-# The cause it found (b_hat running away in a real-time hold) is also caught in simulated time by
-# tests/test_attitude_telemetry_latency.py::test_soak_hold_on_mocap_attitude_with_setpoint_delay_keeps_b_hat.
-@pytest.mark.skipif(os.environ.get("SLUNG_SOAK") != "1", reason="the one-minute real-time soak: SLUNG_SOAK=1 runs it")
+# The cause this soak found (b_hat running away in a real-time hold) is also caught in simulated
+# time by tests/test_attitude_telemetry_latency.py::test_soak_hold_on_mocap_attitude_with_setpoint_delay_keeps_b_hat.
 def test_soak_one_minute(tmp_path, cli_process):
     out = tmp_path / "soak.json"
     p = cli_process("soak", "--minutes", "1", "--json", str(out), "--log-dir", str(tmp_path))
-    p.wait(280)
-    text = p.text()
+    rc = p.wait(280)
+    check_soak_run(tmp_path, p.text(), rc)
+
+
+def check_soak_run(log_dir: Path, text: str, rc: int) -> None:
+    """The checks of one `slung soak --minutes 1 --json LOG_DIR/soak.json --log-dir LOG_DIR` that
+    ended with exit code ``rc`` and printed ``text``."""
+    out = log_dir / "soak.json"
     assert out.is_file(), text[-3000:]
     r = json.loads(out.read_text())
     load_per_core = os.getloadavg()[0] / (os.cpu_count() or 1)
@@ -35,7 +54,7 @@ def test_soak_one_minute(tmp_path, cli_process):
                     f"{r.get('sim_deadline_miss_pct') or 0.0:.1f} % of its deadlines, load average "
                     f"{load_per_core:.1f} per core; {text.strip().splitlines()[-1]}")
     assert r["app_exit_code"] == 0, text[-3000:]          # the hold was flown and the mission completed
-    assert p.returncode == (0 if r["passed"] else 1), text[-3000:]
+    assert rc == (0 if r["passed"] else 1), text[-3000:]
     assert ("slung soak: PASS" in text) == r["passed"]
     for name in ("sim", "bridge", "app"):
         m = r["memory"][name]
@@ -48,6 +67,31 @@ def test_soak_one_minute(tmp_path, cli_process):
     lg = r["log"]
     assert lg["complete"] and lg["duration_s"] > 60.0 and lg["size_mb"] > 1.0
     assert abs(lg["write_rate_kb_s"] - lg["size_mb"] * 1e3 / lg["duration_s"]) < 1e-6
+
+    # the flight log of this nominal flight: every channel, every message decodes with the mcap
+    # package's own reader, every phase of a floor-to-floor flight in order, and it replays exactly
+    # (every /tick carries the capture clock offset and abort it stepped with)
+    logs = list(log_dir.glob("soak-*/*.mcap"))
+    assert len(logs) == 1 and logs[0].resolve() == Path(lg["path"]).resolve(), (logs, lg["path"])
+    topics: dict[str, int] = {}
+    with open(logs[0], "rb") as fh:
+        for schema, channel, message in make_reader(fh).iter_messages():
+            topics[channel.topic] = topics.get(channel.topic, 0) + 1
+            if channel.message_encoding == "json":
+                json.loads(message.data)
+    missing = CHANNELS - set(topics)
+    assert not missing, (missing, sorted(topics))
+    log = read_log(logs[0])
+    assert not log.truncated and log.message_count == sum(topics.values())
+    phases = [rec["phase"] for rec in log.channels["/phase"].records]
+    nominal = ["takeoff", "liftoff", "track", "setdown", "land", "done"]
+    assert [ph for ph in phases if ph in nominal] == nominal, phases
+    assert not any(ph.startswith("failsafe") or ph == "hold" for ph in phases), phases
+    res = replay(log)
+    assert res.ticks > 250 * 60 and res.max_abs_diff() <= REPLAY_TOLERANCE, \
+        [(c.name, c.max_abs, c.at_t_s) for c in res.channels]
+    assert res.phases_replayed == res.phases_recorded and res.action_mismatches == 0
+
     # the bounds: the simulator and the bridge hold them; loop timing does not degrade
     assert r["memory"]["sim"]["passed"] and r["memory"]["bridge"]["passed"], r["memory"]
     assert t["passed"] and t["p99_growth_ms"] < 1.0, t
