@@ -41,11 +41,21 @@ LOOPBACK_ZENOH_JSON5 = """{
 REALTIME_FIXTURES = frozenset({"cli_process", "zenoh_pair"})
 
 
+#: Test files that fly whole benches (simulator, bridge and app processes): run after the other
+#: tests of a session. In `make test` the real-time part then flies them minutes in, when the
+#: simulated-time part beside it has compiled the numba kernels into the cache (a fresh clone
+#: has none) and is ending, rather than compiling them itself in its first flights at normal
+#: priority; the order of everything else is unchanged.
+FLIGHT_FILES = ("test_bare_flight.py", "test_bench_e2e.py", "test_faults.py", "test_runtime_flight.py",
+                "test_soak.py")
+
+
 @pytest.hookimpl(tryfirst=True)     # before ``-m`` selects on the markers
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if REALTIME_FIXTURES.intersection(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.realtime)
+    items.sort(key=lambda item: item.path.name in FLIGHT_FILES)     # stable: the order otherwise kept
 
 
 @pytest.fixture(scope="module")
