@@ -115,6 +115,31 @@ def test_sim_speed_scales_simulated_time_and_duration_stops_it(tmp_path):
     assert 1.5 < fig["sim_time_s"] <= 3.0 + 0.02
 
 
+def test_physics_thread_duration_ends_it_by_itself_without_extra_ticks():
+    """The --duration end is the physics thread's own: no tick due after its start plus the
+    duration runs, however late the caller looks; a stall there (a busy tick) loses ticks."""
+    from sim.bench.realtime import PhysicsThread
+
+    ticks = []
+
+    def tick(dt):
+        ticks.append(time.monotonic_ns())
+        if len(ticks) == 20:
+            time.sleep(0.03)  # a 30 ms stall: its ticks are lost, not added at the end
+
+    ph = PhysicsThread(tick, 0.004, speed=2.0, duration_s=0.3).start()
+    deadline = time.monotonic() + 10.0
+    while ph.alive and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not ph.alive and ph.ended and ph.error is None
+    t0 = ph.schedule.t0_ns
+    # 0.3 s at 2 ms a tick: at most 150 ticks, every one started before the end
+    assert 100 <= len(ticks) <= 150 and ticks[-1] - t0 < 0.3e9 + 5e6
+    assert ph.schedule.stats.misses > 0  # the stall was booked
+    with pytest.raises(ValueError, match="duration_s"):
+        PhysicsThread(tick, 0.004, duration_s=-1.0)
+
+
 def test_sim_rejects_bad_options_with_a_reason():
     r = subprocess.run([sys.executable, "-m", "app.cli", "sim", "--param", "load.mass_kg=-1", "--mocap", "none"],
                        cwd=str(REPO), capture_output=True, text=True, timeout=30)

@@ -160,21 +160,21 @@ def run(args: argparse.Namespace) -> int:
         # arrives while the physics thread computes waits at most about that long.
         sys.setswitchinterval(0.0005)
         log("slung sim: running (Ctrl-C stops)")
-        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+        # --duration: the physics thread ends by itself --duration wall seconds after its start
         next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
         rc = 0
         while not stop.is_set():
             now = time.monotonic()
-            if now >= t_end:
-                break
             if not rt.physics.alive:
+                if rt.physics.ended:
+                    break
                 print(f"slung sim: physics stopped: {rt.physics.error!r}", file=sys.stderr)
                 rc = 1
                 break
             if now >= next_status:
                 next_status += args.status_period
                 log(_status_line(rt))
-            stop.wait(min(0.1, max(0.0, min(t_end, next_status) - now)))
+            stop.wait(min(0.02 if args.duration > 0 else 0.1, max(0.0, next_status - now)))
         rt.stop()
         fig = rt.figures()
         if args.stats_setpoint_times:

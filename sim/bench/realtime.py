@@ -8,6 +8,7 @@ hold the physics up for longer than a short lock.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from typing import Callable
@@ -26,7 +27,7 @@ class PhysicsThread:
     """
 
     def __init__(self, tick: Callable[[float], object], dt_sim_s: float, speed: float = 1.0, name: str = "physics",
-                 rt_priority: int = 0, spin_ns: int = 0):
+                 rt_priority: int = 0, spin_ns: int = 0, duration_s: float = 0.0):
         if not dt_sim_s > 0.0:
             raise ValueError(f"dt_sim_s must be > 0, got {dt_sim_s}")
         if not speed > 0.0:
@@ -42,6 +43,13 @@ class PhysicsThread:
         #: needs no sub-0.1 ms wake-up, and a spinning Python thread burns a core's CPU and
         #: holds the GIL from the MAVLink and mocap threads meanwhile
         self.spin_ns = int(spin_ns)
+        if not (math.isfinite(duration_s) and duration_s >= 0.0):
+            raise ValueError(f"duration_s must be finite and >= 0, got {duration_s}")
+        #: > 0: the loop ends by itself before the first tick due ``duration_s`` wall seconds
+        #: after its start (a stalled machine loses ticks in that time, never adds any)
+        self.duration_s = float(duration_s)
+        #: True once the loop ended because its duration was over (not stopped, no error)
+        self.ended = False
         #: what became of the rt_priority request ("off", "SCHED_FIFO N", or the OS's refusal)
         self.rt_status = "off"
         #: (time.monotonic_ns() at the end of the tick, misses booked by it) for each tick that
@@ -75,8 +83,12 @@ class PhysicsThread:
         sch = self.schedule
         st = sch.stats
         seen = 0
+        end_ns = sch.t0_ns + int(round(self.duration_s * 1e9)) if self.duration_s > 0 else None
         try:
             while not self._stop.is_set():
+                if end_ns is not None and sch.due_ns() >= end_ns:
+                    self.ended = True
+                    break
                 sch.wait()
                 self._tick(self.dt_sim_s)
                 sch.done()

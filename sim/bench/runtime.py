@@ -176,7 +176,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         peer_opts["allowed_sysids"] = tuple(allow)
     ep_config = EndpointConfig(bind_host=bind[0], bind_port=bind[1], targets=tuple(targets), **peer_opts)
     endpoint = MavlinkEndpoint(vehicle, ep_config)
-    physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority)
+    physics = PhysicsThread(vehicle.tick, steps * sim_params.dt_s, speed=args.speed, rt_priority=args.rt_priority,
+                            duration_s=getattr(args, "duration", 0.0) or 0.0)
     rt = SimRuntime(vehicle=vehicle, endpoint=endpoint, physics=physics)
     try:
         endpoint.start()
