@@ -69,34 +69,19 @@ def record_ticks(name: str, duration_s: float | None = None, controller: str = "
     return sc.mission, cfg, inputs, res.commands
 
 
-def replay(mission, config, inputs, timer=None, cpu_timer=None):
-    """Step a fresh flight computer through ``inputs``; returns the commands (and, with
-    ``timer`` a list, appends each step's wall time [ns] to it, and to ``cpu_timer`` the
-    thread's CPU time [ns], which a loaded machine's preemptions do not inflate)."""
+def replay(mission, config, inputs):
+    """Step a fresh flight computer through ``inputs``; returns the commands (untimed: the
+    equivalence check and the warm-up; :func:`timed_replay` times the steps)."""
     from app.core.flight import make_flight_computer
 
     fc = make_flight_computer(mission, config)
-    out = []
-    if timer is None:
-        for now_s, frames, status, abort in inputs:
-            out.append(fc.step(now_s, frames, status, abort))
-        return out
-    clock, cpu = time.perf_counter_ns, time.thread_time_ns
-    cpu_timer = [] if cpu_timer is None else cpu_timer
-    for now_s, frames, status, abort in inputs:
-        c0 = cpu()
-        t0 = clock()
-        cmd = fc.step(now_s, frames, status, abort)
-        t1 = clock()
-        cpu_timer.append(cpu() - c0)
-        timer.append(t1 - t0)
-        out.append(cmd)
-    return out
+    return [fc.step(now_s, frames, status, abort) for now_s, frames, status, abort in inputs]
 
 
 def timed_replay(mission, config, inputs, timer: list, cpu_timer: list, gc_counts: list | None = None) -> np.ndarray:
-    """Like :func:`replay` with timers, under the app's collector conditions (module
-    docstring): returns the :func:`command_array` of the commands; adds the collections per
+    """:func:`replay` with each step's wall time [ns] appended to ``timer`` and the thread's
+    CPU time [ns] (which a loaded machine's preemptions do not inflate) to ``cpu_timer``,
+    under the app's collector conditions (module docstring): returns the :func:`command_array` of the commands; adds the collections per
     generation during the steps to ``gc_counts`` (3 ints)."""
     from app.core.flight import make_flight_computer
     from app.plumbing.gc_watch import freeze_startup_objects

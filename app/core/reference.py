@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.validation import check_number, check_vector
+from app.core.lazy_fields import vector_field
 
 _ZERO3 = np.zeros(3)
 _ZERO3.setflags(write=False)
@@ -79,14 +80,8 @@ class RefSample:
         return tuple(out)
 
     def __getattr__(self, name: str):
-        # only called when ``name`` is not in the instance's __dict__: a sample made by
-        # from_floats makes each field from its floats when first read
-        i = _REF_FIELDS.get(name)
-        f = self.__dict__.get("_floats") if i is not None else None
-        if f is None:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        a = self.__dict__[name] = np.array(f[i:i + 3])
-        return a
+        # only for names not in the instance's __dict__: a 3-vector field made when first read
+        return vector_field(self, name, _REF_FIELDS)
 
 
 #: the fields of :class:`RefSample` and where each starts in :meth:`RefSample.floats`

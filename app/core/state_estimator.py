@@ -89,6 +89,7 @@ from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
 from app.core.thrust_model import norm_to_force
 from app.core.validation import all_finite, check_number
+from app.core.lazy_fields import vector_field
 
 
 @dataclass(frozen=True)
@@ -350,15 +351,8 @@ class StateEstimate:
         return self.vehicle_ok and self.load_ok
 
     def __getattr__(self, name: str):
-        # only called when ``name`` is not in the instance's __dict__: an estimate of
-        # StateEstimator.estimate makes each 3-vector field from its floats when first read
-        # (most ticks read only a few of them; the flight code reads the floats)
-        i = _VECTOR_FIELDS.get(name)
-        f = self.__dict__.get("_floats") if i is not None else None
-        if f is None:
-            raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
-        a = self.__dict__[name] = np.array(f[i:i + 3])
-        return a
+        # only for names not in the instance's __dict__: a 3-vector field made when first read
+        return vector_field(self, name, _VECTOR_FIELDS)
 
 
 #: the 3-vector fields of :class:`StateEstimate` and where each starts in :func:`estimate_floats`
