@@ -265,6 +265,8 @@ def test_check_simulate_review_replay_of_the_bare_example(tmp_path):
     assert "no load (a bare vehicle)" in rev.stdout and "load tracking error" not in rev.stdout
     assert "vehicle tracking error |P_hat - P*| per phase" in rev.stdout
     _check_vehicle_tracking(log, rev.stdout)
+    from app.flightlog import read_log
+    assert read_log(log).metadata["slung"]["simulation"]["controller"] == BARE_CONTROLLER
     rep = _cli("replay", str(log))
     assert rep.returncode == 0, rep.stdout + rep.stderr
     assert "IDENTICAL" in rep.stdout and "phases: the same sequence at the same ticks" in rep.stdout

@@ -103,12 +103,15 @@ def _fly(sc, controller: str, args) -> dict:
 def _fly_logged(sc, controller: str, args) -> dict:
     """One run with its MCAP flight log: the configuration the flight code flew with, the
     scenario's source tables, and every tick, event and telemetry message on the simulated clock."""
+    from app.core.bare_flight import BARE_CONTROLLER
     from app.flightlog import FlightRecorder, flight_metadata
     from sim.scenarios.runner import flight_config_for, run_scenario
 
     cfg = flight_config_for(sc, controller)
     meta = flight_metadata(cfg, sc.mission, mission_source=sc.source, clock="simulated",
-                           extra={"simulation": {"scenario": sc.name, "controller": controller, "seed": args.seed,
+                           extra={"simulation": {"scenario": sc.name,
+                                                 "controller": controller if sc.sim.load.enabled else BARE_CONTROLLER,
+                                                 "seed": args.seed,
                                                  "control_rate_hz": sc.control_rate_hz, "abort_at_s": args.abort_at}})
     path = Path(args.log)
     if path.parent != Path(""):
