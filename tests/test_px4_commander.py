@@ -16,6 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat, rotmat_from_euler_zyx, rotmat_to_quat
 from sim.px4 import commander as C
+from sim.px4.ekf2_fusion import VISION_TIMEOUT_S
 from sim.px4 import params as P
 from sim.px4.position_control import NedState, PositionController, PosSetpoint, attitude_from_thrust_dir, attitude_rates
 
@@ -35,9 +36,17 @@ def stream(cmd: C.Commander, t0: float, t1: float, hz: float = 50.0, **kw):
         t += 1.0 / hz
 
 
+def commander(store: P.ParamStore | None = None) -> C.Commander:
+    """A commander of a lab that has set a global origin (PX4's Hold, the boot mode here, needs
+    a global position: tests/test_px4_ekf2_lab.py covers a lab without one)."""
+    cmd = C.Commander(store if store is not None else P.ParamStore())
+    cmd.set_global_origin()
+    return cmd
+
+
 def armed_commander(store: P.ParamStore | None = None) -> C.Commander:
     """A commander with a vision estimate at t = 0, one step on the ground, then armed."""
-    cmd = C.Commander(store if store is not None else P.ParamStore())
+    cmd = commander(store)
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
     assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED
@@ -82,7 +91,7 @@ def test_battery_remaining_is_linear_per_cell():
 
 # ---------------------------------------------------------------------------- modes and arming
 def test_mode_encoding_matches_px4():
-    cmd = C.Commander(P.ParamStore())
+    cmd = commander()
     assert cmd.nav == C.NavState.HOLD
     assert cmd.custom_mode == (3 << 24) | (4 << 16)
     assert cmd.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -90,11 +99,13 @@ def test_mode_encoding_matches_px4():
 
 
 def test_arming_refused_without_vision_with_reason_and_allowed_with_it():
-    cmd = C.Commander(P.ParamStore())
+    cmd = commander()
     cmd.step(0.004, view(0.0))
     r = cmd.arm()
-    assert r.result == mavlink.MAV_RESULT_DENIED and "position estimate" in r.text
-    assert any("position estimate" in t for _, t in cmd.pop_status_texts())
+    texts = [t for _, t in cmd.pop_status_texts()]
+    # no vision: no heading (the vision-only lab profile has no magnetometer), no position for Hold
+    assert r.result == mavlink.MAV_RESULT_DENIED and r.text == "Preflight Fail: heading estimate not stable"
+    assert "Arming denied: Hold needs a global position" in texts
     assert not cmd.armed
     cmd.on_vision(0.01)
     cmd.step(0.004, view(0.02))
@@ -103,7 +114,7 @@ def test_arming_refused_without_vision_with_reason_and_allowed_with_it():
 
 
 def test_arming_refused_on_low_battery_and_when_tilted_force_arm_skips_checks():
-    cmd = C.Commander(P.ParamStore())
+    cmd = commander()
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0, batt=3 * 3.55))
     assert "battery" in cmd.arm().text
@@ -119,13 +130,15 @@ def test_offboard_available_while_the_last_setpoint_is_younger_than_com_of_loss_
     minimum stream age (a 1.0 s pre-stream, or even one setpoint, is enough)."""
     store = P.ParamStore()
     loss_t = store.get("COM_OF_LOSS_T")
-    cmd = C.Commander(store)
+    cmd = commander(store)
+    cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
     set_offboard = (1.0, float(C.MainMode.OFFBOARD), 0.0)
     set_hold = (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LOITER))
     assert cmd.handle_command(0.0, mavlink.MAV_CMD_DO_SET_MODE, set_offboard).result == mavlink.MAV_RESULT_DENIED
     assert any("no setpoint stream" in t for _, t in cmd.pop_status_texts())
     cmd.on_attitude_target(target(0.0))
+    cmd.on_vision(loss_t - 0.02)
     cmd.step(0.004, view(loss_t - 0.01))
     assert cmd.offboard_available()
     assert cmd.handle_command(loss_t - 0.01, mavlink.MAV_CMD_DO_SET_MODE, set_offboard).result == mavlink.MAV_RESULT_ACCEPTED
@@ -166,7 +179,7 @@ def test_land_descent_speed_profile_is_px4s():
     store = P.ParamStore()
     assert store.get("MPC_LAND_SPEED") == 0.7 and store.get("MPC_Z_V_AUTO_DN") == 1.5
     assert store.get("MPC_LAND_ALT1") == 10.0 and store.get("MPC_LAND_ALT2") == 5.0
-    cmd = C.Commander(store)
+    cmd = commander(store)
     for h, v in ((0.0, 0.7), (1.0, 0.7), (5.0, 0.7), (7.5, 1.1), (10.0, 1.5), (30.0, 1.5)):
         assert cmd.land_speed_m_s(h) == pytest.approx(v, abs=1e-12), h
     # ALT1 below ALT2: PX4 raises ALT1 to ALT2 (a step at ALT2)
@@ -323,7 +336,7 @@ def test_vision_loss_in_hold_lands_but_not_in_offboard_body_rates():
     cmd.step(0.004, view(0.1, z_ned=-1.0, on_ground=False))
     cmd.step(0.004, view(0.104, z_ned=-1.0, on_ground=False))
     assert cmd.nav == C.NavState.HOLD
-    cmd.step(0.004, view(0.1 + C.VISION_TIMEOUT_S + 0.01, z_ned=-1.0, on_ground=False))
+    cmd.step(0.004, view(0.1 + VISION_TIMEOUT_S + 0.01, z_ned=-1.0, on_ground=False))
     assert cmd.nav == C.NavState.LAND
     assert any("no position estimate" in t for _, t in cmd.pop_status_texts())
     # OFFBOARD with body rates needs no position: vision loss changes nothing there.
@@ -350,7 +363,7 @@ def test_offboard_attitude_setpoint_turns_into_rates_towards_it():
 
 
 def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
-    cmd = C.Commander(P.ParamStore())
+    cmd = commander()
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
     assert cmd.handle_command(0.0, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (math.nan, 0.0)).result == mavlink.MAV_RESULT_DENIED
@@ -373,7 +386,7 @@ def test_non_finite_setpoints_and_commands_are_rejected_not_flown():
 def test_arm_disarm_with_param1_other_than_0_or_1_is_denied_with_a_reason(param1):
     """PX4 arms only for param1 = 1 and disarms only for 0; anything else (NaN, 5, 0.5) is
     'Unsupported ARM_DISARM param', denied and announced, the vehicle's state unchanged."""
-    cmd = C.Commander(P.ParamStore())
+    cmd = commander()
     cmd.on_vision(0.0)
     cmd.step(0.004, view(0.0))
     assert not cmd.prearm_failures()  # param1 = 1 would arm now

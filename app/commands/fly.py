@@ -92,6 +92,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                    help="floor: vehicle landed, load on the floor (default); hanging: in hover with the load hanging")
     f.add_argument("--setdown", metavar="X,Y", default=None,
                    help="where the load is put down, world x,y [m] (default: the config's, else 0,0)")
+    f.add_argument("--set-px4-params", action="store_true",
+                   help="set PX4's EKF2 parameters of the vision-only lab profile where they differ (shown before "
+                        "and after; those PX4 applies after a reboot refuse this run: reboot and fly again)")
     f.add_argument("--yes", action="store_true", help="arm without asking (the pre-flight report is still printed)")
     o = parser.add_argument_group("output")
     o.add_argument("--log-dir", default="flight_logs", metavar="DIR", help="where the MCAP flight log goes (default %(default)s)")
@@ -621,6 +624,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         runtime = replace(runtime, tick_on_frame=False)
     if getattr(args, "rt_priority", 0):
         runtime = replace(runtime, rt_priority=args.rt_priority)
+    if getattr(args, "set_px4_params", False):
+        runtime = replace(runtime, set_px4_params=True)
     if getattr(args, "autopilot_sysid", None) is not None:
         runtime = replace(runtime, autopilot_sysid=args.autopilot_sysid)
     stall = getattr(args, "test_stall_on_sigusr1", None)

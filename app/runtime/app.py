@@ -44,6 +44,7 @@ import numpy as np
 
 from app.core.flight_config import FlightConfig
 from app.core.flight import FlightComputer, make_flight_computer
+from app.core import px4_lab
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
@@ -94,6 +95,9 @@ class RuntimeConfig:
     offboard_loss_action: COM_OBL_RC_ACT wanted on the vehicle: 4 Land or 5 Hold (PX4 ships
         0 = Position, which needs a position estimate a mocap-only vehicle loses with mocap).
     set_params: set the two parameters above when they differ (False: refuse instead).
+    set_px4_params: set the EKF2 parameters of the vision-only lab profile
+        (:data:`app.core.px4_lab.LAB_PROFILE`) where PX4's differ; False (default): a misfit is
+        named and refused. Those PX4 applies only after a reboot refuse this run after setting.
     kill_confirm_s: validity of a kill confirmation code [s].
     status_hz: rate of the ``on_status`` callback [Hz].
     connect_timeout_s: wait for the autopilot, its health and the first mocap frames [s].
@@ -125,6 +129,7 @@ class RuntimeConfig:
     offboard_loss_timeout_s: float = 1.0
     offboard_loss_action: int = 4
     set_params: bool = True
+    set_px4_params: bool = False
     kill_confirm_s: float = 10.0
     status_hz: float = 5.0
     connect_timeout_s: float = 20.0
@@ -257,6 +262,7 @@ class FlightApp:
         self.loop: RealtimeLoop | None = None
         self.supervisor: Supervisor | None = None
         self.report: PreflightReport | None = None
+        self.mocap_latency_ms = math.nan
         self._tasks: list[asyncio.Task] = []
         self._pending_interrupts = 0
         self._closed = False
@@ -304,8 +310,13 @@ class FlightApp:
         while self.mocap.last_frame is None and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
         n0 = self.mocap.stats().accepted
-        await asyncio.sleep(1.0)
+        ages = []
+        for _ in range(20):
+            await asyncio.sleep(0.05)
+            ages.append(self.mocap.newest_age_s(time.monotonic_ns()))
         rate = self.mocap.stats().accepted - n0
+        #: capture -> app latency [ms]: the youngest the newest frame was (sampled at 20 Hz)
+        self.mocap_latency_ms = min(ages) * 1e3 if ages and math.isfinite(min(ages)) else math.nan
         f = self.mocap.last_frame
         ok_rate = rate >= 50
         rows.append(("mocap", f"{rate} frames/s on {self.mocap.key}, clock offset "
@@ -324,11 +335,7 @@ class FlightApp:
                                            "NOT tracked" if b is not None else "not in the frames"), ok))
             if not ok:
                 reasons.append(f"mocap: {role} not tracked")
-        armable = await self.link.wait_armable(min(rt.connect_timeout_s, 10.0))
-        rows.append(("armable", "yes (vision fused)" if armable else
-                     f"no: {self.link.info.last_status_text or 'the autopilot reports not armable'}", armable))
-        if not armable:
-            reasons.append(f"vehicle not armable: {self.link.info.last_status_text or 'no reason given'}")
+        await self._px4_checks(rows, reasons, f)
         i = self.link.info
         rows.append(("battery", f"{i.battery_v:.2f} V, {i.battery_pct:.0f} %" if math.isfinite(i.battery_v) else "unknown",
                      True))
@@ -349,6 +356,94 @@ class FlightApp:
         self._event("preflight", "ok" if self.report.ok else "refused: " + "; ".join(reasons),
                     "info" if self.report.ok else "error")
         return self.report
+
+    async def _px4_checks(self, rows: list, reasons: list, frame) -> None:
+        """The pre-flight's PX4 rows, read from PX4: the lab profile's EKF2 parameters (set on
+        request), what EKF2 says it fuses, PX4's pose against the mocap pose, and whether PX4
+        would arm, with its own reasons. See :mod:`app.core.px4_lab`."""
+        link, rt = self.link, self.runtime
+        t0 = time.monotonic_ns()
+        # the mode is known from the first HEARTBEAT; a PX4 left in OFFBOARD by the last flight
+        # needs the offboard signal before its arming checks mean anything
+        t_end = time.monotonic() + 3.0
+        while link.info.flight_mode == "UNKNOWN" and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        if not link.status().armed:
+            # PX4's arming checks are those of its current mode: Hold (a vision-only lab has no
+            # global position: never armable), or OFFBOARD left by the last flight (armable only
+            # with the offboard signal). Disarmed, the app puts PX4 in the mode it arms in.
+            was = link.info.flight_mode
+            link.start_keepalive()
+            await asyncio.sleep(0.3)
+            text = await link.enter_offboard_disarmed()
+            ok = text is None
+            rows.append(("px4: mode", (f"OFFBOARD (was {was}; disarmed, idle setpoints stream) so that PX4's arming "
+                                       "checks are those of the mode the app arms in") if ok else
+                         f"{was}; switching to OFFBOARD refused: {text}", ok))
+            if not ok:
+                reasons.append(f"PX4 refused OFFBOARD while disarmed: {text}")
+        # EKF2 parameters of a vision-only lab
+        lat = self.mocap_latency_ms
+        checks = px4_lab.check_profile(await link.read_params(px4_lab.LAB_PROFILE), lat)
+        need_reboot = []
+        for c in checks:
+            if c.ok or not rt.set_px4_params or not math.isfinite(c.have):
+                rows.append((f"px4: {c.name}", c.text + ("" if c.ok or rt.set_px4_params else
+                                                         " (slung fly --set-px4-params sets the lab profile)"), c.ok))
+                if not c.ok:
+                    reasons.append(f"PX4 parameter {c.name}: {c.text}")
+                continue
+            r = px4_lab.rule(c.name)
+            back = await link.set_param(c.name, r.is_int, r.want)
+            ok = back is not None and r.fits(back, lat)
+            text = (f"{r.show(back)} (was {r.show(c.have)}, set by the app)" if back is not None else
+                    f"{r.show(c.have)}: setting {r.show(r.want)} refused by PX4")
+            self._event("param", f"{c.name}: {r.show(c.have)} -> {r.show(back) if back is not None else 'refused'}",
+                        "info" if ok else "error")
+            if ok and r.reboot:
+                need_reboot.append(c.name)
+                text += ": PX4 applies it after a reboot"
+            rows.append((f"px4: {c.name}", text, ok and not r.reboot))
+            if not ok:
+                reasons.append(f"PX4 parameter {c.name}: {text}")
+        if need_reboot:
+            reasons.append(f"PX4 must reboot for {', '.join(need_reboot)} to take effect: reboot the autopilot "
+                           "(QGroundControl: Vehicle Setup > Parameters > Tools > Reboot) and run slung fly again")
+        # what EKF2 says it fuses (ESTIMATOR_STATUS, 1 Hz)
+        t_end = time.monotonic() + 2.5
+        while link.ekf_flags is None and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        if link.ekf_flags is None:
+            rows.append(("px4: EKF2", "ESTIMATOR_STATUS not received: judged by the pose comparison below", True))
+        else:
+            sol = px4_lab.EkfSolution(link.ekf_flags)
+            rows.append(("px4: EKF2", sol.describe(), sol.ok_for_lab))
+            if not sol.ok_for_lab:
+                reasons.append(f"EKF2 does not fuse the vision pose: {sol.describe()}")
+        # PX4's pose against the mocap pose: a wrong axis, frame or body name shows here
+        b = frame.body(ROLE_VEHICLE) if frame is not None else None
+        t_end = time.monotonic() + 2.0
+        while (link.px4_pos_ned_m is None or link.px4_q_ned_frd is None) and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        newest = self.mocap.last_frame.body(ROLE_VEHICLE) if self.mocap.last_frame is not None else b
+        if newest is None or not newest.tracked:
+            rows.append(("px4: vs mocap", "no mocap pose of the vehicle to compare", False))
+            reasons.append("PX4's pose could not be compared with mocap: the vehicle is not tracked")
+        elif link.px4_pos_ned_m is None or link.px4_q_ned_frd is None:
+            rows.append(("px4: vs mocap", "PX4 sent no local position or attitude", False))
+            reasons.append("PX4 sent no local position or attitude (LOCAL_POSITION_NED, ATTITUDE_QUATERNION)")
+        else:
+            ag = px4_lab.pose_agreement(link.px4_pos_ned_m, link.px4_q_ned_frd, newest.pos_world_m, newest.quat_wxyz)
+            rows.append(("px4: vs mocap", f"position {ag.pos_err_m:.3f} m, heading {ag.yaw_err_deg:+.1f} deg, tilt "
+                                          f"{ag.tilt_err_deg:.1f} deg (at most {px4_lab.POS_AGREE_M:g} m, "
+                                          f"{px4_lab.YAW_AGREE_DEG:g} deg, {px4_lab.TILT_AGREE_DEG:g} deg)", ag.ok))
+            reasons.extend(ag.problems())
+        # would PX4 arm? its own reasons when not
+        armable = await link.wait_armable(min(rt.connect_timeout_s, 10.0))
+        why = "" if armable else link.arming_reason(t0)
+        rows.append(("armable", "yes (PX4's arming checks pass)" if armable else f"no: {why}", armable))
+        if not armable:
+            reasons.append(f"PX4 would not arm: {why}")
 
     # ------------------------------------------------------------------ fly
     async def fly(self) -> FlightOutcome:

@@ -8,10 +8,16 @@ three loop-facing calls return at once:
   send) with whatever is newest when it wakes. Nothing queues up: a setpoint superseded
   before it was sent is counted (``superseded``), never sent late.
 * :meth:`post_vision` (called from the mocap thread for every accepted frame) does the same
-  for the vision pose, rate-limited to ``vision_rate_hz``: ``Mocap.set_odometry`` with
-  estimator VISION, frame LOCAL_FRD, position NED and attitude FRD -> NED through
-  :mod:`app.core.frames`, the capture time on the flight clock [us] as ``time_usec``, unknown
-  velocities NaN and ``Covariance([nan])`` (what PX4's EKF2 fuses; MAVSDK's defaults are not).
+  for the vision pose, rate-limited to ``vision_rate_hz``: ``Mocap.set_vision_position_estimate``
+  (MAVLink VISION_POSITION_ESTIMATE), position NED and the Z-Y-X angles of the attitude
+  FRD -> NED through :mod:`app.core.frames`, the capture time on the flight clock [us] as
+  ``usec`` (CLOCK_MONOTONIC, MAVSDK's clock, which PX4's timesync maps), and the mocap's
+  variances. PX4 fuses it in EKF2 with pose frame NED, which is what aligns its heading without
+  a magnetometer or GNSS (ODOMETRY in LOCAL_FRD does not; estimator MOCAP is not fused at all:
+  :mod:`app.core.px4_lab`).
+* :meth:`start_keepalive` streams an idle setpoint (zero rates, zero thrust: PX4 applies it
+  only in OFFBOARD, and disarmed it drives nothing) so that a PX4 left in OFFBOARD by the last
+  flight has the offboard signal its arming checks need.
 * :meth:`request_action` hands ARM / LAND / DISARM / HOLD to the asyncio loop, which runs the
   MAVSDK call in its thread pool and checks its result: a refusal becomes a recorder event
   with MAVSDK's result and the newest STATUSTEXT.
@@ -56,12 +62,16 @@ from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
 from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.phases import Action
+from app.core.px4_lab import euler_zyx_of_quat
 from app.plumbing.stats import Int64Ring
 from app.plumbing.threadname import name_os_thread
 from app.runtime.offboard import OffboardConfig, OffboardSequencer
 
 LOG = logging.getLogger("app.runtime.mavsdk_link")
 _RAD2DEG = 180.0 / math.pi
+#: Standard deviations sent with each vision pose: a mocap lab's (about 1 mm, 0.2 deg).
+VISION_POS_SIGMA_M = 0.001
+VISION_ANGLE_SIGMA_RAD = math.radians(0.2)
 
 
 class LinkRefused(RuntimeError):
@@ -136,6 +146,14 @@ class MavsdkLink:
         self._max_refusals = int(max_offboard_refusals)
         self._offboard_refusals = 0
         self.autopilot_version = ""
+        #: what PX4 says of its estimate and its arming checks (None until heard)
+        self.ekf_flags: int | None = None
+        self.px4_pos_ned_m: tuple[float, float, float] | None = None
+        self.px4_q_ned_frd: tuple[float, float, float, float] | None = None
+        self.arming_problems: tuple[str, ...] | None = None  # events protocol (MAVSDK Events)
+        self.can_arm_report: bool | None = None
+        self.texts: list[tuple[int, str, str]] = []  # (t_ns, severity, text), the newest 50
+        self.keepalive = False
         self._cv = threading.Condition()
         self._sp = _Mailbox()
         self._vis = _Mailbox()
@@ -194,8 +212,9 @@ class MavsdkLink:
         self.info = VehicleInfo(connected=True)
         for coro in (self._watch_armed(), self._watch_mode(), self._watch_landed(), self._watch_attitude(),
                      self._watch_battery(), self._watch_health(), self._watch_text(), self._watch_connection(),
-                     self._watch_systems()):
+                     self._watch_systems(), self._watch_position(), self._watch_arming_checks()):
             self._tasks.append(asyncio.create_task(coro))
+        self._watch_estimator_status(system)
         self._thread = threading.Thread(target=self._sender, name="mavsdk-sender", daemon=True)
         self._thread.start()
         try:
@@ -362,10 +381,19 @@ class MavsdkLink:
     # ------------------------------------------------------------------ sender thread
     def _sender(self) -> None:
         name_os_thread()
-        from mavsdk.plugins.mocap import AngularVelocityBody, Covariance, Odometry, PositionBody, Quaternion, SpeedBody
+        from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
         from mavsdk.plugins.offboard import AttitudeRate
 
-        nan = math.nan
+        # the upper triangle of the 6x6 pose covariance (x, y, z, roll, pitch, yaw), row-major:
+        # the diagonal sits at 0, 6, 11, 15, 18, 20 (PX4 reads those; it takes the larger of
+        # these and its EKF2_EVP_NOISE / EKF2_EVA_NOISE)
+        cov = [0.0] * 21
+        for i in (0, 6, 11):
+            cov[i] = VISION_POS_SIGMA_M ** 2
+        for i in (15, 18, 20):
+            cov[i] = VISION_ANGLE_SIGMA_RAD ** 2
+        self._vis_cov = Covariance(cov)
+
         c = self.counters
         while True:
             with self._cv:
@@ -392,20 +420,18 @@ class MavsdkLink:
             if vis is not None:
                 t_ns, pos_enu, q_enu_flu = vis
                 p = enu_to_ned(pos_enu)
-                q = quat_enu_flu_to_ned_frd(q_enu_flu)
-                odo = Odometry(time_usec=int(t_ns // 1000), frame_id=Odometry.MavFrame.LOCAL_FRD,
-                               position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
-                               q=Quaternion(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
-                               speed_body=SpeedBody(nan, nan, nan), angular_velocity_body=AngularVelocityBody(nan, nan, nan),
-                               pose_covariance=Covariance([nan]), velocity_covariance=Covariance([nan]),
-                               estimator_type=Odometry.MavEstimatorType.VISION, quality_percent=100)
+                roll, pitch, yaw = euler_zyx_of_quat(quat_enu_flu_to_ned_frd(q_enu_flu))
+                vpe = VisionPositionEstimate(time_usec=int(t_ns // 1000),
+                                             position_body=PositionBody(float(p[0]), float(p[1]), float(p[2])),
+                                             angle_body=AngleBody(roll, pitch, yaw), pose_covariance=self._vis_cov,
+                                             reset_counter=0)
                 try:
-                    self._mocap_sync.set_odometry(odo)
+                    self._mocap_sync.set_vision_position_estimate(vpe)
                     c.vision_sent += 1
-                except Exception as e:  # noqa: BLE001
+                except Exception as e:  # noqa: BLE001 - counted and logged, the stream goes on
                     c.vision_errors += 1
                     if c.vision_errors <= 3:
-                        LOG.warning("set_odometry failed: %s", e)
+                        LOG.warning("set_vision_position_estimate failed: %s", e)
 
     # ------------------------------------------------------------------ actions (asyncio)
     def _spawn_action(self, action: Action, why: str) -> None:
@@ -522,6 +548,7 @@ class MavsdkLink:
     async def _watch_attitude(self):
         n = 0
         async for q in self.telemetry.subscribe_attitude_quaternion():
+            self.px4_q_ned_frd = (q.w, q.x, q.y, q.z)
             q_enu = quat_ned_frd_to_enu_flu((q.w, q.x, q.y, q.z))
             # Logged, not flown: the flight computer's attitude layer closes on the mocap
             # attitude (VehicleStatus.attitude_quat_wxyz stays None). PX4's attitude arrives
@@ -550,11 +577,121 @@ class MavsdkLink:
         async for st in self.telemetry.subscribe_status_text():
             self._info_set(last_status_text=st.text)
             sev = st.type.name.lower()
+            self.texts.append((self._clock(), sev, st.text))
+            del self.texts[:-50]
             if self.recorder is not None:
                 self._tel("status_text", {"severity": sev, "text": st.text})
                 self._event("status_text", st.text,
                             "error" if sev in ("emergency", "alert", "critical", "error") else
                             "warning" if sev == "warning" else "info")
+
+    async def _watch_position(self):
+        async for pv in self.telemetry.subscribe_position_velocity_ned():
+            p = pv.position
+            self.px4_pos_ned_m = (float(p.north_m), float(p.east_m), float(p.down_m))
+
+    async def _watch_arming_checks(self):
+        """PX4's health and arming-check report (the events protocol): the problems that keep
+        the current mode from arming. An autopilot without the protocol never reports."""
+        from mavsdk.asyncio.plugins.events import EventsAsync
+
+        try:
+            self._events = EventsAsync(self.system)
+            async for rep in self._events.subscribe_health_and_arming_checks():
+                m = rep.current_mode_intention
+                self.can_arm_report = bool(m.can_arm_or_run)
+                self.arming_problems = tuple(str(pr.message) for pr in m.problems if str(pr.message))
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:  # noqa: BLE001 - optional protocol: the status texts remain
+            LOG.info("health and arming checks not available: %s", e)
+
+    def _watch_estimator_status(self, system) -> None:
+        """ESTIMATOR_STATUS (PX4 streams it at 1 Hz on an onboard link) through MAVSDK's
+        MavlinkDirect: EKF2's solution flags (:class:`app.core.px4_lab.EkfSolution`)."""
+        import json
+
+        def on_msg(msg, _ud):
+            try:
+                self.ekf_flags = int(json.loads(msg.fields_json)["flags"])
+            except (ValueError, KeyError, TypeError):
+                pass
+
+        try:
+            from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+            self._direct = MavlinkDirect(system._system)
+            self._direct.subscribe_message("ESTIMATOR_STATUS", on_msg)
+        except Exception as e:  # noqa: BLE001 - optional: the pose agreement check remains
+            LOG.info("ESTIMATOR_STATUS not subscribed: %s", e)
+
+    def start_keepalive(self) -> None:
+        """Stream an idle setpoint (MAVSDK repeats the last one at 20 Hz): see the module
+        docstring. The flight's own setpoints replace it."""
+        from mavsdk.plugins.offboard import AttitudeRate
+
+        self._offboard_sync.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))
+        self.keepalive = True
+        self._event("offboard", "idle setpoint stream started (PX4's OFFBOARD needs the offboard signal)")
+
+    async def enter_offboard_disarmed(self, timeout_s: float = 3.0) -> str | None:
+        """Disarmed, with :meth:`start_keepalive` streaming: ask for OFFBOARD and wait until
+        PX4 reports it. None when in OFFBOARD, else PX4's reason."""
+        from mavsdk.plugins.offboard import OffboardError
+
+        if self._status.armed:
+            return "the vehicle is armed"
+        t0 = self._clock()
+        if self.info.flight_mode != "OFFBOARD":
+            try:
+                await self.offboard.start()
+            except OffboardError as e:
+                return f"{self._reason(e)}; {self.arming_reason(t0)}"
+        t_end = time.monotonic() + timeout_s
+        while self.info.flight_mode != "OFFBOARD" and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        if self.info.flight_mode != "OFFBOARD":
+            return f"PX4 still reports {self.info.flight_mode}"
+        self._event("mode", "OFFBOARD while disarmed (pre-flight: PX4's arming checks of the mode the app arms in)")
+        return None
+
+    async def read_params(self, rules) -> dict[str, float]:
+        """PX4's values of ``rules`` (objects with ``name`` and ``is_int``); unreadable ones left out."""
+        from mavsdk.plugins.param import ParamError
+
+        out = {}
+        for r in rules:
+            try:
+                out[r.name] = float(await (self.param.get_param_int if r.is_int else self.param.get_param_float)(r.name))
+            except ParamError:
+                pass
+        return out
+
+    async def set_param(self, name: str, is_int: bool, value: float) -> float | None:
+        """Set one parameter and read it back (None: refused or not readable)."""
+        from mavsdk.plugins.param import ParamError
+
+        try:
+            if is_int:
+                await self.param.set_param_int(name, int(value))
+                return float(await self.param.get_param_int(name))
+            await self.param.set_param_float(name, float(value))
+            return float(await self.param.get_param_float(name))
+        except ParamError:
+            return None
+
+    def arming_reason(self, since_ns: int = 0) -> str:
+        """Why PX4 will not arm, in PX4's own words: its arming-check report (events protocol)
+        when it sends one, else the failing checks among its status texts since ``since_ns``."""
+        if self.arming_problems:
+            return "; ".join(self.arming_problems)
+        keys = ("preflight fail", "arming denied", "not available", "not possible", "fail", "denied", "reject")
+        hits = []
+        for t, sev, text in self.texts:
+            if t >= since_ns and sev in ("emergency", "alert", "critical", "error", "warning") \
+                    and any(k in text.lower() for k in keys) and text not in hits:
+                hits.append(text)
+        return "; ".join(hits) if hits else "PX4 reports it cannot arm and sent no reason"
 
     async def _watch_connection(self):
         async for ok in self.system.is_connected_state():

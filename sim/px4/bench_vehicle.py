@@ -22,8 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
+from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_mul
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
+from sim.px4.ekf2_fusion import Ekf2State, PoseFrame
 from sim.px4.params import ParamStore, spec
 
 
@@ -48,6 +49,7 @@ class VehicleSnapshot:
     landed_state: int
     prearm_ok: bool
     vision_ok: bool
+    ekf: Ekf2State  # what EKF2 fuses and knows (ESTIMATOR_STATUS)
     command: ActuatorCommand
     applied_target: AttitudeTarget | None  # what ATTITUDE_TARGET echoes (see Commander.echo_target)
     sim_state: object  # the simulator's own SimState (world z-up), for the mocap side
@@ -156,6 +158,7 @@ class BenchVehicle:
         c = self.commander
         with self.lock:
             prearm_ok = c.prearm_ok()
+            ekf = c.ekf.state(v.t_s)
             args = dict(
                 armed=c.armed,
                 base_mode=c.base_mode,
@@ -166,11 +169,22 @@ class BenchVehicle:
                 command=c.last_command,
                 applied_target=c.echo_target,
             )
+        pos, vel, q = v.pos_ned_m, v.vel_ned_m_s, v.quat_ned_frd_wxyz
+        if not ekf.local_position:
+            # no horizontal aiding: EKF2 holds its horizontal position where it started (the
+            # origin) and reports no horizontal motion; the height comes from the barometer
+            pos = np.array([0.0, 0.0, float(pos[2])])
+            vel = np.array([0.0, 0.0, float(vel[2])])
+        if ekf.heading_source == "magnetometer":
+            # an indoor magnetometer's heading: off by the building's field
+            h = 0.5 * c.ekf.mag_heading_error_rad
+            q = quat_mul(np.array([math.cos(h), 0.0, 0.0, math.sin(h)]), np.asarray(q, dtype=float))
         return VehicleSnapshot(
             t_s=v.t_s,
-            pos_ned_m=v.pos_ned_m,
-            vel_ned_m_s=v.vel_ned_m_s,
-            quat_ned_frd_wxyz=v.quat_ned_frd_wxyz,
+            pos_ned_m=pos,
+            vel_ned_m_s=vel,
+            quat_ned_frd_wxyz=q,
+            ekf=ekf,
             rate_frd_rad_s=v.rate_frd_rad_s,
             truth=self._truth,
             on_ground=v.on_ground,
@@ -199,9 +213,14 @@ class BenchVehicle:
         with self.lock:
             self.commander.on_attitude_target(sp)
 
-    def on_vision(self) -> None:
+    def on_vision(self, frame: PoseFrame = PoseFrame.NED) -> None:
+        """A vision message EKF2 takes, with its pose frame (NONE: it is not fused)."""
         with self.lock:
-            self.commander.on_vision(self.snapshot.t_s)
+            self.commander.on_vision(self.snapshot.t_s, frame)
+
+    def set_global_origin(self) -> None:
+        with self.lock:
+            self.commander.set_global_origin()
 
     def has_status_texts(self) -> bool:
         """Whether a status text waits (no lock: a read of the commander's list, which is only

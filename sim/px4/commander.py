@@ -36,6 +36,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat
 from sim.px4 import params as P
+from sim.px4.ekf2_fusion import Ekf2Fusion, PoseFrame
 from sim.px4.params import ParamStore
 from sim.px4.position_control import (
     NedState,
@@ -48,9 +49,9 @@ from sim.px4.position_control import (
 #: PX4's magic param2 of arm/disarm (400) and flight termination that forces the command.
 FORCE_MAGIC = 21196
 
-#: A fused vision estimate older than this [s] fails the pre-arm position check
-#: (EKF2 drops external vision after about 0.3-0.5 s).
-VISION_TIMEOUT_S = 0.5
+#: Modes that need EKF2's local position (``mode_requirements.cpp``; Hold a global one too).
+#: Land needs only a relaxed one and falls back to Descend without: the bench's Land is that.
+_NEEDS_LOCAL_POSITION = frozenset({"HOLD", "TAKEOFF"})
 #: Land detector: ground contact, thrust low and speed low for this long [s].
 LAND_DETECT_S = 0.5
 LAND_DETECT_MAX_SPEED_M_S = 0.5
@@ -173,8 +174,9 @@ class Commander:
         # setpoint stream
         self._sp: AttitudeTarget | None = None
         self._sp_last_s = -math.inf
-        # vision
-        self._vision_last_s = -math.inf
+        # what EKF2 fuses (vision, magnetometer) and knows; a global origin the lab may set
+        self.ekf = Ekf2Fusion(params)
+        self.global_origin_set = False
         # arming / land detector
         self._armed_at_s = -math.inf
         self._took_off = False
@@ -232,7 +234,20 @@ class Commander:
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def vision_ok(self) -> bool:
-        return self.t_s - self._vision_last_s <= VISION_TIMEOUT_S
+        """EKF2 has a local position (it fuses the vision position)."""
+        return self.ekf.state(self.t_s).local_position
+
+    def global_position_ok(self) -> bool:
+        """EKF2 has a global position: a local one and a global origin (the bench has no GNSS)."""
+        return self.global_origin_set and self.vision_ok()
+
+    def mode_available(self, nav: "NavState") -> str | None:
+        """None when PX4 could run ``nav`` now, else its reason (``mode_requirements.cpp``)."""
+        if nav == NavState.HOLD and not self.global_position_ok():
+            return "Switching to Hold is currently not available"
+        if nav.name in _NEEDS_LOCAL_POSITION and not self.vision_ok():
+            return f"Switching to {NAV_NAMES[nav]} is currently not available"
+        return None
 
     def offboard_available(self) -> bool:
         """PX4: the last offboard setpoint is younger than COM_OF_LOSS_T."""
@@ -241,7 +256,7 @@ class Commander:
     def prearm_ok(self) -> bool:
         """``not prearm_failures()``, without building the reasons (the bench vehicle asks on
         every physics tick for the SYS_STATUS health bit)."""
-        if not self.vision_ok():
+        if self.ekf.prearm_failures(self.t_s) or self.mode_available(self.nav) is not None:
             return False
         v = self._view
         if v is not None:
@@ -255,9 +270,11 @@ class Commander:
 
     def prearm_failures(self) -> list[str]:
         """Reasons arming would be refused now (empty when the checks pass)."""
-        reasons = []
-        if not self.vision_ok():
-            reasons.append("Preflight Fail: no position estimate (no vision)")
+        reasons = list(self.ekf.prearm_failures(self.t_s))
+        why = self.mode_available(self.nav)
+        if why is not None:
+            reasons.append(f"Arming denied: {NAV_NAMES[self.nav]} needs a "
+                           + ("global" if self.nav == NavState.HOLD else "local") + " position")
         v = self._view
         if v is not None:
             rem = self.params.battery_remaining(v.battery_v)
@@ -272,9 +289,14 @@ class Commander:
         return reasons
 
     # ------------------------------------------------------------------ inputs
-    def on_vision(self, t_s: float) -> None:
-        """A vision estimate PX4 would fuse arrived at simulated time ``t_s``."""
-        self._vision_last_s = t_s
+    def on_vision(self, t_s: float, frame: PoseFrame = PoseFrame.NED) -> None:
+        """A vision message that EKF2 routes to itself arrived at simulated time ``t_s``, with
+        pose frame ``frame`` (:func:`sim.px4.ekf2_fusion.classify_odometry`)."""
+        self.ekf.on_vision(t_s, frame)
+
+    def set_global_origin(self) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: with a local position EKF2 then has a global one (Hold works)."""
+        self.global_origin_set = True
 
     def on_attitude_target(self, sp: AttitudeTarget) -> None:
         """A SET_ATTITUDE_TARGET arrived (always recorded; applied only in OFFBOARD)."""
@@ -401,6 +423,10 @@ class Commander:
         return CommandResult(mavlink.MAV_RESULT_DENIED, text)
 
     def _request_nav(self, nav: NavState) -> CommandResult:
+        why = self.mode_available(nav) if nav != self.nav else None
+        if why is not None:
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, why)
+            return CommandResult(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, why)
         if nav == NavState.OFFBOARD and not self.offboard_available():
             text = "Switching to Offboard denied: no setpoint stream"
             self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
@@ -415,6 +441,10 @@ class Commander:
             text = "Takeoff denied: disarmed"
             self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
             return CommandResult(mavlink.MAV_RESULT_DENIED, text)
+        why = self.mode_available(NavState.TAKEOFF)
+        if why is not None:
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, why)
+            return CommandResult(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, why)
         v = self._view
         z0 = float(v.pos_ned_m[2]) if v is not None else 0.0
         # Home is at 0 m AMSL on the bench: a finite param7 is an altitude above the origin.
@@ -480,8 +510,13 @@ class Commander:
         elif act in (P.OBL_ACT_LAND, P.OBL_ACT_MANUAL, P.OBL_ACT_RTL):
             # Manual needs RC and RTL a home return the bench does not fly: both land here.
             self._set_nav(NavState.LAND)
-        else:  # Position, Altitude, Hold
+        elif self.mode_available(NavState.HOLD) is None:  # Position, Altitude, Hold
             self._set_nav(NavState.HOLD)
+        else:
+            # PX4's failsafe falls back to the next action it can run: without a global
+            # position (a lab without GNSS or a global origin) Hold cannot, Land can.
+            self.say(mavlink.MAV_SEVERITY_CRITICAL, "Hold not available (no global position): Land")
+            self._set_nav(NavState.LAND)
 
     def _ned_state(self, v: VehicleView) -> NedState:
         return NedState(v.pos_ned_m, v.vel_ned_m_s, v.quat_ned_frd_wxyz, v.rate_frd_rad_s)

@@ -13,14 +13,14 @@ What it speaks (PX4 v1.14-1.17 behaviour, README "The bench vehicle: `slung sim`
   511 SET_MESSAGE_INTERVAL, 512 REQUEST_MESSAGE, 520 REQUEST_AUTOPILOT_CAPABILITIES; others
   UNSUPPORTED. A refusal comes with a STATUSTEXT giving the reason;
 * SET_ATTITUDE_TARGET -> the commander (applied in OFFBOARD only);
-* ODOMETRY / VISION_POSITION_ESTIMATE -> the pre-arm position check, with EKF2's fusion rules
-  (ODOMETRY only with estimator VISION/VIO and frame LOCAL_NED/LOCAL_FRD; MOCAP estimator or
-  MOCAP_NED frame is announced once as not fused);
+* ODOMETRY / VISION_POSITION_ESTIMATE -> the EKF2 model (:mod:`sim.px4.ekf2_fusion`: PX4's
+  routing and frames, EKF2_EV_CTRL, heading alignment only from a NED pose); a message EKF2
+  would not fuse is announced once; SET_GPS_GLOBAL_ORIGIN gives EKF2 a global position;
 * the parameter protocol (PARAM_REQUEST_LIST / _READ / PARAM_SET -> PARAM_VALUE, INT32
   bytewise as PX4);
 * telemetry at PX4-like rates: ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, ODOMETRY,
   EXTENDED_SYS_STATE, SYS_STATUS (pre-arm health bit), BATTERY_STATUS, ATTITUDE_TARGET,
-  STATUSTEXT; TIMESYNC answered.
+  ESTIMATOR_STATUS (1 Hz, PX4's solution flags), STATUSTEXT; TIMESYNC answered.
 
 Receive path: each UDP datagram is parsed on its own (:func:`parse_datagram`, no parser state
 carried from one datagram to the next), so a stray or truncated datagram costs nothing but
@@ -56,6 +56,7 @@ from app.plumbing.stats import Int64Ring
 from app.plumbing.threadname import name_os_thread
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
+from sim.px4.ekf2_fusion import PoseFrame, classify_odometry
 
 SYSID = 1
 COMPID = 1
@@ -75,6 +76,7 @@ DEFAULT_STREAM_HZ: dict[int, float] = {
     mavlink.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
     mavlink.MAVLINK_MSG_ID_BATTERY_STATUS: 0.5,
     mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS: 1.0,
 }
 
 #: Peers (senders of valid MAVLink) that get telemetry besides the configured targets.
@@ -84,8 +86,6 @@ DEFAULT_PEER_TIMEOUT_S = 5.0
 
 #: MAV_FRAME_MOCAP_NED (not in pymavlink's common.xml here).
 MAV_FRAME_MOCAP_NED = 14
-_FUSED_ODOM_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_FRD)
-_FUSED_ESTIMATORS = (mavlink.MAV_ESTIMATOR_TYPE_VISION, mavlink.MAV_ESTIMATOR_TYPE_VIO)
 
 _CAPABILITIES = (
     mavlink.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
@@ -474,6 +474,9 @@ class MavlinkEndpoint:
                 0, mavlink.MAV_BATTERY_FUNCTION_ALL, mavlink.MAV_BATTERY_TYPE_LIPO, 32767, volts[:10], -1, -1, -1,
                 self._remaining(s.battery_v), 0, 0, [0, 0, 0, 0], 0, 0,
             )
+        if mid == mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS:
+            return mavlink.MAVLink_estimator_status_message(t_us, s.ekf.solution_flags, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                                            0.01, 0.01)
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             a = s.applied_target
             if a is None or not s.armed:
@@ -514,15 +517,19 @@ class MavlinkEndpoint:
             self._send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
             self._flush_texts()
         elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
-            if msg.frame_id in _FUSED_ODOM_FRAMES and msg.estimator_type in _FUSED_ESTIMATORS and all_finite((msg.x, msg.y, msg.z)):
-                self.vehicle.on_vision()
+            frame, why = classify_odometry(msg.frame_id, msg.estimator_type, all_finite((msg.x, msg.y, msg.z)))
+            if frame != PoseFrame.NONE:
+                self.vehicle.on_vision(frame)
             elif not self._odom_warned:
+                # PX4 says nothing; the bench says it once, as a hint for whoever reads its log
                 self._odom_warned = True
-                self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, f"ODOMETRY frame {msg.frame_id} est {msg.estimator_type} not fused")
-                self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, "use estimator VISION + frame LOCAL_FRD/LOCAL_NED")
+                self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, why)
         elif mid == mavlink.MAVLINK_MSG_ID_VISION_POSITION_ESTIMATE:
             if all_finite((msg.x, msg.y, msg.z)):
-                self.vehicle.on_vision()
+                self.vehicle.on_vision(PoseFrame.NED)
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_GPS_GLOBAL_ORIGIN:
+            if getattr(msg, "target_system", 0) in (0, SYSID):
+                self.vehicle.set_global_origin()
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_us(msg):
                 for i, s in enumerate(P.PARAM_SPECS):

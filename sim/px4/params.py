@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from app.core.px4_lab import LAB_PROFILE as LAB_PROFILE_RULES
 from app.core.validation import check_number
 
 
@@ -105,7 +106,23 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
     _f("MC_PITCHRATE_MAX", 220.0, 0.0, 1800.0, "deg/s", "pitch rate limit of the attitude controller"),
     _f("MC_YAWRATE_MAX", 200.0, 0.0, 1800.0, "deg/s", "yaw rate limit of the attitude controller"),
     _f("MC_YAW_TQ_CUTOFF", 2.0, 0.0, 10.0, "Hz", "yaw torque low-pass cutoff of the rate controller (0 disables)"),
+    # EKF2 and the sensors it expects: PX4's stock defaults (params_external_vision.yaml,
+    # params_gnss.yaml, params_magnetometer.yaml, module.yaml, system_params.c). The bench
+    # vehicle boots with LAB_PROFILE over them unless told otherwise (`slung sim --px4-profile`).
+    _i("EKF2_EV_CTRL", 0, 0, 15, "", "external vision aiding bits: 0 hpos, 1 vpos, 2 vel, 3 yaw"),
+    _i("EKF2_HGT_REF", 1, 0, 3, "", "height reference: 0 baro, 1 GPS, 2 range, 3 vision (reboot)"),
+    _i("EKF2_GPS_CTRL", 7, 0, 15, "", "GNSS aiding bits: 0 lon/lat, 1 alt, 2 vel, 3 heading"),
+    _i("EKF2_MAG_TYPE", 0, 0, 6, "", "magnetometer fusion: 0 auto, 1 heading, 5 none, 6 init (reboot)"),
+    _i("SYS_HAS_MAG", 1, 0, 4, "", "magnetometers expected (reboot)"),
+    _i("SYS_HAS_GPS", 1, 0, 1, "", "GNSS receiver expected (reboot)"),
+    _f("EKF2_EV_DELAY", 0.0, 0.0, 300.0, "ms", "vision delay relative to the IMU (reboot)"),
 )
+
+#: The vision-only motion-capture lab profile (:data:`app.core.px4_lab.LAB_PROFILE`'s values):
+#: the bench vehicle's default, so that the bench flies what a lab configures.
+LAB_PROFILE: dict[str, float] = {r.name: float(r.want) for r in LAB_PROFILE_RULES}
+#: Names of the profiles ``slung sim --px4-profile`` accepts.
+PROFILES: dict[str, dict[str, float]] = {"lab": LAB_PROFILE, "stock": {}}
 
 _BY_NAME = {s.name: s for s in PARAM_SPECS}
 
@@ -138,10 +155,15 @@ class ParamStore:
     """Thread-safe current values of :data:`PARAM_SPECS` (read by the physics thread, written
     by the MAVLink thread)."""
 
-    def __init__(self, overrides: dict[str, float] | None = None):
+    def __init__(self, overrides: dict[str, float] | None = None, profile: str = "lab"):
+        """PX4's defaults, then the named profile (:data:`PROFILES`: ``"lab"`` the vision-only
+        lab, ``"stock"`` none), then ``overrides``."""
+        if profile not in PROFILES:
+            raise ValueError(f"PX4 parameter profile {profile!r} unknown: one of {', '.join(PROFILES)}")
         self._lock = threading.Lock()
         self._values = {s.name: s.default for s in PARAM_SPECS}
-        for k, v in (overrides or {}).items():
+        self.profile = profile
+        for k, v in {**PROFILES[profile], **(overrides or {})}.items():
             self.set(k, v)
 
     def get(self, name: str) -> float:

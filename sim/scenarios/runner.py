@@ -141,12 +141,15 @@ class RunResult:
 def _bench_vehicle(scenario: Scenario, sim: Simulator, steps_per_tick: int) -> BenchVehicle:
     """The PX4-like vehicle of ``slung sim`` around ``sim``, with the parameters a lab sets:
     the hover thrust PX4's hover-thrust estimator converges to (as ``slung sim`` starts it).
-    A hanging start is a vehicle armed and holding (AUTO.LOITER) with the load on its cable,
-    as the operator leaves it when the app takes over."""
+    A hanging start is a vehicle armed and holding (AUTO.LOITER, with the lab's global origin
+    set) with the load on its cable, as the operator leaves it when the app takes over."""
     sp = scenario.sim
     hover = min(max(round(sp.hover_thrust_norm(with_load=True), 3), 0.1), 0.8)
     vehicle = BenchVehicle(sim, ParamStore({"MPC_THR_HOVER": hover}), steps_per_tick=steps_per_tick)
     if scenario.initial == "hanging":
+        # Held by PX4's Hold, which needs a global position: this lab has set a global origin
+        # (SET_GPS_GLOBAL_ORIGIN); without one PX4 would refuse Hold (sim.px4.ekf2_fusion).
+        vehicle.set_global_origin()
         vehicle.on_vision()
         res = vehicle.command(*ACTION_COMMANDS[Action.ARM][1:])
         if res.result != mavlink.MAV_RESULT_ACCEPTED:
