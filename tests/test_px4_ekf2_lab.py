@@ -105,9 +105,11 @@ def test_hold_is_not_available_without_a_global_position_offboard_arms():
     hold = (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LOITER))
     assert to_offboard(cmd, 0.4).result == mavlink.MAV_RESULT_ACCEPTED
     cmd.on_vision(0.4)
+    assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED  # in OFFBOARD: attitude and setpoints suffice
+    # armed, Hold cannot run (disarmed PX4 accepts any mode: UserModeIntention::change)
     r = cmd.handle_command(0.4, mavlink.MAV_CMD_DO_SET_MODE, hold)
     assert r.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED and r.text == "Switching to Hold is currently not available"
-    assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    assert cmd.nav == C.NavState.OFFBOARD
     cmd.set_global_origin()
     assert cmd.handle_command(0.4, mavlink.MAV_CMD_DO_SET_MODE, hold).result == mavlink.MAV_RESULT_ACCEPTED
 
@@ -132,6 +134,23 @@ def test_a_stock_px4_arms_in_offboard_without_using_the_vision():
     assert to_offboard(cmd, 0.5).result == mavlink.MAV_RESULT_ACCEPTED
     assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED
     assert not cmd.vision_ok()
+
+
+def test_after_a_landing_and_disarm_px4_is_in_offboard_again_and_needs_the_stream():
+    """UserModeIntention: Land prevents arming, so after the disarm the mode is the last asked
+    one that does not: the app's OFFBOARD (the second flight of a lab's day starts there)."""
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    assert to_offboard(cmd, 0.5).result == mavlink.MAV_RESULT_ACCEPTED
+    assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    land = (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LAND))
+    assert cmd.handle_command(0.5, mavlink.MAV_CMD_DO_SET_MODE, land).result == mavlink.MAV_RESULT_ACCEPTED
+    assert cmd.disarm(False, "Disarmed by landing").result == mavlink.MAV_RESULT_ACCEPTED
+    assert cmd.nav == C.NavState.OFFBOARD
+    cmd.on_vision(3.0)
+    cmd.step(0.004, view(3.0))
+    assert "Arming denied: no offboard setpoints" in cmd.prearm_failures()
 
 
 def test_not_armable_in_offboard_once_the_setpoints_stop():

@@ -95,18 +95,20 @@ class Bench:
 
     def start_vision(self, mocap, hz: float = 30.0) -> None:
         """Forward the simulator's truth as a vision estimate (as the app forwards mocap):
-        MAVSDK set_odometry, estimator VISION, frame LOCAL_FRD (what EKF2 fuses)."""
-        from mavsdk.plugins.mocap import Covariance, Odometry, PositionBody, Quaternion
+        MAVSDK set_vision_position_estimate (VISION_POSITION_ESTIMATE, NED: what EKF2 fuses and
+        takes its heading from)."""
+        from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
+
+        from app.core.px4_lab import euler_zyx_of_quat
 
         async def run():
             while not self._vision_stop.is_set():
                 s = self.snap
-                p, q = s.pos_ned_m, s.quat_ned_frd_wxyz
-                odo = Odometry(frame_id=Odometry.MavFrame.LOCAL_FRD, position_body=PositionBody(*map(float, p)),
-                               q=Quaternion(*map(float, q)), estimator_type=Odometry.MavEstimatorType.VISION,
-                               quality_percent=100, pose_covariance=Covariance([math.nan]),
-                               velocity_covariance=Covariance([math.nan]))
-                await mocap.set_odometry(odo)
+                p = s.truth.pos_ned_m
+                vpe = VisionPositionEstimate(position_body=PositionBody(*map(float, p)),
+                                             angle_body=AngleBody(*euler_zyx_of_quat(s.truth.quat_ned_frd_wxyz)),
+                                             pose_covariance=Covariance([math.nan]))
+                await mocap.set_vision_position_estimate(vpe)
                 await asyncio.sleep(1.0 / hz)
 
         self._tasks.append(asyncio.create_task(run()))
@@ -141,6 +143,9 @@ async def bench(*extra: str, gcs: bool = False):
     gcs_port = free_udp_port() if gcs else None
     args = sim_args("--mavlink-port", str(app_port), *(("--gcs-port", str(gcs_port)) if gcs else ()), *extra)
     rt = sim_cli.build(args, log=lambda *a, **k: None)
+    # a lab with a global origin set (SET_GPS_GLOBAL_ORIGIN): PX4's Hold, the mode these tests
+    # arm and take off from, needs a global position (tests/test_px4_ekf2_lab.py: without one)
+    rt.vehicle.set_global_origin()
     b = Bench(rt, app_port, gcs_port)
     try:
         yield b
@@ -191,7 +196,7 @@ async def test_connect_identity_modes_and_refused_arming_without_vision():
         with pytest.raises(ActionError) as err:
             await action.arm()
         assert err.value.result == ActionResult.COMMAND_DENIED
-        await b.text_seen("no position estimate", 3.0)
+        await b.text_seen("heading estimate not stable", 3.0)
         assert not b.snap.armed
         health = await tel.health()
         assert not health.is_armable  # SYS_STATUS pre-arm bit clear
@@ -571,7 +576,7 @@ async def test_raw_mavlink_telemetry_streams_at_their_rates_and_echo_the_applied
             # Hz measured on PX4 v1.17 SITL; the others PX4's MAVLINK_MODE_ONBOARD defaults)
             px4_hz = {"HEARTBEAT": 1.0, "ATTITUDE": 100.0, "ATTITUDE_QUATERNION": 50.0, "ATTITUDE_TARGET": 10.0,
                       "LOCAL_POSITION_NED": 30.0, "ODOMETRY": 30.0, "EXTENDED_SYS_STATE": 5.0, "SYS_STATUS": 5.0,
-                      "BATTERY_STATUS": 0.5}
+                      "BATTERY_STATUS": 0.5, "ESTIMATOR_STATUS": 1.0}
             assert {names[mid]: hz for mid, hz in DEFAULT_STREAM_HZ.items()} == px4_hz
             for mid, hz in DEFAULT_STREAM_HZ.items():
                 n = len(got.get(names[mid], []))

@@ -155,7 +155,9 @@ def test_land_asked_by_the_flight_code_is_flown_by_the_commander_land_mode_to_a_
     texts = [x["text"] for x in ap["status_texts"]]
     i_land, i_detect = texts.index("Mode: Land"), texts.index("Landing detected")
     assert i_land < i_detect and any(t.startswith("Disarmed") for t in texts[i_detect:]), texts
-    assert not ap["armed"] and ap["landed"] and ap["flight_mode"] == "LAND"
+    # after the disarm PX4 returns to the last asked mode that does not prevent arming (not
+    # Land): the app's OFFBOARD (UserModeIntention::onDisarm)
+    assert not ap["armed"] and ap["landed"] and ap["flight_mode"] == "OFFBOARD"
     assert s["final_phase"] == "done" and "vehicle pose lost" in s["failsafe"] and not s["crash"]
     assert abs(L["vehicle"][-1][2] - sc.sim.vehicle.leg_height_m) < 1e-6
     # the descent is the land mode's (constant MPC_LAND_SPEED), not an open-loop thrust

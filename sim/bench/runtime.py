@@ -139,7 +139,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     # PX4's hover-thrust estimator converges to the vehicle's true hover thrust; start there.
     px4_overrides.setdefault("MPC_THR_HOVER", round(sim_params.hover_thrust_norm(with_load=True), 3))
     px4_overrides.setdefault("BAT1_N_CELLS", max(1, round(sim_params.disturbance.battery_full_v / 4.2)))
-    params = ParamStore(px4_overrides)
+    params = ParamStore(px4_overrides, profile=getattr(args, "px4_profile", "lab"))
 
     try:
         sx, sy = (float(v) for v in args.start_xy.split(","))
@@ -185,7 +185,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         log(f"slung sim: MAVLink udp {host}:{port} -> " + ", ".join(f"{h}:{p}" for h, p in targets)
             + f"  (MAVSDK: add_any_connection(\"udpin://{args.mavlink_host}:{args.mavlink_port}\"))")
         log(f"slung sim: physics {args.tick_hz:g} Hz x {steps} steps of {sim_params.dt_s * 1e3:g} ms, speed {args.speed:g}, seed {args.seed}, "
-            f"telemetry {'EKF2 vision-fusion model' if estimator is not None else 'truth'}")
+            f"telemetry {'EKF2 vision-fusion model' if estimator is not None else 'truth'}, PX4 parameters "
+            f"{params.profile} profile")
         if args.mocap != "none":
             from sim.physics.mocap_model import MocapModel, mocap_roles
 

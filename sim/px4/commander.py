@@ -167,6 +167,7 @@ class Commander:
         self.armed = False
         self.failsafe_active = False
         self._intent = NavState.HOLD  # the mode the user asked for (failsafe returns to it)
+        self._nav_after_disarm = NavState.HOLD  # the last asked mode that does not prevent arming
         self.t_s = 0.0
         self._view: VehicleView | None = None
         self._texts: list[tuple[int, str]] = []
@@ -394,13 +395,13 @@ class Commander:
         if self.armed:
             self.armed = False
             self.say(mavlink.MAV_SEVERITY_INFO, why)
-        if self.failsafe_active:
-            # PX4: a disarm ends the failsafe, and the mode shown is the requested one again
-            # (after an offboard-loss landing: OFFBOARD, even with no setpoints arriving).
-            self.failsafe_active = False
-            self._set_nav(self._intent if self._intent != NavState.TAKEOFF else NavState.HOLD)
-        if self.nav == NavState.TAKEOFF:
-            self._set_nav(NavState.HOLD)
+        # PX4 (UserModeIntention::onDisarm): a disarm ends any failsafe, and the mode becomes
+        # the last one the user asked for that does not prevent arming: not Land, not Takeoff.
+        # After an app's flight that landed in Land (or a failsafe landing): OFFBOARD again,
+        # where PX4 is not armable until setpoints stream.
+        self.failsafe_active = False
+        self._intent = self._nav_after_disarm
+        self._set_nav(self._nav_after_disarm)
 
     def _set_mode_cmd(self, p) -> CommandResult:
         base = int(p[0]) if math.isfinite(p[0]) else 0
@@ -423,7 +424,9 @@ class Commander:
         return CommandResult(mavlink.MAV_RESULT_DENIED, text)
 
     def _request_nav(self, nav: NavState) -> CommandResult:
-        why = self.mode_available(nav) if nav != self.nav else None
+        # PX4 always allows a mode change while disarmed (UserModeIntention::change); arming then
+        # checks the mode (arming in Hold without a global position is refused)
+        why = self.mode_available(nav) if nav != self.nav and self.armed else None
         if why is not None:
             self.say(mavlink.MAV_SEVERITY_CRITICAL, why)
             return CommandResult(mavlink.MAV_RESULT_TEMPORARILY_REJECTED, why)
@@ -432,6 +435,8 @@ class Commander:
             self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
             return CommandResult(mavlink.MAV_RESULT_DENIED, text)
         self._intent = nav
+        if nav in (NavState.HOLD, NavState.OFFBOARD):
+            self._nav_after_disarm = nav
         self.failsafe_active = False
         self._set_nav(nav)
         return CommandResult(mavlink.MAV_RESULT_ACCEPTED)
