@@ -259,6 +259,8 @@ def test_arm_with_a_param1_other_than_1_is_denied_with_a_statustext(param1):
         s = client()
         addr = rt.endpoint.local_address
         mav = _packer()
+        # Hold, the mode it arms in here, needs a global position: the lab sets a global origin
+        s.sendto(mavlink.MAVLink_set_gps_global_origin_message(1, 0, 0, 0).pack(mav), addr)
         t_end = time.monotonic() + 5.0
         while not rt.vehicle.snapshot.prearm_ok and time.monotonic() < t_end:
             s.sendto(mavlink.MAVLink_vision_position_estimate_message(int(time.time() * 1e6), 0.0, 0.0, -0.1, 0.0, 0.0, 0.0,

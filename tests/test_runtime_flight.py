@@ -232,15 +232,16 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
     assert out.exit_code == 0 and out.completed, f"{out.reason}\n{rec.dump()}"
     assert out.final_phase == "done"
     # the documented sequence: armed, OFFBOARD, every nominal phase, disarmed, in this order
-    # (OFFBOARD first, disarmed, after the setpoint stream; the ARM held back until then)
-    order = [e for e in rec.events if e[1] in ("action", "phase", "armed", "offboard")]
+    # (OFFBOARD first, disarmed, after the setpoint stream: the pre-flight streams idle
+    # setpoints and puts PX4 in OFFBOARD, so its arming checks are OFFBOARD's; the ARM held
+    # back until the vehicle reports OFFBOARD)
+    order = [e for e in rec.events if e[1] in ("action", "phase", "armed", "offboard", "mode")]
     texts = [e[2] for e in order]
 
     def idx(needle):
         return next(i for i, t in enumerate(texts) if needle in t)
 
-    stream_s = float(texts[idx("autopilot in offboard after a")].split("after a ")[1].split(" s")[0])
-    assert stream_s >= 1.0, texts
+    assert idx("idle setpoint stream started") < idx("OFFBOARD before arming") < idx("autopilot in offboard"), texts
     seq = [idx("autopilot in offboard"), idx("armed ("), idx("takeoff:"), idx("liftoff:"), idx("track:"), idx("setdown:"),
            idx("land:"), idx("done:"), idx("disarmed")]
     assert seq == sorted(seq), texts

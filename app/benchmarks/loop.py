@@ -116,7 +116,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
     from mavsdk.asyncio.plugins.action import ActionAsync
     from mavsdk.asyncio.plugins.mocap import MocapAsync
     from mavsdk.asyncio.plugins.offboard import OffboardAsync
-    from mavsdk.plugins.mocap import Covariance, Odometry, PositionBody, Quaternion
+    from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
     from mavsdk.plugins.offboard import AttitudeRate
 
     from mavsdk import LogLevel, log_subscribe
@@ -135,15 +135,14 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
         stop_vision = asyncio.Event()
 
         async def vision():
+            # what the app sends: VISION_POSITION_ESTIMATE, NED (EKF2 takes its heading from it)
+            vpe = VisionPositionEstimate(position_body=PositionBody(0.0, 0.0, -0.1), angle_body=AngleBody(0.0, 0.0, 0.0),
+                                         pose_covariance=Covariance([math.nan]))
             while not stop_vision.is_set():
-                odo = Odometry(frame_id=Odometry.MavFrame.LOCAL_FRD, position_body=PositionBody(0.0, 0.0, -0.1),
-                               q=Quaternion(1.0, 0.0, 0.0, 0.0), estimator_type=Odometry.MavEstimatorType.VISION,
-                               quality_percent=100, pose_covariance=Covariance([math.nan]),
-                               velocity_covariance=Covariance([math.nan]))
                 try:
-                    await mocap.set_odometry(odo)
+                    await mocap.set_vision_position_estimate(vpe)
                 except Exception as exc:
-                    out["notes"].append(f"set_odometry: {exc}")
+                    out["notes"].append(f"set_vision_position_estimate: {exc}")
                     return
                 await asyncio.sleep(1 / 30)
 
@@ -152,8 +151,9 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
         await offboard.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))
         await asyncio.sleep(1.2)  # the vehicle wants a setpoint stream before OFFBOARD
         try:
+            await offboard.start()  # disarmed: PX4 arms in OFFBOARD (Hold needs a global position)
+            await asyncio.sleep(0.3)
             await action.arm()
-            await offboard.start()
             out["offboard"] = True
         except Exception as exc:
             out["offboard"] = False

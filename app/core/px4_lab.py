@@ -150,6 +150,8 @@ def check_profile(values: dict[str, float], mocap_latency_ms: float = math.nan) 
         ok = r.fits(have, mocap_latency_ms)
         if ok:
             text = r.show(have)
+            if r.name == "EKF2_EV_DELAY" and math.isfinite(mocap_latency_ms):
+                text += f" (measured capture -> app latency {mocap_latency_ms:.1f} ms)"
         elif r.name == "EKF2_EV_DELAY":
             text = (f"{r.show(have)}, more than the measured mocap latency "
                     f"{mocap_latency_ms:.1f} ms + {EV_DELAY_SLACK_MS:g} ms: {r.why}")

@@ -305,6 +305,14 @@ class FlightApp:
             reasons.append(str(e))
             self.report = PreflightReport(tuple(rows), tuple(reasons))
             return self.report
+        # a vehicle that is armed or flying is someone else's (a pilot, another app): send nothing
+        busy = await self._vehicle_in_use()
+        if busy is not None:
+            rows.append(("vehicle", busy, False))
+            reasons.append(busy)
+            self.report = PreflightReport(tuple(rows), tuple(reasons))
+            self._event("preflight", "refused: " + busy, "error")
+            return self.report
         # mocap: rate and tracking of both bodies over one second
         t_end = time.monotonic() + rt.connect_timeout_s
         while self.mocap.last_frame is None and time.monotonic() < t_end:
@@ -340,6 +348,11 @@ class FlightApp:
         rows.append(("battery", f"{i.battery_v:.2f} V, {i.battery_pct:.0f} %" if math.isfinite(i.battery_v) else "unknown",
                      True))
         prow = await self.link.ensure_params(rt.offboard_loss_timeout_s, rt.offboard_loss_action, rt.set_params)
+        if rt.offboard_loss_action == 5 and self.link.ekf_flags is not None \
+                and not px4_lab.EkfSolution(self.link.ekf_flags).global_position:
+            # Hold needs a global position (mode_requirements.cpp): PX4's failsafe falls back to Land
+            prow = [(n, v + ("; PX4 has no global position (no GNSS, no global origin): its Hold failsafe lands"
+                             if n == "COM_OBL_RC_ACT" else ""), ok) for n, v, ok in prow]
         rows.extend(prow)
         reasons.extend(f"parameter {n}: {v}" for n, v, ok in prow if not ok)
         if f is not None:
@@ -356,6 +369,25 @@ class FlightApp:
         self._event("preflight", "ok" if self.report.ok else "refused: " + "; ".join(reasons),
                     "info" if self.report.ok else "error")
         return self.report
+
+    async def _vehicle_in_use(self) -> str | None:
+        """Why this app must not touch the vehicle (None: it may): armed or in the air, unless
+        the mission is a declared hanging start taking over a hover. Waits for the first armed
+        and landed-state telemetry (at most 2 s)."""
+        link = self.link
+        t_end = time.monotonic() + 2.0
+        while link.info.landed_state == "UNKNOWN" and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        s, i = link.status(), link.info
+        if not (s.armed or i.landed_state in ("IN_AIR", "TAKING_OFF", "LANDING")):
+            return None
+        if self.mission.start == "hanging":
+            self._event("preflight", f"taking over a vehicle armed in the air ({i.flight_mode}, {i.landed_state}): "
+                                     "declared hanging start")
+            return None
+        return (f"the vehicle is {'armed' if s.armed else 'disarmed'}, {i.landed_state.lower().replace('_', ' ')}, in "
+                f"{i.flight_mode}: a pilot or another program is flying it; slung fly sent it nothing (a mission "
+                "that takes over a hover must say start = \"hanging\")")
 
     async def _px4_checks(self, rows: list, reasons: list, frame) -> None:
         """The pre-flight's PX4 rows, read from PX4: the lab profile's EKF2 parameters (set on

@@ -74,6 +74,31 @@ VISION_POS_SIGMA_M = 0.001
 VISION_ANGLE_SIGMA_RAD = math.radians(0.2)
 
 
+def udp_port_in_use(url: str) -> str | None:
+    """For a ``udpin://HOST:PORT`` URL, a sentence saying which program-independent fact stops
+    it: the port is already bound (another `slung fly`, a ground station or MAVSDK app on this
+    computer); None when it is free or the URL is not a UDP listen address. A second app on
+    the same port would share the vehicle's packets and command it too."""
+    import socket
+
+    if not url.startswith("udpin://"):
+        return None
+    host, _, port = url[len("udpin://"):].rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        return None
+    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        probe.bind((host or "0.0.0.0", port_n))
+    except OSError as e:
+        return (f"MAVLink address {url} is already in use on this computer ({e.strerror}): another slung fly, "
+                "ground station or MAVSDK program holds it; stop it, or give --mavlink another port")
+    finally:
+        probe.close()
+    return None
+
+
 class LinkRefused(RuntimeError):
     """The autopilot refused what the flight needs (a parameter, arming, OFFBOARD); says why."""
 
@@ -182,6 +207,9 @@ class MavsdkLink:
         log_subscribe(lambda level, msg, file, line: level < LogLevel.WARN)
         self._loop = asyncio.get_running_loop()
         self._action_lock = asyncio.Lock()
+        busy = udp_port_in_use(self.url)
+        if busy:
+            raise LinkRefused(busy)
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._ms = Mavsdk(cfg)
         try:
@@ -481,7 +509,18 @@ class MavsdkLink:
                 return True
             except ActionError as e:
                 self._refused(name, e, why)
-                return False
+                if name != "hold":
+                    return False
+                # PX4's Hold needs a global position, which a vision-only lab has not (no GNSS,
+                # no global origin): the safe fallback is PX4's Land, as its own failsafe does
+                try:
+                    await self.action.land()
+                    self._event("action", f"LAND: HOLD refused by PX4 ({self._reason(e)}), landing instead ({why})",
+                                "warning")
+                    return True
+                except ActionError as e2:
+                    self._refused("land (after HOLD was refused)", e2, why)
+                    return False
 
     def _reason(self, e) -> str:
         res = getattr(e, "result", None)
@@ -652,7 +691,7 @@ class MavsdkLink:
             await asyncio.sleep(0.05)
         if self.info.flight_mode != "OFFBOARD":
             return f"PX4 still reports {self.info.flight_mode}"
-        self._event("mode", "OFFBOARD while disarmed (pre-flight: PX4's arming checks of the mode the app arms in)")
+        self._event("mode", "OFFBOARD before arming (pre-flight: the arming checks of the mode the app arms in)")
         return None
 
     async def read_params(self, rules) -> dict[str, float]:
