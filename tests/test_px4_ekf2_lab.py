@@ -219,3 +219,20 @@ def test_vision_euler_angles_rebuild_the_quaternion_px4_uses():
         R = rotmat_from_euler_zyx(r, pch, y)
         got = px4_lab.euler_zyx_of_quat(rotmat_to_quat(R))
         assert np.allclose(rotmat_from_euler_zyx(*got), R, atol=1e-12)
+
+
+def test_a_pilot_can_switch_to_position_or_land_in_flight_and_position_holds():
+    cmd = C.Commander(P.ParamStore())
+    cmd.on_vision(0.0)
+    cmd.step(0.004, view(0.0))
+    assert to_offboard(cmd, 0.5).result == mavlink.MAV_RESULT_ACCEPTED
+    assert cmd.arm().result == mavlink.MAV_RESULT_ACCEPTED
+    posctl = (1.0, float(C.MainMode.POSCTL), 0.0)
+    r = cmd.handle_command(0.5, mavlink.MAV_CMD_DO_SET_MODE, posctl)
+    assert r.result == mavlink.MAV_RESULT_ACCEPTED and cmd.nav == C.NavState.POSCTL
+    assert cmd.custom_mode == int(C.MainMode.POSCTL) << 16
+    cmd.on_vision(0.8)
+    cmd.step(0.004, view(0.8))
+    cmd.on_vision(1.2)
+    r = cmd.handle_command(1.2, mavlink.MAV_CMD_DO_SET_MODE, (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LAND)))
+    assert r.result == mavlink.MAV_RESULT_ACCEPTED and cmd.nav == C.NavState.LAND

@@ -66,11 +66,17 @@ def hop_bench(tmp_path):
         time.sleep(0.1)
 
 
+def _sim_address(bench: Bench) -> tuple[str, int]:
+    import re
+
+    m = next(re.search(r"MAVLink udp ([\d.]+):(\d+)", ln) for ln in bench.sim.lines if "MAVLink udp" in ln)
+    return m.group(1), int(m.group(2))
+
+
 def bench_params(bench: Bench) -> dict:
     """The lab profile's parameters as the bench vehicle holds them, read over MAVLink
     (PARAM_REQUEST_READ -> PARAM_VALUE, INT32 bytewise as PX4) with pymavlink, as MAVSDK's
     system id (the only one the bench vehicle listens to by default)."""
-    import re
     import struct
 
     from pymavlink.dialects.v20 import common as mavlink
@@ -78,8 +84,7 @@ def bench_params(bench: Bench) -> dict:
     from app.core.px4_lab import LAB_PROFILE
     from sim.bench.runtime import DEFAULT_ALLOWED_SYSID
 
-    m = next(re.search(r"MAVLink udp ([\d.]+):(\d+)", ln) for ln in bench.sim.lines if "MAVLink udp" in ln)
-    addr = (m.group(1), int(m.group(2)))
+    addr = _sim_address(bench)
     mav = mavlink.MAVLink(None, srcSystem=DEFAULT_ALLOWED_SYSID, srcComponent=190)
     dec = mavlink.MAVLink(None)
     out = {}
@@ -159,3 +164,44 @@ def test_three_flights_in_a_row_and_a_second_app_never_commands_the_vehicle_in_f
         assert rc == 0 and "mission COMPLETED" in out, f"flight {k}:\n{out}"
         # the last flight left PX4 in OFFBOARD, where it is not armable without the stream
         assert "OFFBOARD (was OFFBOARD" in out, out
+
+
+def test_the_pilot_takes_over_and_the_app_stops_commanding(hop_bench):
+    """The safety pilot's switch to Position mid-flight (a ground station's DO_SET_MODE from
+    system id 255): the app stops its setpoints at once, sends no command for the rest of the
+    flight, says so, keeps logging until the pilot lands and disarms, and exits 1."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from app.flightlog import read_log
+
+    bench = hop_bench(sim_args=["--mavlink-allow-sysid", "245", "--mavlink-allow-sysid", "255",
+                                "--stats-setpoint-times"])
+    app = bench.start_app(["--status-period", "0.25"])
+    app.wait_for(r"link=armed OFFBOARD IN_AIR", 60)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    addr = _sim_address(bench)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0).pack(gcs), addr)
+        app.wait_for(r"the app stopped commanding", 10)
+        time.sleep(3.0)  # the vehicle holds in Position; the app sends nothing
+        s.sendto(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6, 0, 0, 0, 0).pack(gcs), addr)
+        rc = app.proc.wait(60)
+    out = "\n".join(app.lines)
+    assert rc == 1 and "mission NOT completed" in out and "POSCTL" in out, out
+    log = read_log(bench.flight_logs()[0])
+    ev = [(r.get("kind"), r.get("text")) for r in log.channels["/events"].records]
+    i = next(k for k, (kind, _) in enumerate(ev) if kind == "takeover")
+    after = ev[i:]
+    assert not [t for kind, t in after if kind == "action"], after  # no LAND, HOLD or DISARM of its own
+    assert any("setpoint stream stopped" in t for _, t in after)
+    assert any(kind == "armed" and t == "disarmed" for kind, t in after)  # logged to the disarm
+    # the vehicle's side: no SET_ATTITUDE_TARGET reached it 0.2 s after the takeover (MAVSDK's
+    # own 20 Hz re-sending of the last setpoint stopped too); both clocks are CLOCK_MONOTONIC
+    t_take = next(t for t, r in zip(log.channels["/events"].log_time_list, log.channels["/events"].records)
+                  if r.get("kind") == "takeover")
+    bench.stop()
+    import json
+
+    rx = json.loads(bench.stats_path.read_text())["setpoint_rx_ns"]
+    late = [t for t in rx if t > t_take + 200_000_000]
+    assert not late, f"{len(late)} setpoints after the takeover, the last {(late[-1] - t_take) * 1e-9:.2f} s after"

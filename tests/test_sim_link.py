@@ -83,16 +83,31 @@ def test_a_held_back_arm_no_longer_asked_for_is_dropped():
     assert not o.arm  # asked 1.2 s ago, longer than retry_s: the flight code stopped asking
 
 
-def test_after_release_or_an_autopilot_failsafe_offboard_is_not_asked_again():
+def test_after_release_offboard_is_not_asked_again():
     seq = OffboardSequencer(OffboardConfig(prestream_s=1.2))
     _stream(seq, 0, 1200)
     _stream(seq, 1204, 2000, in_offboard=True)
-    # the autopilot leaves OFFBOARD by itself (its offboard-loss failsafe): not fought
-    assert not any(o.request_offboard for _, o in _stream(seq, 2004, 5000, in_offboard=False))
-    assert not seq.active and seq.stage == OffboardStage.ACTIVE
-    seq.release(5000 * MS, "land asked")
-    assert not any(o.request_offboard or o.arm for _, o in _stream(seq, 5004, 8000))
-    assert seq.request_arm(8000 * MS) is True  # released: the link does what it is asked
+    seq.release(2000 * MS, "land asked")
+    assert not any(o.request_offboard or o.arm for _, o in _stream(seq, 2004, 5000))
+    assert seq.request_arm(5000 * MS) is True  # released: the link does what it is asked
+    assert seq.taken_over is None
+
+
+def test_offboard_left_without_the_app_asking_is_a_takeover_for_good():
+    """A pilot's switch, a ground station's mode command or PX4's failsafe: the app stops
+    commanding (no OFFBOARD request, no arm, not even when OFFBOARD comes back)."""
+    seq = OffboardSequencer(OffboardConfig(prestream_s=1.2))
+    _stream(seq, 0, 1200)
+    _stream(seq, 1204, 2000, in_offboard=True)
+    assert seq.taken_over is None
+    seq.poll(2004 * MS, False, "POSCTL")
+    assert seq.stage == OffboardStage.TAKEN_OVER and "POSCTL" in seq.taken_over
+    assert [e.kind for e in seq.pop_events()][-1] == "takeover"
+    assert not any(o.request_offboard or o.arm for _, o in _stream(seq, 2008, 5000, in_offboard=False))
+    assert not any(o.request_offboard or o.arm for _, o in _stream(seq, 5004, 6000, in_offboard=True))
+    assert seq.request_arm(6000 * MS) is False
+    seq.release(6000 * MS, "land asked")
+    assert seq.stage == OffboardStage.TAKEN_OVER
 
 
 def test_bad_sequencer_config_is_refused_by_name():

@@ -523,8 +523,14 @@ class FlightApp:
         was_armed = False
         disarmed_since = None
         outcome = None
+        taken = None
         while outcome is None:
             await asyncio.sleep(0.05)
+            if taken is None and self.link.taken_over is not None:
+                taken = f"at t = {time.monotonic() - t_start:.1f} s {self.link.taken_over}"
+                self._event("flight", f"taken over {taken}; logging until disarmed", "error")
+                if self.on_reason is not None:
+                    self.on_reason(f"{taken}; logging until the vehicle is disarmed")
             if st.done():
                 exc = st.exception() if not st.cancelled() else None
                 self._event("supervisor", f"supervisor task ended: {exc!r}", "error")
@@ -544,13 +550,14 @@ class FlightApp:
                 if time.monotonic() - disarmed_since > 0.5:
                     # DONE is also reached by landing after a failsafe: that is not a completion
                     done = (phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
-                            and sup.link_lost_reason is None)
-                    outcome = (0, "mission completed") if done else (1, self._why_not(floop, sup))
+                            and sup.link_lost_reason is None and taken is None)
+                    outcome = (0, "mission completed") if done else \
+                        (1, f"taken over {taken}") if taken is not None else (1, self._why_not(floop, sup))
             elif self.link.fatal is not None:
                 outcome = (1, self.link.fatal)
             else:
                 disarmed_since = None
-            if outcome is None and time.monotonic() - t_start > max_s:
+            if outcome is None and taken is None and time.monotonic() - t_start > max_s:
                 sup._take_over(f"flight time limit {max_s:g} s reached", "land")
                 max_s += 60.0
             if outcome is None and sup.heartbeat_lost and time.monotonic() - (sup._lost_since_ns or 0) * 1e-9 > 10.0:

@@ -109,6 +109,7 @@ class LinkCounters:
     superseded: int = 0
     send_errors: int = 0
     vision_sent: int = 0
+    withheld: int = 0  # setpoints not sent: the vehicle was taken over
     vision_errors: int = 0
     actions: int = 0
     refusals: int = 0
@@ -179,6 +180,8 @@ class MavsdkLink:
         self.can_arm_report: bool | None = None
         self.texts: list[tuple[int, str, str]] = []  # (t_ns, severity, text), the newest 50
         self.keepalive = False
+        self._takeover_handled = False
+        self._send_lock = threading.Lock()  # MAVSDK's offboard plugin: a send vs its destruction
         self._cv = threading.Condition()
         self._sp = _Mailbox()
         self._vis = _Mailbox()
@@ -191,6 +194,7 @@ class MavsdkLink:
         self._ms = None
         self.connection_handle = None
         self.system = None
+        self._offboard_sync = None
 
     # ------------------------------------------------------------------ connect (asyncio)
     async def connect(self, timeout_s: float = 20.0) -> None:
@@ -319,17 +323,27 @@ class MavsdkLink:
         r = rate_sp_frd_rad_s
         item = (t_ns, float(r[0]) * _RAD2DEG, float(r[1]) * _RAD2DEG, float(r[2]) * _RAD2DEG,
                 min(max(float(thrust_norm), 0.0), 1.0))
+        mode = self.info.flight_mode
+        with self._seq_lock:
+            self.seq.on_setpoint(t_ns)
+            orders = self.seq.poll(t_ns, mode == "OFFBOARD", mode)
+            events = self.seq.pop_events()
+            taken = self.seq.taken_over
+        for e in events:
+            self._event_at(e.t_ns, e.kind, e.text, e.severity)
+        if taken is not None:
+            # someone else flies the vehicle: no setpoint from now on (and MAVSDK's re-sending
+            # of the last one is stopped on the asyncio loop)
+            self.counters.withheld += 1
+            if not self._takeover_handled:
+                self._takeover_handled = True
+                self._to_loop(self._stop_offboard_stream)
+            return
         with self._cv:
             if self._sp.pending:
                 self.counters.superseded += 1
             self._sp.item, self._sp.pending = item, True
             self._cv.notify()
-        with self._seq_lock:
-            self.seq.on_setpoint(t_ns)
-            orders = self.seq.poll(t_ns, self.info.flight_mode == "OFFBOARD")
-            events = self.seq.pop_events()
-        for e in events:
-            self._event_at(e.t_ns, e.kind, e.text, e.severity)
         if orders.request_offboard:
             self._to_loop(self._start_offboard)
         if orders.arm:
@@ -432,9 +446,12 @@ class MavsdkLink:
                 sp = self._sp.item if self._sp.pending else None
                 vis = self._vis.item if self._vis.pending else None
                 self._sp.pending = self._vis.pending = False
-            if sp is not None:
+            if sp is not None and self._offboard_sync is not None:
                 try:
-                    self._offboard_sync.set_attitude_rate(AttitudeRate(sp[1], sp[2], sp[3], sp[4]))
+                    with self._send_lock:
+                        if self._offboard_sync is None:
+                            raise RuntimeError("the offboard stream was stopped (takeover)")
+                        self._offboard_sync.set_attitude_rate(AttitudeRate(sp[1], sp[2], sp[3], sp[4]))
                     now = self._clock()
                     c.setpoints_sent += 1
                     c.last_send_ns = now
@@ -467,11 +484,34 @@ class MavsdkLink:
         self._tasks.append(t)
         self._tasks[:] = [x for x in self._tasks if not x.done() or x is t]
 
+    @property
+    def taken_over(self) -> str | None:
+        """Why the app no longer commands the vehicle (a pilot or PX4 took it); None: it does."""
+        return self.seq.taken_over
+
+    def _stop_offboard_stream(self) -> None:
+        """After a takeover: end MAVSDK's 20 Hz re-sending of the last setpoint without a mode
+        command (``offboard.stop()`` would ask PX4 for Hold): the plugin is destroyed."""
+        with self._send_lock:
+            plugin, self._offboard_sync = self._offboard_sync, None
+        if plugin is not None:
+            try:
+                plugin.destroy()
+            except Exception as e:  # noqa: BLE001 - logged: the setpoints have stopped anyway
+                LOG.warning("offboard plugin destroy: %s", e)
+        self._event("takeover", "setpoint stream stopped; vision still forwarded (PX4 keeps its position estimate)",
+                    "warning")
+
     async def do_action(self, action: Action | str, why: str = "") -> bool:
-        """Run one action and check its result; True on success. ``"kill"`` kills the motors."""
+        """Run one action and check its result; True on success. ``"kill"`` kills the motors.
+        After a takeover only the operator's confirmed kill is sent."""
         from mavsdk.plugins.action import ActionError
 
         name = action.value if isinstance(action, Action) else str(action)
+        if self.seq.taken_over is not None and name != "kill":
+            self.counters.refusals += 1
+            self._event("refused", f"{name} not sent ({why}): the vehicle was taken over", "warning")
+            return False
         self.counters.actions += 1
         async with self._action_lock:
             try:

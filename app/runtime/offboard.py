@@ -15,9 +15,11 @@ time) runs the same sequence:
    held back (the phase machine keeps asking until armed) and released now if it was asked
    within the last ``retry_s``.
 4. RELEASED: the app asked for LAND, HOLD or DISARM: the autopilot flies on its own and the
-   sequence never asks for OFFBOARD again. An OFFBOARD left without the app asking (an
-   autopilot failsafe) is reported, not fought: PX4 returns to OFFBOARD by itself when its
-   failsafe condition clears.
+   sequence never asks for OFFBOARD again.
+5. TAKEN_OVER: the autopilot left OFFBOARD without the app asking: a safety pilot's switch, a
+   ground station's mode command, or PX4's own failsafe. Someone else has the vehicle: the link
+   stops its setpoints at once and sends no command for the rest of the flight
+   (:attr:`OffboardSequencer.taken_over` says who and when); the flight is not completed.
 
 Pure logic on the caller's clock (integer nanoseconds): no I/O, no clock, no threads. The
 link calls :meth:`on_setpoint` for every setpoint it sends, :meth:`poll` once per tick with the
@@ -40,6 +42,7 @@ class OffboardStage(str, Enum):
     REQUESTED = "requested"
     ACTIVE = "active"
     RELEASED = "released"
+    TAKEN_OVER = "taken_over"
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,8 @@ class OffboardSequencer:
         self._in_offboard = False
         self._events: list[SequencerEvent] = []
         self.requests = 0
+        #: why the app no longer commands the vehicle (None: it may), set on a takeover
+        self.taken_over: str | None = None
 
     @property
     def active(self) -> bool:
@@ -108,6 +113,8 @@ class OffboardSequencer:
     def request_arm(self, t_ns: int) -> bool:
         """The flight code asks to arm: True when the link may send it now; otherwise it is
         held back until OFFBOARD is active (and :meth:`poll` orders it then)."""
+        if self.stage == OffboardStage.TAKEN_OVER:
+            return False
         if self.active or self.stage == OffboardStage.RELEASED:
             self._arm_wanted_ns = None
             return True
@@ -129,25 +136,27 @@ class OffboardSequencer:
 
     def release(self, t_ns: int, why: str) -> None:
         """The app hands control back to the autopilot (LAND, HOLD, DISARM asked)."""
-        if self.stage != OffboardStage.RELEASED:
+        if self.stage not in (OffboardStage.RELEASED, OffboardStage.TAKEN_OVER):
             self.stage = OffboardStage.RELEASED
             self._arm_wanted_ns = None
             self._say(t_ns, "offboard", f"control handed to the autopilot: {why}")
 
     # ------------------------------------------------------------------ the tick
-    def poll(self, t_ns: int, in_offboard: bool) -> SequencerOrders:
-        """Once per tick, with the mode the autopilot reports now."""
+    def poll(self, t_ns: int, in_offboard: bool, mode: str = "") -> SequencerOrders:
+        """Once per tick, with the mode the autopilot reports now (``mode``: its name, for the
+        takeover's report)."""
         was, self._in_offboard = self._in_offboard, bool(in_offboard)
         st = self.stage
-        if st == OffboardStage.RELEASED:
+        if st in (OffboardStage.RELEASED, OffboardStage.TAKEN_OVER):
             return SequencerOrders(False, False)
         if st == OffboardStage.ACTIVE:
-            # Left without the app asking: an autopilot failsafe. Not fought: PX4 returns to
-            # OFFBOARD by itself when the failsafe condition clears.
             if was and not in_offboard:
-                self._say(t_ns, "offboard", "autopilot left offboard without the app asking (failsafe)", "warning")
-            elif in_offboard and not was:
-                self._say(t_ns, "offboard", "autopilot back in offboard")
+                # Left without the app asking: a person (safety pilot, ground station) or PX4's
+                # failsafe has the vehicle. Never fought: no setpoint, no command from now on.
+                self.stage = OffboardStage.TAKEN_OVER
+                self.taken_over = (f"the autopilot left OFFBOARD for {mode or 'another mode'} without the app asking "
+                                   "(the safety pilot, a ground station or PX4's failsafe): the app stopped commanding")
+                self._say(t_ns, "takeover", self.taken_over, "error")
             return SequencerOrders(False, False)
         if in_offboard:
             self.stage = OffboardStage.ACTIVE

@@ -4,8 +4,9 @@ access with a lock).
 
 What it reproduces (PX4 v1.14-1.17, see README "The bench vehicle: `slung sim`"):
 
-* modes OFFBOARD, Hold (AUTO.LOITER), Takeoff (AUTO.TAKEOFF), Land (AUTO.LAND); other main
-  modes are refused with a reason (the bench vehicle has no RC and no mission);
+* modes OFFBOARD, Hold (AUTO.LOITER), Takeoff (AUTO.TAKEOFF), Land (AUTO.LAND), and Position
+  (POSCTL) as a safety pilot's switch with the sticks centred (it holds); other main modes are
+  refused with a reason (the bench vehicle has no mission);
 * arm/disarm (400) only with param1 exactly 1 or 0: any other value (NaN, 5, 0.5) is denied
   with a STATUSTEXT reason, as PX4 does;
 * arming refused with a STATUSTEXT reason when pre-arm checks fail (no fused vision
@@ -51,7 +52,7 @@ FORCE_MAGIC = 21196
 
 #: Modes that need EKF2's local position (``mode_requirements.cpp``; Hold a global one too).
 #: Land needs only a relaxed one and falls back to Descend without: the bench's Land is that.
-_NEEDS_LOCAL_POSITION = frozenset({"HOLD", "TAKEOFF"})
+_NEEDS_LOCAL_POSITION = frozenset({"HOLD", "TAKEOFF", "POSCTL"})
 #: Land detector: ground contact, thrust low and speed low for this long [s].
 LAND_DETECT_S = 0.5
 LAND_DETECT_MAX_SPEED_M_S = 0.5
@@ -95,10 +96,13 @@ class NavState(IntEnum):
     TAKEOFF = 2
     LAND = 3
     OFFBOARD = 4
+    POSCTL = 5  # Position mode with the pilot's sticks centred: holds where it was entered
 
 
-NAV_NAMES = {NavState.HOLD: "Hold", NavState.TAKEOFF: "Takeoff", NavState.LAND: "Land", NavState.OFFBOARD: "Offboard"}
+NAV_NAMES = {NavState.HOLD: "Hold", NavState.TAKEOFF: "Takeoff", NavState.LAND: "Land", NavState.OFFBOARD: "Offboard",
+             NavState.POSCTL: "Position"}
 _NAV_CUSTOM = {
+    NavState.POSCTL: (MainMode.POSCTL, 0),
     NavState.HOLD: (MainMode.AUTO, AutoSubMode.LOITER),
     NavState.TAKEOFF: (MainMode.AUTO, AutoSubMode.TAKEOFF),
     NavState.LAND: (MainMode.AUTO, AutoSubMode.LAND),
@@ -412,6 +416,8 @@ class Commander:
         sub = int(p[2]) if math.isfinite(p[2]) else 0
         if main == MainMode.OFFBOARD:
             return self._request_nav(NavState.OFFBOARD)
+        if main == MainMode.POSCTL:
+            return self._request_nav(NavState.POSCTL)
         if main == MainMode.AUTO and sub == AutoSubMode.LOITER:
             return self._request_nav(NavState.HOLD)
         if main == MainMode.AUTO and sub == AutoSubMode.LAND:
@@ -435,7 +441,7 @@ class Commander:
             self.say(mavlink.MAV_SEVERITY_CRITICAL, text)
             return CommandResult(mavlink.MAV_RESULT_DENIED, text)
         self._intent = nav
-        if nav in (NavState.HOLD, NavState.OFFBOARD):
+        if nav in (NavState.HOLD, NavState.OFFBOARD, NavState.POSCTL):
             self._nav_after_disarm = nav
         self.failsafe_active = False
         self._set_nav(nav)
@@ -466,7 +472,7 @@ class Commander:
         old = self.nav
         self.nav = nav
         v = self._view
-        if v is not None and nav in (NavState.HOLD, NavState.LAND, NavState.TAKEOFF):
+        if v is not None and nav in (NavState.HOLD, NavState.LAND, NavState.TAKEOFF, NavState.POSCTL):
             self._hold_pos = np.array(v.pos_ned_m, dtype=float)
             self._hold_yaw = yaw_of_quat_ned(v.quat_ned_frd_wxyz)
             if old == NavState.OFFBOARD:
@@ -493,7 +499,8 @@ class Commander:
         self._land_detector(view, self.last_command)
         # Position lost (no fused vision) in a mode that needs it: PX4's failsafe lands. Its
         # Land would then descend without holding x/y; here x/y still comes from the truth.
-        if self.armed and not self.landed and self.nav in (NavState.HOLD, NavState.TAKEOFF) and not self.vision_ok():
+        if self.armed and not self.landed and self.nav in (NavState.HOLD, NavState.TAKEOFF, NavState.POSCTL) \
+                and not self.vision_ok():
             self.say(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: no position estimate, Land")
             self.failsafe_active = True
             self._set_nav(NavState.LAND)
@@ -588,7 +595,7 @@ class Commander:
             )
             out = self._pos_update(dt_s, ned, sp)
             return ActuatorCommand(True, out.rate_frd_rad_s, out.thrust_norm)
-        # HOLD in the air
+        # HOLD (or Position with the sticks centred) in the air
         if not np.all(np.isfinite(self._hold_pos)):
             self._hold_pos = np.array(v.pos_ned_m, dtype=float)
             self._hold_yaw = yaw_of_quat_ned(v.quat_ned_frd_wxyz)

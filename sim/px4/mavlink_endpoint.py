@@ -516,6 +516,14 @@ class MavlinkEndpoint:
             result = self._command(msg.command, p, addr)
             self._send(mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()), addr)
             self._flush_texts()
+        elif mid == mavlink.MAVLINK_MSG_ID_SET_MODE:
+            # the legacy mode message ground stations still send: the same as MAV_CMD_DO_SET_MODE
+            # (PX4 answers it with no ACK of its own; the mode shows in the next HEARTBEAT)
+            if msg.target_system in (0, SYSID):
+                cm = int(msg.custom_mode)
+                self.vehicle.command(mavlink.MAV_CMD_DO_SET_MODE,
+                                     (float(msg.base_mode), float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF)))
+                self._flush_texts()
         elif mid == mavlink.MAVLINK_MSG_ID_ODOMETRY:
             frame, why = classify_odometry(msg.frame_id, msg.estimator_type, all_finite((msg.x, msg.y, msg.z)))
             if frame != PoseFrame.NONE:

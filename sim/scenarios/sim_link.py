@@ -48,7 +48,8 @@ _SEVERITY = {0: "error", 1: "error", 2: "error", 3: "error", 4: "warning", 5: "i
 _SEVERITY_NAME = {0: "emergency", 1: "alert", 2: "critical", 3: "error", 4: "warning", 5: "notice", 6: "info", 7: "debug"}
 #: PX4 custom mode (main, sub) -> the flight mode name MAVSDK reports
 _MODE_NAMES = {(MainMode.OFFBOARD, 0): "OFFBOARD", (MainMode.AUTO, AutoSubMode.LOITER): "HOLD",
-               (MainMode.AUTO, AutoSubMode.LAND): "LAND", (MainMode.AUTO, AutoSubMode.TAKEOFF): "TAKEOFF"}
+               (MainMode.AUTO, AutoSubMode.LAND): "LAND", (MainMode.AUTO, AutoSubMode.TAKEOFF): "TAKEOFF",
+               (MainMode.POSCTL, 0): "POSCTL"}
 _LANDED_NAMES = {0: "UNKNOWN", 1: "ON_GROUND", 2: "IN_AIR", 3: "TAKING_OFF", 4: "LANDING"}
 #: vehicle telemetry into the log every this many ticks (10 Hz at 250 Hz, as the MAVSDK link)
 VEHICLE_TELEMETRY_EVERY = 25
@@ -153,13 +154,16 @@ class SimTimeLink:
                                             "remaining_frac": float(rem) if math.isfinite(rem) else None})
 
     def send_setpoint(self, t_ns: int, rate_sp_frd_rad_s: np.ndarray, thrust_norm: float) -> None:
+        seq = self.sequencer
+        seq.on_setpoint(t_ns)
+        orders = seq.poll(t_ns, self.in_offboard(), flight_mode_name(self.vehicle.snapshot.custom_mode))
+        if seq.taken_over is not None:  # a pilot or PX4 has the vehicle: no setpoint, no command
+            self._drain(t_ns)
+            return
         r = rate_sp_frd_rad_s
         self.vehicle.on_attitude_target(TYPE_MASK_BODY_RATES, _Q_UNUSED, (float(r[0]), float(r[1]), float(r[2])),
                                         float(thrust_norm))
         self.setpoints_sent += 1
-        seq = self.sequencer
-        seq.on_setpoint(t_ns)
-        orders = seq.poll(t_ns, self.in_offboard())
         if orders.request_offboard:
             ok, text = self._send(t_ns, *OFFBOARD_COMMAND)
             seq.on_offboard_result(t_ns, ok, text)
@@ -169,7 +173,7 @@ class SimTimeLink:
 
     def request_action(self, t_ns: int, action: Action) -> None:
         spec = ACTION_COMMANDS.get(action)
-        if spec is None:
+        if spec is None or self.sequencer.taken_over is not None:
             return
         if action == Action.ARM:
             if not self.sequencer.request_arm(t_ns):
