@@ -65,6 +65,7 @@ class FaultCase:
     at_s: float = 2.0
     max_err_m: float = RIDE_MAX_ERR_M
     killed: bool = False            # the app is killed: its exit code is the kill's
+    no_action_after: str | None = None  # an event kind after which the app must send no action
 
 
 @dataclass
@@ -122,11 +123,40 @@ def _kill_app(ctx: Ctx) -> None:
     os.killpg(ctx.bench.app.pid, signal.SIGKILL)
 
 
+def _pilot(main: int, sub: int, land_after_s: float | None):
+    """A safety pilot's mode switch, sent as a ground station does (MAV_CMD_DO_SET_MODE from
+    system id 255 to the vehicle's MAVLink port); with ``land_after_s`` the pilot lands after
+    that long (a Position hold would otherwise last until the battery ends)."""
+    def inject(ctx: Ctx) -> None:
+        import re
+
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        m = next(re.search(r"MAVLink udp ([\d.]+):(\d+)", ln) for ln in ctx.bench.sim.lines if "MAVLink udp" in ln)
+        addr = (m.group(1), int(m.group(2)))
+        gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            s.sendto(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, main, sub, 0, 0, 0, 0).pack(gcs),
+                     addr)
+            ctx.notes.append(f"pilot switched to custom mode {main}/{sub}")
+            if land_after_s is not None:
+                time.sleep(land_after_s)
+                s.sendto(gcs.command_long_encode(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 6, 0, 0, 0, 0).pack(gcs),
+                         addr)
+                ctx.notes.append(f"pilot switched to Land {land_after_s:g} s later")
+    return inject
+
+
 RIDE = "rides through: mission completed, load tracking error < {:.2f} m"
 LAND_LOAD = "failsafe: load lost -> HOLD, then land (not completed), vehicle disarmed on the floor"
 LAND_VEH = "failsafe: vehicle pose lost -> autopilot LAND, vehicle disarmed on the floor"
 LAND_MOCAP = "failsafe: mocap lost (supervisor) -> LAND, vehicle disarmed on the floor"
 LAND_PX4 = "failsafe: the vehicle's own offboard-loss failsafe lands it, app ends not completed"
+TAKEN = ("the pilot has the vehicle: the app stops its setpoints and sends no command, logs until the disarm, "
+         "ends not completed naming the takeover")
+#: a ground station's system id may command the bench vehicle (the app's too)
+_GCS_ALLOWED = ("--mavlink-allow-sysid", "245", "--mavlink-allow-sysid", "255")
 LAND_SAT = ("failsafe: disturbance beyond b_max -> estimator saturated -> HOLD, then land (not completed), "
             "vehicle disarmed on the floor")
 
@@ -185,6 +215,10 @@ FAULTS: list[FaultCase] = [
     FaultCase("mavlink_cut", "MAVLink link cut both ways for good", "failsafe", LAND_PX4, _mav_cut,
               reason_words=("heartbeat", "link", "offboard"), mav_relay=True),
     FaultCase("app_stalled_200ms", "the app process stopped 200 ms (SIGSTOP, SIGCONT)", "ride", _ride(), _stall_app),
+    FaultCase("pilot_position", "the safety pilot switches to Position mid-flight, lands 3 s later", "failsafe", TAKEN,
+              _pilot(3, 0, 3.0), reason_words=("stopped commanding",), sim_args=_GCS_ALLOWED, no_action_after="takeover"),
+    FaultCase("pilot_land", "the safety pilot switches to Land mid-flight", "failsafe", TAKEN, _pilot(4, 6, None),
+              reason_words=("stopped commanding",), sim_args=_GCS_ALLOWED, no_action_after="takeover"),
     FaultCase("app_killed", "the app killed mid-flight (SIGKILL)", "failsafe",
               "the vehicle lands by itself (offboard-loss failsafe), the log reads back to within 1 s of the kill",
               _kill_app, killed=True),
@@ -267,9 +301,22 @@ def evaluate(case: FaultCase, *, rc: int | None, log_path: Path | None, stats: d
                 reasons += [f"{r.get('phase')}: {r.get('reason', '')}" for r in ph.records
                             if r.get("phase") in ("hold", "failsafe_land")]
             ev = log.channels.get("/events")
+            if ev is not None and case.no_action_after:
+                kinds = [r.get("kind") for r in ev.records]
+                if case.no_action_after not in kinds:
+                    problems.append(f"no {case.no_action_after} event in the log")
+                else:
+                    after = ev.records[kinds.index(case.no_action_after):]
+                    sent = [str(r.get("text")) for r in after if r.get("kind") == "action"]
+                    if sent:
+                        problems.append(f"the app commanded the vehicle after the {case.no_action_after}: {sent}")
+            ev = log.channels.get("/events")
             if ev is not None:
-                # the app's own actions (the mission's LAND, disarm) are not reasons
-                reasons += [str(r.get("text")) for r in ev.records if r.get("kind") != "action"
+                # the app's own actions (the mission's LAND, disarm) are not reasons; a takeover is
+                # the reason of everything after it
+                taken = [str(r.get("text")) for r in ev.records if r.get("kind") == "takeover"]
+                reasons[:0] = taken[:1]
+                reasons += [str(r.get("text")) for r in ev.records if r.get("kind") not in ("action", "takeover")
                             and (r.get("kind") == "supervisor" or r.get("severity") in ("error", "warning"))]
             summ = log_summary(log_path)
             res["max_err_m"] = summ.get("max_err_m")
