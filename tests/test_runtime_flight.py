@@ -371,7 +371,7 @@ def test_offboard_link_loss_leaves_it_to_the_vehicles_failsafe(bench_status, tmp
     assert cut.get("done"), rec.dump()
     time.sleep(0.5)
     modes = [ln for ln in bench_status.sim.lines[cut["lines_before"]:] if ln.startswith("t=")]
-    # what the vehicle did on its own (COM_OF_LOSS_T 1 s -> COM_OBL_RC_ACT Land): Offboard ->
+    # what the vehicle did on its own (COM_OF_LOSS_T 0.5 s, set by the app -> COM_OBL_RC_ACT Land): Offboard ->
     # Land while armed, then disarmed by landing, all while the app could not reach it
     land = next((i for i, ln in enumerate(modes) if "ARMED" in ln and "Land" in ln), None)
     assert land is not None, modes[-10:]

@@ -111,10 +111,10 @@ def _kill_bridge(ctx: Ctx) -> None:
     ctx.bench.bridge.stop(signal.SIGKILL)
 
 
-def _stall_app(ctx: Ctx) -> None:
+def _stall_app(ctx: Ctx, seconds: float = 0.2) -> None:
     os.killpg(ctx.bench.app.pid, signal.SIGSTOP)
     t0 = time.monotonic()
-    time.sleep(0.2)
+    time.sleep(seconds)
     os.killpg(ctx.bench.app.pid, signal.SIGCONT)
     ctx.notes.append(f"app stopped for {time.monotonic() - t0:.3f} s")
 
@@ -219,6 +219,12 @@ FAULTS: list[FaultCase] = [
               _pilot(3, 0, 3.0), reason_words=("stopped commanding",), sim_args=_GCS_ALLOWED, no_action_after="takeover"),
     FaultCase("pilot_land", "the safety pilot switches to Land mid-flight", "failsafe", TAKEN, _pilot(4, 6, None),
               reason_words=("stopped commanding",), sim_args=_GCS_ALLOWED, no_action_after="takeover"),
+    # 1 s stopped: MAVSDK's re-sending stops with the process, so PX4 sees no setpoint for
+    # COM_OF_LOSS_T (0.5 s, set by the app) and lands by itself; the app, resumed, finds PX4 in
+    # Land, sends nothing more and names the stop as the cause
+    FaultCase("app_stopped_1s", "the app process stopped 1 s (SIGSTOP, SIGCONT)", "failsafe",
+              "PX4's offboard-loss failsafe lands after 0.5 s; the app names its own stop, sends nothing more",
+              lambda ctx: _stall_app(ctx, 1.0), reason_words=("loop stopped",)),
     FaultCase("app_killed", "the app killed mid-flight (SIGKILL)", "failsafe",
               "the vehicle lands by itself (offboard-loss failsafe), the log reads back to within 1 s of the kill",
               _kill_app, killed=True),

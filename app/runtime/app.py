@@ -91,7 +91,11 @@ class RuntimeConfig:
         and dropped [s].
     vision_rate_hz: rate of the vision pose forwarded to PX4 [Hz] (>= 50).
     offboard_prestream_s: setpoints streamed before ``offboard.start()`` [s] (> 1).
-    offboard_loss_timeout_s: COM_OF_LOSS_T set on the vehicle [s].
+    offboard_loss_timeout_s: COM_OF_LOSS_T set on the vehicle [s]: 0.5 s (PX4's default 1 s). It
+        bounds what a vehicle does on the last setpoint when the app's process stops (SIGSTOP, a
+        frozen companion computer: MAVSDK's re-sending stops with it), about half the climb of
+        1 s; the app's own supervisor acts first (0.25 s) whenever its process runs; the
+        setpoints arrive at 250 Hz, so 0.5 s is over 100 lost in a row.
     offboard_loss_action: COM_OBL_RC_ACT wanted on the vehicle: 4 Land or 5 Hold (PX4 ships
         0 = Position, which needs a position estimate a mocap-only vehicle loses with mocap).
     set_params: set the two parameters above when they differ (False: refuse instead).
@@ -126,7 +130,7 @@ class RuntimeConfig:
     stale_s: float = 0.1
     vision_rate_hz: float = 50.0
     offboard_prestream_s: float = 1.2
-    offboard_loss_timeout_s: float = 1.0
+    offboard_loss_timeout_s: float = 0.5
     offboard_loss_action: int = 4
     set_params: bool = True
     set_px4_params: bool = False
@@ -520,14 +524,27 @@ class FlightApp:
             sup.interrupt()
         max_s = rt.max_flight_s if rt.max_flight_s is not None else self.mission.track_duration_s + 180.0
         t_start = time.monotonic()
+        t_start_ns = time.monotonic_ns()
         was_armed = False
         disarmed_since = None
         outcome = None
         taken = None
+        stopped = None  # the app's own loop stopped longer than the vehicle's offboard timeout
         while outcome is None:
             await asyncio.sleep(0.05)
+            gap = self.loop.last_gap
+            if stopped is None and gap is not None and gap[1] * 1e-9 >= 0.8 * rt.offboard_loss_timeout_s:
+                stopped = (f"the app's own loop stopped for {gap[1] * 1e-9:.2f} s at t = "
+                           f"{(gap[0] - gap[1] - t_start_ns) * 1e-9:.1f} s (its process stopped or the computer froze): "
+                           f"PX4's offboard-loss failsafe (COM_OF_LOSS_T {rt.offboard_loss_timeout_s:g} s) took the "
+                           "vehicle meanwhile")
+                self._event("flight", stopped, "error")
+                if self.on_reason is not None:
+                    self.on_reason(stopped)
             if taken is None and self.link.taken_over is not None:
                 taken = f"at t = {time.monotonic() - t_start:.1f} s {self.link.taken_over}"
+                if stopped is not None:
+                    taken += " (after the app's own loop had stopped: PX4's offboard-loss failsafe)"
                 self._event("flight", f"taken over {taken}; logging until disarmed", "error")
                 if self.on_reason is not None:
                     self.on_reason(f"{taken}; logging until the vehicle is disarmed")
@@ -552,6 +569,7 @@ class FlightApp:
                     done = (phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
                             and sup.link_lost_reason is None and taken is None)
                     outcome = (0, "mission completed") if done else \
+                        (1, stopped) if stopped is not None else \
                         (1, f"taken over {taken}") if taken is not None else (1, self._why_not(floop, sup))
             elif self.link.fatal is not None:
                 outcome = (1, self.link.fatal)
