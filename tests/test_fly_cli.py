@@ -197,3 +197,16 @@ def test_emergency_kill_from_the_terminal_needs_the_one_time_code(monkeypatch, c
     assert app.requested == 2 and app.confirmed == ["c0de2"]
     assert "type c0de1" in err and "NOT confirmed" in err and "EMERGENCY KILL confirmed" in err
     assert "'hello' ignored" in err
+
+
+def test_an_unwritable_log_folder_is_one_line_exit_2_before_anything_is_sent(tmp_path):
+    """A flight without its log is not flown: the folder is checked before the vehicle is
+    contacted (here a path under a regular file; a read-only disk fails the same way)."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    r = subprocess.run([sys.executable, "-m", "app.cli", "fly", "mission", "hover", "--log-dir", str(blocker / "logs"),
+                        "--mavlink", "udpin://127.0.0.1:9", "--connect", "tcp/127.0.0.1:9", "--yes"],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert r.returncode == 2, r.stderr
+    assert "cannot write the flight log" in r.stderr and "--log-dir" in r.stderr and "Traceback" not in r.stderr
+    assert "nothing was sent to the vehicle" in r.stderr

@@ -639,7 +639,13 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         print(f"slung fly: {text}", file=sys.stderr, flush=True)
 
     status = _StatusPrinter(args.status_period)
-    recorder = open_recorder(plan, args)
+    try:
+        recorder = open_recorder(plan, args)
+    except OSError as e:
+        # before anything is sent to the vehicle: a flight without its log is not flown
+        print(f"slung fly: cannot write the flight log in {args.log_dir!r}: {e.strerror or e} "
+              f"(choose a writable folder with --log-dir); nothing was sent to the vehicle", file=sys.stderr)
+        return EXIT_REFUSED
     outcome = None
     armed_phase = False
     main = asyncio.current_task()
