@@ -75,8 +75,13 @@ def test_paper_circle_targets():
 def test_baseline_flies_the_same_mission_without_b_hat():
     sc = load_scenario("paper-circle", {"mission": {"reference": {"duration_s": 12.0}}})
     s = run_scenario(sc, "baseline").summary
-    assert s["completed"] and s["controller"] == "baseline" and s["bhat_final_n"] is None
+    assert s["controller"] == "baseline" and s["bhat_final_n"] is None
     assert math.isfinite(s["rms_err_m"])
+    # it flies the mission to its end, but the load-unaware cascade swings the load out of the
+    # stated tracking bound (0.1 m held 1 s; max 0.145 m): that flight is not completed
+    assert s["failsafe"] is None and s["end"] == "hover after the mission", s["phases"]
+    assert s["tracking_error_max_m"] > 0.1 and s["bounds_violation"].startswith("tracking error above the 0.100 m")
+    assert not s["completed"]
 
 
 @pytest.mark.slow

@@ -24,7 +24,10 @@ def test_fast_missions_fly_with_fitted_scales_and_beat_both_cascades(name):
     assert s["rms_err_m"] <= 0.02 and s["slack_events"] == 0
     others = {c: run_scenario(sc, c).summary for c in ("baseline", "shaped")}
     for c, o in others.items():
-        assert o["completed"], (c, o["phases"])
+        # both cascades fly the mission to its end, but far outside the stated tracking bound
+        # (0.1 m held 1 s): not completed
+        assert o["failsafe"] is None and o["end"] == "hover after the mission", (c, o["phases"])
+        assert o["bounds_violation"] is not None and not o["completed"], c
         assert o["law_scale"] is None
         assert o["rms_err_m"] > s["rms_err_m"], c
     # the shaper and the feed-forward help the cascade

@@ -18,11 +18,39 @@ Phases (start ``"floor"``)::
 * PREFLIGHT: the vehicle tracked and converged, the mission feasible; after
   ``preflight_ok_s`` ARM, armed -> TAKEOFF; failures for ``preflight_timeout_s`` -> REFUSED.
   A ``"hanging"`` start (the vehicle armed and hovering) goes straight to TRACK.
-* TAKEOFF: straight up to the height of the reference's first point, then over to it.
+* TAKEOFF: straight up to the height of the reference's first point, then over to it. Done
+  when that leg has ended *and* the hover-thrust check is decided (below).
 * TRACK: the mission's reference, blended in from where the vehicle is (``blend_in_s``).
   At its end LAND if the mission lands, otherwise HOVER (hold the last reference point).
 * LAND: down at the profile's land speed; below ``land_handoff_height_m`` the autopilot lands
   (action LAND); landed -> DONE (DISARM).
+
+Hover-thrust check (:mod:`app.core.hover_thrust`, ``FlightConfig.hover_thrust_check``): from
+the first samples 8 cm above where the vehicle stood, the ratio k of the force the vehicle makes
+to the configured thrust model's is measured (``M (a_z + g) + c_V V_z = k F(u) cos(tilt)``).
+Once it has converged (samples over 1 s, std(k) <= 1 %) it is compared with the model: beyond
+``hover_thrust_tolerance_frac`` (0.15) -> FAILSAFE_LAND with both figures in the reason; not converged
+``hover_thrust_timeout_s`` after the take-off leg's end -> FAILSAFE_LAND; within it the model
+flown is the configured one scaled by k (``thrust_scale``), and k keeps being measured
+(forgetting time constant ``hover_thrust_tracking_tau_s``, the battery sags) and flown, the
+cascade's vertical integral shifted at each change so the thrust sent does not step. Before
+the decision the running estimate is flown as soon as it is usable (0.2 s of samples, std
+<= 5 %), so a gross error does not make the climb overshoot; a refused flight lands on it. A
+hovering start is checked the same way during TRACK.
+
+Drag feed-forward: ``FlightConfig.drag_ff_vehicle_n_s_m`` (``[flight] vehicle_drag_n_s_m``)
+adds ``c_V (V + tau a_ref)`` to the cascade's force (V the vehicle's estimated velocity, a_ref
+the reference's acceleration, world), as the slung-load command adds ``c_V V`` (:mod:`app.core.flight`):
+the cascade then sees the drag-free plant. ``tau = 1 / k_R + attitude_rate_lag_s`` (0.19 s) is
+how much later the force commanded now is produced (the cascade's attitude layer has no
+thrust-direction feed-forward), so the drag cancelled is that of the velocity then: on a
+circle the drag force turns with the velocity, and without the lead its lag pushed the vehicle
+outwards (0.5 m circle in 12 s, SIH's 1 N s/m: 37 mm rms with c_V V, 20 mm with the lead, 127 mm
+without the term).
+
+Tracking bound (:mod:`app.core.tracking_bound`): the vehicle's error during TRACK above
+``FlightConfig.max_tracking_error_m`` for ``tracking_error_persist_s`` is a bounds violation
+(:attr:`BareFlightComputer.bounds_violation`); the flight is then not completed.
 
 Failsafes (every air phase): operator abort -> FAILSAFE_LAND; vehicle pose lost -> FAILSAFE_LAND
 with action LAND; numerical failure -> FAILSAFE_LAND with action LAND; geofence breach ->
@@ -43,12 +71,14 @@ from app.core.feasibility import check_feasibility
 from app.core.flight import Command, StepFront, VehicleStatus
 from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
+from app.core.hover_thrust import HoverThrustEstimator, HoverThrustParams
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
 from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
 from app.core.reference import HoldReference, WaypointReference
-from app.core.state_estimator import StateEstimate
+from app.core.state_estimator import StateEstimate, estimate_floats
+from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 
@@ -126,10 +156,50 @@ class BareFlightComputer(StepFront):
         self._fail_since: float | None = None
         self._limit_since: float | None = None
         self._pending: list = []
+        #: the hover-thrust measurement (None: the check is off)
+        self.hover = HoverThrustEstimator(
+            s.vehicle_mass_kg, s.gravity_m_s2, c.thrust_model, c.drag_ff_vehicle_n_s_m,
+            HoverThrustParams(tracking_tau_s=c.hover_thrust_tracking_tau_s)) if c.hover_thrust_check else None
+        #: the factor flown on the configured thrust model (1 until the check has passed)
+        self.thrust_scale = 1.0
+        #: the check's outcome for the operator (None: not decided)
+        self.hover_thrust_result: str | None = None
+        self._hover_decided = False
+        self._hover_refusal: str | None = None
+        self._hover_deadline_s = math.inf
+        self._hover_warned = False
+        self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
+        self._last_fz_n = s.vehicle_mass_kg * s.gravity_m_s2
+        self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
+        #: how much later the force commanded now is produced [s]: the attitude layer's time
+        #: constant (1 / k_R, no thrust-direction feed-forward in the cascade) and the rate loop's lag
+        self._drag_lead_s = 1.0 / c.attitude_gains.k_roll_pitch_1_s + c.attitude_rate_lag_s
 
     # ------------------------------------------------------------------------------------
+    @property
+    def bounds_violation(self) -> str | None:
+        """Why the flight left its stated tracking bound (None: it did not): the vehicle's
+        error during TRACK above ``max_tracking_error_m`` for ``tracking_error_persist_s``."""
+        return self.tracking_bound.text
+
+    @property
+    def tracking_error_max_m(self) -> float:
+        """The largest estimated tracking error during TRACK [m] (NaN before TRACK)."""
+        return self.tracking_bound.max_error_m
+
+    def hover_thrust_summary(self) -> dict:
+        """The hover-thrust check: ``checked`` (decided), ``text``, ``thrust_scale`` (flown)
+        and the measurement's figures (:meth:`HoverThrustEstimator.hover_figures`)."""
+        if self.hover is None:
+            return {"checked": False, "thrust_scale_flown": self.thrust_scale, "text": "hover thrust not checked (off)"}
+        text = self.hover_thrust_result or ("hover thrust not measured yet" if self.hover.accepted == 0 else
+                                            "hover thrust not decided: " + self.hover.describe())
+        return {**self.hover.hover_figures(), "checked": self._hover_decided, "refusal": self._hover_refusal,
+                "thrust_scale_flown": self.thrust_scale, "text": text}
+
     def identification_summary(self) -> dict:
-        return {"identified": False, "text": "no load: nothing to identify"}
+        h = self.hover_thrust_summary()
+        return {"identified": False, "text": "no load: nothing to identify; " + h["text"], "hover_thrust": h}
 
     def _drop_load(self, f: MocapFrame) -> MocapFrame:
         if not any(b.role == ROLE_LOAD for b in f.bodies):
@@ -160,7 +230,10 @@ class BareFlightComputer(StepFront):
                 if float(np.linalg.norm(up[:2] - p0[:2])) > 1e-3 else rest_to_rest(P, p0, prof.takeoff_speed_m_s,
                                                                                    prof.max_acc_m_s2)
             self.ref, self.segment_end_s = ShiftedRef(leg, now_s), now_s + leg.duration_s + 0.5
+            self._hover_deadline_s = self.segment_end_s + self.config.hover_thrust_timeout_s
         elif to == Ph.TRACK:
+            if not self._hover_decided and not math.isfinite(self._hover_deadline_s):  # a hovering start
+                self._hover_deadline_s = now_s + self.config.hover_thrust_timeout_s
             t_m0 = now_s
             mref = ShiftedRef(self.mission.reference, t_m0)
             dist = float(np.linalg.norm(mref.sample(t_m0).pos_m - P))
@@ -180,6 +253,7 @@ class BareFlightComputer(StepFront):
              abort: bool = False) -> Command:
         status, est, dt, q, yaw = self._front(now_s, frames, status)
         airborne = status.armed and not status.landed
+        self._hover_sample(now_s, est, airborne)
         action = self._transitions(now_s, est, status, abort, airborne)
         out = self._command(now_s, dt, est, q, yaw, airborne)
         if not out["numeric_ok"] and self.machine.phase in _AIR and self.machine.phase != Ph.FAILSAFE_LAND:
@@ -192,6 +266,18 @@ class BareFlightComputer(StepFront):
             action = Act.LAND
         self._limits(now_s, out, est)
         self.commanded_rates.record(now_s, out["rate"])
+        self._u_sent = float(out["thrust_norm"])
+        F = out.get("force_n")
+        if F is not None:
+            self._last_fz_n = float(F[2])
+        ref = out.get("ref")
+        if self.machine.phase == Ph.TRACK and ref is not None and est.vehicle_ok:
+            ef = estimate_floats(est)
+            rp = ref.pos_m
+            why = self.tracking_bound.update(now_s, math.sqrt((ef[0] - rp[0]) ** 2 + (ef[1] - rp[1]) ** 2
+                                                              + (ef[2] - rp[2]) ** 2))
+            if why is not None:
+                self._pending.append((now_s, "warning: tracking bound left: " + why))
         events = list(self.estimator.drain_events()) if self.estimator.events else []
         if self._pending:
             events += self._pending
@@ -200,7 +286,7 @@ class BareFlightComputer(StepFront):
             self.estimator_events.extend(events)
         m = self.machine
         reason = m.transitions[-1].reason if m.transitions else ""
-        ref = out.get("ref")
+        hv = self.hover
         tel = {
             "t_s": now_s, "phase": m.phase.value, "b_hat_n": math.nan,
             "load_pos_est_m": np.full(3, math.nan), "vehicle_pos_est_m": est.vehicle_pos_meas_m,
@@ -213,6 +299,11 @@ class BareFlightComputer(StepFront):
             "estimator": self.estimator.stats.as_dict(), "estimator_events": tuple(events),
             "b_max_n": math.nan, "b_saturated": False, "cable_length_id_m": math.nan, "load_mass_id_kg": math.nan,
             "law_length_m": math.nan, "law_time_s": math.nan, "ignored_load_samples": self.ignored_load_samples,
+            "thrust_scale": self.thrust_scale, "thrust_scale_est": math.nan if hv is None else hv.k,
+            "thrust_scale_std": math.nan if hv is None else hv.std,
+            "hover_thrust_n": math.nan if hv is None else hv.k * self.config.system.vehicle_mass_kg
+            * self.config.system.gravity_m_s2,
+            "bounds_violation": self.tracking_bound.violated,
         }
         return Command(np.asarray(out["rate"], float), float(out["thrust_norm"]), action, m.phase, reason, tel)
 
@@ -268,8 +359,14 @@ class BareFlightComputer(StepFront):
         if ph == Ph.HOLD and now_s - self._phase_t0 >= pp.hold_timeout_s:
             self._go(now_s, Ph.FAILSAFE_LAND, f"hold timeout ({pp.hold_timeout_s:g} s)", est, failsafe=True)
             return Act.NONE
-        if ph == Ph.TAKEOFF and now_s >= self.segment_end_s:
-            self._go(now_s, Ph.TRACK, "take-off done", est)
+        if self.hover is not None and not self._hover_decided and ph in (Ph.TAKEOFF, Ph.TRACK, Ph.HOVER):
+            why = self._hover_decide(now_s)
+            if why is not None:
+                self._go(now_s, Ph.FAILSAFE_LAND, f"hover-thrust check failed: {why}: land", est, failsafe=True)
+                return Act.NONE
+        if ph == Ph.TAKEOFF and now_s >= self.segment_end_s and (self.hover is None or self._hover_decided):
+            self._go(now_s, Ph.TRACK, "take-off done" if self.hover is None else
+                     f"take-off done ({self.hover_thrust_result})", est)
         elif ph == Ph.TRACK and now_s >= self.segment_end_s:
             if mis.land_after:
                 self._go(now_s, Ph.LAND, "mission done: landing", est)
@@ -285,6 +382,77 @@ class BareFlightComputer(StepFront):
             if float(est.vehicle_pos_meas_m[2]) - mis.floor_z_m < pp.land_handoff_height_m:
                 return Act.LAND
         return Act.NONE
+
+    # -- hover thrust ------------------------------------------------------------------------
+    def _hover_sample(self, now_s: float, est: StateEstimate, airborne: bool) -> None:
+        """Feed the hover-thrust estimator (module docstring); fly its value once checked."""
+        hv, ph = self.hover, self.machine.phase
+        if hv is None or not est.vehicle_ok:
+            return
+        ef = estimate_floats(est)
+        if ph == Ph.PREFLIGHT:
+            # standing on the floor (a floor start), or hovering: the floor is the ground
+            hv.set_ground_height(ef[2] if self.mission.start == "floor" and not airborne else self.mission.floor_z_m)
+            if not airborne:
+                return
+        if ph not in (Ph.TAKEOFF, Ph.TRACK, Ph.HOVER, Ph.HOLD, Ph.PREFLIGHT):
+            return
+        if self._hover_decided and self._hover_refusal is not None:
+            return
+        if not hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[2], ef[5], ef[8], airborne):
+            return
+        if not self._hover_decided:
+            if hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
+                self._fly_scale(hv.k, bumpless=False)  # the climb's transient flown on the running estimate
+            return
+        if abs(hv.k / self.thrust_scale - 1.0) > 0.002:
+            self._fly_scale(hv.k, bumpless=True)
+            tol = self.config.hover_thrust_tolerance_frac
+            if not self._hover_warned and abs(hv.k - 1.0) > tol:
+                self._hover_warned = True
+                self._pending.append((now_s, f"warning: the hover thrust has drifted beyond the {100 * tol:.0f} % "
+                                             f"tolerance in flight: {hv.describe()} (flying it)"))
+
+    def _hover_decide(self, now_s: float) -> str | None:
+        """Decide the check when it can be: None (within tolerance, or not yet) or why not."""
+        hv, tol = self.hover, self.config.hover_thrust_tolerance_frac
+        if hv.converged:
+            self._hover_decided = True
+            why = hv.check(tol)
+            if why is not None:
+                self._hover_refusal = why
+                self.hover_thrust_result = "refused: " + why
+                return why
+            self._fly_scale(hv.k, bumpless=False)
+            hv.start_tracking()
+            self.hover_thrust_result = hv.describe() + f": within {100 * tol:.0f} %, flying it"
+            self._pending.append((now_s, "hover thrust checked: " + self.hover_thrust_result))
+            return None
+        if now_s > self._hover_deadline_s:
+            self._hover_decided = True
+            why = hv.not_measured(self.config.hover_thrust_timeout_s, " of the take-off climb's end"
+                                 if self.mission.start == "floor" else " of the start of tracking")
+            self._hover_refusal = why
+            self.hover_thrust_result = "refused: " + why
+            return why
+        return None
+
+    def _fly_scale(self, k: float, bumpless: bool) -> None:
+        """Fly the configured thrust model scaled by k (clamped to [0.5, 2]). ``bumpless``: the
+        vertical integral is shifted so that the thrust sent does not step (F_z scales by the
+        ratio of the new and old factors: right once the integral has settled, as in the slow
+        tracking); otherwise the new factor acts at once (the take-off's transient, before the
+        integral has learned the error)."""
+        c, s = self.configured, self.config.system
+        k = min(max(k, 0.5), 2.0)
+        r = k / self.thrust_scale
+        ki_z = self.vehicle.g.ki_z
+        if bumpless and ki_z > 0:
+            integ = self.vehicle.integral.copy()
+            integ[2] += (r - 1.0) * self._last_fz_n / (s.vehicle_mass_kg * ki_z)
+            self.vehicle.integral = integ
+        self.thrust_scale = k
+        self.config = replace(self.config, thrust_model=replace(c.thrust_model, thrust_max_n=c.thrust_model.thrust_max_n * k))
 
     def _level(self, q, yaw, F_up_n: float, airborne: bool) -> dict:
         if not airborne:
@@ -312,12 +480,18 @@ class BareFlightComputer(StepFront):
                                    airborne)
         try:
             r = self.ref.sample(now_s)
-            vc = self.vehicle.step(dt, est.vehicle_pos_meas_m, est.vehicle_vel_meas_m_s, r.pos_m, r.vel_m_s, r.acc_m_s2,
-                                   taut_fraction=0.0, acc_m_s2=est.vehicle_acc_m_s2)
-            att = self._attitude(vc.force_world_n, q, yaw)
+            ef = estimate_floats(est)
+            vc = self.vehicle.step(dt, ef[0:3], ef[3:6], r.pos_m, r.vel_m_s, r.acc_m_s2,
+                                   taut_fraction=0.0, acc_m_s2=ef[6:9])
+            F = vc.force_world_n
+            cV = self.config.drag_ff_vehicle_n_s_m
+            if cV > 0.0:  # the drag feed-forward c_V (V + tau a_ref) (module docstring)
+                F = F + cV * (np.array(ef[3:6]) + self._drag_lead_s * np.asarray(r.acc_m_s2))
+            U = float(np.linalg.norm(F))
+            att = self._attitude(F, q, yaw)
             return {"numeric_ok": True, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm,
-                    "source": "cascade", "thrust_n": vc.thrust_n, "ref": r, "saturated": vc.saturated,
-                    "tilt_rad": math.acos(max(-1.0, min(1.0, float(vc.thrust_dir_world[2]))))}
+                    "source": "cascade", "thrust_n": U, "ref": r, "saturated": vc.saturated, "force_n": F,
+                    "tilt_rad": math.acos(max(-1.0, min(1.0, float(F[2]) / U))) if U > 0 else math.pi}
         except (ValueError, ArithmeticError) as exc:
             return {"numeric_ok": False, "fault": str(exc), "rate": np.full(3, math.nan), "thrust_norm": math.nan,
                     "source": "fault", "thrust_n": math.nan}

@@ -29,6 +29,10 @@ Each job has its own module, composed here:
   integral force (and the older reference-shift integral); swing damping is in the cascade;
 * :mod:`app.core.flight_model_input` - the accelerations the sent command implies, given to
   the estimator;
+* :mod:`app.core.hover_thrust` - the hover-thrust check on take-off (cable slack: the force
+  the vehicle makes against the configured thrust model's; refused beyond
+  ``FlightConfig.hover_thrust_tolerance_frac`` before the load is lifted, flown within it);
+* :mod:`app.core.tracking_bound` - the stated tracking bound (``bounds_violation``);
 * here: the step itself, preflight (:func:`preflight_report`), the
   load identification on lift-off and the estimator-saturation check.
 
@@ -64,6 +68,7 @@ from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_ba
                                       smoothstep)
 from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
+from app.core.hover_thrust import HoverThrustEstimator
 from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
@@ -72,6 +77,7 @@ from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
+from app.core.tracking_bound import TrackingBound
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 from app.core.validation import all_finite
 
@@ -264,6 +270,19 @@ class FlightComputer(StepFront):
         self.last_force_n: np.ndarray | None = None
         self._nonfinite_setpoint = False
         self._segment_target: tuple = (None, math.nan, None)  # (reference, end time, its end point)
+        #: the hover-thrust measurement on take-off (None: off, or a hanging start: the load is
+        #: on the cable from the start, so the vehicle's own thrust cannot be measured)
+        self.hover = HoverThrustEstimator(s.vehicle_mass_kg, s.gravity_m_s2, c.thrust_model, c.drag_ff_vehicle_n_s_m) \
+            if c.hover_thrust_check and mission.start == "floor" else None
+        #: the factor flown on the configured thrust model (1 until the check has passed)
+        self.thrust_scale = 1.0
+        #: the check's outcome for the operator (None: not decided)
+        self.hover_thrust_result: str | None = None
+        self._hover_decided = False
+        self._hover_refusal: str | None = None
+        self._hover_deadline_s = math.inf
+        self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
+        self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -272,6 +291,8 @@ class FlightComputer(StepFront):
         estimator = self.estimator
         airborne = status.armed and not status.landed
         ph = self.machine.phase
+        if self.hover is not None and not self._hover_decided:
+            self._hover_step(now_s, ph, est, airborne)
         if ph == Ph.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
         # The old phase's command gives the phase machine its inputs (tension, |U_x|, limits);
@@ -296,7 +317,15 @@ class FlightComputer(StepFront):
             rate, thrust_norm = self._fallback_setpoint(est, q, yaw, airborne)
             out["source"] = "fallback"
         self.commanded_rates.record(now_s, rate)
+        self._u_sent = float(thrust_norm)
         self._set_model_input(status, est, q, float(thrust_norm))
+        lref = out.get("load_ref")
+        if dec.phase == Ph.TRACK and lref is not None and est.load_ok:
+            ef, rp = estimate_floats(est), lref.pos_m
+            why = self.tracking_bound.update(now_s, math.sqrt((ef[9] - rp[0]) ** 2 + (ef[10] - rp[1]) ** 2
+                                                              + (ef[11] - rp[2]) ** 2))
+            if why is not None:
+                self._pending_events.append((now_s, "warning: tracking bound left: " + why))
         events = estimator.drain_events() if estimator.events else ()
         extra = self._identify_step(dec.phase, now_s, est, q, float(thrust_norm), airborne)
         if extra:
@@ -318,8 +347,91 @@ class FlightComputer(StepFront):
             "cable_length_id_m": self._cable_length_id_m,
             "load_mass_id_kg": self.identification.load_mass_kg if self.identification is not None else math.nan,
             "law_length_m": self.gains.di_length_m, "law_time_s": self.gains.di_time_s,
+            "thrust_scale": self.thrust_scale, "thrust_scale_est": math.nan if self.hover is None else self.hover.k,
+            "thrust_scale_std": math.nan if self.hover is None else self.hover.std,
+            # the force the vehicle makes where the configured model gives its weight M g [N]
+            "hover_thrust_n": math.nan if self.hover is None else self.hover.k * self.hover.M * self.hover.g,
+            "bounds_violation": self.tracking_bound.violated,
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
+
+    # -- hover thrust and the tracking bound -----------------------------------------------------
+    @property
+    def bounds_violation(self) -> str | None:
+        """Why the flight left its stated tracking bound (None: it did not): the load's estimated
+        error during TRACK above ``max_tracking_error_m`` for ``tracking_error_persist_s``."""
+        return self.tracking_bound.text
+
+    @property
+    def tracking_error_max_m(self) -> float:
+        """The largest estimated load tracking error during TRACK [m] (NaN before TRACK)."""
+        return self.tracking_bound.max_error_m
+
+    def hover_thrust_summary(self) -> dict:
+        """The hover-thrust check: ``checked`` (decided), ``text``, ``thrust_scale_flown`` and
+        the measurement's figures (:meth:`HoverThrustEstimator.hover_figures`)."""
+        if self.hover is None:
+            why = "off" if not self.configured.hover_thrust_check else "hanging start: the load hangs on the cable"
+            return {"checked": False, "thrust_scale_flown": self.thrust_scale, "text": f"hover thrust not checked ({why})"}
+        text = self.hover_thrust_result or ("hover thrust not measured yet" if self.hover.accepted == 0 else
+                                            "hover thrust not decided: " + self.hover.describe())
+        return {**self.hover.hover_figures(), "checked": self._hover_decided, "refusal": self._hover_refusal,
+                "thrust_scale_flown": self.thrust_scale, "text": text}
+
+    def _hover_step(self, now_s: float, ph: Phase, est: StateEstimate, airborne: bool) -> None:
+        """Before lift-off: feed the hover-thrust estimator with the cable slack (TAKEOFF) and
+        decide the check once it can be (:mod:`app.core.hover_thrust`)."""
+        hv = self.hover
+        if not est.vehicle_ok:
+            return
+        ef = estimate_floats(est)
+        if ph == Ph.PREFLIGHT:
+            if not airborne:
+                hv.set_ground_height(ef[2])
+            return
+        if ph != Ph.TAKEOFF:
+            return
+        # slack: the load tracked and on the floor, the cable shorter than the shortest the
+        # tolerance allows less 1 cm (it carries nothing)
+        d_min = self._cable_range_m()[0]
+        slack = est.load_ok and math.isfinite(est.cable_dist_m) and est.cable_dist_m < d_min - 0.01 \
+            and ef[11] < self.mission.floor_z_m + 0.03
+        if slack and hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[2], ef[5], ef[8], airborne) \
+                and hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
+            self._fly_scale(hv.k, final=False)  # the climb's transient flown on the running estimate
+        tol = self.configured.hover_thrust_tolerance_frac
+        if hv.converged:
+            self._hover_decided = True
+            why = hv.check(tol)
+            if why is not None:
+                self._hover_refusal = why
+                self.hover_thrust_result = "refused: " + why
+                return
+            self._fly_scale(hv.k, final=True)
+            self.hover_thrust_result = hv.describe() + f": within {100 * tol:.0f} %, flying it"
+            self._pending_events.append((now_s, "hover thrust checked: " + self.hover_thrust_result))
+        elif now_s > self._hover_deadline_s:
+            self._hover_decided = True
+            why = hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end")
+            self._hover_refusal = why
+            self.hover_thrust_result = "refused: " + why
+
+    def _fly_scale(self, k: float, final: bool) -> None:
+        """Fly the configured thrust model scaled by k (clamped to [0.5, 2]): the attitude
+        layer, the estimator's model input, the identification and, once ``final`` (the check
+        passed), the slung-load law. The new factor acts at once (no integral shift: during the
+        climb the cascade's integral has not learned the error yet, and correcting the
+        transient is the point); the identification's samples before lift-off restart (they
+        were weighed with the old model)."""
+        c, s = self.config, self.config.system
+        k = min(max(k, 0.5), 2.0)
+        tm = replace(self.configured.thrust_model, thrust_max_n=self.configured.thrust_model.thrust_max_n * k)
+        self.thrust_scale = k
+        self.config = c = replace(c, thrust_model=tm)
+        if final:
+            self.slung = FlightController(s, self.gains, c.estimator_params, c.limits, tm, c.attitude_gains,
+                                          b_hat0_n=self.slung.b_hat_n)
+        self.identifier.clear_before()
 
     # ------------------------------------------------------------------------------------
     def _save_integrators(self) -> tuple:
@@ -389,12 +501,14 @@ class FlightComputer(StepFront):
             vehicle_pos_m=P, load_pos_m=p,
             load_speed_m_s=math.sqrt(f[12] * f[12] + f[13] * f[13] + f[14] * f[14]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
-            segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s),
+            segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s)
+            and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
             numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
             abort=abort, geofence_breach=breach,
             cable_length_est_m=self._cable_length_id_m, handover_refusal=self._handover_refusal(),
             estimator_saturation=self._saturation_text(),
+            hover_thrust_refusal=self._hover_refusal if self.machine.phase == Ph.TAKEOFF else None,
         )
 
     # -- identification and estimator saturation ---------------------------------------------
@@ -404,14 +518,15 @@ class FlightComputer(StepFront):
         or has not happened), ``flown`` (True once the law flies the identified values),
         ``b_max_n`` (the projection's prior bound now) and ``saturated`` (b_hat past it now)."""
         res = self.identification or self.identifier.result()
+        hv = self.hover_thrust_summary()
         out = {"flown": self.identification is not None, "b_max_n": self.slung.estimator_params.b_max_n,
-               "saturated": self._b_saturated}
+               "saturated": self._b_saturated, "hover_thrust": hv}
         if not self.config.identify_load:
-            return {**out, "text": "identification off: flying the configured cable length and load mass"}
+            return {**out, "text": "identification off: flying the configured cable length and load mass; " + hv["text"]}
         if res is None:
-            return {**out, "text": "cable and load not identified (the load never hung in SETTLE)"}
+            return {**out, "text": "cable and load not identified (the load never hung in SETTLE); " + hv["text"]}
         text = res.describe() if res.refusal is None else res.refusal
-        return {**res.as_dict(), **out, "text": text}
+        return {**res.as_dict(), **out, "text": text + "; " + hv["text"]}
 
     def _handover_refusal(self) -> str | None:
 
@@ -520,6 +635,7 @@ class FlightComputer(StepFront):
         if phase == Ph.TAKEOFF:
             self.vehicle.reset()
             self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self._cable_range_m()[0])
+            self._hover_deadline_s = self.segment_end_s + self.configured.hover_thrust_timeout_s
         elif phase == Ph.LIFTOFF:
             start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start, *self._cable_range_m())
@@ -568,7 +684,10 @@ class FlightComputer(StepFront):
         """Give the estimator the accelerations the sent command implies until the next step
         (:mod:`app.core.flight_model_input`)."""
         c, s = self.config, self.config.system
-        if status.landed or not status.armed or not (est.vehicle_ok and est.load_ok):
+        if status.landed or not status.armed or not (est.vehicle_ok and est.load_ok) \
+                or (self.hover is not None and not self._hover_decided):
+            # (while the hover thrust is measured, the filters' acceleration must be the
+            # measured one, not pulled towards the model being checked)
             self.estimator.set_model_acceleration(None, None)
             return
         d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)

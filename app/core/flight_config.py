@@ -12,6 +12,7 @@ from enum import Enum
 from app.core.attitude_prediction import RATE_LAG_S
 from app.core.envelope import DEFAULT_MARGIN
 from app.core.errors import ConfigurationError
+from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.identification import MASS_ID_ACCURACY_FRAC
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
                              ThrustModelParams, VehicleLimits)
@@ -44,6 +45,12 @@ FLIGHT_ESTIMATOR = EstimatorParams(k_b=10.0)
 #: noise-driven bias of b_hat under FLIGHT_GAINS (paper-circle, b = 0.2 N: b_hat 0.217 N at 0.0003,
 #: 0.225 N at 0.001, 0.263 N at 0.02; the bias vanishes without position noise).
 FLIGHT_MODEL_JERK_PSD = 0.0003
+#: The stated tracking bound of a flight [m]: the tracked point's error (the load's, or a bare
+#: vehicle's own, from the flight code's estimate against its reference) above it during TRACK
+#: for :data:`TRACKING_ERROR_PERSIST_S` is a bounds violation, and the flight is not completed
+#: (``FlightComputer.bounds_violation``).
+MAX_TRACKING_ERROR_M = 0.1
+TRACKING_ERROR_PERSIST_S = 1.0
 
 
 class Controller(str, Enum):
@@ -80,7 +87,8 @@ class FlightConfig:
     drag_ff_vehicle_n_s_m, drag_ff_load_n_s_m: identified linear drag coefficients [N s/m]
     of vehicle and load: the slung-load command adds ``c_V V`` (world) to ``U r`` (the
     vehicle's drag acts where the thrust does) and the load's drag enters the law's
-    reference acceleration (:func:`app.core.flight_addons.drag_compensated`).
+    reference acceleration (:func:`app.core.flight_addons.drag_compensated`); a bare
+    vehicle's cascade adds ``c_V (V + tau a_ref)`` (:mod:`app.core.bare_flight`).
     load_integral_1_s, load_integral_max_m: slow horizontal integral action on the load
     error (beyond the paper): the law's reference is shifted by ``s = -k_I int(e_xy) dt``
     (``s' = -k_I e_xy`` is added to the reference velocity; higher derivatives of the slow
@@ -140,6 +148,23 @@ class FlightConfig:
     turned by the rates commanded over that age, this much earlier
     (:mod:`app.core.attitude_prediction`; 0.02 s fits the bench's PX4 rate loop; identify the
     vehicle's own from a rate step before flight; ``[flight] attitude_rate_lag_s``).
+    Hover-thrust check on take-off (:mod:`app.core.hover_thrust`, ``hover_thrust_check``, on by
+    default): while the cable is slack (TAKEOFF of a floor start; a bare vehicle: TAKEOFF, or
+    from the start when it starts hovering) the flight code measures the ratio k of the force
+    the vehicle makes to the configured thrust model's, ``M (a_z + g) + c_V V_z = k F(u) cos(tilt)``.
+    The take-off does not go on (no lift-off, no tracking) until it has converged (samples over
+    1 s, std(k) <= 1 %); beyond ``hover_thrust_tolerance_frac`` (0.15) of 1, or not converged
+    ``hover_thrust_timeout_s`` (10 s) after the take-off's climb, the flight lands
+    (FAILSAFE_LAND; a slung flight never lifts the load) with both figures in the reason; within
+    it the thrust model flown is the configured one scaled by k (``thrust_max_n * k``; the
+    configured ``thrust_model`` stays in ``FlightComputer.configured``). A bare vehicle keeps
+    measuring k with a forgetting time constant ``hover_thrust_tracking_tau_s`` (30 s; the
+    battery sags) and flies the latest value. A slung hanging start cannot measure it (the load
+    is on the cable): the configured model is flown and b_hat removes the error.
+    max_tracking_error_m, tracking_error_persist_s: the flight's stated tracking bound
+    (:data:`MAX_TRACKING_ERROR_M`): the tracked point's estimated error above it during TRACK
+    for that long is recorded as a bounds violation (``bounds_violation``); such a flight is
+    not completed.
     has_load: False for a bare vehicle (no load on the cable: tuning, hover checks): the
     vehicle itself is the tracked point, flown by the vehicle-only PX4-like cascade
     (:mod:`app.core.bare_flight`, made by :func:`app.core.flight.make_flight_computer`);
@@ -175,6 +200,12 @@ class FlightConfig:
     law_scale_margin: float = DEFAULT_MARGIN
     has_load: bool = True
     attitude_rate_lag_s: float = RATE_LAG_S
+    hover_thrust_check: bool = True
+    hover_thrust_tolerance_frac: float = HOVER_THRUST_TOLERANCE_FRAC
+    hover_thrust_timeout_s: float = 10.0
+    hover_thrust_tracking_tau_s: float = 30.0
+    max_tracking_error_m: float = MAX_TRACKING_ERROR_M
+    tracking_error_persist_s: float = TRACKING_ERROR_PERSIST_S
 
     def __post_init__(self) -> None:
         try:
@@ -182,8 +213,9 @@ class FlightConfig:
         except ValueError:
             raise ConfigurationError(f"FlightConfig.controller must be one of {', '.join(c.value for c in Controller)}, "
                                      f"got {self.controller!r}") from None
-        if not isinstance(self.has_load, bool):
-            raise ConfigurationError(f"FlightConfig.has_load must be true or false, got {self.has_load!r}")
+        for k in ("has_load", "hover_thrust_check"):
+            if not isinstance(getattr(self, k), bool):
+                raise ConfigurationError(f"FlightConfig.{k} must be true or false, got {getattr(self, k)!r}")
         try:
             self._check_numbers()
         except ValueError as exc:
@@ -193,6 +225,10 @@ class FlightConfig:
         check_number("FlightConfig.law_scale_margin", self.law_scale_margin, lo=0.0, hi=0.5, lo_open=False)
         check_number("FlightConfig.switch_blend_s", self.switch_blend_s, lo=0.0)
         check_number("FlightConfig.attitude_rate_lag_s", self.attitude_rate_lag_s, lo=0.0, hi=0.2, lo_open=False)
+        check_number("FlightConfig.hover_thrust_tolerance_frac", self.hover_thrust_tolerance_frac, lo=0.0, hi=1.0)
+        for k in ("hover_thrust_timeout_s", "hover_thrust_tracking_tau_s", "max_tracking_error_m"):
+            check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
+        check_number("FlightConfig.tracking_error_persist_s", self.tracking_error_persist_s, lo=0.0, lo_open=False)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
                   "vehicle_mass_uncertainty_kg"):

@@ -126,6 +126,11 @@ class LoadIdentifier:
             self._sum_w_after += w
             self.result_cache = None
 
+    def clear_before(self) -> None:
+        """Forget the samples before lift-off (the thrust model they were computed with changed)."""
+        self._before.clear()
+        self.result_cache = None
+
     @property
     def n_after(self) -> int:
         return self._n_after

@@ -13,7 +13,9 @@ Nominal sequence (mission ``start = "floor"``)::
   mission that cannot start goes to FAILSAFE_LAND instead (the reason names the checks).
 * TAKEOFF (vehicle-only control, cable slack): move to the point above the load at
   ``d_min - slack_margin`` (``d_min`` the shortest cable the tolerance allows); done when
-  that segment is finished.
+  that segment is finished (the flight code holds ``segment_done`` back until its hover-thrust
+  check is decided, :mod:`app.core.hover_thrust`). A failed hover-thrust check
+  (``inputs.hover_thrust_refusal``) -> FAILSAFE_LAND at once: the load is never lifted.
 * LIFTOFF (vehicle-only): one slow climb through every cable length the tolerance allows;
   the cable goes taut and the load leaves the floor. Done when the load is *measured*
   ``liftoff_height_m`` above the floor on a cable measured taut (``|P - p|`` at least the
@@ -217,7 +219,8 @@ class PhaseInputs:
     inside_geofence: None when inside, else the reason; cable_length_est_m: the identified
     cable length [m] (NaN: the configured one is used); handover_refusal: why the
     identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
-    is past its prior bound b_max this step, or None.
+    is past its prior bound b_max this step, or None; hover_thrust_refusal: why the hover-thrust
+    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None.
     """
 
     now_s: float
@@ -242,12 +245,14 @@ class PhaseInputs:
     cable_length_est_m: float = math.nan
     handover_refusal: str | None = None
     estimator_saturation: str | None = None
+    hover_thrust_refusal: str | None = None
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
-                 cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None):
+                 cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
+                 hover_thrust_refusal=None):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -260,6 +265,7 @@ class PhaseInputs:
         d["setpoint_violation"], d["abort"], d["geofence_breach"] = setpoint_violation, abort, geofence_breach
         d["cable_length_est_m"], d["handover_refusal"], d["estimator_saturation"] = (cable_length_est_m, handover_refusal,
                                                                                      estimator_saturation)
+        d["hover_thrust_refusal"] = hover_thrust_refusal
 
 
 @dataclass(frozen=True)
@@ -434,7 +440,10 @@ class PhaseMachine:
                     self._go(now, Ph.TAKEOFF, "pre-flight checks passed and armed: climb with the cable slack")
             return
         if ph == Ph.TAKEOFF:
-            if x.segment_done:
+            if x.hover_thrust_refusal is not None:
+                self._go(now, Ph.FAILSAFE_LAND, f"hover-thrust check failed: {x.hover_thrust_refusal}: land (the load "
+                         "stays on the floor)", True)
+            elif x.segment_done:
                 self._go(now, Ph.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
             return
         if ph == Ph.LIFTOFF:

@@ -567,7 +567,8 @@ class FlightApp:
                 if time.monotonic() - disarmed_since > 0.5:
                     # DONE is also reached by landing after a failsafe: that is not a completion
                     done = (phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
-                            and sup.link_lost_reason is None and taken is None)
+                            and sup.link_lost_reason is None and taken is None
+                            and self.computer.bounds_violation is None)
                     outcome = (0, "mission completed") if done else \
                         (1, stopped) if stopped is not None else \
                         (1, f"taken over {taken}") if taken is not None else (1, self._why_not(floop, sup))
@@ -628,6 +629,8 @@ class FlightApp:
         fs = floop.computer.machine.failsafe
         if fs is not None:
             return f"failsafe: {fs}"
+        if floop.computer.bounds_violation:
+            return f"tracking bound: {floop.computer.bounds_violation}"
         cmd = floop.last_command
         return f"vehicle disarmed in phase {cmd.phase.value if cmd else 'preflight'}"
 

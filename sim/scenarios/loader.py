@@ -27,7 +27,14 @@ A scenario file has these tables (every one optional except ``[mission]``):
   flight tuning of the law; 0.02, the estimator's own default, left b_hat 0.26 N for b = 0.2 N
   on paper-circle); ``attitude_rate_lag_s`` (how late the autopilot's rate loop follows a
   body-rate setpoint, used to predict the mocap attitude to the tick; default 0.02 s, the
-  bench's; identify the vehicle's own).
+  bench's; identify the vehicle's own); ``thrust_scale`` (a factor on the flight code's thrust
+  model, default 1: 0.8 tells the flight code its motors make 80 % of what they really make,
+  a wrong thrust curve for tests and the Monte Carlo, which the hover-thrust check on take-off
+  must catch, :mod:`app.core.hover_thrust`; within (0, 10]); ``hover_thrust_tolerance_frac``
+  (how far the measured hover thrust may be from the configured model's before the flight is
+  refused, default 0.15); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
+  flight's stated tracking bound: an error above it for that long is a bounds violation and
+  the flight is not completed; default 0.1 m for 1 s).
   Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
   :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
   di_time_s``; default ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
@@ -67,7 +74,8 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS
+from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS, MAX_TRACKING_ERROR_M, TRACKING_ERROR_PERSIST_S
+from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import check_toml_number, table_vector
@@ -91,7 +99,8 @@ _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "init
               "control_rate_hz", "rms_window_s"}
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
                 "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
-                "estimator", "limits"}
+                "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
+                "tracking_error_persist_s"}
 _GAIN_KEYS = {"v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"}
 _EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
 _LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
@@ -140,6 +149,11 @@ class FlightModel:
     estimator_params: EstimatorParams = FLIGHT_ESTIMATOR
     limits: VehicleLimits = VehicleLimits()
     attitude_rate_lag_s: float = RATE_LAG_S
+    #: factor on the flight code's thrust model (1: as calibrated; a test's wrong thrust curve)
+    thrust_scale: float = 1.0
+    hover_thrust_tolerance_frac: float = HOVER_THRUST_TOLERANCE_FRAC
+    max_tracking_error_m: float = MAX_TRACKING_ERROR_M
+    tracking_error_persist_s: float = TRACKING_ERROR_PERSIST_S
 
 
 @dataclass(frozen=True)
@@ -265,7 +279,13 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0),
                          *_flight_tables(fl),
                          attitude_rate_lag_s=_num(fl, "attitude_rate_lag_s", "flight", RATE_LAG_S, 0.0, hi=0.2,
-                                                  lo_open=False))
+                                                  lo_open=False),
+                         thrust_scale=_num(fl, "thrust_scale", "flight", 1.0, 0.0, hi=10.0),
+                         hover_thrust_tolerance_frac=_num(fl, "hover_thrust_tolerance_frac", "flight",
+                                                          HOVER_THRUST_TOLERANCE_FRAC, 0.0, hi=1.0),
+                         max_tracking_error_m=_num(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
+                         tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
+                                                       TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:

@@ -29,7 +29,8 @@ load never touches the floor again between its lift-off and its set-down
 its rms and swing are within the bounds; every other run is listed in ``failure_list``
 with its reason and its drawn values, classified as ``refused before hand-over`` (the flight
 code stopped in preflight, take-off, lift-off, settle or hand-over, before it flew the law:
-its reason says why), ``failsafe`` / ``crash`` / ``incomplete`` after hand-over, ``rms`` or
+its reason says why), ``failsafe`` / ``crash`` / ``incomplete`` after hand-over, ``bounds``
+(the flight left its stated tracking bound, ``bounds_violation``: not completed), ``rms`` or
 ``swing`` (completed outside the bounds), ``floor contact`` (completed, but the load touched
 the floor before its set-down) or ``run refused`` (the drawn plant cannot be set up).
 The summary gives the success rate, the percentiles of the tracking rms / max error, swing and
@@ -181,6 +182,8 @@ def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, 
             return False, "refused before hand-over", f"{why} (in {last})"
         if why:
             return False, "failsafe", why
+        if summary.get("bounds_violation"):
+            return False, "bounds", summary["bounds_violation"]
         return False, "incomplete", f"ended in {summary.get('final_phase')} ({summary.get('end')})"
     touchdowns = summary.get("load_touchdowns_before_setdown")
     if touchdowns:

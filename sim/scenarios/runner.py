@@ -23,7 +23,11 @@ samples the truth at its capture instants (between two physics states) and deliv
 ``rms_err_m``, ``max_err_m``, ``max_swing_deg``, ``slack_events``, ``load_touchdowns_before_setdown``
 (the load back on the floor after it first left it, before the end of its set-down), ``bhat_final_n``,
 ``min_tension_n``, ``failsafe``, ``autopilot`` (commands, answers, status texts) and more, see
-:func:`summarize`) and, when asked, the per-control-step log arrays.
+:func:`summarize`) and, when asked, the per-control-step log arrays. ``completed`` needs the
+mission's end (DONE, or the hover of a mission that does not land) without a failsafe *and*
+within the flight's stated tracking bound (``bounds_violation`` None: the flight computer's
+record, :mod:`app.core.tracking_bound`); ``thrust_scale`` and ``hover_thrust`` are the
+hover-thrust check's (:mod:`app.core.hover_thrust`).
 """
 
 from __future__ import annotations
@@ -84,7 +88,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
     Thrust model ``identified``: the motors' curve as measured on a thrust stand (the
     simulator's rotor curve, four rotors), without the disturbance b, which the estimator
     must find. ``hover_linear``: PX4's default linear curve through the hover throttle with
-    the load hanging (measured with b present, so b is partly calibrated away).
+    the load hanging (measured with b present, so b is partly calibrated away). Either is
+    multiplied by ``[flight] thrust_scale`` (1 unless a test gives the flight code a wrong curve).
     """
     fm = scenario.flight
     sysp = SystemParams(fm.vehicle_mass_kg, fm.load_mass_kg, fm.cable_length_m, G_M_S2)
@@ -94,6 +99,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
     else:
         hover_n = sysp.hover_thrust_n if sp.load.enabled else fm.vehicle_mass_kg * G_M_S2
         tm = from_hover_throttle(sp.hover_thrust_norm(with_load=True), hover_n, 0.0)
+    if fm.thrust_scale != 1.0:  # a wrong thrust curve on purpose ([flight] thrust_scale)
+        tm = ThrustModelParams(thrust_max_n=tm.thrust_max_n * fm.thrust_scale, curve_factor=tm.curve_factor)
     est = EstimatorConfig(cable_length_m=fm.cable_length_m, load_mass_kg=fm.load_mass_kg,
                           vehicle_sigma_m=max(sp.mocap.pos_noise_m, 1e-4), load_sigma_m=max(sp.mocap.pos_noise_m, 1e-4),
                           vehicle_jerk_psd=fm.estimator_jerk_psd, load_jerk_psd=fm.estimator_jerk_psd,
@@ -102,7 +109,10 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         thrust_model=tm, estimator=est, controller=controller,
                         drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m,
                         has_load=sp.load.enabled, identify_load=sp.load.enabled,
-                        attitude_rate_lag_s=fm.attitude_rate_lag_s)
+                        attitude_rate_lag_s=fm.attitude_rate_lag_s,
+                        hover_thrust_tolerance_frac=fm.hover_thrust_tolerance_frac,
+                        max_tracking_error_m=fm.max_tracking_error_m,
+                        tracking_error_persist_s=fm.tracking_error_persist_s)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
@@ -306,6 +316,17 @@ def _log_arrays(rows: dict, cable_length_m: float) -> dict:
     return log
 
 
+def _b_effective_n(scenario: Scenario, sim: Simulator, bare: bool, k: float) -> float:
+    """What b_hat should converge to [N]: ``(M + m)_cfg g - k s ((M + m)_true g - b)``, k the
+    factor flown on the thrust model, s ``[flight] thrust_scale`` (both 1: b plus the weight
+    the nominal masses miss); the model taken as the rotors' curve times s."""
+    k = k * scenario.flight.thrust_scale
+    cfg = scenario.flight.vehicle_mass_kg + (0.0 if bare else scenario.flight.load_mass_kg)
+    true = scenario.sim.vehicle.mass_kg + scenario.sim.load_mass_kg
+    b = sim.thrust_disturbance_n()
+    return float(G_M_S2 * cfg - k * (G_M_S2 * true - b))
+
+
 def _events_between(events, t0, t1, kind):
     return sum(1 for e in events if e.kind == kind and e.body == "cable" and t0 <= e.t_s < t1)
 
@@ -364,10 +385,12 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
             if scenario.mission.start == "floor" else 0.0
         floor_contacts = sum(1 for e in events if e.kind == "touchdown" and e.body == "load" and t_off <= e.t_s < t_set)
     final = fc.machine.phase
+    # a flight that left its stated tracking bound is not completed, whatever its end
+    violation = getattr(fc, "bounds_violation", None)
     if scenario.mission.land_after:
-        completed = final == Phase.DONE and fc.machine.failsafe is None
+        completed = final == Phase.DONE and fc.machine.failsafe is None and violation is None
     else:
-        completed = final == Phase.HOVER and fc.machine.failsafe is None
+        completed = final == Phase.HOVER and fc.machine.failsafe is None and violation is None
     # estimator error against simulator truth while the load is in the air (cable taut)
     air = np.isin(ph, [p.value for p in (Phase.SETTLE, Phase.HANDOVER, Phase.TRACK, Phase.HOVER, Phase.SETDOWN)])
     est_stats = None
@@ -402,10 +425,14 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "has_load": not bare,
         "ignored_load_samples": getattr(fc, "ignored_load_samples", 0),
         "b_true_n": float(sim.thrust_disturbance_n()),
-        # what b_hat should converge to: b plus the weight the nominal masses miss
-        "b_effective_n": float(sim.thrust_disturbance_n() + G_M_S2 * (
-            scenario.flight.vehicle_mass_kg + (0.0 if bare else scenario.flight.load_mass_kg)
-            - scenario.sim.vehicle.mass_kg - scenario.sim.load_mass_kg)),
+        # what b_hat should converge to: b plus the weight the nominal masses miss, with the
+        # thrust model flown scaled by the hover-thrust check's k (_b_effective_n)
+        "b_effective_n": _b_effective_n(scenario, sim, bare, float(getattr(fc, "thrust_scale", 1.0))),
+        "thrust_scale": float(getattr(fc, "thrust_scale", 1.0)),
+        "hover_thrust": fc.hover_thrust_summary() if hasattr(fc, "hover_thrust_summary") else None,
+        "bounds_violation": violation,
+        "tracking_error_max_m": float(getattr(fc, "tracking_error_max_m", math.nan)),
+        "max_tracking_error_bound_m": float(fc.config.max_tracking_error_m),
         "min_tension_n": min_tension,
         # the law's length and time scales flown (fitted by preflight); None for the cascades
         "law_length_m": fc.gains.di_length_m if fc.law_scale is not None else None,
