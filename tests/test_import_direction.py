@@ -8,7 +8,7 @@ Layers, each allowed to import only those listed (and itself):
     app.runtime      the real-time flight application (mocap in, MAVSDK out)
     app.flightlog    the MCAP flight log, its review and replay
     sim.physics      the vehicle + cable + load model
-    sim.px4          the PX4-like autopilot
+    sim.px4          the PX4-like autopilot; a real PX4 SITL (SIH): its start
     sim.scenarios    the flight code flown in simulated time (the shared loop body of app.runtime)
     sim.bench        the real-time bench endpoints and the process rig
     app.benchmarks   measurements (the top, below the command line)

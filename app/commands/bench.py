@@ -23,6 +23,17 @@ Output: the app's pre-flight report, status line and summary on the terminal; th
 folder ``LOG_DIR/bench-YYYYmmdd-HHMMSS/`` holds the flight log (MCAP), ``sim.log``,
 ``bridge.log`` and the simulator's figures ``sim_stats.json``. Exit code: the app's (0
 completed, 1 not completed, 2 refused), 1 when the bench itself could not start.
+
+``--autopilot px4-sih --px4 PATH``: a real PX4 SITL (a build of the user's, PX4's own
+instructions) with its SIH simulator instead of the emulated vehicle, and
+:mod:`sim.bench.sih_truth` publishing SIH's true pose as the bridge's mocap frames instead of the
+simulated QTM and the bridge (:class:`sim.bench.rig.Px4SihBench`): the bare vehicle only (SIH
+has no load; MISSION must be a bare-vehicle mission, default
+``sim/scenarios/px4-sih/hover.toml``). PX4 runs as instance 3..9 (``--px4-instance``) in a fresh
+working folder of the run (parameters from their defaults), with ``--px4-profile``
+(``vision-only``, the mocap lab's EKF2 and the default, or ``stock``) and ``--px4-param
+NAME=VALUE`` / ``--px4-params FILE`` on top. The run folder keeps PX4's console (``px4.log``, and PX4's own logs under ``px4/``),
+``truth.log`` and ``app.log``.
 """
 
 from __future__ import annotations
@@ -35,13 +46,18 @@ import time
 from pathlib import Path
 
 from app.plumbing.net import free_local_port
-from sim.bench.rig import DEFAULT_MISSION, REPO, Bench, BenchError
+from sim.bench.rig import DEFAULT_MISSION, REPO, SIH_DEFAULT_MISSION, Bench, BenchError, Px4SihBench
+
+#: The environment variable naming a PX4 SITL binary (``--px4``'s default; the px4_sitl test tier's).
+PX4_ENV = "SLUNG_PX4_SITL"
 
 
 # ------------------------------------------------------------------------------ command
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("mission", nargs="?", default=DEFAULT_MISSION, metavar="MISSION",
-                        help=f"built-in scenario name or scenario-format TOML file (default {DEFAULT_MISSION})")
+    parser.add_argument("mission", nargs="?", default=None, metavar="MISSION",
+                        help=f"built-in scenario name or scenario-format TOML file (default {DEFAULT_MISSION}; "
+                             f"with --autopilot px4-sih a bare-vehicle mission, default "
+                             f"{Path(SIH_DEFAULT_MISSION).relative_to(REPO)})")
     parser.add_argument("--live", action="store_true", help="stream the flight to the Foxglove app (WebSocket on 127.0.0.1)")
     parser.add_argument("--log-dir", default=str(REPO / "flight_logs"), metavar="DIR",
                         help="parent folder of the run's folder (default: the repository's flight_logs)")
@@ -53,6 +69,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="SCHED_FIFO priority N (1..99) for the mocap -> setpoint path: `slung sim --rt-priority N`, "
                              "`slung fly --rt-priority N` and the bridge process (needs CAP_SYS_NICE; default 0: "
                              "every process at normal priority)")
+    p = parser.add_argument_group("a real PX4 SITL (--autopilot px4-sih)")
+    p.add_argument("--autopilot", choices=("emulated", "px4-sih"), default="emulated",
+                   help="emulated: the bench vehicle (`slung sim`) and QTM + bridge (default); px4-sih: a real PX4 "
+                        "SITL with its SIH simulator (--px4), SIH's truth as mocap, the bare vehicle only")
+    p.add_argument("--px4", default=None, metavar="PATH",
+                   help=f"the px4 binary of a PX4 SITL build (build/px4_sitl_default/bin/px4; default ${PX4_ENV})")
+    p.add_argument("--px4-instance", type=int, default=None, metavar="N",
+                   help="PX4 instance (0..9; its ports shift by N; default: the first free of 3..9)")
+    p.add_argument("--px4-profile", choices=("vision-only", "stock"), default="vision-only",
+                   help="PX4 parameter profile: vision-only (default: EKF2 on the app's vision alone, no GPS, no "
+                        "magnetometer: the mocap lab, what slung fly's pre-flight wants) or stock (PX4's shipped "
+                        "parameters: SIH's GPS, baro and magnetometer; the app refuses it unless "
+                        "--fly-arg=--set-px4-params)")
+    p.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
+                   help="a PX4 parameter set at start-up, after the profile (repeatable)")
+    p.add_argument("--px4-params", default=None, metavar="FILE",
+                   help="PX4 parameters from a file (NAME VALUE or NAME=VALUE lines, or a QGroundControl .params "
+                        "export), after the profile, before --px4-param")
 
 
 def _summary_lines(bench: Bench) -> list[str]:
@@ -73,20 +107,68 @@ def _summary_lines(bench: Bench) -> list[str]:
     return out
 
 
+def _px4_bench(args: argparse.Namespace, run_dir: Path) -> Px4SihBench:
+    """The PX4 SIH bench of the arguments; ValueError naming what is wrong."""
+    import os
+
+    from sim.px4 import sitl
+
+    if args.sim_arg:
+        raise ValueError("--sim-arg: applies to the emulated bench only (PX4 takes --px4-param)")
+    px4 = args.px4 or os.environ.get(PX4_ENV)
+    if not px4:
+        raise ValueError(f"--autopilot px4-sih needs --px4 PATH (or ${PX4_ENV}): the px4 binary of a PX4 SITL build")
+    params = sitl.read_param_file(args.px4_params) if args.px4_params else {}
+    for text in args.px4_param:
+        n, v = sitl.parse_param_assignment(text)
+        params[n] = v
+    return Px4SihBench(px4, args.mission or SIH_DEFAULT_MISSION, run_dir, instance=args.px4_instance,
+                       profile=args.px4_profile, params=params, rt_priority=args.rt_priority)
+
+
+def _px4_summary_lines(bench: Px4SihBench) -> list[str]:
+    out = []
+    if bench.truth is not None:
+        last = [ln for ln in bench.truth.lines if ln.startswith("[sih-truth] streaming")]
+        if last:
+            out.append(f"bench: {last[-1].removeprefix('[sih-truth] ')}")
+    for p in bench.flight_logs():
+        out.append(f"bench: flight log {p}")
+    out.append(f"bench: run folder {bench.run_dir} (px4.log: PX4's console, px4/: its working folder and logs, "
+               "truth.log)")
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.scenarios.loader import load_scenario
 
-    try:
-        load_scenario(args.mission)
-    except ValueError as e:
-        print(f"slung bench: {e}", file=sys.stderr)
-        return 2
+    px4_sih = args.autopilot == "px4-sih"
+    if not px4_sih:
+        if args.px4 or args.px4_instance is not None or args.px4_param or args.px4_params \
+                or args.px4_profile != "vision-only":
+            print("slung bench: --px4* options apply to --autopilot px4-sih only", file=sys.stderr)
+            return 2
+        args.mission = args.mission or DEFAULT_MISSION
+        try:
+            load_scenario(args.mission)
+        except ValueError as e:
+            print(f"slung bench: {e}", file=sys.stderr)
+            return 2
     if not 0 <= args.rt_priority <= 99:
         print(f"slung bench: --rt-priority {args.rt_priority}: must be within 0..99 (0: off)", file=sys.stderr)
         return 2
     stamp = time.strftime("%Y%m%d-%H%M%S")
-    bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
-                  rt_priority=args.rt_priority)
+    if px4_sih:
+        try:
+            bench = _px4_bench(args, Path(args.log_dir) / f"bench-px4-{stamp}")
+        except ValueError as e:
+            print(f"slung bench: {e}", file=sys.stderr)
+            return 2
+        for note in bench.notes:
+            print(f"slung bench: note: {note}", file=sys.stderr)
+    else:
+        bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
+                      rt_priority=args.rt_priority)
     presses = {"n": 0}
 
     def on_sigint(signum, frame):
@@ -96,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
             raise KeyboardInterrupt
         app.signal_group(signal.SIGINT)
         if presses["n"] == 1:
-            print("\nslung bench: Ctrl-C passed to the app: controlled set-down and landing "
+            print("\nslung bench: Ctrl-C passed to the app: controlled set-down (with a load) and landing "
                   "(again: immediate LAND, a third time: stop everything)", file=sys.stderr, flush=True)
         else:
             print("\nslung bench: Ctrl-C again: immediate LAND asked (a third time stops everything)",
@@ -109,12 +191,23 @@ def run(args: argparse.Namespace) -> int:
     old_term = signal.signal(signal.SIGTERM, on_sigterm)
     rc = 1
     try:
-        print(f"slung bench: mission {args.mission}; starting slung sim and slung bridge in {bench.run_dir}", flush=True)
-        bench.start()
-        a = bench.addr
-        print(f"slung bench: vehicle MAVLink -> {a.mavlink_url}, QTM 127.0.0.1:{a.qtm_port}, "
-              f"zenoh {a.zenoh_endpoint} (prefix {a.prefix}); sim pid {bench.sim.pid}, bridge pid {bench.bridge.pid}",
-              flush=True)
+        if px4_sih:
+            print(f"slung bench: mission {bench.mission}; starting PX4 SITL (SIH, profile {bench.profile}"
+                  + (f", parameters {' '.join(f'{n}={v}' for n, v in bench.params.items())}" if bench.params else "")
+                  + f") and the truth publisher in {bench.run_dir}", flush=True)
+            bench.start()
+            a, pp = bench.addr, bench.ports
+            print(f"slung bench: PX4 instance {pp.instance} (MAVLink system id {pp.sysid}), offboard link -> "
+                  f"{pp.mavsdk_url}, SIH truth UDP {pp.sih_remote} -> zenoh {a.zenoh_endpoint} (prefix {a.prefix}); "
+                  f"px4 pid {bench.px4.pid}, truth pid {bench.truth.pid}", flush=True)
+        else:
+            print(f"slung bench: mission {args.mission}; starting slung sim and slung bridge in {bench.run_dir}",
+                  flush=True)
+            bench.start()
+            a = bench.addr
+            print(f"slung bench: vehicle MAVLink -> {a.mavlink_url}, QTM 127.0.0.1:{a.qtm_port}, "
+                  f"zenoh {a.zenoh_endpoint} (prefix {a.prefix}); sim pid {bench.sim.pid}, bridge pid {bench.bridge.pid}",
+                  flush=True)
         extra = list(args.fly_arg)
         if args.live:  # a free port, so a second bench (or a test's) does not collide on 8765
             extra += ["--live", "--live-port", str(free_local_port(socket.SOCK_STREAM))]
@@ -136,6 +229,6 @@ def run(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
-    for line in _summary_lines(bench):
+    for line in (_px4_summary_lines(bench) if px4_sih else _summary_lines(bench)):
         print(line)
     return rc

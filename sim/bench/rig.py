@@ -126,11 +126,12 @@ class Child:
 
 
 def spawn(name: str, argv: list[str], *, log_path: Path | None = None, capture: bool = True,
-          env: dict | None = None, stdin=subprocess.DEVNULL, rt_priority: int = 0) -> Child:
-    """Start ``python -m app.cli ARGV`` (this interpreter, this source tree) in a new process
-    group. ``capture``: stdout+stderr into the reader (and ``log_path``); otherwise inherited.
-    ``rt_priority`` (1..99): the whole process SCHED_FIFO at that priority, every thread it
-    starts inheriting it (refused: normal priority; :func:`app.plumbing.rtsched.process_fifo`)."""
+          env: dict | None = None, stdin=subprocess.DEVNULL, rt_priority: int = 0, module: str = "app.cli") -> Child:
+    """Start ``python -m app.cli ARGV`` (this interpreter, this source tree; ``module``: another
+    module's entry, e.g. ``sim.bench.sih_truth``) in a new process group. ``capture``:
+    stdout+stderr into the reader (and ``log_path``); otherwise inherited. ``rt_priority``
+    (1..99): the whole process SCHED_FIFO at that priority, every thread it starts inheriting it
+    (refused: normal priority; :func:`app.plumbing.rtsched.process_fifo`)."""
     e = dict(os.environ if env is None else env)
     e["PYTHONUNBUFFERED"] = "1"
     e.setdefault("PYTHONPATH", str(REPO))
@@ -140,10 +141,19 @@ def spawn(name: str, argv: list[str], *, log_path: Path | None = None, capture: 
 
         def pre():
             process_fifo(rt_priority)
-    proc = subprocess.Popen([sys.executable, "-m", "app.cli", *argv], cwd=str(REPO), env=e, stdin=stdin,
+    return spawn_command(name, [sys.executable, "-m", module, *argv], cwd=REPO, log_path=log_path, capture=capture,
+                         env=e, stdin=stdin, preexec_fn=pre)
+
+
+def spawn_command(name: str, cmd: list[str], *, cwd: Path, log_path: Path | None = None, capture: bool = True,
+                  env: dict | None = None, stdin=subprocess.DEVNULL, preexec_fn=None) -> Child:
+    """Start any program ``cmd`` in ``cwd`` in a new process group (its output as :func:`spawn`'s);
+    the rig starts PX4 SITL with it."""
+    proc = subprocess.Popen(cmd, cwd=str(cwd), env=env, stdin=stdin,
                             stdout=subprocess.PIPE if capture else None,
                             stderr=subprocess.STDOUT if capture else None,
-                            text=True, bufsize=1, start_new_session=True, preexec_fn=pre)
+                            text=True, bufsize=1, start_new_session=True, preexec_fn=preexec_fn,
+                            errors="replace")
     child = Child(name, proc, log_path)
     child.start_reader()
     return child
@@ -274,3 +284,216 @@ class Bench:
         outlives whatever still commands it); idempotent."""
         for child in reversed(self.children):
             child.stop()
+
+
+# ------------------------------------------------------------------------------ a real PX4 (SIH)
+#: The bare-vehicle missions for a real PX4 SITL with SIH: its plant and nominal model are SIH's
+#: quadrotor (sim/scenarios/px4-sih/*.toml); ``slung bench --autopilot px4-sih`` flies hover.toml
+#: unless told otherwise.
+SIH_MISSION_DIR = REPO / "sim" / "scenarios" / "px4-sih"
+SIH_DEFAULT_MISSION = str(SIH_MISSION_DIR / "hover.toml")
+#: SIH's default quadrotor (``simulator_sih/sih_params.c``): mass [kg], total thrust [N].
+SIH_MASS_KG, SIH_THRUST_MAX_N = 1.0, 20.0
+
+
+def sih_mission_notes(mission: str) -> list[str]:
+    """Why ``mission`` cannot fly on PX4 SIH (raises ValueError: a load), and warnings (a nominal
+    model other than SIH's quadrotor) as lines."""
+    from sim.scenarios.loader import load_scenario
+
+    sc = load_scenario(mission)  # ValueError names the file and field
+    if sc.sim.load.enabled:
+        raise ValueError(f"mission {mission}: PX4 SIH flies a bare vehicle and this mission has a load: give a "
+                         "bare-vehicle mission ([load] enabled = false), e.g. "
+                         f"{Path(SIH_DEFAULT_MISSION).relative_to(REPO)}")
+    notes = []
+    thrust = 4.0 * sc.sim.rotors.thrust_max_n
+    if abs(sc.flight.vehicle_mass_kg - SIH_MASS_KG) > 0.05 or abs(thrust - SIH_THRUST_MAX_N) > 1.0:
+        notes.append(f"the mission's nominal model ({sc.flight.vehicle_mass_kg:g} kg, {thrust:g} N of thrust) is "
+                     f"not SIH's quadrotor ({SIH_MASS_KG:g} kg, {SIH_THRUST_MAX_N:g} N): the flight code flies "
+                     f"with the mission's (the missions in {SIH_MISSION_DIR.relative_to(REPO)} carry SIH's)")
+    return notes
+
+
+class Px4SihBench:
+    """A real PX4 SITL with its SIH simulator, :mod:`sim.bench.sih_truth` publishing SIH's truth as
+    mocap on zenoh, and ``slung fly`` against PX4's offboard port: the bare vehicle on a real
+    autopilot, the app unchanged. Same use as :class:`Bench` (``start``, ``start_app``,
+    ``stop``; a context manager), several flights against one PX4 allowed (``start_app`` again
+    once the previous app ended).
+
+    * PX4: ``px4 -i I -d -w RUN/px4 ETC`` (:mod:`sim.px4.sitl`), instance ``I`` free among 3..9
+      (or ``instance``), in a fresh working folder ``RUN/px4`` (parameters from their defaults),
+      the SIH quadrotor, ``params`` (and the ``profile``'s, :data:`sim.px4.sitl.PROFILES`: the
+      vision-only lab profile unless told otherwise, the one the app's pre-flight accepts) set
+      by PX4's ``PX4_PARAM_*`` hook; its console in ``RUN/px4.log``. Ready when the start-up
+      script returned, and with a GPS also when PX4 says "Ready for takeoff" (a vision-only
+      PX4 is ready only once the app's vision flows: the app's own pre-flight wait covers it).
+    * the truth: ``python -m sim.bench.sih_truth`` on PX4's SIH link (19410 + I), publishing on a
+      free zenoh endpoint (``RUN/truth.log``); ready at >= 50 frames/s.
+    * the app: ``slung fly mission MISSION --config MISSION --mavlink udpin://127.0.0.1:14540+I
+      --autopilot-sysid I+1 ...`` (``RUN/app.log``, ``app-2.log``, ...).
+
+    Every process in its own group, stopped on every way out (reverse order, PX4 last): SIGTERM,
+    SIGKILL after a bounded wait."""
+
+    def __init__(self, px4: str, mission: str = SIH_DEFAULT_MISSION, run_dir: Path | None = None, *,
+                 instance: int | None = None, profile: str = "vision-only", params: dict[str, str] | None = None,
+                 truth_rate_hz: float = 250.0, ready_timeout_s: float = 90.0, takeoff_ready_timeout_s: float = 120.0,
+                 rt_priority: int = 0):
+        from sim.px4 import sitl
+
+        if isinstance(rt_priority, bool) or not isinstance(rt_priority, int) or not 0 <= rt_priority <= 99:
+            raise ValueError(f"rt_priority must be an int in 0..99 (0: off), got {rt_priority!r}")
+        if profile not in sitl.PROFILES:
+            raise ValueError(f"PX4 profile {profile!r}: one of {', '.join(sitl.PROFILES)}")
+        if instance is not None and not (isinstance(instance, int) and 0 <= instance <= 9):
+            raise ValueError(f"PX4 instance {instance!r}: must be within 0..9")
+        self.px4_bin, self.etc = sitl.check_binary(px4)  # ValueError says what is wrong
+        self.mission = str(mission)
+        self.notes = sih_mission_notes(self.mission)       # ValueError: a load
+        self.profile = profile
+        self.params = dict(sitl.PROFILES[profile])
+        for n, v in (params or {}).items():
+            n, v = sitl.check_param(n, v)
+            self.params[n] = v
+        self.requested_instance = instance
+        self.truth_rate_hz = float(truth_rate_hz)
+        self.ready_timeout_s = ready_timeout_s
+        self.takeoff_ready_timeout_s = takeoff_ready_timeout_s
+        self.rt_priority = rt_priority
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        self.run_dir = (Path(run_dir) if run_dir is not None else REPO / "flight_logs" / f"bench-px4-{stamp}").resolve()
+        self.addr = BenchAddresses(mavlink_port=0, zenoh_endpoint=f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}")
+        self.ports = None
+        self.px4: Child | None = None
+        self.truth: Child | None = None
+        self.app: Child | None = None
+        self.children: list[Child] = []
+        self.flights = 0
+
+    @property
+    def stats_path(self) -> Path:
+        """No simulator statistics here (PX4 is the simulator): a path that never exists."""
+        return self.run_dir / "sim_stats.json"
+
+    @property
+    def rootfs(self) -> Path:
+        return self.run_dir / "px4"
+
+    def __enter__(self) -> "Px4SihBench":
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def px4_argv(self) -> list[str]:
+        from sim.px4 import sitl
+
+        return sitl.px4_command(self.px4_bin, self.etc, self.ports.instance, self.rootfs)
+
+    def _start_px4(self) -> None:
+        from sim.px4 import sitl
+
+        if self.requested_instance is not None:
+            why = sitl.instance_problem(self.requested_instance)
+            if why:
+                raise BenchError(f"PX4 {why}")
+            instance = self.requested_instance
+        else:
+            try:
+                instance = sitl.choose_instance()
+            except RuntimeError as e:
+                raise BenchError(str(e)) from None
+        self.ports = sitl.Px4Ports(instance)
+        self.addr.mavlink_port = self.ports.offboard_remote
+        self.rootfs.mkdir()
+        env = sitl.px4_environment(dict(os.environ), self.params)
+        self.px4 = spawn_command("px4", self.px4_argv(), cwd=self.rootfs, log_path=self.run_dir / "px4.log", env=env)
+        self.children.append(self.px4)
+        m = self.px4.wait_for(f"({sitl.STARTED_LINE})|({sitl.START_FAILED_LINE})", self.ready_timeout_s)
+        if m.group(2):
+            raise BenchError("PX4 did not start:\n" + self.px4.tail(25))
+
+    def _start_truth(self) -> None:
+        for attempt in range(3):
+            self.truth = spawn("truth", ["--listen-port", str(self.ports.sih_remote), "--px4-port",
+                                         str(self.ports.sih_local), "--zenoh-listen", self.addr.zenoh_endpoint,
+                                         "--prefix", self.addr.prefix, "--rate", f"{self.truth_rate_hz:g}",
+                                         "--status-period", "1"],
+                               module="sim.bench.sih_truth", log_path=self.run_dir / "truth.log",
+                               rt_priority=self.rt_priority)
+            self.children.append(self.truth)
+            try:
+                self.truth.wait_for(r"\[sih-truth\] streaming", self.ready_timeout_s)
+                return
+            except BenchError:
+                # the free zenoh port was taken between its choice and the bind: another one
+                if attempt == 2 or not any("could not open" in line for line in self.truth.lines):
+                    raise
+                self.truth.stop()
+                self.addr.zenoh_endpoint = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
+
+    def start(self) -> None:
+        """PX4 (ready), then the truth publisher (streaming); with a GPS, PX4 ready for take-off."""
+        from sim.px4 import sitl
+
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if self.rootfs.exists():
+            raise BenchError(f"{self.rootfs} exists: each run needs a fresh PX4 working folder (parameters from "
+                             "their defaults); give another run folder")
+        self._start_px4()
+        self._start_truth()
+        if sitl.expects_gps(self.params):
+            self.px4.wait_for(sitl.READY_LINE, self.takeoff_ready_timeout_s)
+
+    def fly_argv(self, extra: list[str] = ()) -> list[str]:
+        """``slung fly mission MISSION`` against this PX4 (``--yes``: nobody types on the bench)."""
+        return ["fly", "mission", self.mission, "--config", self.mission, "--mavlink", self.ports.mavsdk_url,
+                "--autopilot-sysid", str(self.ports.sysid), "--connect", self.addr.zenoh_endpoint,
+                "--prefix", self.addr.prefix, "--yes", "--log-dir", str(self.run_dir),
+                *(["--rt-priority", str(self.rt_priority)] if self.rt_priority else []), *extra]
+
+    def start_app(self, extra: list[str] = (), capture: bool = True) -> Child:
+        if self.app is not None and self.app.proc.poll() is None:
+            raise BenchError("the previous flight's app is still running")
+        self.flights += 1
+        name = "app.log" if self.flights == 1 else f"app-{self.flights}.log"
+        self.app = spawn("app", self.fly_argv(list(extra)), log_path=self.run_dir / name if capture else None,
+                         capture=capture)
+        self.children.append(self.app)
+        return self.app
+
+    def flight_logs(self) -> list[Path]:
+        return sorted(self.run_dir.glob("*.mcap"))
+
+    def stop(self) -> None:
+        """Stop every process (apps, truth, PX4 last); idempotent. PX4's client socket
+        ``/tmp/px4-sock-I`` is removed once its server is gone (PX4 leaves it behind)."""
+        from sim.px4 import sitl
+
+        for child in reversed(self.children):
+            child.stop()
+        if self.px4 is not None and self.px4.proc.poll() is not None and not sitl.px4_lock_held(self.ports.instance):
+            try:
+                os.unlink(sitl.SOCKET_FILE.format(self.ports.instance))
+            except OSError:
+                pass
+
+    def shell(self, *command: str, timeout_s: float = 15.0) -> subprocess.CompletedProcess:
+        """A command of PX4's shell on this instance (``px4-param --instance I show EKF2_EV_CTRL``:
+        ``shell("param", "show", "EKF2_EV_CTRL")``), through the ``px4-*`` client of the build;
+        its output (PX4 prints it on the client's stdout) and exit code."""
+        if self.ports is None or not command:
+            raise BenchError("PX4 is not started" if self.ports is None else "no command")
+        client = self.px4_bin.parent / f"px4-{command[0]}"
+        if not client.exists():
+            raise BenchError(f"{client}: no such PX4 client in the build")
+        return subprocess.run([str(client), "--instance", str(self.ports.instance), *command[1:]],
+                              cwd=str(self.rootfs), capture_output=True, text=True, errors="replace",
+                              timeout=timeout_s, stdin=subprocess.DEVNULL)
