@@ -338,3 +338,24 @@ def test_bench_flies_the_bare_example_in_real_time(tmp_path, cli_process):
     logs = list(tmp_path.glob("bench-*/*.mcap"))
     assert len(logs) == 1 and f"flight log {logs[0]}" in text
     assert len(list(tmp_path.glob("bench-*/sim_stats.json"))) == 1
+
+
+def test_a_vehicle_tracked_on_and_off_before_arming_is_refused_in_bounded_time():
+    """Checks that come and go never time out on their own (each failure is short): the whole
+    pre-flight of a floor start is bounded (PhaseParams.preflight_max_s) and refused with why."""
+    from app.core.flight import VehicleStatus
+    from app.core.mocap_types import MocapFrame
+
+    sc = load_scenario(str(EXAMPLE))
+    comp = make_flight_computer(sc.mission, flight_config_for(sc))
+    limit = comp.pp.preflight_max_s
+    status = VehicleStatus(armed=False, landed=True)
+    t, k, cmd = 0.0, 0, None
+    while t < limit + 2.0:
+        tracked = int(t / 0.5) % 2 == 0  # half a second tracked, half a second lost
+        body = BodySample("vehicle", (0.0, 0.0, 0.1), (1.0, 0.0, 0.0, 0.0), 0.5, True) if tracked else BodySample("vehicle")
+        cmd = comp.step(t, [MocapFrame(k, int(t * 1e6), 0, (body,))], status)
+        t, k = t + 0.01, k + 1
+    assert cmd.phase.value == "refused", comp.machine.transitions
+    why = comp.machine.transitions[-1].reason
+    assert f"not armed {limit:g} s after the pre-flight began" in why, why

@@ -45,6 +45,17 @@ def test_infeasible_mission_is_refused_before_takeoff_with_reason():
     assert "thrust 31 N" in m.failsafe and "pre-flight" in m.failsafe
 
 
+def test_a_floor_start_the_autopilot_never_arms_is_refused_in_bounded_time():
+    m = PhaseMachine(PhaseParams(preflight_ok_s=0.5, preflight_max_s=30.0))
+    t = 0.0
+    while t < 29.9:
+        d = fly(m, now_s=t)  # checks pass, ARM asked, the vehicle never arms
+        assert d.phase == Phase.PREFLIGHT
+        t += 0.1
+    d = fly(m, now_s=30.0)
+    assert d.phase == Phase.REFUSED and "the autopilot did not arm" in m.failsafe
+
+
 def test_untracked_load_blocks_arming():
     m = PhaseMachine(PhaseParams(preflight_timeout_s=1.0))
     assert fly(m, now_s=0.0, load_ok=False).action == Action.NONE

@@ -153,6 +153,7 @@ class BareFlightComputer(StepFront):
         self.ignored_load_samples = 0
         self._phase_t0 = 0.0
         self._ok_since: float | None = None
+        self._preflight_t0: float | None = None
         self._fail_since: float | None = None
         self._limit_since: float | None = None
         self._pending: list = []
@@ -317,6 +318,12 @@ class BareFlightComputer(StepFront):
             fails = list(self.preflight_failures)
             if not est.vehicle_ok:
                 fails.append("vehicle not tracked")
+            if self._preflight_t0 is None:
+                self._preflight_t0 = now_s
+            if mis.start == "floor" and not status.armed and now_s - self._preflight_t0 >= pp.preflight_max_s:
+                why = ("; ".join(fails) + " (on and off)") if fails else "the autopilot did not arm"
+                self._go(now_s, Ph.REFUSED, f"not armed {pp.preflight_max_s:g} s after the pre-flight began: {why}", est)
+                return Act.NONE
             if status.armed and airborne and mis.start == "hanging" and not fails:
                 self._go(now_s, Ph.TRACK, "armed in the air: tracking (no load)", est)
                 return Act.NONE

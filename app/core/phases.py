@@ -183,6 +183,9 @@ class PhaseParams:
     slack_margin_m: float = 0.1
     preflight_ok_s: float = 0.5
     preflight_timeout_s: float = 5.0
+    #: a floor start that is not armed this long after the pre-flight began is refused, however
+    #: its checks came and went (a vehicle tracked on and off would otherwise wait for ever)
+    preflight_max_s: float = 30.0
     slack_tol_m: float = 0.03
     slack_persist_s: float = 0.1
     tension_min_frac: float = 0.25
@@ -427,6 +430,10 @@ class PhaseMachine:
             if airborne:
                 self._go(now, Ph.FAILSAFE_LAND,
                          "mission refused in the air (it starts on the floor but the vehicle is already flying): land", True)
+                return
+            if not x.armed and t_in >= p.preflight_max_s:
+                why = ("; ".join(fails) + " (on and off)") if fails else "the autopilot did not arm"
+                self._go(now, Ph.REFUSED, f"not armed {p.preflight_max_s:g} s after the pre-flight began: {why}", True)
                 return
             if fails:
                 self._timers.pop("arm_request", None)
