@@ -503,12 +503,12 @@ async def test_raw_mavlink_acks_unsupported_requests_and_vision_position_estimat
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED and ack.target_system == 245
             await asyncio.sleep(0.2)
             assert b.snap.armed and b.snap.command.thrust_norm < 0.2  # Hold on the ground: idle, not 0.9
-            # A mode the bench vehicle does not fly: DENIED with a reason.
-            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 3, 0, 0, 0, 0, 0))
+            # A mode the bench vehicle does not fly (Altitude: no RC sticks to model): DENIED with a reason.
+            send(mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 2, 0, 0, 0, 0, 0))
             ack = await receive(lambda m: m.get_type() == "COMMAND_ACK" and m.command == mavlink.MAV_CMD_DO_SET_MODE)
             assert ack.result == mavlink.MAV_RESULT_DENIED
             txt = await receive(lambda m: m.get_type() == "STATUSTEXT" and "not available" in m.text)
-            assert "POSCTL" in txt.text
+            assert "ALTCTL" in txt.text
         finally:
             sock.close()
 

@@ -223,3 +223,24 @@ def test_ctrl_c_to_slung_bench_lands_and_stops_every_process(tmp_path, cli_proce
     assert re.search(r"\d+\.\d+ s  done\s+(landed|disarmed)", text), text[-3000:]
     px4_log = (next(tmp_path.glob("bench-px4-*")) / "px4.log").read_text(errors="replace")
     assert "Disarmed" in px4_log and "PX4 Exiting" in px4_log, px4_log[-2000:]
+
+
+@pytest.mark.timeout(600)
+def test_a_wrong_vehicle_model_is_refused_or_flown_on_the_measured_hover_thrust(px4_bench, tmp_path):
+    """`[flight] vehicle_mass_kg` 30 % off SIH's 1 kg: the hover-thrust check on the climb lands
+    with both figures and the flight is never completed; 10 % off: flown on the measured value
+    within 2 cm. One PX4 for both flights."""
+    text = _short_hover(tmp_path, 3.0).read_text()
+    assert text.count("vehicle_mass_kg = 1.0") == 1
+    heavy, light = tmp_path / "heavy.toml", tmp_path / "light.toml"
+    heavy.write_text(text.replace("vehicle_mass_kg = 1.0", "vehicle_mass_kg = 1.3"))
+    light.write_text(text.replace("vehicle_mass_kg = 1.0", "vehicle_mass_kg = 1.1"))
+    bench = px4_bench(heavy)
+    s = _fly(bench, "mass-30pct")
+    out = "\n".join(bench.app.lines)
+    assert s["_rc"] == 1 and not s["completed"], _diagnosis(bench)
+    assert "measured hover thrust" in out and "configured model gives" in out, out[-3000:]
+    bench.mission = str(light)
+    s = _fly(bench, "mass-10pct")
+    assert s["_rc"] == 0 and s["completed"], _diagnosis(bench)
+    assert s["rms_err_m"] < 0.02, s

@@ -224,7 +224,7 @@ FAULTS: list[FaultCase] = [
     # Land, sends nothing more and names the stop as the cause
     FaultCase("app_stopped_1s", "the app process stopped 1 s (SIGSTOP, SIGCONT)", "failsafe",
               "PX4's offboard-loss failsafe lands after 0.5 s; the app names its own stop, sends nothing more",
-              lambda ctx: _stall_app(ctx, 1.0), reason_words=("loop stopped",)),
+              lambda ctx: _stall_app(ctx, 1.0), reason_words=("process stopped",)),
     FaultCase("app_killed", "the app killed mid-flight (SIGKILL)", "failsafe",
               "the vehicle lands by itself (offboard-loss failsafe), the log reads back to within 1 s of the kill",
               _kill_app, killed=True),

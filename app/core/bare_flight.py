@@ -177,17 +177,6 @@ class BareFlightComputer(StepFront):
         self._drag_lead_s = 1.0 / c.attitude_gains.k_roll_pitch_1_s + c.attitude_rate_lag_s
 
     # ------------------------------------------------------------------------------------
-    @property
-    def bounds_violation(self) -> str | None:
-        """Why the flight left its stated tracking bound (None: it did not): the vehicle's
-        error during TRACK above ``max_tracking_error_m`` for ``tracking_error_persist_s``."""
-        return self.tracking_bound.text
-
-    @property
-    def tracking_error_max_m(self) -> float:
-        """The largest estimated tracking error during TRACK [m] (NaN before TRACK)."""
-        return self.tracking_bound.max_error_m
-
     def hover_thrust_summary(self) -> dict:
         """The hover-thrust check: ``checked`` (decided), ``text``, ``thrust_scale`` (flown)
         and the measurement's figures (:meth:`HoverThrustEstimator.hover_figures`)."""
@@ -347,7 +336,8 @@ class BareFlightComputer(StepFront):
             return Act.NONE
         # air phases: failsafes first
         if abort and ph != Ph.FAILSAFE_LAND:
-            self._go(now_s, Ph.FAILSAFE_LAND, "operator abort", est, failsafe=True)
+            self._go(now_s, Ph.FAILSAFE_LAND, abort if isinstance(abort, str) else "operator abort", est,
+                     failsafe=True)
             return Act.NONE
         if not est.vehicle_ok:
             if ph != Ph.FAILSAFE_LAND:

@@ -177,6 +177,19 @@ class StepFront:
     #: applied to each frame before the estimator (None: every frame as received)
     _frame_filter = None
 
+    # the tracked point's stated bound (``self.tracking_bound``, made by each computer)
+    @property
+    def bounds_violation(self) -> str | None:
+        """Why the flight left its stated tracking bound (None: it did not): the tracked point's
+        (the load's, or a bare vehicle's) estimated error during TRACK above
+        ``max_tracking_error_m`` for ``tracking_error_persist_s``."""
+        return self.tracking_bound.text
+
+    @property
+    def tracking_error_max_m(self) -> float:
+        """The largest estimated tracking error during TRACK [m] (NaN before TRACK)."""
+        return self.tracking_bound.max_error_m
+
     def _init_front(self, config: FlightConfig) -> None:
         s = config.system
         est_cfg = config.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
@@ -356,17 +369,6 @@ class FlightComputer(StepFront):
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
     # -- hover thrust and the tracking bound -----------------------------------------------------
-    @property
-    def bounds_violation(self) -> str | None:
-        """Why the flight left its stated tracking bound (None: it did not): the load's estimated
-        error during TRACK above ``max_tracking_error_m`` for ``tracking_error_persist_s``."""
-        return self.tracking_bound.text
-
-    @property
-    def tracking_error_max_m(self) -> float:
-        """The largest estimated load tracking error during TRACK [m] (NaN before TRACK)."""
-        return self.tracking_bound.max_error_m
-
     def hover_thrust_summary(self) -> dict:
         """The hover-thrust check: ``checked`` (decided), ``text``, ``thrust_scale_flown`` and
         the measurement's figures (:meth:`HoverThrustEstimator.hover_figures`)."""

@@ -218,7 +218,8 @@ class PhaseInputs:
     the mission cannot start; segment_done: the phase's planned motion has finished;
     tension_cmd_n: physical tension m T commanded by the slung-load law [N] (NaN when not
     running); ux_norm_n: |U_x| [N] (NaN when not running); numeric_ok: every command finite;
-    setpoint_violation: why the raw command broke a limit, or None; abort: operator abort;
+    setpoint_violation: why the raw command broke a limit, or None; abort: True for the
+    operator's abort, or the reason text of another (the app's supervisor);
     inside_geofence: None when inside, else the reason; cable_length_est_m: the identified
     cable length [m] (NaN: the configured one is used); handover_refusal: why the
     identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
@@ -243,7 +244,7 @@ class PhaseInputs:
     ux_norm_n: float = math.nan
     numeric_ok: bool = True
     setpoint_violation: str | None = None
-    abort: bool = False
+    abort: bool | str = False
     geofence_breach: str | None = None
     cable_length_est_m: float = math.nan
     handover_refusal: str | None = None
@@ -354,7 +355,7 @@ class PhaseMachine:
         p, now, ph = self.p, x.now_s, self.phase
         slung = ph in SLUNG_PHASES
         if x.abort and ph not in (Ph.FAILSAFE_LAND,):
-            self._go(now, Ph.FAILSAFE_LAND, "operator abort", True)
+            self._go(now, Ph.FAILSAFE_LAND, x.abort if isinstance(x.abort, str) else "operator abort", True)
             return
         if not x.vehicle_ok and ph != Ph.FAILSAFE_LAND:
             self._go(now, Ph.FAILSAFE_LAND,

@@ -530,12 +530,19 @@ class FlightApp:
         outcome = None
         taken = None
         stopped = None  # the app's own loop stopped longer than the vehicle's offboard timeout
+        told = set()  # what the operator was told once: the model check, the hand-over's figures
+        last_iter_ns = time.monotonic_ns()
         while outcome is None:
             await asyncio.sleep(0.05)
-            gap = self.loop.last_gap
-            if stopped is None and gap is not None and gap[1] * 1e-9 >= 0.8 * rt.offboard_loss_timeout_s:
-                stopped = (f"the app's own loop stopped for {gap[1] * 1e-9:.2f} s at t = "
-                           f"{(gap[0] - gap[1] - t_start_ns) * 1e-9:.1f} s (its process stopped or the computer froze): "
+            now_ns = time.monotonic_ns()
+            # this coroutine itself did not run for that long: the whole process was stopped (SIGSTOP,
+            # a frozen computer), MAVSDK's re-sending with it (a stall of the control loop alone is
+            # the supervisor's, which keeps running and lands)
+            paused_s, last_iter_ns = (now_ns - last_iter_ns) * 1e-9, now_ns
+            self._tell_model_checks(told)
+            if stopped is None and was_armed and paused_s >= 0.8 * rt.offboard_loss_timeout_s:
+                stopped = (f"the app's process stopped for {paused_s:.2f} s at t = "
+                           f"{(now_ns - t_start_ns) * 1e-9 - paused_s:.1f} s (stopped, or the computer froze): "
                            f"PX4's offboard-loss failsafe (COM_OF_LOSS_T {rt.offboard_loss_timeout_s:g} s) took the "
                            "vehicle meanwhile")
                 self._event("flight", stopped, "error")
@@ -602,6 +609,28 @@ class FlightApp:
         if self.recorder is not None:
             self.recorder.telemetry(time.monotonic_ns(), "loop_summary", figures)
         return out
+
+    def _tell_model_checks(self, told: set) -> None:
+        """Say on the console, once each, what the first seconds of the flight measured against
+        the configuration: the hover thrust (decided on the climb) and the cable length and load
+        mass (at the hand-over), before the mission is flown on them, not only in the summary."""
+        if self.on_reason is None:
+            return
+        c = self.computer
+        hv = c.hover_thrust_summary()
+        if "hover" not in told and hv.get("checked"):
+            told.add("hover")
+            self.on_reason(f"model check: {hv['text']}")
+        ident = getattr(c, "identification", None)
+        if "ident" not in told and ident is not None:
+            told.add("ident")
+            off = [f"{name} {100.0 * (got / want - 1.0):+.0f} %" for name, got, want in
+                   (("cable", ident.cable_length_m, ident.configured_cable_length_m),
+                    ("load mass", ident.load_mass_kg, ident.configured_load_mass_kg))
+                   if want > 0 and abs(got / want - 1.0) > 0.1]
+            self.on_reason(f"hand-over: {ident.describe()}: flying the identified values"
+                           + (f"; the configuration is off ({', '.join(off)}): correct [flight] cable_length_m / "
+                              "load_mass_kg for the next flight" if off else ""))
 
     def _real_time_priority(self, priority: int) -> None:
         """The mocap -> setpoint path's threads SCHED_FIFO at ``priority`` (RuntimeConfig.rt_priority):

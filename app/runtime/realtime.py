@@ -95,8 +95,6 @@ class RealtimeLoop:
         #: the module docstring's resume wait (None: no wait, e.g. a replayed mocap source)
         self._mocap_age_s = mocap_age_s
         self._resume_gap_ns = int(round(resume_gap_s * 1e9))
-        #: the newest loop gap longer than ``resume_gap_s``: (time it ended, its length) [ns]
-        self.last_gap: tuple[int, int] | None = None
         self.resume_fresh_s = float(resume_fresh_s)
         self.resume_wait_max_s = float(resume_wait_max_s)
         self.resume_budget_s = float(resume_budget_s)
@@ -127,7 +125,7 @@ class RealtimeLoop:
         self.rt_status = "off"
         self._rt_ready = threading.Event()
         self.schedule: DeadlineSchedule | None = None
-        self.abort = False            # the flight computer's abort input (operator, supervisor)
+        self.abort: bool | str = False  # the flight computer's abort input: True (operator) or a reason
         self.last_tick_ns: int | None = None
         # the newest 2**20 tick starts (70 min at 250 Hz), in a buffer allocated here: a long
         # flight's memory does not grow with its ticks
@@ -167,7 +165,6 @@ class RealtimeLoop:
                 sch.wait()
                 now = self._clock()
                 if prev is not None and now - prev > self._resume_gap_ns:
-                    self.last_gap = (now, now - prev)  # (resumed at, gap) [ns]: what a stop explains
                     now = self._resume(now, now - prev)
                 prev = now
                 self.tick_start_ns.append(now)

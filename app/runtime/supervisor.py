@@ -173,7 +173,8 @@ class Supervisor:
             return
         first = self.took_over is None
         self.took_over = self.took_over or reason
-        self.loop.abort = True
+        if not self.loop.abort:  # the flight computer's failsafe names the supervisor's reason
+            self.loop.abort = f"supervisor: {reason}"
         self._note(f"{reason} -> {action.upper()}", "error")
         if self.link.status().armed or action == "kill" or first:
             asyncio.get_running_loop().create_task(self.link.do_action(action, f"supervisor: {reason}"))

@@ -172,7 +172,29 @@ class BenchAddresses:
         return f"udpin://127.0.0.1:{self.mavlink_port}"
 
 
-class Bench:
+class _Rig:
+    """A set of processes started by ``start()`` and stopped, every one, by ``stop()``; as a
+    context manager it stops them on every way out, a failed start included."""
+
+    def start(self) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def __enter__(self):
+        try:
+            self.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+
+class Bench(_Rig):
     """``slung sim --mocap qtm`` + ``slung bridge`` on free ports, and the app against them.
 
     Use as a context manager: leaving it stops every process it started (reverse order).
@@ -208,17 +230,6 @@ class Bench:
     @property
     def stats_path(self) -> Path:
         return self.run_dir / "sim_stats.json"
-
-    def __enter__(self) -> "Bench":
-        try:
-            self.start()
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def sim_argv(self) -> list[str]:
         from sim.scenarios.loader import load_scenario
@@ -315,7 +326,7 @@ def sih_mission_notes(mission: str) -> list[str]:
     return notes
 
 
-class Px4SihBench:
+class Px4SihBench(_Rig):
     """A real PX4 SITL with its SIH simulator, :mod:`sim.bench.sih_truth` publishing SIH's truth as
     mocap on zenoh, and ``slung fly`` against PX4's offboard port: the bare vehicle on a real
     autopilot, the app unchanged. Same use as :class:`Bench` (``start``, ``start_app``,
@@ -380,17 +391,6 @@ class Px4SihBench:
     @property
     def rootfs(self) -> Path:
         return self.run_dir / "px4"
-
-    def __enter__(self) -> "Px4SihBench":
-        try:
-            self.start()
-        except BaseException:
-            self.stop()
-            raise
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.stop()
 
     def px4_argv(self) -> list[str]:
         from sim.px4 import sitl
