@@ -38,7 +38,7 @@ max_m = [2.0, 2.0, 2.0]
 [mission.reference]
 kind = "hold"
 position_m = [0.0, 0.0, 0.5]
-duration_s = 2.0
+duration_s = 1.0
 """
 
 
