@@ -359,3 +359,15 @@ def test_a_vehicle_tracked_on_and_off_before_arming_is_refused_in_bounded_time()
     assert cmd.phase.value == "refused", comp.machine.transitions
     why = comp.machine.transitions[-1].reason
     assert f"not armed {limit:g} s after the pre-flight began" in why, why
+
+
+@pytest.mark.parametrize("key,value", [("load_mass_kg", 0.2), ("cable_length_m", 0.6), ("load_drag_n_s_m", 0.01),
+                                       ("gains", {"k_th": 2.0}), ("estimator", {"k_b": 3.0})])
+def test_a_flight_field_the_bare_cascade_does_not_use_is_refused_by_name(key, value):
+    data = _bare(SHORT_HOLD)
+    data["flight"] = {key: value}
+    with pytest.raises(ValueError, match=rf"flight\.{key} does not apply to a bare vehicle"):
+        scenario_from_dict(data)
+    # the fields it does use are taken
+    data["flight"] = {"vehicle_mass_kg": 1.5, "vehicle_drag_n_s_m": 0.3, "attitude_rate_lag_s": 0.03}
+    assert scenario_from_dict(data).flight.vehicle_drag_n_s_m == 0.3

@@ -10,6 +10,7 @@ from __future__ import annotations
 import socket
 import subprocess
 import time
+from pathlib import Path
 
 import psutil
 import pytest
@@ -145,6 +146,10 @@ def test_three_flights_in_a_row_and_a_second_app_never_commands_the_vehicle_in_f
     refused having sent it nothing."""
     gcs = free_local_port(socket.SOCK_DGRAM)
     bench = hop_bench(sim_args=["--gcs-port", str(gcs)])
+    hop = bench.mission
+    long_hold = Path(hop).with_name("hold-6s.toml")  # the first flight lasts while the others try
+    long_hold.write_text(Path(hop).read_text().replace("duration_s = 1.0", "duration_s = 6.0"))
+    bench.mission = str(long_hold)
     first = bench.start_app(["--status-period", "0.25"])
     first.wait_for(r"link=armed OFFBOARD IN_AIR", 60)
     argv = bench.fly_argv(["--status-period", "0"])
@@ -159,6 +164,7 @@ def test_three_flights_in_a_row_and_a_second_app_never_commands_the_vehicle_in_f
         assert "arming (--yes)" not in out and "PX4 parameter" not in out
     assert first.proc.wait(90) == 0, first.tail(30)
     assert "mission COMPLETED" in "\n".join(first.lines)
+    bench.mission = hop
     for k in (2, 3):
         rc, out = _run_app(bench, "--yes")
         assert rc == 0 and "mission COMPLETED" in out, f"flight {k}:\n{out}"

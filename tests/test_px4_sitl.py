@@ -41,6 +41,7 @@ pytestmark = [
 ]
 HOVER = SIH_MISSION_DIR / "hover.toml"
 CIRCLE = SIH_MISSION_DIR / "circle.toml"
+WAYPOINTS = SIH_MISSION_DIR / "waypoints.toml"
 #: One flight, start to landed: 4 s of pre-flight, ~23 s (hover) / ~30 s (circle) of mission.
 FLIGHT_TIMEOUT_S = 150.0
 
@@ -169,6 +170,14 @@ def test_circle(px4_bench):
     # measured on PX4 main after v1.17.0-beta1: rms 2.3 cm, max 4.8 cm (the hover's: 6-9 mm); the
     # circle's 0.26 m/s against SIH's first-order drag (SIH_KDV = 1 N s/m) is what costs the centimetres
     assert s["rms_err_m"] < 0.1 and s["max_err_m"] < 0.2, s
+
+
+@pytest.mark.timeout(420)
+def test_waypoints(px4_bench):
+    bench = px4_bench(WAYPOINTS)
+    s = _fly(bench, "waypoints")
+    assert s["_rc"] == 0 and s["completed"], _diagnosis(bench)
+    assert s["rms_err_m"] < 0.05 and s["max_err_m"] < 0.15, s
 
 
 @pytest.mark.timeout(600)

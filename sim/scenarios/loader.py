@@ -101,6 +101,9 @@ _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_mod
                 "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
                 "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
                 "tracking_error_persist_s"}
+#: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
+#: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
+_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator")
 _GAIN_KEYS = {"v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"}
 _EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
 _LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
@@ -266,6 +269,12 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError(f"scenario.initial must be 'hanging' or 'landed', got {initial!r}")
     fl = data.get("flight", {})
     check_table_keys(fl, _FLIGHT_KEYS, "flight")
+    if not sim.load.enabled:
+        unused = [k for k in _LOAD_ONLY_FLIGHT_KEYS if k in fl]
+        if unused:
+            raise ValueError(f"flight.{unused[0]} does not apply to a bare vehicle ([load] enabled = false): the "
+                             "vehicle-only cascade has no load, cable, slung-load law or b_hat; remove "
+                             + ", ".join(f"flight.{k}" for k in unused))
     tm = fl.get("thrust_model", ThrustModelKind.IDENTIFIED.value)
     if not isinstance(tm, str) or tm not in ThrustModelKind._value2member_map_:
         raise ValueError(f"flight.thrust_model must be one of {', '.join(repr(k.value) for k in ThrustModelKind)}, "
