@@ -30,8 +30,8 @@ import socket
 import subprocess
 import time
 
-import psutil
 import pytest
+from helpers import alive
 from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
@@ -47,22 +47,11 @@ pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240)]
 AIRBORNE = r"s (takeoff|liftoff|settle|handover|track)\s.*link=armed OFFBOARD IN_AIR"
 
 
-def _alive(pids) -> list[int]:
-    out = []
-    for pid in pids:
-        try:
-            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
-                out.append(pid)
-        except psutil.NoSuchProcess:
-            pass
-    return out
-
-
 def _assert_none_left(pids, timeout_s=10.0):
     deadline = time.monotonic() + timeout_s
-    while _alive(pids) and time.monotonic() < deadline:
+    while alive(pids) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _alive(pids) == [], "processes left behind"
+    assert alive(pids) == [], "processes left behind"
 
 
 def _events(log) -> list[str]:

@@ -27,8 +27,8 @@ import os
 import re
 from pathlib import Path
 
-import psutil
 import pytest
+from helpers import alive
 
 from sim.bench.rig import SIH_MISSION_DIR, BenchError, Px4SihBench
 
@@ -44,17 +44,6 @@ CIRCLE = SIH_MISSION_DIR / "circle.toml"
 WAYPOINTS = SIH_MISSION_DIR / "waypoints.toml"
 #: One flight, start to landed: 4 s of pre-flight, ~23 s (hover) / ~30 s (circle) of mission.
 FLIGHT_TIMEOUT_S = 150.0
-
-
-def _alive(pids) -> list[int]:
-    out = []
-    for pid in pids:
-        try:
-            if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
-                out.append(pid)
-        except psutil.NoSuchProcess:
-            pass
-    return out
 
 
 def _diagnosis(bench: Px4SihBench) -> str:
@@ -91,7 +80,7 @@ def px4_bench(tmp_path):
     for b in made:
         pids += [c.pid for c in b.children]
         b.stop()
-    assert not _alive(pids), "processes left behind"
+    assert not alive(pids), "processes left behind"
 
 
 def _tracking(log_path) -> dict[str, dict]:
@@ -144,7 +133,7 @@ def test_hover_through_slung_bench_px4_sih(tmp_path, cli_process):
     text = p.text()
     pids = [int(x) for x in re.findall(r"(?:px4|truth) pid (\d+)", text)]
     assert len(pids) == 2, text[-4000:]
-    assert not _alive(pids), "processes left behind"
+    assert not alive(pids), "processes left behind"
     run = next(tmp_path.glob("bench-px4-*"))
     px4_log = (run / "px4.log").read_text(errors="replace")
     assert rc == 0 and "mission COMPLETED" in text, text[-4000:] + "\npx4.log:\n" + px4_log[-3000:]
@@ -227,7 +216,7 @@ def test_ctrl_c_to_slung_bench_lands_and_stops_every_process(tmp_path, cli_proce
     rc = p.wait(150)
     text = p.text()
     pids = [int(x) for x in re.findall(r"(?:px4|truth) pid (\d+)", text)]
-    assert len(pids) == 2 and not _alive(pids), text[-3000:]
+    assert len(pids) == 2 and not alive(pids), text[-3000:]
     assert rc == 1 and "Ctrl-C passed to the app" in text, text[-3000:]
     assert re.search(r"\d+\.\d+ s  done\s+(landed|disarmed)", text), text[-3000:]
     px4_log = (next(tmp_path.glob("bench-px4-*")) / "px4.log").read_text(errors="replace")
