@@ -45,8 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--param", action="append", default=[], metavar="KEY=VALUE",
                    help="override one simulator parameter, dotted key, JSON value, e.g. load.mass_kg=0.2 "
                         "or wind.mean_m_s=[1,0,0] (repeatable)")
-    g.add_argument("--px4-profile", choices=("lab", "stock"), default="lab",
-                   help="PX4 parameters the bench vehicle boots with: 'lab' the vision-only motion-capture lab "
+    g.add_argument("--px4-profile", choices=("vision-only", "stock"), default="vision-only",
+                   help="PX4 parameters the bench vehicle boots with: 'vision-only' the motion-capture lab's "
                         "(EKF2 on the mocap pose alone; default), 'stock' PX4's shipped defaults (vision ignored)")
     g.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
                    help="initial value of a PX4 parameter, e.g. COM_OBL_RC_ACT=5 (repeatable)")

@@ -139,7 +139,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     # PX4's hover-thrust estimator converges to the vehicle's true hover thrust; start there.
     px4_overrides.setdefault("MPC_THR_HOVER", round(sim_params.hover_thrust_norm(with_load=True), 3))
     px4_overrides.setdefault("BAT1_N_CELLS", max(1, round(sim_params.disturbance.battery_full_v / 4.2)))
-    params = ParamStore(px4_overrides, profile=getattr(args, "px4_profile", "lab"))
+    params = ParamStore(px4_overrides, profile=getattr(args, "px4_profile", "vision-only"))
 
     try:
         sx, sy = (float(v) for v in args.start_xy.split(","))

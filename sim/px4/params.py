@@ -122,7 +122,7 @@ PARAM_SPECS: tuple[ParamSpec, ...] = (
 #: the bench vehicle's default, so that the bench flies what a lab configures.
 LAB_PROFILE: dict[str, float] = {r.name: float(r.want) for r in LAB_PROFILE_RULES}
 #: Names of the profiles ``slung sim --px4-profile`` accepts.
-PROFILES: dict[str, dict[str, float]] = {"lab": LAB_PROFILE, "stock": {}}
+PROFILES: dict[str, dict[str, float]] = {"vision-only": LAB_PROFILE, "stock": {}}
 
 _BY_NAME = {s.name: s for s in PARAM_SPECS}
 
@@ -155,9 +155,9 @@ class ParamStore:
     """Thread-safe current values of :data:`PARAM_SPECS` (read by the physics thread, written
     by the MAVLink thread)."""
 
-    def __init__(self, overrides: dict[str, float] | None = None, profile: str = "lab"):
-        """PX4's defaults, then the named profile (:data:`PROFILES`: ``"lab"`` the vision-only
-        lab, ``"stock"`` none), then ``overrides``."""
+    def __init__(self, overrides: dict[str, float] | None = None, profile: str = "vision-only"):
+        """PX4's defaults, then the named profile (:data:`PROFILES`: ``"vision-only"`` the
+        motion-capture lab's, ``"stock"`` none), then ``overrides``."""
         if profile not in PROFILES:
             raise ValueError(f"PX4 parameter profile {profile!r} unknown: one of {', '.join(PROFILES)}")
         self._lock = threading.Lock()
