@@ -210,3 +210,16 @@ def test_an_unwritable_log_folder_is_one_line_exit_2_before_anything_is_sent(tmp
     assert r.returncode == 2, r.stderr
     assert "cannot write the flight log" in r.stderr and "--log-dir" in r.stderr and "Traceback" not in r.stderr
     assert "nothing was sent to the vehicle" in r.stderr
+
+
+def test_a_folder_given_as_the_mission_file_is_named_as_a_folder(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "app.cli", "fly", "mission", str(tmp_path), "--yes"],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert r.returncode == 2 and "is a folder, not a mission file" in r.stderr, r.stderr
+
+
+def test_bench_refuses_a_bad_fly_arg_before_starting_anything(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "app.cli", "bench", "--fly-arg=--rate=5000", "--log-dir", str(tmp_path)],
+                       capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert r.returncode == 2 and "--fly-arg: --rate 5000: must be within 100..500 Hz" in r.stderr, r.stderr
+    assert list(tmp_path.iterdir()) == []  # no run folder: no simulator, no bridge was started

@@ -139,6 +139,27 @@ def _px4_summary_lines(bench: Px4SihBench) -> list[str]:
     return out
 
 
+def _check_fly_args(argv: list[str]) -> str | None:
+    """Why `slung ARGV` (a `slung fly` command line) would be refused before connecting, as its
+    own parser and mission checks say (None: it would start)."""
+    import contextlib
+    import io
+
+    from app.commands import fly
+
+    p = fly._OneLineParser(prog="slung fly")
+    fly.add_arguments(p)
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            fly.build_plan(p.parse_args(argv[1:]))
+    except SystemExit:
+        return err.getvalue().strip().removeprefix("slung fly: ") or "refused"
+    except fly.BadInput as e:
+        return str(e)
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
     from sim.scenarios.loader import load_scenario
 
@@ -169,6 +190,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
                       rt_priority=args.rt_priority)
+        bad = _check_fly_args(bench.fly_argv(list(args.fly_arg)))
+        if bad:  # before any process is started
+            print(f"slung bench: --fly-arg: {bad}", file=sys.stderr)
+            return 2
     presses = {"n": 0}
 
     def on_sigint(signum, frame):

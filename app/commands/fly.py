@@ -161,6 +161,9 @@ def _read_toml(name_or_path: str, what: str) -> tuple[dict, str]:
         if not p.is_file():
             raise BadInput(f"{what} {name_or_path!r}: no such file or built-in scenario "
                            f"(built-ins: {', '.join(builtin_names())})")
+    if p.is_dir():
+        raise BadInput(f"{what} {name_or_path!r} is a folder, not a mission file: give a .toml file or a built-in "
+                       "scenario name")
     if not p.is_file():
         raise BadInput(f"{what} {name_or_path!r}: no such file")
     try:
