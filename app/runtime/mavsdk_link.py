@@ -326,7 +326,10 @@ class MavsdkLink:
         mode = self.info.flight_mode
         with self._seq_lock:
             self.seq.on_setpoint(t_ns)
-            orders = self.seq.poll(t_ns, mode == "OFFBOARD", mode)
+            # an unknown mode (no HEARTBEAT decoded yet, or a lossy link) is no mode change: only a
+            # mode PX4 reports can be a takeover
+            offboard = mode == "OFFBOARD" or (mode == "UNKNOWN" and self.seq.active)
+            orders = self.seq.poll(t_ns, offboard, mode)
             events = self.seq.pop_events()
             taken = self.seq.taken_over
         for e in events:
