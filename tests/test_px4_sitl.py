@@ -2,10 +2,10 @@
 its SIH simulator, SIH's true pose published as the bridge's mocap frames by
 :mod:`sim.bench.sih_truth` (:class:`sim.bench.rig.Px4SihBench`), the bare vehicle (SIH has no load).
 
-Skipped unless ``SLUNG_PX4_SITL`` names the ``px4`` binary of a PX4 SITL build (main after
-v1.17.0-beta1, built with PX4's own instructions; nothing here builds PX4)::
+Skipped unless ``SLUNG_PX4_SITL`` names the ``px4`` binary of the user's own PX4 SITL (PX4 main
+after v1.17.0-beta1 was checked; this project contains and builds no PX4)::
 
-    SLUNG_PX4_SITL=/path/to/PX4-Autopilot/build/px4_sitl_default/bin/px4 pytest -m px4_sitl
+    SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl
 
 Also ``realtime`` (real processes, wall-clock timing): ``make test`` runs them one at a time in
 its real-time part when the variable is set, and ``-m "not realtime"`` never starts PX4.
@@ -37,7 +37,7 @@ pytestmark = [
     pytest.mark.px4_sitl,
     pytest.mark.realtime,
     pytest.mark.skipif(not PX4, reason="SLUNG_PX4_SITL is not set: the real-PX4 tier flies against a PX4 SITL build "
-                                       "(SLUNG_PX4_SITL=/path/to/build/px4_sitl_default/bin/px4 pytest -m px4_sitl)"),
+                                       "(SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl)"),
 ]
 HOVER = SIH_MISSION_DIR / "hover.toml"
 CIRCLE = SIH_MISSION_DIR / "circle.toml"

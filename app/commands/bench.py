@@ -74,7 +74,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="emulated: the bench vehicle (`slung sim`) and QTM + bridge (default); px4-sih: a real PX4 "
                         "SITL with its SIH simulator (--px4), SIH's truth as mocap, the bare vehicle only")
     p.add_argument("--px4", default=None, metavar="PATH",
-                   help=f"the px4 binary of a PX4 SITL build (build/px4_sitl_default/bin/px4; default ${PX4_ENV})")
+                   help=f"the px4 binary of your own PX4 SITL (default ${PX4_ENV})")
     p.add_argument("--px4-instance", type=int, default=None, metavar="N",
                    help="PX4 instance (0..9; its ports shift by N; default: the first free of 3..9)")
     p.add_argument("--px4-profile", choices=("vision-only", "stock"), default="vision-only",

@@ -1,8 +1,8 @@
 """A real PX4 SITL with its SIH simulator: what it takes to start one, read from PX4's own start-up.
 
-The user builds PX4 with PX4's own instructions (``make px4_sitl``, main after v1.17.0-beta1);
-nothing here builds PX4. Given the ``px4`` binary of that build (``build/px4_sitl_default/bin/px4``,
-its ROMFS beside it in ``../etc``), this module gives:
+The user provides a PX4 SITL ``px4`` binary of their own (PX4 main after v1.17.0-beta1 was
+checked), with its ROMFS beside it in ``../etc``; this project contains no PX4 code and builds
+none. Given that binary, this module gives:
 
 * the UDP ports of an instance ``i`` (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``):
   the offboard/API link binds ``14580 + i`` and sends to ``14540 + i`` (where ``slung fly``
@@ -187,8 +187,8 @@ def check_binary(px4: str | os.PathLike) -> tuple[Path, Path]:
     """(the px4 binary, its ROMFS ``etc`` folder), both resolved; ValueError saying what is wrong."""
     p = Path(px4).expanduser()
     if not p.is_file():
-        raise ValueError(f"PX4 binary {str(p)!r}: no such file (build PX4 SITL with PX4's own instructions, "
-                         "then give build/px4_sitl_default/bin/px4)")
+        raise ValueError(f"PX4 binary {str(p)!r}: no such file (give the px4 binary of your "
+                         "own PX4 SITL)")
     if not os.access(p, os.X_OK):
         raise ValueError(f"PX4 binary {str(p)!r}: not executable")
     p = p.resolve()
