@@ -10,7 +10,7 @@ campaign's "load climbs without any fault". This run reproduces it deterministic
 0.44 m, b_hat -0.444 N). Flying on the mocap attitude while the vehicle is tracked removes it
 here (6.5 mm, b_hat +0.127 N) but moves paper-circle's b_hat to 0.225 N (target 0.2 +- 0.02,
 tests/test_closed_loop.py) through the mocap's own 6.5 ms latency, so the fix is not in yet:
-a strict expected failure until the attitude the layer flies on is made fresh (README)."""
+a strict expected failure until the attitude the layer flies on is made fresh (docs/design.md)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """The bench vehicle against figures of a real PX4 v1.17 SITL, through the real MAVSDK.
 
 Each figure asserted here is what PX4 itself showed through MAVSDK 4 (the measured values are
-in README "The bench vehicle: `slung sim`"), with the tolerance stated at the assertion. The harness
+in docs/bench.md "The bench vehicle: `slung sim`"), with the tolerance stated at the assertion. The harness
 (an in-process ``slung sim`` on free 127.0.0.1 ports, MAVSDK on ``udpin://``) is the one of
 ``test_px4_mavsdk.py``.
 """

@@ -469,7 +469,7 @@ def select(only: str | None) -> list[FaultCase]:
 
 
 def format_table(results: list[dict]) -> str:
-    """The results as a Markdown table (the README's)."""
+    """The results as a Markdown table (the one docs/campaigns-and-measurements.md shows)."""
     lines = ["| fault | expected | outcome | max err [m] | reason in the log | sim deadline misses | passed |",
              "|---|---|---|---|---|---|---|"]
     for r in results:

@@ -1,6 +1,6 @@
 """Attitude layer: (U, r, yaw) -> body-rate (FRD, rad/s) and normalized-thrust setpoints.
 
-README "The controller and the paper reproduction". The paper treats U [N] and the thrust direction r (unit, world z up)
+docs/design.md "The controller and the paper reproduction". The paper treats U [N] and the thrust direction r (unit, world z up)
 as inputs; PX4 offboard takes body rates and a normalized collective thrust. Here:
 
 * desired attitude R_d = [b1, b2, r] (body FLU axes in world): b2 = r x c/|r x c|, b1 = b2 x r,

@@ -157,7 +157,7 @@ class ThrustModelParams:
 
 @dataclass(frozen=True)
 class AttitudeGains:
-    """Attitude layer gains (README "The controller and the paper reproduction"): body-rate command =
+    """Attitude layer gains (docs/design.md "The controller and the paper reproduction"): body-rate command =
     feed-forward + k * attitude error, per FLU body axis. k_roll_pitch_1_s, k_yaw_1_s in [1/s];
     rdot_filter_tau_s: time constant [s] of the low-pass filter on the finite-difference rate of r
     used as feed-forward by the stateful flight controller (0 = no filter)."""

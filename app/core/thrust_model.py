@@ -2,7 +2,7 @@
 
 PX4's ``THR_MDL_FAC`` curve: force_n = thrust_max_n * (f u^2 + (1 - f) u), f = curve_factor.
 A calibration error here is a constant-ish thrust disturbance b, which the estimator removes
-(README "The controller and the paper reproduction"): log b_hat to see it.
+(docs/design.md "The controller and the paper reproduction"): log b_hat to see it.
 """
 
 from __future__ import annotations

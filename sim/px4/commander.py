@@ -2,7 +2,7 @@
 detector. Pure logic on simulated time: no I/O, no clock, no threads (the endpoint serializes
 access with a lock).
 
-What it reproduces (PX4 v1.14-1.17, see README "The bench vehicle: `slung sim`"):
+What it reproduces (PX4 v1.14-1.17, see docs/bench.md "The bench vehicle: `slung sim`"):
 
 * modes OFFBOARD, Hold (AUTO.LOITER), Takeoff (AUTO.TAKEOFF), Land (AUTO.LAND), and Position
   (POSCTL) as a safety pilot's switch with the sticks centred (it holds); other main modes are

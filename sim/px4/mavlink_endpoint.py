@@ -4,7 +4,7 @@ Like PX4 SITL it binds a local UDP port and *sends* to the offboard computer's p
 (default 127.0.0.1:14540, where MAVSDK listens with ``udpin://``); replies go wherever
 packets come from. Sysid 1 / compid 1, MAVLink 2.
 
-What it speaks (PX4 v1.14-1.17 behaviour, README "The bench vehicle: `slung sim`"):
+What it speaks (PX4 v1.14-1.17 behaviour, docs/bench.md "The bench vehicle: `slung sim`"):
 
 * HEARTBEAT 1 Hz (type quadrotor, autopilot PX4, base_mode / custom_mode of the commander,
   system_status standby / active), AUTOPILOT_VERSION on request;
