@@ -13,7 +13,7 @@ on none (zenoh's own default would be every interface, ``tcp/[::]:0``).
 
 TLS and user/password authentication come from zenoh's own keys in the file
 (``transport/link/tls``, ``transport/auth/usrpwd``, endpoints ``tls/HOST:PORT``); the lab
-set-up's files are in ``mocap_bridge/zenoh_configs`` (see the README, "Trust model").
+set-up's files are in ``mocap_bridge/zenoh_configs`` (see the docs/lab-setup.md, "Trust model").
 """
 
 from __future__ import annotations

@@ -614,9 +614,9 @@ class FlightApp:
         """Say on the console, once each, what the first seconds of the flight measured against
         the configuration: the hover thrust (decided on the climb) and the cable length and load
         mass (at the hand-over), before the mission is flown on them, not only in the summary."""
-        if self.on_reason is None:
-            return
         c = self.computer
+        if self.on_reason is None or "hover" in told and ("ident" in told or not self.config.has_load):
+            return  # nothing (more) to tell: no work on this 20 Hz path
         hv = c.hover_thrust_summary()
         if "hover" not in told and hv.get("checked"):
             told.add("hover")

@@ -172,6 +172,24 @@ class BenchAddresses:
         return f"udpin://127.0.0.1:{self.mavlink_port}"
 
 
+def _start_on_a_free_zenoh_port(rig, start, ready: str, busy_text: str) -> Child:
+    """Start the child ``start()`` that listens on ``rig.addr.zenoh_endpoint`` and wait for its
+    ``ready`` line; when the free port was taken between its choice and the bind (a line with
+    ``busy_text``), try another free port, three times at most."""
+    for attempt in range(3):
+        child = start()
+        rig.children.append(child)
+        try:
+            child.wait_for(ready, rig.ready_timeout_s)
+            return child
+        except BenchError:
+            if attempt == 2 or not any(busy_text in line for line in child.lines):
+                raise
+            child.stop()
+            rig.addr.zenoh_endpoint = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
+    raise AssertionError("unreachable")
+
+
 class _Rig:
     """A set of processes started by ``start()`` and stopped, every one, by ``stop()``; as a
     context manager it stops them on every way out, a failed start included."""
@@ -257,22 +275,13 @@ class Bench(_Rig):
         m = self.sim.wait_for(r"QTM RT server tcp [\d.]+:(\d+)", self.ready_timeout_s)
         self.addr.qtm_port = int(m.group(1))
         self.sim.wait_for(r"slung sim: running", self.ready_timeout_s)
-        for attempt in range(3):
-            self.bridge = spawn("bridge", ["bridge", "--qtm", f"127.0.0.1:{self.addr.qtm_port}",
-                                           "--body", f"vehicle={VEHICLE_BODY}", *self._load_body_args(),
-                                           "--listen", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix,
-                                           "--status-period", "1"],
-                                log_path=self.run_dir / "bridge.log", rt_priority=self.rt_priority)
-            self.children.append(self.bridge)
-            try:
-                self.bridge.wait_for(r"\[bridge\] streaming", self.ready_timeout_s)
-                return
-            except BenchError:
-                # the free port was taken between its choice and the bridge's bind: another one
-                if attempt == 2 or not any("already in use" in line for line in self.bridge.lines):
-                    raise
-                self.bridge.stop()
-                self.addr.zenoh_endpoint = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
+        def bridge() -> Child:
+            return spawn("bridge", ["bridge", "--qtm", f"127.0.0.1:{self.addr.qtm_port}",
+                                    "--body", f"vehicle={VEHICLE_BODY}", *self._load_body_args(),
+                                    "--listen", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix,
+                                    "--status-period", "1"],
+                         log_path=self.run_dir / "bridge.log", rt_priority=self.rt_priority)
+        self.bridge = _start_on_a_free_zenoh_port(self, bridge, r"\[bridge\] streaming", "already in use")
 
     def fly_argv(self, extra: list[str] = ()) -> list[str]:
         """``slung fly mission MISSION`` against this bench (``--yes``: nobody types on the bench)."""
@@ -421,23 +430,14 @@ class Px4SihBench(_Rig):
             raise BenchError("PX4 did not start:\n" + self.px4.tail(25))
 
     def _start_truth(self) -> None:
-        for attempt in range(3):
-            self.truth = spawn("truth", ["--listen-port", str(self.ports.sih_remote), "--px4-port",
-                                         str(self.ports.sih_local), "--zenoh-listen", self.addr.zenoh_endpoint,
-                                         "--prefix", self.addr.prefix, "--rate", f"{self.truth_rate_hz:g}",
-                                         "--status-period", "1"],
-                               module="sim.bench.sih_truth", log_path=self.run_dir / "truth.log",
-                               rt_priority=self.rt_priority)
-            self.children.append(self.truth)
-            try:
-                self.truth.wait_for(r"\[sih-truth\] streaming", self.ready_timeout_s)
-                return
-            except BenchError:
-                # the free zenoh port was taken between its choice and the bind: another one
-                if attempt == 2 or not any("could not open" in line for line in self.truth.lines):
-                    raise
-                self.truth.stop()
-                self.addr.zenoh_endpoint = f"tcp/127.0.0.1:{free_local_port(socket.SOCK_STREAM)}"
+        def truth() -> Child:
+            return spawn("truth", ["--listen-port", str(self.ports.sih_remote), "--px4-port",
+                                   str(self.ports.sih_local), "--zenoh-listen", self.addr.zenoh_endpoint,
+                                   "--prefix", self.addr.prefix, "--rate", f"{self.truth_rate_hz:g}",
+                                   "--status-period", "1"],
+                         module="sim.bench.sih_truth", log_path=self.run_dir / "truth.log",
+                         rt_priority=self.rt_priority)
+        self.truth = _start_on_a_free_zenoh_port(self, truth, r"\[sih-truth\] streaming", "could not open")
 
     def start(self) -> None:
         """PX4 (ready), then the truth publisher (streaming); with a GPS, PX4 ready for take-off."""
