@@ -417,9 +417,7 @@ class BareFlightComputer(StepFront):
             self._hover_decided = True
             why = hv.check(tol)
             if why is not None:
-                self._hover_refusal = why
-                self.hover_thrust_result = "refused: " + why
-                return why
+                return self._hover_refuse(why)
             self._fly_scale(hv.k, bumpless=False)
             hv.start_tracking()
             self.hover_thrust_result = hv.describe() + f": within {100 * tol:.0f} %, flying it"
@@ -427,11 +425,8 @@ class BareFlightComputer(StepFront):
             return None
         if now_s > self._hover_deadline_s:
             self._hover_decided = True
-            why = hv.not_measured(self.config.hover_thrust_timeout_s, " of the take-off climb's end"
-                                 if self.mission.start == "floor" else " of the start of tracking")
-            self._hover_refusal = why
-            self.hover_thrust_result = "refused: " + why
-            return why
+            return self._hover_refuse(hv.not_measured(self.config.hover_thrust_timeout_s, " of the take-off climb's end"
+                                                      if self.mission.start == "floor" else " of the start of tracking"))
         return None
 
     def _fly_scale(self, k: float, bumpless: bool) -> None:

@@ -190,6 +190,12 @@ class StepFront:
         """The largest estimated tracking error during TRACK [m] (NaN before TRACK)."""
         return self.tracking_bound.max_error_m
 
+    def _hover_refuse(self, why: str) -> str:
+        """Record the hover-thrust check's refusal ``why`` (the flight computer then lands)."""
+        self._hover_refusal = why
+        self.hover_thrust_result = "refused: " + why
+        return why
+
     def _init_front(self, config: FlightConfig) -> None:
         s = config.system
         est_cfg = config.estimator or EstimatorConfig(cable_length_m=s.cable_length_m, load_mass_kg=s.load_mass_kg,
@@ -406,17 +412,14 @@ class FlightComputer(StepFront):
             self._hover_decided = True
             why = hv.check(tol)
             if why is not None:
-                self._hover_refusal = why
-                self.hover_thrust_result = "refused: " + why
+                self._hover_refuse(why)
                 return
             self._fly_scale(hv.k, final=True)
             self.hover_thrust_result = hv.describe() + f": within {100 * tol:.0f} %, flying it"
             self._pending_events.append((now_s, "hover thrust checked: " + self.hover_thrust_result))
         elif now_s > self._hover_deadline_s:
             self._hover_decided = True
-            why = hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end")
-            self._hover_refusal = why
-            self.hover_thrust_result = "refused: " + why
+            self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end"))
 
     def _fly_scale(self, k: float, final: bool) -> None:
         """Fly the configured thrust model scaled by k (clamped to [0.5, 2]): the attitude
