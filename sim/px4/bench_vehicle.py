@@ -201,6 +201,15 @@ class BenchVehicle:
         return snap
 
     # ---------------------------------------------------------------- MAVLink thread
+    def arming_checks(self):
+        """The commander's failing checks and the health components present (events report)."""
+        with self.lock:
+            c = self.commander
+            present = ("accel", "gyro", "absolute_pressure", "battery", "attitude_estimate", "system")
+            if c.vision_ok():
+                present += ("vision_position", "local_position_estimate")
+            return c.arming_checks(), present
+
     def command(self, command_id: int, p: tuple[float, ...]) -> CommandResult:
         with self.lock:
             return self.commander.handle_command(self.snapshot.t_s, command_id, p)

@@ -37,6 +37,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_to_rotmat
 from sim.px4 import params as P
+from sim.px4 import events as E
 from sim.px4.ekf2_fusion import Ekf2Fusion, PoseFrame
 from sim.px4.params import ParamStore
 from sim.px4.position_control import (
@@ -293,6 +294,32 @@ class Commander:
             reasons.append("Arming denied: no offboard setpoints")
         return reasons
 
+    def arming_checks(self) -> list[E.ArmingCheck]:
+        """The failing checks as PX4's health and arming-check report lists them (for every
+        mode group, not only the current one; :mod:`sim.px4.events`): the same conditions
+        as :meth:`prearm_failures`."""
+        out = []
+        if self.ekf.prearm_failures(self.t_s):
+            # estimatorCheck.cpp: the groups that need an attitude (not Manual, not Acro)
+            out.append(E.ArmingCheck("check_estimator_heading_not_stable",
+                                     E.ALL_MODES & ~E.modes("manual", "acro"), "local_position_estimate"))
+        if not self.vision_ok():
+            out.append(E.ArmingCheck("check_modes_local_pos", E.modes("posctl", "loiter", "takeoff", "mission", "rtl"),
+                                     "local_position_estimate"))
+        if not self.global_position_ok():
+            out.append(E.ArmingCheck("check_modes_global_pos", E.modes("loiter", "mission", "rtl"),
+                                     "global_position_estimate"))
+        if not self.offboard_available():
+            out.append(E.ArmingCheck("check_modes_offboard_signal", E.modes("offboard"), "system"))
+        v = self._view
+        if v is not None:
+            if not self.params.battery_remaining(v.battery_v) >= self.params.get("BAT_LOW_THR"):
+                out.append(E.ArmingCheck("check_battery_low", E.ALL_MODES, "battery", E.LOG_CRITICAL))
+            _, x, y, _ = (float(c) for c in v.quat_ned_frd_wxyz)
+            if math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))) > ARM_MAX_TILT_DEG:
+                out.append(E.ArmingCheck("check_failure_detector_roll", E.ALL_MODES, "system"))
+        return out
+
     # ------------------------------------------------------------------ inputs
     def on_vision(self, t_s: float, frame: PoseFrame = PoseFrame.NED) -> None:
         """A vision message that EKF2 routes to itself arrived at simulated time ``t_s``, with
@@ -340,6 +367,10 @@ class Commander:
             self.failsafe_active = False
             self._set_nav(NavState.OFFBOARD)
             self.say(mavlink.MAV_SEVERITY_INFO, "Offboard setpoints regained: Offboard")
+        if self.nav == NavState.OFFBOARD:
+            # PX4 publishes an OFFBOARD setpoint on receipt, armed or not, whoever sent it
+            # (mavlink_receiver.cpp): ATTITUDE_TARGET echoes it
+            self.echo_target = sp
 
     def handle_command(self, t_s: float, command: int, p: tuple[float, ...]) -> CommandResult:
         """Answer one COMMAND_LONG of the commander's set (ids above); others UNSUPPORTED."""

@@ -20,7 +20,11 @@ What it speaks (PX4 v1.14-1.17 behaviour, docs/bench.md "The bench vehicle: `slu
   bytewise as PX4);
 * telemetry at PX4-like rates: ATTITUDE_QUATERNION, ATTITUDE, LOCAL_POSITION_NED, ODOMETRY,
   EXTENDED_SYS_STATE, SYS_STATUS (pre-arm health bit), BATTERY_STATUS, ATTITUDE_TARGET,
-  ESTIMATOR_STATUS (1 Hz, PX4's solution flags), STATUSTEXT; TIMESYNC answered.
+  ESTIMATOR_STATUS (1 Hz, PX4's solution flags), STATUSTEXT; TIMESYNC answered;
+* the events protocol with PX4's health and arming-check report (:mod:`sim.px4.events`):
+  COMPONENT_METADATA on request, the event definitions over MAVLink FTP
+  (:mod:`sim.px4.mavlink_ftp`), the report on each change of the checks and on
+  MAV_CMD_RUN_PREARM_CHECKS, REQUEST_EVENT answered, CURRENT_EVENT_SEQUENCE every 3 s.
 
 Receive path: each UDP datagram is parsed on its own (:func:`parse_datagram`, no parser state
 carried from one datagram to the next), so a stray or truncated datagram costs nothing but
@@ -54,9 +58,12 @@ from app.core.frames import quat_to_rotmat
 from app.core.validation import all_finite
 from app.plumbing.stats import Int64Ring
 from app.plumbing.threadname import name_os_thread
+from sim.px4 import events as EV
+from sim.px4 import mavlink_extra as MX
 from sim.px4 import params as P
 from sim.px4.bench_vehicle import BenchVehicle, VehicleSnapshot
 from sim.px4.ekf2_fusion import PoseFrame, classify_odometry
+from sim.px4.mavlink_ftp import FtpServer
 
 SYSID = 1
 COMPID = 1
@@ -83,6 +90,9 @@ DEFAULT_STREAM_HZ: dict[int, float] = {
 DEFAULT_MAX_PEERS = 8
 #: A peer that sent nothing valid for this long [s] gets no more telemetry.
 DEFAULT_PEER_TIMEOUT_S = 5.0
+
+#: HEARTBEAT custom_mode of OFFBOARD (PX4 main mode 6 in bits 16-23).
+_OFFBOARD_CUSTOM_MODE = 6 << 16
 
 #: MAV_FRAME_MOCAP_NED (not in pymavlink's common.xml here).
 MAV_FRAME_MOCAP_NED = 14
@@ -278,7 +288,17 @@ class MavlinkEndpoint:
         self.tx_errors = 0
         self._odom_warned = False
         self._last_hb = None
+        self._echo_sent = None  # the setpoint the last ATTITUDE_TARGET echoed
         self._has_texts = getattr(vehicle, "has_status_texts", None)
+        # events protocol (a vehicle without arming_checks() has none)
+        self._arming_checks = getattr(vehicle, "arming_checks", None)
+        self._meta_files = EV.metadata_files()
+        self.ftp = FtpServer(self._meta_files)
+        self.events = EV.EventSender()
+        self._t0 = time.monotonic()
+        self._checks_next_s = 0.0
+        self._report_last_s = -1e9
+        self._report_forced = False
 
     @property
     def local_address(self) -> tuple[str, int]:
@@ -316,6 +336,8 @@ class MavlinkEndpoint:
             now = time.monotonic()
             self._send_due(now)
             self._flush_texts()
+            if self._arming_checks is not None:
+                self._events_poll(now)
             wait = min(self._next_due.values(), default=now + 0.05) - time.monotonic()
             try:
                 r, _, _ = select.select([self.sock], [], [], min(max(wait, 0.0), 0.01))
@@ -409,6 +431,29 @@ class MavlinkEndpoint:
         for sev, text in self.vehicle.pop_status_texts():
             self._send(mavlink.MAVLink_statustext_message(sev, text.encode("ascii", "replace")[:50], 0, 0))
 
+    # ---------------------------------------------------------------- events
+    #: the checks are looked at this often [s]; a changed result is reported at most this often
+    CHECKS_PERIOD_S = 0.25
+    REPORT_MIN_INTERVAL_S = 0.5
+
+    def _time_boot_ms(self) -> int:
+        return int((time.monotonic() - self._t0) * 1000.0)
+
+    def _events_poll(self, now: float) -> None:
+        cur = self.events.current_sequence(now)
+        if cur is not None:
+            self._send(cur)
+        if now < self._checks_next_s and not self._report_forced:
+            return
+        self._checks_next_s = now + self.CHECKS_PERIOD_S
+        checks, present = self._arming_checks()
+        changed = self.events.last_report != (tuple(checks), present)
+        if self._report_forced or (changed and now - self._report_last_s >= self.REPORT_MIN_INTERVAL_S):
+            self._report_forced = False
+            self._report_last_s = now
+            for m in self.events.report(self._time_boot_ms(), checks, present):
+                self._send(m)
+
     # ---------------------------------------------------------------- telemetry
     def _send_due(self, now: float) -> None:
         snap = self.vehicle.snapshot
@@ -425,7 +470,12 @@ class MavlinkEndpoint:
             hz = self.stream_hz.get(mid, 0.0)
             if hz <= 0.0:
                 continue
-            msg = self._telemetry(mid, snap)
+            if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET and snap.applied_target is self._echo_sent:
+                msg = None  # PX4 sends it only for a setpoint published since (streams/ATTITUDE_TARGET.hpp)
+            else:
+                msg = self._telemetry(mid, snap)
+                if msg is not None and mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+                    self._echo_sent = snap.applied_target
             if msg is not None:
                 self._send(msg)
             nxt = due + 1.0 / hz
@@ -479,7 +529,9 @@ class MavlinkEndpoint:
                                                             0.01, 0.01)
         if mid == mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET:
             a = s.applied_target
-            if a is None or not s.armed:
+            # armed: the controllers' setpoints; disarmed in OFFBOARD: the offboard setpoints
+            # received (PX4 publishes them in OFFBOARD armed or not)
+            if a is None or not (s.armed or s.custom_mode == _OFFBOARD_CUSTOM_MODE):
                 return None
             return mavlink.MAVLink_attitude_target_message(
                 t_ms, a.type_mask, list(a.q_ned_frd_wxyz), a.rate_frd_rad_s[0], a.rate_frd_rad_s[1], a.rate_frd_rad_s[2], a.thrust_norm
@@ -550,6 +602,16 @@ class MavlinkEndpoint:
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_SET:
             if self._for_us(msg):
                 self._param_set(msg, addr)
+        elif mid == mavlink.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL:
+            if msg.target_system in (0, SYSID) and msg.target_component in (0, COMPID):
+                for r in self.ftp.handle(msg.payload):
+                    self._send(mavlink.MAVLink_file_transfer_protocol_message(
+                        0, msg.get_srcSystem(), msg.get_srcComponent(), r.encode()), addr)
+        elif mid == MX.REQUEST_EVENT:
+            if self._for_us(msg):
+                for m in self.events.on_request(msg.first_sequence, msg.last_sequence, msg.get_srcSystem(),
+                                                msg.get_srcComponent()):
+                    self._send(m, addr)
         elif mid == mavlink.MAVLINK_MSG_ID_TIMESYNC:
             if msg.tc1 == 0:
                 # (this dialect's TIMESYNC has no target fields: tc1, ts1 only)
@@ -579,10 +641,16 @@ class MavlinkEndpoint:
             if mid == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
                 self._send(self._autopilot_version(), addr)
                 return mavlink.MAV_RESULT_ACCEPTED
+            if mid == MX.COMPONENT_METADATA and self._arming_checks is not None:
+                self._send(EV.component_metadata_message(self._time_boot_ms(), self._meta_files), addr)
+                return mavlink.MAV_RESULT_ACCEPTED
             msg = self._telemetry(mid, self.vehicle.snapshot) if mid in DEFAULT_STREAM_HZ else None
             if msg is None:
                 return mavlink.MAV_RESULT_UNSUPPORTED
             self._send(msg, addr)
+            return mavlink.MAV_RESULT_ACCEPTED
+        if command == mavlink.MAV_CMD_RUN_PREARM_CHECKS and self._arming_checks is not None:
+            self._report_forced = True  # Commander.cpp: the checks re-run and reported, always accepted
             return mavlink.MAV_RESULT_ACCEPTED
         if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             self._send(self._autopilot_version(), addr)
