@@ -579,6 +579,12 @@ class FlightController:
         :meth:`step` (the attitude layer's feed-forward); zeros after :meth:`reset`. A copy."""
         return np.array(self._rdot, dtype=float)
 
+    def set_thrust_model(self, thrust_model: ThrustModelParams) -> None:
+        """Fly another thrust model from the next step on (the state is kept): the force-to-
+        thrust map of the attitude layer (:mod:`app.core.thrust_tracking`)."""
+        tm = self.thrust_model = thrust_model
+        self._consts2 = self._consts2[:7] + (tm.thrust_max_n, tm.curve_factor)
+
     def reset(self, b_hat_n: float | None = None) -> None:
         """Forget the previous r (feed-forward restarts at zero); optionally set b_hat [N]."""
         self._have_prev = 0.0

@@ -76,12 +76,16 @@ from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseM
 from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
+from app.core.thrust_tracking import ThrustTracker
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.tracking_bound import TrackingBound
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 from app.core.validation import all_finite
 
 E3 = np.array([0.0, 0.0, 1.0])
+#: the phases in which the thrust model's k is tracked (the load hangs; not the hand-over's blend)
+_K_TRACKED_PHASES = frozenset({Ph.TRACK, Ph.HOVER, Ph.SETDOWN})
+
 
 @dataclass(frozen=True)
 class VehicleStatus:
@@ -301,6 +305,7 @@ class FlightComputer(StepFront):
         self._hover_refusal: str | None = None
         self._hover_deadline_s = math.inf
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
+        self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
 
     # ------------------------------------------------------------------------------------
@@ -338,6 +343,8 @@ class FlightComputer(StepFront):
         self.commanded_rates.record(now_s, rate)
         self._u_sent = float(thrust_norm)
         self._set_model_input(status, est, q, float(thrust_norm))
+        if dec.phase in _K_TRACKED_PHASES and self.config.controller is Controller.SLUNG:
+            self._track_thrust(now_s)
         lref = out.get("load_ref")
         if dec.phase == Ph.TRACK and lref is not None and est.load_ok:
             ef, rp = estimate_floats(est), lref.pos_m
@@ -420,6 +427,31 @@ class FlightComputer(StepFront):
         elif now_s > self._hover_deadline_s:
             self._hover_decided = True
             self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end"))
+
+    def _track_thrust(self, now_s: float) -> None:
+        """Move the slow part of b_hat into the thrust model's k (:mod:`app.core.thrust_tracking`),
+        once the take-off check has measured k and passed: the value measured is tracked. A
+        hanging start has no measured k, and its b_hat keeps the whole thrust error (the
+        paper's estimate of b)."""
+        tt = self.thrust_tracker
+        if not tt.started:
+            if self.hover is not None and self._hover_decided and self._hover_refusal is None:
+                tt.start(now_s, self.thrust_scale)
+            return
+        sl = self.slung
+        r = tt.update(now_s, sl.b_hat_n, sl.estimator_params.b_max_n, self.thrust_scale,
+                      self.config.system.hover_thrust_n)
+        if r is None:
+            return
+        delta, k = r
+        sl.b_hat_n -= delta
+        tm = replace(self.configured.thrust_model, thrust_max_n=self.configured.thrust_model.thrust_max_n * k)
+        self.thrust_scale = k
+        self.config = replace(self.config, thrust_model=tm)
+        sl.set_thrust_model(tm)
+        told = tt.tell(k)
+        if told is not None:
+            self._pending_events.append((now_s, told))
 
     def _fly_scale(self, k: float, final: bool) -> None:
         """Fly the configured thrust model scaled by k (clamped to [0.5, 2]): the attitude
