@@ -235,7 +235,7 @@ class BareFlightComputer(StepFront):
         elif to in (Ph.LAND, Ph.FAILSAFE_LAND):
             d = plan.descent(now_s, P)
             self.ref, self.segment_end_s = d, math.inf
-        elif to == Ph.HOLD:
+        elif to in (Ph.HOLD, Ph.PILOT):  # PILOT: a hold computed (and logged), never sent
             self.ref, self.segment_end_s = HoldReference(P), math.inf
 
     # ------------------------------------------------------------------------------------
@@ -302,6 +302,16 @@ class BareFlightComputer(StepFront):
         m, pp, mis = self.machine, self.pp, self.mission
         ph = m.phase
         if ph in (Ph.DONE, Ph.REFUSED):
+            return Act.NONE
+        if status.piloted is not None or ph == Ph.PILOT:
+            # a takeover (app.core.phases): nothing checked, nothing asked, until the disarm
+            if ph == Ph.PILOT:
+                if not status.armed:
+                    self._go(now_s, Ph.DONE, "disarmed while the pilot flew (the app did not command)", est)
+            elif ph == Ph.PREFLIGHT and not status.armed:
+                self._go(now_s, Ph.REFUSED, f"taken over before take-off: {status.piloted}", est, failsafe=True)
+            else:
+                self._go(now_s, Ph.PILOT, f"taken over: {status.piloted}", est, failsafe=True)
             return Act.NONE
         if ph == Ph.PREFLIGHT:
             fails = list(self.preflight_failures)

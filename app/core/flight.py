@@ -95,6 +95,9 @@ class VehicleStatus:
     armed: bool
     landed: bool
     attitude_quat_wxyz: tuple | None = None
+    #: why the app no longer commands the vehicle (a takeover: the autopilot left OFFBOARD
+    #: without being asked), None while it does
+    piloted: str | None = None
 
 
 @dataclass(frozen=True, init=False)
@@ -546,6 +549,7 @@ class FlightComputer(StepFront):
             cable_length_est_m=self._cable_length_id_m, handover_refusal=self._handover_refusal(),
             estimator_saturation=self._saturation_text(),
             hover_thrust_refusal=self._hover_refusal if self.machine.phase == Ph.TAKEOFF else None,
+            piloted=status.piloted,
         )
 
     # -- identification and estimator saturation ---------------------------------------------
@@ -712,7 +716,8 @@ class FlightComputer(StepFront):
             elif phase == Ph.FAILSAFE_LAND:
                 self._freeze_switch(now_s)
             self._plan_descent(now_s, P)
-        elif phase == Ph.HOLD:
+        elif phase in (Ph.HOLD, Ph.PILOT):
+            # PILOT: a hold at the vehicle's position is computed (and logged), never sent
             if was_slung:
                 self._hand_back(now_s)
             self.vehicle_ref = HoldReference(P)

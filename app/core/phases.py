@@ -78,6 +78,12 @@ weight feed-forward kept), the safe state when the slung-load law cannot be trus
 FAILSAFE_LAND is a vehicle-only controlled descent at the current horizontal position;
 without a vehicle pose the flight code asks the autopilot to land (action LAND), and so it
 does below ``land_handoff_height_m``, as in LAND.
+A takeover (``inputs.piloted``: the autopilot left the app's control without being asked: a
+safety pilot's switch, a ground station, PX4's own failsafe) comes before everything: in the
+air -> PILOT, a phase in which the machine checks nothing and asks nothing (the flight code's
+commands are not sent; the person or the autopilot flying decides), until the disarm -> DONE;
+before arming -> REFUSED. The takeover is the flight's failsafe reason.
+
 Every transition is recorded as :class:`Transition` (time, from, to, reason); the first
 failsafe reason is kept in ``failsafe``.
 """
@@ -108,6 +114,7 @@ class Phase(str, Enum):
     HOLD = "hold"
     FAILSAFE_LAND = "failsafe_land"
     REFUSED = "refused"
+    PILOT = "pilot"
 
 
 class Action(str, Enum):
@@ -140,6 +147,7 @@ class Ph:
     HOLD = Phase.HOLD
     FAILSAFE_LAND = Phase.FAILSAFE_LAND
     REFUSED = Phase.REFUSED
+    PILOT = Phase.PILOT
 
 
 class Act:
@@ -224,7 +232,8 @@ class PhaseInputs:
     cable length [m] (NaN: the configured one is used); handover_refusal: why the
     identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
     is past its prior bound b_max this step, or None; hover_thrust_refusal: why the hover-thrust
-    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None.
+    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; piloted: why
+    the app no longer commands the vehicle (a takeover, module docstring), or None.
     """
 
     now_s: float
@@ -250,13 +259,14 @@ class PhaseInputs:
     handover_refusal: str | None = None
     estimator_saturation: str | None = None
     hover_thrust_refusal: str | None = None
+    piloted: str | None = None
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
                  cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
-                 hover_thrust_refusal=None):
+                 hover_thrust_refusal=None, piloted=None):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -270,6 +280,7 @@ class PhaseInputs:
         d["cable_length_est_m"], d["handover_refusal"], d["estimator_saturation"] = (cable_length_est_m, handover_refusal,
                                                                                      estimator_saturation)
         d["hover_thrust_refusal"] = hover_thrust_refusal
+        d["piloted"] = piloted
 
 
 @dataclass(frozen=True)
@@ -334,9 +345,11 @@ class PhaseMachine:
         before = len(self.transitions)
         self._pending_action = Act.NONE
         ph = self.phase
-        if ph in AIR_PHASES:
+        if x.piloted is not None or ph == Ph.PILOT:
+            self._piloted(x)
+        elif ph in AIR_PHASES:
             self._failsafes(x)
-        if len(self.transitions) == before:
+        if len(self.transitions) == before and ph != Ph.PILOT and self.phase != Ph.PILOT:
             self._nominal(x)
         entered = len(self.transitions) > before
         action = self._pending_action
@@ -349,7 +362,23 @@ class PhaseMachine:
         elif self.phase in (Ph.LAND, Ph.FAILSAFE_LAND) and x.armed and not x.landed \
                 and x.vehicle_pos_m[2] - self.p.floor_z_m < self.p.land_handoff_height_m:
             action = Act.LAND
+        if x.piloted is not None:
+            action = Act.NONE  # nothing is asked of a vehicle someone else flies
         return PhaseDecision(self.phase, action, self.reason, entered)
+
+    def _piloted(self, x: PhaseInputs) -> None:
+        """A takeover (module docstring): PILOT in the air, REFUSED before arming; PILOT ends
+        at the disarm."""
+        now, ph = x.now_s, self.phase
+        if ph == Ph.PILOT:
+            if not x.armed:
+                self._go(now, Ph.DONE, "disarmed while the pilot flew (the app did not command)")
+        elif ph in TERMINAL:
+            return
+        elif ph == Ph.PREFLIGHT and not x.armed:
+            self._go(now, Ph.REFUSED, f"taken over before take-off: {x.piloted}", True)
+        else:
+            self._go(now, Ph.PILOT, f"taken over: {x.piloted}", True)
 
     def _failsafes(self, x: PhaseInputs) -> None:
         p, now, ph = self.p, x.now_s, self.phase

@@ -317,7 +317,11 @@ class MavsdkLink:
 
     # ------------------------------------------------------------------ loop-facing (any thread)
     def status(self) -> VehicleStatus:
-        return self._status
+        st = self._status
+        if st.piloted is None and self.seq.taken_over is not None:  # (sticky: a telemetry update raced it)
+            self._set(piloted=self.seq.taken_over)
+            st = self._status
+        return st
 
     def send_setpoint(self, t_ns: int, rate_sp_frd_rad_s: np.ndarray, thrust_norm: float) -> None:
         r = rate_sp_frd_rad_s
@@ -340,6 +344,7 @@ class MavsdkLink:
             self.counters.withheld += 1
             if not self._takeover_handled:
                 self._takeover_handled = True
+                self._set(piloted=taken)  # the flight computer's next step sees it: its PILOT phase
                 self._to_loop(self._stop_offboard_stream)
             return
         with self._cv:
@@ -598,7 +603,8 @@ class MavsdkLink:
     def _set(self, **kw) -> None:
         s = self._status
         self._status = VehicleStatus(armed=kw.get("armed", s.armed), landed=kw.get("landed", s.landed),
-                                     attitude_quat_wxyz=kw.get("attitude_quat_wxyz", s.attitude_quat_wxyz))
+                                     attitude_quat_wxyz=kw.get("attitude_quat_wxyz", s.attitude_quat_wxyz),
+                                     piloted=kw.get("piloted", s.piloted))
 
     def _info_set(self, **kw) -> None:
         d = self.info.__dict__.copy()

@@ -173,7 +173,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
                  record: bool = False, abort_at_s: float | None = None, keep_commands: bool = False,
                  flight_config: FlightConfig | None = None, recorder: Recorder | None = None,
                  mocap_glitch: Callable[[float, MocapFrame], MocapFrame | None] | None = None,
-                 tick_inputs: list | None = None) -> RunResult:
+                 tick_inputs: list | None = None, pilot_at_s: float | None = None) -> RunResult:
     """Fly ``scenario`` to its end (DONE, REFUSED, the hover after a hanging mission, a crash,
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
@@ -185,7 +185,8 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     instead (None: the frame is lost): bad motion-capture data of the kind a lab produces (a
     restarted QTM, a swapped marker, a glitched timestamp). ``tick_inputs``, if given, receives
     every step's inputs ``(now_s, frames, status, abort)`` (to replay the flight code alone,
-    e.g. to time it)."""
+    e.g. to time it). ``pilot_at_s``: at that time a safety pilot switches the bench vehicle to
+    Position mode (a takeover: the flight code must stop commanding)."""
     wall0 = time.perf_counter()
     sp = scenario.sim
     check_flyable(scenario)
@@ -220,6 +221,9 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
                       if (g := mocap_glitch(r.recv_ns * 1e-9, r.frame)) is not None]
         link.forward_vision(frames)
         abort = abort_ns is not None and t_ns >= abort_ns
+        if pilot_at_s is not None and t >= pilot_at_s:
+            vehicle.command(mavlink.MAV_CMD_DO_SET_MODE, (1.0, 3.0, 0.0))  # POSCTL, as a pilot's switch
+            pilot_at_s = None
         if tick_inputs is not None:
             tick_inputs.append((t, tuple(r.frame for r in frames), link.status(), abort))
         cmd = loop.tick(t_ns, frames, abort=abort)

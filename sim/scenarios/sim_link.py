@@ -119,7 +119,8 @@ class SimTimeLink:
             # snapshot's NED / FRD quaternion was converted from (one conversion fewer per tick)
             q = snap.sim_state.vehicle_quat_wxyz
             self._status = VehicleStatus(armed=bool(snap.armed), landed=snap.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND,
-                                         attitude_quat_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])))
+                                         attitude_quat_wxyz=(float(q[0]), float(q[1]), float(q[2]), float(q[3])),
+                                         piloted=self.sequencer.taken_over)
             if self.recorder is not None:
                 self._report(snap)
         return self._status
