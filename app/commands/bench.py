@@ -39,12 +39,15 @@ NAME=VALUE`` / ``--px4-params FILE`` on top. The run folder keeps PX4's console 
 from __future__ import annotations
 
 import argparse
+import errno
+import shutil
 import signal
 import socket
 import sys
 import time
 from pathlib import Path
 
+from app.flightlog.reader import tail_loss_record
 from app.plumbing.net import free_local_port
 from sim.bench.rig import DEFAULT_MISSION, REPO, SIH_DEFAULT_MISSION, Bench, BenchError, Px4SihBench
 
@@ -89,21 +92,92 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "export), after the profile, before --px4-param")
 
 
-def _summary_lines(bench: Bench) -> list[str]:
+#: a run folder with less room than this left [bytes] is reported as full at the end
+FULL_BYTES = 64 * 1024
+
+
+def _read_stats(path: Path) -> tuple[dict | None, str | None]:
+    """(the simulator's figures, None) or (None, why they are not there: missing, empty, not JSON)."""
     import json
 
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        return None, f"{path.name} was not written"
+    except OSError as e:
+        return None, f"{path.name} cannot be read: {e.strerror or e}"
+    if not text.strip():
+        return None, f"{path.name} is empty"
+    try:
+        st = json.loads(text)
+    except ValueError as e:
+        return None, f"{path.name} is not complete JSON ({e.msg} at character {e.pos} of {len(text)})"
+    if not isinstance(st, dict):
+        return None, f"{path.name} holds no figures"
+    return st, None
+
+
+def _num(x, default=float("nan")) -> float:
+    return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else default
+
+
+def _free_bytes(folder: Path) -> int | None:
+    try:
+        return shutil.disk_usage(folder).free
+    except OSError:
+        return None
+
+
+def _summary_lines(bench: Bench, storage: list[str] | None = None) -> list[str]:
+    """The end of a bench run: the simulator's figures, the flight logs, the run folder, and one
+    line on the run folder's disk when anything could not be written (``storage``: what the run
+    saw fail)."""
     out = []
-    if bench.stats_path.is_file():
-        st = json.loads(bench.stats_path.read_text())
-        ph, sp = st.get("physics", {}), st.get("setpoints", {})
-        line = (f"bench: simulator {st.get('sim_time_s', float('nan')):.1f} s, deadline misses "
-                f"{ph.get('deadline_misses', '?')} ({ph.get('deadline_miss_pct', float('nan')):.3f} %)")
-        if sp.get("count", 0) >= 3:
-            line += f"; setpoints received {sp['count']} at {sp['setpoint_rate_hz']:.1f} Hz, jitter p99 {sp['jitter_p99_ms']:.2f} ms"
+    storage = list(storage or [])
+    st, why = _read_stats(bench.stats_path)
+    if st is not None:
+        ph = st.get("physics") if isinstance(st.get("physics"), dict) else {}
+        sp = st.get("setpoints") if isinstance(st.get("setpoints"), dict) else {}
+        line = (f"bench: simulator {_num(st.get('sim_time_s')):.1f} s, deadline misses "
+                f"{ph.get('deadline_misses', '?')} ({_num(ph.get('deadline_miss_pct')):.3f} %)")
+        if _num(sp.get("count"), 0) >= 3:
+            line += (f"; setpoints received {sp['count']} at {_num(sp.get('setpoint_rate_hz')):.1f} Hz, jitter p99 "
+                     f"{_num(sp.get('jitter_p99_ms')):.2f} ms")
         out.append(line)
+    else:
+        out.append(f"bench: the simulator's figures are not available: {why}")
+        storage.append(why)
     for p in bench.flight_logs():
-        out.append(f"bench: flight log {p}")
+        loss = tail_loss_record(p)
+        if loss is None:
+            out.append(f"bench: flight log {p}")
+            continue
+        after = loss.get("after_s")
+        when = f"after {after:.1f} s of flight" if isinstance(after, (int, float)) else "before the flight's first tick"
+        what = f"{loss.get('kind', 'write error')} {when}"
+        out.append(f"bench: flight log {p} (INCOMPLETE: {what})")
+        storage.insert(0, f"the flight log stops early ({what}, {loss.get('messages_lost')} messages lost)")
     out.append(f"bench: run folder {bench.run_dir} (sim.log, bridge.log, sim_stats.json)")
+    free = _free_bytes(bench.run_dir)
+    if free is not None and free < FULL_BYTES:
+        out.append(f"bench: STORAGE: the run folder's disk is full ({free} bytes free): "
+                   f"{'; '.join(dict.fromkeys(storage)) or 'sim.log, bridge.log and the flight log may end early'}; "
+                   "the mission's outcome above is the app's own")
+    elif storage:
+        out.append(f"bench: STORAGE: {'; '.join(dict.fromkeys(storage))}; the mission's outcome above is the app's own")
+    return out
+
+
+def _copy_failures(bench) -> list[str]:
+    """The processes' output copies (``sim.log``, ``bridge.log``) that stopped early (a full or
+    read-only run folder: :attr:`sim.bench.rig.Child.copy_error`), one line each, told once."""
+    out = []
+    for c in getattr(bench, "children", ()):
+        exc = getattr(c, "copy_error", None)
+        if exc is None:
+            continue
+        name = c.log_path.name if c.log_path is not None else c.name
+        out.append(f"{name} stops early ({'disk full' if exc.errno == errno.ENOSPC else exc.strerror or exc})")
     return out
 
 
@@ -254,6 +328,10 @@ def run(args: argparse.Namespace) -> int:
         finally:
             signal.signal(signal.SIGINT, old_int)
             signal.signal(signal.SIGTERM, old_term)
-    for line in (_px4_summary_lines(bench) if px4_sih else _summary_lines(bench)):
+    failed = _copy_failures(bench)
+    for line in failed:
+        print(f"slung bench: cannot write {line.split(' stops early')[0]} in {bench.run_dir}: the copy stopped "
+              f"there{line.split('stops early')[1]} (the process ran on)", file=sys.stderr, flush=True)
+    for line in (_px4_summary_lines(bench) if px4_sih else _summary_lines(bench, failed)):
         print(line)
     return rc

@@ -41,6 +41,8 @@ EXIT_REFUSED = 2
 
 DEFAULT_MAVLINK_URL = "udpin://0.0.0.0:14540"
 RATE_RANGE_HZ = (100.0, 500.0)
+#: the longest the end of a flight waits for the flight log's writer to finish the file [s]
+RECORDER_CLOSE_S = 30.0
 
 
 class BadInput(ValueError):
@@ -412,14 +414,17 @@ def format_status(s: dict) -> str:
         return fmt.format(v)
     return (f"t={f('t_s', '{:7.2f}')}s {f('phase', '{:<13s}')} err={f('load_err_m', '{:.3f}')}m "
             f"T={f('tension_n', '{:.2f}')}N b_hat={f('b_hat_n', '{:+.3f}')}N sp={f('setpoint_rate_hz', '{:.0f}')}Hz "
-            f"mocap={f('mocap_rate_hz', '{:.0f}')}Hz age={f('mocap_age_ms', '{:.1f}')}ms link={f('link', '{}')}")
+            f"mocap={f('mocap_rate_hz', '{:.0f}')}Hz age={f('mocap_age_ms', '{:.1f}')}ms link={f('link', '{}')}"
+            + (f" LOG {s['log']}" if s.get("log") else ""))
 
 
 def log_summary(path) -> dict:
-    """The flight's short summary read back from its log: phases (time since the first, reason),
+    """A flight's short summary read back from its log: phases (time since the first, reason),
     load tracking error over the tracking phase (rms, max [m]), the lowest estimated tension in
-    the slung-load phases [N] and the final b_hat [N]. A log that does not read gives a note.
-    The log is read in one pass in constant memory (a long flight's log is hundreds of MB)."""
+    the slung-load phases [N] and the final b_hat [N]. A log that does not read gives a note; a
+    log that stops early (a failed disk: the recorder's record of it) gives the reader's note.
+    The log is read in one pass in constant memory (a long flight's log is hundreds of MB).
+    ``slung fly`` itself summarises from the flight's own figures (:func:`flight_summary`)."""
     from app.core.phases import SLUNG_PHASES
     from app.flightlog import LogReadError, read_log
 
@@ -468,6 +473,30 @@ def log_summary(path) -> dict:
     return out
 
 
+def flight_summary(outcome, recorder) -> dict:
+    """The end-of-flight summary from the flight's own figures, never from what reached the
+    disk: the outcome, the loop's figures, and what the recorder kept in memory of every tick
+    it took (phases with reasons, tracking error, tension, b_hat; ``FlightRecorder.flight_figures``);
+    ``log_note`` says in one line what the log lacks (a failed disk, lost messages) when it
+    lacks anything."""
+    summary = {"completed": outcome.completed, "failsafe": None if outcome.completed else outcome.reason,
+               "final_phase": outcome.final_phase, **outcome.figures,
+               "log_path": None if recorder.path is None else str(recorder.path)}
+    figures = recorder.flight_figures() if hasattr(recorder, "flight_figures") else {}
+    summary.update(figures)
+    run_s = outcome.figures.get("run_s")
+    if isinstance(run_s, (int, float)) and math.isfinite(run_s):
+        summary["duration_s"] = float(run_s)  # the loop's own first tick to last
+    note = recorder.log_note() if hasattr(recorder, "log_note") else ""
+    if note:
+        summary["log_note"] = note
+    problem = recorder.storage_problem() if hasattr(recorder, "storage_problem") else None
+    if problem is not None:
+        summary["log_problem"] = problem
+    summary["recorder"] = recorder.stats()
+    return summary
+
+
 def format_summary(summary: dict) -> str:
     """The end of flight: outcome, phases with reasons, failsafe, tracking and the log's path."""
     lines = [f"mission {'COMPLETED' if summary.get('completed') else 'NOT completed'}"
@@ -485,7 +514,8 @@ def format_summary(summary: dict) -> str:
     if summary.get("log_note"):
         lines.append(f"  note: {summary['log_note']}")
     if summary.get("log_path"):
-        lines.append(f"flight log: {summary['log_path']}")
+        lines.append(f"flight log: {summary['log_path']}"
+                     + (" (INCOMPLETE: see the note above)" if summary.get("log_note") else ""))
     return "\n".join(lines)
 
 
@@ -712,16 +742,19 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
         status.end_line()
-        recorder.close()
-    summary = {"completed": outcome.completed, "failsafe": None if outcome.completed else outcome.reason,
-               "final_phase": outcome.final_phase, **outcome.figures, "log_path": str(recorder.path)}
-    summary.update(log_summary(recorder.path))
+        # a disk that does not answer must not hold the end of the flight: the file stays as it is
+        recorder.close(timeout_s=RECORDER_CLOSE_S)
+    summary = flight_summary(outcome, recorder)
     summary["failsafes"] = list(outcome.failsafes)
     summary["exit_code"] = outcome.exit_code
     print(format_summary(summary), flush=True)
     for f in outcome.failsafes:
         print(f"  failsafe: {f}")
-    write_json(args.json, summary)
+    if args.json:
+        try:
+            write_json(args.json, summary)
+        except OSError as e:  # the summary is on the console; the exit code stays the mission's
+            print(f"slung fly: cannot write --json {args.json}: {e.strerror or e}", file=sys.stderr)
     return outcome.exit_code
 
 

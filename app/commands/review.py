@@ -6,7 +6,13 @@ the summary and every figure's series as data; ``--csv DIR`` every channel as CS
 logs the figures show both: the path figure as two columns, the time plots overlaid (the first
 log solid and phase-shaded, the second dashed with its phase changes dotted). A truncated log
 (the recorder was killed) is reviewed up to its last complete record, with a note of where it
-ends. ``--align PHASE`` puts time zero of the figures at the first entry into PHASE. Exit code 0, or 2 when a log cannot be read.
+ends; a log whose disk failed in flight is reviewed as far as it goes, with what the recorder's
+record at its end says it lacks (what failed and when, the messages lost, the flight's real
+length, the phases after the log stops and the flight's own figures); a log that stops without
+such a record says that what came after is not known. Ragged channels (a field missing from some
+messages, vectors of the wrong length, a body missing from some frames) read as missing samples.
+``--align PHASE`` puts time zero of the figures at the first entry into PHASE. Exit code 0, or 2
+when a log cannot be read.
 """
 
 from __future__ import annotations

@@ -58,6 +58,12 @@ class FastWriter(Writer):
         except (AttributeError, TypeError, ValueError):
             self._fast = None
 
+    def pending_messages(self) -> int:
+        """Messages in the chunk being built (not in the stream yet; after a failed write of the
+        chunk, those the stream never got: the stock writer resets its chunk only once written)."""
+        cb = getattr(self, "_Writer__chunk_builder", None)
+        return int(getattr(cb, "num_messages", 0) or 0)
+
     def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0):
         fast = self._fast
         if fast is None:

@@ -12,7 +12,13 @@ CRCs checked); whatever follows (the chunk being written at the crash) is report
     sp.field("mocap_frame_number")               # (N,) float (null -> NaN) or int64 when never null
     log.metadata["slung"]["config"]              # the configuration as written
     log.truncated, log.note
+    log.loss                                     # the recorder's record of a failed disk (None: none)
     for t in log.tick_inputs(): ...              # what each tick consumed, for replay
+
+A log whose disk failed during the flight ends with the recorder's :data:`LOSS_RECORD` (what
+failed, when, the messages on disk and lost, the flight's own figures): it reads as
+``truncated`` (it stops before the flight's end) with a note built from that record; a file
+that stops without any such record says so, and that what came after is unknown.
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import io
 import json
 import math
 import os
+import shutil
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,6 +41,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 
 from app.core.flight import VehicleStatus
 from app.core.mocap_types import BodySample, MocapFrame
+from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES
 from app.runtime.loop import ReceivedFrame
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -140,6 +148,11 @@ class FlightLog:
     start_ns: int | None
     end_ns: int | None
     message_count: int
+    #: the recorder's record of a failed disk (:data:`LOSS_RECORD`: ``state`` "stopped" at the
+    #: failure or "closed" with the final counts, ``kind``, ``error``, ``after_s``,
+    #: ``messages_on_disk``, ``messages_lost``, ``calls_dropped``, ``flight`` the flight's own
+    #: figures), None when the log has none
+    loss: dict | None = None
 
     def __getitem__(self, topic: str) -> ChannelData:
         try:
@@ -304,13 +317,96 @@ def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
         if name == "/metadata":
             for r in cd.records:
                 meta.setdefault(r.get("name", ""), r.get("data", {}))
-    truncated = not footer or bool(problem)
+    loss = meta.get(LOSS_RECORD)
+    if isinstance(loss, dict):
+        loss = meta[LOSS_RECORD] = {k: v for k, v in loss.items() if k != "pad"}  # the record's fixed size
+    else:
+        loss = None
+    truncated = not footer or bool(problem) or loss is not None
     note = ""
     if truncated:
         span = "no messages" if t_max is None else (
             f"the last message read is at log time {t_max} ns, {(t_max - t_min) * 1e-9:.3f} s after the first")
-        note = (f"truncated log (the writer did not finish: a crash or kill?): {size} bytes on disk, "
-                f"the last complete record ends at byte {end}, {size - end} bytes after it unreadable; "
-                f"{span}{problem}")
+        where = (f"{size} bytes on disk, the last complete record ends at byte {end}, {size - end} bytes after it "
+                 f"unreadable; {span}{problem}")
+        if loss is not None:
+            note = f"{loss_note(loss)} ({where})"
+        else:
+            note = (f"truncated log (it stops early and the recorder left no record of why: the process was killed "
+                    f"or crashed, or the disk took nothing more; what came after is not known): {where}"
+                    f"{_disk_hint(p)}")
     return FlightLog(path=str(p), channels=out, metadata=meta, truncated=truncated, note=note,
-                     size_bytes=size, complete_bytes=end, start_ns=t_min, end_ns=t_max, message_count=count)
+                     size_bytes=size, complete_bytes=end, start_ns=t_min, end_ns=t_max, message_count=count,
+                     loss=loss)
+
+
+_OP_METADATA = 0x0C
+
+
+def tail_loss_record(path: str | Path) -> dict | None:
+    """The recorder's record of a failed disk when it ends the file at ``path`` (read from the
+    file's last :data:`LOSS_REGION_BYTES` only, without reading the log), else None (a complete
+    log, or one that stops without such a record, or a file that cannot be read)."""
+    def u32(b: bytes, i: int) -> tuple[int, int]:
+        return struct.unpack_from("<I", b, i)[0], i + 4
+
+    try:
+        with open(path, "rb") as fh:
+            size = os.fstat(fh.fileno()).st_size
+            if size < len(_MAGIC) + LOSS_REGION_BYTES:
+                return None
+            fh.seek(size - LOSS_REGION_BYTES)
+            b = fh.read(LOSS_REGION_BYTES)
+        op, length = struct.unpack_from("<BQ", b, 0)
+        if op != _OP_METADATA or 9 + length > len(b):
+            return None
+        n, i = u32(b, 9)
+        if b[i:i + n].decode() != LOSS_RECORD:
+            return None
+        i += n
+        _, i = u32(b, i)  # the map's length in bytes
+        kn, i = u32(b, i)
+        key = b[i:i + kn].decode()
+        i += kn
+        vn, i = u32(b, i)
+        if key != "json":
+            return None
+        rec = json.loads(b[i:i + vn].decode())
+    except (OSError, ValueError, UnicodeDecodeError, struct.error):
+        return None
+    return {k: v for k, v in rec.items() if k != "pad"} if isinstance(rec, dict) else None
+
+
+def _disk_hint(p: Path) -> str:
+    """A note when the disk holding the log is (nearly) full now: it may have been then."""
+    try:
+        free = shutil.disk_usage(p.parent).free
+    except OSError:
+        return ""
+    return (f"; the disk holding it has {free} bytes free now: it may have been full when the log stopped"
+            if free < 64 * 1024 else "")
+
+
+def loss_note(loss: dict) -> str:
+    """One line from the recorder's :data:`LOSS_RECORD`: what failed, when, what was lost."""
+    kind, err = loss.get("kind") or "write error", loss.get("error") or "unknown error"
+    after = loss.get("after_s")
+    at = (f"after {float(after):.1f} s of flight" if isinstance(after, (int, float))
+          else "before the flight's first tick")
+    lost, on_disk = loss.get("messages_lost"), loss.get("messages_on_disk")
+    text = f"log incomplete: {kind} {at} ({err}): the recorder stopped writing there"
+    if loss.get("state") == "closed":
+        text += f"; {lost} messages lost, {on_disk} on disk"
+        fl = loss.get("flight") or {}
+        if isinstance(fl.get("duration_s"), (int, float)):
+            text += f"; the flight went on to {float(fl['duration_s']):.1f} s"
+            ph = [x.get("phase") for x in fl.get("phases") or () if isinstance(x, dict)]
+            if ph:
+                text += f" (its last phase: {ph[-1]})"
+    else:
+        text += (f"; at least {lost} messages lost; the recorder's final count is not in the log (it was "
+                 "killed, or the disk had no room left even for that): how the flight went on is not known")
+    dropped = loss.get("calls_dropped")
+    if dropped:
+        text += f"; {dropped} recorder calls dropped (queue full)"
+    return text

@@ -30,6 +30,15 @@ Times are seconds from the first tick of the log (``t [s]``). Quantities:
   the loop's own figure, each tick's start behind its due time (``/telemetry/loop_summary``);
   loop: overruns reported by the runtime (``/telemetry/loop``) and setpoint gaps over 1.5
   periods of the loop's rate; battery: first and last voltage and remaining charge.
+
+A log that stops early is reviewed as far as it goes. When its disk failed in flight, the
+recorder's record at its end (``FlightLog.loss``) gives ``summary["loss"]``: what failed and
+when, the messages on disk and lost, the flight's real length, the phases after the log stops
+and the flight's own figures (kept in memory over the whole flight); the recorder's line then
+counts what reached the disk and what was lost. A log that stops without such a record says so,
+and that what came after is not known. Every series of a channel has one value per message: a
+message that lacks a field, or holds something else (null, a vector of another length, a
+string), is a missing sample (NaN), and a mocap body missing from a frame is untracked in it.
 """
 
 from __future__ import annotations
@@ -55,10 +64,6 @@ _PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d
                   "failsafe_land": "#ff9e9e", "done": "#eeeeee", "refused": "#ff8080"}
 
 
-def _nan(x) -> float:
-    return math.nan if x is None else float(x)
-
-
 def _t0(log: FlightLog) -> int:
     tk = log.get("/tick")
     if tk is not None and len(tk):
@@ -74,8 +79,10 @@ def _cable_length(log: FlightLog) -> float:
 def _phases(log: FlightLog, t0: int, t_end_s: float) -> list[dict]:
     ph = log.get("/phase")
     out = []
-    for r in (ph.records if ph else ()):
-        out.append({"t_s": (int(r["t_ns"]) - t0) * 1e-9, "phase": r["phase"], "reason": r.get("reason", "")})
+    for t, r in zip(ph.log_time_list, ph.records) if ph else ():
+        t = r.get("t_ns", t)
+        if isinstance(t, int) and isinstance(r.get("phase"), str):
+            out.append({"t_s": (t - t0) * 1e-9, "phase": r["phase"], "reason": str(r.get("reason") or "")})
     for i, p in enumerate(out):
         p["end_s"] = out[i + 1]["t_s"] if i + 1 < len(out) else t_end_s
         p["duration_s"] = p["end_s"] - p["t_s"]
@@ -90,11 +97,45 @@ def _phase_at(phases: list[dict], t_s: np.ndarray) -> np.ndarray:
     return names
 
 
-def _vec3s(col: np.ndarray) -> np.ndarray:
-    """An (N, 3) float array of a logged optional 3-vector field (None -> NaN)."""
-    if col.dtype != object and col.ndim == 2 and col.shape[1] == 3:
+def _is_num(x) -> bool:
+    return isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+
+
+def _floats(col: np.ndarray) -> np.ndarray:
+    """A logged number field (:meth:`ChannelData.field`) as (N,) float, whatever some messages
+    hold instead: null, nothing, a list, a string, a boolean -> NaN."""
+    if col.dtype != object and col.dtype != bool and col.ndim == 1:
         return col.astype(float)
-    return np.array([[math.nan] * 3 if v is None else v for v in col], float).reshape(-1, 3)
+    n = col.shape[0] if col.ndim else 0
+    out = np.full(n, math.nan)
+    if col.dtype == object and col.ndim == 1:
+        for i, v in enumerate(col):
+            if _is_num(v):
+                out[i] = float(v)
+    return out
+
+
+def _ints(col: np.ndarray) -> np.ndarray | None:
+    """A logged integer field (times, counters) as int64, or None when some messages lack it
+    (then :func:`_floats`: NaN where missing)."""
+    return col if col.dtype == np.int64 and col.ndim == 1 else None
+
+
+def _vecs(col: np.ndarray, k: int = 3) -> np.ndarray:
+    """A logged k-vector field as (N, k) float, whatever some messages hold instead (null,
+    nothing, a vector of another length, a number, a string): a row of NaN. A field that is null
+    in every message reads as (N,) NaN; this is (N, k) NaN."""
+    n = col.shape[0] if col.ndim else 0
+    if col.dtype != object and col.dtype != bool and col.ndim == 2 and col.shape[1] == k:
+        return col.astype(float)
+    out = np.full((n, k), math.nan)
+    if col.dtype == object and col.ndim == 1:
+        for i, v in enumerate(col):
+            if isinstance(v, (list, tuple)) and len(v) == k:
+                out[i] = [float(x) if _is_num(x) else math.nan for x in v]
+    return out
+
+
 
 
 def _tracking_per_phase(phases: list[dict], t_s: np.ndarray, err_m: np.ndarray) -> list[dict]:
@@ -140,73 +181,83 @@ def figure_data(log: FlightLog) -> dict:
     t_end = ((int(tk.t_ns[-1]) - t0) * 1e-9) if tk is not None and len(tk) else log.duration_s
     d["t_end_s"] = t_end
     d["phases"] = _phases(log, t0, t_end)
+    # every series of a channel has one value per message (NaN where a message lacks it or holds
+    # something else), so the arrays of one channel always line up with its times
     ref = log.get("/reference")
     if ref is not None and len(ref):
-        d["reference"] = {"t_s": (ref.t_ns - t0) * 1e-9, "load_ref_m": ref.field("load_ref_m"),
-                          "load_err_m": ref.field("load_err_m"), "phase": ref.field("phase")}
-        acc = ref.field("load_ref_acc_m_s2")
-        if acc.dtype == object:
-            acc = np.array([[math.nan] * 3 if a is None else a for a in acc], float)
-        gv = acc + np.array([0.0, 0.0, G_M_S2])
-        d["reference"]["n_star"] = gv / np.linalg.norm(gv, axis=1, keepdims=True)
+        d["reference"] = {"t_s": (ref.t_ns - t0) * 1e-9, "load_ref_m": _vecs(ref.field("load_ref_m")),
+                          "load_err_m": _vecs(ref.field("load_err_m")), "phase": ref.field("phase")}
+        gv = _vecs(ref.field("load_ref_acc_m_s2")) + np.array([0.0, 0.0, G_M_S2])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d["reference"]["n_star"] = gv / np.linalg.norm(gv, axis=1, keepdims=True)
     est = log.get("/estimate")
     if est is not None and len(est):
-        q = est.field("vehicle_quat_wxyz")
+        q = _vecs(est.field("vehicle_quat_wxyz"), 4)
         w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
         roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
         pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1, 1)))
-        n = est.field("cable_dir")
-        d["estimate"] = {"t_s": (est.t_ns - t0) * 1e-9, "load_pos_m": est.field("load_pos_m"),
-                         "vehicle_pos_m": est.field("vehicle_pos_meas_m"), "cable_dir": n,
+        n = _vecs(est.field("cable_dir"))
+        d["estimate"] = {"t_s": (est.t_ns - t0) * 1e-9, "load_pos_m": _vecs(est.field("load_pos_m")),
+                         "vehicle_pos_m": _vecs(est.field("vehicle_pos_meas_m")), "cable_dir": n,
                          "swing_deg": np.degrees(np.arccos(np.clip(n[:, 2], -1, 1))),
-                         "cable_dist_m": est.field("cable_dist_m").astype(float),
-                         "tension_est_n": est.field("tension_est_n").astype(float),
+                         "cable_dist_m": _floats(est.field("cable_dist_m")),
+                         "tension_est_n": _floats(est.field("tension_est_n")),
                          "roll_deg": roll, "pitch_deg": pitch}
     ctl = log.get("/controller")
     if ctl is not None and len(ctl):
-        d["controller"] = {"t_s": (ctl.t_ns - t0) * 1e-9, "b_hat_n": ctl.field("b_hat_n").astype(float),
-                           "thrust_n": ctl.field("thrust_n").astype(float),
-                           "tension_cmd_n": ctl.field("tension_cmd_n").astype(float)}
+        d["controller"] = {"t_s": (ctl.t_ns - t0) * 1e-9, "b_hat_n": _floats(ctl.field("b_hat_n")),
+                           "thrust_n": _floats(ctl.field("thrust_n")),
+                           "tension_cmd_n": _floats(ctl.field("tension_cmd_n"))}
         if "vehicle_ref_m" in ctl.fields():  # a bare vehicle: the reference is the vehicle's own
-            ref_v, pos_v = _vec3s(ctl.field("vehicle_ref_m")), _vec3s(ctl.field("vehicle_pos_est_m"))
+            # (null in the ticks without one: before take-off, or throughout a flight that never got
+            # that far, such as a vehicle whose tracking flaps on the floor)
+            ref_v, pos_v = _vecs(ctl.field("vehicle_ref_m")), _vecs(ctl.field("vehicle_pos_est_m"))
             have = np.isfinite(ref_v).all(axis=1)
             if have.any():
                 d["vehicle_reference"] = {"t_s": ((ctl.t_ns - t0) * 1e-9)[have], "vehicle_ref_m": ref_v[have],
                                           "vehicle_err_m": (pos_v - ref_v)[have]}
     sp = log.get("/setpoint")
     if sp is not None and len(sp):
-        sent = sp.field("sent_ns").astype(np.int64)
-        d["setpoint"] = {"t_s": (sp.t_ns - t0) * 1e-9, "thrust_norm": sp.field("thrust_norm").astype(float),
-                         "rate_sp_frd_rad_s": sp.field("rate_sp_frd_rad_s"),
-                         "period_ms": np.concatenate([[math.nan], np.diff(sent) * 1e-6]),
-                         "frames_in_tick": sp.field("frames_in_tick").astype(float)}
+        sent = _ints(sp.field("sent_ns"))
+        period = np.diff(sent) * 1e-6 if sent is not None else np.diff(_floats(sp.field("sent_ns"))) * 1e-6
+        d["setpoint"] = {"t_s": (sp.t_ns - t0) * 1e-9, "thrust_norm": _floats(sp.field("thrust_norm")),
+                         "rate_sp_frd_rad_s": _vecs(sp.field("rate_sp_frd_rad_s")),
+                         "period_ms": np.concatenate([[math.nan], period]),
+                         "frames_in_tick": _floats(sp.field("frames_in_tick"))}
     mf = log.get("/mocap/frames")
     if mf is not None and len(mf):
-        cap_us = mf.field("capture_time_us").astype(np.int64)
-        recv = mf.field("recv_ns").astype(np.int64)
+        cap_i, recv_i = _ints(mf.field("capture_time_us")), _ints(mf.field("recv_ns"))
+        cap_us = cap_i if cap_i is not None else _floats(mf.field("capture_time_us"))
+        # a frame's time: its receipt as recorded (the message's log time when the field is missing)
+        recv = recv_i if recv_i is not None else np.where(np.isfinite(_floats(mf.field("recv_ns"))),
+                                                          _floats(mf.field("recv_ns")), mf.t_ns.astype(float))
         off_s = 0.0
         clk = log.get("/telemetry/mocap_clock")
         if clk is not None and len(clk):
-            offs = clk.field("capture_clock_offset_s").astype(float)
+            offs = _floats(clk.field("capture_clock_offset_s"))
             if np.isfinite(offs).any():
                 off_s = float(np.nanmedian(offs))
         lat_ms = (recv - cap_us * 1000) * 1e-6 - off_s * 1e3
+        # per body one value per frame: a body missing from a frame is untracked in it
         roles: dict[str, dict] = {}
-        for r in mf.records:
-            for b in r["bodies"]:
-                e = roles.setdefault(b["role"], {"tracked": [], "residual_mm": []})
-                e["tracked"].append(bool(b["tracked"]))
-                e["residual_mm"].append(_nan(b["residual_mm"]))
-        d["mocap"] = {"t_s": (recv - t0) * 1e-9, "frame_number": mf.field("frame_number").astype(float),
+        for i, r in enumerate(mf.records):
+            bodies = r.get("bodies")
+            for b in bodies if isinstance(bodies, list) else ():
+                if not isinstance(b, dict) or not isinstance(b.get("role"), str):
+                    continue
+                e = roles.get(b["role"])
+                if e is None:
+                    e = roles[b["role"]] = {"tracked": np.zeros(len(mf), bool),
+                                            "residual_mm": np.full(len(mf), math.nan)}
+                e["tracked"][i] = bool(b.get("tracked"))
+                e["residual_mm"][i] = float(b["residual_mm"]) if _is_num(b.get("residual_mm")) else math.nan
+        d["mocap"] = {"t_s": (recv - t0) * 1e-9, "frame_number": _floats(mf.field("frame_number")),
                       "capture_s": cap_us * 1e-6, "latency_ms": lat_ms,
                       "interval_ms": np.concatenate([[math.nan], np.diff(cap_us) * 1e-3]),
-                      "bodies": {k: {"tracked": np.array(v["tracked"]), "residual_mm": np.array(v["residual_mm"])}
-                                 for k, v in roles.items()}}
+                      "bodies": roles}
     bat = log.get("/telemetry/battery")
     if bat is not None and len(bat):
-        d["battery"] = {"t_s": (bat.t_ns - t0) * 1e-9,
-                        "voltage_v": bat.field("voltage_v").astype(float) if "voltage_v" in bat.fields()
-                        else np.full(len(bat), math.nan)}
+        d["battery"] = {"t_s": (bat.t_ns - t0) * 1e-9, "voltage_v": _floats(bat.field("voltage_v"))}
     return d
 
 
@@ -266,8 +317,9 @@ def summarize(log: FlightLog) -> dict:
     s["has_load"] = bool((meta.get("config") or {}).get("has_load", True))
     s["phases"] = [{k: p[k] for k in ("t_s", "phase", "duration_s", "reason")} for p in phases]
     s["final_phase"] = phases[-1]["phase"] if phases else None
-    s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": e["kind"], "severity": e["severity"],
-                    "text": e["text"]} for e in log.events if e["kind"] != "phase"]
+    s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": str(e.get("kind")), "severity": str(e.get("severity")),
+                    "text": str(e.get("text"))} for e in log.events
+                   if isinstance(e.get("t_ns"), int) and e.get("kind") != "phase"]
     s["events"].sort(key=lambda e: e["t_s"])  # stable: same-time events keep the file's order
     # tracking per phase: the load's, and a bare vehicle's own
     s["tracking"] = (_tracking_per_phase(phases, d["reference"]["t_s"], d["reference"]["load_err_m"])
@@ -349,16 +401,16 @@ def summarize(log: FlightLog) -> dict:
     if lp is not None and len(lp):
         last = lp.records[-1]
         li["loop_overruns"] = last.get("overruns")
-        li["loop_max_late_ms"] = _stat_max(lp.field("max_late_ms").astype(float)) if "max_late_ms" in lp.fields() else None
+        li["loop_max_late_ms"] = _stat_max(_floats(lp.field("max_late_ms"))) if "max_late_ms" in lp.fields() else None
     s["link"] = li
     ba: dict = {}
     bat = log.get("/telemetry/battery")
     if bat is not None and len(bat):
-        v = bat.field("voltage_v").astype(float) if "voltage_v" in bat.fields() else np.full(len(bat), math.nan)
+        v = _floats(bat.field("voltage_v"))
         rem = None
         for k, scale in (("remaining_pct", 1.0), ("remaining_frac", 100.0)):
             if k in bat.fields():
-                rr = bat.field(k).astype(float) * scale
+                rr = _floats(bat.field(k)) * scale
                 rem = (float(rr[0]), float(rr[-1]))
                 break
         ba = {"voltage_first_v": float(v[0]), "voltage_last_v": float(v[-1]), "voltage_min_v": _stat_min(v),
@@ -367,6 +419,19 @@ def summarize(log: FlightLog) -> dict:
     rs = log.get("/flightlog/stats")
     if rs is not None and len(rs):
         s["recorder"] = {k: rs.records[-1].get(k) for k in ("written", "dropped", "write_errors")}
+        if log.truncated and log.loss is None:  # its last report, from before the log stops
+            s["recorder"]["last_report_s"] = (int(rs.t_ns[-1]) - t0) * 1e-9
+    loss = log.loss
+    if loss is not None:
+        # what the recorder could say at the end: it replaces its last report from before the failure
+        s["recorder"] = {"written": loss.get("messages_on_disk"), "dropped": loss.get("calls_dropped"),
+                         "write_errors": loss.get("write_errors"), "lost": loss.get("messages_lost")}
+        fl = loss.get("flight") if isinstance(loss.get("flight"), dict) else {}
+        s["loss"] = {k: loss.get(k) for k in ("state", "kind", "error", "errno", "after_s", "messages_on_disk",
+                                              "messages_lost", "calls_dropped", "write_errors")}
+        s["loss"]["flight"] = fl
+        s["loss"]["phases_after_log"] = [p for p in fl.get("phases") or () if isinstance(p, dict)
+                                         and isinstance(p.get("t_s"), (int, float)) and p["t_s"] > d["t_end_s"] + 1e-9]
     return json_safe(s, 9)
 
 
@@ -456,10 +521,50 @@ def _format_rest(s: dict, L: list[str]) -> str:
     L += _table(["first [V]", "last [V]", "min [V]", "remaining first [%]", "remaining last [%]"],
                 [[_f(ba.get("voltage_first_v")), _f(ba.get("voltage_last_v")), _f(ba.get("voltage_min_v")),
                   _f(ba.get("remaining_first_pct")), _f(ba.get("remaining_last_pct"))]]) if ba else ["  (no battery telemetry)"]
+    if s.get("loss"):
+        L += _loss_section(s)
     if s.get("recorder"):
         r = s["recorder"]
-        L.append(f"\nrecorder: {r['written']} messages written, {r['dropped']} dropped, {r['write_errors']} write errors")
+        if s.get("loss"):
+            n = {k: _f(r.get(k), "{}") for k in ("written", "lost", "dropped", "write_errors")}
+            L.append(f"\nrecorder: {n['written']} messages on disk, {n['lost']} lost after the disk failed, "
+                     f"{n['dropped']} dropped, {n['write_errors']} write errors")
+        elif r.get("last_report_s") is not None:
+            L.append(f"\nrecorder: its last report in the log, at {r['last_report_s']:.3f} s: {r['written']} messages "
+                     f"written, {r['dropped']} dropped, {r['write_errors']} write errors; the log stops early and "
+                     "holds no record of why, so what came after is not known")
+        else:
+            L.append(f"\nrecorder: {r['written']} messages written, {r['dropped']} dropped, "
+                     f"{r['write_errors']} write errors")
+    elif s.get("truncated"):
+        L.append("\nrecorder: no report of its own in the log; the log stops early and holds no record of why, so "
+                 "what came after is not known")
     return "\n".join(L)
+
+
+def _loss_section(s: dict) -> list[str]:
+    """What the log lacks, from the recorder's record of its failed disk (:func:`format_summary`)."""
+    lo = s["loss"]
+    at = f"after {lo['after_s']:.1f} s of flight" if isinstance(lo.get("after_s"), (int, float)) else \
+        "before the flight's first tick"
+    L = ["", f"what the log lacks (the recorder's record): {lo.get('kind')} {at} ({lo.get('error')})"]
+    fl = lo.get("flight") or {}
+    if lo.get("state") != "closed" or not fl:
+        L.append(f"  at least {_f(lo.get('messages_lost'), '{}')} messages lost; the recorder's final count is not in "
+                 "the log (the app was killed, or the disk had no room even for that): how the flight went on is not "
+                 "known")
+        return L
+    L.append(f"  the flight lasted {_f(fl.get('duration_s'), '{:.1f}')} s (first tick to last); the log holds its "
+             f"first {_f(s.get('duration_s'), '{:.1f}')} s; {_f(lo.get('messages_lost'), '{}')} messages lost")
+    after = lo.get("phases_after_log") or []
+    if after:
+        L.append("  phases after the log stops")
+        rows = [[_f(p.get("t_s"), "{:.3f}"), p.get("phase"), p.get("reason", "")] for p in after]
+        L += ["  " + x for x in _table(["t [s]", "phase", "reason"], rows)]
+    L.append("  the flight's own figures (kept in memory by the recorder over the whole flight): "
+             f"tracking rms {_f(fl.get('rms_err_m'))} m, max {_f(fl.get('max_err_m'))} m (load, in track); "
+             f"min tension {_f(fl.get('min_tension_n'))} N; b_hat final {_f(fl.get('bhat_final_n'), '{:+.3f}')} N")
+    return L
 
 
 # --------------------------------------------------------------------------------------------

@@ -262,6 +262,13 @@ TOPIC_SCENE = "/scene"
 TOPIC_PATH_REFERENCE = "/path/reference"
 TOPIC_PATH_LOAD = "/path/load"
 TOPIC_STATS = "/flightlog/stats"
+#: the MCAP metadata record (not a channel) in which the recorder says why its log stops early:
+#: a failed disk, when, the messages on disk and lost, and (at close) the flight's own figures
+#: (:mod:`app.flightlog.writer`; read back as ``FlightLog.loss``)
+LOSS_RECORD = "slung_recorder"
+#: that record's size in the file [bytes] (padded; with the file's closing records once closed):
+#: it is the file's last this many bytes, so a look at the end finds it (``reader.tail_loss_record``)
+LOSS_REGION_BYTES = 8192
 TOPIC_METADATA = "/metadata"
 TELEMETRY_PREFIX = "/telemetry/"
 

@@ -30,6 +30,19 @@ How the runtime uses it::
   holds it for one tick's serialisation at a time, about 0.1 ms).
 * ``close()`` drains the queue, writes the summary and closes the file; idempotent; the context
   manager calls it, and so does interpreter exit for a recorder still open.
+* A disk that fails (full, read-only, an I/O error) never stops the flight: at the first failed
+  write the file is cut back to its last complete record and nothing more goes to it (a record
+  cut short is never followed by another), the messages are counted as lost, the live view
+  goes on and is told. The recorder keeps :data:`RESERVE_BYTES` of the disk (an unlinked file)
+  from the start (a disk without that much room refuses the log) and gives them back when the
+  failure leaves no room for the MCAP metadata record :data:`LOSS_RECORD` (what failed and when,
+  the messages on disk and lost; :data:`LOSS_REGION_BYTES`, padded) that it then writes after
+  the last complete record. At close it overwrites that record in place with the final counts
+  and the flight's own figures (:meth:`FlightRecorder.flight_figures`), and closes the file as a
+  valid MCAP file (no summary section): the close needs no more room than the failure had.
+  ``storage_problem()`` says what failed (the app tells the operator at once),
+  ``log_note()`` says in one line what the log lacks, and ``flight_figures()`` gives the
+  flight's figures from every tick taken, whatever reached the disk.
 * Costs measured here at 250 Hz with ticks of the real loop body (``python -m
   app.flightlog.bench``): ``tick()`` 2.6 us median on the caller's side; the writer thread about
   90 us of CPU per tick on an idle core (2-6 % of a core), ~1750 messages/s, ~310 KiB/s on disk.
@@ -45,6 +58,7 @@ import atexit
 import collections
 import datetime as _dt
 import enum
+import errno as _errno
 import json
 import math
 import os
@@ -62,8 +76,11 @@ from typing import IO, Any, Sequence
 
 import numpy as np
 import orjson
-from mcap.writer import CompressionType, IndexType
+from mcap.data_stream import RecordBuilder
+from mcap.records import DataEnd, Footer, Metadata
+from mcap.writer import MCAP0_MAGIC, CompressionType, IndexType
 
+from app.core.phases import SLUNG_PHASES
 from app.core.validation import all_finite
 from app.plumbing.threadname import name_os_thread
 from app.flightlog import schemas as S
@@ -76,6 +93,16 @@ _KIND_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
 _TICK, _EVENT, _TELEMETRY, _METADATA = 0, 1, 2, 3
 
 _SEVERITY_ALIASES = {"warn": "warning", "err": "error", "critical": "fatal", "information": "info"}
+
+#: room on the log's disk kept from the start and released when the disk fails, for the record
+#: of why the log stops (:data:`LOSS_RECORD`, about 2-4 kB) and the file's closing records [bytes]
+RESERVE_BYTES = 64 * 1024
+#: name of the MCAP metadata record in which the recorder says why its log stops early
+LOSS_RECORD = S.LOSS_RECORD
+#: the size of that record in the file [bytes]: written at the failure, overwritten in place
+#: with the final counts at close (so the close needs no more room than the failure had)
+LOSS_REGION_BYTES = S.LOSS_REGION_BYTES
+_SLUNG_PHASE_NAMES = frozenset(p.value for p in SLUNG_PHASES)
 
 
 # --------------------------------------------------------------------------------------------
@@ -238,6 +265,208 @@ def _color(r, g, b, a=1.0) -> dict:
 
 
 # --------------------------------------------------------------------------------------------
+# storage: the file's bytes, the reserve, what a failure means
+
+def storage_kind(exc: BaseException | None) -> str:
+    """What a failed write means, for the operator: ``"disk full"``, ``"disk quota exceeded"``,
+    ``"log folder read-only"``, ``"disk I/O error"``, ``"log file not writable"`` or ``"write error"``."""
+    no = getattr(exc, "errno", None)
+    return {_errno.ENOSPC: "disk full", _errno.EDQUOT: "disk quota exceeded", _errno.EROFS: "log folder read-only",
+            _errno.EIO: "disk I/O error", _errno.EACCES: "log file not writable",
+            _errno.EPERM: "log file not writable"}.get(no, "write error")
+
+
+def _error_text(exc: BaseException) -> str:
+    if isinstance(exc, OSError) and exc.strerror:
+        name = _errno.errorcode.get(exc.errno, "") if exc.errno else ""
+        return f"{exc.strerror} (errno {exc.errno}{', ' + name if name else ''})" if exc.errno else exc.strerror
+    return f"{type(exc).__name__}: {exc}"
+
+
+class _Stopped(OSError):
+    """A write after the stream failed: nothing more goes to it."""
+
+
+class _Sink:
+    """The log's byte stream as the MCAP writer sees it. Every write is whole (a short write is
+    continued) and counted; the end of the last whole write is a record boundary (the MCAP writer
+    hands over whole records), ``good_end``. The first failed write is kept (``error``) and stops
+    the stream: later writes raise :class:`_Stopped` and never reach it, so a record cut by a full
+    disk is followed by nothing but what :meth:`append` writes after cutting it off."""
+
+    def __init__(self, stream):
+        self.stream = stream
+        try:
+            self.pos = int(stream.tell())
+        except (AttributeError, OSError, ValueError, TypeError):
+            self.pos = 0
+        self.good_end = self.pos
+        self.error: BaseException | None = None
+        self._unsure = False  # a buffered stream's flush failed: where its bytes end is unknown
+
+    def _write(self, data) -> int:
+        mv = memoryview(data)
+        total, done = mv.nbytes, 0
+        try:
+            while done < total:
+                k = self.stream.write(mv[done:])
+                if k is None:  # a stream that does not say: it took everything
+                    done = total
+                elif k <= 0:
+                    raise OSError(_errno.EIO, "the stream took no bytes")
+                else:
+                    done += int(k)
+        except Exception as exc:
+            self.pos += done
+            if self.error is None:
+                self.error = exc
+            raise
+        self.pos += total
+        self.good_end = self.pos
+        return total
+
+    def write(self, data) -> int:
+        if self.error is not None:
+            raise _Stopped(_errno.EIO, "the flight log's stream failed earlier")
+        return self._write(data)
+
+    def tell(self) -> int:
+        return self.pos
+
+    def flush(self) -> None:
+        if self.error is not None:
+            raise _Stopped(_errno.EIO, "the flight log's stream failed earlier")
+        f = getattr(self.stream, "flush", None)
+        if f is None:
+            return
+        try:
+            f()
+        except Exception as exc:
+            self.error, self._unsure = exc, True
+            raise
+
+    def _cut_back(self) -> bool:
+        """Drop the bytes of a write cut short (truncate to ``good_end``): True when the stream
+        now ends at a record boundary."""
+        if self._unsure:
+            return False
+        if self.pos == self.good_end:
+            return True
+        try:
+            self.stream.truncate(self.good_end)
+            self.stream.seek(self.good_end)
+        except Exception:  # noqa: BLE001 - a stream that cannot: nothing may follow the cut record
+            return False
+        self.pos = self.good_end
+        return True
+
+    def append(self, data: bytes) -> int | None:
+        """After a failure: cut a record cut short off and write ``data`` (whole records); the
+        offset it starts at when all of it is in the stream, else None."""
+        if not self._cut_back():
+            return None
+        at = self.pos
+        try:
+            self._write(data)
+        except Exception:  # noqa: BLE001 - no room even now
+            return None
+        return at
+
+    def overwrite(self, at: int, data: bytes) -> bool:
+        """Write ``data`` over the bytes from ``at`` (written before: no more room needed) and
+        leave the stream at the end of it; True when all of it was written."""
+        if self._unsure or at + len(data) != self.pos:
+            return False
+        try:
+            self.stream.seek(at)
+            self.pos = at
+            self._write(data)
+        except Exception:  # noqa: BLE001 - cut it off then: a torn record must not stay
+            self.good_end = at
+            self._cut_back()
+            return False
+        return True
+
+
+class _Reserve:
+    """``nbytes`` of the disk of ``directory`` kept by an unlinked file (nothing is left behind,
+    even by a ``kill -9``) until :meth:`release`. OSError when the disk has not that much room."""
+
+    def __init__(self, directory: Path, nbytes: int):
+        self.fd: int | None = None
+        try:
+            fd = os.open(directory, os.O_TMPFILE | os.O_RDWR, 0o600)  # Linux: a file with no name
+        except (AttributeError, OSError):
+            import tempfile
+
+            fd, name = tempfile.mkstemp(prefix=".slung-log-reserve-", dir=directory)
+            os.unlink(name)
+        try:
+            allocated = False
+            fallocate = getattr(os, "posix_fallocate", None)
+            if fallocate is not None:
+                try:
+                    fallocate(fd, 0, nbytes)
+                    allocated = True
+                except OSError as exc:
+                    if exc.errno in (_errno.ENOSPC, _errno.EDQUOT):
+                        raise
+            if not allocated:  # a file system (or a system) without fallocate: write it
+                block = bytes(min(nbytes, 1 << 16))
+                left = nbytes
+                while left > 0:
+                    left -= os.write(fd, block[:left])
+        except BaseException:
+            os.close(fd)
+            raise
+        self.fd = fd
+
+    def release(self) -> bool:
+        """Give the room back (True when there was some to give)."""
+        fd, self.fd = self.fd, None
+        if fd is None:
+            return False
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+        return True
+
+
+def _loss_record_bytes(record: dict, final: bool, size: int = LOSS_REGION_BYTES) -> bytes | None:
+    """The :data:`LOSS_RECORD` metadata record (and, ``final``, the data end, a footer without a
+    summary section and the closing magic) as exactly ``size`` bytes (a ``pad`` field of
+    spaces), so that the final record overwrites the one written at the failure in place and
+    needs no more room on the disk. The flight's phases are shortened to fit; None when even
+    the counts do not."""
+    tail = b""
+    if final:
+        b = RecordBuilder()
+        DataEnd(data_section_crc=0).write(b)
+        Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(b)
+        tail = b.end() + MCAP0_MAGIC
+
+    def record_bytes(rec: dict, pad: int) -> bytes:
+        b = RecordBuilder()
+        text = json.dumps(as_data({**rec, "pad": " " * pad}), separators=(",", ":"), allow_nan=False)
+        Metadata(name=LOSS_RECORD, metadata={"json": text}).write(b)
+        return b.end()
+
+    rec = dict(record)
+    fl = rec.get("flight")
+    for shorten in range(3):
+        if shorten == 1 and isinstance(fl, dict):  # the phases without their reasons
+            rec["flight"] = fl = {**fl, "phases": [{k: p[k] for k in ("t_s", "phase")} for p in fl.get("phases", ())]}
+        elif shorten == 2 and isinstance(fl, dict):  # the last ones only
+            rec["flight"] = fl = {**fl, "phases": list(fl.get("phases", ()))[-8:]}
+        n = len(record_bytes(rec, 0)) + len(tail)
+        if n <= size:
+            data = record_bytes(rec, size - n) + tail
+            return data if len(data) == size else None
+    return None
+
+
+# --------------------------------------------------------------------------------------------
 # live view
 
 class LiveView:
@@ -354,20 +583,41 @@ class FlightRecorder:
         self._wait = when_full == "wait"
         self._meta = as_data(metadata)
         json.dumps(self._meta, allow_nan=False)  # fails here, not in the writer thread
+        self._reserve: _Reserve | None = None
         if isinstance(path, (str, os.PathLike)):
             self.path: Path | None = Path(path)
-            self._stream = open(self.path, "xb")  # never overwrite a log
+            # the room for the record of a failed disk first: a disk without it refuses the log here
+            self._reserve = _Reserve(self.path.parent, RESERVE_BYTES)
+            try:
+                # unbuffered: the MCAP writer hands over whole records (a chunk is one write), so
+                # what the disk took is known to the byte when it fails
+                self._stream = open(self.path, "xb", buffering=0)  # never overwrite a log
+            except BaseException:
+                self._reserve.release()
+                raise
             self._own_stream = True
         else:
             self.path, self._stream, self._own_stream = None, path, False
+        self._sink = _Sink(self._stream)
+        # storage: the first failed write (None: none), messages on disk then, lost since, and
+        # whether the loss record is in the file (at the failure: "stopped"; at close: "closed")
+        self._failure: dict | None = None
+        self._on_disk: int | None = None
+        self._lost = 0
+        self._loss_written: str | None = None
+        self._loss_at: int | None = None  # where that record starts in the file
         self.live = live
         # No per-chunk message indexes: the writer keeps every chunk's index in memory for the
         # summary written at close, and with them it grew by 1.2 kB a chunk (11 channels in a
         # chunk, about 4 chunks/s in a hold: 16 MB/h); without them 0.3 kB (4 MB/h, 0.3 % of
         # the log's size). The chunk indexes (time ranges) stay; readers scan a chunk instead.
-        self._writer = FastWriter(self._stream, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4,
+        self._writer = FastWriter(self._sink, chunk_size=int(chunk_size_bytes), compression=CompressionType.LZ4,
                                   index_types=IndexType.ALL & ~IndexType.MESSAGE)
-        self._writer.start(profile="", library="slung flightlog")
+        try:
+            self._writer.start(profile="", library="slung flightlog")
+        except BaseException:
+            self._release_file()
+            raise
         self._chunk_max_age_s = float(chunk_max_age_s)
         self._viz_period_ns = int(1e9 / viz_rate_hz)
         self._path_period_ns = int(1e9 / path_rate_hz)
@@ -384,6 +634,7 @@ class FlightRecorder:
         self._closed = False
         self._enqueued = 0
         self._dropped = 0
+        self._dropped_closed = 0  # of those, calls made after close()
         # writer side
         self._channel_ids: dict[str, int] = {}
         self._schema_ids: dict[tuple[str, bytes], int] = {}
@@ -403,9 +654,19 @@ class FlightRecorder:
         self._last_path_ns: int | None = None
         self._last_path_sample_ns: int | None = None
         self._finished = False
+        # the flight's own figures, from every tick taken from the queue (flight_figures)
+        self._fig: dict = {"first_ns": None, "last_ns": None, "ticks": 0, "phases": [], "n": 0, "sq": 0.0,
+                           "max": None, "tmin": None, "bhat": None}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._write_metadata(None, "slung", self._meta)
+        if self._failure is not None:
+            # the disk took not even the configuration: no log (a flight without one is not flown)
+            err = self._sink.error
+            self._release_file()
+            if isinstance(err, OSError):
+                raise err
+            raise OSError(_errno.EIO, _error_text(err), str(self.path or "stream"))
         self._thread = threading.Thread(target=self._run, name="flightlog-writer", daemon=True)
         self._thread.start()
         _OPEN.add(self)
@@ -417,6 +678,8 @@ class FlightRecorder:
         if self._closed or len(q) >= self._tick_limit:
             if not (self._wait and self._room(self._tick_limit)):
                 self._dropped += 1
+                if self._closed:
+                    self._dropped_closed += 1
                 return
         q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns, abort, capture_clock_offset_s))
         self._enqueued += 1
@@ -436,6 +699,8 @@ class FlightRecorder:
         if self._closed or len(self._q) >= self._limit:
             if not (self._wait and self._room(self._limit)):
                 self._dropped += 1
+                if self._closed:
+                    self._dropped_closed += 1
                 return
         self._q.append(item)
         self._enqueued += 1
@@ -450,11 +715,70 @@ class FlightRecorder:
         return not self._closed
 
     def stats(self) -> dict:
-        """Counters: enqueued, dropped (queue full or after close), written messages, write
-        errors (and the first one's text), queue depth now and at most, chunks, writer CPU [s]."""
+        """Counters: enqueued, dropped (queue full or after close), written messages (handed to
+        the MCAP writer), write errors (and the first one's text), queue depth now and at most,
+        chunks, writer CPU [s]; after a failed disk ``on_disk`` (messages in the file) and ``lost``
+        (messages made but not in the file), else None and 0."""
         return {"enqueued": self._enqueued, "dropped": self._dropped, "written": self._written,
                 "write_errors": self._write_errors, "first_error": self._first_error, "queue_depth": len(self._q),
-                "queue_depth_max": self._depth_max, "chunks": self._chunks, "writer_cpu_s": self._cpu_s}
+                "queue_depth_max": self._depth_max, "chunks": self._chunks, "writer_cpu_s": self._cpu_s,
+                "on_disk": self._on_disk, "lost": self._lost}
+
+    def storage_problem(self) -> dict | None:
+        """The log's disk failure (None: none so far): ``kind`` (:func:`storage_kind`), ``error``
+        (the OS's words), ``errno``, ``t_ns`` (flight clock: the last tick the writer had taken)
+        and ``after_s`` (since the first tick; None before it). Safe from any thread."""
+        f = self._failure
+        return None if f is None else dict(f)
+
+    @property
+    def finished(self) -> bool:
+        """The writer thread has closed the file (False while flying, or when close() gave up
+        waiting for a disk that does not answer)."""
+        return self._finished
+
+    def log_note(self) -> str:
+        """What the log lacks, in one line ("" when it holds everything it was given): a failed
+        disk (what, when, the messages lost), calls dropped on a full queue, other write errors,
+        a writer that had not finished."""
+        parts = []
+        f = self._failure
+        if f is not None:
+            at = f"after {f['after_s']:.1f} s" if f.get("after_s") is not None else "before the first tick"
+            parts.append(f"log incomplete: {f['kind']} {at}, {self._lost} messages lost ({f['error']}); "
+                         + ("the log says so at its end" if self._loss_written else
+                            "the disk took not even the record of it"))
+        drops = self._dropped - self._dropped_closed
+        if drops:
+            parts.append(f"{drops} recorder calls dropped (queue full)")
+        if f is None and self._write_errors:
+            parts.append(f"{self._write_errors} write errors (first: {self._first_error})")
+        if self._closed and not self._finished:
+            parts.append("the log's writer had not finished when the flight ended (a disk that does not answer?): "
+                         "the file may end early")
+        return "; ".join(parts)
+
+    def flight_figures(self) -> dict:
+        """The flight's own figures from every tick the recorder took (kept in memory, whatever
+        reached the disk): ``phases`` (``t_s`` since the first tick, ``phase``, ``reason``),
+        ``duration_s`` (first tick to last), ``rms_err_m`` and ``max_err_m`` (the load's tracking
+        error in TRACK), ``min_tension_n`` (the estimated tension in the slung-load phases),
+        ``bhat_final_n``, ``recorded_ticks``; keys without data are left out."""
+        f = self._fig
+        out: dict = {}
+        if f["phases"]:
+            t0 = f["phases"][0][0]
+            out["phases"] = [{"t_s": (t - t0) * 1e-9, "phase": ph, "reason": why} for t, ph, why in f["phases"]]
+        if f["first_ns"] is not None:
+            out["duration_s"] = (f["last_ns"] - f["first_ns"]) * 1e-9
+        if f["n"]:
+            out["rms_err_m"], out["max_err_m"] = math.sqrt(f["sq"] / f["n"]), float(f["max"])
+        if f["tmin"] is not None:
+            out["min_tension_n"] = float(f["tmin"])
+        if f["bhat"] is not None:
+            out["bhat_final_n"] = float(f["bhat"])
+        out["recorded_ticks"] = f["ticks"]
+        return out
 
     def close(self, timeout_s: float | None = None) -> None:
         """Drain the queue, write the summary, close the file (idempotent). ``timeout_s``: give
@@ -506,21 +830,40 @@ class FlightRecorder:
         with self._lock:
             if self._finished:
                 return
-            self._finished = True
             try:
                 self._write_stats()
-                self._writer.finish()
-                self._stream.flush()
+                if self._failure is None:
+                    self._writer.finish()
+                    self._sink.flush()
             except Exception as exc:  # noqa: BLE001 - the file is as far as it got
                 self._error(exc)
+            try:
+                if self._failure is not None:
+                    self._seal(final=True)
             finally:
-                if self._own_stream:
-                    try:
-                        self._stream.close()
-                    except OSError as exc:
-                        self._error(exc)
+                self._release_file(unlink=False)
+                self._finished = True
+
+    def _release_file(self, unlink: bool = True) -> None:
+        """Close our own file (``unlink``: and remove it: the recorder could not start) and give
+        the reserve back."""
+        if self._own_stream:
+            try:
+                self._stream.close()
+            except OSError as exc:
+                if self._failure is None and self._sink.error is None:
+                    self._error(exc)
+            if unlink and self.path is not None:
+                try:
+                    self.path.unlink()
+                except OSError:
+                    pass
+        if self._reserve is not None:
+            self._reserve.release()
 
     def _flush(self) -> None:
+        if self._failure is not None:
+            return
         try:
             self._writer.flush()
             if self._written != self._written_at_flush:
@@ -533,6 +876,56 @@ class FlightRecorder:
         self._write_errors += 1
         if self._first_error is None:
             self._first_error = f"{type(exc).__name__}: {exc}"
+        if self._failure is None and self._sink.error is not None:
+            self._stop_file()
+
+    # ---------------------------------------------------------------- a failed disk
+    def _stop_file(self) -> None:
+        """The first failed write: nothing more goes to the file; what failed is recorded (in
+        memory, on the live view and, in the room the reserve kept, at the end of the file)."""
+        exc = self._sink.error
+        first = self._fig["first_ns"]
+        t = self._last_t_ns
+        pending = self._writer.pending_messages() if hasattr(self._writer, "pending_messages") else 0
+        self._on_disk = max(self._written - pending, 0)
+        self._lost += self._written - self._on_disk
+        self._failure = {"kind": storage_kind(exc), "error": _error_text(exc), "errno": getattr(exc, "errno", None),
+                         "t_ns": t, "after_s": None if first is None else max(t - first, 0) * 1e-9}
+        self._seal(final=False)
+        # the live view cannot read the file: it is told (the file's copy of this is lost)
+        self._event(t, "flightlog", f"flight log stopped: {self.log_note()}", "error")
+
+    def _loss_record(self, final: bool) -> dict:
+        f = self._failure or {}
+        fig = self._fig
+        rec = {"state": "closed" if final else "stopped", **f,
+               "messages_on_disk": self._on_disk, "messages_lost": self._lost,
+               "calls_dropped": self._dropped - self._dropped_closed, "write_errors": self._write_errors,
+               "first_tick_ns": fig["first_ns"], "last_tick_ns": fig["last_ns"]}
+        if final:
+            rec["flight"] = self.flight_figures()
+        return rec
+
+    def _seal(self, final: bool) -> None:
+        """Write the loss record after the last complete record (at the failure), or over it
+        (``final``: with the final counts, and close the file as a valid MCAP file); when the disk
+        has no room, release the reserve and try again."""
+        data = _loss_record_bytes(self._loss_record(final), final)
+        if data is None:
+            return
+        if final and self._loss_at is not None and self._sink.overwrite(self._loss_at, data):
+            self._loss_written = "closed"
+            return
+        if final and self._loss_at is not None:
+            self._loss_at, self._loss_written = None, None  # the failure's record is gone: append
+        for _ in range(2):
+            at = self._sink.append(data)
+            if at is not None:
+                self._loss_at = at
+                self._loss_written = "closed" if final else "stopped"
+                return
+            if self._reserve is None or not self._reserve.release():
+                return
 
     def _process(self, item) -> None:
         try:
@@ -549,27 +942,69 @@ class FlightRecorder:
             self._error(exc)
 
     def _emit(self, spec: S.ChannelSpec, log_time_ns: int, msg: dict) -> None:
+        if self._failure is not None and self.live is None:
+            self._lost += 1  # nowhere to go: not even serialised
+            return
         data = _dumps(msg)
-        topic = spec.topic
-        cid = self._channel_ids.get(topic)
-        if cid is None:
-            key = (spec.schema_name, spec.schema_bytes())
-            sid = self._schema_ids.get(key)
-            if sid is None:
-                sid = self._schema_ids[key] = self._writer.register_schema(key[0], "jsonschema", key[1])
-            cid = self._channel_ids[topic] = self._writer.register_channel(topic, "json", sid)
-            self._seq[topic] = 0
-        seq = self._seq[topic] = self._seq[topic] + 1
         t = max(int(log_time_ns), 0)
-        self._writer.add_message(cid, t, data, t, seq)
-        self._written += 1
+        if self._failure is None:
+            topic = spec.topic
+            cid = self._channel_ids.get(topic)
+            if cid is None:
+                key = (spec.schema_name, spec.schema_bytes())
+                sid = self._schema_ids.get(key)
+                if sid is None:
+                    sid = self._schema_ids[key] = self._writer.register_schema(key[0], "jsonschema", key[1])
+                cid = self._channel_ids[topic] = self._writer.register_channel(topic, "json", sid)
+                self._seq[topic] = 0
+            seq = self._seq[topic] = self._seq[topic] + 1
+            self._written += 1  # handed over (in the file once its chunk is written)
+            try:
+                self._writer.add_message(cid, t, data, t, seq)
+            except Exception as exc:  # noqa: BLE001
+                if self._sink.error is None:
+                    raise
+                self._error(exc)  # the disk failed: the file stops here, the flight's messages go on
+        else:
+            self._lost += 1
         if self.live is not None:
             self.live._log(spec, data, t)
 
     # ---------------------------------------------------------------- messages
+    def _figures(self, t_ns: int, phase: str, cmd, tel: dict, ref, est) -> None:
+        """One tick into the flight's own figures (:meth:`flight_figures`), before anything is written."""
+        f = self._fig
+        if f["first_ns"] is None:
+            f["first_ns"] = t_ns
+        f["last_ns"] = t_ns
+        f["ticks"] += 1
+        if phase != self._last_phase:
+            f["phases"].append((t_ns, phase, str(cmd.reason)))
+        if phase in _SLUNG_PHASE_NAMES:
+            tn = tel.get("tension_est_n")
+            if isinstance(tn, (int, float)) and math.isfinite(tn):
+                f["tmin"] = tn if f["tmin"] is None else min(f["tmin"], tn)
+        b = tel.get("b_hat_n")
+        f["bhat"] = float(b) if isinstance(b, (int, float)) and math.isfinite(b) else None
+        if phase == "track" and ref is not None and ref.shape == (3,) and est is not None:
+            p = est.load_pos_m
+            try:
+                e = math.sqrt((float(p[0]) - ref[0]) ** 2 + (float(p[1]) - ref[1]) ** 2 + (float(p[2]) - ref[2]) ** 2)
+            except (TypeError, IndexError, ValueError):
+                return
+            if math.isfinite(e):
+                f["n"] += 1
+                f["sq"] += e * e
+                f["max"] = e if f["max"] is None else max(f["max"], e)
+
     def _tick(self, t_ns, frames, status, cmd, est, sent_ns, abort=False, offset_s=None) -> None:
         t_ns = int(t_ns)
         self._last_t_ns = t_ns
+        tel = cmd.telemetry or {}
+        phase = cmd.phase.value if hasattr(cmd.phase, "value") else str(cmd.phase)
+        ref = tel.get("load_ref_m")
+        ref = None if ref is None else np.asarray(ref, float)
+        self._figures(t_ns, phase, cmd, tel, ref, est)
         C = self._specs
         numbers = []
         for rf in frames:
@@ -582,7 +1017,6 @@ class FlightRecorder:
                             "residual_mm": b.residual_mm, "tracked": bool(b.tracked)} for b in f.bodies]})
             if self._last_frame is None or f.frame_number > self._last_frame[0]:
                 self._last_frame = (int(f.frame_number), int(f.capture_time_us))
-        phase = cmd.phase.value if hasattr(cmd.phase, "value") else str(cmd.phase)
         action = cmd.action.value if hasattr(cmd.action, "value") else str(cmd.action)
         att = status.attitude_quat_wxyz
         self._emit(C[S.TOPIC_TICK], t_ns, {
@@ -596,7 +1030,6 @@ class FlightRecorder:
             "thrust_norm": float(cmd.thrust_norm), "action": action,
             "mocap_frame_number": None if lf is None else lf[0], "mocap_capture_time_us": None if lf is None else lf[1],
             "frames_in_tick": len(numbers)})
-        tel = cmd.telemetry or {}
         ctl = {**tel, "t_ns": t_ns, "phase": phase, "reason": str(cmd.reason)}
         self._emit(C[S.TOPIC_CONTROLLER], t_ns, ctl)
         if est is not None:
@@ -609,8 +1042,6 @@ class FlightRecorder:
                 "cable_dist_m": est.cable_dist_m, "tension_est_n": est.tension_est_n,
                 "vehicle_quat_wxyz": est.vehicle_quat_wxyz, "vehicle_age_s": est.vehicle_age_s,
                 "load_age_s": est.load_age_s, "vehicle_ok": bool(est.vehicle_ok), "load_ok": bool(est.load_ok)})
-        ref = tel.get("load_ref_m")
-        ref = None if ref is None else np.asarray(ref, float)
         if ref is not None and ref.shape == (3,):
             acc = tel.get("load_ref_acc_m_s2")
             err = (np.asarray(est.load_pos_m, float) - ref) if est is not None else np.full(3, math.nan)
@@ -691,7 +1122,13 @@ class FlightRecorder:
         t = self._last_t_ns if t_ns is None else int(t_ns)
         d = as_data(data)
         text = json.dumps(d, separators=(",", ":"), allow_nan=False)
-        self._writer.add_metadata(name, {"json": text})
+        if self._failure is None:
+            try:
+                self._writer.add_metadata(name, {"json": text})
+            except Exception as exc:  # noqa: BLE001
+                if self._sink.error is None:
+                    raise
+                self._error(exc)
         self._emit(self._specs[S.TOPIC_METADATA], t, {"t_ns": t, "name": name, "data": d})
 
     def _write_stats(self) -> None:

@@ -9,6 +9,7 @@ stopped on every way out: SIGTERM to its group, then SIGKILL after a bounded wai
 from __future__ import annotations
 
 import os
+import contextlib
 import re
 import signal
 import socket
@@ -43,6 +44,8 @@ class Child:
     lines: list[str] = field(default_factory=list)
     _cond: threading.Condition = field(default_factory=threading.Condition, repr=False)
     _reader: threading.Thread | None = field(default=None, repr=False)
+    #: why the copy to ``log_path`` stopped early (None: it did not)
+    copy_error: OSError | None = None
 
     @property
     def pid(self) -> int:
@@ -55,19 +58,36 @@ class Child:
         self._reader.start()
 
     def _read(self) -> None:
-        out = open(self.log_path, "w") if self.log_path else None
+        """Read the output to its end; copy each line to ``log_path`` until a write fails (a
+        full or read-only run folder: ``copy_error`` says why, the copy stops there and the
+        reading goes on, so the process never blocks on a full pipe)."""
+        out = None
+        if self.log_path:
+            try:
+                out = open(self.log_path, "w")
+            except OSError as e:
+                self.copy_error = e
         try:
             for raw in self.proc.stdout:
                 line = raw.rstrip("\n")
-                if out:
-                    out.write(line + "\n")
-                    out.flush()
+                if out is not None:
+                    try:
+                        out.write(line + "\n")
+                        out.flush()
+                    except OSError as e:
+                        self.copy_error = e
+                        with contextlib.suppress(OSError):
+                            out.close()
+                        out = None
                 with self._cond:
                     self.lines.append(line)
                     self._cond.notify_all()
+        except (OSError, ValueError):
+            pass  # the pipe closed under us (the process killed with its group)
         finally:
-            if out:
-                out.close()
+            if out is not None:
+                with contextlib.suppress(OSError):
+                    out.close()
             with self._cond:
                 self._cond.notify_all()
 
