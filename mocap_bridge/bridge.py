@@ -36,7 +36,10 @@ Behaviour
 * QTM unreachable, gone, or silent for ``stall_timeout_s``: reconnect with exponential
   backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``, reset by a good stream).
 * Publisher QoS: congestion control DROP, priority REAL_TIME, express, declared encoding
-  :data:`mocap_bridge.codec.ENCODING`.
+  :data:`mocap_bridge.codec.ENCODING`; each sample carries the bridge's zenoh source info (its
+  publisher id, :attr:`Bridge.source_id`, and a sequence number one more per sample, kept
+  across QTM reconnects: :mod:`mocap_bridge.sources`), so the app tells this bridge from any
+  other publisher on the prefix. The id is in the status (``source``).
 
 Latency figures in the status are the bridge's own processing time (packet received by the
 client -> zenoh ``put`` returned); QTM's capture time is on QTM's clock, so end-to-end
@@ -89,6 +92,8 @@ class Bridge:
         self._status_stream = status_stream
         self._on_status = on_status
         self._pub = declare_frame_publisher(session, cfg.prefix)
+        #: this bridge's identity on zenoh (``<session id>/<entity id>``; None without source info)
+        self.source_id: str | None = self._pub.source_id
         self._status_pub = declare_status_publisher(session, cfg.prefix)
         self._mapper: FrameMapper | None = None
         self._step: int | None = 1
@@ -107,7 +112,9 @@ class Bridge:
     def status(self) -> dict:
         """Current status and the figures of the window since the last call."""
         w, self._window = self._window, StatusWindow()
-        return status_dict(self.cfg, self.stats, w)
+        st = status_dict(self.cfg, self.stats, w)
+        st["source"] = self.source_id
+        return st
 
     def _emit_status(self) -> None:
         st = self.status()

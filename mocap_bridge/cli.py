@@ -72,7 +72,8 @@ async def _main(cfg: BridgeConfig, settings: zenoh_config.ZenohSettings, quiet: 
     try:
         bridge = Bridge(cfg, session, status_stream=None if quiet else sys.stderr)
         if not quiet:
-            print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)}", file=sys.stderr, flush=True)
+            print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)} as source "
+                  f"{bridge.source_id or 'unidentified (this zenoh has no source info)'}", file=sys.stderr, flush=True)
         # what is built so far lives until exit: full collections need not walk it (they stop
         # the frame path while they run)
         freeze_startup_objects()

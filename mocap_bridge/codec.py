@@ -38,6 +38,11 @@ Invariants (checked by both :func:`encode_frame` and :func:`decode_frame`):
 
 The zenoh encoding declared with the payload is :data:`ENCODING`; a subscriber should reject
 samples that declare another one.
+
+Who published a frame is not in the payload: the project's frame publisher puts each sample
+with zenoh's source info (its publisher id and a per-publisher sequence number,
+:mod:`mocap_bridge.sources`), beside the payload, so schema v1 is unchanged and a payload
+recorded in a flight log is the bridge's, bit for bit.
 """
 
 from __future__ import annotations

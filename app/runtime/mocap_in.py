@@ -38,6 +38,33 @@ they have agreed with each other for ``jump_confirm_s`` of receive time (a netwo
 delivers a burst of late frames at one instant, which never spans that long), then the window
 restarts from the new samples, the frame-number sequence restarts, the jump is counted
 (``offset_jumps``) and logged as an event.
+
+Sources (:class:`SourceTracker`). Every project publisher puts its frames with zenoh's source
+info, its publisher id and a per-publisher sequence (:mod:`mocap_bridge.sources`); a frame
+without one comes from an "unidentified" publisher. The intake takes frames from one publisher
+at a time, the first it heard (or the one that followed it after it had been silent for
+``source_overlap_s``: a restarted bridge); frames from any other are dropped
+(``other_source``). Beyond that, these are not one stream, and the intake says so once, latched,
+in :attr:`MocapIn.conflict` ("two mocap sources on PREFIX: ..." naming both and what each sends),
+an error in the log and a ``mocap_sources`` note:
+
+* another publisher's frame while the one taken has sent within ``source_overlap_s`` (a second
+  bridge, a replay tool, a publisher with the vehicle elsewhere); from then on the frames stay
+  the first publisher's, whatever becomes of it;
+* the publisher taken repeats or goes back in its sequence (``sequence_back``, dropped): a second
+  publisher using its id, or a replay of its recorded samples (a publisher's sequence only grows;
+  a restarted bridge is a new id);
+* unidentified publishers only: ``interleave_count`` frames within ``source_overlap_s`` more than
+  ``interleave_frames`` frame numbers behind the newest while their capture stamps are on the
+  same clock (not a QTM restart: that steps the clock), or with the newest frame's number and
+  another pose: two streams interleaving (a replay of recorded frames with fresh stamps).
+
+A QTM restart is not a second source: the bridge's publisher and sequence go on, the frame
+numbers and the capture clock restart and the clock-jump handling above rides through it; the
+frames of one publisher swapped or repeated by QTM are the gate's (``out_of_order``,
+``duplicate``), not a second source. The app refuses to arm with a conflict and, in flight, its
+supervisor lands naming it (:mod:`app.runtime.app`); the frames of the publisher taken keep
+flowing meanwhile, the other's never reach the estimator or the autopilot.
 """
 
 from __future__ import annotations
@@ -52,13 +79,14 @@ from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 
-from app.core.mocap_types import MocapFrame
+from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.validation import check_number
 from app.plumbing.deadline import WakeSignal
 from app.plumbing.rtsched import request_fifo
 from app.runtime.loop import ReceivedFrame
 from mocap_bridge import codec
 from mocap_bridge.keys import DEFAULT_PREFIX, frame_key
+from mocap_bridge.sources import sample_source, sn_step
 
 LOG = logging.getLogger("app.runtime.mocap_in")
 
@@ -75,12 +103,24 @@ class MocapInConfig:
     jump_confirm_s: float = 0.05
     stale_s: float = 0.1
     max_pending: int = 1000
+    #: another publisher heard within this of the taken one's last frame is a second source; the
+    #: taken one silent for longer, the other is taken instead (a restarted bridge)
+    source_overlap_s: float = 0.5
+    #: unidentified publishers: frames more than this many frame numbers behind the newest, with
+    #: stamps on the same clock, are another stream's (QTM swapping a pair is 1 behind) ...
+    interleave_frames: int = 3
+    #: ... when this many arrive within ``source_overlap_s``
+    interleave_count: int = 3
 
     def __post_init__(self) -> None:
         frame_key(self.prefix)  # validates the prefix, naming it
         check_number("MocapInConfig.nominal_latency_s", self.nominal_latency_s, lo=0.0, lo_open=False)
-        for k in ("offset_window_s", "offset_jump_s", "jump_confirm_s", "stale_s"):
+        for k in ("offset_window_s", "offset_jump_s", "jump_confirm_s", "stale_s", "source_overlap_s"):
             check_number(f"MocapInConfig.{k}", getattr(self, k), lo=0.0)
+        for k in ("interleave_frames", "interleave_count"):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+                raise ValueError(f"MocapInConfig.{k} must be an int >= 1, got {v!r}")
         if self.stale_s >= self.offset_jump_s:
             raise ValueError(f"MocapInConfig.stale_s ({self.stale_s}) must be < offset_jump_s ({self.offset_jump_s}): "
                              "a frame late by more than offset_jump_s is a clock-jump candidate")
@@ -105,11 +145,15 @@ class MocapInStats:
     overflow: int = 0          # accepted but dropped because the loop did not drain (stalled)
     gaps: int = 0              # frame numbers skipped between accepted frames (lost upstream)
     offset_jumps: int = 0
+    other_source: int = 0      # frames of a publisher other than the one taken (SourceTracker)
+    sequence_back: int = 0     # the taken publisher's sequence repeated or went back
+    sequence_gaps: int = 0     # sequence numbers skipped by the taken publisher (lost on zenoh)
+    sources: int = 0           # publishers heard (an unidentified one counts once)
     last_error: str = ""
 
     def dropped(self) -> int:
         return (self.wrong_key + self.wrong_encoding + self.wrong_schema + self.malformed + self.duplicate
-                + self.out_of_order + self.stale + self.clock_suspect)
+                + self.out_of_order + self.stale + self.clock_suspect + self.other_source + self.sequence_back)
 
 
 class Verdict(str, Enum):
@@ -222,6 +266,168 @@ class FrameGate:
         return Verdict.JUMP
 
 
+UNIDENTIFIED = "an unidentified publisher (no zenoh source info)"
+#: publishers remembered; more are refused together as one (a flood of ids must not grow memory)
+MAX_SOURCES = 16
+_OVERFLOW = "(more publishers)"
+
+
+def _pose_text(frame: MocapFrame | None) -> str:
+    """``frame N, vehicle at (x, y, z) m``: what a publisher sends, for the operator."""
+    if frame is None:
+        return "no frame"
+    v = frame.body(ROLE_VEHICLE)
+    if v is None:
+        return f"frame {frame.frame_number}, no vehicle body"
+    if not v.tracked:
+        return f"frame {frame.frame_number}, vehicle not tracked"
+    x, y, z = v.pos_world_m
+    return f"frame {frame.frame_number}, vehicle at ({x:.3f}, {y:.3f}, {z:.3f}) m"
+
+
+def _vehicle_distance(a: MocapFrame | None, b: MocapFrame | None) -> float:
+    va = a.body(ROLE_VEHICLE) if a is not None else None
+    vb = b.body(ROLE_VEHICLE) if b is not None else None
+    if va is None or vb is None or not (va.tracked and vb.tracked):
+        return math.nan
+    return math.dist(va.pos_world_m, vb.pos_world_m)
+
+
+@dataclass
+class MocapSource:
+    """One publisher heard on the frame key (``id`` None: unidentified)."""
+
+    id: str | None
+    first_ns: int
+    last_ns: int
+    frames: int = 0
+    refused: int = 0
+    last_sn: int | None = None
+    frame: MocapFrame | None = None   # its newest frame
+
+    @property
+    def label(self) -> str:
+        return UNIDENTIFIED if self.id is None else f"publisher {self.id}"
+
+    def describe(self, role: str = "") -> str:
+        """``publisher ID (role, N frames at ~R Hz, newest frame K, vehicle at (x, y, z) m)``."""
+        span_s = (self.last_ns - self.first_ns) * 1e-9
+        rate = f" at {(self.frames - 1) / span_s:.0f} Hz" if self.frames > 1 and span_s >= 0.2 else ""
+        return (f"{self.label} ({role + ', ' if role else ''}{self.frames} frame{'s' if self.frames != 1 else ''}"
+                f"{rate}, newest {_pose_text(self.frame)})")
+
+
+class SourceTracker:
+    """Which publisher the intake takes frames from, and when two are on the key (module
+    docstring, "Sources"). Pure logic on (source, frame, recv_ns): no zenoh, no clock."""
+
+    def __init__(self, config: MocapInConfig | None = None):
+        self.config = c = config or MocapInConfig()
+        self._overlap_ns = int(round(c.source_overlap_s * 1e9))
+        self.sources: dict[str | None, MocapSource] = {}
+        self.current: MocapSource | None = None
+        #: the first "two mocap sources on PREFIX: ..." reason (latched), None while one source
+        self.conflict: str | None = None
+        self.conflict_ns: int | None = None
+        #: ``(recv_ns, kind, text)`` for the recorder, taken by the caller
+        self.notes: list[tuple[int, str, str]] = []
+        self.sequence_gaps = 0
+        self._hints: deque[int] = deque()
+
+    def _flag(self, recv_ns: int, detail: str) -> None:
+        if self.conflict is not None:
+            return
+        self.conflict = f"two mocap sources on {self.config.prefix}: {detail}"
+        self.conflict_ns = recv_ns
+        self.notes.append((recv_ns, "mocap_sources", self.conflict))
+        LOG.error(self.conflict)
+
+    def offer(self, source: tuple[str, int] | None, frame: MocapFrame, recv_ns: int) -> str | None:
+        """Judge one decoded frame's publisher: None to pass it on to the gate, or the name of
+        the drop counter (``other_source``, ``sequence_back``)."""
+        sid, sn = (None, None) if source is None else source
+        src = self.sources.get(sid)
+        if src is None:
+            if len(self.sources) >= MAX_SOURCES:
+                sid = _OVERFLOW
+                src = self.sources.get(sid)
+            if src is None:
+                src = self.sources[sid] = MocapSource(sid, recv_ns, recv_ns)
+        src.frames += 1
+        cur = self.current
+        if cur is None:
+            self.current = cur = src
+            self.notes.append((recv_ns, "mocap_source", f"mocap frames taken from {src.label}"))
+        elif src is not cur:
+            silent_ns = recv_ns - cur.last_ns
+            # after a conflict the frames stay the first publisher's: the other may be the rogue
+            if silent_ns <= self._overlap_ns or sid == _OVERFLOW or self.conflict is not None:
+                src.last_ns, src.frame = recv_ns, frame
+                src.refused += 1
+                d = _vehicle_distance(cur.frame, frame)
+                self._flag(recv_ns, f"{cur.describe('taken')} and {src.describe('refused')}"
+                           + (f": vehicles {d:.3f} m apart" if math.isfinite(d) else ""))
+                return "other_source"
+            self.notes.append((recv_ns, "mocap_source", f"mocap source changed: {cur.label} silent for "
+                               f"{silent_ns * 1e-9:.3f} s, frames now taken from {src.label}"))
+            LOG.warning("mocap source changed: %s silent for %.3f s, frames now taken from %s",
+                        cur.label, silent_ns * 1e-9, src.label)
+            self.current = cur = src
+        if sn is not None:
+            last = src.last_sn
+            if last is not None:
+                step = sn_step(last, sn)
+                if step <= 0:
+                    src.refused += 1
+                    before = src.frame
+                    src.last_ns = recv_ns
+                    d = _vehicle_distance(before, frame)
+                    self._flag(recv_ns, f"{src.label} sent sequence number {sn} after {last} "
+                               f"({'repeated' if step == 0 else 'went back'}): a second publisher with its id, or a "
+                               f"replay of its samples; the sequence in use sends {_pose_text(before)}, the other "
+                               f"{_pose_text(frame)}" + (f": vehicles {d:.3f} m apart" if math.isfinite(d) else ""))
+                    return "sequence_back"
+                self.sequence_gaps += step - 1
+            src.last_sn = sn
+        src.last_ns, src.frame = recv_ns, frame
+        return None
+
+    def interleaved(self, frame: MocapFrame, newest: MocapFrame | None, behind: int, recv_ns: int) -> None:
+        """An unidentified publisher's frame the gate dropped with its stamp on the flight
+        clock: ``behind`` frame numbers behind the newest accepted one (0: the same number).
+        Counted when it cannot be the same stream (module docstring); flags after
+        ``interleave_count`` within ``source_overlap_s``."""
+        c = self.config
+        if behind == 0:
+            if newest is None or newest.frame_number != frame.frame_number:
+                return  # the repeat of a frame dropped as stale: nothing to compare it with
+            d = _vehicle_distance(frame, newest)
+            if not (math.isfinite(d) and d > 1e-3):
+                return  # a repeated frame (QTM or the network sent it twice): the same stream
+        elif behind <= c.interleave_frames:
+            return
+        h = self._hints
+        h.append(recv_ns)
+        while h and recv_ns - h[0] > self._overlap_ns:
+            h.popleft()
+        if len(h) >= c.interleave_count:
+            d = _vehicle_distance(frame, newest)
+            self._flag(recv_ns, f"{UNIDENTIFIED} interleaves another stream: {_pose_text(frame)} arrived after "
+                       f"{_pose_text(newest)} with its capture stamp on the same clock ({len(h)} such frames in "
+                       f"{c.source_overlap_s:g} s; not a QTM restart, which steps the clock)"
+                       + (f": vehicles {d:.3f} m apart" if math.isfinite(d) else "")
+                       + "; a second publisher, or a replay of recorded frames with fresh stamps")
+
+    def summary(self) -> str:
+        """Every publisher heard, the one taken first."""
+        cur = self.current
+        if cur is None:
+            return "none heard"
+        others = [s for s in self.sources.values() if s is not cur]
+        parts = [cur.describe("taken")] + [s.describe("refused") for s in others]
+        return (f"{len(self.sources)} publishers: " if others else "one: ") + "; ".join(parts)
+
+
 @dataclass(frozen=True)
 class Drained:
     """What :meth:`MocapIn.drain` hands the loop: the frames, the offset to use, and notes
@@ -246,6 +452,7 @@ class MocapIn:
         self.config = c = config or MocapInConfig()
         self.key = frame_key(c.prefix)
         self.gate = FrameGate(c)
+        self.sources = SourceTracker(c)
         self._clock = clock
         self._encoding = str(zenoh.Encoding(codec.ENCODING))
         self._lock = threading.Lock()
@@ -255,6 +462,10 @@ class MocapIn:
         self._last_log = 0.0
         self.last_accept_ns: int | None = None
         self.last_frame: MocapFrame | None = None
+        #: "two mocap sources on PREFIX: ..." once a second publisher (or a replay) was seen on
+        #: the key (latched; :class:`SourceTracker`), None until then. One reference: read
+        #: without the lock by the app (pre-flight, the flight's watch)
+        self.conflict: str | None = None
         #: capture time of the newest accepted frame on the flight clock [ns] (one int: read
         #: without the lock by the loop's resume wait, :func:`app.runtime.realtime.await_fresh_mocap`)
         self.last_capture_flight_ns: int | None = None
@@ -278,12 +489,16 @@ class MocapIn:
             self._rt_threads.add(threading.get_native_id())
             self.rt_status = request_fifo(self._rt_priority)
         try:
-            self.handle(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), recv_ns)
+            self.handle(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), recv_ns,
+                        sample_source(sample))
         except Exception:  # noqa: BLE001 - a bug here must not kill zenoh's thread silently
             LOG.exception("mocap sample handling failed")
 
-    def handle(self, key: str, payload: bytes, encoding: str, recv_ns: int) -> Verdict | None:
-        """One sample (what the zenoh callback does; public for tests without a network)."""
+    def handle(self, key: str, payload: bytes, encoding: str, recv_ns: int,
+               source: tuple[str, int] | None = None) -> Verdict | None:
+        """One sample (what the zenoh callback does; public for tests without a network);
+        ``source`` its publisher's ``(id, sequence number)`` (:func:`mocap_bridge.sources.sample_source`),
+        None when it carries none. None is returned for a sample dropped before the gate."""
         with self._lock:
             s = self.gate.stats
             s.received += 1
@@ -307,7 +522,27 @@ class MocapIn:
                 s.malformed += 1
                 self._complain(f"malformed mocap payload: {e}")
                 return None
-            v = self.gate.offer(frame, recv_ns)
+            tracker = self.sources
+            n_sources = len(tracker.sources)
+            refused = tracker.offer(source, frame, recv_ns)
+            if len(tracker.sources) != n_sources:
+                s.sources = len(tracker.sources)
+            if refused is not None:
+                setattr(s, refused, getattr(s, refused) + 1)
+            else:
+                last_n = self.gate.last_frame_number
+                v = self.gate.offer(frame, recv_ns)
+                if source is None and v in (Verdict.OUT_OF_ORDER, Verdict.DUPLICATE):
+                    tracker.interleaved(frame, self.last_frame, last_n - frame.frame_number, recv_ns)
+                s.sequence_gaps = tracker.sequence_gaps
+            if tracker.notes:
+                self._notes.extend(tracker.notes)
+                tracker.notes.clear()
+                if tracker.conflict is not None:
+                    self.conflict = tracker.conflict
+                    s.last_error = tracker.conflict
+            if refused is not None:
+                return None
             accepted = v in (Verdict.ACCEPT, Verdict.JUMP)
             if accepted:
                 if v is Verdict.JUMP:
@@ -362,6 +597,11 @@ class MocapIn:
     def stats(self) -> MocapInStats:
         with self._lock:
             return dataclasses.replace(self.gate.stats)
+
+    def sources_summary(self) -> str:
+        """The publishers heard on the key (the pre-flight's row), the one taken first."""
+        with self._lock:
+            return self.sources.summary()
 
     def age_s(self, now_ns: int) -> float:
         """Time since the last accepted frame arrived [s] (inf before the first)."""
