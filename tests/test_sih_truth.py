@@ -56,6 +56,18 @@ def test_origin_is_the_first_valid_sample_and_the_floor_is_z_zero():
     assert y == pytest.approx(arc, rel=1e-6) and z == pytest.approx(1.0, abs=1e-9)
 
 
+def test_a_vehicle_sunk_through_sihs_ground_is_published_on_the_floor():
+    # SIH's ground gives way while the rotors carry the weight (9 cm after PX4's Land): a lab
+    # floor does not, so the height is held at z = 0 (counted); without the hold, the truth
+    c = st.TruthConverter()
+    c.body(LAT0_E7, LON0_E7, ALT0_MM, (1.0, 0.0, 0.0, 0.0))
+    b = c.body(LAT0_E7, LON0_E7, ALT0_MM - 90, (1.0, 0.0, 0.0, 0.0))
+    assert b.pos_world_m[2] == 0.0 and c.floored == 1
+    raw = st.TruthConverter(floor_z_m=None)
+    raw.body(LAT0_E7, LON0_E7, ALT0_MM, (1.0, 0.0, 0.0, 0.0))
+    assert raw.body(LAT0_E7, LON0_E7, ALT0_MM - 90, (1.0, 0.0, 0.0, 0.0)).pos_world_m[2] == pytest.approx(-0.09)
+
+
 def test_capture_grid_stamps_fit_the_frame_numbers_whatever_the_arrival():
     g = st.CaptureGrid(4000)
     # steady, late by up to a period, a gap, a burst of three read at once, two within one slot

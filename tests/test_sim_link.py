@@ -110,6 +110,29 @@ def test_offboard_left_without_the_app_asking_is_a_takeover_for_good():
     assert seq.stage == OffboardStage.TAKEN_OVER
 
 
+def test_a_disarm_the_app_did_not_ask_for_is_a_takeover_and_an_asked_one_is_not():
+    """The pilot's kill switch (forced disarm) in OFFBOARD: the vehicle stays in OFFBOARD (as
+    the bench vehicle and PX4 report after a disarm), so only the armed state tells it."""
+    seq = OffboardSequencer(OffboardConfig(prestream_s=1.2))
+    _stream(seq, 0, 1200)
+    seq.poll(1204 * MS, True, "OFFBOARD", armed=False)  # in OFFBOARD before arming: not a takeover
+    assert seq.taken_over is None
+    seq.poll(1208 * MS, True, "OFFBOARD", armed=True)
+    seq.poll(1212 * MS, True, "OFFBOARD", armed=False)
+    assert seq.stage == OffboardStage.TAKEN_OVER and "disarmed without the app asking" in seq.taken_over
+    ground = OffboardSequencer(OffboardConfig(prestream_s=1.2))
+    _stream(ground, 0, 1200)
+    ground.poll(1204 * MS, True, "OFFBOARD", armed=True, landed=True)
+    ground.poll(1208 * MS, True, "OFFBOARD", armed=False, landed=True)  # PX4's own disarm on the ground
+    assert ground.taken_over is None
+    asked = OffboardSequencer(OffboardConfig(prestream_s=1.2))
+    _stream(asked, 0, 1200)
+    asked.poll(1204 * MS, True, "OFFBOARD", armed=True)
+    asked.release(1208 * MS, "kill (operator)")
+    asked.poll(1212 * MS, True, "OFFBOARD", armed=False)
+    assert asked.taken_over is None
+
+
 def test_bad_sequencer_config_is_refused_by_name():
     with pytest.raises(ValueError, match="OffboardConfig.prestream_s"):
         OffboardConfig(prestream_s=float("nan"))

@@ -333,7 +333,8 @@ class MavsdkLink:
             # an unknown mode (no HEARTBEAT decoded yet, or a lossy link) is no mode change: only a
             # mode PX4 reports can be a takeover
             offboard = mode == "OFFBOARD" or (mode == "UNKNOWN" and self.seq.active)
-            orders = self.seq.poll(t_ns, offboard, mode)
+            st = self._status
+            orders = self.seq.poll(t_ns, offboard, mode, st.armed, st.landed)
             events = self.seq.pop_events()
             taken = self.seq.taken_over
         for e in events:

@@ -16,8 +16,10 @@ time) runs the same sequence:
    within the last ``retry_s``.
 4. RELEASED: the app asked for LAND, HOLD or DISARM: the autopilot flies on its own and the
    sequence never asks for OFFBOARD again.
-5. TAKEN_OVER: the autopilot left OFFBOARD without the app asking: a safety pilot's switch, a
-   ground station's mode command, or PX4's own failsafe. Someone else has the vehicle: the link
+5. TAKEN_OVER: the autopilot left OFFBOARD, or was disarmed, without the app asking: a safety
+   pilot's switch or kill switch, a ground station's command, or PX4's own failsafe (every action
+   but arming releases first, so a disarm in the air while ACTIVE is never the app's). Someone
+   else has the vehicle: the link
    stops its setpoints at once and sends no command for the rest of the flight
    (:attr:`OffboardSequencer.taken_over` says who and when); the flight is not completed.
 
@@ -94,6 +96,7 @@ class OffboardSequencer:
         self.requests = 0
         #: why the app no longer commands the vehicle (None: it may), set on a takeover
         self.taken_over: str | None = None
+        self._seen_armed = False  # armed seen while ACTIVE (a disarm then is a takeover)
 
     @property
     def active(self) -> bool:
@@ -142,14 +145,26 @@ class OffboardSequencer:
             self._say(t_ns, "offboard", f"control handed to the autopilot: {why}")
 
     # ------------------------------------------------------------------ the tick
-    def poll(self, t_ns: int, in_offboard: bool, mode: str = "") -> SequencerOrders:
+    def poll(self, t_ns: int, in_offboard: bool, mode: str = "", armed: bool | None = None,
+             landed: bool = False) -> SequencerOrders:
         """Once per tick, with the mode the autopilot reports now (``mode``: its name, for the
-        takeover's report)."""
+        takeover's report), whether it is armed (None: not known) and landed."""
         was, self._in_offboard = self._in_offboard, bool(in_offboard)
         st = self.stage
         if st in (OffboardStage.RELEASED, OffboardStage.TAKEN_OVER):
             return SequencerOrders(False, False)
         if st == OffboardStage.ACTIVE:
+            if armed is False and self._seen_armed and not landed:
+                # disarmed in the air while the app flew it, the app having asked for nothing (every
+                # action but arming releases first): the pilot's kill switch, or PX4's own. (On the
+                # ground PX4 disarms by itself: COM_DISARM_PRFLT, COM_DISARM_LAND.)
+                self.stage = OffboardStage.TAKEN_OVER
+                self.taken_over = ("the vehicle was disarmed without the app asking (the safety pilot's kill "
+                                   "switch, a ground station or PX4 itself): the app stopped commanding")
+                self._say(t_ns, "takeover", self.taken_over, "error")
+                return SequencerOrders(False, False)
+            if armed:
+                self._seen_armed = True
             if was and not in_offboard:
                 # Left without the app asking: a person (safety pilot, ground station) or PX4's
                 # failsafe has the vehicle. Never fought: no setpoint, no command from now on.

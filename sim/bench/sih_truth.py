@@ -14,7 +14,12 @@ from the ``vehicle_*_groundtruth`` topics SIH publishes every physics step, 250 
 
 * ``attitude_quaternion`` ``(w, x, y, z)``: body FRD -> NED (SIH's ``_q``);
 * ``lat``, ``lon`` [1e-7 deg], ``alt`` [mm]: the centre of mass, WGS-84 / AMSL (SIH's
-  ``_lla``); SIH's fake ground holds the centre of mass at ``SIH_LOC_H0`` on the floor;
+  ``_lla``). SIH's fake ground (``sih.cpp`` ``equations_of_motion``) pushes back only while the
+  centre of mass is below ``SIH_LOC_H0`` *and* the net force points down: in a landing, with the
+  rotors still carrying most of the weight, the vehicle sinks through it (seen: 9 cm below its
+  start after PX4's Land). A lab's floor does not give way, so the published height is held at
+  the floor (z >= 0: :class:`TruthConverter` ``floor_z_m``), as a mocap would see the vehicle
+  standing on it;
 * ``vx vy vz`` [cm/s] NED, ``xacc yacc zacc``; ``time_usec`` is left 0 by PX4 (there is no
   capture time in the message: frames are stamped on arrival, below).
 
@@ -183,12 +188,15 @@ def sample_is_valid(lat_e7: int, lon_e7: int, q_wxyz) -> bool:
 class TruthConverter:
     """HIL_STATE_QUATERNION fields -> the vehicle's :class:`BodySample` in the world frame
     (module docstring). ``origin`` None: the first valid sample's position (the vehicle on the
-    ground, so the floor is z = 0)."""
+    ground, so the floor is z = 0). ``floor_z_m``: the published height is held at or above it
+    (None: not held); ``floored`` counts the samples held."""
 
-    def __init__(self, origin: GeoOrigin | None = None, role: str = ROLE_VEHICLE):
+    def __init__(self, origin: GeoOrigin | None = None, role: str = ROLE_VEHICLE, floor_z_m: float | None = 0.0):
         self.origin = origin
         self.role = role
         self.invalid = 0
+        self.floor_z_m = floor_z_m
+        self.floored = 0
 
     def body(self, lat_e7: int, lon_e7: int, alt_mm: int, q_ned_frd_wxyz) -> BodySample | None:
         """The body sample, or None for a sample that is not (yet) a truth (counted in ``invalid``)."""
@@ -199,6 +207,9 @@ class TruthConverter:
         if self.origin is None:
             self.origin = GeoOrigin(lat_e7 / 1e7, lon_e7 / 1e7, alt_mm / 1000.0)
         pos = truth_position_world(lat_e7, lon_e7, alt_mm, self.origin)
+        if self.floor_z_m is not None and pos[2] < self.floor_z_m:
+            pos = (pos[0], pos[1], self.floor_z_m)
+            self.floored += 1
         return BodySample(role=self.role, pos_world_m=pos, quat_wxyz=truth_quat_world(q), residual_mm=math.nan,
                           tracked=True)
 

@@ -157,7 +157,9 @@ class SimTimeLink:
     def send_setpoint(self, t_ns: int, rate_sp_frd_rad_s: np.ndarray, thrust_norm: float) -> None:
         seq = self.sequencer
         seq.on_setpoint(t_ns)
-        orders = seq.poll(t_ns, self.in_offboard(), flight_mode_name(self.vehicle.snapshot.custom_mode))
+        snap = self.vehicle.snapshot
+        orders = seq.poll(t_ns, self.in_offboard(), flight_mode_name(snap.custom_mode), bool(snap.armed),
+                          snap.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND)
         if seq.taken_over is not None:  # a pilot or PX4 has the vehicle: no setpoint, no command
             self._drain(t_ns)
             return
