@@ -20,28 +20,43 @@ plant (the simulator's parameters, :meth:`FaultInjector.on_tick` on the physics 
   ``gust``          a wind of ``value`` m/s along x for ``duration_s``;
   ``battery_sag``   thrust lost linearly, ``value`` N over ``duration_s``, then kept (the rotors
                     give less thrust per command as the voltage sags).
+QTM's set-up (the QTM server's configuration, taken at once; sent before a client connects it
+is how that QTM was set up all along):
+  ``qtm_y_up``      QTM calibrated y up: ``<AxisUpwards>`` +Y, positions and attitudes in that
+                    world (y and z swapped with z = -y, attitudes turned 90 deg about x:
+                    :mod:`sim.bench.qtm.axes`).
 
 The injector also keeps a decimated truth track (every ``track_period_s`` of simulated time:
 time, vehicle and load positions [m, world ENU], load on the floor, armed) that ``slung sim``
 writes into ``--stats-json`` as ``truth``, so a campaign checks geofence and floor contact
 against the plant itself, not against what the flight code believed.
+
+:class:`MavlinkWitness` is the other outside witness: the UDP relay between the vehicle and
+the app (:class:`sim.bench.relays.UdpRelay`) that also decodes what reaches the vehicle from
+the app's side (each message with its receive time, sender address, system, component and
+sequence number), so a campaign checks from the vehicle's side which commands and setpoints
+arrived, when, and whether more than one program sent them.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import queue
+import selectors
 import socket
 import threading
 import time
 from dataclasses import dataclass
 
 from app.core.mocap_types import BodySample, MocapFrame, ROLE_LOAD, ROLE_VEHICLE
+from sim.bench.relays import UdpRelay
 
 MOCAP_KINDS = ("occlude_load", "occlude_vehicle", "latency_spike", "duplicate", "reorder", "marker_swap", "qtm_restart")
 PLANT_KINDS = ("thrust_step", "gust", "battery_sag")
-KINDS = MOCAP_KINDS + PLANT_KINDS
+QTM_SETUP_KINDS = ("qtm_y_up",)
+KINDS = MOCAP_KINDS + PLANT_KINDS + QTM_SETUP_KINDS
 
 
 @dataclass
@@ -101,7 +116,14 @@ class FaultInjector:
 
     # ------------------------------------------------------------------ commands
     def command(self, f: Fault) -> float:
-        (self._mocap_q if f.kind in MOCAP_KINDS else self._plant_q).put(f)
+        """Take fault ``f`` (any thread); the simulated time it was taken at. ValueError when
+        it cannot apply here (a QTM set-up without a QTM server)."""
+        if f.kind in QTM_SETUP_KINDS:
+            if self._qtm is None:
+                raise ValueError(f"fault {f.kind}: no QTM server here (slung sim --mocap qtm)")
+            self._qtm.axis_upwards = "+Y"
+        else:
+            (self._mocap_q if f.kind in MOCAP_KINDS else self._plant_q).put(f)
         with self._lock:
             self.applied.append({"fault": f.kind, "duration_s": f.duration_s, "value": f.value, "t_s": self._t_s})
         return self._t_s
@@ -270,3 +292,139 @@ def send_fault(port: int, kind: str, duration_s: float = 0.0, value: float = 0.0
         s.sendto(json.dumps({"fault": kind, "duration_s": duration_s, "value": value}).encode(), ("127.0.0.1", port))
         data, _ = s.recvfrom(4096)
     return json.loads(data)
+
+
+# ------------------------------------------------------------------------------ the vehicle's witness
+#: Messages from the app's side that command the vehicle (anything but telemetry requests,
+#: heartbeats, the vision pose and the setpoint stream, which are counted on their own).
+ACTING_MESSAGES = frozenset({
+    "COMMAND_LONG", "COMMAND_INT", "SET_MODE", "PARAM_SET", "PARAM_EXT_SET", "SET_POSITION_TARGET_LOCAL_NED",
+    "SET_POSITION_TARGET_GLOBAL_INT", "MANUAL_CONTROL", "RC_CHANNELS_OVERRIDE", "MISSION_COUNT", "MISSION_ITEM_INT",
+    "MISSION_SET_CURRENT", "SET_GPS_GLOBAL_ORIGIN", "SET_HOME_POSITION"})
+#: COMMAND_LONG / COMMAND_INT ids that only ask for telemetry (MAVSDK sends them on its own
+#: when it connects and subscribes): they change nothing on the vehicle.
+REQUEST_COMMANDS = frozenset({
+    410,   # MAV_CMD_GET_HOME_POSITION
+    511,   # MAV_CMD_SET_MESSAGE_INTERVAL
+    512,   # MAV_CMD_REQUEST_MESSAGE
+    519,   # MAV_CMD_REQUEST_PROTOCOL_VERSION
+    520,   # MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+    521, 522, 525, 526, 527, 528,   # camera / storage / flight information requests
+    2504, 2505,                     # video stream information / status requests
+})
+SETPOINT_MESSAGES = frozenset({"SET_ATTITUDE_TARGET"})
+
+
+@dataclass(frozen=True)
+class Received:
+    """One message that reached the vehicle from the app's side."""
+
+    t_ns: int              # CLOCK_MONOTONIC of its arrival at the witness
+    src: tuple             # the sender's (host, port)
+    name: str              # MAVLink message name
+    sysid: int
+    compid: int
+    seq: int
+    command: int | None    # COMMAND_LONG / COMMAND_INT: the command id
+
+    @property
+    def acting(self) -> bool:
+        """It commands the vehicle (not a telemetry request, heartbeat, vision pose or setpoint)."""
+        return self.name in ACTING_MESSAGES and not (self.command is not None and self.command in REQUEST_COMMANDS)
+
+    def describe(self) -> str:
+        return self.name + (f"({self.command})" if self.command is not None else "") + f" from {self.src[0]}:{self.src[1]}"
+
+
+class MavlinkWitness(UdpRelay):
+    """The vehicle <-> app UDP relay (:class:`sim.bench.relays.UdpRelay`, loss and cuts as
+    there) that also decodes every datagram going to the vehicle and keeps it in
+    :attr:`received` (:class:`Received`, in arrival order)."""
+
+    def __init__(self, app_port: int, *, seed: int = 0):
+        os.environ.setdefault("MAVLINK20", "1")
+        from pymavlink.dialects.v20 import common as mavlink
+
+        self._mavlink = mavlink
+        self._parsers: dict[tuple, object] = {}
+        self.received: list[Received] = []
+        self.undecoded = 0
+        super().__init__(app_port, seed=seed)
+
+    def _witness(self, data: bytes, addr: tuple) -> None:
+        t_ns = time.monotonic_ns()
+        p = self._parsers.get(addr)
+        if p is None:
+            p = self._parsers[addr] = self._mavlink.MAVLink(None)
+            p.robust_parsing = True
+        try:
+            msgs = p.parse_buffer(data) or []
+        except Exception:  # noqa: BLE001 - a datagram pymavlink cannot read is counted, never fatal
+            self.undecoded += 1
+            return
+        for m in msgs:
+            name = m.get_type()
+            if name == "BAD_DATA":
+                self.undecoded += 1
+                continue
+            hdr = m.get_header()
+            cmd = int(m.command) if name in ("COMMAND_LONG", "COMMAND_INT") else None
+            self.received.append(Received(t_ns, addr, name, int(hdr.srcSystem), int(hdr.srcComponent), int(hdr.seq),
+                                          cmd))
+
+    def _run(self) -> None:
+        # UdpRelay._run with the app -> vehicle datagrams witnessed before they are forwarded
+        sel = selectors.DefaultSelector()
+        sel.register(self.vehicle_side, selectors.EVENT_READ)
+        sel.register(self.app_side, selectors.EVENT_READ)
+        while not self._stop.is_set():
+            for key, _ in sel.select(0.1):
+                try:
+                    data, addr = key.fileobj.recvfrom(65536)
+                except OSError:
+                    continue
+                try:
+                    if key.fileobj is self.vehicle_side:
+                        self.vehicle_addr = addr
+                        if not self._drop(self.cut_down):
+                            self.app_side.sendto(data, self.app_addr)
+                    elif self.vehicle_addr is not None and not self._drop(self.cut_up):
+                        self._witness(data, addr)
+                        self.vehicle_side.sendto(data, self.vehicle_addr)
+                except OSError:
+                    pass
+        sel.close()
+
+
+def acting_after(received: list[Received], t_ns: int) -> list[Received]:
+    """The messages that commanded the vehicle at or after ``t_ns``."""
+    return [r for r in received if r.t_ns >= t_ns and r.acting]
+
+
+def setpoints_after(received: list[Received], t_ns: int) -> int:
+    """How many setpoints reached the vehicle at or after ``t_ns``."""
+    return sum(1 for r in received if r.t_ns >= t_ns and r.name in SETPOINT_MESSAGES)
+
+
+def senders(received: list[Received]) -> dict[tuple, int]:
+    """Messages per sender: ``(host, port, sysid, compid)`` -> count."""
+    out: dict[tuple, int] = {}
+    for r in received:
+        k = (r.src[0], r.src[1], r.sysid, r.compid)
+        out[k] = out.get(k, 0) + 1
+    return out
+
+
+def sequence_breaks(received: list[Received]) -> int:
+    """Steps of the MAVLink sequence number other than +1 (mod 256), per sender: one program
+    sending over a loss-free path has none, two programs sending as the same system and
+    component interleave two counters."""
+    last: dict[tuple, int] = {}
+    breaks = 0
+    for r in received:
+        k = (r.src, r.sysid, r.compid)
+        prev = last.get(k)
+        if prev is not None and r.seq != (prev + 1) & 0xFF:
+            breaks += 1
+        last[k] = r.seq
+    return breaks

@@ -15,9 +15,11 @@ EULER_AXES = ("X", "Y", "Z")
 
 
 def parameters_xml(groups: frozenset[str], *, version: str, capture_rate_hz: float, bodies: Sequence[str],
-                   markers: Sequence[str], body_points_mm: Mapping[str, Sequence[Sequence[float]]]) -> str:
+                   markers: Sequence[str], body_points_mm: Mapping[str, Sequence[Sequence[float]]],
+                   axis_upwards: str = "+Z") -> str:
     """The parameters of ``groups`` (``all`` = every group; groups without content here are
-    left out) for a client speaking protocol ``version``."""
+    left out) for a client speaking protocol ``version``; ``axis_upwards``: the QTM world's up
+    axis (``<The_3D><AxisUpwards>``)."""
     every = "all" in groups
     parts = [f"<QTM_Parameters_Ver_{version}>"]
     if every or "general" in groups:
@@ -25,8 +27,8 @@ def parameters_xml(groups: frozenset[str], *, version: str, capture_rate_hz: flo
                      f"<Capture_Time>0</Capture_Time><Start_On_External_Trigger>false</Start_On_External_Trigger>"
                      f"</General>")
     if every or "3d" in groups:
-        parts.append("<The_3D><AxisUpwards>+Z</AxisUpwards><CalibrationTime>2026-01-01 00:00:00</CalibrationTime>"
-                     f"<Labels>{len(markers)}</Labels>")
+        parts.append(f"<The_3D><AxisUpwards>{escape(axis_upwards)}</AxisUpwards>"
+                     f"<CalibrationTime>2026-01-01 00:00:00</CalibrationTime><Labels>{len(markers)}</Labels>")
         for i, name in enumerate(markers):
             parts.append(f"<Label><Name>{escape(name)}</Name><RGBColor>{(i * 0x3F5F7F) & 0xFFFFFF}</RGBColor>"
                          "<Trajectory_Type>Measured</Trajectory_Type></Label>")

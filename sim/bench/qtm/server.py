@@ -21,6 +21,8 @@ What it serves (the grammar is :mod:`sim.bench.qtm.commands`, the bytes :mod:`si
   ``<QTM_Parameters_Ver_X><General>..<The_3D>..<The_6D>..`` (bodies and labels indexed by
   order, which is the order of the data in every frame); each 6D body with its marker
   points, and the Euler angle definition (:data:`~sim.bench.qtm.parameters_xml.EULER_AXES`);
+  ``<AxisUpwards>`` is the server's :attr:`QtmServer.axis_upwards` (``+Z``, the project's
+  world, unless the server is set up as a y-up QTM: :mod:`sim.bench.qtm.axes`);
 * ``streamframes allframes|frequency:N|frequencydivisor:N COMPONENTS`` with components
   ``6d 6dres 6deuler 6deulerres 3d 3dres 3dnolabels 3dnolabelsres``; no text reply, Data
   packets start (or NoMoreData while no frame has been submitted for :data:`IDLE_AFTER_S`,
@@ -37,7 +39,8 @@ What it serves (the grammar is :mod:`sim.bench.qtm.commands`, the bytes :mod:`si
 
 Frames come from any thread through :meth:`QtmServer.submit_frame`: project-world positions
 [m] and quaternions (w, x, y, z) per body, converted to QTM millimetres and column-major
-rotation matrices by :mod:`mocap_bridge.qtm_frames` (the one place of that conversion).
+rotation matrices by :mod:`mocap_bridge.qtm_frames` (the one place of that conversion); a
+server set up y up first turns them into that QTM's world (:mod:`sim.bench.qtm.axes`).
 NaN marks a lost body or marker (QTM sends NaN for every float of it).
 """
 
@@ -60,6 +63,7 @@ from sim.bench.qtm.commands import (
     MEASUREMENT_COMMANDS, PROTOCOL_VERSION, ST_CAPTURING, ST_CLOSED, ST_PREVIEW, ST_STOPPED, STATE_EVENT,
     CommandRefused, measurement_transition, parse_components, parse_parameter_groups, parse_streamframes, version_ok,
 )
+from sim.bench.qtm.axes import check_axis, position_to_axes, quat_to_axes
 from sim.bench.qtm.parameters_xml import parameters_xml
 from sim.bench.qtm.wire import (
     PT_COMMAND, PT_ERROR, PT_NO_MORE_DATA, PT_XML, MalformedPacket, PackedFrame, command_text, event_packet,
@@ -227,12 +231,16 @@ class QtmServer:
     body_points_mm : dict name -> sequence of (x, y, z) or None
         Marker points of each 6D body in its own frame [mm], reported in the 6D parameters
         (default :data:`DEFAULT_BODY_POINTS_MM`).
+    axis_upwards : str
+        The up axis of the QTM's calibrated world, ``+Z`` (the project's world; default) or
+        ``+Y`` (a QTM calibrated y up: :mod:`sim.bench.qtm.axes`); also settable while
+        running (:attr:`axis_upwards`).
     """
 
     def __init__(self, bodies: Sequence[str], markers: Sequence[str] = (), *, host: str = "127.0.0.1",
                  port: int = DEFAULT_PORT, capture_rate_hz: float = 300.0,
                  on_sent: Callable[[int], None] | None = None, password: str | None = None,
-                 body_points_mm: dict | None = None):
+                 body_points_mm: dict | None = None, axis_upwards: str = "+Z"):
         bodies, markers = tuple(bodies), tuple(markers)
         for what, names in (("bodies", bodies), ("markers", markers)):
             for n in names:
@@ -258,6 +266,7 @@ class QtmServer:
             raise ValueError(f"body_points_mm: no body named {sorted(unknown)[0]!r}")
         self.password = password
         self.body_points_mm = points
+        self._axis_upwards = check_axis(axis_upwards)
         self.state = ST_PREVIEW
         self._master: _Client | None = None
         self._epoch: tuple[int, int] | None = None  # (frame number, capture time) of frame 1
@@ -284,6 +293,17 @@ class QtmServer:
         if self._port is None:
             raise RuntimeError("port: the server is not started")
         return self._port
+
+    @property
+    def axis_upwards(self) -> str:
+        """The up axis of this QTM's world (``<AxisUpwards>``), ``+Z`` or ``+Y``."""
+        return self._axis_upwards
+
+    @axis_upwards.setter
+    def axis_upwards(self, axis: str) -> None:
+        # a plain attribute swap, read per frame and per getparameters: any thread may set it;
+        # from the next submitted frame on the positions and attitudes are that QTM's
+        self._axis_upwards = check_axis(axis)
 
     @property
     def running(self) -> bool:
@@ -380,6 +400,13 @@ class QtmServer:
             Labelled marker positions [m]; NaN = occluded.
         marker_residual_mm : array (n_markers,) or None
         """
+        axis = self._axis_upwards
+        if axis != "+Z":
+            # the same frame in the world of a QTM calibrated with another axis up
+            body_pos_world_m = None if body_pos_world_m is None else [position_to_axes(axis, p) for p in body_pos_world_m]
+            body_quat_wxyz = None if body_quat_wxyz is None else [quat_to_axes(axis, q) for q in body_quat_wxyz]
+            marker_pos_world_m = (None if marker_pos_world_m is None else
+                                  [position_to_axes(axis, p) for p in marker_pos_world_m])
         packed = pack_frame(len(self.bodies), len(self.markers), frame_number=frame_number,
                             capture_time_us=capture_time_us, body_pos_world_m=body_pos_world_m,
                             body_quat_wxyz=body_quat_wxyz, body_residual_mm=body_residual_mm,
@@ -497,7 +524,7 @@ class QtmServer:
             groups = parse_parameter_groups(args)
             self._send(c, text_packet(PT_XML, parameters_xml(
                 groups, version=c.version, capture_rate_hz=self.capture_rate_hz, bodies=self.bodies,
-                markers=self.markers, body_points_mm=self.body_points_mm)))
+                markers=self.markers, body_points_mm=self.body_points_mm, axis_upwards=self._axis_upwards)))
         elif cmd == "streamframes":
             req = parse_streamframes(args, self.capture_rate_hz)
             if req is None:
