@@ -88,6 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     q.add_argument("--qtm-port", type=int, default=22223, help="QTM server port (default 22223; 0: any)")
     q.add_argument("--qtm-password", default=None, metavar="PASSWORD",
                    help="password QTM's takecontrol must give (default: none set, any accepted, as QTM without one)")
+    q.add_argument("--qtm-axis-up", default="+Z", choices=("+Z", "+Y"),
+                   help="the axis the QTM set-up calls up (default +Z, the project's; +Y: a y-up calibration, "
+                        "y and z swapped as QTM would serve them, to try the app's pre-flight against)")
     q.add_argument("--vehicle-body", default="vehicle", help="QTM 6D body name of the vehicle (default vehicle)")
     q.add_argument("--load-body", default="load", help="QTM name of the load (3D marker or 6D body, default load)")
     q.add_argument("--mocap-pump", choices=("loop", "thread"), default="loop",

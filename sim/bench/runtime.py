@@ -199,7 +199,8 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 bodies = [args.vehicle_body] if marker or not has_load else [args.vehicle_body, args.load_body]
                 markers = [args.load_body] if marker and has_load else []
                 rt.qtm = QtmServer(bodies, markers, host=args.qtm_host, port=args.qtm_port,
-                                   capture_rate_hz=sim_params.mocap.rate_hz, password=args.qtm_password).start_in_thread()
+                                   capture_rate_hz=sim_params.mocap.rate_hz, password=args.qtm_password,
+                                   axis_upwards=getattr(args, "qtm_axis_up", "+Z")).start_in_thread()
                 sink = qtm_sink(rt.qtm, marker)
                 load_desc = (f", {'3D marker' if marker else '6D body'} {args.load_body!r}" if has_load
                              else "; no load (load.enabled = false)")
