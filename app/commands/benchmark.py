@@ -19,6 +19,7 @@ TARGETS: dict[str, str] = {
     "loop": "MAVSDK body-rate setpoint stream into `slung sim`: rate, jitter, misses",
     "bench": ("the whole bench flying (sim, bridge, app): mocap-to-setpoint latency, "
               "loop jitter, overruns, sim deadline misses, CPU per process"),
+    "check": "slung check on a long waypoint mission (default 10000 points): wall time",
 }
 
 
@@ -41,6 +42,9 @@ def target_module(name: str):
         return module
     if name == "bench":
         from app.benchmarks import bench as module
+        return module
+    if name == "check":
+        from app.benchmarks import check as module
         return module
     raise KeyError(name)
 

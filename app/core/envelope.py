@@ -34,6 +34,7 @@ from app.core.double_integrator import u_bound_m_s2
 from app.core.feasibility import FeasibilityReport, check_feasibility
 from app.core.params import BacksteppingGains, SystemParams, VehicleLimits
 from app.core.reference import sample_times
+from app.core.reference_grid import sample_grid
 from app.core.validation import check_number
 
 #: Default margin on tilt and thrust limits of the fit (fraction of each limit).
@@ -90,7 +91,7 @@ def tightened_limits(limits: VehicleLimits, margin: float) -> VehicleLimits:
 
 def _g_vectors(reference, t_end_s: float, dt_s: float, gravity_m_s2: float) -> np.ndarray:
     ts = sample_times(reference, t_end_s, dt_s)
-    acc = np.array([np.asarray(reference.sample(t).acc_m_s2, float) for t in ts]).reshape(-1, 3)
+    acc = np.array(sample_grid(reference, ts).acc)  # (a copy: the grid is shared)
     acc[:, 2] += gravity_m_s2
     return acc
 

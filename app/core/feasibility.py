@@ -36,6 +36,7 @@ import numpy as np
 
 from app.core.params import SystemParams, VehicleLimits
 from app.core.reference import sample_times
+from app.core.reference_grid import feasibility_worst
 from app.core.validation import check_number
 
 
@@ -135,38 +136,9 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
     check_number("t_end_s", t_end_s, lo=0.0, lo_open=False)
     check_number("dt_s", dt_s, lo=0.0)
     ts = sample_times(reference, t_end_s, dt_s)
-    grav = system.gravity_m_s2
-    # worst (value, t) per condition; "low" conditions track the minimum, "high" the maximum
-    worst: dict[str, list[float]] = {}
-
-    def track(name, value, t, high):
-        w = worst.get(name)
-        if w is None or (value > w[0] if high else value < w[0]) or (math.isnan(value) and not math.isnan(w[0])):
-            worst[name] = [value, t]
-
-    for t in ts:
-        s = reference.sample(t)
-        derivs = np.concatenate([np.asarray(s.acc_m_s2, float), np.asarray(s.jerk_m_s3, float),
-                                 np.asarray(s.snap_m_s4, float)])
-        track("bounded_derivatives", 0.0 if np.all(np.isfinite(derivs)) else math.inf, t, True)
-        if not np.all(np.isfinite(derivs)):
-            continue
-        track("vertical_acceleration", grav + float(s.acc_m_s2[2]), t, False)
-        if grav + float(s.acc_m_s2[2]) <= 0.0:
-            continue
-        eq = equilibrium(s, system)
-        track("cable_rate", eq.cable_rate_ratio, t, True)
-        if limits is not None:
-            track("thrust_min", eq.thrust_n, t, False)
-            track("thrust_max", eq.thrust_n, t, True)
-            track("tilt", eq.tilt_rad if math.isfinite(eq.tilt_rad) else math.pi, t, True)
-            if gains is not None:
-                gv = np.asarray(s.acc_m_s2, float) + np.array([0.0, 0.0, grav])
-                hi, lo, tl = law_box_extremes(gv, gains.u_bound_m_s2)
-                mt = system.total_mass_kg
-                track("law_thrust_max", mt * hi, t, True)
-                track("law_thrust_min", mt * lo, t, False)
-                track("law_tilt", tl, t, True)
+    # worst (value, t) per condition, the first sample of each worst (a NaN once one comes):
+    # the per-sample walk of Definition 1 on arrays, bit for bit (app.core.reference_grid)
+    worst = feasibility_worst(reference, ts, system, limits, gains)
 
     # name: (limit, passes(value, limit), text); Definition 1 holds with strict inequalities
     rules = {

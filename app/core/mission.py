@@ -431,30 +431,48 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
     return spec
 
 
+def _inside(fence: Geofence, pos: np.ndarray, margin_m: float) -> np.ndarray:
+    """:meth:`Geofence.contains` on every row of ``pos`` (N, 3) (a NaN coordinate is outside)."""
+    lo, hi, m = fence.min_m, fence.max_m, margin_m
+    out = np.ones(pos.shape[0], dtype=bool)
+    for i in range(3):
+        out &= (lo[i] + m <= pos[:, i]) & (pos[:, i] <= hi[i] - m)
+    return out
+
+
 def check_mission_geometry(spec: MissionSpec, cable_length_m: float, dt_s: float = 0.05) -> list[str]:
     """Reasons the mission cannot be flown inside its geofence / above its floor (empty = ok).
 
     Checks the load reference and the vehicle's equilibrium position above it
     (``p* + d n*``, ``n* = (g e3 + p*'')/|g e3 + p*''|``, the paper's Definition 1) at ``dt_s``.
     """
+    from app.core.reference_grid import sample_grid
+
     reasons: list[str] = []
     prof = spec.profile
     g = np.array([0.0, 0.0, G_M_S2])
     T = float(spec.track_duration_s)
-    for t in np.arange(0.0, T + 1e-9, dt_s):
-        s = spec.reference.sample(float(t))
-        p = np.asarray(s.pos_m)
-        gv = g + np.asarray(s.acc_m_s2)
-        P = p + cable_length_m * gv / np.linalg.norm(gv)
-        if not spec.geofence.contains(p, 0.1):
+    # every dt_s, all at once (app.core.reference_grid): the first time one of the three
+    # conditions breaks, in the order a sample-by-sample walk looks at them
+    ts = np.arange(0.0, T + 1e-9, dt_s)
+    grid = sample_grid(spec.reference, ts.tolist())
+    p_all = grid.pos
+    with np.errstate(all="ignore"):
+        gv = g + grid.acc
+        P_all = p_all + cable_length_m * gv / np.sqrt(np.vecdot(gv, gv))[:, None]
+    bad_p = ~_inside(spec.geofence, p_all, 0.1)
+    bad_P = ~_inside(spec.geofence, P_all, 0.1)
+    low = p_all[:, 2] < spec.floor_z_m + prof.liftoff_height_m
+    first = np.flatnonzero(bad_p | bad_P | low)
+    if first.size:
+        k = int(first[0])
+        t, p, P = ts[k], p_all[k], P_all[k]
+        if bad_p[k]:
             reasons.append(f"load reference leaves the geofence (0.1 m margin) at t = {t:.2f} s: {np.round(p, 3).tolist()}")
-            break
-        if not spec.geofence.contains(P, 0.1):
+        elif bad_P[k]:
             reasons.append(f"vehicle equilibrium leaves the geofence (0.1 m margin) at t = {t:.2f} s: {np.round(P, 3).tolist()}")
-            break
-        if p[2] < spec.floor_z_m + prof.liftoff_height_m:
+        else:
             reasons.append(f"load reference below lift-off height ({prof.liftoff_height_m} m above the floor) at t = {t:.2f} s")
-            break
     sd = np.array([spec.setdown_xy_m[0], spec.setdown_xy_m[1], spec.floor_z_m])
     if not spec.geofence.contains(sd + np.array([0, 0, cable_length_m]), 0.1):
         reasons.append("set-down point (with the vehicle above it) is outside the geofence")

@@ -34,6 +34,7 @@ import asyncio
 import inspect
 import logging
 import math
+import os
 import signal
 import sys
 import time
@@ -44,12 +45,13 @@ import numpy as np
 
 from app.core.flight_config import FlightConfig
 from app.core.flight import FlightComputer, make_flight_computer
-from app.core import px4_lab
+from app.core import foreign_offboard, preflight_pose, px4_lab
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
 from app.core.validation import check_number
 from app.plumbing.gc_watch import GcPauses, freeze_startup_objects
+from app.plumbing.vehicle_lock import VehicleBusy, VehicleLock
 from app.runtime.loop import FlightLoop, Recorder
 from app.runtime.mavsdk_link import LinkRefused, MavsdkLink
 from app.runtime.mocap_in import MocapIn, MocapInConfig
@@ -178,6 +180,7 @@ class StatusLine:
     mocap_age_ms: float           # age of the newest accepted frame [ms]
     link: str                     # e.g. "armed OFFBOARD in_air" / "lost"
     overruns: int                 # loop ticks that missed their deadline
+    log: str = ""                 # the flight log's trouble ("" when it records), e.g. "STOPPED: disk full"
 
 
 @dataclass(frozen=True)
@@ -233,6 +236,94 @@ def warm_up_kernels(config: FlightConfig) -> None:
                             (0.0, 0.0, 1.0, 0.0, 0.0, 0.0), True, 0.1, 1.0, (0.0,) * 3)
 
 
+#: How long [s] the pre-flight watches PX4's setpoint echoes for another offboard source (PX4
+#: streams ATTITUDE_TARGET at 10 Hz on an onboard link, 2 Hz on a normal one: 3 echoes at the least).
+FOREIGN_WATCH_S = 1.5
+#: The ATTITUDE_TARGET rate [Hz] asked while the app's idle stream holds PX4 in OFFBOARD: at
+#: PX4's default 10 Hz the sampled echo may show the app's setpoint every time when the other
+#: stream's period is locked to the app's 20 Hz; at 250 Hz each setpoint is seen.
+ECHO_WATCH_HZ = 250.0
+
+
+class _EchoLog:
+    """PX4's setpoint echoes (ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) as heard, with the
+    vehicle's mode and armed state then (:class:`app.core.foreign_offboard.Echo`), the newest
+    :attr:`MAX`; filled in MAVSDK's thread through MavlinkDirect."""
+
+    MAX = 4000
+
+    def __init__(self):
+        self.t0: float | None = None
+        self._items: list = []
+        self._direct = None
+
+    def start(self, link) -> None:
+        import json
+
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect
+
+        def on_msg(msg, _ud):
+            try:
+                d = json.loads(msg.fields_json)
+                if msg.message_name == foreign_offboard.ATTITUDE_TARGET:
+                    rates = (float(d["body_roll_rate"]), float(d["body_pitch_rate"]), float(d["body_yaw_rate"]))
+                    mask = int(d.get("type_mask", 0))
+                else:
+                    rates, mask = (math.nan, math.nan, math.nan), 0
+                self._items.append(foreign_offboard.Echo(time.monotonic(), msg.message_name, link.info.flight_mode,
+                                                         link.status().armed, rates, mask))
+                if len(self._items) > 2 * self.MAX:
+                    del self._items[:self.MAX]
+            except (ValueError, KeyError, TypeError):
+                pass
+
+        try:
+            self._direct = MavlinkDirect(link.system._system)
+            self._subs = [self._direct.subscribe_message(name, on_msg)
+                          for name in (foreign_offboard.ATTITUDE_TARGET, foreign_offboard.POSITION_TARGET_LOCAL_NED)]
+            self.t0 = time.monotonic()
+        except Exception as e:  # noqa: BLE001 - then the check says it could not look
+            LOG.info("setpoint echoes not subscribed: %s", e)
+
+    def set_rate(self, link, hz: float | None) -> bool:
+        """Ask the autopilot for ATTITUDE_TARGET at ``hz`` (None: its default rate) with
+        MAV_CMD_SET_MESSAGE_INTERVAL (blocking: run it in a thread); True when accepted. At a
+        high rate PX4 sends one for nearly every setpoint it publishes, so a second stream's
+        setpoints cannot hide between the samples of the default 10 Hz."""
+        import json
+
+        from mavsdk.plugins.mavlink_direct import MavlinkMessage
+
+        if self._direct is None:
+            return False
+        interval_us = 0.0 if hz is None else 1e6 / hz
+        fields = {"target_system": int(link.autopilot_sysid or 1), "target_component": 1, "command": 511,
+                  "confirmation": 0, "param1": 83.0, "param2": interval_us, "param3": 0.0, "param4": 0.0,
+                  "param5": 0.0, "param6": 0.0, "param7": 0.0}
+        try:
+            ack = self._direct.send_command(MavlinkMessage(message_name="COMMAND_LONG",
+                                                           fields_json=json.dumps(fields)))
+            return int(json.loads(ack.fields_json).get("result", -1)) == 0
+        except Exception as e:  # noqa: BLE001 - the default rate then: still looked at
+            LOG.info("ATTITUDE_TARGET rate not set: %s", e)
+            return False
+
+    def stop(self) -> None:
+        """No more recording (the pre-flight is over); idempotent."""
+        subs, self._subs = getattr(self, "_subs", []), []
+        for h in subs:
+            try:
+                self._direct.unsubscribe_message(h)
+            except Exception:  # noqa: BLE001 - the plugin went with MAVSDK
+                pass
+
+    def echoes(self) -> list:
+        return list(self._items)
+
+    def count(self) -> int:
+        return len(self._items)
+
+
 class FlightApp:
     """See the module docstring. One instance flies one mission.
 
@@ -270,6 +361,10 @@ class FlightApp:
         self._tasks: list[asyncio.Task] = []
         self._pending_interrupts = 0
         self._closed = False
+        self.vehicle_lock: VehicleLock | None = None
+        self._echoes = _EchoLog()
+        self._offboard_since: float | None = None  # when the app's idle stream had PX4 in OFFBOARD
+        self._echo_fast = False  # ATTITUDE_TARGET asked at ECHO_WATCH_HZ (set back before the flight)
 
     async def __aenter__(self) -> "FlightApp":
         return self
@@ -289,6 +384,14 @@ class FlightApp:
         rt = self.runtime
         rows: list[tuple[str, str, bool]] = []
         reasons: list[str] = []
+        # one app per vehicle: before anything else (nothing is sent to a vehicle another app holds)
+        busy = self._take_vehicle_lock()
+        if busy is not None:
+            rows.append(("vehicle lock", busy, False))
+            reasons.append(busy)
+            self.report = PreflightReport(tuple(rows), tuple(reasons))
+            self._event("preflight", "refused: " + busy, "error")
+            return self.report
         self.computer = make_flight_computer(self.mission, self.config)
         # The slung-load law is a numba kernel compiled (or loaded from the disk cache) on its
         # first call, which would take a tick of 0.1-10 s at the hand-over: call it here once.
@@ -304,6 +407,7 @@ class FlightApp:
             await self.link.connect(rt.connect_timeout_s)
             rows.append(("link", f"{self.mavlink_url}, autopilot {self.link.autopilot_version}, MAVLink system id "
                                  f"{self.link.autopilot_sysid}", True))
+            self._echoes.start(self.link)  # PX4's setpoint echoes, from before the app sends any
         except LinkRefused as e:
             rows.append(("link", str(e), False))
             reasons.append(str(e))
@@ -323,9 +427,12 @@ class FlightApp:
             await asyncio.sleep(0.05)
         n0 = self.mocap.stats().accepted
         ages = []
+        frames = []  # the bodies' poses over this second: the at-rest check
         for _ in range(20):
             await asyncio.sleep(0.05)
             ages.append(self.mocap.newest_age_s(time.monotonic_ns()))
+            if self.mocap.last_frame is not None:
+                frames.append(self.mocap.last_frame)
         rate = self.mocap.stats().accepted - n0
         #: capture -> app latency [ms]: the youngest the newest frame was (sampled at 20 Hz)
         self.mocap_latency_ms = min(ages) * 1e3 if ages and math.isfinite(min(ages)) else math.nan
@@ -347,11 +454,15 @@ class FlightApp:
                                            "NOT tracked" if b is not None else "not in the frames"), ok))
             if not ok:
                 reasons.append(f"mocap: {role} not tracked")
-        await self._px4_checks(rows, reasons, f)
+        # another program streaming offboard setpoints: looked at before the app sends any
+        foreign = await self._foreign_offboard_before(rows, reasons)
+        if foreign is None:
+            await self._px4_checks(rows, reasons, f)
         i = self.link.info
         rows.append(("battery", f"{i.battery_v:.2f} V, {i.battery_pct:.0f} %" if math.isfinite(i.battery_v) else "unknown",
                      True))
-        prow = await self.link.ensure_params(rt.offboard_loss_timeout_s, rt.offboard_loss_action, rt.set_params)
+        prow = [] if foreign is not None else \
+            await self.link.ensure_params(rt.offboard_loss_timeout_s, rt.offboard_loss_action, rt.set_params)
         if rt.offboard_loss_action == 5 and self.link.ekf_flags is not None \
                 and not px4_lab.EkfSolution(self.link.ekf_flags).global_position:
             # Hold needs a global position (mode_requirements.cpp): PX4's failsafe falls back to Land
@@ -366,9 +477,20 @@ class FlightApp:
             rows.append(("geofence", f"{fence.min_m} .. {fence.max_m} m, bodies inside: {inside}", inside))
             if not inside:
                 reasons.append("a tracked body is outside the mission's geofence")
+        # the mocap pose on its own: level, at rest, z up (app.core.preflight_pose)
+        for r in self._pose_rows(frames):
+            rows.append((r.item, r.value, r.ok))
+            if not r.ok:
+                reasons.append(r.reason)
+        # one mocap publisher on the prefix, over the whole pre-flight (mocap_in: SourceTracker)
+        conflict = self.mocap.conflict
+        rows.append(("mocap sources", self.mocap.sources_summary(), conflict is None))
+        if conflict is not None:
+            reasons.append(conflict)
         fail = self.computer.preflight_failures
         rows.append(("mission", "feasible" if not fail else "; ".join(fail), not fail))
         reasons.extend(fail)
+        self._echoes.stop()
         self.report = PreflightReport(tuple(rows), tuple(reasons))
         self._event("preflight", "ok" if self.report.ok else "refused: " + "; ".join(reasons),
                     "info" if self.report.ok else "error")
@@ -413,6 +535,11 @@ class FlightApp:
             await asyncio.sleep(0.3)
             text = await link.enter_offboard_disarmed()
             ok = text is None
+            if ok:
+                # every setpoint PX4 now publishes must be the app's: watch them at a high rate
+                aloop = asyncio.get_running_loop()
+                self._echo_fast = await aloop.run_in_executor(None, self._echoes.set_rate, link, ECHO_WATCH_HZ)
+                self._offboard_since = time.monotonic()
             rows.append(("px4: mode", (f"OFFBOARD (was {was}; disarmed, idle setpoints stream) so that PX4's arming "
                                        "checks are those of the mode the app arms in") if ok else
                          f"{was}; switching to OFFBOARD refused: {text}", ok))
@@ -480,6 +607,121 @@ class FlightApp:
         rows.append(("armable", "yes (PX4's arming checks pass)" if armable else f"no: {why}", armable))
         if not armable:
             reasons.append(f"PX4 would not arm: {why}")
+        await self._foreign_offboard_after(rows, reasons)
+
+    # ------------------------------------------------------------------ pre-flight helpers
+    def _take_vehicle_lock(self) -> str | None:
+        """Take this vehicle's lock (:mod:`app.plumbing.vehicle_lock`: the MAVLink link and the
+        system id flown), held until :meth:`close`; the refusal naming the holder when another
+        process holds it."""
+        lock = VehicleLock(self.mavlink_url, self.runtime.autopilot_sysid)
+        try:
+            self.vehicle_lock = lock.acquire()
+        except VehicleBusy as e:
+            return str(e)
+        except OSError as e:  # the lock folder is not usable: say so, fly nothing
+            return (f"the vehicle lock {lock.path} cannot be taken ({e.strerror or e}): set SLUNG_LOCK_DIR to a "
+                    "writable folder; slung fly sent the vehicle nothing")
+        self._event("preflight", f"vehicle lock {lock.path} taken (pid {os.getpid()})")
+        return None
+
+    async def _other_systems(self) -> list:
+        """The MAVLink systems on the link besides the autopilot, with their component ids."""
+        out = []
+        try:
+            for s in await self.link.mavsdk.get_systems():
+                sid = int(await s.get_system_id())
+                if sid != self.link.autopilot_sysid:
+                    try:
+                        comps = tuple(int(c) for c in await s.component_ids())
+                    except Exception:  # noqa: BLE001 - informative only
+                        comps = ()
+                    out.append(foreign_offboard.OtherSystem(sid, comps))
+        except Exception:  # noqa: BLE001 - informative only
+            pass
+        return out
+
+    async def _foreign_offboard_before(self, rows: list, reasons: list) -> str | None:
+        """Before the app's own setpoints: PX4 in OFFBOARD echoing setpoints means another
+        program streams them (:func:`app.core.foreign_offboard.foreign_before_stream`). Looks
+        for at least :data:`FOREIGN_WATCH_S` from the connection (the wait is mostly the mocap
+        second already spent); the refusal, or None."""
+        log = self._echoes
+        if log.t0 is None:
+            rows.append(("px4: offboard source", "setpoint echoes not subscribed: not checked", True))
+            return None
+        left = log.t0 + FOREIGN_WATCH_S - time.monotonic()
+        if left > 0:
+            await asyncio.sleep(left)
+        t1 = time.monotonic()
+        mode = self.link.info.flight_mode
+        # echoes heard before MAVSDK decoded the first HEARTBEAT: of the mode PX4 reports now
+        echoes = [replace(e, mode=mode) if e.mode == "UNKNOWN" else e for e in log.echoes()]
+        why = foreign_offboard.foreign_before_stream(echoes, log.t0, t1, await self._other_systems())
+        if why is None:
+            rows.append(("px4: offboard source", f"no other offboard stream ({mode}, {log.count()} setpoint echoes in "
+                                                 f"{t1 - log.t0:.1f} s before the app's own)", True))
+            return None
+        rows.append(("px4: offboard source", why, False))
+        reasons.append(why)
+        self._event("preflight", "refused: " + why, "error")
+        return why
+
+    async def _foreign_offboard_after(self, rows: list, reasons: list) -> None:
+        """With the app's idle stream holding PX4 in OFFBOARD (disarmed): every setpoint PX4
+        echoes must be the app's (:func:`app.core.foreign_offboard.foreign_after_stream`)."""
+        t0, log = self._offboard_since, self._echoes
+        if t0 is None or log.t0 is None:
+            return
+        left = t0 + FOREIGN_WATCH_S - time.monotonic()
+        if left > 0:
+            await asyncio.sleep(left)
+        t1 = time.monotonic()
+        if self._echo_fast:  # back to PX4's default rate before the flight
+            self._echo_fast = not await asyncio.get_running_loop().run_in_executor(None, self._echoes.set_rate,
+                                                                                   self.link, None)
+        # (the first echoes after the mode change may still be of the setpoint before it)
+        why = foreign_offboard.foreign_after_stream(log.echoes(), t0 + 0.2, t1, (0.0, 0.0, 0.0),
+                                                    await self._other_systems())
+        n = sum(1 for e in log.echoes() if t0 + 0.2 <= e.t_s <= t1)
+        rows.append(("px4: offboard echo", why if why is not None else
+                     f"{n} setpoint echoes in {t1 - t0 - 0.2:.1f} s, all the app's idle setpoint", why is None))
+        if why is not None:
+            reasons.append(why)
+            self._event("preflight", "refused: " + why, "error")
+
+    def _pose_rows(self, frames) -> list:
+        """The mocap pose on its own (:mod:`app.core.preflight_pose`) from the frames of the
+        mocap second: a floor start level and at rest, and both starts z up and consistent with
+        the configured cable."""
+        if not frames:
+            return []
+        bare = not self.config.has_load
+        newest = frames[-1]
+        veh, load = newest.body(ROLE_VEHICLE), None if bare else newest.body(ROLE_LOAD)
+        vpos = veh.pos_world_m if veh is not None and veh.tracked else None
+        lpos = load.pos_world_m if load is not None and load.tracked else None
+        out = []
+        start = self.mission.start
+        if veh is not None and veh.tracked:
+            if start == "floor":
+                out.append(preflight_pose.level_row(veh.quat_wxyz))
+            else:
+                out.append(preflight_pose.up_axis_row(veh.quat_wxyz))
+        if start == "floor":
+            for role, b in ((ROLE_VEHICLE, veh), (ROLE_LOAD, load)):
+                if b is None or not b.tracked:
+                    continue
+                samples = []
+                for fr in frames:
+                    x = fr.body(role)
+                    if x is not None and x.tracked:
+                        samples.append((fr.capture_time_us * 1e-6, x.pos_world_m))
+                out.append(preflight_pose.rest_row(role, samples))
+        out += preflight_pose.placement_rows(start, self.mission.floor_z_m,
+                                             None if bare else self.config.system.cable_length_m,
+                                             self.config.cable_tolerance_frac, vpos, lpos)
+        return out
 
     # ------------------------------------------------------------------ fly
     async def fly(self) -> FlightOutcome:
@@ -540,6 +782,10 @@ class FlightApp:
             # the supervisor's, which keeps running and lands)
             paused_s, last_iter_ns = (now_ns - last_iter_ns) * 1e-9, now_ns
             self._tell_model_checks(told)
+            self._tell_log_problem(told, t_start_ns)
+            if self.mocap.conflict is not None and sup.took_over is None:
+                # a second mocap publisher (or a replay) on the prefix: land on the frames taken
+                sup._take_over(self.mocap.conflict, "land")
             if stopped is None and was_armed and paused_s >= 0.8 * rt.offboard_loss_timeout_s:
                 stopped = (f"the app's process stopped for {paused_s:.2f} s at t = "
                            f"{(now_ns - t_start_ns) * 1e-9 - paused_s:.1f} s (stopped, or the computer froze): "
@@ -566,7 +812,7 @@ class FlightApp:
             phase = cmd.phase if cmd is not None else Phase.PREFLIGHT
             was_armed = was_armed or s.armed
             if phase == Phase.REFUSED:
-                outcome = (2, f"refused before arming: {cmd.reason}")
+                outcome = (2, f"refused before arming: {self.mocap.conflict or cmd.reason}")
             elif self.link.fatal is not None and not was_armed:
                 outcome = (2, f"refused before arming: {self.link.fatal}")
             elif was_armed and not s.armed:
@@ -609,6 +855,31 @@ class FlightApp:
         if self.recorder is not None:
             self.recorder.telemetry(time.monotonic_ns(), "loop_summary", figures)
         return out
+
+    def _log_problem(self) -> dict | None:
+        """The flight log's disk failure, if the recorder can say (``storage_problem``)."""
+        ask = getattr(self.recorder, "storage_problem", None)
+        return ask() if ask is not None else None
+
+    def _tell_log_problem(self, told: set, t_start_ns: int) -> None:
+        """Say on the console at once when the flight log's disk fails (full, read-only, an I/O
+        error): the recording stops, the flight goes on (a log is not worth a landing), and the
+        summary at the end comes from the flight's own figures."""
+        if "log" in told:
+            return
+        pb = self._log_problem()
+        if pb is None:
+            return
+        told.add("log")
+        when = max(int(pb.get("t_ns") or t_start_ns) - t_start_ns, 0) * 1e-9
+        text = (f"FLIGHT LOG STOPPED: {pb['kind']} at t = {when:.1f} s ({pb['error']})"
+                + (f" in {self.recorder.path.parent}" if getattr(self.recorder, "path", None) else "")
+                + ": the flight goes on unrecorded (Ctrl-C to land); the summary at the end comes from the flight's "
+                  "own figures")
+        if self.on_reason is not None:
+            self.on_reason(text)
+        else:
+            LOG.error(text)
 
     def _tell_model_checks(self, told: set) -> None:
         """Say on the console, once each, what the first seconds of the flight measured against
@@ -683,7 +954,8 @@ class FlightApp:
                               load_err_m=err, tension_n=float(tel.get("tension_est_n", math.nan)),
                               b_hat_n=float(tel.get("b_hat_n", math.nan)), setpoint_rate_hz=(sp - last_sp) / dt,
                               mocap_rate_hz=(n - last_n) / dt, mocap_age_ms=self.mocap.age_s(time.monotonic_ns()) * 1e3,
-                              link=link, overruns=self.loop.schedule.stats.misses if self.loop.schedule else 0)
+                              link=link, overruns=self.loop.schedule.stats.misses if self.loop.schedule else 0,
+                              log=f"STOPPED: {pb['kind']}" if (pb := self._log_problem()) is not None else "")
             last_n, last_sp, last_t = n, sp, now
             self.on_status(line)
 
@@ -720,6 +992,9 @@ class FlightApp:
                 await t
             except BaseException:  # noqa: BLE001 - cancelled, or failed and already reported
                 pass
+        if self._echo_fast and self.link is not None:  # a pre-flight cut short: PX4's default echo rate back
+            await asyncio.get_running_loop().run_in_executor(None, self._echoes.set_rate, self.link, None)
+        self._echoes.stop()
         if self.link is not None:
             await self.link.close()
         if self.mocap is not None:
@@ -729,6 +1004,8 @@ class FlightApp:
                 self.session.close()
             except Exception:  # noqa: BLE001
                 pass
+        if self.vehicle_lock is not None:  # the last: the vehicle is free once nothing of this app talks to it
+            self.vehicle_lock.release()
 
 
 async def run(mission: MissionSpec, config: FlightConfig | None = None, *,

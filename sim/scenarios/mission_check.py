@@ -26,12 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from app.core.feasibility import equilibrium
 from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
 from app.core.bare_flight import bare_system
 from app.core.flight import preflight_report
 from app.core.mission import rest_to_rest
+from app.core.reference_grid import peaks
 from sim.scenarios.loader import Scenario, load_scenario
 
 #: sampling step of the reference peaks [s]
@@ -109,25 +109,10 @@ def reference_peaks(scenario: Scenario, config: FlightConfig, dt_s: float = PEAK
     """Peak speed [m/s], acceleration [m/s^2], tilt of r* [deg], tension [N] and thrust [N]
     of the tracking reference along its equilibrium, and when they occur [s]."""
     m, s = scenario.mission, config.system if config.has_load else bare_system(config)
-    best = {k: (-math.inf, 0.0) for k in ("speed_m_s", "acc_m_s2", "tilt_deg", "tension_n", "thrust_n")}
-    thrust_sum, n = 0.0, 0
-    # every dt_s, or once for a constant reference (a hold): its sample is the same throughout
+    # every dt_s, or once for a constant reference (a hold): its sample is the same throughout;
+    # on arrays, bit for bit the per-sample walk (app.core.reference_grid.peaks)
     ts = [0.0] if getattr(m.reference, "constant", False) else np.arange(0.0, m.track_duration_s + 1e-9, dt_s)
-    for t in ts:
-        r = m.reference.sample(float(t))
-        eq = equilibrium(r, s)
-        vals = {"speed_m_s": float(np.linalg.norm(r.vel_m_s)), "acc_m_s2": float(np.linalg.norm(r.acc_m_s2)),
-                "tilt_deg": math.degrees(eq.tilt_rad), "tension_n": s.load_mass_kg * eq.tension_input,
-                "thrust_n": eq.thrust_n}
-        for k, v in vals.items():
-            if v > best[k][0]:
-                best[k] = (v, float(t))
-        thrust_sum += eq.thrust_n
-        n += 1
-    out = {k: v for k, (v, _) in best.items()}
-    out.update({f"{k}_at_s": t for k, (_, t) in best.items()})
-    out["thrust_mean_n"] = thrust_sum / max(n, 1)
-    return out
+    return peaks(m.reference, ts, s)
 
 
 def mission_problems(scenario: Scenario, config: FlightConfig, _pre=None) -> list[str]:
