@@ -236,3 +236,12 @@ def test_a_pilot_can_switch_to_position_or_land_in_flight_and_position_holds():
     cmd.on_vision(1.2)
     r = cmd.handle_command(1.2, mavlink.MAV_CMD_DO_SET_MODE, (1.0, float(C.MainMode.AUTO), float(C.AutoSubMode.LAND)))
     assert r.result == mavlink.MAV_RESULT_ACCEPTED and cmd.nav == C.NavState.LAND
+
+
+def test_a_few_centimetres_off_may_settle_a_wrong_set_up_may_not():
+    PA = px4_lab.PoseAgreement
+    assert px4_lab.may_settle(PA(0.09, 0.2, 0.5))        # EKF2 rejecting the vision for a while
+    assert not px4_lab.may_settle(PA(0.02, 0.2, 0.5))    # agrees already: nothing to wait for
+    assert not px4_lab.may_settle(PA(0.62, 0.1, 0.3))    # PX4 on another origin (a GNSS one)
+    assert not px4_lab.may_settle(PA(0.05, 0.1, 89.9))   # QTM y up
+    assert not px4_lab.may_settle(PA(0.03, 12.0, 0.3))   # heading from a magnetometer

@@ -54,6 +54,14 @@ POS_AGREE_M = 0.05
 YAW_AGREE_DEG = 3.0
 #: PX4's roll and pitch come from its IMU (gravity): mocap tilt must match it this closely.
 TILT_AGREE_DEG = 3.0
+#: A position disagreement up to this [m], with heading and tilt within their limits, is given
+#: POSE_SETTLE_S [s] to go away before it refuses: EKF2 rejects vision that disagrees with its
+#: own estimate by more than its innovation gate (EKF2_EVP_GATE 5 sigma, sigma at least 1 cm)
+#: and resets to it after 1 s of rejections (ev_pos_control.cpp); a real PX4 SIH was seen 6-10
+#: cm off for several seconds after a landing, then within 3 cm. A wrong axis, frame, origin or
+#: body is far more than this, and refused at once.
+POSE_SETTLE_MAX_POS_M = 0.25
+POSE_SETTLE_S = 8.0
 
 #: A real magnetometer indoors reads the building's steel; GNSS does not reach the lab.
 _MAG_TYPE_NAMES = {0: "automatic", 1: "magnetic heading", 5: "none", 6: "init only"}
@@ -237,6 +245,12 @@ class PoseAgreement:
             out.append(f"PX4's position is {self.pos_err_m:.3f} m from the mocap position (at most "
                        f"{POS_AGREE_M:g} m): EKF2 does not fuse the vision position, or another source feeds it")
         return out
+
+
+def may_settle(ag: "PoseAgreement") -> bool:
+    """A disagreement EKF2 may still remove by itself (see :data:`POSE_SETTLE_MAX_POS_M`)."""
+    return (not ag.ok and ag.pos_err_m <= POSE_SETTLE_MAX_POS_M and abs(ag.yaw_err_deg) <= YAW_AGREE_DEG
+            and ag.tilt_err_deg <= TILT_AGREE_DEG)
 
 
 def pose_agreement(px4_pos_ned_m, px4_q_ned_frd_wxyz, mocap_pos_world_m, mocap_q_world_flu_wxyz) -> PoseAgreement:

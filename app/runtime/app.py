@@ -597,9 +597,22 @@ class FlightApp:
             reasons.append("PX4 sent no local position or attitude (LOCAL_POSITION_NED, ATTITUDE_QUATERNION)")
         else:
             ag = px4_lab.pose_agreement(link.px4_pos_ned_m, link.px4_q_ned_frd, newest.pos_world_m, newest.quat_wxyz)
+            waited = 0.0
+            if px4_lab.may_settle(ag):
+                # a few centimetres off with heading and tilt right: EKF2 still converging on the
+                # vision (after a landing it may reject it for a while, then resets to it)
+                t_w0 = time.monotonic()
+                while not ag.ok and time.monotonic() - t_w0 < px4_lab.POSE_SETTLE_S:
+                    await asyncio.sleep(0.2)
+                    last = self.mocap.last_frame.body(ROLE_VEHICLE) if self.mocap.last_frame is not None else None
+                    if last is not None and last.tracked:
+                        ag = px4_lab.pose_agreement(link.px4_pos_ned_m, link.px4_q_ned_frd, last.pos_world_m,
+                                                    last.quat_wxyz)
+                waited = time.monotonic() - t_w0
             rows.append(("px4: vs mocap", f"position {ag.pos_err_m:.3f} m, heading {ag.yaw_err_deg:+.1f} deg, tilt "
                                           f"{ag.tilt_err_deg:.1f} deg (at most {px4_lab.POS_AGREE_M:g} m, "
-                                          f"{px4_lab.YAW_AGREE_DEG:g} deg, {px4_lab.TILT_AGREE_DEG:g} deg)", ag.ok))
+                                          f"{px4_lab.YAW_AGREE_DEG:g} deg, {px4_lab.TILT_AGREE_DEG:g} deg)"
+                                          + (f"; after {waited:.1f} s of EKF2 settling" if waited > 0.0 else ""), ag.ok))
             reasons.extend(ag.problems())
         # would PX4 arm? its own reasons when not
         armable = await link.wait_armable(min(rt.connect_timeout_s, 10.0))
