@@ -7,6 +7,8 @@
 #                priority (nice 19), so they only take the CPU the real-time ones leave idle;
 #                then, alone on the machine, the one-minute soak (marker `soak`: `slung soak
 #                --minutes 1`, whose timing-drift bound needs an idle machine); all must pass.
+#                The long real-time tests whose behaviour `slung faults` also flies (marker
+#                `extended`) are left out: `make test-extended` runs them.
 #                `pytest -q` alone runs everything serially.
 PYTHON ?= python3
 VENV   := .venv
@@ -15,7 +17,7 @@ STAMP  := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 TEST_WORKERS ?= 2
 
-.PHONY: bench test venv clean
+.PHONY: bench test test-extended venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -37,10 +39,10 @@ bench: $(STAMP)
 
 test: $(STAMP_DEV)
 	@t0=$$(date +%s); simlog=$$(mktemp); \
-	( nice -n 19 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime" $(PYTEST_ARGS) \
+	( nice -n 19 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime and not extended" $(PYTEST_ARGS) \
 	    > $$simlog 2>&1; echo $$? >> $$simlog.rc; date +%s > $$simlog.t ) & simpid=$$!; \
 	echo "== real-time tests, one at a time (simulated-time tests beside them, $(TEST_WORKERS) workers, nice 19)"; \
-	rt=0; $(PY) -m pytest -q -m "realtime and not soak" $(PYTEST_ARGS) || rt=1; \
+	rt=0; $(PY) -m pytest -q -m "realtime and not soak and not extended" $(PYTEST_ARGS) || rt=1; \
 	t1=$$(date +%s); wait $$simpid; t2=$$(date +%s); \
 	echo "== simulated-time tests (done at $$(( $$(cat $$simlog.t) - t0 )) s)"; cat $$simlog; st=$$(cat $$simlog.rc); \
 	rm -f $$simlog $$simlog.rc $$simlog.t; \
@@ -49,6 +51,11 @@ test: $(STAMP_DEV)
 	status=$$( [ $$rt = 0 ] && [ "$$st" = 0 ] && [ $$sk = 0 ] && echo 0 || echo 1); \
 	echo "== make test: real-time part $$((t1 - t0)) s, soak $$((t3 - t2)) s, all done at $$((t3 - t0)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
 	exit $$status
+
+# the long real-time tests whose behaviour the fault campaign also flies (marker `extended`),
+# left out of `make test` to keep it within 10 minutes; one at a time
+test-extended: $(STAMP_DEV)
+	$(PY) -m pytest -q -m extended $(PYTEST_ARGS)
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -300,6 +300,7 @@ def _check_vehicle_tracking(log_path: Path, review_text: str) -> None:
 
 
 @pytest.mark.timeout(300)
+@pytest.mark.extended  # the real-PX4 tier flies the bare vehicle; simulated-time tests here fly this example
 def test_bench_flies_the_bare_example_in_real_time(tmp_path, cli_process):
     # the example as shipped but for its hold, 2 s instead of 8 (what is checked needs no more);
     # `slung bench MISSION` to its end: the command's output, its processes gone, its run folder

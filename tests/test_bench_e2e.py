@@ -146,6 +146,7 @@ def _log(bench: Bench):
 
 
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.extended  # the campaign's mavlink_cut
 def test_offboard_loss_on_the_vehicle_side_lands(bench_factory):
     bench, relay = bench_factory(relay=True)
     app = _fly(bench)
@@ -195,6 +196,7 @@ def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path, cli_
     assert stats["commander"], stats
 
 
+@pytest.mark.extended  # the campaign's app_killed
 def test_kill_9_of_the_app_leaves_a_log_readable_to_within_a_second(bench_factory):
     bench, _ = bench_factory()
     app = _fly(bench)

@@ -240,7 +240,8 @@ def test_cli_list_only_and_bad_names():
 # ---------------------------------------------------------------------------------------------
 @realtime
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("name", campaign.CI_SUBSET)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.extended) if n == "mavlink_loss_10pct" else n
+                                  for n in campaign.CI_SUBSET])
 def test_ci_subset_on_the_bench(name, tmp_path):
     import psutil
 

@@ -20,7 +20,7 @@ from mocap_bridge.publisher import declare_frame_publisher
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
 from sim.bench.rogue_mocap import RogueMocap, main as rogue_main, restamped, shifted
 
-pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90), pytest.mark.extended]  # the campaign's second_mocap_source_*
 _prefixes = itertools.count()
 
 

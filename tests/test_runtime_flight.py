@@ -356,6 +356,7 @@ def test_kill_needs_the_confirmation_code(bench_zenoh, tmp_path):
     assert rec.find("armed", "disarmed"), rec.dump()
 
 
+@pytest.mark.extended  # the campaign's mavlink_cut
 def test_offboard_link_loss_leaves_it_to_the_vehicles_failsafe(bench_status, tmp_path):
     cut = {}
 

@@ -20,7 +20,7 @@ import pytest
 
 from app.flightlog import read_log
 
-pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240)]
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(240), pytest.mark.extended]  # the campaign's log_disk_full
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "sim" / "scenarios" / "examples" / "hover-bare.toml"
