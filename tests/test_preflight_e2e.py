@@ -172,3 +172,7 @@ def test_a_stream_into_a_vehicle_in_hold_is_refused_on_the_echoes_then_flights_w
     assert "OFFBOARD (was OFFBOARD" in out and "no other offboard stream (OFFBOARD" in out, out
     m = re.search(r"offboard echo\s+(\d+) setpoint echoes in ([\d.]+) s, all the app's idle setpoint", out)
     assert m and int(m.group(1)) >= 15 * float(m.group(2)), out  # each of the app's 20 Hz setpoints echoed
+    # the mocap pose on its own: level, at rest, on the floor (app.core.preflight_pose)
+    for row in (r"\blevel\s+tilt \d+\.\d deg \(at most 5\)\s+ok", r"\bvehicle at rest\s+\d+\.\d cm/s over",
+                r"\bvehicle on the floor\s+z \+0\.1\d\d m"):
+        assert re.search(row, out), (row, out)

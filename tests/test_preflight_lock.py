@@ -25,10 +25,10 @@ def lock_folder(tmp_path, monkeypatch):
 
 
 def test_one_link_however_it_is_written():
-    assert link_key("udpin://0.0.0.0:14540") == link_key("udpin://:14540") == link_key("udpin://127.0.0.1:14540") \
-        == link_key("udp://:14540") == "udpin-14540"
-    assert link_key("udpout://localhost:14580") == link_key("udpout://127.0.0.1:14580") == "udpout-127.0.0.1-14580"
-    assert link_key("udpin://0.0.0.0:14541") != link_key("udpin://0.0.0.0:14540")
+    assert link_key("udpin://0.0.0.0:24540") == link_key("udpin://:24540") == link_key("udpin://127.0.0.1:24540") \
+        == link_key("udp://:24540") == "udpin-24540"
+    assert link_key("udpout://localhost:24580") == link_key("udpout://127.0.0.1:24580") == "udpout-127.0.0.1-24580"
+    assert link_key("udpin://0.0.0.0:24541") != link_key("udpin://0.0.0.0:24540")
     assert link_key("tcpout://192.168.1.5:5760") == "tcpout-192.168.1.5-5760"
     # a serial device at any baud rate, through a symlink or not, is the same link
     assert link_key("serial:///dev/ttyUSB0:921600") == link_key("serial:///dev/ttyUSB0:57600")
@@ -62,7 +62,7 @@ def test_a_second_lock_of_the_same_vehicle_is_refused_naming_the_holder(lock_fol
 
 
 def test_system_ids_on_one_link(lock_folder):
-    url = "udpout://10.0.0.2:14550"
+    url = "udpout://10.0.0.2:24550"
     a = VehicleLock(url, 1).acquire()
     b = VehicleLock(url, 2).acquire()  # another vehicle behind the same router: beside it
     try:

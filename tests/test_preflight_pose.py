@@ -96,7 +96,10 @@ def test_hanging_start_placement():
     bad = pp.placement_rows("hanging", 0.0, 0.5, 0.25, (0.0, 0.0, 2.0), (0.0, 0.0, 1.1))
     assert not bad[-1].ok and "correct [flight] cable_length_m" in bad[-1].reason
     below = pp.placement_rows("hanging", 0.0, None, 0.25, (0.0, 0.0, -0.4))
-    assert not below[0].ok and "needs it in the air" in below[0].reason
+    assert not below[0].ok and "needs it hovering" in below[0].reason
+    # a vehicle standing on the floor with the load beside it is no hanging start
+    landed = pp.placement_rows("hanging", 0.0, 0.5, 0.25, (0.0, 0.0, 0.1), (0.3, 0.0, 0.0))
+    assert not landed[0].ok and "with the load hanging off the floor on the 0.5 m cable" in landed[0].reason
     # an untracked body is not judged here (the tracking rows say so)
     assert pp.placement_rows("hanging", 0.0, 0.5, 0.25, (0.0, 0.0, 2.0), (math.nan,) * 3)[-1].item \
         == "mocap: vehicle above the floor"

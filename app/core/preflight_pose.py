@@ -215,10 +215,15 @@ def placement_rows(start: str, floor_z_m: float, cable_length_m: float | None, c
     # hanging: in hover with the load below
     if P is not None:
         h = float(P[2]) - fz
-        ok = h > 0.0
+        # in the air; with a load, high enough to hold it hanging off the floor on the cable
+        need = 0.0 if cable_length_m is None else cable_length_m * (1.0 - cable_tolerance_frac)
+        ok = h > need
         rows.append(PoseRow("mocap: vehicle above the floor", f"z {P[2]:+.3f} m, {h:+.3f} m above the floor", ok,
-                            "" if ok else f"the vehicle is at {h:+.3f} m above the floor: a hanging start needs it in the "
-                                          "air (or say start = \"floor\")" + axes_hint))
+                            "" if ok else
+                            (f"the vehicle is {h:+.3f} m above the floor: a hanging start needs it hovering"
+                             + ("" if cable_length_m is None else
+                                f" with the load hanging off the floor on the {cable_length_m:g} m cable")
+                             + " (or say start = \"floor\")" + axes_hint)))
     if cable_length_m is not None and p is not None and P is not None:
         r = P - p
         dist = float(np.linalg.norm(r))

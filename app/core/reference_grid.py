@@ -77,6 +77,12 @@ def sample_grid(reference, times) -> RefGrid:
     return grid
 
 
+def forget() -> None:
+    """Drop every kept grid (an hour of reference on a 20 ms grid is some 20 MB: a flight that
+    keeps its mission's reference does not keep the checks' grids too)."""
+    _CACHE.clear()
+
+
 def _waypoints(ref: WaypointReference, ts: np.ndarray) -> np.ndarray:
     """:meth:`WaypointReference.sample` at every time of ``ts`` as (N, 15): the same leg
     (``bisect_right`` on the legs' starts), the same dwell and end rules, the same

@@ -178,7 +178,10 @@ def _held(path: Path) -> bool:
 
 
 def _write_holder(fd: int, url: str, sysid: int | None) -> None:
-    cmd = " ".join(os.path.basename(a) if i == 0 else a for i, a in enumerate(sys.argv))[:300]
+    argv = list(sys.argv) or ["?"]
+    # `python -m app.cli fly ...` and the `slung` script are both slung
+    head = "slung" if os.path.basename(argv[0]) in ("slung", "cli.py", "__main__.py") else os.path.basename(argv[0])
+    cmd = " ".join([head, *argv[1:]])[:300]
     text = json.dumps({"pid": os.getpid(), "since": time.strftime("%Y-%m-%d %H:%M:%S"), "command": cmd,
                        "link": url, "sysid": sysid})
     os.ftruncate(fd, 0)

@@ -45,7 +45,7 @@ import numpy as np
 
 from app.core.flight_config import FlightConfig
 from app.core.flight import FlightComputer, make_flight_computer
-from app.core import foreign_offboard, preflight_pose, px4_lab
+from app.core import foreign_offboard, preflight_pose, px4_lab, reference_grid
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
@@ -393,6 +393,7 @@ class FlightApp:
             self._event("preflight", "refused: " + busy, "error")
             return self.report
         self.computer = make_flight_computer(self.mission, self.config)
+        reference_grid.forget()  # the mission checks' sampled grids: not kept through the flight
         # The slung-load law is a numba kernel compiled (or loaded from the disk cache) on its
         # first call, which would take a tick of 0.1-10 s at the hand-over: call it here once.
         await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels, self.config)
