@@ -52,7 +52,8 @@ def test_short_pauses_are_not_noted_and_the_note_list_is_bounded():
 def test_freeze_moves_the_survivors_out_of_later_collections():
     try:
         frozen = freeze_startup_objects()
-        assert frozen == gc.get_freeze_count() > 1000
+        # (a frozen object another thread lets go of since, freed, leaves the permanent generation)
+        assert frozen > 1000 and 0 <= frozen - gc.get_freeze_count() <= 100
         # a full collection now walks only what was made after the freeze
         gp = GcPauses(note_ms=0.0).install()
         try:

@@ -361,7 +361,36 @@ def _small_log_disk(ctx: Ctx) -> None:
     ctx.fly_extra += ["--log-dir", str(d)]
 
 
+#: the other offboard program's MAVLink system and component (not the app's 245/190)
+OTHER_OFFBOARD_SYSID, OTHER_OFFBOARD_COMPID = 77, 191
+
+
+def _other_offboard_sender(set_offboard: bool):
+    """Another program streaming body-rate setpoints (0.3 rad/s roll, thrust 0, 20 Hz) to the
+    vehicle from its own UDP port as MAVLink system 77 / component 191
+    (:mod:`sim.px4.offboard_sender`), started 2 s before the app. ``set_offboard``: it has put
+    the vehicle in OFFBOARD and its heartbeat reaches the app's link (a PX4 forwarding
+    heartbeats): the app sees it before sending anything; otherwise the vehicle stays in Hold and
+    the app sees it on PX4's setpoint echoes once its own idle stream has the vehicle in OFFBOARD."""
+    def prepare(ctx: Ctx) -> None:
+        from sim.px4.offboard_sender import OffboardSender
+
+        m = next(re.search(r"MAVLink udp ([\d.]+):(\d+)", ln) for ln in ctx.bench.sim.lines if "MAVLink udp" in ln)
+        s = OffboardSender((m.group(1), int(m.group(2))), sysid=OTHER_OFFBOARD_SYSID, compid=OTHER_OFFBOARD_COMPID,
+                           rate_hz=20.0, rates_rad_s=(0.3, 0.0, 0.0), set_offboard=set_offboard,
+                           forward_heartbeat_to=("127.0.0.1", ctx.bench.addr.mavlink_port) if set_offboard else None)
+        ctx.marks["offboard_sender"] = s.start()   # stopped by _undo_set_up
+        time.sleep(2.0)
+        ctx.notes.append(f"another offboard program (system {OTHER_OFFBOARD_SYSID}/{OTHER_OFFBOARD_COMPID}) streaming "
+                         f"from udp {s.local_address[1]}" + (", the vehicle put in OFFBOARD" if set_offboard else
+                                                            ", the vehicle left in Hold"))
+    return prepare
+
+
 def _undo_set_up(ctx: Ctx) -> None:
+    sender = ctx.marks.pop("offboard_sender", None)
+    if sender is not None:
+        sender.stop()
     t = ctx.marks.pop("tmpfs", None)
     if t:
         import shutil
@@ -389,6 +418,7 @@ TAKEN = ("the pilot has the vehicle: the app stops its setpoints and sends no co
          "ends not completed naming the takeover")
 #: a ground station's system id may command the bench vehicle (the app's too)
 _GCS_ALLOWED = ("--mavlink-allow-sysid", "245", "--mavlink-allow-sysid", "255")
+_OTHER_ALLOWED = ("--mavlink-allow-sysid", "245", "--mavlink-allow-sysid", str(OTHER_OFFBOARD_SYSID))
 LAND_SAT = ("failsafe: disturbance beyond b_max -> estimator saturated -> HOLD, then land (not completed), "
             "vehicle disarmed on the floor")
 
@@ -528,6 +558,15 @@ FAULTS: list[FaultCase] = [
               + RIDE.format(RIDE_MAX_ERR_M) + "; the log stops early saying so, no traceback",
               lambda ctx: None, prepare=_small_log_disk, log_stops="disk full",
               console_has=(r"FLIGHT LOG STOPPED: disk full", r"log incomplete: disk full after")),
+    # ---- another program streams offboard setpoints: refused before the app sends anything
+    FaultCase("other_offboard_source", "another program streams offboard setpoints (system 77) and has put the "
+              "vehicle in OFFBOARD", "refused", REFUSED.format("the other offboard source and its system id")
+              + "; no setpoint or command sent", None, reason_words=("another program is streaming offboard setpoints",),
+              sim_args=_OTHER_ALLOWED, prepare=_other_offboard_sender(True), console_has=(r"system id 77 component 191",)),
+    FaultCase("other_offboard_into_hold", "another program streams offboard setpoints (system 77) into the vehicle in "
+              "Hold", "refused", REFUSED.format("the other offboard source (PX4's setpoint echoes)"), None,
+              reason_words=("another program is streaming offboard setpoints",), sim_args=_OTHER_ALLOWED,
+              prepare=_other_offboard_sender(False)),
     FaultCase("second_mocap_source_1m", "a second mocap publisher mid-flight: the live frames again with the vehicle "
               "1 m off, its own zenoh id, for 5 s", "failsafe", LAND_SOURCES,
               _rogue_mocap("--mode", "offset", "--offset", "1,0,0", "--duration", "5"),
