@@ -44,7 +44,6 @@ import json
 import math
 import os
 import queue
-import selectors
 import socket
 import threading
 import time
@@ -372,28 +371,8 @@ class MavlinkWitness(UdpRelay):
             self.received.append(Received(t_ns, addr, name, int(hdr.srcSystem), int(hdr.srcComponent), int(hdr.seq),
                                           cmd))
 
-    def _run(self) -> None:
-        # UdpRelay._run with the app -> vehicle datagrams witnessed before they are forwarded
-        sel = selectors.DefaultSelector()
-        sel.register(self.vehicle_side, selectors.EVENT_READ)
-        sel.register(self.app_side, selectors.EVENT_READ)
-        while not self._stop.is_set():
-            for key, _ in sel.select(0.1):
-                try:
-                    data, addr = key.fileobj.recvfrom(65536)
-                except OSError:
-                    continue
-                try:
-                    if key.fileobj is self.vehicle_side:
-                        self.vehicle_addr = addr
-                        if not self._drop(self.cut_down):
-                            self.app_side.sendto(data, self.app_addr)
-                    elif self.vehicle_addr is not None and not self._drop(self.cut_up):
-                        self._witness(data, addr)
-                        self.vehicle_side.sendto(data, self.vehicle_addr)
-                except OSError:
-                    pass
-        sel.close()
+    def _to_vehicle(self, data: bytes, addr) -> None:
+        self._witness(data, addr)
 
 
 def acting_after(received: list[Received], t_ns: int) -> list[Received]:

@@ -61,10 +61,14 @@ class UdpRelay:
                         if not self._drop(self.cut_down):
                             self.app_side.sendto(data, self.app_addr)
                     elif self.vehicle_addr is not None and not self._drop(self.cut_up):
+                        self._to_vehicle(data, addr)
                         self.vehicle_side.sendto(data, self.vehicle_addr)
                 except OSError:
                     pass  # the other end is not there (yet): a radio drops it too
         sel.close()
+
+    def _to_vehicle(self, data: bytes, addr) -> None:
+        """Each app -> vehicle datagram that is forwarded, just before it is (a hook: nothing here)."""
 
     def close(self) -> None:
         self._stop.set()
