@@ -67,6 +67,46 @@ def target(t, rates, mask=128, thrust=0.0):
     return C.AttitudeTarget(t, mask, (1.0, 0.0, 0.0, 0.0), rates, thrust)
 
 
+def _sampled_echoes(arrivals, tick_s=0.004, t_end_s=1.3):
+    """PX4's ATTITUDE_TARGET stream at the watch rate: at each tick the newest setpoint, if
+    one arrived since the last tick. ``arrivals``: (time [s], sender); the echoed senders."""
+    arrivals = sorted(arrivals)
+    out, i, newest = [], 0, None
+    for k in range(1, int(t_end_s / tick_s) + 1):
+        t = k * tick_s
+        fresh = False
+        while i < len(arrivals) and arrivals[i][0] <= t:
+            newest, fresh, i = arrivals[i][1], True, i + 1
+        if fresh:
+            out.append(newest)
+    return out
+
+
+def _app_times(periods, t0=0.0005):
+    t, out = t0, []
+    for p in periods:
+        out.append(t)
+        t += p
+    return out
+
+
+@pytest.mark.parametrize("lead_ms", [0.3, 1.0, 2.5, 3.5])
+def test_a_stream_locked_to_mavsdks_fixed_repeat_shows_only_with_the_jittered_idle_stream(lead_ms):
+    import random
+
+    # another program at 20 Hz whose setpoints arrive lead_ms before each of the app's
+    other = [(0.0005 - lead_ms / 1000.0 + 0.05 * k, "other") for k in range(1, 27)]
+    if lead_ms < 0.5:  # within one tick of MAVSDK's fixed 20 Hz repeat: hidden every time
+        fixed = [(t, "app") for t in _app_times([0.05] * 26)]
+        assert _sampled_echoes(other + fixed).count("other") == 0
+    for seed in range(20):
+        periods = fo.idle_periods(random.Random(seed), 60)
+        assert all(fo.IDLE_PERIOD_S[0] <= p <= fo.IDLE_PERIOD_S[1] < 0.05 for p in periods)
+        seen = _sampled_echoes(other + [(t, "app") for t in _app_times(periods)])
+        assert seen.count("other") >= 10 * fo.MIN_ECHOES, (seed, seen.count("other"))
+        assert seen.count("app") >= 20
+
+
 def test_bench_vehicle_echoes_offboard_setpoints_disarmed_as_px4():
     import numpy as np
 

@@ -46,6 +46,21 @@ RATE_TOL_RAD_S = 1e-3
 #: SET_ATTITUDE_TARGET type_mask of MAVSDK's ``set_attitude_rate`` (attitude ignored): what a
 #: bench vehicle echoes of the app's setpoints; PX4 echoes 0 whatever was sent.
 APP_TYPE_MASK = 128
+#: The periods [s] of the app's idle setpoints while the echoes are watched, drawn at random
+#: within this range. PX4 echoes only the newest setpoint at each tick of its ATTITUDE_TARGET
+#: stream, so another program's setpoint followed within one tick (4 ms at the watch rate) by the
+#: app's is never echoed. MAVSDK's own repeat of the idle setpoint is a fixed 20 Hz: a stream
+#: locked to that phase hides behind it for as long as the two clocks stay together. A random
+#: period puts the app's setpoints at a new phase every time, and staying below MAVSDK's 50 ms
+#: keeps its fixed repeat from firing (``set_attitude_rate`` re-schedules it).
+IDLE_PERIOD_S = (0.020, 0.045)
+
+
+def idle_periods(rng, n: int) -> list[float]:
+    """``n`` idle-setpoint periods [s], uniform in :data:`IDLE_PERIOD_S`, from ``rng``
+    (a :class:`random.Random`)."""
+    lo, hi = IDLE_PERIOD_S
+    return [rng.uniform(lo, hi) for _ in range(int(n))]
 
 
 @dataclass(frozen=True, slots=True)

@@ -35,6 +35,7 @@ import inspect
 import logging
 import math
 import os
+import random
 import signal
 import sys
 import time
@@ -243,6 +244,8 @@ FOREIGN_WATCH_S = 1.5
 #: PX4's default 10 Hz the sampled echo may show the app's setpoint every time when the other
 #: stream's period is locked to the app's 20 Hz; at 250 Hz each setpoint is seen.
 ECHO_WATCH_HZ = 250.0
+#: The longest [s] the idle setpoints go at random periods (ended at the echo verdict before).
+JITTER_MAX_S = 30.0
 
 
 class _EchoLog:
@@ -364,6 +367,7 @@ class FlightApp:
         self.vehicle_lock: VehicleLock | None = None
         self._echoes = _EchoLog()
         self._offboard_since: float | None = None  # when the app's idle stream had PX4 in OFFBOARD
+        self._jitter: asyncio.Task | None = None  # the idle setpoints at random periods (pre-flight)
         self._echo_fast = False  # ATTITUDE_TARGET asked at ECHO_WATCH_HZ (set back before the flight)
 
     async def __aenter__(self) -> "FlightApp":
@@ -541,6 +545,10 @@ class FlightApp:
                 aloop = asyncio.get_running_loop()
                 self._echo_fast = await aloop.run_in_executor(None, self._echoes.set_rate, link, ECHO_WATCH_HZ)
                 self._offboard_since = time.monotonic()
+                # the idle setpoints at random periods while watched (app.core.foreign_offboard),
+                # up to the echo verdict (the pre-flight's PX4 rows may take EKF2's settling time)
+                self._jitter = asyncio.create_task(link.jitter_idle(self._offboard_since + JITTER_MAX_S,
+                                                                    random.Random()))
             rows.append(("px4: mode", (f"OFFBOARD (was {was}; disarmed, idle setpoints stream) so that PX4's arming "
                                        "checks are those of the mode the app arms in") if ok else
                          f"{was}; switching to OFFBOARD refused: {text}", ok))
@@ -681,6 +689,12 @@ class FlightApp:
         self._event("preflight", "refused: " + why, "error")
         return why
 
+    def _stop_jitter(self) -> None:
+        """The jittered idle setpoints end (MAVSDK's fixed repeat goes on); idempotent."""
+        task, self._jitter = self._jitter, None
+        if task is not None:
+            task.cancel()
+
     async def _foreign_offboard_after(self, rows: list, reasons: list) -> None:
         """With the app's idle stream holding PX4 in OFFBOARD (disarmed): every setpoint PX4
         echoes must be the app's (:func:`app.core.foreign_offboard.foreign_after_stream`)."""
@@ -691,6 +705,7 @@ class FlightApp:
         if left > 0:
             await asyncio.sleep(left)
         t1 = time.monotonic()
+        self._stop_jitter()
         if self._echo_fast:  # back to PX4's default rate before the flight
             self._echo_fast = not await asyncio.get_running_loop().run_in_executor(None, self._echoes.set_rate,
                                                                                    self.link, None)
@@ -999,6 +1014,7 @@ class FlightApp:
         self._closed = True
         if self.loop is not None:
             self.loop.stop()
+        self._stop_jitter()
         for t in self._tasks:
             t.cancel()
         for t in self._tasks:

@@ -723,6 +723,33 @@ class MavsdkLink:
         self.keepalive = True
         self._event("offboard", "idle setpoint stream started (PX4's OFFBOARD needs the offboard signal)")
 
+    async def jitter_idle(self, until_s: float, rng) -> int:
+        """While the pre-flight watches PX4's echoes (until ``time.monotonic()`` reaches
+        ``until_s``, or cancelled): send the idle setpoint again after each period of
+        :func:`app.core.foreign_offboard.idle_periods`, so that another program's stream cannot
+        stay hidden behind MAVSDK's fixed 20 Hz repeat. MAVSDK's repeat takes over again after
+        the last one. The number sent."""
+        from mavsdk.plugins.offboard import AttitudeRate
+
+        from app.core.foreign_offboard import idle_periods
+
+        def idle() -> bool:  # never between the flight's own setpoints
+            return (self.keepalive and self._sp.item is None and not self.counters.first_send_ns
+                    and time.monotonic() < until_s)
+
+        n = 0
+        while idle():
+            for period in idle_periods(rng, 64):
+                await asyncio.sleep(period)
+                if not idle():
+                    return n
+                with self._send_lock:
+                    if self._offboard_sync is None or self._sp.item is not None or self.counters.first_send_ns:
+                        return n
+                    self._offboard_sync.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))
+                n += 1
+        return n
+
     async def enter_offboard_disarmed(self, timeout_s: float = 3.0) -> str | None:
         """Disarmed, with :meth:`start_keepalive` streaming: ask for OFFBOARD and wait until
         PX4 reports it. None when in OFFBOARD, else PX4's reason."""
