@@ -8,6 +8,11 @@ configuration. A run succeeds when it completes within ``--max-rms-m`` and
 reason and drawn values, writes them with ``--json FILE``; a progress bar runs on stderr.
 ``--cluster tcp://HOST:PORT`` runs them on an existing Dask distributed scheduler and its
 workers instead of local processes. Exit code 0 when every run succeeded.
+
+``--vehicles SCENARIO...``: the campaign over vehicles (:mod:`sim.scenarios.vehicle_campaign`):
+the vehicle drawn as labs' vehicles differ, the same draws flown by each of ``--controllers``,
+each run's outcome success / safe refusal / failure / unsafe, and the verdict per scenario
+(exit code 0 when every scenario meets it).
 """
 
 from __future__ import annotations
@@ -20,7 +25,8 @@ from app.plumbing.jsonsafe import write_json
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("scenario", help="built-in scenario name or path to a .toml file")
+    parser.add_argument("scenario", nargs="+", help="built-in scenario name or path to a .toml file (several with "
+                        "--vehicles)")
     parser.add_argument("--runs", type=int, default=None, help="number of random runs (default: [montecarlo] runs, else 20)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the summary (with every run) to FILE")
     parser.add_argument("--seed", type=int, default=None, help="base seed; run i uses seed + i (default: [montecarlo] seed, else 0)")
@@ -30,8 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit per run [s]")
     parser.add_argument("--range", action="append", default=[], metavar="KEY=RANGE", dest="ranges",
-                        help="draw KEY uniformly: xLO:HI times what [flight] believes, or LO:HI added to it "
-                             "(e.g. load.mass_kg=x0.7:1.3, disturbance.thrust_bias_n=0:0.25); repeatable")
+                        help="draw KEY uniformly: xLO:HI times what [flight] believes, LO:HI added to it, or =LO:HI "
+                             "the values themselves (e.g. load.mass_kg=x0.7:1.3, disturbance.thrust_bias_n=0:0.25, "
+                             "mocap.latency_s==0.005:0.03); repeatable")
     parser.add_argument("--max-rms-m", type=float, default=None,
                         help="success needs the rms load error <= this [m] (default: [montecarlo], else 0.02)")
     parser.add_argument("--max-swing-deg", type=float, default=None,
@@ -39,6 +46,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cluster", default=None, metavar="ADDRESS",
                         help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of local processes")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--vehicles", action="store_true",
+                        help="the campaign over vehicles: draw the vehicle as labs differ (rate-loop gains, motor "
+                             "time constants, mocap latency and rate, mass, thrust curve, drag, gyro noise, a load "
+                             "occlusion) and fly the same draws with every --controllers; see "
+                             "sim.scenarios.vehicle_campaign")
+    parser.add_argument("--controllers", default="slung,baseline,shaped", metavar="LIST",
+                        help="with --vehicles: the controllers flown on the same draws (default slung,baseline,shaped)")
 
 
 def _fmt_drawn(d) -> str:
@@ -51,9 +65,15 @@ def run(args) -> int:
     from sim.scenarios.montecarlo import run_montecarlo
     from sim.scenarios.loader import parse_range_flag
 
+    if args.vehicles:
+        return _run_vehicles(args)
+    if len(args.scenario) != 1:
+        print(f"slung montecarlo: one scenario at a time ({len(args.scenario)} given); several only with --vehicles",
+              file=sys.stderr)
+        return 2
     try:
         ranges = [parse_range_flag(t) for t in args.ranges]
-        s = run_montecarlo(args.scenario, args.runs, args.controller, args.seed, args.jobs, args.duration,
+        s = run_montecarlo(args.scenario[0], args.runs, args.controller, args.seed, args.jobs, args.duration,
                            progress=not args.no_progress, cluster=args.cluster, ranges=ranges,
                            max_rms_m=args.max_rms_m, max_swing_deg=args.max_swing_deg)
     except ValueError as e:
@@ -76,3 +96,23 @@ def run(args) -> int:
     print(f"  wall time {s['wall_time_s']:.1f} s")
     write_json(args.json, s)
     return 0 if s["success_rate"] == 1.0 else 1
+
+
+def _run_vehicles(args) -> int:
+    from sim.scenarios.loader import parse_range_flag
+    from sim.scenarios.vehicle_campaign import report_lines, run_vehicle_campaign
+
+    try:
+        ranges = [parse_range_flag(t) for t in args.ranges]
+        controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+        s = run_vehicle_campaign(args.scenario, args.runs if args.runs is not None else 100, controllers,
+                                 args.seed if args.seed is not None else 0, args.jobs, args.duration, ranges,
+                                 progress=not args.no_progress, cluster=args.cluster, max_rms_m=args.max_rms_m,
+                                 max_swing_deg=args.max_swing_deg)
+    except ValueError as e:
+        print(f"slung montecarlo: {e}", file=sys.stderr)
+        return 2
+    for line in report_lines(s):
+        print(line)
+    write_json(args.json, s)
+    return 0 if s["ok"] else 1

@@ -119,7 +119,19 @@ MC_MAX_SWING_DEG = 10.0
 #: Quantities a Monte Carlo range may draw besides every scalar of the plant's tables
 #: (``load.mass_kg`` ...): the mean wind's horizontal speed (its heading is drawn uniformly)
 #: and the initial swing of a hanging start.
-MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg"}
+MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg", "rate_loop.gain_scale", "rotors.tau_scale",
+                   "mocap.load_occlusion_s"}
+#: The campaign over vehicles (``slung montecarlo --vehicles``): how labs' vehicles and set-ups
+#: differ from the one the flight code is configured for. Rate-loop gains (P, I, D, FF of every
+#: axis) x0.5-1.5 (another airframe's tune), motor time constants x0.5-2.5, mocap latency
+#: 5-30 ms and rate 100-300 Hz, vehicle mass and the motors' thrust curve +-15 % against the
+#: configuration, vehicle drag 0.05-1.0 N s/m, gyro noise up to 0.01 rad/s, and one occlusion
+#: of the load of up to 0.5 s during the tracking.
+MC_VEHICLE_RANGES = (("mocap.latency_s", "=0.005:0.030"), ("mocap.load_occlusion_s", "0:0.5"),
+                     ("mocap.rate_hz", "=100:300"), ("rate_loop.gain_scale", "x0.5:1.5"),
+                     ("rate_loop.gyro_noise_rad_s", "=0:0.01"), ("rotors.tau_scale", "x0.5:2.5"),
+                     ("rotors.thrust_max_n", "x0.85:1.15"), ("vehicle.linear_drag_n_s_m", "=0.05:1.0"),
+                     ("vehicle.mass_kg", "x0.85:1.15"))
 #: The ranges of a campaign with neither ``[montecarlo.ranges]`` nor ``--range``: the goal's
 #: robustness ranges, relative to ``[flight]`` (b relative to the flight code's b = 0).
 MC_DEFAULT_RANGES = (("load.mass_kg", "x0.7:1.3"), ("load.cable_length_m", "x0.8:1.2"),
@@ -341,10 +353,12 @@ class MonteCarloRange:
     lo: float
     hi: float
     factor: bool
+    #: drawn as is (``"=LO:HI"``), whatever the reference
+    absolute: bool = False
 
     @property
     def text(self) -> str:
-        return f"{'x' if self.factor else ''}{self.lo:g}:{self.hi:g}"
+        return f"{'x' if self.factor else '=' if self.absolute else ''}{self.lo:g}:{self.hi:g}"
 
 
 @dataclass(frozen=True)
@@ -369,29 +383,30 @@ def _range_keys() -> set[str]:
 
 
 def parse_range(key: str, text, where: str = "range") -> MonteCarloRange:
-    """``("load.mass_kg", "x0.7:1.3")`` -> a factor range; ``"0:0.25"`` -> an offset range.
-    ValueError naming ``where`` and what is wrong."""
+    """``("load.mass_kg", "x0.7:1.3")`` -> a factor range; ``"0:0.25"`` -> an offset range;
+    ``"=0.005:0.03"`` -> the values themselves. ValueError naming ``where`` and what is wrong."""
     known = _range_keys()
     if key not in known:
         raise ValueError(f"{where}: unknown quantity {key!r} (a plant scalar such as load.mass_kg, "
                          f"load.cable_length_m, vehicle.mass_kg, disturbance.thrust_bias_n, wind.gust_sigma_m_s, "
                          f"or {', '.join(sorted(MC_SPECIAL_KEYS))})")
+    forms = "\"xLO:HI\" (factors), \"LO:HI\" (offsets) or \"=LO:HI\" (the values)"
     if not isinstance(text, str):
-        raise ValueError(f"{where}: {key} must be a string \"xLO:HI\" (factors) or \"LO:HI\" (offsets), got {text!r}")
+        raise ValueError(f"{where}: {key} must be a string {forms}, got {text!r}")
     t = text.strip()
-    factor = t.startswith("x")
-    parts = (t[1:] if factor else t).split(":")
+    factor, absolute = t.startswith("x"), t.startswith("=")
+    parts = (t[1:] if factor or absolute else t).split(":")
     try:
         if len(parts) != 2:
             raise ValueError
         lo, hi = float(parts[0]), float(parts[1])
     except ValueError:
-        raise ValueError(f"{where}: {key} = {text!r} is not \"xLO:HI\" (factors) or \"LO:HI\" (offsets)") from None
+        raise ValueError(f"{where}: {key} = {text!r} is not {forms}") from None
     if not (math.isfinite(lo) and math.isfinite(hi)) or lo > hi:
         raise ValueError(f"{where}: {key} = {text!r} needs finite LO <= HI")
     if factor and lo < 0.0:
         raise ValueError(f"{where}: {key} = {text!r}: factors must be >= 0")
-    return MonteCarloRange(key, lo, hi, factor)
+    return MonteCarloRange(key, lo, hi, factor, absolute)
 
 
 def parse_range_flag(text: str) -> MonteCarloRange:

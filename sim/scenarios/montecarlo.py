@@ -13,13 +13,17 @@ The question a campaign asks is stated in the scenario's ``[montecarlo]`` table 
     disturbance.thrust_bias_n = "0:0.25" # an offset from what the flight code assumes (b = 0)
 
 Each range draws its quantity uniformly, ``"xLO:HI"`` as ``reference * U(LO, HI)``, ``"LO:HI"``
-as ``reference + U(LO, HI)``. The *reference* is what the flight code believes
+as ``reference + U(LO, HI)``, ``"=LO:HI"`` as ``U(LO, HI)`` itself. The *reference* is what the flight code believes
 (:func:`reference_value`): ``vehicle.mass_kg``, ``load.mass_kg``, ``load.cable_length_m``,
 ``vehicle.linear_drag_n_s_m`` and ``load.linear_drag_n_s_m`` are relative to ``[flight]``;
 ``disturbance.thrust_bias_n`` / ``drift_n_per_s``, ``wind.speed_m_s`` (horizontal mean wind,
 heading uniform), ``wind.gust_sigma_m_s`` and ``scenario.initial_swing_deg`` to 0 (the flight
 code assumes none); any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
-value. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
+value. Group factors on the plant's own values (reference 1): ``rate_loop.gain_scale`` (P, I, D
+and FF of every rate-loop axis) and ``rotors.tau_scale`` (both motor time constants);
+``mocap.load_occlusion_s`` adds one occlusion of the load of that length, starting at a time
+drawn over the mission's tracking (``mocap.load_occlusion_start_s`` in the drawn values). The
+campaign over vehicles (:mod:`sim.scenarios.vehicle_campaign`) draws these. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
 cable +-20 %, b in [0, 0.25] N). Quantities not drawn keep the scenario's plant values.
 
 Run ``i`` draws from ``numpy.random.default_rng(seed + i)``, the ranges in key order, so a run
@@ -76,7 +80,14 @@ FLIGHT_REFERENCE = {
 }
 #: quantities the flight code assumes to be zero (it estimates b, it does not know the wind)
 ZERO_REFERENCE = {"disturbance.thrust_bias_n", "disturbance.drift_n_per_s", "wind.speed_m_s", "wind.gust_sigma_m_s",
-                  "scenario.initial_swing_deg"}
+                  "scenario.initial_swing_deg", "mocap.load_occlusion_s"}
+#: factors on a group of the plant's own values (reference 1: the scenario's plant)
+SCALE_KEYS = {"rate_loop.gain_scale": ("rate_loop", ("p", "i", "d", "ff")),
+              "rotors.tau_scale": ("rotors", ("tau_up_s", "tau_down_s"))}
+#: When the drawn load occlusion starts [s]: uniform over the mission's tracking, which starts
+#: about this long after the run does (take-off, lift-off, settle and hand-over from the floor;
+#: settle and hand-over when hanging).
+OCCLUSION_TRACK_START_S = {"floor": 11.0, "hanging": 3.0}
 #: phases before the flight code flies the law with the load: a stop there is a refusal
 PRE_HANDOVER = {p.value for p in (Phase.PREFLIGHT, Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE, Phase.HANDOVER)}
 
@@ -88,6 +99,9 @@ def reference_value(scenario: Scenario, key: str) -> tuple[float, str]:
         return float(getattr(scenario.flight, f)), f"flight.{f}"
     if key in ZERO_REFERENCE:
         return 0.0, "assumed 0 by the flight code"
+    if key in SCALE_KEYS:
+        sec, names = SCALE_KEYS[key]
+        return 1.0, f"the plant's {sec} {'/'.join(names)}"
     sec, name = key.split(".", 1)
     return float(getattr(getattr(scenario.sim, sec), name)), f"plant {key}"
 
@@ -109,7 +123,7 @@ def resolve_ranges(scenario: Scenario, ranges=None) -> tuple[MonteCarloRange, ..
     out = tuple(table[k] for k in sorted(table))
     for r in out:
         ref, src = reference_value(scenario, r.key)
-        if r.factor and ref == 0.0:
+        if r.factor and ref == 0.0 and not r.absolute:
             raise ValueError(f"range {r.key} = {r.text!r}: a factor of {src} (= 0) draws only 0; give an offset "
                              f"range \"LO:HI\"")
     # both ends must make a plant the simulator takes (a bad range fails here, not in run 37)
@@ -124,21 +138,35 @@ def resolve_ranges(scenario: Scenario, ranges=None) -> tuple[MonteCarloRange, ..
 
 
 def _value(scenario: Scenario, r: MonteCarloRange, u: float) -> float:
+    if r.absolute:
+        return u
     ref, _ = reference_value(scenario, r.key)
     return ref * u if r.factor else ref + u
 
 
-def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0) -> Scenario:
+def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occlusion_start_s: float = 0.0) -> Scenario:
     """A copy of ``scenario`` whose plant (only: the flight code keeps ``[flight]``) has the
-    drawn ``values``; ValueError when they make an impossible plant."""
-    from sim.physics.params import check_liftable
+    drawn ``values``; ValueError when they make an impossible plant. A drawn
+    ``mocap.load_occlusion_s`` adds one occlusion of the load from ``occlusion_start_s``."""
+    from sim.physics.params import Occlusion, check_liftable
 
     sp = scenario.sim
     secs: dict[str, dict] = {}
     swing = scenario.initial_swing_deg
     for key, v in values.items():
         sec, name = key.split(".", 1)
-        if key == "wind.speed_m_s":
+        if key in SCALE_KEYS:
+            sub, names = SCALE_KEYS[key]
+            have = getattr(sp, sub)
+            for n in names:
+                old = getattr(have, n)
+                secs.setdefault(sub, {})[n] = tuple(float(x) * v for x in old) if isinstance(old, tuple) \
+                    else float(old) * v
+        elif key == "mocap.load_occlusion_s":
+            if v > 0.0:
+                secs.setdefault("mocap", {})["occlusions"] = sp.mocap.occlusions + (
+                    Occlusion("load", occlusion_start_s, occlusion_start_s + v),)
+        elif key == "wind.speed_m_s":
             secs.setdefault("wind", {})["mean_m_s"] = (v * math.cos(heading_rad), v * math.sin(heading_rad),
                                                        sp.wind.mean_m_s[2])
         elif key == "scenario.initial_swing_deg":
@@ -163,7 +191,13 @@ def draw(scenario: Scenario, rng: np.random.Generator, ranges=None) -> tuple[Sce
     drawn = dict(vals)
     if "wind.speed_m_s" in vals:
         drawn["wind.heading_rad"] = heading
-    return apply_values(scenario, vals, heading), drawn
+    t_occ = 0.0
+    if "mocap.load_occlusion_s" in vals:
+        t0 = OCCLUSION_TRACK_START_S.get(scenario.mission.start, 3.0)
+        t_occ = t0 + float(rng.uniform(0.0, max(scenario.mission.track_duration_s - vals["mocap.load_occlusion_s"],
+                                                0.0)))
+        drawn["mocap.load_occlusion_start_s"] = t_occ
+    return apply_values(scenario, vals, heading, t_occ), drawn
 
 
 def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, str | None, str | None]:
@@ -374,5 +408,6 @@ def summarize_runs(sc: Scenario, controller, seed, results, wall_s, ranges, boun
         "wall_time_s": wall_s,
         "per_run": [{k: r.get(k) for k in ("run", "controller", "success", "completed", "failure_class", "failure_reason",
                                            "rms_err_m", "max_err_m", "max_swing_deg", "bhat_final_n", "b_true_n",
-                                           "b_effective_n", "failsafe", "drawn")} for r in results],
+                                           "b_effective_n", "failsafe", "crash", "bounds_violation", "drawn")}
+                    for r in results],
     }
