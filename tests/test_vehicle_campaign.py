@@ -45,6 +45,12 @@ def test_scale_keys_scale_the_plants_own_rate_gains_and_motor_time_constants():
     assert out.sim.rate_loop.int_lim == rl.int_lim and out.sim.rate_loop.rate_hz == rl.rate_hz
     assert (out.sim.rotors.tau_up_s, out.sim.rotors.tau_down_s) == pytest.approx((2.4 * ro.tau_up_s, 2.4 * ro.tau_down_s))
     assert out.flight == sc.flight  # the flight code keeps its configuration
+    # a thrust curve off: the motors make 1.15x, the flight code keeps the configured curve
+    from sim.scenarios.runner import flight_config_for
+
+    off = apply_values(sc, {"rotors.thrust_curve_scale": 1.15})
+    assert off.sim.rotors.thrust_max_n == pytest.approx(1.15 * ro.thrust_max_n)
+    assert flight_config_for(off).thrust_model.thrust_max_n == pytest.approx(flight_config_for(sc).thrust_model.thrust_max_n)
     # the reference of a scale is the plant itself: x1 changes nothing
     assert apply_values(sc, {"rate_loop.gain_scale": 1.0}).sim == sc.sim
 

@@ -120,7 +120,7 @@ MC_MAX_SWING_DEG = 10.0
 #: (``load.mass_kg`` ...): the mean wind's horizontal speed (its heading is drawn uniformly)
 #: and the initial swing of a hanging start.
 MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg", "rate_loop.gain_scale", "rotors.tau_scale",
-                   "mocap.load_occlusion_s"}
+                   "rotors.thrust_curve_scale", "mocap.load_occlusion_s"}
 #: The campaign over vehicles (``slung montecarlo --vehicles``): how labs' vehicles and set-ups
 #: differ from the one the flight code is configured for. Rate-loop gains (P, I, D, FF of every
 #: axis) x0.5-1.5 (another airframe's tune), motor time constants x0.5-2.5, mocap latency
@@ -130,7 +130,7 @@ MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg", "rate_loop.ga
 MC_VEHICLE_RANGES = (("mocap.latency_s", "=0.005:0.030"), ("mocap.load_occlusion_s", "0:0.5"),
                      ("mocap.rate_hz", "=100:300"), ("rate_loop.gain_scale", "x0.5:1.5"),
                      ("rate_loop.gyro_noise_rad_s", "=0:0.01"), ("rotors.tau_scale", "x0.5:2.5"),
-                     ("rotors.thrust_max_n", "x0.85:1.15"), ("vehicle.linear_drag_n_s_m", "=0.05:1.0"),
+                     ("rotors.thrust_curve_scale", "x0.85:1.15"), ("vehicle.linear_drag_n_s_m", "=0.05:1.0"),
                      ("vehicle.mass_kg", "x0.85:1.15"))
 #: The ranges of a campaign with neither ``[montecarlo.ranges]`` nor ``--range``: the goal's
 #: robustness ranges, relative to ``[flight]`` (b relative to the flight code's b = 0).

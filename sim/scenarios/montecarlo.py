@@ -20,7 +20,8 @@ as ``reference + U(LO, HI)``, ``"=LO:HI"`` as ``U(LO, HI)`` itself. The *referen
 heading uniform), ``wind.gust_sigma_m_s`` and ``scenario.initial_swing_deg`` to 0 (the flight
 code assumes none); any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
 value. Group factors on the plant's own values (reference 1): ``rate_loop.gain_scale`` (P, I, D
-and FF of every rate-loop axis) and ``rotors.tau_scale`` (both motor time constants);
+and FF of every rate-loop axis), ``rotors.tau_scale`` (both motor time constants) and
+``rotors.thrust_curve_scale`` (the motors make that many times the configured curve's thrust);
 ``mocap.load_occlusion_s`` adds one occlusion of the load of that length, starting at a time
 drawn over the mission's tracking (``mocap.load_occlusion_start_s`` in the drawn values). The
 campaign over vehicles (:mod:`sim.scenarios.vehicle_campaign`) draws these. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
@@ -102,6 +103,8 @@ def reference_value(scenario: Scenario, key: str) -> tuple[float, str]:
     if key in SCALE_KEYS:
         sec, names = SCALE_KEYS[key]
         return 1.0, f"the plant's {sec} {'/'.join(names)}"
+    if key == "rotors.thrust_curve_scale":
+        return 1.0, "the configured thrust curve"
     sec, name = key.split(".", 1)
     return float(getattr(getattr(scenario.sim, sec), name)), f"plant {key}"
 
@@ -145,12 +148,16 @@ def _value(scenario: Scenario, r: MonteCarloRange, u: float) -> float:
 
 
 def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occlusion_start_s: float = 0.0) -> Scenario:
-    """A copy of ``scenario`` whose plant (only: the flight code keeps ``[flight]``) has the
-    drawn ``values``; ValueError when they make an impossible plant. A drawn
+    """A copy of ``scenario`` whose plant (only: the flight code keeps ``[flight]``, but for
+    the thrust curve it is told) has the drawn ``values``; ValueError when they make an
+    impossible plant. ``rotors.thrust_curve_scale`` v: the motors make v times the thrust of
+    the curve the flight code is configured with (the plant's curve times v, the flight code's
+    ``thrust_scale`` over v). A drawn
     ``mocap.load_occlusion_s`` adds one occlusion of the load from ``occlusion_start_s``."""
     from sim.physics.params import Occlusion, check_liftable
 
     sp = scenario.sim
+    flight = scenario.flight
     secs: dict[str, dict] = {}
     swing = scenario.initial_swing_deg
     for key, v in values.items():
@@ -162,6 +169,10 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occ
                 old = getattr(have, n)
                 secs.setdefault(sub, {})[n] = tuple(float(x) * v for x in old) if isinstance(old, tuple) \
                     else float(old) * v
+        elif key == "rotors.thrust_curve_scale":
+            # the motors make v times the thrust of the curve the flight code is configured with
+            secs.setdefault("rotors", {})["thrust_max_n"] = sp.rotors.thrust_max_n * v
+            flight = dataclasses.replace(flight, thrust_scale=flight.thrust_scale / v)
         elif key == "mocap.load_occlusion_s":
             if v > 0.0:
                 secs.setdefault("mocap", {})["occlusions"] = sp.mocap.occlusions + (
@@ -178,7 +189,7 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occ
     except (TypeError, ValueError) as e:
         raise ValueError(str(e)) from None
     check_liftable(sim)
-    return dataclasses.replace(scenario, sim=sim, initial_swing_deg=swing)
+    return dataclasses.replace(scenario, sim=sim, flight=flight, initial_swing_deg=swing)
 
 
 def draw(scenario: Scenario, rng: np.random.Generator, ranges=None) -> tuple[Scenario, dict]:
