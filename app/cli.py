@@ -81,7 +81,8 @@ def _top_help() -> str:
     width = max(len(k) for k in SUBCOMMANDS)
     lines = ["usage: slung COMMAND [options]", "", "commands:"]
     lines += [f"  {name:<{width}}  {text}" for name, text in SUBCOMMANDS.items()]
-    lines += ["", "'slung COMMAND --help' describes a command's options."]
+    lines += ["", "'slung COMMAND --help' describes a command's options; 'slung --version' prints the version "
+              "and commit."]
     return "\n".join(lines)
 
 
@@ -90,6 +91,11 @@ def main(argv: list[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help"):
         print(_top_help())
         return 0 if argv else 2
+    if argv[0] in ("--version", "-V"):
+        from app.plumbing.version import version_line
+
+        print(version_line())
+        return 0
     name, rest = argv[0], argv[1:]
     if name not in SUBCOMMANDS:
         print(f"slung: unknown command {name!r}\n\n{_top_help()}", file=sys.stderr)

@@ -40,3 +40,19 @@ def test_output_path_checks_accept_what_can_be_written_and_create_nothing(tmp_pa
         check_output_dir(nested, "--out")
     with pytest.raises(UsageError, match=r"--stats-json .*out\.json' is a file, not a folder"):
         check_output_file(nested / "deeper" / "s.json", "--stats-json")
+
+
+def test_version_names_the_release_and_the_commit():
+    import importlib.metadata as im
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    out = subprocess.run([sys.executable, "-m", "app.cli", "--version"], capture_output=True, text=True, timeout=60,
+                         cwd=root)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith(f"slung {im.version('slung')} (")
+    if (root / ".git").exists():
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True).stdout
+        assert f"commit {head.strip()[:12]}" in out.stdout
+    else:
+        assert "commit unknown" in out.stdout

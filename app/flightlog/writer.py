@@ -64,13 +64,11 @@ import math
 import os
 import platform
 import re
-import subprocess
 import sys
 import threading
 import time
 import weakref
 from dataclasses import fields, is_dataclass
-from importlib import metadata as _im
 from pathlib import Path
 from typing import IO, Any, Sequence
 
@@ -83,6 +81,7 @@ from mcap.writer import MCAP0_MAGIC, CompressionType, IndexType
 from app.core.phases import SLUNG_PHASES
 from app.core.validation import all_finite
 from app.plumbing.threadname import name_os_thread
+from app.plumbing.version import versions
 from app.flightlog import schemas as S
 from app.flightlog.fast_mcap import FastWriter
 
@@ -161,36 +160,6 @@ def as_data(obj: Any, _depth: int = 0) -> Any:
             **{k: as_data(v, _depth + 1) for k, v in attrs.items() if not k.startswith("_")}}
 
 
-def _dist_version(name: str) -> str | None:
-    try:
-        return _im.version(name)
-    except _im.PackageNotFoundError:
-        return None
-
-
-def _git_commit() -> str | None:
-    root = Path(__file__).resolve().parents[2]
-    if not (root / ".git").exists():
-        return None
-    try:
-        out = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
-                             timeout=5)
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5)
-    except (OSError, subprocess.SubprocessError):
-        return None
-    if out.returncode != 0:
-        return None
-    return out.stdout.strip() + ("-dirty" if dirty.stdout.strip() else "")
-
-
-def versions(autopilot: str | None = None) -> dict:
-    """Versions of this package (and its git commit when run from a checkout), mavsdk, the
-    libraries the log depends on, Python, and the autopilot's reported version (if known)."""
-    return {"slung": _dist_version("slung"), "slung_git": _git_commit(), "mavsdk": _dist_version("mavsdk"),
-            "numpy": _dist_version("numpy"), "mcap": _dist_version("mcap"),
-            "foxglove_sdk": _dist_version("foxglove-sdk"), "python": platform.python_version(),
-            "autopilot": autopilot}
 
 
 def flight_metadata(config: Any = None, mission: Any = None, *, runtime: Any = None, mission_source: Any = None,
