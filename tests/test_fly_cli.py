@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import io
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -215,7 +216,23 @@ def test_an_unwritable_log_folder_is_one_line_exit_2_before_anything_is_sent(tmp
 def test_a_folder_given_as_the_mission_file_is_named_as_a_folder(tmp_path):
     r = subprocess.run([sys.executable, "-m", "app.cli", "fly", "mission", str(tmp_path), "--yes"],
                        capture_output=True, text=True, timeout=60, cwd=REPO)
-    assert r.returncode == 2 and "is a folder, not a mission file" in r.stderr, r.stderr
+    assert r.returncode == 2 and "is a folder, not a .toml file" in r.stderr, r.stderr
+
+
+def test_a_folder_named_like_a_built_in_scenario_does_not_hide_it(tmp_path):
+    (tmp_path / "bench").mkdir()  # what `slung fly --log-dir bench` leaves in the working folder
+    for argv in (["check", "bench"], ["check", "hover"]):
+        (tmp_path / argv[1]).mkdir(exist_ok=True)
+        r = subprocess.run([sys.executable, "-m", "app.cli", *argv], capture_output=True, text=True, timeout=120,
+                           cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(REPO)})
+        assert r.returncode == 0, r.stderr
+    assert "mission bench:" in subprocess.run([sys.executable, "-m", "app.cli", "check", "bench"], capture_output=True,
+                                          text=True, timeout=120, cwd=tmp_path,
+                                          env={**os.environ, "PYTHONPATH": str(REPO)}).stdout
+    # a path to the folder is still a folder
+    r = subprocess.run([sys.executable, "-m", "app.cli", "check", "./bench/"], capture_output=True, text=True,
+                       timeout=60, cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert r.returncode == 2 and "is a folder" in r.stderr, r.stderr
 
 
 def test_bench_refuses_a_bad_fly_arg_before_starting_anything(tmp_path):

@@ -155,25 +155,13 @@ def _positive(value: float, what: str) -> float:
 
 def _read_toml(name_or_path: str, what: str) -> tuple[dict, str]:
     """(parsed table, label) of a TOML file or a built-in scenario name."""
-    from sim.scenarios.loader import SCENARIO_DIR, builtin_names
+    from sim.scenarios.loader import read_toml, scenario_path
 
-    p = Path(name_or_path)
-    if p.suffix != ".toml" and not p.exists():
-        p = SCENARIO_DIR / f"{name_or_path}.toml"
-        if not p.is_file():
-            raise BadInput(f"{what} {name_or_path!r}: no such file or built-in scenario "
-                           f"(built-ins: {', '.join(builtin_names())})")
-    if p.is_dir():
-        raise BadInput(f"{what} {name_or_path!r} is a folder, not a mission file: give a .toml file or a built-in "
-                       "scenario name")
-    if not p.is_file():
-        raise BadInput(f"{what} {name_or_path!r}: no such file")
     try:
-        return tomllib.loads(p.read_text()), p.name
-    except tomllib.TOMLDecodeError as e:
-        raise BadInput(f"{what} {p.name}: not valid TOML: {e}") from None
-    except OSError as e:
-        raise BadInput(f"{what} {name_or_path!r}: {e.strerror}") from None
+        p = scenario_path(name_or_path)
+        return read_toml(p), p.name
+    except ValueError as e:
+        raise BadInput(f"{what}: {e}") from None
 
 
 @dataclass(frozen=True)

@@ -221,21 +221,28 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
-def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
-    """A built-in scenario by name (``paper-circle``) or a TOML file by path."""
+def scenario_path(name_or_path: str | Path) -> Path:
+    """The file of a built-in scenario name (``paper-circle``) or of a path; ValueError naming
+    what is wrong. A built-in name wins over a folder of the same name in the working folder
+    (``slung fly --log-dir bench`` makes one): a folder is never a scenario file."""
     p = Path(name_or_path)
+    builtin = SCENARIO_DIR / f"{name_or_path}.toml"
+    bare = "/" not in str(name_or_path) and p.suffix != ".toml"
+    if bare and builtin.is_file() and (not p.exists() or p.is_dir()):
+        return builtin
     if p.suffix == ".toml" or p.exists():
         if p.is_dir():
-            raise ValueError(f"scenario file {str(p)!r} is a directory, not a .toml file")
+            raise ValueError(f"scenario file {str(p)!r} is a folder, not a .toml file")
         if not p.exists():
             raise ValueError(f"scenario file {str(p)!r} does not exist")
-        label = p.name
-    else:
-        p = SCENARIO_DIR / f"{name_or_path}.toml"
-        if not p.is_file():
-            raise ValueError(f"unknown scenario {str(name_or_path)!r}: built-ins are {', '.join(builtin_names())} "
-                             "(or give a path to a .toml file)")
-        label = p.name
+        return p
+    raise ValueError(f"unknown scenario {str(name_or_path)!r}: built-ins are {', '.join(builtin_names())} "
+                     "(or give a path to a .toml file)")
+
+
+def read_toml(p: Path) -> dict:
+    """The table of TOML file ``p``; ValueError naming the file and what is wrong (not text,
+    not readable, not TOML)."""
     try:
         text = p.read_bytes().decode("utf-8")
     except UnicodeDecodeError as e:
@@ -244,9 +251,16 @@ def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Sc
     except OSError as e:
         raise ValueError(f"scenario file {str(p)!r} cannot be read: {e.strerror or e}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{label}: not valid TOML: {e}") from None
+        raise ValueError(f"{p.name}: not valid TOML: {e}") from None
+
+
+def load_scenario(name_or_path: str | Path, overrides: dict | None = None) -> Scenario:
+    """A built-in scenario by name (``paper-circle``) or a TOML file by path."""
+    p = scenario_path(name_or_path)
+    label = p.name
+    data = read_toml(p)
     if overrides:
         data = _merge(data, overrides)
     try:

@@ -235,18 +235,14 @@ def check_mission_file(path: str | Path, controller: str = "slung") -> MissionCh
     """Load and check a mission file. Raises ValueError for a file that cannot be read, and
     :class:`MissionFieldErrors` (one line per bad field, each naming the file, the field, its
     value and the reason) for bad fields."""
-    import tomllib
-
+    from sim.scenarios.loader import read_toml, scenario_path
     from sim.scenarios.runner import flight_config_for
 
     try:
         sc = load_scenario(path)
     except ValueError as first:
-        p = Path(path)
-        try:
-            data = tomllib.loads(p.read_text())
-        except (OSError, tomllib.TOMLDecodeError):
-            raise first from None
+        p = scenario_path(path)  # the same errors as load_scenario's (a missing file, a folder)
+        data = read_toml(p)  # ... not text, not TOML: its error names the file
         errs = field_errors(data) or [str(first).split(": ", 1)[-1]]
         raise MissionFieldErrors([f"{p.name}: {e}" for e in errs]) from None
     return check_mission(sc, flight_config_for(sc, controller), Path(path).name)
