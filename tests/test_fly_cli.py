@@ -8,6 +8,7 @@ import argparse
 import io
 import math
 import os
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -240,3 +241,23 @@ def test_bench_refuses_a_bad_fly_arg_before_starting_anything(tmp_path):
                        capture_output=True, text=True, timeout=60, cwd=REPO)
     assert r.returncode == 2 and "--fly-arg: --rate 5000: must be within 100..500 Hz" in r.stderr, r.stderr
     assert list(tmp_path.iterdir()) == []  # no run folder: no simulator, no bridge was started
+
+
+def test_a_refused_attempt_says_what_it_waits_for_and_its_log_holds_the_refusal(tmp_path):
+    from app.flightlog.reader import read_log
+    from app.plumbing.net import free_local_port
+
+    logs = tmp_path / "logs"
+    r = subprocess.run([sys.executable, "-m", "app.cli", "fly", "hover", "--at", "0,0,1", "--duration", "5",
+                        "--log-dir", str(logs), "--mavlink", f"udpin://127.0.0.1:{free_local_port(socket.SOCK_DGRAM)}",
+                        "--connect", f"tcp/127.0.0.1:{free_local_port()}", "--connect-timeout", "4", "--yes"],
+                       capture_output=True, text=True, timeout=90, cwd=REPO)
+    assert r.returncode == 2, r.stderr
+    assert "slung fly: waiting for the autopilot on udpin://127.0.0.1:" in r.stderr and "4 s left" in r.stderr
+    assert "no autopilot seen" in r.stderr and "within 4 s" in r.stderr
+    (log,) = logs.glob("*.mcap")
+    ev = [(e["kind"], e["severity"], e["text"]) for e in read_log(log).events]
+    assert ("preflight", "error", next(t for k, s, t in ev if t.startswith("refused before arming"))) in ev
+    assert any(t.startswith("link: no autopilot seen") for _, _, t in ev), ev
+    assert subprocess.run([sys.executable, "-m", "app.cli", "fly", "hover", "--at", "0,0,1", "--connect-timeout", "0.1",
+                           "--yes"], capture_output=True, text=True, timeout=60, cwd=REPO).returncode == 2

@@ -28,7 +28,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import tomllib
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -109,6 +109,8 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     o.add_argument("--json", metavar="FILE", help="write the flight summary (outcome, figures, log path) as JSON")
     o.add_argument("--status-period", type=float, default=0.5, metavar="S",
                    help="live status line period [s] (default %(default)s; 0: off)")
+    o.add_argument("--connect-timeout", type=float, default=20.0, metavar="S",
+                   help="how long the pre-flight waits for the autopilot and for mocap [s] (default %(default)s)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -210,6 +212,9 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
     if not (math.isfinite(args.status_period) and args.status_period >= 0.0):
         raise BadInput(f"--status-period {args.status_period!r}: must be >= 0")
+    ct = getattr(args, "connect_timeout", 20.0)
+    if not (math.isfinite(ct) and 1.0 <= ct <= 300.0):
+        raise BadInput(f"--connect-timeout {ct!r}: must be within 1..300 s")
     rtp = getattr(args, "rt_priority", 0)
     if not 0 <= rtp <= 99:
         raise BadInput(f"--rt-priority {rtp}: must be within 0..99 (0: off)")
@@ -649,6 +654,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         runtime = replace(runtime, set_px4_params=True)
     if getattr(args, "autopilot_sysid", None) is not None:
         runtime = replace(runtime, autopilot_sysid=args.autopilot_sysid)
+    if getattr(args, "connect_timeout", None) is not None:
+        runtime = replace(runtime, connect_timeout_s=float(args.connect_timeout))
     stall = getattr(args, "test_stall_on_sigusr1", None)
     if stall is not None:
         hook, arm_stall = _stall_hook(stall)
@@ -688,17 +695,23 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
                              on_reason=on_reason, runtime=runtime) as app:
             print(f"slung fly: connecting to the autopilot ({plan.mavlink_url}) and mocap "
                   f"({plan.zenoh.describe()}, prefix {plan.prefix})", flush=True)
-            report = await app.prepare()
+            countdown = asyncio.create_task(_countdown(app))
+            try:
+                report = await app.prepare()
+            finally:
+                countdown.cancel()
             all_rows = rows + live_checks(report)
             print(format_table(all_rows), flush=True)
             if not report.ok:
                 for r in report.reasons:
                     print(f"slung fly: refused before arming: {r}", file=sys.stderr)
+                app.refused(report, "refused before arming: " + "; ".join(report.reasons))
                 return EXIT_REFUSED
             go, why = await loop.run_in_executor(None, lambda: confirm(
                 f"Fly {plan.label} ({plan.mission.reference_kind}, start {plan.mission.start})?", yes=args.yes))
             if not go:
                 print(f"slung fly: refused before arming: {why}", file=sys.stderr)
+                app.refused(report, f"refused before arming: {why}")
                 return EXIT_REFUSED
 
             def on_sigint_flying():
@@ -723,8 +736,11 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         status.end_line()
         if interrupted["before_arming"] and not armed_phase:
             print("slung fly: interrupted before arming: not armed", file=sys.stderr)
+            recorder.event(time.monotonic_ns(), "preflight", "interrupted before arming (Ctrl-C): not armed", "error")
             return EXIT_REFUSED
-        print("slung fly: stopped by SIGTERM", file=sys.stderr)
+        text = "stopped by SIGTERM" + ("" if armed_phase else " before arming: not armed")
+        print(f"slung fly: {text}", file=sys.stderr)
+        recorder.event(time.monotonic_ns(), "app" if armed_phase else "preflight", text, "error")
         return EXIT_NOT_COMPLETED
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
@@ -744,6 +760,28 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         except OSError as e:  # the summary is on the console; the exit code stays the mission's
             print(f"slung fly: cannot write --json {args.json}: {e.strerror or e}", file=sys.stderr)
     return outcome.exit_code
+
+
+#: How often [s] ``slung fly`` says what the pre-flight still waits for.
+COUNTDOWN_PERIOD_S = 3.0
+
+
+async def _countdown(app) -> None:
+    """While the pre-flight waits (for the autopilot, for mocap), say every
+    :data:`COUNTDOWN_PERIOD_S` what it waits for and how long it still waits."""
+    import asyncio
+
+    shown = None
+    next_s = 0.0
+    while True:
+        w = app.waiting
+        now = time.monotonic()
+        if w is not None and (w[0] != shown or now >= next_s):
+            left = w[1] - now
+            if left > 0.5:
+                print(f"slung fly: waiting for {w[0]}: {left:.0f} s left", file=sys.stderr, flush=True)
+            shown, next_s = w[0], now + COUNTDOWN_PERIOD_S
+        await asyncio.sleep(0.25)
 
 
 def run(args: argparse.Namespace) -> int:

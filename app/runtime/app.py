@@ -368,6 +368,9 @@ class FlightApp:
         self._echoes = _EchoLog()
         self._offboard_since: float | None = None  # when the app's idle stream had PX4 in OFFBOARD
         self._jitter: asyncio.Task | None = None  # the idle setpoints at random periods (pre-flight)
+        #: what the pre-flight waits for and until when (time.monotonic()), None when not waiting:
+        #: the operator's countdown (``slung fly``)
+        self.waiting: tuple[str, float] | None = None
         self._echo_fast = False  # ATTITUDE_TARGET asked at ECHO_WATCH_HZ (set back before the flight)
 
     async def __aenter__(self) -> "FlightApp":
@@ -379,6 +382,15 @@ class FlightApp:
     def _event(self, kind: str, text: str, severity: str = "info") -> None:
         if self.recorder is not None:
             self.recorder.event(time.monotonic_ns(), kind, text, severity)
+
+    def refused(self, report: PreflightReport, why: str) -> FlightOutcome:
+        """A flight that does not start: the pre-flight rows that failed and ``why`` into the
+        flight log's /events (so the log of a refused attempt says why it ends there)."""
+        for name, value, ok in report.rows:
+            if not ok:
+                self._event("preflight", f"{name}: {value}", "error")
+        self._event("preflight", why, "error")
+        return FlightOutcome(False, 2, Phase.PREFLIGHT.value, why)
 
     # ------------------------------------------------------------------ prepare
     async def prepare(self) -> PreflightReport:
@@ -409,7 +421,11 @@ class FlightApp:
             offset_jump_s=rt.offset_jump_s, jump_confirm_s=rt.jump_confirm_s, stale_s=rt.stale_s),
             on_accept=self.link.post_vision)
         try:
-            await self.link.connect(rt.connect_timeout_s)
+            self.waiting = (f"the autopilot on {self.mavlink_url}", time.monotonic() + rt.connect_timeout_s)
+            try:
+                await self.link.connect(rt.connect_timeout_s)
+            finally:
+                self.waiting = None
             rows.append(("link", f"{self.mavlink_url}, autopilot {self.link.autopilot_version}, MAVLink system id "
                                  f"{self.link.autopilot_sysid}", True))
             self._echoes.start(self.link)  # PX4's setpoint echoes, from before the app sends any
@@ -428,8 +444,11 @@ class FlightApp:
             return self.report
         # mocap: rate and tracking of both bodies over one second
         t_end = time.monotonic() + rt.connect_timeout_s
+        if self.mocap.last_frame is None:
+            self.waiting = (f"mocap frames on {self.mocap.key}", t_end)
         while self.mocap.last_frame is None and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
+        self.waiting = None
         n0 = self.mocap.stats().accepted
         ages = []
         frames = []  # the bodies' poses over this second: the at-rest check
@@ -1056,13 +1075,13 @@ async def run(mission: MissionSpec, config: FlightConfig | None = None, *,
     try:
         report = await app.prepare()
         if not report.ok:
-            return FlightOutcome(False, 2, Phase.PREFLIGHT.value, "refused before arming: " + "; ".join(report.reasons))
+            return app.refused(report, "refused before arming: " + "; ".join(report.reasons))
         if confirm is not None:
             ok = confirm(report)
             if inspect.isawaitable(ok):
                 ok = await ok
             if not ok:
-                return FlightOutcome(False, 2, Phase.PREFLIGHT.value, "refused before arming: the operator declined")
+                return app.refused(report, "refused before arming: the operator declined")
         if handle_sigint:
             try:
                 aloop.add_signal_handler(signal.SIGINT, lambda: print(app.interrupt(), file=sys.stderr, flush=True))
