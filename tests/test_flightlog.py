@@ -239,10 +239,35 @@ def test_metadata_round_trip(flown):
     assert log.metadata["autopilot"] == {"version": "v1.17.0", "vendor": "bench"}
     v = log.metadata["slung"]["versions"]
     assert v["slung"] and v["mavsdk"] and v["python"]
-    assert log.metadata["slung"]["clock"]["log_time"] == "monotonic"
+    clk = log.metadata["slung"]["clock"]
+    assert clk["log_time"] == "utc" and clk["flight_clock"] == "monotonic"
     names = [r["name"] for r in log["/metadata"].records]
     assert names == ["slung", "autopilot"]
-    assert log["/metadata"].t_ns.tolist() == [9_000_000_000, 12_000_000_000]
+    assert log["/metadata"].t_ns.tolist() == [9_000_000_000, 12_000_000_000]  # the flight clock back
+
+
+def test_mcap_log_times_are_utc_and_the_messages_keep_the_flight_clock(flown):
+    """What Foxglove and every MCAP tool read: log and publish times on the UNIX epoch (the day
+    of the flight, not 1970), the flight clock in the messages' t_ns."""
+    import time as _time
+
+    from mcap.reader import make_reader
+
+    path, log = flown[0], flown[1]
+    off = log.log_minus_flight_ns
+    assert off == log.metadata["slung"]["clock"]["log_minus_flight_ns"]
+    with open(path, "rb") as fh:
+        msgs = [(ch.topic, m.log_time, m.publish_time, json.loads(m.data)) for _, ch, m in make_reader(fh).iter_messages()]
+    assert msgs
+    # this log's flight clock starts at 9 s (a test clock): its UTC times are the wall clock's
+    # at that monotonic time; a flight's t_ns is time.monotonic_ns(), so its log times are today
+    mono_now, now = _time.monotonic_ns(), _time.time_ns()
+    for topic, lt, pt, rec in msgs:
+        assert lt == pt and abs(lt - (now - mono_now) - (lt - off)) < 10**9, (topic, lt)
+        assert lt > 1_700_000_000 * 10**9, (topic, lt)  # not January 1970
+        if isinstance(rec.get("t_ns"), int) and topic in ("/setpoint", "/phase", "/events", "/metadata"):
+            assert lt - off == rec["t_ns"], topic
+    assert log["/setpoint"].t_ns.tolist() == [r["t_ns"] for r in log["/setpoint"].records]
 
 
 def test_viz_channels_are_decimated_and_z_up(flown):

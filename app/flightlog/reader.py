@@ -8,6 +8,7 @@ CRCs checked); whatever follows (the chunk being written at the crash) is report
     log = read_log("flight_logs/2026-12-16T07-30-00Z_bench.mcap")
     sp = log["/setpoint"]                        # ChannelData
     sp.t_ns                                      # int64 log times [ns, flight clock]
+    log.log_minus_flight_ns                      # + that: the file's UTC log times (UNIX epoch ns)
     sp.field("rate_sp_frd_rad_s")                # (N, 3) float, null -> NaN
     sp.field("mocap_frame_number")               # (N,) float (null -> NaN) or int64 when never null
     log.metadata["slung"]["config"]              # the configuration as written
@@ -41,7 +42,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 
 from app.core.flight import VehicleStatus
 from app.core.mocap_types import BodySample, MocapFrame
-from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES
+from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES, log_offset_ns
 from app.runtime.loop import ReceivedFrame
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -153,6 +154,9 @@ class FlightLog:
     #: ``messages_on_disk``, ``messages_lost``, ``calls_dropped``, ``flight`` the flight's own
     #: figures), None when the log has none
     loss: dict | None = None
+    #: the file's MCAP log times minus the flight clock [ns]: UTC log times (UNIX epoch) of
+    #: :func:`app.flightlog.writer.flight_metadata`; 0 for a log whose log times are the flight clock
+    log_minus_flight_ns: int = 0
 
     def __getitem__(self, topic: str) -> ChannelData:
         try:
@@ -277,6 +281,7 @@ def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
     meta: dict[str, dict] = {}
     count = 0
     t_min = t_max = None
+    off = 0  # log time minus flight clock (the "slung" metadata record, written first)
     problem = ""
     reader = StreamReader(io.BufferedReader(_Prefix(fh, end), 1 << 20), validate_crcs=True)
     try:
@@ -286,12 +291,13 @@ def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
                 if ch is None:
                     continue
                 count += 1
-                t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
-                t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
+                t_log = rec.log_time - off
+                t_min = t_log if t_min is None else min(t_min, t_log)
+                t_max = t_log if t_max is None else max(t_max, t_log)
                 if topics is not None and ch.topic not in topics:
                     continue
                 if on_record is not None:
-                    on_record(ch.topic, rec.log_time, orjson.loads(rec.data))
+                    on_record(ch.topic, t_log, orjson.loads(rec.data))
                     continue
                 cd = out.get(ch.topic)
                 if cd is None:
@@ -299,7 +305,7 @@ def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
                     cd = out[ch.topic] = ChannelData(ch.topic, sch.name if sch else "",
                                                      json.loads(sch.data) if sch and sch.data else {})
                 cd.records.append(orjson.loads(rec.data))
-                cd.log_time_list.append(rec.log_time)
+                cd.log_time_list.append(t_log)
             elif isinstance(rec, Schema):
                 schemas[rec.id] = rec
             elif isinstance(rec, Channel):
@@ -307,6 +313,8 @@ def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
             elif isinstance(rec, Metadata):
                 text = rec.metadata.get("json")
                 meta[rec.name] = json.loads(text) if text is not None else dict(rec.metadata)
+                if rec.name == "slung" and count == 0:
+                    off = log_offset_ns(meta[rec.name])
             elif isinstance(rec, Footer):
                 break
     except EndOfFile:
@@ -337,7 +345,7 @@ def _read(p: Path, fh, size: int, magic: bytes, topics, on_record) -> FlightLog:
                     f"{_disk_hint(p)}")
     return FlightLog(path=str(p), channels=out, metadata=meta, truncated=truncated, note=note,
                      size_bytes=size, complete_bytes=end, start_ns=t_min, end_ns=t_max, message_count=count,
-                     loss=loss)
+                     loss=loss, log_minus_flight_ns=off)
 
 
 _OP_METADATA = 0x0C

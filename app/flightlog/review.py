@@ -303,6 +303,12 @@ def _bhat_t90(t: np.ndarray, b: np.ndarray, t_start: float) -> tuple[float, floa
     return final, (float(tt[i] - t_start) if i < tt.size else math.nan)
 
 
+def _utc(t_ns: int) -> str:
+    import datetime as _dt
+
+    return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+
+
 def summarize(log: FlightLog) -> dict:
     """The review summary (module docstring) as a JSON-ready dict."""
     d = figure_data(log)
@@ -311,7 +317,8 @@ def summarize(log: FlightLog) -> dict:
     meta = log.metadata.get("slung", {})
     s: dict = {"file": Path(log.path).name, "truncated": log.truncated, "note": log.note,
                "size_bytes": log.size_bytes, "messages": log.message_count,
-               "clock": (meta.get("clock") or {}).get("log_time"),
+               "clock": (meta.get("clock") or {}).get("flight_clock") or (meta.get("clock") or {}).get("log_time"),
+               "start_utc": _utc(log.log_minus_flight_ns + t0) if log.log_minus_flight_ns else None,
                "versions": {k: (meta.get("versions") or {}).get(k) for k in ("slung", "slung_git")},
                "duration_s": d["t_end_s"], "ticks": len(log["/tick"]) if "/tick" in log else 0}
     s["has_load"] = bool((meta.get("config") or {}).get("has_load", True))
@@ -450,7 +457,8 @@ def _table(head, rows) -> list[str]:
 def format_summary(s: dict) -> str:
     """The terminal report of :func:`summarize` (tables, units in every header)."""
     L = [f"flight log {s['file']}: {_f(s['duration_s'], '{:.3f}')} s, {s['ticks']} ticks, {s['messages']} messages, "
-         f"clock {s['clock']}, slung {s['versions'].get('slung')} ({s['versions'].get('slung_git')})"]
+         f"clock {s['clock']}" + (f", started {s['start_utc']} UTC" if s.get("start_utc") else "")
+         + f", slung {s['versions'].get('slung')} ({s['versions'].get('slung_git')})"]
     if s["truncated"]:
         L.append(f"NOTE: {s['note']}")
     L += ["", "phases"]

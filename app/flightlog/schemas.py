@@ -303,3 +303,15 @@ def telemetry_topic(kind: str) -> str:
 def telemetry_channel(kind: str) -> ChannelSpec:
     topic = telemetry_topic(kind)
     return ChannelSpec(topic, telemetry_schema(topic[len(TELEMETRY_PREFIX):]))
+
+
+def log_offset_ns(metadata: dict) -> int:
+    """MCAP log time minus the flight clock [ns] of a log with this ``"slung"`` metadata: its
+    clock's ``log_minus_flight_ns`` when the log times are UTC, else 0 (older logs, whose log
+    times are the flight clock)."""
+    clk = metadata.get("clock") if isinstance(metadata, dict) else None
+    if isinstance(clk, dict) and clk.get("log_time") == "utc":
+        off = clk.get("log_minus_flight_ns")
+        if isinstance(off, int) and not isinstance(off, bool):
+            return off
+    return 0

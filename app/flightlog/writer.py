@@ -83,6 +83,7 @@ from app.core.validation import all_finite
 from app.plumbing.threadname import name_os_thread
 from app.plumbing.version import versions
 from app.flightlog import schemas as S
+from app.flightlog.schemas import log_offset_ns
 from app.flightlog.fast_mcap import FastWriter
 
 DEFAULT_LOG_DIR = "flight_logs"
@@ -167,13 +168,21 @@ def flight_metadata(config: Any = None, mission: Any = None, *, runtime: Any = N
     """The metadata record of a flight log: the full configuration (``FlightConfig``, the
     ``MissionSpec``, the runtime settings, and the mission's source data such as its TOML table)
     as data (:func:`as_data`), the versions (:func:`versions`), the clock of the log times
-    (``"monotonic"``: ``time.monotonic_ns()``, with ``wall_minus_flight_ns`` to convert to UTC;
-    ``"simulated"``: the simulated clock) and the command line."""
+    and the command line.
+
+    Clocks: the messages carry the flight clock (``t_ns`` fields: ``"monotonic"``,
+    ``time.monotonic_ns()``, or ``"simulated"``, the simulated clock from 0); the MCAP log and
+    publish times are UTC (UNIX epoch ns), the flight clock plus ``log_minus_flight_ns``, so
+    Foxglove shows the real date and a log lines up with the autopilot's own (PX4's ULog). A
+    simulated run is placed at the time it was made. :func:`app.flightlog.reader.read_log`
+    gives the flight clock back."""
     if clock not in ("monotonic", "simulated"):
         raise ValueError(f"clock must be 'monotonic' or 'simulated', got {clock!r}")
-    clk: dict = {"log_time": clock}
+    wall = time.time_ns()
+    off = wall - time.monotonic_ns() if clock == "monotonic" else wall
+    clk: dict = {"flight_clock": clock, "log_time": "utc", "log_minus_flight_ns": off}
     if clock == "monotonic":
-        clk["wall_minus_flight_ns"] = time.time_ns() - time.monotonic_ns()
+        clk["wall_minus_flight_ns"] = off
     return {
         "versions": versions(autopilot_version),
         "config": as_data(config), "mission": as_data(mission), "runtime": as_data(runtime),
@@ -551,6 +560,8 @@ class FlightRecorder:
             raise ValueError(f"FlightRecorder.when_full must be 'drop' or 'wait', got {when_full!r}")
         self._wait = when_full == "wait"
         self._meta = as_data(metadata)
+        #: MCAP log time minus flight clock [ns] (flight_metadata's clock: UTC log times)
+        self._log_offset_ns = log_offset_ns(self._meta)
         json.dumps(self._meta, allow_nan=False)  # fails here, not in the writer thread
         self._reserve: _Reserve | None = None
         if isinstance(path, (str, os.PathLike)):
@@ -929,7 +940,7 @@ class FlightRecorder:
             seq = self._seq[topic] = self._seq[topic] + 1
             self._written += 1  # handed over (in the file once its chunk is written)
             try:
-                self._writer.add_message(cid, t, data, t, seq)
+                self._writer.add_message(cid, t + self._log_offset_ns, data, t + self._log_offset_ns, seq)
             except Exception as exc:  # noqa: BLE001
                 if self._sink.error is None:
                     raise
@@ -937,7 +948,7 @@ class FlightRecorder:
         else:
             self._lost += 1
         if self.live is not None:
-            self.live._log(spec, data, t)
+            self.live._log(spec, data, t + self._log_offset_ns)
 
     # ---------------------------------------------------------------- messages
     def _figures(self, t_ns: int, phase: str, cmd, tel: dict, ref, est) -> None:
