@@ -30,6 +30,7 @@ import socket
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from helpers import alive
 from mcap.records import Message
@@ -194,6 +195,13 @@ def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path, cli_
     assert phases[-1] == "done", phases      # landed and disarmed, not left hovering
     stats = json.loads(next(log_dir.glob("bench-*/sim_stats.json")).read_text())
     assert stats["commander"], stats
+    # the shipped Foxglove layout has data on every panel of a bench flight's log
+    from app.flightlog.foxglove_layout import plotted_fields
+
+    for topic, field, _ in plotted_fields():
+        assert topic in log and any(r.get(field) is not None for r in log[topic].records), (topic, field)
+    link = log["/telemetry/link"].field("setpoint_rate_hz")
+    assert 150.0 < float(np.median(link[1:])) < 400.0, link  # the 250 Hz stream, per second
 
 
 @pytest.mark.extended  # the campaign's app_killed

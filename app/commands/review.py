@@ -31,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--align", default=None, metavar="PHASE",
                         help="time zero of the figures at the first entry into PHASE (e.g. track), so two flights "
                              "line up (default: each log's first tick)")
+    parser.add_argument("--foxglove-layout", default=None, metavar="FILE",
+                        help="write the Foxglove layout (3D scene, the paper's Fig. 2 panels, phases, link) to FILE "
+                             "(the same as docs/foxglove/slung-layout.json)")
     parser.add_argument("--csv", default=None, metavar="DIR",
                         help="write every channel as CSV to DIR (with two logs: DIR/<log name>/)")
 
@@ -66,6 +69,22 @@ def run(args) -> int:
     if args.json:
         write_json(args.json, {"summaries": summaries, **R.figures_json(datas)})
         print(f"json: {args.json}")
+    if args.foxglove_layout:
+        import json
+
+        from app.flightlog.foxglove_layout import layout
+
+        try:
+            Path(args.foxglove_layout).write_text(json.dumps(layout(), indent=2) + "\n")
+        except OSError as e:
+            print(f"slung review: cannot write --foxglove-layout {args.foxglove_layout}: {e.strerror or e}",
+                  file=sys.stderr)
+            return 2
+        print(f"foxglove layout: {args.foxglove_layout}")
+    lay = args.foxglove_layout or "slung-layout.json"
+    print(f"\nin Foxglove: Layouts > Import from file... {lay}"
+          + ("" if args.foxglove_layout else f" (slung review LOG --foxglove-layout {lay} writes it)")
+          + f", then Open local file... {Path(logs[0].path).name}")
     if args.csv:
         for lg in logs:
             d = Path(args.csv) if len(logs) == 1 else Path(args.csv) / Path(lg.path).stem

@@ -72,7 +72,7 @@ def _check_creatable(p: Path, path, option: str) -> None:
 
 #: argparse destinations that name an output file / folder, with their option, checked by
 #: :func:`check_output_options` before a command runs.
-OUTPUT_FILE_OPTIONS = {"json": "--json", "stats_json": "--stats-json"}
+OUTPUT_FILE_OPTIONS = {"json": "--json", "stats_json": "--stats-json", "foxglove_layout": "--foxglove-layout"}
 OUTPUT_DIR_OPTIONS = {"out": "--out"}
 
 

@@ -807,8 +807,8 @@ class FlightApp:
             self._real_time_priority(rt.rt_priority)
         st = asyncio.create_task(sup.run())
         self._tasks.append(st)
-        if self.on_status is not None:
-            self._tasks.append(asyncio.create_task(self._status_task()))
+        # the status line (when asked for) and the link and mocap rates into the log (always)
+        self._tasks.append(asyncio.create_task(self._status_task()))
             sup.watch("status", self._tasks[-1])
         for _ in range(self._pending_interrupts):
             sup.interrupt()
@@ -983,12 +983,30 @@ class FlightApp:
         return f"vehicle disarmed in phase {cmd.phase.value if cmd else 'preflight'}"
 
     async def _status_task(self) -> None:
+        """Every ``1 / status_hz``: the operator's status line (``on_status``); every second:
+        ``/telemetry/link`` (setpoint rate) and ``/telemetry/mocap`` (accepted frame rate and
+        the newest frame's age) into the log, what the shipped Foxglove layout plots."""
         period = 1.0 / self.runtime.status_hz
         last_n, last_sp, last_t = self.mocap.stats().accepted, self.link.counters.setpoints_sent, time.monotonic()
+        tel_n, tel_sp, tel_t = last_n, last_sp, last_t
         while True:
             await asyncio.sleep(period)
             now = time.monotonic()
             n, sp = self.mocap.stats().accepted, self.link.counters.setpoints_sent
+            if self.recorder is not None and now - tel_t >= 1.0:
+                dtt, t_ns = now - tel_t, time.monotonic_ns()
+                ms = self.mocap.stats()
+                self.recorder.telemetry(t_ns, "link", {
+                    "setpoints_sent": int(sp), "setpoint_rate_hz": (sp - tel_sp) / dtt,
+                    "connected": bool(self.link.info.connected)})
+                self.recorder.telemetry(t_ns, "mocap", {
+                    "frames_accepted": int(n), "rate_hz": (n - tel_n) / dtt,
+                    "age_ms": self.mocap.age_s(t_ns) * 1e3,
+                    "frames_stale": int(ms.stale), "frames_duplicate": int(ms.duplicate),
+                    "frames_out_of_order": int(ms.out_of_order)})
+                tel_n, tel_sp, tel_t = n, sp, now
+            if self.on_status is None:
+                continue
             dt = max(now - last_t, 1e-9)
             cmd = self.loop.flight_loop.last_command
             tel = cmd.telemetry if cmd is not None else {}
