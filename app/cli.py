@@ -30,6 +30,7 @@ SUBCOMMANDS: dict[str, str] = {
     "review": "review a flight log: tables, figures, HTML report, CSV",
     "replay": "re-run a flight log's inputs through the flight code and compare",
     "check": "validate a mission file before flight (fields, geofence, feasibility, battery)",
+    "doctor": "is this computer ready to fly: software, clock, real time, log space, PX4, zenoh, QTM",
 }
 
 
@@ -73,6 +74,9 @@ def command_module(name: str):
         return module
     if name == "check":
         from app.commands import check as module
+        return module
+    if name == "doctor":
+        from app.commands import doctor as module
         return module
     raise KeyError(name)
 
