@@ -12,10 +12,11 @@ from mcap.writer import CompressionType, IndexType, Writer
 from app.flightlog.fast_mcap import FastWriter
 
 
-def _write(cls, chunk_size: int, seed: int, flush_every: int | None, index_types=IndexType.ALL) -> bytes:
+def _write(cls, chunk_size: int, seed: int, flush_every: int | None, index_types=IndexType.ALL,
+           compression=CompressionType.ZSTD) -> bytes:
     rng = random.Random(seed)
     buf = io.BytesIO()
-    w = cls(buf, chunk_size=chunk_size, compression=CompressionType.LZ4, index_types=index_types)
+    w = cls(buf, chunk_size=chunk_size, compression=compression, index_types=index_types)
     w.start(profile="", library="slung test")
     sid = w.register_schema("s", "jsonschema", b"{}")
     chans = [w.register_channel(f"/c{i}", "json", sid) for i in range(5)]
@@ -40,11 +41,12 @@ def _write(cls, chunk_size: int, seed: int, flush_every: int | None, index_types
 RECORDER_INDEXES = IndexType.ALL & ~IndexType.MESSAGE
 
 
+@pytest.mark.parametrize("compression", [CompressionType.ZSTD, CompressionType.LZ4])
 @pytest.mark.parametrize("index_types", [IndexType.ALL, RECORDER_INDEXES])
 @pytest.mark.parametrize("chunk_size,flush_every", [(512 * 1024, 125), (4096, None), (64, 7)])
-def test_same_bytes_as_the_stock_writer(chunk_size, flush_every, index_types):
-    stock = _write(Writer, chunk_size, 3, flush_every, index_types)
-    fast = _write(FastWriter, chunk_size, 3, flush_every, index_types)
+def test_same_bytes_as_the_stock_writer(chunk_size, flush_every, index_types, compression):
+    stock = _write(Writer, chunk_size, 3, flush_every, index_types, compression)
+    fast = _write(FastWriter, chunk_size, 3, flush_every, index_types, compression)
     assert fast == stock
     # and it reads back: every message, in the indexed order
     msgs = list(make_reader(io.BytesIO(fast)).iter_messages())

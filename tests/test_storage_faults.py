@@ -46,13 +46,13 @@ HOLD = {"start": "hanging", "reference": {"kind": "hold", "position_m": [0.0, 0.
 
 # ------------------------------------------------------------------------------ disks and flights
 class _Disk(io.BytesIO):
-    """A disk that fills during the ``fill_at``-th big write (a chunk of the log, >= 10 kB): it
+    """A disk that fills during the ``fill_at``-th big write (a chunk of the log, >= 5 kB): it
     takes ``take`` bytes of it (a short write), then raises ``OSError(err)`` for anything
     beyond that (``cap`` bytes from the start: a disk of that size). Bytes freed by a truncation
     can be written again, bytes written can be overwritten. ``cuttable=False``: a stream that
     cannot truncate or seek."""
 
-    def __init__(self, fill_at: int = 3, take: int = 12_000, err: int = errno.ENOSPC, cuttable: bool = True,
+    def __init__(self, fill_at: int = 3, take: int = 8_400, err: int = errno.ENOSPC, cuttable: bool = True,
                  cap: int | None = None):
         super().__init__()
         self.fill_at, self.take, self.err, self.cuttable, self.cap = fill_at, take, err, cuttable, cap
@@ -61,7 +61,7 @@ class _Disk(io.BytesIO):
     def write(self, b):
         b = bytes(b)
         if self.cap is None:
-            self.big += len(b) >= 10_000
+            self.big += len(b) >= 5_000
             if self.big < self.fill_at:
                 return super().write(b)
             self.cap = self.tell() + self.take
@@ -120,7 +120,7 @@ def _fly(rec, n_ticks: int = 900, after_tick=None) -> None:
 
 
 def _recorder(stream, **kw) -> FlightRecorder:
-    kw.setdefault("chunk_size_bytes", 64 * 1024)  # chunks of about 16 kB on disk
+    kw.setdefault("chunk_size_bytes", 64 * 1024)  # chunks of about 9 kB on disk (zstd), one per 0.5 s
     return FlightRecorder(stream, flight_metadata(FlightConfig(), None), start_ns=9_000_000_000, when_full="wait", **kw)
 
 

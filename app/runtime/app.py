@@ -809,7 +809,7 @@ class FlightApp:
         self._tasks.append(st)
         # the status line (when asked for) and the link and mocap rates into the log (always)
         self._tasks.append(asyncio.create_task(self._status_task()))
-            sup.watch("status", self._tasks[-1])
+        sup.watch("status", self._tasks[-1])
         for _ in range(self._pending_interrupts):
             sup.interrupt()
         max_s = rt.max_flight_s if rt.max_flight_s is not None else self.mission.track_duration_s + 180.0
