@@ -100,6 +100,9 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     f.add_argument("--yes", action="store_true", help="arm without asking (the pre-flight report is still printed)")
     o = parser.add_argument_group("output")
     o.add_argument("--log-dir", default="flight_logs", metavar="DIR", help="where the MCAP flight log goes (default %(default)s)")
+    o.add_argument("--log-keep-gb", type=float, default=None, metavar="GB",
+                   help="before the flight, remove the oldest logs of --log-dir until its logs add up to at most GB "
+                        "(default: never remove any)")
     o.add_argument("--live", action="store_true", help="stream the log's channels to the Foxglove app (WebSocket)")
     o.add_argument("--live-host", default="127.0.0.1", help="Foxglove live view bind address (default %(default)s)")
     o.add_argument("--live-port", type=int, default=8765, help="Foxglove live view port (default %(default)s)")
@@ -212,6 +215,9 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
     if not (math.isfinite(args.status_period) and args.status_period >= 0.0):
         raise BadInput(f"--status-period {args.status_period!r}: must be >= 0")
+    keep = getattr(args, "log_keep_gb", None)
+    if keep is not None and not (math.isfinite(keep) and keep > 0.0):
+        raise BadInput(f"--log-keep-gb {keep!r}: must be a size > 0 [GB]")
     ct = getattr(args, "connect_timeout", 20.0)
     if not (math.isfinite(ct) and 1.0 <= ct <= 300.0):
         raise BadInput(f"--connect-timeout {ct!r}: must be within 1..300 s")
@@ -576,6 +582,12 @@ def open_recorder(plan: FlyPlan, args: argparse.Namespace):
     if args.live:
         live = LiveView(host=args.live_host, port=args.live_port)
         print(f"slung fly: Foxglove live view on {live.url} (open it in the Foxglove app)", flush=True)
+    keep = getattr(args, "log_keep_gb", None)
+    if keep is not None:
+        from app.flightlog.retention import prune
+
+        for p, size in prune(args.log_dir, keep * 1e9):
+            print(f"slung fly: removed the old log {p.name} ({size / 1e6:.0f} MB): --log-keep-gb {keep:g}", flush=True)
     meta = flight_metadata(plan.flight_config, plan.mission, mission_source=plan.scenario.source,
                            extra={"mission_label": plan.label, "rate_hz": plan.rate_hz, "mavlink_url": plan.mavlink_url,
                                   "zenoh": plan.zenoh.describe(), "prefix": plan.prefix})
