@@ -168,6 +168,9 @@ def test_status_line_shows_every_field_with_units():
         assert part in line, (part, line)
     missing = fly.format_status({"phase": "preflight", "load_err_m": math.nan})
     assert "err=-m" in missing and "T=-N" in missing
+    # progress through the mission: the time in the phase, in tracking of the mission's time
+    assert "track           4.2/12.0s err=" in fly.format_status({"phase": "track", "phase_s": 4.23, "track_s": 12.0})
+    assert "settle          1.5s err=" in fly.format_status({"phase": "settle", "phase_s": 1.46, "track_s": 12.0})
 
 
 class _KillApp:

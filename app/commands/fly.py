@@ -404,14 +404,19 @@ def confirm(prompt: str, *, yes: bool, stdin=None, stdout=None) -> tuple[bool, s
 # ------------------------------------------------------------------------------ status line
 def format_status(s: dict) -> str:
     """One live status line from the runtime's status dict (missing fields shown as '-'):
-    phase, load error [m], tension [N], b_hat [N], setpoint rate [Hz], mocap rate [Hz] and
+    phase and the time in it (in tracking: of the mission's tracking time), load error [m], tension [N], b_hat [N], setpoint rate [Hz], mocap rate [Hz] and
     age [ms], link."""
     def f(key, fmt):
         v = s.get(key)
         if v is None or (isinstance(v, float) and not math.isfinite(v)):
             return "-"
         return fmt.format(v)
-    return (f"t={f('t_s', '{:7.2f}')}s {f('phase', '{:<13s}')} err={f('load_err_m', '{:.3f}')}m "
+    ps, ts = s.get("phase_s"), s.get("track_s")
+    prog = ""
+    if isinstance(ps, (int, float)) and math.isfinite(ps):
+        prog = (f" {ps:5.1f}/{ts:.1f}s" if s.get("phase") == "track" and isinstance(ts, (int, float))
+                and math.isfinite(ts) else f" {ps:5.1f}s")
+    return (f"t={f('t_s', '{:7.2f}')}s {f('phase', '{:<13s}')}{prog} err={f('load_err_m', '{:.3f}')}m "
             f"T={f('tension_n', '{:.2f}')}N b_hat={f('b_hat_n', '{:+.3f}')}N sp={f('setpoint_rate_hz', '{:.0f}')}Hz "
             f"mocap={f('mocap_rate_hz', '{:.0f}')}Hz age={f('mocap_age_ms', '{:.1f}')}ms link={f('link', '{}')}"
             + (f" LOG {s['log']}" if s.get("log") else ""))

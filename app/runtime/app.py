@@ -182,6 +182,8 @@ class StatusLine:
     link: str                     # e.g. "armed OFFBOARD in_air" / "lost"
     overruns: int                 # loop ticks that missed their deadline
     log: str = ""                 # the flight log's trouble ("" when it records), e.g. "STOPPED: disk full"
+    phase_s: float = math.nan     # time in the current phase [s]
+    track_s: float = math.nan     # the mission's tracking time [s] (progress: phase_s of it in track)
 
 
 @dataclass(frozen=True)
@@ -989,6 +991,7 @@ class FlightApp:
         period = 1.0 / self.runtime.status_hz
         last_n, last_sp, last_t = self.mocap.stats().accepted, self.link.counters.setpoints_sent, time.monotonic()
         tel_n, tel_sp, tel_t = last_n, last_sp, last_t
+        phase_now, phase_t0 = None, time.monotonic()
         while True:
             await asyncio.sleep(period)
             now = time.monotonic()
@@ -1009,6 +1012,8 @@ class FlightApp:
                 continue
             dt = max(now - last_t, 1e-9)
             cmd = self.loop.flight_loop.last_command
+            if cmd is not None and cmd.phase != phase_now:
+                phase_now, phase_t0 = cmd.phase, now
             tel = cmd.telemetry if cmd is not None else {}
             ref, pos = tel.get("load_ref_m"), tel.get("load_pos_est_m")
             if ref is None and tel.get("vehicle_ref_m") is not None:  # a bare vehicle: its own error
@@ -1021,7 +1026,8 @@ class FlightApp:
                               b_hat_n=float(tel.get("b_hat_n", math.nan)), setpoint_rate_hz=(sp - last_sp) / dt,
                               mocap_rate_hz=(n - last_n) / dt, mocap_age_ms=self.mocap.age_s(time.monotonic_ns()) * 1e3,
                               link=link, overruns=self.loop.schedule.stats.misses if self.loop.schedule else 0,
-                              log=f"STOPPED: {pb['kind']}" if (pb := self._log_problem()) is not None else "")
+                              log=f"STOPPED: {pb['kind']}" if (pb := self._log_problem()) is not None else "",
+                              phase_s=now - phase_t0, track_s=float(self.mission.track_duration_s))
             last_n, last_sp, last_t = n, sp, now
             self.on_status(line)
 
