@@ -17,7 +17,7 @@ def test_every_requirement_is_a_row_and_the_log_space_is_in_hours(tmp_path):
         assert any(req.startswith(n) for n in names), req
     assert all(r.status == "ok" for r in rows if r.item not in ("slung", "platform")), rows
     (row,) = D.log_rows(str(tmp_path / "logs" / "not-yet"))
-    assert row.status in ("ok", "warn") and "h of flight at 1.9 GB/h" in row.value and str(tmp_path) in row.value
+    assert row.status in ("ok", "warn") and "h of flight at 0.9 GB/h" in row.value and str(tmp_path) in row.value
 
 
 def test_bad_input_is_one_line_exit_2():

@@ -14,7 +14,7 @@ moves a vehicle:
 * **real time**: CPU frequency governor (``performance`` keeps the loop's timing), whether the
   process may use SCHED_FIFO (``slung fly --rt-priority``), the kernel's RT throttling;
 * **logs**: free space in the log folder, and for how many hours of flight at the recorder's
-  rate (about 1.9 GB an hour);
+  rate (about 0.8 GB an hour);
 * **network** (each only when its address is given or configured): PX4's MAVLink heartbeat on
   ``--mavlink`` (a UDP URL as ``slung fly`` takes; pymavlink listens for
   ``--timeout`` seconds), then PX4's parameters of a vision-only lab (EKF2, COM_*, read with
@@ -38,8 +38,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-#: The recorder's rate on the bench [bytes per hour of flight] (docs/campaigns-and-measurements.md).
-LOG_BYTES_PER_HOUR = 1.9e9
+#: The recorder's rate on the bench [bytes per hour of flight]: 797 MB/h measured by
+#: ``slung soak --minutes 1`` (zstd chunks; docs/campaigns-and-measurements.md), rounded up.
+LOG_BYTES_PER_HOUR = 0.9e9
 #: Free space below this many hours of logs is a warning, below one flight of 10 min a failure.
 LOG_WARN_HOURS = 2.0
 QTM_RT_PORT = 22223
