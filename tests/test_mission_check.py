@@ -206,3 +206,58 @@ def test_legs_are_one_c4_reference_flown_leg_after_leg():
     assert ref.legs[1][2] == 0.0
     s = ref.sample(ref.starts_s[1])
     assert np.array_equal(s.pos_m, [0.0, 0.0, 1.2]) and not np.any(s.vel_m_s)
+
+
+SMALLEST = """
+[mission.reference]
+kind = "hold"
+position_m = [0.0, 0.0, 1.0]
+duration_s = 5.0
+"""
+
+
+def test_the_smallest_mission_checks_and_simulates(tmp_path):
+    from conftest import run_cli
+
+    p = tmp_path / "smallest.toml"
+    p.write_text(SMALLEST)
+    r = run_cli("check", str(p), timeout_s=60)
+    assert r.returncode == 0 and "OK: the mission may fly" in r.stdout, r.stdout + r.stderr
+    r = run_cli("simulate", str(p), timeout_s=120)
+    assert r.returncode == 0 and "completed True" in r.stdout, r.stdout[-2000:] + r.stderr
+    # a start that contradicts the mission's says which line to change
+    p.write_text('[scenario]\ninitial = "hanging"\n' + SMALLEST)
+    r = run_cli("check", str(p), timeout_s=60)
+    assert r.returncode == 2 and '[scenario] initial = "landed"' in r.stderr + r.stdout, r.stderr
+
+
+def test_plant_values_written_for_a_flight_are_refused_with_what_to_set(tmp_path):
+    from conftest import run_cli
+
+    p = tmp_path / "plant.toml"
+    p.write_text("[vehicle]\nmass_kg = 2.0\n[load]\ncable_length_m = 0.8\n" + SMALLEST)
+    r = run_cli("check", str(p), timeout_s=60)
+    assert r.returncode == 2, r.stdout
+    assert "[vehicle] mass_kg = 2 is the simulated plant's" in r.stdout and "set [flight] vehicle_mass_kg = 2" in r.stdout
+    assert "[load] cable_length_m = 0.8" in r.stdout and "set [flight] cable_length_m = 0.8" in r.stdout
+    r = run_cli("fly", "mission", str(p), "--yes", timeout_s=60)
+    assert r.returncode == 2 and "set [flight] vehicle_mass_kg = 2" in r.stderr and "connecting" not in r.stdout
+    # the belief written too: a simulated plant that differs on purpose is a simulation's business
+    p.write_text("[vehicle]\nmass_kg = 2.0\n[flight]\nvehicle_mass_kg = 1.9\n" + SMALLEST)
+    from sim.scenarios.loader import flight_refusals_of_plant_tables, plant_belief_differences
+    import tomllib
+
+    data = tomllib.loads(p.read_text())
+    assert flight_refusals_of_plant_tables(data, "plant.toml") == []
+    (d,) = plant_belief_differences(data)
+    assert (d["plant_value"], d["belief_value"], d["plant_set"], d["belief_set"]) == (2.0, 1.9, True, True)
+
+
+def test_simulate_says_where_the_plant_differs_from_the_belief(tmp_path):
+    from conftest import run_cli
+
+    p = tmp_path / "belief.toml"
+    p.write_text("[flight]\nload_mass_kg = 0.1\n" + SMALLEST.replace("5.0", "2.0"))
+    r = run_cli("simulate", str(p), "--duration", "3", timeout_s=120)
+    assert ("the plant differs from the belief: [load] mass_kg 0.144 kg (the default), the flight code flies "
+            "[flight] load_mass_kg 0.1 kg (written)") in r.stdout, r.stdout[-2000:]

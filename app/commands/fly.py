@@ -283,6 +283,11 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         cfg = flight_config_for(scenario)
     except ValueError as e:
         raise BadInput(f"{label}: {e}") from None
+    from sim.scenarios.loader import flight_refusals_of_plant_tables
+
+    wrong = flight_refusals_of_plant_tables(data, label)
+    if wrong:
+        raise BadInput("; ".join(wrong))
     # the mission file's [link] addresses, unless a flag gave one
     link = scenario.link
     mavlink_url = link.mavlink_url if (link.mavlink_url and args.mavlink == DEFAULT_MAVLINK_URL) else args.mavlink

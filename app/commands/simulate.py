@@ -171,6 +171,14 @@ def _run_one(sc, args) -> int:
     s = _fly(sc, args.controller, args)
     bare = "" if s.get("has_load", True) else " (a bare vehicle flies the vehicle-only PX4 cascade: --controller does not apply)"
     print(f"scenario {s['scenario']} ({sc.description}), controller {s['controller']}{bare}, seed {s['seed']}")
+    if sc.source:
+        from sim.scenarios.loader import plant_belief_differences
+
+        for d in plant_belief_differences(sc.source):
+            src = lambda v: "written" if v else "the default"  # noqa: E731 - one line's wording
+            print(f"  the plant differs from the belief: {d['plant']} {d['plant_value']:g} {d['unit']} "
+                  f"({src(d['plant_set'])}), the flight code flies {d['belief']} {d['belief_value']:g} {d['unit']} "
+                  f"({src(d['belief_set'])})")
     for p in s["phases"]:
         print(f"  {p['t_s']:7.2f} s  {p['phase']:<13s} {p['reason']}")
     if s.get("law_scale"):

@@ -3,7 +3,8 @@
 A scenario file has these tables (every one optional except ``[mission]``):
 
 * ``[scenario]``: ``description``; ``initial`` = ``"hanging"`` (hover, load hanging at rest
-  under the vehicle) or ``"landed"`` (vehicle on its legs, load on the floor);
+  under the vehicle) or ``"landed"`` (vehicle on its legs, load on the floor; default: as
+  ``mission.start``, ``"hanging"`` for a hanging start, else ``"landed"``);
   ``load_start_m`` (hanging: the load position; landed: the load's floor position [m]);
   ``vehicle_start_m`` (landed: the vehicle's floor position [x, y] [m]; a bare vehicle's
   hanging start, i.e. hovering: its position [x, y, z] [m], default [0, 0, 1.5], and no
@@ -221,6 +222,46 @@ def builtin_names() -> list[str]:
     return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
 
 
+#: (plant table, plant key, [flight] key, unit): the same physical quantity as the simulated plant
+#: has it and as the flight code believes it
+PLANT_BELIEF_PAIRS = (("vehicle", "mass_kg", "vehicle_mass_kg", "kg"), ("load", "mass_kg", "load_mass_kg", "kg"),
+                      ("load", "cable_length_m", "cable_length_m", "m"),
+                      ("vehicle", "linear_drag_n_s_m", "vehicle_drag_n_s_m", "N s/m"),
+                      ("load", "linear_drag_n_s_m", "load_drag_n_s_m", "N s/m"))
+
+
+def plant_belief_differences(data: dict) -> list[dict]:
+    """Where a scenario table's simulated plant and the flight code's belief (``[flight]``) of
+    the same quantity differ: each ``{plant, belief, plant_value, belief_value, unit,
+    plant_set, belief_set}`` (``*_set``: written in the file, else the default)."""
+    sc = scenario_from_dict(data) if not isinstance(data, Scenario) else data
+    raw = data if isinstance(data, dict) else sc.source
+    out = []
+    for table, key, fkey, unit in PLANT_BELIEF_PAIRS:
+        pv = float(getattr(getattr(sc.sim, table), key))
+        bv = float(getattr(sc.flight, fkey))
+        if pv != bv:
+            out.append({"plant": f"[{table}] {key}", "belief": f"[flight] {fkey}", "plant_value": pv,
+                        "belief_value": bv, "unit": unit,
+                        "plant_set": isinstance(raw.get(table), dict) and key in raw[table],
+                        "belief_set": isinstance(raw.get("flight"), dict) and fkey in raw["flight"]})
+    return out
+
+
+def flight_refusals_of_plant_tables(data: dict, label: str) -> list[str]:
+    """For a file flown (``slung fly``) or checked for flight (``slung check``): a plant value
+    written in the file while the flight code would fly a *default* belief of the same
+    quantity: the value was surely meant for the flight. One line each, saying what to set."""
+    out = []
+    for d in plant_belief_differences(data):
+        if d["plant_set"] and not d["belief_set"]:
+            out.append(f"{label}: {d['plant']} = {d['plant_value']:g} is the simulated plant's (slung simulate, "
+                       f"slung bench), not what the flight code believes: it would fly the default {d['belief']} = "
+                       f"{d['belief_value']:g} {d['unit']}. For this vehicle set {d['belief']} = {d['plant_value']:g} "
+                       f"(for a simulated plant that differs from the belief on purpose, set both)")
+    return out
+
+
 def scenario_path(name_or_path: str | Path) -> Path:
     """The file of a built-in scenario name (``paper-circle``) or of a path; ValueError naming
     what is wrong. A built-in name wins over a folder of the same name in the working folder
@@ -290,8 +331,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     check_liftable(sim)
     sc = data.get("scenario", {})
     check_table_keys(sc, _SCEN_KEYS, "scenario")
-    initial = sc.get("initial", "hanging")
-    if initial not in ("hanging", "landed"):
+    initial = sc.get("initial")
+    if initial is not None and initial not in ("hanging", "landed"):
         raise ValueError(f"scenario.initial must be 'hanging' or 'landed', got {initial!r}")
     fl = data.get("flight", {})
     check_table_keys(fl, _FLIGHT_KEYS, "flight")
@@ -326,8 +367,13 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     if "mission" not in data:
         raise ValueError("mission table is required")
     mission = mission_from_dict(data["mission"], name=name)
-    if (initial == "hanging") != (mission.start == "hanging"):
-        raise ValueError(f"scenario.initial = {initial!r} does not match mission.start = {mission.start!r}")
+    if initial is None:  # the simulated start follows the mission's
+        initial = "hanging" if mission.start == "hanging" else "landed"
+    elif (initial == "hanging") != (mission.start == "hanging"):
+        fix = ('[scenario] initial = "landed" (the vehicle on the floor) or [mission] start = "hanging"'
+               if initial == "hanging" else '[scenario] initial = "hanging" or [mission] start = "floor"')
+        raise ValueError(f"scenario.initial = {initial!r} does not match mission.start = {mission.start!r}: "
+                         f"set {fix}, or leave scenario.initial out (it follows mission.start)")
     swing = _num(sc, "initial_swing_deg", "scenario", 0.0)
     if not -60.0 < swing < 60.0:
         raise ValueError(f"scenario.initial_swing_deg must be within (-60, 60), got {swing}")

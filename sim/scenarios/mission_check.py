@@ -137,6 +137,10 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
     m = scenario.mission
     pre = preflight_report(scenario.mission, config)
     problems = mission_problems(scenario, config, pre)
+    from sim.scenarios.loader import flight_refusals_of_plant_tables
+
+    if scenario.source:  # a plant value written where the flight code would fly a default belief
+        problems = list(flight_refusals_of_plant_tables(scenario.source, label or scenario.name)) + list(problems)
     fit = pre[1]
     peaks = reference_peaks(scenario, config)
     t_plan = plan_time_s(scenario, config)
