@@ -22,13 +22,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--controller", choices=tuple(c.value for c in Controller), default=Controller.SLUNG.value,
                         help="the controller the mission will be flown with (default slung)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the check as JSON")
+    parser.add_argument("--lab", metavar="FILE", default=None,
+                        help="the lab file (default ./slung.toml, else ~/.config/slung/slung.toml), as slung fly reads it")
+    parser.add_argument("--no-lab", action="store_true", help="read no lab file")
 
 
 def run(args) -> int:
     from sim.scenarios.mission_check import MissionFieldErrors, check_mission_file
 
+    from app.plumbing.labfile import find_lab, read_lab
+
     try:
-        mc = check_mission_file(args.mission, args.controller)
+        lab = read_lab(find_lab(args.lab, args.no_lab))
+        mc = check_mission_file(args.mission, args.controller, lab)
     except MissionFieldErrors as e:
         for line in e.errors:
             print(f"slung check: {line}", file=sys.stderr)

@@ -79,6 +79,10 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                    help="zenoh key prefix of the bridge's frames (default %(default)s)")
     zenoh_config.add_arguments(parser)
     f = parser.add_argument_group("flight")
+    f.add_argument("--lab", metavar="FILE", default=None,
+                   help="the lab file (default ./slung.toml, else ~/.config/slung/slung.toml): the vehicle, load, "
+                        "QTM latency, addresses, PX4 profile, geofence and log folder the flight code believes")
+    f.add_argument("--no-lab", action="store_true", help="read no lab file")
     f.add_argument("--config", metavar="NAME|FILE",
                    help="scenario-format TOML (or built-in name): [flight] nominal model, [vehicle]/[rotors], "
                         "[mission] start, set-down, geofence and profile")
@@ -181,6 +185,7 @@ class FlyPlan:
     zenoh: object             # mocap_bridge.zenoh_config.ZenohSettings
     prefix: str
     label: str                # where the mission came from, for the report
+    lab: object = None        # app.plumbing.labfile.Lab: the lab file read (its path None: none)
 
     @property
     def mission(self):
@@ -207,9 +212,23 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     argument or field)."""
     import dataclasses
 
+    from app.plumbing.labfile import find_lab, merge_under, read_lab
     from mocap_bridge import keys, zenoh_config
     from sim.scenarios.runner import flight_config_for
     from sim.scenarios.loader import scenario_from_dict
+
+    # the lab file: what the flight code believes about this lab's real system (flags win)
+    try:
+        lab = read_lab(find_lab(getattr(args, "lab", None), getattr(args, "no_lab", False)))
+    except ValueError as e:
+        raise BadInput(str(e)) from None
+    for name, v in lab.options.items():
+        if name == "log_dir" and getattr(args, "log_dir", "flight_logs") == "flight_logs":
+            args.log_dir = v
+        elif name == "set_px4_params" and not getattr(args, "set_px4_params", False):
+            args.set_px4_params = bool(v)
+        elif name in ("zenoh_config", "autopilot_sysid", "log_keep_gb") and getattr(args, name, None) is None:
+            setattr(args, name, v)
 
     if not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
         raise BadInput(f"--rate {args.rate:g}: must be within {RATE_RANGE_HZ[0]:g}..{RATE_RANGE_HZ[1]:g} Hz")
@@ -264,6 +283,7 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         mission = dict(data.get("mission", {}))
         mission["reference"] = mission_reference(args)
         data = {**data, "mission": mission}
+    data = merge_under(lab, data)
     mission = data["mission"]
     if not isinstance(mission, dict):
         raise BadInput(f"{label}: mission must be a table")
@@ -295,7 +315,7 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     if link.zenoh_connect and not (args.connect or args.listen or args.zenoh_config):
         zset = dataclasses.replace(zset, connect=(link.zenoh_connect,))
     return FlyPlan(scenario=scenario, flight_config=cfg, rate_hz=float(args.rate), mavlink_url=mavlink_url,
-                   zenoh=zset, prefix=prefix, label=label)
+                   zenoh=zset, prefix=prefix, label=label, lab=lab)
 
 
 # ------------------------------------------------------------------------------ pre-flight report
@@ -318,7 +338,11 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
 
     m = plan.mission
     bare = not plan.flight_config.has_load
+    lab = plan.lab
     rows = [Check("mission", "source", plan.label),
+            Check("mission", "lab file", str(lab.path) if lab is not None and lab.path is not None else
+                  "none (./slung.toml, ~/.config/slung/slung.toml or --lab FILE: the lab's vehicle, load, QTM, "
+                  "addresses)"),
             Check("mission", "load", "no load (a bare vehicle): the vehicle tracks the reference; no slung-load law, "
                   "identification, cable or load failsafes" if bare else
                   f"{plan.flight_config.system.load_mass_kg:g} kg on {plan.flight_config.system.cable_length_m:g} m"),

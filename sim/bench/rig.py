@@ -305,7 +305,7 @@ class Bench(_Rig):
 
     def fly_argv(self, extra: list[str] = ()) -> list[str]:
         """``slung fly mission MISSION`` against this bench (``--yes``: nobody types on the bench)."""
-        return ["fly", "mission", self.mission, "--config", self.mission, "--mavlink", self.addr.mavlink_url,
+        return ["fly", "mission", self.mission, "--config", self.mission, "--no-lab", "--mavlink", self.addr.mavlink_url,
                 "--connect", self.addr.zenoh_endpoint, "--prefix", self.addr.prefix, "--yes",
                 "--log-dir", str(self.run_dir), *(["--rt-priority", str(self.rt_priority)] if self.rt_priority else []),
                 *extra]
@@ -474,7 +474,7 @@ class Px4SihBench(_Rig):
 
     def fly_argv(self, extra: list[str] = ()) -> list[str]:
         """``slung fly mission MISSION`` against this PX4 (``--yes``: nobody types on the bench)."""
-        return ["fly", "mission", self.mission, "--config", self.mission, "--mavlink", self.ports.mavsdk_url,
+        return ["fly", "mission", self.mission, "--config", self.mission, "--no-lab", "--mavlink", self.ports.mavsdk_url,
                 "--autopilot-sysid", str(self.ports.sysid), "--connect", self.addr.zenoh_endpoint,
                 "--prefix", self.addr.prefix, "--yes", "--log-dir", str(self.run_dir),
                 *(["--rt-priority", str(self.rt_priority)] if self.rt_priority else []), *extra]

@@ -325,6 +325,11 @@ def _num(d, k, path, default, lo=None, lo_open=True, hi=None):
 def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     """Validate a parsed scenario; ValueError names the bad field."""
     unknown = sorted(set(data) - _TOP)
+    lab_only = [t for t in unknown if t in ("qtm", "px4", "geofence", "logs")]
+    if lab_only:
+        raise ValueError(f"[{lab_only[0]}] belongs in the lab file (slung.toml: app.plumbing.labfile), not in a "
+                         f"mission or scenario file" + (" (a mission's own box is [mission.geofence])"
+                                                        if lab_only[0] == "geofence" else ""))
     if unknown:
         raise ValueError(f"unknown table(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_TOP))})")
     sim = SimParams.from_dict({k: v for k, v in data.items() if k in _SIM_SECTIONS})

@@ -235,21 +235,44 @@ def field_errors(data: dict) -> list[str]:
     return errors
 
 
-def check_mission_file(path: str | Path, controller: str = "slung") -> MissionCheck:
-    """Load and check a mission file. Raises ValueError for a file that cannot be read, and
-    :class:`MissionFieldErrors` (one line per bad field, each naming the file, the field, its
-    value and the reason) for bad fields."""
-    from sim.scenarios.loader import read_toml, scenario_path
+def check_mission_file(path: str | Path, controller: str = "slung", lab=None) -> MissionCheck:
+    """Load and check a mission file (over the lab file ``lab``, an
+    :class:`app.plumbing.labfile.Lab`, when given). Raises ValueError for a file that cannot be
+    read, and :class:`MissionFieldErrors` (one line per bad field, each naming the file, the
+    field, its value and the reason) for bad fields."""
+    from app.plumbing.labfile import merge_under, source_of
+    from sim.scenarios.loader import read_toml, scenario_from_dict, scenario_path
     from sim.scenarios.runner import flight_config_for
 
     try:
-        sc = load_scenario(path)
+        if lab is not None and lab.path is not None:
+            p0 = scenario_path(path)
+            own = read_toml(p0)
+            try:
+                sc = scenario_from_dict(merge_under(lab, own), name=p0.stem)
+            except ValueError as e:
+                raise ValueError(f"{p0.name}: {e}") from None
+        else:
+            sc = load_scenario(path)
     except ValueError as first:
         p = scenario_path(path)  # the same errors as load_scenario's (a missing file, a folder)
         data = read_toml(p)  # ... not text, not TOML: its error names the file
         errs = field_errors(data) or [str(first).split(": ", 1)[-1]]
         raise MissionFieldErrors([f"{p.name}: {e}" for e in errs]) from None
-    return check_mission(sc, flight_config_for(sc, controller), Path(path).name)
+    mc = check_mission(sc, flight_config_for(sc, controller), Path(path).name)
+    own = read_toml(scenario_path(path))
+    from app.plumbing.labfile import Lab
+
+    lb = lab if lab is not None else Lab()
+    figs = [("vehicle mass", "flight.vehicle_mass_kg")]
+    if sc.sim.load.enabled:
+        figs += [("load mass", "flight.load_mass_kg"), ("cable", "flight.cable_length_m")]
+    figs += [("thrust curve", "rotors.thrust_max_n"), ("QTM latency", "mocap.latency_s"),
+             ("geofence", "mission.geofence.min_m")]
+    where = ", ".join(f"{name} {source_of(key, lb, own)}" for name, key in figs)
+    lab_line = f"lab file: {lb.path}" if lb.path is not None else "lab file: none"
+    mc.lines[1:1] = [f"{lab_line}; figures from: {where}"]
+    return mc
 
 
 def _peaks_line(peaks: dict, with_tension: bool) -> str:

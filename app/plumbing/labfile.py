@@ -1,0 +1,188 @@
+"""The lab file: what the flight code believes about a lab's real system, apart from missions
+and from the simulated plant.
+
+Found as ``--lab FILE``, else ``./slung.toml``, else ``~/.config/slung/slung.toml`` (``--no-lab``:
+none). ``slung fly`` and ``slung check`` read it; a mission file (and ``--config``) overrides it
+key by key, flags override both. Its tables::
+
+    [vehicle]   mass_kg, drag_n_s_m, thrust_model ("identified" | "hover_linear"),
+                rotor_thrust_max_n, thrust_curve_fac (the thrust stand's curve: one rotor at full
+                throttle [N], PX4's THR_MDL_FAC), attitude_rate_lag_s (where the inner loop is
+                not identified on take-off)
+    [load]      enabled (false: a bare vehicle), mass_kg, cable_length_m, drag_n_s_m
+    [qtm]       latency_s (QTM's stated processing latency [s])
+    [link]      mavlink_url, zenoh_connect, zenoh_config (a zenoh JSON5 file), prefix, autopilot_sysid
+    [px4]       set_params (true: slung fly sets the vision-only lab profile)
+    [geofence]  min_m, max_m (the lab's box; a mission's own [mission.geofence] wins)
+    [logs]      dir, keep_gb (the log folder and its budget, slung fly --log-keep-gb)
+
+A table or key it does not know is an error that names where it belongs (a mission table goes
+in the mission file, a plant table in a scenario for ``slung simulate``). :func:`read_lab`
+returns the scenario-format tables it stands for (``[flight]``, ``[rotors]``, ``[load]``,
+``[mocap]``, ``[link]``, the mission's geofence), the command options, and for each figure
+where it came from.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+LAB_NAME = "slung.toml"
+
+#: table -> key -> (scenario table, scenario key) or ("option", option name)
+MAP: dict[str, dict[str, tuple[str, str]]] = {
+    "vehicle": {"mass_kg": ("flight", "vehicle_mass_kg"), "drag_n_s_m": ("flight", "vehicle_drag_n_s_m"),
+                "thrust_model": ("flight", "thrust_model"), "rotor_thrust_max_n": ("rotors", "thrust_max_n"),
+                "thrust_curve_fac": ("rotors", "thrust_curve_fac"),
+                "attitude_rate_lag_s": ("flight", "attitude_rate_lag_s")},
+    "load": {"enabled": ("load", "enabled"), "mass_kg": ("flight", "load_mass_kg"),
+             "cable_length_m": ("flight", "cable_length_m"), "drag_n_s_m": ("flight", "load_drag_n_s_m")},
+    "qtm": {"latency_s": ("mocap", "latency_s")},
+    "link": {"mavlink_url": ("link", "mavlink_url"), "zenoh_connect": ("link", "zenoh_connect"),
+             "prefix": ("link", "prefix"), "zenoh_config": ("option", "zenoh_config"),
+             "autopilot_sysid": ("option", "autopilot_sysid")},
+    "px4": {"set_params": ("option", "set_px4_params")},
+    "geofence": {"min_m": ("geofence", "min_m"), "max_m": ("geofence", "max_m")},
+    "logs": {"dir": ("option", "log_dir"), "keep_gb": ("option", "log_keep_gb")},
+}
+#: where a table of another file format belongs, for the error that names it
+ELSEWHERE = {"mission": "the mission file", "scenario": "a scenario file (slung simulate)",
+             "flight": "the scenario format; in the lab file the vehicle is [vehicle] and the load [load]",
+             "rotors": "a scenario file (the simulated plant); the thrust curve here is [vehicle] rotor_thrust_max_n "
+                       "and thrust_curve_fac",
+             "disturbance": "a scenario file (the simulated plant)", "wind": "a scenario file (the simulated plant)",
+             "mocap": "a scenario file (the simulated plant); QTM's latency here is [qtm] latency_s",
+             "ground": "a scenario file (the simulated plant)", "rate_loop": "a scenario file (the simulated plant)",
+             "montecarlo": "a scenario file (slung montecarlo)", "battery": "the mission file"}
+
+
+@dataclass(frozen=True)
+class Lab:
+    """A lab file read: ``path`` (None: no lab file), the scenario-format ``tables`` it stands
+    for, the command ``options`` it sets, and ``sources``: scenario key (``flight.vehicle_mass_kg``)
+    -> the lab file's key (``[vehicle] mass_kg``)."""
+
+    path: Path | None = None
+    tables: dict = field(default_factory=dict)
+    options: dict = field(default_factory=dict)
+    sources: dict = field(default_factory=dict)
+
+
+def find_lab(explicit: str | None = None, no_lab: bool = False, cwd: Path | None = None,
+             home: Path | None = None) -> Path | None:
+    """The lab file to read: ``explicit`` (must exist), else ``cwd/slung.toml``, else
+    ``home/.config/slung/slung.toml``; None when there is none or ``no_lab``."""
+    if no_lab:
+        return None
+    if explicit:
+        p = Path(explicit)
+        if not p.is_file():
+            raise ValueError(f"--lab {explicit!r}: no such file")
+        return p
+    for p in (Path(cwd or Path.cwd()) / LAB_NAME,
+              Path(home or Path(os.path.expanduser("~"))) / ".config" / "slung" / LAB_NAME):
+        if p.is_file():
+            return p
+    return None
+
+
+def _check_value(where: str, key: str, v):
+    if key in ("thrust_model",):
+        if v not in ("identified", "hover_linear"):
+            raise ValueError(f"{where} must be \"identified\" or \"hover_linear\", got {v!r}")
+    elif key in ("enabled", "set_params"):
+        if not isinstance(v, bool):
+            raise ValueError(f"{where} must be true or false, got {v!r}")
+    elif key in ("mavlink_url", "zenoh_connect", "zenoh_config", "prefix", "dir"):
+        if not isinstance(v, str) or not v:
+            raise ValueError(f"{where} must be a non-empty string, got {v!r}")
+    elif key == "autopilot_sysid":
+        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255:
+            raise ValueError(f"{where} must be a MAVLink system id 1..255, got {v!r}")
+    elif key in ("min_m", "max_m"):
+        if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                            and math.isfinite(x) for x in v)):
+            raise ValueError(f"{where} must be [x, y, z] in metres, got {v!r}")
+    elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ValueError(f"{where} must be a number >= 0, got {v!r}")
+    return v
+
+
+def read_lab(path: Path | None) -> Lab:
+    """The lab file at ``path`` (None: an empty :class:`Lab`); ValueError naming the file, the
+    table and the key, and where a misplaced table belongs."""
+    if path is None:
+        return Lab()
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError:
+        raise ValueError(f"lab file {str(p)!r} is not a text (UTF-8) TOML file") from None
+    except OSError as e:
+        raise ValueError(f"lab file {str(p)!r} cannot be read: {e.strerror or e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{p.name}: not valid TOML: {e}") from None
+    tables: dict = {}
+    options: dict = {}
+    sources: dict = {}
+    for table, body in data.items():
+        if table not in MAP:
+            where = ELSEWHERE.get(table)
+            raise ValueError(f"{p.name}: [{table}] does not belong in the lab file" + (f": it goes in {where}" if where
+                             else f" (its tables: {', '.join(f'[{t}]' for t in MAP)})"))
+        if not isinstance(body, dict):
+            raise ValueError(f"{p.name}: {table} must be a table [{table}]")
+        for key, v in body.items():
+            if key not in MAP[table]:
+                raise ValueError(f"{p.name}: [{table}] {key} is not a lab setting (the keys of [{table}]: "
+                                 f"{', '.join(MAP[table])})")
+            _check_value(f"{p.name}: [{table}] {key}", key, v)
+            dest, name = MAP[table][key]
+            if dest == "option":
+                options[name] = v
+                continue
+            if dest == "geofence":
+                tables.setdefault("mission", {}).setdefault("geofence", {})[name] = v
+                sources[f"mission.geofence.{name}"] = f"[{table}] {key}"
+                continue
+            tables.setdefault(dest, {})[name] = v
+            sources[f"{dest}.{name}"] = f"[{table}] {key}"
+    gf = tables.get("mission", {}).get("geofence")
+    if gf is not None and set(gf) != {"min_m", "max_m"}:
+        raise ValueError(f"{p.name}: [geofence] needs both min_m and max_m")
+    return Lab(p, tables, options, sources)
+
+
+def merge_under(lab: Lab, data: dict) -> dict:
+    """``data`` (a mission or scenario file's tables) over the lab's tables, key by key; the lab's
+    geofence only when the mission has none."""
+    out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in lab.tables.items() if k != "mission"}
+    for k, v in data.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = {**out[k], **v}
+        else:
+            out[k] = v
+    gf = lab.tables.get("mission", {}).get("geofence")
+    if gf is not None and isinstance(out.get("mission"), dict) and "geofence" not in out["mission"]:
+        out["mission"] = {**out["mission"], "geofence": dict(gf)}
+    return out
+
+
+def source_of(key: str, lab: Lab, data: dict) -> str:
+    """Where the figure of scenario key ``key`` (``flight.vehicle_mass_kg``) came from: the
+    mission file, the lab file (its key), or the default."""
+    node = data
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            node = None
+            break
+        node = node[part]
+    if node is not None:
+        return "mission file"
+    if key in lab.sources:
+        return f"lab file {lab.sources[key]}"
+    return "default"
