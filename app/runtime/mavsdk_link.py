@@ -142,6 +142,10 @@ class _Mailbox:
         self.pending = False
 
 
+#: A LAND or HOLD asked again within this long [ns] of the last is logged at debug level.
+ACTION_REPEAT_QUIET_NS = 10_000_000_000
+
+
 class MavsdkLink:
     """See the module docstring. Construct, then ``await connect()`` on the app's asyncio loop."""
 
@@ -180,6 +184,7 @@ class MavsdkLink:
         self.can_arm_report: bool | None = None
         self.texts: list[tuple[int, str, str]] = []  # (t_ns, severity, text), the newest 50
         self.keepalive = False
+        self._action_logged_ns: dict[str, int] = {}  # LAND / HOLD: when last logged (repeats quiet)
         self._takeover_handled = False
         self._send_lock = threading.Lock()  # MAVSDK's offboard plugin: a send vs its destruction
         self._cv = threading.Condition()
@@ -539,12 +544,15 @@ class MavsdkLink:
                         return True
                     await self.action.arm()
                     self._event("action", f"armed ({why})")
-                elif name == "land":
-                    await self.action.land()
-                    self._event("action", f"LAND ({why})", "warning")
-                elif name == "hold":
-                    await self.action.hold()
-                    self._event("action", f"HOLD ({why})", "warning")
+                elif name in ("land", "hold"):
+                    await (self.action.land() if name == "land" else self.action.hold())
+                    # a mode change asked for: info (a failsafe that asked for it is its own
+                    # event); the flight computer asks again while it waits, which is no news
+                    now = self._clock()
+                    again = now - self._action_logged_ns.get(name, -(1 << 62)) < ACTION_REPEAT_QUIET_NS
+                    self._action_logged_ns[name] = now
+                    text = f"{name.upper()} asked again ({why})" if again else f"{name.upper()} ({why})"
+                    self._event("action", text, "debug" if again else "info")
                 elif name == "disarm":
                     if not self._status.armed:
                         return True
