@@ -261,3 +261,22 @@ def test_simulate_says_where_the_plant_differs_from_the_belief(tmp_path):
     r = run_cli("simulate", str(p), "--duration", "3", timeout_s=120)
     assert ("the plant differs from the belief: [load] mass_kg 0.144 kg (the default), the flight code flies "
             "[flight] load_mass_kg 0.1 kg (written)") in r.stdout, r.stdout[-2000:]
+
+
+def test_a_reference_too_fast_is_refused_with_the_speed_that_flies_it(tmp_path):
+    import re
+
+    from conftest import run_cli
+
+    p = tmp_path / "fast.toml"
+    text = ('[mission.reference]\nkind = "circle"\ncenter_m = [0.0, 0.0, 1.0]\nradius_m = 1.0\nrev_per_s = 0.5\n'
+            'duration_s = 8.0\n')
+    p.write_text(text)
+    r = run_cli("check", str(p), timeout_s=120)
+    assert r.returncode == 2
+    m = re.search(r"lower mission\.reference\.rev_per_s from 0\.5 to <= ([\d.]+)", r.stdout)
+    assert m, r.stdout
+    assert "deg, at most" in r.stdout  # tilts in degrees, as the limits are written
+    p.write_text(text.replace("rev_per_s = 0.5", f"rev_per_s = {m.group(1)}"))
+    r = run_cli("check", str(p), timeout_s=120)
+    assert r.returncode == 0 and "OK: the mission may fly" in r.stdout, r.stdout

@@ -146,6 +146,7 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
         "vertical_acceleration": (0.0, lambda v, lim: v > lim,
                                   "g + e3.p*'' must stay > 0 [m/s^2] (Def. 1 ii: the load would have to fall faster than g)"),
         "cable_rate": (1.0, lambda v, lim: v < lim,
+                       "the reference's jerk turns the cable faster than the thrust can follow: "
                        "M d |g x jerk|^2 / ((M+m)|g|^5) must stay < 1 (Def. 1 iii, eq. 16: |U_x*| would vanish)"),
     }
     if limits is not None:
@@ -154,7 +155,7 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
         rules["thrust_max"] = (limits.thrust_max_n, lambda v, lim: v <= lim,
                                "equilibrium thrust |U_x*| [N] over the vehicle's maximum")
         rules["tilt"] = (limits.tilt_max_rad, lambda v, lim: v <= lim,
-                         "tilt of r* from vertical [rad] over the vehicle's limit")
+                         "tilt of r* from vertical over the vehicle's limit")
         if gains is not None:
             rules["law_thrust_max"] = (limits.thrust_max_n, lambda v, lim: v <= lim,
                                        "thrust (M+m)|g + u| [N] with u at the law's bound 1.380 L/tau^2 "
@@ -162,7 +163,7 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
             rules["law_thrust_min"] = (limits.thrust_min_n, lambda v, lim: v >= lim,
                                        "thrust (M+m)|g + u| [N] with u at the law's bound under the vehicle's minimum")
             rules["law_tilt"] = (limits.tilt_max_rad, lambda v, lim: v <= lim,
-                                 "tilt of g + u [rad] with u at the law's bound 1.380 L/tau^2 over the vehicle's "
+                                 "tilt of g + u with u at the law's bound 1.380 L/tau^2 over the vehicle's "
                                  "limit (smaller di_length_m or larger di_time_s)")
     failures = []
     margins = {}
@@ -172,7 +173,8 @@ def check_feasibility(reference, system: SystemParams, limits: VehicleLimits | N
         value, t = worst[name]
         margins[name] = (value, limit, t)
         if math.isnan(value) or not passes(value, limit):
+            shown = (f"{math.degrees(value):.2f} deg, at most {math.degrees(limit):.2f} deg" if name in ("tilt", "law_tilt")
+                     else f"value {value:.6g}, limit {limit:.6g}")
             failures.append(FeasibilityFailure(
-                name, t, value, limit,
-                f"{name} fails at t={t:.3f} s: value {value:.6g}, limit {limit:.6g} ({text})"))
+                name, t, value, limit, f"{name} fails at t={t:.3f} s: {shown} ({text})"))
     return FeasibilityReport(ok=not failures, failures=failures, margins=margins)

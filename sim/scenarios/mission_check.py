@@ -115,12 +115,81 @@ def reference_peaks(scenario: Scenario, config: FlightConfig, dt_s: float = PEAK
     return peaks(m.reference, ts, s)
 
 
+#: reference kind -> the speed keys of [mission.reference] and how each scales with a speed
+#: factor f (1: as written): speeds as f, accelerations as f^2, periods as 1/f
+SPEED_KEYS = {"circle": (("rev_per_s", 1),), "figure8": (("period_s", -1),),
+              "waypoints": (("max_speed_m_s", 1), ("leg_speeds_m_s", 1), ("max_acc_m_s2", 2))}
+
+
+def speed_advice(scenario: Scenario, config: FlightConfig) -> str | None:
+    """For a reference too fast for this load and vehicle (its feasibility fails): the written
+    speed keys of ``[mission.reference]`` at the fastest that flies it (bisection on a speed
+    factor, 12 steps), as "lower mission.reference.rev_per_s from 0.5 to <= 0.21"; None when
+    the kind has no speed, the mission has legs, or no slower speed flies it."""
+    src = scenario.source if isinstance(scenario.source, dict) else {}
+    ref = (src.get("mission") or {}).get("reference")
+    if not isinstance(ref, dict) or ref.get("kind") not in SPEED_KEYS:
+        return None
+    keys = [(k, e) for k, e in SPEED_KEYS[ref["kind"]] if k in ref]
+    if not keys:
+        return None
+    from app.core.mission import mission_from_dict
+
+    def scaled(f: float) -> dict:
+        r = dict(ref)
+        for k, e in keys:
+            v = r[k]
+            fac = f ** e
+            r[k] = [x * fac for x in v] if isinstance(v, list) else v * fac
+        return r
+
+    def flies(f: float) -> bool:
+        m = dict(src["mission"])
+        m["reference"] = scaled(f)
+        try:
+            mission = mission_from_dict(m, name=scenario.mission.name)
+        except ValueError:
+            return False
+        reasons = preflight_report(mission, config)[0]
+        return not any(r.startswith("reference infeasible") for r in reasons)
+
+    lo, hi = 0.0, 1.0
+    if not flies(0.05):
+        return None
+    lo = 0.05
+    for _ in range(12):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if flies(mid) else (lo, mid)
+    lo *= 0.98  # a little inside the boundary, and the figures rounded towards it below
+    new = scaled(lo)
+    parts = []
+    for k, e in keys:
+        old_v, new_v = ref[k], new[k]
+        word = "raise" if e < 0 else "lower"
+        bound = ">=" if e < 0 else "<="
+        def r3(x: float) -> str:  # 3 significant digits, rounded towards the slower side
+            if x == 0:
+                return "0"
+            q = 10.0 ** (math.floor(math.log10(abs(x))) - 2)
+            return f"{(math.ceil(x / q) if e < 0 else math.floor(x / q)) * q:.3g}"
+
+        shown = (f"[{', '.join(f'{x:.3g}' for x in old_v)}] to {bound} [{', '.join(r3(x) for x in new_v)}]"
+                 if isinstance(old_v, list) else f"{old_v:g} to {bound} {r3(new_v)}")
+        parts.append(f"{word} mission.reference.{k} from {shown}")
+    return (f"too fast for this load and vehicle: {' and '.join(parts)} (the fastest that flies it: "
+            f"{lo:.2f}x the speed written)")
+
+
 def mission_problems(scenario: Scenario, config: FlightConfig, _pre=None) -> list[str]:
     """Why the mission must not fly (empty: it may): geometry and geofence, the reference's
     feasibility with the law's bound (its scales fitted to the mission), and the flight time
     against the battery. ``slung check`` and ``slung fly`` print these same lines."""
     pre = _pre if _pre is not None else preflight_report(scenario.mission, config)
     problems = list(pre[0])
+    if any(p.startswith("reference infeasible") for p in problems):
+        advice = speed_advice(scenario, config)
+        if advice is not None:
+            problems.append(advice)
     t_plan = plan_time_s(scenario, config)
     thrust = max(_hover_n(config), reference_peaks(scenario, config)["thrust_mean_n"])
     endurance = scenario.battery.endurance_s(thrust)
