@@ -121,3 +121,20 @@ def test_scenario_number_fields_are_checked_in_place():
         load_scenario("paper-circle", {"scenario": {"load_start_m": [0.0, 0.0, "1.5"]}})
     with pytest.raises(ValueError, match=r"mission\.reference\.radius_m must be > 0\.0, got -1"):
         mission_from_dict({"reference": {**CIRCLE, "radius_m": -1}})
+
+
+def test_the_missions_max_tilt_binds_the_slung_load_law():
+    import math
+
+    from app.core.flight import FlightComputer, preflight_checks, with_mission_limits
+    from app.core.flight_config import FlightConfig
+    from app.core.mission import mission_from_dict
+
+    ref = {"kind": "circle", "center_m": [0.0, 0.0, 1.0], "radius_m": 0.5, "rev_per_s": 0.1, "duration_s": 10.0}
+    loose = mission_from_dict({"reference": ref})
+    tight = mission_from_dict({"reference": ref, "max_tilt_deg": 1.0})
+    cfg = FlightConfig()
+    assert with_mission_limits(loose, cfg) is cfg  # 35 deg, the vehicle's own: nothing changes
+    assert FlightComputer(tight, cfg).config.limits.tilt_max_rad == math.radians(1.0)
+    assert not preflight_checks(loose, cfg)
+    assert any("reference infeasible" in r for r in preflight_checks(tight, cfg))

@@ -133,6 +133,16 @@ _ZERO3 = (0.0, 0.0, 0.0)
 _GROUND_PHASES = frozenset({Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED})
 
 
+def with_mission_limits(mission: MissionSpec, config: FlightConfig) -> FlightConfig:
+    """``config`` with the mission's own limits applied: its ``max_tilt_deg`` bounds the tilt of
+    every controller that flies it (the slung-load law's attitude layer and setpoint check, and
+    the feasibility of its reference), not only the vehicle-only cascade."""
+    tilt = min(config.limits.tilt_max_rad, math.radians(mission.max_tilt_deg))
+    if tilt == config.limits.tilt_max_rad:
+        return config
+    return replace(config, limits=replace(config.limits, tilt_max_rad=tilt))
+
+
 def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
     """(reasons the mission must not start, the law's scales) for ``config``: geometry,
     geofence and the feasibility check along the reference (the paper's Definition 1); for the
@@ -142,6 +152,7 @@ def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[s
     if not config.has_load:
         from app.core.bare_flight import bare_preflight_checks
         return bare_preflight_checks(mission, config), None
+    config = with_mission_limits(mission, config)
     reasons = check_mission_geometry(mission, config.system.cable_length_m)
     if config.controller.is_cascade:
         rep = check_feasibility(mission.reference, config.system, config.limits,
@@ -244,7 +255,7 @@ class FlightComputer(StepFront):
 
     def __init__(self, mission: MissionSpec, config: FlightConfig | None = None):
         self.mission = mission
-        self.config = c = config or FlightConfig()
+        self.config = c = with_mission_limits(mission, config or FlightConfig())
         if not c.has_load:
             raise ConfigurationError("FlightConfig.has_load is false (a bare vehicle): make the flight computer "
                                      "with app.core.flight.make_flight_computer")

@@ -218,7 +218,9 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
     gf = m.geofence
     fence = (f"x {gf.min_m[0]:+.2f}..{gf.max_m[0]:+.2f}, y {gf.min_m[1]:+.2f}..{gf.max_m[1]:+.2f}, "
              f"z {gf.min_m[2]:+.2f}..{gf.max_m[2]:+.2f} m")
-    s, L = config.system, config.limits
+    from app.core.flight import with_mission_limits
+
+    s, L = config.system, with_mission_limits(m, config).limits if config.has_load else config.limits
     g = fit.gains if fit is not None and fit.ok else config.gains
     if not config.has_load:
         lines = [f"mission {label or scenario.name}: no load (a bare vehicle), start {m.start}, reference "
