@@ -33,6 +33,8 @@ Each job has its own module, composed here:
   the vehicle makes against the configured thrust model's; refused beyond
   ``FlightConfig.hover_thrust_tolerance_frac`` before the load is lifted, flown within it);
 * :mod:`app.core.tracking_bound` - the stated tracking bound (``bounds_violation``);
+* :mod:`app.core.health` - the health watchdog: swing, load error, oscillation (a trip is a
+  failsafe HOLD, then land; every bound left is in ``bounds_violation``);
 * here: the step itself, preflight (:func:`preflight_report`), the
   load identification on lift-off and the estimator-saturation check.
 
@@ -79,6 +81,7 @@ from app.core.thrust_model import thrust_force_n
 from app.core.thrust_tracking import ThrustTracker
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.tracking_bound import TrackingBound
+from app.core.health import HealthMonitor
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 from app.core.validation import all_finite
 
@@ -187,10 +190,14 @@ class StepFront:
     # the tracked point's stated bound (``self.tracking_bound``, made by each computer)
     @property
     def bounds_violation(self) -> str | None:
-        """Why the flight left its stated tracking bound (None: it did not): the tracked point's
-        (the load's, or a bare vehicle's) estimated error during TRACK above
-        ``max_tracking_error_m`` for ``tracking_error_persist_s``."""
-        return self.tracking_bound.text
+        """Why the flight left its stated bounds (None: it did not): the tracked point's (the
+        load's, or a bare vehicle's) estimated error during TRACK above ``max_tracking_error_m``
+        for ``tracking_error_persist_s``, and every health bound left
+        (:attr:`app.core.health.HealthMonitor.violation`, a flight with a load)."""
+        t = self.tracking_bound.text
+        h = getattr(self, "health", None)
+        hv = None if h is None else h.violation
+        return t if hv is None else hv if t is None else f"{t}; {hv}"
 
     @property
     def tracking_error_max_m(self) -> float:
@@ -256,7 +263,8 @@ class FlightComputer(StepFront):
             total_weight_n=s.hover_thrust_n, floor_z_m=mission.floor_z_m, start=mission.start,
             land_after=mission.land_after, liftoff_height_m=prof.liftoff_height_m, settle_s=prof.settle_s,
             handover_blend_s=prof.handover_blend_s, slack_margin_m=prof.slack_margin_m,
-            cable_tolerance_frac=c.cable_tolerance_frac, saturation_persist_s=c.saturation_persist_s))
+            cable_tolerance_frac=c.cable_tolerance_frac, saturation_persist_s=c.saturation_persist_s,
+            watchdog_hold_s=c.watchdog.hold_s))
         pre, self.law_scale = preflight_report(mission, c)
         #: the law's gains flown: the configured ones with the fitted length and time scales
         self.gains = self.law_scale.gains if self.law_scale is not None and self.law_scale.ok else c.gains
@@ -310,6 +318,9 @@ class FlightComputer(StepFront):
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
         self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
+        #: the health watchdog (app.core.health), fed in the slung-load phases
+        self.health = HealthMonitor(c.watchdog)
+        self._watchdog_acts = c.watchdog.enabled and (c.controller is Controller.SLUNG or c.watchdog.act_on_cascades)
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -349,12 +360,19 @@ class FlightComputer(StepFront):
         if dec.phase in _K_TRACKED_PHASES and self.config.controller is Controller.SLUNG:
             self._track_thrust(now_s)
         lref = out.get("load_ref")
-        if dec.phase == Ph.TRACK and lref is not None and est.load_ok:
+        if dec.phase in SLUNG_PHASES and lref is not None and est.load_ok:
             ef, rp = estimate_floats(est), lref.pos_m
-            why = self.tracking_bound.update(now_s, math.sqrt((ef[9] - rp[0]) ** 2 + (ef[10] - rp[1]) ** 2
-                                                              + (ef[11] - rp[2]) ** 2))
-            if why is not None:
-                self._pending_events.append((now_s, "warning: tracking bound left: " + why))
+            err = math.sqrt((ef[9] - rp[0]) ** 2 + (ef[10] - rp[1]) ** 2 + (ef[11] - rp[2]) ** 2)
+            if dec.phase == Ph.TRACK:
+                why = self.tracking_bound.update(now_s, err)
+                if why is not None:
+                    self._pending_events.append((now_s, "warning: tracking bound left: " + why))
+            hm = self.health
+            hm.update(now_s, ef[24:27], lref.acc_m_s2, err, rate)
+            if hm.events:
+                self._pending_events.extend(hm.drain_events())
+        else:
+            self.health.swing_deg = self.health.load_error_rms_m = math.nan  # not watched this step
         events = estimator.drain_events() if estimator.events else ()
         extra = self._identify_step(dec.phase, now_s, est, q, float(thrust_norm), airborne)
         if extra:
@@ -381,6 +399,8 @@ class FlightComputer(StepFront):
             # the force the vehicle makes where the configured model gives its weight M g [N]
             "hover_thrust_n": math.nan if self.hover is None else self.hover.k * self.hover.M * self.hover.g,
             "bounds_violation": self.tracking_bound.violated,
+            "swing_deg": self.health.swing_deg, "load_err_rms_m": self.health.load_error_rms_m,
+            "health_bounds_left": bool(self.health.left),
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
@@ -550,6 +570,7 @@ class FlightComputer(StepFront):
             estimator_saturation=self._saturation_text(),
             hover_thrust_refusal=self._hover_refusal if self.machine.phase == Ph.TAKEOFF else None,
             piloted=status.piloted,
+            health=self.health.trip if self._watchdog_acts else None,
         )
 
     # -- identification and estimator saturation ---------------------------------------------

@@ -12,6 +12,7 @@ from enum import Enum
 from app.core.attitude_prediction import RATE_LAG_S
 from app.core.envelope import DEFAULT_MARGIN
 from app.core.errors import ConfigurationError
+from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.identification import MASS_ID_ACCURACY_FRAC
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -165,6 +166,12 @@ class FlightConfig:
     (:data:`MAX_TRACKING_ERROR_M`): the tracked point's estimated error above it during TRACK
     for that long is recorded as a bounds violation (``bounds_violation``); such a flight is
     not completed.
+    watchdog: the flight's stated health bounds and the watchdog that acts on them
+    (:class:`app.core.health.HealthBounds`: the load's swing from its equilibrium direction,
+    10 deg for 0.5 s; the load error's rms over 2 s, 0.1 m; a sustained oscillation of the
+    commanded roll/pitch rates or of the cable angle; in a slung-load phase a trip is HOLD,
+    then land ``hold_s`` later; ``enabled = False`` records without acting). A flight that left
+    any of them, even for one step, is not completed (``bounds_violation``).
     has_load: False for a bare vehicle (no load on the cable: tuning, hover checks): the
     vehicle itself is the tracked point, flown by the vehicle-only PX4-like cascade
     (:mod:`app.core.bare_flight`, made by :func:`app.core.flight.make_flight_computer`);
@@ -206,6 +213,7 @@ class FlightConfig:
     hover_thrust_tracking_tau_s: float = 30.0
     max_tracking_error_m: float = MAX_TRACKING_ERROR_M
     tracking_error_persist_s: float = TRACKING_ERROR_PERSIST_S
+    watchdog: HealthBounds = HealthBounds()
 
     def __post_init__(self) -> None:
         try:
@@ -213,6 +221,8 @@ class FlightConfig:
         except ValueError:
             raise ConfigurationError(f"FlightConfig.controller must be one of {', '.join(c.value for c in Controller)}, "
                                      f"got {self.controller!r}") from None
+        if not isinstance(self.watchdog, HealthBounds):
+            raise ConfigurationError(f"FlightConfig.watchdog must be a HealthBounds, got {self.watchdog!r}")
         for k in ("has_load", "hover_thrust_check"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigurationError(f"FlightConfig.{k} must be true or false, got {getattr(self, k)!r}")

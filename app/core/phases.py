@@ -70,11 +70,26 @@ estimator saturated          ``inputs.estimator_saturation`` (b_hat past   HOLD
 (slung-load phases)          b_max) for ``saturation_persist_s`` (2 s)
 setpoint out of limits       tilt > max tilt or thrust outside limits      HOLD
                              for ``setpoint_persist_s`` (0.3 s)
+health watchdog              ``inputs.health`` (:mod:`app.core.health`):    HOLD, then
+(slung-load phases)          load swing from its equilibrium direction     FAILSAFE_LAND
+                             > 10 deg for 0.5 s; load error rms over 2 s   ``watchdog_hold_s``
+                             > 0.1 m; a sustained oscillation (3 cycles    (3 s) later
+                             in 0.5-5 Hz) of the commanded roll/pitch
+                             rates (> 20 deg/s) or the cable angle
+                             (> 2 deg)
+watchdog hold over           ``watchdog_hold_s`` (3 s) in a HOLD the       FAILSAFE_LAND
+                             watchdog asked for
 hold timeout                 ``hold_timeout_s`` (10 s) in HOLD              FAILSAFE_LAND
 ============================ ============================================= =====================
 
 HOLD is a vehicle-only position hold at the vehicle's position when it triggered (the load
 weight feed-forward kept), the safe state when the slung-load law cannot be trusted.
+A watchdog trip (the flight left its stated health bounds) is HOLD, then land: the hold
+(``watchdog_hold_s``, 3 s, about two pendulum periods of a 0.5 m cable) lets the vehicle-only
+cascade's swing damping calm the load before the descent, and the flight then lands
+(FAILSAFE_LAND) whatever the watchdog sees; the mission is not resumed. Both reasons name
+the bound and the figure (``watchdog: load swing 21.3 deg > 10 deg bound for 0.5 s: hold 3 s,
+then land``).
 FAILSAFE_LAND is a vehicle-only controlled descent at the current horizontal position;
 without a vehicle pose the flight code asks the autopilot to land (action LAND), and so it
 does below ``land_handoff_height_m``, as in LAND.
@@ -205,6 +220,8 @@ class PhaseParams:
     land_handoff_height_m: float = 0.2
     #: a b_hat held past b_max this long [s] is a failed check (HOLD, then land)
     saturation_persist_s: float = 2.0
+    #: a HOLD the health watchdog asked for lasts this long [s], then FAILSAFE_LAND
+    watchdog_hold_s: float = 3.0
 
     def __post_init__(self) -> None:
         for k in self.__dataclass_fields__:
@@ -233,7 +250,8 @@ class PhaseInputs:
     identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
     is past its prior bound b_max this step, or None; hover_thrust_refusal: why the hover-thrust
     check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; piloted: why
-    the app no longer commands the vehicle (a takeover, module docstring), or None.
+    the app no longer commands the vehicle (a takeover, module docstring), or None; health: the
+    health watchdog's trip (:mod:`app.core.health`: the bound left and its figure), or None.
     """
 
     now_s: float
@@ -260,13 +278,14 @@ class PhaseInputs:
     estimator_saturation: str | None = None
     hover_thrust_refusal: str | None = None
     piloted: str | None = None
+    health: str | None = None
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
                  cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
-                 hover_thrust_refusal=None, piloted=None):
+                 hover_thrust_refusal=None, piloted=None, health=None):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -281,6 +300,7 @@ class PhaseInputs:
                                                                                      estimator_saturation)
         d["hover_thrust_refusal"] = hover_thrust_refusal
         d["piloted"] = piloted
+        d["health"] = health
 
 
 @dataclass(frozen=True)
@@ -427,6 +447,15 @@ class PhaseMachine:
             if self._persist("setpoint", x.setpoint_violation is not None, now, p.setpoint_persist_s):
                 self._go(now, Ph.HOLD, f"setpoint out of limits for {p.setpoint_persist_s} s: {x.setpoint_violation}", True)
                 return
+            if x.health is not None:
+                self._go(now, Ph.HOLD, f"watchdog: {x.health}: hold {p.watchdog_hold_s:g} s, then land", True)
+                self._timers["watchdog_hold"] = now
+                return
+        if ph == Ph.HOLD and "watchdog_hold" in self._timers \
+                and now - self._timers["watchdog_hold"] >= p.watchdog_hold_s - 1e-12:
+            self._go(now, Ph.FAILSAFE_LAND, f"watchdog: held {p.watchdog_hold_s:g} s after leaving the health bounds: "
+                     "land", True)
+            return
         if ph == Ph.HOLD and self.time_in_phase(now) >= p.hold_timeout_s:
             self._go(now, Ph.FAILSAFE_LAND, f"hold timeout ({p.hold_timeout_s} s)", True)
 

@@ -35,6 +35,13 @@ A scenario file has these tables (every one optional except ``[mission]``):
   refused, default 0.15); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
   flight's stated tracking bound: an error above it for that long is a bounds violation and
   the flight is not completed; default 0.1 m for 1 s).
+  ``[flight.watchdog]``: the flight's health bounds and the watchdog that acts on them
+  (:class:`app.core.health.HealthBounds`): ``enabled`` (true; false records the bounds left
+  without acting), ``max_swing_deg`` (10) for ``swing_persist_s`` (0.5), ``max_load_error_rms_m``
+  (0.1) over ``load_error_window_s`` (2), ``oscillation_band_hz`` ([0.5, 5]),
+  ``rate_oscillation_deg_s`` (20), ``cable_oscillation_deg`` (2), ``oscillation_cycles`` (3),
+  ``hold_s`` (3: HOLD this long after a trip, then land), ``act_on_cascades`` (false: the
+  comparison cascades are flown on, their bounds only recorded).
   Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
   :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
   di_time_s``; default ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
@@ -75,6 +82,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS, MAX_TRACKING_ERROR_M, TRACKING_ERROR_PERSIST_S
+from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
@@ -100,10 +108,14 @@ _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "init
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
                 "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
                 "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
-                "tracking_error_persist_s"}
+                "tracking_error_persist_s", "watchdog"}
 #: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
 #: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
-_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator")
+_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog")
+#: ``[flight.watchdog]``: the health bounds and the watchdog (app.core.health.HealthBounds)
+_WATCHDOG_KEYS = {"enabled", "max_swing_deg", "swing_persist_s", "max_load_error_rms_m", "load_error_window_s",
+                  "oscillation_band_hz", "rate_oscillation_deg_s", "cable_oscillation_deg", "oscillation_cycles",
+                  "hold_s", "act_on_cascades"}
 _GAIN_KEYS = {"v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"}
 _EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
 _LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
@@ -157,6 +169,7 @@ class FlightModel:
     hover_thrust_tolerance_frac: float = HOVER_THRUST_TOLERANCE_FRAC
     max_tracking_error_m: float = MAX_TRACKING_ERROR_M
     tracking_error_persist_s: float = TRACKING_ERROR_PERSIST_S
+    watchdog: HealthBounds = HealthBounds()
 
 
 @dataclass(frozen=True)
@@ -255,6 +268,30 @@ def _num(d, k, path, default, lo=None, lo_open=True, hi=None):
     return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open, hi=hi)
 
 
+def _watchdog(d) -> HealthBounds:
+    """``[flight.watchdog]`` (:class:`app.core.health.HealthBounds`); ValueError names the field."""
+    check_table_keys(d, _WATCHDOG_KEYS, "flight.watchdog")
+    kw: dict = {}
+    for k, v in d.items():
+        name = f"flight.watchdog.{k}"
+        if k in ("enabled", "act_on_cascades"):
+            if not isinstance(v, bool):
+                raise ValueError(f"{name} must be true or false, got {v!r}")
+            kw[k] = v
+        elif k == "oscillation_cycles":
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{name} must be a whole number of cycles, got {v!r}")
+            kw[k] = v
+        elif k == "oscillation_band_hz":
+            kw[k] = table_vector(d, k, "flight.watchdog", 2)
+        else:
+            kw[k] = check_toml_number(name, v)
+    try:
+        return HealthBounds(**kw)
+    except ValueError as e:  # HealthBounds names FlightConfig.watchdog.KEY: the file's name is flight.watchdog.KEY
+        raise ValueError(str(e).replace("FlightConfig.watchdog.", "flight.watchdog.")) from None
+
+
 def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     """Validate a parsed scenario; ValueError names the bad field."""
     unknown = sorted(set(data) - _TOP)
@@ -294,7 +331,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                                                           HOVER_THRUST_TOLERANCE_FRAC, 0.0, hi=1.0),
                          max_tracking_error_m=_num(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
                          tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
-                                                       TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False))
+                                                       TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False),
+                         watchdog=_watchdog(fl.get("watchdog", {})))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:

@@ -112,7 +112,7 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         attitude_rate_lag_s=fm.attitude_rate_lag_s,
                         hover_thrust_tolerance_frac=fm.hover_thrust_tolerance_frac,
                         max_tracking_error_m=fm.max_tracking_error_m,
-                        tracking_error_persist_s=fm.tracking_error_persist_s)
+                        tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
@@ -435,6 +435,8 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "thrust_scale": float(getattr(fc, "thrust_scale", 1.0)),
         "hover_thrust": fc.hover_thrust_summary() if hasattr(fc, "hover_thrust_summary") else None,
         "bounds_violation": violation,
+        # each health bound next to the flight code's measured figure (app.core.health); None: bare vehicle
+        "bounds": fc.health.figures() if getattr(fc, "health", None) is not None else None,
         "tracking_error_max_m": float(getattr(fc, "tracking_error_max_m", math.nan)),
         "max_tracking_error_bound_m": float(fc.config.max_tracking_error_m),
         "min_tension_n": min_tension,
