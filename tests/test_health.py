@@ -224,7 +224,8 @@ SOFT_RATE_LOOP = {"rate_loop": {"p": [0.09, 0.09, 0.2], "d": [0.0018, 0.0018, 0.
 def test_the_soft_rate_loop_bench_flight_is_caught_held_landed_and_not_completed():
     from sim.scenarios.runner import run_scenario
 
-    s = run_scenario(load_scenario("bench", SOFT_RATE_LOOP)).summary
+    res = run_scenario(load_scenario("bench", SOFT_RATE_LOOP), record=True)
+    s, log = res.summary, res.log
     assert not s["completed"]
     ph = [p["phase"] for p in s["phases"]]
     i = ph.index("hold")
@@ -236,6 +237,14 @@ def test_the_soft_rate_loop_bench_flight_is_caught_held_landed_and_not_completed
     # it lands safely: no crash, disarmed on the floor, the load's true swing kept small
     assert not s["crash"] and s["end"] == "done" and s["autopilot"]["landed"] and not s["autopilot"]["armed"]
     assert s["max_swing_deg"] < 10.0
+    # the hold calms what the oscillation started (it swung the load to about 11 deg as it
+    # tripped): over the hold's last half second the true cable is within 3 deg of vertical
+    # and the commanded rates are quiet, before the descent
+    t_land = s["phases"][i + 1]["t_s"]
+    end_of_hold = (log["t"] >= t_land - 0.5) & (log["t"] < t_land)
+    vertical = np.degrees(np.arccos(np.clip(log["n_true"][end_of_hold][:, 2], -1.0, 1.0)))
+    assert vertical.max() < 3.0
+    assert np.degrees(np.abs(log["rate_sp"][end_of_hold][:, :2])).max() < 15.0
     assert s["bounds"]["trip"] is not None and "at t = " in s["bounds_violation"]
 
 

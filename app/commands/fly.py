@@ -509,6 +509,13 @@ def format_summary(summary: dict) -> str:
         v = summary.get(key)
         if v is not None and not (isinstance(v, float) and not math.isfinite(v)):
             lines.append(f"  {label}: {fmt.format(v)}")
+    te, tb = summary.get("tracking_error_max_m"), summary.get("max_tracking_error_bound_m")
+    if isinstance(te, (int, float)) and math.isfinite(te) and isinstance(tb, (int, float)):
+        lines.append(f"  bounds: tracking error max {te:.3f} m in track (bound {tb:g} m held "
+                     f"{summary.get('tracking_error_persist_s', 1.0):g} s)")
+    if summary.get("bounds"):
+        from app.core.health import format_bounds
+        lines += ["  " + x for x in format_bounds(summary["bounds"])]
     if summary.get("identification"):
         lines.append(f"  identification: {summary['identification']}")
     if summary.get("log_note"):

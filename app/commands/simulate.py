@@ -178,6 +178,14 @@ def _run_one(sc, args) -> int:
     if s["preflight_failures"]:
         print("mission refused: " + "; ".join(s["preflight_failures"]))
     print(f"completed {s['completed']}  end: {s['end']}  failsafe: {s['failsafe'] or 'none'}")
+    if s.get("bounds_violation") and not s["completed"]:
+        print(f"bounds left: {s['bounds_violation']}")
+    if math.isfinite(s.get("tracking_error_max_m", math.nan)):
+        print(f"bounds: tracking error max {s['tracking_error_max_m']:.3f} m in track "
+              f"(bound {s['max_tracking_error_bound_m']:g} m held {sc.flight.tracking_error_persist_s:g} s)")
+    if s.get("bounds"):
+        from app.core.health import format_bounds
+        print("\n".join(format_bounds(s["bounds"])))
     if s.get("identification"):
         print(f"identification: {s['identification']['text']}")
     bad = {k: v for k, v in s["estimator_counters"].items() if v and k not in ("frames", "vehicle_missing", "load_missing")}

@@ -369,8 +369,6 @@ class FlightComputer(StepFront):
                     self._pending_events.append((now_s, "warning: tracking bound left: " + why))
             hm = self.health
             hm.update(now_s, ef[24:27], lref.acc_m_s2, err, rate)
-            if hm.events:
-                self._pending_events.extend(hm.drain_events())
         else:
             self.health.swing_deg = self.health.load_error_rms_m = math.nan  # not watched this step
         events = estimator.drain_events() if estimator.events else ()
@@ -401,6 +399,7 @@ class FlightComputer(StepFront):
             "bounds_violation": self.tracking_bound.violated,
             "swing_deg": self.health.swing_deg, "load_err_rms_m": self.health.load_error_rms_m,
             "health_bounds_left": bool(self.health.left),
+            "health_events": tuple(self.health.drain_events()) if self.health.events else (),
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 

@@ -283,6 +283,7 @@ class HealthMonitor:
         self.left: list = []
         self._left_kinds: set = set()
         self.events: list = []  # ``(time_s, text)`` not yet handed out (drain_events)
+        self.history: list = []  # every event of the flight, ``(time_s, text)``
         self.max_swing_deg = math.nan
         self.max_load_error_rms_m = math.nan
         self.swing_deg = math.nan  # this step's
@@ -343,7 +344,8 @@ class HealthMonitor:
                 tripped = tripped or text
         if tripped is not None and self.trip is None:
             self.trip, self.trip_s = tripped, now_s
-            self.events.append((now_s, "watchdog: " + tripped))
+            self._event(now_s, "watchdog: " + tripped + (": hold, then land" if b.enabled else " (watchdog off: "
+                                                          "recorded, not acted on)"))
             return tripped
         return None
 
@@ -358,7 +360,11 @@ class HealthMonitor:
             return
         self._left_kinds.add(kind)
         self.left.append((now_s, text))
-        self.events.append((now_s, f"warning: bound left at t = {now_s:.2f} s: {text} (the flight is not completed)"))
+        self._event(now_s, f"bound left at t = {now_s:.2f} s: {text} (the flight is not completed)")
+
+    def _event(self, now_s: float, text: str) -> None:
+        self.events.append((now_s, text))
+        self.history.append((now_s, text))
 
     def drain_events(self) -> list:
         ev, self.events = self.events, []

@@ -19,6 +19,13 @@ Times are seconds from the first tick of the log (``t [s]``). Quantities:
 * swing: angle of the estimated cable direction n from vertical [deg]; tension: the
   estimator's cable tension [N]; a slack event is the estimated vehicle-load distance dropping
   below ``d - 1 cm`` in a slung-load phase (d from the log's configuration);
+* verdict and bounds: the flight's stated bounds (from the log's configuration: the tracking
+  bound ``max_tracking_error_m``, the health bounds ``watchdog``, :mod:`app.core.health`) next
+  to the figures the flight code measured against them, found by running the same detectors
+  (:class:`app.core.health.HealthMonitor`, :class:`app.core.tracking_bound.TrackingBound`) on
+  the logged estimate, reference and setpoints of the slung-load phases; the verdict is
+  "COMPLETED" only for a flight that reached the mission's end without a failsafe *and* stayed
+  inside every bound;
 * b_hat: final value, and the time from the start of the hand-over until it stays within 10 %
   of its final value ("time to 90 %");
 * mocap: frame rate, frame-number gaps, the longest interval between capture times, capture ->
@@ -317,6 +324,8 @@ def summarize(log: FlightLog) -> dict:
     s["has_load"] = bool((meta.get("config") or {}).get("has_load", True))
     s["phases"] = [{k: p[k] for k in ("t_s", "phase", "duration_s", "reason")} for p in phases]
     s["final_phase"] = phases[-1]["phase"] if phases else None
+    s["bounds"] = _bounds(log, t0) if s["has_load"] else {}
+    s["verdict"] = _verdict(s, meta)
     s["events"] = [{"t_s": (int(e["t_ns"]) - t0) * 1e-9, "kind": str(e.get("kind")), "severity": str(e.get("severity")),
                     "text": str(e.get("text"))} for e in log.events
                    if isinstance(e.get("t_ns"), int) and e.get("kind") != "phase"]
@@ -435,6 +444,90 @@ def summarize(log: FlightLog) -> dict:
     return json_safe(s, 9)
 
 
+_FAILSAFE_PHASES = ("hold", "failsafe_land", "pilot", "refused")
+
+
+def _bounds(log: FlightLog, t0: int) -> dict:
+    """The stated bounds next to their figures (module docstring): the flight code's own
+    detectors run again on the logged slung-load ticks."""
+    from app.core.health import HealthBounds, HealthMonitor
+    from app.core.tracking_bound import TrackingBound
+
+    cfg = log.metadata.get("slung", {}).get("config") or {}
+    wd, note = cfg.get("watchdog"), None
+    try:
+        hb = HealthBounds(**{**wd, "oscillation_band_hz": tuple(wd["oscillation_band_hz"])}) if isinstance(wd, dict) \
+            else HealthBounds()
+        if not isinstance(wd, dict):
+            note = "the log's configuration states no health bounds (an older log): the defaults are shown"
+    except (TypeError, ValueError, KeyError) as e:
+        hb, note = HealthBounds(), f"the log's health bounds do not read ({e}): the defaults are shown"
+
+    def num(k, default):
+        v = cfg.get(k, default)
+        return float(v) if _is_num(v) else default
+    tb = TrackingBound(num("max_tracking_error_m", 0.1), num("tracking_error_persist_s", 1.0))
+    est, ref, sp = log.get("/estimate"), log.get("/reference"), log.get("/setpoint")
+    hm = HealthMonitor(hb)
+    if est is not None and ref is not None and sp is not None:
+        n_at = {r.get("t_ns"): r.get("cable_dir") for r in est.records if r.get("load_ok", True)}
+        w_at = {r.get("t_ns"): r.get("rate_sp_frd_rad_s") for r in sp.records}
+        for r in ref.records:
+            t, ph = r.get("t_ns"), r.get("phase")
+            if ph not in SLUNG or not isinstance(t, int):
+                continue
+            n, w, a, e = n_at.get(t), w_at.get(t), r.get("load_ref_acc_m_s2"), r.get("load_err_m")
+            if not all(isinstance(v, list) and len(v) == 3 and all(_is_num(x) for x in v) for v in (n, w, a, e)):
+                continue
+            err = math.sqrt(sum(float(x) * float(x) for x in e))
+            ts = (t - t0) * 1e-9
+            if ph == "track":
+                tb.update(ts, err)
+            hm.update(ts, n, a, err, w)
+    out = hm.figures()
+    out.update(tracking_error_max_m=tb.max_error_m, max_tracking_error_bound_m=tb.bound_m,
+               tracking_error_persist_s=tb.persist_s, tracking_violation=tb.text, note=note)
+    return out
+
+
+def _verdict(s: dict, meta: dict) -> str:
+    """COMPLETED only at the mission's end, without a failsafe, inside every bound."""
+    land_after = (meta.get("mission") or {}).get("land_after", True)
+    end = "done" if land_after is not False else "hover"
+    names = [p["phase"] for p in s["phases"]]
+    why = []
+    if s.get("final_phase") != end:
+        why.append(f"ended in {s.get('final_phase')} (the mission ends in {end})")
+    fs = [p for p in s["phases"] if p["phase"] in _FAILSAFE_PHASES]
+    if fs:
+        why.append(f"failsafe at {fs[0]['t_s']:.2f} s: {fs[0]['phase']}: {fs[0]['reason']}")
+    b = s.get("bounds") or {}
+    if b.get("tracking_violation"):
+        why.append(b["tracking_violation"])
+    if b.get("violation"):
+        why.append("bounds left: " + b["violation"])
+    if s.get("truncated") and not why:
+        why.append("the log stops early: how the flight ended is not in it")
+    if not names:
+        return "NOT completed: no phases in the log"
+    return "COMPLETED inside its stated bounds" if not why else "NOT completed: " + "; ".join(why)
+
+
+def _bounds_lines(s: dict) -> list[str]:
+    from app.core.health import format_bounds
+
+    b = s.get("bounds") or {}
+    L = ["", f"verdict: {s.get('verdict')}"]
+    if not b:
+        return L
+    L.append(f"bounds: tracking error max {_f(b.get('tracking_error_max_m'), '{:.3f}')} m in track (bound "
+             f"{_f(b.get('max_tracking_error_bound_m'), '{:g}')} m held {_f(b.get('tracking_error_persist_s'), '{:g}')} s)")
+    L += format_bounds(b)
+    if b.get("note"):
+        L.append(f"bounds: {b['note']}")
+    return L
+
+
 def _f(v, fmt="{:.4g}") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -456,6 +549,7 @@ def format_summary(s: dict) -> str:
     L += ["", "phases"]
     L += _table(["t [s]", "phase", "duration [s]", "reason"],
                 [[_f(p["t_s"], "{:.3f}"), p["phase"], _f(p["duration_s"], "{:.3f}"), p["reason"]] for p in s["phases"]])
+    L += _bounds_lines(s)
     L += ["", "events"]
     ev = [e for e in s["events"] if e["severity"] != "debug"]
     L += _table(["t [s]", "kind", "severity", "text"],

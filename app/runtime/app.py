@@ -352,6 +352,7 @@ class FlightApp:
         self.recorder = recorder
         self.on_status = on_status
         self.on_reason = on_reason
+        self._health_told = 0  # the health events already shown (_tell_health)
         self.computer: FlightComputer | None = None
         self.session = None
         self.mocap: MocapIn | None = None
@@ -811,6 +812,7 @@ class FlightApp:
             # the supervisor's, which keeps running and lands)
             paused_s, last_iter_ns = (now_ns - last_iter_ns) * 1e-9, now_ns
             self._tell_model_checks(told)
+            self._tell_health(told)
             self._tell_log_problem(told, t_start_ns)
             if self.mocap.conflict is not None and sup.took_over is None:
                 # a second mocap publisher (or a replay) on the prefix: land on the frames taken
@@ -876,6 +878,11 @@ class FlightApp:
         figures["cpu_pct"] = 100.0 * ((cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)) / max(wall1 - wall0, 1e-9)
         figures["vision_sent"] = self.link.counters.vision_sent
         figures["identification"] = self.computer.identification_summary()["text"]
+        if getattr(self.computer, "health", None) is not None:  # each bound next to its figure
+            figures["bounds"] = self.computer.health.figures()
+        figures["tracking_error_max_m"] = float(getattr(self.computer, "tracking_error_max_m", float("nan")))
+        figures["max_tracking_error_bound_m"] = float(self.computer.config.max_tracking_error_m)
+        figures["tracking_error_persist_s"] = float(self.computer.config.tracking_error_persist_s)
         fails = tuple(t.reason for t in self.computer.machine.transitions
                       if t.to_phase in (Phase.HOLD, Phase.FAILSAFE_LAND)) + tuple(sup.reasons)
         last = floop.last_command
@@ -932,6 +939,20 @@ class FlightApp:
                            + (f"; the configuration is off ({', '.join(off)}): correct [flight] cable_length_m / "
                               "load_mass_kg for the next flight" if off else ""))
 
+    def _tell_health(self, told: set) -> None:
+        """Say on the console each health event of the flight computer (a bound left, the
+        watchdog's trip: :mod:`app.core.health`) as it happens; the flight log has them as
+        events of kind ``health`` (the flight loop records them)."""
+        hm = getattr(self.computer, "health", None)
+        if hm is None or self.on_reason is None:
+            return
+        n = len(hm.history)
+        seen = self._health_told
+        if n > seen:
+            self._health_told = n
+            for _, text in hm.history[seen:n]:
+                self.on_reason(text)
+
     def _real_time_priority(self, priority: int) -> None:
         """The mocap -> setpoint path's threads SCHED_FIFO at ``priority`` (RuntimeConfig.rt_priority):
         the control loop (it asks itself when it starts), the MAVSDK sender, zenoh's delivering
@@ -959,7 +980,7 @@ class FlightApp:
         if fs is not None:
             return f"failsafe: {fs}"
         if floop.computer.bounds_violation:
-            return f"tracking bound: {floop.computer.bounds_violation}"
+            return f"bounds left: {floop.computer.bounds_violation}"
         cmd = floop.last_command
         return f"vehicle disarmed in phase {cmd.phase.value if cmd else 'preflight'}"
 

@@ -109,6 +109,10 @@ class FlightLoop:
         if self.recorder is not None:
             if cmd.phase != self._last_phase:
                 self.recorder.event(now_ns, "phase", f"{cmd.phase.value}: {cmd.reason}")
+            hev = cmd.telemetry.get("health_events")
+            if hev:  # the health watchdog's trips and bounds left (app.core.health)
+                for _, text in hev:
+                    self.recorder.event(now_ns, "health", text, "warning")
             self.recorder.tick(now_ns, frames, status, cmd, self.computer.last_estimate, now_ns,
                                abort=bool(abort), capture_clock_offset_s=capture_clock_offset_s)
         self._last_phase = cmd.phase

@@ -25,7 +25,9 @@ operator: kill + confirmation      :meth:`request_kill`, :meth:`confirm_kill`  K
 (the LAND and HOLD above are the autopilot's own modes, commanded through MAVSDK; they apply
 only while the vehicle is armed). Once the supervisor has taken over, the flight computer is
 also aborted, so its log shows the failsafe. A failsafe of the phase machine is flown by the
-flight computer itself (HOLD / FAILSAFE_LAND in offboard); the supervisor logs and shows it.
+flight computer itself (HOLD / FAILSAFE_LAND in offboard); the supervisor logs and shows it,
+each entry into HOLD or FAILSAFE_LAND with its reason (a health watchdog's HOLD, then its
+landing: :mod:`app.core.health`).
 Every action is recorded with its reason (``recorder.event``, kind ``supervisor``) and passed
 to ``on_reason`` for the operator.
 """
@@ -39,7 +41,11 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
+from app.core.phases import Phase
+
 LOG = logging.getLogger("app.runtime.supervisor")
+#: the phase machine's failsafe phases, each entry shown to the operator with its reason
+_FAILSAFE_PHASES = frozenset({Phase.HOLD, Phase.FAILSAFE_LAND})
 
 
 @dataclass(frozen=True)
@@ -76,6 +82,7 @@ class Supervisor:
         self._kill_until_ns = 0
         self._lost_since_ns: int | None = None
         self._seen_failsafe: str | None = None
+        self._seen_transitions = 0
         self._aloop: asyncio.AbstractEventLoop | None = None
 
     def watch(self, name: str, task: asyncio.Task) -> None:
@@ -163,10 +170,18 @@ class Supervisor:
                 self._note("autopilot heartbeat back", "info")
             self._lost_since_ns = None
             self.heartbeat_lost = False
-        fs = lp.flight_loop.computer.machine.failsafe
+        machine = lp.flight_loop.computer.machine
+        fs = machine.failsafe
         if fs is not None and fs != self._seen_failsafe:
             self._seen_failsafe = fs
             self._note(f"flight computer failsafe: {fs}", "warning")
+        tr = machine.transitions
+        if len(tr) > self._seen_transitions:
+            # a failsafe after the first (a watchdog's HOLD that now lands, a hold timeout): shown too
+            for t in tr[self._seen_transitions:]:
+                if t.to_phase in _FAILSAFE_PHASES and t.reason != fs:
+                    self._note(f"flight computer {t.to_phase.value}: {t.reason}", "warning")
+            self._seen_transitions = len(tr)
 
     def _take_over(self, reason: str, action: str) -> None:
         if self.took_over is not None and action != "kill" and not reason.startswith("operator interrupt"):
