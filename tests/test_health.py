@@ -245,7 +245,8 @@ def test_the_soft_rate_loop_bench_flight_is_caught_held_landed_and_not_completed
     vertical = np.degrees(np.arccos(np.clip(log["n_true"][end_of_hold][:, 2], -1.0, 1.0)))
     assert vertical.max() < 3.0
     assert np.degrees(np.abs(log["rate_sp"][end_of_hold][:, :2])).max() < 15.0
-    assert s["bounds"]["trip"] is not None and "at t = " in s["bounds_violation"]
+    assert s["bounds"]["trip"] is not None and s["bounds"]["left"][0]["t_s"] == pytest.approx(s["phases"][i]["t_s"],
+                                                                                             abs=0.01)
 
 
 def test_with_the_watchdog_off_the_soft_flight_is_flown_on_and_still_not_completed():

@@ -360,7 +360,7 @@ class HealthMonitor:
             return
         self._left_kinds.add(kind)
         self.left.append((now_s, text))
-        self._event(now_s, f"bound left at t = {now_s:.2f} s: {text} (the flight is not completed)")
+        self._event(now_s, f"bound left: {text} (the flight is not completed)")
 
     def _event(self, now_s: float, text: str) -> None:
         self.events.append((now_s, text))
@@ -373,10 +373,11 @@ class HealthMonitor:
     # -- for the operator -------------------------------------------------------------------
     @property
     def violation(self) -> str | None:
-        """Every bound the flight left, with its first time (None: it stayed inside them)."""
+        """Every bound the flight left, each with its figure the first time (None: it stayed
+        inside them; the times, on the flight clock, are in ``figures()["left"]``)."""
         if not self.left:
             return None
-        return "; ".join(f"{text} at t = {t:.2f} s" for t, text in self.left)
+        return "; ".join(text for _, text in self.left)
 
     def figures(self) -> dict:
         """Each bound next to its measured figure (JSON-ready; NaN: never measured)."""
@@ -391,7 +392,8 @@ class HealthMonitor:
                 "load_error_window_s": b.load_error_window_s,
                 "oscillation": osc, "oscillation_band_hz": list(b.oscillation_band_hz),
                 "oscillation_cycles": b.oscillation_cycles,
-                "trip": self.trip, "trip_s": self.trip_s, "violation": self.violation}
+                "trip": self.trip, "trip_s": self.trip_s, "violation": self.violation,
+                "left": [{"t_s": t, "text": text} for t, text in self.left]}
 
 
 def format_bounds(fig: dict) -> list[str]:
