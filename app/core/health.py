@@ -59,6 +59,7 @@ from dataclasses import dataclass
 from app.core.errors import ConfigurationError
 from app.core.validation import check_number
 
+_DEG = 180.0 / math.pi
 #: the default bound of the load's swing from its equilibrium direction [deg]
 MAX_SWING_DEG = 10.0
 
@@ -277,6 +278,7 @@ class HealthMonitor:
         self.rms = SlidingRms(b.load_error_window_s)
         self.osc = {k: OscillationDetector(b.rate_oscillation_deg_s if k.endswith("rate") else b.cable_oscillation_deg,
                                            b.oscillation_band_hz, b.oscillation_cycles) for k, _, _ in OSC_SIGNALS}
+        self._osc_list = tuple((k, what, unit, self.osc[k]) for k, what, unit in OSC_SIGNALS)
         self.trip: str | None = None
         self.trip_s = math.nan
         #: every bound left: ``(time_s, text)``, the first of each kind
@@ -303,7 +305,18 @@ class HealthMonitor:
             self._restart()  # the slung phases were left and entered again: windows start afresh
         self._last_t = now_s
         self.samples += 1
-        sw = self.swing_deg = swing_deg(cable_dir, ref_acc)
+        # the swing and its horizontal components (swing_deg, swing_vector_deg, inlined: every step)
+        ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + 9.80665
+        nx, ny, nz = float(cable_dir[0]), float(cable_dir[1]), float(cable_dir[2])
+        na = math.sqrt(ax * ax + ay * ay + az * az)
+        nn = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if na > 0.0 and nn > 0.0:
+            c = (ax * nx + ay * ny + az * nz) / (na * nn)
+            sw = _DEG * math.acos(1.0 if c > 1.0 else -1.0 if c < -1.0 else c)
+            sx, sy = _DEG * (nx - ax / na), _DEG * (ny - ay / na)
+        else:
+            sw = sx = sy = math.nan
+        self.swing_deg = sw
         if sw == sw and not self.max_swing_deg >= sw:
             self.max_swing_deg = sw
         tripped = None
@@ -331,11 +344,8 @@ class HealthMonitor:
                 self._bound_left(now_s, "load_error", text)
                 tripped = tripped or text
         # oscillations
-        sx, sy = swing_vector_deg(cable_dir, ref_acc)
-        k = 180.0 / math.pi
-        vals = (k * float(rate_sp_frd_rad_s[0]), k * float(rate_sp_frd_rad_s[1]), sx, sy)
-        for (key, what, unit), x in zip(OSC_SIGNALS, vals):
-            d = self.osc[key]
+        vals = (_DEG * float(rate_sp_frd_rad_s[0]), _DEG * float(rate_sp_frd_rad_s[1]), sx, sy)
+        for (key, what, unit, d), x in zip(self._osc_list, vals):
             if d.update(now_s, x):
                 text = (f"sustained oscillation of the {what}: {d.amplitude:.1f} {unit} amplitude at "
                         f"{d.frequency_hz:.2f} Hz for {b.oscillation_cycles} cycles (bound "
