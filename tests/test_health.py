@@ -271,3 +271,47 @@ def test_the_bench_mission_completes_with_the_watchdog_on_and_shows_its_bounds()
     assert b["max_load_error_rms_m"] < 0.1 * b["load_error_rms_bound_m"]
     for v in b["oscillation"].values():
         assert v["max_amplitude"] < 0.5 * v["bound"] and not v["detected"]
+
+
+def test_the_log_of_a_tripped_flight_reviews_not_completed_with_the_flights_own_figures(tmp_path):
+    """``slung simulate --log`` of the soft flight: the log has the watchdog's events, and
+    ``slung review`` runs the same detectors on it and finds the flight's own trip and figures."""
+    import json
+
+    from app.cli import main
+    from app.flightlog import read_log
+    from app.flightlog import review as R
+
+    toml = tmp_path / "soft.toml"
+    src = load_scenario("bench").source
+    toml.write_text(_toml_of({**src, **SOFT_RATE_LOOP}))
+    log_path, js = tmp_path / "soft.mcap", tmp_path / "soft.json"
+    assert main(["simulate", str(toml), "--log", str(log_path), "--json", str(js)]) == 1  # not completed
+    flown = json.loads(js.read_text())
+    log = read_log(log_path)
+    rv = R.summarize(log)
+    assert rv["verdict"].startswith("NOT completed: failsafe at ")
+    assert rv["bounds"]["trip"] == flown["bounds"]["trip"] and rv["bounds"]["trip"] is not None
+    assert rv["bounds"]["max_swing_deg"] == pytest.approx(flown["bounds"]["max_swing_deg"], rel=1e-9)
+    kinds = [e["text"] for e in rv["events"] if e["kind"] == "health"]
+    assert any(t.startswith("watchdog: ") for t in kinds) and any(t.startswith("bound left: ") for t in kinds)
+    text = R.format_summary(rv)
+    assert "verdict: NOT completed" in text and "(bound 10)" in text and "DETECTED" in text
+
+
+def _toml_of(d: dict, prefix: str = "") -> str:
+    """A scenario table as TOML (tables of numbers, strings, booleans and lists of them)."""
+    def val(v):
+        if isinstance(v, bool):
+            return "true" if v else "false"
+        if isinstance(v, str):
+            return '"' + v.replace('"', '\\"') + '"'
+        if isinstance(v, (list, tuple)):
+            return "[" + ", ".join(val(x) for x in v) + "]"
+        return repr(v)
+    scalars = [f"{k} = {val(v)}" for k, v in d.items() if not isinstance(v, dict)]
+    out = ([f"[{prefix}]"] if prefix and scalars else []) + scalars
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.append(_toml_of(v, f"{prefix}.{k}" if prefix else k))
+    return "\n".join(out) + "\n"

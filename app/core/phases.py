@@ -75,8 +75,8 @@ health watchdog              ``inputs.health`` (:mod:`app.core.health`):    HOLD
                              > 10 deg for 0.5 s; load error rms over 2 s   ``watchdog_hold_s``
                              > 0.1 m; a sustained oscillation (3 cycles    (3 s) later
                              in 0.5-5 Hz) of the commanded roll/pitch
-                             rates (> 20 deg/s) or the cable angle
-                             (> 2 deg)
+                             rates (> 30 deg/s) or the cable angle
+                             (> 3 deg)
 watchdog hold over           ``watchdog_hold_s`` (3 s) in a HOLD the       FAILSAFE_LAND
                              watchdog asked for
 hold timeout                 ``hold_timeout_s`` (10 s) in HOLD              FAILSAFE_LAND
