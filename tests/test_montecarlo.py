@@ -160,6 +160,12 @@ def test_success_needs_completion_and_the_error_and_swing_bounds():
     assert why.startswith("cable slack: |P - p| 0.38 m") and "(in settle)" in why
     after = _summary(completed=False, failsafe="geofence", final_phase="failsafe_land")
     assert judge(after, 0.02, 10.0)[:2] == (False, "failsafe")
+    # the health watchdog's hold-then-land is its own class; a bound left without it is "bounds"
+    wd = _summary(completed=False, failsafe="watchdog: load swing 12.0 deg > 10 deg bound for 0.5 s: hold 3 s, then land",
+                  final_phase="done")
+    assert judge(wd, 0.02, 10.0) == (False, "watchdog", wd["failsafe"])
+    short = _summary(completed=False, bounds_violation="load swing 11.0 deg > 10 deg bound", final_phase="done")
+    assert judge(short, 0.02, 10.0) == (False, "bounds", "load swing 11.0 deg > 10 deg bound")
     assert judge(_summary(completed=False, crash=True), 0.02, 10.0)[1] == "crash"
     assert judge(_summary(completed=False), 0.02, 10.0)[1] == "incomplete"
     # completed, within the bounds, but the load touched the floor between lift-off and set-down

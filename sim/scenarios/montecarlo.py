@@ -29,8 +29,10 @@ load never touches the floor again between its lift-off and its set-down
 its rms and swing are within the bounds; every other run is listed in ``failure_list``
 with its reason and its drawn values, classified as ``refused before hand-over`` (the flight
 code stopped in preflight, take-off, lift-off, settle or hand-over, before it flew the law:
-its reason says why), ``failsafe`` / ``crash`` / ``incomplete`` after hand-over, ``bounds``
-(the flight left its stated tracking bound, ``bounds_violation``: not completed), ``rms`` or
+its reason says why), ``watchdog`` (the health watchdog held, then landed: the swing, the load
+error or an oscillation past its bound, :mod:`app.core.health`), ``failsafe`` / ``crash`` /
+``incomplete`` after hand-over, ``bounds`` (the flight left a stated bound without a failsafe,
+e.g. a short excursion, ``bounds_violation``: not completed), ``rms`` or
 ``swing`` (completed outside the bounds), ``floor contact`` (completed, but the load touched
 the floor before its set-down) or ``run refused`` (the drawn plant cannot be set up).
 The summary gives the success rate, the percentiles of the tracking rms / max error, swing and
@@ -180,8 +182,8 @@ def judge(summary: dict, max_rms_m: float, max_swing_deg: float) -> tuple[bool, 
             at = next((i for i, p in enumerate(ph) if p.get("reason") == why), len(ph))
             last = ph[at - 1]["phase"] if 0 < at <= len(ph) else "preflight"
             return False, "refused before hand-over", f"{why} (in {last})"
-        if why:
-            return False, "failsafe", why
+        if why:  # the health watchdog's trips are a class of their own (app.core.health)
+            return False, "watchdog" if why.startswith("watchdog: ") else "failsafe", why
         if summary.get("bounds_violation"):
             return False, "bounds", summary["bounds_violation"]
         return False, "incomplete", f"ended in {summary.get('final_phase')} ({summary.get('end')})"
