@@ -315,3 +315,33 @@ def _toml_of(d: dict, prefix: str = "") -> str:
         if isinstance(v, dict):
             out.append(_toml_of(v, f"{prefix}.{k}" if prefix else k))
     return "\n".join(out) + "\n"
+
+
+def test_the_supervisor_shows_the_watchdogs_hold_and_then_its_landing():
+    """The real-time app's supervisor says every entry into HOLD or FAILSAFE_LAND with its
+    reason (not only the first failsafe): the watchdog's hold, then its landing."""
+    from types import SimpleNamespace
+
+    from app.core.phases import Transition
+    from app.runtime.supervisor import Supervisor, SupervisorConfig
+
+    machine = SimpleNamespace(failsafe=None, transitions=[])
+    loop = SimpleNamespace(error=None, schedule=None, alive=True, last_tick_ns=None, abort=False,
+                           flight_loop=SimpleNamespace(computer=SimpleNamespace(machine=machine)))
+    link = SimpleNamespace(status=lambda: SimpleNamespace(armed=False), info=SimpleNamespace(connected=True))
+    told = []
+    sup = Supervisor(SupervisorConfig(), loop, link, SimpleNamespace(age_s=lambda now: 0.0), on_reason=told.append,
+                     clock=lambda: 0)
+    machine.transitions.append(Transition(1.0, Phase.SETTLE, Phase.HANDOVER, "settled"))
+    sup.check()
+    assert told == []
+    hold = "watchdog: load swing 21.3 deg > 10 deg bound for 0.5 s: hold 3 s, then land"
+    machine.transitions.append(Transition(2.0, Phase.TRACK, Phase.HOLD, hold))
+    machine.failsafe = hold
+    sup.check()
+    assert told == [f"flight computer failsafe: {hold}"]
+    land = "watchdog: held 3 s after leaving the health bounds: land"
+    machine.transitions.append(Transition(5.0, Phase.HOLD, Phase.FAILSAFE_LAND, land))
+    sup.check()
+    sup.check()
+    assert told == [f"flight computer failsafe: {hold}", f"flight computer failsafe_land: {land}"]
