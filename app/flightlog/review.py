@@ -504,8 +504,8 @@ def _verdict(s: dict, meta: dict) -> str:
     b = s.get("bounds") or {}
     if b.get("tracking_violation"):
         why.append(b["tracking_violation"])
-    if b.get("violation"):
-        why.append("bounds left: " + b["violation"])
+    if b.get("left"):  # each with its time since the log's first tick
+        why.append("bounds left: " + "; ".join(f"{x['text']} at {x['t_s']:.2f} s" for x in b["left"]))
     if s.get("truncated") and not why:
         why.append("the log stops early: how the flight ended is not in it")
     if not names:
