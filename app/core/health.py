@@ -57,6 +57,7 @@ from collections import deque
 from dataclasses import dataclass
 
 from app.core.errors import ConfigurationError
+from app.core.params import G_M_S2
 from app.core.validation import check_number
 
 _DEG = 180.0 / math.pi
@@ -118,7 +119,7 @@ def swing_deg(n, ref_acc) -> float:
     """Angle [deg] between the cable direction ``n`` (unit, load -> vehicle) and its
     equilibrium direction ``(a* + g e3) / |a* + g e3|`` for the reference acceleration ``a*``
     [m/s^2, world z up] (module docstring). NaN for a non-finite input."""
-    ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + 9.80665
+    ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + G_M_S2
     nx, ny, nz = float(n[0]), float(n[1]), float(n[2])
     na = math.sqrt(ax * ax + ay * ay + az * az)
     nn = math.sqrt(nx * nx + ny * ny + nz * nz)
@@ -131,7 +132,7 @@ def swing_deg(n, ref_acc) -> float:
 def swing_vector_deg(n, ref_acc) -> tuple[float, float]:
     """The horizontal components of ``n - n_eq`` [deg] (small angles: the cable's angle from
     its equilibrium about the world y and x axes; the oscillation detector's cable signal)."""
-    ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + 9.80665
+    ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + G_M_S2
     na = math.sqrt(ax * ax + ay * ay + az * az)
     if not na > 0.0:
         return math.nan, math.nan
@@ -306,7 +307,7 @@ class HealthMonitor:
         self._last_t = now_s
         self.samples += 1
         # the swing and its horizontal components (swing_deg, swing_vector_deg, inlined: every step)
-        ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + 9.80665
+        ax, ay, az = float(ref_acc[0]), float(ref_acc[1]), float(ref_acc[2]) + G_M_S2
         nx, ny, nz = float(cable_dir[0]), float(cable_dir[1]), float(cable_dir[2])
         na = math.sqrt(ax * ax + ay * ay + az * az)
         nn = math.sqrt(nx * nx + ny * ny + nz * nz)
@@ -322,7 +323,8 @@ class HealthMonitor:
         tripped = None
         # swing
         if not sw <= b.max_swing_deg:  # NaN counts as beyond (a cable direction that cannot be judged)
-            self._bound_left(now_s, "swing", f"load swing {sw:.1f} deg > {b.max_swing_deg:g} deg bound")
+            self._bound_left(now_s, "swing", f"load swing {sw:.1f} deg > {b.max_swing_deg:g} deg bound" if sw == sw else
+                             "load swing not finite (the cable direction is undefined)")
             if self._swing_since is None:
                 self._swing_since, self._swing_peak = now_s, 0.0
             if sw == sw:
