@@ -8,12 +8,13 @@ import numpy as np
 import pytest
 
 from app.core.errors import ConfigurationError
+from app.core.params import G_M_S2
 from app.core.health import (HealthBounds, HealthMonitor, OscillationDetector, SlidingRms, format_bounds, swing_deg,
                              swing_vector_deg)
 from app.core.phases import Phase, PhaseInputs, PhaseMachine, PhaseParams
 from sim.scenarios.loader import load_scenario, scenario_from_dict
 
-G = 9.80665
+G = G_M_S2  # the project's g (app.core.params), as the equilibrium uses
 BAND = (0.5, 5.0)
 
 
