@@ -32,6 +32,9 @@ Each job has its own module, composed here:
 * :mod:`app.core.hover_thrust` - the hover-thrust check on take-off (cable slack: the force
   the vehicle makes against the configured thrust model's; refused beyond
   ``FlightConfig.hover_thrust_tolerance_frac`` before the load is lifted, flown within it);
+* :mod:`app.core.inner_loop_takeoff` - the inner-loop identification on take-off (cable slack:
+  body-rate doublets, the rate loop's lag and delay fitted, the attitude gain, the law's time
+  scale and the attitude prediction's lag fitted to it; no safe fit: the load is not lifted);
 * :mod:`app.core.tracking_bound` - the stated tracking bound (``bounds_violation``);
 * here: the step itself, preflight (:func:`preflight_report`), the
   load identification on lift-off and the estimator-saturation check.
@@ -69,6 +72,7 @@ from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_ba
 from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator
+from app.core.inner_loop_takeoff import InnerLoopTakeoff
 from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
@@ -310,6 +314,11 @@ class FlightComputer(StepFront):
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
         self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
+        #: the inner-loop identification on take-off (None: off, or a hanging start, which keeps
+        #: the configured attitude gain, law time scale and ``attitude_rate_lag_s``)
+        self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s) \
+            if c.identify_inner_loop and mission.start == "floor" else None
+        self._inner_refusal: str | None = None
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -320,6 +329,8 @@ class FlightComputer(StepFront):
         ph = self.machine.phase
         if self.hover is not None and not self._hover_decided:
             self._hover_step(now_s, ph, est, airborne)
+        if self.inner is not None and not self.inner.decided and ph == Ph.TAKEOFF:
+            self._inner_step(now_s, est)
         if ph == Ph.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
         # The old phase's command gives the phase machine its inputs (tension, |U_x|, limits);
@@ -343,6 +354,9 @@ class FlightComputer(StepFront):
             # switches to a failsafe on the next step): level at the hold thrust
             rate, thrust_norm = self._fallback_setpoint(est, q, yaw, airborne)
             out["source"] = "fallback"
+        elif self.inner is not None and dec.phase == Ph.TAKEOFF and self.inner.started and not self.inner.decided:
+            rate = np.asarray(rate, float) + self.inner.excitation_frd(now_s)  # the identification's doublets
+            self.inner.add(now_s, rate, now_s - est.vehicle_age_s, est.vehicle_quat_wxyz, est.vehicle_ok)
         self.commanded_rates.record(now_s, rate)
         self._u_sent = float(thrust_norm)
         self._set_model_input(status, est, q, float(thrust_norm))
@@ -381,6 +395,8 @@ class FlightComputer(StepFront):
             # the force the vehicle makes where the configured model gives its weight M g [N]
             "hover_thrust_n": math.nan if self.hover is None else self.hover.k * self.hover.M * self.hover.g,
             "bounds_violation": self.tracking_bound.violated,
+            "attitude_k_rp_1_s": self.config.attitude_gains.k_roll_pitch_1_s,
+            "rate_lag_s": self.commanded_rates.rate_lag_s,
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
@@ -430,6 +446,57 @@ class FlightComputer(StepFront):
         elif now_s > self._hover_deadline_s:
             self._hover_decided = True
             self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end"))
+
+    def _inner_step(self, now_s: float, est: StateEstimate) -> None:
+        """TAKEOFF: start the inner-loop excitation at the climb's hover point, fit once it is
+        over, and fly or refuse the result (:mod:`app.core.inner_loop_takeoff`)."""
+        il = self.inner
+        if not il.started:
+            if now_s >= self.segment_end_s and est.vehicle_ok and self._segment_extra_ok(est, now_s):
+                il.start(now_s)
+                self._pending_events.append((now_s, f"inner loop: identifying (body-rate doublets +-{il.A:g} rad/s, "
+                                                    f"{il.pulse_s:g} s pulses, roll then pitch, cable slack)"))
+                return
+            if now_s > self._hover_deadline_s:
+                il.give_up(f"not identified: the take-off hover was not reached within "
+                           f"{self.configured.hover_thrust_timeout_s:g} s of the climb's end: not lifting the load")
+            else:
+                return
+        elif not il.step(now_s):
+            return
+        res = il.result
+        slung = self.config.controller is Controller.SLUNG
+        if res.refusal is not None:
+            if slung:
+                self._inner_refusal = res.refusal
+            self._pending_events.append((now_s, "warning: " + res.describe() if slung else res.describe()
+                                         + " (not flown: the cascade flies PX4's attitude gain)"))
+            return
+        law = res.law
+        if slung:  # the attitude gain, the law's time scale and the prediction's lag measured
+            c = self.config = replace(self.config, attitude_gains=replace(self.config.attitude_gains,
+                                                                            k_roll_pitch_1_s=law.k_rp_1_s))
+            self.gains = replace(self.gains, di_time_s=law.time_s)
+            self.slung = FlightController(c.system, self.gains, c.estimator_params, c.limits, c.thrust_model,
+                                          c.attitude_gains, b_hat0_n=self.slung.b_hat_n)
+            self.commanded_rates.rate_lag_s = min(max(law.rate_lag_s, 0.0), 0.2)
+        self._pending_events.append((now_s, res.describe() + (": flying it" if slung else
+                                                              " (not flown: the cascade flies PX4's attitude gain)")))
+
+    def inner_loop_summary(self) -> dict:
+        """The inner-loop identification for the operator and the summaries: ``text``, ``flown``
+        and the result's figures (:meth:`InnerLoopResult.as_dict`)."""
+        c = self.config
+        flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
+                 "rate_lag_s": self.commanded_rates.rate_lag_s}
+        if self.inner is None:
+            why = "off" if not self.configured.identify_inner_loop else "hanging start: no take-off hover to excite it in"
+            return {**flown, "identified": False, "text": f"inner loop not identified ({why}): flying the configured "
+                    f"attitude gain {c.attitude_gains.k_roll_pitch_1_s:g} 1/s and attitude_rate_lag_s "
+                    f"{c.attitude_rate_lag_s:g} s"}
+        if self.inner.result is None:
+            return {**flown, "identified": False, "text": "inner loop not identified yet"}
+        return {**flown, **self.inner.result.as_dict(), "identified": True, "text": self.inner.result.describe()}
 
     def _track_thrust(self, now_s: float) -> None:
         """Move the slow part of b_hat into the thrust model's k (:mod:`app.core.thrust_tracking`),
@@ -542,7 +609,8 @@ class FlightComputer(StepFront):
             load_speed_m_s=math.sqrt(f[12] * f[12] + f[13] * f[13] + f[14] * f[14]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s)
-            and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided),
+            and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided)
+            and (self.machine.phase != Ph.TAKEOFF or self.inner is None or self.inner.decided),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
             numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
             abort=abort, geofence_breach=breach,
@@ -550,6 +618,7 @@ class FlightComputer(StepFront):
             estimator_saturation=self._saturation_text(),
             hover_thrust_refusal=self._hover_refusal if self.machine.phase == Ph.TAKEOFF else None,
             piloted=status.piloted,
+            inner_loop_refusal=self._inner_refusal if self.machine.phase == Ph.TAKEOFF else None,
         )
 
     # -- identification and estimator saturation ---------------------------------------------
@@ -560,8 +629,10 @@ class FlightComputer(StepFront):
         ``b_max_n`` (the projection's prior bound now) and ``saturated`` (b_hat past it now)."""
         res = self.identification or self.identifier.result()
         hv = self.hover_thrust_summary()
+        il = self.inner_loop_summary()
         out = {"flown": self.identification is not None, "b_max_n": self.slung.estimator_params.b_max_n,
-               "saturated": self._b_saturated, "hover_thrust": hv}
+               "saturated": self._b_saturated, "hover_thrust": hv, "inner_loop": il}
+        hv = {**hv, "text": hv["text"] + "; " + il["text"]}
         if not self.config.identify_load:
             return {**out, "text": "identification off: flying the configured cable length and load mass; " + hv["text"]}
         if res is None:

@@ -147,7 +147,13 @@ class FlightConfig:
     (its response, motors included): the mocap attitude, ``vehicle_age_s`` old at the tick, is
     turned by the rates commanded over that age, this much earlier
     (:mod:`app.core.attitude_prediction`; 0.02 s fits the bench's PX4 rate loop; identify the
-    vehicle's own from a rate step before flight; ``[flight] attitude_rate_lag_s``).
+    vehicle's own from a rate step before flight; ``[flight] attitude_rate_lag_s``); a floor start
+    measures it on take-off and flies the measured value instead.
+    identify_inner_loop: on take-off (floor start, cable slack) excite the rate loop with small
+    body-rate doublets and fit its lag and delay (:mod:`app.core.inner_loop_takeoff`); the
+    slung-load law then flies the attitude gain, law time scale and prediction lag fitted to it
+    (:func:`app.core.inner_loop_id.fit_inner_loop_law`), or the load is not lifted when no safe
+    fit exists. A hanging start keeps the configured values.
     Hover-thrust check on take-off (:mod:`app.core.hover_thrust`, ``hover_thrust_check``, on by
     default): while the cable is slack (TAKEOFF of a floor start; a bare vehicle: TAKEOFF, or
     from the start when it starts hovering) the flight code measures the ratio k of the force
@@ -201,6 +207,7 @@ class FlightConfig:
     has_load: bool = True
     attitude_rate_lag_s: float = RATE_LAG_S
     hover_thrust_check: bool = True
+    identify_inner_loop: bool = True
     hover_thrust_tolerance_frac: float = HOVER_THRUST_TOLERANCE_FRAC
     hover_thrust_timeout_s: float = 10.0
     hover_thrust_tracking_tau_s: float = 30.0
@@ -213,7 +220,7 @@ class FlightConfig:
         except ValueError:
             raise ConfigurationError(f"FlightConfig.controller must be one of {', '.join(c.value for c in Controller)}, "
                                      f"got {self.controller!r}") from None
-        for k in ("has_load", "hover_thrust_check"):
+        for k in ("has_load", "hover_thrust_check", "identify_inner_loop"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigurationError(f"FlightConfig.{k} must be true or false, got {getattr(self, k)!r}")
         try:

@@ -15,7 +15,9 @@ Nominal sequence (mission ``start = "floor"``)::
   ``d_min - slack_margin`` (``d_min`` the shortest cable the tolerance allows); done when
   that segment is finished (the flight code holds ``segment_done`` back until its hover-thrust
   check is decided, :mod:`app.core.hover_thrust`). A failed hover-thrust check
-  (``inputs.hover_thrust_refusal``) -> FAILSAFE_LAND at once: the load is never lifted.
+  (``inputs.hover_thrust_refusal``) -> FAILSAFE_LAND at once: the load is never lifted; so
+  does a failed inner-loop identification (``inputs.inner_loop_refusal``,
+  :mod:`app.core.inner_loop_takeoff`: no safe fit of the law to the vehicle's rate loop).
 * LIFTOFF (vehicle-only): one slow climb through every cable length the tolerance allows;
   the cable goes taut and the load leaves the floor. Done when the load is *measured*
   ``liftoff_height_m`` above the floor on a cable measured taut (``|P - p|`` at least the
@@ -232,7 +234,9 @@ class PhaseInputs:
     cable length [m] (NaN: the configured one is used); handover_refusal: why the
     identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
     is past its prior bound b_max this step, or None; hover_thrust_refusal: why the hover-thrust
-    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; piloted: why
+    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; inner_loop_refusal:
+    why the inner-loop identification on take-off forbids lifting the load
+    (:mod:`app.core.inner_loop_takeoff`), or None; piloted: why
     the app no longer commands the vehicle (a takeover, module docstring), or None.
     """
 
@@ -260,13 +264,14 @@ class PhaseInputs:
     estimator_saturation: str | None = None
     hover_thrust_refusal: str | None = None
     piloted: str | None = None
+    inner_loop_refusal: str | None = None
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
                  cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
-                 hover_thrust_refusal=None, piloted=None):
+                 hover_thrust_refusal=None, piloted=None, inner_loop_refusal=None):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -281,6 +286,7 @@ class PhaseInputs:
                                                                                      estimator_saturation)
         d["hover_thrust_refusal"] = hover_thrust_refusal
         d["piloted"] = piloted
+        d["inner_loop_refusal"] = inner_loop_refusal
 
 
 @dataclass(frozen=True)
@@ -480,6 +486,9 @@ class PhaseMachine:
             if x.hover_thrust_refusal is not None:
                 self._go(now, Ph.FAILSAFE_LAND, f"hover-thrust check failed: {x.hover_thrust_refusal}: land (the load "
                          "stays on the floor)", True)
+            elif x.inner_loop_refusal is not None:
+                self._go(now, Ph.FAILSAFE_LAND, f"inner-loop identification: {x.inner_loop_refusal} (the load stays "
+                         "on the floor)", True)
             elif x.segment_done:
                 self._go(now, Ph.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
             return
