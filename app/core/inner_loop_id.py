@@ -62,9 +62,11 @@ K_R_MIN_1_S = 2.5
 #: the largest law time scale flown [s] (as app.core.envelope.TIME_MAX_S)
 TIME_MAX_S = 1.0
 #: a fit is trusted when it explains this share of the angle's variance ...
-MIN_R2 = 0.9
+MIN_R2 = 0.8
 #: ... with a DC gain within this of 1 ...
 GAIN_TOLERANCE = 0.3
+#: ... an effective lag known to this share (95 % interval's width over the value) ...
+MAX_LAG_SPREAD = 0.5
 #: ... and the excitation moved the attitude by at least this (peak to peak) [rad]
 MIN_EXCITATION_RAD = math.radians(1.5)
 
@@ -100,6 +102,10 @@ class AxisFit:
                        f"peak to peak (< {math.degrees(MIN_EXCITATION_RAD):.1f})")
         if not self.r2 >= MIN_R2:
             out.append(f"{self.axis}: the model explains {100 * self.r2:.0f} % of the attitude (< {100 * MIN_R2:.0f} %)")
+        lo, hi = self.effective_lag_ci_s
+        if not (hi - lo) <= MAX_LAG_SPREAD * self.effective_lag_s:
+            out.append(f"{self.axis}: effective lag {1000 * self.effective_lag_s:.0f} ms known only to "
+                       f"{1000 * lo:.0f}..{1000 * hi:.0f} ms (95 %)")
         if not abs(self.gain - 1.0) <= GAIN_TOLERANCE:
             out.append(f"{self.axis}: gain {self.gain:.2f} from rate setpoint to rate (expected 1 +- {GAIN_TOLERANCE:g}: "
                        "a sign or frame error, or a saturated rate loop)")
