@@ -5,7 +5,7 @@ give the same body rates, thrust and phase to 1e-12 (a speed-up must not change 
 computed). A deliberate change of the flight law or its defaults rewrites the references:
 
     from app.benchmarks.tick import record_ticks, save_ticks
-    m, cfg, inputs, cmds = record_ticks("paper-circle", 4.0)   # ("liftoff", 12.0)
+    m, cfg, inputs, cmds = record_ticks("paper-circle", 4.0)   # ("liftoff", 15.0)
     save_ticks("tests/data/tick_reference_paper-circle.npz", inputs, cmds)
 """
 
