@@ -145,7 +145,7 @@ def test_a_slower_inner_loop_lowers_the_attitude_gain_to_the_margin_and_lengthen
 def test_no_safe_fit_refuses_with_the_figures():
     law = fit_inner_loop_law([_fit(lag=0.5, delay=0.06)], 6.0, 0.35)
     assert not law.ok
-    assert "not lifting the load" in law.reason and "effective lag 560 ms" in law.reason
+    assert "not lifting the load" in law.reason and "rate loop effective lag 560 ms" in law.reason
     assert law.k_rp_1_s < K_R_MIN_1_S or law.time_needed_s > 1.0
 
 

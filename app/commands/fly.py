@@ -511,6 +511,8 @@ def format_summary(summary: dict) -> str:
             lines.append(f"  {label}: {fmt.format(v)}")
     if summary.get("identification"):
         lines.append(f"  identification: {summary['identification']}")
+    if summary.get("inner_loop"):
+        lines.append(f"  inner loop: {summary['inner_loop']}")
     if summary.get("log_note"):
         lines.append(f"  note: {summary['log_note']}")
     if summary.get("log_path"):

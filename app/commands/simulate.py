@@ -180,6 +180,8 @@ def _run_one(sc, args) -> int:
     print(f"completed {s['completed']}  end: {s['end']}  failsafe: {s['failsafe'] or 'none'}")
     if s.get("identification"):
         print(f"identification: {s['identification']['text']}")
+    if s.get("inner_loop"):
+        print(f"inner loop: {s['inner_loop']['text']}")
     bad = {k: v for k, v in s["estimator_counters"].items() if v and k not in ("frames", "vehicle_missing", "load_missing")}
     if bad:
         print("mocap frames rejected: " + ", ".join(f"{k} {v}" for k, v in bad.items())

@@ -632,7 +632,6 @@ class FlightComputer(StepFront):
         il = self.inner_loop_summary()
         out = {"flown": self.identification is not None, "b_max_n": self.slung.estimator_params.b_max_n,
                "saturated": self._b_saturated, "hover_thrust": hv, "inner_loop": il}
-        hv = {**hv, "text": hv["text"] + "; " + il["text"]}
         if not self.config.identify_load:
             return {**out, "text": "identification off: flying the configured cable length and load mass; " + hv["text"]}
         if res is None:

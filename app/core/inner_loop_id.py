@@ -387,7 +387,7 @@ def fit_inner_loop_law(fits, k_rp_1_s: float, time_s: float, phase_margin_deg: f
         pm, wc = attitude_loop_margin(fits, k)
     need = separation * (1.0 / k + lag) if k > 0 else math.inf
     tau = max(float(time_s), need)
-    fig = (f"inner loop effective lag {1000 * lag_pred:.0f} ms (<= {1000 * lag:.0f} ms at 95 %)")
+    fig = f"rate loop effective lag {1000 * lag_pred:.0f} ms (<= {1000 * lag:.0f} ms at 95 %)"
     if k < k_min_1_s:
         why = (f"{fig}: the attitude layer keeps {phase_margin_deg:g} deg of phase margin only with k_R <= "
                f"{k:.2f} 1/s (the law needs >= {k_min_1_s:g} 1/s): no safe fit, not lifting the load")

@@ -29,7 +29,12 @@ Times are seconds from the first tick of the log (``t [s]``). Quantities:
   frame (and at the fixed rate without one) the spacing is uneven by design, so the jitter is
   the loop's own figure, each tick's start behind its due time (``/telemetry/loop_summary``);
   loop: overruns reported by the runtime (``/telemetry/loop``) and setpoint gaps over 1.5
-  periods of the loop's rate; battery: first and last voltage and remaining charge.
+  periods of the loop's rate; battery: first and last voltage and remaining charge;
+* inner loop: the take-off identification of the vehicle's rate loop
+  (:mod:`app.core.inner_loop_takeoff`): its lines (the fits, the attitude gain and law time
+  scale flown, or the refusal) from the flight computer's events in ``/controller``, and the
+  attitude gain, the attitude prediction's rate lag and the law's time scale flown at the
+  first and the last tick (``attitude_k_rp_1_s``, ``rate_lag_s``, ``law_time_s``).
 
 A log that stops early is reviewed as far as it goes. When its disk failed in flight, the
 recorder's record at its end (``FlightLog.loss``) gives ``summary["loss"]``: what failed and
@@ -322,6 +327,7 @@ def summarize(log: FlightLog) -> dict:
                    if isinstance(e.get("t_ns"), int) and e.get("kind") != "phase"]
     s["events"].sort(key=lambda e: e["t_s"])  # stable: same-time events keep the file's order
     # tracking per phase: the load's, and a bare vehicle's own
+    s["inner_loop"] = _inner_loop(log, t0)
     s["tracking"] = (_tracking_per_phase(phases, d["reference"]["t_s"], d["reference"]["load_err_m"])
                      if "reference" in d else [])
     vr = d.get("vehicle_reference")
@@ -435,6 +441,45 @@ def summarize(log: FlightLog) -> dict:
     return json_safe(s, 9)
 
 
+def _inner_loop(log: FlightLog, t0: int) -> dict:
+    """The inner-loop identification as the flight computer logged it (module docstring)."""
+    ctl = log.get("/controller")
+    if ctl is None or not len(ctl):
+        return {}
+    out: dict = {}
+    fields = ctl.fields()
+    for k in ("attitude_k_rp_1_s", "rate_lag_s", "law_time_s"):
+        if k in fields:
+            v = _floats(ctl.field(k))
+            v = v[np.isfinite(v)]
+            if v.size:
+                out[k] = {"first": float(v[0]), "last": float(v[-1])}
+    lines = []
+    if "estimator_events" in fields:
+        for t, r in zip(ctl.t_ns, ctl.records):
+            for ev in r.get("estimator_events") or ():
+                txt = ev[1] if isinstance(ev, (list, tuple)) and len(ev) == 2 else ev
+                if isinstance(txt, str) and "inner loop" in txt:
+                    lines.append({"t_s": (int(t) - t0) * 1e-9, "text": txt})
+    out["lines"] = lines
+    return out
+
+
+def _inner_loop_section(s: dict) -> list[str]:
+    il = s.get("inner_loop") or {}
+    if not il:
+        return []
+    L = ["", "inner loop (take-off identification of the rate loop)"]
+    L += [f"  {x['t_s']:8.3f} s  {x['text']}" for x in il.get("lines", [])] or \
+        ["  (not identified in this flight: a hanging start, the identification off, or a log from before it)"]
+    rows = [[name, _f((il.get(k) or {}).get("first")), _f((il.get(k) or {}).get("last"))]
+            for k, name in (("attitude_k_rp_1_s", "attitude gain k_R [1/s]"), ("rate_lag_s", "prediction rate lag [s]"),
+                            ("law_time_s", "law time scale tau [s]")) if k in il]
+    if rows:
+        L += _table(["flown", "first tick", "last tick"], rows)
+    return L
+
+
 def _f(v, fmt="{:.4g}") -> str:
     if v is None or (isinstance(v, float) and not math.isfinite(v)):
         return "-"
@@ -466,6 +511,7 @@ def format_summary(s: dict) -> str:
         vt = s.get("vehicle_tracking") or []
         L += _tracking_table(vt) if vt else ["  (no vehicle reference in the log)"]
     else:
+        L += _inner_loop_section(s)
         L += _load_sections(s)
     return _format_rest(s, L)
 

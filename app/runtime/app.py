@@ -876,6 +876,8 @@ class FlightApp:
         figures["cpu_pct"] = 100.0 * ((cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)) / max(wall1 - wall0, 1e-9)
         figures["vision_sent"] = self.link.counters.vision_sent
         figures["identification"] = self.computer.identification_summary()["text"]
+        if hasattr(self.computer, "inner_loop_summary"):
+            figures["inner_loop"] = self.computer.inner_loop_summary()["text"]
         fails = tuple(t.reason for t in self.computer.machine.transitions
                       if t.to_phase in (Phase.HOLD, Phase.FAILSAFE_LAND)) + tuple(sup.reasons)
         last = floop.last_command
@@ -915,8 +917,14 @@ class FlightApp:
         the configuration: the hover thrust (decided on the climb) and the cable length and load
         mass (at the hand-over), before the mission is flown on them, not only in the summary."""
         c = self.computer
-        if self.on_reason is None or "hover" in told and ("ident" in told or not self.config.has_load):
+        if self.on_reason is None or "hover" in told and ("ident" in told or not self.config.has_load) \
+                and "inner" in told:
             return  # nothing (more) to tell: no work on this 20 Hz path
+        inner = getattr(c, "inner", None)
+        if "inner" not in told and (inner is None or inner.decided):
+            told.add("inner")
+            if inner is not None:
+                self.on_reason(f"model check: {c.inner_loop_summary()['text']}")
         hv = c.hover_thrust_summary()
         if "hover" not in told and hv.get("checked"):
             told.add("hover")

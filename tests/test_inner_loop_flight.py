@@ -1,0 +1,95 @@
+"""The inner-loop identification on take-off in simulated time (the whole flight code path):
+the bench vehicle's rate loop is measured and the law fitted to it; a softer rate loop gets a
+lower attitude gain and a longer law time scale and flies the bench mission within its
+bounds; a vehicle with no safe fit is landed before the load is lifted, with the figures; a
+hanging start keeps the configured values and says so; the identification reaches the
+summary, the flight log and ``slung review``."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from app.flightlog import read_log
+from app.flightlog import review as R
+from sim.scenarios.loader import load_scenario
+from sim.scenarios.runner import flight_config_for, run_scenario
+
+pytestmark = pytest.mark.timeout(600)
+
+
+def _rate_gains(scale: float) -> dict:
+    """[rate_loop] overrides: PX4's default roll/pitch rate gains (sim.physics.params) scaled."""
+    return {"rate_loop": {"p": [0.15 * scale, 0.15 * scale, 0.2], "i": [0.2 * scale, 0.2 * scale, 0.1],
+                          "d": [0.003 * scale, 0.003 * scale, 0.0]}}
+
+
+def test_bench_vehicle_is_identified_and_flies_the_configured_law():
+    s = run_scenario(load_scenario("bench")).summary
+    il = s["inner_loop"]
+    assert il["identified"] and il["law"]["ok"], il["text"]
+    roll, pitch = il["fits"]
+    # the bench's rate loop (PX4 defaults): pitch (larger inertia) slower than roll, both
+    # tens of ms, gain about 1 (a sign or frame error would be -1)
+    assert 0.03 < roll["effective_lag_s"] < pitch["effective_lag_s"] < 0.12
+    assert 0.85 < roll["gain"] < 1.3 and 0.85 < pitch["gain"] < 1.3
+    # fast enough: the configured attitude gain and law time scale are kept
+    assert il["attitude_k_rp_1_s"] == 6.0 and il["law_time_s"] == pytest.approx(0.35)
+    assert il["rate_lag_s"] == pytest.approx(pitch["effective_lag_s"])
+    assert s["completed"] and s["rms_err_m"] < 0.005, (s["rms_err_m"], s["failsafe"])
+
+
+def test_softer_rate_loop_is_flown_with_a_fitted_law_within_bounds():
+    """PX4 roll/pitch rate gains 50 % lower: the law on the bench-fitted constants saturated b_hat
+    and failed (15 cm rms, 27 deg swing); fitted to the measured inner loop it flies."""
+    s = run_scenario(load_scenario("bench", _rate_gains(0.5))).summary
+    il = s["inner_loop"]
+    assert il["law"]["ok"], il["text"]
+    assert il["attitude_k_rp_1_s"] < 5.0 and il["law_time_s"] > 0.45
+    assert il["law"]["phase_margin_deg"] >= 59.9
+    assert s["completed"], (s["failsafe"], s["end"])
+    assert s["rms_err_m"] < 0.02 and s["max_swing_deg"] < 10.0
+
+
+def test_no_safe_fit_lands_before_the_load_is_lifted_with_the_figures():
+    s = run_scenario(load_scenario("bench", _rate_gains(0.25))).summary
+    assert not s["completed"]
+    phases = [p["phase"] for p in s["phases"]]
+    assert "liftoff" not in phases and "failsafe_land" in phases, phases
+    why = next(p["reason"] for p in s["phases"] if p["phase"] == "failsafe_land")
+    assert "inner-loop identification" in why and "not lifting the load" in why and "ms" in why, why
+    assert s["load_touchdowns_before_setdown"] in (0, None)
+
+
+def test_hanging_start_keeps_the_configured_values_and_says_so():
+    sc = load_scenario("paper-circle")
+    cfg = flight_config_for(sc)
+    s = run_scenario(sc, duration_s=3.0).summary
+    il = s["inner_loop"]
+    assert not il["identified"] and "hanging start" in il["text"]
+    assert il["rate_lag_s"] == cfg.attitude_rate_lag_s and il["attitude_k_rp_1_s"] == 6.0
+
+
+def test_identification_off_keeps_the_configured_values():
+    sc = load_scenario("liftoff")
+    cfg = dataclasses.replace(flight_config_for(sc), identify_inner_loop=False)
+    s = run_scenario(sc, flight_config=cfg, duration_s=12.0).summary
+    assert "off" in s["inner_loop"]["text"] and not s["inner_loop"]["identified"]
+
+
+def test_the_identification_reaches_the_flight_log_and_review(tmp_path):
+    from app.flightlog import FlightRecorder, flight_metadata
+
+    path = tmp_path / "liftoff.mcap"
+    sc = load_scenario("liftoff")
+    cfg = flight_config_for(sc)
+    meta = flight_metadata(cfg, sc.mission, mission_source=sc.source, clock="simulated")
+    with FlightRecorder(path, meta, start_ns=0, yield_s=0.0, when_full="wait") as rec:
+        run_scenario(sc, flight_config=cfg, recorder=rec, duration_s=16.0)
+    s = R.summarize(read_log(path))
+    il = s["inner_loop"]
+    assert any("inner loop identified" in x["text"] for x in il["lines"]), il
+    assert il["attitude_k_rp_1_s"]["last"] == 6.0 and "rate_lag_s" in il
+    text = R.format_summary(s)
+    assert "inner loop (take-off identification of the rate loop)" in text and "effective lag" in text
