@@ -350,10 +350,16 @@ class InnerLoopLaw:
     time_needed_s: float
     reason: str
 
+    @property
+    def delay_margin_s(self) -> float:
+        """The further pure delay the attitude loop tolerates at its crossover [s]: PM / w_c."""
+        return math.radians(self.phase_margin_deg) / self.crossover_rad_s if self.crossover_rad_s > 0 else math.nan
+
     def as_dict(self) -> dict:
         return {"ok": self.ok, "k_roll_pitch_1_s": self.k_rp_1_s, "law_time_s": self.time_s,
                 "rate_lag_s": self.rate_lag_s, "phase_margin_deg": self.phase_margin_deg,
-                "crossover_rad_s": self.crossover_rad_s, "law_time_needed_s": self.time_needed_s,
+                "crossover_rad_s": self.crossover_rad_s, "delay_margin_s": self.delay_margin_s,
+                "law_time_needed_s": self.time_needed_s,
                 "reason": self.reason}
 
 
@@ -396,6 +402,7 @@ def fit_inner_loop_law(fits, k_rp_1_s: float, time_s: float, phase_margin_deg: f
         why = (f"{fig}, k_R {k:.2f} 1/s: the law needs tau >= {separation:g} x (1/k_R + lag) = {need:.3f} s, "
                f"beyond {time_max_s:g} s: no safe fit, not lifting the load")
         return InnerLoopLaw(False, k, tau, lag_pred, pm, wc, need, why)
-    how = (f"{fig}: k_R {k:.2f} 1/s (phase margin {pm:.0f} deg at {wc:.1f} rad/s), law tau {tau:.3f} s "
-           f"(needs >= {need:.3f} s)")
+    how = (f"{fig}: k_R {k:.2f} 1/s (phase margin {pm:.0f} deg at {wc:.1f} rad/s, delay margin "
+           f"{1000 * math.radians(pm) / wc:.0f} ms), law tau {tau:.3f} s (needs >= {need:.3f} s = {separation:g} x "
+           f"(1/k_R + lag))")
     return InnerLoopLaw(True, k, tau, lag_pred, pm, wc, need, how)
