@@ -15,7 +15,9 @@ autopilot's rate loop follows them), so
 
 with ``omega_k`` the body-rate setpoint (FRD -> FLU: (x, -y, -z)) held from its tick to the
 next and ``dt_k`` its overlap with [t_capture - lag, now - lag]: the rate loop follows a
-setpoint ``rate_lag_s`` late (its response, motors included; :data:`RATE_LAG_S`). Nothing is
+setpoint ``rate_lag_s`` late (its response, motors included; :data:`RATE_LAG_S`, the configured
+``attitude_rate_lag_s``; a floor start replaces it with the effective lag measured on take-off,
+:mod:`app.core.inner_loop_takeoff`). Nothing is
 assumed where no setpoint was recorded (before the first one, or older than the history).
 Measured on the soak's hold in simulated time on the mocap attitude with two ticks (8 ms) of
 setpoint delay: b_hat -0.602 N (saturated) without the prediction and with a 0 ms lag,

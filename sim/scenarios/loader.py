@@ -27,7 +27,8 @@ A scenario file has these tables (every one optional except ``[mission]``):
   flight tuning of the law; 0.02, the estimator's own default, left b_hat 0.26 N for b = 0.2 N
   on paper-circle); ``attitude_rate_lag_s`` (how late the autopilot's rate loop follows a
   body-rate setpoint, used to predict the mocap attitude to the tick; default 0.02 s, the
-  bench's; identify the vehicle's own); ``thrust_scale`` (a factor on the flight code's thrust
+  bench's; a floor start measures the vehicle's own on take-off and flies that instead,
+  :mod:`app.core.inner_loop_takeoff`; a hanging start flies this one); ``thrust_scale`` (a factor on the flight code's thrust
   model, default 1: 0.8 tells the flight code its motors make 80 % of what they really make,
   a wrong thrust curve for tests and the Monte Carlo, which the hover-thrust check on take-off
   must catch, :mod:`app.core.hover_thrust`; within (0, 10]); ``hover_thrust_tolerance_frac``
