@@ -93,3 +93,17 @@ def test_the_identification_reaches_the_flight_log_and_review(tmp_path):
     assert il["attitude_k_rp_1_s"]["last"] == 6.0 and "rate_lag_s" in il
     text = R.format_summary(s)
     assert "inner loop (take-off identification of the rate loop)" in text and "effective lag" in text
+
+
+def test_hanging_start_identifies_in_its_hold_when_asked():
+    """``identify_inner_loop_hanging`` (off by default): the doublets flown in a hanging start's
+    SETTLE hold with the load hanging; the hand-over waits for the fit, then the law flies it."""
+    sc = load_scenario("paper-circle")
+    cfg = dataclasses.replace(flight_config_for(sc), identify_inner_loop_hanging=True)
+    s = run_scenario(sc, flight_config=cfg, duration_s=12.0).summary
+    il = s["inner_loop"]
+    assert il["identified"] and il["law"]["ok"], il["text"]
+    assert 0.03 < il["fits"][1]["effective_lag_s"] < 0.12
+    handover = next(p["t_s"] for p in s["phases"] if p["phase"] == "handover")
+    assert handover > il["t_start_s"] + 2.7  # the hand-over waited for the excitation and the fit
+    assert s["failsafe"] is None

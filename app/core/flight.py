@@ -317,7 +317,9 @@ class FlightComputer(StepFront):
         #: the inner-loop identification on take-off (None: off, or a hanging start, which keeps
         #: the configured attitude gain, law time scale and ``attitude_rate_lag_s``)
         self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s) \
-            if c.identify_inner_loop and mission.start == "floor" else None
+            if c.identify_inner_loop and (mission.start == "floor" or c.identify_inner_loop_hanging) else None
+        #: the phase the identification flies in: TAKEOFF (floor start), SETTLE (hanging start)
+        self._inner_phase = Ph.TAKEOFF if mission.start == "floor" else Ph.SETTLE
         self._inner_refusal: str | None = None
 
     # ------------------------------------------------------------------------------------
@@ -329,7 +331,7 @@ class FlightComputer(StepFront):
         ph = self.machine.phase
         if self.hover is not None and not self._hover_decided:
             self._hover_step(now_s, ph, est, airborne)
-        if self.inner is not None and not self.inner.decided and ph == Ph.TAKEOFF:
+        if self.inner is not None and not self.inner.decided and ph == self._inner_phase:
             self._inner_step(now_s, est)
         if ph == Ph.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
@@ -354,7 +356,7 @@ class FlightComputer(StepFront):
             # switches to a failsafe on the next step): level at the hold thrust
             rate, thrust_norm = self._fallback_setpoint(est, q, yaw, airborne)
             out["source"] = "fallback"
-        elif self.inner is not None and dec.phase == Ph.TAKEOFF and self.inner.started and not self.inner.decided:
+        elif self.inner is not None and dec.phase == self._inner_phase and self.inner.started and not self.inner.decided:
             rate = np.asarray(rate, float) + self.inner.excitation_frd(now_s)  # the identification's doublets
             self.inner.add(now_s, rate, now_s - est.vehicle_age_s, est.vehicle_quat_wxyz, est.vehicle_ok)
         self.commanded_rates.record(now_s, rate)
@@ -451,15 +453,26 @@ class FlightComputer(StepFront):
         """TAKEOFF: start the inner-loop excitation at the climb's hover point, fit once it is
         over, and fly or refuse the result (:mod:`app.core.inner_loop_takeoff`)."""
         il = self.inner
+        if self._inner_phase == Ph.SETTLE:  # a hanging start: in its hold, the load hanging and tracked
+            since = self.machine.since_s if self.machine.since_s is not None else now_s
+            # 2.5 s in: the autopilot follows the setpoints only once the link's offboard switch
+            # (a 1.2 s setpoint stream, then the mode change) is done
+            ready = now_s >= since + 2.5 and est.vehicle_ok and est.load_ok
+            late = now_s > since + self.configured.hover_thrust_timeout_s
+        else:
+            ready = now_s >= self.segment_end_s and est.vehicle_ok and self._segment_extra_ok(est, now_s)
+            late = now_s > self._hover_deadline_s
         if not il.started:
-            if now_s >= self.segment_end_s and est.vehicle_ok and self._segment_extra_ok(est, now_s):
+            if ready:
                 il.start(now_s)
                 self._pending_events.append((now_s, f"inner loop: identifying (body-rate doublets +-{il.A:g} rad/s, "
-                                                    f"{il.pulse_s:g} s pulses, roll then pitch, cable slack)"))
+                                                    f"{il.pulse_s:g} s pulses, roll then pitch, "
+                                                    + ("cable slack)" if self._inner_phase == Ph.TAKEOFF
+                                                       else "load hanging)")))
                 return
-            if now_s > self._hover_deadline_s:
-                il.give_up(f"not identified: the take-off hover was not reached within "
-                           f"{self.configured.hover_thrust_timeout_s:g} s of the climb's end: not lifting the load")
+            if late:
+                il.give_up(f"not identified: the {'take-off hover' if self._inner_phase == Ph.TAKEOFF else 'hold'} "
+                           f"was not reached within {self.configured.hover_thrust_timeout_s:g} s: not lifting the load")
             else:
                 return
         elif not il.step(now_s):
@@ -467,8 +480,9 @@ class FlightComputer(StepFront):
         res = il.result
         slung = self.config.controller is Controller.SLUNG
         if res.refusal is not None:
-            if slung:
-                self._inner_refusal = res.refusal
+            if slung:  # (a hanging start's load is already lifted: the law is not flown, it lands)
+                self._inner_refusal = res.refusal if self._inner_phase == Ph.TAKEOFF else \
+                    res.refusal.replace("not lifting the load", "not handing over to the law")
             self._pending_events.append((now_s, "warning: " + res.describe() if slung else res.describe()
                                          + " (not flown: the cascade flies PX4's attitude gain)"))
             return
@@ -490,7 +504,8 @@ class FlightComputer(StepFront):
         flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
                  "rate_lag_s": self.commanded_rates.rate_lag_s}
         if self.inner is None:
-            why = "off" if not self.configured.identify_inner_loop else "hanging start: no take-off hover to excite it in"
+            why = "off" if not self.configured.identify_inner_loop else \
+                "hanging start: no take-off hover to excite it in (FlightConfig.identify_inner_loop_hanging is off)"
             return {**flown, "identified": False, "text": f"inner loop not identified ({why}): flying the configured "
                     f"attitude gain {c.attitude_gains.k_roll_pitch_1_s:g} 1/s and attitude_rate_lag_s "
                     f"{c.attitude_rate_lag_s:g} s"}
@@ -619,6 +634,8 @@ class FlightComputer(StepFront):
             hover_thrust_refusal=self._hover_refusal if self.machine.phase == Ph.TAKEOFF else None,
             piloted=status.piloted,
             inner_loop_refusal=self._inner_refusal if self.machine.phase == Ph.TAKEOFF else None,
+            handover_hold="inner loop being identified" if self.machine.phase == Ph.SETTLE and self.inner is not None
+            and self._inner_phase == Ph.SETTLE and not self.inner.decided else None,
         )
 
     # -- identification and estimator saturation ---------------------------------------------
@@ -642,6 +659,8 @@ class FlightComputer(StepFront):
     def _handover_refusal(self) -> str | None:
 
         """Why the identification forbids the hand-over (only asked in SETTLE)."""
+        if self.machine.phase == Ph.SETTLE and self._inner_phase == Ph.SETTLE and self._inner_refusal is not None:
+            return self._inner_refusal  # a hanging start's inner loop: no safe fit
         if self.machine.phase != Ph.SETTLE or not self.config.identify_load:
             return None
         res = self.identifier.result()

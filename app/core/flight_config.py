@@ -153,7 +153,10 @@ class FlightConfig:
     body-rate doublets and fit its lag and delay (:mod:`app.core.inner_loop_takeoff`); the
     slung-load law then flies the attitude gain, law time scale and prediction lag fitted to it
     (:func:`app.core.inner_loop_id.fit_inner_loop_law`), or the load is not lifted when no safe
-    fit exists. A hanging start keeps the configured values.
+    fit exists. A hanging start keeps the configured values unless
+    ``identify_inner_loop_hanging`` (off by default): then the same doublets are flown in its
+    SETTLE hold with the load hanging, the hand-over waits for the fit, and no safe fit lands
+    (the load set down first).
     Hover-thrust check on take-off (:mod:`app.core.hover_thrust`, ``hover_thrust_check``, on by
     default): while the cable is slack (TAKEOFF of a floor start; a bare vehicle: TAKEOFF, or
     from the start when it starts hovering) the flight code measures the ratio k of the force
@@ -208,6 +211,7 @@ class FlightConfig:
     attitude_rate_lag_s: float = RATE_LAG_S
     hover_thrust_check: bool = True
     identify_inner_loop: bool = True
+    identify_inner_loop_hanging: bool = False
     hover_thrust_tolerance_frac: float = HOVER_THRUST_TOLERANCE_FRAC
     hover_thrust_timeout_s: float = 10.0
     hover_thrust_tracking_tau_s: float = 30.0
@@ -220,7 +224,7 @@ class FlightConfig:
         except ValueError:
             raise ConfigurationError(f"FlightConfig.controller must be one of {', '.join(c.value for c in Controller)}, "
                                      f"got {self.controller!r}") from None
-        for k in ("has_load", "hover_thrust_check", "identify_inner_loop"):
+        for k in ("has_load", "hover_thrust_check", "identify_inner_loop", "identify_inner_loop_hanging"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigurationError(f"FlightConfig.{k} must be true or false, got {getattr(self, k)!r}")
         try:

@@ -236,7 +236,8 @@ class PhaseInputs:
     is past its prior bound b_max this step, or None; hover_thrust_refusal: why the hover-thrust
     check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; inner_loop_refusal:
     why the inner-loop identification on take-off forbids lifting the load
-    (:mod:`app.core.inner_loop_takeoff`), or None; piloted: why
+    (:mod:`app.core.inner_loop_takeoff`), or None; handover_hold: why the hand-over must wait in
+    SETTLE (a hanging start's inner-loop identification under way), or None; piloted: why
     the app no longer commands the vehicle (a takeover, module docstring), or None.
     """
 
@@ -265,13 +266,14 @@ class PhaseInputs:
     hover_thrust_refusal: str | None = None
     piloted: str | None = None
     inner_loop_refusal: str | None = None
+    handover_hold: str | None = None
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
                  cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
-                 hover_thrust_refusal=None, piloted=None, inner_loop_refusal=None):
+                 hover_thrust_refusal=None, piloted=None, inner_loop_refusal=None, handover_hold=None):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -287,6 +289,7 @@ class PhaseInputs:
         d["hover_thrust_refusal"] = hover_thrust_refusal
         d["piloted"] = piloted
         d["inner_loop_refusal"] = inner_loop_refusal
+        d["handover_hold"] = handover_hold
 
 
 @dataclass(frozen=True)
@@ -509,7 +512,9 @@ class PhaseMachine:
                 and clear
             overdue = t_in >= p.settle_max_s and clear and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
-            if (settled or overdue) and x.handover_refusal is not None:
+            if x.handover_hold is not None and (settled or overdue):
+                pass  # e.g. the inner loop being identified: the hold goes on (the checks below still apply)
+            elif (settled or overdue) and x.handover_refusal is not None:
                 # decided: holding longer changes nothing (the identification is over), so land now
                 self._go(now, Ph.FAILSAFE_LAND, f"hand-over refused: {x.handover_refusal}: land", True)
             elif settled:
