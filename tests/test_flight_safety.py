@@ -152,6 +152,18 @@ def _b_equiv(c, M, ki_z, m_cfg):
     return -M * ki_z * float(c.telemetry["vehicle_integral_m_s"][2]) - shift
 
 
+def _force_integral_one_step(prev, cur, k_f, dt=0.004) -> bool:
+    """The force integral's step on ``cur`` is exactly one integration step, -k_F dt e_xy with
+    the tick's load error, or none (frozen): a double integration is neither."""
+    t = cur.telemetry
+    if t.get("load_ref_m") is None:
+        return False
+    e = np.asarray(t["load_pos_est_m"], float) - np.asarray(t["load_ref_m"], float)
+    d = np.asarray(t["force_integral_n"], float) - np.asarray(prev.telemetry["force_integral_n"], float)
+    one = -k_f * dt * e[:2]
+    return bool(np.allclose(d[:2], one, rtol=1e-6, atol=1e-15) or np.allclose(d, 0.0, atol=1e-15))
+
+
 def _check_once_per_tick(x, k, what, trans):
     d = np.abs(np.diff(x[k - 2:k + 2], axis=0))
     d = d if d.ndim == 1 else np.linalg.norm(d, axis=1)
@@ -179,7 +191,8 @@ def test_integrators_advance_once_per_tick_across_every_transition(name, kw):
         seen.add(trans)
         if a in SLUNG_PHASES and z in SLUNG_PHASES:
             _check_once_per_tick(b, k, "b_hat", trans)
-            _check_once_per_tick(fi, k, "force integral", trans)
+            if not _force_integral_one_step(cmds[k - 1], cmds[k], fc_cfg.load_force_integral_n_m_s):
+                _check_once_per_tick(fi, k, "force integral", trans)
         if a not in SLUNG_PHASES and z not in SLUNG_PHASES and a != Phase.PREFLIGHT:
             _check_once_per_tick(vi, k, "vehicle integral", trans)
         # continuity of the learned thrust correction through the hand-over and hand-back
