@@ -286,27 +286,55 @@ def resample_zoh(t_sp: np.ndarray, u_sp: np.ndarray, t_start: float, t_end: floa
 def fit_axis(axis: str, t_sp, u_sp, t_meas, phi_meas, h: float = 0.004) -> AxisFit:
     """Fit one axis (module docstring). ``t_sp``, ``u_sp``: the rate setpoints [s, rad/s] (held
     until the next); ``t_meas``, ``phi_meas``: the measured angle about the same body axis
-    [s, rad] (capture times, on the setpoints' clock). ValueError when there is too little data."""
-    t_sp, u_sp = np.asarray(t_sp, float), np.asarray(u_sp, float)
-    tm, ym = np.asarray(t_meas, float), np.asarray(phi_meas, float)
-    if len(t_sp) < 10 or len(tm) < 20:
-        raise ValueError(f"inner-loop fit {axis}: {len(t_sp)} setpoints and {len(tm)} attitude samples (need 10 and 20)")
-    if not (np.all(np.isfinite(t_sp)) and np.all(np.isfinite(u_sp)) and np.all(np.isfinite(tm))
-            and np.all(np.isfinite(ym))):
-        raise ValueError(f"inner-loop fit {axis}: non-finite samples")
-    if np.any(np.diff(t_sp) <= 0) or np.any(np.diff(tm) <= 0):
-        raise ValueError(f"inner-loop fit {axis}: times must increase")
-    # the measurements the model can explain: from DELAY_MAX_S after the first setpoint on
-    keep = (tm >= t_sp[0] + DELAY_MAX_S) & (tm <= t_sp[-1])
-    tm, ym = tm[keep], ym[keep]
-    if len(tm) < 20:
-        raise ValueError(f"inner-loop fit {axis}: {len(tm)} attitude samples inside the setpoints' span (need 20)")
-    t0 = float(t_sp[0])
-    u = resample_zoh(t_sp, u_sp, t0, float(t_sp[-1]), h)
-    syy = float(np.sum((ym - ym.mean()) ** 2))
-    fits = {}
-    for first in (True, False):
-        rss, p1, p2, delays, gain, phi = _search(first, u, h, t0, tm, ym)
+    [s, rad] (capture times, on the setpoints' clock). ValueError when there is too little data.
+    The same as :class:`AxisFitJob` run to its end."""
+    job = AxisFitJob(axis, t_sp, u_sp, t_meas, phi_meas, h)
+    while job.step() is None:
+        pass
+    return job.result
+
+
+class AxisFitJob:
+    """:func:`fit_axis` in three steps (each :meth:`step` a part of the work: the first-order
+    search, the second-order search, the choice), so a control loop can spread it over ticks.
+    Validation errors (ValueError) are raised at construction."""
+
+    def __init__(self, axis: str, t_sp, u_sp, t_meas, phi_meas, h: float = 0.004):
+        t_sp, u_sp = np.asarray(t_sp, float), np.asarray(u_sp, float)
+        tm, ym = np.asarray(t_meas, float), np.asarray(phi_meas, float)
+        if len(t_sp) < 10 or len(tm) < 20:
+            raise ValueError(f"inner-loop fit {axis}: {len(t_sp)} setpoints and {len(tm)} attitude samples "
+                             "(need 10 and 20)")
+        if not (np.all(np.isfinite(t_sp)) and np.all(np.isfinite(u_sp)) and np.all(np.isfinite(tm))
+                and np.all(np.isfinite(ym))):
+            raise ValueError(f"inner-loop fit {axis}: non-finite samples")
+        if np.any(np.diff(t_sp) <= 0) or np.any(np.diff(tm) <= 0):
+            raise ValueError(f"inner-loop fit {axis}: times must increase")
+        # the measurements the model can explain: from DELAY_MAX_S after the first setpoint on
+        keep = (tm >= t_sp[0] + DELAY_MAX_S) & (tm <= t_sp[-1])
+        tm, ym = tm[keep], ym[keep]
+        if len(tm) < 20:
+            raise ValueError(f"inner-loop fit {axis}: {len(tm)} attitude samples inside the setpoints' span (need 20)")
+        self.axis, self.h, self.tm, self.ym = axis, float(h), tm, ym
+        self.t0 = float(t_sp[0])
+        self.u = resample_zoh(t_sp, u_sp, self.t0, float(t_sp[-1]), self.h)
+        self.fits: dict = {}
+        self.result: AxisFit | None = None
+
+    def step(self) -> AxisFit | None:
+        """Do the next part; the fit once done (then :attr:`result`), else None."""
+        if self.result is not None:
+            return self.result
+        for first in (True, False):
+            if first not in self.fits:
+                self.fits[first] = self._model(first)
+                return None
+        self.result = self._choose()
+        return self.result
+
+    def _model(self, first: bool) -> dict:
+        h, t0, tm, ym = self.h, self.t0, self.tm, self.ym
+        rss, p1, p2, delays, gain, phi = _search(first, self.u, h, t0, tm, ym)
         ic, idl = np.unravel_index(int(np.argmin(rss)), rss.shape)
         res = _residuals(phi[ic], t0, h, tm, ym, delays[idl])
         neff = _n_eff(res)
@@ -316,20 +344,24 @@ def fit_axis(axis: str, t_sp, u_sp, t_meas, phi_meas, h: float = 0.004) -> AxisF
             eff = p1[:, None] + delays[None, :]
         else:
             eff = 2.0 * p2[:, None] / p1[:, None] + delays[None, :]
-        fits[first] = dict(rss=rmin, p1=float(p1[ic]), p2=None if p2 is None else float(p2[ic]),
-                           delay=float(delays[idl]), gain=float(gain[ic, idl]), eff=float(eff[ic, idl]),
-                           ci=(float(eff[inside].min()), float(eff[inside].max())), res=res)
-    f1, f2 = fits[True], fits[False]
-    ratio = f2["rss"] / f1["rss"] if f1["rss"] > 0 else 1.0
-    use = f2 if ratio <= SECOND_ORDER_GAIN else f1
-    second = use is f2
-    r2 = 1.0 - use["rss"] / syy if syy > 0 else 0.0
-    return AxisFit(axis=axis, model="second-order" if second else "first-order",
-                   lag_s=math.nan if second else use["p1"], delay_s=use["delay"],
-                   wn_rad_s=use["p1"] if second else math.nan, zeta=use["p2"] if second else math.nan,
-                   gain=use["gain"], effective_lag_s=use["eff"], effective_lag_ci_s=use["ci"], r2=float(r2),
-                   rms_rad=float(math.sqrt(use["rss"] / len(tm))), n_samples=int(len(tm)),
-                   excitation_rad=float(ym.max() - ym.min()), first_order_rss_ratio=float(ratio))
+        return dict(rss=rmin, p1=float(p1[ic]), p2=None if p2 is None else float(p2[ic]),
+                    delay=float(delays[idl]), gain=float(gain[ic, idl]), eff=float(eff[ic, idl]),
+                    ci=(float(eff[inside].min()), float(eff[inside].max())))
+
+    def _choose(self) -> AxisFit:
+        ym = self.ym
+        syy = float(np.sum((ym - ym.mean()) ** 2))
+        f1, f2 = self.fits[True], self.fits[False]
+        ratio = f2["rss"] / f1["rss"] if f1["rss"] > 0 else 1.0
+        use = f2 if ratio <= SECOND_ORDER_GAIN else f1
+        second = use is f2
+        r2 = 1.0 - use["rss"] / syy if syy > 0 else 0.0
+        return AxisFit(axis=self.axis, model="second-order" if second else "first-order",
+                       lag_s=math.nan if second else use["p1"], delay_s=use["delay"],
+                       wn_rad_s=use["p1"] if second else math.nan, zeta=use["p2"] if second else math.nan,
+                       gain=use["gain"], effective_lag_s=use["eff"], effective_lag_ci_s=use["ci"], r2=float(r2),
+                       rms_rad=float(math.sqrt(use["rss"] / len(self.tm))), n_samples=int(len(self.tm)),
+                       excitation_rad=float(ym.max() - ym.min()), first_order_rss_ratio=float(ratio))
 
 
 # -- the law fitted to the inner loop -----------------------------------------------------------

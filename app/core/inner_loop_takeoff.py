@@ -15,8 +15,9 @@ excitation and feedback together). The samples: every setpoint sent (FRD -> FLU 
 which itself uses the lag), as the angle about the body x / y axis from the attitude at the
 excitation's start (small angles: ``2 vec(q0^-1 q)``).
 
-The fit runs once the excitation has ended, one axis per control step (each a few tens of ms
-of numpy: two long ticks, not one). Decided (:attr:`InnerLoopTakeoff.decided`): ``result``
+The fit runs once the excitation has ended, one part per control step (per axis: the
+first-order search, the second-order search, the choice: :class:`app.core.inner_loop_id.AxisFitJob`;
+each search some 10-40 ms of numpy, so four longer ticks, not one long one). Decided (:attr:`InnerLoopTakeoff.decided`): ``result``
 holds the fits, the law fitted (:func:`app.core.inner_loop_id.fit_inner_loop_law`) and
 ``refusal`` (None: fly it). A refusal names the figures: an untrusted fit (too little
 excitation, poor R^2, a gain far from 1) or no safe law fit (``InnerLoopLaw.reason``).
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.inner_loop_id import AxisFit, InnerLoopLaw, fit_axis, fit_inner_loop_law
+from app.core.inner_loop_id import AxisFit, AxisFitJob, InnerLoopLaw, fit_inner_loop_law
 
 #: the excitation's defaults (module docstring)
 AMPLITUDE_RAD_S = 0.4
@@ -89,6 +90,7 @@ class InnerLoopTakeoff:
         self._q0 = None
         self._t_last_q = -math.inf
         self._fits: list[AxisFit] = []
+        self._job: AxisFitJob | None = None
         self._fit_error: str | None = None
         self.result: InnerLoopResult | None = None
 
@@ -160,10 +162,15 @@ class InnerLoopTakeoff:
         if self._fit_error is None and len(self._fits) < 2:
             axis = len(self._fits)
             try:
-                sp = np.array(self._sp, float).reshape(-1, 3)
-                att = np.array(self._att, float).reshape(-1, 3)
-                self._fits.append(fit_axis(("roll", "pitch")[axis], sp[:, 0], sp[:, 1 + axis], att[:, 0],
-                                           att[:, 1 + axis]))
+                if self._job is None:
+                    sp = np.array(self._sp, float).reshape(-1, 3)
+                    att = np.array(self._att, float).reshape(-1, 3)
+                    self._job = AxisFitJob(("roll", "pitch")[axis], sp[:, 0], sp[:, 1 + axis], att[:, 0],
+                                           att[:, 1 + axis])
+                fit = self._job.step()  # one part of the fit per control step
+                if fit is not None:
+                    self._fits.append(fit)
+                    self._job = None
             except ValueError as exc:
                 self._fit_error = str(exc)
             return False
