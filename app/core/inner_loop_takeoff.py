@@ -17,7 +17,8 @@ excitation's start (small angles: ``2 vec(q0^-1 q)``).
 
 The fit runs once the excitation has ended, one part per control step (per axis: the
 first-order search, the second-order search, the choice: :class:`app.core.inner_loop_id.AxisFitJob`;
-each search some 10-40 ms of numpy, so four longer ticks, not one long one). Decided (:attr:`InnerLoopTakeoff.decided`): ``result``
+each part 24-56 ms of numpy measured on a busy 2-core machine: four longer ticks, not one
+long one). Decided (:attr:`InnerLoopTakeoff.decided`): ``result``
 holds the fits, the law fitted (:func:`app.core.inner_loop_id.fit_inner_loop_law`) and
 ``refusal`` (None: fly it). A refusal names the figures: an untrusted fit (too little
 excitation, poor R^2, a gain far from 1) or no safe law fit (``InnerLoopLaw.reason``).
