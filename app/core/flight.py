@@ -450,8 +450,9 @@ class FlightComputer(StepFront):
             self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end"))
 
     def _inner_step(self, now_s: float, est: StateEstimate) -> None:
-        """TAKEOFF: start the inner-loop excitation at the climb's hover point, fit once it is
-        over, and fly or refuse the result (:mod:`app.core.inner_loop_takeoff`)."""
+        """TAKEOFF (a hanging start with ``identify_inner_loop_hanging``: SETTLE): start the
+        inner-loop excitation at the climb's hover point (the hold), fit once it is over, and fly
+        or refuse the result (:mod:`app.core.inner_loop_takeoff`)."""
         il = self.inner
         if self._inner_phase == Ph.SETTLE:  # a hanging start: in its hold, the load hanging and tracked
             since = self.machine.since_s if self.machine.since_s is not None else now_s

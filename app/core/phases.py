@@ -513,7 +513,7 @@ class PhaseMachine:
             overdue = t_in >= p.settle_max_s and clear and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
             if x.handover_hold is not None and (settled or overdue):
-                pass  # e.g. the inner loop being identified: the hold goes on (the checks below still apply)
+                pass  # e.g. a hanging start's inner loop being identified: the hold goes on until it is decided
             elif (settled or overdue) and x.handover_refusal is not None:
                 # decided: holding longer changes nothing (the identification is over), so land now
                 self._go(now, Ph.FAILSAFE_LAND, f"hand-over refused: {x.handover_refusal}: land", True)
