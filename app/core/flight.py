@@ -32,6 +32,9 @@ Each job has its own module, composed here:
 * :mod:`app.core.hover_thrust` - the hover-thrust check on take-off (cable slack: the force
   the vehicle makes against the configured thrust model's; refused beyond
   ``FlightConfig.hover_thrust_tolerance_frac`` before the load is lifted, flown within it);
+* :mod:`app.core.inner_loop_takeoff` - the inner-loop identification on take-off (cable slack:
+  body-rate doublets, the rate loop's lag and delay fitted, the attitude gain, the law's time
+  scale and the attitude prediction's lag fitted to it; no safe fit: the load is not lifted);
 * :mod:`app.core.tracking_bound` - the stated tracking bound (``bounds_violation``);
 * :mod:`app.core.health` - the health watchdog: swing, load error, oscillation (a trip is a
   failsafe HOLD, then land; every bound left is in ``bounds_violation``);
@@ -71,6 +74,7 @@ from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_ba
 from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator
+from app.core.inner_loop_takeoff import InnerLoopTakeoff
 from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
@@ -332,6 +336,13 @@ class FlightComputer(StepFront):
         #: the health watchdog (app.core.health), fed in the slung-load phases
         self.health = HealthMonitor(c.watchdog)
         self._watchdog_acts = c.watchdog.enabled and (c.controller is Controller.SLUNG or c.watchdog.act_on_cascades)
+        #: the inner-loop identification on take-off (None: off, or a hanging start, which keeps
+        #: the configured attitude gain, law time scale and ``attitude_rate_lag_s``)
+        self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s) \
+            if c.identify_inner_loop and (mission.start == "floor" or c.identify_inner_loop_hanging) else None
+        #: the phase the identification flies in: TAKEOFF (floor start), SETTLE (hanging start)
+        self._inner_phase = Ph.TAKEOFF if mission.start == "floor" else Ph.SETTLE
+        self._inner_refusal: str | None = None
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -342,6 +353,8 @@ class FlightComputer(StepFront):
         ph = self.machine.phase
         if self.hover is not None and not self._hover_decided:
             self._hover_step(now_s, ph, est, airborne)
+        if self.inner is not None and not self.inner.decided and ph == self._inner_phase:
+            self._inner_step(now_s, est)
         if ph == Ph.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
         # The old phase's command gives the phase machine its inputs (tension, |U_x|, limits);
@@ -365,6 +378,9 @@ class FlightComputer(StepFront):
             # switches to a failsafe on the next step): level at the hold thrust
             rate, thrust_norm = self._fallback_setpoint(est, q, yaw, airborne)
             out["source"] = "fallback"
+        elif self.inner is not None and dec.phase == self._inner_phase and self.inner.started and not self.inner.decided:
+            rate = np.asarray(rate, float) + self.inner.excitation_frd(now_s)  # the identification's doublets
+            self.inner.add(now_s, rate, now_s - est.vehicle_age_s, est.vehicle_quat_wxyz, est.vehicle_ok)
         self.commanded_rates.record(now_s, rate)
         self._u_sent = float(thrust_norm)
         self._set_model_input(status, est, q, float(thrust_norm))
@@ -411,6 +427,8 @@ class FlightComputer(StepFront):
             "swing_deg": self.health.swing_deg, "load_err_rms_m": self.health.load_error_rms_m,
             "health_bounds_left": bool(self.health.left),
             "health_events": tuple(self.health.drain_events()) if self.health.events else (),
+            "attitude_k_rp_1_s": self.config.attitude_gains.k_roll_pitch_1_s,
+            "rate_lag_s": self.commanded_rates.rate_lag_s,
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 
@@ -460,6 +478,71 @@ class FlightComputer(StepFront):
         elif now_s > self._hover_deadline_s:
             self._hover_decided = True
             self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end"))
+
+    def _inner_step(self, now_s: float, est: StateEstimate) -> None:
+        """TAKEOFF (a hanging start with ``identify_inner_loop_hanging``: SETTLE): start the
+        inner-loop excitation at the climb's hover point (the hold), fit once it is over, and fly
+        or refuse the result (:mod:`app.core.inner_loop_takeoff`)."""
+        il = self.inner
+        if self._inner_phase == Ph.SETTLE:  # a hanging start: in its hold, the load hanging and tracked
+            since = self.machine.since_s if self.machine.since_s is not None else now_s
+            # 2.5 s in: the autopilot follows the setpoints only once the link's offboard switch
+            # (a 1.2 s setpoint stream, then the mode change) is done
+            ready = now_s >= since + 2.5 and est.vehicle_ok and est.load_ok
+            late = now_s > since + self.configured.hover_thrust_timeout_s
+        else:
+            ready = now_s >= self.segment_end_s and est.vehicle_ok and self._segment_extra_ok(est, now_s)
+            late = now_s > self._hover_deadline_s
+        if not il.started:
+            if ready:
+                il.start(now_s)
+                self._pending_events.append((now_s, f"inner loop: identifying (body-rate doublets +-{il.A:g} rad/s, "
+                                                    f"{il.pulse_s:g} s pulses, roll then pitch, "
+                                                    + ("cable slack)" if self._inner_phase == Ph.TAKEOFF
+                                                       else "load hanging)")))
+                return
+            if late:
+                il.give_up(f"not identified: the {'take-off hover' if self._inner_phase == Ph.TAKEOFF else 'hold'} "
+                           f"was not reached within {self.configured.hover_thrust_timeout_s:g} s: not lifting the load")
+            else:
+                return
+        elif not il.step(now_s):
+            return
+        res = il.result
+        slung = self.config.controller is Controller.SLUNG
+        if res.refusal is not None:
+            if slung:  # (a hanging start's load is already lifted: the law is not flown, it lands)
+                self._inner_refusal = res.refusal if self._inner_phase == Ph.TAKEOFF else \
+                    res.refusal.replace("not lifting the load", "not handing over to the law")
+            self._pending_events.append((now_s, "warning: " + res.describe() if slung else res.describe()
+                                         + " (not flown: the cascade flies PX4's attitude gain)"))
+            return
+        law = res.law
+        if slung:  # the attitude gain, the law's time scale and the prediction's lag measured
+            c = self.config = replace(self.config, attitude_gains=replace(self.config.attitude_gains,
+                                                                            k_roll_pitch_1_s=law.k_rp_1_s))
+            self.gains = replace(self.gains, di_time_s=law.time_s)
+            self.slung = FlightController(c.system, self.gains, c.estimator_params, c.limits, c.thrust_model,
+                                          c.attitude_gains, b_hat0_n=self.slung.b_hat_n)
+            self.commanded_rates.rate_lag_s = min(max(law.rate_lag_s, 0.0), 0.2)
+        self._pending_events.append((now_s, res.describe() + (": flying it" if slung else
+                                                              " (not flown: the cascade flies PX4's attitude gain)")))
+
+    def inner_loop_summary(self) -> dict:
+        """The inner-loop identification for the operator and the summaries: ``text``, ``flown``
+        and the result's figures (:meth:`InnerLoopResult.as_dict`)."""
+        c = self.config
+        flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
+                 "rate_lag_s": self.commanded_rates.rate_lag_s}
+        if self.inner is None:
+            why = "off" if not self.configured.identify_inner_loop else \
+                "hanging start: no take-off hover to excite it in (FlightConfig.identify_inner_loop_hanging is off)"
+            return {**flown, "identified": False, "text": f"inner loop not identified ({why}): flying the configured "
+                    f"attitude gain {c.attitude_gains.k_roll_pitch_1_s:g} 1/s and attitude_rate_lag_s "
+                    f"{c.attitude_rate_lag_s:g} s"}
+        if self.inner.result is None:
+            return {**flown, "identified": False, "text": "inner loop not identified yet"}
+        return {**flown, **self.inner.result.as_dict(), "identified": True, "text": self.inner.result.describe()}
 
     def _track_thrust(self, now_s: float) -> None:
         """Move the slow part of b_hat into the thrust model's k (:mod:`app.core.thrust_tracking`),
@@ -572,7 +655,8 @@ class FlightComputer(StepFront):
             load_speed_m_s=math.sqrt(f[12] * f[12] + f[13] * f[13] + f[14] * f[14]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s)
-            and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided),
+            and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided)
+            and (self.machine.phase != Ph.TAKEOFF or self.inner is None or self.inner.decided),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
             numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
             abort=abort, geofence_breach=breach,
@@ -581,6 +665,9 @@ class FlightComputer(StepFront):
             hover_thrust_refusal=self._hover_refusal if self.machine.phase == Ph.TAKEOFF else None,
             piloted=status.piloted,
             health=self.health.trip if self._watchdog_acts else None,
+            inner_loop_refusal=self._inner_refusal if self.machine.phase == Ph.TAKEOFF else None,
+            handover_hold="inner loop being identified" if self.machine.phase == Ph.SETTLE and self.inner is not None
+            and self._inner_phase == Ph.SETTLE and not self.inner.decided else None,
         )
 
     # -- identification and estimator saturation ---------------------------------------------
@@ -591,8 +678,9 @@ class FlightComputer(StepFront):
         ``b_max_n`` (the projection's prior bound now) and ``saturated`` (b_hat past it now)."""
         res = self.identification or self.identifier.result()
         hv = self.hover_thrust_summary()
+        il = self.inner_loop_summary()
         out = {"flown": self.identification is not None, "b_max_n": self.slung.estimator_params.b_max_n,
-               "saturated": self._b_saturated, "hover_thrust": hv}
+               "saturated": self._b_saturated, "hover_thrust": hv, "inner_loop": il}
         if not self.config.identify_load:
             return {**out, "text": "identification off: flying the configured cable length and load mass; " + hv["text"]}
         if res is None:
@@ -603,6 +691,8 @@ class FlightComputer(StepFront):
     def _handover_refusal(self) -> str | None:
 
         """Why the identification forbids the hand-over (only asked in SETTLE)."""
+        if self.machine.phase == Ph.SETTLE and self._inner_phase == Ph.SETTLE and self._inner_refusal is not None:
+            return self._inner_refusal  # a hanging start's inner loop: no safe fit
         if self.machine.phase != Ph.SETTLE or not self.config.identify_load:
             return None
         res = self.identifier.result()

@@ -15,7 +15,9 @@ Nominal sequence (mission ``start = "floor"``)::
   ``d_min - slack_margin`` (``d_min`` the shortest cable the tolerance allows); done when
   that segment is finished (the flight code holds ``segment_done`` back until its hover-thrust
   check is decided, :mod:`app.core.hover_thrust`). A failed hover-thrust check
-  (``inputs.hover_thrust_refusal``) -> FAILSAFE_LAND at once: the load is never lifted.
+  (``inputs.hover_thrust_refusal``) -> FAILSAFE_LAND at once: the load is never lifted; so
+  does a failed inner-loop identification (``inputs.inner_loop_refusal``,
+  :mod:`app.core.inner_loop_takeoff`: no safe fit of the law to the vehicle's rate loop).
 * LIFTOFF (vehicle-only): one slow climb through every cable length the tolerance allows;
   the cable goes taut and the load leaves the floor. Done when the load is *measured*
   ``liftoff_height_m`` above the floor on a cable measured taut (``|P - p|`` at least the
@@ -249,7 +251,10 @@ class PhaseInputs:
     cable length [m] (NaN: the configured one is used); handover_refusal: why the
     identification forbids the hand-over, or None; estimator_saturation: the text when b_hat
     is past its prior bound b_max this step, or None; hover_thrust_refusal: why the hover-thrust
-    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; piloted: why
+    check on take-off forbids going on (:mod:`app.core.hover_thrust`), or None; inner_loop_refusal:
+    why the inner-loop identification on take-off forbids lifting the load
+    (:mod:`app.core.inner_loop_takeoff`), or None; handover_hold: why the hand-over must wait in
+    SETTLE (a hanging start's inner-loop identification under way), or None; piloted: why
     the app no longer commands the vehicle (a takeover, module docstring), or None; health: the
     health watchdog's trip (:mod:`app.core.health`: the bound left and its figure), or None.
     """
@@ -279,13 +284,15 @@ class PhaseInputs:
     hover_thrust_refusal: str | None = None
     piloted: str | None = None
     health: str | None = None
+    inner_loop_refusal: str | None = None
+    handover_hold: str | None = None
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
                  cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
-                 hover_thrust_refusal=None, piloted=None, health=None):
+                 hover_thrust_refusal=None, piloted=None, health=None, inner_loop_refusal=None, handover_hold=None):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -301,6 +308,8 @@ class PhaseInputs:
         d["hover_thrust_refusal"] = hover_thrust_refusal
         d["piloted"] = piloted
         d["health"] = health
+        d["inner_loop_refusal"] = inner_loop_refusal
+        d["handover_hold"] = handover_hold
 
 
 @dataclass(frozen=True)
@@ -509,6 +518,9 @@ class PhaseMachine:
             if x.hover_thrust_refusal is not None:
                 self._go(now, Ph.FAILSAFE_LAND, f"hover-thrust check failed: {x.hover_thrust_refusal}: land (the load "
                          "stays on the floor)", True)
+            elif x.inner_loop_refusal is not None:
+                self._go(now, Ph.FAILSAFE_LAND, f"inner-loop identification: {x.inner_loop_refusal} (the load stays "
+                         "on the floor)", True)
             elif x.segment_done:
                 self._go(now, Ph.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
             return
@@ -529,7 +541,9 @@ class PhaseMachine:
                 and clear
             overdue = t_in >= p.settle_max_s and clear and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
-            if (settled or overdue) and x.handover_refusal is not None:
+            if x.handover_hold is not None and (settled or overdue):
+                pass  # e.g. a hanging start's inner loop being identified: the hold goes on until it is decided
+            elif (settled or overdue) and x.handover_refusal is not None:
                 # decided: holding longer changes nothing (the identification is over), so land now
                 self._go(now, Ph.FAILSAFE_LAND, f"hand-over refused: {x.handover_refusal}: land", True)
             elif settled:

@@ -904,6 +904,8 @@ class FlightApp:
         figures["tracking_error_max_m"] = float(getattr(self.computer, "tracking_error_max_m", float("nan")))
         figures["max_tracking_error_bound_m"] = float(self.computer.config.max_tracking_error_m)
         figures["tracking_error_persist_s"] = float(self.computer.config.tracking_error_persist_s)
+        if hasattr(self.computer, "inner_loop_summary"):
+            figures["inner_loop"] = self.computer.inner_loop_summary()["text"]
         fails = tuple(t.reason for t in self.computer.machine.transitions
                       if t.to_phase in (Phase.HOLD, Phase.FAILSAFE_LAND)) + tuple(sup.reasons)
         last = floop.last_command
@@ -943,8 +945,14 @@ class FlightApp:
         the configuration: the hover thrust (decided on the climb) and the cable length and load
         mass (at the hand-over), before the mission is flown on them, not only in the summary."""
         c = self.computer
-        if self.on_reason is None or "hover" in told and ("ident" in told or not self.config.has_load):
+        if self.on_reason is None or "hover" in told and ("ident" in told or not self.config.has_load) \
+                and "inner" in told:
             return  # nothing (more) to tell: no work on this 20 Hz path
+        inner = getattr(c, "inner", None)
+        if "inner" not in told and (inner is None or inner.decided):
+            told.add("inner")
+            if inner is not None:
+                self.on_reason(f"model check: {c.inner_loop_summary()['text']}")
         hv = c.hover_thrust_summary()
         if "hover" not in told and hv.get("checked"):
             told.add("hover")
