@@ -219,7 +219,10 @@ def test_the_watchdog_does_not_act_outside_the_slung_phases():
 
 # -- flights in simulated time ------------------------------------------------------------------
 #: the rate loop of another airframe's tune: roll/pitch P and D 40 % lower than the bench's
-SOFT_RATE_LOOP = {"rate_loop": {"p": [0.09, 0.09, 0.2], "d": [0.0018, 0.0018, 0.0]}}
+#: a softer rate loop (another airframe's tune) flown on the bench-fitted attitude gain and rate
+#: lag (no identification on take-off, which would fit the law to it): the load swings
+SOFT_RATE_LOOP = {"rate_loop": {"p": [0.09, 0.09, 0.2], "d": [0.0018, 0.0018, 0.0]},
+                  "flight": {"identify_inner_loop": False}}
 
 
 def test_the_soft_rate_loop_bench_flight_is_caught_held_landed_and_not_completed():
@@ -253,7 +256,7 @@ def test_the_soft_rate_loop_bench_flight_is_caught_held_landed_and_not_completed
 def test_with_the_watchdog_off_the_soft_flight_is_flown_on_and_still_not_completed():
     from sim.scenarios.runner import run_scenario
 
-    ov = {**SOFT_RATE_LOOP, "flight": {"watchdog": {"enabled": False}}}
+    ov = {**SOFT_RATE_LOOP, "flight": {**SOFT_RATE_LOOP["flight"], "watchdog": {"enabled": False}}}
     s = run_scenario(load_scenario("bench", ov)).summary
     assert not s["completed"]
     assert "hold" not in [p["phase"] for p in s["phases"]]
@@ -285,7 +288,7 @@ def test_the_log_of_a_tripped_flight_reviews_not_completed_with_the_flights_own_
 
     toml = tmp_path / "soft.toml"
     src = load_scenario("bench").source
-    toml.write_text(_toml_of({**src, **SOFT_RATE_LOOP}))
+    toml.write_text(_toml_of({**src, **SOFT_RATE_LOOP, "flight": {**src.get("flight", {}), **SOFT_RATE_LOOP["flight"]}}))
     log_path, js = tmp_path / "soft.mcap", tmp_path / "soft.json"
     assert main(["simulate", str(toml), "--log", str(log_path), "--json", str(js)]) == 1  # not completed
     flown = json.loads(js.read_text())

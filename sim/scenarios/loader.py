@@ -37,6 +37,9 @@ A scenario file has these tables (every one optional except ``[mission]``):
   refused, default 0.15); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
   flight's stated tracking bound: an error above it for that long is a bounds violation and
   the flight is not completed; default 0.1 m for 1 s).
+  ``identify_inner_loop`` (true: a floor start measures the rate loop on take-off and fits the
+  law to it, :mod:`app.core.inner_loop_takeoff`; false: the configured attitude gain and
+  ``attitude_rate_lag_s`` are flown as they are).
   ``[flight.watchdog]``: the flight's health bounds and the watchdog that acts on them
   (:class:`app.core.health.HealthBounds`): ``enabled`` (true; false records the bounds left
   without acting), ``max_swing_deg`` (10) for ``swing_persist_s`` (0.5), ``max_load_error_rms_m``
@@ -110,7 +113,7 @@ _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "init
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
                 "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
                 "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
-                "tracking_error_persist_s", "watchdog"}
+                "tracking_error_persist_s", "watchdog", "identify_inner_loop"}
 #: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
 #: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
 _LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog")
@@ -184,6 +187,9 @@ class FlightModel:
     max_tracking_error_m: float = MAX_TRACKING_ERROR_M
     tracking_error_persist_s: float = TRACKING_ERROR_PERSIST_S
     watchdog: HealthBounds = HealthBounds()
+    #: identify the rate loop on take-off (app.core.inner_loop_takeoff); false: fly the
+    #: configured attitude gain and ``attitude_rate_lag_s`` as they are
+    identify_inner_loop: bool = True
 
 
 @dataclass(frozen=True)
@@ -336,6 +342,13 @@ def _num(d, k, path, default, lo=None, lo_open=True, hi=None):
     return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open, hi=hi)
 
 
+def _bool(d: dict, key: str, where: str, default: bool) -> bool:
+    v = d.get(key, default)
+    if not isinstance(v, bool):
+        raise ValueError(f"{where}.{key} must be true or false, got {v!r}")
+    return v
+
+
 def _watchdog(d) -> HealthBounds:
     """``[flight.watchdog]`` (:class:`app.core.health.HealthBounds`); ValueError names the field."""
     check_table_keys(d, _WATCHDOG_KEYS, "flight.watchdog")
@@ -405,7 +418,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          max_tracking_error_m=_num(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
                          tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
                                                        TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False),
-                         watchdog=_watchdog(fl.get("watchdog", {})))
+                         watchdog=_watchdog(fl.get("watchdog", {})),
+                         identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:

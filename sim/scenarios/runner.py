@@ -112,7 +112,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         attitude_rate_lag_s=fm.attitude_rate_lag_s,
                         hover_thrust_tolerance_frac=fm.hover_thrust_tolerance_frac,
                         max_tracking_error_m=fm.max_tracking_error_m,
-                        tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog)
+                        tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog,
+                        identify_inner_loop=fm.identify_inner_loop)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
