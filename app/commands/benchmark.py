@@ -20,6 +20,8 @@ TARGETS: dict[str, str] = {
     "bench": ("the whole bench flying (sim, bridge, app): mocap-to-setpoint latency, "
               "loop jitter, overruns, sim deadline misses, CPU per process"),
     "check": "slung check on a long waypoint mission (default 10000 points): wall time",
+    "closedloop": ("run_scenario on hover, bench, liftoff, paper-circle: simulated s per wall and per CPU s "
+                   "(target >= 60x per core)"),
 }
 
 
@@ -45,6 +47,9 @@ def target_module(name: str):
         return module
     if name == "check":
         from app.benchmarks import check as module
+        return module
+    if name == "closedloop":
+        from app.benchmarks import closedloop as module
         return module
     raise KeyError(name)
 
