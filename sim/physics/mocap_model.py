@@ -31,7 +31,6 @@ from collections import deque
 
 import numpy as np
 
-from app.core.frames import quat_mul
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from sim.physics.params import MocapParams
 from sim.physics.state import SimState
@@ -114,6 +113,9 @@ class MocapModel:
 
     # ------------------------------------------------------------------------------------------
     def _capture(self, tk: float, a: SimState, b: SimState) -> None:
+        # Scalar arithmetic on Python floats, each the same IEEE operation as the numpy array
+        # expression it stands for; the dot products stay numpy's (its BLAS rounds them its
+        # own way), so the frames are those of the array code bit for bit.
         p = self.params
         rng = self._rng
         self.frames_captured += 1
@@ -122,6 +124,8 @@ class MocapModel:
         jitter = rng.random() * p.latency_jitter_s
         span = b.t_s - a.t_s
         s = 0.0 if span <= 0.0 else min(1.0, max(0.0, (tk - a.t_s) / span))
+        s1 = 1.0 - s
+        sigma = p.pos_noise_m
         bodies = []
         for role in self.roles:
             lost_draw = rng.random()
@@ -138,25 +142,34 @@ class MocapModel:
                 self.body_losses[role] += 1
                 bodies.append(BodySample(role=role, pos_world_m=_NAN3, quat_wxyz=_NAN4, residual_mm=math.nan, tracked=False))
                 continue
-            pos = (1.0 - s) * pa + s * pb + p.pos_noise_m * noise[:3]
+            # pos = (1 - s) pa + s pb + sigma noise[:3]
+            ax, ay, az = pa.tolist()
+            bx, by, bz = pb.tolist()
+            n0, n1, n2, n3, n4, n5 = noise.tolist()
+            pos = (s1 * ax + s * bx + sigma * n0, s1 * ay + s * by + sigma * n1, s1 * az + s * bz + sigma * n2)
             if role == ROLE_VEHICLE:
                 qa, qb = a.vehicle_quat_wxyz, b.vehicle_quat_wxyz
-                if float(qa @ qb) < 0.0:
-                    qb = -qb
-                qt = (1.0 - s) * qa + s * qb
-                qt = qt / math.sqrt(float(qt @ qt))
-                dq = _small_rotation(p.att_noise_rad * noise[3:6])
-                qt = quat_mul(qt, dq)
-                if qt[0] < 0.0:
-                    qt = -qt
-                quat = (float(qt[0]), float(qt[1]), float(qt[2]), float(qt[3]))
+                aw, ax, ay, az = qa.tolist()
+                bw, bx, by, bz = qb.tolist()
+                if float(qa.dot(qb)) < 0.0:  # qa @ qb (the same BLAS dot)
+                    bw, bx, by, bz = -bw, -bx, -by, -bz
+                qt = np.array((s1 * aw + s * bw, s1 * ax + s * bx, s1 * ay + s * by, s1 * az + s * bz))
+                r = math.sqrt(float(qt.dot(qt)))
+                w, x, y, z = qt.tolist()
+                w, x, y, z = w / r, x / r, y / r, z / r
+                dw, dx, dy, dz = _small_rotation_floats(p.att_noise_rad, n3, n4, n5)
+                # quat_mul(qt, dq), the same expressions
+                qw = w * dw - x * dx - y * dy - z * dz
+                qx = w * dx + x * dw + y * dz - z * dy
+                qy = w * dy - x * dz + y * dw + z * dx
+                qz = w * dz + x * dy - y * dx + z * dw
+                quat = (-qw, -qx, -qy, -qz) if qw < 0.0 else (qw, qx, qy, qz)
             elif p.load_is_marker:
                 quat = _NAN4  # a 3D marker has no orientation
             else:
                 quat = (1.0, 0.0, 0.0, 0.0)  # a point-mass load as a rigid body: never rotates
             residual = abs(p.residual_mm * (1.0 + 0.2 * res_draw))
-            bodies.append(BodySample(role=role, pos_world_m=(float(pos[0]), float(pos[1]), float(pos[2])),
-                                     quat_wxyz=quat, residual_mm=residual, tracked=True))
+            bodies.append(BodySample(role=role, pos_world_m=pos, quat_wxyz=quat, residual_mm=residual, tracked=True))
         if drop_frame:
             self.frames_dropped += 1
             return
@@ -166,6 +179,18 @@ class MocapModel:
         avail = max(tk + p.latency_s + jitter, self._last_avail)
         self._last_avail = avail
         self._queue.append((avail, frame))
+
+
+def _small_rotation_floats(scale: float, r0: float, r1: float, r2: float) -> tuple[float, float, float, float]:
+    """:func:`_small_rotation` of ``scale * (r0, r1, r2)`` as floats, bit for bit (the norm from
+    numpy's dot, as there)."""
+    rv = np.array((scale * r0, scale * r1, scale * r2))
+    a = math.sqrt(float(rv.dot(rv)))  # np.linalg.norm(rv): sqrt of the same BLAS dot
+    if a < 1e-15:
+        return 1.0, 0.0, 0.0, 0.0
+    x, y, z = rv.tolist()
+    h = math.sin(0.5 * a)
+    return math.cos(0.5 * a), h * (x / a), h * (y / a), h * (z / a)
 
 
 def _small_rotation(rv) -> np.ndarray:

@@ -48,7 +48,9 @@ def named_state(x: np.ndarray, params: SimParams) -> SimState:
     [N] and battery voltage [V] of its parameters at the state's time (single and batch)."""
     t = float(x[SX_T])
     d = params.disturbance
-    return unpack_state(x, d.thrust_disturbance_n(t), d.battery_voltage_v(t, float(np.sum(x[SX_F:SX_F + 4]))),
+    f0, f1, f2, f3 = x[SX_F:SX_F + 4].tolist()
+    # the sum in np.sum's order for 4 elements (((f0 + f1) + f2) + f3): the same double
+    return unpack_state(x, d.thrust_disturbance_n(t), d.battery_voltage_v(t, f0 + f1 + f2 + f3),
                         params.g_m_s2, has_load=params.load.enabled)
 
 

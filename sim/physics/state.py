@@ -115,7 +115,8 @@ class SimState:
     vehicle_quat_wxyz : attitude FLU -> world
     vehicle_rate_flu_rad_s : body rate, FLU [rad/s]
     vehicle_acc_m_s2 : mean acceleration over the last step, world [m/s^2]
-    vehicle_specific_force_flu_m_s2 : what an accelerometer measures, body FLU [m/s^2]
+    vehicle_specific_force_flu_m_s2 : what an accelerometer measures, body FLU [m/s^2] (made
+        when read: ``R(q)^T (acc + g e3)``)
     rotor_thrust_n : (4,) rotor thrusts [N], PX4 motor order
     motor_cmd : (4,) motor commands [0, 1]
     load_pos_m, load_vel_m_s : world [m], [m/s]
@@ -137,7 +138,6 @@ class SimState:
     vehicle_quat_wxyz: np.ndarray
     vehicle_rate_flu_rad_s: np.ndarray
     vehicle_acc_m_s2: np.ndarray
-    vehicle_specific_force_flu_m_s2: np.ndarray
     rotor_thrust_n: np.ndarray
     motor_cmd: np.ndarray
     load_pos_m: np.ndarray
@@ -154,6 +154,15 @@ class SimState:
     torque_sp_frd: np.ndarray
     gyro_frd_rad_s: np.ndarray
     has_load: bool = True
+    g_m_s2: float = 9.80665  # gravity of the plant [m/s^2] (the specific force's)
+
+    @property
+    def vehicle_specific_force_flu_m_s2(self) -> np.ndarray:
+        """What an accelerometer measures, body FLU [m/s^2]: ``R(q)^T (acc + g e3)``, read-only
+        (made when read: the runner and the bench read the state every tick, this rarely)."""
+        sf = frames.quat_to_rotmat(self.vehicle_quat_wxyz).T @ (self.vehicle_acc_m_s2 + np.array([0.0, 0.0, self.g_m_s2]))
+        sf.flags.writeable = False
+        return sf
 
     @property
     def vehicle_rate_frd_rad_s(self) -> np.ndarray:
@@ -175,38 +184,34 @@ def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: 
         c[SX_PL:SX_PL + 3] = np.nan
         c[SX_VL:SX_VL + 3] = np.nan
     c.flags.writeable = False
-    q = c[SX_Q:SX_Q + 4]
-    R = frames.quat_to_rotmat(q)
-    acc = c[SX_ACC:SX_ACC + 3]
-    sf = R.T @ (acc + np.array([0.0, 0.0, g_m_s2]))
-    sf.flags.writeable = False
-    rx = c[SX_P] - c[SX_PL]
-    ry = c[SX_P + 1] - c[SX_PL + 1]
-    rz = c[SX_P + 2] - c[SX_PL + 2]
+    f = c.tolist()  # the same doubles as Python floats: scalar fields without numpy scalars
+    rx = f[SX_P] - f[SX_PL]
+    ry = f[SX_P + 1] - f[SX_PL + 1]
+    rz = f[SX_P + 2] - f[SX_PL + 2]
     return SimState(
-        t_s=float(c[SX_T]),
+        t_s=f[SX_T],
         vehicle_pos_m=c[SX_P:SX_P + 3],
         vehicle_vel_m_s=c[SX_V:SX_V + 3],
-        vehicle_quat_wxyz=q,
+        vehicle_quat_wxyz=c[SX_Q:SX_Q + 4],
         vehicle_rate_flu_rad_s=c[SX_W:SX_W + 3],
-        vehicle_acc_m_s2=acc,
-        vehicle_specific_force_flu_m_s2=sf,
+        vehicle_acc_m_s2=c[SX_ACC:SX_ACC + 3],
         rotor_thrust_n=c[SX_F:SX_F + 4],
         motor_cmd=c[SX_UCMD:SX_UCMD + 4],
         load_pos_m=c[SX_PL:SX_PL + 3],
         load_vel_m_s=c[SX_VL:SX_VL + 3],
-        cable_taut=bool(c[SX_TAUT] > 0.5),
-        cable_tension_n=float(c[SX_TENSION]),
-        cable_length_m=math.sqrt(float(rx * rx + ry * ry + rz * rz)),
-        vehicle_on_ground=bool(c[SX_VGND] > 0.5),
-        load_on_ground=bool(c[SX_LGND] > 0.5),
-        load_normal_force_n=float(c[SX_LNORMAL]),
+        cable_taut=f[SX_TAUT] > 0.5,
+        cable_tension_n=f[SX_TENSION],
+        cable_length_m=math.sqrt(rx * rx + ry * ry + rz * rz),
+        vehicle_on_ground=f[SX_VGND] > 0.5,
+        load_on_ground=f[SX_LGND] > 0.5,
+        load_normal_force_n=f[SX_LNORMAL],
         thrust_disturbance_n=float(disturbance_n),
         battery_voltage_v=float(battery_v),
         rate_integral_frd=c[SX_RI:SX_RI + 3],
         torque_sp_frd=c[SX_TORQ:SX_TORQ + 3],
         gyro_frd_rad_s=c[SX_GYRO:SX_GYRO + 3],
         has_load=bool(has_load),
+        g_m_s2=float(g_m_s2),
     )
 
 

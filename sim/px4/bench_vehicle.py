@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_mul
+from app.core.frames import quat_enu_flu_to_ned_frd, quat_mul
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
 from sim.px4.ekf2_fusion import Ekf2State, PoseFrame
 from sim.px4.params import ParamStore, spec
@@ -80,15 +80,62 @@ def euler_zyx_of_quat(q_wxyz) -> tuple[float, float, float]:
     return math.atan2(r21, r22), -math.asin(max(-1.0, min(1.0, r20))), math.atan2(r10, r00)
 
 
+def quat_enu_flu_to_ned_frd_floats(q_wxyz) -> np.ndarray:
+    """:func:`app.core.frames.quat_enu_flu_to_ned_frd` bit for bit, in scalar arithmetic (a
+    finite quaternion; anything else goes to that function).
+
+    That function's ``T_ENU_NED @ R @ T_FLU_FRD`` only permutes and negates entries of ``R``
+    (products with 0 and +-1 are exact), and numpy's matrix product accumulates from +0, so a
+    zero entry comes out +0 whatever its sign: ``x + 0.0`` here. Shepperd's method is then the
+    same float expressions; the normalisation keeps numpy's dot (its BLAS rounds it its own way).
+    """
+    w, x, y, z = (float(c) for c in q_wxyz)
+    if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return quat_enu_flu_to_ned_frd(np.asarray(q_wxyz, dtype=float))
+    # frames.quat_to_rotmat's entries, the same expressions
+    r00 = 1 - 2 * (y * y + z * z)
+    r01 = 2 * (x * y - w * z)
+    r02 = 2 * (x * z + w * y)
+    r10 = 2 * (x * y + w * z)
+    r11 = 1 - 2 * (x * x + z * z)
+    r12 = 2 * (y * z - w * x)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    # M = T_ENU_NED @ R @ T_FLU_FRD: rows (R1, R0, -R2), columns (c0, -c1, -c2)
+    m00, m01, m02 = r10 + 0.0, -r11 + 0.0, -r12 + 0.0
+    m10, m11, m12 = r00 + 0.0, -r01 + 0.0, -r02 + 0.0
+    m20, m21, m22 = -r20 + 0.0, r21 + 0.0, r22 + 0.0
+    # frames.rotmat_to_quat(M)
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = np.array((0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s))
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = np.array(((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s))
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = np.array(((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s))
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = np.array(((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s))
+    q = q / math.sqrt(float(q.dot(q)))
+    return -q if q[0] < 0.0 else q
+
+
 def view_from_sim_state(t_s: float, s) -> VehicleView:
-    """Simulator state (z-up world, FLU) -> the commander's NED / FRD view."""
-    q = quat_enu_flu_to_ned_frd(np.asarray(s.vehicle_quat_wxyz, dtype=float))
+    """Simulator state (z-up world, FLU) -> the commander's NED / FRD view (each conversion
+    :mod:`app.core.frames`' bit for bit, in scalars: this runs every physics tick)."""
+    px, py, pz = s.vehicle_pos_m.tolist()
+    vx, vy, vz = s.vehicle_vel_m_s.tolist()
+    wx, wy, wz = s.vehicle_rate_flu_rad_s.tolist()
     return VehicleView(
         t_s=float(t_s),
-        pos_ned_m=enu_to_ned(s.vehicle_pos_m),
-        vel_ned_m_s=enu_to_ned(s.vehicle_vel_m_s),
-        quat_ned_frd_wxyz=q,
-        rate_frd_rad_s=flu_to_frd(s.vehicle_rate_flu_rad_s),
+        pos_ned_m=np.array((py, px, -pz)),  # enu_to_ned
+        vel_ned_m_s=np.array((vy, vx, -vz)),
+        quat_ned_frd_wxyz=quat_enu_flu_to_ned_frd_floats(s.vehicle_quat_wxyz),
+        rate_frd_rad_s=np.array((wx, -wy, -wz)),  # flu_to_frd
         on_ground=bool(s.vehicle_on_ground),
         battery_v=float(s.battery_voltage_v),
     )

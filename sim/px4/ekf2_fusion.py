@@ -113,6 +113,7 @@ class Ekf2Fusion:
                                                 "EKF2_EV_DELAY")}
         self._last_s = -math.inf
         self._frame = PoseFrame.NONE
+        self._states: dict[tuple, Ekf2State] = {}
 
     def on_vision(self, t_s: float, frame: PoseFrame) -> None:
         """A vision message that EKF2 routes to itself, with pose frame ``frame`` (NONE: ignored)."""
@@ -127,6 +128,15 @@ class Ekf2Fusion:
     def state(self, t_s: float) -> Ekf2State:
         ev_ctrl = int(self.params.get("EKF2_EV_CTRL"))
         fresh = t_s - self._last_s <= VISION_TIMEOUT_S
+        # the state depends on (EKF2_EV_CTRL, fresh, pose frame) only (the boot values are
+        # fixed): asked several times per physics tick, it is made once per combination
+        key = (ev_ctrl, fresh, self._frame)
+        st = self._states.get(key)
+        if st is None:
+            st = self._states[key] = self._make_state(ev_ctrl, fresh)
+        return st
+
+    def _make_state(self, ev_ctrl: int, fresh: bool) -> Ekf2State:
         ev_pos = fresh and bool(ev_ctrl & EV_CTRL_POS_H)
         ev_hgt = fresh and bool(ev_ctrl & EV_CTRL_POS_V)
         ev_yaw = fresh and bool(ev_ctrl & EV_CTRL_YAW)

@@ -162,14 +162,20 @@ class ParamStore:
             raise ValueError(f"PX4 parameter profile {profile!r} unknown: one of {', '.join(PROFILES)}")
         self._lock = threading.Lock()
         self._values = {s.name: s.default for s in PARAM_SPECS}
+        #: counts the set() calls: what is derived from the values may be kept while it stays
+        self.version = 0
         self.profile = profile
         for k, v in {**PROFILES[profile], **(overrides or {})}.items():
             self.set(k, v)
 
     def get(self, name: str) -> float:
-        spec(name)
-        with self._lock:
+        # No lock for a read: the dict always holds every name (set() only replaces a value)
+        # and one item read is atomic; the physics thread reads tens of values per tick.
+        try:
             return self._values[name]
+        except KeyError:
+            spec(name)  # KeyError naming the unknown parameter
+            raise
 
     def set(self, name: str, value: float) -> float:
         """Set ``name``; ValueError naming it when not a finite number within the spec's inclusive
@@ -181,6 +187,7 @@ class ParamStore:
             raise ValueError(f"{name} must be an integer, got {value!r}")
         with self._lock:
             self._values[name] = v
+            self.version += 1
         return v
 
     def battery_remaining(self, volts: float) -> float:

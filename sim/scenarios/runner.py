@@ -47,7 +47,7 @@ from app.core.flight import Command, FlightComputer, make_flight_computer
 from app.core.mocap_types import MocapFrame
 from app.core.params import G_M_S2, SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
-from app.core.state_estimator import EstimatorConfig
+from app.core.state_estimator import EstimatorConfig, estimate_floats
 from app.core.thrust_model import from_hover_throttle
 from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
 from sim.physics.mocap_model import MocapModel, mocap_roles
@@ -205,10 +205,11 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     limit = duration_s or scenario.duration_s or _default_duration(scenario)
     n_ticks = int(math.ceil(limit / tick_s - 1e-9))
     abort_ns = None if abort_at_s is None else int(round(abort_at_s * 1e9))
-    rows: dict[str, list] = {k: [] for k in _ROW_KEYS}
+    rows: list[tuple] = []  # one tuple per control step (_record)
     cmds: list[Command] = []
     end_reason = EndReason.TIME_LIMIT
     stop_at = None
+    crashed = _CrashWatch()
     for k in range(n_ticks):
         t_ns = k * tick_ns
         t = t_ns * 1e-9
@@ -235,7 +236,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
                 stop_at, end_reason = t + 0.5, EndReason(cmd.phase.value)
             elif cmd.phase == Phase.HOVER and not scenario.mission.land_after:
                 stop_at, end_reason = t + 1.0, EndReason.HOVER_AFTER_MISSION
-            elif any(e.kind == "crash" for e in sim.events):
+            elif crashed(sim.events):
                 stop_at, end_reason = t, EndReason.CRASH
         if stop_at is not None and t >= stop_at - 1e-12:
             break
@@ -277,39 +278,64 @@ _ROW_KEYS = ("t", "phase", "load", "load_ref", "vehicle_ref", "vehicle", "vehicl
 _NAN3 = np.full(3, np.nan)
 
 
-def _record(rows, t, s, cmd: Command, fc: FlightComputer) -> None:
-    """One control step's truth and flight-code values (derived truth: :func:`_log_arrays`)."""
+class _CrashWatch:
+    """``any(e.kind == "crash" for e in events)`` of the simulator's growing event list,
+    looking only at the events added since the last call (asked every control step)."""
+
+    def __init__(self):
+        self._seen = 0
+        self._crashed = False
+
+    def __call__(self, events) -> bool:
+        n = len(events)
+        if n < self._seen:  # the list was emptied: look again at all of it
+            self._seen, self._crashed = 0, False
+        if n > self._seen:
+            self._crashed = self._crashed or any(e.kind == "crash" for e in events[self._seen:])
+            self._seen = n
+        return self._crashed
+
+
+def _record(rows: list, t, s, cmd: Command, fc: FlightComputer) -> None:
+    """One control step's truth and flight-code values, as one tuple (the arrays and the
+    derived truth: :func:`_log_arrays`)."""
     tel = cmd.telemetry
-    est = fc.last_estimate  # the estimate this step's command was computed from
-    ref = tel.get("load_ref_m")
-    acc = tel.get("load_ref_acc_m_s2")
-    rows["t"].append(t)
-    rows["phase"].append(cmd.phase.value)
-    rows["load"].append(s.load_pos_m)
-    rows["load_vel"].append(s.load_vel_m_s)
-    rows["vehicle"].append(s.vehicle_pos_m)
-    rows["vehicle_vel"].append(s.vehicle_vel_m_s)
-    rows["load_ref"].append(_NAN3 if ref is None else ref)
-    vref = tel.get("vehicle_ref_m")
-    rows["vehicle_ref"].append(_NAN3 if vref is None else vref)
-    rows["ref_acc"].append(_NAN3 if acc is None else acc)
-    rows["load_est"].append(est.load_pos_m)
-    rows["load_vel_est"].append(est.load_vel_m_s)
-    rows["vehicle_est"].append(est.vehicle_pos_meas_m)
-    rows["n_est"].append(est.cable_dir)
-    rows["w_est"].append(est.cable_rate_rad_s)
-    rows["tension"].append(float(s.cable_tension_n))
-    rows["bhat"].append(float(tel.get("b_hat_n", math.nan)))
-    rows["thrust_norm"].append(cmd.thrust_norm)
-    rows["rate_sp"].append(cmd.rate_sp_frd_rad_s)
-    rows["rotor_sum"].append(float(np.sum(s.rotor_thrust_n)))
-    rows["controller"].append(tel.get("controller", ""))
+    # the estimate this step's command was computed from: the vehicle position measured
+    # (0:3), the load position and velocity (9:15), the cable direction and rate (24:30)
+    ef = estimate_floats(fc.last_estimate)
+    rows.append((t, cmd.phase.value, s, ef[0:3] + ef[9:15] + ef[24:30], tel.get("load_ref_m"), tel.get("vehicle_ref_m"),
+                 tel.get("load_ref_acc_m_s2"), tel.get("b_hat_n", math.nan), cmd.thrust_norm, cmd.rate_sp_frd_rad_s,
+                 tel.get("controller", "")))
 
 
-def _log_arrays(rows: dict, cable_length_m: float) -> dict:
-    """The per-step arrays, with the true cable direction ``n_true`` = (P - p)/|P - p| and
-    cable rate ``w_true`` = n x (V - v)/d computed for all steps at once."""
-    log = {k: np.asarray(v, dtype=None if k in ("phase", "controller") else float) for k, v in rows.items()}
+def _log_arrays(rows: list, cable_length_m: float) -> dict:
+    """The per-step arrays (keys :data:`_ROW_KEYS`), with the true cable direction ``n_true`` =
+    (P - p)/|P - p| and cable rate ``w_true`` = n x (V - v)/d computed for all steps at once."""
+    (t, phase, states, est, load_ref, vehicle_ref, ref_acc, bhat, thrust_norm, rate_sp, controller) = \
+        zip(*rows) if rows else ((),) * 11
+
+    def vec(v) -> np.ndarray:
+        return np.asarray(v, dtype=float)
+
+    def opt3(v) -> np.ndarray:
+        return vec([_NAN3 if x is None else x for x in v])
+
+    E = vec(est)
+    E = E.reshape(len(rows), 15)
+    rotor = vec([st.rotor_thrust_n for st in states]).reshape(len(rows), 4)
+    log = {
+        "t": vec(t), "phase": np.asarray(phase),
+        "load": vec([st.load_pos_m for st in states]), "load_ref": opt3(load_ref), "vehicle_ref": opt3(vehicle_ref),
+        "vehicle": vec([st.vehicle_pos_m for st in states]), "vehicle_vel": vec([st.vehicle_vel_m_s for st in states]),
+        "load_est": E[:, 3:6].copy(), "load_vel": vec([st.load_vel_m_s for st in states]),
+        "load_vel_est": E[:, 6:9].copy(), "vehicle_est": E[:, 0:3].copy(), "n_est": E[:, 9:12].copy(),
+        "w_est": E[:, 12:15].copy(), "tension": vec([st.cable_tension_n for st in states]), "bhat": vec(bhat),
+        "thrust_norm": vec(thrust_norm), "rate_sp": vec(rate_sp),
+        # float(np.sum(rotor_thrust_n)) per step: numpy sums 4 doubles in order
+        "rotor_sum": ((rotor[:, 0] + rotor[:, 1]) + rotor[:, 2]) + rotor[:, 3],
+        "ref_acc": opt3(ref_acc), "controller": np.asarray(controller),
+    }
+    assert tuple(log) == _ROW_KEYS
     if len(log["t"]) == 0:
         for k in ("load", "load_vel", "vehicle", "vehicle_vel"):
             log[k] = np.zeros((0, 3))
