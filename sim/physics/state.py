@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import frames
+from sim.frozen import fast_constructor
 
 # ---- flat state vector layout (float64) ---------------------------------------------------
 SX_P = 0         # vehicle position, world [m] (3)
@@ -173,6 +174,9 @@ class SimState:
         return frames.quat_to_rotmat(self.vehicle_quat_wxyz)
 
 
+_make_sim_state = fast_constructor(SimState)
+
+
 def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: float,
                  has_load: bool = True) -> SimState:
     """The named state of a flat state vector (the only unpacking of the layout).
@@ -188,7 +192,7 @@ def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: 
     rx = f[SX_P] - f[SX_PL]
     ry = f[SX_P + 1] - f[SX_PL + 1]
     rz = f[SX_P + 2] - f[SX_PL + 2]
-    return SimState(
+    return _make_sim_state(
         t_s=f[SX_T],
         vehicle_pos_m=c[SX_P:SX_P + 3],
         vehicle_vel_m_s=c[SX_V:SX_V + 3],

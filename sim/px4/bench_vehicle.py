@@ -26,6 +26,7 @@ from app.core.frames import quat_enu_flu_to_ned_frd, quat_mul
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
 from sim.px4.ekf2_fusion import Ekf2State, PoseFrame
 from sim.px4.params import ParamStore, spec
+from sim.frozen import fast_constructor
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +65,9 @@ class VehicleSnapshot:
     def truth_euler_rad(self) -> tuple[float, float, float]:
         """Roll, pitch, yaw [rad] of the true attitude (NED / FRD, z-y-x)."""
         return euler_zyx_of_quat(self.truth.quat_ned_frd_wxyz)
+
+
+_make_vehicle_snapshot = fast_constructor(VehicleSnapshot)
 
 
 def euler_zyx_of_quat(q_wxyz) -> tuple[float, float, float]:
@@ -206,16 +210,8 @@ class BenchVehicle:
         with self.lock:
             prearm_ok = c.prearm_ok()
             ekf = c.ekf.state(v.t_s)
-            args = dict(
-                armed=c.armed,
-                base_mode=c.base_mode,
-                custom_mode=c.custom_mode,
-                landed_state=c.landed_state,
-                prearm_ok=prearm_ok,
-                vision_ok=c.vision_ok(),
-                command=c.last_command,
-                applied_target=c.echo_target,
-            )
+            armed, base_mode, custom_mode, landed_state = c.armed, c.base_mode, c.custom_mode, c.landed_state
+            vision_ok, command, applied_target = c.vision_ok(), c.last_command, c.echo_target
         pos, vel, q = v.pos_ned_m, v.vel_ned_m_s, v.quat_ned_frd_wxyz
         if not ekf.local_position:
             # no horizontal aiding: EKF2 holds its horizontal position where it started (the
@@ -226,18 +222,25 @@ class BenchVehicle:
             # an indoor magnetometer's heading: off by the building's field
             h = 0.5 * c.ekf.mag_heading_error_rad
             q = quat_mul(np.array([math.cos(h), 0.0, 0.0, math.sin(h)]), np.asarray(q, dtype=float))
-        return VehicleSnapshot(
+        return _make_vehicle_snapshot(
             t_s=v.t_s,
             pos_ned_m=pos,
             vel_ned_m_s=vel,
             quat_ned_frd_wxyz=q,
-            ekf=ekf,
             rate_frd_rad_s=v.rate_frd_rad_s,
-            truth=self._truth,
             on_ground=v.on_ground,
             battery_v=v.battery_v,
+            armed=armed,
+            base_mode=base_mode,
+            custom_mode=custom_mode,
+            landed_state=landed_state,
+            prearm_ok=prearm_ok,
+            vision_ok=vision_ok,
+            ekf=ekf,
+            command=command,
+            applied_target=applied_target,
             sim_state=state,
-            **args,
+            truth=self._truth,
         )
 
     def refresh(self) -> VehicleSnapshot:
