@@ -32,9 +32,14 @@ from collections import deque
 import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
+from sim.frozen import fast_constructor
 from sim.physics.params import MocapParams
 from sim.physics.state import SimState
 
+#: BodySample(role, pos_world_m, quat_wxyz, residual_mm, tracked) and MocapFrame(frame_number,
+#: capture_time_us, bridge_rx_time_ns, bodies), made 200 times per simulated second
+_make_body = fast_constructor(BodySample)
+_make_frame = fast_constructor(MocapFrame)
 _NAN3 = (math.nan, math.nan, math.nan)
 _NAN4 = (math.nan, math.nan, math.nan, math.nan)
 
@@ -119,18 +124,23 @@ class MocapModel:
         p = self.params
         rng = self._rng
         self.frames_captured += 1
-        # draw every random number for this frame up front: statistics do not depend on roles
-        drop_frame = rng.random() < p.frame_drop_prob
-        jitter = rng.random() * p.latency_jitter_s
+        # draw every random number for this frame up front: statistics do not depend on roles.
+        # The stream is that of one call per number (frame drop, jitter; per role: loss, six
+        # noises, residual): random(k) and normal(size=k) give k consecutive draws of it.
+        if self.roles:
+            u_drop, u_jitter, u_lost0 = rng.random(3).tolist()
+        else:
+            (u_drop, u_jitter), u_lost0 = rng.random(2).tolist(), math.nan
+        drop_frame = u_drop < p.frame_drop_prob
+        jitter = u_jitter * p.latency_jitter_s
         span = b.t_s - a.t_s
         s = 0.0 if span <= 0.0 else min(1.0, max(0.0, (tk - a.t_s) / span))
         s1 = 1.0 - s
         sigma = p.pos_noise_m
         bodies = []
-        for role in self.roles:
-            lost_draw = rng.random()
-            noise = rng.normal(size=6)
-            res_draw = rng.normal()
+        for i, role in enumerate(self.roles):
+            lost_draw = u_lost0 if i == 0 else rng.random()
+            n0, n1, n2, n3, n4, n5, res_draw = rng.normal(size=7).tolist()  # six noises, the residual's
             if role == ROLE_VEHICLE:
                 pa, pb = a.vehicle_pos_m, b.vehicle_pos_m
                 prob = p.dropout_prob_vehicle
@@ -140,12 +150,11 @@ class MocapModel:
             lost = lost_draw < prob or any(o.role == role and o.t_start_s <= tk < o.t_end_s for o in p.occlusions)
             if lost:
                 self.body_losses[role] += 1
-                bodies.append(BodySample(role=role, pos_world_m=_NAN3, quat_wxyz=_NAN4, residual_mm=math.nan, tracked=False))
+                bodies.append(_make_body(role, _NAN3, _NAN4, math.nan, False))
                 continue
             # pos = (1 - s) pa + s pb + sigma noise[:3]
             ax, ay, az = pa.tolist()
             bx, by, bz = pb.tolist()
-            n0, n1, n2, n3, n4, n5 = noise.tolist()
             pos = (s1 * ax + s * bx + sigma * n0, s1 * ay + s * by + sigma * n1, s1 * az + s * bz + sigma * n2)
             if role == ROLE_VEHICLE:
                 qa, qb = a.vehicle_quat_wxyz, b.vehicle_quat_wxyz
@@ -169,13 +178,12 @@ class MocapModel:
             else:
                 quat = (1.0, 0.0, 0.0, 0.0)  # a point-mass load as a rigid body: never rotates
             residual = abs(p.residual_mm * (1.0 + 0.2 * res_draw))
-            bodies.append(BodySample(role=role, pos_world_m=pos, quat_wxyz=quat, residual_mm=residual, tracked=True))
+            bodies.append(_make_body(role, pos, quat, residual, True))
         if drop_frame:
             self.frames_dropped += 1
             return
-        frame = MocapFrame(frame_number=int(p.first_frame_number + self._k),
-                           capture_time_us=int(p.clock_offset_us + round(tk * 1e6)),
-                           bridge_rx_time_ns=0, bodies=tuple(bodies))
+        frame = _make_frame(int(p.first_frame_number + self._k), int(p.clock_offset_us + round(tk * 1e6)), 0,
+                            tuple(bodies))
         avail = max(tk + p.latency_s + jitter, self._last_avail)
         self._last_avail = avail
         self._queue.append((avail, frame))
