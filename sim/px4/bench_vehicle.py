@@ -68,6 +68,8 @@ class VehicleSnapshot:
 
 
 _make_vehicle_snapshot = fast_constructor(VehicleSnapshot)
+_make_view = fast_constructor(VehicleView)
+_make_target = fast_constructor(AttitudeTarget)
 
 
 def euler_zyx_of_quat(q_wxyz) -> tuple[float, float, float]:
@@ -134,7 +136,7 @@ def view_from_sim_state(t_s: float, s) -> VehicleView:
     px, py, pz = s.vehicle_pos_m.tolist()
     vx, vy, vz = s.vehicle_vel_m_s.tolist()
     wx, wy, wz = s.vehicle_rate_flu_rad_s.tolist()
-    return VehicleView(
+    return _make_view(
         t_s=float(t_s),
         pos_ned_m=np.array((py, px, -pz)),  # enu_to_ned
         vel_ned_m_s=np.array((vy, vx, -vz)),
@@ -267,8 +269,8 @@ class BenchVehicle:
     def on_attitude_target(self, type_mask: int, q, rates_frd, thrust: float) -> None:
         q0, q1, q2, q3 = q
         r0, r1, r2 = rates_frd
-        sp = AttitudeTarget(self.snapshot.t_s, int(type_mask), (float(q0), float(q1), float(q2), float(q3)),
-                            (float(r0), float(r1), float(r2)), float(thrust))
+        sp = _make_target(self.snapshot.t_s, int(type_mask), (float(q0), float(q1), float(q2), float(q3)),
+                          (float(r0), float(r1), float(r2)), float(thrust))
         with self.lock:
             self.commander.on_attitude_target(sp)
 

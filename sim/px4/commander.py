@@ -40,6 +40,7 @@ from sim.px4 import params as P
 from sim.px4 import events as E
 from sim.px4.ekf2_fusion import Ekf2Fusion, PoseFrame
 from sim.px4.params import ParamStore
+from sim.frozen import fast_constructor
 from sim.px4.position_control import (
     NedState,
     PositionController,
@@ -134,6 +135,9 @@ class ActuatorCommand:
     armed: bool
     rate_frd_rad_s: np.ndarray
     thrust_norm: float
+
+
+_make_actuator_command = fast_constructor(ActuatorCommand)
 
 
 @dataclass(frozen=True, slots=True)
@@ -262,14 +266,15 @@ class Commander:
     def prearm_ok(self) -> bool:
         """``not prearm_failures()``, without building the reasons (the bench vehicle asks on
         every physics tick for the SYS_STATUS health bit)."""
-        if self.ekf.prearm_failures(self.t_s) or self.mode_available(self.nav) is not None:
+        if not self.ekf.state(self.t_s).yaw_align or self.mode_available(self.nav) is not None:  # ekf.prearm_failures
             return False
         v = self._view
         if v is not None:
             if not self.params.battery_remaining(v.battery_v) >= self.params.get("BAT_LOW_THR"):
                 return False
             # R[2, 2] of quat_to_rotmat, the same float expression: the NED z of body z (down)
-            _, x, y, _ = (float(c) for c in v.quat_ned_frd_wxyz)
+            _, x, y, _ = v.quat_ned_frd_wxyz.tolist() if type(v.quat_ned_frd_wxyz) is np.ndarray \
+                else (float(c) for c in v.quat_ned_frd_wxyz)
             if math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))) > ARM_MAX_TILT_DEG:
                 return False
         return not (self.nav == NavState.OFFBOARD and not self.offboard_available())
@@ -582,7 +587,7 @@ class Commander:
             self.stats.setpoints_applied += 1 if self.applied_target is not sp else 0
             self.applied_target = sp
             self.echo_target = sp
-            return ActuatorCommand(True, rate, float(min(max(thrust, 0.0), 1.0)))
+            return _make_actuator_command(True, rate, float(min(max(thrust, 0.0), 1.0)))
 
         if self.landed and self.nav != NavState.TAKEOFF:
             # Hold or Land on the ground: idle, as PX4 does until auto-disarm.
