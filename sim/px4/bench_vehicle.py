@@ -196,7 +196,7 @@ class BenchVehicle:
         if self._set_ytq is not None:
             self._apply_params()
         self.sim.set_armed(cmd.armed)
-        self.sim.set_rate_setpoint(np.asarray(cmd.rate_frd_rad_s, dtype=float), float(cmd.thrust_norm))
+        self.sim.set_rate_setpoint(cmd.rate_frd_rad_s, float(cmd.thrust_norm))  # (it takes any 3 numbers)
         self.sim.step(self.steps_per_tick)
         state = self.sim.state
         self._truth = view_from_sim_state(self.sim.t_s, state)  # converted once per tick

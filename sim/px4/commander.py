@@ -101,6 +101,9 @@ class NavState(IntEnum):
     POSCTL = 5  # Position mode with the pilot's sticks centred: holds where it was entered
 
 
+#: the navigation states of :data:`_NEEDS_LOCAL_POSITION` (asked every physics tick)
+_NAV_NEEDS_LOCAL_POSITION = frozenset(n for n in NavState if n.name in _NEEDS_LOCAL_POSITION)
+
 NAV_NAMES = {NavState.HOLD: "Hold", NavState.TAKEOFF: "Takeoff", NavState.LAND: "Land", NavState.OFFBOARD: "Offboard",
              NavState.POSCTL: "Position"}
 _NAV_CUSTOM = {
@@ -255,7 +258,7 @@ class Commander:
         """None when PX4 could run ``nav`` now, else its reason (``mode_requirements.cpp``)."""
         if nav == NavState.HOLD and not self.global_position_ok():
             return "Switching to Hold is currently not available"
-        if nav.name in _NEEDS_LOCAL_POSITION and not self.vision_ok():
+        if nav in _NAV_NEEDS_LOCAL_POSITION and not self.vision_ok():
             return f"Switching to {NAV_NAMES[nav]} is currently not available"
         return None
 

@@ -158,8 +158,8 @@ class SimTimeLink:
         seq = self.sequencer
         seq.on_setpoint(t_ns)
         snap = self.vehicle.snapshot
-        orders = seq.poll(t_ns, self.in_offboard(), flight_mode_name(snap.custom_mode), bool(snap.armed),
-                          snap.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND)
+        orders = seq.poll(t_ns, main_mode(snap.custom_mode) == MainMode.OFFBOARD, flight_mode_name(snap.custom_mode),
+                          bool(snap.armed), snap.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND)
         if seq.taken_over is not None:  # a pilot or PX4 has the vehicle: no setpoint, no command
             self._drain(t_ns)
             return
@@ -214,7 +214,8 @@ class SimTimeLink:
         return ok, res.text
 
     def _drain(self, t_ns: int) -> None:
-        texts = self.vehicle.pop_status_texts()
+        # (asked every tick: nothing to pop is the rule)
+        texts = self.vehicle.pop_status_texts() if self.vehicle.has_status_texts() else ()
         events = self.sequencer.pop_events()
         if not texts and not events:
             return
