@@ -219,6 +219,26 @@ def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: 
     )
 
 
+def state_vector(state: SimState) -> np.ndarray:
+    """The read-only flat vector behind ``state``'s arrays: :func:`unpack_state`'s private copy
+    (the load's entries NaN for a bare vehicle). One array to keep per step instead of the state
+    (the closed-loop runner's log: :func:`state_columns`)."""
+    c = state.vehicle_pos_m.base
+    if not (isinstance(c, np.ndarray) and c.shape == (N_STATE,)):
+        raise ValueError("state_vector: the state was not made by unpack_state (its arrays view no state vector)")
+    return c
+
+
+def state_columns(X: np.ndarray) -> dict[str, np.ndarray]:
+    """Named columns (contiguous copies) of stacked state vectors ``X`` (N, N_STATE), as the
+    :class:`SimState` fields of the same names: ``vehicle_pos_m``, ``vehicle_vel_m_s``,
+    ``load_pos_m``, ``load_vel_m_s`` (N, 3), ``rotor_thrust_n`` (N, 4), ``cable_tension_n`` (N,)."""
+    X = np.asarray(X, dtype=float).reshape(-1, N_STATE)
+    return {"vehicle_pos_m": X[:, SX_P:SX_P + 3].copy(), "vehicle_vel_m_s": X[:, SX_V:SX_V + 3].copy(),
+            "load_pos_m": X[:, SX_PL:SX_PL + 3].copy(), "load_vel_m_s": X[:, SX_VL:SX_VL + 3].copy(),
+            "rotor_thrust_n": X[:, SX_F:SX_F + 4].copy(), "cable_tension_n": X[:, SX_TENSION].copy()}
+
+
 def pack_initial(
     *,
     t_s: float,

@@ -32,6 +32,7 @@ hover-thrust check's (:mod:`app.core.hover_thrust`).
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from collections.abc import Callable
@@ -55,6 +56,7 @@ from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
 from sim.scenarios.loader import MAX_FLIGHT_DURATION_S, MAX_SIM_DURATION_S, Scenario, ThrustModelKind
 from sim.physics.simulator import InitialCondition, Simulator
+from sim.physics.state import N_STATE, state_columns, state_vector
 from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_name
 
 
@@ -297,21 +299,21 @@ class _CrashWatch:
 
 
 def _record(rows: list, t, s, cmd: Command, fc: FlightComputer) -> None:
-    """One control step's truth and flight-code values, as one tuple (the arrays and the
-    derived truth: :func:`_log_arrays`)."""
+    """One control step's truth (the simulator's state vector) and flight-code values, as one
+    tuple (the arrays and the derived truth: :func:`_log_arrays`)."""
     tel = cmd.telemetry
     # the estimate this step's command was computed from: the vehicle position measured
     # (0:3), the load position and velocity (9:15), the cable direction and rate (24:30)
     ef = estimate_floats(fc.last_estimate)
-    rows.append((t, cmd.phase.value, s, ef[0:3] + ef[9:15] + ef[24:30], tel.get("load_ref_m"), tel.get("vehicle_ref_m"),
-                 tel.get("load_ref_acc_m_s2"), tel.get("b_hat_n", math.nan), cmd.thrust_norm, cmd.rate_sp_frd_rad_s,
-                 tel.get("controller", "")))
+    rows.append((t, cmd.phase.value, state_vector(s), ef[0:3] + ef[9:15] + ef[24:30], tel.get("load_ref_m"),
+                 tel.get("vehicle_ref_m"), tel.get("load_ref_acc_m_s2"), tel.get("b_hat_n", math.nan), cmd.thrust_norm,
+                 cmd.rate_sp_frd_rad_s, tel.get("controller", "")))
 
 
 def _log_arrays(rows: list, cable_length_m: float) -> dict:
     """The per-step arrays (keys :data:`_ROW_KEYS`), with the true cable direction ``n_true`` =
     (P - p)/|P - p| and cable rate ``w_true`` = n x (V - v)/d computed for all steps at once."""
-    (t, phase, states, est, load_ref, vehicle_ref, ref_acc, bhat, thrust_norm, rate_sp, controller) = \
+    (t, phase, vectors, est, load_ref, vehicle_ref, ref_acc, bhat, thrust_norm, rate_sp, controller) = \
         zip(*rows) if rows else ((),) * 11
 
     def vec(v) -> np.ndarray:
@@ -320,16 +322,17 @@ def _log_arrays(rows: list, cable_length_m: float) -> dict:
     def opt3(v) -> np.ndarray:
         return vec([_NAN3 if x is None else x for x in v])
 
-    E = vec(est)
-    E = E.reshape(len(rows), 15)
-    rotor = vec([st.rotor_thrust_n for st in states]).reshape(len(rows), 4)
+    # 15 floats a step (numpy's conversion of a list of tuples is slow: read them as one run)
+    E = np.fromiter(itertools.chain.from_iterable(est), dtype=float, count=15 * len(rows)).reshape(len(rows), 15)
+    S = state_columns(np.array(vectors) if rows else np.zeros((0, N_STATE)))  # the simulator's state vectors
+    rotor = S["rotor_thrust_n"]
     log = {
         "t": vec(t), "phase": np.asarray(phase),
-        "load": vec([st.load_pos_m for st in states]), "load_ref": opt3(load_ref), "vehicle_ref": opt3(vehicle_ref),
-        "vehicle": vec([st.vehicle_pos_m for st in states]), "vehicle_vel": vec([st.vehicle_vel_m_s for st in states]),
-        "load_est": E[:, 3:6].copy(), "load_vel": vec([st.load_vel_m_s for st in states]),
+        "load": S["load_pos_m"], "load_ref": opt3(load_ref), "vehicle_ref": opt3(vehicle_ref),
+        "vehicle": S["vehicle_pos_m"], "vehicle_vel": S["vehicle_vel_m_s"],
+        "load_est": E[:, 3:6].copy(), "load_vel": S["load_vel_m_s"],
         "load_vel_est": E[:, 6:9].copy(), "vehicle_est": E[:, 0:3].copy(), "n_est": E[:, 9:12].copy(),
-        "w_est": E[:, 12:15].copy(), "tension": vec([st.cable_tension_n for st in states]), "bhat": vec(bhat),
+        "w_est": E[:, 12:15].copy(), "tension": S["cable_tension_n"], "bhat": vec(bhat),
         "thrust_norm": vec(thrust_norm), "rate_sp": vec(rate_sp),
         # float(np.sum(rotor_thrust_n)) per step: numpy sums 4 doubles in order
         "rotor_sum": ((rotor[:, 0] + rotor[:, 1]) + rotor[:, 2]) + rotor[:, 3],
