@@ -211,3 +211,13 @@ def test_runner_log_columns_are_the_step_values():
     # the hanging load: about the total weight on the rotors, and the cable's length apart
     assert np.all(np.abs(np.linalg.norm(log["vehicle"] - log["load"], axis=1) - 0.5) < 1e-6)
     assert 10.0 < float(np.median(log["rotor_sum"])) < 25.0
+
+
+def test_position_controllers_cross_product_is_numpys_bit_for_bit():
+    from sim.px4.position_control import _cross3
+
+    rng = np.random.default_rng(4)
+    pairs = [(a, b) for a, b in zip(rng.normal(size=(2000, 3)), rng.normal(size=(2000, 3)))]
+    vals = (0.0, -0.0, 1.0, -1.0, 0.5)
+    pairs += [(np.array(a), np.array(b)) for a in itertools.product(vals, repeat=3) for b in itertools.product(vals, repeat=3)]
+    assert [p for p in pairs if _bits(_cross3(*p)) != _bits(np.cross(*p))] == []

@@ -71,19 +71,34 @@ class RateThrust:
     q_sp_ned_frd_wxyz: np.ndarray | None = None  # the attitude setpoint behind the rates
 
 
+def _cross3(a, b) -> np.ndarray:
+    """``np.cross(a, b)`` of two 3-vectors, bit for bit (numpy forms each component as the
+    difference of two separately rounded products, as here), without its axis handling."""
+    a0, a1, a2 = (float(x) for x in a)
+    b0, b1, b2 = (float(x) for x in b)
+    return np.array((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0))
+
+
+def _norm(v) -> float:
+    """``np.linalg.norm(v)`` of a vector, bit for bit: the square root of numpy's own dot."""
+    a = np.asarray(v, dtype=float)
+    return math.sqrt(float(a.dot(a)))
+
+
 def attitude_from_thrust_dir(body_z_ned: np.ndarray, yaw_ned_rad: float) -> np.ndarray:
     """Quaternion FRD->NED whose body z axis is ``body_z_ned`` (unit, pointing down-ish) and
     whose heading is ``yaw_ned_rad`` (PX4 ``ControlMath::bodyzToAttitude``)."""
-    z = body_z_ned / np.linalg.norm(body_z_ned)
+    z = np.asarray(body_z_ned, dtype=float) / _norm(body_z_ned)
     y_c = np.array([-math.sin(yaw_ned_rad), math.cos(yaw_ned_rad), 0.0])
-    x = np.cross(y_c, z)
-    nx = np.linalg.norm(x)
+    x = _cross3(y_c, z)
+    nx = _norm(x)
     if nx < 1e-6:  # thrust horizontal: any heading works, keep x north-ish
         x = np.array([1.0, 0.0, 0.0])
     else:
         x = x / nx
-    y = np.cross(z, x)
-    return rotmat_to_quat(np.column_stack([x, y, z]))
+    y = _cross3(z, x)
+    (x0, x1, x2), (y0, y1, y2), (z0, z1, z2) = x.tolist(), y.tolist(), z.tolist()
+    return rotmat_to_quat(np.array([[x0, y0, z0], [x1, y1, z1], [x2, y2, z2]]))  # columns x, y, z
 
 
 def attitude_rates(q_ned_frd, q_sp_ned_frd, params: ParamStore) -> np.ndarray:
@@ -135,7 +150,7 @@ class PositionController:
         thr_hover = p.get("MPC_THR_HOVER")
         thr_min, thr_max = p.get("MPC_THR_MIN"), p.get("MPC_THR_MAX")
         body_z = np.array([-acc_sp[0], -acc_sp[1], G_M_S2])
-        body_z /= np.linalg.norm(body_z)
+        body_z /= _norm(body_z)
         tilt_max = math.radians(p.get("MPC_TILTMAX_AIR"))
         tilt = math.acos(min(1.0, body_z[2]))
         if tilt > tilt_max:

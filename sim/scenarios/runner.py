@@ -28,6 +28,11 @@ mission's end (DONE, or the hover of a mission that does not land) without a fai
 within the flight's stated tracking bound (``bounds_violation`` None: the flight computer's
 record, :mod:`app.core.tracking_bound`); ``thrust_scale`` and ``hover_thrust`` are the
 hover-thrust check's (:mod:`app.core.hover_thrust`).
+
+Speed: ``slung benchmark closedloop`` (:mod:`app.benchmarks.closedloop`) measures simulated
+seconds per CPU and wall second of :func:`run_scenario`. The per-step record is one tuple
+(:func:`_record`: the simulator's state vector, the estimate's floats, the command's values),
+made into the log's arrays once at the end (:func:`_log_arrays`).
 """
 
 from __future__ import annotations
