@@ -221,3 +221,24 @@ def test_position_controllers_cross_product_is_numpys_bit_for_bit():
     vals = (0.0, -0.0, 1.0, -1.0, 0.5)
     pairs += [(np.array(a), np.array(b)) for a in itertools.product(vals, repeat=3) for b in itertools.product(vals, repeat=3)]
     assert [p for p in pairs if _bits(_cross3(*p)) != _bits(np.cross(*p))] == []
+
+
+def test_specific_force_made_when_read_is_the_accelerometers():
+    """R(q)^T (a + g e3): level and at rest it reads +g along body z; tilted, gravity leans into
+    body x and y as the rotation says (the transpose, not R)."""
+    p = SimParams.default()
+    sim = Simulator(p, InitialCondition.hovering(p, pos_m=(0.0, 0.0, 2.0)), seed=0)
+    s = sim.state
+    assert np.allclose(s.vehicle_specific_force_flu_m_s2, [0.0, 0.0, p.g_m_s2], atol=1e-6)
+    assert not s.vehicle_specific_force_flu_m_s2.flags.writeable
+    sim = Simulator(p, InitialCondition.hovering(p, pos_m=(0.0, 0.0, 2.0), yaw_rad=0.0), seed=0)
+    x = sim.flat_state
+    from sim.physics.state import SX_ACC, SX_Q, unpack_state
+
+    pitch = 0.3  # rotated 0.3 rad about body y: nose down
+    x[SX_Q:SX_Q + 4] = (math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0)
+    x[SX_ACC:SX_ACC + 3] = 0.0
+    sf = unpack_state(x, 0.0, 12.0, p.g_m_s2).vehicle_specific_force_flu_m_s2
+    R = frames.quat_to_rotmat(x[SX_Q:SX_Q + 4])
+    assert np.array_equal(sf, R.T @ np.array([0.0, 0.0, p.g_m_s2]))
+    assert sf[0] == pytest.approx(-p.g_m_s2 * math.sin(pitch)) and sf[2] == pytest.approx(p.g_m_s2 * math.cos(pitch))

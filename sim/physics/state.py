@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import frames
+from app.core.params import G_M_S2
 from sim.frozen import fast_constructor
 
 # ---- flat state vector layout (float64) ---------------------------------------------------
@@ -155,13 +156,14 @@ class SimState:
     torque_sp_frd: np.ndarray
     gyro_frd_rad_s: np.ndarray
     has_load: bool = True
-    g_m_s2: float = 9.80665  # gravity of the plant [m/s^2] (the specific force's)
+    g_m_s2: float = G_M_S2  # gravity of the plant [m/s^2] (the specific force's)
 
     @property
     def vehicle_specific_force_flu_m_s2(self) -> np.ndarray:
         """What an accelerometer measures, body FLU [m/s^2]: ``R(q)^T (acc + g e3)``, read-only
         (made when read: the runner and the bench read the state every tick, this rarely)."""
-        sf = frames.quat_to_rotmat(self.vehicle_quat_wxyz).T @ (self.vehicle_acc_m_s2 + np.array([0.0, 0.0, self.g_m_s2]))
+        g = np.array([0.0, 0.0, self.g_m_s2])
+        sf = frames.quat_to_rotmat(self.vehicle_quat_wxyz).T @ (self.vehicle_acc_m_s2 + g)
         sf.flags.writeable = False
         return sf
 

@@ -162,8 +162,6 @@ class ParamStore:
             raise ValueError(f"PX4 parameter profile {profile!r} unknown: one of {', '.join(PROFILES)}")
         self._lock = threading.Lock()
         self._values = {s.name: s.default for s in PARAM_SPECS}
-        #: counts the set() calls: what is derived from the values may be kept while it stays
-        self.version = 0
         self.profile = profile
         for k, v in {**PROFILES[profile], **(overrides or {})}.items():
             self.set(k, v)
@@ -187,7 +185,6 @@ class ParamStore:
             raise ValueError(f"{name} must be an integer, got {value!r}")
         with self._lock:
             self._values[name] = v
-            self.version += 1
         return v
 
     def battery_remaining(self, volts: float) -> float:
