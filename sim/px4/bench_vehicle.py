@@ -95,7 +95,8 @@ def quat_enu_flu_to_ned_frd_floats(q_wxyz) -> np.ndarray:
     zero entry comes out +0 whatever its sign: ``x + 0.0`` here. Shepperd's method is then the
     same float expressions; the normalisation keeps numpy's dot (its BLAS rounds it its own way).
     """
-    w, x, y, z = (float(c) for c in q_wxyz)
+    w, x, y, z = q_wxyz.tolist() if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 \
+        else (float(c) for c in q_wxyz)
     if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
         return quat_enu_flu_to_ned_frd(np.asarray(q_wxyz, dtype=float))
     # frames.quat_to_rotmat's entries, the same expressions
