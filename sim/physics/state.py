@@ -12,6 +12,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core import frames
+from app.core.params import G_M_S2
+from sim.frozen import fast_constructor
 
 # ---- flat state vector layout (float64) ---------------------------------------------------
 SX_P = 0         # vehicle position, world [m] (3)
@@ -115,7 +117,8 @@ class SimState:
     vehicle_quat_wxyz : attitude FLU -> world
     vehicle_rate_flu_rad_s : body rate, FLU [rad/s]
     vehicle_acc_m_s2 : mean acceleration over the last step, world [m/s^2]
-    vehicle_specific_force_flu_m_s2 : what an accelerometer measures, body FLU [m/s^2]
+    vehicle_specific_force_flu_m_s2 : what an accelerometer measures, body FLU [m/s^2] (made
+        when read: ``R(q)^T (acc + g e3)``)
     rotor_thrust_n : (4,) rotor thrusts [N], PX4 motor order
     motor_cmd : (4,) motor commands [0, 1]
     load_pos_m, load_vel_m_s : world [m], [m/s]
@@ -137,7 +140,6 @@ class SimState:
     vehicle_quat_wxyz: np.ndarray
     vehicle_rate_flu_rad_s: np.ndarray
     vehicle_acc_m_s2: np.ndarray
-    vehicle_specific_force_flu_m_s2: np.ndarray
     rotor_thrust_n: np.ndarray
     motor_cmd: np.ndarray
     load_pos_m: np.ndarray
@@ -154,6 +156,16 @@ class SimState:
     torque_sp_frd: np.ndarray
     gyro_frd_rad_s: np.ndarray
     has_load: bool = True
+    g_m_s2: float = G_M_S2  # gravity of the plant [m/s^2] (the specific force's)
+
+    @property
+    def vehicle_specific_force_flu_m_s2(self) -> np.ndarray:
+        """What an accelerometer measures, body FLU [m/s^2]: ``R(q)^T (acc + g e3)``, read-only
+        (made when read: the runner and the bench read the state every tick, this rarely)."""
+        g = np.array([0.0, 0.0, self.g_m_s2])
+        sf = frames.quat_to_rotmat(self.vehicle_quat_wxyz).T @ (self.vehicle_acc_m_s2 + g)
+        sf.flags.writeable = False
+        return sf
 
     @property
     def vehicle_rate_frd_rad_s(self) -> np.ndarray:
@@ -162,6 +174,9 @@ class SimState:
     @property
     def vehicle_rotmat(self) -> np.ndarray:
         return frames.quat_to_rotmat(self.vehicle_quat_wxyz)
+
+
+_make_sim_state = fast_constructor(SimState)
 
 
 def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: float,
@@ -175,39 +190,55 @@ def unpack_state(x: np.ndarray, disturbance_n: float, battery_v: float, g_m_s2: 
         c[SX_PL:SX_PL + 3] = np.nan
         c[SX_VL:SX_VL + 3] = np.nan
     c.flags.writeable = False
-    q = c[SX_Q:SX_Q + 4]
-    R = frames.quat_to_rotmat(q)
-    acc = c[SX_ACC:SX_ACC + 3]
-    sf = R.T @ (acc + np.array([0.0, 0.0, g_m_s2]))
-    sf.flags.writeable = False
-    rx = c[SX_P] - c[SX_PL]
-    ry = c[SX_P + 1] - c[SX_PL + 1]
-    rz = c[SX_P + 2] - c[SX_PL + 2]
-    return SimState(
-        t_s=float(c[SX_T]),
+    f = c.tolist()  # the same doubles as Python floats: scalar fields without numpy scalars
+    rx = f[SX_P] - f[SX_PL]
+    ry = f[SX_P + 1] - f[SX_PL + 1]
+    rz = f[SX_P + 2] - f[SX_PL + 2]
+    return _make_sim_state(
+        t_s=f[SX_T],
         vehicle_pos_m=c[SX_P:SX_P + 3],
         vehicle_vel_m_s=c[SX_V:SX_V + 3],
-        vehicle_quat_wxyz=q,
+        vehicle_quat_wxyz=c[SX_Q:SX_Q + 4],
         vehicle_rate_flu_rad_s=c[SX_W:SX_W + 3],
-        vehicle_acc_m_s2=acc,
-        vehicle_specific_force_flu_m_s2=sf,
+        vehicle_acc_m_s2=c[SX_ACC:SX_ACC + 3],
         rotor_thrust_n=c[SX_F:SX_F + 4],
         motor_cmd=c[SX_UCMD:SX_UCMD + 4],
         load_pos_m=c[SX_PL:SX_PL + 3],
         load_vel_m_s=c[SX_VL:SX_VL + 3],
-        cable_taut=bool(c[SX_TAUT] > 0.5),
-        cable_tension_n=float(c[SX_TENSION]),
-        cable_length_m=math.sqrt(float(rx * rx + ry * ry + rz * rz)),
-        vehicle_on_ground=bool(c[SX_VGND] > 0.5),
-        load_on_ground=bool(c[SX_LGND] > 0.5),
-        load_normal_force_n=float(c[SX_LNORMAL]),
+        cable_taut=f[SX_TAUT] > 0.5,
+        cable_tension_n=f[SX_TENSION],
+        cable_length_m=math.sqrt(rx * rx + ry * ry + rz * rz),
+        vehicle_on_ground=f[SX_VGND] > 0.5,
+        load_on_ground=f[SX_LGND] > 0.5,
+        load_normal_force_n=f[SX_LNORMAL],
         thrust_disturbance_n=float(disturbance_n),
         battery_voltage_v=float(battery_v),
         rate_integral_frd=c[SX_RI:SX_RI + 3],
         torque_sp_frd=c[SX_TORQ:SX_TORQ + 3],
         gyro_frd_rad_s=c[SX_GYRO:SX_GYRO + 3],
         has_load=bool(has_load),
+        g_m_s2=float(g_m_s2),
     )
+
+
+def state_vector(state: SimState) -> np.ndarray:
+    """The read-only flat vector behind ``state``'s arrays: :func:`unpack_state`'s private copy
+    (the load's entries NaN for a bare vehicle). One array to keep per step instead of the state
+    (the closed-loop runner's log: :func:`state_columns`)."""
+    c = state.vehicle_pos_m.base
+    if not (isinstance(c, np.ndarray) and c.shape == (N_STATE,)):
+        raise ValueError("state_vector: the state was not made by unpack_state (its arrays view no state vector)")
+    return c
+
+
+def state_columns(X: np.ndarray) -> dict[str, np.ndarray]:
+    """Named columns (contiguous copies) of stacked state vectors ``X`` (N, N_STATE), as the
+    :class:`SimState` fields of the same names: ``vehicle_pos_m``, ``vehicle_vel_m_s``,
+    ``load_pos_m``, ``load_vel_m_s`` (N, 3), ``rotor_thrust_n`` (N, 4), ``cable_tension_n`` (N,)."""
+    X = np.asarray(X, dtype=float).reshape(-1, N_STATE)
+    return {"vehicle_pos_m": X[:, SX_P:SX_P + 3].copy(), "vehicle_vel_m_s": X[:, SX_V:SX_V + 3].copy(),
+            "load_pos_m": X[:, SX_PL:SX_PL + 3].copy(), "load_vel_m_s": X[:, SX_VL:SX_VL + 3].copy(),
+            "rotor_thrust_n": X[:, SX_F:SX_F + 4].copy(), "cable_tension_n": X[:, SX_TENSION].copy()}
 
 
 def pack_initial(

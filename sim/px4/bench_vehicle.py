@@ -22,10 +22,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd, quat_mul
+from app.core.frames import quat_enu_flu_to_ned_frd, quat_mul
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
 from sim.px4.ekf2_fusion import Ekf2State, PoseFrame
 from sim.px4.params import ParamStore, spec
+from sim.frozen import fast_constructor
 
 
 @dataclass(frozen=True, slots=True)
@@ -66,6 +67,11 @@ class VehicleSnapshot:
         return euler_zyx_of_quat(self.truth.quat_ned_frd_wxyz)
 
 
+_make_vehicle_snapshot = fast_constructor(VehicleSnapshot)
+_make_view = fast_constructor(VehicleView)
+_make_target = fast_constructor(AttitudeTarget)
+
+
 def euler_zyx_of_quat(q_wxyz) -> tuple[float, float, float]:
     """``frames.euler_zyx_from_rotmat(frames.quat_to_rotmat(q))`` bit for bit, without the
     3x3 array: the five matrix entries it reads, each the same float expression as in
@@ -80,15 +86,63 @@ def euler_zyx_of_quat(q_wxyz) -> tuple[float, float, float]:
     return math.atan2(r21, r22), -math.asin(max(-1.0, min(1.0, r20))), math.atan2(r10, r00)
 
 
+def quat_enu_flu_to_ned_frd_floats(q_wxyz) -> np.ndarray:
+    """:func:`app.core.frames.quat_enu_flu_to_ned_frd` bit for bit, in scalar arithmetic (a
+    finite quaternion; anything else goes to that function).
+
+    That function's ``T_ENU_NED @ R @ T_FLU_FRD`` only permutes and negates entries of ``R``
+    (products with 0 and +-1 are exact), and numpy's matrix product accumulates from +0, so a
+    zero entry comes out +0 whatever its sign: ``x + 0.0`` here. Shepperd's method is then the
+    same float expressions; the normalisation keeps numpy's dot (its BLAS rounds it its own way).
+    """
+    w, x, y, z = q_wxyz.tolist() if type(q_wxyz) is np.ndarray and q_wxyz.dtype == np.float64 \
+        else (float(c) for c in q_wxyz)
+    if not (math.isfinite(w) and math.isfinite(x) and math.isfinite(y) and math.isfinite(z)):
+        return quat_enu_flu_to_ned_frd(np.asarray(q_wxyz, dtype=float))
+    # frames.quat_to_rotmat's entries, the same expressions
+    r00 = 1 - 2 * (y * y + z * z)
+    r01 = 2 * (x * y - w * z)
+    r02 = 2 * (x * z + w * y)
+    r10 = 2 * (x * y + w * z)
+    r11 = 1 - 2 * (x * x + z * z)
+    r12 = 2 * (y * z - w * x)
+    r20 = 2 * (x * z - w * y)
+    r21 = 2 * (y * z + w * x)
+    r22 = 1 - 2 * (x * x + y * y)
+    # M = T_ENU_NED @ R @ T_FLU_FRD: rows (R1, R0, -R2), columns (c0, -c1, -c2)
+    m00, m01, m02 = r10 + 0.0, -r11 + 0.0, -r12 + 0.0
+    m10, m11, m12 = r00 + 0.0, -r01 + 0.0, -r02 + 0.0
+    m20, m21, m22 = -r20 + 0.0, r21 + 0.0, r22 + 0.0
+    # frames.rotmat_to_quat(M)
+    tr = m00 + m11 + m22
+    if tr > 0.0:
+        s = 2.0 * math.sqrt(tr + 1.0)
+        q = np.array((0.25 * s, (m21 - m12) / s, (m02 - m20) / s, (m10 - m01) / s))
+    elif m00 > m11 and m00 > m22:
+        s = 2.0 * math.sqrt(1.0 + m00 - m11 - m22)
+        q = np.array(((m21 - m12) / s, 0.25 * s, (m01 + m10) / s, (m02 + m20) / s))
+    elif m11 > m22:
+        s = 2.0 * math.sqrt(1.0 + m11 - m00 - m22)
+        q = np.array(((m02 - m20) / s, (m01 + m10) / s, 0.25 * s, (m12 + m21) / s))
+    else:
+        s = 2.0 * math.sqrt(1.0 + m22 - m00 - m11)
+        q = np.array(((m10 - m01) / s, (m02 + m20) / s, (m12 + m21) / s, 0.25 * s))
+    q = q / math.sqrt(float(q.dot(q)))
+    return -q if q[0] < 0.0 else q
+
+
 def view_from_sim_state(t_s: float, s) -> VehicleView:
-    """Simulator state (z-up world, FLU) -> the commander's NED / FRD view."""
-    q = quat_enu_flu_to_ned_frd(np.asarray(s.vehicle_quat_wxyz, dtype=float))
-    return VehicleView(
+    """Simulator state (z-up world, FLU) -> the commander's NED / FRD view (each conversion
+    :mod:`app.core.frames`' bit for bit, in scalars: this runs every physics tick)."""
+    px, py, pz = s.vehicle_pos_m.tolist()
+    vx, vy, vz = s.vehicle_vel_m_s.tolist()
+    wx, wy, wz = s.vehicle_rate_flu_rad_s.tolist()
+    return _make_view(
         t_s=float(t_s),
-        pos_ned_m=enu_to_ned(s.vehicle_pos_m),
-        vel_ned_m_s=enu_to_ned(s.vehicle_vel_m_s),
-        quat_ned_frd_wxyz=q,
-        rate_frd_rad_s=flu_to_frd(s.vehicle_rate_flu_rad_s),
+        pos_ned_m=np.array((py, px, -pz)),  # enu_to_ned
+        vel_ned_m_s=np.array((vy, vx, -vz)),
+        quat_ned_frd_wxyz=quat_enu_flu_to_ned_frd_floats(s.vehicle_quat_wxyz),
+        rate_frd_rad_s=np.array((wx, -wy, -wz)),  # flu_to_frd
         on_ground=bool(s.vehicle_on_ground),
         battery_v=float(s.battery_voltage_v),
     )
@@ -143,7 +197,7 @@ class BenchVehicle:
         if self._set_ytq is not None:
             self._apply_params()
         self.sim.set_armed(cmd.armed)
-        self.sim.set_rate_setpoint(np.asarray(cmd.rate_frd_rad_s, dtype=float), float(cmd.thrust_norm))
+        self.sim.set_rate_setpoint(cmd.rate_frd_rad_s, float(cmd.thrust_norm))  # (it takes any 3 numbers)
         self.sim.step(self.steps_per_tick)
         state = self.sim.state
         self._truth = view_from_sim_state(self.sim.t_s, state)  # converted once per tick
@@ -159,16 +213,8 @@ class BenchVehicle:
         with self.lock:
             prearm_ok = c.prearm_ok()
             ekf = c.ekf.state(v.t_s)
-            args = dict(
-                armed=c.armed,
-                base_mode=c.base_mode,
-                custom_mode=c.custom_mode,
-                landed_state=c.landed_state,
-                prearm_ok=prearm_ok,
-                vision_ok=c.vision_ok(),
-                command=c.last_command,
-                applied_target=c.echo_target,
-            )
+            armed, base_mode, custom_mode, landed_state = c.armed, c.base_mode, c.custom_mode, c.landed_state
+            vision_ok, command, applied_target = c.vision_ok(), c.last_command, c.echo_target
         pos, vel, q = v.pos_ned_m, v.vel_ned_m_s, v.quat_ned_frd_wxyz
         if not ekf.local_position:
             # no horizontal aiding: EKF2 holds its horizontal position where it started (the
@@ -179,18 +225,25 @@ class BenchVehicle:
             # an indoor magnetometer's heading: off by the building's field
             h = 0.5 * c.ekf.mag_heading_error_rad
             q = quat_mul(np.array([math.cos(h), 0.0, 0.0, math.sin(h)]), np.asarray(q, dtype=float))
-        return VehicleSnapshot(
+        return _make_vehicle_snapshot(
             t_s=v.t_s,
             pos_ned_m=pos,
             vel_ned_m_s=vel,
             quat_ned_frd_wxyz=q,
-            ekf=ekf,
             rate_frd_rad_s=v.rate_frd_rad_s,
-            truth=self._truth,
             on_ground=v.on_ground,
             battery_v=v.battery_v,
+            armed=armed,
+            base_mode=base_mode,
+            custom_mode=custom_mode,
+            landed_state=landed_state,
+            prearm_ok=prearm_ok,
+            vision_ok=vision_ok,
+            ekf=ekf,
+            command=command,
+            applied_target=applied_target,
             sim_state=state,
-            **args,
+            truth=self._truth,
         )
 
     def refresh(self) -> VehicleSnapshot:
@@ -217,8 +270,8 @@ class BenchVehicle:
     def on_attitude_target(self, type_mask: int, q, rates_frd, thrust: float) -> None:
         q0, q1, q2, q3 = q
         r0, r1, r2 = rates_frd
-        sp = AttitudeTarget(self.snapshot.t_s, int(type_mask), (float(q0), float(q1), float(q2), float(q3)),
-                            (float(r0), float(r1), float(r2)), float(thrust))
+        sp = _make_target(self.snapshot.t_s, int(type_mask), (float(q0), float(q1), float(q2), float(q3)),
+                          (float(r0), float(r1), float(r2)), float(thrust))
         with self.lock:
             self.commander.on_attitude_target(sp)
 

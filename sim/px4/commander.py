@@ -40,6 +40,7 @@ from sim.px4 import params as P
 from sim.px4 import events as E
 from sim.px4.ekf2_fusion import Ekf2Fusion, PoseFrame
 from sim.px4.params import ParamStore
+from sim.frozen import fast_constructor
 from sim.px4.position_control import (
     NedState,
     PositionController,
@@ -100,6 +101,9 @@ class NavState(IntEnum):
     POSCTL = 5  # Position mode with the pilot's sticks centred: holds where it was entered
 
 
+#: the navigation states of :data:`_NEEDS_LOCAL_POSITION` (asked every physics tick)
+_NAV_NEEDS_LOCAL_POSITION = frozenset(n for n in NavState if n.name in _NEEDS_LOCAL_POSITION)
+
 NAV_NAMES = {NavState.HOLD: "Hold", NavState.TAKEOFF: "Takeoff", NavState.LAND: "Land", NavState.OFFBOARD: "Offboard",
              NavState.POSCTL: "Position"}
 _NAV_CUSTOM = {
@@ -134,6 +138,9 @@ class ActuatorCommand:
     armed: bool
     rate_frd_rad_s: np.ndarray
     thrust_norm: float
+
+
+_make_actuator_command = fast_constructor(ActuatorCommand)
 
 
 @dataclass(frozen=True, slots=True)
@@ -251,7 +258,7 @@ class Commander:
         """None when PX4 could run ``nav`` now, else its reason (``mode_requirements.cpp``)."""
         if nav == NavState.HOLD and not self.global_position_ok():
             return "Switching to Hold is currently not available"
-        if nav.name in _NEEDS_LOCAL_POSITION and not self.vision_ok():
+        if nav in _NAV_NEEDS_LOCAL_POSITION and not self.vision_ok():
             return f"Switching to {NAV_NAMES[nav]} is currently not available"
         return None
 
@@ -262,14 +269,15 @@ class Commander:
     def prearm_ok(self) -> bool:
         """``not prearm_failures()``, without building the reasons (the bench vehicle asks on
         every physics tick for the SYS_STATUS health bit)."""
-        if self.ekf.prearm_failures(self.t_s) or self.mode_available(self.nav) is not None:
+        if not self.ekf.state(self.t_s).yaw_align or self.mode_available(self.nav) is not None:  # ekf.prearm_failures
             return False
         v = self._view
         if v is not None:
             if not self.params.battery_remaining(v.battery_v) >= self.params.get("BAT_LOW_THR"):
                 return False
             # R[2, 2] of quat_to_rotmat, the same float expression: the NED z of body z (down)
-            _, x, y, _ = (float(c) for c in v.quat_ned_frd_wxyz)
+            _, x, y, _ = v.quat_ned_frd_wxyz.tolist() if type(v.quat_ned_frd_wxyz) is np.ndarray \
+                else (float(c) for c in v.quat_ned_frd_wxyz)
             if math.degrees(math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))) > ARM_MAX_TILT_DEG:
                 return False
         return not (self.nav == NavState.OFFBOARD and not self.offboard_available())
@@ -582,7 +590,7 @@ class Commander:
             self.stats.setpoints_applied += 1 if self.applied_target is not sp else 0
             self.applied_target = sp
             self.echo_target = sp
-            return ActuatorCommand(True, rate, float(min(max(thrust, 0.0), 1.0)))
+            return _make_actuator_command(True, rate, float(min(max(thrust, 0.0), 1.0)))
 
         if self.landed and self.nav != NavState.TAKEOFF:
             # Hold or Land on the ground: idle, as PX4 does until auto-disarm.

@@ -167,9 +167,13 @@ class ParamStore:
             self.set(k, v)
 
     def get(self, name: str) -> float:
-        spec(name)
-        with self._lock:
+        # No lock for a read: the dict always holds every name (set() only replaces a value)
+        # and one item read is atomic; the physics thread reads tens of values per tick.
+        try:
             return self._values[name]
+        except KeyError:
+            spec(name)  # KeyError naming the unknown parameter
+            raise
 
     def set(self, name: str, value: float) -> float:
         """Set ``name``; ValueError naming it when not a finite number within the spec's inclusive
