@@ -60,8 +60,9 @@ def test_load_occlusion_in_tracking_holds_with_the_reason():
     s = run_scenario(sc, duration_s=7.0).summary
     hold = [p for p in s["phases"] if p["phase"] == "hold"]
     assert hold and "load lost" in hold[0]["reason"], s["phases"]
-    # predicted for the bounded time first: the hold comes after the load timeout (0.15 s)
-    assert 3.995 + 0.15 <= hold[0]["t_s"] <= 4.3  # last capture 3.995 s
+    # predicted (the bounded time, then the model's ride-through) first: the hold comes after
+    # the load's ride-through limit (1.5 s)
+    assert 3.995 + 1.5 <= hold[0]["t_s"] <= 5.65  # last capture 3.995 s
     assert not s["crash"]
 
 
@@ -72,7 +73,7 @@ def test_vehicle_occlusion_asks_the_autopilot_to_land():
     fl = [c for c in res.commands if c.phase == Phase.FAILSAFE_LAND]
     assert fl and all(c.action == Action.LAND for c in fl)
     assert "vehicle pose lost" in res.summary["failsafe"]
-    assert 3.995 + 0.1 <= fl[0].telemetry["t_s"] <= 4.2  # last capture 3.995 s
+    assert 3.995 + 0.5 <= fl[0].telemetry["t_s"] <= 4.6  # last capture 3.995 s, ride-through 0.5 s
 
 
 def test_numerical_failure_of_the_law_holds(monkeypatch):
@@ -126,15 +127,25 @@ def test_geofence_breach_in_flight_lands():
 
 
 def test_stale_vehicle_pose_is_detected_after_the_timeout():
+    """No vehicle sample: within the 0.1 s timeout the filter's prediction, then the model's
+    (ride-through, shown in the telemetry) up to 0.5 s, then autopilot land with the age."""
     fc = _hanging_fc()
     st = VehicleStatus(armed=True, landed=False)
     t = 0.0
     for k in range(50):
-        fc.step(t, [_frame(k, t, (0, 0, 2.0), (0, 0, 1.5))], st)
+        z = 1e-4 * k  # a vehicle in the air never repeats its pose to the bit (a frozen stream does)
+        fc.step(t, [_frame(k, t, (0, 0, 2.0 + z), (0, 0, 1.5 + z))], st)
         t += 0.005
     last = t - 0.005
     cmd = fc.step(last + 0.09, [], st)
     assert cmd.phase == Phase.SETTLE  # within the 0.1 s timeout: predicted
+    assert cmd.telemetry["vehicle_predicted_s"] == 0.0
     cmd = fc.step(last + 0.11, [], st)
+    assert cmd.phase == Phase.SETTLE  # on the model: ridden through
+    assert abs(cmd.telemetry["vehicle_predicted_s"] - 0.11) < 1e-9
+    cmd = fc.step(last + 0.49, [], st)
+    assert cmd.phase == Phase.SETTLE
+    cmd = fc.step(last + 0.51, [], st)
     assert cmd.phase == Phase.FAILSAFE_LAND and cmd.action == Action.LAND
-    assert "0.110" in cmd.reason
+    assert "0.510" in cmd.reason
+    assert any("beyond the ride-through limit" in txt for _, txt in fc.estimator_events), fc.estimator_events

@@ -86,7 +86,8 @@ def test_future_stamped_frame_is_rejected_counted_and_the_estimate_goes_on():
 def test_body_whose_good_data_stops_is_lost_after_its_timeout_whatever_the_timestamps(latency_s, last_ahead_s):
     """Frames stamped 15 ms in the future all along (within the tolerance: accepted), or a
     last frame stamped 10 s ahead (rejected): the vehicle is reported lost within one tick
-    after its 0.1 s timeout from the last good frame's arrival, and no age is ever negative."""
+    after its 0.5 s ride-through limit (predicted on the model from its 0.1 s timeout on) from
+    the last good frame's arrival, and no age is ever negative."""
     fc = hanging_fc()
     cmds = fly(fc, 0.0, 1.0, latency_s=latency_s)
     last_arrival = t = cmds[-1].telemetry["t_s"]
@@ -97,7 +98,8 @@ def test_body_whose_good_data_stops_is_lost_after_its_timeout_whatever_the_times
         fc.step(t, [frame(201, 1.0 + last_ahead_s, P, p)], AIR)
         assert fc.estimator.stats.future_stamped == 1
     lost_at = None
-    for k in range(100):
+    ride = fc.estimator.config.vehicle_ride_through_s
+    for k in range(150):
         t = last_arrival + 0.005 * (k + 1 + (last_ahead_s is not None))
         c = fc.step(t, [], AIR)
         assert fc.last_estimate.vehicle_age_s >= 0.0 and fc.last_estimate.load_age_s >= 0.0
@@ -105,7 +107,8 @@ def test_body_whose_good_data_stops_is_lost_after_its_timeout_whatever_the_times
             lost_at = t
             assert c.phase == Phase.FAILSAFE_LAND and c.action == Action.LAND
     assert lost_at is not None
-    assert min(last_capture, last_arrival) + 0.1 - 1e-9 <= lost_at <= last_arrival + 0.1 + 0.0051, lost_at - last_arrival
+    assert min(last_capture, last_arrival) + ride - 1e-9 <= lost_at <= last_arrival + ride + 0.0051, \
+        lost_at - last_arrival
 
 
 def test_liftoff_with_one_frame_stamped_10_s_ahead_completes():
@@ -273,16 +276,17 @@ def test_frame_at_1e300_m_is_rejected_as_out_of_bounds():
 
 def test_persistent_jump_makes_the_body_lost_then_it_is_reacquired():
     """A vehicle sample that stays 2 m away (a persistent swap) is rejected until the vehicle
-    counts as lost (after its 0.1 s timeout: autopilot land), then re-acquired there."""
+    counts as lost (after its 0.5 s ride-through on the model: autopilot land), then
+    re-acquired there."""
     fc = hanging_fc()
     fly(fc, 0.0, 1.0)
     moved = lambda k, t, fr: [MocapFrame(fr[0].frame_number, fr[0].capture_time_us, 0,
                                          (BodySample("vehicle", (2.0, 0.0, float(truth(t)[0][2])), (1.0, 0, 0, 0), tracked=True),
                                           fr[0].bodies[1]))]
-    cmds = fly(fc, 1.0, 1.5, moved)
+    cmds = fly(fc, 1.0, 1.8, moved)
     tel = cmds[-1].telemetry["estimator"]
     gated = [c for c in cmds if c.telemetry["estimator"]["reacquired"] == 0]
-    assert 19 <= gated[-1].telemetry["estimator"]["rejected_by_gate"] <= 21  # 0.1 s at 200 Hz
+    assert 99 <= gated[-1].telemetry["estimator"]["rejected_by_gate"] <= 101  # 0.5 s at 200 Hz
     assert tel["reacquired"] == 1
     assert fc.machine.failsafe.startswith("vehicle pose lost")
     assert abs(fc.last_estimate.vehicle_pos_meas_m[0] - 2.0) < 1e-3

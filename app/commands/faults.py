@@ -63,7 +63,7 @@ EXIT_REFUSED = 2
 #: the connect timeout, 20 s, and the armability wait, 10 s)
 REFUSAL_TIMEOUT_S = 120.0
 #: the app's console lines that say why it stopped (a refusal, a write error), not its progress
-CONSOLE_REASON = r"^slung fly: (?!connecting|arming|Foxglove|model check|hand-over)"
+CONSOLE_REASON = r"^slung fly: (?!connecting|arming|Foxglove|model check|hand-over|mocap gap)"
 #: ride-through: the tracking error of the load [m] stays below this (the bench mission's own
 #: is about a tenth of it)
 RIDE_MAX_ERR_M = 0.30

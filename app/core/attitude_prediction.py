@@ -51,20 +51,37 @@ def quat_floats(q) -> tuple | None:
         return None
 
 
+def _usable(q) -> tuple | None:
+    """``q`` as 4 floats when it is a usable quaternion (4 finite numbers, norm above 0.5)."""
+    if q is None:
+        return None
+    qa = quat_floats(q)
+    isf = math.isfinite
+    if qa is not None and isf(qa[0]) and isf(qa[1]) and isf(qa[2]) and isf(qa[3]) \
+            and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
+        return qa
+    return None
+
+
 def attitude_to_fly(rates: "CommandedRates", now_s: float, mocap_quat, mocap_ok: bool, mocap_age_s: float,
-                    autopilot_quat=None):
+                    autopilot_quat=None, telemetry_quat=None, telemetry_t_s: float = math.nan):
     """The attitude the attitude layer flies on at ``now_s``: the autopilot's estimate when it
     gives a usable one (4 finite numbers, norm above 0.5); else the mocap quaternion, turned by
     the rates commanded over its age when it is tracked and younger than
-    :data:`MAX_PREDICTION_AGE_S`; else the mocap quaternion as it is."""
-    if autopilot_quat is not None:
-        qa = quat_floats(autopilot_quat)
-        isf = math.isfinite
-        if qa is not None and isf(qa[0]) and isf(qa[1]) and isf(qa[2]) and isf(qa[3]) \
-                and qa[0] * qa[0] + qa[1] * qa[1] + qa[2] * qa[2] + qa[3] * qa[3] > 0.25:
-            return qa
+    :data:`MAX_PREDICTION_AGE_S`; else (a pose gap: the mocap attitude too old, or lost) the
+    autopilot's attitude telemetry ``telemetry_quat`` received at ``telemetry_t_s`` [s, flight
+    clock], turned by the rates commanded since (when it is usable and at most
+    :data:`MAX_PREDICTION_AGE_S` old); else the mocap quaternion as it is."""
+    qa = _usable(autopilot_quat)
+    if qa is not None:
+        return qa
     if mocap_ok and 0.0 < mocap_age_s < MAX_PREDICTION_AGE_S:
         return np.array(rates.predict(mocap_quat, now_s - mocap_age_s, now_s))
+    if telemetry_quat is not None and (not mocap_ok or mocap_age_s >= MAX_PREDICTION_AGE_S):
+        qt = _usable(telemetry_quat)
+        age = now_s - telemetry_t_s
+        if qt is not None and 0.0 <= age <= MAX_PREDICTION_AGE_S:
+            return np.array(rates.predict(qt, telemetry_t_s, now_s))
     return mocap_quat
 
 

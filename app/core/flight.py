@@ -98,6 +98,11 @@ class VehicleStatus:
     #: why the app no longer commands the vehicle (a takeover: the autopilot left OFFBOARD
     #: without being asked), None while it does
     piloted: str | None = None
+    #: the autopilot's attitude telemetry (body FLU -> world) and when it was received [s,
+    #: flight clock, less the link's nominal latency]: flown only through a mocap pose gap
+    #: (:func:`app.core.attitude_prediction.attitude_to_fly`), the real-time link's PX4 attitude
+    telemetry_quat_wxyz: tuple | None = None
+    telemetry_t_s: float = math.nan
 
 
 @dataclass(frozen=True, init=False)
@@ -232,7 +237,7 @@ class StepFront:
         self.last_now_s = now_s
         # the autopilot's estimate, else the mocap attitude predicted over its age
         q = attitude_to_fly(self.commanded_rates, now_s, est.vehicle_quat_wxyz, est.vehicle_ok, est.vehicle_age_s,
-                            status.attitude_quat_wxyz)
+                            status.attitude_quat_wxyz, status.telemetry_quat_wxyz, status.telemetry_t_s)
         if self.yaw_sp_rad is None and est.vehicle_ok:
             self.yaw_sp_rad = yaw_of_quat(q)  # hold the heading the vehicle starts with
         return status, est, dt, q, self.yaw_sp_rad or 0.0
@@ -381,6 +386,9 @@ class FlightComputer(StepFront):
             # the force the vehicle makes where the configured model gives its weight M g [N]
             "hover_thrust_n": math.nan if self.hover is None else self.hover.k * self.hover.M * self.hover.g,
             "bounds_violation": self.tracking_bound.violated,
+            # how long each body has been predicted on the model through a mocap gap [s] (0: measured)
+            "vehicle_predicted_s": estimator.predicted_s("vehicle", now_s),
+            "load_predicted_s": estimator.predicted_s("load", now_s),
         }
         return Command(np.asarray(rate, float), float(thrust_norm), dec.action, dec.phase, dec.reason, tel)
 

@@ -133,6 +133,22 @@ class EstimatorConfig:
         Innovations shorter than this are never gated [m].
     workspace_bound_m : float
         A position with a coordinate beyond +-this is rejected as a bad frame [m].
+    vehicle_ride_through_s, load_ride_through_s : float
+        Ride-through limits [s] (module docstring, *Gaps*): while the flight code gives a model
+        acceleration, a point without a usable measurement for longer than its timeout is
+        predicted on the model and stays usable up to this age; then it is lost. Equal to
+        the timeout: no ride-through. At least the timeout, at most 1 s (vehicle) and 3 s (load).
+    ride_through_gate_m_s2 : float
+        While a point is predicted, its gate's distance floor grows by ``a t^2 / 2`` with the
+        time ``t`` since its last measurement (the prediction's stated error growth) [m/s^2] ...
+    ride_through_gate_max_frac : float
+        ... up to this fraction of the cable length (below one half, so a body swapped with
+        the other, a jump by the cable length, stays outside the gate).
+    frozen_frames : int
+        A body whose pose (position, and the attitude of the vehicle) comes with the very same
+        bits in this many consecutive frames while the flight code gives a model acceleration
+        (the vehicle flies: a real body in the air never repeats to the bit) is a stalled
+        stream re-sent: the repeats from this one on are rejected (``frozen``).
     """
 
     cable_length_m: float = 0.5
@@ -153,6 +169,11 @@ class EstimatorConfig:
     gate_chi2: float = 30.0
     gate_min_m: float = 0.05
     workspace_bound_m: float = 100.0
+    vehicle_ride_through_s: float = 0.5
+    load_ride_through_s: float = 1.5
+    ride_through_gate_m_s2: float = 1.0
+    ride_through_gate_max_frac: float = 0.4
+    frozen_frames: int = 3
 
     def __post_init__(self) -> None:
         for name in (
@@ -171,6 +192,10 @@ class EstimatorConfig:
             "gate_chi2",
             "gate_min_m",
             "workspace_bound_m",
+            "vehicle_ride_through_s",
+            "load_ride_through_s",
+            "ride_through_gate_m_s2",
+            "ride_through_gate_max_frac",
         ):
             check_number(f"EstimatorConfig.{name}", getattr(self, name), lo=0.0)
         check_number("EstimatorConfig.capture_clock_offset_s", self.capture_clock_offset_s)
@@ -181,6 +206,18 @@ class EstimatorConfig:
         for name in ("gate_chi2", "workspace_bound_m", "max_frame_age_s"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"EstimatorConfig.{name} must be > 0, got {getattr(self, name)!r}")
+        if not (isinstance(self.frozen_frames, int) and self.frozen_frames >= 2):
+            raise ValueError(f"EstimatorConfig.frozen_frames must be an int >= 2, got {self.frozen_frames!r}")
+        for role, timeout, ride, most in (("vehicle", self.vehicle_timeout_s, self.vehicle_ride_through_s, 1.0),
+                                          ("load", self.load_timeout_s, self.load_ride_through_s, 3.0)):
+            if not timeout <= ride <= most:
+                raise ValueError(f"EstimatorConfig.{role}_ride_through_s = {ride!r} s must be between "
+                                 f"{role}_timeout_s ({timeout!r} s: no ride-through) and {most:g} s (a longer "
+                                 f"prediction without a measurement is not bounded): change it")
+        if not self.ride_through_gate_max_frac < 0.5:
+            raise ValueError(f"EstimatorConfig.ride_through_gate_max_frac = {self.ride_through_gate_max_frac!r} must "
+                             f"be below 0.5 (of the cable length), or a body swapped with the other would pass the "
+                             f"gate: lower it")
 
 
 #: :meth:`PointFilter.update` results
@@ -208,6 +245,15 @@ class PointFilter:
         self.t_fused_s: float | None = None  # flight time at which the last update was fused
         self.n_updates = 0
         self.last_d2 = 0.0  # squared normalised innovation of the last gated measurement
+        #: the state predicted without a measurement (ride-through, :meth:`coast_to`):
+        #: ``(time [s], state rows, covariance)``, None when the last update is the newest state
+        self.coast: tuple | None = None
+        #: of the last measurement fused after a prediction: the gap [s] and the distance from
+        #: the prediction to it [m] (the prediction's error)
+        self.last_gap_s = math.nan
+        self.last_gap_error_m = math.nan
+        self.last_sample: tuple | None = None  # the last sample's pose, for the frozen check
+        self.repeats = 0  # how many samples in a row repeated it to the bit
 
     @property
     def x(self) -> np.ndarray:
@@ -225,9 +271,25 @@ class PointFilter:
         self._P = (self.r, 0.0, 0.0, 1.0, 0.0, 100.0)
         self.t_s = t_s
         self.n_updates = 1
+        self.coast = None
+
+    def coast_to(self, t_s: float, u_acc, q: float) -> bool:
+        """Predict the state to ``t_s`` without a measurement (from the last prediction, or
+        the last update), the model acceleration ``u_acc`` held over the interval, jerk
+        density ``q``: the Kalman time update, the covariance grown. Returns True when this
+        started a prediction (the first since the last update). Nothing when ``t_s`` is not
+        later than the state's time."""
+        started = self.coast is None
+        t0, x, P = (self.t_s, self._x, self._P) if started else self.coast
+        dt = t_s - t0
+        if not dt > 0.0:
+            return False
+        self.coast = (t_s, *_predict(x, P, dt, u_acc, q))
+        return started
 
     def update(self, t_s: float, pos_m, u_acc=None, q=None, *, gate_chi2: float = math.inf,
-               gate_min_m: float = 0.0, lost_after_s: float = math.inf) -> int:
+               gate_min_m: float = 0.0, lost_after_s: float = math.inf, gate_growth_m_s2: float = 0.0,
+               gate_max_m: float = math.inf) -> int:
         """Fuse one position measurement taken at ``t_s``. Returns :data:`UPDATED`,
         :data:`STALE` (not newer than the last update: ignored), :data:`GATED` (innovation
         outside the gate: ignored) or :data:`REACQUIRED` (the point was lost, more than
@@ -235,7 +297,11 @@ class PointFilter:
 
         ``u_acc`` [m/s^2, (3,)]: a model acceleration held since the last update (the
         flight code's prediction from the commanded thrust); the filter's acceleration state
-        is then the *unmodelled* part. ``q`` overrides the jerk density for this interval."""
+        is then the *unmodelled* part. ``q`` overrides the jerk density for this interval.
+
+        After a prediction without measurements (:meth:`coast_to`) the measurement is fused
+        from the prediction, and the gate's distance floor is ``gate_min_m`` plus
+        ``gate_growth_m_s2 t^2 / 2`` (t the gap since the last update), at most ``gate_max_m``."""
         if self.t_s is None:
             self._start(t_s, pos_m)
             return UPDATED
@@ -245,8 +311,17 @@ class PointFilter:
         if dt > lost_after_s:
             self._start(t_s, pos_m)
             return REACQUIRED
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = self._x
-        p00, p01, p02, p11, p12, p22 = self._P
+        x, P = self._x, self._P
+        coast = self.coast
+        if coast is not None:
+            # predicted over a gap (ride-through): from the prediction when it is older than
+            # this measurement, the gate's floor widened by the prediction's stated error growth
+            gap = dt
+            if t_s > coast[0]:
+                dt, x, P = t_s - coast[0], coast[1], coast[2]
+            gate_min_m = max(gate_min_m, min(gate_min_m + 0.5 * gate_growth_m_s2 * gap * gap, gate_max_m))
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = x
+        p00, p01, p02, p11, p12, p22 = P
         ux, uy, uz = (0.0, 0.0, 0.0) if u_acc is None else u_acc
         o = self._update_kernel(float(dt), a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, p11, p12, p22,
                                 float(pos_m[0]), float(pos_m[1]), float(pos_m[2]), u_acc is not None,
@@ -255,11 +330,38 @@ class PointFilter:
         if o[0]:
             self.last_d2 = o[1]
             return GATED
+        if coast is not None:
+            h = 0.5 * dt * dt
+            e = [float(pos_m[i]) - (r[0] + dt * r[1] + h * (r[2] + (0.0 if u_acc is None else u_acc[i])))
+                 for i, r in enumerate(x)]
+            self.last_gap_s, self.last_gap_error_m = gap, math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+            self.coast = None
         self._x = (o[2:5], o[5:8], o[8:11])
         self._P = o[11:17]
         self.t_s = t_s
         self.n_updates += 1
         return UPDATED
+
+
+def _predict(x, P, dt: float, u, q: float) -> tuple:
+    """The time update of :func:`filter_update_kernel` alone (no measurement): state rows
+    ``x`` and covariance ``P`` (p00, p01, p02, p11, p12, p22) predicted over ``dt`` > 0 with
+    the model acceleration ``u`` (None: none) held and jerk density ``q``. Returns (rows, P)."""
+    h = 0.5 * dt * dt
+    ux, uy, uz = (0.0, 0.0, 0.0) if u is None else u
+    rows = tuple((r[0] + dt * r[1] + h * r[2] + h * ui, r[1] + dt * r[2] + dt * ui, r[2])
+                 for r, ui in zip(x, (ux, uy, uz)))
+    p00, p01, p02, p11, p12, p22 = P
+    r00 = p00 + dt * p01 + h * p02
+    r01 = p01 + dt * p11 + h * p12
+    r02 = p02 + dt * p12 + h * p22
+    r11 = p11 + dt * p12
+    r12 = p12 + dt * p22
+    d2 = dt * dt
+    d3 = d2 * dt
+    d4 = d3 * dt
+    return rows, (r00 + dt * r01 + h * r02 + q * (d4 * dt / 20.0), r01 + dt * r02 + q * (d4 / 8.0),
+                  r02 + q * (d3 / 6.0), r11 + dt * r12 + q * (d3 / 3.0), r12 + q * (d2 / 2.0), p22 + q * dt)
 
 
 @register_jitable
@@ -394,7 +496,9 @@ class EstimatorStats:
     ``stale`` (frame number not newer), ``out_of_line`` (capture time inconsistent with the
     frame number, or too old for the flight clock), ``future_stamped``, ``restarts`` (new frame
     sequences accepted), ``out_of_bounds`` and ``gated`` body positions, ``reacquired`` points,
-    ``vehicle_missing`` / ``load_missing`` (untracked or rejected in a fused frame)."""
+    ``vehicle_missing`` / ``load_missing`` (untracked or rejected in a fused frame), ``frozen``
+    body samples (a stalled stream's repeats), gaps ``vehicle_predicted`` / ``load_predicted``
+    on the model (ride-through) and ``ride_through_exceeded`` (a gap beyond its limit)."""
 
     frames: int = 0
     stale_frames: int = 0
@@ -406,13 +510,19 @@ class EstimatorStats:
     reacquired: int = 0
     vehicle_missing: int = 0
     load_missing: int = 0
+    frozen: int = 0
+    vehicle_predicted: int = 0
+    load_predicted: int = 0
+    ride_through_exceeded: int = 0
 
     def as_dict(self) -> dict:
         """Plain ints, for telemetry."""
         return {"frames": self.frames, "stale": self.stale_frames, "out_of_line": self.out_of_line,
                 "future_stamped": self.future_stamped, "restarts": self.restarts,
                 "out_of_bounds": self.out_of_bounds, "rejected_by_gate": self.gated, "reacquired": self.reacquired,
-                "vehicle_missing": self.vehicle_missing, "load_missing": self.load_missing}
+                "vehicle_missing": self.vehicle_missing, "load_missing": self.load_missing, "frozen": self.frozen,
+                "vehicle_predicted": self.vehicle_predicted, "load_predicted": self.load_predicted,
+                "ride_through_exceeded": self.ride_through_exceeded}
 
 
 _MAX_EVENTS = 200
@@ -444,6 +554,9 @@ class StateEstimator:
         self._lag_s = 0.0            # now - capture time of fused frames (smoothed) [s]
         self._candidates: deque = deque(maxlen=c.restart_frames)  # consecutive rejected frames
         self._run = {"vehicle": 0, "load": 0, "frame": 0}  # lengths of the current rejection runs
+        #: per point: predicted on the model now (ride-through), and past its limit in this gap
+        self._riding = {ROLE_VEHICLE: False, ROLE_LOAD: False}
+        self._ride_over = {ROLE_VEHICLE: False, ROLE_LOAD: False}
         self.events: deque = deque(maxlen=_MAX_EVENTS)  # (time [s], text), oldest dropped
         self.events_total = 0
 
@@ -462,6 +575,8 @@ class StateEstimator:
             for f in (self.vehicle, self.load):
                 if f.t_s is not None:
                     f.t_s += delta
+                if f.coast is not None:
+                    f.coast = (f.coast[0] + delta, *f.coast[1:])
         self.offset_s, self._align_s = new, 0.0
 
     def _event(self, t_s: float, text: str) -> None:
@@ -585,8 +700,29 @@ class StateEstimator:
             self._body_rejected(role, t_s, f"{role} at {tuple(float(f'{x:.4g}') for x in pos)} m is beyond the "
                                            f"workspace bound {lim:g} m")
             return None
+        # a stalled stream re-sends the same pose: a body in the air never repeats to the bit
+        key = tuple(pos) + (tuple(b.quat_wxyz) if role == ROLE_VEHICLE else ())
+        if key == f.last_sample:
+            f.repeats += 1
+        else:
+            f.last_sample, f.repeats = key, 0
+        if u is not None and f.repeats >= c.frozen_frames - 1:
+            self.stats.frozen += 1
+            self._body_rejected(role, t_s, f"{role} pose repeated to the bit in {f.repeats + 1} frames in a row while "
+                                           f"the vehicle flies: a stalled stream re-sent, rejected")
+            return None
+        riding = self._riding[role]
+        coasted = f.coast is not None
         res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
-                       gate_min_m=c.gate_min_m, lost_after_s=timeout_s)
+                       gate_min_m=c.gate_min_m, lost_after_s=self._ride_limit(role) if riding else timeout_s,
+                       gate_growth_m_s2=c.ride_through_gate_m_s2,
+                       gate_max_m=c.ride_through_gate_max_frac * c.cable_length_m)
+        if res in (UPDATED, REACQUIRED):
+            self._ride_over[role] = False
+            self._riding[role] = False
+            if res == UPDATED and coasted and f.coast is None:
+                self._event(t_s, f"{role} pose predicted for {f.last_gap_s:.2f} s, measured again: the prediction "
+                                 f"was {100.0 * f.last_gap_error_m:.1f} cm off")
         if res == GATED:
             self.stats.gated += 1
             self._body_rejected(role, t_s, f"{role} measurement rejected by the innovation gate "
@@ -644,21 +780,86 @@ class StateEstimator:
         for fr, cs in cand:
             self._accept(fr, fr.frame_number, cs, cs + self.offset_s + self._align_s, now_s)
 
+    def _ride_limit(self, role: str) -> float:
+        c = self.config
+        return c.vehicle_ride_through_s if role == ROLE_VEHICLE else c.load_ride_through_s
+
+    def _ride(self, now_s: float) -> None:
+        """Ride-through (module docstring, *Gaps*): a converged point without a measurement for
+        longer than its timeout, while a model acceleration is held, is predicted on it to
+        ``now_s`` less the frames' latency (:meth:`PointFilter.coast_to`; the last part is the
+        estimate's own bounded prediction) until its ride-through limit."""
+        c = self.config
+        for role, f, u, timeout in ((ROLE_VEHICLE, self.vehicle, self._u_vehicle, c.vehicle_timeout_s),
+                                    (ROLE_LOAD, self.load, self._u_load, c.load_timeout_s)):
+            t, tf = f.t_s, f.t_fused_s
+            if t is None:
+                continue
+            age = now_s - (t if tf is None or t <= tf else tf)
+            if age <= timeout:
+                self._riding[role] = False
+                continue
+            ride = self._ride_limit(role)
+            was = self._riding[role]
+            if u is None or ride <= timeout or f.n_updates < c.init_frames or self._ride_over[role]:
+                if was:
+                    self._event(now_s, f"{role} pose prediction stopped after {age:.2f} s: no model input, lost")
+                self._riding[role] = False
+                continue
+            if age > ride:
+                self._riding[role] = False
+                self._ride_over[role] = True
+                self.stats.ride_through_exceeded += 1
+                self._event(now_s, f"{role} pose predicted for {age:.2f} s without a measurement: beyond the "
+                                   f"ride-through limit ({ride:g} s), lost")
+                continue
+            if not was:
+                self.stats.vehicle_predicted += role == ROLE_VEHICLE
+                self.stats.load_predicted += role == ROLE_LOAD
+                self._event(now_s, f"{role} pose predicted on the model (no usable measurement for {age:.3f} s; "
+                                   f"ride-through up to {ride:g} s)")
+            self._riding[role] = True
+            lag = min(timeout, max(self._lag_s, 0.0) + _COAST_LAG_MARGIN_S)
+            f.coast_to(now_s - lag, u, c.model_jerk_psd)
+
+    def predicted_s(self, role: str, now_s: float) -> float:
+        """How long the point ``role`` has been predicted on the model without a measurement
+        [s] at ``now_s`` (0: measured, or lost)."""
+        f = self.vehicle if role == ROLE_VEHICLE else self.load
+        if not self._riding[role] or f.t_s is None:
+            return 0.0
+        tf = f.t_fused_s
+        return now_s - (f.t_s if tf is None or f.t_s <= tf else tf)
+
     def estimate(self, now_s: float) -> StateEstimate:
         """The state predicted to ``now_s`` [s, flight clock] (never raises on missing data:
         lost points are flagged and carry their last prediction, or NaN if never seen)."""
         vf, lf = self.vehicle, self.load
-        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = vf._x
-        (d0, d1, d2), (e0, e1, e2), (f0, f1, f2) = lf._x
+        d, m, init, v_timeout, l_timeout = self._consts
+        self._ride(now_s)
+        vt, vtf, lt, ltf = vf.t_s, vf.t_fused_s, lf.t_s, lf.t_fused_s
+        vx_, lx_ = vf._x, lf._x
+        if vf.coast is not None:
+            # from the prediction's time; the age still from the last measurement
+            vtf = vt if vtf is None or vt <= vtf else vtf
+            vt, vx_ = vf.coast[0], vf.coast[1]
+            if self._riding[ROLE_VEHICLE]:
+                v_timeout = self.config.vehicle_ride_through_s
+        if lf.coast is not None:
+            ltf = lt if ltf is None or lt <= ltf else ltf
+            lt, lx_ = lf.coast[0], lf.coast[1]
+            if self._riding[ROLE_LOAD]:
+                l_timeout = self.config.load_ride_through_s
+        (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = vx_
+        (d0, d1, d2), (e0, e1, e2), (f0, f1, f2) = lx_
         uv, ul = self._u_vehicle, self._u_load
         ux, uy, uz = uv if uv is not None else _ZERO_U
         vx, vy, vz = ul if ul is not None else _ZERO_U
-        d, m, init, v_timeout, l_timeout = self._consts
         o = self._estimate_kernel(
             float(now_s), d, m, G_M_S2, init,
-            vf.t_s is not None, float(vf.t_s or 0.0), vf.t_fused_s is not None, float(vf.t_fused_s or 0.0),
+            vt is not None, float(vt or 0.0), vtf is not None, float(vtf or 0.0),
             vf.n_updates, v_timeout, a0, a1, a2, b0, b1, b2, c0, c1, c2, uv is not None, ux, uy, uz,
-            lf.t_s is not None, float(lf.t_s or 0.0), lf.t_fused_s is not None, float(lf.t_fused_s or 0.0),
+            lt is not None, float(lt or 0.0), ltf is not None, float(ltf or 0.0),
             lf.n_updates, l_timeout, d0, d1, d2, e0, e1, e2, f0, f1, f2, ul is not None, vx, vy, vz)
         # the 3-vector fields are made from ``o`` when first read (StateEstimate.__getattr__),
         # but for the two the flight computer's telemetry reads every step
@@ -673,6 +874,9 @@ class StateEstimator:
 
 
 _ZERO_U = (0.0, 0.0, 0.0)
+#: a point predicted over a gap is predicted to now less the frames' latency and this margin
+#: [s], so that the frame that ends the gap (captured that long ago) is newer than the prediction
+_COAST_LAG_MARGIN_S = 0.03
 
 
 def _acc_floats(v) -> tuple | None:

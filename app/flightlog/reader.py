@@ -189,8 +189,11 @@ class FlightLog:
             fr = tuple(frame_from_record(frames[(t, n)]) for n in r["frame_numbers"] if (t, n) in frames)
             att = r["attitude_quat_wxyz"]
             off = r.get("capture_clock_offset_s")
+            tq, tt = r.get("telemetry_quat_wxyz"), r.get("telemetry_t_s")
             out.append(TickInput(t, fr, VehicleStatus(armed=bool(r["armed"]), landed=bool(r["landed"]),
-                                                      attitude_quat_wxyz=None if att is None else _tuple(att, 4)),
+                                                      attitude_quat_wxyz=None if att is None else _tuple(att, 4),
+                                                      telemetry_quat_wxyz=None if tq is None else _tuple(tq, 4),
+                                                      telemetry_t_s=math.nan if tt is None else float(tt)),
                                  abort=bool(r.get("abort", False)), capture_clock_offset_s=None if off is None else float(off),
                                  has_inputs="abort" in r))
         return out

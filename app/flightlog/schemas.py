@@ -149,8 +149,11 @@ TICK = _obj("slung.Tick", "The loop body's inputs of one tick (what replay needs
     "abort": {"type": "boolean", "description": "the abort input the tick stepped with (operator, supervisor)"},
     "capture_clock_offset_s": {"type": ["number", "null"], "description": "capture clock offset [s] applied to "
                                "the estimator before this tick's step (real time: the runtime's new estimate), "
-                               "null when unchanged"}},
-    # (logs written before abort / capture_clock_offset_s were recorded lack them)
+                               "null when unchanged"},
+    "telemetry_quat_wxyz": {**_opt(QUAT), "description": "the autopilot's attitude telemetry (w, x, y, z), body "
+                            "FLU -> world, flown through a mocap pose gap; null: none"},
+    "telemetry_t_s": {"type": ["number", "null"], "description": "its time [s], flight clock; null: none"}},
+    # (logs written before abort / capture_clock_offset_s / telemetry_* were recorded lack them)
     required=["t_ns", "sent_ns", "frame_numbers", "armed", "landed", "attitude_quat_wxyz", "phase", "action"])
 
 ESTIMATE = _obj("slung.Estimate", "StateEstimate the tick flew on (world z up, SI).", {

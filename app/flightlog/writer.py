@@ -1023,7 +1023,9 @@ class FlightRecorder:
             "t_ns": t_ns, "sent_ns": int(sent_ns), "frame_numbers": numbers, "armed": bool(status.armed),
             "landed": bool(status.landed), "attitude_quat_wxyz": att,
             "phase": phase, "action": action, "abort": bool(abort),
-            "capture_clock_offset_s": None if offset_s is None else float(offset_s)})
+            "capture_clock_offset_s": None if offset_s is None else float(offset_s),
+            "telemetry_quat_wxyz": status.telemetry_quat_wxyz,
+            "telemetry_t_s": status.telemetry_t_s if math.isfinite(status.telemetry_t_s) else None})
         lf = self._last_frame
         self._emit(C[S.TOPIC_SETPOINT], t_ns, {
             "t_ns": t_ns, "sent_ns": int(sent_ns), "rate_sp_frd_rad_s": cmd.rate_sp_frd_rad_s,

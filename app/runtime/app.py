@@ -812,6 +812,7 @@ class FlightApp:
             paused_s, last_iter_ns = (now_ns - last_iter_ns) * 1e-9, now_ns
             self._tell_model_checks(told)
             self._tell_log_problem(told, t_start_ns)
+            self._tell_ride_through(t_start_ns)
             if self.mocap.conflict is not None and sup.took_over is None:
                 # a second mocap publisher (or a replay) on the prefix: land on the frames taken
                 sup._take_over(self.mocap.conflict, "land")
@@ -931,6 +932,24 @@ class FlightApp:
             self.on_reason(f"hand-over: {ident.describe()}: flying the identified values"
                            + (f"; the configuration is off ({', '.join(off)}): correct [flight] cable_length_m / "
                               "load_mass_kg for the next flight" if off else ""))
+
+    #: the estimator's events that end a pose gap ridden through on the model (measured again,
+    #: or lost past the limit): each is said on the console
+    _RIDE_END = ("measured again", "beyond the ride-through limit", "prediction stopped")
+
+    def _tell_ride_through(self, t_start_ns: int) -> None:
+        """Say on the console each mocap pose gap the flight rode through on the model, when it
+        ends (measured again: for how long, how far off the prediction was) or fails (past its
+        limit: the failsafe follows), so the operator knows it happened."""
+        ev = getattr(self.computer, "estimator_events", None)
+        n = getattr(self, "_ride_told", 0)
+        if self.on_reason is None or ev is None or len(ev) <= n:
+            return
+        self._ride_told = len(ev)
+        for t_s, text in ev[n:]:
+            if "pose predicted" in text and any(w in text for w in self._RIDE_END) \
+                    or "pose prediction stopped" in text:
+                self.on_reason(f"mocap gap at t = {t_s - t_start_ns * 1e-9:.1f} s: {text}")
 
     def _real_time_priority(self, priority: int) -> None:
         """The mocap -> setpoint path's threads SCHED_FIFO at ``priority`` (RuntimeConfig.rt_priority):

@@ -142,6 +142,12 @@ class _Mailbox:
         self.pending = False
 
 
+#: PX4's attitude telemetry reaches the app about this late [s] (the serial or UDP link and
+#: MAVSDK; the 50 Hz stream's own sampling comes on top): its receive time less this is taken
+#: as its time when it is flown through a mocap pose gap
+TELEMETRY_LATENCY_S = 0.01
+
+
 class MavsdkLink:
     """See the module docstring. Construct, then ``await connect()`` on the app's asyncio loop."""
 
@@ -605,7 +611,9 @@ class MavsdkLink:
         s = self._status
         self._status = VehicleStatus(armed=kw.get("armed", s.armed), landed=kw.get("landed", s.landed),
                                      attitude_quat_wxyz=kw.get("attitude_quat_wxyz", s.attitude_quat_wxyz),
-                                     piloted=kw.get("piloted", s.piloted))
+                                     piloted=kw.get("piloted", s.piloted),
+                                     telemetry_quat_wxyz=kw.get("telemetry_quat_wxyz", s.telemetry_quat_wxyz),
+                                     telemetry_t_s=kw.get("telemetry_t_s", s.telemetry_t_s))
 
     def _info_set(self, **kw) -> None:
         d = self.info.__dict__.copy()
@@ -644,6 +652,11 @@ class MavsdkLink:
             # here at 50 Hz and some 10 ms late, and fed that late the tilt loop and the cable
             # swing oscillate at ~2 Hz and b_hat runs to -b_max with the load climbing
             # (tests/test_attitude_telemetry_latency.py reproduces it in simulated time).
+            # Through a mocap pose gap (the mocap attitude too old to predict) the flight
+            # computer flies on it, turned by the rates it commanded since its time
+            # (VehicleStatus.telemetry_quat_wxyz; the time less the nominal latency).
+            self._set(telemetry_quat_wxyz=tuple(float(x) for x in q_enu),
+                      telemetry_t_s=self._clock() * 1e-9 - TELEMETRY_LATENCY_S)
             n += 1
             if n % 10 == 0:  # ~5-10 Hz into the log is plenty for review
                 s = self._status
