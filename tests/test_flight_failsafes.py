@@ -62,7 +62,7 @@ def test_load_occlusion_in_tracking_holds_with_the_reason():
     assert hold and "load lost" in hold[0]["reason"], s["phases"]
     # predicted (the bounded time, then the model's ride-through) first: the hold comes after
     # the load's ride-through limit (1.5 s)
-    assert 3.995 + 1.5 <= hold[0]["t_s"] <= 5.65  # last capture 3.995 s
+    assert 3.995 + 1.5 <= hold[0]["t_s"] <= 5.7  # last capture 3.995 s
     assert not s["crash"]
 
 
@@ -73,7 +73,7 @@ def test_vehicle_occlusion_asks_the_autopilot_to_land():
     fl = [c for c in res.commands if c.phase == Phase.FAILSAFE_LAND]
     assert fl and all(c.action == Action.LAND for c in fl)
     assert "vehicle pose lost" in res.summary["failsafe"]
-    assert 3.995 + 0.5 <= fl[0].telemetry["t_s"] <= 4.6  # last capture 3.995 s, ride-through 0.5 s
+    assert 3.995 + 0.5 <= fl[0].telemetry["t_s"] <= 4.6  # last capture 3.995 s, ride-through 0.5 s (+ delay)
 
 
 def test_numerical_failure_of_the_law_holds(monkeypatch):
@@ -143,9 +143,11 @@ def test_stale_vehicle_pose_is_detected_after_the_timeout():
     cmd = fc.step(last + 0.11, [], st)
     assert cmd.phase == Phase.SETTLE  # on the model: ridden through
     assert abs(cmd.telemetry["vehicle_predicted_s"] - 0.11) < 1e-9
-    cmd = fc.step(last + 0.49, [], st)
+    cmd = fc.step(last + 0.5, [], st)
     assert cmd.phase == Phase.SETTLE
-    cmd = fc.step(last + 0.51, [], st)
+    # the limit, 0.5 s, plus the stream's delay: the frames' latency (none here) and 3 periods
+    assert abs(fc.estimator.ride_limit_s("vehicle") - 0.515) < 1e-6
+    cmd = fc.step(last + 0.52, [], st)
     assert cmd.phase == Phase.FAILSAFE_LAND and cmd.action == Action.LAND
-    assert "0.510" in cmd.reason
+    assert "0.520" in cmd.reason
     assert any("beyond the ride-through limit" in txt for _, txt in fc.estimator_events), fc.estimator_events

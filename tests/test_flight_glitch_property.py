@@ -32,8 +32,21 @@ glitch = st.one_of(
     st.tuples(st.just("reset"), st.sampled_from(["numbers", "clock"]), st.just(0.0), st.just(1)),
     st.tuples(st.just("huge_number"), st.just(""), st.just(0.0), st.integers(1, 2)),
     st.tuples(st.just("duplicate"), st.just(""), st.just(0.0), st.integers(1, 3)),
+    st.tuples(st.just("swap"), st.just(""), st.just(0.0), st.integers(1, 40)),
+    st.tuples(st.just("freeze"), st.just(""), st.just(0.0), st.integers(1, 120)),
 )
 schedule = st.lists(st.tuples(st.integers(0, N_GLITCH - 1), glitch), min_size=1, max_size=8)
+#: the gaps a lab has, each within its ride-through limit (vehicle 0.5 s, load 1.5 s): a burst
+#: of swapped labels, a stalled stream re-sent, an occluded body (a frame is 5 ms)
+lab_gap = st.one_of(
+    st.tuples(st.just("swap"), st.just(""), st.just(0.0), st.integers(1, 20)),
+    st.tuples(st.just("freeze"), st.just(""), st.just(0.0), st.integers(1, 60)),
+    st.tuples(st.just("drop_body"), st.just("vehicle"), st.just(0.0), st.integers(1, 60)),
+    st.tuples(st.just("drop_body"), st.just("load"), st.just(0.0), st.integers(1, 200)),
+    st.tuples(st.just("jump"), st.sampled_from(["vehicle", "load"]), st.floats(0.3, 5.0), st.integers(1, 20)),
+)
+#: at most two, far enough apart that each gap ends (and the filter converges again) before the next
+lab_schedule = st.lists(st.tuples(st.integers(0, 1), lab_gap), min_size=1, max_size=2, unique_by=lambda e: e[0])
 
 
 def _body(role, pos):
@@ -50,6 +63,26 @@ def _hover_fc():
 @settings(max_examples=20, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(schedule, st.integers(0, 2**31 - 1))
 def test_random_mocap_glitches_during_a_hover(events, seed):
+    _fly_glitches(events, seed)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lab_schedule, st.integers(0, 2**31 - 1))
+def test_the_gaps_a_lab_has_ride_through_without_a_failsafe(events, seed):
+    """Swapped labels, a re-sent stalled stream, an occluded body or a jumped marker, each
+    within its ride-through limit: no failsafe, the rejected samples counted, and the estimate
+    back on the truth afterwards."""
+    fc = _fly_glitches([(k * 250, g) for k, g in events], seed)
+    assert fc.machine.failsafe is None, (events, fc.machine.failsafe, fc.estimator_events[-5:])
+    c = fc.estimator.stats
+    for _, (kind, role, _, n) in events:
+        if kind == "swap":
+            assert c.gated >= 1
+        elif kind == "freeze" and n >= 3:
+            assert c.frozen >= 1
+
+
+def _fly_glitches(events, seed):
     rng = np.random.default_rng(seed)
     fc = _hover_fc()
     limits = fc.config.limits
@@ -79,8 +112,14 @@ def test_random_mocap_glitches_during_a_hover(events, seed):
         number, cap_s = k + n_base, t + cap_base_s
         drop_frame = False
         for a in active:
-            kind, role, val, _ = a
-            if kind == "jump":
+            kind, role, val = a[:3]
+            if kind == "swap":  # the labels exchanged: each body reported at the other's place
+                bodies = {"vehicle": _body("vehicle", p), "load": _body("load", P)}
+            elif kind == "freeze":  # QTM stalled: the pose of its last frame re-sent, numbers and stamps new
+                if len(a) == 4:
+                    a.append((last.bodies if last is not None else (bodies["vehicle"], bodies["load"])))
+                bodies = {"vehicle": a[4][0], "load": a[4][1]}
+            elif kind == "jump":
                 off = np.zeros(3)
                 off[int(rng.integers(0, 3))] = val
                 bodies[role] = _body(role, (P if role == "vehicle" else p) + off)
@@ -122,3 +161,4 @@ def test_random_mocap_glitches_during_a_hover(events, seed):
         assert isinstance(failsafe, str) and len(failsafe) > 10
     c = cmds[-1].telemetry["estimator"]
     assert all(isinstance(v, int) and v >= 0 for v in c.values())
+    return fc

@@ -99,6 +99,8 @@ def test_body_whose_good_data_stops_is_lost_after_its_timeout_whatever_the_times
         assert fc.estimator.stats.future_stamped == 1
     lost_at = None
     ride = fc.estimator.config.vehicle_ride_through_s
+    limit = fc.estimator.ride_limit_s("vehicle")  # plus the stream's delay (latency, 3 periods)
+    assert ride < limit <= ride + 0.1
     for k in range(150):
         t = last_arrival + 0.005 * (k + 1 + (last_ahead_s is not None))
         c = fc.step(t, [], AIR)
@@ -107,7 +109,7 @@ def test_body_whose_good_data_stops_is_lost_after_its_timeout_whatever_the_times
             lost_at = t
             assert c.phase == Phase.FAILSAFE_LAND and c.action == Action.LAND
     assert lost_at is not None
-    assert min(last_capture, last_arrival) + ride - 1e-9 <= lost_at <= last_arrival + ride + 0.0051, \
+    assert min(last_capture, last_arrival) + ride - 1e-9 <= lost_at <= last_arrival + limit + 0.0051, \
         lost_at - last_arrival
 
 
@@ -286,7 +288,8 @@ def test_persistent_jump_makes_the_body_lost_then_it_is_reacquired():
     cmds = fly(fc, 1.0, 1.8, moved)
     tel = cmds[-1].telemetry["estimator"]
     gated = [c for c in cmds if c.telemetry["estimator"]["reacquired"] == 0]
-    assert 99 <= gated[-1].telemetry["estimator"]["rejected_by_gate"] <= 101  # 0.5 s at 200 Hz
+    # 0.5 s at 200 Hz, plus the stream's delay (latency 4 ms, 3 periods: 19 ms, 3-4 frames)
+    assert 102 <= gated[-1].telemetry["estimator"]["rejected_by_gate"] <= 104
     assert tel["reacquired"] == 1
     assert fc.machine.failsafe.startswith("vehicle pose lost")
     assert abs(fc.last_estimate.vehicle_pos_meas_m[0] - 2.0) < 1e-3

@@ -714,7 +714,7 @@ class StateEstimator:
         riding = self._riding[role]
         coasted = f.coast is not None
         res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
-                       gate_min_m=c.gate_min_m, lost_after_s=self._ride_limit(role) if riding else timeout_s,
+                       gate_min_m=c.gate_min_m, lost_after_s=self.ride_limit_s(role) if riding else timeout_s,
                        gate_growth_m_s2=c.ride_through_gate_m_s2,
                        gate_max_m=c.ride_through_gate_max_frac * c.cable_length_m)
         if res in (UPDATED, REACQUIRED):
@@ -780,9 +780,20 @@ class StateEstimator:
         for fr, cs in cand:
             self._accept(fr, fr.frame_number, cs, cs + self.offset_s + self._align_s, now_s)
 
-    def _ride_limit(self, role: str) -> float:
+    def ride_limit_s(self, role: str) -> float:
+        """The age [s] up to which the point ``role`` rides through a gap: its ride-through limit
+        (the longest gap in its measurements) plus the stream's own delay, the frames'
+        measured latency and three capture periods (at most the point's timeout), so that a
+        body missing from the stream for the limit is still predicted until its next sample
+        arrives."""
         c = self.config
-        return c.vehicle_ride_through_s if role == ROLE_VEHICLE else c.load_ride_through_s
+        if role == ROLE_VEHICLE:
+            ride, timeout = c.vehicle_ride_through_s, c.vehicle_timeout_s
+        else:
+            ride, timeout = c.load_ride_through_s, c.load_timeout_s
+        if ride <= timeout:
+            return timeout
+        return ride + min(timeout, max(self._lag_s, 0.0) + 3.0 * (self._period_s or 0.0))
 
     def _ride(self, now_s: float) -> None:
         """Ride-through (module docstring, *Gaps*): a converged point without a measurement for
@@ -799,7 +810,7 @@ class StateEstimator:
             if age <= timeout:
                 self._riding[role] = False
                 continue
-            ride = self._ride_limit(role)
+            ride = self.ride_limit_s(role)
             was = self._riding[role]
             if u is None or ride <= timeout or f.n_updates < c.init_frames or self._ride_over[role]:
                 if was:
@@ -811,16 +822,21 @@ class StateEstimator:
                 self._ride_over[role] = True
                 self.stats.ride_through_exceeded += 1
                 self._event(now_s, f"{role} pose predicted for {age:.2f} s without a measurement: beyond the "
-                                   f"ride-through limit ({ride:g} s), lost")
+                                   f"ride-through limit ({self._ride_limit_text(role)}), lost")
                 continue
             if not was:
                 self.stats.vehicle_predicted += role == ROLE_VEHICLE
                 self.stats.load_predicted += role == ROLE_LOAD
                 self._event(now_s, f"{role} pose predicted on the model (no usable measurement for {age:.3f} s; "
-                                   f"ride-through up to {ride:g} s)")
+                                   f"ride-through up to {self._ride_limit_text(role)})")
             self._riding[role] = True
             lag = min(timeout, max(self._lag_s, 0.0) + _COAST_LAG_MARGIN_S)
             f.coast_to(now_s - lag, u, c.model_jerk_psd)
+
+    def _ride_limit_text(self, role: str) -> str:
+        c = self.config
+        ride = c.vehicle_ride_through_s if role == ROLE_VEHICLE else c.load_ride_through_s
+        return f"{ride:g} s + {1000.0 * (self.ride_limit_s(role) - ride):.0f} ms of stream delay"
 
     def predicted_s(self, role: str, now_s: float) -> float:
         """How long the point ``role`` has been predicted on the model without a measurement
@@ -843,13 +859,13 @@ class StateEstimator:
             # from the prediction's time; the age still from the last measurement
             vtf = vt if vtf is None or vt <= vtf else vtf
             vt, vx_ = vf.coast[0], vf.coast[1]
-            if self._riding[ROLE_VEHICLE]:
-                v_timeout = self.config.vehicle_ride_through_s
+        if self._riding[ROLE_VEHICLE]:
+            v_timeout = self.ride_limit_s(ROLE_VEHICLE)
         if lf.coast is not None:
             ltf = lt if ltf is None or lt <= ltf else ltf
             lt, lx_ = lf.coast[0], lf.coast[1]
-            if self._riding[ROLE_LOAD]:
-                l_timeout = self.config.load_ride_through_s
+        if self._riding[ROLE_LOAD]:
+            l_timeout = self.ride_limit_s(ROLE_LOAD)
         (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = vx_
         (d0, d1, d2), (e0, e1, e2), (f0, f1, f2) = lx_
         uv, ul = self._u_vehicle, self._u_load
