@@ -109,6 +109,33 @@ def test_duplicate_reorder_and_marker_swap():
     assert xs[10] == pytest.approx(3.0) and sum(1 for x in xs if x != 1.0) == 1
 
 
+def test_swapped_labels_and_a_frozen_stream():
+    def frame(n, t_us):  # a vehicle that moves 1 mm a frame
+        return MocapFrame(n, t_us, 0, (BodySample(ROLE_VEHICLE, (1.0, 2.0, 1.5 + 1e-3 * n), (1.0, 0.0, 0.0, 0.0), 0.5, True),
+                                       BodySample(ROLE_LOAD, (1.0, 2.0, 1.0 + 1e-3 * n), (math.nan,) * 4, 0.4, True)))
+
+    def stream(f):
+        inj, out = FaultInjector(_FakeSim()), []
+        sink = inj.wrap_sink(out.append)
+        for k in range(60):
+            if k == 10:
+                inj.command(f)
+            sink(frame(k + 1, k * 5000))
+        return out
+
+    out = stream(Fault("swap_labels", 0.05))
+    swapped = [f.frame_number for f in out if f.body(ROLE_VEHICLE).pos_world_m[2] < f.body(ROLE_LOAD).pos_world_m[2]]
+    assert swapped == list(range(11, 21))  # 10 frames of 5 ms
+    f = next(f for f in out if f.frame_number == 11)
+    assert f.body(ROLE_VEHICLE).pos_world_m == pytest.approx((1.0, 2.0, 1.011)) and f.body(ROLE_LOAD).quat_wxyz[0] == 1.0
+    assert math.isnan(f.body(ROLE_VEHICLE).quat_wxyz[0])
+    out = stream(Fault("freeze", 0.05))
+    assert [f.frame_number for f in out] == list(range(1, 61))  # new numbers and stamps
+    frozen = [f.frame_number for f in out if f.body(ROLE_VEHICLE).pos_world_m[2] == pytest.approx(1.511)]
+    assert frozen == list(range(11, 21))
+    assert out[20].body(ROLE_VEHICLE).pos_world_m[2] == pytest.approx(1.521)
+
+
 def test_plant_faults_change_the_simulators_parameters_and_the_truth_track():
     sim = _FakeSim()
     b0 = float(sim._prm[sim.PI_B0])

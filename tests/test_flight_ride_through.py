@@ -101,3 +101,62 @@ def test_two_second_vehicle_loss_still_lands_naming_the_pose_loss():
     ev = [e["text"] for e in s["estimator_events"]]
     assert any("beyond the ride-through limit" in e for e in ev), ev
     assert s["final_phase"] == "done" and not s["crash"], (s["final_phase"], s["phases"][-3:])
+
+
+def test_ride_through_limits_are_validated_and_named():
+    from app.core.state_estimator import EstimatorConfig
+    from sim.scenarios.runner import flight_config_for
+
+    with pytest.raises(ValueError, match="flight.vehicle_ride_through_s"):
+        load_scenario("bench", {"flight": {"vehicle_ride_through_s": 2.0}})
+    with pytest.raises(ValueError, match="flight.load_ride_through_s"):
+        load_scenario("bench", {"flight": {"load_ride_through_s": 0.05}})
+    with pytest.raises(ValueError, match="vehicle_ride_through_s .* between vehicle_timeout_s"):
+        EstimatorConfig(vehicle_ride_through_s=0.05)
+    with pytest.raises(ValueError, match="ride_through_gate_max_frac"):
+        EstimatorConfig(ride_through_gate_max_frac=0.6)
+    est = flight_config_for(load_scenario("bench", {"flight": {"vehicle_ride_through_s": 0.3,
+                                                               "load_ride_through_s": 0.15}})).estimator
+    assert (est.vehicle_ride_through_s, est.load_ride_through_s) == (0.3, 0.15)
+
+
+def test_no_ride_through_at_the_timeout_and_without_a_model_input():
+    """The limit set to the timeout turns the ride-through off (lost at 0.1 s as before); and a
+    gap while the flight code gives no model acceleration (on the ground, the hover-thrust
+    check) is not ridden through either."""
+    from app.core.flight import FlightComputer, VehicleStatus
+    from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, FlightConfig
+    from app.core.mission import mission_from_dict
+    from app.core.state_estimator import EstimatorConfig, StateEstimator
+
+    m = mission_from_dict({"start": "hanging", "reference": {"kind": "hold", "position_m": [0.0, 0.0, 1.5],
+                                                             "duration_s": 30.0}})
+    air = VehicleStatus(armed=True, landed=False)
+
+    def lost_after(cfg):
+        fc = FlightComputer(m, cfg)
+        t = 0.0
+        for k in range(200):
+            z = 1e-4 * k
+            fc.step(t + 0.004, [MocapFrame(k + 1, int(round(t * 1e6)), 0,
+                                           (BodySample("vehicle", (0.0, 0.0, 2.0 + z), (1.0, 0.0, 0.0, 0.0), tracked=True),
+                                            BodySample("load", (0.0, 0.0, 1.5 + z), tracked=True)))], air)
+            t += 0.005
+        last = t - 0.005
+        for k in range(1, 200):
+            c = fc.step(last + 0.004 + 0.005 * k, [], air)
+            if c.phase.value == "failsafe_land":
+                return 0.005 * k + 0.004
+        return None
+
+    base = FlightConfig()
+    ec = EstimatorConfig(cable_length_m=0.5, load_mass_kg=base.system.load_mass_kg, model_jerk_psd=FLIGHT_MODEL_JERK_PSD)
+    from dataclasses import replace
+    assert 0.5 <= lost_after(replace(base, estimator=ec)) <= 0.53
+    assert 0.1 <= lost_after(replace(base, estimator=replace(ec, vehicle_ride_through_s=0.1))) <= 0.11
+    # a standalone estimator (no model acceleration): lost at the timeout
+    est = StateEstimator()
+    for k in range(50):
+        est.add_frame(MocapFrame(k + 1, k * 5000, 0, (BodySample("vehicle", (0.0, 0.0, 2.0 + 1e-4 * k), (1.0, 0, 0, 0), tracked=True),
+                                                      BodySample("load", (0.0, 0.0, 1.5), tracked=True))), k * 0.005)
+    assert est.estimate(0.245 + 0.099).vehicle_ok and not est.estimate(0.245 + 0.101).vehicle_ok

@@ -67,6 +67,8 @@ CONSOLE_REASON = r"^slung fly: (?!connecting|arming|Foxglove|model check|hand-ov
 #: ride-through: the tracking error of the load [m] stays below this (the bench mission's own
 #: is about a tenth of it)
 RIDE_MAX_ERR_M = 0.30
+#: the gaps a lab has, ridden through on the model: the load's tracking error stays below this [m]
+RIDE_GAP_MAX_ERR_M = 0.05
 #: a simulator missing more of its physics deadlines than this [%] is not running in real time
 #: (the machine is swamped): a failed run is flown once more, and both are reported
 SWAMPED_MISS_PCT = 2.0
@@ -430,13 +432,26 @@ def _ride(e=RIDE_MAX_ERR_M):
 FAULTS: list[FaultCase] = [
     FaultCase("none", "no fault: the reference flight", "ride", _ride(), lambda ctx: None),
     FaultCase("load_occluded_0.1s", "load marker occluded 0.1 s", "ride", _ride(), _sim_fault("occlude_load", 0.1)),
-    FaultCase("load_occluded_0.5s", "load marker occluded 0.5 s", "failsafe", LAND_LOAD, _sim_fault("occlude_load", 0.5),
-              reason_words=("load",)),
+    # The gaps a lab has (the load hidden by the vehicle and the cable, a label swap, a stalled
+    # stream): ridden through on the model (the estimator's ride-through, 0.5 s vehicle, 1.5 s
+    # load), each with the load's error under 5 cm; beyond the limits the failsafes land.
+    FaultCase("load_occluded_0.5s", "load marker occluded 0.5 s", "ride", _ride(RIDE_GAP_MAX_ERR_M),
+              _sim_fault("occlude_load", 0.5), max_err_m=RIDE_GAP_MAX_ERR_M),
+    FaultCase("load_occluded_1s", "load marker occluded 1 s", "ride", _ride(RIDE_GAP_MAX_ERR_M),
+              _sim_fault("occlude_load", 1.0), max_err_m=RIDE_GAP_MAX_ERR_M),
     FaultCase("load_occluded_3s", "load marker occluded 3 s", "failsafe", LAND_LOAD, _sim_fault("occlude_load", 3.0),
               reason_words=("load",)),
     FaultCase("vehicle_lost_0.05s", "vehicle body lost 0.05 s", "ride", _ride(), _sim_fault("occlude_vehicle", 0.05)),
+    FaultCase("vehicle_lost_0.3s", "vehicle body lost 0.3 s", "ride", _ride(RIDE_GAP_MAX_ERR_M),
+              _sim_fault("occlude_vehicle", 0.3), max_err_m=RIDE_GAP_MAX_ERR_M),
     FaultCase("vehicle_lost_1s", "vehicle body lost 1 s", "failsafe", LAND_VEH, _sim_fault("occlude_vehicle", 1.0),
               reason_words=("vehicle pose", "mocap lost")),
+    FaultCase("vehicle_lost_2s", "vehicle body lost 2 s", "failsafe", LAND_VEH, _sim_fault("occlude_vehicle", 2.0),
+              reason_words=("vehicle pose", "mocap lost")),
+    FaultCase("labels_swapped_0.1s", "the vehicle's and the load's labels swapped for 0.1 s", "ride",
+              _ride(RIDE_GAP_MAX_ERR_M), _sim_fault("swap_labels", 0.1), max_err_m=RIDE_GAP_MAX_ERR_M),
+    FaultCase("frame_resent_0.5s", "QTM stalled: the same poses re-sent with new frame numbers for 0.5 s", "ride",
+              _ride(RIDE_GAP_MAX_ERR_M), _sim_fault("freeze", 0.5), max_err_m=RIDE_GAP_MAX_ERR_M),
     FaultCase("latency_spike_50ms", "mocap stream held 50 ms once", "ride", _ride(), _sim_fault("latency_spike", 0.0, 0.05)),
     FaultCase("qtm_restart", "QTM new measurement mid-flight: frame numbers and capture clock restart", "ride", _ride(),
               _sim_fault("qtm_restart", 0.0)),

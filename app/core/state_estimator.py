@@ -39,12 +39,41 @@ cable: ``P_c = p + d n`` and ``V_c = v + d (w x n)`` (the inverse map of the pap
 the measured distance ``|P - p|`` is reported separately for slack detection.
 
 Missing data: a frame whose load is untracked updates the vehicle only. A point not updated
-for longer than its timeout (``vehicle_timeout_s``, ``load_timeout_s``) is reported *lost*:
-until then its estimate is the bounded-time prediction. The age of a point is measured on the
+for longer than its timeout (``vehicle_timeout_s``, ``load_timeout_s``) is reported *lost*
+(unless predicted on the model, *Gaps* below): until then its estimate is the bounded-time
+prediction. The age of a point is measured on the
 flight clock from the earlier of its last measurement's capture time and the flight time at
 which that measurement was fused, so it is never negative and a point whose good data stops
 is lost after its timeout whatever the timestamps said. A lost point is re-acquired by the
 next good measurement (its filter restarts there and converges again over ``init_frames``).
+
+Gaps (ride-through): the gaps a lab has are short: the load hidden by the vehicle and the
+cable for half a second, a label swap or a stalled stream for a few frames. While the flight
+code gives the model acceleration (it does in the air, once the hover thrust is checked, with
+both points usable), a converged point without a usable measurement for longer than its
+timeout is *predicted on the model*: every estimate advances its filter by the Kalman time
+update (:meth:`PointFilter.coast_to`; the model acceleration of each tick held until the next,
+the covariance grown by ``model_jerk_psd``) to now less the frames' latency and 30 ms (so the
+frame that ends the gap is newer than the prediction), and the point stays usable up to its
+ride-through limit (``vehicle_ride_through_s`` 0.5 s, ``load_ride_through_s`` 1.5 s) plus the
+stream's delay (the measured latency and three capture periods, at most the timeout: a body
+missing from the stream for the limit is still predicted when its next sample arrives;
+:meth:`StateEstimator.ride_limit_s`). The model is the flight code's
+(:mod:`app.core.flight_model_input`): the vehicle driven by the commanded thrust (thrust
+model, b_hat, the integral force) along the attitude flown (PX4's own attitude through a pose
+gap), the load by the taut-cable tension on the vehicle's predicted motion (the cable-pendulum
+model). The first measurement after the gap is fused from the prediction, with the gate's
+distance floor widened by ``ride_through_gate_m_s2 t^2 / 2`` (t the gap) up to
+``ride_through_gate_max_frac`` of the cable length: the prediction's error may grow, a body
+swapped with the other (a jump by the cable length) still cannot pass. Past the limit the
+point is lost, as after its timeout without a model; the next good measurement re-acquires it.
+Without a model acceleration (on the ground, during the take-off's hover-thrust check, a
+standalone estimator) nothing changes: lost after the timeout. Each gap is an event (predicted
+from when; measured again after how long and how far off the prediction was; or past the
+limit), counted (``vehicle_predicted``, ``load_predicted``, ``ride_through_exceeded``), and
+:meth:`StateEstimator.predicted_s` says how long a point has been predicted. Measured in
+simulated time on the bench mission's lap (``tests/test_flight_ride_through.py``): the
+vehicle's prediction was 2-3 mm off after 0.5 s, the load's 2 mm after 1 s and 9 mm after 1.5 s.
 
 Bad data (every rejection is counted in :class:`EstimatorStats` and, for the first of a run,
 logged as an event, :meth:`StateEstimator.drain_events`):
@@ -67,7 +96,13 @@ logged as an event, :meth:`StateEstimator.drain_events`):
   chi-square with 3 degrees of freedom) *and* farther than ``gate_min_m`` from the prediction is
   ``gated`` (a marker swap, a reflection). The distance floor keeps real but unmodelled motion
   (an impact, a model-acceleration error) from being rejected by a sub-millimetre noise model.
-  Rejections that persist make the point lost after its timeout (then re-acquired).
+  Rejections that persist make the point lost after its timeout, or its ride-through limit
+  while predicted on the model (then re-acquired);
+* *frozen*: a body whose pose (the position, and the vehicle's attitude) repeats to the bit in
+  ``frozen_frames`` (3) consecutive frames while the model acceleration is given (the vehicle
+  flies: a body in the air never repeats to the bit) is a stalled stream re-sent, new frame
+  numbers and capture times on the old poses: the repeats from the third on are rejected and
+  the point rides through as over a gap.
 
 Clocks: capture timestamps are on the mocap clock [us]; ``now_s`` is on the flight clock.
 ``capture_clock_offset_s`` maps one onto the other (``t_flight = t_capture + offset``); in

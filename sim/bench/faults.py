@@ -13,6 +13,12 @@ mocap (applied to the frames the QTM server streams, :meth:`FaultInjector.wrap_s
   ``duplicate``                          every frame sent twice for ``duration_s``;
   ``reorder``                            frames swapped in pairs (out of order) for ``duration_s``;
   ``marker_swap``                        one frame with the vehicle ``value`` m off along x;
+  ``swap_labels``                        the vehicle's and the load's labels exchanged for
+                                         ``duration_s`` (each body reported at the other's place:
+                                         QTM's identification swapped them);
+  ``freeze``                             QTM stalled: the poses of the window's first frame
+                                         re-sent for ``duration_s``, with new frame numbers and
+                                         capture times;
   ``qtm_restart``                        QTM closes and starts a new measurement: no frames for
                                          ``duration_s``, then frame numbers and capture clock restart;
 plant (the simulator's parameters, :meth:`FaultInjector.on_tick` on the physics thread):
@@ -52,7 +58,8 @@ from dataclasses import dataclass
 from app.core.mocap_types import BodySample, MocapFrame, ROLE_LOAD, ROLE_VEHICLE
 from sim.bench.relays import UdpRelay
 
-MOCAP_KINDS = ("occlude_load", "occlude_vehicle", "latency_spike", "duplicate", "reorder", "marker_swap", "qtm_restart")
+MOCAP_KINDS = ("occlude_load", "occlude_vehicle", "latency_spike", "duplicate", "reorder", "marker_swap", "qtm_restart",
+               "swap_labels", "freeze")
 PLANT_KINDS = ("thrust_step", "gust", "battery_sag")
 QTM_SETUP_KINDS = ("qtm_y_up",)
 KINDS = MOCAP_KINDS + PLANT_KINDS + QTM_SETUP_KINDS
@@ -65,6 +72,7 @@ class Fault:
     value: float = 0.0
     start: float | None = None   # capture time [us] (mocap) or simulated time [s] (plant)
     done: bool = False
+    held: tuple | None = None    # freeze: the bodies re-sent
 
 
 def parse_command(data: bytes) -> Fault:
@@ -190,6 +198,14 @@ class FaultInjector:
                 elif f.kind == "marker_swap" and not f.done:
                     f.done = True
                     out = [_shifted(fr, ROLE_VEHICLE, f.value) for fr in out]
+                elif f.kind == "swap_labels" and active:
+                    out = [_labels_swapped(fr) for fr in out]
+                elif f.kind == "freeze" and active:
+                    if f.held is None and out:
+                        f.held = out[0].bodies
+                    if f.held is not None:
+                        out = [MocapFrame(fr.frame_number, fr.capture_time_us, fr.bridge_rx_time_ns, f.held)
+                               for fr in out]
                 elif f.kind == "duplicate" and active:
                     out = [fr for fr in out for _ in (0, 1)]
                 elif f.kind == "reorder" and active:
@@ -236,6 +252,20 @@ class FaultInjector:
 
 def _without(frame: MocapFrame, role: str) -> MocapFrame:
     bodies = tuple(BodySample(role=b.role, tracked=False) if b.role == role else b for b in frame.bodies)
+    return MocapFrame(frame.frame_number, frame.capture_time_us, frame.bridge_rx_time_ns, bodies)
+
+
+def _labels_swapped(frame: MocapFrame) -> MocapFrame:
+    """The vehicle reported where the load is and the load where the vehicle is (their poses
+    exchanged, the labels kept)."""
+    by = {b.role: b for b in frame.bodies}
+    v, ld = by.get(ROLE_VEHICLE), by.get(ROLE_LOAD)
+    if v is None or ld is None:
+        return frame
+    swap = {ROLE_VEHICLE: ld, ROLE_LOAD: v}
+    bodies = tuple(BodySample(role=b.role, pos_world_m=swap[b.role].pos_world_m, quat_wxyz=swap[b.role].quat_wxyz,
+                              residual_mm=swap[b.role].residual_mm, tracked=swap[b.role].tracked)
+                   if b.role in swap else b for b in frame.bodies)
     return MocapFrame(frame.frame_number, frame.capture_time_us, frame.bridge_rx_time_ns, bodies)
 
 

@@ -34,7 +34,10 @@ A scenario file has these tables (every one optional except ``[mission]``):
   (how far the measured hover thrust may be from the configured model's before the flight is
   refused, default 0.15); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
   flight's stated tracking bound: an error above it for that long is a bounds violation and
-  the flight is not completed; default 0.1 m for 1 s).
+  the flight is not completed; default 0.1 m for 1 s); ``vehicle_ride_through_s`` and
+  ``load_ride_through_s`` (how long a mocap gap of each body is flown through on the model
+  before its lost-pose failsafe, :mod:`app.core.state_estimator`; default 0.5 s within
+  [0.1, 1] and 1.5 s within [0.15, 3]; the lower ends, the timeouts, turn it off).
   Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
   :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
   di_time_s``; default ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
@@ -100,7 +103,7 @@ _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "init
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
                 "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
                 "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
-                "tracking_error_persist_s"}
+                "tracking_error_persist_s", "vehicle_ride_through_s", "load_ride_through_s"}
 #: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
 #: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
 _LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator")
@@ -157,6 +160,9 @@ class FlightModel:
     hover_thrust_tolerance_frac: float = HOVER_THRUST_TOLERANCE_FRAC
     max_tracking_error_m: float = MAX_TRACKING_ERROR_M
     tracking_error_persist_s: float = TRACKING_ERROR_PERSIST_S
+    #: mocap gaps flown through on the model (EstimatorConfig.*_ride_through_s) [s]
+    vehicle_ride_through_s: float = 0.5
+    load_ride_through_s: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -294,7 +300,11 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                                                           HOVER_THRUST_TOLERANCE_FRAC, 0.0, hi=1.0),
                          max_tracking_error_m=_num(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
                          tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
-                                                       TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False))
+                                                       TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False),
+                         vehicle_ride_through_s=_num(fl, "vehicle_ride_through_s", "flight", 0.5, 0.1, hi=1.0,
+                                                     lo_open=False),
+                         load_ride_through_s=_num(fl, "load_ride_through_s", "flight", 1.5, 0.15, hi=3.0,
+                                                  lo_open=False))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:

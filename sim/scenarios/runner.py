@@ -104,7 +104,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
     est = EstimatorConfig(cable_length_m=fm.cable_length_m, load_mass_kg=fm.load_mass_kg,
                           vehicle_sigma_m=max(sp.mocap.pos_noise_m, 1e-4), load_sigma_m=max(sp.mocap.pos_noise_m, 1e-4),
                           vehicle_jerk_psd=fm.estimator_jerk_psd, load_jerk_psd=fm.estimator_jerk_psd,
-                          model_jerk_psd=fm.estimator_model_jerk_psd)
+                          model_jerk_psd=fm.estimator_model_jerk_psd,
+                          vehicle_ride_through_s=fm.vehicle_ride_through_s, load_ride_through_s=fm.load_ride_through_s)
     return FlightConfig(system=sysp, gains=fm.gains, estimator_params=fm.estimator_params, limits=fm.limits,
                         thrust_model=tm, estimator=est, controller=controller,
                         drag_ff_vehicle_n_s_m=fm.vehicle_drag_n_s_m, drag_ff_load_n_s_m=fm.load_drag_n_s_m,
