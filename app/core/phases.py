@@ -54,13 +54,17 @@ trigger                      threshold                                     actio
 operator abort               ``inputs.abort``                              FAILSAFE_LAND
 vehicle pose lost / stale    estimator: no vehicle sample for              FAILSAFE_LAND with
                              ``EstimatorConfig.vehicle_timeout_s``          action LAND (the
-                             (0.1 s) or not converged                      autopilot lands)
+                             (0.1 s), or not converged; in the air on      autopilot lands)
+                             the model: its ride-through limit
+                             (``vehicle_ride_through_s``, 0.5 s + the
+                             stream's delay)
 numerical failure            NaN/inf in a command, or ``|U_x|`` <          HOLD (slung phases),
                              ``ux_min_frac`` (M+m) g (0.2): the thrust     FAILSAFE_LAND with
                              direction r = U_x/|U_x| is undefined          action LAND (others)
 geofence breach              vehicle or load outside the mission box       FAILSAFE_LAND
 load lost                    no load sample for ``load_timeout_s``         HOLD (slung phases),
-                             (0.15 s; predicted until then)                FAILSAFE_LAND (lift-off)
+                             (0.15 s; predicted until then), in the air    FAILSAFE_LAND (lift-off)
+                             on the model ``load_ride_through_s`` (1.5 s)
 cable slack / tension low    |P - p| < d - ``slack_tol_m`` (0.03 m), or    HOLD
 (slung-load phases)          commanded tension m T < ``tension_min_frac``
                              m g (0.25), for ``slack_persist_s`` (0.1 s);
