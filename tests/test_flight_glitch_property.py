@@ -78,8 +78,7 @@ def test_the_gaps_a_lab_has_ride_through_without_a_failsafe(events, seed):
     for _, (kind, role, _, n) in events:
         if kind == "swap":
             assert c.gated >= 1
-        elif kind == "freeze" and n >= 3:
-            assert c.frozen >= 1
+    # (a stalled stream of a body at rest is fused: harmless, and not told from a body at rest)
 
 
 def _fly_glitches(events, seed):

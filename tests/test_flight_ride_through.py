@@ -160,3 +160,35 @@ def test_no_ride_through_at_the_timeout_and_without_a_model_input():
         est.add_frame(MocapFrame(k + 1, k * 5000, 0, (BodySample("vehicle", (0.0, 0.0, 2.0 + 1e-4 * k), (1.0, 0, 0, 0), tracked=True),
                                                       BodySample("load", (0.0, 0.0, 1.5), tracked=True))), k * 0.005)
     assert est.estimate(0.245 + 0.099).vehicle_ok and not est.estimate(0.245 + 0.101).vehicle_ok
+
+
+def test_a_stalled_stream_is_rejected_only_for_a_body_that_must_move():
+    """The same pose to the bit in 3 frames while the vehicle flies (a model acceleration is
+    given) and the filter says it moves: rejected as frozen, ridden through, and the estimate
+    follows the model; a body at rest repeating itself, or without a model, is fused."""
+    from app.core.state_estimator import StateEstimator
+
+    def run(speed, model):
+        est = StateEstimator()
+        if model:
+            est.set_model_acceleration((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        held = None
+        for k in range(200):
+            t = k * 0.005
+            x = speed * t
+            bodies = (BodySample("vehicle", (x, 0.0, 2.0), (1.0, 0.0, 0.0, 0.0), tracked=True),
+                      BodySample("load", (x, 0.0, 1.5), tracked=True))
+            if k >= 150:  # QTM stalls: frame 150's poses re-sent
+                held = held or bodies
+                bodies = held
+            est.add_frame(MocapFrame(k + 1, k * 5000, 0, bodies), t + 0.004)
+            e = est.estimate(t + 0.004)
+        return est, e, speed * (199 * 0.005 + 0.004)
+
+    est, e, x_true = run(0.3, True)
+    assert est.stats.frozen == 2 * 48  # both bodies, from the third repeat on
+    assert e.vehicle_ok and e.load_ok and est.predicted_s("vehicle", 0.999) > 0.2
+    assert abs(e.vehicle_pos_meas_m[0] - x_true) < 2e-3  # on the model (constant speed), not on the stale pose
+    for speed, model in ((0.0, True), (0.3, False)):
+        est, e, _ = run(speed, model)
+        assert est.stats.frozen == 0 and est.stats.vehicle_predicted == 0

@@ -54,11 +54,8 @@ def _frames(k: int, fn0: int, t_ns: int, load_tracked: bool = True):
         cap_us = (t_ns - PERIOD_NS + j * PERIOD_NS // 2) // 1000
         load = (BodySample("load", (0.001 * math.sin(0.01 * k), 0.0, 1.0), NAN4, 0.7, True) if load_tracked
                 else BodySample("load"))
-        # the vehicle moves by a micrometre: in the air a pose never repeats to the bit (the
-        # estimator rejects a pose repeated in 3 frames as a stalled stream)
-        z = 1.5 + 1e-6 * math.sin(0.01 * k + 0.5 * j)
         out.append(ReceivedFrame(MocapFrame(fn, cap_us, 1_700_000_000_000_000_000 + t_ns,
-                                            (BodySample("vehicle", (0.0, 0.0, z), (1.0, 0.0, 0.0, 0.0), 0.5, True),
+                                            (BodySample("vehicle", (0.0, 0.0, 1.5), (1.0, 0.0, 0.0, 0.0), 0.5, True),
                                              load)), t_ns - 1000 * (1 - j)))
     return out
 
@@ -183,8 +180,7 @@ def test_ticks_setpoints_and_frames_round_trip_exactly(flown):
     assert len(lost) == 2 * sum(1 for k in range(len(cmds)) if k % 97 == 50)
     assert all(r["bodies"][1]["pos_world_m"] == [None, None, None] for r in lost)
     ok = mf.records[0]["bodies"]
-    assert ok[0]["role"] == "vehicle" and ok[0]["pos_world_m"] == [0.0, 0.0, flat[0].frame.bodies[0].pos_world_m[2]] \
-        and ok[0]["residual_mm"] == 0.5
+    assert ok[0]["role"] == "vehicle" and ok[0]["pos_world_m"] == [0.0, 0.0, 1.5] and ok[0]["residual_mm"] == 0.5
     assert ok[1]["quat_wxyz"] == [None] * 4
 
 

@@ -100,9 +100,11 @@ logged as an event, :meth:`StateEstimator.drain_events`):
   while predicted on the model (then re-acquired);
 * *frozen*: a body whose pose (the position, and the vehicle's attitude) repeats to the bit in
   ``frozen_frames`` (3) consecutive frames while the model acceleration is given (the vehicle
-  flies: a body in the air never repeats to the bit) is a stalled stream re-sent, new frame
-  numbers and capture times on the old poses: the repeats from the third on are rejected and
-  the point rides through as over a gap.
+  flies: a body in the air never repeats to the bit), and whose filter velocity says it must
+  have moved more than ``frozen_motion_m`` (2 mm) since the first of them, is a stalled
+  stream re-sent, new frame numbers and capture times on the old poses: the repeats from then
+  on are rejected and the point rides through as over a gap (a body at rest that repeats is
+  harmless: at 0.26 m/s the third frame is rejected, at 5 cm/s the ninth).
 
 Clocks: capture timestamps are on the mocap clock [us]; ``now_s`` is on the flight clock.
 ``capture_clock_offset_s`` maps one onto the other (``t_flight = t_capture + offset``); in
@@ -182,8 +184,11 @@ class EstimatorConfig:
     frozen_frames : int
         A body whose pose (position, and the attitude of the vehicle) comes with the very same
         bits in this many consecutive frames while the flight code gives a model acceleration
-        (the vehicle flies: a real body in the air never repeats to the bit) is a stalled
-        stream re-sent: the repeats from this one on are rejected (``frozen``).
+        (the vehicle flies: a real body in the air never repeats to the bit) ...
+    frozen_motion_m : float
+        ... and that the filter's velocity says must have moved more than this [m] since the
+        first of them, is a stalled stream re-sent: the repeats from then on are rejected
+        (``frozen``). A body at rest repeating itself is harmless and is fused.
     """
 
     cable_length_m: float = 0.5
@@ -209,6 +214,7 @@ class EstimatorConfig:
     ride_through_gate_m_s2: float = 1.0
     ride_through_gate_max_frac: float = 0.4
     frozen_frames: int = 3
+    frozen_motion_m: float = 0.002
 
     def __post_init__(self) -> None:
         for name in (
@@ -231,6 +237,7 @@ class EstimatorConfig:
             "load_ride_through_s",
             "ride_through_gate_m_s2",
             "ride_through_gate_max_frac",
+            "frozen_motion_m",
         ):
             check_number(f"EstimatorConfig.{name}", getattr(self, name), lo=0.0)
         check_number("EstimatorConfig.capture_clock_offset_s", self.capture_clock_offset_s)
@@ -289,6 +296,7 @@ class PointFilter:
         self.last_gap_error_m = math.nan
         self.last_sample: tuple | None = None  # the last sample's pose, for the frozen check
         self.repeats = 0  # how many samples in a row repeated it to the bit
+        self.repeat_since_s = 0.0  # the time of the first of them
 
     @property
     def x(self) -> np.ndarray:
@@ -307,6 +315,12 @@ class PointFilter:
         self.t_s = t_s
         self.n_updates = 1
         self.coast = None
+
+    def moved_m(self, dt_s: float) -> float:
+        """How far the filter's velocity (of its prediction through a gap, else of its last
+        update) moves the point in ``dt_s`` [m]."""
+        x = self.coast[1] if self.coast is not None else self._x
+        return math.sqrt(x[0][1] * x[0][1] + x[1][1] * x[1][1] + x[2][1] * x[2][1]) * max(dt_s, 0.0)
 
     def coast_to(self, t_s: float, u_acc, q: float) -> bool:
         """Predict the state to ``t_s`` without a measurement (from the last prediction, or
@@ -740,16 +754,20 @@ class StateEstimator:
         if key == f.last_sample:
             f.repeats += 1
         else:
-            f.last_sample, f.repeats = key, 0
-        if u is not None and f.repeats >= c.frozen_frames - 1:
+            f.last_sample, f.repeats, f.repeat_since_s = key, 0, t_s
+        if u is not None and f.repeats >= c.frozen_frames - 1 and f.moved_m(t_s - f.repeat_since_s) > c.frozen_motion_m:
             self.stats.frozen += 1
             self._body_rejected(role, t_s, f"{role} pose repeated to the bit in {f.repeats + 1} frames in a row while "
-                                           f"the vehicle flies: a stalled stream re-sent, rejected")
+                                           f"it moves at {f.moved_m(1.0):.2f} m/s: a stalled stream re-sent, rejected")
             return None
-        riding = self._riding[role]
+        # a gap is fused from the model's prediction up to the ride-through limit (whether or not
+        # an estimate has started the prediction yet)
+        ride = self.ride_limit_s(role)
+        riding = self._riding[role] or (u is not None and ride > timeout_s and f.n_updates >= c.init_frames
+                                        and not self._ride_over[role])
         coasted = f.coast is not None
         res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
-                       gate_min_m=c.gate_min_m, lost_after_s=self.ride_limit_s(role) if riding else timeout_s,
+                       gate_min_m=c.gate_min_m, lost_after_s=ride if riding else timeout_s,
                        gate_growth_m_s2=c.ride_through_gate_m_s2,
                        gate_max_m=c.ride_through_gate_max_frac * c.cable_length_m)
         if res in (UPDATED, REACQUIRED):
