@@ -314,13 +314,17 @@ def test_mocap_loss_lands(bench_bridge, tmp_path):
     app, report, out, rec = fly(bench_bridge, tmp_path / "f.mcap", during=during)
     assert killed["t_ns"] is not None
     assert out.exit_code == 1, out.reason
-    # the flight computer's pose-lost failsafe asks the autopilot to land, the supervisor backs it
-    assert rec.find("phase", "failsafe_land: vehicle pose lost"), rec.dump()
+    # the supervisor's mocap loss (no frame for 0.5 s) and the flight computer's pose-lost
+    # failsafe (the vehicle pose flown on the model for its 0.5 s ride-through, plus the
+    # stream's delay) come together: whichever is first names the failsafe land
+    assert rec.find("phase", "failsafe_land: vehicle pose lost") \
+        or rec.find("phase", "failsafe_land: supervisor: mocap lost"), rec.dump()
     assert rec.find("action", "LAND ("), rec.dump()
     assert rec.find("supervisor", "mocap lost"), rec.dump()
     assert rec.find("mode", "-> LAND"), rec.dump()
     assert rec.find("armed", "disarmed"), rec.dump()
-    assert logged_events(tmp_path / "f.mcap", "phase", "failsafe_land: vehicle pose lost")
+    assert logged_events(tmp_path / "f.mcap", "phase", "failsafe_land: vehicle pose lost") \
+        or logged_events(tmp_path / "f.mcap", "phase", "failsafe_land: supervisor: mocap lost")
 
 
 def test_ctrl_c_once_sets_down_and_lands_twice_lands_at_once(bench_zenoh, tmp_path):
