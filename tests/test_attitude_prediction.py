@@ -88,3 +88,27 @@ def test_attitude_to_fly_prefers_a_usable_autopilot_estimate_then_the_predicted_
     # not tracked, or too old to predict: the mocap quaternion as it is
     assert attitude_to_fly(rates, 0.01, mocap, False, 0.01) is mocap
     assert attitude_to_fly(rates, 0.2, mocap, True, 0.2) is mocap
+
+
+def test_through_a_pose_gap_the_autopilots_attitude_telemetry_is_flown_turned_by_the_commanded_rates():
+    """The mocap attitude older than MAX_PREDICTION_AGE_S (a pose gap ridden through): PX4's
+    attitude telemetry, turned by the body rates commanded since its time; a fresh mocap
+    attitude is flown as before (the telemetry ignored); a telemetry older than the limit is
+    not flown."""
+    from app.core.attitude_prediction import MAX_PREDICTION_AGE_S, CommandedRates, attitude_to_fly
+
+    rates = CommandedRates(rate_lag_s=0.02)
+    rates.record(0.0, (1.0, 0.0, 0.0))  # 1 rad/s roll (FRD x = FLU x)
+    stale = (math.cos(0.2), 0.0, math.sin(0.2), 0.0)  # the last mocap attitude, 0.4 rad of pitch
+    tel = (1.0, 0.0, 0.0, 0.0)
+    q = attitude_to_fly(rates, 0.3, stale, True, 0.25, None, tel, 0.25)
+    # 0.05 s at 1 rad/s from the telemetry's time: 0.05 rad about +x
+    np.testing.assert_allclose(q, (math.cos(0.025), math.sin(0.025), 0.0, 0.0), atol=1e-12)
+    # fresh mocap: predicted from the mocap quaternion, the telemetry not used
+    q = attitude_to_fly(rates, 0.3, stale, True, 0.05, None, tel, 0.25)
+    assert abs(q[2] - math.cos(0.025) * math.sin(0.2)) < 1e-9 and abs(q[1]) > 0.02
+    # telemetry older than the limit, or none: the stale mocap quaternion as it is
+    assert attitude_to_fly(rates, 0.3, stale, True, 0.25, None, tel, 0.3 - MAX_PREDICTION_AGE_S - 0.01) == stale
+    assert attitude_to_fly(rates, 0.3, stale, True, 0.25) == stale
+    # the autopilot's estimate (the simulated-time link gives it) still comes first
+    assert attitude_to_fly(rates, 0.3, stale, True, 0.25, stale, tel, 0.25) == stale

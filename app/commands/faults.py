@@ -5,8 +5,8 @@ bridge``, ``slung fly`` as separate processes, real MAVSDK, zenoh and qtm-rt cli
 the fault where it happens, never inside the app:
 
 * the simulator and its QTM server (``slung sim --fault-port``, :mod:`sim.bench.faults`): occlusions,
-  latency, QTM restarts, duplicated / out-of-order frames, a marker swap, thrust steps, gusts,
-  battery sag;
+  latency, QTM restarts, duplicated / out-of-order frames, a marker swap, the two bodies' labels
+  swapped, a stalled stream re-sending the same poses, thrust steps, gusts, battery sag;
 * the plant differs from the configuration (``slung sim --param``; the app is told the nominal);
 * the network (:mod:`sim.bench.relays`): a TCP relay between the app and the bridge's zenoh endpoint
   that stops carrying bytes, a UDP relay between the vehicle and the app that drops packets;
