@@ -750,7 +750,10 @@ class StateEstimator:
                                            f"workspace bound {lim:g} m")
             return None
         # a stalled stream re-sends the same pose: a body in the air never repeats to the bit
-        key = tuple(pos) + (tuple(b.quat_wxyz) if role == ROLE_VEHICLE else ())
+        key = pos if type(pos) is tuple else tuple(pos)
+        if role == ROLE_VEHICLE:
+            q = b.quat_wxyz
+            key = (key, q if type(q) is tuple else tuple(q))
         if key == f.last_sample:
             f.repeats += 1
         else:
@@ -762,12 +765,13 @@ class StateEstimator:
             return None
         # a gap is fused from the model's prediction up to the ride-through limit (whether or not
         # an estimate has started the prediction yet)
-        ride = self.ride_limit_s(role)
-        riding = self._riding[role] or (u is not None and ride > timeout_s and f.n_updates >= c.init_frames
-                                        and not self._ride_over[role])
+        lost_after = timeout_s
+        if f.t_s is not None and t_s - f.t_s > timeout_s and (
+                self._riding[role] or u is not None and f.n_updates >= c.init_frames and not self._ride_over[role]):
+            lost_after = self.ride_limit_s(role)
         coasted = f.coast is not None
         res = f.update(t_s, pos, u, c.model_jerk_psd if u is not None else None, gate_chi2=c.gate_chi2,
-                       gate_min_m=c.gate_min_m, lost_after_s=ride if riding else timeout_s,
+                       gate_min_m=c.gate_min_m, lost_after_s=lost_after,
                        gate_growth_m_s2=c.ride_through_gate_m_s2,
                        gate_max_m=c.ride_through_gate_max_frac * c.cable_length_m)
         if res in (UPDATED, REACQUIRED):
@@ -854,6 +858,14 @@ class StateEstimator:
         ``now_s`` less the frames' latency (:meth:`PointFilter.coast_to`; the last part is the
         estimate's own bounded prediction) until its ride-through limit."""
         c = self.config
+        riding = self._riding
+        if not (riding[ROLE_VEHICLE] or riding[ROLE_LOAD]):
+            # the ordinary tick: both measured within their timeouts (the age below, spelled out)
+            v, ld, tv, tl = self.vehicle, self.load, c.vehicle_timeout_s, c.load_timeout_s
+            a, b, x, y = v.t_s, v.t_fused_s, ld.t_s, ld.t_fused_s
+            if (a is None or now_s - a <= tv and (b is None or now_s - b <= tv)) \
+                    and (x is None or now_s - x <= tl and (y is None or now_s - y <= tl)):
+                return
         for role, f, u, timeout in ((ROLE_VEHICLE, self.vehicle, self._u_vehicle, c.vehicle_timeout_s),
                                     (ROLE_LOAD, self.load, self._u_load, c.load_timeout_s)):
             t, tf = f.t_s, f.t_fused_s
