@@ -189,7 +189,8 @@ def test_land_asked_by_the_flight_code_is_flown_by_the_commander_land_mode_to_a_
     s, L = res.summary, res.log
     ap = s["autopilot"]
     land = [c for c in ap["commands"] if c["command"] == "land"]
-    assert land and land[0]["accepted"] and 3.995 + 0.1 <= land[0]["t_s"] <= 4.2, ap["commands"]  # last capture 3.995 s, timeout 0.1 s
+    # last capture 3.995 s; the pose flown on the model for its 0.5 s ride-through (+ the stream's delay)
+    assert land and land[0]["accepted"] and 3.995 + 0.5 <= land[0]["t_s"] <= 4.6, ap["commands"]
     texts = [x["text"] for x in ap["status_texts"]]
     i_land, i_detect = texts.index("Mode: Land"), texts.index("Landing detected")
     assert i_land < i_detect and any(t.startswith("Disarmed") for t in texts[i_detect:]), texts
