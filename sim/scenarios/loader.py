@@ -36,7 +36,10 @@ A scenario file has these tables (every one optional except ``[mission]``):
   (how far the measured hover thrust may be from the configured model's before the flight is
   refused, default 0.15); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
   flight's stated tracking bound: an error above it for that long is a bounds violation and
-  the flight is not completed; default 0.1 m for 1 s).
+  the flight is not completed; default 0.1 m for 1 s); ``vehicle_ride_through_s`` and
+  ``load_ride_through_s`` (how long a mocap gap of each body is flown through on the model
+  before its lost-pose failsafe, :mod:`app.core.state_estimator`; default 0.5 s within
+  [0.1, 1] and 1.5 s within [0.15, 3]; the lower ends, the timeouts, turn it off).
   ``identify_inner_loop`` (true: a floor start measures the rate loop on take-off and fits the
   law to it, :mod:`app.core.inner_loop_takeoff`; false: the configured attitude gain and
   ``attitude_rate_lag_s`` are flown as they are).
@@ -113,7 +116,8 @@ _SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "init
 _FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
                 "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
                 "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
-                "tracking_error_persist_s", "watchdog", "identify_inner_loop"}
+                "tracking_error_persist_s", "watchdog", "identify_inner_loop", "vehicle_ride_through_s",
+                "load_ride_through_s"}
 #: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
 #: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
 _LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog")
@@ -190,6 +194,9 @@ class FlightModel:
     #: identify the rate loop on take-off (app.core.inner_loop_takeoff); false: fly the
     #: configured attitude gain and ``attitude_rate_lag_s`` as they are
     identify_inner_loop: bool = True
+    #: mocap gaps flown through on the model (EstimatorConfig.*_ride_through_s) [s]
+    vehicle_ride_through_s: float = 0.5
+    load_ride_through_s: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -419,7 +426,11 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
                                                        TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False),
                          watchdog=_watchdog(fl.get("watchdog", {})),
-                         identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True))
+                         identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True),
+                         vehicle_ride_through_s=_num(fl, "vehicle_ride_through_s", "flight", 0.5, 0.1, hi=1.0,
+                                                     lo_open=False),
+                         load_ride_through_s=_num(fl, "load_ride_through_s", "flight", 1.5, 0.15, hi=3.0,
+                                                  lo_open=False))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:
