@@ -273,9 +273,10 @@ def test_the_real_time_loop_gives_the_simulated_runs_commands_from_the_same_inpu
     commands."""
     sc = load_scenario("liftoff")
     cap = _Capture()
-    run_scenario(sc, duration_s=6.0, recorder=cap)  # offboard, arm, take-off, lift-off begin
+    # offboard, arm, take-off (with the inner loop's doublets), lift-off begins
+    run_scenario(sc, duration_s=9.0, recorder=cap)
     rec = cap.ticks
-    assert len(rec) == 1500 and {c.phase.value for *_, c in rec} >= {"preflight", "takeoff", "liftoff"}
+    assert len(rec) == 2250 and {c.phase.value for *_, c in rec} >= {"preflight", "takeoff", "liftoff"}
 
     link = _ReplayLink(rec)
     replay = _Capture()
@@ -321,7 +322,8 @@ def test_simulate_log_writes_a_flight_log_with_every_channel_on_the_simulated_cl
     assert np.all(np.diff(ticks) == 4 * MS)
     kinds = {(e["kind"], e["text"]) for e in log.events}
     assert ("mode", "HOLD -> OFFBOARD") in kinds and ("action", "offboard accepted") in kinds, kinds
-    assert log.metadata["slung"]["clock"]["log_time"] == "simulated"
+    clk = log.metadata["slung"]["clock"]
+    assert clk["flight_clock"] == "simulated" and clk["log_time"] == "utc"  # placed at the time it was made
     assert log.metadata["simulation_summary"]["scenario"] == "paper-circle"
 
 
