@@ -32,7 +32,7 @@ from collections import deque
 import numpy as np
 
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
-from sim.frozen import fast_constructor
+from app.plumbing.frozen import fast_constructor
 from sim.physics.params import MocapParams
 from sim.physics.state import SimState
 

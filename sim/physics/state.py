@@ -13,7 +13,7 @@ import numpy as np
 
 from app.core import frames
 from app.core.params import G_M_S2
-from sim.frozen import fast_constructor
+from app.plumbing.frozen import fast_constructor
 
 # ---- flat state vector layout (float64) ---------------------------------------------------
 SX_P = 0         # vehicle position, world [m] (3)

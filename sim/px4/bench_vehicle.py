@@ -26,7 +26,7 @@ from app.core.frames import quat_enu_flu_to_ned_frd, quat_mul
 from sim.px4.commander import ActuatorCommand, AttitudeTarget, Commander, CommandResult, VehicleView
 from sim.px4.ekf2_fusion import Ekf2State, PoseFrame
 from sim.px4.params import ParamStore, spec
-from sim.frozen import fast_constructor
+from app.plumbing.frozen import fast_constructor
 
 
 @dataclass(frozen=True, slots=True)

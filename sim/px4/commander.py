@@ -40,7 +40,7 @@ from sim.px4 import params as P
 from sim.px4 import events as E
 from sim.px4.ekf2_fusion import Ekf2Fusion, PoseFrame
 from sim.px4.params import ParamStore
-from sim.frozen import fast_constructor
+from app.plumbing.frozen import fast_constructor
 from sim.px4.position_control import (
     NedState,
     PositionController,

@@ -35,5 +35,5 @@ def fast_constructor(cls):
     src = f"def make_{cls.__name__}({', '.join(names)}):\n" + "\n".join(body) + "\n    return o\n"
     exec(src, env)  # noqa: S102 - made here from the class's own field names
     make = env[f"make_{cls.__name__}"]
-    make.__doc__ = f"A {cls.__name__} (sim.frozen.fast_constructor): every field by keyword or in order."
+    make.__doc__ = f"A {cls.__name__} (app.plumbing.frozen.fast_constructor): every field by keyword or in order."
     return make
