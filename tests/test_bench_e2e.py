@@ -198,7 +198,12 @@ def test_ctrl_c_to_the_bench_sets_down_lands_and_stops_everything(tmp_path, cli_
     # the shipped Foxglove layout has data on every panel of a bench flight's log
     from app.flightlog.foxglove_layout import plotted_fields
 
+    # the law's channels (/reference, and /controller's tension, b_hat, thrust) are of the
+    # slung-load phases: a flight stopped before them has the others
+    slung = bool({"settle", "handover", "track"} & set(phases))
     for topic, field, _ in plotted_fields():
+        if topic in ("/reference", "/controller") and not slung:
+            continue
         assert topic in log and any(r.get(field) is not None for r in log[topic].records), (topic, field)
     link = log["/telemetry/link"].field("setpoint_rate_hz")
     assert 150.0 < float(np.median(link[1:])) < 400.0, link  # the 250 Hz stream, per second
