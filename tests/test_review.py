@@ -285,3 +285,24 @@ def test_jitter_of_a_loop_ticking_on_frames_is_the_loops_own_figure(log):
     # the same stream on a fixed grid would have read as 3-7 ms of jitter
     grid = R.summarize(log)["link"]
     assert not grid["tick_on_frame"] and grid["jitter_p99_ms"] < 0.5
+
+
+def test_the_html_report_opens_with_the_verdict_and_the_key_figures_against_their_bounds(tmp_path):
+    from app.cli import main
+    from app.flightlog import read_log
+    from app.flightlog import review as R
+
+    log_path = tmp_path / "hover.mcap"
+    main(["simulate", "hover", "--log", str(log_path), "--duration", "8"])
+    log = read_log(log_path)
+    s = R.summarize(log)
+    assert s["b_hat"]["true_n"] == 0.2  # the hover scenario's [disturbance] thrust_bias_n
+    d = R.figure_data(log)
+    pngs = R.write_figures([d], tmp_path / "fig")
+    assert {"timing", "timing_series"} <= set(pngs)
+    page = R.write_html([s], pngs, tmp_path / "fig" / "report.html", R.format_summary(s)).read_text()
+    head = page[: page.index("<h2>Figures</h2>")]
+    assert "class='verdict bad'" in head and "NOT completed: ended in track" in head  # 8 s: cut short
+    assert "<td>b_hat final</td>" in head and "true b +0.200 N" in head
+    assert "<td>max swing</td>" in head and "bound 10 deg" in head
+    assert page.index("class='verdict") < page.index("<h2>Figures</h2>") < page.index("the full report")

@@ -185,6 +185,34 @@ def _stat_min(x: np.ndarray) -> float:
 # figure data: every series the figures draw (and --json writes)
 
 
+def _b_true(log: FlightLog) -> float | None:
+    """The thrust disturbance b of the simulated plant, where the log knows it: the scenario's
+    ``[disturbance] thrust_bias_n`` in the log's mission source (``slung simulate``, or
+    ``slung bench`` flying its scenario); None for a real flight."""
+    src = (log.metadata.get("slung", {}) or {}).get("mission_source") or {}
+    dist = src.get("disturbance") if isinstance(src, dict) else None
+    if isinstance(dist, dict) and _is_num(dist.get("thrust_bias_n")) and not dist.get("schedule"):
+        return float(dist["thrust_bias_n"])
+    return None
+
+
+def _robust_ylim(ax, y, lo_q: float = 0.5, hi_q: float = 99.5, floor=None, ceil=None) -> None:
+    """The y-axis over the bulk of ``y`` (percentiles), so that one spike does not flatten the rest."""
+    v = np.asarray(y, float)
+    v = v[np.isfinite(v)]
+    if v.size < 10:
+        return
+    lo, hi = np.percentile(v, [lo_q, hi_q])
+    pad = max(0.1 * (hi - lo), 1e-6)
+    lo, hi = lo - pad, hi + pad
+    if floor is not None:
+        lo = max(lo, floor)
+    if ceil is not None:
+        hi = min(hi, ceil)
+    if hi > lo:
+        ax.set_ylim(lo, hi)
+
+
 def figure_data(log: FlightLog) -> dict:
     """The series of every figure, as arrays (times in s from the first tick)."""
     t0 = _t0(log)
@@ -215,6 +243,7 @@ def figure_data(log: FlightLog) -> dict:
                          "cable_dist_m": _floats(est.field("cable_dist_m")),
                          "tension_est_n": _floats(est.field("tension_est_n")),
                          "roll_deg": roll, "pitch_deg": pitch}
+    d["b_true_n"] = _b_true(log)
     ctl = log.get("/controller")
     if ctl is not None and len(ctl):
         d["controller"] = {"t_s": (ctl.t_ns - t0) * 1e-9, "b_hat_n": _floats(ctl.field("b_hat_n")),
@@ -369,6 +398,8 @@ def summarize(log: FlightLog) -> dict:
         t_start = hand[0] if hand else 0.0
         final, t90 = _bhat_t90(c["t_s"], c["b_hat_n"], t_start)
         bh = {"final_n": final, "from_s": t_start, "t90_s": t90, "max_abs_n": _stat_max(np.abs(c["b_hat_n"]))}
+    if d.get("b_true_n") is not None:
+        bh["true_n"] = d["b_true_n"]  # the simulated plant's, where the log knows it
     s["b_hat"] = bh
     # mocap health
     mo: dict = {}
@@ -875,6 +906,14 @@ def _nstar_comp(k):
     return g
 
 
+def _b_true_line(d):
+    b, ctl = d.get("b_true_n"), d.get("controller")
+    if b is None or ctl is None or not len(ctl["t_s"]):
+        return None
+    t = np.asarray(ctl["t_s"], float)
+    return np.array([t[0], t[-1]]), np.array([b, b])
+
+
 def _bhat_final(d):
     if "controller" not in d:
         return None
@@ -909,7 +948,7 @@ def _battery(d):
     return None if b is None else (b["t_s"], b["voltage_v"])
 
 
-FIGURES = ("path", "error", "cable", "thrust_attitude", "b_hat", "timing", "health")
+FIGURES = ("path", "error", "cable", "thrust_attitude", "b_hat", "timing", "timing_series", "health")
 
 
 def make_figures(datas: list[dict]) -> dict:
@@ -939,12 +978,15 @@ def make_figures(datas: list[dict]) -> dict:
         ("cable tension [N]", [(_get("estimate", "tension_est_n"), "estimated", "tab:orange"),
                                (_get("controller", "tension_cmd_n"), "commanded", "k")])])
     figs["b_hat"] = _time_fig(datas, "Thrust-disturbance estimate b_hat", [
-        ("b_hat [N]", [(_get("controller", "b_hat_n"), "b_hat", "tab:purple"), (_bhat_final, "final value", "0.5")])])
-    figs["timing"] = _time_fig(datas, "Timing: control ticks and mocap frames", [
-        ("setpoint period [ms]", [(_get("setpoint", "period_ms"), "", "tab:blue")]),
-        ("frames per tick [-]", [(_get("setpoint", "frames_in_tick"), "", "tab:gray")]),
+        ("b_hat [N]", [(_get("controller", "b_hat_n"), "b_hat", "tab:purple"), (_bhat_final, "final value", "0.5"),
+                       (_b_true_line, "true b (the simulated plant's)", "tab:red")])])
+    figs["timing"] = _timing_fig(datas)
+    figs["_timing_series"] = _time_fig(datas, "Timing: mocap frames per tick, latency and intervals", [
+        ("frames per tick [-]", [(_after_start(_get("setpoint", "frames_in_tick")), "", "tab:gray")]),
         ("mocap capture -> receive [ms]", [(_get("mocap", "latency_ms"), "", "tab:red")]),
         ("mocap capture interval [ms]", [(_get("mocap", "interval_ms"), "", "tab:green")])])
+    _robust_axes(figs["_timing_series"])
+    figs["timing_series"] = figs.pop("_timing_series")
     roles = sorted({r for d in datas for r in (d.get("mocap") or {}).get("bodies", {})})
     colours = ("tab:blue", "tab:orange", "tab:green", "tab:red")
     figs["health"] = _time_fig(datas, "Health: mocap tracking, residuals, battery", [
@@ -952,7 +994,62 @@ def make_figures(datas: list[dict]) -> dict:
                                                     for i, r in enumerate(roles)]),
         ("residual [mm]", [(_body(r, "residual_mm"), r, colours[i % 4]) for i, r in enumerate(roles)]),
         ("battery [V]", [(_battery, "", "tab:olive")])])
+    ax = figs["health"].axes[0]
+    ys = np.concatenate([ln.get_ydata() for ln in ax.get_lines()]) if ax.get_lines() else np.zeros(0)
+    ys = ys[np.isfinite(ys)]
+    if ys.size:  # tracked share: from a little under its lowest to 100 %, not 96-104 %
+        ax.set_ylim(max(0.0, min(float(ys.min()), 99.0) - 1.0), 100.5)
     return figs
+
+
+def _after_start(get, skip_s: float = 1.0):
+    """``get`` without the series' first ``skip_s`` seconds (the start-up burst of frames queued
+    while the loop began), NaN there so the times still line up."""
+    def g(d):
+        xy = get(d)
+        if xy is None:
+            return None
+        x, y = np.asarray(xy[0], float), np.asarray(xy[1], float).copy()
+        if x.size:
+            y[x < x[0] + skip_s] = math.nan
+        return x, y
+    return g
+
+
+def _robust_axes(fig) -> None:
+    for ax in fig.axes:
+        lines = ax.get_lines()
+        if lines:
+            _robust_ylim(ax, np.concatenate([ln.get_ydata() for ln in lines]))
+
+
+def _timing_fig(datas):
+    """The setpoint period as a histogram with its percentiles (a time plot of it at 250 Hz is a
+    solid band): what the loop held, how often it was late."""
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(1, 1, figsize=(11, 3.6))
+    for i, d in enumerate(datas):
+        per = (d.get("setpoint") or {}).get("period_ms")
+        if per is None:
+            continue
+        v = np.asarray(per, float)
+        v = v[np.isfinite(v) & (v > 0)]
+        if not v.size:
+            continue
+        p50, p99, mx = np.percentile(v, 50), np.percentile(v, 99), float(v.max())
+        hi = max(p99 * 1.5, p50 * 2.0)
+        ax.hist(np.clip(v, 0, hi), bins=120, range=(0, hi), alpha=0.6 if len(datas) > 1 else 0.9,
+                label=f"{d['label'] if len(datas) > 1 else 'setpoint period'}: p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
+                      f"max {mx:.1f} ms (values past {hi:.1f} ms in the last bin)")
+    ax.set_yscale("log")
+    ax.set_xlabel("setpoint period [ms]")
+    ax.set_ylabel("setpoints [-]")
+    ax.grid(True, alpha=0.3)
+    _legend(ax, loc="upper right", fontsize=8)
+    fig.suptitle("Setpoint period: how regularly the loop sent", fontsize=11)
+    fig.tight_layout()
+    return fig
 
 
 def write_figures(datas: list[dict], out_dir: str | Path) -> dict[str, Path]:
@@ -979,29 +1076,86 @@ _CAPTIONS = {
     "thrust_attitude": "Commanded thrust U [N], the normalized thrust setpoint, roll/pitch of the vehicle and the "
                        "estimated against the commanded cable tension.",
     "b_hat": "The estimate of the constant thrust disturbance b, with its final value.",
-    "timing": "Setpoint period, mocap frames consumed per tick, capture -> receive latency and capture intervals.",
+    "timing": "The setpoint period as a histogram (log scale) with its median, 99th percentile and maximum.",
+    "timing_series": "Mocap frames consumed per tick (after the first second's start-up burst), capture -> receive "
+                     "latency and capture intervals; each axis over the bulk of its values (0.5-99.5 %).",
     "health": "Share of frames each body was tracked, marker residuals, battery voltage.",
 }
 
 
+def _html_table(head, rows) -> str:
+    e = html.escape
+    return ("<table><tr>" + "".join(f"<th>{e(str(h))}</th>" for h in head) + "</tr>"
+            + "".join("<tr>" + "".join(f"<td>{e(str(c))}</td>" for c in r) + "</tr>" for r in rows) + "</table>")
+
+
+def _key_figures(s: dict) -> list[list[str]]:
+    """The figures a reader looks for first, each next to its bound."""
+    b = s.get("bounds") or {}
+    track = next((t for t in s.get("tracking") or () if t.get("phase") == "track"), None)
+    rows = [["duration", f"{_f(s.get('duration_s'), '{:.1f}')} s", f"ended in {s.get('final_phase')}"]]
+    if track:
+        rows.append(["load error in track (rms / max)", f"{_f(track['rms_m'] * 100, '{:.2f}')} / "
+                     f"{_f(track['max_m'] * 100, '{:.2f}')} cm",
+                     f"bound {_f(b.get('max_tracking_error_bound_m'), '{:g}')} m held "
+                     f"{_f(b.get('tracking_error_persist_s'), '{:g}')} s"])
+    if b.get("max_swing_deg") is not None:
+        rows.append(["max swing", f"{_f(b.get('max_swing_deg'), '{:.2f}')} deg",
+                     f"bound {_f(b.get('max_swing_bound_deg'), '{:g}')} deg"])
+    if b.get("max_load_error_rms_m") is not None:
+        rows.append(["load error rms over a window (max)", f"{_f(b['max_load_error_rms_m'] * 100, '{:.2f}')} cm",
+                     f"bound {_f(b.get('load_error_rms_bound_m'), '{:g}')} m over "
+                     f"{_f(b.get('load_error_window_s'), '{:g}')} s"])
+    bh = s.get("b_hat") or {}
+    if bh.get("final_n") is not None:
+        rows.append(["b_hat final", f"{_f(bh.get('final_n'), '{:+.3f}')} N",
+                     f"true b {_f(bh.get('true_n'), '{:+.3f}')} N" if bh.get("true_n") is not None else
+                     "(true b unknown: a real flight)"])
+    return rows
+
+
 def write_html(summaries: list[dict], pngs: dict[str, Path], path: str | Path, text: str = "") -> Path:
-    """One self-contained HTML report: the summary tables and the PNGs embedded as base64."""
+    """One self-contained HTML report: per log a verdict at the top and its key figures next to
+    their bounds, the phases and events as tables, the figures laid out two to a row (the PNGs
+    embedded as base64), and the terminal report folded away at the end."""
+    e = html.escape
     p = Path(path)
     parts = ["<!doctype html><html><head><meta charset='utf-8'><title>slung flight review</title>",
-             "<style>body{font-family:sans-serif;max-width:1400px;margin:auto;padding:1em}"
-             "pre{background:#f6f6f6;padding:0.8em;overflow-x:auto;font-size:12px}"
-             "img{max-width:100%;border:1px solid #ddd}.note{color:#b00;font-weight:bold}</style></head><body>",
-             "<h1>Flight review: " + html.escape(" vs ".join(s["file"] for s in summaries)) + "</h1>"]
-    for s in summaries:
-        if s.get("truncated"):
-            parts.append(f"<p class='note'>{html.escape(s['file'])}: {html.escape(s['note'])}</p>")
-    if text:
-        parts.append("<h2>Summary</h2><pre>" + html.escape(text) + "</pre>")
-    parts.append("<h2>Figures</h2>")
+             "<style>body{font-family:sans-serif;max-width:1500px;margin:auto;padding:1em;color:#222}"
+             "table{border-collapse:collapse;margin:0.4em 0 1em}td,th{border:1px solid #ccc;padding:3px 8px;"
+             "font-size:13px;text-align:left}th{background:#f0f0f0}"
+             ".ok{background:#e6f4ea;border-left:6px solid #1e8e3e}.bad{background:#fce8e6;border-left:6px solid #d93025}"
+             ".verdict{padding:0.7em 1em;font-size:16px;margin:0.5em 0}.grid{display:grid;"
+             "grid-template-columns:repeat(auto-fit,minmax(640px,1fr));gap:1em}.fig img{width:100%;"
+             "border:1px solid #ddd}pre{background:#f6f6f6;padding:0.8em;overflow-x:auto;font-size:12px}"
+             ".note{color:#b00;font-weight:bold}</style></head><body>",
+             "<h1>Flight review: " + e(" vs ".join(sm["file"] for sm in summaries)) + "</h1>"]
+    for sm in summaries:
+        v = str(sm.get("verdict") or "")
+        cls = "ok" if v.startswith("COMPLETED") else "bad"
+        when = f", started {sm['start_utc']} UTC" if sm.get("start_utc") else ""
+        parts.append(f"<h2>{e(sm['file'])}{e(when)}</h2><div class='verdict {cls}'><b>{e(v)}</b></div>")
+        if sm.get("truncated"):
+            parts.append(f"<p class='note'>{e(str(sm['note']))}</p>")
+        parts.append(_html_table(["figure", "value", "against"], _key_figures(sm)))
+        parts.append("<details><summary>phases</summary>" + _html_table(
+            ["t [s]", "phase", "duration [s]", "reason"],
+            [[_f(x["t_s"], "{:.2f}"), x["phase"], _f(x["duration_s"], "{:.2f}"), x["reason"]]
+             for x in sm.get("phases", [])]) + "</details>")
+        ev = [x for x in sm.get("events", []) if x.get("severity") in ("warning", "error", "fatal")]
+        if ev:
+            parts.append(f"<details><summary>warnings and errors ({len(ev)})</summary>" + _html_table(
+                ["t [s]", "kind", "severity", "text"],
+                [[_f(x["t_s"], "{:.2f}"), x["kind"], x["severity"], x["text"]] for x in ev]) + "</details>")
+    parts.append("<h2>Figures</h2><div class='grid'>")
     for name, png in pngs.items():
         b64 = base64.b64encode(Path(png).read_bytes()).decode()
-        parts.append(f"<h3>{html.escape(name)}</h3><p>{html.escape(_CAPTIONS.get(name, ''))}</p>"
-                     f"<img alt='{html.escape(name)}' src='data:image/png;base64,{b64}'>")
+        parts.append(f"<div class='fig'><h3>{e(name)}</h3><p>{e(_CAPTIONS.get(name, ''))}</p>"
+                     f"<img alt='{e(name)}' src='data:image/png;base64,{b64}'></div>")
+    parts.append("</div>")
+    if text:
+        parts.append("<details><summary>the full report (as slung review prints it)</summary><pre>"
+                     + e(text) + "</pre></details>")
     parts.append("</body></html>")
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text("\n".join(parts))
