@@ -294,8 +294,9 @@ def test_loop_stall_makes_the_supervisor_land(bench_zenoh, tmp_path):
     assert "control loop stalled" in out.reason, out.reason
     sup = rec.find("supervisor", "control loop stalled")
     assert sup, rec.dump()
-    # detected within the stall time plus a few supervisor periods (loaded machine: 0.3 s)
-    assert 0.25 <= (sup[0][0] - stall["t_ns"]) * 1e-9 <= 0.25 + 0.3, (sup[0][0] - stall["t_ns"]) * 1e-9
+    # detected within the stall time plus a few supervisor periods (loaded machine: 0.3 s); the
+    # supervisor counts from the stalled tick's start, a little before the hook that stalls it
+    assert 0.245 <= (sup[0][0] - stall["t_ns"]) * 1e-9 <= 0.25 + 0.3, (sup[0][0] - stall["t_ns"]) * 1e-9
     assert rec.find("action", "LAND (supervisor: control loop stalled"), rec.dump()
     assert rec.find("mode", "-> LAND"), rec.dump()
     assert rec.find("armed", "disarmed"), rec.dump()
