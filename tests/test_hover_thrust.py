@@ -103,7 +103,7 @@ def test_thrust_scale_and_bounds_are_validated_naming_the_key(tmp_path):
                        {"flight": {"max_tracking_error_m": 0.05, "hover_thrust_tolerance_frac": 0.1}})
     cfg = flight_config_for(sc)
     assert cfg.max_tracking_error_m == 0.05 and cfg.hover_thrust_tolerance_frac == 0.1
-    assert FlightConfig().max_tracking_error_m == 0.1 and FlightConfig().hover_thrust_tolerance_frac == 0.15
+    assert FlightConfig().max_tracking_error_m == 0.1 and FlightConfig().hover_thrust_tolerance_frac == 0.4
     with pytest.raises(ConfigurationError, match="FlightConfig.hover_thrust_tolerance_frac"):
         FlightConfig(hover_thrust_tolerance_frac=0.0)
     with pytest.raises(ConfigurationError, match="FlightConfig.hover_thrust_check must be true or false"):

@@ -50,7 +50,9 @@ def test_liftoff_identifies_wrong_cable_and_mass_and_flies_them(cable_m, mass_kg
     assert all(abs(c.telemetry["load_mass_id_kg"] - ident["load_mass_kg"]) < 1e-12 for c in track)
     # b_max follows the identified mass (FlightConfig's derivation)
     cfg = flight_config_for(sc)
-    assert ident["b_max_n"] == pytest.approx(derived_b_max_n(cfg, ident["load_mass_kg"], measured=True), abs=1e-12)
+    # (the take-off's hover-thrust check weighed the vehicle: no vehicle-mass share)
+    assert ident["b_max_n"] == pytest.approx(derived_b_max_n(cfg, ident["load_mass_kg"], measured=True,
+                                                             vehicle_weighed=True), abs=1e-12)
     assert ident["b_max_n"] == pytest.approx(G_M_S2 * MASS_ID_ACCURACY_FRAC * ident["load_mass_kg"] + 0.25, abs=1e-9)
 
 
@@ -72,8 +74,9 @@ def test_hand_over_refused_beyond_the_mass_tolerance_with_the_identified_values(
 def test_heavy_load_with_too_small_b_max_saturates_and_fails_the_check():
     # hanging start: no thrust before lift-off, so the configured 0.144 kg is flown (and said)
     sc = _plant("paper-circle", 0.5, 0.25)
-    # the configuration states the mass to 10 % (default for a mass flown unmeasured: 40 %)
-    cfg = replace(flight_config_for(sc), load_mass_uncertainty_frac=0.1)
+    # the configuration states the mass to 10 % (default for a mass flown unmeasured: 40 %) and
+    # the vehicle's mass exactly (default after a hanging start: 15 % of it)
+    cfg = replace(flight_config_for(sc), load_mass_uncertainty_frac=0.1, vehicle_mass_uncertainty_kg=0.0)
     res = run_scenario(sc, keep_commands=True, flight_config=cfg)
     s = res.summary
     b_max = s["identification"]["b_max_n"]
@@ -92,7 +95,7 @@ def test_heavy_load_with_too_small_b_max_saturates_and_fails_the_check():
 
 def test_b_max_from_the_stated_uncertainty_and_the_same_heavy_load_flies():
     sc = _plant("paper-circle", 0.5, 0.25)
-    cfg = replace(flight_config_for(sc), load_mass_uncertainty_frac=0.9)
+    cfg = replace(flight_config_for(sc), load_mass_uncertainty_frac=0.9, vehicle_mass_uncertainty_kg=0.0)
     b_max = derived_b_max_n(cfg)
     assert b_max == pytest.approx(G_M_S2 * 0.9 * 0.144 + cfg.estimator_params.b_max_n, abs=1e-12)
     assert b_max > G_M_S2 * (0.25 - 0.144) + 0.2  # covers the true error
@@ -106,10 +109,12 @@ def test_hanging_start_with_the_mass_unmeasured_covers_the_stated_tolerance():
     # the configuration is trusted to (40 %), so a load 30 % light with b = 0.25 N (b_hat must
     # reach b + g dm = 0.67 N) flies without saturating the estimator (with the
     # identification's 10 %, b_max = 0.39 N, it saturated)
+    # (the vehicle's mass stated exactly here: the load's share is what is checked)
     sc = load_scenario("paper-circle", {"load": {"mass_kg": 0.144 * 0.7}, "disturbance": {"thrust_bias_n": 0.25}})
+    cfg = replace(flight_config_for(sc), vehicle_mass_uncertainty_kg=0.0)
     b_eff = 0.25 + G_M_S2 * 0.144 * 0.3
-    assert derived_b_max_n(flight_config_for(sc), measured=True) < b_eff < derived_b_max_n(flight_config_for(sc))
-    s = run_scenario(sc, duration_s=30.0).summary
+    assert derived_b_max_n(cfg, measured=True) < b_eff < derived_b_max_n(cfg)
+    s = run_scenario(sc, duration_s=30.0, flight_config=cfg).summary
     assert s["failsafe"] is None, s["failsafe"]
     assert s["identification"]["mass_source"] == "configuration"
     assert s["identification"]["b_max_n"] == pytest.approx(G_M_S2 * 0.4 * 0.144 + 0.25, abs=1e-9)

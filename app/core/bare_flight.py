@@ -29,7 +29,7 @@ Hover-thrust check (:mod:`app.core.hover_thrust`, ``FlightConfig.hover_thrust_ch
 the first samples 8 cm above where the vehicle stood, the ratio k of the force the vehicle makes
 to the configured thrust model's is measured (``M (a_z + g) + c_V V_z = k F(u) cos(tilt)``).
 Once it has converged (samples over 1 s, std(k) <= 1 %) it is compared with the model: beyond
-``hover_thrust_tolerance_frac`` (0.15) -> FAILSAFE_LAND with both figures in the reason; not converged
+``hover_thrust_tolerance_frac`` (0.4) -> FAILSAFE_LAND with both figures in the reason; not converged
 ``hover_thrust_timeout_s`` after the take-off leg's end -> FAILSAFE_LAND; within it the model
 flown is the configured one scaled by k (``thrust_scale``), and k keeps being measured
 (forgetting time constant ``hover_thrust_tracking_tau_s``, the battery sags) and flown, the

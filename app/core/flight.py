@@ -71,7 +71,9 @@ from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator
 from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
-from app.core.flight_config import FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n
+from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
+                                    force_estimator_params)
+from app.core.force_estimator import ForceEstimate
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
 from app.core.reference import HoldReference, RefSample
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
@@ -292,6 +294,7 @@ class FlightComputer(StepFront):
         self.switch = SwitchBlend(c.switch_blend_s)  # frozen-force blend of a controller switch
         self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
         self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
+        self.force_hat = ForceEstimate(force_estimator_params(c))  # horizontal force estimate d_hat
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
         self._nonfinite_setpoint = False
@@ -371,6 +374,7 @@ class FlightComputer(StepFront):
             "ux_norm_n": out.get("ux_norm_n", math.nan), "alpha": out.get("alpha", math.nan),
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
+            "force_hat_n": self.force_hat.d_hat_n,
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
             "b_max_n": self.slung.estimator_params.b_max_n, "b_saturated": self._b_saturated,
             "cable_length_id_m": self._cable_length_id_m,
@@ -481,13 +485,13 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel)
+                tr.integral, tr._prev_vel, self.force_hat.state)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -631,7 +635,8 @@ class FlightComputer(StepFront):
         c, s = self.config, self.config.system
         sysp = replace(s, load_mass_kg=res.load_mass_kg, cable_length_m=res.cable_length_m)
         ep = replace(c.estimator_params, b_max_n=derived_b_max_n(self.configured, res.load_mass_kg,
-                                                                 measured=res.mass_source == "thrust"))
+                                                                 measured=res.mass_source == "thrust",
+                                                                 vehicle_weighed=self.hover_thrust_result is not None))
         self.config = c = replace(c, system=sysp, estimator_params=ep)
         self.slung = FlightController(sysp, self.gains, ep, c.limits, c.thrust_model, c.attitude_gains,
                                       b_hat0_n=self.slung.b_hat_n)
@@ -698,6 +703,7 @@ class FlightComputer(StepFront):
                                                      self.config.estimator_params.bound_n))
             self.load_int_m_s = np.zeros(3)
             self.load_force_int_n = np.zeros(3)
+            self.force_hat.reset()
             self.load_ref, self.track_start_s = plan.handover(now_s, p)
         elif phase == Ph.TRACK:
             self.segment_end_s = self.track_start_s + self.mission.track_duration_s
@@ -733,7 +739,7 @@ class FlightComputer(StepFront):
             self.estimator.set_model_acceleration(None, None)
             return
         d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
-        acc = model_input(est, thrust_norm, q, self.slung.b_hat_n, self.load_force_int_n, s, c.thrust_model,
+        acc = model_input(est, thrust_norm, q, self.slung.b_hat_n, self._added_force_n()[2], s, c.thrust_model,
                           self.mission.floor_z_m, self._cable_length_id_m, d_min, c.drag_ff_vehicle_n_s_m,
                           c.drag_ff_load_n_s_m)
         self.estimator.set_model_acceleration(*(acc if acc is not None else (None, None)))
@@ -835,6 +841,14 @@ class FlightComputer(StepFront):
         self._int_prev = self.load_int_m_s
         return ref.floats(), k_l
 
+    def _added_force_n(self, ref15: tuple = ()) -> tuple:
+        """``(ref15', added force for the law's kernel, for the model input)`` [N, world]: the
+        integral force F_I and the force estimate's compensation
+        (:meth:`app.core.force_estimator.ForceEstimate.law_inputs`)."""
+        c = self.config
+        return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, c.drag_ff_vehicle_n_s_m,
+                                         c.drag_ff_load_n_s_m)
+
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
         thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
@@ -884,14 +898,24 @@ class FlightComputer(StepFront):
                     # thrust acts, the load-drag term of the law's reference taken back out of
                     # the vehicle's share (flight_addons), and the attitude layer on
                     # U r + drag_ff + F_I
+                    # (U r + drag_ff + F_I - d_hat: the force estimate's compensation rides on F_I's)
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
+                    ref15, added, _ = self._added_force_n(ref15)
                     fo, ad = self.slung.step_floats_addons(
                         dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
                         float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
-                        float(c.load_force_integral_max_n), floats3(self.load_force_int_n), k_ref)
+                        float(c.load_force_integral_max_n), floats3(added), k_ref)
                     if ad[17] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
-                        self.load_force_int_n = np.array(ad[14:17])
+                        self.load_force_int_n = np.array((ad[14] - added[0] + self.load_force_int_n[0],
+                                                          ad[15] - added[1] + self.load_force_int_n[1],
+                                                          ad[16] - added[2] + self.load_force_int_n[2]))
+                    if self.force_hat.enabled:
+                        lf = self.last_force_n
+                        self.force_hat.step(dt, fo.control, self.slung.system, self.slung.gains.v_om,
+                                            fo.thrust_limited or fo.tilt_limited or ph == Ph.HANDOVER, ef, q,
+                                            (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
+                                            c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                     F_f = ad[0:3]  # U r + drag_ff + F_I [N]

@@ -12,6 +12,7 @@ from enum import Enum
 from app.core.attitude_prediction import RATE_LAG_S
 from app.core.envelope import DEFAULT_MARGIN
 from app.core.errors import ConfigurationError
+from app.core.force_estimator import WIND_BOUND_M_S, ForceEstimatorParams, derived_d_max_n
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.identification import MASS_ID_ACCURACY_FRAC
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -50,6 +51,10 @@ FLIGHT_MODEL_JERK_PSD = 0.0003
 #: for :data:`TRACKING_ERROR_PERSIST_S` is a bounds violation, and the flight is not completed
 #: (``FlightComputer.bounds_violation``).
 MAX_TRACKING_ERROR_M = 0.1
+#: How far the vehicle's true mass may be from the configured one when it was not weighed by
+#: the take-off's hover-thrust check (a hanging start) [fraction of M]: the estimator's bound
+#: covers it (FlightConfig.vehicle_mass_tolerance_frac).
+VEHICLE_MASS_TOLERANCE_FRAC = 0.15
 TRACKING_ERROR_PERSIST_S = 1.0
 
 
@@ -131,10 +136,14 @@ class FlightConfig:
     identified values from the hand-over on. A hanging start measures the length only.
 
     Bound of the disturbance estimator: the projection's prior bound is derived, not guessed,
-    ``b_max = g (vehicle_mass_uncertainty_kg + load_mass_uncertainty_frac m) + b_dist`` [N],
+    ``b_max = g (dM + load_mass_uncertainty_frac m) + b_dist`` [N],
     with ``b_dist = thrust_disturbance_bound_n`` (None: ``estimator_params.b_max_n``, 0.25 N)
     the stated bound of the thrust disturbance and m the mass flown (identified or
-    configured). ``load_mass_uncertainty_frac`` is what remains unknown of the load mass; None
+    configured). ``dM = vehicle_mass_uncertainty_kg``; None (default): 0 once the take-off's
+    hover-thrust check has weighed the vehicle (its thrust ratio k carries the vehicle's mass
+    error, and the thrust model flown is scaled by it), else ``vehicle_mass_tolerance_frac``
+    (0.15) of the configured M: a hanging start cannot weigh the vehicle apart from its load,
+    and a vehicle 15 % heavier than configured makes b_hat carry 2.1 N. ``load_mass_uncertainty_frac`` is what remains unknown of the load mass; None
     (default): the identification's accuracy
     (:data:`app.core.identification.MASS_ID_ACCURACY_FRAC`, 0.1) when the mass was measured
     (floor start), else ``load_mass_tolerance_frac`` (0.4): a mass flown unmeasured (hanging
@@ -142,6 +151,14 @@ class FlightConfig:
     to. A b_hat past b_max means the errors exceed what was stated: it is
     flagged in the telemetry (``b_saturated``) and as an event, and held for
     ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
+
+    Horizontal force estimate (beyond the paper, :mod:`app.core.force_estimator`,
+    docs/disturbances.md): ``force_estimate_gain`` (k_d, the Lyapunov-gradient term, 0.3),
+    ``force_estimate_rate_1_s`` (gamma, the rate at which d_hat follows the force observer,
+    50 1/s; both 0 turn the estimate off and the flight is the one without it),
+    ``force_observer_rate_1_s`` (the observer's triple pole, 12 1/s: faster follows gusts
+    closer, and passes more mocap position noise), and the box ``d_max = c_V
+    wind_bound_m_s + horizontal_force_bound_n`` (3 m/s, 0.1 N) per horizontal axis.
 
     attitude_rate_lag_s: how late the autopilot's rate loop follows a body-rate setpoint [s]
     (its response, motors included): the mocap attitude, ``vehicle_age_s`` old at the tick, is
@@ -153,7 +170,7 @@ class FlightConfig:
     from the start when it starts hovering) the flight code measures the ratio k of the force
     the vehicle makes to the configured thrust model's, ``M (a_z + g) + c_V V_z = k F(u) cos(tilt)``.
     The take-off does not go on (no lift-off, no tracking) until it has converged (samples over
-    1 s, std(k) <= 1 %); beyond ``hover_thrust_tolerance_frac`` (0.15) of 1, or not converged
+    1 s, std(k) <= 1 %); beyond ``hover_thrust_tolerance_frac`` (0.4: a vehicle 15 % heavy on a thrust curve 15 % weak is k = 1.35) of 1, or not converged
     ``hover_thrust_timeout_s`` (10 s) after the take-off's climb, the flight lands
     (FAILSAFE_LAND; a slung flight never lifts the load) with both figures in the reason; within
     it the thrust model flown is the configured one scaled by k (``thrust_max_n * k``; the
@@ -189,11 +206,17 @@ class FlightConfig:
     load_integral_max_m: float = 1.0
     load_force_integral_n_m_s: float = 1.5
     load_force_integral_max_n: float = 1.0
+    force_estimate_gain: float = 0.3
+    force_estimate_rate_1_s: float = 50.0
+    force_observer_rate_1_s: float = 12.0
+    wind_bound_m_s: float = WIND_BOUND_M_S
+    horizontal_force_bound_n: float = 0.1
     identify_load: bool = True
     cable_tolerance_frac: float = 0.25
     load_mass_tolerance_frac: float = 0.4
     load_mass_uncertainty_frac: float | None = None
-    vehicle_mass_uncertainty_kg: float = 0.0
+    vehicle_mass_uncertainty_kg: float | None = None
+    vehicle_mass_tolerance_frac: float = VEHICLE_MASS_TOLERANCE_FRAC
     thrust_disturbance_bound_n: float | None = None
     saturation_persist_s: float = 2.0
     law_scale_fit: bool = True
@@ -229,12 +252,17 @@ class FlightConfig:
         for k in ("hover_thrust_timeout_s", "hover_thrust_tracking_tau_s", "max_tracking_error_m"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
         check_number("FlightConfig.tracking_error_persist_s", self.tracking_error_persist_s, lo=0.0, lo_open=False)
+        check_number("FlightConfig.force_observer_rate_1_s", self.force_observer_rate_1_s, lo=0.0)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
-                  "vehicle_mass_uncertainty_kg"):
+                  "vehicle_mass_tolerance_frac", "force_estimate_gain", "force_estimate_rate_1_s", "wind_bound_m_s",
+                  "horizontal_force_bound_n"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
         for k in ("cable_tolerance_frac", "load_mass_tolerance_frac", "saturation_persist_s"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
+        if self.vehicle_mass_uncertainty_kg is not None:
+            check_number("FlightConfig.vehicle_mass_uncertainty_kg", self.vehicle_mass_uncertainty_kg, lo=0.0,
+                         lo_open=False)
         if self.load_mass_uncertainty_frac is not None:
             check_number("FlightConfig.load_mass_uncertainty_frac", self.load_mass_uncertainty_frac, lo=0.0,
                          lo_open=False)
@@ -242,15 +270,32 @@ class FlightConfig:
             check_number("FlightConfig.thrust_disturbance_bound_n", self.thrust_disturbance_bound_n, lo=0.0)
 
 
-def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None, measured: bool = False) -> float:
+def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None, measured: bool = False,
+                    vehicle_weighed: bool = False) -> float:
     """The projection's prior bound b_max [N] from the stated uncertainties (FlightConfig):
     ``g (dM + frac m) + b_dist``, m the load mass flown (default: the configured one),
-    ``measured``: m was identified from the thrust (it picks the default ``frac``)."""
+    ``measured``: m was identified from the thrust (it picks the default ``frac``);
+    ``vehicle_weighed``: the take-off's hover-thrust check measured the vehicle's thrust ratio
+    k, which carries its mass error (it picks the default ``dM``: 0, else
+    ``vehicle_mass_tolerance_frac M``)."""
     s = config.system
+    dM = config.vehicle_mass_uncertainty_kg
+    if dM is None:
+        dM = 0.0 if vehicle_weighed else config.vehicle_mass_tolerance_frac * s.vehicle_mass_kg
     m = s.load_mass_kg if load_mass_kg is None else load_mass_kg
     frac = config.load_mass_uncertainty_frac
     if frac is None:
         frac = MASS_ID_ACCURACY_FRAC if measured else config.load_mass_tolerance_frac
     b_dist = config.estimator_params.b_max_n if config.thrust_disturbance_bound_n is None \
         else config.thrust_disturbance_bound_n
-    return s.gravity_m_s2 * (config.vehicle_mass_uncertainty_kg + frac * m) + b_dist
+    return s.gravity_m_s2 * (dM + frac * m) + b_dist
+
+
+def force_estimator_params(config: FlightConfig) -> ForceEstimatorParams:
+    """The horizontal force estimate's gains and box (:mod:`app.core.force_estimator`): gain
+    ``force_estimate_gain``, half-width ``d_max = c_V w_max + F_extra`` from the stated wind
+    bound ``wind_bound_m_s``, the vehicle's drag ``drag_ff_vehicle_n_s_m`` and the stated other
+    horizontal force ``horizontal_force_bound_n``."""
+    d_max = derived_d_max_n(config.drag_ff_vehicle_n_s_m, config.wind_bound_m_s, config.horizontal_force_bound_n)
+    return ForceEstimatorParams(k_d=config.force_estimate_gain, gamma_1_s=config.force_estimate_rate_1_s,
+                                observer_rate_1_s=config.force_observer_rate_1_s, d_max_n=d_max)

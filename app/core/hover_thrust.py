@@ -66,8 +66,11 @@ from app.core.params import ThrustModelParams
 from app.core.thrust_model import thrust_force_n, thrust_norm
 from app.core.validation import check_number
 
-#: default tolerance of the measured k against the configured model (FlightConfig.hover_thrust_tolerance_frac)
-HOVER_THRUST_TOLERANCE_FRAC = 0.15
+#: default tolerance of the measured k against the configured model (FlightConfig.hover_thrust_tolerance_frac):
+#: a vehicle 15 % heavier than configured on a thrust curve 15 % weaker than its calibration
+#: hovers at k = 1.15/0.85 = 1.35 (1.38 with b = 0.25 N): the flight code measures it and flies
+#: it; beyond 40 % the configuration is wrong, not the vehicle
+HOVER_THRUST_TOLERANCE_FRAC = 0.4
 
 
 @dataclass(frozen=True)

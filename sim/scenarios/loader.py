@@ -119,7 +119,7 @@ MC_MAX_SWING_DEG = 10.0
 #: Quantities a Monte Carlo range may draw besides every scalar of the plant's tables
 #: (``load.mass_kg`` ...): the mean wind's horizontal speed (its heading is drawn uniformly)
 #: and the initial swing of a hanging start.
-MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg"}
+MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg", "flight.thrust_scale"}
 #: The ranges of a campaign with neither ``[montecarlo.ranges]`` nor ``--range``: the goal's
 #: robustness ranges, relative to ``[flight]`` (b relative to the flight code's b = 0).
 MC_DEFAULT_RANGES = (("load.mass_kg", "x0.7:1.3"), ("load.cable_length_m", "x0.8:1.2"),

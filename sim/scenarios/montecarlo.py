@@ -18,7 +18,8 @@ as ``reference + U(LO, HI)``. The *reference* is what the flight code believes
 ``vehicle.linear_drag_n_s_m`` and ``load.linear_drag_n_s_m`` are relative to ``[flight]``;
 ``disturbance.thrust_bias_n`` / ``drift_n_per_s``, ``wind.speed_m_s`` (horizontal mean wind,
 heading uniform), ``wind.gust_sigma_m_s`` and ``scenario.initial_swing_deg`` to 0 (the flight
-code assumes none); any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
+code assumes none); ``flight.thrust_scale`` (the flight code's thrust curve drawn wrong: a
+factor on the curve it is told, the plant unchanged) to ``[flight]``'s; any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
 value. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
 cable +-20 %, b in [0, 0.25] N). Quantities not drawn keep the scenario's plant values.
 
@@ -74,6 +75,11 @@ FLIGHT_REFERENCE = {
     "vehicle.linear_drag_n_s_m": "vehicle_drag_n_s_m",
     "load.linear_drag_n_s_m": "load_drag_n_s_m",
 }
+#: the flight code's own beliefs drawn wrong on purpose (applied to ``[flight]``, not the plant):
+#: ``flight.thrust_scale``, a factor on the thrust curve it flies (a thrust stand's calibration
+#: off by that much; the rotors' curve, ``rotors.thrust_max_n``, is what an identified model
+#: measures, so drawing it changes the flight code's model with the plant's)
+FLIGHT_SELF = {"flight.thrust_scale"}
 #: quantities the flight code assumes to be zero (it estimates b, it does not know the wind)
 ZERO_REFERENCE = {"disturbance.thrust_bias_n", "disturbance.drift_n_per_s", "wind.speed_m_s", "wind.gust_sigma_m_s",
                   "scenario.initial_swing_deg"}
@@ -88,6 +94,9 @@ def reference_value(scenario: Scenario, key: str) -> tuple[float, str]:
         return float(getattr(scenario.flight, f)), f"flight.{f}"
     if key in ZERO_REFERENCE:
         return 0.0, "assumed 0 by the flight code"
+    if key in FLIGHT_SELF:
+        f = key.split(".", 1)[1]
+        return float(getattr(scenario.flight, f)), key
     sec, name = key.split(".", 1)
     return float(getattr(getattr(scenario.sim, sec), name)), f"plant {key}"
 
@@ -135,10 +144,15 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0) -> 
 
     sp = scenario.sim
     secs: dict[str, dict] = {}
+    flight: dict[str, float] = {}
     swing = scenario.initial_swing_deg
     for key, v in values.items():
         sec, name = key.split(".", 1)
-        if key == "wind.speed_m_s":
+        if key in FLIGHT_SELF:
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{key} must be > 0, got {v:g}")
+            flight[name] = v
+        elif key == "wind.speed_m_s":
             secs.setdefault("wind", {})["mean_m_s"] = (v * math.cos(heading_rad), v * math.sin(heading_rad),
                                                        sp.wind.mean_m_s[2])
         elif key == "scenario.initial_swing_deg":
@@ -150,7 +164,8 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0) -> 
     except (TypeError, ValueError) as e:
         raise ValueError(str(e)) from None
     check_liftable(sim)
-    return dataclasses.replace(scenario, sim=sim, initial_swing_deg=swing)
+    fl = dataclasses.replace(scenario.flight, **flight) if flight else scenario.flight
+    return dataclasses.replace(scenario, sim=sim, flight=fl, initial_swing_deg=swing)
 
 
 def draw(scenario: Scenario, rng: np.random.Generator, ranges=None) -> tuple[Scenario, dict]:
