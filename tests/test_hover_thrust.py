@@ -171,7 +171,7 @@ def test_bare_hover_10_percent_off_flies_the_measured_thrust_within_2_cm():
     assert all(t["thrust_scale"] == pytest.approx(1 / 0.9, rel=0.01) and not t["bounds_violation"] for t in tel)
     assert all(math.isfinite(t["hover_thrust_n"]) for t in tel)
     takeoff_done = next(p for p in s["phases"] if p["phase"] == "track")
-    assert "measured hover thrust" in takeoff_done["reason"] and "within 15 %, flying it" in takeoff_done["reason"]
+    assert "measured hover thrust" in takeoff_done["reason"] and "within 40 %, flying it" in takeoff_done["reason"]
     assert "flying it" in s["identification"]["text"]
 
 
@@ -186,7 +186,9 @@ def test_check_off_flies_the_wrong_model_as_before():
 # ------------------------------------------------------------------------------ a slung load
 @pytest.mark.parametrize("mass_factor", [1.3, 0.7])
 def test_slung_takeoff_with_a_30_percent_mass_error_never_lifts_the_load(mass_factor):
-    sc = load_scenario("bench", {"flight": {"vehicle_mass_kg": M * mass_factor}})
+    # a 15 % tolerance stated (the default, 40 %, lets a vehicle 15 % heavy on a thrust curve
+    # 15 % weak fly)
+    sc = load_scenario("bench", {"flight": {"vehicle_mass_kg": M * mass_factor, "hover_thrust_tolerance_frac": 0.15}})
     r = run_scenario(sc, record=True)
     s = r.summary
     phases = [p["phase"] for p in s["phases"]]
