@@ -189,3 +189,21 @@ def test_vehicle_mass_bound_follows_whether_the_vehicle_was_weighed():
     stated = dataclasses.replace(cfg, vehicle_mass_uncertainty_kg=0.05)
     assert derived_b_max_n(stated, vehicle_weighed=True) == derived_b_max_n(stated) == \
         pytest.approx(G_M_S2 * (0.05 + 0.4 * 0.144) + 0.25, abs=1e-12)
+
+
+def test_monte_carlo_draws_the_flight_codes_thrust_curve_not_the_plants():
+    from sim.scenarios.loader import parse_range
+    from sim.scenarios.montecarlo import draw, reference_value, resolve_ranges
+
+    sc = load_scenario("liftoff")
+    assert reference_value(sc, "flight.thrust_scale") == (1.0, "flight.thrust_scale")
+    rs = resolve_ranges(sc, [("flight.thrust_scale", "x0.85:1.15"), ("vehicle.mass_kg", "x0.85:1.15")])
+    sc_i, vals = draw(sc, np.random.default_rng(4), list(rs))
+    assert 0.85 <= vals["flight.thrust_scale"] <= 1.15
+    assert sc_i.flight.thrust_scale == vals["flight.thrust_scale"] and sc_i.sim.rotors == sc.sim.rotors
+    cfg = flight_config_for(sc_i)
+    assert cfg.thrust_model.thrust_max_n == pytest.approx(flight_config_for(sc).thrust_model.thrust_max_n
+                                                          * vals["flight.thrust_scale"])
+    with pytest.raises(ValueError, match="flight.thrust_scale"):
+        apply_values(sc, {"flight.thrust_scale": 0.0})
+    assert parse_range("flight.thrust_scale", "x0.85:1.15").factor

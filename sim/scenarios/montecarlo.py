@@ -107,7 +107,8 @@ def resolve_ranges(scenario: Scenario, ranges=None) -> tuple[MonteCarloRange, ..
     range on a zero reference is refused (it could only draw 0)."""
     table = {r.key: r for r in (scenario.montecarlo.ranges if scenario.montecarlo else ())}
     for r in ranges or ():
-        table[r.key] = r if isinstance(r, MonteCarloRange) else parse_range(*r)
+        r = r if isinstance(r, MonteCarloRange) else parse_range(*r)
+        table[r.key] = r
     bare = not scenario.sim.load.enabled
     if not table:
         table = {k: parse_range(k, v, "default range") for k, v in MC_DEFAULT_RANGES
