@@ -106,7 +106,8 @@ def test_box_from_the_stated_bounds():
 
 
 @pytest.mark.parametrize("field", ["force_estimate_gain", "force_estimate_rate_1_s", "force_observer_rate_1_s",
-                                   "wind_bound_m_s", "horizontal_force_bound_n", "vehicle_mass_tolerance_frac"])
+                                   "wind_bound_m_s", "horizontal_force_bound_n", "vehicle_mass_tolerance_frac",
+                                   "thrust_curve_tolerance_frac"])
 def test_bad_settings_are_named(field):
     with pytest.raises(ConfigurationError, match=field):
         FlightConfig(**{field: float("nan")})
@@ -185,7 +186,8 @@ def test_vehicle_mass_bound_follows_whether_the_vehicle_was_weighed():
     dm = 0.15 * cfg.system.vehicle_mass_kg
     assert derived_b_max_n(cfg, vehicle_weighed=True, measured=True) == \
         pytest.approx(G_M_S2 * 0.1 * 0.144 + 0.25, abs=1e-12)
-    assert derived_b_max_n(cfg) == pytest.approx(G_M_S2 * (dm + 0.4 * 0.144) + 0.25, abs=1e-12)
+    curve = 0.15 * (cfg.system.vehicle_mass_kg + 0.144) * G_M_S2  # the thrust curve's 15 % at hover
+    assert derived_b_max_n(cfg) == pytest.approx(G_M_S2 * (dm + 0.4 * 0.144) + 0.25 + curve, abs=1e-12)
     stated = dataclasses.replace(cfg, vehicle_mass_uncertainty_kg=0.05)
     assert derived_b_max_n(stated, vehicle_weighed=True) == derived_b_max_n(stated) == \
         pytest.approx(G_M_S2 * (0.05 + 0.4 * 0.144) + 0.25, abs=1e-12)

@@ -51,9 +51,10 @@ FLIGHT_MODEL_JERK_PSD = 0.0003
 #: for :data:`TRACKING_ERROR_PERSIST_S` is a bounds violation, and the flight is not completed
 #: (``FlightComputer.bounds_violation``).
 MAX_TRACKING_ERROR_M = 0.1
-#: How far the vehicle's true mass may be from the configured one when it was not weighed by
-#: the take-off's hover-thrust check (a hanging start) [fraction of M]: the estimator's bound
-#: covers it (FlightConfig.vehicle_mass_tolerance_frac).
+#: How far the vehicle's true mass and its thrust curve may be from the configured ones when it
+#: was not weighed by the take-off's hover-thrust check (a hanging start) [fraction of M, of the
+#: hover thrust]: the estimator's bound covers them (FlightConfig.vehicle_mass_tolerance_frac,
+#: thrust_curve_tolerance_frac).
 VEHICLE_MASS_TOLERANCE_FRAC = 0.15
 TRACKING_ERROR_PERSIST_S = 1.0
 
@@ -142,8 +143,10 @@ class FlightConfig:
     configured). ``dM = vehicle_mass_uncertainty_kg``; None (default): 0 once the take-off's
     hover-thrust check has weighed the vehicle (its thrust ratio k carries the vehicle's mass
     error, and the thrust model flown is scaled by it), else ``vehicle_mass_tolerance_frac``
-    (0.15) of the configured M: a hanging start cannot weigh the vehicle apart from its load,
-    and a vehicle 15 % heavier than configured makes b_hat carry 2.1 N. ``load_mass_uncertainty_frac`` is what remains unknown of the load mass; None
+    (0.15) of the configured M, plus ``thrust_curve_tolerance_frac`` (0.15) of the hover
+    thrust for the thrust curve's error: a hanging start cannot weigh the vehicle apart from
+    its load, and a vehicle 15 % heavier than configured makes b_hat carry 2.1 N, a thrust
+    curve 15 % off another 2.3 N. ``load_mass_uncertainty_frac`` is what remains unknown of the load mass; None
     (default): the identification's accuracy
     (:data:`app.core.identification.MASS_ID_ACCURACY_FRAC`, 0.1) when the mass was measured
     (floor start), else ``load_mass_tolerance_frac`` (0.4): a mass flown unmeasured (hanging
@@ -217,6 +220,7 @@ class FlightConfig:
     load_mass_uncertainty_frac: float | None = None
     vehicle_mass_uncertainty_kg: float | None = None
     vehicle_mass_tolerance_frac: float = VEHICLE_MASS_TOLERANCE_FRAC
+    thrust_curve_tolerance_frac: float = VEHICLE_MASS_TOLERANCE_FRAC
     thrust_disturbance_bound_n: float | None = None
     saturation_persist_s: float = 2.0
     law_scale_fit: bool = True
@@ -255,7 +259,7 @@ class FlightConfig:
         check_number("FlightConfig.force_observer_rate_1_s", self.force_observer_rate_1_s, lo=0.0)
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
-                  "vehicle_mass_tolerance_frac", "force_estimate_gain", "force_estimate_rate_1_s", "wind_bound_m_s",
+                  "vehicle_mass_tolerance_frac", "thrust_curve_tolerance_frac", "force_estimate_gain", "force_estimate_rate_1_s", "wind_bound_m_s",
                   "horizontal_force_bound_n"):
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0, lo_open=False)
         for k in ("cable_tolerance_frac", "load_mass_tolerance_frac", "saturation_persist_s"):
@@ -276,19 +280,24 @@ def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None, mea
     ``g (dM + frac m) + b_dist``, m the load mass flown (default: the configured one),
     ``measured``: m was identified from the thrust (it picks the default ``frac``);
     ``vehicle_weighed``: the take-off's hover-thrust check measured the vehicle's thrust ratio
-    k, which carries its mass error (it picks the default ``dM``: 0, else
-    ``vehicle_mass_tolerance_frac M``)."""
+    k, which carries its mass and thrust-curve errors (it picks the default ``dM``: 0, else
+    ``vehicle_mass_tolerance_frac M``, and then also adds the thrust curve's error at hover,
+    ``thrust_curve_tolerance_frac (M + m) g``)."""
     s = config.system
     dM = config.vehicle_mass_uncertainty_kg
+    curve_n = 0.0
     if dM is None:
         dM = 0.0 if vehicle_weighed else config.vehicle_mass_tolerance_frac * s.vehicle_mass_kg
+        if not vehicle_weighed:
+            m_flown = s.load_mass_kg if load_mass_kg is None else load_mass_kg
+            curve_n = config.thrust_curve_tolerance_frac * (s.vehicle_mass_kg + m_flown) * s.gravity_m_s2
     m = s.load_mass_kg if load_mass_kg is None else load_mass_kg
     frac = config.load_mass_uncertainty_frac
     if frac is None:
         frac = MASS_ID_ACCURACY_FRAC if measured else config.load_mass_tolerance_frac
     b_dist = config.estimator_params.b_max_n if config.thrust_disturbance_bound_n is None \
         else config.thrust_disturbance_bound_n
-    return s.gravity_m_s2 * (dM + frac * m) + b_dist
+    return s.gravity_m_s2 * (dM + frac * m) + b_dist + curve_n
 
 
 def force_estimator_params(config: FlightConfig) -> ForceEstimatorParams:
