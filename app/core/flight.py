@@ -418,14 +418,9 @@ class FlightComputer(StepFront):
         d_min = self._cable_range_m()[0]
         slack = est.load_ok and math.isfinite(est.cable_dist_m) and est.cable_dist_m < d_min - 0.01 \
             and ef[11] < self.mission.floor_z_m + 0.03
-        rose = hv.max_rise_m >= hv.p.min_height_m
         if slack and hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[2], ef[5], ef[8], airborne) \
                 and hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
             self._fly_scale(hv.k, final=False)  # the climb's transient flown on the running estimate
-        if not rose and hv.max_rise_m >= hv.p.min_height_m:
-            # a vehicle heavier or weaker than its model leaves the floor late (its integral winds
-            # up first): the check's time counts from then, not from the planned climb's end
-            self._hover_deadline_s = max(self._hover_deadline_s, now_s + self.configured.hover_thrust_timeout_s)
         tol = self.configured.hover_thrust_tolerance_frac
         if hv.converged:
             self._hover_decided = True
