@@ -13,19 +13,25 @@ so that, with ``dV/dw = -v_om n x e_w`` and ``e_w . n = 0`` (controller.md Sec. 
 
 (``r . Y`` is the paper's scalar Phi^T dV/dx: a check the tests make). The estimate ``d_hat``
 keeps the horizontal components (x, y) only: the vertical is the paper's b (``r`` is within a
-few degrees of e3 where the law flies, so the two are separately identifiable). The flight
-computer adds ``-d_hat`` to the thrust vector it sends, and the update law
+few degrees of e3 where the law flies, so the two are separately identifiable). The update law
+is composite (a Lyapunov-gradient term and a prediction-error term):
 
-    d_hat_i' = Proj( k_d Y_i, d_hat_i ),   i = x, y,   d_hat(0) = 0
+    d_hat_i' = Proj( k_d Y_i + gamma (f_obs,i - d_hat_i), d_hat_i ),   i = x, y,   d_hat(0) = 0
 
-with the scalar Cai projection per axis (a box of half-width d_max) gives, for a constant
-horizontal force with ``|f_i| <= d_max``,
+with the scalar Cai projection per axis (a box of half-width d_max) and ``f_obs`` the external
+force measured by a third-order observer on the centre of mass of vehicle and load (whose
+dynamics hold no cable tension). For a constant horizontal force with ``|f_i| <= d_max`` and
+a perfect observer,
 
-    d/dt [ V + (b - b_hat)^2/(2 k_b) + |f_xy - d_hat|^2/(2 k_d) ] <= -W.
+    d/dt [ V + (b - b_hat)^2/(2 k_b) + |f_xy - d_hat|^2/(2 k_d) ] <= -W - (gamma/k_d) |f_xy - d_hat|^2
 
-The derivation, the bounds and the assumptions are in docs/disturbances.md. Pure functions,
-no state: the flight computer holds d_hat and decides when it is frozen (while the law's
-thrust or tilt saturates, as b_hat).
+and the observer's error enters as an input that decays (docs/disturbances.md: derivation,
+bounds, assumptions). The estimate is of the force on vehicle and load together, split as
+the modelled drag coefficients are (:meth:`ForceEstimate.law_inputs`): the load's share
+enters the law's reference acceleration, the vehicle's is removed where it acts. The
+functions are pure; :class:`ForceEstimate` holds d_hat and the observer between steps, the
+flight computer decides when d_hat is frozen (the law's thrust or tilt limited, as b_hat).
+Off (``k_d = gamma = 0``) nothing is computed and d_hat stays 0.
 """
 
 from __future__ import annotations
@@ -48,8 +54,9 @@ WIND_BOUND_M_S = 3.0
 class ForceEstimatorParams:
     """Gains and box of the horizontal force estimate.
 
-    k_d: adaptation gain [N^2 per unit of V per s] (0 turns the estimate off: d_hat stays 0);
-    d_max_n: half-width of the box in which each horizontal component of the force is known
+    k_d: adaptation gain of the Lyapunov-gradient term [N^2 per unit of V per s]; gamma_1_s:
+    rate at which d_hat follows the observer's force [1/s] (both 0: the estimate is off, d_hat
+    stays 0); observer_rate_1_s: the observer's triple pole [1/s]; d_max_n: half-width of the box in which each horizontal component of the force is known
     to lie [N]; eps_n: the projection's margin [N] (|d_hat_i| <= d_max_n + eps_n); delta, n:
     the Cai projection's smoothing constant and order (as :class:`app.core.params.EstimatorParams`)."""
 
