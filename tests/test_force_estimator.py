@@ -209,3 +209,11 @@ def test_monte_carlo_draws_the_flight_codes_thrust_curve_not_the_plants():
     with pytest.raises(ValueError, match="flight.thrust_scale"):
         apply_values(sc, {"flight.thrust_scale": 0.0})
     assert parse_range("flight.thrust_scale", "x0.85:1.15").factor
+
+
+def test_a_long_step_does_not_make_the_estimate_oscillate():
+    # a stalled loop (0.1 s between two steps): gamma dt = 5, one Euler step would overshoot
+    p = ForceEstimatorParams(k_d=0.3, gamma_1_s=50.0, d_max_n=0.4)
+    dh = force_estimate_step((0.0, 0.0, 0.0), 0.1, (0.0, 0.0, 0.0), (0.2, -0.1, 0.0), p)
+    assert 0.0 < dh[0] <= 0.2 + 1e-9 and -0.1 - 1e-9 <= dh[1] < 0.0
+    assert dh[0] == pytest.approx(0.2, rel=0.05) and dh[1] == pytest.approx(-0.1, rel=0.05)

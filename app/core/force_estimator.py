@@ -105,6 +105,10 @@ def force_regressor(n, e_w, n_dot_dv: float, M: float, m: float, d: float, v_om:
 
 #: most sub-steps of one axis's update inside the projection's margin (see force_estimate_step)
 MAX_SUBSTEPS = 64
+#: largest gamma dt of one forward Euler step of the estimate (a longer step is sub-stepped)
+MAX_GAMMA_DT = 0.25
+#: longest step of the force observer [s] (a longer one, a stalled loop, is sub-stepped)
+MAX_OBSERVER_DT_S = 0.006
 
 
 def force_estimate_step(d_hat: tuple, dt_s: float, y: tuple, y_f: tuple, p: ForceEstimatorParams) -> tuple:
@@ -125,8 +129,10 @@ def force_estimate_step(d_hat: tuple, dt_s: float, y: tuple, y_f: tuple, p: Forc
         d = d_hat[i]
         mu = a + g * (y_f[i] - d)
         nxt = d + dt_s * cai_projection(mu, d, dm, p.eps_n, p.delta, p.n)
-        if abs(nxt) > dm or abs(d) > dm:
-            n_sub = min(MAX_SUBSTEPS, max(1, math.ceil(abs(dt_s * mu) / (0.05 * p.eps_n))))
+        if abs(nxt) > dm or abs(d) > dm or g * dt_s > MAX_GAMMA_DT:
+            # (a long step, a stalled loop: forward Euler of gamma's term is stable for gamma dt < 2)
+            n_sub = min(MAX_SUBSTEPS, max(1, math.ceil(abs(dt_s * mu) / (0.05 * p.eps_n)),
+                                          math.ceil(g * dt_s / MAX_GAMMA_DT)))
             h = dt_s / n_sub
             for _ in range(n_sub):
                 d = min(lim, max(-lim, d + h * cai_projection(a + g * (y_f[i] - d), d, dm, p.eps_n, p.delta, p.n)))
@@ -208,13 +214,17 @@ class ForceEstimate:
                   thrust_n * (1.0 - 2.0 * (qx * qx + qy * qy)) - c_v * ef[5] - c_l * ef[14] - Mt * system.gravity_m_s2)
             w = p.observer_rate_1_s
             l1, l2, l3 = 3.0 * w, 3.0 * w * w, Mt * w * w * w
-            (c0, v0, f0) = self._x
-            cn, vn, fn = [], [], []
-            for i in range(3):
-                r = c_meas[i] - c0[i]
-                cn.append(c0[i] + dt_s * (v0[i] + l1 * r))
-                vn.append(v0[i] + dt_s * ((fk[i] + f0[i]) / Mt + l2 * r))
-                fn.append(f0[i] + dt_s * l3 * r)
+            (cn, vn, fn) = self._x
+            n_sub = 1 if dt_s <= MAX_OBSERVER_DT_S else min(MAX_SUBSTEPS, math.ceil(dt_s / (0.5 * MAX_OBSERVER_DT_S)))
+            h = dt_s / n_sub
+            for _ in range(n_sub):
+                c0, v0, f0 = cn, vn, fn
+                cn, vn, fn = [], [], []
+                for i in range(3):
+                    r = c_meas[i] - c0[i]
+                    cn.append(c0[i] + h * (v0[i] + l1 * r))
+                    vn.append(v0[i] + h * ((fk[i] + f0[i]) / Mt + l2 * r))
+                    fn.append(f0[i] + h * l3 * r)
             self._x = (tuple(cn), tuple(vn), tuple(fn))
             self.y_f_n = tuple(fn)
         if frozen:
