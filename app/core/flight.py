@@ -131,6 +131,10 @@ def _norm3(v) -> float:
 
 
 _ZERO3 = (0.0, 0.0, 0.0)
+#: phases in which the force estimate d_hat is held (still removed, not updated): the hand-over
+#: blend, and the set-down, where the load nears and meets the floor (the floor's force is not
+#: the wind's; on the real-time bench, updated there, it ended two lift-off flights in HOLD)
+_FORCE_HELD = frozenset((Ph.HANDOVER, Ph.SETDOWN))
 #: the phases commanded idle on the ground (zero thrust unless airborne)
 _GROUND_PHASES = frozenset({Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED})
 
@@ -913,7 +917,7 @@ class FlightComputer(StepFront):
                     if self.force_hat.enabled:
                         lf = self.last_force_n
                         self.force_hat.step(dt, fo.control, self.slung.system, self.slung.gains.v_om,
-                                            fo.thrust_limited or fo.tilt_limited or ph == Ph.HANDOVER, ef, q,
+                                            fo.thrust_limited or fo.tilt_limited or ph in _FORCE_HELD, ef, q,
                                             (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
                                             c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
