@@ -915,9 +915,14 @@ class FlightComputer(StepFront):
                                                           ad[15] - added[1] + self.load_force_int_n[1],
                                                           ad[16] - added[2] + self.load_force_int_n[2]))
                     if self.force_hat.enabled:
+                        # the observer flies on the mocap attitude, of the positions' time base: the
+                        # autopilot's (the attitude layer's, when it gives one) arrives late over the
+                        # link, and a late thrust direction reads the command's own change as a
+                        # force (a loop: on the real-time bench b_hat saturated in the set-down)
                         lf = self.last_force_n
                         self.force_hat.step(dt, fo.control, self.slung.system, self.slung.gains.v_om,
-                                            fo.thrust_limited or fo.tilt_limited or ph in _FORCE_HELD, ef, q,
+                                            fo.thrust_limited or fo.tilt_limited or ph in _FORCE_HELD, ef,
+                                            est.vehicle_quat_wxyz,
                                             (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
                                             c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
