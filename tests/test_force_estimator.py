@@ -13,7 +13,8 @@ import pytest
 from app.core.controller import SlungLoadController
 from app.core.errors import ConfigurationError
 from app.core.estimator import cai_projection
-from app.core.flight_config import FLIGHT_GAINS, FlightConfig, derived_b_max_n, force_estimator_params
+from app.core.flight_config import (FLIGHT_GAINS, FORCE_ESTIMATE_GAINS, FlightConfig, derived_b_max_n,
+                                    force_estimator_params)
 from app.core.force_estimator import (ForceEstimatorParams, derived_d_max_n, force_estimate_step, force_regressor,
                                       n_dot_dv_from_phi)
 from app.core.params import G_M_S2, SystemParams
@@ -122,7 +123,7 @@ def _steady_wind_hold(force_on: bool):
         cfg = dataclasses.replace(cfg, force_estimate_gain=0.0, force_estimate_rate_1_s=0.0,
                                   load_force_integral_n_m_s=0.0)
     else:
-        cfg = dataclasses.replace(cfg, load_force_integral_n_m_s=0.0)  # the estimate alone
+        cfg = dataclasses.replace(cfg, load_force_integral_n_m_s=0.0, **FORCE_ESTIMATE_GAINS)  # the estimate alone
     res = run_scenario(sc, flight_config=cfg, keep_commands=True, record=True)
     return sc, res
 
@@ -153,7 +154,8 @@ def test_estimate_converges_to_a_constant_horizontal_force_in_closed_loop():
 
 def test_gust_is_three_times_better_than_the_shaped_baseline():
     sc = load_scenario("gust")
-    slung = run_scenario(sc, "slung").summary
+    slung = run_scenario(sc, "slung", flight_config=dataclasses.replace(flight_config_for(sc),
+                                                                        **FORCE_ESTIMATE_GAINS)).summary
     shaped = run_scenario(sc, "shaped").summary
     assert slung["completed"] and shaped["completed"]
     assert slung["rms_err_m"] * 3.0 <= shaped["rms_err_m"], (slung["rms_err_m"], shaped["rms_err_m"])
@@ -172,7 +174,8 @@ def _scaled_vehicle(name, **factors):
 @pytest.mark.parametrize("mass", [1.15, 0.9])
 def test_heavier_and_lighter_vehicles_complete(name, mass):
     sc = _scaled_vehicle(name, vehicle__mass_kg=mass)
-    s = run_scenario(sc, duration_s=40.0 if name == "paper-circle" else None).summary
+    cfg = dataclasses.replace(flight_config_for(sc), **FORCE_ESTIMATE_GAINS)
+    s = run_scenario(sc, duration_s=40.0 if name == "paper-circle" else None, flight_config=cfg).summary
     if name == "paper-circle":  # 40 s of the 60 s circle: the flight is not over, but nothing failed
         assert s["failsafe"] is None and s["bounds_violation"] is None, s["failsafe"]
         assert s["max_err_m"] < 0.1

@@ -56,6 +56,9 @@ MAX_TRACKING_ERROR_M = 0.1
 #: hover thrust]: the estimator's bound covers them (FlightConfig.vehicle_mass_tolerance_frac,
 #: thrust_curve_tolerance_frac).
 VEHICLE_MASS_TOLERANCE_FRAC = 0.15
+#: The horizontal force estimate's gains as measured (docs/disturbances.md): off by default
+#: until its real-time behaviour is established (FlightConfig(**FORCE_ESTIMATE_GAINS) flies it)
+FORCE_ESTIMATE_GAINS = {"force_estimate_gain": 0.3, "force_estimate_rate_1_s": 50.0}
 TRACKING_ERROR_PERSIST_S = 1.0
 
 
@@ -156,9 +159,10 @@ class FlightConfig:
     ``saturation_persist_s`` (2 s) it is a failed check (HOLD, then land).
 
     Horizontal force estimate (beyond the paper, :mod:`app.core.force_estimator`,
-    docs/disturbances.md): ``force_estimate_gain`` (k_d, the Lyapunov-gradient term, 0.3),
-    ``force_estimate_rate_1_s`` (gamma, the rate at which d_hat follows the force observer,
-    50 1/s; both 0 turn the estimate off and the flight is the one without it),
+    docs/disturbances.md), off by default (both gains 0: the flight is the one without it; the
+    values measured: :data:`FORCE_ESTIMATE_GAINS`): ``force_estimate_gain`` (k_d, the
+    Lyapunov-gradient term, 0.3), ``force_estimate_rate_1_s`` (gamma, the rate at which d_hat
+    follows the force observer, 50 1/s),
     ``force_observer_rate_1_s`` (the observer's triple pole, 12 1/s: faster follows gusts
     closer, and passes more mocap position noise), and the box ``d_max = c_V
     wind_bound_m_s + horizontal_force_bound_n`` (3 m/s, 0.1 N) per horizontal axis.
@@ -209,8 +213,8 @@ class FlightConfig:
     load_integral_max_m: float = 1.0
     load_force_integral_n_m_s: float = 1.5
     load_force_integral_max_n: float = 1.0
-    force_estimate_gain: float = 0.3
-    force_estimate_rate_1_s: float = 50.0
+    force_estimate_gain: float = 0.0
+    force_estimate_rate_1_s: float = 0.0
     force_observer_rate_1_s: float = 12.0
     wind_bound_m_s: float = WIND_BOUND_M_S
     horizontal_force_bound_n: float = 0.1
