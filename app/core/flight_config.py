@@ -160,7 +160,8 @@ class FlightConfig:
 
     Horizontal force estimate (beyond the paper, :mod:`app.core.force_estimator`,
     docs/disturbances.md), off by default (both gains 0: the flight is the one without it; the
-    values measured: :data:`FORCE_ESTIMATE_GAINS`): ``force_estimate_gain`` (k_d, the
+    values measured, :data:`FORCE_ESTIMATE_GAINS`, bias b_hat on paper-circle past its 10 %
+    target on the mocap attitude the observer needs in real time): ``force_estimate_gain`` (k_d, the
     Lyapunov-gradient term, 0.3), ``force_estimate_rate_1_s`` (gamma, the rate at which d_hat
     follows the force observer, 50 1/s),
     ``force_observer_rate_1_s`` (the observer's triple pole, 12 1/s: faster follows gusts
