@@ -141,7 +141,7 @@ MC_MAX_SWING_DEG = 10.0
 #: (``load.mass_kg`` ...): the mean wind's horizontal speed (its heading is drawn uniformly)
 #: and the initial swing of a hanging start.
 MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg", "rate_loop.gain_scale", "rotors.tau_scale",
-                   "rotors.thrust_curve_scale", "mocap.load_occlusion_s"}
+                   "rotors.thrust_curve_scale", "mocap.load_occlusion_s", "flight.thrust_scale"}
 #: The campaign over vehicles (``slung montecarlo --vehicles``): how labs' vehicles and set-ups
 #: differ from the one the flight code is configured for. Rate-loop gains (P, I, D, FF of every
 #: axis) x0.5-1.5 (another airframe's tune), motor time constants x0.5-2.5, mocap latency

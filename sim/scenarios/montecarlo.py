@@ -18,13 +18,15 @@ as ``reference + U(LO, HI)``, ``"=LO:HI"`` as ``U(LO, HI)`` itself. The *referen
 ``vehicle.linear_drag_n_s_m`` and ``load.linear_drag_n_s_m`` are relative to ``[flight]``;
 ``disturbance.thrust_bias_n`` / ``drift_n_per_s``, ``wind.speed_m_s`` (horizontal mean wind,
 heading uniform), ``wind.gust_sigma_m_s`` and ``scenario.initial_swing_deg`` to 0 (the flight
-code assumes none); any other plant scalar (``mocap.latency_s`` ...) to the scenario's plant
-value. Group factors on the plant's own values (reference 1): ``rate_loop.gain_scale`` (P, I, D
-and FF of every rate-loop axis), ``rotors.tau_scale`` (both motor time constants) and
-``rotors.thrust_curve_scale`` (the motors make that many times the configured curve's thrust);
-``mocap.load_occlusion_s`` adds one occlusion of the load of that length, starting at a time
-drawn over the mission's tracking (``mocap.load_occlusion_start_s`` in the drawn values). The
-campaign over vehicles (:mod:`sim.scenarios.vehicle_campaign`) draws these. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
+code assumes none); ``flight.thrust_scale`` (the flight code's thrust curve drawn wrong: a
+factor on the curve it is told, the plant unchanged) to ``[flight]``'s; any other plant scalar
+(``mocap.latency_s`` ...) to the scenario's plant value. Group factors on the plant's own values
+(reference 1): ``rate_loop.gain_scale`` (P, I, D and FF of every rate-loop axis),
+``rotors.tau_scale`` (both motor time constants) and ``rotors.thrust_curve_scale`` (the motors
+make that many times the configured curve's thrust); ``mocap.load_occlusion_s`` adds one
+occlusion of the load of that length, starting at a time drawn over the mission's tracking
+(``mocap.load_occlusion_start_s`` in the drawn values). The campaign over vehicles
+(:mod:`sim.scenarios.vehicle_campaign`) draws these. Without ranges a campaign draws :data:`sim.scenarios.loader.MC_DEFAULT_RANGES` (mass +-30 %,
 cable +-20 %, b in [0, 0.25] N). Quantities not drawn keep the scenario's plant values.
 
 Run ``i`` draws from ``numpy.random.default_rng(seed + i)``, the ranges in key order, so a run
@@ -81,6 +83,11 @@ FLIGHT_REFERENCE = {
     "vehicle.linear_drag_n_s_m": "vehicle_drag_n_s_m",
     "load.linear_drag_n_s_m": "load_drag_n_s_m",
 }
+#: the flight code's own beliefs drawn wrong on purpose (applied to ``[flight]``, not the plant):
+#: ``flight.thrust_scale``, a factor on the thrust curve it flies (a thrust stand's calibration
+#: off by that much; the rotors' curve, ``rotors.thrust_max_n``, is what an identified model
+#: measures, so drawing it changes the flight code's model with the plant's)
+FLIGHT_SELF = {"flight.thrust_scale"}
 #: quantities the flight code assumes to be zero (it estimates b, it does not know the wind)
 ZERO_REFERENCE = {"disturbance.thrust_bias_n", "disturbance.drift_n_per_s", "wind.speed_m_s", "wind.gust_sigma_m_s",
                   "scenario.initial_swing_deg", "mocap.load_occlusion_s"}
@@ -107,6 +114,9 @@ def reference_value(scenario: Scenario, key: str) -> tuple[float, str]:
         return 1.0, f"the plant's {sec} {'/'.join(names)}"
     if key == "rotors.thrust_curve_scale":
         return 1.0, "the configured thrust curve"
+    if key in FLIGHT_SELF:
+        f = key.split(".", 1)[1]
+        return float(getattr(scenario.flight, f)), key
     sec, name = key.split(".", 1)
     return float(getattr(getattr(scenario.sim, sec), name)), f"plant {key}"
 
@@ -117,7 +127,8 @@ def resolve_ranges(scenario: Scenario, ranges=None) -> tuple[MonteCarloRange, ..
     range on a zero reference is refused (it could only draw 0)."""
     table = {r.key: r for r in (scenario.montecarlo.ranges if scenario.montecarlo else ())}
     for r in ranges or ():
-        table[r.key] = r if isinstance(r, MonteCarloRange) else parse_range(*r)
+        r = r if isinstance(r, MonteCarloRange) else parse_range(*r)
+        table[r.key] = r
     bare = not scenario.sim.load.enabled
     if not table:
         table = {k: parse_range(k, v, "default range") for k, v in MC_DEFAULT_RANGES
@@ -159,8 +170,8 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occ
     from sim.physics.params import Occlusion, check_liftable
 
     sp = scenario.sim
-    flight = scenario.flight
     secs: dict[str, dict] = {}
+    flight: dict[str, float] = {}
     swing = scenario.initial_swing_deg
     for key, v in values.items():
         sec, name = key.split(".", 1)
@@ -174,11 +185,15 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occ
         elif key == "rotors.thrust_curve_scale":
             # the motors make v times the thrust of the curve the flight code is configured with
             secs.setdefault("rotors", {})["thrust_max_n"] = sp.rotors.thrust_max_n * v
-            flight = dataclasses.replace(flight, thrust_scale=flight.thrust_scale / v)
+            flight["thrust_scale"] = flight.get("thrust_scale", scenario.flight.thrust_scale) / v
         elif key == "mocap.load_occlusion_s":
             if v > 0.0:
                 secs.setdefault("mocap", {})["occlusions"] = sp.mocap.occlusions + (
                     Occlusion("load", occlusion_start_s, occlusion_start_s + v),)
+        elif key in FLIGHT_SELF:
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{key} must be > 0, got {v:g}")
+            flight[name] = v
         elif key == "wind.speed_m_s":
             secs.setdefault("wind", {})["mean_m_s"] = (v * math.cos(heading_rad), v * math.sin(heading_rad),
                                                        sp.wind.mean_m_s[2])
@@ -191,7 +206,8 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occ
     except (TypeError, ValueError) as e:
         raise ValueError(str(e)) from None
     check_liftable(sim)
-    return dataclasses.replace(scenario, sim=sim, flight=flight, initial_swing_deg=swing)
+    fl = dataclasses.replace(scenario.flight, **flight) if flight else scenario.flight
+    return dataclasses.replace(scenario, sim=sim, flight=fl, initial_swing_deg=swing)
 
 
 def draw(scenario: Scenario, rng: np.random.Generator, ranges=None) -> tuple[Scenario, dict]:
