@@ -139,6 +139,7 @@ def test_stock_px4_is_refused_with_each_parameter_named_and_set_on_request(hop_b
     assert p["EKF2_EV_CTRL"] == 15 and p["EKF2_MAG_TYPE"] == 5 and p["SYS_HAS_GPS"] == 0, p
 
 
+@pytest.mark.extended  # the campaign's second_app; flights in a row also in tests/test_preflight_e2e.py
 def test_three_flights_in_a_row_and_a_second_app_never_commands_the_vehicle_in_flight(hop_bench):
     """Three flights in a row with no operator action between them. During the first, a second
     `slung fly` with the same MAVLink address is refused (the port is taken), and one on the
