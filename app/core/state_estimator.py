@@ -400,7 +400,17 @@ def _predict(x, P, dt: float, u, q: float) -> tuple:
     ux, uy, uz = (0.0, 0.0, 0.0) if u is None else u
     rows = tuple((r[0] + dt * r[1] + h * r[2] + h * ui, r[1] + dt * r[2] + dt * ui, r[2])
                  for r, ui in zip(x, (ux, uy, uz)))
-    p00, p01, p02, p11, p12, p22 = P
+    return rows, covariance_predict_kernel(dt, *P, q)
+
+
+@register_jitable
+def covariance_predict_kernel(dt, p00, p01, p02, p11, p12, p22, qq):
+    """P <- F P F^T + Q of one axis over ``dt`` [s] with F = [[1, dt, dt^2/2], [0, 1, dt],
+    [0, 0, 1]] and the discretised white-jerk noise of density ``qq`` [m^2/s^5]
+    Q = qq [[dt^5/20, dt^4/8, dt^3/6], [., dt^3/3, dt^2/2], [., ., dt]] (Bar-Shalom,
+    'Estimation with applications to tracking and navigation', Sec. 6.2.3); the upper
+    triangle (p00, p01, p02, p11, p12, p22) in and out."""
+    h = 0.5 * dt * dt
     r00 = p00 + dt * p01 + h * p02
     r01 = p01 + dt * p11 + h * p12
     r02 = p02 + dt * p12 + h * p22
@@ -409,8 +419,8 @@ def _predict(x, P, dt: float, u, q: float) -> tuple:
     d2 = dt * dt
     d3 = d2 * dt
     d4 = d3 * dt
-    return rows, (r00 + dt * r01 + h * r02 + q * (d4 * dt / 20.0), r01 + dt * r02 + q * (d4 / 8.0),
-                  r02 + q * (d3 / 6.0), r11 + dt * r12 + q * (d3 / 3.0), r12 + q * (d2 / 2.0), p22 + q * dt)
+    return (r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0), r01 + dt * r02 + qq * (d4 / 8.0),
+            r02 + qq * (d3 / 6.0), r11 + dt * r12 + qq * (d3 / 3.0), r12 + qq * (d2 / 2.0), p22 + qq * dt)
 
 
 @register_jitable
@@ -436,20 +446,7 @@ def filter_update_kernel(dt, a0, a1, a2, b0, b1, b2, c0, c1, c2, p00, p01, p02, 
         w0 += dt * uy
         zz0 += h * uz
         u0 += dt * uz
-    r00 = p00 + dt * p01 + h * p02
-    r01 = p01 + dt * p11 + h * p12
-    r02 = p02 + dt * p12 + h * p22
-    r11 = p11 + dt * p12
-    r12 = p12 + dt * p22
-    d2 = dt * dt
-    d3 = d2 * dt
-    d4 = d3 * dt
-    n00 = r00 + dt * r01 + h * r02 + qq * (d4 * dt / 20.0)
-    n01 = r01 + dt * r02 + qq * (d4 / 8.0)
-    n02 = r02 + qq * (d3 / 6.0)
-    n11 = r11 + dt * r12 + qq * (d3 / 3.0)
-    n12 = r12 + qq * (d2 / 2.0)
-    n22 = p22 + qq * dt
+    n00, n01, n02, n11, n12, n22 = covariance_predict_kernel(dt, p00, p01, p02, p11, p12, p22, qq)
     s = n00 + r
     i0 = z0 - x0
     i1 = z1 - y0
