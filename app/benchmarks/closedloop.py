@@ -27,6 +27,7 @@ import math
 import os
 import time
 
+from app.benchmarks.tick import loadavg
 from app.plumbing.jsonsafe import write_json
 from app.plumbing.options import UsageError, check_option
 
@@ -57,14 +58,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _verdict(value: float, target: float) -> str:
     return "ok" if value >= target else "BELOW TARGET"
-
-
-def _loadavg() -> str:
-    try:
-        with open("/proc/loadavg") as f:
-            return " ".join(f.read().split()[:3])
-    except OSError:
-        return ""
 
 
 def _timed_run(scenario, seed: int, duration_s: float | None) -> dict:
@@ -131,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
                 "realtime_factor_wall": pooled_wall, "realtime_factor_cpu": pooled_cpu,
                 "ok": pooled_cpu >= TARGET_REALTIME_FACTOR and all(s["ok"] for s in fig["scenarios"].values()),
                 "campaign_runs": CAMPAIGN_RUNS, "campaign_run_s": CAMPAIGN_RUN_S,
-                "campaign_minutes_at_cpu_factor": campaign_min, "loadavg": _loadavg()})
+                "campaign_minutes_at_cpu_factor": campaign_min, "loadavg": loadavg()})
     print(f"  pooled         {tot_sim:7.2f} s simulated in {tot_wall:6.3f} s wall, {tot_cpu:6.3f} s CPU -> "
           f"{pooled_wall:6.1f}x wall, {pooled_cpu:6.1f}x CPU  (target >= {TARGET_REALTIME_FACTOR:g}x  "
           f"{_verdict(pooled_cpu, TARGET_REALTIME_FACTOR)})")

@@ -180,7 +180,7 @@ def load_ticks(path):
 
 # ---- the benchmark ---------------------------------------------------------------------------
 
-def _loadavg() -> str:
+def loadavg() -> str:
     """The 1, 5 and 15 minute load averages (empty where /proc/loadavg does not exist)."""
     try:
         with open("/proc/loadavg") as f:
@@ -252,11 +252,11 @@ def run(args) -> int:
                     "best_of_repeats_p99_us": best_p99, "steps": int(us.size), "repeat": args.repeat,
                     "gc_collections": {"gen0": gc_counts[0], "gen1": gc_counts[1], "gen2": gc_counts[2]},
                     "gc": "collector on, start-up objects frozen (as the app flies)",
-                    "loadavg": _loadavg()})
+                    "loadavg": loadavg()})
     print(f"FlightComputer.step: median_us {pc['p50']:.1f}  p99_us {pc['p99']:.1f}  over {us.size} steps "
           f"(thread CPU time: median {cc['p50']:.1f} us, p99 {cc['p99']:.1f} us; each step's best of "
           f"{args.repeat}: p99 {best_p99:.1f} us)")
     print(f"collector on with the start-up objects frozen, as the app flies: {gc_counts[0]} / {gc_counts[1]} / "
-          f"{gc_counts[2]} collections of generation 0 / 1 / 2 during the timed steps; load average {_loadavg()}")
+          f"{gc_counts[2]} collections of generation 0 / 1 / 2 during the timed steps; load average {loadavg()}")
     write_json(args.json, results)
     return 0
