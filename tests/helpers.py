@@ -5,6 +5,14 @@ from __future__ import annotations
 
 import psutil
 
+#: The smallest mission the README allows: a hold, every other table left to its defaults.
+SMALLEST_MISSION = """
+[mission.reference]
+kind = "hold"
+position_m = [0.0, 0.0, 1.0]
+duration_s = 5.0
+"""
+
 
 def alive(pids) -> list[int]:
     """The processes of ``pids`` still running (a zombie counts as gone)."""

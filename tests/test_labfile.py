@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from helpers import SMALLEST_MISSION
 
 from app.plumbing.labfile import find_lab, merge_under, read_lab, source_of
 from app.plumbing.net import free_local_port
@@ -30,12 +31,7 @@ max_m = [2.0, 2.0, 2.5]
 [logs]
 dir = "LOGS"
 """
-MISSION = """
-[mission.reference]
-kind = "hold"
-position_m = [0.0, 0.0, 1.0]
-duration_s = 5.0
-"""
+MISSION = SMALLEST_MISSION
 
 
 def test_the_lab_file_stands_for_the_flight_codes_belief_and_the_mission_wins(tmp_path):
