@@ -305,7 +305,7 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
         raise BadInput(f"{label}: {e}") from None
     from sim.scenarios.loader import flight_refusals_of_plant_tables
 
-    wrong = flight_refusals_of_plant_tables(data, label)
+    wrong = flight_refusals_of_plant_tables(scenario, label)
     if wrong:
         raise BadInput("; ".join(wrong))
     # the mission file's [link] addresses, unless a flag gave one

@@ -174,7 +174,7 @@ def _run_one(sc, args) -> int:
     if sc.source:
         from sim.scenarios.loader import plant_belief_differences
 
-        for d in plant_belief_differences(sc.source):
+        for d in plant_belief_differences(sc):
             src = lambda v: "written" if v else "the default"  # noqa: E731 - one line's wording
             print(f"  the plant differs from the belief: {d['plant']} {d['plant_value']:g} {d['unit']} "
                   f"({src(d['plant_set'])}), the flight code flies {d['belief']} {d['belief_value']:g} {d['unit']} "

@@ -257,10 +257,11 @@ PLANT_BELIEF_PAIRS = (("vehicle", "mass_kg", "vehicle_mass_kg", "kg"), ("load", 
                       ("load", "linear_drag_n_s_m", "load_drag_n_s_m", "N s/m"))
 
 
-def plant_belief_differences(data: dict) -> list[dict]:
-    """Where a scenario table's simulated plant and the flight code's belief (``[flight]``) of
-    the same quantity differ: each ``{plant, belief, plant_value, belief_value, unit,
-    plant_set, belief_set}`` (``*_set``: written in the file, else the default)."""
+def plant_belief_differences(data: "dict | Scenario") -> list[dict]:
+    """Where a scenario's simulated plant and the flight code's belief (``[flight]``) of the
+    same quantity differ: each ``{plant, belief, plant_value, belief_value, unit, plant_set,
+    belief_set}`` (``*_set``: written in the file, else the default). ``data``: a loaded
+    :class:`Scenario` (its ``source`` tells what was written) or the tables, parsed here."""
     sc = scenario_from_dict(data) if not isinstance(data, Scenario) else data
     raw = data if isinstance(data, dict) else sc.source
     out = []
@@ -275,7 +276,7 @@ def plant_belief_differences(data: dict) -> list[dict]:
     return out
 
 
-def flight_refusals_of_plant_tables(data: dict, label: str) -> list[str]:
+def flight_refusals_of_plant_tables(data: "dict | Scenario", label: str) -> list[str]:
     """For a file flown (``slung fly``) or checked for flight (``slung check``): a plant value
     written in the file while the flight code would fly a *default* belief of the same
     quantity: the value was surely meant for the flight. One line each, saying what to set."""

@@ -209,7 +209,7 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
     from sim.scenarios.loader import flight_refusals_of_plant_tables
 
     if scenario.source:  # a plant value written where the flight code would fly a default belief
-        problems = list(flight_refusals_of_plant_tables(scenario.source, label or scenario.name)) + list(problems)
+        problems = list(flight_refusals_of_plant_tables(scenario, label or scenario.name)) + list(problems)
     fit = pre[1]
     peaks = reference_peaks(scenario, config)
     t_plan = plan_time_s(scenario, config)
