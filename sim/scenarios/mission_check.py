@@ -311,30 +311,19 @@ def check_mission_file(path: str | Path, controller: str = "slung", lab=None) ->
     :class:`app.plumbing.labfile.Lab`, when given). Raises ValueError for a file that cannot be
     read, and :class:`MissionFieldErrors` (one line per bad field, each naming the file, the
     field, its value and the reason) for bad fields."""
-    from app.plumbing.labfile import merge_under, source_of
+    from app.plumbing.labfile import Lab, merge_under, source_of
     from sim.scenarios.loader import read_toml, scenario_from_dict, scenario_path
     from sim.scenarios.runner import flight_config_for
 
+    lb = lab if lab is not None else Lab()
+    p = scenario_path(path)  # a missing file, a folder: one line naming it
+    own = read_toml(p)  # ... not text, not TOML: its error names the file
     try:
-        if lab is not None and lab.path is not None:
-            p0 = scenario_path(path)
-            own = read_toml(p0)
-            try:
-                sc = scenario_from_dict(merge_under(lab, own), name=p0.stem)
-            except ValueError as e:
-                raise ValueError(f"{p0.name}: {e}") from None
-        else:
-            sc = load_scenario(path)
+        sc = scenario_from_dict(merge_under(lb, own), name=p.stem)
     except ValueError as first:
-        p = scenario_path(path)  # the same errors as load_scenario's (a missing file, a folder)
-        data = read_toml(p)  # ... not text, not TOML: its error names the file
-        errs = field_errors(data) or [str(first).split(": ", 1)[-1]]
+        errs = field_errors(own) or [str(first)]
         raise MissionFieldErrors([f"{p.name}: {e}" for e in errs]) from None
     mc = check_mission(sc, flight_config_for(sc, controller), Path(path).name)
-    own = read_toml(scenario_path(path))
-    from app.plumbing.labfile import Lab
-
-    lb = lab if lab is not None else Lab()
     figs = [("vehicle mass", "flight.vehicle_mass_kg")]
     if sc.sim.load.enabled:
         figs += [("load mass", "flight.load_mass_kg"), ("cable", "flight.cable_length_m")]
