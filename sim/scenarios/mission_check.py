@@ -32,7 +32,7 @@ from app.core.bare_flight import bare_system
 from app.core.flight import preflight_report
 from app.core.mission import rest_to_rest
 from app.core.reference_grid import peaks
-from sim.scenarios.loader import Scenario, load_scenario
+from sim.scenarios.loader import Scenario
 
 #: sampling step of the reference peaks [s]
 PEAK_DT_S = 0.02
