@@ -79,7 +79,9 @@ def test_on_the_qtm_servers_loop_every_frame_is_sent_in_order_never_early_with_f
     after each send when the next frame is already captured, so the physics thread wakes the
     loop only for the others: 6.5 ms latency, 5 ms frames and 4 ms ticks give a frame captured
     in time for 1.5 ms of each 4 ms tick, about 40 % of the frames need the physics' wake-up
-    (on the pump's own thread every frame took three)."""
+    (on the pump's own thread every frame took three). On a loaded machine the physics ticks run
+    late and more frames find the queue empty (61 % seen in CI beside the parallel suite), so the
+    bound is that fewer than 85 % need a wake-up: a regression to one per frame still fails."""
     import asyncio
     import time
 
@@ -119,7 +121,7 @@ def test_on_the_qtm_servers_loop_every_frame_is_sent_in_order_never_early_with_f
         for t_sent, f in sent:
             avail = pump.wall_time_of(f.capture_time_us * 1e-6 + lat)
             assert t_sent >= avail - 1e-6, (t_sent, avail)
-        assert 1 <= pump.pokes <= 0.6 * len(sent), pump.pokes
+        assert 1 <= pump.pokes <= 0.85 * len(sent), (pump.pokes, len(sent))
         assert [r[0] for r in pump.times] == n
     finally:
         server.stop_thread()
