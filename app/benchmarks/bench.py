@@ -48,7 +48,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.rtsched import rt_throttle, thread_policy
 
 TARGETS = {"mocap_to_setpoint_p99_ms": 3.0, "period_jitter_p99_ms": 1.0, "overruns": 0, "deadline_miss_pct": 0.1}
@@ -222,6 +223,7 @@ def jitter_p99_ms(sent_ns, rate_hz: float) -> float:
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     from app.flightlog import read_log
     from sim.bench.rig import REPO, Bench, BenchError
     from sim.scenarios.loader import load_scenario
@@ -334,5 +336,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"  scheduling: rt priority {args.rt_priority or 'off'}; sim {sch['sim']}; bridge {sch['bridge']}; "
           f"app {sch['app']}; kernel throttle {sch['kernel_rt_throttle']}; mocap pump {sch['mocap_pump']}")
     print(f"  flight log {fig['flight_log']}")
-    write_json(args.json, fig)
+    write_measurement(args.json, fig, "benchmark bench", started)
     return 0

@@ -18,7 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.options import UsageError
 
 
@@ -42,6 +43,7 @@ def waypoint_mission(n: int) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     from sim.scenarios.mission_check import check_mission_file
 
     if args.repeat < 1:
@@ -63,6 +65,7 @@ def run(args: argparse.Namespace) -> int:
     med = statistics.median(walls)
     print(f"slung check {label} ({args.controller}): median {med:.3f} s over {len(walls)} run(s), "
           f"flight plan about {mc.plan_time_s:.0f} s; verdict {'OK' if mc.ok else f'REFUSED ({len(mc.problems)} problems)'}")
-    write_json(args.json, {"mission": str(label), "controller": args.controller, "wall_s": walls, "median_s": med,
-                           "ok": mc.ok, "problems": mc.problems, "plan_time_s": mc.plan_time_s})
+    write_measurement(args.json, {"mission": str(label), "controller": args.controller, "wall_s": walls,
+                                  "median_s": med, "ok": mc.ok, "problems": mc.problems,
+                                  "plan_time_s": mc.plan_time_s}, "benchmark check", started)
     return 0

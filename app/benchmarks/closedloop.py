@@ -28,7 +28,8 @@ import os
 import time
 
 from app.benchmarks.tick import loadavg
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.options import UsageError, check_option
 
 DEFAULT_SCENARIOS = ("hover", "bench", "liftoff", "paper-circle")
@@ -71,6 +72,7 @@ def _timed_run(scenario, seed: int, duration_s: float | None) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     from sim.scenarios.loader import builtin_names, load_scenario
     from sim.scenarios.runner import run_scenario
 
@@ -130,5 +132,5 @@ def run(args: argparse.Namespace) -> int:
           f"{_verdict(pooled_cpu, TARGET_REALTIME_FACTOR)})")
     print(f"  {CAMPAIGN_RUNS} runs of {CAMPAIGN_RUN_S:g} s on {cores} cores at the pooled CPU factor: "
           f"{campaign_min:.1f} min; load average {fig['loadavg']}")
-    write_json(args.json, fig)
+    write_measurement(args.json, fig, "benchmark closedloop", started)
     return 0

@@ -16,7 +16,8 @@ import time
 
 import numpy as np
 
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 
 from app.plumbing.stats import percentiles
 
@@ -55,6 +56,7 @@ def random_inputs(n: int, seed: int = 1):
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     from app.core.controller import ControllerFault, FlightController
 
     if args.steps < 1:
@@ -97,5 +99,5 @@ def run(args: argparse.Namespace) -> int:
     print(f"controller step ({figures['path']}), {args.steps} random states: median {pc['p50']:.1f} us, "
           f"p90 {pc['p90']:.1f} us, p99 {pc['p99']:.1f} us, max {figures['max_us']:.0f} us "
           f"(target median <= 50 us); compile/cache load + warm-up {warm_s:.2f} s; faults {faults}")
-    write_json(args.json, figures)
+    write_measurement(args.json, figures, "benchmark controller", started)
     return 0

@@ -32,7 +32,8 @@ from pathlib import Path
 
 import numpy as np
 
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 
 from app.plumbing.net import free_local_port
 
@@ -175,6 +176,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     from sim.px4.mavlink_endpoint import setpoint_stream_figures
 
     if not (math.isfinite(args.rate) and 1.0 <= args.rate <= 2000.0):
@@ -237,5 +239,5 @@ def run(args: argparse.Namespace) -> int:
           f"load average {fig['load_avg_1min']:.2f} on {fig['cpu_count']} CPUs")
     for n in fig["notes"]:
         print(f"  note: {n}")
-    write_json(args.json, fig)
+    write_measurement(args.json, fig, "benchmark loop", started)
     return 0

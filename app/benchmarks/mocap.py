@@ -25,7 +25,8 @@ import time
 import numpy as np
 
 from app.plumbing.deadline import DeadlineSchedule
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.net import free_local_port
 from app.plumbing.stats import percentiles
 
@@ -43,6 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     from mocap_bridge import keys, zenoh_config
     from mocap_bridge.subscriber import MocapSubscriber
     from sim.bench.qtm.server import QtmServer
@@ -142,5 +144,5 @@ def run(args: argparse.Namespace) -> int:
           f"max {summary['latency_max_ms']:.3f} ms  (target p99 <= 2 ms)")
     print(f"  generator overruns {overruns}; frames the server dropped for a slow client: "
           f"{summary['server_dropped_slow_client']}")
-    write_json(args.json, summary)
+    write_measurement(args.json, summary, "benchmark mocap", started)
     return 0

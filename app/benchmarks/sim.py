@@ -22,7 +22,8 @@ import time
 
 import numpy as np
 
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 
 from app.plumbing.options import UsageError, check_option
 
@@ -142,6 +143,7 @@ MAX_DURATION_S = 3600.0
 
 
 def run(args: argparse.Namespace) -> int:
+    started = start_measurement()
     check_option("--duration", args.duration, lo=0.0, hi=MAX_DURATION_S)
     if args.batch is not None and not 1 <= args.batch <= MAX_BATCH:
         raise UsageError(f"--batch must be an integer in [1, {MAX_BATCH}] (vehicles stepped together), got {args.batch}")
@@ -160,5 +162,5 @@ def run(args: argparse.Namespace) -> int:
               f"({_verdict(fig['realtime_factor'], TARGET_REALTIME_FACTOR)})")
         print(f"  one step() call per physics step: realtime_factor_step1 = {fig['realtime_factor_step1']:.0f} "
               f"({fig['us_per_step_call']:.2f} us per call); warm-up {fig['warmup_s']:.2f} s")
-    write_json(args.json, fig)
+    write_measurement(args.json, fig, "benchmark sim batch" if args.batch is not None else "benchmark sim", started)
     return 0

@@ -35,7 +35,8 @@ import time
 
 import numpy as np
 
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 
 from app.plumbing.stats import percentiles
 
@@ -190,6 +191,7 @@ def loadavg() -> str:
 
 
 def run(args) -> int:
+    started = start_measurement()
     names = args.scenario or list(DEFAULT_SCENARIOS)
     if args.repeat < 1:
         print("slung benchmark tick: --repeat must be >= 1", file=sys.stderr)
@@ -258,5 +260,5 @@ def run(args) -> int:
           f"{args.repeat}: p99 {best_p99:.1f} us)")
     print(f"collector on with the start-up objects frozen, as the app flies: {gc_counts[0]} / {gc_counts[1]} / "
           f"{gc_counts[2]} collections of generation 0 / 1 / 2 during the timed steps; load average {loadavg()}")
-    write_json(args.json, results)
+    write_measurement(args.json, results, "benchmark tick", started)
     return 0

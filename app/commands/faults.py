@@ -48,6 +48,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.net import free_local_port
 
 from app.plumbing.options import UsageError
@@ -1112,6 +1114,7 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as e:
         raise UsageError(str(e)) from None
     top = Path(args.log_dir) / f"faults-{time.strftime('%Y%m%d-%H%M%S')}"
+    started = start_measurement()
     results = []
     for i, c in enumerate(cases):
         print(f"slung faults: [{i + 1}/{len(cases)}] {c.name}: {c.what}", flush=True)
@@ -1127,7 +1130,7 @@ def run(args: argparse.Namespace) -> int:
               f"{r['max_err_m'] if r['max_err_m'] is not None else '-'} m; {r['reason'] or 'no failsafe'}"
               + ("" if r["passed"] else f"; problems: {'; '.join(r['problems'])}"), flush=True)
         if args.json:
-            Path(args.json).write_text(json.dumps({"mission": args.mission, "faults": results}, indent=1))
+            write_measurement(args.json, {"mission": args.mission, "faults": results}, "faults", started)
     print(format_table(results))
     n = sum(r["passed"] for r in results)
     print(f"slung faults: {n}/{len(results)} passed; logs in {top}")

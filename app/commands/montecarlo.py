@@ -21,7 +21,8 @@ import argparse
 import sys
 
 from app.core.flight_config import Controller
-from app.plumbing.jsonsafe import write_json
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -62,11 +63,12 @@ def _fmt_drawn(d) -> str:
 
 
 def run(args) -> int:
+    started = start_measurement()
     from sim.scenarios.montecarlo import run_montecarlo
     from sim.scenarios.loader import parse_range_flag
 
     if args.vehicles:
-        return _run_vehicles(args)
+        return _run_vehicles(args, started)
     if len(args.scenario) != 1:
         print(f"slung montecarlo: one scenario at a time ({len(args.scenario)} given); several only with --vehicles",
               file=sys.stderr)
@@ -94,11 +96,11 @@ def run(args) -> int:
         for f in s["failure_list"]:
             print(f"    run {f['run']}: {f['class']}: {f['reason']} [{_fmt_drawn(f['drawn'])}]")
     print(f"  wall time {s['wall_time_s']:.1f} s")
-    write_json(args.json, s)
+    write_measurement(args.json, s, "montecarlo", started)
     return 0 if s["success_rate"] == 1.0 else 1
 
 
-def _run_vehicles(args) -> int:
+def _run_vehicles(args, started: dict) -> int:
     from sim.scenarios.loader import parse_range_flag
     from sim.scenarios.vehicle_campaign import report_lines, run_vehicle_campaign
 
@@ -114,5 +116,5 @@ def _run_vehicles(args) -> int:
         return 2
     for line in report_lines(s):
         print(line)
-    write_json(args.json, s)
+    write_measurement(args.json, s, "montecarlo vehicles", started)
     return 0 if s["ok"] else 1

@@ -39,6 +39,8 @@ import threading
 import time
 from pathlib import Path
 
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.options import UsageError
 from sim.bench.rig import REPO, Bench, BenchError
 
@@ -229,6 +231,7 @@ def run(args: argparse.Namespace) -> int:
                          "(the longest real-time flight is 1 h)")
     if not (0.2 <= args.sample_s <= 60.0):
         raise UsageError(f"--sample-s {args.sample_s}: must be in [0.2, 60]")
+    started = start_measurement()
     from app.flightlog import read_log
 
     run_dir = (Path(args.log_dir) / f"soak-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
@@ -341,5 +344,5 @@ def run(args: argparse.Namespace) -> int:
           f"{res['sim_deadline_miss_pct'] if res['sim_deadline_miss_pct'] is not None else float('nan'):.2f} % "
           "of its deadlines)")
     if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1))
+        write_measurement(args.json, res, "soak", started)
     return 0 if passed else 1
