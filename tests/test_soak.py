@@ -97,5 +97,5 @@ def check_soak_run(log_dir: Path, text: str, rc: int) -> None:
     assert t["passed"] and t["p99_growth_ms"] < 1.0, t
     if not r["memory"]["app"]["passed"]:
         pytest.xfail(f"known: the app's RSS grows during a hold ({r['memory']['app']['slope_mb_h']:.0f} MB/h over "
-                     f"{r['memory']['app']['window_s']:.0f} s; bound 10 MB/h + 2 MB); see docs/campaigns-and-measurements.md, Fault campaign and endurance")
+                     f"{r['memory']['app']['window_s']:.0f} s; bound 10 MB/h + 2 MB); see docs/campaigns.md, The soak")
     assert r["passed"]

@@ -23,9 +23,9 @@ import argparse
 import json
 import math
 import sys
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 REPO = Path(__file__).resolve().parents[2]
 DATA_DIR = REPO / "docs" / "measurements" / "data"
@@ -104,6 +104,18 @@ def _faults_misses(rec: dict) -> str:
         return "-"
     lo, hi = min(vals), max(vals)
     return f"{lo:.1f}" if lo == hi else f"{lo:.1f}-{hi:.1f}"
+
+
+def _mc_rms_cm(rec: dict) -> str:
+    """The rms load error's p50 / p99 in cm: as the notes gave it (``rms_err_cm``) or from the
+    command's ``rms_err_m``."""
+    cm = rec.get("rms_err_cm")
+    if isinstance(cm, dict):
+        return f"{fmt(cm.get('p50'))} / {fmt(cm.get('p99'))}"
+    m = rec.get("rms_err_m")
+    if isinstance(m, dict) and m.get("p50") is not None:
+        return " / ".join(f"{100.0 * m[q]:.3g}" if isinstance(m.get(q), (int, float)) else "-" for q in ("p50", "p99"))
+    return "-"
 
 
 def _vehicle_verdicts(rec: dict) -> str:
@@ -190,7 +202,7 @@ PAGES: tuple[Page, ...] = (
          "[campaigns](../campaigns.md#monte-carlo-slung-montecarlo).",
          {"montecarlo": (col("scenario", "scenario"), col("controller", "controller"), col("runs", "runs"),
                          col("success", "success_rate"), col("completed", "completed_rate"),
-                         col("rms p50 / p99 [m]", "rms_err_m.p50", "rms_err_m.p99")),
+                         ("rms p50 / p99 [cm]", _mc_rms_cm)),
           "montecarlo vehicles": (col("runs per scenario", "runs"), ("verdicts", _vehicle_verdicts),
                                   col("ok", "ok"))}),
     Page("soak.md", "Soak (endurance) and flight-log rate",
@@ -335,11 +347,32 @@ def _run_heading(rec: dict) -> str:
     return f"### {_date_cell(rec)}: {fmt(title)}"
 
 
+EACH_ROW = ("Each row is one run, as measured at its date on its commit and machine; "
+            "the machine's load is part of the figure. [How these pages are made](index.md).")
+INDEX_INTRO = ("Every figure the project has measured, one JSON record per run under `docs/measurements/data/`, each "
+               "with its date (UTC), commit and machine (cores, CPU model, load). The pages are generated from the "
+               "records; nothing on them is typed by hand. How to run the commands and read their figures: "
+               "[campaigns and benchmarks](../campaigns.md).")
+FRESH_INTRO = ("Runs written by the commands' `--json` (their source says how they were run; a loaded machine "
+               "is in the load column, and such a figure shows the pipeline at work, not the code's best):")
+INDEX_ADDING = """## Adding a run
+
+Run the command with `--json` into the data folder, then regenerate:
+
+    slung benchmark closedloop --json docs/measurements/data/$(date -u +%Y-%m-%dT%H%M)-closedloop.json
+    python -m app.benchmarks.measurement_pages
+
+`python -m app.benchmarks.measurement_pages --check` fails when a committed page differs from the data \
+(tests/test_measurement_pages.py runs it). A record needs `kind`, `date`, `commit` and `machine`; it may add \
+`title`, `source`, `command`, `tables` (`[{"title", "columns", "rows"}]`) and `notes` (a list of sentences).
+
+A figure measured on the project's 2-core development machine depends on what else ran: compare runs only \
+at similar load, and prefer the CPU-time figures where a command gives them."""
+
+
 def render_page(page: Page, records: list[tuple[str, dict]]) -> str:
     """The markdown of ``page`` from its kinds' records."""
-    lines = [GENERATED, "", f"# {page.title}", "", page.intro, "",
-             "Each row is one run, as measured at its date on its commit and machine; "
-             "the machine's load is part of the figure. [How these pages are made](index.md).", ""]
+    lines = [GENERATED, "", f"# {page.title}", "", page.intro, "", EACH_ROW, ""]
     for kind, columns in page.kinds.items():
         recs = [(n, r) for n, r in records if r["kind"] == kind]
         if not recs:
@@ -374,29 +407,21 @@ def render_page(page: Page, records: list[tuple[str, dict]]) -> str:
 
 
 def render_index(records: list[tuple[str, dict]]) -> str:
-    lines = [GENERATED, "", "# Measurements", "",
-             "Every figure the project has measured, one JSON record per run under "
-             "`docs/measurements/data/`, each with its date (UTC), commit and machine (cores, CPU model, load). "
-             "The pages are generated from the records; nothing on them is typed by hand. How to run the "
-             "commands and read their figures: [campaigns and benchmarks](../campaigns.md).", "",
-             "| page | runs | kinds |", "|---|---|---|"]
+    lines = [GENERATED, "", "# Measurements", "", INDEX_INTRO, "", "| page | runs | kinds |", "|---|---|---|"]
     for page in PAGES:
         n = sum(1 for _, r in records if KIND_PAGE[r["kind"]] is page)
         lines.append(f"| [{page.title}]({page.file}) | {n} | {', '.join(f'`{k}`' for k in page.kinds)} |")
     transcribed = sum(1 for _, r in records if "transcribed" in str(r.get("source", "")))
-    lines += ["", f"{len(records)} records: {transcribed} transcribed from the project's notes (the figures as "
-              "they were written at their dates, ranges as text), "
-              f"{len(records) - transcribed} written by the commands' `--json`.", "",
-              "## Adding a run", "",
-              "Run the command with `--json` into the data folder, then regenerate:", "",
-              "    slung benchmark closedloop --json docs/measurements/data/$(date -u +%Y-%m-%dT%H%M)-closedloop.json",
-              "    python -m app.benchmarks.measurement_pages",
-              "", "`python -m app.benchmarks.measurement_pages --check` fails when a committed page differs "
-              "from the data (tests/test_measurement_pages.py runs it). A record needs `kind`, `date`, "
-              "`commit` and `machine`; it may add `title`, `source`, `command`, `tables` "
-              "(`[{\"title\", \"columns\", \"rows\"}]`) and `notes` (a list of sentences).", "",
-              "A figure measured on the project's 2-core development machine depends on what else ran: "
-              "compare runs only at similar load, and prefer the CPU-time figures where a command gives them."]
+    counts = (f"{len(records)} records: {transcribed} transcribed from the project's notes (the figures as they "
+              f"were written at their dates, ranges as text), {len(records) - transcribed} written by the "
+              "commands' `--json`.")
+    lines += ["", counts, ""]
+    fresh = [(n, r) for n, r in records if "transcribed" not in str(r.get("source", ""))]
+    if fresh:
+        lines += [FRESH_INTRO, "", "| record | kind | date (UTC) | machine |", "|---|---|---|---|"]
+        lines += [f"| `{n}` | `{r['kind']}` | {_date_cell(r)} | {machine_cell(r['machine'])} |" for n, r in fresh]
+        lines.append("")
+    lines.append(INDEX_ADDING)
     return "\n".join(lines) + "\n"
 
 

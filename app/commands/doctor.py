@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 #: The recorder's rate on the bench [bytes per hour of flight]: 797 MB/h measured by
-#: ``slung soak --minutes 1`` (zstd chunks; docs/campaigns-and-measurements.md), rounded up.
+#: ``slung soak --minutes 1`` (zstd chunks; docs/measurements/soak.md), rounded up.
 LOG_BYTES_PER_HOUR = 0.9e9
 #: Free space below this many hours of logs is a warning, below one flight of 10 min a failure.
 LOG_WARN_HOURS = 2.0

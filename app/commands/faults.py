@@ -1084,7 +1084,7 @@ def select(only: str | None) -> list[FaultCase]:
 
 
 def format_table(results: list[dict]) -> str:
-    """The results as a Markdown table (the one docs/campaigns-and-measurements.md shows)."""
+    """The results as a Markdown table (``docs/measurements/faults.md`` shows them from ``--json``)."""
     lines = ["| fault | expected | outcome | max err [m] | reason in the log | sim deadline misses | passed |",
              "|---|---|---|---|---|---|---|"]
     for r in results:

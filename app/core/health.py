@@ -25,7 +25,7 @@ own estimate (nothing the simulator knows):
   for the cable. A manoeuvre (a 12 s circle, a rest-to-rest leg) is one excursion or below
   the band and does not count; noise does not alternate past the amplitude in rhythm.
 
-Thresholds against the bench (2026-12-24, ``docs/campaigns-and-measurements.md``): on the
+Thresholds against the bench (2026-12-24, ``docs/measurements/simulated-time.md``): on the
 built-in missions (bench, liftoff, paper-circle, hover, figure8, circle-fast, gust, waypoints,
 waypoint-fast) the flight code's estimated swing stays below 2.1 deg (the hover's hanging start
 with 10 deg of initial swing; below 0.8 deg elsewhere), the 2 s rms load error below 3.5 cm

@@ -24,7 +24,7 @@ META_FIELDS = ("kind", "date", "commit", "machine")
 
 def utc_now_iso() -> str:
     """Now in UTC, ISO 8601 to the second: ``2026-12-24T17:13:44Z``."""
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def load_average() -> list[float] | None:
