@@ -81,7 +81,7 @@ def col(label: str, *paths: str) -> Column:
     parentheses: ``col("hover CPU (wall)", "scenarios.hover.realtime_factor_cpu", ...)``."""
     def cell(rec: dict) -> str:
         vals = [_get(rec, p) for p in paths]
-        if vals[0] is None:
+        if all(v is None for v in vals):
             return "-"
         extra = [fmt(v) for v in vals[1:] if v is not None]
         return fmt(vals[0]) + (f" ({', '.join(extra)})" if extra else "")
@@ -208,13 +208,14 @@ PAGES: tuple[Page, ...] = (
     Page("soak.md", "Soak (endurance) and flight-log rate",
          "`slung soak --minutes N`: RSS slope per process after the warm-up [MB/h], the tick-gap p99 "
          "growth over the hold (bound 1 ms), the log's size and rate. How to read it: "
-         "[campaigns](../campaigns.md#the-soak-slung-soak).",
+         "[campaigns](../campaigns.md#the-soak-slung-soak). `python -m app.flightlog.bench`: the recorder alone.",
          {"soak": (col("minutes", "minutes"), col("passed", "passed"),
                    col("sim misses [%]", "sim_deadline_miss_pct"), ("RSS slope [MB/h]", _soak_memory),
                    col("tick-gap p99 growth [ms]", "timing.p99_growth_ms"),
                    col("log [MB] (kB/s)", "log.size_mb", "log.write_rate_kb_s"),
                    col("load over the hold (max)", "load_avg_1min.mean", "load_avg_1min.max")),
-          "flightlog bench": ()}),
+          "flightlog bench": (col("log rate [KiB/s]", "file_kib_per_s"),
+                              col("writer CPU per tick [us] (% of a core)", "writer_cpu_per_tick_us", "writer_cpu_pct"))}),
     Page("simulated-time.md", "Flights in simulated time",
          "Scenario tables flown with `run_scenario` (the same code as `slung simulate NAME`): tracking error, "
          "swing and health figures before and after changes of the flight code.",

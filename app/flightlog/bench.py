@@ -14,7 +14,6 @@ the loop). ``--work-us`` spins that long per tick in the control thread, standin
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import tempfile
@@ -29,6 +28,8 @@ from app.core.mission import mission_from_dict
 from app.core.mocap_types import BodySample, MocapFrame
 from app.flightlog.writer import FlightRecorder, flight_metadata
 from app.plumbing.deadline import DeadlineSchedule
+from app.plumbing.measurement import start as start_measurement
+from app.plumbing.measurement import write_measurement
 from app.plumbing.stats import percentiles
 from app.runtime.loop import FlightLoop, ReceivedFrame
 
@@ -139,11 +140,11 @@ def main(argv: list[str] | None = None) -> int:
     if not (a.seconds > 0 and 1 <= a.rate <= 2000 and a.work_us >= 0):
         print("--seconds must be > 0, --rate 1..2000, --work-us >= 0", file=sys.stderr)
         return 2
+    started = start_measurement()
     res = run(a.seconds, a.rate, a.work_us)
     for k, v in res.items():
         print(f"{k:28s} {v:10.2f}" if isinstance(v, float) else f"{k:28s} {v:>10}")
-    if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+    write_measurement(a.json, res, "flightlog bench", started)
     return 0
 
 
