@@ -103,3 +103,18 @@ def test_figures_keep_how_they_were_written():
     assert mp.fmt(18.0) == "18.0" and mp.fmt(0.096) == "0.096" and mp.fmt("13.4-14.5") == "13.4-14.5"
     assert mp.fmt(144.79123456) == "144.8" and mp.fmt(667970.3) == "667,970" and mp.fmt(None) == "-"
     assert mp.fmt(True) == "yes" and mp.fmt("a | b") == "a / b"
+
+
+def test_every_measuring_command_writes_its_json_with_the_metadata():
+    # each writes --json through write_measurement (kind, date, commit, machine), none by hand
+    from app.commands.benchmark import TARGETS
+
+    root = mp.REPO
+    sources = [root / "app" / "benchmarks" / f"{t}.py" for t in TARGETS]
+    sources += [root / "app" / "commands" / f"{c}.py" for c in ("faults", "soak", "montecarlo")]
+    sources.append(root / "app" / "flightlog" / "bench.py")
+    for path in sources:
+        text = path.read_text()
+        assert "write_measurement(" in text, f"{path.name}: --json without the measurement metadata"
+        assert not re.search(r"write_json\((args|a)\.json", text), path.name
+        assert not re.search(r"Path\((args|a)\.json\)\.write_text", text), path.name
