@@ -35,7 +35,7 @@ from sim.physics.dynamics import mechanical_energy
 from sim.physics.packing import PI_YTQ, alpha_filter_factor, pack_params
 from sim.physics.params import SimParams
 from sim.physics.state import (
-    EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_T, SimEvent, SimState, pack_initial,
+    EV_MAX, EVENT_KINDS, N_INPUT, SU_ARMED, SU_RATE, SU_THRUST, SX_F, SX_RT0, SX_T, SX_UCMD, SimEvent, SimState, pack_initial,
     unpack_state,
 )
 
@@ -274,6 +274,29 @@ class Simulator:
         u[SU_RATE + 1] = r1
         u[SU_RATE + 2] = r2
         u[SU_THRUST] = 0.0 if t < 0.0 else (1.0 if t > 1.0 else t)
+
+    def set_motor_commands(self, u) -> None:
+        """Drive the four motors directly with commands in [0, 1] (PX4 motor order: 1
+        front-right CCW, 2 rear-left CCW, 3 front-left CW, 4 rear-right CW), as an external
+        autopilot's mixer does (a real PX4 through HIL_ACTUATOR_CONTROLS, :mod:`sim.px4.hil`).
+
+        The first call hands the motors over for good: the built-in rate loop never ticks
+        again (its clock is parked at +inf, so a physics step is never split for it), and the
+        commands hold until the next call. The rotors' thrust curve
+        (``rotors.thrust_curve_fac``) and first-order lag act on these commands exactly as on
+        the rate loop's. The rate setpoint, thrust and armed inputs no longer move the motors.
+        A value outside [0, 1] or not finite raises ValueError (nothing is changed)."""
+        vals = [float(v) for v in u]
+        if len(vals) != 4 or not all(0.0 <= v <= 1.0 for v in vals):
+            raise ValueError(f"motor commands must be 4 numbers in [0, 1] (PX4 motor order), got {u!r}")
+        self._x[SX_RT0] = math.inf
+        self._x[SX_UCMD:SX_UCMD + 4] = vals
+        self._state = None
+
+    @property
+    def external_motors(self) -> bool:
+        """True once :meth:`set_motor_commands` has taken the motors from the rate loop."""
+        return bool(self._x[SX_RT0] == math.inf)
 
     @property
     def rate_setpoint_frd_rad_s(self) -> np.ndarray:
