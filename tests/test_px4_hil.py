@@ -23,13 +23,15 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from app.core.params import G_M_S2
-from app.core.thrust_model import curve
+from app.core.thrust_model import curve, motor_command
 from sim.physics.params import SimParams
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.px4.hil import (
     FIELDS_ACCEL, FIELDS_BARO, FIELDS_GYRO, FIELDS_MAG, HilConfig, HilError, HilSimulator, SensorModel,
     hover_motor_command, isa_pressure_pa,
 )
+from sim.px4.hil_airframe import AIRFRAME_FILE, airframe_params, airframe_text
+from sim.px4.sitl import read_param_file
 
 STEP_US = 4000
 QUIET = dict(accel_noise_m_s2=0.0, gyro_noise_rad_s=0.0, mag_noise_gauss=0.0, baro_noise_pa=0.0)
@@ -210,19 +212,25 @@ def test_lockstep_one_sensor_per_actuator_message():
     assert math.isclose(hil.sim.t_s, 50 * 0.004, abs_tol=1e-12)
 
 
-def test_messages_sent_together_are_one_step_each():
-    """Three HIL_ACTUATOR_CONTROLS in one TCP write are three steps (none is lost or merged)."""
+def test_messages_read_together_are_at_most_one_step_each_and_the_last_wins():
+    """Three HIL_ACTUATOR_CONTROLS in one TCP write: one step per read that brought any (as
+    PX4's Gazebo-classic bridge), so never more steps than messages, each step answered by one
+    HIL_SENSOR, and the motors end at the last message's outputs."""
     sim = hovering_sim()
     h = hover_motor_command(sim)
     hil, served, peer = start(sim)
     peer.next("HIL_SENSOR")
-    one = [h] * 4 + [0.0] * 12
-    burst = b"".join(peer.mav.hil_actuator_controls_encode(0, one, 129, 1).pack(peer.mav) for _ in range(3))
+    burst = b"".join(peer.mav.hil_actuator_controls_encode(0, [u] * 4 + [0.0] * 12, 129, 1).pack(peer.mav)
+                     for u in (0.1, 0.2, h))
     peer.sock.sendall(burst)
-    ts = [peer.next("HIL_SENSOR").time_usec for _ in range(3)]
-    assert ts == [2 * STEP_US, 3 * STEP_US, 4 * STEP_US]
+    first = peer.next("HIL_SENSOR")
+    assert first.time_usec == 2 * STEP_US
+    while peer.next("HIL_SENSOR", timeout_s=0.3) is not None:
+        pass
     stats = finish(peer, served)
-    assert stats.steps == 3
+    assert 1 <= stats.steps <= 3 and stats.actuator_msgs == 3
+    assert stats.sensor_msgs == stats.steps + 1
+    assert np.allclose(hil.sim.state.motor_cmd, h)
 
 
 def test_free_runs_until_px4_sends_its_first_outputs():
@@ -486,7 +494,6 @@ def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     from pathlib import Path
 
     from sim.px4 import sitl
-    from sim.px4.hil_airframe import AIRFRAME_FILE
 
     px4 = Path(os.environ["SLUNG_PX4_SITL"])
     etc = px4.parent.parent / "etc"
@@ -512,4 +519,38 @@ def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     assert stats.steps == 5000 and stats.actuator_msgs >= 5000 - stats.free_run_steps
     text = (tmp_path / "px4.log").read_text()
     assert "Simulator connected on TCP port" in text
-    assert "timeout" not in text.lower(), text[-3000:]
+    assert "poll timeout" not in text, text[-3000:]  # SimulatorMavlink.cpp: 1 s without a message from us
+
+
+# ------------------------------------------------------------------ the airframe
+def test_airframe_file_is_what_the_vehicle_model_gives():
+    assert AIRFRAME_FILE.read_text() == airframe_text(), (
+        "sim/px4/airframes/slung_bench_quad.params is stale: rewrite it with sim.px4.hil_airframe.airframe_text()")
+
+
+def test_airframe_geometry_matches_the_rotor_model_and_its_signs():
+    """The PX4 parameters say what the physics does: rotor n at the position of motor n+1,
+    KM positive exactly for the rotors whose extra thrust gave + yaw above (1 and 2), and a
+    hover thrust that holds the vehicle with its load."""
+    vals = read_param_file(AIRFRAME_FILE)  # the project's reader takes it (names and numbers checked)
+    p = SimParams.default()
+    r = p.rotors
+    pos = {n: (float(vals[f"CA_ROTOR{n}_PX"]), float(vals[f"CA_ROTOR{n}_PY"])) for n in range(4)}
+    assert pos == {0: (r.rotor_x_m, r.rotor_y_m), 1: (-r.rotor_x_m, -r.rotor_y_m), 2: (r.rotor_x_m, -r.rotor_y_m),
+                   3: (-r.rotor_x_m, r.rotor_y_m)}
+    assert [float(vals[f"CA_ROTOR{n}_KM"]) > 0 for n in range(4)] == [True, True, False, False]
+    assert all(vals[f"PWM_MAIN_FUNC{n + 1}"] == str(101 + n) for n in range(4))
+    assert float(vals["THR_MDL_FAC"]) == r.thrust_curve_fac
+    # PX4's normalized thrust through THR_MDL_FAC is linear in newtons: hover = weight / (4 T_max)
+    hover = float(vals["MPC_THR_HOVER"])
+    assert math.isclose(hover, p.total_mass_kg * p.g_m_s2 / (4 * r.thrust_max_n), abs_tol=5e-4)
+    assert 0.1 <= hover <= 0.8  # PX4's range for MPC_THR_HOVER
+    # and the motor command PX4 then sends at that thrust is the simulator's hover command
+    assert math.isclose(motor_command(hover, r.thrust_curve_fac, 0.0), hover_motor_command(hovering_sim()), abs_tol=1e-3)
+    for name, want in (("EKF2_EV_CTRL", "15"), ("EKF2_HGT_REF", "3"), ("EKF2_GPS_CTRL", "0"), ("EKF2_MAG_TYPE", "5"),
+                       ("SYS_HAS_MAG", "0"), ("SYS_HAS_GPS", "0")):
+        assert vals[name] == want, name
+    stock = {n for n, _, _ in airframe_params(profile="stock")}
+    assert "EKF2_EV_CTRL" not in stock and "CA_ROTOR0_KM" in stock
+    with pytest.raises(ValueError, match="profile 'gps'"):
+        airframe_params(profile="gps")

@@ -20,8 +20,9 @@ connection, and then, step by step:
 Lockstep: PX4 produces actuator outputs only once its modules run, which needs simulated
 time, which only HIL_SENSOR gives. So until PX4's first HIL_ACTUATOR_CONTROLS the simulator
 steps on its own, one step per ``HilConfig.free_run_interval_s`` of wall time; from the first
-one on it steps exactly once per HIL_ACTUATOR_CONTROLS and waits for the next one before
-stepping again (at most ``HilConfig.stall_timeout_s``). Simulated time therefore never slips
+one on it steps once per HIL_ACTUATOR_CONTROLS (several that arrive in one read are one step,
+the last one's outputs) and waits for the next one before stepping again (at most
+``HilConfig.stall_timeout_s``). Simulated time therefore never slips
 against PX4's. The facts behind this, with PX4 source references, are in ``docs/px4-hil.md``.
 
 Frames: the physics works in the project frames (world ENU z up, body FLU); everything on
@@ -373,21 +374,26 @@ class HilSimulator:
         self.stats.ended = f"{self.stats.steps} steps done (max_steps)"
 
     def _wait_actuators(self, timeout_s: float):
-        """Read the link until one HIL_ACTUATOR_CONTROLS arrives (True), ``timeout_s`` passes
-        (False) or PX4 closes it (None). Messages read past that one stay queued, in order:
-        each HIL_ACTUATOR_CONTROLS is one step."""
+        """Read the link until a HIL_ACTUATOR_CONTROLS has arrived (True), ``timeout_s``
+        passes (False) or PX4 closes it (None). Every message of the read that brought it is
+        taken too, a later HIL_ACTUATOR_CONTROLS overriding an earlier one: at most one step
+        per read, as PX4's Gazebo-classic bridge does (``mavlink_interface.cpp``
+        ``pollForMAVLinkMessages``), so a PX4 that sometimes sends two per HIL_SENSOR cannot
+        make the simulator run ahead of it."""
         conn = self._conn
         deadline = time.monotonic() + timeout_s
+        got = False
         while True:
             while self._inbox:
-                if self._handle(self._inbox.popleft()):
-                    return True
+                got = self._handle(self._inbox.popleft()) or got
+            if got:
+                return True
             left = deadline - time.monotonic()
             if left <= 0.0:
                 return False
             conn.settimeout(left)
             try:
-                data = conn.recv(4096)
+                data = conn.recv(65536)
             except socket.timeout:
                 return False
             except (ConnectionResetError, BrokenPipeError) as e:
