@@ -12,6 +12,7 @@ clockwise seen from above.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import socket
@@ -31,6 +32,7 @@ from sim.px4.hil import (
     hover_motor_command, isa_pressure_pa,
 )
 from sim.px4.hil_airframe import AIRFRAME_FILE, airframe_params, airframe_text
+from sim.px4 import sitl
 from sim.px4.sitl import read_param_file
 
 STEP_US = 4000
@@ -191,6 +193,47 @@ def test_ground_truth_yaw_follows_the_yaw_rate():
     w, x, y, z = states[-1].attitude_quaternion
     yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
     assert yaw > 0.01 and states[-1].yawspeed > 0.01, (yaw, states[-1].yawspeed)
+
+
+def test_a_closed_loop_on_the_link_damps_a_tumble():
+    """The whole chain's signs at once: a synthetic PX4 closes an attitude and rate loop on
+    what the link gives it (HIL_SENSOR gyro, HIL_STATE_QUATERNION attitude and height, all
+    NED / FRD) through the project's quad-X mixer (PX4's legacy table, motor order 1..4) and
+    THR_MDL_FAC inversion. Thrown into a tumble (0.6, -0.4, 0.3 rad/s), it levels and holds
+    height: any sign or order error between the link and the rotor layout diverges instead."""
+    from sim.physics.rate_loop import mix
+
+    p = SimParams.default()
+    ic = dataclasses.replace(InitialCondition.hovering(p, pos_m=(0.0, 0.0, 3.0)),
+                             vehicle_rate_flu_rad_s=(0.6, 0.4, -0.3))  # FRD (0.6, -0.4, 0.3)
+    sim = Simulator(p, initial=ic)
+    hil, served, peer = start(sim, seed=11)
+    fac = p.rotors.thrust_curve_fac
+    hover = p.total_mass_kg * p.g_m_s2 / (4 * p.rotors.thrust_max_n)  # linear thrust through THR_MDL_FAC
+    sensor = peer.next("HIL_SENSOR")
+    gt = peer.next("HIL_STATE_QUATERNION")
+    alt0 = gt.alt
+    out_t, sat = np.zeros(4), np.zeros(6)
+    worst_late = []
+    for k in range(750):  # 3 s
+        w, x, y, z = gt.attitude_quaternion
+        roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+        gyro = np.array([sensor.xgyro, sensor.ygyro, sensor.zgyro])
+        rate_sp = np.array([-6.0 * roll, -6.0 * pitch, 0.0])
+        torque = np.array([0.15, 0.15, 0.2]) * (rate_sp - gyro)
+        thrust = hover + 0.1 * (alt0 - gt.alt) / 1000.0 + 0.05 * gt.vz / 100.0  # alt up [mm], vz down [cm/s]
+        mix(torque[0], torque[1], torque[2], thrust, out_t, sat)
+        peer.actuators([motor_command(t, fac, 0.0) for t in out_t])
+        sensor = peer.next("HIL_SENSOR")
+        gt = peer.next("HIL_STATE_QUATERNION")
+        if k >= 500:
+            worst_late.append((abs(roll), abs(pitch), float(np.abs(gyro).max()), abs(gt.alt - alt0)))
+    finish(peer, served)
+    late = np.array(worst_late).max(axis=0)
+    assert late[0] < math.radians(1.0) and late[1] < math.radians(1.0), np.degrees(late[:2])
+    assert late[2] < 0.05, late[2]
+    assert late[3] < 100, late[3]  # mm: the height PD holds it within 10 cm after the tumble
 
 
 # ------------------------------------------------------------------ lockstep
@@ -480,6 +523,29 @@ def test_set_motor_commands_replaces_the_rate_loop():
     assert math.isclose(f1, target * (1 - math.exp(-0.001 / p.rotors.tau_up_s)), rel_tol=1e-4)
 
 
+def test_px4_start_up_for_the_hil_simulator(tmp_path):
+    """What a PX4 on the HIL simulator is started with: airframe 10016 (simulator_mavlink),
+    the bench airframe's parameters, nothing of the caller's PX4_* environment, and the TCP
+    port it connects to (4560 + instance)."""
+    env = sitl.px4_hil_environment({"PATH": "/bin", "PX4_SIMULATOR": "sihsim", "PX4_SIM_MODEL": "x"},
+                                   read_param_file(AIRFRAME_FILE))
+    assert env["PX4_SYS_AUTOSTART"] == "10016" and "PX4_SIMULATOR" not in env and "PX4_SIM_MODEL" not in env
+    assert env["PX4_PARAM_CA_ROTOR2_KM"] == "-0.016" and env["PX4_PARAM_EKF2_EV_CTRL"] == "15"
+    assert env["PATH"] == "/bin"
+    assert sitl.Px4Ports(3).simulator_tcp == 4563
+    b = tmp_path / "build"
+    (b / "bin").mkdir(parents=True)
+    (b / "etc" / "init.d-posix" / "airframes").mkdir(parents=True)
+    (b / "etc" / "init.d-posix" / "rcS").write_text("")
+    px4 = b / "bin" / "px4"
+    px4.write_text("#!/bin/sh\nexit 1\n")
+    px4.chmod(0o755)
+    with pytest.raises(ValueError, match="no quadrotor airframe for simulator_mavlink"):
+        sitl.check_binary(px4, hil=True)
+    (b / "etc" / "init.d-posix" / "airframes" / "10016_none_iris").write_text("")
+    assert sitl.check_binary(px4, hil=True) == (px4.resolve(), (b / "etc").resolve())
+
+
 # ------------------------------------------------------------------ the real-PX4 tier
 @pytest.mark.px4_sitl
 @pytest.mark.realtime
@@ -491,20 +557,14 @@ def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     and runs 20 s of simulated time in lockstep, disarmed on the floor. Written without a PX4
     binary at hand: not yet run."""
     import subprocess
-    from pathlib import Path
 
-    from sim.px4 import sitl
-
-    px4 = Path(os.environ["SLUNG_PX4_SITL"])
-    etc = px4.parent.parent / "etc"
+    px4, etc = sitl.check_binary(os.environ["SLUNG_PX4_SITL"], hil=True)
     inst = sitl.choose_instance()
-    hil = HilSimulator(Simulator(), HilConfig(free_run_interval_s=0.004), port=4560 + inst)
+    hil = HilSimulator(Simulator(), HilConfig(free_run_interval_s=0.004), port=sitl.Px4Ports(inst).simulator_tcp)
     served = Served(hil, max_steps=5000, accept_timeout_s=60.0)
     rootfs = tmp_path / "rootfs"
     rootfs.mkdir()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PX4_")}
-    env.update(PX4_SYS_AUTOSTART="10016", PX4_SIM_MODEL="none_iris")
-    env.update({f"PX4_PARAM_{k}": v for k, v in sitl.read_param_file(AIRFRAME_FILE).items()})
+    env = sitl.px4_hil_environment(dict(os.environ), read_param_file(AIRFRAME_FILE))
     log = open(tmp_path / "px4.log", "w")
     proc = subprocess.Popen(sitl.px4_command(px4, etc, inst, rootfs), env=env, stdout=log, stderr=subprocess.STDOUT,
                             cwd=rootfs)
@@ -512,7 +572,11 @@ def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
         stats = served.join(timeout_s=300.0)
     finally:
         proc.terminate()
-        proc.wait(10)
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
         log.close()
     assert served.error is None, served.error
     assert stats.px4_lockstep is True and stats.px4_heartbeat and stats.state_interval_us == 5000

@@ -46,6 +46,11 @@ SIH_AUTOSTART = 10040
 SIH_MODEL = "sihsim_quadx"
 #: Instances tried by :func:`choose_instance`.
 DEFAULT_INSTANCES = tuple(range(3, 10))
+#: The quadrotor airframe whose simulator is ``simulator_mavlink`` (PX4's simulator MAVLink
+#: interface, the project's :mod:`sim.px4.hil`): ``init.d-posix/airframes/10016_none_iris``;
+#: ``px4-rc.simulator`` runs ``px4-rc.mavlinksim`` for it (not SIH, not Gazebo, not jMAVSim).
+HIL_AUTOSTART = 10016
+HIL_MODEL = "none_iris"
 #: PX4's server lock (``main.cpp``: ``LOCK_FILE_PATH + '-' + instance``).
 LOCK_FILE = "/tmp/px4_lock-{}"
 #: PX4's client socket (``px4_daemon/sock_protocol.cpp``), left behind when the server stops.
@@ -116,6 +121,12 @@ class Px4Ports:
         return 19410 + self.instance
 
     @property
+    def simulator_tcp(self) -> int:
+        """Where PX4's ``simulator_mavlink`` connects as a TCP client (``px4-rc.mavlinksim``:
+        ``4560 + px4_instance``): a :class:`sim.px4.hil.HilSimulator` for this instance listens there."""
+        return 4560 + self.instance
+
+    @property
     def sysid(self) -> int:
         return self.instance + 1
 
@@ -183,8 +194,10 @@ def choose_instance(candidates=DEFAULT_INSTANCES) -> int:
     raise RuntimeError("no free PX4 instance: " + "; ".join(why))
 
 
-def check_binary(px4: str | os.PathLike) -> tuple[Path, Path]:
-    """(the px4 binary, its ROMFS ``etc`` folder), both resolved; ValueError saying what is wrong."""
+def check_binary(px4: str | os.PathLike, hil: bool = False) -> tuple[Path, Path]:
+    """(the px4 binary, its ROMFS ``etc`` folder), both resolved; ValueError saying what is wrong.
+    ``hil``: the build must have the airframe for the simulator MAVLink interface
+    (:data:`HIL_AUTOSTART`) instead of the SIH quadrotor."""
     p = Path(px4).expanduser()
     if not p.is_file():
         raise ValueError(f"PX4 binary {str(p)!r}: no such file (give the px4 binary of your "
@@ -196,6 +209,11 @@ def check_binary(px4: str | os.PathLike) -> tuple[Path, Path]:
     if not (etc / "init.d-posix" / "rcS").is_file():
         raise ValueError(f"PX4 binary {str(p)}: no ROMFS beside it ({etc}/init.d-posix/rcS missing; "
                          "give the binary of a PX4 SITL build folder)")
+    if hil:
+        if not (etc / "init.d-posix" / "airframes" / f"{HIL_AUTOSTART}_{HIL_MODEL}").is_file():
+            raise ValueError(f"PX4 build {p.parent.parent}: no quadrotor airframe for simulator_mavlink "
+                             f"(etc/init.d-posix/airframes/{HIL_AUTOSTART}_{HIL_MODEL})")
+        return p, etc
     if not (etc / "init.d-posix" / "airframes" / f"{SIH_AUTOSTART}_{SIH_MODEL}").is_file():
         raise ValueError(f"PX4 build {p.parent.parent}: no SIH quadrotor airframe "
                          f"(etc/init.d-posix/airframes/{SIH_AUTOSTART}_{SIH_MODEL})")
@@ -257,6 +275,19 @@ def px4_environment(base: dict[str, str], params: dict[str, str] | None = None) 
     for each parameter (PX4's ``rcS`` sets them after the airframe's defaults)."""
     env = {k: v for k, v in base.items() if not k.startswith("PX4_")}
     env.update(PX4_SIMULATOR="sihsim", PX4_SIM_MODEL=SIH_MODEL, PX4_SYS_AUTOSTART=str(SIH_AUTOSTART))
+    for name, value in (params or {}).items():
+        n, v = check_param(name, value)
+        env[f"PX4_PARAM_{n}"] = v
+    return env
+
+
+def px4_hil_environment(base: dict[str, str], params: dict[str, str] | None = None) -> dict[str, str]:
+    """``base`` without its ``PX4_*`` variables, plus the airframe for the simulator MAVLink
+    interface (``PX4_SYS_AUTOSTART`` :data:`HIL_AUTOSTART`: ``rcS`` takes it before any model
+    name) and ``PX4_PARAM_NAME=VALUE`` for each parameter (e.g. the bench airframe,
+    :data:`sim.px4.hil_airframe.AIRFRAME_FILE` read with :func:`read_param_file`)."""
+    env = {k: v for k, v in base.items() if not k.startswith("PX4_")}
+    env["PX4_SYS_AUTOSTART"] = str(HIL_AUTOSTART)
     for name, value in (params or {}).items():
         n, v = check_param(name, value)
         env[f"PX4_PARAM_{n}"] = v
