@@ -311,6 +311,24 @@ def test_px4_startup_messages_are_taken():
     assert 79 <= n_state <= 82, n_state  # 101 sensor steps over 0.404 s at one per 5 ms
 
 
+def test_on_step_sees_every_step_and_realtime_factor_paces():
+    """``on_step`` gets the simulator after each step (where the mocap model and a QTM server
+    would read the same physics); ``realtime_factor`` 1 never runs ahead of the wall clock."""
+    seen = []
+    sim = hovering_sim()
+    hil = HilSimulator(sim, HilConfig(free_run_interval_s=20.0, realtime_factor=1.0), port=0,
+                       on_step=lambda s: seen.append(s.t_s))
+    served = Served(hil)
+    peer = Px4Peer(hil.port)
+    peer.next("HIL_SENSOR")
+    t0 = time.monotonic()
+    fly(peer, [hover_motor_command(sim)] * 4, 25)
+    wall = time.monotonic() - t0
+    finish(peer, served)
+    assert np.allclose(seen, np.arange(1, 26) * 0.004)
+    assert wall >= 0.1 - 0.005, wall  # 25 steps of 4 ms at real time
+
+
 # ------------------------------------------------------------------ sensors against the physics
 def test_hover_reads_minus_g_on_body_z_and_no_rotation():
     sim = hovering_sim()
