@@ -32,7 +32,7 @@ def _edit(text: str, old: str, new: str) -> str:
 #: (name, mission text, expected line, where it is printed)
 BROKEN = [
     ("negative radius", _edit(CIRCLE, "radius_m = 0.5", "radius_m = -0.5"),
-     "slung check: bad.toml: mission.reference.radius_m must be > 0.0, got -0.5", "err"),
+     "slung check: bad.toml: mission.reference.radius_m must be > 0, got -0.5", "err"),
     ("unknown mission field", _edit(CIRCLE, 'start = "hanging"', 'start = "hanging"\nspeed = 3'),
      "slung check: bad.toml: mission: unknown field(s) speed (allowed: floor_z_m, geofence, land_after, legs, "
      "max_tilt_deg, profile, reference, setdown_xy_m, start)", "err"),
@@ -43,7 +43,7 @@ BROKEN = [
     ("tilt limit out of range", _edit(HOVER, "tilt_max_deg = 35.0", "tilt_max_deg = 95.0"),
      "slung check: bad.toml: flight.limits.tilt_max_deg must be within (0, 90), got 95", "err"),
     ("battery reserve above 100 %", _edit(HOVER, "reserve_pct = 30", "reserve_pct = 120"),
-     "slung check: bad.toml: battery.reserve_pct must be within 0..100 %, got 120", "err"),
+     "slung check: bad.toml: battery.reserve_pct must be within [0, 100], got 120", "err"),
     ("mavlink address", _edit(HOVER, 'mavlink_url = "udpin://0.0.0.0:14540"', 'mavlink_url = "14540"'),
      "slung check: bad.toml: link.mavlink_url must be a MAVSDK URL such as udpin://0.0.0.0:14540, got '14540'", "err"),
     ("circle outside the geofence", _edit(CIRCLE, "max_m = [2.0, 2.0, 2.5]", "max_m = [0.45, 2.0, 2.5]"),
@@ -58,7 +58,7 @@ BROKEN = [
     ("thrust limit below the hover thrust", HOVER.replace("thrust_max_n = 30.0", "thrust_max_n = 15.0"),
      "refused: reference infeasible: thrust_max fails at t=", "out"),
     ("negative radius of a leg", _edit(LEGS, "radius_m = 0.4", "radius_m = -0.4"),
-     "slung check: bad.toml: mission.legs[2].radius_m must be > 0.0, got -0.4", "err"),
+     "slung check: bad.toml: mission.legs[2].radius_m must be > 0, got -0.4", "err"),
     ("unknown field of a leg", _edit(LEGS, "period_s = 12.0", "period_s = 12.0\nspeed = 1"),
      "slung check: bad.toml: mission.legs[4]: unknown field(s) speed (allowed: center_m, duration_s, half_height_m, "
      "half_width_m, kind, period_s)", "err"),
@@ -155,7 +155,7 @@ def test_check_names_every_bad_field_of_different_tables(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert rc == 2 and out == ""
     assert sorted(err.splitlines()) == sorted([
-        "slung check: bad.toml: battery.reserve_pct must be within 0..100 %, got 120",
+        "slung check: bad.toml: battery.reserve_pct must be within [0, 100], got 120",
         "slung check: bad.toml: flight.gains.di_time_s must be > 0, got -1",
         "slung check: bad.toml: mission.reference.position_m must be a list of 3 numbers, got [0.3, 0.0]",
         "slung check: bad.toml: mission.geofence.min_m[1] = -2 must be < max_m[1] = -3",

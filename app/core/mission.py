@@ -3,7 +3,7 @@ set-down point, the flight profile of the phases around tracking, limits and the
 
 Parsed from a plain dict (a TOML table: ``sim/scenarios/*.toml`` ``[mission]``) by
 :func:`mission_from_dict`; every bad or unknown value raises ``ValueError`` naming the field
-by its dotted path (``mission.reference.radius_m must be > 0.0, got -1``).
+by its dotted path (``mission.reference.radius_m must be > 0, got -1``).
 
 References are C^4 (the controller needs p* up to its 4th derivative, the paper's Sec. IV),
 objects with ``sample(t_s) -> RefSample``. Hold, circle and waypoints are the controller
@@ -35,7 +35,7 @@ import numpy as np
 
 from app.core.params import G_M_S2
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
-from app.core.validation import check_number, check_toml_number, table_vector
+from app.core.validation import KeySpec, check_number, check_toml_number, table_vector
 
 
 def _sample(d0, d1, d2, d3, d4) -> RefSample:
@@ -271,12 +271,85 @@ class MissionSpec:
 # Parsing
 
 
-def _num(d: dict, key: str, path: str, default=None, *, positive=False, nonneg=False) -> float:
-    if key not in d:
-        if default is None:
-            raise ValueError(f"{path}.{key} is required")
-        return float(default)
-    return check_toml_number(f"{path}.{key}", d[key], lo=0.0 if (positive or nonneg) else None, lo_open=positive)
+K = KeySpec
+#: ``[mission]``: the keys of a mission table, what they are, unit, default, bounds (the parser
+#: reads through them; docs/reference/configuration.md is generated from them)
+MISSION_KEYS: dict[str, KeySpec] = {
+    "start": K("floor: the vehicle landed and the load on the floor; hanging: in hover with the load hanging "
+               "(tracking starts after the hand-over)", kind="choice", choices=("floor", "hanging"), default="floor"),
+    "reference": K("the load reference of the tracking phase (exactly one of reference or legs)", kind="table",
+                   default_text="[mission.reference]"),
+    "legs": K("a mission of legs flown one after the other (exactly one of reference or legs)", kind="list",
+              default_text="[[mission.legs]]"),
+    "setdown_xy_m": K("where the load is put down [x, y]", "m", [0.0, 0.0], kind="vector2"),
+    "floor_z_m": K("the floor's height", "m", 0.0),
+    "land_after": K("fly set-down and landing after tracking", kind="bool", default_text="true when start = floor"),
+    "geofence": K("the box vehicle and load must stay in", kind="table", default_text="[mission.geofence]"),
+    "profile": K("speeds and heights of the phases around tracking", kind="table", default_text="[mission.profile]"),
+    "max_tilt_deg": K("setpoint limit on the thrust direction's tilt from vertical", "deg", 35.0, lo=0.0, hi=80.0,
+                      hi_open=True),
+}
+_REQUIRED = "required"
+#: ``[mission.reference]`` (and each ``[[mission.legs]]``): every key of any kind; which kind
+#: takes which is :data:`_REF_KEYS`
+REFERENCE_KEYS: dict[str, KeySpec] = {
+    "kind": K("the reference's kind", kind="choice", choices=("hold", "circle", "figure8", "waypoints"),
+              default_text=_REQUIRED),
+    "position_m": K("hold: the load's position", "m", kind="vector3", default_text=_REQUIRED),
+    "center_m": K("circle, figure8: the centre", "m", kind="vector3", default_text=_REQUIRED),
+    "radius_m": K("circle: the radius", "m", lo=0.0, default_text=_REQUIRED),
+    "rev_per_s": K("circle: revolutions per second", "rev/s", lo=0.0, default_text=_REQUIRED),
+    "phase_rad": K("circle: the start angle", "rad", 0.0),
+    "half_width_m": K("figure8: half its width (x)", "m", lo=0.0, default_text=_REQUIRED),
+    "half_height_m": K("figure8: half its height (y)", "m", lo=0.0, default_text=_REQUIRED),
+    "period_s": K("figure8: the period of one figure", "s", lo=0.0, default_text=_REQUIRED),
+    "points_m": K("waypoints: at least 2 [x, y, z] points, flown rest to rest", "m", kind="list",
+                  default_text=_REQUIRED),
+    "max_speed_m_s": K("waypoints: the legs' top speed", "m/s", 0.5, lo=0.0),
+    "leg_speeds_m_s": K("waypoints: one top speed per leg (instead of max_speed_m_s)", "m/s", kind="list",
+                        default_text="max_speed_m_s", limits="one per leg, each > 0"),
+    "max_acc_m_s2": K("waypoints: the legs' top acceleration", "m/s^2", 0.5, lo=0.0),
+    "stop_s": K("waypoints: the stop at each point", "s", 2.0, lo=0.0, lo_open=False),
+    "duration_s": K("how long the tracking phase (or the leg) lasts", "s", lo=0.0,
+                    default_text="required; waypoints: the plan's length", limits="waypoints: at least the plan"),
+    "blend_s": K("[[mission.legs]] only: the blend from the previous leg into this one (0: the legs must meet at "
+                 "rest at the same point)", "s", 0.0, lo=0.0, lo_open=False,
+                 limits="0 for the first leg; at most the leg's duration_s"),
+}
+#: ``[mission.geofence]``
+GEOFENCE_KEYS: dict[str, KeySpec] = {
+    "min_m": K("the box's low corner [x, y, z]", "m", list(Geofence.min_m), kind="vector3", limits="< max_m per axis"),
+    "max_m": K("the box's high corner [x, y, z]", "m", list(Geofence.max_m), kind="vector3"),
+}
+_PROFILE_TEXT = {
+    "takeoff_speed_m_s": ("climb / approach speed with the cable slack", "m/s"),
+    "liftoff_speed_m_s": ("climb speed while the cable goes taut and the load leaves the floor", "m/s"),
+    "slack_margin_m": ("vehicle-to-load distance kept below d - slack_margin_m before lift-off", "m"),
+    "liftoff_height_m": ("load height above the floor that counts as lifted off", "m"),
+    "settle_s": ("hold time after lift-off before the hand-over (the swing settles)", "s"),
+    "handover_blend_s": ("vehicle-only -> slung-load command blend window", "s"),
+    "blend_in_s": ("least duration of the reference blend from the load's position into the mission", "s"),
+    "setdown_hover_m": ("load height above the floor before lowering", "m"),
+    "setdown_low_m": ("load height above the floor where the slung-load controller hands back", "m"),
+    "lower_speed_m_s": ("load lowering / vehicle descent speed at set-down", "m/s"),
+    "aside_m": ("horizontal offset of the landing point from the set-down load", "m"),
+    "aside_height_m": ("vehicle height above the floor while moving aside", "m"),
+    "land_speed_m_s": ("final descent speed", "m/s"),
+    "max_speed_m_s": ("speed limit of the transfer segments the flight code plans", "m/s"),
+    "max_acc_m_s2": ("acceleration limit of the transfer segments", "m/s^2"),
+}
+#: ``[mission.profile]`` (:class:`FlightProfile`): every field > 0, ``aside_m`` >= 0
+PROFILE_KEYS: dict[str, KeySpec] = {
+    k: K(t, u, FlightProfile.__dataclass_fields__[k].default, lo=0.0, lo_open=k != "aside_m")
+    for k, (t, u) in _PROFILE_TEXT.items()}
+del K
+
+
+def _num(d: dict, key: str, path: str, spec: KeySpec) -> float:
+    """``d[key]`` read through its spec; absent: the spec's default, or "is required"."""
+    if key not in d and spec.default is None:
+        raise ValueError(f"{path}.{key} is required")
+    return float(spec.read(d, key, path))
 
 
 def check_table_keys(d: dict, allowed: set[str], path: str) -> None:
@@ -311,16 +384,16 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
     check_table_keys(d, _REF_KEYS[kind], path)
     if kind == "hold":
-        return HoldReference(table_vector(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
+        return HoldReference(table_vector(d, "position_m", path)), _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
     if kind == "circle":
-        rev = _num(d, "rev_per_s", path, positive=True)
-        ref = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, positive=True),
-                              1.0 / rev, _num(d, "phase_rad", path, 0.0))
-        return ref, _num(d, "duration_s", path, positive=True)
+        rev = _num(d, "rev_per_s", path, REFERENCE_KEYS["rev_per_s"])
+        ref = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, REFERENCE_KEYS["radius_m"]),
+                              1.0 / rev, _num(d, "phase_rad", path, REFERENCE_KEYS["phase_rad"]))
+        return ref, _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
     if kind == "figure8":
-        ref = Figure8Ref(table_vector(d, "center_m", path), _num(d, "half_width_m", path, positive=True),
-                         _num(d, "half_height_m", path, positive=True), _num(d, "period_s", path, positive=True))
-        return ref, _num(d, "duration_s", path, positive=True)
+        ref = Figure8Ref(table_vector(d, "center_m", path), _num(d, "half_width_m", path, REFERENCE_KEYS["half_width_m"]),
+                         _num(d, "half_height_m", path, REFERENCE_KEYS["half_height_m"]), _num(d, "period_s", path, REFERENCE_KEYS["period_s"]))
+        return ref, _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
     pts = d.get("points_m")
     if not isinstance(pts, list) or len(pts) < 2:
         raise ValueError(f"{path}.points_m must be a list of at least 2 [x, y, z] points")
@@ -334,14 +407,14 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         legs = [check_toml_number(f"{path}.leg_speeds_m_s[{i}]", x, lo=0.0) for i, x in enumerate(v)]
     ref = WaypointReference(
         np.asarray(pts, float),
-        _num(d, "max_speed_m_s", path, 0.5, positive=True),
-        _num(d, "max_acc_m_s2", path, 0.5, positive=True),
-        _num(d, "stop_s", path, 2.0, nonneg=True),
+        _num(d, "max_speed_m_s", path, REFERENCE_KEYS["max_speed_m_s"]),
+        _num(d, "max_acc_m_s2", path, REFERENCE_KEYS["max_acc_m_s2"]),
+        _num(d, "stop_s", path, REFERENCE_KEYS["stop_s"]),
         leg_speeds_m_s=legs,
     )
     dur = ref.duration_s
     if "duration_s" in d:
-        dur = _num(d, "duration_s", path, positive=True)
+        dur = _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
         if dur < ref.duration_s:
             raise ValueError(f"{path}.duration_s = {dur} is shorter than the waypoint plan ({ref.duration_s:.2f} s)")
     return ref, dur
@@ -361,7 +434,7 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
             raise ValueError(f"{lp} must be a table, got {type(leg).__name__}")
         body = {k: v for k, v in leg.items() if k != "blend_s"}
         ref, dur = reference_from_dict(body, lp)
-        blend = _num(leg, "blend_s", lp, 0.0, nonneg=True)
+        blend = _num(leg, "blend_s", lp, REFERENCE_KEYS["blend_s"])
         if i == 0 and blend != 0.0:
             raise ValueError(f"{lp}.blend_s must be 0 for the first leg (tracking starts from the hand-over), got {blend:g}")
         if blend > dur:
@@ -383,7 +456,7 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
 
 def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> MissionSpec:
     """Parse and validate a mission table. Raises ValueError naming the bad field."""
-    check_table_keys(d, {"start", "reference", "legs", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
+    check_table_keys(d, set(MISSION_KEYS), path)
     start = d.get("start", "floor")
     if start not in ("floor", "hanging"):
         raise ValueError(f"{path}.start must be 'floor' or 'hanging', got {start!r}")
@@ -397,23 +470,20 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
         kind = d["reference"]["kind"]
     gf_d = d.get("geofence", {})
-    check_table_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
+    check_table_keys(gf_d, set(GEOFENCE_KEYS), f"{path}.geofence")
     gf = Geofence(table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
                   table_vector(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
     for i in range(3):
         if not gf.min_m[i] < gf.max_m[i]:
             raise ValueError(f"{path}.geofence.min_m[{i}] = {gf.min_m[i]:g} must be < max_m[{i}] = {gf.max_m[i]:g}")
     pr_d = d.get("profile", {})
-    fields = FlightProfile.__dataclass_fields__
-    check_table_keys(pr_d, set(fields), f"{path}.profile")
-    prof = FlightProfile(**{k: _num(pr_d, k, f"{path}.profile", fields[k].default, positive=(k not in ("aside_m",)), nonneg=True) for k in fields})
+    check_table_keys(pr_d, set(PROFILE_KEYS), f"{path}.profile")
+    prof = FlightProfile(**{k: _num(pr_d, k, f"{path}.profile", spec) for k, spec in PROFILE_KEYS.items()})
     land_after = d.get("land_after", start == "floor")
     if not isinstance(land_after, bool):
         raise ValueError(f"{path}.land_after must be true or false, got {land_after!r}")
-    tilt = _num(d, "max_tilt_deg", path, 35.0, positive=True)
-    if tilt >= 80.0:
-        raise ValueError(f"{path}.max_tilt_deg must be < 80, got {tilt}")
-    floor = _num(d, "floor_z_m", path, 0.0)
+    tilt = _num(d, "max_tilt_deg", path, MISSION_KEYS["max_tilt_deg"])
+    floor = _num(d, "floor_z_m", path, MISSION_KEYS["floor_z_m"])
     setdown = table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
     spec = MissionSpec(
         name=name,

@@ -4,6 +4,7 @@ field's name, so a typo in a mission or scenario file says where it is."""
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 
 def check_number(name: str, value, *, lo: float | None = None, hi: float | None = None,
@@ -79,3 +80,57 @@ def all_finite(values) -> bool:
         if not isf(x):
             return False
     return True
+
+
+@dataclass(frozen=True)
+class KeySpec:
+    """One key of a file format (a scenario, mission or lab file): what it is, its unit, its
+    default and its bounds. The parsers read their numbers through :meth:`read`, so the bounds
+    they enforce are the ones stated here, and the configuration reference
+    (``docs/reference/configuration.md``) is generated from the same tables.
+
+    ``kind``: ``number``, ``integer``, ``bool``, ``string``, ``choice`` (one of ``choices``),
+    ``vector2`` / ``vector3`` (a list of numbers [x, y(, z)]), ``list`` or ``table``.
+    ``default``: the value when the key is absent (None: none, or what ``default_text`` says).
+    ``lo`` / ``hi``: bounds of a number, strict where ``lo_open`` / ``hi_open``; ``limits``:
+    any further condition, in words (checked by the parser's own code).
+    """
+
+    text: str
+    unit: str = ""
+    default: object = None
+    kind: str = "number"
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = True
+    hi_open: bool = False
+    choices: tuple = ()
+    default_text: str = ""
+    limits: str = ""
+
+    def read(self, d: dict, key: str, path: str):
+        """``d[key]`` as a float checked against the bounds (ValueError naming ``path.key``),
+        or :attr:`default` when ``d`` has no ``key``."""
+        if key not in d:
+            return self.default
+        name = f"{path}.{key}"
+        v = check_toml_number(name, d[key])
+        lo_bad = self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo)
+        hi_bad = self.hi is not None and (v >= self.hi if self.hi_open else v > self.hi)
+        if lo_bad or hi_bad:
+            b = self.bounds_text()
+            raise ValueError(f"{name} must be {'within ' + b if self.lo is not None and self.hi is not None else b}, "
+                             f"got {d[key]:g}")
+        return v
+
+    def bounds_text(self) -> str:
+        """The bounds as a reader writes them: ``> 0``, ``[0.1, 1]``, ``(0, 10]``; ``""``: none."""
+        def g(x: float) -> str:
+            return f"{x:g}"
+        if self.lo is not None and self.hi is not None:
+            return f"{'(' if self.lo_open else '['}{g(self.lo)}, {g(self.hi)}{')' if self.hi_open else ']'}"
+        if self.lo is not None:
+            return f"{'>' if self.lo_open else '>='} {g(self.lo)}"
+        if self.hi is not None:
+            return f"{'<' if self.hi_open else '<='} {g(self.hi)}"
+        return ""

@@ -90,25 +90,39 @@ def find_lab(explicit: str | None = None, no_lab: bool = False, cwd: Path | None
     return None
 
 
+#: what each lab-file key must be, as its error says it (``[vehicle] mass_kg must be a number >= 0``);
+#: a key not named here is a number >= 0. The scenario key it stands for then applies its own
+#: bounds (docs/reference/configuration.md lists both).
+RULES = {"thrust_model": '"identified" or "hover_linear"', "enabled": "true or false", "set_params": "true or false",
+         "mavlink_url": "a non-empty string", "zenoh_connect": "a non-empty string",
+         "zenoh_config": "a non-empty string", "prefix": "a non-empty string", "dir": "a non-empty string",
+         "autopilot_sysid": "a MAVLink system id 1..255", "min_m": "[x, y, z] in metres",
+         "max_m": "[x, y, z] in metres"}
+NUMBER_RULE = "a number >= 0"
+
+
+def rule_of(key: str) -> str:
+    """What lab-file key ``key`` must be (:data:`RULES`)."""
+    return RULES.get(key, NUMBER_RULE)
+
+
 def _check_value(where: str, key: str, v):
+    rule = rule_of(key)
     if key in ("thrust_model",):
-        if v not in ("identified", "hover_linear"):
-            raise ValueError(f"{where} must be \"identified\" or \"hover_linear\", got {v!r}")
-    elif key in ("enabled", "set_params"):
-        if not isinstance(v, bool):
-            raise ValueError(f"{where} must be true or false, got {v!r}")
-    elif key in ("mavlink_url", "zenoh_connect", "zenoh_config", "prefix", "dir"):
-        if not isinstance(v, str) or not v:
-            raise ValueError(f"{where} must be a non-empty string, got {v!r}")
+        ok = v in ("identified", "hover_linear")
+    elif rule == "true or false":
+        ok = isinstance(v, bool)
+    elif rule == "a non-empty string":
+        ok = isinstance(v, str) and bool(v)
     elif key == "autopilot_sysid":
-        if isinstance(v, bool) or not isinstance(v, int) or not 1 <= v <= 255:
-            raise ValueError(f"{where} must be a MAVLink system id 1..255, got {v!r}")
+        ok = not isinstance(v, bool) and isinstance(v, int) and 1 <= v <= 255
     elif key in ("min_m", "max_m"):
-        if not (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                                            and math.isfinite(x) for x in v)):
-            raise ValueError(f"{where} must be [x, y, z] in metres, got {v!r}")
-    elif isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-        raise ValueError(f"{where} must be a number >= 0, got {v!r}")
+        ok = (isinstance(v, list) and len(v) == 3 and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                                          and math.isfinite(x) for x in v))
+    else:
+        ok = not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(v) and v >= 0
+    if not ok:
+        raise ValueError(f"{where} must be {rule}, got {v!r}")
     return v
 
 

@@ -47,7 +47,7 @@ A scenario file has these tables (every one optional except ``[mission]``):
   (:class:`app.core.health.HealthBounds`): ``enabled`` (true; false records the bounds left
   without acting), ``max_swing_deg`` (10) for ``swing_persist_s`` (0.5), ``max_load_error_rms_m``
   (0.1) over ``load_error_window_s`` (2), ``oscillation_band_hz`` ([0.5, 5]),
-  ``rate_oscillation_deg_s`` (20), ``cable_oscillation_deg`` (2), ``oscillation_cycles`` (3),
+  ``rate_oscillation_deg_s`` (30), ``cable_oscillation_deg`` (3), ``oscillation_cycles`` (3),
   ``hold_s`` (3: HOLD this long after a trip, then land), ``act_on_cascades`` (false: the
   comparison cascades are flown on, their bounds only recorded).
   Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
@@ -78,7 +78,9 @@ the runner, Monte Carlo) at most :data:`MAX_SIM_DURATION_S`
 (:func:`sim.scenarios.runner.check_flyable`).
 
 Errors name the file and the field (``paper-circle.toml: mission.reference.radius_m must be
-> 0.0, got -1``).
+> 0, got -1``). Every key with its unit, default and bounds is in the key tables below
+(:data:`SCENARIO_KEYS`, :data:`FLIGHT_KEYS` ..., read by the parser itself) and in
+``docs/reference/configuration.md``, generated from them (``python -m app.docs_reference``).
 """
 
 from __future__ import annotations
@@ -94,7 +96,7 @@ from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
-from app.core.validation import check_toml_number, table_vector
+from app.core.validation import KeySpec, table_vector
 from app.core.attitude_prediction import RATE_LAG_S
 from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
@@ -111,32 +113,177 @@ MAX_FLIGHT_DURATION_S = 3600.0
 
 _SIM_SECTIONS = {"vehicle", "rotors", "rate_loop", "load", "ground", "disturbance", "wind", "mocap", "dt_s"}
 _TOP = _SIM_SECTIONS | {"scenario", "flight", "mission", "battery", "link", "montecarlo"}
-_SCEN_KEYS = {"description", "initial", "load_start_m", "vehicle_start_m", "initial_swing_deg", "duration_s",
-              "control_rate_hz", "rms_window_s"}
-_FLIGHT_KEYS = {"vehicle_mass_kg", "load_mass_kg", "cable_length_m", "thrust_model", "vehicle_drag_n_s_m",
-                "load_drag_n_s_m", "estimator_jerk_psd", "estimator_model_jerk_psd", "attitude_rate_lag_s", "gains",
-                "estimator", "limits", "thrust_scale", "hover_thrust_tolerance_frac", "max_tracking_error_m",
-                "tracking_error_persist_s", "watchdog", "identify_inner_loop", "vehicle_ride_through_s",
-                "load_ride_through_s"}
-#: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
-#: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
-_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog")
-#: ``[flight.watchdog]``: the health bounds and the watchdog (app.core.health.HealthBounds)
-_WATCHDOG_KEYS = {"enabled", "max_swing_deg", "swing_persist_s", "max_load_error_rms_m", "load_error_window_s",
-                  "oscillation_band_hz", "rate_oscillation_deg_s", "cable_oscillation_deg", "oscillation_cycles",
-                  "hold_s", "act_on_cascades"}
-_GAIN_KEYS = {"v_th", "k_th", "v_om", "k_om", "k_di", "di_length_m", "di_time_s"}
-_EST_KEYS = {"k_b", "b_max_n", "eps_n", "delta"}
-_LIMIT_KEYS = {"thrust_min_n", "thrust_max_n", "tilt_max_deg", "rate_max_deg_s"}
-_BATTERY_KEYS = {"capacity_mah", "amps_per_newton", "start_pct", "reserve_pct"}
-_LINK_KEYS = {"mavlink_url", "zenoh_connect", "prefix"}
-_MC_KEYS = {"runs", "seed", "max_rms_m", "max_swing_deg", "ranges"}
 
 #: Monte Carlo success bounds unless ``[montecarlo]`` or the flags say otherwise: the rms load
 #: error of the goal (2 cm) and a swing from the cable's equilibrium direction of 10 deg (the
 #: slung-load law keeps it near 1 deg on the built-in missions).
 MC_MAX_RMS_M = 0.02
 MC_MAX_SWING_DEG = 10.0
+
+class ThrustModelKind(enum.StrEnum):
+    """How the flight code's thrust model is calibrated (``[flight] thrust_model``; the enum's
+    values are the text of the TOML file and of the JSON reports)."""
+
+    #: the motors' curve measured on a thrust stand (without the disturbance b)
+    IDENTIFIED = "identified"
+    #: PX4's default linear curve (THR_MDL_FAC = 0) through the measured hover throttle
+    HOVER_LINEAR = "hover_linear"
+
+
+# The tables of the file format: each key, what it is, its unit, default and bounds
+# (app.core.validation.KeySpec). The parser below reads through them, and the configuration
+# reference (docs/reference/configuration.md, app/docs_reference.py) is generated from them.
+K = KeySpec
+#: ``[scenario]``: the simulated start and run (slung simulate, the bench)
+SCENARIO_KEYS: dict[str, KeySpec] = {
+    "description": K("one line shown in reports", kind="string", default_text="the scenario's name"),
+    "initial": K("the simulated start: the load hanging at rest under the hovering vehicle, or the vehicle "
+                 "on its legs and the load on the floor", kind="choice", choices=("hanging", "landed"),
+                 default_text='as mission.start: "hanging" for a hanging start, else "landed"'),
+    "load_start_m": K("hanging: the load's position; landed: its position on the floor (z = 0)", "m",
+                      kind="vector3", default_text="[0, 0, 1.5] hanging, [0, 0, 0] landed",
+                      limits="above the floor, the cable fitting (landed: within the cable's reach of the vehicle)"),
+    "vehicle_start_m": K("landed: the vehicle's floor position [x, y]; a bare vehicle's hovering start: its "
+                         "position [x, y, z]", "m", kind="vector2", default_text="[0, 0]; bare hovering [0, 0, 1.5]",
+                         limits="a bare vehicle's z at least its leg height"),
+    "initial_swing_deg": K("hanging: the cable's initial angle from vertical, about +y", "deg", 0.0, lo=-60.0,
+                           hi=60.0, hi_open=True),
+    "duration_s": K("simulated time limit", "s", None, lo=0.0, hi=MAX_FLIGHT_DURATION_S,
+                    default_text="the mission's plan + 60 s"),
+    "control_rate_hz": K("the flight code's control rate", "Hz", 250.0, lo=0.0, limits="at most the physics rate 1/dt_s"),
+    "rms_window_s": K("the rms tracking error is taken over the last this many seconds of tracking", "s", None,
+                      lo=0.0, default_text="the whole tracking phase"),
+}
+#: ``[flight]``: what the flight code is told (its nominal model, tuning and stated bounds)
+FLIGHT_KEYS: dict[str, KeySpec] = {
+    "vehicle_mass_kg": K("the vehicle's mass (the nominal paper value, not the simulated plant's)", "kg", 1.442,
+                         lo=0.0),
+    "load_mass_kg": K("the load's mass", "kg", 0.144, lo=MIN_LOAD_MASS_KG, lo_open=False),
+    "cable_length_m": K("the cable's length, attachment point to load", "m", 0.5, lo=0.0),
+    "thrust_model": K("how the thrust model is calibrated: the motors' curve measured on a thrust stand "
+                      "(without the disturbance b), or a linear curve through the hover throttle with the load "
+                      "(PX4's THR_MDL_FAC = 0)", kind="choice", choices=tuple(k.value for k in ThrustModelKind),
+                      default=ThrustModelKind.IDENTIFIED.value),
+    "vehicle_drag_n_s_m": K("identified linear drag of the vehicle, for the feed-forward (0: off)", "N s/m", 0.1,
+                            lo=0.0, lo_open=False),
+    "load_drag_n_s_m": K("identified linear drag of the load, for the feed-forward (0: off)", "N s/m", 0.005,
+                         lo=0.0, lo_open=False),
+    "estimator_jerk_psd": K("the mocap filters' white-jerk density q", "m^2/s^5", 1.0, lo=0.0),
+    "estimator_model_jerk_psd": K("the density used while the flight code gives the filters its model "
+                                  "accelerations (smoother velocities, a smaller noise-driven bias of b_hat)",
+                                  "m^2/s^5", 0.0003, lo=0.0),
+    "attitude_rate_lag_s": K("how late the autopilot's rate loop follows a body-rate setpoint (predicts the mocap "
+                             "attitude to the tick); a floor start with identify_inner_loop measures its own",
+                             "s", RATE_LAG_S, lo=0.0, lo_open=False, hi=0.2),
+    "thrust_scale": K("factor on the flight code's thrust model (0.8: it believes its motors make 80 % of what they "
+                      "do; a wrong curve the hover-thrust check must catch)", "-", 1.0, lo=0.0, hi=10.0),
+    "hover_thrust_tolerance_frac": K("how far the hover thrust measured on the climb may be from the model's "
+                                     "before the flight is refused", "fraction", HOVER_THRUST_TOLERANCE_FRAC,
+                                     lo=0.0, hi=1.0),
+    "max_tracking_error_m": K("the stated tracking bound: an error above it for tracking_error_persist_s is a "
+                              "bounds violation (the flight is not completed)", "m", MAX_TRACKING_ERROR_M, lo=0.0),
+    "tracking_error_persist_s": K("how long the tracking error may stay above max_tracking_error_m", "s",
+                                  TRACKING_ERROR_PERSIST_S, lo=0.0, lo_open=False),
+    "identify_inner_loop": K("a floor start measures the rate loop on take-off and fits the law to it (false: the "
+                             "configured attitude gain and attitude_rate_lag_s are flown as they are)", kind="bool",
+                             default=True),
+    "vehicle_ride_through_s": K("how long a mocap gap of the vehicle is flown through on the model before its "
+                                "lost-pose failsafe (the lower end, the timeout, turns it off)", "s", 0.5, lo=0.1,
+                                lo_open=False, hi=1.0),
+    "load_ride_through_s": K("how long a mocap gap of the load is flown through on the model before its lost-pose "
+                             "failsafe (the lower end, the timeout, turns it off)", "s", 1.5, lo=0.15, lo_open=False,
+                             hi=3.0),
+    "gains": K("the slung-load law's gains", kind="table", default_text="[flight.gains]"),
+    "estimator": K("the b_hat estimator", kind="table", default_text="[flight.estimator]"),
+    "limits": K("the vehicle's limits", kind="table", default_text="[flight.limits]"),
+    "watchdog": K("the flight's health bounds and the watchdog that acts on them", kind="table",
+                  default_text="[flight.watchdog]"),
+}
+_WD = HealthBounds()
+#: ``[flight.watchdog]`` (app.core.health.HealthBounds, which checks the same bounds)
+WATCHDOG_KEYS: dict[str, KeySpec] = {
+    "enabled": K("act on a tripped bound (false: the bounds are only recorded)", kind="bool", default=_WD.enabled),
+    "max_swing_deg": K("the load's swing from the cable's equilibrium direction that trips", "deg",
+                       _WD.max_swing_deg, lo=0.0, hi=90.0),
+    "swing_persist_s": K("for this long", "s", _WD.swing_persist_s, lo=0.0, lo_open=False, hi=60.0),
+    "max_load_error_rms_m": K("the rms load error that trips", "m", _WD.max_load_error_rms_m, lo=0.0),
+    "load_error_window_s": K("over this window", "s", _WD.load_error_window_s, lo=0.0, hi=60.0),
+    "oscillation_band_hz": K("[low, high] band of a sustained oscillation", "Hz", list(_WD.oscillation_band_hz),
+                             kind="vector2", limits="0 < low < high"),
+    "rate_oscillation_deg_s": K("amplitude of a body-rate oscillation that trips", "deg/s",
+                                _WD.rate_oscillation_deg_s, lo=0.0),
+    "cable_oscillation_deg": K("amplitude of a cable-angle oscillation that trips", "deg", _WD.cable_oscillation_deg,
+                               lo=0.0, hi=90.0),
+    "oscillation_cycles": K("cycles an oscillation must last", "cycles", _WD.oscillation_cycles, kind="integer",
+                            lo=1, lo_open=False, hi=20),
+    "hold_s": K("HOLD this long after a trip, then land", "s", _WD.hold_s, lo=0.0, hi=60.0),
+    "act_on_cascades": K("act also when a comparison cascade (baseline, shaped) flies the slung-load phases (false: "
+                         "their bounds are only recorded)", kind="bool", default=_WD.act_on_cascades),
+}
+_GAIN_TEXT = {"v_th": ("weight of the cable-direction term in V", "-"),
+              "k_th": ("convergence gain of the cable direction", "1/s"),
+              "v_om": ("weight of the angular-velocity term in V", "-"),
+              "k_om": ("convergence gain of the cable's angular velocity", "1/s"),
+              "k_di": ("gain k of the double-integrator law (18)", "-"),
+              "di_length_m": ("length scale L of law (18)", "m"), "di_time_s": ("time scale tau of law (18)", "s")}
+#: ``[flight.gains]`` (app.core.params.BacksteppingGains; default app.core.flight_config.FLIGHT_GAINS)
+GAIN_KEYS: dict[str, KeySpec] = {k: K(t, u, getattr(FLIGHT_GAINS, k), lo=0.0) for k, (t, u) in _GAIN_TEXT.items()}
+_EST_TEXT = {"k_b": ("adaptation gain", "N^2/(V s)"), "b_max_n": ("prior bound on |b|", "N"),
+             "eps_n": ("projection margin: |b_hat| <= b_max_n + eps_n", "N"),
+             "delta": ("smoothing constant of the projection", "-")}
+#: ``[flight.estimator]`` (app.core.params.EstimatorParams; default FLIGHT_ESTIMATOR)
+ESTIMATOR_KEYS: dict[str, KeySpec] = {k: K(t, u, getattr(FLIGHT_ESTIMATOR, k), lo=0.0)
+                                      for k, (t, u) in _EST_TEXT.items()}
+_LIM = VehicleLimits()
+#: ``[flight.limits]`` (app.core.params.VehicleLimits)
+LIMIT_KEYS: dict[str, KeySpec] = {
+    "thrust_min_n": K("least total thrust the vehicle is commanded", "N", _LIM.thrust_min_n, lo=0.0, lo_open=False),
+    "thrust_max_n": K("most total thrust", "N", _LIM.thrust_max_n, lo=0.0, limits="> thrust_min_n"),
+    "tilt_max_deg": K("tilt of the thrust axis from vertical", "deg", round(math.degrees(_LIM.tilt_max_rad), 9),
+                      lo=0.0, hi=90.0, hi_open=True),
+    "rate_max_deg_s": K("body-rate magnitude per axis", "deg/s", round(math.degrees(_LIM.rate_max_rad_s), 9), lo=0.0),
+}
+#: ``[battery]``: what slung check holds the flight time against
+BATTERY_KEYS: dict[str, KeySpec] = {
+    "capacity_mah": K("the battery's capacity", "mAh", 5100.0, lo=0.0),
+    "amps_per_newton": K("current drawn per newton of thrust", "A/N", 0.75, lo=0.0),
+    "start_pct": K("the charge at take-off", "%", 100.0, lo=0.0, lo_open=False, hi=100.0, limits="> reserve_pct"),
+    "reserve_pct": K("never planned below", "%", 30.0, lo=0.0, lo_open=False, hi=100.0),
+}
+#: ``[link]``: the addresses slung fly / slung bench use unless flags say otherwise
+LINK_KEYS: dict[str, KeySpec] = {
+    "mavlink_url": K("MAVSDK URL of the autopilot, e.g. udpin://0.0.0.0:14540 or serial:///dev/ttyUSB0:921600",
+                     kind="string", default_text="the command's --mavlink", limits="contains ://"),
+    "zenoh_connect": K("the bridge's zenoh endpoint, e.g. tcp/192.168.1.10:7447", kind="string",
+                       default_text="the command's --zenoh-connect", limits="contains /"),
+    "prefix": K("zenoh key prefix of the mocap frames", kind="string", default_text="the command's --prefix (slung)"),
+}
+#: ``[montecarlo]``: what slung montecarlo asks (MonteCarloSpec); flags win
+MONTECARLO_KEYS: dict[str, KeySpec] = {
+    "runs": K("number of runs", "", None, kind="integer", lo=1, lo_open=False, default_text="slung montecarlo --runs"),
+    "seed": K("random seed", "", None, kind="integer", lo=0, lo_open=False, default_text="slung montecarlo --seed"),
+    "max_rms_m": K("success bound on the rms load error", "m", MC_MAX_RMS_M, lo=0.0),
+    "max_swing_deg": K("success bound on the swing from the cable's equilibrium direction", "deg", MC_MAX_SWING_DEG,
+                       lo=0.0),
+    "ranges": K('each KEY = "xLO:HI" (a factor of what [flight] believes), "LO:HI" (an offset) or "=LO:HI" (the '
+                "values); KEY a plant scalar (load.mass_kg ...) or one of MC_SPECIAL_KEYS", kind="table",
+                default_text="MC_DEFAULT_RANGES"),
+}
+del K
+
+_SCEN_KEYS = set(SCENARIO_KEYS)
+_FLIGHT_KEYS = set(FLIGHT_KEYS)
+#: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
+#: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
+_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog")
+_WATCHDOG_KEYS = set(WATCHDOG_KEYS)
+_GAIN_KEYS = set(GAIN_KEYS)
+_EST_KEYS = set(ESTIMATOR_KEYS)
+_LIMIT_KEYS = set(LIMIT_KEYS)
+_BATTERY_KEYS = set(BATTERY_KEYS)
+_LINK_KEYS = set(LINK_KEYS)
+_MC_KEYS = set(MONTECARLO_KEYS)
+
 #: Quantities a Monte Carlo range may draw besides every scalar of the plant's tables
 #: (``load.mass_kg`` ...): the mean wind's horizontal speed (its heading is drawn uniformly)
 #: and the initial swing of a hanging start.
@@ -157,16 +304,6 @@ MC_VEHICLE_RANGES = (("mocap.latency_s", "=0.005:0.030"), ("mocap.load_occlusion
 #: robustness ranges, relative to ``[flight]`` (b relative to the flight code's b = 0).
 MC_DEFAULT_RANGES = (("load.mass_kg", "x0.7:1.3"), ("load.cable_length_m", "x0.8:1.2"),
                      ("disturbance.thrust_bias_n", "0:0.25"))
-
-
-class ThrustModelKind(enum.StrEnum):
-    """How the flight code's thrust model is calibrated (``[flight] thrust_model``; the enum's
-    values are the text of the TOML file and of the JSON reports)."""
-
-    #: the motors' curve measured on a thrust stand (without the disturbance b)
-    IDENTIFIED = "identified"
-    #: PX4's default linear curve (THR_MDL_FAC = 0) through the measured hover throttle
-    HOVER_LINEAR = "hover_linear"
 
 
 @dataclass(frozen=True)
@@ -345,11 +482,6 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def _num(d, k, path, default, lo=None, lo_open=True, hi=None):
-    """``d[k]`` checked (finite, above ``lo``, up to ``hi``), or ``default`` when absent."""
-    return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open, hi=hi)
-
-
 def _bool(d: dict, key: str, where: str, default: bool) -> bool:
     v = d.get(key, default)
     if not isinstance(v, bool):
@@ -374,7 +506,7 @@ def _watchdog(d) -> HealthBounds:
         elif k == "oscillation_band_hz":
             kw[k] = table_vector(d, k, "flight.watchdog", 2)
         else:
-            kw[k] = check_toml_number(name, v)
+            kw[k] = WATCHDOG_KEYS[k].read(d, k, "flight.watchdog")
     try:
         return HealthBounds(**kw)
     except ValueError as e:  # HealthBounds names FlightConfig.watchdog.KEY: the file's name is flight.watchdog.KEY
@@ -411,27 +543,18 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError(f"flight.thrust_model must be one of {', '.join(repr(k.value) for k in ThrustModelKind)}, "
                          f"got {tm!r}")
     tm = ThrustModelKind(tm)
-    flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, MIN_LOAD_MASS_KG, lo_open=False),
-                         _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
-                         _num(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
-                         _num(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
-                         _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
-                         _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0),
+    f = {k: FLIGHT_KEYS[k].read(fl, k, "flight") for k, spec in FLIGHT_KEYS.items() if spec.kind == "number"}
+    flight = FlightModel(f["vehicle_mass_kg"], f["load_mass_kg"], f["cable_length_m"], tm, f["vehicle_drag_n_s_m"],
+                         f["load_drag_n_s_m"], f["estimator_jerk_psd"], f["estimator_model_jerk_psd"],
                          *_flight_tables(fl),
-                         attitude_rate_lag_s=_num(fl, "attitude_rate_lag_s", "flight", RATE_LAG_S, 0.0, hi=0.2,
-                                                  lo_open=False),
-                         thrust_scale=_num(fl, "thrust_scale", "flight", 1.0, 0.0, hi=10.0),
-                         hover_thrust_tolerance_frac=_num(fl, "hover_thrust_tolerance_frac", "flight",
-                                                          HOVER_THRUST_TOLERANCE_FRAC, 0.0, hi=1.0),
-                         max_tracking_error_m=_num(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
-                         tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
-                                                       TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False),
+                         attitude_rate_lag_s=f["attitude_rate_lag_s"], thrust_scale=f["thrust_scale"],
+                         hover_thrust_tolerance_frac=f["hover_thrust_tolerance_frac"],
+                         max_tracking_error_m=f["max_tracking_error_m"],
+                         tracking_error_persist_s=f["tracking_error_persist_s"],
                          watchdog=_watchdog(fl.get("watchdog", {})),
                          identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True),
-                         vehicle_ride_through_s=_num(fl, "vehicle_ride_through_s", "flight", 0.5, 0.1, hi=1.0,
-                                                     lo_open=False),
-                         load_ride_through_s=_num(fl, "load_ride_through_s", "flight", 1.5, 0.15, hi=3.0,
-                                                  lo_open=False))
+                         vehicle_ride_through_s=f["vehicle_ride_through_s"],
+                         load_ride_through_s=f["load_ride_through_s"])
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:
@@ -444,20 +567,19 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                if initial == "hanging" else '[scenario] initial = "hanging" or [mission] start = "floor"')
         raise ValueError(f"scenario.initial = {initial!r} does not match mission.start = {mission.start!r}: "
                          f"set {fix}, or leave scenario.initial out (it follows mission.start)")
-    swing = _num(sc, "initial_swing_deg", "scenario", 0.0)
-    if not -60.0 < swing < 60.0:
-        raise ValueError(f"scenario.initial_swing_deg must be within (-60, 60), got {swing}")
+    swing = SCENARIO_KEYS["initial_swing_deg"].read(sc, "initial_swing_deg", "scenario")
     if mission.track_duration_s > MAX_FLIGHT_DURATION_S:
         raise ValueError(f"the mission's tracking phase lasts {mission.track_duration_s:g} s, more than the longest "
                          f"flight ({MAX_FLIGHT_DURATION_S:g} s, 1 h)")
-    dur = _num(sc, "duration_s", "scenario", None, 0.0)
-    if dur is not None and dur > MAX_FLIGHT_DURATION_S:
+    dur = sc.get("duration_s")
+    if isinstance(dur, (int, float)) and not isinstance(dur, bool) and dur > MAX_FLIGHT_DURATION_S:
         raise ValueError(f"scenario.duration_s must be <= {MAX_FLIGHT_DURATION_S:g} s (1 h, the longest flight), "
                          f"got {dur:g}")
-    rate = _num(sc, "control_rate_hz", "scenario", 250.0, 0.0)
+    dur = SCENARIO_KEYS["duration_s"].read(sc, "duration_s", "scenario")
+    rate = SCENARIO_KEYS["control_rate_hz"].read(sc, "control_rate_hz", "scenario")
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
-    rms_w = _num(sc, "rms_window_s", "scenario", None, 0.0)
+    rms_w = SCENARIO_KEYS["rms_window_s"].read(sc, "rms_window_s", "scenario")
     if not sim.load.enabled and initial == "hanging":
         load_start, vehicle_start = _bare_hover_start(sim, sc)
     else:
@@ -573,8 +695,9 @@ def montecarlo_from_dict(d: dict) -> MonteCarloSpec:
                 runs = v
             else:
                 seed = v
-    rms = _num(d, "max_rms_m", "montecarlo", None, 0.0)
-    swing = _num(d, "max_swing_deg", "montecarlo", None, 0.0)
+    # (absent: None, the command's flags or MC_MAX_RMS_M / MC_MAX_SWING_DEG decide)
+    rms = MONTECARLO_KEYS["max_rms_m"].read(d, "max_rms_m", "montecarlo") if "max_rms_m" in d else None
+    swing = MONTECARLO_KEYS["max_swing_deg"].read(d, "max_swing_deg", "montecarlo") if "max_swing_deg" in d else None
     rt = d.get("ranges", {})
     if not isinstance(rt, dict):
         raise ValueError("montecarlo.ranges must be a table of KEY = \"xLO:HI\" / \"LO:HI\"")
@@ -622,11 +745,6 @@ def _check_start(sim: SimParams, initial: str, load_m, vehicle_xy_m, swing_deg: 
                          f"{reach:.3f} m (cable {d:g} m, legs {legs:g} m) for a slack cable")
 
 
-def _table_values(d, keys, path) -> dict:
-    check_table_keys(d, keys, path)
-    return {k: check_toml_number(f"{path}.{k}", v) for k, v in d.items()}
-
-
 def _built(cls, path, **kw):
     try:
         return cls(**kw)
@@ -634,24 +752,20 @@ def _built(cls, path, **kw):
         raise ValueError(f"{path}: {e}") from None
 
 
+def _spec_values(d, specs: dict, path: str) -> dict:
+    """The numbers of table ``d`` (keys checked against ``specs``), each read through its spec."""
+    check_table_keys(d, set(specs), path)
+    return {k: specs[k].read(d, k, path) for k in d}
+
+
 def _flight_tables(fl: dict) -> tuple:
     """(gains, estimator params, limits) from ``[flight.gains]``, ``[flight.estimator]``, ``[flight.limits]``."""
-    g = _table_values(fl.get("gains", {}), _GAIN_KEYS, "flight.gains")
-    for k, v in g.items():
-        if not v > 0:
-            raise ValueError(f"flight.gains.{k} must be > 0, got {v:g}")
+    g = _spec_values(fl.get("gains", {}), GAIN_KEYS, "flight.gains")
     gains = _built(BacksteppingGains, "flight.gains", **{**FLIGHT_GAINS.__dict__, **g})
-    e = _table_values(fl.get("estimator", {}), _EST_KEYS, "flight.estimator")
-    for k, v in e.items():
-        if not v > 0:
-            raise ValueError(f"flight.estimator.{k} must be > 0, got {v:g}")
+    e = _spec_values(fl.get("estimator", {}), ESTIMATOR_KEYS, "flight.estimator")
     est = _built(EstimatorParams, "flight.estimator", **{**FLIGHT_ESTIMATOR.__dict__, **e})
-    lim = _table_values(fl.get("limits", {}), _LIMIT_KEYS, "flight.limits")
+    lim = _spec_values(fl.get("limits", {}), LIMIT_KEYS, "flight.limits")
     base = VehicleLimits()
-    if "tilt_max_deg" in lim and not 0 < lim["tilt_max_deg"] < 90:
-        raise ValueError(f"flight.limits.tilt_max_deg must be within (0, 90), got {lim['tilt_max_deg']:g}")
-    if "rate_max_deg_s" in lim and not lim["rate_max_deg_s"] > 0:
-        raise ValueError(f"flight.limits.rate_max_deg_s must be > 0, got {lim['rate_max_deg_s']:g}")
     limits = _built(VehicleLimits, "flight.limits", thrust_min_n=lim.get("thrust_min_n", base.thrust_min_n),
                     thrust_max_n=lim.get("thrust_max_n", base.thrust_max_n),
                     tilt_max_rad=math.radians(lim["tilt_max_deg"]) if "tilt_max_deg" in lim else base.tilt_max_rad,
@@ -660,14 +774,7 @@ def _flight_tables(fl: dict) -> tuple:
 
 
 def _battery(d: dict) -> Battery:
-    b = _table_values(d, _BATTERY_KEYS, "battery")
-    for k in ("capacity_mah", "amps_per_newton"):
-        if k in b and not b[k] > 0:
-            raise ValueError(f"battery.{k} must be > 0, got {b[k]:g}")
-    for k in ("start_pct", "reserve_pct"):
-        if k in b and not 0 <= b[k] <= 100:
-            raise ValueError(f"battery.{k} must be within 0..100 %, got {b[k]:g}")
-    bat = Battery(**b)
+    bat = Battery(**_spec_values(d, BATTERY_KEYS, "battery"))
     if not bat.start_pct > bat.reserve_pct:
         raise ValueError(f"battery.start_pct ({bat.start_pct:g} %) must be above battery.reserve_pct ({bat.reserve_pct:g} %)")
     return bat
