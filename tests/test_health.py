@@ -181,7 +181,7 @@ def test_the_scenario_file_sets_the_bounds_and_names_a_bad_one():
     assert sc.flight.watchdog == HealthBounds(max_swing_deg=8.0, oscillation_band_hz=(0.3, 4.0), enabled=False)
     for bad, match in (({"max_swing_deg": "10"}, "flight.watchdog.max_swing_deg must be a number"),
                        ({"max_swing": 10}, "flight.watchdog: unknown field"),
-                       ({"swing_persist_s": -1}, "flight.watchdog.swing_persist_s must be >= 0"),
+                       ({"swing_persist_s": -1}, r"flight.watchdog.swing_persist_s must be within \[0, 60\]"),
                        ({"oscillation_cycles": 1.5}, "flight.watchdog.oscillation_cycles")):
         with pytest.raises(ValueError, match=match):
             scenario_from_dict(_scenario(bad))
