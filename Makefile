@@ -17,7 +17,7 @@ STAMP  := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 TEST_WORKERS ?= 2
 
-.PHONY: bench test test-extended venv clean
+.PHONY: bench test test-extended docs venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -57,5 +57,13 @@ test: $(STAMP_DEV)
 test-extended: $(STAMP_DEV)
 	$(PY) -m pytest -q -m extended $(PYTEST_ARGS)
 
+# the documentation: the generated reference pages must equal a fresh generation
+# (python -m app.docs_reference writes them), then the site builds with no warning
+# (mkdocs build --strict: a broken link or anchor fails) into a temporary folder
+docs: $(STAMP_DEV)
+	$(PY) -m app.docs_reference --check
+	@out=$$(mktemp -d); NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict -q -d $$out; st=$$?; rm -rf $$out; \
+	[ $$st = 0 ] && echo "== make docs: references current, site built with no warning" || exit $$st
+
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build site *.egg-info

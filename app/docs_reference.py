@@ -550,7 +550,7 @@ def _channel(topic: str, schema: dict, foxglove: bool) -> list[str]:
 
 
 def log_channels_md() -> str:
-    doc = inspect.cleandoc(schemas.__doc__ or "")
+    doc = _rst(inspect.cleandoc(schemas.__doc__ or ""))
     out = ["# Flight-log channels", "", _GENERATED.format(src="`app/flightlog/schemas.py`").rstrip(), "",
            "A flight log is one MCAP file; every channel has a JSON schema (`message_encoding = \"json\"`, schema "
            "encoding `jsonschema`). What the schema module says of all of them:", ""]
@@ -563,7 +563,8 @@ def log_channels_md() -> str:
             "units) |", "",
             f"Besides the channels, an MCAP metadata record `{schemas.LOSS_RECORD}` (the file's last "
             f"{schemas.LOSS_REGION_BYTES} bytes) says why a log stops early and, at close, the flight's own "
-            "figures; and a metadata record `slung` holds the configuration and versions (also on `/metadata`).",
+            "figures; each `/metadata` message (`slung`: the configuration and versions, `autopilot` ...) is "
+            "also an MCAP metadata record of its name.",
             "", "## The flight's own channels", ""]
     for topic, c in schemas.CHANNELS.items():
         if not c.schema_name.startswith("foxglove."):

@@ -287,3 +287,12 @@ def test_the_design_pages_layer_picture_is_the_import_direction_tests_table():
             drawn |= base
         assert drawn == imports.ALLOWED[name] - {name}, (name, sorted(drawn), sorted(imports.ALLOWED[name]))
         assert all(order.index(t) > i for t in drawn), f"{name}: an arrow points up the stack"
+
+
+def test_the_readmes_links_into_the_docs_exist_and_it_stays_short():
+    text = (REPO / "README.md").read_text()
+    assert len(text.encode()) <= 15_000
+    links = re.findall(r"\]\(((?:docs/)[^)#]+)(?:#[^)]*)?\)", text)
+    assert links, "the README links into the docs"
+    missing = [p for p in links if not (REPO / p).exists()]
+    assert not missing, missing

@@ -115,11 +115,11 @@ def test_unknown_scenario_lists_builtins(tmp_path):
 
 def test_scenario_number_fields_are_checked_in_place():
     # a negative drag and a quoted number are refused naming the field (the shared number check)
-    with pytest.raises(ValueError, match=r"flight\.load_drag_n_s_m must be >= 0\.0, got -0\.1"):
+    with pytest.raises(ValueError, match=r"flight\.load_drag_n_s_m must be >= 0, got -0\.1"):
         load_scenario("paper-circle", {"flight": {"load_drag_n_s_m": -0.1}})
     with pytest.raises(ValueError, match=r"scenario\.load_start_m\[2\] must be a number, got '1\.5'"):
         load_scenario("paper-circle", {"scenario": {"load_start_m": [0.0, 0.0, "1.5"]}})
-    with pytest.raises(ValueError, match=r"mission\.reference\.radius_m must be > 0\.0, got -1"):
+    with pytest.raises(ValueError, match=r"mission\.reference\.radius_m must be > 0, got -1"):
         mission_from_dict({"reference": {**CIRCLE, "radius_m": -1}})
 
 

@@ -5,8 +5,9 @@ Conventions of every ``slung.*`` schema:
 
 * ``t_ns``: integer nanoseconds on the *flight clock* (``time.monotonic_ns()`` in real time,
   the simulated clock in simulated time); the MCAP ``log_time`` of a message is its ``t_ns``
-  (for mocap frames: the receive time ``recv_ns``). Capture times keep their own clock and
-  unit (``capture_time_us``, QTM's clock).
+  (for mocap frames: the receive time ``recv_ns``) plus the log's
+  ``clock.log_minus_flight_ns``, i.e. UTC (:func:`log_offset_ns`; older logs: the flight clock
+  itself). Capture times keep their own clock and unit (``capture_time_us``, QTM's clock).
 * units and frames in every field name (``pos_world_m``, ``rate_sp_frd_rad_s``); world is
   z up (ENU-like), body FLU unless a name says FRD; quaternions ``(w, x, y, z)`` body -> world.
 * JSON has no NaN or infinity: a non-finite or unknown number is ``null`` (the reader turns it

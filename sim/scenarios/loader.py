@@ -34,7 +34,7 @@ A scenario file has these tables (every one optional except ``[mission]``):
   a wrong thrust curve for tests and the Monte Carlo, which the hover-thrust check on take-off
   must catch, :mod:`app.core.hover_thrust`; within (0, 10]); ``hover_thrust_tolerance_frac``
   (how far the measured hover thrust may be from the configured model's before the flight is
-  refused, default 0.15); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
+  refused, default 0.4); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
   flight's stated tracking bound: an error above it for that long is a bounds violation and
   the flight is not completed; default 0.1 m for 1 s); ``vehicle_ride_through_s`` and
   ``load_ride_through_s`` (how long a mocap gap of each body is flown through on the model
