@@ -47,6 +47,9 @@ from sim.physics import params as plant
 from sim.scenarios import loader
 
 REPO = Path(__file__).resolve().parents[1]
+#: the checkout the code runs from: a default path inside it is written relative to it, so the
+#: pages read the same from any clone
+_SOURCE = Path(__file__).resolve().parents[1]
 CONFIGURATION = "docs/reference/configuration.md"
 CLI = "docs/reference/cli.md"
 LOG_CHANNELS = "docs/reference/log-channels.md"
@@ -446,6 +449,8 @@ def _action_rows(parser: argparse.ArgumentParser, only=None, skip=frozenset()) -
             flags = fmt._format_args(a, a.dest)
         help_text = fmt._expand_help(a) if a.help else ""
         default = a.default
+        if isinstance(default, (str, Path)) and str(default).startswith(str(_SOURCE) + "/"):
+            default = "<repository>/" + str(default)[len(str(_SOURCE)) + 1:]
         show = ("" if default is None or default is False or default == argparse.SUPPRESS or a.nargs == 0
                 or isinstance(default, list) and not default else str(default) if isinstance(default, str)
                 else _value(default))

@@ -296,3 +296,11 @@ def test_the_readmes_links_into_the_docs_exist_and_it_stays_short():
     assert links, "the README links into the docs"
     missing = [p for p in links if not (REPO / p).exists()]
     assert not missing, missing
+
+
+def test_the_pages_read_the_same_from_any_checkout(fresh, monkeypatch):
+    for rel, text in fresh.items():
+        assert str(REPO) not in text, f"{rel} holds this checkout's path"
+    # and from any terminal: the CLI's usage lines are formatted at one width
+    monkeypatch.setenv("COLUMNS", "40")
+    assert docs_reference.cli_md() == fresh[docs_reference.CLI]
