@@ -62,7 +62,8 @@ test-extended: $(STAMP_DEV)
 # (mkdocs build --strict: a broken link or anchor fails) into a temporary folder
 docs: $(STAMP_DEV)
 	$(PY) -m app.docs_reference --check
-	@out=$$(mktemp -d); NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict -q -d $$out; st=$$?; rm -rf $$out; \
+	@out=$$(mktemp -d); NO_MKDOCS_2_WARNING=1 $(VENV)/bin/mkdocs build --strict -d $$out/site > $$out/log 2>&1; st=$$?; \
+	grep -v '^INFO' $$out/log; rm -rf $$out; \
 	[ $$st = 0 ] && echo "== make docs: references current, site built with no warning" || exit $$st
 
 clean:
