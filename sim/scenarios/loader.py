@@ -1,74 +1,30 @@
 """Scenarios for the closed-loop runner: a built-in name or a TOML file, validated.
 
-A scenario file has these tables (every one optional except ``[mission]``):
+A scenario file has these tables (every one optional except ``[mission]``); each key with
+what it is, its unit, default and bounds is in the key tables below (:data:`SCENARIO_KEYS`,
+:data:`FLIGHT_KEYS`, :data:`GAIN_KEYS`, :data:`ESTIMATOR_KEYS`, :data:`LIMIT_KEYS`,
+:data:`WATCHDOG_KEYS`, :data:`BATTERY_KEYS`, :data:`LINK_KEYS`, :data:`MONTECARLO_KEYS`),
+which the parser reads through, and in ``docs/reference/configuration.md``, generated from them:
 
-* ``[scenario]``: ``description``; ``initial`` = ``"hanging"`` (hover, load hanging at rest
-  under the vehicle) or ``"landed"`` (vehicle on its legs, load on the floor; default: as
-  ``mission.start``, ``"hanging"`` for a hanging start, else ``"landed"``);
-  ``load_start_m`` (hanging: the load position; landed: the load's floor position [m]);
-  ``vehicle_start_m`` (landed: the vehicle's floor position [x, y] [m]; a bare vehicle's
-  hanging start, i.e. hovering: its position [x, y, z] [m], default [0, 0, 1.5], and no
-  ``load_start_m``); ``initial_swing_deg``
-  (hanging: initial cable angle from vertical, about +y [deg]); ``duration_s`` (simulated
-  time limit, default: the mission's plan + 60 s); ``control_rate_hz`` (250); ``rms_window_s``
-  (rms error over the last N s of tracking; default: the whole tracking phase).
+* ``[scenario]``: the simulated start (``initial`` = ``"hanging"``: hover, the load hanging at
+  rest under the vehicle; ``"landed"``: the vehicle on its legs, the load on the floor) and run.
 * ``[vehicle] [rotors] [rate_loop] [load] [ground] [disturbance] [wind] [mocap]`` and
   ``dt_s``: the simulator's parameters (:meth:`sim.physics.params.SimParams.from_dict`), i.e. the
-  *true* plant.
-* ``[flight]``: what the flight code is told (its nominal model): ``vehicle_mass_kg``,
-  ``load_mass_kg``, ``cable_length_m`` (default: the nominal paper values 1.442 / 0.144 / 0.5,
-  *not* the true plant's), ``thrust_model`` = ``"identified"`` (the motors' curve measured on a
-  thrust stand, without the disturbance b: the default) or ``"hover_linear"`` (a linear curve
-  through the hover throttle with the load, PX4's THR_MDL_FAC = 0 default);
-  ``vehicle_drag_n_s_m`` / ``load_drag_n_s_m`` (identified linear drag for the feed-forward,
-  default 0.1 / 0.005, the simulator's defaults; 0 turns it off); ``estimator_jerk_psd``
-  (the mocap filters' white-jerk density q [m^2/s^5], default 1); ``estimator_model_jerk_psd``
-  (the density used while the flight code gives the filters its model accelerations, default
-  0.0003: smoother velocities, hence a smaller noise-driven bias of b_hat under the stiffer
-  flight tuning of the law; 0.02, the estimator's own default, left b_hat 0.26 N for b = 0.2 N
-  on paper-circle); ``attitude_rate_lag_s`` (how late the autopilot's rate loop follows a
-  body-rate setpoint, used to predict the mocap attitude to the tick; default 0.02 s, the
-  bench's; a floor start measures the vehicle's own on take-off and flies that instead,
-  :mod:`app.core.inner_loop_takeoff`; a hanging start flies this one); ``thrust_scale`` (a factor on the flight code's thrust
-  model, default 1: 0.8 tells the flight code its motors make 80 % of what they really make,
-  a wrong thrust curve for tests and the Monte Carlo, which the hover-thrust check on take-off
-  must catch, :mod:`app.core.hover_thrust`; within (0, 10]); ``hover_thrust_tolerance_frac``
-  (how far the measured hover thrust may be from the configured model's before the flight is
-  refused, default 0.4); ``max_tracking_error_m`` and ``tracking_error_persist_s`` (the
-  flight's stated tracking bound: an error above it for that long is a bounds violation and
-  the flight is not completed; default 0.1 m for 1 s); ``vehicle_ride_through_s`` and
-  ``load_ride_through_s`` (how long a mocap gap of each body is flown through on the model
-  before its lost-pose failsafe, :mod:`app.core.state_estimator`; default 0.5 s within
-  [0.1, 1] and 1.5 s within [0.15, 3]; the lower ends, the timeouts, turn it off).
-  ``identify_inner_loop`` (true: a floor start measures the rate loop on take-off and fits the
-  law to it, :mod:`app.core.inner_loop_takeoff`; false: the configured attitude gain and
-  ``attitude_rate_lag_s`` are flown as they are).
-  ``[flight.watchdog]``: the flight's health bounds and the watchdog that acts on them
-  (:class:`app.core.health.HealthBounds`): ``enabled`` (true; false records the bounds left
-  without acting), ``max_swing_deg`` (10) for ``swing_persist_s`` (0.5), ``max_load_error_rms_m``
-  (0.1) over ``load_error_window_s`` (2), ``oscillation_band_hz`` ([0.5, 5]),
-  ``rate_oscillation_deg_s`` (30), ``cable_oscillation_deg`` (3), ``oscillation_cycles`` (3),
-  ``hold_s`` (3: HOLD this long after a trip, then land), ``act_on_cascades`` (false: the
-  comparison cascades are flown on, their bounds only recorded).
-  Sub-tables of ``[flight]``: ``[flight.gains]`` (the slung-load law,
-  :class:`app.core.params.BacksteppingGains`: ``v_th k_th v_om k_om k_di di_length_m
-  di_time_s``; default ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]`` (b_hat,
-  :class:`app.core.params.EstimatorParams`: ``k_b b_max_n eps_n delta``; default
-  ``FLIGHT_ESTIMATOR``), ``[flight.limits]`` (``thrust_min_n thrust_max_n tilt_max_deg
-  rate_max_deg_s``, :class:`app.core.params.VehicleLimits`).
-* ``[battery]``: what ``slung check`` holds the flight time against: ``capacity_mah`` (5100),
-  ``amps_per_newton`` (0.75 A per newton of thrust), ``start_pct`` (100: the charge at take-off)
-  and ``reserve_pct`` (30: never planned below).
-* ``[link]``: the addresses ``slung fly`` / ``slung bench`` use unless flags say otherwise:
-  ``mavlink_url`` (MAVSDK URL, e.g. ``udpin://0.0.0.0:14540``), ``zenoh_connect`` (the
-  bridge's zenoh endpoint, e.g. ``tcp/192.168.1.10:7447``) and ``prefix`` (zenoh key prefix).
-* ``[mission]``: :func:`app.core.mission.mission_from_dict`.
-* ``[montecarlo]``: what ``slung montecarlo`` asks (:class:`MonteCarloSpec`): ``runs``,
-  ``seed``, ``max_rms_m``, ``max_swing_deg`` and ``[montecarlo.ranges]``, each ``KEY =
-  "xLO:HI"`` (a factor of what ``[flight]`` believes) or ``"LO:HI"`` (an offset), see
-  :mod:`sim.scenarios.montecarlo`. ``[[disturbance.schedule]]`` entries (steps, ramps, pulses of b, the
-  mean wind and the gust rms at stated times) belong to the plant:
-  :class:`sim.physics.params.ScheduledChange`.
+  *true* plant; ``[[disturbance.schedule]]`` entries (steps, ramps, pulses of b, the mean wind
+  and the gust rms at stated times) belong to it (:class:`sim.physics.params.ScheduledChange`).
+* ``[flight]``: what the flight code is told (its nominal model, *not* the true plant's: the
+  defaults are the paper's 1.442 / 0.144 / 0.5), its tuning and the flight's stated bounds;
+  sub-tables ``[flight.gains]`` (:class:`app.core.params.BacksteppingGains`, default
+  ``app.core.flight_config.FLIGHT_GAINS``), ``[flight.estimator]``
+  (:class:`app.core.params.EstimatorParams`, default ``FLIGHT_ESTIMATOR``), ``[flight.limits]``
+  (:class:`app.core.params.VehicleLimits`) and ``[flight.watchdog]`` (the health bounds and the
+  watchdog that acts on them, :class:`app.core.health.HealthBounds`).
+* ``[battery]``: what ``slung check`` holds the flight time against.
+* ``[link]``: the addresses ``slung fly`` / ``slung bench`` use unless flags say otherwise.
+* ``[mission]``: :func:`app.core.mission.mission_from_dict` (its key tables: :data:`app.core.mission.MISSION_KEYS` ...).
+* ``[montecarlo]``: what ``slung montecarlo`` asks (:class:`MonteCarloSpec`), its
+  ``[montecarlo.ranges]`` each ``KEY = "xLO:HI"`` (a factor of what ``[flight]`` believes),
+  ``"LO:HI"`` (an offset) or ``"=LO:HI"`` (the values), see :mod:`sim.scenarios.montecarlo`.
 
 Checked at load, before a run: the plant's load must be liftable
 (:func:`sim.physics.params.check_liftable`), the start above the floor with the cable fitting, the run
@@ -170,11 +126,13 @@ FLIGHT_KEYS: dict[str, KeySpec] = {
                          lo=0.0, lo_open=False),
     "estimator_jerk_psd": K("the mocap filters' white-jerk density q", "m^2/s^5", 1.0, lo=0.0),
     "estimator_model_jerk_psd": K("the density used while the flight code gives the filters its model "
-                                  "accelerations (smoother velocities, a smaller noise-driven bias of b_hat)",
-                                  "m^2/s^5", 0.0003, lo=0.0),
-    "attitude_rate_lag_s": K("how late the autopilot's rate loop follows a body-rate setpoint (predicts the mocap "
-                             "attitude to the tick); a floor start with identify_inner_loop measures its own",
-                             "s", RATE_LAG_S, lo=0.0, lo_open=False, hi=0.2),
+                                  "accelerations: smoother velocities, hence a smaller noise-driven bias of b_hat "
+                                  "under the flight tuning of the law (0.02, the estimator's own default, left "
+                                  "b_hat 0.26 N for b = 0.2 N on paper-circle)", "m^2/s^5", 0.0003, lo=0.0),
+    "attitude_rate_lag_s": K("how late the autopilot's rate loop follows a body-rate setpoint, used to predict the "
+                             "mocap attitude to the tick (the default is the bench's); a floor start with "
+                             "identify_inner_loop measures the vehicle's own on take-off and flies that, a hanging "
+                             "start flies this one", "s", RATE_LAG_S, lo=0.0, lo_open=False, hi=0.2),
     "thrust_scale": K("factor on the flight code's thrust model (0.8: it believes its motors make 80 % of what they "
                       "do; a wrong curve the hover-thrust check must catch)", "-", 1.0, lo=0.0, hi=10.0),
     "hover_thrust_tolerance_frac": K("how far the hover thrust measured on the climb may be from the model's "
