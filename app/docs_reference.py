@@ -179,7 +179,8 @@ def _plant_checks(cls) -> dict[str, list[str]]:
     out: dict[str, list[str]] = {}
 
     def ev(node):
-        return eval(compile(ast.Expression(node), "<bound>", "eval"), env)  # noqa: S307 - the project's own source
+        # the bound or message as the source writes it (a literal, a module constant, an f-string of them)
+        return eval(compile(ast.Expression(node), "<bound>", "eval"), env)
 
     loops: dict[str, list[str]] = {}
     for node in ast.walk(tree):
