@@ -84,7 +84,7 @@ def test_the_loop_reports_gc_figures_and_each_long_pause_once():
             return SimpleNamespace(frames=(), offset_s=None, clock_restarted=False, notes=())
 
     class _Loop:
-        def tick(self, now, frames, abort, capture_clock_offset_s=None):
+        def tick(self, now, frames, abort, capture_clock_offset_s=None, cause=None):
             pass
 
     gp = GcPauses(note_ms=1e6)

@@ -139,8 +139,8 @@ class _RecordingLoop(FlightLoop):
         super().__init__(*a, **k)
         self.ticks: list[tuple[int, tuple[int, ...], Phase]] = []
 
-    def tick(self, now_ns, frames=(), abort=False, capture_clock_offset_s=None):
-        cmd = super().tick(now_ns, frames, abort, capture_clock_offset_s)
+    def tick(self, now_ns, frames=(), abort=False, capture_clock_offset_s=None, cause=None):
+        cmd = super().tick(now_ns, frames, abort, capture_clock_offset_s, cause)
         self.ticks.append((now_ns, tuple(r.recv_ns for r in frames), cmd.phase))
         return cmd
 

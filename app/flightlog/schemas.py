@@ -142,6 +142,10 @@ MOCAP_FRAME = _obj("slung.MocapFrame", "One mocap frame as received (log_time = 
     "tick_ns": {"type": "integer", "description": "the tick that consumed the frame [ns], flight clock"},
     "bodies": {"type": "array", "items": _BODY}})
 
+#: what starts a tick (``/tick`` ``cause``): a mocap frame, the fallback deadline of a loop that
+#: ticks on frames, the fixed-rate grid (:mod:`app.runtime.realtime`)
+TICK_CAUSES = ("frame", "deadline", "grid")
+
 TICK = _obj("slung.Tick", "The loop body's inputs of one tick (what replay needs besides the frames).", {
     "t_ns": T_NS, "sent_ns": {"type": "integer", "description": "setpoint handed to the link [ns], flight clock"},
     "frame_numbers": {"type": "array", "items": INT, "description": "mocap frames consumed by this tick, in order"},
@@ -152,8 +156,12 @@ TICK = _obj("slung.Tick", "The loop body's inputs of one tick (what replay needs
                                "null when unchanged"},
     "telemetry_quat_wxyz": {**_opt(QUAT), "description": "the autopilot's attitude telemetry (w, x, y, z), body "
                             "FLU -> world, flown through a mocap pose gap; null: none"},
-    "telemetry_t_s": {"type": ["number", "null"], "description": "its time [s], flight clock; null: none"}},
-    # (logs written before abort / capture_clock_offset_s / telemetry_* were recorded lack them)
+    "telemetry_t_s": {"type": ["number", "null"], "description": "its time [s], flight clock; null: none"},
+    "cause": {"enum": list(TICK_CAUSES) + [None], "description": "what started the tick: 'frame' an accepted "
+              "mocap frame (the loop ticks on each frame), 'deadline' the fixed-rate fallback deadline (no frame "
+              "came within a period of the previous tick's due time), 'grid' the fixed-rate grid (a loop that does "
+              "not tick on frames, or simulated time); null: not known"}},
+    # (logs written before abort / capture_clock_offset_s / telemetry_* / cause were recorded lack them)
     required=["t_ns", "sent_ns", "frame_numbers", "armed", "landed", "attitude_quat_wxyz", "phase", "action"])
 
 ESTIMATE = _obj("slung.Estimate", "StateEstimate the tick flew on (world z up, SI).", {

@@ -655,7 +655,7 @@ class FlightRecorder:
 
     # ---------------------------------------------------------------- caller side (Recorder)
     def tick(self, t_ns: int, frames: Sequence, status, command, estimate, sent_ns: int, abort: bool = False,
-             capture_clock_offset_s: float | None = None) -> None:
+             capture_clock_offset_s: float | None = None, cause: str | None = None) -> None:
         q = self._q
         if self._closed or len(q) >= self._tick_limit:
             if not (self._wait and self._room(self._tick_limit)):
@@ -663,7 +663,8 @@ class FlightRecorder:
                 if self._closed:
                     self._dropped_closed += 1
                 return
-        q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns, abort, capture_clock_offset_s))
+        q.append((_TICK, t_ns, tuple(frames), status, command, estimate, sent_ns, abort, capture_clock_offset_s,
+                  cause))
         self._enqueued += 1
 
     def event(self, t_ns: int, kind: str, text: str, severity: str = "info") -> None:
@@ -979,7 +980,7 @@ class FlightRecorder:
                 f["sq"] += e * e
                 f["max"] = e if f["max"] is None else max(f["max"], e)
 
-    def _tick(self, t_ns, frames, status, cmd, est, sent_ns, abort=False, offset_s=None) -> None:
+    def _tick(self, t_ns, frames, status, cmd, est, sent_ns, abort=False, offset_s=None, cause=None) -> None:
         t_ns = int(t_ns)
         self._last_t_ns = t_ns
         tel = cmd.telemetry or {}
@@ -1007,7 +1008,8 @@ class FlightRecorder:
             "phase": phase, "action": action, "abort": bool(abort),
             "capture_clock_offset_s": None if offset_s is None else float(offset_s),
             "telemetry_quat_wxyz": status.telemetry_quat_wxyz,
-            "telemetry_t_s": status.telemetry_t_s if math.isfinite(status.telemetry_t_s) else None})
+            "telemetry_t_s": status.telemetry_t_s if math.isfinite(status.telemetry_t_s) else None,
+            "cause": cause if cause in S.TICK_CAUSES else None})
         lf = self._last_frame
         self._emit(C[S.TOPIC_SETPOINT], t_ns, {
             "t_ns": t_ns, "sent_ns": int(sent_ns), "rate_sp_frd_rad_s": cmd.rate_sp_frd_rad_s,

@@ -55,11 +55,12 @@ class Recorder(Protocol):
 
     def tick(self, t_ns: int, frames: Sequence[ReceivedFrame], status: VehicleStatus, command: Command,
              estimate: StateEstimate | None, sent_ns: int, abort: bool = False,
-             capture_clock_offset_s: float | None = None) -> None:
+             capture_clock_offset_s: float | None = None, cause: str | None = None) -> None:
         """One control tick: the frames it consumed, the status it read, what it commanded and
         the estimate it flew on; ``sent_ns`` the time the setpoint was handed to the link;
         ``abort`` the abort input it stepped with; ``capture_clock_offset_s`` the capture clock
-        offset [s] it applied to the estimator before stepping (None: none this tick)."""
+        offset [s] it applied to the estimator before stepping (None: none this tick);
+        ``cause`` what started the tick ("frame", "deadline", "grid"; None: not known)."""
 
     def event(self, t_ns: int, kind: str, text: str, severity: str = "info") -> None:
         """A phase change, failsafe, refused command, status text or operator input."""
@@ -93,10 +94,11 @@ class FlightLoop:
         self._last_phase = None
 
     def tick(self, now_ns: int, frames: Sequence[ReceivedFrame] = (), abort: bool = False,
-             capture_clock_offset_s: float | None = None) -> Command:
+             capture_clock_offset_s: float | None = None, cause: str | None = None) -> Command:
         """One tick at ``now_ns``. ``capture_clock_offset_s`` (real time: the runtime's new
         estimate of the capture clock offset [s]) is applied to the estimator before the step
-        and recorded with the tick, as is ``abort``, so a replay is exact by construction."""
+        and recorded with the tick, as is ``abort``, so a replay is exact by construction.
+        ``cause`` (what started the tick: "frame", "deadline", "grid") is only recorded."""
         if capture_clock_offset_s is not None:
             self.computer.estimator.set_capture_clock_offset(capture_clock_offset_s)
         status = self.link.status()
@@ -114,7 +116,7 @@ class FlightLoop:
                 for _, text in hev:
                     self.recorder.event(now_ns, "health", text, "warning")
             self.recorder.tick(now_ns, frames, status, cmd, self.computer.last_estimate, now_ns,
-                               abort=bool(abort), capture_clock_offset_s=capture_clock_offset_s)
+                               abort=bool(abort), capture_clock_offset_s=capture_clock_offset_s, cause=cause)
         self._last_phase = cmd.phase
         self.last_command = cmd
         return cmd

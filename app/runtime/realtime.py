@@ -214,7 +214,10 @@ class RealtimeLoop:
                 rec.event(t, kind, text, "warning" if kind == "mocap_clock_jump" else "info")
         if self.tick_hook is not None:
             self.tick_hook(now)
-        self.flight_loop.tick(now, d.frames, self.abort, capture_clock_offset_s=new_offset_s)
+        sch = self.schedule
+        # what started this tick, into /tick: a frame or the fallback deadline (woken), or the grid
+        cause = ("frame" if sch.woke_on_signal else "deadline") if sch is not None and sch.woken else "grid"
+        self.flight_loop.tick(now, d.frames, self.abort, capture_clock_offset_s=new_offset_s, cause=cause)
         if rec is not None and now >= self._next_log_ns:
             self._next_log_ns = now + 1_000_000_000
             st = self.schedule.stats

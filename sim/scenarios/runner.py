@@ -236,7 +236,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
             pilot_at_s = None
         if tick_inputs is not None:
             tick_inputs.append((t, tuple(r.frame for r in frames), link.status(), abort))
-        cmd = loop.tick(t_ns, frames, abort=abort)
+        cmd = loop.tick(t_ns, frames, abort=abort, cause="grid")  # simulated time: a fixed grid
         if keep_commands:
             cmds.append(cmd)
         _record(rows, t, s, cmd, fc)
