@@ -221,6 +221,11 @@ def figure_data(log: FlightLog) -> dict:
     t_end = ((int(tk.t_ns[-1]) - t0) * 1e-9) if tk is not None and len(tk) else log.duration_s
     d["t_end_s"] = t_end
     d["phases"] = _phases(log, t0, t_end)
+    if tk is not None and len(tk):
+        # what started each tick (None in logs from before it was recorded) and the frames it took
+        d["tick"] = {"t_s": (tk.t_ns - t0) * 1e-9,
+                     "cause": [c if isinstance(c := r.get("cause"), str) else None for r in tk.records],
+                     "frames": np.array([len(r.get("frame_numbers") or ()) for r in tk.records], float)}
     # every series of a channel has one value per message (NaN where a message lacks it or holds
     # something else), so the arrays of one channel always line up with its times
     ref = log.get("/reference")
@@ -455,6 +460,7 @@ def summarize(log: FlightLog) -> dict:
         last = lp.records[-1]
         li["loop_overruns"] = last.get("overruns")
         li["loop_max_late_ms"] = _stat_max(_floats(lp.field("max_late_ms"))) if "max_late_ms" in lp.fields() else None
+    li.update(_tick_causes(log, summary, rate_cfg, mo, li.get("tick_on_frame")))
     s["link"] = li
     ba: dict = {}
     bat = log.get("/telemetry/battery")
@@ -489,6 +495,74 @@ def summarize(log: FlightLog) -> dict:
 
 
 _FAILSAFE_PHASES = ("hold", "failsafe_land", "pilot", "refused")
+
+
+def _tick_causes(log: FlightLog, loop_summary: dict, rate_cfg, mocap: dict, woken) -> dict:
+    """What started the ticks, counted, and the loop rate explained by it: ``ticks_by_cause``
+    (frame, deadline, grid; unknown), ``tick_cause_basis`` (where the counts come from),
+    ``tick_rate_hz`` (ticks over the span from the first to the last) and ``rate_explained``
+    (one sentence). The counts come from each ``/tick``'s ``cause`` (logs from this version on),
+    else from the loop's own count at the end (``/telemetry/loop_summary`` ``frame_ticks``),
+    else a fixed grid where the log says so (simulated time; a loop that did not tick on frames:
+    ``woken`` False), else from whether a tick consumed a frame, an estimate said so."""
+    from app.flightlog.schemas import TICK_CAUSES
+
+    tk = log.get("/tick")
+    if tk is None or not len(tk):
+        return {}
+    n = len(tk)
+    span = (int(tk.t_ns[-1]) - int(tk.t_ns[0])) * 1e-9 if n > 1 else math.nan
+    rate = (n - 1) / span if span and span > 0 else math.nan
+    recorded = [r.get("cause") for r in tk.records]
+    counts = {k: 0 for k in TICK_CAUSES}
+    if any(c in TICK_CAUSES for c in recorded):
+        for c in recorded:
+            if c in counts:
+                counts[c] += 1
+        basis = "recorded with each tick, /tick cause"
+    elif isinstance(loop_summary.get("frame_ticks"), int) and isinstance(loop_summary.get("ticks"), int):
+        woken = loop_summary.get("tick_on_frame")
+        ft, tt = int(loop_summary["frame_ticks"]), int(loop_summary["ticks"])
+        if woken:
+            counts.update(frame=ft, deadline=max(tt - ft, 0))
+        else:
+            counts["grid"] = tt
+        n = tt
+        basis = "the loop's own count at the end, /telemetry/loop_summary (an older log: the cause is not recorded per tick)"
+    elif log.metadata.get("slung", {}).get("clock", {}).get("log_time") == "simulated":
+        counts["grid"] = n
+        basis = "simulated time, a fixed grid (an older log: the cause is not recorded per tick)"
+    elif woken is False:
+        counts["grid"] = n
+        basis = "a fixed-grid loop (an older log: the cause is not recorded per tick)"
+    else:
+        fr = [len(r.get("frame_numbers") or ()) for r in tk.records]
+        woke = sum(1 for x in fr if x)
+        counts.update(frame=woke, deadline=n - woke)
+        basis = ("not recorded (an older log): estimated from whether a tick consumed a frame (a tick on "
+                 "the deadline that found a frame counts as a frame tick)")
+    known = sum(counts.values())
+    out = {"ticks_by_cause": {**counts, "unknown": max(n - known, 0)}, "tick_cause_basis": basis,
+           "tick_rate_hz": rate}
+    per_s = {k: (v / span if span and span > 0 else math.nan) for k, v in counts.items()}
+    out["tick_rate_by_cause_hz"] = per_s
+    if not (_is_num(rate_cfg) and rate_cfg):  # simulated time: the scenario's control rate
+        rate_cfg = (log.metadata.get("slung", {}).get("simulation") or {}).get("control_rate_hz")
+    cfg = f"{float(rate_cfg):g} Hz" if _is_num(rate_cfg) and rate_cfg else "its configured rate"
+    frames = f"{mocap['rate_hz']:.1f} Hz" if _is_num(mocap.get("rate_hz")) and math.isfinite(mocap["rate_hz"]) \
+        else "the mocap rate"
+    if counts["frame"] or counts["deadline"]:
+        period = f"{1e3 / float(rate_cfg):.3g} ms" if _is_num(rate_cfg) and rate_cfg else "a period"
+        out["rate_explained"] = (
+            f"loop {_f(rate, '{:.1f}')} Hz with {cfg} configured: it ticks on each mocap frame "
+            f"({counts['frame']} ticks, {_f(per_s['frame'], '{:.1f}')} Hz; frames at {frames}) and on the {cfg} "
+            f"deadline when no frame came within {period} of the previous tick's due time ({counts['deadline']} "
+            f"ticks, {_f(per_s['deadline'], '{:.1f}')} Hz): frames slower than the configured rate leave gaps that "
+            "deadline ticks fill, so the two add up to more than either")
+    elif counts["grid"]:
+        out["rate_explained"] = (f"loop {_f(rate, '{:.1f}')} Hz on its fixed {cfg} grid ({counts['grid']} ticks); "
+                                 f"each tick takes the mocap frames ({frames}) that came since the last")
+    return out
 
 
 def _bounds(log: FlightLog, t0: int) -> dict:
@@ -690,6 +764,12 @@ def _format_rest(s: dict, L: list[str]) -> str:
                   _f(li.get("jitter_p99_ms")), _f(li.get("jitter_max_ms")), _f(li.get("gap_max_ms")),
                   _f(li.get("late_ticks")), _f(li.get("loop_overruns")), _f(li.get("refused")),
                   len(li.get("status_texts", []))]])
+    if li.get("rate_explained"):
+        tb = li.get("ticks_by_cause") or {}
+        L.append(f"  ticks: {li['rate_explained']}")
+        L.append(f"  ticks by cause: frame {tb.get('frame', 0)}, deadline {tb.get('deadline', 0)}, grid "
+                 f"{tb.get('grid', 0)}" + (f", not known {tb['unknown']}" if tb.get("unknown") else "")
+                 + f"; source: {li.get('tick_cause_basis')}")
     if li.get("jitter_basis"):
         L.append(f"  jitter: {li['jitter_basis']}" + ("; ticks on each mocap frame and at the fixed rate"
                                                      if li.get("tick_on_frame") else ""))
