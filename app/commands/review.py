@@ -1,7 +1,9 @@
 """``slung review LOG.mcap [LOG2.mcap]``: what happened in a flight, and was it healthy.
 
-Prints the review tables (:func:`app.flightlog.review.format_summary`); ``--out DIR`` writes
-the PNG figures and ``DIR/report.html`` (self-contained: the figures embedded); ``--json FILE``
+Prints the review tables (:func:`app.flightlog.review.format_summary`); ``--html FILE`` writes
+the interactive review page (:mod:`app.flightlog.review_html`: Plotly, one self-contained file
+that opens offline); ``--out DIR`` writes the PNG figures and ``DIR/report.html`` (static, the
+PNGs embedded); ``--json FILE``
 the summary and every figure's series as data; ``--csv DIR`` every channel as CSV. With two
 logs the figures show both: the path figure as two columns, the time plots overlaid (the first
 log solid and phase-shaded, the second dashed with its phase changes dotted). A truncated log
@@ -27,6 +29,9 @@ from app.plumbing.jsonsafe import write_json
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("logs", nargs="+", metavar="LOG.mcap", help="one flight log, or two to compare")
     parser.add_argument("--out", default=None, metavar="DIR", help="write the PNG figures and report.html to DIR")
+    parser.add_argument("--html", default=None, metavar="FILE",
+                        help="write the interactive review page to FILE (Plotly: zoom and hover per panel; one "
+                             "self-contained file that opens offline)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the summary and the figures' data to FILE")
     parser.add_argument("--align", default=None, metavar="PHASE",
                         help="time zero of the figures at the first entry into PHASE (e.g. track), so two flights "
@@ -66,6 +71,15 @@ def run(args) -> int:
         pngs = R.write_figures(datas, args.out)
         page = R.write_html(summaries, pngs, Path(args.out) / "report.html", "\n\n".join(texts))
         print(f"\nfigures: {', '.join(str(p) for p in pngs.values())}\nreport: {page}")
+    if args.html:
+        from app.flightlog.review_html import write_interactive_html
+
+        try:
+            page = write_interactive_html(summaries, datas, args.html, "\n\n".join(texts))
+        except OSError as e:
+            print(f"slung review: cannot write --html {args.html}: {e.strerror or e}", file=sys.stderr)
+            return 2
+        print(f"\nreview page: {page} ({page.stat().st_size / 1e6:.1f} MB, opens offline in a browser)")
     if args.json:
         write_json(args.json, {"summaries": summaries, **R.figures_json(datas)})
         print(f"json: {args.json}")
