@@ -642,6 +642,69 @@ def open_recorder(plan: FlyPlan, args: argparse.Namespace):
         raise
 
 
+#: the same console line again within this long [s] of its last showing is only counted
+CONSOLE_QUIET_S = 10.0
+
+
+def _counted(lines) -> list[tuple[str, int]]:
+    """Each distinct line once, in the order first seen, with how often it came."""
+    out: dict[str, int] = {}
+    for ln in lines:
+        out[ln] = out.get(ln, 0) + 1
+    return list(out.items())
+
+
+class _Console:
+    """The operator's lines of ``slung fly`` on stderr, ``slung fly: <text>``: the runtime's
+    reasons (``on_reason``) and, once :meth:`capture_warnings` is called, the warnings its modules
+    log (the ``app`` loggers, which otherwise print bare through Python's last-resort handler).
+    An identical line within :data:`CONSOLE_QUIET_S` of its last showing is counted, not printed
+    (:class:`app.plumbing.console.QuietRepeats`); :meth:`close` prints the counts still owed and
+    removes the handler. The flight log keeps every event: the runtime records before it tells."""
+
+    def __init__(self, status, quiet_s: float = CONSOLE_QUIET_S, stream=None):
+        from app.plumbing.console import QuietRepeats
+
+        self.status = status
+        self.stream = stream
+        self.quiet = QuietRepeats(self._print, quiet_s)
+        self._handler = None
+
+    def _print(self, line: str) -> None:
+        self.status.end_line()
+        print(f"slung fly: {line}", file=self.stream or sys.stderr, flush=True)
+
+    def __call__(self, text: str) -> None:
+        self.quiet(text)
+
+    def capture_warnings(self) -> None:
+        import logging
+
+        console = self
+
+        class _Handler(logging.Handler):
+            def emit(self, record: logging.LogRecord) -> None:
+                try:
+                    msg = record.getMessage()
+                    if record.exc_info and record.exc_info[1] is not None:
+                        msg += f": {record.exc_info[1]!r}"
+                    console(msg)
+                except Exception:  # noqa: BLE001 - logging's own contract: never raise from emit
+                    self.handleError(record)
+
+        if self._handler is None:
+            self._handler = _Handler(logging.WARNING)
+            logging.getLogger("app").addHandler(self._handler)
+
+    def close(self) -> None:
+        import logging
+
+        if self._handler is not None:
+            logging.getLogger("app").removeHandler(self._handler)
+            self._handler = None
+        self.quiet.flush()
+
+
 class _KillInput:
     """The emergency kill from the terminal while flying: ``kill`` asks the runtime for a
     one-time code, and only typing that code (within the runtime's confirmation time) stops
@@ -717,11 +780,9 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         runtime = replace(runtime or RuntimeConfig(rate_hz=plan.rate_hz), tick_hook=hook)
         loop.add_signal_handler(signal.SIGUSR1, arm_stall)
 
-    def on_reason(text: str) -> None:
-        status.end_line()
-        print(f"slung fly: {text}", file=sys.stderr, flush=True)
-
     status = _StatusPrinter(args.status_period)
+    # the operator's lines (the runtime's reasons and warnings): a repeated line once, with its count
+    on_reason = _Console(status)
     try:
         recorder = open_recorder(plan, args)
     except OSError as e:
@@ -729,6 +790,7 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
         print(f"slung fly: cannot write the flight log in {args.log_dir!r}: {e.strerror or e} "
               f"(choose a writable folder with --log-dir); nothing was sent to the vehicle", file=sys.stderr)
         return EXIT_REFUSED
+    on_reason.capture_warnings()
     outcome = None
     armed_phase = False
     main = asyncio.current_task()
@@ -800,6 +862,7 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
     finally:
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1):
             loop.remove_signal_handler(sig)
+        on_reason.close()  # the counts of the lines repeated since they were last shown
         status.end_line()
         # a disk that does not answer must not hold the end of the flight: the file stays as it is
         recorder.close(timeout_s=RECORDER_CLOSE_S)
@@ -807,8 +870,8 @@ async def fly_async(plan: FlyPlan, args: argparse.Namespace, rows: list[Check], 
     summary["failsafes"] = list(outcome.failsafes)
     summary["exit_code"] = outcome.exit_code
     print(format_summary(summary), flush=True)
-    for f in outcome.failsafes:
-        print(f"  failsafe: {f}")
+    for f, n in _counted(outcome.failsafes):
+        print(f"  failsafe: {f}" + (f" ({n} times)" if n > 1 else ""))
     if args.json:
         try:
             write_json(args.json, summary)

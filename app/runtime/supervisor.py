@@ -196,7 +196,11 @@ class Supervisor:
 
     def _note(self, text: str, severity: str) -> None:
         self.reasons.append(text)
-        LOG.warning(text) if severity != "info" else LOG.info(text)
+        # the operator is told through on_reason (once); a warning logged too would print twice
+        if self.on_reason is None and severity != "info":
+            LOG.warning(text)
+        else:
+            LOG.info(text)
         if self.recorder is not None:
             self.recorder.event(self._clock(), "supervisor", text, severity)
         if self.on_reason is not None:
