@@ -164,3 +164,16 @@ def test_an_older_woken_log_is_estimated_from_the_frames_each_tick_took(woken_lo
     li = R._tick_causes(log, {}, 100.0, {"rate_hz": 50.0}, None)
     n_frame = sum(1 for r in tk.records if r["frame_numbers"])
     assert li["ticks_by_cause"]["frame"] == n_frame and "estimated" in li["tick_cause_basis"]
+
+
+@pytest.mark.parametrize("rate_cfg, overruns, says", [
+    (100.0, None, "add up to more ticks than the configured rate"),
+    (2000.0, 7, "fewer ticks than the configured rate, the loop fell behind (7 overruns)"),
+    (250.0, None, "together about the configured rate")])
+def test_the_rate_is_explained_against_the_configured_rate(woken_log, rate_cfg, overruns, says):
+    """The hover flight's ticks (about 250 per second, on frames and on the deadline) against a
+    configured rate below, above and at what the loop ran."""
+    li = R._tick_causes(woken_log, {}, rate_cfg, {"rate_hz": 100.0}, True, overruns)
+    assert li["tick_rate_hz"] == pytest.approx(250.0, rel=0.02)
+    assert says in li["rate_explained"], li["rate_explained"]
+    assert f"with {rate_cfg:g} Hz configured" in li["rate_explained"]

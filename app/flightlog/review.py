@@ -460,7 +460,7 @@ def summarize(log: FlightLog) -> dict:
         last = lp.records[-1]
         li["loop_overruns"] = last.get("overruns")
         li["loop_max_late_ms"] = _stat_max(_floats(lp.field("max_late_ms"))) if "max_late_ms" in lp.fields() else None
-    li.update(_tick_causes(log, summary, rate_cfg, mo, li.get("tick_on_frame")))
+    li.update(_tick_causes(log, summary, rate_cfg, mo, li.get("tick_on_frame"), li.get("loop_overruns")))
     s["link"] = li
     ba: dict = {}
     bat = log.get("/telemetry/battery")
@@ -497,7 +497,7 @@ def summarize(log: FlightLog) -> dict:
 _FAILSAFE_PHASES = ("hold", "failsafe_land", "pilot", "refused")
 
 
-def _tick_causes(log: FlightLog, loop_summary: dict, rate_cfg, mocap: dict, woken) -> dict:
+def _tick_causes(log: FlightLog, loop_summary: dict, rate_cfg, mocap: dict, woken, overruns=None) -> dict:
     """What started the ticks, counted, and the loop rate explained by it: ``ticks_by_cause``
     (frame, deadline, grid; unknown), ``tick_cause_basis`` (where the counts come from),
     ``tick_rate_hz`` (ticks over the span from the first to the last) and ``rate_explained``
@@ -553,12 +553,21 @@ def _tick_causes(log: FlightLog, loop_summary: dict, rate_cfg, mocap: dict, woke
         else "the mocap rate"
     if counts["frame"] or counts["deadline"]:
         period = f"{1e3 / float(rate_cfg):.3g} ms" if _is_num(rate_cfg) and rate_cfg else "a period"
-        out["rate_explained"] = (
-            f"loop {_f(rate, '{:.1f}')} Hz with {cfg} configured: it ticks on each mocap frame "
-            f"({counts['frame']} ticks, {_f(per_s['frame'], '{:.1f}')} Hz; frames at {frames}) and on the {cfg} "
-            f"deadline when no frame came within {period} of the previous tick's due time ({counts['deadline']} "
-            f"ticks, {_f(per_s['deadline'], '{:.1f}')} Hz): frames slower than the configured rate leave gaps that "
-            "deadline ticks fill, so the two add up to more than either")
+        text = (f"loop {_f(rate, '{:.1f}')} Hz with {cfg} configured: it ticks on each mocap frame "
+                f"({counts['frame']} ticks, {_f(per_s['frame'], '{:.1f}')} Hz; frames at {frames}) and on the {cfg} "
+                f"deadline when no frame came within {period} of the previous tick's due time ({counts['deadline']} "
+                f"ticks, {_f(per_s['deadline'], '{:.1f}')} Hz)")
+        nominal = float(rate_cfg) if _is_num(rate_cfg) and rate_cfg else math.nan
+        if rate > 1.1 * nominal:
+            text += (": a tick on every frame, and a deadline tick in each gap between frames longer than a period, "
+                     "add up to more ticks than the configured rate")
+        elif rate < 0.9 * nominal:
+            text += (": fewer ticks than the configured rate, the loop fell behind"
+                     + (f" ({overruns} overruns)" if isinstance(overruns, int) and overruns else "")
+                     + ", taking several frames per tick")
+        elif math.isfinite(nominal):
+            text += ": together about the configured rate"
+        out["rate_explained"] = text
     elif counts["grid"]:
         out["rate_explained"] = (f"loop {_f(rate, '{:.1f}')} Hz on its fixed {cfg} grid ({counts['grid']} ticks); "
                                  f"each tick takes the mocap frames ({frames}) that came since the last")
