@@ -184,3 +184,23 @@ def test_two_logs_overlay_on_one_page(log, tmp_path):
     page = H.write_interactive_html([s, s], [d, d2], tmp_path / "two.html").read_text()
     assert page.count("class='verdict") == 2
     assert not math.isnan(s["duration_s"])
+
+
+def test_an_empty_panel_says_so_and_a_stalls_burst_gets_a_log_axis(log):
+    """A flight that never reached the slung-load phases has no load reference: its error rows
+    say "no data in this log" (not an empty frame that reads as zero). A stall's burst of frames
+    in one tick (a hundred, against one or two) puts frames per tick on a log axis."""
+    d, s = R.figure_data(log), R.summarize(log)
+    d = {k: v for k, v in d.items() if k != "reference"}
+    sp = dict(d["setpoint"])
+    f = np.array(sp["frames_in_tick"], float)
+    f[np.searchsorted(sp["t_s"], 3.0)] = 100.0
+    sp["frames_in_tick"] = f
+    d["setpoint"] = sp
+    figs = {n: fig for n, _, fig, _ in H.build_figures([d], [s])}
+    notes = [a.text for a in figs["error"].layout.annotations]
+    assert notes.count("no data in this log") == 4
+    assert "no data in this log" not in [a.text for a in figs["thrust"].layout.annotations]
+    assert figs["timing_series"].layout.yaxis.type == "log"
+    plain = {n: fig for n, _, fig, _ in H.build_figures([R.figure_data(log)], [s])}
+    assert plain["timing_series"].layout.yaxis.type != "log"

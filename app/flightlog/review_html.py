@@ -159,7 +159,9 @@ class _Page:
         fig = self.make_subplots(rows=rows, cols=1, shared_xaxes=True, vertical_spacing=min(0.06, 0.25 / rows))
         dec = False
         shown: set[str] = set()  # one legend entry per name (a body on two rows, say)
+        empty = []
         for r, (ylabel, series) in enumerate(panels, 1):
+            n_before = len(fig.data)
             for i, d in enumerate(self.datas):
                 for get, label, colour in series:
                     xy = get(d)
@@ -175,9 +177,17 @@ class _Page:
                                              showlegend=show, legendgroup=nm),
                                   row=r, col=1)
             fig.update_yaxes(title_text=ylabel, title_font={"size": 11}, row=r, col=1)
-            if yranges and yranges[r - 1] is not None:
+            if len(fig.data) == n_before:
+                empty.append(r)
+            elif yranges and yranges[r - 1] == "log":
+                fig.update_yaxes(type="log", row=r, col=1)
+            elif yranges and yranges[r - 1] is not None:
                 fig.update_yaxes(range=list(yranges[r - 1]), row=r, col=1)
         self._shade(fig, rows)
+        for r in empty:  # say it, rather than an empty frame that reads as zero
+            fig.add_annotation(text="no data in this log", xref="x domain" if r == 1 else f"x{r} domain",
+                               yref="y domain" if r == 1 else f"y{r} domain", x=0.5, y=0.5, showarrow=False,
+                               font={"size": 12, "color": "#888"})
         self._layout(fig, title, row_px * rows + 110, self._xlabel(), rows)
         self.figs.append((name, caption, fig, dec))
         return fig
@@ -308,6 +318,22 @@ def _frames_per_tick_windows(d: dict, window_s: float = 1.0, skip_s: float = 1.0
     return x[ok], (s[ok] / cnt[ok]), mx[ok]
 
 
+def _frames_axis(datas: list[dict]):
+    """"log" when a stall's burst (the most frames one tick took in a second) is over ten times
+    the typical mean, so that both the burst and the usual one or two frames per tick show."""
+    means, maxes = [], []
+    for d in datas:
+        w = _frames_per_tick_windows(d)
+        if w is not None:
+            means.append(w[1])
+            maxes.append(w[2])
+    if not means:
+        return None
+    m, mx = np.concatenate(means), np.concatenate(maxes)
+    typical = float(np.median(m[m > 0])) if (m > 0).any() else 0.0
+    return "log" if typical > 0 and float(mx.max()) > 10.0 * typical else None
+
+
 def _robust(values: list, lo_q: float = 0.5, hi_q: float = 99.5, floor=None):
     v = np.concatenate([np.asarray(a, float).ravel() for a in values]) if values else np.zeros(0)
     v = v[np.isfinite(v)]
@@ -385,13 +411,14 @@ def build_figures(datas: list[dict], summaries: list[dict]) -> list[tuple[str, s
     lat, itv = R._get("mocap", "latency_ms"), R._get("mocap", "interval_ms")
     pg.time_fig("timing_series", "Timing: mocap frames per tick, latency and capture intervals",
                 "Frames consumed per tick as mean and maximum over each second, from 1 s after the first tick (the "
-                "start-up burst left out); latency and intervals on an axis over the bulk of their values "
+                "start-up burst left out; a log axis when a stall's burst dwarfs the rest); latency and intervals "
+                "on an axis over the bulk of their values "
                 "(0.5-99.5 %): zoom out (double-click) for the rest.", [
                     ("frames per tick [-]", [(fpt("mean"), "mean per second", "tab:gray"),
                                              (fpt("max"), "max per second", "tab:brown")]),
                     ("capture -> receive [ms]", [(lat, "", "tab:red")]),
                     ("capture interval [ms]", [(itv, "", "tab:green")])],
-                yranges=[None, _robust(_series(datas, lat)), _robust(_series(datas, itv), floor=0.0)])
+                yranges=[_frames_axis(datas), _robust(_series(datas, lat)), _robust(_series(datas, itv), floor=0.0)])
     roles = sorted({r for d in datas for r in (d.get("mocap") or {}).get("bodies", {})})
     cols = ("tab:blue", "tab:orange", "tab:green", "tab:red")
     tracked = [(R._body(r, "tracked", R._running_tracked), r, cols[i % 4]) for i, r in enumerate(roles)]
@@ -410,6 +437,7 @@ def build_figures(datas: list[dict], summaries: list[dict]) -> list[tuple[str, s
 _CSS = ("body{font-family:sans-serif;max-width:1600px;margin:auto;padding:1em;color:#222}"
         "table{border-collapse:collapse;margin:0.4em 0 1em}td,th{border:1px solid #ccc;padding:3px 8px;"
         "font-size:13px;text-align:left;vertical-align:top}th{background:#f0f0f0}"
+        "td:nth-child(-n+2){white-space:nowrap}"
         ".ok{background:#e6f4ea;border-left:6px solid #1e8e3e}.bad{background:#fce8e6;border-left:6px solid #d93025}"
         ".verdict{padding:0.7em 1em;font-size:17px;margin:0.5em 0}"
         ".grid{display:grid;grid-template-columns:repeat(auto-fit,minmax(700px,1fr));gap:1em}"
