@@ -54,16 +54,16 @@ def test_decimation_keeps_spikes_gaps_and_bounds_the_points():
     assert np.isnan(yd[(xd >= x[70_000]) & (xd < x[71_000])]).all() and np.isnan(yd).any()
     assert np.nanmin(yd) == pytest.approx(-1.0, abs=1e-6)
     short = np.arange(10.0)
-    xs, ys, cut = H.decimate(short, short, 2000)
+    _, ys, cut = H.decimate(short, short, 2000)
     assert not cut and np.array_equal(ys, short)
 
 
 def test_every_panel_is_drawn_from_the_logs_data(log, built):
-    d, s, figs = built
+    _, s, figs = built
     assert list(figs) == list(FIGS)
     # the error panels are the logged /reference load_err_m (every sample: the log is short)
     err = figs["error"][1]
-    x_err = [t for t in err.data if t.name == "x error"][0]
+    x_err = next(t for t in err.data if t.name == "x error")
     assert np.allclose(np.asarray(x_err.y, float), log["/reference"].field("load_err_m")[:, 0], atol=1e-6,
                        equal_nan=True)
     # the rate setpoints in deg/s
@@ -78,7 +78,7 @@ def test_every_panel_is_drawn_from_the_logs_data(log, built):
 
 
 def test_readable_timing_and_health_panels(log, built):
-    d, s, figs = built
+    d, _, figs = built
     # the setpoint period: a histogram with its p50 and p99 marked, not a time plot
     per = figs["timing"][1]
     assert [t.type for t in per.data] == ["bar"]

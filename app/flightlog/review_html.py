@@ -30,6 +30,7 @@ under each figure that was. ``--json`` and ``--csv`` keep every sample.
 from __future__ import annotations
 
 import html
+import itertools
 import math
 from pathlib import Path
 
@@ -65,7 +66,7 @@ def decimate(x, y, n_max: int = MAX_POINTS) -> tuple[np.ndarray, np.ndarray, boo
     nb = max(n_max // 2, 1)
     edges = np.linspace(0, n, nb + 1).astype(int)
     idx: list[int] = []
-    for a, b in zip(edges[:-1], edges[1:]):
+    for a, b in itertools.pairwise(edges):
         if b <= a:
             continue
         seg = y[a:b]
@@ -459,8 +460,8 @@ def _key_rows(s: dict) -> list[list[str]]:
                      (li.get("rate_explained") or "") + (f" [ticks: {', '.join(parts)}]" if parts else "")])
     if mo:
         rows.append(["mocap", f"{R._f(mo.get('rate_hz'), '{:.1f}')} Hz",
-                     f"latency median {R._f(mo.get('latency_median_ms'), '{:.2f}')} ms, p99 "
-                     f"{R._f(mo.get('latency_p99_ms'), '{:.2f}')} ms; {mo.get('frames_missing')} frames missing"])
+                     (f"latency median {R._f(mo.get('latency_median_ms'), '{:.2f}')} ms, p99 "
+                      f"{R._f(mo.get('latency_p99_ms'), '{:.2f}')} ms; {mo.get('frames_missing')} frames missing")])
     return rows
 
 
