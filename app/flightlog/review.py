@@ -213,6 +213,12 @@ def _robust_ylim(ax, y, lo_q: float = 0.5, hi_q: float = 99.5, floor=None, ceil=
         ax.set_ylim(lo, hi)
 
 
+def _n_frames(tick: dict) -> int:
+    """The frames a ``/tick`` record took (0 where its ``frame_numbers`` is not a list)."""
+    v = tick.get("frame_numbers")
+    return len(v) if isinstance(v, list) else 0
+
+
 def figure_data(log: FlightLog) -> dict:
     """The series of every figure, as arrays (times in s from the first tick)."""
     t0 = _t0(log)
@@ -225,7 +231,7 @@ def figure_data(log: FlightLog) -> dict:
         # what started each tick (None in logs from before it was recorded) and the frames it took
         d["tick"] = {"t_s": (tk.t_ns - t0) * 1e-9,
                      "cause": [c if isinstance(c := r.get("cause"), str) else None for r in tk.records],
-                     "frames": np.array([len(r.get("frame_numbers") or ()) for r in tk.records], float)}
+                     "frames": np.array([_n_frames(r) for r in tk.records], float)}
     # every series of a channel has one value per message (NaN where a message lacks it or holds
     # something else), so the arrays of one channel always line up with its times
     ref = log.get("/reference")
@@ -536,7 +542,7 @@ def _tick_causes(log: FlightLog, loop_summary: dict, rate_cfg, mocap: dict, woke
         counts["grid"] = n
         basis = "a fixed-grid loop (an older log: the cause is not recorded per tick)"
     else:
-        fr = [len(r.get("frame_numbers") or ()) for r in tk.records]
+        fr = [_n_frames(r) for r in tk.records]
         woke = sum(1 for x in fr if x)
         counts.update(frame=woke, deadline=n - woke)
         basis = ("not recorded (an older log): estimated from whether a tick consumed a frame (a tick on "
