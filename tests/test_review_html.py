@@ -20,7 +20,6 @@ from app.flightlog import read_log
 from app.flightlog import review as R
 from app.flightlog import review_html as H
 
-pytest.importorskip("plotly")
 
 REPO = Path(__file__).resolve().parents[1]
 LOG = REPO / "tests" / "data" / "review_circle.mcap"
