@@ -5,8 +5,8 @@ This file is the connection's life and the reconnect loop; the configuration is
 of packets to frames :mod:`mocap_bridge.frame_mapping`, the counters and status line
 :mod:`mocap_bridge.stats`, the zenoh publishers :mod:`mocap_bridge.publisher`.
 
-One zenoh sample per QTM frame on ``<prefix>/mocap/frame`` (:mod:`mocap_bridge.keys`), every
-configured body inside (:mod:`mocap_bridge.codec`), so the app sees the vehicle and the load
+One zenoh sample per QTM frame on ``<prefix>/mocap/frame`` (:mod:`slung_wire.keys`), every
+configured body inside (:mod:`slung_wire.codec`), so the app sees the vehicle and the load
 from the same frame. Status about once a second on the terminal and on
 ``<prefix>/mocap/status`` (JSON).
 
@@ -21,7 +21,7 @@ Behaviour
   connection (the bridge exits with a clear message); after a reconnect the bridge keeps
   retrying with backoff (QTM may still be loading its project) and says so.
 * Stream ``6dres`` / ``3dres`` at ``allframes`` or ``frequency:N``. Each packet becomes one
-  :class:`~app.core.mocap_types.MocapFrame`; untracked bodies (QTM NaN) are published with
+  :class:`~slung_wire.mocap_types.MocapFrame`; untracked bodies (QTM NaN) are published with
   ``tracked = False``, never dropped. A packet that cannot be read (missing component, wrong
   body count, truncated data, bad rotation) is counted as malformed and logged, never
   fatal.
@@ -36,9 +36,9 @@ Behaviour
 * QTM unreachable, gone, or silent for ``stall_timeout_s``: reconnect with exponential
   backoff (``backoff_initial_s`` doubling up to ``backoff_max_s``, reset by a good stream).
 * Publisher QoS: congestion control DROP, priority REAL_TIME, express, declared encoding
-  :data:`mocap_bridge.codec.ENCODING`; each sample carries the bridge's zenoh source info (its
+  :data:`slung_wire.codec.ENCODING`; each sample carries the bridge's zenoh source info (its
   publisher id, :attr:`Bridge.source_id`, and a sequence number one more per sample, kept
-  across QTM reconnects: :mod:`mocap_bridge.sources`), so the app tells this bridge from any
+  across QTM reconnects: :mod:`slung_wire.sources`), so the app tells this bridge from any
   other publisher on the prefix. The id is in the status (``source``).
 
 Latency figures in the status are the bridge's own processing time (packet received by the
@@ -61,7 +61,7 @@ from typing import Callable, TextIO
 import qtm_rt
 from qtm_rt.protocol import QTMProtocol
 
-from mocap_bridge import codec
+from slung_wire import codec
 from mocap_bridge.config import BridgeConfig, BridgeConfigError, QtmVersionRefused
 from mocap_bridge.frame_mapping import KIND_ABSENT, FrameMapper, resolve_bodies
 from mocap_bridge.publisher import declare_frame_publisher, declare_status_publisher

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import logging
 import signal
 import sys
 
-from app.plumbing.gc_watch import freeze_startup_objects
-from app.plumbing.net import parse_host_port
-from mocap_bridge import keys, zenoh_config
+from slung_wire.checks import parse_host_port
+from mocap_bridge import zenoh_config
+from slung_wire import keys
 from mocap_bridge.bridge import Bridge
 from mocap_bridge.config import BridgeConfig, BridgeConfigError, parse_body_spec
 
@@ -75,8 +76,10 @@ async def _main(cfg: BridgeConfig, settings: zenoh_config.ZenohSettings, quiet: 
             print(f"[bridge] zenoh {settings.describe()}; frames on {keys.frame_key(cfg.prefix)} as source "
                   f"{bridge.source_id or 'unidentified (this zenoh has no source info)'}", file=sys.stderr, flush=True)
         # what is built so far lives until exit: full collections need not walk it (they stop
-        # the frame path while they run)
-        freeze_startup_objects()
+        # the frame path while they run); app.plumbing.gc_watch.freeze_startup_objects, which the
+        # bridge cannot import (it runs without the flight application)
+        gc.collect()
+        gc.freeze()
         await bridge.run(stop)
         return 0
     finally:

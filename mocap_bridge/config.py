@@ -6,8 +6,8 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from app.core.validation import check_number
-from mocap_bridge import codec, keys
+from slung_wire.checks import check_number
+from slung_wire import codec, keys
 
 
 class BridgeConfigError(ValueError):

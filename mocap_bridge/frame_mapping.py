@@ -1,12 +1,12 @@
 """Configured bodies -> QTM's 6D bodies or labelled markers, and a QTM data packet ->
-:class:`~app.core.mocap_types.MocapFrame` (untracked bodies kept, with ``tracked = False``)."""
+:class:`~slung_wire.mocap_types.MocapFrame` (untracked bodies kept, with ``tracked = False``)."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
 
-from app.core.mocap_types import ROLE_LOAD, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, BodySample, MocapFrame
 from mocap_bridge.config import BridgeConfig, BridgeConfigError
 from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
 from mocap_bridge.qtm_parameters import QtmParameters

@@ -7,14 +7,21 @@ identity, for all).
 
 from __future__ import annotations
 
-from mocap_bridge import codec, keys
-from mocap_bridge.sources import SN_MODULUS, entity_id
+from slung_wire import codec, keys
+from slung_wire.sources import SN_MODULUS, entity_id
+
+
+def have_source_info() -> bool:
+    """True when the installed zenoh can put and read source info (``zenoh.SourceInfo``)."""
+    import zenoh
+
+    return hasattr(zenoh, "SourceInfo")
 
 
 class FramePublisher:
     """The frame publisher: a zenoh publisher whose every ``put`` carries zenoh's source info,
     this publisher's entity id and a sequence number from 0, one more per sample
-    (:mod:`mocap_bridge.sources`), so a subscriber can tell this publisher from any other on
+    (:mod:`slung_wire.sources`), so a subscriber can tell this publisher from any other on
     the same key. With a zenoh that has no source-info API the samples go without it.
 
     ``put(payload)`` and ``undeclare()`` as on the zenoh publisher; :attr:`source_id` is the

@@ -27,8 +27,8 @@ import math
 
 import numpy as np
 
-from app.core.frames import quat_to_rotmat, rotmat_to_quat
-from app.core.validation import all_finite
+from slung_wire.quaternions import quat_to_rotmat, rotmat_to_quat
+from slung_wire.checks import all_finite
 
 #: Millimetres per metre (QTM's length unit).
 MM_PER_M = 1000.0

@@ -2,7 +2,7 @@
 
 Samples arrive in a zenoh :class:`~zenoh.handlers.RingChannel` (latest wins: a slow consumer
 reads the newest frames, and never blocks zenoh's threads), are pulled by one reader thread,
-decoded with :mod:`mocap_bridge.codec`, and handed
+decoded with :mod:`slung_wire.codec`, and handed
 
 * to ``on_frame(frame, recv_ns)`` in the reader thread (every decoded frame, in order), and/or
 * to an asyncio loop through ``loop.call_soon_threadsafe``: ``on_frame_async(frame)`` runs on
@@ -22,8 +22,8 @@ import time
 from dataclasses import dataclass
 from typing import Callable
 
-from app.core.mocap_types import MocapFrame
-from mocap_bridge import codec
+from slung_wire.mocap_types import MocapFrame
+from slung_wire import codec
 
 LOG = logging.getLogger("mocap_bridge.subscriber")
 
@@ -50,7 +50,7 @@ class MocapSubscriber:
     session : zenoh.Session
         Open session (owned by the caller).
     key : str
-        Usually :func:`mocap_bridge.keys.frame_key` of the bridge's prefix.
+        Usually :func:`slung_wire.keys.frame_key` of the bridge's prefix.
     ring_capacity : int
         RingChannel capacity (1 = latest only; larger keeps a short backlog, e.g. for tests
         and benchmarks that must see every frame).

@@ -92,6 +92,10 @@ class ZenohSettings:
             conf.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         return conf
 
+    def open(self, *, router: bool = False):
+        """:func:`open_session` with these settings (what ``app.runtime.app.FlightApp`` calls)."""
+        return open_session(self, router=router)
+
     def describe(self) -> str:
         """One line for logs and status output."""
         # the default mode does not override a file's mode (see to_config): do not claim it

@@ -20,7 +20,7 @@ from app.core.bare_flight import BARE_CONTROLLER, BareFlightComputer
 from app.core.errors import ConfigurationError
 from app.core.flight import FlightComputer, make_flight_computer
 from app.core.flight_config import FlightConfig
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample
 from app.core.phases import Action, Phase
 from mocap_bridge.config import BodySpec, BridgeConfig, BridgeConfigError
 from mocap_bridge.frame_mapping import KIND_6D, KIND_ABSENT, resolve_bodies
@@ -345,7 +345,7 @@ def test_a_vehicle_tracked_on_and_off_before_arming_is_refused_in_bounded_time()
     """Checks that come and go never time out on their own (each failure is short): the whole
     pre-flight of a floor start is bounded (PhaseParams.preflight_max_s) and refused with why."""
     from app.core.flight import VehicleStatus
-    from app.core.mocap_types import MocapFrame
+    from slung_wire.mocap_types import MocapFrame
 
     sc = load_scenario(str(EXAMPLE))
     comp = make_flight_computer(sc.mission, flight_config_for(sc))

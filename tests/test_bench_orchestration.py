@@ -14,7 +14,7 @@ import psutil
 import pytest
 
 from sim.bench.rig import Bench, BenchError, Child, spawn
-from mocap_bridge import keys
+from slung_wire import keys
 from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
 

@@ -13,7 +13,7 @@ from app.plumbing.net import free_local_port
 import zenoh
 
 from app.core.frames import quat_angle_between
-from mocap_bridge import codec, keys
+from slung_wire import codec, keys
 from mocap_bridge.bridge import Bridge
 from mocap_bridge.config import BodySpec, BridgeConfig, BridgeConfigError
 from mocap_bridge.stats import format_status

@@ -10,7 +10,7 @@ from conftest import run_cli
 
 from app.plumbing.net import free_local_port
 
-from mocap_bridge import keys
+from slung_wire import keys
 from mocap_bridge.cli import parse_qtm_address
 from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session

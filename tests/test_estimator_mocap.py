@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.reference import CircleReference
 from app.core.state_estimator import EstimatorConfig, StateEstimator
 

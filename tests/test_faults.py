@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from app.commands import faults as campaign
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.mission import Geofence
 from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault
 from sim.bench.relays import TcpRelay, UdpRelay

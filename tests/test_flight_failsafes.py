@@ -8,7 +8,7 @@ import numpy as np
 import app.core.controller as controller_mod
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from sim.scenarios.runner import run_scenario
 from sim.scenarios.loader import SCENARIO_DIR, load_scenario, scenario_from_dict

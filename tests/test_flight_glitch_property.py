@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Phase
 
 RATE_HZ = 200.0

@@ -10,7 +10,7 @@ import pytest
 
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.core.state_estimator import EstimatorConfig, StateEstimator
 from sim.scenarios.runner import run_scenario

@@ -9,7 +9,7 @@ the pose loss."""
 import numpy as np
 import pytest
 
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from sim.scenarios.loader import load_scenario
 from sim.scenarios.runner import run_scenario
 

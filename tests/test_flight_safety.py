@@ -14,7 +14,7 @@ import pytest
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
 from app.core.params import G_M_S2
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import SLUNG_PHASES, Action, Phase
 from app.core.thrust_model import thrust_norm
 from sim.scenarios.runner import run_scenario

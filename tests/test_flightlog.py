@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 from app.core.flight_config import FlightConfig
 from app.core.flight import Command, FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, as_data, flight_metadata, log_path, read_log
 from app.flightlog import schemas as S

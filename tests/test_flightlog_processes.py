@@ -21,7 +21,7 @@ from mcap.records import Message
 from mcap.stream_reader import StreamReader
 
 from app.core.flight import Command, VehicleStatus
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, LiveView, read_log
 from app.flightlog import schemas as S
@@ -36,7 +36,7 @@ CHILD = r"""
 import math, sys, time
 import numpy as np
 from app.core.flight import Command, VehicleStatus
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, flight_metadata
 from app.runtime.loop import ReceivedFrame

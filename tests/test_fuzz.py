@@ -29,8 +29,8 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from app.plumbing.net import free_local_port  # noqa: E402
-from app.core.mocap_types import BodySample, MocapFrame  # noqa: E402
-from mocap_bridge.codec import (BODY_SIZE, HEADER_SIZE, MAGIC, SCHEMA_VERSION, CodecError,  # noqa: E402
+from slung_wire.mocap_types import BodySample, MocapFrame  # noqa: E402
+from slung_wire.codec import (BODY_SIZE, HEADER_SIZE, MAGIC, SCHEMA_VERSION, CodecError,  # noqa: E402
                                 decode_frame, encode_frame)
 from app.commands import sim as sim_cli  # noqa: E402
 from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402

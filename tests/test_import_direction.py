@@ -2,10 +2,12 @@
 
 Layers, each allowed to import only those listed (and itself):
 
-    app.core         pure math and flight logic: nothing of the project
+    slung_wire       the wire contract of bridge and app (frame types, codec, key names, sources):
+                     nothing of the project
+    app.core         pure math and flight logic: slung_wire
     app.plumbing     JSON reports, percentiles, ports, options, the deadline schedule
-    mocap_bridge     QTM -> zenoh, and the mocap payload codec
-    app.runtime      the real-time flight application (mocap in, MAVSDK out)
+    mocap_bridge     QTM -> zenoh: slung_wire only (it runs on the QTM PC without ``app``)
+    app.runtime      the real-time flight application (mocap in, MAVSDK out); not the bridge
     app.flightlog    the MCAP flight log, its review and replay
     sim.physics      the vehicle + cable + load model
     sim.px4          the PX4-like autopilot; a real PX4 SITL (SIH): its start
@@ -22,19 +24,23 @@ cannot get around it; and no module may import by string (``importlib.import_mod
 from __future__ import annotations
 
 import ast
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-PACKAGES = ("app", "sim", "mocap_bridge")
+PACKAGES = ("app", "sim", "mocap_bridge", "slung_wire")
 
-_BASE = {"app.core"}
+_BASE = {"slung_wire", "app.core"}
 ALLOWED: dict[str, set[str]] = {
-    "app.core": set(),
+    "slung_wire": set(),
+    "app.core": {"slung_wire"},
     "app.plumbing": _BASE,
-    "mocap_bridge": _BASE | {"app.plumbing"},
-    "app.runtime": _BASE | {"app.plumbing", "mocap_bridge"},
+    "mocap_bridge": {"slung_wire"},
+    "app.runtime": _BASE | {"app.plumbing"},
     "app.flightlog": _BASE | {"app.plumbing", "app.runtime"},
     "sim": _BASE | {"app.plumbing"},  # sim/__init__.py and the paper model
     "sim.physics": _BASE | {"app.plumbing"},
@@ -51,8 +57,8 @@ ALLOWED["app"] = _BELOW_TOP | {"app.benchmarks", "app.commands"}  # app/cli.py, 
 def layer(module: str) -> str:
     """The layer a dotted module name belongs to (a key of ALLOWED)."""
     parts = module.split(".")
-    if parts[0] == "mocap_bridge":
-        return "mocap_bridge"
+    if parts[0] in ("mocap_bridge", "slung_wire"):
+        return parts[0]
     if len(parts) >= 2 and ".".join(parts[:2]) in ALLOWED:
         return ".".join(parts[:2])
     return parts[0]
@@ -127,6 +133,13 @@ def test_every_module_is_in_a_layer():
     # the bridge depending on the simulator
     ("mocap_bridge.benchmark", "def f():\n    from sim.bench.qtm.server import QtmServer\n"),
     ("mocap_bridge.bridge", "import sim\n"),
+    # the bridge (on the QTM PC) importing the flight application, the runtime the bridge
+    ("mocap_bridge.qtm_frames", "from app.core.frames import quat_to_rotmat\n"),
+    ("mocap_bridge.cli", "from app.plumbing.net import free_local_port\n"),
+    ("app.runtime.app", "from mocap_bridge.zenoh_config import ZenohSettings\n"),
+    # the wire contract importing anything of the project
+    ("slung_wire.codec", "from app.core.mocap_types import MocapFrame\n"),
+    ("slung_wire.keys", "from mocap_bridge import zenoh_config\n"),
     # the pure core doing I/O through another layer
     ("app.core.controller", "from app.plumbing.net import free_local_port\n"),
     ("app.core.flight", "from sim.physics.params import G_M_S2\n"),
@@ -147,6 +160,41 @@ def test_the_check_lets_the_right_way_through():
     assert violations("app.commands.sim", "from sim.bench.runtime import build\nfrom app.benchmarks import sim\n") == []
     assert violations("sim.scenarios.runner", "from app.runtime.loop import FlightLoop\n") == []
     assert violations("app.core.flight", "from app.core import phases\nfrom . import phases\n") == []
+    assert violations("mocap_bridge.bridge", "from slung_wire import codec\nfrom mocap_bridge import keys\n") == []
+    assert violations("app.core.flight", "from slung_wire.mocap_types import MocapFrame\n") == []
+
+
+# ---- the bridge runs without the flight application; the wire contract is pure -------------
+def _modules_loaded_by(statement: str) -> list[str]:
+    """The project's modules (and zenoh, qtm_rt) a fresh interpreter has loaded after ``statement``."""
+    code = (f"import sys; {statement}; print(' '.join(sorted(m for m in sys.modules "
+            "if m.split('.')[0] in ('app', 'sim', 'mocap_bridge', 'slung_wire', 'zenoh', 'qtm_rt'))))")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=120,
+                         env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert out.returncode == 0, out.stderr
+    return out.stdout.split()
+
+
+@pytest.mark.parametrize("module", ["mocap_bridge.bridge", "mocap_bridge.cli"])
+def test_the_bridge_imports_nothing_of_the_app(module):
+    loaded = _modules_loaded_by(f"import {module}")
+    assert module in loaded and "slung_wire.codec" in loaded  # the check sees what was imported
+    app = [m for m in loaded if m == "app" or m.startswith("app.") or m == "sim" or m.startswith("sim.")]
+    assert not app, f"importing {module} loads {app} (app/__init__.py's numba cache handling on the QTM PC)"
+
+
+def test_the_wire_contract_imports_no_zenoh_and_no_qtm():
+    modules = [f"slung_wire.{p.stem}" for p in sorted((REPO / "slung_wire").glob("*.py")) if p.stem != "__init__"]
+    loaded = _modules_loaded_by("import " + ", ".join(modules))
+    assert "slung_wire.codec" in loaded
+    assert [m for m in loaded if not m.startswith("slung_wire")] == []
+
+
+def test_the_wire_contract_does_no_file_io():
+    files = sorted((REPO / "slung_wire").rglob("*.py"))
+    assert len(files) >= 5
+    problems = [p for path in files for p in io_uses(module_name(path), path.read_text())]
+    assert not problems, "file I/O in the wire contract:\n" + "\n".join(problems)
 
 
 # ---- app.core does no file I/O ---------------------------------------------------------------

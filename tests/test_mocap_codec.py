@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from conftest import random_unit_quaternions
 
-from app.core.mocap_types import BodySample, MocapFrame
-from mocap_bridge import codec
-from mocap_bridge.codec import CodecError, decode_frame, encode_frame
+from slung_wire.mocap_types import BodySample, MocapFrame
+from slung_wire import codec
+from slung_wire.codec import CodecError, decode_frame, encode_frame
 
 NAN = math.nan
 
@@ -174,6 +174,6 @@ def test_codec_error_is_value_error_and_codec_imports_no_zenoh():
     import sys
 
     assert issubclass(CodecError, ValueError)
-    out = subprocess.run([sys.executable, "-c", "import sys, mocap_bridge.codec; print('zenoh' in sys.modules)"],
+    out = subprocess.run([sys.executable, "-c", "import sys, slung_wire.codec; print('zenoh' in sys.modules)"],
                          capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

@@ -5,7 +5,8 @@ import json
 
 import pytest
 
-from mocap_bridge import keys, zenoh_config
+from mocap_bridge import zenoh_config
+from slung_wire import keys
 from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings
 
 

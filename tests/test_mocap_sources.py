@@ -12,11 +12,11 @@ import time
 import pytest
 import zenoh
 
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.runtime.mocap_in import FrameGate, MocapIn, MocapInConfig, SourceTracker, Verdict
-from mocap_bridge import codec, sources
-from mocap_bridge.keys import frame_key
-from mocap_bridge.publisher import FramePublisher, declare_frame_publisher
+from slung_wire import codec, sources
+from slung_wire.keys import frame_key
+from mocap_bridge.publisher import FramePublisher, declare_frame_publisher, have_source_info
 
 MS = 1_000_000
 ENC = codec.ENCODING
@@ -83,7 +83,7 @@ def test_frame_publisher_without_source_info_api_puts_plainly():
 def test_codec_round_trip_with_identity_over_zenoh(zenoh_pair):
     """The bridge's publisher puts each frame with its own id and a sequence from 0; the
     subscriber reads the same frame back, bit for bit, with that id and sequence."""
-    if not sources.have_source_info():
+    if not have_source_info():
         pytest.skip("this zenoh has no source info")
     pub_s, sub_s = zenoh_pair
     key = frame_key("srcrt")
@@ -307,7 +307,7 @@ _prefixes = itertools.count()
 
 def test_two_publishers_reach_the_intake_as_two_sources(zenoh_pair):
     """Two project publishers on one prefix through real zenoh: the intake names both ids."""
-    if not sources.have_source_info():
+    if not have_source_info():
         pytest.skip("this zenoh has no source info")
     pub_s, sub_s = zenoh_pair
     prefix = f"two{next(_prefixes)}"

@@ -12,11 +12,11 @@ import time
 
 import pytest
 
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.plumbing.net import free_local_port
 from app.runtime.mocap_in import MocapIn, MocapInConfig
-from mocap_bridge import codec, sources
-from mocap_bridge.publisher import declare_frame_publisher
+from slung_wire import codec
+from mocap_bridge.publisher import declare_frame_publisher, have_source_info
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
 from sim.bench.rogue_mocap import RogueMocap, main as rogue_main, restamped, shifted
 
@@ -128,7 +128,7 @@ def test_rogue_with_the_vehicle_1m_off_is_named_as_a_second_source(bench_zenoh):
     ("none", "an unidentified publisher (no zenoh source info) (refused"),
 ])
 def test_rogue_replaying_1s_with_fresh_stamps_is_named_as_a_second_source(bench_zenoh, identity, words):
-    if identity == "copy" and not sources.have_source_info():
+    if identity == "copy" and not have_source_info():
         pytest.skip("this zenoh has no source info")
     br, mi, prefix = bench_zenoh
     rogue = RogueMocap(br.endpoint, prefix, "replay", capture_s=1.0, identity=identity, echo=lambda _: None)

@@ -360,7 +360,7 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
 def test_zenoh_mocap_path_publishes_codec_frames():
     import zenoh
 
-    from mocap_bridge import codec, keys
+    from slung_wire import codec, keys
 
     zport = free_local_port(socket.SOCK_STREAM)
     p = SimProcess("--mocap", "zenoh", "--listen", f"tcp/127.0.0.1:{zport}", "--prefix", "benchtest",

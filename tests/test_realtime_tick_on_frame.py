@@ -16,14 +16,14 @@ import zenoh
 
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
 from app.runtime.loop import FlightLoop
 from app.runtime.mocap_in import MocapIn, MocapInConfig
 from app.runtime.realtime import RealtimeLoop
-from mocap_bridge import codec
-from mocap_bridge.keys import frame_key
+from slung_wire import codec
+from slung_wire.keys import frame_key
 
 pytestmark = pytest.mark.timeout(120)
 MS = 1_000_000

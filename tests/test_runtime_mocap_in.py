@@ -8,11 +8,11 @@ import time
 import pytest
 import zenoh
 
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.runtime.mocap_in import CaptureClockOffset, FrameGate, MocapIn, MocapInConfig, Verdict
 
-from mocap_bridge import codec
-from mocap_bridge.keys import frame_key
+from slung_wire import codec
+from slung_wire.keys import frame_key
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 MS = 1_000_000

@@ -24,9 +24,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu, rotmat_from_euler_zyx, rotmat_to_quat, \
     yaw_of_quat
-from app.core.mocap_types import ROLE_VEHICLE
+from slung_wire.mocap_types import ROLE_VEHICLE
 from app.plumbing.net import free_local_port
-from mocap_bridge import codec, keys
+from slung_wire import codec, keys
 from mocap_bridge.subscriber import MocapSubscriber
 from mocap_bridge.zenoh_config import ZenohSettings, open_session
 from sim.bench import sih_truth as st
@@ -113,7 +113,7 @@ def test_attitude_ned_frd_to_enu_flu_both_ways():
 
 
 def test_frames_are_the_bridges_wire_format():
-    from app.core.mocap_types import MocapFrame
+    from slung_wire.mocap_types import MocapFrame
 
     c = st.TruthConverter()
     c.body(LAT0_E7, LON0_E7, ALT0_MM, (1.0, 0.0, 0.0, 0.0))

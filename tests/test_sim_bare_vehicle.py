@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from app.plumbing.net import free_local_port
-from app.core.mocap_types import ROLE_VEHICLE
+from slung_wire.mocap_types import ROLE_VEHICLE
 from sim.physics.batch import BatchSimulator
 from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.physics.params import SimParams

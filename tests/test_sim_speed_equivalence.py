@@ -15,7 +15,7 @@ import pytest
 
 from app.core import frames
 from app.core.frames import quat_mul
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.plumbing.frozen import fast_constructor
 from sim.physics.mocap_model import MocapModel, _small_rotation
 from sim.physics.params import MocapParams, Occlusion, SimParams

@@ -31,7 +31,7 @@ from app.commands import fly
 from app.core.flight import Command, FlightComputer, VehicleStatus, make_flight_computer
 from app.core.flight_config import FlightConfig
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, flight_metadata, log_path, read_log
 from app.flightlog import review as R

@@ -108,7 +108,7 @@ QTM_PUMP = textwrap.dedent("""
 
 APP_SUB = textwrap.dedent("""
     import json, sys, time
-    from mocap_bridge import keys
+    from slung_wire import keys
     from mocap_bridge.subscriber import MocapSubscriber
     from mocap_bridge.zenoh_config import ZenohSettings, open_session
     conf, out, span = sys.argv[1], sys.argv[2], float(sys.argv[3])

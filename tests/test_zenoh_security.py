@@ -30,8 +30,8 @@ from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
 from cryptography.x509.oid import NameOID  # noqa: E402
 
 from app.plumbing.net import free_local_port  # noqa: E402
-from app.core.mocap_types import BodySample, MocapFrame  # noqa: E402
-from mocap_bridge import codec, keys  # noqa: E402
+from slung_wire.mocap_types import BodySample, MocapFrame  # noqa: E402
+from slung_wire import codec, keys  # noqa: E402
 from mocap_bridge.subscriber import MocapSubscriber  # noqa: E402
 from mocap_bridge.zenoh_config import CONFIG_DIR, ZenohOpenError, ZenohSettings, open_session  # noqa: E402
 from sim.bench.qtm.server import QtmServer  # noqa: E402

@@ -43,7 +43,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge import zenoh_config
+    from slung_wire import keys
     from mocap_bridge.subscriber import MocapSubscriber
     from sim.bench.qtm.server import QtmServer
 

@@ -160,7 +160,7 @@ def save_ticks(path, inputs, commands) -> None:
 def load_ticks(path):
     """(inputs, command array) from :func:`save_ticks`'s file."""
     from app.core.flight import VehicleStatus
-    from app.core.mocap_types import BodySample, MocapFrame
+    from slung_wire.mocap_types import BodySample, MocapFrame
 
     z = np.load(path)
     ticks, fr = z["ticks"], z["frames"]

@@ -66,7 +66,8 @@ def _one_line_errors(parser: argparse.ArgumentParser) -> None:
 # ------------------------------------------------------------------------------ arguments
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Addresses, rate, configuration, confirmation, live view and log options."""
-    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge import zenoh_config
+    from slung_wire import keys
 
     a = parser.add_argument_group("addresses")
     a.add_argument("--mavlink", default=DEFAULT_MAVLINK_URL, metavar="URL",
@@ -213,7 +214,8 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     import dataclasses
 
     from app.plumbing.labfile import find_lab, merge_under, read_lab
-    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge import zenoh_config
+    from slung_wire import keys
     from sim.scenarios.runner import flight_config_for
     from sim.scenarios.loader import scenario_from_dict
 

@@ -73,7 +73,7 @@ from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator, HoverThrustParams
 from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
-from app.core.mocap_types import ROLE_LOAD, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
 from app.core.reference import HoldReference, WaypointReference

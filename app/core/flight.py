@@ -76,7 +76,7 @@ from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator
 from app.core.inner_loop_takeoff import InnerLoopTakeoff
 from app.core.mission import MissionSpec, check_mission_geometry
-from app.core.mocap_types import MocapFrame
+from slung_wire.mocap_types import MocapFrame
 from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
                                     force_estimator_params)
 from app.core.force_estimator import ForceEstimate

@@ -11,6 +11,8 @@ Conventions
   - body vectors: ``FRD = (x, -y, -z) FLU`` (an involution);
   - attitude: ``R_ned_frd = T_ENU2NED @ R_enu_flu @ T_FLU2FRD``.
 * Qualisys (QTM) world: z up, millimetres; converted by :mod:`mocap_bridge` in one place.
+* The quaternion <-> matrix pair (:func:`quat_to_rotmat`, :func:`rotmat_to_quat`) is the mocap
+  payload's convention and lives with it, in :mod:`slung_wire.quaternions`.
 """
 
 from __future__ import annotations
@@ -18,6 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from slung_wire.quaternions import quat_to_rotmat, rotmat_to_quat
 
 #: Maps an ENU world vector to NED (and back: the matrix is its own inverse).
 T_ENU_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -55,38 +59,6 @@ def quat_normalize(q) -> np.ndarray:
     if not n > 0.0:
         raise ValueError("quaternion has zero or NaN norm")
     return q / n
-
-
-def quat_to_rotmat(q) -> np.ndarray:
-    """Rotation matrix of a unit quaternion ``(w, x, y, z)`` (body -> world)."""
-    w, x, y, z = (float(c) for c in q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
-def rotmat_to_quat(R) -> np.ndarray:
-    """Unit quaternion ``(w, x, y, z)`` with ``w >= 0`` of a rotation matrix (Shepperd's method)."""
-    R = np.asarray(R, dtype=float)
-    tr = R[0, 0] + R[1, 1] + R[2, 2]
-    if tr > 0.0:
-        s = 2.0 * math.sqrt(tr + 1.0)
-        q = np.array([0.25 * s, (R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s])
-    elif R[0, 0] > R[1, 1] and R[0, 0] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[0, 0] - R[1, 1] - R[2, 2])
-        q = np.array([(R[2, 1] - R[1, 2]) / s, 0.25 * s, (R[0, 1] + R[1, 0]) / s, (R[0, 2] + R[2, 0]) / s])
-    elif R[1, 1] > R[2, 2]:
-        s = 2.0 * math.sqrt(1.0 + R[1, 1] - R[0, 0] - R[2, 2])
-        q = np.array([(R[0, 2] - R[2, 0]) / s, (R[0, 1] + R[1, 0]) / s, 0.25 * s, (R[1, 2] + R[2, 1]) / s])
-    else:
-        s = 2.0 * math.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
-        q = np.array([(R[1, 0] - R[0, 1]) / s, (R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s])
-    q = q / math.sqrt(float(q @ q))
-    return -q if q[0] < 0.0 else q
 
 
 def quat_mul(a, b) -> np.ndarray:

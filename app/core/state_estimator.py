@@ -122,7 +122,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba.extending import register_jitable
 
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
 from app.core.thrust_model import norm_to_force
 from app.core.validation import all_finite, check_number

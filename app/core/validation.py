@@ -3,28 +3,7 @@ field's name, so a typo in a mission or scenario file says where it is."""
 
 from __future__ import annotations
 
-import math
-
-
-def check_number(name: str, value, *, lo: float | None = None, hi: float | None = None,
-                 lo_open: bool = True, hi_open: bool = False) -> None:
-    """Raise ValueError naming ``name`` if ``value`` is not a finite number in its range.
-
-    ``lo``/``hi`` bound the value; ``lo_open`` (default) makes the lower bound strict
-    (``value > lo``), ``hi_open`` the upper one.
-    """
-    if isinstance(value, bool):
-        raise ValueError(f"{name} must be a number, got {value!r}")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} must be finite, got {value!r}")
-    if lo is not None and (v <= lo if lo_open else v < lo):
-        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {value!r}")
-    if hi is not None and (v >= hi if hi_open else v > hi):
-        raise ValueError(f"{name} must be {'<' if hi_open else '<='} {hi}, got {value!r}")
+from slung_wire.checks import all_finite, check_number
 
 
 def check_toml_number(name: str, value, **bounds) -> float:
@@ -66,16 +45,3 @@ def table_vector(d: dict, key: str, path: str, n: int = 3, default=None) -> tupl
             raise ValueError(f"{path}.{key} is required")
         return tuple(float(x) for x in default)
     return check_toml_vector(f"{path}.{key}", d[key], n)
-
-
-def all_finite(values) -> bool:
-    """True when every number of a short sequence (a 3-vector, a quaternion) is finite:
-    the per-tick check, far cheaper than ``np.all(np.isfinite(...))`` on tiny arrays."""
-    isf = math.isfinite
-    cls = type(values)
-    if cls is not tuple and cls is not list and hasattr(values, "tolist"):
-        values = values.tolist()  # a numpy array: iterating its Python floats is several times faster
-    for x in values:
-        if not isf(x):
-            return False
-    return True

@@ -26,7 +26,7 @@ import numpy as np
 from app.core.flight_config import FlightConfig
 from app.core.flight import FlightComputer, VehicleStatus
 from app.core.mission import mission_from_dict
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.flightlog.writer import FlightRecorder, flight_metadata
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import percentiles

@@ -41,7 +41,7 @@ from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
 from app.core.flight import VehicleStatus
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES, log_offset_ns
 from app.runtime.loop import ReceivedFrame
 

@@ -40,14 +40,14 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field, replace
-from typing import Awaitable, Callable
+from typing import Awaitable, Callable, Protocol
 
 import numpy as np
 
 from app.core.flight_config import FlightConfig
 from app.core.flight import FlightComputer, make_flight_computer
 from app.core import foreign_offboard, preflight_pose, px4_lab, reference_grid
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
 from app.core.mission import MissionSpec
 from app.core.validation import check_number
@@ -59,13 +59,21 @@ from app.runtime.mocap_in import MocapIn, MocapInConfig
 from app.runtime.realtime import RealtimeLoop
 from app.plumbing.rtsched import request_fifo, rt_throttle
 from app.runtime.supervisor import Supervisor, SupervisorConfig
-from mocap_bridge.keys import DEFAULT_PREFIX, validate_prefix
-from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings, open_session
+from slung_wire.keys import DEFAULT_PREFIX, validate_prefix
 
 LOG = logging.getLogger("app.runtime.app")
 
 #: The bench's and PX4 SITL's offboard link (the vehicle sends to this port).
 DEFAULT_MAVLINK_URL = "udpin://0.0.0.0:14540"
+
+
+class SessionSettings(Protocol):
+    """Where and how to open the zenoh session the mocap frames arrive on: in practice
+    ``mocap_bridge.zenoh_config.ZenohSettings``, which the command line builds (the runtime does
+    not import the bridge; the wire contract it shares with it is :mod:`slung_wire`)."""
+
+    def open(self):
+        """Open the session (the caller closes it)."""
 
 
 @dataclass(frozen=True)
@@ -337,7 +345,7 @@ class FlightApp:
 
     def __init__(self, mission: MissionSpec, config: FlightConfig | None = None, *,
                  mavlink_url: str = DEFAULT_MAVLINK_URL,
-                 zenoh: ZenohSettings | None = None, prefix: str = DEFAULT_PREFIX,
+                 zenoh: SessionSettings | None = None, prefix: str = DEFAULT_PREFIX,
                  rate_hz: float | None = None, recorder: Recorder | None = None,
                  on_status: Callable[[StatusLine], None] | None = None,
                  on_reason: Callable[[str], None] | None = None,
@@ -345,7 +353,7 @@ class FlightApp:
         self.mission = mission
         self.config = config or FlightConfig()
         self.mavlink_url = mavlink_url
-        self.zenoh = zenoh or ZenohSettings(connect=(DEFAULT_ENDPOINT,))
+        self.zenoh = zenoh
         self.prefix = validate_prefix(prefix)
         rt = runtime or RuntimeConfig()
         if rate_hz is not None and rate_hz != rt.rate_hz:
@@ -400,6 +408,9 @@ class FlightApp:
         """Open zenoh and MAVSDK, wait for the autopilot, its health and mocap of both bodies,
         read (and where allowed set and read back) COM_OF_LOSS_T and COM_OBL_RC_ACT, start the
         vision forwarding, and run the mission's pre-flight checks. Never arms."""
+        if self.zenoh is None:
+            raise ValueError("zenoh: no session settings to open the mocap stream with; pass "
+                             "zenoh=mocap_bridge.zenoh_config.ZenohSettings(connect=(ENDPOINT,))")
         rt = self.runtime
         rows: list[tuple[str, str, bool]] = []
         reasons: list[str] = []
@@ -418,7 +429,7 @@ class FlightApp:
         await asyncio.get_running_loop().run_in_executor(None, warm_up_kernels, self.config)
         self.link = MavsdkLink(self.mavlink_url, recorder=self.recorder, vision_rate_hz=rt.vision_rate_hz,
                                offboard_prestream_s=rt.offboard_prestream_s, autopilot_sysid=rt.autopilot_sysid)
-        self.session = await asyncio.get_running_loop().run_in_executor(None, open_session, self.zenoh)
+        self.session = await asyncio.get_running_loop().run_in_executor(None, self.zenoh.open)
         self.mocap = MocapIn(self.session, MocapInConfig(
             prefix=self.prefix, nominal_latency_s=rt.mocap_nominal_latency_s, offset_window_s=rt.offset_window_s,
             offset_jump_s=rt.offset_jump_s, jump_confirm_s=rt.jump_confirm_s, stale_s=rt.stale_s),
@@ -1130,7 +1141,7 @@ class FlightApp:
 
 
 async def run(mission: MissionSpec, config: FlightConfig | None = None, *,
-              mavlink_url: str = DEFAULT_MAVLINK_URL, zenoh: ZenohSettings | None = None,
+              mavlink_url: str = DEFAULT_MAVLINK_URL, zenoh: SessionSettings | None = None,
               prefix: str = DEFAULT_PREFIX, rate_hz: float | None = None, recorder: Recorder | None = None,
               on_status: Callable[[StatusLine], None] | None = None, runtime: RuntimeConfig | None = None,
               confirm: Callable[[PreflightReport], bool | Awaitable[bool]] | None = None,

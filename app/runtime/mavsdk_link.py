@@ -60,7 +60,7 @@ import numpy as np
 
 from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
-from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
+from slung_wire.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.phases import Action
 from app.core.px4_lab import euler_zyx_of_quat
 from app.plumbing.stats import Int64Ring

@@ -1,7 +1,7 @@
 """Mocap in: the bridge's zenoh frames -> every frame since the last tick, in order, checked.
 
-A zenoh subscriber on ``<prefix>/mocap/frame`` (:mod:`mocap_bridge.keys`) decodes each sample
-with :mod:`mocap_bridge.codec` in zenoh's callback thread, stamps its receive time on
+A zenoh subscriber on ``<prefix>/mocap/frame`` (:mod:`slung_wire.keys`) decodes each sample
+with :mod:`slung_wire.codec` in zenoh's callback thread, stamps its receive time on
 ``time.monotonic_ns()`` (the flight clock) and passes it through a :class:`FrameGate`;
 accepted frames wait in a list that the control loop takes whole at each tick
 (:meth:`MocapIn.drain`), so the loop sees *every* frame that arrived since its last tick, in
@@ -40,7 +40,7 @@ restarts from the new samples, the frame-number sequence restarts, the jump is c
 (``offset_jumps``) and logged as an event.
 
 Sources (:class:`SourceTracker`). Every project publisher puts its frames with zenoh's source
-info, its publisher id and a per-publisher sequence (:mod:`mocap_bridge.sources`); a frame
+info, its publisher id and a per-publisher sequence (:mod:`slung_wire.sources`); a frame
 without one comes from an "unidentified" publisher. The intake takes frames from one publisher
 at a time, the first it heard (or the one that followed it after it had been silent for
 ``source_overlap_s``: a restarted bridge); frames from any other are dropped
@@ -79,14 +79,14 @@ from collections import deque
 from dataclasses import dataclass
 from enum import Enum
 
-from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
+from slung_wire.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.validation import check_number
 from app.plumbing.deadline import WakeSignal
 from app.plumbing.rtsched import request_fifo
 from app.runtime.loop import ReceivedFrame
-from mocap_bridge import codec
-from mocap_bridge.keys import DEFAULT_PREFIX, frame_key
-from mocap_bridge.sources import sample_source, sn_step
+from slung_wire import codec
+from slung_wire.keys import DEFAULT_PREFIX, frame_key
+from slung_wire.sources import sample_source, sn_step
 
 LOG = logging.getLogger("app.runtime.mocap_in")
 
@@ -497,7 +497,7 @@ class MocapIn:
     def handle(self, key: str, payload: bytes, encoding: str, recv_ns: int,
                source: tuple[str, int] | None = None) -> Verdict | None:
         """One sample (what the zenoh callback does; public for tests without a network);
-        ``source`` its publisher's ``(id, sequence number)`` (:func:`mocap_bridge.sources.sample_source`),
+        ``source`` its publisher's ``(id, sequence number)`` (:func:`slung_wire.sources.sample_source`),
         None when it carries none. None is returned for a sample dropped before the gate."""
         with self._lock:
             s = self.gate.stats

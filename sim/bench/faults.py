@@ -55,7 +55,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from app.core.mocap_types import BodySample, MocapFrame, ROLE_LOAD, ROLE_VEHICLE
+from slung_wire.mocap_types import BodySample, MocapFrame, ROLE_LOAD, ROLE_VEHICLE
 from sim.bench.relays import UdpRelay
 
 MOCAP_KINDS = ("occlude_load", "occlude_vehicle", "latency_spike", "duplicate", "reorder", "marker_swap", "qtm_restart",

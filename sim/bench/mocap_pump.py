@@ -11,7 +11,7 @@ import threading
 import time
 
 
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, MocapFrame
 from app.plumbing.threadname import name_os_thread
 
 
@@ -240,7 +240,8 @@ def qtm_sink(server, load_is_marker: bool = True):
 
 
 def zenoh_publisher(args):
-    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge import zenoh_config
+    from slung_wire import keys
     from mocap_bridge.publisher import declare_frame_publisher
 
     settings = zenoh_config.settings_from_args(args, default_role="listen")
@@ -252,7 +253,7 @@ def zenoh_publisher(args):
 
 
 def zenoh_sink(pub):
-    from mocap_bridge import codec
+    from slung_wire import codec
 
     def sink(frame: MocapFrame) -> None:
         # The sim is the capture system here: stamp the send time as the "bridge" receive time.

@@ -41,7 +41,7 @@ import threading
 import time
 from typing import Callable
 
-from app.core.mocap_types import ROLE_VEHICLE, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_VEHICLE, BodySample, MocapFrame
 
 MODES = ("offset", "replay")
 IDENTITIES = ("own", "copy", "none")
@@ -69,7 +69,7 @@ class RogueMocap:
                  offset_m=(1.0, 0.0, 0.0), capture_s: float = 1.0, duration_s: float = 0.0,
                  identity: str | None = None, frame_offset: int = 0, capture_timeout_s: float = 10.0,
                  echo: Callable[[str], None] | None = None):
-        from mocap_bridge.keys import frame_key
+        from slung_wire.keys import frame_key
         from mocap_bridge.zenoh_config import ZenohSettings
 
         if mode not in MODES:
@@ -117,9 +117,9 @@ class RogueMocap:
         """Open the session, subscribe, declare the publisher and start the worker thread."""
         import zenoh
 
-        from mocap_bridge import codec
-        from mocap_bridge.publisher import FramePublisher
-        from mocap_bridge.sources import entity_id, have_source_info
+        from slung_wire import codec
+        from mocap_bridge.publisher import FramePublisher, have_source_info
+        from slung_wire.sources import entity_id
         from mocap_bridge.zenoh_config import open_session
 
         self._session = open_session(self.settings)
@@ -146,7 +146,7 @@ class RogueMocap:
 
     # ------------------------------------------------------------------ zenoh's thread
     def _on_sample(self, sample) -> None:
-        from mocap_bridge import codec
+        from slung_wire import codec
 
         try:
             frame = codec.decode_frame(sample.payload.to_bytes())
@@ -168,7 +168,7 @@ class RogueMocap:
                 self._recorded_enough.set()
 
     def _put(self, frame: MocapFrame, source_info) -> None:
-        from mocap_bridge import codec
+        from slung_wire import codec
 
         payload = codec.encode_frame(frame)
         try:

@@ -16,7 +16,7 @@ import math
 import time
 from dataclasses import dataclass, field
 
-from app.plumbing.net import parse_host_port
+from slung_wire.checks import parse_host_port
 from app.plumbing.options import UsageError
 from app.plumbing.rtsched import request_fifo, rt_throttle
 from sim.bench.mocap_pump import MocapPump, qtm_sink, zenoh_publisher, zenoh_sink

@@ -4,9 +4,9 @@ With PX4's SIH simulator (``PX4_SIMULATOR=sihsim``), PX4's posix start-up
 (``ROMFS/px4fmu_common/init.d-posix/px4-rc.mavlink``) opens a MAVLink instance from UDP
 ``19450 + i`` to ``127.0.0.1:19410 + i`` (``i`` the PX4 instance) streaming
 HIL_STATE_QUATERNION at 25 Hz. This module listens there, turns each message into a
-:class:`~app.core.mocap_types.MocapFrame` with one ``vehicle`` body and publishes it on
+:class:`~slung_wire.mocap_types.MocapFrame` with one ``vehicle`` body and publishes it on
 ``<prefix>/mocap/frame`` with the bridge's publisher and codec (:mod:`mocap_bridge.publisher`,
-:mod:`mocap_bridge.codec`): ``slung fly`` cannot tell it from ``slung bridge``, so the
+:mod:`slung_wire.codec`): ``slung fly`` cannot tell it from ``slung bridge``, so the
 application runs unchanged against a real PX4 (the vehicle only: SIH has no load).
 
 What the message holds (PX4 ``src/modules/mavlink/streams/HIL_STATE_QUATERNION.hpp``, filled
@@ -89,7 +89,7 @@ from typing import Callable
 from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.frames import quat_ned_frd_to_enu_flu
-from app.core.mocap_types import ROLE_VEHICLE, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_VEHICLE, BodySample, MocapFrame
 
 #: PX4's posix start-up: the SIH display link sends from 19450 + i to 19410 + i (instance i).
 SIH_PX4_PORT_BASE = 19450
@@ -468,7 +468,7 @@ class SihTruthPublisher:
 def zenoh_sink(session, prefix: str) -> tuple[Callable[[MocapFrame], None], object]:
     """(sink, publisher): the bridge's frame publisher on ``prefix`` and a sink that puts the
     bridge's encoding of each frame on it."""
-    from mocap_bridge import codec
+    from slung_wire import codec
     from mocap_bridge.publisher import declare_frame_publisher
 
     pub = declare_frame_publisher(session, prefix)
@@ -510,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from mocap_bridge import keys
+    from slung_wire import keys
     from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohOpenError, ZenohSettings, open_session
 
     args = build_parser().parse_args(argv)

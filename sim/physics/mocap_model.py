@@ -1,6 +1,6 @@
 """What Qualisys (QTM) would report about the simulated vehicle and load.
 
-:class:`MocapModel` turns the simulator's states into :class:`app.core.mocap_types.MocapFrame`
+:class:`MocapModel` turns the simulator's states into :class:`slung_wire.mocap_types.MocapFrame`
 values, as QTM streams them:
 
 * Capture times ``t_k = k / rate_hz`` (simulated seconds), frame numbers
@@ -31,7 +31,7 @@ from collections import deque
 
 import numpy as np
 
-from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.plumbing.frozen import fast_constructor
 from sim.physics.params import MocapParams
 from sim.physics.state import SimState

@@ -33,7 +33,7 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from app.plumbing.net import parse_host_port
+from slung_wire.checks import parse_host_port
 
 #: MAVSDK's set_attitude_rate: attitude ignored, body rates + thrust
 TYPE_MASK_BODY_RATES = mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE

@@ -50,7 +50,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from app.core.bare_flight import BARE_CONTROLLER
 from app.core.flight_config import FlightConfig
 from app.core.flight import Command, FlightComputer, make_flight_computer
-from app.core.mocap_types import MocapFrame
+from slung_wire.mocap_types import MocapFrame
 from app.core.params import G_M_S2, SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig, estimate_floats

@@ -34,7 +34,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.flight import VehicleStatus
-from app.core.mocap_types import ROLE_VEHICLE
+from slung_wire.mocap_types import ROLE_VEHICLE
 from app.core.phases import Action
 from app.runtime.loop import ReceivedFrame, Recorder
 from app.runtime.offboard import OffboardSequencer

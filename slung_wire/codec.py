@@ -41,7 +41,7 @@ samples that declare another one.
 
 Who published a frame is not in the payload: the project's frame publisher puts each sample
 with zenoh's source info (its publisher id and a per-publisher sequence number,
-:mod:`mocap_bridge.sources`), beside the payload, so schema v1 is unchanged and a payload
+:mod:`slung_wire.sources`), beside the payload, so schema v1 is unchanged and a payload
 recorded in a flight log is the bridge's, bit for bit.
 """
 
@@ -52,7 +52,7 @@ import numbers
 import operator
 import struct
 
-from app.core.mocap_types import BodySample, MocapFrame
+from slung_wire.mocap_types import BodySample, MocapFrame
 
 #: Payload schema version (bump on any layout change).
 SCHEMA_VERSION = 1

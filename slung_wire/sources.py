@@ -4,7 +4,7 @@ Every frame publisher of the project (:func:`mocap_bridge.publisher.declare_fram
 the bridge, ``slung sim --mocap zenoh``, SIH's truth publisher) puts each sample with zenoh's
 own *source info*: the publisher's entity id (``<zenoh session id>/<entity id>``, unique per
 publisher and per process run) and a sequence number that starts at 0 and grows by one per
-sample (modulo 2**32, zenoh's ``u32``). The payload is unchanged (:mod:`mocap_bridge.codec`
+sample (modulo 2**32, zenoh's ``u32``). The payload is unchanged (:mod:`slung_wire.codec`
 schema v1): the identity travels in zenoh's sample metadata, beside the payload, through
 peers and routers alike.
 
@@ -23,13 +23,6 @@ from __future__ import annotations
 #: zenoh's source sequence numbers are u32
 SN_MODULUS = 2**32
 _HALF = SN_MODULUS // 2
-
-
-def have_source_info() -> bool:
-    """True when the installed zenoh can put and read source info (``zenoh.SourceInfo``)."""
-    import zenoh
-
-    return hasattr(zenoh, "SourceInfo")
 
 
 def format_id(zid, eid) -> str:

@@ -4,7 +4,7 @@
 key                                payload
 =================================  ==========================================================
 ``<prefix>/mocap/frame``           one sample per QTM frame, every configured body inside
-                                   (:mod:`mocap_bridge.codec`, encoding ``codec.ENCODING``)
+                                   (:mod:`slung_wire.codec`, encoding ``codec.ENCODING``)
 ``<prefix>/mocap/status``          the bridge's status about once per second, UTF-8 JSON
                                    (encoding ``application/json``): state, rate, drops,
                                    latency, per-body tracking, malformed count

@@ -24,7 +24,7 @@ from typing import Protocol, Sequence
 import numpy as np
 
 from app.core.flight import Command, FlightComputer, VehicleStatus
-from app.core.mocap_types import MocapFrame
+from slung_wire.mocap_types import MocapFrame
 from app.core.phases import Action
 from app.core.state_estimator import StateEstimate
 
