@@ -6,6 +6,7 @@
 - :mod:`sim.scenarios`: the flight code flown in simulated time (runner, Monte Carlo, checks).
 - :mod:`sim.bench`: the real-time bench (physics thread, QTM server, faults, relays, rig).
 
-Imports run one way: ``sim`` may use ``app.core``, ``app.plumbing``, ``app.runtime.loop`` (the
-shared loop body) and ``mocap_bridge``; nothing below the command line imports ``sim``.
+Imports run one way: ``sim`` may use ``slung_wire``, ``app.core`` (the shared loop body
+``app.core.loop`` included), ``app.plumbing`` and ``mocap_bridge``; nothing below the command
+line imports ``sim``.
 """

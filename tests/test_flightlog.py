@@ -23,7 +23,7 @@ from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, as_data, flight_metadata, log_path, read_log
 from app.flightlog import schemas as S
-from app.runtime.loop import FlightLoop, ReceivedFrame
+from app.core.loop import FlightLoop, ReceivedFrame
 
 RATE_HZ = 250
 PERIOD_NS = 1_000_000_000 // RATE_HZ

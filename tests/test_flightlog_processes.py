@@ -25,7 +25,7 @@ from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, LiveView, read_log
 from app.flightlog import schemas as S
-from app.runtime.loop import ReceivedFrame
+from app.core.loop import ReceivedFrame
 
 pytestmark = pytest.mark.realtime
 
@@ -39,7 +39,7 @@ from app.core.flight import Command, VehicleStatus
 from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, flight_metadata
-from app.runtime.loop import ReceivedFrame
+from app.core.loop import ReceivedFrame
 
 rec = FlightRecorder(sys.argv[1], flight_metadata(None, None, extra={"what": "kill -9 test"}))
 status = VehicleStatus(armed=True, landed=False, attitude_quat_wxyz=(1.0, 0.0, 0.0, 0.0))

@@ -11,7 +11,8 @@ Layers, each allowed to import only those listed (and itself):
     app.flightlog    the MCAP flight log, its review and replay
     sim.physics      the vehicle + cable + load model
     sim.px4          the PX4-like autopilot; a real PX4 SITL (SIH): its start
-    sim.scenarios    the flight code flown in simulated time (the shared loop body of app.runtime)
+    sim.scenarios    the flight code flown in simulated time (the loop body it shares with app.runtime
+                     is app.core.loop): not app.runtime
     sim.bench        the real-time bench endpoints and the process rig
     app.benchmarks   measurements (the top, below the command line)
     app.commands     the command line's subcommands; app.cli dispatches to them
@@ -45,7 +46,7 @@ ALLOWED: dict[str, set[str]] = {
     "sim": _BASE | {"app.plumbing"},  # sim/__init__.py and the paper model
     "sim.physics": _BASE | {"app.plumbing"},
     "sim.px4": _BASE | {"app.plumbing", "sim.physics"},
-    "sim.scenarios": _BASE | {"app.plumbing", "app.runtime", "sim.physics", "sim.px4"},
+    "sim.scenarios": _BASE | {"app.plumbing", "sim.physics", "sim.px4"},
     "sim.bench": _BASE | {"app.plumbing", "mocap_bridge", "sim.physics", "sim.px4", "sim.scenarios"},
 }
 _BELOW_TOP = set(ALLOWED)
@@ -150,6 +151,8 @@ def test_every_module_is_in_a_layer():
     ("app.benchmarks.sim", "from app.commands import common\n"),
     ("app.runtime.app", "from app.commands.fly import run\n"),
     ("sim.px4.commander", "from sim.scenarios.runner import run_scenario\n"),
+    # the simulated-time runner depending on the real-time application
+    ("sim.scenarios.sim_link", "from app.runtime.mavsdk_link import MavsdkLink\n"),
     ("app.flightlog.replay", "from ..commands import replay\n"),
 ])
 def test_the_check_catches_wrong_way_imports(module, source):
@@ -158,7 +161,7 @@ def test_the_check_catches_wrong_way_imports(module, source):
 
 def test_the_check_lets_the_right_way_through():
     assert violations("app.commands.sim", "from sim.bench.runtime import build\nfrom app.benchmarks import sim\n") == []
-    assert violations("sim.scenarios.runner", "from app.runtime.loop import FlightLoop\n") == []
+    assert violations("sim.scenarios.runner", "from app.core.loop import FlightLoop\n") == []
     assert violations("app.core.flight", "from app.core import phases\nfrom . import phases\n") == []
     assert violations("mocap_bridge.bridge", "from slung_wire import codec\nfrom mocap_bridge import keys\n") == []
     assert violations("app.core.flight", "from slung_wire.mocap_types import MocapFrame\n") == []

@@ -19,7 +19,7 @@ from app.core.mission import mission_from_dict
 from slung_wire.mocap_types import BodySample, MocapFrame
 from app.core.phases import Action, Phase
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
-from app.runtime.loop import FlightLoop
+from app.core.loop import FlightLoop
 from app.runtime.mocap_in import MocapIn, MocapInConfig
 from app.runtime.realtime import RealtimeLoop
 from slung_wire import codec

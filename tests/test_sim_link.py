@@ -10,9 +10,9 @@ import pytest
 from conftest import run_cli
 
 from app.core.flight import FlightComputer
-from app.runtime.loop import FlightLoop
+from app.core.loop import FlightLoop
 from app.runtime.mocap_in import Drained
-from app.runtime.offboard import OffboardConfig, OffboardSequencer, OffboardStage
+from app.core.offboard import OffboardConfig, OffboardSequencer, OffboardStage
 from app.runtime.realtime import RealtimeLoop
 from sim.scenarios.runner import flight_config_for, initial_condition, run_scenario
 from sim.px4.bench_vehicle import BenchVehicle

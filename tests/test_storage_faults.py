@@ -36,7 +36,7 @@ from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, flight_metadata, log_path, read_log
 from app.flightlog import review as R
 from app.flightlog.writer import RESERVE_BYTES, storage_kind
-from app.runtime.loop import FlightLoop, ReceivedFrame
+from app.core.loop import FlightLoop, ReceivedFrame
 
 REPO = Path(__file__).resolve().parents[1]
 PERIOD_NS = 4_000_000

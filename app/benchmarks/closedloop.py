@@ -2,7 +2,7 @@
 
 What a Monte Carlo campaign runs, once per seed: :func:`sim.scenarios.runner.run_scenario`
 (the mocap model, :meth:`app.core.flight.FlightComputer.step` at the control rate through
-:class:`app.runtime.loop.FlightLoop`, the emulated PX4 of :mod:`sim.px4`, the numba physics,
+:class:`app.core.loop.FlightLoop`, the emulated PX4 of :mod:`sim.px4`, the numba physics,
 the runner's per-step recording and its summary). Per scenario (default ``hover``, ``bench``,
 ``liftoff``, ``paper-circle``; seed 0) it prints the simulated seconds, the wall seconds, the
 process CPU seconds, and the real-time factors ``realtime_factor_wall`` (simulated / wall)

@@ -30,7 +30,7 @@ from slung_wire.mocap_types import BodySample, MocapFrame
 from app.flightlog.writer import FlightRecorder, flight_metadata
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import percentiles
-from app.runtime.loop import FlightLoop, ReceivedFrame
+from app.core.loop import FlightLoop, ReceivedFrame
 
 
 class _Capture:

@@ -43,7 +43,7 @@ from mcap.stream_reader import CRCValidationError, StreamReader
 from app.core.flight import VehicleStatus
 from slung_wire.mocap_types import BodySample, MocapFrame
 from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES, log_offset_ns
-from app.runtime.loop import ReceivedFrame
+from app.core.loop import ReceivedFrame
 
 _MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02

@@ -1,7 +1,7 @@
 """Deterministic replay of a flight log: the recorded mocap frames and vehicle status
 (:meth:`FlightLog.tick_inputs`) through a fresh :class:`~app.core.flight.FlightComputer` built
 from the log's own configuration, at the recorded tick times, through the same loop body
-(:class:`app.runtime.loop.FlightLoop`), compared with the recorded setpoints.
+(:class:`app.core.loop.FlightLoop`), compared with the recorded setpoints.
 
     log = read_log("flight_logs/2026-12-16T07-30-00Z_bench.mcap")
     res = replay(log)                                     # same version, same configuration
@@ -47,7 +47,7 @@ from app.core.flight import Command, VehicleStatus, make_flight_computer
 from app.core.mission import MissionSpec, mission_from_dict
 from app.core.phases import Action
 from app.flightlog.reader import FlightLog
-from app.runtime.loop import FlightLoop
+from app.core.loop import FlightLoop
 
 #: A replay of a log by the same version with the same configuration differs from the recorded
 #: setpoints by at most this [rad/s for rates, 1 for thrust]: the computation is the same

@@ -1,4 +1,4 @@
-"""The flight recorder: :class:`app.runtime.loop.Recorder` onto an MCAP file, off the control loop.
+"""The flight recorder: :class:`app.core.loop.Recorder` onto an MCAP file, off the control loop.
 
 How the runtime uses it::
 
@@ -510,7 +510,7 @@ def _close_open_recorders() -> None:
         rec.close(timeout_s=10.0)
 
 class FlightRecorder:
-    """:class:`app.runtime.loop.Recorder` writing an MCAP flight log (module docstring).
+    """:class:`app.core.loop.Recorder` writing an MCAP flight log (module docstring).
 
     Parameters
     ----------

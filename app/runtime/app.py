@@ -53,7 +53,7 @@ from app.core.mission import MissionSpec
 from app.core.validation import check_number
 from app.plumbing.gc_watch import GcPauses, freeze_startup_objects
 from app.plumbing.vehicle_lock import VehicleBusy, VehicleLock
-from app.runtime.loop import FlightLoop, Recorder
+from app.core.loop import FlightLoop, Recorder
 from app.runtime.mavsdk_link import LinkRefused, MavsdkLink
 from app.runtime.mocap_in import MocapIn, MocapInConfig
 from app.runtime.realtime import RealtimeLoop

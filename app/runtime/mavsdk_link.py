@@ -1,6 +1,6 @@
 """The vehicle link on MAVSDK 4.x: body-rate + thrust setpoints out, vision out, telemetry in.
 
-:class:`MavsdkLink` is the :class:`~app.runtime.loop.VehicleLink` of the real-time app. Its
+:class:`MavsdkLink` is the :class:`~app.core.loop.VehicleLink` of the real-time app. Its
 three loop-facing calls return at once:
 
 * :meth:`send_setpoint` stores the newest setpoint in a one-slot mailbox; a sender thread
@@ -22,7 +22,7 @@ three loop-facing calls return at once:
   MAVSDK call in its thread pool and checks its result: a refusal becomes a recorder event
   with MAVSDK's result and the newest STATUSTEXT.
 
-OFFBOARD and ARM follow :class:`app.runtime.offboard.OffboardSequencer`, the sequence the
+OFFBOARD and ARM follow :class:`app.core.offboard.OffboardSequencer`, the sequence the
 simulated-time link runs too: setpoints stream for ``offboard_prestream_s`` (> 1 s, PX4 wants a
 stream), then ``offboard.start()`` (disarmed: an ARM the flight code asks for is held back until
 the vehicle reports OFFBOARD, then sent); a refusal is reported with its reason and retried;
@@ -65,7 +65,7 @@ from app.core.phases import Action
 from app.core.px4_lab import euler_zyx_of_quat
 from app.plumbing.stats import Int64Ring
 from app.plumbing.threadname import name_os_thread
-from app.runtime.offboard import OffboardConfig, OffboardSequencer
+from app.core.offboard import OffboardConfig, OffboardSequencer
 
 LOG = logging.getLogger("app.runtime.mavsdk_link")
 _RAD2DEG = 180.0 / math.pi

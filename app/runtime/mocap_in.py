@@ -83,7 +83,7 @@ from slung_wire.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.validation import check_number
 from app.plumbing.deadline import WakeSignal
 from app.plumbing.rtsched import request_fifo
-from app.runtime.loop import ReceivedFrame
+from app.core.loop import ReceivedFrame
 from slung_wire import codec
 from slung_wire.keys import DEFAULT_PREFIX, frame_key
 from slung_wire.sources import sample_source, sn_step

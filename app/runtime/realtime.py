@@ -56,7 +56,7 @@ from app.plumbing.gc_watch import GcPauses
 from app.plumbing.rtsched import request_fifo
 from app.plumbing.stats import Int64Ring, percentiles
 from app.plumbing.threadname import name_os_thread
-from app.runtime.loop import FlightLoop
+from app.core.loop import FlightLoop
 
 LOG = logging.getLogger("app.runtime.realtime")
 

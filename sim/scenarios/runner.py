@@ -4,11 +4,11 @@
     -> phases -> controller -> attitude layer -> thrust model) -> SimTimeLink -> the PX4-like
     commander of ``slung sim`` -> the simulator's rate loop and hybrid physics
 
-The loop body is :class:`app.runtime.loop.FlightLoop`, the same code the real-time runtime
+The loop body is :class:`app.core.loop.FlightLoop`, the same code the real-time runtime
 ticks; only its clock (simulated, integer ns) and its vehicle link differ:
 :class:`sim.scenarios.sim_link.SimTimeLink` speaks to :class:`sim.px4.bench_vehicle.BenchVehicle` as
 MAVSDK speaks to PX4 (SET_ATTITUDE_TARGET body rates, COMMAND_LONG actions, OFFBOARD entered by
-the shared :class:`app.runtime.offboard.OffboardSequencer` after a > 1 s setpoint stream, the
+the shared :class:`app.core.offboard.OffboardSequencer` after a > 1 s setpoint stream, the
 mocap pose forwarded as vision). So the autopilot side behaves like ``slung sim``: OFFBOARD
 rules, arming checks, offboard-loss failsafe, its land mode and land detector (LAND asked by
 the flight code is flown by the autopilot; "landed" and the disarm come from its land
@@ -55,7 +55,7 @@ from app.core.params import G_M_S2, SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
 from app.core.state_estimator import EstimatorConfig, estimate_floats
 from app.core.thrust_model import from_hover_throttle
-from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
+from app.core.loop import FlightLoop, ReceivedFrame, Recorder
 from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
@@ -186,7 +186,7 @@ def run_scenario(scenario: Scenario, controller: str = "slung", seed: int = 0, *
     """Fly ``scenario`` to its end (DONE, REFUSED, the hover after a hanging mission, a crash,
     or the time limit) and summarise. ``record`` keeps per-step arrays in ``RunResult.log``;
     ``keep_commands`` keeps every :class:`Command`; ``abort_at_s`` simulates the operator's
-    abort at that time; ``recorder`` (an :class:`app.runtime.loop.Recorder`, e.g. the flight
+    abort at that time; ``recorder`` (an :class:`app.core.loop.Recorder`, e.g. the flight
     log) gets what the flight loop and the link report, on the simulated clock in ns (a
     recorder writing from its own thread should wait when full, not drop: simulated time runs
     faster than the disk may, and has no deadline to keep). ``mocap_glitch(t_s, frame)``,

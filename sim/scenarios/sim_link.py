@@ -11,7 +11,7 @@ What crosses the link is what would cross MAVLink:
   commander's land mode flies the descent, its land detector ends it), HOLD -> 176 set mode
   AUTO.LOITER; the answer (accepted / denied with the reason) and every STATUSTEXT go to the
   recorder as events;
-* OFFBOARD is entered by the shared :class:`app.runtime.offboard.OffboardSequencer` (setpoints
+* OFFBOARD is entered by the shared :class:`app.core.offboard.OffboardSequencer` (setpoints
   streamed for more than 1 s, then 176 main mode OFFBOARD; an ARM asked before that is held
   back), as the MAVSDK link does with ``offboard.start()``;
 * the vehicle's mocap pose is forwarded as the vision estimate PX4 fuses (the commander
@@ -36,8 +36,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from app.core.flight import VehicleStatus
 from slung_wire.mocap_types import ROLE_VEHICLE
 from app.core.phases import Action
-from app.runtime.loop import ReceivedFrame, Recorder
-from app.runtime.offboard import OffboardSequencer
+from app.core.loop import ReceivedFrame, Recorder
+from app.core.offboard import OffboardSequencer
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.commander import AutoSubMode, MainMode
 
@@ -93,7 +93,7 @@ def flight_mode_name(custom_mode: int) -> str:
 
 
 class SimTimeLink:
-    """:class:`app.runtime.loop.VehicleLink` onto a :class:`BenchVehicle` (module docstring)."""
+    """:class:`app.core.loop.VehicleLink` onto a :class:`BenchVehicle` (module docstring)."""
 
     def __init__(self, vehicle: BenchVehicle, recorder: Recorder | None = None,
                  sequencer: OffboardSequencer | None = None):
