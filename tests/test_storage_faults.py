@@ -36,6 +36,7 @@ from app.core.phases import Action, Phase
 from app.flightlog import FlightRecorder, flight_metadata, log_path, read_log
 from app.flightlog import review as R
 from app.flightlog.writer import RESERVE_BYTES, storage_kind
+from app.flightlog.summary import log_summary
 from app.core.loop import FlightLoop, ReceivedFrame
 
 REPO = Path(__file__).resolve().parents[1]
@@ -191,7 +192,7 @@ def test_the_flights_own_figures_are_those_of_the_whole_flight_whatever_the_disk
     assert [p["phase"] for p in ok["phases"]] == ["preflight", "settle", "handover", "track", "hover"]
     assert ok["duration_s"] == pytest.approx(899 * PERIOD_NS * 1e-9) and ok["recorded_ticks"] == 900
     # on a healthy log they are what the log itself says (what slung fly printed before, read back)
-    back = fly.log_summary(healthy[0])
+    back = log_summary(healthy[0])
     for k in ("rms_err_m", "max_err_m", "min_tension_n", "bhat_final_n"):
         assert ok[k] == back[k], k
     assert [(p["phase"], p["reason"]) for p in ok["phases"]] == [(p["phase"], p["reason"]) for p in back["phases"]]

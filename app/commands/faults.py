@@ -758,7 +758,7 @@ def evaluate(case: FaultCase, *, rc: int | None, log_path: Path | None, stats: d
     """The verdict of one run from what is outside the app: exit code, console output, flight
     log, the simulator's truth and (``case.witness``) what reached the vehicle. ``problems``:
     those the injectors found."""
-    from app.commands.fly import log_summary
+    from app.flightlog.summary import log_summary
     from app.flightlog import LogReadError, read_log
 
     app_lines = list(app_lines)
