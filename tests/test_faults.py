@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from app.commands import faults as campaign
+from app.benchmarks import fault_campaign as campaign
 from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.mission import Geofence
 from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault

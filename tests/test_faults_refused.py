@@ -12,7 +12,7 @@ import tomllib
 import numpy as np
 import pytest
 
-from app.commands import faults as campaign
+from app.benchmarks import fault_campaign as campaign
 from app.core.frames import quat_to_rotmat
 from app.core.mission import Geofence
 from sim.bench.faults import (
