@@ -52,7 +52,7 @@ def command_module(name: str):
         from app.commands import bench as module
         return module
     if name == "faults":
-        from app.benchmarks import fault_campaign as module
+        from app.commands import faults as module
         return module
     if name == "soak":
         from app.commands import soak as module

@@ -1,4 +1,5 @@
-"""``slung faults [--json FILE] [--only NAME[,NAME]] [--list]``: the fault campaign on the bench.
+"""The fault campaign on the bench: the catalogue of faults, their verdicts, one fault's run
+(``slung faults``, :mod:`app.commands.faults`, is its command line).
 
 Each fault flies the bench mission once on a fresh bench (``slung sim --mocap qtm``, ``slung
 bridge``, ``slung fly`` as separate processes, real MAVSDK, zenoh and qtm-rt client) and injects
@@ -35,7 +36,6 @@ vehicle's side, what the app sent it after the fault and that one program alone 
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -50,8 +50,7 @@ from typing import Callable
 
 from app.plumbing.net import free_local_port
 
-from app.plumbing.options import UsageError
-from sim.bench.rig import LOAD_BODY, REPO, VEHICLE_BODY, Bench, BenchError, _start_on_a_free_zenoh_port, spawn
+from sim.bench.rig import LOAD_BODY, VEHICLE_BODY, Bench, BenchError, _start_on_a_free_zenoh_port, spawn
 
 #: an app status line with the vehicle tracking the reference in the air
 TRACKING = r"s track\s.*link=armed OFFBOARD IN_AIR"
@@ -1061,26 +1060,6 @@ def run_fault(case: FaultCase, run_dir: Path, mission: str = "bench", *, extra_f
     return res
 
 
-# ------------------------------------------------------------------------------ command
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--json", metavar="FILE", help="write every fault's result to FILE")
-    parser.add_argument("--only", metavar="NAME[,NAME]", help="run these faults only (comma list; --list names them)")
-    parser.add_argument("--list", action="store_true", help="print the faults with their expected outcomes and exit")
-    parser.add_argument("--mission", default="bench", help="scenario flown (default bench)")
-    parser.add_argument("--log-dir", default=str(REPO / "flight_logs"), metavar="DIR",
-                        help="parent of the campaign's folder (default: the repository's flight_logs)")
-
-
-def select(only: str | None) -> list[FaultCase]:
-    if not only:
-        return list(FAULTS)
-    names = [n.strip() for n in only.split(",") if n.strip()]
-    bad = [n for n in names if n not in BY_NAME]
-    if bad or not names:
-        raise UsageError(f"--only {only!r}: unknown fault {', '.join(bad) or '(none given)'} (slung faults --list)")
-    return [BY_NAME[n] for n in names]
-
-
 def format_table(results: list[dict]) -> str:
     """The results as a Markdown table (the one docs/campaigns-and-measurements.md shows)."""
     lines = ["| fault | expected | outcome | max err [m] | reason in the log | sim deadline misses | passed |",
@@ -1097,38 +1076,3 @@ def format_table(results: list[dict]) -> str:
         verdict = "yes" if r["passed"] else "NO: " + "; ".join(r["problems"]).replace("|", "/")[:110]
         lines.append(f"| {r['name']} | {r['expected']} | {r['outcome']} | {es} | {reason} | {ms} | {verdict} |")
     return "\n".join(lines)
-
-
-def run(args: argparse.Namespace) -> int:
-    cases = select(args.only)
-    if args.list:
-        for c in cases:
-            print(f"{c.name:22s} {c.what}\n{'':22s}   expected: {c.expect_text}")
-        return 0
-    from sim.scenarios.loader import load_scenario
-
-    try:
-        load_scenario(args.mission)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    top = Path(args.log_dir) / f"faults-{time.strftime('%Y%m%d-%H%M%S')}"
-    results = []
-    for i, c in enumerate(cases):
-        print(f"slung faults: [{i + 1}/{len(cases)}] {c.name}: {c.what}", flush=True)
-        r = run_fault(c, top / c.name, args.mission)
-        if not r["passed"] and (r.get("sim_deadline_miss_pct") or 0.0) > SWAMPED_MISS_PCT:
-            print(f"slung faults:   failed with the simulator missing {r['sim_deadline_miss_pct']:.1f} % of its "
-                  f"deadlines (> {SWAMPED_MISS_PCT} %: the machine is swamped); once more", flush=True)
-            first = r
-            r = run_fault(c, top / f"{c.name}.retry", args.mission)
-            r["first_attempt"] = {k: first[k] for k in ("outcome", "reason", "problems", "sim_deadline_miss_pct")}
-        results.append(r)
-        print(f"slung faults:   {'PASS' if r['passed'] else 'FAIL'} {r['outcome']}, max err "
-              f"{r['max_err_m'] if r['max_err_m'] is not None else '-'} m; {r['reason'] or 'no failsafe'}"
-              + ("" if r["passed"] else f"; problems: {'; '.join(r['problems'])}"), flush=True)
-        if args.json:
-            Path(args.json).write_text(json.dumps({"mission": args.mission, "faults": results}, indent=1))
-    print(format_table(results))
-    n = sum(r["passed"] for r in results)
-    print(f"slung faults: {n}/{len(results)} passed; logs in {top}")
-    return 0 if n == len(results) else 1
