@@ -23,7 +23,7 @@ import pytest
 import sim.scenarios.sim_link as sim_link
 from sim.scenarios.runner import run_scenario
 from sim.scenarios.loader import load_scenario
-from app.commands.soak import scenario_text as soak_scenario_text
+from app.benchmarks.soak import scenario_text as soak_scenario_text
 
 pytestmark = pytest.mark.timeout(900)
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from app.commands.soak import MINUTES_MAX, scenario_text
+from app.benchmarks.soak import MINUTES_MAX, scenario_text
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import Int64Ring
 from sim.px4.mavlink_endpoint import SetpointRxLog
@@ -195,7 +195,7 @@ def test_a_constant_reference_is_checked_once_with_the_same_result():
 
 
 def test_memory_figures_tell_a_leak_from_a_flat_run_with_its_trace():
-    from app.commands.soak import RSS_ALLOWANCE_MB, RSS_SLOPE_MB_H, memory_figures
+    from app.benchmarks.soak import RSS_ALLOWANCE_MB, RSS_SLOPE_MB_H, memory_figures
 
     t1 = 1800.0  # a 30-minute hold sampled every 2 s
     flat = [(t, 150.0 + (0.5 if t > 300.0 else 0.0)) for t in np.arange(0.0, t1 + 1e-9, 2.0)]  # one arena step
@@ -254,7 +254,7 @@ def test_soak_timing_is_on_tick_gaps_and_catches_a_degrading_loop():
     late ticks over 1.5 periods, and the trend of the gap p99 over the hold."""
     import numpy as np
 
-    from app.commands.soak import timing_figures
+    from app.benchmarks.soak import timing_figures
 
     period = 0.004
     # 200 Hz frames plus 250 Hz deadline ticks for 8 minutes: gaps of 1 to 4 ms, none late
