@@ -55,7 +55,7 @@ def command_module(name: str):
         from app.commands import faults as module
         return module
     if name == "soak":
-        from app.benchmarks import soak as module
+        from app.commands import soak as module
         return module
     if name == "sim":
         from app.commands import sim as module

@@ -277,3 +277,23 @@ def test_soak_timing_is_on_tick_gaps_and_catches_a_degrading_loop():
     bad = timing_figures(t2, int(t2[0]), int(t2[-1]), period)
     assert not bad["passed"] and bad["p99_growth_ms"] > 1.0
     assert bad["windows"][-1]["late_ticks"] > 0 and bad["windows"][0]["late_ticks"] == 0
+
+
+def test_soak_report_lines_state_each_figure_and_the_verdict():
+    from app.benchmarks.soak import report_lines
+
+    res = {"passed": False, "app_exit_code": 1, "sim_deadline_miss_pct": 0.25,
+           "memory": {"app": {"rss_start_mb": 100.0, "rss_end_mb": 101.5, "slope_mb_h": 3.0, "growth_mb": 1.5,
+                              "bound_mb": 2.5, "passed": True},
+                      "bridge": {"note": "too few samples after warm-up", "passed": False}},
+           "timing": {"windows": [{"t_s": 0.0, "gap_p50_ms": 4.0, "gap_p99_ms": 4.5, "gap_max_ms": 9.0,
+                                   "late_ticks_per_min": 0.5}],
+                      "p99_trend_ms_per_min": 0.01, "p99_growth_ms": 0.02, "passed": True},
+           "log": {"size_mb": 30.0, "duration_s": 120.0, "write_rate_mb_h": 900.0, "write_rate_kb_s": 250.0,
+                   "complete": True}}
+    lines = report_lines(res)
+    assert lines[0].startswith("slung soak: app    RSS 100.0 -> 101.5 MB") and lines[0].endswith("(bound 2.50) ok")
+    assert lines[1] == "slung soak: bridge too few samples after warm-up"
+    assert "tick gap p50 4.000 ms, p99 4.500 ms" in lines[2]
+    assert "growth over the hold +0.020 ms" in lines[3] and "complete" in lines[4]
+    assert lines[-1] == "slung soak: FAIL (app exit 1; the simulator missed 0.25 % of its deadlines)"

@@ -1,4 +1,4 @@
-"""``slung soak --minutes N [--json FILE]``: a long hover on the bench, measured for endurance.
+"""A long hover on the bench, measured for endurance (``slung soak``, :mod:`app.commands.soak`).
 
 The bench (``slung sim``, ``slung bridge``, ``slung fly`` as separate processes) flies a mission
 that lifts the load off the floor, holds it at 1 m for N minutes (:data:`MINUTES_MIN` ..
@@ -24,12 +24,11 @@ Reported and checked (the bounds are :data:`RSS_SLOPE_MB_H`, :data:`RSS_ALLOWANC
   less than ``P99_GROWTH_MS``;
 * the log: size [MB], write rate [MB/h, kB/s], complete and readable.
 
-Exit code 0 when every check passes, 1 otherwise (or when the mission did not complete).
+``passed`` when every check passes and the mission completed.
 """
 
 from __future__ import annotations
 
-import argparse
 from array import array
 import json
 import math
@@ -39,8 +38,7 @@ import threading
 import time
 from pathlib import Path
 
-from app.plumbing.options import UsageError
-from sim.bench.rig import REPO, Bench, BenchError
+from sim.bench.rig import Bench, BenchError
 
 RSS_SLOPE_MB_H = 10.0
 RSS_ALLOWANCE_MB = 2.0
@@ -103,15 +101,6 @@ def scenario_text(minutes: float) -> str:
     return SCENARIO.format(minutes=minutes, seconds=minutes * 60.0, capacity_mah=capacity, margin_s=SUPPLY_MARGIN_S,
                            thrust_factor=SUPPLY_THRUST_FACTOR, hover_n=hover_n, reserve_pct=bat.reserve_pct,
                            amps_per_newton=bat.amps_per_newton)
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--minutes", type=float, default=1.0,
-                        help=f"how long the load is held ({MINUTES_MIN:g} .. {MINUTES_MAX:g}, default 1)")
-    parser.add_argument("--sample-s", type=float, default=2.0, help="RSS sampling period [s] (default 2)")
-    parser.add_argument("--json", metavar="FILE", help="write the figures to FILE")
-    parser.add_argument("--log-dir", default=str(REPO / "flight_logs"), metavar="DIR",
-                        help="parent of the run's folder (default: the repository's flight_logs)")
 
 
 def _slope(t, y) -> float:
@@ -223,43 +212,41 @@ def timing_figures(tick_t_ns, hold_t0_ns: int, hold_t1_ns: int, period_s: float)
     return out
 
 
-def run(args: argparse.Namespace) -> int:
-    if not (MINUTES_MIN <= args.minutes <= MINUTES_MAX):
-        raise UsageError(f"--minutes {args.minutes}: must be in [{MINUTES_MIN:g}, {MINUTES_MAX:g}] "
-                         "(the longest real-time flight is 1 h)")
-    if not (0.2 <= args.sample_s <= 60.0):
-        raise UsageError(f"--sample-s {args.sample_s}: must be in [0.2, 60]")
+def run_soak(minutes: float, sample_s: float, log_dir: Path) -> dict:
+    """Fly the soak on a fresh bench in a new folder under ``log_dir`` and measure it (module
+    docstring); the figures, with ``passed``. ``minutes`` within :data:`MINUTES_MIN` ..
+    :data:`MINUTES_MAX`, ``sample_s`` within 0.2 .. 60 s (the command line checks them)."""
     from app.flightlog import read_log
 
-    run_dir = (Path(args.log_dir) / f"soak-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
+    run_dir = (Path(log_dir) / f"soak-{time.strftime('%Y%m%d-%H%M%S')}").resolve()
     run_dir.mkdir(parents=True, exist_ok=True)
     scen = run_dir / "soak.toml"
-    scen.write_text(scenario_text(args.minutes))
+    scen.write_text(scenario_text(minutes))
     bench = Bench(str(scen), run_dir)
-    res: dict = {"minutes": args.minutes, "bounds": {"rss_slope_mb_h": RSS_SLOPE_MB_H, "rss_allowance_mb": RSS_ALLOWANCE_MB,
-                                                   "p99_growth_ms": P99_GROWTH_MS, "warmup_frac": WARMUP_FRAC}}
+    res: dict = {"minutes": minutes, "bounds": {"rss_slope_mb_h": RSS_SLOPE_MB_H, "rss_allowance_mb": RSS_ALLOWANCE_MB,
+                                              "p99_growth_ms": P99_GROWTH_MS, "warmup_frac": WARMUP_FRAC}}
     rc = None
     sampler = None
     t_hold0 = t_hold1 = None
     try:
-        print(f"slung soak: {args.minutes:g} min hold on the bench in {run_dir}", flush=True)
+        print(f"slung soak: {minutes:g} min hold on the bench in {run_dir}", flush=True)
         bench.start()
         app = bench.start_app(["--status-period", "5"])
-        sampler = RssSampler({"sim": bench.sim.pid, "bridge": bench.bridge.pid, "app": app.pid}, args.sample_s).start()
+        sampler = RssSampler({"sim": bench.sim.pid, "bridge": bench.bridge.pid, "app": app.pid}, sample_s).start()
         app.wait_for(HOLD, 120)
         t_hold0 = time.monotonic()
-        rc = app.proc.wait(args.minutes * 60.0 + 180.0)
-        t_hold1 = min(time.monotonic(), t_hold0 + args.minutes * 60.0)
+        rc = app.proc.wait(minutes * 60.0 + 180.0)
+        t_hold1 = min(time.monotonic(), t_hold0 + minutes * 60.0)
     except BenchError as e:
         res["error"] = str(e).splitlines()[0]
     except subprocess.TimeoutExpired:
-        res["error"] = f"the app did not end within {args.minutes * 60.0 + 180.0:.0f} s of the hold's start"
+        res["error"] = f"the app did not end within {minutes * 60.0 + 180.0:.0f} s of the hold's start"
     finally:
         if sampler is not None:
             sampler.stop()
         bench.stop()
     if t_hold0 is not None and t_hold1 is None:
-        t_hold1 = min(time.monotonic(), t_hold0 + args.minutes * 60.0)
+        t_hold1 = min(time.monotonic(), t_hold0 + minutes * 60.0)
     res["app_exit_code"] = rc
     try:
         st = json.loads(bench.stats_path.read_text())
@@ -316,30 +303,35 @@ def run(args: argparse.Namespace) -> int:
     else:
         passed = False
     res["passed"] = bool(passed)
+    return res
+
+
+def report_lines(res: dict) -> list[str]:
+    """The figures of :func:`run_soak` as the lines ``slung soak`` prints."""
+    lines = []
+    passed, rc = res["passed"], res["app_exit_code"]
     for n, m in res.get("memory", {}).items():
         if "slope_mb_h" in m:
-            print(f"slung soak: {n:6s} RSS {m['rss_start_mb']:.1f} -> {m['rss_end_mb']:.1f} MB, after warm-up slope "
-                  f"{m['slope_mb_h']:+.2f} MB/h, growth {m['growth_mb']:+.2f} MB (bound {m['bound_mb']:.2f}) "
-                  f"{'ok' if m['passed'] else 'FAIL'}")
+            lines.append(f"slung soak: {n:6s} RSS {m['rss_start_mb']:.1f} -> {m['rss_end_mb']:.1f} MB, after warm-up slope "
+                         f"{m['slope_mb_h']:+.2f} MB/h, growth {m['growth_mb']:+.2f} MB (bound {m['bound_mb']:.2f}) "
+                         f"{'ok' if m['passed'] else 'FAIL'}")
         else:
-            print(f"slung soak: {n:6s} {m.get('note')}")
+            lines.append(f"slung soak: {n:6s} {m.get('note')}")
     tm = res.get("timing", {})
     for w in tm.get("windows", []):
-        print(f"slung soak: loop at +{w['t_s']:6.1f} s: tick gap p50 {w['gap_p50_ms']:.3f} ms, p99 "
-              f"{w['gap_p99_ms']:.3f} ms, max {w['gap_max_ms']:.1f} ms, late ticks {w['late_ticks_per_min']:.1f}/min")
+        lines.append(f"slung soak: loop at +{w['t_s']:6.1f} s: tick gap p50 {w['gap_p50_ms']:.3f} ms, p99 "
+                     f"{w['gap_p99_ms']:.3f} ms, max {w['gap_max_ms']:.1f} ms, late ticks {w['late_ticks_per_min']:.1f}/min")
     if "p99_growth_ms" in tm:
-        print(f"slung soak: tick gap p99 trend {tm['p99_trend_ms_per_min']:+.3f} ms/min, growth over the hold "
-              f"{tm['p99_growth_ms']:+.3f} ms (bound {P99_GROWTH_MS} ms) {'ok' if tm['passed'] else 'FAIL'}")
+        lines.append(f"slung soak: tick gap p99 trend {tm['p99_trend_ms_per_min']:+.3f} ms/min, growth over the hold "
+                     f"{tm['p99_growth_ms']:+.3f} ms (bound {P99_GROWTH_MS} ms) {'ok' if tm['passed'] else 'FAIL'}")
     lg = res.get("log")
     if lg:
-        print(f"slung soak: log {lg['size_mb']:.1f} MB over {lg['duration_s']:.0f} s: {lg['write_rate_mb_h']:.0f} MB/h "
-              f"({lg['write_rate_kb_s']:.0f} kB/s), {'complete' if lg['complete'] else 'INCOMPLETE'}")
+        lines.append(f"slung soak: log {lg['size_mb']:.1f} MB over {lg['duration_s']:.0f} s: {lg['write_rate_mb_h']:.0f} MB/h "
+                     f"({lg['write_rate_kb_s']:.0f} kB/s), {'complete' if lg['complete'] else 'INCOMPLETE'}")
     if "load_avg_1min" in res:
         la = res["load_avg_1min"]
-        print(f"slung soak: load average over the hold {la['mean']:.2f} (max {la['max']:.2f}) on {la['cores']} cores")
-    print(f"slung soak: {'PASS' if passed else 'FAIL'} (app exit {rc}; the simulator missed "
-          f"{res['sim_deadline_miss_pct'] if res['sim_deadline_miss_pct'] is not None else float('nan'):.2f} % "
-          "of its deadlines)")
-    if args.json:
-        Path(args.json).write_text(json.dumps(res, indent=1))
-    return 0 if passed else 1
+        lines.append(f"slung soak: load average over the hold {la['mean']:.2f} (max {la['max']:.2f}) on {la['cores']} cores")
+    lines.append(f"slung soak: {'PASS' if passed else 'FAIL'} (app exit {rc}; the simulator missed "
+                 f"{res['sim_deadline_miss_pct'] if res['sim_deadline_miss_pct'] is not None else float('nan'):.2f} % "
+                 "of its deadlines)")
+    return lines
