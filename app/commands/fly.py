@@ -213,6 +213,7 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     argument or field)."""
     import dataclasses
 
+    from app.core.mission_tables import FILE_KINDS, mission_tables, with_start
     from app.plumbing.labfile import find_lab, merge_under, read_lab
     from mocap_bridge import zenoh_config
     from slung_wire import keys
@@ -260,45 +261,16 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     except ValueError as e:
         raise BadInput(f"zenoh: {e}") from None
 
-    data: dict = {}
-    label = args.mission_kind
-    if args.config:
-        data, label = _read_toml(args.config, "--config")
-    if args.mission_kind in ("waypoints", "mission"):
-        fdata, flabel = _read_toml(args.file, args.mission_kind)
-        if "mission" not in fdata:
-            raise BadInput(f"{flabel}: the file has no [mission] table")
-        ref = fdata["mission"].get("reference") if isinstance(fdata["mission"], dict) else None
-        if args.mission_kind == "waypoints" and not (isinstance(ref, dict) and ref.get("kind") == "waypoints"):
-            kind = ref.get("kind") if isinstance(ref, dict) else None
-            raise BadInput(f"{flabel}: mission.reference.kind must be \"waypoints\" for `slung fly waypoints`, got {kind!r}")
-        if args.config:
-            # the file's mission on top of the config's tables
-            data = {**data, **{k: v for k, v in fdata.items() if k != "mission"}}
-            base = dict(data.get("mission", {}))
-            base.update(fdata["mission"])
-            data["mission"] = base
-        else:
-            data = fdata
-        label = flabel
-    else:
-        mission = dict(data.get("mission", {}))
-        mission["reference"] = mission_reference(args)
-        data = {**data, "mission": mission}
-    data = merge_under(lab, data)
-    mission = data["mission"]
-    if not isinstance(mission, dict):
-        raise BadInput(f"{label}: mission must be a table")
-    if args.start is not None:
-        mission["start"] = args.start
-    if args.setdown is not None:
-        mission["setdown_xy_m"] = list(parse_vector(args.setdown, 2, "--setdown"))
-    start = mission.get("start", "floor")
-    scen = dict(data.get("scenario", {}))
-    # the plant's initial state follows the mission's start (a config written for the other
-    # start would otherwise be refused for a mismatch the operator did not ask for)
-    scen["initial"] = "landed" if start == "floor" else "hanging"
-    data["scenario"] = scen
+    config = _read_toml(args.config, "--config") if args.config else None
+    mission_file = _read_toml(args.file, args.mission_kind) if args.mission_kind in FILE_KINDS else None
+    try:
+        data, label = mission_tables(args.mission_kind, config=config, mission_file=mission_file,
+                                     reference=None if mission_file is not None else mission_reference(args))
+        data = merge_under(lab, data)
+        setdown = None if args.setdown is None else list(parse_vector(args.setdown, 2, "--setdown"))
+        data = with_start(data, label, start=args.start, setdown_xy_m=setdown)
+    except ValueError as e:
+        raise BadInput(str(e)) from None
     name = Path(label).stem if label.endswith(".toml") else label
     try:
         scenario = scenario_from_dict(data, name=name)
