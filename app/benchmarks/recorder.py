@@ -1,6 +1,6 @@
 """Cost of the flight recorder at the control rate (a measurement, not a test)::
 
-    python -m app.flightlog.bench [--seconds 10] [--rate 250] [--work-us 0] [--json FILE]
+    python -m app.benchmarks.recorder [--seconds 10] [--rate 250] [--work-us 0] [--json FILE]
 
 Ticks recorded from the real loop body (FlightComputer, hanging start, hold) are replayed on a
 monotonic deadline schedule, once without and once with a :class:`FlightRecorder` writing to a
@@ -130,7 +130,7 @@ def run(seconds: float = 10.0, rate_hz: float = 250.0, work_us: float = 0.0) -> 
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m app.flightlog.bench", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m app.benchmarks.recorder", description=__doc__.split("\n\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--rate", type=float, default=250.0)
     ap.add_argument("--work-us", type=float, default=0.0)
