@@ -1,6 +1,6 @@
 """Cost of the flight recorder at the control rate (a measurement, not a test)::
 
-    python -m app.benchmarks.recorder [--seconds 10] [--rate 250] [--work-us 0] [--json FILE]
+    slung benchmark recorder [--seconds 10] [--rate 250] [--work-us 0] [--json FILE]
 
 Ticks recorded from the real loop body (FlightComputer, hanging start, hold) are replayed on a
 monotonic deadline schedule, once without and once with a :class:`FlightRecorder` writing to a
@@ -14,9 +14,7 @@ the loop). ``--work-us`` spins that long per tick in the control thread, standin
 from __future__ import annotations
 
 import argparse
-import json
 import math
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,6 +27,8 @@ from app.core.mission import mission_from_dict
 from slung_wire.mocap_types import BodySample, MocapFrame
 from app.flightlog.writer import FlightRecorder, flight_metadata
 from app.plumbing.deadline import DeadlineSchedule
+from app.plumbing.jsonsafe import write_json
+from app.plumbing.options import UsageError
 from app.plumbing.stats import percentiles
 from app.core.loop import FlightLoop, ReceivedFrame
 
@@ -84,7 +84,8 @@ def _spin(us: float) -> None:
         pass
 
 
-def run(seconds: float = 10.0, rate_hz: float = 250.0, work_us: float = 0.0) -> dict:
+def measure(seconds: float = 10.0, rate_hz: float = 250.0, work_us: float = 0.0) -> dict:
+    """The figures of the module docstring, recorder off and on."""
     n = int(seconds * rate_hz)
     ticks = recorded_ticks(min(n, 2000), rate_hz)
     period = int(1e9 / rate_hz)
@@ -129,23 +130,20 @@ def run(seconds: float = 10.0, rate_hz: float = 250.0, work_us: float = 0.0) -> 
     return out
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m app.benchmarks.recorder", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--seconds", type=float, default=10.0)
-    ap.add_argument("--rate", type=float, default=250.0)
-    ap.add_argument("--work-us", type=float, default=0.0)
-    ap.add_argument("--json", default=None)
-    a = ap.parse_args(argv)
-    if not (a.seconds > 0 and 1 <= a.rate <= 2000 and a.work_us >= 0):
-        print("--seconds must be > 0, --rate 1..2000, --work-us >= 0", file=sys.stderr)
-        return 2
-    res = run(a.seconds, a.rate, a.work_us)
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--seconds", type=float, default=10.0, help="ticks timed, each way [s] (default 10)")
+    parser.add_argument("--rate", type=float, default=250.0, help="tick rate [Hz], 1..2000 (default 250)")
+    parser.add_argument("--work-us", type=float, default=0.0,
+                        help="spin this long per tick in the control thread [us] (default 0)")
+    parser.add_argument("--json", default=None, metavar="FILE", help="write the figures to FILE")
+
+
+def run(args: argparse.Namespace) -> int:
+    if not (args.seconds > 0 and 1 <= args.rate <= 2000 and args.work_us >= 0):
+        raise UsageError(f"--seconds {args.seconds:g}, --rate {args.rate:g}, --work-us {args.work_us:g}: "
+                         "--seconds must be > 0, --rate 1..2000, --work-us >= 0")
+    res = measure(args.seconds, args.rate, args.work_us)
     for k, v in res.items():
         print(f"{k:28s} {v:10.2f}" if isinstance(v, float) else f"{k:28s} {v:>10}")
-    if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=2) + "\n")
+    write_json(args.json, {"target": "recorder", **res})
     return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -22,6 +22,7 @@ TARGETS: dict[str, str] = {
     "check": "slung check on a long waypoint mission (default 10000 points): wall time",
     "closedloop": ("run_scenario on hover, bench, liftoff, paper-circle: simulated s per wall and per CPU s "
                    "(target >= 60x per core)"),
+    "recorder": "the flight recorder at the control rate: tick() cost, writer CPU, data rate, loop lateness",
 }
 
 
@@ -50,6 +51,9 @@ def target_module(name: str):
         return module
     if name == "closedloop":
         from app.benchmarks import closedloop as module
+        return module
+    if name == "recorder":
+        from app.benchmarks import recorder as module
         return module
     raise KeyError(name)
 

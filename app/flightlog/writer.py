@@ -44,8 +44,8 @@ How the runtime uses it::
   ``storage_problem()`` says what failed (the app tells the operator at once),
   ``log_note()`` says in one line what the log lacks, and ``flight_figures()`` gives the
   flight's figures from every tick taken, whatever reached the disk.
-* Costs measured here at 250 Hz with ticks of the real loop body (``python -m
-  app.flightlog.bench``): ``tick()`` 2.6 us median on the caller's side; the writer thread about
+* Costs measured here at 250 Hz with ticks of the real loop body (``slung benchmark
+  recorder``): ``tick()`` 2.6 us median on the caller's side; the writer thread about
   90 us of CPU per tick on an idle core (2-6 % of a core), ~1750 messages/s, ~170 KiB/s on disk
   (zstd chunks; LZ4's were ~310 KiB/s).
   The writer holds the GIL for one tick's messages at a time, and for about 0.5 ms when it closes
