@@ -14,8 +14,9 @@ Layers, each allowed to import only those listed (and itself):
     sim.scenarios    the flight code flown in simulated time (the loop body it shares with app.runtime
                      is app.core.loop): not app.runtime
     sim.bench        the real-time bench endpoints and the process rig
-    app.benchmarks   measurements (the top, below the command line)
-    app.commands     the command line's subcommands; app.cli dispatches to them
+    app.benchmarks   measurements (the top, below the command line): the benchmark targets, the fault
+                     campaign, the soak
+    app.commands     the command line's subcommands, thin front ends; app.cli dispatches to them
 
 The check reads every file's syntax tree, imports inside functions included, so a lazy import
 cannot get around it; and no module may import by string (``importlib.import_module``,
@@ -149,6 +150,7 @@ def test_every_module_is_in_a_layer():
     ("app.commands.benchmark", "m = __import__('mocap_bridge.benchmark')\n"),
     # below the command line, nothing imports it
     ("app.benchmarks.sim", "from app.commands import common\n"),
+    ("app.benchmarks.fault_campaign", "def f():\n    from app.commands.fly import log_summary\n"),
     ("app.runtime.app", "from app.commands.fly import run\n"),
     ("sim.px4.commander", "from sim.scenarios.runner import run_scenario\n"),
     # the simulated-time runner depending on the real-time application
