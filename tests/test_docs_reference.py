@@ -277,13 +277,13 @@ def test_the_design_pages_layer_picture_is_the_import_direction_tests_table():
     rows = re.findall(r"^ │ ([a-z0-9_.]+)\s*│(?:──►|    )([^(\n]*)", block, re.M)
     order = [name for name, _ in rows]
     assert sorted(order) == sorted(imports.ALLOWED), "every layer once in the picture"
-    base = {"app.core", "app.plumbing"}
+    base = {"app.core", "app.plumbing", "slung_wire"}
     for i, (name, targets) in enumerate(rows):
         listed = {t.strip() for t in targets.split(",") if t.strip() and t.strip() != "nothing of the project"}
         drawn = set()
         for t in listed:
             drawn |= set(order[i + 1:]) if t == "every layer below" else {t}
-        if name not in ("app.core", "app.plumbing"):
+        if name not in ("slung_wire", "app.core", "app.plumbing", "mocap_bridge"):
             drawn |= base
         assert drawn == imports.ALLOWED[name] - {name}, (name, sorted(drawn), sorted(imports.ALLOWED[name]))
         assert all(order.index(t) > i for t in drawn), f"{name}: an arrow points up the stack"

@@ -112,7 +112,6 @@ def test_every_measuring_command_writes_its_json_with_the_metadata():
     root = mp.REPO
     sources = [root / "app" / "benchmarks" / f"{t}.py" for t in TARGETS]
     sources += [root / "app" / "commands" / f"{c}.py" for c in ("faults", "soak", "montecarlo")]
-    sources.append(root / "app" / "flightlog" / "bench.py")
     for path in sources:
         text = path.read_text()
         assert "write_measurement(" in text, f"{path.name}: --json without the measurement metadata"

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from conftest import run_cli
 
-from app.commands.soak import MINUTES_MAX, scenario_text
+from app.benchmarks.soak import MINUTES_MAX, scenario_text
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.stats import Int64Ring
 from sim.px4.mavlink_endpoint import SetpointRxLog
@@ -195,7 +195,7 @@ def test_a_constant_reference_is_checked_once_with_the_same_result():
 
 
 def test_memory_figures_tell_a_leak_from_a_flat_run_with_its_trace():
-    from app.commands.soak import RSS_ALLOWANCE_MB, RSS_SLOPE_MB_H, memory_figures
+    from app.benchmarks.soak import RSS_ALLOWANCE_MB, RSS_SLOPE_MB_H, memory_figures
 
     t1 = 1800.0  # a 30-minute hold sampled every 2 s
     flat = [(t, 150.0 + (0.5 if t > 300.0 else 0.0)) for t in np.arange(0.0, t1 + 1e-9, 2.0)]  # one arena step
@@ -254,7 +254,7 @@ def test_soak_timing_is_on_tick_gaps_and_catches_a_degrading_loop():
     late ticks over 1.5 periods, and the trend of the gap p99 over the hold."""
     import numpy as np
 
-    from app.commands.soak import timing_figures
+    from app.benchmarks.soak import timing_figures
 
     period = 0.004
     # 200 Hz frames plus 250 Hz deadline ticks for 8 minutes: gaps of 1 to 4 ms, none late
@@ -277,3 +277,23 @@ def test_soak_timing_is_on_tick_gaps_and_catches_a_degrading_loop():
     bad = timing_figures(t2, int(t2[0]), int(t2[-1]), period)
     assert not bad["passed"] and bad["p99_growth_ms"] > 1.0
     assert bad["windows"][-1]["late_ticks"] > 0 and bad["windows"][0]["late_ticks"] == 0
+
+
+def test_soak_report_lines_state_each_figure_and_the_verdict():
+    from app.benchmarks.soak import report_lines
+
+    res = {"passed": False, "app_exit_code": 1, "sim_deadline_miss_pct": 0.25,
+           "memory": {"app": {"rss_start_mb": 100.0, "rss_end_mb": 101.5, "slope_mb_h": 3.0, "growth_mb": 1.5,
+                              "bound_mb": 2.5, "passed": True},
+                      "bridge": {"note": "too few samples after warm-up", "passed": False}},
+           "timing": {"windows": [{"t_s": 0.0, "gap_p50_ms": 4.0, "gap_p99_ms": 4.5, "gap_max_ms": 9.0,
+                                   "late_ticks_per_min": 0.5}],
+                      "p99_trend_ms_per_min": 0.01, "p99_growth_ms": 0.02, "passed": True},
+           "log": {"size_mb": 30.0, "duration_s": 120.0, "write_rate_mb_h": 900.0, "write_rate_kb_s": 250.0,
+                   "complete": True}}
+    lines = report_lines(res)
+    assert lines[0].startswith("slung soak: app    RSS 100.0 -> 101.5 MB") and lines[0].endswith("(bound 2.50) ok")
+    assert lines[1] == "slung soak: bridge too few samples after warm-up"
+    assert "tick gap p50 4.000 ms, p99 4.500 ms" in lines[2]
+    assert "growth over the hold +0.020 ms" in lines[3] and "complete" in lines[4]
+    assert lines[-1] == "slung soak: FAIL (app exit 1; the simulator missed 0.25 % of its deadlines)"

@@ -14,7 +14,7 @@ from conftest import assert_every_message_valid
 from app.flightlog import FlightRecorder, flight_metadata, read_log
 from app.flightlog import review as R
 from app.plumbing.deadline import DeadlineSchedule, WakeSignal
-from app.runtime.loop import FlightLoop
+from app.core.loop import FlightLoop
 from app.runtime.realtime import RealtimeLoop
 
 pytestmark = pytest.mark.timeout(600)

@@ -208,7 +208,7 @@ PAGES: tuple[Page, ...] = (
     Page("soak.md", "Soak (endurance) and flight-log rate",
          "`slung soak --minutes N`: RSS slope per process after the warm-up [MB/h], the tick-gap p99 "
          "growth over the hold (bound 1 ms), the log's size and rate. How to read it: "
-         "[campaigns](../campaigns.md#the-soak-slung-soak). `python -m app.flightlog.bench`: the recorder alone.",
+         "[campaigns](../campaigns.md#the-soak-slung-soak). `slung benchmark recorder` (formerly `python -m app.flightlog.bench`): the recorder alone.",
          {"soak": (col("minutes", "minutes"), col("passed", "passed"),
                    col("sim misses [%]", "sim_deadline_miss_pct"), ("RSS slope [MB/h]", _soak_memory),
                    col("tick-gap p99 growth [ms]", "timing.p99_growth_ms"),

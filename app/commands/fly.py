@@ -66,7 +66,8 @@ def _one_line_errors(parser: argparse.ArgumentParser) -> None:
 # ------------------------------------------------------------------------------ arguments
 def add_common_arguments(parser: argparse.ArgumentParser) -> None:
     """Addresses, rate, configuration, confirmation, live view and log options."""
-    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge import zenoh_config
+    from slung_wire import keys
 
     a = parser.add_argument_group("addresses")
     a.add_argument("--mavlink", default=DEFAULT_MAVLINK_URL, metavar="URL",
@@ -212,8 +213,10 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     argument or field)."""
     import dataclasses
 
+    from app.core.mission_tables import FILE_KINDS, mission_tables, with_start
     from app.plumbing.labfile import find_lab, merge_under, read_lab
-    from mocap_bridge import keys, zenoh_config
+    from mocap_bridge import zenoh_config
+    from slung_wire import keys
     from sim.scenarios.runner import flight_config_for
     from sim.scenarios.loader import scenario_from_dict
 
@@ -258,45 +261,16 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     except ValueError as e:
         raise BadInput(f"zenoh: {e}") from None
 
-    data: dict = {}
-    label = args.mission_kind
-    if args.config:
-        data, label = _read_toml(args.config, "--config")
-    if args.mission_kind in ("waypoints", "mission"):
-        fdata, flabel = _read_toml(args.file, args.mission_kind)
-        if "mission" not in fdata:
-            raise BadInput(f"{flabel}: the file has no [mission] table")
-        ref = fdata["mission"].get("reference") if isinstance(fdata["mission"], dict) else None
-        if args.mission_kind == "waypoints" and not (isinstance(ref, dict) and ref.get("kind") == "waypoints"):
-            kind = ref.get("kind") if isinstance(ref, dict) else None
-            raise BadInput(f"{flabel}: mission.reference.kind must be \"waypoints\" for `slung fly waypoints`, got {kind!r}")
-        if args.config:
-            # the file's mission on top of the config's tables
-            data = {**data, **{k: v for k, v in fdata.items() if k != "mission"}}
-            base = dict(data.get("mission", {}))
-            base.update(fdata["mission"])
-            data["mission"] = base
-        else:
-            data = fdata
-        label = flabel
-    else:
-        mission = dict(data.get("mission", {}))
-        mission["reference"] = mission_reference(args)
-        data = {**data, "mission": mission}
-    data = merge_under(lab, data)
-    mission = data["mission"]
-    if not isinstance(mission, dict):
-        raise BadInput(f"{label}: mission must be a table")
-    if args.start is not None:
-        mission["start"] = args.start
-    if args.setdown is not None:
-        mission["setdown_xy_m"] = list(parse_vector(args.setdown, 2, "--setdown"))
-    start = mission.get("start", "floor")
-    scen = dict(data.get("scenario", {}))
-    # the plant's initial state follows the mission's start (a config written for the other
-    # start would otherwise be refused for a mismatch the operator did not ask for)
-    scen["initial"] = "landed" if start == "floor" else "hanging"
-    data["scenario"] = scen
+    config = _read_toml(args.config, "--config") if args.config else None
+    mission_file = _read_toml(args.file, args.mission_kind) if args.mission_kind in FILE_KINDS else None
+    try:
+        data, label = mission_tables(args.mission_kind, config=config, mission_file=mission_file,
+                                     reference=None if mission_file is not None else mission_reference(args))
+        data = merge_under(lab, data)
+        setdown = None if args.setdown is None else list(parse_vector(args.setdown, 2, "--setdown"))
+        data = with_start(data, label, start=args.start, setdown_xy_m=setdown)
+    except ValueError as e:
+        raise BadInput(str(e)) from None
     name = Path(label).stem if label.endswith(".toml") else label
     try:
         scenario = scenario_from_dict(data, name=name)
@@ -449,61 +423,6 @@ def format_status(s: dict) -> str:
             f"T={f('tension_n', '{:.2f}')}N b_hat={f('b_hat_n', '{:+.3f}')}N sp={f('setpoint_rate_hz', '{:.0f}')}Hz "
             f"mocap={f('mocap_rate_hz', '{:.0f}')}Hz age={f('mocap_age_ms', '{:.1f}')}ms link={f('link', '{}')}"
             + (f" LOG {s['log']}" if s.get("log") else ""))
-
-
-def log_summary(path) -> dict:
-    """A flight's short summary read back from its log: phases (time since the first, reason),
-    load tracking error over the tracking phase (rms, max [m]), the lowest estimated tension in
-    the slung-load phases [N] and the final b_hat [N]. A log that does not read gives a note; a
-    log that stops early (a failed disk: the recorder's record of it) gives the reader's note.
-    The log is read in one pass in constant memory (a long flight's log is hundreds of MB).
-    ``slung fly`` itself summarises from the flight's own figures (:func:`flight_summary`)."""
-    from app.core.phases import SLUNG_PHASES
-    from app.flightlog import LogReadError, read_log
-
-    slung = {p.value for p in SLUNG_PHASES}
-    phases: list = []
-    acc = {"n": 0, "sq": 0.0, "max": None, "tmin": None, "bhat": None}
-
-    def on_record(topic: str, t_ns: int, r: dict) -> None:
-        if topic == "/phase":
-            phases.append((t_ns, r.get("phase"), r.get("reason", "")))
-        elif topic == "/reference":
-            e = r.get("load_err_m")
-            if r.get("phase") == "track" and e is not None:
-                try:
-                    v = math.sqrt(sum(float(x) * float(x) for x in e))
-                except (TypeError, ValueError):
-                    return
-                if math.isfinite(v):
-                    acc["n"] += 1
-                    acc["sq"] += v * v
-                    acc["max"] = v if acc["max"] is None else max(acc["max"], v)
-        elif topic == "/controller":
-            t = r.get("tension_est_n")
-            if r.get("phase") in slung and isinstance(t, (int, float)) and math.isfinite(t):
-                acc["tmin"] = t if acc["tmin"] is None else min(acc["tmin"], t)
-            b = r.get("b_hat_n")
-            acc["bhat"] = b if isinstance(b, (int, float)) else None
-
-    try:
-        log = read_log(path, topics={"/phase", "/reference", "/controller"}, on_record=on_record)
-    except (LogReadError, OSError) as e:
-        return {"log_note": f"log not read back: {e}"}
-    out: dict = {}
-    if phases:
-        t0 = int(phases[0][0])
-        out["phases"] = [{"t_s": (int(t) - t0) * 1e-9, "phase": ph, "reason": why} for t, ph, why in phases]
-        out["duration_s"] = (int(log.end_ns or t0) - t0) * 1e-9
-    if acc["n"]:
-        out["rms_err_m"], out["max_err_m"] = math.sqrt(acc["sq"] / acc["n"]), float(acc["max"])
-    if acc["tmin"] is not None:
-        out["min_tension_n"] = float(acc["tmin"])
-    if acc["bhat"] is not None:
-        out["bhat_final_n"] = float(acc["bhat"])
-    if log.truncated:
-        out["log_note"] = log.note
-    return out
 
 
 def flight_summary(outcome, recorder) -> dict:
