@@ -78,7 +78,8 @@ from app.core.inner_loop_takeoff import InnerLoopTakeoff
 from app.core.mission import MissionSpec, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
-                                    force_estimator_params)
+                                    force_estimator_params, drag_estimator_params)
+from app.core.drag_estimator import drag_filter_init, drag_filter_step, drag_flown
 from app.core.force_estimator import ForceEstimate
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
 from app.core.reference import HoldReference, RefSample
@@ -326,7 +327,12 @@ class FlightComputer(StepFront):
         self.switch = SwitchBlend(c.switch_blend_s)  # frozen-force blend of a controller switch
         self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
         self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
-        self.force_hat = ForceEstimate(force_estimator_params(c))  # horizontal force estimate d_hat
+        #: the in-flight drag estimate (:mod:`app.core.drag_estimator`): its parameters and the
+        #: vehicle drag coefficient the law flies [N s/m] (the configured one until it moves)
+        self.drag_params = drag_estimator_params(c)
+        self.drag_v_n_s_m = float(c.drag_ff_vehicle_n_s_m)
+        self.drag_filter = drag_filter_init(self.drag_v_n_s_m, self.drag_params)
+        self.force_hat = ForceEstimate(force_estimator_params(c), observe=self.drag_params.enabled)  # d_hat, f_obs
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
         self._nonfinite_setpoint = False
@@ -426,7 +432,7 @@ class FlightComputer(StepFront):
             "ux_norm_n": out.get("ux_norm_n", math.nan), "alpha": out.get("alpha", math.nan),
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
-            "force_hat_n": self.force_hat.d_hat_n,
+            "force_hat_n": self.force_hat.d_hat_n, "drag_v_n_s_m": self.drag_v_n_s_m,
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
             "b_max_n": self.slung.estimator_params.b_max_n, "b_saturated": self._b_saturated,
             "cable_length_id_m": self._cable_length_id_m,
@@ -610,13 +616,13 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel, self.force_hat.state)
+                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_v_n_s_m, self.drag_filter)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel, self.force_hat.state) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_v_n_s_m, self.drag_filter) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -873,7 +879,7 @@ class FlightComputer(StepFront):
             return
         d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
         acc = model_input(est, thrust_norm, q, self.slung.b_hat_n, self._added_force_n()[2], s, c.thrust_model,
-                          self.mission.floor_z_m, self._cable_length_id_m, d_min, c.drag_ff_vehicle_n_s_m,
+                          self.mission.floor_z_m, self._cable_length_id_m, d_min, self.drag_v_n_s_m,
                           c.drag_ff_load_n_s_m)
         self.estimator.set_model_acceleration(*(acc if acc is not None else (None, None)))
 
@@ -979,7 +985,7 @@ class FlightComputer(StepFront):
         integral force F_I and the force estimate's compensation
         (:meth:`app.core.force_estimator.ForceEstimate.law_inputs`)."""
         c = self.config
-        return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, c.drag_ff_vehicle_n_s_m,
+        return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, self.drag_v_n_s_m,
                                          c.drag_ff_load_n_s_m)
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
@@ -1035,7 +1041,7 @@ class FlightComputer(StepFront):
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
                     ref15, added, _ = self._added_force_n(ref15)
                     fo, ad = self.slung.step_floats_addons(
-                        dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
+                        dt, state12, ref15, q, yaw, self.drag_v_n_s_m,
                         float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
                         float(c.load_force_integral_max_n), floats3(added), k_ref)
@@ -1043,7 +1049,7 @@ class FlightComputer(StepFront):
                         self.load_force_int_n = np.array((ad[14] - added[0] + self.load_force_int_n[0],
                                                           ad[15] - added[1] + self.load_force_int_n[1],
                                                           ad[16] - added[2] + self.load_force_int_n[2]))
-                    if self.force_hat.enabled:
+                    if self.force_hat.observing:
                         # the observer flies on the mocap attitude, of the positions' time base: the
                         # autopilot's (the attitude layer's, when it gives one) arrives late over the
                         # link, and a late thrust direction reads the command's own change as a
@@ -1053,7 +1059,12 @@ class FlightComputer(StepFront):
                                             fo.thrust_limited or fo.tilt_limited or ph in _FORCE_HELD, ef,
                                             est.vehicle_quat_wxyz,
                                             (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
-                                            c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m)
+                                            self.drag_v_n_s_m, c.drag_ff_load_n_s_m)
+                        if self.drag_params.enabled and ph == Ph.TRACK and not (fo.thrust_limited or fo.tilt_limited):
+                            # the drag the observer still sees, learnt where the vehicle moves
+                            self.drag_filter = drag_filter_step(self.drag_filter, dt, self.force_hat.y_f_n, ef[3:6],
+                                                                self.drag_v_n_s_m, self.drag_params)
+                            self.drag_v_n_s_m = drag_flown(self.drag_filter, self.drag_params)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                     F_f = ad[0:3]  # U r + drag_ff + F_I [N]

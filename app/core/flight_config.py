@@ -12,6 +12,7 @@ from enum import Enum
 from app.core.attitude_prediction import RATE_LAG_S
 from app.core.envelope import DEFAULT_MARGIN
 from app.core.errors import ConfigurationError
+from app.core.drag_estimator import DragEstimatorParams
 from app.core.force_estimator import WIND_BOUND_M_S, ForceEstimatorParams, derived_d_max_n
 from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
@@ -233,6 +234,9 @@ class FlightConfig:
     force_estimate_gain: float = 0.0
     force_estimate_rate_1_s: float = 0.0
     force_observer_rate_1_s: float = 12.0
+    drag_estimate: bool = True
+    drag_estimate_max_n_s_m: float = 1.5
+    drag_estimate_min_speed_m_s: float = 0.2
     wind_bound_m_s: float = WIND_BOUND_M_S
     horizontal_force_bound_n: float = 0.1
     identify_load: bool = True
@@ -266,7 +270,8 @@ class FlightConfig:
                                      f"got {self.controller!r}") from None
         if not isinstance(self.watchdog, HealthBounds):
             raise ConfigurationError(f"FlightConfig.watchdog must be a HealthBounds, got {self.watchdog!r}")
-        for k in ("has_load", "hover_thrust_check", "identify_inner_loop", "identify_inner_loop_hanging"):
+        for k in ("has_load", "hover_thrust_check", "identify_inner_loop", "identify_inner_loop_hanging",
+                  "drag_estimate"):
             if not isinstance(getattr(self, k), bool):
                 raise ConfigurationError(f"FlightConfig.{k} must be true or false, got {getattr(self, k)!r}")
         try:
@@ -283,6 +288,12 @@ class FlightConfig:
             check_number(f"FlightConfig.{k}", getattr(self, k), lo=0.0)
         check_number("FlightConfig.tracking_error_persist_s", self.tracking_error_persist_s, lo=0.0, lo_open=False)
         check_number("FlightConfig.force_observer_rate_1_s", self.force_observer_rate_1_s, lo=0.0)
+        check_number("FlightConfig.drag_estimate_min_speed_m_s", self.drag_estimate_min_speed_m_s, lo=0.0)
+        check_number("FlightConfig.drag_estimate_max_n_s_m", self.drag_estimate_max_n_s_m, lo=0.0)
+        if self.drag_estimate and self.drag_ff_vehicle_n_s_m > self.drag_estimate_max_n_s_m:
+            raise ValueError(f"FlightConfig.drag_ff_vehicle_n_s_m = {self.drag_ff_vehicle_n_s_m:g} N s/m is above "
+                             f"drag_estimate_max_n_s_m = {self.drag_estimate_max_n_s_m:g} N s/m, the largest the "
+                             f"in-flight drag estimate may reach: raise the bound or lower the drag")
         for k in ("drag_ff_vehicle_n_s_m", "drag_ff_load_n_s_m", "swing_damping_1_s", "load_integral_1_s",
                   "load_integral_max_m", "load_force_integral_n_m_s", "load_force_integral_max_n",
                   "vehicle_mass_tolerance_frac", "thrust_curve_tolerance_frac", "force_estimate_gain", "force_estimate_rate_1_s", "wind_bound_m_s",
@@ -324,6 +335,12 @@ def derived_b_max_n(config: FlightConfig, load_mass_kg: float | None = None, mea
     b_dist = config.estimator_params.b_max_n if config.thrust_disturbance_bound_n is None \
         else config.thrust_disturbance_bound_n
     return s.gravity_m_s2 * (dM + frac * m) + b_dist + curve_n
+
+
+def drag_estimator_params(config: FlightConfig) -> DragEstimatorParams:
+    """The in-flight drag estimate's rate and box (:mod:`app.core.drag_estimator`)."""
+    return DragEstimatorParams(enabled=config.drag_estimate, min_speed_m_s=config.drag_estimate_min_speed_m_s,
+                               max_n_s_m=config.drag_estimate_max_n_s_m)
 
 
 def force_estimator_params(config: FlightConfig) -> ForceEstimatorParams:

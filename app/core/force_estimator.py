@@ -162,15 +162,23 @@ class ForceEstimate:
     limited, the hand-over blend) holds d_hat, as b_hat; the momentum filter runs on.
     :meth:`reset` sets d_hat to zero and restarts the filter (each hand-over)."""
 
-    __slots__ = ("params", "d_hat_n", "_x", "y_f_n")
+    __slots__ = ("params", "d_hat_n", "_x", "y_f_n", "observe")
 
-    def __init__(self, params: ForceEstimatorParams):
+    def __init__(self, params: ForceEstimatorParams, observe: bool = False):
         self.params = params
+        #: run the observer (``y_f_n``) even with the estimate d_hat off (the drag estimate uses it)
+        self.observe = bool(observe)
         self.reset()
 
     @property
     def enabled(self) -> bool:
+        """The estimate d_hat is on (it is then compensated by the law)."""
         return self.params.k_d > 0.0 or self.params.gamma_1_s > 0.0
+
+    @property
+    def observing(self) -> bool:
+        """The observer runs (d_hat on, or the drag estimate needs f_obs)."""
+        return self.observe or self.enabled
 
     def reset(self) -> None:
         self.d_hat_n = (0.0, 0.0, 0.0)
@@ -193,7 +201,7 @@ class ForceEstimate:
     def step(self, dt_s: float, control, system, v_om: float, frozen: bool, ef, q, thrust_n: float, c_v: float,
              c_l: float) -> None:
         p = self.params
-        if not self.enabled:
+        if not self.observing:
             return
         M, m, d = system.vehicle_mass_kg, system.load_mass_kg, system.cable_length_m
         # the force observer on the centre of mass c = (M P + m p)/(M+m) of vehicle and load
@@ -227,7 +235,7 @@ class ForceEstimate:
                     fn.append(f0[i] + h * l3 * r)
             self._x = (tuple(cn), tuple(vn), tuple(fn))
             self.y_f_n = tuple(fn)
-        if frozen:
+        if frozen or not self.enabled:
             return
         raw = control.raw
         n, e_w, tau = raw[_I_N:_I_N + 3], raw[_I_EW:_I_EW + 3], raw[_I_TAU:_I_TAU + 3]

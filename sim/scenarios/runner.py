@@ -462,6 +462,8 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "slack_events_liftoff_to_setdown": slack_lift,
         "load_touchdowns_before_setdown": floor_contacts,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" and not bare else None,
+        # the vehicle drag the law flew at the end (the in-flight estimate, or the configured value)
+        "drag_v_final_n_s_m": float(fc.drag_v_n_s_m) if hasattr(fc, "drag_v_n_s_m") else None,
         "has_load": not bare,
         "ignored_load_samples": getattr(fc, "ignored_load_samples", 0),
         "b_true_n": float(sim.thrust_disturbance_n()),

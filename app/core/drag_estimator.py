@@ -1,0 +1,111 @@
+"""In-flight estimate of the vehicle's linear drag coefficient (beyond the paper).
+
+The flight code removes the vehicle's drag where the thrust acts (``FlightConfig.
+drag_ff_vehicle_n_s_m``, :mod:`app.core.flight_addons`), with a coefficient given by the lab
+(``[flight] vehicle_drag_n_s_m``). Vehicles differ: a frame with a larger battery or prop
+guards has several times the bench's 0.1 N s/m, and PX4's SIH flies 1.0 N s/m. An
+uncompensated drag is a horizontal force ``-(c - c_hat) V`` that turns with the velocity; the
+paper's bounded law is soft (about 0.2 m/s^2 per metre of error), so on the paper's 1 m circle
+(0.63 m/s) 0.6 N s/m too little costs about 10 cm of tracking error.
+
+The force observer on the centre of mass of vehicle and load
+(:class:`app.core.force_estimator.ForceEstimate`, the cable tension internal to it) measures the
+horizontal force that the modelled forces (thrust, weight, the drag with the coefficient
+flown ``c_hat``) do not explain, ``f_obs``. With the vehicle's drag and a steady wind force
+``w`` the only unmodelled forces, ``f_obs = -(c - c_hat) V + w``, so
+
+    z = f_obs - c_hat V = -c V + w          (x and y, world)
+
+is a measurement linear in the unknowns (c, w_x, w_y), whatever c_hat was flown. They are
+estimated by a Kalman filter on a random-walk model (c drifts as the battery or the airframe
+changes, the wind as it turns): state ``(c, w_x, w_y)``, each step two scalar measurements
+with the regressors ``(-V_x, 1, 0)`` and ``(-V_y, 0, 1)``. Estimating w beside c matters: a
+wind force read as drag would make c_hat swing at the circle's frequency
+(``(w . V)/|V|^2`` changes sign each half lap). Drag and wind are separable where the
+velocity's direction changes (a circle, a there-and-back path); on a long straight leg at
+constant velocity they are not, and the filter's uncertainty there stays as it was.
+
+No update below ``min_speed_m_s`` (a hover: nothing to learn, and the drag does nothing
+there anyway); the random walk's uncertainty still grows, up to its initial value. The
+coefficient flown is the estimate clamped to ``[0, max_n_s_m]`` (the lab's stated bound,
+``[flight] vehicle_drag_max_n_s_m``). The flight computer steps it only in the slung-load
+law's tracking, not while the law's thrust or tilt is limited (as b_hat). Pure functions.
+
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from app.core.validation import check_number
+
+
+@dataclass(frozen=True)
+class DragEstimatorParams:
+    """enabled: estimate the drag in flight (False: the configured coefficient is flown);
+    min_speed_m_s: no update below this horizontal speed [m/s]; max_n_s_m: the largest
+    coefficient the lab states its vehicle may have [N s/m]; sigma_drag_n_s_m, sigma_wind_n:
+    the initial uncertainty of c (about the configured value) and of the wind force w [N];
+    walk_drag_n_s_m, walk_wind_n: their random walks per square root of a second;
+    sigma_force_n: the observer's force noise per sample [N] (its samples are correlated over
+    the observer's time constant, so this is larger than the noise of one sample)."""
+
+    enabled: bool = False
+    min_speed_m_s: float = 0.2
+    max_n_s_m: float = 1.5
+    sigma_drag_n_s_m: float = 0.5
+    sigma_wind_n: float = 0.3
+    walk_drag_n_s_m: float = 0.01
+    walk_wind_n: float = 0.02
+    sigma_force_n: float = 0.3
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"DragEstimatorParams.enabled must be true or false, got {self.enabled!r}")
+        for k in ("min_speed_m_s", "max_n_s_m", "sigma_drag_n_s_m", "sigma_wind_n", "sigma_force_n"):
+            check_number(f"DragEstimatorParams.{k}", getattr(self, k), lo=0.0)
+        for k in ("walk_drag_n_s_m", "walk_wind_n"):
+            check_number(f"DragEstimatorParams.{k}", getattr(self, k), lo=0.0, lo_open=False)
+
+
+def drag_filter_init(c0_n_s_m: float, p: DragEstimatorParams) -> tuple:
+    """The filter's state ``(theta, P)``: theta = (c, w_x, w_y), P its covariance (a 3x3 tuple
+    of tuples), starting at the configured coefficient and no wind."""
+    sc, sw = p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2
+    return (float(c0_n_s_m), 0.0, 0.0), ((sc, 0.0, 0.0), (0.0, sw, 0.0), (0.0, 0.0, sw))
+
+
+def drag_filter_step(state: tuple, dt_s: float, f_obs_n, vel_m_s, c_flown_n_s_m: float,
+                     p: DragEstimatorParams) -> tuple:
+    """One step of the filter (module docstring): ``f_obs_n`` the observer's unexplained force
+    [N, world], ``vel_m_s`` the vehicle's velocity [m/s, world], ``c_flown_n_s_m`` the
+    coefficient the observer's model used. Returns the new ``(theta, P)``; unchanged with a
+    non-finite input, predicted only (uncertainty grown, capped at the initial) below the
+    minimum speed."""
+    th, P = state
+    vx, vy = float(vel_m_s[0]), float(vel_m_s[1])
+    fx, fy = float(f_obs_n[0]), float(f_obs_n[1])
+    if not (dt_s > 0.0 and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(fx) and math.isfinite(fy)):
+        return state
+    qc, qw = p.walk_drag_n_s_m ** 2 * dt_s, p.walk_wind_n ** 2 * dt_s
+    caps = (p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2, p.sigma_wind_n ** 2)
+    Pm = [list(r) for r in P]
+    for i, qi in enumerate((qc, qw, qw)):
+        Pm[i][i] = min(Pm[i][i] + qi, max(caps[i], Pm[i][i]))
+    t = list(th)
+    if vx * vx + vy * vy >= p.min_speed_m_s * p.min_speed_m_s:
+        r = p.sigma_force_n ** 2
+        for h, z in (((-vx, 1.0, 0.0), fx - c_flown_n_s_m * vx), ((-vy, 0.0, 1.0), fy - c_flown_n_s_m * vy)):
+            ph = [Pm[i][0] * h[0] + Pm[i][1] * h[1] + Pm[i][2] * h[2] for i in range(3)]
+            s = h[0] * ph[0] + h[1] * ph[1] + h[2] * ph[2] + r
+            k = [ph[i] / s for i in range(3)]
+            innov = z - (h[0] * t[0] + h[1] * t[1] + h[2] * t[2])
+            t = [t[i] + k[i] * innov for i in range(3)]
+            Pm = [[Pm[i][j] - k[i] * ph[j] for j in range(3)] for i in range(3)]
+    return tuple(t), tuple(tuple(row) for row in Pm)
+
+
+def drag_flown(state: tuple, p: DragEstimatorParams) -> float:
+    """The coefficient the law flies [N s/m]: the estimate, clamped to ``[0, max_n_s_m]``."""
+    return min(p.max_n_s_m, max(0.0, float(state[0][0])))

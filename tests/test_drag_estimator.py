@@ -1,0 +1,107 @@
+"""The in-flight drag estimate (app.core.drag_estimator): the update's sign, rate, box and
+dead zone on synthetic observer forces, its configuration, and a closed-loop flight of a
+vehicle with several times the configured drag."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from app.core.drag_estimator import DragEstimatorParams, drag_filter_init, drag_filter_step, drag_flown
+from app.core.errors import ConfigurationError
+from app.core.flight_config import FlightConfig
+
+P = DragEstimatorParams(enabled=True)
+
+
+def _fly(c_true: float, c0: float, seconds: float, p=P, wind=(0.0, 0.0), speed=0.6, omega=0.6, noise=0.0, seed=0,
+         straight=False):
+    """(c flown, filter state) after ``seconds`` of a circle (or a straight line) at ``speed``,
+    the coefficient flown fed back as in flight: the observer sees -(c - c_flown) V + w."""
+    rng = np.random.default_rng(seed)
+    st, dt = drag_filter_init(c0, p), 0.004
+    c = c0
+    for k in range(int(seconds / dt)):
+        th = 0.0 if straight else omega * k * dt
+        v = (-speed * math.sin(th), speed * math.cos(th), 0.0)
+        f = (-(c_true - c) * v[0] + wind[0] + noise * rng.standard_normal(),
+             -(c_true - c) * v[1] + wind[1] + noise * rng.standard_normal(), 0.0)
+        st = drag_filter_step(st, dt, f, v, c, p)
+        c = drag_flown(st, p)
+    return c, st
+
+
+def test_more_drag_than_configured_raises_the_estimate_and_less_lowers_it():
+    # the sign: an unexplained force against the velocity is drag the model lacks
+    assert _fly(0.8, 0.1, 0.5)[0] > 0.2
+    assert _fly(0.05, 0.5, 0.5)[0] < 0.4
+
+
+def test_the_estimate_converges_within_seconds_whatever_the_speed():
+    for speed in (0.3, 0.6, 1.5):
+        c, _ = _fly(0.8, 0.1, 5.0, speed=speed)
+        assert c == pytest.approx(0.8, abs=0.02), speed
+
+
+def test_no_update_in_a_hover_or_on_non_finite_input():
+    st = drag_filter_init(0.1, P)
+    assert drag_filter_step(st, 0.004, (0.5, 0.5, 0.0), (0.1, 0.1, 0.0), 0.1, P)[0] == st[0]  # 0.14 m/s
+    assert drag_filter_step(st, 0.004, (math.nan, 0.0, 0.0), (0.6, 0.0, 0.0), 0.1, P) == st
+    assert drag_filter_step(st, 0.004, (0.1, 0.0, 0.0), (math.inf, 0.0, 0.0), 0.1, P) == st
+    # a long hover: the uncertainty grows back to (never past) its initial value
+    for _ in range(100000):
+        st = drag_filter_step(st, 0.004, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.1, P)
+    assert st[1][0][0] == pytest.approx(P.sigma_drag_n_s_m ** 2)
+
+
+def test_the_coefficient_flown_stays_in_its_box():
+    assert _fly(5.0, 0.1, 30.0)[0] == pytest.approx(P.max_n_s_m)
+    assert _fly(-1.0, 0.1, 30.0)[0] == 0.0  # a force along the velocity (a push) never makes drag negative
+
+
+def test_a_steady_wind_is_told_apart_from_drag_on_a_circle():
+    c, st = _fly(0.6, 0.1, 40.0, wind=(0.15, -0.1), noise=0.05)
+    assert c == pytest.approx(0.6, abs=0.03)
+    assert st[0][1] == pytest.approx(0.15, abs=0.03) and st[0][2] == pytest.approx(-0.1, abs=0.03)
+    # and it does not swing with the lap: the last 10 s stay within a few hundredths
+    cs = [_fly(0.6, 0.1, t, wind=(0.15, -0.1))[0] for t in (30.0, 32.5, 35.0, 37.5, 40.0)]
+    assert max(cs) - min(cs) < 0.02, cs
+
+
+def test_on_a_straight_leg_drag_and_wind_are_not_separable_and_the_estimate_stays_bounded():
+    c, _ = _fly(0.6, 0.1, 20.0, wind=(0.0, 0.1), straight=True)  # wind against the leg (+y)
+    assert 0.0 <= c <= P.max_n_s_m
+
+
+def test_configuration_is_checked_with_the_key_named():
+    with pytest.raises(ConfigurationError, match="drag_estimate"):
+        FlightConfig(drag_estimate="yes")
+    with pytest.raises(ConfigurationError, match="drag_estimate_max_n_s_m"):
+        FlightConfig(drag_ff_vehicle_n_s_m=2.0, drag_estimate_max_n_s_m=1.5)
+    with pytest.raises(ValueError, match="DragEstimatorParams.sigma_force_n"):
+        DragEstimatorParams(sigma_force_n=math.nan)
+
+
+@pytest.mark.slow
+def test_a_vehicle_with_eight_times_the_configured_drag_flies_the_paper_circle_within_bounds():
+    """The paper circle (0.63 m/s) on a vehicle of 0.8 N s/m drag configured as the bench's
+    0.1 N s/m: with the estimate the law learns the drag and tracks within the 2 cm bound;
+    without it the drag costs several cm. The estimate is logged on every tick."""
+    from sim.scenarios.loader import load_scenario
+    from sim.scenarios.runner import flight_config_for, run_scenario
+
+    sc = load_scenario("paper-circle")
+    sc = dataclasses.replace(sc, sim=dataclasses.replace(
+        sc.sim, vehicle=dataclasses.replace(sc.sim.vehicle, linear_drag_n_s_m=0.8)))
+    cfg = flight_config_for(sc)
+    assert cfg.drag_ff_vehicle_n_s_m == pytest.approx(0.1) and cfg.drag_estimate
+    res = run_scenario(sc, flight_config=cfg)
+    s = res.summary
+    assert s["completed"], s.get("failsafe")
+    assert s["rms_err_m"] <= 0.02, s["rms_err_m"]
+    assert s["drag_v_final_n_s_m"] == pytest.approx(0.8, rel=0.15)
+    off = run_scenario(sc, flight_config=dataclasses.replace(cfg, drag_estimate=False)).summary
+    assert not off["completed"] or off["rms_err_m"] > 2 * s["rms_err_m"], off
