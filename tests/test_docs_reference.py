@@ -179,7 +179,9 @@ NUMBER_TABLES = [
 #: keys another key bounds too (their ``limits``): the other key's value set beside the edge, and
 #: whether the pair holds (battery: start_pct > reserve_pct); an edge where it does not is refused
 COUPLED = {("battery", "start_pct"): ({"reserve_pct": 0.0}, lambda v: v > 0.0),
-           ("battery", "reserve_pct"): ({"start_pct": 100.0}, lambda v: v < 100.0)}
+           ("battery", "reserve_pct"): ({"start_pct": 100.0}, lambda v: v < 100.0),
+           # (the drag flown must fit under the estimate's bound: with none configured, any bound does)
+           ("flight", "vehicle_drag_max_n_s_m"): ({"vehicle_drag_n_s_m": 0.0}, lambda v: True)}
 
 
 @pytest.mark.parametrize("path,key", [(p, k) for p, specs in NUMBER_TABLES for k, s in specs.items()

@@ -105,3 +105,17 @@ def test_a_vehicle_with_eight_times_the_configured_drag_flies_the_paper_circle_w
     assert s["drag_v_final_n_s_m"] == pytest.approx(0.8, rel=0.15)
     off = run_scenario(sc, flight_config=dataclasses.replace(cfg, drag_estimate=False)).summary
     assert not off["completed"] or off["rms_err_m"] > 2 * s["rms_err_m"], off
+
+
+def test_the_scenario_and_lab_file_keys_reach_the_flight_code():
+    from sim.scenarios.loader import scenario_from_dict
+    from sim.scenarios.runner import flight_config_for
+
+    base = {"mission": {"reference": {"kind": "hold", "position_m": [0, 0, 1.5], "duration_s": 5.0}}}
+    cfg = flight_config_for(scenario_from_dict(base))
+    assert cfg.drag_estimate is True and cfg.drag_estimate_max_n_s_m == pytest.approx(1.5)
+    sc = scenario_from_dict({**base, "flight": {"estimate_drag": False, "vehicle_drag_max_n_s_m": 0.8}})
+    cfg = flight_config_for(sc)
+    assert cfg.drag_estimate is False and cfg.drag_estimate_max_n_s_m == pytest.approx(0.8)
+    with pytest.raises(ValueError, match="vehicle_drag_max_n_s_m"):
+        scenario_from_dict({**base, "flight": {"vehicle_drag_n_s_m": 0.9, "vehicle_drag_max_n_s_m": 0.5}})

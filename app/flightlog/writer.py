@@ -638,7 +638,8 @@ class FlightRecorder:
         self._finished = False
         # the flight's own figures, from every tick taken from the queue (flight_figures)
         self._fig: dict = {"first_ns": None, "last_ns": None, "ticks": 0, "phases": [], "n": 0, "sq": 0.0,
-                           "max": None, "tmin": None, "bhat": None}
+                           "max": None, "tmin": None, "bhat": None,
+                           "drag": None}
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._write_metadata(None, "slung", self._meta)
@@ -745,7 +746,8 @@ class FlightRecorder:
         reached the disk): ``phases`` (``t_s`` since the first tick, ``phase``, ``reason``),
         ``duration_s`` (first tick to last), ``rms_err_m`` and ``max_err_m`` (the load's tracking
         error in TRACK), ``min_tension_n`` (the estimated tension in the slung-load phases),
-        ``bhat_final_n``, ``recorded_ticks``; keys without data are left out."""
+        ``bhat_final_n``, ``drag_v_final_n_s_m`` (the vehicle drag flown at the end: the in-flight
+        estimate), ``recorded_ticks``; keys without data are left out."""
         f = self._fig
         out: dict = {}
         if f["phases"]:
@@ -759,6 +761,8 @@ class FlightRecorder:
             out["min_tension_n"] = float(f["tmin"])
         if f["bhat"] is not None:
             out["bhat_final_n"] = float(f["bhat"])
+        if f["drag"] is not None:
+            out["drag_v_final_n_s_m"] = f["drag"]
         out["recorded_ticks"] = f["ticks"]
         return out
 
@@ -968,6 +972,9 @@ class FlightRecorder:
                 f["tmin"] = tn if f["tmin"] is None else min(f["tmin"], tn)
         b = tel.get("b_hat_n")
         f["bhat"] = float(b) if isinstance(b, (int, float)) and math.isfinite(b) else None
+        dv = tel.get("drag_v_n_s_m")
+        if isinstance(dv, (int, float)) and math.isfinite(dv):
+            f["drag"] = float(dv)
         if phase == "track" and ref is not None and ref.shape == (3,) and est is not None:
             p = est.load_pos_m
             try:

@@ -36,6 +36,7 @@ LAB_NAME = "slung.toml"
 #: table -> key -> (scenario table, scenario key) or ("option", option name)
 MAP: dict[str, dict[str, tuple[str, str]]] = {
     "vehicle": {"mass_kg": ("flight", "vehicle_mass_kg"), "drag_n_s_m": ("flight", "vehicle_drag_n_s_m"),
+                "drag_max_n_s_m": ("flight", "vehicle_drag_max_n_s_m"), "estimate_drag": ("flight", "estimate_drag"),
                 "thrust_model": ("flight", "thrust_model"), "rotor_thrust_max_n": ("rotors", "thrust_max_n"),
                 "thrust_curve_fac": ("rotors", "thrust_curve_fac"),
                 "attitude_rate_lag_s": ("flight", "attitude_rate_lag_s")},

@@ -122,6 +122,10 @@ FLIGHT_KEYS: dict[str, KeySpec] = {
                       default=ThrustModelKind.IDENTIFIED.value),
     "vehicle_drag_n_s_m": K("identified linear drag of the vehicle, for the feed-forward (0: off)", "N s/m", 0.1,
                             lo=0.0, lo_open=False),
+    "estimate_drag": K("learn the vehicle's drag coefficient in flight, starting from vehicle_drag_n_s_m, and fly "
+                       "the learnt one (false: vehicle_drag_n_s_m is flown as it is)", kind="bool", default=True),
+    "vehicle_drag_max_n_s_m": K("the largest drag coefficient the vehicle may have: the in-flight estimate stays "
+                                "below it", "N s/m", 1.5, lo=0.0, limits="at least vehicle_drag_n_s_m"),
     "load_drag_n_s_m": K("identified linear drag of the load, for the feed-forward (0: off)", "N s/m", 0.005,
                          lo=0.0, lo_open=False),
     "estimator_jerk_psd": K("the mocap filters' white-jerk density q", "m^2/s^5", 1.0, lo=0.0),
@@ -292,6 +296,9 @@ class FlightModel:
     #: mocap gaps flown through on the model (EstimatorConfig.*_ride_through_s) [s]
     vehicle_ride_through_s: float = 0.5
     load_ride_through_s: float = 1.5
+    #: learn the vehicle's drag in flight (app.core.drag_estimator), within [0, vehicle_drag_max_n_s_m]
+    estimate_drag: bool = True
+    vehicle_drag_max_n_s_m: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -512,7 +519,13 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          watchdog=_watchdog(fl.get("watchdog", {})),
                          identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True),
                          vehicle_ride_through_s=f["vehicle_ride_through_s"],
-                         load_ride_through_s=f["load_ride_through_s"])
+                         load_ride_through_s=f["load_ride_through_s"],
+                         estimate_drag=_bool(fl, "estimate_drag", "flight", True),
+                         vehicle_drag_max_n_s_m=f["vehicle_drag_max_n_s_m"])
+    if flight.estimate_drag and flight.vehicle_drag_n_s_m > flight.vehicle_drag_max_n_s_m:
+        raise ValueError(f"flight.vehicle_drag_n_s_m = {flight.vehicle_drag_n_s_m:g} N s/m is above "
+                         f"flight.vehicle_drag_max_n_s_m = {flight.vehicle_drag_max_n_s_m:g} N s/m, the largest the "
+                         "in-flight drag estimate may reach: raise vehicle_drag_max_n_s_m or set estimate_drag = false")
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
     if "mission" not in data:

@@ -121,7 +121,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         hover_thrust_tolerance_frac=fm.hover_thrust_tolerance_frac,
                         max_tracking_error_m=fm.max_tracking_error_m,
                         tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog,
-                        identify_inner_loop=fm.identify_inner_loop)
+                        identify_inner_loop=fm.identify_inner_loop,
+                        drag_estimate=fm.estimate_drag, drag_estimate_max_n_s_m=fm.vehicle_drag_max_n_s_m)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
