@@ -70,6 +70,7 @@ from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
 from app.core.flight_addons import drag_compensated, floats3, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
+                                      integral_rebased,
                                       smoothstep)
 from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
@@ -348,6 +349,7 @@ class FlightComputer(StepFront):
         self._hover_decided = False
         self._hover_refusal: str | None = None
         self._hover_deadline_s = math.inf
+        self._inner_deadline_s = math.inf  # the take-off's inner-loop identification gives up after it
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
         self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
@@ -495,6 +497,10 @@ class FlightComputer(StepFront):
                 self._hover_refuse(why)
                 return
             self._fly_scale(hv.k, final=True)
+            # the inner loop's identification then has its own time from here: a vehicle the
+            # model overrated sat on the floor while its integral wound up, and reaches the
+            # take-off hover only once the measured thrust is flown
+            self._inner_deadline_s = max(self._inner_deadline_s, now_s + self.configured.hover_thrust_timeout_s)
             self.hover_thrust_result = hv.describe() + f": within {100 * tol:.0f} %, flying it"
             self._pending_events.append((now_s, "hover thrust checked: " + self.hover_thrust_result))
         elif now_s > self._hover_deadline_s:
@@ -514,7 +520,7 @@ class FlightComputer(StepFront):
             late = now_s > since + self.configured.hover_thrust_timeout_s
         else:
             ready = now_s >= self.segment_end_s and est.vehicle_ok and self._segment_extra_ok(est, now_s)
-            late = now_s > self._hover_deadline_s
+            late = now_s > self._inner_deadline_s
         if not il.started:
             if ready:
                 il.start(now_s)
@@ -594,12 +600,18 @@ class FlightComputer(StepFront):
     def _fly_scale(self, k: float, final: bool) -> None:
         """Fly the configured thrust model scaled by k (clamped to [0.5, 2]): the attitude
         layer, the estimator's model input, the identification and, once ``final`` (the check
-        passed), the slung-load law. The new factor acts at once (no integral shift: during the
-        climb the cascade's integral has not learned the error yet, and correcting the
-        transient is the point); the identification's samples before lift-off restart (they
-        were weighed with the old model)."""
+        passed), the slung-load law. The new factor acts at once, correcting the climb's
+        transient; only what the vehicle cascade's integral has already learnt of the same error
+        is taken out of it (a vehicle that sat on the floor while its integral wound up: flying
+        k on top of that integral would count the error twice and jump, :func:`integral_rebased`);
+        the identification's samples before lift-off restart (they were weighed with the old
+        model)."""
         c, s = self.config, self.config.system
         k = min(max(k, 0.5), 2.0)
+        lf = self.last_force_n
+        if lf is not None and self.vehicle.g.ki_z > 0.0 and self.thrust_scale > 0.0:
+            self.vehicle.integral = integral_rebased(self.vehicle.integral, float(lf[2]), self.thrust_scale, k,
+                                                     s.vehicle_mass_kg, self.vehicle.g.ki_z)
         tm = replace(self.configured.thrust_model, thrust_max_n=self.configured.thrust_model.thrust_max_n * k)
         self.thrust_scale = k
         self.config = c = replace(c, thrust_model=tm)
@@ -821,6 +833,7 @@ class FlightComputer(StepFront):
             self.vehicle.reset()
             self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self._cable_range_m()[0])
             self._hover_deadline_s = self.segment_end_s + self.configured.hover_thrust_timeout_s
+            self._inner_deadline_s = self._hover_deadline_s
         elif phase == Ph.LIFTOFF:
             start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start, *self._cable_range_m())

@@ -124,3 +124,30 @@ class CascadeTarget:
             return r.pos_m, r
         r = load_ref.sample(now_s)
         return np.asarray(r.pos_m) + cable_length_m * E3, r
+
+
+def integral_rebased(integral_m_s: np.ndarray, force_z_n: float, k_old: float, k_new: float,
+                     vehicle_mass_kg: float, ki_z: float) -> np.ndarray:
+    """The vehicle cascade's integral [m s] when the thrust model flown changes from
+    ``k_old`` to ``k_new`` times the configured one (the hover-thrust measurement).
+
+    At the same normalised thrust the model's force scales with k, so the force command
+    ``force_z_n`` [N] that keeps the motors where they are is ``force_z_n k_new / k_old``: the
+    change of model alone is worth ``dF = force_z_n (k_new/k_old - 1)`` of force. The integral
+    (force ``M k_i I_z``) may already hold part of that correction (a weak vehicle whose
+    integral wound up before lift-off): that part, up to ``|dF|`` and never past zero, is
+    taken out; an integral of the other sign, or none, is left as it is (the new model then
+    corrects the transient at once). x and y are unchanged."""
+    out = np.asarray(integral_m_s, float).copy()
+    if not (ki_z > 0.0 and vehicle_mass_kg > 0.0 and k_old > 0.0 and math.isfinite(force_z_n)):
+        return out
+    dF = force_z_n * (k_new / k_old - 1.0)
+    f_int = vehicle_mass_kg * ki_z * float(out[2])
+    if f_int > 0.0 and dF < 0.0:
+        f_int = max(0.0, f_int + dF)
+    elif f_int < 0.0 and dF > 0.0:
+        f_int = min(0.0, f_int + dF)
+    else:
+        return out
+    out[2] = f_int / (vehicle_mass_kg * ki_z)
+    return out
