@@ -70,6 +70,7 @@ from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
 from app.core.flight_addons import drag_compensated, floats3, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
+                                      integral_rebased,
                                       smoothstep)
 from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
@@ -78,7 +79,8 @@ from app.core.inner_loop_takeoff import InnerLoopTakeoff
 from app.core.mission import MissionSpec, check_mission_geometry
 from slung_wire.mocap_types import MocapFrame
 from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
-                                    force_estimator_params)
+                                    force_estimator_params, drag_estimator_params)
+from app.core.drag_estimator import drag_filter_init, drag_filter_step, drag_flown
 from app.core.force_estimator import ForceEstimate
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
 from app.core.reference import HoldReference, RefSample
@@ -326,7 +328,12 @@ class FlightComputer(StepFront):
         self.switch = SwitchBlend(c.switch_blend_s)  # frozen-force blend of a controller switch
         self.load_int_m_s = np.zeros(3)  # integral of the horizontal load error [m s]
         self.load_force_int_n = np.zeros(3)  # horizontal integral force on the vehicle [N, world]
-        self.force_hat = ForceEstimate(force_estimator_params(c))  # horizontal force estimate d_hat
+        #: the in-flight drag estimate (:mod:`app.core.drag_estimator`): its parameters and the
+        #: vehicle drag coefficient the law flies [N s/m] (the configured one until it moves)
+        self.drag_params = drag_estimator_params(c)
+        self.drag_v_n_s_m = float(c.drag_ff_vehicle_n_s_m)
+        self.drag_filter = drag_filter_init(self.drag_v_n_s_m, self.drag_params)
+        self.force_hat = ForceEstimate(force_estimator_params(c), observe=self.drag_params.enabled)  # d_hat, f_obs
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
         self._nonfinite_setpoint = False
@@ -342,6 +349,7 @@ class FlightComputer(StepFront):
         self._hover_decided = False
         self._hover_refusal: str | None = None
         self._hover_deadline_s = math.inf
+        self._inner_deadline_s = math.inf  # the take-off's inner-loop identification gives up after it
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
         self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
@@ -426,7 +434,7 @@ class FlightComputer(StepFront):
             "ux_norm_n": out.get("ux_norm_n", math.nan), "alpha": out.get("alpha", math.nan),
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
-            "force_hat_n": self.force_hat.d_hat_n,
+            "force_hat_n": self.force_hat.d_hat_n, "drag_v_n_s_m": self.drag_v_n_s_m,
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
             "b_max_n": self.slung.estimator_params.b_max_n, "b_saturated": self._b_saturated,
             "cable_length_id_m": self._cable_length_id_m,
@@ -489,6 +497,10 @@ class FlightComputer(StepFront):
                 self._hover_refuse(why)
                 return
             self._fly_scale(hv.k, final=True)
+            # the inner loop's identification then has its own time from here: a vehicle the
+            # model overrated sat on the floor while its integral wound up, and reaches the
+            # take-off hover only once the measured thrust is flown
+            self._inner_deadline_s = max(self._inner_deadline_s, now_s + self.configured.hover_thrust_timeout_s)
             self.hover_thrust_result = hv.describe() + f": within {100 * tol:.0f} %, flying it"
             self._pending_events.append((now_s, "hover thrust checked: " + self.hover_thrust_result))
         elif now_s > self._hover_deadline_s:
@@ -508,7 +520,7 @@ class FlightComputer(StepFront):
             late = now_s > since + self.configured.hover_thrust_timeout_s
         else:
             ready = now_s >= self.segment_end_s and est.vehicle_ok and self._segment_extra_ok(est, now_s)
-            late = now_s > self._hover_deadline_s
+            late = now_s > self._inner_deadline_s
         if not il.started:
             if ready:
                 il.start(now_s)
@@ -588,12 +600,18 @@ class FlightComputer(StepFront):
     def _fly_scale(self, k: float, final: bool) -> None:
         """Fly the configured thrust model scaled by k (clamped to [0.5, 2]): the attitude
         layer, the estimator's model input, the identification and, once ``final`` (the check
-        passed), the slung-load law. The new factor acts at once (no integral shift: during the
-        climb the cascade's integral has not learned the error yet, and correcting the
-        transient is the point); the identification's samples before lift-off restart (they
-        were weighed with the old model)."""
+        passed), the slung-load law. The new factor acts at once, correcting the climb's
+        transient; only what the vehicle cascade's integral has already learnt of the same error
+        is taken out of it (a vehicle that sat on the floor while its integral wound up: flying
+        k on top of that integral would count the error twice and jump, :func:`integral_rebased`);
+        the identification's samples before lift-off restart (they were weighed with the old
+        model)."""
         c, s = self.config, self.config.system
         k = min(max(k, 0.5), 2.0)
+        lf = self.last_force_n
+        if lf is not None and self.vehicle.g.ki_z > 0.0 and self.thrust_scale > 0.0:
+            self.vehicle.integral = integral_rebased(self.vehicle.integral, float(lf[2]), self.thrust_scale, k,
+                                                     s.vehicle_mass_kg, self.vehicle.g.ki_z)
         tm = replace(self.configured.thrust_model, thrust_max_n=self.configured.thrust_model.thrust_max_n * k)
         self.thrust_scale = k
         self.config = c = replace(c, thrust_model=tm)
@@ -610,13 +628,13 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel, self.force_hat.state)
+                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_v_n_s_m, self.drag_filter)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel, self.force_hat.state) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_v_n_s_m, self.drag_filter) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -815,6 +833,7 @@ class FlightComputer(StepFront):
             self.vehicle.reset()
             self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self._cable_range_m()[0])
             self._hover_deadline_s = self.segment_end_s + self.configured.hover_thrust_timeout_s
+            self._inner_deadline_s = self._hover_deadline_s
         elif phase == Ph.LIFTOFF:
             start = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref, self.segment_end_s = plan.liftoff(now_s, start, *self._cable_range_m())
@@ -873,7 +892,7 @@ class FlightComputer(StepFront):
             return
         d_min = self.configured.system.cable_length_m * (1.0 - self.configured.cable_tolerance_frac)
         acc = model_input(est, thrust_norm, q, self.slung.b_hat_n, self._added_force_n()[2], s, c.thrust_model,
-                          self.mission.floor_z_m, self._cable_length_id_m, d_min, c.drag_ff_vehicle_n_s_m,
+                          self.mission.floor_z_m, self._cable_length_id_m, d_min, self.drag_v_n_s_m,
                           c.drag_ff_load_n_s_m)
         self.estimator.set_model_acceleration(*(acc if acc is not None else (None, None)))
 
@@ -979,7 +998,7 @@ class FlightComputer(StepFront):
         integral force F_I and the force estimate's compensation
         (:meth:`app.core.force_estimator.ForceEstimate.law_inputs`)."""
         c = self.config
-        return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, c.drag_ff_vehicle_n_s_m,
+        return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, self.drag_v_n_s_m,
                                          c.drag_ff_load_n_s_m)
 
     def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
@@ -1035,7 +1054,7 @@ class FlightComputer(StepFront):
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
                     ref15, added, _ = self._added_force_n(ref15)
                     fo, ad = self.slung.step_floats_addons(
-                        dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
+                        dt, state12, ref15, q, yaw, self.drag_v_n_s_m,
                         float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
                         float(c.load_force_integral_max_n), floats3(added), k_ref)
@@ -1043,7 +1062,7 @@ class FlightComputer(StepFront):
                         self.load_force_int_n = np.array((ad[14] - added[0] + self.load_force_int_n[0],
                                                           ad[15] - added[1] + self.load_force_int_n[1],
                                                           ad[16] - added[2] + self.load_force_int_n[2]))
-                    if self.force_hat.enabled:
+                    if self.force_hat.observing:
                         # the observer flies on the mocap attitude, of the positions' time base: the
                         # autopilot's (the attitude layer's, when it gives one) arrives late over the
                         # link, and a late thrust direction reads the command's own change as a
@@ -1053,7 +1072,12 @@ class FlightComputer(StepFront):
                                             fo.thrust_limited or fo.tilt_limited or ph in _FORCE_HELD, ef,
                                             est.vehicle_quat_wxyz,
                                             (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
-                                            c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m)
+                                            self.drag_v_n_s_m, c.drag_ff_load_n_s_m)
+                        if self.drag_params.enabled and ph == Ph.TRACK and not (fo.thrust_limited or fo.tilt_limited):
+                            # the drag the observer still sees, learnt where the vehicle moves
+                            self.drag_filter = drag_filter_step(self.drag_filter, dt, self.force_hat.y_f_n, ef[3:6],
+                                                                self.drag_v_n_s_m, self.drag_params)
+                            self.drag_v_n_s_m = drag_flown(self.drag_filter, self.drag_params)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                     F_f = ad[0:3]  # U r + drag_ff + F_I [N]

@@ -121,7 +121,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         hover_thrust_tolerance_frac=fm.hover_thrust_tolerance_frac,
                         max_tracking_error_m=fm.max_tracking_error_m,
                         tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog,
-                        identify_inner_loop=fm.identify_inner_loop)
+                        identify_inner_loop=fm.identify_inner_loop,
+                        drag_estimate=fm.estimate_drag, drag_estimate_max_n_s_m=fm.vehicle_drag_max_n_s_m)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
@@ -462,6 +463,8 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "slack_events_liftoff_to_setdown": slack_lift,
         "load_touchdowns_before_setdown": floor_contacts,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" and not bare else None,
+        # the vehicle drag the law flew at the end (the in-flight estimate, or the configured value)
+        "drag_v_final_n_s_m": float(fc.drag_v_n_s_m) if hasattr(fc, "drag_v_n_s_m") else None,
         "has_load": not bare,
         "ignored_load_samples": getattr(fc, "ignored_load_samples", 0),
         "b_true_n": float(sim.thrust_disturbance_n()),
