@@ -22,7 +22,8 @@ from app.plumbing.gc_watch import freeze_startup_objects
 from app.plumbing.net import parse_host_port
 from mocap_bridge import keys, zenoh_config
 from mocap_bridge.bridge import Bridge
-from mocap_bridge.config import BridgeConfig, BridgeConfigError, parse_body_spec
+from mocap_bridge.config import BridgeConfig, parse_body_spec
+from mocap_bridge.errors import BridgeError
 
 
 #: QTM's little-endian RT port, the bridge's default.
@@ -97,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         return asyncio.run(_main(cfg, settings, args.quiet))
-    except (BridgeConfigError, zenoh_config.ZenohOpenError) as e:
+    except BridgeError as e:  # a BridgeConfigError or a ZenohOpenError
         print(f"slung bridge: error: {e}", file=sys.stderr)
         return 2
 

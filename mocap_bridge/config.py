@@ -8,14 +8,20 @@ from dataclasses import dataclass
 
 from app.core.validation import check_number
 from mocap_bridge import codec, keys
+from mocap_bridge.errors import BridgeConfigReason, BridgeError
 
 
-class BridgeConfigError(ValueError):
-    """The bridge's configuration does not match what QTM serves (fatal at start)."""
+class BridgeConfigError(BridgeError, ValueError):
+    """The bridge's configuration does not match what QTM serves (fatal at start); ``reason``:
+    a :class:`BridgeConfigReason`."""
+
+    reason: BridgeConfigReason
 
 
 class QtmVersionRefused(BridgeConfigError):
     """QTM refused the RT protocol version asked for (``--protocol-version``)."""
+
+    reason = BridgeConfigReason.PROTOCOL_VERSION_REFUSED
 
 
 @dataclass(frozen=True)

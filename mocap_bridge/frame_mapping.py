@@ -8,6 +8,7 @@ from dataclasses import dataclass
 
 from app.core.mocap_types import ROLE_LOAD, BodySample, MocapFrame
 from mocap_bridge.config import BridgeConfig, BridgeConfigError
+from mocap_bridge.errors import BridgeConfigReason
 from mocap_bridge.qtm_frames import qtm_pose_to_world, qtm_position_mm_to_world_m
 from mocap_bridge.qtm_parameters import QtmParameters
 
@@ -40,7 +41,7 @@ def resolve_bodies(cfg: BridgeConfig, params: QtmParameters) -> tuple[ResolvedBo
     if missing:
         raise BridgeConfigError(
             f"not in QTM's parameters: {', '.join(missing)}; QTM serves 6D bodies {list(params.bodies_6d)} "
-            f"and labelled 3D markers {list(params.labels_3d)}")
+            f"and labelled 3D markers {list(params.labels_3d)}", reason=BridgeConfigReason.BODY_NOT_IN_QTM)
     return tuple(out)
 
 

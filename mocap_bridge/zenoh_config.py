@@ -24,6 +24,8 @@ import re
 from dataclasses import dataclass
 from pathlib import Path
 
+from mocap_bridge.errors import BridgeError
+
 #: Where the bridge listens and subscribers connect when nothing else is configured.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 _MODES = ("peer", "client")
@@ -140,7 +142,7 @@ def settings_from_args(args: argparse.Namespace, *, default_role: str) -> ZenohS
                          multicast_scouting=args.multicast_scouting, config_file=args.zenoh_config)
 
 
-class ZenohOpenError(OSError):
+class ZenohOpenError(BridgeError, OSError):
     """The zenoh session could not be opened (an endpoint in use or unreachable, a bad
     configuration): the message names the settings and zenoh's reason."""
 

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from app.core.controller import ControllerFault, CtlOut, SlungLoadController, ref_floats
+from app.core.controller import ControllerFault, CtlOut, FaultReason, SlungLoadController, ref_floats
 from app.core.params import BacksteppingGains, EstimatorParams, SystemParams
 from app.core.reference import CircleReference
 
@@ -111,7 +111,7 @@ def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
         z, bh = y[:12], y[12]
         raw = ctrl.step_floats(z, rs, bh)
         if not all(math.isfinite(x) for x in raw[:n_check]):
-            raise ControllerFault(f"control law undefined at t = {t:.4f} s")
+            raise ControllerFault(f"control law undefined at t = {t:.4f} s", reason=FaultReason.NOT_FINITE)
         dz, Tb = paper_rhs(z, raw[i_u], (raw[i_r], raw[i_r + 1], raw[i_r + 2]), b, M, m, d, grav)
         return dz + (use_est * raw[i_bdot],), raw, Tb
 

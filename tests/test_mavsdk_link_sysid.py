@@ -17,7 +17,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from app.commands import sim as sim_cli
 from app.plumbing.net import free_local_port
-from app.runtime.mavsdk_link import LinkRefused, MavsdkLink
+from app.runtime.mavsdk_link import LinkRefusal, LinkRefused, MavsdkLink
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -102,8 +102,9 @@ async def test_an_autopilot_with_another_system_id_is_refused():
     rt = _bench(port)
     link = MavsdkLink(f"udpin://127.0.0.1:{port}", autopilot_sysid=7)
     try:
-        with pytest.raises(LinkRefused, match=r"system id 1, this app flies only system id 7"):
+        with pytest.raises(LinkRefused, match=r"system id 1, this app flies only system id 7") as refused:
             await link.connect(20.0)
+        assert refused.value.reason is LinkRefusal.WRONG_SYSTEM_ID
     finally:
         await link.close()
         rt.stop()

@@ -33,6 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from app.core.errors import SlungError
 from app.plumbing.jsonsafe import write_json
 
 EXIT_COMPLETED = 0
@@ -45,7 +46,7 @@ RATE_RANGE_HZ = (100.0, 500.0)
 RECORDER_CLOSE_S = 30.0
 
 
-class BadInput(ValueError):
+class BadInput(SlungError, ValueError):
     """A bad argument or file: one line naming it, exit code 2."""
 
 

@@ -35,13 +35,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import Enum, IntEnum
 
 import numpy as np
 from numba.extending import register_jitable
 
 from app.core.attitude import attitude_kernel
 from app.core.backstepping import backstepping_kernel
+from app.core.errors import SlungError
 from app.core.estimator import estimator_rate, phi_dot_grad_v
 from app.core.input_map import input_map_kernel
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -136,8 +137,19 @@ _I_RATE_SP, _I_THRUST_NORM, _I_THRUST_SENT = int(FltOut.RATE_SP), int(FltOut.THR
 _I_ATTITUDE_ERROR, _I_TILT = int(FltOut.ATTITUDE_ERROR), int(FltOut.TILT)
 
 
-class ControllerFault(ValueError):
-    """The control law is undefined at this state; the message says why. Fail safe."""
+class FaultReason(Enum):
+    """Why :class:`ControllerFault` was raised (its ``reason``)."""
+
+    DIVISION_BY_ZERO = "division by zero"  # the pure-Python kernel divided by zero
+    NOT_FINITE = "not finite"  # the law's output is not finite or not defined (the message says which)
+    BAD_INPUT = "bad input"  # an argument out of its domain (a negative time step)
+
+
+class ControllerFault(SlungError, ValueError):
+    """The control law is undefined at this state; the message says why (``reason``: a
+    :class:`FaultReason`). Fail safe."""
+
+    reason: FaultReason
 
 
 @register_jitable
@@ -483,10 +495,11 @@ class SlungLoadController:
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:  # pure-Python path; the JIT path yields inf/nan instead
-            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+            raise ControllerFault(f"control law undefined: division by zero ({exc})",
+                                  reason=FaultReason.DIVISION_BY_ZERO) from None
         why = _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
-            raise ControllerFault(f"control law undefined: {why}")
+            raise ControllerFault(f"control law undefined: {why}", reason=FaultReason.NOT_FINITE)
         return ControlOutput(raw)
 
 
@@ -606,7 +619,8 @@ class FlightController:
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:
-            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+            raise ControllerFault(f"control law undefined: division by zero ({exc})",
+                                  reason=FaultReason.DIVISION_BY_ZERO) from None
         return self._advance(raw, args)
 
     def step_floats_addons(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
@@ -627,13 +641,14 @@ class FlightController:
                                               bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n,
                                               float(load_drag_k_1_s))
         except ZeroDivisionError as exc:
-            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+            raise ControllerFault(f"control law undefined: division by zero ({exc})",
+                                  reason=FaultReason.DIVISION_BY_ZERO) from None
         return self._advance(raw, args, addons[18] == 1.0), addons
 
     def _flight_args(self, dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s) -> tuple:
         dt = float(dt_s)
         if not (dt >= 0.0 and math.isfinite(dt)):
-            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
+            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}", reason=FaultReason.BAD_INPUT)
         return pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
                                 q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
                                 self._rdot, self._consts2)
@@ -644,7 +659,7 @@ class FlightController:
         why = None if finite else _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
-            raise ControllerFault(f"control law undefined: {why}")
+            raise ControllerFault(f"control law undefined: {why}", reason=FaultReason.NOT_FINITE)
         self.b_hat_n = raw[_I_B_HAT]
         self._r_prev = raw[_I_R:_I_R + 3]
         self._rdot = raw[_I_RDOT:_I_RDOT + 3]

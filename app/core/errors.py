@@ -1,8 +1,18 @@
-"""Typed errors of the flight code, for the callers that must react to them.
+"""The project's own errors: one base, :class:`SlungError`, with typed reasons.
 
-:class:`ConfigurationError` (a ``ValueError``, so a caller catching bad input as
-``ValueError`` keeps working): a flight configuration that cannot be flown
-(:class:`app.core.flight_config.FlightConfig` rejects it when it is made).
+Every error the project raises on purpose derives from :class:`SlungError`, and also from the
+builtin it always was (``ValueError``, ``RuntimeError``), so a caller catching bad input as
+``ValueError`` keeps working and one catching the project's errors can say ``except SlungError``.
+Each carries ``reason``: an :class:`enum.Enum` member where callers tell causes apart (a link
+refused because the address is in use is not one refused for a wrong system id), else None. The
+message stays the text the command line prints; the reason is for code, never parsed from text.
+
+* :class:`ConfigurationError` (a ``ValueError``): a flight configuration that cannot be flown
+  (:class:`app.core.flight_config.FlightConfig` rejects it when it is made), or a replay's
+  configuration that cannot be read (``app.flightlog.replay.ConfigError`` is this class).
+
+The mocap bridge cannot import ``app`` (it runs on the QTM PC without the flight code), so its
+errors derive from their own base, ``mocap_bridge.config.BridgeError``.
 
 A refused mission is not an exception: preflight returns its reasons
 (:func:`app.core.flight.preflight_report`), the flight computer ends in ``Phase.REFUSED`` with
@@ -12,6 +22,20 @@ shown like every other end of a flight.
 
 from __future__ import annotations
 
+from enum import Enum
 
-class ConfigurationError(ValueError):
+
+class SlungError(Exception):
+    """The base of the project's errors. ``reason``: an Enum member naming the cause where a
+    caller tells causes apart (a subclass's ``Reason``), else None; ``str()`` is the message."""
+
+    reason: Enum | None = None
+
+    def __init__(self, *args: object, reason: Enum | None = None) -> None:
+        super().__init__(*args)
+        if reason is not None:
+            self.reason = reason
+
+
+class ConfigurationError(SlungError, ValueError):
     """A flight configuration value that cannot be flown; the message names the field."""

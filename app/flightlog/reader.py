@@ -40,6 +40,7 @@ from mcap.exceptions import EndOfFile, McapError
 from mcap.records import Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 
+from app.core.errors import SlungError
 from app.core.flight import VehicleStatus
 from app.core.mocap_types import BodySample, MocapFrame
 from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES, log_offset_ns
@@ -49,7 +50,7 @@ _MAGIC = b"\x89MCAP0\r\n"
 _OP_FOOTER = 0x02
 
 
-class LogReadError(ValueError):
+class LogReadError(SlungError, ValueError):
     """The file is not a readable flight log (names the file and why)."""
 
 

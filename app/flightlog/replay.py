@@ -42,6 +42,7 @@ from dataclasses import dataclass, field, fields, is_dataclass
 
 import numpy as np
 
+from app.core.errors import ConfigurationError
 from app.core.flight_config import FlightConfig
 from app.core.flight import Command, VehicleStatus, make_flight_computer
 from app.core.mission import MissionSpec, mission_from_dict
@@ -56,8 +57,9 @@ from app.runtime.loop import FlightLoop
 REPLAY_TOLERANCE = 1e-9
 
 
-class ConfigError(ValueError):
-    """The log's metadata does not give a configuration, or an override is bad (names it)."""
+#: The log's metadata does not give a configuration, or an override is bad (the message names
+#: it): the project's one configuration error, under the name replay's callers catch.
+ConfigError = ConfigurationError
 
 
 def _from_data(cls, data, path: str):

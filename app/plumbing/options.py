@@ -7,10 +7,11 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from app.core.errors import SlungError
 from app.core.validation import check_number
 
 
-class UsageError(ValueError):
+class UsageError(SlungError, ValueError):
     """A bad command-line argument. ``slung`` prints it as one line and exits with code 2."""
 
 

@@ -37,6 +37,8 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from app.core.errors import SlungError
+
 #: the lock folder when ``SLUNG_LOCK_DIR`` is not set (shared by every user of the computer)
 DEFAULT_LOCK_DIR = "/tmp/slung-locks"
 LOCK_DIR_ENV = "SLUNG_LOCK_DIR"
@@ -107,7 +109,7 @@ class Holder:
         return f"{who}" + (f" ({extra})" if extra else "")
 
 
-class VehicleBusy(RuntimeError):
+class VehicleBusy(SlungError, RuntimeError):
     """Another process holds the vehicle's lock: ``holders`` says who, ``str()`` what to do."""
 
     def __init__(self, url: str, sysid: int | None, holders: list[Holder], path: Path):

@@ -54,10 +54,12 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Callable
 
 import numpy as np
 
+from app.core.errors import SlungError
 from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
 from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
@@ -99,8 +101,19 @@ def udp_port_in_use(url: str) -> str | None:
     return None
 
 
-class LinkRefused(RuntimeError):
-    """The autopilot refused what the flight needs (a parameter, arming, OFFBOARD); says why."""
+class LinkRefusal(Enum):
+    """Why :class:`LinkRefused` was raised (its ``reason``)."""
+
+    ADDRESS_IN_USE = "address in use"  # another program holds the MAVLink address
+    NOT_OPENED = "not opened"  # MAVSDK could not open the connection
+    NO_AUTOPILOT = "no autopilot"  # nothing answered within the timeout
+    WRONG_SYSTEM_ID = "wrong system id"  # an autopilot answered, not the one this app flies
+
+
+class LinkRefused(SlungError, RuntimeError):
+    """The link to the autopilot could not be made; says why (``reason``: a :class:`LinkRefusal`)."""
+
+    reason: LinkRefusal
 
 
 @dataclass
@@ -222,20 +235,21 @@ class MavsdkLink:
         self._action_lock = asyncio.Lock()
         busy = udp_port_in_use(self.url)
         if busy:
-            raise LinkRefused(busy)
+            raise LinkRefused(busy, reason=LinkRefusal.ADDRESS_IN_USE)
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
         self._ms = Mavsdk(cfg)
         try:
             self.connection_handle = await self._ms.add_any_connection(self.url)
         except Exception as e:  # noqa: BLE001 - MavsdkConnectionError, with its reason
-            raise LinkRefused(f"MAVLink connection {self.url!r} could not open: {e}") from None
+            raise LinkRefused(f"MAVLink connection {self.url!r} could not open: {e}",
+                              reason=LinkRefusal.NOT_OPENED) from None
         system = await self._ms.first_autopilot(timeout_s=timeout_s)
         if system is None:
-            raise LinkRefused(f"no autopilot seen on {self.url} within {timeout_s:g} s")
+            raise LinkRefused(f"no autopilot seen on {self.url} within {timeout_s:g} s", reason=LinkRefusal.NO_AUTOPILOT)
         sysid = await system.get_system_id()
         if self.expect_sysid is not None and sysid != self.expect_sysid:
             raise LinkRefused(f"the autopilot on {self.url} has MAVLink system id {sysid}, this app flies only "
-                              f"system id {self.expect_sysid}")
+                              f"system id {self.expect_sysid}", reason=LinkRefusal.WRONG_SYSTEM_ID)
         self.system = system
         self.autopilot_sysid = int(sysid)
         try:

@@ -20,6 +20,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from app.core.errors import SlungError
 from app.plumbing.net import free_local_port
 
 REPO = Path(__file__).resolve().parents[2]
@@ -28,7 +29,7 @@ DEFAULT_MISSION = "bench"
 VEHICLE_BODY, LOAD_BODY = "vehicle", "load"
 
 
-class BenchError(RuntimeError):
+class BenchError(SlungError, RuntimeError):
     """The bench could not be brought up (a process did not start, or said why it stopped)."""
 
 

@@ -29,6 +29,7 @@ import numpy as np
 from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
 from app.core.bare_flight import bare_system
+from app.core.errors import SlungError
 from app.core.flight import preflight_report
 from app.core.mission import rest_to_rest
 from app.core.reference_grid import peaks
@@ -250,7 +251,7 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
                         None if fit is None else fit.as_dict())
 
 
-class MissionFieldErrors(ValueError):
+class MissionFieldErrors(SlungError, ValueError):
     """Bad fields of a mission file: ``errors`` holds one line per bad field."""
 
     def __init__(self, errors: list[str]):

@@ -15,6 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from app.core.errors import SlungError
 from sim.bench.qtm.wire import (
     COMPONENT_TYPES, EVENT_CAPTURE_STARTED, EVENT_CAPTURE_STOPPED, EVENT_CONNECTED, EVENT_CONNECTION_CLOSED,
 )
@@ -34,7 +35,7 @@ PARAMETER_GROUPS = frozenset({"all", "general", "3d", "6d", "analog", "force", "
                               "skeleton", "skeleton:global", "calibration"})
 
 
-class CommandRefused(ValueError):
+class CommandRefused(SlungError, ValueError):
     """A command the server does not accept; the text is the Error packet's text."""
 
 

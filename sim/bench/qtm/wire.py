@@ -20,6 +20,7 @@ from typing import Iterator
 
 import numpy as np
 
+from app.core.errors import SlungError
 from mocap_bridge.qtm_frames import world_m_to_qtm_position_mm, world_pose_to_qtm
 
 #: Largest packet accepted from a client [bytes].
@@ -48,7 +49,7 @@ _BODY6E = struct.Struct("<3f3f")
 _BODY6ER = struct.Struct("<3f3ff")
 
 
-class MalformedPacket(ValueError):
+class MalformedPacket(SlungError, ValueError):
     """A packet header that no QTM peer sends (size below the header or above :data:`MAX_PACKET`)."""
 
 
