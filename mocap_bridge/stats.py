@@ -107,7 +107,9 @@ def format_status(st: dict) -> str:
 
 
 def json_safe(obj):
-    """``obj`` with non-finite floats as None (JSON has no NaN)."""
+    """``obj`` with non-finite floats as None (JSON has no NaN): the status message's floats and
+    dicts only. Not ``app.plumbing.jsonsafe.json_safe`` (which also converts numpy values) because
+    the bridge does not import ``app``."""
     if isinstance(obj, float):
         return obj if math.isfinite(obj) else None
     if isinstance(obj, dict):

@@ -50,6 +50,7 @@ import numpy as np
 
 from app.plumbing.jsonsafe import write_json
 from app.plumbing.rtsched import rt_throttle, thread_policy
+from app.plumbing.stats import percentile
 
 TARGETS = {"mocap_to_setpoint_p99_ms": 3.0, "period_jitter_p99_ms": 1.0, "overruns": 0, "deadline_miss_pct": 0.1}
 
@@ -188,14 +189,11 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
             part_out.append((rx[k] - s) * 1e-6)
     lat_a, tot_a = np.asarray(lat), np.asarray(tot)
 
-    def pct(a, q):
-        return float(np.percentile(a, q)) if a.size else math.nan
-
-    return {"mocap_to_setpoint_p50_ms": pct(lat_a, 50), "mocap_to_setpoint_p99_ms": pct(lat_a, 99),
+    return {"mocap_to_setpoint_p50_ms": percentile(lat_a, 50), "mocap_to_setpoint_p99_ms": percentile(lat_a, 99),
             "mocap_to_setpoint_max_ms": float(lat_a.max()) if lat_a.size else math.nan,
-            "mocap_to_setpoint_total_p50_ms": pct(tot_a, 50), "mocap_to_setpoint_total_p99_ms": pct(tot_a, 99),
+            "mocap_to_setpoint_total_p50_ms": percentile(tot_a, 50), "mocap_to_setpoint_total_p99_ms": percentile(tot_a, 99),
             "frames_matched": int(lat_a.size), "frames_unmatched": unmatched,
-            **{f"{name}_{q}_ms": pct(np.asarray(v), int(q[1:])) for name, v in
+            **{f"{name}_{q}_ms": percentile(np.asarray(v), int(q[1:])) for name, v in
                (("mocap_in", part_in), ("in_app", part_app), ("mavlink_out", part_out)) for q in ("p50", "p99")}}
 
 
@@ -282,7 +280,7 @@ def run(args: argparse.Namespace) -> int:
     fig["period_jitter_p99_ms"] = (float(fly_summary.get("period_jitter_p99_ms", math.nan)) if on_frame
                                    else jitter_p99_ms(sp.field("sent_ns"), rate_hz))
     gaps = np.diff(np.asarray(sp.field("sent_ns"), dtype=np.int64)) * 1e-6
-    fig["setpoint_gap_p99_ms"] = float(np.percentile(gaps, 99)) if gaps.size else math.nan
+    fig["setpoint_gap_p99_ms"] = percentile(gaps, 99)
     fig["setpoint_gap_max_ms"] = float(gaps.max()) if gaps.size else math.nan
     fig["ticks"], fig["frame_ticks"] = fly_summary.get("ticks"), fly_summary.get("frame_ticks")
     loop = log["/telemetry/loop"] if "/telemetry/loop" in log.channels else None

@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 from app.flightlog.reader import tail_loss_record
+from app.plumbing.jsonsafe import number_or
 from app.plumbing.net import free_local_port
 from sim.bench.rig import DEFAULT_MISSION, REPO, SIH_DEFAULT_MISSION, Bench, BenchError, Px4SihBench
 
@@ -117,10 +118,6 @@ def _read_stats(path: Path) -> tuple[dict | None, str | None]:
     return st, None
 
 
-def _num(x, default=float("nan")) -> float:
-    return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else default
-
-
 def _free_bytes(folder: Path) -> int | None:
     try:
         return shutil.disk_usage(folder).free
@@ -138,11 +135,11 @@ def _summary_lines(bench: Bench, storage: list[str] | None = None) -> list[str]:
     if st is not None:
         ph = st.get("physics") if isinstance(st.get("physics"), dict) else {}
         sp = st.get("setpoints") if isinstance(st.get("setpoints"), dict) else {}
-        line = (f"bench: simulator {_num(st.get('sim_time_s')):.1f} s, deadline misses "
-                f"{ph.get('deadline_misses', '?')} ({_num(ph.get('deadline_miss_pct')):.3f} %)")
-        if _num(sp.get("count"), 0) >= 3:
-            line += (f"; setpoints received {sp['count']} at {_num(sp.get('setpoint_rate_hz')):.1f} Hz, jitter p99 "
-                     f"{_num(sp.get('jitter_p99_ms')):.2f} ms")
+        line = (f"bench: simulator {number_or(st.get('sim_time_s')):.1f} s, deadline misses "
+                f"{ph.get('deadline_misses', '?')} ({number_or(ph.get('deadline_miss_pct')):.3f} %)")
+        if number_or(sp.get("count"), 0) >= 3:
+            line += (f"; setpoints received {sp['count']} at {number_or(sp.get('setpoint_rate_hz')):.1f} Hz, jitter p99 "
+                     f"{number_or(sp.get('jitter_p99_ms')):.2f} ms")
         out.append(line)
     else:
         out.append(f"bench: the simulator's figures are not available: {why}")

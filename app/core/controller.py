@@ -48,7 +48,7 @@ from app.core.input_map import input_map_kernel
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
                              ThrustModelParams, VehicleLimits)
 from app.core.reference import RefSample
-from app.core.validation import all_finite
+from app.core.validation import all_finite, floats3
 
 class CtlIn(IntEnum):
     """Start of each argument group of :func:`control_kernel` (the first :data:`N_CONTROL_IN`
@@ -424,16 +424,8 @@ def ref_floats(ref: RefSample) -> tuple:
     position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], snap [m/s^4], world z up."""
     if type(ref) is RefSample:
         return ref.floats()
-    f = _floats3
+    f = floats3
     return (*f(ref.pos_m), *f(ref.vel_m_s), *f(ref.acc_m_s2), *f(ref.jerk_m_s3), *f(ref.snap_m_s4))
-
-
-def _floats3(v) -> tuple | list:
-    """The first three components of a vector as Python floats (``tolist`` for a float array:
-    cheaper than indexing it)."""
-    if type(v) is np.ndarray and v.dtype.char == "d" and v.shape == (3,):
-        return v.tolist()
-    return float(v[0]), float(v[1]), float(v[2])
 
 
 def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tuple:
@@ -446,7 +438,7 @@ def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tu
 def _state_floats(*vecs) -> tuple:
     out = []
     for v in vecs:
-        out.extend(_floats3(v))
+        out.extend(floats3(v))
     return tuple(out)
 
 

@@ -68,7 +68,7 @@ from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.flight_addons import drag_compensated, floats3, force_integral_step, integral_shifted
+from app.core.flight_addons import drag_compensated, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
                                       smoothstep)
 from app.core.flight_model_input import model_input
@@ -89,7 +89,7 @@ from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.tracking_bound import TrackingBound
 from app.core.health import HealthMonitor
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
-from app.core.validation import all_finite
+from app.core.validation import all_finite, floats3
 
 E3 = np.array([0.0, 0.0, 1.0])
 #: the phases in which the thrust model's k is tracked (the load hangs; not the hand-over's blend)

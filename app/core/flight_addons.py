@@ -22,7 +22,7 @@ import math
 import numpy as np
 
 from app.core.reference import RefSample
-from app.core.validation import all_finite
+from app.core.validation import all_finite, floats3
 
 
 def drag_compensated(ref: RefSample, k_load_1_s: float) -> RefSample:
@@ -55,17 +55,6 @@ def drag_compensated_floats(ref: RefSample, k_load_1_s: float) -> tuple:
     p0, p1, p2, v0, v1, v2, a0, a1, a2, j0, j1, j2, s0, s1, s2 = f
     return (p0, p1, p2, v0, v1, v2, a0 + k * v0, a1 + k * v1, a2 + k * v2, j0 + k * a0, j1 + k * a1, j2 + k * a2,
             s0 + k * j0, s1 + k * j1, s2 + k * j2)
-
-
-def floats3(v) -> tuple:
-    """A 3-vector's components as Python floats (numpy's overhead dominates on 3 elements)."""
-    if type(v) is np.ndarray:
-        if v.dtype.char == "d" and v.shape == (3,):  # its components are floats already
-            return tuple(v.tolist())
-        v = v.tolist()
-    if len(v) != 3:
-        raise ValueError(f"expected a 3-vector, got {len(v)} components")
-    return float(v[0]), float(v[1]), float(v[2])
 
 
 def drag_feedforward_n(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg: float, k_load_1_s: float,

@@ -35,7 +35,7 @@ import numpy as np
 
 from app.core.params import G_M_S2
 from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
-from app.core.validation import check_number, check_toml_number, table_vector
+from app.core.validation import check_number, check_toml_number, table_number, table_vector
 
 
 def _sample(d0, d1, d2, d3, d4) -> RefSample:
@@ -271,14 +271,6 @@ class MissionSpec:
 # Parsing
 
 
-def _num(d: dict, key: str, path: str, default=None, *, positive=False, nonneg=False) -> float:
-    if key not in d:
-        if default is None:
-            raise ValueError(f"{path}.{key} is required")
-        return float(default)
-    return check_toml_number(f"{path}.{key}", d[key], lo=0.0 if (positive or nonneg) else None, lo_open=positive)
-
-
 def check_table_keys(d: dict, allowed: set[str], path: str) -> None:
     """Refuse a non-table or unknown keys, naming the table path and the allowed keys."""
     if not isinstance(d, dict):
@@ -311,16 +303,16 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
     check_table_keys(d, _REF_KEYS[kind], path)
     if kind == "hold":
-        return HoldReference(table_vector(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
+        return HoldReference(table_vector(d, "position_m", path)), table_number(d, "duration_s", path, lo=0.0)
     if kind == "circle":
-        rev = _num(d, "rev_per_s", path, positive=True)
-        ref = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, positive=True),
-                              1.0 / rev, _num(d, "phase_rad", path, 0.0))
-        return ref, _num(d, "duration_s", path, positive=True)
+        rev = table_number(d, "rev_per_s", path, lo=0.0)
+        ref = CircleReference(table_vector(d, "center_m", path), table_number(d, "radius_m", path, lo=0.0),
+                              1.0 / rev, table_number(d, "phase_rad", path, 0.0))
+        return ref, table_number(d, "duration_s", path, lo=0.0)
     if kind == "figure8":
-        ref = Figure8Ref(table_vector(d, "center_m", path), _num(d, "half_width_m", path, positive=True),
-                         _num(d, "half_height_m", path, positive=True), _num(d, "period_s", path, positive=True))
-        return ref, _num(d, "duration_s", path, positive=True)
+        ref = Figure8Ref(table_vector(d, "center_m", path), table_number(d, "half_width_m", path, lo=0.0),
+                         table_number(d, "half_height_m", path, lo=0.0), table_number(d, "period_s", path, lo=0.0))
+        return ref, table_number(d, "duration_s", path, lo=0.0)
     pts = d.get("points_m")
     if not isinstance(pts, list) or len(pts) < 2:
         raise ValueError(f"{path}.points_m must be a list of at least 2 [x, y, z] points")
@@ -334,14 +326,14 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         legs = [check_toml_number(f"{path}.leg_speeds_m_s[{i}]", x, lo=0.0) for i, x in enumerate(v)]
     ref = WaypointReference(
         np.asarray(pts, float),
-        _num(d, "max_speed_m_s", path, 0.5, positive=True),
-        _num(d, "max_acc_m_s2", path, 0.5, positive=True),
-        _num(d, "stop_s", path, 2.0, nonneg=True),
+        table_number(d, "max_speed_m_s", path, 0.5, lo=0.0),
+        table_number(d, "max_acc_m_s2", path, 0.5, lo=0.0),
+        table_number(d, "stop_s", path, 2.0, lo=0.0, lo_open=False),
         leg_speeds_m_s=legs,
     )
     dur = ref.duration_s
     if "duration_s" in d:
-        dur = _num(d, "duration_s", path, positive=True)
+        dur = table_number(d, "duration_s", path, lo=0.0)
         if dur < ref.duration_s:
             raise ValueError(f"{path}.duration_s = {dur} is shorter than the waypoint plan ({ref.duration_s:.2f} s)")
     return ref, dur
@@ -361,7 +353,7 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
             raise ValueError(f"{lp} must be a table, got {type(leg).__name__}")
         body = {k: v for k, v in leg.items() if k != "blend_s"}
         ref, dur = reference_from_dict(body, lp)
-        blend = _num(leg, "blend_s", lp, 0.0, nonneg=True)
+        blend = table_number(leg, "blend_s", lp, 0.0, lo=0.0, lo_open=False)
         if i == 0 and blend != 0.0:
             raise ValueError(f"{lp}.blend_s must be 0 for the first leg (tracking starts from the hand-over), got {blend:g}")
         if blend > dur:
@@ -406,14 +398,14 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
     pr_d = d.get("profile", {})
     fields = FlightProfile.__dataclass_fields__
     check_table_keys(pr_d, set(fields), f"{path}.profile")
-    prof = FlightProfile(**{k: _num(pr_d, k, f"{path}.profile", fields[k].default, positive=(k not in ("aside_m",)), nonneg=True) for k in fields})
+    prof = FlightProfile(**{k: table_number(pr_d, k, f"{path}.profile", fields[k].default, lo=0.0, lo_open=(k not in ("aside_m",))) for k in fields})
     land_after = d.get("land_after", start == "floor")
     if not isinstance(land_after, bool):
         raise ValueError(f"{path}.land_after must be true or false, got {land_after!r}")
-    tilt = _num(d, "max_tilt_deg", path, 35.0, positive=True)
+    tilt = table_number(d, "max_tilt_deg", path, 35.0, lo=0.0)
     if tilt >= 80.0:
         raise ValueError(f"{path}.max_tilt_deg must be < 80, got {tilt}")
-    floor = _num(d, "floor_z_m", path, 0.0)
+    floor = table_number(d, "floor_z_m", path, 0.0)
     setdown = table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
     spec = MissionSpec(
         name=name,

@@ -125,7 +125,7 @@ from numba.extending import register_jitable
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.params import G_M_S2
 from app.core.thrust_model import norm_to_force
-from app.core.validation import all_finite, check_number
+from app.core.validation import all_finite, check_number, floats3
 from app.core.lazy_fields import vector_field
 
 
@@ -1066,14 +1066,14 @@ def model_accelerations_floats(thrust_world_n, vehicle_mass_kg: float, load_mass
     # scalar arithmetic (3-vectors: numpy's per-call overhead would dominate)
     M, m, d = vehicle_mass_kg, load_mass_kg, cable_length_m
     cV, cl = vehicle_drag_n_s_m, load_drag_n_s_m
-    t0, t1, t2 = _floats3(thrust_world_n)
-    V0, V1, V2 = _floats3(vehicle_vel_m_s)
-    v0, v1, v2 = _floats3(load_vel_m_s)
+    t0, t1, t2 = floats3(thrust_world_n)
+    V0, V1, V2 = floats3(vehicle_vel_m_s)
+    v0, v1, v2 = floats3(load_vel_m_s)
     FV0, FV1, FV2 = t0 - cV * V0, t1 - cV * V1, t2 - cV * V2
     Fl0, Fl1, Fl2 = -cl * v0, -cl * v1, -cl * v2
     if taut:
-        n0, n1, n2 = _floats3(cable_dir)
-        w0, w1, w2 = _floats3(cable_rate_rad_s)
+        n0, n1, n2 = floats3(cable_dir)
+        w0, w1, w2 = floats3(cable_rate_rad_s)
         nFV = n0 * FV0 + n1 * FV1 + n2 * FV2
         nFl = n0 * Fl0 + n1 * Fl1 + n2 * Fl2
         ww = w0 * w0 + w1 * w1 + w2 * w2
@@ -1117,13 +1117,3 @@ def model_input_kernel(u, thrust_max_n, curve_factor, b_hat, qw, qx, qy, qz, fi0
     isf = math.isfinite
     ok = 1.0 if (isf(a[0]) and isf(a[1]) and isf(a[2]) and isf(a[3]) and isf(a[4]) and isf(a[5])) else 0.0
     return ok, a[0], a[1], a[2], a[3], a[4], a[5]
-
-
-def _floats3(v) -> tuple:
-    """The three components of a 3-vector as Python floats (``tolist`` for an array: numpy
-    scalars would make the arithmetic after it several times slower)."""
-    if type(v) is tuple and len(v) == 3 and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float:
-        return v
-    if isinstance(v, np.ndarray):
-        return tuple(v.tolist())
-    return float(v[0]), float(v[1]), float(v[2])

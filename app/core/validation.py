@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 
 def check_number(name: str, value, *, lo: float | None = None, hi: float | None = None,
                  lo_open: bool = True, hi_open: bool = False) -> None:
@@ -66,6 +68,40 @@ def table_vector(d: dict, key: str, path: str, n: int = 3, default=None) -> tupl
             raise ValueError(f"{path}.{key} is required")
         return tuple(float(x) for x in default)
     return check_toml_vector(f"{path}.{key}", d[key], n)
+
+
+#: :func:`table_number`'s default when a key has none: the key is required
+REQUIRED = object()
+
+
+def table_number(d: dict, key: str, path: str, default=REQUIRED, lo: float | None = None, lo_open: bool = True,
+                 hi: float | None = None):
+    """``d[key]`` of a parsed table as :func:`check_toml_number` (named ``path.key``, within
+    ``lo``/``hi``); when the key is absent, ``default`` as given (None: an optional value), or
+    ValueError "``path.key`` is required" when there is no default."""
+    if key not in d:
+        if default is REQUIRED:
+            raise ValueError(f"{path}.{key} is required")
+        return default
+    return check_toml_number(f"{path}.{key}", d[key], lo=lo, lo_open=lo_open, hi=hi)
+
+
+def floats3(v, name: str | None = None) -> tuple:
+    """The three components of a 3-vector (array, tuple or list) as Python floats, cheaply: a
+    tuple of floats as it is, a float array through ``tolist`` (numpy scalars would make the
+    arithmetic after it several times slower). A vector of another length is refused with a
+    ValueError (naming ``name`` when given)."""
+    cls = type(v)
+    if cls is tuple and len(v) == 3 and type(v[0]) is float and type(v[1]) is float and type(v[2]) is float:
+        return v
+    if cls is np.ndarray:
+        if v.dtype.char == "d" and v.shape == (3,):  # its components are floats already
+            return tuple(v.tolist())
+        v = v.tolist()
+    if len(v) != 3:
+        raise ValueError(f"{name} must have 3 components, got {len(v)}" if name is not None
+                         else f"expected a 3-vector, got {len(v)} components")
+    return float(v[0]), float(v[1]), float(v[2])
 
 
 def all_finite(values) -> bool:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.params import G_M_S2
-from app.core.validation import check_number
+from app.core.validation import check_number, floats3
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -119,15 +119,6 @@ class VehicleCommand:
                 f"vel_sp_m_s={self.vel_sp_m_s!r}, saturated={self.saturated!r})")
 
 
-def _floats3(v, name: str) -> tuple:
-    """(x, y, z) as Python floats from a 3-vector (array, tuple or list)."""
-    if type(v) is np.ndarray:
-        v = v.tolist()
-    if len(v) != 3:
-        raise ValueError(f"{name} must have 3 components, got {len(v)}")
-    return float(v[0]), float(v[1]), float(v[2])
-
-
 class VehiclePositionController:
     """Cascaded P-PID position controller (module docstring). Stateful: the velocity integral
     and the previous velocity for the derivative term.
@@ -192,11 +183,11 @@ class VehiclePositionController:
         hanging (instead of ``M (a_sp + g e3) + f m g e3``)."""
         kp_xy, kp_z, kv_xy, kv_z, ki_xy, ki_z, kd_xy, kd_z, vmax_xy, vmax_z, v_up, lim_xy, lim_z = \
             self._gain_consts()
-        px, py, pz = _floats3(pos_m, "pos_m")
-        vx, vy, vz = _floats3(vel_m_s, "vel_m_s")
-        rx, ry, rz = _floats3(ref_pos_m, "ref_pos_m")
-        rvx, rvy, rvz = (0.0, 0.0, 0.0) if ref_vel_m_s is None else _floats3(ref_vel_m_s, "ref_vel_m_s")
-        rax, ray, raz = (0.0, 0.0, 0.0) if ref_acc_m_s2 is None else _floats3(ref_acc_m_s2, "ref_acc_m_s2")
+        px, py, pz = floats3(pos_m, "pos_m")
+        vx, vy, vz = floats3(vel_m_s, "vel_m_s")
+        rx, ry, rz = floats3(ref_pos_m, "ref_pos_m")
+        rvx, rvy, rvz = (0.0, 0.0, 0.0) if ref_vel_m_s is None else floats3(ref_vel_m_s, "ref_vel_m_s")
+        rax, ray, raz = (0.0, 0.0, 0.0) if ref_acc_m_s2 is None else floats3(ref_acc_m_s2, "ref_acc_m_s2")
         dt = float(dt_s)
         # velocity setpoint, clamped
         sx, sy, sz = rvx + kp_xy * (rx - px), rvy + kp_xy * (ry - py), rvz + kp_z * (rz - pz)
@@ -207,7 +198,7 @@ class VehiclePositionController:
         sz = min(max(sz, -vmax_z), v_up)
         ex, ey, ez = sx - vx, sy - vy, sz - vz
         if acc_m_s2 is not None:
-            dx, dy, dz = _floats3(acc_m_s2, "acc_m_s2")
+            dx, dy, dz = floats3(acc_m_s2, "acc_m_s2")
         elif self._prev_vel is None or dt <= 0:
             dx = dy = dz = 0.0
         else:
@@ -220,7 +211,7 @@ class VehiclePositionController:
         az = raz + kv_z * ez + ki_z * iz - kd_z * dz
         if swing_rel_vel_m_s is not None and swing_damping_1_s > 0.0:
             k = float(swing_damping_1_s)
-            wx, wy, _ = _floats3(swing_rel_vel_m_s, "swing_rel_vel_m_s")
+            wx, wy, _ = floats3(swing_rel_vel_m_s, "swing_rel_vel_m_s")
             ax, ay = ax + k * wx, ay + k * wy
         f = min(max(float(taut_fraction), 0.0), 1.0)
         M = self.M

@@ -44,6 +44,7 @@ from app.core.errors import SlungError
 from app.core.flight import VehicleStatus
 from app.core.mocap_types import BodySample, MocapFrame
 from app.flightlog.schemas import LOSS_RECORD, LOSS_REGION_BYTES, log_offset_ns
+from app.plumbing.jsonsafe import number_or
 from app.runtime.loop import ReceivedFrame
 
 _MAGIC = b"\x89MCAP0\r\n"
@@ -105,17 +106,13 @@ class ChannelData:
         return arr
 
 
-def _num(x) -> float:
-    return math.nan if x is None else float(x)
-
-
 def _tuple(v, n: int) -> tuple:
-    return (math.nan,) * n if v is None else tuple(_num(x) for x in v)
+    return (math.nan,) * n if v is None else tuple(number_or(x) for x in v)
 
 
 def frame_from_record(r: dict) -> ReceivedFrame:
     """A ``/mocap/frames`` record as the :class:`ReceivedFrame` the loop consumed (null -> NaN)."""
-    bodies = tuple(BodySample(b["role"], _tuple(b["pos_world_m"], 3), _tuple(b["quat_wxyz"], 4), _num(b["residual_mm"]),
+    bodies = tuple(BodySample(b["role"], _tuple(b["pos_world_m"], 3), _tuple(b["quat_wxyz"], 4), number_or(b["residual_mm"]),
                               bool(b["tracked"])) for b in r["bodies"])
     return ReceivedFrame(MocapFrame(int(r["frame_number"]), int(r["capture_time_us"]), int(r["bridge_rx_time_ns"]),
                                     bodies), int(r["recv_ns"]))

@@ -68,6 +68,7 @@ import numpy as np
 from app.core.params import G_M_S2
 from app.flightlog.reader import FlightLog
 from app.plumbing.jsonsafe import json_safe
+from app.plumbing.stats import percentile
 
 SLUNG = ("handover", "track", "hover", "setdown")
 _PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d4ff", "settle": "#d9f2d9",
@@ -164,11 +165,6 @@ def _tracking_per_phase(phases: list[dict], t_s: np.ndarray, err_m: np.ndarray) 
             rows.append({"phase": p["phase"], "t_s": p["t_s"], "samples": int(m.sum()),
                          "rms_m": float(np.sqrt(np.mean(e * e))), "max_m": float(e.max()), "final_m": float(e[-1])})
     return rows
-
-
-def _pct(x: np.ndarray, q: float) -> float:
-    x = x[np.isfinite(x)]
-    return float(np.percentile(x, q)) if x.size else math.nan
 
 
 def _stat_max(x: np.ndarray) -> float:
@@ -411,10 +407,10 @@ def summarize(log: FlightLog) -> dict:
         mo = {"frames": int(fn.size), "rate_hz": (fn.size - 1) / span if span and span > 0 else math.nan,
               "frame_gaps": int((gaps > 0).sum()), "frames_missing": int(gaps[gaps > 0].sum()),
               "max_interval_ms": _stat_max(m["interval_ms"]),
-              "latency_median_ms": _pct(m["latency_ms"], 50), "latency_p99_ms": _pct(m["latency_ms"], 99),
+              "latency_median_ms": percentile(m["latency_ms"], 50), "latency_p99_ms": percentile(m["latency_ms"], 99),
               "latency_max_ms": _stat_max(m["latency_ms"]),
               "bodies": {k: {"tracked_pct": 100.0 * float(v["tracked"].mean()),
-                             "residual_median_mm": _pct(v["residual_mm"], 50),
+                             "residual_median_mm": percentile(v["residual_mm"], 50),
                              "residual_max_mm": _stat_max(v["residual_mm"])} for k, v in m["bodies"].items()}}
     s["mocap"] = mo
     # link and loop
@@ -445,7 +441,7 @@ def summarize(log: FlightLog) -> dict:
                       jitter_p99_ms=summary.get("period_jitter_p99_ms", math.nan), jitter_max_ms=math.nan)
         else:
             jit = np.abs(per - nominal)
-            li.update(jitter_basis="|setpoint period - 1/rate|", jitter_p99_ms=_pct(jit, 99),
+            li.update(jitter_basis="|setpoint period - 1/rate|", jitter_p99_ms=percentile(jit, 99),
                       jitter_max_ms=_stat_max(jit))
     li["refused"] = sum(1 for e in s["events"] if e["kind"] == "refused" or "refused" in e["text"].lower())
     st = log.get("/telemetry/status_text")

@@ -32,6 +32,13 @@ def json_safe(obj, digits: int | None = None):
     return obj
 
 
+def number_or(x, default: float = math.nan) -> float:
+    """A value read from JSON as a float when it is a number (``bool`` is not), else
+    ``default``: null (a non-finite float written by :func:`json_safe`), a missing field
+    (``None`` from ``.get``), or anything else."""
+    return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else default
+
+
 def write_json(path: str | Path | None, summary: dict) -> None:
     """Write ``summary`` as indented JSON to ``path`` (no-op when path is None)."""
     if path is None:

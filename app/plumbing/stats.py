@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from array import array
 
 import numpy as np
@@ -11,6 +12,13 @@ def percentiles(samples, qs=(50, 99)) -> dict[str, float]:
     """``{"p50": ..., "p99": ...}`` of a sample array."""
     a = np.asarray(samples, dtype=float)
     return {f"p{q:g}": float(np.percentile(a, q)) for q in qs}
+
+
+def percentile(samples, q: float) -> float:
+    """The ``q``-th percentile of the finite samples; NaN when there are none."""
+    a = np.asarray(samples, dtype=float)
+    a = a[np.isfinite(a)]
+    return float(np.percentile(a, q)) if a.size else math.nan
 
 
 def ms_figures(samples_ns, with_max: bool = False) -> dict[str, float]:

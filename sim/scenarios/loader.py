@@ -94,7 +94,7 @@ from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
-from app.core.validation import check_toml_number, table_vector
+from app.core.validation import check_toml_number, table_number, table_vector
 from app.core.attitude_prediction import RATE_LAG_S
 from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
@@ -345,11 +345,6 @@ def _merge(a: dict, b: dict) -> dict:
     return out
 
 
-def _num(d, k, path, default, lo=None, lo_open=True, hi=None):
-    """``d[k]`` checked (finite, above ``lo``, up to ``hi``), or ``default`` when absent."""
-    return default if k not in d else check_toml_number(f"{path}.{k}", d[k], lo=lo, lo_open=lo_open, hi=hi)
-
-
 def _bool(d: dict, key: str, where: str, default: bool) -> bool:
     v = d.get(key, default)
     if not isinstance(v, bool):
@@ -411,26 +406,26 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError(f"flight.thrust_model must be one of {', '.join(repr(k.value) for k in ThrustModelKind)}, "
                          f"got {tm!r}")
     tm = ThrustModelKind(tm)
-    flight = FlightModel(_num(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), _num(fl, "load_mass_kg", "flight", 0.144, MIN_LOAD_MASS_KG, lo_open=False),
-                         _num(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
-                         _num(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
-                         _num(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
-                         _num(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
-                         _num(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0),
+    flight = FlightModel(table_number(fl, "vehicle_mass_kg", "flight", 1.442, 0.0), table_number(fl, "load_mass_kg", "flight", 0.144, MIN_LOAD_MASS_KG, lo_open=False),
+                         table_number(fl, "cable_length_m", "flight", 0.5, 0.0), tm,
+                         table_number(fl, "vehicle_drag_n_s_m", "flight", 0.1, 0.0, lo_open=False),
+                         table_number(fl, "load_drag_n_s_m", "flight", 0.005, 0.0, lo_open=False),
+                         table_number(fl, "estimator_jerk_psd", "flight", 1.0, 0.0),
+                         table_number(fl, "estimator_model_jerk_psd", "flight", 0.0003, 0.0),
                          *_flight_tables(fl),
-                         attitude_rate_lag_s=_num(fl, "attitude_rate_lag_s", "flight", RATE_LAG_S, 0.0, hi=0.2,
+                         attitude_rate_lag_s=table_number(fl, "attitude_rate_lag_s", "flight", RATE_LAG_S, 0.0, hi=0.2,
                                                   lo_open=False),
-                         thrust_scale=_num(fl, "thrust_scale", "flight", 1.0, 0.0, hi=10.0),
-                         hover_thrust_tolerance_frac=_num(fl, "hover_thrust_tolerance_frac", "flight",
+                         thrust_scale=table_number(fl, "thrust_scale", "flight", 1.0, 0.0, hi=10.0),
+                         hover_thrust_tolerance_frac=table_number(fl, "hover_thrust_tolerance_frac", "flight",
                                                           HOVER_THRUST_TOLERANCE_FRAC, 0.0, hi=1.0),
-                         max_tracking_error_m=_num(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
-                         tracking_error_persist_s=_num(fl, "tracking_error_persist_s", "flight",
+                         max_tracking_error_m=table_number(fl, "max_tracking_error_m", "flight", MAX_TRACKING_ERROR_M, 0.0),
+                         tracking_error_persist_s=table_number(fl, "tracking_error_persist_s", "flight",
                                                        TRACKING_ERROR_PERSIST_S, 0.0, lo_open=False),
                          watchdog=_watchdog(fl.get("watchdog", {})),
                          identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True),
-                         vehicle_ride_through_s=_num(fl, "vehicle_ride_through_s", "flight", 0.5, 0.1, hi=1.0,
+                         vehicle_ride_through_s=table_number(fl, "vehicle_ride_through_s", "flight", 0.5, 0.1, hi=1.0,
                                                      lo_open=False),
-                         load_ride_through_s=_num(fl, "load_ride_through_s", "flight", 1.5, 0.15, hi=3.0,
+                         load_ride_through_s=table_number(fl, "load_ride_through_s", "flight", 1.5, 0.15, hi=3.0,
                                                   lo_open=False))
     battery = _battery(data.get("battery", {}))
     link = _link(data.get("link", {}))
@@ -444,20 +439,20 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                if initial == "hanging" else '[scenario] initial = "hanging" or [mission] start = "floor"')
         raise ValueError(f"scenario.initial = {initial!r} does not match mission.start = {mission.start!r}: "
                          f"set {fix}, or leave scenario.initial out (it follows mission.start)")
-    swing = _num(sc, "initial_swing_deg", "scenario", 0.0)
+    swing = table_number(sc, "initial_swing_deg", "scenario", 0.0)
     if not -60.0 < swing < 60.0:
         raise ValueError(f"scenario.initial_swing_deg must be within (-60, 60), got {swing}")
     if mission.track_duration_s > MAX_FLIGHT_DURATION_S:
         raise ValueError(f"the mission's tracking phase lasts {mission.track_duration_s:g} s, more than the longest "
                          f"flight ({MAX_FLIGHT_DURATION_S:g} s, 1 h)")
-    dur = _num(sc, "duration_s", "scenario", None, 0.0)
+    dur = table_number(sc, "duration_s", "scenario", None, 0.0)
     if dur is not None and dur > MAX_FLIGHT_DURATION_S:
         raise ValueError(f"scenario.duration_s must be <= {MAX_FLIGHT_DURATION_S:g} s (1 h, the longest flight), "
                          f"got {dur:g}")
-    rate = _num(sc, "control_rate_hz", "scenario", 250.0, 0.0)
+    rate = table_number(sc, "control_rate_hz", "scenario", 250.0, 0.0)
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
-    rms_w = _num(sc, "rms_window_s", "scenario", None, 0.0)
+    rms_w = table_number(sc, "rms_window_s", "scenario", None, 0.0)
     if not sim.load.enabled and initial == "hanging":
         load_start, vehicle_start = _bare_hover_start(sim, sc)
     else:
@@ -573,8 +568,8 @@ def montecarlo_from_dict(d: dict) -> MonteCarloSpec:
                 runs = v
             else:
                 seed = v
-    rms = _num(d, "max_rms_m", "montecarlo", None, 0.0)
-    swing = _num(d, "max_swing_deg", "montecarlo", None, 0.0)
+    rms = table_number(d, "max_rms_m", "montecarlo", None, 0.0)
+    swing = table_number(d, "max_swing_deg", "montecarlo", None, 0.0)
     rt = d.get("ranges", {})
     if not isinstance(rt, dict):
         raise ValueError("montecarlo.ranges must be a table of KEY = \"xLO:HI\" / \"LO:HI\"")
