@@ -93,6 +93,64 @@ def test_kernels_index_the_flat_vectors_by_name(path):
     assert hits == [], f"{path}: literal indices {hits}"
 
 
+#: the flight code's flat float tuples and the names they go by in app/core: the estimate
+#: (``ef``; slots app.core.state_estimator.EstF), the reference (``rf``; RefF), the flight
+#: kernel's output and the add-ons (``o``, ``raw``, ``ad``, ``addons``; app.core.controller's
+#: CtlOut, FltOut, AddOut), and the same tuples read straight from their makers
+_CORE_FLAT = (r"(?:\b(?:ef|rf|ad|addons|raw)|estimate_floats\(\w+\)|\.floats\(\))\[\s*\d+",
+              r"\bo\[\s*\d+")
+#: the core modules that read those tuples; in the first group, only the named tuples are
+#: checked (their other modules' ``o`` is a small kernel's own tuple: an attitude, a gain set)
+_CORE_FILES = {"app/core/flight.py": 1, "app/core/bare_flight.py": 1, "app/core/force_estimator.py": 1,
+               "app/core/flight_addons.py": 1, "app/core/tick_kernels.py": 1,
+               "app/core/controller.py": 2, "app/core/state_estimator.py": 2}
+
+
+@pytest.mark.parametrize("path", sorted(_CORE_FILES))
+def test_core_indexes_the_flat_tuples_by_name(path):
+    """No literal index into the estimate, reference, flight-kernel or add-on tuples in the
+    core: ``ef[9:15]``, ``o[53]``, ``ad[17]`` would each read a slot a layout class names."""
+    src = (ROOT / path).read_text()
+    code = "\n".join(line.split("#", 1)[0] for line in src.splitlines())
+    hits = [h for pattern in _CORE_FLAT[:_CORE_FILES[path]] for h in re.findall(pattern, code)]
+    assert hits == [], f"{path}: literal indices {hits}"
+
+
+def test_core_layout_classes_name_each_slot_once():
+    from app.core.controller import N_ADDON_OUT, AddOut
+    from app.core.reference import RefF
+    from app.core.state_estimator import N_EST_FLOATS, EstF, FilterOut
+
+    for cls, n in ((EstF, N_EST_FLOATS), (AddOut, N_ADDON_OUT), (RefF, 15), (FilterOut, 17)):
+        starts = sorted(int(k) for k in cls)
+        assert len(set(starts)) == len(starts) and starts[0] == 0 and starts[-1] < n, cls
+        widths = [b - a for a, b in zip(starts, starts[1:] + [n])]
+        assert set(widths) <= {1, 3, 6}, (cls, widths)
+
+
+def test_estimate_floats_match_the_named_slots():
+    """Each EstF slot of the estimate's tuple holds the StateEstimate field it is named after."""
+    from app.core.mocap_types import BodySample, MocapFrame
+    from app.core.state_estimator import N_EST_FLOATS, EstF, StateEstimator, estimate_floats
+
+    est = StateEstimator()
+    for k in range(40):
+        t = 0.005 * k
+        est.add_frame(MocapFrame(k, int(round(t * 1e6)), 0, (
+            BodySample("vehicle", (0.1 + 0.2 * t, 0.2, 1.5), (1.0, 0.0, 0.0, 0.0), tracked=True),
+            BodySample("load", (0.1 + 0.2 * t, 0.25, 1.0), tracked=True))))
+    e = est.estimate(0.2)
+    f = estimate_floats(e)
+    assert len(f) == N_EST_FLOATS and e.load_ok and e.vehicle_ok
+    assert len(set(f)) > 10, "the slots hold different numbers"
+    for k in EstF:
+        v = getattr(e, k.name.lower())
+        if isinstance(v, np.ndarray):
+            assert v.tolist() == list(f[k:k + 3]), k
+        else:
+            assert v == f[k], k
+
+
 def test_unpacked_state_reads_each_block_from_its_name():
     x = np.arange(state.N_STATE, dtype=float) * 0.5 + 0.25
     s = state.unpack_state(x, 0.1, 12.0, 9.81)

@@ -77,10 +77,13 @@ from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
 from app.core.reference import HoldReference, WaypointReference
-from app.core.state_estimator import StateEstimate, estimate_floats
+from app.core.state_estimator import EstF, StateEstimate, estimate_floats
 from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
+
+# the slots of the estimate floats (EstF) read every tick, as plain ints
+_E_PV, _E_VV, _E_AV = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.VEHICLE_VEL_MEAS_M_S), int(EstF.VEHICLE_ACC_M_S2)
 
 E3 = np.array([0.0, 0.0, 1.0])
 #: the controller a bare vehicle flies, whatever FlightConfig.controller says: the vehicle-only
@@ -264,8 +267,8 @@ class BareFlightComputer(StepFront):
         if self.machine.phase == Ph.TRACK and ref is not None and est.vehicle_ok:
             ef = estimate_floats(est)
             rp = ref.pos_m
-            why = self.tracking_bound.update(now_s, math.sqrt((ef[0] - rp[0]) ** 2 + (ef[1] - rp[1]) ** 2
-                                                              + (ef[2] - rp[2]) ** 2))
+            why = self.tracking_bound.update(now_s, math.sqrt((ef[_E_PV] - rp[0]) ** 2 + (ef[_E_PV + 1] - rp[1]) ** 2
+                                                              + (ef[_E_PV + 2] - rp[2]) ** 2))
             if why is not None:
                 self._pending.append((now_s, "warning: tracking bound left: " + why))
         events = list(self.estimator.drain_events()) if self.estimator.events else []
@@ -399,14 +402,14 @@ class BareFlightComputer(StepFront):
         ef = estimate_floats(est)
         if ph == Ph.PREFLIGHT:
             # standing on the floor (a floor start), or hovering: the floor is the ground
-            hv.set_ground_height(ef[2] if self.mission.start == "floor" and not airborne else self.mission.floor_z_m)
+            hv.set_ground_height(ef[_E_PV + 2] if self.mission.start == "floor" and not airborne else self.mission.floor_z_m)
             if not airborne:
                 return
         if ph not in (Ph.TAKEOFF, Ph.TRACK, Ph.HOVER, Ph.HOLD, Ph.PREFLIGHT):
             return
         if self._hover_decided and self._hover_refusal is not None:
             return
-        if not hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[2], ef[5], ef[8], airborne):
+        if not hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[_E_PV + 2], ef[_E_VV + 2], ef[_E_AV + 2], airborne):
             return
         if not self._hover_decided:
             if hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
@@ -483,12 +486,12 @@ class BareFlightComputer(StepFront):
         try:
             r = self.ref.sample(now_s)
             ef = estimate_floats(est)
-            vc = self.vehicle.step(dt, ef[0:3], ef[3:6], r.pos_m, r.vel_m_s, r.acc_m_s2,
-                                   taut_fraction=0.0, acc_m_s2=ef[6:9])
+            vc = self.vehicle.step(dt, ef[_E_PV:_E_PV + 3], ef[_E_VV:_E_VV + 3], r.pos_m, r.vel_m_s, r.acc_m_s2,
+                                   taut_fraction=0.0, acc_m_s2=ef[_E_AV:_E_AV + 3])
             F = vc.force_world_n
             cV = self.config.drag_ff_vehicle_n_s_m
             if cV > 0.0:  # the drag feed-forward c_V (V + tau a_ref) (module docstring)
-                F = F + cV * (np.array(ef[3:6]) + self._drag_lead_s * np.asarray(r.acc_m_s2))
+                F = F + cV * (np.array(ef[_E_VV:_E_VV + 3]) + self._drag_lead_s * np.asarray(r.acc_m_s2))
             U = float(np.linalg.norm(F))
             att = self._attitude(F, q, yaw)
             return {"numeric_ok": True, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm,

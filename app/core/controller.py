@@ -131,10 +131,31 @@ class FltOut(IntEnum):
 #: Length of the tuple returned by :func:`flight_kernel`.
 N_FLIGHT_OUT = 54
 
+
+class AddOut(IntEnum):
+    """Index in the add-on tuple :func:`flight_addons_kernel` returns (its second element)."""
+
+    FORCE_N = 0            # F_f = U r + drag_ff + F_I [N, world], 3
+    ADDED_N = 3            # drag_ff + F_I [N], 3
+    FORCE_NORM_N = 6       # |F_f| [N]
+    ATTITUDE_OK = 7        # 1.0 when the attitude layer ran on F_f (|F_f| finite and > 0)
+    RATE_SP = 8            # its body-rate setpoint FRD [rad/s], 3
+    THRUST_NORM = 11       # its normalised thrust
+    ATTITUDE_ERROR = 12    # [rad]
+    TILT = 13              # [rad]
+    FORCE_INTEGRAL_N = 14  # F_I after this step [N], 3
+    INTEGRATED = 17        # 1.0 when F_I was stepped (not while the law saturates)
+    FINITE = 18            # 1.0 when every entry of the flight kernel's tuple is finite
+
+
+#: Length of the add-on tuple of :func:`flight_addons_kernel`.
+N_ADDON_OUT = 19
+
 # the indices FlightController.step reads, as plain ints (an enum member's lookup costs more)
 _I_R, _I_B_HAT, _I_RDOT, _I_FLAGS = int(CtlOut.R), int(FltOut.B_HAT), int(FltOut.RDOT), int(FltOut.FLAGS)
 _I_RATE_SP, _I_THRUST_NORM, _I_THRUST_SENT = int(FltOut.RATE_SP), int(FltOut.THRUST_NORM), int(FltOut.THRUST_SENT)
 _I_ATTITUDE_ERROR, _I_TILT = int(FltOut.ATTITUDE_ERROR), int(FltOut.TILT)
+_A_FINITE = int(AddOut.FINITE)
 
 
 class FaultReason(Enum):
@@ -311,15 +332,15 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
         if not math.isfinite(x):
             finite = 0.0
             break
-    if o[53] != 0.0:  # thrust or tilt limited: F_I as before this step
+    if o[_I_FLAGS] != 0.0:  # thrust or tilt limited: F_I as before this step
         i0, i1, i2 = fp0, fp1, fp2
         stepped = False
     d0, d1, d2 = c_v * V0 - mk * pv0, c_v * V1 - mk * pv1, c_v * V2 - mk * pv2
-    U_s, r0, r1, r2 = o[52], o[1], o[2], o[3]
+    U_s, r0, r1, r2 = o[_I_THRUST_SENT], o[_I_R], o[_I_R + 1], o[_I_R + 2]
     f0, f1, f2 = (U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2
     U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
     if U > 0.0 and math.isfinite(U):
-        a = attitude_kernel(U, f0 / U, f1 / U, f2 / U, yaw, qw, qx, qy, qz, o[49], o[50], o[51], 0.0,
+        a = attitude_kernel(U, f0 / U, f1 / U, f2 / U, yaw, qw, qx, qy, qz, o[_I_RDOT], o[_I_RDOT + 1], o[_I_RDOT + 2], 0.0,
                             k_rp, k_yaw, rate_max, tm_max, tm_fac)
         ok = 1.0
     else:
@@ -635,7 +656,7 @@ class FlightController:
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})",
                                   reason=FaultReason.DIVISION_BY_ZERO) from None
-        return self._advance(raw, args, addons[18] == 1.0), addons
+        return self._advance(raw, args, addons[_A_FINITE] == 1.0), addons
 
     def _flight_args(self, dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s) -> tuple:
         dt = float(dt_s)

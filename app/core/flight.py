@@ -62,7 +62,7 @@ import numpy as np
 
 from app.core.attitude import attitude_setpoint
 from app.core.attitude_prediction import CommandedRates, attitude_to_fly
-from app.core.controller import ControllerFault, FlightController, ref_floats
+from app.core.controller import AddOut, ControllerFault, FlightController, ref_floats
 from app.core.envelope import LawScale, fit_law_scale
 from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
@@ -81,8 +81,8 @@ from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightCon
                                     force_estimator_params)
 from app.core.force_estimator import ForceEstimate
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
-from app.core.reference import HoldReference, RefSample
-from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
+from app.core.reference import HoldReference, RefF, RefSample
+from app.core.state_estimator import EstF, EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_tracking import ThrustTracker
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
@@ -90,6 +90,16 @@ from app.core.tracking_bound import TrackingBound
 from app.core.health import HealthMonitor
 from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
 from app.core.validation import all_finite, floats3
+
+# the slots of the estimate (EstF), reference (RefF) and add-on (AddOut) tuples read every
+# tick, as plain ints (an enum member's lookup costs more)
+_E_PV, _E_VV, _E_AV = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.VEHICLE_VEL_MEAS_M_S), int(EstF.VEHICLE_ACC_M_S2)
+_E_P, _E_V, _E_A = int(EstF.LOAD_POS_M), int(EstF.LOAD_VEL_M_S), int(EstF.LOAD_ACC_M_S2)
+_E_PT, _E_N = int(EstF.VEHICLE_POS_M), int(EstF.CABLE_DIR)
+_R_P, _R_V, _R_A = int(RefF.POS_M), int(RefF.VEL_M_S), int(RefF.ACC_M_S2)
+_A_F, _A_ADDED, _A_F_NORM, _A_ATT_OK = int(AddOut.FORCE_N), int(AddOut.ADDED_N), int(AddOut.FORCE_NORM_N), int(AddOut.ATTITUDE_OK)
+_A_RATE, _A_THRUST_NORM = int(AddOut.RATE_SP), int(AddOut.THRUST_NORM)
+_A_FI, _A_INTEGRATED = int(AddOut.FORCE_INTEGRAL_N), int(AddOut.INTEGRATED)
 
 E3 = np.array([0.0, 0.0, 1.0])
 #: the phases in which the thrust model's k is tracked (the load hangs; not the hand-over's blend)
@@ -401,13 +411,13 @@ class FlightComputer(StepFront):
         lref = out.get("load_ref")
         if dec.phase in SLUNG_PHASES and lref is not None and est.load_ok:
             ef, rp = estimate_floats(est), lref.pos_m
-            err = math.sqrt((ef[9] - rp[0]) ** 2 + (ef[10] - rp[1]) ** 2 + (ef[11] - rp[2]) ** 2)
+            err = math.sqrt((ef[_E_P] - rp[0]) ** 2 + (ef[_E_P + 1] - rp[1]) ** 2 + (ef[_E_P + 2] - rp[2]) ** 2)
             if dec.phase == Ph.TRACK:
                 why = self.tracking_bound.update(now_s, err)
                 if why is not None:
                     self._pending_events.append((now_s, "warning: tracking bound left: " + why))
             hm = self.health
-            hm.update(now_s, ef[24:27], lref.acc_m_s2, err, rate)
+            hm.update(now_s, ef[_E_N:_E_N + 3], lref.acc_m_s2, err, rate)
         else:
             self.health.swing_deg = self.health.load_error_rms_m = math.nan  # not watched this step
         events = estimator.drain_events() if estimator.events else ()
@@ -469,7 +479,7 @@ class FlightComputer(StepFront):
         ef = estimate_floats(est)
         if ph == Ph.PREFLIGHT:
             if not airborne:
-                hv.set_ground_height(ef[2])
+                hv.set_ground_height(ef[_E_PV + 2])
             return
         if ph != Ph.TAKEOFF:
             return
@@ -477,8 +487,8 @@ class FlightComputer(StepFront):
         # tolerance allows less 1 cm (it carries nothing)
         d_min = self._cable_range_m()[0]
         slack = est.load_ok and math.isfinite(est.cable_dist_m) and est.cable_dist_m < d_min - 0.01 \
-            and ef[11] < self.mission.floor_z_m + 0.03
-        if slack and hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[2], ef[5], ef[8], airborne) \
+            and ef[_E_P + 2] < self.mission.floor_z_m + 0.03
+        if slack and hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[_E_PV + 2], ef[_E_VV + 2], ef[_E_AV + 2], airborne) \
                 and hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
             self._fly_scale(hv.k, final=False)  # the climb's transient flown on the running estimate
         tol = self.configured.hover_thrust_tolerance_frac
@@ -655,7 +665,7 @@ class FlightComputer(StepFront):
         gf = self.mission.geofence
         breach = None
         f = estimate_floats(est)
-        P, p = f[0:3], f[9:12]
+        P, p = f[_E_PV:_E_PV + 3], f[_E_P:_E_P + 3]
         if est.vehicle_ok and not gf.contains(P):
             breach = f"vehicle at {np.round(est.vehicle_pos_meas_m, 3).tolist()} outside {gf.min_m}..{gf.max_m}"
         elif est.load_ok and not gf.contains(p):
@@ -668,7 +678,7 @@ class FlightComputer(StepFront):
             vehicle_ok=est.vehicle_ok, vehicle_age_s=est.vehicle_age_s,
             load_ok=est.load_ok, load_age_s=est.load_age_s,
             vehicle_pos_m=P, load_pos_m=p,
-            load_speed_m_s=math.sqrt(f[12] * f[12] + f[13] * f[13] + f[14] * f[14]) if est.load_ok else math.inf,
+            load_speed_m_s=math.sqrt(f[_E_V] * f[_E_V] + f[_E_V + 1] * f[_E_V + 1] + f[_E_V + 2] * f[_E_V + 2]) if est.load_ok else math.inf,
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s)
             and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided)
@@ -745,13 +755,13 @@ class FlightComputer(StepFront):
         Fz = thrust_force_n(thrust_norm, self.config.thrust_model) * (1.0 - 2.0 * (x * x + y * y))
         floor = self.mission.floor_z_m
         ef = estimate_floats(est)
-        lz = ef[11] - floor  # the load's height above the floor [m]
+        lz = ef[_E_P + 2] - floor  # the load's height above the floor [m]
         if ph == Ph.SETTLE:
             if lz > 0.03:
-                self.identifier.add_after(est.cable_dist_m, Fz, ef[8], ef[17])  # vertical accelerations
+                self.identifier.add_after(est.cable_dist_m, Fz, ef[_E_AV + 2], ef[_E_A + 2])  # vertical accelerations
                 self._cable_length_id_m = self.identifier.cable_length_estimate_m()
         else:
-            self.identifier.add_before(now_s, ef[2], lz < 0.01, est.cable_dist_m, Fz, ef[8])
+            self.identifier.add_before(now_s, ef[_E_PV + 2], lz < 0.01, est.cable_dist_m, Fz, ef[_E_AV + 2])
         return ev
 
     def _apply_identification(self, now_s: float) -> None:
@@ -926,7 +936,7 @@ class FlightComputer(StepFront):
         f_geom = (est.cable_dist_m - (d - 0.05)) / 0.05
 
         ramp_m = 0.01 if self.machine.phase == Ph.LIFTOFF else 0.03
-        f_height = (estimate_floats(est)[11] - self.mission.floor_z_m) / ramp_m
+        f_height = (estimate_floats(est)[_E_P + 2] - self.mission.floor_z_m) / ramp_m
         return min(max(min(f_geom, f_height), 0.0), 1.0)
 
     def _vehicle_force(self, now_s, dt, est: StateEstimate, ref=None, ref_offset=None, taut=None, damp=True):
@@ -937,10 +947,11 @@ class FlightComputer(StepFront):
         r = ref.sample(now_s)
         rf, ef = r.floats(), estimate_floats(est)
         # on floats, as the array forms computed them (p* + 0, v - V)
-        pos = (rf[0] + 0.0, rf[1] + 0.0, rf[2] + 0.0) if ref_offset is None else np.asarray(r.pos_m) + ref_offset
+        pos = (rf[_R_P] + 0.0, rf[_R_P + 1] + 0.0, rf[_R_P + 2] + 0.0) if ref_offset is None else np.asarray(r.pos_m) + ref_offset
         f = self._taut_fraction(est) if taut is None else taut
-        rel = (ef[12] - ef[3], ef[13] - ef[4], ef[14] - ef[5]) if (damp and est.load_ok and f >= 1.0) else None
-        return self.vehicle.step(dt, ef[0:3], ef[3:6], pos, rf[3:6], rf[6:9], f, acc_m_s2=ef[6:9],
+        rel = (ef[_E_V] - ef[_E_VV], ef[_E_V + 1] - ef[_E_VV + 1], ef[_E_V + 2] - ef[_E_VV + 2]) if (damp and est.load_ok and f >= 1.0) else None
+        return self.vehicle.step(dt, ef[_E_PV:_E_PV + 3], ef[_E_VV:_E_VV + 3], pos, rf[_R_V:_R_V + 3], rf[_R_A:_R_A + 3], f,
+                                 acc_m_s2=ef[_E_AV:_E_AV + 3],
                                  swing_rel_vel_m_s=rel, swing_damping_1_s=self.config.swing_damping_1_s)
 
     def _tracker_force(self, now_s, dt, est: StateEstimate):
@@ -1024,7 +1035,7 @@ class FlightComputer(StepFront):
                 try:
                     ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
-                    state12 = ef[9:15] + ef[18:24]  # p, v, and the taut-cable P, V
+                    state12 = ef[_E_P:_E_P + 6] + ef[_E_PT:_E_PT + 6]  # p, v, and the taut-cable P, V
                     # the law, and in the same kernel its add-ons: the load-drag compensation of
                     # its reference (unless _law_reference made it), the integral force F_I's step
                     # (undone when the law saturates: anti-windup), the vehicle drag where the
@@ -1036,13 +1047,13 @@ class FlightComputer(StepFront):
                     ref15, added, _ = self._added_force_n(ref15)
                     fo, ad = self.slung.step_floats_addons(
                         dt, state12, ref15, q, yaw, float(c.drag_ff_vehicle_n_s_m),
-                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[0:6],
+                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[_R_P:_R_V + 3],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
                         float(c.load_force_integral_max_n), floats3(added), k_ref)
-                    if ad[17] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
-                        self.load_force_int_n = np.array((ad[14] - added[0] + self.load_force_int_n[0],
-                                                          ad[15] - added[1] + self.load_force_int_n[1],
-                                                          ad[16] - added[2] + self.load_force_int_n[2]))
+                    if ad[_A_INTEGRATED] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
+                        self.load_force_int_n = np.array((ad[_A_FI] - added[0] + self.load_force_int_n[0],
+                                                          ad[_A_FI + 1] - added[1] + self.load_force_int_n[1],
+                                                          ad[_A_FI + 2] - added[2] + self.load_force_int_n[2]))
                     if self.force_hat.enabled:
                         # the observer flies on the mocap attitude, of the positions' time base: the
                         # autopilot's (the attitude layer's, when it gives one) arrives late over the
@@ -1056,7 +1067,7 @@ class FlightComputer(StepFront):
                                             c.drag_ff_vehicle_n_s_m, c.drag_ff_load_n_s_m)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
-                    F_f = ad[0:3]  # U r + drag_ff + F_I [N]
+                    F_f = ad[_A_F:_A_F + 3]  # U r + drag_ff + F_I [N]
                     F_slung = np.array(F_f)
                     out["tension_cmd_n"] = c.system.load_mass_kg * fo.control.tension_input
                     out["ux_norm_n"] = fo.control.ux_norm_n
@@ -1066,12 +1077,12 @@ class FlightComputer(StepFront):
                                             f"sent tilt {math.degrees(fo.tilt_rad):.1f} deg)")
                     if ph != Ph.HANDOVER:
                         self.last_force_n = F_slung
-                        if not (ad[3] != 0.0 or ad[4] != 0.0 or ad[5] != 0.0):  # drag_ff + F_I = 0
+                        if not (ad[_A_ADDED] != 0.0 or ad[_A_ADDED + 1] != 0.0 or ad[_A_ADDED + 2] != 0.0):  # drag_ff + F_I = 0
                             return {**out, "rate": fo.rate_sp_frd_rad_s, "thrust_norm": fo.thrust_norm, "source": "slung",
                                     "thrust_n": fo.thrust_sent_n, "alpha": 1.0}
-                        if ad[7] == 1.0:  # the kernel's attitude layer on F_f (its filtered r rate)
-                            return {**out, "rate": np.array(ad[8:11]), "thrust_norm": ad[11], "source": "slung",
-                                    "thrust_n": ad[6], "alpha": 1.0}
+                        if ad[_A_ATT_OK] == 1.0:  # the kernel's attitude layer on F_f (its filtered r rate)
+                            return {**out, "rate": np.array(ad[_A_RATE:_A_RATE + 3]), "thrust_norm": ad[_A_THRUST_NORM], "source": "slung",
+                                    "thrust_n": ad[_A_F_NORM], "alpha": 1.0}
                         # F_f not finite or zero: the attitude layer raises (a fault)
                         att = self._attitude(F_f, q, yaw, self.slung._rdot)
                         return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "slung",
@@ -1083,7 +1094,7 @@ class FlightComputer(StepFront):
                     if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
                         # the law failed: F_I still takes this step's integration (no anti-windup)
                         self.load_force_int_n = force_integral_step(
-                            self._fint_prev, estimate_floats(est)[9:12], ref.floats()[0:3], dt,
+                            self._fint_prev, estimate_floats(est)[_E_P:_E_P + 3], ref.floats()[_R_P:_R_P + 3], dt,
                             c.load_force_integral_n_m_s, c.load_force_integral_max_n)
             else:  # baseline / shaped: the PX4 cascade with the load in its hover thrust
                 vc = self._tracker_force(now_s, dt, est)

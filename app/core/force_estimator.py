@@ -41,7 +41,12 @@ from dataclasses import dataclass
 
 from app.core.controller import CtlOut
 from app.core.estimator import cai_projection
+from app.core.state_estimator import EstF
 from app.core.validation import check_number
+
+# the slots of the estimate floats (EstF) the observer reads, as plain ints
+_E_PV, _E_VV = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.VEHICLE_VEL_MEAS_M_S)
+_E_P, _E_V = int(EstF.LOAD_POS_M), int(EstF.LOAD_VEL_M_S)
 
 _I_N, _I_EW, _I_TAU = int(CtlOut.N), int(CtlOut.E_W), int(CtlOut.TAU)
 _I_PHI, _I_UXN, _I_NUX = int(CtlOut.PHI_DV), int(CtlOut.UX_NORM_N), int(CtlOut.N_DOT_UX_N)
@@ -201,17 +206,20 @@ class ForceEstimate:
         # thrust along the body z axis, the modelled drag and the weight; states (c, c', f),
         # the three poles at -omega (docs/disturbances.md)
         Mt = M + m
-        c_meas = ((M * ef[0] + m * ef[9]) / Mt, (M * ef[1] + m * ef[10]) / Mt, (M * ef[2] + m * ef[11]) / Mt)
+        iP, ip = _E_PV, _E_P
+        c_meas = ((M * ef[iP] + m * ef[ip]) / Mt, (M * ef[iP + 1] + m * ef[ip + 1]) / Mt, (M * ef[iP + 2] + m * ef[ip + 2]) / Mt)
         if not (math.isfinite(c_meas[0]) and math.isfinite(c_meas[1]) and math.isfinite(c_meas[2])):
             pass
         elif self._x is None:
-            vc = ((M * ef[3] + m * ef[12]) / Mt, (M * ef[4] + m * ef[13]) / Mt, (M * ef[5] + m * ef[14]) / Mt)
+            iV, iv = _E_VV, _E_V
+            vc = ((M * ef[iV] + m * ef[iv]) / Mt, (M * ef[iV + 1] + m * ef[iv + 1]) / Mt, (M * ef[iV + 2] + m * ef[iv + 2]) / Mt)
             self._x = (c_meas, vc if all(math.isfinite(v) for v in vc) else (0.0, 0.0, 0.0), self.y_f_n)
         else:
             qw, qx, qy, qz = float(q[0]), float(q[1]), float(q[2]), float(q[3])
-            fk = (thrust_n * 2.0 * (qx * qz + qw * qy) - c_v * ef[3] - c_l * ef[12],
-                  thrust_n * 2.0 * (qy * qz - qw * qx) - c_v * ef[4] - c_l * ef[13],
-                  thrust_n * (1.0 - 2.0 * (qx * qx + qy * qy)) - c_v * ef[5] - c_l * ef[14] - Mt * system.gravity_m_s2)
+            iV, iv = _E_VV, _E_V
+            fk = (thrust_n * 2.0 * (qx * qz + qw * qy) - c_v * ef[iV] - c_l * ef[iv],
+                  thrust_n * 2.0 * (qy * qz - qw * qx) - c_v * ef[iV + 1] - c_l * ef[iv + 1],
+                  thrust_n * (1.0 - 2.0 * (qx * qx + qy * qy)) - c_v * ef[iV + 2] - c_l * ef[iv + 2] - Mt * system.gravity_m_s2)
             w = p.observer_rate_1_s
             l1, l2, l3 = 3.0 * w, 3.0 * w * w, Mt * w * w * w
             (cn, vn, fn) = self._x

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import bisect
 import math
+from enum import IntEnum
 from dataclasses import dataclass
 
 import numpy as np
@@ -84,8 +85,18 @@ class RefSample:
         return vector_field(self, name, _REF_FIELDS)
 
 
+class RefF(IntEnum):
+    """Start of each 3-vector in :meth:`RefSample.floats`, named as the field it holds."""
+
+    POS_M = 0       # [m]
+    VEL_M_S = 3     # [m/s]
+    ACC_M_S2 = 6    # [m/s^2]
+    JERK_M_S3 = 9   # [m/s^3]
+    SNAP_M_S4 = 12  # [m/s^4]
+
+
 #: the fields of :class:`RefSample` and where each starts in :meth:`RefSample.floats`
-_REF_FIELDS = {"pos_m": 0, "vel_m_s": 3, "acc_m_s2": 6, "jerk_m_s3": 9, "snap_m_s4": 12}
+_REF_FIELDS = {k.name.lower(): int(k) for k in RefF}
 
 
 def _vec3(v, name: str) -> np.ndarray:

@@ -116,6 +116,7 @@ no clocks read here.
 from __future__ import annotations
 
 import math
+from enum import IntEnum
 from collections import deque
 from dataclasses import dataclass
 
@@ -376,8 +377,8 @@ class PointFilter:
                                 float(pos_m[0]), float(pos_m[1]), float(pos_m[2]), u_acc is not None,
                                 float(ux), float(uy), float(uz), float(self.q if q is None else q), self.r,
                                 float(gate_chi2), float(gate_min_m))
-        if o[0]:
-            self.last_d2 = o[1]
+        if o[_F_GATED]:
+            self.last_d2 = o[_F_D2]
             return GATED
         if coast is not None:
             h = 0.5 * dt * dt
@@ -385,8 +386,8 @@ class PointFilter:
                  for i, r in enumerate(x)]
             self.last_gap_s, self.last_gap_error_m = gap, math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
             self.coast = None
-        self._x = (o[2:5], o[5:8], o[8:11])
-        self._P = o[11:17]
+        self._x = (o[_F_X:_F_X + 3], o[_F_Y:_F_Y + 3], o[_F_Z:_F_Z + 3])
+        self._P = o[_F_P:_F_P + 6]
         self.t_s = t_s
         self.n_updates += 1
         return UPDATED
@@ -503,10 +504,56 @@ class StateEstimate:
         return vector_field(self, name, _VECTOR_FIELDS)
 
 
+class EstF(IntEnum):
+    """Index (start of a 3-vector, or a scalar) in the tuple :func:`estimate_kernel` returns
+    and :func:`estimate_floats` gives; each member is named as the :class:`StateEstimate`
+    field it holds."""
+
+    VEHICLE_POS_MEAS_M = 0     # the vehicle filter's P [m], 3
+    VEHICLE_VEL_MEAS_M_S = 3   # its V [m/s], 3
+    VEHICLE_ACC_M_S2 = 6       # its A [m/s^2], 3
+    LOAD_POS_M = 9             # the load filter's p [m], 3
+    LOAD_VEL_M_S = 12          # its v [m/s], 3
+    LOAD_ACC_M_S2 = 15         # its a [m/s^2], 3
+    VEHICLE_POS_M = 18         # the taut-cable P [m], 3
+    VEHICLE_VEL_M_S = 21       # the taut-cable V [m/s], 3
+    CABLE_DIR = 24             # n, 3
+    CABLE_RATE_RAD_S = 27      # w [rad/s], 3
+    CABLE_DIST_M = 30          # |P - p| [m]
+    TENSION_EST_N = 31
+    VEHICLE_AGE_S = 32
+    VEHICLE_OK = 33
+    LOAD_AGE_S = 34
+    LOAD_OK = 35
+
+
+#: Length of the tuple :func:`estimate_floats` gives.
+N_EST_FLOATS = 36
+
 #: the 3-vector fields of :class:`StateEstimate` and where each starts in :func:`estimate_floats`
-_VECTOR_FIELDS = {"vehicle_pos_meas_m": 0, "vehicle_vel_meas_m_s": 3, "vehicle_acc_m_s2": 6, "load_pos_m": 9,
-                  "load_vel_m_s": 12, "load_acc_m_s2": 15, "vehicle_pos_m": 18, "vehicle_vel_m_s": 21,
-                  "cable_dir": 24, "cable_rate_rad_s": 27}
+_VECTOR_FIELDS = {k.name.lower(): int(k) for k in EstF if int(k) < EstF.CABLE_DIST_M}
+
+
+# the slots StateEstimator.estimate reads every tick, as plain ints (an enum member's lookup costs more)
+_E_VEHICLE_POS_MEAS, _E_LOAD_POS = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.LOAD_POS_M)
+_E_CABLE_DIST, _E_TENSION = int(EstF.CABLE_DIST_M), int(EstF.TENSION_EST_N)
+_E_VEHICLE_AGE, _E_VEHICLE_OK = int(EstF.VEHICLE_AGE_S), int(EstF.VEHICLE_OK)
+_E_LOAD_AGE, _E_LOAD_OK = int(EstF.LOAD_AGE_S), int(EstF.LOAD_OK)
+
+
+class FilterOut(IntEnum):
+    """Index in the tuple :func:`filter_update_kernel` returns."""
+
+    GATED = 0          # the measurement was gated out (state and covariance as before)
+    D2 = 1             # its squared innovation over the innovation variance
+    ROW_X = 2          # x axis: position, velocity, acceleration, 3
+    ROW_Y = 5          # y axis, 3
+    ROW_Z = 8          # z axis, 3
+    COVARIANCE = 11    # the shared covariance (p00, p01, p02, p11, p12, p22), 6
+
+
+_F_GATED, _F_D2, _F_X, _F_Y, _F_Z, _F_P = (int(FilterOut.GATED), int(FilterOut.D2), int(FilterOut.ROW_X),
+                                          int(FilterOut.ROW_Y), int(FilterOut.ROW_Z), int(FilterOut.COVARIANCE))
 
 
 def _state_estimate(fields: dict) -> StateEstimate:
@@ -532,7 +579,7 @@ def estimate_floats(est: StateEstimate) -> tuple:
              *est.vehicle_pos_m.tolist(), *est.vehicle_vel_m_s.tolist(), *est.cable_dir.tolist(),
              *est.cable_rate_rad_s.tolist(), est.cable_dist_m, est.tension_est_n, est.vehicle_age_s,
              est.vehicle_ok, est.load_age_s, est.load_ok)
-        f = tuple(map(float, f[:33])) + (f[33], float(f[34]), f[35])
+        f = tuple(map(float, f[:EstF.VEHICLE_OK])) + (f[EstF.VEHICLE_OK], float(f[EstF.LOAD_AGE_S]), f[EstF.LOAD_OK])
     return f
 
 
@@ -942,10 +989,11 @@ class StateEstimator:
         # the 3-vector fields are made from ``o`` when first read (StateEstimate.__getattr__),
         # but for the two the flight computer's telemetry reads every step
         return _state_estimate({
-            "time_s": now_s, "vehicle_pos_meas_m": np.array(o[0:3]), "load_pos_m": np.array(o[9:12]),
-            "cable_dist_m": o[30], "tension_est_n": o[31],
-            "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[32],
-            "load_age_s": o[34], "vehicle_ok": o[33], "load_ok": o[35],
+            "time_s": now_s, "vehicle_pos_meas_m": np.array(o[_E_VEHICLE_POS_MEAS:_E_VEHICLE_POS_MEAS + 3]),
+            "load_pos_m": np.array(o[_E_LOAD_POS:_E_LOAD_POS + 3]),
+            "cable_dist_m": o[_E_CABLE_DIST], "tension_est_n": o[_E_TENSION],
+            "vehicle_quat_wxyz": self.vehicle_quat_wxyz.copy(), "vehicle_age_s": o[_E_VEHICLE_AGE],
+            "load_age_s": o[_E_LOAD_AGE], "vehicle_ok": o[_E_VEHICLE_OK], "load_ok": o[_E_LOAD_OK],
             "_floats": o,  # the same numbers as floats (estimate_floats), not a field
         })
 
