@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import Sequence
 
 from app.core.errors import SlungError
+from app.core.mission import Start
 from app.plumbing.jsonsafe import write_json
 
 EXIT_COMPLETED = 0
@@ -95,7 +96,7 @@ def add_common_arguments(parser: argparse.ArgumentParser) -> None:
                         "goes on at normal priority; default 0: off)")
     f.add_argument("--fixed-tick", action="store_true",
                    help="tick on the fixed-rate grid only (default: also on each mocap frame, the rate as fallback)")
-    f.add_argument("--start", choices=("floor", "hanging"), default=None,
+    f.add_argument("--start", choices=tuple(Start), default=None,
                    help="floor: vehicle landed, load on the floor (default); hanging: in hover with the load hanging")
     f.add_argument("--setdown", metavar="X,Y", default=None,
                    help="where the load is put down, world x,y [m] (default: the config's, else 0,0)")

@@ -72,7 +72,7 @@ from app.core.flight import Command, StepFront, VehicleStatus
 from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator, HoverThrustParams
-from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
+from app.core.mission import BlendRef, MissionSpec, ShiftedRef, Start, rest_to_rest
 from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
@@ -322,14 +322,14 @@ class BareFlightComputer(StepFront):
                 fails.append("vehicle not tracked")
             if self._preflight_t0 is None:
                 self._preflight_t0 = now_s
-            if mis.start == "floor" and not status.armed and now_s - self._preflight_t0 >= pp.preflight_max_s:
+            if mis.start == Start.FLOOR and not status.armed and now_s - self._preflight_t0 >= pp.preflight_max_s:
                 why = ("; ".join(fails) + " (on and off)") if fails else "the autopilot did not arm"
                 self._go(now_s, Ph.REFUSED, f"not armed {pp.preflight_max_s:g} s after the pre-flight began: {why}", est)
                 return Act.NONE
-            if status.armed and airborne and mis.start == "hanging" and not fails:
+            if status.armed and airborne and mis.start == Start.HANGING and not fails:
                 self._go(now_s, Ph.TRACK, "armed in the air: tracking (no load)", est)
                 return Act.NONE
-            if status.armed and mis.start == "floor" and not fails and self._ok_since is not None:
+            if status.armed and mis.start == Start.FLOOR and not fails and self._ok_since is not None:
                 self._go(now_s, Ph.TAKEOFF, "armed: taking off (no load)", est)
                 return Act.NONE
             if fails:
@@ -344,7 +344,7 @@ class BareFlightComputer(StepFront):
                 return Act.NONE
             self._fail_since = None
             self._ok_since = now_s if self._ok_since is None else self._ok_since
-            if mis.start == "floor" and not status.armed and now_s - self._ok_since >= pp.preflight_ok_s:
+            if mis.start == Start.FLOOR and not status.armed and now_s - self._ok_since >= pp.preflight_ok_s:
                 return Act.ARM
             return Act.NONE
         # air phases: failsafes first
@@ -402,7 +402,7 @@ class BareFlightComputer(StepFront):
         ef = estimate_floats(est)
         if ph == Ph.PREFLIGHT:
             # standing on the floor (a floor start), or hovering: the floor is the ground
-            hv.set_ground_height(ef[_E_PV + 2] if self.mission.start == "floor" and not airborne else self.mission.floor_z_m)
+            hv.set_ground_height(ef[_E_PV + 2] if self.mission.start == Start.FLOOR and not airborne else self.mission.floor_z_m)
             if not airborne:
                 return
         if ph not in (Ph.TAKEOFF, Ph.TRACK, Ph.HOVER, Ph.HOLD, Ph.PREFLIGHT):
@@ -439,7 +439,7 @@ class BareFlightComputer(StepFront):
         if now_s > self._hover_deadline_s:
             self._hover_decided = True
             return self._hover_refuse(hv.not_measured(self.config.hover_thrust_timeout_s, " of the take-off climb's end"
-                                                      if self.mission.start == "floor" else " of the start of tracking"))
+                                                      if self.mission.start == Start.FLOOR else " of the start of tracking"))
         return None
 
     def _fly_scale(self, k: float, bumpless: bool) -> None:

@@ -35,7 +35,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import Enum, IntEnum
+from enum import Enum, IntEnum, IntFlag
 
 import numpy as np
 from numba.extending import register_jitable
@@ -125,11 +125,24 @@ class FltOut(IntEnum):
     B_HAT = 48           # b_hat after dt [N]
     RDOT = 49            # filtered r' [1/s], 3
     THRUST_SENT = 52     # thrust sent [N] (after limits)
-    FLAGS = 53           # 1 = thrust limited, 2 = tilt limited, 3 = both
+    FLAGS = 53           # the Saturation bits, as a float: 1 = thrust limited, 2 = tilt limited, 3 = both
 
 
 #: Length of the tuple returned by :func:`flight_kernel`.
 N_FLIGHT_OUT = 54
+
+
+class Saturation(IntFlag):
+    """The limits :func:`flight_kernel` applied (``FltOut.FLAGS``, written as a float; b_hat is
+    frozen while any is set)."""
+
+    THRUST = 1  # U clamped to [thrust_min, thrust_max]
+    TILT = 2    # r rotated toward vertical to tilt_max
+
+
+# the bits as the kernel writes them (numba compiles module-level numbers as constants)
+_SAT_THRUST, _SAT_TILT = int(Saturation.THRUST), int(Saturation.TILT)
+_SAT_THRUST_F, _SAT_TILT_F = float(Saturation.THRUST), float(Saturation.TILT)
 
 
 class AddOut(IntEnum):
@@ -233,17 +246,17 @@ def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     flags = 0.0
     if U < thrust_min:
         U = thrust_min
-        flags = 1.0
+        flags = _SAT_THRUST_F
     elif U > thrust_max:
         U = thrust_max
-        flags = 1.0
+        flags = _SAT_THRUST_F
     # tilt limit: rotate r toward vertical, keeping its horizontal heading
     h = math.sqrt(r0 * r0 + r1 * r1)
     tilt = math.atan2(h, r2)
     if tilt > tilt_max:
         sh = math.sin(tilt_max) / h
         r0, r1, r2 = r0 * sh, r1 * sh, math.cos(tilt_max)
-        flags += 2.0
+        flags += _SAT_TILT_F
     # feed-forward rate of r: filtered backward difference
     if have_prev > 0.5 and dt > 0.0:
         a = dt / (rdot_tau + dt)
@@ -554,9 +567,9 @@ class FlightOutput:
         (``rate_sp_frd_rad_s``, ``thrust_dir_sent_world``) made when first read."""
         o = object.__new__(FlightOutput)
         d = o.__dict__
-        flags = raw[_I_FLAGS]
+        flags = int(raw[_I_FLAGS])
         d["thrust_norm"], d["thrust_sent_n"] = raw[_I_THRUST_NORM], raw[_I_THRUST_SENT]
-        d["thrust_limited"], d["tilt_limited"], d["b_hat_n"] = flags in (1.0, 3.0), flags >= 2.0, b_hat_n
+        d["thrust_limited"], d["tilt_limited"], d["b_hat_n"] = (flags & _SAT_THRUST) != 0, (flags & _SAT_TILT) != 0, b_hat_n
         d["attitude_error_rad"], d["tilt_rad"], d["control"] = raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw)
         return o
 

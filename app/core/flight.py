@@ -75,7 +75,7 @@ from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator
 from app.core.inner_loop_takeoff import InnerLoopTakeoff
-from app.core.mission import MissionSpec, check_mission_geometry
+from app.core.mission import MissionSpec, Start, check_mission_geometry
 from app.core.mocap_types import MocapFrame
 from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
                                     force_estimator_params)
@@ -344,7 +344,7 @@ class FlightComputer(StepFront):
         #: the hover-thrust measurement on take-off (None: off, or a hanging start: the load is
         #: on the cable from the start, so the vehicle's own thrust cannot be measured)
         self.hover = HoverThrustEstimator(s.vehicle_mass_kg, s.gravity_m_s2, c.thrust_model, c.drag_ff_vehicle_n_s_m) \
-            if c.hover_thrust_check and mission.start == "floor" else None
+            if c.hover_thrust_check and mission.start == Start.FLOOR else None
         #: the factor flown on the configured thrust model (1 until the check has passed)
         self.thrust_scale = 1.0
         #: the check's outcome for the operator (None: not decided)
@@ -361,9 +361,9 @@ class FlightComputer(StepFront):
         #: the inner-loop identification on take-off (None: off, or a hanging start, which keeps
         #: the configured attitude gain, law time scale and ``attitude_rate_lag_s``)
         self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s) \
-            if c.identify_inner_loop and (mission.start == "floor" or c.identify_inner_loop_hanging) else None
+            if c.identify_inner_loop and (mission.start == Start.FLOOR or c.identify_inner_loop_hanging) else None
         #: the phase the identification flies in: TAKEOFF (floor start), SETTLE (hanging start)
-        self._inner_phase = Ph.TAKEOFF if mission.start == "floor" else Ph.SETTLE
+        self._inner_phase = Ph.TAKEOFF if mission.start == Start.FLOOR else Ph.SETTLE
         self._inner_refusal: str | None = None
 
     # ------------------------------------------------------------------------------------

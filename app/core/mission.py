@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -255,10 +256,10 @@ class MissionSpec:
     """
 
     name: str
-    start: str
+    start: Start
     reference: Any
     track_duration_s: float
-    reference_kind: str
+    reference_kind: RefKind
     setdown_xy_m: tuple[float, float]
     floor_z_m: float
     land_after: bool
@@ -278,6 +279,23 @@ def check_table_keys(d: dict, allowed: set[str], path: str) -> None:
     extra = sorted(set(d) - allowed)
     if extra:
         raise ValueError(f"{path}: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(allowed))})")
+
+
+class Start(StrEnum):
+    """How a mission starts (``mission.start``); each is the string written in the file and the log."""
+
+    FLOOR = "floor"      # the vehicle landed, the load on the floor
+    HANGING = "hanging"  # in hover with the load hanging
+
+
+class RefKind(StrEnum):
+    """The kind of a mission's reference (``reference.kind``, and ``MissionSpec.reference_kind``)."""
+
+    HOLD = "hold"
+    CIRCLE = "circle"
+    FIGURE8 = "figure8"
+    WAYPOINTS = "waypoints"
+    LEGS = "legs"  # a mission's list of legs (``mission.legs``), each of the kinds above; no table kind
 
 
 _REF_KEYS = {
@@ -302,14 +320,15 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
     if not isinstance(kind, str) or kind not in _REF_KEYS:  # (a list or table is no kind, and unhashable)
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
     check_table_keys(d, _REF_KEYS[kind], path)
-    if kind == "hold":
+    kind = RefKind(kind)
+    if kind == RefKind.HOLD:
         return HoldReference(table_vector(d, "position_m", path)), table_number(d, "duration_s", path, lo=0.0)
-    if kind == "circle":
+    if kind == RefKind.CIRCLE:
         rev = table_number(d, "rev_per_s", path, lo=0.0)
         ref = CircleReference(table_vector(d, "center_m", path), table_number(d, "radius_m", path, lo=0.0),
                               1.0 / rev, table_number(d, "phase_rad", path, 0.0))
         return ref, table_number(d, "duration_s", path, lo=0.0)
-    if kind == "figure8":
+    if kind == RefKind.FIGURE8:
         ref = Figure8Ref(table_vector(d, "center_m", path), table_number(d, "half_width_m", path, lo=0.0),
                          table_number(d, "half_height_m", path, lo=0.0), table_number(d, "period_s", path, lo=0.0))
         return ref, table_number(d, "duration_s", path, lo=0.0)
@@ -376,18 +395,19 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
 def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> MissionSpec:
     """Parse and validate a mission table. Raises ValueError naming the bad field."""
     check_table_keys(d, {"start", "reference", "legs", "setdown_xy_m", "floor_z_m", "land_after", "geofence", "profile", "max_tilt_deg"}, path)
-    start = d.get("start", "floor")
-    if start not in ("floor", "hanging"):
+    start = d.get("start", Start.FLOOR)
+    if not isinstance(start, str) or start not in tuple(Start):
         raise ValueError(f"{path}.start must be 'floor' or 'hanging', got {start!r}")
+    start = Start(start)
     if ("reference" in d) == ("legs" in d):
         raise ValueError(f"{path} needs exactly one of {path}.reference (one reference) or {path}.legs "
                          f"(a list of legs), got {'both' if 'reference' in d else 'neither'}")
     if "legs" in d:
         ref, duration = legs_from_list(d["legs"], f"{path}.legs")
-        kind = "legs"
+        kind = RefKind.LEGS
     else:
         ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
-        kind = d["reference"]["kind"]
+        kind = RefKind(d["reference"]["kind"])
     gf_d = d.get("geofence", {})
     check_table_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
     gf = Geofence(table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
@@ -399,7 +419,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
     fields = FlightProfile.__dataclass_fields__
     check_table_keys(pr_d, set(fields), f"{path}.profile")
     prof = FlightProfile(**{k: table_number(pr_d, k, f"{path}.profile", fields[k].default, lo=0.0, lo_open=(k not in ("aside_m",))) for k in fields})
-    land_after = d.get("land_after", start == "floor")
+    land_after = d.get("land_after", start == Start.FLOOR)
     if not isinstance(land_after, bool):
         raise ValueError(f"{path}.land_after must be true or false, got {land_after!r}")
     tilt = table_number(d, "max_tilt_deg", path, 35.0, lo=0.0)

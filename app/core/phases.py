@@ -115,6 +115,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from app.core.mission import Start
 from app.core.params import G_M_S2
 from app.core.validation import check_number
 
@@ -199,7 +200,7 @@ class PhaseParams:
     load_weight_n: float = 0.144 * G_M_S2
     total_weight_n: float = (1.442 + 0.144) * G_M_S2
     floor_z_m: float = 0.0
-    start: str = "floor"
+    start: Start = Start.FLOOR
     land_after: bool = True
     liftoff_height_m: float = 0.1
     taut_tol_m: float = 0.02
@@ -233,7 +234,7 @@ class PhaseParams:
         for k in self.__dataclass_fields__:
             if k not in ("start", "land_after"):
                 check_number(f"PhaseParams.{k}", getattr(self, k), lo=None if k == "floor_z_m" else 0.0)
-        if self.start not in ("floor", "hanging"):
+        if not isinstance(self.start, str) or self.start not in tuple(Start):
             raise ValueError(f"PhaseParams.start must be 'floor' or 'hanging', got {self.start!r}")
         if not self.tension_min_frac < 1.0:
             raise ValueError("PhaseParams.tension_min_frac must be < 1")
@@ -485,7 +486,7 @@ class PhaseMachine:
             if not x.load_ok:
                 fails.append("load not tracked")
             airborne = x.armed and not x.landed
-            if p.start == "hanging":
+            if p.start == Start.HANGING:
                 if fails:
                     if t_in >= p.preflight_timeout_s:
                         why = "pre-flight checks failed: " + "; ".join(fails)

@@ -30,6 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from app.core.frames import quat_to_rotmat
+from app.core.mission import Start
 
 #: Largest tilt [deg] of a vehicle standing on the floor before a floor start. A quadrotor on
 #: its landing gear on a lab floor stands within 1-2 deg of level; 5 deg leaves room for an
@@ -183,7 +184,7 @@ def placement_rows(start: str, floor_z_m: float, cable_length_m: float | None, c
     p = p if p is not None and np.all(np.isfinite(p)) else None
     fz = float(floor_z_m)
     axes_hint = " (QTM must be calibrated z up, metres, with the floor at the mission's floor_z_m)"
-    if start == "floor":
+    if start == Start.FLOOR:
         if P is not None:
             h = float(P[2]) - fz
             ok = -FLOOR_BELOW_TOL_M <= h <= VEHICLE_ON_FLOOR_MAX_M

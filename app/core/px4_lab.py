@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import IntEnum
 
 import numpy as np
 
@@ -41,6 +42,26 @@ from app.core.frames import (
     wrap_pi,
     yaw_of_quat,
 )
+
+
+class OffboardLossAction(IntEnum):
+    """PX4's COM_OBL_RC_ACT: what the vehicle does when the offboard setpoints stop. A
+    mocap-only vehicle flies only with LAND or HOLD (:data:`MOCAP_SAFE_OFFBOARD_LOSS`)."""
+
+    POSITION = 0
+    ALTITUDE = 1
+    MANUAL = 2
+    RTL = 3
+    LAND = 4
+    HOLD = 5
+    TERMINATE = 6
+    DISARM = 7
+
+
+#: The offboard-loss actions a mocap-only vehicle can fly (PX4's default POSITION needs a
+#: position estimate that such a vehicle loses with mocap).
+MOCAP_SAFE_OFFBOARD_LOSS = (OffboardLossAction.LAND, OffboardLossAction.HOLD)
+
 
 #: EKF2_EV_CTRL bits the app needs: horizontal position, vertical position and yaw.
 EV_CTRL_POS_H = 1

@@ -49,7 +49,8 @@ from app.core.flight import FlightComputer, make_flight_computer
 from app.core import foreign_offboard, preflight_pose, px4_lab, reference_grid
 from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 from app.core.phases import Phase
-from app.core.mission import MissionSpec
+from app.core.mission import MissionSpec, Start
+from app.core.px4_lab import MOCAP_SAFE_OFFBOARD_LOSS, OffboardLossAction
 from app.core.validation import check_number
 from app.plumbing.gc_watch import GcPauses, freeze_startup_objects
 from app.plumbing.vehicle_lock import VehicleBusy, VehicleLock
@@ -134,7 +135,7 @@ class RuntimeConfig:
     vision_rate_hz: float = 50.0
     offboard_prestream_s: float = 1.2
     offboard_loss_timeout_s: float = 0.5
-    offboard_loss_action: int = 4
+    offboard_loss_action: OffboardLossAction = OffboardLossAction.LAND
     set_params: bool = True
     set_px4_params: bool = False
     kill_confirm_s: float = 10.0
@@ -161,7 +162,7 @@ class RuntimeConfig:
                                                  or not isinstance(self.autopilot_sysid, int)
                                                  or not 1 <= self.autopilot_sysid <= 255):
             raise ValueError(f"RuntimeConfig.autopilot_sysid must be a MAVLink system id 1..255, got {self.autopilot_sysid!r}")
-        if self.offboard_loss_action not in (4, 5):
+        if self.offboard_loss_action not in MOCAP_SAFE_OFFBOARD_LOSS:
             raise ValueError("RuntimeConfig.offboard_loss_action must be 4 (Land) or 5 (Hold), got "
                              f"{self.offboard_loss_action!r}: PX4's default 0 (Position) needs a position "
                              "estimate that a mocap-only vehicle does not have without mocap")
@@ -490,7 +491,7 @@ class FlightApp:
                      True))
         prow = [] if foreign is not None else \
             await self.link.ensure_params(rt.offboard_loss_timeout_s, rt.offboard_loss_action, rt.set_params)
-        if rt.offboard_loss_action == 5 and self.link.ekf_flags is not None \
+        if rt.offboard_loss_action == OffboardLossAction.HOLD and self.link.ekf_flags is not None \
                 and not px4_lab.EkfSolution(self.link.ekf_flags).global_position:
             # Hold needs a global position (mode_requirements.cpp): PX4's failsafe falls back to Land
             prow = [(n, v + ("; PX4 has no global position (no GNSS, no global origin): its Hold failsafe lands"
@@ -534,7 +535,7 @@ class FlightApp:
         s, i = link.status(), link.info
         if not (s.armed or i.landed_state in ("IN_AIR", "TAKING_OFF", "LANDING")):
             return None
-        if self.mission.start == "hanging":
+        if self.mission.start == Start.HANGING:
             self._event("preflight", f"taking over a vehicle armed in the air ({i.flight_mode}, {i.landed_state}): "
                                      "declared hanging start")
             return None
@@ -755,11 +756,11 @@ class FlightApp:
         out = []
         start = self.mission.start
         if veh is not None and veh.tracked:
-            if start == "floor":
+            if start == Start.FLOOR:
                 out.append(preflight_pose.level_row(veh.quat_wxyz))
             else:
                 out.append(preflight_pose.up_axis_row(veh.quat_wxyz))
-        if start == "floor":
+        if start == Start.FLOOR:
             for role, b in ((ROLE_VEHICLE, veh), (ROLE_LOAD, load)):
                 if b is None or not b.tracked:
                     continue

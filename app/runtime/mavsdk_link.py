@@ -64,7 +64,7 @@ from app.core.flight import VehicleStatus
 from app.core.frames import enu_to_ned, quat_enu_flu_to_ned_frd, quat_ned_frd_to_enu_flu
 from app.core.mocap_types import ROLE_VEHICLE, MocapFrame
 from app.core.phases import Action
-from app.core.px4_lab import euler_zyx_of_quat
+from app.core.px4_lab import MOCAP_SAFE_OFFBOARD_LOSS, euler_zyx_of_quat
 from app.plumbing.stats import Int64Ring
 from app.plumbing.threadname import name_os_thread
 from app.runtime.offboard import OffboardConfig, OffboardSequencer
@@ -307,7 +307,7 @@ class MavsdkLink:
         from mavsdk.plugins.param import ParamError
 
         rows = []
-        names = {4: "Land", 5: "Hold"}
+        names = {int(a): a.name.title() for a in MOCAP_SAFE_OFFBOARD_LOSS}
         for name, want, kind in (("COM_OF_LOSS_T", float(offboard_loss_timeout_s), "float"),
                                  ("COM_OBL_RC_ACT", int(offboard_loss_action), "int")):
             get = self.param.get_param_float if kind == "float" else self.param.get_param_int

@@ -54,20 +54,42 @@ import socket
 import threading
 import time
 from dataclasses import dataclass
+from enum import StrEnum
 
 from app.core.mocap_types import BodySample, MocapFrame, ROLE_LOAD, ROLE_VEHICLE
 from sim.bench.relays import UdpRelay
 
-MOCAP_KINDS = ("occlude_load", "occlude_vehicle", "latency_spike", "duplicate", "reorder", "marker_swap", "qtm_restart",
-               "swap_labels", "freeze")
-PLANT_KINDS = ("thrust_step", "gust", "battery_sag")
-QTM_SETUP_KINDS = ("qtm_y_up",)
+class FaultKind(StrEnum):
+    """A fault the injector applies (the ``fault`` field of a control datagram, and of the
+    ``applied`` records: the values are those strings)."""
+
+    OCCLUDE_LOAD = "occlude_load"
+    OCCLUDE_VEHICLE = "occlude_vehicle"
+    LATENCY_SPIKE = "latency_spike"
+    DUPLICATE = "duplicate"
+    REORDER = "reorder"
+    MARKER_SWAP = "marker_swap"
+    QTM_RESTART = "qtm_restart"
+    SWAP_LABELS = "swap_labels"
+    FREEZE = "freeze"
+    THRUST_STEP = "thrust_step"
+    GUST = "gust"
+    BATTERY_SAG = "battery_sag"
+    QTM_Y_UP = "qtm_y_up"
+
+
+K = FaultKind
+MOCAP_KINDS = (K.OCCLUDE_LOAD, K.OCCLUDE_VEHICLE, K.LATENCY_SPIKE, K.DUPLICATE, K.REORDER, K.MARKER_SWAP, K.QTM_RESTART,
+               K.SWAP_LABELS, K.FREEZE)
+PLANT_KINDS = (K.THRUST_STEP, K.GUST, K.BATTERY_SAG)
+QTM_SETUP_KINDS = (K.QTM_Y_UP,)
 KINDS = MOCAP_KINDS + PLANT_KINDS + QTM_SETUP_KINDS
+del K
 
 
 @dataclass
 class Fault:
-    kind: str
+    kind: FaultKind
     duration_s: float = 0.0
     value: float = 0.0
     start: float | None = None   # capture time [us] (mocap) or simulated time [s] (plant)
@@ -84,7 +106,7 @@ def parse_command(data: bytes) -> Fault:
     if not isinstance(d, dict):
         raise ValueError("not a JSON object")
     kind = d.get("fault")
-    if kind not in KINDS:
+    if not isinstance(kind, str) or kind not in KINDS:
         raise ValueError(f"fault {kind!r}: expected one of {', '.join(KINDS)}")
     out = {}
     for key in ("duration_s", "value"):
@@ -94,7 +116,7 @@ def parse_command(data: bytes) -> Fault:
         out[key] = float(v)
     if out["duration_s"] < 0:
         raise ValueError(f"duration_s {out['duration_s']}: must be >= 0")
-    return Fault(kind, out["duration_s"], out["value"])
+    return Fault(FaultKind(kind), out["duration_s"], out["value"])
 
 
 class FaultInjector:
@@ -159,13 +181,13 @@ class FaultInjector:
         db, wind = 0.0, 0.0
         for f in self._plant:
             age = t - f.start
-            if f.kind == "thrust_step":
+            if f.kind == FaultKind.THRUST_STEP:
                 if f.duration_s == 0.0 or age < f.duration_s:
                     db += f.value
-            elif f.kind == "gust":
+            elif f.kind == FaultKind.GUST:
                 if age < f.duration_s:
                     wind += f.value
-            elif f.kind == "battery_sag":
+            elif f.kind == FaultKind.BATTERY_SAG:
                 db -= f.value * (min(1.0, age / f.duration_s) if f.duration_s > 0 else 1.0)
         prm = self._sim._prm
         prm[self._pi_b0] = self._b0 + db
@@ -189,38 +211,38 @@ class FaultInjector:
             for f in self._mocap:
                 end_us = f.start + f.duration_s * 1e6
                 active = frame.capture_time_us < end_us
-                if f.kind in ("occlude_load", "occlude_vehicle") and active:
-                    role = ROLE_LOAD if f.kind == "occlude_load" else ROLE_VEHICLE
+                if f.kind in (FaultKind.OCCLUDE_LOAD, FaultKind.OCCLUDE_VEHICLE) and active:
+                    role = ROLE_LOAD if f.kind == FaultKind.OCCLUDE_LOAD else ROLE_VEHICLE
                     out = [_without(fr, role) for fr in out]
-                elif f.kind == "latency_spike" and not f.done:
+                elif f.kind == FaultKind.LATENCY_SPIKE and not f.done:
                     f.done = True
                     time.sleep(max(0.0, f.value))  # the pump then sends the frames held meanwhile at once
-                elif f.kind == "marker_swap" and not f.done:
+                elif f.kind == FaultKind.MARKER_SWAP and not f.done:
                     f.done = True
                     out = [_shifted(fr, ROLE_VEHICLE, f.value) for fr in out]
-                elif f.kind == "swap_labels" and active:
+                elif f.kind == FaultKind.SWAP_LABELS and active:
                     out = [_labels_swapped(fr) for fr in out]
-                elif f.kind == "freeze" and active:
+                elif f.kind == FaultKind.FREEZE and active:
                     if f.held is None and out:
                         f.held = out[0].bodies
                     if f.held is not None:
                         out = [MocapFrame(fr.frame_number, fr.capture_time_us, fr.bridge_rx_time_ns, f.held)
                                for fr in out]
-                elif f.kind == "duplicate" and active:
+                elif f.kind == FaultKind.DUPLICATE and active:
                     out = [fr for fr in out for _ in (0, 1)]
-                elif f.kind == "reorder" and active:
+                elif f.kind == FaultKind.REORDER and active:
                     if self._held is None:
                         self._held, out = out[0], out[1:]
                     else:
                         out = out + [self._held]
                         self._held = None
-                elif f.kind == "qtm_restart" and not f.done:
+                elif f.kind == FaultKind.QTM_RESTART and not f.done:
                     f.done = True
                     self._restart_qtm(f.duration_s)
-                if active or not f.done and f.kind in ("latency_spike", "marker_swap", "qtm_restart"):
+                if active or not f.done and f.kind in (FaultKind.LATENCY_SPIKE, FaultKind.MARKER_SWAP, FaultKind.QTM_RESTART):
                     keep.append(f)
             self._mocap = keep
-            if self._held is not None and not any(f.kind == "reorder" for f in keep):
+            if self._held is not None and not any(f.kind == FaultKind.REORDER for f in keep):
                 out.append(self._held)  # the window closed with a frame held: it comes late
                 self._held = None
             for fr in out:

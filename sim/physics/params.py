@@ -22,6 +22,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field, fields
+from enum import StrEnum
 
 from app.core.params import G_M_S2  # standard gravity [m/s^2], one constant for the project
 from app.core.thrust_model import curve, curve_inverse, motor_command
@@ -303,8 +304,17 @@ class GroundParams:
         _numbers(self, ("load_restitution",), lo=0.0, lo_open=False, hi=1.0, hi_open=True)
 
 
+class ChangeKind(StrEnum):
+    """The kind of a scheduled disturbance change (:class:`ScheduledChange`; the values are the
+    text of the TOML file), in the kernel's code order."""
+
+    STEP = "step"
+    RAMP = "ramp"
+    PULSE = "pulse"
+
+
 #: Kinds of a scheduled disturbance change (:class:`ScheduledChange`), in the kernel's code order.
-SCHEDULE_KINDS = ("step", "ramp", "pulse")
+SCHEDULE_KINDS = tuple(ChangeKind)
 #: Most scheduled changes one run takes (the kernels' parameter vector has a slot for each).
 MAX_SCHEDULE = 32
 #: Scheduled edges within this of a physics-step boundary take effect there [s].
@@ -333,7 +343,7 @@ class ScheduledChange:
     """
 
     t_s: float
-    kind: str = "step"
+    kind: ChangeKind = ChangeKind.STEP
     duration_s: float = 0.0
     thrust_bias_n: float = 0.0
     wind_mean_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -341,9 +351,11 @@ class ScheduledChange:
 
     def __post_init__(self):
         c = "ScheduledChange"
-        _check(self.kind in SCHEDULE_KINDS, c, "kind", f"must be one of {', '.join(SCHEDULE_KINDS)}", self.kind)
+        _check(isinstance(self.kind, str) and self.kind in SCHEDULE_KINDS, c, "kind",
+               f"must be one of {', '.join(SCHEDULE_KINDS)}", self.kind)
+        object.__setattr__(self, "kind", ChangeKind(self.kind))
         _numbers(self, ("t_s",), lo=0.0, lo_open=False)
-        if self.kind == "step":
+        if self.kind == ChangeKind.STEP:
             _check(self.duration_s == 0, c, "duration_s", "must be 0 (or absent) for a step", self.duration_s)
         else:
             _numbers(self, ("duration_s",), lo=0.0)
@@ -358,10 +370,10 @@ class ScheduledChange:
 
     def weight(self, t_s: float, left: bool = False) -> float:
         """The fraction of the change in effect at ``t_s`` (``left``: just before ``t_s``)."""
-        if self.kind == "ramp":
+        if self.kind == ChangeKind.RAMP:
             return min(1.0, max(0.0, (t_s - self.t_s) / self.duration_s))
         on = t_s > self.t_s if left else t_s >= self.t_s
-        if self.kind == "pulse":
+        if self.kind == ChangeKind.PULSE:
             on = on and (t_s <= self.end_s if left else t_s < self.end_s)
         return 1.0 if on else 0.0
 

@@ -8,6 +8,7 @@ known ones (:func:`from_dict`). The dataclasses themselves are :mod:`sim.physics
 from __future__ import annotations
 
 import dataclasses
+import enum
 import math
 import typing
 from dataclasses import fields
@@ -16,7 +17,10 @@ from app.core.validation import check_toml_number
 
 
 def to_plain(o):
-    """``o`` with every tuple turned into a list (a JSON/TOML-friendly nested dict)."""
+    """``o`` with every tuple turned into a list and every enum member into its value (a
+    JSON/TOML-friendly nested dict)."""
+    if isinstance(o, enum.Enum):
+        return o.value
     if isinstance(o, dict):
         return {k: to_plain(v) for k, v in o.items()}
     if isinstance(o, (list, tuple)):

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.px4_lab import LAB_PROFILE as LAB_PROFILE_RULES
+from app.core.px4_lab import OffboardLossAction
 from app.core.validation import check_number
 
 
@@ -55,15 +56,15 @@ def _i(name, default, lo, hi, unit, text):
     return ParamSpec(name, True, float(default), float(lo), float(hi), unit, text)
 
 
-#: Offboard-loss actions (PX4 COM_OBL_RC_ACT values).
-OBL_ACT_POSITION = 0
-OBL_ACT_ALTITUDE = 1
-OBL_ACT_MANUAL = 2
-OBL_ACT_RTL = 3
-OBL_ACT_LAND = 4
-OBL_ACT_HOLD = 5
-OBL_ACT_TERMINATE = 6
-OBL_ACT_DISARM = 7
+#: Offboard-loss actions (PX4 COM_OBL_RC_ACT values: app.core.px4_lab.OffboardLossAction).
+OBL_ACT_POSITION = OffboardLossAction.POSITION
+OBL_ACT_ALTITUDE = OffboardLossAction.ALTITUDE
+OBL_ACT_MANUAL = OffboardLossAction.MANUAL
+OBL_ACT_RTL = OffboardLossAction.RTL
+OBL_ACT_LAND = OffboardLossAction.LAND
+OBL_ACT_HOLD = OffboardLossAction.HOLD
+OBL_ACT_TERMINATE = OffboardLossAction.TERMINATE
+OBL_ACT_DISARM = OffboardLossAction.DISARM
 
 #: Every parameter the emulator knows, in the order PARAM_REQUEST_LIST reports them.
 #: Bench defaults that differ from PX4's: COM_OBL_RC_ACT = 4 (Land; PX4's default 0 needs RC

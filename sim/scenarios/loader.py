@@ -92,7 +92,7 @@ from pathlib import Path
 from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS, MAX_TRACKING_ERROR_M, TRACKING_ERROR_PERSIST_S
 from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
-from app.core.mission import MissionSpec, check_table_keys, mission_from_dict
+from app.core.mission import MissionSpec, Start, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import check_toml_number, table_number, table_vector
 from app.core.attitude_prediction import RATE_LAG_S
@@ -157,6 +157,16 @@ MC_VEHICLE_RANGES = (("mocap.latency_s", "=0.005:0.030"), ("mocap.load_occlusion
 #: robustness ranges, relative to ``[flight]`` (b relative to the flight code's b = 0).
 MC_DEFAULT_RANGES = (("load.mass_kg", "x0.7:1.3"), ("load.cable_length_m", "x0.8:1.2"),
                      ("disturbance.thrust_bias_n", "0:0.25"))
+
+
+class Initial(enum.StrEnum):
+    """How the simulated vehicle and load start (``[scenario] initial``; the values are the text
+    of the TOML file and of the reports)."""
+
+    #: in hover, the load hanging at rest under the vehicle
+    HANGING = "hanging"
+    #: the vehicle on its legs, the load on the floor
+    LANDED = "landed"
 
 
 class ThrustModelKind(enum.StrEnum):
@@ -231,7 +241,7 @@ class Scenario:
     sim: SimParams
     mission: MissionSpec
     flight: FlightModel
-    initial: str = "hanging"
+    initial: Initial = Initial.HANGING
     load_start_m: tuple = (0.0, 0.0, 1.5)
     #: (x, y) on the floor; a bare vehicle's hovering start: (x, y, z)
     vehicle_start_m: tuple = (0.0, 0.0)
@@ -391,8 +401,9 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     sc = data.get("scenario", {})
     check_table_keys(sc, _SCEN_KEYS, "scenario")
     initial = sc.get("initial")
-    if initial is not None and initial not in ("hanging", "landed"):
+    if initial is not None and (not isinstance(initial, str) or initial not in tuple(Initial)):
         raise ValueError(f"scenario.initial must be 'hanging' or 'landed', got {initial!r}")
+    initial = None if initial is None else Initial(initial)
     fl = data.get("flight", {})
     check_table_keys(fl, _FLIGHT_KEYS, "flight")
     if not sim.load.enabled:
@@ -433,11 +444,11 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
         raise ValueError("mission table is required")
     mission = mission_from_dict(data["mission"], name=name)
     if initial is None:  # the simulated start follows the mission's
-        initial = "hanging" if mission.start == "hanging" else "landed"
-    elif (initial == "hanging") != (mission.start == "hanging"):
+        initial = Initial.HANGING if mission.start == Start.HANGING else Initial.LANDED
+    elif (initial == Initial.HANGING) != (mission.start == Start.HANGING):
         fix = ('[scenario] initial = "landed" (the vehicle on the floor) or [mission] start = "hanging"'
-               if initial == "hanging" else '[scenario] initial = "hanging" or [mission] start = "floor"')
-        raise ValueError(f"scenario.initial = {initial!r} does not match mission.start = {mission.start!r}: "
+               if initial == Initial.HANGING else '[scenario] initial = "hanging" or [mission] start = "floor"')
+        raise ValueError(f"scenario.initial = {str(initial)!r} does not match mission.start = {str(mission.start)!r}: "
                          f"set {fix}, or leave scenario.initial out (it follows mission.start)")
     swing = table_number(sc, "initial_swing_deg", "scenario", 0.0)
     if not -60.0 < swing < 60.0:
@@ -453,10 +464,10 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
     rms_w = table_number(sc, "rms_window_s", "scenario", None, 0.0)
-    if not sim.load.enabled and initial == "hanging":
+    if not sim.load.enabled and initial == Initial.HANGING:
         load_start, vehicle_start = _bare_hover_start(sim, sc)
     else:
-        load_start = table_vector(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == "hanging" else 0.0))
+        load_start = table_vector(sc, "load_start_m", "scenario", 3, (0.0, 0.0, 1.5 if initial == Initial.HANGING else 0.0))
         vehicle_start = table_vector(sc, "vehicle_start_m", "scenario", 2, (0.0, 0.0))
         _check_start(sim, initial, load_start, vehicle_start, swing)
     mc = montecarlo_from_dict(data["montecarlo"]) if "montecarlo" in data else None
@@ -599,7 +610,7 @@ def _check_start(sim: SimParams, initial: str, load_m, vehicle_xy_m, swing_deg: 
     than its legs; a landed load on the floor within the cable's reach of the landed vehicle."""
     d = sim.load.cable_length_m
     legs = sim.vehicle.leg_height_m
-    if initial == "hanging":
+    if initial == Initial.HANGING:
         if load_m[2] < 0.0:
             raise ValueError(f"scenario.load_start_m z = {load_m[2]:g} m is below the floor (z = 0)")
         vehicle_z = load_m[2] + d * math.cos(math.radians(swing_deg))

@@ -31,9 +31,9 @@ from app.core.flight_planning import PhasePlanner
 from app.core.bare_flight import bare_system
 from app.core.errors import SlungError
 from app.core.flight import preflight_report
-from app.core.mission import rest_to_rest
+from app.core.mission import Start, rest_to_rest
 from app.core.reference_grid import peaks
-from sim.scenarios.loader import Scenario
+from sim.scenarios.loader import Initial, Scenario
 
 #: sampling step of the reference peaks [s]
 PEAK_DT_S = 0.02
@@ -72,7 +72,7 @@ def plan_time_s(scenario: Scenario, config: FlightConfig) -> float:
     amax = prof.max_acc_m_s2
     t = 0.0
     if not config.has_load:  # a bare vehicle: take-off, the mission, landing
-        if m.start == "floor":
+        if m.start == Start.FLOOR:
             P0 = np.array([*scenario.vehicle_start_m, m.floor_z_m])
             r0 = np.asarray(m.reference.sample(0.0).pos_m, float)
             up = np.array([P0[0], P0[1], r0[2]])
@@ -83,7 +83,7 @@ def plan_time_s(scenario: Scenario, config: FlightConfig) -> float:
             end = np.asarray(m.reference.sample(m.track_duration_s).pos_m, float)
             t += rest_to_rest(end, [end[0], end[1], m.floor_z_m], prof.land_speed_m_s, amax).duration_s
         return t
-    if m.start == "floor":
+    if m.start == Start.FLOOR:
         P0 = np.array([*scenario.vehicle_start_m, m.floor_z_m])
         p0 = np.array([scenario.load_start_m[0], scenario.load_start_m[1], m.floor_z_m])
         # the flight code's own take-off and lift-off climb (through the cable tolerance; the
@@ -275,8 +275,8 @@ def field_errors(data: dict) -> list[str]:
             return [str(e)]
         return []
     mission = data["mission"]
-    start = mission.get("start", "floor") if mission.get("start") in ("floor", "hanging") else "floor"
-    initial = "hanging" if start == "hanging" else "landed"
+    start = Start(mission["start"]) if mission.get("start") in tuple(Start) else Start.FLOOR
+    initial = Initial.HANGING if start == Start.HANGING else Initial.LANDED
     base_mission = {"start": start, "reference": _HOLD}
     probes = []
     for table, value in data.items():

@@ -69,10 +69,11 @@ import numpy as np
 
 from app.core.bare_flight import BARE_CONTROLLER
 from app.core.flight_config import Controller
+from app.core.mission import Start
 from app.plumbing.stats import percentiles
 from app.core.phases import Phase
 from sim.scenarios.loader import (
-    MC_DEFAULT_RANGES, MC_MAX_RMS_M, MC_MAX_SWING_DEG, MonteCarloRange, Scenario, load_scenario, parse_range,
+    MC_DEFAULT_RANGES, MC_MAX_RMS_M, MC_MAX_SWING_DEG, Initial, MonteCarloRange, Scenario, load_scenario, parse_range,
 )
 
 #: plant quantity -> the [flight] field the flight code believes it to be
@@ -97,7 +98,7 @@ SCALE_KEYS = {"rate_loop.gain_scale": ("rate_loop", ("p", "i", "d", "ff")),
 #: When the drawn load occlusion starts [s]: uniform over the mission's tracking, which starts
 #: about this long after the run does (take-off, lift-off, settle and hand-over from the floor;
 #: settle and hand-over when hanging).
-OCCLUSION_TRACK_START_S = {"floor": 11.0, "hanging": 3.0}
+OCCLUSION_TRACK_START_S = {Start.FLOOR: 11.0, Start.HANGING: 3.0}
 #: phases before the flight code flies the law with the load: a stop there is a refusal
 PRE_HANDOVER = {p.value for p in (Phase.PREFLIGHT, Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE, Phase.HANDOVER)}
 
@@ -198,7 +199,7 @@ def apply_values(scenario: Scenario, values: dict, heading_rad: float = 0.0, occ
             secs.setdefault("wind", {})["mean_m_s"] = (v * math.cos(heading_rad), v * math.sin(heading_rad),
                                                        sp.wind.mean_m_s[2])
         elif key == "scenario.initial_swing_deg":
-            swing = v if scenario.initial == "hanging" else 0.0
+            swing = v if scenario.initial == Initial.HANGING else 0.0
         else:
             secs.setdefault(sec, {})[name] = v
     try:

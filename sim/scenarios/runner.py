@@ -50,6 +50,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from app.core.bare_flight import BARE_CONTROLLER
 from app.core.flight_config import FlightConfig
 from app.core.flight import Command, FlightComputer, make_flight_computer
+from app.core.mission import Start
 from app.core.mocap_types import MocapFrame
 from app.core.params import G_M_S2, SystemParams, ThrustModelParams
 from app.core.phases import TERMINAL, Action, Phase
@@ -59,7 +60,7 @@ from app.runtime.loop import FlightLoop, ReceivedFrame, Recorder
 from sim.physics.mocap_model import MocapModel, mocap_roles
 from sim.px4.bench_vehicle import BenchVehicle
 from sim.px4.params import ParamStore
-from sim.scenarios.loader import MAX_FLIGHT_DURATION_S, MAX_SIM_DURATION_S, Scenario, ThrustModelKind
+from sim.scenarios.loader import MAX_FLIGHT_DURATION_S, MAX_SIM_DURATION_S, Initial, Scenario, ThrustModelKind
 from sim.physics.simulator import InitialCondition, Simulator
 from sim.physics.state import N_STATE, state_columns, state_vector
 from sim.scenarios.sim_link import ACTION_COMMANDS, SimTimeLink, flight_mode_name
@@ -127,9 +128,9 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
 def initial_condition(scenario: Scenario) -> InitialCondition:
     p = scenario.sim
     d = p.load.cable_length_m
-    if scenario.initial == "hanging" and not p.load.enabled:  # a bare vehicle hovering where it is told
+    if scenario.initial == Initial.HANGING and not p.load.enabled:  # a bare vehicle hovering where it is told
         return InitialCondition.hovering(p, pos_m=tuple(float(v) for v in scenario.vehicle_start_m))
-    if scenario.initial == "hanging":
+    if scenario.initial == Initial.HANGING:
         ls = np.asarray(scenario.load_start_m, float)
         sw = math.radians(abs(scenario.initial_swing_deg))
         az = 0.0 if scenario.initial_swing_deg >= 0 else math.pi
@@ -165,7 +166,7 @@ def _bench_vehicle(scenario: Scenario, sim: Simulator, steps_per_tick: int) -> B
     sp = scenario.sim
     hover = min(max(round(sp.hover_thrust_norm(with_load=True), 3), 0.1), 0.8)
     vehicle = BenchVehicle(sim, ParamStore({"MPC_THR_HOVER": hover}), steps_per_tick=steps_per_tick)
-    if scenario.initial == "hanging":
+    if scenario.initial == Initial.HANGING:
         # Held by PX4's Hold, which needs a global position: this lab has set a global origin
         # (SET_GPS_GLOBAL_ORIGIN); without one PX4 would refuse Hold (sim.px4.ekf2_fusion).
         vehicle.set_global_origin()
@@ -278,7 +279,7 @@ def _autopilot_summary(link: SimTimeLink, vehicle: BenchVehicle) -> dict:
 
 
 def _default_duration(s: Scenario) -> float:
-    return s.mission.track_duration_s + (90.0 if s.mission.start == "floor" else 30.0)
+    return s.mission.track_duration_s + (90.0 if s.mission.start == Start.FLOOR else 30.0)
 
 
 _ROW_KEYS = ("t", "phase", "load", "load_ref", "vehicle_ref", "vehicle", "vehicle_vel", "load_est", "load_vel", "load_vel_est",
@@ -413,7 +414,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
     t_track0 = times.get(Phase.TRACK, math.inf)
     t_track1 = min([x.time_s for x in tr if x.from_phase == Phase.TRACK] + [sim.t_s])
     slack_track = _events_between(events, t_track0, t_track1, "slack")
-    t_lift = times.get(Phase.SETTLE, math.inf) if scenario.mission.start == "floor" else math.inf
+    t_lift = times.get(Phase.SETTLE, math.inf) if scenario.mission.start == Start.FLOOR else math.inf
     t_set = min([x.time_s for x in tr if x.from_phase == Phase.SETDOWN] + [sim.t_s])
     slack_lift = _events_between(events, t_lift, t_set, "slack") if math.isfinite(t_lift) else None
     # the load back on the floor before its set-down (the simulator's own contact events): from
@@ -422,7 +423,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         floor_contacts = None
     else:
         t_off = next((e.t_s for e in events if e.kind == "liftoff" and e.body == "load"), math.inf) \
-            if scenario.mission.start == "floor" else 0.0
+            if scenario.mission.start == Start.FLOOR else 0.0
         floor_contacts = sum(1 for e in events if e.kind == "touchdown" and e.body == "load" and t_off <= e.t_s < t_set)
     final = fc.machine.phase
     # a flight that left its stated tracking bound is not completed, whatever its end
