@@ -11,7 +11,7 @@ import socket
 from pathlib import Path
 
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from app.plumbing.net import free_local_port
 from sim.scenarios.loader import SCENARIO_DIR

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from helpers import alive, wait_until
 
 from sim.bench.rig import Bench, BenchError, Child, spawn
 from mocap_bridge import keys
@@ -24,18 +25,8 @@ pytestmark = [pytest.mark.realtime, pytest.mark.timeout(150)]
 
 def _gone(pids, timeout_s=5.0) -> list[int]:
     """The pids still alive (zombies count as gone) after up to ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        alive = []
-        for pid in pids:
-            try:
-                if psutil.Process(pid).status() != psutil.STATUS_ZOMBIE:
-                    alive.append(pid)
-            except psutil.NoSuchProcess:
-                pass
-        if not alive or time.monotonic() > deadline:
-            return alive
-        time.sleep(0.1)
+    wait_until(lambda: not alive(pids), timeout_s, 0.1)
+    return alive(pids)
 
 
 def test_bench_brings_up_sim_and_bridge_streams_both_bodies_and_stops_everything(tmp_path):
@@ -51,9 +42,7 @@ def test_bench_brings_up_sim_and_bridge_streams_both_bodies_and_stops_everything
         sub = MocapSubscriber(session, keys.frame_key(bench.addr.prefix), ring_capacity=4096,
                               on_frame=lambda f, t: got.append(f))
         try:
-            deadline = time.monotonic() + 30
-            while len(got) < 200 and time.monotonic() < deadline:
-                time.sleep(0.05)
+            wait_until(lambda: len(got) >= 200, 30.0, 0.05)
         finally:
             sub.close()
             session.close()

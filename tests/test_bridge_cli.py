@@ -6,7 +6,7 @@ import socket
 import time
 
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from app.plumbing.net import free_local_port
 

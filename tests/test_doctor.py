@@ -4,7 +4,7 @@
 import json
 import socket
 
-from conftest import run_cli
+from helpers import run_cli
 
 from app.commands import doctor as D
 from app.plumbing.net import free_local_port

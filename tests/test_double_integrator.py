@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from conftest import central_difference, numeric_jacobian
+from helpers import central_difference, numeric_jacobian
 
 from app.core.double_integrator import di_axis, di_axis_unit, di_law, omega, sat_jet, u_bound_m_s2
 

@@ -21,7 +21,7 @@ from app.core.mocap_types import ROLE_LOAD, ROLE_VEHICLE, BodySample, MocapFrame
 from app.core.mission import Geofence
 from sim.bench.faults import Fault, FaultControl, FaultInjector, parse_command, send_fault
 from sim.bench.relays import TcpRelay, UdpRelay
-from conftest import floor_mission_toml
+from helpers import floor_mission_toml
 
 #: real-time: the relays (wall-clock timeouts), the control socket and the CI subset on the bench;
 #: the injectors, the verdicts and the command's refusals run with the simulated-time tests

@@ -3,7 +3,7 @@
 
 import numpy as np
 import pytest
-from conftest import REF_FIELDS, assert_reference_derivatives
+from helpers import REF_FIELDS, assert_reference_derivatives
 
 from app.core.flight_config import FlightConfig
 from app.core.flight import preflight_checks

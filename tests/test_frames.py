@@ -6,7 +6,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import random_unit_quaternions
+from helpers import random_unit_quaternions
 
 from app.core import frames as F
 

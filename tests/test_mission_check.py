@@ -212,7 +212,7 @@ from helpers import SMALLEST_MISSION as SMALLEST  # noqa: E402 - beside its test
 
 
 def test_the_smallest_mission_checks_and_simulates(tmp_path):
-    from conftest import run_cli
+    from helpers import run_cli
 
     p = tmp_path / "smallest.toml"
     p.write_text(SMALLEST)
@@ -227,7 +227,7 @@ def test_the_smallest_mission_checks_and_simulates(tmp_path):
 
 
 def test_plant_values_written_for_a_flight_are_refused_with_what_to_set(tmp_path):
-    from conftest import run_cli
+    from helpers import run_cli
 
     p = tmp_path / "plant.toml"
     p.write_text("[vehicle]\nmass_kg = 2.0\n[load]\ncable_length_m = 0.8\n" + SMALLEST)
@@ -249,7 +249,7 @@ def test_plant_values_written_for_a_flight_are_refused_with_what_to_set(tmp_path
 
 
 def test_simulate_says_where_the_plant_differs_from_the_belief(tmp_path):
-    from conftest import run_cli
+    from helpers import run_cli
 
     p = tmp_path / "belief.toml"
     p.write_text("[flight]\nload_mass_kg = 0.1\n" + SMALLEST.replace("5.0", "2.0"))
@@ -261,7 +261,7 @@ def test_simulate_says_where_the_plant_differs_from_the_belief(tmp_path):
 def test_a_reference_too_fast_is_refused_with_the_speed_that_flies_it(tmp_path):
     import re
 
-    from conftest import run_cli
+    from helpers import run_cli
 
     p = tmp_path / "fast.toml"
     text = ('[mission.reference]\nkind = "circle"\ncenter_m = [0.0, 0.0, 1.0]\nradius_m = 1.0\nrev_per_s = 0.5\n'

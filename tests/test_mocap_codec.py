@@ -5,7 +5,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import random_unit_quaternions
+from helpers import random_unit_quaternions
 
 from app.core.mocap_types import BodySample, MocapFrame
 from mocap_bridge import codec

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import random_unit_quaternions
+from helpers import random_unit_quaternions
 
 from app.core.frames import quat_angle_between, quat_to_rotmat
 from mocap_bridge import qtm_frames as qf

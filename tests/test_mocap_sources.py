@@ -10,6 +10,7 @@ import math
 import time
 
 import pytest
+from helpers import wait_until
 import zenoh
 
 from app.core.mocap_types import BodySample, MocapFrame
@@ -103,9 +104,7 @@ def test_codec_round_trip_with_identity_over_zenoh(zenoh_pair):
         frames = [frame(k, k * 5000, 0.001 * k) for k in range(1, 21)]
         for f in frames:
             pub.put(codec.encode_frame(f))
-        t_end = time.monotonic() + 5
-        while len([g for g in got if g[1][1] >= sn0]) < 20 and time.monotonic() < t_end:
-            time.sleep(0.01)
+        wait_until(lambda: len([g for g in got if g[1][1] >= sn0]) >= 20, 5, 0.01)
         got = [g for g in got if g[1][1] >= sn0]  # not a route probe still on its way
         assert [p for p, _, _ in got] == [codec.encode_frame(f) for f in frames]   # bit for bit
         assert [codec.decode_frame(p).frame_number for p, _, _ in got] == list(range(1, 21))
@@ -328,9 +327,7 @@ def test_two_publishers_reach_the_intake_as_two_sources(zenoh_pair):
             first.put(codec.encode_frame(frame(k, now_us)))
             second.put(codec.encode_frame(frame(k, now_us, x=1.0)))
             time.sleep(0.005)
-        t_end = time.monotonic() + 5
-        while mi.conflict is None and time.monotonic() < t_end:
-            time.sleep(0.01)
+        wait_until(lambda: mi.conflict is not None, 5, 0.01)
         c = mi.conflict
         assert c is not None and c.startswith(f"two mocap sources on {prefix}: ")
         assert first.source_id in c and second.source_id in c and first.source_id != second.source_id

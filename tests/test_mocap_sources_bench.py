@@ -12,7 +12,7 @@ import socket
 import time
 
 import pytest
-from helpers import alive
+from helpers import alive, wait_until
 
 from app.plumbing.net import free_local_port
 from sim.bench.rig import Bench, spawn
@@ -60,7 +60,5 @@ def test_the_app_refuses_before_arming_naming_two_mocap_sources(tmp_path):
     finally:
         pids = [c.pid for c in bench.children]
         bench.stop()
-        t_gone = time.monotonic() + 10.0
-        while alive(pids) and time.monotonic() < t_gone:
-            time.sleep(0.1)
+        wait_until(lambda: not (alive(pids)), 10.0, 0.1)
         assert alive(pids) == [], "processes left behind"

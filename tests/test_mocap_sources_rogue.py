@@ -11,6 +11,7 @@ import threading
 import time
 
 import pytest
+from helpers import wait_until
 
 from app.core.mocap_types import BodySample, MocapFrame
 from app.plumbing.net import free_local_port
@@ -65,24 +66,12 @@ def bench_zenoh():
     app_s = open_session(ZenohSettings(connect=(br.endpoint,)))
     mi = MocapIn(app_s, MocapInConfig(prefix=prefix))
     try:
-        t_end = time.monotonic() + 10
-        while mi.stats().accepted < 100 and time.monotonic() < t_end:
-            time.sleep(0.02)
-        assert mi.stats().accepted >= 100 and mi.conflict is None
+        assert wait_until(lambda: mi.stats().accepted >= 100, 10.0) and mi.conflict is None
         yield br, mi, prefix
     finally:
         mi.close()
         app_s.close()
         br.close()
-
-
-def _wait(cond, timeout_s=10.0) -> bool:
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(0.01)
-    return cond()
 
 
 def test_frame_helpers():
@@ -107,14 +96,14 @@ def test_rogue_with_the_vehicle_1m_off_is_named_as_a_second_source(bench_zenoh):
     rogue = RogueMocap(br.endpoint, prefix, "offset", offset_m=(1.0, 0.0, 0.0), duration_s=3.0, echo=lambda _: None)
     try:
         rogue.start()
-        assert _wait(lambda: mi.conflict is not None), (rogue.figures(), mi.stats())
+        assert wait_until(lambda: mi.conflict is not None, 10.0, 0.01), (rogue.figures(), mi.stats())
         c = mi.conflict
         assert c.startswith(f"two mocap sources on {prefix}: ")
         assert f"publisher {br.pub.source_id} (taken" in c and f"publisher {rogue.source_id} (refused" in c
         assert "vehicles 1.000 m apart" in c and "vehicle at (1.000, 0.000, 1.000) m" in c
         # the bridge's frames are still taken, the rogue's never
         n = mi.stats().accepted
-        assert _wait(lambda: mi.stats().accepted > n + 50)
+        assert wait_until(lambda: mi.stats().accepted > n + 50, 10.0, 0.01)
         assert all(r.frame.body("vehicle").pos_world_m[0] == 0.0 for r in mi.drain().frames)
         assert mi.stats().other_source > 0
     finally:
@@ -136,7 +125,7 @@ def test_rogue_replaying_1s_with_fresh_stamps_is_named_as_a_second_source(bench_
         rogue.start()
         assert rogue.wait(15.0), rogue.figures()      # recorded 1 s, replayed it once
         assert rogue.error is None and rogue.published >= 100, rogue.figures()
-        assert _wait(lambda: mi.conflict is not None, 2.0), (rogue.figures(), mi.stats())
+        assert wait_until(lambda: mi.conflict is not None, 2.0, 0.01), (rogue.figures(), mi.stats())
         c = mi.conflict
         assert c.startswith(f"two mocap sources on {prefix}: ") and words in c, c
         assert br.pub.source_id in c

@@ -5,7 +5,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from sim.scenarios.montecarlo import draw, judge, reference_value, resolve_ranges, run_montecarlo
 from sim.scenarios.loader import MC_DEFAULT_RANGES, load_scenario, parse_range, parse_range_flag

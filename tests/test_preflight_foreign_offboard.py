@@ -12,6 +12,7 @@ import socket
 import time
 
 import pytest
+from helpers import wait_until
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -169,9 +170,7 @@ def test_bench_endpoint_echoes_a_second_senders_stream_and_only_on_update():
         vehicle = rt.endpoint.local_address
         with OffboardSender(vehicle, sysid=77, compid=191, rate_hz=50.0, rates_rad_s=(0.3, 0.0, 0.0),
                             set_offboard=True) as sender:
-            deadline = time.monotonic() + 5.0
-            while rt.vehicle.commander.nav != C.NavState.OFFBOARD and time.monotonic() < deadline:
-                time.sleep(0.05)
+            wait_until(lambda: rt.vehicle.commander.nav == C.NavState.OFFBOARD, 5.0, 0.05)
             assert rt.vehicle.commander.nav == C.NavState.OFFBOARD and not rt.vehicle.snapshot.armed
             got = [m for m in collect(2.0) if m.get_type() == "ATTITUDE_TARGET"]
             assert 14 <= len(got) <= 23, len(got)  # 10 Hz

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import psutil
 import pytest
+from helpers import wait_until
 
 from app.plumbing.net import free_local_port
 from sim.bench.rig import Bench, spawn
@@ -114,9 +115,7 @@ def _run_app(bench: Bench, *extra, timeout_s: float = 120.0) -> tuple[int, str]:
         rc = child.proc.wait(timeout_s)
     except subprocess.TimeoutExpired:
         raise AssertionError(f"the app did not end within {timeout_s} s:\n{child.tail(40)}") from None
-    deadline = time.monotonic() + 5.0
-    while child._reader is not None and child._reader.is_alive() and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_until(lambda: not (child._reader is not None and child._reader.is_alive()), 5.0, 0.05)
     return rc, "\n".join(child.lines)
 
 

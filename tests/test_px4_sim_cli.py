@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import CliProcess
+from helpers import CliProcess, wait_until
 
 from app.plumbing.net import free_local_port
 
@@ -30,7 +30,7 @@ pytestmark = [pytest.mark.realtime, pytest.mark.timeout(60)]
 
 
 class SimProcess(CliProcess):
-    """``slung sim ARGS`` as a :class:`conftest.CliProcess` (its own process group, its output
+    """``slung sim ARGS`` as a :class:`helpers.CliProcess` (its own process group, its output
     in a temporary file); :meth:`stop` stops it with a signal and kills the group in any case."""
 
     def __init__(self, *args: str):
@@ -128,9 +128,7 @@ def test_physics_thread_duration_ends_it_by_itself_without_extra_ticks():
             time.sleep(0.03)  # a 30 ms stall: its ticks are lost, not added at the end
 
     ph = PhysicsThread(tick, 0.004, speed=2.0, duration_s=0.3).start()
-    deadline = time.monotonic() + 10.0
-    while ph.alive and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_until(lambda: not (ph.alive), 10.0, 0.01)
     assert not ph.alive and ph.ended and ph.error is None
     t0 = ph.schedule.t0_ns
     # 0.3 s at 2 ms a tick: at most 150 ticks, every one started before the end
@@ -334,7 +332,7 @@ def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
 
     from app.commands import sim as sim_cli
 
-    from conftest import qtm_stream
+    from helpers import qtm_stream
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)
@@ -381,9 +379,7 @@ def test_zenoh_mocap_path_publishes_codec_frames():
                 frames.append(codec.decode_frame(s.payload.to_bytes()))
 
             sub = session.declare_subscriber(keys.frame_key("benchtest"), on_sample)
-            t_end = time.monotonic() + 8.0
-            while len(frames) < 50 and time.monotonic() < t_end:
-                time.sleep(0.05)
+            wait_until(lambda: len(frames) >= 50, 8.0, 0.05)
             sub.undeclare()
     finally:
         assert p.stop() == 0, p.lines

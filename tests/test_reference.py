@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import REF_FIELDS, assert_reference_derivatives
+from helpers import REF_FIELDS, assert_reference_derivatives
 
 from app.core.reference import CircleReference, HoldReference, WaypointReference, S1_MAX
 

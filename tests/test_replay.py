@@ -11,7 +11,7 @@ import json
 from pathlib import Path
 
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from app.core.flight_config import FlightConfig
 from app.flightlog import read_log

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import assert_every_message_valid, run_cli
+from helpers import assert_every_message_valid, run_cli
 
 from app.flightlog import read_log
 from app.flightlog import review as R

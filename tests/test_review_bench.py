@@ -22,7 +22,7 @@ import pytest
 from app.flightlog import read_log
 from app.flightlog import review as R
 from app.flightlog.replay import replay
-from conftest import assert_every_message_valid
+from helpers import assert_every_message_valid
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
 LOG = DATA / "review_bench.mcap"

@@ -21,7 +21,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from conftest import CliProcess
+from helpers import CliProcess
 
 from app.plumbing.net import free_local_port
 from app.core.phases import Phase
@@ -73,7 +73,7 @@ class ListRecorder:
 
 
 class Proc(CliProcess):
-    """A ``python -m app.cli ...`` child (a :class:`conftest.CliProcess`: its own process group,
+    """A ``python -m app.cli ...`` child (a :class:`helpers.CliProcess`: its own process group,
     its output in a temporary file); :meth:`stop` signals it, then kills the group in any case."""
 
     def __init__(self, *args: str, ready: str):

@@ -6,6 +6,7 @@ import itertools
 import time
 
 import pytest
+from helpers import wait_until
 import zenoh
 
 from app.core.mocap_types import BodySample, MocapFrame
@@ -115,15 +116,6 @@ _prefixes = itertools.count()
 
 
 
-def wait_until(cond, timeout_s=10.0):
-    t_end = time.monotonic() + timeout_s
-    while time.monotonic() < t_end:
-        if cond():
-            return True
-        time.sleep(0.005)
-    return False
-
-
 def test_zenoh_every_frame_in_order_and_wrong_inputs_counted(zenoh_pair):
     pub_s, sub_s = zenoh_pair
     prefix = f"t{next(_prefixes)}"
@@ -152,7 +144,7 @@ def test_zenoh_every_frame_in_order_and_wrong_inputs_counted(zenoh_pair):
         pub.put(bytes(bad_v))
         pub_s.put(frame_key(prefix), codec.encode_frame(frame(first + n + 1, 0)), encoding=zenoh.Encoding("text/plain"))
         pub.put(b"SLMF\x01\x00garbage")
-        assert wait_until(lambda: mi.stats().received >= before + n + 4), mi.stats()
+        assert wait_until(lambda: mi.stats().received >= before + n + 4, 10.0, 0.005), mi.stats()
         got = []
         d = mi.drain()
         got.extend(r.frame.frame_number for r in d.frames)

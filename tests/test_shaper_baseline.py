@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import central_difference
+from helpers import central_difference
 
 from app.core.feasibility import equilibrium
 from app.core.params import SystemParams

@@ -32,7 +32,7 @@ from mocap_bridge.zenoh_config import ZenohSettings, open_session
 from sim.bench import sih_truth as st
 from sim.px4 import sitl
 
-from conftest import random_unit_quaternions, run_cli
+from helpers import random_unit_quaternions, run_cli
 
 REPO = Path(__file__).resolve().parents[1]
 #: SIH's default home (sih_params.c), as HIL_STATE_QUATERNION carries it

@@ -120,7 +120,7 @@ def test_slung_sim_serves_a_bare_vehicle_over_the_qtm_protocol():
 
     from app.commands import sim as sim_cli
 
-    from conftest import qtm_stream
+    from helpers import qtm_stream
 
     parser = argparse.ArgumentParser()
     sim_cli.add_arguments(parser)

@@ -7,7 +7,7 @@ import threading
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from app.core.flight import FlightComputer
 from app.runtime.loop import FlightLoop

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import random_unit_quaternions
+from helpers import random_unit_quaternions
 
 from sim.physics.batch import BatchSimulator
 from sim.physics.dynamics import derivatives

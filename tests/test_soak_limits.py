@@ -11,7 +11,7 @@ import tracemalloc
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from app.commands.soak import MINUTES_MAX, scenario_text
 from app.plumbing.deadline import DeadlineSchedule

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 import pytest
-from conftest import run_cli
+from helpers import run_cli
 
 from sim.scenarios import vehicle_campaign as vc
 from sim.scenarios.loader import MC_VEHICLE_RANGES, load_scenario, parse_range, parse_range_flag

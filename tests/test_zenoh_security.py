@@ -21,6 +21,7 @@ import time
 from pathlib import Path
 
 import pytest
+from helpers import wait_until
 
 zenoh = pytest.importorskip("zenoh")
 x509 = pytest.importorskip("cryptography.x509")
@@ -196,9 +197,7 @@ def test_bridge_to_app_through_the_router_with_tls_and_passwords(lab, app_sub):
     try:
         seen = []
         s = gs.declare_subscriber("slung/**", lambda sample: seen.append(str(sample.key_expr)))
-        deadline = time.monotonic() + 30
-        while "slung/mocap/frame" not in seen and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_until(lambda: "slung/mocap/frame" in seen, 30, 0.05)
         s.undeclare()
     finally:
         gs.close()

@@ -1,4 +1,4 @@
-"""The shared test helpers of conftest.py can fail: a wrong derivative is caught, a process that
+"""The shared test helpers of tests/helpers.py can fail: a wrong derivative is caught, a process that
 does not end is killed with its group."""
 
 from __future__ import annotations
@@ -8,7 +8,7 @@ import socket
 import numpy as np
 import psutil
 import pytest
-from conftest import (CliProcess, assert_reference_derivatives, central_difference, numeric_jacobian,
+from helpers import (CliProcess, assert_reference_derivatives, central_difference, numeric_jacobian,
                       random_unit_quaternions, run_cli)
 
 from app.core.reference import CircleReference
@@ -71,3 +71,20 @@ def test_run_cli_kills_a_process_that_does_not_end_and_fails_naming_it(tmp_path)
         assert p.wait_for(r"running", 60), p.text()
         pid = p.pid
     assert _gone(pid)
+
+
+def test_wait_until_returns_the_first_true_value_and_gives_up_at_the_timeout():
+    import time
+
+    from helpers import wait_until
+
+    calls = []
+
+    def third_time():
+        calls.append(1)
+        return len(calls) if len(calls) >= 3 else 0
+
+    assert wait_until(third_time, 5.0, 0.001) == 3 and len(calls) == 3
+    t0 = time.monotonic()
+    assert wait_until(lambda: None, 0.2, 0.01) is None  # the last (false) value
+    assert 0.2 <= time.monotonic() - t0 < 2.0
