@@ -221,7 +221,7 @@ def _type_text(hint) -> str:
         return "integer"
     if hint is bool:
         return "true or false"
-    if hint is str:
+    if hint is str or (isinstance(hint, type) and issubclass(hint, str)):  # a StrEnum is written as its text
         return "string"
     if origin is tuple:
         args = typing.get_args(hint)

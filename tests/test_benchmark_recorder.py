@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from conftest import run_cli
+from helpers import run_cli
 
 
 def test_recorder_benchmark_writes_its_figures_and_loses_nothing(tmp_path):

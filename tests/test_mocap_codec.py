@@ -5,7 +5,7 @@ import struct
 
 import numpy as np
 import pytest
-from conftest import random_unit_quaternions
+from helpers import random_unit_quaternions
 
 from slung_wire.mocap_types import BodySample, MocapFrame
 from slung_wire import codec

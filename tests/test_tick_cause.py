@@ -9,7 +9,7 @@ from __future__ import annotations
 from types import SimpleNamespace
 
 import pytest
-from conftest import assert_every_message_valid
+from helpers import assert_every_message_valid
 
 from app.flightlog import FlightRecorder, flight_metadata, read_log
 from app.flightlog import review as R

@@ -35,19 +35,20 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from enum import IntEnum
+from enum import Enum, IntEnum, IntFlag
 
 import numpy as np
 from numba.extending import register_jitable
 
 from app.core.attitude import attitude_kernel
 from app.core.backstepping import backstepping_kernel
+from app.core.errors import SlungError
 from app.core.estimator import estimator_rate, phi_dot_grad_v
 from app.core.input_map import input_map_kernel
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
                              ThrustModelParams, VehicleLimits)
 from app.core.reference import RefSample
-from app.core.validation import all_finite
+from app.core.validation import all_finite, floats3
 
 class CtlIn(IntEnum):
     """Start of each argument group of :func:`control_kernel` (the first :data:`N_CONTROL_IN`
@@ -124,20 +125,65 @@ class FltOut(IntEnum):
     B_HAT = 48           # b_hat after dt [N]
     RDOT = 49            # filtered r' [1/s], 3
     THRUST_SENT = 52     # thrust sent [N] (after limits)
-    FLAGS = 53           # 1 = thrust limited, 2 = tilt limited, 3 = both
+    FLAGS = 53           # the Saturation bits, as a float: 1 = thrust limited, 2 = tilt limited, 3 = both
 
 
 #: Length of the tuple returned by :func:`flight_kernel`.
 N_FLIGHT_OUT = 54
 
+
+class Saturation(IntFlag):
+    """The limits :func:`flight_kernel` applied (``FltOut.FLAGS``, written as a float; b_hat is
+    frozen while any is set)."""
+
+    THRUST = 1  # U clamped to [thrust_min, thrust_max]
+    TILT = 2    # r rotated toward vertical to tilt_max
+
+
+# the bits as the kernel writes them (numba compiles module-level numbers as constants)
+_SAT_THRUST, _SAT_TILT = int(Saturation.THRUST), int(Saturation.TILT)
+_SAT_THRUST_F, _SAT_TILT_F = float(Saturation.THRUST), float(Saturation.TILT)
+
+
+class AddOut(IntEnum):
+    """Index in the add-on tuple :func:`flight_addons_kernel` returns (its second element)."""
+
+    FORCE_N = 0            # F_f = U r + drag_ff + F_I [N, world], 3
+    ADDED_N = 3            # drag_ff + F_I [N], 3
+    FORCE_NORM_N = 6       # |F_f| [N]
+    ATTITUDE_OK = 7        # 1.0 when the attitude layer ran on F_f (|F_f| finite and > 0)
+    RATE_SP = 8            # its body-rate setpoint FRD [rad/s], 3
+    THRUST_NORM = 11       # its normalised thrust
+    ATTITUDE_ERROR = 12    # [rad]
+    TILT = 13              # [rad]
+    FORCE_INTEGRAL_N = 14  # F_I after this step [N], 3
+    INTEGRATED = 17        # 1.0 when F_I was stepped (not while the law saturates)
+    FINITE = 18            # 1.0 when every entry of the flight kernel's tuple is finite
+
+
+#: Length of the add-on tuple of :func:`flight_addons_kernel`.
+N_ADDON_OUT = 19
+
 # the indices FlightController.step reads, as plain ints (an enum member's lookup costs more)
 _I_R, _I_B_HAT, _I_RDOT, _I_FLAGS = int(CtlOut.R), int(FltOut.B_HAT), int(FltOut.RDOT), int(FltOut.FLAGS)
 _I_RATE_SP, _I_THRUST_NORM, _I_THRUST_SENT = int(FltOut.RATE_SP), int(FltOut.THRUST_NORM), int(FltOut.THRUST_SENT)
 _I_ATTITUDE_ERROR, _I_TILT = int(FltOut.ATTITUDE_ERROR), int(FltOut.TILT)
+_A_FINITE = int(AddOut.FINITE)
 
 
-class ControllerFault(ValueError):
-    """The control law is undefined at this state; the message says why. Fail safe."""
+class FaultReason(Enum):
+    """Why :class:`ControllerFault` was raised (its ``reason``)."""
+
+    DIVISION_BY_ZERO = "division by zero"  # the pure-Python kernel divided by zero
+    NOT_FINITE = "not finite"  # the law's output is not finite or not defined (the message says which)
+    BAD_INPUT = "bad input"  # an argument out of its domain (a negative time step)
+
+
+class ControllerFault(SlungError, ValueError):
+    """The control law is undefined at this state; the message says why (``reason``: a
+    :class:`FaultReason`). Fail safe."""
+
+    reason: FaultReason
 
 
 @register_jitable
@@ -200,17 +246,17 @@ def flight_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     flags = 0.0
     if U < thrust_min:
         U = thrust_min
-        flags = 1.0
+        flags = _SAT_THRUST_F
     elif U > thrust_max:
         U = thrust_max
-        flags = 1.0
+        flags = _SAT_THRUST_F
     # tilt limit: rotate r toward vertical, keeping its horizontal heading
     h = math.sqrt(r0 * r0 + r1 * r1)
     tilt = math.atan2(h, r2)
     if tilt > tilt_max:
         sh = math.sin(tilt_max) / h
         r0, r1, r2 = r0 * sh, r1 * sh, math.cos(tilt_max)
-        flags += 2.0
+        flags += _SAT_TILT_F
     # feed-forward rate of r: filtered backward difference
     if have_prev > 0.5 and dt > 0.0:
         a = dt / (rdot_tau + dt)
@@ -299,15 +345,15 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
         if not math.isfinite(x):
             finite = 0.0
             break
-    if o[53] != 0.0:  # thrust or tilt limited: F_I as before this step
+    if o[_I_FLAGS] != 0.0:  # thrust or tilt limited: F_I as before this step
         i0, i1, i2 = fp0, fp1, fp2
         stepped = False
     d0, d1, d2 = c_v * V0 - mk * pv0, c_v * V1 - mk * pv1, c_v * V2 - mk * pv2
-    U_s, r0, r1, r2 = o[52], o[1], o[2], o[3]
+    U_s, r0, r1, r2 = o[_I_THRUST_SENT], o[_I_R], o[_I_R + 1], o[_I_R + 2]
     f0, f1, f2 = (U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2
     U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
     if U > 0.0 and math.isfinite(U):
-        a = attitude_kernel(U, f0 / U, f1 / U, f2 / U, yaw, qw, qx, qy, qz, o[49], o[50], o[51], 0.0,
+        a = attitude_kernel(U, f0 / U, f1 / U, f2 / U, yaw, qw, qx, qy, qz, o[_I_RDOT], o[_I_RDOT + 1], o[_I_RDOT + 2], 0.0,
                             k_rp, k_yaw, rate_max, tm_max, tm_fac)
         ok = 1.0
     else:
@@ -412,16 +458,8 @@ def ref_floats(ref: RefSample) -> tuple:
     position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], snap [m/s^4], world z up."""
     if type(ref) is RefSample:
         return ref.floats()
-    f = _floats3
+    f = floats3
     return (*f(ref.pos_m), *f(ref.vel_m_s), *f(ref.acc_m_s2), *f(ref.jerk_m_s3), *f(ref.snap_m_s4))
-
-
-def _floats3(v) -> tuple | list:
-    """The first three components of a vector as Python floats (``tolist`` for a float array:
-    cheaper than indexing it)."""
-    if type(v) is np.ndarray and v.dtype.char == "d" and v.shape == (3,):
-        return v.tolist()
-    return float(v[0]), float(v[1]), float(v[2])
 
 
 def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tuple:
@@ -434,7 +472,7 @@ def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tu
 def _state_floats(*vecs) -> tuple:
     out = []
     for v in vecs:
-        out.extend(_floats3(v))
+        out.extend(floats3(v))
     return tuple(out)
 
 
@@ -483,10 +521,11 @@ class SlungLoadController:
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:  # pure-Python path; the JIT path yields inf/nan instead
-            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+            raise ControllerFault(f"control law undefined: division by zero ({exc})",
+                                  reason=FaultReason.DIVISION_BY_ZERO) from None
         why = _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
-            raise ControllerFault(f"control law undefined: {why}")
+            raise ControllerFault(f"control law undefined: {why}", reason=FaultReason.NOT_FINITE)
         return ControlOutput(raw)
 
 
@@ -528,9 +567,9 @@ class FlightOutput:
         (``rate_sp_frd_rad_s``, ``thrust_dir_sent_world``) made when first read."""
         o = object.__new__(FlightOutput)
         d = o.__dict__
-        flags = raw[_I_FLAGS]
+        flags = int(raw[_I_FLAGS])
         d["thrust_norm"], d["thrust_sent_n"] = raw[_I_THRUST_NORM], raw[_I_THRUST_SENT]
-        d["thrust_limited"], d["tilt_limited"], d["b_hat_n"] = flags in (1.0, 3.0), flags >= 2.0, b_hat_n
+        d["thrust_limited"], d["tilt_limited"], d["b_hat_n"] = (flags & _SAT_THRUST) != 0, (flags & _SAT_TILT) != 0, b_hat_n
         d["attitude_error_rad"], d["tilt_rad"], d["control"] = raw[_I_ATTITUDE_ERROR], raw[_I_TILT], ControlOutput(raw)
         return o
 
@@ -606,7 +645,8 @@ class FlightController:
         try:
             raw = self._kernel(*args)
         except ZeroDivisionError as exc:
-            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
+            raise ControllerFault(f"control law undefined: division by zero ({exc})",
+                                  reason=FaultReason.DIVISION_BY_ZERO) from None
         return self._advance(raw, args)
 
     def step_floats_addons(self, dt_s: float, state12: tuple, ref15: tuple, q_world_flu, yaw_sp_rad: float,
@@ -627,13 +667,14 @@ class FlightController:
                                               bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n,
                                               float(load_drag_k_1_s))
         except ZeroDivisionError as exc:
-            raise ControllerFault(f"control law undefined: division by zero ({exc})") from None
-        return self._advance(raw, args, addons[18] == 1.0), addons
+            raise ControllerFault(f"control law undefined: division by zero ({exc})",
+                                  reason=FaultReason.DIVISION_BY_ZERO) from None
+        return self._advance(raw, args, addons[_A_FINITE] == 1.0), addons
 
     def _flight_args(self, dt_s, state12, ref15, q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s) -> tuple:
         dt = float(dt_s)
         if not (dt >= 0.0 and math.isfinite(dt)):
-            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}")
+            raise ControllerFault(f"dt_s must be finite and >= 0, got {dt_s!r}", reason=FaultReason.BAD_INPUT)
         return pack_flight_args((*state12, *ref15, float(self.b_hat_n), *self._consts1),
                                 q_world_flu, yaw_sp_rad, yaw_rate_ff_rad_s, dt, self._have_prev, self._r_prev,
                                 self._rdot, self._consts2)
@@ -644,7 +685,7 @@ class FlightController:
         why = None if finite else _diagnose(raw, self.system.cable_length_m, args)
         if why is not None:
             # state is left untouched: the previous b_hat and r history stay valid
-            raise ControllerFault(f"control law undefined: {why}")
+            raise ControllerFault(f"control law undefined: {why}", reason=FaultReason.NOT_FINITE)
         self.b_hat_n = raw[_I_B_HAT]
         self._r_prev = raw[_I_R:_I_R + 3]
         self._rdot = raw[_I_RDOT:_I_RDOT + 3]

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -255,10 +256,10 @@ class MissionSpec:
     """
 
     name: str
-    start: str
+    start: Start
     reference: Any
     track_duration_s: float
-    reference_kind: str
+    reference_kind: RefKind
     setdown_xy_m: tuple[float, float]
     floor_z_m: float
     land_after: bool
@@ -345,7 +346,7 @@ PROFILE_KEYS: dict[str, KeySpec] = {
 del K
 
 
-def _num(d: dict, key: str, path: str, spec: KeySpec) -> float:
+def _read_key(d: dict, key: str, path: str, spec: KeySpec) -> float:
     """``d[key]`` read through its spec; absent: the spec's default, or "is required"."""
     if key not in d and spec.default is None:
         raise ValueError(f"{path}.{key} is required")
@@ -359,6 +360,23 @@ def check_table_keys(d: dict, allowed: set[str], path: str) -> None:
     extra = sorted(set(d) - allowed)
     if extra:
         raise ValueError(f"{path}: unknown field(s) {', '.join(extra)} (allowed: {', '.join(sorted(allowed))})")
+
+
+class Start(StrEnum):
+    """How a mission starts (``mission.start``); each is the string written in the file and the log."""
+
+    FLOOR = "floor"      # the vehicle landed, the load on the floor
+    HANGING = "hanging"  # in hover with the load hanging
+
+
+class RefKind(StrEnum):
+    """The kind of a mission's reference (``reference.kind``, and ``MissionSpec.reference_kind``)."""
+
+    HOLD = "hold"
+    CIRCLE = "circle"
+    FIGURE8 = "figure8"
+    WAYPOINTS = "waypoints"
+    LEGS = "legs"  # a mission's list of legs (``mission.legs``), each of the kinds above; no table kind
 
 
 _REF_KEYS = {
@@ -383,17 +401,18 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
     if not isinstance(kind, str) or kind not in _REF_KEYS:  # (a list or table is no kind, and unhashable)
         raise ValueError(f"{path}.kind must be one of {', '.join(sorted(_REF_KEYS))}, got {kind!r}")
     check_table_keys(d, _REF_KEYS[kind], path)
-    if kind == "hold":
-        return HoldReference(table_vector(d, "position_m", path)), _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
-    if kind == "circle":
-        rev = _num(d, "rev_per_s", path, REFERENCE_KEYS["rev_per_s"])
-        ref = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, REFERENCE_KEYS["radius_m"]),
-                              1.0 / rev, _num(d, "phase_rad", path, REFERENCE_KEYS["phase_rad"]))
-        return ref, _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
-    if kind == "figure8":
-        ref = Figure8Ref(table_vector(d, "center_m", path), _num(d, "half_width_m", path, REFERENCE_KEYS["half_width_m"]),
-                         _num(d, "half_height_m", path, REFERENCE_KEYS["half_height_m"]), _num(d, "period_s", path, REFERENCE_KEYS["period_s"]))
-        return ref, _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
+    kind = RefKind(kind)
+    if kind == RefKind.HOLD:
+        return HoldReference(table_vector(d, "position_m", path)), _read_key(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
+    if kind == RefKind.CIRCLE:
+        rev = _read_key(d, "rev_per_s", path, REFERENCE_KEYS["rev_per_s"])
+        ref = CircleReference(table_vector(d, "center_m", path), _read_key(d, "radius_m", path, REFERENCE_KEYS["radius_m"]),
+                              1.0 / rev, _read_key(d, "phase_rad", path, REFERENCE_KEYS["phase_rad"]))
+        return ref, _read_key(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
+    if kind == RefKind.FIGURE8:
+        ref = Figure8Ref(table_vector(d, "center_m", path), _read_key(d, "half_width_m", path, REFERENCE_KEYS["half_width_m"]),
+                         _read_key(d, "half_height_m", path, REFERENCE_KEYS["half_height_m"]), _read_key(d, "period_s", path, REFERENCE_KEYS["period_s"]))
+        return ref, _read_key(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
     pts = d.get("points_m")
     if not isinstance(pts, list) or len(pts) < 2:
         raise ValueError(f"{path}.points_m must be a list of at least 2 [x, y, z] points")
@@ -407,14 +426,14 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         legs = [check_toml_number(f"{path}.leg_speeds_m_s[{i}]", x, lo=0.0) for i, x in enumerate(v)]
     ref = WaypointReference(
         np.asarray(pts, float),
-        _num(d, "max_speed_m_s", path, REFERENCE_KEYS["max_speed_m_s"]),
-        _num(d, "max_acc_m_s2", path, REFERENCE_KEYS["max_acc_m_s2"]),
-        _num(d, "stop_s", path, REFERENCE_KEYS["stop_s"]),
+        _read_key(d, "max_speed_m_s", path, REFERENCE_KEYS["max_speed_m_s"]),
+        _read_key(d, "max_acc_m_s2", path, REFERENCE_KEYS["max_acc_m_s2"]),
+        _read_key(d, "stop_s", path, REFERENCE_KEYS["stop_s"]),
         leg_speeds_m_s=legs,
     )
     dur = ref.duration_s
     if "duration_s" in d:
-        dur = _num(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
+        dur = _read_key(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
         if dur < ref.duration_s:
             raise ValueError(f"{path}.duration_s = {dur} is shorter than the waypoint plan ({ref.duration_s:.2f} s)")
     return ref, dur
@@ -434,7 +453,7 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
             raise ValueError(f"{lp} must be a table, got {type(leg).__name__}")
         body = {k: v for k, v in leg.items() if k != "blend_s"}
         ref, dur = reference_from_dict(body, lp)
-        blend = _num(leg, "blend_s", lp, REFERENCE_KEYS["blend_s"])
+        blend = _read_key(leg, "blend_s", lp, REFERENCE_KEYS["blend_s"])
         if i == 0 and blend != 0.0:
             raise ValueError(f"{lp}.blend_s must be 0 for the first leg (tracking starts from the hand-over), got {blend:g}")
         if blend > dur:
@@ -457,18 +476,19 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
 def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> MissionSpec:
     """Parse and validate a mission table. Raises ValueError naming the bad field."""
     check_table_keys(d, set(MISSION_KEYS), path)
-    start = d.get("start", "floor")
-    if start not in ("floor", "hanging"):
+    start = d.get("start", Start.FLOOR)
+    if not isinstance(start, str) or start not in tuple(Start):
         raise ValueError(f"{path}.start must be 'floor' or 'hanging', got {start!r}")
+    start = Start(start)
     if ("reference" in d) == ("legs" in d):
         raise ValueError(f"{path} needs exactly one of {path}.reference (one reference) or {path}.legs "
                          f"(a list of legs), got {'both' if 'reference' in d else 'neither'}")
     if "legs" in d:
         ref, duration = legs_from_list(d["legs"], f"{path}.legs")
-        kind = "legs"
+        kind = RefKind.LEGS
     else:
         ref, duration = reference_from_dict(d["reference"], f"{path}.reference")
-        kind = d["reference"]["kind"]
+        kind = RefKind(d["reference"]["kind"])
     gf_d = d.get("geofence", {})
     check_table_keys(gf_d, set(GEOFENCE_KEYS), f"{path}.geofence")
     gf = Geofence(table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
@@ -478,12 +498,12 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
             raise ValueError(f"{path}.geofence.min_m[{i}] = {gf.min_m[i]:g} must be < max_m[{i}] = {gf.max_m[i]:g}")
     pr_d = d.get("profile", {})
     check_table_keys(pr_d, set(PROFILE_KEYS), f"{path}.profile")
-    prof = FlightProfile(**{k: _num(pr_d, k, f"{path}.profile", spec) for k, spec in PROFILE_KEYS.items()})
-    land_after = d.get("land_after", start == "floor")
+    prof = FlightProfile(**{k: _read_key(pr_d, k, f"{path}.profile", spec) for k, spec in PROFILE_KEYS.items()})
+    land_after = d.get("land_after", start == Start.FLOOR)
     if not isinstance(land_after, bool):
         raise ValueError(f"{path}.land_after must be true or false, got {land_after!r}")
-    tilt = _num(d, "max_tilt_deg", path, MISSION_KEYS["max_tilt_deg"])
-    floor = _num(d, "floor_z_m", path, MISSION_KEYS["floor_z_m"])
+    tilt = _read_key(d, "max_tilt_deg", path, MISSION_KEYS["max_tilt_deg"])
+    floor = _read_key(d, "floor_z_m", path, MISSION_KEYS["floor_z_m"])
     setdown = table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
     spec = MissionSpec(
         name=name,

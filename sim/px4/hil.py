@@ -42,6 +42,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from app.core import frames
+from app.core.errors import SlungError
 from app.core.thrust_model import curve_inverse
 from app.core.validation import check_number
 from sim.physics.simulator import InitialCondition, Simulator
@@ -226,12 +227,12 @@ def _u16(v: float) -> int:
 
 
 # ------------------------------------------------------------------------------ the server
-class HilError(RuntimeError):
+class HilError(SlungError, RuntimeError):
     """The HIL link failed (no PX4 connected, PX4 stalled, a protocol error): the message
     names what happened and what to check."""
 
 
-class _LinkClosed(Exception):
+class _LinkClosed(SlungError):
     """PX4 went away while the simulator was sending (not an error of the run)."""
 
 
