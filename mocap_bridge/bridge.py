@@ -56,7 +56,8 @@ import logging
 import struct
 import sys
 import time
-from typing import Callable, TextIO
+from typing import TextIO
+from collections.abc import Callable
 
 import qtm_rt
 from qtm_rt.protocol import QTMProtocol
@@ -209,7 +210,7 @@ class Bridge:
             raise QtmVersionRefused(
                 f"QTM at {cfg.qtm_host}:{cfg.qtm_port} refused RT protocol version {cfg.protocol_version}: "
                 f"{reply.rstrip(chr(0)).strip() or 'error'} (choose another --protocol-version)") from None
-        except (asyncio.TimeoutError, OSError) as e:
+        except (TimeoutError, OSError) as e:
             _close(protocol)
             LOG.info("connect failed: %r", e)
             return None
@@ -231,7 +232,7 @@ class Bridge:
             try:
                 xml = await conn.get_parameters(["general", "6d", "3d"])
                 params = parse_parameters(xml)
-            except (qtm_rt.QRTCommandException, asyncio.TimeoutError, ValueError) as e:
+            except (TimeoutError, qtm_rt.QRTCommandException, ValueError) as e:
                 self.stats.last_error = f"reading QTM parameters failed: {e}"
                 return False
             if params.axis_upwards not in (None, "+Z"):
@@ -263,7 +264,7 @@ class Bridge:
             try:
                 await conn.stream_frames(frames=cfg.frames_arg, components=self._mapper.components,
                                          on_packet=self._on_packet)
-            except (qtm_rt.QRTCommandException, asyncio.TimeoutError) as e:
+            except (TimeoutError, qtm_rt.QRTCommandException) as e:
                 self.stats.last_error = f"streamframes refused: {e}"
                 return False
             what = ", ".join(f"{r.role}={r.kind.upper()}#{r.index}" for r in resolved)
@@ -304,7 +305,7 @@ class Bridge:
                 self._emit_status()
                 try:
                     await asyncio.wait_for(stop.wait(), backoff)
-                except asyncio.TimeoutError:
+                except TimeoutError:
                     pass
                 backoff = min(self.cfg.backoff_max_s, backoff * 2.0)
         finally:
@@ -318,8 +319,8 @@ class Bridge:
         for p in (self._pub, self._status_pub):
             try:
                 p.undeclare()
-            except Exception:  # noqa: BLE001 - already gone with the session
-                pass
+            except Exception as e:  # noqa: BLE001 - already gone with the session: nothing to undeclare
+                LOG.debug("publisher undeclare: %s", e)
 
 
 def _close(protocol) -> None:

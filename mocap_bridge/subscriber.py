@@ -20,7 +20,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 from app.core.mocap_types import MocapFrame
 from mocap_bridge import codec
@@ -105,7 +105,8 @@ class MocapSubscriber:
         while True:
             try:
                 sample = self._handler.recv()
-            except Exception:  # noqa: BLE001 - channel closed: subscriber undeclared
+            except Exception as e:  # noqa: BLE001 - channel closed: subscriber undeclared, the reader ends
+                LOG.debug("mocap reader ends: %s", e)
                 return
             recv_ns = time.perf_counter_ns()
             if str(sample.key_expr) != self.key:  # only the configured key, never a neighbour
@@ -148,7 +149,7 @@ class MocapSubscriber:
         if self._on_frame is not None:
             try:
                 self._on_frame(frame, recv_ns)
-            except Exception:  # noqa: BLE001 - a consumer bug must not stop the reader
+            except Exception:  # a consumer bug must not stop the reader
                 LOG.exception("on_frame callback failed")
         if self._loop is not None:
             with self._lock:
@@ -208,8 +209,8 @@ class MocapSubscriber:
         self._closed = True
         try:
             self._sub.undeclare()
-        except Exception:  # noqa: BLE001 - session already closed
-            pass
+        except Exception as e:  # noqa: BLE001 - session already closed: nothing left to undeclare
+            LOG.debug("mocap subscriber undeclare: %s", e)
         self._thread.join(timeout_s)
 
     def __enter__(self):

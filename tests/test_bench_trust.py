@@ -11,13 +11,13 @@ import time
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from app.plumbing.net import free_local_port  # noqa: E402
-from mocap_bridge import cli as bridge_cli  # noqa: E402
-from mocap_bridge import zenoh_config  # noqa: E402
-from app.commands import sim as sim_cli  # noqa: E402
-from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
+from app.plumbing.net import free_local_port
+from mocap_bridge import cli as bridge_cli
+from mocap_bridge import zenoh_config
+from app.commands import sim as sim_cli
+from sim.px4.mavlink_endpoint import parse_datagram
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 
@@ -65,7 +65,7 @@ def _arm_ack(rt, sysid: int, timeout_s: float):
         while time.monotonic() < t_end:
             try:
                 data = s.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             for m in parse_datagram(data, dec)[0]:
                 if m.get_type() == "COMMAND_ACK" and m.command == 400:

@@ -20,7 +20,7 @@ pytestmark = pytest.mark.realtime
 def test_central_difference_and_jacobian_are_exact_on_quadratics():
     assert central_difference(lambda x: 3.0 * x * x - x, 2.0, 1e-3) == pytest.approx(11.0, rel=1e-12)
     a = np.array([[1.0, 2.0, -1.0], [0.5, 0.0, 4.0]])
-    f = lambda x: a @ x + np.array([x[0] * x[1], x[2] ** 2])  # noqa: E731
+    f = lambda x: a @ x + np.array([x[0] * x[1], x[2] ** 2])
     x = np.array([0.3, -1.2, 2.0])
     expected = a + np.array([[x[1], x[0], 0.0], [0.0, 0.0, 2 * x[2]]])
     np.testing.assert_allclose(numeric_jacobian(f, x, 1e-4), expected, rtol=0, atol=1e-9)

@@ -187,7 +187,7 @@ def test_relays_drop_and_cut():
                 while True:
                     sink.recvfrom(100)
                     got += 1
-            except socket.timeout:
+            except TimeoutError:
                 pass
             return got
         assert burst(50) == 50
@@ -226,7 +226,7 @@ def test_relays_drop_and_cut():
 
 def test_touchdowns_and_verdicts_from_the_truth():
     floor, air = True, False
-    row = lambda t, on, armed=True, x=0.0: [t, x, 0, 1, x, 0, 0 if on else 0.5, on, armed]  # noqa: E731
+    row = lambda t, on, armed=True, x=0.0: [t, x, 0, 1, x, 0, 0 if on else 0.5, on, armed]
     # lifted once and set down once: fine; a dip in between: two touchdowns
     once = [row(i * 0.05, floor) for i in range(10)] + [row(0.5 + i * 0.05, air) for i in range(40)] + \
            [row(2.5 + i * 0.05, floor, armed=False) for i in range(10)]
@@ -245,7 +245,7 @@ def test_touchdowns_and_verdicts_from_the_truth():
 
 
 def test_cli_list_only_and_bad_names():
-    run = lambda *a: subprocess.run([sys.executable, "-m", "app.cli", "faults", *a], cwd=REPO,  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "app.cli", "faults", *a], cwd=REPO,
                                     capture_output=True, text=True, timeout=60)
     p = run("--list")
     assert p.returncode == 0

@@ -116,7 +116,7 @@ def _fly_glitches(events, seed):
                 bodies = {"vehicle": _body("vehicle", p), "load": _body("load", P)}
             elif kind == "freeze":  # QTM stalled: the pose of its last frame re-sent, numbers and stamps new
                 if len(a) == 4:
-                    a.append((last.bodies if last is not None else (bodies["vehicle"], bodies["load"])))
+                    a.append(last.bodies if last is not None else (bodies["vehicle"], bodies["load"]))
                 bodies = {"vehicle": a[4][0], "load": a[4][1]}
             elif kind == "jump":
                 off = np.zeros(3)

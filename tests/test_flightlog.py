@@ -407,7 +407,7 @@ def test_truncated_file_reads_up_to_the_last_complete_record():
 
 
 def test_log_path_names_and_never_overwrites(tmp_path):
-    now = dt.datetime(2026, 12, 16, 7, 30, 0, tzinfo=dt.timezone.utc)
+    now = dt.datetime(2026, 12, 16, 7, 30, 0, tzinfo=dt.UTC)
     p = log_path("bench", tmp_path / "flight_logs", now=now)
     assert p == tmp_path / "flight_logs" / "2026-12-16T07-30-00Z_bench.mcap"
     p.write_bytes(b"")

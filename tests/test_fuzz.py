@@ -26,16 +26,16 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from app.plumbing.net import free_local_port  # noqa: E402
-from app.core.mocap_types import BodySample, MocapFrame  # noqa: E402
-from mocap_bridge.codec import (BODY_SIZE, HEADER_SIZE, MAGIC, SCHEMA_VERSION, CodecError,  # noqa: E402
+from app.plumbing.net import free_local_port
+from app.core.mocap_types import BodySample, MocapFrame
+from mocap_bridge.codec import (BODY_SIZE, HEADER_SIZE, MAGIC, SCHEMA_VERSION, CodecError,
                                 decode_frame, encode_frame)
-from app.commands import sim as sim_cli  # noqa: E402
-from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
-from sim.bench.qtm.server import QtmServer  # noqa: E402
-from sim.scenarios.loader import SCENARIO_DIR, builtin_names, load_scenario  # noqa: E402
+from app.commands import sim as sim_cli
+from sim.px4.mavlink_endpoint import parse_datagram
+from sim.bench.qtm.server import QtmServer
+from sim.scenarios.loader import SCENARIO_DIR, builtin_names, load_scenario
 
 pytestmark = pytest.mark.realtime
 
@@ -248,7 +248,7 @@ def _leaves(d: dict, path=()):
             yield path + (k,)
 
 
-import tomllib  # noqa: E402
+import tomllib
 
 _BUILTIN = {n: tomllib.loads((SCENARIO_DIR / f"{n}.toml").read_text()) for n in builtin_names()}
 HOSTILE_VALUE = st.one_of(
@@ -446,7 +446,7 @@ def _timesync_on(rt, sock) -> bool:
     while time.monotonic() < t_end:
         try:
             data = sock.recv(65535)
-        except (socket.timeout, BlockingIOError):
+        except (TimeoutError, BlockingIOError):
             continue
         for m in parse_datagram(data, dec)[0]:
             if m.get_type() == "TIMESYNC" and m.ts1 == tag:
@@ -500,7 +500,7 @@ def _acks_deny(rt, sock, p0):
         while ack is None and time.monotonic() < t_end:
             try:
                 data = sock.recv(65535)
-            except (socket.timeout, BlockingIOError):
+            except (TimeoutError, BlockingIOError):
                 continue
             for m in parse_datagram(data, dec)[0]:
                 if m.get_type() == "COMMAND_ACK" and m.command == cmd:
@@ -555,7 +555,7 @@ def _read_packets(sock, until_s: float) -> list[tuple[int, bytes]]:
     while time.monotonic() < t_end:
         try:
             chunk = sock.recv(65536)
-        except socket.timeout:
+        except TimeoutError:
             continue
         except ConnectionResetError:
             break
@@ -583,7 +583,7 @@ def _qtm_answers(srv) -> bool:
         while time.monotonic() < t_end and b"QTM Version" not in buf:
             try:
                 buf += s.recv(4096)
-            except socket.timeout:
+            except TimeoutError:
                 continue
         return b"QTM Version" in buf
 

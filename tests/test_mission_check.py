@@ -208,7 +208,7 @@ def test_legs_are_one_c4_reference_flown_leg_after_leg():
     assert np.array_equal(s.pos_m, [0.0, 0.0, 1.2]) and not np.any(s.vel_m_s)
 
 
-from helpers import SMALLEST_MISSION as SMALLEST  # noqa: E402 - beside its tests
+from helpers import SMALLEST_MISSION as SMALLEST  # beside its tests
 
 
 def test_the_smallest_mission_checks_and_simulates(tmp_path):

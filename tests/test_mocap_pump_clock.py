@@ -28,7 +28,7 @@ def _run(stall_s: float):
     mp = MocapParams(rate_hz=1.0 / T, latency_s=lat, latency_jitter_s=0.0)
     p = dc.replace(SimParams.default(), mocap=mp)
     sim = Simulator(p, InitialCondition.hovering(p))
-    now = lambda: clock_s[0]  # noqa: E731
+    now = lambda: clock_s[0]
 
     def wait(timeout_s):
         clock_s[0] += timeout_s

@@ -13,9 +13,9 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from app.plumbing.jsonsafe import json_safe  # noqa: E402
-from app.plumbing.net import free_local_port  # noqa: E402
-from sim.scenarios.montecarlo import run_montecarlo  # noqa: E402
+from app.plumbing.jsonsafe import json_safe
+from app.plumbing.net import free_local_port
+from sim.scenarios.montecarlo import run_montecarlo
 
 
 REPO = Path(__file__).resolve().parents[1]

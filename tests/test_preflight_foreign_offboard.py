@@ -14,12 +14,12 @@ import time
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from app.core import foreign_offboard as fo  # noqa: E402
-from app.plumbing.net import free_local_port  # noqa: E402
-from sim.px4 import commander as C  # noqa: E402
-from sim.px4 import params as P  # noqa: E402
+from app.core import foreign_offboard as fo
+from app.plumbing.net import free_local_port
+from sim.px4 import commander as C
+from sim.px4 import params as P
 
 
 def echo(t, mode="OFFBOARD", rates=(0.0, 0.0, 0.0), mask=128, armed=False, msg=fo.ATTITUDE_TARGET):
@@ -160,7 +160,7 @@ def test_bench_endpoint_echoes_a_second_senders_stream_and_only_on_update():
         while time.monotonic() < t_end:
             try:
                 data = sock.recv(65535)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             got += [m for m in (dec.parse_buffer(data) or []) if m.get_type() in ("ATTITUDE_TARGET", "HEARTBEAT")]
         return got

@@ -102,7 +102,7 @@ def bench_params(bench: Bench) -> dict:
                             v = msg.param_value
                             out[r.name] = struct.unpack("<i", struct.pack("<f", v))[0] if r.is_int else v
                             break
-                except socket.timeout:
+                except TimeoutError:
                     continue
                 break
     return out

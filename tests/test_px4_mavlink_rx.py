@@ -19,11 +19,11 @@ import time
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import common as mavlink
 
-from app.plumbing.net import free_local_port  # noqa: E402
-from app.commands import sim as sim_cli  # noqa: E402
-from sim.px4.mavlink_endpoint import parse_datagram  # noqa: E402
+from app.plumbing.net import free_local_port
+from app.commands import sim as sim_cli
+from sim.px4.mavlink_endpoint import parse_datagram
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(90)]
 

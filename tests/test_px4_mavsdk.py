@@ -463,7 +463,7 @@ async def test_raw_mavlink_acks_unsupported_requests_and_vision_position_estimat
             while time.monotonic() < t_end:
                 try:
                     data = await loop.run_in_executor(None, sock.recv, 65535)
-                except socket.timeout:
+                except TimeoutError:
                     continue
                 for m in rx.parse_buffer(data) or []:
                     if pred(m):
@@ -553,7 +553,7 @@ async def test_raw_mavlink_telemetry_streams_at_their_rates_and_echo_the_applied
                     next_feed += 0.02
                 try:
                     data = await loop.run_in_executor(None, sock.recv, 65535)
-                except socket.timeout:
+                except TimeoutError:
                     continue
                 for m in rx.parse_buffer(data) or []:
                     got.setdefault(m.get_type(), []).append(m)

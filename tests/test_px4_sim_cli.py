@@ -415,7 +415,7 @@ def test_mocap_pump_sends_each_frame_at_its_available_time_not_at_the_tick():
     mp = MocapParams(rate_hz=200.0, latency_s=lat, latency_jitter_s=0.0)
     p = dc.replace(SimParams.default(), mocap=mp)
     sim = Simulator(p, InitialCondition.hovering(p))
-    now = lambda: clock() * 1e-9  # noqa: E731
+    now = lambda: clock() * 1e-9
 
     def wait(timeout_s):
         clock.t += int(round(timeout_s * 1e9))

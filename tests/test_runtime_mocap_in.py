@@ -203,7 +203,7 @@ def test_after_a_process_stall_the_tick_waits_for_the_queued_fresh_frames(zenoh_
         enc = str(zenoh.Encoding(codec.ENCODING))
         lat_ns = 2 * MS
         t0 = 10_000 * MS  # flight clock [ns]; capture clock = flight clock - 3 s
-        cap_us = lambda t_ns: (t_ns - 3_000 * MS) // 1000  # noqa: E731
+        cap_us = lambda t_ns: (t_ns - 3_000 * MS) // 1000
         k = 0
         for i in range(100):  # 0.5 s of frames at 200 Hz before the stall
             k += 1

@@ -185,7 +185,7 @@ class FakePx4SihLink:
                         self.interval_s = m.param2 * 1e-6
                         self.dest = addr
                         self.sock.sendto(mavlink.MAVLink_command_ack_message(m.command, 0).pack(self.mav), addr)
-            except socket.timeout:
+            except TimeoutError:
                 pass
             if time.monotonic() >= t_next:
                 t_next += self.interval_s

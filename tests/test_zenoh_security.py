@@ -25,16 +25,16 @@ import pytest
 zenoh = pytest.importorskip("zenoh")
 x509 = pytest.importorskip("cryptography.x509")
 
-from cryptography.hazmat.primitives import hashes, serialization  # noqa: E402
-from cryptography.hazmat.primitives.asymmetric import ec  # noqa: E402
-from cryptography.x509.oid import NameOID  # noqa: E402
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
+from cryptography.x509.oid import NameOID
 
-from app.plumbing.net import free_local_port  # noqa: E402
-from app.core.mocap_types import BodySample, MocapFrame  # noqa: E402
-from mocap_bridge import codec, keys  # noqa: E402
-from mocap_bridge.subscriber import MocapSubscriber  # noqa: E402
-from mocap_bridge.zenoh_config import CONFIG_DIR, ZenohOpenError, ZenohSettings, open_session  # noqa: E402
-from sim.bench.qtm.server import QtmServer  # noqa: E402
+from app.plumbing.net import free_local_port
+from app.core.mocap_types import BodySample, MocapFrame
+from mocap_bridge import codec, keys
+from mocap_bridge.subscriber import MocapSubscriber
+from mocap_bridge.zenoh_config import CONFIG_DIR, ZenohOpenError, ZenohSettings, open_session
+from sim.bench.qtm.server import QtmServer
 
 pytestmark = [pytest.mark.realtime, pytest.mark.timeout(180)]
 REPO = Path(__file__).resolve().parents[1]
@@ -50,7 +50,7 @@ def _name(cn: str):
 
 def make_ca(out: Path, stem: str):
     key = ec.generate_private_key(ec.SECP256R1())
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     cert = (x509.CertificateBuilder().subject_name(_name(f"{stem} test CA")).issuer_name(_name(f"{stem} test CA"))
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
             .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=1))
@@ -66,7 +66,7 @@ def make_ca(out: Path, stem: str):
 def make_server_cert(out: Path, stem: str, ca_key, ca_cert, ips=("127.0.0.1",)):
     """A server certificate for ``localhost`` and the addresses ``ips``, signed by the CA."""
     key = ec.generate_private_key(ec.SECP256R1())
-    now = datetime.datetime.now(datetime.timezone.utc)
+    now = datetime.datetime.now(datetime.UTC)
     cert = (x509.CertificateBuilder().subject_name(_name("localhost")).issuer_name(ca_cert.subject)
             .public_key(key.public_key()).serial_number(x509.random_serial_number())
             .not_valid_before(now - datetime.timedelta(minutes=5)).not_valid_after(now + datetime.timedelta(days=1))

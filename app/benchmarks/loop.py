@@ -105,7 +105,7 @@ def _stream(offboard_sync, rate_hz: float, duration_s: float, sent_ns: list[int]
         sent_ns.append(time.monotonic_ns())
         try:
             offboard_sync.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))
-        except Exception as exc:  # record and go on: the figures show the gap
+        except Exception as exc:  # noqa: BLE001 - recorded and go on: the figures show the gap
             errors.append(repr(exc))
         sch.done()
 
@@ -141,7 +141,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
             while not stop_vision.is_set():
                 try:
                     await mocap.set_vision_position_estimate(vpe)
-                except Exception as exc:
+                except Exception as exc:  # noqa: BLE001 - noted: the setpoint figures stand without vision
                     out["notes"].append(f"set_vision_position_estimate: {exc}")
                     return
                 await asyncio.sleep(1 / 30)
@@ -155,7 +155,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
             await asyncio.sleep(0.3)
             await action.arm()
             out["offboard"] = True
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - noted: the setpoints are measured disarmed too
             out["offboard"] = False
             out["notes"].append(f"arm/offboard: {exc} (setpoints are still measured)")
         sent_ns: list[int] = []
@@ -169,7 +169,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
         await vtask
         try:
             await action.kill()
-        except Exception:
+        except Exception:  # noqa: BLE001 - a benchmark's teardown: the figures are taken already
             pass
     return out
 

@@ -46,7 +46,7 @@ import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from collections.abc import Callable
 
 from app.plumbing.net import free_local_port
 
@@ -202,7 +202,7 @@ class _GroundStation:
         while time.monotonic() < deadline:
             try:
                 data, _ = self.sock.recvfrom(65536)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             for m in self.dec.parse_buffer(data) or []:
                 if m.get_type() == "COMMAND_ACK" and m.command == command:

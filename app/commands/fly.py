@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 from app.plumbing.jsonsafe import write_json
 
@@ -52,7 +52,7 @@ class BadInput(ValueError):
 class _OneLineParser(argparse.ArgumentParser):
     """argparse errors as one line naming the bad argument (exit 2), no usage dump."""
 
-    def error(self, message: str):  # noqa: D401 - argparse's hook
+    def error(self, message: str):  # argparse's hook
         self.exit(EXIT_REFUSED, f"{self.prog}: {message}\n")
 
 

@@ -175,7 +175,7 @@ def _run_one(sc, args) -> int:
         from sim.scenarios.loader import plant_belief_differences
 
         for d in plant_belief_differences(sc):
-            src = lambda v: "written" if v else "the default"  # noqa: E731 - one line's wording
+            src = lambda v: "written" if v else "the default"  # one line's wording
             print(f"  the plant differs from the belief: {d['plant']} {d['plant_value']:g} {d['unit']} "
                   f"({src(d['plant_set'])}), the flight code flies {d['belief']} {d['belief_value']:g} {d['unit']} "
                   f"({src(d['belief_set'])})")

@@ -65,7 +65,7 @@ def _usable(q) -> tuple | None:
     return None
 
 
-def attitude_to_fly(rates: "CommandedRates", now_s: float, mocap_quat, mocap_ok: bool, mocap_age_s: float,
+def attitude_to_fly(rates: CommandedRates, now_s: float, mocap_quat, mocap_ok: bool, mocap_age_s: float,
                     autopilot_quat=None, telemetry_quat=None, telemetry_t_s: float = math.nan):
     """The attitude the attitude layer flies on at ``now_s``: the autopilot's estimate when it
     gives a usable one (4 finite numbers, norm above 0.5); else the mocap quaternion, turned by

@@ -523,7 +523,7 @@ class FlightOutput:
         d["b_hat_n"], d["attitude_error_rad"], d["tilt_rad"], d["control"] = b_hat_n, attitude_error_rad, tilt_rad, control
 
     @staticmethod
-    def _of_raw(raw: tuple, b_hat_n: float) -> "FlightOutput":
+    def _of_raw(raw: tuple, b_hat_n: float) -> FlightOutput:
         """The output of :func:`flight_kernel`'s tuple ``raw``: the same fields, its two arrays
         (``rate_sp_frd_rad_s``, ``thrust_dir_sent_world``) made when first read."""
         o = object.__new__(FlightOutput)

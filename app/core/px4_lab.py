@@ -247,7 +247,7 @@ class PoseAgreement:
         return out
 
 
-def may_settle(ag: "PoseAgreement") -> bool:
+def may_settle(ag: PoseAgreement) -> bool:
     """A disagreement EKF2 may still remove by itself (see :data:`POSE_SETTLE_MAX_POS_M`)."""
     return (not ag.ok and ag.pos_err_m <= POSE_SETTLE_MAX_POS_M and abs(ag.yaw_err_deg) <= YAW_AGREE_DEG
             and ag.tilt_err_deg <= TILT_AGREE_DEG)

@@ -50,12 +50,12 @@ class RefSample:
             pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4)
 
     @staticmethod
-    def at_rest(point_m) -> "RefSample":
+    def at_rest(point_m) -> RefSample:
         """A sample at rest at ``point_m`` [m]."""
         return RefSample(_vec3(point_m, "point_m"), _ZERO3, _ZERO3, _ZERO3, _ZERO3)
 
     @staticmethod
-    def from_floats(f15: tuple) -> "RefSample":
+    def from_floats(f15: tuple) -> RefSample:
         """The sample of the 15 Python floats ``f15`` (position, velocity, acceleration, jerk,
         snap, 3 each): each field is made as an array when first read, and :meth:`floats`
         gives ``f15`` itself (a control step reads the floats and only two of the arrays)."""

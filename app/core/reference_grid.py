@@ -48,7 +48,7 @@ class RefGrid:
 
 
 #: grids already sampled: reference -> {grid key: RefGrid} (dropped with the reference)
-_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 _CACHE_PER_REF = 8
 
 
@@ -195,7 +195,7 @@ def equilibrium_grid(acc: np.ndarray, jerk: np.ndarray, snap: np.ndarray, system
 
 
 #: equilibria already computed: grid -> {system: EquilibriumGrid} (dropped with the grid)
-_EQ_CACHE: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
+_EQ_CACHE: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def grid_equilibrium(grid: RefGrid, system) -> EquilibriumGrid:

@@ -87,7 +87,7 @@ class VehicleCommand:
         self._floats, self._dir, self._acc, self._vel = None, thrust_dir_world, acc_sp_m_s2, vel_sp_m_s
 
     @staticmethod
-    def _of_floats(thrust_n: float, force_world_n: np.ndarray, f9: tuple, saturated: bool) -> "VehicleCommand":
+    def _of_floats(thrust_n: float, force_world_n: np.ndarray, f9: tuple, saturated: bool) -> VehicleCommand:
         """The command with thrust direction, acceleration and velocity setpoints as the 9
         floats ``f9`` (made into arrays when first read)."""
         c = object.__new__(VehicleCommand)

@@ -347,7 +347,7 @@ def _bhat_t90(t: np.ndarray, b: np.ndarray, t_start: float) -> tuple[float, floa
 def _utc(t_ns: int) -> str:
     import datetime as _dt
 
-    return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.timezone.utc).strftime("%Y-%m-%d %H:%M:%S")
+    return _dt.datetime.fromtimestamp(t_ns * 1e-9, _dt.UTC).strftime("%Y-%m-%d %H:%M:%S")
 
 
 def summarize(log: FlightLog) -> dict:

@@ -72,7 +72,8 @@ import time
 import weakref
 from dataclasses import fields, is_dataclass
 from pathlib import Path
-from typing import IO, Any, Sequence
+from typing import IO, Any
+from collections.abc import Sequence
 
 import numpy as np
 import orjson
@@ -115,8 +116,8 @@ def log_path(kind: str, directory: str | os.PathLike = DEFAULT_LOG_DIR, now: _dt
     when the name exists). Creates ``directory``. ``kind``: letters, digits, ``_`` or ``-``."""
     if not isinstance(kind, str) or not _KIND_RE.match(kind):
         raise ValueError(f"log kind must be letters, digits, '_' or '-', got {kind!r}")
-    now = now or _dt.datetime.now(_dt.timezone.utc)
-    stamp = now.astimezone(_dt.timezone.utc).strftime("%Y-%m-%dT%H-%M-%SZ")
+    now = now or _dt.datetime.now(_dt.UTC)
+    stamp = now.astimezone(_dt.UTC).strftime("%Y-%m-%dT%H-%M-%SZ")
     d = Path(directory)
     d.mkdir(parents=True, exist_ok=True)
     p = d / f"{stamp}_{kind}.mcap"
@@ -189,7 +190,7 @@ def flight_metadata(config: Any = None, mission: Any = None, *, runtime: Any = N
         "versions": versions(autopilot_version),
         "config": as_data(config), "mission": as_data(mission), "runtime": as_data(runtime),
         "mission_source": as_data(mission_source), "clock": clk,
-        "created_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
         "argv": list(sys.argv), "host": platform.node(), **as_data(extra or {}),
     }
 
@@ -489,7 +490,7 @@ class LiveView:
             self._closed = True
             self._server.stop()
 
-    def __enter__(self) -> "LiveView":
+    def __enter__(self) -> LiveView:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -501,7 +502,7 @@ class LiveView:
 
 #: recorders not closed yet: closed at interpreter exit, so a program that forgets close() (or
 #: leaves through an exception) still gets a complete file (the writer thread is a daemon)
-_OPEN: "weakref.WeakSet[FlightRecorder]" = weakref.WeakSet()
+_OPEN: weakref.WeakSet[FlightRecorder] = weakref.WeakSet()
 
 
 @atexit.register
@@ -771,7 +772,7 @@ class FlightRecorder:
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout_s)
 
-    def __enter__(self) -> "FlightRecorder":
+    def __enter__(self) -> FlightRecorder:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -851,7 +852,7 @@ class FlightRecorder:
             if self._written != self._written_at_flush:
                 self._chunks += 1
                 self._written_at_flush = self._written
-        except Exception as exc:  # noqa: BLE001
+        except Exception as exc:  # noqa: BLE001 - recorded by _error: the file stops, the flight goes on
             self._error(exc)
 
     def _error(self, exc: BaseException) -> None:
@@ -943,7 +944,7 @@ class FlightRecorder:
             self._written += 1  # handed over (in the file once its chunk is written)
             try:
                 self._writer.add_message(cid, t + self._log_offset_ns, data, t + self._log_offset_ns, seq)
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 if self._sink.error is None:
                     raise
                 self._error(exc)  # the disk failed: the file stops here, the flight's messages go on
@@ -1109,7 +1110,7 @@ class FlightRecorder:
         if self._failure is None:
             try:
                 self._writer.add_metadata(name, {"json": text})
-            except Exception as exc:  # noqa: BLE001
+            except Exception as exc:
                 if self._sink.error is None:
                     raise
                 self._error(exc)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
 
 from app.plumbing.stats import RING_CAPACITY, Int64Ring, ms_figures
 

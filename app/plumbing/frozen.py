@@ -33,7 +33,7 @@ def fast_constructor(cls):
         env[f"_set{i}"] = cls.__dict__[n].__set__  # the slot's member descriptor
         body.append(f"    _set{i}(o, {n})")
     src = f"def make_{cls.__name__}({', '.join(names)}):\n" + "\n".join(body) + "\n    return o\n"
-    exec(src, env)  # noqa: S102 - made here from the class's own field names
+    exec(src, env)  # made here from the class's own field names
     make = env[f"make_{cls.__name__}"]
     make.__doc__ = f"A {cls.__name__} (app.plumbing.frozen.fast_constructor): every field by keyword or in order."
     return make

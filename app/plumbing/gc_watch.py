@@ -19,7 +19,7 @@ from __future__ import annotations
 import gc
 import time
 from collections import deque
-from typing import Callable
+from collections.abc import Callable
 
 KEEP = 64
 
@@ -65,7 +65,7 @@ class GcPauses:
             self.long_total += 1
             self.long.append((now, g, dt * 1e-6))
 
-    def install(self) -> "GcPauses":
+    def install(self) -> GcPauses:
         if not self._installed:
             gc.callbacks.append(self._callback)
             self._installed = True

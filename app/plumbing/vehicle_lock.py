@@ -206,7 +206,7 @@ class VehicleLock:
         """The file that names this app as the holder."""
         return self.sys_path or self.link_path
 
-    def acquire(self) -> "VehicleLock":
+    def acquire(self) -> VehicleLock:
         if self._fds:
             return self
         link_fd = _open(self.link_path)
@@ -247,7 +247,7 @@ class VehicleLock:
                 pass
             os.close(fd)
 
-    def __enter__(self) -> "VehicleLock":
+    def __enter__(self) -> VehicleLock:
         return self.acquire()
 
     def __exit__(self, *exc) -> None:

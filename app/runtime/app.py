@@ -40,7 +40,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field, replace
-from typing import Awaitable, Callable
+from collections.abc import Awaitable, Callable
 
 import numpy as np
 
@@ -319,8 +319,8 @@ class _EchoLog:
         for h in subs:
             try:
                 self._direct.unsubscribe_message(h)
-            except Exception:  # noqa: BLE001 - the plugin went with MAVSDK
-                pass
+            except Exception as e:  # noqa: BLE001 - the plugin went with MAVSDK: nothing left to unsubscribe
+                LOG.debug("setpoint echo unsubscribe: %s", e)
 
     def echoes(self) -> list:
         return list(self._items)
@@ -376,7 +376,7 @@ class FlightApp:
         self.waiting: tuple[str, float] | None = None
         self._echo_fast = False  # ATTITUDE_TARGET asked at ECHO_WATCH_HZ (set back before the flight)
 
-    async def __aenter__(self) -> "FlightApp":
+    async def __aenter__(self) -> FlightApp:
         return self
 
     async def __aexit__(self, *exc) -> None:
@@ -678,11 +678,12 @@ class FlightApp:
                 if sid != self.link.autopilot_sysid:
                     try:
                         comps = tuple(int(c) for c in await s.component_ids())
-                    except Exception:  # noqa: BLE001 - informative only
+                    except Exception as e:  # noqa: BLE001 - informative only: the system is listed without them
+                        LOG.debug("component ids of system %s: %s", sid, e)
                         comps = ()
                     out.append(foreign_offboard.OtherSystem(sid, comps))
-        except Exception:  # noqa: BLE001 - informative only
-            pass
+        except Exception as e:  # noqa: BLE001 - informative only: the systems seen so far are listed
+            LOG.debug("other systems on the link: %s", e)
         return out
 
     async def _foreign_offboard_before(self, rows: list, reasons: list) -> str | None:
@@ -1123,8 +1124,8 @@ class FlightApp:
         if self.session is not None:
             try:
                 self.session.close()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as e:  # noqa: BLE001 - shutdown: the vehicle lock below must still be released
+                LOG.debug("zenoh session close: %s", e)
         if self.vehicle_lock is not None:  # the last: the vehicle is free once nothing of this app talks to it
             self.vehicle_lock.release()
 

@@ -54,7 +54,7 @@ import math
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -240,7 +240,8 @@ class MavsdkLink:
         self.autopilot_sysid = int(sysid)
         try:
             self.autopilot_compids = tuple(int(c) for c in await system.component_ids())
-        except Exception:  # noqa: BLE001 - informative only
+        except Exception as e:  # noqa: BLE001 - informative only: the link works without them
+            LOG.debug("autopilot component ids: %s", e)
             self.autopilot_compids = ()
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
@@ -304,7 +305,7 @@ class MavsdkLink:
                 rows.append((name, f"not readable: {e.result.name}", False))
                 continue
             same = math.isclose(have, want, abs_tol=1e-6) if kind == "float" else have == want
-            shown = lambda v: f"{v:g} s" if kind == "float" else f"{v} ({names.get(v, 'not Land/Hold')})"  # noqa: E731
+            shown = lambda v: f"{v:g} s" if kind == "float" else f"{v} ({names.get(v, 'not Land/Hold')})"
             if same:
                 rows.append((name, shown(have), True))
                 continue
@@ -869,6 +870,6 @@ class MavsdkLink:
         if self._ms is not None:
             try:
                 self._ms.destroy()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as e:  # noqa: BLE001 - shutdown: the link is dropped whatever the server says
+                LOG.debug("mavsdk_server destroy: %s", e)
             self._ms = None

@@ -491,7 +491,7 @@ class MocapIn:
         try:
             self.handle(str(sample.key_expr), sample.payload.to_bytes(), str(sample.encoding), recv_ns,
                         sample_source(sample))
-        except Exception:  # noqa: BLE001 - a bug here must not kill zenoh's thread silently
+        except Exception:  # a bug here must not kill zenoh's thread silently
             LOG.exception("mocap sample handling failed")
 
     def handle(self, key: str, payload: bytes, encoding: str, recv_ns: int,
@@ -617,5 +617,5 @@ class MocapIn:
     def close(self) -> None:
         try:
             self._sub.undeclare()
-        except Exception:  # noqa: BLE001 - session already closed
-            pass
+        except Exception as e:  # noqa: BLE001 - session already closed: nothing left to undeclare
+            LOG.debug("mocap subscriber undeclare: %s", e)

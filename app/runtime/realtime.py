@@ -46,7 +46,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -136,7 +136,7 @@ class RealtimeLoop:
         self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
         self._next_log_ns = 0
 
-    def start(self) -> "RealtimeLoop":
+    def start(self) -> RealtimeLoop:
         self._thread.start()
         return self
 
@@ -171,7 +171,7 @@ class RealtimeLoop:
                 self._tick(now)
                 sch.done()
                 self.last_tick_ns = self._clock()
-        except BaseException as exc:  # noqa: BLE001 - the supervisor sees it and fails safe
+        except BaseException as exc:  # the supervisor sees it and fails safe
             self.error = exc
             LOG.exception("control loop died")
 

@@ -39,7 +39,7 @@ import logging
 import secrets
 import time
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 from app.core.phases import Phase
 
@@ -202,5 +202,5 @@ class Supervisor:
         if self.on_reason is not None:
             try:
                 self.on_reason(text)
-            except Exception:  # noqa: BLE001 - a display bug must not stop the supervision
+            except Exception:  # a display bug must not stop the supervision
                 LOG.exception("on_reason failed")

@@ -288,7 +288,7 @@ class FaultControl:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="fault-control", daemon=True)
 
-    def start(self) -> "FaultControl":
+    def start(self) -> FaultControl:
         self._thread.start()
         return self
 
@@ -296,7 +296,7 @@ class FaultControl:
         while not self._stop.is_set():
             try:
                 data, addr = self.sock.recvfrom(4096)
-            except (socket.timeout, OSError):
+            except (TimeoutError, OSError):
                 continue
             try:
                 t = self.injector.command(parse_command(data))

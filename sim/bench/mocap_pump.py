@@ -102,7 +102,7 @@ class MocapPump:
         #: loop mode: the loop was woken by the physics thread (no timer armed) this many times
         self.pokes = 0
 
-    def start(self) -> "MocapPump":
+    def start(self) -> MocapPump:
         if self._loop is None:
             self._thread.start()
         return self
@@ -172,7 +172,7 @@ class MocapPump:
             self.frames_sent += 1
             if self.times is not None:
                 self.times.append((frame.frame_number, time.monotonic_ns(), int(capture * 1e9)))
-        except Exception as exc:  # keep pumping; counted and shown at exit
+        except Exception as exc:  # noqa: BLE001 - keep pumping; counted and shown at exit
             self.errors += 1
             self.last_error = f"{type(exc).__name__}: {exc}"
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from app.plumbing.deadline import DeadlineSchedule
 from app.plumbing.rtsched import request_fifo
@@ -61,7 +61,7 @@ class PhysicsThread:
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
-    def start(self) -> "PhysicsThread":
+    def start(self) -> PhysicsThread:
         self._thread.start()
         return self
 

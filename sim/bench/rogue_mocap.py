@@ -39,7 +39,7 @@ import signal
 import sys
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from app.core.mocap_types import ROLE_VEHICLE, BodySample, MocapFrame
 
@@ -113,7 +113,7 @@ class RogueMocap:
         self._started_publishing = False
 
     # ------------------------------------------------------------------ set-up
-    def start(self) -> "RogueMocap":
+    def start(self) -> RogueMocap:
         """Open the session, subscribe, declare the publisher and start the worker thread."""
         import zenoh
 
@@ -248,7 +248,7 @@ class RogueMocap:
         if self._session is not None:
             try:
                 self._session.close()
-            except Exception:  # noqa: BLE001
+            except Exception:  # noqa: BLE001 - shutdown: the session is gone either way
                 pass
             self._session = None
 

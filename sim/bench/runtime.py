@@ -91,7 +91,7 @@ class SimRuntime:
         if self.zenoh_pub is not None:
             try:
                 self.zenoh_pub.undeclare()
-            except Exception:
+            except Exception:  # noqa: BLE001 - shutdown: the session is closed next either way
                 pass
         if self.zenoh_session is not None:
             self.zenoh_session.close()

@@ -84,7 +84,7 @@ import sys
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable
+from collections.abc import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -134,7 +134,7 @@ class GeoOrigin:
             raise ValueError(f"origin altitude must be finite, got {self.alt_m!r}")
 
     @classmethod
-    def parse(cls, text: str) -> "GeoOrigin":
+    def parse(cls, text: str) -> GeoOrigin:
         """``"LAT,LON,ALT"`` [deg, deg, m]; ValueError naming the text otherwise."""
         parts = [p.strip() for p in str(text).split(",")]
         try:
@@ -251,7 +251,7 @@ class CaptureGrid:
 
 
 # ------------------------------------------------------------------------------ MAVLink
-def wanted_messages(data: bytes, decoder: "mavlink.MAVLink", wanted=_WANTED) -> list:
+def wanted_messages(data: bytes, decoder: mavlink.MAVLink, wanted=_WANTED) -> list:
     """The valid messages of ids in ``wanted`` in one datagram (PX4 packs several per datagram).
 
     Framing starts at the datagram's first byte; a frame of another id is skipped by its
@@ -288,7 +288,7 @@ def wanted_messages(data: bytes, decoder: "mavlink.MAVLink", wanted=_WANTED) -> 
     return out
 
 
-def set_message_interval_command(rate_hz: float, decoder: "mavlink.MAVLink",
+def set_message_interval_command(rate_hz: float, decoder: mavlink.MAVLink,
                                  message_id: int = HIL_STATE_QUATERNION_ID) -> bytes:
     """COMMAND_LONG MAV_CMD_SET_MESSAGE_INTERVAL for ``message_id`` at ``rate_hz``, to every
     system/component (PX4 accepts target 0/0), packed."""

@@ -45,7 +45,7 @@ import math
 
 from numba import njit
 
-import sim.physics.state  # noqa: F401  (checks the kernels' on-disk cache before any kernel is defined)
+import sim.physics.state  # noqa: F401 - imported for its effect: checks the kernels' on-disk cache before any kernel is defined
 from sim.physics.packing import (
     N_GUST, PI_B0, PI_BDRIFT, PI_BMAX, PI_CDL, PI_CDV, PI_G, PI_GUST_A, PI_GUST_PH, PI_GUST_REF, PI_GUST_SIG0,
     PI_GUST_W, PI_GUSTON, PI_J, PI_KM, PI_LOAD_ON, PI_M, PI_ML, PI_MU, PI_NSCHED, PI_RX, PI_RY, PI_SCHED, PI_TAU_DN,

@@ -621,12 +621,12 @@ class SimParams:
 
     # ---- constructors ----------------------------------------------------------------------
     @classmethod
-    def default(cls) -> "SimParams":
+    def default(cls) -> SimParams:
         """IRIS+ class vehicle with the paper's load, no disturbance, no wind."""
         return cls()
 
     @classmethod
-    def from_dict(cls, d: dict, base: "SimParams | None" = None) -> "SimParams":
+    def from_dict(cls, d: dict, base: SimParams | None = None) -> SimParams:
         """Parameters from a nested dict, starting from ``base`` (default: :meth:`default`).
 
         ``{"dt_s": 0.002, "load": {"mass_kg": 0.2}, "wind": {"mean_m_s": [1, 0, 0]}}``.

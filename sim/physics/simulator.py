@@ -79,7 +79,7 @@ class InitialCondition:
 
     @classmethod
     def landed(cls, params: SimParams, vehicle_xy_m=(0.0, 0.0), yaw_rad: float = 0.0,
-               load_offset_m=(0.3, 0.0)) -> "InitialCondition":
+               load_offset_m=(0.3, 0.0)) -> InitialCondition:
         """Vehicle standing on its legs, disarmed; load resting on the floor at a horizontal
         offset from the vehicle (``(0, 0)``: right below it), cable slack (a bare vehicle,
         ``load.enabled = false``: the vehicle only)."""
@@ -100,7 +100,7 @@ class InitialCondition:
 
     @classmethod
     def hovering(cls, params: SimParams, pos_m=(0.0, 0.0, 1.5), yaw_rad: float = 0.0, swing_rad: float = 0.0,
-                 swing_azimuth_rad: float = 0.0, armed: bool = True) -> "InitialCondition":
+                 swing_azimuth_rad: float = 0.0, armed: bool = True) -> InitialCondition:
         """Vehicle at rest at ``pos_m``, level, rotors at the hover thrust of vehicle + load
         (with the constant thrust bias), armed with the hover thrust held; load at rest on
         the taut cable, ``swing_rad`` from the vertical towards ``swing_azimuth_rad`` (world

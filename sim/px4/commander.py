@@ -254,7 +254,7 @@ class Commander:
         """EKF2 has a global position: a local one and a global origin (the bench has no GNSS)."""
         return self.global_origin_set and self.vision_ok()
 
-    def mode_available(self, nav: "NavState") -> str | None:
+    def mode_available(self, nav: NavState) -> str | None:
         """None when PX4 could run ``nav`` now, else its reason (``mode_requirements.cpp``)."""
         if nav == NavState.HOLD and not self.global_position_ok():
             return "Switching to Hold is currently not available"

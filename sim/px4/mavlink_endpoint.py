@@ -168,7 +168,7 @@ _SIGNATURE_LEN = 13
 _IFLAG_SIGNED = 0x01
 
 
-def parse_datagram(data: bytes, decoder: "mavlink.MAVLink") -> tuple[list, int]:
+def parse_datagram(data: bytes, decoder: mavlink.MAVLink) -> tuple[list, int]:
     """The valid MAVLink messages in one datagram, and the number of bytes that belong to none.
 
     Framing starts afresh at the datagram's first byte (nothing is carried over from earlier
@@ -305,7 +305,7 @@ class MavlinkEndpoint:
         return self.sock.getsockname()
 
     # ---------------------------------------------------------------- lifecycle
-    def start(self) -> "MavlinkEndpoint":
+    def start(self) -> MavlinkEndpoint:
         self._thread = threading.Thread(target=self._run, name="mavlink-endpoint", daemon=True)
         self._thread.start()
         return self
@@ -372,7 +372,7 @@ class MavlinkEndpoint:
             for msg in msgs:
                 try:
                     self._handle(msg, addr, rx_ns)
-                except Exception as exc:  # a malformed message must not kill the link
+                except Exception as exc:  # noqa: BLE001 - a malformed message must not kill the link; told as a status text
                     self.vehicle.say(mavlink.MAV_SEVERITY_WARNING, f"MAVLink {msg.get_type()} dropped: {exc}"[:50])
 
     @property

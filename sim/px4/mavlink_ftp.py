@@ -43,7 +43,7 @@ class FtpPayload:
     data: bytes
 
     @classmethod
-    def decode(cls, payload) -> "FtpPayload":
+    def decode(cls, payload) -> FtpPayload:
         raw = bytes(payload)
         if len(raw) < HEADER.size:
             raw = raw + bytes(HEADER.size - len(raw))

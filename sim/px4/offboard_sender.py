@@ -105,7 +105,7 @@ class OffboardSender:
             t_next += self.period_s
             self._stop.wait(max(0.0, t_next - time.monotonic()))
 
-    def start(self) -> "OffboardSender":
+    def start(self) -> OffboardSender:
         self._thread = threading.Thread(target=self._run, name="offboard-sender", daemon=True)
         self._thread.start()
         return self
@@ -117,7 +117,7 @@ class OffboardSender:
             self._thread = None
         self.sock.close()
 
-    def __enter__(self) -> "OffboardSender":
+    def __enter__(self) -> OffboardSender:
         return self.start()
 
     def __exit__(self, *exc) -> None:

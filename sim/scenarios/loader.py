@@ -241,7 +241,7 @@ class Scenario:
     rms_window_s: float | None = None
     battery: Battery = Battery()
     link: Link = Link()
-    montecarlo: "MonteCarloSpec | None" = None
+    montecarlo: MonteCarloSpec | None = None
     source: dict = field(default_factory=dict, repr=False, compare=False)
 
 
@@ -257,7 +257,7 @@ PLANT_BELIEF_PAIRS = (("vehicle", "mass_kg", "vehicle_mass_kg", "kg"), ("load", 
                       ("load", "linear_drag_n_s_m", "load_drag_n_s_m", "N s/m"))
 
 
-def plant_belief_differences(data: "dict | Scenario") -> list[dict]:
+def plant_belief_differences(data: dict | Scenario) -> list[dict]:
     """Where a scenario's simulated plant and the flight code's belief (``[flight]``) of the
     same quantity differ: each ``{plant, belief, plant_value, belief_value, unit, plant_set,
     belief_set}`` (``*_set``: written in the file, else the default). ``data``: a loaded
@@ -276,7 +276,7 @@ def plant_belief_differences(data: "dict | Scenario") -> list[dict]:
     return out
 
 
-def flight_refusals_of_plant_tables(data: "dict | Scenario", label: str) -> list[str]:
+def flight_refusals_of_plant_tables(data: dict | Scenario, label: str) -> list[str]:
     """For a file flown (``slung fly``) or checked for flight (``slung check``): a plant value
     written in the file while the flight code would fly a *default* belief of the same
     quantity: the value was surely meant for the flight. One line each, saying what to set."""

@@ -7,7 +7,7 @@ and the Euler angle definition (:data:`EULER_AXES`).
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from xml.sax.saxutils import escape
 
 #: QTM's default Euler definition: rotations about X, rotated Y, rotated Z (degrees).

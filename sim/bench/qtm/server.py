@@ -53,7 +53,7 @@ import selectors
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -110,7 +110,7 @@ class _Client:
 
 
 class _ClientProtocol(asyncio.Protocol):
-    def __init__(self, server: "QtmServer"):
+    def __init__(self, server: QtmServer):
         self._server = server
         self._client: _Client | None = None
 
@@ -165,7 +165,7 @@ class ServerThread:
         self.loop: asyncio.AbstractEventLoop | None = None
         self.thread: threading.Thread | None = None
 
-    def start(self) -> "ServerThread":
+    def start(self) -> ServerThread:
         if self.thread is not None:
             raise RuntimeError(f"{self.name}: already running")
         ready = threading.Event()
@@ -314,7 +314,7 @@ class QtmServer:
         """Number of clients currently streaming frames."""
         return sum(1 for c in list(self._clients) if c.streaming)
 
-    async def start(self) -> "QtmServer":
+    async def start(self) -> QtmServer:
         """Bind and accept clients on the running event loop."""
         if self._server is not None:
             raise RuntimeError("QtmServer already started")
@@ -348,7 +348,7 @@ class QtmServer:
     async def __aexit__(self, *exc):
         await self.stop()
 
-    def start_in_thread(self) -> "QtmServer":
+    def start_in_thread(self) -> QtmServer:
         """Run the server on its own event loop in a daemon thread (for non-asyncio callers):
         :class:`ServerThread` owns that thread and its loop; :attr:`thread_loop` is the loop."""
         if self._runner is not None:

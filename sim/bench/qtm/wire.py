@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -119,7 +119,7 @@ class PackedFrame:
         body = _DATA_HDR.pack(self.capture_time_us, self.frame_number, len(comps)) + b"".join(comps)
         return packet(PT_DATA, body)
 
-    def renumbered(self, frame_number: int, capture_time_us: int) -> "PackedFrame":
+    def renumbered(self, frame_number: int, capture_time_us: int) -> PackedFrame:
         # the components do not carry the frame number or time: the renumbered frame shares them
         return PackedFrame(frame_number, capture_time_us, self._bodies, self._markers, self._packed)
 
