@@ -146,10 +146,10 @@ def _rk4_run(ctrl, ref, z0, n_steps, dt, b, estimator, log_every, system):
         if k == n_steps:
             break
         rh = refs(t + 0.5 * h)
-        k2, _, _ = f(t + 0.5 * h, tuple(a + 0.5 * h * b_ for a, b_ in zip(y, k1)), rh)
-        k3, _, _ = f(t + 0.5 * h, tuple(a + 0.5 * h * b_ for a, b_ in zip(y, k2)), rh)
-        k4, _, _ = f(t + h, tuple(a + h * b_ for a, b_ in zip(y, k3)), refs(t + h))
-        y = tuple(a + (h / 6.0) * (q1 + 2.0 * q2 + 2.0 * q3 + q4) for a, q1, q2, q3, q4 in zip(y, k1, k2, k3, k4))
+        k2, _, _ = f(t + 0.5 * h, tuple(a + 0.5 * h * b_ for a, b_ in zip(y, k1, strict=True)), rh)
+        k3, _, _ = f(t + 0.5 * h, tuple(a + 0.5 * h * b_ for a, b_ in zip(y, k2, strict=True)), rh)
+        k4, _, _ = f(t + h, tuple(a + h * b_ for a, b_ in zip(y, k3, strict=True)), refs(t + h))
+        y = tuple(a + (h / 6.0) * (q1 + 2.0 * q2 + 2.0 * q3 + q4) for a, q1, q2, q3, q4 in zip(y, k1, k2, k3, k4, strict=True))
         t = (k + 1) * h
 
     ts = np.array([row[0] for row in logs])

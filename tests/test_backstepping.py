@@ -51,8 +51,8 @@ def _dVdt_along_model(z, t, ref, b, b_hat, h=1e-6, ctrl=CTRL):
     o = ctrl.step(np.array(z[0:3]), np.array(z[3:6]), np.array(z[6:9]), np.array(z[9:12]), s, b_hat)
     dz, _ = paper_rhs(z, o.thrust_n, tuple(o.thrust_dir_world), b, SYS.vehicle_mass_kg,
                       SYS.load_mass_kg, SYS.cable_length_m, SYS.gravity_m_s2)
-    zp = tuple(a + h * q for a, q in zip(z, dz))
-    zm = tuple(a - h * q for a, q in zip(z, dz))
+    zp = tuple(a + h * q for a, q in zip(z, dz, strict=True))
+    zm = tuple(a - h * q for a, q in zip(z, dz, strict=True))
     return (_V(zp, t + h, ref, b_hat, ctrl) - _V(zm, t - h, ref, b_hat, ctrl)) / (2 * h), o
 
 
@@ -102,7 +102,7 @@ def test_dV_dve_against_finite_differences(scaling):
         w -= n * (w @ n)
         a, j, s = rng.normal(scale=0.5, size=3), rng.normal(scale=0.5, size=3), rng.normal(scale=0.5, size=3)
 
-        def k(vv):
+        def k(vv, e=e, n=n, w=w, a=a, j=j, s=s):
             return backstepping_kernel(*e, *vv, *n, *w, *a, *j, *s, 9.81, g.v_th, g.k_th, g.v_om, g.k_om, g.k_di,
                                        g.di_length_m, g.di_time_s)
 

@@ -1,6 +1,7 @@
 """The bridge's parts without QTM or zenoh: QTM's parameters, body resolution, frame-gap
 accounting, the status line."""
 
+from itertools import pairwise
 import math
 
 import pytest
@@ -75,7 +76,7 @@ def test_frame_gap(last, fn, step, want):
 def test_frame_gap_counts_every_missing_frame_of_a_decimated_stream():
     kept = [n for n in range(0, 300, 3) if n not in (30, 33, 90)]
     step, missed = None, 0
-    for a, b in zip(kept, kept[1:]):
+    for a, b in pairwise(kept):
         g = frame_gap(a, b, step)
         step, missed = g.step, missed + g.missed
     assert (step, missed) == (3, 3)

@@ -18,7 +18,7 @@ from app.core.reference import RefSample
 
 def _groups(enum, end):
     starts = sorted(int(g) for g in enum)
-    return [b - a for a, b in zip(starts, starts[1:] + [end])]
+    return [b - a for a, b in zip(starts, starts[1:] + [end], strict=True)]
 
 
 def test_the_argument_layout_covers_the_kernel_signatures():

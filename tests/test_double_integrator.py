@@ -38,9 +38,9 @@ def test_omega_and_sat_derivatives_against_finite_differences():
         if min(abs(abs(s) - 1), abs(abs(s) - 2)) < 1e-4:
             continue
         for k in range(3):
-            assert central_difference(lambda x: omega(x)[k], s, 1e-6) == pytest.approx(omega(s)[k + 1], abs=1e-6)
+            assert central_difference(lambda x, k=k: omega(x)[k], s, 1e-6) == pytest.approx(omega(s)[k + 1], abs=1e-6)
             for c in (0.25, 0.7):
-                assert central_difference(lambda x: sat_jet(c, x)[k], s, 1e-6) == pytest.approx(sat_jet(c, s)[k + 1], abs=1e-6)
+                assert central_difference(lambda x, c=c, k=k: sat_jet(c, x)[k], s, 1e-6) == pytest.approx(sat_jet(c, s)[k + 1], abs=1e-6)
 
 
 def _random_pv(n, seed=1):

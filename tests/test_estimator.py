@@ -65,17 +65,17 @@ def test_flight_controller_estimates_the_thrust_disturbance():
     dt, sub = 0.005, 2
     q = (1.0, 0.0, 0.0, 0.0)
     t = 0.0
-    for k in range(int(40.0 / dt)):
+    for _k in range(int(40.0 / dt)):
         za = np.array(z)
         out = fc.step(dt, za[0:3], za[3:6], za[6:9], za[9:12], q, ref.sample(t), 0.0)
         U, r = out.thrust_sent_n, tuple(out.thrust_dir_sent_world)
         h = dt / sub
         for _ in range(sub):  # RK4 of the model with the held input
             k1, _ = paper_rhs(z, U, r, b, M, m, d, g)
-            k2, _ = paper_rhs(tuple(a + 0.5 * h * c for a, c in zip(z, k1)), U, r, b, M, m, d, g)
-            k3, _ = paper_rhs(tuple(a + 0.5 * h * c for a, c in zip(z, k2)), U, r, b, M, m, d, g)
-            k4, _ = paper_rhs(tuple(a + h * c for a, c in zip(z, k3)), U, r, b, M, m, d, g)
-            z = tuple(a + h / 6 * (c1 + 2 * c2 + 2 * c3 + c4) for a, c1, c2, c3, c4 in zip(z, k1, k2, k3, k4))
+            k2, _ = paper_rhs(tuple(a + 0.5 * h * c for a, c in zip(z, k1, strict=True)), U, r, b, M, m, d, g)
+            k3, _ = paper_rhs(tuple(a + 0.5 * h * c for a, c in zip(z, k2, strict=True)), U, r, b, M, m, d, g)
+            k4, _ = paper_rhs(tuple(a + h * c for a, c in zip(z, k3, strict=True)), U, r, b, M, m, d, g)
+            z = tuple(a + h / 6 * (c1 + 2 * c2 + 2 * c3 + c4) for a, c1, c2, c3, c4 in zip(z, k1, k2, k3, k4, strict=True))
         t += dt
         assert abs(fc.b_hat_n) <= EstimatorParams().bound_n + 1e-12
     err = np.linalg.norm(np.array(z[0:3]) - ref.sample(t).pos_m)

@@ -110,7 +110,7 @@ def test_load_dropout_predicts_then_reports_lost():
 
 def test_stale_vehicle_frames():
     est = StateEstimator(EstimatorConfig(cable_length_m=D, vehicle_timeout_s=0.1))
-    for t, f in frames(1.0):
+    for _t, f in frames(1.0):
         est.add_frame(f)
     assert est.estimate(1.05).vehicle_ok
     e = est.estimate(1.2)

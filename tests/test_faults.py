@@ -4,6 +4,7 @@ simulator's QTM stream and on the MAVLink path), bounded to about two minutes.""
 
 from __future__ import annotations
 
+from itertools import pairwise
 import json
 import math
 import os
@@ -103,7 +104,7 @@ def test_duplicate_reorder_and_marker_swap():
     nums = [f.frame_number for f in out]
     assert sorted(nums) == list(range(1, 61))    # nothing lost
     assert nums[10:14] == [12, 11, 14, 13]        # swapped in pairs
-    assert sum(1 for a, b in zip(nums, nums[1:]) if b < a) == 5
+    assert sum(1 for a, b in pairwise(nums) if b < a) == 5
     out = _stream(FaultInjector(_FakeSim()), [Fault("marker_swap", 0.0, 2.0)])
     xs = [f.body(ROLE_VEHICLE).pos_world_m[0] for f in out]
     assert xs[10] == pytest.approx(3.0) and sum(1 for x in xs if x != 1.0) == 1

@@ -75,7 +75,7 @@ def test_the_gaps_a_lab_has_ride_through_without_a_failsafe(events, seed):
     fc = _fly_glitches([(k * 250, g) for k, g in events], seed)
     assert fc.machine.failsafe is None, (events, fc.machine.failsafe, fc.estimator_events[-5:])
     c = fc.estimator.stats
-    for _, (kind, role, _, n) in events:
+    for _, (kind, _role, _, _n) in events:
         if kind == "swap":
             assert c.gated >= 1
     # (a stalled stream of a body at rest is fused: harmless, and not told from a body at rest)

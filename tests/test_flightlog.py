@@ -4,6 +4,7 @@ file reads up to its last complete record; file names; metadata."""
 
 from __future__ import annotations
 
+from itertools import pairwise
 import datetime as dt
 import io
 import json
@@ -188,14 +189,14 @@ def test_controller_estimate_reference_and_phases(flown):
     _, log, cmds, *_ = flown
     ctl = log["/controller"]
     assert len(ctl) == len(cmds)
-    for rec, c in zip(ctl.records, cmds):
+    for rec, c in zip(ctl.records, cmds, strict=True):
         assert rec["phase"] == c.phase.value and rec["reason"] == c.reason
         bh = c.telemetry["b_hat_n"]
         assert rec["b_hat_n"] == (bh if math.isfinite(bh) else None)
     tension = ctl.field("tension_cmd_n")
     assert np.isnan(tension[0]) and np.isfinite(tension[-1])  # NaN before the slung-load law runs
     # phase transitions as the commands saw them
-    seq = [cmds[0].phase.value] + [b.phase.value for a, b in zip(cmds, cmds[1:]) if a.phase != b.phase]
+    seq = [cmds[0].phase.value] + [b.phase.value for a, b in pairwise(cmds) if a.phase != b.phase]
     ph = log["/phase"]
     assert [r["phase"] for r in ph.records] == seq
     assert {"settle", "handover", "track", "hover"} <= set(seq)
@@ -454,11 +455,11 @@ def test_tick_inputs_replay_the_flight_exactly(flown):
     _, log, cmds, frames, *_ = flown
     inputs = log.tick_inputs()
     assert len(inputs) == len(cmds)
-    for got, want in zip(inputs[:60], frames[:60]):
+    for got, want in zip(inputs[:60], frames[:60], strict=True):
         assert [f.frame.frame_number for f in got.frames] == [f.frame.frame_number for f in want]
-        for g, w in zip(got.frames, want):
+        for g, w in zip(got.frames, want, strict=True):
             assert g.recv_ns == w.recv_ns and g.frame.capture_time_us == w.frame.capture_time_us
-            for gb, wb in zip(g.frame.bodies, w.frame.bodies):
+            for gb, wb in zip(g.frame.bodies, w.frame.bodies, strict=True):
                 assert gb.role == wb.role and gb.tracked == wb.tracked
                 np.testing.assert_array_equal(gb.pos_world_m + gb.quat_wxyz, wb.pos_world_m + wb.quat_wxyz)
 
@@ -510,7 +511,7 @@ def test_selected_topics_and_streamed_records_match_the_full_read(tmp_path):
         only = read_log(p, topics={"/tick"})
         assert set(only.channels) == {"/tick"} and only.channels["/tick"].records == whole["/tick"].records
         got = []
-        streamed = read_log(p, topics={"/tick", "/setpoint"}, on_record=lambda t, ns, r: got.append((t, ns, r)))
+        streamed = read_log(p, topics={"/tick", "/setpoint"}, on_record=lambda t, ns, r, got=got: got.append((t, ns, r)))
         assert not streamed.channels
         for topic in ("/tick", "/setpoint"):
             mine = [(ns, r) for t, ns, r in got if t == topic]

@@ -33,7 +33,7 @@ def _same_reference(a, b, t_end_s):
     for t in np.linspace(0.0, t_end_s, 37):
         sa, sb = a.sample(float(t)), b.sample(float(t))
         for x, y in zip((sa.pos_m, sa.vel_m_s, sa.acc_m_s2, sa.jerk_m_s3, sa.snap_m_s4),
-                        (sb.pos_m, sb.vel_m_s, sb.acc_m_s2, sb.jerk_m_s3, sb.snap_m_s4)):
+                        (sb.pos_m, sb.vel_m_s, sb.acc_m_s2, sb.jerk_m_s3, sb.snap_m_s4), strict=True):
             np.testing.assert_allclose(x, y, rtol=0, atol=1e-12)
 
 

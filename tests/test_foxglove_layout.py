@@ -52,7 +52,7 @@ def test_the_committed_bench_log_has_data_on_every_plotted_flight_channel():
     # (the link and mocap rates, /telemetry/link and /telemetry/mocap, are newer than this log:
     # tests/test_bench_e2e.py checks every panel on a fresh bench flight's log)
     log = read_log(REPO / "tests" / "data" / "review_bench.mcap")
-    for topic, field, idx in FL.plotted_fields():
+    for topic, field, _idx in FL.plotted_fields():
         if topic.startswith(S.TELEMETRY_PREFIX):
             continue
         ch = log.get(topic)

@@ -43,7 +43,7 @@ def test_quat_rotmat_round_trip():
 
 def test_quat_mul_matches_matrix_product():
     qs = _random_quats(40, seed=2)
-    for a, b in zip(qs[::2], qs[1::2]):
+    for a, b in zip(qs[::2], qs[1::2], strict=True):
         np.testing.assert_allclose(F.quat_to_rotmat(F.quat_mul(a, b)), F.quat_to_rotmat(a) @ F.quat_to_rotmat(b), atol=1e-12)
 
 

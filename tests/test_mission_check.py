@@ -166,7 +166,7 @@ def test_waypoint_leg_speeds():
     sc = load_scenario(EXAMPLES / "waypoints.toml")
     ref = sc.mission.reference
     assert ref.leg_speeds_m_s == [0.4, 0.2, 0.4]
-    for (t0, dur), v in zip(ref.leg_times_s, ref.leg_speeds_m_s):
+    for (t0, dur), v in zip(ref.leg_times_s, ref.leg_speeds_m_s, strict=True):
         peak = max(float(np.linalg.norm(ref.sample(t).vel_m_s)) for t in np.linspace(t0, t0 + dur, 401))
         assert peak <= v * (1 + 1e-9)          # each leg within its own limit
     t0, dur = ref.leg_times_s[1]               # the 0.2 m/s leg is speed-limited: it reaches its limit
@@ -189,7 +189,7 @@ def test_legs_are_one_c4_reference_flown_leg_after_leg():
     durs = [d for _, d, _ in ref.legs]
     assert m.track_duration_s == pytest.approx(sum(durs), abs=1e-12)
     # after each blend window, the reference is the leg itself on its own time
-    for (leg, dur, blend), t0 in zip(ref.legs, ref.starts_s):
+    for (leg, dur, blend), t0 in zip(ref.legs, ref.starts_s, strict=True):
         for tau in np.linspace(blend, dur, 7)[:-1]:
             a, b = ref.sample(t0 + tau), leg.sample(tau)
             for name in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):  # (t0 + tau) - t0 rounds
@@ -197,7 +197,7 @@ def test_legs_are_one_c4_reference_flown_leg_after_leg():
     # C^4 at every joint: position and 1st-4th derivatives continuous across each leg's start
     # and the end of its blend
     h = 1e-7
-    for t0, (_, _, blend) in zip(ref.starts_s[1:], ref.legs[1:]):
+    for t0, (_, _, blend) in zip(ref.starts_s[1:], ref.legs[1:], strict=True):
         for t in (t0, t0 + blend):
             lo, hi = ref.sample(t - h), ref.sample(t + h)
             for name in ("pos_m", "vel_m_s", "acc_m_s2", "jerk_m_s3", "snap_m_s4"):

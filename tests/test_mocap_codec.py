@@ -43,7 +43,7 @@ def _same(a: MocapFrame, b: MocapFrame) -> bool:
     if (a.frame_number, a.capture_time_us, a.bridge_rx_time_ns, len(a.bodies)) != \
             (b.frame_number, b.capture_time_us, b.bridge_rx_time_ns, len(b.bodies)):
         return False
-    for x, y in zip(a.bodies, b.bodies):
+    for x, y in zip(a.bodies, b.bodies, strict=True):
         fx = np.array([*x.pos_world_m, *x.quat_wxyz, x.residual_mm])
         fy = np.array([*y.pos_world_m, *y.quat_wxyz, y.residual_mm])
         if x.role != y.role or x.tracked != y.tracked or fx.tobytes() != fy.tobytes():

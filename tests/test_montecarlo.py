@@ -182,7 +182,7 @@ def test_failures_are_listed_with_their_reason_and_drawn_values(off_nominal):
     assert s["completed_rate"] == 1.0 and s["success_rate"] == 0.0
     assert s["failures"] == {"rms": 3}
     assert [f["run"] for f in s["failure_list"]] == [0, 1, 2]
-    for f, r in zip(s["failure_list"], s["per_run"]):
+    for f, r in zip(s["failure_list"], s["per_run"], strict=True):
         assert f["class"] == "rms" and f"{r['rms_err_m']:.4f} m > 1e-06 m" in f["reason"]
         assert set(f["drawn"]) == {"load.mass_kg", "load.cable_length_m", "disturbance.thrust_bias_n",
                                    "mocap.latency_s"}
@@ -214,7 +214,7 @@ def test_montecarlo_worker_processes_give_the_serial_runs(short_hover):
     serial = run_montecarlo(short_hover, runs=2, seed=7, duration_s=6.0, progress=False)
     pooled = run_montecarlo(short_hover, runs=2, seed=7, jobs=2, duration_s=6.0, progress=False)
     assert [r["run"] for r in pooled["per_run"]] == [0, 1]
-    for a, b in zip(serial["per_run"], pooled["per_run"]):
+    for a, b in zip(serial["per_run"], pooled["per_run"], strict=True):
         assert a["drawn"] == b["drawn"]
         assert a["rms_err_m"] == b["rms_err_m"] and a["bhat_final_n"] == b["bhat_final_n"]
 

@@ -41,7 +41,7 @@ def _same(a, b) -> bool:
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
-        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
     return type(a) is type(b) and a == b
 
 
@@ -94,9 +94,9 @@ def cluster(tmp_path_factory):
                 with Client(addr, timeout=5, set_as_default=False) as c:
                     c.wait_for_workers(2, timeout=max(1.0, deadline - time.monotonic()))
                     break
-            except (OSError, TimeoutError):
+            except (OSError, TimeoutError) as e:
                 if time.monotonic() > deadline or any(p.poll() is not None for p in procs):
-                    raise RuntimeError("dask cluster did not start: " + (logs / "scheduler.log").read_text()[-2000:])
+                    raise RuntimeError("dask cluster did not start: " + (logs / "scheduler.log").read_text()[-2000:]) from e
                 time.sleep(0.5)
         yield addr
     finally:
@@ -123,7 +123,7 @@ def test_cluster_campaign_equals_the_local_one(cluster, short_hover, tmp_path):
     assert [p["run"] for p in remote["per_run"]] == [0, 1, 2]
     # every run, every figure and every drawn value identical (JSON round trip of the local one)
     local_j = json.loads(json.dumps(json_safe(local)))  # as `--json` writes it: NaN -> null
-    for a, b in zip(remote["per_run"], local_j["per_run"]):
+    for a, b in zip(remote["per_run"], local_j["per_run"], strict=True):
         assert _same(a, b), (a, b)
     assert any(p["rms_err_m"] is not None and math.isfinite(p["rms_err_m"]) for p in remote["per_run"])
     for k in ("success_rate", "rms_err_m", "max_err_m", "max_swing_deg", "bhat_abs_err_n", "failures", "runs",

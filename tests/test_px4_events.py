@@ -161,5 +161,5 @@ async def test_mavsdk_events_plugin_reports_the_bench_vehicles_failing_checks_by
             assert b.commander.nav.name == "OFFBOARD"
         finally:
             task.cancel()
-            with pytest.raises(BaseException):
+            with pytest.raises(asyncio.CancelledError):
                 await task

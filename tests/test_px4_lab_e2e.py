@@ -204,7 +204,7 @@ def test_the_pilot_takes_over_and_the_app_stops_commanding(hop_bench):
     assert any(kind == "armed" and t == "disarmed" for kind, t in after)  # logged to the disarm
     # the vehicle's side: no SET_ATTITUDE_TARGET reached it 0.2 s after the takeover (MAVSDK's
     # own 20 Hz re-sending of the last setpoint stopped too); both clocks are CLOCK_MONOTONIC
-    t_take = next(t for t, r in zip(log.channels["/events"].log_time_list, log.channels["/events"].records)
+    t_take = next(t for t, r in zip(log.channels["/events"].log_time_list, log.channels["/events"].records, strict=True)
                   if r.get("kind") == "takeover")
     bench.stop()
     import json

@@ -4,6 +4,7 @@ with the bridge's codec), and the deadline schedule's contract on an injected cl
 
 from __future__ import annotations
 
+from itertools import pairwise
 import asyncio
 import json
 import math
@@ -322,7 +323,7 @@ def test_qtm_mocap_path_serves_the_simulated_vehicle_to_qtm_rt():
     # The vehicle stands at (1.5, -0.5) world z-up, on 0.1 m legs: QTM reports millimetres.
     assert (pos_mm.x, pos_mm.y, pos_mm.z) == pytest.approx((1500.0, -500.0, 100.0), abs=1.0)
     nums = [pk.framenumber for pk in got]
-    assert all(b > a for a, b in zip(nums, nums[1:]))
+    assert all(b > a for a, b in pairwise(nums))
 
 
 def test_qtm_path_serves_a_6d_load_and_scripted_occlusions_as_nan():
@@ -392,7 +393,7 @@ def test_zenoh_mocap_path_publishes_codec_frames():
     veh = f.body("vehicle")
     assert veh.tracked and veh.pos_world_m == pytest.approx((-1.0, 2.0, 0.1), abs=0.005)
     assert f.body("load") is not None
-    assert all(b.frame_number > a.frame_number for a, b in zip(frames, frames[1:]))
+    assert all(b.frame_number > a.frame_number for a, b in pairwise(frames))
     # the same real-time QoS and declared encoding as the bridge's frames
     assert qos and all(q == (codec.ENCODING, zenoh.CongestionControl.DROP, zenoh.Priority.REAL_TIME, True) for q in qos)
 

@@ -286,7 +286,7 @@ async def test_6deuler_6deulerres_and_3dnolabels_components(server):
         info, eul = p.get_6d_euler()
         _, eulr = p.get_6d_euler_residual()
         assert info.body_count == 2
-        (xyz, ang), (xyz_r, ang_r, r) = eul[0], eulr[0]
+        (xyz, ang), (_, ang_r, r) = eul[0], eulr[0]
         np.testing.assert_allclose([xyz.x, xyz.y, xyz.z], pos[0] * 1000.0, rtol=1e-6, atol=1e-4)
         R6 = np.array(bodies6[0][1].matrix).reshape(3, 3, order="F")
         np.testing.assert_allclose(_rot_xyz(ang.a1, ang.a2, ang.a3), R6, atol=1e-4)

@@ -65,7 +65,7 @@ def test_frame_round_trips_through_the_qtm_rt_parser():
     assert [m.id for m in unlabelled] == [1, 3]  # only the markers seen, id = index + 1
 
     _, eulers = p.get_6d_euler()
-    for i, (xyz, ang) in enumerate(eulers):
+    for i, (_xyz, ang) in enumerate(eulers):
         a1, a2, a3 = (math.radians(v) for v in (ang.a1, ang.a2, ang.a3))
         rx = np.array([[1, 0, 0], [0, math.cos(a1), -math.sin(a1)], [0, math.sin(a1), math.cos(a1)]])
         ry = np.array([[math.cos(a2), 0, math.sin(a2)], [0, 1, 0], [-math.sin(a2), 0, math.cos(a2)]])

@@ -82,7 +82,7 @@ def test_batch_with_bare_and_loaded_vehicles_matches_single_runs():
     params = [base, SimParams.from_dict(BARE), SimParams.from_dict(BARE, base=dc.replace(base, dt_s=0.0005))]
     inits = [InitialCondition.hovering(q, pos_m=(0.0, 0.0, 2.0), swing_rad=0.2) for q in params]
     batch = BatchSimulator(params, initial=inits)
-    singles = [Simulator(q, ic, seed=i) for i, (q, ic) in enumerate(zip(params, inits))]
+    singles = [Simulator(q, ic, seed=i) for i, (q, ic) in enumerate(zip(params, inits, strict=True))]
     rates = np.array([[0.2, -0.1, 0.3], [0.3, 0.2, -0.2], [-0.2, 0.1, 0.1]])
     thr = np.array([q.hover_thrust_norm() + 0.02 for q in params])
     batch.set_rate_setpoints(rates, thr)

@@ -43,7 +43,7 @@ def test_batch_matches_single_runs_bit_for_bit():
             inits.append(InitialCondition.hovering(p, pos_m=(i, 0.0, 2.0), swing_rad=0.1 * i))
     seeds = [10 + i for i in range(6)]
     batch = BatchSimulator(params, initial=inits, seeds=seeds)
-    singles = [Simulator(p, ic, seed=s) for p, ic, s in zip(params, inits, seeds)]
+    singles = [Simulator(p, ic, seed=s) for p, ic, s in zip(params, inits, seeds, strict=True)]
     rng = np.random.default_rng(1)
     batch.set_armed(True)
     for s in singles:

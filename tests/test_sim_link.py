@@ -290,7 +290,7 @@ def test_the_real_time_loop_gives_the_simulated_runs_commands_from_the_same_inpu
     assert rt.error is None
     got = replay.ticks[:len(rec)]
     assert [t for t, *_ in got] == [t for t, *_ in rec]
-    for (t, _, _, a), (_, _, _, b) in zip(rec, got):
+    for (t, _, _, a), (_, _, _, b) in zip(rec, got, strict=True):
         assert (a.phase, a.action, a.reason) == (b.phase, b.action, b.reason), t
         assert np.array_equal(a.rate_sp_frd_rad_s, b.rate_sp_frd_rad_s) and a.thrust_norm == b.thrust_norm, t
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from itertools import pairwise
 import dataclasses as dc
 import math
 
@@ -254,7 +255,7 @@ def test_bouncing_load_does_not_freeze_and_settles_taut(P0):
         assert sim.state.cable_length_m <= p.load.cable_length_m + 1e-9
     impacts = [ev for ev in sim.events if ev.kind == "impact"]
     assert len(impacts) >= 5
-    assert all(b.impulse_n_s < a.impulse_n_s for a, b in zip(impacts, impacts[1:]))  # decaying bounces
+    assert all(b.impulse_n_s < a.impulse_n_s for a, b in pairwise(impacts))  # decaying bounces
     assert [ev.kind for ev in sim.events][-1] == "taut"
     assert sim.state.cable_taut
     assert np.all(np.diff([ev.t_s for ev in sim.events]) >= 0)

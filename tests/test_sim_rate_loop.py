@@ -149,7 +149,7 @@ def test_gyro_and_dgyro_filters_are_px4_butterworths_at_their_cutoffs():
         w = 2 * np.pi * rl.gyro_cutoff_hz
         sp = np.zeros(3)
 
-        def rate(k, w=w, axis=axis):
+        def rate(k, w=w, axis=axis, sp=sp):
             sp[:] = 0.0
             sp[axis] = 0.1 * np.sin(w * k * T)
             return sp.copy()
@@ -158,7 +158,7 @@ def test_gyro_and_dgyro_filters_are_px4_butterworths_at_their_cutoffs():
         assert _amplitude(gyro[late, axis], w, t[late]) == pytest.approx(0.1 / np.sqrt(2), rel=2e-3)
         wd = 2 * np.pi * rl.dgyro_cutoff_hz
 
-        def rate_d(k, wd=wd, axis=axis):
+        def rate_d(k, wd=wd, axis=axis, sp=sp):
             sp[:] = 0.0
             sp[axis] = 0.1 * np.sin(wd * k * T)
             return sp.copy()

@@ -217,7 +217,7 @@ def test_position_controllers_cross_product_is_numpys_bit_for_bit():
     from sim.px4.position_control import _cross3
 
     rng = np.random.default_rng(4)
-    pairs = [(a, b) for a, b in zip(rng.normal(size=(2000, 3)), rng.normal(size=(2000, 3)))]
+    pairs = [(a, b) for a, b in zip(rng.normal(size=(2000, 3)), rng.normal(size=(2000, 3)), strict=True)]
     vals = (0.0, -0.0, 1.0, -1.0, 0.5)
     pairs += [(np.array(a), np.array(b)) for a in itertools.product(vals, repeat=3) for b in itertools.product(vals, repeat=3)]
     assert [p for p in pairs if _bits(_cross3(*p)) != _bits(np.cross(*p))] == []

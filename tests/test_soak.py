@@ -75,7 +75,7 @@ def check_soak_run(log_dir: Path, text: str, rc: int) -> None:
     assert len(logs) == 1 and logs[0].resolve() == Path(lg["path"]).resolve(), (logs, lg["path"])
     topics: dict[str, int] = {}
     with open(logs[0], "rb") as fh:
-        for schema, channel, message in make_reader(fh).iter_messages():
+        for _schema, channel, message in make_reader(fh).iter_messages():
             topics[channel.topic] = topics.get(channel.topic, 0) + 1
             if channel.message_encoding == "json":
                 json.loads(message.data)

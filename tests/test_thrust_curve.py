@@ -5,6 +5,7 @@ parameters, rate-loop mixer) now goes through."""
 
 from __future__ import annotations
 
+from itertools import pairwise
 import math
 
 import numpy as np
@@ -37,7 +38,7 @@ def test_inverse_is_monotone_and_clamps_outside_the_unit_interval():
     for fac in FACS:
         t = np.linspace(-0.5, 1.5, 2001)
         u = [curve_inverse(ti, fac) for ti in t]
-        assert all(b >= a for a, b in zip(u, u[1:])), fac
+        assert all(b >= a for a, b in pairwise(u)), fac
         assert curve_inverse(-1e-3, fac) == 0.0 and curve_inverse(1.0 + 1e-3, fac) == 1.0
         assert curve_inverse(math.nan, fac) == 0.0
         assert curve_inverse(0.0, fac) == 0.0 and curve_inverse(1.0, fac) == 1.0

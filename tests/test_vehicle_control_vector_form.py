@@ -83,7 +83,7 @@ def test_float_step_equals_the_vector_form(gains, hover):
         want = spec.step(dt, P.copy(), V.copy(), Pr.copy(), Vr.copy(), Ar.copy(), f, acc, rel, k, hover)
         assert got.saturated == want[5]
         assert got.thrust_n == pytest.approx(want[0], abs=1e-12)
-        for a, b in zip((got.thrust_dir_world, got.force_world_n, got.acc_sp_m_s2, got.vel_sp_m_s), want[1:5]):
+        for a, b in zip((got.thrust_dir_world, got.force_world_n, got.acc_sp_m_s2, got.vel_sp_m_s), want[1:5], strict=True):
             assert np.max(np.abs(np.asarray(a) - b)) <= 1e-12
         assert np.max(np.abs(fast.integral - spec.integral)) <= 1e-12
         branches["vel_limited"] += math.hypot(*want[4][:2]) >= gains.max_vel_xy_m_s - 1e-9

@@ -170,7 +170,7 @@ def latency_figures(sent_ns, frame_numbers, frames_in_tick, rx_ns, tx_frame, tx_
     lat, tot, part_in, part_app, part_out = [], [], [], [], []
     seen: set[int] = set()
     unmatched = 0
-    for s, f, new in zip(sent, fn, fresh):
+    for s, f, new in zip(sent, fn, fresh, strict=False):
         if not new or not math.isfinite(f) or int(f) in seen:
             continue
         seen.add(int(f))
@@ -273,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
     rate_hz = float(meta.get("rate_hz", rate_hz)) if isinstance(meta, dict) else rate_hz
     tx = stats.get("mocap_tx", {})
     mf = log["/mocap/frames"]
-    app_recv = {int(n): int(t) for n, t in zip(mf.field("frame_number"), mf.field("recv_ns"))}
+    app_recv = {int(n): int(t) for n, t in zip(mf.field("frame_number"), mf.field("recv_ns"), strict=True)}
     fig = latency_figures(sp.field("sent_ns"), sp.field("mocap_frame_number"), sp.field("frames_in_tick"),
                           stats.get("setpoint_rx_ns", []), tx.get("frame_number", []), tx.get("sent_ns", []),
                           tx.get("capture_ns", []), app_recv)

@@ -192,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             rc = stop_sim(proc)
         if not os.path.exists(stats_path):
-            print("slung benchmark loop: the sim wrote no stats (exit %s):\n%s" % (rc, "\n".join(lines)), file=sys.stderr)
+            print(f"slung benchmark loop: the sim wrote no stats (exit {rc}):\n" + "\n".join(lines), file=sys.stderr)
             return 1
         stats = json.loads(Path(stats_path).read_text())
     sent = np.asarray(session["sent_ns"], dtype=np.int64)

@@ -170,7 +170,7 @@ def load_ticks(path):
         ld = BodySample("load", tuple(map(float, r[13:16])), tuple(map(float, r[16:20])), float(r[20]), bool(r[12]))
         per[int(r[0])].append(MocapFrame(int(r[1]), int(r[2]), 0, (v, ld)))
     inputs = []
-    for row, frs in zip(ticks, per):
+    for row, frs in zip(ticks, per, strict=True):
         q = tuple(map(float, row[4:8]))
         status = VehicleStatus(armed=bool(row[1]), landed=bool(row[2]),
                                attitude_quat_wxyz=None if any(math.isnan(x) for x in q) else q)

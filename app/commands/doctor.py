@@ -294,7 +294,7 @@ def format_rows(rows: list[Row]) -> str:
     widths[-1] = 0
 
     def line(cells):
-        return "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+        return "  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)).rstrip()
 
     out = [line([h for h, _ in cols]), line(["-" * w if w else "----" for w in widths])]
     prev = None

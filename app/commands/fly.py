@@ -400,7 +400,7 @@ def format_table(rows: Sequence[Check]) -> str:
     widths = [max(len(h), *(len(v) for v in vals)) if vals else len(h) for h, vals in cols]
     widths[-1] = 0  # the note runs to the end of the line
     def line(cells):
-        return "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+        return "  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)).rstrip()
     out = [line([h for h, _ in cols]), line(["-" * w if w else "----" for w in widths])]
     prev = None
     for r in rows:

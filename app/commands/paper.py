@@ -115,7 +115,7 @@ def plot_fig2(run, path: Path) -> None:
     ax.grid(alpha=0.3), ax.legend(fontsize=8)
 
     ax = fig.add_subplot(gs[1, 0])
-    for i, (c, col) in enumerate(zip("xyz", ("C0", "C1", "C2"))):
+    for i, (c, col) in enumerate(zip("xyz", ("C0", "C1", "C2"), strict=True)):
         ax.plot(t, run.n[:, i], color=col, label=f"n_{c}")
         ax.plot(t, run.n_star[:, i], color=col, ls="--", lw=0.9, label=f"n*_{c}")
     ax.set_xlabel("t [s]"), ax.set_ylabel("cable unit vector [-]")

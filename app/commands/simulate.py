@@ -162,7 +162,7 @@ def _compare(scenarios, args) -> int:
     widths = [max(len(r[i]) for r in rows + [head]) for i in range(len(head))]
     print(f"seed {args.seed}; rms error over the tracking phase (or the scenario's rms window)")
     for r in [head] + rows:
-        print("  ".join(x.ljust(w) for x, w in zip(r, widths)).rstrip())
+        print("  ".join(x.ljust(w) for x, w in zip(r, widths, strict=False)).rstrip())
     write_json(args.json, out)
     return 0 if all(s["completed"] for by_c in out.values() for s in by_c.values()) else 1
 

@@ -133,12 +133,12 @@ def foreign_after_stream(echoes, t0_s: float, t1_s: float, app_rates_rad_s=(0.0,
             continue
         r = e.rates_rad_s
         if e.type_mask not in (0, APP_TYPE_MASK) or not all(
-                math.isfinite(a) and abs(a - b) <= RATE_TOL_RAD_S for a, b in zip(r, app_rates_rad_s)):
+                math.isfinite(a) and abs(a - b) <= RATE_TOL_RAD_S for a, b in zip(r, app_rates_rad_s, strict=False)):
             odd.append(e)
     if len(odd) < MIN_ECHOES:
         return None
     worst = max((e for e in odd if e.message == ATTITUDE_TARGET),
-                key=lambda e: max(abs(a - b) if math.isfinite(a) else math.inf for a, b in zip(e.rates_rad_s, app_rates_rad_s)),
+                key=lambda e: max(abs(a - b) if math.isfinite(a) else math.inf for a, b in zip(e.rates_rad_s, app_rates_rad_s, strict=False)),
                 default=None)
     shown = ("" if worst is None else
              f", e.g. body rates ({', '.join(f'{a:.3f}' for a in worst.rates_rad_s)}) rad/s, type_mask {worst.type_mask}")

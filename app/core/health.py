@@ -347,7 +347,7 @@ class HealthMonitor:
                 tripped = tripped or text
         # oscillations
         vals = (_DEG * float(rate_sp_frd_rad_s[0]), _DEG * float(rate_sp_frd_rad_s[1]), sx, sy)
-        for (key, what, unit, d), x in zip(self._osc_list, vals):
+        for (key, what, unit, d), x in zip(self._osc_list, vals, strict=True):
             if d.update(now_s, x):
                 text = (f"sustained oscillation of the {what}: {d.amplitude:.1f} {unit} amplitude at "
                         f"{d.frequency_hz:.2f} Hz for {b.oscillation_cycles} cycles (bound "
@@ -396,7 +396,7 @@ class HealthMonitor:
         b = self.b
         osc = {key: {"max_amplitude": d.max_amplitude, "bound": d.a, "unit": unit,
                      "detected": ("osc_" + key) in self._left_kinds} for (key, _, unit), d in
-               zip(OSC_SIGNALS, self.osc.values())}
+               zip(OSC_SIGNALS, self.osc.values(), strict=True)}
         return {"watchdog": b.enabled, "samples": self.samples,
                 "max_swing_deg": self.max_swing_deg, "max_swing_bound_deg": b.max_swing_deg,
                 "swing_persist_s": b.swing_persist_s,

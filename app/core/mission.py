@@ -100,7 +100,7 @@ class BlendRef:
         T = self.blend_s
         s = smoothstep9((t_s - self.t0_s) / T)
         sj = [s[j] / T**j for j in range(5)]
-        D = [[b - a for a, b in zip(Ak, Bk)] for Ak, Bk in zip(A, B)]
+        D = [[b - a for a, b in zip(Ak, Bk, strict=True)] for Ak, Bk in zip(A, B, strict=True)]
         out: list = []
         for k in range(5):
             x, y, z = A[k]

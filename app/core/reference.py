@@ -18,6 +18,7 @@ World frame z up, metres and seconds. Every reference has ``.sample(t_s) -> RefS
 
 from __future__ import annotations
 
+from itertools import pairwise
 import bisect
 import math
 from dataclasses import dataclass
@@ -217,7 +218,7 @@ class WaypointReference:
         self.leg_speeds_m_s = speeds
         self._legs = []  # (t_start, duration, p0, delta)
         t = 0.0
-        for (a, b), v in zip(zip(pts[:-1], pts[1:]), speeds):
+        for (a, b), v in zip(pairwise(pts), speeds, strict=True):
             delta = b - a
             L = float(np.linalg.norm(delta))
             if L == 0.0:

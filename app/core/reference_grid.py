@@ -189,7 +189,7 @@ def equilibrium_grid(acc: np.ndarray, jerk: np.ndarray, snap: np.ndarray, system
         un = _norm(ux)
         r2 = (ux[:, 2] / un).tolist()
         tilt = np.array([math.acos(max(-1.0, min(1.0, z))) if u > 0.0 else math.nan
-                         for z, u in zip(r2, un.tolist())], dtype=float)
+                         for z, u in zip(r2, un.tolist(), strict=True)], dtype=float)
         ratio = M * d * np.sum(np.cross(g, j) ** 2, axis=1) / ((M + m) * _pow(gn, 5))
     return EquilibriumGrid(gn, un, tilt, ratio)
 

@@ -62,14 +62,14 @@ class ShapedRef:
         self.ref = ref
         self.amps = tuple(float(a) for a in amps)
         self.times = tuple(float(t) for t in times)
-        self.advance_s = sum(a * t for a, t in zip(self.amps, self.times)) if advance_s is None else float(advance_s)
+        self.advance_s = sum(a * t for a, t in zip(self.amps, self.times, strict=True)) if advance_s is None else float(advance_s)
 
     def sample(self, t_s: float) -> RefSample:
         acc = None
-        for a, ti in zip(self.amps, self.times):
+        for a, ti in zip(self.amps, self.times, strict=True):
             s = self.ref.sample(t_s - ti + self.advance_s)
             part = [a * np.asarray(x, float) for x in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4)]
-            acc = part if acc is None else [x + y for x, y in zip(acc, part)]
+            acc = part if acc is None else [x + y for x, y in zip(acc, part, strict=True)]
         return RefSample(*acc)
 
 

@@ -115,6 +115,7 @@ no clocks read here.
 
 from __future__ import annotations
 
+from itertools import pairwise
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -399,7 +400,7 @@ def _predict(x, P, dt: float, u, q: float) -> tuple:
     h = 0.5 * dt * dt
     ux, uy, uz = (0.0, 0.0, 0.0) if u is None else u
     rows = tuple((r[0] + dt * r[1] + h * r[2] + h * ui, r[1] + dt * r[2] + dt * ui, r[2])
-                 for r, ui in zip(x, (ux, uy, uz)))
+                 for r, ui in zip(x, (ux, uy, uz), strict=True))
     return rows, covariance_predict_kernel(dt, *P, q)
 
 
@@ -808,7 +809,7 @@ class StateEstimator:
         if len(cand) < K:
             return
         pers = []
-        for (f0, c0), (f1, c1) in zip(cand, cand[1:]):
+        for (f0, c0), (f1, c1) in pairwise(cand):
             dn, dc = f1.frame_number - f0.frame_number, c1 - c0
             if dn < 1 or not (0.0 < dc <= 0.1 * dn):
                 return

@@ -430,7 +430,7 @@ def format_replay(res: ReplayResult) -> str:
 def table(head: list[str], rows: list[list[str]]) -> list[str]:
     """Left-aligned text table lines (header, rule, rows)."""
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
-    out = ["  ".join(str(x).ljust(w) for x, w in zip(head, widths)).rstrip(),
+    out = ["  ".join(str(x).ljust(w) for x, w in zip(head, widths, strict=False)).rstrip(),
            "  ".join("-" * w for w in widths)]
-    out += ["  ".join(str(x).ljust(w) for x, w in zip(r, widths)).rstrip() for r in rows]
+    out += ["  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=False)).rstrip() for r in rows]
     return out

@@ -91,7 +91,7 @@ def _cable_length(log: FlightLog) -> float:
 def _phases(log: FlightLog, t0: int, t_end_s: float) -> list[dict]:
     ph = log.get("/phase")
     out = []
-    for t, r in zip(ph.log_time_list, ph.records) if ph else ():
+    for t, r in zip(ph.log_time_list, ph.records, strict=False) if ph else ():
         t = r.get("t_ns", t)
         if isinstance(t, int) and isinstance(r.get("phase"), str):
             out.append({"t_s": (t - t0) * 1e-9, "phase": r["phase"], "reason": str(r.get("reason") or "")})
@@ -450,7 +450,7 @@ def summarize(log: FlightLog) -> dict:
     li["refused"] = sum(1 for e in s["events"] if e["kind"] == "refused" or "refused" in e["text"].lower())
     st = log.get("/telemetry/status_text")
     li["status_texts"] = [{"t_s": (int(t) - t0) * 1e-9, "severity": r.get("severity"), "text": r.get("text")}
-                          for t, r in zip(st.t_ns, st.records)] if st else []
+                          for t, r in zip(st.t_ns, st.records, strict=False)] if st else []
     if lp is not None and len(lp):
         last = lp.records[-1]
         li["loop_overruns"] = last.get("overruns")
@@ -587,7 +587,7 @@ def _inner_loop(log: FlightLog, t0: int) -> dict:
                 out[k] = {"first": float(v[0]), "last": float(v[-1])}
     lines = []
     if "estimator_events" in fields:
-        for t, r in zip(ctl.t_ns, ctl.records):
+        for t, r in zip(ctl.t_ns, ctl.records, strict=False):
             for ev in r.get("estimator_events") or ():
                 txt = ev[1] if isinstance(ev, (list, tuple)) and len(ev) == 2 else ev
                 if isinstance(txt, str) and "inner loop" in txt:
@@ -619,8 +619,8 @@ def _f(v, fmt="{:.4g}") -> str:
 
 def _table(head, rows) -> list[str]:
     widths = [max(len(str(r[i])) for r in rows + [head]) for i in range(len(head))]
-    out = ["  ".join(str(x).ljust(w) for x, w in zip(head, widths)).rstrip(), "  ".join("-" * w for w in widths)]
-    return out + ["  ".join(str(x).ljust(w) for x, w in zip(r, widths)).rstrip() for r in rows]
+    out = ["  ".join(str(x).ljust(w) for x, w in zip(head, widths, strict=False)).rstrip(), "  ".join("-" * w for w in widths)]
+    return out + ["  ".join(str(x).ljust(w) for x, w in zip(r, widths, strict=False)).rstrip() for r in rows]
 
 
 def format_summary(s: dict) -> str:
@@ -789,7 +789,7 @@ def _time_fig(datas, title, panels):
     height_in = 2.4 * len(panels) + 1.6
     fig, axes = plt.subplots(len(panels), 1, figsize=(11, height_in), sharex=True, squeeze=False)
     axes = axes[:, 0]
-    for ax, (ylabel, series) in zip(axes, panels):
+    for ax, (ylabel, series) in zip(axes, panels, strict=False):
         for i, d in enumerate(datas):
             _shade(ax, d, i == 0)
             for get, label, colour in series:
@@ -1029,7 +1029,7 @@ def _timing_fig(datas):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 1, figsize=(11, 3.6))
-    for i, d in enumerate(datas):
+    for _i, d in enumerate(datas):
         per = (d.get("setpoint") or {}).get("period_ms")
         if per is None:
             continue
@@ -1208,7 +1208,7 @@ def _flatten(rec: dict, prefix: str = "") -> dict:
                 out.update(_flatten({kk: vv for kk, vv in b.items() if kk != "role"}, f"{key}.{b['role']}."))
         elif isinstance(v, list) and len(v) in _COMP and all(x is None or isinstance(x, (int, float)) for x in v):
             comps = _COMP[len(v)] if not k.endswith("_wxyz") else ("w", "x", "y", "z")
-            for c, x in zip(comps, v):
+            for c, x in zip(comps, v, strict=False):
                 out[(prefix + _col(k, c))] = x
         elif isinstance(v, list):
             out[key] = json.dumps(v)
@@ -1235,7 +1235,7 @@ def write_csv(log: FlightLog, out_dir: str | Path) -> dict[str, Path]:
         with p.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["log_time_ns"] + list(cols))
-            for t, r in zip(ch.log_time_list, rows):
+            for t, r in zip(ch.log_time_list, rows, strict=False):
                 w.writerow([t] + ["" if r.get(c) is None else (repr(r[c]) if isinstance(r[c], float) else r[c])
                                   for c in cols])
         paths[topic] = p

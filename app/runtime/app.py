@@ -802,7 +802,7 @@ class FlightApp:
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),
             self.loop, self.link, self.mocap, recorder=self.recorder, on_reason=self.on_reason)
         for name, t in zip(("armed", "mode", "landed", "attitude", "battery", "health", "status_text", "connection"),
-                           self.link.tasks):
+                           self.link.tasks, strict=False):
             sup.watch(f"telemetry:{name}", t)
         self._event("flight", f"start: mission {self.mission.name}, {rt.rate_hz:g} Hz"
                     + (" (and on each mocap frame)" if rt.tick_on_frame else " (fixed grid)"))

@@ -305,7 +305,7 @@ class MavsdkLink:
                 rows.append((name, f"not readable: {e.result.name}", False))
                 continue
             same = math.isclose(have, want, abs_tol=1e-6) if kind == "float" else have == want
-            shown = lambda v: f"{v:g} s" if kind == "float" else f"{v} ({names.get(v, 'not Land/Hold')})"
+            shown = (lambda v: f"{v:g} s") if kind == "float" else (lambda v: f"{v} ({names.get(v, 'not Land/Hold')})")
             if same:
                 rows.append((name, shown(have), True))
                 continue

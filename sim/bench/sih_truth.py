@@ -396,7 +396,7 @@ class SihTruthPublisher:
                     bodies.append(b)
         if not bodies:
             return
-        for b, st in zip(bodies, self.grid.stamps(rx_mono_ns // 1000, len(bodies))):
+        for b, st in zip(bodies, self.grid.stamps(rx_mono_ns // 1000, len(bodies)), strict=True):
             if st is None:
                 s.crowded = self.grid.crowded
                 continue

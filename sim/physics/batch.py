@@ -75,8 +75,8 @@ class BatchSimulator:
             raise ValueError(f"seeds: {len(seeds)} seeds for {N} vehicles")
         self.params = plist
         self.n = N
-        self.X = np.ascontiguousarray(np.stack([ic.pack(p) for ic, p in zip(ilist, plist)]))
-        self.PRM = np.ascontiguousarray(np.stack([pack_params(p, s) for p, s in zip(plist, seeds)]))
+        self.X = np.ascontiguousarray(np.stack([ic.pack(p) for ic, p in zip(ilist, plist, strict=True)]))
+        self.PRM = np.ascontiguousarray(np.stack([pack_params(p, s) for p, s in zip(plist, seeds, strict=True)]))
         self.U = np.zeros((N, N_INPUT))
         for i, ic in enumerate(ilist):
             self.U[i, SU_THRUST] = ic.thrust_norm

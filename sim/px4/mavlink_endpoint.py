@@ -592,7 +592,7 @@ class MavlinkEndpoint:
                 self.vehicle.set_global_origin()
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST:
             if self._for_us(msg):
-                for i, s in enumerate(P.PARAM_SPECS):
+                for i, _s in enumerate(P.PARAM_SPECS):
                     self._send_param(i, addr)
         elif mid == mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ:
             if self._for_us(msg):

@@ -79,7 +79,7 @@ def _make(msg_id: int, name: str, fields: list[tuple[str, str]]):
             self._fieldnames = names
             self._instance_field = None
             self._instance_offset = -1
-            for f, v in zip(names, args):
+            for f, v in zip(names, args, strict=False):
                 setattr(self, f, v)
 
         def pack(self, mav, force_mavlink1: bool = False) -> bytes:

@@ -167,7 +167,7 @@ def speed_advice(scenario: Scenario, config: FlightConfig) -> str | None:
         old_v, new_v = ref[k], new[k]
         word = "raise" if e < 0 else "lower"
         bound = ">=" if e < 0 else "<="
-        def r3(x: float) -> str:  # 3 significant digits, rounded towards the slower side
+        def r3(x: float, e: float = e) -> str:  # 3 significant digits, rounded towards the slower side
             if x == 0:
                 return "0"
             q = 10.0 ** (math.floor(math.log10(abs(x))) - 2)

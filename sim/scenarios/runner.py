@@ -321,7 +321,7 @@ def _log_arrays(rows: list, cable_length_m: float) -> dict:
     """The per-step arrays (keys :data:`_ROW_KEYS`), with the true cable direction ``n_true`` =
     (P - p)/|P - p| and cable rate ``w_true`` = n x (V - v)/d computed for all steps at once."""
     (t, phase, vectors, est, load_ref, vehicle_ref, ref_acc, bhat, thrust_norm, rate_sp, controller) = \
-        zip(*rows) if rows else ((),) * 11
+        zip(*rows, strict=True) if rows else ((),) * 11
 
     def vec(v) -> np.ndarray:
         return np.asarray(v, dtype=float)

@@ -162,8 +162,8 @@ def _pack_component(name: str, bodies: tuple, markers: tuple) -> bytes:
         count = len(bodies)
     elif ctype in (CT_6D_EULER, CT_6D_EULER_RES):
         angs = [euler_xyz_deg(np.asarray(rot, dtype=float).reshape(3, 3, order="F")) for _, rot, _ in bodies]
-        items = ([_BODY6E.pack(*b[0], *a) for b, a in zip(bodies, angs)] if ctype == CT_6D_EULER
-                 else [_BODY6ER.pack(*b[0], *a, b[2]) for b, a in zip(bodies, angs)])
+        items = ([_BODY6E.pack(*b[0], *a) for b, a in zip(bodies, angs, strict=True)] if ctype == CT_6D_EULER
+                 else [_BODY6ER.pack(*b[0], *a, b[2]) for b, a in zip(bodies, angs, strict=True)])
         count = len(bodies)
     elif ctype in (CT_3D, CT_3D_RES):
         items = ([_MARK3.pack(*xyz) for xyz, _ in markers] if ctype == CT_3D
