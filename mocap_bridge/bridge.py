@@ -153,8 +153,11 @@ class Bridge:
         self._last_packet_mono = time.monotonic()
         s = self.stats
         s.packets += 1
+        mapper = self._mapper
+        if mapper is None:  # never: the stream starts once _connect has made the mapper
+            raise RuntimeError("QTM packet before the body mapping was made")
         try:
-            frame = self._mapper.to_frame(packet, rx_ns)
+            frame = mapper.to_frame(packet, rx_ns)
             payload = codec.encode_frame(frame)
         except (ValueError, struct.error, IndexError, KeyError, TypeError) as e:
             s.malformed += 1

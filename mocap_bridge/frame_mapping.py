@@ -60,7 +60,8 @@ class FrameMapper:
 
     def to_frame(self, packet, rx_time_ns: int) -> MocapFrame:
         """Raises ValueError (or struct.error) when the packet does not hold what QTM promised."""
-        six = three = None
+        six: list | None = None
+        three: list | None = None
         if self.needs_6d:
             got = packet.get_6d_residual()
             if got is None:
@@ -81,10 +82,12 @@ class FrameMapper:
                 bodies.append(BodySample(role=r.role))
                 continue
             if r.kind == KIND_6D:
+                assert six is not None  # needs_6d: read above
                 pos_mm, rot, res = six[r.index]
                 pos, quat, tracked = qtm_pose_to_world(pos_mm, rot.matrix)
                 residual = float(res.residual)
             else:
+                assert three is not None  # needs_3d: read above
                 m = three[r.index]
                 pos = qtm_position_mm_to_world_m((m.x, m.y, m.z))
                 quat = (math.nan,) * 4

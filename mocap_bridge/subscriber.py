@@ -183,6 +183,7 @@ class MocapSubscriber:
             raise RuntimeError("next_frame: construct the subscriber with loop=")
         if self._loop_event is None:
             self._loop_event = asyncio.Event()
+        event = self._loop_event
 
         async def wait():
             while True:
@@ -190,8 +191,8 @@ class MocapSubscriber:
                 if f is not None and (self._last_returned is None or f.frame_number != self._last_returned):
                     self._last_returned = f.frame_number
                     return f
-                self._loop_event.clear()
-                await self._loop_event.wait()
+                event.clear()
+                await event.wait()
 
         return await asyncio.wait_for(wait(), timeout)
 

@@ -179,8 +179,9 @@ def backstepping(e_m, v_e_m_s, n, w_rad_s, acc_ref_m_s2, jerk_ref_m_s3, snap_ref
                                *np.ravel(acc_ref_m_s2), *np.ravel(jerk_ref_m_s3), *np.ravel(snap_ref_m_s4))]
     if len(vals) != 21:
         raise ValueError("backstepping: every vector argument must have 3 components")
-    o = backstepping_kernel(*vals, float(gravity_m_s2), gains.v_th, gains.k_th, gains.v_om,
-                            gains.k_om, gains.k_di, gains.di_length_m, gains.di_time_s)
+    vals += [float(gravity_m_s2), gains.v_th, gains.k_th, gains.v_om, gains.k_om, gains.k_di, gains.di_length_m,
+             gains.di_time_s]
+    o = backstepping_kernel(*vals)
     return BacksteppingResult(o[0], np.array(o[1:4]), o[4], o[5], np.array(o[6:9]), o[9],
                               np.array(o[10:13]), np.array(o[13:16]), o[16], np.array(o[17:20]),
                               np.array(o[20:23]), np.array(o[23:26]), o[26])

@@ -34,8 +34,10 @@ changed by :mod:`app.plumbing.numba_cache`, which ``app/__init__.py`` runs befor
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import Any, cast
 
 import numpy as np
 from numba.extending import register_jitable
@@ -318,13 +320,15 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                i0, i1, i2, 1.0 if stepped else 0.0, finite)
 
 
-_JIT_CACHE: dict[str, object] = {}
+_JIT_CACHE: dict[str, Callable[..., Any]] = {}
 
 
 def get_kernel(name: str, jit: bool = True):
     """The kernel ``name`` ('control', 'flight' or 'flight_addons'), JIT-compiled (cached on
     disk) or pure Python."""
-    py = {"control": control_kernel, "flight": flight_kernel, "flight_addons": flight_addons_kernel}[name]
+    # register_jitable's stubs give a bare `function`
+    py = cast("Callable[..., Any]", {"control": control_kernel, "flight": flight_kernel,
+                                     "flight_addons": flight_addons_kernel}[name])
     if not jit:
         return py
     k = _JIT_CACHE.get(name)
@@ -432,7 +436,7 @@ def _law_consts(s: SystemParams, g: BacksteppingGains, e: EstimatorParams) -> tu
 
 
 def _state_floats(*vecs) -> tuple:
-    out = []
+    out: list[float] = []
     for v in vecs:
         out.extend(_floats3(v))
     return tuple(out)
@@ -538,7 +542,7 @@ class FlightOutput:
         # only called for a field not in __dict__: the arrays of an output made by _of_raw
         i = _FLIGHT_OUTPUT_VECTORS.get(name)
         c = self.__dict__.get("control") if i is not None else None
-        if c is None:
+        if i is None or c is None:
             raise AttributeError(f"{type(self).__name__!r} object has no attribute {name!r}")
         a = self.__dict__[name] = np.array(c.raw[i:i + 3])
         return a

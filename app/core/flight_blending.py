@@ -71,7 +71,7 @@ class SwitchBlend:
     def apply(self, now_s: float, F: np.ndarray) -> np.ndarray:
         """The force to send at ``now_s`` given the new controller's ``F``; ends the blend
         once it has reached F."""
-        if not self.active:
+        if not self.active or self.force_n is None:  # (an active blend has its force)
             return F
         a = smoothstep((now_s - self.t0_s) / self.blend_s)
         F = blend(self.force_n, F, a)
@@ -111,16 +111,18 @@ class CascadeTarget:
         self.controller = controller
         self._shaper = zv_impulses(pendulum_frequency_rad_s(cable_length_m, gravity_m_s2))
         self._src = None
-        self._shaped = None
+        self._shaped: CableFeedForwardRef | None = None
 
     def sample(self, load_ref, now_s: float, cable_length_m: float, gravity_m_s2: float) -> tuple:
         """(vehicle position target [m], the reference sample whose velocity and acceleration
         are fed forward), with the cable length flown (identified or configured)."""
         if self.controller is Controller.SHAPED:
-            if self._src is not load_ref:
+            shaped = self._shaped
+            if self._src is not load_ref or shaped is None:
                 self._src = load_ref
-                self._shaped = CableFeedForwardRef(ShapedRef(load_ref, self._shaper), cable_length_m, gravity_m_s2)
-            r = self._shaped.sample(now_s)
+                shaped = self._shaped = CableFeedForwardRef(ShapedRef(load_ref, self._shaper), cable_length_m,
+                                                            gravity_m_s2)
+            r = shaped.sample(now_s)
             return r.pos_m, r
         r = load_ref.sample(now_s)
         return np.asarray(r.pos_m) + cable_length_m * E3, r

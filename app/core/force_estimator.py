@@ -174,7 +174,7 @@ class ForceEstimate:
 
     def reset(self) -> None:
         self.d_hat_n = (0.0, 0.0, 0.0)
-        self._x = None            # momentum filter state (3 floats) [N s]; None: restart on the next step
+        self._x: tuple | None = None  # momentum filter state (3 floats) [N s]; None: restart on the next step
         self.y_f_n = (0.0, 0.0, 0.0)  # the observer's force f_obs [N]
 
     @property

@@ -228,7 +228,7 @@ class OscillationDetector:
         if not math.isfinite(x):
             self.reset()
             return False
-        if self._mean is None:
+        if self._mean is None or self._t is None:  # (set together)
             self._mean, self._t = x, t_s
             return False
         dt = t_s - self._t

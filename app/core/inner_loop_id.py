@@ -162,6 +162,8 @@ def _augmented(first_order: bool, p1: np.ndarray, p2: np.ndarray | None, h: floa
         a[:, 0, 2] = 1.0 / p1
         a[:, 1, 0] = 1.0
     else:
+        if p2 is None:
+            raise ValueError("_augmented: the second-order model needs p2 (the damping ratios)")
         n = 3
         a = np.zeros((nc, n + 1, n + 1))
         a[:, 0, 1] = 1.0
@@ -248,7 +250,7 @@ def _search(first_order: bool, u, h, t0, tm, ym):
     phi = _model_angles(first_order, p1, p2, u, h)
     pick = np.unique(np.linspace(0, len(tm) - 1, min(len(tm), COARSE_SAMPLES)).astype(int))
     rss, gain = _regress(phi, t0, h, tm[pick], ym[pick], delays)
-    ic, idl = np.unravel_index(int(np.argmin(rss)), rss.shape)
+    ic, idl = (int(k) for k in np.unravel_index(int(np.argmin(rss)), rss.shape))
     # refine: around the best candidate and delay
     d_best = delays[idl]
     delays_f = np.unique(np.clip(np.arange(d_best - 3 * DELAY_STEP_S, d_best + 3 * DELAY_STEP_S + 1e-12,
@@ -289,9 +291,9 @@ def fit_axis(axis: str, t_sp, u_sp, t_meas, phi_meas, h: float = 0.004) -> AxisF
     [s, rad] (capture times, on the setpoints' clock). ValueError when there is too little data.
     The same as :class:`AxisFitJob` run to its end."""
     job = AxisFitJob(axis, t_sp, u_sp, t_meas, phi_meas, h)
-    while job.step() is None:
+    while (fit := job.step()) is None:
         pass
-    return job.result
+    return fit
 
 
 class AxisFitJob:

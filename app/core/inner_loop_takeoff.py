@@ -55,8 +55,8 @@ class InnerLoopResult:
     t_start_s: float
 
     def describe(self) -> str:
-        if self.refusal is not None:
-            return "inner loop: " + self.refusal
+        if self.refusal is not None or self.law is None:  # no law comes with a refusal
+            return "inner loop: " + (self.refusal or "not identified")
         fits = "; ".join(f.describe() for f in self.fits)
         return f"inner loop identified ({fits}): {self.law.reason}"
 
@@ -88,7 +88,7 @@ class InnerLoopTakeoff:
         self.t_start_s = math.nan
         self._sp: list = []     # (t, roll FLU, pitch FLU) [s, rad/s]
         self._att: list = []    # (t capture, roll, pitch) [s, rad]
-        self._q0 = None
+        self._q0: list[float] | None = None
         self._t_last_q = -math.inf
         self._fits: list[AxisFit] = []
         self._job: AxisFitJob | None = None

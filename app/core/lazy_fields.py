@@ -16,7 +16,7 @@ def vector_field(obj, name: str, offsets: dict[str, int]) -> np.ndarray:
     or an object without ``_floats``."""
     i = offsets.get(name)
     f = obj.__dict__.get("_floats") if i is not None else None
-    if f is None:
+    if i is None or f is None:
         raise AttributeError(f"{type(obj).__name__!r} object has no attribute {name!r}")
     a = obj.__dict__[name] = np.array(f[i:i + 3])
     return a

@@ -29,12 +29,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from app.core.params import G_M_S2
-from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
+from app.core.reference import CircleReference, HoldReference, RefSample, Reference, WaypointReference, smoothstep9
 from app.core.validation import check_number, check_toml_number, table_vector
 
 
@@ -122,8 +122,8 @@ def _deriv_floats(s: RefSample) -> list:
     if f is not None:  # RefSample.from_floats
         return [list(f[i:i + 3]) for i in (0, 3, 6, 9, 12)]
     out = []
-    for v in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
-        v = v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+    for a in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
+        v = a.tolist() if type(a) is np.ndarray else [float(x) for x in a]
         if len(v) != 3:
             raise ValueError(f"reference sample components must have 3 elements, got {len(v)}")
         out.append(v)
@@ -163,7 +163,7 @@ class LegsRef:
         self.legs = [(ref, float(dur), float(blend)) for ref, dur, blend in legs]
         self.starts_s = []
         t = 0.0
-        joined = None
+        joined: Reference | None = None
         for ref, dur, blend in self.legs:
             self.starts_s.append(t)
             leg = ShiftedRef(ref, t)
@@ -175,7 +175,8 @@ class LegsRef:
                 joined = _Switch(joined, leg, t)
             t += dur
         self.duration_s = t
-        self._ref = joined
+        assert joined is not None  # legs is not empty (checked above)
+        self._ref: Reference = joined
 
     def sample(self, t_s: float) -> RefSample:
         return self._ref.sample(t_s)
@@ -314,7 +315,7 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         return HoldReference(table_vector(d, "position_m", path)), _num(d, "duration_s", path, positive=True)
     if kind == "circle":
         rev = _num(d, "rev_per_s", path, positive=True)
-        ref = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, positive=True),
+        ref: Reference = CircleReference(table_vector(d, "center_m", path), _num(d, "radius_m", path, positive=True),
                               1.0 / rev, _num(d, "phase_rad", path, 0.0))
         return ref, _num(d, "duration_s", path, positive=True)
     if kind == "figure8":
@@ -354,7 +355,7 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
     start where and as the previous one ends: at rest at the same point)."""
     if not isinstance(legs, list) or not legs:
         raise ValueError(f"{path} must be a non-empty list of leg tables ([[{path}]])")
-    out = []
+    out: list[tuple[Reference, float, float]] = []
     for i, leg in enumerate(legs):
         lp = f"{path}[{i}]"
         if not isinstance(leg, dict):
@@ -398,8 +399,9 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         kind = d["reference"]["kind"]
     gf_d = d.get("geofence", {})
     check_table_keys(gf_d, {"min_m", "max_m"}, f"{path}.geofence")
-    gf = Geofence(table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
-                  table_vector(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
+    # table_vector returns n (here 3) floats or raises
+    gf = Geofence(cast("tuple[float, float, float]", table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m)),
+                  cast("tuple[float, float, float]", table_vector(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m)))
     for i in range(3):
         if not gf.min_m[i] < gf.max_m[i]:
             raise ValueError(f"{path}.geofence.min_m[{i}] = {gf.min_m[i]:g} must be < max_m[{i}] = {gf.max_m[i]:g}")
@@ -414,7 +416,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
     if tilt >= 80.0:
         raise ValueError(f"{path}.max_tilt_deg must be < 80, got {tilt}")
     floor = _num(d, "floor_z_m", path, 0.0)
-    setdown = table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
+    setdown = cast("tuple[float, float]", table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0)))
     spec = MissionSpec(
         name=name,
         start=start,

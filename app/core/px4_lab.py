@@ -97,13 +97,13 @@ class ParamRule:
         if not isinstance(value, (int, float)) or not math.isfinite(value):
             return str(value)
         v = int(value) if self.is_int else float(value)
-        if self.name == "EKF2_EV_CTRL":
+        if self.name == "EKF2_EV_CTRL" and isinstance(v, int):  # an integer parameter (PARAM_RULES)
             bits = [n for b, n in ((EV_CTRL_POS_H, "hpos"), (EV_CTRL_POS_V, "vpos"), (EV_CTRL_VEL, "vel"),
                                    (EV_CTRL_YAW, "yaw")) if v & b]
             return f"{v} ({'+'.join(bits) if bits else 'vision off'})"
-        if self.name == "EKF2_HGT_REF":
+        if self.name == "EKF2_HGT_REF" and isinstance(v, int):
             return f"{v} ({_HGT_REF_NAMES.get(v, '?')})"
-        if self.name == "EKF2_MAG_TYPE":
+        if self.name == "EKF2_MAG_TYPE" and isinstance(v, int):
             return f"{v} ({_MAG_TYPE_NAMES.get(v, '?')})"
         if self.name == "EKF2_EV_DELAY":
             return f"{v:g} ms"

@@ -22,6 +22,7 @@ from itertools import pairwise
 import bisect
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -108,6 +109,12 @@ def sample_times(reference, t_end_s: float, dt_s: float) -> list[float]:
     if ts[-1] < t_end_s:
         ts.append(t_end_s)
     return ts
+
+
+class Reference(Protocol):
+    """What the flight law tracks: a sample at flight time ``t_s`` [s]."""
+
+    def sample(self, t_s: float) -> RefSample: ...
 
 
 class HoldReference:

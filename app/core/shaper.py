@@ -65,11 +65,12 @@ class ShapedRef:
         self.advance_s = sum(a * t for a, t in zip(self.amps, self.times, strict=True)) if advance_s is None else float(advance_s)
 
     def sample(self, t_s: float) -> RefSample:
-        acc = None
+        acc: list[np.ndarray] | None = None
         for a, ti in zip(self.amps, self.times, strict=True):
             s = self.ref.sample(t_s - ti + self.advance_s)
             part = [a * np.asarray(x, float) for x in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4)]
             acc = part if acc is None else [x + y for x, y in zip(acc, part, strict=True)]
+        assert acc is not None, "ShapedRef: no impulses"  # never: __init__ refuses an empty set
         return RefSample(*acc)
 
 

@@ -329,8 +329,9 @@ class PointFilter:
         density ``q``: the Kalman time update, the covariance grown. Returns True when this
         started a prediction (the first since the last update). Nothing when ``t_s`` is not
         later than the state's time."""
-        started = self.coast is None
-        t0, x, P = (self.t_s, self._x, self._P) if started else self.coast
+        coast = self.coast
+        started = coast is None
+        t0, x, P = (self.t_s, self._x, self._P) if coast is None else coast
         dt = t_s - t0
         if not dt > 0.0:
             return False
@@ -401,7 +402,8 @@ def _predict(x, P, dt: float, u, q: float) -> tuple:
     ux, uy, uz = (0.0, 0.0, 0.0) if u is None else u
     rows = tuple((r[0] + dt * r[1] + h * r[2] + h * ui, r[1] + dt * r[2] + dt * ui, r[2])
                  for r, ui in zip(x, (ux, uy, uz), strict=True))
-    return rows, covariance_predict_kernel(dt, *P, q)
+    args = (dt, *P, q)
+    return rows, covariance_predict_kernel(*args)
 
 
 @register_jitable
@@ -656,8 +658,10 @@ class StateEstimator:
     # -- frames -----------------------------------------------------------------------------
     def _in_line(self, n: int, c_s: float) -> bool:
         """Capture time ``c_s`` consistent with frame number ``n`` after the last fused frame."""
-        dn = n - self.last_frame_number
-        dc = c_s - self._last_capture_s
+        last_n, last_c = self.last_frame_number, self._last_capture_s
+        assert last_n is not None and last_c is not None  # called once a frame was fused
+        dn = n - last_n
+        dc = c_s - last_c
         if not dc > 0.0:
             return False
         T = self._period_s
@@ -702,7 +706,7 @@ class StateEstimator:
                                           f"(last {self.last_frame_number} at {self._last_capture_s:.6f} s)")
             self._try_restart(now_s)
             return
-        if self.last_frame_number is not None:
+        if self.last_frame_number is not None and self._last_capture_s is not None:  # (set together)
             dn = n - self.last_frame_number
             if dn == 1:
                 per = c_s - self._last_capture_s
@@ -748,7 +752,7 @@ class StateEstimator:
                                            f"workspace bound {lim:g} m")
             return None
         # a stalled stream re-sends the same pose: a body in the air never repeats to the bit
-        key = pos if type(pos) is tuple else tuple(pos)
+        key: tuple = pos if type(pos) is tuple else tuple(pos)
         if role == ROLE_VEHICLE:
             q = b.quat_wxyz
             key = (key, q if type(q) is tuple else tuple(q))
@@ -920,12 +924,12 @@ class StateEstimator:
         vx_, lx_ = vf._x, lf._x
         if vf.coast is not None:
             # from the prediction's time; the age still from the last measurement
-            vtf = vt if vtf is None or vt <= vtf else vtf
+            vtf = vt if vtf is None or (vt is not None and vt <= vtf) else vtf
             vt, vx_ = vf.coast[0], vf.coast[1]
         if self._riding[ROLE_VEHICLE]:
             v_timeout = self.ride_limit_s(ROLE_VEHICLE)
         if lf.coast is not None:
-            ltf = lt if ltf is None or lt <= ltf else ltf
+            ltf = lt if ltf is None or (lt is not None and lt <= ltf) else ltf
             lt, lx_ = lf.coast[0], lf.coast[1]
         if self._riding[ROLE_LOAD]:
             l_timeout = self.ride_limit_s(ROLE_LOAD)

@@ -17,10 +17,13 @@ modules' sources, the cache flushed when any of them changed.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from app.core.attitude import attitude_kernel
 from app.core.state_estimator import estimate_kernel, filter_update_kernel, model_input_kernel
 
-_KERNELS = {"attitude": attitude_kernel, "estimate": estimate_kernel, "filter_update": filter_update_kernel,
+_KERNELS: dict[str, Callable[..., Any]] = {"attitude": attitude_kernel, "estimate": estimate_kernel, "filter_update": filter_update_kernel,
             "model_input": model_input_kernel}
 
 _F9 = (0.0,) * 9
@@ -34,7 +37,7 @@ _WARM_UP_ARGS = {
     "model_input": (0.4, 30.0, 0.3, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.4, 0.15, 0.5, 0.0, 0.0, 1.0,
                     0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, True, False, 0.0, 0.0, 9.81),
 }
-_JIT: dict[str, object] = {}
+_JIT: dict[str, Callable[..., Any]] = {}
 
 
 def get_tick_kernel(name: str, jit: bool = True):

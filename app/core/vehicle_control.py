@@ -80,11 +80,19 @@ class VehicleCommand:
     own makes ``thrust_dir_world``, ``acc_sp_m_s2`` and ``vel_sp_m_s`` when first read)."""
 
     __slots__ = ("thrust_n", "force_world_n", "saturated", "_floats", "_dir", "_acc", "_vel")
+    thrust_n: float
+    force_world_n: np.ndarray
+    saturated: bool
+    _floats: tuple                              # the 9 floats, or () when made from arrays
+    _dir: np.ndarray | None
+    _acc: np.ndarray | None
+    _vel: np.ndarray | None
 
     def __init__(self, thrust_n: float, thrust_dir_world: np.ndarray, force_world_n: np.ndarray,
                  acc_sp_m_s2: np.ndarray, vel_sp_m_s: np.ndarray, saturated: bool):
         self.thrust_n, self.force_world_n, self.saturated = thrust_n, force_world_n, saturated
-        self._floats, self._dir, self._acc, self._vel = None, thrust_dir_world, acc_sp_m_s2, vel_sp_m_s
+        # no floats to make arrays of: all three are given
+        self._floats, self._dir, self._acc, self._vel = (), thrust_dir_world, acc_sp_m_s2, vel_sp_m_s
 
     @staticmethod
     def _of_floats(thrust_n: float, force_world_n: np.ndarray, f9: tuple, saturated: bool) -> VehicleCommand:
@@ -153,7 +161,7 @@ class VehiclePositionController:
         #: velocity integral [m/s] (replaced, never modified in place: callers keep references)
         self.integral = np.zeros(3)
         self._prev_vel: tuple | None = None
-        self._gains_src = None
+        self._gains_src: VehicleGains | None = None
         self._consts: tuple = ()
 
     def _gain_consts(self) -> tuple:

@@ -188,7 +188,8 @@ class OffboardSequencer:
                 return SequencerOrders(False, False)
             self._say(t_ns, "offboard", f"autopilot not in offboard {self.config.retry_s:g} s after the request", "warning")
             self.stage = OffboardStage.STREAMING
-        ready = (self._last_sp_ns is not None and t_ns - self._last_sp_ns <= self._max_gap_ns
+        ready = (self._last_sp_ns is not None and self._stream_start_ns is not None
+                 and t_ns - self._last_sp_ns <= self._max_gap_ns
                  and t_ns - self._stream_start_ns >= self._prestream_ns)
         if ready and retry_due:
             self.stage = OffboardStage.REQUESTED
