@@ -17,7 +17,7 @@ STAMP  := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 TEST_WORKERS ?= 2
 
-.PHONY: bench test test-extended venv clean
+.PHONY: bench lint test test-extended venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +36,12 @@ venv: $(STAMP)
 # the flight application against the bench: slung sim + slung bridge + slung fly (a couple of minutes)
 bench: $(STAMP)
 	$(VENV)/bin/slung bench
+
+# the code gate (run by .ci/run before the tests): ruff over app, sim, mocap_bridge and tests,
+# mypy over app/core, app/runtime and mocap_bridge; rules and paths in pyproject.toml
+lint: $(STAMP_DEV)
+	$(VENV)/bin/ruff check
+	$(VENV)/bin/mypy
 
 test: $(STAMP_DEV)
 	@t0=$$(date +%s); simlog=$$(mktemp); \
