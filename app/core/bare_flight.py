@@ -76,7 +76,7 @@ from app.core.mission import BlendRef, MissionSpec, ShiftedRef, rest_to_rest
 from app.core.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
-from app.core.reference import HoldReference, WaypointReference
+from app.core.reference import HoldReference, Reference, WaypointReference
 from app.core.state_estimator import StateEstimate, estimate_floats
 from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
@@ -147,7 +147,7 @@ class BareFlightComputer(StepFront):
             tilt_max_rad=min(PX4_TILTMAX_AIR_RAD, c.limits.tilt_max_rad, math.radians(mission.max_tilt_deg)),
             thrust_min_n=c.limits.thrust_min_n, thrust_max_n=c.limits.thrust_max_n)
         self.planner = PhasePlanner(mission)
-        self.ref = None
+        self.ref: Reference | None = None
         self.segment_end_s = math.inf
         #: load samples seen in the mocap frames and ignored (no load is configured)
         self.ignored_load_samples = 0
@@ -367,9 +367,9 @@ class BareFlightComputer(StepFront):
             self._go(now_s, Ph.FAILSAFE_LAND, f"hold timeout ({pp.hold_timeout_s:g} s)", est, failsafe=True)
             return Act.NONE
         if self.hover is not None and not self._hover_decided and ph in (Ph.TAKEOFF, Ph.TRACK, Ph.HOVER):
-            why = self._hover_decide(now_s)
-            if why is not None:
-                self._go(now_s, Ph.FAILSAFE_LAND, f"hover-thrust check failed: {why}: land", est, failsafe=True)
+            refusal = self._hover_decide(now_s)
+            if refusal is not None:
+                self._go(now_s, Ph.FAILSAFE_LAND, f"hover-thrust check failed: {refusal}: land", est, failsafe=True)
                 return Act.NONE
         if ph == Ph.TAKEOFF and now_s >= self.segment_end_s and (self.hover is None or self._hover_decided):
             self._go(now_s, Ph.TRACK, "take-off done" if self.hover is None else
@@ -423,6 +423,8 @@ class BareFlightComputer(StepFront):
     def _hover_decide(self, now_s: float) -> str | None:
         """Decide the check when it can be: None (within tolerance, or not yet) or why not."""
         hv, tol = self.hover, self.config.hover_thrust_tolerance_frac
+        if hv is None:  # (called with a check to run)
+            return None
         if hv.converged:
             self._hover_decided = True
             why = hv.check(tol)

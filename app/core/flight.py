@@ -56,6 +56,7 @@ The slung-load law flies with the length and time scales preflight fitted to the
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -81,7 +82,7 @@ from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightCon
                                     force_estimator_params)
 from app.core.force_estimator import ForceEstimate
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
-from app.core.reference import HoldReference, RefSample
+from app.core.reference import HoldReference, RefSample, Reference
 from app.core.state_estimator import EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_tracking import ThrustTracker
@@ -211,7 +212,12 @@ class StepFront:
     estimator."""
 
     #: applied to each frame before the estimator (None: every frame as received)
-    _frame_filter = None
+    _frame_filter: Callable[[MocapFrame], MocapFrame] | None = None
+    #: the tracked point's stated bound (made by each computer)
+    tracking_bound: TrackingBound
+    #: the hover-thrust check's outcome for the operator, and its refusal (None: not decided)
+    hover_thrust_result: str | None
+    _hover_refusal: str | None
 
     # the tracked point's stated bound (``self.tracking_bound``, made by each computer)
     @property
@@ -319,8 +325,8 @@ class FlightComputer(StepFront):
         #: the vehicle target of ``baseline`` / ``shaped`` in the slung-load phases
         self.cascade_target = CascadeTarget(c.controller, s.cable_length_m, s.gravity_m_s2)
         self.planner = PhasePlanner(mission)
-        self.vehicle_ref = None       # reference of the vehicle position (vehicle-only phases)
-        self.load_ref = None          # reference of the load position (slung-load phases)
+        self.vehicle_ref: Reference | None = None  # reference of the vehicle position (vehicle-only phases)
+        self.load_ref: Reference | None = None     # reference of the load position (slung-load phases)
         self.segment_end_s = math.inf
         self.track_start_s = math.nan
         self.switch = SwitchBlend(c.switch_blend_s)  # frozen-force blend of a controller switch
@@ -358,7 +364,7 @@ class FlightComputer(StepFront):
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
-             abort: bool = False) -> Command:
+             abort: bool | str = False) -> Command:
         status, est, dt, q, yaw = self._front(now_s, frames, status)
         estimator = self.estimator
         airborne = status.armed and not status.landed
@@ -464,7 +470,7 @@ class FlightComputer(StepFront):
         """Before lift-off: feed the hover-thrust estimator with the cable slack (TAKEOFF) and
         decide the check once it can be (:mod:`app.core.hover_thrust`)."""
         hv = self.hover
-        if not est.vehicle_ok:
+        if hv is None or not est.vehicle_ok:  # (step() calls this with a check to run)
             return
         ef = estimate_floats(est)
         if ph == Ph.PREFLIGHT:
@@ -500,6 +506,8 @@ class FlightComputer(StepFront):
         inner-loop excitation at the climb's hover point (the hold), fit once it is over, and fly
         or refuse the result (:mod:`app.core.inner_loop_takeoff`)."""
         il = self.inner
+        if il is None:  # (step() calls this with an identification to run)
+            return
         if self._inner_phase == Ph.SETTLE:  # a hanging start: in its hold, the load hanging and tracked
             since = self.machine.since_s if self.machine.since_s is not None else now_s
             # 2.5 s in: the autopilot follows the setpoints only once the link's offboard switch
@@ -525,6 +533,7 @@ class FlightComputer(StepFront):
         elif not il.step(now_s):
             return
         res = il.result
+        assert res is not None  # given up, or step() returned True: the result is made
         slung = self.config.controller is Controller.SLUNG
         if res.refusal is not None:
             if slung:  # (a hanging start's load is already lifted: the law is not flown, it lands)
@@ -534,6 +543,7 @@ class FlightComputer(StepFront):
                                          + " (not flown: the cascade flies PX4's attitude gain)"))
             return
         law = res.law
+        assert law is not None  # no refusal: a law was fitted
         if slung:  # the attitude gain, the law's time scale and the prediction's lag measured
             c = self.config = replace(self.config, attitude_gains=replace(self.config.attitude_gains,
                                                                             k_roll_pitch_1_s=law.k_rp_1_s))
@@ -982,7 +992,7 @@ class FlightComputer(StepFront):
         return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, c.drag_ff_vehicle_n_s_m,
                                          c.drag_ff_load_n_s_m)
 
-    def _attitude(self, F: np.ndarray, q, yaw, rdot=None):
+    def _attitude(self, F: np.ndarray | tuple, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
         thrust direction [1/s]; none for the vehicle-only cascade (like PX4's, whose attitude
         loop has no such feed-forward: differencing a noisy direction would only add noise)."""
@@ -1018,6 +1028,7 @@ class FlightComputer(StepFront):
         slung_phase = ph in SLUNG_PHASES
         F_slung = None
         if slung_phase:
+            assert self.load_ref is not None  # planned on entering the slung-load phases
             ref = self.load_ref.sample(now_s)
             out["load_ref"] = ref
             if c.controller is Controller.SLUNG:

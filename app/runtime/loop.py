@@ -26,7 +26,7 @@ import numpy as np
 
 from app.core.flight import Command, FlightComputer, VehicleStatus
 from app.core.mocap_types import MocapFrame
-from app.core.phases import Action
+from app.core.phases import Action, Phase
 from app.core.state_estimator import StateEstimate
 
 
@@ -91,9 +91,9 @@ class FlightLoop:
         self.last_command: Command | None = None
         self._last_action = Action.NONE
         self._last_action_ns: int | None = None
-        self._last_phase = None
+        self._last_phase: Phase | None = None
 
-    def tick(self, now_ns: int, frames: Sequence[ReceivedFrame] = (), abort: bool = False,
+    def tick(self, now_ns: int, frames: Sequence[ReceivedFrame] = (), abort: bool | str = False,
              capture_clock_offset_s: float | None = None) -> Command:
         """One tick at ``now_ns``. ``capture_clock_offset_s`` (real time: the runtime's new
         estimate of the capture clock offset [s]) is applied to the estimator before the step

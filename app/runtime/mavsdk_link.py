@@ -53,6 +53,7 @@ import logging
 import math
 import threading
 import time
+from typing import Any
 from dataclasses import dataclass, field
 from collections.abc import Callable
 
@@ -200,10 +201,12 @@ class MavsdkLink:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task] = []
         self._action_lock: asyncio.Lock | None = None
-        self._ms = None
+        # mavsdk's objects (the module has no type information): the server, the autopilot's
+        # System, the offboard plugin's synchronous side
+        self._ms: Any = None
         self.connection_handle = None
-        self.system = None
-        self._offboard_sync = None
+        self.system: Any = None
+        self._offboard_sync: Any = None
 
     # ------------------------------------------------------------------ connect (asyncio)
     async def connect(self, timeout_s: float = 20.0) -> None:
@@ -417,8 +420,8 @@ class MavsdkLink:
         with self._seq_lock:
             self.seq.on_offboard_result(self._clock(), ok, why)
             events = self.seq.pop_events()
-        for e in events:
-            self._event_at(e.t_ns, e.kind, e.text, e.severity)
+        for ev in events:
+            self._event_at(ev.t_ns, ev.kind, ev.text, ev.severity)
         if ok:
             self.offboard_started = True
         else:
@@ -532,6 +535,8 @@ class MavsdkLink:
             self._event("refused", f"{name} not sent ({why}): the vehicle was taken over", "warning")
             return False
         self.counters.actions += 1
+        if self._action_lock is None:
+            raise RuntimeError(f"{name}: the link is not connected (connect() first)")
         async with self._action_lock:
             try:
                 if name != "arm":

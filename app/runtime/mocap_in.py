@@ -234,7 +234,9 @@ class FrameGate:
             return Verdict.OUT_OF_ORDER
         self.clock.add(recv_ns, delta)
         # age on arrival = recv - (capture + offset) = delta - min + nominal latency
-        age = delta - self.clock.min_delta_ns() + self.clock.nominal_latency_ns
+        min_delta = self.clock.min_delta_ns()
+        assert min_delta is not None  # a sample was just added
+        age = delta - min_delta + self.clock.nominal_latency_ns
         if age > self._stale_ns:
             s.stale += 1
             # the frame number still advances: an older frame later is out of order
@@ -532,7 +534,7 @@ class MocapIn:
             else:
                 last_n = self.gate.last_frame_number
                 v = self.gate.offer(frame, recv_ns)
-                if source is None and v in (Verdict.OUT_OF_ORDER, Verdict.DUPLICATE):
+                if source is None and last_n is not None and v in (Verdict.OUT_OF_ORDER, Verdict.DUPLICATE):
                     tracker.interleaved(frame, self.last_frame, last_n - frame.frame_number, recv_ns)
                 s.sequence_gaps = tracker.sequence_gaps
             if tracker.notes:
@@ -563,9 +565,10 @@ class MocapIn:
                 self.last_accept_ns = recv_ns
                 self.last_frame = frame
                 off = self.gate.clock.offset_ns()
-                self.last_capture_flight_ns = frame.capture_time_us * 1000 + off
+                assert off is not None  # the gate accepted a frame: its clock has a sample
+                self.last_capture_flight_ns = capture_flight_ns = frame.capture_time_us * 1000 + off
         if accepted and self._on_accept is not None:
-            self._on_accept(frame, frame.capture_time_us * 1000 + off)
+            self._on_accept(frame, capture_flight_ns)
         return v
 
     def _complain(self, msg: str) -> None:

@@ -215,9 +215,10 @@ class RealtimeLoop:
         if self.tick_hook is not None:
             self.tick_hook(now)
         self.flight_loop.tick(now, d.frames, self.abort, capture_clock_offset_s=new_offset_s)
-        if rec is not None and now >= self._next_log_ns:
+        sch = self.schedule  # (made by run(), the only caller)
+        if rec is not None and sch is not None and now >= self._next_log_ns:
             self._next_log_ns = now + 1_000_000_000
-            st = self.schedule.stats
+            st = sch.stats
             data = {"ticks": st.ticks, "overruns": st.misses, "resyncs": st.resyncs,
                     "max_late_ms": st.max_late_ns * 1e-6, "rate_hz": self.rate_hz}
             gcp = self.gc_pauses
