@@ -23,6 +23,10 @@ import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:  # imported where a session is opened: the settings are read without zenoh
+    import zenoh
 
 #: Where the bridge listens and subscribers connect when nothing else is configured.
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -145,7 +149,7 @@ class ZenohOpenError(OSError):
     configuration): the message names the settings and zenoh's reason."""
 
 
-def open_session(settings: ZenohSettings, *, router: bool = False):
+def open_session(settings: ZenohSettings, *, router: bool = False) -> zenoh.Session:
     """Open a zenoh session (caller closes it: ``session.close()`` in ``finally``).
 
     ``router=True`` opens it in zenoh's router mode (the file's mode is ignored).

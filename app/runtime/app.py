@@ -41,6 +41,7 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from collections.abc import Awaitable, Callable
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -61,6 +62,9 @@ from app.plumbing.rtsched import request_fifo, rt_throttle
 from app.runtime.supervisor import Supervisor, SupervisorConfig
 from mocap_bridge.keys import DEFAULT_PREFIX, validate_prefix
 from mocap_bridge.zenoh_config import DEFAULT_ENDPOINT, ZenohSettings, open_session
+
+if TYPE_CHECKING:
+    from zenoh import Session as ZenohSession
 
 LOG = logging.getLogger("app.runtime.app")
 
@@ -260,7 +264,7 @@ class _EchoLog:
     def __init__(self):
         self.t0: float | None = None
         self._items: list = []
-        self._direct = None
+        self._direct: Any = None  # mavsdk's MavlinkDirect plugin (untyped)
 
     def start(self, link) -> None:
         import json
@@ -356,7 +360,7 @@ class FlightApp:
         self.on_reason = on_reason
         self._health_told = 0  # the health events already shown (_tell_health)
         self.computer: FlightComputer | None = None
-        self.session = None
+        self.session: ZenohSession | None = None
         self.mocap: MocapIn | None = None
         self.link: MavsdkLink | None = None
         self.rt_status: dict = {}
@@ -381,6 +385,32 @@ class FlightApp:
 
     async def __aexit__(self, *exc) -> None:
         await self.close()
+
+    # The parts prepare() makes, for the steps that run after it (a step called before it
+    # gets a RuntimeError that says so, not an AttributeError on None).
+    @property
+    def _computer(self) -> FlightComputer:
+        if self.computer is None:
+            raise RuntimeError("FlightApp: no flight computer: prepare() makes it")
+        return self.computer
+
+    @property
+    def _link(self) -> MavsdkLink:
+        if self.link is None:
+            raise RuntimeError("FlightApp: no MAVLink link: prepare() opens it")
+        return self.link
+
+    @property
+    def _mocap(self) -> MocapIn:
+        if self.mocap is None:
+            raise RuntimeError("FlightApp: no mocap input: prepare() opens it")
+        return self.mocap
+
+    @property
+    def _rt_loop(self) -> RealtimeLoop:
+        if self.loop is None:
+            raise RuntimeError("FlightApp: no real-time loop: fly() starts it")
+        return self.loop
 
     def _event(self, kind: str, text: str, severity: str = "info") -> None:
         if self.recorder is not None:
@@ -477,7 +507,7 @@ class FlightApp:
         for role in (ROLE_VEHICLE,) if bare else (ROLE_VEHICLE, ROLE_LOAD):
             b = f.body(role) if f is not None else None
             ok = b is not None and b.tracked
-            rows.append((f"mocap {role}", (f"tracked at {np.round(b.pos_world_m, 3).tolist()} m" if ok else
+            rows.append((f"mocap {role}", (f"tracked at {np.round(b.pos_world_m, 3).tolist()} m" if ok and b else
                                            "NOT tracked" if b is not None else "not in the frames"), ok))
             if not ok:
                 reasons.append(f"mocap: {role} not tracked")
@@ -527,7 +557,7 @@ class FlightApp:
         """Why this app must not touch the vehicle (None: it may): armed or in the air, unless
         the mission is a declared hanging start taking over a hover. Waits for the first armed
         and landed-state telemetry (at most 2 s)."""
-        link = self.link
+        link = self._link
         t_end = time.monotonic() + 2.0
         while link.info.landed_state == "UNKNOWN" and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
@@ -546,7 +576,7 @@ class FlightApp:
         """The pre-flight's PX4 rows, read from PX4: the lab profile's EKF2 parameters (set on
         request), what EKF2 says it fuses, PX4's pose against the mocap pose, and whether PX4
         would arm, with its own reasons. See :mod:`app.core.px4_lab`."""
-        link, rt = self.link, self.runtime
+        link, rt = self._link, self.runtime
         t0 = time.monotonic_ns()
         # the mode is known from the first HEARTBEAT; a PX4 left in OFFBOARD by the last flight
         # needs the offboard signal before its arming checks mean anything
@@ -619,7 +649,7 @@ class FlightApp:
         t_end = time.monotonic() + 2.0
         while (link.px4_pos_ned_m is None or link.px4_q_ned_frd is None) and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
-        newest = self.mocap.last_frame.body(ROLE_VEHICLE) if self.mocap.last_frame is not None else b
+        newest = self._mocap.last_frame.body(ROLE_VEHICLE) if self._mocap.last_frame is not None else b
         if newest is None or not newest.tracked:
             rows.append(("px4: vs mocap", "no mocap pose of the vehicle to compare", False))
             reasons.append("PX4's pose could not be compared with mocap: the vehicle is not tracked")
@@ -635,7 +665,7 @@ class FlightApp:
                 t_w0 = time.monotonic()
                 while not ag.ok and time.monotonic() - t_w0 < px4_lab.POSE_SETTLE_S:
                     await asyncio.sleep(0.2)
-                    last = self.mocap.last_frame.body(ROLE_VEHICLE) if self.mocap.last_frame is not None else None
+                    last = self._mocap.last_frame.body(ROLE_VEHICLE) if self._mocap.last_frame is not None else None
                     if last is not None and last.tracked:
                         ag = px4_lab.pose_agreement(link.px4_pos_ned_m, link.px4_q_ned_frd, last.pos_world_m,
                                                     last.quat_wxyz)
@@ -673,9 +703,9 @@ class FlightApp:
         """The MAVLink systems on the link besides the autopilot, with their component ids."""
         out = []
         try:
-            for s in await self.link.mavsdk.get_systems():
+            for s in await self._link.mavsdk.get_systems():
                 sid = int(await s.get_system_id())
-                if sid != self.link.autopilot_sysid:
+                if sid != self._link.autopilot_sysid:
                     try:
                         comps = tuple(int(c) for c in await s.component_ids())
                     except Exception as e:  # noqa: BLE001 - informative only: the system is listed without them
@@ -699,7 +729,7 @@ class FlightApp:
         if left > 0:
             await asyncio.sleep(left)
         t1 = time.monotonic()
-        mode = self.link.info.flight_mode
+        mode = self._link.info.flight_mode
         # echoes heard before MAVSDK decoded the first HEARTBEAT: of the mode PX4 reports now
         echoes = [replace(e, mode=mode) if e.mode == "UNKNOWN" else e for e in log.echoes()]
         why = foreign_offboard.foreign_before_stream(echoes, log.t0, t1, await self._other_systems())
@@ -787,22 +817,22 @@ class FlightApp:
         sys.setswitchinterval(0.0005)  # a GIL-bound helper thread must not hold the tick for 5 ms
         proc = psutil.Process()
         cpu0, wall0 = proc.cpu_times(), time.monotonic()
-        floop = FlightLoop(self.computer, self.link, self.recorder)
+        floop = FlightLoop(self._computer, self._link, self.recorder)
         # Everything built so far (modules, kernels, the mission's plan) lives until exit: keep the
         # collector from walking it again (a full collection stops the loop for tens of ms).
         frozen = freeze_startup_objects()
         gcp = GcPauses().install()
         self.loop = RealtimeLoop(floop, self.mocap, rt.rate_hz, recorder=self.recorder, tick_hook=rt.tick_hook,
-                                 mocap_stats=self.mocap.stats, mocap_age_s=self.mocap.newest_age_s,
+                                 mocap_stats=self._mocap.stats, mocap_age_s=self._mocap.newest_age_s,
                                  resume_wait_max_s=0.03, resume_budget_s=0.92 * rt.stall_s,
-                                 wake=self.mocap.wake if rt.tick_on_frame else None, gc_pauses=gcp,
+                                 wake=self._mocap.wake if rt.tick_on_frame else None, gc_pauses=gcp,
                                  rt_priority=rt.rt_priority)
         self.supervisor = sup = Supervisor(SupervisorConfig(
             stall_s=rt.stall_s, stall_action=rt.stall_action, mocap_loss_s=rt.mocap_loss_s,
             heartbeat_loss_s=rt.heartbeat_loss_s, kill_confirm_s=rt.kill_confirm_s),
             self.loop, self.link, self.mocap, recorder=self.recorder, on_reason=self.on_reason)
         for name, t in zip(("armed", "mode", "landed", "attitude", "battery", "health", "status_text", "connection"),
-                           self.link.tasks, strict=False):
+                           self._link.tasks, strict=False):
             sup.watch(f"telemetry:{name}", t)
         self._event("flight", f"start: mission {self.mission.name}, {rt.rate_hz:g} Hz"
                     + (" (and on each mocap frame)" if rt.tick_on_frame else " (fixed grid)"))
@@ -824,7 +854,7 @@ class FlightApp:
         outcome = None
         taken = None
         stopped = None  # the app's own loop stopped longer than the vehicle's offboard timeout
-        told = set()  # what the operator was told once: the model check, the hand-over's figures
+        told: set[str] = set()  # what the operator was told once: the model check, the hand-over's figures
         last_iter_ns = time.monotonic_ns()
         while outcome is None:
             await asyncio.sleep(0.05)
@@ -837,9 +867,9 @@ class FlightApp:
             self._tell_health(told)
             self._tell_log_problem(told, t_start_ns)
             self._tell_ride_through(t_start_ns)
-            if self.mocap.conflict is not None and sup.took_over is None:
+            if self._mocap.conflict is not None and sup.took_over is None:
                 # a second mocap publisher (or a replay) on the prefix: land on the frames taken
-                sup._take_over(self.mocap.conflict, "land")
+                sup._take_over(self._mocap.conflict, "land")
             if stopped is None and was_armed and paused_s >= 0.8 * rt.offboard_loss_timeout_s:
                 stopped = (f"the app's process stopped for {paused_s:.2f} s at t = "
                            f"{(now_ns - t_start_ns) * 1e-9 - paused_s:.1f} s (stopped, or the computer froze): "
@@ -848,8 +878,8 @@ class FlightApp:
                 self._event("flight", stopped, "error")
                 if self.on_reason is not None:
                     self.on_reason(stopped)
-            if taken is None and self.link.taken_over is not None:
-                taken = f"at t = {time.monotonic() - t_start:.1f} s {self.link.taken_over}"
+            if taken is None and self._link.taken_over is not None:
+                taken = f"at t = {time.monotonic() - t_start:.1f} s {self._link.taken_over}"
                 if stopped is not None:
                     taken += " (after the app's own loop had stopped: PX4's offboard-loss failsafe)"
                 self._event("flight", f"taken over {taken}; logging until disarmed", "error")
@@ -858,29 +888,29 @@ class FlightApp:
             if st.done():
                 exc = st.exception() if not st.cancelled() else None
                 self._event("supervisor", f"supervisor task ended: {exc!r}", "error")
-                await self.link.do_action("land", f"supervisor task died: {exc!r}")
+                await self._link.do_action("land", f"supervisor task died: {exc!r}")
                 outcome = (1, f"supervisor task died: {exc!r}")
                 break
-            s = self.link.status()
+            s = self._link.status()
             cmd = floop.last_command
             phase = cmd.phase if cmd is not None else Phase.PREFLIGHT
             was_armed = was_armed or s.armed
             if phase == Phase.REFUSED:
-                outcome = (2, f"refused before arming: {self.mocap.conflict or cmd.reason}")
-            elif self.link.fatal is not None and not was_armed:
-                outcome = (2, f"refused before arming: {self.link.fatal}")
+                outcome = (2, f"refused before arming: {self._mocap.conflict or (cmd.reason if cmd else None)}")
+            elif self._link.fatal is not None and not was_armed:
+                outcome = (2, f"refused before arming: {self._link.fatal}")
             elif was_armed and not s.armed:
                 disarmed_since = disarmed_since or time.monotonic()
                 if time.monotonic() - disarmed_since > 0.5:
                     # DONE is also reached by landing after a failsafe: that is not a completion
-                    done = (phase == Phase.DONE and sup.took_over is None and self.computer.machine.failsafe is None
+                    done = (phase == Phase.DONE and sup.took_over is None and self._computer.machine.failsafe is None
                             and sup.link_lost_reason is None and taken is None
-                            and self.computer.bounds_violation is None)
+                            and self._computer.bounds_violation is None)
                     outcome = (0, "mission completed") if done else \
                         (1, stopped) if stopped is not None else \
                         (1, f"taken over {taken}") if taken is not None else (1, self._why_not(floop, sup))
-            elif self.link.fatal is not None:
-                outcome = (1, self.link.fatal)
+            elif self._link.fatal is not None:
+                outcome = (1, self._link.fatal)
             else:
                 disarmed_since = None
             if outcome is None and taken is None and time.monotonic() - t_start > max_s:
@@ -893,22 +923,22 @@ class FlightApp:
         cpu1, wall1 = proc.cpu_times(), time.monotonic()
         code, reason = outcome
         figures = dict(self.loop.figures())
-        figures["rt_priority"] = dict(self.rt_status, **{"mocap-intake": self.mocap.rt_status}) if self.rt_status else "off"
-        figures.update(self.link.setpoint_figures())
-        ms = self.mocap.stats()
+        figures["rt_priority"] = dict(self.rt_status, **{"mocap-intake": self._mocap.rt_status}) if self.rt_status else "off"
+        figures.update(self._link.setpoint_figures())
+        ms = self._mocap.stats()
         figures.update({f"mocap_{k}": v for k, v in ms.__dict__.items() if isinstance(v, int)})
         figures.update(gcp.figures(), gc_frozen_objects=frozen)
         figures["cpu_pct"] = 100.0 * ((cpu1.user + cpu1.system) - (cpu0.user + cpu0.system)) / max(wall1 - wall0, 1e-9)
-        figures["vision_sent"] = self.link.counters.vision_sent
-        figures["identification"] = self.computer.identification_summary()["text"]
+        figures["vision_sent"] = self._link.counters.vision_sent
+        figures["identification"] = self._computer.identification_summary()["text"]
         if getattr(self.computer, "health", None) is not None:  # each bound next to its figure
-            figures["bounds"] = self.computer.health.figures()
+            figures["bounds"] = self._computer.health.figures()
         figures["tracking_error_max_m"] = float(getattr(self.computer, "tracking_error_max_m", float("nan")))
-        figures["max_tracking_error_bound_m"] = float(self.computer.config.max_tracking_error_m)
-        figures["tracking_error_persist_s"] = float(self.computer.config.tracking_error_persist_s)
+        figures["max_tracking_error_bound_m"] = float(self._computer.config.max_tracking_error_m)
+        figures["tracking_error_persist_s"] = float(self._computer.config.tracking_error_persist_s)
         if hasattr(self.computer, "inner_loop_summary"):
-            figures["inner_loop"] = self.computer.inner_loop_summary()["text"]
-        fails = tuple(t.reason for t in self.computer.machine.transitions
+            figures["inner_loop"] = self._computer.inner_loop_summary()["text"]
+        fails = tuple(t.reason for t in self._computer.machine.transitions
                       if t.to_phase in (Phase.HOLD, Phase.FAILSAFE_LAND)) + tuple(sup.reasons)
         last = floop.last_command
         out = FlightOutcome(code == 0, code, (last.phase.value if last else Phase.PREFLIGHT.value), reason, fails, figures)
@@ -933,8 +963,9 @@ class FlightApp:
             return
         told.add("log")
         when = max(int(pb.get("t_ns") or t_start_ns) - t_start_ns, 0) * 1e-9
+        path = getattr(self.recorder, "path", None)
         text = (f"FLIGHT LOG STOPPED: {pb['kind']} at t = {when:.1f} s ({pb['error']})"
-                + (f" in {self.recorder.path.parent}" if getattr(self.recorder, "path", None) else "")
+                + (f" in {path.parent}" if path else "")
                 + ": the flight goes on unrecorded (Ctrl-C to land); the summary at the end comes from the flight's "
                   "own figures")
         if self.on_reason is not None:
@@ -946,7 +977,7 @@ class FlightApp:
         """Say on the console, once each, what the first seconds of the flight measured against
         the configuration: the hover thrust (decided on the climb) and the cable length and load
         mass (at the hand-over), before the mission is flown on them, not only in the summary."""
-        c = self.computer
+        c = self._computer
         if self.on_reason is None or "hover" in told and ("ident" in told or not self.config.has_load) \
                 and "inner" in told:
             return  # nothing (more) to tell: no work on this 20 Hz path
@@ -1006,11 +1037,11 @@ class FlightApp:
         """The mocap -> setpoint path's threads SCHED_FIFO at ``priority`` (RuntimeConfig.rt_priority):
         the control loop (it asks itself when it starts), the MAVSDK sender, zenoh's delivering
         thread (:meth:`MocapIn.set_rt_priority`, on its next sample); the outcome is logged."""
-        self.loop.wait_started()
+        self._rt_loop.wait_started()
         sender = getattr(getattr(self.link, "_thread", None), "native_id", None)
-        status = {"control-loop": self.loop.rt_status,
+        status = {"control-loop": self._rt_loop.rt_status,
                   "mavsdk-sender": request_fifo(priority, sender) if sender else "no thread"}
-        self.mocap.set_rt_priority(priority)
+        self._mocap.set_rt_priority(priority)
         self.rt_status = status
         text = ("real-time priority: " + ", ".join(f"{k} {v}" for k, v in status.items())
                 + f", mocap intake SCHED_FIFO {priority} asked (kernel throttle {rt_throttle()})")
@@ -1038,29 +1069,29 @@ class FlightApp:
         ``/telemetry/link`` (setpoint rate) and ``/telemetry/mocap`` (accepted frame rate and
         the newest frame's age) into the log, what the shipped Foxglove layout plots."""
         period = 1.0 / self.runtime.status_hz
-        last_n, last_sp, last_t = self.mocap.stats().accepted, self.link.counters.setpoints_sent, time.monotonic()
+        last_n, last_sp, last_t = self._mocap.stats().accepted, self._link.counters.setpoints_sent, time.monotonic()
         tel_n, tel_sp, tel_t = last_n, last_sp, last_t
         phase_now, phase_t0 = None, time.monotonic()
         while True:
             await asyncio.sleep(period)
             now = time.monotonic()
-            n, sp = self.mocap.stats().accepted, self.link.counters.setpoints_sent
+            n, sp = self._mocap.stats().accepted, self._link.counters.setpoints_sent
             if self.recorder is not None and now - tel_t >= 1.0:
                 dtt, t_ns = now - tel_t, time.monotonic_ns()
-                ms = self.mocap.stats()
+                ms = self._mocap.stats()
                 self.recorder.telemetry(t_ns, "link", {
                     "setpoints_sent": int(sp), "setpoint_rate_hz": (sp - tel_sp) / dtt,
-                    "connected": bool(self.link.info.connected)})
+                    "connected": bool(self._link.info.connected)})
                 self.recorder.telemetry(t_ns, "mocap", {
                     "frames_accepted": int(n), "rate_hz": (n - tel_n) / dtt,
-                    "age_ms": self.mocap.age_s(t_ns) * 1e3,
+                    "age_ms": self._mocap.age_s(t_ns) * 1e3,
                     "frames_stale": int(ms.stale), "frames_duplicate": int(ms.duplicate),
                     "frames_out_of_order": int(ms.out_of_order)})
                 tel_n, tel_sp, tel_t = n, sp, now
             if self.on_status is None:
                 continue
             dt = max(now - last_t, 1e-9)
-            cmd = self.loop.flight_loop.last_command
+            cmd = self._rt_loop.flight_loop.last_command
             if cmd is not None and cmd.phase != phase_now:
                 phase_now, phase_t0 = cmd.phase, now
             tel = cmd.telemetry if cmd is not None else {}
@@ -1068,13 +1099,13 @@ class FlightApp:
             if ref is None and tel.get("vehicle_ref_m") is not None:  # a bare vehicle: its own error
                 ref, pos = tel["vehicle_ref_m"], tel.get("vehicle_pos_est_m")
             err = float(np.linalg.norm(np.asarray(ref) - np.asarray(pos))) if ref is not None and pos is not None else math.nan
-            i, s = self.link.info, self.link.status()
+            i, s = self._link.info, self._link.status()
             link = "lost" if not i.connected else f"{'armed' if s.armed else 'disarmed'} {i.flight_mode} {i.landed_state}"
             line = StatusLine(t_s=time.monotonic_ns() * 1e-9, phase=cmd.phase.value if cmd else "preflight",
                               load_err_m=err, tension_n=float(tel.get("tension_est_n", math.nan)),
                               b_hat_n=float(tel.get("b_hat_n", math.nan)), setpoint_rate_hz=(sp - last_sp) / dt,
-                              mocap_rate_hz=(n - last_n) / dt, mocap_age_ms=self.mocap.age_s(time.monotonic_ns()) * 1e3,
-                              link=link, overruns=self.loop.schedule.stats.misses if self.loop.schedule else 0,
+                              mocap_rate_hz=(n - last_n) / dt, mocap_age_ms=self._mocap.age_s(time.monotonic_ns()) * 1e3,
+                              link=link, overruns=self._rt_loop.schedule.stats.misses if self._rt_loop.schedule else 0,
                               log=f"STOPPED: {pb['kind']}" if (pb := self._log_problem()) is not None else "",
                               phase_s=now - phase_t0, track_s=float(self.mission.track_duration_s))
             last_n, last_sp, last_t = n, sp, now
