@@ -39,9 +39,12 @@ bench: $(STAMP)
 
 # the code gate (run by .ci/run before the tests): ruff over app, sim, mocap_bridge and tests,
 # mypy over app/core, app/runtime and mocap_bridge; rules and paths in pyproject.toml
+# and a `# noqa` or `# type: ignore` must say why: `# noqa: BLE001 - <reason>`
 lint: $(STAMP_DEV)
 	$(VENV)/bin/ruff check
 	$(VENV)/bin/mypy
+	@! grep -rnE --include='*.py' '# (noqa(: *[A-Z]+[0-9]+( *, *[A-Z]+[0-9]+)*)?|type: *ignore(\[[a-z, -]+\])?) *$$' \
+	    app sim mocap_bridge tests || { echo "make lint: the markers above need their reason ('# noqa: CODE - why')"; exit 1; }
 
 test: $(STAMP_DEV)
 	@t0=$$(date +%s); simlog=$$(mktemp); \
