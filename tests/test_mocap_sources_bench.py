@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import re
 import socket
+import subprocess
 import time
 
 import pytest
@@ -44,7 +45,7 @@ def test_the_app_refuses_before_arming_naming_two_mocap_sources(tmp_path):
         app = bench.start_app(["--status-period", "0.25"])
         try:
             rc = app.proc.wait(_left(t_end, 5.0))
-        except Exception:  # noqa: BLE001 - the timeout: say what the app was doing
+        except subprocess.TimeoutExpired:  # say what the app was doing
             raise AssertionError(f"the app did not end within the budget:\n{app.tail(30)}") from None
         app._reader.join(5.0)
         out = "\n".join(app.lines)

@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -98,7 +99,7 @@ def _fly(bench: Px4SihBench, tag: str, timeout_s: float = FLIGHT_TIMEOUT_S) -> d
     app = bench.start_app(["--json", str(out), "--status-period", "2"])
     try:
         rc = app.proc.wait(timeout_s)
-    except Exception:  # noqa: BLE001 - subprocess.TimeoutExpired: stop it and fail with what it said
+    except subprocess.TimeoutExpired:  # stop it and fail with what it said
         app.stop()
         pytest.fail(f"flight {tag} did not end within {timeout_s:g} s\n{_diagnosis(bench)}")
     app.stop()  # reader joined: every line is in

@@ -267,6 +267,7 @@ class MavsdkLink:
             self.autopilot_version = (f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
                                       f" ({v.flight_sw_git_hash[:8] if v.flight_sw_git_hash else 'no hash'})")
         except Exception as e:  # noqa: BLE001 - optional: not every autopilot answers
+            LOG.debug("autopilot version: %s", e)
             self.autopilot_version = f"unknown ({type(e).__name__})"
 
     @property
