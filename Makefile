@@ -10,6 +10,7 @@
 #                The long real-time tests whose behaviour `slung faults` also flies (marker
 #                `extended`) are left out: `make test-extended` runs them.
 #                `pytest -q` alone runs everything serially.
+# `make lint` is the code gate CI runs before the tests (ruff, mypy; a few seconds).
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
