@@ -10,6 +10,7 @@
 #                The long real-time tests whose behaviour `slung faults` also flies (marker
 #                `extended`) are left out: `make test-extended` runs them.
 #                `pytest -q` alone runs everything serially.
+# `make lint` is the code gate CI runs before the tests (ruff, mypy; a few seconds).
 PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
@@ -17,7 +18,7 @@ STAMP  := $(VENV)/.installed
 STAMP_DEV := $(VENV)/.installed-dev
 TEST_WORKERS ?= 2
 
-.PHONY: bench test test-extended docs venv clean
+.PHONY: bench docs lint test test-extended venv clean
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -36,6 +37,15 @@ venv: $(STAMP)
 # the flight application against the bench: slung sim + slung bridge + slung fly (a couple of minutes)
 bench: $(STAMP)
 	$(VENV)/bin/slung bench
+
+# the code gate (run by .ci/run before the tests): ruff over app, sim, mocap_bridge and tests,
+# mypy over app/core, app/runtime and mocap_bridge; rules and paths in pyproject.toml
+# and a `# noqa` or `# type: ignore` must say why: `# noqa: BLE001 - <reason>`
+lint: $(STAMP_DEV)
+	$(VENV)/bin/ruff check
+	$(VENV)/bin/mypy
+	@! grep -rnE --include='*.py' '# (noqa(: *[A-Z]+[0-9]+( *, *[A-Z]+[0-9]+)*)?|type: *ignore(\[[a-z, -]+\])?) *$$' \
+	    app sim mocap_bridge tests || { echo "make lint: the markers above need their reason ('# noqa: CODE - why')"; exit 1; }
 
 test: $(STAMP_DEV)
 	@t0=$$(date +%s); simlog=$$(mktemp); \

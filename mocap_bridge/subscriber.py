@@ -20,7 +20,7 @@ import logging
 import threading
 import time
 from dataclasses import dataclass
-from typing import Callable
+from collections.abc import Callable
 
 from slung_wire.mocap_types import MocapFrame
 from slung_wire import codec
@@ -105,7 +105,8 @@ class MocapSubscriber:
         while True:
             try:
                 sample = self._handler.recv()
-            except Exception:  # noqa: BLE001 - channel closed: subscriber undeclared
+            except Exception as e:  # noqa: BLE001 - channel closed: subscriber undeclared, the reader ends
+                LOG.debug("mocap reader ends: %s", e)
                 return
             recv_ns = time.perf_counter_ns()
             if str(sample.key_expr) != self.key:  # only the configured key, never a neighbour
@@ -148,7 +149,7 @@ class MocapSubscriber:
         if self._on_frame is not None:
             try:
                 self._on_frame(frame, recv_ns)
-            except Exception:  # noqa: BLE001 - a consumer bug must not stop the reader
+            except Exception:  # a consumer bug must not stop the reader
                 LOG.exception("on_frame callback failed")
         if self._loop is not None:
             with self._lock:
@@ -182,6 +183,7 @@ class MocapSubscriber:
             raise RuntimeError("next_frame: construct the subscriber with loop=")
         if self._loop_event is None:
             self._loop_event = asyncio.Event()
+        event = self._loop_event
 
         async def wait():
             while True:
@@ -189,8 +191,8 @@ class MocapSubscriber:
                 if f is not None and (self._last_returned is None or f.frame_number != self._last_returned):
                     self._last_returned = f.frame_number
                     return f
-                self._loop_event.clear()
-                await self._loop_event.wait()
+                event.clear()
+                await event.wait()
 
         return await asyncio.wait_for(wait(), timeout)
 
@@ -208,8 +210,8 @@ class MocapSubscriber:
         self._closed = True
         try:
             self._sub.undeclare()
-        except Exception:  # noqa: BLE001 - session already closed
-            pass
+        except Exception as e:  # noqa: BLE001 - session already closed: nothing left to undeclare
+            LOG.debug("mocap subscriber undeclare: %s", e)
         self._thread.join(timeout_s)
 
     def __enter__(self):

@@ -4,6 +4,7 @@ simulator's QTM stream and on the MAVLink path), bounded to about two minutes.""
 
 from __future__ import annotations
 
+from itertools import pairwise
 import json
 import math
 import os
@@ -103,7 +104,7 @@ def test_duplicate_reorder_and_marker_swap():
     nums = [f.frame_number for f in out]
     assert sorted(nums) == list(range(1, 61))    # nothing lost
     assert nums[10:14] == [12, 11, 14, 13]        # swapped in pairs
-    assert sum(1 for a, b in zip(nums, nums[1:]) if b < a) == 5
+    assert sum(1 for a, b in pairwise(nums) if b < a) == 5
     out = _stream(FaultInjector(_FakeSim()), [Fault("marker_swap", 0.0, 2.0)])
     xs = [f.body(ROLE_VEHICLE).pos_world_m[0] for f in out]
     assert xs[10] == pytest.approx(3.0) and sum(1 for x in xs if x != 1.0) == 1
@@ -187,7 +188,7 @@ def test_relays_drop_and_cut():
                 while True:
                     sink.recvfrom(100)
                     got += 1
-            except socket.timeout:
+            except TimeoutError:
                 pass
             return got
         assert burst(50) == 50
@@ -226,7 +227,7 @@ def test_relays_drop_and_cut():
 
 def test_touchdowns_and_verdicts_from_the_truth():
     floor, air = True, False
-    row = lambda t, on, armed=True, x=0.0: [t, x, 0, 1, x, 0, 0 if on else 0.5, on, armed]  # noqa: E731
+    row = lambda t, on, armed=True, x=0.0: [t, x, 0, 1, x, 0, 0 if on else 0.5, on, armed]
     # lifted once and set down once: fine; a dip in between: two touchdowns
     once = [row(i * 0.05, floor) for i in range(10)] + [row(0.5 + i * 0.05, air) for i in range(40)] + \
            [row(2.5 + i * 0.05, floor, armed=False) for i in range(10)]
@@ -245,7 +246,7 @@ def test_touchdowns_and_verdicts_from_the_truth():
 
 
 def test_cli_list_only_and_bad_names():
-    run = lambda *a: subprocess.run([sys.executable, "-m", "app.cli", "faults", *a], cwd=REPO,  # noqa: E731
+    run = lambda *a: subprocess.run([sys.executable, "-m", "app.cli", "faults", *a], cwd=REPO,
                                     capture_output=True, text=True, timeout=60)
     p = run("--list")
     assert p.returncode == 0

@@ -124,7 +124,7 @@ def test_core_layout_classes_name_each_slot_once():
     for cls, n in ((EstF, N_EST_FLOATS), (AddOut, N_ADDON_OUT), (RefF, 15), (FilterOut, 17)):
         starts = sorted(int(k) for k in cls)
         assert len(set(starts)) == len(starts) and starts[0] == 0 and starts[-1] < n, cls
-        widths = [b - a for a, b in zip(starts, starts[1:] + [n])]
+        widths = [b - a for a, b in zip(starts, starts[1:] + [n], strict=True)]
         assert set(widths) <= {1, 3, 6}, (cls, widths)
 
 

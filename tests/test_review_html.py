@@ -161,7 +161,7 @@ def test_a_three_minute_flight_stays_a_few_megabytes(log, tmp_path):
     scale = span / d["t_end_s"]
     long["phases"] = [dict(p, t_s=p["t_s"] * scale, end_s=p["end_s"] * scale) for p in d["phases"]]
     figs = H.build_figures([long], [s])
-    for name, _, fig, dec in figs:
+    for name, _, fig, _dec in figs:
         for tr in fig.data:
             n = len(tr.x) if tr.x is not None else 0
             assert n <= max(H.MAX_POINTS, H.MAX_PATH_POINTS) + 2, (name, tr.name, n)

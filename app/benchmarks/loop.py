@@ -106,7 +106,7 @@ def _stream(offboard_sync, rate_hz: float, duration_s: float, sent_ns: list[int]
         sent_ns.append(time.monotonic_ns())
         try:
             offboard_sync.set_attitude_rate(AttitudeRate(0.0, 0.0, 0.0, 0.0))
-        except Exception as exc:  # record and go on: the figures show the gap
+        except Exception as exc:  # noqa: BLE001 - recorded and go on: the figures show the gap
             errors.append(repr(exc))
         sch.done()
 
@@ -142,7 +142,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
             while not stop_vision.is_set():
                 try:
                     await mocap.set_vision_position_estimate(vpe)
-                except Exception as exc:
+                except Exception as exc:  # noqa: BLE001 - noted: the setpoint figures stand without vision
                     out["notes"].append(f"set_vision_position_estimate: {exc}")
                     return
                 await asyncio.sleep(1 / 30)
@@ -156,7 +156,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
             await asyncio.sleep(0.3)
             await action.arm()
             out["offboard"] = True
-        except Exception as exc:
+        except Exception as exc:  # noqa: BLE001 - noted: the setpoints are measured disarmed too
             out["offboard"] = False
             out["notes"].append(f"arm/offboard: {exc} (setpoints are still measured)")
         sent_ns: list[int] = []
@@ -170,7 +170,7 @@ async def _session(port: int, rate_hz: float, duration_s: float) -> dict:
         await vtask
         try:
             await action.kill()
-        except Exception:
+        except Exception:  # noqa: BLE001 - a benchmark's teardown: the figures are taken already
             pass
     return out
 
@@ -194,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
         finally:
             rc = stop_sim(proc)
         if not os.path.exists(stats_path):
-            print("slung benchmark loop: the sim wrote no stats (exit %s):\n%s" % (rc, "\n".join(lines)), file=sys.stderr)
+            print(f"slung benchmark loop: the sim wrote no stats (exit {rc}):\n" + "\n".join(lines), file=sys.stderr)
             return 1
         stats = json.loads(Path(stats_path).read_text())
     sent = np.asarray(session["sent_ns"], dtype=np.int64)

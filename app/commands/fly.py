@@ -31,7 +31,7 @@ import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from collections.abc import Sequence
 
 from app.core.errors import SlungError
 from app.core.mission import Start
@@ -54,7 +54,7 @@ class BadInput(SlungError, ValueError):
 class _OneLineParser(argparse.ArgumentParser):
     """argparse errors as one line naming the bad argument (exit 2), no usage dump."""
 
-    def error(self, message: str):  # noqa: D401 - argparse's hook
+    def error(self, message: str):  # argparse's hook
         self.exit(EXIT_REFUSED, f"{self.prog}: {message}\n")
 
 
@@ -376,7 +376,7 @@ def format_table(rows: Sequence[Check]) -> str:
     widths = [max(len(h), *(len(v) for v in vals)) if vals else len(h) for h, vals in cols]
     widths[-1] = 0  # the note runs to the end of the line
     def line(cells):
-        return "  ".join(c.ljust(w) for c, w in zip(cells, widths)).rstrip()
+        return "  ".join(c.ljust(w) for c, w in zip(cells, widths, strict=False)).rstrip()
     out = [line([h for h, _ in cols]), line(["-" * w if w else "----" for w in widths])]
     prev = None
     for r in rows:

@@ -30,12 +30,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import StrEnum
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
 from app.core.params import G_M_S2
-from app.core.reference import CircleReference, HoldReference, RefSample, WaypointReference, smoothstep9
+from app.core.reference import CircleReference, HoldReference, RefSample, Reference, WaypointReference, smoothstep9
 from app.core.validation import KeySpec, check_number, check_toml_number, table_vector
 
 
@@ -101,7 +101,7 @@ class BlendRef:
         T = self.blend_s
         s = smoothstep9((t_s - self.t0_s) / T)
         sj = [s[j] / T**j for j in range(5)]
-        D = [[b - a for a, b in zip(Ak, Bk)] for Ak, Bk in zip(A, B)]
+        D = [[b - a for a, b in zip(Ak, Bk, strict=True)] for Ak, Bk in zip(A, B, strict=True)]
         out: list = []
         for k in range(5):
             x, y, z = A[k]
@@ -123,8 +123,8 @@ def _deriv_floats(s: RefSample) -> list:
     if f is not None:  # RefSample.from_floats
         return [list(f[i:i + 3]) for i in (0, 3, 6, 9, 12)]
     out = []
-    for v in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
-        v = v.tolist() if type(v) is np.ndarray else [float(x) for x in v]
+    for a in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
+        v = a.tolist() if type(a) is np.ndarray else [float(x) for x in a]
         if len(v) != 3:
             raise ValueError(f"reference sample components must have 3 elements, got {len(v)}")
         out.append(v)
@@ -164,7 +164,7 @@ class LegsRef:
         self.legs = [(ref, float(dur), float(blend)) for ref, dur, blend in legs]
         self.starts_s = []
         t = 0.0
-        joined = None
+        joined: Reference | None = None
         for ref, dur, blend in self.legs:
             self.starts_s.append(t)
             leg = ShiftedRef(ref, t)
@@ -176,7 +176,8 @@ class LegsRef:
                 joined = _Switch(joined, leg, t)
             t += dur
         self.duration_s = t
-        self._ref = joined
+        assert joined is not None  # legs is not empty (checked above)
+        self._ref: Reference = joined
 
     def sample(self, t_s: float) -> RefSample:
         return self._ref.sample(t_s)
@@ -406,8 +407,8 @@ def reference_from_dict(d: dict, path: str = "mission.reference") -> tuple[Any, 
         return HoldReference(table_vector(d, "position_m", path)), _read_key(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
     if kind == RefKind.CIRCLE:
         rev = _read_key(d, "rev_per_s", path, REFERENCE_KEYS["rev_per_s"])
-        ref = CircleReference(table_vector(d, "center_m", path), _read_key(d, "radius_m", path, REFERENCE_KEYS["radius_m"]),
-                              1.0 / rev, _read_key(d, "phase_rad", path, REFERENCE_KEYS["phase_rad"]))
+        ref: Reference = CircleReference(table_vector(d, "center_m", path), _read_key(d, "radius_m", path, REFERENCE_KEYS["radius_m"]),
+                                         1.0 / rev, _read_key(d, "phase_rad", path, REFERENCE_KEYS["phase_rad"]))
         return ref, _read_key(d, "duration_s", path, REFERENCE_KEYS["duration_s"])
     if kind == RefKind.FIGURE8:
         ref = Figure8Ref(table_vector(d, "center_m", path), _read_key(d, "half_width_m", path, REFERENCE_KEYS["half_width_m"]),
@@ -446,7 +447,7 @@ def legs_from_list(legs, path: str = "mission.legs") -> tuple[LegsRef, float]:
     start where and as the previous one ends: at rest at the same point)."""
     if not isinstance(legs, list) or not legs:
         raise ValueError(f"{path} must be a non-empty list of leg tables ([[{path}]])")
-    out = []
+    out: list[tuple[Reference, float, float]] = []
     for i, leg in enumerate(legs):
         lp = f"{path}[{i}]"
         if not isinstance(leg, dict):
@@ -491,8 +492,9 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         kind = RefKind(d["reference"]["kind"])
     gf_d = d.get("geofence", {})
     check_table_keys(gf_d, set(GEOFENCE_KEYS), f"{path}.geofence")
-    gf = Geofence(table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m),
-                  table_vector(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m))
+    # table_vector returns n (here 3) floats or raises
+    gf = Geofence(cast("tuple[float, float, float]", table_vector(gf_d, "min_m", f"{path}.geofence", default=Geofence.min_m)),
+                  cast("tuple[float, float, float]", table_vector(gf_d, "max_m", f"{path}.geofence", default=Geofence.max_m)))
     for i in range(3):
         if not gf.min_m[i] < gf.max_m[i]:
             raise ValueError(f"{path}.geofence.min_m[{i}] = {gf.min_m[i]:g} must be < max_m[{i}] = {gf.max_m[i]:g}")
@@ -504,7 +506,7 @@ def mission_from_dict(d: dict, name: str = "mission", path: str = "mission") -> 
         raise ValueError(f"{path}.land_after must be true or false, got {land_after!r}")
     tilt = _read_key(d, "max_tilt_deg", path, MISSION_KEYS["max_tilt_deg"])
     floor = _read_key(d, "floor_z_m", path, MISSION_KEYS["floor_z_m"])
-    setdown = table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0))
+    setdown = cast("tuple[float, float]", table_vector(d, "setdown_xy_m", path, n=2, default=(0.0, 0.0)))
     spec = MissionSpec(
         name=name,
         start=start,

@@ -18,10 +18,12 @@ World frame z up, metres and seconds. Every reference has ``.sample(t_s) -> RefS
 
 from __future__ import annotations
 
+from itertools import pairwise
 import bisect
 import math
 from enum import IntEnum
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -51,12 +53,12 @@ class RefSample:
             pos_m, vel_m_s, acc_m_s2, jerk_m_s3, snap_m_s4)
 
     @staticmethod
-    def at_rest(point_m) -> "RefSample":
+    def at_rest(point_m) -> RefSample:
         """A sample at rest at ``point_m`` [m]."""
         return RefSample(_vec3(point_m, "point_m"), _ZERO3, _ZERO3, _ZERO3, _ZERO3)
 
     @staticmethod
-    def from_floats(f15: tuple) -> "RefSample":
+    def from_floats(f15: tuple) -> RefSample:
         """The sample of the 15 Python floats ``f15`` (position, velocity, acceleration, jerk,
         snap, 3 each): each field is made as an array when first read, and :meth:`floats`
         gives ``f15`` itself (a control step reads the floats and only two of the arrays)."""
@@ -118,6 +120,12 @@ def sample_times(reference, t_end_s: float, dt_s: float) -> list[float]:
     if ts[-1] < t_end_s:
         ts.append(t_end_s)
     return ts
+
+
+class Reference(Protocol):
+    """What the flight law tracks: a sample at flight time ``t_s`` [s]."""
+
+    def sample(self, t_s: float) -> RefSample: ...
 
 
 class HoldReference:
@@ -228,7 +236,7 @@ class WaypointReference:
         self.leg_speeds_m_s = speeds
         self._legs = []  # (t_start, duration, p0, delta)
         t = 0.0
-        for (a, b), v in zip(zip(pts[:-1], pts[1:]), speeds):
+        for (a, b), v in zip(pairwise(pts), speeds, strict=True):
             delta = b - a
             L = float(np.linalg.norm(delta))
             if L == 0.0:

@@ -3,7 +3,6 @@ field's name, so a typo in a mission or scenario file says where it is."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np

@@ -53,9 +53,10 @@ import logging
 import math
 import threading
 import time
+from typing import Any
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from enum import Enum
-from typing import Callable
 
 import numpy as np
 
@@ -213,10 +214,12 @@ class MavsdkLink:
         self._loop: asyncio.AbstractEventLoop | None = None
         self._tasks: list[asyncio.Task] = []
         self._action_lock: asyncio.Lock | None = None
-        self._ms = None
+        # mavsdk's objects (the module has no type information): the server, the autopilot's
+        # System, the offboard plugin's synchronous side
+        self._ms: Any = None
         self.connection_handle = None
-        self.system = None
-        self._offboard_sync = None
+        self.system: Any = None
+        self._offboard_sync: Any = None
 
     # ------------------------------------------------------------------ connect (asyncio)
     async def connect(self, timeout_s: float = 20.0) -> None:
@@ -254,7 +257,8 @@ class MavsdkLink:
         self.autopilot_sysid = int(sysid)
         try:
             self.autopilot_compids = tuple(int(c) for c in await system.component_ids())
-        except Exception:  # noqa: BLE001 - informative only
+        except Exception as e:  # noqa: BLE001 - informative only: the link works without them
+            LOG.debug("autopilot component ids: %s", e)
             self.autopilot_compids = ()
         self.action = ActionAsync(system)
         self.offboard = OffboardAsync(system)
@@ -277,6 +281,7 @@ class MavsdkLink:
             self.autopilot_version = (f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}"
                                       f" ({v.flight_sw_git_hash[:8] if v.flight_sw_git_hash else 'no hash'})")
         except Exception as e:  # noqa: BLE001 - optional: not every autopilot answers
+            LOG.debug("autopilot version: %s", e)
             self.autopilot_version = f"unknown ({type(e).__name__})"
 
     @property
@@ -318,7 +323,7 @@ class MavsdkLink:
                 rows.append((name, f"not readable: {e.result.name}", False))
                 continue
             same = math.isclose(have, want, abs_tol=1e-6) if kind == "float" else have == want
-            shown = lambda v: f"{v:g} s" if kind == "float" else f"{v} ({names.get(v, 'not Land/Hold')})"  # noqa: E731
+            shown = (lambda v: f"{v:g} s") if kind == "float" else (lambda v: f"{v} ({names.get(v, 'not Land/Hold')})")
             if same:
                 rows.append((name, shown(have), True))
                 continue
@@ -430,8 +435,8 @@ class MavsdkLink:
         with self._seq_lock:
             self.seq.on_offboard_result(self._clock(), ok, why)
             events = self.seq.pop_events()
-        for e in events:
-            self._event_at(e.t_ns, e.kind, e.text, e.severity)
+        for ev in events:
+            self._event_at(ev.t_ns, ev.kind, ev.text, ev.severity)
         if ok:
             self.offboard_started = True
         else:
@@ -545,6 +550,8 @@ class MavsdkLink:
             self._event("refused", f"{name} not sent ({why}): the vehicle was taken over", "warning")
             return False
         self.counters.actions += 1
+        if self._action_lock is None:
+            raise RuntimeError(f"{name}: the link is not connected (connect() first)")
         async with self._action_lock:
             try:
                 if name != "arm":
@@ -883,6 +890,6 @@ class MavsdkLink:
         if self._ms is not None:
             try:
                 self._ms.destroy()
-            except Exception:  # noqa: BLE001
-                pass
+            except Exception as e:  # noqa: BLE001 - shutdown: the link is dropped whatever the server says
+                LOG.debug("mavsdk_server destroy: %s", e)
             self._ms = None

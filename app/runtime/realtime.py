@@ -46,7 +46,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -136,7 +136,7 @@ class RealtimeLoop:
         self._thread = threading.Thread(target=self._run, name="control-loop", daemon=True)
         self._next_log_ns = 0
 
-    def start(self) -> "RealtimeLoop":
+    def start(self) -> RealtimeLoop:
         self._thread.start()
         return self
 
@@ -171,7 +171,7 @@ class RealtimeLoop:
                 self._tick(now)
                 sch.done()
                 self.last_tick_ns = self._clock()
-        except BaseException as exc:  # noqa: BLE001 - the supervisor sees it and fails safe
+        except BaseException as exc:  # the supervisor sees it and fails safe
             self.error = exc
             LOG.exception("control loop died")
 
@@ -218,9 +218,9 @@ class RealtimeLoop:
         # what started this tick, into /tick: a frame or the fallback deadline (woken), or the grid
         cause = ("frame" if sch.woke_on_signal else "deadline") if sch is not None and sch.woken else "grid"
         self.flight_loop.tick(now, d.frames, self.abort, capture_clock_offset_s=new_offset_s, cause=cause)
-        if rec is not None and now >= self._next_log_ns:
+        if rec is not None and sch is not None and now >= self._next_log_ns:
             self._next_log_ns = now + 1_000_000_000
-            st = self.schedule.stats
+            st = sch.stats
             data = {"ticks": st.ticks, "overruns": st.misses, "resyncs": st.resyncs,
                     "max_late_ms": st.max_late_ns * 1e-6, "rate_hz": self.rate_hz}
             gcp = self.gc_pauses

@@ -344,7 +344,7 @@ class HilSimulator:
         self._listen.settimeout(timeout_s)
         try:
             conn, _addr = self._listen.accept()
-        except socket.timeout:
+        except TimeoutError:
             raise HilError(f"no PX4 connected to TCP {self.host}:{self.port} within {timeout_s:g} s: start PX4 SITL "
                            f"with the simulator_mavlink module pointed at this port (instance i uses "
                            f"{DEFAULT_PORT} + i, or simulator_mavlink start -c {self.port})") from None
@@ -395,7 +395,7 @@ class HilSimulator:
             conn.settimeout(left)
             try:
                 data = conn.recv(65536)
-            except socket.timeout:
+            except TimeoutError:
                 return False
             except (ConnectionResetError, BrokenPipeError) as e:
                 self.stats.ended = (f"PX4 dropped the simulator link ({e.__class__.__name__}) after "

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 import struct
-from typing import Iterator
+from collections.abc import Iterator
 
 import numpy as np
 
@@ -120,7 +120,7 @@ class PackedFrame:
         body = _DATA_HDR.pack(self.capture_time_us, self.frame_number, len(comps)) + b"".join(comps)
         return packet(PT_DATA, body)
 
-    def renumbered(self, frame_number: int, capture_time_us: int) -> "PackedFrame":
+    def renumbered(self, frame_number: int, capture_time_us: int) -> PackedFrame:
         # the components do not carry the frame number or time: the renumbered frame shares them
         return PackedFrame(frame_number, capture_time_us, self._bodies, self._markers, self._packed)
 
@@ -163,8 +163,8 @@ def _pack_component(name: str, bodies: tuple, markers: tuple) -> bytes:
         count = len(bodies)
     elif ctype in (CT_6D_EULER, CT_6D_EULER_RES):
         angs = [euler_xyz_deg(np.asarray(rot, dtype=float).reshape(3, 3, order="F")) for _, rot, _ in bodies]
-        items = ([_BODY6E.pack(*b[0], *a) for b, a in zip(bodies, angs)] if ctype == CT_6D_EULER
-                 else [_BODY6ER.pack(*b[0], *a, b[2]) for b, a in zip(bodies, angs)])
+        items = ([_BODY6E.pack(*b[0], *a) for b, a in zip(bodies, angs, strict=True)] if ctype == CT_6D_EULER
+                 else [_BODY6ER.pack(*b[0], *a, b[2]) for b, a in zip(bodies, angs, strict=True)])
         count = len(bodies)
     elif ctype in (CT_3D, CT_3D_RES):
         items = ([_MARK3.pack(*xyz) for xyz, _ in markers] if ctype == CT_3D
