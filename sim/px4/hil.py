@@ -66,9 +66,8 @@ FIELDS_DIFF_PRESS = 0b10000000000     # bit 10: diff_pressure (never sent: no ai
 MODE_FLAG_ARMED = 128
 FLAG_LOCKSTEP = 1
 
-#: The MAVLink command PX4 sends right after connecting, asking for HIL_STATE_QUATERNION
-#: every 5000 us (``request_hil_state_quaternion``).
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
+#: PX4 sends MAV_CMD_SET_MESSAGE_INTERVAL right after connecting, asking for
+#: HIL_STATE_QUATERNION every 5000 us (``request_hil_state_quaternion``).
 
 # International standard atmosphere (troposphere)
 _P0_PA = 101325.0
@@ -427,7 +426,7 @@ class HilSimulator:
             return True
         if t == "HEARTBEAT":
             self.stats.px4_heartbeat = True
-        elif t == "COMMAND_LONG" and int(m.command) == MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == 115:
+        elif t == "COMMAND_LONG" and int(m.command) == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL and int(m.param1) == 115:
             iv = int(round(m.param2))
             self._state_interval_us = iv if iv > 0 else None
             self.stats.state_interval_us = iv
