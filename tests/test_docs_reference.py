@@ -276,17 +276,11 @@ def test_the_design_pages_layer_picture_is_the_import_direction_tests_table():
 
     text = (REPO / "docs/design.md").read_text()
     block = text.split("## The layers and their one-way imports", 1)[1].split("```text", 1)[1].split("```", 1)[0]
-    rows = re.findall(r"^ │ ([a-z0-9_.]+)\s*│(?:──►|    )([^(\n]*)", block, re.M)
+    rows = re.findall(r"^ │ ([a-z0-9_.]+)\s*│(?:──►|   ) ([^\n]*)", block, re.M)
     order = [name for name, _ in rows]
     assert sorted(order) == sorted(imports.ALLOWED), "every layer once in the picture"
-    base = {"app.core", "app.plumbing", "slung_wire"}
     for i, (name, targets) in enumerate(rows):
-        listed = {t.strip() for t in targets.split(",") if t.strip() and t.strip() != "nothing of the project"}
-        drawn = set()
-        for t in listed:
-            drawn |= set(order[i + 1:]) if t == "every layer below" else {t}
-        if name not in ("slung_wire", "app.core", "app.plumbing", "mocap_bridge"):
-            drawn |= base
+        drawn = {t.strip() for t in targets.split(",") if t.strip() and t.strip() != "nothing of the project"}
         assert drawn == imports.ALLOWED[name] - {name}, (name, sorted(drawn), sorted(imports.ALLOWED[name]))
         assert all(order.index(t) > i for t in drawn), f"{name}: an arrow points up the stack"
 

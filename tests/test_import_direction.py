@@ -36,24 +36,29 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("app", "sim", "mocap_bridge", "slung_wire")
 
-_BASE = {"slung_wire", "app.core"}
+_WIRE = {"slung_wire"}
+_BASE = _WIRE | {"app.core", "app.plumbing"}
+#: each layer's allowed imports: what it needs, nothing more (a new edge is a decision, made here)
 ALLOWED: dict[str, set[str]] = {
     "slung_wire": set(),
-    "app.core": {"slung_wire"},
-    "app.plumbing": _BASE,
-    "mocap_bridge": {"slung_wire"},
-    "app.runtime": _BASE | {"app.plumbing"},
-    "app.flightlog": _BASE | {"app.plumbing", "app.runtime"},
-    "sim": _BASE | {"app.plumbing"},  # sim/__init__.py and the paper model
-    "sim.physics": _BASE | {"app.plumbing"},
-    "sim.px4": _BASE | {"app.plumbing", "sim.physics"},
-    "sim.scenarios": _BASE | {"app.plumbing", "sim.physics", "sim.px4"},
-    "sim.bench": _BASE | {"app.plumbing", "mocap_bridge", "sim.physics", "sim.px4", "sim.scenarios"},
+    "app.core": _WIRE,
+    "app.plumbing": {"app.core"},
+    "mocap_bridge": _WIRE,
+    "app.runtime": set(_BASE),
+    "app.flightlog": _BASE | {"app.runtime"},
+    "sim": {"app.core"},  # sim/__init__.py and the paper model
+    "sim.physics": set(_BASE),
+    "sim.px4": _BASE | {"sim.physics"},
+    "sim.scenarios": _BASE | {"sim.physics", "sim.px4"},
+    "sim.bench": _BASE | {"mocap_bridge", "sim.physics", "sim.px4", "sim.scenarios"},
+    "app.benchmarks": _BASE | {"app.flightlog", "mocap_bridge", "sim.bench", "sim.physics", "sim.px4",
+                               "sim.scenarios"},
+    "app.commands": _BASE | {"app.benchmarks", "app.flightlog", "app.runtime", "mocap_bridge", "sim", "sim.bench",
+                             "sim.px4", "sim.scenarios"},
+    # app/cli.py, app/__init__.py, app/docs_reference.py
+    "app": {"app.commands", "app.core", "app.flightlog", "app.plumbing", "app.runtime", "mocap_bridge",
+            "sim.physics", "sim.scenarios"},
 }
-_BELOW_TOP = set(ALLOWED)
-ALLOWED["app.benchmarks"] = _BELOW_TOP | {"app.benchmarks"}
-ALLOWED["app.commands"] = _BELOW_TOP | {"app.benchmarks"}
-ALLOWED["app"] = _BELOW_TOP | {"app.benchmarks", "app.commands"}  # app/cli.py, app/__init__.py
 
 
 def layer(module: str) -> str:
