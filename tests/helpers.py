@@ -136,11 +136,16 @@ def assert_every_message_valid(log) -> None:
     of the file was checked."""
     import jsonschema
 
+    from app.flightlog import schemas
+
     n = 0
     for topic in log.topics:
         ch = log[topic]
-        jsonschema.Draft202012Validator.check_schema(ch.schema)
-        v = jsonschema.Draft202012Validator(ch.schema)
+        # the canonical schema (the log holds the copy the Foxglove app reads, nulls as "nullable")
+        spec = schemas.spec_for_topic(topic)
+        schema = spec.schema if spec is not None else ch.schema
+        jsonschema.Draft202012Validator.check_schema(schema)
+        v = jsonschema.Draft202012Validator(schema)
         for rec in ch.records:
             errs = list(v.iter_errors(rec))
             assert not errs, f"{topic}: {errs[0].message}"

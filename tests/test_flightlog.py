@@ -122,12 +122,12 @@ def test_every_channel_present_and_every_message_valid(flown):
     for topic in log.topics:
         ch = log[topic]
         assert len(ch) > 0, topic
-        v = _validator(ch.schema)
+        # the schema stored in the file is the Foxglove-readable copy of the one the table defines
+        spec = S.CHANNELS.get(topic) or S.telemetry_channel(topic[len(S.TELEMETRY_PREFIX):])
+        assert ch.schema == S.foxglove_readable(spec.schema) and ch.schema_name == spec.schema_name
+        v = _validator(spec.schema)  # the messages, against the canonical one
         for rec in ch.records:
             v.validate(rec)
-        # the schema stored in the file is the one the table defines
-        spec = S.CHANNELS.get(topic) or S.telemetry_channel(topic[len(S.TELEMETRY_PREFIX):])
-        assert ch.schema == spec.schema and ch.schema_name == spec.schema_name
     for topic, name in ((S.TOPIC_TF, "foxglove.FrameTransform"), (S.TOPIC_SCENE, "foxglove.SceneUpdate"),
                         (S.TOPIC_PATH_REFERENCE, "foxglove.PosesInFrame"), (S.TOPIC_PATH_LOAD, "foxglove.PosesInFrame"),
                         (S.TOPIC_LOG, "foxglove.Log")):

@@ -103,7 +103,7 @@ def test_sigkill_mid_write_leaves_a_log_readable_to_within_1s(tmp_path, child_pr
     assert len(numbers) >= 1000 - 250
     assert log.metadata["slung"]["what"] == "kill -9 test"
     for topic in ("/setpoint", "/controller", "/mocap/frames"):
-        v = jsonschema.Draft202012Validator(log[topic].schema)
+        v = jsonschema.Draft202012Validator(S.spec_for_topic(topic).schema)
         for r in log[topic].records:
             v.validate(r)
 

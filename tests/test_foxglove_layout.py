@@ -6,7 +6,6 @@ import json
 import re
 from pathlib import Path
 
-import pytest
 
 from app.flightlog import foxglove_layout as FL
 from app.flightlog import schemas as S
@@ -205,9 +204,27 @@ def test_the_well_known_channels_foxglove_reads_as_is():
         assert FL.foxglove_schema_problems(S.CHANNELS[topic].schema) == [], topic
 
 
-@pytest.mark.xfail(strict=True, reason="app/flightlog/schemas.py: nullable numbers (type [number, null]), anyOf "
-                   "optionals and arrays without items, which Foxglove's JSON-schema reader refuses: the app drops "
-                   "/estimate, /reference, /controller, /scene and the telemetry channels")
 def test_foxglove_can_read_every_channel_the_layout_shows():
-    bad = {t: FL.foxglove_schema_problems(_channel(t).schema) for t in FL.layout_topics()}
+    # what the log stores (ChannelSpec.schema_bytes: the Foxglove-readable copy), for every
+    # channel the layout shows and every other channel the writer makes
+    import json
+
+    topics = set(FL.layout_topics()) | set(S.CHANNELS) | {S.telemetry_topic(k) for k in (
+        "vehicle", "battery", "loop", "link", "mocap", "mocap_clock", "status_text", "loop_summary")}
+    bad = {t: FL.foxglove_schema_problems(json.loads(S.spec_for_topic(t).schema_bytes())) for t in topics}
     assert not {t: p for t, p in bad.items() if p}
+
+
+def test_the_readable_copy_keeps_every_field_and_marks_the_nullable_ones():
+    sch = S.CHANNELS[S.TOPIC_ESTIMATE].schema
+    fx = S.foxglove_readable(sch)
+    assert set(fx["properties"]) == set(sch["properties"]) and fx["required"] == sch["required"]
+    assert fx["properties"]["cable_dist_m"] == {"type": "number", "nullable": True}
+    v = fx["properties"]["load_pos_m"]
+    assert v["type"] == "array" and v["items"] == {"type": "number", "nullable": True} and v["maxItems"] == 3
+    opt = S.foxglove_readable({"anyOf": [{"type": "integer"}, {"type": "null"}], "description": "d"})
+    assert opt == {"type": "integer", "description": "d", "nullable": True}
+    assert S.foxglove_readable({"enum": ["frame", "deadline"]}) == {"enum": ["frame", "deadline"], "type": "string"}
+    assert S.foxglove_readable({"type": "array"}) == {"type": "array", "items": {"type": "object", "properties": {}}}
+    assert S.foxglove_readable({"enum": ["a", None]}) == {"enum": ["a", None], "type": "string", "nullable": True}
+    assert S.CHANNELS[S.TOPIC_ESTIMATE].schema == sch  # the canonical schema is untouched

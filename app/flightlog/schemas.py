@@ -257,7 +257,57 @@ class ChannelSpec:
         return self.schema["title"]
 
     def schema_bytes(self) -> bytes:
-        return json.dumps(self.schema, separators=(",", ":")).encode()
+        """The schema as written into the log and announced to the live view: the form the
+        Foxglove app can read (:func:`foxglove_readable`)."""
+        return json.dumps(foxglove_readable(self.schema), separators=(",", ":")).encode()
+
+
+def foxglove_readable(schema):
+    """``schema`` in the form the Foxglove app (and its open-source continuation Lichtblick)
+    turns into message types: it accepts one ``type`` per field (boolean, string, number,
+    integer, object or array, arrays with typed ``items``) and drops a channel whose schema has
+    anything else (``mcap-support/src/parseJsonSchema.ts``; the channel then shows nothing).
+    A nullable number (``"type": ["number", "null"]``, or ``anyOf`` the value or null: the log
+    writes null for a non-finite number) becomes that type with ``"nullable": true`` (a keyword
+    JSON Schema ignores; the app shows a null as a gap); an ``enum`` without a type gets its
+    values' type; an array without ``items`` gets object items; an object without
+    ``properties`` gets an empty one. The project's own checks validate messages against the
+    canonical schema (:data:`CHANNELS`, :func:`spec_for_topic`), of which this is a lossy copy."""
+    if isinstance(schema, list):
+        return [foxglove_readable(x) for x in schema]
+    if not isinstance(schema, dict):
+        return schema
+    out = {k: foxglove_readable(v) for k, v in schema.items()}
+    alts = out.get("anyOf")
+    if isinstance(alts, list):
+        real = [a for a in alts if not (isinstance(a, dict) and a.get("type") == "null")]
+        if len(real) == 1 and len(real) < len(alts) and isinstance(real[0], dict):
+            merged = {k: v for k, v in out.items() if k != "anyOf"}
+            merged.update(real[0])
+            merged["nullable"] = True
+            out = merged
+    t = out.get("type")
+    if isinstance(t, list):
+        real_t = [x for x in t if x != "null"]
+        if len(real_t) == 1:
+            out["type"] = real_t[0]
+            if len(real_t) < len(t):
+                out["nullable"] = True
+    if "enum" in out and "type" not in out:
+        vals = [v for v in out["enum"] if v is not None]
+        if len(vals) < len(out["enum"]):
+            out["nullable"] = True
+        if vals and all(isinstance(v, str) for v in vals):
+            out["type"] = "string"
+        elif vals and all(isinstance(v, int) and not isinstance(v, bool) for v in vals):
+            out["type"] = "integer"
+        elif vals and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in vals):
+            out["type"] = "number"
+    if out.get("type") == "array" and "items" not in out:
+        out["items"] = {"type": "object", "properties": {}}
+    if out.get("type") == "object" and "properties" not in out:
+        out["properties"] = {}
+    return out
 
 
 TOPIC_MOCAP = "/mocap/frames"
@@ -315,6 +365,15 @@ def telemetry_topic(kind: str) -> str:
 def telemetry_channel(kind: str) -> ChannelSpec:
     topic = telemetry_topic(kind)
     return ChannelSpec(topic, telemetry_schema(topic[len(TELEMETRY_PREFIX):]))
+
+
+def spec_for_topic(topic: str) -> ChannelSpec | None:
+    """The canonical channel of a log topic (None: not one this project writes)."""
+    if topic in CHANNELS:
+        return CHANNELS[topic]
+    if topic.startswith(TELEMETRY_PREFIX):
+        return ChannelSpec(topic, telemetry_schema(topic[len(TELEMETRY_PREFIX):]))
+    return None
 
 
 def log_offset_ns(metadata: dict) -> int:

@@ -1062,7 +1062,7 @@ class FlightRecorder:
                 self._path_ref.append(_xyz(ref))
         if self._last_viz_ns is None or t_ns - self._last_viz_ns >= self._viz_period_ns:
             self._last_viz_ns = t_ns
-            ts = _time(t_ns)
+            ts = _time(t_ns + self._log_offset_ns)  # the log time (UTC), as Foxglove shows it
             if v_ok:
                 self._emit(C[S.TOPIC_TF], t_ns, {"timestamp": ts, "parent_frame_id": "world", "child_frame_id": "vehicle",
                                                   "translation": _xyz(P), "rotation": _quat_xyzw(q)})
@@ -1086,7 +1086,7 @@ class FlightRecorder:
                 self._emit(C[S.TOPIC_SCENE], t_ns, {"deletions": [], "entities": ents})
         if self._last_path_ns is None or t_ns - self._last_path_ns >= self._path_period_ns:
             self._last_path_ns = t_ns
-            ts = _time(t_ns)
+            ts = _time(t_ns + self._log_offset_ns)
             for topic, pts in ((S.TOPIC_PATH_LOAD, self._path_load), (S.TOPIC_PATH_REFERENCE, self._path_ref)):
                 if pts:
                     self._emit(C[topic], t_ns, {"timestamp": ts, "frame_id": "world",
@@ -1100,7 +1100,7 @@ class FlightRecorder:
             text, sev = f"[{severity}] {text}", "info"
         C = self._specs
         self._emit(C[S.TOPIC_EVENTS], t_ns, {"t_ns": t_ns, "kind": str(kind), "text": text, "severity": sev})
-        self._emit(C[S.TOPIC_LOG], t_ns, {"timestamp": _time(t_ns), "level": S.LOG_LEVEL[sev], "message": text,
+        self._emit(C[S.TOPIC_LOG], t_ns, {"timestamp": _time(t_ns + self._log_offset_ns), "level": S.LOG_LEVEL[sev], "message": text,
                                           "name": f"slung/{kind}", "file": "", "line": 0})
 
     def _telemetry(self, t_ns, kind, data) -> None:
