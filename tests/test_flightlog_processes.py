@@ -181,7 +181,7 @@ def test_live_view_streams_the_logged_messages_on_loopback(tmp_path):
                         if ch["topic"] == S.TOPIC_SETPOINT:
                             assert ch["schemaName"] == "slung.Setpoint" and ch["encoding"] == "json"
                             assert ch["schemaEncoding"] == "jsonschema"
-                            assert json.loads(ch["schema"]) == S.SETPOINT
+                            assert json.loads(ch["schema"]) == S.foxglove_readable(S.SETPOINT)  # the copy Foxglove parses
                             cid = ch["id"]
                 assert cid is not None, "the live view never advertised /setpoint"
                 ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": cid}]}))

@@ -106,6 +106,7 @@ def run_app(bench: Bench, *extra, timeout_s: float = 60.0) -> tuple[int, str, fl
     return rc, "\n".join(child.lines), wall
 
 
+@pytest.mark.extended  # (make test's 10 minutes; `slung faults --only other_offboard_source,second_app` flies it too)
 def test_a_foreign_offboard_stream_is_refused_and_a_second_app_is_locked_out(bench_with_sender):
     make, sender = bench_with_sender
     bench = make(hold_s=6.0)
@@ -152,6 +153,7 @@ def test_a_foreign_offboard_stream_is_refused_and_a_second_app_is_locked_out(ben
     assert 0 < before <= sent_by_other, (before, sent_by_other)
 
 
+@pytest.mark.extended  # (make test's 10 minutes; `slung faults --only other_offboard_into_hold` flies it too)
 def test_a_stream_into_a_vehicle_in_hold_is_refused_on_the_echoes_then_flights_work(bench_with_sender):
     make, sender = bench_with_sender
     bench = make(hold_s=1.0)
