@@ -49,7 +49,7 @@ lint: $(STAMP_DEV)
 
 test: $(STAMP_DEV)
 	@t0=$$(date +%s); simlog=$$(mktemp); \
-	( nice -n 19 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile -m "not realtime and not extended" $(PYTEST_ARGS) \
+	( nice -n 19 $(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal -m "not realtime and not extended" $(PYTEST_ARGS) \
 	    > $$simlog 2>&1; echo $$? >> $$simlog.rc; date +%s > $$simlog.t ) & simpid=$$!; \
 	echo "== real-time tests, one at a time (simulated-time tests beside them, $(TEST_WORKERS) workers, nice 19)"; \
 	rt=0; $(PY) -m pytest -q -m "realtime and not soak and not extended" $(PYTEST_ARGS) || rt=1; \

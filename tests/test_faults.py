@@ -268,8 +268,10 @@ def test_cli_list_only_and_bad_names():
 # ---------------------------------------------------------------------------------------------
 @realtime
 @pytest.mark.timeout(300)
-@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.extended) if n == "mavlink_loss_10pct" else n
-                                  for n in campaign.CI_SUBSET])
+# (both extended, for make test's 10 minutes: vehicle_lost_1s's landing on a lost pose is also
+# test_runtime_flight.py::test_mocap_loss_lands; the campaign's machinery is
+# test_faults_refused.py's verdicts)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.extended) for n in campaign.CI_SUBSET])
 def test_ci_subset_on_the_bench(name, tmp_path):
     import psutil
 
