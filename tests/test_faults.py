@@ -269,8 +269,8 @@ def test_cli_list_only_and_bad_names():
 @realtime
 @pytest.mark.timeout(300)
 # (both extended, for make test's 10 minutes: vehicle_lost_1s's landing on a lost pose is also
-# test_runtime_flight.py::test_mocap_loss_lands; the campaign's machinery is
-# test_faults_refused.py's verdicts)
+# flown by test_runtime_flight.py::test_mocap_loss_lands, and the campaign's verdicts are tested
+# without processes in test_faults_refused.py)
 @pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.extended) for n in campaign.CI_SUBSET])
 def test_ci_subset_on_the_bench(name, tmp_path):
     import psutil
