@@ -1205,6 +1205,37 @@ def _key_figures(s: dict) -> list[list[str]]:
     return rows
 
 
+def html_phases(sm: dict, summary: str = "phases") -> str:
+    """The phases of a review summary as a folded HTML table (time, phase, duration, reason)."""
+    return f"<details><summary>{html.escape(summary)}</summary>" + _html_table(
+        ["t [s]", "phase", "duration [s]", "reason"],
+        [[_f(x["t_s"], "{:.2f}"), x["phase"], _f(x["duration_s"], "{:.2f}"), x["reason"]]
+         for x in sm.get("phases", [])]) + "</details>"
+
+
+def html_warnings(sm: dict, when_none: str | None = None) -> str:
+    """The warnings and errors of a review summary as a folded HTML table; with none, "" (or
+    the section saying ``when_none``)."""
+    ev = [x for x in sm.get("events", []) if x.get("severity") in ("warning", "error", "fatal")]
+    if not ev and when_none is None:
+        return ""
+    return f"<details><summary>warnings and errors ({len(ev)})</summary>" + (_html_table(
+        ["t [s]", "kind", "severity", "text"],
+        [[_f(x["t_s"], "{:.2f}"), x["kind"], x["severity"], x["text"]] for x in ev]) if ev else when_none) \
+        + "</details>"
+
+
+def finish_html(parts: list[str], text: str, p: Path) -> Path:
+    """End an HTML page: the terminal report folded away (when given), then written to ``p``."""
+    if text:
+        parts.append("<details><summary>the full report (as slung review prints it)</summary><pre>"
+                     + html.escape(text) + "</pre></details>")
+    parts.append("</body></html>")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(parts))
+    return p
+
+
 def write_html(summaries: list[dict], pngs: dict[str, Path], path: str | Path, text: str = "") -> Path:
     """One self-contained HTML report: per log a verdict at the top and its key figures next to
     their bounds, the phases and events as tables, the figures laid out two to a row (the PNGs
@@ -1229,28 +1260,15 @@ def write_html(summaries: list[dict], pngs: dict[str, Path], path: str | Path, t
         if sm.get("truncated"):
             parts.append(f"<p class='note'>{e(str(sm['note']))}</p>")
         parts.append(_html_table(["figure", "value", "against"], _key_figures(sm)))
-        parts.append("<details><summary>phases</summary>" + _html_table(
-            ["t [s]", "phase", "duration [s]", "reason"],
-            [[_f(x["t_s"], "{:.2f}"), x["phase"], _f(x["duration_s"], "{:.2f}"), x["reason"]]
-             for x in sm.get("phases", [])]) + "</details>")
-        ev = [x for x in sm.get("events", []) if x.get("severity") in ("warning", "error", "fatal")]
-        if ev:
-            parts.append(f"<details><summary>warnings and errors ({len(ev)})</summary>" + _html_table(
-                ["t [s]", "kind", "severity", "text"],
-                [[_f(x["t_s"], "{:.2f}"), x["kind"], x["severity"], x["text"]] for x in ev]) + "</details>")
+        parts.append(html_phases(sm))
+        parts.append(html_warnings(sm))
     parts.append("<h2>Figures</h2><div class='grid'>")
     for name, png in pngs.items():
         b64 = base64.b64encode(Path(png).read_bytes()).decode()
         parts.append(f"<div class='fig'><h3>{e(name)}</h3><p>{e(_CAPTIONS.get(name, ''))}</p>"
                      f"<img alt='{e(name)}' src='data:image/png;base64,{b64}'></div>")
     parts.append("</div>")
-    if text:
-        parts.append("<details><summary>the full report (as slung review prints it)</summary><pre>"
-                     + e(text) + "</pre></details>")
-    parts.append("</body></html>")
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(parts))
-    return p
+    return finish_html(parts, text, p)
 
 
 def figures_json(datas: list[dict]) -> dict:

@@ -491,15 +491,8 @@ def write_interactive_html(summaries: list[dict], datas: list[dict], path: str |
         parts.append("<div class='phases'>phases: " + "".join(
             f"<span style='background:{R._PHASE_COLOURS.get(x['phase'], '#eee')}' title='{e(x['reason'])}'>"
             f"{e(x['phase'])} {R._f(x['t_s'], '{:.1f}')} s</span>" for x in sm.get("phases", [])) + "</div>")
-        parts.append("<details><summary>phases with their reasons</summary>" + R._html_table(
-            ["t [s]", "phase", "duration [s]", "reason"],
-            [[R._f(x["t_s"], "{:.2f}"), x["phase"], R._f(x["duration_s"], "{:.2f}"), x["reason"]]
-             for x in sm.get("phases", [])]) + "</details>")
-        ev = [x for x in sm.get("events", []) if x.get("severity") in ("warning", "error", "fatal")]
-        parts.append(f"<details><summary>warnings and errors ({len(ev)})</summary>" + (R._html_table(
-            ["t [s]", "kind", "severity", "text"],
-            [[R._f(x["t_s"], "{:.2f}"), x["kind"], x["severity"], x["text"]] for x in ev]) if ev else "none")
-            + "</details>")
+        parts.append(R.html_phases(sm, "phases with their reasons"))
+        parts.append(R.html_warnings(sm, when_none="none"))
     if len(datas) > 1:
         parts.append(f"<p>Time plots overlay the flights: {e(datas[0]['label'])} solid and phase-shaded, "
                      f"{e(datas[1]['label'])} dashed with its phase changes dotted.</p>")
@@ -514,10 +507,4 @@ def write_interactive_html(summaries: list[dict], datas: list[dict], path: str |
                      + (f"<p class='dec'>decimated for display (at most {MAX_POINTS} points per series)</p>"
                         if dec else "") + "</div>")
     parts.append("</div>")
-    if text:
-        parts.append("<details><summary>the full report (as slung review prints it)</summary><pre>"
-                     + e(text) + "</pre></details>")
-    parts.append("</body></html>")
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(parts))
-    return p
+    return R.finish_html(parts, text, p)
