@@ -88,6 +88,7 @@ from app.plumbing.version import versions
 from app.flightlog import schemas as S
 from app.flightlog.schemas import log_offset_ns
 from app.flightlog.fast_mcap import FastWriter
+from app.flightlog.summary import FlightFigures
 
 DEFAULT_LOG_DIR = "flight_logs"
 _KIND_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_-]*$")
@@ -638,9 +639,8 @@ class FlightRecorder:
         self._last_path_sample_ns: int | None = None
         self._finished = False
         # the flight's own figures, from every tick taken from the queue (flight_figures)
-        self._fig: dict = {"first_ns": None, "last_ns": None, "ticks": 0, "phases": [], "n": 0, "sq": 0.0,
-                           "max": None, "tmin": None, "bhat": None,
-                           "drag": None}
+        self._fig: dict = {"first_ns": None, "last_ns": None, "ticks": 0}
+        self._figs = FlightFigures()
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._write_metadata(None, "slung", self._meta)
@@ -751,20 +751,9 @@ class FlightRecorder:
         ``bhat_final_n``, ``drag_v_final_n_s_m`` (the vehicle drag flown at the end: the in-flight
         estimate), ``recorded_ticks``; keys without data are left out."""
         f = self._fig
-        out: dict = {}
-        if f["phases"]:
-            t0 = f["phases"][0][0]
-            out["phases"] = [{"t_s": (t - t0) * 1e-9, "phase": ph, "reason": why} for t, ph, why in f["phases"]]
+        out = self._figs.figures()
         if f["first_ns"] is not None:
             out["duration_s"] = (f["last_ns"] - f["first_ns"]) * 1e-9
-        if f["n"]:
-            out["rms_err_m"], out["max_err_m"] = math.sqrt(f["sq"] / f["n"]), float(f["max"])
-        if f["tmin"] is not None:
-            out["min_tension_n"] = float(f["tmin"])
-        if f["bhat"] is not None:
-            out["bhat_final_n"] = float(f["bhat"])
-        if f["drag"] is not None:
-            out["drag_v_final_n_s_m"] = f["drag"]
         out["recorded_ticks"] = f["ticks"]
         return out
 
@@ -966,27 +955,18 @@ class FlightRecorder:
             f["first_ns"] = t_ns
         f["last_ns"] = t_ns
         f["ticks"] += 1
+        figs = self._figs
         if phase != self._last_phase:
-            f["phases"].append((t_ns, phase, str(cmd.reason)))
-        if phase in _SLUNG_PHASE_NAMES:
-            tn = tel.get("tension_est_n")
-            if isinstance(tn, (int, float)) and math.isfinite(tn):
-                f["tmin"] = tn if f["tmin"] is None else min(f["tmin"], tn)
-        b = tel.get("b_hat_n")
-        f["bhat"] = float(b) if isinstance(b, (int, float)) and math.isfinite(b) else None
-        dv = tel.get("drag_v_n_s_m")
-        if isinstance(dv, (int, float)) and math.isfinite(dv):
-            f["drag"] = float(dv)
+            figs.phase(t_ns, phase, str(cmd.reason))
+        figs.controller(phase in _SLUNG_PHASE_NAMES, tel.get("tension_est_n"), tel.get("b_hat_n"),
+                        tel.get("drag_v_n_s_m"))
         if phase == "track" and ref is not None and ref.shape == (3,) and est is not None:
             p = est.load_pos_m
             try:
                 e = math.sqrt((float(p[0]) - ref[0]) ** 2 + (float(p[1]) - ref[1]) ** 2 + (float(p[2]) - ref[2]) ** 2)
             except (TypeError, IndexError, ValueError):
                 return
-            if math.isfinite(e):
-                f["n"] += 1
-                f["sq"] += e * e
-                f["max"] = e if f["max"] is None else max(f["max"], e)
+            figs.track_error(e)
 
     def _tick(self, t_ns, frames, status, cmd, est, sent_ns, abort=False, offset_s=None, cause=None) -> None:
         t_ns = int(t_ns)
