@@ -1121,12 +1121,8 @@ def _timing_fig(datas):
 
     fig, ax = plt.subplots(1, 1, figsize=(11, 3.6))
     for _i, d in enumerate(datas):
-        per = (d.get("setpoint") or {}).get("period_ms")
-        if per is None:
-            continue
-        v = np.asarray(per, float)
-        v = v[np.isfinite(v) & (v > 0)]
-        if not v.size:
+        v = setpoint_periods_ms(d)
+        if v is None:
             continue
         p50, p99, mx = np.percentile(v, 50), np.percentile(v, 99), float(v.max())
         hi = max(p99 * 1.5, p50 * 2.0)
@@ -1234,6 +1230,16 @@ def finish_html(parts: list[str], text: str, p: Path) -> Path:
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text("\n".join(parts))
     return p
+
+
+def setpoint_periods_ms(d: dict) -> np.ndarray | None:
+    """The flight's setpoint periods [ms], finite and positive (None: none in the log)."""
+    per = (d.get("setpoint") or {}).get("period_ms")
+    if per is None:
+        return None
+    v = np.asarray(per, float)
+    v = v[np.isfinite(v) & (v > 0)]
+    return v if v.size else None
 
 
 def write_html(summaries: list[dict], pngs: dict[str, Path], path: str | Path, text: str = "") -> Path:

@@ -234,12 +234,8 @@ class _Page:
         fig = self.make_subplots(rows=1, cols=1)
         notes = []
         for i, d in enumerate(self.datas):
-            per = (d.get("setpoint") or {}).get("period_ms")
-            if per is None:
-                continue
-            v = np.asarray(per, float)
-            v = v[np.isfinite(v) & (v > 0)]
-            if not v.size:
+            v = R.setpoint_periods_ms(d)
+            if v is None:
                 continue
             p50, p90, p99, mx = (float(np.percentile(v, q)) for q in (50, 90, 99, 100))
             hi = max(p99 * 1.5, p50 * 2.0)
