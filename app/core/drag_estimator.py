@@ -30,7 +30,6 @@ there anyway); the random walk's uncertainty still grows, up to its initial valu
 coefficient flown is the estimate clamped to ``[0, max_n_s_m]`` (the lab's stated bound,
 ``[flight] vehicle_drag_max_n_s_m``). The flight computer steps it only in the slung-load
 law's tracking, not while the law's thrust or tilt is limited (as b_hat). Pure functions.
-
 """
 
 from __future__ import annotations
@@ -92,7 +91,7 @@ def drag_filter_step(state: tuple, dt_s: float, f_obs_n, vel_m_s, c_flown_n_s_m:
     caps = (p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2, p.sigma_wind_n ** 2)
     Pm = [list(r) for r in P]
     for i, qi in enumerate((qc, qw, qw)):
-        Pm[i][i] = min(Pm[i][i] + qi, max(caps[i], Pm[i][i]))
+        Pm[i][i] = min(Pm[i][i] + qi, caps[i])  # (it starts at its cap and only falls below it)
     t = list(th)
     if vx * vx + vy * vy >= p.min_speed_m_s * p.min_speed_m_s:
         r = p.sigma_force_n ** 2

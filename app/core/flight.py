@@ -347,8 +347,7 @@ class FlightComputer(StepFront):
         #: the in-flight drag estimate (:mod:`app.core.drag_estimator`): its parameters and the
         #: vehicle drag coefficient the law flies [N s/m] (the configured one until it moves)
         self.drag_params = drag_estimator_params(c)
-        self.drag_v_n_s_m = float(c.drag_ff_vehicle_n_s_m)
-        self.drag_filter = drag_filter_init(self.drag_v_n_s_m, self.drag_params)
+        self.drag_filter = drag_filter_init(float(c.drag_ff_vehicle_n_s_m), self.drag_params)
         self.force_hat = ForceEstimate(force_estimator_params(c), observe=self.drag_params.enabled)  # d_hat, f_obs
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
@@ -641,6 +640,14 @@ class FlightComputer(StepFront):
         self.identifier.clear_before()
 
     # ------------------------------------------------------------------------------------
+    @property
+    def drag_v_n_s_m(self) -> float:
+        """The vehicle's linear drag coefficient the law flies [N s/m]: the in-flight estimate
+        (:mod:`app.core.drag_estimator`), or the configured one with the estimate off."""
+        if self.drag_params.enabled:
+            return drag_flown(self.drag_filter, self.drag_params)
+        return float(self.config.drag_ff_vehicle_n_s_m)
+
     def _save_integrators(self) -> tuple:
         """Everything one command advances: b_hat and the law's r history, the vehicle
         cascade's integral and velocity memory, the load integrals, the switch blend, the
@@ -648,13 +655,13 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_v_n_s_m, self.drag_filter)
+                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_v_n_s_m, self.drag_filter) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -1099,7 +1106,6 @@ class FlightComputer(StepFront):
                             # the drag the observer still sees, learnt where the vehicle moves
                             self.drag_filter = drag_filter_step(self.drag_filter, dt, self.force_hat.y_f_n, ef[_E_VV:_E_VV + 3],
                                                                 self.drag_v_n_s_m, self.drag_params)
-                            self.drag_v_n_s_m = drag_flown(self.drag_filter, self.drag_params)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                     F_f = ad[_A_F:_A_F + 3]  # U r + drag_ff + F_I [N]
