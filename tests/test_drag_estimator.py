@@ -72,8 +72,14 @@ def test_a_steady_wind_is_told_apart_from_drag_on_a_circle():
 
 
 def test_on_a_straight_leg_drag_and_wind_are_not_separable_and_the_estimate_stays_bounded():
-    c, _ = _fly(0.6, 0.1, 20.0, wind=(0.0, 0.1), straight=True)  # wind against the leg (+y)
-    assert 0.0 <= c <= P.max_n_s_m
+    c, st = _fly(0.6, 0.1, 20.0, wind=(0.0, 0.1), straight=True)  # along +y at 0.6 m/s, wind along the leg
+    (c_est, _, w_y), cov = st
+    # what it sees, -c V + w along the leg, is fitted; how it splits is not known ...
+    assert -c_est * 0.6 + w_y == pytest.approx(-0.6 * 0.6 + 0.1, abs=0.01)
+    assert abs(c - 0.6) > 0.1
+    # ... and the filter says so: c's variance stays far above the circle's after as long
+    _, circle = _fly(0.6, 0.1, 20.0, wind=(0.0, 0.1))
+    assert cov[0][0] > 100 * circle[1][0][0]
 
 
 def test_configuration_is_checked_with_the_key_named():

@@ -69,8 +69,9 @@ class DragEstimatorParams:
 
 
 def drag_filter_init(c0_n_s_m: float, p: DragEstimatorParams) -> tuple:
-    """The filter's state ``(theta, P)``: theta = (c, w_x, w_y), P its covariance (a 3x3 tuple
-    of tuples), starting at the configured coefficient and no wind."""
+    """The filter's state ``(theta, P)``: theta = (c [N s/m], w_x [N], w_y [N], world), P its
+    covariance (a 3x3 tuple of tuples, in those units squared), starting at the configured
+    coefficient and no wind."""
     sc, sw = p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2
     return (float(c0_n_s_m), 0.0, 0.0), ((sc, 0.0, 0.0), (0.0, sw, 0.0), (0.0, 0.0, sw))
 
