@@ -372,7 +372,7 @@ def spec_for_topic(topic: str) -> ChannelSpec | None:
     if topic in CHANNELS:
         return CHANNELS[topic]
     if topic.startswith(TELEMETRY_PREFIX):
-        return ChannelSpec(topic, telemetry_schema(topic[len(TELEMETRY_PREFIX):]))
+        return telemetry_channel(topic[len(TELEMETRY_PREFIX):])
     return None
 
 
