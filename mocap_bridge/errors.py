@@ -2,7 +2,7 @@
 
 The bridge runs on the QTM PC without the flight application and must not import ``app``
 (``app/__init__.py`` handles the numba cache there), so its base is not ``app.core.errors.
-SlungError`` but this one, shaped the same: ``reason`` is an :class:`enum.Enum` member where a
+SlungError`` but this one, of the same shape (:class:`slung_wire.errors.ReasonedError`): ``reason`` is an :class:`enum.Enum` member where a
 caller tells causes apart, and each error also derives from the builtin it always was
 (``ValueError`` for a configuration QTM does not serve, ``OSError`` for a zenoh session that
 cannot open), so callers catching those keep working.
@@ -12,16 +12,12 @@ from __future__ import annotations
 
 from enum import Enum
 
+from slung_wire.errors import ReasonedError
 
-class BridgeError(Exception):
-    """The base of the bridge's errors (module docstring); ``str()`` is the message printed."""
 
-    reason: Enum | None = None
-
-    def __init__(self, *args: object, reason: Enum | None = None) -> None:
-        super().__init__(*args)
-        if reason is not None:
-            self.reason = reason
+class BridgeError(ReasonedError):
+    """The base of the bridge's errors (module docstring): ``reason`` and the message as
+    :class:`slung_wire.errors.ReasonedError`; ``str()`` is the message printed."""
 
 
 class BridgeConfigReason(Enum):

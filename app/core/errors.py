@@ -22,19 +22,14 @@ shown like every other end of a flight.
 
 from __future__ import annotations
 
-from enum import Enum
+
+from slung_wire.errors import ReasonedError
 
 
-class SlungError(Exception):
-    """The base of the project's errors. ``reason``: an Enum member naming the cause where a
-    caller tells causes apart (a subclass's ``Reason``), else None; ``str()`` is the message."""
-
-    reason: Enum | None = None
-
-    def __init__(self, *args: object, reason: Enum | None = None) -> None:
-        super().__init__(*args)
-        if reason is not None:
-            self.reason = reason
+class SlungError(ReasonedError):
+    """The base of the project's errors (:class:`slung_wire.errors.ReasonedError`: ``reason``, an
+    Enum member naming the cause where a caller tells causes apart, else None; ``str()`` is the
+    message)."""
 
 
 class ConfigurationError(SlungError, ValueError):
