@@ -52,6 +52,7 @@ import numbers
 import operator
 import struct
 
+from slung_wire.errors import ReasonedError
 from slung_wire.mocap_types import BodySample, MocapFrame
 
 #: Payload schema version (bump on any layout change).
@@ -75,7 +76,7 @@ _U64_MAX = 2**64 - 1
 _I64_MIN, _I64_MAX = -(2**63), 2**63 - 1
 
 
-class CodecError(ValueError):
+class CodecError(ReasonedError, ValueError):
     """A payload (or a frame to encode) that breaks the schema; the message says what."""
 
 
