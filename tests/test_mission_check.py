@@ -275,3 +275,56 @@ def test_a_reference_too_fast_is_refused_with_the_speed_that_flies_it(tmp_path):
     p.write_text(text.replace("rev_per_s = 0.5", f"rev_per_s = {m.group(1)}"))
     r = run_cli("check", str(p), timeout_s=120)
     assert r.returncode == 0 and "OK: the mission may fly" in r.stdout, r.stdout
+
+
+def test_a_short_leg_between_close_waypoints_is_walked_on_its_own_samples(tmp_path):
+    """Two waypoints 10 um apart make a leg of 18 ms whose snap asks for a 180-deg tilt: the
+    20 ms walk falls on both sides of it, so the leg gets samples of its own and is refused
+    with a time inside it."""
+    from app.core.reference import LEG_SAMPLES, WaypointReference, sample_times
+
+    pts = [[0.0, 0.0, 1.5], [0.5, 0.0, 1.5], [0.50001, 0.0, 1.5], [0.5, 0.5, 1.5]]
+    ref = WaypointReference(pts, 0.3, 0.3)
+    t0, dur = ref.leg_times_s[1]
+    assert dur < 0.02
+    ts = sample_times(ref, ref.duration_s, 0.02)
+    inside = [t for t in ts if t0 <= t <= t0 + dur]
+    assert len(inside) == LEG_SAMPLES + 1
+    text = _edit(EXAMPLES.joinpath("waypoints.toml").read_text(),
+                 "points_m = [[0.0, 0.0, 1.5], [0.6, 0.0, 1.5], [0.6, 0.5, 1.3], [0.0, 0.0, 1.5]]",
+                 f"points_m = {pts}").replace("leg_speeds_m_s = [0.4, 0.2, 0.4]\n", "")
+    p = tmp_path / "close.toml"
+    p.write_text(text)
+    mc = check_mission_file(p)
+    t0, dur = load_scenario(p).mission.reference.leg_times_s[1]  # the file's own speeds
+    assert dur < 0.02
+    fails = [ln for ln in mc.problems if ln.startswith("reference infeasible: tilt fails at t=")]
+    assert fails, mc.problems
+    t_fail = float(fails[0].split("t=")[1].split(" s")[0])
+    assert t0 - 1e-3 <= t_fail <= t0 + dur + 1e-3, (t_fail, t0, dur)
+
+
+def test_a_waypoint_plan_too_fast_is_refused_with_speeds_that_fly_it(tmp_path):
+    """The advice scales max_speed_m_s by f and max_acc_m_s2 by f^2; the mission with the
+    speeds it gives passes the check."""
+    import re
+
+    from helpers import run_cli
+
+    pts = [[0.0, 0.0, 1.5], [0.8, 0.0, 1.5], [0.8, 0.3, 1.5], [0.0, 0.0, 1.5]]
+    text = (f'[mission]\nstart = "hanging"\n[scenario]\ninitial = "hanging"\nload_start_m = [0.0, 0.0, 1.5]\n'
+            f'[mission.reference]\nkind = "waypoints"\npoints_m = {pts}\nmax_speed_m_s = 2.0\n'
+            f'max_acc_m_s2 = 6.0\nstop_s = 0.5\n')
+    p = tmp_path / "fast.toml"
+    p.write_text(text)
+    r = run_cli("check", str(p), timeout_s=120)
+    assert r.returncode == 2, r.stdout
+    m = re.search(r"lower mission\.reference\.max_speed_m_s from 2 to <= ([\d.]+) and lower "
+                  r"mission\.reference\.max_acc_m_s2 from 6 to <= ([\d.]+)", r.stdout)
+    assert m, r.stdout
+    v, a = float(m.group(1)), float(m.group(2))
+    assert a / 6.0 == pytest.approx((v / 2.0) ** 2, rel=0.02)  # accelerations as f^2
+    p.write_text(text.replace("max_speed_m_s = 2.0", f"max_speed_m_s = {v}").replace("max_acc_m_s2 = 6.0",
+                                                                                       f"max_acc_m_s2 = {a}"))
+    r = run_cli("check", str(p), timeout_s=120)
+    assert r.returncode == 0 and "OK: the mission may fly" in r.stdout, r.stdout

@@ -77,6 +77,7 @@ from slung_wire.mocap_types import ROLE_LOAD, MocapFrame
 from app.core.params import SystemParams
 from app.core.phases import Act, Action, Ph, Phase, PhaseParams, Transition
 from app.core.reference import HoldReference, Reference, WaypointReference
+from app.core.reference_grid import sample_grid
 from app.core.state_estimator import EstF, StateEstimate, estimate_floats
 from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
@@ -99,24 +100,30 @@ def bare_system(config: FlightConfig) -> SystemParams:
     return replace(config.system, load_mass_kg=1e-9)
 
 
-def bare_preflight_checks(mission: MissionSpec, config: FlightConfig) -> list[str]:
-    """Reasons a bare-vehicle mission must not start: the reference outside the geofence, or
-    infeasible for the vehicle alone (thrust and tilt along the reference, mass M)."""
+def bare_preflight_checks(mission: MissionSpec, config: FlightConfig, dt_s: float = 0.02) -> list[str]:
+    """Reasons a bare-vehicle mission must not start: the reference outside the geofence or
+    within 0.1 m of the floor (every ``2.5 dt_s``, at most 0.05 s), or infeasible for the
+    vehicle alone (thrust and tilt along the reference every ``dt_s``, mass M)."""
     reasons: list[str] = []
     gf = mission.geofence
     T = mission.track_duration_s
-    n = max(2, int(math.ceil(T / 0.05)) + 1)
-    for t in np.linspace(0.0, T, n):
-        p = mission.reference.sample(float(t)).pos_m
-        if not gf.contains(p):
+    n = max(2, int(math.ceil(T / (2.5 * dt_s))) + 1)
+    ts = np.linspace(0.0, T, n)
+    pos = sample_grid(mission.reference, ts).pos
+    lo, hi = np.asarray(gf.min_m, dtype=float), np.asarray(gf.max_m, dtype=float)
+    outside = ~np.all((pos >= lo) & (pos <= hi), axis=1)
+    low = pos[:, 2] < mission.floor_z_m + 0.1
+    bad = np.flatnonzero(outside | low)
+    if bad.size:
+        k = int(bad[0])
+        t, p = float(ts[k]), pos[k]
+        if outside[k]:
             reasons.append(f"reference at t = {t:.2f} s, {np.round(p, 3).tolist()}, outside the geofence "
                            f"{gf.min_m}..{gf.max_m}")
-            break
-        if float(p[2]) < mission.floor_z_m + 0.1:
+        else:
             reasons.append(f"reference at t = {t:.2f} s is {float(p[2]) - mission.floor_z_m:.3f} m above the floor "
                            f"(at least 0.1 m)")
-            break
-    rep = check_feasibility(mission.reference, bare_system(config), config.limits, t_end_s=T, dt_s=0.02)
+    rep = check_feasibility(mission.reference, bare_system(config), config.limits, t_end_s=T, dt_s=dt_s)
     return reasons + [f"reference infeasible: {f.message}" for f in rep.failures]
 
 

@@ -174,28 +174,34 @@ def with_mission_limits(mission: MissionSpec, config: FlightConfig) -> FlightCon
     return replace(config, limits=replace(config.limits, tilt_max_rad=tilt))
 
 
-def preflight_report(mission: MissionSpec, config: FlightConfig) -> tuple[list[str], LawScale | None]:
+#: the time step [s] of the pre-flight's walk along the reference (finer on a waypoint plan's
+#: short legs: :func:`app.core.reference.sample_times`)
+PREFLIGHT_DT_S = 0.02
+
+
+def preflight_report(mission: MissionSpec, config: FlightConfig,
+                     dt_s: float = PREFLIGHT_DT_S) -> tuple[list[str], LawScale | None]:
     """(reasons the mission must not start, the law's scales) for ``config``: geometry,
-    geofence and the feasibility check along the reference (the paper's Definition 1); for the
-    slung-load law the scales are fitted to the mission (:func:`app.core.envelope.fit_law_scale`,
-    ``FlightConfig.law_scale_fit``) and the check includes the law's bound. The scales are None
-    for the vehicle-only controllers."""
+    geofence and the feasibility check along the reference (the paper's Definition 1) every
+    ``dt_s``; for the slung-load law the scales are fitted to the mission
+    (:func:`app.core.envelope.fit_law_scale`, ``FlightConfig.law_scale_fit``) and the check
+    includes the law's bound. The scales are None for the vehicle-only controllers."""
     if not config.has_load:
         from app.core.bare_flight import bare_preflight_checks
-        return bare_preflight_checks(mission, config), None
+        return bare_preflight_checks(mission, config, dt_s), None
     config = with_mission_limits(mission, config)
     reasons = check_mission_geometry(mission, config.system.cable_length_m)
     if config.controller.is_cascade:
         rep = check_feasibility(mission.reference, config.system, config.limits,
-                                t_end_s=mission.track_duration_s, dt_s=0.02)
+                                t_end_s=mission.track_duration_s, dt_s=dt_s)
         return reasons + [f"reference infeasible: {f.message}" for f in rep.failures], None
     if config.law_scale_fit:
         fit = fit_law_scale(mission.reference, config.system, config.limits, config.gains,
-                            t_end_s=mission.track_duration_s, dt_s=0.02, margin=config.law_scale_margin)
+                            t_end_s=mission.track_duration_s, dt_s=dt_s, margin=config.law_scale_margin)
     else:
         g = config.gains
         rep = check_feasibility(mission.reference, config.system, config.limits,
-                                t_end_s=mission.track_duration_s, dt_s=0.02, gains=g)
+                                t_end_s=mission.track_duration_s, dt_s=dt_s, gains=g)
         fit = LawScale(rep.ok, g, g.di_length_m, g.di_time_s, g.u_bound_m_s2, float("nan"), 0.0, False,
                        tuple(f.message for f in rep.failures), rep)
     return reasons + [f"reference infeasible: {r}" for r in fit.reasons], fit

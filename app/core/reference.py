@@ -108,17 +108,35 @@ def _vec3(v, name: str) -> np.ndarray:
     return a
 
 
+#: the fewest samples a check takes on one waypoint leg: a leg shorter than this many steps
+#: gets this many of its own (its snap, which the tilt and the cable rate need, peaks sharply:
+#: every 20 ms, a leg of 0.05 s between two close waypoints falls between samples and its
+#: 150-deg tilt goes unseen; on 16 samples a leg the peak is within 2 %)
+LEG_SAMPLES = 16
+
+
 def sample_times(reference, t_end_s: float, dt_s: float) -> list[float]:
     """The times [s] a check along ``reference`` on [0, t_end_s] samples: every ``dt_s`` and
     ``t_end_s``, or the start alone for a reference that declares itself ``constant`` (its
     sample is the same at every time, so one sample is the whole check: an hour-long hold is
-    checked as fast as a second-long one)."""
+    checked as fast as a second-long one). A reference with legs (``leg_times_s``, a
+    waypoint plan) is sampled also :data:`LEG_SAMPLES` + 1 times evenly over each leg shorter
+    than :data:`LEG_SAMPLES` steps (scaling the plan's speeds by f and ``dt_s`` by 1 / f
+    samples the same points of each leg)."""
     if getattr(reference, "constant", False):
         return [0.0]
     n = int(math.floor(t_end_s / dt_s + 1e-9)) + 1
     ts = [i * dt_s for i in range(n)]
     if ts[-1] < t_end_s:
         ts.append(t_end_s)
+    legs = getattr(reference, "leg_times_s", None)
+    if legs:
+        short = [(t0, d) for t0, d in legs if 0.0 < d < LEG_SAMPLES * dt_s and t0 < t_end_s]
+        if short:
+            k = np.arange(LEG_SAMPLES + 1) / LEG_SAMPLES
+            extra = (np.array([t0 for t0, _ in short])[:, None] + np.array([d for _, d in short])[:, None] * k).ravel()
+            extra = extra[extra <= t_end_s]
+            ts = np.unique(np.concatenate([np.asarray(ts), extra])).tolist()
     return ts
 
 

@@ -30,7 +30,7 @@ from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
 from app.core.bare_flight import bare_system
 from app.core.errors import SlungError
-from app.core.flight import preflight_report
+from app.core.flight import PREFLIGHT_DT_S, preflight_report
 from app.core.mission import Start, rest_to_rest
 from app.core.reference_grid import peaks
 from sim.scenarios.loader import Initial, Scenario
@@ -122,11 +122,26 @@ SPEED_KEYS = {"circle": (("rev_per_s", 1),), "figure8": (("period_s", -1),),
               "waypoints": (("max_speed_m_s", 1), ("leg_speeds_m_s", 1), ("max_acc_m_s2", 2))}
 
 
+#: the slowest speed factor the advice tries, and its bisection's steps (on log f: the factor
+#: found is within 20 ** (1 / 2 ** 9) - 1 = 0.6 % of the boundary)
+ADVICE_SLOWEST = 0.05
+ADVICE_STEPS = 9
+
+
 def speed_advice(scenario: Scenario, config: FlightConfig) -> str | None:
     """For a reference too fast for this load and vehicle (its feasibility fails): the written
-    speed keys of ``[mission.reference]`` at the fastest that flies it (bisection on a speed
-    factor, 12 steps), as "lower mission.reference.rev_per_s from 0.5 to <= 0.21"; None when
-    the kind has no speed, the mission has legs, or no slower speed flies it."""
+    speed keys of ``[mission.reference]`` at the fastest that flies it, as "lower
+    mission.reference.rev_per_s from 0.5 to <= 0.21"; None when the kind has no speed, the
+    mission has legs, or no slower speed flies it.
+
+    The fastest is found by bisection on the logarithm of a speed factor f in [0.05, 1]
+    (:data:`ADVICE_STEPS` steps: within 0.6 % of the boundary), each step the pre-flight's own
+    check of the mission with its speed keys scaled. A reference f times slower lasts 1/f times
+    longer, so each step walks it every ``PREFLIGHT_DT_S / f``: the same samples per revolution
+    or leg as the check of the mission as written (a waypoint plan's short legs resolved alike,
+    :func:`app.core.reference.sample_times`), and the same cost (an hour-long
+    plan of 10,000 waypoints scaled to 0.05 would otherwise be walked 20 times over). The
+    factor given is 2 % inside the boundary found."""
     src = scenario.source if isinstance(scenario.source, dict) else {}
     ref = (src.get("mission") or {}).get("reference")
     if not isinstance(ref, dict) or ref.get("kind") not in SPEED_KEYS:
@@ -151,15 +166,14 @@ def speed_advice(scenario: Scenario, config: FlightConfig) -> str | None:
             mission = mission_from_dict(m, name=scenario.mission.name)
         except ValueError:
             return False
-        reasons = preflight_report(mission, config)[0]
+        reasons = preflight_report(mission, config, dt_s=PREFLIGHT_DT_S / f)[0]
         return not any(r.startswith("reference infeasible") for r in reasons)
 
-    lo, hi = 0.0, 1.0
-    if not flies(0.05):
+    lo, hi = ADVICE_SLOWEST, 1.0
+    if not flies(lo):
         return None
-    lo = 0.05
-    for _ in range(12):
-        mid = 0.5 * (lo + hi)
+    for _ in range(ADVICE_STEPS):
+        mid = math.sqrt(lo * hi)
         lo, hi = (mid, hi) if flies(mid) else (lo, mid)
     lo *= 0.98  # a little inside the boundary, and the figures rounded towards it below
     new = scaled(lo)
