@@ -50,7 +50,7 @@ from pathlib import Path
 from app.flightlog.reader import tail_loss_record
 from app.plumbing.jsonsafe import number_or
 from app.plumbing.net import free_local_port
-from sim.bench.rig import DEFAULT_MISSION, REPO, SIH_DEFAULT_MISSION, Bench, BenchError, Px4SihBench
+from sim.bench.rig import DEFAULT_MISSION, REPO, SIH_DEFAULT_MISSION, Bench, BenchError, Px4HilBench, Px4SihBench
 
 #: The environment variable naming a PX4 SITL binary (``--px4``'s default; the px4_sitl test tier's).
 PX4_ENV = "SLUNG_PX4_SITL"
@@ -73,10 +73,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="SCHED_FIFO priority N (1..99) for the mocap -> setpoint path: `slung sim --rt-priority N`, "
                              "`slung fly --rt-priority N` and the bridge process (needs CAP_SYS_NICE; default 0: "
                              "every process at normal priority)")
-    p = parser.add_argument_group("a real PX4 SITL (--autopilot px4-sih)")
-    p.add_argument("--autopilot", choices=("emulated", "px4-sih"), default="emulated",
-                   help="emulated: the bench vehicle (`slung sim`) and QTM + bridge (default); px4-sih: a real PX4 "
-                        "SITL with its SIH simulator (--px4), SIH's truth as mocap, the bare vehicle only")
+    p = parser.add_argument_group("a real PX4 SITL (--autopilot px4, px4-sih)")
+    p.add_argument("--autopilot", choices=("emulated", "px4", "px4-sih"), default="emulated",
+                   help="emulated: the bench vehicle (`slung sim`) and QTM + bridge (default); px4: a real PX4 SITL "
+                        "(--px4) flying the project's slung-load physics through PX4's simulator MAVLink interface "
+                        "(`slung sim --autopilot px4`, lockstep), QTM + bridge as on the emulated bench, any bench "
+                        "mission; px4-sih: a real PX4 SITL with its SIH simulator, SIH's truth as mocap, the bare "
+                        "vehicle only")
     p.add_argument("--px4", default=None, metavar="PATH",
                    help=f"the px4 binary of your own PX4 SITL (default ${PX4_ENV})")
     p.add_argument("--px4-instance", type=int, default=None, metavar="N",
@@ -197,6 +200,55 @@ def _px4_bench(args: argparse.Namespace, run_dir: Path) -> Px4SihBench:
                        profile=args.px4_profile, params=params, rt_priority=args.rt_priority)
 
 
+def _px4_hil_bench(args: argparse.Namespace, run_dir: Path) -> Px4HilBench:
+    """The PX4-on-the-physics bench of the arguments; ValueError naming what is wrong."""
+    import os
+
+    from sim.px4 import sitl
+
+    px4 = args.px4 or os.environ.get(PX4_ENV)
+    if not px4:
+        raise ValueError(f"--autopilot px4 needs --px4 PATH (or ${PX4_ENV}): the px4 binary of a PX4 SITL build")
+    params = {}
+    for text in args.px4_param:
+        n, v = sitl.parse_param_assignment(text)
+        params[n] = v
+    return Px4HilBench(px4, args.mission, run_dir, instance=args.px4_instance, profile=args.px4_profile,
+                       params=params, params_file=args.px4_params, sim_args=args.sim_arg,
+                       rt_priority=args.rt_priority)
+
+
+def _hil_summary_lines(bench: Px4HilBench) -> list[str]:
+    """The end of a run with PX4 on the physics: the lockstep's figures, PX4's warnings, its
+    ULog beside the flight log."""
+    out = []
+    st, why = _read_stats(bench.stats_path)
+    if st is not None and isinstance(st.get("hil"), dict):
+        h = st["hil"]
+        px = st.get("px4") if isinstance(st.get("px4"), dict) else {}
+        ratio = h.get("realtime_ratio")
+        out.append(f"bench: simulator {number_or(st.get('sim_time_s')):.1f} s in lockstep with PX4: "
+                   f"{h.get('steps', '?')} steps (free-run {h.get('free_run_steps', '?')}), PX4 outputs "
+                   f"{h.get('actuator_msgs', '?')}, late steps {h.get('late_steps', '?')}, behind max "
+                   f"{number_or(h.get('behind_max_s')) * 1e3:.1f} ms, real-time ratio "
+                   + (f"{ratio:.3f}" if isinstance(ratio, (int, float)) else "-"))
+        trouble = px.get("lockstep_trouble") or []
+        warn = px.get("warnings") or []
+        out.append(f"bench: PX4 console: {len(warn)} warning/error lines, {len(trouble)} on sensor timeouts or "
+                   "EKF resets" + (f" (first: {trouble[0]})" if trouble else ""))
+    else:
+        out.append(f"bench: the simulator's figures are not available: {why or 'no HIL figures'}")
+    for p in bench.flight_logs():
+        out.append(f"bench: flight log {p}")
+    for p in bench.ulogs():
+        out.append(f"bench: PX4 ULog {p}")
+    if not bench.ulogs():
+        out.append(f"bench: PX4 ULog: none under {bench.rootfs / 'log'}")
+    out.append(f"bench: run folder {bench.run_dir} (sim.log, bridge.log, app.log, px4.log: PX4's console, px4/: its "
+               "working folder, sim_stats.json)")
+    return out
+
+
 def _px4_summary_lines(bench: Px4SihBench) -> list[str]:
     out = []
     if bench.truth is not None:
@@ -235,10 +287,11 @@ def run(args: argparse.Namespace) -> int:
     from sim.scenarios.loader import load_scenario
 
     px4_sih = args.autopilot == "px4-sih"
+    px4_hil = args.autopilot == "px4"
     if not px4_sih:
-        if args.px4 or args.px4_instance is not None or args.px4_param or args.px4_params \
-                or args.px4_profile != "vision-only":
-            print("slung bench: --px4* options apply to --autopilot px4-sih only", file=sys.stderr)
+        if not px4_hil and (args.px4 or args.px4_instance is not None or args.px4_param or args.px4_params
+                            or args.px4_profile != "vision-only"):
+            print("slung bench: --px4* options apply to --autopilot px4 and px4-sih only", file=sys.stderr)
             return 2
         args.mission = args.mission or DEFAULT_MISSION
         try:
@@ -259,8 +312,15 @@ def run(args: argparse.Namespace) -> int:
         for note in bench.notes:
             print(f"slung bench: note: {note}", file=sys.stderr)
     else:
-        bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
-                      rt_priority=args.rt_priority)
+        if px4_hil:
+            try:
+                bench = _px4_hil_bench(args, Path(args.log_dir) / f"bench-hil-{stamp}")
+            except ValueError as e:
+                print(f"slung bench: {e}", file=sys.stderr)
+                return 2
+        else:
+            bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
+                          rt_priority=args.rt_priority)
         bad = _check_fly_args(bench.fly_argv(list(args.fly_arg)))
         if bad:  # before any process is started
             print(f"slung bench: --fly-arg: {bad}", file=sys.stderr)
@@ -296,6 +356,15 @@ def run(args: argparse.Namespace) -> int:
             print(f"slung bench: PX4 instance {pp.instance} (MAVLink system id {pp.sysid}), offboard link -> "
                   f"{pp.mavsdk_url}, SIH truth UDP {pp.sih_remote} -> zenoh {a.zenoh_endpoint} (prefix {a.prefix}); "
                   f"px4 pid {bench.px4.pid}, truth pid {bench.truth.pid}", flush=True)
+        elif px4_hil:
+            print(f"slung bench: mission {args.mission}; starting slung sim --autopilot px4 (PX4 SITL {bench.px4_bin} "
+                  f"on the slung-load physics, profile {bench.profile}) and slung bridge in {bench.run_dir}", flush=True)
+            bench.start()
+            a, pp = bench.addr, bench.ports
+            print(f"slung bench: PX4 instance {pp.instance} (MAVLink system id {pp.sysid}), simulator TCP "
+                  f"{pp.simulator_tcp}, offboard link -> {pp.mavsdk_url}, QTM 127.0.0.1:{a.qtm_port}, zenoh "
+                  f"{a.zenoh_endpoint} (prefix {a.prefix}); sim pid {bench.sim.pid} (PX4 its child), bridge pid "
+                  f"{bench.bridge.pid}", flush=True)
         else:
             print(f"slung bench: mission {args.mission}; starting slung sim and slung bridge in {bench.run_dir}",
                   flush=True)
@@ -329,6 +398,7 @@ def run(args: argparse.Namespace) -> int:
     for line in failed:
         print(f"slung bench: cannot write {line.split(' stops early')[0]} in {bench.run_dir}: the copy stopped "
               f"there{line.split('stops early')[1]} (the process ran on)", file=sys.stderr, flush=True)
-    for line in (_px4_summary_lines(bench) if px4_sih else _summary_lines(bench, failed)):
+    for line in (_px4_summary_lines(bench) if px4_sih else _hil_summary_lines(bench) if px4_hil
+                 else _summary_lines(bench, failed)):
         print(line)
     return rc

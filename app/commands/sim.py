@@ -38,6 +38,33 @@ def _sysid_or_any(text: str):
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    a = parser.add_argument_group("autopilot")
+    a.add_argument("--autopilot", choices=("emulated", "px4"), default="emulated",
+                   help="emulated: the PX4-like bench vehicle with its MAVLink endpoint (default); px4: a real PX4 "
+                        "SITL (--px4) flies the physics through PX4's simulator MAVLink interface (HIL_SENSOR / "
+                        "HIL_ACTUATOR_CONTROLS over TCP 4560+instance, lockstep); the mocap side is the same, PX4's "
+                        "own offboard link is UDP 14540+instance (the MAVLink options below do not apply)")
+    a.add_argument("--px4", default=None, metavar="PATH",
+                   help="with --autopilot px4: the px4 binary of your own PX4 SITL build (default $SLUNG_PX4_SITL)")
+    a.add_argument("--px4-instance", type=int, default=None, metavar="N",
+                   help="with --autopilot px4: PX4 instance 0..9 (its ports shift by N; default the first free of 3..9)")
+    a.add_argument("--px4-dir", default=None, metavar="DIR",
+                   help="with --autopilot px4: PX4's working folder, absent or empty (PX4 writes its ULog under "
+                        "DIR/log/, its console goes to DIR.log; default flight_logs/sim-px4-STAMP/px4)")
+    a.add_argument("--px4-airframe", default=None, metavar="FILE",
+                   help="with --autopilot px4: PX4 parameters of the airframe from FILE instead of the bench "
+                        "airframe made from the scenario's vehicle (sim/px4/airframes/slung_bench_quad.params for "
+                        "the default one)")
+    a.add_argument("--px4-params", default=None, metavar="FILE",
+                   help="with --autopilot px4: more PX4 parameters from a file (NAME VALUE lines or a "
+                        "QGroundControl .params export), after the airframe, before --px4-param")
+    a.add_argument("--px4-ready-timeout", type=float, default=90.0, metavar="S",
+                   help="with --autopilot px4: wall seconds PX4 may take to connect and finish its start-up (default 90)")
+    a.add_argument("--hil-gps-hz", type=float, default=0.0, metavar="HZ",
+                   help="with --autopilot px4: also send HIL_GPS at HZ (default 0: none, a mocap lab has no GNSS)")
+    a.add_argument("--hil-stall-timeout", type=float, default=10.0, metavar="S",
+                   help="with --autopilot px4: end with an error when PX4 sends no motor outputs for S wall seconds "
+                        "in lockstep (default 10)")
     g = parser.add_argument_group("scenario")
     g.add_argument("--scenario", metavar="NAME|FILE",
                    help="built-in scenario name (sim/scenarios: hover, gust, ...) or TOML file: its vehicle, load, "
@@ -49,7 +76,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="PX4 parameters the bench vehicle boots with: 'vision-only' the motion-capture lab's "
                         "(EKF2 on the mocap pose alone; default), 'stock' PX4's shipped defaults (vision ignored)")
     g.add_argument("--px4-param", action="append", default=[], metavar="NAME=VALUE",
-                   help="initial value of a PX4 parameter, e.g. COM_OBL_RC_ACT=5 (repeatable)")
+                   help="initial value of a PX4 parameter, e.g. COM_OBL_RC_ACT=5 (repeatable; with --autopilot px4 "
+                        "set by PX4's PX4_PARAM_ hook after the airframe)")
     g.add_argument("--start-xy", default="0,0", metavar="X,Y",
                    help="where the vehicle stands at start, world frame x,y [m] (z up; default 0,0)")
     g.add_argument("--start-yaw-deg", type=float, default=0.0,
@@ -140,9 +168,22 @@ def check_arguments(args: argparse.Namespace) -> None:
     if args.fault_port is not None and not 0 <= args.fault_port <= 65535:
         raise UsageError(f"--fault-port must be in 0..65535, got {args.fault_port}")
     check_output_file(args.stats_json, "--stats-json")
+    if getattr(args, "autopilot", "emulated") == "px4":
+        if args.fault_port is not None:
+            raise UsageError("--fault-port: applies to --autopilot emulated only (the fault injector acts on the "
+                             "emulated vehicle's link)")
+        if args.px4_instance is not None and not 0 <= args.px4_instance <= 9:
+            raise UsageError(f"--px4-instance must be in 0..9, got {args.px4_instance}")
+        check_option("--px4-ready-timeout", args.px4_ready_timeout, lo=0.0)
+        check_option("--hil-gps-hz", args.hil_gps_hz, lo=0.0, lo_open=False)
+        check_option("--hil-stall-timeout", args.hil_stall_timeout, lo=0.0)
+    elif args.px4 or args.px4_instance is not None or args.px4_dir or args.px4_airframe or args.px4_params:
+        raise UsageError("--px4, --px4-instance, --px4-dir, --px4-airframe, --px4-params: apply to --autopilot px4 only")
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "autopilot", "emulated") == "px4":
+        return run_px4(args)
     log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     stop = threading.Event()
 
@@ -197,6 +238,67 @@ def run(args: argparse.Namespace) -> int:
             + (f" at {sp['setpoint_rate_hz']:.1f} Hz, jitter p99 {sp['jitter_p99_ms']:.3f} ms" if sp["count"] >= 3 else ""))
         return rc
     finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def run_px4(args: argparse.Namespace) -> int:
+    """``--autopilot px4``: the physics as a real PX4 SITL's simulator (:mod:`sim.bench.hil_runtime`)."""
+    from sim.bench import hil_runtime
+
+    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    rt = None
+    try:
+        try:
+            check_arguments(args)
+            rt = hil_runtime.build(args, log)
+        except (ValueError, KeyError, OSError) as exc:
+            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+            print(f"slung sim: {msg}", file=sys.stderr)
+            return 2
+        except RuntimeError as exc:
+            print(f"slung sim: {exc}", file=sys.stderr)
+            return 1
+        freeze_startup_objects()
+        sys.setswitchinterval(0.0005)
+        log("slung sim: running (Ctrl-C stops)")
+        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+        next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
+        rc = 0
+        while not stop.is_set():
+            now = time.monotonic()
+            if not rt.alive:
+                if rt.error is not None:
+                    print(f"slung sim: the HIL link failed: {rt.error}", file=sys.stderr)
+                    rc = 1
+                else:
+                    log(f"slung sim: {rt.hil.stats.ended}")
+                break
+            if now >= t_end:
+                break
+            if now >= next_status:
+                next_status += args.status_period
+                log(rt.status_line())
+            stop.wait(min(0.1, max(0.0, min(next_status, t_end) - now)))
+        rt.stop()
+        fig = rt.figures()
+        write_json(args.stats_json, fig)
+        h = fig["hil"]
+        log(f"slung sim: stopped at t = {fig['sim_time_s']:.2f} s; lockstep steps {h['steps']} (free-run "
+            f"{h['free_run_steps']}), PX4 outputs {h['actuator_msgs']}, late steps {h['late_steps']}, behind max "
+            f"{h['behind_max_s'] * 1e3:.1f} ms, real-time ratio "
+            + (f"{h['realtime_ratio']:.3f}" if h["realtime_ratio"] else "-")
+            + f"; PX4 warnings {len(fig['px4']['warnings'])}, ULog {', '.join(fig['px4']['ulogs']) or 'none'}")
+        return rc
+    finally:
+        if rt is not None:
+            rt.stop()
         for s, h in old.items():
             signal.signal(s, h)
 

@@ -518,3 +518,113 @@ class Px4SihBench(_Rig):
         return subprocess.run([str(client), "--instance", str(self.ports.instance), *command[1:]],
                               cwd=str(self.rootfs), capture_output=True, text=True, errors="replace",
                               timeout=timeout_s, stdin=subprocess.DEVNULL)
+
+
+# ------------------------------------------------------------------------------ a real PX4 on the slung-load physics
+class Px4HilBench(Bench):
+    """The emulated bench's processes with a real PX4 SITL flying the physics: ``slung sim
+    --autopilot px4`` (the physics as PX4's simulator, :mod:`sim.bench.hil_runtime`, which starts
+    PX4 itself in ``RUN/px4``, its console in ``RUN/px4.log``, its ULog under ``RUN/px4/log/``;
+    the QTM server fed from the same physics), ``slung bridge`` against that QTM server, and
+    ``slung fly mission MISSION --mavlink udpin://127.0.0.1:14540+I --autopilot-sysid I+1``
+    against PX4's own offboard link. Any mission of the emulated bench (default ``bench``: the
+    load lifted off the floor, the circle, set-down, landing).
+
+    The same use as :class:`Bench` (``start``, ``start_app``, ``stop``, a context manager);
+    stopping the simulator stops PX4 (first, while the physics still answers it, so its logger
+    closes the ULog)."""
+
+    def __init__(self, px4: str, mission: str = DEFAULT_MISSION, run_dir: Path | None = None, *,
+                 instance: int | None = None, profile: str = "vision-only", params: dict[str, str] | None = None,
+                 params_file: str | None = None, sim_args: list[str] | None = None,
+                 ready_timeout_s: float = 120.0, rt_priority: int = 0):
+        from sim.px4 import sitl
+
+        if profile not in sitl.PROFILES:
+            raise ValueError(f"PX4 profile {profile!r}: one of {', '.join(sitl.PROFILES)}")
+        if instance is not None and not (isinstance(instance, int) and 0 <= instance <= 9):
+            raise ValueError(f"PX4 instance {instance!r}: must be within 0..9")
+        self.px4_bin, self.etc = sitl.check_binary(px4, hil=True)  # ValueError says what is wrong
+        super().__init__(mission, run_dir, sim_args=sim_args, ready_timeout_s=ready_timeout_s,
+                         rt_priority=rt_priority)
+        self.profile = profile
+        self.params = {}
+        for n, v in (params or {}).items():
+            n, v = sitl.check_param(n, v)
+            self.params[n] = v
+        self.params_file = params_file
+        if params_file:
+            sitl.read_param_file(params_file)  # ValueError names the line
+        self.requested_instance = instance
+        self.ports = None
+
+    @property
+    def rootfs(self) -> Path:
+        """PX4's working folder (its ULog under ``log/``)."""
+        return self.run_dir / "px4"
+
+    @property
+    def px4_console(self) -> Path:
+        return self.run_dir / "px4.log"
+
+    def ulogs(self) -> list[Path]:
+        return sorted(self.rootfs.glob("log/**/*.ulg"))
+
+    def sim_argv(self) -> list[str]:
+        argv = super().sim_argv()
+        argv += ["--autopilot", "px4", "--px4", str(self.px4_bin), "--px4-instance", str(self.ports.instance),
+                 "--px4-dir", str(self.rootfs), "--px4-profile", self.profile, "--px4-ready-timeout",
+                 f"{self.ready_timeout_s:g}"]
+        if self.params_file:
+            argv += ["--px4-params", str(self.params_file)]
+        for n, v in self.params.items():
+            argv += ["--px4-param", f"{n}={v}"]
+        # the emulated vehicle's MAVLink options name nobody here: PX4 has its own link
+        i = argv.index("--mavlink-port")
+        del argv[i:i + 4]
+        return argv
+
+    def start(self) -> None:
+        from sim.bench.hil_runtime import choose_hil_instance, hil_instance_problem
+
+        if self.rootfs.exists():
+            raise BenchError(f"{self.rootfs} exists: each run needs a fresh PX4 working folder (parameters from "
+                             "the airframe); give another run folder")
+        if self.requested_instance is not None:
+            why = hil_instance_problem(self.requested_instance)
+            if why:
+                raise BenchError(f"PX4 {why}")
+            instance = self.requested_instance
+        else:
+            try:
+                instance = choose_hil_instance()
+            except RuntimeError as e:
+                raise BenchError(str(e)) from None
+        from sim.px4 import sitl
+
+        self.ports = sitl.Px4Ports(instance)
+        self.addr.mavlink_port = self.ports.offboard_remote
+        super().start()
+
+    def fly_argv(self, extra: list[str] = ()) -> list[str]:
+        """``slung fly mission MISSION`` against this PX4 (before :meth:`start` chose the
+        instance, the first candidate's system id: for checking the arguments only)."""
+        from sim.px4 import sitl
+
+        argv = super().fly_argv(list(extra))
+        ports = self.ports or sitl.Px4Ports(self.requested_instance if self.requested_instance is not None
+                                            else sitl.DEFAULT_INSTANCES[0])
+        k = argv.index("--yes")
+        return argv[:k] + ["--autopilot-sysid", str(ports.sysid)] + argv[k:]
+
+    def stop(self) -> None:
+        """Stop every process (app, bridge, simulator with its PX4: the simulator last); PX4's
+        client socket ``/tmp/px4-sock-I`` is removed once its server is gone."""
+        from sim.px4 import sitl
+
+        super().stop()
+        if self.ports is not None and not sitl.px4_lock_held(self.ports.instance):
+            try:
+                os.unlink(sitl.SOCKET_FILE.format(self.ports.instance))
+            except OSError:
+                pass

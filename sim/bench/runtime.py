@@ -188,30 +188,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
             f"telemetry {'EKF2 vision-fusion model' if estimator is not None else 'truth'}, PX4 parameters "
             f"{params.profile} profile")
         if args.mocap != "none":
-            from sim.physics.mocap_model import MocapModel, mocap_roles
-
-            model = MocapModel(sim_params.mocap, seed=args.seed, roles=mocap_roles(sim_params))
-            if args.mocap == "qtm":
-                from sim.bench.qtm.server import QtmServer
-
-                has_load = sim_params.load.enabled
-                marker = sim_params.mocap.load_is_marker
-                bodies = [args.vehicle_body] if marker or not has_load else [args.vehicle_body, args.load_body]
-                markers = [args.load_body] if marker and has_load else []
-                rt.qtm = QtmServer(bodies, markers, host=args.qtm_host, port=args.qtm_port,
-                                   capture_rate_hz=sim_params.mocap.rate_hz, password=args.qtm_password,
-                                   axis_upwards=getattr(args, "qtm_axis_up", "+Z")).start_in_thread()
-                sink = qtm_sink(rt.qtm, marker)
-                load_desc = (f", {'3D marker' if marker else '6D body'} {args.load_body!r}" if has_load
-                             else "; no load (load.enabled = false)")
-                log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}"
-                    f"{load_desc}, {sim_params.mocap.rate_hz:g} Hz)  bridge: slung bridge --qtm "
-                    f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body}"
-                    + (f" --body load={args.load_body}" if has_load else ""))
-            else:
-                rt.zenoh_session, rt.zenoh_pub, key, desc = zenoh_publisher(args)
-                sink = zenoh_sink(rt.zenoh_pub)
-                log(f"slung sim: mocap frames on zenoh key {key} ({desc}), {sim_params.mocap.rate_hz:g} Hz")
+            sink = start_mocap_output(args, sim_params, rt, log)
             if args.fault_port is not None:
                 from sim.bench.faults import FaultControl, FaultInjector
 
@@ -220,16 +197,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
                 vehicle.observers.append(rt.faults.on_tick)
                 rt.fault_control = FaultControl(rt.faults, args.fault_port).start()
                 log(f"slung sim: fault control udp 127.0.0.1:{rt.fault_control.port}")
-            tick_s = steps * sim_params.dt_s
-            loop = rt.qtm.thread_loop if rt.qtm is not None and getattr(args, "mocap_pump", "loop") == "loop" else None
-            # on the QTM server's loop every frame is queued from its capture on (horizon: the
-            # modelled latency and a tick), so the loop's timer is armed for the next frame when
-            # it sends one and the physics thread need not wake it: one wake-up per frame
-            mp = sim_params.mocap
-            horizon_s = tick_s + (mp.latency_s + mp.latency_jitter_s if loop is not None else 0.0)
-            # resync after the physics is 3 ticks behind its schedule (it re-anchors at 10)
-            rt.pump = MocapPump(model, sink, speed=args.speed, horizon_s=horizon_s, resync_s=3 * tick_s / args.speed,
-                                record_times=getattr(args, "stats_mocap_times", False), loop=loop).start()
+            rt.pump = start_mocap_pump(args, sim_params, rt, sink, steps * sim_params.dt_s)
             vehicle.observers.append(rt.pump.feed)
         else:
             log("slung sim: no mocap output (--mocap none): send ODOMETRY / VISION_POSITION_ESTIMATE yourself to arm")
@@ -252,3 +220,48 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         rt.stop()
         raise
     return rt
+
+
+def start_mocap_output(args: argparse.Namespace, sim_params, rt, log=print):
+    """The mocap side's output of ``--mocap qtm`` (a QTM RT server, started on its own thread,
+    kept in ``rt.qtm``) or ``--mocap zenoh`` (a publisher, ``rt.zenoh_session`` /
+    ``rt.zenoh_pub``): the sink a :class:`MocapPump` sends each frame to. Shared by the
+    emulated bench vehicle and the PX4 HIL mode (:mod:`sim.bench.hil_runtime`)."""
+    if args.mocap == "qtm":
+        from sim.bench.qtm.server import QtmServer
+
+        has_load = sim_params.load.enabled
+        marker = sim_params.mocap.load_is_marker
+        bodies = [args.vehicle_body] if marker or not has_load else [args.vehicle_body, args.load_body]
+        markers = [args.load_body] if marker and has_load else []
+        rt.qtm = QtmServer(bodies, markers, host=args.qtm_host, port=args.qtm_port,
+                           capture_rate_hz=sim_params.mocap.rate_hz, password=args.qtm_password,
+                           axis_upwards=getattr(args, "qtm_axis_up", "+Z")).start_in_thread()
+        load_desc = (f", {'3D marker' if marker else '6D body'} {args.load_body!r}" if has_load
+                     else "; no load (load.enabled = false)")
+        log(f"slung sim: QTM RT server tcp {args.qtm_host}:{rt.qtm.port} (6D body {args.vehicle_body!r}"
+            f"{load_desc}, {sim_params.mocap.rate_hz:g} Hz)  bridge: slung bridge --qtm "
+            f"{args.qtm_host}:{rt.qtm.port} --body vehicle={args.vehicle_body}"
+            + (f" --body load={args.load_body}" if has_load else ""))
+        return qtm_sink(rt.qtm, marker)
+    rt.zenoh_session, rt.zenoh_pub, key, desc = zenoh_publisher(args)
+    log(f"slung sim: mocap frames on zenoh key {key} ({desc}), {sim_params.mocap.rate_hz:g} Hz")
+    return zenoh_sink(rt.zenoh_pub)
+
+
+def start_mocap_pump(args: argparse.Namespace, sim_params, rt, sink, tick_s: float) -> MocapPump:
+    """The pump that captures mocap frames from the physics (the mocap model, its noise and
+    dropouts, seeded by ``--seed``) and sends each to ``sink`` at its time; its ``feed`` is
+    called with every new physics state (every ``tick_s`` simulated seconds)."""
+    from sim.physics.mocap_model import MocapModel, mocap_roles
+
+    model = MocapModel(sim_params.mocap, seed=args.seed, roles=mocap_roles(sim_params))
+    loop = rt.qtm.thread_loop if rt.qtm is not None and getattr(args, "mocap_pump", "loop") == "loop" else None
+    # on the QTM server's loop every frame is queued from its capture on (horizon: the
+    # modelled latency and a tick), so the loop's timer is armed for the next frame when
+    # it sends one and the physics thread need not wake it: one wake-up per frame
+    mp = sim_params.mocap
+    horizon_s = tick_s + (mp.latency_s + mp.latency_jitter_s if loop is not None else 0.0)
+    # resync after the physics is 3 ticks behind its schedule (it re-anchors at 10)
+    return MocapPump(model, sink, speed=args.speed, horizon_s=horizon_s, resync_s=3 * tick_s / args.speed,
+                     record_times=getattr(args, "stats_mocap_times", False), loop=loop).start()

@@ -131,6 +131,11 @@ class HilConfig:
     realtime_factor : float
         0 (default): step as fast as PX4 answers (simulated time); > 0: never faster than
         this multiple of wall time (1.0 for a real-time bench with mocap and a GCS).
+    resync_s : float
+        With ``realtime_factor`` > 0: a step that ends more than this behind its wall time
+        (PX4's start-up, a stalled machine) re-anchors the pacing at now (counted in
+        ``HilStats.resyncs``) instead of running the simulation faster than real time to
+        catch up [s].
     seed : int
         Seeds the sensor noise.
     """
@@ -150,6 +155,7 @@ class HilConfig:
     free_run_interval_s: float = 0.004
     stall_timeout_s: float = 10.0
     realtime_factor: float = 0.0
+    resync_s: float = 0.05
     seed: int = 0
 
     def __post_init__(self):
@@ -159,7 +165,7 @@ class HilConfig:
             if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
                 raise ValueError(f"HilConfig.{name} must be an integer >= 1 (every n-th HIL_SENSOR), got {v!r}")
         for name in ("gps_rate_hz", "accel_noise_m_s2", "gyro_noise_rad_s", "mag_noise_gauss", "baro_noise_pa",
-                     "realtime_factor"):
+                     "realtime_factor", "resync_s"):
             check_number(f"HilConfig.{name}", getattr(self, name), lo=0.0, lo_open=False)
         check_number("HilConfig.home_lat_deg", self.home_lat_deg, lo=-89.0, hi=89.0, lo_open=False)
         check_number("HilConfig.home_lon_deg", self.home_lon_deg, lo=-180.0, hi=180.0, lo_open=False)
@@ -251,6 +257,11 @@ class HilStats:
     armed: bool = False             # PX4's last mode had the armed bit
     state_interval_us: int | None = None  # HIL_STATE_QUATERNION interval PX4 asked for
     ended: str = ""                 # why the run ended
+    late_steps: int = 0             # realtime_factor > 0, in lockstep: steps that ended more than one step behind their wall time
+    resyncs: int = 0                # realtime_factor > 0: re-anchorings of the pacing (a step > resync_s behind)
+    behind_max_s: float = 0.0       # realtime_factor > 0: the most wall time a step ended behind its due time [s]
+    wall_s: float = 0.0             # wall time from PX4's connection to the last step [s]
+    last_state: SimState | None = None  # the state after the last step (immutable: other threads read it)
     other_msgs: dict = field(default_factory=dict)  # other message types received, by name
 
 
@@ -312,7 +323,9 @@ class HilSimulator:
         self._state_interval_us: int | None = None
         self._next_gps_us = 0
         self._wall0 = 0.0
+        self._conn_wall = 0.0
         self._sim_t0 = 0.0
+        self._locked = False
         self._inbox: deque = deque()
         self._closed = False
 
@@ -350,7 +363,7 @@ class HilSimulator:
         conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
         self._conn = conn
         self._t_us0 = self.config.step_us - int(round(self.sim.t_s * 1e6))
-        self._wall0 = time.monotonic()
+        self._wall0 = self._conn_wall = time.monotonic()
         self._sim_t0 = self.sim.t_s
 
     def _run(self, max_steps: int | None) -> None:
@@ -363,7 +376,7 @@ class HilSimulator:
             if got is None:
                 return  # PX4 closed the link (stats.ended says so)
             if got:
-                locked = True
+                locked = self._locked = True
             elif locked:
                 raise HilError(f"PX4 sent no HIL_ACTUATOR_CONTROLS for {c.stall_timeout_s:g} s of wall time at "
                                f"t = {self.time_usec / 1e6:.3f} s (lockstep stalled: is PX4 still running?)")
@@ -436,14 +449,26 @@ class HilSimulator:
 
     def _step(self) -> None:
         self.sim.step(self._substeps)
-        self.stats.steps += 1
+        st = self.stats
+        st.steps += 1
+        st.last_state = self.sim.state
         if self.on_step is not None:
             self.on_step(self.sim)
         rf = self.config.realtime_factor
+        now = time.monotonic()
         if rf > 0.0:
-            ahead = self._wall0 + (self.sim.t_s - self._sim_t0) / rf - time.monotonic()
+            ahead = self._wall0 + (self.sim.t_s - self._sim_t0) / rf - now
             if ahead > 0.0:
                 time.sleep(ahead)
+            elif self._locked:
+                if -ahead > st.behind_max_s:
+                    st.behind_max_s = -ahead
+                if -ahead > self.config.step_s / rf:
+                    st.late_steps += 1
+            if -ahead > self.config.resync_s:
+                self._wall0 = now - (self.sim.t_s - self._sim_t0) / rf
+                st.resyncs += 1
+        st.wall_s = now - self._conn_wall
 
     def _send(self, msg) -> None:
         try:
