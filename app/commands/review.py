@@ -13,6 +13,11 @@ record at its end says it lacks (what failed and when, the messages lost, the fl
 length, the phases after the log stops and the flight's own figures); a log that stops without
 such a record says that what came after is not known. Ragged channels (a field missing from some
 messages, vectors of the wrong length, a body missing from some frames) read as missing samples.
+PX4's own log (ULog) of the flight, found under ``px4/log/`` beside the flight log (``slung bench
+--autopilot px4`` and ``px4-sih`` keep PX4's working folder there) or named with ``--ulog``, is
+shown after the review: its length, dropouts, PX4's warnings and errors as it logged them, and
+its estimate's track (``vehicle_local_position``) in the lab's frame; ``--json`` has them too
+(:mod:`app.flightlog.ulog`, a small reader of its own, no dependency).
 ``--align PHASE`` puts time zero of the figures at the first entry into PHASE. Exit code 0, or 2
 when a log cannot be read.
 """
@@ -39,8 +44,40 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--foxglove-layout", default=None, metavar="FILE",
                         help="write the Foxglove layout (3D scene, the paper's Fig. 2 panels, phases, link) to FILE "
                              "(the same as docs/foxglove/slung-layout.json)")
+    parser.add_argument("--ulog", action="append", default=[], metavar="FILE.ulg",
+                        help="PX4's own log of the flight (ULog) to show beside it (repeatable; default: the ULogs "
+                             "under px4/log/ beside the flight log, where slung bench --autopilot px4 keeps them)")
     parser.add_argument("--csv", default=None, metavar="DIR",
                         help="write every channel as CSV to DIR (with two logs: DIR/<log name>/)")
+
+
+def _px4_logs(args) -> dict:
+    """PX4's ULogs of the flight (``--ulog``, or those beside the flight logs): per file, the
+    review's lines (:func:`app.flightlog.ulog.summary_lines`) and its figures for ``--json``."""
+    from app.flightlog import ulog as U
+
+    paths = [Path(p) for p in args.ulog] or [p for lg in args.logs for p in U.find_ulogs(Path(lg).resolve())]
+    out = {}
+    for p in dict.fromkeys(paths):
+        try:
+            u = U.read_ulog(p)
+        except (OSError, U.ULogError) as e:
+            out[p] = {"lines": [f"PX4 ULog {p}: cannot be read ({getattr(e, 'strerror', None) or e})"],
+                      "json": {"path": str(p), "error": str(e)}}
+            continue
+        lp = u.series("vehicle_local_position")
+        track = None
+        if lp.get("x") and lp.get("y") and lp.get("z"):
+            # NED of the vision frame -> the lab's world ENU (x_ned = y_world, app.core.px4_lab)
+            track = {"t_s": [(t - u.start_us) * 1e-6 for t in lp["timestamp"]], "x_world_m": lp["y"],
+                     "y_world_m": lp["x"], "z_world_m": [-z for z in lp["z"]]}
+        out[p] = {"lines": U.summary_lines(u), "json": {
+            "path": str(p), "info": u.info, "duration_s": u.duration_s, "truncated": u.truncated,
+            "dropouts": u.dropouts, "dropout_ms": u.dropout_ms, "topics": u.topic_counts,
+            "messages": [{"level": m.level, "t_s": (m.timestamp_us - u.start_us) * 1e-6, "text": m.text}
+                         for m in u.messages],
+            "estimate_track": track}}
+    return out
 
 
 def run(args) -> int:
@@ -67,6 +104,11 @@ def run(args) -> int:
     summaries = [R.summarize(lg) for lg in logs]
     texts = [R.format_summary(s) for s in summaries]
     print(("\n\n" + "=" * 100 + "\n\n").join(texts))
+    ulogs = _px4_logs(args)
+    if ulogs:
+        print()
+        for lines in ulogs.values():
+            print("\n".join(lines["lines"]))
     if args.out:
         pngs = R.write_figures(datas, args.out)
         page = R.write_html(summaries, pngs, Path(args.out) / "report.html", "\n\n".join(texts))
@@ -81,7 +123,8 @@ def run(args) -> int:
             return 2
         print(f"\nreview page: {page} ({page.stat().st_size / 1e6:.1f} MB, opens offline in a browser)")
     if args.json:
-        write_json(args.json, {"summaries": summaries, **R.figures_json(datas)})
+        write_json(args.json, {"summaries": summaries, **R.figures_json(datas),
+                               "px4_ulogs": [v["json"] for v in ulogs.values()]})
         print(f"json: {args.json}")
     if args.foxglove_layout:
         import json

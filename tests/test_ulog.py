@@ -1,0 +1,110 @@
+"""The small ULog reader (app.flightlog.ulog) on ULog files written here byte by byte, and
+``slung review`` showing PX4's ULog beside the flight log."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import struct
+from pathlib import Path
+
+import pytest
+from fake_px4 import write_ulog
+
+from app.flightlog.ulog import ULogError, find_ulogs, read_ulog, summary_lines
+
+DATA = Path(__file__).parent / "data"
+
+
+def _msg(kind: str, payload: bytes) -> bytes:
+    return struct.pack("<HB", len(payload), ord(kind)) + payload
+
+
+def _ulog(start_us: int = 1_000_000) -> bytes:
+    out = b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", start_us)
+    out += _msg("B", bytes(8) + bytes(8) + struct.pack("<3Q", 0, 0, 0))
+    for key, val in ((b"char[7] sys_name", b"PX4_SIM"), (b"char[3] ver_hw", b"SIT")):
+        out += _msg("I", bytes([len(key)]) + key + val)
+    key = b"int32_t time_ref_utc"
+    out += _msg("I", bytes([len(key)]) + key + struct.pack("<i", 7))
+    out += _msg("F", b"vec:float a;float b")
+    out += _msg("F", b"vehicle_local_position:uint64_t timestamp;float x;float y;float z;vec[2] v;"
+                     b"uint8_t[3] flags;bool ok;uint8_t[4] _padding0")
+    out += _msg("A", struct.pack("<BH", 0, 3) + b"vehicle_local_position")
+    out += _msg("A", struct.pack("<BH", 1, 4) + b"vehicle_local_position")
+    for k in range(5):
+        t = start_us + 100_000 * (k + 1)
+        body = struct.pack("<HQfff4f3B?", 3, t, 0.1 * k, -0.2, -1.0 - 0.1 * k, 1, 2, 3, 4, 1, 2, 3, True) + bytes(4)
+        out += _msg("D", body)
+    out += _msg("D", struct.pack("<HQfff4f3B?", 4, start_us + 50, 9, 9, 9, 0, 0, 0, 0, 0, 0, 0, False) + bytes(4))
+    out += _msg("L", struct.pack("<BQ", ord("4"), start_us + 200_000) + b"Preflight Fail: ekf2 missing data")
+    out += _msg("C", struct.pack("<BHQ", ord("6"), 0, start_us + 300_000) + b"Armed by external command")
+    out += _msg("O", struct.pack("<H", 12))
+    return out
+
+
+def test_reads_info_topics_nested_fields_messages_and_dropouts(tmp_path):
+    p = tmp_path / "a.ulg"
+    p.write_bytes(_ulog())
+    u = read_ulog(p)
+    assert u.version == 1 and u.start_us == 1_000_000
+    assert u.info == {"sys_name": "PX4_SIM", "ver_hw": "SIT", "time_ref_utc": 7}
+    assert u.topic_counts == {"vehicle_local_position": 6}
+    s = u.series("vehicle_local_position")
+    assert s["timestamp"] == [1_000_000 + 100_000 * (k + 1) for k in range(5)]
+    assert s["x"] == pytest.approx([0.1 * k for k in range(5)], abs=1e-6)
+    assert s["v[0].a"] == [1.0] * 5 and s["v[1].b"] == [4.0] * 5 and s["flags"] == [[1, 2, 3]] * 5
+    assert s["ok"] == [True] * 5 and "_padding0" not in s
+    assert u.series("vehicle_local_position", 1)["x"] == [9.0]
+    assert [(m.level, m.text) for m in u.messages] == [("WARNING", "Preflight Fail: ekf2 missing data"),
+                                                        ("INFO", "Armed by external command")]
+    assert [m.text for m in u.warnings()] == ["Preflight Fail: ekf2 missing data"]
+    assert (u.dropouts, u.dropout_ms) == (1, 12)
+    assert u.duration_s == pytest.approx(0.5) and not u.truncated
+    text = "\n".join(summary_lines(u))
+    assert "PX4_SIM SIT" in text and "WARNING at    0.20 s: Preflight Fail" in text
+    assert "6 data messages in 1 topics" in text and "height +1.00..+1.40 m" in text
+
+
+def test_a_file_cut_short_is_read_to_its_last_whole_message(tmp_path):
+    raw = _ulog()
+    p = tmp_path / "cut.ulg"
+    p.write_bytes(raw[:-3])  # inside the last (dropout) message
+    u = read_ulog(p)
+    assert u.truncated and u.dropouts == 0 and len(u.messages) == 2
+    assert "ends early (truncated)" in summary_lines(u)[0]
+
+
+def test_not_a_ulog_is_refused_by_name(tmp_path):
+    p = tmp_path / "x.ulg"
+    p.write_bytes(b"not a ulog at all")
+    with pytest.raises(ULogError, match="not a ULog"):
+        read_ulog(p)
+
+
+def test_the_stand_in_px4s_ulog_reads(tmp_path):
+    p = tmp_path / "f.ulg"
+    write_ulog(p, 4_000_000, -9.81)
+    u = read_ulog(p, topics=("sensor_test",))
+    assert u.info["sys_name"] == "FakePX4" and u.series("sensor_test")["z"] == [pytest.approx(-9.81)]
+    assert u.messages[0].text == "fake px4 stopped" and u.duration_s == pytest.approx(4.0)
+
+
+def test_review_names_and_reads_the_ulog_beside_the_flight_log(tmp_path):
+    """A run folder as ``slung bench --autopilot px4`` leaves it: the MCAP log, PX4's working
+    folder px4/ with its ULog under log/. ``slung review`` shows the ULog after the review."""
+    from helpers import run_cli
+
+    run = tmp_path / "bench-hil-x"
+    (run / "px4" / "log" / "2026-12-24").mkdir(parents=True)
+    shutil.copy(DATA / "review_bench.mcap", run / "flight_fly.mcap")
+    (run / "px4" / "log" / "2026-12-24" / "10_00_00.ulg").write_bytes(_ulog())
+    assert find_ulogs(run / "flight_fly.mcap") == [run / "px4" / "log" / "2026-12-24" / "10_00_00.ulg"]
+    out = tmp_path / "r.json"
+    r = run_cli("review", str(run / "flight_fly.mcap"), "--json", str(out), timeout_s=240)
+    assert r.returncode == 0, r.stderr
+    assert f"PX4 ULog {run / 'px4' / 'log' / '2026-12-24' / '10_00_00.ulg'} (PX4_SIM SIT)" in r.stdout
+    assert "PX4 WARNING at    0.20 s: Preflight Fail: ekf2 missing data" in r.stdout
+    j = json.loads(out.read_text())["px4_ulogs"][0]
+    assert j["duration_s"] == pytest.approx(0.5) and j["estimate_track"]["z_world_m"][0] == pytest.approx(1.0)
+    assert j["estimate_track"]["x_world_m"][0] == pytest.approx(-0.2)  # world x is NED y (east)
