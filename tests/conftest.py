@@ -41,7 +41,7 @@ REALTIME_FIXTURES = frozenset({"cli_process", "zenoh_pair"})
 #: has none) and is ending, rather than compiling them itself in its first flights at normal
 #: priority; the order of everything else is unchanged.
 FLIGHT_FILES = ("test_bare_flight.py", "test_bench_e2e.py", "test_faults.py", "test_runtime_flight.py",
-                "test_soak.py", "test_px4_sitl.py")
+                "test_soak.py", "test_px4_sitl.py", "test_px4_hil_sitl.py")
 
 
 @pytest.hookimpl(tryfirst=True)     # before ``-m`` selects on the markers

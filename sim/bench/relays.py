@@ -18,11 +18,12 @@ class UdpRelay:
     """Vehicle (``slung sim --mavlink-port PORT``: :attr:`port`) <-> app (its MAVSDK ``udpin``
     port). ``loss`` is the probability each packet is dropped, either way; ``cut`` drops all;
     ``cut_up`` only the app's packets (the vehicle stops getting setpoints, the app still hears
-    it), ``cut_down`` only the vehicle's."""
+    it), ``cut_down`` only the vehicle's. ``vehicle_port``: the port the vehicle sends to, when
+    the vehicle's is fixed (a real PX4 sends its offboard link to 14540 + instance); 0: any."""
 
-    def __init__(self, app_port: int, *, seed: int = 0):
+    def __init__(self, app_port: int, *, seed: int = 0, vehicle_port: int = 0):
         self.vehicle_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.vehicle_side.bind(("127.0.0.1", 0))
+        self.vehicle_side.bind(("127.0.0.1", vehicle_port))
         self.port = self.vehicle_side.getsockname()[1]
         self.app_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.app_side.bind(("127.0.0.1", 0))

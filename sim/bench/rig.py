@@ -537,7 +537,8 @@ class Px4HilBench(Bench):
     def __init__(self, px4: str, mission: str = DEFAULT_MISSION, run_dir: Path | None = None, *,
                  instance: int | None = None, profile: str = "vision-only", params: dict[str, str] | None = None,
                  params_file: str | None = None, sim_args: list[str] | None = None,
-                 ready_timeout_s: float = 120.0, rt_priority: int = 0):
+                 ready_timeout_s: float = 120.0, rt_priority: int = 0, app_mavlink_port: int | None = None,
+                 relay_factory=None):
         from sim.px4 import sitl
 
         if profile not in sitl.PROFILES:
@@ -557,6 +558,13 @@ class Px4HilBench(Bench):
             sitl.read_param_file(params_file)  # ValueError names the line
         self.requested_instance = instance
         self.ports = None
+        #: ``relay_factory(px4_port)`` (the port PX4 sends its offboard link to, 14540 + I), called
+        #: in :meth:`start` once the instance is known: something between PX4 and the app (the
+        #: tests' UDP relay, bound there and forwarding to ``app_mavlink_port``, where the app
+        #: then listens); None: the app listens on PX4's port itself
+        self.relay_factory = relay_factory
+        self.relay = None
+        self.app_mavlink_port = app_mavlink_port
 
     @property
     def rootfs(self) -> Path:
@@ -604,6 +612,9 @@ class Px4HilBench(Bench):
 
         self.ports = sitl.Px4Ports(instance)
         self.addr.mavlink_port = self.ports.offboard_remote
+        if self.relay_factory is not None:
+            self.relay = self.relay_factory(self.ports.offboard_remote)
+            self.addr.mavlink_port = self.app_mavlink_port
         super().start()
 
     def fly_argv(self, extra: list[str] = ()) -> list[str]:
@@ -623,6 +634,8 @@ class Px4HilBench(Bench):
         from sim.px4 import sitl
 
         super().stop()
+        if self.relay is not None:
+            self.relay.close()
         if self.ports is not None and not sitl.px4_lock_held(self.ports.instance):
             try:
                 os.unlink(sitl.SOCKET_FILE.format(self.ports.instance))
