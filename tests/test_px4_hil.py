@@ -622,13 +622,14 @@ def test_airframe_geometry_matches_the_rotor_model_and_its_signs():
                    3: (-r.rotor_x_m, r.rotor_y_m)}
     assert [float(vals[f"CA_ROTOR{n}_KM"]) > 0 for n in range(4)] == [True, True, False, False]
     assert all(vals[f"PWM_MAIN_FUNC{n + 1}"] == str(101 + n) for n in range(4))
-    assert float(vals["THR_MDL_FAC"]) == r.thrust_curve_fac
-    # PX4's normalized thrust through THR_MDL_FAC is linear in newtons: hover = weight / (4 T_max)
+    # PX4's default THR_MDL_FAC 0, as the emulated autopilot: PX4's normalized thrust is the motor
+    # command, and the flight code's thrust model (the motors' own curve) holds on it
+    assert float(vals["THR_MDL_FAC"]) == p.rate_loop.thr_mdl_fac == 0.0
     hover = float(vals["MPC_THR_HOVER"])
-    assert math.isclose(hover, p.total_mass_kg * p.g_m_s2 / (4 * r.thrust_max_n), abs_tol=5e-4)
+    assert math.isclose(curve(hover, r.thrust_curve_fac) * 4 * r.thrust_max_n, p.total_mass_kg * p.g_m_s2, rel_tol=2e-3)
     assert 0.1 <= hover <= 0.8  # PX4's range for MPC_THR_HOVER
     # and the motor command PX4 then sends at that thrust is the simulator's hover command
-    assert math.isclose(motor_command(hover, r.thrust_curve_fac, 0.0), hover_motor_command(hovering_sim()), abs_tol=1e-3)
+    assert math.isclose(motor_command(hover, 0.0, 0.0), hover_motor_command(hovering_sim()), abs_tol=1e-3)
     for name, want in (("EKF2_EV_CTRL", "15"), ("EKF2_HGT_REF", "3"), ("EKF2_GPS_CTRL", "0"), ("EKF2_MAG_TYPE", "5"),
                        ("SYS_HAS_MAG", "0"), ("SYS_HAS_GPS", "0")):
         assert vals[name] == want, name

@@ -19,7 +19,6 @@ front-left CW, 4 rear-right CW).
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 from app.core.px4_lab import LAB_PROFILE
@@ -65,11 +64,13 @@ def airframe_params(p: SimParams | None = None, profile: str = "vision-only") ->
     for n in range(4):
         out.append((f"PWM_MAIN_FUNC{n + 1}", str(101 + n), f"output {n + 1} is Motor {n + 1} (HIL_ACTUATOR_CONTROLS "
                                                            f"controls[{n}])"))
-    fac = r.thrust_curve_fac
-    hover = dataclasses.replace(p, rate_loop=dataclasses.replace(p.rate_loop, thr_mdl_fac=fac)).hover_thrust_norm()
+    fac = p.rate_loop.thr_mdl_fac
+    hover = p.hover_thrust_norm()
     out += [
-        ("THR_MDL_FAC", _g(fac), "RotorParams.thrust_curve_fac: the motors' true thrust curve, so PX4's "
-                                 "normalized thrust is linear in newtons"),
+        ("THR_MDL_FAC", _g(fac), "RateLoopParams.thr_mdl_fac (PX4's default): PX4 hands its normalized thrust to "
+                                 "the motors unchanged, as the emulated bench's autopilot does and as the flight "
+                                 f"code's thrust model assumes (force = the motors' own curve, fac "
+                                 f"{_g(r.thrust_curve_fac)}, of it)"),
         ("MPC_THR_HOVER", f"{hover:.3f}",
          f"SimParams.hover_thrust_norm with THR_MDL_FAC {_g(fac)}: vehicle {_g(p.vehicle.mass_kg)} kg + load "
          f"{_g(p.load_mass_kg)} kg at {_g(p.g_m_s2)} m/s^2 over 4 x {_g(r.thrust_max_n)} N"),
