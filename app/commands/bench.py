@@ -24,6 +24,15 @@ folder ``LOG_DIR/bench-YYYYmmdd-HHMMSS/`` holds the flight log (MCAP), ``sim.log
 ``bridge.log`` and the simulator's figures ``sim_stats.json``. Exit code: the app's (0
 completed, 1 not completed, 2 refused), 1 when the bench itself could not start.
 
+``--autopilot px4 --px4 PATH``: the user's own PX4 SITL build flies the project's slung-load
+physics (:class:`sim.bench.rig.Px4HilBench`): ``slung sim --autopilot px4`` (the physics as
+PX4's simulator through PX4's simulator MAVLink interface, in lockstep; it starts PX4 in the
+run's ``px4/`` folder with the bench airframe) with the QTM server fed from the same physics,
+``slung bridge`` against it, and ``slung fly`` against PX4's own offboard link; any bench
+mission (default ``bench``). The run folder keeps PX4's console (``px4.log``) and working folder
+(``px4/``, its ULog under ``px4/log/``) beside the flight log; the end of the run prints the
+lockstep's figures and PX4's warnings.
+
 ``--autopilot px4-sih --px4 PATH``: a real PX4 SITL (a build of the user's, PX4's own
 instructions) with its SIH simulator instead of the emulated vehicle, and
 :mod:`sim.bench.sih_truth` publishing SIH's true pose as the bridge's mocap frames instead of the

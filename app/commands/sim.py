@@ -4,6 +4,10 @@ the mocap (QTM RT protocol server, or a direct zenoh publisher) on the other.
 The parts are assembled by :func:`sim.bench.runtime.build`; this module parses and checks the
 options, runs until stopped and prints the figures.
 
+``--autopilot px4 --px4 PATH``: instead of the PX4-like vehicle, a real PX4 SITL build flies the
+physics through PX4's simulator MAVLink interface (:mod:`sim.bench.hil_runtime`,
+``docs/px4-hil.md``); the mocap side is the same.
+
 Runs until Ctrl-C / SIGTERM (or ``--duration``), then stops every thread and socket and,
 with ``--stats-json``, writes its figures (deadline misses, setpoint stream, counters).
 """
