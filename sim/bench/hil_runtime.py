@@ -220,6 +220,8 @@ class HilRuntime:
     zenoh_session: object | None = None
     zenoh_pub: object | None = None
     error: BaseException | None = None
+    #: what was done for a reduced PX4 build (the replay stand-in), or None
+    startup_note: str | None = None
     _thread: threading.Thread | None = None
     _stopped: bool = False
     started_wall: float = field(default_factory=time.monotonic)
@@ -287,6 +289,7 @@ class HilRuntime:
             "px4": {
                 "instance": self.instance, "working_folder": str(self.px4_dir),
                 "console": str(self.px4.console) if self.px4 is not None else None,
+                "startup_note": self.startup_note,
                 "exit_code": self.px4.proc.returncode if self.px4 is not None else None,
                 "warnings": list(self.px4.warnings) if self.px4 is not None else [],
                 "lockstep_trouble": list(self.px4.trouble) if self.px4 is not None else [],
@@ -381,6 +384,12 @@ def build(args: argparse.Namespace, log=print) -> HilRuntime:
         rt.serve_in_thread(accept_timeout_s=args.px4_ready_timeout)
         px4_dir.mkdir(parents=True, exist_ok=True)
         env = sitl.px4_hil_environment(dict(os.environ), params)
+        shims = sitl.replay_standin(px4_bin, px4_dir.parent / f"{px4_dir.name}-bin")
+        if shims is not None:
+            env["PATH"] = f"{env.get('PATH', os.defpath)}:{shims}"
+            rt.startup_note = (f"this PX4 build has no replay module: {shims / 'px4-replay'} stands in for it "
+                               "(not in replay mode), so the start-up script's last line succeeds")
+            log(f"slung sim: note: {rt.startup_note}")
         console = px4_dir.parent / f"{px4_dir.name}.log"
         rt.px4 = Px4Process(sitl.px4_command(px4_bin, etc, instance, px4_dir), px4_dir, env, console)
         log(f"slung sim: PX4 {px4_bin} pid {rt.px4.pid}, instance {instance} (MAVLink system id {ports.sysid}), "
@@ -390,9 +399,12 @@ def build(args: argparse.Namespace, log=print) -> HilRuntime:
             f"--autopilot-sysid {ports.sysid})")
         m = rt.px4.wait_for(f"({sitl.STARTED_LINE})|({sitl.START_FAILED_LINE})", args.px4_ready_timeout)
         if m is None or m.group(2):
+            # PX4's main exits after a start-up script that returned non-zero
             why = ("exited" if rt.px4.proc.poll() is not None else
                    f"did not finish its start-up within {args.px4_ready_timeout:g} s") if m is None else "failed to start"
-            err = f" (HIL link: {rt.error})" if rt.error is not None else ""
+            st = rt.hil.stats
+            err = (f" (HIL link: {rt.error})" if rt.error is not None else
+                   f" (HIL link: {st.steps} steps, {st.actuator_msgs} PX4 outputs)")
             raise RuntimeError(f"PX4 {why}{err}:\n" + rt.px4.tail(25))
         if rt.error is not None:
             raise RuntimeError(f"the HIL link failed: {rt.error}")

@@ -297,3 +297,32 @@ def px4_hil_environment(base: dict[str, str], params: dict[str, str] | None = No
 def expects_gps(params: dict[str, str]) -> bool:
     """Whether PX4 with ``params`` has a GPS (so it reports "Ready for takeoff" on its own)."""
     return params.get("SYS_HAS_GPS", "1") not in ("0", "0.0") and params.get("SENS_EN_GPSSIM", "1") not in ("0", "0.0")
+
+
+#: What a build without PX4's replay module (a reduced board configuration) is missing: ``rcS``
+#: calls ``replay tryapplyparams`` (non-zero: not in replay mode, the simulator starts) and, as
+#: its last line, ``replay trystart``; without ``px4-replay`` the latter returns 127, the
+#: start-up script fails and PX4's ``main`` exits (``platforms/posix/src/px4/common/main.cpp``:
+#: it waits for the exit only after a script that returned 0).
+REPLAY_STANDIN = """#!/bin/sh
+# Stand-in for PX4's replay client, absent from this PX4 build (written by slung): not in
+# replay mode (tryapplyparams fails, as PX4's own without a replay file), nothing to start.
+case " $* " in
+  *" trystart "*) exit 0 ;;
+  *) exit 1 ;;
+esac
+"""
+
+
+def replay_standin(px4: Path, folder: Path) -> Path | None:
+    """When the build of ``px4`` has no ``px4-replay`` client, write :data:`REPLAY_STANDIN` as
+    ``folder/px4-replay`` and return ``folder`` (to put on PX4's PATH: PX4 puts its own bin
+    folder first, so the stand-in is found only for what the build lacks); None when the build
+    has its own."""
+    if (Path(px4).parent / "px4-replay").exists():
+        return None
+    folder.mkdir(parents=True, exist_ok=True)
+    f = folder / "px4-replay"
+    f.write_text(REPLAY_STANDIN)
+    f.chmod(0o755)
+    return folder
