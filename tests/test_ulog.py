@@ -36,7 +36,8 @@ def _ulog(start_us: int = 1_000_000) -> bytes:
         t = start_us + 100_000 * (k + 1)
         body = struct.pack("<HQfff4f3B?", 3, t, 0.1 * k, -0.2, -1.0 - 0.1 * k, 1, 2, 3, 4, 1, 2, 3, True) + bytes(4)
         out += _msg("D", body)
-    out += _msg("D", struct.pack("<HQfff4f3B?", 4, start_us + 50, 9, 9, 9, 0, 0, 0, 0, 0, 0, 0, False) + bytes(4))
+    # PX4's logger leaves the trailing padding out of the data message
+    out += _msg("D", struct.pack("<HQfff4f3B?", 4, start_us + 50, 9, 9, 9, 0, 0, 0, 0, 0, 0, 0, False))
     out += _msg("L", struct.pack("<BQ", ord("4"), start_us + 200_000) + b"Preflight Fail: ekf2 missing data")
     out += _msg("C", struct.pack("<BHQ", ord("6"), 0, start_us + 300_000) + b"Armed by external command")
     out += _msg("O", struct.pack("<H", 12))
@@ -55,7 +56,7 @@ def test_reads_info_topics_nested_fields_messages_and_dropouts(tmp_path):
     assert s["x"] == pytest.approx([0.1 * k for k in range(5)], abs=1e-6)
     assert s["v[0].a"] == [1.0] * 5 and s["v[1].b"] == [4.0] * 5 and s["flags"] == [[1, 2, 3]] * 5
     assert s["ok"] == [True] * 5 and "_padding0" not in s
-    assert u.series("vehicle_local_position", 1)["x"] == [9.0]
+    assert u.series("vehicle_local_position", 1)["x"] == [9.0]  # its trailing padding left out
     assert [(m.level, m.text) for m in u.messages] == [("WARNING", "Preflight Fail: ekf2 missing data"),
                                                         ("INFO", "Armed by external command")]
     assert [m.text for m in u.warnings()] == ["Preflight Fail: ekf2 missing data"]

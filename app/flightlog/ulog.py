@@ -145,12 +145,21 @@ def read_ulog(path, topics=("vehicle_local_position",)) -> ULog:
                 dec = decoders.get(msg_id)
                 if dec is None:
                     fmt, fields = _layout(topic, formats)
-                    dec = (struct.Struct("<" + fmt), fields, log.data.setdefault((topic, multi_id), {}))
+                    st = struct.Struct("<" + fmt)
+                    # PX4's logger leaves out a message's trailing padding (its last _padding field)
+                    last = formats[topic][-1] if formats[topic] else ("", "")
+                    pad = 0
+                    if last[1].startswith("_padding"):
+                        pad = int(last[0].partition("[")[2].rstrip("]") or 1)
+                    dec = (st, fields, log.data.setdefault((topic, multi_id), {}), st.size - pad)
                     decoders[msg_id] = dec
-                st, fields, out = dec
-                if len(body) - 2 < st.size:
+                st, fields, out, min_size = dec
+                payload = body[2:]
+                if len(payload) < min_size:
                     continue
-                vals = st.unpack_from(body, 2)
+                if len(payload) < st.size:
+                    payload = payload + bytes(st.size - len(payload))
+                vals = st.unpack_from(payload, 0)
                 i = 0
                 for fname, cnt in fields:
                     if cnt == -1:
