@@ -108,6 +108,23 @@ def _fly(bench: Px4HilBench, *extra, timeout_s: float = FLIGHT_TIMEOUT_S) -> tup
     return rc, (json.loads(out.read_text()) if out.is_file() else None)
 
 
+def _resets_while_armed(ulog_path) -> dict[str, int]:
+    """EKF2's resets (vehicle_local_position's reset counters) between arming and disarming,
+    from PX4's own ULog (vehicle_status.arming_state 2: armed)."""
+    from app.flightlog.ulog import read_ulog
+
+    u = read_ulog(ulog_path, topics=("vehicle_status", "vehicle_local_position"))
+    vs, lp = u.series("vehicle_status"), u.series("vehicle_local_position")
+    armed = [t for t, a in zip(vs["timestamp"], vs["arming_state"], strict=True) if a == 2]
+    assert armed, "PX4's log shows no armed state"
+    t0, t1 = armed[0], armed[-1]
+    out = {}
+    for k in ("xy_reset_counter", "z_reset_counter", "vxy_reset_counter", "vz_reset_counter", "heading_reset_counter"):
+        vals = [v for t, v in zip(lp["timestamp"], lp[k], strict=True) if t0 <= t <= t1]
+        out[k] = (vals[-1] - vals[0]) % 256 if vals else 0
+    return out
+
+
 def _hil_figures(bench: Px4HilBench) -> dict:
     bench.sim.stop()  # the simulator writes its figures (and stops PX4) on SIGTERM
     return json.loads(bench.stats_path.read_text())
@@ -136,6 +153,8 @@ def test_bench_mission_floor_to_floor_with_the_slung_load_law(hil_bench):
     assert px["lockstep_trouble"] == [], px["lockstep_trouble"]
     assert bench.ulogs(), f"no ULog under {bench.rootfs / 'log'}"
     assert len(bench.flight_logs()) == 1
+    resets = _resets_while_armed(bench.ulogs()[-1])
+    assert not any(resets.values()), resets
 
 
 @pytest.mark.timeout(480)
