@@ -559,7 +559,7 @@ class Px4HilBench(Bench):
         self.requested_instance = instance
         self.ports = None
         #: ``relay_factory(px4_port)`` (the port PX4 sends its offboard link to, 14540 + I), called
-        #: in :meth:`start` once the instance is known: something between PX4 and the app (the
+        #: at the end of :meth:`start`: something between PX4 and the app (the
         #: tests' UDP relay, bound there and forwarding to ``app_mavlink_port``, where the app
         #: then listens); None: the app listens on PX4's port itself
         self.relay_factory = relay_factory
@@ -612,10 +612,10 @@ class Px4HilBench(Bench):
 
         self.ports = sitl.Px4Ports(instance)
         self.addr.mavlink_port = self.ports.offboard_remote
-        if self.relay_factory is not None:
+        super().start()
+        if self.relay_factory is not None:  # after the simulator checked PX4's ports free
             self.relay = self.relay_factory(self.ports.offboard_remote)
             self.addr.mavlink_port = self.app_mavlink_port
-        super().start()
 
     def fly_argv(self, extra: list[str] = ()) -> list[str]:
         """``slung fly mission MISSION`` against this PX4 (before :meth:`start` chose the
