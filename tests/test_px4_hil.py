@@ -572,8 +572,7 @@ def test_px4_start_up_for_the_hil_simulator(tmp_path):
                            "(SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl)")
 def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     """A real PX4 (airframe 10016, simulator_mavlink, the bench vehicle's parameters) connects
-    and runs 20 s of simulated time in lockstep, disarmed on the floor. Written without a PX4
-    binary at hand: not yet run."""
+    and runs 20 s of simulated time in lockstep, disarmed on the floor."""
     import subprocess
 
     px4, etc = sitl.check_binary(os.environ["SLUNG_PX4_SITL"], hil=True)
@@ -583,6 +582,9 @@ def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     rootfs = tmp_path / "rootfs"
     rootfs.mkdir()
     env = sitl.px4_hil_environment(dict(os.environ), read_param_file(AIRFRAME_FILE))
+    shims = sitl.replay_standin(px4, tmp_path / "bin")  # a build without the replay module
+    if shims is not None:
+        env["PATH"] = f"{env.get('PATH', os.defpath)}:{shims}"
     log = open(tmp_path / "px4.log", "w")
     proc = subprocess.Popen(sitl.px4_command(px4, etc, inst, rootfs), env=env, stdout=log, stderr=subprocess.STDOUT,
                             cwd=rootfs)

@@ -444,6 +444,9 @@ class Px4SihBench(_Rig):
         self.addr.mavlink_port = self.ports.offboard_remote
         self.rootfs.mkdir()
         env = sitl.px4_environment(dict(os.environ), self.params)
+        shims = sitl.replay_standin(self.px4_bin, self.run_dir / "px4-bin")  # a build without the replay module
+        if shims is not None:
+            env["PATH"] = f"{env.get('PATH', os.defpath)}:{shims}"
         self.px4 = spawn_command("px4", self.px4_argv(), cwd=self.rootfs, log_path=self.run_dir / "px4.log", env=env)
         self.children.append(self.px4)
         m = self.px4.wait_for(f"({sitl.STARTED_LINE})|({sitl.START_FAILED_LINE})", self.ready_timeout_s)
