@@ -70,7 +70,7 @@ def test_px4_flies_the_physics_and_the_qtm_server_sees_it(tmp_path, fake_px4, cl
     seen = json.loads((px4_dir / "fake_px4.json").read_text())
     env = seen["env"]
     assert env["PX4_SYS_AUTOSTART"] == "10016"
-    assert env["PX4_PARAM_CA_ROTOR0_PX"] == "0.13" and env["PX4_PARAM_THR_MDL_FAC"] == "0.3"
+    assert env["PX4_PARAM_CA_ROTOR0_PX"] == "0.13" and env["PX4_PARAM_THR_MDL_FAC"] == "0"
     assert env["PX4_PARAM_EKF2_EV_CTRL"] == "15" and env["PX4_PARAM_COM_RC_IN_MODE"] == "4"
     assert seen["argv"][:2] == ["-i", str(inst)] and str(px4_dir) in seen["argv"]
     assert (tmp_path / "run" / "px4.log").read_text().count("Simulator connected on TCP port") == 1
