@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from app.core.frames import quat_to_rotmat
 from app.core.params import G_M_S2
 from app.core.thrust_model import curve, motor_command
 from sim.physics.params import SimParams
@@ -364,6 +365,26 @@ def test_standing_on_the_floor_reads_minus_g_and_disarmed_motors_stay_off():
     assert np.all(hil.sim.state.rotor_thrust_n == 0.0)
 
 
+def test_a_touchdown_inside_a_lockstep_step_is_in_the_accelerometer():
+    """A bare vehicle dropped from 5 cm above its legs' height (motors at 0) lands and stands:
+    the accelerometer, integrated over every HIL_SENSOR, gives back the velocity change, zero
+    from rest to rest. The touchdown stops the vehicle within one 1 ms physics step of a 4 ms
+    lockstep step; the accelerometer must carry the mean over the whole lockstep step (the last
+    physics step's alone misses the stop three times in four, and PX4's EKF2 then sinks below
+    the floor after every landing)."""
+    p = SimParams.from_dict({"load": {"enabled": False}})
+    sim = Simulator(p, initial=InitialCondition.hovering(p, pos_m=(0.0, 0.0, p.vehicle.leg_height_m + 0.05)))
+    hil, served, peer = start(sim, **QUIET)
+    peer.next("HIL_SENSOR")
+    msgs = fly(peer, [0.0] * 4, 200, armed=True)  # 0.8 s
+    finish(peer, served)
+    assert hil.sim.state.vehicle_on_ground
+    dv_up = sum(-(m.zacc) - G_M_S2 for m in msgs) * STEP_US * 1e-6  # level: FRD z is down
+    fall_v = math.sqrt(2 * G_M_S2 * 0.05)  # about 1 m/s at touchdown (less: the rotors' lag)
+    assert abs(dv_up) < 0.02 * fall_v, (dv_up, fall_v)
+    assert max(-(m.zacc) for m in msgs) > 50.0  # the stop itself, tens of g in one 4 ms sample
+
+
 def test_full_thrust_climbs_as_the_physics_does():
     """All four at 1.0 from hover: the sensors and the ground truth are the physics' own (a
     twin simulator driven with the same commands), and the climb is what 4 x thrust_max
@@ -376,9 +397,14 @@ def test_full_thrust_climbs_as_the_physics_does():
     finish(peer, served)
     twin = hovering_sim()
     twin.set_motor_commands([1.0] * 4)
-    twin.step(4 * steps)
+    twin.step(4 * steps - 4)
+    v0 = twin.state.vehicle_vel_m_s
+    twin.step(4)
     s = twin.state
-    sf_frd = s.vehicle_specific_force_flu_m_s2 * np.array([1.0, -1.0, -1.0])
+    # the accelerometer carries the mean acceleration over the whole 4 ms lockstep step
+    a_mean = (s.vehicle_vel_m_s - v0) / 0.004
+    sf_flu = quat_to_rotmat(s.vehicle_quat_wxyz).T @ (a_mean + np.array([0.0, 0.0, G_M_S2]))
+    sf_frd = sf_flu * np.array([1.0, -1.0, -1.0])
     assert np.allclose([msgs[-1].xacc, msgs[-1].yacc, msgs[-1].zacc], sf_frd, atol=1e-4)
     gt = [m for m in peer.received if m.get_type() == "HIL_STATE_QUATERNION"][-1]
     assert gt.time_usec == msgs[-1].time_usec

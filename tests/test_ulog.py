@@ -109,3 +109,27 @@ def test_review_names_and_reads_the_ulog_beside_the_flight_log(tmp_path):
     j = json.loads(out.read_text())["px4_ulogs"][0]
     assert j["duration_s"] == pytest.approx(0.5) and j["estimate_track"]["z_world_m"][0] == pytest.approx(1.0)
     assert j["estimate_track"]["x_world_m"][0] == pytest.approx(-0.2)  # world x is NED y (east)
+
+
+def test_tracks_compared_on_the_logs_time_axis_aligned_on_arming_then_fitted():
+    """PX4's track (its own clock) against the flight log's: shifted so the arming times meet,
+    then the shift fitted within the search window; a 0.3 m offset in x shows as 0.3 m."""
+    import numpy as np
+
+    from app.flightlog.ulog import compare_tracks
+
+    t = np.arange(0.0, 20.0, 0.01)
+    circle = np.column_stack([np.cos(t), np.sin(t), np.full_like(t, 1.0)])
+    px4_t = t + 100.0                     # PX4's clock: 100 s ahead
+    log_t = t[::2]
+    log_xyz = circle[::2]
+    # the log's armed event 0.4 s after PX4's (the telemetry's delay)
+    same = compare_tracks(px4_t, circle, 105.0, log_t, log_xyz, 5.4, search_s=1.0)
+    assert same["arming_offset_s"] == pytest.approx(-99.6)
+    assert same["offset_s"] == pytest.approx(-100.0, abs=0.006) and same["rms_m"] < 0.005
+    unfit = compare_tracks(px4_t, circle, 105.0, log_t, log_xyz, 5.4)
+    assert unfit["offset_s"] == pytest.approx(-99.6) and unfit["rms_m"] > 0.3  # 0.4 rad of the circle off
+    moved = compare_tracks(px4_t, circle + [0.3, 0.0, 0.0], 105.0, log_t, log_xyz, 5.4, search_s=1.0,
+                           window_s=(2.0, 18.0))
+    assert moved["max_m"] == pytest.approx(0.3, abs=0.02) and moved["samples"] == pytest.approx(800, abs=2)
+    assert compare_tracks(px4_t, circle, 105.0, log_t + 1000.0, log_xyz, 5.4) is None  # no overlap

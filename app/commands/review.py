@@ -51,33 +51,72 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write every channel as CSV to DIR (with two logs: DIR/<log name>/)")
 
 
-def _px4_logs(args) -> dict:
+def _px4_logs(args, logs=()) -> dict:
     """PX4's ULogs of the flight (``--ulog``, or those beside the flight logs): per file, the
-    review's lines (:func:`app.flightlog.ulog.summary_lines`) and its figures for ``--json``."""
+    review's lines (:func:`app.flightlog.ulog.summary_lines`, and PX4's estimate against the
+    first flight log's vehicle estimate, aligned on arming) and its figures for ``--json``."""
     from app.flightlog import ulog as U
 
     paths = [Path(p) for p in args.ulog] or [p for lg in args.logs for p in U.find_ulogs(Path(lg).resolve())]
     out = {}
     for p in dict.fromkeys(paths):
         try:
-            u = U.read_ulog(p)
+            u = U.read_ulog(p, topics=("vehicle_local_position", "vehicle_status"))
         except (OSError, U.ULogError) as e:
             out[p] = {"lines": [f"PX4 ULog {p}: cannot be read ({getattr(e, 'strerror', None) or e})"],
                       "json": {"path": str(p), "error": str(e)}}
             continue
-        lp = u.series("vehicle_local_position")
+        world = U.estimate_track_world(u)
         track = None
-        if lp.get("x") and lp.get("y") and lp.get("z"):
-            # NED of the vision frame -> the lab's world ENU (x_ned = y_world, app.core.px4_lab)
-            track = {"t_s": [(t - u.start_us) * 1e-6 for t in lp["timestamp"]], "x_world_m": lp["y"],
-                     "y_world_m": lp["x"], "z_world_m": [-z for z in lp["z"]]}
-        out[p] = {"lines": U.summary_lines(u), "json": {
+        if world is not None:
+            ts, xyz = world
+            track = {"t_s": [t - u.start_us * 1e-6 for t in ts], "x_world_m": [v[0] for v in xyz],
+                     "y_world_m": [v[1] for v in xyz], "z_world_m": [v[2] for v in xyz]}
+        lines = U.summary_lines(u)
+        cmp = _against_flight_log(u, world, logs[0]) if logs and world is not None else None
+        if cmp is not None:
+            lines.append(f"  PX4's estimate vs the flight log's mocap vehicle track, armed: {cmp['samples']} samples, "
+                         f"rms {cmp['rms_m']:.4f} m, max {cmp['max_m']:.4f} m (PX4's clock + {cmp['offset_s']:.3f} s, "
+                         f"fitted within 2 s of the arming alignment, {cmp['arming_offset_s']:.3f} s)")
+        out[p] = {"lines": lines, "json": {
             "path": str(p), "info": u.info, "duration_s": u.duration_s, "truncated": u.truncated,
             "dropouts": u.dropouts, "dropout_ms": u.dropout_ms, "topics": u.topic_counts,
             "messages": [{"level": m.level, "t_s": (m.timestamp_us - u.start_us) * 1e-6, "text": m.text}
                          for m in u.messages],
-            "estimate_track": track}}
+            "estimate_track": track, "estimate_vs_flight_log": cmp}}
     return out
+
+
+def _against_flight_log(u, world, log) -> dict | None:
+    """PX4's estimate against the flight log's mocap vehicle track (``/mocap/frames``, at
+    their arrival) over PX4's armed window: aligned on arming (PX4's arming_state, the log's
+    first 'armed' event), the shift then fitted within 2 s (the two clocks share no epoch)."""
+    from app.flightlog import review as R
+    from app.flightlog import ulog as U
+
+    win = U.armed_window_us(u)
+    frames = log.channels.get("/mocap/frames")
+    ev = log.channels.get("/events")
+    if win is None or frames is None or ev is None:
+        return None
+    t0 = R._t0(log)
+    armed = [r for r in ev.records if r.get("kind") == "armed" and r.get("text") == "armed"]
+    if not armed:
+        return None
+    log_arm = (int(armed[0]["t_ns"]) - t0) * 1e-9
+    lt, lp = [], []
+    for r in frames.records:
+        for b in r.get("bodies") or ():
+            pos = b.get("pos_world_m")
+            if b.get("role") == "vehicle" and b.get("tracked") and isinstance(pos, list) and len(pos) == 3 \
+                    and isinstance(r.get("recv_ns"), int):
+                lt.append((r["recv_ns"] - t0) * 1e-9)
+                lp.append([float("nan") if v is None else v for v in pos])
+    if not lt:
+        return None
+    ts, xyz = world
+    end = log_arm + (win[1] - win[0]) * 1e-6
+    return U.compare_tracks(ts, xyz, win[0] * 1e-6, lt, lp, log_arm, window_s=(log_arm, end), search_s=2.0)
 
 
 def run(args) -> int:
@@ -104,7 +143,7 @@ def run(args) -> int:
     summaries = [R.summarize(lg) for lg in logs]
     texts = [R.format_summary(s) for s in summaries]
     print(("\n\n" + "=" * 100 + "\n\n").join(texts))
-    ulogs = _px4_logs(args)
+    ulogs = _px4_logs(args, logs)
     if ulogs:
         print()
         for lines in ulogs.values():

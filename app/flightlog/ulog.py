@@ -195,6 +195,66 @@ def read_ulog(path, topics=("vehicle_local_position",)) -> ULog:
     return log
 
 
+def armed_window_us(log: ULog) -> tuple[int, int] | None:
+    """(first, last) timestamp [us] of ``vehicle_status`` with ``arming_state`` 2 (armed), or
+    None when the ULog has no armed sample (``vehicle_status`` must have been read)."""
+    vs = log.series("vehicle_status")
+    armed = [t for t, a in zip(vs.get("timestamp", []), vs.get("arming_state", []), strict=False) if a == 2]
+    return (armed[0], armed[-1]) if armed else None
+
+
+def estimate_track_world(log: ULog) -> tuple[list[float], list[tuple[float, float, float]]] | None:
+    """PX4's estimate (``vehicle_local_position``, NED of the vision frame) as (timestamps [s],
+    world ENU positions [m]: x = east = NED y, y = north = NED x, z = -NED z), or None."""
+    lp = log.series("vehicle_local_position")
+    if not (lp.get("x") and lp.get("y") and lp.get("z")):
+        return None
+    return [t * 1e-6 for t in lp["timestamp"]], [(y, x, -z) for x, y, z in zip(lp["x"], lp["y"], lp["z"], strict=False)]
+
+
+def compare_tracks(px4_t_s, px4_xyz, px4_arm_s: float, log_t_s, log_xyz, log_arm_s: float,
+                   window_s: tuple[float, float] | None = None, search_s: float = 0.0,
+                   step_s: float = 0.01) -> dict | None:
+    """PX4's track against the flight log's, on the flight log's time axis, at the log's
+    samples inside ``window_s`` (default: all). The two clocks share no epoch: PX4's times are
+    first shifted so that its arming falls on the log's (the log's 'armed' event comes when the
+    app saw it, up to about a second later); with ``search_s`` > 0 the shift is then fitted
+    (least squares, ``step_s`` grid) within +- ``search_s`` of that. PX4's positions are
+    interpolated at the log's times. {"samples", "rms_m", "max_m", "offset_s" (the shift used),
+    "arming_offset_s"} or None when they do not overlap."""
+    import numpy as np
+
+    pt0 = np.asarray(px4_t_s, dtype=float)
+    pp = np.asarray(px4_xyz, dtype=float)
+    lt = np.asarray(log_t_s, dtype=float)
+    lp = np.asarray(log_xyz, dtype=float)
+    if len(pt0) < 2 or len(lt) == 0 or pp.shape[-1:] != (3,) or lp.shape[-1:] != (3,):
+        return None
+    ok = np.all(np.isfinite(lp), axis=1)
+    if window_s is not None:
+        ok &= (lt >= window_s[0]) & (lt <= window_s[1])
+    arm_off = log_arm_s - px4_arm_s
+
+    def fit(off: float):
+        pt = pt0 + off
+        keep = ok & (lt >= pt[0]) & (lt <= pt[-1])
+        if not keep.any():
+            return None
+        at = lt[keep]
+        est = np.column_stack([np.interp(at, pt, pp[:, k]) for k in range(3)])
+        d = np.linalg.norm(est - lp[keep], axis=1)
+        return {"samples": int(keep.sum()), "rms_m": float(np.sqrt(np.mean(d ** 2))), "max_m": float(d.max()),
+                "offset_s": float(off), "arming_offset_s": float(arm_off)}
+
+    best = fit(arm_off)
+    if search_s > 0.0:
+        for off in arm_off + np.arange(-search_s, search_s + step_s / 2, step_s):
+            r = fit(float(off))
+            if r is not None and (best is None or r["rms_m"] < best["rms_m"]):
+                best = r
+    return best
+
+
 def find_ulogs(near) -> list[Path]:
     """PX4's ULogs that belong with a flight log's run folder: ``px4/log/**/*.ulg`` beside it
     (where ``slung bench --autopilot px4`` and ``px4-sih`` keep PX4's working folder), oldest

@@ -194,11 +194,17 @@ class SensorModel:
     def _noise(self, sigma: float, n: int = 3) -> np.ndarray:
         return self._rng.normal(0.0, sigma, n) if sigma > 0.0 else np.zeros(n)
 
-    def imu(self, s: SimState) -> tuple[np.ndarray, np.ndarray]:
-        """(accelerometer FRD [m/s^2], gyro FRD [rad/s]): specific force ``R^T (a - g)`` (the
-        vehicle's mean acceleration over the last step: on the floor or in hover it reads -g
-        on body z) and the body rate, each with its noise."""
-        acc = frames.flu_to_frd(s.vehicle_specific_force_flu_m_s2) + self._noise(self.config.accel_noise_m_s2)
+    def imu(self, s: SimState, mean_acc_world_m_s2=None) -> tuple[np.ndarray, np.ndarray]:
+        """(accelerometer FRD [m/s^2], gyro FRD [rad/s]): specific force ``R^T (a - g)`` and the
+        body rate, each with its noise. ``a``: ``mean_acc_world_m_s2`` when given (the mean over
+        the whole lockstep step, :class:`HilSimulator` passes it), else the state's own (the
+        mean over its last physics step only). On the floor or in hover it reads -g on body z."""
+        if mean_acc_world_m_s2 is None:
+            sf = s.vehicle_specific_force_flu_m_s2
+        else:
+            g = np.array([0.0, 0.0, s.g_m_s2])
+            sf = frames.quat_to_rotmat(s.vehicle_quat_wxyz).T @ (np.asarray(mean_acc_world_m_s2, dtype=float) + g)
+        acc = frames.flu_to_frd(sf) + self._noise(self.config.accel_noise_m_s2)
         gyro = s.vehicle_rate_frd_rad_s + self._noise(self.config.gyro_noise_rad_s)
         return acc, gyro
 
@@ -328,6 +334,9 @@ class HilSimulator:
         self._locked = False
         self._inbox: deque = deque()
         self._closed = False
+        #: the vehicle's mean acceleration over the last lockstep step, world [m/s^2] (None
+        #: before the first step: the state's own)
+        self._acc_mean: np.ndarray | None = None
 
     # ---- time ------------------------------------------------------------------------------
     @property
@@ -448,10 +457,15 @@ class HilSimulator:
         return False
 
     def _step(self) -> None:
+        v0 = self.sim.state.vehicle_vel_m_s
+        t0 = self.sim.t_s
         self.sim.step(self._substeps)
         st = self.stats
         st.steps += 1
         st.last_state = self.sim.state
+        # the accelerometer's mean over the whole step: a touchdown or a cable jerk in any of its
+        # physics steps is in it (the state's own acceleration is its last physics step's only)
+        self._acc_mean = (st.last_state.vehicle_vel_m_s - v0) / (self.sim.t_s - t0)
         if self.on_step is not None:
             self.on_step(self.sim)
         rf = self.config.realtime_factor
@@ -486,7 +500,7 @@ class HilSimulator:
         s = self.sim.state
         t_us = self.time_usec
         k = self.stats.sensor_msgs
-        acc, gyro = self.sensors.imu(s)
+        acc, gyro = self.sensors.imu(s, self._acc_mean)
         fields = FIELDS_ACCEL | FIELDS_GYRO
         mag = (0.0, 0.0, 0.0)
         p_hpa = temp_c = p_alt = 0.0
