@@ -16,7 +16,9 @@ messages, vectors of the wrong length, a body missing from some frames) read as 
 PX4's own log (ULog) of the flight, found under ``px4/log/`` beside the flight log (``slung bench
 --autopilot px4`` and ``px4-sih`` keep PX4's working folder there) or named with ``--ulog``, is
 shown after the review: its length, dropouts, PX4's warnings and errors as it logged them, and
-its estimate's track (``vehicle_local_position``) in the lab's frame; ``--json`` has them too
+its estimate's track (``vehicle_local_position``) in the lab's frame and against the flight log's
+mocap vehicle track over the armed window (aligned on arming, the clock shift fitted within
+2 s); ``--json`` has them too
 (:mod:`app.flightlog.ulog`, a small reader of its own, no dependency).
 ``--align PHASE`` puts time zero of the figures at the first entry into PHASE. Exit code 0, or 2
 when a log cannot be read.
