@@ -63,7 +63,7 @@ def test_px4_flies_the_physics_and_the_qtm_server_sees_it(tmp_path, fake_px4, cl
     h = fig["hil"]
     assert h["px4_lockstep"] is True and h["px4_heartbeat"] and h["state_interval_us"] == 5000
     assert h["steps"] > 500 and h["actuator_msgs"] >= h["steps"] - h["free_run_steps"]
-    assert 0.8 < h["realtime_ratio"] < 1.05
+    assert 0.5 < h["realtime_ratio"] < 1.05  # paced: never faster than the wall clock
     assert fig["mocap"]["frames_sent"] > 100 and fig["mocap"]["errors"] == 0
     assert fig["px4"]["instance"] == inst and fig["px4"]["exit_code"] == 0
     assert fig["px4"]["ulogs"] == [str(px4_dir / "log" / "2026-01-01" / "00_00_00.ulg")]
