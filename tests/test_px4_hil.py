@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
+from app.core.frames import quat_to_rotmat
 from app.core.params import G_M_S2
 from app.core.thrust_model import curve, motor_command
 from sim.physics.params import SimParams
@@ -364,6 +365,26 @@ def test_standing_on_the_floor_reads_minus_g_and_disarmed_motors_stay_off():
     assert np.all(hil.sim.state.rotor_thrust_n == 0.0)
 
 
+def test_a_touchdown_inside_a_lockstep_step_is_in_the_accelerometer():
+    """A bare vehicle dropped from 5 cm above its legs' height (motors at 0) lands and stands:
+    the accelerometer, integrated over every HIL_SENSOR, gives back the velocity change, zero
+    from rest to rest. The touchdown stops the vehicle within one 1 ms physics step of a 4 ms
+    lockstep step; the accelerometer must carry the mean over the whole lockstep step (the last
+    physics step's alone misses the stop three times in four, and PX4's EKF2 then sinks below
+    the floor after every landing)."""
+    p = SimParams.from_dict({"load": {"enabled": False}})
+    sim = Simulator(p, initial=InitialCondition.hovering(p, pos_m=(0.0, 0.0, p.vehicle.leg_height_m + 0.05)))
+    hil, served, peer = start(sim, **QUIET)
+    peer.next("HIL_SENSOR")
+    msgs = fly(peer, [0.0] * 4, 200, armed=True)  # 0.8 s
+    finish(peer, served)
+    assert hil.sim.state.vehicle_on_ground
+    dv_up = sum(-(m.zacc) - G_M_S2 for m in msgs) * STEP_US * 1e-6  # level: FRD z is down
+    fall_v = math.sqrt(2 * G_M_S2 * 0.05)  # about 1 m/s at touchdown (less: the rotors' lag)
+    assert abs(dv_up) < 0.02 * fall_v, (dv_up, fall_v)
+    assert max(-(m.zacc) for m in msgs) > 50.0  # the stop itself, tens of g in one 4 ms sample
+
+
 def test_full_thrust_climbs_as_the_physics_does():
     """All four at 1.0 from hover: the sensors and the ground truth are the physics' own (a
     twin simulator driven with the same commands), and the climb is what 4 x thrust_max
@@ -376,9 +397,14 @@ def test_full_thrust_climbs_as_the_physics_does():
     finish(peer, served)
     twin = hovering_sim()
     twin.set_motor_commands([1.0] * 4)
-    twin.step(4 * steps)
+    twin.step(4 * steps - 4)
+    v0 = twin.state.vehicle_vel_m_s
+    twin.step(4)
     s = twin.state
-    sf_frd = s.vehicle_specific_force_flu_m_s2 * np.array([1.0, -1.0, -1.0])
+    # the accelerometer carries the mean acceleration over the whole 4 ms lockstep step
+    a_mean = (s.vehicle_vel_m_s - v0) / 0.004
+    sf_flu = quat_to_rotmat(s.vehicle_quat_wxyz).T @ (a_mean + np.array([0.0, 0.0, G_M_S2]))
+    sf_frd = sf_flu * np.array([1.0, -1.0, -1.0])
     assert np.allclose([msgs[-1].xacc, msgs[-1].yacc, msgs[-1].zacc], sf_frd, atol=1e-4)
     gt = [m for m in peer.received if m.get_type() == "HIL_STATE_QUATERNION"][-1]
     assert gt.time_usec == msgs[-1].time_usec
@@ -572,8 +598,7 @@ def test_px4_start_up_for_the_hil_simulator(tmp_path):
                            "(SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl)")
 def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     """A real PX4 (airframe 10016, simulator_mavlink, the bench vehicle's parameters) connects
-    and runs 20 s of simulated time in lockstep, disarmed on the floor. Written without a PX4
-    binary at hand: not yet run."""
+    and runs 20 s of simulated time in lockstep, disarmed on the floor."""
     import subprocess
 
     px4, etc = sitl.check_binary(os.environ["SLUNG_PX4_SITL"], hil=True)
@@ -583,6 +608,9 @@ def test_real_px4_runs_in_lockstep_on_the_hil_simulator(tmp_path):
     rootfs = tmp_path / "rootfs"
     rootfs.mkdir()
     env = sitl.px4_hil_environment(dict(os.environ), read_param_file(AIRFRAME_FILE))
+    shims = sitl.replay_standin(px4, tmp_path / "bin")  # a build without the replay module
+    if shims is not None:
+        env["PATH"] = f"{env.get('PATH', os.defpath)}:{shims}"
     log = open(tmp_path / "px4.log", "w")
     proc = subprocess.Popen(sitl.px4_command(px4, etc, inst, rootfs), env=env, stdout=log, stderr=subprocess.STDOUT,
                             cwd=rootfs)
@@ -622,13 +650,14 @@ def test_airframe_geometry_matches_the_rotor_model_and_its_signs():
                    3: (-r.rotor_x_m, r.rotor_y_m)}
     assert [float(vals[f"CA_ROTOR{n}_KM"]) > 0 for n in range(4)] == [True, True, False, False]
     assert all(vals[f"PWM_MAIN_FUNC{n + 1}"] == str(101 + n) for n in range(4))
-    assert float(vals["THR_MDL_FAC"]) == r.thrust_curve_fac
-    # PX4's normalized thrust through THR_MDL_FAC is linear in newtons: hover = weight / (4 T_max)
+    # PX4's default THR_MDL_FAC 0, as the emulated autopilot: PX4's normalized thrust is the motor
+    # command, and the flight code's thrust model (the motors' own curve) holds on it
+    assert float(vals["THR_MDL_FAC"]) == p.rate_loop.thr_mdl_fac == 0.0
     hover = float(vals["MPC_THR_HOVER"])
-    assert math.isclose(hover, p.total_mass_kg * p.g_m_s2 / (4 * r.thrust_max_n), abs_tol=5e-4)
+    assert math.isclose(curve(hover, r.thrust_curve_fac) * 4 * r.thrust_max_n, p.total_mass_kg * p.g_m_s2, rel_tol=2e-3)
     assert 0.1 <= hover <= 0.8  # PX4's range for MPC_THR_HOVER
     # and the motor command PX4 then sends at that thrust is the simulator's hover command
-    assert math.isclose(motor_command(hover, r.thrust_curve_fac, 0.0), hover_motor_command(hovering_sim()), abs_tol=1e-3)
+    assert math.isclose(motor_command(hover, 0.0, 0.0), hover_motor_command(hovering_sim()), abs_tol=1e-3)
     for name, want in (("EKF2_EV_CTRL", "15"), ("EKF2_HGT_REF", "3"), ("EKF2_GPS_CTRL", "0"), ("EKF2_MAG_TYPE", "5"),
                        ("SYS_HAS_MAG", "0"), ("SYS_HAS_GPS", "0")):
         assert vals[name] == want, name
