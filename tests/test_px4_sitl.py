@@ -226,20 +226,31 @@ def test_ctrl_c_to_slung_bench_lands_and_stops_every_process(tmp_path, cli_proce
 
 @pytest.mark.timeout(600)
 def test_a_wrong_vehicle_model_is_refused_or_flown_on_the_measured_hover_thrust(px4_bench, tmp_path):
-    """`[flight] vehicle_mass_kg` 30 % off SIH's 1 kg: the hover-thrust check on the climb lands
-    with both figures and the flight is never completed; 10 % off: flown on the measured value
-    within 2 cm. One PX4 for both flights."""
+    """`[flight] vehicle_mass_kg` 10 % off SIH's 1 kg: flown on the measured value within 2 cm;
+    10 points beyond the hover-thrust tolerance (+50 % at the tolerance of 40 %): the check on the
+    climb lands with both figures and the flight is never completed. One PX4 for both flights.
+
+    On PX4 main after v1.17.0-beta1 the measured k follows the configured mass to 1 % (1.300 +-
+    0.010 for 1.3 kg, which the tolerance flies; 1.492 +- 0.010 for 1.5 kg, refused). The refused
+    flight goes last: SIH's ground (``sih.cpp`` ``equations_of_motion``) cancels the forces on a
+    landed quadrotor but not its attitude, so the vehicle stays at its touchdown tilt (4-5 deg
+    after the refusal's landing from the steep climb), which the next flight's pre-flight level
+    check (5 deg) refuses."""
+    from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
+
     text = _short_hover(tmp_path, 3.0).read_text()
     assert text.count("vehicle_mass_kg = 1.0") == 1
+    over = HOVER_THRUST_TOLERANCE_FRAC + 0.1
     heavy, light = tmp_path / "heavy.toml", tmp_path / "light.toml"
-    heavy.write_text(text.replace("vehicle_mass_kg = 1.0", "vehicle_mass_kg = 1.3"))
+    heavy.write_text(text.replace("vehicle_mass_kg = 1.0", f"vehicle_mass_kg = {1.0 + over:.2f}"))
     light.write_text(text.replace("vehicle_mass_kg = 1.0", "vehicle_mass_kg = 1.1"))
-    bench = px4_bench(heavy)
-    s = _fly(bench, "mass-30pct")
-    out = "\n".join(bench.app.lines)
-    assert s["_rc"] == 1 and not s["completed"], _diagnosis(bench)
-    assert "measured hover thrust" in out and "configured model gives" in out, out[-3000:]
-    bench.mission = str(light)
+    bench = px4_bench(light)
     s = _fly(bench, "mass-10pct")
     assert s["_rc"] == 0 and s["completed"], _diagnosis(bench)
     assert s["rms_err_m"] < 0.02, s
+    bench.mission = str(heavy)
+    s = _fly(bench, f"mass-{100 * over:.0f}pct")
+    out = "\n".join(bench.app.lines)
+    assert s["_rc"] == 1 and not s["completed"], _diagnosis(bench)
+    assert "measured hover thrust" in out and "configured model gives" in out, out[-3000:]
+    assert f"beyond the {100 * HOVER_THRUST_TOLERANCE_FRAC:.0f} % tolerance" in out, out[-3000:]
