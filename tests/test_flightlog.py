@@ -149,6 +149,65 @@ def test_mcap_library_reads_the_file_with_its_summary(flown):
         assert encodings == {("jsonschema", "json")}
 
 
+def test_every_chunk_has_the_message_indexes_an_indexed_reader_needs(flown):
+    """The Foxglove app and Lichtblick read an indexed MCAP through each chunk index's message
+    index offsets (@mcap/core McapIndexedReader / ChunkCursor) and refuse a chunk index without
+    them ("Encountered a chunk index without message indexes"), showing nothing of the log.
+    Every chunk's message indexes are there, and each points at its messages."""
+    import struct
+
+    from mcap.data_stream import ReadDataStream
+    from mcap.opcode import Opcode
+    from mcap.records import Chunk, Message, MessageIndex
+    from mcap.stream_reader import breakup_chunk, get_chunk_data_stream
+
+    def records_at(buf: bytes, start: int, end: int):
+        """(opcode, body) of every record in buf[start:end], which must hold whole records."""
+        out = []
+        while start < end:
+            op, length = buf[start], int.from_bytes(buf[start + 1:start + 9], "little")
+            out.append((op, buf[start + 9:start + 9 + length]))
+            start += 9 + length
+        assert start == end
+        return out
+
+    def read(cls, body: bytes):
+        return cls.read(ReadDataStream(io.BytesIO(body)))
+
+    path, log, *_ = flown
+    data = path.read_bytes()
+    summary = make_reader(io.BytesIO(data)).get_summary()
+    assert len(summary.chunk_indexes) > 3
+    n_indexed = 0
+    for ci in summary.chunk_indexes:
+        assert ci.message_index_offsets and ci.message_index_length > 0, ci
+        ((op, body),) = records_at(data, ci.chunk_start_offset, ci.chunk_start_offset + ci.chunk_length)
+        assert op == Opcode.CHUNK
+        chunk = read(Chunk, body)
+        msgs = [r for r in breakup_chunk(chunk) if isinstance(r, Message)]
+        stream, size = get_chunk_data_stream(chunk)
+        records = stream.read(size)  # the chunk's records, which the index offsets point into
+        assert {m.channel_id for m in msgs} == set(ci.message_index_offsets)
+        # the message indexes follow the chunk, one record per channel in it
+        after = ci.chunk_start_offset + ci.chunk_length
+        region = records_at(data, after, after + ci.message_index_length)
+        assert {op for op, _ in region} == {Opcode.MESSAGE_INDEX}
+        indexes = {mi.channel_id: mi for mi in (read(MessageIndex, body) for _, body in region)}
+        assert set(indexes) == set(ci.message_index_offsets) and len(indexes) == len(region)
+        for cid, off in ci.message_index_offsets.items():
+            mi = indexes[cid]
+            ((op, body),) = records_at(data, off, off + 9 + 6 + 16 * len(mi.records))
+            assert op == Opcode.MESSAGE_INDEX and read(MessageIndex, body) == mi  # the offset is that record
+            own = [m for m in msgs if m.channel_id == cid]
+            assert [t for t, _ in mi.records] == [m.log_time for m in own]
+            for (log_time, at), m in zip(mi.records, own):
+                op, length = records[at], int.from_bytes(records[at + 1:at + 9], "little")
+                (m_cid, _seq, m_log) = struct.unpack_from("<HIQ", records, at + 9)
+                assert (op, m_cid, m_log, length) == (int(Opcode.MESSAGE), cid, log_time, 22 + len(m.data))
+            n_indexed += len(mi.records)
+    assert n_indexed == summary.statistics.message_count == log.message_count
+
+
 def test_ticks_setpoints_and_frames_round_trip_exactly(flown):
     _, log, cmds, frames, *_ = flown
     n = len(cmds)

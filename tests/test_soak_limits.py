@@ -209,9 +209,11 @@ def test_memory_figures_tell_a_leak_from_a_flat_run_with_its_trace():
 
 
 def test_flight_recorder_memory_per_chunk_stays_small_and_the_log_reads_back(tmp_path):
-    """The MCAP writer keeps each chunk's index until close: with message indexes that was 1.2 kB
-    a chunk (16 MB/h at the 4 chunks/s of a hold), without them about 0.3 kB; the log still reads
-    back whole, through the project's reader and mcap's indexed reader."""
+    """The MCAP writer keeps each chunk's index until close: the stock writer's objects, with
+    message indexes, took 1.2 kB a chunk (16 MB/h at the 4 chunks/s of a hold); FastWriter keeps
+    each as its record's bytes (app.flightlog.fast_mcap), message indexes included, which the
+    Foxglove app needs; the log still reads back whole, through the project's reader and mcap's
+    indexed reader."""
     from mcap.reader import make_reader
 
     from app.flightlog import FlightRecorder, flight_metadata, read_log
@@ -246,7 +248,7 @@ def test_flight_recorder_memory_per_chunk_stays_small_and_the_log_reads_back(tmp
     assert len(loop) == n
     chunks = total * (n - 500) / n  # the chunks written after the baseline (they are even)
     assert chunks > 500, total
-    assert grown / chunks < 600.0, (grown, chunks)  # with message indexes: about 1 kB for 9 channels
+    assert grown / chunks < 600.0, (grown, chunks)  # the stock writer's objects: about 1 kB for 9 channels
 
 
 def test_soak_timing_is_on_tick_gaps_and_catches_a_degrading_loop():

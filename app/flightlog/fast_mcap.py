@@ -8,17 +8,26 @@ record in one ``struct.pack`` and its chunk's message indexes (when written) in 
 statistics and chunk bookkeeping of the stock writer exactly, so the file is byte for byte
 what ``Writer`` writes (``tests/test_flightlog_fast_mcap.py`` compares them).
 
+The stock writer keeps every chunk's ChunkIndex record (with its dict of per-channel message
+index offsets) in memory until :meth:`~mcap.writer.Writer.finish` writes the summary: about
+1.2 kB a chunk with 11 channels. :class:`FastWriter` keeps each one as its record's bytes
+instead (about 0.2 kB), written into the summary as they are: the same bytes, so a long log keeps
+its per-chunk message indexes (which the Foxglove app's indexed reader needs: it refuses a
+chunk index without them) at a fraction of the memory.
+
 It reaches into the stock writer's private state (``mcap`` 1.x: ``Writer.__statistics``,
-``Writer.__chunk_builder``, ``Writer.__chunk_size``, ``Writer.__finalize_chunk``); when a
-version of ``mcap`` lacks any of it, :class:`FastWriter` falls back to the stock methods.
+``Writer.__chunk_builder``, ``Writer.__chunk_size``, ``Writer.__finalize_chunk``,
+``Writer.__chunk_indices``); when a version of ``mcap`` lacks any of it, :class:`FastWriter`
+falls back to the stock methods.
 """
 
 from __future__ import annotations
 
 import struct
 
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import MessageIndex
+from mcap.records import ChunkIndex, MessageIndex
 from mcap.writer import IndexType, Writer
 
 #: opcode, record length, then a Message's channel id, sequence, log time, publish time
@@ -40,6 +49,30 @@ class _PackedMessageIndex(MessageIndex):
                      + struct.pack(f"<{2 * n}Q", *flat))
 
 
+class _PackedChunkIndex(bytes):
+    """A ChunkIndex record kept as its bytes (what ``ChunkIndex.write`` writes), written as they are."""
+
+    __slots__ = ()
+
+    @classmethod
+    def of(cls, index: ChunkIndex) -> "_PackedChunkIndex":
+        rb = RecordBuilder()
+        index.write(rb)
+        return cls(rb.end())
+
+    def write(self, stream) -> None:
+        stream.write(self)
+
+
+class _PackedChunkIndices(list):
+    """The stock writer's list of chunk indexes (``Writer.__chunk_indices``), each kept packed
+    as it is appended (the writer appends a chunk's index once complete, after its message
+    indexes are written) and read back only by ``finish``, which calls ``write`` on each."""
+
+    def append(self, index) -> None:
+        super().append(_PackedChunkIndex.of(index) if isinstance(index, ChunkIndex) else index)
+
+
 class FastWriter(Writer):
     """:class:`mcap.writer.Writer` (chunked) whose :meth:`add_message` costs a third (module docstring)."""
 
@@ -57,6 +90,9 @@ class FastWriter(Writer):
                 self._fast = None
         except (AttributeError, TypeError, ValueError):
             self._fast = None
+        indices = getattr(self, "_Writer__chunk_indices", None)
+        if type(indices) is list and not indices:
+            self._Writer__chunk_indices = _PackedChunkIndices()
 
     def pending_messages(self) -> int:
         """Messages in the chunk being built (not in the stream yet; after a failed write of the

@@ -591,12 +591,14 @@ class FlightRecorder:
         self._loss_written: str | None = None
         self._loss_at: int | None = None  # where that record starts in the file
         self.live = live
-        # No per-chunk message indexes: the writer keeps every chunk's index in memory for the
-        # summary written at close, and with them it grew by 1.2 kB a chunk (11 channels in a
-        # chunk, about 4 chunks/s in a hold: 16 MB/h); without them 0.3 kB (4 MB/h, 0.3 % of
-        # the log's size). The chunk indexes (time ranges) stay; readers scan a chunk instead.
+        # Every index, per-chunk message indexes included: the Foxglove app (and Lichtblick)
+        # reads an indexed MCAP through them and refuses a chunk index without them ("chunk
+        # index without message indexes", @mcap/core ChunkCursor), showing nothing of the log.
+        # The writer keeps every chunk's index in memory for the summary written at close;
+        # FastWriter keeps each as its record's bytes (about 0.2 kB a chunk with 11 channels,
+        # about 4 chunks/s in a hold: 3 MB/h; the stock writer's objects took 1.2 kB).
         self._writer = FastWriter(self._sink, chunk_size=int(chunk_size_bytes), compression=CompressionType.ZSTD,
-                                  index_types=IndexType.ALL & ~IndexType.MESSAGE)
+                                  index_types=IndexType.ALL)
         try:
             self._writer.start(profile="", library="slung flightlog")
         except BaseException:
