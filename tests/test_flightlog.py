@@ -372,6 +372,34 @@ def _cmd(k: int) -> Command:
                    {"t_s": k * 0.004, "phase": "track", "b_hat_n": 0.2, "load_ref_m": np.array([0.0, 0.0, 1.0])})
 
 
+def test_scene_colours_stand_out_on_the_apps_light_and_dark_backgrounds(flown):
+    """Every /scene marker (vehicle, load, cable, reference) differs from the 3D panel's
+    backgrounds, Lichtblick's light #f4f4f5 and dark #15151a (theme palette, background.default),
+    by a contrast ratio of at least 1.5 (WCAG's): a near-white cable (ratio 1.1 on the light one)
+    could not be seen."""
+
+    def luminance(r, g, b):
+        lin = [c / 12.92 if c <= 0.04045 else ((c + 0.055) / 1.055) ** 2.4 for c in (r, g, b)]
+        return 0.2126 * lin[0] + 0.7152 * lin[1] + 0.0722 * lin[2]
+
+    def contrast(a, b):
+        hi, lo = max(a, b), min(a, b)
+        return (hi + 0.05) / (lo + 0.05)
+
+    backdrops = [luminance(*(int(h[i:i + 2], 16) / 255 for i in (1, 3, 5))) for h in ("#f4f4f5", "#15151a")]
+    _path, log, *_ = flown
+    seen = {}
+    for rec in log[S.TOPIC_SCENE].records:
+        for ent in rec["entities"]:
+            for kind in ("cubes", "spheres", "lines"):
+                for prim in ent[kind]:
+                    c = prim["color"]
+                    seen[ent["id"]] = luminance(c["r"], c["g"], c["b"])
+    assert set(seen) == {"vehicle", "load", "cable", "load_reference"}, seen
+    for ent_id, lum in seen.items():
+        assert all(contrast(lum, bg) >= 1.5 for bg in backdrops), (ent_id, [contrast(lum, bg) for bg in backdrops])
+
+
 def test_stalled_disk_never_blocks_the_caller_and_drops_are_counted():
     stream = _stalling_stream()
     rec = FlightRecorder(stream, {"what": "stall test"}, queue_size=400, reserve=50, chunk_max_age_s=0.05,

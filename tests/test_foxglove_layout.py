@@ -95,6 +95,13 @@ LEGEND_DISPLAYS = {"floating", "top", "left", "none"}  # PlotLegendDisplay
 CAMERA_KEYS = {"distance", "perspective", "phi", "target", "targetOffset", "targetOrientation", "thetaOffset", "fovy",
                "near", "far"}  # ThreeDeeRender/camera.ts CameraState
 FOLLOW_MODES = {"follow-pose", "follow-position", "follow-none"}  # IRenderer.ts FollowMode
+#: a foxglove.PosesInFrame topic's settings (ThreeDeeRender/renderables/PoseArrays.ts
+#: LayerSettingsPoseArray, with BaseSettings' visible and frameLocked) and its display types
+POSE_ARRAY_KEYS = {"visible", "frameLocked", "type", "axisScale", "arrowScale", "lineWidth", "gradient"}
+POSE_ARRAY_TYPES = {"axis", "arrow", "line"}
+#: IRenderer.ts RendererConfig scene.transforms
+SCENE_TRANSFORM_KEYS = {"editable", "showLabel", "labelSize", "axisScale", "lineWidth", "lineColor", "enablePreloading",
+                        "maxPreloadMessages"}
 #: what the 3D panel draws, by schema name (ThreeDeeRender/foxglove.ts): the transforms it always
 #: subscribes to (Renderer.ts, shouldSubscribe true), the others when their topic is visible
 DRAWN_SCHEMAS = {"foxglove.SceneUpdate", "foxglove.PosesInFrame"}
@@ -162,9 +169,22 @@ def test_the_3d_panel_shows_topics_of_the_schemas_it_draws():
     c = FL.layout()["configById"]["3D!slung"]
     assert set(c["cameraState"]) == CAMERA_KEYS and c["followMode"] in FOLLOW_MODES
     assert len(c["cameraState"]["target"]) == 3 and len(c["cameraState"]["targetOrientation"]) == 4
-    assert c["topics"] and all(v == {"visible": True} for v in c["topics"].values())
-    for topic in c["topics"]:
+    assert c["topics"] and all(v["visible"] is True for v in c["topics"].values())
+    for topic, settings in c["topics"].items():
         assert _channel(topic).schema_name in DRAWN_SCHEMAS, topic
+        if _channel(topic).schema_name == "foxglove.PosesInFrame":
+            # a path is drawn as a line (the app's default for PosesInFrame is a set of axes per
+            # pose, a thick ribbon over the scene): LayerSettingsPoseArray (renderables/PoseArrays.ts)
+            assert set(settings) <= POSE_ARRAY_KEYS and settings["type"] in POSE_ARRAY_TYPES, (topic, settings)
+            assert settings["type"] == "line" and 0 < settings["lineWidth"] <= 0.05, (topic, settings)
+            assert len(settings["gradient"]) == 2 and all(re.fullmatch(r"#[0-9a-f]{8}", g)
+                                                          for g in settings["gradient"]), settings
+        else:
+            assert settings == {"visible": True}, (topic, settings)
+    assert c["scene"]["transforms"]["enablePreloading"] is True  # IRenderer.ts scene.transforms
+    # the frame labels off: the app draws the "world" label over the load near the origin
+    assert c["scene"]["transforms"]["showLabel"] is False
+    assert set(c["scene"]["transforms"]) <= SCENE_TRANSFORM_KEYS
     assert _channel(S.TOPIC_TF).schema_name == "foxglove.FrameTransform"
     # the frames it names are the ones the log's transforms and entities use (writer: world -> vehicle)
     assert c["followTf"] == "world" and set(c["transforms"]) == {"frame:world", "frame:vehicle"}
@@ -228,3 +248,19 @@ def test_the_readable_copy_keeps_every_field_and_marks_the_nullable_ones():
     assert S.foxglove_readable({"type": "array"}) == {"type": "array", "items": {"type": "object", "properties": {}}}
     assert S.foxglove_readable({"enum": ["a", None]}) == {"enum": ["a", None], "type": "string", "nullable": True}
     assert S.CHANNELS[S.TOPIC_ESTIMATE].schema == sch  # the canonical schema is untouched
+
+
+def test_the_paths_have_the_colours_of_the_markers_they_trail():
+    # the /scene spheres of the load and the reference (app.flightlog.writer) and the paths'
+    # line colours (the newest end of the gradient) are the same colour
+    log = read_log(REPO / "tests" / "data" / "review_bench.mcap")
+    seen = {}
+    for rec in log[S.TOPIC_SCENE].records:
+        for ent in rec["entities"]:
+            for sph in ent["spheres"]:
+                c = sph["color"]
+                seen[ent["id"]] = "#" + "".join(f"{round(255 * c[k]):02x}" for k in "rgb")
+    assert seen["load"] == FL.PATH_COLORS["load"] and seen["load_reference"] == FL.PATH_COLORS["reference"], seen
+    topics = FL.layout()["configById"]["3D!slung"]["topics"]
+    assert topics[S.TOPIC_PATH_LOAD]["gradient"][1] == FL.PATH_COLORS["load"] + "ff"
+    assert topics[S.TOPIC_PATH_REFERENCE]["gradient"][1] == FL.PATH_COLORS["reference"] + "ff"

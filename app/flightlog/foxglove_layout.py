@@ -80,6 +80,21 @@ def _plot(title: str, paths) -> dict:
             "showPlotValuesInLegend": False, "isSynced": True, "xAxisVal": "timestamp", "sidebarDimension": 240}
 
 
+#: the paths' colours, those of the /scene markers they trail (app.flightlog.writer: the load
+#: sphere orange, the reference sphere green), as #rrggbb
+PATH_COLORS = {"reference": "#1ae64c", "load": "#ff8c00"}
+#: a path's line width [m]
+PATH_LINE_WIDTH_M = 0.015
+
+
+def _path_line(color: str) -> dict:
+    """A foxglove.PosesInFrame topic of the 3D panel drawn as a line (the app draws one as a
+    set of axes per pose unless told, ``PoseArrays.ts`` ``LayerSettingsPoseArray``), fading
+    from the oldest pose to the newest."""
+    return {"visible": True, "type": "line", "lineWidth": PATH_LINE_WIDTH_M,
+            "gradient": [color + "4d", color + "ff"]}
+
+
 def _column(ids: list[str]):
     """Panels stacked top to bottom in equal shares (Foxglove's binary split tree)."""
     if len(ids) == 1:
@@ -92,14 +107,22 @@ def layout() -> dict:
     """The layout (module docstring) as Foxglove's layout JSON."""
     cfg: dict = {
         "3D!slung": {
-            "cameraState": {"distance": 6.0, "perspective": True, "phi": 55.0, "thetaOffset": 45.0,
+            # 3.5 m from the world origin: a bench flight (0.5 m circle at 1 m) fills the view
+            # and the paper's 1 m circle still fits
+            "cameraState": {"distance": 3.5, "perspective": True, "phi": 55.0, "thetaOffset": 45.0,
                             "targetOffset": [0.0, 0.0, 1.0], "target": [0.0, 0.0, 0.0],
                             "targetOrientation": [0.0, 0.0, 0.0, 1.0], "fovy": 45.0, "near": 0.01, "far": 500.0},
             **_title("3D: vehicle, load, cable, reference"),
             "followMode": "follow-none", "followTf": "world",
-            "scene": {"enableStats": False, "transforms": {"showLabel": True}},
+            # transform preloading: the vehicle's pose at any seek is the one /tf had then (without
+            # it the app warns "Transform topics detected" and a seek shows the last one received)
+            # no frame labels: the "world" label is drawn over everything near the origin, the
+            # load on the floor and at lift-off included
+            "scene": {"enableStats": False, "transforms": {"showLabel": False, "enablePreloading": True}},
             "transforms": {"frame:world": {"visible": True}, "frame:vehicle": {"visible": True}},
-            "topics": {t: {"visible": True} for t in (S.TOPIC_SCENE, S.TOPIC_PATH_REFERENCE, S.TOPIC_PATH_LOAD)},
+            "topics": {S.TOPIC_SCENE: {"visible": True},
+                       **{t: _path_line(c) for t, c in ((S.TOPIC_PATH_REFERENCE, PATH_COLORS["reference"]),
+                                                         (S.TOPIC_PATH_LOAD, PATH_COLORS["load"]))}},
             "layers": {"grid": {"visible": True, "frameLocked": True, "label": "floor", "instanceId": "grid",
                                 "layerId": "foxglove.Grid", "frameId": "world", "size": 6, "divisions": 12, "lineWidth": 1,
                                 "color": "#248eff", "position": [0, 0, 0], "rotation": [0, 0, 0], "order": 1}},

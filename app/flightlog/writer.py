@@ -242,6 +242,11 @@ def _entity(t: dict, frame_id: str, id_: str, *, spheres=(), cubes=(), lines=(),
             "lines": list(lines), "triangles": [], "texts": [], "models": []}
 
 
+#: the cable's colour in the 3D view (/scene): magenta, seen on the app's light and dark
+#: backgrounds alike (a near-white cable vanished on the light theme's grey)
+CABLE_RGB = (0.85, 0.2, 0.65)
+
+
 def _color(r, g, b, a=1.0) -> dict:
     return {"r": r, "g": g, "b": b, "a": a}
 
@@ -1058,8 +1063,8 @@ class FlightRecorder:
                      "color": _color(1.0, 0.55, 0.0)}]))
             if v_ok and l_ok:
                 ents.append(_entity(ts, "world", "cable", lines=[
-                    {"type": 0, "pose": _ORIGIN, "thickness": 0.01, "scale_invariant": False,
-                     "points": [_xyz(P), _xyz(p)], "color": _color(0.9, 0.9, 0.9), "colors": [], "indices": []}]))
+                    {"type": 0, "pose": _ORIGIN, "thickness": 0.015, "scale_invariant": False,
+                     "points": [_xyz(P), _xyz(p)], "color": _color(*CABLE_RGB), "colors": [], "indices": []}]))
             if ref is not None and len(ref) >= 3 and all_finite(ref[:3]):
                 ents.append(_entity(ts, "world", "load_reference", spheres=[
                     {"pose": {"position": _xyz(ref), "orientation": _IDENTITY}, "size": {"x": 0.05, "y": 0.05, "z": 0.05},
