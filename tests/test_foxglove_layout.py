@@ -264,3 +264,5 @@ def test_the_paths_have_the_colours_of_the_markers_they_trail():
     topics = FL.layout()["configById"]["3D!slung"]["topics"]
     assert topics[S.TOPIC_PATH_LOAD]["gradient"][1] == FL.PATH_COLORS["load"] + "ff"
     assert topics[S.TOPIC_PATH_REFERENCE]["gradient"][1] == FL.PATH_COLORS["reference"] + "ff"
+    # the reference drawn wider than the load's path, so it shows where the load tracks it
+    assert topics[S.TOPIC_PATH_REFERENCE]["lineWidth"] >= 2 * topics[S.TOPIC_PATH_LOAD]["lineWidth"]

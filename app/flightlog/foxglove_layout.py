@@ -83,16 +83,16 @@ def _plot(title: str, paths) -> dict:
 #: the paths' colours, those of the /scene markers they trail (app.flightlog.writer: the load
 #: sphere orange, the reference sphere green), as #rrggbb
 PATH_COLORS = {"reference": "#1ae64c", "load": "#ff8c00"}
-#: a path's line width [m]
-PATH_LINE_WIDTH_M = 0.015
+#: the paths' line widths [m]: the reference wider, so that it shows around the load's path
+#: where the load tracks it (within a centimetre the two lines would coincide)
+PATH_LINE_WIDTH_M = {"reference": 0.035, "load": 0.015}
 
 
-def _path_line(color: str) -> dict:
+def _path_line(color: str, width_m: float) -> dict:
     """A foxglove.PosesInFrame topic of the 3D panel drawn as a line (the app draws one as a
     set of axes per pose unless told, ``PoseArrays.ts`` ``LayerSettingsPoseArray``), fading
     from the oldest pose to the newest."""
-    return {"visible": True, "type": "line", "lineWidth": PATH_LINE_WIDTH_M,
-            "gradient": [color + "4d", color + "ff"]}
+    return {"visible": True, "type": "line", "lineWidth": width_m, "gradient": [color + "4d", color + "ff"]}
 
 
 def _column(ids: list[str]):
@@ -121,8 +121,8 @@ def layout() -> dict:
             "scene": {"enableStats": False, "transforms": {"showLabel": False, "enablePreloading": True}},
             "transforms": {"frame:world": {"visible": True}, "frame:vehicle": {"visible": True}},
             "topics": {S.TOPIC_SCENE: {"visible": True},
-                       **{t: _path_line(c) for t, c in ((S.TOPIC_PATH_REFERENCE, PATH_COLORS["reference"]),
-                                                         (S.TOPIC_PATH_LOAD, PATH_COLORS["load"]))}},
+                       **{t: _path_line(PATH_COLORS[k], PATH_LINE_WIDTH_M[k])
+                          for t, k in ((S.TOPIC_PATH_REFERENCE, "reference"), (S.TOPIC_PATH_LOAD, "load"))}},
             "layers": {"grid": {"visible": True, "frameLocked": True, "label": "floor", "instanceId": "grid",
                                 "layerId": "foxglove.Grid", "frameId": "world", "size": 6, "divisions": 12, "lineWidth": 1,
                                 "color": "#248eff", "position": [0, 0, 0], "rotation": [0, 0, 0], "order": 1}},
