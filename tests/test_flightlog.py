@@ -200,7 +200,7 @@ def test_every_chunk_has_the_message_indexes_an_indexed_reader_needs(flown):
             assert op == Opcode.MESSAGE_INDEX and read(MessageIndex, body) == mi  # the offset is that record
             own = [m for m in msgs if m.channel_id == cid]
             assert [t for t, _ in mi.records] == [m.log_time for m in own]
-            for (log_time, at), m in zip(mi.records, own):
+            for (log_time, at), m in zip(mi.records, own, strict=True):
                 op, length = records[at], int.from_bytes(records[at + 1:at + 9], "little")
                 (m_cid, _seq, m_log) = struct.unpack_from("<HIQ", records, at + 9)
                 assert (op, m_cid, m_log, length) == (int(Opcode.MESSAGE), cid, log_time, 22 + len(m.data))

@@ -55,7 +55,7 @@ class _PackedChunkIndex(bytes):
     __slots__ = ()
 
     @classmethod
-    def of(cls, index: ChunkIndex) -> "_PackedChunkIndex":
+    def of(cls, index: ChunkIndex) -> _PackedChunkIndex:
         rb = RecordBuilder()
         index.write(rb)
         return cls(rb.end())
