@@ -242,6 +242,11 @@ def _entity(t: dict, frame_id: str, id_: str, *, spheres=(), cubes=(), lines=(),
             "lines": list(lines), "triangles": [], "texts": [], "models": []}
 
 
+#: the cable's colour in the 3D view (/scene): magenta, seen on the app's light and dark
+#: backgrounds alike (a near-white cable vanished on the light theme's grey)
+CABLE_RGB = (0.85, 0.2, 0.65)
+
+
 def _color(r, g, b, a=1.0) -> dict:
     return {"r": r, "g": g, "b": b, "a": a}
 
@@ -591,12 +596,14 @@ class FlightRecorder:
         self._loss_written: str | None = None
         self._loss_at: int | None = None  # where that record starts in the file
         self.live = live
-        # No per-chunk message indexes: the writer keeps every chunk's index in memory for the
-        # summary written at close, and with them it grew by 1.2 kB a chunk (11 channels in a
-        # chunk, about 4 chunks/s in a hold: 16 MB/h); without them 0.3 kB (4 MB/h, 0.3 % of
-        # the log's size). The chunk indexes (time ranges) stay; readers scan a chunk instead.
+        # Every index, per-chunk message indexes included: the Foxglove app (and Lichtblick)
+        # reads an indexed MCAP through them and refuses a chunk index without them ("chunk
+        # index without message indexes", @mcap/core ChunkCursor), showing nothing of the log.
+        # The writer keeps every chunk's index in memory for the summary written at close;
+        # FastWriter keeps each as its record's bytes (about 0.2 kB a chunk with 11 channels,
+        # about 4 chunks/s in a hold: 3 MB/h; the stock writer's objects took 1.2 kB).
         self._writer = FastWriter(self._sink, chunk_size=int(chunk_size_bytes), compression=CompressionType.ZSTD,
-                                  index_types=IndexType.ALL & ~IndexType.MESSAGE)
+                                  index_types=IndexType.ALL)
         try:
             self._writer.start(profile="", library="slung flightlog")
         except BaseException:
@@ -1056,8 +1063,8 @@ class FlightRecorder:
                      "color": _color(1.0, 0.55, 0.0)}]))
             if v_ok and l_ok:
                 ents.append(_entity(ts, "world", "cable", lines=[
-                    {"type": 0, "pose": _ORIGIN, "thickness": 0.01, "scale_invariant": False,
-                     "points": [_xyz(P), _xyz(p)], "color": _color(0.9, 0.9, 0.9), "colors": [], "indices": []}]))
+                    {"type": 0, "pose": _ORIGIN, "thickness": 0.015, "scale_invariant": False,
+                     "points": [_xyz(P), _xyz(p)], "color": _color(*CABLE_RGB), "colors": [], "indices": []}]))
             if ref is not None and len(ref) >= 3 and all_finite(ref[:3]):
                 ents.append(_entity(ts, "world", "load_reference", spheres=[
                     {"pose": {"position": _xyz(ref), "orientation": _IDENTITY}, "size": {"x": 0.05, "y": 0.05, "z": 0.05},
