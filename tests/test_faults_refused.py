@@ -323,3 +323,23 @@ def test_a_y_up_servers_frames_carry_that_qtms_coordinates():
     srv.submit_frame(frame_number=2, capture_time_us=5000, body_pos_world_m=[(0.1, 0.2, 1.5)],
                      body_quat_wxyz=[(1.0, 0.0, 0.0, 0.0)], marker_pos_world_m=[(math.nan,) * 3])
     assert np.allclose(got[1]._bodies[0][0], (100.0, 200.0, 1500.0)) and math.isnan(got[1]._markers[0][0][0])
+
+
+def test_the_reason_of_a_refusal_is_not_the_connection_countdown():
+    case = campaign.BY_NAME["qtm_y_up"]
+    lines = ["slung fly: connecting to the autopilot (udpin://127.0.0.1:9) and mocap (mode=peer)",
+             "slung fly: waiting for the autopilot on udpin://127.0.0.1:9: 20 s left", REFUSAL_LINE]
+    v = _evaluate(case, 2, lines)
+    assert v["reason"] == REFUSAL_LINE[len("slung fly: "):], v
+
+
+def test_the_apps_own_verdict_is_the_reason_before_the_phase_it_caused():
+    """A stopped app: the flight computer's pose-lost landing follows from the stop; the app's
+    outcome line names the stop, and that is the reason the campaign reports."""
+    case = campaign.BY_NAME["app_stopped_1s"]
+    stop = ("the app's process stopped for 1.07 s at t = 15.1 s (stopped, or the computer froze): PX4's "
+            "offboard-loss failsafe (COM_OF_LOSS_T 0.5 s) took the vehicle meanwhile")
+    lines = ["slung fly: flight computer failsafe: vehicle pose lost or stale (last sample 1.011 s ago): autopilot land",
+             f"mission NOT completed: {stop}"]
+    v = _evaluate(case, 1, lines)
+    assert v["reason"] == stop, v

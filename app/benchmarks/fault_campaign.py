@@ -62,7 +62,7 @@ EXIT_REFUSED = 2
 #: the connect timeout, 20 s, and the armability wait, 10 s)
 REFUSAL_TIMEOUT_S = 120.0
 #: the app's console lines that say why it stopped (a refusal, a write error), not its progress
-CONSOLE_REASON = r"^slung fly: (?!connecting|arming|Foxglove|model check|hand-over|mocap gap)"
+CONSOLE_REASON = r"^slung fly: (?!connecting|waiting for|arming|Foxglove|model check|hand-over|mocap gap)"
 #: ride-through: the tracking error of the load [m] stays below this (the bench mission's own
 #: is about a tenth of it)
 RIDE_MAX_ERR_M = 0.30
@@ -823,6 +823,12 @@ def evaluate(case: FaultCase, *, rc: int | None, log_path: Path | None, stats: d
         except (LogReadError, OSError) as e:
             problems.append(f"log not readable: {e}")
     res["phases"] = list(dict.fromkeys(phases))
+    # the app's own verdict on why the mission did not complete (its process stopped, a
+    # takeover, two mocap sources) comes before the phase that followed from it
+    outcome = next((m.group(1) for ln in reversed(app_lines)
+                    if (m := re.match(r"^mission NOT completed: (.+)$", ln.strip()))), None)
+    if outcome is not None:
+        reasons[:0] = [outcome]
     res["reason"] = reasons[0] if reasons else ""
     # the console
     problems += _console_problems(case, app_lines)
