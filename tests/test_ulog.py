@@ -133,3 +133,51 @@ def test_tracks_compared_on_the_logs_time_axis_aligned_on_arming_then_fitted():
                            window_s=(2.0, 18.0))
     assert moved["max_m"] == pytest.approx(0.3, abs=0.02) and moved["samples"] == pytest.approx(800, abs=2)
     assert compare_tracks(px4_t, circle, 105.0, log_t + 1000.0, log_xyz, 5.4) is None  # no overlap
+
+
+def _ulog_of_track(ts_s, xyz_world, armed_s: tuple[float, float], clock_ahead_s: float) -> bytes:
+    """A ULog whose vehicle_local_position is the world track ``xyz_world`` at ``ts_s`` (NED of
+    the vision frame, PX4's clock ``clock_ahead_s`` ahead) and whose vehicle_status is armed
+    over ``armed_s`` (the log's times)."""
+    out = b"ULog\x01\x12\x35" + bytes([1]) + struct.pack("<Q", 0)
+    out += _msg("B", bytes(8) + bytes(8) + struct.pack("<3Q", 0, 0, 0))
+    out += _msg("F", b"vehicle_local_position:uint64_t timestamp;float x;float y;float z")
+    out += _msg("F", b"vehicle_status:uint64_t timestamp;uint8_t arming_state;uint8_t[7] _padding0")
+    out += _msg("A", struct.pack("<BH", 0, 1) + b"vehicle_local_position")
+    out += _msg("A", struct.pack("<BH", 0, 2) + b"vehicle_status")
+    def us(t: float) -> int:  # the log time on PX4's clock [us]
+        return int(round((t + clock_ahead_s) * 1e6))
+
+    for t, (x, y, z) in zip(ts_s, xyz_world, strict=True):
+        out += _msg("D", struct.pack("<HQfff", 1, us(t), y, x, -z))  # world ENU -> NED
+    for t in (armed_s[0] - 1.0, *[armed_s[0] + 0.5 * k for k in range(int((armed_s[1] - armed_s[0]) / 0.5) + 1)]):
+        out += _msg("D", struct.pack("<HQB", 2, us(t), 2 if t >= armed_s[0] else 1) + bytes(7))
+    return out
+
+
+def test_review_draws_px4s_estimate_against_the_mocap_track(tmp_path):
+    """PX4's estimate equal to the flight log's mocap track on a clock 100 s ahead, armed 0.6 s
+    before the log's 'armed' event: the review fits the shift back (rms ~ 0) and draws both
+    tracks in px4_estimate.png, listed in the report."""
+    from helpers import run_cli
+
+    from app.commands.review import _flight_log_vehicle_track
+    from app.flightlog import read_log
+
+    log = DATA / "review_bench.mcap"
+    arm, lt, lp = _flight_log_vehicle_track(read_log(log))
+    run = tmp_path / "bench-hil-x"
+    (run / "px4" / "log").mkdir(parents=True)
+    shutil.copy(log, run / "flight_fly.mcap")
+    keep = [(t, p) for t, p in zip(lt, lp, strict=True) if all(v == v for v in p)][::4]
+    (run / "px4" / "log" / "f.ulg").write_bytes(
+        _ulog_of_track([t for t, _ in keep], [p for _, p in keep], (arm - 0.6, keep[-1][0]), 100.0))
+    out = tmp_path / "fig"
+    r = run_cli("review", str(run / "flight_fly.mcap"), "--out", str(out), timeout_s=240)
+    assert r.returncode == 0, r.stderr
+    line = next(ln for ln in r.stdout.splitlines() if "PX4's estimate vs the flight log's mocap vehicle track" in ln)
+    rms = float(line.split("rms ")[1].split(" m")[0])
+    assert rms < 0.002, line
+    png = out / "px4_estimate.png"
+    assert png.stat().st_size > 10_000
+    assert "<h3>px4_estimate</h3>" in (out / "report.html").read_text()  # embedded in the report

@@ -75,12 +75,16 @@ def _px4_logs(args, logs=()) -> dict:
             track = {"t_s": [t - u.start_us * 1e-6 for t in ts], "x_world_m": [v[0] for v in xyz],
                      "y_world_m": [v[1] for v in xyz], "z_world_m": [v[2] for v in xyz]}
         lines = U.summary_lines(u)
-        cmp = _against_flight_log(u, world, logs[0]) if logs and world is not None else None
+        mocap = _flight_log_vehicle_track(logs[0]) if logs and world is not None else None
+        cmp = _against_flight_log(u, world, mocap) if mocap is not None else None
+        plot = None
         if cmp is not None:
+            plot = {"log_t_s": mocap[1], "log_xyz": mocap[2], "px4_t_s": [t + cmp["offset_s"] for t in world[0]],
+                    "px4_xyz": world[1]}
             lines.append(f"  PX4's estimate vs the flight log's mocap vehicle track, armed: {cmp['samples']} samples, "
                          f"rms {cmp['rms_m']:.4f} m, max {cmp['max_m']:.4f} m (PX4's clock + {cmp['offset_s']:.3f} s, "
                          f"fitted within 2 s of the arming alignment, {cmp['arming_offset_s']:.3f} s)")
-        out[p] = {"lines": lines, "json": {
+        out[p] = {"lines": lines, "plot": plot, "json": {
             "path": str(p), "info": u.info, "duration_s": u.duration_s, "truncated": u.truncated,
             "dropouts": u.dropouts, "dropout_ms": u.dropout_ms, "topics": u.topic_counts,
             "messages": [{"level": m.level, "t_s": (m.timestamp_us - u.start_us) * 1e-6, "text": m.text}
@@ -89,23 +93,20 @@ def _px4_logs(args, logs=()) -> dict:
     return out
 
 
-def _against_flight_log(u, world, log) -> dict | None:
-    """PX4's estimate against the flight log's mocap vehicle track (``/mocap/frames``, at
-    their arrival) over PX4's armed window: aligned on arming (PX4's arming_state, the log's
-    first 'armed' event), the shift then fitted within 2 s (the two clocks share no epoch)."""
+def _flight_log_vehicle_track(log) -> tuple[float, list[float], list[list[float]]] | None:
+    """(the log's first 'armed' event, the mocap vehicle track's times, positions) on the
+    flight log's review clock: ``/mocap/frames`` at their arrival, world frame; None without
+    frames or an arming."""
     from app.flightlog import review as R
-    from app.flightlog import ulog as U
 
-    win = U.armed_window_us(u)
     frames = log.channels.get("/mocap/frames")
     ev = log.channels.get("/events")
-    if win is None or frames is None or ev is None:
+    if frames is None or ev is None:
         return None
     t0 = R._t0(log)
     armed = [r for r in ev.records if r.get("kind") == "armed" and r.get("text") == "armed"]
     if not armed:
         return None
-    log_arm = (int(armed[0]["t_ns"]) - t0) * 1e-9
     lt, lp = [], []
     for r in frames.records:
         for b in r.get("bodies") or ():
@@ -116,9 +117,49 @@ def _against_flight_log(u, world, log) -> dict | None:
                 lp.append([float("nan") if v is None else v for v in pos])
     if not lt:
         return None
+    return (int(armed[0]["t_ns"]) - t0) * 1e-9, lt, lp
+
+
+def _against_flight_log(u, world, mocap) -> dict | None:
+    """PX4's estimate against the flight log's mocap vehicle track (:func:`_flight_log_vehicle_track`)
+    over PX4's armed window: aligned on arming (PX4's arming_state, the log's first 'armed'
+    event), the shift then fitted within 2 s (the two clocks share no epoch)."""
+    from app.flightlog import ulog as U
+
+    win = U.armed_window_us(u)
+    if win is None:
+        return None
+    log_arm, lt, lp = mocap
     ts, xyz = world
     end = log_arm + (win[1] - win[0]) * 1e-6
     return U.compare_tracks(ts, xyz, win[0] * 1e-6, lt, lp, log_arm, window_s=(log_arm, end), search_s=2.0)
+
+
+def _px4_track_figure(plots: list[dict], out_dir: Path) -> Path:
+    """``px4_estimate.png``: PX4's position estimate (from its ULog, shifted onto the flight
+    log's clock) against the mocap vehicle track of the flight log, per world axis."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 1, figsize=(10, 7), sharex=True)
+    for k, (ax, name) in enumerate(zip(axes, "xyz", strict=True)):
+        for i, pl in enumerate(plots):
+            tag = f" ({i + 1})" if len(plots) > 1 else ""
+            ax.plot(pl["log_t_s"], [v[k] for v in pl["log_xyz"]], lw=1.6, color="C0", label=f"mocap (flight log){tag}")
+            ax.plot(pl["px4_t_s"], [v[k] for v in pl["px4_xyz"]], lw=1.0, ls="--", color="C3",
+                    label=f"PX4 estimate (ULog){tag}")
+        ax.set_ylabel(f"{name} [m]")
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="upper right", fontsize=8)
+    axes[0].set_title("vehicle position: PX4's estimate against mocap (world frame)")
+    axes[-1].set_xlabel("flight log time [s]")
+    fig.tight_layout()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    path = out_dir / "px4_estimate.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def run(args) -> int:
@@ -152,6 +193,9 @@ def run(args) -> int:
             print("\n".join(lines["lines"]))
     if args.out:
         pngs = R.write_figures(datas, args.out)
+        plots = [v["plot"] for v in ulogs.values() if v.get("plot")]
+        if plots:
+            pngs["px4_estimate"] = _px4_track_figure(plots, Path(args.out))
         page = R.write_html(summaries, pngs, Path(args.out) / "report.html", "\n\n".join(texts))
         print(f"\nfigures: {', '.join(str(p) for p in pngs.values())}\nreport: {page}")
     if args.html:

@@ -1167,6 +1167,8 @@ _CAPTIONS = {
     "timing_series": "Mocap frames consumed per tick (after the first second's start-up burst), capture -> receive "
                      "latency and capture intervals; each axis over the bulk of its values (0.5-99.5 %).",
     "health": "Share of frames each body was tracked, marker residuals, battery voltage.",
+    "px4_estimate": "PX4's own position estimate (from its ULog, shifted onto the flight log's clock by the fitted "
+                    "offset) against the mocap vehicle track, per world axis.",
 }
 
 
