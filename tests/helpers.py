@@ -16,6 +16,7 @@ from typing import TypeVar
 from collections.abc import Callable
 
 import numpy as np
+import pytest
 import psutil
 
 T = TypeVar("T")
@@ -248,3 +249,31 @@ class CliProcess:
 
     def __exit__(self, *exc) -> None:
         self.stop()
+
+
+def started_benches(new: Callable[..., object], what: str, diagnosis: Callable[[object], str],
+                    extra_pids: Callable[[object], list[int]] = lambda bench: []):
+    """The body of a bench fixture (``yield from``): yields ``make(*args, **kw)``, which builds a
+    bench with ``new``, starts it and fails the test (with ``diagnosis(bench)``) when it does not
+    start; at the end every bench made is stopped and its processes (``bench.children``, plus
+    ``extra_pids(bench)``) are checked gone within 10 s, whatever the test did."""
+    from sim.bench.rig import BenchError
+
+    made: list = []
+
+    def make(*args, **kw):
+        b = new(*args, **kw)
+        made.append(b)
+        try:
+            b.start()
+        except BenchError as e:
+            pytest.fail(f"{what} did not start: {e}\n{diagnosis(b)}")
+        return b
+
+    yield make
+    pids: list[int] = []
+    for b in made:
+        pids += [c.pid for c in b.children] + list(extra_pids(b))
+        b.stop()
+    wait_until(lambda: not alive(pids), 10.0, interval=0.1)
+    assert not alive(pids), "processes left behind"

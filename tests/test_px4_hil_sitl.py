@@ -22,10 +22,9 @@ import os
 import re
 import socket
 import subprocess
-import time
 
 import pytest
-from helpers import alive
+from helpers import started_benches
 
 from app.plumbing.net import free_local_port
 from sim.bench.relays import UdpRelay
@@ -61,28 +60,14 @@ def _diagnosis(bench: Px4HilBench) -> str:
 
 @pytest.fixture
 def hil_bench(tmp_path):
-    made: list[Px4HilBench] = []
+    def new(mission: str = "bench", name: str = "run", **kw) -> Px4HilBench:
+        return Px4HilBench(PX4, mission, tmp_path / name, **kw)
 
-    def make(mission: str = "bench", name: str = "run", **kw) -> Px4HilBench:
-        b = Px4HilBench(PX4, mission, tmp_path / name, **kw)
-        made.append(b)
-        try:
-            b.start()
-        except BenchError as e:
-            pytest.fail(f"the PX4 HIL bench did not start: {e}\n{_diagnosis(b)}")
-        return b
+    def px4_pids(b: Px4HilBench) -> list[int]:  # PX4, started by the simulator, named in its output
+        return [int(m.group(1)) for c in b.children for m in [re.search(r"PX4 \S+ pid (\d+)", "\n".join(c.lines))]
+                if m]
 
-    yield make
-    pids = []
-    for b in made:
-        pids += [c.pid for c in b.children]
-        pids += [int(m.group(1)) for c in b.children for m in [re.search(r"PX4 \S+ pid (\d+)", "\n".join(c.lines))]
-                 if m]
-        b.stop()
-    deadline = time.monotonic() + 10
-    while alive(pids) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not alive(pids), "processes left behind"
+    yield from started_benches(new, "the PX4 HIL bench", _diagnosis, px4_pids)
 
 
 def _summary(log_path) -> dict:

@@ -29,9 +29,9 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from helpers import alive
+from helpers import alive, started_benches
 
-from sim.bench.rig import SIH_MISSION_DIR, BenchError, Px4SihBench
+from sim.bench.rig import SIH_MISSION_DIR, Px4SihBench
 
 PX4 = os.environ.get("SLUNG_PX4_SITL", "")
 pytestmark = [
@@ -65,23 +65,10 @@ def _diagnosis(bench: Px4SihBench) -> str:
 def px4_bench(tmp_path):
     """Make a :class:`Px4SihBench` in ``tmp_path`` and start it; every process it started is
     stopped at the end (and checked gone), whatever the test did."""
-    made: list[Px4SihBench] = []
+    def new(mission: Path | str = HOVER, name: str = "run", **kw) -> Px4SihBench:
+        return Px4SihBench(PX4, str(mission), tmp_path / name, **kw)
 
-    def make(mission: Path | str = HOVER, name: str = "run", **kw) -> Px4SihBench:
-        b = Px4SihBench(PX4, str(mission), tmp_path / name, **kw)
-        made.append(b)
-        try:
-            b.start()
-        except BenchError as e:
-            pytest.fail(f"the PX4 SIH bench did not start: {e}\n{_diagnosis(b)}")
-        return b
-
-    yield make
-    pids = []
-    for b in made:
-        pids += [c.pid for c in b.children]
-        b.stop()
-    assert not alive(pids), "processes left behind"
+    yield from started_benches(new, "the PX4 SIH bench", _diagnosis)
 
 
 def _tracking(log_path) -> dict[str, dict]:

@@ -313,23 +313,22 @@ def run(args: argparse.Namespace) -> int:
         return 2
     stamp = time.strftime("%Y%m%d-%H%M%S")
     if px4_sih:
-        try:
-            bench = _px4_bench(args, Path(args.log_dir) / f"bench-px4-{stamp}")
-        except ValueError as e:
-            print(f"slung bench: {e}", file=sys.stderr)
-            return 2
+        make, prefix = _px4_bench, "bench-px4"
+    elif px4_hil:
+        make, prefix = _px4_hil_bench, "bench-hil"
+    else:
+        def make(a, run_dir):
+            return Bench(a.mission, run_dir, sim_args=a.sim_arg, rt_priority=a.rt_priority)
+        prefix = "bench"
+    try:
+        bench = make(args, Path(args.log_dir) / f"{prefix}-{stamp}")
+    except ValueError as e:
+        print(f"slung bench: {e}", file=sys.stderr)
+        return 2
+    if px4_sih:
         for note in bench.notes:
             print(f"slung bench: note: {note}", file=sys.stderr)
     else:
-        if px4_hil:
-            try:
-                bench = _px4_hil_bench(args, Path(args.log_dir) / f"bench-hil-{stamp}")
-            except ValueError as e:
-                print(f"slung bench: {e}", file=sys.stderr)
-                return 2
-        else:
-            bench = Bench(args.mission, Path(args.log_dir) / f"bench-{stamp}", sim_args=args.sim_arg,
-                          rt_priority=args.rt_priority)
         bad = _check_fly_args(bench.fly_argv(list(args.fly_arg)))
         if bad:  # before any process is started
             print(f"slung bench: --fly-arg: {bad}", file=sys.stderr)

@@ -41,6 +41,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from sim.bench.lines import first_match
 from sim.bench.runtime import sim_params_from_args, start_mocap_output, start_mocap_pump
 
 #: PX4 console lines counted as warnings in the figures (and what the lockstep must never show:
@@ -162,22 +163,8 @@ class Px4Process:
     def wait_for(self, pattern: str, timeout_s: float, stop: threading.Event | None = None) -> re.Match | None:
         """The first console line matching ``pattern`` (None: PX4 exited, ``stop`` was set or
         ``timeout_s`` passed first)."""
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout_s
-        seen = 0
-        with self._cond:
-            while True:
-                for line in self.lines[seen:]:
-                    m = rx.search(line)
-                    if m:
-                        return m
-                seen = len(self.lines)
-                if (self.proc.poll() is not None and not self._reader.is_alive()) or (stop is not None and stop.is_set()):
-                    return None
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return None
-                self._cond.wait(min(left, 0.2))
+        return first_match(self._cond, self.lines, pattern, timeout_s, 0, lambda: (
+            self.proc.poll() is not None and not self._reader.is_alive()) or (stop is not None and stop.is_set()))[0]
 
     def tail(self, n: int = 15) -> str:
         with self._cond:

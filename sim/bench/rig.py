@@ -22,6 +22,7 @@ from pathlib import Path
 
 from app.core.errors import SlungError
 from app.plumbing.net import free_local_port
+from sim.bench.lines import first_match
 
 REPO = Path(__file__).resolve().parents[2]
 DEFAULT_MISSION = "bench"
@@ -95,23 +96,14 @@ class Child:
     def wait_for(self, pattern: str, timeout_s: float, since: int = 0) -> re.Match:
         """The first output line from line ``since`` on matching ``pattern``; BenchError if the
         process exits or ``timeout_s`` passes first (the error quotes the process's last lines)."""
-        rx = re.compile(pattern)
-        deadline = time.monotonic() + timeout_s
-        seen = since
-        with self._cond:
-            while True:
-                for line in self.lines[seen:]:
-                    m = rx.search(line)
-                    if m:
-                        return m
-                seen = len(self.lines)
-                if self.proc.poll() is not None and (self._reader is None or not self._reader.is_alive()):
-                    raise BenchError(f"{self.name} exited with code {self.proc.returncode} before it was ready:\n"
-                                     + self.tail())
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise BenchError(f"{self.name} was not ready within {timeout_s:g} s:\n" + self.tail())
-                self._cond.wait(min(left, 0.2))
+        m, why = first_match(self._cond, self.lines, pattern, timeout_s, since, lambda: self.proc.poll() is not None
+                             and (self._reader is None or not self._reader.is_alive()))
+        if m is not None:
+            return m
+        if why == "ended":
+            raise BenchError(f"{self.name} exited with code {self.proc.returncode} before it was ready:\n"
+                             + self.tail())
+        raise BenchError(f"{self.name} was not ready within {timeout_s:g} s:\n" + self.tail())
 
     def tail(self, n: int = 15) -> str:
         return "\n".join(f"  {self.name}| {line}" for line in self.lines[-n:])
