@@ -374,7 +374,7 @@ def test_check_binary_says_what_is_missing(tmp_path):
 @pytest.mark.parametrize("args, expect", [
     (["--autopilot", "px4-sih"], "needs --px4 PATH (or $SLUNG_PX4_SITL)"),
     (["--autopilot", "px4-sih", "--px4", "/nonexistent/bin/px4"], "no such file"),
-    (["--px4-instance", "4"], "--px4* options apply to --autopilot px4-sih only"),
+    (["--px4-instance", "4"], "--px4* options apply to --autopilot px4 and px4-sih only"),
     (["--autopilot", "px4-sih", "--px4", "{px4}", "bench"], "PX4 SIH flies a bare vehicle and this mission has a load"),
     (["--autopilot", "px4-sih", "--px4", "{px4}", "--px4-param", "EKF2_EV_CTRL"], "expected NAME=VALUE"),
     (["--autopilot", "px4-sih", "--px4", "{px4}", "--sim-arg=--seed=3"], "--sim-arg: applies to the emulated bench only"),
@@ -387,3 +387,24 @@ def test_bench_px4_sih_refuses_bad_input_before_starting_anything(tmp_path, args
     assert r.returncode == 2, r.stdout + r.stderr
     assert expect in r.stderr, r.stderr
     assert not (tmp_path / "logs").exists() or not any((tmp_path / "logs").iterdir())
+
+
+def test_a_vehicle_resting_below_sihs_ground_stands_on_the_floor_and_takes_off_from_it():
+    """Sunk 0.2 m through SIH's ground and at rest: that height becomes the floor, so the next
+    take-off is seen from its first millimetre (held at 0 it rose 0.2 m unseen); a vehicle at
+    rest back on SIH's ground leaves out nothing; a hover is not a floor."""
+    c = st.TruthConverter()
+    q = (1.0, 0.0, 0.0, 0.0)
+    c.body(LAT0_E7, LON0_E7, ALT0_MM, q)
+    for _ in range(5):   # sinking: held at the floor
+        assert c.body(LAT0_E7, LON0_E7, ALT0_MM - 150, q).pos_world_m[2] == 0.0
+    for _ in range(st.REST_SAMPLES + 1):
+        b = c.body(LAT0_E7, LON0_E7, ALT0_MM - 200, q)
+    assert c.sunk_m == pytest.approx(-0.2) and c.refloored == 1 and b.pos_world_m[2] == pytest.approx(0.0)
+    assert c.body(LAT0_E7, LON0_E7, ALT0_MM - 190, q).pos_world_m[2] == pytest.approx(0.01)   # lifting off
+    for _ in range(st.REST_SAMPLES + 1):   # a hover at 1 m (above SIH's ground): the floor stays
+        c.body(LAT0_E7, LON0_E7, ALT0_MM + 800, q)
+    assert c.sunk_m == pytest.approx(-0.2) and c.refloored == 1
+    for _ in range(st.REST_SAMPLES + 1):   # landed on SIH's ground itself
+        b = c.body(LAT0_E7, LON0_E7, ALT0_MM, q)
+    assert c.sunk_m == 0.0 and c.refloored == 2 and b.pos_world_m[2] == pytest.approx(0.0)

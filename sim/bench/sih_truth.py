@@ -185,11 +185,27 @@ def sample_is_valid(lat_e7: int, lon_e7: int, q_wxyz) -> bool:
     return abs(n - 1.0) < 1e-3
 
 
+#: samples in a row, and the largest height change [m] between two of them, of a vehicle at
+#: rest (the truth stream runs at 200-250 Hz: about half a second)
+REST_SAMPLES = 100
+REST_STEP_M = 0.0005
+#: at rest no higher than this [m] above SIH's ground is standing on it (a vehicle holds its
+#: hover far higher)
+GROUND_BAND_M = 0.05
+
+
 class TruthConverter:
     """HIL_STATE_QUATERNION fields -> the vehicle's :class:`BodySample` in the world frame
     (module docstring). ``origin`` None: the first valid sample's position (the vehicle on the
     ground, so the floor is z = 0). ``floor_z_m``: the published height is held at or above it
-    (None: not held); ``floored`` counts the samples held."""
+    (None: not held); ``floored`` counts the samples held.
+
+    A vehicle that came to rest below SIH's ground (sunk through it in a landing: seen 0.20 m
+    below it after PX4's Land) stands on the lab's floor: once it has been at rest there for
+    :data:`REST_SAMPLES` samples, its height there is the floor (``sunk_m``, the depth of SIH's
+    vehicle below its ground that the published heights leave out; ``refloored`` counts the
+    times it changed). Without it the next take-off rises the sunk depth unseen (held at the
+    floor), then appears climbing fast."""
 
     def __init__(self, origin: GeoOrigin | None = None, role: str = ROLE_VEHICLE, floor_z_m: float | None = 0.0):
         self.origin = origin
@@ -197,6 +213,20 @@ class TruthConverter:
         self.invalid = 0
         self.floor_z_m = floor_z_m
         self.floored = 0
+        self.sunk_m = 0.0
+        self.refloored = 0
+        self._rest = 0
+        self._last_z: float | None = None
+
+    def _follow_floor(self, z: float) -> None:
+        """Track the raw height ``z``: at rest below SIH's ground for long enough, that is the floor."""
+        last, self._last_z = self._last_z, z
+        self._rest = self._rest + 1 if last is not None and abs(z - last) <= REST_STEP_M else 0
+        if self._rest >= REST_SAMPLES and z <= GROUND_BAND_M:  # at rest on the ground, not hovering
+            sunk = min(0.0, z)  # at rest on SIH's ground itself: no depth left out
+            if abs(sunk - self.sunk_m) > REST_STEP_M:
+                self.sunk_m = sunk
+                self.refloored += 1
 
     def body(self, lat_e7: int, lon_e7: int, alt_mm: int, q_ned_frd_wxyz) -> BodySample | None:
         """The body sample, or None for a sample that is not (yet) a truth (counted in ``invalid``)."""
@@ -207,6 +237,9 @@ class TruthConverter:
         if self.origin is None:
             self.origin = GeoOrigin(lat_e7 / 1e7, lon_e7 / 1e7, alt_mm / 1000.0)
         pos = truth_position_world(lat_e7, lon_e7, alt_mm, self.origin)
+        if self.floor_z_m is not None:
+            self._follow_floor(pos[2])
+            pos = (pos[0], pos[1], pos[2] - self.sunk_m)
         if self.floor_z_m is not None and pos[2] < self.floor_z_m:
             pos = (pos[0], pos[1], self.floor_z_m)
             self.floored += 1
@@ -422,6 +455,9 @@ class SihTruthPublisher:
                 f"{s.invalid}, crowded {s.crowded}, max gap "
                 f"{s.window_max_gap_ns / 1e6:.1f} ms); rate request {self.rate_hz:g} Hz: {ack} "
                 f"({s.requests_sent} sent); {origin}")
+        if self.converter.refloored:
+            line += (f"; the vehicle rests {-self.converter.sunk_m:.3f} m below SIH's ground (sunk through it): "
+                     "published on the floor")
         if s.last_error:
             line += f"; last error: {s.last_error}"
         return line
