@@ -24,6 +24,8 @@ import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from app.core.errors import SlungError
+
 MAGIC = b"ULog\x01\x12\x35"
 
 _TYPES = {"int8_t": "b", "uint8_t": "B", "int16_t": "h", "uint16_t": "H", "int32_t": "i", "uint32_t": "I",
@@ -32,7 +34,7 @@ LEVELS = {"0": "EMERGENCY", "1": "ALERT", "2": "CRITICAL", "3": "ERROR", "4": "W
           "7": "DEBUG"}
 
 
-class ULogError(ValueError):
+class ULogError(SlungError, ValueError):
     """The file is not a ULog (the message says why)."""
 
 
