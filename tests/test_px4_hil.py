@@ -87,6 +87,15 @@ class Px4Peer:
             self.inbox.extend(self.mav.parse_buffer(data) or ())
 
     def close(self) -> None:
+        """A clean close, as PX4's: FIN first, then what the simulator still sent read away
+        (a socket closed with unread data in it sends a reset instead)."""
+        try:
+            self.sock.shutdown(socket.SHUT_WR)
+            self.sock.settimeout(2.0)
+            while self.sock.recv(65536):
+                pass
+        except OSError:
+            pass
         self.sock.close()
 
 
@@ -503,7 +512,8 @@ def test_peer_that_resets_the_connection_ends_the_run():
     peer.next("HIL_SENSOR")
     fly(peer, [hover_motor_command(sim)] * 4, 3)
     peer.sock.setsockopt(socket.SOL_SOCKET, socket.SO_LINGER, b"\x01\x00\x00\x00\x00\x00\x00\x00")
-    stats = finish(peer, served)
+    peer.sock.close()  # at once, with linger 0: a reset
+    stats = served.join()
     assert served.error is None
     assert stats.ended.startswith(("PX4 dropped the simulator link", "PX4 closed the simulator link")), stats.ended
     assert "after 3 steps" in stats.ended

@@ -240,9 +240,9 @@ class HilRuntime:
         self._stopped = True
         if self.px4 is not None:
             self.px4.stop()
-        if self._thread is not None:
+        if self._thread is not None and self.hil.connected:
             self._thread.join(5.0)  # PX4 gone: the link closes and serve() returns
-        self.hil.close()
+        self.hil.close()  # (and a serve() still waiting for PX4 to connect returns)
         if self._thread is not None:
             self._thread.join(5.0)
         if self.pump is not None:

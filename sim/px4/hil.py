@@ -547,13 +547,23 @@ class HilSimulator:
             _i16(v[2] * 100.0), cog, 12, 0, 0))
         self.stats.gps_msgs += 1
 
+    @property
+    def connected(self) -> bool:
+        """Whether PX4 has connected (its connection may have closed since)."""
+        return self._conn is not None
+
     def close(self) -> None:
-        """Close PX4's connection and the listening socket (idempotent)."""
+        """Close PX4's connection and the listening socket (idempotent); a :meth:`serve` still
+        waiting for PX4 to connect returns at once (the shutdown wakes its accept)."""
         if self._closed:
             return
         self._closed = True
         for s in (self._conn, self._listen):
             if s is not None:
+                try:
+                    s.shutdown(socket.SHUT_RDWR)
+                except OSError:
+                    pass  # not connected (a listening socket on some systems), or already closed
                 try:
                     s.close()
                 except OSError:
