@@ -304,12 +304,10 @@ def test_a_short_leg_between_close_waypoints_is_walked_on_its_own_samples(tmp_pa
     assert t0 - 1e-3 <= t_fail <= t0 + dur + 1e-3, (t_fail, t0, dur)
 
 
-def test_a_waypoint_plan_too_fast_is_refused_with_speeds_that_fly_it(tmp_path):
+def test_a_waypoint_plan_too_fast_is_refused_with_speeds_that_fly_it(tmp_path, capsys):
     """The advice scales max_speed_m_s by f and max_acc_m_s2 by f^2; the mission with the
     speeds it gives passes the check."""
     import re
-
-    from helpers import run_cli
 
     pts = [[0.0, 0.0, 1.5], [0.8, 0.0, 1.5], [0.8, 0.3, 1.5], [0.0, 0.0, 1.5]]
     text = (f'[mission]\nstart = "hanging"\n[scenario]\ninitial = "hanging"\nload_start_m = [0.0, 0.0, 1.5]\n'
@@ -317,14 +315,15 @@ def test_a_waypoint_plan_too_fast_is_refused_with_speeds_that_fly_it(tmp_path):
             f'max_acc_m_s2 = 6.0\nstop_s = 0.5\n')
     p = tmp_path / "fast.toml"
     p.write_text(text)
-    r = run_cli("check", str(p), timeout_s=120)
-    assert r.returncode == 2, r.stdout
+    assert main(["check", str(p)]) == 2
+    out = capsys.readouterr().out
     m = re.search(r"lower mission\.reference\.max_speed_m_s from 2 to <= ([\d.]+) and lower "
-                  r"mission\.reference\.max_acc_m_s2 from 6 to <= ([\d.]+)", r.stdout)
-    assert m, r.stdout
+                  r"mission\.reference\.max_acc_m_s2 from 6 to <= ([\d.]+)", out)
+    assert m, out
     v, a = float(m.group(1)), float(m.group(2))
     assert a / 6.0 == pytest.approx((v / 2.0) ** 2, rel=0.02)  # accelerations as f^2
     p.write_text(text.replace("max_speed_m_s = 2.0", f"max_speed_m_s = {v}").replace("max_acc_m_s2 = 6.0",
                                                                                        f"max_acc_m_s2 = {a}"))
-    r = run_cli("check", str(p), timeout_s=120)
-    assert r.returncode == 0 and "OK: the mission may fly" in r.stdout, r.stdout
+    assert main(["check", str(p)]) == 0
+    out = capsys.readouterr().out
+    assert "OK: the mission may fly" in out, out

@@ -145,10 +145,10 @@ def test_cluster_has_two_worker_processes(cluster):
 # no cluster, no real-time process: one-line refusals of the command, with the simulated-time tests
 def test_cluster_address_errors_are_one_line_exit_2(short_hover):
     dead = f"tcp://127.0.0.1:{free_local_port()}"
-    for addr, needle in (("nonsense", "not a scheduler address"), (dead, "no Dask scheduler answers")):
+    for addr, needle in (("nonsense", "not a scheduler address"), (dead, "no Dask scheduler answers at")):
         t0 = time.monotonic()
         r = subprocess.run([sys.executable, "-m", "app.cli", "montecarlo", short_hover, "--runs", "1",
-                            "--cluster", addr, "--no-progress"], cwd=REPO, env=_env(), capture_output=True,
+                            "--cluster", addr, "--cluster-timeout", "1", "--no-progress"], cwd=REPO, env=_env(), capture_output=True,
                            text=True, timeout=120)
         assert r.returncode == 2, r.stderr
         assert needle in r.stderr and "Traceback" not in r.stderr, r.stderr

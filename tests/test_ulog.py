@@ -155,12 +155,11 @@ def _ulog_of_track(ts_s, xyz_world, armed_s: tuple[float, float], clock_ahead_s:
     return out
 
 
-def test_review_draws_px4s_estimate_against_the_mocap_track(tmp_path):
+def test_review_draws_px4s_estimate_against_the_mocap_track(tmp_path, capsys):
     """PX4's estimate equal to the flight log's mocap track on a clock 100 s ahead, armed 0.6 s
     before the log's 'armed' event: the review fits the shift back (rms ~ 0) and draws both
     tracks in px4_estimate.png, listed in the report."""
-    from helpers import run_cli
-
+    from app.cli import main
     from app.commands.review import _flight_log_vehicle_track
     from app.flightlog import read_log
 
@@ -173,9 +172,9 @@ def test_review_draws_px4s_estimate_against_the_mocap_track(tmp_path):
     (run / "px4" / "log" / "f.ulg").write_bytes(
         _ulog_of_track([t for t, _ in keep], [p for _, p in keep], (arm - 0.6, keep[-1][0]), 100.0))
     out = tmp_path / "fig"
-    r = run_cli("review", str(run / "flight_fly.mcap"), "--out", str(out), timeout_s=240)
-    assert r.returncode == 0, r.stderr
-    line = next(ln for ln in r.stdout.splitlines() if "PX4's estimate vs the flight log's mocap vehicle track" in ln)
+    assert main(["review", str(run / "flight_fly.mcap"), "--out", str(out)]) == 0
+    stdout = capsys.readouterr().out
+    line = next(ln for ln in stdout.splitlines() if "PX4's estimate vs the flight log's mocap vehicle track" in ln)
     rms = float(line.split("rms ")[1].split(" m")[0])
     assert rms < 0.002, line
     png = out / "px4_estimate.png"

@@ -23,6 +23,7 @@ import sys
 from app.core.flight_config import Controller
 from app.plumbing.measurement import start as start_measurement
 from app.plumbing.measurement import write_measurement
+from app.plumbing.options import UsageError, check_option
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -46,6 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="success needs the max swing <= this [deg] (default: [montecarlo], else 10)")
     parser.add_argument("--cluster", default=None, metavar="ADDRESS",
                         help="run on the Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786) instead of local processes")
+    parser.add_argument("--cluster-timeout", type=float, default=None, metavar="S",
+                        help="how long to wait for the --cluster scheduler and its first worker [s] (default 10)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("--vehicles", action="store_true",
                         help="the campaign over vehicles: draw the vehicle as labs differ (rate-loop gains, motor "
@@ -67,6 +70,12 @@ def run(args) -> int:
     from sim.scenarios.montecarlo import run_montecarlo
     from sim.scenarios.loader import parse_range_flag
 
+    if args.cluster_timeout is not None:
+        try:
+            check_option("--cluster-timeout", args.cluster_timeout, lo=0.0)
+        except UsageError as e:
+            print(f"slung montecarlo: {e}", file=sys.stderr)
+            return 2
     if args.vehicles:
         return _run_vehicles(args, started)
     if len(args.scenario) != 1:
@@ -76,7 +85,7 @@ def run(args) -> int:
     try:
         ranges = [parse_range_flag(t) for t in args.ranges]
         s = run_montecarlo(args.scenario[0], args.runs, args.controller, args.seed, args.jobs, args.duration,
-                           progress=not args.no_progress, cluster=args.cluster, ranges=ranges,
+                           progress=not args.no_progress, cluster=args.cluster, cluster_timeout_s=args.cluster_timeout, ranges=ranges,
                            max_rms_m=args.max_rms_m, max_swing_deg=args.max_swing_deg)
     except ValueError as e:
         print(f"slung montecarlo: {e}", file=sys.stderr)
@@ -110,7 +119,7 @@ def _run_vehicles(args, started: dict) -> int:
         s = run_vehicle_campaign(args.scenario, args.runs if args.runs is not None else 100, controllers,
                                  args.seed if args.seed is not None else 0, args.jobs, args.duration, ranges,
                                  progress=not args.no_progress, cluster=args.cluster, max_rms_m=args.max_rms_m,
-                                 max_swing_deg=args.max_swing_deg)
+                                 max_swing_deg=args.max_swing_deg, cluster_timeout_s=args.cluster_timeout)
     except ValueError as e:
         print(f"slung montecarlo: {e}", file=sys.stderr)
         return 2

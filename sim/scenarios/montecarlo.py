@@ -70,6 +70,7 @@ import numpy as np
 from app.core.bare_flight import BARE_CONTROLLER
 from app.core.flight_config import Controller
 from app.core.mission import Start
+from app.core.validation import check_number
 from app.plumbing.stats import percentiles
 from app.core.phases import Phase
 from sim.scenarios.loader import (
@@ -312,21 +313,25 @@ def _check_cluster_address(address: str) -> str:
     return address
 
 
-def _map_on_cluster(address: str, tasks: list, on_result) -> None:
+def _map_on_cluster(address: str, tasks: list, on_result, timeout_s: float | None = None) -> None:
     """Run ``_one`` over ``tasks`` on the Dask scheduler at ``address``; ``on_result`` sees each
-    summary as it finishes (any order)."""
+    summary as it finishes (any order). ``timeout_s``: how long to wait for the scheduler and its
+    first worker (None: :data:`CLUSTER_CONNECT_TIMEOUT_S`)."""
+    if timeout_s is not None:
+        check_number("cluster_timeout_s", timeout_s, lo=0.0)
+    wait_s = CLUSTER_CONNECT_TIMEOUT_S if timeout_s is None else float(timeout_s)
     try:
         from distributed import Client, as_completed
     except ImportError:
         raise ValueError("cluster: needs Dask distributed (pip install 'slung[cluster]')") from None
     try:
-        client = Client(address, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+        client = Client(address, timeout=wait_s)
     except (OSError, TimeoutError) as e:
         raise ValueError(f"cluster: no Dask scheduler answers at {address!r} within "
-                         f"{CLUSTER_CONNECT_TIMEOUT_S:g} s ({type(e).__name__}: {e})") from None
+                         f"{wait_s:g} s ({type(e).__name__}: {e})") from None
     try:
         if not client.scheduler_info().get("workers"):
-            client.wait_for_workers(1, timeout=CLUSTER_CONNECT_TIMEOUT_S)
+            client.wait_for_workers(1, timeout=wait_s)
         futures = client.map(_one, tasks, pure=False)
         for fut in as_completed(futures):
             on_result(fut.result())
@@ -338,8 +343,10 @@ def _map_on_cluster(address: str, tasks: list, on_result) -> None:
 
 def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung", seed: int | None = None,
                    jobs: int = 1, duration_s: float | None = None, progress: bool = True, cluster: str | None = None,
-                   ranges=None, max_rms_m: float | None = None, max_swing_deg: float | None = None) -> dict:
+                   ranges=None, max_rms_m: float | None = None, max_swing_deg: float | None = None,
+                   cluster_timeout_s: float | None = None) -> dict:
     """N randomised runs of scenario ``name``; returns the summary (see module docstring).
+    ``cluster_timeout_s``: how long to wait for the ``cluster`` scheduler (default 10 s).
 
     ``runs``, ``seed``, ``max_rms_m``, ``max_swing_deg``: ``None`` takes the scenario's
     ``[montecarlo]`` value, else 20 runs, seed 0, :data:`MC_MAX_RMS_M`, :data:`MC_MAX_SWING_DEG`.
@@ -382,7 +389,7 @@ def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung"
                 bar.update(len(results), sum(x["success"] for x in results))
 
     if cluster is not None:
-        _map_on_cluster(cluster, tasks, lambda r: collect([r]))
+        _map_on_cluster(cluster, tasks, lambda r: collect([r]), cluster_timeout_s)
         results.sort(key=lambda r: r["run"])
     elif jobs == 1:
         collect(map(_one, tasks))

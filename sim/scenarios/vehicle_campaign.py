@@ -127,7 +127,8 @@ def summarize(scenario: str, by_controller: dict) -> dict:
 
 def run_vehicle_campaign(scenarios, runs: int, controllers=CONTROLLERS, seed: int = 0, jobs: int = 1,
                          duration_s: float | None = None, ranges=(), progress: bool = True, cluster: str | None = None,
-                         max_rms_m: float | None = None, max_swing_deg: float | None = None) -> dict:
+                         max_rms_m: float | None = None, max_swing_deg: float | None = None,
+                         cluster_timeout_s: float | None = None) -> dict:
     """The campaign (module docstring) over ``scenarios``; the summary: per scenario the
     figures of :func:`summarize` and every controller's Monte Carlo summary."""
     from sim.scenarios.montecarlo import run_montecarlo
@@ -141,6 +142,7 @@ def run_vehicle_campaign(scenarios, runs: int, controllers=CONTROLLERS, seed: in
         by = {}
         for c in controllers:
             by[c] = run_montecarlo(name, runs, c, seed, jobs, duration_s, progress=progress, cluster=cluster,
+                                   cluster_timeout_s=cluster_timeout_s,
                                    ranges=rs, max_rms_m=max_rms_m, max_swing_deg=max_swing_deg)
         sc = summarize(by[controllers[0]]["scenario"], by)
         sc["montecarlo"] = by
