@@ -18,7 +18,7 @@ from helpers import alive, wait_until
 from app.plumbing.net import free_local_port
 from sim.bench.rig import Bench, spawn
 
-pytestmark = [pytest.mark.realtime, pytest.mark.timeout(150)]
+pytestmark = [pytest.mark.realtime, pytest.mark.timeout(150), pytest.mark.extended]  # the campaign's second_mocap_source_preflight
 
 #: the whole flow's bound [s] (bench up, rogue up, the app's pre-flight and refusal)
 BUDGET_S = 60.0
