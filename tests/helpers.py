@@ -277,3 +277,11 @@ def started_benches(new: Callable[..., object], what: str, diagnosis: Callable[[
         b.stop()
     wait_until(lambda: not alive(pids), 10.0, interval=0.1)
     assert not alive(pids), "processes left behind"
+
+
+def px4_sitl_marks(px4: str) -> list:
+    """The marks of a real-PX4 tier test module (``pytestmark``): px4_sitl, realtime, skipped
+    with the reason when ``px4`` (``$SLUNG_PX4_SITL``) is empty."""
+    return [pytest.mark.px4_sitl, pytest.mark.realtime,
+            pytest.mark.skipif(not px4, reason="SLUNG_PX4_SITL is not set: the real-PX4 tier flies against a PX4 "
+                                               "SITL build (SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl)")]

@@ -24,19 +24,14 @@ import socket
 import subprocess
 
 import pytest
-from helpers import started_benches
+from helpers import px4_sitl_marks, started_benches
 
 from app.plumbing.net import free_local_port
 from sim.bench.relays import UdpRelay
 from sim.bench.rig import BenchError, Px4HilBench
 
 PX4 = os.environ.get("SLUNG_PX4_SITL", "")
-pytestmark = [
-    pytest.mark.px4_sitl,
-    pytest.mark.realtime,
-    pytest.mark.skipif(not PX4, reason="SLUNG_PX4_SITL is not set: the real-PX4 tier flies against a PX4 SITL build "
-                                       "(SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl)"),
-]
+pytestmark = px4_sitl_marks(PX4)
 #: the bench mission from the floor to the floor: ~35 s of flight, PX4's start-up before it
 FLIGHT_TIMEOUT_S = 240.0
 #: the phases of the bench mission, in order (the emulated bench's, tests/data/review_bench.summary.txt)

@@ -29,17 +29,12 @@ import subprocess
 from pathlib import Path
 
 import pytest
-from helpers import alive, started_benches
+from helpers import px4_sitl_marks, alive, started_benches
 
 from sim.bench.rig import SIH_MISSION_DIR, Px4SihBench
 
 PX4 = os.environ.get("SLUNG_PX4_SITL", "")
-pytestmark = [
-    pytest.mark.px4_sitl,
-    pytest.mark.realtime,
-    pytest.mark.skipif(not PX4, reason="SLUNG_PX4_SITL is not set: the real-PX4 tier flies against a PX4 SITL build "
-                                       "(SLUNG_PX4_SITL=/path/to/bin/px4 pytest -m px4_sitl)"),
-]
+pytestmark = px4_sitl_marks(PX4)
 HOVER = SIH_MISSION_DIR / "hover.toml"
 CIRCLE = SIH_MISSION_DIR / "circle.toml"
 WAYPOINTS = SIH_MISSION_DIR / "waypoints.toml"

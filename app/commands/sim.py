@@ -185,6 +185,16 @@ def check_arguments(args: argparse.Namespace) -> None:
         raise UsageError("--px4, --px4-instance, --px4-dir, --px4-airframe, --px4-params: apply to --autopilot px4 only")
 
 
+def _running(log) -> None:
+    """The start of the run, once everything is built: everything built so far lives until exit,
+    so the collector stops re-scanning it (full collections otherwise pause every thread, the
+    physics included); threads hand the interpreter over every 0.5 ms instead of 5 ms, so a
+    setpoint that arrives while the physics thread computes waits at most about that long."""
+    freeze_startup_objects()
+    sys.setswitchinterval(0.0005)
+    log("slung sim: running (Ctrl-C stops)")
+
+
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "autopilot", "emulated") == "px4":
         return run_px4(args)
@@ -204,13 +214,7 @@ def run(args: argparse.Namespace) -> int:
             msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             print(f"slung sim: {msg}", file=sys.stderr)
             return 2
-        # Everything built so far lives until exit: keep the collector from re-scanning it
-        # (full collections otherwise pause every thread, the physics included).
-        freeze_startup_objects()
-        # Threads hand the interpreter over every 0.5 ms instead of 5 ms, so a setpoint that
-        # arrives while the physics thread computes waits at most about that long.
-        sys.setswitchinterval(0.0005)
-        log("slung sim: running (Ctrl-C stops)")
+        _running(log)
         # --duration: the physics thread ends by itself --duration wall seconds after its start
         next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
         rc = 0
@@ -269,9 +273,7 @@ def run_px4(args: argparse.Namespace) -> int:
         except RuntimeError as exc:
             print(f"slung sim: {exc}", file=sys.stderr)
             return 1
-        freeze_startup_objects()
-        sys.setswitchinterval(0.0005)
-        log("slung sim: running (Ctrl-C stops)")
+        _running(log)
         t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
         next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
         rc = 0

@@ -76,6 +76,20 @@ def hil_instance_problem(instance: int) -> str | None:
     return None
 
 
+def hil_instance(requested: int | None) -> int:
+    """The PX4 instance to fly: ``requested`` when it is free, else the first free one of 3..9;
+    ValueError naming why not (``requested`` taken, or none free)."""
+    if requested is not None:
+        why = hil_instance_problem(requested)
+        if why:
+            raise ValueError(why)
+        return requested
+    try:
+        return choose_hil_instance()
+    except RuntimeError as e:
+        raise ValueError(str(e)) from None
+
+
 def choose_hil_instance(candidates=None) -> int:
     """The first free instance of ``candidates`` (default 3..9) for the HIL simulator."""
     from sim.px4 import sitl
@@ -340,13 +354,10 @@ def build(args: argparse.Namespace, log=print) -> HilRuntime:
         raise ValueError(f"--start-xy {args.start_xy!r}: expected X,Y in metres") from None
     if not (math.isfinite(sx) and math.isfinite(sy)):
         raise ValueError(f"--start-xy {args.start_xy!r}: X and Y must be finite")
-    if args.px4_instance is not None:
-        why = hil_instance_problem(args.px4_instance)
-        if why:
-            raise ValueError(f"--px4-instance: {why}")
-        instance = args.px4_instance
-    else:
-        instance = choose_hil_instance()
+    try:
+        instance = hil_instance(args.px4_instance)
+    except ValueError as e:
+        raise ValueError(f"--px4-instance: {e}" if args.px4_instance is not None else str(e)) from None
     stamp = time.strftime("%Y%m%d-%H%M%S")
     px4_dir = check_px4_dir(Path(args.px4_dir) if args.px4_dir else
                             Path(__file__).resolve().parents[2] / "flight_logs" / f"sim-px4-{stamp}" / "px4")

@@ -588,21 +588,15 @@ class Px4HilBench(Bench):
         return argv
 
     def start(self) -> None:
-        from sim.bench.hil_runtime import choose_hil_instance, hil_instance_problem
+        from sim.bench.hil_runtime import hil_instance
 
         if self.rootfs.exists():
             raise BenchError(f"{self.rootfs} exists: each run needs a fresh PX4 working folder (parameters from "
                              "the airframe); give another run folder")
-        if self.requested_instance is not None:
-            why = hil_instance_problem(self.requested_instance)
-            if why:
-                raise BenchError(f"PX4 {why}")
-            instance = self.requested_instance
-        else:
-            try:
-                instance = choose_hil_instance()
-            except RuntimeError as e:
-                raise BenchError(str(e)) from None
+        try:
+            instance = hil_instance(self.requested_instance)
+        except ValueError as e:
+            raise BenchError(f"PX4 {e}" if self.requested_instance is not None else str(e)) from None
         from sim.px4 import sitl
 
         self.ports = sitl.Px4Ports(instance)
