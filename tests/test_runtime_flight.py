@@ -235,7 +235,11 @@ def test_liftoff_mission_flies_floor_to_floor(bench_zenoh, tmp_path):
     # (OFFBOARD first, disarmed, after the setpoint stream: the pre-flight streams idle
     # setpoints and puts PX4 in OFFBOARD, so its arming checks are OFFBOARD's; the ARM held
     # back until the vehicle reports OFFBOARD)
-    order = [e for e in rec.events if e[1] in ("action", "phase", "armed", "offboard", "mode")]
+    # in time order: the link records its actions as they go out, the flight loop its phase
+    # change after the step that made it (a disarm action can be recorded before the phase
+    # "done" that asked for it, with the later time)
+    order = sorted((e for e in rec.events if e[1] in ("action", "phase", "armed", "offboard", "mode")),
+                   key=lambda e: e[0])
     texts = [e[2] for e in order]
 
     def idx(needle):
