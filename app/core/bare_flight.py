@@ -68,7 +68,7 @@ import numpy as np
 
 from app.core.attitude import attitude_setpoint
 from app.core.feasibility import check_feasibility
-from app.core.flight import Command, StepFront, VehicleStatus
+from app.core.flight import PREFLIGHT_DT_S, Command, StepFront, VehicleStatus
 from app.core.flight_config import FlightConfig
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator, HoverThrustParams
@@ -100,10 +100,10 @@ def bare_system(config: FlightConfig) -> SystemParams:
     return replace(config.system, load_mass_kg=1e-9)
 
 
-def bare_preflight_checks(mission: MissionSpec, config: FlightConfig, dt_s: float = 0.02) -> list[str]:
+def bare_preflight_checks(mission: MissionSpec, config: FlightConfig, dt_s: float = PREFLIGHT_DT_S) -> list[str]:
     """Reasons a bare-vehicle mission must not start: the reference outside the geofence or
-    within 0.1 m of the floor (every ``2.5 dt_s``, at most 0.05 s), or infeasible for the
-    vehicle alone (thrust and tilt along the reference every ``dt_s``, mass M)."""
+    within 0.1 m of the floor (every ``2.5 dt_s`` [s]: 0.05 s at the default step), or
+    infeasible for the vehicle alone (thrust and tilt along the reference every ``dt_s``, mass M)."""
     reasons: list[str] = []
     gf = mission.geofence
     T = mission.track_duration_s

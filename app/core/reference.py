@@ -110,8 +110,8 @@ def _vec3(v, name: str) -> np.ndarray:
 
 #: the fewest samples a check takes on one waypoint leg: a leg shorter than this many steps
 #: gets this many of its own (its snap, which the tilt and the cable rate need, peaks sharply:
-#: every 20 ms, a leg of 0.05 s between two close waypoints falls between samples and its
-#: 150-deg tilt goes unseen; on 16 samples a leg the peak is within 2 %)
+#: walked every 20 ms, the 18 ms leg between two waypoints 10 um apart fell between samples and
+#: its 180-deg tilt went unseen; on 16 samples a leg the snap's peak is within 2 %)
 LEG_SAMPLES = 16
 
 

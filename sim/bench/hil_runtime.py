@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from sim.bench.lines import first_match
-from sim.bench.runtime import sim_params_from_args, start_mocap_output, start_mocap_pump
+from sim.bench.runtime import sim_params_from_args, start_mocap_output, start_mocap_pump, stop_mocap_output
 
 #: PX4 console lines counted as warnings in the figures (and what the lockstep must never show:
 #: ``sensor timeout`` from the sensors module, EKF2's resets, ``poll timeout`` of simulator_mavlink)
@@ -261,15 +261,7 @@ class HilRuntime:
             self._thread.join(5.0)
         if self.pump is not None:
             self.pump.stop()
-        if self.qtm is not None:
-            self.qtm.stop_thread()
-        if self.zenoh_pub is not None:
-            try:
-                self.zenoh_pub.undeclare()
-            except Exception:  # noqa: BLE001 - shutdown: the session is closed next either way
-                pass
-        if self.zenoh_session is not None:
-            self.zenoh_session.close()
+        stop_mocap_output(self)
 
     def figures(self) -> dict:
         st = self.hil.stats

@@ -86,15 +86,7 @@ class SimRuntime:
             self.pump.stop()
         self.physics.stop()
         self.endpoint.stop()
-        if self.qtm is not None:
-            self.qtm.stop_thread()
-        if self.zenoh_pub is not None:
-            try:
-                self.zenoh_pub.undeclare()
-            except Exception:  # noqa: BLE001 - shutdown: the session is closed next either way
-                pass
-        if self.zenoh_session is not None:
-            self.zenoh_session.close()
+        stop_mocap_output(self)
 
     def figures(self) -> dict:
         ep = self.endpoint
@@ -220,6 +212,20 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
         rt.stop()
         raise
     return rt
+
+
+def stop_mocap_output(rt) -> None:
+    """Stop what :func:`start_mocap_output` started on ``rt`` (the QTM server's thread, or the
+    zenoh publisher and its session); what was not started is skipped."""
+    if rt.qtm is not None:
+        rt.qtm.stop_thread()
+    if rt.zenoh_pub is not None:
+        try:
+            rt.zenoh_pub.undeclare()
+        except Exception:  # noqa: BLE001 - shutdown: the session is closed next either way
+            pass
+    if rt.zenoh_session is not None:
+        rt.zenoh_session.close()
 
 
 def start_mocap_output(args: argparse.Namespace, sim_params, rt, log=print):
