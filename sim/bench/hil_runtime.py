@@ -34,13 +34,13 @@ import math
 import os
 import re
 import signal
-import socket
 import subprocess
 import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from app.plumbing.net import port_free
 from sim.bench.lines import first_match
 from sim.bench.runtime import sim_params_from_args, start_mocap_output, start_mocap_pump, stop_mocap_output
 
@@ -52,16 +52,6 @@ LOCKSTEP_TROUBLE = re.compile(r"sensor timeout|poll timeout|accel.*timeout|gyro.
 CONNECTED_LINE = "Simulator connected on TCP port"
 
 
-def tcp_port_free(port: int, host: str = "127.0.0.1") -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        try:
-            s.bind((host, port))
-            return True
-        except OSError:
-            return False
-
-
 def hil_instance_problem(instance: int) -> str | None:
     """Why PX4 instance ``instance`` cannot be flown on the HIL simulator now (a PX4 runs it, one
     of its UDP ports or its simulator TCP port ``4560 + instance`` is taken), or None."""
@@ -71,7 +61,7 @@ def hil_instance_problem(instance: int) -> str | None:
     if why:
         return why
     port = sitl.Px4Ports(instance).simulator_tcp
-    if not tcp_port_free(port):
+    if not port_free(port):
         return f"instance {instance}: TCP port {port} (the simulator's, 4560 + instance) in use"
     return None
 

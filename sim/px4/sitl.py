@@ -41,6 +41,8 @@ import socket
 from dataclasses import dataclass
 from pathlib import Path
 
+from app.plumbing.net import port_free
+
 #: The SIH quadrotor airframe of PX4's posix ROMFS (``init.d-posix/airframes/10040_sihsim_quadx``).
 SIH_AUTOSTART = 10040
 SIH_MODEL = "sihsim_quadx"
@@ -141,12 +143,7 @@ class Px4Ports:
 
 
 def _udp_port_free(port: int) -> bool:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("0.0.0.0", port))
-            return True
-        except OSError:
-            return False
+    return port_free(port, socket.SOCK_DGRAM, "0.0.0.0")
 
 
 def px4_lock_held(instance: int) -> bool:
