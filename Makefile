@@ -7,8 +7,9 @@
 #                priority (nice 19), so they only take the CPU the real-time ones leave idle;
 #                then, alone on the machine, the one-minute soak (marker `soak`: `slung soak
 #                --minutes 1`, whose timing-drift bound needs an idle machine); all must pass.
-#                The long real-time tests whose behaviour `slung faults` also flies (marker
-#                `extended`) are left out: `make test-extended` runs them.
+#                The long real-time tests whose behaviour `slung faults` also flies, and long
+#                strict xfails recording a known limitation (marker `extended`), are left out:
+#                `make test-extended` runs them.
 #                `pytest -q` alone runs everything serially.
 # `make lint` is the code gate CI runs before the tests (ruff, mypy; a few seconds).
 PYTHON ?= python3
@@ -62,8 +63,8 @@ test: $(STAMP_DEV)
 	echo "== make test: real-time part $$((t1 - t0)) s, soak $$((t3 - t2)) s, all done at $$((t3 - t0)) s, $$( [ $$status = 0 ] && echo passed || echo FAILED)"; \
 	exit $$status
 
-# the long real-time tests whose behaviour the fault campaign also flies (marker `extended`),
-# left out of `make test` to keep it within 10 minutes; one at a time
+# the long real-time tests whose behaviour the fault campaign also flies and the long strict
+# xfails of known limitations (marker `extended`), left out of `make test` to keep it within 10 minutes; one at a time
 test-extended: $(STAMP_DEV)
 	$(PY) -m pytest -q -m extended $(PYTEST_ARGS)
 

@@ -53,6 +53,7 @@ class _TelemetryAttitude:
         return self.q if self.q is not None else q_truth
 
 
+@pytest.mark.extended  # a 27 s record of a known limitation
 @pytest.mark.xfail(strict=True, reason="known: late telemetry attitude in the attitude layer -> b_hat drifts "
                    "to -b_max and the load climbs (0.44 m, b_hat -0.444 N); see the module docstring")
 def test_bench_mission_with_telemetry_rate_and_latency_attitude_tracks_and_b_hat_converges(monkeypatch):

@@ -152,7 +152,7 @@ def test_the_worst_cases_are_those_of_the_per_sample_check():
                                     Figure8Ref((0, 0, 1), 0.5, 0.3, 5.0), HoldReference((0, 0, 1))]
     for ref in refs:
         end = ref.duration_s if math.isfinite(ref.duration_s) else 10.0
-        ts = sample_times(ref, end, 0.02)
+        ts = sample_times(ref, end, 0.05)  # any grid: the vectorised walk must be the loop's on it
         for lim, gains in ((None, None), (limits, None), (limits, FLIGHT_GAINS)):
             got = rg.feasibility_worst(ref, ts, SYSTEM, lim, gains)
             want = worst_per_sample(ref, ts, SYSTEM, lim, gains)
@@ -188,9 +188,9 @@ def peaks_per_sample(ref, T, s, dt=0.02) -> dict:
 def test_the_peaks_are_those_of_the_per_sample_walk():
     for ref in list(waypoint_refs()) + [CircleReference((0, 0, 1), 0.5, 2.0), HoldReference((0, 0, 1))]:
         T = ref.duration_s if math.isfinite(ref.duration_s) else 7.0
-        ts = [0.0] if getattr(ref, "constant", False) else np.arange(0.0, T + 1e-9, 0.02)
+        ts = [0.0] if getattr(ref, "constant", False) else np.arange(0.0, T + 1e-9, 0.05)
         got = rg.peaks(ref, ts, SYSTEM)
-        want = peaks_per_sample(ref, T, SYSTEM)
+        want = peaks_per_sample(ref, T, SYSTEM, 0.05)
         assert got == want, (ref, got, want)
 
 

@@ -74,6 +74,7 @@ async def _eventually(cond, timeout_s: float) -> bool:
     return bool(cond())
 
 
+@pytest.mark.realtime  # the bench runtime and mavsdk_server, waiting on MAVSDK's discovery
 async def test_binds_to_the_first_autopilot_and_reports_a_second_system():
     port = free_local_port(socket.SOCK_DGRAM)
     rt = _bench(port)
@@ -97,6 +98,7 @@ async def test_binds_to_the_first_autopilot_and_reports_a_second_system():
         rt.stop()
 
 
+@pytest.mark.realtime
 async def test_an_autopilot_with_another_system_id_is_refused():
     port = free_local_port(socket.SOCK_DGRAM)
     rt = _bench(port)

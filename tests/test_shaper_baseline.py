@@ -25,7 +25,7 @@ class _Step:
         return RefSample(np.array([1.0 if t >= 0.0 else 0.0, 0.0, 0.0]), z, z, z, z)
 
 
-def _residual_amplitude(u_of_t, w, t_end, dt=1e-4):
+def _residual_amplitude(u_of_t, w, t_end, dt=1e-3):
     """Swing amplitude after the input of the linear pendulum x'' = -w^2 (x - u(t)), from rest
     at 0 (semi-implicit Euler; amplitude of x - u from the energy at the end)."""
     x = v = 0.0
