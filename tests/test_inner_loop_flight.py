@@ -46,7 +46,11 @@ def test_softer_rate_loop_is_flown_with_a_fitted_law_within_bounds():
     s = run_scenario(load_scenario("bench", _rate_gains(0.5))).summary
     il = s["inner_loop"]
     assert il["law"]["ok"], il["text"]
-    assert il["attitude_k_rp_1_s"] < 5.0 and il["law_time_s"] > 0.45
+    assert il["attitude_k_rp_1_s"] < 5.0 and il["law_time_s"] > 0.4
+    # the cable-direction gains lowered to the attitude loop's lag (app.core.inner_loop_id)
+    assert il["law"]["cable_scale"] < 0.95
+    assert il["law_k_om"] == pytest.approx(3.0 * il["law"]["cable_scale"])
+    assert il["law_k_th"] == pytest.approx(2.0 * il["law"]["cable_scale"])
     assert il["law"]["phase_margin_deg"] >= 59.9
     assert s["completed"], (s["failsafe"], s["end"])
     assert s["rms_err_m"] < 0.02 and s["max_swing_deg"] < 10.0

@@ -9,7 +9,8 @@ import math
 import numpy as np
 import pytest
 
-from app.core.inner_loop_id import (K_R_MIN_1_S, PHASE_MARGIN_DEG, TIME_SCALE_SEPARATION, AxisFit, fit_axis,
+from app.core.inner_loop_id import (CABLE_LOOP_SEPARATION, K_R_MIN_1_S, PHASE_MARGIN_DEG, TIME_SCALE_SEPARATION,
+                                    AxisFit, fit_axis,
                                     fit_inner_loop_law, resample_zoh)
 from app.core.inner_loop_takeoff import InnerLoopTakeoff
 
@@ -140,6 +141,20 @@ def test_a_slower_inner_loop_lowers_the_attitude_gain_to_the_margin_and_lengthen
     # slower still: smaller gain, longer law
     slower = fit_inner_loop_law([_fit(lag=0.2, delay=0.03)], 6.0, 0.35)
     assert slower.k_rp_1_s < k and slower.time_s > law.time_s
+
+
+def test_the_cable_gains_are_kept_on_the_bench_vehicle_and_lowered_with_the_attitude_loops_lag():
+    # the bench vehicle's loop (k_R 6, effective lag 0.088 s): k_om (1/6 + 0.088) = 0.76 <= 1.1, kept
+    bench = fit_inner_loop_law([_fit(lag=0.07, delay=0.018, hi=0.088)], 6.0, 0.35, k_om_1_s=3.0)
+    assert bench.ok and bench.cable_scale == 1.0 and "cable gains x1.00 (unchanged)" in bench.reason
+    # a soft rate loop (effective lag 0.16 s): k_R lowered, and k_om scaled to the separation exactly
+    soft = fit_inner_loop_law([_fit(lag=0.14, delay=0.02)], 6.0, 0.35, k_om_1_s=3.0)
+    closed = 1.0 / soft.k_rp_1_s + 0.16 * 1.02
+    assert soft.ok and soft.cable_scale < 1.0
+    assert 3.0 * soft.cable_scale * closed == pytest.approx(CABLE_LOOP_SEPARATION)
+    assert soft.as_dict()["cable_scale"] == soft.cable_scale
+    # not asked (no k_om): the cable gains are not touched
+    assert fit_inner_loop_law([_fit(lag=0.14, delay=0.02)], 6.0, 0.35).cable_scale == 1.0
 
 
 def test_no_safe_fit_refuses_with_the_figures():

@@ -379,7 +379,8 @@ class FlightComputer(StepFront):
         self._watchdog_acts = c.watchdog.enabled and (c.controller is Controller.SLUNG or c.watchdog.act_on_cascades)
         #: the inner-loop identification on take-off (None: off, or a hanging start, which keeps
         #: the configured attitude gain, law time scale and ``attitude_rate_lag_s``)
-        self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s) \
+        self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s,
+                                      k_om_1_s=self.gains.k_om) \
             if c.identify_inner_loop and (mission.start == Start.FLOOR or c.identify_inner_loop_hanging) else None
         #: the phase the identification flies in: TAKEOFF (floor start), SETTLE (hanging start)
         self._inner_phase = Ph.TAKEOFF if mission.start == Start.FLOOR else Ph.SETTLE
@@ -574,7 +575,8 @@ class FlightComputer(StepFront):
         if slung:  # the attitude gain, the law's time scale and the prediction's lag measured
             c = self.config = replace(self.config, attitude_gains=replace(self.config.attitude_gains,
                                                                             k_roll_pitch_1_s=law.k_rp_1_s))
-            self.gains = replace(self.gains, di_time_s=law.time_s)
+            self.gains = replace(self.gains, di_time_s=law.time_s, k_th=self.gains.k_th * law.cable_scale,
+                                 k_om=self.gains.k_om * law.cable_scale)
             self.slung = FlightController(c.system, self.gains, c.estimator_params, c.limits, c.thrust_model,
                                           c.attitude_gains, b_hat0_n=self.slung.b_hat_n)
             self.commanded_rates.rate_lag_s = min(max(law.rate_lag_s, 0.0), 0.2)
@@ -586,6 +588,7 @@ class FlightComputer(StepFront):
         and the result's figures (:meth:`InnerLoopResult.as_dict`)."""
         c = self.config
         flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
+                 "law_k_th": self.gains.k_th, "law_k_om": self.gains.k_om,
                  "rate_lag_s": self.commanded_rates.rate_lag_s}
         if self.inner is None:
             why = "off" if not self.configured.identify_inner_loop else \

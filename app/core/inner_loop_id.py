@@ -32,8 +32,10 @@ The fit of the attitude gain and the law's time scale (:func:`fit_inner_loop_law
 docs/design.md ("The inner loop at take-off"): the attitude layer's loop ``k_R G(s) / s`` must
 keep a phase margin of :data:`PHASE_MARGIN_DEG` at its crossover ~k_R (``k_R`` lowered until it
 does), and the law's time scale tau must stay :data:`TIME_SCALE_SEPARATION` times the attitude
-loop's closed-loop lag ``1/k_R + lag_eff`` (tau raised until it does); beyond
-:data:`K_R_MIN_1_S` or :data:`TIME_MAX_S` there is no safe fit and the load is not lifted.
+loop's closed-loop lag ``1/k_R + lag_eff`` (tau raised until it does), and the law's cable-direction
+gains k_th, k_om are lowered together until ``k_om (1/k_R + lag_eff)`` is at most
+:data:`CABLE_LOOP_SEPARATION`; beyond :data:`K_R_MIN_1_S` or :data:`TIME_MAX_S` there is no safe fit
+and the load is not lifted.
 """
 
 from __future__ import annotations
@@ -55,8 +57,18 @@ DELAY_STEP_S = 0.004
 COARSE_SAMPLES = 250
 #: the attitude layer's loop keeps this phase margin at its crossover [deg]
 PHASE_MARGIN_DEG = 60.0
-#: the law's time scale is at least this many times the attitude loop's closed-loop lag [-]
-TIME_SCALE_SEPARATION = 1.35
+#: the law's time scale is at least this many times the attitude loop's closed-loop lag [-], and
+#: the cable-direction loop's gain k_om [1/s] times that lag at most
+#: :data:`CABLE_LOOP_SEPARATION` (k_th and k_om lowered together until it is). Chosen on the
+#: campaign over vehicles (20 draws each, `slung montecarlo bench|liftoff --vehicles`, seed 0):
+#: tau-only at 1.35 flew 13/20 and 15/20 (the slower law left a 0.8 rad/s sway of 2-3.5 cm: a
+#: longer tau rejects the vehicle's drag less), tau at 1.0 with the cable gains fitted at 1.1
+#: 17/20 and 17/20 (the others: two safe refusals, one oscillation trip, one 2.02 cm); tau at 0.9
+#: 14/20 (the cable loop's 1.5 Hz oscillation); the cable fit alone at 0.8 with tau at 1.35 made a
+#: slow growing whirl (the cable loop slower, the outer law's margin gone)
+TIME_SCALE_SEPARATION = 1.0
+#: the bench vehicle's own product is 3 1/s x (1/6 + 0.088 s) = 0.76: its gains are kept
+CABLE_LOOP_SEPARATION = 1.1
 #: the smallest attitude gain flown [1/s] (below it the attitude layer lags the law by > 0.4 s)
 K_R_MIN_1_S = 2.5
 #: the largest law time scale flown [s] (as app.core.envelope.TIME_MAX_S)
@@ -373,7 +385,8 @@ class InnerLoopLaw:
     ``k_rp_1_s``, the law's time scale ``time_s`` (at least the preflight's), the rate lag for
     the attitude prediction ``rate_lag_s``, the attitude loop's phase margin ``phase_margin_deg``
     at its crossover ``crossover_rad_s``, the time scale the separation needs ``time_needed_s``,
-    and ``reason`` (the refusal, or how the fit was made)."""
+    ``cable_scale`` (the factor on the law's cable-direction gains k_th and k_om, <= 1) and
+    ``reason`` (the refusal, or how the fit was made)."""
 
     ok: bool
     k_rp_1_s: float
@@ -383,6 +396,7 @@ class InnerLoopLaw:
     crossover_rad_s: float
     time_needed_s: float
     reason: str
+    cable_scale: float = 1.0
 
     @property
     def delay_margin_s(self) -> float:
@@ -393,7 +407,7 @@ class InnerLoopLaw:
         return {"ok": self.ok, "k_roll_pitch_1_s": self.k_rp_1_s, "law_time_s": self.time_s,
                 "rate_lag_s": self.rate_lag_s, "phase_margin_deg": self.phase_margin_deg,
                 "crossover_rad_s": self.crossover_rad_s, "delay_margin_s": self.delay_margin_s,
-                "law_time_needed_s": self.time_needed_s,
+                "law_time_needed_s": self.time_needed_s, "cable_scale": self.cable_scale,
                 "reason": self.reason}
 
 
@@ -406,13 +420,16 @@ def attitude_loop_margin(fits, k: float) -> tuple[float, float]:
 
 def fit_inner_loop_law(fits, k_rp_1_s: float, time_s: float, phase_margin_deg: float = PHASE_MARGIN_DEG,
                        separation: float = TIME_SCALE_SEPARATION, k_min_1_s: float = K_R_MIN_1_S,
-                       time_max_s: float = TIME_MAX_S) -> InnerLoopLaw:
+                       time_max_s: float = TIME_MAX_S, k_om_1_s: float | None = None,
+                       cable_separation: float = CABLE_LOOP_SEPARATION) -> InnerLoopLaw:
     """The attitude gain and the law's time scale for the identified inner loop (``fits``: the
     roll and pitch :class:`AxisFit`): the configured ``k_rp_1_s`` lowered until the attitude loop
     keeps ``phase_margin_deg`` (docs/design.md), the law's ``time_s`` raised to ``separation``
     times the attitude loop's closed-loop lag ``1/k + lag_eff`` (the worst axis's upper 95 %
-    bound). Not ok (no safe fit) when the gain would go below ``k_min_1_s`` or the time scale
-    above ``time_max_s``."""
+    bound), and, given the law's cable-direction gain ``k_om_1_s``, the cable gains k_th and k_om
+    scaled down together (``cable_scale``) until ``k_om (1/k + lag_eff) <= cable_separation``. Not ok
+    (no safe fit) when the gain would go below ``k_min_1_s`` or the time scale above
+    ``time_max_s`` (within those two the cable scale is at least 0.37 for FLIGHT_GAINS)."""
     fits = list(fits)
     lag = max(f.effective_lag_ci_s[1] for f in fits)
     lag_pred = max(f.effective_lag_s for f in fits)
@@ -425,18 +442,23 @@ def fit_inner_loop_law(fits, k_rp_1_s: float, time_s: float, phase_margin_deg: f
             lo, hi = (mid, hi) if attitude_loop_margin(fits, mid)[0] >= phase_margin_deg else (lo, mid)
         k = lo
         pm, wc = attitude_loop_margin(fits, k)
-    need = separation * (1.0 / k + lag) if k > 0 else math.inf
+    closed = 1.0 / k + lag if k > 0 else math.inf
+    need = separation * closed
     tau = max(float(time_s), need)
+    cable = 1.0 if k_om_1_s is None else min(1.0, cable_separation / (float(k_om_1_s) * closed))
     fig = f"rate loop effective lag {1000 * lag_pred:.0f} ms (<= {1000 * lag:.0f} ms at 95 %)"
     if k < k_min_1_s:
         why = (f"{fig}: the attitude layer keeps {phase_margin_deg:g} deg of phase margin only with k_R <= "
                f"{k:.2f} 1/s (the law needs >= {k_min_1_s:g} 1/s): no safe fit, not lifting the load")
-        return InnerLoopLaw(False, k, tau, lag_pred, pm, wc, need, why)
+        return InnerLoopLaw(False, k, tau, lag_pred, pm, wc, need, why, cable)
     if need > time_max_s:
         why = (f"{fig}, k_R {k:.2f} 1/s: the law needs tau >= {separation:g} x (1/k_R + lag) = {need:.3f} s, "
                f"beyond {time_max_s:g} s: no safe fit, not lifting the load")
-        return InnerLoopLaw(False, k, tau, lag_pred, pm, wc, need, why)
+        return InnerLoopLaw(False, k, tau, lag_pred, pm, wc, need, why, cable)
     how = (f"{fig}: k_R {k:.2f} 1/s (phase margin {pm:.0f} deg at {wc:.1f} rad/s, delay margin "
            f"{1000 * math.radians(pm) / wc:.0f} ms), law tau {tau:.3f} s (needs >= {need:.3f} s = {separation:g} x "
            f"(1/k_R + lag))")
-    return InnerLoopLaw(True, k, tau, lag_pred, pm, wc, need, how)
+    if k_om_1_s is not None:
+        how += (f", cable gains x{cable:.2f}" + ("" if cable < 1.0 else " (unchanged)")
+                + f" (k_om (1/k_R + lag) <= {cable_separation:g})")
+    return InnerLoopLaw(True, k, tau, lag_pred, pm, wc, need, how, cable)

@@ -78,11 +78,13 @@ class InnerLoopTakeoff:
     law's time scale preflight chose (the fit never shortens it)."""
 
     def __init__(self, k_rp_1_s: float, law_time_s: float, amplitude_rad_s: float = AMPLITUDE_RAD_S,
-                 pulse_s: float = PULSE_S, settle_s: float = SETTLE_S, gap_s: float = GAP_S, tail_s: float = TAIL_S):
+                 pulse_s: float = PULSE_S, settle_s: float = SETTLE_S, gap_s: float = GAP_S, tail_s: float = TAIL_S,
+                 k_om_1_s: float | None = None):
         for k, v in (("amplitude_rad_s", amplitude_rad_s), ("pulse_s", pulse_s)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"InnerLoopTakeoff.{k} must be > 0, got {v!r}")
         self.k_rp_1_s, self.law_time_s = float(k_rp_1_s), float(law_time_s)
+        self.k_om_1_s = None if k_om_1_s is None else float(k_om_1_s)
         self.A, self.pulse_s, self.settle_s, self.gap_s, self.tail_s = (float(amplitude_rad_s), float(pulse_s),
                                                                         float(settle_s), float(gap_s), float(tail_s))
         self.t_start_s = math.nan
@@ -193,5 +195,5 @@ class InnerLoopTakeoff:
             figs = "; ".join(f.describe() for f in self._fits)
             return InnerLoopResult(tuple(self._fits), None,
                                    f"not identified ({'; '.join(problems)}) [{figs}]: not lifting the load", *args)
-        law = fit_inner_loop_law(self._fits, self.k_rp_1_s, self.law_time_s)
+        law = fit_inner_loop_law(self._fits, self.k_rp_1_s, self.law_time_s, k_om_1_s=self.k_om_1_s)
         return InnerLoopResult(tuple(self._fits), law, None if law.ok else law.reason, *args)
