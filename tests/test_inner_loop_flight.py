@@ -49,8 +49,8 @@ def test_softer_rate_loop_is_flown_with_a_fitted_law_within_bounds():
     assert il["attitude_k_rp_1_s"] < 5.0 and il["law_time_s"] > 0.4
     # the cable-direction gains lowered to the attitude loop's lag (app.core.inner_loop_id)
     assert il["law"]["cable_scale"] < 0.95
-    assert il["law_k_om"] == pytest.approx(3.0 * il["law"]["cable_scale"])
-    assert il["law_k_th"] == pytest.approx(2.0 * il["law"]["cable_scale"])
+    assert il["law_k_om_1_s"] == pytest.approx(3.0 * il["law"]["cable_scale"])
+    assert il["law_k_th_1_s"] == pytest.approx(2.0 * il["law"]["cable_scale"])
     assert il["law"]["phase_margin_deg"] >= 59.9
     assert s["completed"], (s["failsafe"], s["end"])
     assert s["rms_err_m"] < 0.02 and s["max_swing_deg"] < 10.0
@@ -95,8 +95,11 @@ def test_the_identification_reaches_the_flight_log_and_review(tmp_path):
     il = s["inner_loop"]
     assert any("inner loop identified" in x["text"] for x in il["lines"]), il
     assert il["attitude_k_rp_1_s"]["last"] == 6.0 and "rate_lag_s" in il
+    # the bench vehicle keeps the law's cable gains (FLIGHT_GAINS k_th 2, k_om 3)
+    assert il["law_k_th_1_s"]["last"] == 2.0 and il["law_k_om_1_s"]["last"] == 3.0
     text = R.format_summary(s)
     assert "inner loop (take-off identification of the rate loop)" in text and "effective lag" in text
+    assert "law cable gain k_om [1/s]" in text and "cable gains x1.00 (unchanged)" in text
 
 
 def test_hanging_start_identifies_in_its_hold_when_asked():

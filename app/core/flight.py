@@ -462,6 +462,7 @@ class FlightComputer(StepFront):
             "cable_length_id_m": self._cable_length_id_m,
             "load_mass_id_kg": self.identification.load_mass_kg if self.identification is not None else math.nan,
             "law_length_m": self.gains.di_length_m, "law_time_s": self.gains.di_time_s,
+            "law_k_th_1_s": self.gains.k_th, "law_k_om_1_s": self.gains.k_om,
             "thrust_scale": self.thrust_scale, "thrust_scale_est": math.nan if self.hover is None else self.hover.k,
             "thrust_scale_std": math.nan if self.hover is None else self.hover.std,
             # the force the vehicle makes where the configured model gives its weight M g [N]
@@ -588,7 +589,7 @@ class FlightComputer(StepFront):
         and the result's figures (:meth:`InnerLoopResult.as_dict`)."""
         c = self.config
         flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
-                 "law_k_th": self.gains.k_th, "law_k_om": self.gains.k_om,
+                 "law_k_th_1_s": self.gains.k_th, "law_k_om_1_s": self.gains.k_om,
                  "rate_lag_s": self.commanded_rates.rate_lag_s}
         if self.inner is None:
             why = "off" if not self.configured.identify_inner_loop else \

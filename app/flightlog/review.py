@@ -41,7 +41,8 @@ Times are seconds from the first tick of the log (``t [s]``). Quantities:
   (:mod:`app.core.inner_loop_takeoff`): its lines (the fits, the attitude gain and law time
   scale flown, or the refusal) from the flight computer's events in ``/controller``, and the
   attitude gain, the attitude prediction's rate lag and the law's time scale flown at the
-  first and the last tick (``attitude_k_rp_1_s``, ``rate_lag_s``, ``law_time_s``).
+  first and the last tick (``attitude_k_rp_1_s``, ``rate_lag_s``, ``law_time_s``, the cable gains
+  ``law_k_th_1_s``, ``law_k_om_1_s``).
 
 A log that stops early is reviewed as far as it goes. When its disk failed in flight, the
 recorder's record at its end (``FlightLog.loss``) gives ``summary["loss"]``: what failed and
@@ -664,7 +665,7 @@ def _inner_loop(log: FlightLog, t0: int) -> dict:
         return {}
     out: dict = {}
     fields = ctl.fields()
-    for k in ("attitude_k_rp_1_s", "rate_lag_s", "law_time_s"):
+    for k in ("attitude_k_rp_1_s", "rate_lag_s", "law_time_s", "law_k_th_1_s", "law_k_om_1_s"):
         if k in fields:
             v = _floats(ctl.field(k))
             v = v[np.isfinite(v)]
@@ -690,7 +691,8 @@ def _inner_loop_section(s: dict) -> list[str]:
         ["  (not identified in this flight: a hanging start, the identification off, or a log from before it)"]
     rows = [[name, _f((il.get(k) or {}).get("first")), _f((il.get(k) or {}).get("last"))]
             for k, name in (("attitude_k_rp_1_s", "attitude gain k_R [1/s]"), ("rate_lag_s", "prediction rate lag [s]"),
-                            ("law_time_s", "law time scale tau [s]")) if k in il]
+                            ("law_time_s", "law time scale tau [s]"), ("law_k_th_1_s", "law cable gain k_th [1/s]"),
+                            ("law_k_om_1_s", "law cable gain k_om [1/s]")) if k in il]
     if rows:
         L += _table(["flown", "first tick", "last tick"], rows)
     return L
