@@ -1,7 +1,7 @@
 """The inner-loop identification on take-off in simulated time (the whole flight code path):
 the bench vehicle's rate loop is measured and the law fitted to it; a softer rate loop gets a
-lower attitude gain and a longer law time scale and flies the bench mission within its
-bounds; a vehicle with no safe fit is landed before the load is lifted, with the figures; a
+lower attitude gain, a longer law time scale and lower cable gains and flies the bench mission
+within its bounds, as does a soft vehicle with drag from the campaign over vehicles; a vehicle with no safe fit is landed before the load is lifted, with the figures; a
 hanging start keeps the configured values and says so; the identification reaches the
 summary, the flight log and ``slung review``."""
 
@@ -54,6 +54,26 @@ def test_softer_rate_loop_is_flown_with_a_fitted_law_within_bounds():
     assert il["law"]["phase_margin_deg"] >= 59.9
     assert s["completed"], (s["failsafe"], s["end"])
     assert s["rms_err_m"] < 0.02 and s["max_swing_deg"] < 10.0
+
+
+#: a vehicle of the campaign over vehicles (bench, seed 0, run 18): rate gains x0.58, motors x1.63,
+#: drag 0.6 N s/m, 15 ms / 156 Hz mocap, 0.36 s load occlusion. With tau alone fitted (tau >= 1.35
+#: (1/k_R + lag), cable gains as configured) it flew 2.36 cm rms, a 0.8 rad/s sway of 3.5 cm
+SOFT_DRAGGY = {"mocap.latency_s": 0.01498, "mocap.load_occlusion_s": 0.3587, "mocap.rate_hz": 156.2,
+               "rate_loop.gain_scale": 0.5827, "rate_loop.gyro_noise_rad_s": 0.0097, "rotors.tau_scale": 1.628,
+               "rotors.thrust_curve_scale": 1.0433, "vehicle.linear_drag_n_s_m": 0.598, "vehicle.mass_kg": 1.4313}
+
+
+def test_a_soft_vehicle_with_drag_flies_with_the_cable_gains_fitted_within_two_centimetres():
+    from sim.scenarios.montecarlo import apply_values, judge
+
+    sc = apply_values(load_scenario("bench"), SOFT_DRAGGY, occlusion_start_s=12.42)
+    s = run_scenario(sc, seed=18).summary
+    il = s["inner_loop"]
+    assert il["law"]["ok"], il["text"]
+    assert il["law"]["cable_scale"] < 0.95 and il["law_k_om_1_s"] < 2.9
+    ok, cls, why = judge(s, 0.02, 10.0)
+    assert ok, (cls, why, s["rms_err_m"])
 
 
 def test_no_safe_fit_lands_before_the_load_is_lifted_with_the_figures():
