@@ -1,9 +1,10 @@
 """The inner-loop identification on take-off in simulated time (the whole flight code path):
 the bench vehicle's rate loop is measured and the law fitted to it; a softer rate loop gets a
 lower attitude gain, a longer law time scale and lower cable gains and flies the bench mission
-within its bounds, as does a soft vehicle with drag from the campaign over vehicles; a vehicle with no safe fit is landed before the load is lifted, with the figures; a
-hanging start keeps the configured values and says so; the identification reaches the
-summary, the flight log and ``slung review``."""
+within its bounds, as does a soft vehicle with drag from the campaign over vehicles; a vehicle
+with no safe fit is landed before the load is lifted, with the figures; a hanging start keeps
+the configured values and says so; the identification reaches the summary, the flight log and
+``slung review``."""
 
 from __future__ import annotations
 
