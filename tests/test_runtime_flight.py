@@ -308,6 +308,7 @@ def test_loop_stall_makes_the_supervisor_land(bench_zenoh, tmp_path):
     assert logged_events(tmp_path / "f.mcap", "supervisor", "control loop stalled")
 
 
+@pytest.mark.extended  # the campaign's bridge_killed
 def test_mocap_loss_lands(bench_bridge, tmp_path):
     killed = {"t_ns": None}
 
