@@ -190,41 +190,38 @@ def _copy_failures(bench) -> list[str]:
     return out
 
 
-def _px4_bench(args: argparse.Namespace, run_dir: Path) -> Px4SihBench:
-    """The PX4 SIH bench of the arguments; ValueError naming what is wrong."""
+def _px4_binary(args: argparse.Namespace) -> str:
+    """``--px4`` (or ``$SLUNG_PX4_SITL``); ValueError when neither names a binary."""
     import os
 
+    px4 = args.px4 or os.environ.get(PX4_ENV)
+    if not px4:
+        raise ValueError(f"--autopilot {args.autopilot} needs --px4 PATH (or ${PX4_ENV}): the px4 binary of a PX4 "
+                         "SITL build")
+    return px4
+
+
+def _px4_bench(args: argparse.Namespace, run_dir: Path) -> Px4SihBench:
+    """The PX4 SIH bench of the arguments; ValueError naming what is wrong."""
     from sim.px4 import sitl
 
     if args.sim_arg:
         raise ValueError("--sim-arg: applies to the emulated bench only (PX4 takes --px4-param)")
-    px4 = args.px4 or os.environ.get(PX4_ENV)
-    if not px4:
-        raise ValueError(f"--autopilot px4-sih needs --px4 PATH (or ${PX4_ENV}): the px4 binary of a PX4 SITL build")
+    px4 = _px4_binary(args)
     params = sitl.read_param_file(args.px4_params) if args.px4_params else {}
-    for text in args.px4_param:
-        n, v = sitl.parse_param_assignment(text)
-        params[n] = v
+    params.update(sitl.parse_param_assignments(args.px4_param))
     return Px4SihBench(px4, args.mission or SIH_DEFAULT_MISSION, run_dir, instance=args.px4_instance,
                        profile=args.px4_profile, params=params, rt_priority=args.rt_priority)
 
 
 def _px4_hil_bench(args: argparse.Namespace, run_dir: Path) -> Px4HilBench:
     """The PX4-on-the-physics bench of the arguments; ValueError naming what is wrong."""
-    import os
-
     from sim.px4 import sitl
 
-    px4 = args.px4 or os.environ.get(PX4_ENV)
-    if not px4:
-        raise ValueError(f"--autopilot px4 needs --px4 PATH (or ${PX4_ENV}): the px4 binary of a PX4 SITL build")
-    params = {}
-    for text in args.px4_param:
-        n, v = sitl.parse_param_assignment(text)
-        params[n] = v
+    px4 = _px4_binary(args)
     return Px4HilBench(px4, args.mission, run_dir, instance=args.px4_instance, profile=args.px4_profile,
-                       params=params, params_file=args.px4_params, sim_args=args.sim_arg,
-                       rt_priority=args.rt_priority)
+                       params=sitl.parse_param_assignments(args.px4_param), params_file=args.px4_params,
+                       sim_args=args.sim_arg, rt_priority=args.rt_priority)
 
 
 def _hil_summary_lines(bench: Px4HilBench) -> list[str]:

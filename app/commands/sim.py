@@ -196,64 +196,10 @@ def _running(log) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if getattr(args, "autopilot", "emulated") == "px4":
-        return run_px4(args)
-    log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
-    stop = threading.Event()
-
-    def on_signal(signum, _frame):
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        try:
-            check_arguments(args)
-            rt = build(args, log)
-        except (ValueError, KeyError, OSError) as exc:
-            # str(KeyError) is the repr of its message: print the message itself
-            msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-            print(f"slung sim: {msg}", file=sys.stderr)
-            return 2
-        _running(log)
-        # --duration: the physics thread ends by itself --duration wall seconds after its start
-        next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
-        rc = 0
-        while not stop.is_set():
-            now = time.monotonic()
-            if not rt.physics.alive:
-                if rt.physics.ended:
-                    break
-                print(f"slung sim: physics stopped: {rt.physics.error!r}", file=sys.stderr)
-                rc = 1
-                break
-            if now >= next_status:
-                next_status += args.status_period
-                log(_status_line(rt))
-            stop.wait(min(0.02 if args.duration > 0 else 0.1, max(0.0, next_status - now)))
-        rt.stop()
-        fig = rt.figures()
-        if args.stats_setpoint_times:
-            fig["setpoint_rx_ns"] = rt.endpoint.setpoint_log.times_ns().tolist()
-        if args.stats_mocap_times and rt.pump is not None and rt.pump.times is not None:
-            t = rt.pump.times
-            fig["mocap_tx"] = {"frame_number": [r[0] for r in t], "sent_ns": [r[1] for r in t],
-                               "capture_ns": [r[2] for r in t]}
-        write_json(args.stats_json, fig)
-        ph = fig["physics"]
-        sp = fig["setpoints"]
-        log(f"slung sim: stopped at t = {fig['sim_time_s']:.2f} s; ticks {ph['ticks']}, deadline misses "
-            f"{ph['deadline_misses']} ({ph['deadline_miss_pct']:.3f} %); setpoints {sp['count']}"
-            + (f" at {sp['setpoint_rate_hz']:.1f} Hz, jitter p99 {sp['jitter_p99_ms']:.3f} ms" if sp["count"] >= 3 else ""))
-        return rc
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-
-
-def run_px4(args: argparse.Namespace) -> int:
-    """``--autopilot px4``: the physics as a real PX4 SITL's simulator (:mod:`sim.bench.hil_runtime`)."""
-    from sim.bench import hil_runtime
-
+    """Build the runtime (the emulated vehicle, or with ``--autopilot px4`` the physics as a real
+    PX4 SITL's simulator, :mod:`sim.bench.hil_runtime`), serve until stopped, print the figures.
+    Exit code 2 on bad input, 1 when it could not start or stopped on an error."""
+    px4 = getattr(args, "autopilot", "emulated") == "px4"
     log = (lambda *a, **k: None) if args.quiet else (lambda *a, **k: print(*a, **k, flush=True))
     stop = threading.Event()
 
@@ -265,48 +211,92 @@ def run_px4(args: argparse.Namespace) -> int:
     try:
         try:
             check_arguments(args)
-            rt = hil_runtime.build(args, log)
+            if px4:
+                from sim.bench import hil_runtime
+
+                rt = hil_runtime.build(args, log)
+            else:
+                rt = build(args, log)
         except (ValueError, KeyError, OSError) as exc:
+            # str(KeyError) is the repr of its message: print the message itself
             msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
             print(f"slung sim: {msg}", file=sys.stderr)
             return 2
-        except RuntimeError as exc:
+        except RuntimeError as exc:  # PX4 did not come up
             print(f"slung sim: {exc}", file=sys.stderr)
             return 1
         _running(log)
-        t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
-        next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
-        rc = 0
-        while not stop.is_set():
-            now = time.monotonic()
-            if not rt.alive:
-                if rt.error is not None:
-                    print(f"slung sim: the HIL link failed: {rt.error}", file=sys.stderr)
-                    rc = 1
-                else:
-                    log(f"slung sim: {rt.hil.stats.ended}")
-                break
-            if now >= t_end:
-                break
-            if now >= next_status:
-                next_status += args.status_period
-                log(rt.status_line())
-            stop.wait(min(0.1, max(0.0, min(next_status, t_end) - now)))
-        rt.stop()
-        fig = rt.figures()
-        write_json(args.stats_json, fig)
-        h = fig["hil"]
-        log(f"slung sim: stopped at t = {fig['sim_time_s']:.2f} s; lockstep steps {h['steps']} (free-run "
-            f"{h['free_run_steps']}), PX4 outputs {h['actuator_msgs']}, late steps {h['late_steps']}, behind max "
-            f"{h['behind_max_s'] * 1e3:.1f} ms, real-time ratio "
-            + (f"{h['realtime_ratio']:.3f}" if h["realtime_ratio"] else "-")
-            + f"; PX4 warnings {len(fig['px4']['warnings'])}, ULog {', '.join(fig['px4']['ulogs']) or 'none'}")
-        return rc
+        return (_serve_px4 if px4 else _serve_emulated)(args, rt, stop, log)
     finally:
         if rt is not None:
             rt.stop()
         for s, h in old.items():
             signal.signal(s, h)
+
+
+def _serve_emulated(args: argparse.Namespace, rt: SimRuntime, stop: threading.Event, log) -> int:
+    """The emulated vehicle's run until ``stop`` (or the physics thread ends: ``--duration``)."""
+    next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
+    rc = 0
+    while not stop.is_set():
+        now = time.monotonic()
+        if not rt.physics.alive:
+            if rt.physics.ended:
+                break
+            print(f"slung sim: physics stopped: {rt.physics.error!r}", file=sys.stderr)
+            rc = 1
+            break
+        if now >= next_status:
+            next_status += args.status_period
+            log(_status_line(rt))
+        stop.wait(min(0.02 if args.duration > 0 else 0.1, max(0.0, next_status - now)))
+    rt.stop()
+    fig = rt.figures()
+    if args.stats_setpoint_times:
+        fig["setpoint_rx_ns"] = rt.endpoint.setpoint_log.times_ns().tolist()
+    if args.stats_mocap_times and rt.pump is not None and rt.pump.times is not None:
+        t = rt.pump.times
+        fig["mocap_tx"] = {"frame_number": [r[0] for r in t], "sent_ns": [r[1] for r in t],
+                           "capture_ns": [r[2] for r in t]}
+    write_json(args.stats_json, fig)
+    ph = fig["physics"]
+    sp = fig["setpoints"]
+    log(f"slung sim: stopped at t = {fig['sim_time_s']:.2f} s; ticks {ph['ticks']}, deadline misses "
+        f"{ph['deadline_misses']} ({ph['deadline_miss_pct']:.3f} %); setpoints {sp['count']}"
+        + (f" at {sp['setpoint_rate_hz']:.1f} Hz, jitter p99 {sp['jitter_p99_ms']:.3f} ms" if sp["count"] >= 3 else ""))
+    return rc
+
+
+def _serve_px4(args: argparse.Namespace, rt, stop: threading.Event, log) -> int:
+    """The HIL simulator's run until ``stop``, ``--duration`` wall seconds, or the HIL link's end."""
+    t_end = time.monotonic() + args.duration if args.duration > 0 else math.inf
+    next_status = time.monotonic() + args.status_period if args.status_period > 0 else math.inf
+    rc = 0
+    while not stop.is_set():
+        now = time.monotonic()
+        if not rt.alive:
+            if rt.error is not None:
+                print(f"slung sim: the HIL link failed: {rt.error}", file=sys.stderr)
+                rc = 1
+            else:
+                log(f"slung sim: {rt.hil.stats.ended}")
+            break
+        if now >= t_end:
+            break
+        if now >= next_status:
+            next_status += args.status_period
+            log(rt.status_line())
+        stop.wait(min(0.1, max(0.0, min(next_status, t_end) - now)))
+    rt.stop()
+    fig = rt.figures()
+    write_json(args.stats_json, fig)
+    h = fig["hil"]
+    log(f"slung sim: stopped at t = {fig['sim_time_s']:.2f} s; lockstep steps {h['steps']} (free-run "
+        f"{h['free_run_steps']}), PX4 outputs {h['actuator_msgs']}, late steps {h['late_steps']}, behind max "
+        f"{h['behind_max_s'] * 1e3:.1f} ms, real-time ratio "
+        + (f"{h['realtime_ratio']:.3f}" if h["realtime_ratio"] else "-")
+        + f"; PX4 warnings {len(fig['px4']['warnings'])}, ULog {', '.join(fig['px4']['ulogs']) or 'none'}")
+    return rc
 
 
 def _status_line(rt: SimRuntime) -> str:

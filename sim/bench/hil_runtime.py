@@ -42,7 +42,7 @@ from pathlib import Path
 
 from app.plumbing.net import port_free
 from sim.bench.lines import first_match
-from sim.bench.runtime import sim_params_from_args, start_mocap_output, start_mocap_pump, stop_mocap_output
+from sim.bench.runtime import MocapOutputs, sim_params_from_args, start_mocap_output, start_mocap_pump
 
 #: PX4 console lines counted as warnings in the figures (and what the lockstep must never show:
 #: ``sensor timeout`` from the sensors module, EKF2's resets, ``poll timeout`` of simulator_mavlink)
@@ -84,13 +84,7 @@ def choose_hil_instance(candidates=None) -> int:
     """The first free instance of ``candidates`` (default 3..9) for the HIL simulator."""
     from sim.px4 import sitl
 
-    why = []
-    for i in candidates if candidates is not None else sitl.DEFAULT_INSTANCES:
-        p = hil_instance_problem(i)
-        if p is None:
-            return i
-        why.append(p)
-    raise RuntimeError("no free PX4 instance: " + "; ".join(why))
+    return sitl.choose_instance(sitl.DEFAULT_INSTANCES if candidates is None else candidates, hil_instance_problem)
 
 
 def px4_params_from_args(args: argparse.Namespace, sim_params=None) -> tuple[dict[str, str], str]:
@@ -113,9 +107,7 @@ def px4_params_from_args(args: argparse.Namespace, sim_params=None) -> tuple[dic
                   f"the bench airframe of this scenario's vehicle (sim.px4.hil_airframe, profile {profile})")
     if getattr(args, "px4_params", None):
         params.update(sitl.read_param_file(args.px4_params))
-    for text in args.px4_param:
-        n, v = sitl.parse_param_assignment(text)
-        params[n] = v
+    params.update(sitl.parse_param_assignments(args.px4_param))
     return params, source
 
 
@@ -199,17 +191,13 @@ def ulog_files(px4_dir: Path) -> list[Path]:
 
 
 @dataclass
-class HilRuntime:
+class HilRuntime(MocapOutputs):
     """Everything ``slung sim --autopilot px4`` started, stopped in the right order."""
 
     hil: object
     instance: int
     px4_dir: Path
     px4: Px4Process | None = None
-    pump: object | None = None
-    qtm: object | None = None
-    zenoh_session: object | None = None
-    zenoh_pub: object | None = None
     error: BaseException | None = None
     #: what was done for a reduced PX4 build (the replay stand-in), or None
     startup_note: str | None = None
@@ -251,7 +239,7 @@ class HilRuntime:
             self._thread.join(5.0)
         if self.pump is not None:
             self.pump.stop()
-        stop_mocap_output(self)
+        self.stop_mocap_output()
 
     def figures(self) -> dict:
         st = self.hil.stats

@@ -571,7 +571,9 @@ class Px4HilBench(Bench):
         return self.run_dir / "px4.log"
 
     def ulogs(self) -> list[Path]:
-        return sorted(self.rootfs.glob("log/**/*.ulg"))
+        from sim.bench.hil_runtime import ulog_files
+
+        return ulog_files(self.rootfs)
 
     def sim_argv(self) -> list[str]:
         argv = super().sim_argv()

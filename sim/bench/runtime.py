@@ -63,30 +63,55 @@ def sim_params_from_args(scenario: str | None, overrides: list[str]):
     return SimParams.from_dict(d)
 
 
+@dataclass(kw_only=True)
+class MocapOutputs:
+    """The mocap side a runtime started (:func:`start_mocap_output`, :func:`start_mocap_pump`):
+    the pump, and the QTM RT server or the zenoh publisher with its session (None: not started)."""
+
+    pump: MocapPump | None = None
+    qtm: object | None = None
+    zenoh_session: object | None = None
+    zenoh_pub: object | None = None
+
+    def stop_mocap_output(self) -> None:
+        """Stop the QTM server's thread, or the zenoh publisher and its session; what was not
+        started is skipped (the pump is its owner's to stop, before the physics)."""
+        if self.qtm is not None:
+            self.qtm.stop_thread()
+        if self.zenoh_pub is not None:
+            try:
+                self.zenoh_pub.undeclare()
+            except Exception:  # noqa: BLE001 - shutdown: the session is closed next either way
+                pass
+        if self.zenoh_session is not None:
+            self.zenoh_session.close()
+
+
 @dataclass
-class SimRuntime:
+class SimRuntime(MocapOutputs):
     """Everything `slung sim` started, so it can be stopped in the right order."""
 
     vehicle: object
     endpoint: object
     physics: object
-    pump: MocapPump | None = None
-    qtm: object | None = None
-    zenoh_session: object | None = None
-    zenoh_pub: object | None = None
     faults: object | None = None
     fault_control: object | None = None
     #: thread name -> what became of its real-time priority request (``--rt-priority``)
     rt_status: dict = field(default_factory=dict)
+    _stopped: bool = False
 
     def stop(self) -> None:
+        """Stop every part (idempotent)."""
+        if self._stopped:
+            return
+        self._stopped = True
         if self.fault_control is not None:
             self.fault_control.stop()
         if self.pump is not None:
             self.pump.stop()
         self.physics.stop()
         self.endpoint.stop()
-        stop_mocap_output(self)
+        self.stop_mocap_output()
 
     def figures(self) -> dict:
         ep = self.endpoint
@@ -214,21 +239,7 @@ def build(args: argparse.Namespace, log=print) -> SimRuntime:
     return rt
 
 
-def stop_mocap_output(rt) -> None:
-    """Stop what :func:`start_mocap_output` started on ``rt`` (the QTM server's thread, or the
-    zenoh publisher and its session); what was not started is skipped."""
-    if rt.qtm is not None:
-        rt.qtm.stop_thread()
-    if rt.zenoh_pub is not None:
-        try:
-            rt.zenoh_pub.undeclare()
-        except Exception:  # noqa: BLE001 - shutdown: the session is closed next either way
-            pass
-    if rt.zenoh_session is not None:
-        rt.zenoh_session.close()
-
-
-def start_mocap_output(args: argparse.Namespace, sim_params, rt, log=print):
+def start_mocap_output(args: argparse.Namespace, sim_params, rt: MocapOutputs, log=print):
     """The mocap side's output of ``--mocap qtm`` (a QTM RT server, started on its own thread,
     kept in ``rt.qtm``) or ``--mocap zenoh`` (a publisher, ``rt.zenoh_session`` /
     ``rt.zenoh_pub``): the sink a :class:`MocapPump` sends each frame to. Shared by the
@@ -255,7 +266,7 @@ def start_mocap_output(args: argparse.Namespace, sim_params, rt, log=print):
     return zenoh_sink(rt.zenoh_pub)
 
 
-def start_mocap_pump(args: argparse.Namespace, sim_params, rt, sink, tick_s: float) -> MocapPump:
+def start_mocap_pump(args: argparse.Namespace, sim_params, rt: MocapOutputs, sink, tick_s: float) -> MocapPump:
     """The pump that captures mocap frames from the physics (the mocap model, its noise and
     dropouts, seeded by ``--seed``) and sends each to ``sink`` at its time; its ``feed`` is
     called with every new physics state (every ``tick_s`` simulated seconds)."""

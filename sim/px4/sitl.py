@@ -180,11 +180,13 @@ def instance_problem(instance: int) -> str | None:
     return None
 
 
-def choose_instance(candidates=DEFAULT_INSTANCES) -> int:
-    """The first instance of ``candidates`` that is free; RuntimeError saying why none is."""
+def choose_instance(candidates=DEFAULT_INSTANCES, problem=None) -> int:
+    """The first instance of ``candidates`` that is free (``problem(i)``, default
+    :func:`instance_problem`, says None); RuntimeError saying why none is."""
+    problem = problem or instance_problem
     why = []
     for i in candidates:
-        p = instance_problem(i)
+        p = problem(i)
         if p is None:
             return i
         why.append(p)
@@ -239,6 +241,12 @@ def parse_param_assignment(text: str) -> tuple[str, str]:
     if not eq:
         raise ValueError(f"PX4 parameter {text!r}: expected NAME=VALUE")
     return check_param(name, value)
+
+
+def parse_param_assignments(texts) -> dict[str, str]:
+    """Each ``NAME=VALUE`` of ``texts`` (``--px4-param``, repeatable) -> {NAME: VALUE}, checked;
+    a later one of the same name wins."""
+    return dict(parse_param_assignment(t) for t in texts)
 
 
 def read_param_file(path: str | os.PathLike) -> dict[str, str]:
