@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
+                                      handover_b_hat_measured,
                                       smoothstep)
 from app.core.flight_config import Controller
 from app.core.reference import CircleReference, HoldReference
@@ -64,6 +65,15 @@ def test_handover_b_hat0_is_the_thrust_error_the_integral_learned():
     # the cascade's integral I_z made a force M k_i I_z: b_hat takes that, with the sign of a thrust error
     assert handover_b_hat0(M, ki, -0.25, 1.0) == pytest.approx(M * ki * 0.25)
     assert handover_b_hat0(M, ki, -100.0, 0.5) == 0.5 and handover_b_hat0(M, ki, 100.0, 0.5) == -0.5
+
+
+def test_handover_b_hat_measured_is_the_weight_the_thrust_misses():
+    """Thrust actual = U + b: with the load hanging W = F_z - M a_Vz - m a_lz averages to
+    (M + m) g - b, so b = (M + m) g - W; clamped to the projection's bound."""
+    Mt, g = 1.6, 9.81
+    assert handover_b_hat_measured(Mt, g, Mt * g - 0.7, 5.0) == pytest.approx(0.7)
+    assert handover_b_hat_measured(Mt, g, Mt * g + 0.3, 5.0) == pytest.approx(-0.3)
+    assert handover_b_hat_measured(Mt, g, 0.0, 2.0) == 2.0 and handover_b_hat_measured(Mt, g, 100.0, 2.0) == -2.0
 
 
 def test_hand_back_and_handover_are_inverse_for_the_slung_law():

@@ -42,10 +42,13 @@ def test_blend_weight_goes_monotonically_from_zero_to_one(blended):
     assert np.all(np.diff(a) >= -1e-12)
 
 
-def test_the_bound_is_meaningful_a_hard_switch_breaks_it():
-    # a one-step "blend" is a hard switch: the thrust jumps by more than the stated bound
+def test_the_blend_is_what_keeps_the_steps_small_a_hard_switch_jumps(blended):
+    # a one-step "blend" is a hard switch: the thrust jumps by several times the blend's largest
+    # step (b_hat starts from the thrust measured in SETTLE, so the two controllers' thrust
+    # magnitudes nearly agree; their directions and rates do not)
+    _, _, dthr_blend, _ = blended
     _, _, dthr, _ = _handover_window(0.004)
-    assert dthr > MAX_DTHRUST_NORM, dthr
+    assert dthr > 5.0 * dthr_blend, (dthr, dthr_blend)
 
 
 def test_reference_starts_at_the_load_at_rest(blended):

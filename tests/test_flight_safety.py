@@ -195,9 +195,15 @@ def test_integrators_advance_once_per_tick_across_every_transition(name, kw):
                 _check_once_per_tick(fi, k, "force integral", trans)
         if a not in SLUNG_PHASES and z not in SLUNG_PHASES and a != Phase.PREFLIGHT:
             _check_once_per_tick(vi, k, "vehicle integral", trans)
-        # continuity of the learned thrust correction through the hand-over and hand-back
+        # continuity of the learned thrust correction through the hand-back and the other
+        # transitions; at the hand-over b_hat starts from the thrust measured with the load
+        # hanging in SETTLE, which on these nominal vehicles is within 0.1 N of what the
+        # cascade's integral had learnt
         step = abs(be[k] - be[k - 1])
-        assert step <= 2.0 * max(abs(be[k - 1] - be[k - 2]), abs(be[k + 1] - be[k])) + 2e-4, (trans, step)
+        if trans == "settle->handover":
+            assert step <= 0.1, (trans, step)
+        else:
+            assert step <= 2.0 * max(abs(be[k - 1] - be[k - 2]), abs(be[k + 1] - be[k])) + 2e-4, (trans, step)
     expected = {"liftoff": {"takeoff->liftoff", "liftoff->settle", "settle->handover", "handover->track",
                             "track->setdown", "setdown->release", "release->aside", "aside->land"},
                 "paper-circle": {"settle->handover", "handover->track", "track->failsafe_land"}}[name]

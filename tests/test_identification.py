@@ -163,3 +163,21 @@ def test_hanging_start_refuses_as_soon_as_the_identification_is_decided():
     # Monte Carlo counts it as a refusal before hand-over, reason with the identified values
     ok, cls, why = judge(s, 0.02, 10.0)
     assert (ok, cls) == (False, "refused before hand-over") and "identified cable" in why and "(in settle)" in why
+
+
+def test_the_recent_weight_is_the_last_second_of_settle_only():
+    """The hand-over's b comes from the last second of SETTLE (its first moments, in a hanging
+    start, are flown by the autopilot's hold): earlier samples leave the window, untimed ones
+    never enter it, and the whole SETTLE's mean keeps them all."""
+    ident = LoadIdentifier(0.5, 0.2, 1.4, G_M_S2)
+    w0, n0 = ident.recent_weight_n()
+    assert math.isnan(w0) and n0 == 0
+    for k in range(250):  # 1 s at 250 Hz of a thrust 2 N too high (not flown by this code)
+        ident.add_after(0.5, 1.6 * G_M_S2 + 2.0, 0.0, 0.0, t_s=k * 0.004)
+    for k in range(250, 750):  # then 2 s of the vehicle's own hover
+        ident.add_after(0.5, 1.6 * G_M_S2 - 0.4, 0.0, 0.0, t_s=k * 0.004)
+    w, n = ident.recent_weight_n()
+    assert n in (250, 251) and w == pytest.approx(1.6 * G_M_S2 - 0.4)
+    assert ident.mean_weight_after_n() == pytest.approx(1.6 * G_M_S2 - 0.4 + 2.4 / 3.0)
+    ident.add_after(0.5, 0.0, 0.0, 0.0)  # untimed: in the SETTLE mean, not the window
+    assert ident.recent_weight_n()[1] == n

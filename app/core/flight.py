@@ -71,8 +71,7 @@ from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
 from app.core.flight_addons import drag_compensated, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
-                                      integral_rebased,
-                                      smoothstep)
+                                      handover_b_hat_measured, integral_rebased, smoothstep)
 from app.core.flight_model_input import model_input
 from app.core.flight_planning import PhasePlanner
 from app.core.hover_thrust import HoverThrustEstimator
@@ -80,9 +79,11 @@ from app.core.inner_loop_takeoff import InnerLoopTakeoff
 from app.core.mission import MissionSpec, Start, check_mission_geometry
 from slung_wire.mocap_types import MocapFrame
 from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
-                                    force_estimator_params, drag_estimator_params)
+                                    force_estimator_params, drag_estimator_params,
+                                    path_adaptation_params)
 from app.core.drag_estimator import drag_filter_init, drag_filter_step, drag_flown
 from app.core.force_estimator import ForceEstimate
+from app.core.path_adaptation import PATH_LEAD_PER_TAU, law_stiffness_n_m, path_adaptation_step, path_feedforward_n
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
 from app.core.reference import HoldReference, RefF, RefSample, Reference
 from app.core.state_estimator import EstF, EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
@@ -159,6 +160,8 @@ _ZERO3 = (0.0, 0.0, 0.0)
 #: phases in which the force estimate d_hat is held (still removed, not updated): the hand-over
 #: blend, and the set-down, where the load nears and meets the floor (the floor's force is not
 #: the wind's; on the real-time bench, updated there, it ended two lift-off flights in HOLD)
+#: SETTLE samples with the load hanging that give b_hat at the hand-over (fewer: the cascade's integral)
+_HANDOVER_B_SAMPLES = 50
 _FORCE_HELD = frozenset((Ph.HANDOVER, Ph.SETDOWN))
 #: the phases commanded idle on the ground (zero thrust unless airborne)
 _GROUND_PHASES = frozenset({Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED})
@@ -355,6 +358,11 @@ class FlightComputer(StepFront):
         self.drag_params = drag_estimator_params(c)
         self.drag_filter = drag_filter_init(float(c.drag_ff_vehicle_n_s_m), self.drag_params)
         self.force_hat = ForceEstimate(force_estimator_params(c), observe=self.drag_params.enabled)  # d_hat, f_obs
+        #: the adaptive feed-forward along the path (app.core.path_adaptation): its parameters,
+        #: (alpha [N s/m], beta [kg]) and the force F_a it adds this step [N, world]
+        self.path_params = path_adaptation_params(c)
+        self.path_state = (0.0, 0.0)
+        self.path_ff_n = _ZERO3
         self._fs_aside_planned = False
         self.last_force_n: np.ndarray | None = None
         self._nonfinite_setpoint = False
@@ -457,6 +465,7 @@ class FlightComputer(StepFront):
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
             "force_hat_n": self.force_hat.d_hat_n, "drag_v_n_s_m": self.drag_v_n_s_m,
+            "path_ff_alpha_n_s_m": self.path_state[0], "path_ff_beta_kg": self.path_state[1],
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
             "b_max_n": self.slung.estimator_params.b_max_n, "b_saturated": self._b_saturated,
             "cable_length_id_m": self._cable_length_id_m,
@@ -665,13 +674,13 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter)
+                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -803,7 +812,7 @@ class FlightComputer(StepFront):
         lz = ef[_E_P + 2] - floor  # the load's height above the floor [m]
         if ph == Ph.SETTLE:
             if lz > 0.03:
-                self.identifier.add_after(est.cable_dist_m, Fz, ef[_E_AV + 2], ef[_E_A + 2])  # vertical accelerations
+                self.identifier.add_after(est.cable_dist_m, Fz, ef[_E_AV + 2], ef[_E_A + 2], now_s)  # vertical accelerations
                 self._cable_length_id_m = self.identifier.cable_length_estimate_m()
         else:
             self.identifier.add_before(now_s, ef[_E_PV + 2], lz < 0.01, est.cable_dist_m, Fz, ef[_E_AV + 2])
@@ -888,11 +897,17 @@ class FlightComputer(StepFront):
             s = self.config.system
             hold_vehicle = self.vehicle_ref.sample(now_s).pos_m if self.vehicle_ref is not None else P
             self.vehicle_ref = HoldReference(hold_vehicle)
-            self.slung.reset(b_hat_n=handover_b_hat0(s.vehicle_mass_kg, self.vehicle.g.ki_z, self.vehicle.integral[2],
-                                                     self.config.estimator_params.bound_n))
+            bound = self.config.estimator_params.bound_n
+            w, n_w = self.identifier.recent_weight_n()
+            if n_w >= _HANDOVER_B_SAMPLES and math.isfinite(w):  # b measured at the end of SETTLE
+                b0 = handover_b_hat_measured(s.vehicle_mass_kg + s.load_mass_kg, s.gravity_m_s2, w, bound)
+            else:
+                b0 = handover_b_hat0(s.vehicle_mass_kg, self.vehicle.g.ki_z, self.vehicle.integral[2], bound)
+            self.slung.reset(b_hat_n=b0)
             self.load_int_m_s = np.zeros(3)
             self.load_force_int_n = np.zeros(3)
             self.force_hat.reset()
+            self.path_state = (0.0, 0.0)
             self.load_ref, self.track_start_s = plan.handover(now_s, p)
         elif phase == Ph.TRACK:
             self.segment_end_s = self.track_start_s + self.mission.track_duration_s
@@ -1036,8 +1051,13 @@ class FlightComputer(StepFront):
         integral force F_I and the force estimate's compensation
         (:meth:`app.core.force_estimator.ForceEstimate.law_inputs`)."""
         c = self.config
-        return self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, self.drag_v_n_s_m,
-                                         c.drag_ff_load_n_s_m)
+        r, kern, model = self.force_hat.law_inputs(ref15, self.load_force_int_n, self.slung.system, self.drag_v_n_s_m,
+                                                   c.drag_ff_load_n_s_m)
+        fa = self.path_ff_n
+        if fa[0] != 0.0 or fa[1] != 0.0:  # F_a rides on F_I (in the force sent and the model's input)
+            kern = (float(kern[0]) + fa[0], float(kern[1]) + fa[1], float(kern[2]))
+            model = (float(model[0]) + fa[0], float(model[1]) + fa[1], float(model[2]))
+        return r, kern, model
 
     def _attitude(self, F: np.ndarray | tuple, q, yaw, rdot=None):
         """Attitude layer on a thrust vector F [N, world]. ``rdot``: feed-forward rate of the
@@ -1074,12 +1094,16 @@ class FlightComputer(StepFront):
                     "thrust_n": float(F[2])}
         slung_phase = ph in SLUNG_PHASES
         F_slung = None
+        self.path_ff_n = _ZERO3
         if slung_phase:
             assert self.load_ref is not None  # planned on entering the slung-load phases
             ref = self.load_ref.sample(now_s)
             out["load_ref"] = ref
             if c.controller is Controller.SLUNG:
                 try:
+                    rf = ref.floats()
+                    if self.path_params.enabled:
+                        self.path_ff_n = path_feedforward_n(self.path_state, rf[_R_V:_R_V + 3], rf[_R_A:_R_A + 3])
                     ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
                     state12 = ef[_E_P:_E_P + 6] + ef[_E_PT:_E_PT + 6]  # p, v, and the taut-cable P, V
@@ -1116,6 +1140,15 @@ class FlightComputer(StepFront):
                             # the drag the observer still sees, learnt where the vehicle moves
                             self.drag_filter = drag_filter_step(self.drag_filter, dt, self.force_hat.y_f_n, ef[_E_VV:_E_VV + 3],
                                                                 self.drag_v_n_s_m, self.drag_params)
+                    if self.path_params.enabled and ph == Ph.TRACK and est.load_ok \
+                            and not (fo.thrust_limited or fo.tilt_limited):
+                        tau = self.gains.di_time_s
+                        lead = PATH_LEAD_PER_TAU * tau  # s = e + lead v_e (path_adaptation's phase lead)
+                        pl, vl = ef[_E_P:_E_P + 3], ef[_E_V:_E_V + 3]
+                        s_err = tuple(pl[i] - rf[_R_P + i] + lead * (vl[i] - rf[_R_V + i]) for i in range(3))
+                        self.path_state = path_adaptation_step(
+                            self.path_state, dt, s_err, rf[_R_V:_R_V + 3], rf[_R_A:_R_A + 3],
+                            law_stiffness_n_m(c.system.vehicle_mass_kg + c.system.load_mass_kg, tau), self.path_params)
                     if fo.thrust_limited or fo.tilt_limited:  # anti-windup: undo this step's integration
                         self.load_int_m_s = self._int_prev
                     F_f = ad[_A_F:_A_F + 3]  # U r + drag_ff + F_I [N]

@@ -4,8 +4,8 @@ and how a switch between controllers avoids a setpoint jump.
 * Hand-over (vehicle-only -> slung-load): both controllers run and their thrust vectors
   ``F = U r`` [N, world] are blended, ``F = (1 - a) F_vehicle + a F_slung`` with
   ``a = smoothstep(t / handover_blend_s)`` (:func:`smoothstep`, :func:`blend`); b_hat starts
-  from the vehicle cascade's vertical integral (:func:`handover_b_hat0`), so the thrust does
-  not step. The load reference blends from the load at rest into the mission
+  from the thrust error measured with the load hanging in SETTLE (:func:`handover_b_hat_measured`;
+  the vehicle cascade's vertical integral, :func:`handover_b_hat0`, without such samples). The load reference blends from the load at rest into the mission
   (:class:`app.core.mission.BlendRef`, planned in :mod:`app.core.flight_planning`).
 * Any other switch (failsafe HOLD, the hand-back for the release): the last sent thrust
   vector is frozen and blended into the new controller's over ``switch_blend_s``
@@ -84,6 +84,17 @@ def handover_b_hat0(vehicle_mass_kg: float, ki_z: float, integral_z: float, boun
     """b_hat at the hand-over [N]: the thrust error the vehicle cascade's vertical integral had
     learned, ``-M k_i I_z``, within the projection's bound."""
     b0 = -vehicle_mass_kg * float(ki_z * integral_z)
+    return min(max(b0, -bound_n), bound_n)
+
+
+def handover_b_hat_measured(total_mass_kg: float, gravity_m_s2: float, mean_weight_n: float, bound_n: float) -> float:
+    """b_hat at the hand-over from the thrust measured while the load hung in SETTLE [N]: the
+    mean of ``W = F_z - M a_Vz - m a_lz`` there is ``(M + m) g - b``
+    (:meth:`app.core.identification.LoadIdentifier.mean_weight_after_n`, accelerations taken
+    out), so ``b = (M + m) g - mean(W)``, within the projection's bound. Unlike the vehicle
+    cascade's integral it holds whatever the cascade's position error was doing (a hanging start
+    with a vehicle mass 15 % off climbs 35 cm in SETTLE while the integral has learnt half of b)."""
+    b0 = total_mass_kg * gravity_m_s2 - float(mean_weight_n)
     return min(max(b0, -bound_n), bound_n)
 
 

@@ -15,6 +15,7 @@ from app.core.errors import ConfigurationError
 from app.core.drag_estimator import DragEstimatorParams
 from app.core.force_estimator import WIND_BOUND_M_S, ForceEstimatorParams, derived_d_max_n
 from app.core.health import HealthBounds
+from app.core.path_adaptation import PathAdaptationParams
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.identification import MASS_ID_ACCURACY_FRAC
 from app.core.params import (AttitudeGains, BacksteppingGains, EstimatorParams, SystemParams,
@@ -58,6 +59,8 @@ MAX_TRACKING_ERROR_M = 0.1
 #: hover thrust]: the estimator's bound covers them (FlightConfig.vehicle_mass_tolerance_frac,
 #: thrust_curve_tolerance_frac).
 VEHICLE_MASS_TOLERANCE_FRAC = 0.15
+#: The adaptive feed-forward along the path, by default (FlightConfig.path_adaptation_rate_1_s) [1/s]
+PATH_ADAPTATION_RATE_1_S = 0.2
 #: The horizontal force estimate's gains as measured (docs/disturbances.md): off by default
 #: until its real-time behaviour is established (FlightConfig(**FORCE_ESTIMATE_GAINS) flies it)
 FORCE_ESTIMATE_GAINS = {"force_estimate_gain": 0.3, "force_estimate_rate_1_s": 50.0}
@@ -237,6 +240,7 @@ class FlightConfig:
     drag_estimate: bool = True
     drag_estimate_max_n_s_m: float = 1.5
     drag_estimate_min_speed_m_s: float = 0.2
+    path_adaptation_rate_1_s: float = PATH_ADAPTATION_RATE_1_S
     wind_bound_m_s: float = WIND_BOUND_M_S
     horizontal_force_bound_n: float = 0.1
     identify_load: bool = True
@@ -290,6 +294,8 @@ class FlightConfig:
         check_number("FlightConfig.force_observer_rate_1_s", self.force_observer_rate_1_s, lo=0.0)
         check_number("FlightConfig.drag_estimate_min_speed_m_s", self.drag_estimate_min_speed_m_s, lo=0.0)
         check_number("FlightConfig.drag_estimate_max_n_s_m", self.drag_estimate_max_n_s_m, lo=0.0)
+        check_number("FlightConfig.path_adaptation_rate_1_s", self.path_adaptation_rate_1_s, lo=0.0, hi=5.0,
+                     lo_open=False)
         if self.drag_estimate and self.drag_ff_vehicle_n_s_m > self.drag_estimate_max_n_s_m:
             raise ValueError(f"FlightConfig.drag_ff_vehicle_n_s_m = {self.drag_ff_vehicle_n_s_m:g} N s/m is above "
                              f"drag_estimate_max_n_s_m = {self.drag_estimate_max_n_s_m:g} N s/m, the largest the "
@@ -341,6 +347,18 @@ def drag_estimator_params(config: FlightConfig) -> DragEstimatorParams:
     """The in-flight drag estimate's rate and box (:mod:`app.core.drag_estimator`)."""
     return DragEstimatorParams(enabled=config.drag_estimate, min_speed_m_s=config.drag_estimate_min_speed_m_s,
                                max_n_s_m=config.drag_estimate_max_n_s_m)
+
+
+def path_adaptation_params(config: FlightConfig) -> PathAdaptationParams:
+    """The adaptive feed-forward along the path (:mod:`app.core.path_adaptation`): rate
+    ``path_adaptation_rate_1_s``; its clamps: the drag coefficient's residual the in-flight
+    estimate may leave (a third of ``drag_estimate_max_n_s_m``) and the mass-like error of the
+    stated tolerances, ``(vehicle_mass_tolerance_frac + thrust_curve_tolerance_frac) (M+m)``."""
+    s = config.system
+    return PathAdaptationParams(
+        rate_1_s=config.path_adaptation_rate_1_s, alpha_max_n_s_m=config.drag_estimate_max_n_s_m / 3.0,
+        beta_max_kg=(config.vehicle_mass_tolerance_frac + config.thrust_curve_tolerance_frac)
+        * (s.vehicle_mass_kg + s.load_mass_kg))
 
 
 def force_estimator_params(config: FlightConfig) -> ForceEstimatorParams:

@@ -82,7 +82,7 @@ class LoadIdentifier:
     def __init__(self, cable_length_m: float, load_mass_kg: float, vehicle_mass_kg: float, gravity_m_s2: float,
                  cable_tolerance_frac: float = 0.25, mass_tolerance_frac: float = 0.4, *,
                  before_window_s: float = 1.0, slack_gap_m: float = 0.03, airborne_height_m: float = 0.1,
-                 max_before_samples: int = 20000):
+                 max_before_samples: int = 20000, recent_window_s: float = 1.0):
         for k, v in (("cable_length_m", cable_length_m), ("load_mass_kg", load_mass_kg),
                      ("vehicle_mass_kg", vehicle_mass_kg), ("gravity_m_s2", gravity_m_s2),
                      ("cable_tolerance_frac", cable_tolerance_frac), ("mass_tolerance_frac", mass_tolerance_frac),
@@ -97,6 +97,8 @@ class LoadIdentifier:
         self._n_after = 0
         self._sum_dist = 0.0
         self._sum_w_after = 0.0
+        self._recent_w: deque = deque()  # (t_s, W - m a_lz) of the last recent_window_s in SETTLE
+        self.recent_window_s = float(recent_window_s)
         self._before_mean: tuple = (math.nan, 0)  # (mean W before lift-off [N], samples)
         self.result_cache: IdentificationResult | None = None
 
@@ -115,9 +117,15 @@ class LoadIdentifier:
         if math.isfinite(w) and math.isfinite(dist_m):
             self._before.append((t_s, dist_m, w))
 
-    def add_after(self, dist_m: float, thrust_z_n: float, vehicle_acc_z_m_s2: float, load_acc_z_m_s2: float) -> None:
+    def add_after(self, dist_m: float, thrust_z_n: float, vehicle_acc_z_m_s2: float, load_acc_z_m_s2: float,
+                  t_s: float = math.nan) -> None:
         w = self.vertical_weight_n(thrust_z_n, vehicle_acc_z_m_s2) - self.m0 * load_acc_z_m_s2
         if math.isfinite(w) and math.isfinite(dist_m):
+            if math.isfinite(t_s):
+                rw = self._recent_w
+                rw.append((t_s, w))
+                while rw and rw[0][0] < t_s - self.recent_window_s:
+                    rw.popleft()
             if self._n_after == 0:  # the slack window, once (the 3 cm gap dwarfs the length's refinement)
                 self._before_mean = self._before_weight_n(dist_m)
                 self._before.clear()
@@ -138,6 +146,16 @@ class LoadIdentifier:
     def mean_weight_after_n(self) -> float:
         """Mean of W - m_cfg a_lz over SETTLE [N]: (M + m) g - b (NaN before any sample)."""
         return self._sum_w_after / self._n_after if self._n_after else math.nan
+
+    def recent_weight_n(self) -> tuple[float, int]:
+        """(mean of W - m_cfg a_lz over the last ``recent_window_s`` of SETTLE [N], samples):
+        ``(M + m) g - b`` as the vehicle flies at the hand-over (NaN, 0 without timed samples).
+        The whole SETTLE's mean also holds its first moments, which in a hanging start may not
+        be flown by this code yet (the autopilot holds until its offboard mode engages)."""
+        rw = self._recent_w
+        if not rw:
+            return math.nan, 0
+        return sum(w for _, w in rw) / len(rw), len(rw)
 
     def cable_length_estimate_m(self) -> float:
         """Mean taut distance so far [m] (NaN before any SETTLE sample)."""

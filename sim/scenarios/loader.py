@@ -126,6 +126,9 @@ FLIGHT_KEYS: dict[str, KeySpec] = {
                        "the learnt one (false: vehicle_drag_n_s_m is flown as it is)", kind="bool", default=True),
     "vehicle_drag_max_n_s_m": K("the largest drag coefficient the vehicle may have: the in-flight estimate stays "
                                 "below it", "N s/m", 1.5, lo=0.0, limits="at least vehicle_drag_n_s_m"),
+    "path_adaptation_rate_1_s": K("rate of the adaptive feed-forward along the path (forces that scale with the "
+                                  "reference's speed or acceleration: the drag left over, a mass or thrust curve "
+                                  "off, the inner loop's lag; 0: off)", "1/s", 0.2, lo=0.0, lo_open=False, hi=5.0),
     "load_drag_n_s_m": K("identified linear drag of the load, for the feed-forward (0: off)", "N s/m", 0.005,
                          lo=0.0, lo_open=False),
     "estimator_jerk_psd": K("the mocap filters' white-jerk density q", "m^2/s^5", 1.0, lo=0.0),
@@ -309,6 +312,8 @@ class FlightModel:
     #: learn the vehicle's drag in flight (app.core.drag_estimator), within [0, vehicle_drag_max_n_s_m]
     estimate_drag: bool = True
     vehicle_drag_max_n_s_m: float = 1.5
+    #: the adaptive feed-forward along the path (app.core.path_adaptation) [1/s]; 0: off
+    path_adaptation_rate_1_s: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -532,7 +537,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          vehicle_ride_through_s=f["vehicle_ride_through_s"],
                          load_ride_through_s=f["load_ride_through_s"],
                          estimate_drag=_bool(fl, "estimate_drag", "flight", True),
-                         vehicle_drag_max_n_s_m=f["vehicle_drag_max_n_s_m"])
+                         vehicle_drag_max_n_s_m=f["vehicle_drag_max_n_s_m"],
+                         path_adaptation_rate_1_s=f["path_adaptation_rate_1_s"])
     if flight.estimate_drag and flight.vehicle_drag_n_s_m > flight.vehicle_drag_max_n_s_m:
         raise ValueError(f"flight.vehicle_drag_n_s_m = {flight.vehicle_drag_n_s_m:g} N s/m is above "
                          f"flight.vehicle_drag_max_n_s_m = {flight.vehicle_drag_max_n_s_m:g} N s/m, the largest the "

@@ -123,7 +123,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         max_tracking_error_m=fm.max_tracking_error_m,
                         tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog,
                         identify_inner_loop=fm.identify_inner_loop,
-                        drag_estimate=fm.estimate_drag, drag_estimate_max_n_s_m=fm.vehicle_drag_max_n_s_m)
+                        drag_estimate=fm.estimate_drag, drag_estimate_max_n_s_m=fm.vehicle_drag_max_n_s_m,
+                        path_adaptation_rate_1_s=fm.path_adaptation_rate_1_s)
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
@@ -466,6 +467,8 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" and not bare else None,
         # the vehicle drag the law flew at the end (the in-flight estimate, or the configured value)
         "drag_v_final_n_s_m": float(fc.drag_v_n_s_m) if hasattr(fc, "drag_v_n_s_m") else None,
+        # the adaptive feed-forward along the path at the end: (alpha [N s/m], beta [kg])
+        "path_ff_final": list(fc.path_state) if hasattr(fc, "path_state") else None,
         "has_load": not bare,
         "ignored_load_samples": getattr(fc, "ignored_load_samples", 0),
         "b_true_n": float(sim.thrust_disturbance_n()),
