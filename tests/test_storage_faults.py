@@ -186,6 +186,46 @@ def test_a_full_disk_stops_the_file_not_the_flight_and_the_log_ends_with_what_wa
     assert "the log says so at its end" in rec.log_note()
 
 
+class _RoomForTheChunkOnly(io.BytesIO):
+    """A disk that fills right after the ``fill_at``-th big write (a chunk record, >= 5 kB): the
+    chunk goes in whole, the message indexes written after it do not. Bytes freed by a
+    truncation can be written again."""
+
+    def __init__(self, fill_at: int = 3):
+        super().__init__()
+        self.fill_at, self.big, self.cap = fill_at, 0, None
+
+    def write(self, b):
+        b = bytes(b)
+        if self.cap is not None and b and self.tell() + len(b) > self.cap:
+            raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+        n = super().write(b)
+        if len(b) >= 5_000:
+            self.big += 1
+            if self.big == self.fill_at:
+                self.cap = self.tell()
+        return n
+
+
+def test_a_disk_that_fills_between_a_chunk_and_its_indexes_holds_what_the_record_says(tmp_path):
+    """The stock MCAP writer writes a chunk and then its message indexes, and forgets the chunk's
+    messages only after both: a disk full in between left the chunk in the file while the
+    record counted its messages as lost (1952 messages read back, 1848 said to be on disk). The
+    chunk is cut off with its indexes: the file holds exactly what the record says."""
+    disk = _RoomForTheChunkOnly()
+    rec = _recorder(disk)
+    _fly(rec)
+    rec.close()
+    assert disk.cap is not None and rec.storage_problem()["kind"] == "disk full"
+    path = _as_file(tmp_path, disk.getvalue())
+    log = read_log(path)
+    s = rec.stats()
+    assert log.loss is not None and log.loss["state"] == "closed"
+    assert log.message_count == s["on_disk"] == log.loss["messages_on_disk"] > 0
+    with open(path, "rb") as f:
+        assert sum(1 for _ in make_reader(f).iter_messages()) == s["on_disk"]
+
+
 def test_the_flights_own_figures_are_those_of_the_whole_flight_whatever_the_disk(disk_full, healthy):
     full, ok = disk_full[1].flight_figures(), healthy[1].flight_figures()
     assert full == ok                                          # every tick, on disk or not

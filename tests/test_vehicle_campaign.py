@@ -131,3 +131,21 @@ def test_the_campaign_flies_every_controller_on_the_same_draws(tmp_path):
     # several scenarios only with --vehicles
     r = run_cli("montecarlo", str(p), str(p), "--runs", "1", "--no-progress", timeout_s=60)
     assert r.returncode == 2 and "several only with --vehicles" in r.stderr
+
+
+def test_the_campaign_identifies_a_hanging_starts_rate_loop():
+    """The campaign flies every scenario with CAMPAIGN_FLIGHT: a hanging start (paper-circle)
+    identifies the drawn vehicle's rate loop in SETTLE and hands over on the law fitted to it;
+    the scenario itself keeps the configured values unless it says otherwise."""
+    from sim.scenarios.loader import load_scenario
+    from sim.scenarios.runner import flight_config_for, run_scenario
+    from sim.scenarios.vehicle_campaign import CAMPAIGN_FLIGHT
+
+    assert not flight_config_for(load_scenario("paper-circle")).identify_inner_loop_hanging
+    sc = load_scenario("paper-circle", CAMPAIGN_FLIGHT)
+    assert flight_config_for(sc).identify_inner_loop_hanging
+    s = run_scenario(sc, duration_s=8.0).summary
+    il = s["inner_loop"]
+    assert il["identified"] and il["law"]["ok"] and il["refusal"] is None, il.get("text")
+    handover = next(p["t_s"] for p in s["phases"] if p["phase"] == "handover")
+    assert handover > il["t_start_s"]  # the hand-over waited for the fit

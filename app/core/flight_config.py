@@ -183,10 +183,10 @@ class FlightConfig:
     body-rate doublets and fit its lag and delay (:mod:`app.core.inner_loop_takeoff`); the
     slung-load law then flies the attitude gain, law time scale and prediction lag fitted to it
     (:func:`app.core.inner_loop_id.fit_inner_loop_law`), or the load is not lifted when no safe
-    fit exists. A hanging start keeps the configured values unless
-    ``identify_inner_loop_hanging`` (off by default): then the same doublets are flown in its
-    SETTLE hold with the load hanging, the hand-over waits for the fit, and no safe fit lands
-    (the load set down first).
+    fit exists. A hanging start with ``identify_inner_loop_hanging`` (off by default; ``[flight]
+    identify_inner_loop_hanging``, which the campaign over vehicles flies) flies the same doublets
+    in its SETTLE hold with the load hanging, the hand-over waits for the fit, and no safe fit
+    lands (the load set down first); with it off the configured values are flown.
     Hover-thrust check on take-off (:mod:`app.core.hover_thrust`, ``hover_thrust_check``, on by
     default): while the cable is slack (TAKEOFF of a floor start; a bare vehicle: TAKEOFF, or
     from the start when it starts hovering) the flight code measures the ratio k of the force

@@ -67,16 +67,23 @@ PHASE_MARGIN_DEG = 60.0
 #: 14/20 (the cable loop's 1.5 Hz oscillation); the cable fit alone at 0.8 with tau at 1.35 made a
 #: slow growing whirl (the cable loop slower, the outer law's margin gone)
 TIME_SCALE_SEPARATION = 1.0
-#: the bench vehicle's own product is 3 1/s x (1/6 + 0.088 s) = 0.76: its gains are kept
-CABLE_LOOP_SEPARATION = 1.1
+#: the bench vehicle's own product is 3 1/s x (1/6 + 0.088 s) = 0.76: its gains are kept. 1.1 left
+#: a 1.45 Hz oscillation of the commanded pitch rate on the campaign's soft rate loops (gains
+#: x0.6, motors x2); with the adaptive path feed-forward (app.core.path_adaptation) removing the
+#: drag and mass errors the lower cable gains had cost, 0.8 flew bench 18/20 and liftoff 18/20
+#: (17 and 16 at 1.1, the same 20 draws; the gain tolerance at 0.5 in both)
+CABLE_LOOP_SEPARATION = 0.8
 #: the smallest attitude gain flown [1/s] (below it the attitude layer lags the law by > 0.4 s)
 K_R_MIN_1_S = 2.5
 #: the largest law time scale flown [s] (as app.core.envelope.TIME_MAX_S)
 TIME_MAX_S = 1.0
 #: a fit is trusted when it explains this share of the angle's variance ...
 MIN_R2 = 0.8
-#: ... with a DC gain within this of 1 ...
-GAIN_TOLERANCE = 0.3
+#: ... with a DC gain within this of 1 (what it catches: a sign or frame error, -1; a unit error,
+#: 57 or 0.017; a saturated loop, far below 1. A soft P + I rate loop, gains x0.5-0.6 with slow
+#: motors, overshoots and fits as a first-order gain of 1.2-1.4: at 0.3 those vehicles were
+#: refused, at 0.5 they fly) ...
+GAIN_TOLERANCE = 0.5
 #: ... an effective lag known to this share (95 % interval's width over the value) ...
 MAX_LAG_SPREAD = 0.5
 #: ... and the excitation moved the attitude by at least this (peak to peak) [rad]

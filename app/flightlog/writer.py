@@ -588,6 +588,10 @@ class FlightRecorder:
         else:
             self.path, self._stream, self._own_stream = None, path, False
         self._sink = _Sink(self._stream)
+        #: the stream's offset where the chunk being built will start (the end of the last chunk
+        #: written with its message indexes): a failed write of those indexes cuts back to here
+        self._chunk_start = 0
+        self._pending_of = None  # the writer's pending_messages (set once it has started)
         # storage: the first failed write (None: none), messages on disk then, lost since, and
         # whether the loss record is in the file (at the failure: "stopped"; at close: "closed")
         self._failure: dict | None = None
@@ -609,6 +613,8 @@ class FlightRecorder:
         except BaseException:
             self._release_file()
             raise
+        self._chunk_start = self._sink.good_end
+        self._pending_of = getattr(self._writer, "pending_messages", None)
         self._chunk_max_age_s = float(chunk_max_age_s)
         self._viz_period_ns = int(1e9 / viz_rate_hz)
         self._path_period_ns = int(1e9 / path_rate_hz)
@@ -850,6 +856,8 @@ class FlightRecorder:
             return
         try:
             self._writer.flush()
+            if self._pending_of is not None and self._pending_of() == 0:
+                self._chunk_start = self._sink.good_end
             if self._written != self._written_at_flush:
                 self._chunks += 1
                 self._written_at_flush = self._written
@@ -871,6 +879,11 @@ class FlightRecorder:
         first = self._fig["first_ns"]
         t = self._last_t_ns
         pending = self._writer.pending_messages() if hasattr(self._writer, "pending_messages") else 0
+        if pending > 0 and self._sink.good_end > self._chunk_start:
+            # the chunk record went in but its message indexes did not (the stock writer writes
+            # them in two writes and resets its chunk only after both): cut the chunk off too,
+            # so the file holds exactly the messages counted as on disk
+            self._sink.good_end = self._chunk_start
         self._on_disk = max(self._written - pending, 0)
         self._lost += self._written - self._on_disk
         self._failure = {"kind": storage_kind(exc), "error": _error_text(exc), "errno": getattr(exc, "errno", None),
@@ -945,6 +958,8 @@ class FlightRecorder:
             self._written += 1  # handed over (in the file once its chunk is written)
             try:
                 self._writer.add_message(cid, t + self._log_offset_ns, data, t + self._log_offset_ns, seq)
+                if self._pending_of is not None and self._pending_of() <= 1:  # a chunk boundary just passed
+                    self._chunk_start = self._sink.good_end
             except Exception as exc:
                 if self._sink.error is None:
                     raise

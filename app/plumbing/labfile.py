@@ -37,7 +37,6 @@ LAB_NAME = "slung.toml"
 MAP: dict[str, dict[str, tuple[str, str]]] = {
     "vehicle": {"mass_kg": ("flight", "vehicle_mass_kg"), "drag_n_s_m": ("flight", "vehicle_drag_n_s_m"),
                 "drag_max_n_s_m": ("flight", "vehicle_drag_max_n_s_m"), "estimate_drag": ("flight", "estimate_drag"),
-                "path_adaptation_rate_1_s": ("flight", "path_adaptation_rate_1_s"),
                 "thrust_model": ("flight", "thrust_model"), "rotor_thrust_max_n": ("rotors", "thrust_max_n"),
                 "thrust_curve_fac": ("rotors", "thrust_curve_fac"),
                 "attitude_rate_lag_s": ("flight", "attitude_rate_lag_s")},

@@ -152,6 +152,10 @@ FLIGHT_KEYS: dict[str, KeySpec] = {
     "identify_inner_loop": K("a floor start measures the rate loop on take-off and fits the law to it (false: the "
                              "configured attitude gain and attitude_rate_lag_s are flown as they are)", kind="bool",
                              default=True),
+    "identify_inner_loop_hanging": K("a hanging start measures the rate loop in its SETTLE hold, with the load "
+                                     "hanging, and hands over only once the law is fitted to it (false: it flies the "
+                                     "configured attitude gain and attitude_rate_lag_s; the campaign over vehicles "
+                                     "flies true)", kind="bool", default=False),
     "vehicle_ride_through_s": K("how long a mocap gap of the vehicle is flown through on the model before its "
                                 "lost-pose failsafe (the lower end, the timeout, turns it off)", "s", 0.5, lo=0.1,
                                 lo_open=False, hi=1.0),
@@ -306,6 +310,8 @@ class FlightModel:
     #: identify the rate loop on take-off (app.core.inner_loop_takeoff); false: fly the
     #: configured attitude gain and ``attitude_rate_lag_s`` as they are
     identify_inner_loop: bool = True
+    #: and in a hanging start's SETTLE, with the load hanging (FlightConfig.identify_inner_loop_hanging)
+    identify_inner_loop_hanging: bool = False
     #: mocap gaps flown through on the model (EstimatorConfig.*_ride_through_s) [s]
     vehicle_ride_through_s: float = 0.5
     load_ride_through_s: float = 1.5
@@ -534,6 +540,7 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          tracking_error_persist_s=f["tracking_error_persist_s"],
                          watchdog=_watchdog(fl.get("watchdog", {})),
                          identify_inner_loop=_bool(fl, "identify_inner_loop", "flight", True),
+                         identify_inner_loop_hanging=_bool(fl, "identify_inner_loop_hanging", "flight", False),
                          vehicle_ride_through_s=f["vehicle_ride_through_s"],
                          load_ride_through_s=f["load_ride_through_s"],
                          estimate_drag=_bool(fl, "estimate_drag", "flight", True),

@@ -344,9 +344,10 @@ def _map_on_cluster(address: str, tasks: list, on_result, timeout_s: float | Non
 def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung", seed: int | None = None,
                    jobs: int = 1, duration_s: float | None = None, progress: bool = True, cluster: str | None = None,
                    ranges=None, max_rms_m: float | None = None, max_swing_deg: float | None = None,
-                   cluster_timeout_s: float | None = None) -> dict:
+                   cluster_timeout_s: float | None = None, overrides: dict | None = None) -> dict:
     """N randomised runs of scenario ``name``; returns the summary (see module docstring).
-    ``cluster_timeout_s``: how long to wait for the ``cluster`` scheduler (default 10 s).
+    ``cluster_timeout_s``: how long to wait for the ``cluster`` scheduler (default 10 s);
+    ``overrides``: tables merged over the scenario's (as :func:`load_scenario` takes them).
 
     ``runs``, ``seed``, ``max_rms_m``, ``max_swing_deg``: ``None`` takes the scenario's
     ``[montecarlo]`` value, else 20 runs, seed 0, :data:`MC_MAX_RMS_M`, :data:`MC_MAX_SWING_DEG`.
@@ -359,7 +360,7 @@ def run_montecarlo(name: str, runs: int | None = None, controller: str = "slung"
         raise ValueError(f"controller must be one of {', '.join(c.value for c in Controller)}, got {controller!r}")
     if cluster is not None:
         _check_cluster_address(cluster)
-    sc = load_scenario(name)  # validate before starting workers; the task carries it
+    sc = load_scenario(name, overrides)  # validate before starting workers; the task carries it
     from sim.scenarios.runner import check_flyable, check_sim_duration
 
     check_flyable(sc)  # the simulated-time limit, before any worker starts

@@ -123,6 +123,7 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         max_tracking_error_m=fm.max_tracking_error_m,
                         tracking_error_persist_s=fm.tracking_error_persist_s, watchdog=fm.watchdog,
                         identify_inner_loop=fm.identify_inner_loop,
+                        identify_inner_loop_hanging=fm.identify_inner_loop_hanging,
                         drag_estimate=fm.estimate_drag, drag_estimate_max_n_s_m=fm.vehicle_drag_max_n_s_m,
                         path_adaptation_rate_1_s=fm.path_adaptation_rate_1_s)
 

@@ -9,6 +9,10 @@ the same draws (run ``i`` of every controller uses seed ``seed + i``) with the s
 and with the two baselines (``baseline``: the load-unaware PX4 cascade; ``shaped``: that
 cascade with a ZV shaper and the cable feed-forward). ``--range KEY=...`` replaces a range.
 
+Every scenario is flown with :data:`CAMPAIGN_FLIGHT` over its ``[flight]`` table: a hanging start
+(``paper-circle``) identifies the drawn vehicle's rate loop in its SETTLE hold, as a floor start
+does on take-off.
+
 Each run's outcome is one of:
 
 * **success**: completed, rms load error and swing within the campaign's bounds (2 cm, 10 deg),
@@ -40,6 +44,11 @@ OUTCOMES = (SUCCESS, REFUSAL, FAILURE, UNSAFE)
 MIN_SUCCESS = 0.99
 #: ... and the shaped baseline's median rms error at least this many times the law's.
 MIN_RATIO_TO_SHAPED = 3.0
+#: What the campaign sets in every scenario's ``[flight]``: a hanging start identifies its rate
+#: loop in SETTLE (``identify_inner_loop_hanging``), as a floor start does on take-off, since the
+#: vehicle is drawn unknown (off, the paper circle flew 14/20 instead of 19/20 on the same draws:
+#: the soft rate loops oscillated at 1.6 Hz on the configured attitude gain).
+CAMPAIGN_FLIGHT = {"flight": {"identify_inner_loop_hanging": True}}
 #: The controllers flown on the same draws: the law first, the baselines after.
 CONTROLLERS = ("slung", "baseline", "shaped")
 
@@ -142,7 +151,7 @@ def run_vehicle_campaign(scenarios, runs: int, controllers=CONTROLLERS, seed: in
         by = {}
         for c in controllers:
             by[c] = run_montecarlo(name, runs, c, seed, jobs, duration_s, progress=progress, cluster=cluster,
-                                   cluster_timeout_s=cluster_timeout_s,
+                                   cluster_timeout_s=cluster_timeout_s, overrides=CAMPAIGN_FLIGHT,
                                    ranges=rs, max_rms_m=max_rms_m, max_swing_deg=max_swing_deg)
         sc = summarize(by[controllers[0]]["scenario"], by)
         sc["montecarlo"] = by
