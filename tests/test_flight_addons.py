@@ -41,6 +41,44 @@ def test_drag_feedforward_adds_exactly_the_two_drags():
     np.testing.assert_allclose(total, c_V * V + c_l * REF.vel_m_s, rtol=1e-12, atol=1e-15)
 
 
+def test_the_drag_feedforward_moves_to_the_reference_velocity_on_a_slow_inner_loop():
+    """The share of p*' in the feed-forward's velocity: 0 up to an attitude-loop lag of 0.3 s
+    (the bench vehicle, 0.25 s: the measured velocity as before), 1 from 0.5 s, linear between; with
+    share 1 the vehicle's own velocity no longer enters (no stiffness through the lag)."""
+    from app.core.flight_addons import drag_reference_share
+
+    assert drag_reference_share(1.0 / 6.0 + 0.088) == 0.0 and drag_reference_share(0.1) == 0.0
+    assert drag_reference_share(0.4) == pytest.approx(0.5) and drag_reference_share(0.53) == 1.0
+    assert drag_reference_share(float("nan")) == 0.0
+    M, c_V = 1.2, 0.4
+    V = np.array([0.25, 0.35, -0.05])
+    np.testing.assert_allclose(drag_feedforward_n(c_V, V, M, 0.0, REF.vel_m_s, 1.0), c_V * REF.vel_m_s, atol=1e-15)
+    np.testing.assert_allclose(drag_feedforward_n(c_V, V, M, 0.0, REF.vel_m_s, 0.5),
+                               c_V * 0.5 * (V + REF.vel_m_s), atol=1e-15)
+
+
+def test_a_soft_slow_draggy_vehicle_no_longer_whirls(monkeypatch):
+    """The campaign's softest vehicle on ``bench`` (rate gains x0.52, motors x2.3, drag 0.74 N s/m,
+    draw 0): the fitted attitude loop lags 0.53 s, and the drag feed-forward on the measured
+    velocity made the load whirl at 2 rad/s, growing until the watchdog landed (0.1 m over 2 s);
+    on the reference velocity the mission completes."""
+    import app.core.flight as flight_mod
+    from sim.scenarios.loader import load_scenario
+    from sim.scenarios.montecarlo import draw
+    from sim.scenarios.runner import run_scenario
+    from sim.scenarios.vehicle_campaign import vehicle_ranges
+
+    sc, drawn = draw(load_scenario("bench"), np.random.default_rng(0), vehicle_ranges())
+    assert drawn["rate_loop.gain_scale"] < 0.55 and drawn["vehicle.linear_drag_n_s_m"] > 0.7
+    s = run_scenario(sc, "slung", seed=0).summary
+    assert s["completed"] and s["failsafe"] is None, s["failsafe"]
+    assert s["inner_loop"]["drag_ff_reference_share"] == 1.0
+    assert s["rms_err_m"] < 0.04
+    monkeypatch.setattr(flight_mod, "drag_reference_share", lambda lag_s: 0.0)
+    off = run_scenario(sc, "slung", seed=0).summary
+    assert not off["completed"] and "watchdog" in str(off["failsafe"]), off["failsafe"]
+
+
 def test_force_integral_integrates_the_horizontal_error_up_to_its_clamp():
     k, lim, dt = 1.5, 1.0, 0.004
     e = np.array([0.1, -0.05, 0.3])  # load error; the vertical part is b_hat's job

@@ -69,7 +69,7 @@ from app.core.errors import ConfigurationError
 from app.core.feasibility import check_feasibility
 from app.core.frames import yaw_of_quat
 from app.core.identification import IdentificationResult, LoadIdentifier
-from app.core.flight_addons import drag_compensated, force_integral_step, integral_shifted
+from app.core.flight_addons import drag_compensated, drag_reference_share, force_integral_step, integral_shifted
 from app.core.flight_blending import (CascadeTarget, SwitchBlend, blend, hand_back_integral, handover_b_hat0,
                                       handover_b_hat_measured, integral_rebased, smoothstep)
 from app.core.flight_model_input import model_input
@@ -361,6 +361,9 @@ class FlightComputer(StepFront):
         #: the adaptive feed-forward along the path (app.core.path_adaptation): its parameters,
         #: (alpha [N s/m], beta [kg]) and the force F_a it adds this step [N, world]
         self.path_params = path_adaptation_params(c)
+        #: the reference velocity's share in the drag feed-forward (app.core.flight_addons.
+        #: drag_reference_share), from the attitude loop's lag flown
+        self._drag_ref_share = drag_reference_share(1.0 / c.attitude_gains.k_roll_pitch_1_s + c.attitude_rate_lag_s)
         self.path_state = (0.0, 0.0)
         self.path_ff_n = _ZERO3
         self._fs_aside_planned = False
@@ -590,6 +593,7 @@ class FlightComputer(StepFront):
             self.slung = FlightController(c.system, self.gains, c.estimator_params, c.limits, c.thrust_model,
                                           c.attitude_gains, b_hat0_n=self.slung.b_hat_n)
             self.commanded_rates.rate_lag_s = min(max(law.rate_lag_s, 0.0), 0.2)
+            self._drag_ref_share = drag_reference_share(1.0 / law.k_rp_1_s + law.rate_lag_s)
         self._pending_events.append((now_s, res.describe() + (": flying it" if slung else
                                                               " (not flown: the cascade flies PX4's attitude gain)")))
 
@@ -599,7 +603,7 @@ class FlightComputer(StepFront):
         c = self.config
         flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
                  "law_k_th_1_s": self.gains.k_th, "law_k_om_1_s": self.gains.k_om,
-                 "rate_lag_s": self.commanded_rates.rate_lag_s}
+                 "rate_lag_s": self.commanded_rates.rate_lag_s, "drag_ff_reference_share": self._drag_ref_share}
         if self.inner is None:
             why = "off" if not self.configured.identify_inner_loop else \
                 "hanging start: no take-off hover to excite it in (FlightConfig.identify_inner_loop_hanging is off)"
@@ -1120,7 +1124,7 @@ class FlightComputer(StepFront):
                         dt, state12, ref15, q, yaw, self.drag_v_n_s_m,
                         float(c.system.vehicle_mass_kg * k_l), ref.floats()[_R_P:_R_V + 3],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
-                        float(c.load_force_integral_max_n), floats3(added), k_ref)
+                        float(c.load_force_integral_max_n), floats3(added), k_ref, self._drag_ref_share)
                     if ad[_A_INTEGRATED] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
                         self.load_force_int_n = np.array((ad[_A_FI] - added[0] + self.load_force_int_n[0],
                                                           ad[_A_FI + 1] - added[1] + self.load_force_int_n[1],

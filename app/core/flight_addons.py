@@ -58,21 +58,46 @@ def drag_compensated_floats(ref: RefSample, k_load_1_s: float) -> tuple:
 
 
 def drag_feedforward_n(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg: float, k_load_1_s: float,
-                       ref_vel_m_s) -> np.ndarray:
-    """Force added to the law's ``U r`` [N, world]: the vehicle's drag ``c_V V`` where the
+                       ref_vel_m_s, ref_share: float = 0.0) -> np.ndarray:
+    """Force added to the law's ``U r`` [N, world]: the vehicle's drag ``c_V V_ff`` where the
     thrust acts, less the vehicle's share ``M k p*'`` of the load-drag term
-    :func:`drag_compensated` put in the reference."""
+    :func:`drag_compensated` put in the reference. ``V_ff = (1 - s) V + s p*'``, ``s`` =
+    ``ref_share`` (:func:`drag_reference_share`): the measured velocity, or towards the
+    reference's on a slow inner loop."""
     return np.array(drag_feedforward_floats(c_vehicle_n_s_m, vehicle_vel_m_s, vehicle_mass_kg, k_load_1_s,
-                                            ref_vel_m_s))
+                                            ref_vel_m_s, ref_share))
 
 
 def drag_feedforward_floats(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg: float, k_load_1_s: float,
-                            ref_vel_m_s) -> tuple:
+                            ref_vel_m_s, ref_share: float = 0.0) -> tuple:
     """:func:`drag_feedforward_n` as a tuple of 3 Python floats."""
     c, mk = c_vehicle_n_s_m, vehicle_mass_kg * k_load_1_s
     V0, V1, V2 = floats3(vehicle_vel_m_s)
     r0, r1, r2 = floats3(ref_vel_m_s)
-    return (c * V0 - mk * r0, c * V1 - mk * r1, c * V2 - mk * r2)
+    s = ref_share
+    return (c * ((1.0 - s) * V0 + s * r0) - mk * r0, c * ((1.0 - s) * V1 + s * r1) - mk * r1,
+            c * ((1.0 - s) * V2 + s * r2) - mk * r2)
+
+
+#: the attitude loop's closed-loop lag ``1/k_R + lag_eff`` [s] up to which the drag feed-forward
+#: flies the measured velocity, and the span over which it moves to the reference's
+DRAG_FF_LAG_FREE_S = 0.3
+DRAG_FF_LAG_SPAN_S = 0.2
+
+
+def drag_reference_share(attitude_lag_s: float) -> float:
+    """The share of the reference velocity in the drag feed-forward's velocity (0..1) for the
+    attitude loop's closed-loop lag T = 1/k_R + lag_eff [s]. The measured velocity's
+    feed-forward acts through that lag: at the outer loop's frequency w it is ``c V e^{-j w T}``
+    against the drag's ``-c V``, which leaves the drag's damping ``c cos(w T)`` and adds a
+    negative stiffness ``c w sin(w T)`` [N/m]. On the campaign's softest vehicle (rate gains x0.52,
+    motors x2.3, drag 0.74 N s/m: T = 0.53 s, the law's stiffness 2.5 N/m) that made a whirl of
+    the load at 2 rad/s grow until the watchdog landed; on the reference's velocity (open loop:
+    no stiffness) the same vehicle completed at 2.9 cm. The bench vehicle (T = 0.25 s) flies the
+    measured velocity as before: ``(T - 0.3 s) / 0.2 s``, clamped to [0, 1]."""
+    if not math.isfinite(attitude_lag_s):
+        return 0.0
+    return min(1.0, max(0.0, (attitude_lag_s - DRAG_FF_LAG_FREE_S) / DRAG_FF_LAG_SPAN_S))
 
 
 def integral_shifted(ref: RefSample, load_pos_m, integral_m_s: np.ndarray, dt_s: float, k_1_s: float,
