@@ -160,9 +160,9 @@ _ZERO3 = (0.0, 0.0, 0.0)
 #: phases in which the force estimate d_hat is held (still removed, not updated): the hand-over
 #: blend, and the set-down, where the load nears and meets the floor (the floor's force is not
 #: the wind's; on the real-time bench, updated there, it ended two lift-off flights in HOLD)
+_FORCE_HELD = frozenset((Ph.HANDOVER, Ph.SETDOWN))
 #: SETTLE samples with the load hanging that give b_hat at the hand-over (fewer: the cascade's integral)
 _HANDOVER_B_SAMPLES = 50
-_FORCE_HELD = frozenset((Ph.HANDOVER, Ph.SETDOWN))
 #: the phases commanded idle on the ground (zero thrust unless airborne)
 _GROUND_PHASES = frozenset({Phase.PREFLIGHT, Phase.DONE, Phase.REFUSED})
 
@@ -606,7 +606,7 @@ class FlightComputer(StepFront):
                  "rate_lag_s": self.commanded_rates.rate_lag_s, "drag_ff_reference_share": self._drag_ref_share}
         if self.inner is None:
             why = "off" if not self.configured.identify_inner_loop else \
-                "hanging start: no take-off hover to excite it in (FlightConfig.identify_inner_loop_hanging is off)"
+                "hanging start: no take-off hover to excite it in ([flight] identify_inner_loop_hanging is off)"
             return {**flown, "identified": False, "text": f"inner loop not identified ({why}): flying the configured "
                     f"attitude gain {c.attitude_gains.k_roll_pitch_1_s:g} 1/s and attitude_rate_lag_s "
                     f"{c.attitude_rate_lag_s:g} s"}
