@@ -48,7 +48,7 @@ def test_the_estimate_converges_within_seconds_whatever_the_speed():
 
 def test_no_update_in_a_hover_or_on_non_finite_input():
     st = drag_filter_init(0.1, P)
-    assert drag_filter_step(st, 0.004, (0.5, 0.5, 0.0), (0.1, 0.1, 0.0), 0.1, P)[0] == st[0]  # 0.14 m/s
+    assert drag_filter_step(st, 0.004, (0.5, 0.5, 0.0), (0.03, 0.03, 0.0), 0.1, P)[0] == st[0]  # 0.04 m/s
     assert drag_filter_step(st, 0.004, (math.nan, 0.0, 0.0), (0.6, 0.0, 0.0), 0.1, P) == st
     assert drag_filter_step(st, 0.004, (0.1, 0.0, 0.0), (math.inf, 0.0, 0.0), 0.1, P) == st
     # a long hover: the uncertainty grows back to (never past) its initial value

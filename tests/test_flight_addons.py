@@ -60,8 +60,9 @@ def test_the_drag_feedforward_moves_to_the_reference_velocity_on_a_slow_inner_lo
 def test_a_soft_slow_draggy_vehicle_no_longer_whirls(monkeypatch):
     """The campaign's softest vehicle on ``bench`` (rate gains x0.52, motors x2.3, drag 0.74 N s/m,
     draw 0): the fitted attitude loop lags 0.53 s, and the drag feed-forward on the measured
-    velocity made the load whirl at 2 rad/s, growing until the watchdog landed (0.1 m over 2 s);
-    on the reference velocity the mission completes."""
+    velocity made the load whirl at 2 rad/s (with the drag learnt only above 0.2 m/s it grew
+    until the watchdog landed; learnt from 0.05 m/s it stays, 3.8 cm rms and 6.1 cm at worst);
+    on the reference velocity it is gone (2.3 cm rms, 3.4 cm at worst)."""
     import app.core.flight as flight_mod
     from sim.scenarios.loader import load_scenario
     from sim.scenarios.montecarlo import draw
@@ -73,10 +74,10 @@ def test_a_soft_slow_draggy_vehicle_no_longer_whirls(monkeypatch):
     s = run_scenario(sc, "slung", seed=0).summary
     assert s["completed"] and s["failsafe"] is None, s["failsafe"]
     assert s["inner_loop"]["drag_ff_reference_share"] == 1.0
-    assert s["rms_err_m"] < 0.04
+    assert s["rms_err_m"] < 0.03 and s["max_err_m"] < 0.045
     monkeypatch.setattr(flight_mod, "drag_reference_share", lambda lag_s: 0.0)
     off = run_scenario(sc, "slung", seed=0).summary
-    assert not off["completed"] and "watchdog" in str(off["failsafe"]), off["failsafe"]
+    assert not off["completed"] or (off["rms_err_m"] > 1.4 * s["rms_err_m"] and off["max_err_m"] > 1.4 * s["max_err_m"]), off
 
 
 def test_force_integral_integrates_the_horizontal_error_up_to_its_clamp():

@@ -25,8 +25,11 @@ wind force read as drag would make c_hat swing at the circle's frequency
 velocity's direction changes (a circle, a there-and-back path); on a long straight leg at
 constant velocity they are not, and the filter's uncertainty there stays as it was.
 
-No update below ``min_speed_m_s`` (a hover: nothing to learn, and the drag does nothing
-there anyway); the random walk's uncertainty still grows, up to its initial value. The
+No update below ``min_speed_m_s`` (0.05 m/s: a hover, nothing to learn, and the drag does
+nothing there anyway; the filter weighs slow samples by their small regressor itself). At 0.2
+m/s the slow moves of a short mission taught nothing: `liftoff` (a 5 s hold reached by a climb
+and a 0.2 m move) flew vehicles of 0.9 N s/m at 2.0 cm rms on the configured 0.1, 1.7 cm at 0.05
+m/s; the random walk's uncertainty still grows, up to its initial value. The
 coefficient flown is the estimate clamped to ``[0, max_n_s_m]`` (the lab's stated bound,
 ``[flight] vehicle_drag_max_n_s_m``). The flight computer steps it only in the slung-load
 law's tracking, not while the law's thrust or tilt is limited (as b_hat). Pure functions.
@@ -51,7 +54,7 @@ class DragEstimatorParams:
     the observer's time constant, so this is larger than the noise of one sample)."""
 
     enabled: bool = False
-    min_speed_m_s: float = 0.2
+    min_speed_m_s: float = 0.05
     max_n_s_m: float = 1.5
     sigma_drag_n_s_m: float = 0.5
     sigma_wind_n: float = 0.3

@@ -239,7 +239,7 @@ class FlightConfig:
     force_observer_rate_1_s: float = 12.0
     drag_estimate: bool = True
     drag_estimate_max_n_s_m: float = 1.5
-    drag_estimate_min_speed_m_s: float = 0.2
+    drag_estimate_min_speed_m_s: float = 0.05
     path_adaptation_rate_1_s: float = PATH_ADAPTATION_RATE_1_S
     wind_bound_m_s: float = WIND_BOUND_M_S
     horizontal_force_bound_n: float = 0.1
