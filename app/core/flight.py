@@ -1122,7 +1122,7 @@ class FlightComputer(StepFront):
                     ref15, added, _ = self._added_force_n(ref15)
                     fo, ad = self.slung.step_floats_addons(
                         dt, state12, ref15, q, yaw, self.drag_v_n_s_m,
-                        float(c.system.vehicle_mass_kg * k_l), ref.floats()[_R_P:_R_V + 3],
+                        float(c.system.vehicle_mass_kg * k_l), rf[_R_P:_R_V + 3],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
                         float(c.load_force_integral_max_n), floats3(added), k_ref, self._drag_ref_share)
                     if ad[_A_INTEGRATED] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
