@@ -112,8 +112,9 @@ def test_sim_speed_scales_simulated_time_and_duration_stops_it(tmp_path):
     assert fig["physics"]["period_ms"] == pytest.approx(2.0)
     assert fig["sim_time_s"] == pytest.approx(fig["physics"]["ticks"] * 0.004, abs=1e-6)
     # 1.5 wall seconds at speed 2 is 3 s of simulated time; a busy machine may only lose ticks
-    # (counted as misses/resyncs), never add them.
+    # (counted as misses, and as skipped_ticks at a re-anchoring), never add them.
     assert 1.5 < fig["sim_time_s"] <= 3.0 + 0.02
+    assert fig["physics"]["ticks"] + fig["physics"]["skipped_ticks"] <= 751
 
 
 def test_physics_thread_duration_ends_it_by_itself_without_extra_ticks():
@@ -135,6 +136,12 @@ def test_physics_thread_duration_ends_it_by_itself_without_extra_ticks():
     # 0.3 s at 2 ms a tick: at most 150 ticks, every one started before the end
     assert 100 <= len(ticks) <= 150 and ticks[-1] - t0 < 0.3e9 + 5e6
     assert ph.schedule.stats.misses > 0  # the stall was booked
+    # 15 periods behind re-anchors the schedule, which books the periods it skipped as ticks;
+    # the figures count the ticks run (each advanced the simulated clock) and those skipped apart
+    fig = ph.figures()
+    assert fig["ticks"] == len(ticks) == ph.counts()["ticks"]
+    assert fig["resyncs"] >= 1 and fig["skipped_ticks"] >= 10
+    assert fig["ticks"] + fig["skipped_ticks"] == ph.schedule.stats.ticks
     with pytest.raises(ValueError, match="duration_s"):
         PhysicsThread(tick, 0.004, duration_s=-1.0)
 

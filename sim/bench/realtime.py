@@ -57,6 +57,8 @@ class PhysicsThread:
         #: when they came, on the clock the other bench processes share
         self.misses_at_ns: list[tuple[int, int]] = []
         self.schedule: DeadlineSchedule | None = None
+        #: ticks worked (the schedule's own count books the periods a re-anchoring skipped too)
+        self.ran = 0
         self._stop = threading.Event()
         self.error: BaseException | None = None
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
@@ -91,6 +93,7 @@ class PhysicsThread:
                     break
                 sch.wait()
                 self._tick(self.dt_sim_s)
+                self.ran += 1
                 sch.done()
                 if st.misses != seen and len(self.misses_at_ns) < 10_000:
                     self.misses_at_ns.append((time.monotonic_ns(), st.misses - seen))
@@ -106,7 +109,8 @@ class PhysicsThread:
         if sch is None:
             return {"ticks": 0, "deadline_misses": 0, "deadline_miss_pct": 0.0}
         st = sch.stats
-        return {"ticks": st.ticks, "deadline_misses": st.misses, "deadline_miss_pct": st.miss_pct}
+        return {"ticks": self.ran, "skipped_ticks": max(st.ticks - self.ran, 0), "deadline_misses": st.misses,
+                "deadline_miss_pct": st.miss_pct}
 
     def figures(self) -> dict[str, float]:
         """Every figure, percentiles included (costly after a long run: call at exit)."""
@@ -116,7 +120,8 @@ class PhysicsThread:
         late = sch.late_percentiles_ms()
         work = ms_figures(sch.work_ns)
         return {
-            "ticks": sch.stats.ticks,
+            "ticks": self.ran,
+            "skipped_ticks": max(sch.stats.ticks - self.ran, 0),
             "deadline_misses": sch.stats.misses,
             "deadline_miss_pct": sch.stats.miss_pct,
             "resyncs": sch.stats.resyncs,
