@@ -213,3 +213,41 @@ def test_compiled_filter_update_equals_the_python_source():
         assert np.allclose(fs[0].x, fs[1].x, rtol=0, atol=1e-12)
         assert np.allclose(fs[0].P, fs[1].P, rtol=1e-12, atol=0)
     assert {GATED, REACQUIRED, STALE} <= codes
+
+
+def _lift_frames(t_end_s: float, hidden_from_s: float):
+    """200 Hz frames: the load resting on the floor below a vehicle that climbs from 0.40 m to
+    0.60 m above it at 0.15 m/s; the load lifted by the cable once it is taut (|P - p| = D) and
+    missing from the frames from ``hidden_from_s`` (occluded by the vehicle above it)."""
+    out = []
+    for k in range(int(t_end_s * 200) + 1):
+        t = k / 200.0
+        zv = 0.40 + 0.15 * t
+        zl = max(zv - D, 0.0)
+        bodies = [BodySample("vehicle", (0.0, 0.0, zv), (1.0, 0.0, 0.0, 0.0), tracked=True)]
+        bodies.append(BodySample("load") if t >= hidden_from_s else BodySample("load", (0.0, 0.0, zl), tracked=True))
+        out.append((t, MocapFrame(k, int(t * 1e6), 0, tuple(bodies))))
+    return out
+
+
+def test_load_predicted_on_the_floor_is_lifted_by_the_taut_cable():
+    """A load that rested on the floor (model acceleration 0) while occluded stays within the
+    cable length of the climbing vehicle: the prediction lifts it as the taut cable does (on
+    the floor it would be 0.6 m from a vehicle on a 0.5 m cable)."""
+    est = StateEstimator(EstimatorConfig(cable_length_m=D))
+    assert est.cable_hold_m == D
+    for t, f in _lift_frames(1.3, hidden_from_s=0.5):
+        est.add_frame(f, t + 0.005)
+        est.set_model_acceleration((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))  # the model: the load rests
+        e = est.estimate(t + 0.005)
+        assert e.load_ok or t < 0.1, t  # (converged after init_frames)
+    zv = 0.40 + 0.15 * 1.3
+    assert est.predicted_s("load", 1.305) > 0.5
+    assert e.cable_dist_m <= D + 0.01
+    # predicted to ``now`` less the latency margin: lifted about zv - D, never left on the floor
+    assert 0.05 < e.load_pos_m[2] <= zv - D + 0.005
+    assert e.load_vel_m_s[2] == pytest.approx(0.15, abs=0.03)
+    # the hold follows the radius the flight code sets (the measured cable length)
+    est.cable_hold_m = 0.55
+    e2 = est.estimate(1.4)
+    assert e2.load_pos_m[2] < e.load_pos_m[2] + 0.15 * 0.1

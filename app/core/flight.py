@@ -818,6 +818,8 @@ class FlightComputer(StepFront):
             if lz > 0.03:
                 self.identifier.add_after(est.cable_dist_m, Fz, ef[_E_AV + 2], ef[_E_A + 2], now_s)  # vertical accelerations
                 self._cable_length_id_m = self.identifier.cable_length_estimate_m()
+                if math.isfinite(self._cable_length_id_m):  # a load predicted over a gap stays on it
+                    self.estimator.cable_hold_m = self._cable_length_id_m
         else:
             self.identifier.add_before(now_s, ef[_E_PV + 2], lz < 0.01, est.cable_dist_m, Fz, ef[_E_AV + 2])
         return ev
@@ -853,6 +855,7 @@ class FlightComputer(StepFront):
         self.machine.p = replace(self.machine.p, cable_length_m=res.cable_length_m,
                                  load_weight_n=res.load_mass_kg * s.gravity_m_s2, total_weight_n=sysp.hover_thrust_n)
         self._cable_length_id_m = res.cable_length_m
+        self.estimator.cable_hold_m = res.cable_length_m
         self.identification = res
         self._pending_events.append((now_s, res.describe() + f"; b_max {ep.b_max_n:.3f} N: flying these"))
 

@@ -62,7 +62,9 @@ missing from the stream for the limit is still predicted when its next sample ar
 (:mod:`app.core.flight_model_input`): the vehicle driven by the commanded thrust (thrust
 model, b_hat, the integral force) along the attitude flown (PX4's own attitude through a pose
 gap), the load by the taut-cable tension on the vehicle's predicted motion (the cable-pendulum
-model). The first measurement after the gap is fused from the prediction, with the gate's
+model), and never farther from the vehicle than the cable is long (``cable_hold_m``: a load
+resting on the floor while the vehicle climbs is lifted when the cable goes taut, a snatch the
+accelerations miss; an occlusion as the vehicle lifts the load from above). The first measurement after the gap is fused from the prediction, with the gate's
 distance floor widened by ``ride_through_gate_m_s2 t^2 / 2`` (t the gap) up to
 ``ride_through_gate_max_frac`` of the cable length: the prediction's error may grow, a body
 swapped with the other (a jump by the cable length) still cannot pass. Past the limit the
@@ -634,6 +636,10 @@ class StateEstimator:
         from app.core.tick_kernels import get_tick_kernel
 
         self._estimate_kernel = get_tick_kernel("estimate", jit)
+        #: the load predicted over a gap is held within this distance of the vehicle [m]
+        #: (:meth:`_hold_on_cable`): the configured cable length, until the flight code has
+        #: measured the length (with the load hanging) and sets that
+        self.cable_hold_m = float(c.cable_length_m)
         self._consts = (float(c.cable_length_m), float(c.load_mass_kg), int(c.init_frames), float(c.vehicle_timeout_s),
                         float(c.load_timeout_s))
         self.vehicle = PointFilter(c.vehicle_sigma_m, c.vehicle_jerk_psd, jit=jit)
@@ -946,6 +952,35 @@ class StateEstimator:
             self._riding[role] = True
             lag = min(timeout, max(self._lag_s, 0.0) + _COAST_LAG_MARGIN_S)
             f.coast_to(now_s - lag, u, c.model_jerk_psd)
+            if role == ROLE_LOAD:
+                self._hold_on_cable()
+
+    def _hold_on_cable(self) -> None:
+        """The load predicted over a gap never farther from the vehicle than the cable is long
+        (module docstring, *Gaps*): a load that rested on the floor (model acceleration 0) while
+        the vehicle climbs is lifted by the taut cable, which a model of accelerations misses
+        (the cable snatches it). Beyond the cable length ``d`` from the vehicle's state at the
+        prediction's time, the load's position is put back on the sphere of radius ``d`` about
+        it, and its velocity takes the vehicle's along the cable when they separate."""
+        lf, vf = self.load, self.vehicle
+        coast = lf.coast
+        if coast is None or vf.t_s is None:
+            return
+        t_c, rows, cov = coast
+        tv, vrows = (vf.coast[0], vf.coast[1]) if vf.coast is not None else (vf.t_s, vf._x)
+        dt = t_c - tv
+        h = 0.5 * dt * dt
+        P = [r[0] + dt * r[1] + h * r[2] for r in vrows]  # the vehicle at the prediction's time
+        V = [r[1] + dt * r[2] for r in vrows]
+        r0, r1, r2 = P[0] - rows[0][0], P[1] - rows[1][0], P[2] - rows[2][0]
+        dist = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        d = self.cable_hold_m
+        if not (dist > d and math.isfinite(dist)):
+            return
+        n = (r0 / dist, r1 / dist, r2 / dist)  # load -> vehicle
+        sep = sum((V[i] - rows[i][1]) * n[i] for i in range(3))  # > 0: the vehicle moves away
+        k = max(sep, 0.0)
+        lf.coast = (t_c, tuple((P[i] - d * n[i], rows[i][1] + k * n[i], rows[i][2]) for i in range(3)), cov)
 
     def _ride_limit_text(self, role: str) -> str:
         c = self.config
