@@ -241,3 +241,21 @@ def test_bare_circle_with_sih_drag_tracks_within_3_cm_with_the_drag_term_and_not
     assert not without["completed"] and without["bounds_violation"].startswith("tracking error above the 0.100 m")
     assert without["tracking_error_max_m"] > 0.1
     assert judge(without, 0.5, 10.0)[1] == "bounds"
+
+
+def test_slung_takeoff_of_a_vehicle_the_model_overrates_by_25_percent_leaves_the_floor_promptly():
+    """The vehicle 25 % heavier than configured (inside the check's 40 % tolerance): the
+    take-off's spool-up ramps the vertical integral while it sits on the floor, so it leaves the
+    floor within 2 s of the climb's start (at the position error's pace it took 7 s and the
+    hover-thrust check ran out of time), and the horizontal integral held meanwhile does not
+    throw it past the point above the load when it comes free."""
+    sc = load_scenario("bench", {"flight": {"vehicle_mass_kg": M / 1.25}})
+    r = run_scenario(sc, record=True)
+    s = r.summary
+    assert s["completed"], s["failsafe"]
+    t_takeoff = next(p["t_s"] for p in s["phases"] if p["phase"] == "takeoff")
+    t_off = next(e["t_s"] for e in s["events"] if e["kind"] == "liftoff" and e["body"] == "vehicle")
+    assert t_off - t_takeoff < 2.0, (t_takeoff, t_off)
+    V, ph = r.log["vehicle"], np.asarray(r.log["phase"])
+    assert np.max(V[ph == "takeoff", 0]) < sc.load_start_m[0] + 0.05  # the point above the load
+    assert s["identification"]["hover_thrust"]["checked"]

@@ -81,7 +81,8 @@ from app.core.reference_grid import sample_grid
 from app.core.state_estimator import EstF, StateEstimate, estimate_floats
 from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
-from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
+from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController,
+                                      takeoff_spool_up)
 
 # the slots of the estimate floats (EstF) read every tick, as plain ints
 _E_PV, _E_VV, _E_AV = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.VEHICLE_VEL_MEAS_M_S), int(EstF.VEHICLE_ACC_M_S2)
@@ -178,6 +179,7 @@ class BareFlightComputer(StepFront):
         self._hover_decided = False
         self._hover_refusal: str | None = None
         self._hover_deadline_s = math.inf
+        self._takeoff_ground_z_m = math.nan  # TAKEOFF: the height it left the floor from, NaN once off it [m]
         self._hover_warned = False
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
         self._last_fz_n = s.vehicle_mass_kg * s.gravity_m_s2
@@ -231,6 +233,7 @@ class BareFlightComputer(StepFront):
                                                                                    prof.max_acc_m_s2)
             self.ref, self.segment_end_s = ShiftedRef(leg, now_s), now_s + leg.duration_s + 0.5
             self._hover_deadline_s = self.segment_end_s + self.config.hover_thrust_timeout_s
+            self._takeoff_ground_z_m = float(P[2])  # until it has left the floor (takeoff_spool_up)
         elif to == Ph.TRACK:
             if not self._hover_decided and not math.isfinite(self._hover_deadline_s):  # a hovering start
                 self._hover_deadline_s = now_s + self.config.hover_thrust_timeout_s
@@ -495,8 +498,12 @@ class BareFlightComputer(StepFront):
         try:
             r = self.ref.sample(now_s)
             ef = estimate_floats(est)
+            i0 = self.vehicle.integral
             vc = self.vehicle.step(dt, ef[_E_PV:_E_PV + 3], ef[_E_VV:_E_VV + 3], r.pos_m, r.vel_m_s, r.acc_m_s2,
                                    taut_fraction=0.0, acc_m_s2=ef[_E_AV:_E_AV + 3])
+            if ph == Ph.TAKEOFF and self._takeoff_ground_z_m == self._takeoff_ground_z_m:  # on the floor
+                self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
+                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc.vel_sp_m_s[2], dt)
             F = vc.force_world_n
             cV = self.config.drag_ff_vehicle_n_s_m
             if cV > 0.0:  # the drag feed-forward c_V (V + tau a_ref) (module docstring)

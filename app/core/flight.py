@@ -92,7 +92,8 @@ from app.core.thrust_tracking import ThrustTracker
 from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.tracking_bound import TrackingBound
 from app.core.health import HealthMonitor
-from app.core.vehicle_control import PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController
+from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController,
+                                      takeoff_spool_up)
 from app.core.validation import all_finite, floats3
 
 # the slots of the estimate (EstF), reference (RefF) and add-on (AddOut) tuples read every
@@ -382,6 +383,8 @@ class FlightComputer(StepFront):
         self._hover_refusal: str | None = None
         self._hover_deadline_s = math.inf
         self._inner_deadline_s = math.inf  # the take-off's inner-loop identification gives up after it
+        #: the vehicle's height on entering TAKEOFF until it has left the floor, then NaN [m]
+        self._takeoff_ground_z_m = math.nan
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
         self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
@@ -884,6 +887,7 @@ class FlightComputer(StepFront):
         self.segment_end_s = math.inf
         if phase == Ph.TAKEOFF:
             self.vehicle.reset()
+            self._takeoff_ground_z_m = math.nan if airborne else float(P[2])  # on the floor: takeoff_spool_up
             self.vehicle_ref, self.segment_end_s = plan.takeoff(now_s, P, p, self._cable_range_m()[0])
             self._hover_deadline_s = self.segment_end_s + self.configured.hover_thrust_timeout_s
             self._inner_deadline_s = self._hover_deadline_s
@@ -1211,7 +1215,11 @@ class FlightComputer(StepFront):
             return {**out, "rate": att.rate_sp_frd_rad_s, "thrust_norm": att.thrust_norm, "source": "blend",
                     "thrust_n": _norm3(F), "alpha": alpha}
         # vehicle-only phases (and a slung phase whose law just failed)
+        i0 = self.vehicle.integral
         vc = self._vehicle_force(now_s, dt, est)
+        if ph == Ph.TAKEOFF and self._takeoff_ground_z_m == self._takeoff_ground_z_m:  # on the floor
+            self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
+                self.vehicle, i0, self._takeoff_ground_z_m, estimate_floats(est)[_E_PV + 2], vc.vel_sp_m_s[2], dt)
         F = vc.force_world_n
         F = self.switch.apply(now_s, F)
         if not all_finite(F):

@@ -252,6 +252,38 @@ class VehiclePositionController:
                                          saturated)
 
 
+#: Take-off from the floor, until the vehicle has left it (risen ``TAKEOFF_LIFTED_M`` [m] above
+#: its height when the take-off began): the cascade's vertical integral also grows by
+#: ``TAKEOFF_SPOOL_M_S3`` [m/s^2 per s] while the climb asks to go up, and the horizontal one is
+#: held (:func:`takeoff_spool_up`). A vehicle the thrust model overrates (30 % heavier or weaker
+#: than configured: the hover-thrust check accepts up to its tolerance) otherwise sat on the
+#: floor for 7 s while the integral wound up at the position error's pace, and ran out of the
+#: hover-thrust check's time; and its horizontal integral, wound up against the floor's
+#: friction, threw it 0.37 m sideways when it came free. A vehicle the model fits leaves the
+#: floor on the feed-forward within a few ticks. (PX4 likewise holds its integrators while
+#: landed and ramps the thrust up on take-off.)
+TAKEOFF_SPOOL_M_S3 = 1.5
+TAKEOFF_LIFTED_M = 0.01
+
+
+def takeoff_spool_up(ctrl: VehiclePositionController, integral_before, ground_z_m: float, z_m: float,
+                     vel_sp_z_m_s: float, dt_s: float) -> tuple[np.ndarray, float]:
+    """``(integral, ground_z_m)`` after one take-off step of ``ctrl`` on the floor: from the
+    integral ``ctrl`` left, the vertical part ramped by :data:`TAKEOFF_SPOOL_M_S3` while the
+    velocity setpoint ``vel_sp_z_m_s`` points up (within the integral limit), the horizontal
+    part back to ``integral_before``; ``ground_z_m`` NaN once the vehicle's height ``z_m`` is
+    :data:`TAKEOFF_LIFTED_M` above it (off the floor: the integral as ``ctrl`` left it)."""
+    i1 = ctrl.integral
+    if z_m > ground_z_m + TAKEOFF_LIFTED_M:
+        return i1, math.nan
+    g = ctrl.g
+    iz = float(i1[2])
+    ki = float(g.ki_z)
+    if ki > 0.0 and dt_s > 0.0 and vel_sp_z_m_s > 0.0:
+        iz = min(iz + TAKEOFF_SPOOL_M_S3 * dt_s / ki, g.integral_limit_m_s2 / ki)
+    return np.array((float(integral_before[0]), float(integral_before[1]), iz)), ground_z_m
+
+
 def _max_nan(a: float, b: float) -> float:
     """``numpy.maximum`` of two floats (NaN if either is NaN)."""
     a, b = float(a), float(b)
