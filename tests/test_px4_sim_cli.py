@@ -252,7 +252,9 @@ def test_status_line_reads_counters_only_and_names_units():
     pct = 100.0 * 3 / sch.stats.ticks
     assert f"deadline misses 3 ({pct:.2f} %)" in line
     assert "pos_ned=(" in line and ") m " in line and "cable slack, load on floor" in line and "vision=NO" in line
-    assert rt.physics.counts() == {"ticks": sch.stats.ticks, "deadline_misses": 3, "deadline_miss_pct": pytest.approx(pct)}
+    ran = rt.physics.ran
+    assert rt.physics.counts() == {"ticks": ran, "skipped_ticks": sch.stats.ticks - ran, "deadline_misses": 3,
+                                   "deadline_miss_pct": pytest.approx(pct)}
 
 
 def test_scenario_param_overrides_and_seed_reach_the_simulated_plant(capsys):
