@@ -589,8 +589,14 @@ class FlightComputer(StepFront):
         law = res.law
         assert law is not None  # no refusal: a law was fitted
         if slung:  # the attitude gain, the law's time scale and the prediction's lag measured
+            # the integral force's gain slowed with the law: the loop's shape kept on the longer
+            # time scale (F_I ~ K_I int e, the law's stiffness ~ 1/tau^2: K_I ~ 1/tau^3);
+            # unscaled, its fixed 1.5 N/(m s) made the law on a soft, slow vehicle whirl at
+            # 2.3 rad/s until the watchdog landed (campaign paper-circle run 52)
+            fi = self.config.load_force_integral_n_m_s * min(1.0, (self.gains.di_time_s / law.time_s) ** 3)
             c = self.config = replace(self.config, attitude_gains=replace(self.config.attitude_gains,
-                                                                            k_roll_pitch_1_s=law.k_rp_1_s))
+                                                                            k_roll_pitch_1_s=law.k_rp_1_s),
+                                      load_force_integral_n_m_s=fi)
             self.gains = replace(self.gains, di_time_s=law.time_s, k_th=self.gains.k_th * law.cable_scale,
                                  k_om=self.gains.k_om * law.cable_scale)
             self.slung = FlightController(c.system, self.gains, c.estimator_params, c.limits, c.thrust_model,
@@ -606,7 +612,8 @@ class FlightComputer(StepFront):
         c = self.config
         flown = {"attitude_k_rp_1_s": c.attitude_gains.k_roll_pitch_1_s, "law_time_s": self.gains.di_time_s,
                  "law_k_th_1_s": self.gains.k_th, "law_k_om_1_s": self.gains.k_om,
-                 "rate_lag_s": self.commanded_rates.rate_lag_s, "drag_ff_reference_share": self._drag_ref_share}
+                 "rate_lag_s": self.commanded_rates.rate_lag_s, "drag_ff_reference_share": self._drag_ref_share,
+                 "load_force_integral_n_m_s": c.load_force_integral_n_m_s}
         if self.inner is None:
             why = "off" if not self.configured.identify_inner_loop else \
                 "hanging start: no take-off hover to excite it in ([flight] identify_inner_loop_hanging is off)"
