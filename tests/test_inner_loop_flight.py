@@ -38,6 +38,7 @@ def test_bench_vehicle_is_identified_and_flies_the_configured_law():
     # fast enough: the configured attitude gain and law time scale are kept
     assert il["attitude_k_rp_1_s"] == 6.0 and il["law_time_s"] == pytest.approx(0.35)
     assert il["rate_lag_s"] == pytest.approx(pitch["effective_lag_s"])
+    assert il["load_force_integral_n_m_s"] == 1.5  # the law's time scale kept: F_I's gain too
     assert s["completed"] and s["rms_err_m"] < 0.005, (s["rms_err_m"], s["failsafe"])
 
 
@@ -73,6 +74,28 @@ def test_a_soft_vehicle_with_drag_flies_with_the_cable_gains_fitted_within_two_c
     il = s["inner_loop"]
     assert il["law"]["ok"], il["text"]
     assert il["law"]["cable_scale"] < 0.95 and il["law_k_om_1_s"] < 2.9
+    ok, cls, why = judge(s, 0.02, 10.0)
+    assert ok, (cls, why, s["rms_err_m"])
+
+
+#: the campaign's softest paper-circle vehicle (seed 0, run 52): rate gains x0.51, motors x2.44
+SOFT_SLOW = {"mocap.latency_s": 0.02039, "mocap.load_occlusion_s": 0.2871, "mocap.rate_hz": 203.9,
+             "rate_loop.gain_scale": 0.5064, "rate_loop.gyro_noise_rad_s": 0.005503, "rotors.tau_scale": 2.437,
+             "rotors.thrust_curve_scale": 0.9694, "vehicle.linear_drag_n_s_m": 0.06505, "vehicle.mass_kg": 1.331}
+
+
+def test_the_integral_force_slows_with_the_fitted_law_on_a_soft_slow_vehicle():
+    """At its fixed 1.5 N/(m s) the integral force made the law fitted to this vehicle (tau
+    0.545 s) whirl at 2.3 rad/s, growing, until the watchdog landed (7.4 cm rms); its gain
+    scaled by (0.35 / tau)^3 the paper circle flies."""
+    from sim.scenarios.montecarlo import apply_values, judge
+
+    sc = apply_values(load_scenario("paper-circle", {"flight": {"identify_inner_loop_hanging": True}}), SOFT_SLOW,
+                      occlusion_start_s=59.52)
+    s = run_scenario(sc, seed=52).summary
+    il = s["inner_loop"]
+    assert il["law"]["ok"] and il["law_time_s"] > 0.5, il["text"]
+    assert il["load_force_integral_n_m_s"] == pytest.approx(1.5 * (0.35 / il["law_time_s"]) ** 3)
     ok, cls, why = judge(s, 0.02, 10.0)
     assert ok, (cls, why, s["rms_err_m"])
 
