@@ -260,8 +260,9 @@ class VehiclePositionController:
 #: floor for 7 s while the integral wound up at the position error's pace, and ran out of the
 #: hover-thrust check's time; and its horizontal integral, wound up against the floor's
 #: friction, threw it 0.37 m sideways when it came free. A vehicle the model fits leaves the
-#: floor on the feed-forward within a few ticks. (PX4 likewise holds its integrators while
-#: landed and ramps the thrust up on take-off.)
+#: floor on the feed-forward within a few ticks. (PX4's mc_pos_control resets its integrators
+#: until its take-off ramp starts, then ramps the climb's velocity limit over MPC_TKO_RAMP_T
+#: with the tilt limited to MPC_TILTMAX_LND until it flies: MulticopterPositionControl.cpp.)
 TAKEOFF_SPOOL_M_S3 = 1.5
 TAKEOFF_LIFTED_M = 0.01
 
