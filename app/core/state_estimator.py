@@ -65,8 +65,9 @@ gap), the load by the taut-cable tension on the vehicle's predicted motion (the 
 model), and never farther from the vehicle than the cable is long (``cable_hold_m``: a load
 resting on the floor while the vehicle climbs is lifted when the cable goes taut, a snatch the
 accelerations miss; an occlusion as the vehicle lifts the load from above). The first
-measurement after the gap is fused from the prediction, with the gate's distance floor widened by ``ride_through_gate_m_s2 t^2 / 2`` (t the gap) up to
-``ride_through_gate_max_frac`` of the cable length: the prediction's error may grow, a body
+measurement after the gap is fused from the prediction, with the gate's distance floor
+widened by ``ride_through_gate_m_s2 t^2 / 2`` (t the gap) up to ``ride_through_gate_max_frac``
+of the cable length: the prediction's error may grow, a body
 swapped with the other (a jump by the cable length) still cannot pass. Past the limit the
 point is lost, as after its timeout without a model; the next good measurement re-acquires it.
 Without a model acceleration (on the ground, during the take-off's hover-thrust check, a
