@@ -255,8 +255,8 @@ class VehiclePositionController:
 #: Take-off from the floor, until the vehicle has left it (risen ``TAKEOFF_LIFTED_M`` [m] above
 #: its height when the take-off began): the cascade's vertical integral also grows by
 #: ``TAKEOFF_SPOOL_M_S3`` [m/s^2 per s] while the climb asks to go up, and the horizontal one is
-#: held (:func:`takeoff_spool_up`). A vehicle the thrust model overrates (30 % heavier or weaker
-#: than configured: the hover-thrust check accepts up to its tolerance) otherwise sat on the
+#: held (:func:`takeoff_spool_up`). A vehicle the thrust model overrates (a third heavier or
+#: weaker than configured: the hover-thrust check accepts up to its tolerance) otherwise sat on the
 #: floor for 7 s while the integral wound up at the position error's pace, and ran out of the
 #: hover-thrust check's time; and its horizontal integral, wound up against the floor's
 #: friction, threw it 0.37 m sideways when it came free. A vehicle the model fits leaves the
