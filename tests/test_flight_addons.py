@@ -62,7 +62,9 @@ def test_a_soft_slow_draggy_vehicle_no_longer_whirls(monkeypatch):
     draw 0): the fitted attitude loop lags 0.53 s, and the drag feed-forward on the measured
     velocity made the load whirl at 2 rad/s (with the drag learnt only above 0.2 m/s it grew
     until the watchdog landed; learnt from 0.05 m/s it stays, 3.8 cm rms and 6.1 cm at worst);
-    on the reference velocity it is gone (2.3 cm rms, 3.4 cm at worst)."""
+    on the reference velocity it was gone (2.3 cm rms, 3.4 cm at worst). With the integral force
+    slowed with the fitted law as well: 1.77 cm rms, 3.3 cm at worst on the reference velocity,
+    2.32 cm and 4.0 cm on the measured one."""
     import app.core.flight as flight_mod
     from sim.scenarios.loader import load_scenario
     from sim.scenarios.montecarlo import draw
@@ -74,10 +76,10 @@ def test_a_soft_slow_draggy_vehicle_no_longer_whirls(monkeypatch):
     s = run_scenario(sc, "slung", seed=0).summary
     assert s["completed"] and s["failsafe"] is None, s["failsafe"]
     assert s["inner_loop"]["drag_ff_reference_share"] == 1.0
-    assert s["rms_err_m"] < 0.03 and s["max_err_m"] < 0.045
+    assert s["rms_err_m"] < 0.02 and s["max_err_m"] < 0.04
     monkeypatch.setattr(flight_mod, "drag_reference_share", lambda lag_s: 0.0)
     off = run_scenario(sc, "slung", seed=0).summary
-    assert not off["completed"] or (off["rms_err_m"] > 1.4 * s["rms_err_m"] and off["max_err_m"] > 1.4 * s["max_err_m"]), off
+    assert not off["completed"] or (off["rms_err_m"] > 1.2 * s["rms_err_m"] and off["max_err_m"] > 1.15 * s["max_err_m"]), off
 
 
 def test_force_integral_integrates_the_horizontal_error_up_to_its_clamp():
