@@ -248,6 +248,11 @@ def test_load_predicted_on_the_floor_is_lifted_by_the_taut_cable():
     assert 0.05 < e.load_pos_m[2] <= zv - D + 0.005
     assert e.load_vel_m_s[2] == pytest.approx(0.15, abs=0.03)
     # the hold follows the radius the flight code sets (the measured cable length)
-    est.cable_hold_m = 0.55
-    e2 = est.estimate(1.4)
-    assert e2.load_pos_m[2] < e.load_pos_m[2] + 0.15 * 0.1
+    est2 = StateEstimator(EstimatorConfig(cable_length_m=D))
+    est2.cable_hold_m = 0.55
+    for t, f in _lift_frames(1.3, hidden_from_s=0.5):
+        est2.add_frame(f, t + 0.005)
+        est2.set_model_acceleration((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+        e2 = est2.estimate(t + 0.005)
+    assert e2.cable_dist_m == pytest.approx(0.55, abs=0.005)
+    assert e2.load_pos_m[2] < e.load_pos_m[2] - 0.04

@@ -501,9 +501,9 @@ class BareFlightComputer(StepFront):
             i0 = self.vehicle.integral
             vc = self.vehicle.step(dt, ef[_E_PV:_E_PV + 3], ef[_E_VV:_E_VV + 3], r.pos_m, r.vel_m_s, r.acc_m_s2,
                                    taut_fraction=0.0, acc_m_s2=ef[_E_AV:_E_AV + 3])
-            if ph == Ph.TAKEOFF and self._takeoff_ground_z_m == self._takeoff_ground_z_m:  # on the floor
+            if ph == Ph.TAKEOFF:
                 self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
-                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc.vel_sp_m_s[2], dt)
+                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc, dt)
             F = vc.force_world_n
             cV = self.config.drag_ff_vehicle_n_s_m
             if cV > 0.0:  # the drag feed-forward c_V (V + tau a_ref) (module docstring)

@@ -1224,9 +1224,9 @@ class FlightComputer(StepFront):
         # vehicle-only phases (and a slung phase whose law just failed)
         i0 = self.vehicle.integral
         vc = self._vehicle_force(now_s, dt, est)
-        if ph == Ph.TAKEOFF and self._takeoff_ground_z_m == self._takeoff_ground_z_m:  # on the floor
+        if ph == Ph.TAKEOFF:
             self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
-                self.vehicle, i0, self._takeoff_ground_z_m, estimate_floats(est)[_E_PV + 2], vc.vel_sp_m_s[2], dt)
+                self.vehicle, i0, self._takeoff_ground_z_m, estimate_floats(est)[_E_PV + 2], vc, dt)
         F = vc.force_world_n
         F = self.switch.apply(now_s, F)
         if not all_finite(F):

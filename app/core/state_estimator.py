@@ -67,9 +67,9 @@ resting on the floor while the vehicle climbs is lifted when the cable goes taut
 accelerations miss; an occlusion as the vehicle lifts the load from above). The first
 measurement after the gap is fused from the prediction, with the gate's distance floor
 widened by ``ride_through_gate_m_s2 t^2 / 2`` (t the gap) up to ``ride_through_gate_max_frac``
-of the cable length: the prediction's error may grow, a body
-swapped with the other (a jump by the cable length) still cannot pass. Past the limit the
-point is lost, as after its timeout without a model; the next good measurement re-acquires it.
+of the cable length: the prediction's error may grow, a body swapped with the other (a jump by
+the cable length) still cannot pass. Past the limit the point is lost, as after its timeout
+without a model; the next good measurement re-acquires it.
 Without a model acceleration (on the ground, during the take-off's hover-thrust check, a
 standalone estimator) nothing changes: lost after the timeout. Each gap is an event (predicted
 from when; measured again after how long and how far off the prediction was; or past the

@@ -268,19 +268,20 @@ TAKEOFF_LIFTED_M = 0.01
 
 
 def takeoff_spool_up(ctrl: VehiclePositionController, integral_before, ground_z_m: float, z_m: float,
-                     vel_sp_z_m_s: float, dt_s: float) -> tuple[np.ndarray, float]:
-    """``(integral, ground_z_m)`` after one take-off step of ``ctrl`` on the floor: from the
-    integral ``ctrl`` left, the vertical part ramped by :data:`TAKEOFF_SPOOL_M_S3` while the
-    velocity setpoint ``vel_sp_z_m_s`` points up (within the integral limit), the horizontal
-    part back to ``integral_before``; ``ground_z_m`` NaN once the vehicle's height ``z_m`` is
-    :data:`TAKEOFF_LIFTED_M` above it (off the floor: the integral as ``ctrl`` left it)."""
+                     cmd: VehicleCommand, dt_s: float) -> tuple[np.ndarray, float]:
+    """``(integral, ground_z_m)`` after one take-off step ``cmd`` of ``ctrl``: on the floor
+    (the vehicle's height ``z_m`` [m] not yet :data:`TAKEOFF_LIFTED_M` above ``ground_z_m``
+    [m]) the vertical part of the integral ``ctrl`` left ramped by :data:`TAKEOFF_SPOOL_M_S3`
+    while the command's velocity setpoint points up (within the integral limit), the horizontal
+    part back to ``integral_before``; off the floor (or ``ground_z_m`` NaN) the integral as
+    ``ctrl`` left it and ``ground_z_m`` NaN from then on."""
     i1 = ctrl.integral
-    if z_m > ground_z_m + TAKEOFF_LIFTED_M:
+    if not z_m <= ground_z_m + TAKEOFF_LIFTED_M:  # off the floor (NaN: already)
         return i1, math.nan
     g = ctrl.g
     iz = float(i1[2])
     ki = float(g.ki_z)
-    if ki > 0.0 and dt_s > 0.0 and vel_sp_z_m_s > 0.0:
+    if ki > 0.0 and dt_s > 0.0 and cmd.vel_sp_m_s[2] > 0.0:
         iz = min(iz + TAKEOFF_SPOOL_M_S3 * dt_s / ki, g.integral_limit_m_s2 / ki)
     return np.array((float(integral_before[0]), float(integral_before[1]), iz)), ground_z_m
 
