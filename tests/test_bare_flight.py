@@ -363,7 +363,8 @@ def test_a_vehicle_tracked_on_and_off_before_arming_is_refused_in_bounded_time()
 
 
 @pytest.mark.parametrize("key,value", [("load_mass_kg", 0.2), ("cable_length_m", 0.6), ("load_drag_n_s_m", 0.01),
-                                       ("gains", {"k_th": 2.0}), ("estimator", {"k_b": 3.0})])
+                                       ("gains", {"k_th": 2.0}), ("estimator", {"k_b": 3.0}),
+                                       ("force_estimate", True)])
 def test_a_flight_field_the_bare_cascade_does_not_use_is_refused_by_name(key, value):
     data = _bare(SHORT_HOLD)
     data["flight"] = {key: value}

@@ -152,10 +152,26 @@ def test_estimate_converges_to_a_constant_horizontal_force_in_closed_loop():
     assert np.linalg.norm(e0[:, 0:2].mean(axis=0)) > 5 * np.linalg.norm(e[:, 0:2].mean(axis=0))
 
 
+def test_the_force_estimate_key_reaches_the_flight_code():
+    from sim.scenarios.loader import scenario_from_dict
+
+    base = {"mission": {"reference": {"kind": "hold", "position_m": [0, 0, 1.5], "duration_s": 5.0}}}
+    off = flight_config_for(scenario_from_dict(base))
+    assert off.force_estimate_gain == off.force_estimate_rate_1_s == 0.0  # off by default
+    on = flight_config_for(scenario_from_dict({**base, "flight": {"force_estimate": True}}))
+    assert {k: getattr(on, k) for k in FORCE_ESTIMATE_GAINS} == FORCE_ESTIMATE_GAINS
+    with pytest.raises(ValueError, match="force_estimate"):
+        scenario_from_dict({**base, "flight": {"force_estimate": "yes"}})
+
+
 def test_gust_is_three_times_better_than_the_shaped_baseline():
+    """As shipped: the gust scenario's [flight] force_estimate = true flies the estimate."""
     sc = load_scenario("gust")
-    slung = run_scenario(sc, "slung", flight_config=dataclasses.replace(flight_config_for(sc),
-                                                                        **FORCE_ESTIMATE_GAINS)).summary
+    assert sc.flight.force_estimate
+    cfg = flight_config_for(sc)
+    assert (cfg.force_estimate_gain, cfg.force_estimate_rate_1_s) == \
+        (FORCE_ESTIMATE_GAINS["force_estimate_gain"], FORCE_ESTIMATE_GAINS["force_estimate_rate_1_s"])
+    slung = run_scenario(sc, "slung").summary
     shaped = run_scenario(sc, "shaped").summary
     assert slung["completed"] and shaped["completed"]
     assert slung["rms_err_m"] * 3.0 <= shaped["rms_err_m"], (slung["rms_err_m"], shaped["rms_err_m"])

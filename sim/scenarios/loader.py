@@ -126,6 +126,9 @@ FLIGHT_KEYS: dict[str, KeySpec] = {
                        "the learnt one (false: vehicle_drag_n_s_m is flown as it is)", kind="bool", default=True),
     "vehicle_drag_max_n_s_m": K("the largest drag coefficient the vehicle may have: the in-flight estimate stays "
                                 "below it", "N s/m", 1.5, lo=0.0, limits="at least vehicle_drag_n_s_m"),
+    "force_estimate": K("fly the horizontal force estimate (wind and pushes on the vehicle beyond the paper's b: "
+                        "docs/disturbances.md), for flights in wind or a draught; off by default (on the mocap "
+                        "attitude it adds a few mm of noise to windless flights)", kind="bool", default=False),
     "path_adaptation_rate_1_s": K("rate of the adaptive feed-forward along the path (forces that scale with the "
                                   "reference's speed or acceleration: the drag left over, a mass or thrust curve "
                                   "off, the inner loop's lag; 0: off)", "1/s", 0.2, lo=0.0, lo_open=False, hi=5.0),
@@ -244,7 +247,8 @@ _SCEN_KEYS = set(SCENARIO_KEYS)
 _FLIGHT_KEYS = set(FLIGHT_KEYS)
 #: [flight] keys of the slung-load flight alone: a bare vehicle's flight code (the vehicle-only
 #: cascade) has no load, no cable, no slung-load law and no b_hat estimator to use them
-_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog")
+_LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "gains", "estimator", "watchdog",
+                         "force_estimate")
 _WATCHDOG_KEYS = set(WATCHDOG_KEYS)
 _GAIN_KEYS = set(GAIN_KEYS)
 _EST_KEYS = set(ESTIMATOR_KEYS)
@@ -320,6 +324,8 @@ class FlightModel:
     vehicle_drag_max_n_s_m: float = 1.5
     #: the adaptive feed-forward along the path (app.core.path_adaptation) [1/s]; 0: off
     path_adaptation_rate_1_s: float = 0.2
+    #: fly the horizontal force estimate (app.core.force_estimator) with FORCE_ESTIMATE_GAINS
+    force_estimate: bool = False
 
 
 @dataclass(frozen=True)
@@ -545,7 +551,8 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
                          load_ride_through_s=f["load_ride_through_s"],
                          estimate_drag=_bool(fl, "estimate_drag", "flight", True),
                          vehicle_drag_max_n_s_m=f["vehicle_drag_max_n_s_m"],
-                         path_adaptation_rate_1_s=f["path_adaptation_rate_1_s"])
+                         path_adaptation_rate_1_s=f["path_adaptation_rate_1_s"],
+                         force_estimate=_bool(fl, "force_estimate", "flight", False))
     if flight.estimate_drag and flight.vehicle_drag_n_s_m > flight.vehicle_drag_max_n_s_m:
         raise ValueError(f"flight.vehicle_drag_n_s_m = {flight.vehicle_drag_n_s_m:g} N s/m is above "
                          f"flight.vehicle_drag_max_n_s_m = {flight.vehicle_drag_max_n_s_m:g} N s/m, the largest the "

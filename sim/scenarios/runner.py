@@ -48,7 +48,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from app.core.bare_flight import BARE_CONTROLLER
-from app.core.flight_config import FlightConfig
+from app.core.flight_config import FORCE_ESTIMATE_GAINS, FlightConfig
 from app.core.flight import Command, FlightComputer, make_flight_computer
 from app.core.mission import Start
 from slung_wire.mocap_types import MocapFrame
@@ -125,7 +125,8 @@ def flight_config_for(scenario: Scenario, controller: str = "slung") -> FlightCo
                         identify_inner_loop=fm.identify_inner_loop,
                         identify_inner_loop_hanging=fm.identify_inner_loop_hanging,
                         drag_estimate=fm.estimate_drag, drag_estimate_max_n_s_m=fm.vehicle_drag_max_n_s_m,
-                        path_adaptation_rate_1_s=fm.path_adaptation_rate_1_s)
+                        path_adaptation_rate_1_s=fm.path_adaptation_rate_1_s,
+                        **(FORCE_ESTIMATE_GAINS if fm.force_estimate else {}))
 
 
 def initial_condition(scenario: Scenario) -> InitialCondition:
