@@ -60,14 +60,16 @@ class DragEstimatorParams:
     sigma_wind_n: float = 0.3
     walk_drag_n_s_m: float = 0.01
     walk_wind_n: float = 0.02
+    sigma_vertical_n: float = 0.5
+    walk_vertical_n: float = 0.05
     sigma_force_n: float = 0.3
 
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ValueError(f"DragEstimatorParams.enabled must be true or false, got {self.enabled!r}")
-        for k in ("min_speed_m_s", "max_n_s_m", "sigma_drag_n_s_m", "sigma_wind_n", "sigma_force_n"):
+        for k in ("min_speed_m_s", "max_n_s_m", "sigma_drag_n_s_m", "sigma_wind_n", "sigma_vertical_n", "sigma_force_n"):
             check_number(f"DragEstimatorParams.{k}", getattr(self, k), lo=0.0)
-        for k in ("walk_drag_n_s_m", "walk_wind_n"):
+        for k in ("walk_drag_n_s_m", "walk_wind_n", "walk_vertical_n"):
             check_number(f"DragEstimatorParams.{k}", getattr(self, k), lo=0.0, lo_open=False)
 
 
@@ -112,3 +114,33 @@ def drag_filter_step(state: tuple, dt_s: float, f_obs_n, vel_m_s, c_flown_n_s_m:
 def drag_flown(state: tuple, p: DragEstimatorParams) -> float:
     """The coefficient the law flies [N s/m]: the estimate, clamped to ``[0, max_n_s_m]``."""
     return min(p.max_n_s_m, max(0.0, float(state[0][0])))
+
+
+def vertical_filter_init(c0_n_s_m: float, p: DragEstimatorParams) -> tuple:
+    """The vertical filter's state ``(theta, P)``: theta = (c_z [N s/m], w_z [N]), P its 2x2
+    covariance, starting at the configured coefficient and no unexplained vertical force."""
+    return (float(c0_n_s_m), 0.0), ((p.sigma_drag_n_s_m ** 2, 0.0), (0.0, p.sigma_vertical_n ** 2))
+
+
+def vertical_filter_step(state: tuple, dt_s: float, f_obs_z_n: float, vel_z_m_s: float, c_flown_n_s_m: float,
+                         p: DragEstimatorParams) -> tuple:
+    """One step of the vertical filter: ``z = f_obs,z - c_flown V_z = -c_z V_z + w_z``, regressor
+    ``(-V_z, 1)`` (module docstring). Unchanged with a non-finite input."""
+    (cz, wz), ((p00, p01), (p10, p11)) = state
+    v, f = float(vel_z_m_s), float(f_obs_z_n)
+    if not (dt_s > 0.0 and math.isfinite(v) and math.isfinite(f)):
+        return state
+    p00 = min(p00 + p.walk_drag_n_s_m ** 2 * dt_s, p.sigma_drag_n_s_m ** 2)
+    p11 = min(p11 + p.walk_vertical_n ** 2 * dt_s, p.sigma_vertical_n ** 2)
+    h0 = -v
+    ph0, ph1 = p00 * h0 + p01, p10 * h0 + p11
+    sden = h0 * ph0 + ph1 + p.sigma_force_n ** 2
+    k0, k1 = ph0 / sden, ph1 / sden
+    innov = (f - c_flown_n_s_m * v) - (h0 * cz + wz)
+    return (cz + k0 * innov, wz + k1 * innov), ((p00 - k0 * ph0, p01 - k0 * ph1), (p10 - k1 * ph0, p11 - k1 * ph1))
+
+
+def vertical_extra_n(state: tuple, p: DragEstimatorParams, c_flown_n_s_m: float, v_ff_z_m_s: float) -> float:
+    """The vertical force [N] added to the drag feed-forward ``c_flown V_ff``: ``(c_z - c_flown)
+    V_ff,z``, c_z clamped to ``[0, max_n_s_m]``."""
+    return (min(p.max_n_s_m, max(0.0, float(state[0][0]))) - c_flown_n_s_m) * v_ff_z_m_s

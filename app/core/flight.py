@@ -81,7 +81,8 @@ from slung_wire.mocap_types import MocapFrame
 from app.core.flight_config import (FLIGHT_MODEL_JERK_PSD, Controller, FlightConfig, derived_b_max_n,
                                     force_estimator_params, drag_estimator_params,
                                     path_adaptation_params)
-from app.core.drag_estimator import drag_filter_init, drag_filter_step, drag_flown
+from app.core.drag_estimator import (drag_filter_init, drag_filter_step, drag_flown, vertical_extra_n,
+                                     vertical_filter_init, vertical_filter_step)
 from app.core.force_estimator import ForceEstimate
 from app.core.path_adaptation import PATH_LEAD_PER_TAU, law_stiffness_n_m, path_adaptation_step, path_feedforward_n
 from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
@@ -358,6 +359,9 @@ class FlightComputer(StepFront):
         #: vehicle drag coefficient the law flies [N s/m] (the configured one until it moves)
         self.drag_params = drag_estimator_params(c)
         self.drag_filter = drag_filter_init(float(c.drag_ff_vehicle_n_s_m), self.drag_params)
+        #: the vertical drag (c_z, w_z) and the vertical force it adds to the drag feed-forward [N]
+        self.vdrag_filter = vertical_filter_init(float(c.drag_ff_vehicle_n_s_m), self.drag_params)
+        self.vdrag_ff_n = 0.0
         self.force_hat = ForceEstimate(force_estimator_params(c), observe=self.drag_params.enabled)  # d_hat, f_obs
         #: the adaptive feed-forward along the path (app.core.path_adaptation): its parameters,
         #: (alpha [N s/m], beta [kg]) and the force F_a it adds this step [N, world]
@@ -471,6 +475,7 @@ class FlightComputer(StepFront):
             "controller": out.get("source", "none"),
             "vehicle_integral_m_s": self.vehicle.integral, "force_integral_n": self.load_force_int_n,
             "force_hat_n": self.force_hat.d_hat_n, "drag_v_n_s_m": self.drag_v_n_s_m,
+            "drag_vz_n_s_m": self.drag_vz_n_s_m,
             "path_ff_alpha_n_s_m": self.path_state[0], "path_ff_beta_kg": self.path_state[1],
             "estimator": estimator.stats.as_dict(), "estimator_events": events,
             "b_max_n": self.slung.estimator_params.b_max_n, "b_saturated": self._b_saturated,
@@ -681,6 +686,14 @@ class FlightComputer(StepFront):
             return drag_flown(self.drag_filter, self.drag_params)
         return float(self.config.drag_ff_vehicle_n_s_m)
 
+    @property
+    def drag_vz_n_s_m(self) -> float:
+        """The vehicle's vertical drag coefficient the law flies [N s/m]: the vertical filter's
+        estimate clamped as the horizontal one (the configured coefficient with the estimate off)."""
+        if self.drag_params.enabled:
+            return drag_flown(self.vdrag_filter, self.drag_params)
+        return float(self.config.drag_ff_vehicle_n_s_m)
+
     def _save_integrators(self) -> tuple:
         """Everything one command advances: b_hat and the law's r history, the vehicle
         cascade's integral and velocity memory, the load integrals, the switch blend, the
@@ -688,13 +701,15 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n)
+                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n,
+                self.vdrag_filter, self.vdrag_ff_n)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n,
+         self.vdrag_filter, self.vdrag_ff_n) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -1075,6 +1090,10 @@ class FlightComputer(StepFront):
         if fa[0] != 0.0 or fa[1] != 0.0:  # F_a rides on F_I (in the force sent and the model's input)
             kern = (float(kern[0]) + fa[0], float(kern[1]) + fa[1], float(kern[2]))
             model = (float(model[0]) + fa[0], float(model[1]) + fa[1], float(model[2]))
+        fz = self.vdrag_ff_n
+        if fz != 0.0:  # the vertical drag's share beyond c_hat V (as F_a)
+            kern = (float(kern[0]), float(kern[1]), float(kern[2]) + fz)
+            model = (float(model[0]), float(model[1]), float(model[2]) + fz)
         return r, kern, model
 
     def _attitude(self, F: np.ndarray | tuple, q, yaw, rdot=None):
@@ -1113,6 +1132,7 @@ class FlightComputer(StepFront):
         slung_phase = ph in SLUNG_PHASES
         F_slung = None
         self.path_ff_n = _ZERO3
+        self.vdrag_ff_n = 0.0
         if slung_phase:
             assert self.load_ref is not None  # planned on entering the slung-load phases
             ref = self.load_ref.sample(now_s)
@@ -1122,8 +1142,12 @@ class FlightComputer(StepFront):
                     rf = ref.floats()
                     if self.path_params.enabled:
                         self.path_ff_n = path_feedforward_n(self.path_state, rf[_R_V:_R_V + 3], rf[_R_A:_R_A + 3])
-                    ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     ef = estimate_floats(est)
+                    if self.drag_params.enabled:  # the vertical drag beyond c_hat V, on the same velocity
+                        sh = self._drag_ref_share
+                        self.vdrag_ff_n = vertical_extra_n(self.vdrag_filter, self.drag_params, self.drag_v_n_s_m,
+                                                           (1.0 - sh) * ef[_E_VV + 2] + sh * rf[_R_V + 2])
+                    ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     state12 = ef[_E_P:_E_P + 6] + ef[_E_PT:_E_PT + 6]  # p, v, and the taut-cable P, V
                     # the law, and in the same kernel its add-ons: the load-drag compensation of
                     # its reference (unless _law_reference made it), the integral force F_I's step
@@ -1155,9 +1179,12 @@ class FlightComputer(StepFront):
                                             (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
                                             self.drag_v_n_s_m, c.drag_ff_load_n_s_m)
                         if self.drag_params.enabled and ph == Ph.TRACK and not (fo.thrust_limited or fo.tilt_limited):
-                            # the drag the observer still sees, learnt where the vehicle moves
+                            # the drag the observer still sees, learnt where the vehicle moves (the
+                            # vertical coefficient apart: app.core.drag_estimator)
                             self.drag_filter = drag_filter_step(self.drag_filter, dt, self.force_hat.y_f_n, ef[_E_VV:_E_VV + 3],
                                                                 self.drag_v_n_s_m, self.drag_params)
+                            self.vdrag_filter = vertical_filter_step(self.vdrag_filter, dt, self.force_hat.y_f_n[2],
+                                                                     ef[_E_VV + 2], self.drag_v_n_s_m, self.drag_params)
                     if self.path_params.enabled and ph == Ph.TRACK and est.load_ok \
                             and not (fo.thrust_limited or fo.tilt_limited):
                         tau = self.gains.di_time_s

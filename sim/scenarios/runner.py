@@ -469,6 +469,7 @@ def summarize(scenario: Scenario, fc: FlightComputer, sim: Simulator, log: dict,
         "bhat_final_n": float(fc.slung.b_hat_n) if controller == "slung" and not bare else None,
         # the vehicle drag the law flew at the end (the in-flight estimate, or the configured value)
         "drag_v_final_n_s_m": float(fc.drag_v_n_s_m) if hasattr(fc, "drag_v_n_s_m") else None,
+        "drag_vz_final_n_s_m": float(fc.drag_vz_n_s_m) if hasattr(fc, "drag_vz_n_s_m") else None,
         # the adaptive feed-forward along the path at the end: (alpha [N s/m], beta [kg])
         "path_ff_final": list(fc.path_state) if hasattr(fc, "path_state") else None,
         "has_load": not bare,
