@@ -10,7 +10,8 @@ import math
 import numpy as np
 import pytest
 
-from app.core.drag_estimator import DragEstimatorParams, drag_filter_init, drag_filter_step, drag_flown
+from app.core.drag_estimator import (DragEstimatorParams, drag_filter_init, drag_filter_step, drag_flown,
+                                     vertical_extra_n, vertical_filter_init, vertical_filter_step)
 from app.core.errors import ConfigurationError
 from app.core.flight_config import FlightConfig
 
@@ -125,3 +126,55 @@ def test_the_scenario_and_lab_file_keys_reach_the_flight_code():
     assert cfg.drag_estimate is False and cfg.drag_estimate_max_n_s_m == pytest.approx(0.8)
     with pytest.raises(ValueError, match="vehicle_drag_max_n_s_m"):
         scenario_from_dict({**base, "flight": {"vehicle_drag_n_s_m": 0.9, "vehicle_drag_max_n_s_m": 0.5}})
+
+
+def _climbs(c_true: float, c_flown: float, w_z: float, seconds: float, p=P):
+    """The vertical filter after ``seconds`` of climbs and descents at 0.4 m/s with holds between
+    (4 s each leg): the observer sees -(c_true - c_flown) V_z + w_z."""
+    st, dt = vertical_filter_init(c_flown, p), 0.004
+    for k in range(int(seconds / dt)):
+        leg = int(k * dt / 4.0) % 4  # climb, hold, descend, hold
+        vz = (0.4, 0.0, -0.4, 0.0)[leg]
+        st = vertical_filter_step(st, dt, -(c_true - c_flown) * vz + w_z, vz, c_flown, p)
+    return st
+
+
+def test_the_vertical_filter_learns_the_climbs_drag_beside_a_thrust_error():
+    # the sign: a force against the climb rate is drag; a steady force is the bias w_z
+    (cz, wz), _ = _climbs(0.8, 0.1, 0.3, 32.0)
+    assert cz == pytest.approx(0.8, abs=0.03) and wz == pytest.approx(0.3, abs=0.03)
+    (cz, wz), _ = _climbs(0.05, 0.5, -0.2, 32.0)
+    assert cz == pytest.approx(0.05, abs=0.03) and wz == pytest.approx(-0.2, abs=0.03)
+    # whatever the horizontal coefficient flown beside it
+    assert _climbs(0.8, 0.6, 0.0, 32.0)[0][0] == pytest.approx(0.8, abs=0.03)
+    st = vertical_filter_init(0.1, P)
+    assert vertical_filter_step(st, 0.004, math.nan, 0.4, 0.1, P) == st
+    assert vertical_filter_step(st, 0.004, 0.1, math.inf, 0.1, P) == st
+    assert vertical_filter_step(st, 0.0, 0.1, 0.4, 0.1, P) == st
+
+
+def test_the_vertical_share_flown_is_the_clamped_coefficient_beyond_the_horizontal():
+    st = ((0.7, 0.2), ((0.0, 0.0), (0.0, 0.0)))
+    assert vertical_extra_n(st, P, 0.3, 0.5) == pytest.approx((0.7 - 0.3) * 0.5)
+    assert vertical_extra_n(((9.0, 0.0), st[1]), P, 0.3, 0.5) == pytest.approx((P.max_n_s_m - 0.3) * 0.5)
+    assert vertical_extra_n(((-1.0, 0.0), st[1]), P, 0.3, -0.5) == pytest.approx((0.0 - 0.3) * -0.5)
+
+
+@pytest.mark.slow
+def test_a_vehicle_with_drag_climbs_with_the_load_on_its_reference(monkeypatch):
+    """liftoff on a vehicle of 0.9 N s/m, configured 0.1: the vertical coefficient learnt in the
+    climb (1.2 cm at worst, 0.8 cm rms); without its share the load lags the climb and
+    overshoots the stop (2.6 cm, 1.4 cm rms)."""
+    import app.core.flight as flight
+    from sim.scenarios.loader import load_scenario
+    from sim.scenarios.montecarlo import apply_values
+    from sim.scenarios.runner import run_scenario
+
+    sc = apply_values(load_scenario("liftoff"), {"vehicle.linear_drag_n_s_m": 0.9})
+    s = run_scenario(sc).summary
+    assert s["completed"], s.get("failsafe")
+    assert s["drag_vz_final_n_s_m"] > 0.5, s["drag_vz_final_n_s_m"]
+    assert s["max_err_m"] < 0.016 and s["rms_err_m"] < 0.011, (s["max_err_m"], s["rms_err_m"])
+    monkeypatch.setattr(flight, "vertical_extra_n", lambda *a: 0.0)
+    off = run_scenario(sc).summary
+    assert off["max_err_m"] > 1.5 * s["max_err_m"] and off["rms_err_m"] > 1.4 * s["rms_err_m"], off

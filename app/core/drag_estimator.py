@@ -32,7 +32,30 @@ and a 0.2 m move) flew vehicles of 0.9 N s/m at 2.0 cm rms on the configured 0.1
 m/s; the random walk's uncertainty still grows, up to its initial value. The
 coefficient flown is the estimate clamped to ``[0, max_n_s_m]`` (the lab's stated bound,
 ``[flight] vehicle_drag_max_n_s_m``). The flight computer steps it only in the slung-load
-law's tracking, not while the law's thrust or tilt is limited (as b_hat). Pure functions.
+law's tracking, not while the law's thrust or tilt is limited (as b_hat).
+
+The vertical drag, learnt apart. A climb meets the same drag: on ``liftoff`` (a 0.4 m/s climb
+to the hold) the campaign's vehicles of 0.74-0.97 N s/m flew 1.8-2.2 cm rms, the load behind
+the reference in the climb and past it at the stop (b_hat reads the drag as a thrust error,
+late). The observer's vertical force gives
+
+    z_z = f_obs,z - c_hat V_z = -c_z V_z + w_z
+
+with ``w_z`` the vertical force the models leave unexplained (the thrust error b_hat has not
+learnt yet: it moves as b_hat learns, so it walks faster than the wind, ``walk_vertical_n``). A
+second filter, state ``(c_z, w_z)``, regressor ``(-V_z, 1)``, at every speed (c_z and w_z
+separate where the climb rate changes). It is kept apart from the horizontal one on purpose:
+the vertical force also carries what the models get wrong in a climb's acceleration (a vehicle
+heavier or lighter than configured), and in a first version that shared c, a vehicle 10 %
+lighter with the force estimate on had c driven to 0 in the climb and the law whirled at 3.6 Hz
+in roll; apart, a wrong c_z moves only the vertical feed-forward: at worst (c_z at
+``max_n_s_m`` = 1.5 N s/m on a vehicle without drag) a negative damping of 1.5 N s/m against
+the law's own ``0.95 (M+m)/tau`` (2.7-4.3 N s/m for tau 0.55-0.35 s). What is flown is c_z on the
+vertical component of the drag feed-forward's velocity (:func:`vertical_extra_n`: the share
+beyond ``c_hat V``, added where F_I is). It reads low (0.5-0.65 for the campaign's 0.9 N s/m
+vehicles, and towards 0 in a hover-only flight: the hover's small vertical motions teach it
+little), which errs on the side of less feed-forward: those vehicles flew 1.2-1.5 cm. Pure
+functions.
 """
 
 from __future__ import annotations
