@@ -175,6 +175,8 @@ def test_a_vehicle_with_drag_climbs_with_the_load_on_its_reference(monkeypatch):
     assert s["completed"], s.get("failsafe")
     assert s["drag_vz_final_n_s_m"] > 0.5, s["drag_vz_final_n_s_m"]
     assert s["max_err_m"] < 0.016 and s["rms_err_m"] < 0.011, (s["max_err_m"], s["rms_err_m"])
+    # the one coefficient: the vertical component flies the horizontal estimate
+    monkeypatch.setattr(flight.FlightComputer, "drag_vz_n_s_m", property(lambda fc: fc.drag_v_n_s_m))
     monkeypatch.setattr(flight, "vertical_extra_n", lambda *a: 0.0)
     off = run_scenario(sc).summary
     assert off["max_err_m"] > 1.5 * s["max_err_m"] and off["rms_err_m"] > 1.4 * s["rms_err_m"], off

@@ -33,13 +33,13 @@ def _state(rng, ref, scale):
     return tuple(np.concatenate([p, v, P, V]).tolist())
 
 
-def _separate(fc, dt, state12, ref15, q, yaw, c_v, mk, rpv, integrate, k_i, i_max, fint, share=0.0):
+def _separate(fc, dt, state12, ref15, q, yaw, c_v, mk, rpv, integrate, k_i, i_max, fint, share=0.0, c_vz=None):
     """The pieces as the flight computer called them before they were one kernel call."""
     fi = force_integral_step(np.array(fint), state12[0:3], rpv[0:3], dt, k_i, i_max) if integrate else np.array(fint)
     fo = fc.step_floats(dt, state12, ref15, q, yaw)
     if fo.thrust_limited or fo.tilt_limited:
         fi = np.array(fint)
-    d = drag_feedforward_floats(c_v, state12[9:12], 1.0, mk, rpv[3:6], share)
+    d = drag_feedforward_floats(c_v, state12[9:12], 1.0, mk, rpv[3:6], share, c_vz)
     i = fi.tolist()
     U_s, r = fo.thrust_sent_n, fc._r_prev
     F = [(U_s * r[k] + d[k]) + i[k] for k in range(3)]
@@ -68,15 +68,16 @@ def test_one_call_equals_the_pieces_one_after_the_other(jit, scale, limits, satu
         yaw = float(rng.uniform(-math.pi, math.pi))
         integrate = k % 5 != 0
         share = (0.0, 0.4, 1.0)[k % 3]  # the drag feed-forward's reference share
+        c_vz = (None, 0.7)[(k // 3) % 2]  # the vertical coefficient: the same one, or learnt apart
         fo1, F1, ff1, U1, att1, i1 = _separate(a, 0.004, state12, ref15, q, yaw, 0.05, 0.4, rpv, integrate, 0.8,
-                                               0.3, fint, share)
+                                               0.3, fint, share, c_vz)
         # the load-drag compensation in the kernel (odd steps) or done before (even steps)
         if k % 2:
             fo2, ad = b.step_floats_addons(0.004, state12, ref.floats(), q, yaw, 0.05, 0.4, rpv, integrate, 0.8, 0.3,
-                                           fint, 0.3, share)
+                                           fint, 0.3, share, c_vz)
         else:
             fo2, ad = b.step_floats_addons(0.004, state12, ref15, q, yaw, 0.05, 0.4, rpv, integrate, 0.8, 0.3, fint,
-                                           drag_ref_share=share)
+                                           drag_ref_share=share, drag_vertical_n_s_m=c_vz)
         np.testing.assert_allclose(fo2.control.raw, fo1.control.raw, rtol=0, atol=TOL)
         assert b.b_hat_n == pytest.approx(a.b_hat_n, abs=TOL)
         np.testing.assert_allclose(ad[0:3], F1, rtol=0, atol=TOL)

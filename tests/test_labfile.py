@@ -53,6 +53,27 @@ def test_the_lab_file_stands_for_the_flight_codes_belief_and_the_mission_wins(tm
     assert source_of("flight.estimator_jerk_psd", lab, own) == "default"
 
 
+def test_a_lab_with_a_draught_turns_the_force_estimate_on_for_every_mission(tmp_path):
+    from app.core.flight_config import FORCE_ESTIMATE_GAINS
+    from sim.scenarios.loader import scenario_from_dict
+    from sim.scenarios.runner import flight_config_for
+
+    p = tmp_path / "slung.toml"
+    p.write_text("[vehicle]\nforce_estimate = true\nestimate_drag = false\n")
+    lab = read_lab(p)
+    assert lab.tables["flight"] == {"force_estimate": True, "estimate_drag": False}
+    mission = {"mission": {"reference": {"kind": "hold", "position_m": [0, 0, 1.5], "duration_s": 5.0}}}
+    cfg = flight_config_for(scenario_from_dict(merge_under(lab, mission)))
+    assert {k: getattr(cfg, k) for k in FORCE_ESTIMATE_GAINS} == FORCE_ESTIMATE_GAINS
+    assert cfg.drag_estimate is False
+    p.write_text("[vehicle]\nforce_estimate = 1\n")
+    with pytest.raises(ValueError, match=r"\[vehicle\] force_estimate must be true or false, got 1"):
+        read_lab(p)
+    # a mission file that says otherwise wins
+    off = {**mission, "flight": {"force_estimate": False}}
+    assert flight_config_for(scenario_from_dict(merge_under(lab, off))).force_estimate_gain == 0.0
+
+
 def test_misplaced_tables_and_keys_are_named_with_where_they_belong(tmp_path):
     p = tmp_path / "slung.toml"
     for text, needle in (("[mission]\nstart = 'floor'\n", "[mission] does not belong in the lab file: it goes in the "

@@ -288,7 +288,7 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
                          rdf0, rdf1, rdf2, rdot_tau, k_rp, k_yaw, rate_max,
                          thrust_min, thrust_max, tilt_max, tm_max, tm_fac,
                          c_v, mk, pp0, pp1, pv0, pv1, pv2, integrate, k_i, i_max, fp0, fp1, fp2, k_l,
-                         ref_share):
+                         ref_share, c_vz):
     """The flight computer's slung-load command in one call, computed as it computed it one
     function after the other:
 
@@ -306,7 +306,9 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     * the anti-windup: F_I as before this step when the law's thrust or tilt was limited;
     * the drag feed-forward ``D = c_V ((1 - s) V + s p*') - M k p*'`` (``c_v`` = c_V, ``mk`` = M k,
       ``pv`` = p*' before the add-ons, V the taut-cable vehicle velocity of the arguments, s =
-      ``ref_share``, :func:`app.core.flight_addons.drag_feedforward_floats`);
+      ``ref_share``, :func:`app.core.flight_addons.drag_feedforward_floats`), its vertical
+      component with ``c_vz`` in place of c_V (the vertical coefficient, learnt apart:
+      :mod:`app.core.drag_estimator`; ``c_vz = c_v``: the one coefficient);
     * ``F = U_s r + D + F_I`` (U_s, r: the thrust and direction sent) and the attitude layer
       (:func:`app.core.attitude.attitude_kernel`) on ``(|F|, F/|F|)`` with the filtered r' and no
       yaw-rate feed-forward.
@@ -354,7 +356,7 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     s_ = ref_share
     d0 = c_v * ((1.0 - s_) * V0 + s_ * pv0) - mk * pv0
     d1 = c_v * ((1.0 - s_) * V1 + s_ * pv1) - mk * pv1
-    d2 = c_v * ((1.0 - s_) * V2 + s_ * pv2) - mk * pv2
+    d2 = c_vz * ((1.0 - s_) * V2 + s_ * pv2) - mk * pv2
     U_s, r0, r1, r2 = o[_I_THRUST_SENT], o[_I_R], o[_I_R + 1], o[_I_R + 2]
     f0, f1, f2 = (U_s * r0 + d0) + i0, (U_s * r1 + d1) + i1, (U_s * r2 + d2) + i2
     U = math.sqrt(f0 * f0 + f1 * f1 + f2 * f2)
@@ -661,7 +663,8 @@ class FlightController:
                            drag_vehicle_n_s_m: float, vehicle_mass_times_k_1_s: float, ref_pos_vel: tuple,
                            integrate: bool, k_integral_n_m_s: float, integral_max_n: float,
                            force_integral_n: tuple, load_drag_k_1_s: float = 0.0,
-                           drag_ref_share: float = 0.0) -> tuple[FlightOutput, tuple]:
+                           drag_ref_share: float = 0.0,
+                           drag_vertical_n_s_m: float | None = None) -> tuple[FlightOutput, tuple]:
         """:meth:`step_floats` (no yaw-rate feed-forward) with, in the same kernel call, the
         flight computer's add-ons and their attitude layer (:func:`flight_addons_kernel`):
         ``(FlightOutput, add-on tuple)``. ``ref15``: the law's reference before the load-drag
@@ -669,13 +672,17 @@ class FlightController:
         ``ref_pos_vel``: p* and p*' of the reference before the add-ons (6 floats); the integral force F_I (``force_integral_n``, 3 floats, before
         this step) is stepped when ``integrate``, with gain ``k_integral_n_m_s`` [N/(m s)] and
         the clamp ``integral_max_n`` [N]; ``drag_ref_share``: the reference velocity's share in the
-        drag feed-forward (:func:`app.core.flight_addons.drag_reference_share`)."""
+        drag feed-forward (:func:`app.core.flight_addons.drag_reference_share`);
+        ``drag_vertical_n_s_m``: the coefficient of its vertical component (None: the same
+        ``drag_vehicle_n_s_m``)."""
         args = self._flight_args(dt_s, state12, ref15, q_world_flu, yaw_sp_rad, 0.0)
         try:
             raw, addons = self._addons_kernel(*args, drag_vehicle_n_s_m, vehicle_mass_times_k_1_s, ref_pos_vel[0],
                                               ref_pos_vel[1], ref_pos_vel[3], ref_pos_vel[4], ref_pos_vel[5],
                                               bool(integrate), k_integral_n_m_s, integral_max_n, *force_integral_n,
-                                              float(load_drag_k_1_s), float(drag_ref_share))
+                                              float(load_drag_k_1_s), float(drag_ref_share),
+                                              float(drag_vehicle_n_s_m if drag_vertical_n_s_m is None
+                                                    else drag_vertical_n_s_m))
         except ZeroDivisionError as exc:
             raise ControllerFault(f"control law undefined: division by zero ({exc})",
                                   reason=FaultReason.DIVISION_BY_ZERO) from None

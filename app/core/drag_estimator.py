@@ -51,11 +51,12 @@ lighter with the force estimate on had c driven to 0 in the climb and the law wh
 in roll; apart, a wrong c_z moves only the vertical feed-forward: at worst (c_z at
 ``max_n_s_m`` = 1.5 N s/m on a vehicle without drag) a negative damping of 1.5 N s/m against
 the law's own ``0.95 (M+m)/tau`` (2.7-4.3 N s/m for tau 0.55-0.35 s). What is flown is c_z on the
-vertical component of the drag feed-forward's velocity (:func:`vertical_extra_n`: the share
-beyond ``c_hat V``, added where F_I is). It reads low (0.5-0.65 for the campaign's 0.9 N s/m
-vehicles, and towards 0 in a hover-only flight: the hover's small vertical motions teach it
-little), which errs on the side of less feed-forward: those vehicles flew 1.2-1.5 cm. Pure
-functions.
+vertical component of the drag feed-forward (the law's kernel takes it as that component's
+coefficient; the estimator's model input takes the share beyond ``c_hat V``,
+:func:`vertical_extra_n`, as it takes F_I). It reads low (0.4-0.65 N s/m for vehicles of
+0.74-0.95 N s/m), and flights that mostly hover pull it down (a hover's small vertical motions
+bias it): that errs on the side of less feed-forward, and those liftoff vehicles flew 1.2-1.5
+cm. Pure functions.
 """
 
 from __future__ import annotations
@@ -73,6 +74,8 @@ class DragEstimatorParams:
     coefficient the lab states its vehicle may have [N s/m]; sigma_drag_n_s_m, sigma_wind_n:
     the initial uncertainty of c (about the configured value) and of the wind force w [N];
     walk_drag_n_s_m, walk_wind_n: their random walks per square root of a second;
+    sigma_vertical_n, walk_vertical_n: the same of the vertical filter's bias w_z [N] (its
+    coefficient c_z takes sigma_drag_n_s_m and walk_drag_n_s_m);
     sigma_force_n: the observer's force noise per sample [N] (its samples are correlated over
     the observer's time constant, so this is larger than the noise of one sample)."""
 

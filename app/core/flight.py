@@ -718,6 +718,7 @@ class FlightComputer(StepFront):
         try:
             return self._command(ph, now_s, dt, est, q, yaw, airborne)
         except (ValueError, ArithmeticError) as exc:
+            self.path_ff_n, self.vdrag_ff_n = _ZERO3, 0.0  # the fallback flies neither
             return {"numeric_ok": False, "fault": str(exc), "rate": np.full(3, math.nan), "thrust_norm": math.nan,
                     "source": "fault", "thrust_n": math.nan}
 
@@ -1091,8 +1092,8 @@ class FlightComputer(StepFront):
             kern = (float(kern[0]) + fa[0], float(kern[1]) + fa[1], float(kern[2]))
             model = (float(model[0]) + fa[0], float(model[1]) + fa[1], float(model[2]))
         fz = self.vdrag_ff_n
-        if fz != 0.0:  # the vertical drag's share beyond c_hat V (as F_a)
-            kern = (float(kern[0]), float(kern[1]), float(kern[2]) + fz)
+        if fz != 0.0:  # the vertical drag's share beyond c_hat V, in the model's input (the law's
+            # kernel flies it in its drag feed-forward: drag_vertical_n_s_m)
             model = (float(model[0]), float(model[1]), float(model[2]) + fz)
         return r, kern, model
 
@@ -1143,10 +1144,12 @@ class FlightComputer(StepFront):
                     if self.path_params.enabled:
                         self.path_ff_n = path_feedforward_n(self.path_state, rf[_R_V:_R_V + 3], rf[_R_A:_R_A + 3])
                     ef = estimate_floats(est)
-                    if self.drag_params.enabled:  # the vertical drag beyond c_hat V, on the same velocity
+                    c_hat, c_z = self.drag_v_n_s_m, self.drag_vz_n_s_m
+                    if self.drag_params.enabled:  # the vertical drag's share beyond c_hat V, on the
+                        # kernel's velocity (the taut-cable V's and the reference's): the model's input
                         sh = self._drag_ref_share
-                        self.vdrag_ff_n = vertical_extra_n(self.vdrag_filter, self.drag_params, self.drag_v_n_s_m,
-                                                           (1.0 - sh) * ef[_E_VV + 2] + sh * rf[_R_V + 2])
+                        self.vdrag_ff_n = vertical_extra_n(self.vdrag_filter, self.drag_params, c_hat,
+                                                           (1.0 - sh) * ef[_E_PT + 5] + sh * rf[_R_V + 2])
                     ref15, k_ref = self._law_reference(ref, est, dt, ph)
                     state12 = ef[_E_P:_E_P + 6] + ef[_E_PT:_E_PT + 6]  # p, v, and the taut-cable P, V
                     # the law, and in the same kernel its add-ons: the load-drag compensation of
@@ -1159,10 +1162,10 @@ class FlightComputer(StepFront):
                     k_l = c.drag_ff_load_n_s_m / c.system.load_mass_kg
                     ref15, added, _ = self._added_force_n(ref15)
                     fo, ad = self.slung.step_floats_addons(
-                        dt, state12, ref15, q, yaw, self.drag_v_n_s_m,
+                        dt, state12, ref15, q, yaw, c_hat,
                         float(c.system.vehicle_mass_kg * k_l), rf[_R_P:_R_V + 3],
                         c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER, float(c.load_force_integral_n_m_s),
-                        float(c.load_force_integral_max_n), floats3(added), k_ref, self._drag_ref_share)
+                        float(c.load_force_integral_max_n), floats3(added), k_ref, self._drag_ref_share, c_z)
                     if ad[_A_INTEGRATED] == 1.0:  # F_I stepped (not when the law saturates: anti-windup)
                         self.load_force_int_n = np.array((ad[_A_FI] - added[0] + self.load_force_int_n[0],
                                                           ad[_A_FI + 1] - added[1] + self.load_force_int_n[1],
@@ -1177,14 +1180,14 @@ class FlightComputer(StepFront):
                                             fo.thrust_limited or fo.tilt_limited or ph in _FORCE_HELD, ef,
                                             est.vehicle_quat_wxyz,
                                             (_norm3(lf) if lf is not None else fo.thrust_sent_n) + self.slung.b_hat_n,
-                                            self.drag_v_n_s_m, c.drag_ff_load_n_s_m)
+                                            c_hat, c.drag_ff_load_n_s_m)
                         if self.drag_params.enabled and ph == Ph.TRACK and not (fo.thrust_limited or fo.tilt_limited):
                             # the drag the observer still sees, learnt where the vehicle moves (the
                             # vertical coefficient apart: app.core.drag_estimator)
                             self.drag_filter = drag_filter_step(self.drag_filter, dt, self.force_hat.y_f_n, ef[_E_VV:_E_VV + 3],
-                                                                self.drag_v_n_s_m, self.drag_params)
+                                                                c_hat, self.drag_params)
                             self.vdrag_filter = vertical_filter_step(self.vdrag_filter, dt, self.force_hat.y_f_n[2],
-                                                                     ef[_E_VV + 2], self.drag_v_n_s_m, self.drag_params)
+                                                                     ef[_E_VV + 2], c_hat, self.drag_params)
                     if self.path_params.enabled and ph == Ph.TRACK and est.load_ok \
                             and not (fo.thrust_limited or fo.tilt_limited):
                         tau = self.gains.di_time_s
@@ -1220,6 +1223,7 @@ class FlightComputer(StepFront):
                     out["numeric_ok"] = False
                     out["fault"] = str(exc)
                     F_slung = None
+                    self.path_ff_n, self.vdrag_ff_n = _ZERO3, 0.0  # not flown: not in the model's input
                     if c.load_force_integral_n_m_s > 0.0 and ph != Ph.HANDOVER:
                         # the law failed: F_I still takes this step's integration (no anti-windup)
                         self.load_force_int_n = force_integral_step(

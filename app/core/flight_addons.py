@@ -69,14 +69,17 @@ def drag_feedforward_n(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg:
 
 
 def drag_feedforward_floats(c_vehicle_n_s_m: float, vehicle_vel_m_s, vehicle_mass_kg: float, k_load_1_s: float,
-                            ref_vel_m_s, ref_share: float = 0.0) -> tuple:
-    """:func:`drag_feedforward_n` as a tuple of 3 Python floats."""
+                            ref_vel_m_s, ref_share: float = 0.0, c_vertical_n_s_m: float | None = None) -> tuple:
+    """:func:`drag_feedforward_n` as a tuple of 3 Python floats; ``c_vertical_n_s_m``: the
+    vertical component's coefficient (None: ``c_vehicle_n_s_m``; the vertical drag learnt apart,
+    :mod:`app.core.drag_estimator`)."""
     c, mk = c_vehicle_n_s_m, vehicle_mass_kg * k_load_1_s
+    cz = c if c_vertical_n_s_m is None else c_vertical_n_s_m
     V0, V1, V2 = floats3(vehicle_vel_m_s)
     r0, r1, r2 = floats3(ref_vel_m_s)
     s = ref_share
     return (c * ((1.0 - s) * V0 + s * r0) - mk * r0, c * ((1.0 - s) * V1 + s * r1) - mk * r1,
-            c * ((1.0 - s) * V2 + s * r2) - mk * r2)
+            cz * ((1.0 - s) * V2 + s * r2) - mk * r2)
 
 
 #: the attitude loop's closed-loop lag ``1/k_R + lag_eff`` [s] up to which the drag feed-forward

@@ -8,7 +8,8 @@ key by key, flags override both. Its tables::
     [vehicle]   mass_kg, drag_n_s_m, thrust_model ("identified" | "hover_linear"),
                 rotor_thrust_max_n, thrust_curve_fac (the thrust stand's curve: one rotor at full
                 throttle [N], PX4's THR_MDL_FAC), attitude_rate_lag_s (where the inner loop is
-                not identified on take-off)
+                not identified on take-off), force_estimate (true: fly the horizontal force
+                estimate, for a lab with a draught)
     [load]      enabled (false: a bare vehicle), mass_kg, cable_length_m, drag_n_s_m
     [qtm]       latency_s (QTM's stated processing latency [s])
     [link]      mavlink_url, zenoh_connect, zenoh_config (a zenoh JSON5 file), prefix, autopilot_sysid
@@ -39,7 +40,8 @@ MAP: dict[str, dict[str, tuple[str, str]]] = {
                 "drag_max_n_s_m": ("flight", "vehicle_drag_max_n_s_m"), "estimate_drag": ("flight", "estimate_drag"),
                 "thrust_model": ("flight", "thrust_model"), "rotor_thrust_max_n": ("rotors", "thrust_max_n"),
                 "thrust_curve_fac": ("rotors", "thrust_curve_fac"),
-                "attitude_rate_lag_s": ("flight", "attitude_rate_lag_s")},
+                "attitude_rate_lag_s": ("flight", "attitude_rate_lag_s"),
+                "force_estimate": ("flight", "force_estimate")},
     "load": {"enabled": ("load", "enabled"), "mass_kg": ("flight", "load_mass_kg"),
              "cable_length_m": ("flight", "cable_length_m"), "drag_n_s_m": ("flight", "load_drag_n_s_m")},
     "qtm": {"latency_s": ("mocap", "latency_s")},
@@ -95,6 +97,7 @@ def find_lab(explicit: str | None = None, no_lab: bool = False, cwd: Path | None
 #: a key not named here is a number >= 0. The scenario key it stands for then applies its own
 #: bounds (docs/reference/configuration.md lists both).
 RULES = {"thrust_model": '"identified" or "hover_linear"', "enabled": "true or false", "set_params": "true or false",
+         "estimate_drag": "true or false", "force_estimate": "true or false",
          "mavlink_url": "a non-empty string", "zenoh_connect": "a non-empty string",
          "zenoh_config": "a non-empty string", "prefix": "a non-empty string", "dir": "a non-empty string",
          "autopilot_sysid": "a MAVLink system id 1..255", "min_m": "[x, y, z] in metres",
