@@ -236,6 +236,7 @@ def test_the_flights_own_figures_are_those_of_the_whole_flight_whatever_the_disk
     for k in ("rms_err_m", "max_err_m", "min_tension_n", "bhat_final_n"):
         assert ok[k] == back[k], k
     assert ok.get("drag_v_final_n_s_m") == back.get("drag_v_final_n_s_m")  # (one accumulator for both)
+    assert "drag_vz_final_n_s_m" in ok and ok["drag_vz_final_n_s_m"] == back["drag_vz_final_n_s_m"]
     assert [(p["phase"], p["reason"]) for p in ok["phases"]] == [(p["phase"], p["reason"]) for p in back["phases"]]
     assert [p["t_s"] for p in ok["phases"]] == pytest.approx([p["t_s"] for p in back["phases"]], abs=1e-12)
     # and the recorder's record at the end of the cut log carries them

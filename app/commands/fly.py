@@ -460,6 +460,7 @@ def format_summary(summary: dict) -> str:
     for key, label, fmt in (("rms_err_m", "tracking rms error", "{:.4f} m"), ("max_err_m", "max error", "{:.4f} m"),
                             ("min_tension_n", "min tension", "{:.3f} N"), ("bhat_final_n", "b_hat final", "{:+.3f} N"),
                             ("drag_v_final_n_s_m", "vehicle drag flown at the end (estimated in flight)", "{:.3f} N s/m"),
+                            ("drag_vz_final_n_s_m", "vertical drag flown at the end", "{:.3f} N s/m"),
                             ("overruns", "loop overruns", "{}"), ("duration_s", "flight time", "{:.1f} s")):
         v = summary.get(key)
         if v is not None and not (isinstance(v, float) and not math.isfinite(v)):

@@ -15,10 +15,11 @@ class FlightFigures:
     :func:`log_summary` from a log read back. :meth:`figures` gives ``phases`` (``t_s`` since
     the first change [s], ``phase``, ``reason``), ``rms_err_m`` / ``max_err_m`` (the load's
     tracking error in TRACK [m]), ``min_tension_n`` (the lowest estimated tension in the
-    slung-load phases [N]), ``bhat_final_n`` [N] and ``drag_v_final_n_s_m`` (the vehicle drag
-    flown at the end [N s/m]); keys without data are left out."""
+    slung-load phases [N]), ``bhat_final_n`` [N], ``drag_v_final_n_s_m`` and
+    ``drag_vz_final_n_s_m`` (the vehicle drag flown at the end, horizontal and vertical
+    [N s/m]); keys without data are left out."""
 
-    __slots__ = ("phases", "n", "sq", "max", "tmin", "bhat", "drag")
+    __slots__ = ("phases", "n", "sq", "max", "tmin", "bhat", "drag", "drag_z")
 
     def __init__(self) -> None:
         self.phases: list[tuple[int, str, str]] = []
@@ -27,6 +28,7 @@ class FlightFigures:
         self.tmin: float | None = None
         self.bhat: float | None = None
         self.drag: float | None = None
+        self.drag_z: float | None = None
 
     def phase(self, t_ns: int, phase: str, reason: str) -> None:
         self.phases.append((int(t_ns), phase, reason))
@@ -38,9 +40,10 @@ class FlightFigures:
             self.sq += e_m * e_m
             self.max = e_m if self.max is None else max(self.max, e_m)
 
-    def controller(self, slung_phase: bool, tension_n, b_hat_n, drag_n_s_m) -> None:
+    def controller(self, slung_phase: bool, tension_n, b_hat_n, drag_n_s_m, drag_z_n_s_m=None) -> None:
         """One controller record: the estimated tension [N] (counted in a slung-load phase),
-        b_hat [N] and the vehicle drag flown [N s/m] (the latest finite one is kept)."""
+        b_hat [N] and the vehicle drag flown, horizontal and vertical [N s/m] (the latest finite
+        one is kept)."""
         t = _finite(tension_n)
         if slung_phase and t is not None:
             self.tmin = t if self.tmin is None else min(self.tmin, t)
@@ -48,6 +51,9 @@ class FlightFigures:
         d = _finite(drag_n_s_m)
         if d is not None:
             self.drag = d
+        dz = _finite(drag_z_n_s_m)
+        if dz is not None:
+            self.drag_z = dz
 
     def figures(self) -> dict:
         out: dict = {}
@@ -62,6 +68,8 @@ class FlightFigures:
             out["bhat_final_n"] = self.bhat
         if self.drag is not None:
             out["drag_v_final_n_s_m"] = self.drag
+        if self.drag_z is not None:
+            out["drag_vz_final_n_s_m"] = self.drag_z
         return out
 
 
@@ -92,7 +100,8 @@ def log_summary(path) -> dict:
                     return
                 fig.track_error(v)
         elif topic == "/controller":
-            fig.controller(r.get("phase") in slung, r.get("tension_est_n"), r.get("b_hat_n"), r.get("drag_v_n_s_m"))
+            fig.controller(r.get("phase") in slung, r.get("tension_est_n"), r.get("b_hat_n"), r.get("drag_v_n_s_m"),
+                           r.get("drag_vz_n_s_m"))
 
     try:
         log = read_log(path, topics={"/phase", "/reference", "/controller"}, on_record=on_record)

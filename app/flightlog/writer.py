@@ -761,8 +761,9 @@ class FlightRecorder:
         reached the disk): ``phases`` (``t_s`` since the first tick, ``phase``, ``reason``),
         ``duration_s`` (first tick to last), ``rms_err_m`` and ``max_err_m`` (the load's tracking
         error in TRACK), ``min_tension_n`` (the estimated tension in the slung-load phases),
-        ``bhat_final_n``, ``drag_v_final_n_s_m`` (the vehicle drag flown at the end: the in-flight
-        estimate), ``recorded_ticks``; keys without data are left out."""
+        ``bhat_final_n``, ``drag_v_final_n_s_m`` and ``drag_vz_final_n_s_m`` (the vehicle drag
+        flown at the end, horizontal and vertical: the in-flight estimates), ``recorded_ticks``;
+        keys without data are left out."""
         f = self._fig
         out = self._figs.figures()
         if f["first_ns"] is not None:
@@ -981,7 +982,7 @@ class FlightRecorder:
         if phase != self._last_phase:
             figs.phase(t_ns, phase, str(cmd.reason))
         figs.controller(phase in _SLUNG_PHASE_NAMES, tel.get("tension_est_n"), tel.get("b_hat_n"),
-                        tel.get("drag_v_n_s_m"))
+                        tel.get("drag_v_n_s_m"), tel.get("drag_vz_n_s_m"))
         if phase == "track" and ref is not None and ref.shape == (3,) and est is not None:
             p = est.load_pos_m
             try:
