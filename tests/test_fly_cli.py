@@ -96,6 +96,12 @@ def test_mission_rows_report_feasibility_and_refuse_an_infeasible_mission():
     assert "FAIL" in fly.format_table(bad)
 
 
+def test_the_report_says_when_the_force_estimate_is_flown():
+    on = fly.mission_checks(_plan("mission", "gust"))  # the gust scenario turns it on
+    assert [r.value.split(":")[0] for r in on if r.item == "force estimate"] == ["on"]
+    assert not [r for r in fly.mission_checks(_plan("mission", "bench")) if r.item == "force estimate"]
+
+
 def test_infeasible_mission_is_refused_before_any_connection():
     out = subprocess.run([sys.executable, "-m", "app.cli", "fly", "circle", "--center", "0,0,1", "--radius", "2.95",
                           "--period", "10", "--yes", "--mavlink", "udpin://127.0.0.1:9"],

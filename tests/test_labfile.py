@@ -69,6 +69,12 @@ def test_a_lab_with_a_draught_turns_the_force_estimate_on_for_every_mission(tmp_
     p.write_text("[vehicle]\nforce_estimate = 1\n")
     with pytest.raises(ValueError, match=r"\[vehicle\] force_estimate must be true or false, got 1"):
         read_lab(p)
+    # slung check says so
+    from sim.scenarios.mission_check import check_mission_file
+    (tmp_path / "m.toml").write_text(MISSION)
+    p.write_text("[vehicle]\nforce_estimate = true\n")
+    assert "horizontal force estimate on" in "\n".join(check_mission_file(tmp_path / "m.toml", lab=read_lab(p)).lines)
+    assert "force estimate" not in "\n".join(check_mission_file(tmp_path / "m.toml").lines)
     # a mission file that says otherwise wins
     off = {**mission, "flight": {"force_estimate": False}}
     assert flight_config_for(scenario_from_dict(merge_under(lab, off))).force_estimate_gain == 0.0

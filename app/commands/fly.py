@@ -322,6 +322,10 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
             Check("mission", "load", "no load (a bare vehicle): the vehicle tracks the reference; no slung-load law, "
                   "identification, cable or load failsafes" if bare else
                   f"{plan.flight_config.system.load_mass_kg:g} kg on {plan.flight_config.system.cable_length_m:g} m"),
+            *([Check("mission", "force estimate", "on: the horizontal force on vehicle and load (wind, a draught) is "
+                     "estimated and removed ([flight] force_estimate)")]
+              if plan.flight_config.force_estimate_gain > 0.0 or plan.flight_config.force_estimate_rate_1_s > 0.0
+              else []),
             Check("mission", "start", m.start),
             Check("mission", "reference", _describe_reference(m)),
             Check("mission", "tracking time", f"{m.track_duration_s:.1f} s"),
