@@ -167,6 +167,7 @@ def vertical_filter_step(state: tuple, dt_s: float, f_obs_z_n: float, vel_z_m_s:
 
 
 def vertical_extra_n(state: tuple, p: DragEstimatorParams, c_flown_n_s_m: float, v_ff_z_m_s: float) -> float:
-    """The vertical force [N] added to the drag feed-forward ``c_flown V_ff``: ``(c_z - c_flown)
-    V_ff,z``, c_z clamped to ``[0, max_n_s_m]``."""
+    """The vertical force [N] that flying c_z adds to the drag feed-forward ``c_flown V_ff``:
+    ``(c_z - c_flown) V_ff,z``, c_z clamped to ``[0, max_n_s_m]`` (the law's kernel flies c_z
+    itself; the estimator's model input takes this share)."""
     return (min(p.max_n_s_m, max(0.0, float(state[0][0]))) - c_flown_n_s_m) * v_ff_z_m_s
