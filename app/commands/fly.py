@@ -310,6 +310,7 @@ class Check:
 def mission_checks(plan: FlyPlan) -> list[Check]:
     """The mission's own rows: what it is, the geofence, and the feasibility of the whole
     mission (:func:`app.core.flight.preflight_checks`)."""
+    from app.core.flight_config import force_estimator_params
     from sim.scenarios.mission_check import mission_problems
 
     m = plan.mission
@@ -324,8 +325,7 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
                   f"{plan.flight_config.system.load_mass_kg:g} kg on {plan.flight_config.system.cable_length_m:g} m"),
             *([Check("mission", "force estimate", "on: the horizontal force on vehicle and load (wind, a draught) is "
                      "estimated and removed ([flight] force_estimate)")]
-              if plan.flight_config.force_estimate_gain > 0.0 or plan.flight_config.force_estimate_rate_1_s > 0.0
-              else []),
+              if force_estimator_params(plan.flight_config).enabled else []),
             Check("mission", "start", m.start),
             Check("mission", "reference", _describe_reference(m)),
             Check("mission", "tracking time", f"{m.track_duration_s:.1f} s"),

@@ -307,7 +307,7 @@ def flight_addons_kernel(p0, p1, p2, v0, v1, v2, P0, P1, P2, V0, V1, V2,
     * the drag feed-forward ``D = c_V ((1 - s) V + s p*') - M k p*'`` (``c_v`` = c_V, ``mk`` = M k,
       ``pv`` = p*' before the add-ons, V the taut-cable vehicle velocity of the arguments, s =
       ``ref_share``, :func:`app.core.flight_addons.drag_feedforward_floats`), its vertical
-      component with ``c_vz`` in place of c_V (the vertical coefficient, learnt apart:
+      component with ``c_vz`` [N s/m] in place of c_V (the vertical coefficient, learnt apart:
       :mod:`app.core.drag_estimator`; ``c_vz = c_v``: the one coefficient);
     * ``F = U_s r + D + F_I`` (U_s, r: the thrust and direction sent) and the attitude layer
       (:func:`app.core.attitude.attitude_kernel`) on ``(|F|, F/|F|)`` with the filtered r' and no

@@ -359,7 +359,8 @@ class FlightComputer(StepFront):
         #: vehicle drag coefficient the law flies [N s/m] (the configured one until it moves)
         self.drag_params = drag_estimator_params(c)
         self.drag_filter = drag_filter_init(float(c.drag_ff_vehicle_n_s_m), self.drag_params)
-        #: the vertical drag (c_z, w_z) and the vertical force it adds to the drag feed-forward [N]
+        #: the vertical drag filter ((c_z [N s/m], w_z [N]), covariance) and the vertical force the
+        #: command's c_z adds to the drag feed-forward beyond c_hat V [N] (for the model input)
         self.vdrag_filter = vertical_filter_init(float(c.drag_ff_vehicle_n_s_m), self.drag_params)
         self.vdrag_ff_n = 0.0
         self.force_hat = ForceEstimate(force_estimator_params(c), observe=self.drag_params.enabled)  # d_hat, f_obs
@@ -682,16 +683,16 @@ class FlightComputer(StepFront):
     def drag_v_n_s_m(self) -> float:
         """The vehicle's linear drag coefficient the law flies [N s/m]: the in-flight estimate
         (:mod:`app.core.drag_estimator`), or the configured one with the estimate off."""
-        if self.drag_params.enabled:
-            return drag_flown(self.drag_filter, self.drag_params)
-        return float(self.config.drag_ff_vehicle_n_s_m)
+        return self._drag_flown(self.drag_filter)
 
     @property
     def drag_vz_n_s_m(self) -> float:
-        """The vehicle's vertical drag coefficient the law flies [N s/m]: the vertical filter's
-        estimate clamped as the horizontal one (the configured coefficient with the estimate off)."""
+        """The same of the vertical component [N s/m]: the vertical filter's estimate."""
+        return self._drag_flown(self.vdrag_filter)
+
+    def _drag_flown(self, state: tuple) -> float:
         if self.drag_params.enabled:
-            return drag_flown(self.vdrag_filter, self.drag_params)
+            return drag_flown(state, self.drag_params)
         return float(self.config.drag_ff_vehicle_n_s_m)
 
     def _save_integrators(self) -> tuple:
@@ -701,15 +702,13 @@ class FlightComputer(StepFront):
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         return (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
                 self.load_force_int_n, self.switch.state, self.vehicle_ref, self.last_force_n,
-                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n,
-                self.vdrag_filter, self.vdrag_ff_n)
+                tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.vdrag_filter)
 
     def _restore_integrators(self, saved: tuple) -> None:
         sl, ve, tr = self.slung, self.vehicle, self.tracker
         (sl.b_hat_n, sl._have_prev, sl._r_prev, sl._rdot, ve.integral, ve._prev_vel, self.load_int_m_s,
          self.load_force_int_n, switch_state, self.vehicle_ref, self.last_force_n,
-         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.path_ff_n,
-         self.vdrag_filter, self.vdrag_ff_n) = saved
+         tr.integral, tr._prev_vel, self.force_hat.state, self.drag_filter, self.path_state, self.vdrag_filter) = saved
         self.switch.state = switch_state
 
     def _command_safe(self, ph, now_s, dt, est, q, yaw, airborne) -> dict:
@@ -1109,6 +1108,9 @@ class FlightComputer(StepFront):
 
     def _command(self, ph: Phase, now_s, dt, est: StateEstimate, q, yaw, airborne: bool = False) -> dict:
         c = self.config
+        # the feed-forwards this command adds (the path's F_a, the vertical drag's share), set
+        # by the slung-load law below; every other command flies neither
+        self.path_ff_n, self.vdrag_ff_n = _ZERO3, 0.0
         out: dict = {"numeric_ok": True}
         if ph in _GROUND_PHASES:
             if not airborne:
@@ -1132,8 +1134,6 @@ class FlightComputer(StepFront):
                     "thrust_n": float(F[2])}
         slung_phase = ph in SLUNG_PHASES
         F_slung = None
-        self.path_ff_n = _ZERO3
-        self.vdrag_ff_n = 0.0
         if slung_phase:
             assert self.load_ref is not None  # planned on entering the slung-load phases
             ref = self.load_ref.sample(now_s)

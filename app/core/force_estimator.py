@@ -83,6 +83,11 @@ class ForceEstimatorParams:
             raise ValueError(f"ForceEstimatorParams.n must be an integer >= 1, got {self.n!r}")
 
     @property
+    def enabled(self) -> bool:
+        """The estimate d_hat is on (``k_d`` or ``gamma_1_s`` above 0)."""
+        return self.k_d > 0.0 or self.gamma_1_s > 0.0
+
+    @property
     def bound_n(self) -> float:
         """d_max + eps [N]: the projection keeps each |d_hat_i| at or under this."""
         return self.d_max_n + self.eps_n
@@ -178,7 +183,7 @@ class ForceEstimate:
     @property
     def enabled(self) -> bool:
         """The estimate d_hat is on (it is then compensated by the law)."""
-        return self.params.k_d > 0.0 or self.params.gamma_1_s > 0.0
+        return self.params.enabled
 
     @property
     def observing(self) -> bool:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from app.core.flight_config import FlightConfig
+from app.core.flight_config import FlightConfig, force_estimator_params
 from app.core.flight_planning import PhasePlanner
 from app.core.bare_flight import bare_system
 from app.core.errors import SlungError
@@ -255,8 +255,8 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
              f"vehicle {s.vehicle_mass_kg:g} kg, load {s.load_mass_kg:g} kg, cable {s.cable_length_m:g} m; thrust "
              f"{L.thrust_min_n:g}..{L.thrust_max_n:g} N, tilt <= {math.degrees(L.tilt_max_rad):.1f} deg; law tau "
              f"{g.di_time_s:g} s, L {g.di_length_m:g} m (bound {g.u_bound_m_s2:.2f} m/s^2 per axis), k_b "
-             f"{config.estimator_params.k_b:g}" + ("; horizontal force estimate on" if config.force_estimate_gain > 0.0
-                                                   or config.force_estimate_rate_1_s > 0.0 else ""),
+             f"{config.estimator_params.k_b:g}" + ("; horizontal force estimate on"
+                                                   if force_estimator_params(config).enabled else ""),
              *([f"controller {config.controller}: " + fit.describe()] if fit is not None else
                [f"controller {config.controller}: the load-unaware PX4 cascade (no law scales)"]),
              f"geofence: {fence}",
