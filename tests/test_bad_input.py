@@ -70,6 +70,7 @@ CASES = [
      ["tracking phase lasts 1000 s", "simulated time (900 s", "up to 3600 s"]),
     ("simulate-option-duration-1000", lambda t, q: ["simulate", "hover", "--duration", "1000"],
      ["--duration = 1000 s", "simulated time (900 s"]),
+    ("simulate-seed-negative", lambda t, q: ["simulate", "hover", "--seed", "-1"], ["--seed", "[0, 2^32)", "got -1"]),
     ("montecarlo-mission-1000", lambda t, q: ["montecarlo", _with(t, "mc1.toml", HOVER.replace("duration_s = 20.0",
                                                                                              "duration_s = 1000.0"))],
      ["tracking phase lasts 1000 s", "simulated time (900 s"]),

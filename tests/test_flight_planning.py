@@ -147,3 +147,46 @@ def test_piecewise_switches_at_each_start_time():
     pw = Piecewise([(0.0, a), (2.0, b)])
     assert pw.sample(1.999).pos_m[0] == 0.0 and pw.sample(2.0).pos_m[0] == 1.0
     assert pw.sample(-1.0).pos_m[0] == 0.0, "before the first start the first piece applies"
+
+
+def test_brake_stops_a_moving_vehicle_in_a_straight_line_over_the_pendulum_period():
+    """The failsafe hold of a moving vehicle: a constant deceleration held for the cable
+    pendulum's period (or longer when the profile's acceleration allows no faster stop), the
+    position and velocity continuous, at rest at the end."""
+    from app.core.flight_planning import BrakeReference
+    from app.core.mission import ShiftedRef
+
+    pl = PLAN
+    P, V = np.array([0.2, -0.1, 1.2]), np.array([0.6, 0.8, 0.0])  # 1 m/s
+    period = 1.42
+    ref = pl.brake(10.0, P, V, period)
+    assert isinstance(ref, ShiftedRef) and isinstance(ref.ref, BrakeReference)
+    T = max(period, 1.0 / PROF.max_acc_m_s2)
+    s0 = ref.sample(10.0)
+    np.testing.assert_allclose(s0.pos_m, P, atol=1e-12)
+    np.testing.assert_allclose(s0.vel_m_s, V, atol=1e-12)
+    np.testing.assert_allclose(s0.acc_m_s2, -V / T, atol=1e-12)  # against the motion, not with it
+    end = ref.sample(10.0 + T + 1e-9)
+    np.testing.assert_allclose(end.pos_m, P + 0.5 * T * V, atol=1e-9)
+    assert np.linalg.norm(end.vel_m_s) == 0.0 and np.linalg.norm(end.acc_m_s2) == 0.0
+    # the velocity falls linearly along V's own line, the position is its integral
+    for tau in np.linspace(0.0, T, 9):
+        s = ref.sample(10.0 + tau)
+        np.testing.assert_allclose(s.vel_m_s, V * (1.0 - tau / T), atol=1e-12)
+        np.testing.assert_allclose(s.pos_m, P + V * tau - 0.5 * V / T * tau * tau, atol=1e-12)
+    # a stop faster than the profile's acceleration allows is stretched
+    fast = pl.brake(0.0, P, V, 0.1).ref
+    assert fast.T_s == pytest.approx(1.0 / PROF.max_acc_m_s2) and fast.T_s > 0.1
+
+
+def test_brake_holds_where_it_is_at_rest_without_a_velocity_or_at_the_geofence():
+    pl = PLAN
+    P = np.array([0.0, 0.0, 1.0])
+    for V in (np.zeros(3), np.array([0.01, 0.0, 0.0]), np.array([np.nan, 0.0, 0.0])):
+        ref = pl.brake(0.0, P, V, 1.42)
+        assert isinstance(ref, HoldReference) and np.array_equal(ref.point_m, P)
+    # a stop that would end past the geofence: hold at P (stopped short, inside it)
+    hi = MISSION.geofence.max_m
+    P_edge = np.array([hi[0] - 0.1, 0.0, 1.0])
+    ref = pl.brake(0.0, P_edge, np.array([1.0, 0.0, 0.0]), 1.42)
+    assert isinstance(ref, HoldReference) and np.array_equal(ref.point_m, P_edge)

@@ -91,6 +91,19 @@ def test_the_gaps_a_lab_has_ride_through(name, glitch, dur, counter):
         assert any("stalled stream" in e for e in ev), ev
 
 
+def test_a_load_hidden_as_it_is_lifted_is_not_lifted_off_on_its_prediction():
+    """The load hidden for 1.4 s from the moment it leaves the floor, on a cable 20 % longer than
+    configured: its prediction (on the configured cable) put it 0.1 m up at the configured
+    length's height and the lift-off was declared on it, then the hand-over refused the 10 cm
+    it was off. Lift-off waits for the measurement, and the mission completes."""
+    sc = load_scenario("liftoff", {"load": {"cable_length_m": 0.6}, "flight": {"cable_length_m": 0.5},
+                                   "mocap": {"occlusions": [{"role": "load", "t_start_s": 9.0, "t_end_s": 10.4}]}})
+    s = run_scenario(sc).summary
+    lift = next(p for p in s["phases"] if p["phase"] == "settle")
+    assert lift["t_s"] >= 10.4 and "lifted off" in lift["reason"], lift
+    assert s["completed"] and s["failsafe"] is None, (s["failsafe"], s["phases"])
+
+
 def test_two_second_vehicle_loss_still_lands_naming_the_pose_loss():
     res, s = _fly(_occlude("vehicle", T0_S, 2.0))
     assert not s["completed"]

@@ -96,10 +96,34 @@ def test_mission_rows_report_feasibility_and_refuse_an_infeasible_mission():
     assert "FAIL" in fly.format_table(bad)
 
 
-def test_the_report_says_when_the_force_estimate_is_flown():
+def test_the_report_says_when_the_force_estimate_is_flown(capsys):
     on = fly.mission_checks(_plan("mission", "gust"))  # the gust scenario turns it on
     assert [r.value.split(":")[0] for r in on if r.item == "force estimate"] == ["on"]
     assert not [r for r in fly.mission_checks(_plan("mission", "bench")) if r.item == "force estimate"]
+    # a cascade does not fly it: `slung check --controller baseline` does not say it is on
+    from app.cli import main
+
+    assert main(["check", "gust", "--controller", "baseline"]) == 0
+    out = capsys.readouterr().out
+    assert "controller baseline" in out and "force estimate" not in out
+    assert main(["check", "gust"]) == 0
+    assert "horizontal force estimate on" in capsys.readouterr().out
+
+
+def test_the_report_says_when_the_health_watchdog_is_off(tmp_path):
+    src = (Path(__file__).resolve().parents[1] / "sim" / "scenarios" / "liftoff.toml").read_text()
+    f = tmp_path / "wd_off.toml"
+    f.write_text(src + "\n[flight.watchdog]\nenabled = false\n")
+    rows = [r for r in fly.mission_checks(_plan("mission", str(f))) if r.item == "health watchdog"]
+    assert len(rows) == 1 and rows[0].value.startswith("OFF ([flight.watchdog] enabled = false)")
+    assert "not acted on" in rows[0].value
+    assert not [r for r in fly.mission_checks(_plan("mission", "liftoff")) if r.item == "health watchdog"]
+    from sim.scenarios.mission_check import check_mission_file
+
+    text = "\n".join(check_mission_file(f).lines)
+    assert "health watchdog OFF ([flight.watchdog] enabled = false)" in text
+    assert "health watchdog" not in "\n".join(check_mission_file(Path(__file__).resolve().parents[1] / "sim" /
+                                                                  "scenarios" / "liftoff.toml").lines)
 
 
 def test_infeasible_mission_is_refused_before_any_connection():

@@ -160,6 +160,24 @@ def test_an_oscillating_pitch_rate_trips_the_monitor_with_its_figures():
     assert "max swing 0.5 deg (bound 10)" in text and "pitch_rate" in text and "DETECTED" in text
 
 
+
+def test_the_swing_after_the_slung_phases_is_recorded_apart_from_the_bounds_and_shown():
+    hm = HealthMonitor(HealthBounds())
+    assert not any("after the slung-load" in x for x in format_bounds(hm.figures()))
+    tilt = math.radians(16.0)
+    n = (math.sin(tilt), 0.0, math.cos(tilt))
+    assert hm.update_after(20.0, n) == pytest.approx(16.0)
+    assert hm.update_after(20.1, (0.0, 0.0, 1.0)) == pytest.approx(0.0)
+    f = hm.figures()
+    assert f["max_swing_after_deg"] == pytest.approx(16.0) and f["max_swing_after_t_s"] == 20.0
+    assert f["violation"] is None and f["trip"] is None  # the flight had already failed: not a bound of its own
+    line = next(x for x in format_bounds(f) if "after the slung-load" in x)
+    assert "16.0 deg at 20.00 s" in line and "beyond the 10 deg bound" in line
+    hm2 = HealthMonitor(HealthBounds())
+    hm2.update_after(1.0, (math.sin(math.radians(4.0)), 0.0, math.cos(math.radians(4.0))))
+    assert "beyond" not in next(x for x in format_bounds(hm2.figures()) if "after the slung-load" in x)
+
+
 @pytest.mark.parametrize("kw, field", [
     ({"max_swing_deg": -1.0}, "max_swing_deg"), ({"max_swing_deg": 120.0}, "max_swing_deg"),
     ({"oscillation_band_hz": (5.0, 1.0)}, "oscillation_band_hz"), ({"oscillation_cycles": 0}, "oscillation_cycles"),
@@ -182,7 +200,9 @@ def test_the_scenario_file_sets_the_bounds_and_names_a_bad_one():
     for bad, match in (({"max_swing_deg": "10"}, "flight.watchdog.max_swing_deg must be a number"),
                        ({"max_swing": 10}, "flight.watchdog: unknown field"),
                        ({"swing_persist_s": -1}, r"flight.watchdog.swing_persist_s must be within \[0, 60\]"),
-                       ({"oscillation_cycles": 1.5}, "flight.watchdog.oscillation_cycles")):
+                       ({"oscillation_cycles": 1.5}, "flight.watchdog.oscillation_cycles"),
+                       ({"oscillation_band_hz": [0.5, 1000.0]},
+                        r"upper edge 1000 Hz is above half the control rate \(125 Hz\)")):
         with pytest.raises(ValueError, match=match):
             scenario_from_dict(_scenario(bad))
 
@@ -251,6 +271,13 @@ def test_the_soft_rate_loop_bench_flight_is_caught_held_landed_and_not_completed
     assert np.degrees(np.abs(log["rate_sp"][end_of_hold][:, :2])).max() < 15.0
     assert s["bounds"]["trip"] is not None and s["bounds"]["left"][0]["t_s"] == pytest.approx(s["phases"][i]["t_s"],
                                                                                              abs=0.01)
+    # what the load swung after the trip is in the summary: the flight code's estimate of the
+    # largest angle from the vertical in the hold and the landing, load hanging, as the truth's
+    after = (log["phase"] == "hold") | (log["phase"] == "failsafe_land")
+    hanging = after & (log["tension"] > 0.5) & (log["load"][:, 2] > 0.05)
+    true_after = np.degrees(np.arccos(np.clip(log["n_true"][hanging][:, 2], -1.0, 1.0))).max()
+    assert s["bounds"]["max_swing_after_deg"] == pytest.approx(true_after, abs=1.0)
+    assert t_land - 3.0 <= s["bounds"]["max_swing_after_t_s"] <= log["t"][after][-1]
 
 
 def test_with_the_watchdog_off_the_soft_flight_is_flown_on_and_still_not_completed():
@@ -349,3 +376,18 @@ def test_the_supervisor_shows_the_watchdogs_hold_and_then_its_landing():
     sup.check()
     sup.check()
     assert told == [f"flight computer failsafe: {hold}", f"flight computer failsafe_land: {land}"]
+
+
+def test_the_figures_read_as_beyond_their_bounds():
+    """A load error just past its bound does not print as the bound itself, and an excursion
+    past an oscillation amplitude that was not sustained says so."""
+    hm = HealthMonitor(HealthBounds(max_load_error_rms_m=0.1, load_error_window_s=1.0))
+    why = None
+    for k in range(300):
+        why = why or hm.update(k * 0.01, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.1004, (0.0, 0.0, 0.0))
+    assert why is not None and why.startswith("load error rms 0.1004 m over 1 s > 0.1 m bound"), why
+    fig = hm.figures()
+    fig["oscillation"]["pitch_rate"]["max_amplitude"] = 112.0  # one large excursion, no rhythm
+    line = next(x for x in format_bounds(fig) if "largest excursion" in x)
+    assert "pitch_rate 112.0 deg/s (bound 30) past it, not a sustained oscillation" in line
+    assert "roll_rate 0.0 deg/s (bound 30)," in line

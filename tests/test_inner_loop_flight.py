@@ -9,6 +9,7 @@ the configured values and says so; the identification reaches the summary, the f
 from __future__ import annotations
 
 import dataclasses
+import re
 
 import pytest
 
@@ -106,8 +107,60 @@ def test_no_safe_fit_lands_before_the_load_is_lifted_with_the_figures():
     phases = [p["phase"] for p in s["phases"]]
     assert "liftoff" not in phases and "failsafe_land" in phases, phases
     why = next(p["reason"] for p in s["phases"] if p["phase"] == "failsafe_land")
-    assert "inner-loop identification" in why and "not lifting the load" in why and "ms" in why, why
+    # the attitude ran past the identification's excursion bound under its doublets (before
+    # that bound, the fit refused it on its lag: "... ms ...")
+    assert "inner-loop identification" in why and "not lifting the load" in why, why
+    assert re.search(r"the attitude went \d+\.\d\d deg \((roll|pitch)\) from where the excitation started, beyond "
+                     r"6\.88 deg", why), why
     assert s["load_touchdowns_before_setdown"] in (0, None)
+
+
+def test_an_attitude_beyond_the_excursion_bound_ends_the_doublets_and_refuses_with_the_angle():
+    """The identification's own check, on its samples: a vehicle whose attitude runs away in
+    the hover (here 1 deg per 0.1 s in pitch) is refused once it is 3x the doublets' 2.3 deg from
+    where the excitation started, and no more doublets are flown; one that stays near its
+    start is not refused for it."""
+    import math
+
+    from app.core.inner_loop_takeoff import MAX_EXCURSION_FACTOR, InnerLoopTakeoff
+
+    def q_pitch(deg):  # a pitch of deg about the body y axis (FLU), as mocap gives it
+        h = math.radians(deg) / 2
+        return (math.cos(h), 0.0, math.sin(h), 0.0)
+
+    il = InnerLoopTakeoff(6.0, 0.35)
+    il.start(0.0)
+    bound = math.degrees(MAX_EXCURSION_FACTOR * il.A * il.pulse_s)
+    assert bound == pytest.approx(3 * math.degrees(0.04))  # 6.88 deg
+    t = 0.0
+    while not il.decided and t < 2.0:
+        t += 0.01
+        il.add(t, (0.0, 0.0, 0.0), t, q_pitch(10.0 * t), True)
+    assert il.decided and il.result.law is None
+    assert t == pytest.approx(0.01 + bound / 10.0, abs=0.011)  # the first sample beyond it (from the first, at 0.01 s)
+    why = il.result.refusal
+    assert "the attitude went 6.90 deg (pitch)" in why and "beyond 6.88 deg" in why and "not lifting the load" in why
+    assert il.excitation_frd(t + 0.3) == (0.0, 0.0, 0.0)  # no more doublets
+    calm = InnerLoopTakeoff(6.0, 0.35)
+    calm.start(0.0)
+    for k in range(200):
+        calm.add(k * 0.01, (0.0, 0.0, 0.0), k * 0.01, q_pitch(2.5 * math.sin(k * 0.05)), True)
+    assert not calm.decided and calm.max_excursion_rad == pytest.approx(math.radians(2.5), rel=1e-3)
+
+
+def test_a_vehicle_that_does_not_hold_its_attitude_in_the_hover_is_landed_without_the_load():
+    """Rate gains x0.4 and motors 6.4x slower than the bench's: in the take-off hover the
+    attitude runs away (50 deg by the end of the doublets, and a crash, when the fit was left to
+    decide on R^2 alone): the identification stops at 6.9 deg and the vehicle lands, the load
+    left on the floor."""
+    ov = {**_rate_gains(0.4), "rotors": {"tau_up_s": 0.08, "tau_down_s": 0.16}}
+    s = run_scenario(load_scenario("liftoff", ov)).summary
+    phases = [p["phase"] for p in s["phases"]]
+    assert phases[:3] == ["preflight", "takeoff", "failsafe_land"] and phases[-1] == "done", phases
+    why = s["phases"][2]["reason"]
+    assert "the attitude went" in why and "does not hold its attitude" in why and "not lifting the load" in why, why
+    assert not s["crash"] and s["autopilot"]["landed"] and not s["autopilot"]["armed"]
+    assert not s["completed"] and s["load_touchdowns_before_setdown"] in (0, None)
 
 
 def test_hanging_start_keeps_the_configured_values_and_says_so():

@@ -135,3 +135,31 @@ def test_check_and_fly_read_the_lab_file_in_the_working_folder(tmp_path):
     r = subprocess.run([sys.executable, "-m", "app.cli", "check", "m2.toml"], capture_output=True, text=True,
                        timeout=60, cwd=tmp_path, env=env)
     assert r.returncode == 2 and "[qtm] belongs in the lab file" in r.stderr, r.stderr
+
+
+def test_a_lab_files_load_and_force_estimate_are_left_out_of_a_bare_vehicle_mission(tmp_path):
+    """The lab file holds the lab's load for every mission that carries it; a bare-vehicle
+    mission (what a lab flies first) is not refused for them, and the check does not claim
+    them. The same keys in the bare mission's own file are still refused, by name."""
+    from sim.scenarios.loader import scenario_from_dict
+    from sim.scenarios.mission_check import check_mission_file
+
+    root = Path(__file__).resolve().parents[1]
+    bare = root / "sim" / "scenarios" / "examples" / "hover-bare.toml"
+    p = tmp_path / "slung.toml"
+    p.write_text("[vehicle]\nforce_estimate = true\nmass_kg = 1.5\n[load]\nmass_kg = 0.2\ncable_length_m = 0.6\n")
+    lab = read_lab(p)
+    mc = check_mission_file(bare, lab=lab)
+    text = "\n".join(mc.lines)
+    assert not mc.problems and "OK: the mission may fly" in text, text
+    assert "no load (a bare vehicle)" in text and "force estimate" not in text and "load mass" not in text
+    import tomllib
+    own = tomllib.loads(bare.read_text())
+    merged = merge_under(lab, own)
+    assert not set(merged["flight"]) & {"load_mass_kg", "cable_length_m", "force_estimate"}
+    assert scenario_from_dict(merged).flight.vehicle_mass_kg == own["flight"]["vehicle_mass_kg"]  # the mission's wins
+    # the lab's load still reaches a mission with the load
+    assert merge_under(lab, {"mission": {}})["flight"]["load_mass_kg"] == 0.2
+    # written in the bare mission itself: refused, naming the key
+    with pytest.raises(ValueError, match=r"flight\.force_estimate does not apply to a bare vehicle"):
+        scenario_from_dict(merge_under(lab, {**own, "flight": {**own["flight"], "force_estimate": True}}))

@@ -254,6 +254,28 @@ def test_liftoff_needs_the_cable_measured_taut_within_its_tolerance():
         assert d.phase == Phase.SETTLE and f"{dist:.3f} m" in m.reason
 
 
+def test_no_liftoff_and_no_handover_on_a_load_predicted_through_a_gap():
+    """A load hidden while it is lifted is predicted on the model (the configured cable): that
+    prediction neither lifts it off nor settles it; the measurement, once back, does."""
+    m = machine_in(Phase.LIFTOFF, cable_length_m=D, cable_tolerance_frac=0.25)
+    up = dict(armed=True, landed=False, load_pos_m=(0, 0, 0.15), cable_dist_m=D)
+    for t in np.arange(0.0, 1.4, 0.1):
+        assert fly(m, now_s=float(t), **up, load_measured=False).phase == Phase.LIFTOFF
+    assert fly(m, now_s=1.4, **up).phase == Phase.SETTLE
+    m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=20.0, liftoff_height_m=0.1)
+    still = {**AIR, "load_speed_m_s": 0.001}
+    for t in np.arange(0.0, 4.0, 0.1):  # still, clear, taut, past settle_s: but predicted
+        assert fly(m, now_s=float(t), **still, load_measured=False).phase == Phase.SETTLE
+    assert fly(m, now_s=4.0, **still).phase == Phase.SETTLE  # measured still from here: 0.5 s of it
+    assert fly(m, now_s=4.6, **still).phase == Phase.HANDOVER
+    # overdue (past settle_max_s on a taut cable): the hand-over waits for a measurement too
+    m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0, liftoff_height_m=0.1)
+    swinging = {**AIR, "load_speed_m_s": 0.3}
+    for t in np.arange(0.0, 8.0, 0.1):
+        assert fly(m, now_s=float(t), **swinging, load_measured=False).phase == Phase.SETTLE
+    assert fly(m, now_s=8.0, **swinging).phase == Phase.HANDOVER
+
+
 def test_no_handover_before_the_load_is_measured_clear_of_the_floor():
     m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=6.0, liftoff_height_m=0.1)
     low = {**AIR, "load_pos_m": (0, 0, 0.06), "load_speed_m_s": 0.01}

@@ -111,7 +111,14 @@ def test_the_verdict_needs_success_no_unsafe_run_and_three_times_the_shaped_base
     assert not s["ok"] and "success 98.0%" in s["verdict"]
     s = vc.summarize("bench", {"slung": mc(0.002, r3=dict(failure_class="crash", crash=True)), "shaped": mc(0.007)})
     assert not s["ok"] and "1 unsafe" in s["verdict"] and s["controllers"]["slung"]["counts"][vc.UNSAFE] == 1
-    assert math.isnan(vc.summarize("bench", {"slung": mc(0.002)})["ratio_shaped_to_law"])
+    alone = vc.summarize("bench", {"slung": mc(0.002)})
+    assert math.isnan(alone["ratio_shaped_to_law"])
+    # the law alone: judged on what was flown, and saying the comparison was not made
+    assert alone["ok"] and not alone["compared_to_shaped"] and "shaped baseline not flown" in alone["verdict"]
+    last = vc.report_lines({"runs": 100, "seed": 0, "ranges": [], "scenarios": [alone], "ok": alone["ok"]})[-1]
+    assert last.startswith("verdict: ok (") and "was not compared with it" in last and "3x below" not in last
+    both = vc.report_lines({"runs": 100, "seed": 0, "ranges": [], "scenarios": [s], "ok": s["ok"]})[-1]
+    assert "3x below the shaped baseline's" in both
 
 
 def test_the_campaign_flies_every_controller_on_the_same_draws(tmp_path):
@@ -131,6 +138,12 @@ def test_the_campaign_flies_every_controller_on_the_same_draws(tmp_path):
     # several scenarios only with --vehicles
     r = run_cli("montecarlo", str(p), str(p), "--runs", "1", "--no-progress", timeout_s=60)
     assert r.returncode == 2 and "several only with --vehicles" in r.stderr
+    # one option of each kind where it applies: named, not silently ignored
+    r = run_cli("montecarlo", str(p), "--runs", "1", "--controllers", "baseline,shaped", "--no-progress", timeout_s=60)
+    assert r.returncode == 2 and "--controllers baseline,shaped is for the campaign over vehicles" in r.stderr
+    r = run_cli("montecarlo", str(p), "--vehicles", "--runs", "1", "--controller", "baseline", "--no-progress",
+                timeout_s=60)
+    assert r.returncode == 2 and "use --controllers baseline" in r.stderr
 
 
 def test_the_campaign_identifies_a_hanging_starts_rate_loop():

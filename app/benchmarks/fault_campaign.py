@@ -63,8 +63,10 @@ EXIT_REFUSED = 2
 REFUSAL_TIMEOUT_S = 120.0
 #: the app's console lines that say why it stopped (a refusal, a write error), not its progress
 CONSOLE_REASON = r"^slung fly: (?!connecting|waiting for|arming|Foxglove|model check|hand-over|mocap gap)"
-#: ride-through: the tracking error of the load [m] stays below this (the bench mission's own
-#: is about a tenth of it)
+#: ride-through: the load's largest tracking error [m] stays below this. A completed mission is
+#: already inside the flight's own bounds (tracking error 0.1 m held 1 s, the watchdog's 0.1 m
+#: rms over 2 s); this bound catches what those let through: a spike shorter than their
+#: persistence (one frame 2 m off, a gust). The bench mission's own is 5 mm; the gust's 9 cm.
 RIDE_MAX_ERR_M = 0.30
 #: the gaps a lab has, ridden through on the model: the load's tracking error stays below this [m]
 RIDE_GAP_MAX_ERR_M = 0.05
@@ -407,7 +409,8 @@ def _undo_set_up(ctx: Ctx) -> None:
         ro.chmod(0o755)
 
 
-RIDE = "rides through: mission completed, load tracking error < {:.2f} m"
+RIDE = ("rides through: mission completed (inside the flight's own bounds: tracking 0.1 m held 1 s, the "
+        "watchdog's), largest load tracking error < {:.2f} m")
 REFUSED = "refused before arming (exit 2), the vehicle never armed, the reason names {}"
 LAND_SOURCES = ("failsafe: two mocap sources on the prefix, named (supervisor) -> LAND on the first publisher's "
                 "frames, vehicle disarmed on the floor")

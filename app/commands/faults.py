@@ -63,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
             r["first_attempt"] = {k: first[k] for k in ("outcome", "reason", "problems", "sim_deadline_miss_pct")}
         results.append(r)
         print(f"slung faults:   {'PASS' if r['passed'] else 'FAIL'} {r['outcome']}, max err "
-              f"{r['max_err_m'] if r['max_err_m'] is not None else '-'} m; {r['reason'] or 'no failsafe'}"
+              f"{format(r['max_err_m'], '.3f') if isinstance(r['max_err_m'], (int, float)) else '-'} m; {r['reason'] or 'no failsafe'}"
               + ("" if r["passed"] else f"; problems: {'; '.join(r['problems'])}"), flush=True)
         if args.json:
             write_measurement(args.json, {"mission": args.mission, "faults": results}, "faults", started)

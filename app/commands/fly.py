@@ -310,7 +310,7 @@ class Check:
 def mission_checks(plan: FlyPlan) -> list[Check]:
     """The mission's own rows: what it is, the geofence, and the feasibility of the whole
     mission (:func:`app.core.flight.preflight_checks`)."""
-    from app.core.flight_config import force_estimator_params
+    from app.core.flight_config import Controller, force_estimator_params
     from sim.scenarios.mission_check import mission_problems
 
     m = plan.mission
@@ -325,7 +325,11 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
                   f"{plan.flight_config.system.load_mass_kg:g} kg on {plan.flight_config.system.cable_length_m:g} m"),
             *([Check("mission", "force estimate", "on: the horizontal force on vehicle and load (wind, a draught) is "
                      "estimated and removed ([flight] force_estimate)")]
-              if force_estimator_params(plan.flight_config).enabled else []),
+              if force_estimator_params(plan.flight_config).enabled
+              and plan.flight_config.controller is Controller.SLUNG else []),
+            *([] if bare or plan.flight_config.watchdog.enabled else
+              [Check("mission", "health watchdog", "OFF ([flight.watchdog] enabled = false): its bounds are recorded, "
+                     "not acted on (a swing or an oscillation is not held and landed)")]),
             Check("mission", "start", m.start),
             Check("mission", "reference", _describe_reference(m)),
             Check("mission", "tracking time", f"{m.track_duration_s:.1f} s"),

@@ -32,9 +32,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", type=int, default=None, help="number of random runs (default: [montecarlo] runs, else 20)")
     parser.add_argument("--json", default=None, metavar="FILE", help="write the summary (with every run) to FILE")
     parser.add_argument("--seed", type=int, default=None, help="base seed; run i uses seed + i (default: [montecarlo] seed, else 0)")
-    parser.add_argument("--controller", choices=[c.value for c in Controller], default="slung",
+    parser.add_argument("--controller", choices=[c.value for c in Controller], default=None,
                         help="slung: the paper's law (default); baseline: the load-unaware PX4 cascade; shaped: that "
-                             "cascade with a ZV input shaper and the cable feed-forward")
+                             "cascade with a ZV input shaper and the cable feed-forward (not with --vehicles: "
+                             "--controllers)")
     parser.add_argument("--jobs", type=int, default=1, help="worker processes (default 1)")
     parser.add_argument("--duration", type=float, default=None, help="simulated time limit per run [s]")
     parser.add_argument("--range", action="append", default=[], metavar="KEY=RANGE", dest="ranges",
@@ -55,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "time constants, mocap latency and rate, mass, thrust curve, drag, gyro noise, a load "
                              "occlusion) and fly the same draws with every --controllers; see "
                              "sim.scenarios.vehicle_campaign")
-    parser.add_argument("--controllers", default="slung,baseline,shaped", metavar="LIST",
+    parser.add_argument("--controllers", default=None, metavar="LIST",
                         help="with --vehicles: the controllers flown on the same draws (default slung,baseline,shaped)")
 
 
@@ -77,7 +78,16 @@ def run(args) -> int:
             print(f"slung montecarlo: {e}", file=sys.stderr)
             return 2
     if args.vehicles:
+        if args.controller is not None:
+            print(f"slung montecarlo: --controller {args.controller} is not flown by --vehicles, which flies every "
+                  f"controller of --controllers on the same draws: use --controllers {args.controller}", file=sys.stderr)
+            return 2
         return _run_vehicles(args, started)
+    if args.controllers is not None:
+        print(f"slung montecarlo: --controllers {args.controllers} is for the campaign over vehicles (--vehicles); "
+              "one campaign flies one --controller", file=sys.stderr)
+        return 2
+    args.controller = args.controller or Controller.SLUNG.value
     if len(args.scenario) != 1:
         print(f"slung montecarlo: one scenario at a time ({len(args.scenario)} given); several only with --vehicles",
               file=sys.stderr)
@@ -115,7 +125,7 @@ def _run_vehicles(args, started: dict) -> int:
 
     try:
         ranges = [parse_range_flag(t) for t in args.ranges]
-        controllers = tuple(c.strip() for c in args.controllers.split(",") if c.strip())
+        controllers = tuple(c.strip() for c in (args.controllers or "slung,baseline,shaped").split(",") if c.strip())
         s = run_vehicle_campaign(args.scenario, args.runs if args.runs is not None else 100, controllers,
                                  args.seed if args.seed is not None else 0, args.jobs, args.duration, ranges,
                                  progress=not args.no_progress, cluster=args.cluster, max_rms_m=args.max_rms_m,

@@ -67,6 +67,9 @@ def run(args) -> int:
     if not args.scenario:
         print("slung simulate: give a SCENARIO (built-ins: " + ", ".join(builtin_names()) + ")", file=sys.stderr)
         return 2
+    if not 0 <= args.seed < 2 ** 32:
+        print(f"slung simulate: --seed must be a whole number in [0, 2^32), got {args.seed}", file=sys.stderr)
+        return 2
     names = builtin_names() if args.scenario == "all" else [args.scenario]
     from sim.scenarios.runner import check_flyable, check_sim_duration
 

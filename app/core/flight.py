@@ -110,6 +110,9 @@ _A_FI, _A_INTEGRATED = int(AddOut.FORCE_INTEGRAL_N), int(AddOut.INTEGRATED)
 E3 = np.array([0.0, 0.0, 1.0])
 #: the phases in which the thrust model's k is tracked (the load hangs; not the hand-over's blend)
 _K_TRACKED_PHASES = frozenset({Ph.TRACK, Ph.HOVER, Ph.SETDOWN})
+#: failsafes flown by the vehicle-only cascade after the slung-load phases (the load's swing
+#: there is recorded apart: HealthMonitor.update_after)
+_AFTER_SLUNG_FAILSAFES = frozenset({Ph.HOLD, Ph.FAILSAFE_LAND})
 
 
 @dataclass(frozen=True)
@@ -404,6 +407,9 @@ class FlightComputer(StepFront):
         #: the phase the identification flies in: TAKEOFF (floor start), SETTLE (hanging start)
         self._inner_phase = Ph.TAKEOFF if mission.start == Start.FLOOR else Ph.SETTLE
         self._inner_refusal: str | None = None
+        #: the identification's result acted on (flown or refused); it may be decided inside a
+        #: step (an attitude beyond the excursion bound) and is acted on at the next one
+        self._inner_handled = False
 
     # ------------------------------------------------------------------------------------
     def step(self, now_s: float, frames: list[MocapFrame] | tuple = (), status: VehicleStatus | None = None,
@@ -414,7 +420,7 @@ class FlightComputer(StepFront):
         ph = self.machine.phase
         if self.hover is not None and not self._hover_decided:
             self._hover_step(now_s, ph, est, airborne)
-        if self.inner is not None and not self.inner.decided and ph == self._inner_phase:
+        if self.inner is not None and not self._inner_handled and ph == self._inner_phase:
             self._inner_step(now_s, est)
         if ph == Ph.FAILSAFE_LAND:
             self._failsafe_land_aside(now_s, est)
@@ -459,6 +465,10 @@ class FlightComputer(StepFront):
             hm.update(now_s, ef[_E_N:_E_N + 3], lref.acc_m_s2, err, rate)
         else:
             self.health.swing_deg = self.health.load_error_rms_m = math.nan  # not watched this step
+            if dec.phase in _AFTER_SLUNG_FAILSAFES and self.health.samples and est.load_ok \
+                    and self._taut_fraction(est) >= 1.0:
+                # a failsafe after the slung-load phases, the load hanging: what it swings
+                self.health.update_after(now_s, estimate_floats(est)[_E_N:_E_N + 3])
         events = estimator.drain_events() if estimator.events else ()
         extra = self._identify_step(dec.phase, now_s, est, q, float(thrust_norm), airborne)
         if extra:
@@ -584,6 +594,7 @@ class FlightComputer(StepFront):
             return
         res = il.result
         assert res is not None  # given up, or step() returned True: the result is made
+        self._inner_handled = True
         slung = self.config.controller is Controller.SLUNG
         if res.refusal is not None:
             if slung:  # (a hanging start's load is already lifted: the law is not flown, it lands)
@@ -765,7 +776,7 @@ class FlightComputer(StepFront):
             cable_dist_m=est.cable_dist_m, preflight_failures=pre,
             segment_done=now_s >= self.segment_end_s and self._segment_extra_ok(est, now_s)
             and (self.machine.phase != Ph.TAKEOFF or self.hover is None or self._hover_decided)
-            and (self.machine.phase != Ph.TAKEOFF or self.inner is None or self.inner.decided),
+            and (self.machine.phase != Ph.TAKEOFF or self.inner is None or self._inner_handled),
             tension_cmd_n=out.get("tension_cmd_n", math.nan), ux_norm_n=out.get("ux_norm_n", math.nan),
             numeric_ok=out.get("numeric_ok", True), setpoint_violation=out.get("violation"),
             abort=abort, geofence_breach=breach,
@@ -776,7 +787,8 @@ class FlightComputer(StepFront):
             health=self.health.trip if self._watchdog_acts else None,
             inner_loop_refusal=self._inner_refusal if self.machine.phase == Ph.TAKEOFF else None,
             handover_hold="inner loop being identified" if self.machine.phase == Ph.SETTLE and self.inner is not None
-            and self._inner_phase == Ph.SETTLE and not self.inner.decided else None,
+            and self._inner_phase == Ph.SETTLE and not self._inner_handled else None,
+            load_measured=self.estimator.predicted_s("load", now_s) == 0.0,
         )
 
     # -- identification and estimator saturation ---------------------------------------------
@@ -959,11 +971,19 @@ class FlightComputer(StepFront):
             elif phase == Ph.FAILSAFE_LAND:
                 self._freeze_switch(now_s)
             self._plan_descent(now_s, P)
-        elif phase in (Ph.HOLD, Ph.PILOT):
-            # PILOT: a hold at the vehicle's position is computed (and logged), never sent
+        elif phase == Ph.PILOT:  # a hold at the vehicle's position is computed (and logged), never sent
             if was_slung:
                 self._hand_back(now_s)
             self.vehicle_ref = HoldReference(P)
+        elif phase == Ph.HOLD:
+            if was_slung:
+                self._hand_back(now_s)
+            # brought to rest over a period of the cable pendulum or longer, not thrown
+            # (flight_planning.BrakeReference): a hold at P would stop it at once
+            d = self._cable_length_id_m if math.isfinite(self._cable_length_id_m) else \
+                self.configured.system.cable_length_m
+            period = 2.0 * math.pi * math.sqrt(d / self.config.system.gravity_m_s2)
+            self.vehicle_ref = plan.brake(now_s, P, est.vehicle_vel_meas_m_s, period)
 
     def _set_model_input(self, status: VehicleStatus, est: StateEstimate, q, thrust_norm: float) -> None:
         """Give the estimator the accelerations the sent command implies until the next step

@@ -10,6 +10,7 @@ and the time its segment ends (``segment_end_s``, when the phase machine may mov
 
 from __future__ import annotations
 
+import math
 
 import numpy as np
 
@@ -34,6 +35,31 @@ class Piecewise:
             if t_s >= t0:
                 ref = r
         return ref.sample(t_s)
+
+
+class BrakeReference:
+    """A stop from ``P0`` [m] moving at ``V0`` [m/s]: a constant deceleration ``a`` along
+    ``-V0/|V0|`` for ``T = |V0| / a`` [s] (times from the reference's own zero), then at rest at
+    ``P0 + |V0| T / 2 V0/|V0|``. A constant acceleration held for a whole period of a pendulum
+    leaves it with no swing of its own: with ``T`` at least the cable's period the vehicle
+    stops without throwing the load, where a hold at ``P0`` stops it as fast as its position
+    loop can and the load swings on at the speed it had (0.26 m/s on a 0.5 m cable: about
+    7 degrees, more with a soft inner loop)."""
+
+    def __init__(self, P0, V0, T_s: float):
+        self.P0 = np.array(P0, dtype=float)
+        self.V0 = np.array(V0, dtype=float)
+        self.T_s = float(T_s)
+        self.acc = -self.V0 / self.T_s
+        self.end_m = self.P0 + 0.5 * self.T_s * self.V0
+        self._rest = RefSample.at_rest(self.end_m)
+
+    def sample(self, t_s: float) -> RefSample:
+        t = max(float(t_s), 0.0)
+        if t >= self.T_s:
+            return self._rest
+        return RefSample(self.P0 + self.V0 * t + 0.5 * self.acc * t * t, self.V0 + self.acc * t, self.acc,
+                         np.zeros(3), np.zeros(3))
 
 
 class PhasePlanner:
@@ -100,6 +126,23 @@ class PhasePlanner:
         prof = self.profile
         leg = rest_to_rest(P, self.aside_target(P, p), prof.takeoff_speed_m_s, prof.max_acc_m_s2)
         return ShiftedRef(leg, now_s), now_s + leg.duration_s
+
+    def brake(self, now_s: float, P: np.ndarray, V: np.ndarray, period_s: float):
+        """The hold a failsafe flies from a moving vehicle at ``P`` [m], ``V`` [m/s]: a
+        :class:`BrakeReference` over the longer of ``period_s`` (the cable pendulum's) and
+        ``|V| / max_acc``; a hold at ``P`` when the vehicle is (nearly) at rest, its velocity is
+        not known, or the stop would end outside the geofence (the hold at ``P`` then stops
+        it short)."""
+        prof, m = self.profile, self.mission
+        speed = float(np.linalg.norm(V)) if all_finite(V) else math.nan
+        if not (all_finite(P) and speed > 0.02):
+            return HoldReference(P)
+        T = max(float(period_s), speed / prof.max_acc_m_s2)
+        ref = BrakeReference(P, V, T)
+        gf = m.geofence
+        if gf is not None and not gf.contains(ref.end_m):
+            return HoldReference(P)
+        return ShiftedRef(ref, now_s)
 
     def descent(self, now_s: float, P: np.ndarray):
         """Vertical descent from P [m] to 5 cm below the floor (landed ends it); None without a

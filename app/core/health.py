@@ -38,7 +38,10 @@ watchdog it swings 21 deg by the set-down.
 
 What it does (:mod:`app.core.phases`): a trip in a slung-load phase is a failsafe HOLD with
 the trip's reason, and ``watchdog_hold_s`` (3 s) later FAILSAFE_LAND (the mission is not
-resumed). With ``enabled = False`` nothing is flown differently, but the bounds are still
+resumed). The swing from the vertical in that hold and landing, the load hanging, is recorded
+apart (:meth:`HealthMonitor.update_after`; ``max_swing_after_deg`` in :meth:`figures`): the
+flight has failed already, but the summaries must say what the load did after the trip.
+With ``enabled = False`` nothing is flown differently, but the bounds are still
 watched and recorded; so it is for the comparison cascades (``baseline``, ``shaped``: flown to
 the mission's end so that their figures can be compared; their large but steady error is
 what they are flown to show) unless ``act_on_cascades``.
@@ -61,6 +64,7 @@ from app.core.params import G_M_S2
 from app.core.validation import check_number
 
 _DEG = 180.0 / math.pi
+_ZERO_ACC = (0.0, 0.0, 0.0)
 #: the default bound of the load's swing from its equilibrium direction [deg]
 MAX_SWING_DEG = 10.0
 
@@ -113,6 +117,16 @@ class HealthBounds:
             raise ConfigurationError(f"{n}.oscillation_band_hz must be [low, high] in Hz with 0 < low < high, "
                                      f"got {band!r}")
         object.__setattr__(self, "oscillation_band_hz", (lo, hi))
+
+
+def _past(x: float, bound: float, decimals: int = 3) -> str:
+    """``x`` with ``decimals`` decimals, or as many more as it takes (up to 9) not to read as
+    ``bound`` itself (0.1004 beyond 0.1 is "0.1004", not "0.100")."""
+    for d in range(decimals, 10):
+        text = f"{x:.{d}f}"
+        if float(text) != bound:
+            return text
+    return repr(x)
 
 
 def swing_deg(n, ref_acc) -> float:
@@ -289,6 +303,10 @@ class HealthMonitor:
         self.history: list = []  # every event of the flight, ``(time_s, text)``
         self.max_swing_deg = math.nan
         self.max_load_error_rms_m = math.nan
+        #: the largest swing from the vertical once the slung-load phases were left for a
+        #: failsafe (HOLD, FAILSAFE_LAND) with the load still hanging [deg], and when [s]
+        self.max_swing_after_deg = math.nan
+        self.max_swing_after_t_s = math.nan
         self.swing_deg = math.nan  # this step's
         self.load_error_rms_m = math.nan
         self.samples = 0
@@ -341,8 +359,8 @@ class HealthMonitor:
             if r == r and not self.max_load_error_rms_m >= r:
                 self.max_load_error_rms_m = r
             if not r <= b.max_load_error_rms_m:
-                text = (f"load error rms {r:.3f} m over {b.load_error_window_s:g} s > {b.max_load_error_rms_m:g} m "
-                        "bound")
+                text = (f"load error rms {_past(r, b.max_load_error_rms_m)} m over {b.load_error_window_s:g} s > "
+                        f"{b.max_load_error_rms_m:g} m bound")
                 self._bound_left(now_s, "load_error", text)
                 tripped = tripped or text
         # oscillations
@@ -360,6 +378,17 @@ class HealthMonitor:
                                                           "recorded, not acted on)"))
             return tripped
         return None
+
+    def update_after(self, now_s: float, cable_dir) -> float:
+        """One step of a failsafe (HOLD, FAILSAFE_LAND) flown after the slung-load phases,
+        with the load hanging: the swing from the vertical [deg] (no reference: the vehicle
+        is brought to rest), recorded apart from the bounds (the flight has already failed)
+        so that the summaries say what the load did after the trip. Returns the swing."""
+        sw = swing_deg(cable_dir, _ZERO_ACC)
+        self.swing_deg = sw
+        if sw == sw and not self.max_swing_after_deg >= sw:
+            self.max_swing_after_deg, self.max_swing_after_t_s = sw, now_s
+        return sw
 
     def _restart(self) -> None:
         self.rms.clear()
@@ -400,6 +429,7 @@ class HealthMonitor:
         return {"watchdog": b.enabled, "samples": self.samples,
                 "max_swing_deg": self.max_swing_deg, "max_swing_bound_deg": b.max_swing_deg,
                 "swing_persist_s": b.swing_persist_s,
+                "max_swing_after_deg": self.max_swing_after_deg, "max_swing_after_t_s": self.max_swing_after_t_s,
                 "max_load_error_rms_m": self.max_load_error_rms_m, "load_error_rms_bound_m": b.max_load_error_rms_m,
                 "load_error_window_s": b.load_error_window_s,
                 "oscillation": osc, "oscillation_band_hz": list(b.oscillation_band_hz),
@@ -419,9 +449,20 @@ def format_bounds(fig: dict) -> list[str]:
              f"load error rms over {num(fig.get('load_error_window_s'), '{:g}')} s max "
              f"{num(fig.get('max_load_error_rms_m'), '{:.3f}')} m (bound {num(fig.get('load_error_rms_bound_m'), '{:g}')})"]
     band = fig.get("oscillation_band_hz") or [math.nan, math.nan]
+
+    def beyond(v) -> bool:
+        a, b = v.get("max_amplitude"), v.get("bound")
+        return isinstance(a, (int, float)) and isinstance(b, (int, float)) and a > b
     o = [f"{k} {num(v.get('max_amplitude'), '{:.1f}')} {v.get('unit', '')} (bound {num(v.get('bound'), '{:g}')})"
-         + (" DETECTED" if v.get("detected") else "") for k, v in osc.items()]
+         + (" DETECTED" if v.get("detected") else " past it, not a sustained oscillation" if beyond(v) else "")
+         for k, v in osc.items()]
     lines = ["bounds: " + "; ".join(parts)]
+    after = fig.get("max_swing_after_deg")
+    if isinstance(after, (int, float)) and math.isfinite(after):
+        lines.append(f"after the slung-load phases (failsafe hold / land, the load hanging): max swing from the "
+                     f"vertical {after:.1f} deg at {num(fig.get('max_swing_after_t_s'), '{:.2f}')} s"
+                     + (f" (beyond the {num(fig.get('max_swing_bound_deg'), '{:g}')} deg bound)"
+                        if not after <= fig.get("max_swing_bound_deg", math.inf) else ""))
     if o:
         lines.append(f"bounds: oscillation ({fig.get('oscillation_cycles', '?')} cycles in {band[0]:g}-{band[1]:g} Hz), "
                      "largest excursion: " + ", ".join(o))

@@ -21,7 +21,11 @@ each part 24-56 ms of numpy measured on a busy 2-core machine: four longer ticks
 long one). Decided (:attr:`InnerLoopTakeoff.decided`): ``result``
 holds the fits, the law fitted (:func:`app.core.inner_loop_id.fit_inner_loop_law`) and
 ``refusal`` (None: fly it). A refusal names the figures: an untrusted fit (too little
-excitation, poor R^2, a gain far from 1) or no safe law fit (``InnerLoopLaw.reason``).
+excitation, poor R^2, a gain far from 1) or no safe law fit (``InnerLoopLaw.reason``). An
+attitude that moves more than :data:`MAX_EXCURSION_FACTOR` times the doublets' excursion from
+where the excitation started ends the identification at once (no more doublets) with a
+refusal naming the angle: a vehicle that does not hold its attitude in a hover with the cable
+slack is not given the load.
 """
 
 from __future__ import annotations
@@ -39,6 +43,12 @@ PULSE_S = 0.1
 SETTLE_S = 0.4
 GAP_S = 0.7
 TAIL_S = 0.8
+#: the attitude may move this many times the doublets' own excursion (``A pulse_s``, 2.3 deg)
+#: from where the excitation started; beyond it the vehicle is not holding its attitude (the
+#: bench: 2.6 deg nominal, 2.8 deg with the rate gains x0.5 and the motors x3.5; 14.6 deg with
+#: the gains x0.4 and the motors x4.8, a vehicle the law then flew to a trip and a 64 deg swing
+#: in the hold; 50 deg on one slower still, which crashed) and the identification stops
+MAX_EXCURSION_FACTOR = 3.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +106,9 @@ class InnerLoopTakeoff:
         self._job: AxisFitJob | None = None
         self._fit_error: str | None = None
         self.result: InnerLoopResult | None = None
+        #: the largest attitude excursion from the excitation's start seen [rad], and its bound
+        self.max_excursion_rad = 0.0
+        self.max_excursion_bound_rad = MAX_EXCURSION_FACTOR * self.A * self.pulse_s
 
     # -- timing -----------------------------------------------------------------------------
     @property
@@ -153,7 +166,18 @@ class InnerLoopTakeoff:
         rx = w0 * x1 - x0 * w1 - y0 * z1 + z0 * y1
         ry = w0 * y1 + x0 * z1 - y0 * w1 - z0 * x1
         s = 2.0 if w >= 0.0 else -2.0
-        self._att.append((float(t_capture_s), s * rx, s * ry))
+        ex, ey = s * rx, s * ry
+        self._att.append((float(t_capture_s), ex, ey))
+        e = max(abs(ex), abs(ey))
+        if e > self.max_excursion_rad:
+            self.max_excursion_rad = e
+            if e > self.max_excursion_bound_rad:
+                deg = math.degrees
+                self.give_up(f"not identified: the attitude went {deg(e):.2f} deg "
+                             f"({'roll' if abs(ex) >= abs(ey) else 'pitch'}) from where the excitation started, beyond "
+                             f"{deg(self.max_excursion_bound_rad):.2f} deg ({MAX_EXCURSION_FACTOR:g}x the "
+                             f"{deg(self.A * self.pulse_s):.1f} deg the doublets move it): the vehicle does not hold its "
+                             "attitude in the hover: not lifting the load")
 
     # -- the fit ------------------------------------------------------------------------------
     def step(self, now_s: float) -> bool:

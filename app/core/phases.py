@@ -20,15 +20,16 @@ Nominal sequence (mission ``start = "floor"``)::
   :mod:`app.core.inner_loop_takeoff`: no safe fit of the law to the vehicle's rate loop).
 * LIFTOFF (vehicle-only): one slow climb through every cable length the tolerance allows;
   the cable goes taut and the load leaves the floor. Done when the load is *measured*
-  ``liftoff_height_m`` above the floor on a cable measured taut (``|P - p|`` at least the
-  shortest length the tolerance allows, ``d (1 - cable_tolerance_frac) - taut_tol_m``): the
+  (``inputs.load_measured``: not predicted through a mocap gap) ``liftoff_height_m`` above
+  the floor on a cable measured taut (``|P - p|`` at least the shortest length the tolerance allows, ``d (1 - cable_tolerance_frac) - taut_tol_m``): the
   configured length, which may be wrong by that tolerance, decides nothing else. The flight
   code then ends the climb (blended into a hold with the load 5 cm higher). If the climb
   segment ends first: failsafe land ("load did not lift off").
 * SETTLE (vehicle-only hold): ``settle_s`` with the load speed below ``settle_speed_m_s``;
   after ``settle_max_s`` on a taut cable the hand-over happens anyway (the vehicle-only
   cascade does not damp the swing, the slung-load law does). Either way only with the load
-  measured ``liftoff_height_m`` above the floor (the hand-over starts the horizontal motion):
+  measured (not predicted through a gap: its stillness is then measured too)
+  ``liftoff_height_m`` above the floor (the hand-over starts the horizontal motion):
   a load not clear of it by ``settle_max_s`` is a failsafe land. Meanwhile the flight code
   identifies the cable length and the load mass (:mod:`app.core.identification`); if they
   are out of tolerance (``inputs.handover_refusal``) when the load is settled (or overdue)
@@ -261,7 +262,9 @@ class PhaseInputs:
     (:mod:`app.core.inner_loop_takeoff`), or None; handover_hold: why the hand-over must wait in
     SETTLE (a hanging start's inner-loop identification under way), or None; piloted: why
     the app no longer commands the vehicle (a takeover, module docstring), or None; health: the
-    health watchdog's trip (:mod:`app.core.health`: the bound left and its figure), or None.
+    health watchdog's trip (:mod:`app.core.health`: the bound left and its figure), or None;
+    load_measured: the load's estimate rests on a measurement (False while it is predicted
+    through a mocap gap, :meth:`app.core.state_estimator.StateEstimator.predicted_s`).
     """
 
     now_s: float
@@ -291,13 +294,15 @@ class PhaseInputs:
     health: str | None = None
     inner_loop_refusal: str | None = None
     handover_hold: str | None = None
+    load_measured: bool = True
 
     def __init__(self, now_s, armed=False, landed=True, vehicle_ok=True, vehicle_age_s=0.0, load_ok=True,
                  load_age_s=0.0, vehicle_pos_m=(0.0, 0.0, 0.0), load_pos_m=(0.0, 0.0, 0.0), load_speed_m_s=0.0,
                  cable_dist_m=math.nan, preflight_failures=(), segment_done=False, tension_cmd_n=math.nan,
                  ux_norm_n=math.nan, numeric_ok=True, setpoint_violation=None, abort=False, geofence_breach=None,
                  cable_length_est_m=math.nan, handover_refusal=None, estimator_saturation=None,
-                 hover_thrust_refusal=None, piloted=None, health=None, inner_loop_refusal=None, handover_hold=None):
+                 hover_thrust_refusal=None, piloted=None, health=None, inner_loop_refusal=None, handover_hold=None,
+                 load_measured=True):
         # the frozen dataclass's generated __init__ sets each field through object.__setattr__,
         # several times slower; one is made every control step (the defaults are the fields')
         d = self.__dict__
@@ -314,6 +319,7 @@ class PhaseInputs:
         d["piloted"] = piloted
         d["health"] = health
         d["inner_loop_refusal"] = inner_loop_refusal
+        d["load_measured"] = load_measured
         d["handover_hold"] = handover_hold
 
 
@@ -530,7 +536,9 @@ class PhaseMachine:
                 self._go(now, Ph.LIFTOFF, "above the load with the cable slack: climb slowly to lift it")
             return
         if ph == Ph.LIFTOFF:
-            lifted = x.load_ok and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
+            # measured, not predicted through a gap: a prediction of the load on a cable of the
+            # configured length would lift it off at the configured length's height
+            lifted = x.load_ok and x.load_measured and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
             d_min = p.cable_length_m * (1.0 - p.cable_tolerance_frac)
             hanging = math.isfinite(x.cable_dist_m) and x.cable_dist_m >= d_min - p.taut_tol_m
             if lifted and hanging:
@@ -542,9 +550,9 @@ class PhaseMachine:
         if ph == Ph.SETTLE:
             d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m
             clear = x.load_ok and x.load_pos_m[2] > p.floor_z_m + p.liftoff_height_m
-            settled = self._persist("still", x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) and t_in >= p.settle_s \
-                and clear
-            overdue = t_in >= p.settle_max_s and clear and math.isfinite(x.cable_dist_m) \
+            settled = self._persist("still", x.load_measured and x.load_speed_m_s < p.settle_speed_m_s, now, 0.5) \
+                and t_in >= p.settle_s and clear
+            overdue = t_in >= p.settle_max_s and clear and x.load_measured and math.isfinite(x.cable_dist_m) \
                 and x.cable_dist_m > d - p.taut_tol_m
             if x.handover_hold is not None and (settled or overdue):
                 pass  # e.g. a hanging start's inner loop being identified: the hold goes on until it is decided

@@ -72,6 +72,8 @@ from app.plumbing.jsonsafe import json_safe
 from app.plumbing.stats import percentile
 
 SLUNG = ("handover", "track", "hover", "setdown")
+#: the failsafes after the slung-load phases whose swing the flight code logs (app.core.flight)
+AFTER_SLUNG_FAILSAFES = ("hold", "failsafe_land")
 _PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d4ff", "settle": "#d9f2d9",
                   "handover": "#fff2b3", "track": "#ffe0c2", "hover": "#ffd6e7", "setdown": "#e6d9ff",
                   "release": "#d6f5f5", "aside": "#e0e0ff", "land": "#cce0cc", "hold": "#ffc9c9",
@@ -614,6 +616,13 @@ def _bounds(log: FlightLog, t0: int) -> dict:
             if ph == "track":
                 tb.update(ts, err)
             hm.update(ts, n, a, err, w)
+    ctl = log.get("/controller")
+    if ctl is not None:  # the swing in a failsafe after the slung-load phases, as the flight code logged it
+        for r in ctl.records:
+            t, sw = r.get("t_ns"), r.get("swing_deg")
+            if r.get("phase") in AFTER_SLUNG_FAILSAFES and isinstance(t, int) and _is_num(sw) and math.isfinite(sw) \
+                    and not hm.max_swing_after_deg >= sw:
+                hm.max_swing_after_deg, hm.max_swing_after_t_s = float(sw), (t - t0) * 1e-9
     out = hm.figures()
     out.update(tracking_error_max_m=tb.max_error_m, max_tracking_error_bound_m=tb.bound_m,
                tracking_error_persist_s=tb.persist_s, tracking_violation=tb.text, note=note)
@@ -742,7 +751,7 @@ def _load_sections(s: dict) -> list[str]:
     L += _tracking_table(s["tracking"]) if s["tracking"] else ["  (no reference: no slung-load phase)"]
     c, b = s["cable"], s["b_hat"]
     L += ["", "cable and disturbance estimate (slung-load phases)"]
-    L += _table(["max swing [deg]", "min tension [N]", "slack events [-]", "b_hat final [N]",
+    L += _table(["max swing from vertical [deg]", "min tension [N]", "slack events [-]", "b_hat final [N]",
                  "b_hat time to 90 % [s]", "from t [s]"],
                 [[_f(c.get("max_swing_deg")), _f(c.get("min_tension_n")), _f(c.get("slack_events")),
                   _f(b.get("final_n")), _f(b.get("t90_s")), _f(b.get("from_s"), "{:.3f}")]])
@@ -1193,6 +1202,11 @@ def _key_figures(s: dict) -> list[list[str]]:
     if b.get("max_swing_deg") is not None:
         rows.append(["max swing", f"{_f(b.get('max_swing_deg'), '{:.2f}')} deg",
                      f"bound {_f(b.get('max_swing_bound_deg'), '{:g}')} deg"])
+    after = b.get("max_swing_after_deg")
+    if _is_num(after) and math.isfinite(after):
+        rows.append(["max swing in the failsafe after the slung-load phases", f"{_f(after, '{:.2f}')} deg",
+                     f"at {_f(b.get('max_swing_after_t_s'), '{:.2f}')} s (from the vertical; bound "
+                     f"{_f(b.get('max_swing_bound_deg'), '{:g}')} deg in the slung-load phases)"])
     if b.get("max_load_error_rms_m") is not None:
         rows.append(["load error rms over a window (max)", f"{_f(b['max_load_error_rms_m'] * 100, '{:.2f}')} cm",
                      f"bound {_f(b.get('load_error_rms_bound_m'), '{:g}')} m over "

@@ -183,6 +183,37 @@ CONTROLLER_FIELDS = {
     "load_pos_est_m": _opt(VEC3), "vehicle_pos_est_m": _opt(VEC3), "cable_dist_m": NUM, "tension_est_n": NUM,
     "load_ref_m": _opt(VEC3), "load_ref_acc_m_s2": _opt(VEC3), "thrust_n": NUM, "tension_cmd_n": NUM,
     "ux_norm_n": NUM, "alpha": NUM,
+    "vehicle_integral_m_s": _vec(3, "the vehicle-only cascade's position integral"),
+    "force_integral_n": _vec(3, "the slung-load law's integral force F_I [N]"),
+    "force_hat_n": _vec(3, "the horizontal force estimate d_hat [N, world, z = 0] ([flight] force_estimate)"),
+    "drag_v_n_s_m": {**NUM, "description": "the horizontal drag coefficient flown [N s/m]"},
+    "drag_vz_n_s_m": {**NUM, "description": "the vertical drag coefficient flown [N s/m]"},
+    "path_ff_alpha_n_s_m": NUM, "path_ff_beta_kg": NUM,
+    "estimator": {"type": "object", "description": "the state estimator's counters (frames, stale, rejected, "
+                  "predicted, ...)"},
+    "estimator_events": {"type": "array", "description": "the estimator's and the identifications' events of "
+                         "this tick"},
+    "b_max_n": {**NUM, "description": "the projection's prior bound on b_hat now [N]"},
+    "b_saturated": {**BOOL, "description": "b_hat past b_max this tick"},
+    "cable_length_id_m": {**NUM, "description": "the identified cable length [m] (NaN: not yet)"},
+    "load_mass_id_kg": {**NUM, "description": "the identified load mass [kg] (NaN: not yet)"},
+    "law_length_m": NUM, "law_time_s": NUM, "law_k_th_1_s": NUM, "law_k_om_1_s": NUM,
+    "thrust_scale": {**NUM, "description": "the thrust model's factor k flown"},
+    "thrust_scale_est": {**NUM, "description": "the hover-thrust measurement's k"}, "thrust_scale_std": NUM,
+    "hover_thrust_n": {**NUM, "description": "the force the vehicle makes where the configured model gives "
+                       "its weight [N]"},
+    "bounds_violation": {**BOOL, "description": "the tracking bound left"},
+    "swing_deg": {**NUM, "description": "the health watchdog's swing: from the equilibrium direction in the "
+                  "slung-load phases, from the vertical in a failsafe after them (load hanging); NaN elsewhere"},
+    "load_err_rms_m": {**NUM, "description": "the load error's rms over the watchdog's window [m]"},
+    "health_bounds_left": {**BOOL, "description": "a health bound left so far this flight"},
+    "health_events": {"type": "array", "description": "the watchdog's events of this tick: [time s, text]"},
+    "attitude_k_rp_1_s": {**NUM, "description": "the attitude gain flown (identified on take-off) [1/s]"},
+    "rate_lag_s": {**NUM, "description": "the prediction's attitude-rate lag flown [s]"},
+    "vehicle_predicted_s": {**NUM, "description": "how long the vehicle pose has been predicted through a mocap "
+                            "gap [s] (0: measured)"},
+    "load_predicted_s": {**NUM, "description": "how long the load has been predicted through a mocap gap [s] "
+                         "(0: measured)"},
 }
 CONTROLLER = _obj("slung.Controller", "Controller internals: Command.telemetry as computed, plus phase and "
                   "reason. Extra fields carry their unit in the name.", CONTROLLER_FIELDS,

@@ -175,15 +175,25 @@ def read_lab(path: Path | None) -> Lab:
     return Lab(p, tables, options, sources)
 
 
+#: the lab's figures of the load and its flying (scenario ``[flight]`` keys) that a bare-vehicle
+#: mission has no use for: left out of it, where the same keys in the mission file are refused
+LOAD_ONLY_FLIGHT_KEYS = ("load_mass_kg", "cable_length_m", "load_drag_n_s_m", "force_estimate")
+
+
 def merge_under(lab: Lab, data: dict) -> dict:
     """``data`` (a mission or scenario file's tables) over the lab's tables, key by key; the lab's
-    geofence only when the mission has none."""
+    geofence only when the mission has none. For a bare-vehicle mission (``[load] enabled =
+    false``) the lab's load figures and force estimate (:data:`LOAD_ONLY_FLIGHT_KEYS`) are left
+    out: the lab file holds the lab's load for every mission that carries it."""
     out = {k: (dict(v) if isinstance(v, dict) else v) for k, v in lab.tables.items() if k != "mission"}
     for k, v in data.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
             out[k] = {**out[k], **v}
         else:
             out[k] = v
+    load, own = out.get("load"), data.get("flight") if isinstance(data.get("flight"), dict) else {}
+    if isinstance(load, dict) and load.get("enabled") is False and isinstance(out.get("flight"), dict):
+        out["flight"] = {k: v for k, v in out["flight"].items() if k not in LOAD_ONLY_FLIGHT_KEYS or k in own}
     gf = lab.tables.get("mission", {}).get("geofence")
     if gf is not None and isinstance(out.get("mission"), dict) and "geofence" not in out["mission"]:
         out["mission"] = {**out["mission"], "geofence": dict(gf)}

@@ -129,8 +129,10 @@ def summarize(scenario: str, by_controller: dict) -> dict:
     if shaped and not (ratio >= MIN_RATIO_TO_SHAPED):
         verdict.append(f"the law's median rms is {ratio:.2f}x better than the shaped baseline's "
                        f"(< {MIN_RATIO_TO_SHAPED:g}x)")
+    out["compared_to_shaped"] = bool(shaped)
     out["ok"] = bool(law) and not verdict
-    out["verdict"] = "ok" if out["ok"] else "; ".join(verdict) or "the law was not flown"
+    out["verdict"] = ("ok" if shaped else "ok (the shaped baseline not flown: the law not compared with it)") \
+        if out["ok"] else "; ".join(verdict) or "the law was not flown"
     return out
 
 
@@ -185,6 +187,9 @@ def report_lines(summary: dict) -> list[str]:
                 more = len(law["not_success"][o]) - 10
                 if more > 0:
                     lines.append(f"    ... {more} more {o} runs (--json has them all)")
+    compared = all(s.get("compared_to_shaped", True) for s in summary["scenarios"])
     lines.append("verdict: " + ("ok" if summary["ok"] else "NOT met") + f" (success >= {MIN_SUCCESS:.0%}, no unsafe "
-                 f"outcome, median rms >= {MIN_RATIO_TO_SHAPED:g}x below the shaped baseline's)")
+                 "outcome" + (f", median rms >= {MIN_RATIO_TO_SHAPED:g}x below the shaped baseline's)" if compared else
+                              "; the shaped baseline was not flown, so the law's median rms was not compared with it: "
+                              "add shaped to --controllers)"))
     return lines
