@@ -217,8 +217,9 @@ def _run_one(sc, args) -> int:
             print(f"flight log: {s['log_path']}")
         write_json(args.json, s)
         return 0 if s["completed"] else 1
-    print(f"tracking: rms error {_fmt(s['rms_err_m'], ' m')}{w}, max {_fmt(s['max_err_m'], ' m')}, "
-          f"max swing {_fmt(s['max_swing_deg'], ' deg')}, min tension {_fmt(s['min_tension_n'], ' N')}")
+    print(f"tracking (the simulator's truth): rms error {_fmt(s['rms_err_m'], ' m')}{w}, max {_fmt(s['max_err_m'], ' m')}, "
+          f"max swing {_fmt(s['max_swing_deg'], ' deg')} from the equilibrium direction, min tension "
+          f"{_fmt(s['min_tension_n'], ' N')}")
     print(f"slack events: tracking {s['slack_events']}, lift-off to set-down {s['slack_events_liftoff_to_setdown']}")
     print(f"b_hat {_fmt(s['bhat_final_n'], ' N')} (true b {_fmt(s['b_true_n'], ' N')})")
     if s.get("estimator"):
