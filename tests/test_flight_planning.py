@@ -174,6 +174,12 @@ def test_brake_stops_a_moving_vehicle_in_a_straight_line_over_the_pendulum_perio
         s = ref.sample(10.0 + tau)
         np.testing.assert_allclose(s.vel_m_s, V * (1.0 - tau / T), atol=1e-12)
         np.testing.assert_allclose(s.pos_m, P + V * tau - 0.5 * V / T * tau * tau, atol=1e-12)
+    # a vertical motion is not carried on (a descent could meet the floor): held at P's height
+    down = pl.brake(10.0, P, V + np.array([0.0, 0.0, -0.4]), period).ref
+    np.testing.assert_array_equal(down.V0, V)
+    np.testing.assert_allclose(down.end_m, P + 0.5 * T * V, atol=1e-12)
+    assert all(down.sample(t).pos_m[2] == P[2] for t in np.linspace(0.0, T + 1.0, 7))
+    assert isinstance(pl.brake(0.0, P, np.array([0.0, 0.0, -0.5]), period), HoldReference)
     # a stop faster than the profile's acceleration allows is stretched
     fast = pl.brake(0.0, P, V, 0.1).ref
     assert fast.T_s == pytest.approx(1.0 / PROF.max_acc_m_s2) and fast.T_s > 0.1

@@ -978,7 +978,7 @@ class FlightComputer(StepFront):
         elif phase == Ph.HOLD:
             if was_slung:
                 self._hand_back(now_s)
-            # brought to rest over a period of the cable pendulum or longer, not thrown
+            # brought to rest horizontally over a period of the cable pendulum or longer, not thrown
             # (flight_planning.BrakeReference): a hold at P would stop it at once
             d = self._cable_length_id_m if math.isfinite(self._cable_length_id_m) else \
                 self.configured.system.cable_length_m

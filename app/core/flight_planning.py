@@ -129,16 +129,19 @@ class PhasePlanner:
 
     def brake(self, now_s: float, P: np.ndarray, V: np.ndarray, period_s: float):
         """The hold a failsafe flies from a moving vehicle at ``P`` [m], ``V`` [m/s]: a
-        :class:`BrakeReference` over the longer of ``period_s`` (the cable pendulum's) and
-        ``|V| / max_acc``; a hold at ``P`` when the vehicle is (nearly) at rest, its velocity is
-        not known, or the stop would end outside the geofence (the hold at ``P`` then stops
-        it short)."""
+        :class:`BrakeReference` of the horizontal velocity over the longer of ``period_s`` (the
+        cable pendulum's) and ``|V_xy| / max_acc``, at ``P``'s height (a vertical motion is
+        stopped where it is, as a hold at ``P`` does: a descent carried on could meet the floor
+        or the load); a hold at ``P`` when the vehicle is (nearly) at rest horizontally, its
+        velocity is not known, or the stop would end outside the geofence (the hold at ``P``
+        then stops it short)."""
         prof, m = self.profile, self.mission
-        speed = float(np.linalg.norm(V)) if all_finite(V) else math.nan
+        Vh = np.array([float(V[0]), float(V[1]), 0.0]) if all_finite(V) else np.full(3, math.nan)
+        speed = float(np.linalg.norm(Vh)) if all_finite(Vh) else math.nan
         if not (all_finite(P) and speed > 0.02):
             return HoldReference(P)
         T = max(float(period_s), speed / prof.max_acc_m_s2)
-        ref = BrakeReference(P, V, T)
+        ref = BrakeReference(P, Vh, T)
         gf = m.geofence
         if gf is not None and not gf.contains(ref.end_m):
             return HoldReference(P)
