@@ -180,9 +180,9 @@ def test_brake_stops_a_moving_vehicle_in_a_straight_line_over_the_pendulum_perio
     np.testing.assert_allclose(down.end_m, P + 0.5 * T * V, atol=1e-12)
     assert all(down.sample(t).pos_m[2] == P[2] for t in np.linspace(0.0, T + 1.0, 7))
     assert isinstance(pl.brake(0.0, P, np.array([0.0, 0.0, -0.5]), period), HoldReference)
-    # a stop faster than the profile's acceleration allows is stretched
-    fast = pl.brake(0.0, P, V, 0.1).ref
-    assert fast.T_s == pytest.approx(1.0 / PROF.max_acc_m_s2) and fast.T_s > 0.1
+    # a stop faster than the profile's acceleration allows is stretched to whole periods
+    fast = pl.brake(0.0, P, V, 0.3).ref
+    assert fast.T_s == pytest.approx(0.3 * 5) and fast.T_s >= 1.0 / PROF.max_acc_m_s2  # 1.25 s -> 5 periods
 
 
 def test_brake_holds_where_it_is_at_rest_without_a_velocity_or_at_the_geofence():
@@ -193,6 +193,6 @@ def test_brake_holds_where_it_is_at_rest_without_a_velocity_or_at_the_geofence()
         assert isinstance(ref, HoldReference) and np.array_equal(ref.point_m, P)
     # a stop that would end past the geofence: hold at P (stopped short, inside it)
     hi = MISSION.geofence.max_m
-    P_edge = np.array([hi[0] - 0.1, 0.0, 1.0])
+    P_edge = np.array([hi[0] - 0.8, 0.0, 1.0])  # the stop (0.71 m) would end 9 cm from the fence
     ref = pl.brake(0.0, P_edge, np.array([1.0, 0.0, 0.0]), 1.42)
     assert isinstance(ref, HoldReference) and np.array_equal(ref.point_m, P_edge)

@@ -5,6 +5,7 @@ rule, the status line and exit code 2 with one line naming the bad argument."""
 from __future__ import annotations
 
 import argparse
+import re
 import io
 import math
 import os
@@ -108,6 +109,15 @@ def test_the_report_says_when_the_force_estimate_is_flown(capsys):
     assert "controller baseline" in out and "force estimate" not in out
     assert main(["check", "gust"]) == 0
     assert "horizontal force estimate on" in capsys.readouterr().out
+
+
+def test_an_oscillation_band_beyond_the_flown_rate_is_refused(tmp_path):
+    src = (Path(__file__).resolve().parents[1] / "sim" / "scenarios" / "liftoff.toml").read_text()
+    f = tmp_path / "band.toml"
+    f.write_text(src + "\n[flight.watchdog]\noscillation_band_hz = [0.5, 80.0]\n")
+    assert _plan("mission", str(f)).rate_hz == 250.0  # within 125 Hz: flown
+    with pytest.raises(fly.BadInput, match=r"upper edge 80 Hz is above half the control rate --rate 100 Hz"):
+        _plan("mission", str(f), "--rate", "100")
 
 
 def test_the_report_says_when_the_health_watchdog_is_off(tmp_path):
@@ -286,7 +296,9 @@ def test_a_refused_attempt_says_what_it_waits_for_and_its_log_holds_the_refusal(
                         "--connect", f"tcp/127.0.0.1:{free_local_port()}", "--connect-timeout", "4", "--yes"],
                        capture_output=True, text=True, timeout=90, cwd=REPO)
     assert r.returncode == 2, r.stderr
-    assert "slung fly: waiting for the autopilot on udpin://127.0.0.1:" in r.stderr and "4 s left" in r.stderr
+    # the countdown from the 4 s timeout (its first line 4 s, or less on a busy machine)
+    assert re.search(r"slung fly: waiting for the autopilot on udpin://127\.0\.0\.1:\d+: [1-4] s left", r.stderr), \
+        r.stderr
     assert "no autopilot seen" in r.stderr and "within 4 s" in r.stderr
     (log,) = logs.glob("*.mcap")
     ev = [(e["kind"], e["severity"], e["text"]) for e in read_log(log).events]

@@ -141,6 +141,12 @@ def test_an_attitude_beyond_the_excursion_bound_ends_the_doublets_and_refuses_wi
     why = il.result.refusal
     assert "the attitude went 6.90 deg (pitch)" in why and "beyond 6.88 deg" in why and "not lifting the load" in why
     assert il.excitation_frd(t + 0.3) == (0.0, 0.0, 0.0)  # no more doublets
+    # a hanging start's hold (the swinging load tilts the vehicle too): not bounded
+    hanging = InnerLoopTakeoff(6.0, 0.35, excursion_bound=False)
+    hanging.start(0.0)
+    for k in range(1, 100):
+        hanging.add(k * 0.01, (0.0, 0.0, 0.0), k * 0.01, q_pitch(10.0 * k * 0.01), True)
+    assert not hanging.decided and math.degrees(hanging.max_excursion_rad) == pytest.approx(9.8, rel=0.01)
     calm = InnerLoopTakeoff(6.0, 0.35)
     calm.start(0.0)
     for k in range(200):

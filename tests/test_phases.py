@@ -262,6 +262,10 @@ def test_no_liftoff_and_no_handover_on_a_load_predicted_through_a_gap():
     for t in np.arange(0.0, 1.4, 0.1):
         assert fly(m, now_s=float(t), **up, load_measured=False).phase == Phase.LIFTOFF
     assert fly(m, now_s=1.4, **up).phase == Phase.SETTLE
+    # still hidden when the climb ends: the failsafe says why
+    m = machine_in(Phase.LIFTOFF, cable_length_m=D, cable_tolerance_frac=0.25)
+    d = fly(m, now_s=5.0, **up, load_measured=False, segment_done=True)
+    assert d.phase == Phase.FAILSAFE_LAND and "load not measured by the end of the climb" in m.reason
     m = machine_in(Phase.SETTLE, settle_s=2.0, settle_max_s=20.0, liftoff_height_m=0.1)
     still = {**AIR, "load_speed_m_s": 0.001}
     for t in np.arange(0.0, 4.0, 0.1):  # still, clear, taut, past settle_s: but predicted

@@ -117,6 +117,7 @@ def test_the_verdict_needs_success_no_unsafe_run_and_three_times_the_shaped_base
     assert alone["ok"] and not alone["compared_to_shaped"] and "shaped baseline not flown" in alone["verdict"]
     last = vc.report_lines({"runs": 100, "seed": 0, "ranges": [], "scenarios": [alone], "ok": alone["ok"]})[-1]
     assert last.startswith("verdict: ok (") and "was not compared with it" in last and "3x below" not in last
+    assert vc.summarize("bench", {"shaped": mc(0.007)})["verdict"] == "the law was not flown"
     both = vc.report_lines({"runs": 100, "seed": 0, "ranges": [], "scenarios": [s], "ok": s["ok"]})[-1]
     assert "3x below the shaped baseline's" in both
 

@@ -282,6 +282,11 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     from sim.scenarios.loader import flight_refusals_of_plant_tables
 
     wrong = flight_refusals_of_plant_tables(scenario, label)
+    band_hi = cfg.watchdog.oscillation_band_hz[1]
+    if band_hi > 0.5 * float(args.rate):
+        wrong.append(f"{label}: flight.watchdog.oscillation_band_hz upper edge {band_hi:g} Hz is above half the "
+                     f"control rate --rate {float(args.rate):g} Hz ({0.5 * float(args.rate):g} Hz): the watchdog "
+                     "cannot see an oscillation that fast; lower the edge or raise --rate")
     if wrong:
         raise BadInput("; ".join(wrong))
     # the mission file's [link] addresses, unless a flag gave one

@@ -125,7 +125,8 @@ def _run_vehicles(args, started: dict) -> int:
 
     try:
         ranges = [parse_range_flag(t) for t in args.ranges]
-        controllers = tuple(c.strip() for c in (args.controllers or "slung,baseline,shaped").split(",") if c.strip())
+        text = "slung,baseline,shaped" if args.controllers is None else args.controllers
+        controllers = tuple(c.strip() for c in text.split(",") if c.strip())
         s = run_vehicle_campaign(args.scenario, args.runs if args.runs is not None else 100, controllers,
                                  args.seed if args.seed is not None else 0, args.jobs, args.duration, ranges,
                                  progress=not args.no_progress, cluster=args.cluster, max_rms_m=args.max_rms_m,

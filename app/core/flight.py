@@ -402,7 +402,7 @@ class FlightComputer(StepFront):
         #: the inner-loop identification on take-off (None: off, or a hanging start, which keeps
         #: the configured attitude gain, law time scale and ``attitude_rate_lag_s``)
         self.inner = InnerLoopTakeoff(c.attitude_gains.k_roll_pitch_1_s, self.gains.di_time_s,
-                                      k_om_1_s=self.gains.k_om) \
+                                      k_om_1_s=self.gains.k_om, excursion_bound=mission.start == Start.FLOOR) \
             if c.identify_inner_loop and (mission.start == Start.FLOOR or c.identify_inner_loop_hanging) else None
         #: the phase the identification flies in: TAKEOFF (floor start), SETTLE (hanging start)
         self._inner_phase = Ph.TAKEOFF if mission.start == Start.FLOOR else Ph.SETTLE
@@ -466,7 +466,7 @@ class FlightComputer(StepFront):
         else:
             self.health.swing_deg = self.health.load_error_rms_m = math.nan  # not watched this step
             if dec.phase in _AFTER_SLUNG_FAILSAFES and self.health.samples and est.load_ok \
-                    and self._taut_fraction(est) >= 1.0:
+                    and self._taut_fraction(est) >= 0.5:  # (|P - p| within 2.5 cm of d, 1.5 cm up)
                 # a failsafe after the slung-load phases, the load hanging: what it swings
                 self.health.update_after(now_s, estimate_floats(est)[_E_N:_E_N + 3])
         events = estimator.drain_events() if estimator.events else ()

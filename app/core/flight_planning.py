@@ -19,6 +19,8 @@ from app.core.reference import HoldReference, RefSample
 from app.core.validation import all_finite
 
 E3 = np.array([0.0, 0.0, 1.0])
+#: the failsafe brake's stop must end this far inside the geofence [m] (else: a hold where it is)
+BRAKE_FENCE_MARGIN_M = 0.1
 #: how long the lift-off climb takes to blend into its hold once the load is lifted [s]
 LIFTOFF_STOP_S = 1.0
 
@@ -40,11 +42,11 @@ class Piecewise:
 class BrakeReference:
     """A stop from ``P0`` [m] moving at ``V0`` [m/s]: a constant deceleration ``a`` along
     ``-V0/|V0|`` for ``T = |V0| / a`` [s] (times from the reference's own zero), then at rest at
-    ``P0 + |V0| T / 2 V0/|V0|``. A constant acceleration held for a whole period of a pendulum
-    leaves it with no swing of its own: with ``T`` at least the cable's period the vehicle
-    stops without throwing the load, where a hold at ``P0`` stops it as fast as its position
-    loop can and the load swings on at the speed it had (0.26 m/s on a 0.5 m cable: about
-    7 degrees, more with a soft inner loop)."""
+    ``P0 + |V0| T / 2 V0/|V0|``. A constant acceleration held for a whole number of periods of a
+    pendulum leaves it with no swing of its own: with ``T`` a whole number of the cable's
+    periods the vehicle stops without throwing the load, where a hold at ``P0`` stops it as
+    fast as its position loop can and the load swings on at the speed it had (0.26 m/s on a
+    0.5 m cable: about 7 degrees, more with a soft inner loop)."""
 
     def __init__(self, P0, V0, T_s: float):
         self.P0 = np.array(P0, dtype=float)
@@ -129,21 +131,23 @@ class PhasePlanner:
 
     def brake(self, now_s: float, P: np.ndarray, V: np.ndarray, period_s: float):
         """The hold a failsafe flies from a moving vehicle at ``P`` [m], ``V`` [m/s]: a
-        :class:`BrakeReference` of the horizontal velocity over the longer of ``period_s`` (the
-        cable pendulum's) and ``|V_xy| / max_acc``, at ``P``'s height (a vertical motion is
+        :class:`BrakeReference` of the horizontal velocity over the fewest whole periods
+        ``period_s`` of the cable pendulum that keep it within ``max_acc``, at ``P``'s height (a vertical motion is
         stopped where it is, as a hold at ``P`` does: a descent carried on could meet the floor
         or the load); a hold at ``P`` when the vehicle is (nearly) at rest horizontally, its
-        velocity is not known, or the stop would end outside the geofence (the hold at ``P``
-        then stops it short)."""
+        velocity is not known, or the stop would end outside the geofence or within
+        :data:`BRAKE_FENCE_MARGIN_M` of it (the hold at ``P`` then stops it short)."""
         prof, m = self.profile, self.mission
         Vh = np.array([float(V[0]), float(V[1]), 0.0]) if all_finite(V) else np.full(3, math.nan)
         speed = float(np.linalg.norm(Vh)) if all_finite(Vh) else math.nan
         if not (all_finite(P) and speed > 0.02):
             return HoldReference(P)
-        T = max(float(period_s), speed / prof.max_acc_m_s2)
+        # a whole number of periods: a constant acceleration held for k periods leaves the
+        # pendulum no swing of its own (for a time between two, up to 2 a / g rad)
+        T = float(period_s) * max(1, math.ceil(speed / prof.max_acc_m_s2 / float(period_s) - 1e-9))
         ref = BrakeReference(P, Vh, T)
         gf = m.geofence
-        if gf is not None and not gf.contains(ref.end_m):
+        if gf is not None and not gf.contains(ref.end_m, BRAKE_FENCE_MARGIN_M):
             return HoldReference(P)
         return ShiftedRef(ref, now_s)
 

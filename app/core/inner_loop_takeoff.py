@@ -25,7 +25,8 @@ excitation, poor R^2, a gain far from 1) or no safe law fit (``InnerLoopLaw.reas
 attitude that moves more than :data:`MAX_EXCURSION_FACTOR` times the doublets' excursion from
 where the excitation started ends the identification at once (no more doublets) with a
 refusal naming the angle: a vehicle that does not hold its attitude in a hover with the cable
-slack is not given the load.
+slack is not given the load (``excursion_bound``; not in a hanging start's hold, where the
+swinging load tilts the vehicle as well).
 """
 
 from __future__ import annotations
@@ -89,7 +90,7 @@ class InnerLoopTakeoff:
 
     def __init__(self, k_rp_1_s: float, law_time_s: float, amplitude_rad_s: float = AMPLITUDE_RAD_S,
                  pulse_s: float = PULSE_S, settle_s: float = SETTLE_S, gap_s: float = GAP_S, tail_s: float = TAIL_S,
-                 k_om_1_s: float | None = None):
+                 k_om_1_s: float | None = None, excursion_bound: bool = True):
         for k, v in (("amplitude_rad_s", amplitude_rad_s), ("pulse_s", pulse_s)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"InnerLoopTakeoff.{k} must be > 0, got {v!r}")
@@ -108,7 +109,8 @@ class InnerLoopTakeoff:
         self.result: InnerLoopResult | None = None
         #: the largest attitude excursion from the excitation's start seen [rad], and its bound
         self.max_excursion_rad = 0.0
-        self.max_excursion_bound_rad = MAX_EXCURSION_FACTOR * self.A * self.pulse_s
+        #: (inf: not bounded: a hanging start's hold, where the swinging load tilts the vehicle too)
+        self.max_excursion_bound_rad = MAX_EXCURSION_FACTOR * self.A * self.pulse_s if excursion_bound else math.inf
 
     # -- timing -----------------------------------------------------------------------------
     @property

@@ -545,7 +545,9 @@ class PhaseMachine:
                 self._go(now, Ph.SETTLE, f"load {x.load_pos_m[2] - p.floor_z_m:.3f} m above the floor on a taut cable "
                          f"(|P - p| = {x.cable_dist_m:.3f} m): lifted off")
             elif x.segment_done:
-                self._go(now, Ph.FAILSAFE_LAND, "load did not lift off by the end of the climb", True)
+                self._go(now, Ph.FAILSAFE_LAND, "load did not lift off by the end of the climb" if x.load_measured else
+                         "load not measured by the end of the climb (its marker hidden: predicted, not seen): "
+                         "no lift-off on a prediction", True)
             return
         if ph == Ph.SETTLE:
             d = x.cable_length_est_m if math.isfinite(x.cable_length_est_m) else p.cable_length_m

@@ -126,7 +126,7 @@ def summarize(scenario: str, by_controller: dict) -> dict:
             verdict.append(f"success {law['success_rate']:.1%} < {MIN_SUCCESS:.0%}")
         if law["counts"][UNSAFE]:
             verdict.append(f"{law['counts'][UNSAFE]} unsafe")
-    if shaped and not (ratio >= MIN_RATIO_TO_SHAPED):
+    if law and shaped and not (ratio >= MIN_RATIO_TO_SHAPED):
         verdict.append(f"the law's median rms is {ratio:.2f}x better than the shaped baseline's "
                        f"(< {MIN_RATIO_TO_SHAPED:g}x)")
     out["compared_to_shaped"] = bool(shaped)
