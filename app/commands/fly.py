@@ -282,11 +282,9 @@ def build_plan(args: argparse.Namespace) -> FlyPlan:
     from sim.scenarios.loader import flight_refusals_of_plant_tables
 
     wrong = flight_refusals_of_plant_tables(scenario, label)
-    band_hi = cfg.watchdog.oscillation_band_hz[1]
-    if band_hi > 0.5 * float(args.rate):
-        wrong.append(f"{label}: flight.watchdog.oscillation_band_hz upper edge {band_hi:g} Hz is above half the "
-                     f"control rate --rate {float(args.rate):g} Hz ({0.5 * float(args.rate):g} Hz): the watchdog "
-                     "cannot see an oscillation that fast; lower the edge or raise --rate")
+    band = cfg.watchdog.band_problem(float(args.rate), f"--rate {float(args.rate):g} Hz ", "lower the edge or raise --rate")
+    if band is not None:
+        wrong.append(f"{label}: {band}")
     if wrong:
         raise BadInput("; ".join(wrong))
     # the mission file's [link] addresses, unless a flag gave one
@@ -315,7 +313,8 @@ class Check:
 def mission_checks(plan: FlyPlan) -> list[Check]:
     """The mission's own rows: what it is, the geofence, and the feasibility of the whole
     mission (:func:`app.core.flight.preflight_checks`)."""
-    from app.core.flight_config import Controller, force_estimator_params
+    from app.core.flight_config import force_estimate_flown
+    from app.core.health import WATCHDOG_OFF
     from sim.scenarios.mission_check import mission_problems
 
     m = plan.mission
@@ -330,11 +329,8 @@ def mission_checks(plan: FlyPlan) -> list[Check]:
                   f"{plan.flight_config.system.load_mass_kg:g} kg on {plan.flight_config.system.cable_length_m:g} m"),
             *([Check("mission", "force estimate", "on: the horizontal force on vehicle and load (wind, a draught) is "
                      "estimated and removed ([flight] force_estimate)")]
-              if force_estimator_params(plan.flight_config).enabled
-              and plan.flight_config.controller is Controller.SLUNG else []),
-            *([] if bare or plan.flight_config.watchdog.enabled else
-              [Check("mission", "health watchdog", "OFF ([flight.watchdog] enabled = false): its bounds are recorded, "
-                     "not acted on (a swing or an oscillation is not held and landed)")]),
+              if force_estimate_flown(plan.flight_config) else []),
+            *([] if bare or plan.flight_config.watchdog.enabled else [Check("mission", "health watchdog", WATCHDOG_OFF)]),
             Check("mission", "start", m.start),
             Check("mission", "reference", _describe_reference(m)),
             Check("mission", "tracking time", f"{m.track_duration_s:.1f} s"),

@@ -85,8 +85,9 @@ from app.core.drag_estimator import (drag_filter_init, drag_filter_step, drag_fl
                                      vertical_filter_init, vertical_filter_step)
 from app.core.force_estimator import ForceEstimate
 from app.core.path_adaptation import PATH_LEAD_PER_TAU, law_stiffness_n_m, path_adaptation_step, path_feedforward_n
-from app.core.phases import SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
+from app.core.phases import AFTER_SLUNG_FAILSAFES, SLUNG_PHASES, Action, Ph, Phase, PhaseInputs, PhaseMachine, PhaseParams
 from app.core.reference import HoldReference, RefF, RefSample, Reference
+from app.core.shaper import pendulum_frequency_rad_s
 from app.core.state_estimator import EstF, EstimatorConfig, StateEstimate, StateEstimator, estimate_floats
 from app.core.thrust_model import thrust_force_n
 from app.core.thrust_tracking import ThrustTracker
@@ -110,9 +111,6 @@ _A_FI, _A_INTEGRATED = int(AddOut.FORCE_INTEGRAL_N), int(AddOut.INTEGRATED)
 E3 = np.array([0.0, 0.0, 1.0])
 #: the phases in which the thrust model's k is tracked (the load hangs; not the hand-over's blend)
 _K_TRACKED_PHASES = frozenset({Ph.TRACK, Ph.HOVER, Ph.SETDOWN})
-#: failsafes flown by the vehicle-only cascade after the slung-load phases (the load's swing
-#: there is recorded apart: HealthMonitor.update_after)
-_AFTER_SLUNG_FAILSAFES = frozenset({Ph.HOLD, Ph.FAILSAFE_LAND})
 
 
 @dataclass(frozen=True)
@@ -465,7 +463,7 @@ class FlightComputer(StepFront):
             hm.update(now_s, ef[_E_N:_E_N + 3], lref.acc_m_s2, err, rate)
         else:
             self.health.swing_deg = self.health.load_error_rms_m = math.nan  # not watched this step
-            if dec.phase in _AFTER_SLUNG_FAILSAFES and self.health.samples and est.load_ok \
+            if dec.phase in AFTER_SLUNG_FAILSAFES and self.health.samples and est.load_ok \
                     and self._taut_fraction(est) >= 0.5:  # (|P - p| within 2.5 cm of d, 1.5 cm up)
                 # a failsafe after the slung-load phases, the load hanging: what it swings
                 self.health.update_after(now_s, estimate_floats(est)[_E_N:_E_N + 3])
@@ -978,11 +976,11 @@ class FlightComputer(StepFront):
         elif phase == Ph.HOLD:
             if was_slung:
                 self._hand_back(now_s)
-            # brought to rest horizontally over a period of the cable pendulum or longer, not thrown
+            # brought to rest horizontally over whole periods of the cable pendulum, not thrown
             # (flight_planning.BrakeReference): a hold at P would stop it at once
             d = self._cable_length_id_m if math.isfinite(self._cable_length_id_m) else \
                 self.configured.system.cable_length_m
-            period = 2.0 * math.pi * math.sqrt(d / self.config.system.gravity_m_s2)
+            period = 2.0 * math.pi / pendulum_frequency_rad_s(d, self.config.system.gravity_m_s2)
             self.vehicle_ref = plan.brake(now_s, P, est.vehicle_vel_meas_m_s, period)
 
     def _set_model_input(self, status: VehicleStatus, est: StateEstimate, q, thrust_norm: float) -> None:

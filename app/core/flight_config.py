@@ -361,6 +361,12 @@ def path_adaptation_params(config: FlightConfig) -> PathAdaptationParams:
         * (s.vehicle_mass_kg + s.load_mass_kg))
 
 
+def force_estimate_flown(config: FlightConfig) -> bool:
+    """The horizontal force estimate is flown: on (:attr:`ForceEstimatorParams.enabled`) and flown
+    by the slung-load law (the comparison cascades do not fly it)."""
+    return config.controller is Controller.SLUNG and force_estimator_params(config).enabled
+
+
 def force_estimator_params(config: FlightConfig) -> ForceEstimatorParams:
     """The horizontal force estimate's gains and box (:mod:`app.core.force_estimator`): gain
     ``force_estimate_gain``, half-width ``d_max = c_V w_max + F_extra`` from the stated wind

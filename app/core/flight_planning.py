@@ -55,13 +55,16 @@ class BrakeReference:
         self.acc = -self.V0 / self.T_s
         self.end_m = self.P0 + 0.5 * self.T_s * self.V0
         self._rest = RefSample.at_rest(self.end_m)
+        self._zero = np.zeros(3)
+        for v in (self.acc, self._zero):  # handed out in every sample: read only
+            v.setflags(write=False)
 
     def sample(self, t_s: float) -> RefSample:
         t = max(float(t_s), 0.0)
         if t >= self.T_s:
             return self._rest
         return RefSample(self.P0 + self.V0 * t + 0.5 * self.acc * t * t, self.V0 + self.acc * t, self.acc,
-                         np.zeros(3), np.zeros(3))
+                         self._zero, self._zero)
 
 
 class PhasePlanner:
@@ -138,10 +141,10 @@ class PhasePlanner:
         velocity is not known, or the stop would end outside the geofence or within
         :data:`BRAKE_FENCE_MARGIN_M` of it (the hold at ``P`` then stops it short)."""
         prof, m = self.profile, self.mission
-        Vh = np.array([float(V[0]), float(V[1]), 0.0]) if all_finite(V) else np.full(3, math.nan)
-        speed = float(np.linalg.norm(Vh)) if all_finite(Vh) else math.nan
-        if not (all_finite(P) and speed > 0.02):
+        if not (all_finite(P) and all_finite(V) and math.hypot(float(V[0]), float(V[1])) > 0.02):
             return HoldReference(P)
+        Vh = np.array([float(V[0]), float(V[1]), 0.0])
+        speed = math.hypot(Vh[0], Vh[1])
         # a whole number of periods: a constant acceleration held for k periods leaves the
         # pendulum no swing of its own (for a time between two, up to 2 a / g rad)
         T = float(period_s) * max(1, math.ceil(speed / prof.max_acc_m_s2 / float(period_s) - 1e-9))

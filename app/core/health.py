@@ -65,6 +65,9 @@ from app.core.validation import check_number
 
 _DEG = 180.0 / math.pi
 _ZERO_ACC = (0.0, 0.0, 0.0)
+#: what the pre-flight reports say when the watchdog is off
+WATCHDOG_OFF = ("OFF ([flight.watchdog] enabled = false): its bounds are recorded, not acted on (a swing or an "
+                "oscillation is not held and landed)")
 #: the default bound of the load's swing from its equilibrium direction [deg]
 MAX_SWING_DEG = 10.0
 
@@ -117,6 +120,18 @@ class HealthBounds:
             raise ConfigurationError(f"{n}.oscillation_band_hz must be [low, high] in Hz with 0 < low < high, "
                                      f"got {band!r}")
         object.__setattr__(self, "oscillation_band_hz", (lo, hi))
+
+    def band_problem(self, rate_hz: float, rate_text: str = "", fix: str = "use an upper edge within it (default "
+                     "5 Hz)") -> str | None:
+        """Why the oscillation band cannot be watched at the control rate ``rate_hz`` [Hz] (its
+        upper edge above half of it: the detectors sample at that rate), or None. ``rate_text``
+        names where the rate comes from, ``fix`` what to change."""
+        hi = self.oscillation_band_hz[1]
+        if hi <= 0.5 * rate_hz:
+            return None
+        return (f"flight.watchdog.oscillation_band_hz upper edge {hi:g} Hz is above half the control rate {rate_text}"
+                f"({0.5 * rate_hz:g} Hz): the watchdog samples the rates at the control rate and cannot see an "
+                f"oscillation that fast; {fix}")
 
 
 def _past(x: float, bound: float, decimals: int = 3) -> str:

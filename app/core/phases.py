@@ -188,6 +188,9 @@ SLUNG_PHASES = frozenset({Phase.HANDOVER, Phase.TRACK, Phase.HOVER, Phase.SETDOW
 #: Phases flown by the vehicle-only position controller.
 VEHICLE_PHASES = frozenset({Phase.TAKEOFF, Phase.LIFTOFF, Phase.SETTLE, Phase.RELEASE, Phase.ASIDE,
                             Phase.LAND, Phase.HOLD, Phase.FAILSAFE_LAND})
+#: Failsafes flown by the vehicle-only cascade after the slung-load phases, the load possibly
+#: still hanging (its swing there is recorded apart: app.core.health.HealthMonitor.update_after).
+AFTER_SLUNG_FAILSAFES = frozenset({Phase.HOLD, Phase.FAILSAFE_LAND})
 #: Phases in which the vehicle is (or may be) in the air.
 AIR_PHASES = SLUNG_PHASES | VEHICLE_PHASES
 TERMINAL = frozenset({Phase.DONE, Phase.REFUSED})

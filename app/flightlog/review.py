@@ -67,13 +67,14 @@ from pathlib import Path
 import numpy as np
 
 from app.core.params import G_M_S2
+from app.core.phases import AFTER_SLUNG_FAILSAFES as _AFTER_SLUNG
 from app.flightlog.reader import FlightLog
 from app.plumbing.jsonsafe import json_safe
 from app.plumbing.stats import percentile
 
 SLUNG = ("handover", "track", "hover", "setdown")
-#: the failsafes after the slung-load phases whose swing the flight code logs (app.core.flight)
-AFTER_SLUNG_FAILSAFES = ("hold", "failsafe_land")
+#: the failsafes after the slung-load phases whose swing the flight code logs
+AFTER_SLUNG_FAILSAFES = tuple(p.value for p in _AFTER_SLUNG)
 _PHASE_COLOURS = {"preflight": "#dddddd", "takeoff": "#cfe3ff", "liftoff": "#b8d4ff", "settle": "#d9f2d9",
                   "handover": "#fff2b3", "track": "#ffe0c2", "hover": "#ffd6e7", "setdown": "#e6d9ff",
                   "release": "#d6f5f5", "aside": "#e0e0ff", "land": "#cce0cc", "hold": "#ffc9c9",

@@ -581,11 +581,9 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     rate = SCENARIO_KEYS["control_rate_hz"].read(sc, "control_rate_hz", "scenario")
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
-    band_hi = flight.watchdog.oscillation_band_hz[1]
-    if band_hi > 0.5 * rate:
-        raise ValueError(f"flight.watchdog.oscillation_band_hz upper edge {band_hi:g} Hz is above half the control rate "
-                         f"({0.5 * rate:g} Hz): the watchdog samples the rates at the control rate and cannot see an "
-                         "oscillation that fast; use an upper edge within it (default 5 Hz)")
+    band = flight.watchdog.band_problem(rate)
+    if band is not None:
+        raise ValueError(band)
     rms_w = SCENARIO_KEYS["rms_window_s"].read(sc, "rms_window_s", "scenario")
     if not sim.load.enabled and initial == Initial.HANGING:
         load_start, vehicle_start = _bare_hover_start(sim, sc)

@@ -26,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from app.core.flight_config import Controller, FlightConfig, force_estimator_params
+from app.core.flight_config import FlightConfig, force_estimate_flown
 from app.core.flight_planning import PhasePlanner
+from app.core.health import WATCHDOG_OFF
 from app.core.bare_flight import bare_system
 from app.core.errors import SlungError
 from app.core.flight import PREFLIGHT_DT_S, preflight_report
@@ -255,12 +256,8 @@ def check_mission(scenario: Scenario, config: FlightConfig, label: str = "") -> 
              f"vehicle {s.vehicle_mass_kg:g} kg, load {s.load_mass_kg:g} kg, cable {s.cable_length_m:g} m; thrust "
              f"{L.thrust_min_n:g}..{L.thrust_max_n:g} N, tilt <= {math.degrees(L.tilt_max_rad):.1f} deg; law tau "
              f"{g.di_time_s:g} s, L {g.di_length_m:g} m (bound {g.u_bound_m_s2:.2f} m/s^2 per axis), k_b "
-             f"{config.estimator_params.k_b:g}" + ("; horizontal force estimate on"
-                                                   if force_estimator_params(config).enabled
-                                                   and config.controller is Controller.SLUNG else ""),
-             *([] if config.watchdog.enabled else
-               ["health watchdog OFF ([flight.watchdog] enabled = false): its bounds are recorded, not acted on (a "
-                "swing or an oscillation is not held and landed)"]),
+             f"{config.estimator_params.k_b:g}" + ("; horizontal force estimate on" if force_estimate_flown(config) else ""),
+             *([] if config.watchdog.enabled else [f"health watchdog {WATCHDOG_OFF}"]),
              *([f"controller {config.controller}: " + fit.describe()] if fit is not None else
                [f"controller {config.controller}: the load-unaware PX4 cascade (no law scales)"]),
              f"geofence: {fence}",
