@@ -180,3 +180,42 @@ def test_a_vehicle_with_drag_climbs_with_the_load_on_its_reference(monkeypatch):
     monkeypatch.setattr(flight, "vertical_extra_n", lambda *a: 0.0)
     off = run_scenario(sc).summary
     assert off["max_err_m"] > 1.5 * s["max_err_m"] and off["rms_err_m"] > 1.4 * s["rms_err_m"], off
+
+
+def _step_reference(state, dt_s, f_obs_n, vel_m_s, c_flown, p):
+    """The filter's step in its general matrix form (P h, s, k, theta, P over the three
+    entries), the form the flight code's written-out step must match to the bit."""
+    th, Pc = state
+    vx, vy, fx, fy = float(vel_m_s[0]), float(vel_m_s[1]), float(f_obs_n[0]), float(f_obs_n[1])
+    if not (dt_s > 0.0 and all(math.isfinite(x) for x in (vx, vy, fx, fy))):
+        return state
+    q = (p.walk_drag_n_s_m ** 2 * dt_s, p.walk_wind_n ** 2 * dt_s, p.walk_wind_n ** 2 * dt_s)
+    caps = (p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2, p.sigma_wind_n ** 2)
+    Pm = [list(r) for r in Pc]
+    for i in range(3):
+        Pm[i][i] = min(Pm[i][i] + q[i], caps[i])
+    t = list(th)
+    if vx * vx + vy * vy >= p.min_speed_m_s * p.min_speed_m_s:
+        for h, z in (((-vx, 1.0, 0.0), fx - c_flown * vx), ((-vy, 0.0, 1.0), fy - c_flown * vy)):
+            ph = [Pm[i][0] * h[0] + Pm[i][1] * h[1] + Pm[i][2] * h[2] for i in range(3)]
+            s = h[0] * ph[0] + h[1] * ph[1] + h[2] * ph[2] + p.sigma_force_n ** 2
+            k = [ph[i] / s for i in range(3)]
+            innov = z - (h[0] * t[0] + h[1] * t[1] + h[2] * t[2])
+            t = [t[i] + k[i] * innov for i in range(3)]
+            Pm = [[Pm[i][j] - k[i] * ph[j] for j in range(3)] for i in range(3)]
+    return tuple(t), tuple(tuple(r) for r in Pm)
+
+
+def test_the_written_out_step_is_the_matrix_form_to_the_bit():
+    rng = np.random.default_rng(7)
+    for trial in range(40):
+        st = drag_filter_init(float(rng.uniform(0.0, 1.0)), P)
+        ref = st
+        for _ in range(200):
+            v = tuple(float(x) for x in rng.normal(0.0, 0.8, 3)) if trial % 4 else (0.01, -0.02, 0.0)
+            f = tuple(float(x) for x in rng.normal(0.0, 0.3, 3))
+            c = float(rng.uniform(0.0, 1.0))
+            st = drag_filter_step(st, 0.004, f, v, c, P)
+            ref = _step_reference(ref, 0.004, f, v, c, P)
+            assert st == ref
+            assert all(type(x) is float for x in st[0]) and all(type(x) is float for r in st[1] for x in r)

@@ -120,21 +120,30 @@ def drag_filter_step(state: tuple, dt_s: float, f_obs_n, vel_m_s, c_flown_n_s_m:
     if not (dt_s > 0.0 and math.isfinite(vx) and math.isfinite(vy) and math.isfinite(fx) and math.isfinite(fy)):
         return state
     qc, qw = p.walk_drag_n_s_m ** 2 * dt_s, p.walk_wind_n ** 2 * dt_s
-    caps = (p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2, p.sigma_wind_n ** 2)
-    Pm = [list(r) for r in P]
-    for i, qi in enumerate((qc, qw, qw)):
-        Pm[i][i] = min(Pm[i][i] + qi, caps[i])  # (it starts at its cap and only falls below it)
-    t = list(th)
+    cc, cw = p.sigma_drag_n_s_m ** 2, p.sigma_wind_n ** 2
+    # the covariance grown by the walk (each diagonal entry capped at its initial value: it
+    # starts at its cap and only falls below it), entry by entry
+    (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = P
+    p00, p11, p22 = min(p00 + qc, cc), min(p11 + qw, cw), min(p22 + qw, cw)
+    t0, t1, t2 = th
     if vx * vx + vy * vy >= p.min_speed_m_s * p.min_speed_m_s:
         r = p.sigma_force_n ** 2
-        for h, z in (((-vx, 1.0, 0.0), fx - c_flown_n_s_m * vx), ((-vy, 0.0, 1.0), fy - c_flown_n_s_m * vy)):
-            ph = [Pm[i][0] * h[0] + Pm[i][1] * h[1] + Pm[i][2] * h[2] for i in range(3)]
-            s = h[0] * ph[0] + h[1] * ph[1] + h[2] * ph[2] + r
-            k = [ph[i] / s for i in range(3)]
-            innov = z - (h[0] * t[0] + h[1] * t[1] + h[2] * t[2])
-            t = [t[i] + k[i] * innov for i in range(3)]
-            Pm = [[Pm[i][j] - k[i] * ph[j] for j in range(3)] for i in range(3)]
-    return tuple(t), tuple(tuple(row) for row in Pm)
+        # two scalar updates, along x then y: regressor h = (-v, 1, 0) / (-v, 0, 1) and
+        # z = f - c_flown v; written out per entry with every product and sum of the general
+        # h (P h, s = h.P h + r, k = P h / s, theta += k (z - h.theta), P -= k (P h)^T), in
+        # the order of the sums over the regressor's entries
+        for h0, h1, h2, z in ((-vx, 1.0, 0.0, fx - c_flown_n_s_m * vx), (-vy, 0.0, 1.0, fy - c_flown_n_s_m * vy)):
+            q0 = p00 * h0 + p01 * h1 + p02 * h2
+            q1 = p10 * h0 + p11 * h1 + p12 * h2
+            q2 = p20 * h0 + p21 * h1 + p22 * h2
+            s = h0 * q0 + h1 * q1 + h2 * q2 + r
+            k0, k1, k2 = q0 / s, q1 / s, q2 / s
+            innov = z - (h0 * t0 + h1 * t1 + h2 * t2)
+            t0, t1, t2 = t0 + k0 * innov, t1 + k1 * innov, t2 + k2 * innov
+            p00, p01, p02 = p00 - k0 * q0, p01 - k0 * q1, p02 - k0 * q2
+            p10, p11, p12 = p10 - k1 * q0, p11 - k1 * q1, p12 - k1 * q2
+            p20, p21, p22 = p20 - k2 * q0, p21 - k2 * q1, p22 - k2 * q2
+    return (t0, t1, t2), ((p00, p01, p02), (p10, p11, p12), (p20, p21, p22))
 
 
 def drag_flown(state: tuple, p: DragEstimatorParams) -> float:
