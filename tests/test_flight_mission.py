@@ -1,6 +1,8 @@
 """Mission and scenario parsing (errors name the field), C^4 blends, geometry checks."""
 
 
+import math
+
 import numpy as np
 import pytest
 from helpers import REF_FIELDS, assert_reference_derivatives
@@ -57,6 +59,33 @@ def test_blend_derivatives_match_finite_differences_and_ends_are_c4():
             np.testing.assert_allclose(getattr(s, f), getattr(o, f), atol=1e-9)
         s_in = b.sample(t + (1e-6 if t == 2.0 else -1e-6))
         np.testing.assert_allclose(s_in.snap_m_s4, o.snap_m_s4, atol=1e-3)
+
+
+def _blend_reference(b: BlendRef, t: float) -> tuple:
+    """Leibniz's rule over the derivatives in its loop form, ``A_k + sum_j C(k, j) s^(j) D_(k-j)``
+    summed over j = 0..k: the blend's written-out sample must give these floats to the bit."""
+    A, B = b.a.sample(t).floats(), b.b.sample(t).floats()
+    s = smoothstep9((t - b.t0_s) / b.blend_s)
+    sj = [s[j] / b.blend_s ** j for j in range(5)]
+    out = []
+    for k in range(5):
+        x = list(A[3 * k:3 * k + 3])
+        for j in range(k + 1):
+            c = float(math.comb(k, j)) * sj[j]
+            for i in range(3):
+                x[i] = x[i] + c * (B[3 * (k - j) + i] - A[3 * (k - j) + i])
+        out += x
+    return tuple(out)
+
+
+def test_the_blend_is_leibniz_rule_to_the_bit():
+    circle = CircleReference((0.3, -0.2, 1.5), 0.7, 9.0, phase_rad=0.4)
+    inner = BlendRef(HoldReference((0.2, -0.1, 1.4)), circle, 2.0, 4.0)
+    b = BlendRef(inner, HoldReference((1.0, 0.5, 0.3)), 3.0, 6.5)  # a blend of a blend, as a set-down's
+    for t in np.linspace(3.0001, 9.4999, 97):
+        got = b.sample(float(t)).floats()
+        assert got == _blend_reference(b, float(t))
+        assert all(type(x) is float for x in got)
 
 
 def test_figure8_derivatives():

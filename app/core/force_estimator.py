@@ -238,16 +238,18 @@ class ForceEstimate:
             (cn, vn, fn) = self._x
             n_sub = 1 if dt_s <= MAX_OBSERVER_DT_S else min(MAX_SUBSTEPS, math.ceil(dt_s / (0.5 * MAX_OBSERVER_DT_S)))
             h = dt_s / n_sub
-            for _ in range(n_sub):
-                c0, v0, f0 = cn, vn, fn
-                cn, vn, fn = [], [], []
-                for i in range(3):
-                    r = c_meas[i] - c0[i]
-                    cn.append(c0[i] + h * (v0[i] + l1 * r))
-                    vn.append(v0[i] + h * ((fk[i] + f0[i]) / Mt + l2 * r))
-                    fn.append(f0[i] + h * l3 * r)
-            self._x = (tuple(cn), tuple(vn), tuple(fn))
-            self.y_f_n = tuple(fn)
+            m0, m1, m2 = c_meas
+            k0, k1, k2 = fk
+            hl3 = h * l3
+            for _ in range(n_sub):  # per axis: r = c_meas - c; c += h (v + l1 r); v += h ((fk + f)/Mt + l2 r); f += h l3 r
+                (c0, c1, c2), (v0, v1, v2), (f0, f1, f2) = cn, vn, fn
+                r0, r1, r2 = m0 - c0, m1 - c1, m2 - c2
+                cn = (c0 + h * (v0 + l1 * r0), c1 + h * (v1 + l1 * r1), c2 + h * (v2 + l1 * r2))
+                vn = (v0 + h * ((k0 + f0) / Mt + l2 * r0), v1 + h * ((k1 + f1) / Mt + l2 * r1),
+                      v2 + h * ((k2 + f2) / Mt + l2 * r2))
+                fn = (f0 + hl3 * r0, f1 + hl3 * r1, f2 + hl3 * r2)
+            self._x = (cn, vn, fn)
+            self.y_f_n = fn
         if frozen or not self.enabled:
             return
         raw = control.raw

@@ -95,40 +95,31 @@ class BlendRef:
         if t_s >= self.t0_s + self.blend_s:
             return self.b.sample(t_s)
         # on Python floats, per component in the order of the vector form (numpy's per-call
-        # overhead would dominate on the 3-vectors)
-        A = _deriv_floats(self.a.sample(t_s))
-        B = _deriv_floats(self.b.sample(t_s))
+        # overhead would dominate on the 3-vectors): derivative k of A + s D is
+        # A_k + sum_j C(k, j) s^(j) D_(k-j), summed over j = 0..k in that order
+        A = self.a.sample(t_s).floats()
+        B = self.b.sample(t_s).floats()
         T = self.blend_s
         s = smoothstep9((t_s - self.t0_s) / T)
         sj = [s[j] / T**j for j in range(5)]
-        D = [[b - a for a, b in zip(Ak, Bk, strict=True)] for Ak, Bk in zip(A, B, strict=True)]
-        out: list = []
-        for k in range(5):
-            x, y, z = A[k]
-            for j in range(k + 1):
-                c = _COMB[k][j] * sj[j]
-                dx, dy, dz = D[k - j]
-                x, y, z = x + c * dx, y + c * dy, z + c * dz
-            out += (x, y, z)
+        # the factors C(k, j) s^(j) of derivative k (e_j: those with C(k, j) = 1)
+        (_, b11), (_, b21, _), (_, b31, b32, _), (_, b41, b42, b43, _) = _COMB[1:]
+        e0, e2, e3, e4 = 1.0 * sj[0], 1.0 * sj[2], 1.0 * sj[3], 1.0 * sj[4]
+        k11, k21, k31, k32, k41, k42, k43 = b11 * sj[1], b21 * sj[1], b31 * sj[1], b32 * sj[2], b41 * sj[1], b42 * sj[2], b43 * sj[3]
+        out = [0.0] * 15
+        for i in range(3):  # x, y, z
+            a0, a1, a2, a3, a4 = A[i], A[3 + i], A[6 + i], A[9 + i], A[12 + i]
+            d0, d1, d2, d3, d4 = B[i] - a0, B[3 + i] - a1, B[6 + i] - a2, B[9 + i] - a3, B[12 + i] - a4
+            out[i] = a0 + e0 * d0
+            out[3 + i] = a1 + e0 * d1 + k11 * d0
+            out[6 + i] = a2 + e0 * d2 + k21 * d1 + e2 * d0
+            out[9 + i] = a3 + e0 * d3 + k31 * d2 + k32 * d1 + e3 * d0
+            out[12 + i] = a4 + e0 * d4 + k41 * d3 + k42 * d2 + k43 * d1 + e4 * d0
         return RefSample.from_floats(tuple(out))
 
 
 #: binomial coefficients C(k, j) as floats, k, j <= 4 (Leibniz's rule of :class:`BlendRef`)
 _COMB = tuple(tuple(float(math.comb(k, j)) for j in range(k + 1)) for k in range(5))
-
-
-def _deriv_floats(s: RefSample) -> list:
-    """The five derivatives of a sample as lists of 3 Python floats."""
-    f = s.__dict__.get("_floats")
-    if f is not None:  # RefSample.from_floats
-        return [list(f[i:i + 3]) for i in (0, 3, 6, 9, 12)]
-    out = []
-    for a in (s.pos_m, s.vel_m_s, s.acc_m_s2, s.jerk_m_s3, s.snap_m_s4):
-        v = a.tolist() if type(a) is np.ndarray else [float(x) for x in a]
-        if len(v) != 3:
-            raise ValueError(f"reference sample components must have 3 elements, got {len(v)}")
-        out.append(v)
-    return out
 
 
 class ShiftedRef:
