@@ -383,7 +383,7 @@ def _lab_section() -> list[str]:
         out += [f"### `[{table}]` (lab file)", "",
                 "| key | stands for | unit | default | bounds | what |", "| --- | --- | --- | --- | --- | --- |"]
         for key, (dest, name) in keys.items():
-            rule = labfile.rule_of(key)
+            rule = labfile.rule_of(key, table)
             if dest == "option":
                 a = fly[name]
                 flag = a.option_strings[0]

@@ -223,13 +223,14 @@ def test_stated_reference_bounds_are_the_parsers():
 
 
 def test_lab_rules_are_the_lab_files_messages(tmp_path):
-    for key, bad in (("mass_kg", -1), ("autopilot_sysid", 0), ("enabled", 1), ("min_m", [0, 0])):
+    for key, bad in (("mass_kg", -1), ("autopilot_sysid", 0), ("enabled", 1), ("min_m", [0, 0]), ("mass_kg", 1442),
+                     ("latency_s", 6.5), ("cable_length_m", 50), ("drag_n_s_m", -0.1)):
         table = next(t for t, keys in labfile.MAP.items() if key in keys)
         p = tmp_path / "slung.toml"
         p.write_text(f"[{table}]\n{key} = {bad!r}\n".replace("'", '"').replace("True", "true"))
         if key == "min_m":
             p.write_text(f"[{table}]\nmin_m = [0, 0]\nmax_m = [1, 1, 1]\n")
-        with pytest.raises(ValueError, match=re.escape(f"must be {labfile.rule_of(key)}")):
+        with pytest.raises(ValueError, match=re.escape(f"[{table}] {key} must be {labfile.rule_of(key, table)}")):
             labfile.read_lab(p)
 
 

@@ -199,10 +199,14 @@ def test_the_scenario_file_sets_the_bounds_and_names_a_bad_one():
     assert sc.flight.watchdog == HealthBounds(max_swing_deg=8.0, oscillation_band_hz=(0.3, 4.0), enabled=False)
     for bad, match in (({"max_swing_deg": "10"}, "flight.watchdog.max_swing_deg must be a number"),
                        ({"max_swing": 10}, "flight.watchdog: unknown field"),
-                       ({"swing_persist_s": -1}, r"flight.watchdog.swing_persist_s must be within \[0, 60\]"),
+                       ({"swing_persist_s": -1}, r"flight.watchdog.swing_persist_s must be within \[0, 5\]"),
                        ({"oscillation_cycles": 1.5}, "flight.watchdog.oscillation_cycles"),
+                       # a bound so wide that it watches nothing (the watchdog is turned off with enabled = false)
+                       ({"load_error_window_s": 60.0}, r"flight.watchdog.load_error_window_s must be within \(0, 10\]"),
+                       ({"max_load_error_rms_m": 1e9}, r"flight.watchdog.max_load_error_rms_m must be within \(0, 1\]"),
+                       ({"rate_oscillation_deg_s": 1e9}, r"flight.watchdog.rate_oscillation_deg_s must be within \(0, 500\]"),
                        ({"oscillation_band_hz": [0.5, 1000.0]},
-                        r"upper edge 1000 Hz is above half the control rate \(125 Hz\)")):
+                        r"upper edge 1000 Hz is above half the control rate 250 Hz \(the default \[scenario\] control_rate_hz\) \(125 Hz\)")):
         with pytest.raises(ValueError, match=match):
             scenario_from_dict(_scenario(bad))
 
@@ -391,3 +395,17 @@ def test_the_figures_read_as_beyond_their_bounds():
     line = next(x for x in format_bounds(fig) if "largest excursion" in x)
     assert "pitch_rate 112.0 deg/s (bound 30) past it, not a sustained oscillation" in line
     assert "roll_rate 0.0 deg/s (bound 30)," in line
+
+
+def test_a_load_error_window_never_half_filled_is_said_not_judged():
+    hm = HealthMonitor(HealthBounds(load_error_window_s=10.0))
+    for k in range(500):  # 2 s of slung-load steps: the 10 s window is never half filled
+        hm.update(0.004 * k, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.5, (0.0, 0.0, 0.0))
+    fig = hm.figures()
+    assert math.isnan(fig["max_load_error_rms_m"]) and hm.trip is None
+    text = " ".join(format_bounds(fig))
+    assert "load error rms over 10 s not judged (the slung-load phases were shorter than half its window)" in text
+    judged = HealthMonitor(HealthBounds(load_error_window_s=2.0))
+    for k in range(500):
+        judged.update(0.004 * k, (0.0, 0.0, 1.0), (0.0, 0.0, 0.0), 0.05, (0.0, 0.0, 0.0))
+    assert "load error rms over 2 s max 0.050 m (bound 0.1)" in " ".join(format_bounds(judged.figures()))

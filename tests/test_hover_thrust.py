@@ -207,6 +207,33 @@ def test_slung_takeoff_with_a_30_percent_mass_error_never_lifts_the_load(mass_fa
     assert s["identification"]["flown"] is False
 
 
+@pytest.mark.parametrize("thrust_scale, flies", [(1.3, True), (1.5, False)])
+def test_a_vehicle_the_model_overrates_within_the_tolerance_leaves_the_floor_and_flies(thrust_scale, flies):
+    # 20 % heavier than configured on a thrust curve the configuration believes 30 % / 50 %
+    # stronger: k = 1 / (1.2 x 1.3) = 0.64, within the 40 % tolerance (the take-off winds the
+    # cascade's integral far enough to lift it: takeoff_spool_limit_m_s2); k = 0.56 is beyond it
+    sc = load_scenario("bench", {"vehicle": {"mass_kg": 1.2 * M}, "flight": {"thrust_scale": thrust_scale}})
+    r = run_scenario(sc, record=True)
+    s = r.summary
+    k = 1.0 / (1.2 * thrust_scale)
+    if flies:
+        assert s["completed"] and s["failsafe"] is None, s["phases"]
+        h = s["identification"]["hover_thrust"]
+        assert h["checked"] and h["refusal"] is None and h["thrust_scale_flown"] == pytest.approx(k, rel=0.02)
+        assert s["rms_err_m"] < 0.01, s["rms_err_m"]
+        return
+    assert [p["phase"] for p in s["phases"]] == ["preflight", "takeoff", "failsafe_land", "done"], s["phases"]
+    why = s["failsafe"]
+    # what was measured, not the estimator's prior: the vehicle stayed near the floor at the
+    # most force the climb sent, which bounds k (here 0.55 against the true 0.56)
+    assert "k = 1.000" not in why and "0 samples" not in why, why
+    m = re.search(r"with up to ([0-9.]+) times the force the configured model gives for its weight sent: it makes "
+                  r"about ([0-9.]+) of what the model says or less \(k <= ([0-9.]+), beyond the 40 % tolerance\)", why)
+    assert m, why
+    assert float(m.group(3)) == pytest.approx(k, abs=0.02) and float(m.group(3)) < 0.6
+    assert np.max(r.log["load"][:, 2]) < 0.005  # the load never left the floor
+
+
 def test_slung_liftoff_with_the_model_10_percent_off_flies_the_measured_value():
     sc = load_scenario("liftoff", {"flight": {"thrust_scale": 0.9}})
     s = run_scenario(sc).summary

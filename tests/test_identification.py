@@ -181,3 +181,21 @@ def test_the_recent_weight_is_the_last_second_of_settle_only():
     assert ident.mean_weight_after_n() == pytest.approx(1.6 * G_M_S2 - 0.4 + 2.4 / 3.0)
     ident.add_after(0.5, 0.0, 0.0, 0.0)  # untimed: in the SETTLE mean, not the window
     assert ident.recent_weight_n()[1] == n
+
+
+def test_a_load_weighed_on_a_vehicle_lighter_than_configured_says_what_its_mass_is_relative_to():
+    # the vehicle 20 % lighter than configured: the hover check's k (1.25) makes the thrust model
+    # right for the configured mass, and the load is weighed in the same units, 1.25 x its own
+    # (what the law flies with the configured vehicle mass); the text says so
+    sc = load_scenario("bench", {"vehicle": {"mass_kg": 0.8 * 1.442}})
+    s = run_scenario(sc).summary
+    assert s["completed"], s["failsafe"]
+    ident = s["identification"]
+    assert ident["load_mass_kg"] == pytest.approx(0.144 / 0.8, rel=0.05)
+    assert ident["thrust_scale"] == pytest.approx(1.25, rel=0.03)
+    assert re.search(r"load mass 0\.1[78]\d kg from the thrust \(configured 0\.144 kg, \+2\d\.\d %\) \(weighed against the "
+                     r"vehicle's configured 1\.442 kg with the hover check's k = 1\.2\d\d: if the vehicle's own mass, not "
+                     r"its thrust curve, is off, the load's is off by the same factor\)", ident["text"]), ident["text"]
+    # a vehicle as configured: no such note
+    s0 = run_scenario(load_scenario("bench")).summary
+    assert "weighed against" not in s0["identification"]["text"], s0["identification"]["text"]

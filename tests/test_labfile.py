@@ -87,7 +87,7 @@ def test_misplaced_tables_and_keys_are_named_with_where_they_belong(tmp_path):
                          ("[flight]\nvehicle_mass_kg = 1.0\n", "the vehicle is [vehicle]"),
                          ("[rotors]\nthrust_max_n = 9.0\n", "[vehicle] rotor_thrust_max_n"),
                          ("[vehicle]\nmass = 1.0\n", "[vehicle] mass is not a lab setting"),
-                         ("[vehicle]\nmass_kg = -1.0\n", "[vehicle] mass_kg must be a number >= 0"),
+                         ("[vehicle]\nmass_kg = -1.0\n", "[vehicle] mass_kg must be a mass in kilograms, > 0 and at most 30 (an IRIS+ is 1.442, not 1442 g)"),
                          ("[link]\nautopilot_sysid = 300\n", "1..255"),
                          ("[geofence]\nmin_m = [0, 0, 0]\n", "needs both min_m and max_m")):
         p.write_text(text)

@@ -8,7 +8,7 @@ import re
 
 import pytest
 
-from sim.physics.params import LoadParams, RotorParams, SimParams, VehicleParams
+from sim.physics.params import LoadParams, MocapParams, Occlusion, RotorParams, SimParams, VehicleParams
 from sim.physics.simulator import InitialCondition
 
 
@@ -29,6 +29,11 @@ def test_default_hover_thrust_is_realistic_and_the_step_fast_enough():
     (lambda: LoadParams(restitution=-0.1), "LoadParams.restitution"),
     (lambda: LoadParams(cable_length_m=math.nan), "LoadParams.cable_length_m"),
     (lambda: SimParams(dt_s=0.01), "SimParams.dt_s"),
+    # a mocap latency typed in milliseconds; an occlusion of a body that is not there (a misspelt role)
+    (lambda: MocapParams(latency_s=6.5), "MocapParams.latency_s is a delay in seconds, at most 0.2 s"),
+    (lambda: MocapParams(latency_jitter_s=0.5), "MocapParams.latency_jitter_s"),
+    (lambda: Occlusion("Load", 1.0, 2.0), "Occlusion.role must be one of 'vehicle', 'load'"),
+    (lambda: MocapParams(occlusions=[{"role": "cable", "t_start_s": 1.0, "t_end_s": 2.0}]), "Occlusion.role"),
 ])
 def test_bad_values_raise_naming_the_field(make, field):
     with pytest.raises(ValueError, match=field.replace(".", r"\.")):

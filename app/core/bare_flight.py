@@ -82,7 +82,7 @@ from app.core.state_estimator import EstF, StateEstimate, estimate_floats
 from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
 from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController,
-                                      takeoff_spool_up)
+                                      takeoff_spool_limit_m_s2, takeoff_spool_up)
 
 # the slots of the estimate floats (EstF) read every tick, as plain ints
 _E_PV, _E_VV, _E_AV = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.VEHICLE_VEL_MEAS_M_S), int(EstF.VEHICLE_ACC_M_S2)
@@ -451,7 +451,8 @@ class BareFlightComputer(StepFront):
         if now_s > self._hover_deadline_s:
             self._hover_decided = True
             return self._hover_refuse(hv.not_measured(self.config.hover_thrust_timeout_s, " of the take-off climb's end"
-                                                      if self.mission.start == Start.FLOOR else " of the start of tracking"))
+                                                      if self.mission.start == Start.FLOOR else " of the start of tracking",
+                                                      self.config.hover_thrust_tolerance_frac))
         return None
 
     def _fly_scale(self, k: float, bumpless: bool) -> None:
@@ -503,7 +504,9 @@ class BareFlightComputer(StepFront):
                                    taut_fraction=0.0, acc_m_s2=ef[_E_AV:_E_AV + 3])
             if ph == Ph.TAKEOFF:
                 self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
-                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc, dt)
+                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc, dt,
+                    None if self.hover is None else takeoff_spool_limit_m_s2(self.vehicle.g,
+                                                                             self.config.hover_thrust_tolerance_frac))
             F = vc.force_world_n
             cV = self.config.drag_ff_vehicle_n_s_m
             if cV > 0.0:  # the drag feed-forward c_V (V + tau a_ref) (module docstring)

@@ -95,7 +95,7 @@ from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.tracking_bound import TrackingBound
 from app.core.health import HealthMonitor
 from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController,
-                                      takeoff_spool_up)
+                                      takeoff_spool_limit_m_s2, takeoff_spool_up)
 from app.core.validation import all_finite, floats3
 
 # the slots of the estimate (EstF), reference (RefF) and add-on (AddOut) tuples read every
@@ -392,6 +392,10 @@ class FlightComputer(StepFront):
         #: the vehicle's height on entering TAKEOFF until it has left the floor, then NaN [m]
         self._takeoff_ground_z_m = math.nan
         self._u_sent = 0.0  # the normalized thrust sent last step (in force now)
+        #: how far the take-off may wind the vertical integral on the floor [m/s^2]: with the
+        #: hover-thrust check, far enough to lift the heaviest vehicle it accepts (None: the limit)
+        self._spool_limit_m_s2 = takeoff_spool_limit_m_s2(self.vehicle.g, c.hover_thrust_tolerance_frac) \
+            if self.hover is not None else None
         self.thrust_tracker = ThrustTracker()  # k tracked in the slung phases (the battery sags)
         self.tracking_bound = TrackingBound(c.max_tracking_error_m, c.tracking_error_persist_s)
         #: the health watchdog (app.core.health), fed in the slung-load phases
@@ -557,7 +561,8 @@ class FlightComputer(StepFront):
             self._pending_events.append((now_s, "hover thrust checked: " + self.hover_thrust_result))
         elif now_s > self._hover_deadline_s:
             self._hover_decided = True
-            self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end"))
+            self._hover_refuse(hv.not_measured(self.configured.hover_thrust_timeout_s, " of the take-off climb's end",
+                                               self.configured.hover_thrust_tolerance_frac))
 
     def _inner_step(self, now_s: float, est: StateEstimate) -> None:
         """TAKEOFF (a hanging start with ``identify_inner_loop_hanging``: SETTLE): start the
@@ -686,6 +691,7 @@ class FlightComputer(StepFront):
             self.slung = FlightController(s, self.gains, c.estimator_params, c.limits, tm, c.attitude_gains,
                                           b_hat0_n=self.slung.b_hat_n)
         self.identifier.clear_before()
+        self.identifier.thrust_scale = k
 
     # ------------------------------------------------------------------------------------
     @property
@@ -1275,7 +1281,8 @@ class FlightComputer(StepFront):
         vc = self._vehicle_force(now_s, dt, est)
         if ph == Ph.TAKEOFF:
             self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
-                self.vehicle, i0, self._takeoff_ground_z_m, estimate_floats(est)[_E_PV + 2], vc, dt)
+                self.vehicle, i0, self._takeoff_ground_z_m, estimate_floats(est)[_E_PV + 2], vc, dt,
+                self._spool_limit_m_s2)
         F = vc.force_world_n
         F = self.switch.apply(now_s, F)
         if not all_finite(F):

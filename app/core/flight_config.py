@@ -192,7 +192,7 @@ class FlightConfig:
     from the start when it starts hovering) the flight code measures the ratio k of the force
     the vehicle makes to the configured thrust model's, ``M (a_z + g) + c_V V_z = k F(u) cos(tilt)``.
     The take-off does not go on (no lift-off, no tracking) until it has converged (samples over
-    1 s, std(k) <= 1 %); beyond ``hover_thrust_tolerance_frac`` (0.4: a vehicle 15 % heavy on a thrust curve 15 % weak is k = 1.35) of 1, or not converged
+    1 s, std(k) <= 1 %); beyond ``hover_thrust_tolerance_frac`` (0.4: a vehicle 15 % heavy on a thrust curve 15 % weak is k = 0.85/1.15 = 0.74) of 1, or not converged
     ``hover_thrust_timeout_s`` (10 s) after the take-off's climb, the flight lands
     (FAILSAFE_LAND; a slung flight never lifts the load) with both figures in the reason; within
     it the thrust model flown is the configured one scaled by k (``thrust_max_n * k``; the

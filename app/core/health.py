@@ -72,6 +72,14 @@ WATCHDOG_OFF = ("OFF ([flight.watchdog] enabled = false): its bounds are recorde
 MAX_SWING_DEG = 10.0
 
 
+#: the largest bounds a watchdog takes: beyond them a bound no longer watches anything (the way
+#: to stop the watchdog acting is ``enabled = false``, which still records every bound left)
+MAX_PERSIST_S = 5.0  # swing_persist_s [s]
+MAX_WINDOW_S = 10.0  # load_error_window_s [s]: the rms is judged once half of it is filled
+MAX_LOAD_ERROR_RMS_M = 1.0  # max_load_error_rms_m [m]
+MAX_RATE_OSCILLATION_DEG_S = 500.0  # rate_oscillation_deg_s [deg/s]
+
+
 @dataclass(frozen=True)
 class HealthBounds:
     """The stated bounds of a slung-load flight and the watchdog's settings (module docstring).
@@ -100,11 +108,11 @@ class HealthBounds:
                 raise ConfigurationError(f"{n}.{k} must be true or false, got {getattr(self, k)!r}")
         try:
             check_number(f"{n}.max_swing_deg", self.max_swing_deg, lo=0.0, hi=90.0)
-            check_number(f"{n}.swing_persist_s", self.swing_persist_s, lo=0.0, lo_open=False, hi=60.0)
+            check_number(f"{n}.swing_persist_s", self.swing_persist_s, lo=0.0, lo_open=False, hi=MAX_PERSIST_S)
             check_number(f"{n}.hold_s", self.hold_s, lo=0.0, hi=60.0)
-            check_number(f"{n}.max_load_error_rms_m", self.max_load_error_rms_m, lo=0.0)
-            check_number(f"{n}.load_error_window_s", self.load_error_window_s, lo=0.0, hi=60.0)
-            check_number(f"{n}.rate_oscillation_deg_s", self.rate_oscillation_deg_s, lo=0.0)
+            check_number(f"{n}.max_load_error_rms_m", self.max_load_error_rms_m, lo=0.0, hi=MAX_LOAD_ERROR_RMS_M)
+            check_number(f"{n}.load_error_window_s", self.load_error_window_s, lo=0.0, hi=MAX_WINDOW_S)
+            check_number(f"{n}.rate_oscillation_deg_s", self.rate_oscillation_deg_s, lo=0.0, hi=MAX_RATE_OSCILLATION_DEG_S)
             check_number(f"{n}.cable_oscillation_deg", self.cable_oscillation_deg, lo=0.0, hi=90.0)
         except ValueError as exc:
             raise ConfigurationError(str(exc)) from None
@@ -460,9 +468,12 @@ def format_bounds(fig: dict) -> list[str]:
     if not fig:
         return []
     osc = fig.get("oscillation") or {}
+    rms = fig.get("max_load_error_rms_m")
+    unjudged = fig.get("samples") and not (isinstance(rms, (int, float)) and math.isfinite(rms))
     parts = [f"max swing {num(fig.get('max_swing_deg'), '{:.1f}')} deg (bound {num(fig.get('max_swing_bound_deg'), '{:g}')})",
-             f"load error rms over {num(fig.get('load_error_window_s'), '{:g}')} s max "
-             f"{num(fig.get('max_load_error_rms_m'), '{:.3f}')} m (bound {num(fig.get('load_error_rms_bound_m'), '{:g}')})"]
+             f"load error rms over {num(fig.get('load_error_window_s'), '{:g}')} s "
+             + ("not judged (the slung-load phases were shorter than half its window)" if unjudged else
+                f"max {num(rms, '{:.3f}')} m") + f" (bound {num(fig.get('load_error_rms_bound_m'), '{:g}')})"]
     band = fig.get("oscillation_band_hz") or [math.nan, math.nan]
 
     def beyond(v) -> bool:

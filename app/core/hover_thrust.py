@@ -133,6 +133,8 @@ class HoverThrustEstimator:
         self.tracking = False
         #: the highest the vehicle has been above its ground height while airborne [m]
         self.max_rise_m = 0.0
+        #: the largest force the configured model gives for a thrust sent while airborne [N]
+        self.max_model_force_n = 0.0
 
     # ------------------------------------------------------------------------------------
     @property
@@ -184,9 +186,10 @@ class HoverThrustEstimator:
             self.rejected += 1
             return False
         cos_tilt = 1.0 - 2.0 * (x * x + y * y) / n2
+        F = thrust_force_n(thrust_norm_sent, self.model)
         if airborne:
             self.max_rise_m = max(self.max_rise_m, vehicle_z_m - self.z0_m)
-        F = thrust_force_n(thrust_norm_sent, self.model)
+            self.max_model_force_n = max(self.max_model_force_n, F)
         xr = F * cos_tilt
         yr = self.M * (acc_z_m_s2 + self.g) + self.c * vel_z_m_s
         ok = (airborne and vehicle_z_m - self.z0_m >= p.min_height_m and cos_tilt >= math.cos(p.max_tilt_rad)
@@ -247,14 +250,25 @@ class HoverThrustEstimator:
                 f"configured model gives {f['model_hover_thrust_n']:.1f} N ({100.0 * (self.k - 1.0):+.0f} %; "
                 f"the vehicle hovers at u = {f['hover_thrust_norm']:.2f}; k = {self.k:.3f} +- {self.std:.3f})")
 
-    def not_measured(self, timeout_s: float, since: str = "") -> str:
-        """Why the check could not be decided within ``timeout_s`` (``since`` what: text) (for the refusal)."""
-        why = (f"hover thrust not measured within {timeout_s:g} s{since} ({self.accepted} samples over "
-               f"{self.accepted_time_s:.2f} s; k = {self.k:.3f} +- {self.std:.3f})")
+    def not_measured(self, timeout_s: float, since: str = "", tolerance_frac: float | None = None) -> str:
+        """Why the check could not be decided within ``timeout_s`` (``since`` what: text) (for the
+        refusal): the samples and k when there are any; a vehicle that did not rise
+        ``min_height_m`` from the floor, with the most force the configured model gives for what
+        was sent (a vehicle that stays down at ``r`` times its modelled weight makes about ``1/r``
+        of what the model says or less, k <= 1/r: beyond ``tolerance_frac`` when 1/r < 1 - it)."""
+        why = f"hover thrust not measured within {timeout_s:g} s{since}"
+        if self.accepted:
+            why += f" ({self.accepted} samples over {self.accepted_time_s:.2f} s; k = {self.k:.3f} +- {self.std:.3f})"
         if self.max_rise_m < self.p.min_height_m:
-            why += (f": the vehicle rose only {self.max_rise_m:.3f} m from where it stood: the configured model "
-                    "gives more force than the vehicle makes (or the mass is set too low): check [flight] "
-                    "vehicle_mass_kg and the thrust curve")
+            why += f": the vehicle rose only {self.max_rise_m:.3f} m from where it stood"
+            r = self.max_model_force_n / (self.M * self.g)
+            if r > 0.0:
+                why += (f" with up to {r:.2f} times the force the configured model gives for its weight sent: it "
+                        f"makes about {1.0 / r:.2f} of what the model says or less (k <= {1.0 / r:.2f}")
+                why += (f", beyond the {100.0 * tolerance_frac:.0f} % tolerance)" if tolerance_frac is not None
+                        and 1.0 / r < 1.0 - tolerance_frac else ")")
+            why += (": the configured model gives more force than the vehicle makes (or the mass is set too low): "
+                    "check [flight] vehicle_mass_kg and the thrust curve")
         return why
 
     def check(self, tolerance_frac: float) -> str | None:

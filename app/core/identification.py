@@ -35,6 +35,10 @@ from app.core.validation import check_number
 #: What remains unknown of a load mass measured from the thrust (fraction of it): the
 #: identification's accuracy (within 2 % in the simulated lift-offs at +-30 %; 10 % stated).
 MASS_ID_ACCURACY_FRAC = 0.1
+#: a hover-check factor k further than this from 1 is named beside the load mass weighed with it
+#: (the load's mass is then read in units where the vehicle weighs its configured mass; 5 %: half
+#: the identification's stated accuracy)
+THRUST_SCALE_NOTE_FRAC = 0.05
 
 
 @dataclass(frozen=True)
@@ -56,21 +60,34 @@ class IdentificationResult:
     mass_tolerance_frac: float
     refusal: str | None
     samples: tuple = (0, 0)
+    #: the factor k the hover-thrust check measured on the configured thrust model, flown when
+    #: the mass was measured (1: none): the thrust is then read in units where the vehicle
+    #: weighs its configured mass, and so is the load's mass
+    thrust_scale: float = 1.0
+    vehicle_mass_kg: float = math.nan  # the configured vehicle mass [kg] (for the text)
 
     def describe(self) -> str:
         """One line for the operator."""
         d0, m0 = self.configured_cable_length_m, self.configured_load_mass_kg
         src = "from the thrust" if self.mass_source == "thrust" else "not measured (no thrust before lift-off): the configuration's"
-        return (f"identified cable {self.cable_length_m:.3f} m (configured {d0:.3f} m, "
+        text = (f"identified cable {self.cable_length_m:.3f} m (configured {d0:.3f} m, "
                 f"{100.0 * (self.cable_length_m / d0 - 1.0):+.1f} %), load mass {self.load_mass_kg:.3f} kg {src} "
                 f"(configured {m0:.3f} kg, {100.0 * (self.load_mass_kg / m0 - 1.0):+.1f} %)")
+        if self.mass_source == "thrust" and abs(self.thrust_scale - 1.0) > THRUST_SCALE_NOTE_FRAC:
+            # the hover check cannot tell a vehicle lighter than configured from a thrust curve
+            # stronger than modelled: k makes the model right for the configured mass, and the
+            # load is weighed in the same units (what the law flies, with that mass)
+            text += (f" (weighed against the vehicle's configured {self.vehicle_mass_kg:.3f} kg with the hover check's "
+                     f"k = {self.thrust_scale:.3f}: if the vehicle's own mass, not its thrust curve, is off, the "
+                     f"load's is off by the same factor)")
+        return text
 
     def as_dict(self) -> dict:
         return {"cable_length_m": self.cable_length_m, "load_mass_kg": self.load_mass_kg,
                 "mass_source": self.mass_source, "configured_cable_length_m": self.configured_cable_length_m,
                 "configured_load_mass_kg": self.configured_load_mass_kg,
                 "cable_tolerance_frac": self.cable_tolerance_frac, "mass_tolerance_frac": self.mass_tolerance_frac,
-                "refusal": self.refusal, "samples": list(self.samples)}
+                "refusal": self.refusal, "samples": list(self.samples), "thrust_scale": self.thrust_scale}
 
 
 class LoadIdentifier:
@@ -101,6 +118,9 @@ class LoadIdentifier:
         self.recent_window_s = float(recent_window_s)
         self._before_mean: tuple = (math.nan, 0)  # (mean W before lift-off [N], samples)
         self.result_cache: IdentificationResult | None = None
+        #: the factor flown on the configured thrust model when the thrust samples were taken
+        #: (the hover-thrust check's k; the flight code sets it), for the result's text
+        self.thrust_scale = 1.0
 
     # -- samples ------------------------------------------------------------------------
     def vertical_weight_n(self, thrust_z_n: float, vehicle_acc_z_m_s2: float) -> float:
@@ -195,5 +215,5 @@ class LoadIdentifier:
                        + f" (identified cable {d_hat:.3f} m, load mass {m_hat:.3f} kg)")
         m_fly = m_hat if m_hat > 0.0 else self.m0
         self.result_cache = IdentificationResult(d_hat, m_fly, src, self.d0, self.m0, self.cable_tol, self.mass_tol,
-                                                 refusal, (n_before, self._n_after))
+                                                 refusal, (n_before, self._n_after), self.thrust_scale, self.M)
         return self.result_cache

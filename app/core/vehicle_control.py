@@ -246,8 +246,10 @@ class VehiclePositionController:
             U = math.sqrt(Fx * Fx + Fy * Fy + Fz * Fz)
         # Anti-windup: integrate only while not saturated (or when it unwinds).
         if dt > 0 and (not saturated):
+            # (a vertical integral beyond its limit, wound there by the take-off spool-up, is
+            # integrated back, not cut to the limit: takeoff_spool_up)
             self.integral = np.array((min(max(ix + ex * dt, -lim_xy), lim_xy), min(max(iy + ey * dt, -lim_xy), lim_xy),
-                                      min(max(iz + ez * dt, -lim_z), lim_z)))
+                                      min(max(iz + ez * dt, min(-lim_z, iz)), max(lim_z, iz))))
         return VehicleCommand._of_floats(U, np.array((Fx, Fy, Fz)), (Fx / U, Fy / U, Fz / U, ax, ay, az, sx, sy, sz),
                                          saturated)
 
@@ -267,14 +269,27 @@ TAKEOFF_SPOOL_M_S3 = 1.5
 TAKEOFF_LIFTED_M = 0.01
 
 
+def takeoff_spool_limit_m_s2(gains: VehicleGains, tolerance_frac: float) -> float:
+    """How far the take-off spool-up may wind the vertical integral on the floor [m/s^2]: far
+    enough for the heaviest vehicle the hover-thrust check accepts (k = 1 - ``tolerance_frac``:
+    it needs ``g (1/k - 1)`` more than the model's hover, with a tenth more for the climb), and
+    never less than the cascade's own ``integral_limit_m_s2``."""
+    tol = min(max(float(tolerance_frac), 0.0), 0.9)
+    return max(float(gains.integral_limit_m_s2), 1.1 * G_M_S2 * (1.0 / (1.0 - tol) - 1.0))
+
+
 def takeoff_spool_up(ctrl: VehiclePositionController, integral_before, ground_z_m: float, z_m: float,
-                     cmd: VehicleCommand, dt_s: float) -> tuple[np.ndarray, float]:
+                     cmd: VehicleCommand, dt_s: float, limit_m_s2: float | None = None) -> tuple[np.ndarray, float]:
     """``(integral, ground_z_m)`` after one take-off step ``cmd`` of ``ctrl``: on the floor
     (the vehicle's height ``z_m`` [m] not yet :data:`TAKEOFF_LIFTED_M` above ``ground_z_m``
     [m]) the vertical part of the integral ``ctrl`` left ramped by :data:`TAKEOFF_SPOOL_M_S3`
-    while the command's velocity setpoint points up (within the integral limit), the horizontal
-    part back to ``integral_before``; off the floor (or ``ground_z_m`` NaN) the integral as
-    ``ctrl`` left it and ``ground_z_m`` NaN from then on."""
+    while the command's velocity setpoint points up, up to ``limit_m_s2``
+    (:func:`takeoff_spool_limit_m_s2`; None: the integral limit), the
+    horizontal part back to ``integral_before``; off the floor (or ``ground_z_m`` NaN) the
+    integral as ``ctrl`` left it and ``ground_z_m`` NaN from then on. Wound past the cascade's
+    integral limit, the vertical integral is kept there once the vehicle flies
+    (:meth:`VehiclePositionController.step` only integrates it back), until the hover-thrust
+    measurement takes it into the thrust model flown (:func:`app.core.flight_blending.integral_rebased`)."""
     i1 = ctrl.integral
     if not z_m <= ground_z_m + TAKEOFF_LIFTED_M:  # off the floor (NaN: already)
         return i1, math.nan
@@ -282,7 +297,8 @@ def takeoff_spool_up(ctrl: VehiclePositionController, integral_before, ground_z_
     iz = float(i1[2])
     ki = float(g.ki_z)
     if ki > 0.0 and dt_s > 0.0 and cmd.vel_sp_m_s[2] > 0.0:
-        iz = min(iz + TAKEOFF_SPOOL_M_S3 * dt_s / ki, g.integral_limit_m_s2 / ki)
+        lim = g.integral_limit_m_s2 if limit_m_s2 is None else max(float(limit_m_s2), g.integral_limit_m_s2)
+        iz = min(iz + TAKEOFF_SPOOL_M_S3 * dt_s / ki, lim / ki)
     return np.array((float(integral_before[0]), float(integral_before[1]), iz)), ground_z_m
 
 

@@ -103,14 +103,32 @@ RULES = {"thrust_model": '"identified" or "hover_linear"', "enabled": "true or f
          "autopilot_sysid": "a MAVLink system id 1..255", "min_m": "[x, y, z] in metres",
          "max_m": "[x, y, z] in metres"}
 NUMBER_RULE = "a number >= 0"
+#: (table, key) -> (lower bound, lower bound excluded, upper bound, the rule as the error says it):
+#: the figures a lab gets wrong by a unit (grams for kilograms, centimetres for metres,
+#: milliseconds for seconds), checked here whether or not a mission file overrides them
+RANGED = {
+    ("vehicle", "mass_kg"): (0.0, True, 30.0, "a mass in kilograms, > 0 and at most 30 (an IRIS+ is 1.442, not 1442 g)"),
+    ("vehicle", "attitude_rate_lag_s"): (0.0, False, 0.2, "a delay in seconds, 0 to 0.2 (20 ms is 0.02)"),
+    ("load", "mass_kg"): (0.0, True, 10.0, "a mass in kilograms, > 0 and at most 10 (0.144, not 144 g)"),
+    ("load", "cable_length_m"): (0.0, True, 5.0, "a length in metres, > 0 and at most 5 (0.5, not 50 cm)"),
+    ("qtm", "latency_s"): (0.0, False, 0.2, "a delay in seconds, 0 to 0.2 (QTM's 6.5 ms is 0.0065)"),
+}
 
 
-def rule_of(key: str) -> str:
-    """What lab-file key ``key`` must be (:data:`RULES`)."""
-    return RULES.get(key, NUMBER_RULE)
+def rule_of(key: str, table: str | None = None) -> str:
+    """What lab-file key ``key`` (of ``[table]``) must be (:data:`RANGED`, :data:`RULES`)."""
+    r = RANGED.get((table, key)) if table is not None else None
+    return r[3] if r is not None else RULES.get(key, NUMBER_RULE)
 
 
-def _check_value(where: str, key: str, v):
+def _check_value(where: str, key: str, v, table: str | None = None):
+    rng = RANGED.get((table, key)) if table is not None else None
+    if rng is not None:
+        lo, lo_open, hi, rule = rng
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) \
+                or not (v > lo if lo_open else v >= lo) or v > hi:
+            raise ValueError(f"{where} must be {rule}, got {v!r}")
+        return v
     rule = rule_of(key)
     if key in ("thrust_model",):
         ok = v in ("identified", "hover_linear")
@@ -158,7 +176,7 @@ def read_lab(path: Path | None) -> Lab:
             if key not in MAP[table]:
                 raise ValueError(f"{p.name}: [{table}] {key} is not a lab setting (the keys of [{table}]: "
                                  f"{', '.join(MAP[table])})")
-            _check_value(f"{p.name}: [{table}] {key}", key, v)
+            _check_value(f"{p.name}: [{table}] {key}", key, v, table)
             dest, name = MAP[table][key]
             if dest == "option":
                 options[name] = v

@@ -494,6 +494,13 @@ class WindParams:
         _numbers(self, ("gust_length_scale_m",), lo=0.0)
 
 
+#: the bodies a scripted occlusion may hide (slung_wire.mocap_types.ROLE_VEHICLE, ROLE_LOAD)
+OCCLUSION_ROLES = ("vehicle", "load")
+#: the longest capture -> available delay (and its jitter) the mocap model takes [s]: far beyond
+#: a motion-capture system's (QTM: 6-7 ms), below the estimator's 0.5 s limit on a frame's age
+MAX_MOCAP_LATENCY_S = 0.2
+
+
 @dataclass(frozen=True)
 class Occlusion:
     """A scripted occlusion: ``role`` is not tracked for capture times in [t_start_s, t_end_s)."""
@@ -503,7 +510,8 @@ class Occlusion:
     t_end_s: float
 
     def __post_init__(self):
-        _check(isinstance(self.role, str) and self.role != "", "Occlusion", "role", "must be a non-empty string", self.role)
+        _check(self.role in OCCLUSION_ROLES, "Occlusion", "role",
+               f"must be one of {', '.join(repr(r) for r in OCCLUSION_ROLES)} (the body hidden; lower case)", self.role)
         _check(math.isfinite(self.t_start_s) and math.isfinite(self.t_end_s) and self.t_end_s > self.t_start_s,
                "Occlusion", "t_end_s", "must be finite and > t_start_s", (self.t_start_s, self.t_end_s))
 
@@ -550,6 +558,11 @@ class MocapParams:
         _numbers(self, ("rate_hz",), lo=0.0, hi=10000.0)
         _numbers(self, ("latency_s", "latency_jitter_s", "pos_noise_m", "att_noise_rad", "residual_mm"), lo=0.0,
                  lo_open=False)
+        for name in ("latency_s", "latency_jitter_s"):
+            _check(getattr(self, name) <= MAX_MOCAP_LATENCY_S, c, name,
+                   f"is a delay in seconds, at most {MAX_MOCAP_LATENCY_S:g} s (QTM's processing latency is a few "
+                   f"milliseconds: 6.5 ms is 0.0065; a value typed in milliseconds is 1000 times too large)",
+                   getattr(self, name))
         _numbers(self, ("dropout_prob_vehicle", "dropout_prob_load", "frame_drop_prob"), lo=0.0, lo_open=False, hi=1.0)
         occ = []
         for o in self.occlusions:

@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from app.core.flight_config import FLIGHT_ESTIMATOR, FLIGHT_GAINS, MAX_TRACKING_ERROR_M, TRACKING_ERROR_PERSIST_S
+from app.core import health
 from app.core.health import HealthBounds
 from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.mission import MissionSpec, Start, check_table_keys, mission_from_dict
@@ -177,13 +178,15 @@ WATCHDOG_KEYS: dict[str, KeySpec] = {
     "enabled": K("act on a tripped bound (false: the bounds are only recorded)", kind="bool", default=_WD.enabled),
     "max_swing_deg": K("the load's swing from the cable's equilibrium direction that trips", "deg",
                        _WD.max_swing_deg, lo=0.0, hi=90.0),
-    "swing_persist_s": K("for this long", "s", _WD.swing_persist_s, lo=0.0, lo_open=False, hi=60.0),
-    "max_load_error_rms_m": K("the rms load error that trips", "m", _WD.max_load_error_rms_m, lo=0.0),
-    "load_error_window_s": K("over this window", "s", _WD.load_error_window_s, lo=0.0, hi=60.0),
+    "swing_persist_s": K("for this long", "s", _WD.swing_persist_s, lo=0.0, lo_open=False, hi=health.MAX_PERSIST_S),
+    "max_load_error_rms_m": K("the rms load error that trips", "m", _WD.max_load_error_rms_m, lo=0.0,
+                              hi=health.MAX_LOAD_ERROR_RMS_M),
+    "load_error_window_s": K("over this window (judged once half of it is filled)", "s", _WD.load_error_window_s, lo=0.0,
+                             hi=health.MAX_WINDOW_S),
     "oscillation_band_hz": K("[low, high] band of a sustained oscillation", "Hz", list(_WD.oscillation_band_hz),
                              kind="vector2", limits="0 < low < high"),
     "rate_oscillation_deg_s": K("amplitude of a body-rate oscillation that trips", "deg/s",
-                                _WD.rate_oscillation_deg_s, lo=0.0),
+                                _WD.rate_oscillation_deg_s, lo=0.0, hi=health.MAX_RATE_OSCILLATION_DEG_S),
     "cable_oscillation_deg": K("amplitude of a cable-angle oscillation that trips", "deg", _WD.cable_oscillation_deg,
                                lo=0.0, hi=90.0),
     "oscillation_cycles": K("cycles an oscillation must last", "cycles", _WD.oscillation_cycles, kind="integer",
@@ -262,6 +265,9 @@ _MC_KEYS = set(MONTECARLO_KEYS)
 #: and the initial swing of a hanging start.
 MC_SPECIAL_KEYS = {"wind.speed_m_s", "scenario.initial_swing_deg", "rate_loop.gain_scale", "rotors.tau_scale",
                    "rotors.thrust_curve_scale", "mocap.load_occlusion_s", "flight.thrust_scale"}
+#: the special keys that scale a part of the vehicle: a factor of 0 leaves none of it
+_POSITIVE_SCALES = {"rate_loop.gain_scale": "rate loop's gains (no attitude control)",
+                    "rotors.tau_scale": "motors' lag", "rotors.thrust_curve_scale": "motors' thrust"}
 #: The campaign over vehicles (``slung montecarlo --vehicles``): how labs' vehicles and set-ups
 #: differ from the one the flight code is configured for. Rate-loop gains (P, I, D, FF of every
 #: axis) x0.5-1.5 (another airframe's tune), motor time constants x0.5-2.5, mocap latency
@@ -581,7 +587,9 @@ def scenario_from_dict(data: dict, name: str = "scenario") -> Scenario:
     rate = SCENARIO_KEYS["control_rate_hz"].read(sc, "control_rate_hz", "scenario")
     if rate > 1.0 / sim.dt_s + 1e-9:
         raise ValueError(f"scenario.control_rate_hz = {rate} exceeds the physics rate 1/dt_s = {1.0 / sim.dt_s:g} Hz")
-    band = flight.watchdog.band_problem(rate)
+    band = flight.watchdog.band_problem(rate, f"[scenario] control_rate_hz = {rate:g} Hz " if "control_rate_hz" in sc
+                                        else f"{rate:g} Hz (the default [scenario] control_rate_hz) ",
+                                        "lower the edge (default 5 Hz) or raise [scenario] control_rate_hz")
     if band is not None:
         raise ValueError(band)
     rms_w = SCENARIO_KEYS["rms_window_s"].read(sc, "rms_window_s", "scenario")
@@ -663,6 +671,9 @@ def parse_range(key: str, text, where: str = "range") -> MonteCarloRange:
         raise ValueError(f"{where}: {key} = {text!r} needs finite LO <= HI")
     if factor and lo < 0.0:
         raise ValueError(f"{where}: {key} = {text!r}: factors must be >= 0")
+    if key in _POSITIVE_SCALES and not lo > 0.0:
+        raise ValueError(f"{where}: {key} = {text!r}: a factor of 0 removes the {_POSITIVE_SCALES[key]}: "
+                         f"its factors must be > 0 (the campaign over vehicles draws {dict(MC_VEHICLE_RANGES).get(key, 'x0.5:1.5')})")
     return MonteCarloRange(key, lo, hi, factor, absolute)
 
 

@@ -148,6 +148,10 @@ def run_vehicle_campaign(scenarios, runs: int, controllers=CONTROLLERS, seed: in
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad or not controllers:
         raise ValueError(f"controllers must be among {', '.join(CONTROLLERS)}, got {', '.join(controllers) or 'none'}")
+    twice = sorted({c for c in controllers if list(controllers).count(c) > 1})
+    if twice:
+        raise ValueError(f"controllers: {', '.join(twice)} given more than once (each is flown once on the same draws): "
+                         f"give each controller once, e.g. {','.join(dict.fromkeys(controllers))}")
     out = {"ranges": [{"key": r.key, "range": r.text} for r in rs], "runs": runs, "seed": seed, "scenarios": []}
     for name in scenarios:
         by = {}
