@@ -217,3 +217,30 @@ def test_hanging_start_identifies_in_its_hold_when_asked():
     handover = next(p["t_s"] for p in s["phases"] if p["phase"] == "handover")
     assert handover > il["t_start_s"] + 2.7  # the hand-over waited for the excitation and the fit
     assert s["failsafe"] is None
+
+
+#: the bench's motors 2.5 times slower (both time constants: the top of the campaign over
+#: vehicles' x0.5-2.5), the rest of the vehicle as configured
+SLOW_MOTORS = {"rotors": {"tau_up_s": 0.0125 * 2.5, "tau_down_s": 0.025 * 2.5}}
+
+
+def test_motors_two_and_a_half_times_slower_trip_the_watchdog_and_land_safely():
+    """A limit of the identification: its lag figure barely sees the motors' lag (pitch 89 ms
+    against the bench's 86 ms, 95 ms at x2), so the cable-direction gains are kept, and the law's
+    cable loop limit-cycles at about 2.1 Hz in pitch. The watchdog catches it: hold, then land,
+    the flight not completed; the load's error stays within 3 cm, the swing within 1 deg."""
+    r = run_scenario(load_scenario("bench", SLOW_MOTORS), record=True)
+    s = r.summary
+    assert not s["completed"] and s["end"] == "done", s["end"]
+    assert "sustained oscillation of the commanded pitch rate" in s["failsafe"], s["failsafe"]
+    assert [p["phase"] for p in s["phases"]][-3:] == ["hold", "failsafe_land", "done"], s["phases"]
+    assert not any(e["kind"] == "crash" for e in s["events"]), s["events"]
+    assert s["max_err_m"] < 0.03 and s["max_swing_deg"] < 1.0, (s["max_err_m"], s["max_swing_deg"])
+
+
+@pytest.mark.xfail(strict=True, reason="known: the inner-loop identification's lag figure does not see motors 2.5x "
+                                       "slower, the cable gains are kept and the law's cable loop limit-cycles in pitch "
+                                       "(the watchdog lands it): the fit should scale the cable gains for it")
+def test_motors_two_and_a_half_times_slower_are_flown_with_a_fitted_law():
+    s = run_scenario(load_scenario("bench", SLOW_MOTORS)).summary
+    assert s["completed"] and s["rms_err_m"] < 0.02, (s["failsafe"], s["rms_err_m"])
