@@ -286,3 +286,23 @@ def test_slung_takeoff_of_a_vehicle_the_model_overrates_by_25_percent_leaves_the
     V, ph = r.log["vehicle"], np.asarray(r.log["phase"])
     assert np.max(V[ph == "takeoff", 0]) < sc.load_start_m[0] + 0.05  # the point above the load
     assert s["identification"]["hover_thrust"]["checked"]
+
+
+def test_an_integral_wound_past_its_limit_is_kept_integrated_back_and_cut_once_the_thrust_is_measured():
+    from app.core.vehicle_control import (VehicleGains, VehiclePositionController, integral_within_limit,
+                                          takeoff_spool_limit_m_s2)
+    g = VehicleGains()
+    ctrl = VehiclePositionController(M, 0.0, g)
+    lim = g.integral_limit_m_s2 / g.ki_z
+    # the spool-up's reach: 1.1 g (1/(1 - 0.4) - 1) = 7.19 m/s^2 at the 40 % tolerance, never below the limit
+    assert takeoff_spool_limit_m_s2(g, 0.4) == pytest.approx(1.1 * G_M_S2 * (1 / 0.6 - 1))
+    assert takeoff_spool_limit_m_s2(g, 0.1) == g.integral_limit_m_s2
+    ctrl.integral = np.array([0.0, 0.0, 2.0 * lim])
+    ctrl.step(0.004, (0, 0, 1.0), (0, 0, 0), (0, 0, 1.5))  # asked up: held, not grown, not cut
+    assert ctrl.integral[2] == 2.0 * lim
+    ctrl.step(0.004, (0, 0, 1.0), (0, 0, 0.5), (0, 0, 1.0))  # rising past the setpoint: integrated back
+    assert 1.9 * lim < ctrl.integral[2] < 2.0 * lim
+    cut = integral_within_limit(ctrl)
+    assert cut[2] == lim and cut[0] == ctrl.integral[0]
+    ctrl.integral = np.array([0.1, 0.0, 0.5 * lim])
+    assert integral_within_limit(ctrl) is ctrl.integral  # within the limit: untouched

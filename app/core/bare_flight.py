@@ -82,7 +82,7 @@ from app.core.state_estimator import EstF, StateEstimate, estimate_floats
 from app.core.tracking_bound import TrackingBound
 from app.core.validation import all_finite
 from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController,
-                                      takeoff_spool_limit_m_s2, takeoff_spool_up)
+                                      integral_within_limit, takeoff_spool_limit_m_s2, takeoff_spool_up)
 
 # the slots of the estimate floats (EstF) read every tick, as plain ints
 _E_PV, _E_VV, _E_AV = int(EstF.VEHICLE_POS_MEAS_M), int(EstF.VEHICLE_VEL_MEAS_M_S), int(EstF.VEHICLE_ACC_M_S2)
@@ -422,8 +422,11 @@ class BareFlightComputer(StepFront):
         if not hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[_E_PV + 2], ef[_E_VV + 2], ef[_E_AV + 2], airborne):
             return
         if not self._hover_decided:
-            if hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
-                self._fly_scale(hv.k, bumpless=False)  # the climb's transient flown on the running estimate
+            if hv.usable:
+                if abs(hv.k / self.thrust_scale - 1.0) > 0.005:
+                    self._fly_scale(hv.k, bumpless=False)  # the climb's transient flown on the running estimate
+                # the measured thrust flown: no integral past its limit (takeoff_spool_up)
+                self.vehicle.integral = integral_within_limit(self.vehicle)
             return
         if abs(hv.k / self.thrust_scale - 1.0) > 0.002:
             self._fly_scale(hv.k, bumpless=True)

@@ -95,7 +95,7 @@ from app.core.thrust_model import thrust_norm as force_to_thrust_norm
 from app.core.tracking_bound import TrackingBound
 from app.core.health import HealthMonitor
 from app.core.vehicle_control import (PX4_BASELINE_GAINS, PX4_TILTMAX_AIR_RAD, VehiclePositionController,
-                                      takeoff_spool_limit_m_s2, takeoff_spool_up)
+                                      integral_within_limit, takeoff_spool_limit_m_s2, takeoff_spool_up)
 from app.core.validation import all_finite, floats3
 
 # the slots of the estimate (EstF), reference (RefF) and add-on (AddOut) tuples read every
@@ -543,8 +543,11 @@ class FlightComputer(StepFront):
         slack = est.load_ok and math.isfinite(est.cable_dist_m) and est.cable_dist_m < d_min - 0.01 \
             and ef[_E_P + 2] < self.mission.floor_z_m + 0.03
         if slack and hv.update(now_s, self._u_sent, est.vehicle_quat_wxyz, ef[_E_PV + 2], ef[_E_VV + 2], ef[_E_AV + 2], airborne) \
-                and hv.usable and abs(hv.k / self.thrust_scale - 1.0) > 0.005:
-            self._fly_scale(hv.k, final=False)  # the climb's transient flown on the running estimate
+                and hv.usable:
+            if abs(hv.k / self.thrust_scale - 1.0) > 0.005:
+                self._fly_scale(hv.k, final=False)  # the climb's transient flown on the running estimate
+            # the measured thrust flown: no integral past its limit (takeoff_spool_up)
+            self.vehicle.integral = integral_within_limit(self.vehicle)
         tol = self.configured.hover_thrust_tolerance_frac
         if hv.converged:
             self._hover_decided = True

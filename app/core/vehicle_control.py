@@ -289,7 +289,9 @@ def takeoff_spool_up(ctrl: VehiclePositionController, integral_before, ground_z_
     integral as ``ctrl`` left it and ``ground_z_m`` NaN from then on. Wound past the cascade's
     integral limit, the vertical integral is kept there once the vehicle flies
     (:meth:`VehiclePositionController.step` only integrates it back), until the hover-thrust
-    measurement takes it into the thrust model flown (:func:`app.core.flight_blending.integral_rebased`)."""
+    measurement flies the thrust the vehicle makes: the flight code then takes the part the
+    new model explains out of it (:func:`app.core.flight_blending.integral_rebased`) and cuts the
+    rest back to the limit (:func:`integral_within_limit`)."""
     i1 = ctrl.integral
     if not z_m <= ground_z_m + TAKEOFF_LIFTED_M:  # off the floor (NaN: already)
         return i1, math.nan
@@ -300,6 +302,20 @@ def takeoff_spool_up(ctrl: VehiclePositionController, integral_before, ground_z_
         lim = g.integral_limit_m_s2 if limit_m_s2 is None else max(float(limit_m_s2), g.integral_limit_m_s2)
         iz = min(iz + TAKEOFF_SPOOL_M_S3 * dt_s / ki, lim / ki)
     return np.array((float(integral_before[0]), float(integral_before[1]), iz)), ground_z_m
+
+
+def integral_within_limit(ctrl: VehiclePositionController) -> np.ndarray:
+    """``ctrl``'s integral with its vertical part cut back to the cascade's limit (x and y as
+    they are): once the hover-thrust measurement flies the vehicle's thrust, what the take-off
+    spool-up wound past the limit is not the vehicle's weight (a vehicle held down, or snagged,
+    on the floor), and a climb on it would not stop."""
+    i = ctrl.integral
+    g = ctrl.g
+    lim = g.integral_limit_m_s2 / _max_nan(g.ki_z, 1e-9)
+    iz = float(i[2])
+    if -lim <= iz <= lim:
+        return i
+    return np.array((float(i[0]), float(i[1]), min(max(iz, -lim), lim)))
 
 
 def _max_nan(a: float, b: float) -> float:
