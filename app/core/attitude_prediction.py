@@ -37,6 +37,9 @@ import numpy as np
 HISTORY_LEN = 64
 #: how late the autopilot's rate loop follows a body-rate setpoint [s] (see the module docstring)
 RATE_LAG_S = 0.02
+#: the longest rate-loop lag the flight code flies or takes from a file [s] (a measured one is
+#: clamped to it)
+MAX_RATE_LAG_S = 0.2
 #: a mocap attitude older than this is not predicted (the flight code rejects the sample) [s]
 MAX_PREDICTION_AGE_S = 0.1
 

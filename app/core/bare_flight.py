@@ -176,6 +176,10 @@ class BareFlightComputer(StepFront):
         self.thrust_scale = 1.0
         #: the check's outcome for the operator (None: not decided)
         self.hover_thrust_result: str | None = None
+        #: how far the take-off may wind the vertical integral on the floor [m/s^2] (with the
+        #: check: far enough for the heaviest vehicle it accepts; None: the cascade's limit)
+        self._spool_limit_m_s2 = None if self.hover is None else \
+            takeoff_spool_limit_m_s2(self.vehicle.g, c.hover_thrust_tolerance_frac)
         self._hover_decided = False
         self._hover_refusal: str | None = None
         self._hover_deadline_s = math.inf
@@ -507,9 +511,7 @@ class BareFlightComputer(StepFront):
                                    taut_fraction=0.0, acc_m_s2=ef[_E_AV:_E_AV + 3])
             if ph == Ph.TAKEOFF:
                 self.vehicle.integral, self._takeoff_ground_z_m = takeoff_spool_up(
-                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc, dt,
-                    None if self.hover is None else takeoff_spool_limit_m_s2(self.vehicle.g,
-                                                                             self.config.hover_thrust_tolerance_frac))
+                    self.vehicle, i0, self._takeoff_ground_z_m, ef[_E_PV + 2], vc, dt, self._spool_limit_m_s2)
             F = vc.force_world_n
             cV = self.config.drag_ff_vehicle_n_s_m
             if cV > 0.0:  # the drag feed-forward c_V (V + tau a_ref) (module docstring)

@@ -62,7 +62,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from app.core.attitude import attitude_setpoint
-from app.core.attitude_prediction import CommandedRates, attitude_to_fly
+from app.core.attitude_prediction import MAX_RATE_LAG_S, CommandedRates, attitude_to_fly
 from app.core.controller import AddOut, ControllerFault, FlightController, ref_floats
 from app.core.envelope import LawScale, fit_law_scale
 from app.core.errors import ConfigurationError
@@ -624,7 +624,7 @@ class FlightComputer(StepFront):
                                  k_om=self.gains.k_om * law.cable_scale)
             self.slung = FlightController(c.system, self.gains, c.estimator_params, c.limits, c.thrust_model,
                                           c.attitude_gains, b_hat0_n=self.slung.b_hat_n)
-            self.commanded_rates.rate_lag_s = min(max(law.rate_lag_s, 0.0), 0.2)
+            self.commanded_rates.rate_lag_s = min(max(law.rate_lag_s, 0.0), MAX_RATE_LAG_S)
             self._drag_ref_share = drag_reference_share(1.0 / law.k_rp_1_s + law.rate_lag_s)
         self._pending_events.append((now_s, res.describe() + (": flying it" if slung else
                                                               " (not flown: the cascade flies PX4's attitude gain)")))

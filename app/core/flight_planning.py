@@ -141,10 +141,10 @@ class PhasePlanner:
         velocity is not known, or the stop would end outside the geofence or within
         :data:`BRAKE_FENCE_MARGIN_M` of it (the hold at ``P`` then stops it short)."""
         prof, m = self.profile, self.mission
-        if not (all_finite(P) and all_finite(V) and math.hypot(float(V[0]), float(V[1])) > 0.02):
+        speed = math.hypot(float(V[0]), float(V[1])) if all_finite(V) else math.nan
+        if not (all_finite(P) and speed > 0.02):
             return HoldReference(P)
         Vh = np.array([float(V[0]), float(V[1]), 0.0])
-        speed = math.hypot(Vh[0], Vh[1])
         # a whole number of periods: a constant acceleration held for k periods leaves the
         # pendulum no swing of its own (for a time between two, up to 2 a / g rad)
         T = float(period_s) * max(1, math.ceil(speed / prof.max_acc_m_s2 / float(period_s) - 1e-9))

@@ -263,10 +263,12 @@ class HoverThrustEstimator:
             why += f": the vehicle rose only {self.max_rise_m:.3f} m from where it stood"
             r = self.max_model_force_n / (self.M * self.g)
             if r > 0.0:
+                k_max = 1.0 / r
+                tol = math.nan if tolerance_frac is None else float(tolerance_frac)
+                beyond = k_max < 1.0 - tol  # (NaN: no tolerance given, not said)
                 why += (f" with up to {r:.2f} times the force the configured model gives for its weight sent: it "
-                        f"makes about {1.0 / r:.2f} of what the model says or less (k <= {1.0 / r:.2f}")
-                why += (f", beyond the {100.0 * tolerance_frac:.0f} % tolerance)" if tolerance_frac is not None
-                        and 1.0 / r < 1.0 - tolerance_frac else ")")
+                        f"makes about {k_max:.2f} of what the model says or less (k <= {k_max:.2f}"
+                        + (f", beyond the {100.0 * tol:.0f} % tolerance)" if beyond else ")"))
             why += (": the configured model gives more force than the vehicle makes (or the mass is set too low): "
                     "check [flight] vehicle_mass_kg and the thrust curve")
         return why

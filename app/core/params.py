@@ -27,6 +27,10 @@ _check = check_number
 
 #: Standard gravity [m/s^2] of the project's models (the default of SystemParams.gravity_m_s2).
 G_M_S2 = 9.81
+#: the longest capture -> available delay (and its jitter) of a motion-capture stream taken from
+#: a file [s]: far beyond a real system's (QTM: 6-7 ms), below the estimator's 0.5 s limit on a
+#: frame's age; a value typed in milliseconds is caught by it
+MAX_MOCAP_LATENCY_S = 0.2
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,9 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from app.core.attitude_prediction import MAX_RATE_LAG_S
+from app.core.params import MAX_MOCAP_LATENCY_S
+
 LAB_NAME = "slung.toml"
 
 #: table -> key -> (scenario table, scenario key) or ("option", option name)
@@ -108,10 +111,12 @@ NUMBER_RULE = "a number >= 0"
 #: milliseconds for seconds), checked here whether or not a mission file overrides them
 RANGED = {
     ("vehicle", "mass_kg"): (0.0, True, 30.0, "a mass in kilograms, > 0 and at most 30 (an IRIS+ is 1.442, not 1442 g)"),
-    ("vehicle", "attitude_rate_lag_s"): (0.0, False, 0.2, "a delay in seconds, 0 to 0.2 (20 ms is 0.02)"),
+    ("vehicle", "attitude_rate_lag_s"): (0.0, False, MAX_RATE_LAG_S,
+                                         f"a delay in seconds, 0 to {MAX_RATE_LAG_S:g} (20 ms is 0.02)"),
     ("load", "mass_kg"): (0.0, True, 10.0, "a mass in kilograms, > 0 and at most 10 (0.144, not 144 g)"),
     ("load", "cable_length_m"): (0.0, True, 5.0, "a length in metres, > 0 and at most 5 (0.5, not 50 cm)"),
-    ("qtm", "latency_s"): (0.0, False, 0.2, "a delay in seconds, 0 to 0.2 (QTM's 6.5 ms is 0.0065)"),
+    ("qtm", "latency_s"): (0.0, False, MAX_MOCAP_LATENCY_S,
+                           f"a delay in seconds, 0 to {MAX_MOCAP_LATENCY_S:g} (QTM's 6.5 ms is 0.0065)"),
 }
 
 

@@ -25,9 +25,11 @@ from dataclasses import dataclass, field, fields
 from enum import StrEnum
 
 from app.core.params import G_M_S2  # standard gravity [m/s^2], one constant for the project
+from app.core.params import MAX_MOCAP_LATENCY_S
 from app.core.thrust_model import curve, curve_inverse, motor_command
 from app.core.validation import check_number, check_vector
 from sim.physics import params_toml
+from slung_wire.mocap_types import ROLE_LOAD, ROLE_VEHICLE
 
 #: Lightest load [kg] the simulator takes: 1 g, lighter than any load worth a cable and a
 #: mocap marker. Far below it the load's weight vanishes against the 1e-6 N slack tolerance
@@ -494,11 +496,8 @@ class WindParams:
         _numbers(self, ("gust_length_scale_m",), lo=0.0)
 
 
-#: the bodies a scripted occlusion may hide (slung_wire.mocap_types.ROLE_VEHICLE, ROLE_LOAD)
-OCCLUSION_ROLES = ("vehicle", "load")
-#: the longest capture -> available delay (and its jitter) the mocap model takes [s]: far beyond
-#: a motion-capture system's (QTM: 6-7 ms), below the estimator's 0.5 s limit on a frame's age
-MAX_MOCAP_LATENCY_S = 0.2
+#: the bodies a scripted occlusion may hide
+OCCLUSION_ROLES = (ROLE_VEHICLE, ROLE_LOAD)
 
 
 @dataclass(frozen=True)

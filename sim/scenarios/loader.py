@@ -54,7 +54,7 @@ from app.core.hover_thrust import HOVER_THRUST_TOLERANCE_FRAC
 from app.core.mission import MissionSpec, Start, check_table_keys, mission_from_dict
 from app.core.params import BacksteppingGains, EstimatorParams, VehicleLimits
 from app.core.validation import KeySpec, table_vector
-from app.core.attitude_prediction import RATE_LAG_S
+from app.core.attitude_prediction import MAX_RATE_LAG_S, RATE_LAG_S
 from sim.physics.params import MIN_LOAD_MASS_KG, SimParams, check_liftable
 
 SCENARIO_DIR = Path(__file__).parent
@@ -143,7 +143,7 @@ FLIGHT_KEYS: dict[str, KeySpec] = {
     "attitude_rate_lag_s": K("how late the autopilot's rate loop follows a body-rate setpoint, used to predict the "
                              "mocap attitude to the tick (the default is the bench's); a floor start with "
                              "identify_inner_loop measures the vehicle's own on take-off and flies that, a hanging "
-                             "start flies this one", "s", RATE_LAG_S, lo=0.0, lo_open=False, hi=0.2),
+                             "start flies this one", "s", RATE_LAG_S, lo=0.0, lo_open=False, hi=MAX_RATE_LAG_S),
     "thrust_scale": K("factor on the flight code's thrust model (0.8: it believes its motors make 80 % of what they "
                       "do; a wrong curve the hover-thrust check must catch)", "-", 1.0, lo=0.0, hi=10.0),
     "hover_thrust_tolerance_frac": K("how far the hover thrust measured on the climb may be from the model's "
@@ -673,7 +673,7 @@ def parse_range(key: str, text, where: str = "range") -> MonteCarloRange:
         raise ValueError(f"{where}: {key} = {text!r}: factors must be >= 0")
     if key in _POSITIVE_SCALES and not lo > 0.0:
         raise ValueError(f"{where}: {key} = {text!r}: a factor of 0 removes the {_POSITIVE_SCALES[key]}: "
-                         f"its factors must be > 0 (the campaign over vehicles draws {dict(MC_VEHICLE_RANGES).get(key, 'x0.5:1.5')})")
+                         f"its factors must be > 0 (the campaign over vehicles draws {dict(MC_VEHICLE_RANGES)[key]})")
     return MonteCarloRange(key, lo, hi, factor, absolute)
 
 

@@ -34,6 +34,7 @@ The verdict per scenario: success >= 99 %, no unsafe outcome, and the law's medi
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 from sim.scenarios.loader import MC_VEHICLE_RANGES, parse_range
 
@@ -148,7 +149,7 @@ def run_vehicle_campaign(scenarios, runs: int, controllers=CONTROLLERS, seed: in
     bad = [c for c in controllers if c not in CONTROLLERS]
     if bad or not controllers:
         raise ValueError(f"controllers must be among {', '.join(CONTROLLERS)}, got {', '.join(controllers) or 'none'}")
-    twice = sorted({c for c in controllers if list(controllers).count(c) > 1})
+    twice = sorted(c for c, n in Counter(controllers).items() if n > 1)
     if twice:
         raise ValueError(f"controllers: {', '.join(twice)} given more than once (each is flown once on the same draws): "
                          f"give each controller once, e.g. {','.join(dict.fromkeys(controllers))}")
